@@ -1,0 +1,1 @@
+"""Residual reinforcement-learning policies on top of the baselines (extra ``rl``)."""

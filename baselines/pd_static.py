@@ -1,0 +1,83 @@
+"""PD+ with static Coulomb + viscous compensation, eqs. (28)-(29).
+
+    tau   = M(q)[wdot_d + Lambda w~] + C(q, qdot)[w_d + Lambda xi] + g(q) + Kv w~ + Ki xi
+            + Fv qdot + Fc sign(qdot)                                                 (28)
+    xidot = w~                                                                        (29)
+
+Lambda defaults to Kv^-1 Ki as in the paper. xi is integrated after the torque.
+"""
+
+from __future__ import annotations
+
+from numba import njit
+
+from dahl_gym.params import SAMPLE_PERIOD, ArmParams, DahlParams
+
+from .base import Controller, _gain, _model_torque
+from .id_static import _sign
+
+
+@njit(cache=True, inline="always")
+def _pd_plus_torque(arm, kv, ki, lam, state, w_d, wdot_d, q, qdot, i):
+    """Rigid-body and PD part of (28)/(17), without friction compensation, Nm."""
+    e1, e2 = w_d[i, 0] - qdot[i, 0], w_d[i, 1] - qdot[i, 1]
+    xi1, xi2 = state[i, 0], state[i, 1]
+    t1, t2 = _model_torque(
+        arm,
+        q[i, 0],
+        q[i, 1],
+        qdot[i, 0],
+        qdot[i, 1],
+        wdot_d[i, 0] + lam[0] * e1,
+        wdot_d[i, 1] + lam[1] * e2,
+        w_d[i, 0] + lam[0] * xi1,
+        w_d[i, 1] + lam[1] * xi2,
+    )
+    return t1 + kv[0] * e1 + ki[0] * xi1, t2 + kv[1] * e2 + ki[1] * xi2
+
+
+@njit(cache=True)
+def _pd_static_kernel(arm, fr, kv, ki, lam, dt, state, w_d, wdot_d, q, qdot, out):
+    for i in range(q.shape[0]):
+        t1, t2 = _pd_plus_torque(arm, kv, ki, lam, state, w_d, wdot_d, q, qdot, i)
+        out[i, 0] = t1 + fr[0, 2] * qdot[i, 0] + fr[0, 1] * _sign(qdot[i, 0])
+        out[i, 1] = t2 + fr[1, 2] * qdot[i, 1] + fr[1, 1] * _sign(qdot[i, 1])
+        state[i, 0] += dt * (w_d[i, 0] - qdot[i, 0])
+        state[i, 1] += dt * (w_d[i, 1] - qdot[i, 1])
+
+
+def _lambda(kv, ki, lam):
+    return ki / kv if lam is None else _gain("lam", lam)
+
+
+class PDStatic(Controller):
+    """PD+ with static friction compensation (28)-(29).
+
+    Args:
+        kv: Kv, Nm s/rad (paper: 5, 4). ki: Ki, Nm/rad (paper: 10, 5).
+        lam: Lambda, 1/s; default Kv^-1 Ki = (2, 1.25) as in the paper.
+        arm, friction, dt: see :class:`baselines.base.Controller`.
+
+    State columns: xi (rad).
+    """
+
+    name = "pd-static"
+    state_size = 2
+
+    def __init__(
+        self,
+        kv=(5.0, 4.0),
+        ki=(10.0, 5.0),
+        lam=None,
+        arm: ArmParams = ArmParams(),
+        friction: DahlParams = DahlParams(),
+        dt: float = SAMPLE_PERIOD,
+    ) -> None:
+        self._g_kv, self._g_ki = _gain("kv", kv, positive=True), _gain("ki", ki)
+        self._g_lam = _lambda(self._g_kv, self._g_ki, lam)
+        super().__init__(arm, friction, dt)
+
+    def _step(self, w_d, wdot_d, q, qdot, out):
+        _pd_static_kernel(
+            self._arm, self._friction, self._g_kv, self._g_ki, self._g_lam, self.dt, self.state, w_d, wdot_d, q, qdot, out
+        )

@@ -1,0 +1,228 @@
+"""Physical parameters of the paper's arm, as frozen dataclasses in SI units.
+
+Defaults are the values of Section 4 of Moreno, Kelly & Campa (2003). Make variations
+with :func:`dataclasses.replace`; nothing here is ever mutated.
+
+The plant kernel reads parameters as packed float64 arrays (:meth:`ArmParams.as_array`,
+:meth:`PlantParams.friction_array`). The column layout is fixed by the ``ARM_*`` and
+``FRICTION_*`` indices below; compiled code indexes with those names only.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+Pair = tuple[float, float]
+
+# Columns of the packed arm array, shape (6,).
+ARM_INERTIA_11, ARM_INERTIA_22, ARM_COUPLING, ARM_GRAVITY_1, ARM_GRAVITY_2, ARM_G = range(6)
+ARM_SIZE = 6
+
+# Columns of the packed per-joint friction array, shape (2, FRICTION_SIZE).
+(
+    FRICTION_SIGMA0,
+    FRICTION_COULOMB_POS,
+    FRICTION_COULOMB_NEG,
+    FRICTION_VISCOUS,
+    FRICTION_SIGMA1,
+    FRICTION_STATIC_RATIO,
+    FRICTION_STRIBECK_VELOCITY,
+    FRICTION_POSITION_AMPLITUDE,
+    FRICTION_POSITION_PERIODS,
+    FRICTION_POSITION_PHASE,
+    FRICTION_RIPPLE_AMPLITUDE,
+    FRICTION_RIPPLE_PERIODS,
+) = range(12)
+FRICTION_SIZE = 12
+
+
+def _pair(name: str, value, *, positive: bool = False, nonnegative: bool = False) -> Pair:
+    """Validate a per-joint pair: two finite floats, optionally (non)negative."""
+    try:
+        pair = tuple(float(v) for v in value)
+    except TypeError as exc:
+        raise TypeError(f"{name} must be a pair of numbers (joint 1, joint 2), got {value!r}") from exc
+    if len(pair) != 2:
+        raise ValueError(f"{name} must have 2 entries (one per joint), got {len(pair)}")
+    if not all(math.isfinite(v) for v in pair):
+        raise ValueError(f"{name} must be finite, got {pair}")
+    if positive and not all(v > 0 for v in pair):
+        raise ValueError(f"{name} must be > 0, got {pair}")
+    if nonnegative and not all(v >= 0 for v in pair):
+        raise ValueError(f"{name} must be >= 0, got {pair}")
+    return pair  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class ArmParams:
+    """Rigid-body model of the 2-DOF direct-drive arm (paper, Section 4).
+
+    ``M11 = inertia_11 + 2 coupling cos q2``, ``M12 = inertia_22 + coupling cos q2``,
+    ``M22 = inertia_22``; ``C`` is built from ``coupling`` (Christoffel form, so
+    ``Mdot - 2C`` is skew-symmetric); ``g1 = g (gravity_moment_1 sin q1 +
+    gravity_moment_2 sin(q1 + q2))``, ``g2 = g gravity_moment_2 sin(q1 + q2)``.
+    ``q = 0`` is the arm hanging straight down.
+    """
+
+    inertia_11: float = 0.3353  # kg m^2
+    inertia_22: float = 0.01267  # kg m^2
+    coupling: float = 0.01218  # kg m^2
+    gravity_moment_1: float = 1.1731  # kg m (m1 lc1 + m2 l1)
+    gravity_moment_2: float = 0.04685  # kg m (m2 lc2)
+    gravity: float = 9.81  # m/s^2
+    link_length_1: float = 0.26  # m, used for a tip payload and for drawing
+    link_length_2: float = 0.26  # m
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"ArmParams.{f.name} must be a finite number, got {value!r}")
+        if self.inertia_11 <= 0 or self.inertia_22 <= 0:
+            raise ValueError("ArmParams inertias must be > 0")
+        # M is positive definite for every q2 iff det(M) > 0 at cos q2 = +-1.
+        for c in (1.0, -1.0):
+            m11 = self.inertia_11 + 2 * self.coupling * c
+            m12 = self.inertia_22 + self.coupling * c
+            if m11 * self.inertia_22 - m12 * m12 <= 0:
+                raise ValueError("ArmParams give an inertia matrix that is not positive definite")
+
+    def with_payload(self, mass: float) -> "ArmParams":
+        """Arm carrying a point mass ``mass`` (kg) at the tip of link 2.
+
+        Changes M and g consistently: the point mass at distance l1 (joint 1) and
+        l2 (joint 2) adds ``m(l1^2 + l2^2)``, ``m l2^2``, ``m l1 l2``, ``m l1``, ``m l2``
+        to the five coefficients.
+        """
+        if not math.isfinite(mass) or mass < 0:
+            raise ValueError(f"payload mass must be finite and >= 0 kg, got {mass}")
+        l1, l2 = self.link_length_1, self.link_length_2
+        return ArmParams(
+            inertia_11=self.inertia_11 + mass * (l1 * l1 + l2 * l2),
+            inertia_22=self.inertia_22 + mass * l2 * l2,
+            coupling=self.coupling + mass * l1 * l2,
+            gravity_moment_1=self.gravity_moment_1 + mass * l1,
+            gravity_moment_2=self.gravity_moment_2 + mass * l2,
+            gravity=self.gravity,
+            link_length_1=l1,
+            link_length_2=l2,
+        )
+
+    def as_array(self) -> np.ndarray:
+        """Packed coefficients, shape (6,), in the ``ARM_*`` column order."""
+        return np.array(
+            [
+                self.inertia_11,
+                self.inertia_22,
+                self.coupling,
+                self.gravity_moment_1,
+                self.gravity_moment_2,
+                self.gravity,
+            ],
+            dtype=np.float64,
+        )
+
+
+@dataclass(frozen=True)
+class DahlParams:
+    """Dahl friction per joint, eqs. (2)-(3): ``zdot = qdot - sigma0/fc |qdot| z``,
+    ``f = sigma0 z + fv qdot``.
+
+    This is the friction *model* the controllers use, and the plant's friction in the
+    ``paper`` scenario. Each joint has its own ``sigma0`` (the paper's
+    ``diag{sigma0, ..., sigma0}`` is a slip).
+    """
+
+    sigma0: Pair = (1757.0, 2764.0)  # Nm/rad, bristle stiffness
+    coulomb: Pair = (1.29, 0.965)  # Nm, Coulomb level fc
+    viscous: Pair = (0.2741, 0.1713)  # Nm s/rad, fv
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "sigma0", _pair("sigma0", self.sigma0, positive=True))
+        object.__setattr__(self, "coulomb", _pair("coulomb", self.coulomb, positive=True))
+        object.__setattr__(self, "viscous", _pair("viscous", self.viscous, nonnegative=True))
+
+    def as_array(self) -> np.ndarray:
+        """(2, 3) float64: columns sigma0 (Nm/rad), fc (Nm), fv (Nm s/rad) per joint."""
+        return np.array([self.sigma0, self.coulomb, self.viscous], dtype=np.float64).T.copy()
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """Everything the simulated (truth) plant needs.
+
+    With the defaults this is exactly the paper's model: Dahl friction, no extra
+    effects. The extra friction and ripple fields generalise Dahl to LuGre with a
+    Stribeck curve; each is inert at its default (see ``docs/physics.md``):
+
+    * ``coulomb_negative``: Coulomb level for ``qdot < 0`` (Nm); ``None`` = symmetric.
+    * ``static_ratio``: static level over Coulomb level, fs/fc >= 1 (1 = no Stribeck).
+    * ``stribeck_velocity``: vs (rad/s) of ``fc + (fs - fc) exp(-(qdot/vs)^2)``.
+    * ``bristle_damping``: sigma1 (Nm s/rad), LuGre's ``sigma1 zdot`` term.
+    * ``position_amplitude``/``position_periods``/``position_phase``: the Coulomb level
+      is multiplied by ``1 + A sin(k q + phi)`` (relative amplitude, periods per
+      revolution, rad).
+    * ``ripple_amplitude``/``ripple_periods``: motor torque ripple / cogging
+      ``A sin(k q)`` (Nm, periods per revolution) acting against the motor torque.
+    """
+
+    arm: ArmParams = ArmParams()
+    friction: DahlParams = DahlParams()
+    coulomb_negative: Pair | None = None  # Nm
+    static_ratio: Pair = (1.0, 1.0)  # fs / fc
+    stribeck_velocity: Pair = (0.01, 0.01)  # rad/s
+    bristle_damping: Pair = (0.0, 0.0)  # Nm s/rad
+    position_amplitude: Pair = (0.0, 0.0)  # relative
+    position_periods: Pair = (1.0, 1.0)  # per revolution
+    position_phase: Pair = (0.0, 0.0)  # rad
+    ripple_amplitude: Pair = (0.0, 0.0)  # Nm
+    ripple_periods: Pair = (1.0, 1.0)  # per revolution
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.arm, ArmParams):
+            raise TypeError(f"arm must be ArmParams, got {type(self.arm).__name__}")
+        if not isinstance(self.friction, DahlParams):
+            raise TypeError(f"friction must be DahlParams, got {type(self.friction).__name__}")
+        if self.coulomb_negative is not None:
+            object.__setattr__(
+                self, "coulomb_negative", _pair("coulomb_negative", self.coulomb_negative, positive=True)
+            )
+        ratio = _pair("static_ratio", self.static_ratio)
+        if min(ratio) < 1.0:
+            raise ValueError(f"static_ratio (fs/fc) must be >= 1, got {ratio}")
+        object.__setattr__(self, "static_ratio", ratio)
+        for name in ("stribeck_velocity", "position_periods", "ripple_periods"):
+            object.__setattr__(self, name, _pair(name, getattr(self, name), positive=True))
+        for name in ("bristle_damping", "ripple_amplitude"):
+            object.__setattr__(self, name, _pair(name, getattr(self, name), nonnegative=True))
+        amplitude = _pair("position_amplitude", self.position_amplitude, nonnegative=True)
+        if max(amplitude) >= 1.0:
+            raise ValueError(f"position_amplitude must be < 1 (relative), got {amplitude}")
+        object.__setattr__(self, "position_amplitude", amplitude)
+        object.__setattr__(self, "position_phase", _pair("position_phase", self.position_phase))
+
+    def friction_array(self) -> np.ndarray:
+        """Packed per-joint friction, shape (2, FRICTION_SIZE), ``FRICTION_*`` columns."""
+        out = np.zeros((2, FRICTION_SIZE), dtype=np.float64)
+        f = self.friction
+        negative = self.coulomb_negative if self.coulomb_negative is not None else f.coulomb
+        out[:, FRICTION_SIGMA0] = f.sigma0
+        out[:, FRICTION_COULOMB_POS] = f.coulomb
+        out[:, FRICTION_COULOMB_NEG] = negative
+        out[:, FRICTION_VISCOUS] = f.viscous
+        out[:, FRICTION_SIGMA1] = self.bristle_damping
+        out[:, FRICTION_STATIC_RATIO] = self.static_ratio
+        out[:, FRICTION_STRIBECK_VELOCITY] = self.stribeck_velocity
+        out[:, FRICTION_POSITION_AMPLITUDE] = self.position_amplitude
+        out[:, FRICTION_POSITION_PERIODS] = self.position_periods
+        out[:, FRICTION_POSITION_PHASE] = self.position_phase
+        out[:, FRICTION_RIPPLE_AMPLITUDE] = self.ripple_amplitude
+        out[:, FRICTION_RIPPLE_PERIODS] = self.ripple_periods
+        return out
+
+
+SAMPLE_PERIOD = 1e-3  # s, the paper's control period h
+EPISODE_DURATION = 10.0  # s, the paper's trip time T
