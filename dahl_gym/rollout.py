@@ -14,7 +14,8 @@ import numpy as np
 
 from .metrics import l2t, peak_error_deg_s
 from .params import EPISODE_DURATION, SAMPLE_PERIOD, PlantParams
-from .plant import DEFAULT_SUBSTEPS, ArmPlant
+from .plant import DEFAULT_SUBSTEPS
+from .rig import Rig
 from .trajectory import desired_acceleration, desired_velocity
 
 
@@ -63,7 +64,8 @@ def run_trial(
     steps = int(round(duration / dt))
     if steps < 1 or abs(steps * dt - duration) > 1e-9:
         raise ValueError(f"duration {duration} s must be a positive multiple of dt {dt} s")
-    plant = ArmPlant(params, num_envs=num_envs, dt=dt, substeps=substeps)
+    rig = Rig(params, num_envs=num_envs, dt=dt, substeps=substeps)
+    plant = rig.plant
     controller.reset(num_envs)
     t = np.arange(steps + 1) * dt
     w_d = np.ascontiguousarray(np.broadcast_to(desired_velocity(t)[:, None, :], (steps + 1, num_envs, 2)))
@@ -74,9 +76,10 @@ def run_trial(
     torque = np.empty((steps, num_envs, 2))
     step = controller._step  # inputs are built here with the right shapes and dtypes
     for k in range(steps + 1):
-        q[k], qdot[k], z[k] = plant.q, plant.qdot, plant.z
+        q[k], qdot[k], z[k] = plant.q, plant.qdot, plant.z  # the truth, for the metric
         if k == steps:
             break
-        step(w_d[k], wdot_d[k], q[k], qdot[k], torque[k])
-        plant.step(torque[k])
+        q_meas, qdot_meas = rig.measure()
+        step(w_d[k], wdot_d[k], q_meas, qdot_meas, torque[k])
+        rig.apply(torque[k])
     return Trial(t=t, w_d=w_d, q=q, qdot=qdot, z=z, torque=torque)
