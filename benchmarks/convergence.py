@@ -1,21 +1,141 @@
-"""Convergence study of the plant sub-stepping (issue: simulator core).
+"""Convergence and accuracy of the plant integrator on the paper's trial.
 
-For each sub-step count N, every controller's L2_T on the paper's trial is compared
-with a run at 16 N sub-steps. Prints a Markdown table; run with
+Two studies, each running the four controllers (paper gains, ideal sensing) for the
+paper's 10 s trial:
 
-    python -m benchmarks.convergence [--substeps 1 2 3 4 6 8]
+* :func:`convergence_table`: L2_T at N sub-steps against a run at 16 N sub-steps (the
+  criterion of ``docs/physics.md``: every controller within 0.5 % at the default N).
+* :func:`accuracy_table`: the L2_T error of each integrator setting in :data:`SETTINGS`
+  against a converged reference (the current scheme at 64 sub-steps), with the previous
+  scheme at 256 sub-steps as an independent check of the reference.
+
+:func:`open_loop_table` adds regimes the paper run does not cover: open-loop torque
+sequences (the two workloads of :mod:`benchmarks.speed`) on the paper's plant and on the
+``lab`` scenario's truth plant (LuGre/Stribeck friction, position dependence, ripple).
+
+Run with::
+
+    python -m benchmarks.convergence [--substeps 1 2 3 4 6 8] [--duration 10] [--accuracy] [--open-loop]
 """
 
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
+
+import numpy as np
 
 from baselines import CONTROLLERS, make_controller
-from dahl_gym.params import PlantParams
+from dahl_gym.metrics import l2t
+from dahl_gym.params import EPISODE_DURATION, SAMPLE_PERIOD, PlantParams
+from dahl_gym.plant import DEFAULT_SUBSTEPS, ArmPlant
 from dahl_gym.rollout import run_trial
+from dahl_gym.trajectory import desired_acceleration, desired_velocity
+
+from .legacy_plant import LEGACY_SUBSTEPS, LegacyArmPlant
+
+#: Sub-steps of the converged reference (the current scheme; 64 and 256 agree to 1e-10).
+REFERENCE_SUBSTEPS = 64
+
+#: The integrator settings offered, by label: plant factories ``make(num_envs)`` (paper
+#: params); the previous scheme for comparison.
+SETTINGS: dict[str, Callable[[int], ArmPlant]] = {
+    f"{DEFAULT_SUBSTEPS} sub-step per 1 ms (default)": lambda n: ArmPlant(num_envs=n, substeps=DEFAULT_SUBSTEPS),
+    "2 sub-steps per 1 ms": lambda n: ArmPlant(num_envs=n, substeps=2),
+    "4 sub-steps per 1 ms": lambda n: ArmPlant(num_envs=n, substeps=4),
+    f"previous scheme, {LEGACY_SUBSTEPS} sub-steps (old default)": lambda n: LegacyArmPlant(num_envs=n, substeps=LEGACY_SUBSTEPS),
+}
 
 
-def convergence_table(substeps=(1, 2, 3, 4, 6, 8), params: PlantParams = PlantParams(), duration: float = 10.0) -> str:
+def paper_l2t(controller: str, plant: ArmPlant, duration: float = EPISODE_DURATION) -> float:
+    """L2_T (rad/s, eq. 30) of ``controller`` (paper gains) on ``plant`` (1 env, at rest
+    at q = 0) with ideal sensing: the loop of :func:`dahl_gym.rollout.run_trial` on the
+    ``paper`` scenario, for any plant object with ``step`` (tested to give the same L2_T)."""
+    steps = int(round(duration / SAMPLE_PERIOD))
+    t = np.arange(steps + 1) * SAMPLE_PERIOD
+    w_d, wdot_d = desired_velocity(t)[:, None, :], desired_acceleration(t)[:, None, :]
+    ctrl = make_controller(controller)
+    ctrl.reset(1)
+    qdot = np.empty((steps + 1, 1, 2))
+    torque = np.empty((1, 2))
+    for k in range(steps + 1):
+        qdot[k] = plant.qdot
+        if k == steps:
+            break
+        ctrl._step(w_d[k], wdot_d[k], plant.q.copy(), plant.qdot.copy(), torque)
+        plant.step(torque)
+    return float(l2t(w_d - qdot, dt=SAMPLE_PERIOD)[0])
+
+
+def reference_l2t(duration: float = EPISODE_DURATION) -> dict[str, float]:
+    """Converged L2_T per controller: the current scheme at :data:`REFERENCE_SUBSTEPS`."""
+    return {name: paper_l2t(name, ArmPlant(substeps=REFERENCE_SUBSTEPS), duration) for name in CONTROLLERS}
+
+
+def accuracy(settings: dict[str, Callable[[int], ArmPlant]] = SETTINGS, duration: float = EPISODE_DURATION) -> dict[str, dict[str, float]]:
+    """``{setting: {controller: relative L2_T error against the reference}}``, as fractions."""
+    reference = reference_l2t(duration)
+    return {
+        label: {name: paper_l2t(name, make(1), duration) / reference[name] - 1.0 for name in CONTROLLERS}
+        for label, make in settings.items()
+    }
+
+
+def accuracy_table(duration: float = EPISODE_DURATION) -> str:
+    """Markdown: each setting's L2_T error per controller, against the converged reference,
+    and the previous scheme at 256 sub-steps as a check of the reference."""
+    settings = dict(SETTINGS)
+    settings["check: previous scheme, 256 sub-steps"] = lambda n: LegacyArmPlant(num_envs=n, substeps=256)
+    errors = accuracy(settings, duration)
+    lines = [
+        f"| integrator setting | {' | '.join(CONTROLLERS)} | worst |",
+        "|---|" + "---:|" * (len(CONTROLLERS) + 1),
+    ]
+    for label, row in errors.items():
+        cells = [f"{100 * row[name]:+.3f} %" for name in CONTROLLERS]
+        lines.append(f"| {label} | {' | '.join(cells)} | {100 * max(map(abs, row.values())):.3f} % |")
+    return "\n".join(lines)
+
+
+def open_loop_error(make: Callable[[int], ArmPlant], params: PlantParams, workload: str, num_envs: int, steps: int) -> float:
+    """RMS velocity error over an open-loop run, relative to the RMS velocity, against the
+    current scheme at :data:`REFERENCE_SUBSTEPS` (a fraction)."""
+    from .speed import plant_workload
+
+    state, torques = plant_workload(workload, num_envs, steps)
+    runs = []
+    for plant in (make(num_envs), ArmPlant(num_envs=num_envs, substeps=REFERENCE_SUBSTEPS)):
+        plant.set_params(params)
+        plant.q[...], plant.qdot[...], plant.z[...] = state
+        qdot = np.empty_like(torques)
+        for t, torque in enumerate(torques):
+            plant.step(torque)
+            qdot[t] = plant.qdot
+        runs.append(qdot)
+    return float(np.sqrt(np.mean((runs[0] - runs[1]) ** 2) / np.mean(runs[1] ** 2)))
+
+
+def open_loop_table(num_envs: int = 32, steps: int = 2000) -> str:
+    """Markdown: :func:`open_loop_error` of each setting, per plant and workload."""
+    from .speed import WORKLOADS
+
+    plants = {"paper (Dahl)": PlantParams()}
+    try:
+        from dahl_gym.scenarios import get_scenario
+
+        plants["lab truth (LuGre, Stribeck, ripple)"] = get_scenario("lab").truth_params()
+    except Exception as exc:  # the scenarios are written elsewhere
+        print(f"(lab scenario not available: {exc})")
+    lines = [f"| plant, torques | {' | '.join(SETTINGS)} |", "|---|" + "---:|" * len(SETTINGS)]
+    for label, params in plants.items():
+        for workload in WORKLOADS:
+            cells = [f"{100 * open_loop_error(make, params, workload, num_envs, steps):.3f} %" for make in SETTINGS.values()]
+            lines.append(f"| {label}, {workload} | {' | '.join(cells)} |")
+    return "\n".join(lines)
+
+
+def convergence_table(substeps=(1, 2, 3, 4, 6, 8), params: PlantParams = PlantParams(), duration: float = EPISODE_DURATION) -> str:
+    """Markdown: every controller's L2_T at N sub-steps relative to 16 N (run_trial)."""
     lines = [
         "| sub-steps per 1 ms | " + " | ".join(f"{n} L2_T err vs 16x" for n in CONTROLLERS) + " |",
         "|---:|" + "---:|" * len(CONTROLLERS),
@@ -25,7 +145,7 @@ def convergence_table(substeps=(1, 2, 3, 4, 6, 8), params: PlantParams = PlantPa
         for name in CONTROLLERS:
             coarse = run_trial(make_controller(name), params, duration=duration, substeps=n).l2t()[0]
             fine = run_trial(make_controller(name), params, duration=duration, substeps=16 * n).l2t()[0]
-            cells.append(f"{100 * (coarse / fine - 1):+.3f} %")
+            cells.append(f"{100 * (coarse / fine - 1):+.4f} %")
         lines.append(f"| {n} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -33,9 +153,17 @@ def convergence_table(substeps=(1, 2, 3, 4, 6, 8), params: PlantParams = PlantPa
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--substeps", type=int, nargs="+", default=[1, 2, 3, 4, 6, 8])
-    parser.add_argument("--duration", type=float, default=10.0, help="trial length in s (default 10)")
+    parser.add_argument("--duration", type=float, default=EPISODE_DURATION, help="trial length in s (default 10)")
+    parser.add_argument("--accuracy", action="store_true", help="also print the errors against the converged reference")
+    parser.add_argument("--open-loop", action="store_true", help="also print open-loop velocity errors (paper and lab plants)")
     args = parser.parse_args(argv)
     print(convergence_table(args.substeps, duration=args.duration))
+    if args.accuracy:
+        print()
+        print(accuracy_table(args.duration))
+    if args.open_loop:
+        print()
+        print(open_loop_table())
 
 
 if __name__ == "__main__":

@@ -7,6 +7,16 @@ with ``a`` and ``u`` held, which is stable for any step size::
 
     z(h) = z + (u - a z) (1 - e^{-a h}) / a        (= z + u h when a = 0)
 
+Dahl's model is also rate-independent: ``zdot = qdot (1 - sgn(qdot) z / z_ss)`` with
+``z_ss = fc / sigma0``, so along a motion in one direction the bristle is an exact
+function of the displacement d, whatever the velocity profile::
+
+    z(d) = z + (sgn(d) z_ss - z) (1 - e^{-|d| / z_ss})
+
+The plant integrator uses this form (:func:`_bristle_relaxed`; for a LuGre level that
+varies along the path, :func:`_bristle_after_displacement`); it is a convex combination
+of z and the bound ``sgn(d) z_ss``, so ``|z| <= z_ss`` is kept exactly.
+
 The compiled scalar functions are the single source; the batch wrappers are for users
 and tests.
 """
@@ -33,6 +43,58 @@ def _exact_relaxation(z, u, a, dt):
         return z + rate * dt, rate
     decay = -math.expm1(-a * dt)  # 1 - e^{-a dt}, accurate for small a dt
     return z + rate * decay / a, rate * (1.0 - decay)
+
+
+@njit(cache=True, inline="always")
+def _one_minus_exp(x):
+    """``1 - e^{-x}`` for x >= 0, to rounding.
+
+    Below x = 1/8, where ``1 - exp(-x)`` would cancel, its Taylor polynomial to x^10
+    (truncation < 3e-17 relative) in Estrin's form (short dependency chains); above, one
+    ``exp`` (cheaper than ``expm1``).
+    """
+    if x > 0.125:
+        return 1.0 - math.exp(-x)
+    x2 = x * x
+    x4 = x2 * x2
+    low = (1.0 - x * (1.0 / 2.0)) + x2 * ((1.0 / 6.0) - x * (1.0 / 24.0))
+    mid = ((1.0 / 120.0) - x * (1.0 / 720.0)) + x2 * ((1.0 / 5040.0) - x * (1.0 / 40320.0))
+    high = (1.0 / 362880.0) - x * (1.0 / 3628800.0)
+    return x * (low + x4 * (mid + x4 * high))
+
+
+@njit(cache=True, inline="always")
+def _bristle_relaxed(z, displacement, bound, rate):
+    """Bristle state (rad) after a monotone ``displacement`` (rad) from ``z`` with a
+    constant bound ``z_ss`` (rad) and ``rate = 1 / z_ss``: the exact solution of Dahl's
+    eq. (2) divided by qdot, ``z + (sgn(d) z_ss - z) (1 - e^{-|d| / z_ss})``."""
+    if displacement == 0.0:
+        return z
+    target = bound if displacement > 0.0 else -bound
+    return z + (target - z) * _one_minus_exp(abs(displacement) * rate)
+
+
+@njit(cache=True, inline="always")
+def _bristle_after_displacement(z, displacement, steady_start, steady_end):
+    """Bristle state (rad) after a monotone ``displacement`` (rad) from ``z``.
+
+    Solves ``dz/du = (sgn(d) z_ss(u) - z) / z_ss`` along the path u = |q - q0| (Dahl's
+    eq. 2, or LuGre, divided by |qdot|), with the bound ``z_ss`` (rad, > 0) going linearly
+    from ``steady_start`` to ``steady_end`` and the rate at its mean. Exact for a constant
+    bound (:func:`_bristle_relaxed`), where the result is a convex combination of z and
+    ``sgn(d) z_ss``, so ``|z| <= z_ss`` holds exactly; second order in the change of the
+    bound otherwise, and right in the stiff limit (z lagging the moving bound).
+    """
+    if displacement == 0.0:
+        return z
+    mean = 0.5 * (steady_start + steady_end)
+    x = abs(displacement) / mean
+    z = _bristle_relaxed(z, displacement, steady_start, 1.0 / mean)
+    change = steady_end - steady_start
+    if change != 0.0:
+        sign = 1.0 if displacement > 0.0 else -1.0
+        z += sign * change * (1.0 - _one_minus_exp(x) / x)
+    return z
 
 
 @njit(cache=True)

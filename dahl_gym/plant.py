@@ -1,13 +1,17 @@
 """The simulated arm: rigid body (paper eq. 1) with bristle friction per joint.
 
-Integration (see ``docs/physics.md``): the torque is held over the control period
-``dt`` (zero-order hold) and the plant is sub-stepped ``substeps`` times inside it.
-Each sub-step is a classical RK4 step for (q, qdot) in which every stage takes the
-bristle state from the *exact* solution of ``zdot = -a z + qdot`` from the start of
-the sub-step, with the stage velocity held (so no stage ever integrates the stiff
-bristle explicitly). At the end of the sub-step the bristle is advanced exactly with
-the sub-step's mean velocity ``(q_new - q)/h``, which keeps presliding (z tracking the
-displacement) exact in the small-motion limit. The scheme is stable for any ``a h``.
+Integration (see ``docs/physics.md``, "Integration"): the torque is held over the control
+period ``dt`` (zero-order hold) and the plant takes ``substeps`` sub-steps inside it
+(default 1). A sub-step is one classical RK4 step for (q, qdot) in which the stiff
+bristle is never integrated in time. Dahl's model is rate-independent, so along a motion
+in one direction the bristle is an exact function of the displacement
+(:func:`dahl_gym.friction._bristle_after_displacement`), and every RK4 stage takes z
+from its own displacement from the start of the sub-step. Presliding (z follows the
+displacement: a spring of stiffness sigma0) and sliding (z at its bound) are then
+smooth functions of q, and RK4 keeps its order. The one kink is a velocity reversal,
+where the bristle's memory restarts: a sub-step is split at the reversal time predicted
+from its first stage, ``t = -qdot / qddot``, so that each piece moves one way. The
+scheme is stable for any bristle stiffness and keeps ``|z| <= fc / sigma0`` exactly.
 
 State is batch-first: q, qdot, z each (num_envs, 2), in rad, rad/s, rad.
 """
@@ -20,9 +24,16 @@ from collections.abc import Sequence
 import numpy as np
 from numba import njit
 
-from .dynamics import _coriolis_times, _gravity, _inertia, as_batch
-from .friction import _exact_relaxation
+from .dynamics import as_batch
+from .friction import _bristle_after_displacement, _bristle_relaxed
 from .params import (
+    ARM_COUPLING,
+    ARM_G,
+    ARM_GRAVITY_1,
+    ARM_GRAVITY_2,
+    ARM_INERTIA_11,
+    ARM_INERTIA_22,
+    ARM_SIZE,
     FRICTION_COULOMB_NEG,
     FRICTION_COULOMB_POS,
     FRICTION_POSITION_AMPLITUDE,
@@ -32,6 +43,7 @@ from .params import (
     FRICTION_RIPPLE_PERIODS,
     FRICTION_SIGMA0,
     FRICTION_SIGMA1,
+    FRICTION_SIZE,
     FRICTION_STATIC_RATIO,
     FRICTION_STRIBECK_VELOCITY,
     FRICTION_VISCOUS,
@@ -41,84 +53,238 @@ from .params import (
 
 #: Sub-steps per 1 ms control period; chosen by the convergence study in
 #: docs/physics.md (every controller's L2_T within 0.5 % of a 16x finer run).
-DEFAULT_SUBSTEPS = 4
+DEFAULT_SUBSTEPS = 1
+
+#: At most this many pieces per sub-step: a reversal of each joint, then the rest.
+_MAX_PIECES = 3
+#: A reversal predicted within this fraction of the sub-step from the start of a piece is
+#: not split off (the motion before it is negligible).
+_SHORTEST_PIECE = 1e-3
+#: Largest stage angle increment (rad) for which sin/cos are shifted by a polynomial
+#: instead of recomputed.
+_MAX_SHIFT = 0.05
+
+#: Fused multiply-add only: no reassociation and no finite-math assumptions, so the
+#: kernel stays deterministic (an env's result does not depend on the batch).
+_CONTRACT = {"contract"}
+
+# The kernel reads parameter rows into tuples (below): array views inside the env loop
+# cost atomic reference counts, which were half of the kernel's time.
+assert ARM_SIZE == 6 and FRICTION_SIZE == 12, "update _arm_row/_joint_row for the new layout"
+#: Derived entries appended to a joint's tuple: the bristle bounds fc± / sigma0 (rad) and
+#: their inverses, so that the Dahl stages need no division.
+_BOUND_POS, _BOUND_NEG, _RATE_POS, _RATE_NEG = range(FRICTION_SIZE, FRICTION_SIZE + 4)
 
 
-@njit(cache=True, inline="always")
-def _bristle(fr, j, q, v, z0, dt):
-    """Bristle state of joint j after ``dt`` with velocity ``v`` held: (z, zdot).
+@njit(cache=True, inline="always", fastmath=_CONTRACT)
+def _arm_row(arm, k):
+    """Row k of the packed arm array (p, ARM_SIZE) as a tuple, ``ARM_*`` order."""
+    return (arm[k, 0], arm[k, 1], arm[k, 2], arm[k, 3], arm[k, 4], arm[k, 5])
 
-    LuGre form ``zdot = v - sigma0 |v| / level(v, q) z``; with the default
-    parameters level = fc and this is Dahl's eq. (2).
+
+@njit(cache=True, inline="always", fastmath=_CONTRACT)
+def _joint_row(fric, k, j):
+    """Joint j of row k of the packed friction array (p, 2, FRICTION_SIZE) as a tuple,
+    ``FRICTION_*`` order, then ``_BOUND_POS``, ``_BOUND_NEG``, ``_RATE_POS``, ``_RATE_NEG``."""
+    bound_pos = fric[k, j, FRICTION_COULOMB_POS] / fric[k, j, FRICTION_SIGMA0]
+    bound_neg = fric[k, j, FRICTION_COULOMB_NEG] / fric[k, j, FRICTION_SIGMA0]
+    return (
+        fric[k, j, 0], fric[k, j, 1], fric[k, j, 2], fric[k, j, 3], fric[k, j, 4], fric[k, j, 5],
+        fric[k, j, 6], fric[k, j, 7], fric[k, j, 8], fric[k, j, 9], fric[k, j, 10], fric[k, j, 11],
+        bound_pos, bound_neg, 1.0 / bound_pos, 1.0 / bound_neg,
+    )  # fmt: skip
+
+
+@njit(cache=True, inline="always", fastmath=_CONTRACT)
+def _shifted_sin_cos(angle, sin_angle, cos_angle, delta):
+    """(sin, cos) of ``angle + delta`` from those of ``angle``.
+
+    Angle addition with Taylor polynomials of sin/cos delta (truncation < 1e-17 for
+    |delta| <= _MAX_SHIFT); recomputed directly for larger increments.
     """
-    coulomb = fr[j, FRICTION_COULOMB_POS] if v >= 0.0 else fr[j, FRICTION_COULOMB_NEG]
-    amplitude = fr[j, FRICTION_POSITION_AMPLITUDE]
+    if abs(delta) > _MAX_SHIFT:
+        return math.sin(angle + delta), math.cos(angle + delta)
+    d2 = delta * delta
+    sin_d = delta * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0) * (1.0 - d2 * (1.0 / 42.0))))
+    cos_d = 1.0 - d2 * 0.5 * (1.0 - d2 * (1.0 / 12.0) * (1.0 - d2 * (1.0 / 30.0) * (1.0 - d2 * (1.0 / 56.0))))
+    return sin_angle * cos_d + cos_angle * sin_d, cos_angle * cos_d - sin_angle * sin_d
+
+
+# The LuGre/Stribeck/position terms (inert in the paper's plant) are separate compiled
+# functions, called only when active: inlining them into every stage made the kernel
+# several times slower to compile.
+@njit(cache=True, fastmath=_CONTRACT)
+def _lugre_bound(joint, q, bound, speed):
+    """The Dahl bound fc±/sigma0 (rad) times the LuGre level factors at angle q (rad) and
+    ``speed`` (rad/s): ``(1 + A sin(k q + phi)) (1 + (fs/fc - 1) exp(-(v/vs)^2))``."""
+    amplitude, ratio = joint[FRICTION_POSITION_AMPLITUDE], joint[FRICTION_STATIC_RATIO]
     if amplitude != 0.0:
-        coulomb *= 1.0 + amplitude * math.sin(fr[j, FRICTION_POSITION_PERIODS] * q + fr[j, FRICTION_POSITION_PHASE])
-    ratio = fr[j, FRICTION_STATIC_RATIO]
+        bound *= 1.0 + amplitude * math.sin(joint[FRICTION_POSITION_PERIODS] * q + joint[FRICTION_POSITION_PHASE])
     if ratio != 1.0:
-        x = v / fr[j, FRICTION_STRIBECK_VELOCITY]
-        coulomb *= 1.0 + (ratio - 1.0) * math.exp(-x * x)
-    a = fr[j, FRICTION_SIGMA0] * abs(v) / coulomb
-    return _exact_relaxation(z0, v, a, dt)
+        x = speed / joint[FRICTION_STRIBECK_VELOCITY]
+        bound *= 1.0 + (ratio - 1.0) * math.exp(-x * x)
+    return bound
 
 
-@njit(cache=True, inline="always")
-def _joint_torque(fr, j, q, v, z0, dt):
-    """Friction plus ripple torque opposing the motor at joint j, Nm."""
-    z, zdot = _bristle(fr, j, q, v, z0, dt)
-    torque = fr[j, FRICTION_SIGMA0] * z + fr[j, FRICTION_SIGMA1] * zdot + fr[j, FRICTION_VISCOUS] * v
-    ripple = fr[j, FRICTION_RIPPLE_AMPLITUDE]
+@njit(cache=True, inline="always", fastmath=_CONTRACT)
+def _steady_state(joint, q, forward, speed):
+    """Bristle bound ``z_ss = level / sigma0`` (rad) of one joint at angle q (rad), moving
+    forward (bool: qdot >= 0) or back at ``speed`` (rad/s), and its inverse.
+
+    With the default parameters the level is fc and ``zdot = v - |v| z / z_ss`` is Dahl's
+    eq. (2); otherwise :func:`_lugre_bound`.
+    """
+    if forward:
+        bound, rate = joint[_BOUND_POS], joint[_RATE_POS]
+    else:
+        bound, rate = joint[_BOUND_NEG], joint[_RATE_NEG]
+    if joint[FRICTION_POSITION_AMPLITUDE] != 0.0 or joint[FRICTION_STATIC_RATIO] != 1.0:
+        bound = _lugre_bound(joint, q, bound, speed)
+        rate = 1.0 / bound
+    return bound, rate
+
+
+@njit(cache=True, fastmath=_CONTRACT)
+def _bristle_position_dependent(joint, q0, z0, displacement, speed):
+    """:func:`_bristle_along` when the bound depends on q: taken at both ends of the path."""
+    forward = displacement > 0.0
+    start, _ = _steady_state(joint, q0, forward, speed)
+    end, _ = _steady_state(joint, q0 + displacement, forward, speed)
+    return _bristle_after_displacement(z0, displacement, start, end)
+
+
+@njit(cache=True, inline="always", fastmath=_CONTRACT)
+def _bristle_along(joint, q0, z0, displacement, v):
+    """Bristle state (rad) after a monotone ``displacement`` (rad) from (q0, z0), in the
+    direction of the displacement, with the Stribeck level at speed |v| (rad/s)."""
+    if displacement == 0.0:
+        return z0
+    if joint[FRICTION_POSITION_AMPLITUDE] != 0.0:
+        return _bristle_position_dependent(joint, q0, z0, displacement, abs(v))
+    bound, rate = _steady_state(joint, q0, displacement > 0.0, abs(v))
+    return _bristle_relaxed(z0, displacement, bound, rate)
+
+
+@njit(cache=True, fastmath=_CONTRACT)
+def _bristle_damping(joint, q, v, z):
+    """LuGre's ``sigma1 zdot`` (Nm) at angle q, velocity v, bristle z."""
+    rate = _steady_state(joint, q, v >= 0.0, abs(v))[1]
+    return joint[FRICTION_SIGMA1] * (v - abs(v) * rate * z)
+
+
+@njit(cache=True, inline="always", fastmath=_CONTRACT)
+def _friction_torque(joint, q0, z0, displacement, v):
+    """Friction plus ripple torque (Nm) opposing the motor at one joint, at a stage
+    ``displacement`` (rad) from the sub-step start (q0, z0), stage velocity v.
+
+    ``sigma0 z + sigma1 zdot + fv v`` (eq. 3; sigma1 = 0 for Dahl), z after the displacement.
+    """
+    q = q0 + displacement
+    z = _bristle_along(joint, q0, z0, displacement, v)
+    torque = joint[FRICTION_SIGMA0] * z + joint[FRICTION_VISCOUS] * v
+    if joint[FRICTION_SIGMA1] != 0.0:
+        torque += _bristle_damping(joint, q, v, z)
+    ripple = joint[FRICTION_RIPPLE_AMPLITUDE]
     if ripple != 0.0:
-        torque += ripple * math.sin(fr[j, FRICTION_RIPPLE_PERIODS] * q)
+        torque += ripple * math.sin(joint[FRICTION_RIPPLE_PERIODS] * q)
     return torque
 
 
-@njit(cache=True, inline="always")
-def _acceleration(arm, fr, q1, q2, v1, v2, z1, z2, tau1, tau2, dt):
-    """qddot from eq. (1) at a stage ``dt`` into the sub-step (bristles from z1, z2)."""
-    f1 = _joint_torque(fr, 0, q1, v1, z1, dt)
-    f2 = _joint_torque(fr, 1, q2, v2, z2, dt)
-    m11, m12, m22 = _inertia(arm, q2)
-    c1, c2 = _coriolis_times(arm, q2, v1, v2, v1, v2)
-    g1, g2 = _gravity(arm, q1, q2)
-    r1 = tau1 - c1 - g1 - f1
-    r2 = tau2 - c2 - g2 - f2
+@njit(cache=True, inline="always", fastmath=_CONTRACT)
+def _acceleration(arm, joint1, joint2, start, trig, d1, d2, v1, v2, tau1, tau2):
+    """qddot (rad/s^2) from eq. (1) at a stage displaced (d1, d2) from the sub-step start,
+    with stage velocity (v1, v2).
+
+    start = (q1, q2, z1, z2) and trig = (sin q1, cos q1, sin q2, cos q2) at the start.
+    M, C qdot and g are the formulas of :mod:`dahl_gym.dynamics` written on sin/cos
+    (``tests/test_benchmarks.py``: the kernel equals an independent numpy transcription,
+    whose equations are checked against :mod:`dahl_gym.dynamics`).
+    """
+    q1, q2, z1, z2 = start
+    sin1, cos1 = _shifted_sin_cos(q1, trig[0], trig[1], d1)
+    sin2, cos2 = _shifted_sin_cos(q2, trig[2], trig[3], d2)
+    f1 = _friction_torque(joint1, q1, z1, d1, v1)
+    f2 = _friction_torque(joint2, q2, z2, d2, v2)
+    c = arm[ARM_COUPLING] * cos2
+    m11 = arm[ARM_INERTIA_11] + 2.0 * c
+    m12 = arm[ARM_INERTIA_22] + c
+    m22 = arm[ARM_INERTIA_22]
+    s = arm[ARM_COUPLING] * sin2
+    g12 = arm[ARM_G] * arm[ARM_GRAVITY_2] * (sin1 * cos2 + cos1 * sin2)  # sin(q1 + q2)
+    r1 = tau1 + s * (v2 * v1 + (v1 + v2) * v2) - arm[ARM_G] * arm[ARM_GRAVITY_1] * sin1 - g12 - f1
+    r2 = tau2 - s * v1 * v1 - g12 - f2
     inv_det = 1.0 / (m11 * m22 - m12 * m12)
     return (m22 * r1 - m12 * r2) * inv_det, (m11 * r2 - m12 * r1) * inv_det
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", fastmath=_CONTRACT)
+def _until_reversal(v, acc, step, shortest):
+    """``step``, or the sooner predicted time ``-v / acc`` at which v crosses zero."""
+    if v * acc < 0.0:
+        crossing = -v / acc
+        if shortest < crossing < step:
+            return crossing
+    return step
+
+
+@njit(cache=True, inline="always", fastmath=_CONTRACT)
+def _rk4_piece(arm, joint1, joint2, q1, q2, v1, v2, z1, z2, tau1, tau2, left, split, shortest):
+    """One RK4 step from (q, qdot, z) over ``left`` s or, if ``split``, up to the first
+    velocity reversal predicted from the first stage (if later than ``shortest``).
+
+    Stages take z from their displacement; the bristles end at the step's displacement.
+    Returns (q1, q2, v1, v2, z1, z2, step length).
+    """
+    trig = (math.sin(q1), math.cos(q1), math.sin(q2), math.cos(q2))
+    start = (q1, q2, z1, z2)
+    h = left
+    sum_v1 = sum_v2 = sum_a1 = sum_a2 = 0.0  # v + 2 p + 2 r + w and the same of qddot
+    moving1, moving2 = v1, v2  # the velocity that displaces the next stage
+    a1 = a2 = 0.0
+    for stage in range(4):  # at 0, h/2, h/2, h; one loop keeps the compiled code small
+        c = 0.0 if stage == 0 else (h if stage == 3 else 0.5 * h)
+        weight = 2.0 if stage == 1 or stage == 2 else 1.0
+        s1, s2 = v1 + c * a1, v2 + c * a2
+        a1, a2 = _acceleration(arm, joint1, joint2, start, trig, c * moving1, c * moving2, s1, s2, tau1, tau2)
+        if stage == 0 and split:
+            h = _until_reversal(v1, a1, h, shortest)
+            h = _until_reversal(v2, a2, h, shortest)
+        sum_v1 += weight * s1
+        sum_v2 += weight * s2
+        sum_a1 += weight * a1
+        sum_a2 += weight * a2
+        moving1, moving2 = s1, s2
+    sixth = h * (1.0 / 6.0)
+    dq1, dq2 = sixth * sum_v1, sixth * sum_v2
+    z1 = _bristle_along(joint1, q1, z1, dq1, dq1 / h)  # Stribeck level at the mean velocity
+    z2 = _bristle_along(joint2, q2, z2, dq2, dq2 / h)
+    return q1 + dq1, q2 + dq2, v1 + sixth * sum_a1, v2 + sixth * sum_a2, z1, z2, h
+
+
+@njit(cache=True, fastmath=_CONTRACT)
 def _advance(arm, fric, q, qdot, z, tau, dt, substeps):
     """Advance every env one control period in place. arm (p, 6), fric (p, 2, K), p in {1, n}."""
     n = q.shape[0]
     per_env = arm.shape[0] > 1
     h = dt / substeps
-    hh = 0.5 * h
+    shortest = _SHORTEST_PIECE * h
     for i in range(n):
         k = i if per_env else 0
-        a_ = arm[k]
-        fr = fric[k]
+        arm_k = _arm_row(arm, k)
+        joint1, joint2 = _joint_row(fric, k, 0), _joint_row(fric, k, 1)
         q1, q2 = q[i, 0], q[i, 1]
         v1, v2 = qdot[i, 0], qdot[i, 1]
         z1, z2 = z[i, 0], z[i, 1]
-        t1, t2 = tau[i, 0], tau[i, 1]
+        tau1, tau2 = tau[i, 0], tau[i, 1]
         for _ in range(substeps):
-            a11, a12 = _acceleration(a_, fr, q1, q2, v1, v2, z1, z2, t1, t2, 0.0)
-            p1, p2 = v1 + hh * a11, v2 + hh * a12
-            a21, a22 = _acceleration(a_, fr, q1 + hh * v1, q2 + hh * v2, p1, p2, z1, z2, t1, t2, hh)
-            r1, r2 = v1 + hh * a21, v2 + hh * a22
-            a31, a32 = _acceleration(a_, fr, q1 + hh * p1, q2 + hh * p2, r1, r2, z1, z2, t1, t2, hh)
-            s1, s2 = v1 + h * a31, v2 + h * a32
-            a41, a42 = _acceleration(a_, fr, q1 + h * r1, q2 + h * r2, s1, s2, z1, z2, t1, t2, h)
-            dq1 = h / 6.0 * (v1 + 2.0 * p1 + 2.0 * r1 + s1)
-            dq2 = h / 6.0 * (v2 + 2.0 * p2 + 2.0 * r2 + s2)
-            z1 = _bristle(fr, 0, q1 + 0.5 * dq1, dq1 / h, z1, h)[0]
-            z2 = _bristle(fr, 1, q2 + 0.5 * dq2, dq2 / h, z2, h)[0]
-            q1 += dq1
-            q2 += dq2
-            v1 += h / 6.0 * (a11 + 2.0 * a21 + 2.0 * a31 + a41)
-            v2 += h / 6.0 * (a12 + 2.0 * a22 + 2.0 * a32 + a42)
+            left = h
+            for piece in range(_MAX_PIECES):
+                q1, q2, v1, v2, z1, z2, step = _rk4_piece(
+                    arm_k, joint1, joint2, q1, q2, v1, v2, z1, z2, tau1, tau2, left, piece < _MAX_PIECES - 1, shortest
+                )
+                left -= step
+                if left <= 0.0:
+                    break
         q[i, 0], q[i, 1] = q1, q2
         qdot[i, 0], qdot[i, 1] = v1, v2
         z[i, 0], z[i, 1] = z1, z2
@@ -185,6 +351,22 @@ class ArmPlant:
             raise ValueError(f"got {arm.shape[0]} parameter sets for {self.num_envs} envs")
         self._arm, self._fric = arm, fric
 
+    def set_packed_params(self, arm: np.ndarray, friction: np.ndarray) -> None:
+        """Replace the parameters with packed arrays, without building PlantParams.
+
+        arm: (p, ARM_SIZE), friction: (p, 2, FRICTION_SIZE), in the ``ARM_*`` /
+        ``FRICTION_*`` column layout of :mod:`dahl_gym.params`, p in {1, num_envs}. For
+        callers that change parameters every sample (the rig's friction drift) or draw
+        them vectorised (randomized scenarios); the values are not re-validated.
+        """
+        arm = np.ascontiguousarray(arm, dtype=np.float64)
+        friction = np.ascontiguousarray(friction, dtype=np.float64)
+        if arm.ndim != 2 or arm.shape[1] != ARM_SIZE or friction.shape != (arm.shape[0], 2, FRICTION_SIZE):
+            raise ValueError(f"packed params must be (p, {ARM_SIZE}) and (p, 2, {FRICTION_SIZE}), got {arm.shape}, {friction.shape}")
+        if arm.shape[0] not in (1, self.num_envs):
+            raise ValueError(f"got {arm.shape[0]} parameter sets for {self.num_envs} envs")
+        self._arm, self._fric = arm, friction
+
     def reset(self, q=None, qdot=None, z=None) -> None:
         """Set the state; each argument (n, 2) or (2,), default zeros."""
         for name, value in (("q", q), ("qdot", qdot), ("z", z)):
@@ -195,8 +377,9 @@ class ArmPlant:
         """Hold ``torque`` (n, 2) Nm for one control period and advance the state."""
         torque = np.asarray(torque, dtype=np.float64)
         if torque.shape != (self.num_envs, 2):
-            torque = as_batch(torque, "torque")
-            torque = np.ascontiguousarray(np.broadcast_to(torque, (self.num_envs, 2)))
+            torque = np.broadcast_to(as_batch(torque, "torque"), (self.num_envs, 2))
+        if not (torque.flags.c_contiguous and torque.flags.writeable):
+            torque = np.array(torque, order="C")  # one compiled variant of the kernel, not three
         _advance(self._arm, self._fric, self.q, self.qdot, self.z, torque, self.dt, self.substeps)
 
     def rollout(self, torques) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -205,7 +388,7 @@ class ArmPlant:
         torques: (T, n, 2) Nm, or (T, 2) for n = 1. Returns q, qdot, z of shape
         (T, n, 2): the state after each period's torque was held.
         """
-        torques = np.ascontiguousarray(torques, dtype=np.float64)
+        torques = np.array(torques, dtype=np.float64, order="C")  # writable: one compiled variant
         if torques.ndim == 2 and self.num_envs == 1:
             torques = torques[:, None, :]
         if torques.ndim != 3 or torques.shape[1:] != (self.num_envs, 2):

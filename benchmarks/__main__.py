@@ -1,0 +1,196 @@
+"""``python -m benchmarks [--quick] [--repeat R]``: speed and accuracy, side by side.
+
+Prints Markdown tables, every number measured in this run (docs/benchmarks.md):
+
+1. the plant core (control steps/s at 1, 64 and 1024 envs) beside the numpy reference
+   (``benchmarks/numpy_plant.py``), ``scipy.integrate.solve_ivp``
+   (``benchmarks/scipy_plant.py``) and the previous kernel;
+2. Gymnasium envs: Acrobot-v1 (the peer 2-link env) and, when ``dahl_gym`` registers
+   them, the direct and residual envs (``gym.make``) and their vector envs (``gym.make_vec``);
+3. ``dahl-gym reproduce`` wall time, cold (fresh numba cache) and warm;
+4. accuracy beside speed: each integrator setting's L2_T error against a converged
+   reference on the paper run (``benchmarks.convergence``).
+
+``--quick`` runs everything once on tiny sizes (the test does), so the numbers mean
+nothing but the code cannot rot.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+from baselines import CONTROLLERS
+from dahl_gym.plant import DEFAULT_SUBSTEPS, ArmPlant
+
+from . import speed
+from .convergence import SETTINGS, accuracy
+from .legacy_plant import LEGACY_SUBSTEPS, LegacyArmPlant
+from .numpy_plant import NumpyArmPlant
+
+FULL = dict(
+    num_envs=(1, 64, 1024),
+    plant_steps={1: 20_000, 64: 2_000, 1024: 300},
+    numpy_steps={1: 1_000, 64: 300, 1024: 60},
+    ivp_steps=300,
+    gym_steps=5_000,
+    vector_envs=64,
+    vector_steps=300,
+    duration=10.0,
+)
+QUICK = dict(
+    num_envs=(1, 2, 4),
+    plant_steps={1: 20, 2: 20, 4: 20},
+    numpy_steps={1: 5, 2: 5, 4: 5},
+    ivp_steps=5,
+    gym_steps=20,
+    vector_envs=2,
+    vector_steps=5,
+    duration=0.05,
+)
+
+
+def rate_text(rate: float) -> str:
+    """Steps/s with an SI prefix, three significant digits."""
+    for factor, prefix in ((1e6, " M"), (1e3, " k")):
+        if rate >= factor:
+            return f"{rate / factor:.3g}{prefix}"
+    return f"{rate:.3g}"
+
+
+def ratio_text(a: float, b: float) -> str:
+    return f"{a / b:,.0f}x" if a / b >= 10 else f"{a / b:.2g}x"
+
+
+def plant_table(sizes: dict, repeat: int) -> str:
+    """Table 1: the plant core beside its references."""
+    rows = []  # (implementation, num_envs, {workload: rate})
+
+    def measure(label: str, n: int, rate_of) -> dict[str, float]:
+        rates = {w: rate_of(w) for w in speed.WORKLOADS}
+        rows.append((label, n, rates))
+        return rates
+
+    numpy_rates = {}
+    for n in sizes["num_envs"]:
+        steps = sizes["plant_steps"][n]
+        measure(f"dahl-gym `ArmPlant.step`, {DEFAULT_SUBSTEPS} sub-step (default)", n,
+                lambda w: speed.plant_rate(lambda m: ArmPlant(num_envs=m), n, steps, w, repeat))  # fmt: skip
+    big = sizes["num_envs"][-1]
+    measure("dahl-gym `ArmPlant.rollout` (one compiled call)", big,
+            lambda w: speed.rollout_rate(big, sizes["plant_steps"][big], w, repeat))  # fmt: skip
+    measure(f"previous kernel, {LEGACY_SUBSTEPS} sub-steps (old default)", big,
+            lambda w: speed.plant_rate(lambda m: LegacyArmPlant(num_envs=m), big, sizes["plant_steps"][big], w, repeat))  # fmt: skip
+    for n in sizes["num_envs"]:
+        numpy_rates[n] = measure("numpy batched reference (`benchmarks/numpy_plant.py`)", n,
+                                 lambda w: speed.plant_rate(lambda m: NumpyArmPlant(num_envs=m), n, sizes["numpy_steps"][n], w, repeat))  # fmt: skip
+    ivp = measure("`scipy.integrate.solve_ivp` RK45 per period (`benchmarks/scipy_plant.py`)", 1,
+                  lambda w: speed.solve_ivp_rate(sizes["ivp_steps"], w, repeat))  # fmt: skip
+
+    lines = [
+        "| plant core: control steps/s, per core | num_envs | paper-run torques | random torques | vs numpy (same num_envs) | vs solve_ivp |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for label, n, rates in rows:
+        paper = rates["paper"]
+        vs_numpy = ratio_text(paper, numpy_rates[n]["paper"]) if n in numpy_rates else ""
+        lines.append(
+            f"| {label} | {n} | {rate_text(paper)} | {rate_text(rates['random'])} | {vs_numpy} | {ratio_text(paper, ivp['paper'])} |"
+        )
+    return "\n".join(lines)
+
+
+def gym_table(sizes: dict, repeat: int) -> str:
+    """Table 2: environments through the Gymnasium API."""
+    lines = [
+        "| Gymnasium env, random actions | API | num_envs | steps/s per env, per core | vs Acrobot-v1 |",
+        "|---|---|---:|---:|---:|",
+    ]
+    acrobot = speed.gym_env_rate("Acrobot-v1", sizes["gym_steps"], repeat)
+    lines.append(f"| Acrobot-v1 (peer 2-link env) | `gym.make` | 1 | {rate_text(acrobot)} | 1x |")
+    try:
+        ids = speed.dahl_env_ids()
+    except Exception as exc:  # the envs are written elsewhere; report, do not fail
+        for kind in ("direct", "residual"):
+            lines.append(f"| dahl-gym {kind} env | `gym.make` | 1 | not available ({exc}) | |")
+            lines.append(f"| dahl-gym {kind} env | `gym.make_vec` | {sizes['vector_envs']} | not available | |")
+        return "\n".join(lines)
+    cases = [(kind, env_id, "`gym.make`", 1) for kind, env_id in ids.items()]
+    cases += [(kind, env_id, "`gym.make_vec`", sizes["vector_envs"]) for kind, env_id in ids.items()]
+    for kind, env_id, api, n in cases:
+        try:
+            if n == 1:
+                rate = speed.gym_env_rate(env_id, sizes["gym_steps"], repeat)
+            else:
+                rate = speed.gym_vector_rate(env_id, n, sizes["vector_steps"], repeat)
+            cells = f"{rate_text(rate)} | {ratio_text(rate, acrobot)}"
+        except Exception as exc:
+            cells = f"not available ({type(exc).__name__}: {exc}) |"
+        lines.append(f"| {env_id} ({kind}) | {api} | {n} | {cells} |")
+    return "\n".join(lines)
+
+
+def reproduce_table(quick: bool) -> str:
+    """Table 3: ``dahl-gym reproduce`` cold and warm."""
+    what = "`dahl-gym --help` (--quick)" if quick else "`dahl-gym reproduce`"
+    lines = [f"| {what} | wall time | CPU time |", "|---|---:|---:|"]
+    try:
+        times = speed.reproduce_times(quick)
+    except RuntimeError as exc:
+        return "\n".join(lines + [f"| failed: {exc} | | |"])
+    labels = {"cold": "cold: fresh numba cache (compiles)", "warm": "warm: cache from the cold run"}
+    for key, (wall, cpu) in times.items():
+        lines.append(f"| {labels[key]} | {wall:.2f} s | {cpu:.2f} s |")
+    return "\n".join(lines)
+
+
+def accuracy_speed_table(sizes: dict, repeat: int) -> str:
+    """Table 4: each integrator setting's accuracy and speed."""
+    errors = accuracy(SETTINGS, sizes["duration"])
+    big = sizes["num_envs"][-1]
+    steps = sizes["plant_steps"][big]
+    lines = [
+        f"| integrator setting | worst L2_T error | {' | '.join(CONTROLLERS)} | steps/s at {big} envs, paper / random torques |",
+        "|---|---:|" + "---:|" * len(CONTROLLERS) + "---:|",
+    ]
+    for label, make in SETTINGS.items():
+        row = errors[label]
+        cells = " | ".join(f"{100 * row[name]:+.3f} %" for name in CONTROLLERS)
+        rates = [rate_text(speed.plant_rate(make, big, steps, w, repeat)) for w in speed.WORKLOADS]
+        lines.append(f"| {label} | {100 * max(map(abs, row.values())):.3f} % | {cells} | {' / '.join(rates)} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="tiny sizes, one repeat: checks that everything runs")
+    parser.add_argument("--repeat", type=int, default=None, help="timing repeats, best kept (default 3; 1 with --quick)")
+    args = parser.parse_args(argv)
+    sizes = QUICK if args.quick else FULL
+    repeat = args.repeat or (1 if args.quick else 3)
+    started = time.perf_counter()
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(
+        f"# dahl-gym benchmarks{' (--quick: meaningless sizes)' if args.quick else ''}\n\n"
+        f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}; "
+        f"load average {load:.2f} at start. Rates per CPU second of this process (single-threaded), "
+        f"best of {repeat}.\n"
+    )
+    for title, table in (
+        ("Plant core", lambda: plant_table(sizes, repeat)),
+        ("Through the Gymnasium API", lambda: gym_table(sizes, repeat)),
+        ("Reproduce the paper", lambda: reproduce_table(args.quick)),
+        (
+            f"Accuracy beside speed (paper run, {sizes['duration']:g} s, L2_T error against the converged reference)",
+            lambda: accuracy_speed_table(sizes, repeat),
+        ),
+    ):
+        print(f"## {title}\n\n{table()}\n", flush=True)
+    load_end = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"Load average {load_end:.2f} at the end; {time.perf_counter() - started:.0f} s in all.")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,117 @@
+"""The benchmarks run (tiny sizes, no timing assertions) and their references are right."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/ is not installed
+
+from baselines import CONTROLLERS, make_controller  # noqa: E402
+from benchmarks import speed  # noqa: E402
+from benchmarks.__main__ import main  # noqa: E402
+from benchmarks.convergence import accuracy_table, convergence_table, open_loop_error, open_loop_table, paper_l2t  # noqa: E402
+from benchmarks.legacy_plant import LegacyArmPlant  # noqa: E402
+from benchmarks.numpy_plant import NumpyArmPlant  # noqa: E402
+from benchmarks.scipy_plant import ScipyArmPlant  # noqa: E402
+from dahl_gym.dynamics import coriolis_matrix, gravity_torque, mass_matrix  # noqa: E402
+from dahl_gym.params import DahlParams, PlantParams  # noqa: E402
+from dahl_gym.plant import ArmPlant  # noqa: E402
+from dahl_gym.rollout import run_trial  # noqa: E402
+
+
+def test_quick_benchmark_prints_every_table(capsys):
+    main(["--quick"])
+    out = capsys.readouterr().out
+    for title in ("## Plant core", "## Through the Gymnasium API", "## Reproduce the paper", "## Accuracy beside speed"):
+        assert title in out
+    for row in ("`ArmPlant.step`", "numpy batched reference", "solve_ivp", "previous kernel", "Acrobot-v1", "cold:", "warm:"):
+        assert row in out
+    assert "failed" not in out
+
+
+def test_convergence_and_accuracy_tables_run():
+    assert convergence_table((1,), duration=0.02).count("\n") == 2
+    assert "check: previous scheme, 256 sub-steps" in accuracy_table(duration=0.02)
+    assert "paper (Dahl), random" in open_loop_table(num_envs=2, steps=5)
+
+
+@pytest.mark.parametrize("name", list(CONTROLLERS))
+def test_paper_l2t_is_run_trial_on_the_paper_scenario(name):
+    assert paper_l2t(name, ArmPlant(), duration=0.2) == run_trial(make_controller(name), duration=0.2).l2t()[0]
+
+
+@pytest.mark.parametrize("substeps", [1, 3])
+def test_numpy_reference_is_the_kernel(substeps):
+    """An independent transcription of the scheme: agrees to rounding, through reversals."""
+    rng = np.random.default_rng(4)
+    kernel, reference = ArmPlant(num_envs=16, substeps=substeps), NumpyArmPlant(num_envs=16, substeps=substeps)
+    q0, v0 = rng.uniform(-2.0, 2.0, (16, 2)), rng.normal(size=(16, 2))
+    kernel.reset(q=q0, qdot=v0)
+    reference.q[...], reference.qdot[...] = q0, v0
+    for _ in range(200):
+        torque = rng.normal(scale=(3.0, 1.0), size=(16, 2))
+        kernel.step(torque)
+        reference.step(torque)
+    np.testing.assert_allclose(reference.q, kernel.q, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(reference.qdot, kernel.qdot, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(reference.z, kernel.z, rtol=0, atol=1e-13)
+    assert np.any(kernel.z != 0)
+
+
+def test_default_stays_accurate_in_presliding_jitter():
+    """Random torque each period (a reversal in a third of them): the regime the paper run
+    barely visits. The default keeps within 0.2 % RMS velocity of the converged plant and
+    beats the previous default (0.27 %); without the reversal split it would be ~3 %."""
+    default = open_loop_error(lambda n: ArmPlant(num_envs=n), PlantParams(), "random", 8, 500)
+    previous = open_loop_error(lambda n: LegacyArmPlant(num_envs=n), PlantParams(), "random", 8, 500)
+    assert default < 0.002 and default < previous
+
+
+def test_numpy_reference_equations_are_dahl_gym_dynamics(q_grid):
+    rng = np.random.default_rng(5)
+    v, z, tau = (rng.normal(scale=s, size=q_grid.shape) for s in (2.0, 3e-4, 3.0))
+    friction = DahlParams()
+    residual = tau - np.einsum("nij,nj->ni", coriolis_matrix(q_grid, v), v) - gravity_torque(q_grid)
+    residual -= np.array(friction.sigma0) * z + np.array(friction.viscous) * v
+    expected = np.linalg.solve(mass_matrix(q_grid), residual[..., None])[..., 0]
+    np.testing.assert_allclose(NumpyArmPlant(num_envs=len(q_grid)).acceleration(q_grid, v, z, tau), expected, rtol=1e-10, atol=1e-10)
+
+
+def test_references_model_only_the_dahl_plant():
+    for cls in (NumpyArmPlant, ScipyArmPlant):
+        with pytest.raises(ValueError, match="Dahl plant only"):
+            cls(PlantParams(static_ratio=(1.5, 1.5)))
+
+
+@pytest.mark.parametrize("workload", speed.WORKLOADS)
+def test_scipy_and_previous_kernel_agree_with_the_plant(workload):
+    """Three integrations of the same equations land together (a converged plant as judge)."""
+    state, torques = speed.plant_workload(workload, 1, 50)
+    plants = {
+        "converged": ArmPlant(substeps=64),
+        "scipy": ScipyArmPlant(rtol=1e-9, atol=1e-12),
+        "previous": LegacyArmPlant(substeps=64),
+    }
+    for plant in plants.values():
+        plant.q[...], plant.qdot[...], plant.z[...] = state
+        for torque in torques:
+            plant.step(torque)
+    scale = np.max(np.abs(plants["converged"].qdot)) + 1e-3
+    for name in ("scipy", "previous"):
+        np.testing.assert_allclose(plants[name].qdot, plants["converged"].qdot, atol=1e-4 * scale, err_msg=name)
+
+
+def test_workloads_have_the_documented_shapes():
+    state, torques = speed.plant_workload("paper", 3, 10)
+    assert torques.shape == (10, 3, 2) and all(x.shape == (3, 2) for x in state)
+    assert np.any(state[1] != 0)  # starts in motion, mid-trial
+    with pytest.raises(ValueError, match="valid: paper, random"):
+        speed.plant_workload("sine", 1, 1)
+
+
+@pytest.mark.slow
+def test_reproduce_cold_and_warm_run():
+    times = speed.reproduce_times(quick=False)
+    assert set(times) == {"cold", "warm"}
