@@ -1,10 +1,13 @@
-"""The paper's comparison: the four controllers on one setup, one table.
+"""The paper's comparison: the four controllers on one rig, one table.
 
 Used by ``dahl-gym reproduce``; importable for notebooks::
 
     from baselines.compare import compare_baselines, format_table
-    results = compare_baselines()
+    results = compare_baselines("lab")          # any scenario name, file or Scenario
     print(format_table(results))
+
+The controllers keep the paper's nominal model and gains in every scenario; only the
+rig changes. L2_T and peaks are on the true velocity error.
 """
 
 from __future__ import annotations
@@ -16,7 +19,9 @@ import numpy as np
 from dahl_gym.metrics import improvement_percent
 from dahl_gym.params import PlantParams
 from dahl_gym.plant import DEFAULT_SUBSTEPS
+from dahl_gym.rig import Rig
 from dahl_gym.rollout import Trial, run_trial
+from dahl_gym.scenarios import Scenario
 
 from . import CONTROLLERS, make_controller
 
@@ -32,10 +37,12 @@ PAPER_IMPROVEMENT_PERCENT = {"id": 27.3, "pd": 11.6}
 
 @dataclass(frozen=True)
 class Comparison:
-    """Results of the four controllers on one plant."""
+    """Results of the four controllers on one rig (one draw of a randomized scenario)."""
 
-    scenario: str
+    scenario: Scenario
     trials: dict[str, Trial]
+    seed: int | None = 0
+    truth: PlantParams | None = None
 
     def l2t(self, name: str) -> float:
         return float(self.trials[name].l2t()[0])
@@ -48,25 +55,44 @@ class Comparison:
         return improvement_percent(self.l2t(f"{structure}-static"), self.l2t(f"{structure}-dahl"))
 
     def to_dict(self) -> dict:
+        """results.json: scenario name, its full parameter set, the truth plant, the results."""
         return {
-            "scenario": self.scenario,
+            "scenario": self.scenario.name,
+            "scenario_parameters": self.scenario.to_dict(),
+            "seed": self.seed,
+            "truth_plant": _plant_dict(self.truth) if self.truth is not None else None,
             "controllers": {n: {"l2t": self.l2t(n), "peak_deg_s": self.peaks(n)} for n in self.trials},
             "improvement_percent": {s: self.improvement(s) for s in ("id", "pd")},
+            "paper_hardware": {"peak_deg_s": {k: list(v) for k, v in PAPER_PEAKS_DEG_S.items()}, "improvement_percent": PAPER_IMPROVEMENT_PERCENT},
         }
 
 
+def _plant_dict(params: PlantParams) -> dict:
+    """PlantParams as plain nested values (absolute SI values of the truth plant at t = 0)."""
+    from dataclasses import asdict
+
+    return asdict(params)
+
+
 def compare_baselines(
-    params: PlantParams = PlantParams(), scenario: str = "paper", substeps: int = DEFAULT_SUBSTEPS
+    scenario: "Scenario | str | PlantParams" = "paper", substeps: int = DEFAULT_SUBSTEPS, seed: int | None = 0
 ) -> Comparison:
-    """Run the four controllers (paper gains) on ``params`` for the paper's 10 s trial."""
-    trials = {name: run_trial(make_controller(name), params, substeps=substeps) for name in CONTROLLERS}
-    return Comparison(scenario=scenario, trials=trials)
+    """Run the four controllers (paper gains, paper model) on ``scenario`` for the 10 s trial.
+
+    scenario: a Scenario, a registered name, a scenario file, or a PlantParams (ideal
+    sensing and actuation). seed: randomized draws and noise; every controller gets the
+    same seed, so the same rig. Raises ParameterError (a ValueError) for a bad scenario.
+    """
+    rig = Rig(scenario, num_envs=1, substeps=substeps, rng=seed)  # resolves the scenario and its draw
+    rig_scenario = scenario if isinstance(scenario, PlantParams) else rig.scenario
+    trials = {name: run_trial(make_controller(name), rig_scenario, substeps=substeps, rng=seed) for name in CONTROLLERS}
+    return Comparison(scenario=rig.scenario, trials=trials, seed=seed, truth=rig.truth_params(0))
 
 
 def format_table(result: Comparison) -> str:
     """Markdown table: L2_T, peaks beside the paper's hardware peaks, improvements."""
     lines = [
-        f"Scenario: {result.scenario}",
+        f"Scenario: {result.scenario.name}" + (f" (seed {result.seed})" if result.scenario.randomized else ""),
         "",
         "| controller | L2_T (rad/s) | peak w~1 (deg/s) | peak w~2 (deg/s) | paper peak w~1 | paper peak w~2 |",
         "|---|---:|---:|---:|---:|---:|",

@@ -6,12 +6,19 @@ with :func:`dataclasses.replace`; nothing here is ever mutated.
 The plant kernel reads parameters as packed float64 arrays (:meth:`ArmParams.as_array`,
 :meth:`PlantParams.friction_array`). The column layout is fixed by the ``ARM_*`` and
 ``FRICTION_*`` indices below; compiled code indexes with those names only.
+
+The lab-scenario sections (:class:`FrictionEffects`, :class:`RippleEffects`,
+:class:`ModelMismatch`, and ``SensingParams`` / ``ActuationParams`` in
+:mod:`dahl_gym.sensing` / :mod:`dahl_gym.actuation`) declare each field with
+:func:`spec_field`: its kind, unit, allowed range and meaning live in one place and drive
+validation, scenario files, randomization and the docs (``docs/scenarios.md``).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -226,3 +233,236 @@ class PlantParams:
 
 SAMPLE_PERIOD = 1e-3  # s, the paper's control period h
 EPISODE_DURATION = 10.0  # s, the paper's trip time T
+
+
+# --- Declared scenario parameters -----------------------------------------------------
+class ParameterError(ValueError):
+    """A scenario parameter with an unknown name, a wrong type or an out-of-range value.
+
+    The message starts with the dotted key (``friction.static_ratio: ...``).
+    """
+
+
+#: Kinds of declared fields: a float, a per-joint pair of floats, an integer, a per-joint
+#: pair of integers, a per-joint pair of floats or None, one of a fixed set of strings.
+FIELD_KINDS = ("float", "pair", "int", "int_pair", "pair_or_none", "choice")
+
+
+@dataclass(frozen=True)
+class Spec:
+    """What a scenario field may hold: kind, unit, meaning and the allowed interval.
+
+    ``low``/``high`` bound every entry (``strict`` makes the bound exclusive). ``log``
+    fields are drawn log-uniformly when randomized; ``randomizable=False`` fields cannot be.
+    """
+
+    kind: str
+    unit: str
+    doc: str
+    low: float = -math.inf
+    high: float = math.inf
+    low_strict: bool = False
+    high_strict: bool = False
+    choices: tuple[str, ...] = ()
+    log: bool = False
+    randomizable: bool = True
+
+    @property
+    def is_pair(self) -> bool:
+        return self.kind in ("pair", "int_pair", "pair_or_none")
+
+    @property
+    def is_integer(self) -> bool:
+        return self.kind in ("int", "int_pair")
+
+    def interval(self) -> str:
+        """The allowed interval as text, e.g. ``>= 1``, ``in (-1, 1)``."""
+        lo = None if self.low == -math.inf else f"{self.low:g}"
+        hi = None if self.high == math.inf else f"{self.high:g}"
+        if lo is not None and hi is not None:
+            return f"in {'(' if self.low_strict else '['}{lo}, {hi}{')' if self.high_strict else ']'}"
+        if lo is not None:
+            return f"{'>' if self.low_strict else '>='} {lo}"
+        if hi is not None:
+            return f"{'<' if self.high_strict else '<='} {hi}"
+        return "finite"
+
+    def check(self, key: str, value: Any):
+        """Return ``value`` normalised (float, int, tuple of two, str or None) or raise
+        :class:`ParameterError` naming ``key``."""
+        if self.kind == "choice":
+            if not isinstance(value, str) or value not in self.choices:
+                raise ParameterError(f"{key}: must be one of {', '.join(map(repr, self.choices))}, got {value!r}")
+            return value
+        if self.kind == "pair_or_none" and value is None:
+            return None
+        if self.is_pair:
+            entries = [value, value] if _is_number(value) else value
+            if isinstance(entries, (str, bytes, dict)) or not hasattr(entries, "__len__"):
+                raise ParameterError(f"{key}: expected a number or a pair [joint 1, joint 2] ({self.unit}), got {value!r}")
+            entries = list(entries)
+            if len(entries) != 2:
+                raise ParameterError(f"{key}: expected 2 entries (joint 1, joint 2), got {len(entries)}: {value!r}")
+            return tuple(self._scalar(key, v) for v in entries)
+        return self._scalar(key, value)
+
+    def _scalar(self, key: str, value: Any):
+        if not _is_number(value):
+            what = "an integer" if self.is_integer else "a number"
+            raise ParameterError(f"{key}: expected {what} ({self.unit}), got {value!r} ({type(value).__name__})")
+        number = float(value)
+        if not math.isfinite(number):
+            raise ParameterError(f"{key}: must be finite, got {value!r}")
+        if self.is_integer:
+            if not number.is_integer():
+                raise ParameterError(f"{key}: expected an integer ({self.unit}), got {value!r}")
+            number = int(number)
+        low_bad = number <= self.low if self.low_strict else number < self.low
+        high_bad = number >= self.high if self.high_strict else number > self.high
+        if low_bad or high_bad:
+            raise ParameterError(f"{key}: must be {self.interval()} ({self.unit}), got {value!r}")
+        return number
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+
+
+def spec_field(default: Any, kind: str, unit: str, doc: str, **limits: Any) -> Any:
+    """A dataclass field carrying its :class:`Spec` (see the section classes below)."""
+    if kind not in FIELD_KINDS:
+        raise ValueError(f"unknown field kind {kind!r}")
+    return field(default=default, metadata={"spec": Spec(kind, unit, doc, **limits)})
+
+
+def field_specs(section_class: type) -> dict[str, Spec]:
+    """``{field name: Spec}`` of a section dataclass, in declaration order."""
+    return {f.name: f.metadata["spec"] for f in fields(section_class) if "spec" in f.metadata}
+
+
+def validate_section(section: Any) -> None:
+    """Normalise and check every declared field of a frozen section (for ``__post_init__``)."""
+    for name, spec in field_specs(type(section)).items():
+        value = spec.check(f"{section.section}.{name}", getattr(section, name))
+        object.__setattr__(section, name, value)
+
+
+def section_to_dict(section: Any) -> dict[str, Any]:
+    """Plain (JSON/YAML-ready) values of a section's declared fields."""
+    return {name: list(v) if isinstance(v := getattr(section, name), tuple) else v for name in field_specs(type(section))}
+
+
+@dataclass(frozen=True)
+class FrictionEffects:
+    """Truth-plant friction beyond the controllers' Dahl model (section ``friction``).
+
+    Every field is inert at its default. The plant friction per joint is LuGre
+    (``f = sigma0 z + sigma1 zdot + fv qdot``, ``zdot = qdot - sigma0 |qdot| / g(qdot, q) z``)
+    with the level ``g = fc± (1 + A sin(k q + phi)) (1 + (fs/fc - 1) exp(-(qdot/vs)^2))``,
+    ``fc± = fc (1 ± coulomb_asymmetry)`` for ``qdot >= 0`` / ``< 0``, and a warm-up drift
+    ``fc(t) = fc (1 + drift_coulomb (1 - exp(-t / drift_time_constant)))`` (the same for fv
+    with ``drift_viscous``), t the time since the episode began.
+    """
+
+    section: ClassVar[str] = "friction"
+
+    static_ratio: tuple[float, float] = spec_field(
+        (1.0, 1.0), "pair", "fs/fc", "Stribeck: static (breakaway) level over the Coulomb level; 1 = no Stribeck", low=1.0
+    )
+    stribeck_velocity: tuple[float, float] = spec_field(
+        (0.01, 0.01), "pair", "rad/s", "Stribeck velocity vs of exp(-(qdot/vs)^2)", low=0.0, low_strict=True, high=10.0
+    )
+    bristle_damping: tuple[float, float] = spec_field(
+        (0.0, 0.0), "pair", "Nm s/rad", "LuGre bristle damping sigma1 (the sigma1 zdot term)", low=0.0, high=100.0
+    )
+    coulomb_asymmetry: tuple[float, float] = spec_field(
+        (0.0, 0.0), "pair", "relative", "fc+ = fc (1 + a) for qdot >= 0, fc- = fc (1 - a) for qdot < 0",
+        low=-1.0, high=1.0, low_strict=True, high_strict=True,
+    )
+    position_amplitude: tuple[float, float] = spec_field(
+        (0.0, 0.0), "pair", "relative", "Coulomb level times 1 + A sin(k q + phi)", low=0.0, high=1.0, high_strict=True
+    )
+    position_periods: tuple[int, int] = spec_field(
+        (1, 1), "int_pair", "1/rev", "k: periods of the position-dependent friction per revolution", low=1, high=1000
+    )
+    position_phase: tuple[float, float] = spec_field((0.0, 0.0), "pair", "rad", "phi of the position-dependent friction")
+    drift_coulomb: tuple[float, float] = spec_field(
+        (0.0, 0.0), "pair", "relative", "warm-up: final relative change of fc (negative = friction falls)",
+        low=-1.0, low_strict=True, high=10.0,
+    )
+    drift_viscous: tuple[float, float] = spec_field(
+        (0.0, 0.0), "pair", "relative", "warm-up: final relative change of fv", low=-1.0, high=10.0
+    )
+    drift_time_constant: float = spec_field(
+        60.0, "float", "s", "time constant of the warm-up drift", low=0.0, low_strict=True
+    )
+
+    def __post_init__(self) -> None:
+        validate_section(self)
+
+    @property
+    def drifts(self) -> bool:
+        return any(self.drift_coulomb) or any(self.drift_viscous)
+
+
+@dataclass(frozen=True)
+class RippleEffects:
+    """Direct-drive motor torque ripple / cogging (section ``ripple``): a torque
+    ``amplitude sin(periods q)`` opposing the motor at each joint. Inert at amplitude 0."""
+
+    section: ClassVar[str] = "ripple"
+
+    amplitude: tuple[float, float] = spec_field((0.0, 0.0), "pair", "Nm", "ripple / cogging amplitude", low=0.0, high=10.0)
+    periods: tuple[int, int] = spec_field((1, 1), "int_pair", "1/rev", "ripple periods per revolution", low=1, high=10000)
+
+    def __post_init__(self) -> None:
+        validate_section(self)
+
+
+_MISMATCH = dict(low=-1.0, low_strict=True, high=10.0)
+
+
+@dataclass(frozen=True)
+class ModelMismatch:
+    """Truth plant versus the controllers' nominal (paper) model (section ``mismatch``).
+
+    Each entry is a relative error: the truth value is ``nominal (1 + error)``; then a tip
+    payload (kg) is added with :meth:`ArmParams.with_payload`. All zero = the paper model.
+    """
+
+    section: ClassVar[str] = "mismatch"
+
+    inertia_11: float = spec_field(0.0, "float", "relative", "error of ArmParams.inertia_11 (M11 constant term)", **_MISMATCH)
+    inertia_22: float = spec_field(0.0, "float", "relative", "error of ArmParams.inertia_22 (M22)", **_MISMATCH)
+    coupling: float = spec_field(0.0, "float", "relative", "error of ArmParams.coupling (cos q2 terms of M, C)", **_MISMATCH)
+    gravity_moment_1: float = spec_field(0.0, "float", "relative", "error of ArmParams.gravity_moment_1", **_MISMATCH)
+    gravity_moment_2: float = spec_field(0.0, "float", "relative", "error of ArmParams.gravity_moment_2", **_MISMATCH)
+    sigma0: tuple[float, float] = spec_field((0.0, 0.0), "pair", "relative", "error of the bristle stiffness sigma0", **_MISMATCH)
+    coulomb: tuple[float, float] = spec_field((0.0, 0.0), "pair", "relative", "error of the Coulomb level fc", **_MISMATCH)
+    viscous: tuple[float, float] = spec_field(
+        (0.0, 0.0), "pair", "relative", "error of the viscous coefficient fv", low=-1.0, high=10.0
+    )
+    payload: float = spec_field(0.0, "float", "kg", "point mass at the tip of link 2", low=0.0, high=10.0)
+
+    def __post_init__(self) -> None:
+        validate_section(self)
+
+    def apply(self, arm: ArmParams = ArmParams(), friction: DahlParams = DahlParams()) -> tuple[ArmParams, DahlParams]:
+        """The truth (arm, Dahl friction) for the nominal ``arm`` and ``friction``."""
+        truth_arm = ArmParams(
+            inertia_11=arm.inertia_11 * (1.0 + self.inertia_11),
+            inertia_22=arm.inertia_22 * (1.0 + self.inertia_22),
+            coupling=arm.coupling * (1.0 + self.coupling),
+            gravity_moment_1=arm.gravity_moment_1 * (1.0 + self.gravity_moment_1),
+            gravity_moment_2=arm.gravity_moment_2 * (1.0 + self.gravity_moment_2),
+            gravity=arm.gravity,
+            link_length_1=arm.link_length_1,
+            link_length_2=arm.link_length_2,
+        ).with_payload(self.payload)
+        scale = lambda pair, err: tuple(v * (1.0 + e) for v, e in zip(pair, err))  # noqa: E731
+        truth_friction = DahlParams(
+            sigma0=scale(friction.sigma0, self.sigma0),
+            coulomb=scale(friction.coulomb, self.coulomb),
+            viscous=scale(friction.viscous, self.viscous),
+        )
+        return truth_arm, truth_friction

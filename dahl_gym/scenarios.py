@@ -1,0 +1,614 @@
+"""Lab scenarios: a truth plant, sensing and actuation that differ from the controllers' model.
+
+A :class:`Scenario` is five frozen sections plus optional randomization ranges:
+
+* ``friction`` (:class:`~dahl_gym.params.FrictionEffects`): LuGre/Stribeck, asymmetric
+  and position-dependent Coulomb level, warm-up drift;
+* ``ripple`` (:class:`~dahl_gym.params.RippleEffects`): motor torque ripple / cogging;
+* ``mismatch`` (:class:`~dahl_gym.params.ModelMismatch`): truth vs nominal model, payload;
+* ``sensing`` (:class:`~dahl_gym.sensing.SensingParams`): encoders, velocity, noise;
+* ``actuation`` (:class:`~dahl_gym.actuation.ActuationParams`): saturation, DAC, delay.
+
+Every field is inert at its default, so ``Scenario()`` is the paper's plant with ideal
+sensing and actuation. The controllers always keep the nominal (paper) model: the
+scenario only changes the rig they run on. Parameters are addressed by dotted keys
+(``"friction.static_ratio"``); :data:`PARAMETERS` maps each key to its
+:class:`~dahl_gym.params.Spec` (kind, unit, interval, meaning).
+
+Named scenarios are in :data:`SCENARIOS` (``paper``, ``lab``, ``randomized``); users
+write YAML or TOML files of the same shape (``docs/scenarios.md``)::
+
+    from dahl_gym.scenarios import get_scenario
+    lab = get_scenario("lab")                  # or get_scenario("my_rig.yaml")
+    truth = lab.truth_params()                 # PlantParams of the truth plant
+    values = lab.sample(rng, num_envs=8)       # per-env values (draws if randomized)
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import re
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .actuation import ActuationParams
+from .params import (
+    ARM_COUPLING,
+    ARM_G,
+    ARM_GRAVITY_1,
+    ARM_GRAVITY_2,
+    ARM_INERTIA_11,
+    ARM_INERTIA_22,
+    ARM_SIZE,
+    FRICTION_COULOMB_NEG,
+    FRICTION_COULOMB_POS,
+    FRICTION_POSITION_AMPLITUDE,
+    FRICTION_POSITION_PERIODS,
+    FRICTION_POSITION_PHASE,
+    FRICTION_RIPPLE_AMPLITUDE,
+    FRICTION_RIPPLE_PERIODS,
+    FRICTION_SIGMA0,
+    FRICTION_SIGMA1,
+    FRICTION_SIZE,
+    FRICTION_STATIC_RATIO,
+    FRICTION_STRIBECK_VELOCITY,
+    FRICTION_VISCOUS,
+    ArmParams,
+    DahlParams,
+    FrictionEffects,
+    ModelMismatch,
+    ParameterError,
+    PlantParams,
+    RippleEffects,
+    Spec,
+    field_specs,
+    section_to_dict,
+)
+from .sensing import SensingParams
+
+#: The sections of a scenario, by name, in file order.
+SECTIONS: dict[str, type] = {
+    cls.section: cls for cls in (FrictionEffects, RippleEffects, ModelMismatch, SensingParams, ActuationParams)
+}
+
+#: Every scenario parameter: dotted key -> Spec, in a fixed order (also the draw order).
+PARAMETERS: dict[str, Spec] = {
+    f"{section}.{name}": spec for section, cls in SECTIONS.items() for name, spec in field_specs(cls).items()
+}
+
+#: The controllers' nominal model; mismatch errors are relative to it.
+NOMINAL_ARM = ArmParams()
+NOMINAL_FRICTION = DahlParams()
+
+_TOP_LEVEL_KEYS = ("name", "description", "base", *SECTIONS, "randomize")
+
+
+@dataclass(frozen=True)
+class ParameterRange:
+    """Uniform (or, for ``log`` fields, log-uniform) draw range of one parameter.
+
+    For a per-joint parameter ``low`` and ``high`` are pairs (joint 1, joint 2) and the
+    joints are drawn independently. Integer parameters are drawn as integers.
+    """
+
+    key: str
+    low: Any
+    high: Any
+
+    @classmethod
+    def parse(cls, key: str, value: Any) -> "ParameterRange":
+        """From ``[low, high]`` (both joints) or ``[[low1, high1], [low2, high2]]``, or a
+        ParameterRange (re-validated)."""
+        label = f"randomize.{key}"
+        if key not in PARAMETERS:
+            raise ParameterError(f"{label}: unknown parameter; valid keys: {', '.join(_randomizable())}")
+        spec = PARAMETERS[key]
+        if not spec.randomizable:
+            raise ParameterError(f"{label}: this parameter cannot be randomized")
+        if isinstance(value, ParameterRange):
+            low, high = value.low, value.high
+        else:
+            if isinstance(value, (str, bytes, Mapping)) or not hasattr(value, "__len__") or len(value) != 2:
+                raise ParameterError(f"{label}: expected [low, high] or [[low1, high1], [low2, high2]], got {value!r}")
+            per_joint = spec.is_pair and all(hasattr(v, "__len__") and not isinstance(v, str) for v in value)
+            if per_joint:
+                pairs = [list(v) for v in value]
+                if any(len(p) != 2 for p in pairs):
+                    raise ParameterError(f"{label}: expected [[low1, high1], [low2, high2]], got {value!r}")
+                low, high = (pairs[0][0], pairs[1][0]), (pairs[0][1], pairs[1][1])
+            else:
+                low, high = value
+        low = spec.check(f"{label} (low)", low)
+        high = spec.check(f"{label} (high)", high)
+        if low is None or high is None:
+            raise ParameterError(f"{label}: range ends must be numbers")
+        if np.any(np.asarray(low) > np.asarray(high)):
+            raise ParameterError(f"{label}: low {low} is above high {high}")
+        if spec.log and np.any(np.asarray(low) <= 0):
+            raise ParameterError(f"{label}: drawn log-uniformly, so the range must be > 0, got low {low}")
+        return cls(key, low, high)
+
+    def contains(self, value: Any) -> bool:
+        """Whether ``value`` (a scenario value of this parameter) lies inside the range."""
+        if value is None:
+            return False
+        v = np.asarray(value, dtype=np.float64)
+        return bool(np.all(np.asarray(self.low) <= v) and np.all(v <= np.asarray(self.high)))
+
+    @property
+    def width(self) -> int:
+        """Uniform numbers one draw takes: 2 for a per-joint parameter, else 1."""
+        return 2 if PARAMETERS[self.key].is_pair else 1
+
+    def from_uniform(self, uniform: np.ndarray) -> np.ndarray:
+        """Draws from uniforms in [0, 1), (rows, width) -> (rows, 2) or (rows,).
+
+        Uniform on [low, high]; log-uniform for ``log`` parameters; integer parameters
+        take each integer of [low, high] with equal probability (log-spaced for ``log``).
+        """
+        spec = PARAMETERS[self.key]
+        u = uniform if spec.is_pair else uniform[:, 0]
+        low, high = np.asarray(self.low, dtype=np.float64), np.asarray(self.high, dtype=np.float64)
+        if spec.log:
+            values = np.exp(np.log(low) + u * (np.log(high) - np.log(low)))
+            return np.clip(np.rint(values), low, high).astype(np.int64) if spec.is_integer else values
+        if spec.is_integer:
+            return np.minimum(np.floor(low + u * (high - low + 1.0)), high).astype(np.int64)
+        return low + u * (high - low)
+
+    def draw(self, rng: np.random.Generator, rows: int) -> np.ndarray:
+        """``rows`` draws from ``rng``, shape (rows, 2) for per-joint parameters, else (rows,)."""
+        return self.from_uniform(rng.random((rows, self.width)))
+
+    def to_plain(self) -> list:
+        """``[low, high]``, or ``[[low1, high1], [low2, high2]]`` when the joints differ."""
+        if isinstance(self.low, tuple):
+            if self.low[0] == self.low[1] and self.high[0] == self.high[1]:
+                return [self.low[0], self.high[0]]
+            return [[self.low[0], self.high[0]], [self.low[1], self.high[1]]]
+        return [self.low, self.high]
+
+
+def _randomizable() -> list[str]:
+    return [k for k, s in PARAMETERS.items() if s.randomizable]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One rig: truth-plant effects, model mismatch, sensing, actuation, optional draws.
+
+    Args:
+        name, description: for tables and results files.
+        friction, ripple, mismatch, sensing, actuation: the sections (defaults inert).
+        randomize: ``{dotted key: range}`` drawn per episode (see :class:`ParameterRange`);
+            the keys not listed keep the section values.
+
+    A scenario is immutable; vary it with :func:`dataclasses.replace` or
+    :meth:`with_values`.
+    """
+
+    name: str = "custom"
+    description: str = ""
+    friction: FrictionEffects = FrictionEffects()
+    ripple: RippleEffects = RippleEffects()
+    mismatch: ModelMismatch = ModelMismatch()
+    sensing: SensingParams = SensingParams()
+    actuation: ActuationParams = ActuationParams()
+    randomize: tuple[ParameterRange, ...] = field(default=())
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise ParameterError(f"name: expected a non-empty string, got {self.name!r}")
+        if not isinstance(self.description, str):
+            raise ParameterError(f"description: expected a string, got {self.description!r}")
+        for section, cls in SECTIONS.items():
+            if not isinstance(getattr(self, section), cls):
+                raise ParameterError(f"{section}: expected {cls.__name__}, got {type(getattr(self, section)).__name__}")
+        ranges = self.randomize
+        if isinstance(ranges, Mapping):
+            ranges = [ParameterRange.parse(k, v) for k, v in ranges.items()]
+        else:
+            ranges = [ParameterRange.parse(r.key, r) if isinstance(r, ParameterRange) else ParameterRange.parse(*r) for r in ranges]
+        keys = [r.key for r in ranges]
+        if len(set(keys)) != len(keys):
+            raise ParameterError(f"randomize: a parameter is listed twice ({', '.join(keys)})")
+        order = list(PARAMETERS)
+        object.__setattr__(self, "randomize", tuple(sorted(ranges, key=lambda r: order.index(r.key))))
+        self._check_combinations()
+
+    def _check_combinations(self) -> None:
+        """Cross-field checks over the values and every corner of the ranges."""
+        ranges = self.ranges
+        bits_high = ranges["actuation.dac_bits"].high if "actuation.dac_bits" in ranges else self.actuation.dac_bits
+        if bits_high > 0 and self.actuation.torque_limit is None and "actuation.torque_limit" not in ranges:
+            raise ParameterError("actuation.dac_bits: a DAC needs actuation.torque_limit (its range is [-L, L])")
+        # det M = I22 (I11 - I22) - c^2 cos^2 q2 is smallest at a corner of the box of
+        # inertia errors (and a payload only adds a positive semi-definite mass).
+        ends = {}
+        for name in ("inertia_11", "inertia_22", "coupling"):
+            key = f"mismatch.{name}"
+            ends[name] = (ranges[key].low, ranges[key].high) if key in ranges else (getattr(self.mismatch, name),) * 2
+        for e11 in ends["inertia_11"]:
+            for e22 in ends["inertia_22"]:
+                for ec in ends["coupling"]:
+                    try:
+                        ModelMismatch(inertia_11=e11, inertia_22=e22, coupling=ec).apply(NOMINAL_ARM, NOMINAL_FRICTION)
+                    except ValueError:
+                        raise ParameterError(
+                            f"mismatch.inertia_11/inertia_22/coupling: errors ({e11:g}, {e22:g}, {ec:g}) give an "
+                            "inertia matrix that is not positive definite"
+                        ) from None
+
+    # --- views -------------------------------------------------------------------
+    @property
+    def randomized(self) -> bool:
+        """True if some parameter is drawn per episode."""
+        return bool(self.randomize)
+
+    @property
+    def ranges(self) -> dict[str, ParameterRange]:
+        """``{dotted key: ParameterRange}`` of the randomized parameters."""
+        return {r.key: r for r in self.randomize}
+
+    def parameters(self) -> dict[str, Any]:
+        """Every section value by dotted key (pairs as tuples)."""
+        return {key: getattr(getattr(self, key.split(".")[0]), key.split(".")[1]) for key in PARAMETERS}
+
+    def with_values(self, values: Mapping[str, Any] | None = None, **kwargs: Any) -> "Scenario":
+        """A copy with some section values replaced, by dotted key, e.g.
+        ``lab.with_values({"mismatch.payload": 0.5})``."""
+        values = {**(values or {}), **kwargs}
+        updates: dict[str, dict[str, Any]] = {}
+        for key, value in values.items():
+            if key not in PARAMETERS:
+                raise ParameterError(f"{key}: unknown parameter; valid keys: {', '.join(PARAMETERS)}")
+            section, name = key.split(".")
+            updates.setdefault(section, {})[name] = value
+        return replace(self, **{s: replace(getattr(self, s), **u) for s, u in updates.items()})
+
+    # --- per-env values ----------------------------------------------------------
+    def values(self, num_envs: int = 1) -> dict[str, np.ndarray]:
+        """The section values for ``num_envs`` envs: key -> (n, 2) or (n,) array.
+
+        A ``torque_limit`` of None is +inf; ``sensing.velocity`` is an array of str.
+        """
+        out = {}
+        for key, value in self.parameters().items():
+            spec = PARAMETERS[key]
+            if spec.kind == "choice":
+                out[key] = np.full(num_envs, value, dtype=object)
+            elif spec.is_pair:
+                pair = (math.inf, math.inf) if value is None else value
+                out[key] = np.tile(np.asarray(pair, dtype=np.int64 if spec.is_integer else np.float64), (num_envs, 1))
+            else:
+                out[key] = np.full(num_envs, value, dtype=np.int64 if spec.is_integer else np.float64)
+        return out
+
+    @property
+    def draw_width(self) -> int:
+        """How many uniform numbers one env's draw takes (0 for a fixed scenario)."""
+        return sum(r.width for r in self.randomize)
+
+    def sample(self, rng: np.random.Generator, num_envs: int = 1) -> dict[str, np.ndarray]:
+        """Like :meth:`values`, with every randomized parameter drawn (per env) from ``rng``.
+
+        One call ``rng.random((num_envs, draw_width))``; so a seed fixes the draws, and
+        an env's draws from its own generator do not depend on other envs.
+        """
+        return self.sample_from_uniform(rng.random((num_envs, self.draw_width)))
+
+    def sample_from_uniform(self, uniform: np.ndarray) -> dict[str, np.ndarray]:
+        """:meth:`sample` from given uniforms (num_envs, draw_width) in [0, 1), columns in
+        :data:`PARAMETERS` order of the randomized keys (joint 1, joint 2 for pairs)."""
+        uniform = np.asarray(uniform, dtype=np.float64)
+        if uniform.ndim != 2 or uniform.shape[1] != self.draw_width:
+            raise ValueError(f"uniform must have shape (num_envs, {self.draw_width}), got {uniform.shape}")
+        out = self.values(uniform.shape[0])
+        column = 0
+        for r in self.randomize:
+            out[r.key] = r.from_uniform(uniform[:, column : column + r.width])
+            column += r.width
+        return out
+
+    def truth_params(self, time: float = 0.0) -> PlantParams:
+        """The truth plant of the section values (no draws) at ``time`` s into an episode."""
+        arm, dahl = self.mismatch.apply(NOMINAL_ARM, NOMINAL_FRICTION)
+        f = self.friction
+        grow = -math.expm1(-time / f.drift_time_constant)
+        coulomb = [c * (1.0 + a) for c, a in zip(dahl.coulomb, f.coulomb_asymmetry)]
+        negative = [c * (1.0 - a) for c, a in zip(dahl.coulomb, f.coulomb_asymmetry)]
+        if f.drifts:
+            coulomb = [c * (1.0 + d * grow) for c, d in zip(coulomb, f.drift_coulomb)]
+            negative = [c * (1.0 + d * grow) for c, d in zip(negative, f.drift_coulomb)]
+            dahl = replace(dahl, viscous=tuple(v * (1.0 + d * grow) for v, d in zip(dahl.viscous, f.drift_viscous)))
+        return PlantParams(
+            arm=arm,
+            friction=replace(dahl, coulomb=tuple(coulomb)),
+            coulomb_negative=tuple(negative),
+            static_ratio=f.static_ratio,
+            stribeck_velocity=f.stribeck_velocity,
+            bristle_damping=f.bristle_damping,
+            position_amplitude=f.position_amplitude,
+            position_periods=tuple(float(k) for k in f.position_periods),
+            position_phase=f.position_phase,
+            ripple_amplitude=self.ripple.amplitude,
+            ripple_periods=tuple(float(k) for k in self.ripple.periods),
+        )
+
+    # --- files -------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """Plain nested dict (the file format; JSON-ready, ``torque_limit`` None -> null)."""
+        out: dict[str, Any] = {"name": self.name, "description": self.description}
+        for section in SECTIONS:
+            out[section] = section_to_dict(getattr(self, section))
+        randomize: dict[str, dict[str, list]] = {}
+        for r in self.randomize:
+            section, name = r.key.split(".")
+            randomize.setdefault(section, {})[name] = r.to_plain()
+        out["randomize"] = randomize
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Any, default_name: str = "custom") -> "Scenario":
+        """Build from the file format (see ``docs/scenarios.md``); errors name the key.
+
+        ``base: NAME`` starts from a registered scenario; sections override it field by
+        field and ``randomize`` entries are added to (or replace) its ranges.
+        """
+        if not isinstance(data, Mapping):
+            raise ParameterError(f"a scenario must be a mapping with keys {', '.join(_TOP_LEVEL_KEYS)}, got {type(data).__name__}")
+        unknown = [k for k in data if k not in _TOP_LEVEL_KEYS]
+        if unknown:
+            raise ParameterError(f"{unknown[0]}: unknown key; valid top-level keys: {', '.join(_TOP_LEVEL_KEYS)}")
+        base_name = data.get("base", "paper")
+        if not isinstance(base_name, str) or base_name not in SCENARIOS:
+            raise ParameterError(f"base: must be one of {', '.join(SCENARIOS)}, got {base_name!r}")
+        base = SCENARIOS[base_name]
+        sections = {}
+        for section, section_cls in SECTIONS.items():
+            given = data.get(section) or {}
+            if not isinstance(given, Mapping):
+                raise ParameterError(f"{section}: expected a mapping of parameters, got {type(given).__name__}")
+            valid = field_specs(section_cls)
+            unknown = [k for k in given if k not in valid]
+            if unknown:
+                raise ParameterError(f"{section}.{unknown[0]}: unknown key; valid keys: {', '.join(valid)}")
+            sections[section] = replace(getattr(base, section), **given)  # validates, naming the key
+        ranges: dict[str, Any] = dict(base.ranges)
+        given_ranges = data.get("randomize", {}) or {}
+        if not isinstance(given_ranges, Mapping):
+            raise ParameterError(f"randomize: expected a mapping of sections, got {type(given_ranges).__name__}")
+        for section, entries in given_ranges.items():
+            if section not in SECTIONS:
+                raise ParameterError(f"randomize.{section}: unknown section; valid sections: {', '.join(SECTIONS)}")
+            if not isinstance(entries, Mapping):
+                raise ParameterError(f"randomize.{section}: expected a mapping of parameters, got {type(entries).__name__}")
+            for name, value in entries.items():
+                key = f"{section}.{name}"
+                if key not in PARAMETERS:
+                    valid = ", ".join(n for n, s in field_specs(SECTIONS[section]).items() if s.randomizable)
+                    raise ParameterError(f"randomize.{key}: unknown key; valid keys: {valid}")
+                ranges[key] = ParameterRange.parse(key, value)
+        name = data.get("name", default_name)
+        description = data.get("description", base.description if "base" in data else "")
+        return cls(name=name, description=description, randomize=ranges, **sections)
+
+
+# --- vectorised truth parameters -----------------------------------------------------
+def pack_truth(values: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Packed truth-plant arrays (arm (k, 6), friction (k, 2, K)) from per-env values.
+
+    The same arithmetic as :meth:`Scenario.truth_params` at time 0 (so also as
+    :meth:`ArmParams.with_payload`), without building k dataclasses (tested equal).
+    """
+    nominal = NOMINAL_ARM
+    payload = np.asarray(values["mismatch.payload"], dtype=np.float64)
+    k = payload.shape[0]
+    l1, l2 = nominal.link_length_1, nominal.link_length_2
+
+    def scaled(nominal_value, key):
+        return nominal_value * (1.0 + values[key])
+
+    arm = np.empty((k, ARM_SIZE))
+    arm[:, ARM_INERTIA_11] = scaled(nominal.inertia_11, "mismatch.inertia_11") + payload * (l1 * l1 + l2 * l2)
+    arm[:, ARM_INERTIA_22] = scaled(nominal.inertia_22, "mismatch.inertia_22") + payload * l2 * l2
+    arm[:, ARM_COUPLING] = scaled(nominal.coupling, "mismatch.coupling") + payload * l1 * l2
+    arm[:, ARM_GRAVITY_1] = scaled(nominal.gravity_moment_1, "mismatch.gravity_moment_1") + payload * l1
+    arm[:, ARM_GRAVITY_2] = scaled(nominal.gravity_moment_2, "mismatch.gravity_moment_2") + payload * l2
+    arm[:, ARM_G] = nominal.gravity
+
+    f = NOMINAL_FRICTION
+    fric = np.empty((k, 2, FRICTION_SIZE))
+    coulomb = scaled(np.asarray(f.coulomb), "mismatch.coulomb")
+    asymmetry = values["friction.coulomb_asymmetry"]
+    fric[:, :, FRICTION_SIGMA0] = scaled(np.asarray(f.sigma0), "mismatch.sigma0")
+    fric[:, :, FRICTION_COULOMB_POS] = coulomb * (1.0 + asymmetry)
+    fric[:, :, FRICTION_COULOMB_NEG] = coulomb * (1.0 - asymmetry)
+    fric[:, :, FRICTION_VISCOUS] = scaled(np.asarray(f.viscous), "mismatch.viscous")
+    fric[:, :, FRICTION_SIGMA1] = values["friction.bristle_damping"]
+    fric[:, :, FRICTION_STATIC_RATIO] = values["friction.static_ratio"]
+    fric[:, :, FRICTION_STRIBECK_VELOCITY] = values["friction.stribeck_velocity"]
+    fric[:, :, FRICTION_POSITION_AMPLITUDE] = values["friction.position_amplitude"]
+    fric[:, :, FRICTION_POSITION_PERIODS] = values["friction.position_periods"]
+    fric[:, :, FRICTION_POSITION_PHASE] = values["friction.position_phase"]
+    fric[:, :, FRICTION_RIPPLE_AMPLITUDE] = values["ripple.amplitude"]
+    fric[:, :, FRICTION_RIPPLE_PERIODS] = values["ripple.periods"]
+    if not np.all(arm[:, ARM_INERTIA_22] * (arm[:, ARM_INERTIA_11] - arm[:, ARM_INERTIA_22]) > arm[:, ARM_COUPLING] ** 2):
+        raise ParameterError("mismatch: drawn inertia errors give an inertia matrix that is not positive definite")
+    return arm, fric
+
+
+# --- the named scenarios -------------------------------------------------------------
+PAPER = Scenario(
+    name="paper",
+    description="The paper's model as the plant (Dahl friction, no other effect), ideal sensing, no limits.",
+)
+
+#: The lab rig, calibrated so that the four baselines' peak errors are each within a
+#: factor of 2 of the paper's hardware peaks (docs/scenarios.md, "How lab was calibrated").
+LAB = Scenario(
+    name="lab",
+    description="A direct-drive rig that is not the model: LuGre friction with a Stribeck peak, "
+    "asymmetric and position-dependent Coulomb levels and a warm-up drift, motor cogging, few-percent "
+    "rigid-body errors, a 50 g tip payload and misidentified friction, 655360-count encoders with "
+    "backward-difference velocity, 15/4 Nm amplifiers with a 16-bit DAC and a one-sample delay.",
+    friction=FrictionEffects(
+        static_ratio=(1.3, 1.3),
+        stribeck_velocity=(0.03, 0.03),
+        bristle_damping=(2.0, 0.5),
+        coulomb_asymmetry=(0.12, -0.14),
+        position_amplitude=(0.1, 0.15),
+        position_periods=(2, 3),
+        position_phase=(0.5, 1.5),
+        drift_coulomb=(-0.1, -0.1),
+        drift_viscous=(-0.15, -0.15),
+        drift_time_constant=30.0,
+    ),
+    ripple=RippleEffects(amplitude=(0.24, 0.04), periods=(32, 32)),
+    mismatch=ModelMismatch(
+        inertia_11=-0.06,
+        inertia_22=0.03,
+        coupling=0.05,
+        gravity_moment_1=0.05,
+        gravity_moment_2=-0.03,
+        sigma0=(-0.25, -0.25),
+        coulomb=(-0.06, 0.3),
+        viscous=(0.2, -0.15),
+        payload=0.05,
+    ),
+    sensing=SensingParams(encoder_counts=(655360, 655360), velocity="difference"),
+    actuation=ActuationParams(torque_limit=(15.0, 4.0), dac_bits=16, delay=1),
+)
+
+#: Per-episode draws of every effect; each range contains the lab value.
+RANDOMIZED = replace(
+    LAB,
+    name="randomized",
+    description="Per-episode draws of every effect from ranges that contain the lab rig (for robust policies).",
+    randomize={
+        "friction.static_ratio": (1.0, 1.8),
+        "friction.stribeck_velocity": (0.01, 0.2),
+        "friction.bristle_damping": ((0.0, 15.0), (0.0, 3.0)),
+        "friction.coulomb_asymmetry": (-0.2, 0.2),
+        "friction.position_amplitude": (0.0, 0.25),
+        "friction.position_periods": (1, 4),
+        "friction.position_phase": (0.0, 2 * math.pi),
+        "friction.drift_coulomb": (-0.25, 0.05),
+        "friction.drift_viscous": (-0.3, 0.05),
+        "friction.drift_time_constant": (5.0, 120.0),
+        "ripple.amplitude": ((0.0, 0.4), (0.0, 0.1)),
+        "ripple.periods": (8, 64),
+        "mismatch.inertia_11": (-0.15, 0.15),
+        "mismatch.inertia_22": (-0.15, 0.15),
+        "mismatch.coupling": (-0.2, 0.2),
+        "mismatch.gravity_moment_1": (-0.1, 0.1),
+        "mismatch.gravity_moment_2": (-0.15, 0.15),
+        "mismatch.sigma0": (-0.5, 0.5),
+        "mismatch.coulomb": (-0.3, 0.4),
+        "mismatch.viscous": (-0.3, 0.3),
+        "mismatch.payload": (0.0, 0.2),  # heavier saturates the 4 Nm elbow on this trajectory
+        "sensing.encoder_counts": (65536, 1048576),
+        "sensing.velocity_filter_time_constant": (0.0, 0.002),
+        "sensing.position_noise": (0.0, 2e-5),
+        "sensing.velocity_noise": (0.0, 0.01),
+        "actuation.torque_limit": ((13.5, 16.5), (3.6, 4.4)),
+        "actuation.dac_bits": (12, 16),
+        "actuation.delay": (0, 1),
+    },
+)
+
+#: Registered scenarios by name.
+SCENARIOS: dict[str, Scenario] = {s.name: s for s in (PAPER, LAB, RANDOMIZED)}
+
+SCENARIO_FILE_SUFFIXES = (".yaml", ".yml", ".toml")
+
+
+def get_scenario(name_or_path: "str | Path | Scenario") -> Scenario:
+    """A registered scenario by name, or one loaded from a ``.yaml``/``.yml``/``.toml`` file.
+
+    Raises :class:`~dahl_gym.params.ParameterError` (a ``ValueError``) with a message
+    naming the problem: unknown name, missing file, bad key, type or value.
+    """
+    if isinstance(name_or_path, Scenario):
+        return name_or_path
+    if isinstance(name_or_path, str) and name_or_path in SCENARIOS:
+        return SCENARIOS[name_or_path]
+    path = Path(name_or_path)
+    if path.suffix.lower() in SCENARIO_FILE_SUFFIXES:
+        return load_scenario(path)
+    raise ParameterError(
+        f"unknown scenario {str(name_or_path)!r}; valid names: {', '.join(SCENARIOS)}, "
+        f"or a scenario file ({', '.join(SCENARIO_FILE_SUFFIXES)})"
+    )
+
+
+def load_scenario(path: "str | Path") -> Scenario:
+    """Read a scenario file (YAML or TOML); the name defaults to the file's stem."""
+    path = Path(path)
+    if not path.is_file():
+        raise ParameterError(f"{path}: no such scenario file")
+    suffix = path.suffix.lower()
+    try:
+        if suffix == ".toml":
+            with path.open("rb") as fh:
+                data = tomllib.load(fh)
+        elif suffix in (".yaml", ".yml"):
+            import yaml
+
+            data = yaml.load(path.read_text(), Loader=_yaml_loader())  # noqa: S506 - a SafeLoader subclass
+        else:
+            raise ParameterError(f"{path}: a scenario file must end in {', '.join(SCENARIO_FILE_SUFFIXES)}")
+    except ParameterError:
+        raise
+    except Exception as exc:  # the parsers' own error types
+        raise ParameterError(f"{path}: could not parse {suffix[1:].upper()}: {exc}") from None
+    if data is None:
+        raise ParameterError(f"{path}: empty scenario file")
+    try:
+        return Scenario.from_dict(data, default_name=path.stem)
+    except ParameterError as exc:
+        raise ParameterError(f"{path}: {exc}") from None
+
+
+@functools.cache
+def _yaml_loader():
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        """SafeLoader that also reads ``1e-3`` as a float (YAML 1.1 would read a string)."""
+
+    Loader.add_implicit_resolver(
+        "tag:yaml.org,2002:float",
+        re.compile(
+            r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+            |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+            |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+            |[-+]?\.(?:inf|Inf|INF)
+            |\.(?:nan|NaN|NAN))$""",
+            re.X,
+        ),
+        list("-+0123456789."),
+    )
+    return Loader
+
+
+__all__ = [
+    "LAB",
+    "PAPER",
+    "PARAMETERS",
+    "RANDOMIZED",
+    "SCENARIOS",
+    "SECTIONS",
+    "ParameterError",
+    "ParameterRange",
+    "Scenario",
+    "get_scenario",
+    "load_scenario",
+    "pack_truth",
+]
