@@ -31,3 +31,9 @@ __all__ = [
     "peak_error_deg_s",
     "run_trial",
 ]
+
+# Gymnasium ids (entry_point + vector_entry_point); no torch / SB3 / matplotlib here.
+from .envs import ENV_IDS, register_envs  # noqa: E402
+
+register_envs()
+__all__ += ["ENV_IDS"]

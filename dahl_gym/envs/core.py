@@ -1,0 +1,555 @@
+"""The batch-first environment core: one object that every env view steps.
+
+:class:`ArmBatch` holds ``num_envs`` simulated rigs (:class:`dahl_gym.rig.Rig`, the same
+plant + sensing + actuation that :func:`dahl_gym.rollout.run_trial` steps), the
+baseline controller of the residual mode, the reference tables and the bookkeeping
+(velocity-error history, integral of the measured error, rewards, safety). The single
+env, the Gymnasium vector env and the SB3 VecEnv are thin views over it; no physics is
+written here.
+
+Per 1 ms sample k the sequence is the one of ``run_trial``::
+
+    q_m, qdot_m = rig.measure()                   # sample k
+    tau_base    = baseline._step(w_d(k), wdot_d(k), q_m, qdot_m)       (residual mode)
+    tau         = tau_base + held policy torque
+    rig.apply(tau)                                # hold over [t_k, t_k+1)
+
+and the metric and reward use the true velocity error ``w~(k) = w_d(k) - qdot(k)`` at
+the samples k = 0..N, as ``run_trial`` does. The policy acts every ``action_period``
+samples; its torque is held in between.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from ..metrics import l2t, peak_error_deg_s
+from ..params import SAMPLE_PERIOD
+from . import references
+from ._scenario import ScenarioAdapter
+
+MODES = ("torque", "residual")
+
+#: Observation normalisation (see the env docstrings): value / scale, then clipped.
+VELOCITY_SCALE = 5.0  # rad/s
+ACCELERATION_SCALE = 50.0  # rad/s^2
+ERROR_SCALE = 0.1  # rad/s
+INTEGRAL_SCALE = 0.01  # rad
+OBS_CLIP = 10.0  # every normalised entry is clipped to [-OBS_CLIP, OBS_CLIP]
+
+DEFAULT_TORQUE_LIMIT = (15.0, 4.0)  # Nm, motor model peaks (equations.md), when a scenario sets none
+DEFAULT_VELOCITY_LIMIT = (10.0, 10.0)  # rad/s, safety limit on the measured joint speed
+DEFAULT_TORQUE_SAFETY = 5.0  # terminate when |commanded torque| > this x torque limit (baselines: at most 3.8x on 24 randomized draws)
+DEFAULT_TORQUE_PENALTY = 1e-6  # (rad/s)^2 per unit squared normalised action
+
+
+# Packed layouts, so that each compiled call takes few arguments (dispatch cost).
+# cfg (16,) float64: the constants of a batch.
+CFG_DT, CFG_TORQUE_PENALTY, CFG_TERMINATION_PENALTY, CFG_LIMIT_COST, CFG_SAMPLES, CFG_HORIZON, CFG_LAST, CFG_WITH_BASE = range(8)
+CFG_VELOCITY_LIMIT, CFG_TORQUE_LIMIT, CFG_ACTION_SCALE, CFG_SAFE_TORQUE = 8, 10, 12, 14  # pairs
+CFG_SIZE = 16
+# fstate (n, 8) float64 per row: measured error (2), its integral xi (2), clipped action (2),
+# sum of ||w~||^2 over the current step, reward.
+F_ERR, F_XI, F_ACTION, F_SQ_SUM, F_REWARD = 0, 2, 4, 6, 7
+F_SIZE = 8
+# istate (n, 2) int64: sample index k, policy steps. flags (n, 3) bool: unsafe, terminated, truncated.
+I_K, I_STEPS = 0, 1
+B_UNSAFE, B_TERMINATED, B_TRUNCATED = 0, 1, 2
+
+
+@njit(cache=True)
+def _begin_step(action, cfg, fstate, held, flags):
+    """Clip the policy action to [-1, 1], scale it to torque (Nm), clear the step sums.
+
+    Returns False (and changes nothing) if an action entry is NaN or inf.
+    """
+    for i in range(action.shape[0]):
+        for j in range(2):
+            if not math.isfinite(action[i, j]):
+                return False
+    for i in range(action.shape[0]):
+        for j in range(2):
+            a = min(max(action[i, j], -1.0), 1.0)
+            fstate[i, F_ACTION + j] = a
+            held[i, j] = a * cfg[CFG_ACTION_SCALE + j]
+        fstate[i, F_SQ_SUM] = 0.0
+        flags[i, B_UNSAFE] = False
+    return True
+
+
+@njit(cache=True)
+def _command(base, held, torque, cfg, flags):
+    """Commanded torque = baseline + held policy torque; flag rows beyond the safety limit."""
+    for i in range(torque.shape[0]):
+        for j in range(2):
+            t = base[i, j] + held[i, j]
+            torque[i, j] = t
+            if abs(t) > cfg[CFG_SAFE_TORQUE + j]:
+                flags[i, B_UNSAFE] = True
+
+
+@njit(cache=True, inline="always")
+def _record_rows(istate, ref_w, ref_wdot, qdot_true, qdot_meas, cfg, w_now, wdot_now, fstate, err_hist, flags):
+    """Advance every row to its next sample k + 1 and book it: reference, errors, history,
+    reward sum, speed safety.
+
+    ref tables: (1 or n, N + 1, 2). The integral xi first takes the previous sample's
+    measured error (which entered the previous observation, like the controllers' xi).
+    """
+    shared = ref_w.shape[0] == 1
+    last = ref_w.shape[1] - 1
+    dt = cfg[CFG_DT]
+    for i in range(w_now.shape[0]):
+        r = 0 if shared else i
+        ki = istate[i, I_K] + 1
+        istate[i, I_K] = ki
+        kk = ki if ki <= last else last
+        total = 0.0
+        for j in range(2):
+            fstate[i, F_XI + j] += dt * fstate[i, F_ERR + j]
+            w = ref_w[r, kk, j]
+            w_now[i, j] = w
+            wdot_now[i, j] = ref_wdot[r, kk, j]
+            fstate[i, F_ERR + j] = w - qdot_meas[i, j]
+            e = w - qdot_true[i, j]
+            if ki <= last:
+                err_hist[i, ki, j] = e
+            total += e * e
+            if abs(qdot_meas[i, j]) > cfg[CFG_VELOCITY_LIMIT + j]:
+                flags[i, B_UNSAFE] = True
+        fstate[i, F_SQ_SUM] += total
+
+
+@njit(cache=True)
+def _record(istate, ref_w, ref_wdot, qdot_true, qdot_meas, cfg, w_now, wdot_now, fstate, err_hist, flags):
+    _record_rows(istate, ref_w, ref_wdot, qdot_true, qdot_meas, cfg, w_now, wdot_now, fstate, err_hist, flags)
+
+
+@njit(cache=True)
+def _start(rows, ref_w, ref_wdot, qdot_true, qdot_meas, w_now, wdot_now, fstate, err_hist):
+    """Book sample 0 of the rows that start an episode (xi = 0, the history restarts)."""
+    shared = ref_w.shape[0] == 1
+    for i in range(w_now.shape[0]):
+        if not rows[i]:
+            continue
+        r = 0 if shared else i
+        for j in range(2):
+            w = ref_w[r, 0, j]
+            w_now[i, j] = w
+            wdot_now[i, j] = ref_wdot[r, 0, j]
+            fstate[i, F_ERR + j] = w - qdot_meas[i, j]
+            fstate[i, F_XI + j] = 0.0
+            err_hist[i, 0, j] = w - qdot_true[i, j]
+
+
+@njit(cache=True, inline="always")
+def _clip(v):
+    if not (v <= OBS_CLIP):  # also maps NaN to the bound
+        return OBS_CLIP
+    if v < -OBS_CLIP:
+        return -OBS_CLIP
+    return v
+
+
+@njit(cache=True)
+def _observe(q_meas, qdot_meas, w_now, wdot_now, base, cfg, fstate, obs):
+    """Fill the normalised observation rows (float32), see the env docstrings."""
+    with_base = cfg[CFG_WITH_BASE] != 0.0
+    for i in range(obs.shape[0]):
+        for j in range(2):
+            obs[i, 2 * j] = math.sin(q_meas[i, j])
+            obs[i, 2 * j + 1] = math.cos(q_meas[i, j])
+            obs[i, 4 + j] = _clip(qdot_meas[i, j] / VELOCITY_SCALE)
+            obs[i, 6 + j] = _clip(w_now[i, j] / VELOCITY_SCALE)
+            obs[i, 8 + j] = _clip(wdot_now[i, j] / ACCELERATION_SCALE)
+            obs[i, 10 + j] = _clip(fstate[i, F_ERR + j] / ERROR_SCALE)
+            obs[i, 12 + j] = _clip(fstate[i, F_XI + j] / INTEGRAL_SCALE)
+            if with_base:
+                obs[i, 14 + j] = _clip(base[i, j] / cfg[CFG_TORQUE_LIMIT + j])
+
+
+def observe(q_meas, qdot_meas, w_d, wdot_d, base_torque, velocity_error, error_integral, torque_limit, out=None) -> np.ndarray:
+    """The residual env's observation rows, computed by the env's own :func:`_observe`.
+
+    For controllers that run a trained policy outside the env (``agents.ResidualController``):
+    q_meas (rad), qdot_meas (rad/s), w_d (rad/s), wdot_d (rad/s^2), base_torque (Nm),
+    velocity_error = w_d - qdot_meas (rad/s), error_integral (rad), each (n, 2);
+    torque_limit (2,) Nm. Returns (n, 16) float32 (``out`` if given), normalised and clipped
+    exactly as the env's observation.
+    """
+    n = np.shape(q_meas)[0]
+    cfg = np.zeros(CFG_SIZE)
+    cfg[CFG_WITH_BASE] = 1.0
+    cfg[CFG_TORQUE_LIMIT : CFG_TORQUE_LIMIT + 2] = torque_limit
+    fstate = np.zeros((n, F_SIZE))
+    fstate[:, F_ERR : F_ERR + 2] = velocity_error
+    fstate[:, F_XI : F_XI + 2] = error_integral
+    out = np.zeros((n, 16), dtype=np.float32) if out is None else out
+    f64 = [np.ascontiguousarray(a, dtype=np.float64) for a in (q_meas, qdot_meas, w_d, wdot_d, base_torque)]
+    _observe(*f64, cfg, fstate, out)
+    return out
+
+
+@njit(cache=True, inline="always")
+def _end_rows(q_meas, qdot_meas, w_now, wdot_now, base, cfg, fstate, istate, flags, obs):
+    _observe(q_meas, qdot_meas, w_now, wdot_now, base, cfg, fstate, obs)
+    samples = cfg[CFG_SAMPLES]
+    penalty = cfg[CFG_TORQUE_PENALTY]
+    fixed = cfg[CFG_TERMINATION_PENALTY]
+    horizon = int(cfg[CFG_HORIZON])
+    last = int(cfg[CFG_LAST])
+    for i in range(obs.shape[0]):
+        a2 = fstate[i, F_ACTION] ** 2 + fstate[i, F_ACTION + 1] ** 2
+        r = -fstate[i, F_SQ_SUM] / samples - penalty * a2
+        steps = istate[i, I_STEPS] + 1
+        istate[i, I_STEPS] = steps
+        unsafe = flags[i, B_UNSAFE]
+        flags[i, B_TERMINATED] = unsafe
+        if unsafe:
+            if fixed >= 0.0:
+                r -= fixed
+            else:  # the rest of the episode at the velocity-error safety limit
+                r -= cfg[CFG_LIMIT_COST] * max(horizon - steps, 0)
+        flags[i, B_TRUNCATED] = (istate[i, I_K] >= last) and not unsafe
+        fstate[i, F_REWARD] = r
+
+
+@njit(cache=True)
+def _end_step(q_meas, qdot_meas, w_now, wdot_now, base, cfg, fstate, istate, flags, obs):
+    """Observation, reward, termination and truncation of every row after a policy step."""
+    _end_rows(q_meas, qdot_meas, w_now, wdot_now, base, cfg, fstate, istate, flags, obs)
+
+
+@njit(cache=True)
+def _record_end_step(istate, ref_w, ref_wdot, qdot_true, q_meas, qdot_meas, cfg, w_now, wdot_now, base, fstate, err_hist,
+                     flags, obs):  # fmt: skip
+    """:func:`_record` of the last sample and :func:`_end_step` in one call (direct mode)."""
+    _record_rows(istate, ref_w, ref_wdot, qdot_true, qdot_meas, cfg, w_now, wdot_now, fstate, err_hist, flags)
+    _end_rows(q_meas, qdot_meas, w_now, wdot_now, base, cfg, fstate, istate, flags, obs)
+
+
+def _pair(name: str, value, *, positive: bool = True) -> np.ndarray:
+    try:
+        arr = np.array(np.broadcast_to(np.asarray(value, dtype=np.float64), (2,)))
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number or a pair (joint 1, joint 2), got {value!r}") from None
+    if not np.all(np.isfinite(arr)) or (positive and np.any(arr <= 0)):
+        raise ValueError(f"{name} must be finite{' and > 0' if positive else ''}, got {value!r}")
+    return arr
+
+
+def samples_per_action(action_period) -> int:
+    """action_period in ms -> samples of 1 ms per policy step; a clear error otherwise."""
+    if isinstance(action_period, bool) or not isinstance(action_period, (int, float, np.integer, np.floating)):
+        raise TypeError(f"action_period must be a number of milliseconds, got {action_period!r}")
+    if not math.isfinite(action_period) or action_period <= 0:
+        raise ValueError(f"action_period must be a positive number of ms, got {action_period!r}")
+    samples = int(round(action_period))
+    if abs(samples - action_period) > 1e-9:
+        raise ValueError(
+            f"action_period must be a whole multiple of the 1 ms control period, got {action_period!r} ms"
+        )
+    return samples
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """The validated arguments of an environment (see the env class docstrings)."""
+
+    mode: str
+    scenario: ScenarioAdapter
+    baseline: object  # a controller name, a controller object (residual mode), or None
+    baseline_kwargs: dict
+    residual_scale: float
+    action_period: int  # samples of 1 ms
+    reference: str
+    duration: float  # s
+    torque_limit: np.ndarray  # (2,) Nm
+    velocity_limit: np.ndarray  # (2,) rad/s
+    torque_safety: float  # x torque limit
+    torque_penalty: float
+    termination_penalty: float | None
+
+    @property
+    def horizon(self) -> int:
+        """Policy steps per episode."""
+        return int(round(self.duration / SAMPLE_PERIOD)) // self.action_period
+
+    @property
+    def action_scale(self) -> np.ndarray:
+        """Nm per unit action, (2,)."""
+        return self.torque_limit * (self.residual_scale if self.mode == "residual" else 1.0)
+
+    def make_baseline(self):
+        """A fresh baseline controller (a new one by name, or a copy of the given object)."""
+        if isinstance(self.baseline, str):
+            from baselines import make_controller
+
+            return make_controller(self.baseline, **self.baseline_kwargs)
+        if self.baseline_kwargs:
+            raise ValueError("baseline_kwargs apply to a baseline given by name only")
+        return copy.deepcopy(self.baseline)
+
+    @property
+    def baseline_name(self) -> str | None:
+        if self.baseline is None or isinstance(self.baseline, str):
+            return self.baseline
+        return getattr(self.baseline, "name", type(self.baseline).__name__)
+
+    @property
+    def obs_size(self) -> int:
+        return 16 if self.mode == "residual" else 14
+
+    @classmethod
+    def build(
+        cls,
+        mode: str,
+        scenario="paper",
+        baseline: str | None = None,
+        baseline_kwargs: dict | None = None,
+        residual_scale: float = 0.1,
+        action_period=1,
+        reference: str = "paper",
+        duration: float = 10.0,
+        torque_limit=None,
+        velocity_limit=DEFAULT_VELOCITY_LIMIT,
+        torque_safety: float = DEFAULT_TORQUE_SAFETY,
+        torque_penalty: float = DEFAULT_TORQUE_PENALTY,
+        termination_penalty: float | None = None,
+    ) -> "EnvConfig":
+        if mode not in MODES:
+            raise ValueError(f"unknown mode {mode!r}; valid modes: {', '.join(MODES)}")
+        adapter = scenario if isinstance(scenario, ScenarioAdapter) else ScenarioAdapter(scenario)
+        if mode == "residual":
+            if isinstance(baseline, str):
+                from baselines import CONTROLLERS  # imported only when a baseline is named
+
+                if baseline not in CONTROLLERS:
+                    raise ValueError(f"unknown baseline {baseline!r}; valid names: {', '.join(CONTROLLERS)}")
+            elif not (callable(getattr(baseline, "_step", None)) and callable(getattr(baseline, "reset", None))):
+                raise ValueError(
+                    f"baseline must be a controller name or a controller object (reset, _step), got {baseline!r}"
+                )
+            if not (isinstance(residual_scale, (int, float)) and math.isfinite(residual_scale) and residual_scale > 0):
+                raise ValueError(f"residual_scale must be a number > 0 (fraction of the torque limit), got {residual_scale!r}")
+        elif baseline is not None:
+            raise ValueError("the direct-torque env has no baseline; use the residual env for baseline=...")
+        period = samples_per_action(action_period)
+        if reference not in references.REFERENCES:
+            raise ValueError(f"unknown reference {reference!r}; valid names: {', '.join(references.REFERENCES)}")
+        if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
+            raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
+        samples = int(round(duration / SAMPLE_PERIOD))
+        if abs(samples * SAMPLE_PERIOD - duration) > 1e-9 or samples % period:
+            raise ValueError(f"duration {duration} s must be a whole number of action periods ({period} ms)")
+        limit = adapter.torque_limit() if torque_limit is None else _pair("torque_limit", torque_limit)
+        if limit is None:
+            limit = np.array(DEFAULT_TORQUE_LIMIT)
+        for name, value in (("torque_safety", torque_safety), ("torque_penalty", torque_penalty)):
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a number >= 0, got {value!r}")
+        if torque_safety < 1.0:
+            raise ValueError(f"torque_safety must be >= 1 (a multiple of the torque limit), got {torque_safety!r}")
+        if termination_penalty is not None and not (
+            isinstance(termination_penalty, (int, float)) and math.isfinite(termination_penalty) and termination_penalty >= 0
+        ):
+            raise ValueError(f"termination_penalty must be None or a number >= 0, got {termination_penalty!r}")
+        return cls(
+            mode=mode,
+            scenario=adapter,
+            baseline=baseline if mode == "residual" else None,
+            baseline_kwargs=dict(baseline_kwargs or {}),
+            residual_scale=float(residual_scale),
+            action_period=period,
+            reference=reference,
+            duration=float(duration),
+            torque_limit=limit,
+            velocity_limit=_pair("velocity_limit", velocity_limit),
+            torque_safety=float(torque_safety),
+            torque_penalty=float(torque_penalty),
+            termination_penalty=None if termination_penalty is None else float(termination_penalty),
+        )
+
+
+class ArmBatch:
+    """``num_envs`` environments stepped together (the core of every env view).
+
+    After :meth:`reset` / :meth:`step` the results live in preallocated arrays:
+    ``obs`` (n, D) float32, ``reward`` (n,) float64, ``terminated`` / ``truncated`` (n,)
+    bool. Row i uses the random generator ``rngs[i]`` for its episode draws (reference,
+    randomized scenario, sensor noise), so a row equals a single env seeded the same.
+    """
+
+    def __init__(self, config: EnvConfig, num_envs: int) -> None:
+        if isinstance(num_envs, bool) or int(num_envs) != num_envs or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        n = self.num_envs = int(num_envs)
+        self.config = config
+        self.dt = SAMPLE_PERIOD
+        self.period = config.action_period
+        self.horizon = config.horizon
+        self.last = self.horizon * self.period  # N, the final sample index
+        self.rig = config.scenario.make_rig(n)
+        self.controller = None
+        if config.mode == "residual":
+            self.controller = config.make_baseline()
+            self.controller.reset(n)
+        self.rngs: list[np.random.Generator] = [np.random.default_rng() for _ in range(n)]
+        self.episode_seeds = np.zeros(n, dtype=np.int64)  # rig seed of each row's episode
+        self._apply = self.rig._apply  # pre-validated fast path; torque buffers are the core's own
+        self._measure = config.scenario.measurement_views(self.rig)
+        self.scale = config.action_scale
+        self.velocity_limit = config.velocity_limit
+        self.safe_torque = config.torque_safety * config.torque_limit
+        self.termination_penalty = -1.0 if config.termination_penalty is None else config.termination_penalty
+        self.limit_cost = float(np.sum(config.velocity_limit**2))
+        # References: one shared table for the paper trajectory, else one per row.
+        paper = references.paper_reference(config.duration, self.dt)
+        if config.reference == "paper":
+            self.ref_w, self.ref_wdot = paper[0][None].copy(), paper[1][None].copy()
+        else:
+            self.ref_w = np.zeros((n, self.last + 1, 2))
+            self.ref_wdot = np.zeros((n, self.last + 1, 2))
+        self.err_hist = np.zeros((n, self.last + 1, 2))  # true w~ at samples 0..N, rad/s
+        self.cfg = np.zeros(CFG_SIZE)
+        c = self.cfg
+        c[CFG_DT], c[CFG_TORQUE_PENALTY], c[CFG_TERMINATION_PENALTY] = self.dt, config.torque_penalty, self.termination_penalty
+        c[CFG_LIMIT_COST], c[CFG_SAMPLES], c[CFG_HORIZON], c[CFG_LAST] = self.limit_cost, self.period, self.horizon, self.last
+        c[CFG_WITH_BASE] = float(config.mode == "residual")
+        c[CFG_VELOCITY_LIMIT : CFG_VELOCITY_LIMIT + 2] = config.velocity_limit
+        c[CFG_TORQUE_LIMIT : CFG_TORQUE_LIMIT + 2] = config.torque_limit
+        c[CFG_ACTION_SCALE : CFG_ACTION_SCALE + 2] = self.scale
+        c[CFG_SAFE_TORQUE : CFG_SAFE_TORQUE + 2] = self.safe_torque
+        self.fstate = np.zeros((n, F_SIZE))
+        self.istate = np.zeros((n, 2), dtype=np.int64)
+        self.flags = np.zeros((n, 3), dtype=np.bool_)
+        # Named views of the packed state (n,) / (n, 2):
+        self.k = self.istate[:, I_K]  # current sample per row
+        self.steps = self.istate[:, I_STEPS]  # policy steps per row
+        self.err_meas = self.fstate[:, F_ERR : F_ERR + 2]  # measured velocity error, rad/s
+        self.xi = self.fstate[:, F_XI : F_XI + 2]  # integral of the measured velocity error, rad
+        self.action_clipped = self.fstate[:, F_ACTION : F_ACTION + 2]
+        self.reward = self.fstate[:, F_REWARD]
+        self.unsafe = self.flags[:, B_UNSAFE]
+        self.terminated = self.flags[:, B_TERMINATED]
+        self.truncated = self.flags[:, B_TRUNCATED]
+        self.w_now = np.zeros((n, 2))
+        self.wdot_now = np.zeros((n, 2))
+        self.base = np.zeros((n, 2))  # baseline torque at the current sample, Nm
+        self.held = np.zeros((n, 2))  # policy torque held over the action period, Nm
+        self.torque = np.zeros((n, 2))  # commanded torque, Nm
+        self.action_in = np.zeros((n, 2))
+        self.obs = np.zeros((n, config.obs_size), dtype=np.float32)
+        self.q_meas = np.zeros((n, 2))
+        self.qdot_meas = np.zeros((n, 2))
+        self._all = np.ones(n, dtype=np.bool_)
+        self._residual = config.mode == "residual"
+
+    # --- episodes -------------------------------------------------------------------
+    def reset(self, rows: np.ndarray | None = None) -> None:
+        """Start new episodes in ``rows`` ((n,) bool, default all) and observe sample 0.
+
+        Row i draws from ``rngs[i]``: first its rig seed (scenario draws, sensor noise),
+        then its reference (for the family references).
+        """
+        rows = self._all if rows is None else np.asarray(rows, dtype=np.bool_)
+        cfg = self.config
+        cfg.scenario.reset_rows(self.rig, rows, self.rngs, self.episode_seeds)
+        if cfg.reference != "paper":
+            for i in np.flatnonzero(rows):
+                self.ref_w[i], self.ref_wdot[i] = references.draw_reference(
+                    cfg.reference, self.rngs[i], cfg.duration, self.dt, cfg.torque_limit
+                )
+        self.k[rows] = 0
+        self.steps[rows] = 0
+        self.held[rows] = 0.0
+        self.action_clipped[rows] = 0.0
+        self.terminated[rows] = False
+        self.truncated[rows] = False
+        self.reward[rows] = 0.0
+        q_meas, qdot_meas = self._measure()  # idempotent between applies: other rows unchanged
+        self.q_meas, self.qdot_meas = q_meas, qdot_meas
+        _start(rows, self.ref_w, self.ref_wdot, self.rig.plant.qdot, qdot_meas, self.w_now, self.wdot_now,
+               self.fstate, self.err_hist)  # fmt: skip
+        if self._residual:
+            self._masked_baseline(rows)
+        _observe(q_meas, qdot_meas, self.w_now, self.wdot_now, self.base, self.cfg, self.fstate, self.obs)
+
+    def _masked_baseline(self, rows: np.ndarray) -> None:
+        """Baseline torque of sample 0 for ``rows`` only; other rows' controller state is untouched."""
+        ctrl = self.controller
+        ctrl.reset(mask=rows)
+        if rows.all():
+            ctrl._step(self.w_now, self.wdot_now, self.q_meas, self.qdot_meas, self.base)
+            return
+        full = ctrl.state
+        sub = full[rows]
+        out = np.empty((sub.shape[0], 2))
+        ctrl.state = sub  # Controller._step advances exactly self.state (its documented contract)
+        try:
+            args = [np.ascontiguousarray(a[rows]) for a in (self.w_now, self.wdot_now, self.q_meas, self.qdot_meas)]
+            ctrl._step(*args, out)
+        finally:
+            ctrl.state = full
+        full[rows] = sub
+        self.base[rows] = out
+
+    # --- one policy step --------------------------------------------------------------
+    def step(self, actions: np.ndarray) -> None:
+        """Advance every row one action period with ``actions`` (n, 2) in [-1, 1] (clipped)."""
+        cfg, fstate, istate, flags, held = self.cfg, self.fstate, self.istate, self.flags, self.held
+        if not _begin_step(actions, cfg, fstate, held, flags):
+            bad = np.argwhere(~np.isfinite(actions))
+            raise ValueError(f"action contains NaN or inf (at {bad[:4].tolist()}); actions must be finite")
+        rig, ctrl, apply, measure = self.rig, self.controller, self._apply, self._measure
+        plant_qdot = rig.plant.qdot
+        ref_w, ref_wdot, w_now, wdot_now, err_hist, base = self.ref_w, self.ref_wdot, self.w_now, self.wdot_now, self.err_hist, self.base
+        if self._residual:
+            torque = self.torque
+            for _ in range(self.period):
+                _command(base, held, torque, cfg, flags)
+                apply(torque)
+                q_meas, qdot_meas = measure()
+                _record(istate, ref_w, ref_wdot, plant_qdot, qdot_meas, cfg, w_now, wdot_now, fstate, err_hist, flags)
+                ctrl._step(w_now, wdot_now, q_meas, qdot_meas, base)
+            _end_step(q_meas, qdot_meas, w_now, wdot_now, base, cfg, fstate, istate, flags, self.obs)
+        else:
+            for _ in range(self.period - 1):
+                apply(held)
+                q_meas, qdot_meas = measure()
+                _record(istate, ref_w, ref_wdot, plant_qdot, qdot_meas, cfg, w_now, wdot_now, fstate, err_hist, flags)
+            apply(held)
+            q_meas, qdot_meas = measure()
+            _record_end_step(istate, ref_w, ref_wdot, plant_qdot, q_meas, qdot_meas, cfg, w_now, wdot_now, base, fstate,
+                             err_hist, flags, self.obs)  # fmt: skip
+        self.q_meas, self.qdot_meas = q_meas, qdot_meas
+
+    # --- episode results ----------------------------------------------------------------
+    def episode_metrics(self, i: int) -> dict:
+        """L2_T (rad/s) and peak |w~| (deg/s) of row i's episode so far, by dahl_gym.metrics."""
+        k = int(min(self.k[i], self.last))
+        history = self.err_hist[i, : k + 1][:, None, :]  # (k + 1, 1, 2), as Trial.velocity_error
+        return {
+            "l2t": float(np.atleast_1d(l2t(history, dt=self.dt))[0]),
+            "peak_error_deg_s": np.atleast_2d(peak_error_deg_s(history))[0],
+            "episode_time": k * self.dt,
+        }
+
+    def final_info(self, i: int) -> dict:
+        """The info of row i's last step: episode metrics and why it ended."""
+        info = self.episode_metrics(i)
+        info["terminated_by_safety"] = bool(self.terminated[i])
+        return info
+
+    def set_state(self, q=None, qdot=None, z=None, rows: np.ndarray | None = None) -> None:
+        """Overwrite the plant state of ``rows`` (tests and what-if studies); (n, 2) or (2,)."""
+        rows = self._all if rows is None else np.asarray(rows, dtype=np.bool_)
+        plant = self.rig.plant
+        for name, value in (("q", q), ("qdot", qdot), ("z", z)):
+            if value is not None:
+                getattr(plant, name)[rows] = np.broadcast_to(np.asarray(value, dtype=np.float64), (self.num_envs, 2))[rows]

@@ -1,0 +1,138 @@
+"""Residual torque on top of one of the paper's controllers."""
+
+from __future__ import annotations
+
+from .arm_env import ArmEnv
+from .core import DEFAULT_TORQUE_PENALTY, DEFAULT_TORQUE_SAFETY, DEFAULT_VELOCITY_LIMIT, EnvConfig
+
+RESIDUAL_ACTION_PERIOD = 10  # ms
+RESIDUAL_SCALE = 0.1  # fraction of the torque limit
+
+
+class DahlArmResidualEnv(ArmEnv):
+    """
+    ## Description
+
+    Velocity tracking on the 2-DOF direct-drive arm of Moreno, Kelly & Campa (2003) with
+    strong Dahl joint friction, where a baseline controller (``baseline``, default the
+    paper's PD+ with Dahl observer ``"pd-dahl"``) runs at 1 kHz and the policy adds a
+    bounded torque correction: ``tau = tau_baseline + residual``. The baseline runs at
+    every 1 ms sample with exactly what a real rig measures; the policy acts every
+    ``action_period`` ms (default 10) and its residual is held in between. With a zero
+    action the env is the baseline's closed loop, sample for sample: the episode's
+    ``l2t`` equals ``run_trial(make_controller(baseline), ...)`` / ``dahl-gym reproduce``
+    for the scenario, exactly.
+
+    ## Action Space
+
+    ``Box(-1, 1, (2,), float32)``: the residual torque of joints 1 and 2 as a fraction of
+    ``residual_scale * torque_limit`` (default 0.1 x 15 / 4 Nm = 1.5 / 0.4 Nm). Actions
+    outside [-1, 1] are clipped; a NaN or inf action raises ``ValueError``.
+
+    ## Observation Space
+
+    ``Box(float32, (16,))``, everything from what a real rig measures (never the bristle
+    state), normalised and clipped to [-10, 10]:
+
+    | index | observation | unit | scale | min | max |
+    |---|---|---|---|---|---|
+    | 0, 1 | sin, cos of measured q1 | - | 1 | -1 | 1 |
+    | 2, 3 | sin, cos of measured q2 | - | 1 | -1 | 1 |
+    | 4, 5 | measured joint velocity qdot1, qdot2 | rad/s | 5 | -10 | 10 |
+    | 6, 7 | desired velocity w_d1, w_d2 | rad/s | 5 | -10 | 10 |
+    | 8, 9 | desired acceleration wdot_d1, wdot_d2 | rad/s^2 | 50 | -10 | 10 |
+    | 10, 11 | measured velocity error w_d - qdot | rad/s | 0.1 | -10 | 10 |
+    | 12, 13 | integral of the measured velocity error | rad | 0.01 | -10 | 10 |
+    | 14, 15 | baseline torque at this sample | Nm | torque limit | -10 | 10 |
+
+    Each entry is ``value / scale``. The observation is that of the first sample of the
+    coming action period; the baseline torque shown is the one about to be applied.
+
+    ## Rewards
+
+    Per policy step: ``-mean_k ||w~(t_k)||^2 - torque_penalty ||a||^2`` over the step's
+    1 ms samples, with the *true* velocity error ``w~ = w_d - qdot`` (rad/s) after each
+    sample and ``a`` the clipped action. Without the penalty the episode return is
+    ``-(N / P) L2_T^2`` (N samples, P samples per action; ``w~(0) = 0``), so
+    ``L2_T = sqrt(-mean reward)``; a zero action costs nothing. ``torque_penalty``
+    defaults to 1e-6 (rad/s)^2.
+
+    ## Starting State
+
+    At rest at q = 0 (hanging straight down), bristles relaxed, the baseline's integrators
+    and observer at zero, as in the paper (the scenario may draw its own variations).
+
+    ## Episode End
+
+    * Truncation: after ``duration`` (10 s), i.e. ``max_episode_steps`` = 1000 policy steps
+      at the default 10 ms (registered). The env also truncates at the end of its
+      reference itself, so changing ``action_period`` keeps 10 s episodes (pass
+      ``max_episode_steps=duration / action_period`` to ``gym.make`` for the TimeLimit).
+    * Termination (safety): a measured joint speed above ``velocity_limit`` (10 rad/s) at
+      any 1 ms sample, or a commanded torque (baseline + residual) above ``torque_safety``
+      (5) times the torque limit: far more than the amplifier can give, the loop has lost
+      control (the baselines stay below 4x, 3.8x at most over 24 ``randomized`` draws). The last reward
+      then also carries the termination penalty: by default the remaining policy steps
+      times ``||velocity_limit||^2`` (``termination_penalty`` overrides it).
+    * The info of the last step holds ``l2t`` (rad/s, eq. 30) and ``peak_error_deg_s``
+      (2,), computed by :mod:`dahl_gym.metrics` (the same functions as ``reproduce``),
+      ``episode_time`` (s) and ``terminated_by_safety``.
+
+    ## Arguments
+
+    ``gym.make("DahlArmResidual-v0", scenario="paper", baseline="pd-dahl", residual_scale=0.1, action_period=10, reference="paper", ...)``
+
+    * ``scenario``: ``"paper"``, ``"lab"``, ``"randomized"`` or a YAML/TOML file path.
+    * ``baseline``: ``"id-static"``, ``"id-dahl"``, ``"pd-static"`` or ``"pd-dahl"``
+      (``baseline_kwargs`` overrides its gains, as ``make_controller``), or a controller
+      object (a :class:`baselines.Controller`; each env uses its own copy).
+    * ``residual_scale``: residual bound as a fraction of the torque limit (0.1).
+    * ``action_period``: ms per policy step, a whole number >= 1 (default 10).
+    * ``reference``: ``"paper"`` (default), ``"family"`` or ``"family-heldout"``
+      (:mod:`dahl_gym.envs.references`).
+    * ``duration`` (s, 10), ``torque_limit`` (Nm pair), ``velocity_limit`` (rad/s pair),
+      ``torque_safety``, ``torque_penalty``, ``termination_penalty``, ``render_mode``
+      (``"rgb_array"`` or ``"human"``).
+
+    ## Version History
+
+    * v0: initial version.
+
+    ## References
+
+    M. Moreno, R. Kelly, R. Campa, "Manipulator velocity control using friction
+    compensation", IEE Proc. Control Theory Appl. 150(2), 2003.
+    """
+
+    def __init__(
+        self,
+        scenario="paper",
+        baseline="pd-dahl",
+        baseline_kwargs: dict | None = None,
+        residual_scale: float = RESIDUAL_SCALE,
+        action_period=RESIDUAL_ACTION_PERIOD,
+        reference: str = "paper",
+        duration: float = 10.0,
+        torque_limit=None,
+        velocity_limit=DEFAULT_VELOCITY_LIMIT,
+        torque_safety: float = DEFAULT_TORQUE_SAFETY,
+        torque_penalty: float = DEFAULT_TORQUE_PENALTY,
+        termination_penalty: float | None = None,
+        render_mode: str | None = None,
+    ) -> None:
+        config = EnvConfig.build(
+            "residual",
+            scenario=scenario,
+            baseline=baseline,
+            baseline_kwargs=baseline_kwargs,
+            residual_scale=residual_scale,
+            action_period=action_period,
+            reference=reference,
+            duration=duration,
+            torque_limit=torque_limit,
+            velocity_limit=velocity_limit,
+            torque_safety=torque_safety,
+            torque_penalty=torque_penalty,
+            termination_penalty=termination_penalty,
+        )
+        super().__init__(config, render_mode=render_mode)

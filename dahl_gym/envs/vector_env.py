@@ -1,0 +1,193 @@
+"""Gymnasium ``VectorEnv`` views over the same batch core as the single envs.
+
+``gym.make_vec(id, num_envs=N)`` builds these through the ids' ``vector_entry_point``:
+one :class:`dahl_gym.envs.core.ArmBatch` of N rows, stepped by compiled kernels, no
+per-env Python loop per step. Autoreset mode: ``SAME_STEP`` (declared in ``metadata``):
+a row that terminates or truncates is reset inside the same ``step``; its last
+observation and info are in ``infos["final_obs"]`` / ``infos["final_info"]`` (with the
+``_final_obs`` / ``_final_info`` masks) and the returned row is the new episode's first.
+
+Seeding: ``reset(seed=s)`` seeds row i with ``s + i`` (or ``seed[i]`` for a list), so
+row i equals ``gym.make(id)`` reset with that seed, step for step.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+
+from .arm_env import RENDER_FPS, action_space, observation_space
+from .core import DEFAULT_TORQUE_PENALTY, DEFAULT_TORQUE_SAFETY, DEFAULT_VELOCITY_LIMIT, ArmBatch, EnvConfig
+from .residual_env import RESIDUAL_ACTION_PERIOD, RESIDUAL_SCALE
+from .torque_env import TORQUE_ACTION_PERIOD
+
+
+class ArmVectorEnv(VectorEnv):
+    """A batch of ``num_envs`` arms; see :class:`DahlArmTorqueVectorEnv`, :class:`DahlArmResidualVectorEnv`."""
+
+    metadata = {
+        "render_modes": ["human", "rgb_array"],
+        "render_fps": RENDER_FPS,
+        "autoreset_mode": AutoresetMode.SAME_STEP,
+    }
+
+    def __init__(
+        self, config: EnvConfig, num_envs: int, max_episode_steps: int | None = None, render_mode: str | None = None
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.config = config
+        self.core = ArmBatch(config, num_envs)
+        self.num_envs = self.core.num_envs
+        self.single_action_space = action_space()
+        self.action_space = action_space(self.num_envs)
+        self.single_observation_space = observation_space(config)
+        self.observation_space = observation_space(config, self.num_envs)
+        self.render_mode = render_mode
+        if max_episode_steps is not None and (int(max_episode_steps) != max_episode_steps or max_episode_steps < 1):
+            raise ValueError(f"max_episode_steps must be a positive integer or None, got {max_episode_steps!r}")
+        self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
+        self._step_limit = self.max_episode_steps is not None and self.max_episode_steps < self.core.horizon
+        self._renderers: list = []
+
+    # --- seeding ----------------------------------------------------------------------
+    def _seed_rows(self, seed) -> None:
+        core = self.core
+        if seed is None:
+            if not getattr(self, "_seeded_once", False):
+                core.rngs = [seeding.np_random(None)[0] for _ in range(self.num_envs)]
+        else:
+            seeds = [seed + i for i in range(self.num_envs)] if isinstance(seed, (int, np.integer)) else list(seed)
+            if len(seeds) != self.num_envs:
+                raise ValueError(f"seed must be an int or a list of {self.num_envs} ints, got {seed!r}")
+            core.rngs = [seeding.np_random(s)[0] for s in seeds]
+        self._seeded_once = True
+
+    def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed if isinstance(seed, (int, np.integer)) or seed is None else None)
+        self._seed_rows(seed)
+        self.core.reset()
+        if self.render_mode == "human":
+            self.render()
+        return self.core.obs.copy(), {}
+
+    # --- stepping ---------------------------------------------------------------------
+    def step(self, actions):
+        actions = np.asarray(actions)
+        core = self.core
+        if actions.shape != (self.num_envs, 2):
+            raise ValueError(f"actions must have shape ({self.num_envs}, 2), got {actions.shape}")
+        core.action_in[...] = actions
+        core.step(core.action_in)
+        if self._step_limit:
+            core.truncated |= (core.steps >= self.max_episode_steps) & ~core.terminated
+        obs = core.obs.copy()
+        rewards = core.reward.copy()
+        terminated = core.terminated.copy()
+        truncated = core.truncated.copy()
+        infos: dict[str, Any] = {}
+        done = terminated | truncated
+        if done.any():
+            for i in np.flatnonzero(done):
+                infos = self._add_info(infos, {"final_obs": obs[i].copy(), "final_info": core.final_info(i)}, i)
+            core.reset(done)
+            obs[done] = core.obs[done]
+        if self.render_mode == "human":
+            self.render()
+        return obs, rewards, terminated, truncated, infos
+
+    # --- rendering --------------------------------------------------------------------
+    def render(self):
+        if self.render_mode is None:
+            return None
+        from .rendering import ArmRenderer
+
+        core = self.core
+        rows = range(self.num_envs) if self.render_mode == "rgb_array" else range(1)
+        while len(self._renderers) < len(rows):
+            self._renderers.append(ArmRenderer(self.render_mode, RENDER_FPS, self.config.duration))
+        frames = []
+        for i in rows:
+            k = int(min(core.k[i], core.last))
+            frames.append(self._renderers[i].render(core.rig.plant.q[i], core.err_hist[i, : k + 1], core.dt))
+        return tuple(frames) if self.render_mode == "rgb_array" else None
+
+    def close_extras(self, **kwargs: Any) -> None:
+        for renderer in self._renderers:
+            renderer.close()
+        self._renderers = []
+
+
+class DahlArmTorqueVectorEnv(ArmVectorEnv):
+    """``num_envs`` copies of :class:`dahl_gym.envs.DahlArmTorqueEnv` (same arguments) in one batch."""
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        scenario="paper",
+        action_period=TORQUE_ACTION_PERIOD,
+        reference: str = "paper",
+        duration: float = 10.0,
+        torque_limit=None,
+        velocity_limit=DEFAULT_VELOCITY_LIMIT,
+        torque_safety: float = DEFAULT_TORQUE_SAFETY,
+        torque_penalty: float = DEFAULT_TORQUE_PENALTY,
+        termination_penalty: float | None = None,
+        max_episode_steps: int | None = None,
+        render_mode: str | None = None,
+    ) -> None:
+        config = EnvConfig.build(
+            "torque",
+            scenario=scenario,
+            action_period=action_period,
+            reference=reference,
+            duration=duration,
+            torque_limit=torque_limit,
+            velocity_limit=velocity_limit,
+            torque_safety=torque_safety,
+            torque_penalty=torque_penalty,
+            termination_penalty=termination_penalty,
+        )
+        super().__init__(config, num_envs, max_episode_steps=max_episode_steps, render_mode=render_mode)
+
+
+class DahlArmResidualVectorEnv(ArmVectorEnv):
+    """``num_envs`` copies of :class:`dahl_gym.envs.DahlArmResidualEnv` (same arguments) in one batch."""
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        scenario="paper",
+        baseline="pd-dahl",
+        baseline_kwargs: dict | None = None,
+        residual_scale: float = RESIDUAL_SCALE,
+        action_period=RESIDUAL_ACTION_PERIOD,
+        reference: str = "paper",
+        duration: float = 10.0,
+        torque_limit=None,
+        velocity_limit=DEFAULT_VELOCITY_LIMIT,
+        torque_safety: float = DEFAULT_TORQUE_SAFETY,
+        torque_penalty: float = DEFAULT_TORQUE_PENALTY,
+        termination_penalty: float | None = None,
+        max_episode_steps: int | None = None,
+        render_mode: str | None = None,
+    ) -> None:
+        config = EnvConfig.build(
+            "residual",
+            scenario=scenario,
+            baseline=baseline,
+            baseline_kwargs=baseline_kwargs,
+            residual_scale=residual_scale,
+            action_period=action_period,
+            reference=reference,
+            duration=duration,
+            torque_limit=torque_limit,
+            velocity_limit=velocity_limit,
+            torque_safety=torque_safety,
+            torque_penalty=torque_penalty,
+            termination_penalty=termination_penalty,
+        )
+        super().__init__(config, num_envs, max_episode_steps=max_episode_steps, render_mode=render_mode)
