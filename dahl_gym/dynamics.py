@@ -26,24 +26,43 @@ from .params import (
 
 
 @njit(cache=True, inline="always")
-def _inertia(arm, q2):
-    """M(q) entries (m11, m12, m22), kg m^2."""
-    c = arm[ARM_COUPLING] * math.cos(q2)
+def _inertia_trig(arm, cos2):
+    """M(q) entries (m11, m12, m22), kg m^2, from cos q2."""
+    c = arm[ARM_COUPLING] * cos2
     return arm[ARM_INERTIA_11] + 2.0 * c, arm[ARM_INERTIA_22] + c, arm[ARM_INERTIA_22]
 
 
 @njit(cache=True, inline="always")
-def _coriolis_times(arm, q2, v1, v2, w1, w2):
-    """C(q, v) @ w, Nm, with the paper's C (C22 = 0)."""
-    s = arm[ARM_COUPLING] * math.sin(q2)
+def _coriolis_times_trig(arm, sin2, v1, v2, w1, w2):
+    """C(q, v) @ w, Nm, with the paper's C (C22 = 0), from sin q2."""
+    s = arm[ARM_COUPLING] * sin2
     return -s * (v2 * w1 + (v1 + v2) * w2), s * v1 * w1
+
+
+@njit(cache=True, inline="always")
+def _gravity_trig(arm, sin1, sin12):
+    """g(q), Nm, from sin q1 and sin(q1 + q2)."""
+    s12 = arm[ARM_GRAVITY_2] * sin12
+    return arm[ARM_G] * (arm[ARM_GRAVITY_1] * sin1 + s12), arm[ARM_G] * s12
+
+
+# The same formulas on angles: the controllers' and the batch wrappers' entry points.
+@njit(cache=True, inline="always")
+def _inertia(arm, q2):
+    """M(q) entries (m11, m12, m22), kg m^2."""
+    return _inertia_trig(arm, math.cos(q2))
+
+
+@njit(cache=True, inline="always")
+def _coriolis_times(arm, q2, v1, v2, w1, w2):
+    """C(q, v) @ w, Nm."""
+    return _coriolis_times_trig(arm, math.sin(q2), v1, v2, w1, w2)
 
 
 @njit(cache=True, inline="always")
 def _gravity(arm, q1, q2):
     """g(q), Nm."""
-    s12 = arm[ARM_GRAVITY_2] * math.sin(q1 + q2)
-    return arm[ARM_G] * (arm[ARM_GRAVITY_1] * math.sin(q1) + s12), arm[ARM_G] * s12
+    return _gravity_trig(arm, math.sin(q1), math.sin(q1 + q2))
 
 
 @njit(cache=True)

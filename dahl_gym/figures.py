@@ -7,6 +7,9 @@ from pathlib import Path
 import numpy as np
 
 
+_MARGINS = dict(left=0.12, right=0.97, bottom=0.1, top=0.9, hspace=0.35)
+
+
 def _pyplot():
     try:
         import matplotlib
@@ -28,7 +31,7 @@ def desired_velocity_figure(t, w_d, path: Path) -> None:
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("t (s)")
     fig.suptitle("Desired velocity (paper Fig. 5)")
-    fig.tight_layout()
+    fig.subplots_adjust(**_MARGINS)  # fixed margins: tight_layout costs ~0.1 s a figure
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
@@ -43,7 +46,7 @@ def velocity_error_figure(t, velocity_error, title: str, path: Path) -> None:
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("t (s)")
     fig.suptitle(title)
-    fig.tight_layout()
+    fig.subplots_adjust(**_MARGINS)  # fixed margins: tight_layout costs ~0.1 s a figure
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
@@ -56,7 +59,7 @@ def l2t_bar_figure(names, values, path: Path, errors=None, title: str = "$L_2^T$
     ax.set_ylabel("$L_2^T[\\tilde\\omega]$ (rad/s)")
     ax.set_title(title)
     ax.grid(axis="y", alpha=0.3)
-    fig.tight_layout()
+    fig.subplots_adjust(**_MARGINS)  # fixed margins: tight_layout costs ~0.1 s a figure
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
@@ -85,6 +88,6 @@ def torque_ramp_figure(t, velocities: dict[str, np.ndarray], torque, path: Path,
     for ax in (ax_v, ax_z, ax_t):
         ax.grid(alpha=0.3)
     fig.suptitle("Torque ramp $\\tau = 0.5t$ on the elbow joint (paper Fig. 1)")
-    fig.tight_layout()
+    fig.subplots_adjust(**_MARGINS)  # fixed margins: tight_layout costs ~0.1 s a figure
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -24,15 +24,9 @@ from collections.abc import Sequence
 import numpy as np
 from numba import njit
 
-from .dynamics import as_batch
+from .dynamics import _coriolis_times_trig, _gravity_trig, _inertia_trig, as_batch
 from .friction import _bristle_after_displacement, _bristle_relaxed
 from .params import (
-    ARM_COUPLING,
-    ARM_G,
-    ARM_GRAVITY_1,
-    ARM_GRAVITY_2,
-    ARM_INERTIA_11,
-    ARM_INERTIA_22,
     ARM_SIZE,
     FRICTION_COULOMB_NEG,
     FRICTION_COULOMB_POS,
@@ -196,23 +190,19 @@ def _acceleration(arm, joint1, joint2, start, trig, d1, d2, v1, v2, tau1, tau2):
     with stage velocity (v1, v2).
 
     start = (q1, q2, z1, z2) and trig = (sin q1, cos q1, sin q2, cos q2) at the start.
-    M, C qdot and g are the formulas of :mod:`dahl_gym.dynamics` written on sin/cos
-    (``tests/test_benchmarks.py``: the kernel equals an independent numpy transcription,
-    whose equations are checked against :mod:`dahl_gym.dynamics`).
+    M, C qdot and g come from :mod:`dahl_gym.dynamics` (its sin/cos forms), the single
+    source of those formulas.
     """
     q1, q2, z1, z2 = start
     sin1, cos1 = _shifted_sin_cos(q1, trig[0], trig[1], d1)
     sin2, cos2 = _shifted_sin_cos(q2, trig[2], trig[3], d2)
     f1 = _friction_torque(joint1, q1, z1, d1, v1)
     f2 = _friction_torque(joint2, q2, z2, d2, v2)
-    c = arm[ARM_COUPLING] * cos2
-    m11 = arm[ARM_INERTIA_11] + 2.0 * c
-    m12 = arm[ARM_INERTIA_22] + c
-    m22 = arm[ARM_INERTIA_22]
-    s = arm[ARM_COUPLING] * sin2
-    g12 = arm[ARM_G] * arm[ARM_GRAVITY_2] * (sin1 * cos2 + cos1 * sin2)  # sin(q1 + q2)
-    r1 = tau1 + s * (v2 * v1 + (v1 + v2) * v2) - arm[ARM_G] * arm[ARM_GRAVITY_1] * sin1 - g12 - f1
-    r2 = tau2 - s * v1 * v1 - g12 - f2
+    m11, m12, m22 = _inertia_trig(arm, cos2)
+    c1, c2 = _coriolis_times_trig(arm, sin2, v1, v2, v1, v2)
+    g1, g2 = _gravity_trig(arm, sin1, sin1 * cos2 + cos1 * sin2)  # sin(q1 + q2)
+    r1 = tau1 - c1 - g1 - f1
+    r2 = tau2 - c2 - g2 - f2
     inv_det = 1.0 / (m11 * m22 - m12 * m12)
     return (m22 * r1 - m12 * r2) * inv_det, (m11 * r2 - m12 * r1) * inv_det
 
