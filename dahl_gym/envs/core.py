@@ -274,6 +274,7 @@ class EnvConfig:
     torque_safety: float  # x torque limit
     torque_penalty: float
     termination_penalty: float | None
+    backend: str = "sim"  # "sim" (the simulated Rig) or "udp://HOST:PORT" (dahl-gym serve)
 
     @property
     def horizon(self) -> int:
@@ -321,7 +322,10 @@ class EnvConfig:
         torque_safety: float = DEFAULT_TORQUE_SAFETY,
         torque_penalty: float = DEFAULT_TORQUE_PENALTY,
         termination_penalty: float | None = None,
+        backend: str = "sim",
     ) -> "EnvConfig":
+        if not (isinstance(backend, str) and (backend == "sim" or backend.startswith("udp://"))):
+            raise ValueError(f"backend must be 'sim' or 'udp://HOST:PORT', got {backend!r}")
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}; valid modes: {', '.join(MODES)}")
         adapter = scenario if isinstance(scenario, ScenarioAdapter) else ScenarioAdapter(scenario)
@@ -373,6 +377,7 @@ class EnvConfig:
             torque_safety=float(torque_safety),
             torque_penalty=float(torque_penalty),
             termination_penalty=None if termination_penalty is None else float(termination_penalty),
+            backend=backend,
         )
 
 
@@ -394,7 +399,13 @@ class ArmBatch:
         self.period = config.action_period
         self.horizon = config.horizon
         self.last = self.horizon * self.period  # N, the final sample index
-        self.rig = config.scenario.make_rig(n)
+        if config.backend == "sim":
+            self.rig = config.scenario.make_rig(n)
+        else:  # a real arm (or its emulator) behind `dahl-gym serve`: same API, one row
+            from dahl_gym.hardware.backend import open_backend
+            from dahl_gym.hardware.rig_view import BackendRig
+
+            self.rig = BackendRig(open_backend(config.backend, num_envs=n), episode_periods=self.last)
         self.controller = None
         if config.mode == "residual":
             self.controller = config.make_baseline()

@@ -93,6 +93,9 @@ class DahlArmResidualEnv(ArmEnv):
     * ``duration`` (s, 10), ``torque_limit`` (Nm pair), ``velocity_limit`` (rad/s pair),
       ``torque_safety``, ``torque_penalty``, ``termination_penalty``, ``render_mode``
       (``"rgb_array"`` or ``"human"``).
+    * ``backend``: ``"sim"`` (default, the simulated rig) or ``"udp://HOST:PORT"``: a
+      real arm or its emulator behind ``dahl-gym serve`` (one env; the server's scenario
+      and safety rule, see docs/hardware.md). Same spaces, info and final L2_T.
 
     ## Version History
 
@@ -118,6 +121,7 @@ class DahlArmResidualEnv(ArmEnv):
         torque_safety: float = DEFAULT_TORQUE_SAFETY,
         torque_penalty: float = DEFAULT_TORQUE_PENALTY,
         termination_penalty: float | None = None,
+        backend: str = "sim",
         render_mode: str | None = None,
     ) -> None:
         config = EnvConfig.build(
@@ -134,5 +138,6 @@ class DahlArmResidualEnv(ArmEnv):
             torque_safety=torque_safety,
             torque_penalty=torque_penalty,
             termination_penalty=termination_penalty,
+            backend=backend,
         )
         super().__init__(config, render_mode=render_mode)

@@ -116,6 +116,9 @@ class ArmVectorEnv(VectorEnv):
         return tuple(frames) if self.render_mode == "rgb_array" else None
 
     def close_extras(self, **kwargs: Any) -> None:
+        close_rig = getattr(self.core.rig, "close", None)  # a hardware backend's connection
+        if close_rig is not None:
+            close_rig()
         for renderer in self._renderers:
             renderer.close()
         self._renderers = []
@@ -136,6 +139,7 @@ class DahlArmTorqueVectorEnv(ArmVectorEnv):
         torque_safety: float = DEFAULT_TORQUE_SAFETY,
         torque_penalty: float = DEFAULT_TORQUE_PENALTY,
         termination_penalty: float | None = None,
+        backend: str = "sim",
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
     ) -> None:
@@ -150,6 +154,7 @@ class DahlArmTorqueVectorEnv(ArmVectorEnv):
             torque_safety=torque_safety,
             torque_penalty=torque_penalty,
             termination_penalty=termination_penalty,
+            backend=backend,
         )
         super().__init__(config, num_envs, max_episode_steps=max_episode_steps, render_mode=render_mode)
 
@@ -172,6 +177,7 @@ class DahlArmResidualVectorEnv(ArmVectorEnv):
         torque_safety: float = DEFAULT_TORQUE_SAFETY,
         torque_penalty: float = DEFAULT_TORQUE_PENALTY,
         termination_penalty: float | None = None,
+        backend: str = "sim",
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
     ) -> None:
@@ -189,5 +195,6 @@ class DahlArmResidualVectorEnv(ArmVectorEnv):
             torque_safety=torque_safety,
             torque_penalty=torque_penalty,
             termination_penalty=termination_penalty,
+            backend=backend,
         )
         super().__init__(config, num_envs, max_episode_steps=max_episode_steps, render_mode=render_mode)
