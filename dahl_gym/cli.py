@@ -1,7 +1,14 @@
 """The ``dahl-gym`` command line.
 
-    dahl-gym reproduce [--out DIR]                    the paper's four-controller comparison
+    dahl-gym reproduce [--scenario NAME|FILE] [--out DIR]   the four-controller comparison
     dahl-gym simulate --torque IN.csv --out OUT.csv   open-loop replay of a torque log
+    dahl-gym check [ID ...]                           the environment sanity suite (exit 1 on failure)
+    dahl-gym serve [--driver emulator] [--mode realtime|lockstep]   the arm side of the hardware link
+    dahl-gym run --backend sim|udp://HOST:PORT [--controller NAME]  the paper's trial on a backend
+    dahl-gym train --baseline pd-dahl --algo sac --out runs/NAME    train a residual policy (extra rl)
+    dahl-gym evaluate [RUN|POLICY.npz ...] [--scenarios lab,paper]  baselines and policies, over seeds
+    dahl-gym export runs/NAME --out policy.npz                      the deterministic actor as plain arrays
+    dahl-gym sweep CONFIG [--ray ADDRESS]                           seeds x baselines x algos x scenarios
 
 Exit codes: 0 success, 2 bad input (a message names the problem; no output written).
 """
@@ -39,11 +46,16 @@ def _atomic_write_text(path: Path, text: str) -> None:
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from baselines.compare import compare_baselines, format_table, torque_ramp_response
     from dahl_gym import figures
-    from dahl_gym.params import PlantParams
+    from dahl_gym.params import ParameterError
+    from dahl_gym.scenarios import get_scenario
     from dahl_gym.trajectory import desired_velocity
 
     out = Path(args.out)
-    result = compare_baselines(PlantParams(), scenario="paper", substeps=args.substeps)
+    try:
+        scenario = get_scenario(args.scenario)  # before any output: a bad scenario writes nothing
+    except ParameterError as exc:
+        raise InputError(f"--scenario: {exc}") from None
+    result = compare_baselines(scenario, substeps=args.substeps, seed=args.seed)
     print(format_table(result))
     # Everything goes to a staging folder first, then moves into place.
     out.mkdir(parents=True, exist_ok=True)
@@ -59,7 +71,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         }
         for name, trial in result.trials.items():
             figures.velocity_error_figure(
-                trial.t, trial.velocity_error[:, 0], f"Velocity error, {name} ({result.scenario})", stage / f"{titles[name]}.png"
+                trial.t, trial.velocity_error[:, 0], f"Velocity error, {name} ({scenario.name})", stage / f"{titles[name]}.png"
             )
         names = list(result.trials)
         figures.l2t_bar_figure(names, [result.l2t(n) for n in names], stage / "fig10_l2t.png")
@@ -141,6 +153,155 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- check ---------------------------------------------------------------------------
+def cmd_check(args: argparse.Namespace) -> int:
+    """Run the env sanity suite (dahl_gym.envs.checks); exit 1 if a check fails."""
+    import gymnasium as gym
+
+    from dahl_gym import ENV_IDS
+    from dahl_gym.envs.checks import CHECKS, format_report, run_checks
+
+    env_ids = args.ids or list(ENV_IDS)
+    unknown = [i for i in env_ids if i not in gym.registry]
+    if unknown:
+        raise InputError(f"unknown env id {unknown[0]!r}; registered arm ids: {', '.join(ENV_IDS)}")
+    checks = args.only.split(",") if args.only else None
+    if checks and [c for c in checks if c not in CHECKS]:
+        raise InputError(f"--only: unknown check; valid names: {', '.join(CHECKS)}")
+    kwargs = {}
+    if args.scenario:
+        from dahl_gym.scenarios import get_scenario
+
+        try:
+            kwargs["scenario"] = get_scenario(args.scenario)
+        except ValueError as exc:
+            raise InputError(f"--scenario: {exc}") from None
+    results = run_checks(env_ids, checks=checks, **kwargs)
+    print(format_report(results))
+    return 0 if all(r.ok for r in results) else 1
+
+
+# --- serve / run (the hardware backend: dahl_gym.hardware, docs/hardware.md) ----------
+def cmd_serve(args: argparse.Namespace) -> int:
+    """The arm-side server: a driver (the emulator or a real one) behind UDP, until SIGINT/SIGTERM."""
+    from dahl_gym.hardware.commands import serve
+
+    return serve(args, InputError)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    """The paper's trial on a backend: the reproduce table plus the arm side's timing statistics."""
+    from dahl_gym.hardware.commands import run
+
+    return run(args, InputError)
+
+
+# --- train / evaluate / export / sweep (residual policies: agents/, docs/agents.md) -------
+def cmd_train(args: argparse.Namespace) -> int:
+    """Train a residual policy (agents.training.Trainer); exit 130 after Ctrl-C (checkpoint saved)."""
+    try:
+        from agents.training import Trainer
+    except ImportError as exc:
+        raise InputError(str(exc)) from None
+    from agents.hyperparams import HyperparameterError
+
+    out = Path(args.out)
+    if args.resume is None and (out / "config.json").is_file() and not args.overwrite:
+        raise InputError(f"--out {out} already holds a run; use --resume {out} to continue it or --overwrite")
+    resume = args.resume
+    if resume == "latest":
+        resume = str(out)
+    try:
+        trainer = Trainer(
+            out=out, algo=args.algo, baseline=args.baseline, scenario=args.scenario, eval_scenario=args.eval_scenario,
+            reference=args.reference, steps=args.steps, seed=args.seed, hp=args.hp, hyperparams_file=args.hyperparams,
+            budget_min=args.budget_min, resume=resume, progress=not args.no_progress,
+        )  # fmt: skip
+    except HyperparameterError as exc:
+        raise InputError(str(exc)) from None
+    try:
+        result = trainer.run()
+    except FileNotFoundError as exc:
+        raise InputError(str(exc)) from None
+    print(result.line())
+    return 130 if result.interrupted else 0
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from agents.evaluation import baseline_entries, evaluate, format_table, gap_closure, policy_entry, to_json, write_figures
+    from agents.policy_io import PolicyFileError
+
+    baselines = [] if args.no_baselines else args.baselines.split(",")
+    try:
+        entries = baseline_entries(baselines)
+        groups = args.policy_group or []
+        for path in args.policies:
+            groups.append([path])
+        for group in groups:
+            paths = group if isinstance(group, list) else group.split(",")
+            entries.append(policy_entry(paths, which=args.model))
+    except (PolicyFileError, FileNotFoundError) as exc:
+        raise InputError(str(exc)) from None
+    labels = [e.label for e in entries]
+    for i, e in enumerate(entries):  # distinct labels for several policies on one baseline
+        if labels.count(e.label) > 1:
+            e.label = f"{e.label} #{labels[:i + 1].count(e.label)}"
+    scenarios = args.scenarios.split(",")
+    from agents.evaluation import resolve_scenario
+
+    for name in scenarios:
+        try:
+            resolve_scenario(name)
+        except ValueError as exc:
+            raise InputError(f"--scenarios: {exc}") from None
+    result = evaluate(entries, scenarios, seeds=args.seeds)
+    table = format_table(result)
+    gaps = gap_closure(result)
+    if gaps:
+        table += "\n" + "\n".join(f"Gap to the model-matched plant closed by {k} on lab: {100 * v:.1f} %" for k, v in gaps.items()) + "\n"
+    print(table)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    _atomic_write_text(out / "evaluation.json", to_json(result | {"gap_closure": gaps}))
+    _atomic_write_text(out / "evaluation.md", table)
+    figs = write_figures(result, out)
+    print(f"wrote {out / 'evaluation.json'}, evaluation.md and {len(figs)} figures to {out}/")
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    try:
+        from agents.training import load_run_policy
+    except ImportError as exc:
+        raise InputError(str(exc)) from None
+    try:
+        policy = load_run_policy(args.run, args.model)
+    except FileNotFoundError as exc:
+        raise InputError(str(exc)) from None
+    path = policy.save(args.out)
+    m = policy.metadata
+    print(f"exported {m['algo']} on {m['baseline']} ({m['steps']} steps, {m['model_file']}) to {path}")
+    return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from agents.sweep import SweepConfigError, load_config, run_sweep
+
+    try:
+        config = load_config(args.config)
+    except SweepConfigError as exc:
+        raise InputError(str(exc)) from None
+    if args.out:
+        config["out"] = args.out
+    if args.workers is not None:
+        config["workers"] = args.workers
+    try:
+        run_sweep(config, ray_address=args.ray, force=args.force)
+    except RuntimeError as exc:
+        raise InputError(str(exc)) from None
+    return 0
+
+
 # --- parser --------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     from dahl_gym.plant import DEFAULT_SUBSTEPS
@@ -156,10 +317,18 @@ def build_parser() -> argparse.ArgumentParser:
         "reproduce",
         help="run the paper's four controllers and print the L2_T / peak-error table",
         description="Run id-static, id-dahl, pd-static and pd-dahl for the paper's 10 s trial "
-        "(h = 1 ms, arm at rest at q = 0), print the table beside the paper's hardware figures, "
-        "and write results.json and figures (Figs. 1, 5-10) to --out.",
+        "(h = 1 ms, arm at rest at q = 0) on a scenario's rig, print the table beside the paper's "
+        "hardware figures, and write results.json (with the scenario's full parameter set) and "
+        "figures (Figs. 1, 5-10) to --out.",
     )
     p.add_argument("--out", default="runs/reproduce", help="output folder (default: runs/reproduce)")
+    p.add_argument(
+        "--scenario",
+        default="paper",
+        metavar="NAME|FILE",
+        help="paper (default), lab, randomized, or a scenario file (.yaml/.yml/.toml); see docs/scenarios.md",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the randomized draws and noise (default 0)")
     p.add_argument("--substeps", type=int, default=DEFAULT_SUBSTEPS, help=f"plant sub-steps per 1 ms (default {DEFAULT_SUBSTEPS})")
     p.set_defaults(func=cmd_reproduce)
 
@@ -175,7 +344,120 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--q0", default=None, metavar="Q1,Q2", help="initial joint angles in rad (default 0,0: hanging down)")
     p.add_argument("--substeps", type=int, default=DEFAULT_SUBSTEPS, help=f"plant sub-steps per period (default {DEFAULT_SUBSTEPS})")
     p.set_defaults(func=cmd_simulate)
+    p = sub.add_parser(
+        "check",
+        help="run the environment sanity suite on registered env ids",
+        description="For each id (default: every id in dahl_gym.ENV_IDS): Gymnasium's check_env on the "
+        "unwrapped env (warnings are errors), SB3's check_env, seeded determinism, single vs vector "
+        "equivalence, zero residual equals the baseline's run_trial exactly, finite outputs under random "
+        "actions. Prints a report; exit code 1 if any check fails.",
+    )
+    p.add_argument("ids", nargs="*", metavar="ID", help="env ids (default: all registered arm envs)")
+    p.add_argument("--scenario", default=None, metavar="NAME|FILE", help="scenario for every env (default: the id's)")
+    p.add_argument("--only", default=None, metavar="CHECK[,CHECK]", help="run only these checks")
+    p.set_defaults(func=cmd_check)
+
+    from dahl_gym.hardware.commands import add_run_arguments, add_serve_arguments
+
+    p = sub.add_parser(
+        "serve",
+        help="run the arm side of the hardware link (the emulator or a real driver) over UDP",
+        description="Serve one arm over UDP (docs/protocol.md): a measurement every 1 ms period, the "
+        "client's command applied within per-joint torque limits, velocity and joint-range trips, a "
+        "watchdog and e-stop with a latched fault, zero torque on SIGINT/SIGTERM. --driver emulator runs "
+        "the simulated rig of --scenario in real time or in lockstep. Binds 127.0.0.1 unless --host is "
+        "given; a non-loopback address needs --key-file. Prints 'listening on udp://HOST:PORT' first.",
+    )
+    add_serve_arguments(p)
+    p.set_defaults(func=cmd_serve)
+
+    p = sub.add_parser(
+        "run",
+        help="run the paper's 10 s trial on a backend (simulator or `dahl-gym serve`) and print the table",
+        description="Run baselines (or an exported residual policy) for the paper's trial on --backend "
+        "(sim, or udp://HOST:PORT of a `dahl-gym serve`), print the same table as reproduce and the arm "
+        "side's timing statistics (deadline misses, period jitter p50/p99/max, dropped packets). "
+        "Exit code 1 if the backend fails (no server, a latched fault).",
+    )
+    add_run_arguments(p)
+    p.set_defaults(func=cmd_run)
+    _add_agent_parsers(sub)
     return parser
+
+
+def _add_agent_parsers(sub) -> None:
+    """train / evaluate / export / sweep (docs/agents.md)."""
+    p = sub.add_parser(
+        "train",
+        help="train a residual policy on a baseline (SAC, TD3 or PPO; extra rl)",
+        description="Train a residual policy on DahlArmResidual-v0 over --baseline on --scenario (references "
+        "--reference, default family-heldout: the paper trajectory is never seen). Progress bar, TensorBoard logs "
+        "(if installed), evaluation by L2_T on --eval-scenario every eval_freq steps (best model kept), "
+        "checkpoints, --resume, a wall-clock --budget-min and a final summary line. Ctrl-C saves a checkpoint "
+        "(exit 130). Hyperparameters: agents/hyperparams/ALGO.yml, overridden by --hp key=value.",
+    )
+    p.add_argument("--algo", default="sac", choices=("sac", "td3", "ppo"), help="algorithm (default sac)")
+    p.add_argument("--baseline", default="pd-dahl", help="base controller (default pd-dahl)")
+    p.add_argument("--scenario", default="randomized", metavar="NAME|FILE", help="training scenario (default randomized)")
+    p.add_argument("--eval-scenario", default="lab", metavar="NAME|FILE", help="evaluation scenario (default lab)")
+    p.add_argument("--reference", default="family-heldout", choices=("paper", "family", "family-heldout"),
+                   help="training references (default family-heldout)")
+    p.add_argument("--steps", type=int, default=None, help="total env steps (default: the YAML's n_timesteps)")
+    p.add_argument("--budget-min", type=float, default=None, metavar="MIN", help="wall-clock budget in minutes")
+    p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    p.add_argument("--out", required=True, metavar="DIR", help="run folder, e.g. runs/NAME")
+    p.add_argument("--hp", action="append", default=[], metavar="KEY=VALUE", help="hyperparameter override (repeatable)")
+    p.add_argument("--hyperparams", default=None, metavar="FILE", help="another hyperparameter YAML file")
+    p.add_argument("--resume", nargs="?", const="latest", default=None, metavar="CKPT|DIR",
+                   help="continue from a checkpoint (default: the newest in --out), keeping the step count")
+    p.add_argument("--overwrite", action="store_true", help="start afresh in an --out that holds a run")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser(
+        "evaluate",
+        help="compare the baselines and residual policies on scenarios over seeds",
+        description="Run the four baselines (--baselines) and each policy (a run folder or an exported .npz; "
+        "--group A,B,C pools several runs, e.g. training seeds, into one row) on the paper trajectory of each "
+        "scenario for --seeds seeds, all through the same trial loop. Prints a Markdown table (mean L2_T with 95 % "
+        "CI, peaks per joint, RMS torque, change against the base controller), writes evaluation.json, "
+        "evaluation.md, Fig. 10-style bars and error histories to --out. Scenario lab-matched = lab with the model's friction.",
+    )
+    p.add_argument("policies", nargs="*", metavar="RUN|POLICY.npz", help="policies, one row each")
+    p.add_argument("--group", dest="policy_group", action="append", default=[], metavar="A,B,...",
+                   help="several runs/npz pooled into one row (sample i uses run i mod n)")
+    p.add_argument("--scenarios", default="lab,paper", help="comma-separated (default lab,paper)")
+    p.add_argument("--seeds", type=int, default=5, help="seeds per entry (default 5)")
+    p.add_argument("--baselines", default="id-static,id-dahl,pd-static,pd-dahl", help="baselines to include")
+    p.add_argument("--no-baselines", action="store_true", help="only the policies (and their bases, for the change)")
+    p.add_argument("--model", default="best", help="for run folders: best (default), final, latest or a .zip")
+    p.add_argument("--out", default="runs/evaluate", metavar="DIR", help="output folder (default runs/evaluate)")
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser(
+        "export",
+        help="export a run's deterministic actor to a plain-array .npz",
+        description="Write the deterministic actor (weights, activation, observation normalisation, action "
+        "scaling) and JSON metadata (baseline and gains, scenario, action period, versions) into one .npz "
+        "without pickled objects, for agents.ResidualController (numpy only; the hardware backend).",
+    )
+    p.add_argument("run", metavar="RUN", help="training run folder")
+    p.add_argument("--out", required=True, metavar="POLICY.npz", help="file to write")
+    p.add_argument("--model", default="best", help="best (default), final, latest or a .zip in the run")
+    p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser(
+        "sweep",
+        help="train seeds x baselines x algorithms x scenarios, then evaluate them",
+        description="Run the jobs of a sweep CONFIG (YAML, see docs/agents.md) on a local process pool, or as "
+        "Ray tasks on an existing cluster with --ray ADDRESS, then write the evaluation table to its out folder.",
+    )
+    p.add_argument("config", metavar="CONFIG", help="sweep YAML")
+    p.add_argument("--ray", default=None, metavar="ADDRESS", help="Ray cluster address (e.g. 127.0.0.1:6379)")
+    p.add_argument("--workers", type=int, default=None, help="local pool size (default: the config's)")
+    p.add_argument("--out", default=None, metavar="DIR", help="override the config's out folder")
+    p.add_argument("--force", action="store_true", help="re-run finished jobs")
+    p.set_defaults(func=cmd_sweep)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,267 @@
+"""``dahl-gym evaluate``: baselines and residual policies in one table, over seeds.
+
+Everything is scored by ONE loop, :func:`dahl_gym.rollout.run_trial` (the paper's 10 s
+trial on a scenario's rig, the loop of ``dahl-gym reproduce`` and of a real rig): a
+baseline is a controller, and a residual policy is a controller too
+(:class:`agents.controller.ResidualController`: its baseline plus the exported policy,
+numpy only, exactly what runs on the hardware backend). So a policy is evaluated in the
+form it is deployed in.
+
+Seeds: sample i of an entry runs with the scenario draw / sensor-noise seed
+``EVAL_SEED_BASE + i`` (never a training seed, so a ``randomized`` draw the policy never
+saw); for a policy entry with several runs (training seeds), sample i uses run
+``i mod len(runs)``. Per entry and scenario: mean and 95 % t-interval of L2_T, peak
+|w~| per joint, RMS applied torque per joint, and the change of L2_T against the entry's
+base controller on the same seed (paired).
+
+Extra scenario: ``lab-matched`` is ``lab`` with the friction equal to the controllers'
+model (no LuGre/Stribeck, asymmetry, position dependence, drift or misidentified
+friction), same rigid-body errors, ripple, sensing and actuation: the best a perfect
+friction compensation could do on the lab rig.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from baselines import CONTROLLERS, make_controller
+from dahl_gym.rollout import run_trial
+from dahl_gym.scenarios import Scenario, get_scenario
+
+from .controller import ResidualController
+from .policy_io import NumpyPolicy, load_policy
+
+EVAL_SEED_BASE = 20_000
+DEFAULT_SEEDS = 5
+
+# Two-sided 95 % Student-t quantiles, df = 1..30 (beyond: 1.96).
+_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,
+         2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042)  # fmt: skip
+
+
+def t95(df: int) -> float:
+    return _T975[df - 1] if 1 <= df <= len(_T975) else 1.96
+
+
+def mean_ci(values) -> tuple[float, float]:
+    """Mean and the half-width of its 95 % t-interval (0 for one sample or no spread)."""
+    v = np.asarray(values, dtype=np.float64)
+    if v.size < 2:
+        return float(v.mean()), 0.0
+    return float(v.mean()), float(t95(v.size - 1) * v.std(ddof=1) / math.sqrt(v.size))
+
+
+def lab_matched() -> Scenario:
+    """``lab`` with friction equal to the controllers' model (see the module docstring)."""
+    from dahl_gym.params import FrictionEffects
+
+    lab = get_scenario("lab")
+    mismatch = replace(lab.mismatch, sigma0=(0.0, 0.0), coulomb=(0.0, 0.0), viscous=(0.0, 0.0))
+    return replace(lab, name="lab-matched", description="lab with the model's friction", friction=FrictionEffects(), mismatch=mismatch)
+
+
+def resolve_scenario(name: str) -> Scenario:
+    return lab_matched() if name == "lab-matched" else get_scenario(name)
+
+
+# --- entries -------------------------------------------------------------------------------
+@dataclass
+class Entry:
+    """A row of the table: a baseline (by name) or a residual policy group (one or more runs)."""
+
+    label: str
+    base: str  # the base controller's name
+    policies: list[NumpyPolicy] = field(default_factory=list)
+    sources: list[str] = field(default_factory=list)
+
+    @property
+    def is_policy(self) -> bool:
+        return bool(self.policies)
+
+    def controller(self, sample: int):
+        if not self.policies:
+            return make_controller(self.base)
+        return ResidualController(self.policies[sample % len(self.policies)])
+
+
+def policy_entry(paths: list[str], label: str | None = None, which: str = "best") -> Entry:
+    """An entry of exported ``.npz`` files and/or training run folders (loaded via torch)."""
+    policies = []
+    for p in paths:
+        path = Path(p)
+        if path.is_dir():
+            from .training import load_run_policy
+
+            policies.append(load_run_policy(path, which))
+        else:
+            policies.append(load_policy(path))
+    bases = {pol.metadata["baseline"] for pol in policies}
+    if len(bases) != 1:
+        raise ValueError(f"one policy entry must share one baseline, got {sorted(bases)}")
+    base = bases.pop()
+    algo = policies[0].metadata.get("algo", "policy")
+    return Entry(label=label or f"{base} + {algo}", base=base, policies=policies, sources=[str(p) for p in paths])
+
+
+# --- the loop --------------------------------------------------------------------------------
+def score(controller, scenario: Scenario, seed: int) -> dict[str, Any]:
+    """One trial (the one loop of baselines and policies): metrics and the error history."""
+    trial = run_trial(controller, scenario, rng=np.random.default_rng(seed))
+    torque = trial.torque[:, 0, :]
+    return {
+        "l2t": float(trial.l2t()[0]),
+        "peak_deg_s": trial.peaks_deg_s()[0].tolist(),
+        "rms_torque": np.sqrt(np.mean(torque**2, axis=0)).tolist(),
+        "t": trial.t,
+        "velocity_error": trial.velocity_error[:, 0, :],
+    }
+
+
+def evaluate(entries: list[Entry], scenarios: list[str], seeds: int = DEFAULT_SEEDS, keep_histories: bool = True) -> dict:
+    """Every entry on every scenario for ``seeds`` samples; the result dict (JSON-ready but histories)."""
+    if seeds < 1:
+        raise ValueError(f"seeds must be >= 1, got {seeds}")
+    result: dict[str, Any] = {"seeds": seeds, "seed_base": EVAL_SEED_BASE, "scenarios": {}}
+    histories: dict[str, dict[str, np.ndarray]] = {}
+    for name in scenarios:
+        scenario = resolve_scenario(name)
+        rows: dict[str, dict] = {}
+        base_l2t: dict[str, list[float]] = {}
+        needed = [e for e in entries if not e.is_policy] + [Entry(e.base, e.base) for e in entries if e.is_policy]
+        for entry in needed:  # the base controllers first (paired improvement)
+            if entry.base in base_l2t:
+                continue
+            samples = [score(entry.controller(i), scenario, EVAL_SEED_BASE + i) for i in range(seeds)]
+            base_l2t[entry.base] = [s["l2t"] for s in samples]
+            if not any(e.label == entry.label and not e.is_policy for e in entries):
+                continue
+            rows[entry.label] = _summarise(entry, samples, base_l2t[entry.base])
+            if keep_histories:
+                histories.setdefault(name, {})[entry.label] = (samples[0]["t"], samples[0]["velocity_error"])
+        for entry in entries:
+            if not entry.is_policy:
+                continue
+            samples = [score(entry.controller(i), scenario, EVAL_SEED_BASE + i) for i in range(seeds)]
+            rows[entry.label] = _summarise(entry, samples, base_l2t[entry.base])
+            if keep_histories:
+                histories.setdefault(name, {})[entry.label] = (samples[0]["t"], samples[0]["velocity_error"])
+        order = [e.label for e in entries if e.label in rows]
+        result["scenarios"][name] = {label: rows[label] for label in order}
+    result["_histories"] = histories
+    return result
+
+
+def _summarise(entry: Entry, samples: list[dict], base: list[float]) -> dict:
+    l2t = [s["l2t"] for s in samples]
+    peaks = np.array([s["peak_deg_s"] for s in samples])
+    rms = np.array([s["rms_torque"] for s in samples])
+    change = [100.0 * (v / b - 1.0) for v, b in zip(l2t, base)]
+    m, ci = mean_ci(l2t)
+    cm, cci = mean_ci(change)
+    return {
+        "base": entry.base,
+        "policy": entry.is_policy,
+        "sources": entry.sources,
+        "l2t": l2t,
+        "l2t_mean": m,
+        "l2t_ci95": ci,
+        "peak_deg_s_mean": peaks.mean(axis=0).tolist(),
+        "rms_torque_mean": rms.mean(axis=0).tolist(),
+        "change_vs_base_pct": change,
+        "change_vs_base_pct_mean": cm,
+        "change_vs_base_pct_ci95": cci,
+    }
+
+
+# --- output --------------------------------------------------------------------------------
+def format_table(result: dict) -> str:
+    """Markdown tables, one per scenario."""
+    out = []
+    n = result["seeds"]
+    for name, rows in result["scenarios"].items():
+        out.append(f"Scenario: {name} (paper trajectory, {n} seeds, mean ± 95 % CI)\n")
+        out.append("| controller | L2_T (rad/s) | peak w~1 (deg/s) | peak w~2 (deg/s) | RMS tau1 (Nm) | RMS tau2 (Nm) | L2_T vs base |")
+        out.append("|---|---:|---:|---:|---:|---:|---:|")
+        for label, r in rows.items():
+            change = "-" if not r["policy"] else f"{r['change_vs_base_pct_mean']:+.1f} ± {r['change_vs_base_pct_ci95']:.1f} %"
+            out.append(
+                f"| {label} | {r['l2t_mean']:.5f} ± {r['l2t_ci95']:.5f} | {r['peak_deg_s_mean'][0]:.3f} | "
+                f"{r['peak_deg_s_mean'][1]:.3f} | {r['rms_torque_mean'][0]:.3f} | {r['rms_torque_mean'][1]:.3f} | {change} |"
+            )
+        out.append("")
+    return "\n".join(out).rstrip() + "\n"
+
+
+def gap_closure(result: dict, scenario: str = "lab", matched: str = "lab-matched") -> dict[str, float]:
+    """Share of the gap base(lab) - base(lab-matched) that each policy closes, per policy label."""
+    rows, mrows = result["scenarios"].get(scenario), result["scenarios"].get(matched)
+    if rows is None or mrows is None:
+        return {}
+    out = {}
+    for label, r in rows.items():
+        if not r["policy"] or r["base"] not in rows or r["base"] not in mrows:
+            continue
+        gap = rows[r["base"]]["l2t_mean"] - mrows[r["base"]]["l2t_mean"]
+        if gap > 0:
+            out[label] = (rows[r["base"]]["l2t_mean"] - r["l2t_mean"]) / gap
+    return out
+
+
+def to_json(result: dict) -> str:
+    return json.dumps({k: v for k, v in result.items() if not k.startswith("_")}, indent=2) + "\n"
+
+
+def write_figures(result: dict, out: Path) -> list[Path]:
+    """Fig. 10-style L2_T bars with 95 % CI per scenario, and the error histories (seed 0)."""
+    from dahl_gym.figures import _pyplot
+
+    plt = _pyplot()
+    paths = []
+    for name, rows in result["scenarios"].items():
+        labels = list(rows)
+        fig, ax = plt.subplots(figsize=(max(5.0, 1.1 * len(labels) + 2), 3.8))
+        means = [rows[k]["l2t_mean"] for k in labels]
+        cis = [rows[k]["l2t_ci95"] for k in labels]
+        colors = ["tab:orange" if rows[k]["policy"] else "tab:blue" for k in labels]
+        ax.bar(range(len(labels)), means, yerr=cis, capsize=4, color=colors)
+        ax.set_xticks(range(len(labels)), labels, rotation=25, ha="right")
+        ax.set_ylabel("$L_2^T$ (rad/s)")
+        ax.set_title(f"L2_T, {name} ({result['seeds']} seeds, 95 % CI)")
+        ax.grid(axis="y", alpha=0.3)
+        fig.tight_layout()
+        path = out / f"fig10_l2t_{name}.png"
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        paths.append(path)
+        hist = result.get("_histories", {}).get(name, {})
+        if hist:
+            fig, axes = plt.subplots(2, 1, sharex=True, figsize=(8, 5))
+            for label, (t, err) in hist.items():
+                for j, ax in enumerate(axes):
+                    ax.plot(t, np.degrees(err[:, j]), lw=0.7, label=label)
+            for j, ax in enumerate(axes):
+                ax.set_ylabel(f"$\\tilde\\omega_{j + 1}$ (deg/s)")
+                ax.grid(alpha=0.3)
+            axes[0].legend(fontsize=7, ncol=2)
+            axes[-1].set_xlabel("t (s)")
+            fig.suptitle(f"Velocity error, {name} (seed 0)")
+            fig.tight_layout()
+            path = out / f"errors_{name}.png"
+            fig.savefig(path, dpi=120)
+            plt.close(fig)
+            paths.append(path)
+    return paths
+
+
+def baseline_entries(names: list[str] | None = None) -> list[Entry]:
+    names = list(CONTROLLERS) if names is None else names
+    for n in names:
+        if n not in CONTROLLERS:
+            raise ValueError(f"unknown baseline {n!r}; valid names: {', '.join(CONTROLLERS)}")
+    return [Entry(n, n) for n in names]

@@ -1,0 +1,113 @@
+"""Hyperparameters per algorithm: ``agents/hyperparams/<algo>.yml`` (rl-zoo3 style).
+
+Each file holds one block per env id. Entries are SB3 constructor arguments, except the
+dahl-gym keys in :data:`TRAINING_KEYS` (env batch, reward scaling, evaluation cadence,
+...) and :data:`ENV_KEYS` (arguments of the residual env). ``--hp key=value`` overrides
+an entry; the value is parsed as YAML (``3e-4``, ``[64,64]``, ``true``) and a dotted key
+reaches into a mapping (``policy_kwargs.net_arch=[64,64]``).
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+HYPERPARAMS_DIR = Path(__file__).with_name("hyperparams")
+ALGOS = ("sac", "td3", "ppo")
+ENV_ID = "DahlArmResidual-v0"
+
+#: dahl-gym keys that are not SB3 arguments.
+TRAINING_KEYS = {
+    "n_envs": "rows of the batched training env",
+    "n_timesteps": "default total env steps (--steps)",
+    "reward_scale": "factor on the env reward seen by the learner",
+    "normalize": "VecNormalize of the observation (exported with the policy)",
+    "zero_init_actor": "zero the last layer of the actor mean (fresh policy = baseline)",
+    "eval_freq": "env steps between evaluations",
+    "eval_episodes": "evaluation episodes (held-out family trajectories, fixed seeds)",
+    "checkpoint_freq": "env steps between checkpoints",
+    "torch_threads": "torch.set_num_threads",
+    "noise_type": "TD3 exploration noise: normal or none",
+    "noise_std": "TD3 exploration noise std (fraction of the residual bound)",
+}
+#: Arguments of the residual env settable from the hyperparameters.
+ENV_KEYS = ("residual_scale", "action_period", "torque_penalty", "termination_penalty", "duration")
+
+
+class HyperparameterError(ValueError):
+    """A bad hyperparameter file or override."""
+
+
+def load_hyperparams(algo: str, overrides: "list[str] | dict[str, Any] | None" = None, path: "str | Path | None" = None) -> dict:
+    """The hyperparameters of ``algo`` for the residual env, with ``overrides`` applied.
+
+    overrides: ``["key=value", ...]`` (CLI form) or a ``{key: value}`` mapping.
+    path: another YAML file (default ``agents/hyperparams/<algo>.yml``).
+    """
+    if algo not in ALGOS:
+        raise HyperparameterError(f"unknown algorithm {algo!r}; valid: {', '.join(ALGOS)}")
+    path = Path(path) if path is not None else HYPERPARAMS_DIR / f"{algo}.yml"
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise HyperparameterError(f"{path}: {exc}") from None
+    if not isinstance(data, dict) or not isinstance(data.get(ENV_ID), dict):
+        raise HyperparameterError(f"{path}: expected a mapping with a {ENV_ID!r} block")
+    hp = copy.deepcopy(data[ENV_ID])
+    for key, value in parse_overrides(overrides).items():
+        set_dotted(hp, key, value)
+    return hp
+
+
+def parse_overrides(overrides: "list[str] | dict[str, Any] | None") -> dict[str, Any]:
+    """``["a=1", "policy_kwargs.net_arch=[64,64]"]`` -> ``{"a": 1, ...}`` (YAML values)."""
+    if overrides is None:
+        return {}
+    if isinstance(overrides, dict):
+        return dict(overrides)
+    out = {}
+    for item in overrides:
+        key, sep, text = str(item).partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise HyperparameterError(f"--hp expects key=value, got {item!r}")
+        try:
+            value = yaml.safe_load(text) if text.strip() else None
+        except yaml.YAMLError as exc:
+            raise HyperparameterError(f"--hp {key}: cannot parse {text!r} ({exc})") from None
+        if isinstance(value, str):  # YAML 1.1 reads 1e-3 as a string
+            try:
+                value = float(value)
+            except ValueError:
+                pass
+        out[key] = value
+    return out
+
+
+def set_dotted(hp: dict, key: str, value: Any) -> None:
+    parts = key.split(".")
+    node = hp
+    for part in parts[:-1]:
+        child = node.get(part)
+        if child is None:
+            child = node[part] = {}
+        if not isinstance(child, dict):
+            raise HyperparameterError(f"--hp {key}: {part!r} is not a mapping")
+        node = child
+    node[parts[-1]] = value
+
+
+def split_hyperparams(hp: dict) -> tuple[dict, dict, dict]:
+    """(SB3 kwargs, dahl-gym training settings, env kwargs) of a hyperparameter block."""
+    sb3, training, env = {}, {}, {}
+    for key, value in hp.items():
+        if key in TRAINING_KEYS:
+            training[key] = value
+        elif key in ENV_KEYS:
+            env[key] = value
+        else:
+            sb3[key] = value
+    return sb3, training, env

@@ -1,0 +1,27 @@
+# PPO on the residual env (rl-zoo3 style; override with --hp key=value).
+DahlArmResidual-v0:
+  policy: MlpPolicy
+  learning_rate: 3.0e-4
+  n_steps: 512             # per env row: 8 x 512 = 4096 steps per update
+  batch_size: 256
+  n_epochs: 10
+  gamma: 0.98
+  gae_lambda: 0.95
+  clip_range: 0.2
+  ent_coef: 0.0
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+  policy_kwargs:
+    net_arch: {pi: [64, 64], vf: [256, 256]}
+    log_std_init: -3.0
+    ortho_init: true
+  # --- dahl-gym training keys ---
+  n_envs: 8
+  n_timesteps: 2000000
+  reward_scale: 100.0
+  normalize: true          # VecNormalize of the observation (not the reward); exported with the policy
+  zero_init_actor: true
+  eval_freq: 20000
+  eval_episodes: 4
+  checkpoint_freq: 100000
+  torch_threads: 1

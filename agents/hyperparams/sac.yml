@@ -1,0 +1,29 @@
+# SAC on the residual env (rl-zoo3 style: one block per env id; `dahl-gym train --hp key=value`
+# overrides any entry, dotted keys reach into policy_kwargs, e.g. --hp policy_kwargs.net_arch=[64,64]).
+# These are the defaults behind the README results table.
+DahlArmResidual-v0:
+  # --- SB3 SAC arguments ---
+  policy: MlpPolicy
+  learning_rate: 3.0e-4
+  buffer_size: 300000
+  batch_size: 256
+  gamma: 0.98              # 10 ms steps: ~0.5 s horizon
+  tau: 0.01
+  learning_starts: 2000
+  train_freq: 1
+  gradient_steps: 1
+  ent_coef: auto_0.1       # learned, from 0.1 (rewards are ~1 per step after reward_scale)
+  target_entropy: -2.0     # keeps the exploration std near 0.09 of the residual bound
+  policy_kwargs:
+    net_arch: [256, 256]
+    log_std_init: -3.0     # small initial exploration: the log-std head starts at -3 (std 0.05 of the bound)
+  # --- dahl-gym training keys (not SB3 arguments) ---
+  n_envs: 4                # rows of the batched residual env
+  n_timesteps: 1000000     # default --steps (the wall-clock --budget-min usually stops first)
+  reward_scale: 100.0      # rewards are -||w~||^2 in (rad/s)^2 (~1e-2): scaled for the critic
+  normalize: false         # the env's observation is already scaled
+  zero_init_actor: true    # last layer of the actor mean = 0: a fresh policy is the baseline
+  eval_freq: 10000         # env steps between evaluations (L2_T on the eval scenario)
+  eval_episodes: 4         # held-out family trajectories (fixed seeds) per evaluation
+  checkpoint_freq: 50000   # env steps between checkpoints
+  torch_threads: 1

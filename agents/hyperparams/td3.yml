@@ -1,0 +1,28 @@
+# TD3 on the residual env (rl-zoo3 style; override with --hp key=value).
+DahlArmResidual-v0:
+  policy: MlpPolicy
+  learning_rate: 1.0e-3
+  buffer_size: 300000
+  batch_size: 256
+  gamma: 0.98
+  tau: 0.005
+  learning_starts: 2000
+  train_freq: 1
+  gradient_steps: 1
+  policy_delay: 2
+  target_policy_noise: 0.05
+  target_noise_clip: 0.1
+  policy_kwargs:
+    net_arch: [256, 256]
+  # --- dahl-gym training keys ---
+  noise_type: normal       # exploration noise on the action (NormalActionNoise)
+  noise_std: 0.05          # small: the fresh policy is the baseline plus 5 % of the residual bound
+  n_envs: 4
+  n_timesteps: 1000000
+  reward_scale: 100.0
+  normalize: false
+  zero_init_actor: true
+  eval_freq: 10000
+  eval_episodes: 4
+  checkpoint_freq: 50000
+  torch_threads: 1

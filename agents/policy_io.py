@@ -1,0 +1,205 @@
+"""The exported policy file: plain arrays plus a JSON metadata string, in one ``.npz``.
+
+Numpy only (no torch): this is what the hardware backend loads.
+
+Layout of ``policy.npz`` (read with ``np.load(path, allow_pickle=False)``):
+
+=================  ===========================================================
+key                content
+=================  ===========================================================
+``metadata``       0-d unicode array: a JSON object (see :data:`REQUIRED_METADATA`)
+``w0``, ``b0``...  the actor's dense layers, ``w_i`` (out, in) float32, ``b_i`` (out,)
+``obs_mean``       (obs_size,) float64, observation normalisation (if ``obs_norm``)
+``obs_var``        (obs_size,) float64
+=================  ===========================================================
+
+The deterministic action is ``out(W_L h_{L-1} + b_L)``, ``h_i = act(W_i h_{i-1} + b_i)``,
+``h_0 = clip((obs - mean) / sqrt(var + eps), -clip, clip)`` (when normalised); ``act``
+is ``metadata["activation"]`` and ``out`` is ``"tanh"`` (SAC, TD3) or ``"clip"`` to
+[-1, 1] (PPO, whose mean SB3 clips to the action space).
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FORMAT = "dahl-gym-residual-policy"
+FORMAT_VERSION = 1
+ACTIVATIONS = ("relu", "tanh", "elu", "leaky_relu", "silu")
+OUTPUTS = ("tanh", "clip")
+REQUIRED_METADATA = (
+    "format", "format_version", "algo", "baseline", "baseline_gains", "action_period", "residual_scale",
+    "torque_limit", "obs_size", "activation", "output", "num_layers", "obs_norm",
+)  # fmt: skip
+
+
+class PolicyFileError(ValueError):
+    """A file that is not a readable dahl-gym policy export (the message says why)."""
+
+
+def _activate(name: str, x: np.ndarray) -> np.ndarray:
+    if name == "relu":
+        return np.maximum(x, 0.0, dtype=np.float32)
+    if name == "tanh":
+        return np.tanh(x)
+    if name == "elu":
+        return np.where(x > 0, x, np.expm1(np.minimum(x, 0))).astype(np.float32)
+    if name == "leaky_relu":
+        return np.where(x > 0, x, np.float32(0.01) * x).astype(np.float32)
+    if name == "silu":
+        return (x / (1.0 + np.exp(-x))).astype(np.float32)
+    raise PolicyFileError(f"unknown activation {name!r}; valid: {', '.join(ACTIVATIONS)}")
+
+
+@dataclass
+class NumpyPolicy:
+    """A deterministic MLP actor in float32 numpy, as exported.
+
+    weights / biases: per dense layer, (out, in) and (out,) float32.
+    obs_mean / obs_var: observation normalisation (None: the env's observation as is).
+    metadata: the JSON metadata (baseline, action period, scaling, versions...).
+    """
+
+    weights: list[np.ndarray]
+    biases: list[np.ndarray]
+    activation: str
+    output: str
+    metadata: dict[str, Any] = field(default_factory=dict)
+    obs_mean: np.ndarray | None = None
+    obs_var: np.ndarray | None = None
+    obs_epsilon: float = 1e-8
+    obs_clip: float = 10.0
+
+    def __post_init__(self) -> None:
+        if self.activation not in ACTIVATIONS:
+            raise PolicyFileError(f"unknown activation {self.activation!r}; valid: {', '.join(ACTIVATIONS)}")
+        if self.output not in OUTPUTS:
+            raise PolicyFileError(f"unknown output transform {self.output!r}; valid: {', '.join(OUTPUTS)}")
+        if not self.weights or len(self.weights) != len(self.biases):
+            raise PolicyFileError("a policy needs as many biases as weight matrices, at least one layer")
+        self.weights = [np.ascontiguousarray(w, dtype=np.float32) for w in self.weights]
+        self.biases = [np.ascontiguousarray(b, dtype=np.float32) for b in self.biases]
+        size = self.weights[0].shape[1]
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            if w.ndim != 2 or b.shape != (w.shape[0],) or w.shape[1] != size:
+                raise PolicyFileError(f"layer {i}: weight {w.shape} and bias {b.shape} do not chain (input {size})")
+            if not (np.all(np.isfinite(w)) and np.all(np.isfinite(b))):
+                raise PolicyFileError(f"layer {i}: non-finite weights")
+            size = w.shape[0]
+        if size != 2:
+            raise PolicyFileError(f"the last layer must give 2 actions, gives {size}")
+        if (self.obs_mean is None) != (self.obs_var is None):
+            raise PolicyFileError("obs_mean and obs_var come together")
+        if self.obs_mean is not None:
+            self.obs_mean = np.asarray(self.obs_mean, dtype=np.float64)
+            self.obs_var = np.asarray(self.obs_var, dtype=np.float64)
+            if self.obs_mean.shape != (self.obs_size,) or self.obs_var.shape != (self.obs_size,):
+                raise PolicyFileError(f"obs_mean/obs_var must have shape ({self.obs_size},)")
+
+    @property
+    def obs_size(self) -> int:
+        return int(self.weights[0].shape[1])
+
+    def normalize(self, obs: np.ndarray) -> np.ndarray:
+        """The observation the network sees, (n, obs_size) float32."""
+        if self.obs_mean is None:
+            return np.asarray(obs, dtype=np.float32)
+        x = (np.asarray(obs, dtype=np.float32) - self.obs_mean) / np.sqrt(self.obs_var + self.obs_epsilon)
+        return np.clip(x, -self.obs_clip, self.obs_clip).astype(np.float32)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Deterministic actions (n, 2) in [-1, 1] for observations (n, obs_size)."""
+        x = self.normalize(np.atleast_2d(obs))
+        if x.shape[1] != self.obs_size:
+            raise ValueError(f"observation must have {self.obs_size} entries, got {x.shape[1]}")
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            x = x @ w.T + b
+            if i < last:
+                x = _activate(self.activation, x)
+        return np.tanh(x) if self.output == "tanh" else np.clip(x, -1.0, 1.0)
+
+    # --- files ------------------------------------------------------------------------
+    def save(self, path: "str | Path") -> Path:
+        """Write the ``.npz`` (no pickled objects); returns the path."""
+        meta = dict(self.metadata)
+        meta.update(
+            format=FORMAT,
+            format_version=FORMAT_VERSION,
+            activation=self.activation,
+            output=self.output,
+            num_layers=len(self.weights),
+            obs_size=self.obs_size,
+            obs_norm=None if self.obs_mean is None else {"epsilon": self.obs_epsilon, "clip": self.obs_clip},
+        )
+        missing = [k for k in REQUIRED_METADATA if k not in meta]
+        if missing:
+            raise ValueError(f"policy metadata lacks {', '.join(missing)}")
+        arrays: dict[str, np.ndarray] = {"metadata": np.array(json.dumps(meta, sort_keys=True))}
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            arrays[f"w{i}"], arrays[f"b{i}"] = w, b
+        if self.obs_mean is not None:
+            arrays["obs_mean"], arrays["obs_var"] = self.obs_mean, self.obs_var
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp")
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+        tmp.replace(path)
+        self.metadata = meta
+        return path
+
+
+def load_policy(path: "str | Path") -> NumpyPolicy:
+    """Read an exported policy; :class:`PolicyFileError` naming the problem otherwise."""
+    path = Path(path)
+    if not path.is_file():
+        raise PolicyFileError(f"{path}: no such file")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files}
+    except (zipfile.BadZipFile, OSError, EOFError) as exc:
+        raise PolicyFileError(f"{path}: not a readable .npz file ({exc})") from None
+    except ValueError as exc:  # pickled object arrays refused by allow_pickle=False, or not npz at all
+        raise PolicyFileError(f"{path}: not a plain-array .npz policy file ({exc})") from None
+    if not isinstance(arrays, dict) or "metadata" not in arrays:
+        raise PolicyFileError(f"{path}: not a dahl-gym policy file (no 'metadata' entry)")
+    try:
+        meta = json.loads(str(arrays["metadata"][()]))
+    except (json.JSONDecodeError, TypeError, ValueError) as exc:
+        raise PolicyFileError(f"{path}: metadata is not valid JSON ({exc})") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise PolicyFileError(f"{path}: not a dahl-gym policy file (format {meta.get('format') if isinstance(meta, dict) else None!r}, expected {FORMAT!r})")
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise PolicyFileError(f"{path}: policy format version {meta.get('format_version')!r}, this dahl-gym reads {FORMAT_VERSION}")
+    missing = [k for k in REQUIRED_METADATA if k not in meta]
+    if missing:
+        raise PolicyFileError(f"{path}: metadata lacks {', '.join(missing)}")
+    layers = int(meta["num_layers"])
+    names = [f"{p}{i}" for i in range(layers) for p in ("w", "b")]
+    absent = [n for n in names if n not in arrays]
+    if absent:
+        raise PolicyFileError(f"{path}: missing arrays {', '.join(absent)}")
+    norm = meta["obs_norm"]
+    if norm is not None and ("obs_mean" not in arrays or "obs_var" not in arrays):
+        raise PolicyFileError(f"{path}: metadata says the observation is normalised but obs_mean/obs_var are missing")
+    try:
+        return NumpyPolicy(
+            weights=[arrays[f"w{i}"] for i in range(layers)],
+            biases=[arrays[f"b{i}"] for i in range(layers)],
+            activation=meta["activation"],
+            output=meta["output"],
+            metadata=meta,
+            obs_mean=arrays.get("obs_mean") if norm is not None else None,
+            obs_var=arrays.get("obs_var") if norm is not None else None,
+            obs_epsilon=float(norm["epsilon"]) if norm is not None else 1e-8,
+            obs_clip=float(norm["clip"]) if norm is not None else 10.0,
+        )
+    except PolicyFileError as exc:
+        raise PolicyFileError(f"{path}: {exc}") from None

@@ -1,0 +1,632 @@
+"""Training residual policies with stable-baselines3 (extra ``rl``: torch + SB3).
+
+:func:`train` is ``dahl-gym train``: SAC (default), TD3 or PPO on ``DahlArmResidual-v0``
+over a baseline and a training scenario (``randomized`` with the ``family-heldout``
+references by default, so the paper trajectory is never seen), with
+
+* the residual start: the last layer of the actor mean zero-initialised (a fresh
+  deterministic policy *is* the baseline), low initial log-std (SAC, PPO) or small
+  action noise (TD3), the bounded residual of the env, VecNormalize where asked (PPO);
+* a tqdm progress bar, TensorBoard logs (if ``tensorboard`` is installed), periodic
+  evaluation by L2_T on the evaluation scenario (best model kept), checkpoints (model,
+  replay buffer, normalisation), ``resume`` from a checkpoint continuing the step count,
+  a wall-clock budget, a final summary line; Ctrl-C saves a checkpoint first.
+
+Run folder (``--out``)::
+
+    config.json           what was run (algo, baseline, scenarios, seed, hyperparameters, versions)
+    evaluations.json      [{steps, time_s, l2t}] of every evaluation (the first: the fresh policy = baseline)
+    best_model.zip        the best evaluation's model (+ best_vecnormalize.pkl)
+    final_model.zip       the model at the end (+ final_vecnormalize.pkl)
+    checkpoints/          ckpt_<steps>_steps.zip, replay_buffer_<steps>_steps.pkl, vecnormalize_<steps>_steps.pkl
+    summary.json          steps, wall time, agent steps/s, env share of wall time, best L2_T
+    tb/                   TensorBoard event files
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+try:
+    import torch
+    from stable_baselines3 import PPO, SAC, TD3
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+    from stable_baselines3.common.noise import NormalActionNoise
+    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+    from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecNormalize
+except ImportError as exc:  # pragma: no cover - exercised only without the extra
+    raise ImportError(
+        "training needs torch and stable-baselines3 (the 'rl' extra): pip install torch==2.13.0 && pip install -e '.[rl]'"
+    ) from exc
+
+from .hyperparams import ALGOS, ENV_ID, load_hyperparams, split_hyperparams
+from .policy_io import NumpyPolicy
+from .vec_env import DahlArmVecEnv
+
+ALGO_CLASSES = {"sac": SAC, "td3": TD3, "ppo": PPO}
+EVAL_SEED = 1_000_003  # seeds of the evaluation rows during training (never a training seed)
+EVAL_REFERENCE = "family-heldout"  # model selection never sees the paper trajectory either
+
+
+def tensorboard_available() -> bool:
+    try:
+        import tensorboard  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def versions() -> dict[str, str]:
+    import gymnasium
+    import stable_baselines3
+
+    from dahl_gym import __version__ as dahl_version
+
+    return {
+        "dahl_gym": dahl_version,
+        "stable_baselines3": stable_baselines3.__version__,
+        "torch": torch.__version__,
+        "numpy": np.__version__,
+        "gymnasium": gymnasium.__version__,
+        "python": platform.python_version(),
+    }
+
+
+# --- env ---------------------------------------------------------------------------------
+class TimedVecEnv(VecEnvWrapper):
+    """Scales the reward by ``reward_scale`` and times the env (``env_seconds``)."""
+
+    def __init__(self, venv: VecEnv, reward_scale: float = 1.0) -> None:
+        super().__init__(venv)
+        self.reward_scale = float(reward_scale)
+        self.env_seconds = 0.0
+
+    def reset(self):
+        t = time.perf_counter()
+        obs = self.venv.reset()
+        self.env_seconds += time.perf_counter() - t
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self.venv.step_async(actions)
+
+    def step_wait(self):
+        t = time.perf_counter()
+        obs, rewards, dones, infos = self.venv.step_wait()
+        self.env_seconds += time.perf_counter() - t
+        return obs, rewards * np.float32(self.reward_scale), dones, infos
+
+
+def make_venv(baseline: str, scenario, reference: str, n_envs: int, env_kwargs: dict, baseline_kwargs: dict | None = None) -> DahlArmVecEnv:
+    return DahlArmVecEnv(
+        ENV_ID, num_envs=int(n_envs), scenario=scenario, baseline=baseline, baseline_kwargs=baseline_kwargs or {},
+        reference=reference, **env_kwargs,
+    )  # fmt: skip
+
+
+def find_timed(venv) -> TimedVecEnv | None:
+    while venv is not None:
+        if isinstance(venv, TimedVecEnv):
+            return venv
+        venv = getattr(venv, "venv", None)
+    return None
+
+
+# --- the residual start ------------------------------------------------------------------
+def zero_init_actor(model) -> None:
+    """Zero the last layer of the actor's mean: the deterministic action is 0 (= baseline).
+
+    SAC (without gSDE) has a state-dependent log-std head, which SB3 does not initialise
+    from ``log_std_init``; here its weights are zeroed and its bias set to ``log_std_init``,
+    so the initial exploration is small too (std ~ e^-3 of the residual bound).
+    """
+    policy = model.policy
+    with torch.no_grad():
+        if isinstance(model, SAC):
+            layers = [policy.actor.mu]
+            if not policy.actor.use_sde:
+                policy.actor.log_std.weight.zero_()
+                policy.actor.log_std.bias.fill_(float(policy.actor.log_std_init))
+        elif isinstance(model, TD3):
+            layers = [[m for m in policy.actor.mu if isinstance(m, torch.nn.Linear)][-1]]
+        else:
+            layers = [policy.action_net]
+        for layer in layers:
+            layer.weight.zero_()
+            layer.bias.zero_()
+        if isinstance(model, TD3):
+            policy.actor_target.load_state_dict(policy.actor.state_dict())
+
+
+def build_model(algo: str, venv: VecEnv, sb3_kwargs: dict, training: dict, seed: int, tensorboard_log: str | None):
+    cls = ALGO_CLASSES[algo]
+    kwargs = dict(sb3_kwargs)
+    policy = kwargs.pop("policy", "MlpPolicy")
+    if algo == "td3":
+        noise = training.get("noise_type", "normal")
+        std = float(training.get("noise_std", 0.05))
+        if noise == "normal" and std > 0:
+            kwargs["action_noise"] = NormalActionNoise(mean=np.zeros(2), sigma=std * np.ones(2))
+        elif noise not in ("normal", "none", None):
+            raise ValueError(f"noise_type must be 'normal' or 'none', got {noise!r}")
+    model = cls(policy, venv, seed=seed, verbose=0, tensorboard_log=tensorboard_log, device="cpu", **kwargs)
+    if training.get("zero_init_actor", True):
+        zero_init_actor(model)
+    return model
+
+
+# --- export: SB3 actor -> plain arrays ---------------------------------------------------------
+_ACTIVATION_NAMES = {"ReLU": "relu", "Tanh": "tanh", "ELU": "elu", "LeakyReLU": "leaky_relu", "SiLU": "silu"}
+
+
+def actor_modules(model) -> tuple[list, str]:
+    """The modules of the deterministic actor, in order, and its output transform."""
+    policy = model.policy
+    if isinstance(model, SAC):
+        if policy.actor.use_sde:
+            raise ValueError("export of gSDE actors is not supported")
+        return [*policy.actor.latent_pi, policy.actor.mu], "tanh"
+    if isinstance(model, TD3):
+        mods = list(policy.actor.mu)
+        if type(mods[-1]).__name__ != "Tanh":
+            raise ValueError("unexpected TD3 actor (no final Tanh)")
+        return mods[:-1], "tanh"
+    return [*policy.mlp_extractor.policy_net, policy.action_net], "clip"
+
+
+def policy_from_model(model, obs_rms=None, obs_epsilon: float = 1e-8, obs_clip: float = 10.0, metadata: dict | None = None) -> NumpyPolicy:
+    """A :class:`NumpyPolicy` equal to ``model.predict(obs, deterministic=True)``."""
+    mods, output = actor_modules(model)
+    weights, biases, acts = [], [], []
+    for m in mods:
+        if isinstance(m, torch.nn.Linear):
+            weights.append(m.weight.detach().cpu().numpy().astype(np.float32))
+            biases.append(m.bias.detach().cpu().numpy().astype(np.float32))
+        elif type(m).__name__ in _ACTIVATION_NAMES:
+            if type(m).__name__ == "LeakyReLU" and m.negative_slope != 0.01:
+                raise ValueError("only LeakyReLU(0.01) is exported")
+            acts.append(_ACTIVATION_NAMES[type(m).__name__])
+        elif not isinstance(m, torch.nn.Identity):
+            raise ValueError(f"cannot export actor module {m!r}")
+    if len(set(acts)) > 1 or len(acts) != len(weights) - 1:
+        raise ValueError(f"the actor must be dense layers with one activation between them, got {acts}")
+    return NumpyPolicy(
+        weights=weights, biases=biases, activation=acts[0] if acts else "relu", output=output, metadata=dict(metadata or {}),
+        obs_mean=None if obs_rms is None else np.array(obs_rms.mean), obs_var=None if obs_rms is None else np.array(obs_rms.var),
+        obs_epsilon=obs_epsilon, obs_clip=obs_clip,
+    )  # fmt: skip
+
+
+def load_run_policy(run_dir: "str | Path", which: str = "best") -> NumpyPolicy:
+    """The deterministic actor of a training run as a :class:`NumpyPolicy` (for export/evaluate).
+
+    which: ``best`` (best evaluation, the default), ``final``, ``latest`` (newest
+    checkpoint) or a path to a model ``.zip`` inside the run.
+    """
+    run = Path(run_dir)
+    config_path = run / "config.json"
+    if not config_path.is_file():
+        raise FileNotFoundError(f"{run}: not a training run (no config.json)")
+    config = json.loads(config_path.read_text())
+    zip_path, norm_path = _model_files(run, which)
+    model = ALGO_CLASSES[config["algo"]].load(zip_path, device="cpu")
+    obs_rms, eps, clip = None, 1e-8, 10.0
+    if config["training"].get("normalize"):
+        if norm_path is None or not norm_path.is_file():
+            raise FileNotFoundError(f"{run}: the run normalises observations but {norm_path} is missing")
+        vn = VecNormalize.load(str(norm_path), make_venv(config["baseline"], "paper", "paper", 1, {}))
+        obs_rms, eps, clip = vn.obs_rms, vn.epsilon, vn.clip_obs
+    meta = {
+        "algo": config["algo"],
+        "baseline": config["baseline"],
+        "baseline_gains": config["baseline_gains"],
+        "action_period": config["env"]["action_period"],
+        "residual_scale": config["env"]["residual_scale"],
+        "torque_limit": config["env"]["torque_limit"],
+        "train_scenario": config["scenario"],
+        "eval_scenario": config["eval_scenario"],
+        "reference": config["reference"],
+        "seed": config["seed"],
+        "steps": int(model.num_timesteps),
+        "model_file": zip_path.name,
+        "versions": versions(),
+        "run": str(run),
+    }
+    return policy_from_model(model, obs_rms, eps, clip, meta)
+
+
+def _model_files(run: Path, which: str) -> tuple[Path, Path | None]:
+    if which == "best":
+        return _existing(run / "best_model.zip"), run / "best_vecnormalize.pkl"
+    if which == "final":
+        return _existing(run / "final_model.zip"), run / "final_vecnormalize.pkl"
+    if which == "latest":
+        ckpt = latest_checkpoint(run)
+        if ckpt is None:
+            raise FileNotFoundError(f"{run}: no checkpoint")
+        return ckpt, _sibling(ckpt, "vecnormalize", ".pkl")
+    path = Path(which)
+    path = path if path.is_absolute() or path.exists() else run / path
+    return _existing(path), _sibling(path, "vecnormalize", ".pkl")
+
+
+def _existing(path: Path) -> Path:
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such model file")
+    return path
+
+
+def _sibling(ckpt: Path, kind: str, suffix: str) -> Path:
+    """checkpoints/ckpt_<n>_steps.zip -> checkpoints/<kind>_<n>_steps<suffix>."""
+    return ckpt.with_name(ckpt.stem.replace("ckpt", kind, 1) + suffix)
+
+
+def latest_checkpoint(run_or_dir: "str | Path") -> Path | None:
+    d = Path(run_or_dir)
+    d = d / "checkpoints" if (d / "checkpoints").is_dir() else d
+    ckpts = sorted(d.glob("ckpt_*_steps.zip"), key=lambda p: int(p.stem.split("_")[1]))
+    return ckpts[-1] if ckpts else None
+
+
+# --- callbacks ---------------------------------------------------------------------------------
+class ProgressCallback(BaseCallback):
+    """tqdm bar over the env steps, starting at the model's step count (resume)."""
+
+    def __init__(self, total: int, enabled: bool = True) -> None:
+        super().__init__()
+        self.total, self.enabled, self.bar = total, enabled, None
+
+    def _on_training_start(self) -> None:
+        if self.enabled:
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=self.total, initial=self.num_timesteps, unit="step", dynamic_ncols=True, smoothing=0.05)
+
+    def _on_step(self) -> bool:
+        if self.bar is not None:
+            self.bar.update(self.num_timesteps - self.bar.n)
+        return True
+
+    def _on_training_end(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+class StopCallback(BaseCallback):
+    """Stops at the wall-clock budget (s, counted from ``start``) or at ``total`` steps."""
+
+    def __init__(self, total: int, budget_s: float | None, start: float) -> None:
+        super().__init__()
+        self.total, self.budget_s, self.start = total, budget_s, start
+        self.reason = "steps"
+
+    def _on_step(self) -> bool:
+        if self.budget_s is not None and time.perf_counter() - self.start >= self.budget_s:
+            self.reason = "budget"
+            return False
+        return self.num_timesteps < self.total
+
+
+class L2TEvalCallback(BaseCallback):
+    """Every ``eval_freq`` env steps: L2_T of the deterministic policy on the eval scenario.
+
+    The eval rows run ``eval_episodes`` held-out family trajectories with fixed seeds (the
+    paper trajectory stays unseen); the best mean L2_T's model is saved as ``best_model.zip``.
+    """
+
+    def __init__(self, trainer: "Trainer", eval_freq: int) -> None:
+        super().__init__()
+        self.trainer, self.eval_freq = trainer, int(eval_freq)
+        self.next_eval = 0
+
+    def _on_training_start(self) -> None:
+        self.next_eval = (self.num_timesteps // self.eval_freq + 1) * self.eval_freq
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps >= self.next_eval:
+            self.trainer.evaluate_now(self.model, self.logger)
+            self.next_eval += self.eval_freq
+        return True
+
+
+class CheckpointEvery(BaseCallback):
+    def __init__(self, trainer: "Trainer", freq: int) -> None:
+        super().__init__()
+        self.trainer, self.freq = trainer, int(freq)
+        self.next_save = 0
+
+    def _on_training_start(self) -> None:
+        self.next_save = (self.num_timesteps // self.freq + 1) * self.freq
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps >= self.next_save:
+            self.trainer.save_checkpoint(self.model)
+            self.next_save += self.freq
+        return True
+
+
+# --- the trainer -----------------------------------------------------------------------------
+@dataclass
+class TrainResult:
+    run_dir: Path
+    steps: int
+    wall_s: float
+    steps_per_s: float
+    env_share: float
+    best_l2t: float | None
+    baseline_l2t: float | None
+    stopped_by: str
+    interrupted: bool = False
+    summary: dict = field(default_factory=dict)
+
+    def line(self) -> str:
+        s = self.summary
+        best = "n/a" if self.best_l2t is None else f"{self.best_l2t:.5f}"
+        base = "n/a" if self.baseline_l2t is None else f"{self.baseline_l2t:.5f}"
+        change = ""
+        if self.best_l2t is not None and self.baseline_l2t:
+            change = f" ({100 * (self.best_l2t / self.baseline_l2t - 1):+.1f} %)"
+        return (
+            f"train: {s['algo']} on {s['baseline']}, {s['scenario']} -> eval {s['eval_scenario']}: {self.steps} steps in "
+            f"{self.wall_s:.0f} s ({self.steps_per_s:.0f} agent steps/s, env {100 * self.env_share:.1f} % of wall time), "
+            f"best eval L2_T {best} rad/s vs baseline {base}{change}, stopped by {self.stopped_by}; run in {self.run_dir}"
+        )
+
+
+class Trainer:
+    """One training run (see the module docstring); :meth:`run` trains and returns a :class:`TrainResult`."""
+
+    def __init__(
+        self,
+        out: "str | Path",
+        algo: str = "sac",
+        baseline: str = "pd-dahl",
+        scenario: str = "randomized",
+        eval_scenario: str = "lab",
+        reference: str = "family-heldout",
+        steps: int | None = None,
+        seed: int = 0,
+        hp: "list[str] | dict | None" = None,
+        hyperparams_file: "str | Path | None" = None,
+        budget_min: float | None = None,
+        resume: "str | Path | None" = None,
+        progress: bool = True,
+        baseline_kwargs: dict | None = None,
+        quiet: bool = False,
+    ) -> None:
+        if algo not in ALGOS:
+            raise ValueError(f"unknown algorithm {algo!r}; valid: {', '.join(ALGOS)}")
+        self.run_dir = Path(out)
+        self.algo, self.baseline, self.scenario, self.eval_scenario = algo, baseline, scenario, eval_scenario
+        self.reference, self.seed, self.quiet = reference, int(seed), quiet
+        self.hp = load_hyperparams(algo, hp, hyperparams_file)
+        self.sb3_kwargs, self.training, self.env_kwargs = split_hyperparams(self.hp)
+        self.steps = int(steps if steps is not None else self.training.get("n_timesteps", 100_000))
+        if self.steps < 1:
+            raise ValueError(f"--steps must be >= 1, got {self.steps}")
+        if budget_min is not None and not (math.isfinite(budget_min) and budget_min > 0):
+            raise ValueError(f"--budget-min must be > 0, got {budget_min}")
+        self.budget_s = None if budget_min is None else 60.0 * float(budget_min)
+        self.resume = resume
+        self.progress = progress
+        self.baseline_kwargs = dict(baseline_kwargs or {})
+        self.evaluations: list[dict] = []
+        self.best_l2t: float | None = None
+        self._eval_venv = None
+        self._eval_ready = False
+        self._start = time.perf_counter()
+
+    # --- pieces -------------------------------------------------------------------------
+    def _log(self, msg: str) -> None:
+        if not self.quiet:
+            print(msg, flush=True)
+
+    def _make_train_env(self):
+        n_envs = int(self.training.get("n_envs", 4))
+        base = make_venv(self.baseline, self.scenario, self.reference, n_envs, self.env_kwargs, self.baseline_kwargs)
+        self._train_core = base.core
+        venv = TimedVecEnv(base, self.training.get("reward_scale", 1.0))
+        if self.training.get("normalize"):
+            venv = VecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=10.0)
+        return venv
+
+    def evaluate_now(self, model, logger=None) -> float:
+        """Mean L2_T (rad/s) of the deterministic policy on the eval rows; keeps the best model."""
+        if self._eval_venv is None:
+            self._eval_venv = make_venv(
+                self.baseline, self.eval_scenario, EVAL_REFERENCE, int(self.training.get("eval_episodes", 4)),
+                self.env_kwargs, self.baseline_kwargs,
+            )  # fmt: skip
+        venv = self._eval_venv
+        norm = model.get_vec_normalize_env()
+        venv.seed(EVAL_SEED)
+        obs = venv.reset()
+        l2ts: list[float | None] = [None] * venv.num_envs
+        while any(v is None for v in l2ts):
+            action, _ = model.predict(norm.normalize_obs(obs) if norm is not None else obs, deterministic=True)
+            obs, _, dones, infos = venv.step(action)
+            for i in np.flatnonzero(dones):
+                if l2ts[i] is None:
+                    l2ts[i] = float(infos[i]["l2t"]) if not infos[i].get("terminated_by_safety") else float("inf")
+        value = float(np.mean(l2ts))
+        record = {"steps": int(model.num_timesteps), "time_s": round(time.perf_counter() - self._start, 2), "l2t": value, "l2t_rows": l2ts}
+        self.evaluations.append(record)
+        if logger is not None:
+            logger.record("eval/l2t", value)
+        if self.best_l2t is None or value < self.best_l2t:
+            self.best_l2t = value
+            model.save(self.run_dir / "best_model.zip")
+            if norm is not None:
+                norm.save(str(self.run_dir / "best_vecnormalize.pkl"))
+        (self.run_dir / "evaluations.json").write_text(json.dumps(self.evaluations, indent=1) + "\n")
+        return value
+
+    def save_checkpoint(self, model, keep: int = 2) -> Path:
+        d = self.run_dir / "checkpoints"
+        d.mkdir(parents=True, exist_ok=True)
+        n = int(model.num_timesteps)
+        path = d / f"ckpt_{n}_steps.zip"
+        if isinstance(model, OffPolicyAlgorithm):
+            model.save_replay_buffer(d / f"replay_buffer_{n}_steps.pkl")
+        norm = model.get_vec_normalize_env()
+        if norm is not None:
+            norm.save(str(d / f"vecnormalize_{n}_steps.pkl"))
+        model.save(path)  # last: a checkpoint zip means its companions are complete
+        (d / "latest.json").write_text(json.dumps({"checkpoint": path.name, "steps": n}) + "\n")
+        for old in sorted(d.glob("ckpt_*_steps.zip"), key=lambda p: int(p.stem.split("_")[1]))[:-keep]:
+            for f in (old, _sibling(old, "replay_buffer", ".pkl"), _sibling(old, "vecnormalize", ".pkl")):
+                f.unlink(missing_ok=True)
+        return path
+
+    def _config(self, core) -> dict:
+        return {
+            "algo": self.algo,
+            "baseline": self.baseline,
+            "baseline_gains": core.controller.gains(),
+            "scenario": str(self.scenario),
+            "eval_scenario": str(self.eval_scenario),
+            "reference": self.reference,
+            "eval_reference": EVAL_REFERENCE,
+            "seed": self.seed,
+            "steps": self.steps,
+            "budget_min": None if self.budget_s is None else self.budget_s / 60.0,
+            "hyperparams": self.hp,
+            "training": self.training,
+            "env": {
+                "action_period": int(core.config.action_period),
+                "residual_scale": float(core.config.residual_scale),
+                "torque_limit": [float(v) for v in core.config.torque_limit],
+                **{k: v for k, v in self.env_kwargs.items() if k not in ("action_period", "residual_scale")},
+            },
+            "versions": versions(),
+        }
+
+    def _resume_model(self, venv, tb_log):
+        path = Path(self.resume)
+        if path.is_dir():
+            ckpt = latest_checkpoint(path)
+            if ckpt is None:
+                raise FileNotFoundError(f"{path}: no checkpoint to resume from")
+            path = ckpt
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no such checkpoint")
+        if self.training.get("normalize"):
+            norm_path = _sibling(path, "vecnormalize", ".pkl")
+            venv = VecNormalize.load(str(norm_path), venv.venv if isinstance(venv, VecNormalize) else venv)
+            venv.training = True
+        model = ALGO_CLASSES[self.algo].load(path, env=venv, device="cpu", tensorboard_log=tb_log)
+        buffer = _sibling(path, "replay_buffer", ".pkl")
+        if isinstance(model, OffPolicyAlgorithm) and buffer.is_file():
+            model.load_replay_buffer(buffer)
+        evals = self.run_dir / "evaluations.json"
+        if evals.is_file():
+            self.evaluations = [e for e in json.loads(evals.read_text()) if e["steps"] <= model.num_timesteps]
+            finite = [e["l2t"] for e in self.evaluations]
+            self.best_l2t = min(finite) if finite else None
+        self._log(f"resumed from {path} at step {model.num_timesteps}")
+        return model
+
+    # --- the run --------------------------------------------------------------------------
+    def run(self) -> TrainResult:
+        torch.set_num_threads(int(self.training.get("torch_threads", 1)))
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        tb_log = None
+        if tensorboard_available():
+            tb_log = str(self.run_dir / "tb")
+        else:
+            self._log("note: tensorboard is not installed, so no TensorBoard logs (pip install tensorboard); "
+                      "the evaluations are in evaluations.json")  # fmt: skip
+        venv = self._make_train_env()
+        if self.resume is not None:
+            model = self._resume_model(venv, tb_log)
+            venv = model.get_env()
+        else:
+            model = build_model(self.algo, venv, self.sb3_kwargs, self.training, self.seed, tb_log)
+        timed = find_timed(venv)
+        config = self._config(self._train_core)
+        (self.run_dir / "config.json").write_text(json.dumps(config, indent=2) + "\n")
+        start_steps = int(model.num_timesteps)
+        self._start = start = time.perf_counter()
+        stop = StopCallback(self.steps, self.budget_s, start)
+        callbacks = [
+            stop,
+            L2TEvalCallback(self, int(self.training.get("eval_freq", 10_000))),
+            CheckpointEvery(self, int(self.training.get("checkpoint_freq", 50_000))),
+            ProgressCallback(self.steps, self.progress),
+        ]
+        if start_steps == 0:
+            self.evaluate_now(model)  # the fresh policy: the baseline's L2_T
+        baseline_l2t = self.evaluations[0]["l2t"] if self.evaluations else None
+        interrupted = False
+        remaining = self.steps - start_steps
+        try:
+            if remaining > 0:
+                model.learn(remaining, callback=CallbackList(callbacks), reset_num_timesteps=False, tb_log_name="tb",
+                            progress_bar=False)  # fmt: skip
+        except KeyboardInterrupt:
+            interrupted = True
+            stop.reason = "interrupt"
+            for cb in callbacks:
+                if isinstance(cb, ProgressCallback) and cb.bar is not None:
+                    cb.bar.close()
+            ckpt = self.save_checkpoint(model)
+            self._log(f"\ninterrupted: checkpoint {ckpt} saved; continue with --resume {self.run_dir}")
+        wall = time.perf_counter() - start
+        if not interrupted:
+            if not self.evaluations or self.evaluations[-1]["steps"] != model.num_timesteps:
+                self.evaluate_now(model, model.logger)
+            model.save(self.run_dir / "final_model.zip")
+            norm = model.get_vec_normalize_env()
+            if norm is not None:
+                norm.save(str(self.run_dir / "final_vecnormalize.pkl"))
+            self.save_checkpoint(model)
+        steps = int(model.num_timesteps)
+        done = steps - start_steps
+        summary = {
+            "algo": self.algo,
+            "baseline": self.baseline,
+            "scenario": str(self.scenario),
+            "eval_scenario": str(self.eval_scenario),
+            "seed": self.seed,
+            "steps": steps,
+            "steps_this_session": done,
+            "wall_s": round(wall, 2),
+            "agent_steps_per_s": round(done / wall, 1) if wall > 0 else None,
+            "env_seconds": round(timed.env_seconds, 2) if timed else None,
+            "env_share": round(timed.env_seconds / wall, 4) if timed and wall > 0 else None,
+            "best_eval_l2t": self.best_l2t,
+            "baseline_eval_l2t": baseline_l2t,
+            "stopped_by": stop.reason,
+            "interrupted": interrupted,
+            "budget_min": config["budget_min"],
+        }
+        (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        venv.close()
+        if self._eval_venv is not None:
+            self._eval_venv.close()
+        return TrainResult(
+            run_dir=self.run_dir, steps=steps, wall_s=wall, steps_per_s=summary["agent_steps_per_s"] or 0.0,
+            env_share=summary["env_share"] or 0.0, best_l2t=self.best_l2t, baseline_l2t=baseline_l2t,
+            stopped_by=stop.reason, interrupted=interrupted, summary=summary,
+        )  # fmt: skip
+
+
+def train(**kwargs: Any) -> TrainResult:
+    """``Trainer(**kwargs).run()``; see :class:`Trainer` for the arguments."""
+    return Trainer(**kwargs).run()
+
+
+def train_job(job: dict) -> dict:
+    """A sweep job (a dict of :class:`Trainer` arguments) -> its summary (picklable, for pools and Ray)."""
+    job = dict(job)
+    result = Trainer(progress=False, quiet=True, **job).run()
+    return {**result.summary, "run_dir": str(result.run_dir)}

@@ -1,0 +1,374 @@
+"""Residual policies: the fresh policy is the baseline, export parity, bad files, tiny
+training runs (bit-identical, resume, Ctrl-C), and the train/evaluate/export/sweep CLIs."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+torch = pytest.importorskip("torch")
+
+from agents import PolicyFileError, ResidualController, load_policy  # noqa: E402
+from agents.evaluation import mean_ci  # noqa: E402
+from agents.hyperparams import HyperparameterError, load_hyperparams, parse_overrides, split_hyperparams  # noqa: E402
+from agents.policy_io import NumpyPolicy  # noqa: E402
+from agents.training import ALGO_CLASSES, Trainer, build_model, make_venv, policy_from_model  # noqa: E402
+from baselines import make_controller  # noqa: E402
+from dahl_gym.cli import main  # noqa: E402
+from dahl_gym.rollout import run_trial  # noqa: E402
+
+torch.set_num_threads(1)
+ALGOS = ("sac", "td3", "ppo")
+
+#: Tiny hyperparameters for fast runs (1 s episodes).
+TINY = {
+    "n_envs": 2,
+    "learning_starts": 50,
+    "batch_size": 32,
+    "buffer_size": 2000,
+    "policy_kwargs.net_arch": [16, 16],
+    "eval_freq": 150,
+    "eval_episodes": 1,
+    "checkpoint_freq": 100,
+    "duration": 1.0,
+}
+TINY_PPO = {
+    "n_envs": 2,
+    "n_steps": 64,
+    "batch_size": 32,
+    "n_epochs": 2,
+    "policy_kwargs.net_arch": {"pi": [16, 16], "vf": [16, 16]},
+    "eval_freq": 150,
+    "eval_episodes": 1,
+    "checkpoint_freq": 128,
+    "duration": 1.0,
+}
+
+
+def tiny(algo: str) -> dict:
+    hp = dict(TINY_PPO if algo == "ppo" else TINY)
+    if algo == "ppo":
+        return hp
+    return hp
+
+
+def _model(algo: str, scenario="lab", duration=10.0):
+    hp = load_hyperparams(algo, tiny(algo))
+    sb3, training, env = split_hyperparams(hp)
+    env["duration"] = duration
+    venv = make_venv("pd-dahl", scenario, "paper", 1, env)
+    if training.get("normalize"):
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=False)
+    return build_model(algo, venv, sb3, training, seed=0, tensorboard_log=None), venv
+
+
+def _rollout(model, venv, steps=None):
+    """Deterministic episode of model on venv: (observations seen by the env, actions, last info)."""
+    norm = model.get_vec_normalize_env()
+    venv.seed(0)
+    obs = venv.reset()
+    observations, actions = [], []
+    k = 0
+    while True:
+        raw = norm.get_original_obs() if norm is not None else obs
+        action, _ = model.predict(obs, deterministic=True)
+        observations.append(np.array(raw))
+        actions.append(action)
+        obs, _, dones, infos = venv.step(action)
+        k += 1
+        if dones[0] or (steps is not None and k >= steps):
+            return np.concatenate(observations), np.concatenate(actions), infos[0]
+
+
+# --- the residual start ----------------------------------------------------------------------
+@pytest.mark.parametrize("algo", ALGOS)
+def test_fresh_deterministic_policy_is_the_baseline_exactly(algo):
+    model, venv = _model(algo)
+    _, actions, info = _rollout(model, venv)
+    assert np.all(actions == 0.0)
+    expected = run_trial(make_controller("pd-dahl"), "lab").l2t()[0]
+    assert info["l2t"] == expected  # bit for bit
+    # ... and so is its export run as a controller (the deployed form)
+    policy = policy_from_model(model, metadata=_meta(algo))
+    assert run_trial(ResidualController(policy), "lab").l2t()[0] == expected
+
+
+def _meta(algo):
+    return {
+        "algo": algo,
+        "baseline": "pd-dahl",
+        "baseline_gains": make_controller("pd-dahl").gains(),
+        "action_period": 10,
+        "residual_scale": 0.1,
+        "torque_limit": [15.0, 4.0],
+    }
+
+
+# --- export parity -----------------------------------------------------------------------------
+@pytest.mark.parametrize("algo", ALGOS)
+def test_export_matches_sb3_deterministic_actions(algo, tmp_path):
+    model, venv = _model(algo, duration=1.0)
+    gen = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        for p in model.policy.parameters():
+            p.add_(0.3 * torch.randn(p.shape, generator=gen))
+    norm = model.get_vec_normalize_env()
+    if norm is not None:  # non-trivial normalisation statistics
+        norm.obs_rms.mean = np.linspace(-0.5, 0.5, 16)
+        norm.obs_rms.var = np.linspace(0.5, 2.0, 16)
+        norm.training = False  # keep them during the rollout
+    observations, actions, _ = _rollout(model, venv)
+    assert np.abs(actions).max() > 0.05  # a policy that acts
+    path = policy_from_model(
+        model, norm.obs_rms if norm else None, norm.epsilon if norm else 1e-8, norm.clip_obs if norm else 10.0, _meta(algo)
+    ).save(tmp_path / "policy.npz")
+    loaded = load_policy(path)
+    np.testing.assert_allclose(loaded.act(observations), actions, atol=1e-5, rtol=0)
+    with np.load(path, allow_pickle=False) as data:  # plain arrays only
+        assert all(data[k].dtype != object for k in data.files)
+        meta = json.loads(str(data["metadata"][()]))
+    assert meta["algo"] == algo and meta["baseline"] == "pd-dahl" and meta["action_period"] == 10
+
+
+def test_controller_builds_the_env_observation_exactly():
+    """ResidualController observes with the env's code: same arrays as the env, sample for sample."""
+    seen = []
+
+    class Recorder(NumpyPolicy):
+        def act(self, obs):
+            seen.append(np.array(obs))
+            return np.zeros((obs.shape[0], 2), dtype=np.float32)
+
+    w = [np.zeros((4, 16), np.float32), np.zeros((2, 4), np.float32)]
+    b = [np.zeros(4, np.float32), np.zeros(2, np.float32)]
+    controller = ResidualController(Recorder(w, b, "relu", "tanh", metadata=_meta("sac")))
+    trial = run_trial(controller, "lab", duration=1.0)
+    venv = make_venv("pd-dahl", "lab", "paper", 1, {"duration": 1.0})
+    obs = [venv.reset()]
+    for _ in range(99):
+        obs.append(venv.step(np.zeros((1, 2)))[0])
+    np.testing.assert_array_equal(np.concatenate(seen), np.concatenate(obs))
+    assert trial.l2t()[0] == run_trial(make_controller("pd-dahl"), "lab", duration=1.0).l2t()[0]
+
+
+def test_controller_interface_and_masked_reset():
+    w = [np.full((2, 16), 0.01, np.float32)]
+    controller = ResidualController(NumpyPolicy(w, [np.zeros(2, np.float32)], "relu", "tanh", metadata=_meta("sac")))
+    controller.reset(num_envs=3)
+    z = np.zeros((3, 2))
+    torque = controller.step(z + 0.1, z, z, z)
+    assert torque.shape == (3, 2) and np.all(np.isfinite(torque))
+    controller.reset(mask=np.array([True, False, False]))
+    assert controller.state[0].sum() == 0 and controller.state[1, 4] == 1
+    action, state = controller.predict(np.zeros((3, 8)), episode_start=np.array([False, True, False]))
+    assert action.shape == (3, 2) and state is None
+
+
+# --- bad files -------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "kind, message",
+    [
+        ("garbage", "not a readable .npz"),
+        ("foreign", "no 'metadata'"),
+        ("pickled", "plain-array"),
+        ("format", "not a dahl-gym policy"),
+        ("missing", "missing arrays"),
+        ("json", "not valid JSON"),
+    ],
+)
+def test_bad_policy_file_is_a_clear_error(kind, message, tmp_path):
+    path = tmp_path / "bad.npz"
+    good = NumpyPolicy([np.zeros((2, 16), np.float32)], [np.zeros(2, np.float32)], "relu", "tanh", metadata=_meta("sac"))
+    if kind == "garbage":
+        path.write_bytes(b"PK\x03\x04 this is not a zip file at all")
+    elif kind == "foreign":
+        np.savez(path, x=np.arange(3))
+    elif kind == "pickled":
+        np.savez(path, metadata=np.array([{"format": "x"}], dtype=object))
+    else:
+        good.save(path)
+        with np.load(path) as data:
+            arrays = {k: data[k] for k in data.files}
+        meta = json.loads(str(arrays["metadata"][()]))
+        if kind == "format":
+            meta["format"] = "something-else"
+        elif kind == "missing":
+            del arrays["w0"]
+        arrays["metadata"] = np.array("{not json" if kind == "json" else json.dumps(meta))
+        np.savez(path, **arrays)
+    with pytest.raises(PolicyFileError, match=message):
+        load_policy(path)
+
+
+def test_evaluate_cli_rejects_a_bad_policy_file(tmp_path, capsys):
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, x=np.arange(3))
+    assert main(["evaluate", str(bad), "--scenarios", "paper", "--seeds", "1", "--out", str(tmp_path / "ev")]) == 2
+    assert "no 'metadata'" in capsys.readouterr().err
+    assert not (tmp_path / "ev").exists()
+
+
+# --- hyperparameters -------------------------------------------------------------------------------
+def test_hyperparams_files_and_overrides():
+    for algo in ALGOS:
+        hp = load_hyperparams(algo)
+        assert hp["zero_init_actor"] is True and "policy_kwargs" in hp
+    hp = load_hyperparams("sac", ["learning_rate=1e-3", "policy_kwargs.net_arch=[64,64]", "normalize=true"])
+    assert hp["learning_rate"] == 1e-3 and hp["policy_kwargs"]["net_arch"] == [64, 64] and hp["normalize"] is True
+    assert hp["policy_kwargs"]["log_std_init"] == -3.0  # the rest of the mapping stays
+    sb3, training, env = split_hyperparams(load_hyperparams("sac", {"residual_scale": 0.2}))
+    assert "learning_rate" in sb3 and "n_envs" in training and env == {"residual_scale": 0.2}
+    with pytest.raises(HyperparameterError, match="key=value"):
+        parse_overrides(["learning_rate"])
+    with pytest.raises(HyperparameterError, match="unknown algorithm"):
+        load_hyperparams("dqn")
+
+
+def test_mean_ci():
+    m, ci = mean_ci([1.0, 2.0, 3.0])
+    assert m == 2.0 and ci == pytest.approx(4.303 * 1.0 / np.sqrt(3))
+    assert mean_ci([5.0]) == (5.0, 0.0)
+
+
+# --- tiny training runs ----------------------------------------------------------------------------
+def _train(out, algo="sac", steps=300, seed=3, **kw):
+    return Trainer(out=out, algo=algo, steps=steps, seed=seed, hp=tiny(algo), progress=False, quiet=True, **kw).run()
+
+
+def _params(path: Path, algo: str):
+    model = ALGO_CLASSES[algo].load(path, device="cpu")
+    return [p.detach().numpy().copy() for p in model.policy.parameters()]
+
+
+@pytest.mark.parametrize("algo", ["sac", "ppo"])
+def test_tiny_training_is_bit_identical_under_the_same_seed(algo, tmp_path):
+    a, b = _train(tmp_path / "a", algo), _train(tmp_path / "b", algo)
+    assert a.steps == b.steps >= 300
+    for pa, pb in zip(_params(tmp_path / "a" / "final_model.zip", algo), _params(tmp_path / "b" / "final_model.zip", algo)):
+        np.testing.assert_array_equal(pa, pb)
+    ea = [e["l2t"] for e in json.loads((tmp_path / "a" / "evaluations.json").read_text())]
+    eb = [e["l2t"] for e in json.loads((tmp_path / "b" / "evaluations.json").read_text())]
+    assert ea == eb and len(ea) >= 3
+    c = _train(tmp_path / "c", algo, seed=4)
+    assert any(
+        not np.array_equal(x, y)
+        for x, y in zip(_params(tmp_path / "a" / "final_model.zip", algo), _params(tmp_path / "c" / "final_model.zip", algo))
+    )
+    summary = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert summary["agent_steps_per_s"] > 0 and 0 < summary["env_share"] < 1
+
+
+def test_resume_continues_the_step_count(tmp_path):
+    run = tmp_path / "run"
+    first = _train(run, steps=200)
+    assert first.steps == 200 and (run / "checkpoints" / "ckpt_200_steps.zip").is_file()
+    resumed = Trainer(out=run, algo="sac", steps=400, seed=3, hp=tiny("sac"), resume=run, progress=False, quiet=True).run()
+    assert resumed.steps == 400 and resumed.summary["steps_this_session"] == 200
+    steps = [e["steps"] for e in json.loads((run / "evaluations.json").read_text())]
+    assert steps == sorted(steps) and steps[0] == 0 and steps[-1] == 400
+
+
+def test_ctrl_c_leaves_a_usable_checkpoint(tmp_path, monkeypatch):
+    from agents import training
+
+    def interrupt(self):
+        if self.num_timesteps >= 120:
+            raise KeyboardInterrupt
+        return True
+
+    monkeypatch.setattr(training.StopCallback, "_on_step", interrupt)
+    run = tmp_path / "run"
+    result = _train(run, steps=1000)
+    assert result.interrupted and result.stopped_by == "interrupt"
+    ckpt = training.latest_checkpoint(run)
+    assert ckpt is not None and int(ckpt.stem.split("_")[1]) >= 120
+    monkeypatch.undo()
+    resumed = Trainer(out=run, algo="sac", steps=300, seed=3, hp=tiny("sac"), resume=run, progress=False, quiet=True).run()
+    assert resumed.steps == 300 and not resumed.interrupted
+
+
+def test_budget_stops_training(tmp_path):
+    result = Trainer(out=tmp_path / "r", steps=10**6, hp=tiny("sac"), budget_min=0.05, progress=False, quiet=True).run()
+    assert result.stopped_by == "budget" and result.steps < 10**6
+
+
+# --- the CLIs ----------------------------------------------------------------------------------------
+def test_train_export_evaluate_cli(tmp_path, capsys):
+    run = tmp_path / "run"
+    hp = [f"--hp={k}={json.dumps(v)}" for k, v in TINY.items()]
+    assert main(["train", "--steps", "200", "--seed", "1", "--out", str(run), "--no-progress", *hp]) == 0
+    out = capsys.readouterr().out
+    assert "train: sac on pd-dahl, randomized -> eval lab: 200 steps" in out and "agent steps/s" in out
+    assert main(["train", "--steps", "200", "--out", str(run)]) == 2  # a run is there: refuse to overwrite
+    assert main(["export", str(run), "--out", str(tmp_path / "policy.npz")]) == 0
+    assert main(["export", str(tmp_path / "nope"), "--out", str(tmp_path / "x.npz")]) == 2
+    ev = tmp_path / "ev"
+    code = main(["evaluate", str(tmp_path / "policy.npz"), "--scenarios", "paper", "--seeds", "2",
+                 "--baselines", "pd-dahl,id-dahl", "--out", str(ev)])  # fmt: skip
+    assert code == 0
+    table = capsys.readouterr().out
+    assert "| pd-dahl + sac |" in table and "| id-dahl |" in table
+    result = json.loads((ev / "evaluation.json").read_text())
+    row = result["scenarios"]["paper"]["pd-dahl + sac"]
+    assert len(row["l2t"]) == 2 and row["base"] == "pd-dahl"
+    assert (ev / "fig10_l2t_paper.png").is_file() and (ev / "errors_paper.png").is_file()
+
+
+def _sweep_config(tmp_path: Path, workers: int) -> Path:
+    cfg = {
+        "out": str(tmp_path / "sweep"),
+        "seeds": [0, 1] if workers > 1 else [0],
+        "baselines": ["pd-dahl"],
+        "algos": ["sac"],
+        "scenarios": ["randomized"],
+        "steps": 120,
+        "hp": dict(TINY, eval_freq=1000, checkpoint_freq=1000),
+        "workers": workers,
+        "evaluate": {"scenarios": ["paper"], "seeds": 2, "baselines": ["pd-dahl"]},
+    }
+    path = tmp_path / "sweep.yml"
+    import yaml
+
+    path.write_text(yaml.safe_dump(cfg))
+    return path
+
+
+def test_sweep_cli_local_pool(tmp_path, capsys):
+    assert main(["sweep", str(_sweep_config(tmp_path, workers=2))]) == 0
+    out = capsys.readouterr().out
+    assert "| pd-dahl + sac |" in out
+    runs = sorted((tmp_path / "sweep").glob("pd-dahl-sac-randomized-s*"))
+    assert len(runs) == 2 and all((r / "summary.json").is_file() for r in runs)
+    assert json.loads((tmp_path / "sweep" / "evaluation.json").read_text())["scenarios"]["paper"]["pd-dahl + sac"]["l2t"]
+    bad = tmp_path / "bad.yml"
+    bad.write_text("algos: [dqn]\n")
+    assert main(["sweep", str(bad)]) == 2
+
+
+def test_sweep_on_a_local_ray_cluster(tmp_path):
+    ray = pytest.importorskip("ray", reason="Ray is not installed (the optional 'ray' extra: pip install -e '.[ray]')")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        address = ray.get_runtime_context().gcs_address
+        proc = subprocess.run(
+            [sys.executable, "-m", "dahl_gym.cli", "sweep", str(_sweep_config(tmp_path, workers=1)), "--ray", address],
+            capture_output=True, text=True, timeout=600,
+        )  # fmt: skip
+    finally:
+        ray.shutdown()
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "on Ray at" in proc.stdout and "| pd-dahl + sac |" in proc.stdout
+    assert len(list((tmp_path / "sweep").glob("*/summary.json"))) == 1
+
+
+def test_agents_controller_imports_no_torch():
+    code = "import sys, agents, agents.controller, agents.policy_io; assert 'torch' not in sys.modules, 'torch imported'"
+    subprocess.run([sys.executable, "-c", code], check=True)
