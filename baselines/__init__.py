@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 from .base import MEASUREMENT_FIELDS, Controller
+from .dob import DOB_SUFFIX, DisturbanceCompensated
 from .id_dahl import IDDahl
 from .id_static import IDStatic
 from .pd_dahl import PDDahl
@@ -22,15 +23,31 @@ def make_controller(name: str, **gains) -> Controller:
     """Build a controller by name (``id-static``, ``id-dahl``, ``pd-static``, ``pd-dahl``).
 
     Keyword arguments override the paper's gains (and the model: ``arm``, ``friction``).
+    A name with the suffix ``+dob`` (e.g. ``pd-dahl+dob``) is that baseline with
+    disturbance-observer compensation (:class:`DisturbanceCompensated`, the residual
+    policies' classical reference); ``dob_gain`` sets its gain (default 1).
     """
+    if isinstance(name, str) and name.endswith(DOB_SUFFIX) and name[: -len(DOB_SUFFIX)] in CONTROLLERS:
+        dob_gain = gains.pop("dob_gain", 1.0)
+        return DisturbanceCompensated(make_controller(name[: -len(DOB_SUFFIX)], **gains), gain=dob_gain)
     try:
         cls = CONTROLLERS[name]
-    except KeyError:
-        raise ValueError(f"unknown controller {name!r}; valid names: {', '.join(CONTROLLERS)}") from None
+    except (KeyError, TypeError):
+        raise ValueError(
+            f"unknown controller {name!r}; valid names: {', '.join(CONTROLLERS)} (each also with {DOB_SUFFIX!r})"
+        ) from None
     try:
         return cls(**gains)
     except TypeError as exc:
         raise TypeError(f"bad argument for controller {name!r}: {exc}") from None
 
 
-__all__ = ["CONTROLLERS", "MEASUREMENT_FIELDS", "Controller", "IDDahl", "IDStatic", "PDDahl", "PDStatic", "make_controller"]
+def is_controller_name(name: str) -> bool:
+    """Whether :func:`make_controller` knows ``name`` (one of the four, optionally ``+dob``)."""
+    return isinstance(name, str) and (name in CONTROLLERS or (name.endswith(DOB_SUFFIX) and name[: -len(DOB_SUFFIX)] in CONTROLLERS))
+
+
+__all__ = [
+    "CONTROLLERS", "MEASUREMENT_FIELDS", "Controller", "DisturbanceCompensated", "IDDahl", "IDStatic", "PDDahl", "PDStatic",
+    "is_controller_name", "make_controller",
+]  # fmt: skip

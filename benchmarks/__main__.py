@@ -129,6 +129,14 @@ def gym_table(sizes: dict, repeat: int) -> str:
         except Exception as exc:
             cells = f"not available ({type(exc).__name__}: {exc}) |"
         lines.append(f"| {env_id} ({kind}) | {api} | {n} | {cells} |")
+    if "residual" in ids:  # the training defaults: + the disturbance observer at every sample, + the gate
+        env_id = ids["residual"]
+        try:
+            rate = speed.gym_env_rate(env_id, sizes["gym_steps"], repeat, observe_disturbance=True, residual_gate=0.05)
+            cells = f"{rate_text(rate)} | {ratio_text(rate, acrobot)}"
+        except Exception as exc:
+            cells = f"not available ({type(exc).__name__}: {exc}) |"
+        lines.append(f"| {env_id} (residual, observe_disturbance + residual_gate) | `gym.make` | 1 | {cells} |")
     return "\n".join(lines)
 
 

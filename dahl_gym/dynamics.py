@@ -60,6 +60,14 @@ def _coriolis_times(arm, q2, v1, v2, w1, w2):
 
 
 @njit(cache=True, inline="always")
+def _coriolis_transpose_times(arm, q2, v1, v2, w1, w2):
+    """C(q, v)^T @ w, Nm, the transpose of :func:`_coriolis_times_trig`'s C
+    (C11 = -s v2, C12 = -s (v1 + v2), C21 = s v1, C22 = 0 with s = coupling sin q2)."""
+    s = arm[ARM_COUPLING] * math.sin(q2)
+    return -s * v2 * w1 + s * v1 * w2, -s * (v1 + v2) * w1
+
+
+@njit(cache=True, inline="always")
 def _gravity(arm, q1, q2):
     """g(q), Nm."""
     return _gravity_trig(arm, math.sin(q1), math.sin(q1 + q2))

@@ -106,3 +106,29 @@ def test_baselines_do_not_read_simulator_internals():
         for node in ast.walk(tree):
             if isinstance(node, ast.ImportFrom) and node.module:
                 assert node.module not in ("dahl_gym.plant", "dahl_gym.rollout"), f"{path.name} imports {node.module}"
+
+
+# --- the disturbance-observer reference (pd-dahl+dob) -----------------------------------
+def test_dob_compensation_leaves_the_model_plant_and_corrects_lab():
+    from baselines import DisturbanceCompensated, is_controller_name
+
+    assert is_controller_name("pd-dahl+dob") and not is_controller_name("pid+dob")
+    c = make_controller("pd-dahl+dob", kv=(6.0, 3.0), dob_gain=0.5)
+    assert isinstance(c, DisturbanceCompensated) and c.name == "pd-dahl+dob" and c.gains()["dob_gain"] == [0.5]
+    assert c.base.gains()["kv"] == [6.0, 3.0]
+    with pytest.raises(ValueError, match=r"\+dob"):
+        make_controller("pid+dob")
+    with pytest.raises(ValueError, match="gain"):
+        DisturbanceCompensated(make_controller("pd-dahl"), gain=-1.0)
+    base_paper = run_trial(make_controller("pd-dahl"), "paper", duration=3.0).l2t()[0]
+    dob_paper = run_trial(make_controller("pd-dahl+dob"), "paper", duration=3.0).l2t()[0]
+    assert abs(dob_paper / base_paper - 1.0) < 0.01  # the plant is the model: nothing to correct
+    base_lab = run_trial(make_controller("pd-dahl"), "lab", duration=3.0).l2t()[0]
+    dob_lab = run_trial(make_controller("pd-dahl+dob"), "lab", duration=3.0).l2t()[0]
+    assert dob_lab < 0.6 * base_lab
+    trial = run_trial(make_controller("pd-dahl+dob"), "lab", duration=1.0)
+    correction = trial.commanded_torque[:, 0] - run_trial(make_controller("pd-dahl"), "lab", duration=1.0).commanded_torque[:, 0]
+    assert np.abs(correction[:10]).max() == 0.0  # held from sample 0, where d_hat = 0, for 10 samples
+    assert np.abs(correction[10:]).max() > 0.0
+    batch = run_trial(make_controller("pd-dahl+dob"), "lab", duration=0.5, num_envs=2)
+    np.testing.assert_array_equal(batch.torque[:, 0], batch.torque[:, 1])

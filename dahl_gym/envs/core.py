@@ -29,6 +29,7 @@ import numpy as np
 from numba import njit
 
 from ..metrics import l2t, peak_error_deg_s
+from ..disturbance import _gate
 from ..params import SAMPLE_PERIOD
 from . import references
 from ._scenario import ScenarioAdapter
@@ -49,10 +50,12 @@ DEFAULT_TORQUE_PENALTY = 1e-6  # (rad/s)^2 per unit squared normalised action
 
 
 # Packed layouts, so that each compiled call takes few arguments (dispatch cost).
-# cfg (16,) float64: the constants of a batch.
+# cfg (18,) float64: the constants of a batch.
 CFG_DT, CFG_TORQUE_PENALTY, CFG_TERMINATION_PENALTY, CFG_LIMIT_COST, CFG_SAMPLES, CFG_HORIZON, CFG_LAST, CFG_WITH_BASE = range(8)
 CFG_VELOCITY_LIMIT, CFG_TORQUE_LIMIT, CFG_ACTION_SCALE, CFG_SAFE_TORQUE = 8, 10, 12, 14  # pairs
-CFG_SIZE = 16
+CFG_WITH_DISTURBANCE = 16  # 1.0: the residual observation ends with the disturbance estimate
+CFG_GATE = 17  # residual_gate threshold (fraction of the residual bound); 0: no gate
+CFG_SIZE = 18
 # fstate (n, 8) float64 per row: measured error (2), its integral xi (2), clipped action (2),
 # sum of ||w~||^2 over the current step, reward.
 F_ERR, F_XI, F_ACTION, F_SQ_SUM, F_REWARD = 0, 2, 4, 6, 7
@@ -63,20 +66,25 @@ B_UNSAFE, B_TERMINATED, B_TRUNCATED = 0, 1, 2
 
 
 @njit(cache=True)
-def _begin_step(action, cfg, fstate, held, flags):
+def _begin_step(action, cfg, fstate, held, flags, envelope):
     """Clip the policy action to [-1, 1], scale it to torque (Nm), clear the step sums.
 
+    With a residual gate (cfg[CFG_GATE] > 0) the torque is also multiplied by the row's
+    mismatch gate (:func:`dahl_gym.disturbance.mismatch_gate` of ``envelope``, (n, 2) Nm).
     Returns False (and changes nothing) if an action entry is NaN or inf.
     """
+    threshold = cfg[CFG_GATE]
+    scale = cfg[CFG_ACTION_SCALE : CFG_ACTION_SCALE + 2]
     for i in range(action.shape[0]):
         for j in range(2):
             if not math.isfinite(action[i, j]):
                 return False
     for i in range(action.shape[0]):
+        gate = _gate(envelope, i, threshold, scale)
         for j in range(2):
             a = min(max(action[i, j], -1.0), 1.0)
             fstate[i, F_ACTION + j] = a
-            held[i, j] = a * cfg[CFG_ACTION_SCALE + j]
+            held[i, j] = a * cfg[CFG_ACTION_SCALE + j] * gate
         fstate[i, F_SQ_SUM] = 0.0
         flags[i, B_UNSAFE] = False
     return True
@@ -157,9 +165,14 @@ def _clip(v):
 
 
 @njit(cache=True)
-def _observe(q_meas, qdot_meas, w_now, wdot_now, base, cfg, fstate, obs):
-    """Fill the normalised observation rows (float32), see the env docstrings."""
+def _observe(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, obs):
+    """Fill the normalised observation rows (float32), see the env docstrings.
+
+    dist: the disturbance estimate (n, 2) Nm, observed (in units of the residual bound)
+    only when cfg[CFG_WITH_DISTURBANCE] is set.
+    """
     with_base = cfg[CFG_WITH_BASE] != 0.0
+    with_dist = cfg[CFG_WITH_DISTURBANCE] != 0.0
     for i in range(obs.shape[0]):
         for j in range(2):
             obs[i, 2 * j] = math.sin(q_meas[i, j])
@@ -171,33 +184,46 @@ def _observe(q_meas, qdot_meas, w_now, wdot_now, base, cfg, fstate, obs):
             obs[i, 12 + j] = _clip(fstate[i, F_XI + j] / INTEGRAL_SCALE)
             if with_base:
                 obs[i, 14 + j] = _clip(base[i, j] / cfg[CFG_TORQUE_LIMIT + j])
+            if with_dist:
+                obs[i, 16 + j] = _clip(dist[i, j] / cfg[CFG_ACTION_SCALE + j])
 
 
-def observe(q_meas, qdot_meas, w_d, wdot_d, base_torque, velocity_error, error_integral, torque_limit, out=None) -> np.ndarray:
+def observe(q_meas, qdot_meas, w_d, wdot_d, base_torque, velocity_error, error_integral, torque_limit, out=None,
+            disturbance=None, action_scale=None) -> np.ndarray:  # fmt: skip
     """The residual env's observation rows, computed by the env's own :func:`_observe`.
 
     For controllers that run a trained policy outside the env (``agents.ResidualController``):
     q_meas (rad), qdot_meas (rad/s), w_d (rad/s), wdot_d (rad/s^2), base_torque (Nm),
     velocity_error = w_d - qdot_meas (rad/s), error_integral (rad), each (n, 2);
-    torque_limit (2,) Nm. Returns (n, 16) float32 (``out`` if given), normalised and clipped
-    exactly as the env's observation.
+    torque_limit (2,) Nm. With ``disturbance`` (n, 2) Nm (the estimate of
+    :class:`dahl_gym.disturbance.DisturbanceObserver`) and ``action_scale`` (2,) Nm per unit
+    action, the rows have 18 entries (``observe_disturbance=True``), else 16. Returns
+    (n, 16 or 18) float32 (``out`` if given), normalised and clipped exactly as the env's.
     """
     n = np.shape(q_meas)[0]
     cfg = np.zeros(CFG_SIZE)
     cfg[CFG_WITH_BASE] = 1.0
     cfg[CFG_TORQUE_LIMIT : CFG_TORQUE_LIMIT + 2] = torque_limit
+    size = 16
+    if disturbance is not None:
+        if action_scale is None:
+            raise ValueError("observe: a disturbance estimate needs the action_scale (Nm per unit action)")
+        cfg[CFG_WITH_DISTURBANCE] = 1.0
+        cfg[CFG_ACTION_SCALE : CFG_ACTION_SCALE + 2] = action_scale
+        size = 18
     fstate = np.zeros((n, F_SIZE))
     fstate[:, F_ERR : F_ERR + 2] = velocity_error
     fstate[:, F_XI : F_XI + 2] = error_integral
-    out = np.zeros((n, 16), dtype=np.float32) if out is None else out
+    out = np.zeros((n, size), dtype=np.float32) if out is None else out
     f64 = [np.ascontiguousarray(a, dtype=np.float64) for a in (q_meas, qdot_meas, w_d, wdot_d, base_torque)]
-    _observe(*f64, cfg, fstate, out)
+    dist = np.zeros((n, 2)) if disturbance is None else np.ascontiguousarray(disturbance, dtype=np.float64)
+    _observe(*f64, dist, cfg, fstate, out)
     return out
 
 
 @njit(cache=True, inline="always")
-def _end_rows(q_meas, qdot_meas, w_now, wdot_now, base, cfg, fstate, istate, flags, obs):
-    _observe(q_meas, qdot_meas, w_now, wdot_now, base, cfg, fstate, obs)
+def _end_rows(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, istate, flags, obs):
+    _observe(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, obs)
     samples = cfg[CFG_SAMPLES]
     penalty = cfg[CFG_TORQUE_PENALTY]
     fixed = cfg[CFG_TERMINATION_PENALTY]
@@ -220,17 +246,17 @@ def _end_rows(q_meas, qdot_meas, w_now, wdot_now, base, cfg, fstate, istate, fla
 
 
 @njit(cache=True)
-def _end_step(q_meas, qdot_meas, w_now, wdot_now, base, cfg, fstate, istate, flags, obs):
+def _end_step(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, istate, flags, obs):
     """Observation, reward, termination and truncation of every row after a policy step."""
-    _end_rows(q_meas, qdot_meas, w_now, wdot_now, base, cfg, fstate, istate, flags, obs)
+    _end_rows(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, istate, flags, obs)
 
 
 @njit(cache=True)
-def _record_end_step(istate, ref_w, ref_wdot, qdot_true, q_meas, qdot_meas, cfg, w_now, wdot_now, base, fstate, err_hist,
-                     flags, obs):  # fmt: skip
+def _record_end_step(istate, ref_w, ref_wdot, qdot_true, q_meas, qdot_meas, cfg, w_now, wdot_now, base, dist, fstate,
+                     err_hist, flags, obs):  # fmt: skip
     """:func:`_record` of the last sample and :func:`_end_step` in one call (direct mode)."""
     _record_rows(istate, ref_w, ref_wdot, qdot_true, qdot_meas, cfg, w_now, wdot_now, fstate, err_hist, flags)
-    _end_rows(q_meas, qdot_meas, w_now, wdot_now, base, cfg, fstate, istate, flags, obs)
+    _end_rows(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, istate, flags, obs)
 
 
 def _pair(name: str, value, *, positive: bool = True) -> np.ndarray:
@@ -275,6 +301,8 @@ class EnvConfig:
     torque_penalty: float
     termination_penalty: float | None
     backend: str = "sim"  # "sim" (the simulated Rig) or "udp://HOST:PORT" (dahl-gym serve)
+    observe_disturbance: bool = False  # residual mode: append the disturbance estimate (2 entries)
+    residual_gate: float = 0.0  # residual mode: mismatch-gate threshold, fraction of the residual bound (0: off)
 
     @property
     def horizon(self) -> int:
@@ -304,7 +332,9 @@ class EnvConfig:
 
     @property
     def obs_size(self) -> int:
-        return 16 if self.mode == "residual" else 14
+        if self.mode != "residual":
+            return 14
+        return 18 if self.observe_disturbance else 16
 
     @classmethod
     def build(
@@ -323,7 +353,18 @@ class EnvConfig:
         torque_penalty: float = DEFAULT_TORQUE_PENALTY,
         termination_penalty: float | None = None,
         backend: str = "sim",
+        observe_disturbance: bool = False,
+        residual_gate: float | None = None,
     ) -> "EnvConfig":
+        if not isinstance(observe_disturbance, (bool, np.bool_)):
+            raise ValueError(f"observe_disturbance must be True or False, got {observe_disturbance!r}")
+        if observe_disturbance and mode != "residual":
+            raise ValueError("observe_disturbance is an option of the residual env (its policy corrects a baseline)")
+        gate = 0.0 if residual_gate is None else residual_gate
+        if isinstance(gate, bool) or not (isinstance(gate, (int, float)) and math.isfinite(gate) and gate >= 0):
+            raise ValueError(f"residual_gate must be None or a number >= 0 (fraction of the residual bound), got {residual_gate!r}")
+        if gate and mode != "residual":
+            raise ValueError("residual_gate is an option of the residual env (its policy corrects a baseline)")
         if not (isinstance(backend, str) and (backend == "sim" or backend.startswith("udp://"))):
             raise ValueError(f"backend must be 'sim' or 'udp://HOST:PORT', got {backend!r}")
         if mode not in MODES:
@@ -378,6 +419,8 @@ class EnvConfig:
             torque_penalty=float(torque_penalty),
             termination_penalty=None if termination_penalty is None else float(termination_penalty),
             backend=backend,
+            observe_disturbance=bool(observe_disturbance),
+            residual_gate=float(gate),
         )
 
 
@@ -460,6 +503,17 @@ class ArmBatch:
         self.qdot_meas = np.zeros((n, 2))
         self._all = np.ones(n, dtype=np.bool_)
         self._residual = config.mode == "residual"
+        # Disturbance estimate (residual mode, observe_disturbance): the baseline's model.
+        self.observer = None
+        self.disturbance = np.zeros((n, 2))  # Nm, zeros unless observed
+        self.envelope = np.zeros((n, 2))  # Nm, the observer's mismatch envelope (residual gate)
+        if config.observe_disturbance or config.residual_gate > 0:
+            from ..disturbance import DisturbanceObserver
+
+            c[CFG_WITH_DISTURBANCE] = float(config.observe_disturbance)
+            c[CFG_GATE] = config.residual_gate
+            self.observer = DisturbanceObserver(self.controller.arm, self.controller.friction, num_envs=n)
+            self.disturbance, self.envelope = self.observer.estimate, self.observer.envelope
 
     # --- episodes -------------------------------------------------------------------
     def reset(self, rows: np.ndarray | None = None) -> None:
@@ -487,9 +541,12 @@ class ArmBatch:
         self.q_meas, self.qdot_meas = q_meas, qdot_meas
         _start(rows, self.ref_w, self.ref_wdot, self.rig.plant.qdot, qdot_meas, self.w_now, self.wdot_now,
                self.fstate, self.err_hist)  # fmt: skip
+        if self.observer is not None:  # restart the reset rows at this sample (tau_prev unused)
+            self.observer.reset(mask=rows)
+            self.observer._update(q_meas, qdot_meas, self.torque, rows)
         if self._residual:
             self._masked_baseline(rows)
-        _observe(q_meas, qdot_meas, self.w_now, self.wdot_now, self.base, self.cfg, self.fstate, self.obs)
+        _observe(q_meas, qdot_meas, self.w_now, self.wdot_now, self.base, self.disturbance, self.cfg, self.fstate, self.obs)
 
     def _masked_baseline(self, rows: np.ndarray) -> None:
         """Baseline torque of sample 0 for ``rows`` only; other rows' controller state is untouched."""
@@ -514,21 +571,24 @@ class ArmBatch:
     def step(self, actions: np.ndarray) -> None:
         """Advance every row one action period with ``actions`` (n, 2) in [-1, 1] (clipped)."""
         cfg, fstate, istate, flags, held = self.cfg, self.fstate, self.istate, self.flags, self.held
-        if not _begin_step(actions, cfg, fstate, held, flags):
+        if not _begin_step(actions, cfg, fstate, held, flags, self.envelope):
             bad = np.argwhere(~np.isfinite(actions))
             raise ValueError(f"action contains NaN or inf (at {bad[:4].tolist()}); actions must be finite")
         rig, ctrl, apply, measure = self.rig, self.controller, self._apply, self._measure
         plant_qdot = rig.plant.qdot
         ref_w, ref_wdot, w_now, wdot_now, err_hist, base = self.ref_w, self.ref_wdot, self.w_now, self.wdot_now, self.err_hist, self.base
+        dist = self.disturbance
         if self._residual:
-            torque = self.torque
+            torque, observer = self.torque, self.observer
             for _ in range(self.period):
                 _command(base, held, torque, cfg, flags)
                 apply(torque)
                 q_meas, qdot_meas = measure()
                 _record(istate, ref_w, ref_wdot, plant_qdot, qdot_meas, cfg, w_now, wdot_now, fstate, err_hist, flags)
+                if observer is not None:  # d_hat at this sample, from the torque just held
+                    observer._update(q_meas, qdot_meas, torque)
                 ctrl._step(w_now, wdot_now, q_meas, qdot_meas, base)
-            _end_step(q_meas, qdot_meas, w_now, wdot_now, base, cfg, fstate, istate, flags, self.obs)
+            _end_step(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, istate, flags, self.obs)
         else:
             for _ in range(self.period - 1):
                 apply(held)
@@ -536,7 +596,7 @@ class ArmBatch:
                 _record(istate, ref_w, ref_wdot, plant_qdot, qdot_meas, cfg, w_now, wdot_now, fstate, err_hist, flags)
             apply(held)
             q_meas, qdot_meas = measure()
-            _record_end_step(istate, ref_w, ref_wdot, plant_qdot, q_meas, qdot_meas, cfg, w_now, wdot_now, base, fstate,
+            _record_end_step(istate, ref_w, ref_wdot, plant_qdot, q_meas, qdot_meas, cfg, w_now, wdot_now, base, dist, fstate,
                              err_hist, flags, self.obs)  # fmt: skip
         self.q_meas, self.qdot_meas = q_meas, qdot_meas
 

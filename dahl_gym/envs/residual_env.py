@@ -31,8 +31,8 @@ class DahlArmResidualEnv(ArmEnv):
 
     ## Observation Space
 
-    ``Box(float32, (16,))``, everything from what a real rig measures (never the bristle
-    state), normalised and clipped to [-10, 10]:
+    ``Box(float32, (16,))`` (``(18,)`` with ``observe_disturbance=True``), everything from
+    what a real rig measures (never the bristle state), normalised and clipped to [-10, 10]:
 
     | index | observation | unit | scale | min | max |
     |---|---|---|---|---|---|
@@ -44,9 +44,15 @@ class DahlArmResidualEnv(ArmEnv):
     | 10, 11 | measured velocity error w_d - qdot | rad/s | 0.1 | -10 | 10 |
     | 12, 13 | integral of the measured velocity error | rad | 0.01 | -10 | 10 |
     | 14, 15 | baseline torque at this sample | Nm | torque limit | -10 | 10 |
+    | 16, 17 | disturbance estimate d_hat (only with ``observe_disturbance``) | Nm | residual bound | -10 | 10 |
 
     Each entry is ``value / scale``. The observation is that of the first sample of the
     coming action period; the baseline torque shown is the one about to be applied.
+    ``d_hat`` is the momentum disturbance observer of :mod:`dahl_gym.disturbance` (the
+    baseline's model, bandwidths 50 + 50 1/s, advanced at every 1 ms sample with the
+    measured q, qdot and the torque commanded over the previous sample): the torque the
+    model does not explain, about 0.006 Nm RMS on ``paper`` and tenths of a Nm on ``lab``.
+    In units of the residual bound, ``-d_hat`` is the residual that would cancel it.
 
     ## Rewards
 
@@ -93,6 +99,16 @@ class DahlArmResidualEnv(ArmEnv):
     * ``duration`` (s, 10), ``torque_limit`` (Nm pair), ``velocity_limit`` (rad/s pair),
       ``torque_safety``, ``torque_penalty``, ``termination_penalty``, ``render_mode``
       (``"rgb_array"`` or ``"human"``).
+    * ``observe_disturbance``: append ``d_hat`` to the observation (default False).
+    * ``residual_gate``: None (default) or a threshold as a fraction of the residual bound
+      (e.g. 0.05): the residual is multiplied by a *mismatch gate* in [0, 1], evaluated at
+      the first sample of each action period from the observer's envelope (``|d_hat|``
+      low-passed over 0.2 s): 0 while ``max_j envelope_j / (threshold * bound_j) <= 1``,
+      1 from 2, linear between (:func:`dahl_gym.disturbance.mismatch_gate`). Where the
+      baseline's model explains the motion the policy cannot change the baseline's torque;
+      on ``paper`` (envelope <= 0.001 Nm against 0.075 / 0.02 Nm) the episode is the
+      baseline's, bit for bit, whatever the actions. The reward's action penalty still
+      sees the ungated action.
     * ``backend``: ``"sim"`` (default, the simulated rig) or ``"udp://HOST:PORT"``: a
       real arm or its emulator behind ``dahl-gym serve`` (one env; the server's scenario
       and safety rule, see docs/hardware.md). Same spaces, info and final L2_T.
@@ -122,6 +138,8 @@ class DahlArmResidualEnv(ArmEnv):
         torque_penalty: float = DEFAULT_TORQUE_PENALTY,
         termination_penalty: float | None = None,
         backend: str = "sim",
+        observe_disturbance: bool = False,
+        residual_gate: float | None = None,
         render_mode: str | None = None,
     ) -> None:
         config = EnvConfig.build(
@@ -139,5 +157,7 @@ class DahlArmResidualEnv(ArmEnv):
             torque_penalty=torque_penalty,
             termination_penalty=termination_penalty,
             backend=backend,
+            observe_disturbance=observe_disturbance,
+            residual_gate=residual_gate,
         )
         super().__init__(config, render_mode=render_mode)

@@ -178,6 +178,8 @@ class DahlArmResidualVectorEnv(ArmVectorEnv):
         torque_penalty: float = DEFAULT_TORQUE_PENALTY,
         termination_penalty: float | None = None,
         backend: str = "sim",
+        observe_disturbance: bool = False,
+        residual_gate: float | None = None,
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
     ) -> None:
@@ -196,5 +198,7 @@ class DahlArmResidualVectorEnv(ArmVectorEnv):
             torque_penalty=torque_penalty,
             termination_penalty=termination_penalty,
             backend=backend,
+            observe_disturbance=observe_disturbance,
+            residual_gate=residual_gate,
         )
         super().__init__(config, num_envs, max_episode_steps=max_episode_steps, render_mode=render_mode)
