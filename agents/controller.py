@@ -10,6 +10,12 @@ what ``DahlArmResidual-v0`` does around the policy:
   the env's own code (:func:`dahl_gym.envs.core.observe`) and the policy's deterministic
   action, times ``residual_scale * torque_limit``, becomes the held residual;
 * the integral of the measured velocity error is advanced after the sample is observed;
+* for a policy trained with ``observe_disturbance`` (its metadata says so), the
+  disturbance observer of the env (:class:`dahl_gym.disturbance.DisturbanceObserver`,
+  the baseline's model) is advanced at every sample with the torque this controller
+  commanded over the previous one, and its estimate ends the observation;
+* with a ``residual_gate`` (metadata), the residual is multiplied by the observer's
+  mismatch gate (:func:`dahl_gym.disturbance.mismatch_gate`), as in the env;
 * the torque is baseline + held residual.
 
 No torch: the policy is the plain-array export of ``dahl-gym export``
@@ -23,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from baselines import Controller, make_controller
+from dahl_gym.disturbance import DisturbanceObserver, mismatch_gate
 from dahl_gym.envs.core import observe
 
 from .policy_io import NumpyPolicy, PolicyFileError, load_policy
@@ -31,6 +38,7 @@ from .policy_io import NumpyPolicy, PolicyFileError, load_policy
 _XI = slice(0, 2)  # integral of the measured velocity error, rad
 _HELD = slice(2, 4)  # held residual torque, Nm
 _K = 4  # samples since reset
+_PREV = slice(5, 7)  # torque commanded at the previous sample, Nm (the disturbance observer's input)
 
 
 class ResidualController(Controller):
@@ -41,11 +49,12 @@ class ResidualController(Controller):
         baseline: the controller to wrap; default: rebuilt from the policy's metadata
             (its name and gains).
 
-    ``state`` columns: xi (2, rad), held residual (2, Nm), sample counter (1).
+    ``state`` columns: xi (2, rad), held residual (2, Nm), sample counter (1), previous
+    commanded torque (2, Nm).
     """
 
     name = "residual"
-    state_size = 5
+    state_size = 7
 
     def __init__(self, policy: "NumpyPolicy | str | Path", baseline: Controller | None = None) -> None:
         self.policy = policy if isinstance(policy, NumpyPolicy) else load_policy(policy)
@@ -59,8 +68,20 @@ class ResidualController(Controller):
             raise PolicyFileError(f"policy metadata unusable for a ResidualController: {exc}") from None
         if self.action_period < 1:
             raise PolicyFileError(f"action_period must be >= 1 sample, got {self.action_period}")
-        if self.policy.obs_size != 16:
-            raise PolicyFileError(f"a residual policy observes 16 entries, this one {self.policy.obs_size}")
+        self.observe_disturbance = bool(meta.get("observe_disturbance", False))
+        self.obs_size = 18 if self.observe_disturbance else 16
+        if self.policy.obs_size != self.obs_size:
+            raise PolicyFileError(
+                f"a residual policy {'with' if self.observe_disturbance else 'without'} observe_disturbance observes "
+                f"{self.obs_size} entries, this one {self.policy.obs_size}"
+            )
+        try:
+            self.residual_gate = float(meta.get("residual_gate") or 0.0)
+        except (TypeError, ValueError):
+            raise PolicyFileError(f"residual_gate must be a number, got {meta.get('residual_gate')!r}") from None
+        self.observer = None
+        if self.observe_disturbance or self.residual_gate > 0:
+            self.observer = DisturbanceObserver(self.baseline.arm, self.baseline.friction, dt=self.baseline.dt)
         self.name = f"{self.baseline.name}+{meta.get('algo', 'policy')}"
         super().__init__(self.baseline.arm, self.baseline.friction, self.baseline.dt)
 
@@ -74,7 +95,9 @@ class ResidualController(Controller):
         if hasattr(self, "baseline"):
             self.baseline.reset(num_envs, mask)
             self._base = np.zeros((self.num_envs, 2))
-            self._obs = np.zeros((self.num_envs, 16), dtype=np.float32)
+            self._obs = np.zeros((self.num_envs, self.obs_size), dtype=np.float32)
+            if self.observer is not None:
+                self.observer.reset_like(self.num_envs, mask)
 
     def _step(self, w_d, wdot_d, q, qdot, out) -> None:
         if self.baseline.num_envs != self.num_envs:
@@ -83,14 +106,24 @@ class ResidualController(Controller):
         self.baseline._step(w_d, wdot_d, q, qdot, base)
         state = self.state
         error = w_d - qdot
+        dist = None
+        if self.observer is not None:
+            if self.observer.num_envs != self.num_envs:
+                self.observer.reset(self.num_envs)
+            dist = self.observer._update(q, qdot, np.ascontiguousarray(state[:, _PREV]))
         act = state[:, _K] % self.action_period == 0
         if act.any():
-            obs = observe(q, qdot, w_d, wdot_d, base, error, state[:, _XI], self.torque_limit, out=self._obs)
+            obs = observe(q, qdot, w_d, wdot_d, base, error, state[:, _XI], self.torque_limit, out=self._obs,
+                          disturbance=dist if self.observe_disturbance else None, action_scale=self.action_scale)  # fmt: skip
             action = self.policy.act(obs).astype(np.float64)
-            state[act, _HELD] = action[act] * self.action_scale
+            torque = action * self.action_scale  # the env's order of operations: (a * scale) * gate
+            if self.residual_gate > 0:
+                torque *= mismatch_gate(self.observer.envelope, self.residual_gate, self.action_scale)[:, None]
+            state[act, _HELD] = torque[act]
         state[:, _XI] += self.dt * error
         state[:, _K] += 1
         np.add(base, state[:, _HELD], out=out)
+        state[:, _PREV] = out
 
     def residual_torque(self) -> np.ndarray:
         """The residual being held, (n, 2) Nm."""

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from baselines import CONTROLLERS, make_controller
+from baselines import CONTROLLERS, DOB_SUFFIX, is_controller_name, make_controller
 from dahl_gym.rollout import run_trial
 from dahl_gym.scenarios import Scenario, get_scenario
 
@@ -84,9 +84,14 @@ class Entry:
     def is_policy(self) -> bool:
         return bool(self.policies)
 
+    @property
+    def is_derived(self) -> bool:
+        """A policy or a compensated baseline (``pd-dahl+dob``): scored against its base."""
+        return self.is_policy or self.label != self.base
+
     def controller(self, sample: int):
         if not self.policies:
-            return make_controller(self.base)
+            return make_controller(self.label if self.label != self.base else self.base)
         return ResidualController(self.policies[sample % len(self.policies)])
 
 
@@ -133,19 +138,19 @@ def evaluate(entries: list[Entry], scenarios: list[str], seeds: int = DEFAULT_SE
         scenario = resolve_scenario(name)
         rows: dict[str, dict] = {}
         base_l2t: dict[str, list[float]] = {}
-        needed = [e for e in entries if not e.is_policy] + [Entry(e.base, e.base) for e in entries if e.is_policy]
+        needed = [e for e in entries if not e.is_derived] + [Entry(e.base, e.base) for e in entries if e.is_derived]
         for entry in needed:  # the base controllers first (paired improvement)
             if entry.base in base_l2t:
                 continue
             samples = [score(entry.controller(i), scenario, EVAL_SEED_BASE + i) for i in range(seeds)]
             base_l2t[entry.base] = [s["l2t"] for s in samples]
-            if not any(e.label == entry.label and not e.is_policy for e in entries):
+            if not any(e.label == entry.label and not e.is_derived for e in entries):
                 continue
             rows[entry.label] = _summarise(entry, samples, base_l2t[entry.base])
             if keep_histories:
                 histories.setdefault(name, {})[entry.label] = (samples[0]["t"], samples[0]["velocity_error"])
         for entry in entries:
-            if not entry.is_policy:
+            if not entry.is_derived:
                 continue
             samples = [score(entry.controller(i), scenario, EVAL_SEED_BASE + i) for i in range(seeds)]
             rows[entry.label] = _summarise(entry, samples, base_l2t[entry.base])
@@ -167,6 +172,7 @@ def _summarise(entry: Entry, samples: list[dict], base: list[float]) -> dict:
     return {
         "base": entry.base,
         "policy": entry.is_policy,
+        "derived": entry.is_derived,
         "sources": entry.sources,
         "l2t": l2t,
         "l2t_mean": m,
@@ -189,7 +195,7 @@ def format_table(result: dict) -> str:
         out.append("| controller | L2_T (rad/s) | peak w~1 (deg/s) | peak w~2 (deg/s) | RMS tau1 (Nm) | RMS tau2 (Nm) | L2_T vs base |")
         out.append("|---|---:|---:|---:|---:|---:|---:|")
         for label, r in rows.items():
-            change = "-" if not r["policy"] else f"{r['change_vs_base_pct_mean']:+.1f} ± {r['change_vs_base_pct_ci95']:.1f} %"
+            change = "-" if not r.get("derived", r["policy"]) else f"{r['change_vs_base_pct_mean']:+.1f} ± {r['change_vs_base_pct_ci95']:.1f} %"
             out.append(
                 f"| {label} | {r['l2t_mean']:.5f} ± {r['l2t_ci95']:.5f} | {r['peak_deg_s_mean'][0]:.3f} | "
                 f"{r['peak_deg_s_mean'][1]:.3f} | {r['rms_torque_mean'][0]:.3f} | {r['rms_torque_mean'][1]:.3f} | {change} |"
@@ -199,13 +205,13 @@ def format_table(result: dict) -> str:
 
 
 def gap_closure(result: dict, scenario: str = "lab", matched: str = "lab-matched") -> dict[str, float]:
-    """Share of the gap base(lab) - base(lab-matched) that each policy closes, per policy label."""
+    """Share of the gap base(lab) - base(lab-matched) that each policy (or +dob entry) closes, per label."""
     rows, mrows = result["scenarios"].get(scenario), result["scenarios"].get(matched)
     if rows is None or mrows is None:
         return {}
     out = {}
     for label, r in rows.items():
-        if not r["policy"] or r["base"] not in rows or r["base"] not in mrows:
+        if not r.get("derived", r["policy"]) or r["base"] not in rows or r["base"] not in mrows:
             continue
         gap = rows[r["base"]]["l2t_mean"] - mrows[r["base"]]["l2t_mean"]
         if gap > 0:
@@ -260,8 +266,9 @@ def write_figures(result: dict, out: Path) -> list[Path]:
 
 
 def baseline_entries(names: list[str] | None = None) -> list[Entry]:
+    """Entries of baselines by name: the four, or one with ``+dob`` (scored against its base)."""
     names = list(CONTROLLERS) if names is None else names
     for n in names:
-        if n not in CONTROLLERS:
-            raise ValueError(f"unknown baseline {n!r}; valid names: {', '.join(CONTROLLERS)}")
-    return [Entry(n, n) for n in names]
+        if not is_controller_name(n):
+            raise ValueError(f"unknown baseline {n!r}; valid names: {', '.join(CONTROLLERS)} (each also with {DOB_SUFFIX!r})")
+    return [Entry(n, n[: -len(DOB_SUFFIX)] if n.endswith(DOB_SUFFIX) else n) for n in names]

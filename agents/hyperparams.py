@@ -34,7 +34,7 @@ TRAINING_KEYS = {
     "noise_std": "TD3 exploration noise std (fraction of the residual bound)",
 }
 #: Arguments of the residual env settable from the hyperparameters.
-ENV_KEYS = ("residual_scale", "action_period", "torque_penalty", "termination_penalty", "duration")
+ENV_KEYS = ("residual_scale", "action_period", "torque_penalty", "termination_penalty", "duration", "observe_disturbance", "residual_gate")
 
 
 class HyperparameterError(ValueError):

@@ -42,7 +42,7 @@ DEFAULTS: dict[str, Any] = {
     "seeds": [0],
     "baselines": ["pd-dahl"],
     "algos": ["sac"],
-    "scenarios": ["randomized"],
+    "scenarios": ["lab,randomized"],
     "eval_scenario": "lab",
     "reference": "family-heldout",
     "steps": None,
@@ -77,12 +77,26 @@ def load_config(path: "str | Path") -> dict:
     bad = [a for a in config["algos"] if a not in ALGOS]
     if bad:
         raise SweepConfigError(f"{path}: unknown algorithm(s) {', '.join(bad)}; valid: {', '.join(ALGOS)}")
-    from baselines import CONTROLLERS
+    from baselines import CONTROLLERS, is_controller_name
 
     bad = [b for b in config["baselines"] if b not in CONTROLLERS]
     if bad:
         raise SweepConfigError(f"{path}: unknown baseline(s) {', '.join(bad)}; valid: {', '.join(CONTROLLERS)}")
+    spec = config.get("evaluate") or {}
+    if not isinstance(spec, dict):
+        raise SweepConfigError(f"{path}: evaluate must be a mapping (scenarios, seeds, baselines)")
+    bad = [b for b in spec.get("baselines") or [] if not is_controller_name(b)]
+    if bad:  # checked before hours of training, not after
+        raise SweepConfigError(
+            f"{path}: evaluate: unknown baseline(s) {', '.join(map(str, bad))}; valid: {', '.join(CONTROLLERS)} (each also with '+dob')"
+        )
     return config
+
+
+def scenario_label(scenario) -> str:
+    """A folder-safe name: ``"lab:3,paper:1"`` -> ``"lab3-paper1"``, ``"rigs/my.yaml"`` -> ``"my"``."""
+    parts = [Path(p.strip()).stem.replace(":", "") for p in str(scenario).split(",")]
+    return "-".join(parts)
 
 
 def jobs(config: dict) -> list[dict]:
@@ -91,7 +105,7 @@ def jobs(config: dict) -> list[dict]:
     result = []
     for baseline, algo, scenario, seed in itertools.product(config["baselines"], config["algos"], config["scenarios"], config["seeds"]):
         result.append({
-            "out": str(out / f"{baseline}-{algo}-{Path(str(scenario)).stem}-s{seed}"),
+            "out": str(out / f"{baseline}-{algo}-{scenario_label(scenario)}-s{seed}"),
             "algo": algo,
             "baseline": baseline,
             "scenario": scenario,

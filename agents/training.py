@@ -49,7 +49,7 @@ except ImportError as exc:  # pragma: no cover - exercised only without the extr
 
 from .hyperparams import ALGOS, ENV_ID, load_hyperparams, split_hyperparams
 from .policy_io import NumpyPolicy
-from .vec_env import DahlArmVecEnv
+from .vec_env import DahlArmVecEnv, MixedVecEnv, parse_mixture
 
 ALGO_CLASSES = {"sac": SAC, "td3": TD3, "ppo": PPO}
 EVAL_SEED = 1_000_003  # seeds of the evaluation rows during training (never a training seed)
@@ -105,11 +105,21 @@ class TimedVecEnv(VecEnvWrapper):
         return obs, rewards * np.float32(self.reward_scale), dones, infos
 
 
-def make_venv(baseline: str, scenario, reference: str, n_envs: int, env_kwargs: dict, baseline_kwargs: dict | None = None) -> DahlArmVecEnv:
-    return DahlArmVecEnv(
-        ENV_ID, num_envs=int(n_envs), scenario=scenario, baseline=baseline, baseline_kwargs=baseline_kwargs or {},
-        reference=reference, **env_kwargs,
-    )  # fmt: skip
+def make_venv(baseline: str, scenario, reference: str, n_envs: int, env_kwargs: dict, baseline_kwargs: dict | None = None):
+    """The training (or evaluation) VecEnv: ``n_envs`` rows of the residual env on ``scenario``.
+
+    ``scenario`` may be a mixture ``"lab:3,paper:1"`` (:func:`agents.vec_env.parse_mixture`):
+    then the rows are split between the scenarios (a :class:`MixedVecEnv`).
+    """
+    parts = parse_mixture(scenario, int(n_envs)) if isinstance(scenario, str) and "," in scenario else [(scenario, int(n_envs))]
+    venvs = [
+        DahlArmVecEnv(
+            ENV_ID, num_envs=rows, scenario=name, baseline=baseline, baseline_kwargs=baseline_kwargs or {},
+            reference=reference, **env_kwargs,
+        )  # fmt: skip
+        for name, rows in parts
+    ]
+    return venvs[0] if len(venvs) == 1 else MixedVecEnv(venvs)
 
 
 def find_timed(venv) -> TimedVecEnv | None:
@@ -231,6 +241,8 @@ def load_run_policy(run_dir: "str | Path", which: str = "best") -> NumpyPolicy:
         "action_period": config["env"]["action_period"],
         "residual_scale": config["env"]["residual_scale"],
         "torque_limit": config["env"]["torque_limit"],
+        "observe_disturbance": bool(config["env"].get("observe_disturbance", False)),
+        "residual_gate": float(config["env"].get("residual_gate") or 0.0),
         "train_scenario": config["scenario"],
         "eval_scenario": config["eval_scenario"],
         "reference": config["reference"],
@@ -390,7 +402,7 @@ class Trainer:
         out: "str | Path",
         algo: str = "sac",
         baseline: str = "pd-dahl",
-        scenario: str = "randomized",
+        scenario: str = "lab,randomized",
         eval_scenario: str = "lab",
         reference: str = "family-heldout",
         steps: int | None = None,
@@ -423,6 +435,8 @@ class Trainer:
         self.best_l2t: float | None = None
         self._eval_venv = None
         self._eval_ready = False
+        self.selects_by_ratio = isinstance(eval_scenario, str) and "," in eval_scenario
+        self._best_key = math.inf
         self._start = time.perf_counter()
 
     # --- pieces -------------------------------------------------------------------------
@@ -459,10 +473,18 @@ class Trainer:
                     l2ts[i] = float(infos[i]["l2t"]) if not infos[i].get("terminated_by_safety") else float("inf")
         value = float(np.mean(l2ts))
         record = {"steps": int(model.num_timesteps), "time_s": round(time.perf_counter() - self._start, 2), "l2t": value, "l2t_rows": l2ts}
+        # Against the fresh policy (= the baseline) on the same rows: the mean ratio per row.
+        base_rows = self.evaluations[0]["l2t_rows"] if self.evaluations else l2ts
+        record["ratio"] = float(np.mean([a / b for a, b in zip(l2ts, base_rows)]))
         self.evaluations.append(record)
         if logger is not None:
             logger.record("eval/l2t", value)
-        if self.best_l2t is None or value < self.best_l2t:
+            logger.record("eval/ratio_to_baseline", record["ratio"])
+        # Model selection: the mean L2_T; on a scenario mixture (e.g. "lab:4,paper:2", whose
+        # rows differ by orders of magnitude) the mean ratio to the baseline per row instead.
+        key = "ratio" if self.selects_by_ratio else "l2t"
+        if self.best_l2t is None or record[key] < self._best_key:
+            self._best_key = record[key]
             self.best_l2t = value
             model.save(self.run_dir / "best_model.zip")
             if norm is not None:
@@ -530,8 +552,10 @@ class Trainer:
         evals = self.run_dir / "evaluations.json"
         if evals.is_file():
             self.evaluations = [e for e in json.loads(evals.read_text()) if e["steps"] <= model.num_timesteps]
-            finite = [e["l2t"] for e in self.evaluations]
-            self.best_l2t = min(finite) if finite else None
+            if self.evaluations:
+                key = "ratio" if self.selects_by_ratio else "l2t"
+                best = min(self.evaluations, key=lambda e: e.get(key, e["l2t"]))
+                self.best_l2t, self._best_key = best["l2t"], best.get(key, best["l2t"])
         self._log(f"resumed from {path} at step {model.num_timesteps}")
         return model
 
@@ -604,6 +628,7 @@ class Trainer:
             "env_seconds": round(timed.env_seconds, 2) if timed else None,
             "env_share": round(timed.env_seconds / wall, 4) if timed and wall > 0 else None,
             "best_eval_l2t": self.best_l2t,
+            "best_eval_ratio": None if not math.isfinite(self._best_key) or not self.selects_by_ratio else self._best_key,
             "baseline_eval_l2t": baseline_l2t,
             "stopped_by": stop.reason,
             "interrupted": interrupted,

@@ -116,3 +116,114 @@ class DahlArmVecEnv(VecEnv):
     def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
         return [False for _ in self._get_indices(indices)]
 
+
+
+class MixedVecEnv(VecEnv):
+    """Several :class:`DahlArmVecEnv` side by side as one SB3 ``VecEnv`` (a scenario mixture).
+
+    ``MixedVecEnv([venv_a, venv_b])`` has ``venv_a.num_envs + venv_b.num_envs`` rows, in
+    that order; each part keeps its own scenario (e.g. 3 rows on ``lab`` and 1 on
+    ``paper``). Observation and action spaces must agree. ``seed(s)`` seeds the parts'
+    rows ``s, s + 1, ...`` consecutively, as one ``DahlArmVecEnv`` of all rows would.
+    """
+
+    def __init__(self, parts: Sequence[DahlArmVecEnv]) -> None:
+        parts = list(parts)
+        if not parts:
+            raise ValueError("MixedVecEnv needs at least one part")
+        first = parts[0]
+        for p in parts[1:]:
+            if p.observation_space != first.observation_space or p.action_space != first.action_space:
+                raise ValueError("the parts of a MixedVecEnv must have the same observation and action spaces")
+        self.parts = parts
+        self._bounds = np.cumsum([0] + [p.num_envs for p in parts])
+        super().__init__(int(self._bounds[-1]), first.observation_space, first.action_space)
+
+    @property
+    def core(self):
+        """The first part's :class:`dahl_gym.envs.core.ArmBatch` (gains, action period)."""
+        return self.parts[0].core
+
+    def _slices(self):
+        return [slice(int(a), int(b)) for a, b in zip(self._bounds[:-1], self._bounds[1:])]
+
+    def seed(self, seed: int | None = None):
+        for part, sl in zip(self.parts, self._slices()):
+            part.seed(None if seed is None else seed + sl.start)
+        return [None if seed is None else seed + i for i in range(self.num_envs)]
+
+    def reset(self) -> VecEnvObs:
+        obs = np.concatenate([p.reset() for p in self.parts])
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        actions = np.asarray(actions).reshape(self.num_envs, -1)
+        for part, sl in zip(self.parts, self._slices()):
+            part.step_async(actions[sl])
+
+    def step_wait(self) -> VecEnvStepReturn:
+        results = [p.step_wait() for p in self.parts]
+        obs = np.concatenate([r[0] for r in results])
+        rewards = np.concatenate([r[1] for r in results])
+        dones = np.concatenate([r[2] for r in results])
+        infos = [info for r in results for info in r[3]]
+        return obs, rewards, dones, infos
+
+    def close(self) -> None:
+        for p in self.parts:
+            p.close()
+
+    def _part_indices(self, indices: VecEnvIndices):
+        for i in self._get_indices(indices):
+            k = int(np.searchsorted(self._bounds, i, side="right") - 1)
+            yield self.parts[k], i - int(self._bounds[k])
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        return [img for p in self.parts for img in p.get_images()]
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        return [part.get_attr(attr_name, [j])[0] for part, j in self._part_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        for part, j in self._part_indices(indices):
+            part.set_attr(attr_name, value, [j])
+
+    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
+        return [part.env_method(method_name, *method_args, indices=[j], **method_kwargs)[0] for part, j in self._part_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+
+def parse_mixture(spec: str, num_envs: int) -> list[tuple[str, int]]:
+    """``"lab:3,paper:1"`` -> ``[("lab", 3), ("paper", 1)]``; a plain name takes every row.
+
+    Each entry is ``SCENARIO[:ROWS]`` (a name or a scenario file); entries without a row
+    count share the rows left by the others equally. The rows must add up to
+    ``num_envs``. Raises ``ValueError`` naming the problem.
+    """
+    entries = [e.strip() for e in str(spec).split(",")]
+    if any(not e for e in entries):
+        raise ValueError(f"scenario mixture {spec!r}: an empty entry (expected e.g. 'lab:3,paper:1')")
+    parsed: list[tuple[str, int | None]] = []
+    for e in entries:
+        name, sep, rows = e.rpartition(":")
+        if sep and rows.isdigit():
+            if int(rows) < 1:
+                raise ValueError(f"scenario mixture {spec!r}: {e!r} has no rows (counts must be >= 1)")
+            parsed.append((name, int(rows)))
+        else:
+            parsed.append((e, None))
+    fixed = sum(r for _, r in parsed if r is not None)
+    free = [i for i, (_, r) in enumerate(parsed) if r is None]
+    left = num_envs - fixed
+    if free:
+        if left < len(free):
+            raise ValueError(f"scenario mixture {spec!r}: {num_envs} rows (n_envs) are too few for it")
+        share, extra = divmod(left, len(free))
+        for k, i in enumerate(free):
+            parsed[i] = (parsed[i][0], share + (1 if k < extra else 0))
+    elif fixed != num_envs:
+        raise ValueError(f"scenario mixture {spec!r} has {fixed} rows but n_envs is {num_envs}; make them agree")
+    return [(name, int(rows)) for name, rows in parsed]

@@ -9,7 +9,7 @@ statistics side by side, with the client's compute time relative to the first ro
 * ``pd-dahl+policy``: an exported residual policy (``agents.ResidualController``) on the
   same baseline: ``--policy FILE`` for a trained ``dahl-gym export``, otherwise a
   stand-in in the same format (an MLP of SAC's default size, 2 x 256, the residual env's
-  10 ms action period, its last layer zero so the arm follows the baseline while every
+  10 ms action period, the training defaults' disturbance observer and gate, its last layer zero so the arm follows the baseline while every
   matrix product is computed). Without ``agents.ResidualController`` in the tree the row
   is skipped with a note.
 * ``--controller module:factory`` adds any other controller (``factory()`` returns an
@@ -46,10 +46,13 @@ def stand_in_policy(path: Path, baseline: str = "pd-dahl", hidden: int = 256, ac
     from agents.policy_io import NumpyPolicy
 
     rng = np.random.default_rng(0)
-    weights = [rng.normal(size=(hidden, 16)) / 4, rng.normal(size=(hidden, hidden)) / 16, np.zeros((2, hidden))]
+    # the training defaults: 18 inputs (with the disturbance estimate) and the mismatch gate,
+    # so the controller also runs its disturbance observer at every sample
+    weights = [rng.normal(size=(hidden, 18)) / 4, rng.normal(size=(hidden, hidden)) / 16, np.zeros((2, hidden))]
     biases = [np.zeros(hidden), np.zeros(hidden), np.zeros(2)]
     meta = {"algo": "stand-in", "baseline": baseline, "baseline_gains": {}, "action_period": action_period,
-            "residual_scale": 0.1, "torque_limit": [15.0, 4.0]}  # fmt: skip
+            "residual_scale": 0.1, "torque_limit": [15.0, 4.0], "observe_disturbance": True,
+            "residual_gate": 0.05}  # fmt: skip
     return NumpyPolicy(weights, biases, "relu", "tanh", metadata=meta).save(path)
 
 

@@ -398,7 +398,9 @@ def _add_agent_parsers(sub) -> None:
     )
     p.add_argument("--algo", default="sac", choices=("sac", "td3", "ppo"), help="algorithm (default sac)")
     p.add_argument("--baseline", default="pd-dahl", help="base controller (default pd-dahl)")
-    p.add_argument("--scenario", default="randomized", metavar="NAME|FILE", help="training scenario (default randomized)")
+    p.add_argument("--scenario", default="lab,randomized", metavar="NAME|FILE[,...]",
+                   help="training scenario, or a mixture of rows 'NAME[:ROWS],...' (default lab,randomized: half the rows "
+                        "on the lab rig, half on randomized draws)")  # fmt: skip
     p.add_argument("--eval-scenario", default="lab", metavar="NAME|FILE", help="evaluation scenario (default lab)")
     p.add_argument("--reference", default="family-heldout", choices=("paper", "family", "family-heldout"),
                    help="training references (default family-heldout)")

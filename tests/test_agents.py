@@ -109,6 +109,8 @@ def _meta(algo):
         "action_period": 10,
         "residual_scale": 0.1,
         "torque_limit": [15.0, 4.0],
+        "observe_disturbance": True,  # the hyperparameter files' defaults
+        "residual_gate": 0.05,
     }
 
 
@@ -122,8 +124,9 @@ def test_export_matches_sb3_deterministic_actions(algo, tmp_path):
             p.add_(0.3 * torch.randn(p.shape, generator=gen))
     norm = model.get_vec_normalize_env()
     if norm is not None:  # non-trivial normalisation statistics
-        norm.obs_rms.mean = np.linspace(-0.5, 0.5, 16)
-        norm.obs_rms.var = np.linspace(0.5, 2.0, 16)
+        size = venv.observation_space.shape[0]
+        norm.obs_rms.mean = np.linspace(-0.5, 0.5, size)
+        norm.obs_rms.var = np.linspace(0.5, 2.0, size)
         norm.training = False  # keep them during the rollout
     observations, actions, _ = _rollout(model, venv)
     assert np.abs(actions).max() > 0.05  # a policy that acts
@@ -138,29 +141,42 @@ def test_export_matches_sb3_deterministic_actions(algo, tmp_path):
     assert meta["algo"] == algo and meta["baseline"] == "pd-dahl" and meta["action_period"] == 10
 
 
-def test_controller_builds_the_env_observation_exactly():
-    """ResidualController observes with the env's code: same arrays as the env, sample for sample."""
-    seen = []
+@pytest.mark.parametrize("observe_disturbance, residual_gate", [(False, None), (True, None), (True, 0.05), (False, 0.3)])
+def test_controller_builds_the_env_observation_exactly(observe_disturbance, residual_gate):
+    """ResidualController observes with the env's code: same arrays as the env, sample for
+    sample, with a policy that acts (so the held residual and, with the disturbance
+    observer, the previous commanded torque matter)."""
+    seen, taken = [], []
 
     class Recorder(NumpyPolicy):
         def act(self, obs):
             seen.append(np.array(obs))
-            return np.zeros((obs.shape[0], 2), dtype=np.float32)
+            action = (0.6 * np.sin(3.0 * obs[:, [4, 11]] + obs[:, [0, 2]])).astype(np.float32)
+            taken.append(action)
+            return action
 
-    w = [np.zeros((4, 16), np.float32), np.zeros((2, 4), np.float32)]
+    size = 18 if observe_disturbance else 16
+    w = [np.zeros((4, size), np.float32), np.zeros((2, 4), np.float32)]
     b = [np.zeros(4, np.float32), np.zeros(2, np.float32)]
-    controller = ResidualController(Recorder(w, b, "relu", "tanh", metadata=_meta("sac")))
+    meta = {**_meta("sac"), "observe_disturbance": observe_disturbance, "residual_gate": residual_gate}
+    controller = ResidualController(Recorder(w, b, "relu", "tanh", metadata=meta))
     trial = run_trial(controller, "lab", duration=1.0)
-    venv = make_venv("pd-dahl", "lab", "paper", 1, {"duration": 1.0})
+    env = {"duration": 1.0, "observe_disturbance": observe_disturbance, "residual_gate": residual_gate}
+    venv = make_venv("pd-dahl", "lab", "paper", 1, env)
+    venv.seed(0)
     obs = [venv.reset()]
-    for _ in range(99):
-        obs.append(venv.step(np.zeros((1, 2)))[0])
+    for action in taken[:-1]:
+        obs.append(venv.step(action)[0])
+    *_, infos = venv.step(taken[-1])
     np.testing.assert_array_equal(np.concatenate(seen), np.concatenate(obs))
-    assert trial.l2t()[0] == run_trial(make_controller("pd-dahl"), "lab", duration=1.0).l2t()[0]
+    assert np.abs(np.concatenate(taken)).max() > 0.3
+    assert trial.l2t()[0] == infos[0]["l2t"]
+    if observe_disturbance:  # lab: the estimate is far from zero
+        assert np.abs(np.concatenate(seen)[:, 16:]).max() > 0.5
 
 
 def test_controller_interface_and_masked_reset():
-    w = [np.full((2, 16), 0.01, np.float32)]
+    w = [np.full((2, 18), 0.01, np.float32)]
     controller = ResidualController(NumpyPolicy(w, [np.zeros(2, np.float32)], "relu", "tanh", metadata=_meta("sac")))
     controller.reset(num_envs=3)
     z = np.zeros((3, 2))
@@ -216,6 +232,36 @@ def test_evaluate_cli_rejects_a_bad_policy_file(tmp_path, capsys):
     assert not (tmp_path / "ev").exists()
 
 
+# --- scenario mixtures -------------------------------------------------------------------------------
+def test_scenario_mixture_rows_equal_their_own_envs():
+    from agents.vec_env import MixedVecEnv, parse_mixture
+
+    assert parse_mixture("lab:3,paper:1", 4) == [("lab", 3), ("paper", 1)]
+    assert parse_mixture("lab,paper,randomized", 4) == [("lab", 2), ("paper", 1), ("randomized", 1)]
+    for bad, message in [("lab:3,paper:2", "has 5 rows but n_envs is 4"), ("lab,,paper", "empty entry"), ("lab:0,paper", "no rows")]:
+        with pytest.raises(ValueError, match=message):
+            parse_mixture(bad, 4)
+    env = {"duration": 0.2}
+    mixed = make_venv("pd-dahl", "lab:2,paper:1", "family", 3, env)
+    assert isinstance(mixed, MixedVecEnv) and mixed.num_envs == 3
+    lab, paper = make_venv("pd-dahl", "lab", "family", 2, env), make_venv("pd-dahl", "paper", "family", 1, env)
+    for venv, seed in ((mixed, 5), (lab, 5), (paper, 7)):
+        venv.seed(seed)
+    got, want = [mixed.reset()], [np.concatenate([lab.reset(), paper.reset()])]
+    actions = np.random.default_rng(0).uniform(-1, 1, (20, 3, 2)).astype(np.float32)
+    for a in actions:
+        obs, rew, done, infos = mixed.step(a)
+        lo, lr, ld, li = lab.step(a[:2])
+        po, pr, pd, pi = paper.step(a[2:])
+        got.append(obs), want.append(np.concatenate([lo, po]))
+        np.testing.assert_array_equal(rew, np.concatenate([lr, pr]))
+        np.testing.assert_array_equal(done, np.concatenate([ld, pd]))
+    np.testing.assert_array_equal(np.array(got), np.array(want))
+    assert done.all() and infos[2]["l2t"] == pi[0]["l2t"] and infos[0]["l2t"] == li[0]["l2t"]
+    assert not np.array_equal(got[10][0], got[10][2])  # lab and paper rows differ
+    assert mixed.get_attr("render_mode") == [None] * 3
+
+
 # --- hyperparameters -------------------------------------------------------------------------------
 def test_hyperparams_files_and_overrides():
     for algo in ALGOS:
@@ -225,7 +271,8 @@ def test_hyperparams_files_and_overrides():
     assert hp["learning_rate"] == 1e-3 and hp["policy_kwargs"]["net_arch"] == [64, 64] and hp["normalize"] is True
     assert hp["policy_kwargs"]["log_std_init"] == -3.0  # the rest of the mapping stays
     sb3, training, env = split_hyperparams(load_hyperparams("sac", {"residual_scale": 0.2}))
-    assert "learning_rate" in sb3 and "n_envs" in training and env == {"residual_scale": 0.2}
+    assert "learning_rate" in sb3 and "n_envs" in training
+    assert env == {"residual_scale": 0.2, "observe_disturbance": True, "residual_gate": 0.05}
     with pytest.raises(HyperparameterError, match="key=value"):
         parse_overrides(["learning_rate"])
     with pytest.raises(HyperparameterError, match="unknown algorithm"):
@@ -306,7 +353,7 @@ def test_train_export_evaluate_cli(tmp_path, capsys):
     hp = [f"--hp={k}={json.dumps(v)}" for k, v in TINY.items()]
     assert main(["train", "--steps", "200", "--seed", "1", "--out", str(run), "--no-progress", *hp]) == 0
     out = capsys.readouterr().out
-    assert "train: sac on pd-dahl, randomized -> eval lab: 200 steps" in out and "agent steps/s" in out
+    assert "train: sac on pd-dahl, lab,randomized -> eval lab: 200 steps" in out and "agent steps/s" in out
     assert main(["train", "--steps", "200", "--out", str(run)]) == 2  # a run is there: refuse to overwrite
     assert main(["export", str(run), "--out", str(tmp_path / "policy.npz")]) == 0
     assert main(["export", str(tmp_path / "nope"), "--out", str(tmp_path / "x.npz")]) == 2
@@ -372,3 +419,29 @@ def test_sweep_on_a_local_ray_cluster(tmp_path):
 def test_agents_controller_imports_no_torch():
     code = "import sys, agents, agents.controller, agents.policy_io; assert 'torch' not in sys.modules, 'torch imported'"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_evaluate_scores_a_dob_reference_against_its_base():
+    from agents.evaluation import baseline_entries, evaluate, format_table, gap_closure
+
+    entries = baseline_entries(["pd-dahl", "pd-dahl+dob"])
+    assert [(e.label, e.base) for e in entries] == [("pd-dahl", "pd-dahl"), ("pd-dahl+dob", "pd-dahl")]
+    result = evaluate(entries, ["lab", "lab-matched"], seeds=1, keep_histories=False)
+    rows = result["scenarios"]["lab"]
+    assert rows["pd-dahl+dob"]["change_vs_base_pct_mean"] < -30 and rows["pd-dahl"]["l2t"] != rows["pd-dahl+dob"]["l2t"]
+    table = format_table(result)
+    assert "| pd-dahl+dob |" in table and "%" in table.split("| pd-dahl+dob |")[1].splitlines()[0]
+    assert "pd-dahl+dob" in gap_closure(result)
+    with pytest.raises(ValueError, match=r"unknown baseline 'pd-dahl\+xyz'"):
+        baseline_entries(["pd-dahl+xyz"])
+
+
+def test_sweep_config_rejects_unknown_evaluation_baselines_before_training(tmp_path):
+    from agents.sweep import SweepConfigError, jobs, load_config
+
+    path = tmp_path / "sweep.yml"
+    path.write_text("scenarios: ['lab:2,randomized:2']\nevaluate:\n  baselines: [pd-dahl+dob, nope]\n")
+    with pytest.raises(SweepConfigError, match="evaluate: unknown baseline.*nope"):
+        load_config(path)
+    path.write_text("scenarios: ['lab:2,randomized:2']\nevaluate:\n  baselines: [pd-dahl, pd-dahl+dob]\n")
+    assert jobs(load_config(path))[0]["out"].endswith("pd-dahl-sac-lab2-randomized2-s0")

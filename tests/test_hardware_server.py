@@ -392,10 +392,10 @@ def zero_residual_policy(path, baseline="pd-dahl", hidden=64):
     from agents.policy_io import NumpyPolicy
 
     rng = np.random.default_rng(0)
-    weights = [rng.normal(size=(hidden, 16)) * 0.1, rng.normal(size=(hidden, hidden)) * 0.1, np.zeros((2, hidden))]
+    weights = [rng.normal(size=(hidden, 18)) * 0.1, rng.normal(size=(hidden, hidden)) * 0.1, np.zeros((2, hidden))]
     biases = [np.zeros(hidden), np.zeros(hidden), np.zeros(2)]
     meta = {"algo": "sac", "baseline": baseline, "baseline_gains": {}, "action_period": 10, "residual_scale": 0.1,
-            "torque_limit": [15.0, 4.0]}  # fmt: skip
+            "torque_limit": [15.0, 4.0], "observe_disturbance": True, "residual_gate": 0.05}  # fmt: skip
     return NumpyPolicy(weights, biases, "relu", "tanh", metadata=meta).save(path)
 
 

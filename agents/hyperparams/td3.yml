@@ -26,3 +26,6 @@ DahlArmResidual-v0:
   eval_episodes: 4
   checkpoint_freq: 50000
   torch_threads: 1
+  # --- env arguments ---
+  observe_disturbance: true  # the observation ends with the disturbance observer's d_hat (which rig is this?)
+  residual_gate: 0.05      # the residual acts only where d_hat's envelope exceeds 5 % of its bound (paper: never)
