@@ -234,7 +234,8 @@ def write_figures(result: dict, out: Path) -> list[Path]:
         fig, ax = plt.subplots(figsize=(max(5.0, 1.1 * len(labels) + 2), 3.8))
         means = [rows[k]["l2t_mean"] for k in labels]
         cis = [rows[k]["l2t_ci95"] for k in labels]
-        colors = ["tab:orange" if rows[k]["policy"] else "tab:blue" for k in labels]
+        # baselines blue, references derived from one (pd-dahl+dob) green, learned policies orange
+        colors = ["tab:orange" if rows[k]["policy"] else "tab:green" if rows[k].get("derived") else "tab:blue" for k in labels]
         ax.bar(range(len(labels)), means, yerr=cis, capsize=4, color=colors)
         ax.set_xticks(range(len(labels)), labels, rotation=25, ha="right")
         ax.set_ylabel("$L_2^T$ (rad/s)")

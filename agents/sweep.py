@@ -6,7 +6,7 @@ CONFIG (YAML)::
     seeds: [0, 1, 2, 3, 4]
     baselines: [pd-dahl]
     algos: [sac]
-    scenarios: [randomized]     # training scenarios
+    scenarios: ["lab:2,randomized:2"]   # training scenarios (or mixtures of rows)
     eval_scenario: lab          # model selection during training
     reference: family-heldout
     steps: 1000000              # per job (upper bound)

@@ -1,12 +1,14 @@
 """Training residual policies with stable-baselines3 (extra ``rl``: torch + SB3).
 
 :func:`train` is ``dahl-gym train``: SAC (default), TD3 or PPO on ``DahlArmResidual-v0``
-over a baseline and a training scenario (``randomized`` with the ``family-heldout``
-references by default, so the paper trajectory is never seen), with
+over a baseline and a training scenario or a mixture of rows (``lab,randomized`` with
+the ``family-heldout`` references by default, so the paper trajectory is never seen), with
 
 * the residual start: the last layer of the actor mean zero-initialised (a fresh
   deterministic policy *is* the baseline), low initial log-std (SAC, PPO) or small
   action noise (TD3), the bounded residual of the env, VecNormalize where asked (PPO);
+* the hyperparameter files' env defaults: the disturbance observer's estimate in the
+  observation (``observe_disturbance``) and the mismatch gate (``residual_gate``);
 * a tqdm progress bar, TensorBoard logs (if ``tensorboard`` is installed), periodic
   evaluation by L2_T on the evaluation scenario (best model kept), checkpoints (model,
   replay buffer, normalisation), ``resume`` from a checkpoint continuing the step count,

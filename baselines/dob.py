@@ -5,7 +5,7 @@ compensation, ``tau = tau_base - gain * d_hat``.
 the very estimate a residual policy observes with ``observe_disturbance=True``. The
 correction is shaped like a residual policy's action: updated every ``action_period``
 samples (default 10 ms) and held in between, clipped to ``residual_scale`` times the
-torque limit (default 0.1 x (15, 4) Nm). So ``"pd-dahl+dob"`` is what a residual policy
+torque limit (default 0.2 x (15, 4) Nm, the training default of the residual policies). So ``"pd-dahl+dob"`` is what a residual policy
 would do if it had learned exactly ``-d_hat``; a policy that beats it has learned more
 than the observer gives.
 
@@ -35,7 +35,7 @@ class DisturbanceCompensated(Controller):
         gain: fraction of the estimate compensated (default 1).
         action_period: samples between updates of the correction (default 10).
         residual_scale, torque_limit: the bound, ``residual_scale * torque_limit`` Nm
-            (default 0.1 x (15, 4), the residual env's).
+            (default 0.2 x (15, 4), as the residual policies are trained with).
 
     ``state`` columns: held correction (2, Nm), sample counter (1), previous commanded
     torque (2, Nm).
@@ -43,7 +43,7 @@ class DisturbanceCompensated(Controller):
 
     state_size = 5
 
-    def __init__(self, base: Controller, gain: float = 1.0, action_period: int = 10, residual_scale: float = 0.1,
+    def __init__(self, base: Controller, gain: float = 1.0, action_period: int = 10, residual_scale: float = 0.2,
                  torque_limit=(15.0, 4.0)) -> None:  # fmt: skip
         if not isinstance(base, Controller):
             raise TypeError(f"base must be a Controller, got {base!r}")

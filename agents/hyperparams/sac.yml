@@ -4,7 +4,7 @@
 DahlArmResidual-v0:
   # --- SB3 SAC arguments ---
   policy: MlpPolicy
-  learning_rate: 3.0e-4
+  learning_rate: 1.0e-4     # 3e-4 plateaued after 40-80k steps, then drifted (agents/sweeps/first.yml)
   buffer_size: 300000
   batch_size: 256
   gamma: 0.98              # 10 ms steps: ~0.5 s horizon
@@ -24,9 +24,10 @@ DahlArmResidual-v0:
   normalize: false         # the env's observation is already scaled
   zero_init_actor: true    # last layer of the actor mean = 0: a fresh policy is the baseline
   eval_freq: 10000         # env steps between evaluations (L2_T on the eval scenario)
-  eval_episodes: 4         # held-out family trajectories (fixed seeds) per evaluation
+  eval_episodes: 8         # held-out family trajectories (fixed seeds) per evaluation
   checkpoint_freq: 50000   # env steps between checkpoints
   torch_threads: 1
   # --- env arguments ---
+  residual_scale: 0.2      # residual bound, x torque limit: 3 / 0.8 Nm (lab's joint-2 disturbance reaches 0.66 Nm)
   observe_disturbance: true  # the observation ends with the disturbance observer's d_hat (which rig is this?)
   residual_gate: 0.05      # the residual acts only where d_hat's envelope exceeds 5 % of its bound (paper: never)
