@@ -1,6 +1,7 @@
 # The README's results: residual SAC on pd-dahl (the best baseline on lab) with the
 # defaults of agents/hyperparams/sac.yml (the observation holds the disturbance
-# observer's estimate; the mismatch gate at 0.05 of the residual bound), trained on a
+# observer's estimate; the mismatch gate at 0.05 of the residual bound; bound 0.2 of the
+# torque limit, learning rate 1e-4, 8 selection trajectories), trained on a
 # mixture of rows: 2 on the lab rig and 2 on per-episode randomized draws, all on the
 # held-out family references (the paper trajectory is never seen in training nor in model
 # selection); 5 seeds, 15 min wall clock each, two runs at a time on the 2-core machine.
