@@ -110,7 +110,7 @@ class ResidualController(Controller):
         if self.observer is not None:
             if self.observer.num_envs != self.num_envs:
                 self.observer.reset(self.num_envs)
-            dist = self.observer._update(q, qdot, np.ascontiguousarray(state[:, _PREV]))
+            dist = self.observer._update(q, qdot, state[:, _PREV])  # a strided view: numba takes it without a copy
         act = state[:, _K] % self.action_period == 0
         if act.any():
             obs = observe(q, qdot, w_d, wdot_d, base, error, state[:, _XI], self.torque_limit, out=self._obs,

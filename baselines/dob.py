@@ -71,7 +71,7 @@ class DisturbanceCompensated(Controller):
         if self.observer.num_envs != self.num_envs:
             self.observer.reset(self.num_envs)
         state = self.state
-        d_hat = self.observer._update(q, qdot, np.ascontiguousarray(state[:, _PREV]))
+        d_hat = self.observer._update(q, qdot, state[:, _PREV])  # a strided view: numba takes it without a copy
         self.base._step(w_d, wdot_d, q, qdot, out)
         act = state[:, _K] % self.action_period == 0
         if act.any():

@@ -176,7 +176,7 @@ class DisturbanceObserver:
             self.reset(mask=mask)
 
     def _update(self, q, qdot, tau_prev, rows=None) -> np.ndarray:
-        """Unchecked :meth:`update` on float64 (n, 2) C arrays (the envs' fast path)."""
+        """Unchecked :meth:`update` on float64 (n, 2) arrays, C or strided views (the fast path)."""
         _observer_update(self._arm, self._friction, self.observer_bandwidth, self.filter_bandwidth, self._beta, self.dt,
                          self.state, self._all if rows is None else rows, q, qdot, tau_prev, self.estimate,
                          self.envelope)  # fmt: skip
