@@ -1,0 +1,25 @@
+"""The project's hardware and learning defaults, in one place that every layer reads.
+
+The envs, the ``+dob`` reference, the arm side's safety limits, the emulator's encoders
+and the residual policies' training defaults all take their values from here, so that a
+change is made once. SI units.
+"""
+
+from __future__ import annotations
+
+#: Motor peak torques per joint, Nm (the paper's direct-drive motors, docs/physics.md):
+#: the torque limit when a scenario sets none, the arm side's clip, the +dob bound's base.
+TORQUE_LIMIT: tuple[float, float] = (15.0, 4.0)
+
+#: Encoder resolution per joint, counts per revolution (the motors' encoders).
+ENCODER_COUNTS: tuple[int, int] = (655_360, 655_360)
+
+#: Residual bound, fraction of the torque limit: the residual policies' training default
+#: (``agents/hyperparams/sac.yml`` reads no value of its own) and the bound of ``+dob``.
+RESIDUAL_SCALE: float = 0.2
+
+#: Samples of 1 ms between residual-policy actions (and +dob updates).
+ACTION_PERIOD: int = 10
+
+#: Joint-speed safety limit of the envs and the arm side's trip, rad/s.
+VELOCITY_LIMIT: tuple[float, float] = (10.0, 10.0)
