@@ -1,3 +1,4 @@
+import gymnasium as gym
 import numpy as np
 import pytest
 
@@ -20,11 +21,20 @@ def test_registry_names_and_unknown_name():
         make_controller("pd-dahl", not_a_gain=1.0)
 
 
-def test_paper_gains_are_defaults_and_overridable():
-    c = make_controller("id-dahl")
-    assert c.gains() == {"kv": [60.0, 60.0], "ki": [900.0, 900.0], "k0": [0.0045, 0.0045]}
-    assert make_controller("pd-static").gains()["lam"] == [2.0, 1.25]
-    assert make_controller("pd-dahl").gains()["k0"] == [0.0, 0.0]
+@pytest.mark.parametrize("name", list(CONTROLLERS))
+def test_default_gains_are_the_ones_the_docstring_cites_from_the_paper(name):
+    """Code and documentation agree: each ``NAME: ... (paper: a, b)`` in the class docstring
+    is that gain's default (the values themselves are checked by the behaviour tests)."""
+    import re
+
+    cited = re.findall(r"(\w+): [^()]*\(paper: ([-+\d.e]+), ([-+\d.e]+)\)", CONTROLLERS[name].__doc__)
+    assert {"kv", "ki"} <= {gain for gain, *_ in cited}, cited
+    defaults = make_controller(name).gains()
+    for gain, first, second in cited:
+        assert defaults[gain] == [float(first), float(second)], gain
+
+
+def test_gain_overrides_and_validation():
     assert make_controller("pd-dahl", kv=(6.0, 3.0), k0=0.3).gains()["k0"] == [0.3, 0.3]
     with pytest.raises(ValueError, match="kv"):
         make_controller("id-static", kv=(-1.0, 2.0))
@@ -132,3 +142,120 @@ def test_dob_compensation_leaves_the_model_plant_and_corrects_lab():
     assert np.abs(correction[10:]).max() > 0.0
     batch = run_trial(make_controller("pd-dahl+dob"), "lab", duration=0.5, num_envs=2)
     np.testing.assert_array_equal(batch.torque[:, 0], batch.torque[:, 1])
+
+
+# --- each controller against its equations, per joint and per sample ------------------------
+# The four laws written out again in plain numpy from docs/physics.md (equations.md): the
+# model terms from ArmParams' documented formulas, the observers with the exact solution
+# of zdot = -a z + u over one period. Each reference keeps its own xi and observer state
+# and is fed the measurements the controller got in a closed loop on a rig, so a gain
+# taken from the other joint or a state used one sample early or late changes a torque.
+class _Model:
+    """M(q), C(q, qdot), g(q) of ArmParams (its docstring), and the friction model."""
+
+    def __init__(self, arm, friction):
+        self.arm = arm
+        self.sigma0, self.fc, self.fv = (np.array(v, dtype=float) for v in (friction.sigma0, friction.coulomb, friction.viscous))
+
+    def terms(self, q, qdot):
+        a = self.arm
+        c2, s2 = np.cos(q[1]), np.sin(q[1])
+        m = np.array([[a.inertia_11 + 2 * a.coupling * c2, a.inertia_22 + a.coupling * c2],
+                      [a.inertia_22 + a.coupling * c2, a.inertia_22]])  # fmt: skip
+        h = -a.coupling * s2
+        c = np.array([[h * qdot[1], h * (qdot[0] + qdot[1])], [-h * qdot[0], 0.0]])
+        s12 = np.sin(q[0] + q[1])
+        g = a.gravity * np.array([a.gravity_moment_1 * np.sin(q[0]) + a.gravity_moment_2 * s12, a.gravity_moment_2 * s12])
+        return m, c, g
+
+    def psi(self, qdot):
+        return self.sigma0 / self.fc * np.abs(qdot)
+
+
+def _relax(z, u, a, h):
+    """zdot = -a z + u over h with a, u held, per joint (equations.md, fact 1)."""
+    small = a * h < 1e-9
+    safe = np.where(small, 1.0, a)
+    return np.where(small, z + (u - a * z) * h, u / safe + (z - u / safe) * np.exp(-safe * h))
+
+
+def _reference_law(name, gains, model, h):
+    """A per-sample function (w_d, wdot_d, q, qdot) -> torque of the named law, own state."""
+    kv, ki = np.array(gains["kv"], dtype=float), np.array(gains["ki"], dtype=float)
+    k0 = np.array(gains.get("k0", (0.0, 0.0)), dtype=float)
+    lam = np.array(gains["lam"], dtype=float) if "lam" in gains else ki / kv
+    state = {"xi": np.zeros(2), "x": np.zeros(2)}  # x: id-dahl's observer state, pd-dahl's zhat
+
+    def law(w_d, wdot_d, q, qdot):
+        m, c, g = model.terms(q, qdot)
+        e, xi = w_d - qdot, state["xi"]
+        friction = model.fv * qdot
+        if name.startswith("id-"):
+            tau = m @ (wdot_d + kv * e + ki * xi) + c @ qdot + g
+            if name == "id-static":  # (26)
+                friction = friction + model.fc * np.sign(qdot)
+            else:  # (5), (7), (8): advance x with this sample, then zhat = x + K0 w~
+                psi = model.psi(qdot)
+                state["x"] = _relax(state["x"], qdot - psi * k0 * e + k0 * (kv * e + ki * xi), psi, h)
+                friction = friction + model.sigma0 * (state["x"] + k0 * e)
+        else:
+            tau = m @ (wdot_d + lam * e) + c @ (w_d + lam * xi) + g + kv * e + ki * xi
+            if name == "pd-static":  # (28)
+                friction = friction + model.fc * np.sign(qdot)
+            else:  # (17)-(19): advance zhat with this sample, s = w~ + Lambda xi, then use it
+                state["x"] = _relax(state["x"], qdot + k0 * (e + lam * xi), model.psi(qdot), h)
+                friction = friction + model.sigma0 * state["x"]
+        state["xi"] = xi + h * e  # (27), (29): integrated after the torque
+        return tau + friction
+
+    return law
+
+
+_UNEQUAL_GAINS = {  # a different value on each joint for every gain
+    "id-static": {"kv": (50.0, 70.0), "ki": (800.0, 1100.0)},
+    "id-dahl": {"kv": (50.0, 70.0), "ki": (800.0, 1100.0), "k0": (0.004, 0.0055)},
+    "pd-static": {"kv": (6.0, 3.5), "ki": (12.0, 4.0)},
+    "pd-dahl": {"kv": (6.0, 3.5), "ki": (12.0, 4.0), "k0": (0.2, 0.5)},
+}
+
+
+def _closed_loop_inputs_and_torques(ctrl, scenario, samples):
+    """Run ``ctrl`` on the scenario's rig (the direct-torque env, SI view) for ``samples``
+    samples; returns the per-sample measurements (samples, 4, 2) and torques (samples, 2)."""
+    from dahl_gym.envs.measurement import MeasurementObservation
+
+    env = MeasurementObservation(gym.make("DahlArmTorque-v0", scenario=scenario, torque_limit=(100.0, 100.0),
+                                          velocity_limit=(50.0, 50.0)))  # fmt: skip
+    obs, _ = env.reset(seed=7)
+    ctrl.reset(1)
+    inputs, torques = [], []
+    for _ in range(samples):
+        sample = obs.reshape(4, 2).copy()
+        torque = ctrl.step(*sample[:, None, :])[0]
+        inputs.append(sample)
+        torques.append(torque)
+        obs, _, terminated, truncated, _ = env.step(torque)
+        assert not (terminated or truncated)
+    env.close()
+    return np.array(inputs), np.array(torques)
+
+
+@pytest.mark.parametrize("scenario", ["paper", "lab"])
+@pytest.mark.parametrize("gain_set", ["paper", "unequal"])
+@pytest.mark.parametrize("name", list(CONTROLLERS))
+def test_controller_torque_follows_its_equations_per_joint_and_sample(name, gain_set, scenario):
+    ctrl = make_controller(name, **(_UNEQUAL_GAINS[name] if gain_set == "unequal" else {}))
+    gains = ctrl.gains() if gain_set == "paper" else _UNEQUAL_GAINS[name]
+    inputs, torques = _closed_loop_inputs_and_torques(ctrl, scenario, samples=800)
+    qdot = inputs[:, 3]
+    assert np.all(np.any(np.diff(np.sign(qdot), axis=0) != 0, axis=0))  # both joints reverse
+    assert np.all(np.abs(inputs[:, 0] - qdot).max(axis=0) > 1e-5)  # a velocity error to feed back
+    law = _reference_law(name, gains, _Model(ctrl.arm, ctrl.friction), ctrl.dt)
+    expected = np.array([law(*sample) for sample in inputs])
+    np.testing.assert_allclose(torques, expected, rtol=1e-9, atol=1e-9, err_msg=f"{name} on {scenario}")
+
+
+def test_pd_default_lambda_is_kv_inverse_ki_per_joint():
+    ctrl = make_controller("pd-dahl", kv=(4.0, 8.0), ki=(6.0, 2.0))
+    np.testing.assert_array_equal(ctrl.gains()["lam"], [1.5, 0.25])
+    assert make_controller("pd-static", kv=(4.0, 8.0), ki=(6.0, 2.0), lam=(3.0, 7.0)).gains()["lam"] == [3.0, 7.0]

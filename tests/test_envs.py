@@ -14,7 +14,9 @@ from baselines import make_controller
 from dahl_gym import ENV_IDS
 from dahl_gym.envs import references
 from dahl_gym.envs.checks import CHECKS, assert_env_ok, format_report, run_checks
+from dahl_gym.defaults import VELOCITY_LIMIT
 from dahl_gym.envs.vector_env import ArmVectorEnv
+from dahl_gym.params import DahlParams
 
 RESIDUAL = "DahlArmResidual-v0"
 TORQUE = "DahlArmTorque-v0"
@@ -209,6 +211,20 @@ def test_direct_env_with_the_baseline_torque_tracks_like_the_baseline():
     assert info["l2t"] == pytest.approx(expected, rel=1e-6)
 
 
+@pytest.mark.parametrize("scenario", ["paper", "lab"])
+def test_full_residual_action_adds_residual_scale_times_torque_limit(scenario):
+    """Gate off: applied torque minus the baseline's = +-residual_scale x torque_limit at |a| = 1."""
+    scale, limit = 0.2, np.array([12.0, 3.0])
+    env = gym.make(RESIDUAL, scenario=scenario, residual_scale=scale, torque_limit=limit, action_period=1).unwrapped
+    env.reset(seed=0)
+    core = env.core
+    for k in range(30):
+        action = np.array([1.0, -1.0]) * (-1) ** k
+        baseline = core.base[0].copy()  # the baseline torque of the sample about to be applied
+        env.step(action)
+        np.testing.assert_allclose(core.torque[0] - baseline, action * scale * limit, rtol=0, atol=1e-12)
+
+
 def test_torque_penalty_is_documented_size():
     env = gym.make(RESIDUAL, torque_penalty=1e-3)
     env.reset(seed=0)
@@ -224,8 +240,8 @@ def test_velocity_safety_terminates_with_the_penalty():
     env.core.set_state(qdot=(11.0, 0.0))
     _, reward, terminated, truncated, info = env.step(np.zeros(2))
     assert terminated and not truncated and info["terminated_by_safety"]
-    limit_cost = 2 * 10.0**2
-    assert reward < -limit_cost * (1000 - 1) * 0.999
+    limit_cost = np.sum(np.square(VELOCITY_LIMIT))
+    assert reward < -limit_cost * (env.core.horizon - 1) * 0.999
 
 
 def test_fixed_termination_penalty():
@@ -383,7 +399,7 @@ def test_any_state_inside_the_limits_and_any_action_give_finite_outputs(env_id, 
     env = _ENVS[env_id]
     if env.core.k[0] == 0 or env.core.k[0] > 900_000:
         env.reset(seed=0)
-    fc_over_sigma0 = np.array([1.29 / 1757.0, 0.965 / 2764.0])
+    fc_over_sigma0 = np.divide(DahlParams().coulomb, DahlParams().sigma0)
     env.core.set_state(q=q, qdot=qdot, z=np.asarray(bristle) * fc_over_sigma0)
     env._ended = False
     obs, reward, *_ = env.step(np.asarray(action))
