@@ -14,17 +14,17 @@ saw); for a policy entry with several runs (training seeds), sample i uses run
 |w~| per joint, RMS applied torque per joint, and the change of L2_T against the entry's
 base controller on the same seed (paired).
 
-Extra scenario: ``lab-matched`` is ``lab`` with the friction equal to the controllers'
-model (no LuGre/Stribeck, asymmetry, position dependence, drift or misidentified
-friction), same rigid-body errors, ripple, sensing and actuation: the best a perfect
-friction compensation could do on the lab rig.
+Scenario ``lab-matched`` (registered in :mod:`dahl_gym.scenarios`) is ``lab`` with the
+friction equal to the controllers' model (no LuGre/Stribeck, asymmetry, position
+dependence, drift or misidentified friction), same rigid-body errors, ripple, sensing and
+actuation: the best a perfect friction compensation could do on the lab rig.
 """
 
 from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -55,19 +55,6 @@ def mean_ci(values) -> tuple[float, float]:
     if v.size < 2:
         return float(v.mean()), 0.0
     return float(v.mean()), float(t95(v.size - 1) * v.std(ddof=1) / math.sqrt(v.size))
-
-
-def lab_matched() -> Scenario:
-    """``lab`` with friction equal to the controllers' model (see the module docstring)."""
-    from dahl_gym.params import FrictionEffects
-
-    lab = get_scenario("lab")
-    mismatch = replace(lab.mismatch, sigma0=(0.0, 0.0), coulomb=(0.0, 0.0), viscous=(0.0, 0.0))
-    return replace(lab, name="lab-matched", description="lab with the model's friction", friction=FrictionEffects(), mismatch=mismatch)
-
-
-def resolve_scenario(name: str) -> Scenario:
-    return lab_matched() if name == "lab-matched" else get_scenario(name)
 
 
 # --- entries -------------------------------------------------------------------------------
@@ -135,7 +122,7 @@ def evaluate(entries: list[Entry], scenarios: list[str], seeds: int = DEFAULT_SE
     result: dict[str, Any] = {"seeds": seeds, "seed_base": EVAL_SEED_BASE, "scenarios": {}}
     histories: dict[str, dict[str, np.ndarray]] = {}
     for name in scenarios:
-        scenario = resolve_scenario(name)
+        scenario = get_scenario(name)
         rows: dict[str, dict] = {}
         base_l2t: dict[str, list[float]] = {}
         needed = [e for e in entries if not e.is_derived] + [Entry(e.base, e.base) for e in entries if e.is_derived]

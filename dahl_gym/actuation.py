@@ -20,7 +20,7 @@ from typing import ClassVar
 import numpy as np
 from numba import njit
 
-from .params import ParameterError, spec_field, validate_section
+from .specs import ParameterError, spec_field, validate_section
 
 
 @dataclass(frozen=True)

@@ -247,11 +247,11 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         if labels.count(e.label) > 1:
             e.label = f"{e.label} #{labels[:i + 1].count(e.label)}"
     scenarios = args.scenarios.split(",")
-    from agents.evaluation import resolve_scenario
+    from dahl_gym.scenarios import get_scenario
 
     for name in scenarios:
         try:
-            resolve_scenario(name)
+            get_scenario(name)
         except ValueError as exc:
             raise InputError(f"--scenarios: {exc}") from None
     result = evaluate(entries, scenarios, seeds=args.seeds)
@@ -326,7 +326,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--scenario",
         default="paper",
         metavar="NAME|FILE",
-        help="paper (default), lab, randomized, or a scenario file (.yaml/.yml/.toml); see docs/scenarios.md",
+        help="paper (default), lab, randomized, lab-matched, or a scenario file (.yaml/.yml/.toml); see docs/scenarios.md",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the randomized draws and noise (default 0)")
     p.add_argument("--substeps", type=int, default=DEFAULT_SUBSTEPS, help=f"plant sub-steps per 1 ms (default {DEFAULT_SUBSTEPS})")

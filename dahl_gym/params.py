@@ -10,17 +10,21 @@ The plant kernel reads parameters as packed float64 arrays (:meth:`ArmParams.as_
 The lab-scenario sections (:class:`FrictionEffects`, :class:`RippleEffects`,
 :class:`ModelMismatch`, and ``SensingParams`` / ``ActuationParams`` in
 :mod:`dahl_gym.sensing` / :mod:`dahl_gym.actuation`) declare each field with
-:func:`spec_field`: its kind, unit, allowed range and meaning live in one place and drive
-validation, scenario files, randomization and the docs (``docs/scenarios.md``).
+:func:`~dahl_gym.specs.spec_field`: its kind, unit, allowed range and meaning live in one
+place (:mod:`dahl_gym.specs`) and drive validation, scenario files, randomization and the
+docs (``docs/scenarios.md``). :class:`PlantParams` validates its LuGre terms with the
+same Specs.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
-from typing import Any, ClassVar
+from dataclasses import dataclass, fields
+from typing import ClassVar
 
 import numpy as np
+
+from .specs import ParameterError, Spec, field_specs, spec_field, validate_section  # noqa: F401 (ParameterError re-exported)
 
 Pair = tuple[float, float]
 
@@ -157,201 +161,11 @@ class DahlParams:
         return np.array([self.sigma0, self.coulomb, self.viscous], dtype=np.float64).T.copy()
 
 
-@dataclass(frozen=True)
-class PlantParams:
-    """Everything the simulated (truth) plant needs.
-
-    With the defaults this is exactly the paper's model: Dahl friction, no extra
-    effects. The extra friction and ripple fields generalise Dahl to LuGre with a
-    Stribeck curve; each is inert at its default (see ``docs/physics.md``):
-
-    * ``coulomb_negative``: Coulomb level for ``qdot < 0`` (Nm); ``None`` = symmetric.
-    * ``static_ratio``: static level over Coulomb level, fs/fc >= 1 (1 = no Stribeck).
-    * ``stribeck_velocity``: vs (rad/s) of ``fc + (fs - fc) exp(-(qdot/vs)^2)``.
-    * ``bristle_damping``: sigma1 (Nm s/rad), LuGre's ``sigma1 zdot`` term.
-    * ``position_amplitude``/``position_periods``/``position_phase``: the Coulomb level
-      is multiplied by ``1 + A sin(k q + phi)`` (relative amplitude, periods per
-      revolution, rad).
-    * ``ripple_amplitude``/``ripple_periods``: motor torque ripple / cogging
-      ``A sin(k q)`` (Nm, periods per revolution) acting against the motor torque.
-    """
-
-    arm: ArmParams = ArmParams()
-    friction: DahlParams = DahlParams()
-    coulomb_negative: Pair | None = None  # Nm
-    static_ratio: Pair = (1.0, 1.0)  # fs / fc
-    stribeck_velocity: Pair = (0.01, 0.01)  # rad/s
-    bristle_damping: Pair = (0.0, 0.0)  # Nm s/rad
-    position_amplitude: Pair = (0.0, 0.0)  # relative
-    position_periods: Pair = (1.0, 1.0)  # per revolution
-    position_phase: Pair = (0.0, 0.0)  # rad
-    ripple_amplitude: Pair = (0.0, 0.0)  # Nm
-    ripple_periods: Pair = (1.0, 1.0)  # per revolution
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.arm, ArmParams):
-            raise TypeError(f"arm must be ArmParams, got {type(self.arm).__name__}")
-        if not isinstance(self.friction, DahlParams):
-            raise TypeError(f"friction must be DahlParams, got {type(self.friction).__name__}")
-        if self.coulomb_negative is not None:
-            object.__setattr__(
-                self, "coulomb_negative", _pair("coulomb_negative", self.coulomb_negative, positive=True)
-            )
-        ratio = _pair("static_ratio", self.static_ratio)
-        if min(ratio) < 1.0:
-            raise ValueError(f"static_ratio (fs/fc) must be >= 1, got {ratio}")
-        object.__setattr__(self, "static_ratio", ratio)
-        for name in ("stribeck_velocity", "position_periods", "ripple_periods"):
-            object.__setattr__(self, name, _pair(name, getattr(self, name), positive=True))
-        for name in ("bristle_damping", "ripple_amplitude"):
-            object.__setattr__(self, name, _pair(name, getattr(self, name), nonnegative=True))
-        amplitude = _pair("position_amplitude", self.position_amplitude, nonnegative=True)
-        if max(amplitude) >= 1.0:
-            raise ValueError(f"position_amplitude must be < 1 (relative), got {amplitude}")
-        object.__setattr__(self, "position_amplitude", amplitude)
-        object.__setattr__(self, "position_phase", _pair("position_phase", self.position_phase))
-
-    def friction_array(self) -> np.ndarray:
-        """Packed per-joint friction, shape (2, FRICTION_SIZE), ``FRICTION_*`` columns."""
-        out = np.zeros((2, FRICTION_SIZE), dtype=np.float64)
-        f = self.friction
-        negative = self.coulomb_negative if self.coulomb_negative is not None else f.coulomb
-        out[:, FRICTION_SIGMA0] = f.sigma0
-        out[:, FRICTION_COULOMB_POS] = f.coulomb
-        out[:, FRICTION_COULOMB_NEG] = negative
-        out[:, FRICTION_VISCOUS] = f.viscous
-        out[:, FRICTION_SIGMA1] = self.bristle_damping
-        out[:, FRICTION_STATIC_RATIO] = self.static_ratio
-        out[:, FRICTION_STRIBECK_VELOCITY] = self.stribeck_velocity
-        out[:, FRICTION_POSITION_AMPLITUDE] = self.position_amplitude
-        out[:, FRICTION_POSITION_PERIODS] = self.position_periods
-        out[:, FRICTION_POSITION_PHASE] = self.position_phase
-        out[:, FRICTION_RIPPLE_AMPLITUDE] = self.ripple_amplitude
-        out[:, FRICTION_RIPPLE_PERIODS] = self.ripple_periods
-        return out
-
-
 SAMPLE_PERIOD = 1e-3  # s, the paper's control period h
 EPISODE_DURATION = 10.0  # s, the paper's trip time T
 
 
-# --- Declared scenario parameters -----------------------------------------------------
-class ParameterError(ValueError):
-    """A scenario parameter with an unknown name, a wrong type or an out-of-range value.
-
-    The message starts with the dotted key (``friction.static_ratio: ...``).
-    """
-
-
-#: Kinds of declared fields: a float, a per-joint pair of floats, an integer, a per-joint
-#: pair of integers, a per-joint pair of floats or None, one of a fixed set of strings.
-FIELD_KINDS = ("float", "pair", "int", "int_pair", "pair_or_none", "choice")
-
-
-@dataclass(frozen=True)
-class Spec:
-    """What a scenario field may hold: kind, unit, meaning and the allowed interval.
-
-    ``low``/``high`` bound every entry (``strict`` makes the bound exclusive). ``log``
-    fields are drawn log-uniformly when randomized; ``randomizable=False`` fields cannot be.
-    """
-
-    kind: str
-    unit: str
-    doc: str
-    low: float = -math.inf
-    high: float = math.inf
-    low_strict: bool = False
-    high_strict: bool = False
-    choices: tuple[str, ...] = ()
-    log: bool = False
-    randomizable: bool = True
-
-    @property
-    def is_pair(self) -> bool:
-        return self.kind in ("pair", "int_pair", "pair_or_none")
-
-    @property
-    def is_integer(self) -> bool:
-        return self.kind in ("int", "int_pair")
-
-    def interval(self) -> str:
-        """The allowed interval as text, e.g. ``>= 1``, ``in (-1, 1)``."""
-        lo = None if self.low == -math.inf else f"{self.low:g}"
-        hi = None if self.high == math.inf else f"{self.high:g}"
-        if lo is not None and hi is not None:
-            return f"in {'(' if self.low_strict else '['}{lo}, {hi}{')' if self.high_strict else ']'}"
-        if lo is not None:
-            return f"{'>' if self.low_strict else '>='} {lo}"
-        if hi is not None:
-            return f"{'<' if self.high_strict else '<='} {hi}"
-        return "finite"
-
-    def check(self, key: str, value: Any):
-        """Return ``value`` normalised (float, int, tuple of two, str or None) or raise
-        :class:`ParameterError` naming ``key``."""
-        if self.kind == "choice":
-            if not isinstance(value, str) or value not in self.choices:
-                raise ParameterError(f"{key}: must be one of {', '.join(map(repr, self.choices))}, got {value!r}")
-            return value
-        if self.kind == "pair_or_none" and value is None:
-            return None
-        if self.is_pair:
-            entries = [value, value] if _is_number(value) else value
-            if isinstance(entries, (str, bytes, dict)) or not hasattr(entries, "__len__"):
-                raise ParameterError(f"{key}: expected a number or a pair [joint 1, joint 2] ({self.unit}), got {value!r}")
-            entries = list(entries)
-            if len(entries) != 2:
-                raise ParameterError(f"{key}: expected 2 entries (joint 1, joint 2), got {len(entries)}: {value!r}")
-            return tuple(self._scalar(key, v) for v in entries)
-        return self._scalar(key, value)
-
-    def _scalar(self, key: str, value: Any):
-        if not _is_number(value):
-            what = "an integer" if self.is_integer else "a number"
-            raise ParameterError(f"{key}: expected {what} ({self.unit}), got {value!r} ({type(value).__name__})")
-        number = float(value)
-        if not math.isfinite(number):
-            raise ParameterError(f"{key}: must be finite, got {value!r}")
-        if self.is_integer:
-            if not number.is_integer():
-                raise ParameterError(f"{key}: expected an integer ({self.unit}), got {value!r}")
-            number = int(number)
-        low_bad = number <= self.low if self.low_strict else number < self.low
-        high_bad = number >= self.high if self.high_strict else number > self.high
-        if low_bad or high_bad:
-            raise ParameterError(f"{key}: must be {self.interval()} ({self.unit}), got {value!r}")
-        return number
-
-
-def _is_number(value: Any) -> bool:
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
-
-
-def spec_field(default: Any, kind: str, unit: str, doc: str, **limits: Any) -> Any:
-    """A dataclass field carrying its :class:`Spec` (see the section classes below)."""
-    if kind not in FIELD_KINDS:
-        raise ValueError(f"unknown field kind {kind!r}")
-    return field(default=default, metadata={"spec": Spec(kind, unit, doc, **limits)})
-
-
-def field_specs(section_class: type) -> dict[str, Spec]:
-    """``{field name: Spec}`` of a section dataclass, in declaration order."""
-    return {f.name: f.metadata["spec"] for f in fields(section_class) if "spec" in f.metadata}
-
-
-def validate_section(section: Any) -> None:
-    """Normalise and check every declared field of a frozen section (for ``__post_init__``)."""
-    for name, spec in field_specs(type(section)).items():
-        value = spec.check(f"{section.section}.{name}", getattr(section, name))
-        object.__setattr__(section, name, value)
-
-
-def section_to_dict(section: Any) -> dict[str, Any]:
-    """Plain (JSON/YAML-ready) values of a section's declared fields."""
-    return {name: list(v) if isinstance(v := getattr(section, name), tuple) else v for name in field_specs(type(section))}
-
-
+# --- Scenario sections of the truth plant ---------------------------------------------
 @dataclass(frozen=True)
 class FrictionEffects:
     """Truth-plant friction beyond the controllers' Dahl model (section ``friction``).
@@ -466,3 +280,87 @@ class ModelMismatch:
             viscous=scale(friction.viscous, self.viscous),
         )
         return truth_arm, truth_friction
+
+
+#: PlantParams field -> (section class, field) of the scenario parameter it holds; that
+#: field's Spec validates both (one set of checks and ranges for each LuGre term).
+LUGRE_FIELDS: dict[str, tuple[type, str]] = {
+    "static_ratio": (FrictionEffects, "static_ratio"),
+    "stribeck_velocity": (FrictionEffects, "stribeck_velocity"),
+    "bristle_damping": (FrictionEffects, "bristle_damping"),
+    "position_amplitude": (FrictionEffects, "position_amplitude"),
+    "position_periods": (FrictionEffects, "position_periods"),
+    "position_phase": (FrictionEffects, "position_phase"),
+    "ripple_amplitude": (RippleEffects, "amplitude"),
+    "ripple_periods": (RippleEffects, "periods"),
+}
+
+
+_LUGRE_SPECS: dict[str, Spec] = {name: field_specs(cls)[key] for name, (cls, key) in LUGRE_FIELDS.items()}
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """Everything the simulated (truth) plant needs.
+
+    With the defaults this is exactly the paper's model: Dahl friction, no extra
+    effects. The extra friction and ripple fields generalise Dahl to LuGre with a
+    Stribeck curve; each is inert at its default (see ``docs/physics.md``) and is checked
+    with the :class:`~dahl_gym.specs.Spec` of the scenario field it comes from
+    (:data:`LUGRE_FIELDS`), so the plant and the scenario files accept the same values:
+
+    * ``coulomb_negative``: Coulomb level for ``qdot < 0`` (Nm); ``None`` = symmetric.
+    * ``static_ratio``: static level over Coulomb level, fs/fc >= 1 (1 = no Stribeck).
+    * ``stribeck_velocity``: vs (rad/s) of ``fc + (fs - fc) exp(-(qdot/vs)^2)``.
+    * ``bristle_damping``: sigma1 (Nm s/rad), LuGre's ``sigma1 zdot`` term.
+    * ``position_amplitude``/``position_periods``/``position_phase``: the Coulomb level
+      is multiplied by ``1 + A sin(k q + phi)`` (relative amplitude, periods per
+      revolution, rad).
+    * ``ripple_amplitude``/``ripple_periods``: motor torque ripple / cogging
+      ``A sin(k q)`` (Nm, periods per revolution) acting against the motor torque.
+    """
+
+    arm: ArmParams = ArmParams()
+    friction: DahlParams = DahlParams()
+    coulomb_negative: Pair | None = None  # Nm
+    static_ratio: Pair = (1.0, 1.0)  # fs / fc
+    stribeck_velocity: Pair = (0.01, 0.01)  # rad/s
+    bristle_damping: Pair = (0.0, 0.0)  # Nm s/rad
+    position_amplitude: Pair = (0.0, 0.0)  # relative
+    position_periods: Pair = (1.0, 1.0)  # per revolution
+    position_phase: Pair = (0.0, 0.0)  # rad
+    ripple_amplitude: Pair = (0.0, 0.0)  # Nm
+    ripple_periods: Pair = (1.0, 1.0)  # per revolution
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.arm, ArmParams):
+            raise TypeError(f"arm must be ArmParams, got {type(self.arm).__name__}")
+        if not isinstance(self.friction, DahlParams):
+            raise TypeError(f"friction must be DahlParams, got {type(self.friction).__name__}")
+        if self.coulomb_negative is not None:
+            object.__setattr__(
+                self, "coulomb_negative", _pair("coulomb_negative", self.coulomb_negative, positive=True)
+            )
+        for name, spec in _LUGRE_SPECS.items():
+            value = spec.check(f"PlantParams.{name}", getattr(self, name))
+            # floats throughout: the periods are columns of the packed float64 array
+            object.__setattr__(self, name, tuple(float(v) for v in value))
+
+    def friction_array(self) -> np.ndarray:
+        """Packed per-joint friction, shape (2, FRICTION_SIZE), ``FRICTION_*`` columns."""
+        out = np.zeros((2, FRICTION_SIZE), dtype=np.float64)
+        f = self.friction
+        negative = self.coulomb_negative if self.coulomb_negative is not None else f.coulomb
+        out[:, FRICTION_SIGMA0] = f.sigma0
+        out[:, FRICTION_COULOMB_POS] = f.coulomb
+        out[:, FRICTION_COULOMB_NEG] = negative
+        out[:, FRICTION_VISCOUS] = f.viscous
+        out[:, FRICTION_SIGMA1] = self.bristle_damping
+        out[:, FRICTION_STATIC_RATIO] = self.static_ratio
+        out[:, FRICTION_STRIBECK_VELOCITY] = self.stribeck_velocity
+        out[:, FRICTION_POSITION_AMPLITUDE] = self.position_amplitude
+        out[:, FRICTION_POSITION_PERIODS] = self.position_periods
+        out[:, FRICTION_POSITION_PHASE] = self.position_phase
+        out[:, FRICTION_RIPPLE_AMPLITUDE] = self.ripple_amplitude
+        out[:, FRICTION_RIPPLE_PERIODS] = self.ripple_periods
+        return out

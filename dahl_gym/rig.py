@@ -55,20 +55,8 @@ from .params import (
     PlantParams,
 )
 from .plant import DEFAULT_SUBSTEPS, ArmPlant, pack_params
-from .scenarios import NOMINAL_ARM, Scenario, get_scenario, pack_truth
+from .scenarios import NOMINAL_ARM, Scenario, _drift_friction, get_scenario, pack_truth, unpack_truth
 from .sensing import Sensors
-
-
-@njit(cache=True)
-def _drift_friction(base, drift_coulomb, drift_viscous, time_constant, time, out):
-    """Warm-up drift: Coulomb levels and fv of ``base`` scaled by ``1 + d (1 - e^{-t/tau})``."""
-    for i in range(base.shape[0]):
-        grow = -math.expm1(-time[i] / time_constant[i])
-        for j in range(2):
-            c = 1.0 + drift_coulomb[i, j] * grow
-            out[i, j, FRICTION_COULOMB_POS] = base[i, j, FRICTION_COULOMB_POS] * c
-            out[i, j, FRICTION_COULOMB_NEG] = base[i, j, FRICTION_COULOMB_NEG] * c
-            out[i, j, FRICTION_VISCOUS] = base[i, j, FRICTION_VISCOUS] * (1.0 + drift_viscous[i, j] * grow)
 
 
 def as_generator(rng: "np.random.Generator | int | None") -> np.random.Generator:
@@ -164,30 +152,7 @@ class Rig:
     def truth_params(self, env: int = 0) -> PlantParams:
         """The truth plant of row ``env`` for the coming period (its draws, its friction
         drift at ``time[env]``)."""
-        arm, fr = self._arm[env], self._fric[env]
-        col = lambda c: tuple(float(v) for v in fr[:, c])  # noqa: E731
-        return PlantParams(
-            arm=ArmParams(
-                inertia_11=float(arm[ARM_INERTIA_11]),
-                inertia_22=float(arm[ARM_INERTIA_22]),
-                coupling=float(arm[ARM_COUPLING]),
-                gravity_moment_1=float(arm[ARM_GRAVITY_1]),
-                gravity_moment_2=float(arm[ARM_GRAVITY_2]),
-                gravity=float(arm[ARM_G]),
-                link_length_1=NOMINAL_ARM.link_length_1,
-                link_length_2=NOMINAL_ARM.link_length_2,
-            ),
-            friction=DahlParams(sigma0=col(FRICTION_SIGMA0), coulomb=col(FRICTION_COULOMB_POS), viscous=col(FRICTION_VISCOUS)),
-            coulomb_negative=col(FRICTION_COULOMB_NEG),
-            static_ratio=col(FRICTION_STATIC_RATIO),
-            stribeck_velocity=col(FRICTION_STRIBECK_VELOCITY),
-            bristle_damping=col(FRICTION_SIGMA1),
-            position_amplitude=col(FRICTION_POSITION_AMPLITUDE),
-            position_periods=col(FRICTION_POSITION_PERIODS),
-            position_phase=col(FRICTION_POSITION_PHASE),
-            ripple_amplitude=col(FRICTION_RIPPLE_AMPLITUDE),
-            ripple_periods=col(FRICTION_RIPPLE_PERIODS),
-        )
+        return unpack_truth(self._arm[env], self._fric[env])
 
     def _update_drift(self) -> None:
         _drift_friction(self._fric_base, self._drift_coulomb, self._drift_viscous, self._drift_time_constant, self.time, self._fric)

@@ -36,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from .actuation import ActuationParams
 from .params import (
@@ -63,14 +64,11 @@ from .params import (
     DahlParams,
     FrictionEffects,
     ModelMismatch,
-    ParameterError,
     PlantParams,
     RippleEffects,
-    Spec,
-    field_specs,
-    section_to_dict,
 )
 from .sensing import SensingParams
+from .specs import ParameterError, Spec, field_specs, section_to_dict
 
 #: The sections of a scenario, by name, in file order.
 SECTIONS: dict[str, type] = {
@@ -317,29 +315,16 @@ class Scenario:
         return out
 
     def truth_params(self, time: float = 0.0) -> PlantParams:
-        """The truth plant of the section values (no draws) at ``time`` s into an episode."""
-        arm, dahl = self.mismatch.apply(NOMINAL_ARM, NOMINAL_FRICTION)
-        f = self.friction
-        grow = -math.expm1(-time / f.drift_time_constant)
-        coulomb = [c * (1.0 + a) for c, a in zip(dahl.coulomb, f.coulomb_asymmetry)]
-        negative = [c * (1.0 - a) for c, a in zip(dahl.coulomb, f.coulomb_asymmetry)]
-        if f.drifts:
-            coulomb = [c * (1.0 + d * grow) for c, d in zip(coulomb, f.drift_coulomb)]
-            negative = [c * (1.0 + d * grow) for c, d in zip(negative, f.drift_coulomb)]
-            dahl = replace(dahl, viscous=tuple(v * (1.0 + d * grow) for v, d in zip(dahl.viscous, f.drift_viscous)))
-        return PlantParams(
-            arm=arm,
-            friction=replace(dahl, coulomb=tuple(coulomb)),
-            coulomb_negative=tuple(negative),
-            static_ratio=f.static_ratio,
-            stribeck_velocity=f.stribeck_velocity,
-            bristle_damping=f.bristle_damping,
-            position_amplitude=f.position_amplitude,
-            position_periods=tuple(float(k) for k in f.position_periods),
-            position_phase=f.position_phase,
-            ripple_amplitude=self.ripple.amplitude,
-            ripple_periods=tuple(float(k) for k in self.ripple.periods),
-        )
+        """The truth plant of the section values (no draws) at ``time`` s into an episode.
+
+        The same route as the rig's: :func:`pack_truth`, the warm-up drift at ``time``,
+        then :func:`unpack_truth`.
+        """
+        values = self.values(1)
+        arm, fric = pack_truth(values)
+        if self.friction.drifts:
+            drift_friction(fric, values, np.array([float(time)]))
+        return unpack_truth(arm[0], fric[0])
 
     # --- files -------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
@@ -402,10 +387,13 @@ class Scenario:
 
 # --- vectorised truth parameters -----------------------------------------------------
 def pack_truth(values: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Packed truth-plant arrays (arm (k, 6), friction (k, 2, K)) from per-env values.
+    """Packed truth-plant arrays (arm (k, ARM_SIZE), friction (k, 2, FRICTION_SIZE)) from
+    per-env values (:meth:`Scenario.values` / :meth:`Scenario.sample`), at time 0.
 
-    The same arithmetic as :meth:`Scenario.truth_params` at time 0 (so also as
-    :meth:`ArmParams.with_payload`), without building k dataclasses (tested equal).
+    The one route from scenario values to the truth plant: the rig packs with it, and
+    :meth:`Scenario.truth_params` and :meth:`Rig.truth_params <dahl_gym.rig.Rig.truth_params>`
+    read the packed rows back with :func:`unpack_truth`. The arithmetic is that of
+    :meth:`ModelMismatch.apply` and :meth:`ArmParams.with_payload` (tested equal).
     """
     nominal = NOMINAL_ARM
     payload = np.asarray(values["mismatch.payload"], dtype=np.float64)
@@ -444,87 +432,75 @@ def pack_truth(values: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray
     return arm, fric
 
 
+def unpack_truth(arm: np.ndarray, fric: np.ndarray) -> PlantParams:
+    """The :class:`PlantParams` of one packed row: ``arm`` (ARM_SIZE,), ``fric`` (2, FRICTION_SIZE).
+
+    The inverse of :meth:`PlantParams.friction_array` / :meth:`ArmParams.as_array` (with
+    ``coulomb_negative`` always set, and the nominal link lengths), value for value.
+    """
+    column = lambda c: tuple(float(v) for v in fric[:, c])  # noqa: E731
+    return PlantParams(
+        arm=ArmParams(
+            inertia_11=float(arm[ARM_INERTIA_11]),
+            inertia_22=float(arm[ARM_INERTIA_22]),
+            coupling=float(arm[ARM_COUPLING]),
+            gravity_moment_1=float(arm[ARM_GRAVITY_1]),
+            gravity_moment_2=float(arm[ARM_GRAVITY_2]),
+            gravity=float(arm[ARM_G]),
+            link_length_1=NOMINAL_ARM.link_length_1,
+            link_length_2=NOMINAL_ARM.link_length_2,
+        ),
+        friction=DahlParams(
+            sigma0=column(FRICTION_SIGMA0), coulomb=column(FRICTION_COULOMB_POS), viscous=column(FRICTION_VISCOUS)
+        ),
+        coulomb_negative=column(FRICTION_COULOMB_NEG),
+        static_ratio=column(FRICTION_STATIC_RATIO),
+        stribeck_velocity=column(FRICTION_STRIBECK_VELOCITY),
+        bristle_damping=column(FRICTION_SIGMA1),
+        position_amplitude=column(FRICTION_POSITION_AMPLITUDE),
+        position_periods=column(FRICTION_POSITION_PERIODS),
+        position_phase=column(FRICTION_POSITION_PHASE),
+        ripple_amplitude=column(FRICTION_RIPPLE_AMPLITUDE),
+        ripple_periods=column(FRICTION_RIPPLE_PERIODS),
+    )
+
+
+@njit(cache=True)
+def _drift_friction(base, drift_coulomb, drift_viscous, time_constant, time, out):
+    """Warm-up drift (:class:`FrictionEffects`): the Coulomb levels and fv of the packed
+    ``base`` (k, 2, FRICTION_SIZE) scaled by ``1 + d (1 - e^{-t/tau})`` into ``out``, for
+    row times ``time`` (k,) s; the other columns of ``out`` are left as they are."""
+    for i in range(base.shape[0]):
+        grow = -math.expm1(-time[i] / time_constant[i])
+        for j in range(2):
+            c = 1.0 + drift_coulomb[i, j] * grow
+            out[i, j, FRICTION_COULOMB_POS] = base[i, j, FRICTION_COULOMB_POS] * c
+            out[i, j, FRICTION_COULOMB_NEG] = base[i, j, FRICTION_COULOMB_NEG] * c
+            out[i, j, FRICTION_VISCOUS] = base[i, j, FRICTION_VISCOUS] * (1.0 + drift_viscous[i, j] * grow)
+
+
+def drift_friction(fric: np.ndarray, values: Mapping[str, np.ndarray], time: np.ndarray) -> np.ndarray:
+    """Apply the warm-up drift in place to packed friction rows ``fric`` (k, 2, FRICTION_SIZE)
+    from :func:`pack_truth` (time 0), for row times ``time`` (k,) s; returns ``fric``."""
+    _drift_friction(
+        fric.copy(),
+        np.ascontiguousarray(values["friction.drift_coulomb"], dtype=np.float64),
+        np.ascontiguousarray(values["friction.drift_viscous"], dtype=np.float64),
+        np.ascontiguousarray(values["friction.drift_time_constant"], dtype=np.float64),
+        np.ascontiguousarray(time, dtype=np.float64),
+        fric,
+    )
+    return fric
+
+
 # --- the named scenarios -------------------------------------------------------------
 PAPER = Scenario(
     name="paper",
     description="The paper's model as the plant (Dahl friction, no other effect), ideal sensing, no limits.",
 )
 
-#: The lab rig, calibrated so that the four baselines' peak errors are each within a
-#: factor of 2 of the paper's hardware peaks (docs/scenarios.md, "How lab was calibrated").
-LAB = Scenario(
-    name="lab",
-    description="A direct-drive rig that is not the model: LuGre friction with a Stribeck peak, "
-    "asymmetric and position-dependent Coulomb levels and a warm-up drift, motor cogging, few-percent "
-    "rigid-body errors, a 50 g tip payload and misidentified friction, 655360-count encoders with "
-    "backward-difference velocity, 15/4 Nm amplifiers with a 16-bit DAC and a one-sample delay.",
-    friction=FrictionEffects(
-        static_ratio=(1.3, 1.3),
-        stribeck_velocity=(0.03, 0.03),
-        bristle_damping=(2.0, 0.5),
-        coulomb_asymmetry=(0.12, -0.14),
-        position_amplitude=(0.1, 0.15),
-        position_periods=(2, 3),
-        position_phase=(0.5, 1.5),
-        drift_coulomb=(-0.1, -0.1),
-        drift_viscous=(-0.15, -0.15),
-        drift_time_constant=30.0,
-    ),
-    ripple=RippleEffects(amplitude=(0.24, 0.04), periods=(32, 32)),
-    mismatch=ModelMismatch(
-        inertia_11=-0.06,
-        inertia_22=0.03,
-        coupling=0.05,
-        gravity_moment_1=0.05,
-        gravity_moment_2=-0.03,
-        sigma0=(-0.25, -0.25),
-        coulomb=(-0.06, 0.3),
-        viscous=(0.2, -0.15),
-        payload=0.05,
-    ),
-    sensing=SensingParams(encoder_counts=(655360, 655360), velocity="difference"),
-    actuation=ActuationParams(torque_limit=(15.0, 4.0), dac_bits=16, delay=1),
-)
-
-#: Per-episode draws of every effect; each range contains the lab value.
-RANDOMIZED = replace(
-    LAB,
-    name="randomized",
-    description="Per-episode draws of every effect from ranges that contain the lab rig (for robust policies).",
-    randomize={
-        "friction.static_ratio": (1.0, 1.8),
-        "friction.stribeck_velocity": (0.01, 0.2),
-        "friction.bristle_damping": ((0.0, 15.0), (0.0, 3.0)),
-        "friction.coulomb_asymmetry": (-0.2, 0.2),
-        "friction.position_amplitude": (0.0, 0.25),
-        "friction.position_periods": (1, 4),
-        "friction.position_phase": (0.0, 2 * math.pi),
-        "friction.drift_coulomb": (-0.25, 0.05),
-        "friction.drift_viscous": (-0.3, 0.05),
-        "friction.drift_time_constant": (5.0, 120.0),
-        "ripple.amplitude": ((0.0, 0.4), (0.0, 0.1)),
-        "ripple.periods": (8, 64),
-        "mismatch.inertia_11": (-0.15, 0.15),
-        "mismatch.inertia_22": (-0.15, 0.15),
-        "mismatch.coupling": (-0.2, 0.2),
-        "mismatch.gravity_moment_1": (-0.1, 0.1),
-        "mismatch.gravity_moment_2": (-0.15, 0.15),
-        "mismatch.sigma0": (-0.5, 0.5),
-        "mismatch.coulomb": (-0.3, 0.4),
-        "mismatch.viscous": (-0.3, 0.3),
-        "mismatch.payload": (0.0, 0.2),  # heavier saturates the 4 Nm elbow on this trajectory
-        "sensing.encoder_counts": (65536, 1048576),
-        "sensing.velocity_filter_time_constant": (0.0, 0.002),
-        "sensing.position_noise": (0.0, 2e-5),
-        "sensing.velocity_noise": (0.0, 0.01),
-        "actuation.torque_limit": ((13.5, 16.5), (3.6, 4.4)),
-        "actuation.dac_bits": (12, 16),
-        "actuation.delay": (0, 1),
-    },
-)
-
-#: Registered scenarios by name.
-SCENARIOS: dict[str, Scenario] = {s.name: s for s in (PAPER, LAB, RANDOMIZED)}
+#: Registered scenarios by name (``paper``, ``lab``, ``randomized``, ``lab-matched``).
+SCENARIOS: dict[str, Scenario] = {PAPER.name: PAPER}
 
 SCENARIO_FILE_SUFFIXES = (".yaml", ".yml", ".toml")
 
@@ -598,8 +574,41 @@ def _yaml_loader():
     return Loader
 
 
+# --- the shipped scenarios (after load_scenario: they are read with it) -----------------
+#: Where ``lab`` and ``randomized`` ship, as scenario files (package data).
+SCENARIO_DATA = Path(__file__).parent / "data" / "scenarios"
+
+
+def _register_file(name: str) -> Scenario:
+    """Load a shipped scenario file with the users' loader and register it."""
+    scenario = load_scenario(SCENARIO_DATA / f"{name}.yaml")
+    SCENARIOS[scenario.name] = scenario
+    return scenario
+
+
+#: The lab rig, calibrated so that the four baselines' peak errors are each within a
+#: factor of 2 of the paper's hardware peaks (docs/scenarios.md, "How lab was calibrated").
+LAB = _register_file("lab")
+
+#: Per-episode draws of every effect (``base: lab``); each range contains the lab value.
+RANDOMIZED = _register_file("randomized")
+
+#: ``lab`` with friction equal to the controllers' model (no LuGre effects, no friction
+#: mismatch; rigid-body errors, payload, ripple, sensing and actuation as ``lab``): the
+#: reference for how much of a policy's gain on ``lab`` is friction compensation.
+LAB_MATCHED = replace(
+    LAB,
+    name="lab-matched",
+    description="lab with the model's friction",
+    friction=FrictionEffects(),
+    mismatch=replace(LAB.mismatch, sigma0=(0.0, 0.0), coulomb=(0.0, 0.0), viscous=(0.0, 0.0)),
+)
+SCENARIOS[LAB_MATCHED.name] = LAB_MATCHED
+
+
 __all__ = [
     "LAB",
+    "LAB_MATCHED",
     "PAPER",
     "PARAMETERS",
     "RANDOMIZED",
@@ -608,7 +617,9 @@ __all__ = [
     "ParameterError",
     "ParameterRange",
     "Scenario",
+    "drift_friction",
     "get_scenario",
     "load_scenario",
     "pack_truth",
+    "unpack_truth",
 ]

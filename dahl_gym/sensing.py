@@ -28,7 +28,7 @@ from typing import ClassVar
 import numpy as np
 from numba import njit
 
-from .params import spec_field, validate_section
+from .specs import spec_field, validate_section
 
 VELOCITY_MODES = ("ideal", "difference")
 

@@ -8,20 +8,25 @@ import numpy as np
 import pytest
 
 from dahl_gym.dynamics import mass_matrix
-from dahl_gym.params import ArmParams, DahlParams, ParameterError, PlantParams
+from dahl_gym.params import LUGRE_FIELDS, ArmParams, DahlParams, FrictionEffects, ParameterError, PlantParams
 from dahl_gym.plant import ArmPlant, pack_params
 from dahl_gym.rig import Rig
 from dahl_gym.scenarios import (
     LAB,
+    LAB_MATCHED,
     PAPER,
     PARAMETERS,
     RANDOMIZED,
+    SCENARIO_DATA,
     SCENARIOS,
     Scenario,
+    drift_friction,
     get_scenario,
     load_scenario,
     pack_truth,
+    unpack_truth,
 )
+from dahl_gym.specs import field_specs
 
 BENCH = ArmParams(coupling=0.0, gravity=0.0)  # decoupled joints, no gravity: motors on the bench
 
@@ -169,15 +174,78 @@ def test_vectorised_packing_equals_the_dataclass_route(seed):
     arm, fric = pack_truth(draws)
     for i in range(3):
         row = {k: (tuple(v[i].tolist()) if v.ndim == 2 else v[i]) for k, v in draws.items()}
-        truth = LAB.with_values(row).truth_params()
-        np.testing.assert_array_equal(arm[i], truth.arm.as_array())
-        np.testing.assert_array_equal(fric[i], truth.friction_array())
+        scenario = LAB.with_values(row)
+        # the dataclass route, written out: ModelMismatch.apply (with_payload), then the sections
+        truth_arm, dahl = scenario.mismatch.apply(ArmParams(), DahlParams())
+        f, asymmetry = scenario.friction, scenario.friction.coulomb_asymmetry
+        expected = PlantParams(
+            arm=truth_arm,
+            friction=replace(dahl, coulomb=tuple(c * (1.0 + a) for c, a in zip(dahl.coulomb, asymmetry))),
+            coulomb_negative=tuple(c * (1.0 - a) for c, a in zip(dahl.coulomb, asymmetry)),
+            static_ratio=f.static_ratio,
+            stribeck_velocity=f.stribeck_velocity,
+            bristle_damping=f.bristle_damping,
+            position_amplitude=f.position_amplitude,
+            position_periods=f.position_periods,
+            position_phase=f.position_phase,
+            ripple_amplitude=scenario.ripple.amplitude,
+            ripple_periods=scenario.ripple.periods,
+        )
+        np.testing.assert_array_equal(arm[i], truth_arm.as_array())
+        np.testing.assert_array_equal(fric[i], expected.friction_array())
+        assert unpack_truth(arm[i], fric[i]) == expected
+        assert scenario.truth_params() == expected
+
+
+@pytest.mark.parametrize("name", list(SCENARIOS))
+@pytest.mark.parametrize("time", [0.0, 0.7, 45.0])
+def test_truth_params_are_the_packed_arrays_read_back(name, time):
+    """One route: Scenario.truth_params = pack_truth, drift at ``time``, unpack_truth."""
+    scenario = get_scenario(name)
+    values = scenario.values(1)
+    arm, fric = pack_truth(values)
+    truth = scenario.truth_params(time)
+    np.testing.assert_array_equal(pack_params(unpack_truth(arm[0], fric[0]))[0][0], arm[0])  # round trip
+    np.testing.assert_array_equal(pack_params(unpack_truth(arm[0], fric[0]))[1][0], fric[0])
+    np.testing.assert_array_equal(pack_params(truth)[1][0], drift_friction(fric, values, np.array([time]))[0])
+    # the warm-up law, written out (docs/scenarios.md)
+    grow = 1.0 - math.exp(-time / scenario.friction.drift_time_constant)
+    base = scenario.truth_params(0.0)
+    factor = 1.0 + np.array(scenario.friction.drift_coulomb) * grow
+    np.testing.assert_allclose(truth.friction.coulomb, np.array(base.friction.coulomb) * factor, rtol=1e-14)
+    np.testing.assert_allclose(truth.coulomb_negative, np.array(base.coulomb_negative) * factor, rtol=1e-14)
+    viscous = np.array(base.friction.viscous) * (1.0 + np.array(scenario.friction.drift_viscous) * grow)
+    np.testing.assert_allclose(truth.friction.viscous, viscous, rtol=1e-14)
+
+
+@pytest.mark.parametrize("name", list(LUGRE_FIELDS))
+def test_plant_params_and_the_sections_share_one_validation(name):
+    """Each LuGre term of PlantParams is checked by the Spec of its scenario field."""
+    section, key = LUGRE_FIELDS[name]
+    spec = field_specs(section)[key]
+    bad = []
+    if math.isfinite(spec.low):
+        bad.append(spec.low if spec.low_strict else spec.low - 1.0)
+    if math.isfinite(spec.high):
+        bad.append(spec.high if spec.high_strict else spec.high + 1.0)
+    if spec.is_integer:
+        bad.append(spec.low + 0.5)
+    bad.append(math.nan)
+    for value in bad:
+        with pytest.raises(ParameterError) as in_section:
+            section(**{key: (value, value)})
+        with pytest.raises(ParameterError) as in_plant:
+            PlantParams(**{name: (value, value)})
+        # the same check: the same message after the key
+        assert str(in_plant.value).split(": ", 1)[1] == str(in_section.value).split(": ", 1)[1]
+    good = getattr(section(), key)
+    assert getattr(PlantParams(**{name: good}), name) == tuple(float(v) for v in good)
 
 
 def test_registry_and_unknown_names():
-    assert list(SCENARIOS) == ["paper", "lab", "randomized"]
-    assert get_scenario("lab") is LAB
-    with pytest.raises(ParameterError, match="valid names: paper, lab, randomized"):
+    assert list(SCENARIOS) == ["paper", "lab", "randomized", "lab-matched"]
+    assert get_scenario("lab") is LAB and get_scenario("lab-matched") is LAB_MATCHED
+    with pytest.raises(ParameterError, match="valid names: paper, lab, randomized, lab-matched"):
         get_scenario("labb")
 
 
@@ -207,6 +275,94 @@ def test_seeded_randomized_draws_are_reproducible_and_seeds_differ():
 
 
 # --- files ------------------------------------------------------------------------
+# lab and randomized as they were defined in Python before they shipped as YAML
+# (scenarios.py at 76f6445): the shipped files must load to these, value and type alike.
+LAB_BEFORE_YAML = {
+    "name": "lab",
+    "description": "A direct-drive rig that is not the model: LuGre friction with a Stribeck peak, asymmetric and "
+    "position-dependent Coulomb levels and a warm-up drift, motor cogging, few-percent rigid-body errors, a 50 g tip "
+    "payload and misidentified friction, 655360-count encoders with backward-difference velocity, 15/4 Nm amplifiers "
+    "with a 16-bit DAC and a one-sample delay.",
+    "friction": {
+        "static_ratio": [1.3, 1.3], "stribeck_velocity": [0.03, 0.03], "bristle_damping": [2.0, 0.5],
+        "coulomb_asymmetry": [0.12, -0.14], "position_amplitude": [0.1, 0.15], "position_periods": [2, 3],
+        "position_phase": [0.5, 1.5], "drift_coulomb": [-0.1, -0.1], "drift_viscous": [-0.15, -0.15],
+        "drift_time_constant": 30.0,
+    },
+    "ripple": {"amplitude": [0.24, 0.04], "periods": [32, 32]},
+    "mismatch": {
+        "inertia_11": -0.06, "inertia_22": 0.03, "coupling": 0.05, "gravity_moment_1": 0.05, "gravity_moment_2": -0.03,
+        "sigma0": [-0.25, -0.25], "coulomb": [-0.06, 0.3], "viscous": [0.2, -0.15], "payload": 0.05,
+    },
+    "sensing": {
+        "encoder_counts": [655360, 655360], "velocity": "difference", "velocity_filter_time_constant": 0.0,
+        "position_noise": [0.0, 0.0], "velocity_noise": [0.0, 0.0],
+    },
+    "actuation": {"torque_limit": [15.0, 4.0], "dac_bits": 16, "delay": 1},
+    "randomize": {},
+}  # fmt: skip
+RANDOMIZED_BEFORE_YAML = {
+    **LAB_BEFORE_YAML,
+    "name": "randomized",
+    "description": "Per-episode draws of every effect from ranges that contain the lab rig (for robust policies).",
+    "randomize": {
+        "friction": {
+            "static_ratio": [1.0, 1.8], "stribeck_velocity": [0.01, 0.2], "bristle_damping": [[0.0, 15.0], [0.0, 3.0]],
+            "coulomb_asymmetry": [-0.2, 0.2], "position_amplitude": [0.0, 0.25], "position_periods": [1, 4],
+            "position_phase": [0.0, 2 * math.pi], "drift_coulomb": [-0.25, 0.05], "drift_viscous": [-0.3, 0.05],
+            "drift_time_constant": [5.0, 120.0],
+        },
+        "ripple": {"amplitude": [[0.0, 0.4], [0.0, 0.1]], "periods": [8, 64]},
+        "mismatch": {
+            "inertia_11": [-0.15, 0.15], "inertia_22": [-0.15, 0.15], "coupling": [-0.2, 0.2],
+            "gravity_moment_1": [-0.1, 0.1], "gravity_moment_2": [-0.15, 0.15], "sigma0": [-0.5, 0.5],
+            "coulomb": [-0.3, 0.4], "viscous": [-0.3, 0.3], "payload": [0.0, 0.2],
+        },
+        "sensing": {
+            "encoder_counts": [65536, 1048576], "velocity_filter_time_constant": [0.0, 0.002],
+            "position_noise": [0.0, 2e-05], "velocity_noise": [0.0, 0.01],
+        },
+        "actuation": {"torque_limit": [[13.5, 16.5], [3.6, 4.4]], "dac_bits": [12, 16], "delay": [0, 1]},
+    },
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("scenario, before", [(LAB, LAB_BEFORE_YAML), (RANDOMIZED, RANDOMIZED_BEFORE_YAML)], ids=["lab", "randomized"])
+def test_shipped_scenario_files_equal_the_former_python_definitions(scenario, before):
+    assert json.dumps(scenario.to_dict()) == json.dumps(before)  # same values, same types, same order
+    assert load_scenario(SCENARIO_DATA / f"{scenario.name}.yaml") == scenario  # the users' loader
+    assert Scenario.from_dict(before) == scenario
+
+
+def test_shipped_scenario_files_are_package_data():
+    import fnmatch
+    import tomllib
+    from pathlib import Path
+
+    pyproject = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())
+    patterns = pyproject["tool"]["setuptools"]["package-data"]["dahl_gym"]
+    package = SCENARIO_DATA.parents[1]
+    for path in SCENARIO_DATA.iterdir():
+        relative = path.relative_to(package).as_posix()
+        assert any(fnmatch.fnmatch(relative, p) for p in patterns), relative
+    assert sorted(p.stem for p in SCENARIO_DATA.glob("*.yaml")) == ["lab", "randomized"]
+
+
+def test_lab_matched_is_lab_with_the_models_friction():
+    expected = {
+        **LAB_BEFORE_YAML,
+        "name": "lab-matched",
+        "description": "lab with the model's friction",
+        "friction": PAPER.to_dict()["friction"],
+        "mismatch": {**LAB_BEFORE_YAML["mismatch"], "sigma0": [0.0, 0.0], "coulomb": [0.0, 0.0], "viscous": [0.0, 0.0]},
+    }
+    assert json.dumps(LAB_MATCHED.to_dict()) == json.dumps(expected)
+    # the truth plant: the model's Dahl friction on lab's arm, with lab's cogging (not friction)
+    model_friction = PlantParams(arm=LAB.truth_params().arm, ripple_amplitude=LAB.ripple.amplitude, ripple_periods=LAB.ripple.periods)
+    np.testing.assert_array_equal(LAB_MATCHED.truth_params().friction_array(), model_friction.friction_array())
+    assert LAB_MATCHED.truth_params().arm == LAB.truth_params().arm
+
+
 YAML_FILE = """
 name: heavy-lab
 description: lab with a payload
@@ -288,7 +444,7 @@ def test_to_dict_round_trips_through_yaml_and_json(tmp_path, scenario):
         ("mismatch:\n  payload: true\n", "mismatch.payload: expected a number"),
         ("mismatch: 3\n", "mismatch: expected a mapping"),
         ("mismatch:\n  inertia_11: -0.9\n  inertia_22: 1.0\n  coupling: 0.5\n", "not positive definite"),
-        ("base: nowhere\n", "base: must be one of paper, lab, randomized"),
+        ("base: nowhere\n", "base: must be one of paper, lab, randomized, lab-matched"),
         ("randomize:\n  friction:\n    static_ratio: [1.5, 1.2]\n", "randomize.friction.static_ratio: low"),
         ("randomize:\n  friction:\n    static_ratio: [0.5, 1.2]\n", "randomize.friction.static_ratio (low): must be >= 1"),
         ("randomize:\n  sensing:\n    velocity: [0, 1]\n", "randomize.sensing.velocity: this parameter cannot be randomized"),
