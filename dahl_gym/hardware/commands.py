@@ -58,7 +58,7 @@ def serve(args: argparse.Namespace, input_error: type[Exception]) -> int:
     from .drivers import load_driver
     from .protocol import load_key, require_key_for
     from .safety import SafetyLimits
-    from .server import ArmServer, set_realtime_priority
+    from .server import STOP_SIGNALS, ArmServer, set_realtime_priority
 
     try:
         key = load_key(args.key_file) if args.key_file else None
@@ -81,15 +81,15 @@ def serve(args: argparse.Namespace, input_error: type[Exception]) -> int:
         problem = set_realtime_priority(args.rt_priority)
         if problem:
             print(f"dahl-gym serve: warning: {problem}", file=sys.stderr, flush=True)
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: server.request_stop())
+    for sig in STOP_SIGNALS:  # SIGHUP, SIGQUIT, ... too: every catchable end goes through the zero-torque stop
+        signal.signal(sig, server.request_stop)
     print(
         f"dahl-gym serve: listening on {server.uri} ({driver.describe()}, {args.mode}, "
         f"watchdog {limits.watchdog_periods} periods, {'HMAC' if key else 'no key'})",
         flush=True,
     )
-    server.run()
-    for sig in (signal.SIGINT, signal.SIGTERM):  # the arm is safe now; a second signal must not kill the exit
+    server.run()  # an exception propagates after the zero write and the disable
+    for sig in STOP_SIGNALS:  # the arm is safe now; a second signal must not kill the exit
         signal.signal(sig, signal.SIG_IGN)
     print("dahl-gym serve: stopped with zero torque, driver disabled", flush=True)
     return 0

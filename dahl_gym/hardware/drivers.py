@@ -24,10 +24,11 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..defaults import ENCODER_COUNTS
 from ..params import SAMPLE_PERIOD
 
 Pair = tuple[float, float]
-DEFAULT_COUNTS_PER_REVOLUTION = (655_360, 655_360)  # the motor model's encoders (equations.md)
+DEFAULT_COUNTS_PER_REVOLUTION = ENCODER_COUNTS  # the motor model's encoders (equations.md)
 
 
 class DriverError(RuntimeError):

@@ -362,6 +362,40 @@ class SequenceGuard:
         return Drop.REPLAYED if seq == self.last else Drop.OUT_OF_ORDER
 
 
+HELLO_WINDOW = 60.0  # s: with a key, a HELLO's timestamp (Unix time) must be this close to the server's clock
+
+
+class HelloGuard:
+    """Freshness of HELLOs (``docs/protocol.md``, Authentication): with a key a signed HELLO
+    carries the sender's Unix time in ns; it is taken only within ``window`` s of this
+    clock and only once (its nonce is remembered for as long as it is inside the window).
+
+    Only authenticated HELLOs reach :meth:`check`, so the cache holds legitimate nonces
+    only and cannot be filled by someone without the key; ``capacity`` still bounds it.
+    """
+
+    __slots__ = ("window_ns", "capacity", "_seen", "clock")
+
+    def __init__(self, window: float = HELLO_WINDOW, capacity: int = 4096, clock=time.time_ns) -> None:
+        self.window_ns = int(window * 1e9)
+        self.capacity = int(capacity)
+        self._seen: dict[int, int] = {}  # nonce -> its timestamp, ns (insertion order = arrival order)
+        self.clock = clock
+
+    def check(self, nonce: int, timestamp_ns: int) -> bool:
+        """True (and remember ``nonce``) if the HELLO is fresh; False for a replay or a stale one."""
+        now = self.clock()
+        if abs(now - timestamp_ns) > self.window_ns or nonce in self._seen:
+            return False
+        seen = self._seen
+        for old in [n for n, t in seen.items() if now - t > self.window_ns]:  # outside the window: refused anyway
+            del seen[old]
+        if len(seen) >= self.capacity:
+            return False  # more fresh HELLOs within the window than any client makes: refuse, never forget one
+        seen[nonce] = timestamp_ns
+        return True
+
+
 class DropCounter:
     """Dropped datagrams by :class:`Drop` reason."""
 
@@ -398,10 +432,18 @@ def is_loopback(host: str) -> bool:
         return False
 
 
+def check_key(key: bytes, where: str = "the shared key") -> None:
+    """Raise ValueError for a key too short or all zero bytes (a placeholder, not a secret)."""
+    if len(key) < MIN_KEY_BYTES:
+        raise ValueError(f"{where}: the shared key must be at least {MIN_KEY_BYTES} bytes, got {len(key)}")
+    if not any(key):
+        raise ValueError(f"{where}: the shared key is all zero bytes; make one with `head -c 32 /dev/urandom > KEY && chmod 600 KEY`")
+
+
 def require_key_for(host: str, key: bytes | None, what: str) -> None:
     """Raise ValueError if ``host`` is not loopback and there is no key (before any socket)."""
-    if key is not None and len(key) < MIN_KEY_BYTES:
-        raise ValueError(f"the shared key must be at least {MIN_KEY_BYTES} bytes, got {len(key)}")
+    if key is not None:
+        check_key(key)
     if not is_loopback(host) and not key:
         raise ValueError(
             f"{what} {host!r} is not loopback: a shared key is required (--key-file, or DAHL_GYM_KEY_FILE); "
@@ -410,17 +452,29 @@ def require_key_for(host: str, key: bytes | None, what: str) -> None:
 
 
 def load_key(path) -> bytes:
-    """The shared key from a file: hex text (e.g. from ``openssl rand -hex 32``) or raw bytes."""
+    """The shared key from a file: hex text (e.g. from ``openssl rand -hex 32``) or raw bytes.
+
+    Refused, like ssh refuses a private key, if the file is readable or writable by group
+    or others (``chmod 600`` it), shorter than 16 bytes or all zero bytes.
+    """
+    import os
+    import stat
     from pathlib import Path
 
+    if os.name == "posix":
+        mode = stat.S_IMODE(os.stat(path).st_mode)
+        if mode & 0o077:
+            raise ValueError(
+                f"{path}: permissions {mode:04o} are too open: a key must not be accessible by group or others; "
+                f"run `chmod 600 {path}`"
+            )
     raw = Path(path).read_bytes()
     text = raw.strip()
     try:
         key = bytes.fromhex(text.decode("ascii"))
     except (UnicodeDecodeError, ValueError):
         key = raw
-    if len(key) < MIN_KEY_BYTES:
-        raise ValueError(f"{path}: the shared key must be at least {MIN_KEY_BYTES} bytes, got {len(key)}")
+    check_key(key, str(path))
     return key
 
 

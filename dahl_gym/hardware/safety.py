@@ -10,7 +10,10 @@ the driver around it. Per period, in this order:
    armed; a fresh valid command is clipped to ``+-torque_limit_i`` and becomes the held
    command; without one the held command is applied again (a deadline miss), and after
    ``watchdog_periods`` consecutive periods without one the torque is zero and the
-   WATCHDOG fault is latched in that same period.
+   WATCHDOG fault is latched in that same period. A non-finite command, whatever path
+   it came by, is zero torque and a latched NONFINITE fault.
+3. Every value on its way to the driver passes :meth:`SafetySupervisor.output` (zero
+   unless armed, non-finite -> zero and a fault, clipped): defence in depth behind 2.
 
 A latched fault (watchdog, e-stop, a trip, a driver error, shutdown) keeps the torque at
 zero until the client clears it explicitly (CLEAR_FAULT, refused while the trip
@@ -22,6 +25,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from ..defaults import TORQUE_LIMIT, VELOCITY_LIMIT
 from .protocol import Fault, Result, State
 
 Pair = tuple[float, float]
@@ -48,8 +52,8 @@ class SafetyLimits:
     fault (real-time mode). lockstep_timeout: the same in lockstep mode, s of wall time.
     """
 
-    torque_limit: Pair = (15.0, 4.0)  # Nm
-    velocity_limit: Pair = (10.0, 10.0)  # rad/s
+    torque_limit: Pair = TORQUE_LIMIT  # Nm
+    velocity_limit: Pair = VELOCITY_LIMIT  # rad/s
     joint_range: tuple[Pair, Pair] = ((-math.pi, math.pi), (-math.pi, math.pi))  # rad
     watchdog_periods: int = 10
     lockstep_timeout: float = 2.0  # s
@@ -165,6 +169,9 @@ class SafetySupervisor:
         self.missing = 0
         l1, l2 = self.limits.torque_limit
         t1, t2 = command
+        if not (math.isfinite(t1) and math.isfinite(t2)):  # NaN passes the clip's comparisons unchanged
+            self.trip(Fault.NONFINITE, f"non-finite torque command ({t1}, {t2}) Nm")
+            return ZERO, False, False
         c1 = l1 if t1 > l1 else (-l1 if t1 < -l1 else t1)
         c2 = l2 if t2 > l2 else (-l2 if t2 < -l2 else t2)
         limited = c1 != t1 or c2 != t2
@@ -172,3 +179,16 @@ class SafetySupervisor:
             self.limited += 1
         self.held = (c1, c2)
         return self.held, False, limited
+
+    def output(self, torque: Pair) -> Pair:
+        """The last gate before the driver, for every value the server writes: zero unless
+        armed; a non-finite value becomes zero and a latched NONFINITE fault; anything
+        else is clipped to the limit (a no-op for what :meth:`torque` returned)."""
+        if self.state != State.ARMED:
+            return ZERO
+        t1, t2 = torque
+        if not (math.isfinite(t1) and math.isfinite(t2)):
+            self.trip(Fault.NONFINITE, f"non-finite torque ({t1}, {t2}) Nm on its way to the driver")
+            return ZERO
+        l1, l2 = self.limits.torque_limit
+        return (l1 if t1 > l1 else (-l1 if t1 < -l1 else t1), l2 if t2 > l2 else (-l2 if t2 < -l2 else t2))

@@ -19,7 +19,12 @@ measurement every period and applies the command answering it (``docs/protocol.m
 
 Everything received is checked by :func:`~dahl_gym.hardware.protocol.decode` and the
 session/sender/sequence rules; anything else is dropped and counted, never applied.
-Any exit path (stop request, exception) writes zero torque and disables the driver.
+The session's client gets a socket of its own (bound to the same port, ``connect()``-ed
+to the client), so while armed the loop waits on that socket only and traffic from any
+other address never reaches the decoder: it is read once per period in a bounded batch
+and counted as ``foreign`` (a HELLO among it gets a rate-limited ``busy``).
+Any exit path (stop request, any signal in :data:`STOP_SIGNALS`, an exception, ``sys.exit``)
+writes zero torque and disables the driver.
 """
 
 from __future__ import annotations
@@ -29,7 +34,9 @@ import math
 import os
 import secrets
 import select
+import signal
 import socket
+import struct
 import sys
 import time
 from pathlib import Path
@@ -45,6 +52,48 @@ TRUTH_COLUMNS = ("true_q1", "true_q2", "true_dq1", "true_dq2")
 LOG_FLAG_HELD, LOG_FLAG_LIMITED, LOG_FLAG_FAULT = 1, 2, 4
 
 now_ns = time.monotonic_ns
+
+#: Signals that end ``dahl-gym serve`` through the zero-torque stop (every signal whose
+#: default action ends the process and that Python can catch; SIGKILL cannot be, see
+#: docs/hardware.md on the amplifier's own watchdog).
+STOP_SIGNALS = tuple(
+    getattr(signal, name)
+    for name in ("SIGINT", "SIGTERM", "SIGHUP", "SIGQUIT", "SIGUSR1", "SIGUSR2", "SIGALRM", "SIGXCPU", "SIGVTALRM", "SIGPROF", "SIGPWR")
+    if hasattr(signal, name)
+)
+
+RECEIVE_BUFFER_BYTES = 1 << 20  # SO_RCVBUF asked for (the kernel caps it at net.core.rmem_max)
+FOREIGN_BATCH = 32  # datagrams read from the shared socket per period while armed; the kernel drops the rest
+POLL_BATCH = 64  # datagrams handled per wake-up of the loop (a burst costs one select, not one each)
+REPLY_BURST, REPLY_RATE = 8, 100.0  # per-source status replies that are rate-limited: burst, then per s
+FOREIGN_REPLY_BURST, FOREIGN_REPLY_RATE = 16, 200.0  # all sources other than the session's together
+_SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40 if sys.platform.startswith("linux") else None)
+_CONTROL_SIZES = (P.HEADER_SIZE + 32, P.HEADER_SIZE + 32 + P.MAC_SIZE)  # a HELLO is one of these
+_NO_DROPS = (0,) * P.DROP_SLOTS
+
+
+def _log_to_stderr(msg: str) -> None:
+    try:
+        print(f"dahl-gym serve: {msg}", file=sys.stderr, flush=True)
+    except (OSError, ValueError):  # the terminal is gone (SIGHUP): the log must not stop the zero write
+        pass
+
+
+class _Bucket:
+    """A token bucket: ``burst`` events at once, then ``rate`` per second."""
+
+    __slots__ = ("tokens", "stamp", "burst", "rate")
+
+    def __init__(self, burst: int, rate: float) -> None:
+        self.tokens, self.stamp, self.burst, self.rate = float(burst), now_ns(), float(burst), rate
+
+    def take(self, t_ns: int) -> bool:
+        self.tokens = min(self.burst, self.tokens + (t_ns - self.stamp) * 1e-9 * self.rate)
+        self.stamp = t_ns
+        if self.tokens >= 1.0:
+            self.tokens -= 1.0
+            return True
+        return False
 
 
 def _set_timer_slack(ns: int = 1) -> None:
@@ -73,7 +122,9 @@ class _Episode:
     def __init__(self, index: int, dt: float, truth: bool) -> None:
         self.index = index
         self.stats = TimingStats(dt)
-        self.rows: list[tuple] = []
+        self.log_file = None  # the episode's CSV (a .tmp until the episode ends), rows streamed to it
+        self.log_path: Path | None = None
+        self.rows = 0  # rows written to log_file
         self.retransmissions = 0
         self.truth = truth
         self.start_ns = 0
@@ -94,7 +145,10 @@ class ArmServer:
             is late, s. spin: busy-wait before each tick, s (sleep precision).
         retransmit_interval: lockstep re-send of an unanswered measurement, s.
         log_dir: write one CSV per episode there (``episode-0001.csv``...), replayable by
-            ``dahl-gym simulate``.
+            ``dahl-gym simulate``; rows are streamed to the file (bounded memory), and
+            without ``log_dir`` none are kept.
+        hello_window: with a key, a HELLO's Unix timestamp must be within this many s of
+            the server's clock, and each HELLO is taken once (``docs/protocol.md``).
     """
 
     def __init__(
@@ -111,6 +165,7 @@ class ArmServer:
         retransmit_interval: float = 0.01,
         log_dir: str | Path | None = None,
         log=None,
+        hello_window: float = P.HELLO_WINDOW,
     ) -> None:
         if mode not in ("realtime", "lockstep"):
             raise ValueError(f"mode must be 'realtime' or 'lockstep', got {mode!r}")
@@ -130,20 +185,30 @@ class ArmServer:
         self.spin_ns = int(round(spin * 1e9))
         self.retransmit_ns = int(round(retransmit_interval * 1e9))
         self.log_dir = None if log_dir is None else Path(log_dir)
-        self._log = log or (lambda msg: print(f"dahl-gym serve: {msg}", file=sys.stderr, flush=True))
+        self._log = log or _log_to_stderr
         family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        self._family = family
         self.sock = socket.socket(family, socket.SOCK_DGRAM)
         try:
+            self._reuseport = self._configure(self.sock, reuse=True)
             self.sock.bind((host, port))
         except OSError:
             self.sock.close()
             raise
-        self.sock.setblocking(False)
+        self._session_sock: socket.socket | None = None  # connect()-ed to the session's client
         self._readable = (self.sock,)
         self.address = self.sock.getsockname()[:2]
+        self._hellos = P.HelloGuard(hello_window) if self.key else None
+        self._reply_buckets: dict = {}
+        self._foreign_bucket = _Bucket(FOREIGN_REPLY_BURST, FOREIGN_REPLY_RATE)
+        self.rate_limited = 0  # status replies not sent (rate limit)
+        self.kernel_drops = 0  # datagrams the kernel dropped on the shared socket (its buffer was full)
+        self._ancillary = socket.CMSG_SPACE(4) if _SO_RXQ_OVFL is not None else 0
         self._buffer = bytearray(P.RECEIVE_BUFFER)
         self._view = memoryview(self._buffer)
         self._stop = False
+        self._stop_signal: int | None = None
+        self._crash: BaseException | None = None
         self._reanchor = False
         self._episode_periods = 0  # 0 = until DISARM
         self.driver_errors = 0
@@ -171,13 +236,38 @@ class ArmServer:
         self._reading: Reading | None = None
         self.uri = f"udp://{'[' + self.address[0] + ']' if family == socket.AF_INET6 else self.address[0]}:{self.address[1]}"
 
+    @staticmethod
+    def _configure(sock: socket.socket, reuse: bool) -> bool:
+        """Non-blocking, a large receive buffer, kernel drop counts; True if SO_REUSEPORT is on
+        (then the session's socket can share the port)."""
+        sock.setblocking(False)
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
+        except OSError:  # pragma: no cover
+            pass
+        if _SO_RXQ_OVFL is not None:
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, _SO_RXQ_OVFL, 1)
+            except OSError:  # pragma: no cover
+                pass
+        if reuse and hasattr(socket, "SO_REUSEPORT"):
+            try:  # only a process of the same user may then bind the port too (Linux checks the uid)
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+                return True
+            except OSError:  # pragma: no cover
+                pass
+        return False
+
     # --- public ---------------------------------------------------------------------
-    def request_stop(self) -> None:
-        """Stop at the next loop iteration (safe to call from a signal handler)."""
+    def request_stop(self, signum: int | None = None, frame=None) -> None:
+        """Stop at the next loop iteration (safe to call from a signal handler: it is one)."""
+        if signum is not None and not self._stop:
+            self._stop_signal = signum
         self._stop = True
 
     def run(self) -> None:
-        """Serve until :meth:`request_stop`; always ends at zero torque, driver disabled."""
+        """Serve until :meth:`request_stop`; always ends at zero torque, driver disabled,
+        also when the loop or the driver raises (the exception then propagates)."""
         _set_timer_slack()
         try:
             self._safe_disable()
@@ -185,6 +275,9 @@ class ArmServer:
                 self._run_realtime()
             else:
                 self._run_lockstep()
+        except BaseException as exc:
+            self._crash = exc
+            raise
         finally:
             self._shutdown()
 
@@ -199,16 +292,22 @@ class ArmServer:
         return reading
 
     def _write(self, torque) -> tuple[float, float]:
+        torque = self.safety.output(torque)  # zero unless armed; non-finite -> zero and a latched fault
         try:
-            return self.driver.write(torque)
+            applied = self.driver.write(torque)
         except Exception as exc:  # noqa: BLE001
             self._fault(P.Fault.DRIVER, f"write failed: {exc}")
             return ZERO
+        a1, a2 = applied
+        if not (math.isfinite(a1) and math.isfinite(a2)):  # the driver reports nonsense: stop the arm
+            self._fault(P.Fault.NONFINITE, f"the driver reports a non-finite applied torque ({a1}, {a2}) Nm")
+            return ZERO
+        return applied
 
     def _safe_disable(self) -> None:
         try:
             self.driver.disable()
-        except Exception as exc:  # noqa: BLE001
+        except BaseException as exc:  # noqa: BLE001 - even sys.exit from a driver must not skip the rest
             self._log(f"driver disable raised {exc!r}")
 
     def _fault(self, fault: P.Fault, detail: str = "") -> None:
@@ -231,12 +330,55 @@ class ArmServer:
         if addr is None:
             return
         try:
-            self.sock.sendto(data, addr)
+            if addr == self.peer and self._session_sock is not None:
+                self._session_sock.send(data)
+            else:
+                self.sock.sendto(data, addr)
         except OSError:  # the client's port is gone (ICMP); the watchdog handles the rest
             pass
 
-    def _status_body(self, reply_to: int, op: int, result: P.Result) -> P.StatusBody:
-        episode = self._episode or self._last_episode
+    def _open_session_socket(self, addr) -> None:
+        """A socket of the session's own on the server's port, connected to ``addr``: the
+        kernel then puts that client's datagrams there and everyone else's on ``self.sock``."""
+        self._close_session_socket()
+        if not self._reuseport:
+            return  # sender filtering on the shared socket only
+        sock = socket.socket(self._family, socket.SOCK_DGRAM)
+        try:
+            self._configure(sock, reuse=True)
+            sock.bind(self.sock.getsockname())
+            sock.connect(addr)
+        except OSError as exc:
+            sock.close()
+            self._log(f"no socket of its own for the session ({exc}); filtering by sender instead")
+            return
+        self._session_sock = sock
+        self._readable = (sock, self.sock)
+
+    def _close_session_socket(self) -> None:
+        sock, self._session_sock = self._session_sock, None
+        self._readable = (self.sock,)
+        if sock is not None:
+            sock.close()
+
+    def _reply_allowed(self, addr) -> bool:
+        """Rate limit of the replies that anyone can provoke (busy, STATUS, a repeated control)."""
+        t = now_ns()
+        if addr != self.peer and not self._foreign_bucket.take(t):
+            self.rate_limited += 1
+            return False
+        bucket = self._reply_buckets.get(addr)
+        if bucket is None:
+            if len(self._reply_buckets) >= 1024:  # bounded: forget them all (the global bucket still holds)
+                self._reply_buckets.clear()
+            bucket = self._reply_buckets[addr] = _Bucket(REPLY_BURST, REPLY_RATE)
+        if bucket.take(t):
+            return True
+        self.rate_limited += 1
+        return False
+
+    def _status_body(self, reply_to: int, op: int, result: P.Result, statistics: bool = True) -> P.StatusBody:
+        episode = (self._episode or self._last_episode) if statistics else None
         stats = episode.stats if episode else None
         lim = self.limits
         return P.StatusBody(
@@ -246,15 +388,15 @@ class ArmServer:
             periods=stats.periods if stats else 0, deadline_misses=stats.deadline_misses if stats else 0,
             late_commands=stats.late_commands if stats else 0, overruns=stats.overruns if stats else 0,
             retransmissions=episode.retransmissions if episode else 0, limited=self.safety.limited,
-            jitter_ns=stats.jitter_ns() if stats else (-1, -1, -1), dropped=tuple(self.drops.counts),
-            driver=self.driver.describe(),
+            jitter_ns=stats.jitter_ns() if stats else (-1, -1, -1),
+            dropped=tuple(self.drops.counts) if statistics else _NO_DROPS, driver=self.driver.describe(),
         )  # fmt: skip
 
     def _send_status(self, reply_to: int, op: int, result: P.Result, addr=None, session=None) -> None:
         if reply_to and addr is None:
             self._last_reply = (reply_to, op, result)
         self._status_seq += 1
-        body = self._status_body(reply_to, op, result)
+        body = self._status_body(reply_to, op, result, statistics=result != P.Result.BUSY)
         sid = self.session if session is None else session
         self._send(P.encode(P.Kind.STATUS, sid, self._status_seq, body, self.key), addr or self.peer)
 
@@ -263,22 +405,86 @@ class ArmServer:
         self.total_drops.add(reason)
 
     def _poll(self, timeout_ns: int) -> None:
-        """Receive and handle at most one datagram, waiting up to ``timeout_ns``."""
-        sock = self.sock
+        """Wait up to ``timeout_ns`` for datagrams and handle what is queued (a bounded batch).
+
+        While armed with a session socket only that socket is waited on; the shared one is
+        read by :meth:`_drain_foreign`, once per period.
+        """
+        armed = self.safety.state == P.State.ARMED
+        readable = (self._session_sock,) if armed and self._session_sock is not None else self._readable
         try:  # select, not a socket timeout: poll() would round the timeout up to whole milliseconds
-            if not select.select(self._readable, (), (), max(timeout_ns, 0) / 1e9)[0]:
-                return
-            n, addr = sock.recvfrom_into(self._buffer)
+            ready = select.select(readable, (), (), max(timeout_ns, 0) / 1e9)[0]
+        except InterruptedError:  # pragma: no cover - PEP 475 retries; a stop request is seen by the caller
+            return
+        for sock in ready:
+            if sock is self.sock and armed:
+                self._drain_foreign(FOREIGN_BATCH)
+            else:
+                self._receive_batch(sock, POLL_BATCH)
+
+    def _receive(self, sock: socket.socket):
+        """One datagram (n, addr) from ``sock``, or None if none is queued; books kernel drops."""
+        try:
+            if sock is self.sock and self._ancillary:
+                n, ancillary, _, addr = sock.recvmsg_into((self._buffer,), self._ancillary)
+                for level, kind, data in ancillary:
+                    if level == socket.SOL_SOCKET and kind == _SO_RXQ_OVFL and len(data) >= 4:
+                        self.kernel_drops = struct.unpack_from("=I", data)[0]  # the socket's running total
+            else:
+                n, addr = sock.recvfrom_into(self._buffer)
         except (BlockingIOError, InterruptedError):
-            return
+            return None
         except OSError:  # e.g. ICMP port unreachable from a client that went away
-            return
+            return None
+        return n, addr
+
+    def _receive_batch(self, sock: socket.socket, limit: int) -> None:
+        for _ in range(limit):
+            got = self._receive(sock)
+            if got is None:
+                return
+            n, addr = got
+            if self.safety.state == P.State.ARMED and addr != self.peer:  # the sender first, then decode
+                self._foreign(n, addr)
+                continue
+            self._decode_and_handle(n, addr)
+            if self._stop:
+                return
+
+    def _drain_foreign(self, limit: int) -> None:
+        """While armed: read up to ``limit`` datagrams from the shared socket, counted as
+        foreign and not decoded (a HELLO there gets a rate-limited ``busy``)."""
+        for _ in range(limit):
+            got = self._receive(self.sock)
+            if got is None:
+                return
+            n, addr = got
+            if addr == self.peer:  # no session socket (or it was being connected): the session's own
+                self._decode_and_handle(n, addr)
+            else:
+                self._foreign(n, addr)
+
+    def _foreign(self, n: int, addr) -> None:
+        if n in _CONTROL_SIZES and self._reply_allowed(addr):  # maybe a HELLO: it is told busy (rate-limited)
+            try:
+                packet = P.decode(self._view[:n].tobytes(), self.key)
+            except P.PacketError:
+                packet = None
+            if packet is not None and packet.kind == P.Kind.CONTROL and packet.body.op == P.Op.HELLO and packet.session == 0:
+                return self._handle(packet, addr)
+        self._drop(P.Drop.FOREIGN)
+
+    def _decode_and_handle(self, n: int, addr) -> None:
         try:
             packet = P.decode(self._view[:n].tobytes(), self.key)
         except P.PacketError as exc:
             self._drop(exc.reason)
             return
         self._handle(packet, addr)
+
+    def _fresh_hello(self, packet: P.Packet) -> bool:
+        """With a key: the HELLO's timestamp is within the window and its nonce unseen."""
+        return self._hellos is None or self._hellos.check(packet.seq, packet.timestamp_ns)
 
     def _handle(self, packet: P.Packet, addr) -> None:
         kind = packet.kind
@@ -295,8 +501,10 @@ class ArmServer:
                 return self._drop(P.Drop.UNEXPECTED)
             if seq > self._meas_seq:
                 return self._drop(P.Drop.OUT_OF_ORDER)
-            if seq <= self._last_accepted:
+            if seq == self._last_accepted:
                 return self._drop(P.Drop.REPLAYED)
+            if seq < self._last_accepted:  # older than the newest taken: out of order, as docs/protocol.md says
+                return self._drop(P.Drop.OUT_OF_ORDER)
             if seq < self._meas_seq or not self._accepting:
                 if self._episode:
                     self._episode.stats.late_commands += 1
@@ -312,10 +520,16 @@ class ArmServer:
                 return self._drop(P.Drop.WRONG_SESSION)
             if addr == self.peer and packet.seq == self._hello_nonce:  # a re-sent HELLO: same session
                 self._drop(P.Drop.REPLAYED)
-                return self._send_status(packet.seq, body.op, P.Result.OK)
-            if self.safety.state == P.State.ARMED:
+                if self._reply_allowed(addr):
+                    self._send_status(packet.seq, body.op, P.Result.OK)
+                return
+            if not self._fresh_hello(packet):  # a recorded HELLO played again, or a stale one
+                return self._drop(P.Drop.REPLAYED)
+            if self.safety.state == P.State.ARMED:  # (a foreign HELLO got here through _foreign's rate limit)
                 return self._send_status(packet.seq, body.op, P.Result.BUSY, addr=addr, session=0)
             self.session = secrets.randbits(32) or 1
+            if addr != self.peer:
+                self._open_session_socket(addr)
             self.peer, self._hello_nonce = addr, packet.seq
             self._controls = P.SequenceGuard()
             self._log(f"session {self.session:08x} with {addr[0]}:{addr[1]}")
@@ -327,8 +541,8 @@ class ArmServer:
         reason = self._controls.check(packet.seq)
         if reason is not None:
             self._drop(reason)
-            if reason == P.Drop.REPLAYED and self._last_reply[0] == packet.seq:  # our answer was lost: answer again
-                self._send_status(*self._last_reply)
+            if reason == P.Drop.REPLAYED and self._last_reply[0] == packet.seq and self._reply_allowed(addr):
+                self._send_status(*self._last_reply)  # our answer was lost: answer again
             return
         self._control(body, packet.seq)
 
@@ -337,14 +551,29 @@ class ArmServer:
         if op == P.Op.ARM:
             if safety.state != P.State.DISARMED:
                 return self._send_status(seq, op, P.Result.REFUSED)
+            problem = self._arm_problem(body)
+            if problem is not None:  # refused before anything reaches the driver; nothing is latched
+                self._log(f"ARM refused: {problem}")
+                return self._send_status(seq, op, P.Result.REFUSED)
             if body.flags & P.CTRL_RESET:
                 try:
                     self.driver.reset(body.q0 if body.flags & P.CTRL_Q0 else None, body.seed if body.flags & P.CTRL_SEED else None)
-                except (DriverError, ValueError) as exc:
-                    self._log(f"reset refused: {exc}")
+                except Exception as exc:  # noqa: BLE001 - a refused reset is a refused ARM, not a fault
+                    self._log(f"reset refused: {exc!r}")
+                    self._restore_driver()
                     return self._send_status(seq, op, P.Result.REFUSED)
-            reading = self._read()
-            if reading is None or safety.violation(reading) is not None:
+            try:  # the driver is still disabled: a failed read here refuses the ARM, it latches nothing
+                reading = self.driver.read()
+            except Exception as exc:  # noqa: BLE001
+                self._log(f"ARM refused: read after the reset failed: {exc!r}")
+                self._restore_driver()
+                return self._send_status(seq, op, P.Result.REFUSED)
+            self._reading = reading
+            bad = safety.violation(reading)
+            if bad is not None:
+                self._log(f"ARM refused: {bad[1]}")
+                if body.flags & P.CTRL_RESET:
+                    self._restore_driver()
                 return self._send_status(seq, op, P.Result.REFUSED)
             try:
                 self.driver.enable()
@@ -374,12 +603,16 @@ class ArmServer:
             safety.trip(P.Fault.ESTOP, "e-stop command")
             return self._after_fault(reply=(seq, op))
         if op == P.Op.CLEAR_FAULT:
+            if safety.state == P.State.FAULT and safety.fault == P.Fault.DRIVER:
+                self._restore_driver()  # the driver's own state may be what failed: start it afresh
             reading = self._read() if safety.state == P.State.FAULT else None
             if safety.state == P.State.FAULT and reading is None:  # the read faulted again
                 return self._send_status(seq, op, P.Result.REFUSED)
             return self._send_status(seq, op, safety.clear_fault(reading))
         if op == P.Op.STATUS:
-            return self._send_status(seq, op, P.Result.OK)
+            if self._reply_allowed(self.peer):
+                self._send_status(seq, op, P.Result.OK)
+            return
         if op == P.Op.BYE:
             if safety.state == P.State.ARMED:
                 safety.disarm()
@@ -388,13 +621,37 @@ class ArmServer:
                 self._end_episode()
             self._send_status(seq, op, P.Result.OK)
             self.peer, self.session = None, 0
+            self._close_session_socket()
             return
         self._drop(P.Drop.UNEXPECTED)  # pragma: no cover - decode refuses unknown ops
+
+    def _arm_problem(self, body: P.ControlBody) -> str | None:
+        """Why an ARM's fields must not reach the driver, or None (``docs/protocol.md``)."""
+        flags = body.flags
+        if flags & (P.CTRL_Q0 | P.CTRL_SEED) and not flags & P.CTRL_RESET:
+            return "q0 and seed need the reset flag"
+        if flags & P.CTRL_Q0:
+            for j, (q, (lo, hi)) in enumerate(zip(body.q0, self.limits.joint_range)):
+                if not (math.isfinite(q) and lo <= q <= hi):
+                    return f"q0[{j + 1}] = {q!r} rad is not inside the joint range [{lo:.4f}, {hi:.4f}]"
+        if flags & P.CTRL_SEED and not 0 <= body.seed < 2**63:
+            return f"seed {body.seed} outside [0, 2**63)"
+        if flags & P.CTRL_PERIODS and not 1 <= body.periods < 2**32:
+            return f"periods {body.periods} outside [1, 2**32)"
+        return None
+
+    def _restore_driver(self) -> None:
+        """After a refused reset or a failed read: the driver's default episode (best effort)."""
+        try:
+            self.driver.reset()
+        except Exception as exc:  # noqa: BLE001
+            self._log(f"driver reset to its default failed: {exc!r}")
 
     # --- episodes -------------------------------------------------------------------
     def _begin_episode(self) -> None:
         self._episodes += 1
         self._episode = _Episode(self._episodes, self.dt, truth=self._reading is not None and self._reading.true_q is not None)
+        self._open_log(self._episode)
         self._episode.start_ns = now_ns()
         self.drops.reset()
         self._sample = 0
@@ -408,6 +665,7 @@ class ArmServer:
     def _end_episode(self, reply: tuple[int, int] | None = None) -> None:
         episode, self._episode = self._episode, None
         if episode is not None:
+            self._drain_foreign(FOREIGN_BATCH)  # count what the flood left queued
             episode.limited = self.safety.limited
             self._last_episode = episode
             self._write_log(episode)  # before the answer: after DISARM returns, the log is there
@@ -420,33 +678,59 @@ class ArmServer:
             self._log(
                 f"episode {episode.index}: {s.periods} periods, {s.deadline_misses} deadline misses, "
                 f"{s.late_commands} late, {s.overruns} overruns, {jitter}, dropped {self.drops.as_dict() or 0}"
+                + (f", {self.kernel_drops} dropped by the kernel so far (receive buffer full)" if self.kernel_drops else "")
+                + (f", {self.rate_limited} replies rate-limited so far" if self.rate_limited else "")
             )
             gc.enable()
             gc.collect()
 
-    def _write_log(self, episode: _Episode) -> None:
-        if self.log_dir is None or not episode.rows:
+    def _open_log(self, episode: _Episode) -> None:
+        """Start the episode's CSV (``.csv.tmp`` until it ends); rows are streamed to it."""
+        if self.log_dir is None:
             return
-        self.log_dir.mkdir(parents=True, exist_ok=True)
-        path = self.log_dir / f"episode-{episode.index:04d}.csv"
-        columns = LOG_COLUMNS + (TRUTH_COLUMNS if episode.truth else ())
-        lines = [",".join(columns)]
-        lines += [",".join(repr(v) if isinstance(v, float) else str(v) for v in row) for row in episode.rows]
-        tmp = path.with_suffix(".csv.tmp")
-        tmp.write_text("\n".join(lines) + "\n")
-        os.replace(tmp, path)
-        self._log(f"wrote {path}")
+        try:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+            episode.log_path = self.log_dir / f"episode-{episode.index:04d}.csv"
+            episode.log_file = open(episode.log_path.with_suffix(".csv.tmp"), "w", buffering=1 << 16)  # noqa: SIM115
+            episode.log_file.write(",".join(LOG_COLUMNS + (TRUTH_COLUMNS if episode.truth else ())) + "\n")
+        except OSError as exc:
+            self._log(f"cannot write the episode log: {exc}")
+            episode.log_file = None
+
+    def _write_log(self, episode: _Episode) -> None:
+        """Close the episode's CSV and move it into place (none if no period ran)."""
+        fh, episode.log_file = episode.log_file, None
+        if fh is None:
+            return
+        tmp = episode.log_path.with_suffix(".csv.tmp")
+        try:
+            fh.close()
+            if episode.rows:
+                os.replace(tmp, episode.log_path)
+                self._log(f"wrote {episode.log_path}")
+            else:
+                tmp.unlink()
+        except OSError as exc:
+            self._log(f"cannot write the episode log: {exc}")
 
     def _record(self, reading: Reading, t: float, wall: float, command, applied, flags: int) -> None:
+        """One log row, streamed to the episode's file (the file object's buffer bounds the memory)."""
         episode = self._episode
-        if episode is None:
+        if episode is None or episode.log_file is None:
             return
         cmd = command if command is not None else (math.nan, math.nan)
         row = (t, applied[0], applied[1], reading.q[0], reading.q[1], reading.qdot[0], reading.qdot[1], cmd[0], cmd[1],
                self._sample, wall, flags)  # fmt: skip
         if episode.truth:
             row += (reading.true_q[0], reading.true_q[1], reading.true_qdot[0], reading.true_qdot[1])
-        episode.rows.append(row)
+        try:
+            episode.log_file.write(",".join(repr(v) if isinstance(v, float) else str(v) for v in row) + "\n")
+        except OSError as exc:  # a full disk ends the log, not the episode
+            self._log(f"episode log stopped: {exc}")
+            episode.log_file.close()
+            episode.log_file = None
+            return
+        episode.rows += 1
 
     def _send_measurement(self, reading: Reading, t: float) -> None:
         self._meas_seq += 1
@@ -547,6 +831,8 @@ class ArmServer:
             if command is None:
                 episode.stats.deadline_misses += 1
             self._period(reading, self._sample * self.dt, wall, command)
+            if self._session_sock is not None:
+                self._drain_foreign(FOREIGN_BATCH)  # the torque is written: now the shared socket, bounded
             next_tick += dt
 
     def _run_lockstep(self) -> None:
@@ -575,6 +861,8 @@ class ArmServer:
                     self._after_fault()
                     continue
                 self._send_measurement(reading, self._sample * self.dt)
+                if self._session_sock is not None:
+                    self._drain_foreign(FOREIGN_BATCH)
             elif now_ns() >= self._last_valid_ns + timeout_ns:
                 self._fault(P.Fault.WATCHDOG, f"no valid command for {self.limits.lockstep_timeout} s (lockstep)")
             elif now_ns() >= self._pending_sent_ns + self.retransmit_ns:
@@ -582,29 +870,50 @@ class ArmServer:
                 self._episode.retransmissions += 1
                 self._send(self._pending_packet, self.peer)
 
+    def _why_stopped(self) -> str:
+        if self._crash is not None:
+            return f"crashed: {self._crash!r}"
+        if self._stop_signal is not None:
+            return f"stopped by {signal.Signals(self._stop_signal).name}"
+        return "stopped"
+
     def _shutdown(self) -> None:
-        """Zero torque, driver disabled, the client told, the log written, sockets closed."""
+        """Zero torque, driver disabled, the client told, the log written, sockets closed.
+
+        Each step is guarded on its own (a driver may raise anything, even SystemExit), so
+        the zero write and the disable happen whatever came before them.
+        """
+        why = self._why_stopped()
+        armed = self.safety.state == P.State.ARMED
         try:
-            if self.safety.state == P.State.ARMED:
-                reading = self._reading
-                self.safety.trip(P.Fault.SHUTDOWN, "server stopped")
-                applied = self._write(ZERO)
-                if reading is not None and self._episode is not None:
-                    wall = (now_ns() - self._episode.start_ns) / 1e9
-                    self._record(reading, self._sample * self.dt, wall, None, applied, LOG_FLAG_FAULT)
-                self._safe_disable()
-                self._log("stopped while armed: zero torque written, driver disabled")
-                self._end_episode()
-                self._send_status(0, 0, P.Result.OK)
-            else:
-                if self.mode == P.Mode.REALTIME:
-                    self._write(ZERO)
-                self._safe_disable()
+            if armed:
+                self.safety.trip(P.Fault.SHUTDOWN, f"server {why}")
+            applied = ZERO
+            if armed or self.mode == P.Mode.REALTIME:
+                try:
+                    applied = self._write(ZERO)
+                except BaseException as exc:  # noqa: BLE001
+                    self._log(f"the zero write raised {exc!r}; disabling")
+            self._safe_disable()
+            if armed:
+                self._log(f"{why} while armed: zero torque written, driver disabled")
+                try:
+                    reading = self._reading
+                    if reading is not None and self._episode is not None:
+                        wall = (now_ns() - self._episode.start_ns) / 1e9
+                        self._record(reading, self._sample * self.dt, wall, None, applied, LOG_FLAG_FAULT)
+                    self._end_episode()
+                    self._send_status(0, 0, P.Result.OK)
+                except BaseException as exc:  # noqa: BLE001
+                    self._log(f"after the zero write: {exc!r}")
         finally:
             gc.enable()
             try:
                 self.driver.close()
+            except BaseException as exc:  # noqa: BLE001
+                self._log(f"driver close raised {exc!r}")
             finally:
+                self._close_session_socket()
                 self.sock.close()
                 totals = self.total_drops.as_dict()
-                self._log(f"stopped; {self._episodes} episode(s), dropped {totals or 0}")
+                self._log(f"{why}; {self._episodes} episode(s), dropped {totals or 0}")

@@ -30,6 +30,7 @@ class TimingStats:
         self.deadline_misses = 0  # periods without a valid command by the deadline
         self.late_commands = 0  # commands that arrived after their deadline
         self.overruns = 0  # ticks that started more than one period late (schedule re-anchored)
+        self._jitter: tuple[int, tuple[int, int, int]] = (0, (-1, -1, -1))  # (measured, value) of the last jitter_ns
 
     def add_period(self, period_ns: int) -> None:
         """Book one measured period (ns between two ticks)."""
@@ -43,15 +44,22 @@ class TimingStats:
         """The p-th percentile of the jitter, ns (upper edge of its 1 us bin); -1 if none."""
         if self.measured == 0:
             return -1
-        cumulative = np.cumsum(self.histogram)
+        top = min(self.max_ns // BIN_NS, BINS - 1) + 1  # no bin above the max's is filled
+        cumulative = np.cumsum(self.histogram[:top])
         index = int(np.searchsorted(cumulative, np.ceil(p / 100.0 * self.measured)))
         return min((index + 1) * BIN_NS, self.max_ns) if index < BINS - 1 else self.max_ns
 
     def jitter_ns(self) -> tuple[int, int, int]:
-        """(p50, p99, max) of the jitter in ns; (-1, -1, -1) when nothing was measured."""
+        """(p50, p99, max) of the jitter in ns; (-1, -1, -1) when nothing was measured.
+
+        Cached until the next measured period: a status asked for many times within one
+        period (a burst of STATUS controls) costs the histogram pass once.
+        """
         if self.measured == 0:
             return (-1, -1, -1)
-        return (self.percentile_ns(50), self.percentile_ns(99), self.max_ns)
+        if self._jitter[0] != self.measured:
+            self._jitter = (self.measured, (self.percentile_ns(50), self.percentile_ns(99), self.max_ns))
+        return self._jitter[1]
 
 
 def timing_summary(periods: int, misses: int, late: int, overruns: int, jitter_ns, dropped: dict, **extra) -> dict:
