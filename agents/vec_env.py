@@ -1,11 +1,11 @@
 """Stable-Baselines3 ``VecEnv`` over the arm's batch core (SB3 is imported here only).
 
 SB3 cannot consume a Gymnasium ``VectorEnv``; :class:`DahlArmVecEnv` exposes the same
-batch (:class:`dahl_gym.envs.core.ArmBatch`, through the id's vector env) with SB3's
-conventions: ``step`` returns ``(obs, rewards, dones, infos)`` with ``infos`` a list of
-dicts; a finished row is reset in the same step, its last observation is in
-``infos[i]["terminal_observation"]`` and ``infos[i]["TimeLimit.truncated"]`` tells a
-time limit from a safety termination. The episode metrics of the env (``l2t``,
+batch (:class:`dahl_gym.envs.core.ArmBatch`, through the id's vector env made with
+``autoreset_mode=SAME_STEP``) with SB3's conventions: ``step`` returns ``(obs, rewards,
+dones, infos)`` with ``infos`` a list of dicts; a finished row is reset in the same step,
+its last observation is in ``infos[i]["terminal_observation"]`` and
+``infos[i]["TimeLimit.truncated"]`` tells a time limit from a safety termination. The episode metrics of the env (``l2t``,
 ``peak_error_deg_s``, ...) are in the same info.
 
     from agents.vec_env import DahlArmVecEnv
@@ -20,6 +20,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.vector import AutoresetMode
 
 try:
     from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
@@ -51,9 +52,15 @@ class DahlArmVecEnv(VecEnv):
                 raise ValueError("pass the env's arguments to the vector env, not to DahlArmVecEnv, when wrapping one")
             self.venv = env_id
         else:
+            kwargs.setdefault("autoreset_mode", AutoresetMode.SAME_STEP)
             self.venv = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", **kwargs)
         if not isinstance(self.venv.unwrapped, ArmVectorEnv):
             raise TypeError(f"{env_id!r} is not an arm env (expected one of dahl_gym.ENV_IDS)")
+        if self.venv.metadata.get("autoreset_mode") is not AutoresetMode.SAME_STEP:  # step_wait reads final_obs
+            raise ValueError(
+                "DahlArmVecEnv needs a vector env with autoreset_mode=SAME_STEP (SB3's convention), got "
+                f"{self.venv.metadata.get('autoreset_mode')}; make it with gym.make_vec(..., autoreset_mode='SameStep')"
+            )
         self._actions: np.ndarray | None = None
         super().__init__(self.venv.num_envs, self.venv.single_observation_space, self.venv.single_action_space)
 

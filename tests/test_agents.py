@@ -262,6 +262,29 @@ def test_scenario_mixture_rows_equal_their_own_envs():
     assert mixed.get_attr("render_mode") == [None] * 3
 
 
+def test_sb3_adapter_resets_in_the_same_step_though_make_vec_defaults_to_next_step():
+    import gymnasium as gym
+    from gymnasium.vector import AutoresetMode
+
+    from agents.vec_env import DahlArmVecEnv
+
+    venv = DahlArmVecEnv("DahlArmResidual-v0", num_envs=2, duration=0.05)  # 5 steps per episode
+    assert venv.venv.metadata["autoreset_mode"] is AutoresetMode.SAME_STEP
+    venv.seed(1)
+    venv.reset()
+    for _ in range(5):
+        obs, _, done, infos = venv.step(np.zeros((2, 2), dtype=np.float32))
+    assert done.all() and all(info["TimeLimit.truncated"] and "l2t" in info for info in infos)
+    assert not np.array_equal(obs, np.stack([info["terminal_observation"] for info in infos]))
+    np.testing.assert_array_equal(venv.core.steps, [0, 0])  # the rows are in their new episodes already
+    venv.close()
+    with pytest.raises(ValueError, match="SAME_STEP"):
+        DahlArmVecEnv(gym.make_vec("DahlArmResidual-v0", 2).unwrapped)
+    with pytest.raises(ValueError, match="SAME_STEP"):
+        DahlArmVecEnv("DahlArmResidual-v0", 2, autoreset_mode="NextStep")
+    DahlArmVecEnv(gym.make_vec("DahlArmResidual-v0", 2, autoreset_mode="SameStep").unwrapped).close()
+
+
 # --- hyperparameters -------------------------------------------------------------------------------
 def test_hyperparams_files_and_overrides():
     for algo in ALGOS:

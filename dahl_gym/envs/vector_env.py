@@ -2,13 +2,25 @@
 
 ``gym.make_vec(id, num_envs=N)`` builds these through the ids' ``vector_entry_point``:
 one :class:`dahl_gym.envs.core.ArmBatch` of N rows, stepped by compiled kernels, no
-per-env Python loop per step. Autoreset mode: ``SAME_STEP`` (declared in ``metadata``):
-a row that terminates or truncates is reset inside the same ``step``; its last
-observation and info are in ``infos["final_obs"]`` / ``infos["final_info"]`` (with the
-``_final_obs`` / ``_final_info`` masks) and the returned row is the new episode's first.
+per-env Python loop per step.
+
+Autoreset (``autoreset_mode``, declared in ``metadata["autoreset_mode"]``; see
+https://farama.org/Vector-Autoreset-Mode):
+
+* ``NEXT_STEP`` (default, as Gymnasium's ``sync``/``async`` vector envs of the same id):
+  the step that ends a row's episode returns its last observation, reward, flags and
+  the episode's info (``l2t``, ... with ``_l2t`` masks); the next ``step`` ignores that
+  row's action, resets it and returns the new episode's first observation with reward
+  0 and both flags False. Gymnasium's vector wrappers (``NormalizeObservation``,
+  ``NormalizeReward``, ``RecordEpisodeStatistics``, ...) accept this mode.
+* ``SAME_STEP`` (the SB3 adapter :class:`agents.vec_env.DahlArmVecEnv` uses it): the row
+  is reset inside the ending ``step``; its last observation and info are in
+  ``infos["final_obs"]`` / ``infos["final_info"]`` (with the ``_final_obs`` /
+  ``_final_info`` masks) and the returned row is the new episode's first.
 
 Seeding: ``reset(seed=s)`` seeds row i with ``s + i`` (or ``seed[i]`` for a list), so
-row i equals ``gym.make(id)`` reset with that seed, step for step.
+row i equals ``gym.make(id)`` reset with that seed, step for step (and the whole batch
+equals ``gym.make_vec(id, vectorization_mode="sync")`` in the same autoreset mode).
 """
 
 from __future__ import annotations
@@ -25,20 +37,41 @@ from .residual_env import RESIDUAL_ACTION_PERIOD, RESIDUAL_SCALE
 from .torque_env import TORQUE_ACTION_PERIOD
 
 
+#: The autoreset modes a vector env offers (DISABLED would need ``reset(options={"reset_mask": ...})``).
+AUTORESET_MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP)
+
+
+def _autoreset_mode(mode: "AutoresetMode | str") -> AutoresetMode:
+    """``AutoresetMode.NEXT_STEP``, ``"NextStep"`` or ``"next_step"`` -> the enum member; else ValueError."""
+    if isinstance(mode, str) and not isinstance(mode, AutoresetMode):
+        by_name = {m.name.lower(): m for m in AUTORESET_MODES} | {m.value.lower(): m for m in AUTORESET_MODES}
+        mode = by_name.get(mode.lower(), mode)
+    if mode not in AUTORESET_MODES:
+        raise ValueError(f"autoreset_mode must be one of {[m.value for m in AUTORESET_MODES]}, got {mode!r}")
+    return AutoresetMode(mode)
+
+
 class ArmVectorEnv(VectorEnv):
     """A batch of ``num_envs`` arms; see :class:`DahlArmTorqueVectorEnv`, :class:`DahlArmResidualVectorEnv`."""
 
     metadata = {
         "render_modes": ["human", "rgb_array"],
         "render_fps": RENDER_FPS,
-        "autoreset_mode": AutoresetMode.SAME_STEP,
+        "autoreset_mode": AutoresetMode.NEXT_STEP,
     }
 
     def __init__(
-        self, config: EnvConfig, num_envs: int, max_episode_steps: int | None = None, render_mode: str | None = None
+        self,
+        config: EnvConfig,
+        num_envs: int,
+        max_episode_steps: int | None = None,
+        render_mode: str | None = None,
+        autoreset_mode: "AutoresetMode | str" = AutoresetMode.NEXT_STEP,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.autoreset_mode = _autoreset_mode(autoreset_mode)
+        self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}  # per instance, not the class's
         self.config = config
         self.core = ArmBatch(config, num_envs)
         self.num_envs = self.core.num_envs
@@ -52,6 +85,7 @@ class ArmVectorEnv(VectorEnv):
         self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
         self._step_limit = self.max_episode_steps is not None and self.max_episode_steps < self.core.horizon
         self._renderers: list = []
+        self._autoreset = np.zeros(self.num_envs, dtype=np.bool_)  # NEXT_STEP: rows to reset at the next step
 
     # --- seeding ----------------------------------------------------------------------
     def _seed_rows(self, seed) -> None:
@@ -70,6 +104,7 @@ class ArmVectorEnv(VectorEnv):
         super().reset(seed=seed if isinstance(seed, (int, np.integer)) or seed is None else None)
         self._seed_rows(seed)
         self.core.reset()
+        self._autoreset[:] = False
         if self.render_mode == "human":
             self.render()
         return self.core.obs.copy(), {}
@@ -80,21 +115,32 @@ class ArmVectorEnv(VectorEnv):
         core = self.core
         if actions.shape != (self.num_envs, 2):
             raise ValueError(f"actions must have shape ({self.num_envs}, 2), got {actions.shape}")
-        core.action_in[...] = actions
-        core.step(core.action_in)
-        if self._step_limit:
-            core.truncated |= (core.steps >= self.max_episode_steps) & ~core.terminated
+        pending = self._autoreset  # NEXT_STEP: rows whose episode ended at the previous step
+        if not pending.all():
+            # One batch step for every row: a pending row is stepped too (a wasted action
+            # period, nothing more: its own random stream is untouched) and reset below.
+            core.action_in[...] = actions
+            core.step(core.action_in)
+            if self._step_limit:
+                core.truncated |= (core.steps >= self.max_episode_steps) & ~core.terminated
+        if pending.any():
+            core.reset(pending)  # reward 0, flags False, sample 0 observed
         obs = core.obs.copy()
         rewards = core.reward.copy()
         terminated = core.terminated.copy()
         truncated = core.truncated.copy()
         infos: dict[str, Any] = {}
         done = terminated | truncated
-        if done.any():
-            for i in np.flatnonzero(done):
-                infos = self._add_info(infos, {"final_obs": obs[i].copy(), "final_info": core.final_info(i)}, i)
-            core.reset(done)
-            obs[done] = core.obs[done]
+        if self.autoreset_mode is AutoresetMode.SAME_STEP:
+            if done.any():
+                for i in np.flatnonzero(done):
+                    infos = self._add_info(infos, {"final_obs": obs[i].copy(), "final_info": core.final_info(i)}, i)
+                core.reset(done)
+                obs[done] = core.obs[done]
+        else:
+            for i in np.flatnonzero(done):  # the single env's info at its episode's end
+                infos = self._add_info(infos, core.final_info(i), i)
+            self._autoreset = done
         if self.render_mode == "human":
             self.render()
         return obs, rewards, terminated, truncated, infos
@@ -142,6 +188,7 @@ class DahlArmTorqueVectorEnv(ArmVectorEnv):
         backend: str = "sim",
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
+        autoreset_mode: "AutoresetMode | str" = AutoresetMode.NEXT_STEP,
     ) -> None:
         config = EnvConfig.build(
             "torque",
@@ -156,7 +203,9 @@ class DahlArmTorqueVectorEnv(ArmVectorEnv):
             termination_penalty=termination_penalty,
             backend=backend,
         )
-        super().__init__(config, num_envs, max_episode_steps=max_episode_steps, render_mode=render_mode)
+        super().__init__(
+            config, num_envs, max_episode_steps=max_episode_steps, render_mode=render_mode, autoreset_mode=autoreset_mode
+        )
 
 
 class DahlArmResidualVectorEnv(ArmVectorEnv):
@@ -182,6 +231,7 @@ class DahlArmResidualVectorEnv(ArmVectorEnv):
         residual_gate: float | None = None,
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
+        autoreset_mode: "AutoresetMode | str" = AutoresetMode.NEXT_STEP,
     ) -> None:
         config = EnvConfig.build(
             "residual",
@@ -201,4 +251,6 @@ class DahlArmResidualVectorEnv(ArmVectorEnv):
             observe_disturbance=observe_disturbance,
             residual_gate=residual_gate,
         )
-        super().__init__(config, num_envs, max_episode_steps=max_episode_steps, render_mode=render_mode)
+        super().__init__(
+            config, num_envs, max_episode_steps=max_episode_steps, render_mode=render_mode, autoreset_mode=autoreset_mode
+        )
