@@ -13,7 +13,7 @@ import copy
 from pathlib import Path
 from typing import Any
 
-import yaml
+from dahl_gym.yamlio import YamlError, load_yaml
 
 HYPERPARAMS_DIR = Path(__file__).with_name("hyperparams")
 ALGOS = ("sac", "td3", "ppo")
@@ -51,9 +51,9 @@ def load_hyperparams(algo: str, overrides: "list[str] | dict[str, Any] | None" =
         raise HyperparameterError(f"unknown algorithm {algo!r}; valid: {', '.join(ALGOS)}")
     path = Path(path) if path is not None else HYPERPARAMS_DIR / f"{algo}.yml"
     try:
-        data = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise HyperparameterError(f"{path}: {exc}") from None
+        data = load_yaml(path)
+    except YamlError as exc:
+        raise HyperparameterError(str(exc)) from None
     if not isinstance(data, dict) or not isinstance(data.get(ENV_ID), dict):
         raise HyperparameterError(f"{path}: expected a mapping with a {ENV_ID!r} block")
     hp = copy.deepcopy(data[ENV_ID])
@@ -75,14 +75,9 @@ def parse_overrides(overrides: "list[str] | dict[str, Any] | None") -> dict[str,
         if not sep or not key:
             raise HyperparameterError(f"--hp expects key=value, got {item!r}")
         try:
-            value = yaml.safe_load(text) if text.strip() else None
-        except yaml.YAMLError as exc:
+            value = load_yaml(text) if text.strip() else None  # 1e-3 is a float, as in the files
+        except YamlError as exc:
             raise HyperparameterError(f"--hp {key}: cannot parse {text!r} ({exc})") from None
-        if isinstance(value, str):  # YAML 1.1 reads 1e-3 as a string
-            try:
-                value = float(value)
-            except ValueError:
-                pass
         out[key] = value
     return out
 

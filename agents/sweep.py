@@ -33,7 +33,7 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-import yaml
+from dahl_gym.yamlio import YamlError, load_yaml
 
 from .hyperparams import ALGOS
 
@@ -62,9 +62,9 @@ def load_config(path: "str | Path") -> dict:
     if not path.is_file():
         raise SweepConfigError(f"{path}: no such file")
     try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as exc:
-        raise SweepConfigError(f"{path}: {exc}") from None
+        data = load_yaml(path) or {}
+    except YamlError as exc:
+        raise SweepConfigError(str(exc)) from None
     if not isinstance(data, dict):
         raise SweepConfigError(f"{path}: expected a mapping")
     unknown = sorted(set(data) - set(DEFAULTS))

@@ -26,9 +26,7 @@ write YAML or TOML files of the same shape (``docs/scenarios.md``)::
 
 from __future__ import annotations
 
-import functools
 import math
-import re
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
@@ -535,9 +533,9 @@ def load_scenario(path: "str | Path") -> Scenario:
             with path.open("rb") as fh:
                 data = tomllib.load(fh)
         elif suffix in (".yaml", ".yml"):
-            import yaml
+            from .yamlio import load_yaml
 
-            data = yaml.load(path.read_text(), Loader=_yaml_loader())  # noqa: S506 - a SafeLoader subclass
+            data = load_yaml(path)
         else:
             raise ParameterError(f"{path}: a scenario file must end in {', '.join(SCENARIO_FILE_SUFFIXES)}")
     except ParameterError:
@@ -550,28 +548,6 @@ def load_scenario(path: "str | Path") -> Scenario:
         return Scenario.from_dict(data, default_name=path.stem)
     except ParameterError as exc:
         raise ParameterError(f"{path}: {exc}") from None
-
-
-@functools.cache
-def _yaml_loader():
-    import yaml
-
-    class Loader(yaml.SafeLoader):
-        """SafeLoader that also reads ``1e-3`` as a float (YAML 1.1 would read a string)."""
-
-    Loader.add_implicit_resolver(
-        "tag:yaml.org,2002:float",
-        re.compile(
-            r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
-            |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
-            |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
-            |[-+]?\.(?:inf|Inf|INF)
-            |\.(?:nan|NaN|NAN))$""",
-            re.X,
-        ),
-        list("-+0123456789."),
-    )
-    return Loader
 
 
 # --- the shipped scenarios (after load_scenario: they are read with it) -----------------
