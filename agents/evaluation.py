@@ -40,13 +40,13 @@ from .policy_io import NumpyPolicy, load_policy
 EVAL_SEED_BASE = 20_000
 DEFAULT_SEEDS = 5
 
-# Two-sided 95 % Student-t quantiles, df = 1..30 (beyond: 1.96).
-_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,
-         2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042)  # fmt: skip
-
-
 def t95(df: int) -> float:
-    return _T975[df - 1] if 1 <= df <= len(_T975) else 1.96
+    """The two-sided 95 % Student-t quantile with ``df`` degrees of freedom (``t.ppf(0.975, df)``)."""
+    try:
+        from scipy.stats import t
+    except ImportError as exc:  # pragma: no cover - exercised only without the extra
+        raise ImportError("the 95 % intervals need scipy (the 'rl' extra): pip install -e '.[rl]'") from exc
+    return float(t.ppf(0.975, df))
 
 
 def mean_ci(values) -> tuple[float, float]:

@@ -15,7 +15,7 @@ pytest.importorskip("stable_baselines3")
 torch = pytest.importorskip("torch")
 
 from agents import PolicyFileError, ResidualController, load_policy  # noqa: E402
-from agents.evaluation import mean_ci  # noqa: E402
+from agents.evaluation import mean_ci, t95  # noqa: E402
 from agents.hyperparams import HyperparameterError, load_hyperparams, parse_overrides, split_hyperparams  # noqa: E402
 from agents.policy_io import NumpyPolicy  # noqa: E402
 from agents.training import ALGO_CLASSES, Trainer, build_model, make_venv, policy_from_model  # noqa: E402
@@ -302,10 +302,26 @@ def test_hyperparams_files_and_overrides():
         load_hyperparams("dqn")
 
 
-def test_mean_ci():
+def test_t_quantile_equals_the_closed_forms():
+    # Student-t quantiles with 1 and 2 degrees of freedom have closed forms (Cauchy; t_2).
+    p = 0.975
+    assert t95(1) == pytest.approx(np.tan(np.pi * (p - 0.5)), rel=1e-12)
+    assert t95(2) == pytest.approx((2 * p - 1) / np.sqrt(2 * p * (1 - p)), rel=1e-12)
+    assert t95(10**6) == pytest.approx(1.959964, abs=1e-5)  # the normal quantile in the limit
     m, ci = mean_ci([1.0, 2.0, 3.0])
-    assert m == 2.0 and ci == pytest.approx(4.303 * 1.0 / np.sqrt(3))
+    assert m == 2.0 and ci == pytest.approx(t95(2) / np.sqrt(3), rel=1e-12)
     assert mean_ci([5.0]) == (5.0, 0.0)
+
+
+@pytest.mark.parametrize("n", [2, 4, 40])
+def test_mean_ci_covers_the_mean_95_percent_of_the_time(n):
+    # Coverage by simulation: 4000 normal samples of size n; a 95 % interval holds the true
+    # mean in 95 % +- 1.5 % of them (binomial sd 0.34 %). The normal quantile 1.96 instead
+    # of t would cover 70 % (n = 2) and 86 % (n = 4).
+    rng = np.random.default_rng(n)
+    samples = rng.normal(3.0, 2.0, (4000, n))
+    hits = [abs(m - 3.0) <= ci for m, ci in map(mean_ci, samples)]
+    assert np.mean(hits) == pytest.approx(0.95, abs=0.015)
 
 
 # --- tiny training runs ----------------------------------------------------------------------------
