@@ -13,6 +13,7 @@ import copy
 from pathlib import Path
 from typing import Any
 
+from dahl_gym import defaults
 from dahl_gym.yamlio import YamlError, load_yaml
 
 HYPERPARAMS_DIR = Path(__file__).with_name("hyperparams")
@@ -35,6 +36,9 @@ TRAINING_KEYS = {
 }
 #: Arguments of the residual env settable from the hyperparameters.
 ENV_KEYS = ("residual_scale", "action_period", "torque_penalty", "termination_penalty", "duration", "observe_disturbance", "residual_gate")
+#: Entries a file may leave out: the project's defaults (:mod:`dahl_gym.defaults`, where the
+#: ``+dob`` reference takes its bound from too), so the residual bound is written once.
+DEFAULTS = {"residual_scale": defaults.RESIDUAL_SCALE, "action_period": defaults.ACTION_PERIOD}
 
 
 class HyperparameterError(ValueError):
@@ -44,6 +48,7 @@ class HyperparameterError(ValueError):
 def load_hyperparams(algo: str, overrides: "list[str] | dict[str, Any] | None" = None, path: "str | Path | None" = None) -> dict:
     """The hyperparameters of ``algo`` for the residual env, with ``overrides`` applied.
 
+    Entries of :data:`DEFAULTS` the file does not set take the project's defaults.
     overrides: ``["key=value", ...]`` (CLI form) or a ``{key: value}`` mapping.
     path: another YAML file (default ``agents/hyperparams/<algo>.yml``).
     """
@@ -56,7 +61,7 @@ def load_hyperparams(algo: str, overrides: "list[str] | dict[str, Any] | None" =
         raise HyperparameterError(str(exc)) from None
     if not isinstance(data, dict) or not isinstance(data.get(ENV_ID), dict):
         raise HyperparameterError(f"{path}: expected a mapping with a {ENV_ID!r} block")
-    hp = copy.deepcopy(data[ENV_ID])
+    hp = {**DEFAULTS, **copy.deepcopy(data[ENV_ID])}
     for key, value in parse_overrides(overrides).items():
         set_dotted(hp, key, value)
     return hp

@@ -293,13 +293,30 @@ def test_hyperparams_files_and_overrides():
     hp = load_hyperparams("sac", ["learning_rate=1e-3", "policy_kwargs.net_arch=[64,64]", "normalize=true"])
     assert hp["learning_rate"] == 1e-3 and hp["policy_kwargs"]["net_arch"] == [64, 64] and hp["normalize"] is True
     assert hp["policy_kwargs"]["log_std_init"] == -3.0  # the rest of the mapping stays
-    sb3, training, env = split_hyperparams(load_hyperparams("sac", {"residual_scale": 0.2}))
+    sb3, training, env = split_hyperparams(load_hyperparams("sac", {"residual_scale": 0.3}))
     assert "learning_rate" in sb3 and "n_envs" in training
-    assert env == {"residual_scale": 0.2, "observe_disturbance": True, "residual_gate": 0.05}
+    assert env == {"residual_scale": 0.3, "action_period": 10, "observe_disturbance": True, "residual_gate": 0.05}
     with pytest.raises(HyperparameterError, match="key=value"):
         parse_overrides(["learning_rate"])
     with pytest.raises(HyperparameterError, match="unknown algorithm"):
         load_hyperparams("dqn")
+
+
+def test_hyperparams_take_the_residual_bound_and_period_from_dahl_gym_defaults(tmp_path, monkeypatch):
+    from agents import hyperparams
+    from dahl_gym import defaults
+    from dahl_gym.yamlio import load_yaml
+
+    sac = load_hyperparams("sac")  # sac.yml sets neither: the project's defaults
+    assert (sac["residual_scale"], sac["action_period"]) == (defaults.RESIDUAL_SCALE, defaults.ACTION_PERIOD) == (0.2, 10)
+    assert "residual_scale" not in load_yaml(hyperparams.HYPERPARAMS_DIR / "sac.yml")["DahlArmResidual-v0"]
+    assert load_hyperparams("td3")["residual_scale"] == load_hyperparams("ppo")["residual_scale"] == 0.1  # their runs' bound
+    own = tmp_path / "own.yml"
+    own.write_text("DahlArmResidual-v0:\n  residual_scale: 0.05\n  learning_rate: 1e-3\n")
+    hp = load_hyperparams("sac", path=own)
+    assert hp["residual_scale"] == 0.05 and hp["action_period"] == 10 and hp["learning_rate"] == 1e-3  # a float
+    monkeypatch.setitem(hyperparams.DEFAULTS, "residual_scale", 0.25)  # read from the one table, not copied
+    assert load_hyperparams("sac")["residual_scale"] == 0.25
 
 
 def test_t_quantile_equals_the_closed_forms():

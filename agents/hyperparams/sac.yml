@@ -28,6 +28,8 @@ DahlArmResidual-v0:
   checkpoint_freq: 50000   # env steps between checkpoints
   torch_threads: 1
   # --- env arguments ---
-  residual_scale: 0.2      # residual bound, x torque limit: 3 / 0.8 Nm (lab's joint-2 disturbance reaches 0.66 Nm)
+  # residual_scale (residual bound, x torque limit) and action_period are not set here: they are
+  # the project's defaults, dahl_gym/defaults.py RESIDUAL_SCALE = 0.2 (3 / 0.8 Nm; lab's joint-2
+  # disturbance reaches 0.66 Nm; also the +dob bound) and ACTION_PERIOD = 10 ms.
   observe_disturbance: true  # the observation ends with the disturbance observer's d_hat (which rig is this?)
   residual_gate: 0.05      # the residual acts only where d_hat's envelope exceeds 5 % of its bound (paper: never)

@@ -27,5 +27,7 @@ DahlArmResidual-v0:
   checkpoint_freq: 50000
   torch_threads: 1
   # --- env arguments ---
+  # action_period: the project's default (dahl_gym/defaults.py ACTION_PERIOD = 10 ms).
+  residual_scale: 0.1      # residual bound, x torque limit; not dahl_gym/defaults.py's 0.2 (SAC's): this file's runs used 0.1
   observe_disturbance: true  # the observation ends with the disturbance observer's d_hat (which rig is this?)
   residual_gate: 0.05      # the residual acts only where d_hat's envelope exceeds 5 % of its bound (paper: never)
