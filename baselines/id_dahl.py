@@ -5,7 +5,7 @@
     xdot  = -Psi(qdot)[x + K0 w~] + qdot + K0[Kv w~ + Ki xi]                               (7)
     zhat  = x + K0 w~                                                                      (8)
 
-Sample ordering (equations.md, fact 2): at sample k the observer state x is first
+Sample ordering (docs/physics.md, fact 2): at sample k the observer state x is first
 advanced over one period with the *current* sample (qdot_k, w~_k, xi_k held, exact
 exponential step), then zhat_k = x_k + K0 w~_k enters the torque, then xi is
 integrated. Forming zhat from the previous sample's x makes the loop diverge at 1 ms

@@ -1,4 +1,4 @@
-"""PD+ with a Dahl-model observer, eqs. (17)-(19) (reconstructed, see equations.md).
+"""PD+ with a Dahl-model observer, eqs. (17)-(19) (reconstructed, see docs/physics.md).
 
     tau    = (28) with Fc sign(qdot) replaced by Sigma0 zhat                    (17)-(18)
     zhatdot = -Psi(qdot) zhat + qdot + K0 s,   s = w~ + Lambda xi,   K0 >= 0     (19)

@@ -20,10 +20,10 @@ over each sample the model bristle moves exactly as Dahl's eq. (2) in displaceme
 (``dz/dq = 1 - z sgn(dq) / z_ss``) says for the measured displacement, as the plant's
 bristle does, and ``int f_hat dt`` is ``sigma0`` times the trapezoid of ``z_hat`` plus
 ``fv`` times the displacement (exact). So on the ``paper`` plant, which *is* that model,
-``d_hat`` is only the sampling error: 0.00016 / 0.00008 Nm RMS with pd-dahl (with the
-bristle advanced from the sampled velocity instead it would be 0.006 Nm, enough for a
-policy leaning on it to spoil paper's L2_T); on ``lab`` it carries the payload, the
-rigid-body errors and the friction the model misses (0.76 / 0.34 Nm RMS).
+``d_hat`` is only the sampling error: 0.00016 / 0.00008 Nm RMS with pd-dahl over the
+10 s trial (with the bristle advanced from the sampled velocity instead it would be
+0.006 Nm, enough for a policy leaning on it to spoil paper's L2_T); on ``lab`` it carries
+the payload, the rigid-body errors and the friction the model misses (0.76 / 0.34 Nm RMS).
 
 Discrete form, per 1 ms sample k, from the measured ``q_k``, ``qdot_k`` and the torque
 ``tau_{k-1}`` commanded over the previous sample (held, so its integral is exact)::

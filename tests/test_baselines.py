@@ -145,7 +145,7 @@ def test_dob_compensation_leaves_the_model_plant_and_corrects_lab():
 
 
 # --- each controller against its equations, per joint and per sample ------------------------
-# The four laws written out again in plain numpy from docs/physics.md (equations.md): the
+# The four laws written out again in plain numpy from docs/physics.md: the
 # model terms from ArmParams' documented formulas, the observers with the exact solution
 # of zdot = -a z + u over one period. Each reference keeps its own xi and observer state
 # and is fed the measurements the controller got in a closed loop on a rig, so a gain
@@ -173,7 +173,7 @@ class _Model:
 
 
 def _relax(z, u, a, h):
-    """zdot = -a z + u over h with a, u held, per joint (equations.md, fact 1)."""
+    """zdot = -a z + u over h with a, u held, per joint (docs/physics.md, fact 1)."""
     small = a * h < 1e-9
     safe = np.where(small, 1.0, a)
     return np.where(small, z + (u - a * z) * h, u / safe + (z - u / safe) * np.exp(-safe * h))

@@ -1,7 +1,7 @@
 """Drawing the arm and its velocity-error trace (matplotlib, imported only here, lazily).
 
 The arm is drawn with the CICESE Pelican geometry behind the paper's coefficients
-(equations.md): links l1 = l2 = 0.26 m, q = 0 hanging straight down.
+(docs/physics.md): links l1 = l2 = 0.26 m, q = 0 hanging straight down.
 """
 
 from __future__ import annotations

@@ -110,7 +110,8 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def find_policy_loader():
-    """agents' ``ResidualController`` (the exported-policy loader), or None if absent."""
+    """``agents.ResidualController`` (the exported-policy runner, numpy only), or None if the
+    ``agents`` package of this distribution cannot be imported."""
     import importlib
 
     for module in ("agents", "agents.residual", "agents.residual_controller", "agents.export", "agents.controller"):
@@ -128,8 +129,8 @@ def load_policy(path: str, input_error: type[Exception]):
     loader = find_policy_loader()
     if loader is None:
         raise input_error(
-            "--policy: exported residual policies come with the agents issue (`dahl-gym export` and "
-            "agents.ResidualController); this tree has no ResidualController yet. Run a baseline with --controller."
+            "--policy: running an exported residual policy (`dahl-gym export`) needs agents.ResidualController, "
+            "and the agents package could not be imported. Run a baseline with --controller."
         )
     if not Path(path).is_file():
         raise input_error(f"--policy: {path}: no such file")

@@ -28,7 +28,7 @@ from ..defaults import ENCODER_COUNTS
 from ..params import SAMPLE_PERIOD
 
 Pair = tuple[float, float]
-DEFAULT_COUNTS_PER_REVOLUTION = ENCODER_COUNTS  # the motor model's encoders (equations.md)
+DEFAULT_COUNTS_PER_REVOLUTION = ENCODER_COUNTS  # the motor model's encoders (docs/physics.md)
 
 
 class DriverError(RuntimeError):

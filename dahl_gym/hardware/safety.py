@@ -43,7 +43,7 @@ def _pair(name: str, value, positive: bool = True) -> Pair:
 
 @dataclass(frozen=True)
 class SafetyLimits:
-    """What the arm side enforces. Defaults: the motor model's peaks (equations.md) and
+    """What the arm side enforces. Defaults: the motor model's peaks (docs/physics.md) and
     limits the paper's trial stays well inside (peak |qdot| 4.3 rad/s, q in [-0.14, 2.23] rad).
 
     torque_limit: per-joint clip, Nm (finite). velocity_limit: trip on |measured qdot|,
