@@ -13,15 +13,20 @@ Every field is inert at its default, so ``Scenario()`` is the paper's plant with
 sensing and actuation. The controllers always keep the nominal (paper) model: the
 scenario only changes the rig they run on. Parameters are addressed by dotted keys
 (``"friction.static_ratio"``); :data:`PARAMETERS` maps each key to its
-:class:`~dahl_gym.params.Spec` (kind, unit, interval, meaning).
+:class:`~dahl_gym.specs.Spec` (kind, unit, interval, meaning).
 
-Named scenarios are in :data:`SCENARIOS` (``paper``, ``lab``, ``randomized``); users
-write YAML or TOML files of the same shape (``docs/scenarios.md``)::
+Named scenarios are in :data:`SCENARIOS` (``paper``, ``lab``, ``randomized``,
+``lab-matched``); ``lab`` and ``randomized`` ship as YAML files
+(``dahl_gym/data/scenarios/``) read with :func:`load_scenario`, as users' YAML or TOML
+files of the same shape are (``docs/scenarios.md``). The truth plant takes one route:
+:func:`pack_truth` (values -> packed arrays), the drift, :func:`unpack_truth`::
 
     from dahl_gym.scenarios import get_scenario
     lab = get_scenario("lab")                  # or get_scenario("my_rig.yaml")
     truth = lab.truth_params()                 # PlantParams of the truth plant
     values = lab.sample(rng, num_envs=8)       # per-env values (draws if randomized)
+    arm, fric = pack_truth(values)             # (8, ARM_SIZE), (8, 2, FRICTION_SIZE): the rig's
+    unpack_truth(arm[0], fric[0])              # PlantParams of env 0
 """
 
 from __future__ import annotations
