@@ -69,6 +69,13 @@ class RawClient:
             if (kind is None or packet.kind == kind) and (reply_to is None or packet.body.reply_to == reply_to):
                 return packet
 
+    def measurement(self, after_seq: int = 0, timeout: float | None = None) -> P.Packet | None:
+        """The next measurement newer than ``after_seq`` (lockstep re-sends are skipped)."""
+        while True:
+            packet = self.receive(P.Kind.MEASUREMENT, timeout=timeout)
+            if packet is None or packet.seq > after_seq:
+                return packet
+
     def hello(self, timeout: float | None = None) -> P.StatusBody | None:
         nonce = secrets.randbits(63) or 1
         self.hello_packet = P.encode(P.Kind.CONTROL, 0, nonce, P.ControlBody(P.Op.HELLO), self.key, timestamp_ns=time.time_ns())
@@ -103,7 +110,7 @@ class RawClient:
         reply = self.control(P.Op.ARM, flags=flags, periods=periods, q0=q0 or (0.0, 0.0), seed=seed or 0)
         if reply is None or reply.result != P.Result.OK:
             return {"result": None if reply is None else P.Result(reply.result), "periods": 0, "fault": None}
-        seen = 0
+        seen = last_seq = 0
         deadline = start + time_limit
         fault = 0
         while time.monotonic() < deadline:
@@ -113,8 +120,9 @@ class RawClient:
             if packet.kind == P.Kind.STATUS and packet.body.reply_to == 0 and packet.body.state == P.State.FAULT:
                 fault = packet.body.fault
                 break
-            if packet.kind != P.Kind.MEASUREMENT:
+            if packet.kind != P.Kind.MEASUREMENT or packet.seq <= last_seq:  # (a lockstep re-send)
                 continue
+            last_seq = packet.seq
             seen += 1
             if packet.body.sample >= periods:  # the final sample: the arm side disarms by itself
                 break
