@@ -2,7 +2,7 @@
 
     dahl-gym reproduce [--scenario NAME|FILE] [--out DIR]   the four-controller comparison
     dahl-gym simulate --torque IN.csv --out OUT.csv   open-loop replay of a torque log
-    dahl-gym check [ID ...]                           the environment sanity suite (exit 1 on failure)
+    dahl-gym check [ID ...] [--allow-skip]            the environment sanity suite (exit 1 on failure or skip)
     dahl-gym serve [--driver emulator] [--mode realtime|lockstep]   the arm side of the hardware link
     dahl-gym run --backend sim|udp://HOST:PORT [--controller NAME]  the paper's trial on a backend
     dahl-gym train --baseline pd-dahl --algo sac --out runs/NAME    train a residual policy (extra rl)
@@ -155,11 +155,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 # --- check ---------------------------------------------------------------------------
 def cmd_check(args: argparse.Namespace) -> int:
-    """Run the env sanity suite (dahl_gym.envs.checks); exit 1 if a check fails."""
+    """Run the env sanity suite (dahl_gym.envs.checks); exit 1 if a check fails or was skipped
+    (a check that could not run is not a pass) unless --allow-skip."""
     import gymnasium as gym
 
     from dahl_gym import ENV_IDS
-    from dahl_gym.envs.checks import CHECKS, format_report, run_checks
+    from dahl_gym.envs.checks import CHECKS, format_report, run_checks, suite_passed
 
     env_ids = args.ids or list(ENV_IDS)
     unknown = [i for i in env_ids if i not in gym.registry]
@@ -178,7 +179,9 @@ def cmd_check(args: argparse.Namespace) -> int:
             raise InputError(f"--scenario: {exc}") from None
     results = run_checks(env_ids, checks=checks, **kwargs)
     print(format_report(results))
-    return 0 if all(r.ok for r in results) else 1
+    if any(r.status == "skip" for r in results) and not args.allow_skip:
+        print("a skipped check could not run and counts as not passed; pass --allow-skip to accept skips", file=sys.stderr)
+    return 0 if suite_passed(results, allow_skip=args.allow_skip) else 1
 
 
 # --- serve / run (the hardware backend: dahl_gym.hardware, docs/hardware.md) ----------
@@ -350,11 +353,14 @@ def build_parser() -> argparse.ArgumentParser:
         description="For each id (default: every id in dahl_gym.ENV_IDS): Gymnasium's check_env on the "
         "unwrapped env (warnings are errors), SB3's check_env, seeded determinism, single vs vector "
         "equivalence, zero residual equals the baseline's run_trial exactly, finite outputs under random "
-        "actions. Prints a report; exit code 1 if any check fails.",
+        "actions, the return maps to info['l2t'], seeds honoured, episodes exactly the horizon long, the "
+        "residual within its bound. Prints a report; exit code 1 if any check fails or could not run (SKIP) "
+        "unless --allow-skip; checks that do not apply to an id are N/A.",
     )
     p.add_argument("ids", nargs="*", metavar="ID", help="env ids (default: all registered arm envs)")
     p.add_argument("--scenario", default=None, metavar="NAME|FILE", help="scenario for every env (default: the id's)")
     p.add_argument("--only", default=None, metavar="CHECK[,CHECK]", help="run only these checks")
+    p.add_argument("--allow-skip", action="store_true", help="exit 0 when checks were skipped (could not run) and none failed")
     p.set_defaults(func=cmd_check)
 
     from dahl_gym.hardware.commands import add_run_arguments, add_serve_arguments

@@ -438,6 +438,6 @@ def test_check_cli_bad_input(capsys):
     assert "unknown" in capsys.readouterr().err
 
 
-def test_report_lists_skips_with_reasons():
+def test_report_lists_checks_that_do_not_apply_with_reasons():
     results = run_checks([TORQUE], checks=["zero_residual_is_baseline"])
-    assert results[0].status == "skip" and "no baseline" in format_report(results)
+    assert results[0].status == "n/a" and "no baseline" in format_report(results)

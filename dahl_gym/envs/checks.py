@@ -4,7 +4,13 @@
     assert_env_ok("DahlArmResidual-v0", scenario="lab")      # raises AssertionError with a report
     results = run_checks(["DahlArmTorque-v0"])               # list of CheckResult
 
-Checks (each passes, fails with a message, or is skipped with the reason):
+Each check passes, fails with a message, is skipped with the reason when it could not run
+(a missing optional dependency, or an env that never reaches what the check measures), or
+does not apply to the id (``n/a``, e.g. residual checks on the direct-torque env). A skip
+is not a pass: ``dahl-gym check`` exits 1 on a skip unless ``--allow-skip`` is given, and
+:func:`assert_env_ok` raises on one unless ``allow_skip=True``.
+
+Checks:
 
 1. ``gymnasium_check_env``: :func:`gymnasium.utils.env_checker.check_env` on the unwrapped
    env, every warning an error.
@@ -12,16 +18,35 @@ Checks (each passes, fails with a message, or is skipped with the reason):
 3. ``determinism``: two envs seeded alike, the same actions, bit-identical outputs,
    across an episode boundary.
 4. ``single_vs_vector``: row i of ``gym.make_vec(id, num_envs=3)`` reset with seed s
-   equals ``gym.make(id)`` reset with seed s + i, step for step, across autoresets.
+   equals ``gym.make(id)`` reset with seed s + i, step for step, across autoresets, in
+   both autoreset modes (``next_step``, the default, and ``same_step``).
 5. ``zero_residual_is_baseline``: the residual env with zero action over the paper
    trajectory gives exactly the L2_T and peaks of ``run_trial`` (as ``reproduce``) for the
    scenario and the same rig seed (direct-torque ids: skipped, no baseline).
 6. ``finite_random_actions``: random, out-of-range and extreme actions give finite
    observations (inside the observation space) and rewards.
+7. ``return_is_l2t``: with no torque or termination penalty the episode return R of N
+   policy steps maps to the last info's ``l2t``: ``l2t = sqrt(-R / N)`` (docs/envs.md,
+   Rewards: the reward is minus the mean squared *true* velocity error over the step's
+   samples, ``w~(0) = 0``), for the zero action and for seeded random actions.
+8. ``seeding``: ``reset(seed=s)`` on two fresh envs, and again on a used one, gives the
+   same episode; seeds s and s + 1 give different ones wherever something is drawn (the
+   scenario's randomization or sensor noise, or a family reference). When the paper
+   reference is used, the check also runs with ``reference="family"``, so an env on a
+   scenario with nothing random (``paper``, ``lab``) still has to honour the seed.
+9. ``episode_length``: zero-action episodes truncate exactly at the horizon
+   ``round(duration / 1 ms) // action_period`` policy steps, never earlier or later, and
+   do not terminate: ``gym.make`` (with its TimeLimit), the bare env (its own
+   truncation) and ``gym.make_vec`` (every row).
+10. ``residual_bound``: at a 1 ms action period (every sample observable), with random,
+    full and out-of-range actions, the commanded torque minus the baseline's torque of
+    the same sample stays within ``residual_scale x torque_limit`` per joint, and reaches
+    it at full action when there is no gate (direct-torque ids: n/a).
 """
 
 from __future__ import annotations
 
+import math
 import time
 import traceback
 import warnings
@@ -33,9 +58,12 @@ import numpy as np
 SHORT_EPISODE = 0.05  # s: episodes this short make the boundary checks cheap
 
 
+STATUSES = ("pass", "fail", "skip", "n/a")
+
+
 @dataclass(frozen=True)
 class CheckResult:
-    """Outcome of one check: ``status`` is ``"pass"``, ``"fail"`` or ``"skip"``."""
+    """Outcome of one check: ``status`` is one of :data:`STATUSES`."""
 
     env_id: str
     name: str
@@ -45,11 +73,21 @@ class CheckResult:
 
     @property
     def ok(self) -> bool:
+        """Not failed (a skip is ok here; :func:`suite_passed` decides about skips)."""
         return self.status != "fail"
 
 
 class Skip(Exception):
-    """Raised inside a check to skip it with a reason."""
+    """Raised inside a check that could not run, with the reason."""
+
+
+class NotApplicable(Exception):
+    """Raised inside a check that does not apply to the env id, with the reason."""
+
+
+def suite_passed(results: list[CheckResult], allow_skip: bool = False) -> bool:
+    """No check failed, and none was skipped unless ``allow_skip``."""
+    return all(r.status != "fail" and (allow_skip or r.status != "skip") for r in results)
 
 
 def _same(a, b, what: str) -> None:
@@ -143,33 +181,54 @@ def check_determinism(env_id: str, kwargs: dict, steps: int | None = None) -> st
 def check_single_vs_vector(env_id: str, kwargs: dict, num_envs: int = 3, steps: int | None = None) -> str:
     short = {**kwargs, "duration": SHORT_EPISODE}
     steps = steps or _episode_steps(env_id, short)
-    venv = gym.make_vec(env_id, num_envs=num_envs, **short)
+    notes = []
+    for mode in ("next_step", "same_step"):
+        autoresets = _single_vs_vector(env_id, short, num_envs, steps, mode)
+        notes.append(f"{mode}: {autoresets} autoresets")
+    return f"{num_envs} rows x {steps} steps equal in both autoreset modes ({', '.join(notes)})"
+
+
+def _single_vs_vector(env_id: str, short: dict, num_envs: int, steps: int, mode: str) -> int:
+    """Row i of the vector env in autoreset ``mode`` against a single env seeded s + i."""
+    venv = gym.make_vec(env_id, num_envs=num_envs, autoreset_mode=mode, **short)
     singles = [gym.make(env_id, **short) for _ in range(num_envs)]
     seed = 2024
     v_obs, _ = venv.reset(seed=seed)
     s_obs = [env.reset(seed=seed + i)[0] for i, env in enumerate(singles)]
     for i in range(num_envs):
-        _same(v_obs[i], s_obs[i], f"reset row {i} obs")
+        _same(v_obs[i], s_obs[i], f"{mode}: reset row {i} obs")
     actions = _actions(5, steps, (num_envs, 2))
+    pending = [False] * num_envs  # next_step: the row's episode ended at the previous step
     autoresets = 0
     for t, a in enumerate(actions):
         v_obs, v_rew, v_term, v_trunc, v_info = venv.step(a)
+        where = f"{mode}: step {t} row"
         for i, env in enumerate(singles):
-            obs, rew, term, trunc, info = env.step(a[i])
-            _same(np.float64(rew), np.float64(v_rew[i]), f"step {t} row {i} reward")
-            _same(term, bool(v_term[i]), f"step {t} row {i} terminated")
-            _same(trunc, bool(v_trunc[i]), f"step {t} row {i} truncated")
-            if term or trunc:
-                _same(obs, v_info["final_obs"][i], f"step {t} row {i} final obs")
-                for key, value in info.items():
-                    _same(value, v_info["final_info"][key][i], f"step {t} row {i} final info {key}")
+            if pending[i]:  # reset by this vector step, its action ignored
                 obs, _ = env.reset()
+                rew, term, trunc = 0.0, False, False
+                pending[i] = False
+            else:
+                obs, rew, term, trunc, info = env.step(a[i])
+            _same(np.float64(rew), np.float64(v_rew[i]), f"{where} {i} reward")
+            _same(term, bool(v_term[i]), f"{where} {i} terminated")
+            _same(trunc, bool(v_trunc[i]), f"{where} {i} truncated")
+            if term or trunc:
                 autoresets += 1
-            _same(obs, v_obs[i], f"step {t} row {i} obs")
+                if mode == "same_step":
+                    _same(obs, v_info["final_obs"][i], f"{where} {i} final obs")
+                    for key, value in info.items():
+                        _same(value, v_info["final_info"][key][i], f"{where} {i} final info {key}")
+                    obs, _ = env.reset()
+                else:
+                    for key, value in info.items():
+                        _same(value, v_info[key][i], f"{where} {i} info {key}")
+                    pending[i] = True
+            _same(obs, v_obs[i], f"{where} {i} obs")
     venv.close()
     for env in singles:
         env.close()
-    return f"{num_envs} rows x {steps} steps equal, {autoresets} autoresets"
+    return autoresets
 
 
 def check_zero_residual(env_id: str, kwargs: dict) -> str:
@@ -177,7 +236,7 @@ def check_zero_residual(env_id: str, kwargs: dict) -> str:
     core = env.unwrapped.core
     if core.config.mode != "residual":
         env.close()
-        raise Skip("direct-torque env: there is no baseline to compare with")
+        raise NotApplicable("direct-torque env: there is no baseline to compare with")
     env.reset(seed=99)
     zero = np.zeros(2, dtype=np.float32)
     while True:
@@ -224,6 +283,183 @@ def check_finite(env_id: str, kwargs: dict, steps: int = 200) -> str:
     return f"{steps} random/extreme actions, all outputs finite"
 
 
+# --- checks of the env's documented contract, on the user's scenario -----------------------
+def _config(env: gym.Env):
+    return env.unwrapped.core.config
+
+
+def _run_episode(env: gym.Env, seed: int, actions=None, max_steps: int | None = None) -> tuple[list, bool, bool, dict]:
+    """One episode from ``reset(seed)``: the zero action, or ``actions[t % len]``.
+
+    Returns (rewards, terminated, truncated, last info); stops after ``max_steps`` steps
+    (then both flags are False)."""
+    env.reset(seed=seed)
+    zero = np.zeros(2, dtype=np.float32)
+    rewards, t = [], 0
+    while max_steps is None or t < max_steps:
+        action = zero if actions is None else actions[t % len(actions)]
+        _, reward, terminated, truncated, info = env.step(action)
+        rewards.append(float(reward))
+        t += 1
+        if terminated or truncated:
+            return rewards, bool(terminated), bool(truncated), info
+    return rewards, False, False, {}
+
+
+def check_return_is_l2t(env_id: str, kwargs: dict) -> str:
+    unpenalised = {**kwargs, "torque_penalty": 0.0, "termination_penalty": 0.0}
+    runs = [("zero action", None, kwargs.get("duration"))]
+    # random actions: over a short episode (a direct-torque env at rest under the zero action
+    # measures its velocity exactly, so only motion tells the true error from the measured)
+    runs.append(("random actions", _actions(17, 1000), min(kwargs.get("duration", 10.0), 1.0)))
+    notes = []
+    for label, actions, duration in runs:
+        env = gym.make(env_id, **{**unpenalised, **({} if duration is None else {"duration": duration})})
+        try:
+            rewards, terminated, truncated, info = _run_episode(env, seed=21, actions=actions)
+        finally:
+            env.close()
+        if not (terminated or truncated):  # pragma: no cover - _run_episode runs to the end
+            raise AssertionError(f"{label}: the episode did not end")
+        from_return = math.sqrt(max(-sum(rewards) / len(rewards), 0.0))
+        if not math.isclose(from_return, info["l2t"], rel_tol=1e-9, abs_tol=1e-15):
+            raise AssertionError(
+                f"{label}: sqrt(-return / {len(rewards)} steps) = {from_return!r} but info['l2t'] = {info['l2t']!r} "
+                "(the reward must be minus the mean squared true velocity error of the step's samples)"
+            )
+        notes.append(f"{label}: {len(rewards)} steps{' (terminated)' if terminated else ''}, L2_T {info['l2t']:.6g}")
+    return "sqrt(-return / steps) = info['l2t'] to 1e-9; " + "; ".join(notes)
+
+
+def _has_randomness(env: gym.Env) -> bool:
+    """Whether an episode draws anything: a non-paper reference, scenario draws or sensor noise."""
+    cfg = _config(env)
+    scenario = getattr(cfg.scenario, "scenario", cfg.scenario)  # the env's adapter, or a Scenario
+    noisy = any(np.any(np.asarray(getattr(scenario.sensing, f)) > 0) for f in ("position_noise", "velocity_noise"))
+    return cfg.reference != "paper" or bool(scenario.randomized) or noisy
+
+
+def _seeded_run(env: gym.Env, seed: int, actions: np.ndarray) -> list:
+    obs, _ = env.reset(seed=seed)
+    out = [obs]
+    for a in actions:
+        obs, reward, terminated, truncated, _ = env.step(a)
+        out += [obs, np.float64(reward)]
+        if terminated or truncated:
+            break
+    return out
+
+
+def check_seeding(env_id: str, kwargs: dict) -> str:
+    variants = [kwargs]
+    if kwargs.get("reference", "paper") == "paper":
+        variants.append({**kwargs, "reference": "family"})
+    notes = []
+    for variant in variants:
+        args = {**variant, "duration": 0.2}
+        actions = _actions(31, 30) * 0.3
+        first, second = gym.make(env_id, **args), gym.make(env_id, **args)
+        try:
+            random = _has_randomness(first)
+            run = _seeded_run(first, 7, actions)
+            label = f"reference={variant.get('reference', 'paper')!r}"
+            for t, (a, b) in enumerate(zip(run, _seeded_run(second, 7, actions))):
+                _same(a, b, f"{label}: two envs reset with seed 7, output {t}")
+            for t, (a, b) in enumerate(zip(run, _seeded_run(first, 7, actions))):
+                _same(a, b, f"{label}: the same env reset again with seed 7, output {t}")
+            other = _seeded_run(second, 8, actions)
+            differ = len(other) != len(run) or any(not np.array_equal(a, b) for a, b in zip(run, other))
+        finally:
+            first.close()
+            second.close()
+        if random and not differ:
+            raise AssertionError(f"{label}: seeds 7 and 8 give the same episode, but the episode draws "
+                                 "(a reference, scenario draws or sensor noise): reset ignores the seed")  # fmt: skip
+        notes.append(f"{label}: seed 7 twice equal" + ((", 7 vs 8 differ" if differ else " (7 vs 8 differ?!)") if random
+                                                        else (", nothing drawn" + (", 7 vs 8 differ" if differ else ""))))  # fmt: skip
+    return "; ".join(notes)
+
+
+def _expected_horizon(env: gym.Env) -> int:
+    """Policy steps per episode from the env's arguments: round(duration / 1 ms) // action period."""
+    from ..params import SAMPLE_PERIOD
+
+    cfg = _config(env)
+    return int(round(cfg.duration / SAMPLE_PERIOD)) // int(cfg.action_period)
+
+
+def _steps_to_truncation(env: gym.Env, horizon: int, seed: int) -> tuple[int, bool]:
+    """Zero-action steps until the episode ends (at most horizon + 2); (steps, terminated)."""
+    rewards, terminated, truncated, _ = _run_episode(env, seed, max_steps=horizon + 2)
+    return len(rewards), terminated
+
+
+def check_episode_length(env_id: str, kwargs: dict) -> str:
+    seeds = (5, 6, 7)  # a zero-action episode that hits a safety limit measures nothing: try another
+    for label, make in (("gym.make", lambda: gym.make(env_id, **kwargs)), ("bare env", lambda: gym.make(env_id, **kwargs).unwrapped)):
+        env = make()
+        try:
+            horizon = _expected_horizon(env)
+            for seed in seeds:
+                steps, terminated = _steps_to_truncation(env, horizon, seed)
+                if not terminated:
+                    break
+            else:
+                raise Skip(f"{label}: zero-action episodes hit a safety limit for seeds {seeds}; the horizon is not reached")
+        finally:
+            env.close()
+        if steps != horizon:
+            when = "early" if steps < horizon else "late (or never, within horizon + 2)"
+            raise AssertionError(f"{label}: the episode ended after {steps} steps, the horizon is {horizon}: truncation {when}")
+    venv = gym.make_vec(env_id, num_envs=2, **kwargs)
+    try:
+        venv.reset(seed=list(seeds[:2]))
+        zero = np.zeros((2, 2), dtype=np.float32)
+        for t in range(1, horizon + 3):
+            _, _, terminated, truncated, _ = venv.step(zero)
+            if terminated.any():
+                raise Skip(f"make_vec: a zero-action row hit a safety limit at step {t}; the horizon is not reached")
+            if truncated.any():
+                break
+        if t != horizon or not truncated.all():
+            raise AssertionError(f"make_vec: rows {np.flatnonzero(truncated).tolist()} truncated after {t} steps, "
+                                 f"the horizon is {horizon}")  # fmt: skip
+    finally:
+        venv.close()
+    return f"gym.make, bare env and make_vec (2 rows) truncate at exactly {horizon} steps"
+
+
+def check_residual_bound(env_id: str, kwargs: dict, steps: int = 400) -> str:
+    env = gym.make(env_id, **{**kwargs, "action_period": 1}).unwrapped
+    try:
+        cfg = _config(env)
+        if cfg.mode != "residual":
+            raise NotApplicable("direct-torque env: there is no baseline torque to bound a residual against")
+        bound = float(cfg.residual_scale) * np.asarray(cfg.torque_limit, dtype=np.float64)
+        gated = bool(cfg.residual_gate)
+        core = env.core
+        actions = _actions(41, steps)
+        actions[::7] = np.sign(actions[::7]) * 4.0  # beyond the action space: clipped to full
+        env.reset(seed=3)
+        largest = np.zeros(2)
+        for t, a in enumerate(actions):
+            baseline = np.array(core.base[0], dtype=np.float64)  # the baseline torque of the coming sample
+            _, _, terminated, truncated, _ = env.step(a)
+            residual = np.abs(np.asarray(core.torque[0], dtype=np.float64) - baseline)
+            if np.any(residual > bound * (1 + 1e-9) + 1e-12):
+                raise AssertionError(f"step {t}: |applied - baseline| = {residual} Nm exceeds the residual bound "
+                                     f"residual_scale x torque_limit = {bound} Nm (action {a})")  # fmt: skip
+            largest = np.maximum(largest, residual)
+            if terminated or truncated:
+                env.reset()
+    finally:
+        env.close()
+    if not gated and not np.allclose(largest, bound, rtol=1e-9, atol=1e-12):
+        raise AssertionError(f"full actions gave at most {largest} Nm of residual, the bound is {bound} Nm")
+    return f"|applied - baseline| <= {bound.tolist()} Nm over {steps} samples" + (
+        " (gated)" if gated else ", reached at full action")
+
+
 CHECKS = {
     "gymnasium_check_env": check_gymnasium,
     "sb3_check_env": check_sb3,
@@ -231,6 +467,10 @@ CHECKS = {
     "single_vs_vector": check_single_vs_vector,
     "zero_residual_is_baseline": check_zero_residual,
     "finite_random_actions": check_finite,
+    "return_is_l2t": check_return_is_l2t,
+    "seeding": check_seeding,
+    "episode_length": check_episode_length,
+    "residual_bound": check_residual_bound,
 }
 
 
@@ -257,6 +497,8 @@ def run_checks(env_ids=None, checks=None, **kwargs) -> list[CheckResult]:
                 status = "pass"
             except Skip as exc:
                 status, message = "skip", str(exc)
+            except NotApplicable as exc:
+                status, message = "n/a", str(exc)
             except Exception as exc:  # noqa: BLE001 - the report names it
                 status = "fail"
                 where = traceback.extract_tb(exc.__traceback__)[-1]
@@ -269,21 +511,23 @@ def format_report(results: list[CheckResult]) -> str:
     """A readable table of the results and a summary line."""
     lines = []
     for r in results:
-        mark = {"pass": "PASS", "fail": "FAIL", "skip": "SKIP"}[r.status]
+        mark = {"pass": "PASS", "fail": "FAIL", "skip": "SKIP", "n/a": "N/A "}[r.status]
         lines.append(f"{mark}  {r.env_id:24s} {r.name:26s} {r.seconds:6.2f} s  {r.message}")
-    failed = [r for r in results if r.status == "fail"]
-    counts = {s: sum(r.status == s for r in results) for s in ("pass", "fail", "skip")}
+    counts = {s: sum(r.status == s for r in results) for s in STATUSES}
     lines.append("")
-    lines.append(
-        f"{counts['pass']} passed, {counts['fail']} failed, {counts['skip']} skipped"
-        + (f"; failed: {', '.join(f'{r.env_id}/{r.name}' for r in failed)}" if failed else "")
-    )
+    summary = f"{counts['pass']} passed, {counts['fail']} failed, {counts['skip']} skipped, {counts['n/a']} not applicable"
+    for status, word in (("fail", "failed"), ("skip", "skipped")):
+        named = [f"{r.env_id}/{r.name}" for r in results if r.status == status]
+        if named:
+            summary += f"; {word}: {', '.join(named)}"
+    lines.append(summary)
     return "\n".join(lines)
 
 
-def assert_env_ok(env_id: str, checks=None, **kwargs) -> list[CheckResult]:
-    """Run the suite on one id; raise ``AssertionError`` with the report if a check fails."""
+def assert_env_ok(env_id: str, checks=None, allow_skip: bool = False, **kwargs) -> list[CheckResult]:
+    """Run the suite on one id; raise ``AssertionError`` with the report if a check fails
+    (or was skipped, unless ``allow_skip``)."""
     results = run_checks([env_id], checks=checks, **kwargs)
-    if not all(r.ok for r in results):
+    if not suite_passed(results, allow_skip=allow_skip):
         raise AssertionError("arm env sanity checks failed:\n" + format_report(results))
     return results
