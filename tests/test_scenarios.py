@@ -515,15 +515,16 @@ def test_controllers_only_see_the_measurement(lab_comparison):
     assert np.all(np.abs(trial.torque) <= np.array(LAB.actuation.torque_limit))
 
 
-def test_reproduce_lab_records_the_scenario(tmp_path, capsys):
+@pytest.mark.parametrize("scenario", [LAB, LAB_MATCHED], ids=["lab", "lab-matched"])
+def test_reproduce_records_the_scenario(tmp_path, capsys, scenario):
     from dahl_gym.cli import main
 
-    assert main(["reproduce", "--scenario", "lab", "--out", str(tmp_path)]) == 0
-    assert "Scenario: lab" in capsys.readouterr().out
+    assert main(["reproduce", "--scenario", scenario.name, "--out", str(tmp_path)]) == 0
+    assert f"Scenario: {scenario.name}\n" in capsys.readouterr().out
     results = json.loads((tmp_path / "results.json").read_text())
-    assert results["scenario"] == "lab"
-    assert Scenario.from_dict(results["scenario_parameters"]) == LAB
-    assert results["truth_plant"]["arm"]["inertia_11"] == LAB.truth_params().arm.inertia_11
+    assert results["scenario"] == scenario.name
+    assert Scenario.from_dict(results["scenario_parameters"]) == scenario
+    assert results["truth_plant"]["arm"]["inertia_11"] == scenario.truth_params().arm.inertia_11
 
 
 def test_reproduce_with_a_scenario_file(tmp_path, capsys):
