@@ -51,7 +51,8 @@ class DahlArmResidualEnv(ArmEnv):
     ``d_hat`` is the momentum disturbance observer of :mod:`dahl_gym.disturbance` (the
     baseline's model, bandwidths 50 + 50 1/s, advanced at every 1 ms sample with the
     measured q, qdot and the torque commanded over the previous sample): the torque the
-    model does not explain, about 0.006 Nm RMS on ``paper`` and tenths of a Nm on ``lab``.
+    model does not explain: with pd-dahl over the 10 s trial 0.00016 / 0.00008 Nm RMS on
+    ``paper`` and 0.76 / 0.34 Nm on ``lab``.
     In units of the residual bound, ``-d_hat`` is the residual that would cancel it.
 
     ## Rewards
