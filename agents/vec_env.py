@@ -109,16 +109,38 @@ class DahlArmVecEnv(VecEnv):
         frames = self.venv.render()
         return list(frames) if frames is not None else [None] * self.num_envs
 
+    # The rows are one batch (one vector env), so an attribute or a method is the same object
+    # for every row: reading it returns that value once per requested row; setting it or
+    # calling a method acts on all rows at once, so it is refused for a strict subset of
+    # rows (it would change the others too) and done once, not once per row.
+    def _rows(self, indices: VecEnvIndices) -> list[int]:
+        rows = [int(i) for i in self._get_indices(indices)]
+        bad = [i for i in rows if not -self.num_envs <= i < self.num_envs]
+        if bad:
+            raise IndexError(f"row index {bad[0]} out of range for {self.num_envs} rows")
+        return [i % self.num_envs for i in rows]
+
+    def _every_row(self, indices: VecEnvIndices, what: str) -> list[int]:
+        rows = self._rows(indices)
+        if set(rows) != set(range(self.num_envs)):
+            raise ValueError(
+                f"{what} for rows {rows} only: the {self.num_envs} rows share one batch, so it would act on every "
+                "row; pass indices=None (all rows) or use a separate DahlArmVecEnv for rows that must differ"
+            )
+        return rows
+
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         value = getattr(self.venv, attr_name)
-        return [value for _ in self._get_indices(indices)]
+        return [value for _ in self._rows(indices)]
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        self._every_row(indices, f"set_attr({attr_name!r})")
         setattr(self.venv, attr_name, value)
 
     def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
-        method = getattr(self.venv, method_name)
-        return [method(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
+        rows = self._every_row(indices, f"env_method({method_name!r})")
+        result = getattr(self.venv, method_name)(*method_args, **method_kwargs)
+        return [result for _ in rows]
 
     def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
         return [False for _ in self._get_indices(indices)]
@@ -193,11 +215,20 @@ class MixedVecEnv(VecEnv):
         return [part.get_attr(attr_name, [j])[0] for part, j in self._part_indices(indices)]
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        by_part: dict[int, tuple[DahlArmVecEnv, list[int]]] = {}
         for part, j in self._part_indices(indices):
-            part.set_attr(attr_name, value, [j])
+            by_part.setdefault(id(part), (part, []))[1].append(j)
+        for part, rows in by_part.values():  # each part once, with its rows (it refuses a strict subset)
+            part.set_attr(attr_name, value, rows)
 
     def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
-        return [part.env_method(method_name, *method_args, indices=[j], **method_kwargs)[0] for part, j in self._part_indices(indices)]
+        pairs = list(self._part_indices(indices))
+        by_part: dict[int, tuple[DahlArmVecEnv, list[int]]] = {}
+        for part, j in pairs:
+            by_part.setdefault(id(part), (part, []))[1].append(j)
+        results = {key: part.env_method(method_name, *method_args, indices=rows, **method_kwargs)[0]
+                   for key, (part, rows) in by_part.items()}  # fmt: skip
+        return [results[id(part)] for part, _ in pairs]
 
     def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
         return [False for _ in self._get_indices(indices)]

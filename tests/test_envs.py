@@ -59,7 +59,7 @@ def test_make_and_make_vec(env_id):
     assert horizon * env.unwrapped.core.period == 10_000
     venv = gym.make_vec(env_id, num_envs=4)
     assert isinstance(venv, ArmVectorEnv)
-    assert venv.metadata["autoreset_mode"] == gym.vector.AutoresetMode.SAME_STEP
+    assert venv.metadata["autoreset_mode"] == gym.vector.AutoresetMode.NEXT_STEP  # as sync/async
     obs, _ = venv.reset(seed=0)
     assert obs.shape == (4, env.observation_space.shape[0]) and obs.dtype == np.float32
     venv.close()
@@ -258,7 +258,7 @@ def test_fixed_termination_penalty():
 
 # --- vector env and SB3 adapter ---------------------------------------------------------------
 def test_vector_env_autoresets_in_the_same_step_and_honours_max_episode_steps():
-    venv = gym.make_vec(RESIDUAL, num_envs=2, max_episode_steps=3)
+    venv = gym.make_vec(RESIDUAL, num_envs=2, max_episode_steps=3, autoreset_mode="same_step")
     venv.reset(seed=[4, 9])
     for _ in range(2):
         _, _, _, truncated, infos = venv.step(np.zeros((2, 2)))
@@ -306,13 +306,55 @@ def test_sb3_vec_env_adapter_reports_terminal_observation():
 
 
 def test_sb3_learns_on_the_adapter():
+    """PPO collects whole episodes through the adapter and takes gradient steps on them."""
     sb3 = pytest.importorskip("stable_baselines3")
+    import torch
+    from stable_baselines3.common.vec_env import VecMonitor
+
     from agents.vec_env import DahlArmVecEnv
 
-    venv = DahlArmVecEnv(RESIDUAL, num_envs=2, duration=0.1)
+    venv = VecMonitor(DahlArmVecEnv(RESIDUAL, num_envs=2, duration=0.1))  # episodes of 10 policy steps
     model = sb3.PPO("MlpPolicy", venv, n_steps=16, batch_size=16, n_epochs=1, seed=0, device="cpu")
+    before = [p.detach().clone() for p in model.policy.parameters()]
     model.learn(64)
+    assert model.num_timesteps == 64
+    episodes = list(model.ep_info_buffer)
+    assert len(episodes) == 6 and all(e["l"] == 10 and -1.0 < e["r"] < 0.0 for e in episodes), episodes
+    changed = [not torch.equal(a, b.detach()) for a, b in zip(before, model.policy.parameters())]
+    assert all(changed), changed  # every layer got a gradient step
     venv.close()
+
+
+def test_sb3_adapter_attributes_and_methods_honour_indices():
+    """The rows share one batch: reads give one value per requested row; writes and calls act
+    on every row once, and are refused for a strict subset of rows."""
+    pytest.importorskip("stable_baselines3")
+    from agents.vec_env import DahlArmVecEnv, MixedVecEnv
+
+    venv = DahlArmVecEnv(RESIDUAL, num_envs=3, duration=0.03)
+    assert venv.get_attr("render_mode") == [None] * 3
+    assert venv.get_attr("num_envs", indices=[0, 2]) == [3, 3] and venv.get_attr("num_envs", indices=1) == [3]
+    with pytest.raises(IndexError, match="out of range"):
+        venv.get_attr("render_mode", indices=[3])
+    venv.set_attr("tag", "a")
+    venv.set_attr("tag", "b", indices=[2, 0, 1])
+    with pytest.raises(ValueError, match="share one batch"):
+        venv.set_attr("tag", "c", indices=[1])
+    assert venv.get_attr("tag", indices=[1]) == ["b"]
+    calls = []
+    venv.set_attr("probe", lambda: calls.append(1) or len(calls))
+    assert venv.env_method("probe") == [1, 1, 1] and calls == [1]  # called once for the batch
+    with pytest.raises(ValueError, match="share one batch"):
+        venv.env_method("probe", indices=[0, 1])
+    assert calls == [1]
+    mixed = MixedVecEnv([venv, DahlArmVecEnv(RESIDUAL, num_envs=1, duration=0.03)])
+    mixed.set_attr("tag", "x")
+    mixed.set_attr("tag", "y", indices=[3])  # every row of the second part
+    assert mixed.get_attr("tag") == ["x", "x", "x", "y"] and mixed.get_attr("tag", indices=[3, 0]) == ["y", "x"]
+    with pytest.raises(ValueError, match="share one batch"):
+        mixed.set_attr("tag", "z", indices=[0, 3])
+    assert mixed.env_method("probe", indices=[0, 1, 2]) == [2, 2, 2] and calls == [1, 1]
+    mixed.close()
 
 
 # --- references -------------------------------------------------------------------------
