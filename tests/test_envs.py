@@ -357,6 +357,45 @@ def test_sb3_adapter_attributes_and_methods_honour_indices():
     mixed.close()
 
 
+# --- a controller scored by SB3's evaluate_policy ---------------------------------------------
+@pytest.mark.parametrize("scenario", ["paper", "lab"])
+def test_evaluate_policy_scores_a_controller_on_the_measurement_view(scenario):
+    """README: predict on the (n, 8) measurement vector lets evaluate_policy score a controller;
+    the return is -H L2_T^2 of the closed loop, the same loop as the baseline's own."""
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    from baselines import MEASUREMENT_FIELDS
+    from dahl_gym.envs import MeasurementObservation
+    from dahl_gym.envs.measurement import FIELDS
+
+    assert FIELDS == MEASUREMENT_FIELDS
+    env = MeasurementObservation(gym.make(TORQUE, scenario=scenario, duration=2.0, torque_penalty=0.0))
+    returns, lengths = evaluate_policy(make_controller("pd-dahl"), env, n_eval_episodes=1, warn=False, return_episode_rewards=True)
+    horizon = env.unwrapped.core.horizon
+    assert lengths == [horizon]
+    baseline = gym.make(RESIDUAL, scenario=scenario, baseline="pd-dahl", duration=2.0)
+    baseline.reset(seed=0)
+    while not (out := baseline.step(np.zeros(2)))[3]:
+        pass
+    assert np.sqrt(-returns[0] / horizon) == pytest.approx(out[4]["l2t"], rel=1e-6)
+
+
+def test_measurement_view_is_si_and_refuses_the_residual_env():
+    from dahl_gym.envs import MeasurementObservation
+
+    env = MeasurementObservation(gym.make(TORQUE, torque_limit=(12.0, 3.0)))
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (8,) and obs.dtype == np.float64 and np.all(obs == 0.0)  # at rest, w_d(0) = 0
+    np.testing.assert_array_equal(env.action_space.high, [12.0, 3.0])
+    obs, *_ = env.step(np.array([12.0, -3.0]))  # full torque: the arm starts to move
+    core = env.unwrapped.core
+    np.testing.assert_array_equal(obs, np.concatenate([core.w_now[0], core.wdot_now[0], core.q_meas[0], core.qdot_meas[0]]))
+    assert obs[6] > 0 > obs[7]
+    with pytest.raises(ValueError, match="direct-torque"):
+        MeasurementObservation(gym.make(RESIDUAL))
+
+
 # --- references -------------------------------------------------------------------------
 def test_paper_reference_matches_run_trial_samples():
     w, wdot = references.paper_reference(10.0, 1e-3)

@@ -6,6 +6,7 @@ counterparts and the SB3 adapter (``agents.vec_env``) are views of one batch-fir
 :data:`ENV_IDS`; see ``docs/envs.md``.
 """
 
+from .measurement import MeasurementObservation
 from .registration import ENV_IDS, register_envs
 from .residual_env import DahlArmResidualEnv
 from .torque_env import DahlArmTorqueEnv
@@ -17,5 +18,6 @@ __all__ = [
     "DahlArmResidualVectorEnv",
     "DahlArmTorqueEnv",
     "DahlArmTorqueVectorEnv",
+    "MeasurementObservation",
     "register_envs",
 ]
