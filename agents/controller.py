@@ -7,7 +7,7 @@ what ``DahlArmResidual-v0`` does around the policy:
 
 * the wrapped baseline computes its torque from the sample's measurement;
 * every ``action_period`` samples (k = 0, P, 2P, ...) the policy observation is built by
-  the env's own code (:func:`dahl_gym.envs.core.observe`) and the policy's deterministic
+  the env's own encoder (:func:`dahl_gym.observation.observe`) and the policy's deterministic
   action, times ``residual_scale * torque_limit``, becomes the held residual;
 * the integral of the measured velocity error is advanced after the sample is observed;
 * for a policy trained with ``observe_disturbance`` (its metadata says so), the
@@ -18,7 +18,9 @@ what ``DahlArmResidual-v0`` does around the policy:
   mismatch gate (:func:`dahl_gym.disturbance.mismatch_gate`), as in the env;
 * the torque is baseline + held residual.
 
-No torch: the policy is the plain-array export of ``dahl-gym export``
+All of it but the policy and the observation is :class:`dahl_gym.residual.ResidualControl`,
+the component the residual env steps, so env and deployed controller agree by
+construction. No torch: the policy is the plain-array export of ``dahl-gym export``
 (:mod:`agents.policy_io`).
 """
 
@@ -29,19 +31,13 @@ from pathlib import Path
 import numpy as np
 
 from baselines import Controller, make_controller
-from dahl_gym.disturbance import DisturbanceObserver, mismatch_gate
-from dahl_gym.envs.core import observe
+from baselines.residual import ResidualBaseline
+from dahl_gym.observation import obs_size, observe
 
 from .policy_io import NumpyPolicy, PolicyFileError, load_policy
 
-# State columns (floats, so Controller.reset's masking applies to all of them).
-_XI = slice(0, 2)  # integral of the measured velocity error, rad
-_HELD = slice(2, 4)  # held residual torque, Nm
-_K = 4  # samples since reset
-_PREV = slice(5, 7)  # torque commanded at the previous sample, Nm (the disturbance observer's input)
 
-
-class ResidualController(Controller):
+class ResidualController(ResidualBaseline):
     """Baseline + held residual of an exported policy (numpy only).
 
     Args:
@@ -49,85 +45,64 @@ class ResidualController(Controller):
         baseline: the controller to wrap; default: rebuilt from the policy's metadata
             (its name and gains).
 
-    ``state`` columns: xi (2, rad), held residual (2, Nm), sample counter (1), previous
-    commanded torque (2, Nm).
+    ``state`` columns: xi (2, rad); the held residual, the sample counter, the previous
+    commanded torque and the observer live in ``control``
+    (:class:`dahl_gym.residual.ResidualControl`, the residual env's own component).
     """
 
     name = "residual"
-    state_size = 7
 
     def __init__(self, policy: "NumpyPolicy | str | Path", baseline: Controller | None = None) -> None:
         self.policy = policy if isinstance(policy, NumpyPolicy) else load_policy(policy)
         meta = self.policy.metadata
         try:
-            self.baseline = baseline if baseline is not None else make_controller(meta["baseline"], **meta["baseline_gains"])
-            self.action_period = int(meta["action_period"])
-            self.torque_limit = np.asarray(meta["torque_limit"], dtype=np.float64).reshape(2)
-            self.action_scale = float(meta["residual_scale"]) * self.torque_limit
+            baseline = baseline if baseline is not None else make_controller(meta["baseline"], **meta["baseline_gains"])
+            action_period = int(meta["action_period"])
+            torque_limit = np.asarray(meta["torque_limit"], dtype=np.float64).reshape(2)
+            residual_scale = float(meta["residual_scale"])
         except (KeyError, TypeError, ValueError) as exc:
             raise PolicyFileError(f"policy metadata unusable for a ResidualController: {exc}") from None
-        if self.action_period < 1:
-            raise PolicyFileError(f"action_period must be >= 1 sample, got {self.action_period}")
+        if action_period < 1:
+            raise PolicyFileError(f"action_period must be >= 1 sample, got {action_period}")
         self.observe_disturbance = bool(meta.get("observe_disturbance", False))
-        self.obs_size = 18 if self.observe_disturbance else 16
+        self.obs_size = obs_size(True, self.observe_disturbance)
         if self.policy.obs_size != self.obs_size:
             raise PolicyFileError(
                 f"a residual policy {'with' if self.observe_disturbance else 'without'} observe_disturbance observes "
                 f"{self.obs_size} entries, this one {self.policy.obs_size}"
             )
         try:
-            self.residual_gate = float(meta.get("residual_gate") or 0.0)
+            gate = float(meta.get("residual_gate") or 0.0)
         except (TypeError, ValueError):
             raise PolicyFileError(f"residual_gate must be a number, got {meta.get('residual_gate')!r}") from None
-        self.observer = None
-        if self.observe_disturbance or self.residual_gate > 0:
-            self.observer = DisturbanceObserver(self.baseline.arm, self.baseline.friction, dt=self.baseline.dt)
-        self.name = f"{self.baseline.name}+{meta.get('algo', 'policy')}"
-        super().__init__(self.baseline.arm, self.baseline.friction, self.baseline.dt)
+        self.name = f"{baseline.name}+{meta.get('algo', 'policy')}"
+        try:
+            super().__init__(baseline, residual_scale, torque_limit, action_period, observer=self.observe_disturbance, gate=gate)
+        except ValueError as exc:
+            raise PolicyFileError(f"policy metadata unusable for a ResidualController: {exc}") from None
+        self._obs = np.zeros((1, self.obs_size), dtype=np.float32)
+
+    @property
+    def residual_gate(self) -> float:
+        return self.control.gate
+
+    @property
+    def observer(self):
+        return self.control.observer
 
     @classmethod
     def load(cls, path: "str | Path", baseline: Controller | None = None) -> "ResidualController":
         """From a ``dahl-gym export`` file; :class:`~agents.policy_io.PolicyFileError` if unreadable."""
         return cls(load_policy(path), baseline)
 
-    def reset(self, num_envs: int | None = None, mask=None) -> None:
-        super().reset(num_envs, mask)
-        if hasattr(self, "baseline"):
-            self.baseline.reset(num_envs, mask)
-            self._base = np.zeros((self.num_envs, 2))
+    def _action(self, w_d, wdot_d, q, qdot) -> np.ndarray:
+        if self._obs.shape[0] != self.num_envs:
             self._obs = np.zeros((self.num_envs, self.obs_size), dtype=np.float32)
-            if self.observer is not None:
-                self.observer.reset_like(self.num_envs, mask)
-
-    def _step(self, w_d, wdot_d, q, qdot, out) -> None:
-        if self.baseline.num_envs != self.num_envs:
-            self.baseline.reset(self.num_envs)
-        base = self._base
-        self.baseline._step(w_d, wdot_d, q, qdot, base)
-        state = self.state
-        error = w_d - qdot
-        dist = None
-        if self.observer is not None:
-            if self.observer.num_envs != self.num_envs:
-                self.observer.reset(self.num_envs)
-            dist = self.observer._update(q, qdot, state[:, _PREV])  # a strided view: numba takes it without a copy
-        act = state[:, _K] % self.action_period == 0
-        if act.any():
-            obs = observe(q, qdot, w_d, wdot_d, base, error, state[:, _XI], self.torque_limit, out=self._obs,
-                          disturbance=dist if self.observe_disturbance else None, action_scale=self.action_scale)  # fmt: skip
-            action = self.policy.act(obs).astype(np.float64)
-            torque = action * self.action_scale  # the env's order of operations: (a * scale) * gate
-            if self.residual_gate > 0:
-                torque *= mismatch_gate(self.observer.envelope, self.residual_gate, self.action_scale)[:, None]
-            state[act, _HELD] = torque[act]
-        state[:, _XI] += self.dt * error
-        state[:, _K] += 1
-        np.add(base, state[:, _HELD], out=out)
-        state[:, _PREV] = out
-
-    def residual_torque(self) -> np.ndarray:
-        """The residual being held, (n, 2) Nm."""
-        return self.state[:, _HELD].copy()
+        control = self.control
+        obs = observe(q, qdot, w_d, wdot_d, control.base, w_d - qdot, self.state[:, 0:2], self.torque_limit, out=self._obs,
+                      disturbance=control.disturbance if self.observe_disturbance else None,
+                      action_scale=self.action_scale)  # fmt: skip
+        return self.policy.act(obs).astype(np.float64)
 
     def gains(self) -> dict:
         return {"baseline": self.baseline.name, **self.baseline.gains(), "action_period": [float(self.action_period)]}

@@ -1,6 +1,6 @@
 """``dahl-gym evaluate``: baselines and residual policies in one table, over seeds.
 
-Everything is scored by ONE loop, :func:`dahl_gym.rollout.run_trial` (the paper's 10 s
+Everything is scored by ONE loop, :func:`dahl_gym.runner.run_trial` (the paper's 10 s
 trial on a scenario's rig, the loop of ``dahl-gym reproduce`` and of a real rig): a
 baseline is a controller, and a residual policy is a controller too
 (:class:`agents.controller.ResidualController`: its baseline plus the exported policy,
@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from baselines import CONTROLLERS, DOB_SUFFIX, is_controller_name, make_controller
-from dahl_gym.rollout import run_trial
+from dahl_gym.runner import run_trial
 from dahl_gym.scenarios import Scenario, get_scenario
 
 from .controller import ResidualController
@@ -104,7 +104,7 @@ def policy_entry(paths: list[str], label: str | None = None, which: str = "best"
 # --- the loop --------------------------------------------------------------------------------
 def score(controller, scenario: Scenario, seed: int) -> dict[str, Any]:
     """One trial (the one loop of baselines and policies): metrics and the error history."""
-    trial = run_trial(controller, scenario, rng=np.random.default_rng(seed))
+    trial = run_trial(controller, scenario, seed=np.random.default_rng(seed))
     torque = trial.torque[:, 0, :]
     return {
         "l2t": float(trial.l2t()[0]),

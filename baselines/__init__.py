@@ -14,6 +14,7 @@ from .id_dahl import IDDahl
 from .id_static import IDStatic
 from .pd_dahl import PDDahl
 from .pd_static import PDStatic
+from .residual import ResidualBaseline
 
 #: Registered controllers by name, in the paper's order.
 CONTROLLERS: dict[str, type[Controller]] = {c.name: c for c in (IDStatic, IDDahl, PDStatic, PDDahl)}
@@ -49,5 +50,5 @@ def is_controller_name(name: str) -> bool:
 
 __all__ = [
     "CONTROLLERS", "MEASUREMENT_FIELDS", "Controller", "DisturbanceCompensated", "IDDahl", "IDStatic", "PDDahl", "PDStatic",
-    "is_controller_name", "make_controller",
+    "ResidualBaseline", "is_controller_name", "make_controller",
 ]  # fmt: skip

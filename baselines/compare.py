@@ -20,7 +20,7 @@ from dahl_gym.metrics import improvement_percent
 from dahl_gym.params import PlantParams
 from dahl_gym.plant import DEFAULT_SUBSTEPS
 from dahl_gym.rig import Rig
-from dahl_gym.rollout import Trial, run_trial
+from dahl_gym.runner import Trial, run_trial
 from dahl_gym.scenarios import Scenario
 
 from . import CONTROLLERS, make_controller
@@ -85,7 +85,7 @@ def compare_baselines(
     """
     rig = Rig(scenario, num_envs=1, substeps=substeps, rng=seed)  # resolves the scenario and its draw
     rig_scenario = scenario if isinstance(scenario, PlantParams) else rig.scenario
-    trials = {name: run_trial(make_controller(name), rig_scenario, substeps=substeps, rng=seed) for name in CONTROLLERS}
+    trials = {name: run_trial(make_controller(name), rig_scenario, substeps=substeps, seed=seed) for name in CONTROLLERS}
     return Comparison(scenario=rig.scenario, trials=trials, seed=seed, truth=rig.truth_params(0))
 
 

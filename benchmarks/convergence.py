@@ -29,7 +29,7 @@ from baselines import CONTROLLERS, make_controller
 from dahl_gym.metrics import l2t
 from dahl_gym.params import EPISODE_DURATION, SAMPLE_PERIOD, PlantParams
 from dahl_gym.plant import DEFAULT_SUBSTEPS, ArmPlant
-from dahl_gym.rollout import run_trial
+from dahl_gym.runner import run_trial
 from dahl_gym.trajectory import desired_acceleration, desired_velocity
 
 from .legacy_plant import LEGACY_SUBSTEPS, LegacyArmPlant
@@ -49,7 +49,7 @@ SETTINGS: dict[str, Callable[[int], ArmPlant]] = {
 
 def paper_l2t(controller: str, plant: ArmPlant, duration: float = EPISODE_DURATION) -> float:
     """L2_T (rad/s, eq. 30) of ``controller`` (paper gains) on ``plant`` (1 env, at rest
-    at q = 0) with ideal sensing: the loop of :func:`dahl_gym.rollout.run_trial` on the
+    at q = 0) with ideal sensing: the loop of :func:`dahl_gym.runner.run_trial` on the
     ``paper`` scenario, for any plant object with ``step`` (tested to give the same L2_T)."""
     steps = int(round(duration / SAMPLE_PERIOD))
     t = np.arange(steps + 1) * SAMPLE_PERIOD

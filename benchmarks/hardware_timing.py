@@ -2,7 +2,7 @@
 
 For each controller it starts ``dahl-gym serve`` (real time, the emulator of the paper's
 arm) in a subprocess on 127.0.0.1, runs the paper's trial through
-:class:`~dahl_gym.hardware.UdpBackend` from this process, and prints the arm side's
+:class:`~dahl_gym.hardware.UdpArm` from this process, and prints the arm side's
 statistics side by side, with the client's compute time relative to the first row:
 
 * ``pd-dahl``: a baseline.
@@ -34,7 +34,9 @@ from pathlib import Path
 import numpy as np
 
 from baselines import make_controller
-from dahl_gym.hardware import UdpBackend, run_backend_trial
+from dahl_gym.defaults import TORQUE_LIMIT
+from dahl_gym.hardware import UdpArm
+from dahl_gym.runner import run_trial
 from dahl_gym.hardware.commands import find_policy_loader
 from dahl_gym.hardware.launch import ServerProcess
 
@@ -51,7 +53,7 @@ def stand_in_policy(path: Path, baseline: str = "pd-dahl", hidden: int = 256, ac
     weights = [rng.normal(size=(hidden, 18)) / 4, rng.normal(size=(hidden, hidden)) / 16, np.zeros((2, hidden))]
     biases = [np.zeros(hidden), np.zeros(hidden), np.zeros(2)]
     meta = {"algo": "stand-in", "baseline": baseline, "baseline_gains": {}, "action_period": action_period,
-            "residual_scale": 0.1, "torque_limit": [15.0, 4.0], "observe_disturbance": True,
+            "residual_scale": 0.1, "torque_limit": list(TORQUE_LIMIT), "observe_disturbance": True,
             "residual_gate": 0.05}  # fmt: skip
     return NumpyPolicy(weights, biases, "relu", "tanh", metadata=meta).save(path)
 
@@ -75,8 +77,8 @@ def run_one(name: str, factory, args, notes: list[str]) -> dict:
     prefix = ["chrt", "-f", str(SERVER_PRIORITY)] if args.rt else []
     controller = factory()
     with ServerProcess(["--watchdog", str(args.watchdog)], prefix=prefix) as server:
-        with UdpBackend(server.uri, timeout=10) as arm:
-            result = run_backend_trial(arm, controller, duration=args.duration)
+        with UdpArm(server.uri, timeout=10) as arm:
+            result = run_trial(controller, arm, duration=args.duration)
     stats = result.stats
     client = stats["client"]
     return {
@@ -92,7 +94,7 @@ def run_one(name: str, factory, args, notes: list[str]) -> dict:
         "fault": stats["fault"],
         "response_p50": client["response_p50_us"],
         "response_p99": client["response_p99_us"],
-        "l2t": result.l2t(),
+        "l2t": float(result.l2t()[0]),
     }
 
 

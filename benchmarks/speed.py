@@ -52,7 +52,7 @@ PAPER_WORKLOAD_START = 1.0
 @lru_cache(maxsize=None)
 def _paper_trial(duration: float):
     from baselines import make_controller
-    from dahl_gym.rollout import run_trial
+    from dahl_gym.runner import run_trial
 
     return run_trial(make_controller("pd-static"), duration=duration)
 

@@ -1,19 +1,21 @@
 """The simulated rig: truth plant + sensing + actuation, batch-first, one sample at a time.
 
-This is the one core that the closed-loop trial (:func:`dahl_gym.rollout.run_trial`),
-the Gymnasium environments and the hardware emulator all step. Per 1 ms sample::
+It implements the one sample interface (:class:`dahl_gym.arm.Arm`) directly; the
+closed-loop trial (:func:`dahl_gym.runner.run_trial`), the Gymnasium environments and the
+hardware emulator all step it. Per 1 ms sample::
 
     rig = Rig("lab", num_envs=8)           # a Scenario, its name, a file, or PlantParams
-    rig.reset(rng=np.random.default_rng(0))  # all rows at rest at q = 0 (draws if randomized)
-    q_meas, qdot_meas = rig.measure()      # what the encoders give now, (n, 2) rad, rad/s
+    m = rig.reset(seed=0)                  # all rows at rest at q = 0 (draws if randomized)
+    m.q, m.qdot                            # what the encoders give now, (n, 2) rad, rad/s
     applied = rig.apply(torque)            # actuation, then the plant advances one period
+    m = rig.measure()                      # sample 1 (rig.current: the same, no copies)
 
 What happens inside :meth:`Rig.apply`, in order: the command is saturated, DAC-quantised
 and optionally delayed by one sample (:mod:`dahl_gym.actuation`); the drifting friction
 parameters are set for the current time; the plant holds the applied torque for one
 period (:class:`dahl_gym.plant.ArmPlant`); the sensors take the next measurement
-(:mod:`dahl_gym.sensing`). The truth state is ``rig.plant.q``, ``.qdot``, ``.z``; a
-controller must only use :meth:`Rig.measure`.
+(:mod:`dahl_gym.sensing`). The truth state is ``rig.plant.q``, ``.qdot``, ``.z`` (also
+``measurement.true_q``, ``.true_qdot``); a controller must only use ``q`` and ``qdot``.
 
 With the ``paper`` scenario (every effect off) the rig is the paper's plant bit for bit.
 """
@@ -27,6 +29,7 @@ import numpy as np
 from numba import njit
 
 from .actuation import Actuators
+from .arm import MEAS_TRUTH, Arm, Measurement
 from .dynamics import as_batch
 from .params import (
     ARM_COUPLING,
@@ -68,8 +71,8 @@ def as_generator(rng: "np.random.Generator | int | None") -> np.random.Generator
     raise TypeError(f"rng must be a numpy Generator, an int seed or None, got {type(rng).__name__}")
 
 
-class Rig:
-    """A batch of ``num_envs`` simulated rigs of one scenario.
+class Rig(Arm):
+    """A batch of ``num_envs`` simulated rigs of one scenario (an :class:`~dahl_gym.arm.Arm`).
 
     Args:
         scenario: a :class:`~dahl_gym.scenarios.Scenario`, a registered name
@@ -79,13 +82,17 @@ class Rig:
         num_envs: batch size n.
         dt: sample period, s. substeps: plant sub-steps per sample.
         rng: numpy Generator (or seed) for randomized draws and noise keys; replaced by
-            the ``rng`` given to :meth:`reset` (which also takes one generator per row).
+            the ``seed`` given to :meth:`reset` (which also takes one seed per row).
 
     The constructor resets every row. Attributes: ``scenario``, ``plant``
     (:class:`ArmPlant`, the truth state), ``time`` (n,) s since each row's reset,
     ``values`` (the per-env scenario values: dotted key -> (n, 2) or (n,) array, the
-    current draws for a randomized scenario), ``sensors``, ``actuators``, ``rng``.
+    current draws for a randomized scenario), ``sensors``, ``actuators``, ``rng``,
+    ``current`` (the live :class:`~dahl_gym.arm.Measurement`: the sensors', plant's and
+    actuators' own arrays).
     """
+
+    knows_truth = True
 
     def __init__(
         self,
@@ -121,13 +128,34 @@ class Rig:
         self._drift_time_constant = np.ones(n)
         self._drifts = False
         self._applied = np.zeros((n, 2))
+        self._sample = np.zeros(n, dtype=np.int64)  # k since each row's reset
+        self._time = np.zeros(n)  # s since each row's reset
         self._configure(np.ones(n, dtype=bool), self.values)
+        self.name = f"sim:{self.scenario.name}"
+        self._current = Measurement(
+            sample=self._sample, time=self._time, q=self.sensors.q, qdot=self.sensors.qdot, applied_torque=self._applied,
+            state=np.ones(n, dtype=np.int64), fault=np.zeros(n, dtype=np.int64), flags=np.full(n, MEAS_TRUTH, dtype=np.int64),
+            true_q=self.plant.q, true_qdot=self.plant.qdot, resolution=self.sensors.resolution,
+        )  # fmt: skip; the live arrays: the state is ARMED (1), never a fault
         self.reset()
 
     @property
     def time(self) -> np.ndarray:
         """Time since each row's reset, (n,) s (a fresh array)."""
         return (self._clock - self._reset_clock) * self.dt
+
+    @property
+    def current(self) -> Measurement:
+        """The live measurement (see :class:`~dahl_gym.arm.Arm`): q, qdot, the truth and the
+        applied torque are the rig's own arrays; sample and time are refreshed on access."""
+        np.subtract(self._clock, self._reset_clock, out=self._sample)
+        np.multiply(self._sample, self.dt, out=self._time)
+        return self._current
+
+    @property
+    def sample(self) -> np.ndarray:
+        """Samples since each row's reset, (n,) int64 (a fresh array)."""
+        return self._clock - self._reset_clock
 
     # --- parameters ----------------------------------------------------------------
     def _configure(self, rows: np.ndarray, values: dict[str, np.ndarray]) -> None:
@@ -159,14 +187,16 @@ class Rig:
         self.plant.set_packed_params(self._arm, self._fric)
 
     # --- the sample interface ------------------------------------------------------
-    def reset(self, mask=None, q0=None, rng=None) -> None:
-        """Reset all rows (or those where ``mask`` (n,) is True) to rest at ``q0``.
+    def reset(self, q0=None, seed=None, mask=None, periods: int | None = None) -> Measurement:
+        """Reset all rows (or those where ``mask`` (n,) is True) to rest at ``q0``; return
+        the measurement of sample 0 (:meth:`measure`).
 
         q0: (n, 2) or (2,) rad, default 0 (hanging down).
-        rng: the randomness of the reset rows, one of
+        seed: the randomness of the reset rows, one of
 
         * a numpy Generator (e.g. an env's ``np_random``) or an int seed: it becomes the
-          rig's generator, and the reset rows' draws come from it together;
+          rig's generator, and the reset rows' draws come from it together (an int seed
+          on all rows gives exactly the rig built with ``rng=seed``);
         * a sequence of Generators or seeds, one per reset row (in row order): row i's
           draws come from its own generator only, so a row equals a single rig reset
           with that generator, whatever the rest of the batch does;
@@ -175,7 +205,13 @@ class Rig:
         From each row's generator: first the randomized scenario's draws
         (:meth:`~dahl_gym.scenarios.Scenario.sample`), then the row's 64-bit sensor-noise
         key. The delay line, velocity difference, filter and noise counter restart.
+        periods: accepted for the interface (a simulated episode has no length of its own).
         """
+        self._reset(mask, q0, seed)
+        return self.measure()
+
+    def _reset(self, mask=None, q0=None, seed=None) -> None:
+        """:meth:`reset` without building the returned measurement (the envs' path)."""
         rows = np.ones(self.num_envs, bool) if mask is None else np.asarray(mask, dtype=bool)
         if rows.shape != (self.num_envs,):
             raise ValueError(f"mask must have shape ({self.num_envs},), got {rows.shape}")
@@ -183,19 +219,20 @@ class Rig:
         if q0.shape[0] not in (1, self.num_envs):
             raise ValueError(f"q0 must have shape (2,) or ({self.num_envs}, 2), got {q0.shape}")
         index = np.flatnonzero(rows)
-        if rng is not None and not isinstance(rng, (np.random.Generator, int, np.integer)):
-            generators = [as_generator(g) for g in rng]
+        if seed is not None and not isinstance(seed, (np.random.Generator, int, np.integer)):
+            generators = [as_generator(g) for g in seed]
             if len(generators) != len(index):
-                raise ValueError(f"rng: got {len(generators)} generators for {len(index)} reset rows")
+                raise ValueError(f"seed: got {len(generators)} seeds for {len(index)} reset rows")
             self._draw(rows, generators)
         else:
-            if rng is not None:
-                self.rng = as_generator(rng)
+            if seed is not None:
+                self.rng = as_generator(seed)
             self._draw(rows, [self.rng])
         self.plant.q[rows] = np.broadcast_to(q0, (self.num_envs, 2))[rows]
         self.plant.qdot[rows] = 0.0
         self.plant.z[rows] = 0.0
         self._reset_clock[rows] = self._clock
+        self._applied[rows] = 0.0
         if self._drifts:
             self._update_drift()
         self.actuators.reset(rows)
@@ -220,9 +257,10 @@ class Rig:
             self._configure(rows, self.scenario.sample_from_uniform(uniform))
         self.sensors.noise_key[rows] = keys.astype(np.uint64)
 
-    def measure(self) -> tuple[np.ndarray, np.ndarray]:
-        """Measured (q rad, qdot rad/s) at the current sample, each (n, 2), fresh arrays."""
-        return self.sensors.q.copy(), self.sensors.qdot.copy()
+    def measure(self) -> Measurement:
+        """The measurement at the current sample (measured q rad, qdot rad/s, the truth, the
+        torque held over the last period; see :class:`~dahl_gym.arm.Measurement`), fresh arrays."""
+        return self.current.copy()
 
     def apply(self, torque) -> np.ndarray:
         """Command ``torque`` (n, 2) Nm for one period; returns the applied torque (n, 2) Nm.

@@ -21,7 +21,7 @@ from agents.policy_io import NumpyPolicy  # noqa: E402
 from agents.training import ALGO_CLASSES, Trainer, build_model, make_venv, policy_from_model  # noqa: E402
 from baselines import make_controller  # noqa: E402
 from dahl_gym.cli import main  # noqa: E402
-from dahl_gym.rollout import run_trial  # noqa: E402
+from dahl_gym.runner import run_trial  # noqa: E402
 
 torch.set_num_threads(1)
 ALGOS = ("sac", "td3", "ppo")
@@ -161,6 +161,7 @@ def test_controller_builds_the_env_observation_exactly(observe_disturbance, resi
     meta = {**_meta("sac"), "observe_disturbance": observe_disturbance, "residual_gate": residual_gate}
     controller = ResidualController(Recorder(w, b, "relu", "tanh", metadata=meta))
     trial = run_trial(controller, "lab", duration=1.0)
+    del seen[0], taken[0]  # run_trial's warm-up step (on zeros, then a reset)
     env = {"duration": 1.0, "observe_disturbance": observe_disturbance, "residual_gate": residual_gate}
     venv = make_venv("pd-dahl", "lab", "paper", 1, env)
     venv.seed(0)
@@ -183,7 +184,7 @@ def test_controller_interface_and_masked_reset():
     torque = controller.step(z + 0.1, z, z, z)
     assert torque.shape == (3, 2) and np.all(np.isfinite(torque))
     controller.reset(mask=np.array([True, False, False]))
-    assert controller.state[0].sum() == 0 and controller.state[1, 4] == 1
+    assert controller.state[0].sum() == 0 and controller.control.count.tolist() == [0, 1, 1]
     action, state = controller.predict(np.zeros((3, 8)), episode_start=np.array([False, True, False]))
     assert action.shape == (3, 2) and state is None
 
@@ -369,14 +370,73 @@ def test_tiny_training_is_bit_identical_under_the_same_seed(algo, tmp_path):
     assert summary["agent_steps_per_s"] > 0 and 0 < summary["env_share"] < 1
 
 
+def _checkpoint_files(run: Path) -> list[str]:
+    return sorted(p.name for p in (run / "checkpoints").iterdir())
+
+
 def test_resume_continues_the_step_count(tmp_path):
     run = tmp_path / "run"
-    first = _train(run, steps=200)
-    assert first.steps == 200 and (run / "checkpoints" / "ckpt_200_steps.zip").is_file()
+    first = _train(run, steps=200)  # checkpoints every 100 steps (2 rows), the newest two kept
+    assert first.steps == 200
+    assert _checkpoint_files(run) == ["ckpt_100_steps.zip", "ckpt_200_steps.zip", "ckpt_replay_buffer_100_steps.pkl",
+                                      "ckpt_replay_buffer_200_steps.pkl", "latest.json"]  # fmt: skip
     resumed = Trainer(out=run, algo="sac", steps=400, seed=3, hp=tiny("sac"), resume=run, progress=False, quiet=True).run()
     assert resumed.steps == 400 and resumed.summary["steps_this_session"] == 200
     steps = [e["steps"] for e in json.loads((run / "evaluations.json").read_text())]
     assert steps == sorted(steps) and steps[0] == 0 and steps[-1] == 400
+    assert _checkpoint_files(run) == ["ckpt_300_steps.zip", "ckpt_400_steps.zip", "ckpt_replay_buffer_300_steps.pkl",
+                                      "ckpt_replay_buffer_400_steps.pkl", "latest.json"]  # fmt: skip
+    assert json.loads((run / "checkpoints" / "latest.json").read_text()) == {"checkpoint": "ckpt_400_steps.zip", "steps": 400}
+    model = ALGO_CLASSES["sac"].load(run / "checkpoints" / "ckpt_400_steps.zip", device="cpu")
+    model.load_replay_buffer(run / "checkpoints" / "ckpt_replay_buffer_400_steps.pkl")
+    # 2 rows: the second session alone stores at most 100 positions, so more means the buffer was resumed.
+    assert model.replay_buffer.size() > 100
+
+
+def test_ppo_checkpoints_hold_the_vecnormalize_statistics(tmp_path):
+    from agents import training
+
+    run = tmp_path / "ppo"
+    _train(run, "ppo", steps=256)  # normalize: true in ppo.yml; checkpoints every 128 steps
+    assert _checkpoint_files(run) == ["ckpt_128_steps.zip", "ckpt_256_steps.zip", "ckpt_vecnormalize_128_steps.pkl",
+                                      "ckpt_vecnormalize_256_steps.pkl", "latest.json"]  # fmt: skip
+    latest = training.load_run_policy(run, "latest")
+    final = training.load_run_policy(run, "final")
+    np.testing.assert_array_equal(latest.obs_mean, final.obs_mean)
+    assert latest.metadata["steps"] == 256 and np.any(latest.obs_mean != 0)
+
+
+def test_checkpoint_companions_of_runs_made_before_sb3s_names(tmp_path):
+    from agents.training import _companion, latest_checkpoint
+
+    d = tmp_path / "checkpoints"
+    d.mkdir()
+    for name in ("ckpt_100_steps.zip", "replay_buffer_100_steps.pkl", "vecnormalize_100_steps.pkl", "ckpt_200_steps.zip"):
+        (d / name).write_bytes(b"")
+    assert _companion(d / "ckpt_100_steps.zip", "vecnormalize").name == "vecnormalize_100_steps.pkl"
+    assert _companion(d / "ckpt_200_steps.zip", "replay_buffer").name == "ckpt_replay_buffer_200_steps.pkl"
+    assert latest_checkpoint(tmp_path).name == "ckpt_200_steps.zip"  # no latest.json: the newest zip
+    (d / "latest.json").write_text(json.dumps({"checkpoint": "ckpt_100_steps.zip", "steps": 100}))
+    assert latest_checkpoint(tmp_path).name == "ckpt_100_steps.zip"  # 200's companions may be incomplete
+
+
+def test_progress_bar_is_sb3s_and_shows_the_budget_when_there_is_one():
+    import time
+
+    from stable_baselines3.common.callbacks import ProgressBarCallback
+
+    from agents.training import BudgetProgressBar, progress_bar
+
+    assert type(progress_bar(None, time.perf_counter())) is ProgressBarCallback  # learn(progress_bar=True)'s
+    bar = progress_bar(900.0, time.perf_counter() - 245.3)
+    assert isinstance(bar, BudgetProgressBar) and isinstance(bar, ProgressBarCallback)
+    bar.num_timesteps = 12345
+    bar._on_training_start()
+    try:
+        assert bar.pbar.total == 900.0 and bar.pbar.n == pytest.approx(245.3, abs=1.0)
+        assert bar.pbar.desc == "4:05 of 15:00, 12 345 steps"
+    finally:
+        bar._on_training_end()
 
 
 def test_ctrl_c_leaves_a_usable_checkpoint(tmp_path, monkeypatch):
@@ -399,7 +459,8 @@ def test_ctrl_c_leaves_a_usable_checkpoint(tmp_path, monkeypatch):
 
 
 def test_budget_stops_training(tmp_path):
-    result = Trainer(out=tmp_path / "r", steps=10**6, hp=tiny("sac"), budget_min=0.05, progress=False, quiet=True).run()
+    # With its progress bar (the budget's time) drawn along.
+    result = Trainer(out=tmp_path / "r", steps=10**6, hp=tiny("sac"), budget_min=0.05, progress=True, quiet=True).run()
     assert result.stopped_by == "budget" and result.steps < 10**6
 
 

@@ -5,7 +5,7 @@ import pytest
 from baselines import CONTROLLERS, MEASUREMENT_FIELDS, make_controller
 from baselines.compare import compare_baselines
 from dahl_gym.plant import DEFAULT_SUBSTEPS
-from dahl_gym.rollout import run_trial
+from dahl_gym.runner import run_trial
 
 
 @pytest.fixture(scope="module")

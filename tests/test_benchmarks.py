@@ -18,7 +18,7 @@ from benchmarks.scipy_plant import ScipyArmPlant  # noqa: E402
 from dahl_gym.dynamics import coriolis_matrix, gravity_torque, mass_matrix  # noqa: E402
 from dahl_gym.params import DahlParams, PlantParams  # noqa: E402
 from dahl_gym.plant import ArmPlant  # noqa: E402
-from dahl_gym.rollout import run_trial  # noqa: E402
+from dahl_gym.runner import run_trial  # noqa: E402
 
 
 def test_quick_benchmark_prints_every_table(capsys):

@@ -11,7 +11,7 @@ from baselines import make_controller
 from dahl_gym.disturbance import DisturbanceObserver
 from dahl_gym.dynamics import _coriolis_transpose_times, coriolis_matrix
 from dahl_gym.params import ArmParams
-from dahl_gym.rollout import run_trial
+from dahl_gym.runner import run_trial
 
 
 @njit(cache=True)

@@ -167,10 +167,10 @@ def test_non_loopback_needs_a_key_and_nothing_opens_a_socket(monkeypatch):
     monkeypatch.setattr(socket, "socket", no_socket)
     with pytest.raises(ValueError, match="not loopback"):
         ArmServer(EmulatorDriver(), host="192.0.2.1")
-    from dahl_gym.hardware.client import UdpBackend
+    from dahl_gym.hardware.client import UdpArm
 
     with pytest.raises(ValueError, match="not loopback"):
-        UdpBackend("udp://192.0.2.1:5005")
+        UdpArm("udp://192.0.2.1:5005")
 
 
 def test_key_file_hex_or_raw(tmp_path):
@@ -311,7 +311,8 @@ def test_emulator_driver_lockstep_matches_the_rig():
     driver.enable()
     for k in range(20):
         reading = driver.read()
-        q, qdot = rig.measure()
+        meas = rig.measure()
+        q, qdot = meas.q, meas.qdot
         assert reading.q == tuple(q[0]) and reading.qdot == tuple(qdot[0]) and reading.true_qdot == tuple(rig.plant.qdot[0])
         torque = (np.sin(k), 0.3)
         assert driver.write(torque) == tuple(rig.apply(np.array([torque]))[0])

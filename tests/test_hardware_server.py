@@ -16,12 +16,13 @@ import numpy as np
 import pytest
 
 from baselines import make_controller
-from dahl_gym.hardware import ArmFault, BackendError, SimulatorBackend, UdpBackend, run_backend_trial
+from dahl_gym.hardware import ArmError, ArmFault, UdpArm
+from dahl_gym.rig import Rig
 from dahl_gym.hardware import protocol as P
 from dahl_gym.hardware.commands import find_policy_loader
 from dahl_gym.hardware.launch import ServerProcess
 from dahl_gym.hardware.proxy import FaultProxy
-from dahl_gym.rollout import run_trial
+from dahl_gym.runner import run_trial
 from dahl_gym.trajectory import desired_acceleration, desired_velocity
 
 PATIENT = ("--lockstep-timeout", "30")  # lockstep's watchdog: generous, a loaded machine may pause the client
@@ -62,31 +63,32 @@ def latest_log(log_dir):
 # --- lockstep: exact agreement with the simulator -------------------------------------
 @pytest.mark.parametrize("controller, duration", [("pd-dahl", 10.0), ("id-dahl", 2.0)])
 def test_lockstep_udp_equals_simulator_backend_and_run_trial(lockstep, controller, duration):
-    with UdpBackend(lockstep.uri, timeout=20) as arm:
-        udp = run_backend_trial(arm, make_controller(controller), duration=duration)
-    sim = run_backend_trial(SimulatorBackend("paper"), make_controller(controller), duration=duration)
+    with UdpArm(lockstep.uri, timeout=20) as arm:
+        udp = run_trial(make_controller(controller), arm, duration=duration)
+    sim = run_trial(make_controller(controller), Rig("paper"), duration=duration)
     ref = run_trial(make_controller(controller), "paper", duration=duration)
     assert udp.scored_on == "truth" and udp.missing == 0
-    assert udp.l2t() == sim.l2t() == float(ref.l2t()[0])
-    np.testing.assert_array_equal(udp.trial.qdot, ref.qdot)
-    np.testing.assert_array_equal(udp.trial.torque, ref.torque)
+    assert udp.l2t()[0] == sim.l2t()[0] == ref.l2t()[0]
+    np.testing.assert_array_equal(udp.qdot, ref.qdot)
+    np.testing.assert_array_equal(udp.torque, ref.torque)
+    np.testing.assert_array_equal(sim.z, ref.z)
     assert udp.stats["periods"] == round(duration / 1e-3) and udp.stats["deadline_misses"] == 0
 
 
 def test_lockstep_lab_scenario_with_seed_equals_run_trial():
-    with ServerProcess(["--mode", "lockstep", "--scenario", "lab", *PATIENT]) as server, UdpBackend(server.uri, timeout=20) as arm:
-        udp = run_backend_trial(arm, make_controller("pd-static"), duration=1.0, seed=7)
-    ref = run_trial(make_controller("pd-static"), "lab", duration=1.0, rng=7)
-    assert udp.l2t() == float(ref.l2t()[0])
-    np.testing.assert_array_equal(udp.trial.q_measured, ref.q_measured)  # quantised encoders, difference velocity
+    with ServerProcess(["--mode", "lockstep", "--scenario", "lab", *PATIENT]) as server, UdpArm(server.uri, timeout=20) as arm:
+        udp = run_trial(make_controller("pd-static"), arm, duration=1.0, seed=7)
+    ref = run_trial(make_controller("pd-static"), "lab", duration=1.0, seed=7)
+    assert udp.l2t()[0] == ref.l2t()[0]
+    np.testing.assert_array_equal(udp.q_measured, ref.q_measured)  # quantised encoders, difference velocity
 
 
 def test_lockstep_is_exact_under_packet_loss_and_duplication(lockstep):
     with FaultProxy(lockstep.address, drop=0.05, duplicate=0.03, delay=1e-4, jitter=3e-4, seed=11) as proxy:
-        with UdpBackend(proxy.uri, timeout=20) as arm:
-            lossy = run_backend_trial(arm, make_controller("pd-dahl"), duration=0.6)
+        with UdpArm(proxy.uri, timeout=20) as arm:
+            lossy = run_trial(make_controller("pd-dahl"), arm, duration=0.6)
     ref = run_trial(make_controller("pd-dahl"), "paper", duration=0.6)
-    assert lossy.l2t() == float(ref.l2t()[0])
+    assert lossy.l2t()[0] == ref.l2t()[0]
     assert proxy.counts["dropped"] > 0 and proxy.counts["duplicated"] > 0
     stats = lossy.stats
     assert stats["retransmissions"] + stats["dropped"].get("replayed", 0) > 0  # the losses were counted and recovered
@@ -94,7 +96,7 @@ def test_lockstep_is_exact_under_packet_loss_and_duplication(lockstep):
 
 
 def test_ten_times_the_torque_limit_applies_the_limit(lockstep):
-    with UdpBackend(lockstep.uri, timeout=20) as arm:
+    with UdpArm(lockstep.uri, timeout=20) as arm:
         arm.reset()
         limit = np.array(arm.last_status.torque_limit)
         for sign in (1, -1, 1):
@@ -109,12 +111,12 @@ def test_ten_times_the_torque_limit_applies_the_limit(lockstep):
 
 
 def test_estop_latches_until_cleared_then_rearms(lockstep):
-    with UdpBackend(lockstep.uri, timeout=20) as arm:
+    with UdpArm(lockstep.uri, timeout=20) as arm:
         arm.reset()
         arm.apply(np.array([[1.0, 0.5]]))
         arm.estop()
         assert arm.status().fault == P.Fault.ESTOP
-        with pytest.raises(BackendError, match="refused ARM"):
+        with pytest.raises(ArmError, match="refused ARM"):
             arm.reset()
         assert arm.clear_fault()
         m = arm.reset()
@@ -123,8 +125,8 @@ def test_estop_latches_until_cleared_then_rearms(lockstep):
 
 
 def test_server_log_replays_with_simulate(lockstep, tmp_path):
-    with UdpBackend(lockstep.uri, timeout=20) as arm:
-        run_backend_trial(arm, make_controller("pd-static"), duration=0.3)
+    with UdpArm(lockstep.uri, timeout=20) as arm:
+        run_trial(make_controller("pd-static"), arm, duration=0.3)
     log_path = sorted(lockstep.log_dir.glob("episode-*.csv"))[-1]
     out = tmp_path / "replay.csv"
     done = subprocess.run([sys.executable, "-m", "dahl_gym.cli", "simulate", "--torque", str(log_path), "--out", str(out)],
@@ -164,22 +166,25 @@ def test_env_with_udp_backend_equals_the_simulated_env(lockstep, env_id):
 def test_env_backend_must_be_sim_or_udp():
     import gymnasium as gym
 
-    with pytest.raises(ValueError, match="backend must be 'sim' or 'udp://HOST:PORT'"):
+    with pytest.raises(ValueError, match="backend must be 'sim', 'udp://HOST:PORT' or a dahl_gym.arm.Arm"):
         gym.make("DahlArmResidual-v0", backend="tcp://127.0.0.1:1")
 
 
-def test_backend_rig_over_the_simulator_equals_the_rig():
-    from dahl_gym.hardware import BackendRig
+def test_rig_reset_with_a_seed_equals_a_rig_built_with_it():
+    """What the emulator and the runner rely on: ``reset(seed=s)`` on any rig gives the rig
+    that ``Rig(rng=s)`` builds, sample for sample (no state survives a reset)."""
     from dahl_gym.rig import Rig
 
-    view, rig = BackendRig(SimulatorBackend("lab", num_envs=3)), Rig("lab", num_envs=3)
-    for r in (view, rig):
-        r.reset(mask=np.array([True, False, True]), rng=[np.random.default_rng(1), np.random.default_rng(2)])
+    used, fresh = Rig("randomized", num_envs=3, rng=5), Rig("randomized", num_envs=3, rng=9)
+    for k in range(40):
+        used.apply(np.full((3, 2), np.sin(k)))
+    used.reset(seed=9)
     for k in range(30):
-        torque = np.full((3, 2), np.sin(k))
-        np.testing.assert_array_equal(view.apply(torque), rig.apply(torque))
-        np.testing.assert_array_equal(view.measure()[1], rig.measure()[1])
-        np.testing.assert_array_equal(view.plant.qdot, rig.plant.qdot)
+        torque = np.full((3, 2), np.cos(k))
+        np.testing.assert_array_equal(used.apply(torque), fresh.apply(torque))
+        a, b = used.measure(), fresh.measure()
+        for name in ("sample", "time", "q", "qdot", "true_q", "true_qdot", "counts"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
 
 
 # --- bad input: dropped, counted, never moving the arm --------------------------------
@@ -237,22 +242,22 @@ def test_hmac_key_required_and_checked(tmp_path):
     key_file.write_text(KEY_HEX)
     key = bytes.fromhex(KEY_HEX)
     with ServerProcess(["--mode", "lockstep", "--key-file", str(key_file), *PATIENT]) as server:
-        with UdpBackend(server.uri, key=key, timeout=20) as arm:
-            signed = run_backend_trial(arm, make_controller("pd-dahl"), duration=0.2)
-        assert signed.l2t() == float(run_trial(make_controller("pd-dahl"), "paper", duration=0.2).l2t()[0])
-        with pytest.raises(BackendError, match="no answer"):
-            UdpBackend(server.uri, timeout=0.5)  # unsigned: dropped
-        with pytest.raises(BackendError, match="no answer"):
-            UdpBackend(server.uri, key=b"\x01" * 32, timeout=0.5)  # wrong key: dropped
-        with UdpBackend(server.uri, key=key, timeout=20) as arm:
+        with UdpArm(server.uri, key=key, timeout=20) as arm:
+            signed = run_trial(make_controller("pd-dahl"), arm, duration=0.2)
+        assert signed.l2t()[0] == run_trial(make_controller("pd-dahl"), "paper", duration=0.2).l2t()[0]
+        with pytest.raises(ArmError, match="no answer"):
+            UdpArm(server.uri, timeout=0.5)  # unsigned: dropped
+        with pytest.raises(ArmError, match="no answer"):
+            UdpArm(server.uri, key=b"\x01" * 32, timeout=0.5)  # wrong key: dropped
+        with UdpArm(server.uri, key=key, timeout=20) as arm:
             dropped = arm.status().dropped
     assert dropped[P.Drop.AUTH_MISSING] >= 1 and dropped[P.Drop.AUTH_FAILED] >= 1
 
 
 def test_velocity_trip_zeroes_torque_and_latches():
-    with ServerProcess(["--mode", "lockstep", "--velocity-limit", "0.5,0.5", *PATIENT]) as server, UdpBackend(server.uri, timeout=20) as arm:
+    with ServerProcess(["--mode", "lockstep", "--velocity-limit", "0.5,0.5", *PATIENT]) as server, UdpArm(server.uri, timeout=20) as arm:
         with pytest.raises(ArmFault) as fault:
-            run_backend_trial(arm, make_controller("pd-dahl"), duration=2.0)
+            run_trial(make_controller("pd-dahl"), arm, duration=2.0)
         assert fault.value.fault == P.Fault.VELOCITY
         status = arm.status()
         assert status.state == P.State.FAULT and status.fault == P.Fault.VELOCITY
@@ -260,13 +265,13 @@ def test_velocity_trip_zeroes_torque_and_latches():
 
 # --- real time ------------------------------------------------------------------------
 def test_realtime_trial_is_correct_with_lenient_bounds(realtime):
-    with UdpBackend(realtime.uri, timeout=20) as arm:
-        result = run_backend_trial(arm, make_controller("pd-dahl"), duration=1.0)
+    with UdpArm(realtime.uri, timeout=20) as arm:
+        result = run_trial(make_controller("pd-dahl"), arm, duration=1.0)
     stats = result.stats
     assert stats["mode"] == "realtime" and stats["fault"] == "none" and stats["periods"] == 1000
     assert stats["deadline_miss_percent"] < 50 and result.missing < 500
     assert stats["jitter_p50_us"] is not None and stats["jitter_max_us"] >= stats["jitter_p99_us"] >= stats["jitter_p50_us"]
-    assert np.isfinite(result.l2t()) and result.l2t() < 0.1  # pd-dahl with some held samples still tracks
+    assert np.isfinite(result.l2t()[0]) and result.l2t()[0] < 0.1  # pd-dahl with some held samples still tracks
     log = latest_log(realtime.log_dir)
     assert np.all(np.diff(log["sample"]) == 1) and np.all(np.diff(log["wall"]) > 0)
     assert np.allclose(log["t"], log["sample"] * 1e-3)
@@ -274,7 +279,7 @@ def test_realtime_trial_is_correct_with_lenient_bounds(realtime):
 
 def test_realtime_loss_and_delay_are_counted_and_never_unsafe(realtime):
     with FaultProxy(realtime.address, drop=0.1, delay=1e-4, jitter=4e-4, seed=5) as proxy:
-        with UdpBackend(proxy.uri, timeout=20) as arm:
+        with UdpArm(proxy.uri, timeout=20) as arm:
             limit = np.array(arm.last_status.torque_limit)
             ctrl = make_controller("pd-dahl")
             ctrl.step(np.zeros((1, 2)), np.zeros((1, 2)), np.zeros((1, 2)), np.zeros((1, 2)))  # warm up
@@ -303,8 +308,8 @@ def test_realtime_loss_and_delay_are_counted_and_never_unsafe(realtime):
 KILLABLE_CLIENT = """
 import sys, numpy as np
 from baselines import make_controller
-from dahl_gym.hardware import UdpBackend
-arm = UdpBackend(sys.argv[1], timeout=20)
+from dahl_gym.hardware import UdpArm
+arm = UdpArm(sys.argv[1], timeout=20)
 ctrl = make_controller("pd-dahl")
 ctrl.step(np.zeros((1, 2)), np.zeros((1, 2)), np.zeros((1, 2)), np.zeros((1, 2)))  # warm up
 ctrl.reset(1)
@@ -332,10 +337,10 @@ def test_killed_client_zero_torque_within_watchdog_and_latched_fault(tmp_path):
         deadline = time.monotonic() + 30
         while not list(tmp_path.glob("episode-*.csv")) and time.monotonic() < deadline:
             time.sleep(0.05)
-        with UdpBackend(server.uri, timeout=20) as arm:  # a new client may connect, and sees the latched fault
+        with UdpArm(server.uri, timeout=20) as arm:  # a new client may connect, and sees the latched fault
             status = arm.status()
             assert status.state == P.State.FAULT and status.fault == P.Fault.WATCHDOG
-            with pytest.raises(BackendError, match="refused ARM"):
+            with pytest.raises(ArmError, match="refused ARM"):
                 arm.reset()
             assert arm.clear_fault()  # the explicit re-arm
             assert arm.reset().state[0] == P.State.ARMED
@@ -352,7 +357,7 @@ def test_killed_client_zero_torque_within_watchdog_and_latched_fault(tmp_path):
 def test_sigterm_while_armed_stops_at_zero_torque(tmp_path):
     server = ServerProcess(["--watchdog", "1000", "--log-dir", str(tmp_path)]).start()
     try:
-        arm = UdpBackend(server.uri, timeout=20)
+        arm = UdpArm(server.uri, timeout=20)
         m = arm.reset()
         for _ in range(50):
             arm.apply(np.array([[2.0, 0.5]]))

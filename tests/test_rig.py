@@ -6,7 +6,7 @@ import pytest
 from dahl_gym.params import PlantParams
 from dahl_gym.plant import ArmPlant
 from dahl_gym.rig import Rig
-from dahl_gym.rollout import run_trial
+from dahl_gym.runner import run_trial
 from dahl_gym.scenarios import LAB, PAPER, Scenario
 from dahl_gym.trajectory import desired_acceleration, desired_velocity
 
@@ -30,7 +30,8 @@ def test_all_effects_off_is_the_paper_plant_bit_for_bit(scenario):
         applied = rig.apply(torque)
         plant.step(torque)
         np.testing.assert_array_equal(applied, torque)
-        q_meas, qdot_meas = rig.measure()
+        meas = rig.measure()
+        q_meas, qdot_meas = meas.q, meas.qdot
         np.testing.assert_array_equal(q_meas, plant.q)
         np.testing.assert_array_equal(qdot_meas, plant.qdot)
     np.testing.assert_array_equal(rig.plant.z, plant.z)
@@ -61,7 +62,8 @@ def test_encoder_quantises_position_and_difference_velocity_is_multiple_of_resol
     resolution = 2 * np.pi / counts
     for torque in _torques(200, scale=(8.0, 3.0), offset=(4.0, 1.5)):
         rig.apply(torque)
-        q_meas, qdot_meas = rig.measure()
+        meas = rig.measure()
+        q_meas, qdot_meas = meas.q, meas.qdot
         counts_q = q_meas / resolution
         np.testing.assert_allclose(counts_q, np.round(counts_q), atol=1e-6)
         assert np.all(np.abs(q_meas - rig.plant.q) <= resolution / 2 + 1e-12)
@@ -74,7 +76,7 @@ def test_ideal_velocity_with_encoder_passes_the_true_velocity():
     rig = _rig(**{"sensing.encoder_counts": (4096, 4096)})
     for torque in _torques(50, n=1):
         rig.apply(torque)
-    np.testing.assert_array_equal(rig.measure()[1], rig.plant.qdot)
+    np.testing.assert_array_equal(rig.measure().qdot, rig.plant.qdot)
 
 
 def test_velocity_low_pass_is_the_documented_first_order_filter():
@@ -86,9 +88,9 @@ def test_velocity_low_pass_is_the_documented_first_order_filter():
     for torque in np.full((100, 1, 2), [3.0, 1.5]):
         raw.apply(torque)
         filtered.apply(torque)
-        expected = expected + alpha * (raw.measure()[1] - expected)
-        np.testing.assert_allclose(filtered.measure()[1], expected, rtol=1e-12, atol=1e-15)
-    assert np.all(filtered.measure()[1] < raw.measure()[1])  # lags an accelerating joint
+        expected = expected + alpha * (raw.measure().qdot - expected)
+        np.testing.assert_allclose(filtered.measure().qdot, expected, rtol=1e-12, atol=1e-15)
+    assert np.all(filtered.measure().qdot < raw.measure().qdot)  # lags an accelerating joint
 
 
 def test_noise_is_seeded_reproducible_and_has_the_given_size():
@@ -96,8 +98,9 @@ def test_noise_is_seeded_reproducible_and_has_the_given_size():
     runs = []
     for seed in (7, 7, 8):
         rig = Rig(Scenario().with_values(values), num_envs=200)
-        rig.reset(rng=np.random.default_rng(seed))
-        q_meas, qdot_meas = rig.measure()
+        rig.reset(seed=np.random.default_rng(seed))
+        meas = rig.measure()
+        q_meas, qdot_meas = meas.q, meas.qdot
         runs.append((q_meas - rig.plant.q, qdot_meas - rig.plant.qdot))
     np.testing.assert_array_equal(runs[0][0], runs[1][0])
     assert not np.array_equal(runs[0][0], runs[2][0])
@@ -109,10 +112,11 @@ def test_reset_rows_restart_the_velocity_difference():
     rig = _rig(2, **{"sensing.encoder_counts": (65536, 65536), "sensing.velocity": "difference"})
     for torque in _torques(100, n=2, offset=(4.0, 1.5)):
         rig.apply(torque)
-    moving = rig.measure()[1].copy()
+    moving = rig.measure().qdot.copy()
     assert np.all(moving[1] != 0)
     rig.reset(mask=np.array([True, False]), q0=[0.3, -0.2])
-    q_meas, qdot_meas = rig.measure()
+    meas = rig.measure()
+    q_meas, qdot_meas = meas.q, meas.qdot
     np.testing.assert_array_equal(qdot_meas[0], 0.0)  # at rest, difference restarted
     np.testing.assert_array_equal(qdot_meas[1], moving[1])  # untouched row
     np.testing.assert_allclose(q_meas[0], [0.3, -0.2], atol=2 * np.pi / 65536)
@@ -192,7 +196,7 @@ def test_batch_rows_equal_single_rigs_in_lab():
     for torque in _torques(200):
         batch.apply(torque)
         single.apply(torque[:1])
-    np.testing.assert_array_equal(batch.measure()[1][0], single.measure()[1][0])
+    np.testing.assert_array_equal(batch.measure().qdot[0], single.measure().qdot[0])
     np.testing.assert_array_equal(batch.plant.q[0], single.plant.q[0])
 
 
@@ -214,16 +218,16 @@ def test_a_row_reset_with_its_own_generator_equals_a_single_rig():
     noisy = Scenario().with_values({"sensing.position_noise": (1e-4, 1e-4), "sensing.velocity_noise": (0.01, 0.01)})
     for scenario in ("randomized", noisy):
         batch, single = Rig(scenario, num_envs=3), Rig(scenario, num_envs=1)
-        batch.reset(rng=[np.random.default_rng(s) for s in (5, 6, 7)])
-        single.reset(rng=[np.random.default_rng(6)])
+        batch.reset(seed=[np.random.default_rng(s) for s in (5, 6, 7)])
+        single.reset(seed=[np.random.default_rng(6)])
         torques = _torques(100)
         for k, torque in enumerate(torques):
             if k == 50:  # another row's episode ends: row 1 must not notice
-                batch.reset(mask=np.array([True, False, False]), rng=[np.random.default_rng(9)])
+                batch.reset(mask=np.array([True, False, False]), seed=[np.random.default_rng(9)])
             batch.apply(torque)
             single.apply(torque[1:2])
-            np.testing.assert_array_equal(batch.measure()[0][1], single.measure()[0][0])
-            np.testing.assert_array_equal(batch.measure()[1][1], single.measure()[1][0])
+            np.testing.assert_array_equal(batch.measure().q[1], single.measure().q[0])
+            np.testing.assert_array_equal(batch.measure().qdot[1], single.measure().qdot[0])
         np.testing.assert_array_equal(batch.plant.qdot[1], single.plant.qdot[0])
-    with pytest.raises(ValueError, match="2 generators for 3 reset rows"):
-        batch.reset(rng=[1, 2])
+    with pytest.raises(ValueError, match="2 seeds for 3 reset rows"):
+        batch.reset(seed=[1, 2])

@@ -262,7 +262,7 @@ def test_randomized_covers_every_effect_with_ranges_containing_lab():
 def test_seeded_randomized_draws_are_reproducible_and_seeds_differ():
     def draws(seed):
         rig = Rig("randomized", num_envs=4)
-        rig.reset(rng=np.random.default_rng(seed))
+        rig.reset(seed=np.random.default_rng(seed))
         return {k: v.copy() for k, v in rig.values.items()}
 
     a, b, c = draws(11), draws(11), draws(12)

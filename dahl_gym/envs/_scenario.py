@@ -7,7 +7,7 @@ Random streams. Each env row owns a generator (the single env's ``np_random``). 
 reset a row draws one 63-bit seed from it; the rig's generator for that row's scenario
 draws and sensor noise is ``default_rng(seed)``. So the row's own stream advances by a
 fixed amount per episode whatever the rig consumes, and a zero-residual episode can be
-replayed exactly by ``run_trial(..., rng=default_rng(seed))``.
+replayed exactly by ``run_trial(..., seed=default_rng(seed))``.
 """
 
 from __future__ import annotations
@@ -45,37 +45,26 @@ class ScenarioAdapter:
         return None if limit is None else np.asarray(limit, dtype=np.float64)
 
     def make_rig(self, num_envs: int) -> Rig:
+        """The scenario's simulated rig of ``num_envs`` rows (an :class:`~dahl_gym.arm.Arm`)."""
         return Rig(self.scenario, num_envs=num_envs, rng=0)
 
-    def reset_rows(self, rig: Rig, rows: np.ndarray, rngs: Sequence[np.random.Generator], seeds: np.ndarray) -> None:
-        """Reset ``rows`` of ``rig`` at rest at q = 0; ``seeds[i]`` gets row i's new rig seed.
+    def reset_rows(self, arm, rows: np.ndarray, rngs: Sequence[np.random.Generator], seeds: np.ndarray,
+                   periods: int | None = None) -> None:  # fmt: skip
+        """Reset ``rows`` of ``arm`` at rest at q = 0; ``seeds[i]`` gets row i's new rig seed.
 
         Each reset row's scenario draws and sensor-noise key come from its own
-        ``default_rng(seeds[i])`` only (the rig's per-row generators), so a batch row equals
-        a single env whatever the rest of the batch does.
+        ``default_rng(seeds[i])`` only (the rig's per-row seeds), so a batch row equals a
+        single env whatever the rest of the batch does. periods: the episode's length (a
+        real-time arm side ends the episode by itself there).
         """
         index = np.flatnonzero(rows)
         for i in index:
             seeds[i] = rngs[i].integers(_SEED_BOUND)
         if len(index):
-            rig.reset(mask=rows, rng=[np.random.default_rng(int(seeds[i])) for i in index])
-
-    @staticmethod
-    def measurement_views(rig: Rig):
-        """A function returning the rig's current measurement (q, qdot), each (n, 2).
-
-        Like ``rig.measure()`` without its copies (as ``run_trial`` reads them): the arrays
-        are the sensors' own and change at the next ``apply``/``reset``, so use them at once.
-        """
-        sensors = rig.sensors
-
-        def measure():
-            return sensors.q, sensors.qdot
-
-        return measure
+            arm.reset(mask=rows, seed=[int(seeds[i]) for i in index], periods=periods)
 
     def trial(self, controller, duration: float, seed: int):
         """``run_trial`` of ``controller`` on this scenario and the paper trajectory, rig seed ``seed``."""
-        from ..rollout import run_trial
+        from ..runner import run_trial
 
-        return run_trial(controller, self.scenario, duration=duration, rng=np.random.default_rng(int(seed)))
+        return run_trial(controller, self.scenario, duration=duration, seed=np.random.default_rng(int(seed)))

@@ -84,7 +84,7 @@ class ArmEnv(gym.Env[np.ndarray, np.ndarray]):
             self._renderer = ArmRenderer(self.render_mode, RENDER_FPS, self.config.duration)
         core = self.core
         k = int(min(core.k[0], core.last))
-        return self._renderer.render(core.rig.plant.q[0], core.err_hist[0, : k + 1], core.dt)
+        return self._renderer.render(core.rig.current.scoring_q[0], core.err_hist[0, : k + 1], core.dt)
 
     def close(self) -> None:
         close_rig = getattr(self.core.rig, "close", None)  # a hardware backend's connection

@@ -1,18 +1,19 @@
 """The batch-first environment core: one object that every env view steps.
 
-:class:`ArmBatch` holds ``num_envs`` simulated rigs (:class:`dahl_gym.rig.Rig`, the same
-plant + sensing + actuation that :func:`dahl_gym.rollout.run_trial` steps), the
-baseline controller of the residual mode, the reference tables and the bookkeeping
-(velocity-error history, integral of the measured error, rewards, safety). The single
-env, the Gymnasium vector env and the SB3 VecEnv are thin views over it; no physics is
-written here.
+:class:`ArmBatch` holds an arm of ``num_envs`` rows (any :class:`dahl_gym.arm.Arm`: by
+default the simulated :class:`dahl_gym.rig.Rig` that :func:`dahl_gym.runner.run_trial`
+steps, or a UDP link given by the caller), in residual mode the residual component
+(:class:`dahl_gym.residual.ResidualControl`: baseline, held residual, observer, gate),
+the reference tables and the bookkeeping (velocity-error history, integral of the
+measured error, rewards, safety). The single env, the Gymnasium vector env and the SB3
+VecEnv are thin views over it; no physics is written here.
 
 Per 1 ms sample k the sequence is the one of ``run_trial``::
 
-    q_m, qdot_m = rig.measure()                   # sample k
-    tau_base    = baseline._step(w_d(k), wdot_d(k), q_m, qdot_m)       (residual mode)
-    tau         = tau_base + held policy torque
-    rig.apply(tau)                                # hold over [t_k, t_k+1)
+    m = arm.current                               # sample k (measured q, qdot)
+    control.update(w_d(k), wdot_d(k), m.q, m.qdot)   # d_hat, baseline torque (residual mode)
+    control.command(tau)                          # tau = baseline + held policy torque
+    arm.apply(tau)                                # hold over [t_k, t_k+1)
 
 and the metric and reward use the true velocity error ``w~(k) = w_d(k) - qdot(k)`` at
 the samples k = 0..N, as ``run_trial`` does. The policy acts every ``action_period``
@@ -28,23 +29,22 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ..arm import Arm, open_arm
+from ..defaults import TORQUE_LIMIT, VELOCITY_LIMIT
 from ..metrics import l2t, peak_error_deg_s
-from ..disturbance import _gate
+from ..observation import ACCELERATION_SCALE, ERROR_SCALE, INTEGRAL_SCALE, OBS_CLIP, VELOCITY_SCALE, _encode_rows, obs_size
 from ..params import SAMPLE_PERIOD
+from ..residual import ResidualControl, _hold_rows
 from . import references
 from ._scenario import ScenarioAdapter
 
 MODES = ("torque", "residual")
 
-#: Observation normalisation (see the env docstrings): value / scale, then clipped.
-VELOCITY_SCALE = 5.0  # rad/s
-ACCELERATION_SCALE = 50.0  # rad/s^2
-ERROR_SCALE = 0.1  # rad/s
-INTEGRAL_SCALE = 0.01  # rad
-OBS_CLIP = 10.0  # every normalised entry is clipped to [-OBS_CLIP, OBS_CLIP]
+#: Observation normalisation (:mod:`dahl_gym.observation`, re-exported): value / scale, then clipped.
+__all__ = ["ACCELERATION_SCALE", "ERROR_SCALE", "INTEGRAL_SCALE", "OBS_CLIP", "VELOCITY_SCALE", "ArmBatch", "EnvConfig"]
 
-DEFAULT_TORQUE_LIMIT = (15.0, 4.0)  # Nm, motor model peaks (equations.md), when a scenario sets none
-DEFAULT_VELOCITY_LIMIT = (10.0, 10.0)  # rad/s, safety limit on the measured joint speed
+DEFAULT_TORQUE_LIMIT = TORQUE_LIMIT  # Nm, when a scenario sets none (dahl_gym.defaults)
+DEFAULT_VELOCITY_LIMIT = VELOCITY_LIMIT  # rad/s, safety limit on the measured joint speed
 DEFAULT_TORQUE_SAFETY = 5.0  # terminate when |commanded torque| > this x torque limit (baselines: at most 3.8x on 24 randomized draws)
 DEFAULT_TORQUE_PENALTY = 1e-6  # (rad/s)^2 per unit squared normalised action
 
@@ -66,45 +66,29 @@ B_UNSAFE, B_TERMINATED, B_TRUNCATED = 0, 1, 2
 
 
 @njit(cache=True)
-def _begin_step(action, cfg, fstate, held, flags, envelope):
-    """Clip the policy action to [-1, 1], scale it to torque (Nm), clear the step sums.
+def _begin_step(action, fstate, flags):
+    """Book the clipped policy action (for the penalty) and clear the step sums.
 
-    With a residual gate (cfg[CFG_GATE] > 0) the torque is also multiplied by the row's
-    mismatch gate (:func:`dahl_gym.disturbance.mismatch_gate` of ``envelope``, (n, 2) Nm).
-    Returns False (and changes nothing) if an action entry is NaN or inf.
+    Returns False (and changes nothing) if an action entry is NaN or inf. The torque the
+    action holds is :func:`dahl_gym.residual._hold_rows`' (the component's) business.
     """
-    threshold = cfg[CFG_GATE]
-    scale = cfg[CFG_ACTION_SCALE : CFG_ACTION_SCALE + 2]
     for i in range(action.shape[0]):
         for j in range(2):
             if not math.isfinite(action[i, j]):
                 return False
     for i in range(action.shape[0]):
-        gate = _gate(envelope, i, threshold, scale)
         for j in range(2):
-            a = min(max(action[i, j], -1.0), 1.0)
-            fstate[i, F_ACTION + j] = a
-            held[i, j] = a * cfg[CFG_ACTION_SCALE + j] * gate
+            fstate[i, F_ACTION + j] = min(max(action[i, j], -1.0), 1.0)
         fstate[i, F_SQ_SUM] = 0.0
         flags[i, B_UNSAFE] = False
     return True
 
 
-@njit(cache=True)
-def _command(base, held, torque, cfg, flags):
-    """Commanded torque = baseline + held policy torque; flag rows beyond the safety limit."""
-    for i in range(torque.shape[0]):
-        for j in range(2):
-            t = base[i, j] + held[i, j]
-            torque[i, j] = t
-            if abs(t) > cfg[CFG_SAFE_TORQUE + j]:
-                flags[i, B_UNSAFE] = True
-
-
 @njit(cache=True, inline="always")
-def _record_rows(istate, ref_w, ref_wdot, qdot_true, qdot_meas, cfg, w_now, wdot_now, fstate, err_hist, flags):
+def _record_rows(istate, ref_w, ref_wdot, qdot_true, qdot_meas, torque, cfg, w_now, wdot_now, fstate, err_hist, flags):
     """Advance every row to its next sample k + 1 and book it: reference, errors, history,
-    reward sum, speed safety.
+    reward sum, speed safety, and (residual mode) the commanded torque just held against
+    the torque-safety limit.
 
     ref tables: (1 or n, N + 1, 2). The integral xi first takes the previous sample's
     measured error (which entered the previous observation, like the controllers' xi).
@@ -112,8 +96,13 @@ def _record_rows(istate, ref_w, ref_wdot, qdot_true, qdot_meas, cfg, w_now, wdot
     shared = ref_w.shape[0] == 1
     last = ref_w.shape[1] - 1
     dt = cfg[CFG_DT]
+    check_torque = cfg[CFG_WITH_BASE] != 0.0
     for i in range(w_now.shape[0]):
         r = 0 if shared else i
+        if check_torque:
+            for j in range(2):
+                if abs(torque[i, j]) > cfg[CFG_SAFE_TORQUE + j]:
+                    flags[i, B_UNSAFE] = True
         ki = istate[i, I_K] + 1
         istate[i, I_K] = ki
         kk = ki if ki <= last else last
@@ -134,8 +123,8 @@ def _record_rows(istate, ref_w, ref_wdot, qdot_true, qdot_meas, cfg, w_now, wdot
 
 
 @njit(cache=True)
-def _record(istate, ref_w, ref_wdot, qdot_true, qdot_meas, cfg, w_now, wdot_now, fstate, err_hist, flags):
-    _record_rows(istate, ref_w, ref_wdot, qdot_true, qdot_meas, cfg, w_now, wdot_now, fstate, err_hist, flags)
+def _record(istate, ref_w, ref_wdot, qdot_true, qdot_meas, torque, cfg, w_now, wdot_now, fstate, err_hist, flags):
+    _record_rows(istate, ref_w, ref_wdot, qdot_true, qdot_meas, torque, cfg, w_now, wdot_now, fstate, err_hist, flags)
 
 
 @njit(cache=True)
@@ -156,74 +145,25 @@ def _start(rows, ref_w, ref_wdot, qdot_true, qdot_meas, w_now, wdot_now, fstate,
 
 
 @njit(cache=True, inline="always")
-def _clip(v):
-    if not (v <= OBS_CLIP):  # also maps NaN to the bound
-        return OBS_CLIP
-    if v < -OBS_CLIP:
-        return -OBS_CLIP
-    return v
-
-
-@njit(cache=True)
-def _observe(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, obs):
-    """Fill the normalised observation rows (float32), see the env docstrings.
+def _observe_rows(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, obs):
+    """The observation rows (float32) by the shared encoder (:mod:`dahl_gym.observation`).
 
     dist: the disturbance estimate (n, 2) Nm, observed (in units of the residual bound)
     only when cfg[CFG_WITH_DISTURBANCE] is set.
     """
-    with_base = cfg[CFG_WITH_BASE] != 0.0
-    with_dist = cfg[CFG_WITH_DISTURBANCE] != 0.0
-    for i in range(obs.shape[0]):
-        for j in range(2):
-            obs[i, 2 * j] = math.sin(q_meas[i, j])
-            obs[i, 2 * j + 1] = math.cos(q_meas[i, j])
-            obs[i, 4 + j] = _clip(qdot_meas[i, j] / VELOCITY_SCALE)
-            obs[i, 6 + j] = _clip(w_now[i, j] / VELOCITY_SCALE)
-            obs[i, 8 + j] = _clip(wdot_now[i, j] / ACCELERATION_SCALE)
-            obs[i, 10 + j] = _clip(fstate[i, F_ERR + j] / ERROR_SCALE)
-            obs[i, 12 + j] = _clip(fstate[i, F_XI + j] / INTEGRAL_SCALE)
-            if with_base:
-                obs[i, 14 + j] = _clip(base[i, j] / cfg[CFG_TORQUE_LIMIT + j])
-            if with_dist:
-                obs[i, 16 + j] = _clip(dist[i, j] / cfg[CFG_ACTION_SCALE + j])
+    _encode_rows(q_meas, qdot_meas, w_now, wdot_now, fstate[:, F_ERR : F_ERR + 2], fstate[:, F_XI : F_XI + 2], base, dist,
+                 cfg[CFG_TORQUE_LIMIT : CFG_TORQUE_LIMIT + 2], cfg[CFG_ACTION_SCALE : CFG_ACTION_SCALE + 2],
+                 cfg[CFG_WITH_BASE] != 0.0, cfg[CFG_WITH_DISTURBANCE] != 0.0, obs)  # fmt: skip
 
 
-def observe(q_meas, qdot_meas, w_d, wdot_d, base_torque, velocity_error, error_integral, torque_limit, out=None,
-            disturbance=None, action_scale=None) -> np.ndarray:  # fmt: skip
-    """The residual env's observation rows, computed by the env's own :func:`_observe`.
-
-    For controllers that run a trained policy outside the env (``agents.ResidualController``):
-    q_meas (rad), qdot_meas (rad/s), w_d (rad/s), wdot_d (rad/s^2), base_torque (Nm),
-    velocity_error = w_d - qdot_meas (rad/s), error_integral (rad), each (n, 2);
-    torque_limit (2,) Nm. With ``disturbance`` (n, 2) Nm (the estimate of
-    :class:`dahl_gym.disturbance.DisturbanceObserver`) and ``action_scale`` (2,) Nm per unit
-    action, the rows have 18 entries (``observe_disturbance=True``), else 16. Returns
-    (n, 16 or 18) float32 (``out`` if given), normalised and clipped exactly as the env's.
-    """
-    n = np.shape(q_meas)[0]
-    cfg = np.zeros(CFG_SIZE)
-    cfg[CFG_WITH_BASE] = 1.0
-    cfg[CFG_TORQUE_LIMIT : CFG_TORQUE_LIMIT + 2] = torque_limit
-    size = 16
-    if disturbance is not None:
-        if action_scale is None:
-            raise ValueError("observe: a disturbance estimate needs the action_scale (Nm per unit action)")
-        cfg[CFG_WITH_DISTURBANCE] = 1.0
-        cfg[CFG_ACTION_SCALE : CFG_ACTION_SCALE + 2] = action_scale
-        size = 18
-    fstate = np.zeros((n, F_SIZE))
-    fstate[:, F_ERR : F_ERR + 2] = velocity_error
-    fstate[:, F_XI : F_XI + 2] = error_integral
-    out = np.zeros((n, size), dtype=np.float32) if out is None else out
-    f64 = [np.ascontiguousarray(a, dtype=np.float64) for a in (q_meas, qdot_meas, w_d, wdot_d, base_torque)]
-    dist = np.zeros((n, 2)) if disturbance is None else np.ascontiguousarray(disturbance, dtype=np.float64)
-    _observe(*f64, dist, cfg, fstate, out)
-    return out
+@njit(cache=True)
+def _observe(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, obs):
+    _observe_rows(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, obs)
 
 
 @njit(cache=True, inline="always")
 def _end_rows(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, istate, flags, obs):
-    _observe(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, obs)
+    _observe_rows(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, obs)
     samples = cfg[CFG_SAMPLES]
     penalty = cfg[CFG_TORQUE_PENALTY]
     fixed = cfg[CFG_TERMINATION_PENALTY]
@@ -252,10 +192,10 @@ def _end_step(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, istat
 
 
 @njit(cache=True)
-def _record_end_step(istate, ref_w, ref_wdot, qdot_true, q_meas, qdot_meas, cfg, w_now, wdot_now, base, dist, fstate,
-                     err_hist, flags, obs):  # fmt: skip
+def _record_end_step(istate, ref_w, ref_wdot, qdot_true, q_meas, qdot_meas, torque, cfg, w_now, wdot_now, base, dist,
+                     fstate, err_hist, flags, obs):  # fmt: skip
     """:func:`_record` of the last sample and :func:`_end_step` in one call (direct mode)."""
-    _record_rows(istate, ref_w, ref_wdot, qdot_true, qdot_meas, cfg, w_now, wdot_now, fstate, err_hist, flags)
+    _record_rows(istate, ref_w, ref_wdot, qdot_true, qdot_meas, torque, cfg, w_now, wdot_now, fstate, err_hist, flags)
     _end_rows(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, istate, flags, obs)
 
 
@@ -300,7 +240,7 @@ class EnvConfig:
     torque_safety: float  # x torque limit
     torque_penalty: float
     termination_penalty: float | None
-    backend: str = "sim"  # "sim" (the simulated Rig) or "udp://HOST:PORT" (dahl-gym serve)
+    backend: object = "sim"  # "sim" (the simulated Rig), "udp://HOST:PORT" (dahl-gym serve) or an Arm
     observe_disturbance: bool = False  # residual mode: append the disturbance estimate (2 entries)
     residual_gate: float = 0.0  # residual mode: mismatch-gate threshold, fraction of the residual bound (0: off)
 
@@ -332,9 +272,7 @@ class EnvConfig:
 
     @property
     def obs_size(self) -> int:
-        if self.mode != "residual":
-            return 14
-        return 18 if self.observe_disturbance else 16
+        return obs_size(self.mode == "residual", self.observe_disturbance)
 
     @classmethod
     def build(
@@ -352,7 +290,7 @@ class EnvConfig:
         torque_safety: float = DEFAULT_TORQUE_SAFETY,
         torque_penalty: float = DEFAULT_TORQUE_PENALTY,
         termination_penalty: float | None = None,
-        backend: str = "sim",
+        backend: "str | Arm" = "sim",
         observe_disturbance: bool = False,
         residual_gate: float | None = None,
     ) -> "EnvConfig":
@@ -365,8 +303,8 @@ class EnvConfig:
             raise ValueError(f"residual_gate must be None or a number >= 0 (fraction of the residual bound), got {residual_gate!r}")
         if gate and mode != "residual":
             raise ValueError("residual_gate is an option of the residual env (its policy corrects a baseline)")
-        if not (isinstance(backend, str) and (backend == "sim" or backend.startswith("udp://"))):
-            raise ValueError(f"backend must be 'sim' or 'udp://HOST:PORT', got {backend!r}")
+        if not (isinstance(backend, Arm) or (isinstance(backend, str) and (backend == "sim" or backend.startswith("udp://")))):
+            raise ValueError(f"backend must be 'sim', 'udp://HOST:PORT' or a dahl_gym.arm.Arm, got {backend!r}")
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}; valid modes: {', '.join(MODES)}")
         adapter = scenario if isinstance(scenario, ScenarioAdapter) else ScenarioAdapter(scenario)
@@ -442,21 +380,11 @@ class ArmBatch:
         self.period = config.action_period
         self.horizon = config.horizon
         self.last = self.horizon * self.period  # N, the final sample index
-        if config.backend == "sim":
-            self.rig = config.scenario.make_rig(n)
-        else:  # a real arm (or its emulator) behind `dahl-gym serve`: same API, one row
-            from dahl_gym.hardware.backend import open_backend
-            from dahl_gym.hardware.rig_view import BackendRig
-
-            self.rig = BackendRig(open_backend(config.backend, num_envs=n), episode_periods=self.last)
-        self.controller = None
-        if config.mode == "residual":
-            self.controller = config.make_baseline()
-            self.controller.reset(n)
+        # The arm: the scenario's simulated rig, or what the caller gave (a UDP link, an Arm).
+        self.rig = config.scenario.make_rig(n) if config.backend == "sim" else open_arm(config.backend, num_envs=n)
         self.rngs: list[np.random.Generator] = [np.random.default_rng() for _ in range(n)]
         self.episode_seeds = np.zeros(n, dtype=np.int64)  # rig seed of each row's episode
         self._apply = self.rig._apply  # pre-validated fast path; torque buffers are the core's own
-        self._measure = config.scenario.measurement_views(self.rig)
         self.scale = config.action_scale
         self.velocity_limit = config.velocity_limit
         self.safe_torque = config.torque_safety * config.torque_limit
@@ -494,8 +422,6 @@ class ArmBatch:
         self.truncated = self.flags[:, B_TRUNCATED]
         self.w_now = np.zeros((n, 2))
         self.wdot_now = np.zeros((n, 2))
-        self.base = np.zeros((n, 2))  # baseline torque at the current sample, Nm
-        self.held = np.zeros((n, 2))  # policy torque held over the action period, Nm
         self.torque = np.zeros((n, 2))  # commanded torque, Nm
         self.action_in = np.zeros((n, 2))
         self.obs = np.zeros((n, config.obs_size), dtype=np.float32)
@@ -503,17 +429,27 @@ class ArmBatch:
         self.qdot_meas = np.zeros((n, 2))
         self._all = np.ones(n, dtype=np.bool_)
         self._residual = config.mode == "residual"
-        # Disturbance estimate (residual mode, observe_disturbance): the baseline's model.
-        self.observer = None
-        self.disturbance = np.zeros((n, 2))  # Nm, zeros unless observed
-        self.envelope = np.zeros((n, 2))  # Nm, the observer's mismatch envelope (residual gate)
-        if config.observe_disturbance or config.residual_gate > 0:
-            from ..disturbance import DisturbanceObserver
-
+        # Residual mode: the component (baseline, held residual, observer, gate) the
+        # deployed controller and +dob also use. Direct mode: the policy torque is held.
+        self.control = None
+        if self._residual:
             c[CFG_WITH_DISTURBANCE] = float(config.observe_disturbance)
             c[CFG_GATE] = config.residual_gate
-            self.observer = DisturbanceObserver(self.controller.arm, self.controller.friction, num_envs=n)
-            self.disturbance, self.envelope = self.observer.estimate, self.observer.envelope
+            self.control = ResidualControl(config.make_baseline(), self.scale, self.period, observer=config.observe_disturbance,
+                                           gate=config.residual_gate, num_envs=n)  # fmt: skip
+            self.base, self.held = self.control.base, self.control.held  # Nm: the baseline's torque, the residual
+            self.disturbance, self.envelope = self.control.disturbance, self.control.envelope  # Nm (zeros if no observer)
+        else:
+            self.base = np.zeros((n, 2))  # no baseline
+            self.held = np.zeros((n, 2))  # policy torque held over the action period, Nm
+            self.disturbance = self.envelope = np.zeros((n, 2))
+        self.controller = None if self.control is None else self.control.baseline
+        self.observer = None if self.control is None else self.control.observer
+
+    def _bind_measurement(self) -> None:
+        """Bind the arm's live measured q, qdot and scoring velocity (valid until its next reset)."""
+        cur = self.rig.current
+        self._q_live, self._qdot_live, self._qdot_score = cur.q, cur.qdot, cur.scoring_qdot
 
     # --- episodes -------------------------------------------------------------------
     def reset(self, rows: np.ndarray | None = None) -> None:
@@ -524,7 +460,8 @@ class ArmBatch:
         """
         rows = self._all if rows is None else np.asarray(rows, dtype=np.bool_)
         cfg = self.config
-        cfg.scenario.reset_rows(self.rig, rows, self.rngs, self.episode_seeds)
+        cfg.scenario.reset_rows(self.rig, rows, self.rngs, self.episode_seeds, periods=self.last)
+        self._bind_measurement()
         if cfg.reference != "paper":
             for i in np.flatnonzero(rows):
                 self.ref_w[i], self.ref_wdot[i] = references.draw_reference(
@@ -532,73 +469,49 @@ class ArmBatch:
                 )
         self.k[rows] = 0
         self.steps[rows] = 0
-        self.held[rows] = 0.0
         self.action_clipped[rows] = 0.0
         self.terminated[rows] = False
         self.truncated[rows] = False
         self.reward[rows] = 0.0
-        q_meas, qdot_meas = self._measure()  # idempotent between applies: other rows unchanged
+        q_meas, qdot_meas = self._q_live, self._qdot_live  # the arm's own arrays: other rows unchanged
         self.q_meas, self.qdot_meas = q_meas, qdot_meas
-        _start(rows, self.ref_w, self.ref_wdot, self.rig.plant.qdot, qdot_meas, self.w_now, self.wdot_now,
+        _start(rows, self.ref_w, self.ref_wdot, self._qdot_score, qdot_meas, self.w_now, self.wdot_now,
                self.fstate, self.err_hist)  # fmt: skip
-        if self.observer is not None:  # restart the reset rows at this sample (tau_prev unused)
-            self.observer.reset(mask=rows)
-            self.observer._update(q_meas, qdot_meas, self.torque, rows)
-        if self._residual:
-            self._masked_baseline(rows)
+        if self.control is not None:  # restart the reset rows at this sample: d_hat, baseline torque
+            self.control.reset(mask=rows)
+            self.control.update(self.w_now, self.wdot_now, q_meas, qdot_meas, rows=rows)
+        else:
+            self.held[rows] = 0.0
         _observe(q_meas, qdot_meas, self.w_now, self.wdot_now, self.base, self.disturbance, self.cfg, self.fstate, self.obs)
-
-    def _masked_baseline(self, rows: np.ndarray) -> None:
-        """Baseline torque of sample 0 for ``rows`` only; other rows' controller state is untouched."""
-        ctrl = self.controller
-        ctrl.reset(mask=rows)
-        if rows.all():
-            ctrl._step(self.w_now, self.wdot_now, self.q_meas, self.qdot_meas, self.base)
-            return
-        full = ctrl.state
-        sub = full[rows]
-        out = np.empty((sub.shape[0], 2))
-        ctrl.state = sub  # Controller._step advances exactly self.state (its documented contract)
-        try:
-            args = [np.ascontiguousarray(a[rows]) for a in (self.w_now, self.wdot_now, self.q_meas, self.qdot_meas)]
-            ctrl._step(*args, out)
-        finally:
-            ctrl.state = full
-        full[rows] = sub
-        self.base[rows] = out
 
     # --- one policy step --------------------------------------------------------------
     def step(self, actions: np.ndarray) -> None:
         """Advance every row one action period with ``actions`` (n, 2) in [-1, 1] (clipped)."""
         cfg, fstate, istate, flags, held = self.cfg, self.fstate, self.istate, self.flags, self.held
-        if not _begin_step(actions, cfg, fstate, held, flags, self.envelope):
+        if not _begin_step(actions, fstate, flags):
             bad = np.argwhere(~np.isfinite(actions))
             raise ValueError(f"action contains NaN or inf (at {bad[:4].tolist()}); actions must be finite")
-        rig, ctrl, apply, measure = self.rig, self.controller, self._apply, self._measure
-        plant_qdot = rig.plant.qdot
+        apply, q_meas, qdot_meas, qdot_score = self._apply, self._q_live, self._qdot_live, self._qdot_score
         ref_w, ref_wdot, w_now, wdot_now, err_hist, base = self.ref_w, self.ref_wdot, self.w_now, self.wdot_now, self.err_hist, self.base
         dist = self.disturbance
         if self._residual:
-            torque, observer = self.torque, self.observer
+            control, torque = self.control, self.torque
+            control.hold(actions)
+            command, update = control.command, control.update
             for _ in range(self.period):
-                _command(base, held, torque, cfg, flags)
+                command(torque)
                 apply(torque)
-                q_meas, qdot_meas = measure()
-                _record(istate, ref_w, ref_wdot, plant_qdot, qdot_meas, cfg, w_now, wdot_now, fstate, err_hist, flags)
-                if observer is not None:  # d_hat at this sample, from the torque just held
-                    observer._update(q_meas, qdot_meas, torque)
-                ctrl._step(w_now, wdot_now, q_meas, qdot_meas, base)
+                _record(istate, ref_w, ref_wdot, qdot_score, qdot_meas, torque, cfg, w_now, wdot_now, fstate, err_hist, flags)
+                update(w_now, wdot_now, q_meas, qdot_meas)  # d_hat from the torque just held; the next baseline torque
             _end_step(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, istate, flags, self.obs)
         else:
+            _hold_rows(actions, self._all, self.scale, 0.0, self.envelope, held)
             for _ in range(self.period - 1):
                 apply(held)
-                q_meas, qdot_meas = measure()
-                _record(istate, ref_w, ref_wdot, plant_qdot, qdot_meas, cfg, w_now, wdot_now, fstate, err_hist, flags)
+                _record(istate, ref_w, ref_wdot, qdot_score, qdot_meas, held, cfg, w_now, wdot_now, fstate, err_hist, flags)
             apply(held)
-            q_meas, qdot_meas = measure()
-            _record_end_step(istate, ref_w, ref_wdot, plant_qdot, q_meas, qdot_meas, cfg, w_now, wdot_now, base, dist, fstate,
-                             err_hist, flags, self.obs)  # fmt: skip
-        self.q_meas, self.qdot_meas = q_meas, qdot_meas
+            _record_end_step(istate, ref_w, ref_wdot, qdot_score, q_meas, qdot_meas, held, cfg, w_now, wdot_now, base, dist,
+                             fstate, err_hist, flags, self.obs)  # fmt: skip
 
     # --- episode results ----------------------------------------------------------------
     def episode_metrics(self, i: int) -> dict:
@@ -618,9 +531,12 @@ class ArmBatch:
         return info
 
     def set_state(self, q=None, qdot=None, z=None, rows: np.ndarray | None = None) -> None:
-        """Overwrite the plant state of ``rows`` (tests and what-if studies); (n, 2) or (2,)."""
+        """Overwrite the plant state of ``rows`` (tests and what-if studies); (n, 2) or (2,).
+        Only on a simulated rig (a real arm's state is not ours to set)."""
         rows = self._all if rows is None else np.asarray(rows, dtype=np.bool_)
-        plant = self.rig.plant
+        plant = getattr(self.rig, "plant", None)
+        if plant is None:
+            raise TypeError(f"set_state needs a simulated rig, not {type(self.rig).__name__}")
         for name, value in (("q", q), ("qdot", qdot), ("z", z)):
             if value is not None:
                 getattr(plant, name)[rows] = np.broadcast_to(np.asarray(value, dtype=np.float64), (self.num_envs, 2))[rows]

@@ -7,7 +7,7 @@ Every reference starts at rest, ``w_d(0) = wdot_d(0) = 0``, like the arm.
 Names (the env's ``reference=`` argument):
 
 * ``"paper"``: the paper's trajectory (Section 4), the evaluation default. Its table is
-  computed exactly as :func:`dahl_gym.rollout.run_trial` computes it, so the same
+  computed exactly as :func:`dahl_gym.runner.run_trial` computes it, so the same
   samples are bit-identical.
 * ``"family"``: a fresh draw per episode from the training family below; one episode in
   ``PAPER_FRACTION`` is the paper trajectory itself.

@@ -1,6 +1,9 @@
-"""The hardware client: :class:`UdpBackend`, one arm behind ``dahl-gym serve``.
+"""The hardware client: :class:`UdpArm`, one arm behind ``dahl-gym serve``.
 
-    with UdpBackend("udp://127.0.0.1:5005") as arm:      # HELLO: a session with the server
+It implements the sample interface :class:`dahl_gym.arm.Arm`, so trials, envs and
+evaluation run on it as on the simulated rig::
+
+    with UdpArm("udp://127.0.0.1:5005") as arm:          # HELLO: a session with the server
         m = arm.reset(seed=0)                             # ARM (+ reset): sample 0
         torque = controller.step(w_d, wdot_d, m.q, m.qdot)
         applied = arm.apply(torque)                       # command for sample 0, wait for sample 1
@@ -11,7 +14,7 @@ measurement arrives, so the loop is paced by the arm (real time) or advances the
 emulator one period per call (lockstep). In real time, measurements that queued up
 while the client was slow are skipped (the newest is used, ``skipped`` counts them).
 Everything received is checked (:func:`~dahl_gym.hardware.protocol.decode`, session,
-sequence); a fault notice from the arm side raises :class:`~dahl_gym.hardware.backend.ArmFault`.
+sequence); a fault notice from the arm side raises :class:`~dahl_gym.arm.ArmFault`.
 """
 
 from __future__ import annotations
@@ -25,20 +28,22 @@ import time
 
 import numpy as np
 
+from ..arm import Arm, ArmError, ArmFault, Measurement
 from . import protocol as P
-from .backend import ArmFault, Backend, BackendError, Measurement
 from .timing import TimingStats, timing_summary
 
 KEY_FILE_ENV = "DAHL_GYM_KEY_FILE"
 RESEND_INTERVAL = 0.05  # s: lockstep re-sends an unanswered command this often
 
 
-class UdpBackend(Backend):
-    """A session with the arm-side server at ``uri`` (``udp://HOST:PORT``).
+class UdpArm(Arm):
+    """A session with the arm-side server at ``uri`` (``udp://HOST:PORT``): one arm.
 
     key: the shared key (required unless HOST is loopback; default from the file named
     by ``DAHL_GYM_KEY_FILE``). timeout: s to wait for any answer before
-    :class:`BackendError`. Controls are retried ``attempts`` times within the timeout.
+    :class:`~dahl_gym.arm.ArmError`. Controls are retried ``attempts`` times within the
+    timeout. ``current`` is the latest measurement in the client's own (1, 2) arrays,
+    overwritten as each new one arrives (no allocation per sample).
     """
 
     def __init__(self, uri: str, key: bytes | None = None, timeout: float = 2.0, attempts: int = 4) -> None:
@@ -64,7 +69,7 @@ class UdpBackend(Backend):
         self._replies: dict[int, P.StatusBody] = {}
         self._latest: tuple[int, P.MeasurementBody] | None = None  # (seq, body) of the newest measurement
         self._current: tuple[int, P.MeasurementBody] | None = None  # the one being answered
-        self._current_measurement: Measurement | None = None
+        self._live: Measurement | None = None  # the current measurement's own arrays
         self._command: tuple[int, bytes] | None = None  # (seq, packet) of the last command sent
         self._armed = False
         self._fault_notice: P.StatusBody | None = None
@@ -88,9 +93,28 @@ class UdpBackend(Backend):
         except (socket.timeout, BlockingIOError):
             return False
         except ConnectionRefusedError:
-            raise BackendError(f"{self.uri}: no server (connection refused)") from None
+            self._refused()
         self._dispatch(n)
         return True
+
+    def _refused(self) -> None:
+        """The server's port is closed (ICMP). Linux reports that before datagrams still
+        queued, so read those first: a shutdown notice among them is what to report."""
+        self.sock.setblocking(False)
+        try:
+            for _ in range(256):
+                try:
+                    n = self.sock.recv_into(self._buffer)
+                except OSError:  # nothing more queued (or the refusal again)
+                    break
+                self._dispatch(n)
+        finally:
+            self.sock.setblocking(True)
+        self._check_fault()
+        last = self.last_status
+        if last is not None and last.state == P.State.FAULT and last.fault == P.Fault.SHUTDOWN:
+            raise ArmFault(P.Fault.SHUTDOWN, f"{self.uri}: the server shut down (its notice came first); torque is zero")
+        raise ArmError(f"{self.uri}: no server (connection refused)") from None
 
     def _dispatch(self, n: int) -> None:
         try:
@@ -135,22 +159,25 @@ class UdpBackend(Backend):
         try:
             self.sock.send(data)
         except ConnectionRefusedError:
-            raise BackendError(f"{self.uri}: no server (connection refused)") from None
+            self._refused()
 
     def _check_fault(self) -> None:
         notice, self._fault_notice = self._fault_notice, None
         if notice is not None:
             self._armed = False
             gc.enable()
+            if notice.fault == P.Fault.SHUTDOWN:
+                raise ArmFault(notice.fault, f"{self.uri}: the server shut down (shutdown notice); torque is zero")
             raise ArmFault(notice.fault)
 
     # --- controls ------------------------------------------------------------------------
     def _hello(self) -> None:
         self._hello_nonce = secrets.randbits(63) or 1
-        packet = P.encode(P.Kind.CONTROL, 0, self._hello_nonce, P.ControlBody(P.Op.HELLO), self.key)
+        stamp = time.time_ns()  # Unix time: with a key the server takes a HELLO only within its window, once
+        packet = P.encode(P.Kind.CONTROL, 0, self._hello_nonce, P.ControlBody(P.Op.HELLO), self.key, timestamp_ns=stamp)
         reply = self._exchange(packet, self._hello_nonce)
         if reply.result == P.Result.BUSY:
-            raise BackendError(f"{self.uri}: the arm is armed by another client")
+            raise ArmError(f"{self.uri}: the arm is armed by another client")
         self.mode = P.Mode(reply.mode)
         self.dt = reply.dt
         self.driver = reply.driver
@@ -170,7 +197,7 @@ class UdpBackend(Backend):
                     break
             if reply_to in self._replies:
                 return self._replies.pop(reply_to)
-        raise BackendError(f"{self.uri}: no answer within {self.timeout} s (is `dahl-gym serve` running?)")
+        raise ArmError(f"{self.uri}: no answer within {self.timeout} s (is `dahl-gym serve` running?)")
 
     def _request(self, op: P.Op, flags: int = 0, seed: int = 0, q0=(0.0, 0.0), periods: int = 0) -> P.StatusBody:
         self._control_seq += 1
@@ -202,8 +229,11 @@ class UdpBackend(Backend):
 
     # --- the backend interface ---------------------------------------------------------
     def reset(self, q0=None, seed=None, mask=None, periods: int | None = None) -> Measurement:
-        """ARM with a reset (see :meth:`Backend.reset`). periods: the episode's length; the arm
-        side then disarms by itself at sample ``periods`` (no command is due for it)."""
+        """ARM with a reset (see :meth:`dahl_gym.arm.Arm.reset`). periods: the episode's length;
+        the arm side then disarms by itself at sample ``periods`` (no command is due for it).
+        seed: the emulator's rig seed, an int >= 0 (or one per row: a one-element sequence;
+        a Generator gives the seed it was made from, as ``default_rng(s)`` would)."""
+        seed = seed_of(seed)
         if mask is not None and not np.all(mask):
             raise ValueError("a UDP backend is one arm: reset(mask=...) must select it")
         if self._armed:
@@ -229,24 +259,25 @@ class UdpBackend(Backend):
         reply = self._request(P.Op.ARM, flags, int(seed or 0), q, int(periods or 0))
         if reply.result != P.Result.OK:
             state, fault = P.State(reply.state).name, P.Fault(reply.fault).name
-            raise BackendError(f"the arm side refused ARM (state {state}, fault {fault}); clear_fault() re-arms after a fault")
+            raise ArmError(f"the arm side refused ARM (state {state}, fault {fault}); clear_fault() re-arms after a fault")
         self._armed = True
         gc.disable()  # no collector pauses inside the episode (the server does the same); on again at disarm
         self.response.reset()
         self.duplicates = self.skipped = 0
         self.drops.reset()
         self._command = None
-        return self._next_measurement(after)
+        return self._next_measurement(after).copy()
 
-    def measure(self) -> Measurement:
-        if self._current_measurement is None:
-            raise BackendError("no measurement: call reset() first")
-        return self._current_measurement
+    @property
+    def current(self) -> Measurement:
+        if self._live is None:
+            raise ArmError("no measurement: call reset() first")
+        return self._live
 
     def apply(self, torque) -> np.ndarray:
         if not self._armed or self._current is None:
             self._check_fault()
-            raise BackendError("the arm is not armed: call reset() first")
+            raise ArmError("the arm is not armed: call reset() first")
         t = np.asarray(torque, dtype=np.float64).reshape(-1)
         if t.shape != (2,):
             raise ValueError(f"torque must have shape (1, 2) or (2,), got {np.shape(torque)}")
@@ -258,7 +289,7 @@ class UdpBackend(Backend):
         self._command = (seq, packet)
         self._send(packet)
         self.response.add_period(time.monotonic_ns() - self._arrival_ns)
-        return self._next_measurement(seq).applied_torque
+        return self._next_measurement(seq).applied_torque.copy()
 
     def _next_measurement(self, after_seq: int) -> Measurement:
         start = time.monotonic()
@@ -269,7 +300,7 @@ class UdpBackend(Backend):
             self._check_fault()
             now = time.monotonic()
             if now >= deadline:
-                raise BackendError(f"{self.uri}: no measurement within {self.timeout} s")
+                raise ArmError(f"{self.uri}: no measurement within {self.timeout} s")
             if lockstep and now >= resend and self._command is not None:  # our command or its answer was lost
                 self._send(self._command[1])
                 resend = now + RESEND_INTERVAL
@@ -290,8 +321,24 @@ class UdpBackend(Backend):
             self.skipped += self._latest[1].sample - before
             self._check_fault()
         self._current = self._latest
-        self._current_measurement = Measurement.from_body(self._current[1])
-        return self._current_measurement
+        return self._store(self._current[1])
+
+    def _store(self, body: P.MeasurementBody) -> Measurement:
+        """Copy ``body`` into the live measurement's arrays (built at an episode's first)."""
+        truth = bool(body.flags & P.MEAS_TRUTH)
+        m = self._live
+        if m is None or (m.true_q is not None) != truth:
+            m = self._live = Measurement(
+                sample=np.zeros(1, dtype=np.int64), time=np.zeros(1), q=np.zeros((1, 2)), qdot=np.zeros((1, 2)),
+                applied_torque=np.zeros((1, 2)), state=np.zeros(1, dtype=np.int64), fault=np.zeros(1, dtype=np.int64),
+                flags=np.zeros(1, dtype=np.int64), true_q=np.zeros((1, 2)) if truth else None,
+                true_qdot=np.zeros((1, 2)) if truth else None, encoder_counts=np.zeros((1, 2), dtype=np.int64),
+            )  # fmt: skip
+        m.sample[0], m.time[0], m.state[0], m.fault[0], m.flags[0] = body.sample, body.time, body.state, body.fault, body.flags
+        m.q[0], m.qdot[0], m.applied_torque[0], m.encoder_counts[0] = body.q, body.qdot, body.applied, body.counts
+        if truth:
+            m.true_q[0], m.true_qdot[0] = body.true_q, body.true_qdot
+        return m
 
     def episode_stats(self) -> dict:
         """The arm side's statistics of the current or last episode, and the client's."""
@@ -309,11 +356,27 @@ class UdpBackend(Backend):
             if self.session:
                 self._control_seq += 1
                 self._send(P.encode(P.Kind.CONTROL, self.session, self._control_seq, P.ControlBody(P.Op.BYE), self.key))
-        except (BackendError, OSError):
+        except (ArmError, OSError):
             pass
         finally:
             self.session = 0
             self.sock.close()
+
+
+def seed_of(seed):
+    """An int seed for the emulator from what :meth:`dahl_gym.arm.Arm.reset` takes (None, an
+    int, a Generator, one per row): a fresh ``default_rng(s)`` gives back ``s``."""
+    if seed is None or isinstance(seed, (int, np.integer)):
+        return seed
+    if not isinstance(seed, np.random.Generator):
+        seeds = list(seed)
+        if len(seeds) != 1:
+            raise ValueError(f"a UDP arm is one arm: got {len(seeds)} seeds")
+        return seed_of(seeds[0])
+    entropy = getattr(getattr(seed.bit_generator, "seed_seq", None), "entropy", None)
+    if isinstance(entropy, int) and 0 <= entropy < 2**63:
+        return entropy
+    return int(seed.integers(2**63))
 
 
 def _us(ns: int) -> float | None:

@@ -144,9 +144,9 @@ def load_policy(path: str, input_error: type[Exception]):
 def run(args: argparse.Namespace, input_error: type[Exception]) -> int:
     from baselines import make_controller
 
+    from ..arm import ArmError, open_arm
     from ..params import ParameterError
-    from .backend import BackendError, open_backend
-    from .loop import format_backend_table, run_backend_trial
+    from ..runner import run_trial
     from .protocol import load_key
 
     names = CONTROLLER_CHOICES if args.controller == "all" else tuple(n.strip() for n in args.controller.split(","))
@@ -160,12 +160,13 @@ def run(args: argparse.Namespace, input_error: type[Exception]) -> int:
         raise input_error("--scenario applies to --backend sim; a server runs the scenario given to `dahl-gym serve --scenario`")
     try:
         key = load_key(args.key_file) if args.key_file else None
-        backend = open_backend(args.backend, scenario=args.scenario or "paper", key=key, **({} if args.backend == "sim" else {"timeout": args.timeout}))
+        extra = {"scenario": args.scenario or "paper"} if args.backend == "sim" else {"key": key, "timeout": args.timeout}
+        arm = open_arm(args.backend, **extra)
     except ParameterError as exc:
         raise input_error(f"--scenario: {exc}") from None
     except (ValueError, OSError) as exc:
         raise input_error(f"--backend: {exc}") from None
-    except BackendError as exc:
+    except ArmError as exc:
         print(f"dahl-gym run: error: {exc}", file=sys.stderr)
         return 1
     if args.rt_priority is not None:
@@ -178,21 +179,49 @@ def run(args: argparse.Namespace, input_error: type[Exception]) -> int:
     try:
         controllers = {getattr(policy, "name", "policy"): policy} if policy is not None else {n: make_controller(n) for n in names}
         for name, controller in controllers.items():
-            results[name] = run_backend_trial(backend, controller, duration=args.duration, seed=args.seed)
-    except BackendError as exc:
+            results[name] = run_trial(controller, arm, duration=args.duration, seed=args.seed)
+    except ArmError as exc:
         print(f"dahl-gym run: error: {exc}", file=sys.stderr)
         return 1
     finally:
-        backend.close()
+        arm.close()
     if args.backend == "sim":
-        scenario_name = backend.rig.scenario.name
+        scenario_name = arm.scenario.name
     else:
-        driver = getattr(backend, "driver", "")
+        driver = getattr(arm, "driver", "")
         scenario_name = driver.split(":", 1)[1] if driver.startswith("emulator:") else f"hardware ({driver})"
-    print(format_backend_table(results, scenario_name or "paper", backend.name))
+    print(format_run_table(results, scenario_name or "paper", arm.name))
     if args.out:
-        _write_run_outputs(Path(args.out), results, backend.name, scenario_name)
+        _write_run_outputs(Path(args.out), results, arm.name, scenario_name)
     return 0
+
+
+def format_run_table(trials: dict, scenario_name: str, arm_name: str) -> str:
+    """The table of ``dahl-gym reproduce`` (all four controllers: the same text; fewer:
+    their rows), then the arm and the arm side's timing statistics."""
+    from baselines.compare import PAPER_PEAKS_DEG_S, Comparison, format_table
+
+    from ..runner import format_timing_table
+    from ..scenarios import SCENARIOS, Scenario
+
+    scenario = SCENARIOS.get(scenario_name) or Scenario(name=scenario_name)
+    if set(trials) == set(PAPER_PEAKS_DEG_S):
+        table = format_table(Comparison(scenario=scenario, trials={k: trials[k] for k in PAPER_PEAKS_DEG_S}, seed=0))
+    else:
+        lines = [
+            f"Scenario: {scenario_name}",
+            "",
+            "| controller | L2_T (rad/s) | peak w~1 (deg/s) | peak w~2 (deg/s) | paper peak w~1 | paper peak w~2 |",
+            "|---|---:|---:|---:|---:|---:|",
+        ]
+        for name, trial in trials.items():
+            p1, p2 = trial.peaks_deg_s()[0]
+            h1, h2 = PAPER_PEAKS_DEG_S.get(name, ("-", "-"))
+            lines.append(f"| {name} | {float(trial.l2t()[0]):.5f} | {p1:.3f} | {p2:.3f} | {h1} | {h2} |")
+        table = "\n".join(lines)
+    scored = {t.scored_on for t in trials.values()}
+    return "\n".join([table, "", f"Backend: {arm_name}; L2_T on the {'/'.join(sorted(scored))} velocity", "",
+                      format_timing_table(trials)])  # fmt: skip
 
 
 def _write_run_outputs(out: Path, results: dict, backend_name: str, scenario_name: str | None) -> None:
@@ -201,12 +230,12 @@ def _write_run_outputs(out: Path, results: dict, backend_name: str, scenario_nam
         "backend": backend_name,
         "scenario": scenario_name,
         "controllers": {
-            name: {"l2t": r.l2t(), "peak_deg_s": r.trial.peaks_deg_s()[0].tolist(), "scored_on": r.scored_on, "missing_samples": r.missing, "timing": r.stats}
+            name: {"l2t": float(r.l2t()[0]), "peak_deg_s": r.peaks_deg_s()[0].tolist(), "scored_on": r.scored_on, "missing_samples": r.missing, "timing": r.stats}
             for name, r in results.items()
         },
     }  # fmt: skip
     for name, r in results.items():
-        _atomic(out / f"{name}.csv", r.log_text())
+        _atomic(out / f"{name}.csv", r.log_csv())
     _atomic(out / "results.json", json.dumps(summary, indent=2) + "\n")
     print(f"\nwrote {out / 'results.json'} and the logs {', '.join(f'{n}.csv' for n in results)} to {out}/")
 

@@ -90,7 +90,7 @@ class EmulatorDriver(Driver):
     """The simulated arm of ``scenario`` behind the server (real-time or lockstep).
 
     Each ``reset`` builds a fresh :class:`~dahl_gym.rig.Rig` with ``rng=seed`` (default 0,
-    like :func:`dahl_gym.rollout.run_trial`), so a lockstep episode is the simulated
+    like :func:`dahl_gym.runner.run_trial`), so a lockstep episode is the simulated
     trial sample for sample. ``write`` advances the plant one period with the torque
     (zero while disabled); ``read`` gives the rig's sensing (its encoders, velocity
     estimate, noise) and the plant's truth.
@@ -120,7 +120,7 @@ class EmulatorDriver(Driver):
     def reset(self, q0: Pair | None = None, seed: int | None = None) -> None:
         self.rig = self._rig_type(self.scenario, num_envs=1, dt=self.dt, substeps=self.substeps, rng=self.seed if seed is None else int(seed))
         if q0 is not None:
-            self.rig.reset(q0=np.asarray(q0, dtype=np.float64), rng=self.seed if seed is None else int(seed))
+            self.rig.reset(q0=np.asarray(q0, dtype=np.float64), seed=self.seed if seed is None else int(seed))
         self._q, self._qdot = self.rig.sensors.q, self.rig.sensors.qdot
         self._true_q, self._true_qdot = self.rig.plant.q, self.rig.plant.qdot
         resolution = self.rig.sensors.resolution[0]

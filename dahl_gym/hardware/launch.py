@@ -1,7 +1,7 @@
 """Start ``dahl-gym serve`` in a subprocess on loopback and wait until it listens.
 
     with ServerProcess(["--mode", "lockstep", "--scenario", "lab"]) as server:
-        backend = UdpBackend(server.uri)
+        backend = UdpArm(server.uri)
         ...
     print(server.returncode, server.stderr)
 

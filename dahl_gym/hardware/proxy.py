@@ -2,7 +2,7 @@
 
     proxy = FaultProxy(server_address, drop=0.05, delay=0.0003, jitter=0.0005, seed=1)
     proxy.start()
-    backend = UdpBackend(proxy.uri)          # the client talks to the proxy
+    backend = UdpArm(proxy.uri)          # the client talks to the proxy
     ...
     proxy.stop(); print(proxy.counts)
 

@@ -1,0 +1,86 @@
+"""A baseline plus a held residual, as a controller: the shape of ``+dob`` and of the
+deployed residual policies.
+
+:class:`ResidualBaseline` wraps :class:`dahl_gym.residual.ResidualControl` (the component
+the residual env steps) in the :class:`~baselines.base.Controller` interface, so
+``run_trial``, ``evaluate`` and the hardware run it like any baseline. A subclass says
+only what the residual is: :meth:`ResidualBaseline._action`, called every
+``action_period`` samples, returns the action in [-1, 1] (units of the bound). Two ship:
+:class:`baselines.DisturbanceCompensated` (``-d_hat``) and :class:`agents.ResidualController`
+(an exported policy).
+"""
+
+from __future__ import annotations
+
+from abc import abstractmethod
+
+import numpy as np
+
+from dahl_gym.defaults import ACTION_PERIOD, RESIDUAL_SCALE, TORQUE_LIMIT
+from dahl_gym.residual import ResidualControl
+
+from .base import Controller
+
+
+class ResidualBaseline(Controller):
+    """``baseline`` + the held residual ``_action(...) * residual_scale * torque_limit``.
+
+    Args:
+        baseline: the controller to correct (its model feeds the observer).
+        residual_scale: the bound, a fraction of ``torque_limit`` (default
+            :data:`dahl_gym.defaults.RESIDUAL_SCALE`).
+        torque_limit: (2,) Nm (default :data:`dahl_gym.defaults.TORQUE_LIMIT`).
+        action_period: samples between actions (default 10).
+        observer: run the disturbance observer (``self.control.disturbance``).
+        gate: the mismatch-gate threshold (0: no gate).
+
+    ``state`` columns: xi (2, rad), the integral of the measured velocity error.
+    ``control`` is the :class:`~dahl_gym.residual.ResidualControl`.
+    """
+
+    state_size = 2
+
+    def __init__(self, baseline: Controller, residual_scale: float = RESIDUAL_SCALE, torque_limit=TORQUE_LIMIT,
+                 action_period: int = ACTION_PERIOD, observer: bool = False, gate: float = 0.0) -> None:  # fmt: skip
+        if not isinstance(baseline, Controller):
+            raise TypeError(f"baseline must be a Controller, got {baseline!r}")
+        self.baseline = baseline
+        self.torque_limit = np.array(np.broadcast_to(np.asarray(torque_limit, dtype=np.float64), (2,)))
+        if not (np.isfinite(residual_scale) and residual_scale > 0) or not np.all(np.isfinite(self.torque_limit) & (self.torque_limit > 0)):
+            raise ValueError(f"residual_scale and torque_limit must be > 0, got {residual_scale!r} and {torque_limit!r}")
+        self.residual_scale = float(residual_scale)
+        self.control = ResidualControl(baseline, self.residual_scale * self.torque_limit, action_period, observer=observer,
+                                       gate=gate)  # fmt: skip
+        super().__init__(baseline.arm, baseline.friction, baseline.dt)
+
+    @property
+    def action_period(self) -> int:
+        return self.control.action_period
+
+    @property
+    def action_scale(self) -> np.ndarray:
+        """Nm per unit action, (2,): the residual bound."""
+        return self.control.action_scale
+
+    def reset(self, num_envs: int | None = None, mask=None) -> None:
+        super().reset(num_envs, mask)
+        self.control.reset(self.num_envs if num_envs is not None else None, mask)
+
+    def _step(self, w_d, wdot_d, q, qdot, out) -> None:
+        control = self.control
+        control.update(w_d, wdot_d, q, qdot)
+        due = control.due()
+        if due.any():
+            control.hold(self._action(w_d, wdot_d, q, qdot), rows=due)
+        self.state[:, 0:2] += self.dt * (w_d - qdot)
+        control.command(out)
+
+    @abstractmethod
+    def _action(self, w_d, wdot_d, q, qdot) -> np.ndarray:
+        """The action (n, 2) float64 in units of the bound (clipped to [-1, 1] after), from
+        this sample's inputs and ``self.control`` (``base``, ``disturbance``) and ``state``
+        (xi before this sample's update). Only the rows that are due are used."""
+
+    def residual_torque(self) -> np.ndarray:
+        """The residual being held, (n, 2) Nm."""
+        return self.control.held.copy()

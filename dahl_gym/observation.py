@@ -1,0 +1,99 @@
+"""The residual policies' observation encoder, shared by the env and the deployed controller.
+
+One compiled kernel turns a sample's measurement, reference, baseline torque and
+disturbance estimate into the normalised float32 rows a policy sees; the residual env
+(:mod:`dahl_gym.envs.core`) and :class:`agents.ResidualController` (numpy only, on the
+hardware) both call it, so what a policy saw in training is what it sees deployed.
+
+Row layout (normalised by the scales below, then clipped to [-OBS_CLIP, OBS_CLIP]):
+
+=========  ===============================================  =====================
+index      meaning                                          scale
+=========  ===============================================  =====================
+0-3        sin q1, cos q1, sin q2, cos q2 (measured q)       -
+4-5        measured qdot                                    VELOCITY_SCALE rad/s
+6-7        w_d                                              VELOCITY_SCALE rad/s
+8-9        wdot_d                                           ACCELERATION_SCALE
+10-11      measured velocity error w_d - qdot               ERROR_SCALE rad/s
+12-13      its integral xi                                  INTEGRAL_SCALE rad
+14-15      baseline torque (residual mode)                  the torque limit, Nm
+16-17      disturbance estimate d_hat (observe_disturbance)  the residual bound, Nm
+=========  ===============================================  =====================
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+VELOCITY_SCALE = 5.0  # rad/s
+ACCELERATION_SCALE = 50.0  # rad/s^2
+ERROR_SCALE = 0.1  # rad/s
+INTEGRAL_SCALE = 0.01  # rad
+OBS_CLIP = 10.0  # every normalised entry is clipped to [-OBS_CLIP, OBS_CLIP]
+
+
+def obs_size(residual: bool, observe_disturbance: bool = False) -> int:
+    """Entries per row: 14 (direct torque), 16 (residual), 18 (residual + d_hat)."""
+    if not residual:
+        return 14
+    return 18 if observe_disturbance else 16
+
+
+@njit(cache=True, inline="always")
+def _clip(v):
+    if not (v <= OBS_CLIP):  # also maps NaN to the bound
+        return OBS_CLIP
+    if v < -OBS_CLIP:
+        return -OBS_CLIP
+    return v
+
+
+@njit(cache=True, inline="always")
+def _encode_rows(q, qdot, w_d, wdot_d, error, integral, base, dist, torque_limit, action_scale, with_base, with_dist, obs):
+    """Fill ``obs`` (n, 14/16/18) float32 (see the module docstring). Every input (n, 2)
+    (``error``, ``integral`` may be strided views); torque_limit, action_scale (2,) Nm."""
+    for i in range(obs.shape[0]):
+        for j in range(2):
+            obs[i, 2 * j] = math.sin(q[i, j])
+            obs[i, 2 * j + 1] = math.cos(q[i, j])
+            obs[i, 4 + j] = _clip(qdot[i, j] / VELOCITY_SCALE)
+            obs[i, 6 + j] = _clip(w_d[i, j] / VELOCITY_SCALE)
+            obs[i, 8 + j] = _clip(wdot_d[i, j] / ACCELERATION_SCALE)
+            obs[i, 10 + j] = _clip(error[i, j] / ERROR_SCALE)
+            obs[i, 12 + j] = _clip(integral[i, j] / INTEGRAL_SCALE)
+            if with_base:
+                obs[i, 14 + j] = _clip(base[i, j] / torque_limit[j])
+            if with_dist:
+                obs[i, 16 + j] = _clip(dist[i, j] / action_scale[j])
+
+
+@njit(cache=True)
+def _encode(q, qdot, w_d, wdot_d, error, integral, base, dist, torque_limit, action_scale, with_base, with_dist, obs):
+    _encode_rows(q, qdot, w_d, wdot_d, error, integral, base, dist, torque_limit, action_scale, with_base, with_dist, obs)
+
+
+def observe(q_meas, qdot_meas, w_d, wdot_d, base_torque, velocity_error, error_integral, torque_limit, out=None,
+            disturbance=None, action_scale=None) -> np.ndarray:  # fmt: skip
+    """The residual observation rows, for a policy run outside the env.
+
+    q_meas (rad), qdot_meas (rad/s), w_d (rad/s), wdot_d (rad/s^2), base_torque (Nm),
+    velocity_error = w_d - qdot_meas (rad/s), error_integral (rad), each (n, 2);
+    torque_limit (2,) Nm. With ``disturbance`` (n, 2) Nm (the estimate of
+    :class:`dahl_gym.disturbance.DisturbanceObserver`) and ``action_scale`` (2,) Nm per unit
+    action, the rows have 18 entries (``observe_disturbance=True``), else 16. Returns
+    (n, 16 or 18) float32 (``out`` if given), exactly as the residual env's.
+    """
+    n = np.shape(q_meas)[0]
+    with_dist = disturbance is not None
+    if with_dist and action_scale is None:
+        raise ValueError("observe: a disturbance estimate needs the action_scale (Nm per unit action)")
+    out = np.zeros((n, obs_size(True, with_dist)), dtype=np.float32) if out is None else out
+    f64 = [np.ascontiguousarray(a, dtype=np.float64) for a in (q_meas, qdot_meas, w_d, wdot_d, velocity_error,
+                                                                 error_integral, base_torque)]  # fmt: skip
+    dist = np.ascontiguousarray(disturbance, dtype=np.float64) if with_dist else np.zeros((n, 2))
+    scale = np.zeros(2) if action_scale is None else np.ascontiguousarray(action_scale, dtype=np.float64).reshape(2)
+    _encode(*f64, dist, np.ascontiguousarray(torque_limit, dtype=np.float64).reshape(2), scale, True, with_dist, out)
+    return out

@@ -1,0 +1,167 @@
+"""The one residual-control component: baseline + held residual + observer + gate.
+
+:class:`ResidualControl` is what sits between a residual policy and the arm, in one
+object with named state, used unchanged by the residual env's batch core
+(:class:`dahl_gym.envs.core.ArmBatch`), by the deployable controller
+(:class:`agents.ResidualController`) and by the classical reference ``+dob``
+(:class:`baselines.DisturbanceCompensated`, whose "policy" returns ``-d_hat``). So the
+three agree by construction. Per 1 ms sample k, in this order::
+
+    control.update(w_d, wdot_d, q, qdot)   # d_hat from the torque held over k-1; baseline torque
+    if control.due().any():                # every action_period samples (k = 0, P, 2P, ...)
+        control.hold(action)               # action in [-1, 1]: held = clip(a) * bound * gate
+    control.command(out)                   # out = baseline + held; the observer's next tau_prev
+
+The bound is ``action_scale`` (n.b. residual_scale x torque limit, Nm per unit action).
+The gate (``gate > 0``) is :func:`dahl_gym.disturbance.mismatch_gate` of the observer's
+envelope: 0 while the model explains the plant, so the residual cannot act there.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .defaults import ACTION_PERIOD
+from .disturbance import DisturbanceObserver, _gate
+
+
+@njit(cache=True)
+def _hold_rows(action, rows, scale, threshold, envelope, held):
+    """held[i] = clip(action[i], -1, 1) * scale * gate_i for rows[i]; False (nothing changed)
+    if an action entry of those rows is NaN or inf. action, envelope, held (n, 2); scale (2,)."""
+    for i in range(action.shape[0]):
+        if rows[i]:
+            for j in range(2):
+                if not math.isfinite(action[i, j]):
+                    return False
+    for i in range(action.shape[0]):
+        if not rows[i]:
+            continue
+        gate = _gate(envelope, i, threshold, scale)
+        for j in range(2):
+            a = min(max(action[i, j], -1.0), 1.0)
+            held[i, j] = a * scale[j] * gate
+    return True
+
+
+@njit(cache=True)
+def _command_rows(base, held, previous, count, out):
+    """out = base + held; previous = out (the observer's next input); count += 1."""
+    for i in range(out.shape[0]):
+        for j in range(2):
+            t = base[i, j] + held[i, j]
+            out[i, j] = t
+            previous[i, j] = t
+        count[i] += 1
+
+
+class ResidualControl:
+    """A baseline with a held, bounded, optionally gated residual (see the module docstring).
+
+    Args:
+        baseline: the controller corrected (a :class:`baselines.Controller`; its model
+            feeds the observer).
+        action_scale: Nm per unit action, (2,) or a number: the residual bound.
+        action_period: samples between actions (default :data:`dahl_gym.defaults.ACTION_PERIOD`).
+        observer: run the disturbance observer (always on when ``gate > 0``).
+        gate: mismatch-gate threshold, a fraction of the bound (0: no gate).
+        num_envs: rows n.
+
+    State (each (n, 2) Nm unless said): ``base`` (the baseline torque of the current
+    sample), ``held`` (the residual), ``previous`` (the torque commanded at the previous
+    sample), ``count`` ((n,) int64, samples commanded since reset); ``disturbance`` and
+    ``envelope`` are the observer's ``d_hat`` and mismatch envelope (zeros without one).
+    """
+
+    def __init__(self, baseline, action_scale, action_period: int = ACTION_PERIOD, *, observer: bool = False,
+                 gate: float = 0.0, num_envs: int = 1) -> None:  # fmt: skip
+        scale = np.array(np.broadcast_to(np.asarray(action_scale, dtype=np.float64), (2,)))
+        if not np.all(np.isfinite(scale) & (scale > 0)):
+            raise ValueError(f"action_scale must be finite and > 0 (Nm per unit action), got {action_scale!r}")
+        if isinstance(action_period, bool) or int(action_period) != action_period or action_period < 1:
+            raise ValueError(f"action_period must be a whole number of samples >= 1, got {action_period!r}")
+        if not (math.isfinite(gate) and gate >= 0):
+            raise ValueError(f"gate must be a number >= 0 (fraction of the residual bound), got {gate!r}")
+        self.baseline = baseline
+        self.action_scale = scale
+        self.action_period = int(action_period)
+        self.gate = float(gate)
+        self.observer = DisturbanceObserver(baseline.arm, baseline.friction, dt=baseline.dt) if observer or gate > 0 else None
+        self.num_envs = 0
+        self.reset(num_envs)
+
+    def reset(self, num_envs: int | None = None, mask=None) -> None:
+        """All rows (at a new size ``num_envs`` if it differs), or only the rows of ``mask`` (n,)."""
+        if num_envs is not None and num_envs != self.num_envs:
+            n = self.num_envs = int(num_envs)
+            self.base, self.held, self.previous = np.zeros((n, 2)), np.zeros((n, 2)), np.zeros((n, 2))
+            self.count = np.zeros(n, dtype=np.int64)
+            self._all = np.ones(n, dtype=np.bool_)
+            self.baseline.reset(n)
+            if self.observer is not None:
+                self.observer.reset(n)
+            else:
+                self._zeros = np.zeros((n, 2))
+            return
+        rows = slice(None) if mask is None else np.asarray(mask, dtype=bool)
+        for array in (self.base, self.held, self.previous, self.count):
+            array[rows] = 0
+        self.baseline.reset(mask=None if mask is None else rows)
+        if self.observer is not None:
+            self.observer.reset(mask=None if mask is None else rows)
+
+    @property
+    def disturbance(self) -> np.ndarray:
+        """d_hat, (n, 2) Nm: the torque the baseline's model does not explain (zeros without observer)."""
+        return self._zeros if self.observer is None else self.observer.estimate
+
+    @property
+    def envelope(self) -> np.ndarray:
+        """The observer's mismatch envelope, (n, 2) Nm (zeros without observer)."""
+        return self._zeros if self.observer is None else self.observer.envelope
+
+    def update(self, w_d, wdot_d, q, qdot, rows=None) -> None:
+        """Take sample k's measurement: advance the observer with the torque commanded at
+        k - 1, and compute the baseline torque into ``base``. Inputs: float64 (n, 2)
+        (w_d rad/s, wdot_d rad/s^2, measured q rad, qdot rad/s); rows: (n,) bool, only
+        those rows (the others' state untouched), default all."""
+        if self.observer is not None:
+            self.observer._update(q, qdot, self.previous, rows)
+        if rows is None or rows.all():
+            self.baseline._step(w_d, wdot_d, q, qdot, self.base)
+            return
+        ctrl = self.baseline
+        full = ctrl.state
+        sub = full[rows]
+        out = np.empty((sub.shape[0], 2))
+        ctrl.state = sub  # Controller._step advances exactly self.state (its documented contract)
+        try:
+            ctrl._step(*(np.ascontiguousarray(a[rows]) for a in (w_d, wdot_d, q, qdot)), out)
+        finally:
+            ctrl.state = full
+        full[rows] = sub
+        self.base[rows] = out
+
+    def due(self) -> np.ndarray:
+        """Rows whose residual is due at this sample (k a multiple of action_period), (n,) bool."""
+        return self.count % self.action_period == 0
+
+    def hold(self, action, rows=None) -> None:
+        """Hold ``clip(action, -1, 1) * action_scale * gate`` from now on, for ``rows`` (default
+        all). action: (n, 2) float64. ValueError if an entry of those rows is NaN or inf."""
+        rows = self._all if rows is None else rows
+        if not _hold_rows(action, rows, self.action_scale, self.gate, self.envelope, self.held):
+            bad = np.argwhere(~np.isfinite(action))
+            raise ValueError(f"action contains NaN or inf (at {bad[:4].tolist()}); actions must be finite")
+
+    def command(self, out: np.ndarray) -> np.ndarray:
+        """The torque of this sample, ``base + held``, into ``out`` (n, 2) Nm; the sample ends."""
+        _command_rows(self.base, self.held, self.previous, self.count, out)
+        return out
+
+    def __repr__(self) -> str:
+        return (f"ResidualControl({self.baseline!r}, bound={self.action_scale.tolist()} Nm, period={self.action_period}, "
+                f"observer={self.observer is not None}, gate={self.gate})")  # fmt: skip
