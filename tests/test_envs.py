@@ -14,7 +14,7 @@ from baselines import make_controller
 from dahl_gym import ENV_IDS
 from dahl_gym.envs import references
 from dahl_gym.envs.checks import CHECKS, assert_env_ok, format_report, run_checks
-from dahl_gym.defaults import VELOCITY_LIMIT
+from dahl_gym.defaults import TORQUE_LIMIT, VELOCITY_LIMIT
 from dahl_gym.envs.vector_env import ArmVectorEnv
 from dahl_gym.params import DahlParams
 
@@ -32,7 +32,8 @@ def test_sanity_suite(env_id):
 @pytest.mark.parametrize("env_id", ENV_IDS)
 @pytest.mark.parametrize("scenario", ["lab", "randomized"])
 def test_sanity_suite_other_scenarios(env_id, scenario):
-    checks = ["determinism", "single_vs_vector", "zero_residual_is_baseline", "finite_random_actions"]
+    checks = ["determinism", "single_vs_vector", "zero_residual_is_baseline", "finite_random_actions", "return_is_l2t",
+              "seeding", "episode_length", "residual_bound"]  # fmt: skip
     assert_env_ok(env_id, checks=checks, scenario=scenario)
 
 
@@ -406,7 +407,7 @@ def test_paper_reference_matches_run_trial_samples():
 
 @pytest.mark.parametrize("heldout", [False, True])
 def test_family_is_seeded_bounded_and_reverses_often(heldout):
-    limit = np.array([15.0, 4.0])
+    limit = np.array(TORQUE_LIMIT)
     draws = [references.family_reference(np.random.default_rng(s), 10.0, 1e-3, limit, heldout=heldout) for s in (0, 0, 1)]
     np.testing.assert_array_equal(draws[0][0], draws[1][0])
     assert not np.array_equal(draws[0][0], draws[2][0])
@@ -422,7 +423,7 @@ def test_family_is_seeded_bounded_and_reverses_often(heldout):
 
 
 def test_family_exact_tracking_torque_within_limits():
-    limit = np.array([15.0, 4.0])
+    limit = np.array(TORQUE_LIMIT)
     t = references.sample_times(10.0, 1e-3)
     for seed in range(3):
         params = references._draw_family_params(np.random.default_rng(seed), 10.0)
