@@ -41,7 +41,8 @@ class ResidualController(ResidualBaseline):
     """Baseline + held residual of an exported policy (numpy only).
 
     Args:
-        policy: a :class:`~agents.policy_io.NumpyPolicy` or the path of a ``policy.npz``.
+        policy: a :class:`~agents.policy_io.NumpyPolicy` (or anything with its ``act``,
+            ``obs_size`` and ``metadata``) or the path of a ``policy.npz``.
         baseline: the controller to wrap; default: rebuilt from the policy's metadata
             (its name and gains).
 
@@ -53,7 +54,7 @@ class ResidualController(ResidualBaseline):
     name = "residual"
 
     def __init__(self, policy: "NumpyPolicy | str | Path", baseline: Controller | None = None) -> None:
-        self.policy = policy if isinstance(policy, NumpyPolicy) else load_policy(policy)
+        self.policy = load_policy(policy) if isinstance(policy, (str, Path)) else policy
         meta = self.policy.metadata
         try:
             baseline = baseline if baseline is not None else make_controller(meta["baseline"], **meta["baseline_gains"])

@@ -10,7 +10,9 @@ form it is deployed in.
 Seeds: sample i of an entry runs with the scenario draw / sensor-noise seed
 ``EVAL_SEED_BASE + i`` (never a training seed, so a ``randomized`` draw the policy never
 saw); for a policy entry with several runs (training seeds), sample i uses run
-``i mod len(runs)``. Per entry and scenario: mean and 95 % t-interval of L2_T, peak
+``i mod len(runs)``. All samples of an entry on a scenario run as ONE batch through
+``run_trial`` (row i on its own seed, bit for bit the trial it would be alone; a policy
+entry's rows each with their own run's policy). Per entry and scenario: mean and 95 % t-interval of L2_T, peak
 |w~| per joint, RMS applied torque per joint, and the change of L2_T against the entry's
 base controller on the same seed (paired).
 
@@ -31,7 +33,9 @@ from typing import Any
 import numpy as np
 
 from baselines import CONTROLLERS, DOB_SUFFIX, is_controller_name, make_controller
-from dahl_gym.runner import run_trial
+from dahl_gym.metrics import l2t
+from dahl_gym.rig import Rig
+from dahl_gym.runner import Trial, run_trial
 from dahl_gym.scenarios import Scenario, get_scenario
 
 from .controller import ResidualController
@@ -77,9 +81,35 @@ class Entry:
         return self.is_policy or self.label != self.base
 
     def controller(self, sample: int):
+        """The controller of sample ``sample`` alone."""
         if not self.policies:
             return make_controller(self.label if self.label != self.base else self.base)
         return ResidualController(self.policies[sample % len(self.policies)])
+
+    def batch_controller(self, samples: int):
+        """One controller for ``samples`` rows (row i as :meth:`controller` ``(i)``), or None
+        when the entry's runs differ in what the controller is built from (metadata)."""
+        if not self.policies:
+            return self.controller(0)
+        policies = [self.policies[i % len(self.policies)] for i in range(samples)]
+        if any(p.metadata != policies[0].metadata for p in policies):
+            return None
+        return ResidualController(RowPolicies(policies))
+
+
+class RowPolicies:
+    """Policies with one metadata acting row by row: row i's action is ``policies[i].act`` of
+    row i alone, exactly as if it ran by itself (so a batch of seeds is one trial)."""
+
+    def __init__(self, policies: list[NumpyPolicy]) -> None:
+        self.policies = policies
+        self.metadata = policies[0].metadata
+        self.obs_size = policies[0].obs_size
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        if obs.shape[0] != len(self.policies):
+            raise ValueError(f"{len(self.policies)} policies for {obs.shape[0]} rows")
+        return np.concatenate([p.act(obs[i : i + 1]) for i, p in enumerate(self.policies)])
 
 
 def policy_entry(paths: list[str], label: str | None = None, which: str = "best") -> Entry:
@@ -102,17 +132,35 @@ def policy_entry(paths: list[str], label: str | None = None, which: str = "best"
 
 
 # --- the loop --------------------------------------------------------------------------------
+def _samples(trial: Trial) -> list[dict[str, Any]]:
+    """Per row of a trial: metrics and the error history (each row's arrays on their own, so
+    a row of a batch scores exactly as the same trial run alone)."""
+    out = []
+    for i in range(trial.w_d.shape[1]):
+        row = trial.row(i)
+        error = np.ascontiguousarray(row.velocity_error)  # (T+1, 1, 2) rad/s
+        torque = np.ascontiguousarray(row.torque[:, 0, :])  # (T, 2) Nm
+        out.append({
+            "l2t": float(l2t(error, dt=float(trial.t[1] - trial.t[0]))[0]), "peak_deg_s": row.peaks_deg_s()[0].tolist(),
+            "rms_torque": np.sqrt(np.mean(torque**2, axis=0)).tolist(), "t": trial.t, "velocity_error": error[:, 0, :],
+        })  # fmt: skip
+    return out
+
+
 def score(controller, scenario: Scenario, seed: int) -> dict[str, Any]:
-    """One trial (the one loop of baselines and policies): metrics and the error history."""
-    trial = run_trial(controller, scenario, seed=np.random.default_rng(seed))
-    torque = trial.torque[:, 0, :]
-    return {
-        "l2t": float(trial.l2t()[0]),
-        "peak_deg_s": trial.peaks_deg_s()[0].tolist(),
-        "rms_torque": np.sqrt(np.mean(torque**2, axis=0)).tolist(),
-        "t": trial.t,
-        "velocity_error": trial.velocity_error[:, 0, :],
-    }
+    """One trial (the one loop of baselines and policies) on seed ``seed``: metrics and history."""
+    return _samples(run_trial(controller, scenario, seed=np.random.default_rng(seed)))[0]
+
+
+def score_entry(entry: "Entry", scenario: Scenario, seeds: int) -> list[dict[str, Any]]:
+    """Samples 0..seeds-1 of ``entry`` on ``scenario``: one batched trial of ``seeds`` rows
+    (row i on ``default_rng(EVAL_SEED_BASE + i)``), or one trial each where the entry's
+    runs cannot share a controller."""
+    controller = entry.batch_controller(seeds)
+    if controller is None:
+        return [score(entry.controller(i), scenario, EVAL_SEED_BASE + i) for i in range(seeds)]
+    rng = [np.random.default_rng(EVAL_SEED_BASE + i) for i in range(seeds)]
+    return _samples(run_trial(controller, Rig(scenario, num_envs=seeds), seed=rng))
 
 
 def evaluate(entries: list[Entry], scenarios: list[str], seeds: int = DEFAULT_SEEDS, keep_histories: bool = True) -> dict:
@@ -129,7 +177,7 @@ def evaluate(entries: list[Entry], scenarios: list[str], seeds: int = DEFAULT_SE
         for entry in needed:  # the base controllers first (paired improvement)
             if entry.base in base_l2t:
                 continue
-            samples = [score(entry.controller(i), scenario, EVAL_SEED_BASE + i) for i in range(seeds)]
+            samples = score_entry(entry, scenario, seeds)
             base_l2t[entry.base] = [s["l2t"] for s in samples]
             if not any(e.label == entry.label and not e.is_derived for e in entries):
                 continue
@@ -139,7 +187,7 @@ def evaluate(entries: list[Entry], scenarios: list[str], seeds: int = DEFAULT_SE
         for entry in entries:
             if not entry.is_derived:
                 continue
-            samples = [score(entry.controller(i), scenario, EVAL_SEED_BASE + i) for i in range(seeds)]
+            samples = score_entry(entry, scenario, seeds)
             rows[entry.label] = _summarise(entry, samples, base_l2t[entry.base])
             if keep_histories:
                 histories.setdefault(name, {})[entry.label] = (samples[0]["t"], samples[0]["velocity_error"])

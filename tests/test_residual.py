@@ -1,0 +1,65 @@
+"""The residual component (dahl_gym.residual): one object behind the env, the deployed
+controller and +dob, so they agree by construction; these tests guard it."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import dahl_gym  # noqa: F401  (registers the envs)
+from baselines import make_controller
+from dahl_gym.defaults import ACTION_PERIOD, RESIDUAL_SCALE, TORQUE_LIMIT
+from dahl_gym.residual import ResidualControl
+from dahl_gym.runner import run_trial
+
+
+@pytest.mark.parametrize("scenario", ["lab", "randomized"])
+def test_dob_equals_the_residual_env_fed_minus_d_hat(scenario):
+    env = gym.make("DahlArmResidual-v0", scenario=scenario, baseline="pd-dahl", residual_scale=RESIDUAL_SCALE,
+                   observe_disturbance=True, duration=2.0).unwrapped  # fmt: skip
+    env.reset(seed=3)
+    core = env.core
+    commanded, done = [], False
+    while not done:
+        action = -core.disturbance[0] / core.config.action_scale  # what +dob's "policy" returns
+        _, _, terminated, truncated, info = env.step(action)
+        commanded.append(core.torque[0].copy())
+        done = terminated or truncated
+    trial = run_trial(make_controller("pd-dahl+dob"), scenario, duration=2.0, seed=np.random.default_rng(int(core.episode_seeds[0])))
+    assert info["l2t"] == trial.l2t()[0]
+    np.testing.assert_array_equal(np.array(commanded), trial.commanded_torque[ACTION_PERIOD - 1 :: ACTION_PERIOD, 0])
+    assert np.abs(trial.commanded_torque - run_trial(make_controller("pd-dahl"), scenario, duration=2.0,
+                  seed=np.random.default_rng(int(core.episode_seeds[0]))).commanded_torque).max() > 0.05  # fmt: skip
+
+
+def test_dob_bound_is_the_shared_default():
+    dob = make_controller("pd-dahl+dob")
+    np.testing.assert_array_equal(dob.bound, RESIDUAL_SCALE * np.asarray(TORQUE_LIMIT))
+    assert dob.action_period == ACTION_PERIOD
+
+
+def test_component_holds_clipped_scaled_gated_actions_and_counts():
+    control = ResidualControl(make_controller("pd-dahl"), action_scale=(3.0, 0.8), action_period=4, num_envs=2)
+    z = np.zeros((2, 2))
+    out = np.empty((2, 2))
+    for k in range(9):
+        control.update(z + 0.1, z, z, z)
+        assert control.due().tolist() == [k % 4 == 0] * 2
+        if control.due().any():
+            control.hold(np.array([[2.0, -0.5], [np.float64(k), 0.0]]))
+        control.command(out)
+        np.testing.assert_array_equal(out, control.base + control.held)
+        np.testing.assert_array_equal(control.previous, out)
+    np.testing.assert_array_equal(control.held, [[3.0, -0.4], [3.0, 0.0]])  # clipped to [-1, 1], times the bound
+    assert control.count.tolist() == [9, 9]
+    with pytest.raises(ValueError, match="NaN or inf"):
+        control.hold(np.array([[np.nan, 0.0], [0.0, 0.0]]))
+    control.reset(mask=np.array([True, False]))
+    assert control.count.tolist() == [0, 9] and np.all(control.held[0] == 0) and control.held[1, 0] == 3.0
+
+
+def test_gate_shut_on_a_plant_the_model_explains():
+    control = ResidualControl(make_controller("pd-dahl"), action_scale=(3.0, 0.8), gate=0.05)
+    z = np.zeros((1, 2))
+    control.update(z, z, z, z)
+    control.hold(np.ones((1, 2)))  # the envelope is zero: the gate is shut
+    np.testing.assert_array_equal(control.held, [[0.0, 0.0]])
