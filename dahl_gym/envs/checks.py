@@ -308,19 +308,19 @@ def _run_episode(env: gym.Env, seed: int, actions=None, max_steps: int | None = 
 
 def check_return_is_l2t(env_id: str, kwargs: dict) -> str:
     unpenalised = {**kwargs, "torque_penalty": 0.0, "termination_penalty": 0.0}
-    runs = [("zero action", None, kwargs.get("duration"))]
-    # random actions: over a short episode (a direct-torque env at rest under the zero action
-    # measures its velocity exactly, so only motion tells the true error from the measured)
-    runs.append(("random actions", _actions(17, 1000), min(kwargs.get("duration", 10.0), 1.0)))
+    # random actions too: a direct-torque env at rest under the zero action measures its
+    # velocity exactly, so only motion tells the true velocity error from the measured one
+    runs = (("zero action", None), ("random actions", _actions(17, 1000)))
     notes = []
-    for label, actions, duration in runs:
-        env = gym.make(env_id, **{**unpenalised, **({} if duration is None else {"duration": duration})})
+    for label, actions in runs:
+        env = gym.make(env_id, **unpenalised)
         try:
-            rewards, terminated, truncated, info = _run_episode(env, seed=21, actions=actions)
+            limit = 2 * _expected_horizon(env) + 2  # an env that never ends fails instead of hanging
+            rewards, terminated, truncated, info = _run_episode(env, seed=21, actions=actions, max_steps=limit)
         finally:
             env.close()
-        if not (terminated or truncated):  # pragma: no cover - _run_episode runs to the end
-            raise AssertionError(f"{label}: the episode did not end")
+        if not (terminated or truncated):
+            raise AssertionError(f"{label}: the episode did not end within {limit} steps")
         from_return = math.sqrt(max(-sum(rewards) / len(rewards), 0.0))
         if not math.isclose(from_return, info["l2t"], rel_tol=1e-9, abs_tol=1e-15):
             raise AssertionError(
