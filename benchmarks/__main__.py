@@ -9,7 +9,8 @@ Prints Markdown tables, every number measured in this run (docs/benchmarks.md):
    them, the direct and residual envs (``gym.make``) and their vector envs (``gym.make_vec``);
 3. ``dahl-gym reproduce`` wall time, cold (fresh numba cache) and warm;
 4. accuracy beside speed: each integrator setting's L2_T error against a converged
-   reference on the paper run (``benchmarks.convergence``).
+   reference on the paper run (``benchmarks.convergence``);
+5. ``dahl-gym evaluate``'s scoring: one trial per seed against all seeds in one batch.
 
 ``--quick`` runs everything once on tiny sizes (the test does), so the numbers mean
 nothing but the code cannot rot.
@@ -39,6 +40,8 @@ FULL = dict(
     vector_envs=64,
     vector_steps=300,
     duration=10.0,
+    eval_entries=5,
+    eval_seeds=5,
 )
 QUICK = dict(
     num_envs=(1, 2, 4),
@@ -49,6 +52,8 @@ QUICK = dict(
     vector_envs=2,
     vector_steps=5,
     duration=0.05,
+    eval_entries=1,
+    eval_seeds=2,
 )
 
 
@@ -171,6 +176,19 @@ def accuracy_speed_table(sizes: dict, repeat: int) -> str:
     return "\n".join(lines)
 
 
+def evaluation_table(sizes: dict) -> str:
+    """Table 5: evaluation, one trial per seed vs one batched trial (the 10 s paper trial on lab)."""
+    times = speed.evaluation_times(sizes["eval_entries"], sizes["eval_seeds"])
+    n = sizes["eval_entries"] * sizes["eval_seeds"]
+    return "\n".join([
+        f"| `evaluate` scoring, {sizes['eval_entries']} baselines x {sizes['eval_seeds']} seeds on lab | CPU time | per trial | speed-up |",
+        "|---|---:|---:|---:|",
+        f"| one trial per seed (previous) | {times['serial']:.2f} s | {1e3 * times['serial'] / n:.0f} ms | 1x |",
+        f"| all seeds of an entry in one batch (now) | {times['batched']:.2f} s | {1e3 * times['batched'] / n:.0f} ms | "
+        f"{times['serial'] / max(times['batched'], 1e-9):.1f}x |",
+    ])  # fmt: skip
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="tiny sizes, one repeat: checks that everything runs")
@@ -194,6 +212,7 @@ def main(argv=None) -> None:
             f"Accuracy beside speed (paper run, {sizes['duration']:g} s, L2_T error against the converged reference)",
             lambda: accuracy_speed_table(sizes, repeat),
         ),
+        ("Evaluation", lambda: evaluation_table(sizes)),
     ):
         print(f"## {title}\n\n{table()}\n", flush=True)
     load_end = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")

@@ -206,3 +206,23 @@ def reproduce_times(quick: bool = False) -> dict[str, tuple[float, float]]:
         cold = command_time(args, tmp / "numba-cache")
         warm = command_time(args, tmp / "numba-cache")
     return {"cold": cold, "warm": warm}
+
+
+def evaluation_times(entries: int, seeds: int, scenario: str = "lab") -> dict[str, float]:
+    """CPU seconds of ``dahl-gym evaluate``'s scoring of the baselines ``entries`` on
+    ``scenario`` for ``seeds`` seeds: one trial per seed (the previous way) and one batched
+    trial (the way it runs now), same results bit for bit (tests/test_evaluation.py)."""
+    from agents.evaluation import EVAL_SEED_BASE, baseline_entries, score, score_entry
+    from dahl_gym.scenarios import get_scenario
+
+    chosen = baseline_entries(["id-static", "id-dahl", "pd-static", "pd-dahl", "pd-dahl+dob"][:entries])
+    sc = get_scenario(scenario)
+    score_entry(chosen[0], sc, 1)  # compile / warm up
+    start = time.process_time()
+    for entry in chosen:
+        [score(entry.controller(i), sc, EVAL_SEED_BASE + i) for i in range(seeds)]
+    serial = time.process_time() - start
+    start = time.process_time()
+    for entry in chosen:
+        score_entry(entry, sc, seeds)
+    return {"serial": serial, "batched": time.process_time() - start}
