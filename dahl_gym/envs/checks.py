@@ -356,9 +356,8 @@ def check_seeding(env_id: str, kwargs: dict) -> str:
         variants.append({**kwargs, "reference": "family"})
     notes = []
     for variant in variants:
-        args = {**variant, "duration": 0.2}
-        actions = _actions(31, 30) * 0.3
-        first, second = gym.make(env_id, **args), gym.make(env_id, **args)
+        actions = _actions(31, 30) * 0.3  # the first 30 steps of an episode of the user's length
+        first, second = gym.make(env_id, **variant), gym.make(env_id, **variant)
         try:
             random = _has_randomness(first)
             run = _seeded_run(first, 7, actions)
