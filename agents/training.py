@@ -9,10 +9,12 @@ the ``family-heldout`` references by default, so the paper trajectory is never s
   action noise (TD3), the bounded residual of the env, VecNormalize where asked (PPO);
 * the hyperparameter files' env defaults: the disturbance observer's estimate in the
   observation (``observe_disturbance``) and the mismatch gate (``residual_gate``);
-* a tqdm progress bar, TensorBoard logs (if ``tensorboard`` is installed), periodic
-  evaluation by L2_T on the evaluation scenario (best model kept), checkpoints (model,
-  replay buffer, normalisation), ``resume`` from a checkpoint continuing the step count,
-  a wall-clock budget, a final summary line; Ctrl-C saves a checkpoint first.
+* SB3's progress bar (the env steps; with a wall-clock budget, the budget's time instead),
+  TensorBoard logs (if ``tensorboard`` is installed), periodic evaluation by L2_T on the
+  evaluation scenario (best model kept; the reward is not the metric), SB3's
+  ``CheckpointCallback`` (model, replay buffer, VecNormalize; the newest two kept),
+  ``resume`` from a checkpoint continuing the step count, a wall-clock budget, a final
+  summary line; Ctrl-C saves a checkpoint first.
 
 Run folder (``--out``)::
 
@@ -20,7 +22,8 @@ Run folder (``--out``)::
     evaluations.json      [{steps, time_s, l2t}] of every evaluation (the first: the fresh policy = baseline)
     best_model.zip        the best evaluation's model (+ best_vecnormalize.pkl)
     final_model.zip       the model at the end (+ final_vecnormalize.pkl)
-    checkpoints/          ckpt_<steps>_steps.zip, replay_buffer_<steps>_steps.pkl, vecnormalize_<steps>_steps.pkl
+    checkpoints/          ckpt_<steps>_steps.zip, ckpt_replay_buffer_<steps>_steps.pkl, ckpt_vecnormalize_<steps>_steps.pkl
+                          (SB3's CheckpointCallback names), latest.json (the newest complete one)
     summary.json          steps, wall time, agent steps/s, env share of wall time, best L2_T
     tb/                   TensorBoard event files
 """
@@ -31,6 +34,7 @@ import json
 import math
 import platform
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -40,7 +44,7 @@ import numpy as np
 try:
     import torch
     from stable_baselines3 import PPO, SAC, TD3
-    from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback, ProgressBarCallback
     from stable_baselines3.common.noise import NormalActionNoise
     from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
     from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecNormalize
@@ -49,7 +53,7 @@ except ImportError as exc:  # pragma: no cover - exercised only without the extr
         "training needs torch and stable-baselines3 (the 'rl' extra): pip install torch==2.13.0 && pip install -e '.[rl]'"
     ) from exc
 
-from .hyperparams import ALGOS, ENV_ID, load_hyperparams, split_hyperparams
+from .hyperparams import ALGOS, ENV_ID, ENV_KEYS, load_hyperparams, split_hyperparams
 from .policy_io import NumpyPolicy
 from .vec_env import DahlArmVecEnv, MixedVecEnv, parse_mixture
 
@@ -234,7 +238,8 @@ def load_run_policy(run_dir: "str | Path", which: str = "best") -> NumpyPolicy:
     if config["training"].get("normalize"):
         if norm_path is None or not norm_path.is_file():
             raise FileNotFoundError(f"{run}: the run normalises observations but {norm_path} is missing")
-        vn = VecNormalize.load(str(norm_path), make_venv(config["baseline"], "paper", "paper", 1, {}))
+        env = {k: v for k, v in config["env"].items() if k in ENV_KEYS}  # the run's observation size
+        vn = VecNormalize.load(str(norm_path), make_venv(config["baseline"], "paper", "paper", 1, env))
         obs_rms, eps, clip = vn.obs_rms, vn.epsilon, vn.clip_obs
     meta = {
         "algo": config["algo"],
@@ -266,10 +271,10 @@ def _model_files(run: Path, which: str) -> tuple[Path, Path | None]:
         ckpt = latest_checkpoint(run)
         if ckpt is None:
             raise FileNotFoundError(f"{run}: no checkpoint")
-        return ckpt, _sibling(ckpt, "vecnormalize", ".pkl")
+        return ckpt, _companion(ckpt, "vecnormalize")
     path = Path(which)
     path = path if path.is_absolute() or path.exists() else run / path
-    return _existing(path), _sibling(path, "vecnormalize", ".pkl")
+    return _existing(path), _companion(path, "vecnormalize")
 
 
 def _existing(path: Path) -> Path:
@@ -278,41 +283,86 @@ def _existing(path: Path) -> Path:
     return path
 
 
-def _sibling(ckpt: Path, kind: str, suffix: str) -> Path:
-    """checkpoints/ckpt_<n>_steps.zip -> checkpoints/<kind>_<n>_steps<suffix>."""
-    return ckpt.with_name(ckpt.stem.replace("ckpt", kind, 1) + suffix)
+def _companion(ckpt: Path, kind: str) -> Path:
+    """checkpoints/ckpt_<n>_steps.zip -> checkpoints/ckpt_<kind>_<n>_steps.pkl (SB3's
+    CheckpointCallback names; kind: ``replay_buffer`` or ``vecnormalize``), or the
+    ``<kind>_<n>_steps.pkl`` of runs made before it, if that is what exists."""
+    path = ckpt.with_name(ckpt.stem.replace("ckpt_", f"ckpt_{kind}_", 1) + ".pkl")
+    before = ckpt.with_name(ckpt.stem.replace("ckpt", kind, 1) + ".pkl")
+    return before if not path.is_file() and before.is_file() else path
+
+
+def _checkpoints(d: Path) -> list[Path]:
+    return sorted(d.glob("ckpt_*_steps.zip"), key=lambda p: int(p.stem.split("_")[1]))
 
 
 def latest_checkpoint(run_or_dir: "str | Path") -> Path | None:
+    """The newest complete checkpoint (the one ``latest.json`` names, else the newest zip)."""
     d = Path(run_or_dir)
     d = d / "checkpoints" if (d / "checkpoints").is_dir() else d
-    ckpts = sorted(d.glob("ckpt_*_steps.zip"), key=lambda p: int(p.stem.split("_")[1]))
+    latest = d / "latest.json"
+    if latest.is_file():  # written after the model, the replay buffer and the VecNormalize
+        path = d / json.loads(latest.read_text())["checkpoint"]
+        if path.is_file():
+            return path
+    ckpts = _checkpoints(d)
     return ckpts[-1] if ckpts else None
 
 
 # --- callbacks ---------------------------------------------------------------------------------
-class ProgressCallback(BaseCallback):
-    """tqdm bar over the env steps, starting at the model's step count (resume)."""
+class BudgetProgressBar(ProgressBarCallback):
+    """SB3's progress bar over a wall-clock budget: time elapsed of the budget, then the steps.
 
-    def __init__(self, total: int, enabled: bool = True) -> None:
+    ``--budget-min`` usually ends a run long before its step count, so a bar over the
+    steps would stop at a few per cent; this one fills with the budget's time
+    (``4:05 of 15:00, 12 345 steps``).
+    """
+
+    def __init__(self, budget_s: float, start: float) -> None:
         super().__init__()
-        self.total, self.enabled, self.bar = total, enabled, None
+        self.budget_s, self.start = float(budget_s), start
+        self._shown = -1
 
     def _on_training_start(self) -> None:
-        if self.enabled:
-            from tqdm.auto import tqdm
+        from rich.progress import BarColumn
+        from tqdm import TqdmExperimentalWarning
+        from tqdm.rich import tqdm
 
-            self.bar = tqdm(total=self.total, initial=self.num_timesteps, unit="step", dynamic_ncols=True, smoothing=0.05)
+        with warnings.catch_warnings():  # as SB3's own bar: tqdm.rich warns that it is experimental
+            warnings.simplefilter("ignore", TqdmExperimentalWarning)
+            self.pbar = tqdm(total=self.budget_s, unit="s", progress=("{task.description}", BarColumn(bar_width=None)))
+        self._update()
 
     def _on_step(self) -> bool:
-        if self.bar is not None:
-            self.bar.update(self.num_timesteps - self.bar.n)
+        self._update()
         return True
 
     def _on_training_end(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-            self.bar = None
+        self._update(force=True)  # where it stopped: the budget's end, or the steps' before it
+        super()._on_training_end()
+
+    def _update(self, force: bool = False) -> None:
+        elapsed = min(time.perf_counter() - self.start, self.budget_s)
+        if int(elapsed) == self._shown and not force:  # redraw once a second, not every env step
+            return
+        self._shown = int(elapsed)
+        steps = f"{self.num_timesteps:,}".replace(",", " ")
+        self.pbar.set_description_str(f"{_clock(elapsed)} of {_clock(self.budget_s)}, {steps} steps", refresh=False)
+        self.pbar.update(elapsed - self.pbar.n)
+
+
+def _clock(seconds: float) -> str:
+    """``905.2`` -> ``"15:05"`` (``h:mm:ss`` from an hour)."""
+    minutes, secs = divmod(int(seconds), 60)
+    return f"{minutes // 60}:{minutes % 60:02d}:{secs:02d}" if minutes >= 60 else f"{minutes}:{secs:02d}"
+
+
+def progress_bar(budget_s: float | None, start: float) -> ProgressBarCallback | None:
+    """SB3's progress bar (what ``learn(progress_bar=True)`` adds), or the budget's; None without ``rich``."""
+    try:
+        return ProgressBarCallback() if budget_s is None else BudgetProgressBar(budget_s, start)
+    except ImportError:  # SB3's bar needs tqdm and rich
+        return None
 
 
 class StopCallback(BaseCallback):
@@ -352,20 +402,44 @@ class L2TEvalCallback(BaseCallback):
         return True
 
 
-class CheckpointEvery(BaseCallback):
-    def __init__(self, trainer: "Trainer", freq: int) -> None:
-        super().__init__()
-        self.trainer, self.freq = trainer, int(freq)
-        self.next_save = 0
+class Checkpoints(CheckpointCallback):
+    """SB3's ``CheckpointCallback`` every ``freq`` env steps (model, replay buffer and
+    VecNormalize), then ``latest.json`` and pruning to the newest ``keep``; :meth:`save_now`
+    saves one outside the schedule (Ctrl-C, the end of a run)."""
 
-    def _on_training_start(self) -> None:
-        self.next_save = (self.num_timesteps // self.freq + 1) * self.freq
+    def __init__(self, run_dir: Path, freq: int, num_envs: int, keep: int = 2) -> None:
+        # SB3 counts calls; one call steps every row.
+        super().__init__(max(int(freq) // int(num_envs), 1), str(run_dir / "checkpoints"), name_prefix="ckpt",
+                         save_replay_buffer=True, save_vecnormalize=True)  # fmt: skip
+        self.keep = int(keep)
 
     def _on_step(self) -> bool:
-        if self.num_timesteps >= self.next_save:
-            self.trainer.save_checkpoint(self.model)
-            self.next_save += self.freq
+        due = self.n_calls % self.save_freq == 0
+        super()._on_step()
+        if due:
+            self._after_save()
         return True
+
+    def save_now(self, model) -> Path:
+        """A checkpoint of ``model`` at its current step count; its zip's path."""
+        if getattr(self, "model", None) is None:  # learn() never ran (nothing left to train)
+            self.init_callback(model)
+        self.num_timesteps = model.num_timesteps
+        freq, self.save_freq = self.save_freq, 1  # SB3's own save, due now
+        try:
+            super()._on_step()
+        finally:
+            self.save_freq = freq
+        return self._after_save()
+
+    def _after_save(self) -> Path:
+        d = Path(self.save_path)
+        path = Path(self._checkpoint_path(extension="zip"))
+        (d / "latest.json").write_text(json.dumps({"checkpoint": path.name, "steps": int(self.num_timesteps)}) + "\n")
+        for old in _checkpoints(d)[: -self.keep]:
+            for f in (old, _companion(old, "replay_buffer"), _companion(old, "vecnormalize")):
+                f.unlink(missing_ok=True)
+        return path
 
 
 # --- the trainer -----------------------------------------------------------------------------
@@ -494,23 +568,6 @@ class Trainer:
         (self.run_dir / "evaluations.json").write_text(json.dumps(self.evaluations, indent=1) + "\n")
         return value
 
-    def save_checkpoint(self, model, keep: int = 2) -> Path:
-        d = self.run_dir / "checkpoints"
-        d.mkdir(parents=True, exist_ok=True)
-        n = int(model.num_timesteps)
-        path = d / f"ckpt_{n}_steps.zip"
-        if isinstance(model, OffPolicyAlgorithm):
-            model.save_replay_buffer(d / f"replay_buffer_{n}_steps.pkl")
-        norm = model.get_vec_normalize_env()
-        if norm is not None:
-            norm.save(str(d / f"vecnormalize_{n}_steps.pkl"))
-        model.save(path)  # last: a checkpoint zip means its companions are complete
-        (d / "latest.json").write_text(json.dumps({"checkpoint": path.name, "steps": n}) + "\n")
-        for old in sorted(d.glob("ckpt_*_steps.zip"), key=lambda p: int(p.stem.split("_")[1]))[:-keep]:
-            for f in (old, _sibling(old, "replay_buffer", ".pkl"), _sibling(old, "vecnormalize", ".pkl")):
-                f.unlink(missing_ok=True)
-        return path
-
     def _config(self, core) -> dict:
         return {
             "algo": self.algo,
@@ -544,11 +601,11 @@ class Trainer:
         if not path.is_file():
             raise FileNotFoundError(f"{path}: no such checkpoint")
         if self.training.get("normalize"):
-            norm_path = _sibling(path, "vecnormalize", ".pkl")
+            norm_path = _companion(path, "vecnormalize")
             venv = VecNormalize.load(str(norm_path), venv.venv if isinstance(venv, VecNormalize) else venv)
             venv.training = True
         model = ALGO_CLASSES[self.algo].load(path, env=venv, device="cpu", tensorboard_log=tb_log)
-        buffer = _sibling(path, "replay_buffer", ".pkl")
+        buffer = _companion(path, "replay_buffer")
         if isinstance(model, OffPolicyAlgorithm) and buffer.is_file():
             model.load_replay_buffer(buffer)
         evals = self.run_dir / "evaluations.json"
@@ -583,12 +640,13 @@ class Trainer:
         start_steps = int(model.num_timesteps)
         self._start = start = time.perf_counter()
         stop = StopCallback(self.steps, self.budget_s, start)
-        callbacks = [
-            stop,
-            L2TEvalCallback(self, int(self.training.get("eval_freq", 10_000))),
-            CheckpointEvery(self, int(self.training.get("checkpoint_freq", 50_000))),
-            ProgressCallback(self.steps, self.progress),
-        ]
+        checkpoints = Checkpoints(self.run_dir, int(self.training.get("checkpoint_freq", 50_000)), venv.num_envs)
+        callbacks = [stop, L2TEvalCallback(self, int(self.training.get("eval_freq", 10_000))), checkpoints]
+        bar = progress_bar(self.budget_s, start) if self.progress else None
+        if self.progress and bar is None:
+            self._log("note: no progress bar: SB3's needs rich (pip install rich)")
+        if bar is not None:  # SB3's progress_bar=True, as an instance so that Ctrl-C can close it
+            callbacks.append(bar)
         if start_steps == 0:
             self.evaluate_now(model)  # the fresh policy: the baseline's L2_T
         baseline_l2t = self.evaluations[0]["l2t"] if self.evaluations else None
@@ -601,10 +659,9 @@ class Trainer:
         except KeyboardInterrupt:
             interrupted = True
             stop.reason = "interrupt"
-            for cb in callbacks:
-                if isinstance(cb, ProgressCallback) and cb.bar is not None:
-                    cb.bar.close()
-            ckpt = self.save_checkpoint(model)
+            if bar is not None and getattr(bar, "pbar", None) is not None:
+                bar.pbar.close()
+            ckpt = checkpoints.save_now(model)
             self._log(f"\ninterrupted: checkpoint {ckpt} saved; continue with --resume {self.run_dir}")
         wall = time.perf_counter() - start
         if not interrupted:
@@ -614,7 +671,7 @@ class Trainer:
             norm = model.get_vec_normalize_env()
             if norm is not None:
                 norm.save(str(self.run_dir / "final_vecnormalize.pkl"))
-            self.save_checkpoint(model)
+            checkpoints.save_now(model)
         steps = int(model.num_timesteps)
         done = steps - start_steps
         summary = {
