@@ -6,18 +6,27 @@ counterparts and the SB3 adapter (``agents.vec_env``) are views of one batch-fir
 :data:`ENV_IDS`; see ``docs/envs.md``.
 """
 
-from .measurement import MeasurementObservation
-from .registration import ENV_IDS, register_envs
-from .residual_env import DahlArmResidualEnv
-from .torque_env import DahlArmTorqueEnv
-from .vector_env import DahlArmResidualVectorEnv, DahlArmTorqueVectorEnv
+from __future__ import annotations
 
-__all__ = [
-    "ENV_IDS",
-    "DahlArmResidualEnv",
-    "DahlArmResidualVectorEnv",
-    "DahlArmTorqueEnv",
-    "DahlArmTorqueVectorEnv",
-    "MeasurementObservation",
-    "register_envs",
-]
+import importlib
+
+from .registration import ENV_IDS, register_envs
+
+# The env classes load on first use (PEP 562), so ``import dahl_gym`` (which registers the
+# ids) does not import the env modules: a deployed controller never loads them.
+_LAZY = {
+    "DahlArmResidualEnv": "residual_env",
+    "DahlArmTorqueEnv": "torque_env",
+    "DahlArmResidualVectorEnv": "vector_env",
+    "DahlArmTorqueVectorEnv": "vector_env",
+    "MeasurementObservation": "measurement",
+}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = ["ENV_IDS", "register_envs", *_LAZY]
