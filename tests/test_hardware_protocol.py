@@ -177,6 +177,8 @@ def test_key_file_hex_or_raw(tmp_path):
     (tmp_path / "hex").write_text(KEY.hex() + "\n")
     (tmp_path / "raw").write_bytes(b"\xff" * 20)
     (tmp_path / "short").write_text("abcd")
+    for name in ("hex", "raw", "short"):
+        (tmp_path / name).chmod(0o600)  # a key open to group or others is refused (test_hardware_faults)
     assert P.load_key(tmp_path / "hex") == KEY
     assert P.load_key(tmp_path / "raw") == b"\xff" * 20
     with pytest.raises(ValueError, match="16 bytes"):
@@ -339,6 +341,16 @@ def test_documented_driver_skeleton_runs():
         def set_enable(self, on):
             self.on = on
 
+        def arm_watchdog(self, timeout_ms, on_expiry, latch):  # the board's own watchdog (SIGKILL, a dead host)
+            self.watchdog = (timeout_ms, on_expiry, latch)
+            self.kicks = 0
+
+        def kick_watchdog(self):
+            self.kicks += 1
+
+        def disarm_watchdog(self):
+            self.watchdog = None
+
     namespace = {"__name__": "pelican_driver"}
     exec(compile(code.replace("import vendor_daq", "vendor_daq = None"), "hardware.md", "exec"), namespace)
     namespace["vendor_daq"] = type("vendor_daq", (), {"Board": Board})
@@ -350,5 +362,6 @@ def test_documented_driver_skeleton_runs():
     driver.read()
     assert driver.read().q[0] > 0
     driver.write((1.0, -0.5))
+    assert driver.board.watchdog[0] <= 10 and driver.board.kicks == 1  # armed at enable, kicked at every write
     driver.disable()
-    assert driver.board.on is False and len(driver.board.out) >= 2
+    assert driver.board.on is False and len(driver.board.out) >= 2 and driver.board.watchdog is None

@@ -240,6 +240,7 @@ def test_garbage_replays_and_forgeries_are_dropped_and_counted(lockstep):
 def test_hmac_key_required_and_checked(tmp_path):
     key_file = tmp_path / "arm.key"
     key_file.write_text(KEY_HEX)
+    key_file.chmod(0o600)  # private, as ssh wants of a key (a group/other-readable one is refused)
     key = bytes.fromhex(KEY_HEX)
     with ServerProcess(["--mode", "lockstep", "--key-file", str(key_file), *PATIENT]) as server:
         with UdpArm(server.uri, key=key, timeout=20) as arm:

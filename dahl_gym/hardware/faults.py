@@ -176,7 +176,7 @@ def flood(address, rate: float, seconds: float, kind: str = "garbage", session: 
         while sent < due:
             try:
                 sock.sendto(pool[sent & 63], address)
-            except (BlockingIOError, ConnectionRefusedError):
+            except OSError:  # a full buffer (ENOBUFS, EAGAIN) or a refusal: the datagram is lost, as in a flood
                 pass
             sent += 1
         time.sleep(0.001)

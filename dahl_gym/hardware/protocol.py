@@ -82,8 +82,8 @@ class Fault(IntEnum):
     VELOCITY = 3  # |measured qdot| beyond the velocity limit
     JOINT_RANGE = 4  # measured q outside the joint range
     DRIVER = 5  # the driver raised an error
-    SHUTDOWN = 6  # the server was stopped (SIGINT/SIGTERM)
-    NONFINITE = 7  # the driver returned NaN or inf
+    SHUTDOWN = 6  # the server stopped while armed (a stop signal, an exception, sys.exit)
+    NONFINITE = 7  # NaN or inf from the driver, or a non-finite torque on its way to it
 
 
 class Result(IntEnum):
@@ -106,10 +106,10 @@ class Drop(IntEnum):
     AUTH_UNEXPECTED = 8  # a tag but no key configured here
     BAD_VALUE = 9  # NaN/inf torque, unknown op/state/mode/fault code
     WRONG_SESSION = 10
-    REPLAYED = 11  # seq already seen (replay or duplicate)
-    OUT_OF_ORDER = 12  # seq older than the newest seen, or a command for a future measurement
+    REPLAYED = 11  # the newest seq seen again (a duplicate), or a HELLO seen before / outside the window
+    OUT_OF_ORDER = 12  # seq older than the newest taken, or a command for a future measurement
     LATE = 13  # a command that arrived after its deadline (real-time mode)
-    FOREIGN = 14  # from an address that is not the session's client
+    FOREIGN = 14  # from an address that is not the session's client (not decoded while armed)
     UNEXPECTED = 15  # a valid packet of a kind this end does not take in its state
 
 
