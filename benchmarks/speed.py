@@ -202,7 +202,7 @@ def reproduce_times(quick: bool = False) -> dict[str, tuple[float, float]]:
     ``dahl-gym --help`` instead (the same machinery, no trials)."""
     with tempfile.TemporaryDirectory(prefix="dahl-gym-bench-") as tmp:
         tmp = Path(tmp)
-        args = ["-m", "dahl_gym.cli", "--help"] if quick else ["-m", "dahl_gym.cli", "reproduce", "--out", str(tmp / "out")]
+        args = ["-m", "dahl_gym_cli", "--help"] if quick else ["-m", "dahl_gym_cli", "reproduce", "--out", str(tmp / "out")]
         cold = command_time(args, tmp / "numba-cache")
         warm = command_time(args, tmp / "numba-cache")
     return {"cold": cold, "warm": warm}

@@ -20,7 +20,7 @@ from agents.hyperparams import HyperparameterError, load_hyperparams, parse_over
 from agents.policy_io import NumpyPolicy  # noqa: E402
 from agents.training import ALGO_CLASSES, Trainer, build_model, make_venv, policy_from_model  # noqa: E402
 from baselines import make_controller  # noqa: E402
-from dahl_gym.cli import main  # noqa: E402
+from dahl_gym_cli import main  # noqa: E402
 from dahl_gym.runner import run_trial  # noqa: E402
 
 torch.set_num_threads(1)
@@ -523,7 +523,7 @@ def test_sweep_on_a_local_ray_cluster(tmp_path):
     try:
         address = ray.get_runtime_context().gcs_address
         proc = subprocess.run(
-            [sys.executable, "-m", "dahl_gym.cli", "sweep", str(_sweep_config(tmp_path, workers=1)), "--ray", address],
+            [sys.executable, "-m", "dahl_gym_cli", "sweep", str(_sweep_config(tmp_path, workers=1)), "--ray", address],
             capture_output=True, text=True, timeout=600,
         )  # fmt: skip
     finally:

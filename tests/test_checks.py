@@ -142,7 +142,7 @@ def test_episode_length_check_fails_on_a_time_limit_one_step_early(broken_id, en
 
 # --- skips are not passes ----------------------------------------------------------------------------
 def test_a_skipped_check_fails_the_command_unless_allowed(monkeypatch, capsys):
-    from dahl_gym.cli import main
+    from dahl_gym_cli import main
 
     def cannot_run(env_id, kwargs):
         raise checks.Skip("needs a thing that is not installed")
@@ -158,7 +158,7 @@ def test_a_skipped_check_fails_the_command_unless_allowed(monkeypatch, capsys):
 
 
 def test_a_check_that_does_not_apply_is_not_a_skip(capsys):
-    from dahl_gym.cli import main
+    from dahl_gym_cli import main
 
     assert main(["check", TORQUE, "--only", "residual_bound,zero_residual_is_baseline"]) == 0
     out = capsys.readouterr().out

@@ -5,7 +5,7 @@ import sys
 import numpy as np
 import pytest
 
-from dahl_gym.cli import main
+from dahl_gym_cli import main
 
 
 def test_help_lists_commands(capsys):
@@ -75,7 +75,7 @@ def test_simulate_bad_input_exit_2_no_output(tmp_path, capsys, content, message)
 
 def test_console_script_exit_code(tmp_path):
     result = subprocess.run(
-        [sys.executable, "-m", "dahl_gym.cli", "simulate", "--torque", str(tmp_path / "nope.csv"), "--out", str(tmp_path / "o.csv")],
+        [sys.executable, "-m", "dahl_gym_cli", "simulate", "--torque", str(tmp_path / "nope.csv"), "--out", str(tmp_path / "o.csv")],
         capture_output=True,
         text=True,
     )

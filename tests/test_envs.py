@@ -491,7 +491,7 @@ def test_any_state_inside_the_limits_and_any_action_give_finite_outputs(env_id, 
 
 # --- the check command ----------------------------------------------------------------------
 def test_check_cli_passes(capsys):
-    from dahl_gym.cli import main
+    from dahl_gym_cli import main
 
     assert main(["check", RESIDUAL, "--only", "determinism,finite_random_actions"]) == 0
     out = capsys.readouterr().out
@@ -499,7 +499,7 @@ def test_check_cli_passes(capsys):
 
 
 def test_check_cli_fails_readably(monkeypatch, capsys):
-    from dahl_gym.cli import main
+    from dahl_gym_cli import main
     from dahl_gym.envs import checks
 
     def broken(env_id, kwargs):
@@ -512,7 +512,7 @@ def test_check_cli_fails_readably(monkeypatch, capsys):
 
 
 def test_check_cli_bad_input(capsys):
-    from dahl_gym.cli import main
+    from dahl_gym_cli import main
 
     assert main(["check", "NoSuchEnv-v0"]) == 2
     assert main(["check", "--scenario", "nowhere"]) == 2

@@ -369,7 +369,7 @@ def test_serve_refuses_an_open_key_file_with_a_clear_message(tmp_path):
     path = tmp_path / "key"
     path.write_bytes(os.urandom(32))
     path.chmod(0o644)
-    proc = subprocess.run([sys.executable, "-m", "dahl_gym.cli", "serve", "--port", "0", "--key-file", str(path)],
+    proc = subprocess.run([sys.executable, "-m", "dahl_gym_cli", "serve", "--port", "0", "--key-file", str(path)],
                           capture_output=True, text=True, timeout=120)  # fmt: skip
     assert proc.returncode != 0 and "chmod 600" in proc.stderr and "listening" not in proc.stdout
 

@@ -129,7 +129,7 @@ def test_server_log_replays_with_simulate(lockstep, tmp_path):
         run_trial(make_controller("pd-static"), arm, duration=0.3)
     log_path = sorted(lockstep.log_dir.glob("episode-*.csv"))[-1]
     out = tmp_path / "replay.csv"
-    done = subprocess.run([sys.executable, "-m", "dahl_gym.cli", "simulate", "--torque", str(log_path), "--out", str(out)],
+    done = subprocess.run([sys.executable, "-m", "dahl_gym_cli", "simulate", "--torque", str(log_path), "--out", str(out)],
                           capture_output=True, text=True, timeout=120)  # fmt: skip
     assert done.returncode == 0, done.stderr
     replay, log = read_log(out), read_log(log_path)
@@ -384,7 +384,7 @@ def test_run_through_lockstep_server_prints_the_reproduce_table(lockstep):
     from baselines.compare import Comparison, format_table
     from dahl_gym.scenarios import get_scenario
 
-    done = subprocess.run([sys.executable, "-m", "dahl_gym.cli", "run", "--backend", lockstep.uri, "--duration", "1", "--timeout", "20"],
+    done = subprocess.run([sys.executable, "-m", "dahl_gym_cli", "run", "--backend", lockstep.uri, "--duration", "1", "--timeout", "20"],
                           capture_output=True, text=True, timeout=300)  # fmt: skip
     assert done.returncode == 0, done.stderr
     trials = {n: run_trial(make_controller(n), "paper", duration=1.0) for n in CONTROLLERS}
@@ -408,7 +408,7 @@ def zero_residual_policy(path, baseline="pd-dahl", hidden=64):
 @pytest.mark.skipif(find_policy_loader() is None, reason="agents has no ResidualController in this tree")
 def test_run_with_an_exported_policy_through_udp(lockstep, tmp_path):
     policy = zero_residual_policy(tmp_path / "policy.npz")
-    done = subprocess.run([sys.executable, "-m", "dahl_gym.cli", "run", "--backend", lockstep.uri, "--policy", str(policy),
+    done = subprocess.run([sys.executable, "-m", "dahl_gym_cli", "run", "--backend", lockstep.uri, "--policy", str(policy),
                            "--duration", "0.5", "--timeout", "20"], capture_output=True, text=True, timeout=300)  # fmt: skip
     assert done.returncode == 0, done.stderr
     baseline = float(run_trial(make_controller("pd-dahl"), "paper", duration=0.5).l2t()[0])
@@ -421,7 +421,7 @@ def test_run_full_trial_reproduces_the_simulator_table(lockstep):
     """The issue's 'done when': serve (lockstep) + run gives reproduce's table, 10 s, four controllers."""
     from baselines.compare import compare_baselines, format_table
 
-    done = subprocess.run([sys.executable, "-m", "dahl_gym.cli", "run", "--backend", lockstep.uri, "--timeout", "20"],
+    done = subprocess.run([sys.executable, "-m", "dahl_gym_cli", "run", "--backend", lockstep.uri, "--timeout", "20"],
                           capture_output=True, text=True, timeout=600)  # fmt: skip
     assert done.returncode == 0, done.stderr
     assert done.stdout.startswith(format_table(compare_baselines("paper")))
@@ -429,7 +429,7 @@ def test_run_full_trial_reproduces_the_simulator_table(lockstep):
 
 def test_run_errors_are_clear(lockstep):
     def run(*args):
-        return subprocess.run([sys.executable, "-m", "dahl_gym.cli", "run", *args], capture_output=True, text=True, timeout=120)
+        return subprocess.run([sys.executable, "-m", "dahl_gym_cli", "run", *args], capture_output=True, text=True, timeout=120)
 
     policy = run("--backend", lockstep.uri, "--policy", "no-such-policy.npz")
     assert policy.returncode == 2 and "--policy" in policy.stderr
@@ -451,7 +451,7 @@ def test_run_errors_are_clear(lockstep):
 
 def test_serve_refuses_bad_options():
     def serve(*args):
-        return subprocess.run([sys.executable, "-m", "dahl_gym.cli", "serve", *args], capture_output=True, text=True, timeout=120)
+        return subprocess.run([sys.executable, "-m", "dahl_gym_cli", "serve", *args], capture_output=True, text=True, timeout=120)
 
     driver = serve("--driver", "nonexistent.module:Driver", "--port", "0")
     assert driver.returncode == 2 and "cannot load driver" in driver.stderr
@@ -462,7 +462,7 @@ def test_serve_refuses_bad_options():
 def test_run_out_writes_a_replayable_client_log(tmp_path):
     import json
 
-    from dahl_gym.cli import main
+    from dahl_gym_cli import main
 
     assert main(["run", "--backend", "sim", "--controller", "pd-static", "--duration", "0.2", "--out", str(tmp_path)]) == 0
     results = json.loads((tmp_path / "results.json").read_text())

@@ -517,7 +517,7 @@ def test_controllers_only_see_the_measurement(lab_comparison):
 
 @pytest.mark.parametrize("scenario", [LAB, LAB_MATCHED], ids=["lab", "lab-matched"])
 def test_reproduce_records_the_scenario(tmp_path, capsys, scenario):
-    from dahl_gym.cli import main
+    from dahl_gym_cli import main
 
     assert main(["reproduce", "--scenario", scenario.name, "--out", str(tmp_path)]) == 0
     assert f"Scenario: {scenario.name}\n" in capsys.readouterr().out
@@ -528,7 +528,7 @@ def test_reproduce_records_the_scenario(tmp_path, capsys, scenario):
 
 
 def test_reproduce_with_a_scenario_file(tmp_path, capsys):
-    from dahl_gym.cli import main
+    from dahl_gym_cli import main
 
     path = tmp_path / "rig.toml"
     path.write_text(TOML_FILE)
@@ -540,7 +540,7 @@ def test_reproduce_with_a_scenario_file(tmp_path, capsys):
 
 @pytest.mark.parametrize("scenario, message", [("nope", "unknown scenario 'nope'"), ("BAD_FILE", "friction.static_ratio")])
 def test_reproduce_bad_scenario_exit_2_and_writes_nothing(tmp_path, capsys, scenario, message):
-    from dahl_gym.cli import main
+    from dahl_gym_cli import main
 
     if scenario == "BAD_FILE":
         scenario = str(tmp_path / "bad.yaml")

@@ -158,7 +158,7 @@ class ArmVectorEnv(VectorEnv):
         frames = []
         for i in rows:
             k = int(min(core.k[i], core.last))
-            frames.append(self._renderers[i].render(core.rig.plant.q[i], core.err_hist[i, : k + 1], core.dt))
+            frames.append(self._renderers[i].render(core.rig.current.scoring_q[i], core.err_hist[i, : k + 1], core.dt))
         return tuple(frames) if self.render_mode == "rgb_array" else None
 
     def close_extras(self, **kwargs: Any) -> None:

@@ -1,6 +1,6 @@
 """``dahl-gym serve`` and ``dahl-gym run``: their arguments and their bodies.
 
-:mod:`dahl_gym.cli` holds the two sub-parsers and the ``cmd_*`` entry points; the work
+:mod:`dahl_gym_cli` holds the two sub-parsers and the ``cmd_*`` entry points; the work
 is here so that the CLI module stays small. Bad input raises the CLI's ``InputError``
 (exit code 2); a backend failure (no server, a latched fault) exits with code 1.
 """

@@ -1,4 +1,5 @@
-"""The ``dahl-gym`` command line.
+"""The ``dahl-gym`` command line: the one package that ties ``dahl_gym``, ``baselines`` and
+``agents`` together (none of them imports it; docs/architecture.md).
 
     dahl-gym reproduce [--scenario NAME|FILE] [--out DIR]   the four-controller comparison
     dahl-gym simulate --torque IN.csv --out OUT.csv   open-loop replay of a torque log
@@ -480,6 +481,3 @@ def main(argv: list[str] | None = None) -> int:
         print(f"dahl-gym {args.command}: error: {exc}", file=sys.stderr)
         return 2
 
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

@@ -1,0 +1,79 @@
+"""The layers of docs/architecture.md, checked on the source (imports) and in fresh
+interpreters (what an import actually loads)."""
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _imports(path: Path, package: str) -> set[str]:
+    """Absolute module names a file imports (relative imports resolved against ``package``)."""
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            found.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                parts = package.split(".")
+                base = ".".join(parts[: len(parts) - node.level + 1])
+                found.add(f"{base}.{node.module}" if node.module else base)
+            else:
+                found.add(node.module)
+    return found
+
+
+def _package_of(path: Path) -> str:
+    rel = path.relative_to(ROOT).with_suffix("")
+    parts = list(rel.parts)
+    return ".".join(parts if parts[-1] == "__init__" and parts.pop() is not None else parts)
+
+
+def _modules(folder: str):
+    for path in sorted((ROOT / folder).rglob("*.py")):
+        yield path, _imports(path, _package_of(path) if path.name == "__init__.py" else _package_of(path.parent / "__init__.py"))
+
+
+@pytest.mark.parametrize("folder, forbidden", [
+    ("dahl_gym", ("agents", "dahl_gym_cli")),
+    ("dahl_gym/envs", ("dahl_gym.hardware",)),
+    ("baselines", ("agents", "dahl_gym_cli", "dahl_gym.envs", "dahl_gym.hardware")),
+])  # fmt: skip
+def test_lower_layers_never_import_higher_ones(folder, forbidden):
+    offenders = [
+        f"{path.relative_to(ROOT)} imports {name}"
+        for path, names in _modules(folder)
+        for name in names
+        if any(name == f or name.startswith(f + ".") for f in forbidden)
+    ]
+    assert not offenders, offenders
+
+
+def test_the_import_scan_sees_relative_imports():
+    names = _imports(ROOT / "dahl_gym" / "envs" / "core.py", "dahl_gym.envs")
+    assert "dahl_gym.residual" in names and "dahl_gym.arm" in names
+
+
+def _loaded_after(statement: str) -> set[str]:
+    code = f"import sys\n{statement}\nprint('\\n'.join(sys.modules))"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
+    return set(done.stdout.split())
+
+
+def test_import_dahl_gym_loads_no_torch_no_env_module_no_hardware():
+    loaded = _loaded_after("import dahl_gym")
+    bad = {m for m in loaded if m.split(".")[0] in ("torch", "stable_baselines3", "agents", "dahl_gym_cli")}
+    bad |= {m for m in loaded if m.startswith(("dahl_gym.envs.core", "dahl_gym.hardware"))}
+    assert not bad, sorted(bad)
+
+
+def test_the_deployable_controller_loads_numpy_and_the_encoder_not_the_env_or_torch():
+    loaded = _loaded_after("import agents.controller")
+    assert "dahl_gym.observation" in loaded and "dahl_gym.residual" in loaded
+    bad = {m for m in loaded if m.split(".")[0] in ("torch", "stable_baselines3", "dahl_gym_cli")}  # (numba itself imports scipy)
+    bad |= {m for m in loaded if m.startswith(("dahl_gym.envs.core", "dahl_gym.envs.residual_env", "agents.training"))}
+    assert not bad, sorted(bad)
