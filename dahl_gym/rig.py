@@ -22,43 +22,21 @@ With the ``paper`` scenario (every effect off) the rig is the paper's plant bit 
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import numpy as np
-from numba import njit
 
 from .actuation import Actuators
 from .arm import MEAS_TRUTH, Arm, Measurement
 from .dynamics import as_batch
 from .params import (
-    ARM_COUPLING,
-    ARM_G,
-    ARM_GRAVITY_1,
-    ARM_GRAVITY_2,
-    ARM_INERTIA_11,
-    ARM_INERTIA_22,
     ARM_SIZE,
-    FRICTION_COULOMB_NEG,
-    FRICTION_COULOMB_POS,
-    FRICTION_POSITION_AMPLITUDE,
-    FRICTION_POSITION_PERIODS,
-    FRICTION_POSITION_PHASE,
-    FRICTION_RIPPLE_AMPLITUDE,
-    FRICTION_RIPPLE_PERIODS,
-    FRICTION_SIGMA0,
-    FRICTION_SIGMA1,
     FRICTION_SIZE,
-    FRICTION_STATIC_RATIO,
-    FRICTION_STRIBECK_VELOCITY,
-    FRICTION_VISCOUS,
     SAMPLE_PERIOD,
-    ArmParams,
-    DahlParams,
     PlantParams,
 )
 from .plant import DEFAULT_SUBSTEPS, ArmPlant, pack_params
-from .scenarios import NOMINAL_ARM, Scenario, _drift_friction, get_scenario, pack_truth, unpack_truth
+from .scenarios import Scenario, _drift_friction, get_scenario, pack_truth, unpack_truth
 from .sensing import Sensors
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from dahl_gym.dynamics import mass_matrix
-from dahl_gym.params import LUGRE_FIELDS, ArmParams, DahlParams, FrictionEffects, ParameterError, PlantParams
+from dahl_gym.params import LUGRE_FIELDS, ArmParams, DahlParams, ParameterError, PlantParams
 from dahl_gym.plant import ArmPlant, pack_params
 from dahl_gym.rig import Rig
 from dahl_gym.scenarios import (
