@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from baselines import CONTROLLERS, DOB_SUFFIX, is_controller_name, make_controller
+from dahl_gym.arm import Arm
 from dahl_gym.metrics import l2t
 from dahl_gym.rig import Rig
 from dahl_gym.runner import Trial, run_trial
@@ -152,10 +154,13 @@ def score(controller, scenario: Scenario, seed: int) -> dict[str, Any]:
     return _samples(run_trial(controller, scenario, seed=np.random.default_rng(seed)))[0]
 
 
-def score_entry(entry: "Entry", scenario: Scenario, seeds: int) -> list[dict[str, Any]]:
+def score_entry(entry: "Entry", scenario: "Scenario | Arm", seeds: int) -> list[dict[str, Any]]:
     """Samples 0..seeds-1 of ``entry`` on ``scenario``: one batched trial of ``seeds`` rows
     (row i on ``default_rng(EVAL_SEED_BASE + i)``), or one trial each where the entry's
-    runs cannot share a controller."""
+    runs cannot share a controller. On an :class:`~dahl_gym.arm.Arm` (e.g. a UDP link to
+    the emulator or a real arm), one trial per sample on that arm."""
+    if isinstance(scenario, Arm):
+        return [_samples(run_trial(entry.controller(i), scenario, seed=EVAL_SEED_BASE + i))[0] for i in range(seeds)]
     controller = entry.batch_controller(seeds)
     if controller is None:
         return [score(entry.controller(i), scenario, EVAL_SEED_BASE + i) for i in range(seeds)]
@@ -163,14 +168,18 @@ def score_entry(entry: "Entry", scenario: Scenario, seeds: int) -> list[dict[str
     return _samples(run_trial(controller, Rig(scenario, num_envs=seeds), seed=rng))
 
 
-def evaluate(entries: list[Entry], scenarios: list[str], seeds: int = DEFAULT_SEEDS, keep_histories: bool = True) -> dict:
-    """Every entry on every scenario for ``seeds`` samples; the result dict (JSON-ready but histories)."""
+def evaluate(entries: list[Entry], scenarios: "list[str | Arm]", seeds: int = DEFAULT_SEEDS, keep_histories: bool = True) -> dict:
+    """Every entry on every scenario for ``seeds`` samples; the result dict (JSON-ready but histories).
+
+    scenarios: scenario names (or files), or :class:`~dahl_gym.arm.Arm` objects (listed
+    under the arm's ``name``)."""
     if seeds < 1:
         raise ValueError(f"seeds must be >= 1, got {seeds}")
     result: dict[str, Any] = {"seeds": seeds, "seed_base": EVAL_SEED_BASE, "scenarios": {}}
     histories: dict[str, dict[str, np.ndarray]] = {}
-    for name in scenarios:
-        scenario = get_scenario(name)
+    for item in scenarios:
+        scenario = item if isinstance(item, Arm) else get_scenario(item)
+        name = item.name if isinstance(item, Arm) else item
         rows: dict[str, dict] = {}
         base_l2t: dict[str, list[float]] = {}
         needed = [e for e in entries if not e.is_derived] + [Entry(e.base, e.base) for e in entries if e.is_derived]
@@ -258,6 +267,11 @@ def to_json(result: dict) -> str:
     return json.dumps({k: v for k, v in result.items() if not k.startswith("_")}, indent=2) + "\n"
 
 
+def _slug(name: str) -> str:
+    """A file-name part for a scenario or arm name (``udp://127.0.0.1:5005 (...)`` -> ``udp_127.0.0.1_5005``)."""
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name.split(" (")[0]).strip("_")
+
+
 def write_figures(result: dict, out: Path) -> list[Path]:
     """Fig. 10-style L2_T bars with 95 % CI per scenario, and the error histories (seed 0)."""
     from dahl_gym.figures import _pyplot
@@ -277,7 +291,7 @@ def write_figures(result: dict, out: Path) -> list[Path]:
         ax.set_title(f"L2_T, {name} ({result['seeds']} seeds, 95 % CI)")
         ax.grid(axis="y", alpha=0.3)
         fig.tight_layout()
-        path = out / f"fig10_l2t_{name}.png"
+        path = out / f"fig10_l2t_{_slug(name)}.png"
         fig.savefig(path, dpi=120)
         plt.close(fig)
         paths.append(path)
@@ -294,7 +308,7 @@ def write_figures(result: dict, out: Path) -> list[Path]:
             axes[-1].set_xlabel("t (s)")
             fig.suptitle(f"Velocity error, {name} (seed 0)")
             fig.tight_layout()
-            path = out / f"errors_{name}.png"
+            path = out / f"errors_{_slug(name)}.png"
             fig.savefig(path, dpi=120)
             plt.close(fig)
             paths.append(path)

@@ -250,15 +250,35 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     for i, e in enumerate(entries):  # distinct labels for several policies on one baseline
         if labels.count(e.label) > 1:
             e.label = f"{e.label} #{labels[:i + 1].count(e.label)}"
-    scenarios = args.scenarios.split(",")
+    from dahl_gym.arm import ArmError, open_arm
     from dahl_gym.scenarios import get_scenario
 
+    scenarios = args.scenarios.split(",")
     for name in scenarios:
         try:
             get_scenario(name)
         except ValueError as exc:
             raise InputError(f"--scenarios: {exc}") from None
-    result = evaluate(entries, scenarios, seeds=args.seeds)
+    arm = None
+    if args.backend:
+        if not args.backend.startswith("udp://"):
+            raise InputError(f"--backend must be udp://HOST:PORT (the simulated scenarios are --scenarios), got {args.backend!r}")
+        try:
+            arm = open_arm(args.backend, timeout=args.timeout)
+        except (ValueError, OSError) as exc:
+            raise InputError(f"--backend: {exc}") from None
+        except ArmError as exc:
+            print(f"dahl-gym evaluate: error: {exc}", file=sys.stderr)
+            return 1
+        scenarios.append(arm)
+    try:
+        result = evaluate(entries, scenarios, seeds=args.seeds)
+    except ArmError as exc:
+        print(f"dahl-gym evaluate: error: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        if arm is not None:
+            arm.close()
     table = format_table(result)
     gaps = gap_closure(result)
     if gaps:
@@ -440,6 +460,9 @@ def _add_agent_parsers(sub) -> None:
     p.add_argument("--baselines", default="id-static,id-dahl,pd-static,pd-dahl", help="baselines to include")
     p.add_argument("--no-baselines", action="store_true", help="only the policies (and their bases, for the change)")
     p.add_argument("--model", default="best", help="for run folders: best (default), final, latest or a .zip")
+    p.add_argument("--backend", default=None, metavar="udp://HOST:PORT",
+                   help="also evaluate on this arm (a `dahl-gym serve` emulator or real arm), one trial per seed")
+    p.add_argument("--timeout", type=float, default=20.0, help="--backend: s to wait for the arm side (default 20)")
     p.add_argument("--out", default="runs/evaluate", metavar="DIR", help="output folder (default runs/evaluate)")
     p.set_defaults(func=cmd_evaluate)
 

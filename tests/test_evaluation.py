@@ -39,3 +39,17 @@ def test_runs_with_different_metadata_fall_back_to_one_trial_each():
     assert entry.batch_controller(2) is None
     samples = score_entry(entry, get_scenario("lab"), 2)
     assert [s["l2t"] for s in samples] == [score(entry.controller(i), get_scenario("lab"), EVAL_SEED_BASE + i)["l2t"] for i in range(2)]
+
+
+def test_evaluate_on_an_arm_equals_the_simulated_scenario():
+    """evaluate takes an Arm (here the simulated rig built by open_arm; a UDP link the same
+    way): one trial per seed on it, the scenario's numbers exactly."""
+    from agents.evaluation import evaluate
+    from dahl_gym import open_arm
+
+    entries = baseline_entries(["pd-dahl", "pd-dahl+dob"])
+    arm = open_arm("lab")
+    result = evaluate(entries, ["lab", arm], seeds=2, keep_histories=False)
+    on_arm, on_lab = result["scenarios"][arm.name], result["scenarios"]["lab"]
+    for label in ("pd-dahl", "pd-dahl+dob"):
+        assert on_arm[label]["l2t"] == on_lab[label]["l2t"]

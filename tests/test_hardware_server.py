@@ -8,6 +8,7 @@ import csv
 import math
 import signal
 import socket
+import json
 import subprocess
 import sys
 import time
@@ -472,3 +473,14 @@ def test_run_out_writes_a_replayable_client_log(tmp_path):
     assert len(log["t"]) == 200
     np.testing.assert_allclose(replay["q1"][:-1], log["q1"][1:], rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(replay["dq2"][:-1], log["dq2"][1:], rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_evaluate_over_the_udp_link_equals_the_simulated_rows(lockstep, tmp_path):
+    done = subprocess.run([sys.executable, "-m", "dahl_gym_cli", "evaluate", "--baselines", "pd-dahl", "--scenarios", "paper",
+                           "--seeds", "1", "--backend", lockstep.uri, "--out", str(tmp_path)],
+                          capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    result = json.loads((tmp_path / "evaluation.json").read_text())["scenarios"]
+    (arm_rows,) = [rows for name, rows in result.items() if name.startswith("udp://")]
+    assert arm_rows["pd-dahl"]["l2t"] == result["paper"]["pd-dahl"]["l2t"]
