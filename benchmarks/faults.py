@@ -1,0 +1,258 @@
+"""Faults and attacks on the arm link: the README's "Faults and attacks" table.
+
+    python -m benchmarks.faults [--periods 3000] [--rate 20000]
+
+Each case starts ``dahl-gym serve`` (real time, watchdog 10 periods) on loopback with the
+recording driver (``dahl_gym.hardware.recording``: every driver call with its monotonic
+time), runs a legitimate armed episode from a raw client (``dahl_gym.hardware.faults``,
+a constant 0.5 / 0.1 Nm answered at once) and attacks it. Per case it prints what was
+sent, what the server did, the time from the event to zero torque at the driver (the
+first zero write or disable after it), the largest torque that reached the driver while
+enabled, and the deadline misses of the legitimate episode (the quiet run first, as the
+reference). Timings are from this machine under its load; run it twice to see the spread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from dahl_gym.hardware import protocol as P
+from dahl_gym.hardware.faults import RawClient, garbage
+from dahl_gym.hardware.launch import ServerProcess
+from dahl_gym.hardware.recording import INJECT_ENV, RECORD_ENV, read_record
+
+RECORDING = "dahl_gym.hardware.recording:RecordingDriver"
+TORQUE = (0.5, 0.1)  # Nm, the legitimate client's command
+WATCHDOG = ["--watchdog", "10"]  # periods (the default); main() sets --watchdog
+
+
+class Case:
+    def __init__(self, tmp: Path, name: str, inject: str = "", args=(), key: bytes | None = None) -> None:
+        self.name, self.key = name, key
+        self.record = tmp / f"{name.replace(' ', '-').replace('/', '-')}.calls"
+        extra = list(args)
+        if key is not None:
+            key_file = tmp / "arm.key"
+            key_file.write_bytes(key)
+            key_file.chmod(0o600)
+            extra += ["--key-file", str(key_file)]
+        env = {RECORD_ENV: str(self.record), INJECT_ENV: inject}
+        saved = {k: os.environ.get(k) for k in env}
+        os.environ.update(env)
+        try:
+            self.server = ServerProcess(["--driver", RECORDING, *WATCHDOG, *extra]).start()
+        finally:
+            for k, v in saved.items():
+                os.environ.pop(k) if v is None else os.environ.__setitem__(k, v)
+        self.result: dict = {}
+        self.client: RawClient | None = None
+        self.event_ns: int | None = None
+
+    def start_episode(self, periods: int) -> threading.Thread:
+        ready = threading.Event()
+
+        def run():
+            with RawClient(self.server.address, key=self.key, timeout=5) as client:
+                client.hello()
+                self.client = client
+                ready.set()
+                self.result = client.episode(periods, torque=TORQUE, time_limit=periods / 1000 + 30)
+
+        thread = threading.Thread(target=run, daemon=True)
+        thread.start()
+        ready.wait(10)
+        time.sleep(0.3)  # well inside the episode
+        return thread
+
+    def mark(self) -> None:
+        self.event_ns = time.monotonic_ns()
+
+    def finish(self) -> dict:
+        self.server.stop()
+        calls = read_record(self.record)
+        enabled = [c for c in calls if c.name == "write" and c.enabled]
+        largest = (max((abs(c.args[0]) for c in enabled), default=0.0), max((abs(c.args[1]) for c in enabled), default=0.0))
+        to_zero = None
+        if self.event_ns is not None:
+            after = [c for c in calls if c.t_ns >= self.event_ns and (c.name == "disable" or (c.name == "write" and c.enabled and c.args == (0.0, 0.0)))]
+            to_zero = (after[0].t_ns - self.event_ns) / 1e6 if after else None
+        return {"largest": largest, "to_zero_ms": to_zero, "episode": self.result, "stderr": self.server.stderr}
+
+
+def _misses(result: dict, periods: int) -> str:
+    if not result or result.get("result") != P.Result.OK:
+        return "no episode"
+    fault = result.get("fault")
+    if fault:
+        return f"ended by fault {P.Fault(fault).name.lower()} after {result.get('measurements', 0)} periods"
+    misses = result.get("deadline_misses")
+    return f"{misses} ({100 * misses / periods:.2f} %)" if misses is not None else "?"
+
+
+def _flood(address, rate, seconds, kind):
+    return subprocess.Popen([sys.executable, "-m", "dahl_gym.hardware.faults", "flood", f"{address[0]}:{address[1]}", str(rate), str(seconds), kind],
+                            stdout=subprocess.PIPE, text=True)  # fmt: skip
+
+
+def run_cases(periods: int, rate: int, tmp: Path):
+    rows = []
+
+    def row(sent, did, out, misses=None):
+        to_zero = "n/a" if out["to_zero_ms"] is None else f"{out['to_zero_ms']:.1f} ms"
+        l1, l2 = out["largest"]
+        rows.append((sent, did, to_zero, f"{l1:g} / {l2:g}", misses if misses is not None else _misses(out["episode"], periods)))
+        print(" | ".join(rows[-1]), file=sys.stderr, flush=True)
+
+    # the reference: a quiet episode
+    case = Case(tmp, "quiet")
+    case.start_episode(periods).join()
+    row("nothing (the reference episode)", "served the episode", case.finish())
+
+    # bursts
+    case = Case(tmp, "hello-burst")
+    thread = case.start_episode(periods)
+    with RawClient(case.server.address, timeout=0.1) as attacker:
+        for _ in range(10):
+            for _ in range(64):
+                attacker.sock.send(garbage("hello"))
+            time.sleep(0.1)
+    thread.join()
+    out = case.finish()
+    row("10 bursts of 64 HELLOs (4 KB each) from another port", "`busy` to a few (rate limit), the rest counted `foreign`", out)
+
+    case = Case(tmp, "status-burst")
+    thread = case.start_episode(periods)
+    for _ in range(10):
+        for _ in range(64):
+            case.client.send_control(P.Op.STATUS)
+        time.sleep(0.1)
+    thread.join()
+    row("10 bursts of 64 STATUS controls from the session's own client", "answered 8 per burst (rate limit), cached statistics", case.finish())
+
+    # floods
+    for kind, what, r in (("garbage", "random 64-byte datagrams", rate), ("command", "well-formed commands of 15 / 4 Nm", rate),
+                          ("hello", "HELLOs", rate), ("garbage", "random 64-byte datagrams", 5 * rate)):  # fmt: skip
+        case = Case(tmp, f"flood-{kind}-{r}")
+        flooder = _flood(case.server.address, r, periods / 1000 + 2, kind)
+        time.sleep(0.3)
+        case.start_episode(periods).join()
+        sent = int(flooder.communicate(timeout=60)[0] or 0)
+        out = case.finish()
+        foreign = out["episode"].get("dropped", {}).get("foreign", 0)
+        kernel = re.findall(r"(\d+) dropped by the kernel", out["stderr"])
+        row(f"{r // 1000} k/s {what} from another port for {periods / 1000 + 2:g} s ({sent} sent)",
+            f"not decoded while armed: {foreign} counted `foreign` in the episode, {kernel[-1] if kernel else 0} dropped by the kernel (buffer full)", out)  # fmt: skip
+
+    # a replayed signed HELLO
+    key = os.urandom(32)
+    case = Case(tmp, "hello-replay", key=key)
+    thread = case.start_episode(periods)
+    sniffed = case.client.hello_packet
+    with RawClient(case.server.address, timeout=0.1) as attacker:
+        for _ in range(64):
+            attacker.sock.send(sniffed)
+    thread.join()
+    with RawClient(case.server.address, timeout=0.3) as attacker:
+        attacker.sock.send(sniffed)
+        idle_answer = attacker.receive(P.Kind.STATUS)
+    out = case.finish()
+    counts = out["episode"].get("dropped", {})
+    row("a sniffed signed HELLO replayed 64 times while armed, once while idle (with a key)",
+        f"{counts.get('replayed', 0)} decoded and dropped `replayed` (rate limit), {counts.get('foreign', 0)} `foreign` unread; "
+        + ("the idle replay was ANSWERED" if idle_answer else "the idle replay dropped, no session taken"), out)  # fmt: skip
+
+    # a bad ARM
+    case = Case(tmp, "bad-arm")
+    with RawClient(case.server.address) as client:
+        client.hello()
+        reply = client.control(P.Op.ARM, flags=P.CTRL_RESET | P.CTRL_Q0, q0=(1e308, 1e308))
+        after = client.control(P.Op.STATUS)
+    case.start_episode(periods).join()
+    out = case.finish()
+    did = f"`{P.Result(reply.result).name.lower()}`, state {P.State(after.state).name.lower()}, fault {P.Fault(after.fault).name.lower()}; the next ARM served"
+    row("ARM with q0 = (1e308, 1e308) rad", did, out)
+
+    # a killed client
+    case = Case(tmp, "killed-client")
+    client_code = (
+        "import sys, time; from dahl_gym.hardware.faults import RawClient; c = RawClient(('127.0.0.1', int(sys.argv[1])));"
+        " c.hello(); print('armed', flush=True); c.episode(10**6, torque=(0.5, 0.1), time_limit=60)"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", client_code, str(case.server.address[1])], stdout=subprocess.PIPE, text=True)
+    proc.stdout.readline()
+    time.sleep(0.5)
+    case.mark()
+    proc.kill()
+    proc.wait(10)
+    time.sleep(0.3)
+    with RawClient(case.server.address) as client:
+        client.hello()
+        status = client.control(P.Op.STATUS)
+    row("SIGKILL of the client mid-episode", f"watchdog: zero torque, fault `{P.Fault(status.fault).name.lower()}` latched", case.finish(), "n/a (the client is the one killed)")
+
+    # server stops
+    for signum in (signal.SIGHUP, signal.SIGQUIT, signal.SIGTERM):
+        case = Case(tmp, f"server-{signal.Signals(signum).name}")
+        thread = case.start_episode(periods)
+        case.mark()
+        case.server.send_signal(signum)
+        thread.join()
+        out = case.finish()
+        row(f"{signal.Signals(signum).name} to the server mid-episode", "zero torque, driver disabled, `shutdown` notice, exit 0", out)
+
+    # the driver misbehaves
+    for inject, sent, did in (
+        ("write_raise=500", "the driver's write raises RuntimeError (write 500)", "fault `driver` latched, zero torque, disabled; server stays up"),
+        ("write_exit=500", "`sys.exit` from inside the driver's write (write 500)", "zero torque, disabled, `shutdown` notice, exit non-zero"),
+        ("applied_nan=500", "the driver reports a NaN applied torque (write 500)", "fault `nonfinite` latched, zero torque, disabled"),
+    ):
+        case = Case(tmp, f"driver-{inject}", inject=inject)
+        thread = case.start_episode(periods)
+        thread.join()
+        calls = read_record(case.record)
+        writes = [c for c in calls if c.name == "write" and c.enabled]
+        case.event_ns = writes[499].t_ns if len(writes) >= 500 else None  # the misbehaving call
+        row(sent, did, case.finish(), "n/a (the episode ends at the fault)")
+
+    # keys
+    for content, mode, sent in ((os.urandom(32), 0o666, "a key file of mode 0666"), (bytes(32), 0o600, "an all-zero key")):
+        key_file = tmp / "bad.key"
+        key_file.write_bytes(content)
+        key_file.chmod(mode)
+        proc = subprocess.run([sys.executable, "-m", "dahl_gym_cli", "serve", "--port", "0", "--key-file", str(key_file)],
+                              capture_output=True, text=True, timeout=120)  # fmt: skip
+        message = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else ""
+        message = message.split(str(key_file) + ": ", 1)[-1].split(";")[0]
+        rows.append((sent, f"refused to start (exit {proc.returncode}): \"{message}\"", "n/a", "n/a", "n/a"))
+    return rows
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--periods", type=int, default=3000, help="the legitimate episode's length, periods of 1 ms (default 3000)")
+    parser.add_argument("--rate", type=int, default=20_000, help="flood rate, datagrams/s (default 20000)")
+    parser.add_argument("--watchdog", type=int, default=10, help="the server's watchdog, periods (default 10, as serve)")
+    args = parser.parse_args(argv)
+    WATCHDOG[1] = str(args.watchdog)
+    with tempfile.TemporaryDirectory() as tmp:
+        rows = run_cases(args.periods, args.rate, Path(tmp))
+    load = os.getloadavg()
+    print(f"\nlegitimate episode: {args.periods} periods at 1 ms, {TORQUE[0]} / {TORQUE[1]} Nm; watchdog {args.watchdog} periods; load average {load[0]:.1f}\n")
+    print("| sent | server did | time to zero torque | largest torque at the driver (Nm) | deadline misses of the legitimate episode |")
+    print("|---|---|---:|---:|---|")
+    for r in rows:
+        print("| " + " | ".join(r) + " |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
