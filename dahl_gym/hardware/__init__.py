@@ -15,6 +15,9 @@ The sample interface itself (:class:`~dahl_gym.arm.Arm`, :class:`~dahl_gym.arm.M
   latched faults; jitter and deadline statistics.
 * :mod:`~dahl_gym.hardware.proxy`: a loopback UDP proxy that drops, delays and
   duplicates packets, to rehearse a bad network.
+* :mod:`~dahl_gym.hardware.recording`, :mod:`~dahl_gym.hardware.faults`: a driver that
+  records every call and injects faults, a raw attacking client and a flooder (the
+  fault-injection tests and ``python -m benchmarks.faults``).
 
 Standard library + numpy only; nothing here is imported by ``import dahl_gym``.
 """
