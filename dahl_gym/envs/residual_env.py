@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from ..arm import Arm
+
 from .arm_env import ArmEnv
 from .core import DEFAULT_TORQUE_PENALTY, DEFAULT_TORQUE_SAFETY, DEFAULT_VELOCITY_LIMIT, EnvConfig
 
@@ -110,9 +115,11 @@ class DahlArmResidualEnv(ArmEnv):
       on ``paper`` (envelope <= 0.001 Nm against 0.075 / 0.02 Nm) the episode is the
       baseline's, bit for bit, whatever the actions. The reward's action penalty still
       sees the ungated action.
-    * ``backend``: ``"sim"`` (default, the simulated rig) or ``"udp://HOST:PORT"``: a
-      real arm or its emulator behind ``dahl-gym serve`` (one env; the server's scenario
-      and safety rule, see docs/hardware.md). Same spaces, info and final L2_T.
+    * ``backend``: ``"sim"`` (default, the simulated rig), ``"udp://HOST:PORT"`` (a
+      real arm or its emulator behind ``dahl-gym serve``: one env; the server's scenario
+      and safety rule, see docs/hardware.md; resolved by :func:`dahl_gym.arm.open_arm`) or
+      any :class:`dahl_gym.arm.Arm` object with as many rows as envs. Same spaces, info
+      and final L2_T.
 
     ## Version History
 
@@ -138,7 +145,7 @@ class DahlArmResidualEnv(ArmEnv):
         torque_safety: float = DEFAULT_TORQUE_SAFETY,
         torque_penalty: float = DEFAULT_TORQUE_PENALTY,
         termination_penalty: float | None = None,
-        backend: str = "sim",
+        backend: "str | Arm" = "sim",
         observe_disturbance: bool = False,
         residual_gate: float | None = None,
         render_mode: str | None = None,

@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from ..arm import Arm
+
 from .arm_env import ArmEnv
 from .core import DEFAULT_TORQUE_PENALTY, DEFAULT_TORQUE_SAFETY, DEFAULT_VELOCITY_LIMIT, EnvConfig
 
@@ -83,9 +88,11 @@ class DahlArmTorqueEnv(ArmEnv):
     * ``duration`` (s, 10), ``torque_limit`` (Nm pair), ``velocity_limit`` (rad/s pair),
       ``torque_safety``, ``torque_penalty``, ``termination_penalty``, ``render_mode``
       (``"rgb_array"`` or ``"human"``).
-    * ``backend``: ``"sim"`` (default, the simulated rig) or ``"udp://HOST:PORT"``: a
-      real arm or its emulator behind ``dahl-gym serve`` (one env; the server's scenario
-      and safety rule, see docs/hardware.md). Same spaces, info and final L2_T.
+    * ``backend``: ``"sim"`` (default, the simulated rig), ``"udp://HOST:PORT"`` (a
+      real arm or its emulator behind ``dahl-gym serve``: one env; the server's scenario
+      and safety rule, see docs/hardware.md; resolved by :func:`dahl_gym.arm.open_arm`) or
+      any :class:`dahl_gym.arm.Arm` object with as many rows as envs. Same spaces, info
+      and final L2_T.
 
     ## Version History
 
@@ -108,7 +115,7 @@ class DahlArmTorqueEnv(ArmEnv):
         torque_safety: float = DEFAULT_TORQUE_SAFETY,
         torque_penalty: float = DEFAULT_TORQUE_PENALTY,
         termination_penalty: float | None = None,
-        backend: str = "sim",
+        backend: "str | Arm" = "sim",
         render_mode: str | None = None,
     ) -> None:
         config = EnvConfig.build(
