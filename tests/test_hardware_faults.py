@@ -158,14 +158,18 @@ def test_driver_raising_anything_ends_in_zero_torque_and_disable(tmp_path, injec
 
 
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")  # the crash is the point
-def test_unhandled_exception_in_the_loop_ends_in_zero_torque_and_disable():
+@pytest.mark.parametrize("error", [TypeError("a bug in the loop"), SystemExit("sys.exit in the loop")], ids=["exception", "sys.exit"])
+def test_unhandled_exception_or_exit_in_the_loop_ends_in_zero_torque_and_disable(error):
+    def broken_period(*args):
+        raise error
+
     with InProcessServer() as srv, RawClient(srv.address) as client:
         client.hello()
         m = arm_and_answer(client, 5, torque=(2.0, 1.0))
-        srv.server._period = None  # a bug in the loop: the next period raises TypeError
+        srv.server._period = broken_period  # the next period raises
         client.sock.send(P.encode(P.Kind.COMMAND, client.session, m.seq, P.CommandBody((2.0, 1.0))))
         srv.thread.join(10)
-        assert not srv.thread.is_alive() and isinstance(srv.server._crash, TypeError)
+        assert not srv.thread.is_alive() and srv.server._crash is error
         assert client.receive(P.Kind.STATUS, reply_to=0).body.fault == P.Fault.SHUTDOWN
     assert ends_safe(srv.driver.calls) and any("crashed" in line for line in srv.log)
 
