@@ -547,7 +547,7 @@ def test_soak_a_million_lockstep_periods_with_flat_memory():
         sampler = threading.Thread(target=sample, daemon=True)
         client.hello()
         sampler.start()
-        result = client.episode(periods, torque=(0.0, 0.0), time_limit=110)
+        result = client.episode(periods, torque=(0.0, 0.0), time_limit=150)  # ~95 s here, 110 s under load
         stop.set()
         sampler.join()
     assert result["periods"] == periods, result
