@@ -470,10 +470,11 @@ def test_client_reports_the_shutdown_notice_before_connection_refused():
 
 
 # --- slow: floods, a real-time burst, the soak ------------------------------------------------
-def _legit_episode(address, periods, watchdog_result):
+def _legit_episode(address, periods, result):
     with RawClient(address, timeout=5) as client:
         assert client.hello().result == P.Result.OK
-        watchdog_result.update(client.episode(periods, time_limit=60))
+        result["client"] = client  # (an attack from the session's own address uses its socket)
+        result.update(client.episode(periods, time_limit=60))
 
 
 def _realtime_episode_under(server, periods, attack=None):
@@ -482,7 +483,7 @@ def _realtime_episode_under(server, periods, attack=None):
     thread.start()
     if attack is not None:
         time.sleep(0.3)
-        attack()
+        attack(result["client"])
     thread.join(90)
     assert not thread.is_alive()
     return result
@@ -517,15 +518,20 @@ def test_foreign_flood_of_20k_per_second_keeps_misses_within_twice_the_quiet_run
 
 
 @pytest.mark.slow
-def test_realtime_bursts_do_not_trip_the_watchdog():
-    """10 bursts of 64 HELLOs (the issue's trip within 11-26 ms of a watchdog of 10) against a
-    watchdog of 20 periods: twice the issue's, for this machine's own pauses."""
+@pytest.mark.parametrize("source", ["another-port-hello", "session-status"])
+def test_realtime_bursts_do_not_trip_the_watchdog(source):
+    """10 bursts of 64 HELLOs from another port, or of 64 STATUS controls from the session's
+    own client (the issue's trips within 11-26 ms of a watchdog of 10), against a watchdog
+    of 20 periods: twice the issue's, for this machine's own pauses."""
     with ServerProcess(["--watchdog", "20"]) as server, RawClient(server.address, timeout=0.3) as attacker:
 
-        def burst():
+        def burst(client):
             for _ in range(10):
                 for _ in range(64):
-                    attacker.sock.send(garbage("hello"))
+                    if source == "session-status":
+                        client.send_control(P.Op.STATUS)
+                    else:
+                        attacker.sock.send(garbage("hello"))
                 time.sleep(0.05)
 
         result = _realtime_episode_under(server, 2000, burst)
