@@ -38,7 +38,7 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mode", choices=("realtime", "lockstep"), default="realtime", help="real time at 1 ms (default) or lockstep (emulator only)")
     p.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1; any other needs --key-file)")
     p.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"UDP port (default {DEFAULT_PORT}; 0 = any free port, printed)")
-    p.add_argument("--key-file", default=None, help="shared key (hex or raw, >= 16 bytes); every packet is then HMAC-SHA256 signed")
+    p.add_argument("--key-file", default=None, help="shared key (hex or raw, >= 16 bytes, mode 600: head -c 32 /dev/urandom > KEY && chmod 600 KEY); every packet is then HMAC-SHA256 signed")
     p.add_argument("--torque-limit", type=lambda s: _floats(s, 2, "--torque-limit"), default=d.torque_limit, metavar="T1,T2",
                    help=f"per-joint clip, Nm (default {d.torque_limit[0]:g},{d.torque_limit[1]:g})")  # fmt: skip
     p.add_argument("--velocity-limit", type=lambda s: _floats(s, 2, "--velocity-limit"), default=d.velocity_limit, metavar="V1,V2",
