@@ -37,7 +37,7 @@ from baselines import make_controller
 from dahl_gym.defaults import TORQUE_LIMIT
 from dahl_gym.hardware import UdpArm
 from dahl_gym.runner import run_trial
-from dahl_gym.hardware.commands import find_policy_loader
+from dahl_gym_cli.run import find_policy_loader
 from dahl_gym.hardware.launch import ServerProcess
 
 SERVER_PRIORITY, CLIENT_PRIORITY = 50, 49

@@ -194,8 +194,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    """The paper's trial on a backend: the reproduce table plus the arm side's timing statistics."""
-    from dahl_gym.hardware.commands import run
+    """The paper's trial on an arm: the reproduce table plus the arm side's timing statistics."""
+    from .run import run
 
     return run(args, InputError)
 
@@ -384,7 +384,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--allow-skip", action="store_true", help="exit 0 when checks were skipped (could not run) and none failed")
     p.set_defaults(func=cmd_check)
 
-    from dahl_gym.hardware.commands import add_run_arguments, add_serve_arguments
+    from dahl_gym.hardware.commands import add_serve_arguments
+
+    from .run import add_run_arguments
 
     p = sub.add_parser(
         "serve",

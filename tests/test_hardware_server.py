@@ -20,7 +20,7 @@ from baselines import make_controller
 from dahl_gym.hardware import ArmError, ArmFault, UdpArm
 from dahl_gym.rig import Rig
 from dahl_gym.hardware import protocol as P
-from dahl_gym.hardware.commands import find_policy_loader
+from dahl_gym_cli.run import find_policy_loader
 from dahl_gym.hardware.launch import ServerProcess
 from dahl_gym.hardware.proxy import FaultProxy
 from dahl_gym.runner import run_trial

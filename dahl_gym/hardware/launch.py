@@ -42,7 +42,7 @@ class ServerProcess:
         self._signalled = False
 
     def start(self) -> "ServerProcess":
-        cmd = [*self.prefix, sys.executable, "-m", "dahl_gym_cli", "serve", "--host", "127.0.0.1", "--port", "0", *self.args]
+        cmd = [*self.prefix, sys.executable, "-m", "dahl_gym.hardware", "--host", "127.0.0.1", "--port", "0", *self.args]
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self._stderr_file, text=True, env=env)
         deadline = time.monotonic() + self.startup_timeout

@@ -1,0 +1,160 @@
+"""``dahl-gym run``: the paper's trial on any arm (the simulated rig or ``dahl-gym serve``),
+the reproduce table plus the arm side's timing. Bad input raises ``InputError`` (exit
+code 2); an arm failure (no server, a latched fault) exits with code 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from pathlib import Path
+
+CONTROLLER_CHOICES = ("id-static", "id-dahl", "pd-static", "pd-dahl")
+
+
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--backend", default="sim", metavar="sim|udp://HOST:PORT", help="the simulator (default) or a `dahl-gym serve` server")
+    p.add_argument("--controller", default="all", metavar="NAME[,NAME...]|all",
+                   help=f"baseline(s): {', '.join(CONTROLLER_CHOICES)} or all (default)")  # fmt: skip
+    p.add_argument("--policy", default=None, metavar="FILE", help="an exported residual policy (policy.npz) instead of a bare baseline")
+    p.add_argument("--scenario", default=None, metavar="NAME|FILE", help="--backend sim only (default paper); a server runs its own")
+    p.add_argument("--duration", type=float, default=10.0, help="trial length, s (default 10, the paper's T)")
+    p.add_argument("--seed", type=int, default=0, help="the simulated rig's seed: draws and noise (default 0, as reproduce)")
+    p.add_argument("--key-file", default=None, help="shared key for a non-loopback server (or DAHL_GYM_KEY_FILE)")
+    p.add_argument("--timeout", type=float, default=2.0, help="s to wait for the server before giving up (default 2)")
+    p.add_argument("--out", default=None, metavar="DIR", help="write results.json and a replayable log NAME.csv per controller")
+    p.add_argument("--rt-priority", type=int, default=None, metavar="P", help="run this client at SCHED_FIFO priority P (needs the privilege)")
+
+
+def find_policy_loader():
+    """``agents.ResidualController`` (the exported-policy runner, numpy only), or None if the
+    ``agents`` package cannot be imported here."""
+    try:
+        from agents.controller import ResidualController
+    except ImportError:
+        return None
+    return ResidualController
+
+
+def load_policy(path: str, input_error: type[Exception]):
+    loader = find_policy_loader()
+    if loader is None:
+        raise input_error(
+            "--policy: running an exported residual policy (`dahl-gym export`) needs agents.ResidualController, "
+            "and the agents package could not be imported. Run a baseline with --controller."
+        )
+    if not Path(path).is_file():
+        raise input_error(f"--policy: {path}: no such file")
+    load = getattr(loader, "load", None) or loader
+    try:
+        return load(path)
+    except (ValueError, OSError, KeyError) as exc:
+        raise input_error(f"--policy: {path}: {exc}") from None
+
+
+def run(args: argparse.Namespace, input_error: type[Exception]) -> int:
+    from baselines import make_controller
+
+    from dahl_gym.arm import ArmError, open_arm
+    from dahl_gym.params import ParameterError
+    from dahl_gym.runner import run_trial
+    from dahl_gym.hardware.protocol import load_key
+
+    names = CONTROLLER_CHOICES if args.controller == "all" else tuple(n.strip() for n in args.controller.split(","))
+    unknown = [n for n in names if n not in CONTROLLER_CHOICES]
+    if unknown:
+        raise input_error(f"--controller: unknown {', '.join(unknown)}; valid: {', '.join(CONTROLLER_CHOICES)} or all")
+    policy = load_policy(args.policy, input_error) if args.policy else None
+    if not (math.isfinite(args.duration) and args.duration > 0):
+        raise input_error(f"--duration must be > 0 s, got {args.duration}")
+    if args.backend != "sim" and args.scenario is not None:
+        raise input_error("--scenario applies to --backend sim; a server runs the scenario given to `dahl-gym serve --scenario`")
+    try:
+        key = load_key(args.key_file) if args.key_file else None
+        extra = {"scenario": args.scenario or "paper"} if args.backend == "sim" else {"key": key, "timeout": args.timeout}
+        arm = open_arm(args.backend, **extra)
+    except ParameterError as exc:
+        raise input_error(f"--scenario: {exc}") from None
+    except (ValueError, OSError) as exc:
+        raise input_error(f"--backend: {exc}") from None
+    except ArmError as exc:
+        print(f"dahl-gym run: error: {exc}", file=sys.stderr)
+        return 1
+    if args.rt_priority is not None:
+        from dahl_gym.hardware.server import set_realtime_priority
+
+        problem = set_realtime_priority(args.rt_priority)
+        if problem:
+            print(f"dahl-gym run: warning: {problem}", file=sys.stderr, flush=True)
+    results = {}
+    try:
+        controllers = {getattr(policy, "name", "policy"): policy} if policy is not None else {n: make_controller(n) for n in names}
+        for name, controller in controllers.items():
+            results[name] = run_trial(controller, arm, duration=args.duration, seed=args.seed)
+    except ArmError as exc:
+        print(f"dahl-gym run: error: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        arm.close()
+    if args.backend == "sim":
+        scenario_name = arm.scenario.name
+    else:
+        driver = getattr(arm, "driver", "")
+        scenario_name = driver.split(":", 1)[1] if driver.startswith("emulator:") else f"hardware ({driver})"
+    print(format_run_table(results, scenario_name or "paper", arm.name))
+    if args.out:
+        _write_run_outputs(Path(args.out), results, arm.name, scenario_name)
+    return 0
+
+
+def format_run_table(trials: dict, scenario_name: str, arm_name: str) -> str:
+    """The table of ``dahl-gym reproduce`` (all four controllers: the same text; fewer:
+    their rows), then the arm and the arm side's timing statistics."""
+    from baselines.compare import PAPER_PEAKS_DEG_S, Comparison, format_table
+
+    from dahl_gym.runner import format_timing_table
+    from dahl_gym.scenarios import SCENARIOS, Scenario
+
+    scenario = SCENARIOS.get(scenario_name) or Scenario(name=scenario_name)
+    if set(trials) == set(PAPER_PEAKS_DEG_S):
+        table = format_table(Comparison(scenario=scenario, trials={k: trials[k] for k in PAPER_PEAKS_DEG_S}, seed=0))
+    else:
+        lines = [
+            f"Scenario: {scenario_name}",
+            "",
+            "| controller | L2_T (rad/s) | peak w~1 (deg/s) | peak w~2 (deg/s) | paper peak w~1 | paper peak w~2 |",
+            "|---|---:|---:|---:|---:|---:|",
+        ]
+        for name, trial in trials.items():
+            p1, p2 = trial.peaks_deg_s()[0]
+            h1, h2 = PAPER_PEAKS_DEG_S.get(name, ("-", "-"))
+            lines.append(f"| {name} | {float(trial.l2t()[0]):.5f} | {p1:.3f} | {p2:.3f} | {h1} | {h2} |")
+        table = "\n".join(lines)
+    scored = {t.scored_on for t in trials.values()}
+    return "\n".join([table, "", f"Backend: {arm_name}; L2_T on the {'/'.join(sorted(scored))} velocity", "",
+                      format_timing_table(trials)])  # fmt: skip
+
+
+def _write_run_outputs(out: Path, results: dict, backend_name: str, scenario_name: str | None) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    summary = {
+        "backend": backend_name,
+        "scenario": scenario_name,
+        "controllers": {
+            name: {"l2t": float(r.l2t()[0]), "peak_deg_s": r.peaks_deg_s()[0].tolist(), "scored_on": r.scored_on, "missing_samples": r.missing, "timing": r.stats}
+            for name, r in results.items()
+        },
+    }  # fmt: skip
+    for name, r in results.items():
+        _atomic(out / f"{name}.csv", r.log_csv())
+    _atomic(out / "results.json", json.dumps(summary, indent=2) + "\n")
+    print(f"\nwrote {out / 'results.json'} and the logs {', '.join(f'{n}.csv' for n in results)} to {out}/")
+
+
+def _atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
