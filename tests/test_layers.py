@@ -41,6 +41,7 @@ def _modules(folder: str):
 @pytest.mark.parametrize("folder, forbidden", [
     ("dahl_gym", ("agents", "dahl_gym_cli")),
     ("dahl_gym/envs", ("dahl_gym.hardware",)),
+    ("dahl_gym/hardware", ("baselines", "agents", "dahl_gym.envs")),
     ("baselines", ("agents", "dahl_gym_cli", "dahl_gym.envs", "dahl_gym.hardware")),
 ])  # fmt: skip
 def test_lower_layers_never_import_higher_ones(folder, forbidden):
