@@ -1,4 +1,4 @@
-"""Drivers: what the arm-side server reads from and writes to (``docs/hardware.md``).
+"""The driver interface and the two drivers without extra dependencies (``docs/hardware.md``).
 
 The server calls a driver from its 1 ms loop only, through five methods:
 ``enable()``, ``disable()``, ``reset(q0, seed)``, ``read() -> Reading`` and
@@ -12,6 +12,9 @@ The server calls a driver from its 1 ms loop only, through five methods:
   (``read_counts``, ``write_torque``, ``enable``, ``disable``); counts become angles and a
   backward-difference velocity here. The skeleton in ``docs/hardware.md`` shows one.
 
+The CAN motor drivers (:mod:`.mit_can`, :mod:`.moteus_driver`) live beside this file and
+need an extra each; :func:`dahl_gym.hardware.drivers.load_driver` builds any of them.
+
 Drivers take and give plain tuples of two floats (joint 1, joint 2): the loop runs at
 1 kHz in Python and one arm is not a batch.
 """
@@ -24,8 +27,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..defaults import ENCODER_COUNTS
-from ..params import SAMPLE_PERIOD
+from ...defaults import ENCODER_COUNTS
+from ...params import SAMPLE_PERIOD
 
 Pair = tuple[float, float]
 DEFAULT_COUNTS_PER_REVOLUTION = ENCODER_COUNTS  # the motor model's encoders (docs/physics.md)
@@ -99,9 +102,9 @@ class EmulatorDriver(Driver):
     supports_lockstep = True
 
     def __init__(self, scenario="paper", dt: float = SAMPLE_PERIOD, substeps: int | None = None, seed: int = 0) -> None:
-        from ..plant import DEFAULT_SUBSTEPS
-        from ..rig import Rig
-        from ..scenarios import get_scenario
+        from ...plant import DEFAULT_SUBSTEPS
+        from ...rig import Rig
+        from ...scenarios import get_scenario
 
         self._rig_type = Rig
         self.scenario = scenario if not isinstance(scenario, str) else get_scenario(scenario)
@@ -222,27 +225,3 @@ class EncoderDriver(Driver):
         signed = (torque[0] * self.direction[0], torque[1] * self.direction[1])
         self.write_torque(signed)
         return (float(torque[0]), float(torque[1]))
-
-
-#: Drivers selectable by name with ``dahl-gym serve --driver NAME``; any other driver by
-#: ``--driver package.module:ClassName`` (constructed with no arguments).
-DRIVERS = {"emulator": EmulatorDriver}
-
-
-def load_driver(spec: str, scenario="paper", seed: int = 0) -> Driver:
-    """``emulator`` (with ``scenario``, ``seed``) or ``module:Class`` (no arguments)."""
-    if spec == "emulator":
-        return EmulatorDriver(scenario, seed=seed)
-    if ":" not in spec:
-        raise ValueError(f"unknown driver {spec!r}; valid: {', '.join(DRIVERS)} or package.module:ClassName")
-    import importlib
-
-    module_name, _, attr = spec.partition(":")
-    try:
-        cls = getattr(importlib.import_module(module_name), attr)
-    except (ImportError, AttributeError) as exc:
-        raise ValueError(f"cannot load driver {spec!r}: {exc}") from None
-    driver = cls()
-    if not isinstance(driver, Driver):
-        raise ValueError(f"{spec!r} is not a dahl_gym.hardware.Driver")
-    return driver
