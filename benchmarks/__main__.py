@@ -8,8 +8,9 @@ Prints Markdown tables, every number measured in this run (docs/benchmarks.md):
 2. Gymnasium envs: Acrobot-v1 (the peer 2-link env) and, when ``dahl_gym`` registers
    them, the direct and residual envs (``gym.make``) and their vector envs (``gym.make_vec``);
 3. ``dahl-gym reproduce`` wall time, cold (fresh numba cache) and warm;
-4. accuracy beside speed: each integrator setting's L2_T error against a converged
-   reference on the paper run (``benchmarks.convergence``);
+4. accuracy beside speed: each integrator setting's worst L2_T error against a converged
+   reference on the paper run and on the lab, randomized, rig-a and rig-b rigs
+   (``benchmarks.convergence``), beside its speed on the paper and the lab plant;
 5. ``dahl-gym evaluate``'s scoring: one trial per seed against all seeds in one batch.
 
 ``--quick`` runs everything once on tiny sizes (the test does), so the numbers mean
@@ -23,11 +24,10 @@ import os
 import platform
 import time
 
-from baselines import CONTROLLERS
 from dahl_gym.plant import DEFAULT_SUBSTEPS, ArmPlant
 
 from . import speed
-from .convergence import SETTINGS, accuracy
+from .convergence import RIGS, SETTINGS, accuracy, rig_accuracy
 from .legacy_plant import LEGACY_SUBSTEPS, LegacyArmPlant
 from .numpy_plant import NumpyArmPlant
 
@@ -40,6 +40,7 @@ FULL = dict(
     vector_envs=64,
     vector_steps=300,
     duration=10.0,
+    rigs={label: rig for label, rig in RIGS.items() if label != "paper"},
     eval_entries=5,
     eval_seeds=5,
 )
@@ -52,6 +53,7 @@ QUICK = dict(
     vector_envs=2,
     vector_steps=5,
     duration=0.05,
+    rigs={"lab": RIGS["lab"]},
     eval_entries=1,
     eval_seeds=2,
 )
@@ -160,19 +162,46 @@ def reproduce_table(quick: bool) -> str:
 
 
 def accuracy_speed_table(sizes: dict, repeat: int) -> str:
-    """Table 4: each integrator setting's accuracy and speed."""
-    errors = accuracy(SETTINGS, sizes["duration"])
+    """Table 4: each integrator setting's accuracy on every rig and its speed.
+
+    Accuracy: the worst |L2_T error| over the four controllers against the scheme at 64
+    sub-steps on the same rig (randomized: the worst over its seeds). Speed: the plant
+    core at the largest num_envs on the paper plant and on the lab rig's truth plant."""
+    from dahl_gym.scenarios import get_scenario
+
+    paper = accuracy(SETTINGS, sizes["duration"])
+    rigs = rig_accuracy(SETTINGS, sizes["rigs"], sizes["duration"])
+    columns: dict[str, list[str]] = {}  # column -> the rigs it takes the worst of
+    for rig in sizes["rigs"]:
+        columns.setdefault(rig.split(",")[0], []).append(rig)
+    seeds = [RIGS[r][1] for r in columns.get("randomized", [])]
+    heads = [f"randomized, seeds {min(seeds)}-{max(seeds)}" if name == "randomized" and len(seeds) > 1 else name for name in columns]
+    lab = get_scenario("lab").truth_params()
     big = sizes["num_envs"][-1]
     steps = sizes["plant_steps"][big]
     lines = [
-        f"| integrator setting | worst L2_T error | {' | '.join(CONTROLLERS)} | steps/s at {big} envs, paper / random torques |",
-        "|---|---:|" + "---:|" * len(CONTROLLERS) + "---:|",
+        f"| integrator setting | paper | {' | '.join(heads)} | steps/s at {big} envs: paper plant, paper / random torques | lab plant, paper / random torques |",
+        "|---|---:|" + "---:|" * len(columns) + "---:|---:|",
     ]
     for label, make in SETTINGS.items():
-        row = errors[label]
-        cells = " | ".join(f"{100 * row[name]:+.3f} %" for name in CONTROLLERS)
-        rates = [rate_text(speed.plant_rate(make, big, steps, w, repeat)) for w in speed.WORKLOADS]
-        lines.append(f"| {label} | {100 * max(map(abs, row.values())):.3f} % | {cells} | {' / '.join(rates)} |")
+        cells = [f"{100 * max(map(abs, paper[label].values())):.3f} %"]
+        for members in columns.values():
+            worst = [rigs[label][r] for r in members]
+            cells.append("n/a" if None in worst else f"{100 * max(worst):.3f} %")
+        rates = []
+        for params in (None, lab):
+            if params is not None and not isinstance(make(1), ArmPlant):
+                rates.append("n/a")
+                continue
+
+            def on(n, make=make, params=params):
+                plant = make(n)
+                if params is not None:
+                    plant.set_params(params)
+                return plant
+
+            rates.append(" / ".join(rate_text(speed.plant_rate(on, big, steps, w, repeat)) for w in speed.WORKLOADS))
+        lines.append(f"| {label} | {' | '.join(cells)} | {' | '.join(rates)} |")
     return "\n".join(lines)
 
 
@@ -209,7 +238,7 @@ def main(argv=None) -> None:
         ("Through the Gymnasium API", lambda: gym_table(sizes, repeat)),
         ("Reproduce the paper", lambda: reproduce_table(args.quick)),
         (
-            f"Accuracy beside speed (paper run, {sizes['duration']:g} s, L2_T error against the converged reference)",
+            f"Accuracy beside speed (paper trial, {sizes['duration']:g} s: worst L2_T error against the converged reference, per rig)",
             lambda: accuracy_speed_table(sizes, repeat),
         ),
         ("Evaluation", lambda: evaluation_table(sizes)),

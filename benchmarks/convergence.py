@@ -1,13 +1,18 @@
-"""Convergence and accuracy of the plant integrator on the paper's trial.
+"""Convergence and accuracy of the plant integrator on the paper's trial, on every rig.
 
-Two studies, each running the four controllers (paper gains, ideal sensing) for the
-paper's 10 s trial:
+The studies run the four controllers (paper gains) for the paper's 10 s trial:
 
-* :func:`convergence_table`: L2_T at N sub-steps against a run at 16 N sub-steps (the
-  criterion of ``docs/physics.md``: every controller within 0.5 % at the default N).
+* :func:`convergence_table`: L2_T at N sub-steps against a run at 16 N sub-steps on the
+  paper plant (ideal sensing).
+* :func:`rig_table`: the criterion of ``docs/physics.md`` on every rig of :data:`RIGS`
+  (``paper``, ``lab``, randomized draws, ``rig-a``, ``rig-b``, each with its own sensing
+  and actuation): L2_T at the default against a 16x finer run, every controller within
+  0.5 %, beside the previous default (no sub-stepping in the Stribeck band).
 * :func:`accuracy_table`: the L2_T error of each integrator setting in :data:`SETTINGS`
   against a converged reference (the current scheme at 64 sub-steps), with the previous
-  scheme at 256 sub-steps as an independent check of the reference.
+  scheme at 256 sub-steps as an independent check of the reference;
+  :func:`rig_accuracy` does the same on the rigs (``python -m benchmarks`` prints it
+  beside each setting's speed).
 
 :func:`open_loop_table` adds regimes the paper run does not cover: open-loop torque
 sequences (the two workloads of :mod:`benchmarks.speed`) on the paper's plant and on the
@@ -15,7 +20,7 @@ sequences (the two workloads of :mod:`benchmarks.speed`) on the paper's plant an
 
 Run with::
 
-    python -m benchmarks.convergence [--substeps 1 2 3 4 6 8] [--duration 10] [--accuracy] [--open-loop]
+    python -m benchmarks.convergence [--substeps 1 2 3 4 6 8] [--duration 10] [--rigs] [--accuracy] [--open-loop]
 """
 
 from __future__ import annotations
@@ -28,8 +33,10 @@ import numpy as np
 from baselines import CONTROLLERS, make_controller
 from dahl_gym.metrics import l2t
 from dahl_gym.params import EPISODE_DURATION, SAMPLE_PERIOD, PlantParams
-from dahl_gym.plant import DEFAULT_SUBSTEPS, ArmPlant
+from dahl_gym.plant import DEFAULT_SUBSTEPS, STRIBECK_REFINE, ArmPlant
+from dahl_gym.rig import Rig
 from dahl_gym.runner import run_trial
+from dahl_gym.scenarios import SCENARIO_DATA
 from dahl_gym.trajectory import desired_acceleration, desired_velocity
 
 from .legacy_plant import LEGACY_SUBSTEPS, LegacyArmPlant
@@ -38,12 +45,29 @@ from .legacy_plant import LEGACY_SUBSTEPS, LegacyArmPlant
 REFERENCE_SUBSTEPS = 64
 
 #: The integrator settings offered, by label: plant factories ``make(num_envs)`` (paper
-#: params); the previous scheme for comparison.
+#: params; ``set_params`` gives another plant). The previous default (one sub-step
+#: everywhere) and more sub-steps everywhere are the alternatives to the default's
+#: sub-stepping in the Stribeck band; the previous scheme for comparison.
 SETTINGS: dict[str, Callable[[int], ArmPlant]] = {
-    f"{DEFAULT_SUBSTEPS} sub-step per 1 ms (default)": lambda n: ArmPlant(num_envs=n, substeps=DEFAULT_SUBSTEPS),
-    "2 sub-steps per 1 ms": lambda n: ArmPlant(num_envs=n, substeps=2),
-    "4 sub-steps per 1 ms": lambda n: ArmPlant(num_envs=n, substeps=4),
+    f"{DEFAULT_SUBSTEPS} sub-step per 1 ms, {STRIBECK_REFINE}x in the Stribeck band (default)": lambda n: ArmPlant(num_envs=n),
+    f"{DEFAULT_SUBSTEPS} sub-step per 1 ms everywhere (previous default)": lambda n: ArmPlant(num_envs=n, stribeck_refine=1),
+    "2 sub-steps per 1 ms everywhere": lambda n: ArmPlant(num_envs=n, substeps=2, stribeck_refine=1),
+    "4 sub-steps per 1 ms everywhere": lambda n: ArmPlant(num_envs=n, substeps=4, stribeck_refine=1),
     f"previous scheme, {LEGACY_SUBSTEPS} sub-steps (old default)": lambda n: LegacyArmPlant(num_envs=n, substeps=LEGACY_SUBSTEPS),
+}
+
+#: Seeds of the randomized draws in the rig study. Seed 4 draws a strong, wide Stribeck
+#: effect at the shoulder (fs/fc 1.75, vs 0.2 rad/s): with one sub-step everywhere, the
+#: worst of seeds 0-17 (id-static +0.51 %).
+RANDOMIZED_SEEDS = (0, 1, 2, 3, 4, 5)
+
+#: The rigs of the study, by label: (scenario, seed of its draws and noise).
+RIGS: dict[str, tuple] = {
+    "paper": ("paper", 0),
+    "lab": ("lab", 0),
+    **{f"randomized, seed {seed}": ("randomized", seed) for seed in RANDOMIZED_SEEDS},
+    "rig-a": (SCENARIO_DATA / "rig-a.yaml", 0),
+    "rig-b": (SCENARIO_DATA / "rig-b.yaml", 0),
 }
 
 
@@ -65,6 +89,84 @@ def paper_l2t(controller: str, plant: ArmPlant, duration: float = EPISODE_DURATI
         ctrl._step(w_d[k], wdot_d[k], plant.q.copy(), plant.qdot.copy(), torque)
         plant.step(torque)
     return float(l2t(w_d - qdot, dt=SAMPLE_PERIOD)[0])
+
+
+def rig_l2t(
+    controller: str,
+    scenario,
+    seed: int = 0,
+    substeps: int = DEFAULT_SUBSTEPS,
+    stribeck_refine: int = STRIBECK_REFINE,
+    duration: float = EPISODE_DURATION,
+) -> float:
+    """L2_T (rad/s) of ``controller`` on one rig of ``scenario`` (its sensing, actuation
+    and draws from ``seed``) with the plant at ``substeps`` and ``stribeck_refine``."""
+    rig = Rig(scenario, num_envs=1, substeps=substeps, rng=seed)
+    rig.plant.stribeck_refine = stribeck_refine
+    return float(run_trial(make_controller(controller), rig, duration=duration, seed=seed).l2t()[0])
+
+
+def rig_convergence(
+    rigs: dict[str, tuple] = RIGS,
+    substeps: int = DEFAULT_SUBSTEPS,
+    stribeck_refine: int = STRIBECK_REFINE,
+    duration: float = EPISODE_DURATION,
+) -> dict[str, dict[str, float]]:
+    """``{rig: {controller: L2_T at substeps / L2_T at 16 substeps - 1}}`` (fractions);
+    both runs with the same ``stribeck_refine``: the criterion of docs/physics.md."""
+    return {
+        label: {
+            name: rig_l2t(name, scenario, seed, substeps, stribeck_refine, duration)
+            / rig_l2t(name, scenario, seed, 16 * substeps, stribeck_refine, duration)
+            - 1.0
+            for name in CONTROLLERS
+        }
+        for label, (scenario, seed) in rigs.items()
+    }
+
+
+def rig_table(rigs: dict[str, tuple] = RIGS, duration: float = EPISODE_DURATION) -> str:
+    """Markdown: per rig, every controller's L2_T at the default against a 16x finer run,
+    beside the previous default (one sub-step everywhere, ``stribeck_refine=1``)."""
+    settings = {"previous default": 1, "default": STRIBECK_REFINE}
+    errors = {label: rig_convergence(rigs, DEFAULT_SUBSTEPS, refine, duration) for label, refine in settings.items()}
+    lines = [
+        f"| rig | plant setting | {' | '.join(CONTROLLERS)} | worst |",
+        "|---|---|" + "---:|" * (len(CONTROLLERS) + 1),
+    ]
+    for rig in rigs:
+        for label in settings:
+            row = errors[label][rig]
+            cells = " | ".join(f"{100 * row[name]:+.3f} %" for name in CONTROLLERS)
+            lines.append(f"| {rig} | {label} | {cells} | {100 * max(map(abs, row.values())):.3f} % |")
+    return "\n".join(lines)
+
+
+def rig_accuracy(
+    settings: dict[str, Callable[[int], ArmPlant]] = SETTINGS,
+    rigs: dict[str, tuple] = RIGS,
+    duration: float = EPISODE_DURATION,
+) -> dict[str, dict[str, float | None]]:
+    """``{setting: {rig: worst |relative L2_T error| over the controllers}}`` against the
+    default scheme at :data:`REFERENCE_SUBSTEPS` on the same rig; None for a setting that
+    is not an :class:`ArmPlant` (the previous scheme cannot run a lab rig)."""
+    reference = {
+        rig: {name: rig_l2t(name, scenario, seed, REFERENCE_SUBSTEPS, STRIBECK_REFINE, duration) for name in CONTROLLERS}
+        for rig, (scenario, seed) in rigs.items()
+    }
+    out: dict[str, dict[str, float | None]] = {}
+    for label, make in settings.items():
+        plant = make(1)
+        out[label] = {}
+        for rig, (scenario, seed) in rigs.items():
+            if not isinstance(plant, ArmPlant):
+                out[label][rig] = None
+                continue
+            out[label][rig] = max(
+                abs(rig_l2t(name, scenario, seed, plant.substeps, plant.stribeck_refine, duration) / reference[rig][name] - 1.0)
+                for name in CONTROLLERS
+            )
+    return out
 
 
 def reference_l2t(duration: float = EPISODE_DURATION) -> dict[str, float]:
@@ -154,10 +256,14 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--substeps", type=int, nargs="+", default=[1, 2, 3, 4, 6, 8])
     parser.add_argument("--duration", type=float, default=EPISODE_DURATION, help="trial length in s (default 10)")
+    parser.add_argument("--rigs", action="store_true", help="also print the criterion on every rig (lab, randomized, rig-a, rig-b)")
     parser.add_argument("--accuracy", action="store_true", help="also print the errors against the converged reference")
     parser.add_argument("--open-loop", action="store_true", help="also print open-loop velocity errors (paper and lab plants)")
     args = parser.parse_args(argv)
     print(convergence_table(args.substeps, duration=args.duration))
+    if args.rigs:
+        print()
+        print(rig_table(duration=args.duration))
     if args.accuracy:
         print()
         print(accuracy_table(args.duration))

@@ -13,6 +13,11 @@ where the bristle's memory restarts: a sub-step is split at the reversal time pr
 from its first stage, ``t = -qdot / qddot``, so that each piece moves one way. The
 scheme is stable for any bristle stiffness and keeps ``|z| <= fc / sigma0`` exactly.
 
+A Stribeck level makes the bristle rate-dependent, steeply so for |qdot| near the
+Stribeck velocity vs: on a row with a Stribeck effect, a period in which a Stribeck
+joint moves slower than ``STRIBECK_BAND`` vs (or reverses) takes ``STRIBECK_REFINE``
+times the sub-steps. Rows without Stribeck (the paper plant) are unchanged, bit for bit.
+
 State is batch-first: q, qdot, z each (num_envs, 2), in rad, rad/s, rad.
 """
 
@@ -48,6 +53,16 @@ from .params import (
 #: Sub-steps per 1 ms control period; chosen by the convergence study in
 #: docs/physics.md (every controller's L2_T within 0.5 % of a 16x finer run).
 DEFAULT_SUBSTEPS = 1
+
+#: A period of a row with a Stribeck effect is integrated with this many times the
+#: sub-steps when a Stribeck joint's velocity is within :data:`STRIBECK_BAND` Stribeck
+#: velocities of zero at its start or end, or changes sign in it: there the level
+#: ``exp(-(v/vs)^2)`` is steep and the bristle rate-dependent, and one sub-step is not
+#: converged on every rig (docs/physics.md, "Convergence study"). Rows without Stribeck
+#: (the paper plant) never refine.
+STRIBECK_REFINE = 4
+#: Half-width of the refined velocity band, in Stribeck velocities (exp(-9) ~ 1e-4).
+STRIBECK_BAND = 3.0
 
 #: At most this many pieces per sub-step: a reversal of each joint, then the rest.
 _MAX_PIECES = 3
@@ -252,12 +267,49 @@ def _rk4_piece(arm, joint1, joint2, q1, q2, v1, v2, z1, z2, tau1, tau2, left, sp
 
 
 @njit(cache=True, fastmath=_CONTRACT)
-def _advance(arm, fric, q, qdot, z, tau, dt, substeps):
-    """Advance every env one control period in place. arm (p, 6), fric (p, 2, K), p in {1, n}."""
+def _refined_period(arm_k, joint1, joint2, q1, q2, v1, v2, z1, z2, tau1, tau2, dt, substeps):
+    """One control period of ``dt`` s at ``substeps`` sub-steps from (q, qdot, z):
+    the loop of :func:`_advance`, compiled once more for the refined Stribeck periods
+    (a separate function, so that the paper plant's loop stays as it is).
+    Returns (q1, q2, v1, v2, z1, z2)."""
+    h = dt / substeps
+    shortest = _SHORTEST_PIECE * h
+    for _ in range(substeps):
+        left = h
+        for piece in range(_MAX_PIECES):
+            q1, q2, v1, v2, z1, z2, step = _rk4_piece(
+                arm_k, joint1, joint2, q1, q2, v1, v2, z1, z2, tau1, tau2, left, piece < _MAX_PIECES - 1, shortest
+            )
+            left -= step
+            if left <= 0.0:
+                break
+    return q1, q2, v1, v2, z1, z2
+
+
+@njit(cache=True, inline="always", fastmath=_CONTRACT)
+def _near_stribeck(joint, start, end):
+    """Whether a joint with a Stribeck effect has |v| within STRIBECK_BAND vs at the
+    start or ``end`` velocity (rad/s) of a period, or changes direction in it."""
+    if joint[FRICTION_STATIC_RATIO] == 1.0:
+        return False
+    band = STRIBECK_BAND * joint[FRICTION_STRIBECK_VELOCITY]
+    return start * end <= 0.0 or abs(start) < band or abs(end) < band
+
+
+@njit(cache=True, fastmath=_CONTRACT)
+def _advance(arm, fric, q, qdot, z, tau, dt, substeps, refine):
+    """Advance every env one control period in place. arm (p, 6), fric (p, 2, K), p in {1, n}.
+
+    A row with a Stribeck effect takes ``refine`` times the sub-steps in the periods
+    where a Stribeck joint's velocity is near zero (:func:`_near_stribeck`): decided from
+    the start velocity, else the period is integrated as usual and redone, refined, if
+    its end velocity is near zero or of the other sign.
+    """
     n = q.shape[0]
     per_env = arm.shape[0] > 1
     h = dt / substeps
     shortest = _SHORTEST_PIECE * h
+    refined = substeps * refine
     for i in range(n):
         k = i if per_env else 0
         arm_k = _arm_row(arm, k)
@@ -266,6 +318,13 @@ def _advance(arm, fric, q, qdot, z, tau, dt, substeps):
         v1, v2 = qdot[i, 0], qdot[i, 1]
         z1, z2 = z[i, 0], z[i, 1]
         tau1, tau2 = tau[i, 0], tau[i, 1]
+        stribeck = refine > 1 and (joint1[FRICTION_STATIC_RATIO] != 1.0 or joint2[FRICTION_STATIC_RATIO] != 1.0)
+        if stribeck and (_near_stribeck(joint1, v1, v1) or _near_stribeck(joint2, v2, v2)):
+            q1, q2, v1, v2, z1, z2 = _refined_period(arm_k, joint1, joint2, q1, q2, v1, v2, z1, z2, tau1, tau2, dt, refined)
+            q[i, 0], q[i, 1] = q1, q2
+            qdot[i, 0], qdot[i, 1] = v1, v2
+            z[i, 0], z[i, 1] = z1, z2
+            continue
         for _ in range(substeps):
             left = h
             for piece in range(_MAX_PIECES):
@@ -275,16 +334,20 @@ def _advance(arm, fric, q, qdot, z, tau, dt, substeps):
                 left -= step
                 if left <= 0.0:
                     break
+        if stribeck and (_near_stribeck(joint1, qdot[i, 0], v1) or _near_stribeck(joint2, qdot[i, 1], v2)):
+            q1, q2, v1, v2, z1, z2 = _refined_period(
+                arm_k, joint1, joint2, q[i, 0], q[i, 1], qdot[i, 0], qdot[i, 1], z[i, 0], z[i, 1], tau1, tau2, dt, refined
+            )
         q[i, 0], q[i, 1] = q1, q2
         qdot[i, 0], qdot[i, 1] = v1, v2
         z[i, 0], z[i, 1] = z1, z2
 
 
 @njit(cache=True)
-def _rollout(arm, fric, q, qdot, z, torques, dt, substeps, q_out, qdot_out, z_out):
+def _rollout(arm, fric, q, qdot, z, torques, dt, substeps, refine, q_out, qdot_out, z_out):
     """Open-loop run over ``torques`` (T, n, 2); writes the state after each period."""
     for t in range(torques.shape[0]):
-        _advance(arm, fric, q, qdot, z, torques[t], dt, substeps)
+        _advance(arm, fric, q, qdot, z, torques[t], dt, substeps, refine)
         q_out[t] = q
         qdot_out[t] = qdot
         z_out[t] = z
@@ -308,6 +371,10 @@ class ArmPlant:
         num_envs: batch size n.
         dt: control period in s (torque held over it); the paper's 1 ms by default.
         substeps: plant sub-steps per control period (default from the convergence study).
+        stribeck_refine: sub-steps multiplier in the periods where a joint with a
+            Stribeck effect moves slower than STRIBECK_BAND Stribeck velocities (default
+            STRIBECK_REFINE; 1 = never refine, the scheme before the study covered lab).
+            Inert on rows without Stribeck, such as the paper plant.
 
     State arrays ``q`` (rad), ``qdot`` (rad/s), ``z`` (rad) have shape (n, 2) and are
     updated in place by :meth:`step`. Start: at rest at q = 0 with relaxed bristles.
@@ -319,6 +386,7 @@ class ArmPlant:
         num_envs: int = 1,
         dt: float = SAMPLE_PERIOD,
         substeps: int = DEFAULT_SUBSTEPS,
+        stribeck_refine: int = STRIBECK_REFINE,
     ) -> None:
         if int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs}")
@@ -326,9 +394,12 @@ class ArmPlant:
             raise ValueError(f"dt must be a positive number of seconds, got {dt}")
         if int(substeps) != substeps or substeps < 1:
             raise ValueError(f"substeps must be a positive integer, got {substeps}")
+        if int(stribeck_refine) != stribeck_refine or stribeck_refine < 1:
+            raise ValueError(f"stribeck_refine must be a positive integer, got {stribeck_refine}")
         self.num_envs = int(num_envs)
         self.dt = float(dt)
         self.substeps = int(substeps)
+        self.stribeck_refine = int(stribeck_refine)
         self.set_params(params)
         self.q = np.zeros((self.num_envs, 2))
         self.qdot = np.zeros((self.num_envs, 2))
@@ -370,7 +441,7 @@ class ArmPlant:
             torque = np.broadcast_to(as_batch(torque, "torque"), (self.num_envs, 2))
         if not (torque.flags.c_contiguous and torque.flags.writeable):
             torque = np.array(torque, order="C")  # one compiled variant of the kernel, not three
-        _advance(self._arm, self._fric, self.q, self.qdot, self.z, torque, self.dt, self.substeps)
+        _advance(self._arm, self._fric, self.q, self.qdot, self.z, torque, self.dt, self.substeps, self.stribeck_refine)
 
     def rollout(self, torques) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Open-loop run of a torque sequence in one compiled call.
@@ -386,5 +457,5 @@ class ArmPlant:
         if not np.all(np.isfinite(torques)):
             raise ValueError("torques contain NaN or inf")
         out = [np.empty_like(torques) for _ in range(3)]
-        _rollout(self._arm, self._fric, self.q, self.qdot, self.z, torques, self.dt, self.substeps, *out)
+        _rollout(self._arm, self._fric, self.q, self.qdot, self.z, torques, self.dt, self.substeps, self.stribeck_refine, *out)
         return out[0], out[1], out[2]

@@ -4,8 +4,10 @@ import pytest
 
 from baselines import CONTROLLERS, MEASUREMENT_FIELDS, make_controller
 from baselines.compare import compare_baselines
-from dahl_gym.plant import DEFAULT_SUBSTEPS
+from dahl_gym.plant import DEFAULT_SUBSTEPS, STRIBECK_REFINE
+from dahl_gym.rig import Rig
 from dahl_gym.runner import run_trial
+from dahl_gym.scenarios import SCENARIO_DATA
 
 
 @pytest.fixture(scope="module")
@@ -101,6 +103,42 @@ def test_convergence_study_default_substeps(name):
     coarse = run_trial(make_controller(name), substeps=DEFAULT_SUBSTEPS).l2t()[0]
     fine = run_trial(make_controller(name), substeps=16 * DEFAULT_SUBSTEPS).l2t()[0]
     assert abs(coarse / fine - 1) < 0.005
+
+
+#: The rigs of the criterion beyond paper (docs/physics.md, "Convergence study"):
+#: scenario, seed. rig-a runs in the default suite: it is where one sub-step everywhere
+#: misses (id-static -1.2 %); the others are slow.
+CONVERGENCE_RIGS = {
+    "lab": ("lab", 0),
+    "randomized-seed-4": ("randomized", 4),
+    "rig-a": (str(SCENARIO_DATA / "rig-a.yaml"), 0),
+    "rig-b": (str(SCENARIO_DATA / "rig-b.yaml"), 0),
+}
+
+
+def _rig_l2t(name, rig, substeps, stribeck_refine=STRIBECK_REFINE):
+    scenario, seed = CONVERGENCE_RIGS[rig]
+    arm = Rig(scenario, substeps=substeps, rng=seed)
+    arm.plant.stribeck_refine = stribeck_refine
+    return run_trial(make_controller(name), arm, seed=seed).l2t()[0]
+
+
+@pytest.mark.parametrize("name", list(CONTROLLERS))
+@pytest.mark.parametrize("rig", [r if r == "rig-a" else pytest.param(r, marks=pytest.mark.slow) for r in CONVERGENCE_RIGS])
+def test_convergence_criterion_on_every_rig(rig, name):
+    """docs/physics.md: on lab, a randomized draw and rig-a/rig-b (their own sensing and
+    actuation), L2_T at the default is within 0.5 % of a 16x finer run."""
+    coarse = _rig_l2t(name, rig, DEFAULT_SUBSTEPS)
+    fine = _rig_l2t(name, rig, 16 * DEFAULT_SUBSTEPS)
+    assert abs(coarse / fine - 1) < 0.005
+
+
+def test_one_substep_everywhere_misses_the_criterion_on_rig_a():
+    """Why the default sub-steps in the Stribeck band: without it, rig-a's strong, wide
+    Stribeck peak puts id-static's L2_T more than 0.5 % off a 16x finer run."""
+    coarse = _rig_l2t("id-static", "rig-a", DEFAULT_SUBSTEPS, stribeck_refine=1)
+    fine = _rig_l2t("id-static", "rig-a", 16 * DEFAULT_SUBSTEPS, stribeck_refine=1)
+    assert abs(coarse / fine - 1) > 0.005
 
 
 def test_baselines_do_not_read_simulator_internals():

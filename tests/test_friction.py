@@ -69,3 +69,37 @@ def test_presliding_oscillation_frequency():
     period = 2 * np.mean(np.diff(crossings)) * 1e-3
     expected = 2 * np.pi / np.sqrt(F.sigma0[1] / arm.inertia_22)
     assert period == pytest.approx(expected, rel=0.05)
+
+
+# --- sub-stepping in the Stribeck band (docs/physics.md, "Integration") ---------------
+LUGRE_WITHOUT_STRIBECK = PlantParams(
+    bristle_damping=(2.0, 0.5), position_amplitude=(0.1, 0.15), ripple_amplitude=(0.2, 0.04), ripple_periods=(32, 32)
+)
+
+
+@pytest.mark.parametrize("params", [PlantParams(), LUGRE_WITHOUT_STRIBECK], ids=["paper", "lugre-without-stribeck"])
+def test_stribeck_refinement_leaves_plants_without_stribeck_bit_for_bit(params):
+    torques = np.random.default_rng(6).normal(scale=(3.0, 1.0), size=(300, 16, 2))
+    refined = ArmPlant(params, num_envs=16).rollout(torques)
+    plain = ArmPlant(params, num_envs=16, stribeck_refine=1).rollout(torques)
+    for a, b in zip(refined, plain):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_stribeck_refinement_brings_a_stribeck_plant_closer_to_converged():
+    """rig-a's truth (fs/fc 1.6 / 1.5 at vs 0.1 / 0.06 rad/s), random torque: the default's
+    RMS velocity error against 64 sub-steps is about 13x smaller than one sub-step
+    everywhere (0.03 % against 0.39 %)."""
+    from dahl_gym.scenarios import SCENARIO_DATA, get_scenario
+
+    params = get_scenario(SCENARIO_DATA / "rig-a.yaml").truth_params()
+    torques = np.random.default_rng(3).normal(scale=(3.0, 1.0), size=(500, 8, 2))
+    reference = ArmPlant(params, num_envs=8, substeps=64).rollout(torques)[1]
+
+    def error(plant):
+        return np.sqrt(np.mean((plant.rollout(torques)[1] - reference) ** 2) / np.mean(reference**2))
+
+    default, everywhere = error(ArmPlant(params, num_envs=8)), error(ArmPlant(params, num_envs=8, stribeck_refine=1))
+    assert default < 0.001 < everywhere
+    with pytest.raises(ValueError, match="stribeck_refine"):
+        ArmPlant(stribeck_refine=0)

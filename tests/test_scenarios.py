@@ -259,6 +259,20 @@ def test_randomized_covers_every_effect_with_ranges_containing_lab():
     assert fixed == {k: v for k, v in RANDOMIZED.parameters().items() if k not in ranges}
 
 
+@pytest.mark.parametrize("rig", ["rig-a", "rig-b"])
+def test_own_rigs_lie_inside_the_randomized_ranges_with_their_own_values(rig):
+    """rig-a and rig-b (docs/scenarios.md): loadable by path, every randomizable value
+    inside randomized's range, and every friction and rigid-body value unlike lab's."""
+    scenario = get_scenario(SCENARIO_DATA / f"{rig}.yaml")
+    assert scenario.name == rig
+    values = scenario.parameters()
+    for key, r in RANDOMIZED.ranges.items():
+        assert r.contains(values[key]), key
+    for key in PARAMETERS:
+        if key.split(".")[0] in ("friction", "ripple", "mismatch"):
+            assert values[key] != LAB.parameters()[key], key
+
+
 def test_seeded_randomized_draws_are_reproducible_and_seeds_differ():
     def draws(seed):
         rig = Rig("randomized", num_envs=4)
@@ -345,7 +359,7 @@ def test_shipped_scenario_files_are_package_data():
     for path in SCENARIO_DATA.iterdir():
         relative = path.relative_to(package).as_posix()
         assert any(fnmatch.fnmatch(relative, p) for p in patterns), relative
-    assert sorted(p.stem for p in SCENARIO_DATA.glob("*.yaml")) == ["lab", "randomized"]
+    assert sorted(p.stem for p in SCENARIO_DATA.glob("*.yaml")) == ["lab", "randomized", "rig-a", "rig-b"]
 
 
 def test_lab_matched_is_lab_with_the_models_friction():
