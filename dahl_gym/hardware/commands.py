@@ -8,6 +8,7 @@ starts). Bad input raises the caller's ``input_error`` (exit code 2).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import signal
 import sys
@@ -29,7 +30,9 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
     from .safety import SafetyLimits
 
     d = SafetyLimits()
-    p.add_argument("--driver", default="emulator", help="emulator (default) or package.module:ClassName of a real driver")
+    p.add_argument("--driver", default="emulator",
+                   help="emulator (default), mit-can (MIT-protocol motors on CAN), moteus, or package.module:ClassName of a driver")  # fmt: skip
+    p.add_argument("--rig", default=None, metavar="FILE", help="the rig file of mit-can / moteus: bus, motor ids, models, limits (docs/hardware.md)")
     p.add_argument("--scenario", default="paper", metavar="NAME|FILE", help="the emulator's scenario: paper (default), lab, randomized or a file")
     p.add_argument("--mode", choices=("realtime", "lockstep"), default="realtime", help="real time at 1 ms (default) or lockstep (emulator only)")
     p.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1; any other needs --key-file)")
@@ -64,8 +67,11 @@ def serve(args: argparse.Namespace, input_error: type[Exception]) -> int:
             torque_limit=args.torque_limit, velocity_limit=args.velocity_limit, joint_range=((j[0], j[1]), (j[2], j[3])),
             watchdog_periods=args.watchdog, lockstep_timeout=args.lockstep_timeout,
         )  # fmt: skip
-        driver = load_driver(args.driver, scenario=args.scenario, seed=args.seed)
-    except (ParameterError, ValueError, OSError) as exc:
+        driver = load_driver(args.driver, scenario=args.scenario, seed=args.seed, rig=getattr(args, "rig", None))
+        rig_limit = getattr(getattr(driver, "rig", None), "torque_limit", None)
+        if rig_limit is not None:  # the rig file's limits bound the server's clip too
+            limits = dataclasses.replace(limits, torque_limit=tuple(min(a, b) for a, b in zip(limits.torque_limit, rig_limit)))
+    except (ParameterError, ValueError, OSError, ImportError) as exc:
         raise input_error(str(exc)) from None
     try:
         server = ArmServer(driver, mode=args.mode, host=args.host, port=args.port, key=key, limits=limits, log_dir=args.log_dir)

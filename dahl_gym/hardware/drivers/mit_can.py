@@ -15,8 +15,9 @@ The byte format follows dfki-ric-underactuated-lab/mini-cheetah-tmotor-python-ca
   error code is a fault here;
 * each field maps ``[-max, max]`` linearly onto ``[0, 2**bits - 1]``
   (``uint = (x - min) (2**bits - 1) / span``); the firmware truncates when it encodes,
-  this host rounds to the nearest value (half a step of error instead of one; the motor
-  decodes both the same way).
+  this host rounds to the nearest value when it encodes a command (half a step of error
+  instead of one; the motor decodes both the same way) and decodes a reply to the middle
+  of the truncation's interval (unbiased, half a step at most: :func:`uint_to_midpoint`).
 
 The driver commands pure torque (kp = kd = 0: the controllers compute the whole torque)
 and runs one request-reply round per period in :meth:`MitCanDriver.write`: both
@@ -68,6 +69,13 @@ def float_to_uint_truncated(x: float, x_max: float, bits: int) -> int:
 
 def uint_to_float(u: int, x_max: float, bits: int) -> float:
     return u * (2 * x_max) / ((1 << bits) - 1) - x_max
+
+
+def uint_to_midpoint(u: int, x_max: float, bits: int) -> float:
+    """The middle of the interval the firmware's truncation mapped to ``u``: its values
+    lie in ``[uint_to_float(u), uint_to_float(u + 1))``, so this is unbiased and off by at
+    most half a step (``uint_to_float`` alone reads 0 rad/s as -half a step, always)."""
+    return (u + 0.5) * (2 * x_max) / ((1 << bits) - 1) - x_max
 
 
 def pack_command(model: MitModel, position: float, velocity: float, kp: float, kd: float, torque: float) -> bytes:
@@ -225,9 +233,9 @@ class MitCanDriver(Driver):
             self.saturated_replies += 1  # the true value may be anywhere past the range: not a measurement
             return
         d, g = joint.direction, joint.gear_ratio
-        self._q[j] = d * uint_to_float(p_raw, model.p_max, POSITION_BITS) / g + joint.zero_offset
-        self._qdot[j] = d * uint_to_float(v_raw, model.v_max, FIELD_BITS) / g
-        self._torque[j] = d * g * joint.torque_constant * uint_to_float(i_raw, model.reply_max, FIELD_BITS)
+        self._q[j] = d * uint_to_midpoint(p_raw, model.p_max, POSITION_BITS) / g + joint.zero_offset
+        self._qdot[j] = d * uint_to_midpoint(v_raw, model.v_max, FIELD_BITS) / g
+        self._torque[j] = d * g * joint.torque_constant * uint_to_midpoint(i_raw, model.reply_max, FIELD_BITS)
         pending[j] = False
 
     def _round(self, frames: tuple[bytes, bytes]) -> None:

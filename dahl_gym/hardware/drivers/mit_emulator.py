@@ -58,6 +58,7 @@ class EmulatedMitMotors:
         self.commands_received = [0, 0]
         self.periods = 0
         self.last_torque = np.zeros((1, 2))  # joint torque applied over the last period, Nm
+        self.motor_torque = [0.0, 0.0]  # the same at each motor's output, Nm
         self._pending: list[tuple | None] = [None, None]
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -153,6 +154,7 @@ class EmulatedMitMotors:
             motor_torque[k] = t
             joint_torque[0, k] = joint.direction * joint.gear_ratio * t
         self._pending = [None, None]
+        self.motor_torque = motor_torque
         self.rig.apply(joint_torque)
         self.periods += 1
         for k in ((1, 0) if self.reverse else (0, 1)):
