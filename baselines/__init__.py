@@ -24,10 +24,20 @@ def make_controller(name: str, **gains) -> Controller:
     """Build a controller by name (``id-static``, ``id-dahl``, ``pd-static``, ``pd-dahl``).
 
     Keyword arguments override the paper's gains (and the model: ``arm``, ``friction``).
-    A name with the suffix ``+dob`` (e.g. ``pd-dahl+dob``) is that baseline with
+    ``model``: an identified model instead of the paper's (a ``model.yaml`` path, a
+    :class:`dahl_gym.identification.IdentifiedModel`, or the plain dict a controller's
+    :meth:`~baselines.Controller.gains` carries): its rigid body and its Dahl numbers
+    with fc± (docs/identification.md). A name with the suffix ``+dob`` (e.g. ``pd-dahl+dob``) is that baseline with
     disturbance-observer compensation (:class:`DisturbanceCompensated`, the residual
     policies' classical reference); ``dob_gain`` sets its gain (default 1).
     """
+    model = gains.pop("model", None)
+    if model is not None:
+        from dahl_gym.identification.model_file import controller_arguments
+
+        if "arm" in gains or "friction" in gains:
+            raise ValueError("give either model= or arm=/friction=, not both")
+        gains.update(controller_arguments(model))
     if isinstance(name, str) and name.endswith(DOB_SUFFIX) and name[: -len(DOB_SUFFIX)] in CONTROLLERS:
         dob_gain = gains.pop("dob_gain", 1.0)
         return DisturbanceCompensated(make_controller(name[: -len(DOB_SUFFIX)], **gains), gain=dob_gain)

@@ -121,8 +121,16 @@ class Controller(ABC):
         return (torque[0] if single else torque), None
 
     def gains(self) -> dict[str, list[float]]:
-        """The controller's gains as plain lists (for results files and exports)."""
-        return {k[3:]: v.tolist() for k, v in vars(self).items() if k.startswith("_g_")}
+        """The controller's gains as plain lists (for results files and exports), and its
+        ``model`` (plain values) when it is not the paper's, so ``make_controller(name,
+        **gains())`` rebuilds the same controller (an exported residual policy's base)."""
+        from dahl_gym.identification.model_file import model_of_controller
+
+        out = {k[3:]: v.tolist() for k, v in vars(self).items() if k.startswith("_g_")}
+        model = model_of_controller(self.arm, self.friction)
+        if model is not None:
+            out["model"] = model
+        return out
 
     def __repr__(self) -> str:
         gains = ", ".join(f"{k}={v}" for k, v in self.gains().items())

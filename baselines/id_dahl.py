@@ -30,7 +30,7 @@ def _observe_joint(fr, kv, ki, k0, dt, state, w_d, wdot_d, qdot, i, j):
     """
     err = w_d[i, j] - qdot[i, j]
     xi = state[i, j]
-    a = fr[j, 0] / fr[j, 1] * abs(qdot[i, j])
+    a = fr[j, 0] / (fr[j, 1] if qdot[i, j] >= 0.0 else fr[j, 3]) * abs(qdot[i, j])  # fc± (DahlParams)
     u = qdot[i, j] - a * k0[j] * err + k0[j] * (kv[j] * err + ki[j] * xi)
     x = _exact_relaxation(state[i, 2 + j], u, a, dt)[0]
     state[i, 2 + j] = x

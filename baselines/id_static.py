@@ -22,6 +22,16 @@ def _sign(x):
     return math.copysign(1.0, x) if x != 0.0 else 0.0
 
 
+@njit(cache=True, inline="always")
+def _coulomb(fr, j, qdot):
+    """``fc± sign(qdot)`` of joint j: fc+ (column 1) forward, fc- (column 3) back, 0 at rest."""
+    if qdot > 0.0:
+        return fr[j, 1]
+    if qdot < 0.0:
+        return -fr[j, 3]
+    return 0.0
+
+
 @njit(cache=True)
 def _id_static_kernel(arm, fr, kv, ki, dt, state, w_d, wdot_d, q, qdot, out):
     for i in range(q.shape[0]):
@@ -29,8 +39,8 @@ def _id_static_kernel(arm, fr, kv, ki, dt, state, w_d, wdot_d, q, qdot, out):
         acc1 = wdot_d[i, 0] + kv[0] * e1 + ki[0] * state[i, 0]
         acc2 = wdot_d[i, 1] + kv[1] * e2 + ki[1] * state[i, 1]
         t1, t2 = _model_torque(arm, q[i, 0], q[i, 1], qdot[i, 0], qdot[i, 1], acc1, acc2, qdot[i, 0], qdot[i, 1])
-        out[i, 0] = t1 + fr[0, 2] * qdot[i, 0] + fr[0, 1] * _sign(qdot[i, 0])
-        out[i, 1] = t2 + fr[1, 2] * qdot[i, 1] + fr[1, 1] * _sign(qdot[i, 1])
+        out[i, 0] = t1 + fr[0, 2] * qdot[i, 0] + _coulomb(fr, 0, qdot[i, 0])
+        out[i, 1] = t2 + fr[1, 2] * qdot[i, 1] + _coulomb(fr, 1, qdot[i, 1])
         state[i, 0] += dt * e1
         state[i, 1] += dt * e2
 

@@ -14,7 +14,7 @@ from numba import njit
 from dahl_gym.params import SAMPLE_PERIOD, ArmParams, DahlParams
 
 from .base import Controller, _gain, _model_torque
-from .id_static import _sign
+from .id_static import _coulomb
 
 
 @njit(cache=True, inline="always")
@@ -40,8 +40,8 @@ def _pd_plus_torque(arm, kv, ki, lam, state, w_d, wdot_d, q, qdot, i):
 def _pd_static_kernel(arm, fr, kv, ki, lam, dt, state, w_d, wdot_d, q, qdot, out):
     for i in range(q.shape[0]):
         t1, t2 = _pd_plus_torque(arm, kv, ki, lam, state, w_d, wdot_d, q, qdot, i)
-        out[i, 0] = t1 + fr[0, 2] * qdot[i, 0] + fr[0, 1] * _sign(qdot[i, 0])
-        out[i, 1] = t2 + fr[1, 2] * qdot[i, 1] + fr[1, 1] * _sign(qdot[i, 1])
+        out[i, 0] = t1 + fr[0, 2] * qdot[i, 0] + _coulomb(fr, 0, qdot[i, 0])
+        out[i, 1] = t2 + fr[1, 2] * qdot[i, 1] + _coulomb(fr, 1, qdot[i, 1])
         state[i, 0] += dt * (w_d[i, 0] - qdot[i, 0])
         state[i, 1] += dt * (w_d[i, 1] - qdot[i, 1])
 

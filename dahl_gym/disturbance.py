@@ -95,8 +95,8 @@ def _observer_update(arm, fr, k_obs, k_filt, beta, dt, state, rows, q, qdot, tau
                 # model friction over the sample, from the measured displacement: the bristle
                 # exactly (Dahl's eq. 2 in displacement form), its integral by the trapezoid,
                 # the viscous part exactly (fv times the displacement)
-                bound = fr[j, 1] / fr[j, 0]
                 move = q[i, j] - state[i, S_QPREV + j]
+                bound = (fr[j, 1] if move >= 0.0 else fr[j, 3]) / fr[j, 0]  # fc+ forward, fc- back
                 z0 = state[i, S_Z + j]
                 z1 = _bristle_relaxed(z0, move, bound, 1.0 / bound)
                 state[i, S_Z + j] = z1

@@ -145,20 +145,35 @@ class DahlParams:
     This is the friction *model* the controllers use, and the plant's friction in the
     ``paper`` scenario. Each joint has its own ``sigma0`` (the paper's
     ``diag{sigma0, ..., sigma0}`` is a slip).
+
+    ``coulomb_negative`` (Nm, optional): an asymmetric model, fc+ = ``coulomb`` for
+    ``qdot >= 0`` and fc- = ``coulomb_negative`` for ``qdot < 0`` (an identified arm,
+    docs/identification.md). The static compensators then use ``fc± sign(qdot)`` and the
+    Dahl observers ``Psi = sigma0 / fc±(qdot) |qdot|``, so the bristle saturates at
+    ``+fc+/sigma0`` moving forward and ``-fc-/sigma0`` moving back (as the plant's
+    asymmetric level). None = symmetric (the paper's model).
     """
 
     sigma0: Pair = (1757.0, 2764.0)  # Nm/rad, bristle stiffness
-    coulomb: Pair = (1.29, 0.965)  # Nm, Coulomb level fc
+    coulomb: Pair = (1.29, 0.965)  # Nm, Coulomb level fc (fc+ when coulomb_negative is set)
     viscous: Pair = (0.2741, 0.1713)  # Nm s/rad, fv
+    coulomb_negative: Pair | None = None  # Nm, fc- for qdot < 0; None = coulomb
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "sigma0", _pair("sigma0", self.sigma0, positive=True))
         object.__setattr__(self, "coulomb", _pair("coulomb", self.coulomb, positive=True))
         object.__setattr__(self, "viscous", _pair("viscous", self.viscous, nonnegative=True))
+        if self.coulomb_negative is not None:
+            object.__setattr__(self, "coulomb_negative", _pair("coulomb_negative", self.coulomb_negative, positive=True))
+
+    @property
+    def coulomb_levels(self) -> tuple[Pair, Pair]:
+        """(fc+, fc-) per joint, Nm (equal for a symmetric model)."""
+        return self.coulomb, self.coulomb if self.coulomb_negative is None else self.coulomb_negative
 
     def as_array(self) -> np.ndarray:
-        """(2, 3) float64: columns sigma0 (Nm/rad), fc (Nm), fv (Nm s/rad) per joint."""
-        return np.array([self.sigma0, self.coulomb, self.viscous], dtype=np.float64).T.copy()
+        """(2, 4) float64: columns sigma0 (Nm/rad), fc+ (Nm), fv (Nm s/rad), fc- (Nm) per joint."""
+        return np.array([self.sigma0, self.coulomb, self.viscous, self.coulomb_levels[1]], dtype=np.float64).T.copy()
 
 
 SAMPLE_PERIOD = 1e-3  # s, the paper's control period h

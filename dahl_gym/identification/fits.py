@@ -1,0 +1,485 @@
+"""The fits: steady friction curve, presliding stiffness, rigid-body base parameters.
+
+Each fit takes plain arrays (a log: t (N,) s, q (N, 2) rad, tau (N, 2) Nm, the torque
+held over the period that starts at t), so a log recorded elsewhere and the experiments
+run here go through the same code. Every estimate comes with its standard error and a
+95 % interval from Student's t (``scipy.stats``); docs/identification.md gives the
+models and why each uncertainty is computed as it is.
+
+* Velocity and acceleration: q through a zero-phase 4th-order Butterworth low-pass
+  (``scipy.signal.butter`` + ``filtfilt``, :data:`FILTER_CUTOFF` Hz), then central
+  differences. The torque goes through the same filter, so both sides of the dynamics
+  see the same (zero) phase and the same attenuation.
+* Rigid body: ``tau - f(q path) = Y(q, qdot, qddot) theta``, theta = (inertia_11,
+  inertia_22, coupling, gravity_moment_1, gravity_moment_2), weighted least squares
+  (weights 1/sigma_j^2 per joint from a first ordinary fit), covariance by Newey-West
+  (the filtered residuals are correlated in time), on samples decimated to 100 Hz.
+* Friction: per plateau the mean of ``tau - Y theta`` on its steady part (standard error
+  by batch means), then ``f(v) = fc± (1 + (r - 1) exp(-(v/vs)^2)) sgn v + fv v`` by
+  weighted least squares (``scipy.optimize.least_squares``); Stribeck (r, vs) only when
+  an F-test says the data show it. Errors scaled by the Birge ratio when chi^2/dof > 1.
+* Presliding: ``tau - Y theta = sigma0 z + sigma1 zdot + fv qdot``, z the Dahl bristle along
+  the measured displacement (exact in displacement form) with the identified fc±; sigma0,
+  sigma1 and the initial bristle z0 by ``least_squares``, Newey-West covariance; sigma1
+  is reported only when resolved (its 95 % interval excludes 0).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+from ..friction import _bristle_relaxed
+
+#: Zero-phase low-pass of q and tau for the rigid-body fit, Hz (the excitation reaches 1 Hz).
+FILTER_CUTOFF = 10.0
+#: Newey-West lags on the 100 Hz decimated residuals (0.3 s).
+HAC_LAGS = 30
+#: Travel discarded at the start of each plateau so the bristle is saturated, rad.
+SETTLE_TRAVEL = 0.008
+#: At least this many plateaus per joint and direction.
+MIN_PLATEAUS = 12
+#: Shortest steady part kept, s.
+MIN_STEADY = 0.2
+#: Zero-phase low-pass of the presliding fit, Hz (above the elbow's ~75 Hz bristle resonance, so both sides keep it).
+PRESLIDING_CUTOFF = 100.0
+#: A presliding log whose joint travelled more than this (rad) slid: not presliding.
+PRESLIDING_MAX_TRAVEL = 0.005
+#: Stribeck is kept when the F-test p-value is below this.
+STRIBECK_P = 1e-3
+
+
+class IdentificationError(ValueError):
+    """Data the fits cannot use (too few plateaus, a joint that never slid, ...); names the problem."""
+
+
+def _scipy():
+    try:
+        import scipy.optimize
+        import scipy.signal
+        import scipy.stats
+    except ImportError as exc:  # pragma: no cover - exercised only without the extra
+        raise ImportError("identification needs scipy (the 'identify' extra): pip install -e '.[identify]'") from exc
+    return scipy
+
+
+@dataclass(frozen=True)
+class Fit:
+    """Estimates of one fit: names, values, standard errors, 95 % intervals, degrees of freedom."""
+
+    names: tuple[str, ...]
+    value: np.ndarray
+    se: np.ndarray
+    dof: int
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def ci95(self) -> np.ndarray:
+        """(p, 2) intervals ``value ± t_0.975(dof) se``."""
+        t = float(_scipy().stats.t.ppf(0.975, max(self.dof, 1)))
+        return np.column_stack([self.value - t * self.se, self.value + t * self.se])
+
+    def __getitem__(self, name: str) -> float:
+        return float(self.value[self.names.index(name)])
+
+
+def _summary(names, theta, cov, dof, **extra) -> Fit:
+    se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    return Fit(tuple(names), np.asarray(theta, dtype=np.float64), se, int(dof), extra)
+
+
+def newey_west(scores: np.ndarray, lags: int) -> np.ndarray:
+    """Newey-West (Bartlett) estimate of ``sum_t,s g_t g_s'`` from per-sample scores (N, p)."""
+    meat = scores.T @ scores
+    for lag in range(1, min(lags, scores.shape[0] - 1) + 1):
+        gamma = scores[lag:].T @ scores[:-lag]
+        meat += (1.0 - lag / (lags + 1.0)) * (gamma + gamma.T)
+    return meat
+
+
+# --- signals ---------------------------------------------------------------------------
+def filtered_motion(q: np.ndarray, tau: np.ndarray, dt: float, cutoff: float = FILTER_CUTOFF):
+    """q (N, 2) rad, tau (N, 2) Nm -> q_f, qdot, qddot, tau_f, each (N, 2): zero-phase filtered.
+
+    4th-order Butterworth at ``cutoff`` Hz forward and back (``filtfilt``), then central
+    differences (``np.gradient``) for the velocity and acceleration.
+    """
+    sp = _scipy()
+    b, a = sp.signal.butter(4, cutoff, fs=1.0 / dt)
+    q_f = sp.signal.filtfilt(b, a, q, axis=0)
+    tau_f = sp.signal.filtfilt(b, a, tau, axis=0)
+    qdot = np.gradient(q_f, dt, axis=0)
+    qddot = np.gradient(qdot, dt, axis=0)
+    # the torque of row k is held over [t_k, t_k + h): compare it with the motion at the
+    # middle of that period (at 2 rad/s half a period is 1 mrad, 0.01 Nm of shoulder gravity)
+    q_f, qdot, qddot = (np.concatenate([0.5 * (x[:-1] + x[1:]), x[-1:]]) for x in (q_f, qdot, qddot))
+    return q_f, qdot, qddot, tau_f
+
+
+def regressor(q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray, gravity: float = 9.81) -> np.ndarray:
+    """Y (N, 2, 5) with ``M qddot + C qdot + g = Y theta``, theta = (inertia_11, inertia_22,
+    coupling, gravity_moment_1, gravity_moment_2) (the ArmParams model, docs/physics.md)."""
+    c2, s2 = np.cos(q[:, 1]), np.sin(q[:, 1])
+    s1, s12 = np.sin(q[:, 0]), np.sin(q[:, 0] + q[:, 1])
+    a1, a2 = qddot[:, 0], qddot[:, 1]
+    v1, v2 = qdot[:, 0], qdot[:, 1]
+    y = np.zeros((q.shape[0], 2, 5))
+    y[:, 0, 0] = a1
+    y[:, 0, 1] = a2
+    y[:, 0, 2] = c2 * (2 * a1 + a2) - s2 * v2 * (2 * v1 + v2)
+    y[:, 0, 3] = gravity * s1
+    y[:, 0, 4] = gravity * s12
+    y[:, 1, 1] = a1 + a2
+    y[:, 1, 2] = c2 * a1 + s2 * v1 * v1
+    y[:, 1, 4] = gravity * s12
+    return y
+
+
+@njit(cache=True)
+def _bristle_path(q, sigma0, fc_pos, fc_neg, z0, out):
+    """Dahl bristle (rad) along the sampled path q (N,): each sample's displacement is taken
+    as monotone (exact displacement form, docs/physics.md), bound fc±/sigma0 by direction."""
+    z = z0
+    out[0] = z
+    for k in range(1, q.shape[0]):
+        move = q[k] - q[k - 1]
+        bound = (fc_pos if move >= 0.0 else fc_neg) / sigma0
+        z = _bristle_relaxed(z, move, bound, 1.0 / bound)
+        out[k] = z
+
+
+def bristle_path(q: np.ndarray, sigma0: float, fc_pos: float, fc_neg: float, z0: float = 0.0) -> np.ndarray:
+    """The Dahl bristle state (N,) rad along joint positions q (N,) rad."""
+    out = np.empty(q.shape[0])
+    _bristle_path(np.ascontiguousarray(q, dtype=np.float64), float(sigma0), float(fc_pos), float(fc_neg), float(z0), out)
+    return out
+
+
+def friction_along_path(q_path: np.ndarray, qdot: np.ndarray, friction: list[dict]) -> np.ndarray:
+    """Model friction torque (N, 2) Nm along a measured path: ``sigma0 z + fv qdot`` with the
+    bristle z from the (filtered) positions ``q_path``, fc± per direction, Stribeck level at v ~ 0
+    omitted (sliding samples dominate; the presliding fit handles small motion)."""
+    out = np.empty_like(qdot)
+    for j in range(2):
+        f = friction[j]
+        z = bristle_path(q_path[:, j], f["sigma0"], f["coulomb_positive"], f["coulomb_negative"])
+        out[:, j] = f["sigma0"] * z + f["viscous"] * qdot[:, j]
+        if f.get("static_ratio", 1.0) > 1.0:  # the Stribeck excess while sliding, sgn(v) (r - 1) fc± exp(-(v/vs)^2)
+            v = qdot[:, j]
+            level = np.where(v >= 0, f["coulomb_positive"], f["coulomb_negative"])
+            out[:, j] += np.sign(v) * level * (f["static_ratio"] - 1.0) * np.exp(-((v / f["stribeck_velocity"]) ** 2))
+    return out
+
+
+def check_log(t: np.ndarray, q: np.ndarray, tau: np.ndarray, what: str = "log") -> float:
+    """Check a log's arrays; return its period (s). Raises IdentificationError naming the problem."""
+    for name, arr in (("t", t), ("q", q), ("tau", tau)):
+        if not np.all(np.isfinite(arr)):
+            bad = int(np.flatnonzero(~np.isfinite(np.asarray(arr).reshape(len(t), -1)).any(axis=1))[0])
+            raise IdentificationError(f"{what}: NaN or inf in {name} at row {bad + 1} (t = {t[bad] if np.isfinite(t[bad]) else 'NaN'})")
+    if len(t) < 100:
+        raise IdentificationError(f"{what}: only {len(t)} samples")
+    steps = np.diff(t)
+    dt = float(np.median(steps))
+    if dt <= 0 or np.max(np.abs(steps - dt)) > 1e-6 * dt + 1e-12:
+        k = int(np.argmax(np.abs(steps - dt)))
+        raise IdentificationError(
+            f"{what}: time is not uniform (median step {dt:g} s, step {steps[k]:g} s at row {k + 2}); resample the log first"
+        )
+    return dt
+
+
+# --- rigid body ------------------------------------------------------------------------
+RIGID_NAMES = ("inertia_11", "inertia_22", "coupling", "gravity_moment_1", "gravity_moment_2")
+
+
+def play(q: np.ndarray, width: float) -> np.ndarray:
+    """The play (backlash) operator of ``width`` rad on each column of q (N, k): ignores
+    reversals smaller than the width (encoder jitter), follows larger motion."""
+    out = np.array(q, dtype=np.float64, copy=True)
+    half = 0.5 * width
+    for k in range(1, out.shape[0]):
+        out[k] = np.minimum(np.maximum(out[k - 1], q[k] - half), q[k] + half)
+    return out
+
+
+def _mid(q: np.ndarray) -> np.ndarray:
+    """Positions at the middle of each held period (the last row repeated)."""
+    return np.concatenate([0.5 * (q[:-1] + q[1:]), q[-1:]])
+
+
+def rigid_body_data(t, q, tau, friction, gravity=9.81, edge=0.5, decimate=10, path_play: float = 0.0):
+    """(Y (M, 2, 5), y (M, 2)) of the rigid-body fit: filtered signals, friction removed,
+    filter edges cut, decimated to ``1/(decimate dt)``.
+
+    The friction is ``sigma0 z + fv qdot`` with z along the raw encoder path at the middle of
+    each period (a low-passed path rounds the reversals, where z moves fastest), through a
+    play operator of ``path_play`` rad when given (the sensitivity to encoder jitter)."""
+    dt = check_log(t, q, tau, "rigid-body log")
+    q_f, qdot, qddot, _ = filtered_motion(q, tau, dt)
+    sp = _scipy()
+    b, a = sp.signal.butter(4, FILTER_CUTOFF, fs=1.0 / dt)
+    path = _mid(q) if path_play <= 0 else play(_mid(q), path_play)
+    # friction along the path, then the same zero-phase filter as the torque
+    tau_rigid = sp.signal.filtfilt(b, a, tau - friction_along_path(path, qdot, friction), axis=0)
+    keep = slice(int(edge / dt), len(t) - int(edge / dt), decimate)
+    return regressor(q_f[keep], qdot[keep], qddot[keep], gravity), tau_rigid[keep]
+
+
+#: Width of the play operator of the path-sensitivity refit, in encoder counts (estimated
+#: from the log: the smallest position step).
+PATH_PLAY_COUNTS = 2.0
+
+
+def encoder_step(q: np.ndarray) -> float:
+    """The smallest nonzero position step in a log (the encoder's resolution), rad."""
+    d = np.abs(np.diff(q, axis=0)).ravel()
+    d = d[d > 1e-12]
+    return float(np.quantile(d, 0.01)) if d.size else 0.0
+
+
+def fit_rigid_body_log(t, q, tau, friction, gravity: float = 9.81) -> Fit:
+    """The rigid-body fit of a log with its systematic term: the fit is repeated with the
+    bristle path through a play of :data:`PATH_PLAY_COUNTS` encoder counts; half the change
+    of each estimate is added to its standard error in quadrature (the friction removal is
+    uncertain at the encoder's resolution, and periodic excitation repeats that error)."""
+    Y, y = rigid_body_data(t, q, tau, friction, gravity)
+    fit = fit_rigid_body(Y, y)
+    width = PATH_PLAY_COUNTS * encoder_step(q)
+    if width <= 0:
+        return fit
+    Y2, y2 = rigid_body_data(t, q, tau, friction, gravity, path_play=width)
+    other = fit_rigid_body(Y2, y2)
+    systematic = 0.5 * np.abs(other.value - fit.value)
+    se = np.sqrt(fit.se**2 + systematic**2)
+    return Fit(fit.names, fit.value, se, fit.dof, {**fit.extra, "path_systematic_se": systematic.tolist(), "path_play_rad": width})
+
+
+def fit_rigid_body(Y: np.ndarray, y: np.ndarray, lags: int = HAC_LAGS) -> Fit:
+    """Weighted least squares of ``y = Y theta`` (both joints' rows), Newey-West covariance."""
+    n = Y.shape[0]
+    if n < 50:
+        raise IdentificationError(f"rigid-body log: only {n} usable samples after filtering")
+    X, b = Y.reshape(-1, 5), y.reshape(-1)
+    theta0 = np.linalg.lstsq(X, b, rcond=None)[0]
+    resid0 = (y - Y @ theta0)
+    sigma = np.sqrt(np.mean(resid0**2, axis=0)) + 1e-12
+    w = 1.0 / sigma**2  # per joint
+    Xw = (Y * np.sqrt(w)[None, :, None]).reshape(-1, 5)
+    bw = (y * np.sqrt(w)[None, :]).reshape(-1)
+    if np.linalg.matrix_rank(Xw) < 5:
+        raise IdentificationError("rigid-body log: the motion does not excite all five base parameters (rank-deficient regressor)")
+    theta = np.linalg.lstsq(Xw, bw, rcond=None)[0]
+    resid = y - Y @ theta
+    bread = np.linalg.inv(Xw.T @ Xw)
+    scores = np.einsum("njp,nj->np", Y * w[None, :, None], resid)  # per time sample
+    cov = bread @ newey_west(scores, lags) @ bread * (2 * n) / (2 * n - 5)
+    return _summary(RIGID_NAMES, theta, cov, n - 5, rms=np.sqrt(np.mean(resid**2, axis=0)).tolist(), weights_sigma=sigma.tolist())
+
+
+# --- friction plateaus -----------------------------------------------------------------
+@dataclass(frozen=True)
+class Plateau:
+    """The steady part of one constant-velocity plateau of ``joint`` (0 or 1)."""
+
+    joint: int
+    start: int  # sample indices of the steady part [start, stop)
+    stop: int
+    velocity: float  # rad/s, mean (travel / time)
+    torque: float = math.nan  # Nm, mean friction torque (rigid-body terms removed)
+    se: float = math.nan  # Nm, its standard error (batch means)
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[start, stop) of the True runs of a boolean array."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
+    return list(zip(edges[::2], edges[1::2]))
+
+
+def find_plateaus(t, q, tau, settle_travel: float = SETTLE_TRAVEL, min_steady: float = MIN_STEADY) -> list[Plateau]:
+    """Constant-velocity plateaus of each joint (the other joint still) in a friction log.
+
+    A plateau: a stretch of one-signed motion where the smoothed velocity stays within
+    5 % (+ 0.002 rad/s) of one level (the longest such stretch) for at least 0.3 s; its steady part starts after
+    ``settle_travel`` rad of travel (and 0.1 s) and ends 0.05 s before the plateau does.
+    """
+    dt = check_log(t, q, tau, "friction log")
+    q_f, qdot, _, _ = filtered_motion(q, tau, dt, cutoff=5.0)
+    out = []
+    for j in range(2):
+        v, other = qdot[:, j], np.abs(qdot[:, 1 - j])
+        for sign in (1.0, -1.0):
+            moving = (sign * v > 1e-3) & (other < 0.05 + 0.1 * np.abs(v))
+            for a, b in _runs(moving):
+                if (b - a) * dt < 0.3:
+                    continue
+                seg = sign * v[a:b]
+                # the plateau: the level (among the run's quantiles) held longest within
+                # 5 % + 0.002 rad/s (a move merged into the run is short and never flat)
+                best = (0, 0)
+                for level in np.quantile(seg, np.linspace(0.05, 0.95, 19)):
+                    for s, e in _runs(np.abs(seg - level) <= 0.05 * level + 0.002):
+                        if e - s > best[1] - best[0]:
+                            best = (s, e)
+                runs = [(a + best[0], a + best[1])] if (best[1] - best[0]) * dt >= 0.3 else []
+                for s, e in runs:
+                    travel = np.abs(q[s:e, j] - q[s, j])
+                    first = s + max(int(np.searchsorted(travel, settle_travel)), int(0.1 / dt))
+                    last = e - int(0.05 / dt)
+                    if (last - first) * dt < min_steady:
+                        continue
+                    vel = (q[last - 1, j] - q[first, j]) / ((last - 1 - first) * dt)
+                    out.append(Plateau(j, first, last, float(vel)))
+    return out
+
+
+def plateau_means(plateaus: list[Plateau], t, q, tau, arm_theta: np.ndarray, gravity: float = 9.81, batches: int = 10):
+    """Each plateau with its mean friction torque: ``tau`` minus the rigid-body terms (Y theta
+    with the given base parameters) averaged over the steady part; SE by batch means."""
+    dt = float(t[1] - t[0])
+    # No low-pass here (its ringing after the plan's corners would leak into the means):
+    # gravity and Coriolis at the middle of each held period from the raw encoder, the
+    # inertia term from the plateau's mean acceleration (its velocity change over its time).
+    q_mid = np.concatenate([0.5 * (q[:-1] + q[1:]), q[-1:]])
+    qdot = np.concatenate([np.diff(q, axis=0) / dt, np.zeros((1, 2))])
+    Y = regressor(q_mid, qdot, np.zeros_like(q), gravity)
+    out = []
+    for p in plateaus:
+        edge = max(1, min(50, (p.stop - p.start) // 10))
+        v_start = (q[p.start + edge] - q[p.start]) / (edge * dt)
+        v_end = (q[p.stop - 1] - q[p.stop - 1 - edge]) / (edge * dt)
+        acc = (v_end - v_start) / ((p.stop - p.start - edge) * dt)
+        middle = (p.start + p.stop) // 2
+        at = q_mid[middle : middle + 1]
+        inertia = (regressor(at, np.zeros((1, 2)), acc[None, :], gravity) - regressor(at, np.zeros((1, 2)), np.zeros((1, 2)), gravity))[
+            0, p.joint] @ arm_theta  # fmt: skip
+        r = tau[p.start : p.stop, p.joint] - Y[p.start : p.stop, p.joint] @ arm_theta - inertia
+        chunks = np.array_split(r, batches)
+        means = np.array([c.mean() for c in chunks])
+        se = float(means.std(ddof=1) / math.sqrt(batches))
+        # floor: the DAC / numerical resolution of a mean torque (a noise-free simulator
+        # gives plateaus that are exactly constant)
+        out.append(Plateau(p.joint, p.start, p.stop, p.velocity, float(r.mean()), max(se, 1e-5)))
+    return out
+
+
+FRICTION_NAMES = ("coulomb_positive", "coulomb_negative", "viscous")
+STRIBECK_NAMES = ("static_ratio", "stribeck_velocity")
+
+
+def _friction_model(theta, v):
+    fc_pos, fc_neg, fv = theta[:3]
+    level = np.where(v > 0, fc_pos, fc_neg)
+    if len(theta) > 3:
+        ratio, vs = theta[3], theta[4]
+        level = level * (1.0 + (ratio - 1.0) * np.exp(-((v / vs) ** 2)))
+    return np.sign(v) * level + fv * v
+
+
+def fit_friction_curve(plateaus: list[Plateau], joint: int, stribeck: bool | None = None) -> Fit:
+    """Fit fc+, fc-, fv (and Stribeck r, vs when the data show them) for ``joint`` (0/1).
+
+    stribeck: None = decide by an F-test (p < :data:`STRIBECK_P`, r > 1 by more than two
+    standard errors, vs within the measured speeds); True/False = force.
+    """
+    sp = _scipy()
+    mine = [p for p in plateaus if p.joint == joint]
+    n_pos = sum(p.velocity > 0 for p in mine)
+    n_neg = sum(p.velocity < 0 for p in mine)
+    speeds = np.array([abs(p.velocity) for p in mine])
+    if mine and speeds.max() < 10 * SETTLE_TRAVEL:  # nothing moved more than presliding
+        raise IdentificationError(f"friction log: joint {joint + 1} never left presliding (fastest plateau {speeds.max():.2g} rad/s)")
+    if n_pos < MIN_PLATEAUS or n_neg < MIN_PLATEAUS:
+        if not mine:
+            raise IdentificationError(f"friction log: joint {joint + 1} never left presliding (no plateau of steady sliding found)")
+        raise IdentificationError(
+            f"friction log: too few plateaus for joint {joint + 1}: {n_pos} forward, {n_neg} backward (need >= {MIN_PLATEAUS} each)"
+        )
+    v = np.array([p.velocity for p in mine])
+    f = np.array([p.torque for p in mine])
+    se = np.array([p.se for p in mine])
+    X = np.column_stack([(v > 0).astype(float), -(v < 0).astype(float), v])
+    theta_lin = np.linalg.lstsq(X / se[:, None], f / se, rcond=None)[0]
+
+    def residual(theta):
+        return (_friction_model(theta, v) - f) / se
+
+    def solve(theta0, bounds):
+        res = sp.optimize.least_squares(residual, theta0, bounds=bounds, x_scale="jac", method="trf")
+        return res.x, res.jac, float(np.sum(res.fun**2))
+
+    lin_bounds = ([1e-6, 1e-6, 0.0], [np.inf, np.inf, np.inf])
+    th3, J3, rss3 = solve(np.maximum(theta_lin, 1e-3), lin_bounds)
+    n = len(v)
+    choice, theta, J, rss = "coulomb-viscous", th3, J3, rss3
+    p_value = None
+    if stribeck is not False:
+        vmin, vmax = speeds.min(), speeds.max()
+        start = np.concatenate([th3 * [0.9, 0.9, 1.0], [1.3, max(3 * vmin, 0.02)]])
+        st_bounds = ([1e-6, 1e-6, 0.0, 1.0, vmin / 4], [np.inf, np.inf, np.inf, 5.0, vmax])
+        th5, J5, rss5 = solve(start, st_bounds)
+        F = ((rss3 - rss5) / 2) / max(rss5 / (n - 5), 1e-300)
+        p_value = float(sp.stats.f.sf(F, 2, n - 5))
+        cov5 = np.linalg.pinv(J5.T @ J5) * max(1.0, rss5 / (n - 5))
+        ratio_se = math.sqrt(max(cov5[3, 3], 0.0))
+        shows = p_value < STRIBECK_P and th5[3] - 1.0 > 2 * ratio_se and vmin / 2 < th5[4] < vmax
+        if stribeck or (stribeck is None and shows):
+            choice, theta, J, rss = "coulomb-viscous-stribeck", th5, J5, rss5
+    p = len(theta)
+    chi2 = rss / (n - p)
+    cov = np.linalg.pinv(J.T @ J) * max(1.0, chi2)  # Birge ratio: model error widens the intervals
+    names = FRICTION_NAMES + (STRIBECK_NAMES if p == 5 else ())
+    return _summary(names, theta, cov, n - p, model=choice, chi2_per_dof=chi2, stribeck_p_value=p_value,
+                    plateaus=n, forward=n_pos, backward=n_neg)  # fmt: skip
+
+
+# --- presliding ------------------------------------------------------------------------
+def fit_presliding(t, q, tau, joint: int, arm_theta, friction: dict, gravity: float = 9.81, lags: int = 100) -> Fit:
+    """sigma0 (and sigma1 when resolved) of ``joint`` from a presliding log.
+
+    The joint's torque minus its rigid-body terms is fitted by ``sigma0 z + sigma1 zdot +
+    fv qdot`` with z the Dahl bristle along the measured displacement (fc± from the
+    friction fit, the Stribeck level if identified), z0 a nuisance parameter.
+    """
+    sp = _scipy()
+    dt = check_log(t, q, tau, "presliding log")
+    # torque and motion through the same zero-phase filter; the bristle from the filtered
+    # path too (encoder jitter of a count would otherwise walk a Dahl bristle towards 0)
+    q_f, qdot, qddot, tau_f = filtered_motion(q, tau, dt, cutoff=PRESLIDING_CUTOFF)
+    Y = regressor(q_f, qdot, qddot, gravity)
+    r = tau_f[:, joint] - Y[:, joint] @ arm_theta - friction["viscous"] * qdot[:, joint]
+    qj = q_f[:, joint]
+    ratio = friction.get("static_ratio", 1.0)  # presliding is at v << vs: the level is fs = r fc
+    fc_pos, fc_neg = friction["coulomb_positive"] * ratio, friction["coulomb_negative"] * ratio
+    travel = qj.max() - qj.min()
+    if travel < 2e-6:
+        raise IdentificationError(f"presliding log: joint {joint + 1} did not move (travel {travel:.2g} rad)")
+    if travel > PRESLIDING_MAX_TRAVEL:
+        raise IdentificationError(
+            f"presliding log: joint {joint + 1} slid ({travel:.3g} rad of travel): the torque exceeded breakaway; use smaller amplitudes"
+        )
+    edge = int(0.05 / dt)
+    sl = slice(edge, len(t) - edge)
+
+    def residual(theta):
+        sigma0, sigma1, z0 = theta
+        z = bristle_path(qj, sigma0, fc_pos, fc_neg, z0)
+        zdot = np.gradient(z, dt)
+        return (sigma0 * z + sigma1 * zdot - r)[sl]
+
+    sigma0_start = np.std(r) / max(np.std(qj - qj.mean()), 1e-9)
+    res = sp.optimize.least_squares(residual, [sigma0_start, 0.0, 0.0], x_scale=[sigma0_start, 1.0, 1e-4],
+                                    bounds=([1.0, -np.inf, -np.inf], [np.inf, np.inf, np.inf]))  # fmt: skip
+    J, e = res.jac, res.fun
+    m = len(e)
+    step = 10  # decimate the scores like the rigid-body fit; the lags cover the correlation
+    bread = np.linalg.pinv(J.T @ J)
+    scores = (J * e[:, None]).reshape(-1, 3)
+    block = scores[: (m // step) * step].reshape(-1, step, 3).sum(axis=1)
+    cov = bread @ newey_west(block, lags // step + 1) @ bread * m / (m - 3)
+    fit = _summary(("sigma0", "bristle_damping", "bristle_start"), res.x, cov, m // step - 3,
+                   rms=float(np.sqrt(np.mean(e**2))), travel=float(travel))  # fmt: skip
+    return fit
