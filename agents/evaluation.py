@@ -72,6 +72,7 @@ class Entry:
     base: str  # the base controller's name
     policies: list[NumpyPolicy] = field(default_factory=list)
     sources: list[str] = field(default_factory=list)
+    model: object = None  # a baseline's model (model.yaml path, docs/identification.md); None = the paper's
 
     @property
     def is_policy(self) -> bool:
@@ -85,7 +86,7 @@ class Entry:
     def controller(self, sample: int):
         """The controller of sample ``sample`` alone."""
         if not self.policies:
-            return make_controller(self.label if self.label != self.base else self.base)
+            return make_controller(self.label if self.label != self.base else self.base, model=self.model)
         return ResidualController(self.policies[sample % len(self.policies)])
 
     def batch_controller(self, samples: int):
@@ -315,10 +316,11 @@ def write_figures(result: dict, out: Path) -> list[Path]:
     return paths
 
 
-def baseline_entries(names: list[str] | None = None) -> list[Entry]:
-    """Entries of baselines by name: the four, or one with ``+dob`` (scored against its base)."""
+def baseline_entries(names: list[str] | None = None, model=None) -> list[Entry]:
+    """Entries of baselines by name: the four, or one with ``+dob`` (scored against its base);
+    ``model``: their model (an identified arm's ``model.yaml``), default the paper's."""
     names = list(CONTROLLERS) if names is None else names
     for n in names:
         if not is_controller_name(n):
             raise ValueError(f"unknown baseline {n!r}; valid names: {', '.join(CONTROLLERS)} (each also with {DOB_SUFFIX!r})")
-    return [Entry(n, n[: -len(DOB_SUFFIX)] if n.endswith(DOB_SUFFIX) else n) for n in names]
+    return [Entry(n, n[: -len(DOB_SUFFIX)] if n.endswith(DOB_SUFFIX) else n, model=model) for n in names]

@@ -75,17 +75,21 @@ def _plant_dict(params: PlantParams) -> dict:
 
 
 def compare_baselines(
-    scenario: "Scenario | str | PlantParams" = "paper", substeps: int = DEFAULT_SUBSTEPS, seed: int | None = 0
+    scenario: "Scenario | str | PlantParams" = "paper", substeps: int = DEFAULT_SUBSTEPS, seed: int | None = 0, model=None
 ) -> Comparison:
     """Run the four controllers (paper gains, paper model) on ``scenario`` for the 10 s trial.
 
     scenario: a Scenario, a registered name, a scenario file, or a PlantParams (ideal
     sensing and actuation). seed: randomized draws and noise; every controller gets the
     same seed, so the same rig. Raises ParameterError (a ValueError) for a bad scenario.
+    model: the controllers' model (a ``model.yaml`` path or an IdentifiedModel,
+    docs/identification.md); default the scenario's ``base_model``, else the paper's.
     """
     rig = Rig(scenario, num_envs=1, substeps=substeps, rng=seed)  # resolves the scenario and its draw
     rig_scenario = scenario if isinstance(scenario, PlantParams) else rig.scenario
-    trials = {name: run_trial(make_controller(name), rig_scenario, substeps=substeps, seed=seed) for name in CONTROLLERS}
+    if model is None:
+        model = rig.scenario.base_model
+    trials = {name: run_trial(make_controller(name, model=model), rig_scenario, substeps=substeps, seed=seed) for name in CONTROLLERS}
     return Comparison(scenario=rig.scenario, trials=trials, seed=seed, truth=rig.truth_params(0))
 
 

@@ -92,6 +92,7 @@ class Rig(Arm):
             self.scenario = Scenario(name="custom-plant", description="a given PlantParams; ideal sensing and actuation")
         else:
             self.scenario = get_scenario(scenario)
+        self._nominal = self.scenario.nominal()  # the model the mismatch is relative to (base_model)
         self.rng = as_generator(rng)
         self._clock = 0  # samples applied since construction
         self._reset_clock = np.zeros(n, dtype=np.int64)  # the clock at each row's reset
@@ -141,7 +142,7 @@ class Rig(Arm):
         for key, v in values.items():
             self.values[key][rows] = v
         if self._given_plant is None:
-            arm, fric = pack_truth(values)
+            arm, fric = pack_truth(values, self._nominal)
         else:
             arm, fric = self._given_plant[0][rows], self._given_plant[1][rows]
         self._arm[rows] = arm

@@ -87,7 +87,7 @@ PARAMETERS: dict[str, Spec] = {
 NOMINAL_ARM = ArmParams()
 NOMINAL_FRICTION = DahlParams()
 
-_TOP_LEVEL_KEYS = ("name", "description", "base", *SECTIONS, "randomize")
+_TOP_LEVEL_KEYS = ("name", "description", "base", "base_model", *SECTIONS, "randomize")
 
 
 @dataclass(frozen=True)
@@ -189,6 +189,10 @@ class Scenario:
         friction, ripple, mismatch, sensing, actuation: the sections (defaults inert).
         randomize: ``{dotted key: range}`` drawn per episode (see :class:`ParameterRange`);
             the keys not listed keep the section values.
+        base_model: an identified model file (``my_arm/model.yaml``,
+            docs/identification.md) as the nominal model instead of the paper's: mismatch
+            errors and randomization are relative to its rigid body and Dahl numbers (fc±
+            included), and the controllers built for this scenario use it by default.
 
     A scenario is immutable; vary it with :func:`dataclasses.replace` or
     :meth:`with_values`.
@@ -202,8 +206,17 @@ class Scenario:
     sensing: SensingParams = SensingParams()
     actuation: ActuationParams = ActuationParams()
     randomize: tuple[ParameterRange, ...] = field(default=())
+    base_model: str | None = None
 
     def __post_init__(self) -> None:
+        if self.base_model is not None:
+            from .identification.model_file import ModelFileError, load_model
+
+            try:
+                object.__setattr__(self, "base_model", str(self.base_model))
+                load_model(self.base_model)
+            except ModelFileError as exc:
+                raise ParameterError(f"base_model: {exc}") from None
         if not isinstance(self.name, str) or not self.name:
             raise ParameterError(f"name: expected a non-empty string, got {self.name!r}")
         if not isinstance(self.description, str):
@@ -239,7 +252,7 @@ class Scenario:
             for e22 in ends["inertia_22"]:
                 for ec in ends["coupling"]:
                     try:
-                        ModelMismatch(inertia_11=e11, inertia_22=e22, coupling=ec).apply(NOMINAL_ARM, NOMINAL_FRICTION)
+                        ModelMismatch(inertia_11=e11, inertia_22=e22, coupling=ec).apply(*self.nominal())
                     except ValueError:
                         raise ParameterError(
                             f"mismatch.inertia_11/inertia_22/coupling: errors ({e11:g}, {e22:g}, {ec:g}) give an "
@@ -247,6 +260,15 @@ class Scenario:
                         ) from None
 
     # --- views -------------------------------------------------------------------
+    def nominal(self) -> tuple[ArmParams, DahlParams]:
+        """The nominal model (arm, Dahl friction): the paper's, or ``base_model``'s."""
+        if self.base_model is None:
+            return NOMINAL_ARM, NOMINAL_FRICTION
+        from .identification.model_file import load_model
+
+        model = load_model(self.base_model)
+        return model.arm_params(), model.dahl_params()
+
     @property
     def randomized(self) -> bool:
         """True if some parameter is drawn per episode."""
@@ -324,7 +346,7 @@ class Scenario:
         then :func:`unpack_truth`.
         """
         values = self.values(1)
-        arm, fric = pack_truth(values)
+        arm, fric = pack_truth(values, self.nominal())
         if self.friction.drifts:
             drift_friction(fric, values, np.array([float(time)]))
         return unpack_truth(arm[0], fric[0])
@@ -333,6 +355,8 @@ class Scenario:
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (the file format; JSON-ready, ``torque_limit`` None -> null)."""
         out: dict[str, Any] = {"name": self.name, "description": self.description}
+        if self.base_model is not None:
+            out["base_model"] = self.base_model
         for section in SECTIONS:
             out[section] = section_to_dict(getattr(self, section))
         randomize: dict[str, dict[str, list]] = {}
@@ -343,7 +367,7 @@ class Scenario:
         return out
 
     @classmethod
-    def from_dict(cls, data: Any, default_name: str = "custom") -> "Scenario":
+    def from_dict(cls, data: Any, default_name: str = "custom", folder: "Path | None" = None) -> "Scenario":
         """Build from the file format (see ``docs/scenarios.md``); errors name the key.
 
         ``base: NAME`` starts from a registered scenario; sections override it field by
@@ -385,11 +409,17 @@ class Scenario:
                 ranges[key] = ParameterRange.parse(key, value)
         name = data.get("name", default_name)
         description = data.get("description", base.description if "base" in data else "")
-        return cls(name=name, description=description, randomize=ranges, **sections)
+        base_model = data.get("base_model", base.base_model)
+        if base_model is not None:
+            if not isinstance(base_model, str):
+                raise ParameterError(f"base_model: expected a path to a model file, got {base_model!r}")
+            if folder is not None and not Path(base_model).is_absolute():  # relative to the scenario file
+                base_model = str(Path(folder) / base_model)
+        return cls(name=name, description=description, randomize=ranges, base_model=base_model, **sections)
 
 
 # --- vectorised truth parameters -----------------------------------------------------
-def pack_truth(values: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+def pack_truth(values: Mapping[str, np.ndarray], nominal: "tuple[ArmParams, DahlParams] | None" = None) -> tuple[np.ndarray, np.ndarray]:
     """Packed truth-plant arrays (arm (k, ARM_SIZE), friction (k, 2, FRICTION_SIZE)) from
     per-env values (:meth:`Scenario.values` / :meth:`Scenario.sample`), at time 0.
 
@@ -397,8 +427,10 @@ def pack_truth(values: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray
     :meth:`Scenario.truth_params` and :meth:`Rig.truth_params <dahl_gym.rig.Rig.truth_params>`
     read the packed rows back with :func:`unpack_truth`. The arithmetic is that of
     :meth:`ModelMismatch.apply` and :meth:`ArmParams.with_payload` (tested equal).
+    nominal: (arm, Dahl friction) the errors are relative to (default the paper's; a
+    scenario's :meth:`Scenario.nominal`); its fc- (if asymmetric) scales the negative level.
     """
-    nominal = NOMINAL_ARM
+    nominal, f = (NOMINAL_ARM, NOMINAL_FRICTION) if nominal is None else nominal
     payload = np.asarray(values["mismatch.payload"], dtype=np.float64)
     k = payload.shape[0]
     l1, l2 = nominal.link_length_1, nominal.link_length_2
@@ -414,13 +446,13 @@ def pack_truth(values: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray
     arm[:, ARM_GRAVITY_2] = scaled(nominal.gravity_moment_2, "mismatch.gravity_moment_2") + payload * l2
     arm[:, ARM_G] = nominal.gravity
 
-    f = NOMINAL_FRICTION
     fric = np.empty((k, 2, FRICTION_SIZE))
     coulomb = scaled(np.asarray(f.coulomb), "mismatch.coulomb")
+    coulomb_negative = scaled(np.asarray(f.coulomb_levels[1]), "mismatch.coulomb")
     asymmetry = values["friction.coulomb_asymmetry"]
     fric[:, :, FRICTION_SIGMA0] = scaled(np.asarray(f.sigma0), "mismatch.sigma0")
     fric[:, :, FRICTION_COULOMB_POS] = coulomb * (1.0 + asymmetry)
-    fric[:, :, FRICTION_COULOMB_NEG] = coulomb * (1.0 - asymmetry)
+    fric[:, :, FRICTION_COULOMB_NEG] = coulomb_negative * (1.0 - asymmetry)
     fric[:, :, FRICTION_VISCOUS] = scaled(np.asarray(f.viscous), "mismatch.viscous")
     fric[:, :, FRICTION_SIGMA1] = values["friction.bristle_damping"]
     fric[:, :, FRICTION_STATIC_RATIO] = values["friction.static_ratio"]
@@ -550,7 +582,7 @@ def load_scenario(path: "str | Path") -> Scenario:
     if data is None:
         raise ParameterError(f"{path}: empty scenario file")
     try:
-        return Scenario.from_dict(data, default_name=path.stem)
+        return Scenario.from_dict(data, default_name=path.stem, folder=path.parent)
     except ParameterError as exc:
         raise ParameterError(f"{path}: {exc}") from None
 

@@ -10,6 +10,10 @@
     dahl-gym evaluate [RUN|POLICY.npz ...] [--scenarios lab,paper]  baselines and policies, over seeds
     dahl-gym export runs/NAME --out policy.npz                      the deterministic actor as plain arrays
     dahl-gym sweep CONFIG [--ray ADDRESS]                           seeds x baselines x algos x scenarios
+    dahl-gym identify --backend sim|udp://HOST:PORT --out my_arm/   identify an arm's model (or --log FILE.csv)
+
+``--model my_arm/model.yaml`` on reproduce, run, evaluate and train gives the baselines an
+identified model instead of the paper's (docs/identification.md).
 
 Exit codes: 0 success, 2 bad input (a message names the problem; no output written).
 """
@@ -43,6 +47,23 @@ def _atomic_write_text(path: Path, text: str) -> None:
         raise
 
 
+MODEL_SUFFIXES = (".yaml", ".yml")
+
+
+def _model_arg(args: argparse.Namespace):
+    """The --model file, checked before anything runs or is written (None if not given)."""
+    path = getattr(args, "model_file", None)
+    if path is None:
+        return None
+    from dahl_gym.identification.model_file import ModelFileError, load_model
+
+    try:
+        load_model(path)
+    except ModelFileError as exc:
+        raise InputError(f"--model: {exc}") from None
+    return path
+
+
 # --- reproduce -----------------------------------------------------------------------
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from baselines.compare import compare_baselines, format_table, torque_ramp_response
@@ -56,7 +77,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         scenario = get_scenario(args.scenario)  # before any output: a bad scenario writes nothing
     except ParameterError as exc:
         raise InputError(f"--scenario: {exc}") from None
-    result = compare_baselines(scenario, substeps=args.substeps, seed=args.seed)
+    result = compare_baselines(scenario, substeps=args.substeps, seed=args.seed, model=_model_arg(args))
     print(format_table(result))
     # Everything goes to a staging folder first, then moves into place.
     out.mkdir(parents=True, exist_ok=True)
@@ -197,6 +218,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     """The paper's trial on an arm: the reproduce table plus the arm side's timing statistics."""
     from .run import run
 
+    args.model = _model_arg(argparse.Namespace(model_file=args.model))
     return run(args, InputError)
 
 
@@ -220,6 +242,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             out=out, algo=args.algo, baseline=args.baseline, scenario=args.scenario, eval_scenario=args.eval_scenario,
             reference=args.reference, steps=args.steps, seed=args.seed, hp=args.hp, hyperparams_file=args.hyperparams,
             budget_min=args.budget_min, resume=resume, progress=not args.no_progress,
+            baseline_kwargs={"model": model} if (model := _model_arg(args)) is not None else None,
         )  # fmt: skip
     except HyperparameterError as exc:
         raise InputError(str(exc)) from None
@@ -236,8 +259,11 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from agents.policy_io import PolicyFileError
 
     baselines = [] if args.no_baselines else args.baselines.split(",")
+    if str(args.model).lower().endswith(MODEL_SUFFIXES):  # an identified model, not a checkpoint
+        args.model_file, args.model = args.model, "best"
+    base_model = _model_arg(args)
     try:
-        entries = baseline_entries(baselines)
+        entries = baseline_entries(baselines, model=base_model)
         groups = args.policy_group or []
         for path in args.policies:
             groups.append([path])
@@ -354,6 +380,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the randomized draws and noise (default 0)")
     p.add_argument("--substeps", type=int, default=DEFAULT_SUBSTEPS, help=f"plant sub-steps per 1 ms (default {DEFAULT_SUBSTEPS})")
+    p.add_argument("--model", dest="model_file", default=None, metavar="MODEL.yaml",
+                   help="the controllers' model: an identified arm (dahl-gym identify) instead of the paper's")
     p.set_defaults(func=cmd_reproduce)
 
     p = sub.add_parser(
@@ -411,6 +439,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_run_arguments(p)
     p.set_defaults(func=cmd_run)
     _add_agent_parsers(sub)
+    _add_identify_parser(sub)
     return parser
 
 
@@ -443,6 +472,8 @@ def _add_agent_parsers(sub) -> None:
                    help="continue from a checkpoint (default: the newest in --out), keeping the step count")
     p.add_argument("--overwrite", action="store_true", help="start afresh in an --out that holds a run")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--model", dest="model_file", default=None, metavar="MODEL.yaml",
+                   help="the baseline's (and observer's) model: an identified arm (dahl-gym identify) instead of the paper's")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser(
@@ -461,7 +492,8 @@ def _add_agent_parsers(sub) -> None:
     p.add_argument("--seeds", type=int, default=5, help="seeds per entry (default 5)")
     p.add_argument("--baselines", default="id-static,id-dahl,pd-static,pd-dahl", help="baselines to include")
     p.add_argument("--no-baselines", action="store_true", help="only the policies (and their bases, for the change)")
-    p.add_argument("--model", default="best", help="for run folders: best (default), final, latest or a .zip")
+    p.add_argument("--model", default="best", help="for run folders: best (default), final, latest or a .zip; a "
+                   "MODEL.yaml (dahl-gym identify) instead gives the baselines that identified model")
     p.add_argument("--backend", default=None, metavar="udp://HOST:PORT",
                    help="also evaluate on this arm (a `dahl-gym serve` emulator or real arm), one trial per seed")
     p.add_argument("--timeout", type=float, default=20.0, help="--backend: s to wait for the arm side (default 20)")
@@ -492,6 +524,92 @@ def _add_agent_parsers(sub) -> None:
     p.add_argument("--out", default=None, metavar="DIR", help="override the config's out folder")
     p.add_argument("--force", action="store_true", help="re-run finished jobs")
     p.set_defaults(func=cmd_sweep)
+
+
+# --- identify (dahl_gym.identification, docs/identification.md) ---------------------------
+def cmd_identify(args: argparse.Namespace) -> int:
+    """Run the identification experiments on an arm (or fit a log) and write the model folder."""
+    try:
+        import scipy  # noqa: F401
+    except ImportError:
+        raise InputError("identify needs scipy, in the 'identify' extra: pip install -e '.[identify]'") from None
+    from dahl_gym.identification.experiments import EXPERIMENTS
+    from dahl_gym.identification.fits import IdentificationError
+    from dahl_gym.identification.report import identify, load_log
+
+    out = Path(args.out)
+    try:
+        if args.log is not None:
+            if args.backend is not None or args.only is not None:
+                raise InputError("--log fits a recorded log; it takes --experiment, not --backend or --only")
+            if args.experiment is None:
+                raise InputError(f"--log needs --experiment ({'|'.join(EXPERIMENTS)})")
+            log = load_log(args.log, args.experiment)
+            identify(None, out=out, logs={args.experiment: log}, source={"log": str(args.log), "experiment": args.experiment},
+                     progress=not args.no_progress)  # fmt: skip
+        else:
+            if args.experiment is not None:
+                raise InputError("--experiment names a --log's experiment; to rerun one experiment on the arm use --only")
+            from dahl_gym.arm import ArmError, open_arm
+
+            backend = args.backend or "sim"
+            if backend != "sim" and not backend.startswith("udp://"):
+                raise InputError(f"--backend must be sim or udp://HOST:PORT, got {backend!r}")
+            if backend != "sim" and args.scenario is not None:
+                raise InputError("--scenario is for --backend sim (a server runs its own scenario)")
+            scenario = args.scenario or "paper"
+            if backend == "sim":
+                from dahl_gym.scenarios import get_scenario
+
+                try:
+                    get_scenario(scenario)
+                except ValueError as exc:
+                    raise InputError(f"--scenario: {exc}") from None
+            try:
+                arm = open_arm("sim", scenario=scenario, rng=args.seed) if backend == "sim" else open_arm(backend, timeout=args.timeout)
+            except (ValueError, OSError) as exc:
+                raise InputError(f"--backend: {exc}") from None
+            except ArmError as exc:
+                print(f"dahl-gym identify: error: {exc}", file=sys.stderr)
+                return 1
+            try:
+                identify(arm, out=out, only=args.only, seed=args.seed, progress=not args.no_progress,
+                         source={"backend": backend, "scenario": scenario if backend == "sim" else None, "seed": args.seed})  # fmt: skip
+            except ArmError as exc:
+                print(f"dahl-gym identify: error: {exc}", file=sys.stderr)
+                return 1
+            finally:
+                arm.close()
+    except IdentificationError as exc:
+        raise InputError(str(exc)) from None
+    print(f"wrote {out / 'model.yaml'}, report.md, data/ and figures/ to {out}/")
+    return 0
+
+
+def _add_identify_parser(sub) -> None:
+    p = sub.add_parser(
+        "identify",
+        help="identify an arm's model (rigid body, Dahl friction with fc+/fc-) and write my_arm/model.yaml",
+        description="Run the identification experiments through the sample interface on --backend (the simulated "
+        "rig of --scenario, or udp://HOST:PORT of a `dahl-gym serve`): constant-velocity friction plateaus per joint, "
+        "presliding sinusoids and steps, a Fourier excitation and a held-out validation segment (about 2.3 min of arm "
+        "time, announced, with progress). Fit friction (fc+, fc-, fv, Stribeck when the data show it), presliding "
+        "stiffness sigma0 (and sigma1 when resolved) and the rigid-body base parameters, each with its standard error "
+        "and 95 % interval; validate on the held-out segment; write model.yaml, report.md, the raw CSV data and "
+        "figures to --out (all at once: nothing is written on an error). Or fit a log recorded elsewhere: --log FILE.csv "
+        "--experiment NAME (columns t,tau1,tau2,q1,q2[,dq1,dq2]). docs/identification.md.",
+    )
+    p.add_argument("--backend", default=None, metavar="sim|udp://HOST:PORT", help="the arm (default sim)")
+    p.add_argument("--scenario", default=None, metavar="NAME|FILE", help="--backend sim: the rig (default paper)")
+    p.add_argument("--out", default="my_arm", metavar="DIR", help="output folder (default my_arm)")
+    p.add_argument("--only", default=None, choices=("friction", "presliding", "rigid-body"),
+                   help="rerun one experiment; the others' data are read from --out/data")
+    p.add_argument("--log", default=None, metavar="FILE.csv", help="fit a recorded log instead of running experiments")
+    p.add_argument("--experiment", default=None, choices=("friction", "presliding", "rigid-body"), help="--log: which experiment it holds")
+    p.add_argument("--seed", type=int, default=0, help="the simulated rig's noise seed (default 0)")
+    p.add_argument("--timeout", type=float, default=20.0, help="udp: s to wait for the arm side (default 20)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=cmd_identify)
 
 
 def main(argv: list[str] | None = None) -> int:

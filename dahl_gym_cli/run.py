@@ -20,6 +20,7 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controller", default="all", metavar="NAME[,NAME...]|all",
                    help=f"baseline(s): {', '.join(CONTROLLER_CHOICES)} or all (default)")  # fmt: skip
     p.add_argument("--policy", default=None, metavar="FILE", help="an exported residual policy (policy.npz) instead of a bare baseline")
+    p.add_argument("--model", default=None, metavar="MODEL.yaml", help="the baselines' model: an identified arm (dahl-gym identify) instead of the paper's")
     p.add_argument("--scenario", default=None, metavar="NAME|FILE", help="--backend sim only (default paper); a server runs its own")
     p.add_argument("--duration", type=float, default=10.0, help="trial length, s (default 10, the paper's T)")
     p.add_argument("--seed", type=int, default=0, help="the simulated rig's seed: draws and noise (default 0, as reproduce)")
@@ -91,7 +92,8 @@ def run(args: argparse.Namespace, input_error: type[Exception]) -> int:
             print(f"dahl-gym run: warning: {problem}", file=sys.stderr, flush=True)
     results = {}
     try:
-        controllers = {getattr(policy, "name", "policy"): policy} if policy is not None else {n: make_controller(n) for n in names}
+        controllers = ({getattr(policy, "name", "policy"): policy} if policy is not None
+                       else {n: make_controller(n, model=getattr(args, "model", None)) for n in names})  # fmt: skip
         for name, controller in controllers.items():
             results[name] = run_trial(controller, arm, duration=args.duration, seed=args.seed)
     except ArmError as exc:

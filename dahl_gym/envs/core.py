@@ -293,6 +293,7 @@ class EnvConfig:
         backend: "str | Arm" = "sim",
         observe_disturbance: bool = False,
         residual_gate: float | None = None,
+        model=None,
     ) -> "EnvConfig":
         if not isinstance(observe_disturbance, (bool, np.bool_)):
             raise ValueError(f"observe_disturbance must be True or False, got {observe_disturbance!r}")
@@ -342,11 +343,22 @@ class EnvConfig:
             isinstance(termination_penalty, (int, float)) and math.isfinite(termination_penalty) and termination_penalty >= 0
         ):
             raise ValueError(f"termination_penalty must be None or a number >= 0, got {termination_penalty!r}")
+        baseline_kwargs = dict(baseline_kwargs or {})
+        if model is None and isinstance(baseline, str) and "model" not in baseline_kwargs:
+            model = adapter.scenario.base_model  # a scenario around an identified arm
+        if model is not None:
+            if mode != "residual" or not isinstance(baseline, str):
+                raise ValueError("model= applies to the residual env's baseline given by name")
+            from ..identification.model_file import load_model
+
+            baseline_kwargs["model"] = model if isinstance(model, (dict, str)) else load_model(model)
+            if isinstance(model, str):
+                load_model(model)  # a bad file fails here, naming the problem
         return cls(
             mode=mode,
             scenario=adapter,
             baseline=baseline if mode == "residual" else None,
-            baseline_kwargs=dict(baseline_kwargs or {}),
+            baseline_kwargs=baseline_kwargs,
             residual_scale=float(residual_scale),
             action_period=period,
             reference=reference,

@@ -105,6 +105,10 @@ class DahlArmResidualEnv(ArmEnv):
     * ``duration`` (s, 10), ``torque_limit`` (Nm pair), ``velocity_limit`` (rad/s pair),
       ``torque_safety``, ``torque_penalty``, ``termination_penalty``, ``render_mode``
       (``"rgb_array"`` or ``"human"``).
+    * ``model``: an identified model (a ``model.yaml`` path or an
+      :class:`~dahl_gym.identification.IdentifiedModel`, docs/identification.md) for the
+      baseline and the disturbance observer instead of the paper's; default: the
+      scenario's ``base_model`` if it names one, else the paper's.
     * ``observe_disturbance``: append ``d_hat`` to the observation (default False).
     * ``residual_gate``: None (default) or a threshold as a fraction of the residual bound
       (e.g. 0.05): the residual is multiplied by a *mismatch gate* in [0, 1], evaluated at
@@ -148,6 +152,7 @@ class DahlArmResidualEnv(ArmEnv):
         backend: "str | Arm" = "sim",
         observe_disturbance: bool = False,
         residual_gate: float | None = None,
+        model=None,
         render_mode: str | None = None,
     ) -> None:
         config = EnvConfig.build(
@@ -167,5 +172,6 @@ class DahlArmResidualEnv(ArmEnv):
             backend=backend,
             observe_disturbance=observe_disturbance,
             residual_gate=residual_gate,
+            model=model,
         )
         super().__init__(config, render_mode=render_mode)

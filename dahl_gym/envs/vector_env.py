@@ -229,6 +229,7 @@ class DahlArmResidualVectorEnv(ArmVectorEnv):
         backend: str = "sim",
         observe_disturbance: bool = False,
         residual_gate: float | None = None,
+        model=None,
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
         autoreset_mode: "AutoresetMode | str" = AutoresetMode.NEXT_STEP,
@@ -250,6 +251,7 @@ class DahlArmResidualVectorEnv(ArmVectorEnv):
             backend=backend,
             observe_disturbance=observe_disturbance,
             residual_gate=residual_gate,
+            model=model,
         )
         super().__init__(
             config, num_envs, max_episode_steps=max_episode_steps, render_mode=render_mode, autoreset_mode=autoreset_mode
