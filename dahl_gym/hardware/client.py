@@ -165,6 +165,7 @@ class UdpArm(Arm):
         notice, self._fault_notice = self._fault_notice, None
         if notice is not None:
             self._armed = False
+            gc.unfreeze()
             gc.enable()
             if notice.fault == P.Fault.SHUTDOWN:
                 raise ArmFault(notice.fault, f"{self.uri}: the server shut down (shutdown notice); torque is zero")
@@ -224,6 +225,7 @@ class UdpArm(Arm):
         finally:
             self._armed = False
             self._current = None
+            gc.unfreeze()
             gc.enable()
         return self.episode_stats()
 
@@ -261,6 +263,7 @@ class UdpArm(Arm):
             state, fault = P.State(reply.state).name, P.Fault(reply.fault).name
             raise ArmError(f"the arm side refused ARM (state {state}, fault {fault}); clear_fault() re-arms after a fault")
         self._armed = True
+        gc.freeze()  # the objects alive now are never scanned while armed
         gc.disable()  # no collector pauses inside the episode (the server does the same); on again at disarm
         self.response.reset()
         self.duplicates = self.skipped = 0

@@ -50,6 +50,8 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--log-dir", default=None, metavar="DIR", help="write each episode as DIR/episode-NNNN.csv (replayable by simulate)")
     p.add_argument("--seed", type=int, default=0, help="the emulator's rig seed when a client gives none (default 0)")
     p.add_argument("--rt-priority", type=int, default=None, metavar="P", help="run the loop at SCHED_FIFO priority P (needs the privilege)")
+    p.add_argument("--mlock", action="store_true", help="lock the server's memory (mlockall; a warning where not permitted)")
+    p.add_argument("--cpu", default=None, metavar="N[,M]", help="pin the server to these CPUs (e.g. an isolated core)")
 
 
 def serve(args: argparse.Namespace, input_error: type[Exception]) -> int:
@@ -57,7 +59,7 @@ def serve(args: argparse.Namespace, input_error: type[Exception]) -> int:
     from .drivers import load_driver
     from .protocol import load_key, require_key_for
     from .safety import SafetyLimits
-    from .server import STOP_SIGNALS, ArmServer, set_realtime_priority
+    from .server import STOP_SIGNALS, ArmServer, lock_memory, set_cpu_affinity, set_realtime_priority
 
     try:
         key = load_key(args.key_file) if args.key_file else None
@@ -79,10 +81,19 @@ def serve(args: argparse.Namespace, input_error: type[Exception]) -> int:
         raise input_error(str(exc)) from None
     except OSError as exc:
         raise input_error(f"cannot bind {args.host}:{args.port}: {exc}") from None
+    problems = []
+    if getattr(args, "cpu", None):
+        try:
+            cpus = {int(c) for c in args.cpu.split(",")}
+        except ValueError:
+            raise input_error(f"--cpu: expected CPU numbers like 1 or 0,1, got {args.cpu!r}") from None
+        problems.append(set_cpu_affinity(cpus))
+    if getattr(args, "mlock", False):
+        problems.append(lock_memory())
     if args.rt_priority is not None:
-        problem = set_realtime_priority(args.rt_priority)
-        if problem:
-            print(f"dahl-gym serve: warning: {problem}", file=sys.stderr, flush=True)
+        problems.append(set_realtime_priority(args.rt_priority))
+    for problem in filter(None, problems):
+        print(f"dahl-gym serve: warning: {problem}", file=sys.stderr, flush=True)
     for sig in STOP_SIGNALS:  # SIGHUP, SIGQUIT, ... too: every catchable end goes through the zero-torque stop
         signal.signal(sig, server.request_stop)
     print(

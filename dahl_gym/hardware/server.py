@@ -107,6 +107,31 @@ def _set_timer_slack(ns: int = 1) -> None:
             pass
 
 
+def lock_memory() -> str | None:
+    """``mlockall(MCL_CURRENT | MCL_FUTURE)``: no page of the server is swapped out or
+    faulted in lazily mid-period; returns an error message (not permitted here) or None."""
+    if not sys.platform.startswith("linux"):
+        return "mlockall: Linux only"
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.mlockall(1 | 2) != 0:  # MCL_CURRENT | MCL_FUTURE
+            return f"mlockall refused: {os.strerror(ctypes.get_errno())} (needs CAP_IPC_LOCK or a large RLIMIT_MEMLOCK)"
+    except (OSError, AttributeError) as exc:  # pragma: no cover
+        return f"mlockall unavailable: {exc}"
+    return None
+
+
+def set_cpu_affinity(cpus) -> str | None:
+    """Pin this process to ``cpus`` (a set of CPU numbers); an error message or None."""
+    try:
+        os.sched_setaffinity(0, set(cpus))
+    except (AttributeError, OSError, ValueError) as exc:
+        return f"could not pin to CPU(s) {sorted(cpus)}: {exc}"
+    return None
+
+
 def set_realtime_priority(priority: int) -> str | None:
     """SCHED_FIFO at ``priority`` for this process; returns an error message or None."""
     try:
@@ -581,6 +606,7 @@ class ArmServer:
                 self._fault(P.Fault.DRIVER, f"enable failed: {exc}")
                 return self._send_status(seq, op, P.Result.REFUSED)
             gc.collect()  # now, not in the middle of the episode (automatic GC is off while armed)
+            gc.freeze()  # what survives is never scanned again while armed (a late manual collect stays cheap)
             safety.arm()
             self._begin_episode()
             self._episode_periods = body.periods if body.flags & P.CTRL_PERIODS else 0
@@ -680,7 +706,9 @@ class ArmServer:
                 f"{s.late_commands} late, {s.overruns} overruns, {jitter}, dropped {self.drops.as_dict() or 0}"
                 + (f", {self.kernel_drops} dropped by the kernel so far (receive buffer full)" if self.kernel_drops else "")
                 + (f", {self.rate_limited} replies rate-limited so far" if self.rate_limited else "")
+                + (f", longest run of misses {s.longest_miss_run}" if s.deadline_misses else "")
             )
+            gc.unfreeze()
             gc.enable()
             gc.collect()
 
@@ -829,7 +857,9 @@ class ArmServer:
                 continue
             command = self._command
             if command is None:
-                episode.stats.deadline_misses += 1
+                episode.stats.miss()
+            else:
+                episode.stats.miss_run = 0
             self._period(reading, self._sample * self.dt, wall, command)
             if self._session_sock is not None:
                 self._drain_foreign(FOREIGN_BATCH)  # the torque is written: now the shared socket, bounded

@@ -30,7 +30,16 @@ class TimingStats:
         self.deadline_misses = 0  # periods without a valid command by the deadline
         self.late_commands = 0  # commands that arrived after their deadline
         self.overruns = 0  # ticks that started more than one period late (schedule re-anchored)
+        self.miss_run = 0  # consecutive deadline misses up to now
+        self.longest_miss_run = 0  # the longest such run in the episode
         self._jitter: tuple[int, tuple[int, int, int]] = (0, (-1, -1, -1))  # (measured, value) of the last jitter_ns
+
+    def miss(self) -> None:
+        """Book one deadline miss (and the run of consecutive misses it extends)."""
+        self.deadline_misses += 1
+        self.miss_run += 1
+        if self.miss_run > self.longest_miss_run:
+            self.longest_miss_run = self.miss_run
 
     def add_period(self, period_ns: int) -> None:
         """Book one measured period (ns between two ticks)."""
