@@ -17,10 +17,22 @@ statistics side by side, with the client's compute time relative to the first ro
   in without changing this file.
 
 ``--rt`` runs both the server and this client at SCHED_FIFO priority (needs the
-privilege; the note says if it was refused). The issue's aim: under 0.1 % deadline
-misses and p99 jitter under 200 us.
+privilege; the note says if it was refused), the server also with ``--mlock``.
 
-    python -m benchmarks.hardware_timing [--duration 10] [--rt] [--policy policy.npz]
+**The machine's floor, in the same run.** Beside each row, ``cyclictest`` (Debian's
+rt-tests; skipped with a note when it is not installed) wakes every 1 ms for the same
+number of periods, at the loop's own scheduling policy (SCHED_FIFO at the server's
+priority with ``--rt``, SCHED_OTHER otherwise). Printed side by side: the loop's deadline
+misses against cyclictest's share of wakeups later than the loop's deadline (the period
+minus the server's 100 us guard), and the loop's p99 period jitter against cyclictest's
+p99 wake-up latency. Targets (the issue's): misses within 1.5x the platform's share,
+p99 within 100 us of cyclictest's, client compute p99 under 150 us per controller.
+
+``--soak`` runs pd-dahl alone for 10**6 periods (about 17 min) and reports misses,
+jitter p50/p99/max, the longest run of consecutive misses (the server's episode line),
+and the resident memory of server and client at the start and the end.
+
+    python -m benchmarks.hardware_timing [--duration 10] [--rt] [--policy policy.npz] [--soak]
 """
 
 from __future__ import annotations
@@ -28,7 +40,12 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import re
+import shutil
+import subprocess
 import tempfile
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -73,15 +90,80 @@ def controllers(args, workdir: Path) -> tuple[dict, list[str]]:
     return found, notes
 
 
-def run_one(name: str, factory, args, notes: list[str]) -> dict:
+DEADLINE_US = 900  # the server's deadline within a 1 ms period (deadline_guard 100 us)
+HISTOGRAM_US = 20_000
+
+
+def start_cyclictest(periods: int, rt: bool):
+    """cyclictest at 1 ms for ``periods`` wakeups, in the background; None if not installed."""
+    exe = shutil.which("cyclictest")
+    if exe is None:
+        return None
+    cmd = [exe, "-m", "-q", "-i", "1000", "-l", str(periods), "-h", str(HISTOGRAM_US), "-p", str(SERVER_PRIORITY if rt else 0)]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def cyclictest_summary(proc) -> dict | None:
+    """p99 wake-up latency (us) and the share of wakeups later than DEADLINE_US (%)."""
+    if proc is None:
+        return None
+    out, _ = proc.communicate()
+    bins = [int(m.group(2)) for m in re.finditer(r"^(\d{6}) (\d+)$", out, re.M)]
+    overflow = re.search(r"# Histogram Overflows: (\d+)", out)
+    peak = re.search(r"# Max Latencies: (\d+)", out)
+    if not bins:
+        return {"error": out.strip().splitlines()[-1] if out.strip() else f"exit {proc.returncode}"}
+    over = int(overflow.group(1)) if overflow else 0
+    total = sum(bins) + over
+    cumulative, p99 = 0, None
+    for latency, count in enumerate(bins):
+        cumulative += count
+        if cumulative >= 0.99 * total:
+            p99 = latency
+            break
+    late = sum(bins[DEADLINE_US + 1 :]) + over
+    return {"wakeups": total, "p99": p99 if p99 is not None else HISTOGRAM_US, "late_percent": 100.0 * late / total,
+            "max": int(peak.group(1)) if peak else None}  # fmt: skip
+
+
+def rss_kib(pid: int | str = "self") -> int | None:
+    try:
+        text = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return None
+    m = re.search(r"VmRSS:\s+(\d+) kB", text)
+    return int(m.group(1)) if m else None
+
+
+def run_one(name: str, factory, args, notes: list[str], duration: float | None = None) -> dict:
+    duration = args.duration if duration is None else duration
     prefix = ["chrt", "-f", str(SERVER_PRIORITY)] if args.rt else []
     controller = factory()
-    with ServerProcess(["--watchdog", str(args.watchdog)], prefix=prefix) as server:
+    memory = {}
+    server_args = ["--watchdog", str(args.watchdog)] + (["--mlock"] if args.rt else [])
+    with ServerProcess(server_args, prefix=prefix) as server:
+        pid = server.proc.pid
         with UdpArm(server.uri, timeout=10) as arm:
-            result = run_trial(controller, arm, duration=args.duration)
+            floor = start_cyclictest(int(round(duration * 1000)), args.rt)
+            sampler = None
+            if args.soak:  # the memory a few seconds in (armed, warmed up), then at the end
+                def sample():
+                    time.sleep(5.0)
+                    memory["start"] = (rss_kib(pid), rss_kib())
+                sampler = threading.Thread(target=sample, daemon=True)
+                sampler.start()
+            result = run_trial(controller, arm, duration=duration)
+            memory["end"] = (rss_kib(pid), rss_kib())
+            if sampler is not None:
+                sampler.join()
+        platform = cyclictest_summary(floor)
+    match = re.search(r"longest run of misses (\d+)", server.stderr)
     stats = result.stats
     client = stats["client"]
     return {
+        "platform": platform,
+        "longest_miss_run": int(match.group(1)) if match else 0,
+        "memory": memory,
         "name": name,
         "periods": stats["periods"],
         "misses": stats["deadline_misses"],
@@ -103,8 +185,9 @@ def main(argv=None) -> int:
     parser.add_argument("--duration", type=float, default=10.0, help="trial length, s (default 10)")
     parser.add_argument("--policy", default=None, help="a trained policy.npz (default: the stand-in)")
     parser.add_argument("--controller", action="append", default=[], metavar="module:factory", help="another controller")
-    parser.add_argument("--rt", action="store_true", help="SCHED_FIFO for server and client")
+    parser.add_argument("--rt", action="store_true", help="SCHED_FIFO for server and client (and the server's memory locked)")
     parser.add_argument("--watchdog", type=int, default=1000, help="server watchdog, periods (default 1000: measure, do not trip)")
+    parser.add_argument("--soak", action="store_true", help="pd-dahl alone for 10**6 periods (about 17 min)")
     args = parser.parse_args(argv)
     notes = []
     if args.rt:
@@ -113,25 +196,50 @@ def main(argv=None) -> int:
         except (AttributeError, OSError) as exc:
             notes.append(f"--rt refused for the client ({exc}); running at normal priority")
             args.rt = False
+    if shutil.which("cyclictest") is None:
+        notes.append("cyclictest not installed (apt-get install rt-tests): no platform floor beside the loop")
+    duration = 1000.0 if args.soak else args.duration
+    load_before = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
-        found, more = controllers(args, Path(tmp))
-        notes += more
-        rows = [run_one(name, factory, args, notes) for name, factory in found.items()]
+        if args.soak:
+            found = {"pd-dahl": lambda: make_controller("pd-dahl")}
+        else:
+            found, more = controllers(args, Path(tmp))
+            notes += more
+        rows = [run_one(name, factory, args, notes, duration) for name, factory in found.items()]
     load = os.getloadavg()
-    print(f"1 kHz real time on loopback, emulator:paper, {args.duration:g} s trial, "
-          f"{'SCHED_FIFO' if args.rt else 'normal priority'}; load average {load[0]:.2f} on {os.cpu_count()} CPUs\n")  # fmt: skip
-    print("| controller | periods | deadline misses | misses % | jitter p50 (us) | jitter p99 (us) | jitter max (us) | overruns | late | client compute p50 / p99 (us) | compute p50 vs first row | L2_T (rad/s) |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    policy = "SCHED_FIFO" if args.rt else "normal priority"
+    print(f"1 kHz real time on loopback, emulator:paper, {duration:g} s trial ({int(duration * 1000)} periods), {policy}; "
+          f"load average {load_before[0]:.2f} before, {load[0]:.2f} after, on {os.cpu_count()} CPUs (shared machine)\n")  # fmt: skip
+    print("| controller | periods | deadline misses | misses % | longest miss run | jitter p50 (us) | jitter p99 (us) | jitter max (us) | overruns | late | client compute p50 / p99 (us) | compute p50 vs first row | L2_T (rad/s) |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     base = rows[0]["response_p50"] or float("nan")
     for r in rows:
         ratio = (r["response_p50"] or float("nan")) / base
         fault = "" if r["fault"] == "none" else f" (fault {r['fault']})"
         print(
-            f"| {r['name']}{fault} | {r['periods']} | {r['misses']} | {r['miss_percent']:.3f} | {r['p50']:.0f} | {r['p99']:.0f} | "
+            f"| {r['name']}{fault} | {r['periods']} | {r['misses']} | {r['miss_percent']:.3f} | {r['longest_miss_run']} | {r['p50']:.0f} | {r['p99']:.0f} | "
             f"{r['max']:.0f} | {r['overruns']} | {r['late']} | {r['response_p50']:.0f} / {r['response_p99']:.0f} | {ratio:.2f}x | {r['l2t']:.5f} |"
         )
-    aim = all(r["miss_percent"] < 0.1 and r["p99"] < 200 for r in rows)
-    print(f"\naim (misses < 0.1 %, p99 jitter < 200 us): {'met' if aim else 'not met'} on this machine")
+    print(f"\nThe loop beside the platform's floor (cyclictest -i 1000, {policy}, same number of periods, run concurrently):\n")
+    print(f"| controller | loop misses % | cyclictest wakeups > {DEADLINE_US} us % | misses target (<= 1.5x) | loop jitter p99 (us) | cyclictest p99 (us) | cyclictest max (us) | p99 target (<= +100 us) | compute p99 target (< 150 us) |")
+    print("|---|---:|---:|---|---:|---:|---:|---|---|")
+    status = lambda ok: "met" if ok else "not met"  # noqa: E731
+    for r in rows:
+        f = r["platform"]
+        compute = status(r["response_p99"] < 150)
+        if not f or "error" in f:
+            why = "not run" if not f else f"failed: {f['error']}"
+            print(f"| {r['name']} | {r['miss_percent']:.3f} | {why} | - | {r['p99']:.0f} | - | - | - | {compute} |")
+            continue
+        misses_ok = r["miss_percent"] <= 1.5 * f["late_percent"] or r["misses"] == 0
+        print(f"| {r['name']} | {r['miss_percent']:.3f} | {f['late_percent']:.3f} | {status(misses_ok)} | {r['p99']:.0f} | {f['p99']} | "
+              f"{f['max']} | {status(r['p99'] <= f['p99'] + 100)} | {compute} |")  # fmt: skip
+    if args.soak:
+        r = rows[0]
+        mem = r["memory"]
+        fmt = lambda pair: "n/a" if not pair else f"server {pair[0]} KiB, client {pair[1]} KiB"  # noqa: E731
+        print(f"\nsoak: resident memory a few seconds in: {fmt(mem.get('start'))}; at the end: {fmt(mem.get('end'))}")
     for note in notes:
         print(f"note: {note}")
     return 0
