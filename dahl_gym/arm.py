@@ -32,6 +32,7 @@ from .params import SAMPLE_PERIOD
 
 #: Measurement flag bit: the measurement carries the plant's truth (simulator, emulator).
 MEAS_TRUTH = 0x1
+MEAS_HELD = 0x2  # the torque over the previous period was an older command, held (a real-time miss)
 
 
 class ArmError(RuntimeError):

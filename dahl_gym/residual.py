@@ -123,6 +123,17 @@ class ResidualControl:
         """The observer's mismatch envelope, (n, 2) Nm (zeros without observer)."""
         return self._zeros if self.observer is None else self.observer.envelope
 
+    def held_period(self, applied_torque, rows=None) -> None:
+        """The arm held an older command over the previous sample (a missed period on a
+        real-time link, flag ``MEAS_HELD``): the observer's next :meth:`update` takes the
+        torque actually applied there, ``applied_torque`` (n, 2) Nm (the measurement's),
+        instead of the one commanded, so a miss is not read as a model error and cannot
+        open the gate. Call it before :meth:`update`; rows: (n,) bool, default all."""
+        if rows is None:
+            self.previous[...] = applied_torque
+        else:
+            self.previous[rows] = np.asarray(applied_torque)[rows]
+
     def update(self, w_d, wdot_d, q, qdot, rows=None) -> None:
         """Take sample k's measurement: advance the observer with the torque commanded at
         k - 1, and compute the baseline torque into ``base``. Inputs: float64 (n, 2)

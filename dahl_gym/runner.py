@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .arm import Arm, open_arm
+from .arm import MEAS_HELD, Arm, open_arm
 from .metrics import l2t, peak_error_deg_s
 from .params import EPISODE_DURATION, SAMPLE_PERIOD
 from .plant import DEFAULT_SUBSTEPS
@@ -166,6 +166,8 @@ def run_trial(
     controller.reset(n)
     arm.reset(q0=q0, seed=seed, periods=steps)
     bristle = getattr(getattr(arm, "plant", None), "z", None)  # a simulated rig's truth
+    control = getattr(controller, "control", None)  # a residual controller's observer is told of held periods
+    held_period = getattr(control, "held_period", None)
     stats: dict = {}
     try:
         cur = arm.current
@@ -181,6 +183,8 @@ def run_trial(
                 z[k] = bristle
             if k > 0:
                 torque[k - 1] = cur.applied_torque
+                if held_period is not None and cur.flags[0] & MEAS_HELD:  # a real-time miss (never on a simulated rig)
+                    held_period(cur.applied_torque)
             if k == steps:
                 break
             step(w_d[k], wdot_d[k], q_meas[k], qdot_meas[k], command[k])
