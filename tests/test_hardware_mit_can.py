@@ -137,6 +137,15 @@ def test_rig_file_is_validated_with_a_message(tmp_path):
         load_driver("mit-can")
 
 
+def test_the_core_and_the_driver_package_import_no_can_library():
+    import subprocess
+    import sys
+
+    code = ("import sys, dahl_gym, dahl_gym.hardware, dahl_gym.hardware.drivers; "
+            "bad = [m for m in ('can', 'moteus') if m in sys.modules]; assert not bad, bad")  # fmt: skip
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
+
+
 # --- the driver against the emulated motors ----------------------------------------------
 def test_torque_reaches_the_plant_quantised_and_the_state_comes_back(driver):
     applied = driver.write((1.0, -0.5))

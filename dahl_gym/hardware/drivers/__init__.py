@@ -65,7 +65,7 @@ def load_driver(spec: str, scenario="paper", seed: int = 0, rig: str | None = No
             return MitCanDriver(config, seed=seed)
         from .moteus_driver import MoteusDriver
 
-        return MoteusDriver(config)
+        return MoteusDriver(config, seed=seed)
     if ":" not in spec:
         raise ValueError(f"unknown driver {spec!r}; valid: {', '.join(DRIVERS)} or package.module:ClassName")
     import importlib

@@ -1,0 +1,216 @@
+"""mjbots moteus controllers through the ``moteus`` library (``pip install -e ".[moteus]"``).
+
+The API followed is moteus's own (github mjbots/moteus, ``lib/python/moteus/moteus.py``
+and ``transport.py``): one :class:`moteus.Controller` per joint on one ``Transport``, and
+per period one batched ``transport.cycle([...])`` of both joints' position-mode commands
+with ``kp_scale = kd_scale = 0`` and ``position = nan`` (pure torque: the controllers
+compute the whole torque), ``feedforward_torque`` the torque, ``maximum_torque`` the
+rig's limit, ``watchdog_timeout`` the board's own watchdog (it stops the motor when
+commands stop coming: the amplifier watchdog of ``docs/hardware.md``), and
+``query=True``, so the same cycle returns both joints' MODE, POSITION (rev), VELOCITY
+(rev/s), TORQUE (Nm) and FAULT. ``make_stop`` disables; a stop cycle while disabled reads
+the state. The cycle runs on a private asyncio loop with a bounded wait
+(``reply_timeout``; moteus's cycle returns its batch whole or, past that wait, not at
+all, so one board's lost reply costs both joints that period); a joint without a reply
+keeps its last measurement and
+``max_lost_replies`` consecutive losses raise :class:`~.base.DriverError`, as in
+:mod:`.mit_can`. A reply in FAULT mode or with a non-zero fault code is a DriverError.
+
+The rig file has the shape of the MIT driver's (:mod:`.rigfile`; ``model`` and
+``torque_constant`` are not used: moteus reports SI units). ``bus.transport`` picks the
+moteus transport: ``pythoncan`` (default; the rest of ``bus`` goes to python-can, e.g.
+``interface: socketcan, channel: can0``, or ``virtual`` for the emulated controllers of
+``emulate:``) or ``default`` (moteus's own choice: fdcanusb, pi3hat, ...).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+from .base import Driver, DriverError, Pair, Reading
+from .rigfile import RigConfig
+
+TWO_PI = 2 * math.pi
+WATCHDOG_TIMEOUT = 0.01  # s: the board stops the motor after 10 periods without a command
+MODE_FAULT, MODE_TIMEOUT = 1, 11
+
+
+def require_moteus():
+    try:
+        import moteus
+    except ImportError:  # pragma: no cover - the extra is installed in CI
+        raise ImportError('the moteus driver needs the moteus library: pip install -e ".[moteus]"') from None
+    return moteus
+
+
+class MoteusDriver(Driver):
+    """Two moteus controllers (see the module docstring). ``transport``: a moteus
+    Transport to use instead of building one from the rig file (tests)."""
+
+    def __init__(self, rig: RigConfig, transport=None, seed: int = 0) -> None:
+        moteus = require_moteus()
+        self._moteus = moteus
+        self.rig = rig
+        self.joints = rig.joints
+        self.ids = (rig.joints[0].id, rig.joints[1].id)
+        if max(self.ids) > 0x7F:
+            raise ValueError(f"moteus ids are 7 bits (1..127), got {self.ids}")
+        self.timeout = rig.reply_timeout
+        self.max_lost = rig.max_lost_replies
+        self.emulator = None
+        options = dict(rig.bus_options)
+        kind = options.pop("transport", "pythoncan")
+        if rig.emulate is not None:
+            from .moteus_emulator import EmulatedMoteus
+
+            self.emulator = EmulatedMoteus(rig, scenario=rig.emulate.get("scenario", "paper"), seed=seed).start()
+            self.supports_lockstep = True
+        if transport is None:
+            try:
+                if kind == "pythoncan":
+                    transport = moteus.PythonCan(interface=rig.interface, channel=rig.channel, **options)
+                elif kind == "default":
+                    transport = moteus.get_singleton_transport()
+                else:
+                    raise ValueError(f"bus.transport must be pythoncan or default, got {kind!r}")
+            except Exception as exc:  # noqa: BLE001 - any transport failure is a refused start
+                if self.emulator is not None:
+                    self.emulator.stop()
+                raise ValueError(f"cannot open the moteus transport ({kind}, {rig.interface}:{rig.channel}): {exc}") from None
+        self.transport = transport
+        self.controllers = tuple(moteus.Controller(id=i, transport=transport) for i in self.ids)
+        self._loop = asyncio.new_event_loop()
+        self._register = moteus.Register
+        self._enabled = False
+        self._q = [0.0, 0.0]
+        self._qdot = [0.0, 0.0]
+        self._torque = [0.0, 0.0]
+        self._consecutive = [0, 0]
+        self.rounds = 0
+        self.lost_replies = [0, 0]
+        self.foreign_replies = 0
+
+    def describe(self) -> str:
+        return f"moteus:{self.rig.interface}:{self.rig.channel}"[:32]
+
+    # --- one batched cycle --------------------------------------------------------------
+    def _cycle(self, commands) -> list[bool]:
+        """Run one ``transport.cycle``; book the replies; return which joints are missing."""
+        try:
+            results = self._loop.run_until_complete(asyncio.wait_for(self.transport.cycle(commands), self.timeout))
+        except asyncio.TimeoutError:
+            results = []
+        except Exception as exc:  # noqa: BLE001 - a transport error is a driver error
+            raise DriverError(f"moteus cycle failed: {exc!r}") from None
+        missing = [True, True]
+        reg = self._register
+        for result in results:
+            motor_id = getattr(result, "id", None)
+            if motor_id not in self.ids:
+                self.foreign_replies += 1
+                continue
+            j = self.ids.index(motor_id)
+            values = result.values
+            mode, fault = values.get(reg.MODE), values.get(reg.FAULT, 0)
+            if mode == MODE_FAULT or (fault and not (isinstance(fault, float) and math.isnan(fault))):
+                raise DriverError(f"joint {j + 1} (moteus id {motor_id}) reports fault {fault} (mode {mode})")
+            if mode == MODE_TIMEOUT and self._enabled:
+                raise DriverError(f"joint {j + 1} (moteus id {motor_id}): the board's watchdog expired (mode timeout)")
+            position, velocity = values.get(reg.POSITION), values.get(reg.VELOCITY)
+            if position is None or velocity is None or not (math.isfinite(position) and math.isfinite(velocity)):
+                continue
+            joint = self.joints[j]
+            d, g = joint.direction, joint.gear_ratio
+            self._q[j] = d * TWO_PI * position / g + joint.zero_offset
+            self._qdot[j] = d * TWO_PI * velocity / g
+            self._torque[j] = d * g * float(values.get(reg.TORQUE, 0.0))
+            missing[j] = False
+        self.rounds += 1
+        for j in (0, 1):
+            if missing[j]:
+                self.lost_replies[j] += 1
+                self._consecutive[j] += 1
+                if self._consecutive[j] >= self.max_lost:
+                    raise DriverError(f"joint {j + 1} (moteus id {self.ids[j]}): no valid reply for {self._consecutive[j]} consecutive periods")
+            else:
+                self._consecutive[j] = 0
+        return missing
+
+    def _stop_cycle(self, what: str, strict: bool) -> None:
+        missing = self._cycle([c.make_stop(query=True) for c in self.controllers])
+        if strict and any(missing):
+            raise DriverError(f"{what}: no reply from moteus id {', '.join(str(self.ids[j]) for j in (0, 1) if missing[j])}")
+
+    # --- the driver interface -----------------------------------------------------------
+    def enable(self) -> None:
+        """Both controllers answer a stop (which also clears a latched board fault), then
+        the position-mode torque commands of :meth:`write` drive them."""
+        self._consecutive = [0, 0]
+        self._stop_cycle("enable", strict=True)
+        self._enabled = True
+
+    def disable(self) -> None:
+        self._enabled = False
+        try:
+            self._stop_cycle("disable", strict=True)
+        finally:
+            self._consecutive = [0, 0]
+
+    def reset(self, q0: Pair | None = None, seed: int | None = None) -> None:
+        if self.emulator is not None:
+            self.emulator.reset(q0, seed)
+        else:
+            super().reset(q0, seed)
+        self._consecutive = [0, 0]
+        if not self._enabled:
+            self._stop_cycle("read the state", strict=True)
+
+    def read(self) -> Reading:
+        if not self._enabled:
+            self._stop_cycle("read", strict=False)
+        q, v = self._q, self._qdot
+        if self.emulator is not None:
+            tq, tv = self.emulator.truth()
+            return Reading((0, 0), (q[0], q[1]), (v[0], v[1]), tq, tv)
+        return Reading((0, 0), (q[0], q[1]), (v[0], v[1]))
+
+    def write(self, torque: Pair) -> Pair:
+        """Both joints' torque (Nm, clipped to the rig's limits) in one batched cycle; the
+        applied torque is the command (moteus takes it as a float32)."""
+        if not self._enabled:
+            return (0.0, 0.0)
+        commands, applied = [], [0.0, 0.0]
+        for j in (0, 1):
+            joint = self.joints[j]
+            t = torque[j]
+            if not math.isfinite(t):
+                raise DriverError(f"joint {j + 1}: non-finite torque {t}")
+            limit = joint.torque_limit
+            t = limit if t > limit else (-limit if t < -limit else t)
+            applied[j] = t
+            commands.append(self.controllers[j].make_position(
+                position=math.nan, velocity=0.0, feedforward_torque=joint.direction * t / joint.gear_ratio,
+                kp_scale=0.0, kd_scale=0.0, maximum_torque=limit / joint.gear_ratio, watchdog_timeout=WATCHDOG_TIMEOUT,
+                query=True,
+            ))  # fmt: skip
+        self._cycle(commands)
+        return (applied[0], applied[1])
+
+    @property
+    def measured_torque(self) -> Pair:
+        return (self._torque[0], self._torque[1])
+
+    def counters(self) -> dict:
+        return {"rounds": self.rounds, "lost_replies": tuple(self.lost_replies), "foreign_replies": self.foreign_replies}
+
+    def close(self) -> None:
+        try:
+            close = getattr(self.transport, "close", None)
+            if close is not None:
+                close()
+        except Exception:  # noqa: BLE001
+            pass
+        if self.emulator is not None:
+            self.emulator.stop()
+        self._loop.close()
