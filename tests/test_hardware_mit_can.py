@@ -135,6 +135,10 @@ def test_rig_file_is_validated_with_a_message(tmp_path):
     assert rig.joints[1].model.name == "AK80-9" and rig.joints[1].direction == -1 and rig.torque_limit == (12.0, 18.0)
     with pytest.raises(ValueError, match="needs --rig"):
         load_driver("mit-can")
+    from pathlib import Path
+
+    example = load_rig(Path(__file__).parents[1] / "docs" / "rig.example.yaml")  # the bring-up guide's file
+    assert example.torque_limit == (15.0, 4.0) and example.interface == "socketcan" and example.emulate is None
 
 
 def test_the_core_and_the_driver_package_import_no_can_library():
