@@ -49,6 +49,14 @@ EXCITATION_PERIODS = 3
 EXCITATION_DESIGN_SEED = 2003
 
 EXPERIMENTS = ("friction", "presliding", "rigid-body")
+
+#: Loop gains per joint (kp Nm/rad, kd Nm s/rad, ki Nm/(rad s)). The plateaus need a stiff
+#: loop: below the Stribeck velocity the friction curve falls, and sliding is stable only
+#: with more damping than that slope (stick-slip otherwise; seen on a `randomized` draw).
+#: The excitation and the held joint of presliding take soft gains (less quantisation
+#: noise from the velocity term in the torque the rigid-body fit sees).
+STIFF_GAINS = ((1000.0, 300.0), (30.0, 4.0), (10000.0, 3000.0))
+SOFT_GAINS = ((300.0, 40.0), (20.0, 1.2), (600.0, 80.0))
 LOG_COLUMNS = ("t", "tau1", "tau2", "q1", "q2", "dq1", "dq2")
 
 
@@ -105,9 +113,10 @@ class ExperimentLoop:
     """
 
     def __init__(self, plan: Plan, arm: ArmParams, friction: DahlParams, limits: ExperimentLimits,
-                 kp=(300.0, 40.0), kd=(20.0, 1.2), ki=(600.0, 80.0), progress=None) -> None:  # fmt: skip
+                 kp=None, kd=None, ki=None, progress=None) -> None:  # fmt: skip
         self.plan, self.arm, self.friction, self.limits = plan, arm, friction, limits
-        self.kp, self.kd, self.ki = (np.asarray(g, dtype=np.float64) for g in (kp, kd, ki))
+        gains = STIFF_GAINS if plan.name == "friction" else SOFT_GAINS
+        self.kp, self.kd, self.ki = (np.asarray(g if g is not None else d, dtype=np.float64) for g, d in zip((kp, kd, ki), gains))
         self.progress = progress
         self.reset(1)
 

@@ -139,38 +139,47 @@ def regressor(q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray, gravity: float
 
 
 @njit(cache=True)
-def _bristle_path(q, sigma0, fc_pos, fc_neg, z0, out):
+def _bristle_path(q, sigma0, fc_pos, fc_neg, z0, level, out):
     """Dahl bristle (rad) along the sampled path q (N,): each sample's displacement is taken
-    as monotone (exact displacement form, docs/physics.md), bound fc±/sigma0 by direction."""
+    as monotone (exact displacement form, docs/physics.md), bound fc±/sigma0 by direction
+    times ``level[k]`` (the Stribeck factor at the sample's velocity; 1 for Dahl)."""
     z = z0
     out[0] = z
     for k in range(1, q.shape[0]):
         move = q[k] - q[k - 1]
-        bound = (fc_pos if move >= 0.0 else fc_neg) / sigma0
+        bound = (fc_pos if move >= 0.0 else fc_neg) * level[k] / sigma0
         z = _bristle_relaxed(z, move, bound, 1.0 / bound)
         out[k] = z
 
 
-def bristle_path(q: np.ndarray, sigma0: float, fc_pos: float, fc_neg: float, z0: float = 0.0) -> np.ndarray:
-    """The Dahl bristle state (N,) rad along joint positions q (N,) rad."""
+def bristle_path(q: np.ndarray, sigma0: float, fc_pos: float, fc_neg: float, z0: float = 0.0, level=None) -> np.ndarray:
+    """The Dahl (LuGre, with ``level`` (N,) the Stribeck factor) bristle state (N,) rad along
+    joint positions q (N,) rad."""
     out = np.empty(q.shape[0])
-    _bristle_path(np.ascontiguousarray(q, dtype=np.float64), float(sigma0), float(fc_pos), float(fc_neg), float(z0), out)
+    level = np.ones(q.shape[0]) if level is None else np.ascontiguousarray(level, dtype=np.float64)
+    _bristle_path(np.ascontiguousarray(q, dtype=np.float64), float(sigma0), float(fc_pos), float(fc_neg), float(z0), level, out)
     return out
 
 
-def friction_along_path(q_path: np.ndarray, qdot: np.ndarray, friction: list[dict]) -> np.ndarray:
-    """Model friction torque (N, 2) Nm along a measured path: ``sigma0 z + fv qdot`` with the
-    bristle z from the (filtered) positions ``q_path``, fc± per direction, Stribeck level at v ~ 0
-    omitted (sliding samples dominate; the presliding fit handles small motion)."""
+def stribeck_level(f: dict, v: np.ndarray) -> np.ndarray | None:
+    """``1 + (r - 1) exp(-(v/vs)^2)`` of an identified Stribeck curve, or None without one."""
+    if f.get("static_ratio", 1.0) <= 1.0:
+        return None
+    return 1.0 + (f["static_ratio"] - 1.0) * np.exp(-((v / f["stribeck_velocity"]) ** 2))
+
+
+def friction_along_path(q_path: np.ndarray, qdot: np.ndarray, friction: list[dict], dt: float = 1e-3) -> np.ndarray:
+    """Model friction torque (N, 2) Nm along a measured path: ``sigma0 z + sigma1 zdot + fv
+    qdot`` with the bristle z along the positions ``q_path``, its bound fc±/sigma0 by
+    direction times the Stribeck factor at the (filtered) velocity ``qdot`` when identified
+    (LuGre's level), sigma1 when resolved."""
     out = np.empty_like(qdot)
     for j in range(2):
         f = friction[j]
-        z = bristle_path(q_path[:, j], f["sigma0"], f["coulomb_positive"], f["coulomb_negative"])
+        z = bristle_path(q_path[:, j], f["sigma0"], f["coulomb_positive"], f["coulomb_negative"], level=stribeck_level(f, qdot[:, j]))
         out[:, j] = f["sigma0"] * z + f["viscous"] * qdot[:, j]
-        if f.get("static_ratio", 1.0) > 1.0:  # the Stribeck excess while sliding, sgn(v) (r - 1) fc± exp(-(v/vs)^2)
-            v = qdot[:, j]
-            level = np.where(v >= 0, f["coulomb_positive"], f["coulomb_negative"])
-            out[:, j] += np.sign(v) * level * (f["static_ratio"] - 1.0) * np.exp(-((v / f["stribeck_velocity"]) ** 2))
+        if f.get("bristle_damping", 0.0):
+            out[:, j] += f["bristle_damping"] * np.gradient(z, dt)
     return out
 
 
@@ -483,3 +492,66 @@ def fit_presliding(t, q, tau, joint: int, arm_theta, friction: dict, gravity: fl
     fit = _summary(("sigma0", "bristle_damping", "bristle_start"), res.x, cov, m // step - 3,
                    rms=float(np.sqrt(np.mean(e**2))), travel=float(travel))  # fmt: skip
     return fit
+
+
+# --- motor ripple (cogging): a nuisance the rigid-body fit must not absorb ----------------
+RIPPLE_PERIODS = (8, 128)  # candidate periods per revolution (lower orders alias gravity and position-dependent friction)
+RIPPLE_P = 1e-3
+
+
+def fit_ripple(plateaus: list[Plateau], t, q, tau, arm_theta, friction_fits, gravity: float = 9.81, min_speed: float = 0.3) -> list:
+    """Per joint the cogging ``a sin(k q) + b cos(k q)`` (Nm, k periods per revolution) in the
+    plateau residuals (torque minus gravity and the fitted friction curve) of the plateaus
+    faster than ``min_speed`` (enough travel to see it); None where the data show none.
+
+    k is the candidate in :data:`RIPPLE_PERIODS` that explains most variance; it is kept
+    when an F-test against no ripple gives p < :data:`RIPPLE_P`.
+    """
+    sp = _scipy()
+    dt = float(t[1] - t[0])
+    q_mid = _mid(q)
+    qdot = np.concatenate([np.diff(q, axis=0) / dt, np.zeros((1, 2))])
+    Y = regressor(q_mid, qdot, np.zeros_like(q), gravity)
+    out = []
+    for j in range(2):
+        fit = friction_fits[j]
+        rows = [p for p in plateaus if p.joint == j and abs(p.velocity) >= min_speed]
+        if fit is None or len(rows) < 2:
+            out.append(None)
+            continue
+        idx = np.concatenate([np.arange(p.start, p.stop) for p in rows])
+        r = np.concatenate([tau[p.start : p.stop, j] - Y[p.start : p.stop, j] @ arm_theta - _friction_model(fit.value, np.array([p.velocity]))[0]
+                            for p in rows])  # fmt: skip
+        # each plateau's own offset removed (its mean is the friction fit's business)
+        offsets = np.concatenate([np.full(p.stop - p.start, i) for i, p in enumerate(rows)])
+        r = r - np.bincount(offsets, r)[offsets] / np.bincount(offsets)[offsets]
+        angle = q_mid[idx, j]
+        step = 5
+        angle, r, offsets = angle[::step], r[::step], offsets[::step]
+        rss0 = float(r @ r)
+        best = None
+        for k in range(RIPPLE_PERIODS[0], RIPPLE_PERIODS[1] + 1):
+            X = np.column_stack([np.sin(k * angle), np.cos(k * angle)])
+            coef, *_ = np.linalg.lstsq(X, r, rcond=None)
+            rss = float(np.sum((r - X @ coef) ** 2))
+            if best is None or rss < best[1]:
+                best = (k, rss, coef, X)
+        k, rss, coef, X = best
+        n = len(r)
+        F = ((rss0 - rss) / 2) / (rss / (n - 2))
+        # a search over the candidates: Bonferroni over their number
+        p_value = min(1.0, float(sp.stats.f.sf(F, 2, n - 2)) * (RIPPLE_PERIODS[1] - RIPPLE_PERIODS[0] + 1))
+        if p_value >= RIPPLE_P:
+            out.append(None)
+            continue
+        out.append({"periods": int(k), "sin": float(coef[0]), "cos": float(coef[1]), "amplitude": float(np.hypot(*coef)), "p_value": p_value})
+    return out
+
+
+def ripple_torque(q: np.ndarray, ripple: list) -> np.ndarray:
+    """The fitted cogging torque (N, 2) Nm at positions q (N, 2) (zeros where none)."""
+    out = np.zeros_like(q)
+    for j, r in enumerate(ripple or [None, None]):
+        if r is not None:
+            out[:, j] = r["sin"] * np.sin(r["periods"] * q[:, j]) + r["cos"] * np.cos(r["periods"] * q[:, j])
+    return out

@@ -98,6 +98,7 @@ class Fits:
     friction: list = field(default_factory=lambda: [None, None])
     plateaus: list = field(default_factory=list)
     presliding: list = field(default_factory=lambda: [None, None])
+    ripple: list = field(default_factory=lambda: [None, None])
     seconds: float = 0.0
 
 
@@ -155,22 +156,31 @@ def fit_all(logs: dict[str, Log]) -> Fits:
     rigid_fit_part = None
     if "rigid-body" in logs:
         rigid_fit_part, _ = _rigid_parts(logs["rigid-body"])
+    def motor(log: Log) -> np.ndarray:  # the torque with the identified cogging removed
+        return log.tau - fits.ripple_torque(log.q, result.ripple)
+
     for _ in range(2):
         if fric_plateaus is not None:
             log = logs["friction"]
-            result.plateaus = fits.plateau_means(fric_plateaus, log.t, log.q, log.tau, theta)
+            result.plateaus = fits.plateau_means(fric_plateaus, log.t, log.q, motor(log), theta)
             result.friction = [fits.fit_friction_curve(result.plateaus, j) for j in range(2)]
+            if all(r is None for r in result.ripple):
+                result.ripple = fits.fit_ripple(result.plateaus, log.t, log.q, log.tau, theta, result.friction)
+                if any(r is not None for r in result.ripple):  # the means again, without the cogging
+                    result.plateaus = fits.plateau_means(fric_plateaus, log.t, log.q, motor(log), theta)
+                    result.friction = [fits.fit_friction_curve(result.plateaus, j) for j in range(2)]
         if "presliding" in logs:
             log = logs["presliding"]
             fr = _friction_dicts(result)
             result.presliding = []
+            tau = motor(log)
             for j in range(2):
                 part = _presliding_parts(log, j)
-                result.presliding.append(fits.fit_presliding(log.t[part], log.q[part], log.tau[part], j, theta, fr[j]))
+                result.presliding.append(fits.fit_presliding(log.t[part], log.q[part], tau[part], j, theta, fr[j]))
         if "rigid-body" in logs:
             log = logs["rigid-body"]
             sl = rigid_fit_part
-            result.rigid = fits.fit_rigid_body_log(log.t[sl], log.q[sl], log.tau[sl], _friction_dicts(result))
+            result.rigid = fits.fit_rigid_body_log(log.t[sl], log.q[sl], motor(log)[sl], _friction_dicts(result))
             theta = result.rigid.value
         if "rigid-body" not in logs:
             break
@@ -453,6 +463,7 @@ def identify(arm=None, out="my_arm", only: str | None = None, seed: int = 0, log
                                                   "central differences; torque through the same filter",
                                                   "covariance": f"Newey-West, {fits.HAC_LAGS} lags at 100 Hz"})  # fmt: skip
     settings["fit_compute_s"] = round(result.seconds, 3)
+    settings["ripple"] = {f"joint{j + 1}": r for j, r in enumerate(result.ripple)}  # cogging nuisance (removed, not a model parameter)
     validation = {}
     model = build_model(result, settings, {}, source or {})
     if "rigid-body" in logs:

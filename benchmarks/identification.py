@@ -1,0 +1,131 @@
+"""The identification acceptance tables (README "Your own arm: identification").
+
+    python -m benchmarks.identification coverage [--seeds 10]      paper plant, lab sensing/actuation
+    python -m benchmarks.identification control [--rigs lab,rig-a,rig-b]   L2_T: nominal / identified / oracle
+
+``coverage``: ``dahl-gym identify`` on ``dahl_gym/data/identification/paper-lab-io.yaml``
+(the paper's plant, so the model class contains the truth) for each noise seed; per
+parameter the worst relative error and how often the truth is inside the reported 95 %
+interval; the fit's CPU time. ``control``: per rig, identify it (seed 0), then each of
+the four baselines on the paper trajectory (seed 0, as ``dahl-gym reproduce``) with the
+paper's model (nominal), the identified model, and the oracle (the rig's own truth arm
+and Dahl numbers with fc±, from ``Scenario.truth_params()``); the share of the oracle's
+gain that identification reaches, ``(nominal - identified) / (nominal - oracle)``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from baselines import CONTROLLERS, make_controller
+from dahl_gym.arm import open_arm
+from dahl_gym.identification.report import identify
+from dahl_gym.params import DahlParams
+from dahl_gym.runner import run_trial
+from dahl_gym.scenarios import SCENARIO_DATA, get_scenario
+
+PAPER_LAB_IO = Path(__file__).resolve().parent.parent / "dahl_gym" / "data" / "identification" / "paper-lab-io.yaml"
+RIGS = {"lab": "lab", "rig-a": str(SCENARIO_DATA / "rig-a.yaml"), "rig-b": str(SCENARIO_DATA / "rig-b.yaml")}
+
+
+def truth_values(scenario) -> dict[str, float]:
+    """The truth of every identified parameter (flat keys as IdentifiedModel.estimates)."""
+    truth = get_scenario(scenario).truth_params()
+    out = {f"arm.{k}": getattr(truth.arm, k) for k in ("inertia_11", "inertia_22", "coupling", "gravity_moment_1", "gravity_moment_2")}
+    for j in range(2):
+        p = f"friction.joint{j + 1}."
+        out[p + "sigma0"] = truth.friction.sigma0[j]
+        out[p + "coulomb_positive"] = truth.friction.coulomb[j]
+        out[p + "coulomb_negative"] = truth.coulomb_negative[j]
+        out[p + "viscous"] = truth.friction.viscous[j]
+    return out
+
+
+def coverage(seeds: int) -> str:
+    truth = truth_values(PAPER_LAB_IO)
+    rows: dict[str, list] = {k: [] for k in truth}
+    seconds, extra = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for seed in range(seeds):
+            arm = open_arm("sim", scenario=str(PAPER_LAB_IO), rng=seed)
+            model = identify(arm, out=Path(tmp) / f"s{seed}", seed=seed, progress=False)
+            seconds.append(model.experiments["fit_compute_s"])
+            for key, e in model.estimates().items():
+                if key in truth:
+                    rows[key].append((e.value / truth[key] - 1.0, e.ci95[0] <= truth[key] <= e.ci95[1]))
+                elif e.source == "identified":
+                    extra.append(key)
+    lines = [f"Paper plant with lab sensing and actuation (paper-lab-io), {seeds} noise seeds", "",
+             "| parameter | truth | worst error | mean error | truth inside the 95 % interval |", "|---|---:|---:|---:|---:|"]  # fmt: skip
+    inside = total = 0
+    worst = 0.0
+    for key, vals in rows.items():
+        err = np.array([v[0] for v in vals])
+        hits = sum(v[1] for v in vals)
+        inside += hits
+        total += len(vals)
+        worst = max(worst, float(np.abs(err).max()))
+        lines.append(f"| {key} | {truth[key]:.6g} | {100 * err[np.argmax(np.abs(err))]:+.3f} % | {100 * err.mean():+.3f} % | {hits}/{len(vals)} |")
+    lines += ["", f"Worst error over all parameters and seeds: {100 * worst:.3f} % (target <= 2 %); truth inside the 95 % interval: "
+              f"{inside}/{total} = {100 * inside / total:.1f} % (target >= 90 %).",
+              f"Other parameters reported as identified (not in the truth's model class): {sorted(set(extra)) or 'none'}.",
+              f"Fit compute (CPU, the fits and the validation, not arm time): mean {np.mean(seconds):.2f} s, max {np.max(seconds):.2f} s "
+              "(target < 10 s)."]  # fmt: skip
+    return "\n".join(lines)
+
+
+def oracle_arguments(scenario) -> dict:
+    truth = get_scenario(scenario).truth_params()
+    fc_neg = truth.coulomb_negative
+    friction = DahlParams(truth.friction.sigma0, truth.friction.coulomb, truth.friction.viscous,
+                          coulomb_negative=None if fc_neg == truth.friction.coulomb else fc_neg)  # fmt: skip
+    return {"arm": truth.arm, "friction": friction}
+
+
+def control(rigs: list[str], out: Path | None = None) -> str:
+    lines = []
+    for name in rigs:
+        scenario = RIGS.get(name, name)
+        with tempfile.TemporaryDirectory() as tmp:
+            folder = Path(out) / name if out else Path(tmp) / name
+            arm = open_arm("sim", scenario=scenario, rng=0)
+            model = identify(arm, out=folder, seed=0, progress=False)
+        l2t = {}
+        for ctrl in CONTROLLERS:
+            for label, kwargs in (("nominal", {}), ("identified", {"model": model}), ("oracle", oracle_arguments(scenario))):
+                trial = run_trial(make_controller(ctrl, **kwargs), scenario, seed=0)
+                l2t[ctrl, label] = float(trial.l2t()[0])
+        lines += [f"Rig `{name}` (identified from seed 0; trials seed 0, the paper trajectory)", "",
+                  "| controller | nominal L2_T (rad/s) | identified | oracle | share of the oracle's gain |", "|---|---:|---:|---:|---:|"]  # fmt: skip
+        for ctrl in CONTROLLERS:
+            n, i, o = l2t[ctrl, "nominal"], l2t[ctrl, "identified"], l2t[ctrl, "oracle"]
+            share = (n - i) / (n - o) if abs(n - o) > 1e-12 else float("nan")
+            lines.append(f"| {ctrl} | {n:.4f} | {i:.4f} | {o:.4f} | {100 * share:.0f} % |")
+        v = model.validation
+        lines += ["", f"Validation segment: torque RMS error {v['torque_rms_nm'][0]:.3g} / {v['torque_rms_nm'][1]:.3g} Nm, open-loop "
+                  f"velocity RMS error {v['open_loop_velocity_rms_rad_s'][0]:.3g} / {v['open_loop_velocity_rms_rad_s'][1]:.3g} rad/s; "
+                  f"fit compute {model.experiments['fit_compute_s']:.2f} s.", ""]  # fmt: skip
+    return "\n".join(lines)
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.identification", description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="table", required=True)
+    p = sub.add_parser("coverage")
+    p.add_argument("--seeds", type=int, default=10)
+    p = sub.add_parser("control")
+    p.add_argument("--rigs", default="lab,rig-a,rig-b")
+    p.add_argument("--out", default=None, help="keep each rig's identification folder here")
+    args = parser.parse_args(argv)
+    if args.table == "coverage":
+        print(coverage(args.seeds))
+    else:
+        print(control(args.rigs.split(","), Path(args.out) if args.out else None))
+
+
+if __name__ == "__main__":
+    main()
