@@ -33,6 +33,7 @@ jitter p50/p99/max, the longest run of consecutive misses (the server's episode 
 and the resident memory of server and client at the start and the end.
 
     python -m benchmarks.hardware_timing [--duration 10] [--rt] [--policy policy.npz] [--soak]
+        [--server-cpu N --client-cpu M]
 """
 
 from __future__ import annotations
@@ -140,7 +141,7 @@ def run_one(name: str, factory, args, notes: list[str], duration: float | None =
     prefix = ["chrt", "-f", str(SERVER_PRIORITY)] if args.rt else []
     controller = factory()
     memory = {}
-    server_args = ["--watchdog", str(args.watchdog)] + (["--mlock"] if args.rt else [])
+    server_args = ["--watchdog", str(args.watchdog)] + (["--mlock"] if args.rt else []) + (["--cpu", args.server_cpu] if args.server_cpu else [])
     with ServerProcess(server_args, prefix=prefix) as server:
         pid = server.proc.pid
         with UdpArm(server.uri, timeout=10) as arm:
@@ -188,8 +189,12 @@ def main(argv=None) -> int:
     parser.add_argument("--rt", action="store_true", help="SCHED_FIFO for server and client (and the server's memory locked)")
     parser.add_argument("--watchdog", type=int, default=1000, help="server watchdog, periods (default 1000: measure, do not trip)")
     parser.add_argument("--soak", action="store_true", help="pd-dahl alone for 10**6 periods (about 17 min)")
+    parser.add_argument("--server-cpu", default=None, metavar="N", help="pin the server to CPU N (serve --cpu)")
+    parser.add_argument("--client-cpu", default=None, metavar="N", help="pin this client to CPU N")
     args = parser.parse_args(argv)
     notes = []
+    if args.client_cpu is not None:
+        os.sched_setaffinity(0, {int(args.client_cpu)})
     if args.rt:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(CLIENT_PRIORITY))

@@ -340,3 +340,28 @@ def test_lockstep_paper_comparison_over_the_mit_driver_within_the_quantisation(t
             assert over_can.scored_on == "truth" and over_can.missing == 0
             assert abs(over_can.l2t()[0] - simulated.l2t()[0]) <= tolerance, (name, over_can.l2t(), simulated.l2t(), tolerance)
     assert server.returncode == 0, server.stderr
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--driver", "mit-can"], "needs --rig"),
+    (["--driver", "moteus"], "needs --rig"),
+    (["--driver", "mit-can", "--rig", "no-such-rig.yaml"], "cannot read the rig file"),
+    (["--driver", "emulator", "--rig", "rig.yaml"], "--rig is for the CAN drivers"),
+])  # fmt: skip
+def test_serve_refuses_a_can_driver_without_a_usable_rig_file(args, message):
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-m", "dahl_gym.hardware", *args], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and message in done.stderr, done.stderr
+
+
+def test_serve_refuses_a_bus_it_cannot_open(tmp_path):
+    import subprocess
+    import sys
+
+    rig = tmp_path / "rig.yaml"
+    rig.write_text("bus: {interface: socketcan, channel: dahl-no-such-can}\njoints:\n  - {id: 1, model: AK80-6}\n  - {id: 2, model: AK80-6}\n")
+    done = subprocess.run([sys.executable, "-m", "dahl_gym.hardware", "--driver", "mit-can", "--rig", str(rig)],
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert done.returncode == 2 and "cannot open the CAN bus" in done.stderr, done.stderr

@@ -7,9 +7,11 @@ The sample interface itself (:class:`~dahl_gym.arm.Arm`, :class:`~dahl_gym.arm.M
 * :mod:`~dahl_gym.hardware.client`: :class:`UdpArm`, the client of the arm side (an ``Arm``).
 * :mod:`~dahl_gym.hardware.server`: :class:`ArmServer`, the arm side (``dahl-gym serve``):
   timing, safety, one pluggable driver.
-* :mod:`~dahl_gym.hardware.drivers`: the :class:`Driver` interface, the
-  :class:`EmulatorDriver` (any scenario, real time or lockstep) and :class:`EncoderDriver`,
-  the base of a real arm's driver.
+* :mod:`~dahl_gym.hardware.drivers` (a package): the :class:`Driver` interface, the
+  :class:`EmulatorDriver` (any scenario, real time or lockstep), :class:`EncoderDriver`
+  (the base of a real arm's driver), and the CAN motor drivers behind optional extras:
+  ``mit-can`` (MIT mini-cheetah protocol on python-can) and ``moteus``, each with
+  emulated motors on python-can's virtual bus (``--rig rig.yaml``).
 * :mod:`~dahl_gym.hardware.protocol`: the packets (``docs/protocol.md``).
 * :mod:`~dahl_gym.hardware.safety`, :mod:`~dahl_gym.hardware.timing`: limits, watchdog,
   latched faults; jitter and deadline statistics.
@@ -19,7 +21,8 @@ The sample interface itself (:class:`~dahl_gym.arm.Arm`, :class:`~dahl_gym.arm.M
   records every call and injects faults, a raw attacking client and a flooder (the
   fault-injection tests and ``python -m benchmarks.faults``).
 
-Standard library + numpy only; nothing here is imported by ``import dahl_gym``.
+Standard library + numpy only (python-can and moteus only inside their drivers, when
+built); nothing here is imported by ``import dahl_gym``.
 """
 
 from ..arm import ArmError, ArmFault, Measurement
