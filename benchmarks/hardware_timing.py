@@ -33,7 +33,7 @@ jitter p50/p99/max, the longest run of consecutive misses (the server's episode 
 and the resident memory of server and client at the start and the end.
 
     python -m benchmarks.hardware_timing [--duration 10] [--rt] [--policy policy.npz] [--soak]
-        [--server-cpu N --client-cpu M]
+        [--server-cpu N --client-cpu M] [--rig rig-emulated.yaml]
 """
 
 from __future__ import annotations
@@ -142,6 +142,11 @@ def run_one(name: str, factory, args, notes: list[str], duration: float | None =
     controller = factory()
     memory = {}
     server_args = ["--watchdog", str(args.watchdog)] + (["--mlock"] if args.rt else []) + (["--cpu", args.server_cpu] if args.server_cpu else [])
+    if args.rig:
+        import yaml
+
+        kind = (yaml.safe_load(Path(args.rig).read_text()) or {}).get("driver", "mit-can")
+        server_args += ["--driver", kind, "--rig", args.rig]
     with ServerProcess(server_args, prefix=prefix) as server:
         pid = server.proc.pid
         with UdpArm(server.uri, timeout=10) as arm:
@@ -191,6 +196,7 @@ def main(argv=None) -> int:
     parser.add_argument("--soak", action="store_true", help="pd-dahl alone for 10**6 periods (about 17 min)")
     parser.add_argument("--server-cpu", default=None, metavar="N", help="pin the server to CPU N (serve --cpu)")
     parser.add_argument("--client-cpu", default=None, metavar="N", help="pin this client to CPU N")
+    parser.add_argument("--rig", default=None, metavar="FILE", help="serve a CAN driver's rig file instead of the emulator (e.g. emulated motors)")
     args = parser.parse_args(argv)
     notes = []
     if args.client_cpu is not None:
@@ -214,7 +220,8 @@ def main(argv=None) -> int:
         rows = [run_one(name, factory, args, notes, duration) for name, factory in found.items()]
     load = os.getloadavg()
     policy = "SCHED_FIFO" if args.rt else "normal priority"
-    print(f"1 kHz real time on loopback, emulator:paper, {duration:g} s trial ({int(duration * 1000)} periods), {policy}; "
+    arm_side = f"rig file {args.rig}" if args.rig else "emulator:paper"
+    print(f"1 kHz real time on loopback, {arm_side}, {duration:g} s trial ({int(duration * 1000)} periods), {policy}; "
           f"load average {load_before[0]:.2f} before, {load[0]:.2f} after, on {os.cpu_count()} CPUs (shared machine)\n")  # fmt: skip
     print("| controller | periods | deadline misses | misses % | longest miss run | jitter p50 (us) | jitter p99 (us) | jitter max (us) | overruns | late | client compute p50 / p99 (us) | compute p50 vs first row | L2_T (rad/s) |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")

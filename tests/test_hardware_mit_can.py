@@ -139,6 +139,8 @@ def test_rig_file_is_validated_with_a_message(tmp_path):
 
     example = load_rig(Path(__file__).parents[1] / "docs" / "rig.example.yaml")  # the bring-up guide's file
     assert example.torque_limit == (15.0, 4.0) and example.interface == "socketcan" and example.emulate is None
+    rehearsal = load_rig(Path(__file__).parents[1] / "docs" / "rig-emulated.yaml")
+    assert rehearsal.emulate == {"scenario": "paper"} and rehearsal.interface == "virtual"
 
 
 def test_the_core_and_the_driver_package_import_no_can_library():
