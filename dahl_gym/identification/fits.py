@@ -187,7 +187,7 @@ def check_log(t: np.ndarray, q: np.ndarray, tau: np.ndarray, what: str = "log") 
     """Check a log's arrays; return its period (s). Raises IdentificationError naming the problem."""
     for name, arr in (("t", t), ("q", q), ("tau", tau)):
         if not np.all(np.isfinite(arr)):
-            bad = int(np.flatnonzero(~np.isfinite(np.asarray(arr).reshape(len(t), -1)).any(axis=1))[0])
+            bad = int(np.flatnonzero((~np.isfinite(np.asarray(arr).reshape(len(t), -1))).any(axis=1))[0])
             raise IdentificationError(f"{what}: NaN or inf in {name} at row {bad + 1} (t = {t[bad] if np.isfinite(t[bad]) else 'NaN'})")
     if len(t) < 100:
         raise IdentificationError(f"{what}: only {len(t)} samples")
@@ -399,8 +399,6 @@ def fit_friction_curve(plateaus: list[Plateau], joint: int, stribeck: bool | Non
     n_pos = sum(p.velocity > 0 for p in mine)
     n_neg = sum(p.velocity < 0 for p in mine)
     speeds = np.array([abs(p.velocity) for p in mine])
-    if mine and speeds.max() < 10 * SETTLE_TRAVEL:  # nothing moved more than presliding
-        raise IdentificationError(f"friction log: joint {joint + 1} never left presliding (fastest plateau {speeds.max():.2g} rad/s)")
     if n_pos < MIN_PLATEAUS or n_neg < MIN_PLATEAUS:
         if not mine:
             raise IdentificationError(f"friction log: joint {joint + 1} never left presliding (no plateau of steady sliding found)")

@@ -1,0 +1,232 @@
+"""dahl_gym.identification: the fits recover a known plant, the intervals cover the truth,
+the model file round-trips and is checked, bad logs are refused with nothing written, and
+--model / model= reach the controllers."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import dahl_gym  # noqa: F401 (registers the envs)
+from baselines import make_controller
+from dahl_gym.arm import open_arm
+from dahl_gym.identification import IdentifiedModel, ModelFileError, load_model
+from dahl_gym.identification.report import identify
+from dahl_gym.params import ArmParams, DahlParams
+from dahl_gym.scenarios import get_scenario
+from dahl_gym_cli import main
+
+pytest.importorskip("scipy")
+
+PAPER_LAB_IO = Path(dahl_gym.__file__).parent / "data" / "identification" / "paper-lab-io.yaml"
+
+
+def truth_values(scenario) -> dict[str, float]:
+    truth = get_scenario(scenario).truth_params()
+    out = {f"arm.{k}": getattr(truth.arm, k) for k in ("inertia_11", "inertia_22", "coupling", "gravity_moment_1", "gravity_moment_2")}
+    for j in range(2):
+        p = f"friction.joint{j + 1}."
+        out |= {p + "sigma0": truth.friction.sigma0[j], p + "coulomb_positive": truth.friction.coulomb[j],
+                p + "coulomb_negative": truth.coulomb_negative[j], p + "viscous": truth.friction.viscous[j]}  # fmt: skip
+    return out
+
+
+@pytest.fixture(scope="module")
+def identified(tmp_path_factory) -> tuple[IdentifiedModel, Path]:
+    """One whole identification of the paper plant seen through lab's sensing and actuation."""
+    out = tmp_path_factory.mktemp("ident") / "my_arm"
+    model = identify(open_arm("sim", scenario=str(PAPER_LAB_IO), rng=0), out=out, seed=0, progress=False)
+    return model, out
+
+
+def test_known_plant_recovered(identified):
+    model, out = identified
+    truth = truth_values(PAPER_LAB_IO)
+    est = model.estimates()
+    for key, value in truth.items():
+        assert est[key].value == pytest.approx(value, rel=0.02), key
+    inside = sum(est[k].ci95[0] <= v <= est[k].ci95[1] for k, v in truth.items())
+    assert inside >= 0.9 * len(truth)
+    # nothing outside the paper's model class is reported as identified
+    assert not [k for k, e in est.items() if k not in truth and e.source == "identified"]
+    assert model.experiments["fit_compute_s"] < 10.0
+    assert model.validation["torque_rms_relative"][0] < 0.05
+    for name in ("model.yaml", "report.md", "data/friction.csv", "data/presliding.csv", "data/rigid_body.csv",
+                 "figures/friction_joint1.png", "figures/friction_joint2.png", "figures/presliding.png", "figures/validation.png"):
+        assert (out / name).is_file(), name
+    assert not list(out.parent.glob(".my_arm.*"))  # no staging folder left
+
+
+@pytest.mark.slow
+def test_intervals_cover_the_truth_over_seeds(tmp_path):
+    truth = truth_values(PAPER_LAB_IO)
+    inside = total = 0
+    for seed in range(10):
+        model = identify(open_arm("sim", scenario=str(PAPER_LAB_IO), rng=seed), out=tmp_path / f"s{seed}", seed=seed, progress=False)
+        for key, value in truth.items():
+            e = model.estimates()[key]
+            assert e.value == pytest.approx(value, rel=0.02), (seed, key)
+            inside += e.ci95[0] <= value <= e.ci95[1]
+            total += 1
+    assert inside >= 0.9 * total
+
+
+def test_model_file_round_trip(identified, tmp_path):
+    model, out = identified
+    loaded = load_model(out / "model.yaml")
+    assert loaded.estimates() == model.estimates()
+    assert loaded.arm_params() == model.arm_params() and loaded.dahl_params() == model.dahl_params()
+    again = tmp_path / "again.yaml"
+    again.write_text(loaded.to_yaml())
+    assert load_model(again).estimates() == model.estimates()
+    assert load_model(out).path == str(out / "model.yaml")  # a folder means its model.yaml
+
+
+def _edit(src: Path, dst: Path, old: str, new: str) -> Path:
+    text = src.read_text()
+    assert old in text
+    dst.write_text(text.replace(old, new, 1))
+    return dst
+
+
+@pytest.mark.parametrize(
+    "old, new, message",
+    [
+        ("  inertia_11:\n", "  inertia_33:\n", "arm.inertia_33: unknown key"),
+        ("unit: Nm/rad", "unit: N/rad", "friction.joint1.sigma0.unit: wrong unit"),
+        ("    sigma0:\n      value: ", "    sigma0:\n      value: -", "friction.joint1.sigma0: must be > 0 (a stiffness)"),
+        ("format: dahl-gym-model/1", "format: dahl-gym-model/1\ncolour: red", "colour: unknown key"),
+    ],
+)
+def test_bad_model_file(identified, tmp_path, old, new, message):
+    _, out = identified
+    bad = _edit(out / "model.yaml", tmp_path / "bad.yaml", old, new)
+    with pytest.raises(ModelFileError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        load_model(bad)
+    assert main(["reproduce", "--model", str(bad), "--out", str(tmp_path / "rep")]) == 2
+    assert not (tmp_path / "rep").exists()
+
+
+def _log_with(src: Path, dst: Path, change) -> Path:
+    lines = src.read_text().splitlines()
+    dst.write_text("\n".join(change(lines)) + "\n")
+    return dst
+
+
+def _drop_column(lines, name):
+    header = lines[0].split(",")
+    i = header.index(name)
+    return [",".join(c for k, c in enumerate(line.split(",")) if k != i) for line in lines]
+
+
+def _set_cell(lines, row, column, value):
+    header = lines[0].split(",")
+    cells = lines[row].split(",")
+    cells[header.index(column)] = value
+    return lines[:row] + [",".join(cells)] + lines[row + 1 :]
+
+
+def _keep_rows(lines, fraction):
+    return lines[: 1 + int(fraction * (len(lines) - 1))]
+
+
+def _freeze_joint(lines, joint):
+    """Joint ``joint``'s position held at its first value (it never slid)."""
+    header = lines[0].split(",")
+    i = header.index(f"q{joint}")
+    first = lines[1].split(",")[i]
+    out = [lines[0]]
+    for line in lines[1:]:
+        cells = line.split(",")
+        cells[i] = first
+        out.append(",".join(cells))
+    return out
+
+
+@pytest.mark.parametrize(
+    "experiment, change, message",
+    [
+        ("friction", lambda ls: _drop_column(ls, "tau2"), "missing column(s) tau2"),
+        ("friction", lambda ls: _set_cell(ls, 500, "q1", "nan"), "NaN or inf"),
+        ("friction", lambda ls: _set_cell(ls, 500, "t", "0.5004"), "time is not uniform"),
+        ("friction", lambda ls: _keep_rows(ls, 0.75), "too few plateaus"),
+        ("friction", lambda ls: _freeze_joint(ls, 2), "joint 2 never left presliding"),
+        ("presliding", lambda ls: _drop_column(ls, "q2"), "missing column(s) q2"),
+    ],
+)
+def test_bad_log_refused_and_nothing_written(identified, tmp_path, capsys, experiment, change, message):
+    _, out = identified
+    src = out / "data" / f"{experiment}.csv"
+    bad = _log_with(src, tmp_path / "bad.csv", change)
+    target = tmp_path / "fit"
+    assert main(["identify", "--log", str(bad), "--experiment", experiment, "--out", str(target), "--no-progress"]) == 2
+    assert message in capsys.readouterr().err
+    assert not target.exists() and not list(tmp_path.glob(".fit.*"))
+
+
+def test_fit_from_a_log(identified, tmp_path):
+    """--log: the recorded friction log alone gives the same friction numbers."""
+    model, out = identified
+    target = tmp_path / "from_log"
+    assert main(["identify", "--log", str(out / "data" / "friction.csv"), "--experiment", "friction", "--out", str(target), "--no-progress"]) == 0
+    fitted = load_model(target)
+    for j in (1, 2):
+        key = f"friction.joint{j}.coulomb_positive"
+        assert fitted.estimates()[key].value == pytest.approx(model.estimates()[key].value, rel=2e-3)
+    assert fitted.arm["inertia_11"].source == "nominal"
+
+
+def test_model_reaches_the_controllers_and_envs(identified, tmp_path):
+    model, out = identified
+    path = str(out / "model.yaml")
+    for name in ("id-static", "id-dahl", "pd-static", "pd-dahl", "pd-dahl+dob"):
+        c = make_controller(name, model=path)
+        base = getattr(c, "baseline", c)
+        assert base.arm == model.arm_params() and base.friction == model.dahl_params()
+    # an exported policy's base is rebuilt from gains(), which carries the model
+    c = make_controller("pd-dahl", model=path)
+    rebuilt = make_controller("pd-dahl", **c.gains())
+    assert rebuilt.arm == c.arm and rebuilt.friction == c.friction
+    assert "model" not in make_controller("pd-dahl").gains()
+    env = gym.make("DahlArmResidual-v0", scenario="lab", model=path, observe_disturbance=True)
+    control = env.unwrapped.core.control
+    assert control.baseline.arm == model.arm_params() and control.observer.arm == model.arm_params()
+    env.close()
+    # the CLI: reproduce with --model differs from the paper model on the same rig
+    assert main(["reproduce", "--scenario", "lab", "--model", path, "--out", str(tmp_path / "rep")]) == 0
+
+
+def test_scenario_base_model(identified, tmp_path):
+    model, out = identified
+    shutil.copy(out / "model.yaml", tmp_path / "model.yaml")
+    (tmp_path / "rig.yaml").write_text("name: around-my-arm\nbase_model: model.yaml\nmismatch:\n  payload: 0.1\n")
+    scenario = get_scenario(tmp_path / "rig.yaml")
+    assert scenario.nominal() == (model.arm_params(), model.dahl_params())
+    assert scenario.truth_params().arm == model.arm_params().with_payload(0.1)
+    env = gym.make("DahlArmResidual-v0", scenario=str(tmp_path / "rig.yaml"))
+    assert env.unwrapped.core.control.baseline.arm == model.arm_params()  # the controllers default to it
+    env.close()
+    (tmp_path / "bad.yaml").write_text("name: x\nbase_model: missing.yaml\n")
+    with pytest.raises(ValueError, match="base_model: .*no such model file"):
+        get_scenario(tmp_path / "bad.yaml")
+
+
+@pytest.mark.parametrize("name", ["id-static", "pd-static", "id-dahl", "pd-dahl"])
+def test_asymmetric_coulomb_levels(name):
+    """fc+ forward, fc- back: the static terms directly, the Dahl ones through the observer's bound."""
+    sym = DahlParams()
+    asym = DahlParams(coulomb=(1.5, 1.0), coulomb_negative=(0.5, 0.8))
+    for sign, level in ((1.0, asym.coulomb), (-1.0, asym.coulomb_negative)):
+        q, qdot = np.zeros((1, 2)), np.full((1, 2), sign * 0.5)
+        torques = {}
+        for label, fr in (("sym", sym), ("asym", asym)):
+            c = make_controller(name, friction=fr, arm=ArmParams())
+            c.reset(1)
+            for _ in range(200):  # the observers relax to their bound at constant speed
+                torques[label] = c.step(qdot, np.zeros((1, 2)), q, qdot)
+        expected = sign * (np.asarray(level) - np.asarray(sym.coulomb))
+        np.testing.assert_allclose(torques["asym"] - torques["sym"], expected[None, :], atol=1e-6)
