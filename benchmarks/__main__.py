@@ -40,7 +40,8 @@ FULL = dict(
     vector_envs=64,
     vector_steps=300,
     duration=10.0,
-    rigs={label: rig for label, rig in RIGS.items() if label != "paper"},
+    # randomized: seed 0 and the hard draw 4 here (seeds 0-5: python -m benchmarks.convergence --rigs)
+    rigs={label: rig for label, rig in RIGS.items() if label != "paper" and (rig[0] != "randomized" or rig[1] in (0, 4))},
     eval_entries=5,
     eval_seeds=5,
 )
@@ -174,8 +175,8 @@ def accuracy_speed_table(sizes: dict, repeat: int) -> str:
     columns: dict[str, list[str]] = {}  # column -> the rigs it takes the worst of
     for rig in sizes["rigs"]:
         columns.setdefault(rig.split(",")[0], []).append(rig)
-    seeds = [RIGS[r][1] for r in columns.get("randomized", [])]
-    heads = [f"randomized, seeds {min(seeds)}-{max(seeds)}" if name == "randomized" and len(seeds) > 1 else name for name in columns]
+    seeds = ", ".join(str(RIGS[r][1]) for r in columns.get("randomized", []))
+    heads = [f"randomized, seeds {seeds} (worst)" if name == "randomized" else name for name in columns]
     lab = get_scenario("lab").truth_params()
     big = sizes["num_envs"][-1]
     steps = sizes["plant_steps"][big]

@@ -226,6 +226,7 @@ def open_loop_table(num_envs: int = 32, steps: int = 2000) -> str:
         from dahl_gym.scenarios import get_scenario
 
         plants["lab truth (LuGre, Stribeck, ripple)"] = get_scenario("lab").truth_params()
+        plants["rig-a truth (strong, wide Stribeck)"] = get_scenario(SCENARIO_DATA / "rig-a.yaml").truth_params()
     except Exception as exc:  # the scenarios are written elsewhere
         print(f"(lab scenario not available: {exc})")
     lines = [f"| plant, torques | {' | '.join(SETTINGS)} |", "|---|" + "---:|" * len(SETTINGS)]
