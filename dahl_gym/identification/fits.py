@@ -40,6 +40,8 @@ FILTER_CUTOFF = 10.0
 HAC_LAGS = 30
 #: Travel discarded at the start of each plateau so the bristle is saturated, rad.
 SETTLE_TRAVEL = 0.008
+#: A plateau's smoothed velocity stays within this fraction (+ 0.003 rad/s) of its level.
+PLATEAU_TOLERANCE = 0.08
 #: At least this many plateaus per joint and direction.
 MIN_PLATEAUS = 12
 #: Shortest steady part kept, s.
@@ -235,7 +237,27 @@ def rigid_body_data(t, q, tau, friction, gravity=9.81, edge=0.5, decimate=10, pa
     # friction along the path, then the same zero-phase filter as the torque
     tau_rigid = sp.signal.filtfilt(b, a, tau - friction_along_path(path, qdot, friction), axis=0)
     keep = slice(int(edge / dt), len(t) - int(edge / dt), decimate)
-    return regressor(q_f[keep], qdot[keep], qddot[keep], gravity), tau_rigid[keep]
+    Y = regressor(q_f[keep], qdot[keep], qddot[keep], gravity)
+    if not POSITION_HARMONICS:
+        return Y, tau_rigid[keep]
+    # nuisance: a Coulomb level that varies with position, (z / z_ss) (a sin kq + b cos kq),
+    # k = 1..POSITION_HARMONICS per joint, through the same filter
+    cols = []
+    for j in range(2):
+        f = friction[j]
+        shape = f["sigma0"] * bristle_path(path[:, j], f["sigma0"], f["coulomb_positive"], f["coulomb_negative"]) / (
+            0.5 * (f["coulomb_positive"] + f["coulomb_negative"]))
+        for k in range(1, POSITION_HARMONICS + 1):
+            for trig in (np.sin, np.cos):
+                col = np.zeros((len(t), 2))
+                col[:, j] = shape * trig(k * q_f[:, j])
+                cols.append(sp.signal.filtfilt(b, a, col, axis=0)[keep])
+    return np.concatenate([Y, np.stack(cols, axis=-1)], axis=-1), tau_rigid[keep]
+
+
+#: Harmonics per revolution of the position-dependent Coulomb level the rigid-body fit
+#: absorbs as a nuisance (0: none).
+POSITION_HARMONICS = 4
 
 
 #: Width of the play operator of the path-sensitivity refit, in encoder counts (estimated
@@ -269,24 +291,25 @@ def fit_rigid_body_log(t, q, tau, friction, gravity: float = 9.81) -> Fit:
 
 def fit_rigid_body(Y: np.ndarray, y: np.ndarray, lags: int = HAC_LAGS) -> Fit:
     """Weighted least squares of ``y = Y theta`` (both joints' rows), Newey-West covariance."""
-    n = Y.shape[0]
+    n, p = Y.shape[0], Y.shape[2]
     if n < 50:
         raise IdentificationError(f"rigid-body log: only {n} usable samples after filtering")
-    X, b = Y.reshape(-1, 5), y.reshape(-1)
+    X, b = Y.reshape(-1, p), y.reshape(-1)
     theta0 = np.linalg.lstsq(X, b, rcond=None)[0]
     resid0 = (y - Y @ theta0)
     sigma = np.sqrt(np.mean(resid0**2, axis=0)) + 1e-12
     w = 1.0 / sigma**2  # per joint
-    Xw = (Y * np.sqrt(w)[None, :, None]).reshape(-1, 5)
+    Xw = (Y * np.sqrt(w)[None, :, None]).reshape(-1, p)
     bw = (y * np.sqrt(w)[None, :]).reshape(-1)
-    if np.linalg.matrix_rank(Xw) < 5:
+    if np.linalg.matrix_rank(Xw[:, :5]) < 5:
         raise IdentificationError("rigid-body log: the motion does not excite all five base parameters (rank-deficient regressor)")
     theta = np.linalg.lstsq(Xw, bw, rcond=None)[0]
     resid = y - Y @ theta
-    bread = np.linalg.inv(Xw.T @ Xw)
+    bread = np.linalg.pinv(Xw.T @ Xw)
     scores = np.einsum("njp,nj->np", Y * w[None, :, None], resid)  # per time sample
-    cov = bread @ newey_west(scores, lags) @ bread * (2 * n) / (2 * n - 5)
-    return _summary(RIGID_NAMES, theta, cov, n - 5, rms=np.sqrt(np.mean(resid**2, axis=0)).tolist(), weights_sigma=sigma.tolist())
+    cov = bread @ newey_west(scores, lags) @ bread * (2 * n) / (2 * n - p)
+    return _summary(RIGID_NAMES, theta[:5], cov[:5, :5], n - p, rms=np.sqrt(np.mean(resid**2, axis=0)).tolist(),
+                    weights_sigma=sigma.tolist(), nuisance=theta[5:].tolist())  # fmt: skip
 
 
 # --- friction plateaus -----------------------------------------------------------------
@@ -312,7 +335,7 @@ def find_plateaus(t, q, tau, settle_travel: float = SETTLE_TRAVEL, min_steady: f
     """Constant-velocity plateaus of each joint (the other joint still) in a friction log.
 
     A plateau: a stretch of one-signed motion where the smoothed velocity stays within
-    5 % (+ 0.002 rad/s) of one level (the longest such stretch) for at least 0.3 s; its steady part starts after
+    8 % (+ 0.003 rad/s) of one level (the longest such stretch) for at least 0.3 s; its steady part starts after
     ``settle_travel`` rad of travel (and 0.1 s) and ends 0.05 s before the plateau does.
     """
     dt = check_log(t, q, tau, "friction log")
@@ -327,10 +350,10 @@ def find_plateaus(t, q, tau, settle_travel: float = SETTLE_TRAVEL, min_steady: f
                     continue
                 seg = sign * v[a:b]
                 # the plateau: the level (among the run's quantiles) held longest within
-                # 5 % + 0.002 rad/s (a move merged into the run is short and never flat)
+                # PLATEAU_TOLERANCE + 0.003 rad/s (a move merged into the run is never flat that long)
                 best = (0, 0)
                 for level in np.quantile(seg, np.linspace(0.05, 0.95, 19)):
-                    for s, e in _runs(np.abs(seg - level) <= 0.05 * level + 0.002):
+                    for s, e in _runs(np.abs(seg - level) <= PLATEAU_TOLERANCE * level + 0.003):
                         if e - s > best[1] - best[0]:
                             best = (s, e)
                 runs = [(a + best[0], a + best[1])] if (best[1] - best[0]) * dt >= 0.3 else []
