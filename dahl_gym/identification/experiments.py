@@ -35,6 +35,8 @@ from ..defaults import TORQUE_LIMIT
 from ..params import ArmParams, DahlParams
 from .fits import SETTLE_TRAVEL, IdentificationError
 
+#: How far from the plan's start (q = 0) the arm may be at its first sample, rad.
+START_TOLERANCE = 0.05
 #: Plateau speeds per direction, rad/s (log-spaced, 12).
 FRICTION_SPEEDS = tuple(float(v) for v in np.geomspace(0.005, 2.0, 12))
 #: Steady time kept on each plateau after the settle travel, s.
@@ -128,6 +130,11 @@ class ExperimentLoop:
     def step(self, w_d, wdot_d, q, qdot) -> np.ndarray:
         q, qdot = np.asarray(q, dtype=np.float64)[0], np.asarray(qdot, dtype=np.float64)[0]
         p, k, lim = self.plan, min(self.k, self.plan.q_ref.shape[0] - 1), self.limits
+        if k == 0 and np.any(np.abs(q - p.q_ref[0]) > START_TOLERANCE):
+            raise IdentificationError(
+                f"{p.name} experiment: the arm is at q = ({q[0]:.3f}, {q[1]:.3f}) rad; every plan starts at rest at "
+                f"q = 0 (hanging down): bring it there (within {START_TOLERANCE} rad) first"
+            )
         for j in range(2):
             if abs(q[j]) > lim.joint_range[j] + 0.05 or abs(qdot[j]) > lim.velocity[j] * 1.5:
                 raise IdentificationError(
