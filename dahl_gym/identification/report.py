@@ -305,7 +305,7 @@ def _figures(result: Fits, model: IdentifiedModel, logs: dict[str, Log], validat
             part = _presliding_parts(log, j)
             q, tau = log.q[part, j], log.tau[part, j]
             theta = result.rigid.value if result.rigid is not None else _NOMINAL_THETA
-            q_f, qd, qdd, _ = fits.filtered_motion(log.q[part], log.tau[part], float(log.t[1] - log.t[0]), cutoff=50.0)
+            q_f, qd, qdd, _ = fits.filtered_motion(log.q[part], log.tau[part], float(log.t[1] - log.t[0]), cutoff=fits.PRESLIDING_CUTOFF)
             r = tau - fits.regressor(q_f, qd, qdd)[:, j] @ theta
             ax.plot(1e3 * (q - q[0]), r, ".", ms=1, alpha=0.4, label="measured (rigid body removed)")
             pr = result.presliding[j]
