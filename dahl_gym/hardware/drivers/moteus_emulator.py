@@ -99,6 +99,8 @@ class EmulatedMoteus:
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
         self.reset()
+        self.rig.apply(np.zeros((1, 2)))  # compile / load the plant's kernels now, not inside a bounded wait
+        self.reset()
 
     def reset(self, q0=None, seed: int | None = None) -> None:
         with self._lock:
