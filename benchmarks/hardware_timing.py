@@ -53,7 +53,7 @@ import numpy as np
 
 from baselines import make_controller
 from dahl_gym.defaults import TORQUE_LIMIT
-from dahl_gym.hardware import UdpArm
+from dahl_gym.hardware import ArmError, UdpArm
 from dahl_gym.runner import run_trial
 from dahl_gym_cli.run import find_policy_loader
 from dahl_gym.hardware.launch import ServerProcess
@@ -158,7 +158,13 @@ def run_one(name: str, factory, args, notes: list[str], duration: float | None =
                     memory["start"] = (rss_kib(pid), rss_kib())
                 sampler = threading.Thread(target=sample, daemon=True)
                 sampler.start()
-            result = run_trial(controller, arm, duration=duration)
+            try:
+                result = run_trial(controller, arm, duration=duration)
+            except ArmError as exc:  # a fault of the arm side (e.g. a driver's lost replies): a note, not a crash
+                notes.append(f"{name}: {exc}; the server said: {server.stderr.strip().splitlines()[-1:]}")
+                if floor is not None:
+                    floor.kill()
+                return None
             memory["end"] = (rss_kib(pid), rss_kib())
             if sampler is not None:
                 sampler.join()
@@ -217,7 +223,11 @@ def main(argv=None) -> int:
         else:
             found, more = controllers(args, Path(tmp))
             notes += more
-        rows = [run_one(name, factory, args, notes, duration) for name, factory in found.items()]
+        rows = [row for name, factory in found.items() if (row := run_one(name, factory, args, notes, duration)) is not None]
+    if not rows:
+        for note in notes:
+            print(f"note: {note}")
+        return 1
     load = os.getloadavg()
     policy = "SCHED_FIFO" if args.rt else "normal priority"
     arm_side = f"rig file {args.rig}" if args.rig else "emulator:paper"
