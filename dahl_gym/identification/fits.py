@@ -448,8 +448,9 @@ def fit_friction_curve(plateaus: list[Plateau], joint: int, stribeck: bool | Non
     p_value = None
     if stribeck is not False:
         vmin, vmax = speeds.min(), speeds.max()
-        start = np.concatenate([th3 * [0.9, 0.9, 1.0], [1.3, max(3 * vmin, 0.02)]])
         st_bounds = ([1e-6, 1e-6, 0.0, 1.0, vmin / 4], [np.inf, np.inf, np.inf, 5.0, vmax])
+        start = np.clip(np.concatenate([th3 * [0.9, 0.9, 1.0], [1.3, max(3 * vmin, 0.02)]]),
+                        np.array(st_bounds[0]) + 1e-9, np.array(st_bounds[1]) - 1e-9)  # fmt: skip
         th5, J5, rss5 = solve(start, st_bounds)
         F = ((rss3 - rss5) / 2) / max(rss5 / (n - 5), 1e-300)
         p_value = float(sp.stats.f.sf(F, 2, n - 5))
@@ -501,6 +502,7 @@ def fit_presliding(t, q, tau, joint: int, arm_theta, friction: dict, gravity: fl
         return (sigma0 * z + sigma1 * zdot - r)[sl]
 
     sigma0_start = np.std(r) / max(np.std(qj - qj.mean()), 1e-9)
+    sigma0_start = float(np.clip(sigma0_start, 10.0, 1e7)) if np.isfinite(sigma0_start) else 1000.0
     res = sp.optimize.least_squares(residual, [sigma0_start, 0.0, 0.0], x_scale=[sigma0_start, 1.0, 1e-4],
                                     bounds=([1.0, -np.inf, -np.inf], [np.inf, np.inf, np.inf]))  # fmt: skip
     J, e = res.jac, res.fun
