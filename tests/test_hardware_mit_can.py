@@ -31,7 +31,7 @@ from dahl_gym.hardware.drivers.mit_can import (  # noqa: E402
     unpack_reply,
 )
 from dahl_gym.hardware.drivers.mit_emulator import EmulatedMitMotors  # noqa: E402
-from dahl_gym.hardware.drivers.rigfile import MIT_MODELS, MitModel, load_rig  # noqa: E402
+from dahl_gym.hardware.drivers.rigfile import MIT_MODELS, load_rig  # noqa: E402
 from dahl_gym.hardware.launch import ServerProcess  # noqa: E402
 from dahl_gym.runner import run_trial  # noqa: E402
 
