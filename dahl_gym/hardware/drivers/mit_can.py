@@ -192,6 +192,7 @@ class MitCanDriver(Driver):
         self._enabled = False
         self._q = [0.0, 0.0]
         self._qdot = [0.0, 0.0]
+        self._counts = [0, 0]  # the replies' raw 16-bit position fields (Reading.counts)
         self._torque = [0.0, 0.0]  # the reply's torque at the joint, Nm
         self._fresh = [False, False]
 
@@ -233,6 +234,7 @@ class MitCanDriver(Driver):
             self.saturated_replies += 1  # the true value may be anywhere past the range: not a measurement
             return
         d, g = joint.direction, joint.gear_ratio
+        self._counts[j] = p_raw
         self._q[j] = d * uint_to_midpoint(p_raw, model.p_max, POSITION_BITS) / g + joint.zero_offset
         self._qdot[j] = d * uint_to_midpoint(v_raw, model.v_max, FIELD_BITS) / g
         self._torque[j] = d * g * joint.torque_constant * uint_to_midpoint(i_raw, model.reply_max, FIELD_BITS)
@@ -332,8 +334,8 @@ class MitCanDriver(Driver):
         q, v = self._q, self._qdot
         if self.emulator is not None:
             tq, tv = self.emulator.truth()
-            return Reading((0, 0), (q[0], q[1]), (v[0], v[1]), tq, tv)
-        return Reading((0, 0), (q[0], q[1]), (v[0], v[1]))
+            return Reading((self._counts[0], self._counts[1]), (q[0], q[1]), (v[0], v[1]), tq, tv)
+        return Reading((self._counts[0], self._counts[1]), (q[0], q[1]), (v[0], v[1]))
 
     def _zero_frame(self, j: int) -> bytes:
         return pack_command(self.joints[j].model, 0.0, 0.0, 0.0, 0.0, 0.0)

@@ -167,6 +167,7 @@ class MoteusDriver(Driver):
             self._stop_cycle("read the state", strict=True)
 
     def read(self) -> Reading:
+        """The last cycle's replies (counts are 0: moteus reports revolutions, not counts)."""
         if not self._enabled:
             self._stop_cycle("read", strict=False)
         q, v = self._q, self._qdot
