@@ -497,19 +497,25 @@ def test_foreign_flood_of_20k_per_second_keeps_misses_within_twice_the_quiet_run
     processes for up to tens of ms with or without a flood, so a flood's effect is judged
     by the misses (the old server tripped a 10-period watchdog within 25-250 ms)."""
     periods, rate, pairs = 3000, 20_000, 3
-    quiet, flooded, sent = [], [], 0
+    flood_seconds = periods / 1000 - 1.0  # ends before the episode does: an idle unkeyed server is anyone's
+    quiet, flooded, sent, flooders = [], [], 0, []
+
+    def start_flood(_client):  # once the legitimate episode is armed: the target is the armed episode
+        # (before it arms, an unkeyed loopback server cannot tell a flood of HELLOs from a new client)
+        flooders.append(subprocess.Popen([sys.executable, "-m", "dahl_gym.hardware.faults", "flood",
+                                          f"{server.address[0]}:{server.address[1]}", str(rate), str(flood_seconds), kind],
+                                         stdout=subprocess.PIPE, text=True))  # fmt: skip
+
     with ServerProcess(["--watchdog", "1000"]) as server:
         for _ in range(pairs):
             quiet.append(_realtime_episode_under(server, periods))
-            flooder = subprocess.Popen([sys.executable, "-m", "dahl_gym.hardware.faults", "flood", f"{server.address[0]}:{server.address[1]}",
-                                        str(rate), str(periods / 1000 + 1.5), kind], stdout=subprocess.PIPE, text=True)  # fmt: skip
             try:
-                time.sleep(0.5)
-                flooded.append(_realtime_episode_under(server, periods))
+                flooded.append(_realtime_episode_under(server, periods, start_flood))
             finally:
-                sent += int(flooder.communicate(timeout=30)[0] or 0)
+                sent += sum(int(f.communicate(timeout=30)[0] or 0) for f in flooders)
+                flooders.clear()
     assert all(r["fault"] == 0 and r["periods"] == periods for r in quiet + flooded), (quiet, flooded)
-    assert sent > pairs * rate * periods / 1000
+    assert sent > 0.8 * pairs * rate * flood_seconds
     assert all(r["dropped"]["foreign"] > 0 for r in flooded)  # the flood was counted
     quiet_misses = sum(r["deadline_misses"] for r in quiet)
     flood_misses = sum(r["deadline_misses"] for r in flooded)
