@@ -559,7 +559,7 @@ def test_soak_a_million_lockstep_periods_with_flat_memory():
         sampler = threading.Thread(target=sample, daemon=True)
         client.hello()
         sampler.start()
-        result = client.episode(periods, torque=(0.0, 0.0), time_limit=150)  # ~95 s here, 110 s under load
+        result = client.episode(periods, torque=(0.0, 0.0), time_limit=600)  # 95-110 s alone, 190 s inside a full CI run
         stop.set()
         sampler.join()
     assert result["periods"] == periods, result
