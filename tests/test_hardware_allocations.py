@@ -57,4 +57,7 @@ def test_no_net_allocation_per_period_after_warm_up(name, make):
     finally:
         server.request_stop()
         thread.join(10)
-    assert growth < MEASURED / 10, f"{name}: {growth} bytes more after {MEASURED} periods ({growth / MEASURED:.2f} B/period)"
+    # One object kept per period would be >= 50 B x MEASURED (150 KB; the leak this guards
+    # against was 112 B/period); a few hundred bytes are one-off (the bus's threads, dict
+    # resizes) and were seen once in CI (356 B), so the bound is 4 KB in all.
+    assert growth < 4096, f"{name}: {growth} bytes more after {MEASURED} periods ({growth / MEASURED:.2f} B/period)"
