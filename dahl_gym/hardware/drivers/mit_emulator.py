@@ -25,10 +25,11 @@ import time
 import numpy as np
 
 from .mit_can import ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, SET_ZERO, pack_reply, require_can, unpack_command
+from .emulated_plant import EmulatedPlant
 from .rigfile import RigConfig
 
 
-class EmulatedMitMotors:
+class EmulatedMitMotors(EmulatedPlant):
     """The two motors of ``rig`` answering on its virtual bus (see the module docstring)."""
 
     def __init__(self, rig: RigConfig, scenario="paper", seed: int = 0, temperature: int | None = None) -> None:
@@ -68,17 +69,6 @@ class EmulatedMitMotors:
         self.reset()
 
     # --- the plant --------------------------------------------------------------------
-    def reset(self, q0=None, seed: int | None = None) -> None:
-        with self._lock:
-            seed = self.seed if seed is None else int(seed)
-            self.rig = self._rig_type(self.scenario, num_envs=1, rng=seed)
-            if q0 is not None:
-                self.rig.reset(q0=np.asarray(q0, dtype=np.float64), seed=seed)
-            self._pending = [None, None]
-
-    def truth(self):
-        q, v = self.rig.plant.q[0], self.rig.plant.qdot[0]
-        return (float(q[0]), float(q[1])), (float(v[0]), float(v[1]))
 
     def motor_state(self, j: int) -> tuple[float, float]:
         """(position rad, velocity rad/s) of motor j's output shaft."""

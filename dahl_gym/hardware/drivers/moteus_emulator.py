@@ -22,6 +22,7 @@ import threading
 
 import numpy as np
 
+from .emulated_plant import EmulatedPlant
 from .rigfile import RigConfig
 
 MODE, POSITION, VELOCITY, TORQUE, FAULT = 0x000, 0x001, 0x002, 0x003, 0x00F
@@ -69,7 +70,7 @@ def encode_response(values: dict[int, tuple[int, float]]) -> bytes:
     return bytes(out)
 
 
-class EmulatedMoteus:
+class EmulatedMoteus(EmulatedPlant):
     """Two moteus boards of ``rig`` on its virtual bus (see the module docstring)."""
 
     def __init__(self, rig: RigConfig, scenario="paper", seed: int = 0) -> None:
@@ -102,17 +103,6 @@ class EmulatedMoteus:
         self.rig.apply(np.zeros((1, 2)))  # compile / load the plant's kernels now, not inside a bounded wait
         self.reset()
 
-    def reset(self, q0=None, seed: int | None = None) -> None:
-        with self._lock:
-            seed = self.seed if seed is None else int(seed)
-            self.rig = self._rig_type(self.scenario, num_envs=1, rng=seed)
-            if q0 is not None:
-                self.rig.reset(q0=np.asarray(q0, dtype=np.float64), seed=seed)
-            self._pending = [None, None]
-
-    def truth(self):
-        q, v = self.rig.plant.q[0], self.rig.plant.qdot[0]
-        return (float(q[0]), float(q[1])), (float(v[0]), float(v[1]))
 
     def start(self) -> "EmulatedMoteus":
         self._thread = threading.Thread(target=self._serve, name="emulated-moteus", daemon=True)
