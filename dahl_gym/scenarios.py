@@ -16,7 +16,7 @@ scenario only changes the rig they run on. Parameters are addressed by dotted ke
 :class:`~dahl_gym.specs.Spec` (kind, unit, interval, meaning).
 
 Named scenarios are in :data:`SCENARIOS` (``paper``, ``lab``, ``randomized``,
-``lab-matched``); ``lab`` and ``randomized`` ship as YAML files
+``lab-matched``, ``lab-sensing``); ``lab`` and ``randomized`` ship as YAML files
 (``dahl_gym/data/scenarios/``) read with :func:`load_scenario`, as users' YAML or TOML
 files of the same shape are (``docs/scenarios.md``). The truth plant takes one route:
 :func:`pack_truth` (values -> packed arrays), the drift, :func:`unpack_truth`::
@@ -534,7 +534,7 @@ PAPER = Scenario(
     description="The paper's model as the plant (Dahl friction, no other effect), ideal sensing, no limits.",
 )
 
-#: Registered scenarios by name (``paper``, ``lab``, ``randomized``, ``lab-matched``).
+#: Registered scenarios by name (``paper``, ``lab``, ``randomized``, ``lab-matched``, ``lab-sensing``).
 SCENARIOS: dict[str, Scenario] = {PAPER.name: PAPER}
 
 SCENARIO_FILE_SUFFIXES = (".yaml", ".yml", ".toml")
@@ -618,10 +618,24 @@ LAB_MATCHED = replace(
 )
 SCENARIOS[LAB_MATCHED.name] = LAB_MATCHED
 
+#: The controllers' model plant itself (paper arm, paper Dahl friction: no LuGre/Stribeck
+#: effect, no mismatch, no ripple, no payload, no drift) behind ``lab``'s sensing and
+#: actuation (655 360-count encoders with differenced velocity, 16-bit DAC, 15/4 Nm, one-
+#: sample delay): the part of ``lab``'s error that no friction compensation can remove
+#: (pd-dahl: L2_T about 0.0106 rad/s on the paper trajectory).
+LAB_SENSING = Scenario(
+    name="lab-sensing",
+    description="the model plant with lab's sensing and actuation",
+    sensing=LAB.sensing,
+    actuation=LAB.actuation,
+)
+SCENARIOS[LAB_SENSING.name] = LAB_SENSING
+
 
 __all__ = [
     "LAB",
     "LAB_MATCHED",
+    "LAB_SENSING",
     "PAPER",
     "PARAMETERS",
     "RANDOMIZED",

@@ -376,7 +376,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--scenario",
         default="paper",
         metavar="NAME|FILE",
-        help="paper (default), lab, randomized, lab-matched, or a scenario file (.yaml/.yml/.toml); see docs/scenarios.md",
+        help="paper (default), lab, randomized, lab-matched, lab-sensing, or a scenario file (.yaml/.yml/.toml); see docs/scenarios.md",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the randomized draws and noise (default 0)")
     p.add_argument("--substeps", type=int, default=DEFAULT_SUBSTEPS, help=f"plant sub-steps per 1 ms (default {DEFAULT_SUBSTEPS})")
@@ -447,14 +447,14 @@ def _add_agent_parsers(sub) -> None:
     """train / evaluate / export / sweep (docs/agents.md)."""
     p = sub.add_parser(
         "train",
-        help="train a residual policy on a baseline (SAC, TD3 or PPO; extra rl)",
+        help="train a residual policy on a baseline (SAC, TD3, PPO, TQC or CrossQ; extra rl)",
         description="Train a residual policy on DahlArmResidual-v0 over --baseline on --scenario (references "
         "--reference, default family-heldout: the paper trajectory is never seen). Progress bar, TensorBoard logs "
         "(if installed), evaluation by L2_T on --eval-scenario every eval_freq steps (best model kept), "
         "checkpoints, --resume, a wall-clock --budget-min and a final summary line. Ctrl-C saves a checkpoint "
         "(exit 130). Hyperparameters: agents/hyperparams/ALGO.yml, overridden by --hp key=value.",
     )
-    p.add_argument("--algo", default="sac", choices=("sac", "td3", "ppo"), help="algorithm (default sac)")
+    p.add_argument("--algo", default="sac", choices=("sac", "td3", "ppo", "tqc", "crossq"), help="algorithm (default sac)")
     p.add_argument("--baseline", default="pd-dahl", help="base controller (default pd-dahl)")
     p.add_argument("--scenario", default="lab,randomized", metavar="NAME|FILE[,...]",
                    help="training scenario, or a mixture of rows 'NAME[:ROWS],...' (default lab,randomized: half the rows "

@@ -14,6 +14,7 @@ from dahl_gym.rig import Rig
 from dahl_gym.scenarios import (
     LAB,
     LAB_MATCHED,
+    LAB_SENSING,
     PAPER,
     PARAMETERS,
     RANDOMIZED,
@@ -243,9 +244,10 @@ def test_plant_params_and_the_sections_share_one_validation(name):
 
 
 def test_registry_and_unknown_names():
-    assert list(SCENARIOS) == ["paper", "lab", "randomized", "lab-matched"]
+    assert list(SCENARIOS) == ["paper", "lab", "randomized", "lab-matched", "lab-sensing"]
     assert get_scenario("lab") is LAB and get_scenario("lab-matched") is LAB_MATCHED
-    with pytest.raises(ParameterError, match="valid names: paper, lab, randomized, lab-matched"):
+    assert get_scenario("lab-sensing") is LAB_SENSING
+    with pytest.raises(ParameterError, match="valid names: paper, lab, randomized, lab-matched, lab-sensing"):
         get_scenario("labb")
 
 
@@ -458,7 +460,7 @@ def test_to_dict_round_trips_through_yaml_and_json(tmp_path, scenario):
         ("mismatch:\n  payload: true\n", "mismatch.payload: expected a number"),
         ("mismatch: 3\n", "mismatch: expected a mapping"),
         ("mismatch:\n  inertia_11: -0.9\n  inertia_22: 1.0\n  coupling: 0.5\n", "not positive definite"),
-        ("base: nowhere\n", "base: must be one of paper, lab, randomized, lab-matched"),
+        ("base: nowhere\n", "base: must be one of paper, lab, randomized, lab-matched, lab-sensing"),
         ("randomize:\n  friction:\n    static_ratio: [1.5, 1.2]\n", "randomize.friction.static_ratio: low"),
         ("randomize:\n  friction:\n    static_ratio: [0.5, 1.2]\n", "randomize.friction.static_ratio (low): must be >= 1"),
         ("randomize:\n  sensing:\n    velocity: [0, 1]\n", "randomize.sensing.velocity: this parameter cannot be randomized"),
@@ -601,3 +603,23 @@ def test_draws_cover_their_ranges_integers_included():
     assert np.median(counts) == pytest.approx(np.sqrt(65536 * 1048576), rel=0.1)  # log-uniform
     payload = draws["mismatch.payload"]
     assert 0 <= payload.min() < 0.01 and 0.19 < payload.max() <= 0.2
+
+
+def test_lab_sensing_is_the_model_plant_with_labs_sensing_and_actuation():
+    """lab-sensing: the paper plant (no friction effect, mismatch, ripple, payload, drift)
+    with lab's encoders, differenced velocity, DAC, limits and delay; pd-dahl's L2_T on
+    the paper trajectory is the floor no friction compensation can remove (~0.0106)."""
+    from baselines import make_controller
+    from dahl_gym.runner import run_trial
+
+    s = get_scenario("lab-sensing")
+    assert s is LAB_SENSING and not s.randomized and s.base_model is None
+    assert s.sensing == LAB.sensing and s.actuation == LAB.actuation
+    assert s.sensing.encoder_counts == (655360, 655360) and s.sensing.velocity == "difference"
+    assert s.actuation.torque_limit == (15.0, 4.0) and s.actuation.dac_bits == 16 and s.actuation.delay == 1
+    for section in ("friction", "ripple", "mismatch"):
+        assert getattr(s, section) == getattr(PAPER, section)
+    np.testing.assert_array_equal(s.truth_params().friction_array(), PAPER.truth_params().friction_array())
+    assert s.truth_params().arm == PAPER.truth_params().arm
+    value = float(run_trial(make_controller("pd-dahl"), "lab-sensing").l2t()[0])
+    assert value == pytest.approx(0.0106, rel=0.03)
