@@ -17,7 +17,8 @@ from dahl_gym import defaults
 from dahl_gym.yamlio import YamlError, load_yaml
 
 HYPERPARAMS_DIR = Path(__file__).with_name("hyperparams")
-ALGOS = ("sac", "td3", "ppo")
+#: SB3 (sac, td3, ppo) and sb3-contrib (tqc, crossq) algorithms, each with a file here.
+ALGOS = ("sac", "td3", "ppo", "tqc", "crossq")
 ENV_ID = "DahlArmResidual-v0"
 
 #: dahl-gym keys that are not SB3 arguments.
@@ -35,7 +36,8 @@ TRAINING_KEYS = {
     "noise_std": "TD3 exploration noise std (fraction of the residual bound)",
 }
 #: Arguments of the residual env settable from the hyperparameters.
-ENV_KEYS = ("residual_scale", "action_period", "torque_penalty", "termination_penalty", "duration", "observe_disturbance", "residual_gate")
+ENV_KEYS = ("residual_scale", "action_period", "torque_penalty", "termination_penalty", "duration", "observe_disturbance",
+            "residual_gate", "preview", "observe_previous_action")
 #: Entries a file may leave out: the project's defaults (:mod:`dahl_gym.defaults`, where the
 #: ``+dob`` reference takes its bound from too), so the residual bound is written once.
 DEFAULTS = {"residual_scale": defaults.RESIDUAL_SCALE, "action_period": defaults.ACTION_PERIOD}

@@ -1,11 +1,12 @@
-"""Training residual policies with stable-baselines3 (extra ``rl``: torch + SB3).
+"""Training residual policies with stable-baselines3 (extra ``rl``: torch + SB3 + sb3-contrib).
 
-:func:`train` is ``dahl-gym train``: SAC (default), TD3 or PPO on ``DahlArmResidual-v0``
-over a baseline and a training scenario or a mixture of rows (``lab,randomized`` with
-the ``family-heldout`` references by default, so the paper trajectory is never seen), with
+:func:`train` is ``dahl-gym train``: SAC (default), TD3, PPO, or sb3-contrib's TQC and
+CrossQ on ``DahlArmResidual-v0`` over a baseline and a training scenario or a mixture
+of rows (``lab,randomized`` with the ``family-heldout`` references by default, so the
+paper trajectory is never seen), with
 
 * the residual start: the last layer of the actor mean zero-initialised (a fresh
-  deterministic policy *is* the baseline), low initial log-std (SAC, PPO) or small
+  deterministic policy *is* the baseline), low initial log-std (SAC, TQC, CrossQ, PPO) or small
   action noise (TD3), the bounded residual of the env, VecNormalize where asked (PPO);
 * the hyperparameter files' env defaults: the disturbance observer's estimate in the
   observation (``observe_disturbance``) and the mismatch gate (``residual_gate``);
@@ -13,8 +14,13 @@ the ``family-heldout`` references by default, so the paper trajectory is never s
   TensorBoard logs (if ``tensorboard`` is installed), periodic evaluation by L2_T on the
   evaluation scenario (best model kept; the reward is not the metric), SB3's
   ``CheckpointCallback`` (model, replay buffer, VecNormalize; the newest two kept),
-  ``resume`` from a checkpoint continuing the step count, a wall-clock budget, a final
-  summary line; Ctrl-C saves a checkpoint first.
+  ``resume`` from a checkpoint continuing the step count and the wall clock, a wall-clock
+  budget (a total over all sessions of the run: a 15-min budget split by an interrupt still
+  totals 15 min), a final summary line; Ctrl-C (or :func:`set_stop_event`'s event, which a
+  sweep sets) saves a checkpoint first and marks the run interrupted, so it can be resumed;
+* the replay buffer (about 49 MB a run) kept only while the run can be resumed: a run that
+  finishes normally (steps or budget reached, not interrupted) deletes its checkpoints'
+  replay-buffer pickles (the model zips stay) unless ``keep_buffer`` (``--keep-buffer``).
 
 Run folder (``--out``)::
 
@@ -23,8 +29,13 @@ Run folder (``--out``)::
     best_model.zip        the best evaluation's model (+ best_vecnormalize.pkl)
     final_model.zip       the model at the end (+ final_vecnormalize.pkl)
     checkpoints/          ckpt_<steps>_steps.zip, ckpt_replay_buffer_<steps>_steps.pkl, ckpt_vecnormalize_<steps>_steps.pkl
-                          (SB3's CheckpointCallback names), latest.json (the newest complete one)
-    summary.json          steps, wall time, agent steps/s, env share of wall time, best L2_T
+                          (SB3's CheckpointCallback names; the replay buffers deleted once the run has
+                          finished, unless keep_buffer), latest.json (the newest complete one, its steps
+                          and the run's wall-clock seconds up to it over all sessions)
+    summary.json          steps, wall time (this session, and over all sessions), agent steps/s, env
+                          share of wall time, best and baseline L2_T on the validation set (the eval
+                          scenario's held-out family trajectories, not the paper trajectory of the
+                          tables), interrupted (true: resume it; a sweep does)
     tb/                   TensorBoard event files
 """
 
@@ -48,18 +59,36 @@ try:
     from stable_baselines3.common.noise import NormalActionNoise
     from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
     from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecNormalize
+    from sb3_contrib import TQC, CrossQ
+    from sb3_contrib.common.torch_layers import BatchRenorm
 except ImportError as exc:  # pragma: no cover - exercised only without the extra
     raise ImportError(
-        "training needs torch and stable-baselines3 (the 'rl' extra): pip install torch==2.13.0 && pip install -e '.[rl]'"
+        "training needs torch, stable-baselines3 and sb3-contrib (the 'rl' extra): pip install torch==2.13.0 && pip install -e '.[rl]'"
     ) from exc
 
 from .hyperparams import ALGOS, ENV_ID, ENV_KEYS, load_hyperparams, split_hyperparams
 from .policy_io import NumpyPolicy
 from .vec_env import DahlArmVecEnv, MixedVecEnv, parse_mixture
 
-ALGO_CLASSES = {"sac": SAC, "td3": TD3, "ppo": PPO}
+ALGO_CLASSES = {"sac": SAC, "td3": TD3, "ppo": PPO, "tqc": TQC, "crossq": CrossQ}
+#: Algorithms whose actor is SAC's squashed Gaussian (``latent_pi``, ``mu``, ``log_std``).
+SQUASHED_GAUSSIAN = (SAC, TQC, CrossQ)
 EVAL_SEED = 1_000_003  # seeds of the evaluation rows during training (never a training seed)
 EVAL_REFERENCE = "family-heldout"  # model selection never sees the paper trajectory either
+
+
+_STOP_EVENT = None  # an Event (threading or multiprocessing) that asks running Trainers to stop
+
+
+def set_stop_event(event) -> None:
+    """Trainers in this process stop (checkpoint saved, run marked interrupted) once
+    ``event.is_set()``; None: only Ctrl-C stops them. A sweep sets one per worker."""
+    global _STOP_EVENT
+    _STOP_EVENT = event
+
+
+def stop_requested() -> bool:
+    return _STOP_EVENT is not None and _STOP_EVENT.is_set()
 
 
 def tensorboard_available() -> bool:
@@ -140,13 +169,15 @@ def find_timed(venv) -> TimedVecEnv | None:
 def zero_init_actor(model) -> None:
     """Zero the last layer of the actor's mean: the deterministic action is 0 (= baseline).
 
-    SAC (without gSDE) has a state-dependent log-std head, which SB3 does not initialise
-    from ``log_std_init``; here its weights are zeroed and its bias set to ``log_std_init``,
-    so the initial exploration is small too (std ~ e^-3 of the residual bound).
+    SAC, TQC and CrossQ (without gSDE) have a state-dependent log-std head, which SB3 does
+    not initialise from ``log_std_init``; here its weights are zeroed and its bias set to
+    ``log_std_init``, so the initial exploration is small too (std ~ e^-3 of the residual
+    bound). CrossQ's BatchRenorm layers sit before the mean's last layer, so a zero last
+    layer gives 0 whatever their statistics.
     """
     policy = model.policy
     with torch.no_grad():
-        if isinstance(model, SAC):
+        if isinstance(model, SQUASHED_GAUSSIAN):
             layers = [policy.actor.mu]
             if not policy.actor.use_sde:
                 policy.actor.log_std.weight.zero_()
@@ -186,7 +217,7 @@ _ACTIVATION_NAMES = {"ReLU": "relu", "Tanh": "tanh", "ELU": "elu", "LeakyReLU": 
 def actor_modules(model) -> tuple[list, str]:
     """The modules of the deterministic actor, in order, and its output transform."""
     policy = model.policy
-    if isinstance(model, SAC):
+    if isinstance(model, SQUASHED_GAUSSIAN):
         if policy.actor.use_sde:
             raise ValueError("export of gSDE actors is not supported")
         return [*policy.actor.latent_pi, policy.actor.mu], "tanh"
@@ -198,20 +229,58 @@ def actor_modules(model) -> tuple[list, str]:
     return [*policy.mlp_extractor.policy_net, policy.action_net], "clip"
 
 
+def batch_renorm_affine(m) -> tuple[np.ndarray, np.ndarray]:
+    """A BatchRenorm layer in eval mode (what ``predict`` runs) as ``x -> a * x + c`` (float64):
+    the running statistics' normalisation, then the layer's scale and bias."""
+    mean = m.ra_mean.detach().cpu().double().numpy()
+    a = 1.0 / np.sqrt(m.ra_var.detach().cpu().double().numpy() + m.eps)
+    c = -mean * a
+    if m.affine:
+        scale, bias = m.scale.detach().cpu().double().numpy(), m.bias.detach().cpu().double().numpy()
+        a, c = scale * a, scale * c + bias
+    return a, c
+
+
 def policy_from_model(model, obs_rms=None, obs_epsilon: float = 1e-8, obs_clip: float = 10.0, metadata: dict | None = None) -> NumpyPolicy:
-    """A :class:`NumpyPolicy` equal to ``model.predict(obs, deterministic=True)``."""
+    """A :class:`NumpyPolicy` equal to ``model.predict(obs, deterministic=True)``.
+
+    BatchRenorm layers (CrossQ's actor: one before each dense layer) are affine in eval
+    mode and are folded into the dense layer after them (or, directly after one, into
+    that one), in float64, so the export stays plain dense layers.
+    """
     mods, output = actor_modules(model)
     weights, biases, acts = [], [], []
+    pending = None  # a BatchRenorm's (a, c), waiting for the next dense layer
+    after_dense = False
     for m in mods:
         if isinstance(m, torch.nn.Linear):
-            weights.append(m.weight.detach().cpu().numpy().astype(np.float32))
-            biases.append(m.bias.detach().cpu().numpy().astype(np.float32))
+            w = m.weight.detach().cpu().double().numpy()
+            b = m.bias.detach().cpu().double().numpy()
+            if pending is not None:  # W (a x + c) + b
+                a, c = pending
+                w, b, pending = w * a[None, :], w @ c + b, None
+            weights.append(w)
+            biases.append(b)
+            after_dense = True
+        elif isinstance(m, BatchRenorm):
+            a, c = batch_renorm_affine(m)
+            if after_dense:  # a (W x + b) + c
+                weights[-1], biases[-1] = a[:, None] * weights[-1], a * biases[-1] + c
+            elif pending is not None:
+                pending = (a * pending[0], a * pending[1] + c)
+            else:
+                pending = (a, c)
         elif type(m).__name__ in _ACTIVATION_NAMES:
+            after_dense = False
             if type(m).__name__ == "LeakyReLU" and m.negative_slope != 0.01:
                 raise ValueError("only LeakyReLU(0.01) is exported")
             acts.append(_ACTIVATION_NAMES[type(m).__name__])
         elif not isinstance(m, torch.nn.Identity):
             raise ValueError(f"cannot export actor module {m!r}")
+    if pending is not None:
+        raise ValueError("cannot export a BatchRenorm layer with no dense layer after it")
+    weights = [w.astype(np.float32) for w in weights]
+    biases = [b.astype(np.float32) for b in biases]
     if len(set(acts)) > 1 or len(acts) != len(weights) - 1:
         raise ValueError(f"the actor must be dense layers with one activation between them, got {acts}")
     return NumpyPolicy(
@@ -250,6 +319,9 @@ def load_run_policy(run_dir: "str | Path", which: str = "best") -> NumpyPolicy:
         "torque_limit": config["env"]["torque_limit"],
         "observe_disturbance": bool(config["env"].get("observe_disturbance", False)),
         "residual_gate": float(config["env"].get("residual_gate") or 0.0),
+        "preview": [int(v) for v in config["env"].get("preview") or []],  # offsets in samples (the env's, normalised)
+        "observe_previous_action": bool(config["env"].get("observe_previous_action", False)),
+        "duration": float(config["env"].get("duration") or 10.0),
         "train_scenario": config["scenario"],
         "eval_scenario": config["eval_scenario"],
         "reference": config["reference"],
@@ -366,15 +438,21 @@ def progress_bar(budget_s: float | None, start: float) -> ProgressBarCallback | 
 
 
 class StopCallback(BaseCallback):
-    """Stops at the wall-clock budget (s, counted from ``start``) or at ``total`` steps."""
+    """Stops at the wall-clock budget (s over all sessions: ``elapsed_before`` s before this
+    session, which started at ``start``), at ``total`` steps, or when a stop is requested
+    (:func:`set_stop_event`; reason ``interrupt``)."""
 
-    def __init__(self, total: int, budget_s: float | None, start: float) -> None:
+    def __init__(self, total: int, budget_s: float | None, start: float, elapsed_before: float = 0.0) -> None:
         super().__init__()
         self.total, self.budget_s, self.start = total, budget_s, start
+        self.elapsed_before = float(elapsed_before)
         self.reason = "steps"
 
     def _on_step(self) -> bool:
-        if self.budget_s is not None and time.perf_counter() - self.start >= self.budget_s:
+        if stop_requested():
+            self.reason = "interrupt"
+            return False
+        if self.budget_s is not None and self.elapsed_before + time.perf_counter() - self.start >= self.budget_s:
             self.reason = "budget"
             return False
         return self.num_timesteps < self.total
@@ -407,11 +485,12 @@ class Checkpoints(CheckpointCallback):
     VecNormalize), then ``latest.json`` and pruning to the newest ``keep``; :meth:`save_now`
     saves one outside the schedule (Ctrl-C, the end of a run)."""
 
-    def __init__(self, run_dir: Path, freq: int, num_envs: int, keep: int = 2) -> None:
+    def __init__(self, run_dir: Path, freq: int, num_envs: int, keep: int = 2, elapsed=None) -> None:
         # SB3 counts calls; one call steps every row.
         super().__init__(max(int(freq) // int(num_envs), 1), str(run_dir / "checkpoints"), name_prefix="ckpt",
                          save_replay_buffer=True, save_vecnormalize=True)  # fmt: skip
         self.keep = int(keep)
+        self.elapsed = elapsed  # () -> the run's wall-clock s over all sessions, recorded in latest.json
 
     def _on_step(self) -> bool:
         due = self.n_calls % self.save_freq == 0
@@ -435,11 +514,39 @@ class Checkpoints(CheckpointCallback):
     def _after_save(self) -> Path:
         d = Path(self.save_path)
         path = Path(self._checkpoint_path(extension="zip"))
-        (d / "latest.json").write_text(json.dumps({"checkpoint": path.name, "steps": int(self.num_timesteps)}) + "\n")
+        latest = {"checkpoint": path.name, "steps": int(self.num_timesteps)}
+        if self.elapsed is not None:
+            latest["elapsed_s"] = round(float(self.elapsed()), 2)
+        (d / "latest.json").write_text(json.dumps(latest) + "\n")
         for old in _checkpoints(d)[: -self.keep]:
             for f in (old, _companion(old, "replay_buffer"), _companion(old, "vecnormalize")):
                 f.unlink(missing_ok=True)
         return path
+
+    def delete_replay_buffers(self) -> int:
+        """Remove every replay-buffer pickle of the run's checkpoints (a finished run: the
+        model zips stay); the number of bytes freed."""
+        freed = 0
+        for f in Path(self.save_path).glob("*replay_buffer_*_steps.pkl"):
+            freed += f.stat().st_size
+            f.unlink(missing_ok=True)
+        return freed
+
+
+def checkpoint_elapsed(ckpt: Path) -> float:
+    """The run's wall-clock s (over all sessions) up to checkpoint ``ckpt``, from latest.json
+    (0 for runs made before it was recorded; for an older checkpoint than latest.json's, in
+    proportion to its steps)."""
+    latest = ckpt.parent / "latest.json"
+    if not latest.is_file():
+        return 0.0
+    info = json.loads(latest.read_text())
+    if info.get("elapsed_s") is None:
+        return 0.0
+    if info.get("checkpoint") == ckpt.name:
+        return float(info["elapsed_s"])
+    steps = int(ckpt.stem.split("_")[1])
+    return float(info["elapsed_s"]) * min(1.0, steps / max(int(info.get("steps") or 0), 1))
 
 
 # --- the trainer -----------------------------------------------------------------------------
@@ -463,10 +570,14 @@ class TrainResult:
         change = ""
         if self.best_l2t is not None and self.baseline_l2t:
             change = f" ({100 * (self.best_l2t / self.baseline_l2t - 1):+.1f} %)"
+        total = s.get("wall_s_total")
+        sessions = f" ({total:.0f} s over all sessions)" if total is not None and total > self.wall_s + 0.5 else ""
+        where = s.get("validation_set", f"eval scenario {s['eval_scenario']}")
         return (
             f"train: {s['algo']} on {s['baseline']}, {s['scenario']} -> eval {s['eval_scenario']}: {self.steps} steps in "
-            f"{self.wall_s:.0f} s ({self.steps_per_s:.0f} agent steps/s, env {100 * self.env_share:.1f} % of wall time), "
-            f"best eval L2_T {best} rad/s vs baseline {base}{change}, stopped by {self.stopped_by}; run in {self.run_dir}"
+            f"{self.wall_s:.0f} s{sessions} ({self.steps_per_s:.0f} agent steps/s, env {100 * self.env_share:.1f} % of wall time); "
+            f"on the validation set ({where}): best L2_T {best} rad/s vs the baseline's {base}{change} "
+            f"(the paper-trajectory test numbers are `dahl-gym evaluate`'s), stopped by {self.stopped_by}; run in {self.run_dir}"
         )
 
 
@@ -490,6 +601,7 @@ class Trainer:
         progress: bool = True,
         baseline_kwargs: dict | None = None,
         quiet: bool = False,
+        keep_buffer: bool = False,
     ) -> None:
         if algo not in ALGOS:
             raise ValueError(f"unknown algorithm {algo!r}; valid: {', '.join(ALGOS)}")
@@ -505,6 +617,8 @@ class Trainer:
             raise ValueError(f"--budget-min must be > 0, got {budget_min}")
         self.budget_s = None if budget_min is None else 60.0 * float(budget_min)
         self.resume = resume
+        self.keep_buffer = bool(keep_buffer)
+        self.elapsed_before = 0.0  # wall-clock s of earlier sessions of this run (a resume)
         self.progress = progress
         self.baseline_kwargs = dict(baseline_kwargs or {})
         self.evaluations: list[dict] = []
@@ -587,6 +701,7 @@ class Trainer:
                 "residual_scale": float(core.config.residual_scale),
                 "torque_limit": [float(v) for v in core.config.torque_limit],
                 **{k: v for k, v in self.env_kwargs.items() if k not in ("action_period", "residual_scale")},
+                "preview": [int(v) for v in core.config.preview],  # offsets in samples (an int N in the file: N periods)
             },
             "versions": versions(),
         }
@@ -600,14 +715,18 @@ class Trainer:
             path = ckpt
         if not path.is_file():
             raise FileNotFoundError(f"{path}: no such checkpoint")
+        self.elapsed_before = checkpoint_elapsed(path)
         if self.training.get("normalize"):
             norm_path = _companion(path, "vecnormalize")
             venv = VecNormalize.load(str(norm_path), venv.venv if isinstance(venv, VecNormalize) else venv)
             venv.training = True
         model = ALGO_CLASSES[self.algo].load(path, env=venv, device="cpu", tensorboard_log=tb_log)
         buffer = _companion(path, "replay_buffer")
-        if isinstance(model, OffPolicyAlgorithm) and buffer.is_file():
-            model.load_replay_buffer(buffer)
+        if isinstance(model, OffPolicyAlgorithm):
+            if buffer.is_file():
+                model.load_replay_buffer(buffer)
+            else:  # a finished run's buffers are deleted (keep_buffer keeps them)
+                self._log(f"note: {buffer.name} is not there (a finished run without --keep-buffer): the replay buffer starts empty")
         evals = self.run_dir / "evaluations.json"
         if evals.is_file():
             self.evaluations = [e for e in json.loads(evals.read_text()) if e["steps"] <= model.num_timesteps]
@@ -615,8 +734,13 @@ class Trainer:
                 key = "ratio" if self.selects_by_ratio else "l2t"
                 best = min(self.evaluations, key=lambda e: e.get(key, e["l2t"]))
                 self.best_l2t, self._best_key = best["l2t"], best.get(key, best["l2t"])
-        self._log(f"resumed from {path} at step {model.num_timesteps}")
+        self._log(f"resumed from {path} at step {model.num_timesteps}, {self.elapsed_before:.0f} s of wall clock already spent")
         return model
+
+    def validation_set_label(self) -> str:
+        """What the training evaluations (model selection, the summary's L2_T) run on."""
+        rows = int(self.training.get("eval_episodes", 4))
+        return f"eval scenario {self.eval_scenario}, {rows} held-out family trajectories ({EVAL_REFERENCE}, seed {EVAL_SEED})"
 
     # --- the run --------------------------------------------------------------------------
     def run(self) -> TrainResult:
@@ -639,10 +763,11 @@ class Trainer:
         (self.run_dir / "config.json").write_text(json.dumps(config, indent=2) + "\n")
         start_steps = int(model.num_timesteps)
         self._start = start = time.perf_counter()
-        stop = StopCallback(self.steps, self.budget_s, start)
-        checkpoints = Checkpoints(self.run_dir, int(self.training.get("checkpoint_freq", 50_000)), venv.num_envs)
+        stop = StopCallback(self.steps, self.budget_s, start, self.elapsed_before)
+        checkpoints = Checkpoints(self.run_dir, int(self.training.get("checkpoint_freq", 50_000)), venv.num_envs,
+                                  elapsed=lambda: self.elapsed_before + time.perf_counter() - start)  # fmt: skip
         callbacks = [stop, L2TEvalCallback(self, int(self.training.get("eval_freq", 10_000))), checkpoints]
-        bar = progress_bar(self.budget_s, start) if self.progress else None
+        bar = progress_bar(self.budget_s, start - self.elapsed_before) if self.progress else None
         if self.progress and bar is None:
             self._log("note: no progress bar: SB3's needs rich (pip install rich)")
         if bar is not None:  # SB3's progress_bar=True, as an instance so that Ctrl-C can close it
@@ -652,18 +777,22 @@ class Trainer:
         baseline_l2t = self.evaluations[0]["l2t"] if self.evaluations else None
         interrupted = False
         remaining = self.steps - start_steps
+        if self.budget_s is not None and self.elapsed_before >= self.budget_s:
+            remaining, stop.reason = 0, "budget"  # a resume of a run whose budget is spent
         try:
-            if remaining > 0:
+            if remaining > 0 and not stop_requested():
                 model.learn(remaining, callback=CallbackList(callbacks), reset_num_timesteps=False, tb_log_name="tb",
                             progress_bar=False)  # fmt: skip
         except KeyboardInterrupt:
             interrupted = True
-            stop.reason = "interrupt"
             if bar is not None and getattr(bar, "pbar", None) is not None:
                 bar.pbar.close()
+        if interrupted or stop_requested() or stop.reason == "interrupt":
+            interrupted, stop.reason = True, "interrupt"
             ckpt = checkpoints.save_now(model)
             self._log(f"\ninterrupted: checkpoint {ckpt} saved; continue with --resume {self.run_dir}")
         wall = time.perf_counter() - start
+        freed = 0
         if not interrupted:
             if not self.evaluations or self.evaluations[-1]["steps"] != model.num_timesteps:
                 self.evaluate_now(model, model.logger)
@@ -671,7 +800,13 @@ class Trainer:
             norm = model.get_vec_normalize_env()
             if norm is not None:
                 norm.save(str(self.run_dir / "final_vecnormalize.pkl"))
+            # Finished: nothing resumes it, so its replay buffers go (unless keep_buffer).
+            checkpoints.save_replay_buffer = self.keep_buffer
             checkpoints.save_now(model)
+            if not self.keep_buffer:
+                freed = checkpoints.delete_replay_buffers()
+                if freed:
+                    self._log(f"finished: deleted the replay buffers ({freed / 1e6:.0f} MB; --keep-buffer keeps them)")
         steps = int(model.num_timesteps)
         done = steps - start_steps
         summary = {
@@ -686,11 +821,19 @@ class Trainer:
             "agent_steps_per_s": round(done / wall, 1) if wall > 0 else None,
             "env_seconds": round(timed.env_seconds, 2) if timed else None,
             "env_share": round(timed.env_seconds / wall, 4) if timed and wall > 0 else None,
+            "wall_s_total": round(self.elapsed_before + wall, 2),
+            # On the validation set (the eval scenario's held-out family trajectories), NOT the
+            # paper trajectory of `dahl-gym evaluate`'s tables: *_eval_* are kept as aliases.
+            "validation_set": self.validation_set_label(),
+            "best_validation_l2t": self.best_l2t,
+            "baseline_validation_l2t": baseline_l2t,
             "best_eval_l2t": self.best_l2t,
             "best_eval_ratio": None if not math.isfinite(self._best_key) or not self.selects_by_ratio else self._best_key,
             "baseline_eval_l2t": baseline_l2t,
             "stopped_by": stop.reason,
             "interrupted": interrupted,
+            "finished": not interrupted,
+            "replay_buffer_kept": bool(self.keep_buffer or interrupted),
             "budget_min": config["budget_min"],
         }
         (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

@@ -241,7 +241,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         trainer = Trainer(
             out=out, algo=args.algo, baseline=args.baseline, scenario=args.scenario, eval_scenario=args.eval_scenario,
             reference=args.reference, steps=args.steps, seed=args.seed, hp=args.hp, hyperparams_file=args.hyperparams,
-            budget_min=args.budget_min, resume=resume, progress=not args.no_progress,
+            budget_min=args.budget_min, resume=resume, progress=not args.no_progress, keep_buffer=args.keep_buffer,
             baseline_kwargs={"model": model} if (model := _model_arg(args)) is not None else None,
         )  # fmt: skip
     except HyperparameterError as exc:
@@ -335,7 +335,8 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from agents.sweep import SweepConfigError, load_config, run_sweep
+    """Train the sweep's jobs, then evaluate; exit 130 after Ctrl-C (checkpoints saved, a rerun resumes)."""
+    from agents.sweep import SweepConfigError, SweepInterrupted, load_config, run_sweep
 
     try:
         config = load_config(args.config)
@@ -345,8 +346,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         config["out"] = args.out
     if args.workers is not None:
         config["workers"] = args.workers
+    if args.keep_buffer:
+        config["keep_buffer"] = True
     try:
         run_sweep(config, ray_address=args.ray, force=args.force)
+    except SweepInterrupted:
+        return 130
     except RuntimeError as exc:
         raise InputError(str(exc)) from None
     return 0
@@ -472,6 +477,9 @@ def _add_agent_parsers(sub) -> None:
                    help="continue from a checkpoint (default: the newest in --out), keeping the step count")
     p.add_argument("--overwrite", action="store_true", help="start afresh in an --out that holds a run")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--keep-buffer", action="store_true",
+                   help="keep the replay buffer (~49 MB) once the run has finished (default: deleted then; an interrupted "
+                        "run always keeps it, to resume)")  # fmt: skip
     p.add_argument("--model", dest="model_file", default=None, metavar="MODEL.yaml",
                    help="the baseline's (and observer's) model: an identified arm (dahl-gym identify) instead of the paper's")
     p.set_defaults(func=cmd_train)
@@ -516,13 +524,17 @@ def _add_agent_parsers(sub) -> None:
         "sweep",
         help="train seeds x baselines x algorithms x scenarios, then evaluate them",
         description="Run the jobs of a sweep CONFIG (YAML, see docs/agents.md) on a local process pool, or as "
-        "Ray tasks on an existing cluster with --ray ADDRESS, then write the evaluation table to its out folder.",
+        "Ray tasks on an existing cluster with --ray ADDRESS, then write the evaluation table to its out folder. "
+        "One line per job start and finish with the sweep's ETA. A rerun skips finished jobs and resumes interrupted "
+        "ones from their newest checkpoint with the rest of their wall-clock budget. Ctrl-C: the running jobs save a "
+        "checkpoint and stop, no new one starts (exit 130); a second Ctrl-C quits at once.",
     )
     p.add_argument("config", metavar="CONFIG", help="sweep YAML")
     p.add_argument("--ray", default=None, metavar="ADDRESS", help="Ray cluster address (e.g. 127.0.0.1:6379)")
     p.add_argument("--workers", type=int, default=None, help="local pool size (default: the config's)")
     p.add_argument("--out", default=None, metavar="DIR", help="override the config's out folder")
     p.add_argument("--force", action="store_true", help="re-run finished jobs")
+    p.add_argument("--keep-buffer", action="store_true", help="keep finished runs' replay buffers (default: deleted once a run finishes)")
     p.set_defaults(func=cmd_sweep)
 
 

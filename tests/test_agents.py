@@ -16,7 +16,7 @@ torch = pytest.importorskip("torch")
 
 from agents import PolicyFileError, ResidualController, load_policy  # noqa: E402
 from agents.evaluation import mean_ci, t95  # noqa: E402
-from agents.hyperparams import HyperparameterError, load_hyperparams, parse_overrides, split_hyperparams  # noqa: E402
+from agents.hyperparams import ALGOS, HyperparameterError, load_hyperparams, parse_overrides, split_hyperparams  # noqa: E402
 from agents.policy_io import NumpyPolicy  # noqa: E402
 from agents.training import ALGO_CLASSES, Trainer, build_model, make_venv, policy_from_model  # noqa: E402
 from baselines import make_controller  # noqa: E402
@@ -24,7 +24,7 @@ from dahl_gym_cli import main  # noqa: E402
 from dahl_gym.runner import run_trial  # noqa: E402
 
 torch.set_num_threads(1)
-ALGOS = ("sac", "td3", "ppo")
+assert ALGOS == ("sac", "td3", "ppo", "tqc", "crossq")  # every test parametrized over ALGOS covers them all
 
 #: Tiny hyperparameters for fast runs (1 s episodes).
 TINY = {
@@ -92,13 +92,16 @@ def _rollout(model, venv, steps=None):
 @pytest.mark.parametrize("algo", ALGOS)
 def test_fresh_deterministic_policy_is_the_baseline_exactly(algo):
     model, venv = _model(algo)
-    _, actions, info = _rollout(model, venv)
+    observations, actions, info = _rollout(model, venv)
     assert np.all(actions == 0.0)
-    expected = run_trial(make_controller("pd-dahl"), "lab").l2t()[0]
-    assert info["l2t"] == expected  # bit for bit
+    expected = run_trial(make_controller("pd-dahl"), "lab")
+    assert info["l2t"] == expected.l2t()[0]  # bit for bit
     # ... and so is its export run as a controller (the deployed form)
     policy = policy_from_model(model, metadata=_meta(algo))
-    assert run_trial(ResidualController(policy), "lab").l2t()[0] == expected
+    assert np.all(policy.act(observations) == 0.0)
+    trial = run_trial(ResidualController(policy), "lab")
+    assert trial.l2t()[0] == expected.l2t()[0]
+    np.testing.assert_array_equal(trial.torque, expected.torque)
 
 
 def _meta(algo):
@@ -122,6 +125,11 @@ def test_export_matches_sb3_deterministic_actions(algo, tmp_path):
     with torch.no_grad():
         for p in model.policy.parameters():
             p.add_(0.3 * torch.randn(p.shape, generator=gen))
+        for name, buf in model.policy.named_buffers():  # CrossQ's BatchRenorm: non-trivial running statistics
+            if name.endswith("ra_mean"):
+                buf.copy_(0.5 * torch.randn(buf.shape, generator=gen))
+            elif name.endswith("ra_var"):
+                buf.copy_(torch.rand(buf.shape, generator=gen) + 0.2)
     norm = model.get_vec_normalize_env()
     if norm is not None:  # non-trivial normalisation statistics
         size = venv.observation_space.shape[0]
@@ -141,11 +149,18 @@ def test_export_matches_sb3_deterministic_actions(algo, tmp_path):
     assert meta["algo"] == algo and meta["baseline"] == "pd-dahl" and meta["action_period"] == 10
 
 
-@pytest.mark.parametrize("observe_disturbance, residual_gate", [(False, None), (True, None), (True, 0.05), (False, 0.3)])
-def test_controller_builds_the_env_observation_exactly(observe_disturbance, residual_gate):
+@pytest.mark.parametrize(
+    "observe_disturbance, residual_gate, preview, previous",
+    [(False, None, 0, False), (True, None, 0, False), (True, 0.05, 0, False), (False, 0.3, 0, False),
+     (False, None, [5, 10, 20, 40], True), (True, 0.05, 3, False), (True, None, [40], True)],
+)  # fmt: skip
+def test_controller_builds_the_env_observation_exactly(observe_disturbance, residual_gate, preview, previous):
     """ResidualController observes with the env's code: same arrays as the env, sample for
     sample, with a policy that acts (so the held residual and, with the disturbance
-    observer, the previous commanded torque matter)."""
+    observer, the previous commanded torque matter); with the reference preview and the
+    previous residual too (the exported metadata carries them)."""
+    from dahl_gym.observation import obs_size, preview_offsets
+
     seen, taken = [], []
 
     class Recorder(NumpyPolicy):
@@ -155,14 +170,17 @@ def test_controller_builds_the_env_observation_exactly(observe_disturbance, resi
             taken.append(action)
             return action
 
-    size = 18 if observe_disturbance else 16
+    offsets = list(preview_offsets(preview, 10))
+    size = obs_size(True, observe_disturbance, offsets, previous)
     w = [np.zeros((4, size), np.float32), np.zeros((2, 4), np.float32)]
     b = [np.zeros(4, np.float32), np.zeros(2, np.float32)]
-    meta = {**_meta("sac"), "observe_disturbance": observe_disturbance, "residual_gate": residual_gate}
+    meta = {**_meta("sac"), "observe_disturbance": observe_disturbance, "residual_gate": residual_gate, "preview": offsets,
+            "observe_previous_action": previous}  # fmt: skip
     controller = ResidualController(Recorder(w, b, "relu", "tanh", metadata=meta))
     trial = run_trial(controller, "lab", duration=1.0)
     del seen[0], taken[0]  # run_trial's warm-up step (on zeros, then a reset)
-    env = {"duration": 1.0, "observe_disturbance": observe_disturbance, "residual_gate": residual_gate}
+    env = {"duration": 1.0, "observe_disturbance": observe_disturbance, "residual_gate": residual_gate, "preview": preview,
+           "observe_previous_action": previous}  # fmt: skip
     venv = make_venv("pd-dahl", "lab", "paper", 1, env)
     venv.seed(0)
     obs = [venv.reset()]
@@ -173,7 +191,10 @@ def test_controller_builds_the_env_observation_exactly(observe_disturbance, resi
     assert np.abs(np.concatenate(taken)).max() > 0.3
     assert trial.l2t()[0] == infos[0]["l2t"]
     if observe_disturbance:  # lab: the estimate is far from zero
-        assert np.abs(np.concatenate(seen)[:, 16:]).max() > 0.5
+        assert np.abs(np.concatenate(seen)[:, 16:18]).max() > 0.5
+    if offsets:  # the preview moves (the paper trajectory ramps up over the first second)
+        start = obs_size(True, observe_disturbance)
+        assert np.abs(np.concatenate(seen)[:, start : start + 2 * len(offsets)]).max() > 0.01
 
 
 def test_controller_interface_and_masked_reset():
@@ -348,11 +369,12 @@ def _train(out, algo="sac", steps=300, seed=3, **kw):
 
 
 def _params(path: Path, algo: str):
+    """Every parameter and buffer (CrossQ's BatchRenorm statistics too) of a saved model."""
     model = ALGO_CLASSES[algo].load(path, device="cpu")
-    return [p.detach().numpy().copy() for p in model.policy.parameters()]
+    return [v.detach().numpy().copy() for v in model.policy.state_dict().values()]
 
 
-@pytest.mark.parametrize("algo", ["sac", "ppo"])
+@pytest.mark.parametrize("algo", ALGOS)
 def test_tiny_training_is_bit_identical_under_the_same_seed(algo, tmp_path):
     a, b = _train(tmp_path / "a", algo), _train(tmp_path / "b", algo)
     assert a.steps == b.steps >= 300
@@ -368,6 +390,29 @@ def test_tiny_training_is_bit_identical_under_the_same_seed(algo, tmp_path):
     )
     summary = json.loads((tmp_path / "a" / "summary.json").read_text())
     assert summary["agent_steps_per_s"] > 0 and 0 < summary["env_share"] < 1
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_export_of_a_trained_run_matches_predict(algo, tmp_path):
+    """After real updates (CrossQ: BatchRenorm statistics from training, folded into the
+    dense layers), the exported run equals the model's deterministic action."""
+    from agents.training import load_run_policy
+
+    _train(tmp_path / "run", algo)
+    policy = load_run_policy(tmp_path / "run", "final")
+    model = ALGO_CLASSES[algo].load(tmp_path / "run" / "final_model.zip", device="cpu")
+    if algo == "crossq":
+        ra_mean = [b for n, b in model.policy.actor.named_buffers() if n.endswith("ra_mean")]
+        assert ra_mean and all(torch.any(b != 0) for b in ra_mean)  # trained statistics, not the initial ones
+    venv = make_venv("pd-dahl", "lab", "paper", 1, {"duration": 1.0, "observe_disturbance": True, "residual_gate": 0.05})
+    observations = _rollout(model, venv)[0]
+    if policy.obs_mean is not None:  # PPO: the model sees the VecNormalize'd observation
+        norm = np.clip((observations - policy.obs_mean) / np.sqrt(policy.obs_var + policy.obs_epsilon), -10, 10)
+        expected = model.predict(norm.astype(np.float32), deterministic=True)[0]
+    else:
+        expected = model.predict(observations, deterministic=True)[0]
+    assert np.abs(expected).max() > 0  # trained away from the fresh policy's 0
+    np.testing.assert_allclose(policy.act(observations), expected, atol=1e-5, rtol=0)
 
 
 def _checkpoint_files(run: Path) -> list[str]:
