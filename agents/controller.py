@@ -16,6 +16,12 @@ what ``DahlArmResidual-v0`` does around the policy:
   commanded over the previous one, and its estimate ends the observation;
 * with a ``residual_gate`` (metadata), the residual is multiplied by the observer's
   mismatch gate (:func:`dahl_gym.disturbance.mismatch_gate`), as in the env;
+* for a policy trained with a reference ``preview`` (metadata: the offsets in samples),
+  the observation ends with ``w_d(k + m) - w_d(k)`` per offset, read from the trial's
+  reference table (``run_trial`` hands it over with :meth:`ResidualController.set_reference`
+  before the trial; the paper trajectory otherwise), held at its last sample, by the env's
+  own kernel (:func:`dahl_gym.observation.encode_extras`); with ``observe_previous_action``
+  the residual held over the period just ended follows;
 * the torque is baseline + held residual.
 
 All of it but the policy and the observation is :class:`dahl_gym.residual.ResidualControl`,
@@ -31,8 +37,9 @@ from pathlib import Path
 import numpy as np
 
 from baselines import Controller, make_controller
+from dahl_gym.params import EPISODE_DURATION
 from baselines.residual import ResidualBaseline
-from dahl_gym.observation import obs_size, observe
+from dahl_gym.observation import encode_extras, obs_size, observe, preview_offsets
 
 from .policy_io import NumpyPolicy, PolicyFileError, load_policy
 
@@ -66,12 +73,24 @@ class ResidualController(ResidualBaseline):
         if action_period < 1:
             raise PolicyFileError(f"action_period must be >= 1 sample, got {action_period}")
         self.observe_disturbance = bool(meta.get("observe_disturbance", False))
-        self.obs_size = obs_size(True, self.observe_disturbance)
+        self.observe_previous_action = bool(meta.get("observe_previous_action", False))
+        try:
+            self.preview = preview_offsets(meta.get("preview") or 0, action_period)
+        except ValueError as exc:
+            raise PolicyFileError(f"policy metadata unusable for a ResidualController: {exc}") from None
+        self.obs_size = obs_size(True, self.observe_disturbance, self.preview, self.observe_previous_action)
         if self.policy.obs_size != self.obs_size:
             raise PolicyFileError(
-                f"a residual policy {'with' if self.observe_disturbance else 'without'} observe_disturbance observes "
+                f"a residual policy {'with' if self.observe_disturbance else 'without'} observe_disturbance"
+                f"{f', preview {list(self.preview)}' if self.preview else ''}"
+                f"{', observe_previous_action' if self.observe_previous_action else ''} observes "
                 f"{self.obs_size} entries, this one {self.policy.obs_size}"
             )
+        self._extras = bool(self.preview) or self.observe_previous_action
+        self._extras_start = obs_size(True, self.observe_disturbance)
+        self._offsets = np.asarray(self.preview, dtype=np.int64)
+        self._duration = float(meta.get("duration") or EPISODE_DURATION)
+        self._ref_w: np.ndarray | None = None  # (1 or n, T + 1, 2): the trial's w_d, for the preview
         try:
             gate = float(meta.get("residual_gate") or 0.0)
         except (TypeError, ValueError):
@@ -96,6 +115,27 @@ class ResidualController(ResidualBaseline):
         """From a ``dahl-gym export`` file; :class:`~agents.policy_io.PolicyFileError` if unreadable."""
         return cls(load_policy(path), baseline)
 
+    def set_reference(self, w_d, wdot_d=None) -> None:
+        """The trial's reference ahead of time, for the preview: w_d (T + 1, 2) or
+        (T + 1, n, 2) rad/s (``run_trial``'s table; wdot_d is not needed). Sample k of the
+        trial (counted from :meth:`reset`) reads row k + m, the last row beyond the end.
+        Without it the preview reads the paper trajectory (of the metadata's ``duration``)."""
+        table = np.asarray(w_d, dtype=np.float64)
+        if table.ndim == 2:
+            table = table[:, None, :]
+        if table.ndim != 3 or table.shape[2] != 2 or table.shape[0] < 1:
+            raise ValueError(f"reference w_d must have shape (T + 1, 2) or (T + 1, n, 2), got {np.shape(w_d)}")
+        self._ref_w = np.ascontiguousarray(table.transpose(1, 0, 2))
+
+    def _reference_table(self) -> np.ndarray:
+        if self._ref_w is None:
+            from dahl_gym.envs.references import paper_reference
+
+            self._ref_w = np.ascontiguousarray(paper_reference(self._duration, self.dt)[0][None])
+        if self._ref_w.shape[0] not in (1, self.num_envs):
+            raise ValueError(f"the reference has {self._ref_w.shape[0]} rows, the controller {self.num_envs}")
+        return self._ref_w
+
     def _action(self, w_d, wdot_d, q, qdot) -> np.ndarray:
         if self._obs.shape[0] != self.num_envs:
             self._obs = np.zeros((self.num_envs, self.obs_size), dtype=np.float32)
@@ -103,6 +143,9 @@ class ResidualController(ResidualBaseline):
         obs = observe(q, qdot, w_d, wdot_d, control.base, w_d - qdot, self.state[:, 0:2], self.torque_limit, out=self._obs,
                       disturbance=control.disturbance if self.observe_disturbance else None,
                       action_scale=self.action_scale)  # fmt: skip
+        if self._extras:  # control.count is this sample's index k; control.held the last period's residual
+            encode_extras(self._reference_table(), control.count, self._offsets, control.held, self.action_scale,
+                          self._extras_start, self.observe_previous_action, obs)  # fmt: skip
         return self.policy.act(obs).astype(np.float64)
 
     def gains(self) -> dict:

@@ -12,7 +12,10 @@ paper trajectory is never seen), with
   observation (``observe_disturbance``) and the mismatch gate (``residual_gate``);
 * SB3's progress bar (the env steps; with a wall-clock budget, the budget's time instead),
   TensorBoard logs (if ``tensorboard`` is installed), periodic evaluation by L2_T on the
-  evaluation scenario (best model kept; the reward is not the metric), SB3's
+  validation set (``eval_scenario``, default ``randomized`` rigs with fixed seeds on
+  held-out family references, :data:`VALIDATION_SCENARIO`; best model kept; the reward is
+  not the metric) and, with ``report_scenarios`` (test rigs such as ``lab``), a score of
+  each on the paper trajectory for the learning curves that no choice reads, SB3's
   ``CheckpointCallback`` (model, replay buffer, VecNormalize; the newest two kept),
   ``resume`` from a checkpoint continuing the step count and the wall clock, a wall-clock
   budget (a total over all sessions of the run: a 15-min budget split by an interrupt still
@@ -25,7 +28,11 @@ paper trajectory is never seen), with
 Run folder (``--out``)::
 
     config.json           what was run (algo, baseline, scenarios, seed, hyperparameters, versions)
-    evaluations.json      [{steps, time_s, l2t}] of every evaluation (the first: the fresh policy = baseline)
+    evaluations.json      [{steps, time_s, l2t, l2t_rows, ratio, overhead_s, report}] of every evaluation: l2t on
+                          the validation rows (the first: the fresh policy = baseline; it also holds dob_l2t, the
+                          pd-dahl+dob level on the same rows, and report_dob, its level on each report scenario);
+                          report: {scenario: L2_T on the paper trajectory}, test numbers never used for model
+                          selection; overhead_s: wall clock spent on both so far (not charged to the budget)
     best_model.zip        the best evaluation's model (+ best_vecnormalize.pkl)
     final_model.zip       the model at the end (+ final_vecnormalize.pkl)
     checkpoints/          ckpt_<steps>_steps.zip, ckpt_replay_buffer_<steps>_steps.pkl, ckpt_vecnormalize_<steps>_steps.pkl
@@ -75,6 +82,18 @@ ALGO_CLASSES = {"sac": SAC, "td3": TD3, "ppo": PPO, "tqc": TQC, "crossq": CrossQ
 SQUASHED_GAUSSIAN = (SAC, TQC, CrossQ)
 EVAL_SEED = 1_000_003  # seeds of the evaluation rows during training (never a training seed)
 EVAL_REFERENCE = "family-heldout"  # model selection never sees the paper trajectory either
+#: The validation set (every model-selection choice is made on it): ``eval_episodes`` rows of
+#: the ``randomized`` ranges, row i seeded ``EVAL_SEED + i``, each on a family-heldout
+#: reference drawn from that row's generator. Its rigs and references are draws of their own
+#: generator streams: training rows are seeded ``seed + i`` (SB3's convention, small seeds),
+#: ``dahl-gym evaluate``'s test samples use ``default_rng(EVAL_SEED_BASE + i)`` (20000 + i)
+#: directly as the rig's generator, and an env row's rig generator is
+#: ``default_rng(s)`` with ``s`` a 63-bit draw of the row's stream (tested disjoint:
+#: tests/test_protocol.py). The test rigs (``lab``, ``paper``, ``lab-sensing``, rig files,
+#: randomized draws of ``evaluate``) are only ever scored as ``report_scenarios``, never selected on.
+VALIDATION_SCENARIO = "randomized"
+REPORT_SEED = 20_000  # the report rows' seed (agents.evaluation.EVAL_SEED_BASE: evaluate's first test sample)
+REPORT_DURATION = 10.0  # s: the report scenarios run the whole paper trajectory, as `dahl-gym evaluate`
 
 
 _STOP_EVENT = None  # an Event (threading or multiprocessing) that asks running Trainers to stop
@@ -590,7 +609,7 @@ class Trainer:
         algo: str = "sac",
         baseline: str = "pd-dahl",
         scenario: str = "lab,randomized",
-        eval_scenario: str = "lab",
+        eval_scenario: str = VALIDATION_SCENARIO,
         reference: str = "family-heldout",
         steps: int | None = None,
         seed: int = 0,
@@ -602,9 +621,11 @@ class Trainer:
         baseline_kwargs: dict | None = None,
         quiet: bool = False,
         keep_buffer: bool = False,
+        report_scenarios: "str | list[str] | None" = None,
     ) -> None:
         if algo not in ALGOS:
             raise ValueError(f"unknown algorithm {algo!r}; valid: {', '.join(ALGOS)}")
+        self.report_scenarios = _scenario_list(report_scenarios)
         self.run_dir = Path(out)
         self.algo, self.baseline, self.scenario, self.eval_scenario = algo, baseline, scenario, eval_scenario
         self.reference, self.seed, self.quiet = reference, int(seed), quiet
@@ -625,6 +646,9 @@ class Trainer:
         self.best_l2t: float | None = None
         self._eval_venv = None
         self._eval_ready = False
+        self._report_venvs: dict = {}
+        self._overhead_s = 0.0  # wall clock spent on the +dob levels and the report evaluations
+        self._stop = None  # the run's StopCallback: the overhead is not charged to the budget
         self.selects_by_ratio = isinstance(eval_scenario, str) and "," in eval_scenario
         self._best_key = math.inf
         self._start = time.perf_counter()
@@ -644,28 +668,35 @@ class Trainer:
         return venv
 
     def evaluate_now(self, model, logger=None) -> float:
-        """Mean L2_T (rad/s) of the deterministic policy on the eval rows; keeps the best model."""
+        """Mean L2_T (rad/s) of the deterministic policy on the validation rows; keeps the best model.
+
+        The first evaluation (the fresh policy = the baseline) also records the +dob level on
+        the same rows (``dob_l2t``) and, with ``report_scenarios``, on those. Then, with
+        ``report_scenarios``, each is scored on the paper trajectory (``record["report"]``):
+        after the model choice, which never reads them.
+        """
         if self._eval_venv is None:
             self._eval_venv = make_venv(
                 self.baseline, self.eval_scenario, EVAL_REFERENCE, int(self.training.get("eval_episodes", 4)),
                 self.env_kwargs, self.baseline_kwargs,
             )  # fmt: skip
-        venv = self._eval_venv
         norm = model.get_vec_normalize_env()
-        venv.seed(EVAL_SEED)
-        obs = venv.reset()
-        l2ts: list[float | None] = [None] * venv.num_envs
-        while any(v is None for v in l2ts):
-            action, _ = model.predict(norm.normalize_obs(obs) if norm is not None else obs, deterministic=True)
-            obs, _, dones, infos = venv.step(action)
-            for i in np.flatnonzero(dones):
-                if l2ts[i] is None:
-                    l2ts[i] = float(infos[i]["l2t"]) if not infos[i].get("terminated_by_safety") else float("inf")
+
+        def policy(obs, venv):
+            return model.predict(norm.normalize_obs(obs) if norm is not None else obs, deterministic=True)[0]
+
+        first = not self.evaluations
+        if first:
+            self._record_levels()
+        l2ts = episode_l2ts(self._eval_venv, EVAL_SEED, policy)
         value = float(np.mean(l2ts))
-        record = {"steps": int(model.num_timesteps), "time_s": round(time.perf_counter() - self._start, 2), "l2t": value, "l2t_rows": l2ts}
+        now = self.elapsed_before + time.perf_counter() - self._start
+        record = {"steps": int(model.num_timesteps), "time_s": round(now, 2), "l2t": value, "l2t_rows": l2ts}
         # Against the fresh policy (= the baseline) on the same rows: the mean ratio per row.
         base_rows = self.evaluations[0]["l2t_rows"] if self.evaluations else l2ts
         record["ratio"] = float(np.mean([a / b for a, b in zip(l2ts, base_rows)]))
+        if first:
+            record.update(self._levels)
         self.evaluations.append(record)
         if logger is not None:
             logger.record("eval/l2t", value)
@@ -679,8 +710,61 @@ class Trainer:
             model.save(self.run_dir / "best_model.zip")
             if norm is not None:
                 norm.save(str(self.run_dir / "best_vecnormalize.pkl"))
+        # Test scenarios, for the curves only: after the choice above, never read by it.
+        if self.report_scenarios:
+            t0 = time.perf_counter()
+            record["report"] = {name: float(episode_l2ts(self._report_venv(name), REPORT_SEED, policy)[0])
+                                for name in self.report_scenarios}  # fmt: skip
+            self._exclude(time.perf_counter() - t0)
+            if logger is not None:
+                for name, v in record["report"].items():
+                    logger.record(f"report/{name}/l2t", v)
+        record["overhead_s"] = round(self._overhead_s, 3)
         (self.run_dir / "evaluations.json").write_text(json.dumps(self.evaluations, indent=1) + "\n")
         return value
+
+    def _report_venv(self, name: str):
+        """One row of the report scenario ``name`` on the whole paper trajectory."""
+        if name not in self._report_venvs:
+            env = {**self.env_kwargs, "duration": REPORT_DURATION}
+            self._report_venvs[name] = make_venv(self.baseline, name, "paper", 1, env, self.baseline_kwargs)
+        return self._report_venvs[name]
+
+    def _record_levels(self) -> None:
+        """The classical reference pd-dahl+dob (the residual env fed ``-d_hat / bound``, with
+        +dob's own bound and period: :mod:`baselines.dob`) on the validation rows and on the
+        report scenarios, once: ``dob_l2t``, ``dob_l2t_rows``, ``report_dob`` of the first record."""
+        from dahl_gym import defaults
+
+        t0 = time.perf_counter()
+        env = {k: v for k, v in self.env_kwargs.items() if k not in ("preview", "observe_previous_action", "residual_gate")}
+        env.update(observe_disturbance=True, residual_scale=defaults.RESIDUAL_SCALE, action_period=defaults.ACTION_PERIOD)
+
+        def dob(obs, venv):
+            cores = [p.core for p in venv.parts] if hasattr(venv, "parts") else [venv.core]
+            return np.concatenate([-c.disturbance / c.config.action_scale for c in cores])
+
+        venv = make_venv(self.baseline, self.eval_scenario, EVAL_REFERENCE, int(self.training.get("eval_episodes", 4)), env,
+                         self.baseline_kwargs)  # fmt: skip
+        rows = episode_l2ts(venv, EVAL_SEED, dob)
+        venv.close()
+        self._levels = {"dob_l2t": float(np.mean(rows)), "dob_l2t_rows": rows, "dob": f"{self.baseline}+dob"}
+        if self.report_scenarios:
+            report, base = {}, {}
+            for name in self.report_scenarios:
+                venv = make_venv(self.baseline, name, "paper", 1, {**env, "duration": REPORT_DURATION}, self.baseline_kwargs)
+                report[name] = float(episode_l2ts(venv, REPORT_SEED, dob)[0])
+                venv.close()
+            self._levels["report_dob"] = report
+        self._exclude(time.perf_counter() - t0)
+
+    def _exclude(self, seconds: float) -> None:
+        """Book ``seconds`` of +dob-level or report evaluation: recorded as ``overhead_s`` (the
+        curves take it off the wall clock) and not charged to the budget, so that a run with
+        ``report_scenarios`` trains as long as one without."""
+        self._overhead_s += seconds
+        if self._stop is not None:
+            self._stop.start += seconds
 
     def _config(self, core) -> dict:
         return {
@@ -691,6 +775,10 @@ class Trainer:
             "eval_scenario": str(self.eval_scenario),
             "reference": self.reference,
             "eval_reference": EVAL_REFERENCE,
+            "eval_seed": EVAL_SEED,
+            "eval_episodes": int(self.training.get("eval_episodes", 4)),
+            "report_scenarios": list(self.report_scenarios),  # test rigs: scored for the curves, never selected on
+            "report_seed": REPORT_SEED,
             "seed": self.seed,
             "steps": self.steps,
             "budget_min": None if self.budget_s is None else self.budget_s / 60.0,
@@ -764,6 +852,7 @@ class Trainer:
         start_steps = int(model.num_timesteps)
         self._start = start = time.perf_counter()
         stop = StopCallback(self.steps, self.budget_s, start, self.elapsed_before)
+        self._stop = stop
         checkpoints = Checkpoints(self.run_dir, int(self.training.get("checkpoint_freq", 50_000)), venv.num_envs,
                                   elapsed=lambda: self.elapsed_before + time.perf_counter() - start)  # fmt: skip
         callbacks = [stop, L2TEvalCallback(self, int(self.training.get("eval_freq", 10_000))), checkpoints]
@@ -830,6 +919,9 @@ class Trainer:
             "best_eval_l2t": self.best_l2t,
             "best_eval_ratio": None if not math.isfinite(self._best_key) or not self.selects_by_ratio else self._best_key,
             "baseline_eval_l2t": baseline_l2t,
+            "dob_validation_l2t": self.evaluations[0].get("dob_l2t") if self.evaluations else None,
+            # Test scenarios on the paper trajectory at the last evaluation (never used for any choice).
+            "report_last": self.evaluations[-1].get("report") if self.evaluations else None,
             "stopped_by": stop.reason,
             "interrupted": interrupted,
             "finished": not interrupted,
@@ -840,11 +932,40 @@ class Trainer:
         venv.close()
         if self._eval_venv is not None:
             self._eval_venv.close()
+        for report_venv in self._report_venvs.values():
+            report_venv.close()
         return TrainResult(
             run_dir=self.run_dir, steps=steps, wall_s=wall, steps_per_s=summary["agent_steps_per_s"] or 0.0,
             env_share=summary["env_share"] or 0.0, best_l2t=self.best_l2t, baseline_l2t=baseline_l2t,
             stopped_by=stop.reason, interrupted=interrupted, summary=summary,
         )  # fmt: skip
+
+
+def _scenario_list(value) -> list[str]:
+    """``"lab,rig.yaml"`` or a list -> the names, each checked to load (a clear error otherwise)."""
+    from dahl_gym.scenarios import get_scenario
+
+    if value is None:
+        return []
+    names = [v.strip() for v in value.split(",")] if isinstance(value, str) else [str(v) for v in value]
+    names = [n for n in names if n]
+    for name in names:
+        get_scenario(name)
+    return names
+
+
+def episode_l2ts(venv, seed: int, act) -> list[float]:
+    """L2_T (rad/s) of each row's first episode of ``venv`` seeded ``seed`` (inf where the
+    safety ended it), with actions ``act(obs, venv)``."""
+    venv.seed(seed)
+    obs = venv.reset()
+    l2ts: list[float | None] = [None] * venv.num_envs
+    while any(v is None for v in l2ts):
+        obs, _, dones, infos = venv.step(act(obs, venv))
+        for i in np.flatnonzero(dones):
+            if l2ts[i] is None:
+                l2ts[i] = float(infos[i]["l2t"]) if not infos[i].get("terminated_by_safety") else float("inf")
+    return l2ts
 
 
 def train(**kwargs: Any) -> TrainResult:

@@ -18,7 +18,18 @@ index      meaning                                          scale
 12-13      its integral xi                                  INTEGRAL_SCALE rad
 14-15      baseline torque (residual mode)                  the torque limit, Nm
 16-17      disturbance estimate d_hat (observe_disturbance)  the residual bound, Nm
+next 2P    reference preview (``preview``, P offsets m_p):   VELOCITY_SCALE rad/s
+           w_d(k + m_p) - w_d(k), joint 1 then joint 2,
+           per offset in the given order
+last 2     previous residual (observe_previous_action):     the residual bound, Nm
+           the residual held over the period just ended
 =========  ===============================================  =====================
+
+The optional blocks come in that order after the base rows: d_hat (at 16-17 when on),
+then the preview (at 16 or 18 + 2p, 2p + 1 for offset p), then the previous residual.
+The preview reads the episode's reference table at sample k + m_p (in samples of 1 ms),
+held at its last sample beyond the end, the same way in the env and in
+:class:`agents.ResidualController` (:func:`encode_extras`, one kernel for both).
 """
 
 from __future__ import annotations
@@ -35,11 +46,37 @@ INTEGRAL_SCALE = 0.01  # rad
 OBS_CLIP = 10.0  # every normalised entry is clipped to [-OBS_CLIP, OBS_CLIP]
 
 
-def obs_size(residual: bool, observe_disturbance: bool = False) -> int:
-    """Entries per row: 14 (direct torque), 16 (residual), 18 (residual + d_hat)."""
+def obs_size(residual: bool, observe_disturbance: bool = False, preview=(), previous_action: bool = False) -> int:
+    """Entries per row: 14 (direct torque), 16 (residual), 18 (residual + d_hat), plus 2
+    per preview offset (``preview``: the offsets, or their number) and 2 for the previous
+    residual."""
     if not residual:
         return 14
-    return 18 if observe_disturbance else 16
+    count = preview if isinstance(preview, (int, np.integer)) else len(preview)
+    return (18 if observe_disturbance else 16) + 2 * int(count) + (2 if previous_action else 0)
+
+
+def preview_offsets(preview, action_period: int = 1) -> tuple[int, ...]:
+    """The preview offsets in samples (1 ms) from the option's forms: 0 / None / [] (off),
+    an int N (N offsets evenly up to N action periods: P, 2P, ..., NP samples), or a list of
+    offsets in ms (whole numbers >= 1, e.g. ``[5, 10, 20, 40]``). ValueError otherwise."""
+    if preview is None or preview is False:
+        return ()
+    if isinstance(preview, bool):
+        raise ValueError(f"preview must be 0, a number of offsets or a list of offsets in ms, got {preview!r}")
+    if isinstance(preview, (int, np.integer)):
+        if preview < 0:
+            raise ValueError(f"preview must be >= 0 (a number of offsets), got {preview!r}")
+        return tuple(int(action_period) * (p + 1) for p in range(int(preview)))
+    if isinstance(preview, (str, bytes)) or not hasattr(preview, "__iter__"):
+        raise ValueError(f"preview must be 0, a number of offsets or a list of offsets in ms, got {preview!r}")
+    out = []
+    for v in preview:
+        ok = isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and math.isfinite(v)
+        if not ok or v != int(v) or v < 1:
+            raise ValueError(f"preview offsets must be whole numbers of ms >= 1, got {v!r} in {list(preview)!r}")
+        out.append(int(v))
+    return tuple(out)
 
 
 @njit(cache=True, inline="always")
@@ -73,6 +110,40 @@ def _encode_rows(q, qdot, w_d, wdot_d, error, integral, base, dist, torque_limit
 @njit(cache=True)
 def _encode(q, qdot, w_d, wdot_d, error, integral, base, dist, torque_limit, action_scale, with_base, with_dist, obs):
     _encode_rows(q, qdot, w_d, wdot_d, error, integral, base, dist, torque_limit, action_scale, with_base, with_dist, obs)
+
+
+@njit(cache=True)
+def _encode_extras(ref_w, k, offsets, held, action_scale, start, with_previous, obs):
+    """The optional tail of the residual rows (see the module docstring), from ``start``.
+
+    ref_w: the reference tables (1 or n, N + 1, 2) rad/s (one shared, or one per row); k:
+    (n,) the rows' sample index; offsets: (P,) int64 samples; held: (n, 2) Nm, the residual
+    held over the period just ended; action_scale (2,) Nm per unit action.
+    """
+    shared = ref_w.shape[0] == 1
+    last = ref_w.shape[1] - 1
+    p_count = offsets.shape[0]
+    for i in range(obs.shape[0]):
+        r = 0 if shared else i
+        ki = k[i]
+        k0 = ki if ki <= last else last
+        for p in range(p_count):
+            kp = ki + offsets[p]
+            if kp > last:
+                kp = last
+            for j in range(2):
+                obs[i, start + 2 * p + j] = _clip((ref_w[r, kp, j] - ref_w[r, k0, j]) / VELOCITY_SCALE)
+        if with_previous:
+            for j in range(2):
+                obs[i, start + 2 * p_count + j] = _clip(held[i, j] / action_scale[j])
+
+
+def encode_extras(ref_w, k, offsets, held, action_scale, start: int, with_previous: bool, obs) -> None:
+    """:func:`_encode_extras` with its inputs made contiguous where needed (the deployed controller's path)."""
+    _encode_extras(np.ascontiguousarray(ref_w, dtype=np.float64), np.ascontiguousarray(k, dtype=np.int64),
+                   np.ascontiguousarray(offsets, dtype=np.int64), np.ascontiguousarray(held, dtype=np.float64),
+                   np.ascontiguousarray(action_scale, dtype=np.float64).reshape(2), int(start), bool(with_previous),
+                   obs)  # fmt: skip
 
 
 def observe(q_meas, qdot_meas, w_d, wdot_d, base_torque, velocity_error, error_integral, torque_limit, out=None,

@@ -137,7 +137,8 @@ def run_trial(
 
     controller: anything with ``reset(num_envs)`` and ``step(w_d, wdot_d, q, qdot)`` (a
         :class:`baselines.Controller`; its unchecked ``_step`` is used when it has one);
-        it sees only the measurements.
+        it sees only the measurements (and, if it has ``set_reference(w_d, wdot_d)``, the
+        whole reference table before the trial: a residual policy's preview).
     arm: an :class:`~dahl_gym.arm.Arm` (a :class:`~dahl_gym.rig.Rig`, a UDP link) or
         anything :func:`~dahl_gym.arm.open_arm` resolves: a scenario (name, file,
         :class:`~dahl_gym.scenarios.Scenario`), a :class:`~dahl_gym.params.PlantParams`,
@@ -161,6 +162,9 @@ def run_trial(
     if step is None:  # a controller without the unchecked path
         def step(w, wdot, qm, qdm, out):  # noqa: E306
             out[...] = controller.step(w, wdot, qm, qdm)
+    set_reference = getattr(controller, "set_reference", None)  # a controller that previews the reference
+    if set_reference is not None:
+        set_reference(w_d, wdot_d)
     controller.reset(n)  # one warm-up step first: compiled code loads now, not at the first deadline
     step(w_d[0], wdot_d[0], np.zeros((n, 2)), np.zeros((n, 2)), np.empty((n, 2)))
     controller.reset(n)

@@ -230,6 +230,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     except ImportError as exc:
         raise InputError(str(exc)) from None
     from agents.hyperparams import HyperparameterError
+    from dahl_gym.params import ParameterError
 
     out = Path(args.out)
     if args.resume is None and (out / "config.json").is_file() and not args.overwrite:
@@ -243,8 +244,9 @@ def cmd_train(args: argparse.Namespace) -> int:
             reference=args.reference, steps=args.steps, seed=args.seed, hp=args.hp, hyperparams_file=args.hyperparams,
             budget_min=args.budget_min, resume=resume, progress=not args.no_progress, keep_buffer=args.keep_buffer,
             baseline_kwargs={"model": model} if (model := _model_arg(args)) is not None else None,
+            report_scenarios=args.report_scenarios,
         )  # fmt: skip
-    except HyperparameterError as exc:
+    except (HyperparameterError, ParameterError) as exc:
         raise InputError(str(exc)) from None
     try:
         result = trainer.run()
@@ -464,7 +466,12 @@ def _add_agent_parsers(sub) -> None:
     p.add_argument("--scenario", default="lab,randomized", metavar="NAME|FILE[,...]",
                    help="training scenario, or a mixture of rows 'NAME[:ROWS],...' (default lab,randomized: half the rows "
                         "on the lab rig, half on randomized draws)")  # fmt: skip
-    p.add_argument("--eval-scenario", default="lab", metavar="NAME|FILE", help="evaluation scenario (default lab)")
+    p.add_argument("--eval-scenario", default="randomized", metavar="NAME|FILE",
+                   help="the validation set, where the best model is chosen (default randomized: eval_episodes rigs of "
+                        "the randomized ranges with fixed seeds, on held-out family references; never a test rig)")
+    p.add_argument("--report-scenarios", default=None, metavar="NAME|FILE[,...]",
+                   help="test rigs scored at every evaluation on the paper trajectory, for the learning curves only "
+                        "(evaluations.json 'report'; never used to choose a model), e.g. lab")  # fmt: skip
     p.add_argument("--reference", default="family-heldout", choices=("paper", "family", "family-heldout"),
                    help="training references (default family-heldout)")
     p.add_argument("--steps", type=int, default=None, help="total env steps (default: the YAML's n_timesteps)")

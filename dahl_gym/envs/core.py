@@ -32,7 +32,17 @@ from numba import njit
 from ..arm import Arm, open_arm
 from ..defaults import TORQUE_LIMIT, VELOCITY_LIMIT
 from ..metrics import l2t, peak_error_deg_s
-from ..observation import ACCELERATION_SCALE, ERROR_SCALE, INTEGRAL_SCALE, OBS_CLIP, VELOCITY_SCALE, _encode_rows, obs_size
+from ..observation import (
+    ACCELERATION_SCALE,
+    ERROR_SCALE,
+    INTEGRAL_SCALE,
+    OBS_CLIP,
+    VELOCITY_SCALE,
+    _encode_extras,
+    _encode_rows,
+    obs_size,
+    preview_offsets,
+)
 from ..params import SAMPLE_PERIOD
 from ..residual import ResidualControl, _hold_rows
 from . import references
@@ -243,6 +253,8 @@ class EnvConfig:
     backend: object = "sim"  # "sim" (the simulated Rig), "udp://HOST:PORT" (dahl-gym serve) or an Arm
     observe_disturbance: bool = False  # residual mode: append the disturbance estimate (2 entries)
     residual_gate: float = 0.0  # residual mode: mismatch-gate threshold, fraction of the residual bound (0: off)
+    preview: tuple = ()  # residual mode: reference-preview offsets, samples (2 entries each; () off)
+    observe_previous_action: bool = False  # residual mode: append the residual held over the last period (2 entries)
 
     @property
     def horizon(self) -> int:
@@ -272,7 +284,7 @@ class EnvConfig:
 
     @property
     def obs_size(self) -> int:
-        return obs_size(self.mode == "residual", self.observe_disturbance)
+        return obs_size(self.mode == "residual", self.observe_disturbance, self.preview, self.observe_previous_action)
 
     @classmethod
     def build(
@@ -294,7 +306,13 @@ class EnvConfig:
         observe_disturbance: bool = False,
         residual_gate: float | None = None,
         model=None,
+        preview=0,
+        observe_previous_action: bool = False,
     ) -> "EnvConfig":
+        if not isinstance(observe_previous_action, (bool, np.bool_)):
+            raise ValueError(f"observe_previous_action must be True or False, got {observe_previous_action!r}")
+        if observe_previous_action and mode != "residual":
+            raise ValueError("observe_previous_action is an option of the residual env (its policy corrects a baseline)")
         if not isinstance(observe_disturbance, (bool, np.bool_)):
             raise ValueError(f"observe_disturbance must be True or False, got {observe_disturbance!r}")
         if observe_disturbance and mode != "residual":
@@ -324,6 +342,9 @@ class EnvConfig:
         elif baseline is not None:
             raise ValueError("the direct-torque env has no baseline; use the residual env for baseline=...")
         period = samples_per_action(action_period)
+        offsets = preview_offsets(preview, period)
+        if offsets and mode != "residual":
+            raise ValueError("preview is an option of the residual env (its policy corrects a baseline)")
         if reference not in references.REFERENCES:
             raise ValueError(f"unknown reference {reference!r}; valid names: {', '.join(references.REFERENCES)}")
         if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
@@ -371,6 +392,8 @@ class EnvConfig:
             backend=backend,
             observe_disturbance=bool(observe_disturbance),
             residual_gate=float(gate),
+            preview=offsets,
+            observe_previous_action=bool(observe_previous_action),
         )
 
 
@@ -457,6 +480,11 @@ class ArmBatch:
             self.disturbance = self.envelope = np.zeros((n, 2))
         self.controller = None if self.control is None else self.control.baseline
         self.observer = None if self.control is None else self.control.observer
+        # The optional tail of the residual observation (preview, previous residual): one
+        # more compiled call per step, only when asked for.
+        self._extras = bool(config.preview) or config.observe_previous_action
+        self._preview = np.asarray(config.preview, dtype=np.int64)
+        self._extras_start = obs_size(True, config.observe_disturbance) if self._extras else 0
 
     def _bind_measurement(self) -> None:
         """Bind the arm's live measured q, qdot and scoring velocity (valid until its next reset)."""
@@ -495,6 +523,9 @@ class ArmBatch:
         else:
             self.held[rows] = 0.0
         _observe(q_meas, qdot_meas, self.w_now, self.wdot_now, self.base, self.disturbance, self.cfg, self.fstate, self.obs)
+        if self._extras:
+            _encode_extras(self.ref_w, self.k, self._preview, self.held, self.scale, self._extras_start,
+                           self.config.observe_previous_action, self.obs)  # fmt: skip
 
     # --- one policy step --------------------------------------------------------------
     def step(self, actions: np.ndarray) -> None:
@@ -516,6 +547,9 @@ class ArmBatch:
                 _record(istate, ref_w, ref_wdot, qdot_score, qdot_meas, torque, cfg, w_now, wdot_now, fstate, err_hist, flags)
                 update(w_now, wdot_now, q_meas, qdot_meas)  # d_hat from the torque just held; the next baseline torque
             _end_step(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, istate, flags, self.obs)
+            if self._extras:
+                _encode_extras(ref_w, self.k, self._preview, held, self.scale, self._extras_start,
+                               self.config.observe_previous_action, self.obs)  # fmt: skip
         else:
             _hold_rows(actions, self._all, self.scale, 0.0, self.envelope, held)
             for _ in range(self.period - 1):

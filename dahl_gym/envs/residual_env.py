@@ -36,7 +36,8 @@ class DahlArmResidualEnv(ArmEnv):
 
     ## Observation Space
 
-    ``Box(float32, (16,))`` (``(18,)`` with ``observe_disturbance=True``), everything from
+    ``Box(float32, (16,))`` (``(18,)`` with ``observe_disturbance=True``, 2 more per
+    ``preview`` offset and 2 more with ``observe_previous_action``), everything from
     what a real rig measures (never the bristle state), normalised and clipped to [-10, 10]:
 
     | index | observation | unit | scale | min | max |
@@ -50,6 +51,8 @@ class DahlArmResidualEnv(ArmEnv):
     | 12, 13 | integral of the measured velocity error | rad | 0.01 | -10 | 10 |
     | 14, 15 | baseline torque at this sample | Nm | torque limit | -10 | 10 |
     | 16, 17 | disturbance estimate d_hat (only with ``observe_disturbance``) | Nm | residual bound | -10 | 10 |
+    | next 2P | preview: w_d(k + m_p) - w_d(k) per offset m_p, joints 1, 2 (only with ``preview``) | rad/s | 5 | -10 | 10 |
+    | last 2 | residual held over the period just ended (only with ``observe_previous_action``) | Nm | residual bound | -10 | 10 |
 
     Each entry is ``value / scale``. The observation is that of the first sample of the
     coming action period; the baseline torque shown is the one about to be applied.
@@ -110,6 +113,13 @@ class DahlArmResidualEnv(ArmEnv):
       baseline and the disturbance observer instead of the paper's; default: the
       scenario's ``base_model`` if it names one, else the paper's.
     * ``observe_disturbance``: append ``d_hat`` to the observation (default False).
+    * ``preview``: a preview of the known reference (default 0, off): an int N (N offsets
+      of P, 2P, ..., NP ms, P the action period) or a list of offsets in ms (e.g.
+      ``[5, 10, 20, 40]``); appends ``(w_d(t_k + m) - w_d(t_k)) / 5`` per offset and
+      joint, the reference held at its last sample beyond the episode's end
+      (:mod:`dahl_gym.observation`; :class:`agents.ResidualController` builds the same).
+    * ``observe_previous_action``: append the residual held over the period just ended,
+      in units of the bound (gate included; default False).
     * ``residual_gate``: None (default) or a threshold as a fraction of the residual bound
       (e.g. 0.05): the residual is multiplied by a *mismatch gate* in [0, 1], evaluated at
       the first sample of each action period from the observer's envelope (``|d_hat|``
@@ -153,6 +163,8 @@ class DahlArmResidualEnv(ArmEnv):
         observe_disturbance: bool = False,
         residual_gate: float | None = None,
         model=None,
+        preview=0,
+        observe_previous_action: bool = False,
         render_mode: str | None = None,
     ) -> None:
         config = EnvConfig.build(
@@ -173,5 +185,7 @@ class DahlArmResidualEnv(ArmEnv):
             observe_disturbance=observe_disturbance,
             residual_gate=residual_gate,
             model=model,
+            preview=preview,
+            observe_previous_action=observe_previous_action,
         )
         super().__init__(config, render_mode=render_mode)

@@ -230,6 +230,8 @@ class DahlArmResidualVectorEnv(ArmVectorEnv):
         observe_disturbance: bool = False,
         residual_gate: float | None = None,
         model=None,
+        preview=0,
+        observe_previous_action: bool = False,
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
         autoreset_mode: "AutoresetMode | str" = AutoresetMode.NEXT_STEP,
@@ -252,6 +254,8 @@ class DahlArmResidualVectorEnv(ArmVectorEnv):
             observe_disturbance=observe_disturbance,
             residual_gate=residual_gate,
             model=model,
+            preview=preview,
+            observe_previous_action=observe_previous_action,
         )
         super().__init__(
             config, num_envs, max_episode_steps=max_episode_steps, render_mode=render_mode, autoreset_mode=autoreset_mode
