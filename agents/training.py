@@ -32,7 +32,8 @@ Run folder (``--out``)::
                           the validation rows (the first: the fresh policy = baseline; it also holds dob_l2t, the
                           pd-dahl+dob level on the same rows, and report_dob, its level on each report scenario);
                           report: {scenario: L2_T on the paper trajectory}, test numbers never used for model
-                          selection; overhead_s: wall clock spent on both so far (not charged to the budget)
+                          selection; overhead_s: wall clock spent on both so far (not charged to the budget);
+                          train_s: time_s less the overhead before it (the x axis of `dahl-gym curves`)
     best_model.zip        the best evaluation's model (+ best_vecnormalize.pkl)
     final_model.zip       the model at the end (+ final_vecnormalize.pkl)
     checkpoints/          ckpt_<steps>_steps.zip, ckpt_replay_buffer_<steps>_steps.pkl, ckpt_vecnormalize_<steps>_steps.pkl
@@ -691,7 +692,8 @@ class Trainer:
         l2ts = episode_l2ts(self._eval_venv, EVAL_SEED, policy)
         value = float(np.mean(l2ts))
         now = self.elapsed_before + time.perf_counter() - self._start
-        record = {"steps": int(model.num_timesteps), "time_s": round(now, 2), "l2t": value, "l2t_rows": l2ts}
+        record = {"steps": int(model.num_timesteps), "time_s": round(now, 2), "l2t": value, "l2t_rows": l2ts,
+                  "train_s": round(now - self._overhead_s, 2)}  # the wall clock less the +dob levels and reports so far
         # Against the fresh policy (= the baseline) on the same rows: the mean ratio per row.
         base_rows = self.evaluations[0]["l2t_rows"] if self.evaluations else l2ts
         record["ratio"] = float(np.mean([a / b for a, b in zip(l2ts, base_rows)]))
@@ -844,6 +846,8 @@ class Trainer:
         if self.resume is not None:
             model = self._resume_model(venv, tb_log)
             venv = model.get_env()
+            if self.evaluations:  # the earlier sessions' +dob-level and report seconds
+                self._overhead_s = float(self.evaluations[-1].get("overhead_s", 0.0))
         else:
             model = build_model(self.algo, venv, self.sb3_kwargs, self.training, self.seed, tb_log)
         timed = find_timed(venv)

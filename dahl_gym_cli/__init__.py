@@ -10,6 +10,7 @@
     dahl-gym evaluate [RUN|POLICY.npz ...] [--scenarios lab,paper]  baselines and policies, over seeds
     dahl-gym export runs/NAME --out policy.npz                      the deterministic actor as plain arrays
     dahl-gym sweep CONFIG [--ray ADDRESS]                           seeds x baselines x algos x scenarios
+    dahl-gym curves RUN [RUN ...] [--out FIG.png]                   learning curves (validation, report rigs)
     dahl-gym identify --backend sim|udp://HOST:PORT --out my_arm/   identify an arm's model (or --log FILE.csv)
 
 ``--model my_arm/model.yaml`` on reproduce, run, evaluate and train gives the baselines an
@@ -93,10 +94,12 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         }
         for name, trial in result.trials.items():
             figures.velocity_error_figure(
-                trial.t, trial.velocity_error[:, 0], f"Velocity error, {name} ({scenario.name})", stage / f"{titles[name]}.png"
+                trial.t, trial.velocity_error[:, 0], f"Velocity error, {name} on {scenario.name}", stage / f"{titles[name]}.png",
+                color=figures.CONTROLLER_COLORS.get(name),
             )
         names = list(result.trials)
-        figures.l2t_bar_figure(names, [result.l2t(n) for n in names], stage / "fig10_l2t.png")
+        figures.l2t_bar_figure(names, [result.l2t(n) for n in names], stage / "fig10_l2t.png",
+                               title=f"$L_2^T$ norm on {scenario.name}, paper trajectory (as paper Fig. 10; seed {args.seed})")  # fmt: skip
         t, velocities, torque = torque_ramp_response()
         figures.torque_ramp_figure(t, velocities, torque, stage / "fig1_torque_ramp.png")
         (stage / "results.json").write_text(json.dumps(result.to_dict(), indent=2) + "\n")
@@ -321,6 +324,34 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_curves(args: argparse.Namespace) -> int:
+    """Learning curves of training runs (agents.curves); exit 2 for a folder that is not a run."""
+    from agents.curves import CurvesError, curves
+
+    try:
+        result = curves(args.runs, args.out)
+    except CurvesError as exc:
+        raise InputError(str(exc)) from None
+    print("\n".join(result.lines))
+    return 0
+
+
+def _add_curves_parser(sub) -> None:
+    p = sub.add_parser(
+        "curves",
+        help="learning curves of training runs: validation L2_T vs wall clock and env steps, one line per algorithm",
+        description="Draw L2_T on the validation set against wall-clock minutes and env steps (one line per algorithm, "
+        "the seeds' band, the baseline and +dob levels) and, for runs trained with --report-scenarios, the test rig's "
+        "L2_T of the model chosen on validation; print the minutes each algorithm takes to reach the +dob level and "
+        "-70 %% on the report scenarios. RUN: a run folder, or a folder of runs (a sweep's out).",
+    )
+    p.add_argument("runs", nargs="+", metavar="RUN", help="training run folders (or folders holding runs)")
+    p.add_argument("--out", default=None, metavar="FIG.png",
+                   help="figure path (default: curves.png in the run, or the runs' common folder); the report "
+                        "scenarios' figures go beside it as FIG_report_NAME.png")  # fmt: skip
+    p.set_defaults(func=cmd_curves)
+
+
 def cmd_export(args: argparse.Namespace) -> int:
     try:
         from agents.training import load_run_policy
@@ -446,6 +477,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_run_arguments(p)
     p.set_defaults(func=cmd_run)
     _add_agent_parsers(sub)
+    _add_curves_parser(sub)
     _add_identify_parser(sub)
     return parser
 
