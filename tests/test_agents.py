@@ -392,6 +392,20 @@ def test_tiny_training_is_bit_identical_under_the_same_seed(algo, tmp_path):
     assert summary["agent_steps_per_s"] > 0 and 0 < summary["env_share"] < 1
 
 
+@pytest.mark.parametrize("algo", [a for a in ALGOS if a != "ppo"])
+def test_fast_learner_makes_the_same_updates_bit_for_bit(algo, tmp_path):
+    """fast_learner (agents.training.fast_learner) only skips work whose result SB3 discards."""
+    runs = {}
+    for fast in (False, True):
+        hp = {**tiny(algo), "fast_learner": fast, "policy_kwargs.optimizer_kwargs": {"fused": True}}
+        out = tmp_path / str(fast)
+        Trainer(out=out, algo=algo, steps=300, seed=3, hp=hp, progress=False, quiet=True).run()
+        runs[fast] = (_params(out / "final_model.zip", algo), json.loads((out / "evaluations.json").read_text()))
+    for a, b in zip(runs[False][0], runs[True][0]):
+        np.testing.assert_array_equal(a, b)
+    assert [e["l2t"] for e in runs[False][1]] == [e["l2t"] for e in runs[True][1]]
+
+
 @pytest.mark.parametrize("algo", ALGOS)
 def test_export_of_a_trained_run_matches_predict(algo, tmp_path):
     """After real updates (CrossQ: BatchRenorm statistics from training, folded into the
@@ -421,17 +435,21 @@ def _checkpoint_files(run: Path) -> list[str]:
 
 def test_resume_continues_the_step_count(tmp_path):
     run = tmp_path / "run"
-    first = _train(run, steps=200)  # checkpoints every 100 steps (2 rows), the newest two kept
+    # checkpoints every 100 steps (2 rows), the newest two kept; keep_buffer: a finished run keeps its buffers
+    first = _train(run, steps=200, keep_buffer=True)
     assert first.steps == 200
     assert _checkpoint_files(run) == ["ckpt_100_steps.zip", "ckpt_200_steps.zip", "ckpt_replay_buffer_100_steps.pkl",
                                       "ckpt_replay_buffer_200_steps.pkl", "latest.json"]  # fmt: skip
-    resumed = Trainer(out=run, algo="sac", steps=400, seed=3, hp=tiny("sac"), resume=run, progress=False, quiet=True).run()
+    resumed = Trainer(out=run, algo="sac", steps=400, seed=3, hp=tiny("sac"), resume=run, progress=False, quiet=True,
+                      keep_buffer=True).run()  # fmt: skip
     assert resumed.steps == 400 and resumed.summary["steps_this_session"] == 200
     steps = [e["steps"] for e in json.loads((run / "evaluations.json").read_text())]
     assert steps == sorted(steps) and steps[0] == 0 and steps[-1] == 400
     assert _checkpoint_files(run) == ["ckpt_300_steps.zip", "ckpt_400_steps.zip", "ckpt_replay_buffer_300_steps.pkl",
                                       "ckpt_replay_buffer_400_steps.pkl", "latest.json"]  # fmt: skip
-    assert json.loads((run / "checkpoints" / "latest.json").read_text()) == {"checkpoint": "ckpt_400_steps.zip", "steps": 400}
+    latest = json.loads((run / "checkpoints" / "latest.json").read_text())
+    assert latest["checkpoint"] == "ckpt_400_steps.zip" and latest["steps"] == 400
+    assert latest["elapsed_s"] == pytest.approx(resumed.summary["wall_s_total"], abs=1.0)  # both sessions' wall clock
     model = ALGO_CLASSES["sac"].load(run / "checkpoints" / "ckpt_400_steps.zip", device="cpu")
     model.load_replay_buffer(run / "checkpoints" / "ckpt_replay_buffer_400_steps.pkl")
     # 2 rows: the second session alone stores at most 100 positions, so more means the buffer was resumed.
@@ -515,7 +533,7 @@ def test_train_export_evaluate_cli(tmp_path, capsys):
     hp = [f"--hp={k}={json.dumps(v)}" for k, v in TINY.items()]
     assert main(["train", "--steps", "200", "--seed", "1", "--out", str(run), "--no-progress", *hp]) == 0
     out = capsys.readouterr().out
-    assert "train: sac on pd-dahl, lab,randomized -> eval lab: 200 steps" in out and "agent steps/s" in out
+    assert "train: sac on pd-dahl, lab,randomized -> eval randomized: 200 steps" in out and "agent steps/s" in out
     assert main(["train", "--steps", "200", "--out", str(run)]) == 2  # a run is there: refuse to overwrite
     assert main(["export", str(run), "--out", str(tmp_path / "policy.npz")]) == 0
     assert main(["export", str(tmp_path / "nope"), "--out", str(tmp_path / "x.npz")]) == 2

@@ -142,3 +142,38 @@ def test_controller_rejects_a_policy_whose_size_does_not_fit_its_preview():
         _recording_controller(16, OFFSETS)
     with pytest.raises(PolicyFileError, match="preview offsets"):
         _recording_controller(18, [0.5])
+
+
+def test_a_trained_run_with_preview_deploys_as_it_trained(tmp_path):
+    """Export of a run trained with preview and observe_previous_action: the metadata carries
+    them, and the deployed ResidualController's trial equals the env's deterministic episode."""
+    pytest.importorskip("stable_baselines3")
+    torch = pytest.importorskip("torch")
+    from agents.training import ALGO_CLASSES, Trainer, load_run_policy, make_venv
+
+    torch.set_num_threads(1)
+    hp = {"n_envs": 2, "learning_starts": 50, "batch_size": 32, "buffer_size": 2000, "policy_kwargs.net_arch": [16, 16],
+          "eval_freq": 1000, "eval_episodes": 1, "checkpoint_freq": 1000, "duration": 1.0, "preview": [5, 20, 40],
+          "observe_previous_action": True}  # fmt: skip
+    Trainer(out=tmp_path / "run", steps=300, seed=0, hp=hp, progress=False, quiet=True).run()
+    policy = load_run_policy(tmp_path / "run", "final")
+    assert policy.metadata["preview"] == [5, 20, 40] and policy.metadata["observe_previous_action"] is True
+    assert policy.obs_size == 18 + 6 + 2  # the hyperparameter file's observe_disturbance, then preview, previous residual
+    controller = ResidualController(policy)
+    trial = run_trial(controller, "lab", duration=1.0)
+    model = ALGO_CLASSES["sac"].load(tmp_path / "run" / "final_model.zip", device="cpu")
+    env = {"duration": 1.0, "observe_disturbance": True, "residual_gate": policy.metadata["residual_gate"],
+           "preview": [5, 20, 40], "observe_previous_action": True, "residual_scale": policy.metadata["residual_scale"]}  # fmt: skip
+    venv = make_venv("pd-dahl", "lab", "paper", 1, env)
+    venv.seed(0)
+    obs, actions = venv.reset(), []
+    while True:
+        action = policy.act(obs)  # the export (= model.predict, tested elsewhere)
+        actions.append(action)
+        obs, _, dones, infos = venv.step(action)
+        if dones[0]:
+            break
+    assert np.abs(np.concatenate(actions)).max() > 0  # trained away from the fresh policy's 0
+    np.testing.assert_allclose(policy.act(np.zeros((1, 26), np.float32)), model.predict(np.zeros((1, 26), np.float32),
+                               deterministic=True)[0], atol=1e-5)  # fmt: skip
+    assert trial.l2t()[0] == infos[0]["l2t"]
