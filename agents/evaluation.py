@@ -13,8 +13,13 @@ saw); for a policy entry with several runs (training seeds), sample i uses run
 ``i mod len(runs)``. All samples of an entry on a scenario run as ONE batch through
 ``run_trial`` (row i on its own seed, bit for bit the trial it would be alone; a policy
 entry's rows each with their own run's policy). Per entry and scenario: mean and 95 % t-interval of L2_T, peak
-|w~| per joint, RMS applied torque per joint, and the change of L2_T against the entry's
-base controller on the same seed (paired).
+|w~| per joint, RMS applied torque per joint, the torque's smoothness per joint beside
+L2_T (``torque_step_rms``: the RMS of the applied torque's sample-to-sample change, in Nm
+per 1 ms sample; ``torque_hf_share``: the share of the torque's power, mean removed and
+Hann-windowed, above 50 Hz), and the change of L2_T against the entry's base controller on the same seed (paired).
+
+Scenarios are listed (and their figures named) by :attr:`Scenario.name`: a scenario file
+``my_rig.yaml`` is ``my_rig`` (or the file's ``name:``), a repeated name gets ``#2``.
 
 Scenario ``lab-matched`` (registered in :mod:`dahl_gym.scenarios`) is ``lab`` with the
 friction equal to the controllers' model (no LuGre/Stribeck, asymmetry, position
@@ -45,6 +50,22 @@ from .policy_io import NumpyPolicy, load_policy
 
 EVAL_SEED_BASE = 20_000
 DEFAULT_SEEDS = 5
+HF_CUTOFF_HZ = 50.0  # torque_hf_share: the share of the torque's power above this frequency
+
+
+def torque_smoothness(torque: np.ndarray, dt: float, cutoff_hz: float = HF_CUTOFF_HZ) -> tuple[list[float], list[float]]:
+    """Per joint: the RMS of the torque's sample-to-sample change (Nm per sample) and the share
+    of its power (mean removed, Hann window) above ``cutoff_hz``. torque: (T, 2) Nm at period ``dt`` s."""
+    torque = np.asarray(torque, dtype=np.float64)
+    step = np.sqrt(np.mean(np.diff(torque, axis=0) ** 2, axis=0)) if len(torque) > 1 else np.zeros(torque.shape[1])
+    window = np.hanning(len(torque))[:, None]  # no leakage from the trial's ends into the high bins
+    power = np.abs(np.fft.rfft((torque - torque.mean(axis=0)) * window, axis=0)) ** 2
+    freqs = np.fft.rfftfreq(len(torque), d=dt)
+    total = power[1:].sum(axis=0)
+    high = power[freqs > cutoff_hz].sum(axis=0)
+    share = np.divide(high, total, out=np.zeros_like(total), where=total > 0)
+    return step.tolist(), share.tolist()
+
 
 def t95(df: int) -> float:
     """The two-sided 95 % Student-t quantile with ``df`` degrees of freedom (``t.ppf(0.975, df)``)."""
@@ -143,9 +164,12 @@ def _samples(trial: Trial) -> list[dict[str, Any]]:
         row = trial.row(i)
         error = np.ascontiguousarray(row.velocity_error)  # (T+1, 1, 2) rad/s
         torque = np.ascontiguousarray(row.torque[:, 0, :])  # (T, 2) Nm
+        dt = float(trial.t[1] - trial.t[0])
+        step, hf = torque_smoothness(torque, dt)
         out.append({
-            "l2t": float(l2t(error, dt=float(trial.t[1] - trial.t[0]))[0]), "peak_deg_s": row.peaks_deg_s()[0].tolist(),
-            "rms_torque": np.sqrt(np.mean(torque**2, axis=0)).tolist(), "t": trial.t, "velocity_error": error[:, 0, :],
+            "l2t": float(l2t(error, dt=dt)[0]), "peak_deg_s": row.peaks_deg_s()[0].tolist(),
+            "rms_torque": np.sqrt(np.mean(torque**2, axis=0)).tolist(), "torque_step_rms": step, "torque_hf_share": hf,
+            "t": trial.t, "velocity_error": error[:, 0, :],
         })  # fmt: skip
     return out
 
@@ -172,15 +196,20 @@ def score_entry(entry: "Entry", scenario: "Scenario | Arm", seeds: int) -> list[
 def evaluate(entries: list[Entry], scenarios: "list[str | Arm]", seeds: int = DEFAULT_SEEDS, keep_histories: bool = True) -> dict:
     """Every entry on every scenario for ``seeds`` samples; the result dict (JSON-ready but histories).
 
-    scenarios: scenario names (or files), or :class:`~dahl_gym.arm.Arm` objects (listed
-    under the arm's ``name``)."""
+    scenarios: scenario names (or files), or :class:`~dahl_gym.arm.Arm` objects; each is
+    listed under its ``name`` (a file's :attr:`Scenario.name`, not its path), made unique
+    with ``#2``, ``#3`` where two share one."""
     if seeds < 1:
         raise ValueError(f"seeds must be >= 1, got {seeds}")
     result: dict[str, Any] = {"seeds": seeds, "seed_base": EVAL_SEED_BASE, "scenarios": {}}
     histories: dict[str, dict[str, np.ndarray]] = {}
     for item in scenarios:
         scenario = item if isinstance(item, Arm) else get_scenario(item)
-        name = item.name if isinstance(item, Arm) else item
+        name = first = str(item.name if isinstance(item, Arm) else scenario.name)
+        k = 2
+        while name in result["scenarios"]:
+            name, k = f"{first}#{k}", k + 1
+        result["scenarios"][name] = {}
         rows: dict[str, dict] = {}
         base_l2t: dict[str, list[float]] = {}
         needed = [e for e in entries if not e.is_derived] + [Entry(e.base, e.base) for e in entries if e.is_derived]
@@ -211,6 +240,8 @@ def _summarise(entry: Entry, samples: list[dict], base: list[float]) -> dict:
     l2t = [s["l2t"] for s in samples]
     peaks = np.array([s["peak_deg_s"] for s in samples])
     rms = np.array([s["rms_torque"] for s in samples])
+    step = np.array([s["torque_step_rms"] for s in samples])
+    hf = np.array([s["torque_hf_share"] for s in samples])
     change = [100.0 * (v / b - 1.0) for v, b in zip(l2t, base)]
     m, ci = mean_ci(l2t)
     cm, cci = mean_ci(change)
@@ -224,6 +255,9 @@ def _summarise(entry: Entry, samples: list[dict], base: list[float]) -> dict:
         "l2t_ci95": ci,
         "peak_deg_s_mean": peaks.mean(axis=0).tolist(),
         "rms_torque_mean": rms.mean(axis=0).tolist(),
+        "torque_step_rms": step.tolist(),  # per sample, per joint: RMS of tau[k+1] - tau[k], Nm per 1 ms sample
+        "torque_step_rms_mean": step.mean(axis=0).tolist(),
+        "torque_hf_share_mean": hf.mean(axis=0).tolist(),  # share of torque power above HF_CUTOFF_HZ
         "change_vs_base_pct": change,
         "change_vs_base_pct_mean": cm,
         "change_vs_base_pct_ci95": cci,
@@ -232,18 +266,24 @@ def _summarise(entry: Entry, samples: list[dict], base: list[float]) -> dict:
 
 # --- output --------------------------------------------------------------------------------
 def format_table(result: dict) -> str:
-    """Markdown tables, one per scenario."""
+    """Markdown tables, one per scenario. dtau RMS: the RMS of the applied torque's
+    sample-to-sample change per joint (Nm per 1 ms sample; the torque's smoothness, beside
+    L2_T); >50 Hz: the share of the torque's power above 50 Hz."""
     out = []
     n = result["seeds"]
     for name, rows in result["scenarios"].items():
         out.append(f"Scenario: {name} (paper trajectory, {n} seeds, mean ± 95 % CI)\n")
-        out.append("| controller | L2_T (rad/s) | peak w~1 (deg/s) | peak w~2 (deg/s) | RMS tau1 (Nm) | RMS tau2 (Nm) | L2_T vs base |")
-        out.append("|---|---:|---:|---:|---:|---:|---:|")
+        out.append("| controller | L2_T (rad/s) | dtau1 RMS (Nm/sample) | dtau2 RMS (Nm/sample) | peak w~1 (deg/s) | peak w~2 (deg/s) | "
+                   "RMS tau1 (Nm) | RMS tau2 (Nm) | tau >50 Hz (1 / 2) | L2_T vs base |")  # fmt: skip
+        out.append("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
         for label, r in rows.items():
             change = "-" if not r.get("derived", r["policy"]) else f"{r['change_vs_base_pct_mean']:+.1f} ± {r['change_vs_base_pct_ci95']:.1f} %"
+            step = r.get("torque_step_rms_mean", [float("nan")] * 2)
+            hf = r.get("torque_hf_share_mean", [float("nan")] * 2)
             out.append(
-                f"| {label} | {r['l2t_mean']:.5f} ± {r['l2t_ci95']:.5f} | {r['peak_deg_s_mean'][0]:.3f} | "
-                f"{r['peak_deg_s_mean'][1]:.3f} | {r['rms_torque_mean'][0]:.3f} | {r['rms_torque_mean'][1]:.3f} | {change} |"
+                f"| {label} | {r['l2t_mean']:.5f} ± {r['l2t_ci95']:.5f} | {step[0]:.4f} | {step[1]:.4f} | {r['peak_deg_s_mean'][0]:.3f} | "
+                f"{r['peak_deg_s_mean'][1]:.3f} | {r['rms_torque_mean'][0]:.3f} | {r['rms_torque_mean'][1]:.3f} | "
+                f"{100 * hf[0]:.1f} % / {100 * hf[1]:.1f} % | {change} |"
             )
         out.append("")
     return "\n".join(out).rstrip() + "\n"
@@ -273,24 +313,34 @@ def _slug(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name.split(" (")[0]).strip("_")
 
 
+def spread_label(seeds: int, cis: list[float]) -> str:
+    """What a bar chart's error bars really show: a 95 % CI over seeds, or that there is none."""
+    if seeds < 2:
+        return "1 seed, no interval"
+    if not any(c > 0 for c in cis):
+        return f"{seeds} seeds, all equal: no spread (deterministic), no interval"
+    note = "; bars without one: the same value on every seed" if any(c == 0 for c in cis) else ""
+    return f"mean ± 95 % CI over {seeds} seeds{note}"
+
+
 def write_figures(result: dict, out: Path) -> list[Path]:
-    """Fig. 10-style L2_T bars with 95 % CI per scenario, and the error histories (seed 0)."""
-    from dahl_gym.figures import _pyplot
+    """Per scenario: Fig. 10-style L2_T bars (values on the bars, a log axis when one is 20x
+    another, error bars the 95 % CI over seeds where there is spread) and the error histories
+    (sample 0), one colour per controller throughout (:func:`dahl_gym.figures.controller_colors`),
+    the scenario's name in every title, legends beside the traces."""
+    from dahl_gym.figures import _pyplot, bars, controller_colors
 
     plt = _pyplot()
     paths = []
+    colors = controller_colors([label for rows in result["scenarios"].values() for label in rows])
     for name, rows in result["scenarios"].items():
         labels = list(rows)
         fig, ax = plt.subplots(figsize=(max(5.0, 1.1 * len(labels) + 2), 3.8))
         means = [rows[k]["l2t_mean"] for k in labels]
         cis = [rows[k]["l2t_ci95"] for k in labels]
-        # baselines blue, references derived from one (pd-dahl+dob) green, learned policies orange
-        colors = ["tab:orange" if rows[k]["policy"] else "tab:green" if rows[k].get("derived") else "tab:blue" for k in labels]
-        ax.bar(range(len(labels)), means, yerr=cis, capsize=4, color=colors)
-        ax.set_xticks(range(len(labels)), labels, rotation=25, ha="right")
-        ax.set_ylabel("$L_2^T$ (rad/s)")
-        ax.set_title(f"L2_T, {name} ({result['seeds']} seeds, 95 % CI)")
-        ax.grid(axis="y", alpha=0.3)
+        log = bars(ax, labels, means, cis if any(c > 0 for c in cis) else None, colors)
+        ax.set_ylabel("$L_2^T$ (rad/s)" + (", log scale" if log else ""))
+        ax.set_title(f"$L_2^T$ on {name}, paper trajectory ({spread_label(result['seeds'], cis)})", fontsize=9)
         fig.tight_layout()
         path = out / f"fig10_l2t_{_slug(name)}.png"
         fig.savefig(path, dpi=120)
@@ -298,17 +348,18 @@ def write_figures(result: dict, out: Path) -> list[Path]:
         paths.append(path)
         hist = result.get("_histories", {}).get(name, {})
         if hist:
-            fig, axes = plt.subplots(2, 1, sharex=True, figsize=(8, 5))
+            fig, axes = plt.subplots(2, 1, sharex=True, figsize=(9, 5))
             for label, (t, err) in hist.items():
                 for j, ax in enumerate(axes):
-                    ax.plot(t, np.degrees(err[:, j]), lw=0.7, label=label)
+                    ax.plot(t, np.degrees(err[:, j]), lw=0.7, label=label, color=colors.get(label))
             for j, ax in enumerate(axes):
                 ax.set_ylabel(f"$\\tilde\\omega_{j + 1}$ (deg/s)")
                 ax.grid(alpha=0.3)
-            axes[0].legend(fontsize=7, ncol=2)
+            handles, names = axes[0].get_legend_handles_labels()
             axes[-1].set_xlabel("t (s)")
-            fig.suptitle(f"Velocity error, {name} (seed 0)")
-            fig.tight_layout()
+            fig.suptitle(f"Velocity error on {name}, paper trajectory (sample 0: seed {result.get('seed_base', EVAL_SEED_BASE)})")
+            fig.tight_layout(rect=(0, 0, 0.8, 1))  # the legend to the right of the traces, not on them
+            fig.legend(handles, names, loc="center left", bbox_to_anchor=(0.8, 0.5), fontsize=8, frameon=False)
             path = out / f"errors_{_slug(name)}.png"
             fig.savefig(path, dpi=120)
             plt.close(fig)

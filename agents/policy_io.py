@@ -161,13 +161,22 @@ def load_policy(path: "str | Path") -> NumpyPolicy:
     path = Path(path)
     if not path.is_file():
         raise PolicyFileError(f"{path}: no such file")
+    with open(path, "rb") as fh:
+        magic = fh.read(4)
+    if magic != b"PK\x03\x04":  # not a zip archive, so no .npz (README.md, a .npy, a .zip model is one though)
+        raise PolicyFileError(
+            f"{path}: not a policy export (a .npz written by `dahl-gym export RUN --out POLICY.npz`) or a training run folder"
+        )
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
     except (zipfile.BadZipFile, OSError, EOFError) as exc:
         raise PolicyFileError(f"{path}: not a readable .npz file ({exc})") from None
-    except ValueError as exc:  # pickled object arrays refused by allow_pickle=False, or not npz at all
-        raise PolicyFileError(f"{path}: not a plain-array .npz policy file ({exc})") from None
+    except ValueError:  # pickled object arrays, refused: a policy export holds plain arrays only
+        raise PolicyFileError(
+            f"{path}: not a plain-array .npz policy file: it holds pickled objects, which dahl-gym never loads "
+            "(a policy export from `dahl-gym export` has none)"
+        ) from None
     if not isinstance(arrays, dict) or "metadata" not in arrays:
         raise PolicyFileError(f"{path}: not a dahl-gym policy file (no 'metadata' entry)")
     try:

@@ -227,7 +227,59 @@ def build_model(algo: str, venv: VecEnv, sb3_kwargs: dict, training: dict, seed:
     model = cls(policy, venv, seed=seed, verbose=0, tensorboard_log=tensorboard_log, device="cpu", **kwargs)
     if training.get("zero_init_actor", True):
         zero_init_actor(model)
+    if training.get("fast_learner", False):
+        fast_learner(model)
     return model
+
+
+# --- a faster learner, same updates ----------------------------------------------------------
+_MODE_DEPENDENT = (torch.nn.modules.batchnorm._BatchNorm, torch.nn.modules.dropout._DropoutNd, BatchRenorm)
+
+
+def fast_learner(model) -> None:
+    """Cut work from SB3's gradient step that does not change the update (``fast_learner: true``).
+
+    * The actor's loss runs the critic on the actor's actions: SB3 back-propagates into
+      the critic's weights too, gradients that its next critic step discards (each critic
+      step starts with ``zero_grad``). Here the critic's own parameters do not require
+      grad during that forward pass (told apart by actions that require grad; the target
+      critics and the critic's loss run on stored actions), so the backward pass computes
+      only what the actor's update needs: the same updates, bit for bit
+      (tests/test_agents.py), about 10 % less time per gradient step.
+    * ``set_training_mode`` walks every module twice per gradient step and once per
+      action; a policy with no mode-dependent module (batch norm, dropout; CrossQ has
+      them) computes the same either way, so its walk is skipped.
+
+    Applied again after loading (resume): the patches are not saved with the model.
+    """
+    policy = model.policy
+    critic = getattr(policy, "critic", None)
+    if critic is not None and hasattr(policy, "actor"):
+        shared = {id(p) for p in policy.actor.parameters()}
+        own = [p for p in critic.parameters() if id(p) not in shared]
+        for name in ("forward", "q1_forward"):  # q1_forward: TD3's actor loss
+            if hasattr(critic, name):
+                setattr(critic, name, _frozen_when_differentiated(getattr(critic, name), own))
+    if not any(isinstance(m, _MODE_DEPENDENT) for m in policy.modules()):
+        def set_training_mode(mode: bool) -> None:
+            policy.training = mode  # the flag SB3's own version sets last; the modules' flags are never read
+
+        policy.set_training_mode = set_training_mode
+
+
+def _frozen_when_differentiated(method, params):
+    def call(obs, actions):
+        if not (torch.is_grad_enabled() and actions.requires_grad):
+            return method(obs, actions)
+        for p in params:
+            p.requires_grad_(False)
+        try:
+            return method(obs, actions)
+        finally:
+            for p in params:
+                p.requires_grad_(True)
+
+    return call
 
 
 # --- export: SB3 actor -> plain arrays ---------------------------------------------------------
@@ -811,6 +863,8 @@ class Trainer:
             venv = VecNormalize.load(str(norm_path), venv.venv if isinstance(venv, VecNormalize) else venv)
             venv.training = True
         model = ALGO_CLASSES[self.algo].load(path, env=venv, device="cpu", tensorboard_log=tb_log)
+        if self.training.get("fast_learner", False):
+            fast_learner(model)
         buffer = _companion(path, "replay_buffer")
         if isinstance(model, OffPolicyAlgorithm):
             if buffer.is_file():
@@ -830,7 +884,8 @@ class Trainer:
     def validation_set_label(self) -> str:
         """What the training evaluations (model selection, the summary's L2_T) run on."""
         rows = int(self.training.get("eval_episodes", 4))
-        return f"eval scenario {self.eval_scenario}, {rows} held-out family trajectories ({EVAL_REFERENCE}, seed {EVAL_SEED})"
+        return (f"eval scenario {self.eval_scenario}, {rows} rows seeded {EVAL_SEED}+i, "
+                f"{rows} held-out family trajectories ({EVAL_REFERENCE})")  # fmt: skip
 
     # --- the run --------------------------------------------------------------------------
     def run(self) -> TrainResult:

@@ -9,6 +9,57 @@ import numpy as np
 
 _MARGINS = dict(left=0.12, right=0.97, bottom=0.1, top=0.9, hspace=0.35)
 
+#: One colour per controller in every figure (fig10_*, errors_*, reproduce's Figs. 6-10).
+CONTROLLER_COLORS = {
+    "id-static": "#1f77b4",  # blue
+    "id-dahl": "#bcbd22",  # olive
+    "pd-static": "#9467bd",  # purple
+    "pd-dahl": "#d62728",  # red
+    "pd-dahl+dob": "#2ca02c",  # green: the classical reference
+    "pd-static+dob": "#98df8a",
+    "id-dahl+dob": "#8c564b",
+    "id-static+dob": "#c49c94",
+}
+#: Learned policies (any other label), in order of first appearance.
+POLICY_COLORS = ("#ff7f0e", "#e377c2", "#7f7f7f", "#17becf", "#000000", "#ffbb78", "#f7b6d2")
+LOG_RATIO = 20.0  # bar charts switch to a log axis when the largest bar is this many times the smallest
+
+
+def controller_colors(labels) -> dict[str, str]:
+    """``{label: colour}``: the fixed colour of a controller (:data:`CONTROLLER_COLORS`),
+    the policies' in order of first appearance. Build it once from every label of a result
+    so that a policy keeps its colour across that result's figures."""
+    out: dict[str, str] = {}
+    k = 0
+    for label in labels:
+        if label in out:
+            continue
+        if label in CONTROLLER_COLORS:
+            out[label] = CONTROLLER_COLORS[label]
+        else:
+            out[label], k = POLICY_COLORS[k % len(POLICY_COLORS)], k + 1
+    return out
+
+
+def bars(ax, names, values, errors=None, colors=None) -> bool:
+    """Bars with their values written on them; a log axis when one bar is :data:`LOG_RATIO`
+    times another (True then)."""
+    values = np.asarray(values, dtype=float)
+    x = np.arange(len(names))
+    drawn = ax.bar(x, values, yerr=errors, capsize=4 if errors is not None else 0,
+                   color=[(colors or {}).get(n, "tab:blue") for n in names])  # fmt: skip
+    positive = values[np.isfinite(values) & (values > 0)]
+    log = positive.size > 1 and positive.max() / positive.min() >= LOG_RATIO
+    if log:
+        ax.set_yscale("log")
+        ax.set_ylim(positive.min() / 2.5, positive.max() * 4)
+    else:
+        ax.set_ylim(0, (values[np.isfinite(values)].max() if np.isfinite(values).any() else 1.0) * 1.18)
+    ax.bar_label(drawn, labels=[f"{v:.4g}" for v in values], fontsize=7, padding=2)
+    ax.set_xticks(x, names, rotation=25 if len(names) > 4 or max(map(len, names), default=0) > 10 else 0, ha="right" if len(names) > 4 else "center")
+    ax.grid(axis="y", alpha=0.3, which="both" if log else "major")
+    return log
+
 
 def _pyplot():
     try:
@@ -36,12 +87,12 @@ def desired_velocity_figure(t, w_d, path: Path) -> None:
     plt.close(fig)
 
 
-def velocity_error_figure(t, velocity_error, title: str, path: Path) -> None:
+def velocity_error_figure(t, velocity_error, title: str, path: Path, color: str | None = None) -> None:
     """Figs. 6-9: velocity error per joint in deg/s. velocity_error: (T, 2) rad/s."""
     plt = _pyplot()
     fig, axes = plt.subplots(2, 1, sharex=True, figsize=(7, 4.5))
     for j, ax in enumerate(axes):
-        ax.plot(t, np.degrees(velocity_error[:, j]), lw=0.8)
+        ax.plot(t, np.degrees(velocity_error[:, j]), lw=0.8, color=color)
         ax.set_ylabel(f"$\\tilde\\omega_{j + 1}$ (deg/s)")
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("t (s)")
@@ -51,15 +102,16 @@ def velocity_error_figure(t, velocity_error, title: str, path: Path) -> None:
     plt.close(fig)
 
 
-def l2t_bar_figure(names, values, path: Path, errors=None, title: str = "$L_2^T$ norm (paper Fig. 10)") -> None:
-    """Fig. 10: bar chart of L2_T (rad/s) per controller, optional error bars."""
+def l2t_bar_figure(names, values, path: Path, errors=None, title: str = "$L_2^T$ norm (paper Fig. 10)", colors=None) -> None:
+    """Fig. 10: bar chart of L2_T (rad/s) per controller, optional error bars, the values on
+    the bars (a log axis when one is 20x another); colours: :func:`controller_colors`."""
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    ax.bar(names, values, yerr=errors, capsize=4 if errors is not None else 0, color="tab:blue")
-    ax.set_ylabel("$L_2^T[\\tilde\\omega]$ (rad/s)")
-    ax.set_title(title)
-    ax.grid(axis="y", alpha=0.3)
-    fig.subplots_adjust(**_MARGINS)  # fixed margins: tight_layout costs ~0.1 s a figure
+    names = list(names)
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.1 * len(names) + 2), 3.8))
+    log = bars(ax, names, values, errors, colors or controller_colors(names))
+    ax.set_ylabel("$L_2^T[\\tilde\\omega]$ (rad/s)" + (", log scale" if log else ""))
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
 

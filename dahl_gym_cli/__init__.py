@@ -260,6 +260,10 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
+    """Baselines and policies on scenarios over seeds: L2_T (mean, 95 % CI) and beside it the
+    torque's smoothness per joint (RMS of the applied torque's sample-to-sample change, Nm per
+    1 ms sample; share of its power above 50 Hz), peaks, RMS torque, change vs the base;
+    outputs named by each scenario's name. A file that is not a policy export is exit 2."""
     from agents.evaluation import baseline_entries, evaluate, format_table, gap_closure, policy_entry, to_json, write_figures
     from agents.policy_io import PolicyFileError
 
@@ -490,8 +494,9 @@ def _add_agent_parsers(sub) -> None:
         description="Train a residual policy on DahlArmResidual-v0 over --baseline on --scenario (references "
         "--reference, default family-heldout: the paper trajectory is never seen). Progress bar, TensorBoard logs "
         "(if installed), evaluation by L2_T on --eval-scenario every eval_freq steps (best model kept), "
-        "checkpoints, --resume, a wall-clock --budget-min and a final summary line. Ctrl-C saves a checkpoint "
-        "(exit 130). Hyperparameters: agents/hyperparams/ALGO.yml, overridden by --hp key=value.",
+        "checkpoints, --resume, a wall-clock --budget-min (a total over the run's sessions) and a final summary line "
+        "(L2_T on the validation set: the eval scenario's held-out family trajectories). Ctrl-C saves a checkpoint "
+        "(exit 130); a finished run deletes its replay buffers unless --keep-buffer. Hyperparameters: agents/hyperparams/ALGO.yml, overridden by --hp key=value.",
     )
     p.add_argument("--algo", default="sac", choices=("sac", "td3", "ppo", "tqc", "crossq"), help="algorithm (default sac)")
     p.add_argument("--baseline", default="pd-dahl", help="base controller (default pd-dahl)")
@@ -529,8 +534,11 @@ def _add_agent_parsers(sub) -> None:
         description="Run the four baselines (--baselines) and each policy (a run folder or an exported .npz; "
         "--group A,B,C pools several runs, e.g. training seeds, into one row) on the paper trajectory of each "
         "scenario for --seeds seeds, all through the same trial loop. Prints a Markdown table (mean L2_T with 95 % "
-        "CI, peaks per joint, RMS torque, change against the base controller), writes evaluation.json, "
-        "evaluation.md, Fig. 10-style bars and error histories to --out. Scenario lab-matched = lab with the model's friction.",
+        "CI; beside it the torque's smoothness per joint: dtau RMS, the RMS of the applied torque's sample-to-sample "
+        "change in Nm per 1 ms sample, and the share of the torque's power above 50 Hz; peaks per joint, RMS torque, "
+        "change against the base controller), writes evaluation.json, evaluation.md, Fig. 10-style bars and error "
+        "histories to --out, named by each scenario's name (a scenario file's name, not its path). "
+        "Scenario lab-matched = lab with the model's friction.",
     )
     p.add_argument("policies", nargs="*", metavar="RUN|POLICY.npz", help="policies, one row each")
     p.add_argument("--group", dest="policy_group", action="append", default=[], metavar="A,B,...",

@@ -86,3 +86,26 @@ def test_console_script_exit_code(tmp_path):
 def test_import_dahl_gym_does_not_import_torch_or_sb3():
     code = "import sys, dahl_gym, baselines; assert 'torch' not in sys.modules and 'stable_baselines3' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_reproduce_figures_name_the_scenario_and_share_the_controller_colours(tmp_path, monkeypatch):
+    """reproduce's Fig. 10 said "paper Fig. 10" for the lab run too."""
+    from dahl_gym import figures
+
+    seen = {}
+    bar, err = figures.l2t_bar_figure, figures.velocity_error_figure
+
+    def spy_bar(names, values, path, errors=None, title="", colors=None):
+        seen["bar"] = title
+        return bar(names, values, path, errors, title, colors)
+
+    def spy_err(t, e, title, path, color=None):
+        seen.setdefault("colors", {})[title] = color
+        return err(t, e, title, path, color)
+
+    monkeypatch.setattr(figures, "l2t_bar_figure", spy_bar)
+    monkeypatch.setattr(figures, "velocity_error_figure", spy_err)
+    assert main(["reproduce", "--scenario", "lab", "--out", str(tmp_path)]) == 0
+    assert "on lab" in seen["bar"] and "as paper Fig. 10" in seen["bar"]
+    assert seen["colors"]["Velocity error, pd-dahl on lab"] == figures.CONTROLLER_COLORS["pd-dahl"]
+    assert (tmp_path / "fig10_l2t.png").stat().st_size > 1000

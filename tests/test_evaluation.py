@@ -27,6 +27,7 @@ def test_batched_samples_equal_one_trial_per_seed(scenario):
         alone = [score(entry.controller(i), sc, EVAL_SEED_BASE + i) for i in range(3)]
         for b, a in zip(batched, alone):
             assert b["l2t"] == a["l2t"] and b["peak_deg_s"] == a["peak_deg_s"] and b["rms_torque"] == a["rms_torque"]
+            assert b["torque_step_rms"] == a["torque_step_rms"] and b["torque_hf_share"] == a["torque_hf_share"]
             np.testing.assert_array_equal(b["velocity_error"], a["velocity_error"])
     if scenario == "randomized":  # the rows are different rigs
         assert len({s["l2t"] for s in score_entry(entries[0], sc, 3)}) == 3
@@ -53,3 +54,91 @@ def test_evaluate_on_an_arm_equals_the_simulated_scenario():
     on_arm, on_lab = result["scenarios"][arm.name], result["scenarios"]["lab"]
     for label in ("pd-dahl", "pd-dahl+dob"):
         assert on_arm[label]["l2t"] == on_lab[label]["l2t"]
+
+
+# --- torque smoothness, scenario names, figures, bad policy files ---------------------------------
+def test_torque_smoothness_per_joint():
+    from agents.evaluation import torque_smoothness
+
+    t = np.arange(1000) * 1e-3
+    torque = np.column_stack([np.full_like(t, 2.0), 0.5 * np.sin(2 * np.pi * 100 * t)])
+    step, hf = torque_smoothness(torque, 1e-3)
+    assert step[0] == 0.0 and hf[0] == 0.0  # constant: no change, no power
+    assert step[1] == pytest.approx(0.5 * np.sqrt(2) * np.sin(np.pi * 100e-3), rel=1e-3)  # RMS of 2 sin(pi f dt) * A cos
+    assert hf[1] == pytest.approx(1.0)  # all of a 100 Hz tone is above 50 Hz
+    slow = np.column_stack([np.sin(2 * np.pi * 5 * t), t])
+    assert max(torque_smoothness(slow, 1e-3)[1]) < 0.01
+
+
+def test_evaluate_cli_with_a_scenario_file_names_outputs_by_the_scenario_name(tmp_path, capsys):
+    """`--scenarios lab,/path/to/my_rig.yaml` wrote fig10_l2t_/path/to/my_rig.yaml.png (a crash)."""
+    import json
+    import shutil
+    from pathlib import Path
+
+    import dahl_gym
+    from dahl_gym_cli import main
+
+    rig = tmp_path / "rigs" / "my_rig.yaml"
+    rig.parent.mkdir()
+    shutil.copy(Path(dahl_gym.__file__).parent / "data" / "scenarios" / "rig-a.yaml", rig)
+    text = rig.read_text().replace("name: rig-a", "name: my_rig")
+    rig.write_text(text)
+    out = tmp_path / "ev"
+    assert main(["evaluate", "--scenarios", f"lab,{rig}", "--seeds", "1", "--baselines", "pd-dahl,pd-dahl+dob", "--out", str(out)]) == 0
+    table = capsys.readouterr().out
+    assert "Scenario: my_rig" in table and "dtau1 RMS (Nm/sample)" in table
+    result = json.loads((out / "evaluation.json").read_text())
+    assert list(result["scenarios"]) == ["lab", "my_rig"]
+    row = result["scenarios"]["my_rig"]["pd-dahl+dob"]
+    assert len(row["torque_step_rms_mean"]) == 2 and all(v > 0 for v in row["torque_step_rms_mean"])
+    assert all(0 <= v <= 1 for v in row["torque_hf_share_mean"])
+    for name in ("fig10_l2t_lab", "fig10_l2t_my_rig", "errors_lab", "errors_my_rig"):
+        assert (out / f"{name}.png").stat().st_size > 1000
+
+
+def test_scenario_names_stay_unique():
+    from agents.evaluation import evaluate
+
+    result = evaluate(baseline_entries(["pd-dahl"]), ["paper", "paper"], seeds=1, keep_histories=False)
+    assert list(result["scenarios"]) == ["paper", "paper#2"]
+
+
+def test_evaluate_cli_says_a_file_is_not_a_policy(tmp_path, capsys):
+    from dahl_gym_cli import main
+
+    readme = tmp_path / "README.md"
+    readme.write_text("# not a policy\n")
+    assert main(["evaluate", str(readme), "--scenarios", "paper", "--seeds", "1", "--out", str(tmp_path / "ev")]) == 2
+    err = capsys.readouterr().err
+    assert "not a policy export" in err and "dahl-gym export" in err and "run folder" in err
+    assert "pickle" not in err.lower()
+    assert not (tmp_path / "ev").exists()
+    pickled = tmp_path / "p.npz"
+    np.savez(pickled, metadata=np.array([{"format": "x"}], dtype=object))
+    assert main(["evaluate", str(pickled), "--scenarios", "paper", "--seeds", "1", "--out", str(tmp_path / "ev")]) == 2
+    err = capsys.readouterr().err
+    assert "never loads" in err and "allow_pickle" not in err
+
+
+def test_one_colour_per_controller_and_honest_labels():
+    from agents.evaluation import spread_label
+    from dahl_gym.figures import CONTROLLER_COLORS, _pyplot, bars, controller_colors
+
+    a = controller_colors(["pd-dahl", "pd-dahl+dob", "pd-dahl + sac"])
+    b = controller_colors(["pd-dahl + sac", "id-static", "pd-dahl+dob"])
+    assert a["pd-dahl+dob"] == b["pd-dahl+dob"] == CONTROLLER_COLORS["pd-dahl+dob"]
+    assert a["pd-dahl + sac"] == b["pd-dahl + sac"] and a["pd-dahl + sac"] not in CONTROLLER_COLORS.values()
+    assert len(set(controller_colors(["pd-dahl + sac", "pd-dahl + td3"]).values())) == 2
+    assert spread_label(5, [0.0, 0.0]) == "5 seeds, all equal: no spread (deterministic), no interval"
+    assert spread_label(1, [0.0]) == "1 seed, no interval"
+    assert spread_label(5, [0.01, 0.0]).startswith("mean ± 95 % CI over 5 seeds; bars without one")
+    plt = _pyplot()
+    fig, ax = plt.subplots()
+    try:
+        assert bars(ax, ["id-static", "pd-dahl+dob"], [2.6, 0.043], colors=a)  # 60x: a log axis
+        assert ax.get_yscale() == "log" and [t.get_text() for t in ax.texts] == ["2.6", "0.043"]
+        ax.clear()
+        assert not bars(ax, ["pd-dahl", "pd-dahl+dob"], [0.11, 0.043])
+    finally:
+        plt.close(fig)
