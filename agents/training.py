@@ -891,6 +891,13 @@ class Trainer:
     def run(self) -> TrainResult:
         torch.set_num_threads(int(self.training.get("torch_threads", 1)))
         self.run_dir.mkdir(parents=True, exist_ok=True)
+        # Until this session writes its own, the run is not finished (a session killed outright
+        # leaves a checkpoint and no summary: a sweep resumes it) ...
+        (self.run_dir / "summary.json").unlink(missing_ok=True)
+        if self.resume is None:  # ... and a fresh start over an old run drops the old checkpoints,
+            for f in (self.run_dir / "checkpoints").glob("*"):  # which would outrank the new ones
+                if f.name == "latest.json" or (f.name.startswith("ckpt_") and f.suffix in (".zip", ".pkl")):
+                    f.unlink()
         tb_log = None
         if tensorboard_available():
             tb_log = str(self.run_dir / "tb")

@@ -682,4 +682,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, TypeError) as exc:
         print(f"dahl-gym {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # e.g. a second Ctrl-C while train saves its checkpoint: no traceback
+        print(f"\ndahl-gym {args.command}: interrupted", file=sys.stderr)
+        return 130
 

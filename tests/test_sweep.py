@@ -165,6 +165,9 @@ def test_budget_is_a_total_over_sessions_and_a_finished_run_drops_its_buffer(tmp
     assert not second.summary["replay_buffer_kept"]
     kept = training.Trainer(out=tmp_path / "kept", steps=200, hp=TINY, keep_buffer=True, progress=False, quiet=True).run()
     assert kept.summary["replay_buffer_kept"] and list((tmp_path / "kept" / "checkpoints").glob("ckpt_replay_buffer_200_steps.pkl"))
+    # A fresh start over it (--overwrite, a sweep's --force) drops the old checkpoints, which would outrank the new.
+    training.Trainer(out=tmp_path / "kept", steps=100, hp=TINY, progress=False, quiet=True).run()
+    assert sorted(p.name for p in (tmp_path / "kept" / "checkpoints").iterdir()) == ["ckpt_100_steps.zip", "latest.json"]
 
 
 def test_summary_names_the_validation_set(tmp_path):
