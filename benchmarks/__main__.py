@@ -11,7 +11,9 @@ Prints Markdown tables, every number measured in this run (docs/benchmarks.md):
 4. accuracy beside speed: each integrator setting's worst L2_T error against a converged
    reference on the paper run and on the lab, randomized, rig-a and rig-b rigs
    (``benchmarks.convergence``), beside its speed on the paper and the lab plant;
-5. ``dahl-gym evaluate``'s scoring: one trial per seed against all seeds in one batch.
+5. ``dahl-gym evaluate``'s scoring: one trial per seed against all seeds in one batch;
+6. the learner: agent steps/s of SAC's training loop with the previous and the current
+   default learner settings, in one run (``benchmarks/learner.py``).
 
 ``--quick`` runs everything once on tiny sizes (the test does), so the numbers mean
 nothing but the code cannot rot.
@@ -26,7 +28,7 @@ import time
 
 from dahl_gym.plant import DEFAULT_SUBSTEPS, ArmPlant
 
-from . import speed
+from . import learner, speed
 from .convergence import RIGS, SETTINGS, accuracy, rig_accuracy
 from .legacy_plant import LEGACY_SUBSTEPS, LegacyArmPlant
 from .numpy_plant import NumpyArmPlant
@@ -44,6 +46,8 @@ FULL = dict(
     rigs={label: rig for label, rig in RIGS.items() if label != "paper" and (rig[0] != "randomized" or rig[1] in (0, 4))},
     eval_entries=5,
     eval_seeds=5,
+    learner_seconds=30.0,
+    learner_extra={},
 )
 QUICK = dict(
     num_envs=(1, 2, 4),
@@ -57,6 +61,8 @@ QUICK = dict(
     rigs={"lab": RIGS["lab"]},
     eval_entries=1,
     eval_seeds=2,
+    learner_seconds=0.4,
+    learner_extra=learner.QUICK_OVERRIDES,
 )
 
 
@@ -219,6 +225,33 @@ def evaluation_table(sizes: dict) -> str:
     ])  # fmt: skip
 
 
+def learner_table(sizes: dict) -> str:
+    """Table 6: SAC's training loop, previous and current learner settings (benchmarks/learner.py)."""
+    try:
+        results = learner.compare({"previous": learner.PREVIOUS, "now": {}}, "sac", sizes["learner_seconds"],
+                                  extra=sizes["learner_extra"])  # fmt: skip
+    except ImportError as exc:  # the rl extra is optional
+        return f"| learner | not available ({exc}) |\n|---|---|"
+    prev, now = results["previous"], results["now"]
+    labels = {
+        "previous": "previous defaults (`--hp fast_learner=false --hp policy_kwargs.optimizer_kwargs=null`)",
+        "now": "current defaults (agents/hyperparams/sac.yml: fast_learner, fused Adam)",
+    }
+    lines = [
+        f"| learner: SAC on `lab,randomized`, {sizes['learner_seconds']:g} s each, same seed, alternating slices | torch threads "
+        "| agent steps | gradient steps | agent steps/s (wall) | per CPU second | speed-up (wall) |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for key in ("previous", "now"):
+        r = results[key]
+        lines.append(
+            f"| {labels[key]} | {r['threads']} | {r['steps']} | {r['gradient_steps']} | {r['steps_per_s']:.0f} | "
+            f"{r['steps_per_cpu_s']:.0f} | {r['steps_per_s'] / prev['steps_per_s']:.2f}x |"
+        )
+    lines.append(f"| learner ratio now / previous (per CPU second) | | | | | {now['steps_per_cpu_s'] / prev['steps_per_cpu_s']:.2f}x | |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="tiny sizes, one repeat: checks that everything runs")
@@ -243,6 +276,7 @@ def main(argv=None) -> None:
             lambda: accuracy_speed_table(sizes, repeat),
         ),
         ("Evaluation", lambda: evaluation_table(sizes)),
+        ("Learner", lambda: learner_table(sizes)),
     ):
         print(f"## {title}\n\n{table()}\n", flush=True)
     load_end = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")

@@ -24,11 +24,13 @@ from dahl_gym.runner import run_trial  # noqa: E402
 def test_quick_benchmark_prints_every_table(capsys):
     main(["--quick"])
     out = capsys.readouterr().out
-    for title in ("## Plant core", "## Through the Gymnasium API", "## Reproduce the paper", "## Accuracy beside speed"):
+    for title in ("## Plant core", "## Through the Gymnasium API", "## Reproduce the paper", "## Accuracy beside speed", "## Learner"):
         assert title in out
     for row in ("`ArmPlant.step`", "numpy batched reference", "solve_ivp", "previous kernel", "Acrobot-v1", "cold:", "warm:"):
         assert row in out
     assert "failed" not in out
+    if "learner | not available" not in out:  # the rl extra: both settings trained, a ratio printed
+        assert "| previous defaults" in out and "| current defaults" in out and "learner ratio now / previous" in out
 
 
 def test_convergence_and_accuracy_tables_run():

@@ -20,12 +20,13 @@ DahlArmResidual-v0:
   policy_kwargs:
     # sb3-contrib default {pi: [256, 256], qf: [1024, 1024]}; paper and rl-zoo3 MuJoCo qf [2048, 2048].
     # The wide critic is what CrossQ's authors found to help, and most of the learner's time on 2 CPU
-    # cores: 512 here (see docs/benchmarks.md, learner row), the sweep tries 1024.
+    # cores: 512 here (a gradient step at 1024 costs about twice as much on 1 thread), the sweep tries 1024.
     net_arch: {pi: [256, 256], qf: [512, 512]}
     log_std_init: -3.0      # as sac.yml (= CrossQ's actor default): std 0.05 of the bound at the start
     batch_norm_momentum: 0.01   # sb3-contrib default (the paper's 0.99 in JAX's convention)
     renorm_warmup_steps: 100000 # sb3-contrib default: plain batch norm for the first 100k updates
-    # Adam betas: CrossQPolicy's default (0.5, 0.999), the paper's.
+    # Adam betas: CrossQPolicy's default (0.5, 0.999), the paper's (written out: setting optimizer_kwargs replaces it).
+    optimizer_kwargs: {betas: [0.5, 0.999], fused: true}  # + torch's fused Adam (same update rule)
   # --- dahl-gym training keys (not SB3 arguments): sac.yml's ---
   n_envs: 4                 # rows of the batched residual env
   n_timesteps: 1000000      # default --steps (the wall-clock --budget-min usually stops first)
@@ -36,6 +37,7 @@ DahlArmResidual-v0:
   eval_episodes: 8          # held-out family trajectories (fixed seeds) per evaluation
   checkpoint_freq: 50000    # env steps between checkpoints
   torch_threads: 1          # two runs side by side on 2 cores (a sweep's workers)
+  fast_learner: true         # skip gradient work SB3 discards (agents/training.py fast_learner; same updates): ~10 % faster
   # --- env arguments: sac.yml's ---
   # residual_scale and action_period: the project's defaults (dahl_gym/defaults.py RESIDUAL_SCALE = 0.2,
   # ACTION_PERIOD = 10 ms), as in sac.yml.

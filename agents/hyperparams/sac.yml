@@ -17,6 +17,7 @@ DahlArmResidual-v0:
   policy_kwargs:
     net_arch: [256, 256]
     log_std_init: -3.0     # small initial exploration: the log-std head starts at -3 (std 0.05 of the bound)
+    optimizer_kwargs: {fused: true}  # torch's fused Adam (one kernel for all parameters on CPU): same update rule
   # --- dahl-gym training keys (not SB3 arguments) ---
   n_envs: 4                # rows of the batched residual env
   n_timesteps: 1000000     # default --steps (the wall-clock --budget-min usually stops first)
@@ -26,7 +27,8 @@ DahlArmResidual-v0:
   eval_freq: 10000         # env steps between evaluations (L2_T on the eval scenario)
   eval_episodes: 8         # held-out family trajectories (fixed seeds) per evaluation
   checkpoint_freq: 50000   # env steps between checkpoints
-  torch_threads: 1
+  torch_threads: 1         # two runs side by side on 2 cores (a sweep's workers): 2 threads each is slower
+  fast_learner: true       # skip gradient work SB3 discards (agents/training.py fast_learner; same updates): ~10 % faster
   # --- env arguments ---
   # residual_scale (residual bound, x torque limit) and action_period are not set here: they are
   # the project's defaults, dahl_gym/defaults.py RESIDUAL_SCALE = 0.2 (3 / 0.8 Nm; lab's joint-2

@@ -14,6 +14,7 @@ DahlArmResidual-v0:
   target_noise_clip: 0.1
   policy_kwargs:
     net_arch: [256, 256]
+    optimizer_kwargs: {fused: true}  # torch's fused Adam (one kernel for all parameters on CPU): same update rule
   # --- dahl-gym training keys ---
   noise_type: normal       # exploration noise on the action (NormalActionNoise)
   noise_std: 0.05          # small: the fresh policy is the baseline plus 5 % of the residual bound
@@ -26,6 +27,7 @@ DahlArmResidual-v0:
   eval_episodes: 4
   checkpoint_freq: 50000
   torch_threads: 1
+  fast_learner: true        # skip gradient work SB3 discards (agents/training.py fast_learner; same updates): ~10 % faster
   # --- env arguments ---
   # action_period: the project's default (dahl_gym/defaults.py ACTION_PERIOD = 10 ms).
   residual_scale: 0.1      # residual bound, x torque limit; not dahl_gym/defaults.py's 0.2 (SAC's): this file's runs used 0.1

@@ -22,6 +22,7 @@ DahlArmResidual-v0:
     log_std_init: -3.0      # as sac.yml: the log-std head starts at -3 (std 0.05 of the bound)
     n_quantiles: 25         # TQC paper / sb3-contrib default
     n_critics: 2            # sb3-contrib default (the paper uses 5 on MuJoCo: 2.5x the critic cost on 2 cores)
+    optimizer_kwargs: {fused: true}  # torch's fused Adam (one kernel for all parameters on CPU): same update rule
   # --- dahl-gym training keys (not SB3 arguments): sac.yml's ---
   n_envs: 4                 # rows of the batched residual env
   n_timesteps: 1000000      # default --steps (the wall-clock --budget-min usually stops first)
@@ -32,6 +33,7 @@ DahlArmResidual-v0:
   eval_episodes: 8          # held-out family trajectories (fixed seeds) per evaluation
   checkpoint_freq: 50000    # env steps between checkpoints
   torch_threads: 1          # two runs side by side on 2 cores (a sweep's workers)
+  fast_learner: true         # skip gradient work SB3 discards (agents/training.py fast_learner; same updates): ~10 % faster
   # --- env arguments: sac.yml's ---
   # residual_scale and action_period: the project's defaults (dahl_gym/defaults.py RESIDUAL_SCALE = 0.2,
   # ACTION_PERIOD = 10 ms), as in sac.yml.

@@ -1,0 +1,79 @@
+"""The learner's speed behind ``python -m benchmarks``: agent steps/s of a training run's loop.
+
+An agent step is one env step of one row of the batched training env, as in a run's
+``summary.json`` (``agent_steps_per_s``); it includes the env, the rollout's actions and
+the gradient steps (SAC's defaults: one per ``n_envs`` = 4 agent steps, UTD 0.25).
+
+:func:`compare` builds one model per setting (same seed, same hyperparameter file, the
+settings as ``--hp`` overrides), fills each past ``learning_starts`` untimed, then times
+them in alternating slices of the same length, so a change of the machine's load in the
+middle of the run falls on both alike. :data:`PREVIOUS` is what the files said before
+``fast_learner`` and the fused Adam (``policy_kwargs.optimizer_kwargs``) became their
+defaults; the files' own settings are "now". Nothing here changes the learning itself:
+tests/test_agents.py checks that ``fast_learner`` makes the same updates bit for bit.
+"""
+
+from __future__ import annotations
+
+import time
+
+#: The learner settings before this benchmark's row was added (as ``--hp`` overrides).
+PREVIOUS = {"fast_learner": False, "policy_kwargs.optimizer_kwargs": None}
+#: Tiny networks and buffers for ``--quick`` (the numbers mean nothing).
+QUICK_OVERRIDES = {"policy_kwargs.net_arch": [16, 16], "learning_starts": 50, "batch_size": 32, "buffer_size": 2000, "n_envs": 2}
+
+
+def _model(algo: str, overrides: dict, seed: int, scenario: str):
+    import torch
+
+    from agents.hyperparams import load_hyperparams, split_hyperparams
+    from agents.training import TimedVecEnv, build_model, make_venv
+
+    hp = load_hyperparams(algo, overrides)
+    sb3, training, env = split_hyperparams(hp)
+    torch.set_num_threads(int(training.get("torch_threads", 1)))
+    venv = TimedVecEnv(make_venv("pd-dahl", scenario, "family-heldout", int(training.get("n_envs", 4)), env),
+                       training.get("reward_scale", 1.0))  # fmt: skip
+    return build_model(algo, venv, sb3, training, seed=seed, tensorboard_log=None), int(training.get("torch_threads", 1))
+
+
+def compare(settings: dict[str, dict], algo: str = "sac", seconds: float = 25.0, slices: int = 5, seed: int = 0,
+            extra: dict | None = None, scenario: str = "lab,randomized") -> dict[str, dict]:  # fmt: skip
+    """``{name: {steps, gradient_steps, wall_s, cpu_s, steps_per_s, steps_per_cpu_s, threads}}``
+    of ``algo`` under each setting (``--hp`` overrides on top of ``extra``), ``seconds`` of
+    training each, timed in ``slices`` alternating slices."""
+    import torch
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Until(BaseCallback):
+        def __init__(self, deadline: float) -> None:
+            super().__init__()
+            self.deadline = deadline
+
+        def _on_step(self) -> bool:
+            return time.perf_counter() < self.deadline
+
+    models, results = {}, {}
+    for name, overrides in settings.items():
+        model, threads = _model(algo, {**(extra or {}), **overrides}, seed, scenario)
+        # Untimed: past learning_starts and the first gradient steps (allocations, warm caches).
+        model.learn(model.learning_starts + 8 * model.n_envs, reset_num_timesteps=False)
+        models[name] = (model, threads)
+        results[name] = {"steps": 0, "gradient_steps": 0, "wall_s": 0.0, "cpu_s": 0.0, "threads": threads}
+    for _ in range(max(1, slices)):
+        for name, (model, threads) in models.items():
+            torch.set_num_threads(threads)
+            steps, updates = model.num_timesteps, model._n_updates
+            cpu, wall = time.process_time(), time.perf_counter()
+            model.learn(10**12, callback=Until(wall + seconds / max(1, slices)), reset_num_timesteps=False)
+            r = results[name]
+            r["wall_s"] += time.perf_counter() - wall
+            r["cpu_s"] += time.process_time() - cpu
+            r["steps"] += model.num_timesteps - steps
+            r["gradient_steps"] += model._n_updates - updates
+    for r in results.values():
+        r["steps_per_s"] = r["steps"] / max(r["wall_s"], 1e-9)
+        r["steps_per_cpu_s"] = r["steps"] / max(r["cpu_s"], 1e-9)
+    for model, _ in models.values():
+        model.get_env().close()
+    return results
