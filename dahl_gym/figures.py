@@ -55,7 +55,7 @@ def bars(ax, names, values, errors=None, colors=None) -> bool:
         ax.set_ylim(positive.min() / 2.5, positive.max() * 4)
     else:
         ax.set_ylim(0, (values[np.isfinite(values)].max() if np.isfinite(values).any() else 1.0) * 1.18)
-    ax.bar_label(drawn, labels=[f"{v:.4g}" for v in values], fontsize=7, padding=2)
+    ax.bar_label(drawn, labels=[f"{v:#.4g}" for v in values], fontsize=7, padding=2)
     ax.set_xticks(x, names, rotation=25 if len(names) > 4 or max(map(len, names), default=0) > 10 else 0, ha="right" if len(names) > 4 else "center")
     ax.grid(axis="y", alpha=0.3, which="both" if log else "major")
     return log

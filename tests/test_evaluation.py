@@ -137,7 +137,7 @@ def test_one_colour_per_controller_and_honest_labels():
     fig, ax = plt.subplots()
     try:
         assert bars(ax, ["id-static", "pd-dahl+dob"], [2.6, 0.043], colors=a)  # 60x: a log axis
-        assert ax.get_yscale() == "log" and [t.get_text() for t in ax.texts] == ["2.6", "0.043"]
+        assert ax.get_yscale() == "log" and [t.get_text() for t in ax.texts] == ["2.600", "0.04300"]
         ax.clear()
         assert not bars(ax, ["pd-dahl", "pd-dahl+dob"], [0.11, 0.043])
     finally:
