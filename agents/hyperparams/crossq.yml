@@ -20,7 +20,8 @@ DahlArmResidual-v0:
   policy_kwargs:
     # sb3-contrib default {pi: [256, 256], qf: [1024, 1024]}; paper and rl-zoo3 MuJoCo qf [2048, 2048].
     # The wide critic is what CrossQ's authors found to help, and most of the learner's time on 2 CPU
-    # cores: 512 here (a gradient step at 1024 costs about twice as much on 1 thread), the sweep tries 1024.
+    # cores: 512 here. Measured CPU time per gradient step on 1 thread (a loaded machine, relative values):
+    # SAC 256x256 1x, TQC 1.5x, CrossQ qf 512 3x, qf 1024 9x. The sweep tries 1024.
     net_arch: {pi: [256, 256], qf: [512, 512]}
     log_std_init: -3.0      # as sac.yml (= CrossQ's actor default): std 0.05 of the bound at the start
     batch_norm_momentum: 0.01   # sb3-contrib default (the paper's 0.99 in JAX's convention)
