@@ -2,12 +2,16 @@
 
 CONFIG (YAML)::
 
-    out: runs/sweep             # one run folder per job: <out>/<baseline>-<algo>-<scenario>-s<seed>
+    out: runs/sweep             # one run folder per job: <out>/<baseline>-<algo>[-<variant>]-<scenario>-s<seed>
     seeds: [0, 1, 2, 3, 4]
     baselines: [pd-dahl]
     algos: [sac]
-    scenarios: ["lab:2,randomized:2"]   # training scenarios (or mixtures of rows)
-    eval_scenario: lab          # model selection during training
+    scenarios: [randomized]     # training scenarios (or mixtures of rows)
+    variants:                   # named hyperparameter sets, each trained with every algo (optional)
+      base: {}
+      preview: {preview: [5, 10, 20, 40]}
+    eval_scenario: randomized   # the validation set: model selection during training
+    report_scenarios: [lab]     # test rigs scored for the learning curves only (never selected on)
     reference: family-heldout
     steps: 1000000              # per job (upper bound)
     budget_min: 15              # per job, wall clock (optional; a total over the job's sessions)
@@ -58,8 +62,10 @@ DEFAULTS: dict[str, Any] = {
     "seeds": [0],
     "baselines": ["pd-dahl"],
     "algos": ["sac"],
-    "scenarios": ["lab,randomized"],
-    "eval_scenario": "lab",
+    "scenarios": ["randomized"],
+    "variants": None,
+    "eval_scenario": "randomized",
+    "report_scenarios": [],
     "reference": "family-heldout",
     "steps": None,
     "budget_min": None,
@@ -95,6 +101,16 @@ def load_config(path: "str | Path") -> dict:
     for key in ("seeds", "baselines", "algos", "scenarios"):
         if not isinstance(config[key], list) or not config[key]:
             raise SweepConfigError(f"{path}: {key} must be a non-empty list")
+    variants = config["variants"]
+    if variants is not None and (not isinstance(variants, dict) or not variants
+                                 or not all(isinstance(k, str) and k and isinstance(v, dict | None) for k, v in variants.items())):
+        raise SweepConfigError(f"{path}: variants must be a mapping of names to hyperparameter overrides, e.g. {{base: {{}}, fast: {{learning_rate: 3e-4}}}}")
+    reports = config["report_scenarios"] or []
+    if isinstance(reports, str):
+        reports = [r.strip() for r in reports.split(",") if r.strip()]
+    if not isinstance(reports, list):
+        raise SweepConfigError(f"{path}: report_scenarios must be a list of scenario names or files")
+    config["report_scenarios"] = reports
     bad = [a for a in config["algos"] if a not in ALGOS]
     if bad:
         raise SweepConfigError(f"{path}: unknown algorithm(s) {', '.join(bad)}; valid: {', '.join(ALGOS)}")
@@ -123,10 +139,14 @@ def scenario_label(scenario) -> str:
 def jobs(config: dict) -> list[dict]:
     """The Trainer arguments of every job, in a fixed order."""
     out = Path(config["out"])
+    variants = config.get("variants") or {"": {}}
     result = []
-    for baseline, algo, scenario, seed in itertools.product(config["baselines"], config["algos"], config["scenarios"], config["seeds"]):
-        result.append({
-            "out": str(out / f"{baseline}-{algo}-{scenario_label(scenario)}-s{seed}"),
+    for baseline, algo, variant, scenario, seed in itertools.product(
+        config["baselines"], config["algos"], list(variants), config["scenarios"], config["seeds"]
+    ):
+        name = f"{baseline}-{algo}-{variant}-" if variant else f"{baseline}-{algo}-"
+        job = {
+            "out": str(out / f"{name}{scenario_label(scenario)}-s{seed}"),
             "algo": algo,
             "baseline": baseline,
             "scenario": scenario,
@@ -134,10 +154,15 @@ def jobs(config: dict) -> list[dict]:
             "reference": config["reference"],
             "steps": config["steps"],
             "seed": int(seed),
-            "hp": dict(config["hp"] or {}),
+            "hp": {**(config["hp"] or {}), **(variants[variant] or {})},
             "budget_min": config["budget_min"],
             "keep_buffer": bool(config.get("keep_buffer", False)),
-        })  # fmt: skip
+        }  # fmt: skip
+        if config.get("report_scenarios"):
+            job["report_scenarios"] = list(config["report_scenarios"])
+        if variant:
+            job["variant"] = variant
+        result.append(job)
     return result
 
 
@@ -538,9 +563,10 @@ def run_sweep(config: dict, ray_address: str | None = None, force: bool = False,
         entries = baseline_entries(spec.get("baselines"))
         groups: dict[tuple, list[str]] = {}
         for j in all_jobs:
-            groups.setdefault((j["baseline"], j["algo"], j["scenario"]), []).append(j["out"])
-        for (baseline, algo, scenario), runs in groups.items():
-            label = f"{baseline} + {algo}" if len(config["scenarios"]) == 1 else f"{baseline} + {algo} ({scenario})"
+            groups.setdefault((j["baseline"], j["algo"], j.get("variant", ""), j["scenario"]), []).append(j["out"])
+        for (baseline, algo, variant, scenario), runs in groups.items():
+            label = f"{baseline} + {algo}" + (f" {variant}" if len(config.get("variants") or {}) > 1 else "")
+            label += "" if len(config["scenarios"]) == 1 else f" ({scenario})"
             entries.append(policy_entry(runs, label=label))
         evaluation = evaluate(entries, list(spec.get("scenarios", ["lab", "paper"])), int(spec.get("seeds", 5)))
         table = format_table(evaluation)

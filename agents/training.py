@@ -2,8 +2,8 @@
 
 :func:`train` is ``dahl-gym train``: SAC (default), TD3, PPO, or sb3-contrib's TQC and
 CrossQ on ``DahlArmResidual-v0`` over a baseline and a training scenario or a mixture
-of rows (``lab,randomized`` with the ``family-heldout`` references by default, so the
-paper trajectory is never seen), with
+of rows (``randomized`` draws with the ``family-heldout`` references by default, so
+neither the paper trajectory nor a test rig such as ``lab`` is seen), with
 
 * the residual start: the last layer of the actor mean zero-initialised (a fresh
   deterministic policy *is* the baseline), low initial log-std (SAC, TQC, CrossQ, PPO) or small
@@ -661,7 +661,7 @@ class Trainer:
         out: "str | Path",
         algo: str = "sac",
         baseline: str = "pd-dahl",
-        scenario: str = "lab,randomized",
+        scenario: str = "randomized",
         eval_scenario: str = VALIDATION_SCENARIO,
         reference: str = "family-heldout",
         steps: int | None = None,
@@ -1042,5 +1042,6 @@ def train(**kwargs: Any) -> TrainResult:
 def train_job(job: dict) -> dict:
     """A sweep job (a dict of :class:`Trainer` arguments) -> its summary (picklable, for pools and Ray)."""
     job = dict(job)
+    job.pop("variant", None)  # the sweep's label of the job's hyperparameter set (already in job["hp"])
     result = Trainer(progress=False, quiet=True, **job).run()
     return {**result.summary, "run_dir": str(result.run_dir)}

@@ -500,9 +500,9 @@ def _add_agent_parsers(sub) -> None:
     )
     p.add_argument("--algo", default="sac", choices=("sac", "td3", "ppo", "tqc", "crossq"), help="algorithm (default sac)")
     p.add_argument("--baseline", default="pd-dahl", help="base controller (default pd-dahl)")
-    p.add_argument("--scenario", default="lab,randomized", metavar="NAME|FILE[,...]",
-                   help="training scenario, or a mixture of rows 'NAME[:ROWS],...' (default lab,randomized: half the rows "
-                        "on the lab rig, half on randomized draws)")  # fmt: skip
+    p.add_argument("--scenario", default="randomized", metavar="NAME|FILE[,...]",
+                   help="training scenario, or a mixture of rows 'NAME[:ROWS],...' (default randomized: per-episode "
+                        "draws; lab is a test rig, see README 'How results are chosen')")  # fmt: skip
     p.add_argument("--eval-scenario", default="randomized", metavar="NAME|FILE",
                    help="the validation set, where the best model is chosen (default randomized: eval_episodes rigs of "
                         "the randomized ranges with fixed seeds, on held-out family references; never a test rig)")

@@ -533,7 +533,7 @@ def test_train_export_evaluate_cli(tmp_path, capsys):
     hp = [f"--hp={k}={json.dumps(v)}" for k, v in TINY.items()]
     assert main(["train", "--steps", "200", "--seed", "1", "--out", str(run), "--no-progress", *hp]) == 0
     out = capsys.readouterr().out
-    assert "train: sac on pd-dahl, lab,randomized -> eval randomized: 200 steps" in out and "agent steps/s" in out
+    assert "train: sac on pd-dahl, randomized -> eval randomized: 200 steps" in out and "agent steps/s" in out
     assert main(["train", "--steps", "200", "--out", str(run)]) == 2  # a run is there: refuse to overwrite
     assert main(["export", str(run), "--out", str(tmp_path / "policy.npz")]) == 0
     assert main(["export", str(tmp_path / "nope"), "--out", str(tmp_path / "x.npz")]) == 2

@@ -196,3 +196,24 @@ def test_eta_from_budgets_and_from_measured_steps_per_s(tmp_path):
                                "stopped_by": "steps", "best_validation_l2t": 0.05, "baseline_validation_l2t": 0.1})  # fmt: skip
     assert p.eta() == pytest.approx(10.0, abs=1.0)
     assert "[1/2] done s0: 1000 steps" in lines[-1] and "(-50.0 %)" in lines[-1] and "ETA 0:00:1" in lines[-1]
+
+
+def test_variants_and_report_scenarios_make_one_job_each(tmp_path):
+    from agents.sweep import SweepConfigError, jobs, load_config
+
+    cfg = tmp_path / "s.yml"
+    cfg.write_text("out: OUT\nseeds: [0, 1]\nalgos: [sac, tqc]\nhp: {learning_rate: 1.0e-4}\n"
+                   "variants: {base: {}, preview: {preview: [5, 10], learning_rate: 3.0e-4}}\nreport_scenarios: lab\n")
+    config = load_config(cfg)
+    assert config["eval_scenario"] == "randomized" and config["scenarios"] == ["randomized"]  # lab is a test rig
+    js = jobs(config)
+    assert len(js) == 2 * 2 * 2
+    names = [Path(j["out"]).name for j in js]
+    assert names[:4] == ["pd-dahl-sac-base-randomized-s0", "pd-dahl-sac-base-randomized-s1",
+                         "pd-dahl-sac-preview-randomized-s0", "pd-dahl-sac-preview-randomized-s1"]
+    preview = js[2]
+    assert preview["hp"] == {"learning_rate": 3.0e-4, "preview": [5, 10]} and preview["variant"] == "preview"
+    assert js[0]["hp"] == {"learning_rate": 1.0e-4} and all(j["report_scenarios"] == ["lab"] for j in js)
+    cfg.write_text("variants: [a, b]\n")
+    with pytest.raises(SweepConfigError, match="variants must be a mapping"):
+        load_config(cfg)
