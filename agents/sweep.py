@@ -10,6 +10,7 @@ CONFIG (YAML)::
     variants:                   # named hyperparameter sets, each trained with every algo (optional)
       base: {}
       preview: {preview: [5, 10, 20, 40]}
+      slow: {learning_rate: 1.0e-4, only: [ppo]}   # `only`: the variant's algorithms
     eval_scenario: randomized   # the validation set: model selection during training
     report_scenarios: [lab]     # test rigs scored for the learning curves only (never selected on)
     reference: family-heldout
@@ -105,6 +106,10 @@ def load_config(path: "str | Path") -> dict:
     if variants is not None and (not isinstance(variants, dict) or not variants
                                  or not all(isinstance(k, str) and k and isinstance(v, dict | None) for k, v in variants.items())):
         raise SweepConfigError(f"{path}: variants must be a mapping of names to hyperparameter overrides, e.g. {{base: {{}}, fast: {{learning_rate: 3e-4}}}}")
+    for name, overrides in (variants or {}).items():
+        only = (overrides or {}).get("only")
+        if only is not None and (not isinstance(only, list) or any(a not in ALGOS for a in only)):
+            raise SweepConfigError(f"{path}: variants.{name}.only must be a list of algorithms ({', '.join(ALGOS)}), got {only!r}")
     reports = config["report_scenarios"] or []
     if isinstance(reports, str):
         reports = [r.strip() for r in reports.split(",") if r.strip()]
@@ -144,6 +149,10 @@ def jobs(config: dict) -> list[dict]:
     for baseline, algo, variant, scenario, seed in itertools.product(
         config["baselines"], config["algos"], list(variants), config["scenarios"], config["seeds"]
     ):
+        overrides = dict(variants[variant] or {})
+        only = overrides.pop("only", None)  # a variant for some algorithms only (e.g. their own learning rate)
+        if only is not None and algo not in only:
+            continue
         name = f"{baseline}-{algo}-{variant}-" if variant else f"{baseline}-{algo}-"
         job = {
             "out": str(out / f"{name}{scenario_label(scenario)}-s{seed}"),
@@ -154,7 +163,7 @@ def jobs(config: dict) -> list[dict]:
             "reference": config["reference"],
             "steps": config["steps"],
             "seed": int(seed),
-            "hp": {**(config["hp"] or {}), **(variants[variant] or {})},
+            "hp": {**(config["hp"] or {}), **overrides},
             "budget_min": config["budget_min"],
             "keep_buffer": bool(config.get("keep_buffer", False)),
         }  # fmt: skip

@@ -214,6 +214,13 @@ def test_variants_and_report_scenarios_make_one_job_each(tmp_path):
     preview = js[2]
     assert preview["hp"] == {"learning_rate": 3.0e-4, "preview": [5, 10]} and preview["variant"] == "preview"
     assert js[0]["hp"] == {"learning_rate": 1.0e-4} and all(j["report_scenarios"] == ["lab"] for j in js)
+    cfg.write_text("algos: [sac, ppo]\nvariants: {base: {}, slow: {learning_rate: 1.0e-4, only: [ppo]}}\n")
+    assert [Path(j["out"]).name for j in jobs(load_config(cfg))] == [
+        "pd-dahl-sac-base-randomized-s0", "pd-dahl-ppo-base-randomized-s0", "pd-dahl-ppo-slow-randomized-s0"]
+    assert "only" not in jobs(load_config(cfg))[2]["hp"]
+    cfg.write_text("variants: {x: {only: [dqn]}}\n")
+    with pytest.raises(SweepConfigError, match="only must be a list of algorithms"):
+        load_config(cfg)
     cfg.write_text("variants: [a, b]\n")
     with pytest.raises(SweepConfigError, match="variants must be a mapping"):
         load_config(cfg)
