@@ -230,3 +230,97 @@ def test_asymmetric_coulomb_levels(name):
                 torques[label] = c.step(qdot, np.zeros((1, 2)), q, qdot)
         expected = sign * (np.asarray(level) - np.asarray(sym.coulomb))
         np.testing.assert_allclose(torques["asym"] - torques["sym"], expected[None, :], atol=1e-6)
+
+
+def test_robust_rigid_body_fit_recovers_a_known_plant():
+    """The rigid-body fit (soft-l1 by reweighted least squares) recovers known base
+    parameters from a Fourier excitation whose torque carries sparse one-sided spikes (what
+    a wrong friction removal leaves); plain least squares is pulled off by them."""
+    from dahl_gym.identification import fits
+    from dahl_gym.identification.experiments import EXCITATION_PERIOD, _fourier, excitation_candidates
+
+    theta = np.array([0.3353, 0.01267, 0.01218, 1.1731, 0.04685])
+    a, b = excitation_candidates(count=1)[0]
+    t = np.arange(0, 3 * EXCITATION_PERIOD, 0.01)
+    q, w, acc = _fourier(0.3 * a, 0.3 * b, t, 2 * np.pi / EXCITATION_PERIOD)
+    Y = fits.regressor(q, w, acc)
+    rng = np.random.default_rng(0)
+    y = Y @ theta + rng.normal(0.0, [0.01, 0.002], size=(len(t), 2))
+    spikes = rng.random(len(t)) < 0.03
+    y[spikes] += [0.5, 0.1]
+    got = fits.fit_rigid_body(Y, y)
+    np.testing.assert_allclose(got.value, theta, rtol=0.01)
+    plain = np.linalg.lstsq(Y.reshape(-1, 5), y.reshape(-1), rcond=None)[0]
+    assert np.max(np.abs(plain / theta - 1)) > 2 * np.max(np.abs(got.value / theta - 1))
+
+
+def test_friction_fit_takes_12_of_15_plateaus_and_names_the_missing():
+    """15 planned speeds per direction: up to three may be lost (stick-slip); fewer than 12
+    is an error listing the speeds that were found."""
+    from dahl_gym.identification import fits
+    from dahl_gym.identification.experiments import FRICTION_SPEEDS
+
+    assert len(FRICTION_SPEEDS) == 15
+    rng = np.random.default_rng(1)
+
+    def plateaus(drop):
+        out = []
+        for sign in (1.0, -1.0):
+            for i, v in enumerate(FRICTION_SPEEDS):
+                if i in drop:
+                    continue
+                f = sign * 0.9 + 0.2 * sign * v
+                out.append(fits.Plateau(1, 0, 1, sign * v, f + rng.normal(0, 1e-3), 1e-3))
+        return out
+
+    fit = fits.fit_friction_curve(plateaus({3, 4, 5}), 1, stribeck=False)
+    assert fit["coulomb_positive"] == pytest.approx(0.9, rel=0.01) and fit["viscous"] == pytest.approx(0.2, rel=0.05)
+    with pytest.raises(fits.IdentificationError, match=r"too few plateaus for joint 2: 11 forward.*found at \|v\| ="):
+        fits.fit_friction_curve(plateaus({3, 4, 5, 6}), 1)
+
+
+def test_cogging_period_found_beside_plateau_offsets():
+    """fit_ripple finds the cogging's period and amplitude in plateau residuals whose every
+    plateau has its own offset (the period columns demeaned per plateau, Frisch-Waugh)."""
+    from dahl_gym.identification import fits
+
+    dt, k, amp = 1e-3, 48, 0.3
+    theta = np.array([0.3353, 0.01267, 0.01218, 1.1731, 0.04685])
+    pieces, plats, start, margin = [], [], 0, 60
+    for v in (0.4, 0.8, 1.6):
+        for sign in (1.0, -1.0):  # a triangle wave between -0.5 and 0.5 rad
+            n = int(1.0 / v / dt)
+            pieces.append(-sign * 0.5 + sign * np.arange(n) * v * dt)
+            plats.append(fits.Plateau(0, start + margin, start + n - margin, sign * v))
+            start += n
+    q1 = np.concatenate(pieces)
+    q = np.column_stack([q1, np.zeros_like(q1)])
+    t = np.arange(len(q1)) * dt
+    offsets = np.zeros_like(q1)
+    for i, p in enumerate(plats):
+        offsets[p.start - margin : p.stop + margin] = 0.05 * i  # a level the friction curve does not explain
+    tau = np.zeros_like(q)
+    moving = np.sign(np.concatenate([np.diff(q1), [q1[-1] - q1[-2]]]))
+    tau[:, 0] = fits.regressor(fits._mid(q), np.zeros_like(q), np.zeros_like(q))[:, 0] @ theta + moving + offsets
+    tau[:, 0] += amp * np.sin(k * fits._mid(q)[:, 0])
+
+    class Curve:
+        value = np.array([1.0, 1.0, 0.0])
+
+    ripple = fits.fit_ripple(plats, t, q, tau, theta, [Curve(), None])
+    assert ripple[0]["periods"] == k and ripple[0]["amplitude"] == pytest.approx(amp, rel=0.05)
+
+
+@pytest.mark.slow
+def test_randomized_draw_seed_7_identifies(tmp_path):
+    """A `randomized` draw (seed 7) whose elbow sticks and slips on some slow plateaus (a
+    Stribeck slope steeper than the loop's damping) still gets >= 12 plateaus per direction."""
+    import dataclasses
+
+    scenario = get_scenario("randomized")
+    values = scenario.sample(np.random.default_rng(7))
+    plain = {k: (tuple(v[0].tolist()) if np.ndim(v[0]) else v[0].item() if hasattr(v[0], "item") else v[0]) for k, v in values.items()}
+    rig = dataclasses.replace(scenario, randomize=(), name="randomized-7").with_values(plain)
+    model = identify(open_arm("sim", scenario=rig, rng=0), out=tmp_path / "r7", seed=0, progress=False)
+    for j in (1, 2):
+        assert model.estimates()[f"friction.joint{j}.coulomb_positive"].source == "identified"

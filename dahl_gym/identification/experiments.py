@@ -7,7 +7,7 @@ emulator behind ``dahl-gym serve`` and a real arm. What the fits get is a log: s
 time, the torque the arm reports as applied, the measured q (docs/identification.md).
 
 * ``friction``: per joint, constant-velocity plateaus forward and back at
-  :data:`FRICTION_SPEEDS` (12 log-spaced speeds 0.005..2 rad/s), the other joint held at
+  :data:`FRICTION_SPEEDS` (15 log-spaced speeds 0.005..2 rad/s; 12 per direction are needed), the other joint held at
   0; each plateau is placed so that its steady part is centred on q = 0 (the gravity
   terms then average out to first order) and lasts :data:`HOLD_TIME` s after
   ``SETTLE_TRAVEL`` of travel.
@@ -37,8 +37,10 @@ from .fits import SETTLE_TRAVEL, IdentificationError
 
 #: How far from the plan's start (q = 0) the arm may be at its first sample, rad.
 START_TOLERANCE = 0.05
-#: Plateau speeds per direction, rad/s (log-spaced, 12).
-FRICTION_SPEEDS = tuple(float(v) for v in np.geomspace(0.005, 2.0, 12))
+#: Plateau speeds per direction, rad/s (log-spaced, 15: the fit needs 12 per direction, so
+#: up to three plateaus per direction may be lost to stick-slip where a steep Stribeck
+#: curve falls faster than the loop's damping).
+FRICTION_SPEEDS = tuple(float(v) for v in np.geomspace(0.005, 2.0, 15))
 #: Steady time kept on each plateau after the settle travel, s.
 HOLD_TIME = 0.6
 #: Plateau ramps, rad/s^2.

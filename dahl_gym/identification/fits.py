@@ -12,8 +12,10 @@ models and why each uncertainty is computed as it is.
   see the same (zero) phase and the same attenuation.
 * Rigid body: ``tau - f(q path) = Y(q, qdot, qddot) theta``, theta = (inertia_11,
   inertia_22, coupling, gravity_moment_1, gravity_moment_2), weighted least squares
-  (weights 1/sigma_j^2 per joint from a first ordinary fit), covariance by Newey-West
-  (the filtered residuals are correlated in time), on samples decimated to 100 Hz.
+  (weights 1/sigma_j^2 per joint from a first ordinary fit, then a soft-l1 robust loss),
+  covariance by Newey-West (the filtered residuals are correlated in time), on samples
+  decimated to 100 Hz; each joint's rows slower than 2 vs left out; nuisance columns for a
+  position-dependent Coulomb level, a Coulomb and a viscous correction.
 * Friction: per plateau the mean of ``tau - Y theta`` on its steady part (standard error
   by batch means), then ``f(v) = fc± (1 + (r - 1) exp(-(v/vs)^2)) sgn v + fv v`` by
   weighted least squares (``scipy.optimize.least_squares``); Stribeck (r, vs) only when
@@ -238,8 +240,18 @@ def rigid_body_data(t, q, tau, friction, gravity=9.81, edge=0.5, decimate=10, pa
     tau_rigid = sp.signal.filtfilt(b, a, tau - friction_along_path(path, qdot, friction), axis=0)
     keep = slice(int(edge / dt), len(t) - int(edge / dt), decimate)
     Y = regressor(q_f[keep], qdot[keep], qddot[keep], gravity)
+    weight = np.ones((len(t), 2))
+    if SLOW_EXCLUDE > 0:
+        for j in range(2):
+            vs = friction[j].get("stribeck_velocity", 0.0) if friction[j].get("static_ratio", 1.0) > 1.0 else 0.0
+            v_min = SLOW_EXCLUDE * max(vs, SLOW_FLOOR)
+            # that joint's equation is left out (its row zeroed) near each reversal
+            slow = np.abs(qdot[:, j]) < v_min
+            weight[slow, j] = 0.0
+    Y = Y * weight[keep][:, :, None]
+    y_out = tau_rigid[keep] * weight[keep]
     if not POSITION_HARMONICS:
-        return Y, tau_rigid[keep]
+        return Y, y_out
     # nuisance: a Coulomb level that varies with position, (z / z_ss) (a sin kq + b cos kq),
     # k = 1..POSITION_HARMONICS per joint, through the same filter
     cols = []
@@ -252,12 +264,36 @@ def rigid_body_data(t, q, tau, friction, gravity=9.81, edge=0.5, decimate=10, pa
                 col = np.zeros((len(t), 2))
                 col[:, j] = shape * trig(k * q_f[:, j])
                 cols.append(sp.signal.filtfilt(b, a, col, axis=0)[keep])
-    return np.concatenate([Y, np.stack(cols, axis=-1)], axis=-1), tau_rigid[keep]
+        if FRICTION_REFIT:
+            for c in (shape, qdot[:, j]):
+                col = np.zeros((len(t), 2))
+                col[:, j] = c
+                cols.append(sp.signal.filtfilt(b, a, col, axis=0)[keep])
+    X = np.stack(cols, axis=-1) * weight[keep][:, :, None]
+    return np.concatenate([Y, X], axis=-1), y_out
 
 
 #: Harmonics per revolution of the position-dependent Coulomb level the rigid-body fit
 #: absorbs as a nuisance (0: none).
 POSITION_HARMONICS = 4
+#: The rigid-body fit also carries, per joint, a Coulomb level and a viscous coefficient
+#: correction (the bristle shape z/z_ss and qdot, through the same filter): the plateaus'
+#: friction, measured near q = 0 and at a different time of the warm-up, is not exactly
+#: the friction along the excitation. The viscous correction, with its standard error, is
+#: combined with the plateaus' fv (report.fit_all).
+FRICTION_REFIT = True
+#: The rigid-body fit leaves out each joint's rows where its (filtered) speed is below
+#: SLOW_EXCLUDE x its Stribeck velocity (SLOW_FLOOR rad/s when none was identified): near a
+#: reversal the friction removal is least certain (the Stribeck transition, the bristle
+#: damping, presliding), and at 2 vs the Stribeck factor exp(-(v/vs)^2) is below 2 %.
+SLOW_EXCLUDE = 2.0
+SLOW_FLOOR = 0.02
+#: Robust loss of the weighted rigid-body fit (soft-l1, as scipy.optimize.least_squares
+#: names it, solved by reweighted least squares) and its scale in units of each joint's
+#: residual sigma (1.5: about Huber's usual 1.345); the outliers are the spikes the
+#: friction removal leaves where its model is wrong. None: plain weighted least squares.
+ROBUST_LOSS = "soft_l1"
+ROBUST_SCALE = 1.5
 
 
 #: Width of the play operator of the path-sensitivity refit, in encoder counts (estimated
@@ -289,8 +325,25 @@ def fit_rigid_body_log(t, q, tau, friction, gravity: float = 9.81) -> Fit:
     return Fit(fit.names, fit.value, se, fit.dof, {**fit.extra, "path_systematic_se": systematic.tolist(), "path_play_rad": width})
 
 
+def _robust_lstsq(X: np.ndarray, b: np.ndarray, theta: np.ndarray, iterations: int = 50) -> np.ndarray:
+    """The soft-l1 M-estimate (``scipy.optimize.least_squares``'s ``loss="soft_l1"``: rho(s) =
+    2 (sqrt(1 + s) - 1) of s = (r/c)^2, c = :data:`ROBUST_SCALE`) of ``X theta = b``, by
+    iteratively reweighted least squares (weights 1/sqrt(1 + (r/c)^2)) from ``theta``; the
+    rows are already scaled to unit residual sigma."""
+    for _ in range(iterations):
+        r = X @ theta - b
+        w = np.sqrt(1.0 / np.sqrt(1.0 + (r / ROBUST_SCALE) ** 2))
+        new = np.linalg.lstsq(X * w[:, None], b * w, rcond=None)[0]
+        done = np.all(np.abs(new - theta) <= 1e-9 * (np.abs(theta) + 1e-12))
+        theta = new
+        if done:
+            break
+    return theta
+
+
 def fit_rigid_body(Y: np.ndarray, y: np.ndarray, lags: int = HAC_LAGS) -> Fit:
-    """Weighted least squares of ``y = Y theta`` (both joints' rows), Newey-West covariance."""
+    """Weighted least squares of ``y = Y theta`` (both joints' rows; soft-l1 robust with
+    :data:`ROBUST_LOSS`), Newey-West covariance (the sandwich at the robust estimate)."""
     n, p = Y.shape[0], Y.shape[2]
     if n < 50:
         raise IdentificationError(f"rigid-body log: only {n} usable samples after filtering")
@@ -304,12 +357,15 @@ def fit_rigid_body(Y: np.ndarray, y: np.ndarray, lags: int = HAC_LAGS) -> Fit:
     if np.linalg.matrix_rank(Xw[:, :5]) < 5:
         raise IdentificationError("rigid-body log: the motion does not excite all five base parameters (rank-deficient regressor)")
     theta = np.linalg.lstsq(Xw, bw, rcond=None)[0]
+    if ROBUST_LOSS:
+        theta = _robust_lstsq(Xw, bw, theta)
     resid = y - Y @ theta
     bread = np.linalg.pinv(Xw.T @ Xw)
     scores = np.einsum("njp,nj->np", Y * w[None, :, None], resid)  # per time sample
     cov = bread @ newey_west(scores, lags) @ bread * (2 * n) / (2 * n - p)
     return _summary(RIGID_NAMES, theta[:5], cov[:5, :5], n - p, rms=np.sqrt(np.mean(resid**2, axis=0)).tolist(),
-                    weights_sigma=sigma.tolist(), nuisance=theta[5:].tolist())  # fmt: skip
+                    weights_sigma=sigma.tolist(), nuisance=theta[5:].tolist(),
+                    nuisance_se=np.sqrt(np.maximum(np.diag(cov)[5:], 0.0)).tolist())  # fmt: skip
 
 
 # --- friction plateaus -----------------------------------------------------------------
@@ -426,7 +482,10 @@ def fit_friction_curve(plateaus: list[Plateau], joint: int, stribeck: bool | Non
         if not mine:
             raise IdentificationError(f"friction log: joint {joint + 1} never left presliding (no plateau of steady sliding found)")
         raise IdentificationError(
-            f"friction log: too few plateaus for joint {joint + 1}: {n_pos} forward, {n_neg} backward (need >= {MIN_PLATEAUS} each)"
+            f"friction log: too few plateaus for joint {joint + 1}: {n_pos} forward, {n_neg} backward (need >= {MIN_PLATEAUS} each; "
+            f"found at |v| = {', '.join(f'{abs(p.velocity):.3g}' for p in sorted(mine, key=lambda p: (p.velocity < 0, abs(p.velocity))))} rad/s). "
+            "A plateau is lost when its velocity is not steady (stick-slip where the Stribeck curve falls steeply, a torque or "
+            "speed limit): record more speeds, or a stiffer velocity loop"
         )
     v = np.array([p.velocity for p in mine])
     f = np.array([p.torque for p in mine])
@@ -520,6 +579,13 @@ def fit_presliding(t, q, tau, joint: int, arm_theta, friction: dict, gravity: fl
 # --- motor ripple (cogging): a nuisance the rigid-body fit must not absorb ----------------
 RIPPLE_PERIODS = (8, 128)  # candidate periods per revolution (lower orders alias gravity and position-dependent friction)
 RIPPLE_P = 1e-3
+#: Low-pass of the acceleration whose inertia torque is removed before the cogging search, Hz
+#: (the presliding fit's filter).
+RIPPLE_ACCEL_CUTOFF = PRESLIDING_CUTOFF
+#: Each plateau's residual loses its own straight line in q as well as its offset: a Coulomb
+#: level varying slowly with position otherwise leaks into the lowest candidates (k = 8 was
+#: picked on rig-a's elbow, whose level varies twice per revolution).
+RIPPLE_DETREND = True
 
 
 def fit_ripple(plateaus: list[Plateau], t, q, tau, arm_theta, friction_fits, gravity: float = 9.81, min_speed: float = 0.3) -> list:
@@ -527,14 +593,26 @@ def fit_ripple(plateaus: list[Plateau], t, q, tau, arm_theta, friction_fits, gra
     plateau residuals (torque minus gravity and the fitted friction curve) of the plateaus
     faster than ``min_speed`` (enough travel to see it); None where the data show none.
 
-    k is the candidate in :data:`RIPPLE_PERIODS` that explains most variance; it is kept
-    when an F-test against no ripple gives p < :data:`RIPPLE_P`.
+    The residual is the torque minus the rigid-body terms with the measured acceleration
+    (zero-phase low-pass at :data:`RIPPLE_ACCEL_CUTOFF` Hz: the stiff loop's response to the
+    cogging, whose frequency k v / 2 pi reaches 15 Hz at 2 rad/s, is the arm's own inertia
+    torque). Each plateau's own offset is removed from the residual *and* from the sin/cos
+    columns (Frisch-Waugh; demeaning only the residual biases the search over k), and so is
+    its straight line in q (:data:`RIPPLE_DETREND`). k is the candidate in
+    :data:`RIPPLE_PERIODS` that explains most of the remaining variance; it is kept when
+    an F-test against no ripple gives p < :data:`RIPPLE_P` (Bonferroni over the candidates).
     """
     sp = _scipy()
     dt = float(t[1] - t[0])
     q_mid = _mid(q)
     qdot = np.concatenate([np.diff(q, axis=0) / dt, np.zeros((1, 2))])
-    Y = regressor(q_mid, qdot, np.zeros_like(q), gravity)
+    if RIPPLE_ACCEL_CUTOFF:
+        # the loop's response to the cogging: the arm's own inertia torque at the cogging
+        # frequencies (k v / 2 pi reaches 15 Hz at 2 rad/s, near the stiff loop's resonance)
+        _, _, qddot, _ = filtered_motion(q, tau, dt, cutoff=RIPPLE_ACCEL_CUTOFF)
+    else:
+        qddot = np.zeros_like(q)
+    Y = regressor(q_mid, qdot, qddot, gravity)
     out = []
     for j in range(2):
         fit = friction_fits[j]
@@ -545,25 +623,38 @@ def fit_ripple(plateaus: list[Plateau], t, q, tau, arm_theta, friction_fits, gra
         idx = np.concatenate([np.arange(p.start, p.stop) for p in rows])
         r = np.concatenate([tau[p.start : p.stop, j] - Y[p.start : p.stop, j] @ arm_theta - _friction_model(fit.value, np.array([p.velocity]))[0]
                             for p in rows])  # fmt: skip
-        # each plateau's own offset removed (its mean is the friction fit's business)
         offsets = np.concatenate([np.full(p.stop - p.start, i) for i, p in enumerate(rows)])
-        r = r - np.bincount(offsets, r)[offsets] / np.bincount(offsets)[offsets]
         angle = q_mid[idx, j]
         step = 5
         angle, r, offsets = angle[::step], r[::step], offsets[::step]
+        counts = np.bincount(offsets)
+
+        groups = [np.flatnonzero(offsets == i) for i in range(len(counts))]
+
+        def demean(x):  # each plateau's own offset (and, with RIPPLE_DETREND, slope in q) removed
+            x = np.array(x, dtype=np.float64).reshape(len(offsets), -1)
+            for g in groups:
+                basis = np.ones((len(g), 1))
+                if RIPPLE_DETREND:
+                    basis = np.column_stack([basis, angle[g] - angle[g].mean()])
+                coef, *_ = np.linalg.lstsq(basis, x[g], rcond=None)
+                x[g] -= basis @ coef
+            return x
+
+        r = demean(r)[:, 0]
         rss0 = float(r @ r)
+        dof0 = len(r) - len(counts) * (2 if RIPPLE_DETREND else 1)
         best = None
         for k in range(RIPPLE_PERIODS[0], RIPPLE_PERIODS[1] + 1):
-            X = np.column_stack([np.sin(k * angle), np.cos(k * angle)])
+            X = demean(np.column_stack([np.sin(k * angle), np.cos(k * angle)]))
             coef, *_ = np.linalg.lstsq(X, r, rcond=None)
             rss = float(np.sum((r - X @ coef) ** 2))
             if best is None or rss < best[1]:
-                best = (k, rss, coef, X)
-        k, rss, coef, X = best
-        n = len(r)
-        F = ((rss0 - rss) / 2) / (rss / (n - 2))
+                best = (k, rss, coef)
+        k, rss, coef = best
+        F = ((rss0 - rss) / 2) / (rss / (dof0 - 2))
         # a search over the candidates: Bonferroni over their number
-        p_value = min(1.0, float(sp.stats.f.sf(F, 2, n - 2)) * (RIPPLE_PERIODS[1] - RIPPLE_PERIODS[0] + 1))
+        p_value = min(1.0, float(sp.stats.f.sf(F, 2, dof0 - 2)) * (RIPPLE_PERIODS[1] - RIPPLE_PERIODS[0] + 1))
         if p_value >= RIPPLE_P:
             out.append(None)
             continue

@@ -27,6 +27,7 @@ from ..params import ArmParams, DahlParams
 from . import fits
 from .experiments import (
     EXPERIMENTS,
+    FRICTION_SPEEDS,
     ExperimentLimits,
     Log,
     friction_plan,
@@ -184,8 +185,32 @@ def fit_all(logs: dict[str, Log]) -> Fits:
             theta = result.rigid.value
         if "rigid-body" not in logs:
             break
+    if result.rigid is not None and fits.FRICTION_REFIT and all(fr is not None for fr in result.friction):
+        result.friction = [_combined_viscous(result.friction[j], result.rigid, j) for j in range(2)]
     result.seconds = time.process_time() - start
     return result
+
+
+def _combined_viscous(fr: fits.Fit, rigid: fits.Fit, joint: int) -> fits.Fit:
+    """The plateaus' fv and the excitation's (the plateaus' plus the rigid-body fit's viscous
+    correction, with its Newey-West standard error) combined by inverse-variance weighting:
+    two measurements of the same coefficient, the second along the range and speeds the
+    controllers use (the plateaus' is biased where the level varies with position or drifts
+    over the experiment, both correlated there with speed)."""
+    block = 2 * fits.POSITION_HARMONICS + 2
+    i = joint * block + block - 1
+    delta, delta_se = rigid.extra["nuisance"][i], rigid.extra["nuisance_se"][i]
+    k = fr.names.index("viscous")
+    a, sa = fr.value[k], fr.se[k]
+    b, sb = a + delta, delta_se
+    if not (sa > 0 and sb > 0):
+        return fr
+    wa, wb = 1.0 / sa**2, 1.0 / sb**2
+    value, se = fr.value.copy(), fr.se.copy()
+    value[k] = max((wa * a + wb * b) / (wa + wb), 0.0)
+    se[k] = (wa + wb) ** -0.5
+    return fits.Fit(fr.names, value, se, fr.dof, {**fr.extra, "viscous_plateaus": [float(a), float(sa)],
+                                                 "viscous_excitation": [float(b), float(sb)]})  # fmt: skip
 
 
 def build_model(result: Fits, settings: dict, validation: dict, source: dict) -> IdentifiedModel:
@@ -457,7 +482,7 @@ def identify(arm=None, out="my_arm", only: str | None = None, seed: int = 0, log
     result = fit_all(logs)
     for name in logs:
         settings[name] = {"data": f"data/{DATA_FILES[name]}"}
-    settings.setdefault("friction", {}).update({"speeds_rad_s": [float(v) for v in np.geomspace(0.005, 2.0, 12)],
+    settings.setdefault("friction", {}).update({"speeds_rad_s": [float(v) for v in FRICTION_SPEEDS],
                                                 "settle_travel_rad": fits.SETTLE_TRAVEL, "min_plateaus_per_direction": fits.MIN_PLATEAUS})  # fmt: skip
     settings.setdefault("rigid-body", {}).update({"filter": f"Butterworth 4th order, zero-phase (filtfilt), {fits.FILTER_CUTOFF:g} Hz, "
                                                   "central differences; torque through the same filter",
