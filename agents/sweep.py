@@ -11,6 +11,7 @@ CONFIG (YAML)::
       base: {}
       preview: {preview: [5, 10, 20, 40]}
       slow: {learning_rate: 1.0e-4, only: [ppo]}   # `only`: the variant's algorithms
+      identified: {model: runs/identification/lab/model.yaml}  # `model`: the baseline's model file
     eval_scenario: randomized   # the validation set: model selection during training
     report_scenarios: [lab]     # test rigs scored for the learning curves only (never selected on)
     reference: family-heldout
@@ -151,6 +152,7 @@ def jobs(config: dict) -> list[dict]:
     ):
         overrides = dict(variants[variant] or {})
         only = overrides.pop("only", None)  # a variant for some algorithms only (e.g. their own learning rate)
+        model = overrides.pop("model", None)  # the baseline's model: an identified arm (dahl-gym identify)
         if only is not None and algo not in only:
             continue
         name = f"{baseline}-{algo}-{variant}-" if variant else f"{baseline}-{algo}-"
@@ -169,6 +171,8 @@ def jobs(config: dict) -> list[dict]:
         }  # fmt: skip
         if config.get("report_scenarios"):
             job["report_scenarios"] = list(config["report_scenarios"])
+        if model is not None:
+            job["baseline_kwargs"] = {"model": str(model)}
         if variant:
             job["variant"] = variant
         result.append(job)

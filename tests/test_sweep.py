@@ -218,6 +218,10 @@ def test_variants_and_report_scenarios_make_one_job_each(tmp_path):
     assert [Path(j["out"]).name for j in jobs(load_config(cfg))] == [
         "pd-dahl-sac-base-randomized-s0", "pd-dahl-ppo-base-randomized-s0", "pd-dahl-ppo-slow-randomized-s0"]
     assert "only" not in jobs(load_config(cfg))[2]["hp"]
+    cfg.write_text("variants: {nominal: {}, identified: {model: my_arm/model.yaml}}\n")
+    nominal, identified = jobs(load_config(cfg))
+    assert "baseline_kwargs" not in nominal and identified["baseline_kwargs"] == {"model": "my_arm/model.yaml"}
+    assert identified["hp"] == {}
     cfg.write_text("variants: {x: {only: [dqn]}}\n")
     with pytest.raises(SweepConfigError, match="only must be a list of algorithms"):
         load_config(cfg)
