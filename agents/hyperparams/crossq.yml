@@ -7,7 +7,7 @@
 DahlArmResidual-v0:
   # --- SB3-contrib CrossQ arguments (no tau: no target network) ---
   policy: MlpPolicy
-  learning_rate: 1.0e-3     # CrossQ paper, sb3-contrib default, rl-zoo3 MuJoCo block (sac.yml: 1e-4)
+  learning_rate: 3.0e-4     # chosen on validation (agents/sweeps/validation.yml, validation L2_T vs the baseline, one seed x 3 min: 3e-4 -45.4 %, 1e-3 (paper, sb3-contrib default) -43.8 %)
   buffer_size: 300000       # sac.yml's
   batch_size: 256           # paper / sb3-contrib default = sac.yml's
   gamma: 0.98               # sac.yml's (10 ms steps: ~0.5 s horizon)
@@ -44,3 +44,4 @@ DahlArmResidual-v0:
   # ACTION_PERIOD = 10 ms), as in sac.yml.
   observe_disturbance: true  # the observation ends with the disturbance observer's d_hat (which rig is this?)
   residual_gate: 0.05       # the residual acts only where d_hat's envelope exceeds 5 % of its bound (paper: never)
+  observe_previous_action: true  # as sac.yml: chosen on SAC's validation runs (agents/sweeps/validation.yml), the same observation for every algorithm

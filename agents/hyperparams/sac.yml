@@ -4,7 +4,7 @@
 DahlArmResidual-v0:
   # --- SB3 SAC arguments ---
   policy: MlpPolicy
-  learning_rate: 1.0e-4     # 3e-4 plateaued after 40-80k steps, then drifted (agents/sweeps/first.yml)
+  learning_rate: 1.0e-4     # chosen on validation (agents/sweeps/validation.yml, validation L2_T vs the baseline, one seed x 3 min: 1e-4 -58.6 %, 3e-4 -54.8 %)
   buffer_size: 300000
   batch_size: 256
   gamma: 0.98              # 10 ms steps: ~0.5 s horizon
@@ -35,3 +35,5 @@ DahlArmResidual-v0:
   # disturbance reaches 0.66 Nm; also the +dob bound) and ACTION_PERIOD = 10 ms.
   observe_disturbance: true  # the observation ends with the disturbance observer's d_hat (which rig is this?)
   residual_gate: 0.05      # the residual acts only where d_hat's envelope exceeds 5 % of its bound (paper: never)
+  observe_previous_action: true  # chosen on validation (agents/sweeps/validation.yml, validation L2_T vs the baseline, one seed x 3 min: previous residual -62.8 %, 5 ms period -61.5 %, preview -60.1 %, none -58.6 %)
+

@@ -6,7 +6,7 @@
 DahlArmResidual-v0:
   # --- SB3-contrib TQC arguments ---
   policy: MlpPolicy
-  learning_rate: 1.0e-4     # sac.yml's (rl-zoo3 tqc.yml: 7.3e-4 on the Bullet envs, 3e-4 sb3-contrib's default)
+  learning_rate: 3.0e-4     # chosen on validation (agents/sweeps/validation.yml, validation L2_T vs the baseline, one seed x 3 min: 3e-4 -59.6 %, 1e-4 (sac.yml's) -55.6 %); sb3-contrib's default
   buffer_size: 300000       # sac.yml's (= rl-zoo3 tqc.yml's Bullet envs)
   batch_size: 256           # sac.yml's = sb3-contrib's default
   gamma: 0.98               # sac.yml's (10 ms steps: ~0.5 s horizon; rl-zoo3 tqc.yml's Bullet envs too)
@@ -39,3 +39,4 @@ DahlArmResidual-v0:
   # ACTION_PERIOD = 10 ms), as in sac.yml.
   observe_disturbance: true  # the observation ends with the disturbance observer's d_hat (which rig is this?)
   residual_gate: 0.05       # the residual acts only where d_hat's envelope exceeds 5 % of its bound (paper: never)
+  observe_previous_action: true  # as sac.yml: chosen on SAC's validation runs (agents/sweeps/validation.yml), the same observation for every algorithm

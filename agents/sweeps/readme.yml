@@ -1,26 +1,28 @@
-# The README's results: residual SAC on pd-dahl (the best baseline on lab) with the
-# defaults of agents/hyperparams/sac.yml (the observation holds the disturbance
-# observer's estimate; the mismatch gate at 0.05 of the residual bound; bound 0.2 of the
-# torque limit, learning rate 1e-4, 8 selection trajectories), trained on a
-# mixture of rows: 2 on the lab rig and 2 on per-episode randomized draws, all on the
-# held-out family references (the paper trajectory is never seen in training nor in model
-# selection); 5 seeds, 15 min wall clock each, two runs at a time on the 2-core machine.
-# Then the baselines, the disturbance-observer reference and the policies on lab, paper,
-# an unseen randomized draw per seed and the model-matched lab plant.
+# The README's results ("Residual policies" > "Results"): every algorithm on pd-dahl with its
+# agents/hyperparams/<algo>.yml (chosen on the validation set by agents/sweeps/validation.yml),
+# trained on per-episode `randomized` draws on held-out family references (never the lab rig,
+# never the paper trajectory), the best model chosen on the validation set (8 randomized rigs,
+# fixed seeds 1000003+i, held-out family trajectories); `lab` scored during training for the
+# learning curves only. 5 seeds per algorithm, 4 min wall clock each (the session's compute:
+# 25 jobs two at a time on the 2-core machine take about 55 minutes), then the test table:
+# the paper trajectory on lab, paper, lab-sensing, unseen randomized draws (seeds 20000+i),
+# rig-a and rig-b (rig files no training or validation run saw) and lab-matched.
 #
 #   dahl-gym sweep agents/sweeps/readme.yml
+#   dahl-gym curves runs/readme --out runs/readme/curves.png
 out: runs/readme
 seeds: [0, 1, 2, 3, 4]
 baselines: [pd-dahl]
-algos: [sac]
-scenarios: ["lab:2,randomized:2"]
-eval_scenario: lab
+algos: [sac, tqc, crossq, td3, ppo]
+scenarios: [randomized]
+eval_scenario: randomized
+report_scenarios: [lab]
 reference: family-heldout
 steps: 1000000          # upper bound; the budget stops first
-budget_min: 15
-hp: {}                  # agents/hyperparams/sac.yml as is
+budget_min: 4
+hp: {}                  # agents/hyperparams/<algo>.yml as they are
 workers: 2
 evaluate:
-  scenarios: [lab, paper, randomized, lab-matched]
+  scenarios: [lab, paper, lab-sensing, randomized, dahl_gym/data/scenarios/rig-a.yaml, dahl_gym/data/scenarios/rig-b.yaml, lab-matched]
   seeds: 5
   baselines: [id-static, id-dahl, pd-static, pd-dahl, pd-dahl+dob]

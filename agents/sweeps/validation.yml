@@ -18,12 +18,26 @@ report_scenarios: [lab]
 reference: family-heldout
 budget_min: 3
 steps: 1000000
-hp: {}
-variants:
-  base: {}                                                     # agents/hyperparams/<algo>.yml as is
-  lr3e-4: {learning_rate: 3.0e-4, only: [sac, tqc, crossq, td3]}  # each off-policy learner's other learning rate
-  lr1e-4: {learning_rate: 1.0e-4, only: [ppo]}
-  preview: {preview: [5, 10, 20, 40], only: [sac]}             # w_d over the next 5-40 ms
-  period5: {action_period: 5, only: [sac]}                     # a 5 ms action period (the baseline's torque every 1 ms)
-  prevact: {observe_previous_action: true, only: [sac]}        # the previous residual in the observation
+hp: {observe_previous_action: false}                           # the options below are tried one at a time
+variants:   # every value explicit, so a rerun repeats these runs whatever agents/hyperparams/*.yml say now
+  lr1e-4: {learning_rate: 1.0e-4, only: [sac, tqc]}              # sac.yml's value before the sweep
+  lr3e-4: {learning_rate: 3.0e-4, only: [sac, tqc, crossq]}
+  lr1e-3: {learning_rate: 1.0e-3, only: [crossq]}                # CrossQ's paper / sb3-contrib default
+  # td3.yml and ppo.yml had a residual bound of 0.1 and 4 validation rows when this ran
+  # (since then 0.2 and 8, as every algorithm: the lr chosen here is kept).
+  lr1e-3-bound0.1: {learning_rate: 1.0e-3, residual_scale: 0.1, eval_episodes: 4, only: [td3]}
+  lr3e-4-bound0.1: {learning_rate: 3.0e-4, residual_scale: 0.1, eval_episodes: 4, only: [td3, ppo]}
+  lr1e-4-bound0.1: {learning_rate: 1.0e-4, residual_scale: 0.1, eval_episodes: 4, only: [ppo]}
+  preview: {learning_rate: 1.0e-4, preview: [5, 10, 20, 40], only: [sac]}        # w_d over the next 5-40 ms
+  period5: {learning_rate: 1.0e-4, action_period: 5, only: [sac]}                # a 5 ms action period
+  prevact: {learning_rate: 1.0e-4, observe_previous_action: true, only: [sac]}   # the previous residual observed
 workers: 2
+# Result (2026-12-17, best_validation_l2t against the baseline on the same 8 validation rigs;
+# one seed, 3 min each, 9 000-37 000 steps for the off-policy learners on the loaded machine):
+#   sac   lr 1e-4 -58.6 %, 3e-4 -54.8 %            -> 1e-4
+#   sac   + previous residual -62.8 %, + 5 ms period -61.5 %, + preview -60.1 % -> previous residual
+#   tqc   lr 3e-4 -59.6 %, 1e-4 -55.6 %            -> 3e-4
+#   crossq lr 3e-4 -45.4 %, 1e-3 -43.8 %           -> 3e-4
+#   td3   lr 3e-4 -52.7 %, 1e-3 -48.1 %            -> 3e-4
+#   ppo   lr 3e-4 -10.7 %, 1e-4 -6.7 %             -> 3e-4
+# pd-dahl+dob on the same rigs: -54.7 % (0.03886 against 0.08581).
