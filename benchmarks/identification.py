@@ -32,6 +32,25 @@ PAPER_LAB_IO = Path(__file__).resolve().parent.parent / "dahl_gym" / "data" / "i
 RIGS = {"lab": "lab", "rig-a": str(SCENARIO_DATA / "rig-a.yaml"), "rig-b": str(SCENARIO_DATA / "rig-b.yaml")}
 
 
+def frozen_draw(seed: int):
+    """One ``randomized`` draw (``default_rng(seed)``) frozen into a fixed rig named ``randomized@SEED``."""
+    import dataclasses
+
+    import numpy as np
+
+    scenario = get_scenario("randomized")
+    values = scenario.sample(np.random.default_rng(int(seed)))
+    row = {k: (tuple(v[0].tolist()) if np.ndim(v[0]) else v[0].item() if hasattr(v[0], "item") else v[0]) for k, v in values.items()}
+    return dataclasses.replace(scenario, randomize=(), name=f"randomized@{int(seed)}").with_values(row)
+
+
+def rig(name: str):
+    """A rig by name: ``lab``, ``rig-a``, ``rig-b``, ``randomized@SEED`` (a frozen draw) or a scenario file."""
+    if name.startswith("randomized@"):
+        return frozen_draw(int(name.partition("@")[2]))
+    return RIGS.get(name, name)
+
+
 def truth_values(scenario) -> dict[str, float]:
     """The truth of every identified parameter (flat keys as IdentifiedModel.estimates)."""
     truth = get_scenario(scenario).truth_params()
@@ -89,7 +108,7 @@ def oracle_arguments(scenario) -> dict:
 def control(rigs: list[str], out: Path | None = None) -> str:
     lines = []
     for name in rigs:
-        scenario = RIGS.get(name, name)
+        scenario = rig(name)
         with tempfile.TemporaryDirectory() as tmp:
             folder = Path(out) / name if out else Path(tmp) / name
             arm = open_arm("sim", scenario=scenario, rng=0)
@@ -118,7 +137,7 @@ def main(argv=None) -> None:
     p = sub.add_parser("coverage")
     p.add_argument("--seeds", type=int, default=10)
     p = sub.add_parser("control")
-    p.add_argument("--rigs", default="lab,rig-a,rig-b")
+    p.add_argument("--rigs", default="lab,rig-a,rig-b", help="comma-separated: lab, rig-a, rig-b, randomized@SEED (a frozen draw), files")
     p.add_argument("--out", default=None, help="keep each rig's identification folder here")
     args = parser.parse_args(argv)
     if args.table == "coverage":
