@@ -364,7 +364,50 @@ def write_figures(result: dict, out: Path) -> list[Path]:
             fig.savefig(path, dpi=120)
             plt.close(fig)
             paths.append(path)
+            paths.append(reversal_figure(hist, name, colors, out / f"reversals_{_slug(name)}.png"))
     return paths
+
+
+def reversal_windows(t: np.ndarray, err: np.ndarray, joint: int = 1, count: int = 3, half_width: float = 0.15) -> list[tuple[float, float]]:
+    """The ``count`` reversals of the paper trajectory's w_d on ``joint`` (0-based) where
+    ``err[:, joint]`` (rad/s, shape (N, 2) on the samples ``t``, s) peaks highest, as time
+    windows (start, end) of +- ``half_width`` s around each zero crossing of w_d."""
+    from dahl_gym.trajectory import desired_velocity
+
+    w = desired_velocity(t)[:, joint]
+    crossings = np.flatnonzero(np.sign(w[1:]) * np.sign(w[:-1]) < 0) + 1
+    scored = []
+    for k in crossings:
+        inside = np.abs(t - t[k]) <= half_width
+        scored.append((float(np.max(np.abs(err[inside, joint]))), float(t[k])))
+    chosen = sorted(tc for _, tc in sorted(scored, reverse=True)[:count])
+    return [(tc - half_width, tc + half_width) for tc in chosen]
+
+
+def reversal_figure(hist: dict, name: str, colors: dict, path: Path) -> Path:
+    """Joint 2's velocity error around the paper trajectory's three worst reversals (of the
+    first controller in ``hist``: {label: (t (N,), error (N, 2) rad/s)}), every controller."""
+    from dahl_gym.figures import _pyplot
+
+    plt = _pyplot()
+    first_t, first_err = next(iter(hist.values()))
+    windows = reversal_windows(first_t, first_err)
+    fig, axes = plt.subplots(1, max(len(windows), 1), sharey=True, figsize=(10, 3.4), squeeze=False)
+    for ax, (lo, hi) in zip(axes[0], windows):
+        for label, (t, err) in hist.items():
+            inside = (t >= lo) & (t <= hi)
+            ax.plot(t[inside], np.degrees(err[inside, 1]), lw=0.9, label=label, color=colors.get(label))
+        ax.axvline(0.5 * (lo + hi), color="0.6", lw=0.6, ls=":")
+        ax.set_xlabel("t (s)")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("$\\tilde\\omega_2$ (deg/s)")
+    handles, names = axes[0][0].get_legend_handles_labels()
+    fig.suptitle(f"Joint 2 at the velocity reversals of w_d (dotted) on {name}: the three largest spikes of {next(iter(hist))}", fontsize=9)
+    fig.tight_layout(rect=(0, 0, 0.8, 1))
+    fig.legend(handles, names, loc="center left", bbox_to_anchor=(0.8, 0.5), fontsize=8, frameon=False)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
 
 
 def baseline_entries(names: list[str] | None = None, model=None) -> list[Entry]:

@@ -93,8 +93,24 @@ def test_evaluate_cli_with_a_scenario_file_names_outputs_by_the_scenario_name(tm
     row = result["scenarios"]["my_rig"]["pd-dahl+dob"]
     assert len(row["torque_step_rms_mean"]) == 2 and all(v > 0 for v in row["torque_step_rms_mean"])
     assert all(0 <= v <= 1 for v in row["torque_hf_share_mean"])
-    for name in ("fig10_l2t_lab", "fig10_l2t_my_rig", "errors_lab", "errors_my_rig"):
+    for name in ("fig10_l2t_lab", "fig10_l2t_my_rig", "errors_lab", "errors_my_rig", "reversals_lab", "reversals_my_rig"):
         assert (out / f"{name}.png").stat().st_size > 1000
+
+
+def test_reversal_windows_are_the_worst_zero_crossings_of_w_d():
+    from agents.evaluation import reversal_windows
+    from dahl_gym.trajectory import desired_velocity
+
+    t = np.arange(10001) * 1e-3
+    w2 = desired_velocity(t)[:, 1]
+    crossings = t[np.flatnonzero(np.sign(w2[1:]) * np.sign(w2[:-1]) < 0) + 1]
+    assert len(crossings) >= 4
+    err = np.zeros((t.size, 2))
+    for tc, size in zip(crossings[:4], (0.01, 0.05, 0.03, 0.08)):  # a spike at each of the first four reversals
+        err[np.argmin(np.abs(t - tc)), 1] = size
+    windows = reversal_windows(t, err, count=3)
+    assert [round(0.5 * (lo + hi), 3) for lo, hi in windows] == [round(c, 3) for c in crossings[1:4]]
+    assert all(abs(hi - lo - 0.3) < 1e-9 for lo, hi in windows)
 
 
 def test_scenario_names_stay_unique():
