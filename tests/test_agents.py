@@ -11,6 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tiny_runs import tiny_hp  # tests/tiny_runs.py
+
 pytest.importorskip("stable_baselines3")
 torch = pytest.importorskip("torch")
 
@@ -26,18 +28,7 @@ from dahl_gym.runner import run_trial  # noqa: E402
 torch.set_num_threads(1)
 assert ALGOS == ("sac", "td3", "ppo", "tqc", "crossq")  # every test parametrized over ALGOS covers them all
 
-#: Tiny hyperparameters for fast runs (1 s episodes).
-TINY = {
-    "n_envs": 2,
-    "learning_starts": 50,
-    "batch_size": 32,
-    "buffer_size": 2000,
-    "policy_kwargs.net_arch": [16, 16],
-    "eval_freq": 150,
-    "eval_episodes": 1,
-    "checkpoint_freq": 100,
-    "duration": 1.0,
-}
+TINY = tiny_hp()  # tests/tiny_runs.py: 1 s episodes, tiny nets
 TINY_PPO = {
     "n_envs": 2,
     "n_steps": 64,

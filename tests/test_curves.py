@@ -9,6 +9,8 @@ import json
 import numpy as np
 import pytest
 
+from tiny_runs import tiny_hp  # tests/tiny_runs.py
+
 pytest.importorskip("stable_baselines3")
 torch = pytest.importorskip("torch")
 
@@ -18,17 +20,7 @@ from dahl_gym_cli import main  # noqa: E402
 
 torch.set_num_threads(1)
 
-TINY = {
-    "n_envs": 2,
-    "learning_starts": 50,
-    "batch_size": 32,
-    "buffer_size": 2000,
-    "policy_kwargs.net_arch": [16, 16],
-    "eval_freq": 100,
-    "eval_episodes": 2,
-    "checkpoint_freq": 1000,
-    "duration": 1.0,
-}
+TINY = tiny_hp(eval_freq=100, eval_episodes=2, checkpoint_freq=1000)
 
 
 @pytest.fixture(scope="module")

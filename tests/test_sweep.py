@@ -13,21 +13,13 @@ from pathlib import Path
 
 import pytest
 
+from tiny_runs import tiny_hp  # tests/tiny_runs.py
+
 pytest.importorskip("stable_baselines3")
 yaml = pytest.importorskip("yaml")
 
 #: Tiny SAC (1 s episodes, checkpoints every 100 steps).
-TINY = {
-    "n_envs": 2,
-    "learning_starts": 50,
-    "batch_size": 32,
-    "buffer_size": 2000,
-    "policy_kwargs.net_arch": [16, 16],
-    "eval_freq": 400,
-    "eval_episodes": 1,
-    "checkpoint_freq": 100,
-    "duration": 1.0,
-}
+TINY = tiny_hp(eval_freq=400)
 
 
 def _config(tmp_path: Path, name: str, **kw) -> Path:
