@@ -105,6 +105,7 @@ def _meta(algo):
         "torque_limit": [15.0, 4.0],
         "observe_disturbance": True,  # the hyperparameter files' defaults
         "residual_gate": 0.05,
+        "observe_previous_action": bool(load_hyperparams(algo).get("observe_previous_action", False)),
     }
 
 
@@ -308,7 +309,8 @@ def test_hyperparams_files_and_overrides():
     assert hp["policy_kwargs"]["log_std_init"] == -3.0  # the rest of the mapping stays
     sb3, training, env = split_hyperparams(load_hyperparams("sac", {"residual_scale": 0.3}))
     assert "learning_rate" in sb3 and "n_envs" in training
-    assert env == {"residual_scale": 0.3, "action_period": 10, "observe_disturbance": True, "residual_gate": 0.05}
+    assert env == {"residual_scale": 0.3, "action_period": 10, "observe_disturbance": True, "residual_gate": 0.05,
+                   "observe_previous_action": True}
     with pytest.raises(HyperparameterError, match="key=value"):
         parse_overrides(["learning_rate"])
     with pytest.raises(HyperparameterError, match="unknown algorithm"):
@@ -323,7 +325,7 @@ def test_hyperparams_take_the_residual_bound_and_period_from_dahl_gym_defaults(t
     sac = load_hyperparams("sac")  # sac.yml sets neither: the project's defaults
     assert (sac["residual_scale"], sac["action_period"]) == (defaults.RESIDUAL_SCALE, defaults.ACTION_PERIOD) == (0.2, 10)
     assert "residual_scale" not in load_yaml(hyperparams.HYPERPARAMS_DIR / "sac.yml")["DahlArmResidual-v0"]
-    assert load_hyperparams("td3")["residual_scale"] == load_hyperparams("ppo")["residual_scale"] == 0.1  # their runs' bound
+    assert all(load_hyperparams(a)["residual_scale"] == 0.2 for a in ALGOS)  # every algorithm: +dob's bound
     own = tmp_path / "own.yml"
     own.write_text("DahlArmResidual-v0:\n  residual_scale: 0.05\n  learning_rate: 1e-3\n")
     hp = load_hyperparams("sac", path=own)
@@ -409,7 +411,9 @@ def test_export_of_a_trained_run_matches_predict(algo, tmp_path):
     if algo == "crossq":
         ra_mean = [b for n, b in model.policy.actor.named_buffers() if n.endswith("ra_mean")]
         assert ra_mean and all(torch.any(b != 0) for b in ra_mean)  # trained statistics, not the initial ones
-    venv = make_venv("pd-dahl", "lab", "paper", 1, {"duration": 1.0, "observe_disturbance": True, "residual_gate": 0.05})
+    env = {k: v for k, v in split_hyperparams(load_hyperparams(algo))[2].items() if k in ("observe_disturbance", "residual_gate",
+                                                                                         "observe_previous_action")}
+    venv = make_venv("pd-dahl", "lab", "paper", 1, {"duration": 1.0, **env})
     observations = _rollout(model, venv)[0]
     if policy.obs_mean is not None:  # PPO: the model sees the VecNormalize'd observation
         norm = np.clip((observations - policy.obs_mean) / np.sqrt(policy.obs_var + policy.obs_epsilon), -10, 10)

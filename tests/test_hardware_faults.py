@@ -183,7 +183,7 @@ def test_unhandled_exception_or_exit_in_the_loop_ends_in_zero_torque_and_disable
     {"flags": P.CTRL_RESET | P.CTRL_PERIODS, "periods": 0},  # dropped by decode
 ], ids=["q0-1e308", "q0-outside-range", "q0-without-reset", "negative-seed", "zero-periods"])  # fmt: skip
 def test_bad_arm_is_refused_without_latching(fields):
-    with InProcessServer() as srv, RawClient(srv.address, timeout=1) as client:
+    with InProcessServer() as srv, RawClient(srv.address, timeout=2) as client:  # 1 s was too short on a loaded machine
         client.hello()
         reply = client.control(P.Op.ARM, **fields)
         assert reply is None or reply.result == P.Result.REFUSED
@@ -241,7 +241,8 @@ def test_status_burst_from_the_session_is_rate_limited_and_computes_statistics_o
     calls = []
     original = TimingStats.percentile_ns
     monkeypatch.setattr(TimingStats, "percentile_ns", lambda self, p: calls.append(p) or original(self, p))
-    with InProcessServer(mode="realtime") as srv, RawClient(srv.address, timeout=0.5) as client:
+    # Replies wait up to 2 s (a loaded machine: two training runs beside CI took > 0.5 s once).
+    with InProcessServer(mode="realtime") as srv, RawClient(srv.address, timeout=2.0) as client:
         client.hello()
         assert client.control(P.Op.ARM, flags=P.CTRL_RESET).result == P.Result.OK
         time.sleep(0.05)
