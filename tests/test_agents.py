@@ -191,7 +191,8 @@ def test_controller_builds_the_env_observation_exactly(observe_disturbance, resi
 
 def test_controller_interface_and_masked_reset():
     w = [np.full((2, 18), 0.01, np.float32)]
-    controller = ResidualController(NumpyPolicy(w, [np.zeros(2, np.float32)], "relu", "tanh", metadata=_meta("sac")))
+    meta = {**_meta("sac"), "observe_previous_action": False}  # 18 entries: the observation with d_hat
+    controller = ResidualController(NumpyPolicy(w, [np.zeros(2, np.float32)], "relu", "tanh", metadata=meta))
     controller.reset(num_envs=3)
     z = np.zeros((3, 2))
     torque = controller.step(z + 0.1, z, z, z)
