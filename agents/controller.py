@@ -37,9 +37,9 @@ from pathlib import Path
 import numpy as np
 
 from baselines import Controller, make_controller
-from dahl_gym.params import EPISODE_DURATION
 from baselines.residual import ResidualBaseline
 from dahl_gym.observation import encode_extras, obs_size, observe, preview_offsets
+from dahl_gym.params import EPISODE_DURATION
 
 from .policy_io import NumpyPolicy, PolicyFileError, load_policy
 

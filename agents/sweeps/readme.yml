@@ -9,7 +9,7 @@
 # rig-a and rig-b (rig files no training or validation run saw) and lab-matched.
 #
 #   dahl-gym sweep agents/sweeps/readme.yml
-#   dahl-gym curves runs/readme --out runs/readme/curves.png
+#   dahl-gym curves runs/readme/pd-dahl-{sac,tqc,crossq,td3,ppo}-randomized-s? --out runs/readme/curves.png
 out: runs/readme
 seeds: [0, 1, 2, 3, 4]
 baselines: [pd-dahl]
