@@ -22,6 +22,8 @@ what ``DahlArmResidual-v0`` does around the policy:
   before the trial; the paper trajectory otherwise), held at its last sample, by the env's
   own kernel (:func:`dahl_gym.observation.encode_extras`); with ``observe_previous_action``
   the residual held over the period just ended follows;
+* for a policy trained with ``compensate_disturbance`` (metadata), the held residual adds
+  the observer's ``-d_hat`` (the policy corrects ``baseline+dob``), as in the env;
 * the torque is baseline + held residual.
 
 All of it but the policy and the observation is :class:`dahl_gym.residual.ResidualControl`,
@@ -74,6 +76,7 @@ class ResidualController(ResidualBaseline):
             raise PolicyFileError(f"action_period must be >= 1 sample, got {action_period}")
         self.observe_disturbance = bool(meta.get("observe_disturbance", False))
         self.observe_previous_action = bool(meta.get("observe_previous_action", False))
+        self.compensate_disturbance = bool(meta.get("compensate_disturbance", False))
         try:
             self.preview = preview_offsets(meta.get("preview") or 0, action_period)
         except ValueError as exc:
@@ -95,9 +98,10 @@ class ResidualController(ResidualBaseline):
             gate = float(meta.get("residual_gate") or 0.0)
         except (TypeError, ValueError):
             raise PolicyFileError(f"residual_gate must be a number, got {meta.get('residual_gate')!r}") from None
-        self.name = f"{baseline.name}+{meta.get('algo', 'policy')}"
+        self.name = f"{baseline.name}{'+dob' if self.compensate_disturbance else ''}+{meta.get('algo', 'policy')}"
         try:
-            super().__init__(baseline, residual_scale, torque_limit, action_period, observer=self.observe_disturbance, gate=gate)
+            super().__init__(baseline, residual_scale, torque_limit, action_period, observer=self.observe_disturbance, gate=gate,
+                             compensate=self.compensate_disturbance)  # fmt: skip
         except ValueError as exc:
             raise PolicyFileError(f"policy metadata unusable for a ResidualController: {exc}") from None
         self._obs = np.zeros((1, self.obs_size), dtype=np.float32)

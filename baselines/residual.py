@@ -33,6 +33,8 @@ class ResidualBaseline(Controller):
         action_period: samples between actions (default 10).
         observer: run the disturbance observer (``self.control.disturbance``).
         gate: the mismatch-gate threshold (0: no gate).
+        compensate: add the observer's ``-d_hat`` to the residual (the policy corrects
+            ``baseline+dob``; :class:`dahl_gym.residual.ResidualControl`).
 
     ``state`` columns: xi (2, rad), the integral of the measured velocity error.
     ``control`` is the :class:`~dahl_gym.residual.ResidualControl`.
@@ -41,7 +43,8 @@ class ResidualBaseline(Controller):
     state_size = 2
 
     def __init__(self, baseline: Controller, residual_scale: float = RESIDUAL_SCALE, torque_limit=TORQUE_LIMIT,
-                 action_period: int = ACTION_PERIOD, observer: bool = False, gate: float = 0.0) -> None:  # fmt: skip
+                 action_period: int = ACTION_PERIOD, observer: bool = False, gate: float = 0.0,
+                 compensate: bool = False) -> None:  # fmt: skip
         if not isinstance(baseline, Controller):
             raise TypeError(f"baseline must be a Controller, got {baseline!r}")
         self.baseline = baseline
@@ -50,7 +53,7 @@ class ResidualBaseline(Controller):
             raise ValueError(f"residual_scale and torque_limit must be > 0, got {residual_scale!r} and {torque_limit!r}")
         self.residual_scale = float(residual_scale)
         self.control = ResidualControl(baseline, self.residual_scale * self.torque_limit, action_period, observer=observer,
-                                       gate=gate)  # fmt: skip
+                                       gate=gate, compensate=compensate)  # fmt: skip
         super().__init__(baseline.arm, baseline.friction, baseline.dt)
 
     @property

@@ -12,6 +12,11 @@ three agree by construction. Per 1 ms sample k, in this order::
         control.hold(action)               # action in [-1, 1]: held = clip(a) * bound * gate
     control.command(out)                   # out = baseline + held; the observer's next tau_prev
 
+With ``compensate=True`` the residual sits on top of the observer's compensation:
+``held = clip(clip(a) * gate - d_hat / bound, -1, 1) * bound``, so action 0 is exactly
+``+dob`` (:class:`baselines.DisturbanceCompensated`, gain 1) and the policy learns what
+the observer leaves; the gate acts on the policy's part only.
+
 The bound is ``action_scale`` (n.b. residual_scale x torque limit, Nm per unit action).
 The gate (``gate > 0``) is :func:`dahl_gym.disturbance.mismatch_gate` of the observer's
 envelope: 0 while the model explains the plant, so the residual cannot act there.
@@ -48,6 +53,27 @@ def _hold_rows(action, rows, scale, threshold, envelope, held):
 
 
 @njit(cache=True)
+def _hold_compensated_rows(action, rows, scale, threshold, envelope, disturbance, held):
+    """held[i] = clip(clip(action[i], -1, 1) * gate_i - d_hat[i] / scale, -1, 1) * scale for
+    rows[i]: the residual on top of the observer's compensation (``+dob``'s ``-d_hat``, ungated);
+    with action 0 exactly ``+dob``'s held correction. False if an action entry of those rows
+    is NaN or inf. action, envelope, disturbance, held (n, 2); scale (2,)."""
+    for i in range(action.shape[0]):
+        if rows[i]:
+            for j in range(2):
+                if not math.isfinite(action[i, j]):
+                    return False
+    for i in range(action.shape[0]):
+        if not rows[i]:
+            continue
+        gate = _gate(envelope, i, threshold, scale)
+        for j in range(2):
+            a = min(max(action[i, j], -1.0), 1.0) * gate + (-disturbance[i, j]) / scale[j]
+            held[i, j] = min(max(a, -1.0), 1.0) * scale[j]
+    return True
+
+
+@njit(cache=True)
 def _command_rows(base, held, previous, count, out):
     """out = base + held; previous = out (the observer's next input); count += 1."""
     for i in range(out.shape[0]):
@@ -68,6 +94,8 @@ class ResidualControl:
         action_period: samples between actions (default :data:`dahl_gym.defaults.ACTION_PERIOD`).
         observer: run the disturbance observer (always on when ``gate > 0``).
         gate: mismatch-gate threshold, a fraction of the bound (0: no gate).
+        compensate: add the observer's ``-d_hat`` to the held residual (the ``+dob``
+            correction; the observer always runs then), see the module docstring.
         num_envs: rows n.
 
     State (each (n, 2) Nm unless said): ``base`` (the baseline torque of the current
@@ -77,7 +105,7 @@ class ResidualControl:
     """
 
     def __init__(self, baseline, action_scale, action_period: int = ACTION_PERIOD, *, observer: bool = False,
-                 gate: float = 0.0, num_envs: int = 1) -> None:  # fmt: skip
+                 gate: float = 0.0, compensate: bool = False, num_envs: int = 1) -> None:  # fmt: skip
         scale = np.array(np.broadcast_to(np.asarray(action_scale, dtype=np.float64), (2,)))
         if not np.all(np.isfinite(scale) & (scale > 0)):
             raise ValueError(f"action_scale must be finite and > 0 (Nm per unit action), got {action_scale!r}")
@@ -89,7 +117,9 @@ class ResidualControl:
         self.action_scale = scale
         self.action_period = int(action_period)
         self.gate = float(gate)
-        self.observer = DisturbanceObserver(baseline.arm, baseline.friction, dt=baseline.dt) if observer or gate > 0 else None
+        self.compensate = bool(compensate)
+        self.observer = (DisturbanceObserver(baseline.arm, baseline.friction, dt=baseline.dt)
+                         if observer or gate > 0 or compensate else None)  # fmt: skip
         self.num_envs = 0
         self.reset(num_envs)
 
@@ -164,7 +194,11 @@ class ResidualControl:
         """Hold ``clip(action, -1, 1) * action_scale * gate`` from now on, for ``rows`` (default
         all). action: (n, 2) float64. ValueError if an entry of those rows is NaN or inf."""
         rows = self._all if rows is None else rows
-        if not _hold_rows(action, rows, self.action_scale, self.gate, self.envelope, self.held):
+        if self.compensate:
+            ok = _hold_compensated_rows(action, rows, self.action_scale, self.gate, self.envelope, self.disturbance, self.held)
+        else:
+            ok = _hold_rows(action, rows, self.action_scale, self.gate, self.envelope, self.held)
+        if not ok:
             bad = np.argwhere(~np.isfinite(action))
             raise ValueError(f"action contains NaN or inf (at {bad[:4].tolist()}); actions must be finite")
 
@@ -175,4 +209,4 @@ class ResidualControl:
 
     def __repr__(self) -> str:
         return (f"ResidualControl({self.baseline!r}, bound={self.action_scale.tolist()} Nm, period={self.action_period}, "
-                f"observer={self.observer is not None}, gate={self.gate})")  # fmt: skip
+                f"observer={self.observer is not None}, gate={self.gate}{', compensate' if self.compensate else ''})")  # fmt: skip

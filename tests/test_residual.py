@@ -63,3 +63,45 @@ def test_gate_shut_on_a_plant_the_model_explains():
     control.update(z, z, z, z)
     control.hold(np.ones((1, 2)))  # the envelope is zero: the gate is shut
     np.testing.assert_array_equal(control.held, [[0.0, 0.0]])
+
+
+@pytest.mark.parametrize("scenario", ["lab", "randomized"])
+def test_compensated_residual_at_zero_is_dob_and_a_policy_corrects_on_top(scenario):
+    """compensate_disturbance: action 0 is pd-dahl+dob bit for bit (with the gate on, which
+    acts on the policy's part only); a constant action shifts the held torque by action x bound
+    wherever the sum stays inside the bound."""
+    def episode(action):
+        env = gym.make("DahlArmResidual-v0", scenario=scenario, baseline="pd-dahl", residual_scale=RESIDUAL_SCALE,
+                       observe_disturbance=True, compensate_disturbance=True, residual_gate=0.05, duration=2.0).unwrapped  # fmt: skip
+        env.reset(seed=3)
+        core, held, done = env.core, [], False
+        while not done:
+            _, _, terminated, truncated, info = env.step(np.asarray(action, dtype=np.float64))
+            held.append((core.held[0].copy(), core.disturbance[0].copy(), core.envelope[0].copy()))
+            done = terminated or truncated
+        return info, held, int(core.episode_seeds[0])
+
+    info, _, seed = episode([0.0, 0.0])
+    trial = run_trial(make_controller("pd-dahl+dob"), scenario, duration=2.0, seed=np.random.default_rng(seed))
+    assert info["l2t"] == trial.l2t()[0]
+    _, held, _ = episode([0.3, -0.2])
+    bound = RESIDUAL_SCALE * np.asarray(TORQUE_LIMIT)
+    shifted = 0
+    for k in range(1, len(held)):  # held at step k was set from d_hat and the envelope at the end of step k - 1
+        h, (_, d, env) = held[k][0], held[k - 1]
+        from dahl_gym.disturbance import mismatch_gate
+
+        gate = mismatch_gate(env[None], 0.05, bound)[0]
+        expect = np.clip(np.array([0.3, -0.2]) * gate - d / bound, -1, 1) * bound
+        np.testing.assert_allclose(h, expect, rtol=0, atol=1e-12)
+        shifted += gate > 0
+    assert shifted > 0  # the gate opened somewhere, so the policy's part was seen
+
+
+def test_compensate_is_a_residual_option_only():
+    from dahl_gym.envs.core import EnvConfig
+
+    with pytest.raises(ValueError, match="compensate_disturbance is an option of the residual env"):
+        EnvConfig.build("torque", compensate_disturbance=True)
+    with pytest.raises(ValueError, match="compensate_disturbance must be True or False"):
+        gym.make("DahlArmResidual-v0", compensate_disturbance="yes")

@@ -255,6 +255,7 @@ class EnvConfig:
     residual_gate: float = 0.0  # residual mode: mismatch-gate threshold, fraction of the residual bound (0: off)
     preview: tuple = ()  # residual mode: reference-preview offsets, samples (2 entries each; () off)
     observe_previous_action: bool = False  # residual mode: append the residual held over the last period (2 entries)
+    compensate_disturbance: bool = False  # residual mode: the residual adds the observer's -d_hat (corrects baseline+dob)
 
     @property
     def horizon(self) -> int:
@@ -308,11 +309,16 @@ class EnvConfig:
         model=None,
         preview=0,
         observe_previous_action: bool = False,
+        compensate_disturbance: bool = False,
     ) -> "EnvConfig":
         if not isinstance(observe_previous_action, (bool, np.bool_)):
             raise ValueError(f"observe_previous_action must be True or False, got {observe_previous_action!r}")
         if observe_previous_action and mode != "residual":
             raise ValueError("observe_previous_action is an option of the residual env (its policy corrects a baseline)")
+        if not isinstance(compensate_disturbance, (bool, np.bool_)):
+            raise ValueError(f"compensate_disturbance must be True or False, got {compensate_disturbance!r}")
+        if compensate_disturbance and mode != "residual":
+            raise ValueError("compensate_disturbance is an option of the residual env (its policy corrects a baseline)")
         if not isinstance(observe_disturbance, (bool, np.bool_)):
             raise ValueError(f"observe_disturbance must be True or False, got {observe_disturbance!r}")
         if observe_disturbance and mode != "residual":
@@ -394,6 +400,7 @@ class EnvConfig:
             residual_gate=float(gate),
             preview=offsets,
             observe_previous_action=bool(observe_previous_action),
+            compensate_disturbance=bool(compensate_disturbance),
         )
 
 
@@ -471,7 +478,8 @@ class ArmBatch:
             c[CFG_WITH_DISTURBANCE] = float(config.observe_disturbance)
             c[CFG_GATE] = config.residual_gate
             self.control = ResidualControl(config.make_baseline(), self.scale, self.period, observer=config.observe_disturbance,
-                                           gate=config.residual_gate, num_envs=n)  # fmt: skip
+                                           gate=config.residual_gate, compensate=config.compensate_disturbance,
+                                           num_envs=n)  # fmt: skip
             self.base, self.held = self.control.base, self.control.held  # Nm: the baseline's torque, the residual
             self.disturbance, self.envelope = self.control.disturbance, self.control.envelope  # Nm (zeros if no observer)
         else:

@@ -120,6 +120,10 @@ class DahlArmResidualEnv(ArmEnv):
       (:mod:`dahl_gym.observation`; :class:`agents.ResidualController` builds the same).
     * ``observe_previous_action``: append the residual held over the period just ended,
       in units of the bound (gate included; default False).
+    * ``compensate_disturbance``: the held residual adds the disturbance observer's
+      ``-d_hat`` (default False): action 0 is exactly ``<baseline>+dob``
+      (:class:`baselines.DisturbanceCompensated`) and the policy corrects what the observer
+      leaves; the gate acts on the policy's part only (:class:`dahl_gym.residual.ResidualControl`).
     * ``residual_gate``: None (default) or a threshold as a fraction of the residual bound
       (e.g. 0.05): the residual is multiplied by a *mismatch gate* in [0, 1], evaluated at
       the first sample of each action period from the observer's envelope (``|d_hat|``
@@ -165,6 +169,7 @@ class DahlArmResidualEnv(ArmEnv):
         model=None,
         preview=0,
         observe_previous_action: bool = False,
+        compensate_disturbance: bool = False,
         render_mode: str | None = None,
     ) -> None:
         config = EnvConfig.build(
@@ -187,5 +192,6 @@ class DahlArmResidualEnv(ArmEnv):
             model=model,
             preview=preview,
             observe_previous_action=observe_previous_action,
+            compensate_disturbance=compensate_disturbance,
         )
         super().__init__(config, render_mode=render_mode)

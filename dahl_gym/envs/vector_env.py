@@ -232,6 +232,7 @@ class DahlArmResidualVectorEnv(ArmVectorEnv):
         model=None,
         preview=0,
         observe_previous_action: bool = False,
+        compensate_disturbance: bool = False,
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
         autoreset_mode: "AutoresetMode | str" = AutoresetMode.NEXT_STEP,
@@ -256,6 +257,7 @@ class DahlArmResidualVectorEnv(ArmVectorEnv):
             model=model,
             preview=preview,
             observe_previous_action=observe_previous_action,
+            compensate_disturbance=compensate_disturbance,
         )
         super().__init__(
             config, num_envs, max_episode_steps=max_episode_steps, render_mode=render_mode, autoreset_mode=autoreset_mode

@@ -1,0 +1,14 @@
+# Training (and validation) rigs for a lab that has identified its arm: the `randomized`
+# ranges drawn around the IDENTIFIED model of the lab rig instead of the paper's (mismatch
+# errors, including the payload, relative to the identified rigid body and Dahl numbers;
+# the lab-like effects, Stribeck, position-dependent and drifting friction, ripple, sensing
+# and actuation, drawn from the same ranges as `randomized`). What a lab with a real arm
+# can do: identify it, then train around its own model. Identify first (the file below):
+#
+#   dahl-gym identify --backend sim --scenario lab --out runs/identification/lab
+name: lab-identified-randomized
+base: randomized
+base_model: ../../runs/identification/lab/model.yaml
+description: >-
+  Per-episode draws of the randomized ranges around the identified model of the lab rig
+  (runs/identification/lab/model.yaml).
