@@ -24,6 +24,8 @@ what ``DahlArmResidual-v0`` does around the policy:
   the residual held over the period just ended follows;
 * for a policy trained with ``compensate_disturbance`` (metadata), the held residual adds
   the observer's ``-d_hat`` (the policy corrects ``baseline+dob``), as in the env;
+* with ``residual_ramp`` (metadata), the residual ramps linearly to each new value over
+  the period instead of stepping, as in the env;
 * the torque is baseline + held residual.
 
 All of it but the policy and the observation is :class:`dahl_gym.residual.ResidualControl`,
@@ -77,6 +79,7 @@ class ResidualController(ResidualBaseline):
         self.observe_disturbance = bool(meta.get("observe_disturbance", False))
         self.observe_previous_action = bool(meta.get("observe_previous_action", False))
         self.compensate_disturbance = bool(meta.get("compensate_disturbance", False))
+        self.residual_ramp = bool(meta.get("residual_ramp", False))
         try:
             self.preview = preview_offsets(meta.get("preview") or 0, action_period)
         except ValueError as exc:
@@ -101,7 +104,7 @@ class ResidualController(ResidualBaseline):
         self.name = f"{baseline.name}{'+dob' if self.compensate_disturbance else ''}+{meta.get('algo', 'policy')}"
         try:
             super().__init__(baseline, residual_scale, torque_limit, action_period, observer=self.observe_disturbance, gate=gate,
-                             compensate=self.compensate_disturbance)  # fmt: skip
+                             compensate=self.compensate_disturbance, ramp=self.residual_ramp)  # fmt: skip
         except ValueError as exc:
             raise PolicyFileError(f"policy metadata unusable for a ResidualController: {exc}") from None
         self._obs = np.zeros((1, self.obs_size), dtype=np.float32)

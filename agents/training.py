@@ -394,6 +394,7 @@ def load_run_policy(run_dir: "str | Path", which: str = "best") -> NumpyPolicy:
         "preview": [int(v) for v in config["env"].get("preview") or []],  # offsets in samples (the env's, normalised)
         "observe_previous_action": bool(config["env"].get("observe_previous_action", False)),
         "compensate_disturbance": bool(config["env"].get("compensate_disturbance", False)),
+        "residual_ramp": bool(config["env"].get("residual_ramp", False)),
         "duration": float(config["env"].get("duration") or 10.0),
         "train_scenario": config["scenario"],
         "eval_scenario": config["eval_scenario"],
@@ -793,7 +794,7 @@ class Trainer:
 
         t0 = time.perf_counter()
         env = {k: v for k, v in self.env_kwargs.items() if k not in ("preview", "observe_previous_action", "residual_gate",
-                                                              "compensate_disturbance")}  # fmt: skip
+                                                              "compensate_disturbance", "residual_ramp")}  # fmt: skip
         env.update(observe_disturbance=True, residual_scale=defaults.RESIDUAL_SCALE, action_period=defaults.ACTION_PERIOD)
 
         def dob(obs, venv):

@@ -35,6 +35,7 @@ class ResidualBaseline(Controller):
         gate: the mismatch-gate threshold (0: no gate).
         compensate: add the observer's ``-d_hat`` to the residual (the policy corrects
             ``baseline+dob``; :class:`dahl_gym.residual.ResidualControl`).
+        ramp: ramp the residual linearly to each new value over the period (not a step).
 
     ``state`` columns: xi (2, rad), the integral of the measured velocity error.
     ``control`` is the :class:`~dahl_gym.residual.ResidualControl`.
@@ -44,7 +45,7 @@ class ResidualBaseline(Controller):
 
     def __init__(self, baseline: Controller, residual_scale: float = RESIDUAL_SCALE, torque_limit=TORQUE_LIMIT,
                  action_period: int = ACTION_PERIOD, observer: bool = False, gate: float = 0.0,
-                 compensate: bool = False) -> None:  # fmt: skip
+                 compensate: bool = False, ramp: bool = False) -> None:  # fmt: skip
         if not isinstance(baseline, Controller):
             raise TypeError(f"baseline must be a Controller, got {baseline!r}")
         self.baseline = baseline
@@ -53,7 +54,7 @@ class ResidualBaseline(Controller):
             raise ValueError(f"residual_scale and torque_limit must be > 0, got {residual_scale!r} and {torque_limit!r}")
         self.residual_scale = float(residual_scale)
         self.control = ResidualControl(baseline, self.residual_scale * self.torque_limit, action_period, observer=observer,
-                                       gate=gate, compensate=compensate)  # fmt: skip
+                                       gate=gate, compensate=compensate, ramp=ramp)  # fmt: skip
         super().__init__(baseline.arm, baseline.friction, baseline.dt)
 
     @property

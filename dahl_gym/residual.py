@@ -17,6 +17,12 @@ With ``compensate=True`` the residual sits on top of the observer's compensation
 ``+dob`` (:class:`baselines.DisturbanceCompensated`, gain 1) and the policy learns what
 the observer leaves; the gate acts on the policy's part only.
 
+With ``ramp=True`` the torque does not step to a new held residual: over the period after
+each action it moves linearly from the residual applied at the last sample to the new one,
+``applied = start + (m + 1) / P * (held - start)`` at the period's sample m, so it
+reaches ``held`` at the period's last sample (a first-order hold; the sample-to-sample
+change is 1/P of the step, against the whole step once per period).
+
 The bound is ``action_scale`` (n.b. residual_scale x torque limit, Nm per unit action).
 The gate (``gate > 0``) is :func:`dahl_gym.disturbance.mismatch_gate` of the observer's
 envelope: 0 while the model explains the plant, so the residual cannot act there.
@@ -74,6 +80,31 @@ def _hold_compensated_rows(action, rows, scale, threshold, envelope, disturbance
 
 
 @njit(cache=True)
+def _ramp_start(rows, applied, start):
+    """start[i] = applied[i] for rows[i]: where a ramp to the new held residual begins."""
+    for i in range(rows.shape[0]):
+        if rows[i]:
+            for j in range(2):
+                start[i, j] = applied[i, j]
+
+
+@njit(cache=True)
+def _command_ramp_rows(base, held, start, applied, period, previous, count, out):
+    """The linear ramp: applied = start + (m + 1) / P * (held - start), m = count % P the
+    sample within the period (so it reaches held at the period's last sample);
+    out = base + applied; previous = out; count += 1."""
+    for i in range(out.shape[0]):
+        frac = (count[i] % period + 1) / period
+        for j in range(2):
+            r = start[i, j] + frac * (held[i, j] - start[i, j])
+            applied[i, j] = r
+            t = base[i, j] + r
+            out[i, j] = t
+            previous[i, j] = t
+        count[i] += 1
+
+
+@njit(cache=True)
 def _command_rows(base, held, previous, count, out):
     """out = base + held; previous = out (the observer's next input); count += 1."""
     for i in range(out.shape[0]):
@@ -96,16 +127,19 @@ class ResidualControl:
         gate: mismatch-gate threshold, a fraction of the bound (0: no gate).
         compensate: add the observer's ``-d_hat`` to the held residual (the ``+dob``
             correction; the observer always runs then), see the module docstring.
+        ramp: ramp the applied residual linearly to each new held value over the period
+            (default False: a step), see the module docstring.
         num_envs: rows n.
 
     State (each (n, 2) Nm unless said): ``base`` (the baseline torque of the current
-    sample), ``held`` (the residual), ``previous`` (the torque commanded at the previous
-    sample), ``count`` ((n,) int64, samples commanded since reset); ``disturbance`` and
+    sample), ``held`` (the residual; with ``ramp`` its target, ``applied`` the value of the
+    last sample and ``start`` where the ramp began), ``previous`` (the torque commanded at
+    the previous sample), ``count`` ((n,) int64, samples commanded since reset); ``disturbance`` and
     ``envelope`` are the observer's ``d_hat`` and mismatch envelope (zeros without one).
     """
 
     def __init__(self, baseline, action_scale, action_period: int = ACTION_PERIOD, *, observer: bool = False,
-                 gate: float = 0.0, compensate: bool = False, num_envs: int = 1) -> None:  # fmt: skip
+                 gate: float = 0.0, compensate: bool = False, ramp: bool = False, num_envs: int = 1) -> None:  # fmt: skip
         scale = np.array(np.broadcast_to(np.asarray(action_scale, dtype=np.float64), (2,)))
         if not np.all(np.isfinite(scale) & (scale > 0)):
             raise ValueError(f"action_scale must be finite and > 0 (Nm per unit action), got {action_scale!r}")
@@ -118,6 +152,7 @@ class ResidualControl:
         self.action_period = int(action_period)
         self.gate = float(gate)
         self.compensate = bool(compensate)
+        self.ramp = bool(ramp)
         self.observer = (DisturbanceObserver(baseline.arm, baseline.friction, dt=baseline.dt)
                          if observer or gate > 0 or compensate else None)  # fmt: skip
         self.num_envs = 0
@@ -128,6 +163,7 @@ class ResidualControl:
         if num_envs is not None and num_envs != self.num_envs:
             n = self.num_envs = int(num_envs)
             self.base, self.held, self.previous = np.zeros((n, 2)), np.zeros((n, 2)), np.zeros((n, 2))
+            self.start, self.applied = np.zeros((n, 2)), np.zeros((n, 2))  # the ramp's (held itself without one)
             self.count = np.zeros(n, dtype=np.int64)
             self._all = np.ones(n, dtype=np.bool_)
             self.baseline.reset(n)
@@ -137,7 +173,7 @@ class ResidualControl:
                 self._zeros = np.zeros((n, 2))
             return
         rows = slice(None) if mask is None else np.asarray(mask, dtype=bool)
-        for array in (self.base, self.held, self.previous, self.count):
+        for array in (self.base, self.held, self.previous, self.count, self.start, self.applied):
             array[rows] = 0
         self.baseline.reset(mask=None if mask is None else rows)
         if self.observer is not None:
@@ -201,12 +237,18 @@ class ResidualControl:
         if not ok:
             bad = np.argwhere(~np.isfinite(action))
             raise ValueError(f"action contains NaN or inf (at {bad[:4].tolist()}); actions must be finite")
+        if self.ramp:  # the ramp to the new held value starts from the residual applied last
+            _ramp_start(rows, self.applied, self.start)
 
     def command(self, out: np.ndarray) -> np.ndarray:
-        """The torque of this sample, ``base + held``, into ``out`` (n, 2) Nm; the sample ends."""
+        """The torque of this sample, ``base + held`` (``base + applied`` with the ramp), into
+        ``out`` (n, 2) Nm; the sample ends."""
+        if self.ramp:
+            _command_ramp_rows(self.base, self.held, self.start, self.applied, self.action_period, self.previous, self.count, out)
+            return out
         _command_rows(self.base, self.held, self.previous, self.count, out)
         return out
 
     def __repr__(self) -> str:
         return (f"ResidualControl({self.baseline!r}, bound={self.action_scale.tolist()} Nm, period={self.action_period}, "
-                f"observer={self.observer is not None}, gate={self.gate}{', compensate' if self.compensate else ''})")  # fmt: skip
+                f"observer={self.observer is not None}, gate={self.gate}{', compensate' if self.compensate else ''}{', ramp' if self.ramp else ''})")  # fmt: skip

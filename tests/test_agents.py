@@ -145,7 +145,8 @@ def test_export_matches_sb3_deterministic_actions(algo, tmp_path):
     "observe_disturbance, residual_gate, preview, previous, compensate",
     [(False, None, 0, False, False), (True, None, 0, False, False), (True, 0.05, 0, False, False),
      (False, 0.3, 0, False, False), (False, None, [5, 10, 20, 40], True, False), (True, 0.05, 3, False, False),
-     (True, None, [40], True, False), (True, 0.05, 0, True, True), (False, None, 0, False, True)],
+     (True, None, [40], True, False), (True, 0.05, 0, True, True), (False, None, 0, False, True),
+     (True, 0.05, 0, True, "ramp")],
 )  # fmt: skip
 def test_controller_builds_the_env_observation_exactly(observe_disturbance, residual_gate, preview, previous, compensate):
     """ResidualController observes with the env's code: same arrays as the env, sample for
@@ -168,12 +169,14 @@ def test_controller_builds_the_env_observation_exactly(observe_disturbance, resi
     w = [np.zeros((4, size), np.float32), np.zeros((2, 4), np.float32)]
     b = [np.zeros(4, np.float32), np.zeros(2, np.float32)]
     meta = {**_meta("sac"), "observe_disturbance": observe_disturbance, "residual_gate": residual_gate, "preview": offsets,
-            "observe_previous_action": previous, "compensate_disturbance": compensate}  # fmt: skip
+            "observe_previous_action": previous, "compensate_disturbance": bool(compensate),
+            "residual_ramp": compensate == "ramp"}  # fmt: skip
     controller = ResidualController(Recorder(w, b, "relu", "tanh", metadata=meta))
     trial = run_trial(controller, "lab", duration=1.0)
     del seen[0], taken[0]  # run_trial's warm-up step (on zeros, then a reset)
     env = {"duration": 1.0, "observe_disturbance": observe_disturbance, "residual_gate": residual_gate, "preview": preview,
-           "observe_previous_action": previous, "compensate_disturbance": compensate}  # fmt: skip
+           "observe_previous_action": previous, "compensate_disturbance": bool(compensate),
+           "residual_ramp": compensate == "ramp"}  # fmt: skip
     venv = make_venv("pd-dahl", "lab", "paper", 1, env)
     venv.seed(0)
     obs = [venv.reset()]

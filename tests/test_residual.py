@@ -105,3 +105,58 @@ def test_compensate_is_a_residual_option_only():
         EnvConfig.build("torque", compensate_disturbance=True)
     with pytest.raises(ValueError, match="compensate_disturbance must be True or False"):
         gym.make("DahlArmResidual-v0", compensate_disturbance="yes")
+
+
+def test_ramp_moves_linearly_to_each_new_residual_over_the_period():
+    control = ResidualControl(make_controller("pd-dahl"), action_scale=(2.0, 1.0), action_period=4, ramp=True, num_envs=1)
+    z = np.zeros((1, 2))
+    out, applied = np.empty((1, 2)), []
+    actions = {0: [0.5, -1.0], 4: [-0.5, 1.0], 8: [0.25, 0.0]}
+    for k in range(12):
+        control.update(z + 0.1, z, z, z)
+        if control.due().any():
+            control.hold(np.array([actions[k]]))
+        control.command(out)
+        np.testing.assert_array_equal(control.previous, out)
+        applied.append(out[0] - control.base[0])
+    applied = np.array(applied)
+    targets = np.array([actions[k] for k in (0, 4, 8)]) * [2.0, 1.0]
+    starts = np.vstack([[0.0, 0.0], targets[:-1]])
+    for p in range(3):  # period p: from the last applied value to the new target, reached at its last sample
+        expect = starts[p] + np.arange(1, 5)[:, None] / 4 * (targets[p] - starts[p])
+        np.testing.assert_allclose(applied[4 * p : 4 * p + 4], expect, rtol=0, atol=1e-15)
+    # the largest sample-to-sample change is a quarter of the largest step
+    assert np.abs(np.diff(applied, axis=0, prepend=0.0)).max() <= np.abs(np.diff(np.vstack([[0, 0], targets]), axis=0)).max() / 4 + 1e-15
+
+
+def test_ramp_in_the_env_equals_the_deployed_controller_and_smooths_the_torque():
+    from agents.controller import ResidualController
+    from agents.policy_io import NumpyPolicy
+
+    taken = []
+
+    class Wobble(NumpyPolicy):
+        def act(self, obs):
+            a = np.where(len(taken) % 2, 0.8, -0.8) * np.ones((obs.shape[0], 2), np.float32)
+            taken.append(a)
+            return a
+
+    w = [np.zeros((4, 16), np.float32), np.zeros((2, 4), np.float32)]
+    b = [np.zeros(4, np.float32), np.zeros(2, np.float32)]
+    meta = {"algo": "sac", "baseline": "pd-dahl", "baseline_gains": make_controller("pd-dahl").gains(), "action_period": 10,
+            "residual_scale": 0.2, "torque_limit": [15.0, 4.0], "observe_disturbance": False, "residual_gate": 0.0,
+            "residual_ramp": True}  # fmt: skip
+    controller = ResidualController(Wobble(w, b, "relu", "tanh", metadata=meta))
+    trial = run_trial(controller, "lab", duration=1.0)
+    del taken[0]  # run_trial's warm-up step
+    env = gym.make("DahlArmResidual-v0", scenario="lab", baseline="pd-dahl", residual_scale=0.2, residual_ramp=True,
+                   duration=1.0).unwrapped  # fmt: skip
+    env.reset(seed=0)
+    for a in taken:
+        *_, info = env.step(a[0].astype(np.float64))
+    assert info["l2t"] == trial.l2t()[0]
+    stepped = ResidualController(Wobble(w, b, "relu", "tanh", metadata={**meta, "residual_ramp": False}))
+    taken.clear()
+    hard = run_trial(stepped, "lab", duration=1.0)
+    rate = lambda t: np.sqrt(np.mean(np.diff(t.commanded_torque[:, 0, 0]) ** 2))  # noqa: E731
+    assert rate(trial) < 0.5 * rate(hard)  # the same +-0.8 square wave, ramped

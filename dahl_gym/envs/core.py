@@ -256,6 +256,7 @@ class EnvConfig:
     preview: tuple = ()  # residual mode: reference-preview offsets, samples (2 entries each; () off)
     observe_previous_action: bool = False  # residual mode: append the residual held over the last period (2 entries)
     compensate_disturbance: bool = False  # residual mode: the residual adds the observer's -d_hat (corrects baseline+dob)
+    residual_ramp: bool = False  # residual mode: the residual ramps linearly to each new value over the period
 
     @property
     def horizon(self) -> int:
@@ -310,11 +311,16 @@ class EnvConfig:
         preview=0,
         observe_previous_action: bool = False,
         compensate_disturbance: bool = False,
+        residual_ramp: bool = False,
     ) -> "EnvConfig":
         if not isinstance(observe_previous_action, (bool, np.bool_)):
             raise ValueError(f"observe_previous_action must be True or False, got {observe_previous_action!r}")
         if observe_previous_action and mode != "residual":
             raise ValueError("observe_previous_action is an option of the residual env (its policy corrects a baseline)")
+        if not isinstance(residual_ramp, (bool, np.bool_)):
+            raise ValueError(f"residual_ramp must be True or False, got {residual_ramp!r}")
+        if residual_ramp and mode != "residual":
+            raise ValueError("residual_ramp is an option of the residual env (its policy corrects a baseline)")
         if not isinstance(compensate_disturbance, (bool, np.bool_)):
             raise ValueError(f"compensate_disturbance must be True or False, got {compensate_disturbance!r}")
         if compensate_disturbance and mode != "residual":
@@ -401,6 +407,7 @@ class EnvConfig:
             preview=offsets,
             observe_previous_action=bool(observe_previous_action),
             compensate_disturbance=bool(compensate_disturbance),
+            residual_ramp=bool(residual_ramp),
         )
 
 
@@ -479,7 +486,7 @@ class ArmBatch:
             c[CFG_GATE] = config.residual_gate
             self.control = ResidualControl(config.make_baseline(), self.scale, self.period, observer=config.observe_disturbance,
                                            gate=config.residual_gate, compensate=config.compensate_disturbance,
-                                           num_envs=n)  # fmt: skip
+                                           ramp=config.residual_ramp, num_envs=n)  # fmt: skip
             self.base, self.held = self.control.base, self.control.held  # Nm: the baseline's torque, the residual
             self.disturbance, self.envelope = self.control.disturbance, self.control.envelope  # Nm (zeros if no observer)
         else:

@@ -124,6 +124,10 @@ class DahlArmResidualEnv(ArmEnv):
       ``-d_hat`` (default False): action 0 is exactly ``<baseline>+dob``
       (:class:`baselines.DisturbanceCompensated`) and the policy corrects what the observer
       leaves; the gate acts on the policy's part only (:class:`dahl_gym.residual.ResidualControl`).
+    * ``residual_ramp``: the applied residual ramps linearly from its last value to each
+      new one over the action period, reaching it at the period's last sample (default
+      False: it steps at the period's first sample); the observation's previous residual is
+      the target.
     * ``residual_gate``: None (default) or a threshold as a fraction of the residual bound
       (e.g. 0.05): the residual is multiplied by a *mismatch gate* in [0, 1], evaluated at
       the first sample of each action period from the observer's envelope (``|d_hat|``
@@ -170,6 +174,7 @@ class DahlArmResidualEnv(ArmEnv):
         preview=0,
         observe_previous_action: bool = False,
         compensate_disturbance: bool = False,
+        residual_ramp: bool = False,
         render_mode: str | None = None,
     ) -> None:
         config = EnvConfig.build(
@@ -193,5 +198,6 @@ class DahlArmResidualEnv(ArmEnv):
             preview=preview,
             observe_previous_action=observe_previous_action,
             compensate_disturbance=compensate_disturbance,
+            residual_ramp=residual_ramp,
         )
         super().__init__(config, render_mode=render_mode)

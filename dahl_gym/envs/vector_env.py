@@ -233,6 +233,7 @@ class DahlArmResidualVectorEnv(ArmVectorEnv):
         preview=0,
         observe_previous_action: bool = False,
         compensate_disturbance: bool = False,
+        residual_ramp: bool = False,
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
         autoreset_mode: "AutoresetMode | str" = AutoresetMode.NEXT_STEP,
@@ -258,6 +259,7 @@ class DahlArmResidualVectorEnv(ArmVectorEnv):
             preview=preview,
             observe_previous_action=observe_previous_action,
             compensate_disturbance=compensate_disturbance,
+            residual_ramp=residual_ramp,
         )
         super().__init__(
             config, num_envs, max_episode_steps=max_episode_steps, render_mode=render_mode, autoreset_mode=autoreset_mode
