@@ -6,7 +6,9 @@
 # of that same scenario with the fixed seeds 1000003+i on held-out family trajectories
 # (summary.json "best_validation_l2t", against the baseline and +dob levels recorded on the
 # same rows). `lab` is scored for the learning curves only, never for a choice.
-# TQC (the best algorithm of agents/sweeps/validation.yml), one seed, 4 min each.
+# TQC (the best algorithm of agents/sweeps/validation.yml), one seed each, the same 20 000
+# env steps each (a budget in steps, so that the comparison does not depend on the load of
+# the shared machine; about 4 min of TQC on an idle core).
 #
 #   dahl-gym identify --backend sim --scenario lab --out runs/identification/lab
 #   dahl-gym sweep agents/sweeps/validation-identified.yml
@@ -18,10 +20,12 @@ scenarios: [agents/sweeps/lab-identified.yaml]
 eval_scenario: agents/sweeps/lab-identified.yaml
 report_scenarios: [lab]
 reference: family-heldout
-budget_min: 4
-steps: 1000000
+budget_min: null
+steps: 20000
 hp: {}
 variants:   # every value explicit
   plain: {model: runs/identification/lab/model.yaml, compensate_disturbance: false}
   ondob: {model: runs/identification/lab/model.yaml, compensate_disturbance: true}
+  plain-ramp: {model: runs/identification/lab/model.yaml, compensate_disturbance: false, residual_ramp: true}
+  ondob-ramp: {model: runs/identification/lab/model.yaml, compensate_disturbance: true, residual_ramp: true}
 workers: 2
