@@ -23,6 +23,7 @@ import numpy as np
 
 from baselines import CONTROLLERS, make_controller
 from dahl_gym.arm import open_arm
+from dahl_gym.identification.fits import IdentificationError
 from dahl_gym.identification.report import identify
 from dahl_gym.params import DahlParams
 from dahl_gym.runner import run_trial
@@ -106,13 +107,18 @@ def oracle_arguments(scenario) -> dict:
 
 
 def control(rigs: list[str], out: Path | None = None) -> str:
-    lines = []
+    lines, summary = [], []
     for name in rigs:
         scenario = rig(name)
         with tempfile.TemporaryDirectory() as tmp:
             folder = Path(out) / name if out else Path(tmp) / name
             arm = open_arm("sim", scenario=scenario, rng=0)
-            model = identify(arm, out=folder, seed=0, progress=False)
+            try:
+                model = identify(arm, out=folder, seed=0, progress=False)
+            except IdentificationError as exc:  # one rig failing does not stop the table
+                lines += [f"Rig `{name}`: identification fails: {exc}", ""]
+                summary.append(f"| `{name}` | identification fails: {str(exc)[:80]} | | | | | | |")
+                continue
         l2t = {}
         for ctrl in CONTROLLERS:
             for label, kwargs in (("nominal", {}), ("identified", {"model": model}), ("oracle", oracle_arguments(scenario))):
@@ -120,14 +126,24 @@ def control(rigs: list[str], out: Path | None = None) -> str:
                 l2t[ctrl, label] = float(trial.l2t()[0])
         lines += [f"Rig `{name}` (identified from seed 0; trials seed 0, the paper trajectory)", "",
                   "| controller | nominal L2_T (rad/s) | identified | oracle | share of the oracle's gain |", "|---|---:|---:|---:|---:|"]  # fmt: skip
+        shares = []
         for ctrl in CONTROLLERS:
             n, i, o = l2t[ctrl, "nominal"], l2t[ctrl, "identified"], l2t[ctrl, "oracle"]
             share = (n - i) / (n - o) if abs(n - o) > 1e-12 else float("nan")
+            shares.append(f"{100 * share:.0f} %")
             lines.append(f"| {ctrl} | {n:.4f} | {i:.4f} | {o:.4f} | {100 * share:.0f} % |")
+        check = model.validation.get("rigid_body_check", {}).get("used", "identified")
+        replaced = model.experiments.get("friction", {}).get("replacement_speeds_rad_s") or {}
+        extra = ", ".join(f"{k}: {len(v)}" for k, v in replaced.items()) or "none"
+        n, i = l2t["pd-dahl", "nominal"], l2t["pd-dahl", "identified"]
+        summary.append(f"| `{name}` | {' | '.join(shares)} | {n:.3f} → {i:.3f} | {check} | {extra} |")
         v = model.validation
         lines += ["", f"Validation segment: torque RMS error {v['torque_rms_nm'][0]:.3g} / {v['torque_rms_nm'][1]:.3g} Nm, open-loop "
                   f"velocity RMS error {v['open_loop_velocity_rms_rad_s'][0]:.3g} / {v['open_loop_velocity_rms_rad_s'][1]:.3g} rad/s; "
                   f"fit compute {model.experiments['fit_compute_s']:.2f} s.", ""]  # fmt: skip
+    lines += ["Summary: share of the oracle's gain per controller", "",
+              "| rig | id-static | id-dahl | pd-static | pd-dahl | pd-dahl L2_T nominal → identified (rad/s) | rigid body | replacement plateaus |",
+              "|---|---:|---:|---:|---:|---:|---|---|", *summary]  # fmt: skip
     return "\n".join(lines)
 
 

@@ -55,6 +55,10 @@ def test_known_plant_recovered(identified):
     assert not [k for k, e in est.items() if k not in truth and e.source == "identified"]
     assert model.experiments["fit_compute_s"] < 10.0
     assert model.validation["torque_rms_relative"][0] < 0.05
+    # the rigid-body fallback compared both and kept the identified rigid body
+    check = model.validation["rigid_body_check"]
+    assert check["used"] == "identified" and check["identified_torque_rms_relative"][0] < check["nominal_torque_rms_relative"][0]
+    assert model.estimates()["arm.inertia_11"].source == "identified"
     for name in ("model.yaml", "report.md", "data/friction.csv", "data/presliding.csv", "data/rigid_body.csv",
                  "figures/friction_joint1.png", "figures/friction_joint2.png", "figures/presliding.png", "figures/validation.png"):
         assert (out / name).is_file(), name
@@ -322,5 +326,44 @@ def test_randomized_draw_seed_7_identifies(tmp_path):
     plain = {k: (tuple(v[0].tolist()) if np.ndim(v[0]) else v[0].item() if hasattr(v[0], "item") else v[0]) for k, v in values.items()}
     rig = dataclasses.replace(scenario, randomize=(), name="randomized-7").with_values(plain)
     model = identify(open_arm("sim", scenario=rig, rng=0), out=tmp_path / "r7", seed=0, progress=False)
+    for j in (1, 2):
+        assert model.estimates()[f"friction.joint{j}.coulomb_positive"].source == "identified"
+
+
+def test_lost_plateaus_replaced_beside_the_stick_slip_band():
+    """Plateaus lost in a band of speeds (stick-slip around the Stribeck velocity) are
+    replaced one for one, at midpoints of neighbouring planned speeds that held, nearest
+    the band first; nothing lost, nothing added; at most MAX_REPLACEMENTS."""
+    from dahl_gym.identification.experiments import FRICTION_SPEEDS, MAX_REPLACEMENTS, lost_speeds, replacement_speeds
+
+    speeds = list(FRICTION_SPEEDS)
+    assert replacement_speeds(speeds, speeds) == []
+    forward = [v * 1.01 for i, v in enumerate(speeds) if i not in (1, 2, 3, 4)]  # 11 of 15 held
+    backward = [v for i, v in enumerate(speeds) if i not in (2, 3)]
+    assert lost_speeds(forward) == speeds[1:5]
+    new = replacement_speeds(forward, backward)
+    assert len(new) == 4
+    band = (speeds[1], speeds[4])
+    assert not any(band[0] <= v <= band[1] for v in new)
+    # the midpoints of held neighbours nearest the band (the slowest held one, 0.005, has a lost neighbour)
+    np.testing.assert_allclose(new, [np.sqrt(speeds[i] * speeds[i + 1]) for i in range(5, 9)])
+    many = list(np.geomspace(0.005, 2.0, 30))
+    held = [v for i, v in enumerate(many) if not 1 <= i <= 8]
+    assert len(replacement_speeds(held, held, planned=many)) == MAX_REPLACEMENTS
+
+
+@pytest.mark.slow
+def test_stick_slip_draw_identifies_with_replacement_plateaus(tmp_path):
+    """A `randomized` draw (seed 179, a development rig) whose elbow sticks and slips on
+    four of its slow forward plateaus (Stribeck slope 5x the loop's damping, sigma1 0.4):
+    11 of 15 held, too few alone; the replacements nearby bring it to >= 12 and it identifies."""
+    import dataclasses
+
+    scenario = get_scenario("randomized")
+    values = scenario.sample(np.random.default_rng(179))
+    plain = {k: (tuple(v[0].tolist()) if np.ndim(v[0]) else v[0].item() if hasattr(v[0], "item") else v[0]) for k, v in values.items()}
+    rig = dataclasses.replace(scenario, randomize=(), name="randomized@179").with_values(plain)
+    model = identify(open_arm("sim", scenario=rig, rng=0), out=tmp_path / "r179", seed=0, progress=False)
+    assert model.experiments["friction"]["replacement_speeds_rad_s"]["joint2"]
     for j in (1, 2):
         assert model.estimates()[f"friction.joint{j}.coulomb_positive"].source == "identified"

@@ -7,16 +7,17 @@ emulator behind ``dahl-gym serve`` and a real arm. What the fits get is a log: s
 time, the torque the arm reports as applied, the measured q (docs/identification.md).
 
 * ``friction``: per joint, constant-velocity plateaus forward and back at
-  :data:`FRICTION_SPEEDS` (15 log-spaced speeds 0.005..2 rad/s; 12 per direction are needed), the other joint held at
-  0; each plateau is placed so that its steady part is centred on q = 0 (the gravity
-  terms then average out to first order) and lasts :data:`HOLD_TIME` s after
-  ``SETTLE_TRAVEL`` of travel.
+  :data:`FRICTION_SPEEDS` (15 log-spaced speeds 0.005..2 rad/s; 12 per direction are
+  needed), the other joint held at 0; each plateau is placed so that its steady part is
+  centred on q = 0 (the gravity terms then average out to first order) and lasts
+  :data:`HOLD_TIME` s after ``SETTLE_TRAVEL`` of travel. Plateaus lost to stick-slip are
+  replaced at nearby speeds in a second round (:func:`replacement_speeds`).
 * ``presliding``: per joint, open-loop torque sinusoids (1 Hz, 0.25 and 0.5 of the lower
   Coulomb level) and steps (0.4) about gravity compensation at q = 0, the other joint held.
-* ``rigid-body``: both joints on a finite Fourier series (base period 5 s, 5 harmonics,
-  three periods), the coefficients chosen among fixed candidates for the best-conditioned
-  regressor within the limits; a second series (one period, other coefficients) is the
-  validation segment.
+* ``rigid-body``: both joints on a finite Fourier series (base period 5 s, 15 harmonics,
+  three periods), the coefficients chosen among fixed candidates for the smallest worst
+  relative standard error of the base parameters (:func:`excitation_score`) within the
+  limits; a second series (one period, other coefficients) is the validation segment.
 
 Limits (:class:`ExperimentLimits`): every plan is checked against the joint range, the
 speed limit and the torque budget before it runs; during the run the loop stops the
@@ -47,8 +48,13 @@ HOLD_TIME = 0.6
 RAMP_ACCELERATION = 8.0
 #: Excitation: base period (s), harmonics, periods fitted, periods of validation.
 EXCITATION_PERIOD = 5.0
-EXCITATION_HARMONICS = 5
+EXCITATION_HARMONICS = 15
 EXCITATION_PERIODS = 3
+#: Candidate spectra: velocity amplitude of harmonic l ~ l^-tilt (0.5: the first design's).
+EXCITATION_TILTS = (0.5, 0.0, -0.5)
+#: How the candidates are ranked: "relative-se" (:func:`excitation_score`, friction
+#: nuisances in) or "condition" (the first design's condition number of Y alone).
+EXCITATION_CRITERION = "relative-se"
 #: The fixed design seed of the excitation candidates (the noise seed is the rig's).
 EXCITATION_DESIGN_SEED = 2003
 
@@ -246,6 +252,41 @@ def friction_plan(joint: int, speeds=FRICTION_SPEEDS, hold: float = HOLD_TIME, s
     return plan
 
 
+#: A lost plateau (stick-slip, a limit) is replaced by one at a nearby speed, at most this
+#: many per joint (each costs about 3 s of arm time).
+MAX_REPLACEMENTS = 6
+
+
+def lost_speeds(found: list[float], planned=FRICTION_SPEEDS) -> list[float]:
+    """The planned speeds (rad/s) with no plateau found within 20 % of them; ``found`` the
+    |velocity| of one joint and direction's plateaus."""
+    found_arr = np.asarray(found, dtype=np.float64)
+    return [v for v in planned if not np.any(np.abs(found_arr / v - 1.0) <= 0.2)]
+
+
+def replacement_speeds(found_forward: list[float], found_backward: list[float], planned=FRICTION_SPEEDS,
+                       limit: int = MAX_REPLACEMENTS) -> list[float]:  # fmt: skip
+    """Speeds (rad/s) for a second round of plateaus after some were lost.
+
+    The rule: one new speed per plateau lost in the worse direction (at most ``limit``),
+    each at the geometric midpoint of two neighbouring planned speeds that both held in
+    both directions, nearest (in log speed) to the lost ones first. Stick-slip loses a
+    band of speeds around the Stribeck velocity, where the friction curve falls faster
+    than the loop damps; the midpoints beside that band are where it did not happen,
+    and still near where the Stribeck curve is.
+    """
+    lost_f, lost_b = lost_speeds(found_forward, planned), lost_speeds(found_backward, planned)
+    count = min(max(len(lost_f), len(lost_b)), limit)
+    if count == 0:
+        return []
+    held = [v for v in planned if v not in lost_f and v not in lost_b]
+    lost = np.log(np.asarray(sorted(set(lost_f) | set(lost_b))))
+    pairs = [(lo, hi) for lo, hi in zip(planned[:-1], planned[1:]) if lo in held and hi in held]
+    mids = [math.sqrt(lo * hi) for lo, hi in pairs]
+    mids.sort(key=lambda v: float(np.min(np.abs(lost - math.log(v)))))
+    return sorted(mids[:count])
+
+
 def presliding_plan(joint: int, coulomb_min: float, fractions=(0.25, 0.5), step_fraction: float = 0.4,
                     frequency: float = 1.0, cycles: int = 3) -> Plan:  # fmt: skip
     """Open-loop torque on ``joint`` below breakaway (fractions of the lower Coulomb level)."""
@@ -283,18 +324,46 @@ def _fourier(coef_a, coef_b, t, omega):
     return q, w, acc
 
 
-def excitation_candidates(count: int = 64, seed: int = EXCITATION_DESIGN_SEED, harmonics: int = EXCITATION_HARMONICS):
+def excitation_candidates(count: int = 96, seed: int = EXCITATION_DESIGN_SEED, harmonics: int = EXCITATION_HARMONICS):
     """Fourier coefficient sets (a, b), each (2, harmonics), starting at rest at q = 0 with
-    zero acceleration (sum a_l = 0, sum l b_l = 0)."""
+    zero acceleration (sum a_l = 0, sum l b_l = 0); the velocity amplitudes fall as
+    l^-tilt, tilt cycling through :data:`EXCITATION_TILTS` (more or less acceleration)."""
     rng = np.random.default_rng(seed)
     out = []
-    for _ in range(count):
-        a = rng.normal(size=(2, harmonics)) / np.arange(1, harmonics + 1) ** 0.5
-        b = rng.normal(size=(2, harmonics)) / np.arange(1, harmonics + 1) ** 0.5
+    for i in range(count):
+        tilt = EXCITATION_TILTS[i % len(EXCITATION_TILTS)]
+        a = rng.normal(size=(2, harmonics)) / np.arange(1, harmonics + 1) ** tilt
+        b = rng.normal(size=(2, harmonics)) / np.arange(1, harmonics + 1) ** tilt
         a[:, 0] -= a.sum(axis=1)
         b[:, 0] -= (b * np.arange(1, harmonics + 1)).sum(axis=1)
         out.append((a, b))
     return out
+
+
+def excitation_score(q: np.ndarray, w: np.ndarray, acc: np.ndarray, arm: ArmParams, friction: DahlParams) -> float:
+    """The worst relative standard error, max_i se(theta_i) / theta_i, of the five base
+    parameters under unit white torque noise per Coulomb level (the friction model's
+    errors scale with it), with each joint's Coulomb and viscous columns in the regressor
+    as the fit has them (nuisances): what an excitation is chosen by. Arrays (T, 2)."""
+    from .fits import regressor
+
+    step = 10  # 100 Hz, as the fit
+    q, w, acc = q[::step], w[::step], acc[::step]
+    Y = regressor(q, w, acc, arm.gravity)
+    cols = [Y]
+    for j in range(2):
+        for c in (np.sign(w[:, j]), w[:, j]):
+            col = np.zeros((len(q), 2, 1))
+            col[:, j, 0] = c
+            cols.append(col)
+    X = np.concatenate(cols, axis=-1) / np.asarray(friction.coulomb)[None, :, None]
+    X = X.reshape(-1, X.shape[-1])
+    theta = np.array([arm.inertia_11, arm.inertia_22, arm.coupling, arm.gravity_moment_1, arm.gravity_moment_2])
+    try:
+        cov = np.linalg.inv(X.T @ X)
+    except np.linalg.LinAlgError:
+        return math.inf
+    return float(np.max(np.sqrt(np.maximum(np.diag(cov)[:5], 0.0)) / theta))
 
 
 def _scaled(a, b, arm: ArmParams, friction: DahlParams, limits: ExperimentLimits, period: float):
@@ -330,9 +399,12 @@ def rigid_body_plan(arm: ArmParams, friction: DahlParams, limits: ExperimentLimi
         if got is None:
             continue
         a_s, b_s, q, w, acc = got
-        Y = regressor(q, w, acc, arm.gravity).reshape(-1, 5)
-        Y = Y / np.linalg.norm(Y, axis=0)
-        scored.append((float(np.linalg.cond(Y)), a_s, b_s))
+        if EXCITATION_CRITERION == "relative-se":
+            score = excitation_score(q, w, acc, arm, friction)
+        else:
+            Y = regressor(q, w, acc, arm.gravity).reshape(-1, 5)
+            score = float(np.linalg.cond(Y / np.linalg.norm(Y, axis=0)))
+        scored.append((score, a_s, b_s))
     if len(scored) < 2:
         raise IdentificationError("rigid-body plan: no excitation fits the limits (torque budget too small?)")
     scored.sort(key=lambda s: s[0])
@@ -353,7 +425,7 @@ def rigid_body_plan(arm: ArmParams, friction: DahlParams, limits: ExperimentLimi
     plan = Plan("rigid-body", q, w, a, np.zeros((n, 2), bool), np.zeros((n, 2)),
                 segments={"fit": (0, n_fit), "validation": (n_fit + pause, n)},
                 settings={"period_s": period, "harmonics": EXCITATION_HARMONICS, "periods": periods, "validation_periods": validation_periods,
-                          "design_seed": EXCITATION_DESIGN_SEED, "condition_number": cond, "filter": "Butterworth 4th order, "
+                          "design_seed": EXCITATION_DESIGN_SEED, "criterion": EXCITATION_CRITERION, "score": cond, "filter": "Butterworth 4th order, "
                           "zero-phase (filtfilt), 10 Hz; central differences"})  # fmt: skip
     _check_plan(plan, limits)
     return plan

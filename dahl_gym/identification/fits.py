@@ -36,7 +36,7 @@ from numba import njit
 
 from ..friction import _bristle_relaxed
 
-#: Zero-phase low-pass of q and tau for the rigid-body fit, Hz (the excitation reaches 1 Hz).
+#: Zero-phase low-pass of q and tau for the rigid-body fit, Hz (the excitation reaches 3 Hz).
 FILTER_CUTOFF = 10.0
 #: Newey-West lags on the 100 Hz decimated residuals (0.3 s).
 HAC_LAGS = 30

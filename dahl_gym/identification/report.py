@@ -12,6 +12,7 @@ error never leaves a half-written ``my_arm/``::
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import shutil
@@ -31,6 +32,8 @@ from .experiments import (
     ExperimentLimits,
     Log,
     friction_plan,
+    lost_speeds,
+    replacement_speeds,
     presliding_plan,
     read_log,
     rigid_body_plan,
@@ -39,6 +42,12 @@ from .experiments import (
 from .fits import IdentificationError
 from .model_file import ARM_UNITS, FRICTION_UNITS, Estimate, IdentifiedModel
 
+#: The rigid-body fallback: when the identified rigid body predicts the held-out validation
+#: torque worse than the nominal one (with the same identified friction) on both joints
+#: (relative RMS error), the model keeps the nominal rigid body. Both: the elbow's error
+#: is mostly its friction model's, and alone it is no verdict on the rigid body (it
+#: overruled a good fit of a payload-carrying development draw, randomized@103).
+RIGID_FALLBACK = True
 DATA_FILES = {"friction": "friction.csv", "presliding": "presliding.csv", "rigid-body": "rigid_body.csv"}
 _NOMINAL_THETA = np.array([getattr(ArmParams(), k) for k in fits.RIGID_NAMES])
 
@@ -440,7 +449,9 @@ def run_experiments(arm, only: str | None = None, seed: int = 0, limits: Experim
         runs = [run_plan(p, arm, model_arm, model_fr, limits, seed=None if seed is None else seed * 1000 + 10 * i + k, progress=progress)
                 for k, p in enumerate(ps)]  # fmt: skip
         if name == "friction":
+            ps, runs, replaced = _replace_lost_plateaus(ps, runs, arm, model_arm, model_fr, limits, seed, progress)
             logs[name] = _join(runs, name, [p.joint for p in ps], [None] * len(ps))
+            logs[name].replacement_speeds = replaced  # type: ignore[attr-defined]
         elif name == "presliding":
             logs[name] = _join(runs, name, [p.joint for p in ps], [None] * len(ps))
         else:
@@ -452,6 +463,31 @@ def run_experiments(arm, only: str | None = None, seed: int = 0, limits: Experim
             logs[name].extra.pop("joint", None)  # type: ignore[attr-defined]
         _say(f"identify: {name} done")
     return logs
+
+
+def _replace_lost_plateaus(plans, runs, arm, model_arm, model_fr, limits, seed, progress):
+    """A second round of friction plateaus for each joint that lost some (stick-slip on a
+    steep Stribeck curve), at :func:`~.experiments.replacement_speeds`; the plans and runs
+    with the new ones appended (the plateaus are found in the joined log as before)."""
+    joined = _join(runs, "friction", [p.joint for p in plans], [None] * len(plans))
+    found = fits.find_plateaus(joined.t, joined.q, joined.tau)
+    plans, runs = list(plans), list(runs)
+    replaced = {}
+    for j in range(2):
+        speeds = replacement_speeds([abs(p.velocity) for p in found if p.joint == j and p.velocity > 0],
+                                    [abs(p.velocity) for p in found if p.joint == j and p.velocity < 0])  # fmt: skip
+        if not speeds:
+            continue
+        plan = friction_plan(j, speeds=tuple(speeds), limits=limits)
+        lost = {label: ", ".join(f"{v:.3g}" for v in lost_speeds([abs(p.velocity) for p in found if p.joint == j and sign * p.velocity > 0]))
+                for label, sign in (("forward", 1), ("backward", -1))}  # fmt: skip
+        _say(f"identify: friction joint {j + 1}: plateaus not steady (stick-slip?) at {lost['forward'] or 'none'} rad/s forward, "
+             f"{lost['backward'] or 'none'} backward; {len(speeds)} more at {', '.join(f'{v:.3g}' for v in speeds)} rad/s, "
+             f"{plan.duration:.1f} s of arm time")  # fmt: skip
+        runs.append(run_plan(plan, arm, model_arm, model_fr, limits, seed=None if seed is None else seed * 1000 + 5 + j, progress=progress))
+        plans.append(plan)
+        replaced[f"joint{j + 1}"] = [float(v) for v in speeds]
+    return plans, runs, replaced
 
 
 def identify(arm=None, out="my_arm", only: str | None = None, seed: int = 0, logs: dict[str, Log] | None = None,
@@ -484,6 +520,8 @@ def identify(arm=None, out="my_arm", only: str | None = None, seed: int = 0, log
         settings[name] = {"data": f"data/{DATA_FILES[name]}"}
     settings.setdefault("friction", {}).update({"speeds_rad_s": [float(v) for v in FRICTION_SPEEDS],
                                                 "settle_travel_rad": fits.SETTLE_TRAVEL, "min_plateaus_per_direction": fits.MIN_PLATEAUS})  # fmt: skip
+    if getattr(logs.get("friction"), "replacement_speeds", None):
+        settings["friction"]["replacement_speeds_rad_s"] = logs["friction"].replacement_speeds  # lost plateaus run again nearby
     settings.setdefault("rigid-body", {}).update({"filter": f"Butterworth 4th order, zero-phase (filtfilt), {fits.FILTER_CUTOFF:g} Hz, "
                                                   "central differences; torque through the same filter",
                                                   "covariance": f"Newey-West, {fits.HAC_LAGS} lags at 100 Hz"})  # fmt: skip
@@ -494,6 +532,15 @@ def identify(arm=None, out="my_arm", only: str | None = None, seed: int = 0, log
     if "rigid-body" in logs:
         _, val = _rigid_parts(logs["rigid-body"])
         validation = validate(model, logs["rigid-body"], val)
+        if result.rigid is not None and RIGID_FALLBACK:
+            nominal = validate(build_model(dataclasses.replace(result, rigid=None), settings, {}, source or {}), logs["rigid-body"], val)
+            check = {"identified_torque_rms_relative": validation["torque_rms_relative"],
+                     "nominal_torque_rms_relative": nominal["torque_rms_relative"], "used": "identified"}  # fmt: skip
+            if np.all(np.asarray(nominal["torque_rms_relative"]) < np.asarray(validation["torque_rms_relative"])):
+                _say("identify: the identified rigid body predicts the validation torque worse than the nominal one; "
+                     "the model keeps the nominal rigid body (source: nominal)")  # fmt: skip
+                result, validation, check["used"] = dataclasses.replace(result, rigid=None), nominal, "nominal"
+            validation["rigid_body_check"] = check
         model = build_model(result, settings, {k: v for k, v in validation.items() if not k.startswith("_")}, source or {})
 
     def write(stage: Path) -> None:
