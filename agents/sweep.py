@@ -20,7 +20,7 @@ CONFIG (YAML)::
     hp: {}                      # overrides for every job (key: value, dotted keys allowed)
     workers: 2                  # local process pool size
     keep_buffer: false          # keep finished runs' replay buffers (--keep-buffer)
-    evaluate:                   # the table after training (optional)
+    evaluate:                   # the table after training (optional; model: the baselines' model file)
       scenarios: [lab, paper, randomized, lab-matched]
       seeds: 5
       baselines: [id-static, id-dahl, pd-static, pd-dahl]
@@ -127,7 +127,12 @@ def load_config(path: "str | Path") -> dict:
         raise SweepConfigError(f"{path}: unknown baseline(s) {', '.join(bad)}; valid: {', '.join(CONTROLLERS)}")
     spec = config.get("evaluate") or {}
     if not isinstance(spec, dict):
-        raise SweepConfigError(f"{path}: evaluate must be a mapping (scenarios, seeds, baselines)")
+        raise SweepConfigError(f"{path}: evaluate must be a mapping (scenarios, seeds, baselines, model)")
+    unknown = sorted(set(spec) - {"scenarios", "seeds", "baselines", "model"})
+    if unknown:
+        raise SweepConfigError(f"{path}: evaluate: unknown key(s) {', '.join(unknown)}; valid: scenarios, seeds, baselines, model")
+    if spec.get("model") is not None and not Path(str(spec["model"])).is_file():
+        raise SweepConfigError(f"{path}: evaluate: model {spec['model']} is not a file (a model.yaml of dahl-gym identify)")
     bad = [b for b in spec.get("baselines") or [] if not is_controller_name(b)]
     if bad:  # checked before hours of training, not after
         raise SweepConfigError(
@@ -573,7 +578,7 @@ def run_sweep(config: dict, ray_address: str | None = None, force: bool = False,
     if spec:
         from .evaluation import baseline_entries, evaluate, format_table, gap_closure, policy_entry, to_json, write_figures
 
-        entries = baseline_entries(spec.get("baselines"))
+        entries = baseline_entries(spec.get("baselines"), model=spec.get("model"))  # model: the baselines' (identified) model
         groups: dict[tuple, list[str]] = {}
         for j in all_jobs:
             groups.setdefault((j["baseline"], j["algo"], j.get("variant", ""), j["scenario"]), []).append(j["out"])

@@ -3,12 +3,11 @@
 # errors, including the payload, relative to the identified rigid body and Dahl numbers;
 # the lab-like effects, Stribeck, position-dependent and drifting friction, ripple, sensing
 # and actuation, drawn from the same ranges as `randomized`). What a lab with a real arm
-# can do: identify it, then train around its own model. Identify first (the file below):
-#
-#   dahl-gym identify --backend sim --scenario lab --out runs/identification/lab
+# can do: identify it, then train around its own model. The model file is the committed
+# output of `dahl-gym identify --backend sim --scenario lab` (see its header).
 name: lab-identified-randomized
 base: randomized
-base_model: ../../runs/identification/lab/model.yaml
+base_model: lab-identified-model.yaml
 description: >-
   Per-episode draws of the randomized ranges around the identified model of the lab rig
-  (runs/identification/lab/model.yaml).
+  (agents/sweeps/lab-identified-model.yaml).

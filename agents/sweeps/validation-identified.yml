@@ -10,7 +10,7 @@
 # env steps each (a budget in steps, so that the comparison does not depend on the load of
 # the shared machine; about 4 min of TQC on an idle core).
 #
-#   dahl-gym identify --backend sim --scenario lab --out runs/identification/lab
+#   (the identified model: agents/sweeps/lab-identified-model.yaml, committed)
 #   dahl-gym sweep agents/sweeps/validation-identified.yml
 out: runs/validation-identified
 seeds: [0]
@@ -24,8 +24,16 @@ budget_min: null
 steps: 20000
 hp: {}
 variants:   # every value explicit
-  plain: {model: runs/identification/lab/model.yaml, compensate_disturbance: false}
-  ondob: {model: runs/identification/lab/model.yaml, compensate_disturbance: true}
-  plain-ramp: {model: runs/identification/lab/model.yaml, compensate_disturbance: false, residual_ramp: true}
-  ondob-ramp: {model: runs/identification/lab/model.yaml, compensate_disturbance: true, residual_ramp: true}
+  plain: {model: agents/sweeps/lab-identified-model.yaml, compensate_disturbance: false}
+  ondob: {model: agents/sweeps/lab-identified-model.yaml, compensate_disturbance: true}
+  plain-ramp: {model: agents/sweeps/lab-identified-model.yaml, compensate_disturbance: false, residual_ramp: true}
+  ondob-ramp: {model: agents/sweeps/lab-identified-model.yaml, compensate_disturbance: true, residual_ramp: true}
 workers: 2
+# Result (2026-12-17, best_validation_l2t on the 8 validation rigs; TQC, one seed, 20 000 env steps):
+#   plain (residual on the identified pd-dahl)             0.03119  (baseline 0.09494, +dob 0.04458)
+#   ondob (compensate_disturbance: on identified +dob)     0.03060  <- chosen
+#   plain-ramp                                             0.03844
+#   ondob-ramp                                             0.03678  (its fresh policy, +dob ramped: 0.04747)
+# The ramp (a first-order hold of the residual, for smoother torque) costs 20-23 % here: not kept.
+# A first try of plain and ondob at 4 min wall clock on the loaded machine (10 000 steps):
+# 0.03071 and 0.03060.
