@@ -106,15 +106,23 @@ def oracle_arguments(scenario) -> dict:
     return {"arm": truth.arm, "friction": friction}
 
 
-def control(rigs: list[str], out: Path | None = None) -> str:
+def control(rigs: list[str], out: Path | None = None, reuse: bool = False, echo=None) -> str:
+    """The control tables; ``reuse``: take a rig's ``out/RIG/model.yaml`` when it is there
+    (the same seeds give the same model) instead of identifying it again; ``echo``: called
+    with each rig's table as it is done."""
+    from dahl_gym.identification import load_model
+
     lines, summary = [], []
     for name in rigs:
         scenario = rig(name)
+        start = len(lines)
         with tempfile.TemporaryDirectory() as tmp:
             folder = Path(out) / name if out else Path(tmp) / name
-            arm = open_arm("sim", scenario=scenario, rng=0)
             try:
-                model = identify(arm, out=folder, seed=0, progress=False)
+                if reuse and (folder / "model.yaml").is_file():
+                    model = load_model(folder / "model.yaml")
+                else:
+                    model = identify(open_arm("sim", scenario=scenario, rng=0), out=folder, seed=0, progress=False)
             except IdentificationError as exc:  # one rig failing does not stop the table
                 lines += [f"Rig `{name}`: identification fails: {exc}", ""]
                 summary.append(f"| `{name}` | identification fails: {str(exc)[:80]} | | | | | | |")
@@ -141,6 +149,8 @@ def control(rigs: list[str], out: Path | None = None) -> str:
         lines += ["", f"Validation segment: torque RMS error {v['torque_rms_nm'][0]:.3g} / {v['torque_rms_nm'][1]:.3g} Nm, open-loop "
                   f"velocity RMS error {v['open_loop_velocity_rms_rad_s'][0]:.3g} / {v['open_loop_velocity_rms_rad_s'][1]:.3g} rad/s; "
                   f"fit compute {model.experiments['fit_compute_s']:.2f} s.", ""]  # fmt: skip
+        if echo is not None:
+            echo("\n".join(lines[start:] + [summary[-1], ""]))
     lines += ["Summary: share of the oracle's gain per controller", "",
               "| rig | id-static | id-dahl | pd-static | pd-dahl | pd-dahl L2_T nominal → identified (rad/s) | rigid body | replacement plateaus |",
               "|---|---:|---:|---:|---:|---:|---|---|", *summary]  # fmt: skip
@@ -155,11 +165,17 @@ def main(argv=None) -> None:
     p = sub.add_parser("control")
     p.add_argument("--rigs", default="lab,rig-a,rig-b", help="comma-separated: lab, rig-a, rig-b, randomized@SEED (a frozen draw), files")
     p.add_argument("--out", default=None, help="keep each rig's identification folder here")
+    p.add_argument("--reuse", action="store_true", help="take a rig's model.yaml from --out when it is there instead of identifying it again")
     args = parser.parse_args(argv)
     if args.table == "coverage":
         print(coverage(args.seeds))
     else:
-        print(control(args.rigs.split(","), Path(args.out) if args.out else None))
+        import sys
+
+        def echo(text: str) -> None:  # each rig's table as it is done (stderr: stdout gets the whole at the end)
+            print(text, file=sys.stderr, flush=True)
+
+        print(control(args.rigs.split(","), Path(args.out) if args.out else None, reuse=args.reuse, echo=echo))
 
 
 if __name__ == "__main__":

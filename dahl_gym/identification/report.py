@@ -481,8 +481,8 @@ def _replace_lost_plateaus(plans, runs, arm, model_arm, model_fr, limits, seed, 
         plan = friction_plan(j, speeds=tuple(speeds), limits=limits)
         lost = {label: ", ".join(f"{v:.3g}" for v in lost_speeds([abs(p.velocity) for p in found if p.joint == j and sign * p.velocity > 0]))
                 for label, sign in (("forward", 1), ("backward", -1))}  # fmt: skip
-        _say(f"identify: friction joint {j + 1}: plateaus not steady (stick-slip?) at {lost['forward'] or 'none'} rad/s forward, "
-             f"{lost['backward'] or 'none'} backward; {len(speeds)} more at {', '.join(f'{v:.3g}' for v in speeds)} rad/s, "
+        _say(f"identify: friction joint {j + 1}: plateaus not steady (stick-slip?) forward at {lost['forward'] or 'none'}, "
+             f"backward at {lost['backward'] or 'none'} rad/s; {len(speeds)} more at {', '.join(f'{v:.3g}' for v in speeds)} rad/s, "
              f"{plan.duration:.1f} s of arm time")  # fmt: skip
         runs.append(run_plan(plan, arm, model_arm, model_fr, limits, seed=None if seed is None else seed * 1000 + 5 + j, progress=progress))
         plans.append(plan)
