@@ -247,6 +247,9 @@ def curves(paths, out: "str | Path | None" = None) -> CurvesResult:
                      f"(eval scenarios {', '.join(sorted(validation))})")  # fmt: skip
     baseline, dob = _level([r.baseline for r in runs]), _level([r.dob for r in runs])
     base_name = runs[0].config.get("baseline", "baseline")
+    compensated = bool((runs[0].config.get("env") or {}).get("compensate_disturbance"))
+    if compensated:  # the policy sits on baseline+dob: the fresh policy's level is +dob's, no separate line
+        base_name, dob = f"{base_name}+dob (the fresh policy)", None
     rows = runs[0].config.get("eval_episodes")
     title = (f"L2_T on the validation set ({', '.join(sorted(validation))}, {rows or '?'} rigs, held-out family "
              f"references; the model selection set), {len(runs)} runs")  # fmt: skip
@@ -268,26 +271,28 @@ def curves(paths, out: "str | Path | None" = None) -> CurvesResult:
         having = {a: [r for r in g if name in r.report] for a, g in groups.items()}
         having = {a: g for a, g in having.items() if g}
         base = _level([r.report_baseline[name] for g in having.values() for r in g])
-        dob_r = _level([r.report_dob.get(name) for g in having.values() for r in g])
+        dob_r = None if compensated else _level([r.report_dob.get(name) for g in having.values() for r in g])
         target = (1.0 - TARGET_REDUCTION) * base
         path = out.with_name(f"{out.stem}_report_{_safe(name)}{out.suffix}")
         levels = [(base_name, base, "--", "k"), (f"{base_name}+dob", dob_r, "-.", "0.45"),
-                  (f"-{100 * TARGET_REDUCTION:.0f} %", target, ":", "tab:red")]  # fmt: skip
+                  (f"-{100 * TARGET_REDUCTION:.0f} %", None if compensated else target, ":", "tab:red")]  # fmt: skip
         figures.append(_plot(having, lambda r, n=name: r.report[n][r.chosen()], levels,
                              f"L2_T on {name} (test rig, paper trajectory) of the model chosen on the validation set so far",
                              "L2_T, rad/s", path))  # fmt: skip
         lines.append(f"report {name} (paper trajectory; the model chosen on validation): {base_name} {base:.5f}"
-                     + ("" if dob_r is None else f", +dob {dob_r:.5f}") + f", -70 % {target:.5f}")  # fmt: skip
+                     + ("" if dob_r is None else f", +dob {dob_r:.5f}") + ("" if compensated else f", -70 % {target:.5f}"))  # fmt: skip
         table["report"][name] = {}
         for algo, group in having.items():
             entry = {"chosen_l2t": [float(r.report[name][r.chosen()[-1]]) for r in group],
                      "minutes_to_target": [r.minutes_to(target, name) for r in group]}  # fmt: skip
-            text = f"  {algo}: "
+            parts = []
             if dob_r is not None:
                 entry["minutes_to_dob"] = [r.minutes_to(dob_r, name) for r in group]
-                text += f"+dob level {_minutes_text(entry['minutes_to_dob'])}; "
-            text += f"-70 % {_minutes_text(entry['minutes_to_target'])}"
-            text += f"; the chosen model at the end {np.mean(entry['chosen_l2t']):.5f}"
+                parts.append(f"+dob level {_minutes_text(entry['minutes_to_dob'])}")
+            if not compensated:  # -70 % is against pd-dahl, whose level such runs do not record
+                parts.append(f"-70 % {_minutes_text(entry['minutes_to_target'])}")
+            parts.append(f"the chosen model at the end {np.mean(entry['chosen_l2t']):.5f}")
+            text = f"  {algo}: " + "; ".join(parts)
             table["report"][name][algo] = entry
             lines.append(text)
     if not names:

@@ -109,3 +109,15 @@ def test_folders_that_are_not_runs_are_clear_errors(tmp_path, capsys):
     assert main(["curves", str(tmp_path / "empty")]) == 2
     err = capsys.readouterr().err
     assert "dahl-gym curves: error:" in err and "Traceback" not in err
+
+
+def test_runs_on_top_of_dob_name_the_fresh_policy_as_the_dob_level(tmp_path):
+    """compensate_disturbance runs: the fresh policy is pd-dahl+dob, so no separate +dob line
+    and no -70 % target (which is against pd-dahl, a level those runs do not record)."""
+    path = _fake_run(tmp_path / "r", [0.5, 0.4, 0.3], [0.4, 0.45, 0.5], [0.0, 1.0, 2.0])
+    config = json.loads((path / "config.json").read_text())
+    (path / "config.json").write_text(json.dumps({**config, "env": {"compensate_disturbance": True}}))
+    text = "\n".join(curves([path], tmp_path / "fig.png").lines)
+    assert "validation set: pd-dahl+dob (the fresh policy) 0.50000 rad/s" in text
+    assert "-70 %" not in text and "+dob level" not in text
+    assert "the chosen model at the end 0.50000" in text  # lab of the model best on validation (the last)
