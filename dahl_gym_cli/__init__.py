@@ -483,6 +483,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_agent_parsers(sub)
     _add_curves_parser(sub)
     _add_identify_parser(sub)
+    from .finetune import add_finetune_parser
+
+    add_finetune_parser(sub)
     return parser
 
 

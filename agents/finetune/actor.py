@@ -1,0 +1,391 @@
+"""The actor: the 1 kHz loop on the arm, in a process of its own (numpy only, no torch).
+
+Per sample it runs the deployed controller, :class:`agents.ResidualController` (baseline +
+held residual + disturbance observer + mismatch gate, :class:`dahl_gym.residual.ResidualControl`),
+with a :class:`LivePolicy` in place of the exported one: the same network, its weights
+read from shared memory at action boundaries when the learner has published new ones,
+and (in training episodes) SAC's own exploration, ``tanh(mu + std * eps)``. At the action
+period it writes the transition (obs, action, reward, next obs, flags) to the shared table
+and never waits for the learner (real time); in lockstep mode it waits at fixed barriers
+so that a run is reproducible bit for bit.
+
+The session is one armed episode of the arm side from the first reset (the arm at rest
+at the start pose) to the end: training episodes on the training references, an
+evaluation episode on the paper trajectory every ``eval_every`` s, and between any two a
+homing move back to the start pose (:class:`dahl_gym.hardware.homing.Homing`, under the
+baseline controller) until the arm is at rest. Nothing teleports; every sample is arm time.
+
+The safety envelope: a training episode whose measured velocity error exceeds
+``velocity_envelope`` (rad/s, either joint) or whose commanded torque exceeds
+``torque_envelope`` x the torque limit is cut at that sample: its last transition is
+terminal with the cost of the rest of the episode at the envelope, flagged ``cut``, and
+the arm is homed. The residual bound and the gate are the controller's, unchanged.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import time
+import traceback
+
+import numpy as np
+
+from baselines import make_controller
+from dahl_gym.arm import MEAS_HELD, ArmFault, open_arm
+from dahl_gym.envs.references import draw_reference, paper_reference
+from dahl_gym.hardware.homing import Homing, HomingLimits
+from dahl_gym.metrics import l2t
+
+from . import shared as S
+from ..controller import ResidualController
+
+LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # SB3's clamp of the squashed Gaussian's log-std
+
+
+def _activation(name: str):
+    if name == "relu":
+        return lambda x: np.maximum(x, 0.0, out=x)
+    if name == "tanh":
+        return lambda x: np.tanh(x, out=x)
+    raise ValueError(f"fine-tuning supports relu or tanh actors, got {name!r}")
+
+
+class LivePolicy:
+    """A squashed-Gaussian MLP actor (SAC/TQC) in float32 numpy whose weights can change.
+
+    shapes: the dense layers (out, in): the hidden ones, then the mean head, then the
+    log-std head (each from the last hidden layer). ``flat`` holds them all
+    (:func:`agents.finetune.shared.actor_layout`); :meth:`load` swaps in new ones.
+    ``explore``: sample ``tanh(mu + exp(log_std) eps)``, else the deterministic ``tanh(mu)``.
+    After each :meth:`act`, ``obs`` and ``action`` hold what was seen and done and
+    ``calls`` has grown by one.
+    """
+
+    def __init__(self, shapes, activation: str, metadata: dict, seed: int, obs_mean=None, obs_var=None,
+                 obs_epsilon: float = 1e-8, obs_clip: float = 10.0) -> None:  # fmt: skip
+        self.shapes = [tuple(int(v) for v in s) for s in shapes]
+        self.metadata = dict(metadata)
+        self.flat = np.zeros(S.actor_layout(self.shapes), dtype=np.float32)
+        self._staging = np.zeros_like(self.flat)
+        self.layers = []
+        at = 0
+        for o, i in self.shapes:
+            w = self.flat[at : at + o * i].reshape(o, i)
+            at += o * i
+            b = self.flat[at : at + o]
+            at += o
+            self.layers.append((w, b))
+        self._act = _activation(activation)
+        self.obs_mean = None if obs_mean is None else np.asarray(obs_mean, dtype=np.float64)
+        self.obs_var = None if obs_var is None else np.asarray(obs_var, dtype=np.float64)
+        self.obs_epsilon, self.obs_clip = obs_epsilon, obs_clip
+        self.rng = np.random.default_rng(seed)
+        self.explore = True
+        self.obs = np.zeros((1, self.obs_size), dtype=np.float32)
+        self.action = np.zeros((1, 2), dtype=np.float32)
+        self.calls = 0
+        self.version = -1
+
+    @property
+    def obs_size(self) -> int:
+        return self.shapes[0][1]
+
+    def load(self, flat: np.ndarray, version: int) -> bool:
+        """Take new weights (validated: all finite); False (weights unchanged) otherwise."""
+        if flat.shape != self.flat.shape or not np.all(np.isfinite(flat)):
+            return False
+        np.copyto(self.flat, flat)
+        self.version = version
+        return True
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        x = np.asarray(obs, dtype=np.float32).reshape(1, -1)
+        self.obs[...] = x
+        if self.obs_mean is not None:
+            x = np.clip((x - self.obs_mean) / np.sqrt(self.obs_var + self.obs_epsilon), -self.obs_clip, self.obs_clip).astype(np.float32)
+        hidden = self.layers[:-2]
+        for w, b in hidden:
+            x = self._act(x @ w.T + b)
+        w, b = self.layers[-2]
+        mu = x @ w.T + b
+        if self.explore:
+            w, b = self.layers[-1]
+            log_std = np.clip(x @ w.T + b, LOG_STD_MIN, LOG_STD_MAX)
+            mu = mu + np.exp(log_std) * self.rng.standard_normal((1, 2)).astype(np.float32)
+        a = np.tanh(mu)
+        self.action[...] = a
+        self.calls += 1
+        return a
+
+
+class Actor:
+    """The loop of one fine-tuning session (see the module docstring); ``config`` is the
+    dict :func:`agents.finetune.learner.actor_config` builds."""
+
+    def __init__(self, config: dict, shared: S.SharedState) -> None:
+        self.cfg = config
+        self.shared = shared
+        self.control = shared.control
+        meta = config["metadata"]
+        self.policy = LivePolicy(config["shapes"], config["activation"], meta, config["seed"], config.get("obs_mean"),
+                                 config.get("obs_var"), config.get("obs_epsilon", 1e-8), config.get("obs_clip", 10.0))  # fmt: skip
+        self.controller = ResidualController(self.policy)
+        self.homing_controller = make_controller(meta["baseline"], **meta["baseline_gains"])
+        self.period = self.controller.action_period
+        self.dt = self.controller.dt
+        self.homing = Homing(HomingLimits(**config.get("homing", {})), self.dt)
+        self.torque_limit = np.asarray(meta["torque_limit"], dtype=np.float64)
+        self.torque_envelope = float(config["torque_envelope"]) * self.torque_limit
+        self.velocity_envelope = float(config["velocity_envelope"])
+        self.duration = float(config["episode_duration"])
+        self.steps = int(round(self.duration / self.dt))
+        self.horizon = self.steps // self.period
+        self.torque_penalty = float(config["torque_penalty"])
+        self.reference_rng = np.random.default_rng([config["seed"], 1])
+        self.start_pose = np.asarray(config["start_pose"], dtype=np.float64)
+        self.budget = int(round(config["arm_seconds"] / self.dt))
+        self.eval_every = int(round(config["eval_every"] / self.dt)) if config.get("eval_every") else 0
+        self.sync_every = int(config.get("sync_every") or 0)
+        self.cols = shared.layout.columns()
+        self.row = np.zeros(shared.layout.t_width)
+        self.out = np.zeros((1, 2))
+        self.last_sample = -1
+        self.synced = -1
+        self.episode_index = 0
+        self.next_eval = 0
+        self._seen_version = -1
+        self.sync = False
+
+    # --- bookkeeping ---------------------------------------------------------------------
+    def _book(self, cur) -> int:
+        """Deadline misses of the period before this sample, booked by what the learner does."""
+        c = self.control
+        s = int(cur.sample[0])
+        if s == self.last_sample:  # the same sample again (an episode starts where the homing stopped)
+            return 0
+        gap = s - self.last_sample - 1 if self.last_sample >= 0 else 0  # measurements passed over (real time)
+        self.last_sample = s
+        held = 1 if cur.flags[0] & MEAS_HELD else 0
+        state = c[S.C_LEARNER]
+        slot = S.C_PERIODS_LEARNING if state == S.LEARNER_TRAINING else (S.C_PERIODS_QUIET if state == S.LEARNER_QUIET else S.C_PERIODS_OTHER)
+        c[slot] += 1 + gap
+        if held or gap:
+            c[slot + 1] += held + gap
+            c[S.C_SKIPPED] += gap
+        c[S.C_ARM_SAMPLE] = s
+        return held + gap
+
+    def _load_weights(self) -> None:
+        c = self.control
+        version = int(c[S.C_VERSION])
+        if version == self._seen_version or version & 1:
+            return
+        got = self.shared.read_weights(self.policy._staging)
+        if got < 0:
+            return
+        self._seen_version = got  # a refused set is not read again: the last good weights keep acting
+        if not self.policy.load(self.policy._staging, got):
+            c[S.C_REJECTED_WEIGHTS] += 1
+
+    def _barrier(self) -> None:
+        """Lockstep: at every ``sync_every``-th transition wait for the learner's update of
+        exactly the transitions so far, then take its weights (the reproducible schedule)."""
+        c = self.control
+        count = int(c[S.C_TRANSITIONS])
+        if count == 0 or count % self.sync_every or count == self.synced:
+            return
+        barrier = count // self.sync_every
+        while c[S.C_ACK] < barrier:
+            if c[S.C_STOP]:
+                return
+            time.sleep(0.0002)
+        self.synced = count
+        self._load_weights()
+
+    def _stopping(self) -> bool:
+        return bool(self.control[S.C_STOP])
+
+    def _write_transition(self, terminated: bool, cut: bool, sample: int) -> None:
+        c, col, row = self.control, self.cols, self.row
+        i = int(c[S.C_TRANSITIONS])
+        if i >= self.shared.layout.capacity:
+            raise RuntimeError(f"the transition table is full ({i} rows)")
+        row[col["terminated"]] = 1.0 if terminated else 0.0
+        row[col["cut"]] = 1.0 if cut else 0.0
+        row[col["episode"]] = self.episode_index
+        row[col["sample"]] = sample
+        row[col["version"]] = self.policy.version
+        self.shared.transitions[i] = row
+        c[S.C_TRANSITIONS] = i + 1  # after the row: the learner reads below the counter
+
+    # --- one episode ---------------------------------------------------------------------
+    def episode(self, arm, evaluation: bool) -> None:
+        ctrl, pol, col, row = self.controller, self.policy, self.cols, self.row
+        if evaluation:
+            w_ref, wdot_ref = paper_reference(self.duration, self.dt)
+        else:
+            w_ref, wdot_ref = draw_reference(self.cfg["reference"], self.reference_rng, self.duration, self.dt, self.torque_limit)
+        w_tab = np.ascontiguousarray(np.asarray(w_ref)[:, None, :])
+        wdot_tab = np.ascontiguousarray(np.asarray(wdot_ref)[:, None, :])
+        ctrl.set_reference(w_tab)
+        ctrl.reset(1)
+        pol.explore = not evaluation
+        steps, period, out = self.steps, self.period, self.out
+        errors = np.zeros((steps + 1, 2))
+        cur = arm.current
+        truth = cur.true_qdot is not None
+        start = int(cur.sample[0])
+        is_open, sq, n_sq = False, 0.0, 0
+        cut = False
+        misses = 0
+        control = ctrl.control
+        velocity_envelope, torque_envelope = self.velocity_envelope, self.torque_envelope
+        k = 0
+        while True:
+            s = int(cur.sample[0])
+            misses += self._book(cur)
+            k = min(s - start, steps)
+            vel = cur.true_qdot if truth else cur.qdot
+            e0 = w_tab[k, 0, 0] - vel[0, 0]
+            e1 = w_tab[k, 0, 1] - vel[0, 1]
+            errors[k, 0], errors[k, 1] = e0, e1
+            if k > 0:
+                sq += e0 * e0 + e1 * e1
+                n_sq += 1
+            if k > 0 and cur.flags[0] & MEAS_HELD:
+                control.held_period(cur.applied_torque)
+            if control.count[0] % period == 0:  # an action is due: take new weights first
+                if self.sync and not evaluation:
+                    self._barrier()
+                elif not self.sync:
+                    self._load_weights()
+            calls = pol.calls
+            ctrl._step(w_tab[k], wdot_tab[k], cur.q, cur.qdot, out)
+            if k >= steps and pol.calls == calls:  # the final observation, for the last transition
+                ctrl._action(w_tab[k], wdot_tab[k], cur.q, cur.qdot)
+            acted = pol.calls != calls
+            if acted and is_open and not evaluation:
+                a = row[col["action"]]
+                row[col["reward"]] = -sq / max(n_sq, 1) - self.torque_penalty * float(a[0] * a[0] + a[1] * a[1])
+                row[col["next_obs"]] = pol.obs[0]
+                self._write_transition(False, False, s)
+                is_open = False
+            if k >= steps or self._stopping():
+                break
+            if acted:
+                row[col["obs"]] = pol.obs[0]
+                row[col["action"]] = pol.action[0]
+                is_open, sq, n_sq = True, 0.0, 0
+            if not evaluation:
+                meas_e = np.abs(w_tab[k, 0] - cur.qdot[0])
+                if meas_e.max() > velocity_envelope or np.any(np.abs(out[0]) > torque_envelope):
+                    cut = True
+                    if is_open:
+                        a = row[col["action"]]
+                        remaining = max(self.horizon - (k // period), 0)
+                        row[col["reward"]] = (-sq / max(n_sq, 1) - self.torque_penalty * float(a[0] * a[0] + a[1] * a[1])
+                                              - remaining * velocity_envelope**2)  # fmt: skip
+                        row[col["next_obs"]] = pol.obs[0]
+                        self._write_transition(True, True, s)
+                    self.control[S.C_CUTS] += 1
+                    break
+            arm.apply(out)
+            cur = arm.current
+        end = int(arm.current.sample[0])
+        homing = 0 if self._stopping() else self.home(arm)
+        self._write_episode(S.EPISODE_EVAL if evaluation else S.EPISODE_TRAIN, start, end, float(l2t(errors[: k + 1], dt=self.dt)) if k > 0 else math.nan,
+                            cut, homing, misses)  # fmt: skip
+
+    def home(self, arm) -> int:
+        """Bring the arm back to the start pose and wait until it is at rest; samples taken."""
+        homing, ctrl, out = self.homing, self.homing_controller, self.out
+        cur = arm.current
+        ctrl.reset(1)
+        homing.start(cur.q[0], self.start_pose)
+        while not self._stopping():
+            self._book(cur)
+            w_d, wdot_d = homing.reference(cur.q, cur.qdot)
+            if homing.done:
+                break
+            ctrl._step(w_d, wdot_d, cur.q, cur.qdot, out)
+            arm.apply(out)
+            cur = arm.current
+        self.control[S.C_HOMING_SAMPLES] += homing.samples
+        return homing.samples
+
+    def _write_episode(self, kind, start, end, value, cut, homing, misses) -> None:
+        c = self.control
+        i = int(c[S.C_EPISODES])
+        if i < self.shared.layout.episode_capacity:
+            self.shared.episodes[i] = (kind, start, end, value, 1.0 if cut else 0.0, homing, misses, self.policy.version)
+            c[S.C_EPISODES] = i + 1
+        self.episode_index += 1
+
+    # --- the session ---------------------------------------------------------------------
+    def run(self) -> dict:
+        c = self.control
+        cfg = self.cfg
+        backend = cfg["backend"]
+        options = {"timeout": cfg.get("timeout", 2.0)} if isinstance(backend, str) and backend.startswith("udp://") else {}
+        arm = open_arm(backend, **options)  # udp://... (or, for tests, any Arm: a simulated rig)
+        stats: dict = {}
+        report: dict = {"fault": None}
+        try:
+            lockstep = getattr(getattr(arm, "mode", None), "name", "").lower() == "lockstep"
+            c[S.C_MODE] = S.MODE_LOCKSTEP if lockstep else S.MODE_REALTIME
+            self.sync = lockstep and self.sync_every > 0
+            self._load_weights()
+            while self.policy.version < 0:  # the learner publishes the starting weights before it starts us
+                time.sleep(0.001)
+                self._load_weights()
+            arm.reset(q0=self.start_pose, seed=cfg.get("arm_seed", 0))  # the one reset: power on at rest at the start pose
+            c[S.C_ACTOR_STATE] = S.ACTOR_RUNNING
+            origin = int(arm.current.sample[0])
+            self.home(arm)  # at rest at the start pose before the first episode (a real arm may not be)
+            while not self._stopping() and int(arm.current.sample[0]) - origin < self.budget:
+                evaluation = self.eval_every > 0 and int(arm.current.sample[0]) - origin >= self.next_eval
+                if evaluation:
+                    self.next_eval += self.eval_every
+                self.episode(arm, evaluation)
+            report["interrupted"] = self._stopping()
+        except ArmFault as exc:
+            report["fault"] = getattr(exc.fault, "name", str(exc.fault)).lower()
+            report["error"] = str(exc)
+        finally:
+            try:
+                stats = arm.disarm() if getattr(arm, "_armed", False) else arm.episode_stats()
+            except Exception as exc:  # noqa: BLE001 - the session is over either way; say why
+                report.setdefault("error", f"disarm: {exc}")
+            arm.close()
+        report["arm_stats"] = stats
+        report["arm_samples"] = int(c[S.C_ARM_SAMPLE])
+        return report
+
+
+def run_actor(config: dict, layout: S.Layout, names: dict, conn) -> None:
+    """The actor process's entry point: Ctrl-C is the learner's to handle (it tells us to
+    stop through shared memory, and we end the session at zero torque)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        os_nice = config.get("actor_nice")
+        if os_nice:
+            import os
+
+            os.nice(int(os_nice))
+    except OSError:
+        pass
+    shared = S.SharedState.attach(layout, names)
+    report: dict = {}
+    try:
+        report = Actor(config, shared).run()
+        shared.control[S.C_ACTOR_STATE] = S.ACTOR_FAILED if report.get("fault") else S.ACTOR_DONE
+    except BaseException as exc:  # noqa: BLE001 - reported to the learner, which ends the run cleanly
+        report = {"error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc(), "fault": None}
+        shared.control[S.C_ACTOR_STATE] = S.ACTOR_FAILED
+    finally:
+        try:
+            conn.send(report)
+            conn.close()
+        finally:
+            shared.close()

@@ -1,0 +1,615 @@
+"""The learner: SB3 SAC/TQC from a simulation-trained run, fed by the actor on the arm.
+
+:class:`Finetuner` (``dahl-gym finetune``) loads the run's model (actor, critics, entropy
+coefficient), starts the actor process (:mod:`agents.finetune.actor`) on the backend,
+and then, never blocking it: drains the transitions the actor streams into SB3's replay
+buffer (optionally seeded first with simulated transitions of the same policy on the
+training scenario), takes gradient steps at ``utd`` per transition once
+``learning_starts`` are in, publishes the actor's weights after each chunk, writes
+TensorBoard scalars and checkpoints by arm time, and shows a progress bar in arm time.
+Torch runs on one thread at a lower OS priority than the loop (``learner_nice``).
+
+Deadline misses are booked by the actor per period into "learning" and "quiet" windows:
+for ``quiet_for`` s of every ``quiet_every`` s of arm time the learner sleeps, so the
+loop's misses without the learner are measured in the same run, on the same machine load.
+
+In lockstep mode (``dahl-gym serve --mode lockstep``) actor and learner meet every
+``sync_every`` transitions: the learner trains on exactly the transitions before the
+barrier, publishes, and the actor continues with those weights, so a seeded run is
+reproducible bit for bit. In real time they never wait for each other.
+
+Ctrl-C (SIGINT): the actor ends the session at once (zero torque, disarmed), the learner
+adds what was streamed, saves the model and the policy, and the run exits with 130.
+A watchdog trip or any fault of the arm side ends the run the same way (exit 1).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing as mp
+import os
+import signal
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import shared as S
+
+OUTPUTS = """Output folder (``--out``)::
+
+    config.json          what was run: the source run, the backend, the options, versions
+    policy_start.npz     the simulation-trained policy (deterministic export) before fine-tuning
+    policy.npz           the fine-tuned policy (``dahl-gym export`` format; ``dahl-gym run --policy``)
+    final_model.zip      the SB3 model at the end (also after Ctrl-C or a fault)
+    checkpoints/         ft_<transitions>_steps.zip + .npz every ``checkpoint_every`` arm s; latest.json
+    episodes.csv         one row per episode: kind, arm time, L2_T, cut, homing, misses, policy version
+    summary.json         arm time, transitions, gradient steps, cuts, faults, deadline misses by window,
+                         L2_T before/after on the paper trajectory (and of the baselines)
+    curve.png            L2_T on the paper trajectory (evaluation episodes) against arm minutes
+    tb/                  TensorBoard event files (if tensorboard is installed) and progress.csv
+"""
+
+
+class FinetuneError(ValueError):
+    """Bad input for fine-tuning (the message says what)."""
+
+
+@dataclass
+class FinetuneConfig:
+    """The options of one run (``dahl-gym finetune --help`` says each)."""
+
+    source: str
+    backend: str
+    minutes: float
+    out: str
+    seed: int = 0
+    which: str = "best"
+    utd: float = 1.0  # gradient steps per transition
+    learning_starts: int = 1000  # transitions on the arm before the first gradient step
+    batch_size: int | None = None  # None: the run's
+    learning_rate: float | None = None  # None: the run's
+    sim_buffer: int = 0  # simulated transitions put in the buffer first
+    reference: str = "family-heldout"
+    episode_duration: float = 10.0  # s
+    eval_every: float = 90.0  # arm s between evaluation episodes on the paper trajectory (0: none)
+    checkpoint_every: float = 150.0  # arm s
+    velocity_envelope: float = 0.6  # rad/s, measured |w_d - qdot| of either joint
+    torque_envelope: float = 1.5  # x the torque limit, |commanded torque|
+    quiet_every: float = 120.0  # arm s
+    quiet_for: float = 12.0  # arm s the learner sleeps in each quiet_every
+    sync_every: int = 20  # lockstep: transitions between actor/learner barriers
+    chunk: int = 16  # gradient steps between weight publications (real time)
+    learner_nice: int = 5
+    evaluate: bool = True
+    baselines: list = field(default_factory=lambda: ["pd-dahl", "pd-dahl+dob"])
+    sim_scenario: str | None = None
+    start_pose: tuple = (0.0, 0.0)
+    arm_seed: int = 0
+    timeout: float = 2.0
+    progress: bool = True
+    pause: tuple | None = None  # (arm s, s): the learner sleeps once (tests: a learner that stalls)
+
+    def validate(self) -> None:
+        def positive(name, value, zero_ok=False):
+            if not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+                    and (value >= 0 if zero_ok else value > 0)):  # fmt: skip
+                raise FinetuneError(f"--{name.replace('_', '-')} must be a number {'>=' if zero_ok else '>'} 0, got {value!r}")
+
+        positive("minutes", self.minutes)
+        positive("utd", self.utd, zero_ok=True)
+        positive("episode_duration", self.episode_duration)
+        positive("eval_every", self.eval_every, zero_ok=True)
+        positive("checkpoint_every", self.checkpoint_every)
+        positive("velocity_envelope", self.velocity_envelope)
+        positive("torque_envelope", self.torque_envelope)
+        positive("quiet_every", self.quiet_every)
+        positive("quiet_for", self.quiet_for, zero_ok=True)
+        if self.quiet_for >= self.quiet_every:
+            raise FinetuneError(f"--quiet-for ({self.quiet_for} s) must be shorter than --quiet-every ({self.quiet_every} s)")
+        for name in ("learning_starts", "sim_buffer"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise FinetuneError(f"--{name.replace('_', '-')} must be a whole number >= 0, got {v!r}")
+        for name in ("sync_every", "chunk"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise FinetuneError(f"--{name.replace('_', '-')} must be a whole number >= 1, got {v!r}")
+        if not (isinstance(self.backend, str) and self.backend.startswith("udp://")):
+            raise FinetuneError(f"--backend must be udp://HOST:PORT (a `dahl-gym serve` server), got {self.backend!r}")
+        if self.which not in ("best", "final", "latest") and not str(self.which).endswith(".zip"):
+            raise FinetuneError(f"--which must be best, final, latest or a model .zip, got {self.which!r}")
+
+
+def resolve_source(source: str, which: str = "best") -> tuple[Path, Path, dict]:
+    """(run folder, model zip, run config) of a training run folder or of an exported
+    policy whose metadata names its run (``dahl-gym export`` records it)."""
+    path = Path(source)
+    if path.is_file():
+        from ..policy_io import PolicyFileError, load_policy
+
+        try:
+            meta = load_policy(path).metadata
+        except PolicyFileError as exc:
+            raise FinetuneError(str(exc)) from None
+        run = meta.get("run")
+        if not run or not (Path(run) / "config.json").is_file():
+            raise FinetuneError(
+                f"{path}: fine-tuning needs the SB3 model (actor and critics), and this policy's metadata names no run "
+                f"folder that exists here (run: {run!r}); pass the training run folder instead"
+            )
+        path, which = Path(run), meta.get("model_file") or which
+    if not path.is_dir():
+        raise FinetuneError(f"{source}: no such run folder or policy file")
+    config_path = path / "config.json"
+    if not config_path.is_file():
+        raise FinetuneError(f"{path}: not a training run (no config.json)")
+    config = json.loads(config_path.read_text())
+    if config.get("algo") not in ("sac", "tqc"):
+        raise FinetuneError(f"{path}: fine-tuning runs SAC or TQC runs (squashed-Gaussian actors), this one is {config.get('algo')!r}")
+    if config.get("training", {}).get("normalize"):
+        raise FinetuneError(f"{path}: the run normalises observations (VecNormalize); fine-tuning takes runs without it")
+    from ..training import _model_files
+
+    try:
+        zip_path, _ = _model_files(path, which)
+    except FileNotFoundError as exc:
+        raise FinetuneError(str(exc)) from None
+    return path, zip_path, config
+
+
+def actor_shapes(model) -> tuple[list, list, str]:
+    """The actor's dense layers (torch modules) in the shared order: hidden, mean, log-std;
+    their (out, in) shapes; the activation name."""
+    import torch
+
+    actor = model.policy.actor
+    if getattr(actor, "use_sde", False):
+        raise FinetuneError("fine-tuning does not support gSDE actors")
+    hidden = [m for m in actor.latent_pi if isinstance(m, torch.nn.Linear)]
+    acts = {type(m).__name__ for m in actor.latent_pi if not isinstance(m, torch.nn.Linear)}
+    names = {"ReLU": "relu", "Tanh": "tanh"}
+    if len(acts) > 1 or not acts <= set(names):
+        raise FinetuneError(f"fine-tuning supports ReLU or Tanh actors, got {sorted(acts)}")
+    layers = [*hidden, actor.mu, actor.log_std]
+    return layers, [tuple(m.weight.shape) for m in layers], names[next(iter(acts))] if acts else "relu"
+
+
+def flatten(layers) -> np.ndarray:
+    import torch
+
+    with torch.no_grad():
+        return torch.cat([t.detach().reshape(-1) for m in layers for t in (m.weight, m.bias)]).float().cpu().numpy()
+
+
+def evaluate_controllers(controllers: dict, backend, sim_scenario=None, timeout: float = 2.0) -> dict:
+    """L2_T (rad/s) of each controller on the paper trajectory: on ``backend`` (the standard
+    trial from rest at q = 0, ``run_trial``) and, with ``sim_scenario``, on that simulated rig."""
+    from dahl_gym.arm import open_arm
+    from dahl_gym.runner import run_trial
+
+    results: dict = {}
+    arm = open_arm(backend, timeout=timeout)
+    try:
+        for name, ctrl in controllers.items():
+            trial = run_trial(ctrl, arm)
+            stats = trial.stats or {}
+            results[name] = {"l2t": float(trial.l2t()[0]), "deadline_misses": stats.get("deadline_misses"),
+                             "missing": trial.missing, "scored_on": trial.scored_on}  # fmt: skip
+    finally:
+        arm.close()
+    if sim_scenario is not None:
+        from dahl_gym.scenarios import get_scenario
+
+        scenario = get_scenario(sim_scenario)
+        for name, ctrl in controllers.items():
+            results[name]["sim_l2t"] = float(run_trial(ctrl, scenario).l2t()[0])
+    return results
+
+
+def actor_config(cfg: FinetuneConfig, meta: dict, shapes: list, activation: str, torque_penalty: float = 1e-6) -> dict:
+    """The actor's configuration (a plain dict: it crosses into the actor's process)."""
+    return {
+        "backend": cfg.backend, "timeout": cfg.timeout, "metadata": meta, "shapes": shapes, "activation": activation,
+        "seed": cfg.seed, "arm_seconds": cfg.minutes * 60.0, "episode_duration": cfg.episode_duration,
+        "reference": cfg.reference, "eval_every": cfg.eval_every, "velocity_envelope": cfg.velocity_envelope,
+        "torque_envelope": cfg.torque_envelope, "torque_penalty": torque_penalty, "start_pose": list(cfg.start_pose),
+        "arm_seed": cfg.arm_seed, "sync_every": cfg.sync_every,
+    }  # fmt: skip
+
+
+def layout_for(cfg: FinetuneConfig, obs_size: int, shapes: list, action_period: int) -> S.Layout:
+    """Shared tables big enough for ``cfg.minutes`` of arm time."""
+    capacity = int(cfg.minutes * 60 / (action_period * 1e-3) * 1.05) + 4 * int(cfg.episode_duration * 1000 / action_period) + 64
+    return S.Layout(obs_size, S.actor_layout(shapes), capacity, int(cfg.minutes * 60 / 1.0) + 64)
+
+
+class Finetuner:
+    """One fine-tuning run (see the module docstring); :meth:`run` returns the summary."""
+
+    def __init__(self, config: FinetuneConfig) -> None:
+        config.validate()
+        self.cfg = config
+        self.out = Path(config.out)
+        self.run_dir, self.zip_path, self.run_config = resolve_source(config.source, config.which)
+        if config.sim_scenario is not None:
+            from dahl_gym.params import ParameterError
+            from dahl_gym.scenarios import get_scenario
+
+            try:
+                get_scenario(config.sim_scenario)
+            except (ParameterError, ValueError, OSError) as exc:
+                raise FinetuneError(f"--sim-scenario: {exc}") from None
+        from baselines import is_controller_name
+
+        for name in config.baselines:
+            if not is_controller_name(name):
+                raise FinetuneError(f"--baselines: unknown controller {name!r}")
+        self._stop = False
+        self._interrupts = 0
+
+    # --- signals ------------------------------------------------------------------------------
+    def _on_sigint(self, signum, frame) -> None:
+        self._interrupts += 1
+        self._stop = True
+        if self._interrupts > 2:  # a third Ctrl-C: quit now (the actor still ends its session at zero torque)
+            raise KeyboardInterrupt
+
+    # --- the run --------------------------------------------------------------------------------
+    def run(self) -> dict:
+        import torch
+        from stable_baselines3.common.buffers import ReplayBuffer
+        from stable_baselines3.common.logger import configure
+        from stable_baselines3.common.utils import set_random_seed
+
+        from ..controller import ResidualController
+        from ..training import ALGO_CLASSES, fast_learner, load_run_policy, policy_from_model, tensorboard_available, versions
+
+        cfg, out = self.cfg, self.out
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "checkpoints").mkdir(exist_ok=True)
+        torch.set_num_threads(1)
+        set_random_seed(cfg.seed)
+        algo = self.run_config["algo"]
+        model = ALGO_CLASSES[algo].load(self.zip_path, device="cpu")
+        if self.run_config.get("training", {}).get("fast_learner"):
+            fast_learner(model)
+        if cfg.learning_rate is not None:
+            from stable_baselines3.common.utils import get_schedule_fn
+
+            model.learning_rate = cfg.learning_rate
+            model.lr_schedule = get_schedule_fn(cfg.learning_rate)
+        batch_size = cfg.batch_size or int(model.batch_size)
+        reward_scale = float(self.run_config.get("training", {}).get("reward_scale", 1.0))
+        meta = dict(load_run_policy(self.run_dir, str(self.zip_path)).metadata)
+        meta["finetune"] = {"source": str(self.run_dir), "backend": cfg.backend, "seed": cfg.seed}
+        start_policy = policy_from_model(model, metadata=meta)
+        start_policy.save(out / "policy_start.npz")
+        (out / "config.json").write_text(json.dumps({**asdict(self.cfg), "run": str(self.run_dir), "model": str(self.zip_path),
+                                                     "algo": algo, "versions": versions()}, indent=2, default=str))  # fmt: skip
+        summary: dict = {"algo": algo, "source": str(self.run_dir), "backend": cfg.backend, "seed": cfg.seed}
+        if cfg.evaluate:
+            summary["before"] = self._evaluate({"policy": ResidualController(start_policy)}, with_baselines=True)
+
+        layers, shapes, activation = actor_shapes(model)
+        obs_size = int(model.observation_space.shape[0])
+        period = int(meta["action_period"])
+        layout = layout_for(cfg, obs_size, shapes, period)
+        capacity = layout.capacity
+        shared = S.SharedState.create(layout)
+        buffer = ReplayBuffer(capacity + cfg.sim_buffer + 16, model.observation_space, model.action_space, device="cpu",
+                              n_envs=1, handle_timeout_termination=False)  # fmt: skip
+        model.replay_buffer = buffer
+        if cfg.sim_buffer:
+            self._seed_buffer(model, buffer, reward_scale)
+        formats = (["tensorboard"] if tensorboard_available() else []) + ["csv"]
+        model.set_logger(configure(str(out / "tb"), formats))
+        shared.publish(flatten(layers))
+        actor_cfg = actor_config(cfg, meta, shapes, activation, self.run_config.get("env", {}).get("torque_penalty", 1e-6))
+        ctx = mp.get_context("spawn")
+        receiver, sender = ctx.Pipe(duplex=False)
+        actor = ctx.Process(target=_actor_entry, args=(actor_cfg, layout, shared.names, sender), name="dahl-gym-actor", daemon=True)
+        previous = signal.signal(signal.SIGINT, self._on_sigint)
+        report: dict = {}
+        stats = _Progress()
+        try:
+            actor.start()
+            sender.close()
+            if cfg.learner_nice:
+                try:
+                    os.nice(int(cfg.learner_nice))  # after the actor started: it keeps the normal priority
+                except OSError:
+                    pass
+            stats = self._learn(model, shared, buffer, layers, meta, reward_scale, batch_size, period, actor)
+        finally:
+            shared.control[S.C_STOP] = 1  # whatever happened here, the actor ends its session (zero torque)
+            if receiver.poll(30.0):
+                try:
+                    report = receiver.recv()
+                except EOFError:
+                    report = {"error": "the actor process ended without a report"}
+            actor.join(10.0)
+            if actor.is_alive():
+                actor.terminate()
+                actor.join(5.0)
+            signal.signal(signal.SIGINT, previous)
+            self._drain(shared, buffer, stats, reward_scale, until=None)
+            final = self._save(model, meta, layers, stats, final=True)
+            episodes = self._episodes(shared, period)
+            control = shared.control.copy()
+            shared.close()
+        summary.update(self._summarize(stats, control, report, episodes))
+        summary["final_model"] = str(final)
+        if cfg.evaluate and not summary.get("fault") and not report.get("error"):
+            from ..policy_io import load_policy
+
+            summary["after"] = self._evaluate({"policy": ResidualController(load_policy(out / "policy.npz"))}, with_baselines=False)
+            summary["after"].update({k: v for k, v in summary.get("before", {}).items() if k != "policy"})
+            b, a = summary["before"]["policy"]["l2t"], summary["after"]["policy"]["l2t"]
+            summary["change_percent"] = 100.0 * (a / b - 1.0)
+        (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
+        try:
+            from .report import plot_runs
+
+            plot_runs([out], out / "curve.png")
+        except Exception as exc:  # noqa: BLE001 - a figure must not fail a finished run
+            summary["curve_error"] = str(exc)
+        return summary
+
+    def _evaluate(self, controllers: dict, with_baselines: bool) -> dict:
+        from baselines import make_controller
+
+        cfg = self.cfg
+        if with_baselines:
+            controllers = {**controllers, **{name: make_controller(name) for name in cfg.baselines}}
+        return evaluate_controllers(controllers, cfg.backend, cfg.sim_scenario, cfg.timeout)
+
+    def _seed_buffer(self, model, buffer, reward_scale: float) -> None:
+        """Simulated transitions of the starting policy (stochastic, as SAC explores) on the
+        run's training scenario and references."""
+        from ..training import ENV_KEYS, make_venv
+
+        rc = self.run_config
+        env = {k: v for k, v in rc["env"].items() if k in ENV_KEYS}
+        venv = make_venv(rc["baseline"], rc["scenario"], rc["reference"], 4, env, rc.get("baseline_gains"))
+        venv.seed(self.cfg.seed + 7)
+        obs = venv.reset()
+        added = 0
+        while added < self.cfg.sim_buffer:
+            action, _ = model.predict(obs, deterministic=False)
+            next_obs, reward, done, infos = venv.step(action)
+            for i in range(len(action)):
+                if added >= self.cfg.sim_buffer:
+                    break
+                final = infos[i].get("terminal_observation") if done[i] else None
+                terminated = bool(done[i]) and not infos[i].get("TimeLimit.truncated", False)
+                buffer.add(obs[i : i + 1], (final if final is not None else next_obs[i])[None], action[i : i + 1],
+                           np.array([reward[i] * reward_scale]), np.array([terminated]), [{}])  # fmt: skip
+                added += 1
+            obs = next_obs
+        venv.close()
+
+    def _drain(self, shared, buffer, stats, reward_scale: float, until: int | None) -> int:
+        c = shared.control
+        end = int(c[S.C_TRANSITIONS]) if until is None else min(until, int(c[S.C_TRANSITIONS]))
+        col = shared.layout.columns()
+        table = shared.transitions
+        while stats.added < end:
+            row = table[stats.added]
+            buffer.add(row[col["obs"]][None].astype(np.float32), row[col["next_obs"]][None].astype(np.float32),
+                       row[col["action"]][None].astype(np.float32), np.array([row[col["reward"]] * reward_scale]),
+                       np.array([row[col["terminated"]] > 0.5]), [{}])  # fmt: skip
+            stats.added += 1
+        return stats.added
+
+    def _learn(self, model, shared, buffer, layers, meta, reward_scale, batch_size, period, actor) -> "_Progress":
+        cfg, c = self.cfg, shared.control
+        stats = _Progress()
+        dt = 1e-3
+        while c[S.C_ACTOR_STATE] == S.ACTOR_STARTING:  # the HELLO and the first homing
+            if self._stop or not actor.is_alive():
+                return stats
+            time.sleep(0.01)
+        sync = c[S.C_MODE] == S.MODE_LOCKSTEP and cfg.sync_every > 0
+        bar = self._bar()
+        next_ckpt, next_log = cfg.checkpoint_every, time.monotonic()
+        barrier = 1
+        paused = False
+        logger = model.logger
+        try:
+            while True:
+                state = int(c[S.C_ACTOR_STATE])
+                if self._stop:
+                    c[S.C_STOP] = 1
+                arm_s = int(c[S.C_ARM_SAMPLE]) * dt
+                finished = state in (S.ACTOR_DONE, S.ACTOR_FAILED) or not actor.is_alive()
+                if sync:
+                    count = int(c[S.C_TRANSITIONS])
+                    if count >= barrier * cfg.sync_every:
+                        self._drain(shared, buffer, stats, reward_scale, until=barrier * cfg.sync_every)
+                        if stats.added >= cfg.learning_starts and cfg.utd > 0:
+                            c[S.C_LEARNER] = S.LEARNER_TRAINING
+                            steps = int(round(cfg.utd * cfg.sync_every))
+                            model.train(gradient_steps=steps, batch_size=batch_size)
+                            stats.gradient_steps += steps
+                            shared.publish(flatten(layers))
+                        c[S.C_ACK] = barrier
+                        barrier += 1
+                    elif finished or self._stop:
+                        self._drain(shared, buffer, stats, reward_scale, until=None)
+                        if finished:
+                            break
+                        time.sleep(0.001)
+                    else:
+                        time.sleep(0.0002)
+                else:
+                    self._drain(shared, buffer, stats, reward_scale, until=None)
+                    if finished:
+                        break
+                    if cfg.pause is not None and not paused and arm_s >= cfg.pause[0]:
+                        paused = True
+                        time.sleep(cfg.pause[1])  # a learner that stalls (tests): the loop must not notice
+                        continue
+                    quiet = cfg.quiet_for > 0 and (arm_s % cfg.quiet_every) < cfg.quiet_for
+                    learning = stats.added >= cfg.learning_starts
+                    if self._stop:
+                        time.sleep(0.01)
+                    elif quiet:
+                        c[S.C_LEARNER] = S.LEARNER_QUIET
+                        time.sleep(0.02)
+                    elif not learning or cfg.utd == 0:
+                        c[S.C_LEARNER] = S.LEARNER_IDLE
+                        time.sleep(0.02)
+                    else:
+                        c[S.C_LEARNER] = S.LEARNER_TRAINING
+                        target = int(cfg.utd * (stats.added - cfg.learning_starts)) + 1
+                        todo = min(cfg.chunk, target - stats.gradient_steps)
+                        if todo > 0:
+                            model.train(gradient_steps=todo, batch_size=batch_size)
+                            stats.gradient_steps += todo
+                            shared.publish(flatten(layers))
+                        else:
+                            time.sleep(0.005)
+                if arm_s >= next_ckpt and not self._stop:
+                    next_ckpt += cfg.checkpoint_every
+                    self._save(model, meta, layers, stats, final=False)
+                now = time.monotonic()
+                if now >= next_log:
+                    next_log = now + 2.0
+                    self._log(logger, shared, stats, arm_s, period)
+                    if bar is not None:
+                        bar.n = min(int(arm_s), bar.total)
+                        bar.set_postfix_str(self._postfix(shared, stats), refresh=False)
+                        bar.refresh()
+        finally:
+            c[S.C_LEARNER] = S.LEARNER_IDLE
+            if bar is not None:
+                bar.n = min(int(int(c[S.C_ARM_SAMPLE]) * dt), bar.total)
+                bar.close()
+            self._log(logger, shared, stats, int(c[S.C_ARM_SAMPLE]) * dt, period)
+        return stats
+
+    def _bar(self):
+        if not self.cfg.progress:
+            return None
+        from tqdm.auto import tqdm
+
+        return tqdm(total=int(round(self.cfg.minutes * 60)), unit="s", desc="fine-tuning (arm s)", dynamic_ncols=True)
+
+    @staticmethod
+    def _miss_rates(c) -> tuple[float, float]:
+        rate = lambda p, m: 100.0 * m / p if p else float("nan")  # noqa: E731
+        return rate(c[S.C_PERIODS_LEARNING], c[S.C_MISSES_LEARNING]), rate(c[S.C_PERIODS_QUIET], c[S.C_MISSES_QUIET])
+
+    def _postfix(self, shared, stats) -> str:
+        c = shared.control
+        learning, quiet = self._miss_rates(c)
+        last = self._last_l2t(shared)
+        return (f"{stats.added} transitions, {stats.gradient_steps} grad steps, {int(c[S.C_CUTS])} cuts, "
+                f"misses {learning:.2f} % learning / {quiet:.2f} % quiet" + (f", paper L2_T {last:.4f}" if last else ""))  # fmt: skip
+
+    @staticmethod
+    def _last_l2t(shared) -> float | None:
+        n = int(shared.control[S.C_EPISODES])
+        rows = shared.episodes[:n]
+        evals = rows[rows[:, S.E_KIND] == S.EPISODE_EVAL]
+        return float(evals[-1, S.E_L2T]) if len(evals) else None
+
+    def _log(self, logger, shared, stats, arm_s, period) -> None:
+        c = shared.control
+        learning, quiet = self._miss_rates(c)
+        n = int(c[S.C_EPISODES])
+        rows = shared.episodes[:n]
+        logger.record("arm/minutes", arm_s / 60.0)
+        logger.record("arm/episodes", n)
+        logger.record("arm/cuts", int(c[S.C_CUTS]))
+        logger.record("arm/homing_s", int(c[S.C_HOMING_SAMPLES]) * 1e-3)
+        logger.record("arm/miss_percent_learning", learning)
+        logger.record("arm/miss_percent_quiet", quiet)
+        logger.record("learner/gradient_steps", stats.gradient_steps)
+        logger.record("learner/transitions", stats.added)
+        train = rows[rows[:, S.E_KIND] == S.EPISODE_TRAIN]
+        if len(train):
+            logger.record("rollout/train_l2t", float(train[-1, S.E_L2T]))
+        last = self._last_l2t(shared)
+        if last is not None:
+            logger.record("eval/paper_l2t", last)
+        logger.dump(step=stats.added)
+
+    def _save(self, model, meta, layers, stats, final: bool) -> Path:
+        from ..training import policy_from_model
+
+        out = self.out
+        meta = {**meta, "steps": int(model.num_timesteps), "finetune": {**meta.get("finetune", {}), "transitions": stats.added,
+                                                                        "gradient_steps": stats.gradient_steps}}  # fmt: skip
+        policy = policy_from_model(model, metadata=meta)
+        if final:
+            path = out / "final_model.zip"
+            model.save(path)
+            policy.save(out / "policy.npz")
+            return path
+        name = f"ft_{stats.added}_steps"
+        model.save(out / "checkpoints" / f"{name}.zip")
+        policy.save(out / "checkpoints" / f"{name}.npz")
+        (out / "checkpoints" / "latest.json").write_text(json.dumps({"checkpoint": f"{name}.zip", "transitions": stats.added}))
+        return out / "checkpoints" / f"{name}.zip"
+
+    def _episodes(self, shared, period) -> list[dict]:
+        n = int(shared.control[S.C_EPISODES])
+        rows = shared.episodes[:n].copy()
+        lines = ["kind,start_min,end_min,l2t,cut,homing_s,misses,version"]
+        episodes = []
+        for r in rows:
+            e = {"kind": "eval" if r[S.E_KIND] == S.EPISODE_EVAL else "train", "start_min": r[S.E_START] / 60000.0,
+                 "end_min": r[S.E_END] / 60000.0, "l2t": float(r[S.E_L2T]), "cut": bool(r[S.E_CUT]),
+                 "homing_s": r[S.E_HOMING] / 1000.0, "misses": int(r[S.E_MISSES]), "version": int(r[S.E_VERSION])}  # fmt: skip
+            episodes.append(e)
+            lines.append(",".join(str(e[k]) for k in ("kind", "start_min", "end_min", "l2t", "cut", "homing_s", "misses", "version")))
+        (self.out / "episodes.csv").write_text("\n".join(lines) + "\n")
+        return episodes
+
+    def _summarize(self, stats, c, report, episodes) -> dict:
+        learning, quiet = self._miss_rates(c)
+        arm_stats = report.get("arm_stats") or {}
+        evals = [e for e in episodes if e["kind"] == "eval"]
+        return {
+            "arm_minutes": int(c[S.C_ARM_SAMPLE]) / 60000.0,
+            "transitions": stats.added,
+            "gradient_steps": stats.gradient_steps,
+            "episodes": len(episodes),
+            "cuts": int(c[S.C_CUTS]),
+            "homing_minutes": int(c[S.C_HOMING_SAMPLES]) / 60000.0,
+            "rejected_weights": int(c[S.C_REJECTED_WEIGHTS]),
+            "mode": {S.MODE_REALTIME: "realtime", S.MODE_LOCKSTEP: "lockstep"}.get(int(c[S.C_MODE]), "unknown"),
+            "deadline_misses": {
+                "learning": {"periods": int(c[S.C_PERIODS_LEARNING]), "misses": int(c[S.C_MISSES_LEARNING]), "percent": learning},
+                "quiet": {"periods": int(c[S.C_PERIODS_QUIET]), "misses": int(c[S.C_MISSES_QUIET]), "percent": quiet},
+                "other": {"periods": int(c[S.C_PERIODS_OTHER]), "misses": int(c[S.C_MISSES_OTHER])},
+                "ratio": learning / quiet if quiet and quiet > 0 else None,
+                "arm_side_total": arm_stats.get("deadline_misses"),
+                "arm_side_periods": arm_stats.get("periods"),
+            },
+            "fault": report.get("fault"),
+            "error": report.get("error"),
+            "interrupted": bool(self._stop),
+            "eval_curve": [(e["end_min"], e["l2t"]) for e in evals],
+        }
+
+
+@dataclass
+class _Progress:
+    added: int = 0
+    gradient_steps: int = 0
+
+
+def _actor_entry(config, layout, names, conn) -> None:
+    from .actor import run_actor
+
+    run_actor(config, layout, names, conn)
+
+
+def finetune(**kwargs) -> dict:
+    """:class:`Finetuner` (``FinetuneConfig(**kwargs)``).run()."""
+    return Finetuner(FinetuneConfig(**kwargs)).run()

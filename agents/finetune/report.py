@@ -1,0 +1,116 @@
+"""The fine-tuning runs' table and learning curve: ``python -m agents.finetune.report RUN [RUN ...] --out curve.png``.
+
+Each run folder is a ``dahl-gym finetune --out`` folder (summary.json, episodes.csv). The
+curve is L2_T on the paper trajectory of the evaluation episodes on the arm (the policy's
+deterministic action, the arm warm and homed, not the cold standard trial) against arm
+minutes, one line per run, with the standard-trial levels before and after (markers at 0
+and at the end) and the baselines' levels.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+from pathlib import Path
+
+
+def load_run(path) -> dict:
+    path = Path(path)
+    summary_path = path / "summary.json"
+    if not summary_path.is_file():
+        raise FileNotFoundError(f"{path}: not a finished fine-tuning run (no summary.json)")
+    summary = json.loads(summary_path.read_text())
+    episodes = []
+    if (path / "episodes.csv").is_file():
+        with open(path / "episodes.csv") as fh:
+            episodes = list(csv.DictReader(fh))
+    return {"path": path, "summary": summary, "episodes": episodes}
+
+
+def plot_runs(paths, out) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = [load_run(p) for p in paths]
+    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, run in enumerate(runs):
+        color = colors[i % len(colors)]
+        ev = [(float(e["end_min"]), float(e["l2t"])) for e in run["episodes"] if e["kind"] == "eval" and e["l2t"] != "nan"]
+        label = f"{run['path'].name} (arm episodes)"
+        if ev:
+            ax.plot(*zip(*ev), "-o", ms=3, color=color, label=label)
+        s = run["summary"]
+        if "before" in s:
+            ax.plot([0], [s["before"]["policy"]["l2t"]], "s", color=color, mfc="none", ms=7)
+        if "after" in s:
+            ax.plot([s.get("arm_minutes", 0)], [s["after"]["policy"]["l2t"]], "D", color=color, ms=6)
+    levels = next((r["summary"]["before"] for r in runs if len(r["summary"].get("before", {})) > 1), {})
+    for j, name in enumerate(k for k in levels if k != "policy"):
+        ax.axhline(levels[name]["l2t"], ls="--", lw=1, color="0.3" if j == 0 else "0.6", label=f"{name} (standard trial)")
+    ax.set_xlabel("arm time (min): episodes, homing and evaluations")
+    ax.set_ylabel("L2_T on the paper trajectory (rad/s)")
+    ax.set_title("Fine-tuning on the arm (squares: before, diamonds: after, standard trials)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="upper right")
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def table(paths) -> str:
+    """Markdown: per run, L2_T before/after on the paper trajectory (the standard trial on the
+    backend, and on the simulated rig if scored), arm time, learning, safety and deadline misses
+    by window; then the baselines' levels (scored in the first run that scored them)."""
+    runs = [load_run(p)["summary"] for p in paths]
+    nan = math.nan
+    get = lambda d, k, f="l2t": d.get(k, {}).get(f, nan)  # noqa: E731
+    pct = lambda a, b: 100.0 * (a / b - 1.0) if b == b and a == a and b else nan  # noqa: E731
+    lines = [
+        "| run | L2_T before (rad/s) | after | change | sim before | sim after | sim change | arm min (homing) | transitions | gradient steps | cuts | faults | misses learning / quiet (%) | ratio |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|",
+    ]
+    for p, s in zip(paths, runs):
+        before, after = s.get("before", {}), s.get("after", {})
+        dm = s.get("deadline_misses", {})
+        ratio = dm.get("ratio")
+        b, a = get(before, "policy"), get(after, "policy")
+        sb, sa = get(before, "policy", "sim_l2t"), get(after, "policy", "sim_l2t")
+        lines.append(
+            f"| {Path(p).name} | {b:.5f} | {a:.5f} | {pct(a, b):+.1f} % | {sb:.5f} | {sa:.5f} | {pct(sa, sb):+.1f} % | "
+            f"{s.get('arm_minutes', nan):.2f} ({s.get('homing_minutes', nan):.2f}) | {s.get('transitions')} | {s.get('gradient_steps')} | "
+            f"{s.get('cuts')} | {s.get('fault') or 'none'} | {dm.get('learning', {}).get('percent', nan):.3f} / "
+            f"{dm.get('quiet', {}).get('percent', nan):.3f} | {'n/a' if ratio is None else f'{ratio:.2f}'} |"
+        )
+    levels = next((r["before"] for r in runs if len(r.get("before", {})) > 1), {})
+    if levels:
+        lines += ["", "| baseline | L2_T (rad/s), emulator | simulated rig |", "|---|---:|---:|"]
+        lines += [f"| {k} | {v['l2t']:.5f} | {v.get('sim_l2t', nan):.5f} |" for k, v in levels.items() if k != "policy"]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m agents.finetune.report", description=__doc__.splitlines()[0])
+    p.add_argument("runs", nargs="+", help="dahl-gym finetune output folders")
+    p.add_argument("--out", default=None, help="write the learning curve PNG here")
+    args = p.parse_args(argv)
+    try:
+        print(table(args.runs))
+        if args.out:
+            print(f"wrote {plot_runs(args.runs, args.out)}")
+    except (FileNotFoundError, KeyError, json.JSONDecodeError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,182 @@
+"""Homing: bring an arm back to a start pose the way a real arm can (no teleport).
+
+Between the episodes of learning on an arm (``dahl-gym finetune``) the arm is moved back
+to the start pose by its baseline controller along a smooth minimum-jerk trajectory,
+then held there until it is at rest. A velocity controller (the paper's four) tracks
+``w_d = qdot_mj(t) + position_gain (q_mj(t) - q)``, ``wdot_d = qddot_mj(t)``: the
+trajectory's velocity with a slow position loop around it, so the move ends where it
+should whatever the friction. The move's peak velocity and acceleration stay within
+:class:`HomingLimits` (its duration is chosen from the distance), and the whole move runs
+on the arm side's safety like any episode.
+
+:class:`Homing` is a small system a 1 kHz loop steps (``start``, then one ``reference``
+per sample); :func:`home` runs it on any :class:`~dahl_gym.arm.Arm` (the simulated rig,
+``dahl-gym serve``) with a controller, sample by sample, for tests and scripts::
+
+    result = home(arm, make_controller("pd-dahl"), target=(0.0, 0.0))
+    print(result.samples * arm.dt, "s;", result.q)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+class HomingError(RuntimeError):
+    """The arm did not come to rest at the target within the timeout."""
+
+
+@dataclass(frozen=True)
+class HomingLimits:
+    """How a homing move may go.
+
+    max_velocity: rad/s, peak |qdot_d| of the move per joint. max_acceleration: rad/s^2,
+    peak |qddot_d|. min_duration: s, the shortest move. position_gain: 1/s, the position
+    loop around the trajectory. position_tolerance: rad, |q - target| at rest.
+    rest_velocity: rad/s, |measured qdot| at rest, low-passed over ``rest_filter`` s (the
+    encoders' velocity noise must not keep a resting arm "moving"). rest_time: s the arm
+    must stay at rest.
+    settle_timeout: s after the move to reach rest, else :class:`HomingError`.
+    """
+
+    max_velocity: float = 1.5  # rad/s
+    max_acceleration: float = 6.0  # rad/s^2
+    min_duration: float = 0.5  # s
+    position_gain: float = 8.0  # 1/s
+    position_tolerance: float = 0.01  # rad
+    rest_velocity: float = 0.02  # rad/s
+    rest_filter: float = 0.1  # s (one encoder count per ms is 0.1 rad/s on a 65536-count encoder)
+    rest_time: float = 0.2  # s
+    settle_timeout: float = 5.0  # s
+
+    def __post_init__(self) -> None:
+        for name in ("max_velocity", "max_acceleration", "min_duration", "position_tolerance", "rest_velocity", "settle_timeout"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"HomingLimits.{name} must be a number > 0, got {value!r}")
+        for name in ("position_gain", "rest_time", "rest_filter"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"HomingLimits.{name} must be a number >= 0, got {value!r}")
+
+    def duration(self, distance) -> float:
+        """The move's length, s, for ``distance`` (2,) rad: the minimum-jerk peaks
+        (1.875 d / T and 5.774 d / T^2) within the limits, at least ``min_duration``."""
+        d = float(np.max(np.abs(np.asarray(distance, dtype=np.float64))))
+        return max(self.min_duration, 1.875 * d / self.max_velocity, math.sqrt(5.7735 * d / self.max_acceleration))
+
+
+def minimum_jerk(q_start, q_end, duration: float, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(q, qdot, qddot), each (N + 1, 2), of the minimum-jerk move from rest at ``q_start``
+    to rest at ``q_end`` (rad) over ``duration`` s sampled every ``dt`` s."""
+    steps = max(1, int(math.ceil(duration / dt - 1e-9)))
+    s = np.minimum(np.arange(steps + 1) * dt / duration, 1.0)[:, None]
+    d = (np.asarray(q_end, dtype=np.float64) - np.asarray(q_start, dtype=np.float64)).reshape(1, 2)
+    p = 10 * s**3 - 15 * s**4 + 6 * s**5
+    dp = (30 * s**2 - 60 * s**3 + 30 * s**4) / duration
+    ddp = (60 * s - 180 * s**2 + 120 * s**3) / duration**2
+    return np.asarray(q_start, dtype=np.float64).reshape(1, 2) + d * p, d * dp, d * ddp
+
+
+class Homing:
+    """The homing reference, one sample at a time.
+
+    ``start(q, target)`` plans the move from the measured ``q`` (2,) rad; then per 1 ms
+    sample ``reference(q, qdot)`` returns ``(w_d, wdot_d)`` as (1, 2) arrays (the
+    object's own, overwritten each call) for the baseline controller and advances;
+    ``done`` turns True once the arm has stayed at rest at the target for ``rest_time``
+    (that sample is no longer the move's: do not command it). ``samples`` counts the
+    samples the move commanded. :class:`HomingError` after the
+    settle timeout.
+    """
+
+    def __init__(self, limits: HomingLimits = HomingLimits(), dt: float = 1e-3) -> None:
+        self.limits = limits
+        self.dt = float(dt)
+        self.w_d, self.wdot_d = np.zeros((1, 2)), np.zeros((1, 2))
+        self.target = np.zeros(2)
+        self.done = True
+        self.samples = 0
+
+    def start(self, q, target) -> float:
+        """Plan the move from ``q`` to ``target`` (rad, (2,) each); returns its duration, s."""
+        q = np.asarray(q, dtype=np.float64).reshape(2)
+        self.target = np.asarray(target, dtype=np.float64).reshape(2).copy()
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(self.target))):
+            raise ValueError(f"homing needs finite angles, got q = {q}, target = {self.target}")
+        duration = self.limits.duration(self.target - q)
+        self._q, self._w, self._wdot = minimum_jerk(q, self.target, duration, self.dt)
+        self._move = self._q.shape[0] - 1
+        self._timeout = self._move + int(round(self.limits.settle_timeout / self.dt))
+        self._rest_needed = int(round(self.limits.rest_time / self.dt))
+        self._rest = 0
+        self._speed = np.zeros(2)  # low-passed |qdot|, rad/s
+        self._alpha = 1.0 if self.limits.rest_filter == 0 else -math.expm1(-self.dt / self.limits.rest_filter)
+        self.samples = 0
+        self.done = False
+        return duration
+
+    def reference(self, q, qdot) -> tuple[np.ndarray, np.ndarray]:
+        """(w_d, wdot_d) (1, 2) for this sample from the measured q, qdot ((1, 2) or (2,))."""
+        lim = self.limits
+        k = self.samples
+        q = np.asarray(q).reshape(2)
+        qdot = np.asarray(qdot).reshape(2)
+        if k < self._move:
+            np.add(self._w[k], lim.position_gain * (self._q[k] - q), out=self.w_d[0])
+            self.wdot_d[0] = self._wdot[k]
+        else:
+            np.multiply(lim.position_gain, self.target - q, out=self.w_d[0])
+            self.wdot_d[0] = 0.0
+            self._speed += self._alpha * (qdot - self._speed)
+            at_rest = np.all(np.abs(q - self.target) <= lim.position_tolerance) and np.all(np.abs(self._speed) <= lim.rest_velocity)
+            self._rest = self._rest + 1 if at_rest else 0
+            if self._rest > self._rest_needed:
+                self.done = True
+            elif k >= self._timeout:
+                raise HomingError(
+                    f"the arm did not settle at {self.target.tolist()} rad within {lim.settle_timeout} s after the move "
+                    f"(q = {q.tolist()} rad, qdot = {qdot.tolist()} rad/s)"
+                )
+        np.clip(self.w_d, -lim.max_velocity, lim.max_velocity, out=self.w_d)
+        if not self.done:  # this sample is commanded by the move (the one that finds the arm at rest is not)
+            self.samples = k + 1
+        return self.w_d, self.wdot_d
+
+
+@dataclass(frozen=True)
+class HomingResult:
+    """What :func:`home` did: samples taken (the arm time is ``samples * dt``), the final
+    measured q, qdot (2,) and the peak |commanded torque| (2,) Nm and |qdot| (2,) rad/s."""
+
+    samples: int
+    q: np.ndarray
+    qdot: np.ndarray
+    peak_torque: np.ndarray
+    peak_velocity: np.ndarray
+
+
+def home(arm, controller, target=(0.0, 0.0), limits: HomingLimits = HomingLimits()) -> HomingResult:
+    """Move an armed one-row ``arm`` (after its ``reset``) to ``target`` under
+    ``controller`` (a :class:`baselines.Controller`, reset here) and wait until at rest."""
+    if arm.num_envs != 1:
+        raise ValueError(f"home() moves one arm, this one has {arm.num_envs} rows")
+    homing = Homing(limits, arm.dt)
+    controller.reset(1)
+    cur = arm.current
+    homing.start(cur.q[0], target)
+    out = np.zeros((1, 2))
+    peak_torque, peak_velocity = np.zeros(2), np.zeros(2)
+    while not homing.done:
+        w_d, wdot_d = homing.reference(cur.q, cur.qdot)
+        if homing.done:
+            break
+        controller._step(w_d, wdot_d, cur.q, cur.qdot, out)
+        np.maximum(peak_torque, np.abs(out[0]), out=peak_torque)
+        arm.apply(out)
+        cur = arm.current
+        np.maximum(peak_velocity, np.abs(cur.qdot[0]), out=peak_velocity)
+    return HomingResult(homing.samples, cur.q[0].copy(), cur.qdot[0].copy(), peak_torque, peak_velocity)

@@ -1,0 +1,98 @@
+"""``dahl-gym finetune``: keep training a simulation-trained residual policy on the arm
+(agents.finetune, docs/finetune.md). Bad input exits with code 2, a fault of the arm side
+or a failed actor with 1, Ctrl-C with 130 (the arm at zero torque, the model and policy saved).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def add_finetune_parser(sub) -> None:
+    p = sub.add_parser(
+        "finetune",
+        help="fine-tune a simulation-trained SAC/TQC residual policy on the arm (dahl-gym serve, extra rl)",
+        description="Fine-tune RUN_OR_POLICY (a `dahl-gym train` run folder, or a policy.npz whose metadata names "
+        "one) on the arm behind --backend for --minutes of arm time: the 1 kHz loop runs in a process of its own "
+        "with the policy's current weights and streams transitions; the learner (SB3, one torch thread, lower OS "
+        "priority) trains on them and publishes new weights without ever blocking the loop. Between episodes the "
+        "arm is homed to the start pose under the baseline and waits until at rest (no teleport). An episode whose "
+        "velocity error or torque leaves the safety envelope is cut and the arm homed; a watchdog trip or fault "
+        "ends the run with the model saved. Progress bar in arm time, TensorBoard (--out/tb), checkpoints; "
+        "L2_T on the paper trajectory before and after (standard trial). Ctrl-C: zero torque, model saved, exit 130.",
+    )
+    p.add_argument("source", metavar="RUN_OR_POLICY", help="training run folder (SAC or TQC) or an exported policy.npz of one")
+    p.add_argument("--backend", required=True, metavar="udp://HOST:PORT", help="the arm: a `dahl-gym serve` server (real time or lockstep)")
+    p.add_argument("--minutes", type=float, required=True, help="arm time to fine-tune for, min (episodes, homing and evaluations)")
+    p.add_argument("--out", default="runs/ft", help="output folder (default runs/ft)")
+    p.add_argument("--seed", type=int, default=0, help="exploration, references and learner seed (default 0)")
+    p.add_argument("--which", default="best", help="the run's model: best (default), final, latest or a .zip")
+    p.add_argument("--utd", type=float, default=1.0, help="gradient steps per transition (default 1)")
+    p.add_argument("--learning-starts", type=int, default=1000, help="transitions on the arm before the first gradient step (default 1000)")
+    p.add_argument("--batch-size", type=int, default=None, help="default: the run's")
+    p.add_argument("--learning-rate", type=float, default=None, help="default: the run's")
+    p.add_argument("--sim-buffer", type=int, default=0, help="seed the replay buffer with N simulated transitions of the policy (default 0)")
+    p.add_argument("--eval-every", type=float, default=90.0, help="arm s between evaluation episodes on the paper trajectory (0: none; default 90)")
+    p.add_argument("--checkpoint-every", type=float, default=150.0, help="arm s between checkpoints (default 150)")
+    p.add_argument("--velocity-envelope", type=float, default=0.6, help="cut an episode when |w_d - qdot| > this, rad/s (default 0.6)")
+    p.add_argument("--torque-envelope", type=float, default=1.5, help="cut an episode when |torque| > this x the torque limit (default 1.5)")
+    p.add_argument("--quiet-every", type=float, default=120.0, help="arm s between the learner's quiet windows (default 120)")
+    p.add_argument("--quiet-for", type=float, default=12.0, help="arm s the learner sleeps per window: the misses without it (default 12; 0: none)")
+    p.add_argument("--sync-every", type=int, default=20, help="lockstep: transitions between actor/learner barriers (default 20)")
+    p.add_argument("--learner-nice", type=int, default=5, help="the learner's OS niceness increment (default 5)")
+    p.add_argument("--baselines", default="pd-dahl,pd-dahl+dob", help="controllers scored beside the policy ('' for none)")
+    p.add_argument("--sim-scenario", default=None, metavar="NAME|FILE", help="also score before/after on this simulated rig")
+    p.add_argument("--no-evaluate", action="store_true", help="skip the before/after trials")
+    p.add_argument("--timeout", type=float, default=2.0, help="s to wait for the server (default 2)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--overwrite", action="store_true", help="write into an --out that already holds a run")
+    p.set_defaults(func=cmd_finetune)
+
+
+def cmd_finetune(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from . import InputError
+
+    try:
+        from agents.finetune.learner import FinetuneConfig, FinetuneError, Finetuner
+    except ImportError as exc:
+        raise InputError(f"fine-tuning needs the rl extra (pip install -e '.[rl]'): {exc}") from None
+    out = Path(args.out)
+    if (out / "summary.json").is_file() and not args.overwrite:
+        raise InputError(f"--out {out} already holds a fine-tuning run; pass --overwrite or another folder")
+    config = FinetuneConfig(
+        source=args.source, backend=args.backend, minutes=args.minutes, out=str(out), seed=args.seed, which=args.which,
+        utd=args.utd, learning_starts=args.learning_starts, batch_size=args.batch_size, learning_rate=args.learning_rate,
+        sim_buffer=args.sim_buffer, eval_every=args.eval_every, checkpoint_every=args.checkpoint_every,
+        velocity_envelope=args.velocity_envelope, torque_envelope=args.torque_envelope, quiet_every=args.quiet_every,
+        quiet_for=args.quiet_for, sync_every=args.sync_every, learner_nice=args.learner_nice,
+        baselines=[b for b in args.baselines.split(",") if b], sim_scenario=args.sim_scenario, evaluate=not args.no_evaluate,
+        timeout=args.timeout, progress=not args.no_progress,
+    )  # fmt: skip
+    try:
+        finetuner = Finetuner(config)
+    except FinetuneError as exc:
+        raise InputError(str(exc)) from None
+    from dahl_gym.arm import ArmError
+
+    try:
+        summary = finetuner.run()
+    except ArmError as exc:
+        print(f"dahl-gym finetune: arm error: {exc}")
+        return 1
+    line = {k: summary.get(k) for k in ("arm_minutes", "transitions", "gradient_steps", "cuts", "fault", "interrupted", "change_percent")}
+    if "before" in summary:
+        line["before_l2t"] = summary["before"]["policy"]["l2t"]
+    if "after" in summary:
+        line["after_l2t"] = summary["after"]["policy"]["l2t"]
+    line["misses_percent_learning_quiet"] = [summary["deadline_misses"]["learning"]["percent"], summary["deadline_misses"]["quiet"]["percent"]]
+    print(f"dahl-gym finetune: {json.dumps(line, default=float)} -> {out}")
+    if summary.get("error") and not summary.get("fault"):
+        print(f"dahl-gym finetune: the actor failed: {summary['error']}")
+        return 1
+    if summary.get("fault"):
+        print(f"dahl-gym finetune: the arm side latched fault {summary['fault']}; model and policy saved in {out}")
+        return 1
+    return 130 if summary.get("interrupted") else 0

@@ -1,0 +1,373 @@
+"""Fine-tuning on the arm (agents.finetune, dahl_gym.hardware.homing): homing without teleport,
+the loop that never waits for the learner, the safety envelope, lockstep reproducibility,
+a stalled learner against the real-time watchdog, Ctrl-C."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from baselines import make_controller
+from dahl_gym.arm import Arm, open_arm
+from dahl_gym.hardware.homing import Homing, HomingError, HomingLimits, home, minimum_jerk
+from dahl_gym.scenarios import SCENARIO_DATA, get_scenario
+
+RIG_C = SCENARIO_DATA / "rig-c.yaml"
+ROOT = Path(__file__).parents[1]
+
+
+# --- the rigs ----------------------------------------------------------------------------------
+@pytest.mark.parametrize("rig", ["rig-c", "rig-d"])
+def test_fine_tuning_rigs_lie_inside_the_randomized_ranges_with_their_own_values(rig):
+    """rig-c and rig-d: every randomizable value inside randomized's range, and every
+    friction and rigid-body value unlike lab's, rig-a's and rig-b's."""
+    from dahl_gym.scenarios import PARAMETERS
+
+    values = get_scenario(SCENARIO_DATA / f"{rig}.yaml").parameters()
+    for key, r in get_scenario("randomized").ranges.items():
+        assert r.contains(values[key]), key
+    others = [get_scenario("lab").parameters()] + [get_scenario(SCENARIO_DATA / f"{o}.yaml").parameters() for o in ("rig-a", "rig-b")]
+    for key in PARAMETERS:
+        if key.split(".")[0] in ("friction", "ripple", "mismatch"):
+            for other in others:
+                assert not np.array_equal(np.asarray(values[key]), np.asarray(other[key])), key
+
+
+# --- homing ------------------------------------------------------------------------------------
+def test_minimum_jerk_moves_from_rest_to_rest():
+    q, w, wdot = minimum_jerk((0.5, -0.2), (0.0, 0.3), 1.2, 1e-3)
+    np.testing.assert_allclose(q[0], (0.5, -0.2))
+    np.testing.assert_allclose(q[-1], (0.0, 0.3))
+    np.testing.assert_allclose(w[[0, -1]], 0.0, atol=1e-12)
+    np.testing.assert_allclose(wdot[[0, -1]], 0.0, atol=1e-9)
+    assert np.max(np.abs(w[:, 0])) == pytest.approx(1.875 * 0.5 / 1.2, rel=1e-3)
+
+
+@pytest.mark.parametrize("field", ["max_velocity", "max_acceleration", "position_tolerance", "settle_timeout"])
+def test_homing_limits_refuse_non_positive_values(field):
+    with pytest.raises(ValueError, match=field):
+        HomingLimits(**{field: 0.0})
+
+
+@pytest.mark.parametrize("start", [(0.8, -0.6), (-0.4, 1.1)])
+def test_homing_brings_a_displaced_arm_to_rest_at_the_start_pose_within_the_limits(start):
+    arm = open_arm(str(RIG_C))
+    arm.reset(q0=start, seed=0)
+    limits = HomingLimits()
+    result = home(arm, make_controller("pd-dahl"), (0.0, 0.0), limits)
+    assert np.all(np.abs(result.q) <= limits.position_tolerance)
+    assert np.all(result.peak_velocity <= 1.3 * limits.max_velocity)  # the trajectory's peak plus tracking error
+    assert np.all(result.peak_torque <= np.asarray(get_scenario(RIG_C).parameters()["actuation.torque_limit"]))
+    move = limits.duration(np.asarray(start)) / arm.dt
+    assert move <= result.samples <= move + (limits.settle_timeout / arm.dt)
+    assert int(arm.current.sample[0]) == result.samples  # every sample of the move is arm time
+
+
+def test_homing_that_cannot_settle_raises():
+    arm = open_arm(str(RIG_C))
+    arm.reset(q0=(0.3, 0.0), seed=0)
+    with pytest.raises(HomingError, match="did not settle"):
+        home(arm, make_controller("pd-dahl"), (0.0, 0.0), HomingLimits(position_tolerance=1e-9, settle_timeout=0.2))
+
+
+# --- the actor, in process, on a simulated rig -----------------------------------------------------
+class RecordingArm(Arm):
+    """A simulated rig that records every measured q and counts resets."""
+
+    def __init__(self, scenario) -> None:
+        self.rig = open_arm(str(scenario))
+        self.dt, self.num_envs, self.knows_truth = self.rig.dt, 1, True
+        self.resets = 0
+        self.q: list[np.ndarray] = []
+
+    @property
+    def current(self):
+        return self.rig.current
+
+    def reset(self, q0=None, seed=None, mask=None, periods=None):
+        self.resets += 1
+        m = self.rig.reset(q0=q0, seed=seed)
+        self.q.append(m.true_q[0].copy())
+        return m
+
+    def apply(self, torque):
+        applied = self.rig.apply(torque)
+        self.q.append(self.rig.current.true_q[0].copy())
+        return applied
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """A tiny SAC run (the tests' hyperparameters: 1 s episodes, a 16 x 16 network)."""
+    pytest.importorskip("stable_baselines3")
+    sys.path.insert(0, str(Path(__file__).parent))
+    from tiny_runs import tiny_hp
+
+    from agents.training import Trainer
+
+    out = tmp_path_factory.mktemp("finetune") / "sac"
+    Trainer(out=out, algo="sac", steps=300, seed=3, hp=tiny_hp(), progress=False, quiet=True).run()
+    return out
+
+
+def _actor(run, arm, minutes=0.05, during=None, **changes):
+    """Run the actor in this process on ``arm`` with the run's weights and no learner; return
+    (report, control, transitions, episodes, layout)."""
+    from agents.finetune import shared as S
+    from agents.finetune.actor import Actor
+    from agents.finetune.learner import FinetuneConfig, actor_config, actor_shapes, flatten, layout_for
+    from agents.training import ALGO_CLASSES, load_run_policy
+
+    model = ALGO_CLASSES["sac"].load(run / "best_model.zip", device="cpu")
+    layers, shapes, activation = actor_shapes(model)
+    meta = load_run_policy(run).metadata
+    cfg = FinetuneConfig(source=str(run), backend="udp://127.0.0.1:1", minutes=minutes, out="unused", **changes)
+    config = actor_config(cfg, meta, shapes, activation)
+    config["backend"] = arm
+    layout = layout_for(cfg, int(model.observation_space.shape[0]), shapes, int(meta["action_period"]))
+    shared = S.SharedState.create(layout)
+    try:
+        shared.publish(flatten(layers))
+        thread = threading.Thread(target=during, args=(shared,), daemon=True) if during else None
+        if thread:
+            thread.start()
+        report = Actor(config, shared).run()
+        if thread:
+            thread.join(5)
+        n = int(shared.control[S.C_TRANSITIONS])
+        return report, shared.control.copy(), shared.transitions[:n].copy(), shared.episodes[: int(shared.control[S.C_EPISODES])].copy(), layout
+    finally:
+        shared.close()
+
+
+def test_episodes_follow_each_other_through_homing_without_teleport_and_never_wait_for_a_learner(tiny_run):
+    """No learner at all: the loop still runs its whole budget (it never waits in real-time
+    mode); one reset for the session, the arm's path continuous across episodes, each
+    episode followed by a homing move, every transition's reward the velocity error's."""
+    from agents.finetune import shared as S
+
+    arm = RecordingArm(RIG_C)
+    report, control, transitions, episodes, layout = _actor(tiny_run, arm, minutes=0.2, episode_duration=2.0, eval_every=6.0)
+    assert report["fault"] is None and "error" not in report
+    assert arm.resets == 1
+    path = np.array(arm.q)
+    assert len(path) - 1 >= 0.2 * 60 / arm.dt  # the budget, in arm samples
+    assert np.max(np.abs(np.diff(path, axis=0))) < 5.0 * arm.dt  # |qdot| < 5 rad/s: no jump anywhere
+    assert len(episodes) >= 3 and np.all(episodes[:, S.E_HOMING] > 0)
+    assert set(episodes[:, S.E_KIND]) == {S.EPISODE_TRAIN, S.EPISODE_EVAL}
+    assert int(control[S.C_HOMING_SAMPLES]) > int(episodes[:, S.E_HOMING].sum())  # and the homing before the first
+    train_steps = (episodes[:, S.E_KIND] == S.EPISODE_TRAIN).sum() * 2.0 / 0.01
+    assert len(transitions) == pytest.approx(train_steps, abs=2 * len(episodes))
+    col = layout.columns()
+    assert np.all(transitions[:, col["reward"]] <= 0) and np.all(transitions[:, col["terminated"]] == 0)
+    assert np.all(np.abs(transitions[:, col["action"]]) <= 1)
+
+
+def test_the_safety_envelope_cuts_the_episode_marks_the_transition_and_homes_the_arm(tiny_run):
+    from agents.finetune import shared as S
+
+    arm = RecordingArm(RIG_C)
+    report, control, transitions, episodes, layout = _actor(tiny_run, arm, minutes=0.05, episode_duration=2.0, eval_every=0,
+                                                            velocity_envelope=0.02)  # fmt: skip
+    col = layout.columns()
+    cut = transitions[:, col["cut"]] == 1
+    assert report["fault"] is None
+    assert int(control[S.C_CUTS]) == len(episodes) >= 1 and np.all(episodes[:, S.E_CUT] == 1)
+    assert cut.sum() == len(episodes)
+    assert np.all(transitions[cut, col["terminated"]] == 1) and np.all(transitions[~cut, col["terminated"]] == 0)
+    assert np.all(transitions[cut, col["reward"]] < -100 * 0.02**2)  # the rest of the episode (200 steps) at the envelope
+    assert np.all(episodes[:, S.E_END] - episodes[:, S.E_START] < 2.0 / arm.dt)  # cut short
+    assert np.all(episodes[:, S.E_HOMING] > 0)
+    assert np.all(np.abs(arm.rig.current.true_q[0]) < 0.05)  # homed
+
+
+def test_weights_are_taken_at_action_boundaries_and_non_finite_ones_refused(tiny_run):
+    from agents.finetune import shared as S
+    from agents.finetune.actor import LivePolicy
+
+    def publisher(shared):
+        time.sleep(0.05)
+        good = shared.weights.copy()
+        shared.publish(good * 0.5)
+        time.sleep(0.3)
+        bad = good.copy()
+        bad[3] = np.nan
+        shared.publish(bad)
+
+    report, control, transitions, _, layout = _actor(tiny_run, RecordingArm(RIG_C), minutes=0.04, during=publisher,
+                                                     episode_duration=1.0, eval_every=0)  # fmt: skip
+    versions = transitions[:, layout.columns()["version"]]
+    assert int(control[S.C_REJECTED_WEIGHTS]) == 1
+    assert set(np.unique(versions)) <= {2.0, 4.0} and 4.0 in versions  # the NaN version (6) never acted
+    assert np.all(np.isfinite(transitions))
+    assert LivePolicy  # the class the actor acts with
+
+
+def test_the_live_policy_is_the_exported_policy_when_deterministic(tiny_run):
+    from agents.finetune.actor import LivePolicy
+    from agents.finetune.learner import actor_shapes, flatten
+    from agents.training import ALGO_CLASSES, load_run_policy
+
+    model = ALGO_CLASSES["sac"].load(tiny_run / "best_model.zip", device="cpu")
+    with __import__("torch").no_grad():
+        model.policy.actor.mu.weight.normal_()  # a policy that acts (a fresh one is all zeros)
+    layers, shapes, activation = actor_shapes(model)
+    exported = load_run_policy(tiny_run)
+    live = LivePolicy(shapes, activation, exported.metadata, seed=0)
+    assert live.load(flatten(layers), 2)
+    obs = np.random.default_rng(0).normal(size=(50, live.obs_size)).astype(np.float32)
+    live.explore = False
+    got = np.concatenate([live.act(o[None]) for o in obs])
+    expected, _ = model.predict(obs, deterministic=True)
+    np.testing.assert_allclose(got, expected, atol=2e-6)
+    live.explore = True
+    assert not np.allclose(np.concatenate([live.act(o[None]) for o in obs]), expected)
+
+
+# --- inputs ------------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["no/such/run", "--backend", "udp://127.0.0.1:5005", "--minutes", "1"], "no such run folder"),
+        (["{run}", "--backend", "udp://127.0.0.1:5005", "--minutes", "0"], "--minutes"),
+        (["{run}", "--backend", "sim", "--minutes", "1"], "--backend must be udp://"),
+        (["{run}", "--backend", "udp://127.0.0.1:5005", "--minutes", "1", "--quiet-for", "200"], "--quiet-for"),
+        (["{run}", "--backend", "udp://127.0.0.1:5005", "--minutes", "1", "--baselines", "pd-nothing"], "unknown controller"),
+    ],
+)
+def test_bad_input_exits_2_with_a_clear_message(argv, message, tiny_run, tmp_path, capsys):
+    from dahl_gym_cli import main
+
+    argv = [a.replace("{run}", str(tiny_run)) for a in argv]
+    assert main(["finetune", *argv, "--out", str(tmp_path / "ft")]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_the_actor_side_imports_no_torch():
+    code = "import sys, agents.finetune.actor, agents.finetune.shared; sys.exit('torch' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code], cwd=ROOT).returncode == 0
+
+
+# --- through dahl-gym serve (slow) ---------------------------------------------------------------------
+def _status(uri):
+    from dahl_gym.hardware.client import UdpArm
+    from dahl_gym.hardware.protocol import Fault, State
+
+    with UdpArm(uri, timeout=10) as arm:
+        s = arm.status()
+        return State(s.state), Fault(s.fault)
+
+
+@pytest.mark.slow
+def test_homing_on_the_realtime_emulator_moves_the_arm_back_without_teleport():
+    from dahl_gym.hardware.client import UdpArm
+    from dahl_gym.hardware.launch import ServerProcess
+
+    with ServerProcess(["--scenario", str(RIG_C), "--watchdog", "200"]) as server, UdpArm(server.uri, timeout=10) as arm:
+        arm.reset(q0=(0.6, -0.4), seed=0)
+        homing, ctrl, out = Homing(HomingLimits(), arm.dt), make_controller("pd-dahl"), np.zeros((1, 2))
+        ctrl.reset(1)
+        cur = arm.current
+        homing.start(cur.q[0], (0.0, 0.0))
+        path, samples = [cur.true_q[0].copy()], [int(cur.sample[0])]
+        while not homing.done:
+            w_d, wdot_d = homing.reference(cur.q, cur.qdot)
+            if homing.done:
+                break
+            ctrl._step(w_d, wdot_d, cur.q, cur.qdot, out)
+            arm.apply(out)
+            cur = arm.current
+            path.append(cur.true_q[0].copy())
+            samples.append(int(cur.sample[0]))
+        stats = arm.disarm()
+    path = np.array(path)
+    steps = np.diff(samples)
+    assert np.all(np.abs(np.diff(path, axis=0)) <= 2.0 * arm.dt * steps[:, None])  # continuous: |qdot| < 2 rad/s
+    assert np.all(np.abs(path[-1]) < 0.02)
+    assert samples[-1] == stats["periods"]  # the arm time the move took
+
+
+def _finetune(run, uri, out, **kw):
+    from agents.finetune import finetune
+
+    return finetune(source=str(run), backend=uri, out=str(out), progress=False, evaluate=False, **kw)
+
+
+@pytest.mark.slow
+def test_lockstep_fine_tuning_is_bit_for_bit_reproducible_under_a_seed(tiny_run, tmp_path):
+    from dahl_gym.hardware.launch import ServerProcess
+
+    from agents.policy_io import load_policy
+    from agents.training import ALGO_CLASSES
+
+    runs = []
+    with ServerProcess(["--mode", "lockstep", "--scenario", str(RIG_C), "--lockstep-timeout", "60"]) as server:
+        for name in ("a", "b"):
+            s = _finetune(tiny_run, server.uri, tmp_path / name, minutes=0.1, seed=5, learning_starts=50, eval_every=0,
+                          episode_duration=1.0, sync_every=10, timeout=30.0)  # fmt: skip
+            assert s["fault"] is None and s["error"] is None and s["mode"] == "lockstep" and s["gradient_steps"] > 0
+            runs.append(s)
+    assert runs[0]["transitions"] == runs[1]["transitions"] and runs[0]["gradient_steps"] == runs[1]["gradient_steps"]
+    a, b = (load_policy(tmp_path / n / "policy.npz") for n in ("a", "b"))
+    for x, y in zip(a.weights + a.biases, b.weights + b.biases):
+        np.testing.assert_array_equal(x, y)
+    ma, mb = (ALGO_CLASSES["sac"].load(tmp_path / n / "final_model.zip", device="cpu") for n in ("a", "b"))
+    for x, y in zip(ma.policy.state_dict().values(), mb.policy.state_dict().values()):
+        np.testing.assert_array_equal(x.numpy(), y.numpy())  # the critics too
+    assert (tmp_path / "a" / "episodes.csv").read_text() == (tmp_path / "b" / "episodes.csv").read_text()
+    start = load_policy(tmp_path / "a" / "policy_start.npz")
+    assert any(not np.array_equal(x, y) for x, y in zip(a.weights, start.weights))  # it did learn
+
+
+@pytest.mark.slow
+def test_a_learner_that_stalls_for_1_s_does_not_trip_the_realtime_arm(tiny_run, tmp_path):
+    """The server's watchdog is 100 periods (0.1 s, loose for a loaded test machine, 10x
+    shorter than the stall): a loop that waited for the learner would trip it."""
+    from dahl_gym.hardware.launch import ServerProcess
+
+    with ServerProcess(["--scenario", str(RIG_C), "--watchdog", "100"]) as server:
+        s = _finetune(tiny_run, server.uri, tmp_path / "ft", minutes=0.12, learning_starts=50, eval_every=0, episode_duration=1.0,
+                      pause=(2.0, 1.0), quiet_for=0.0, timeout=10.0)  # fmt: skip
+        state, fault = _status(server.uri)
+    assert s["fault"] is None and s["error"] is None, s
+    assert s["gradient_steps"] > 0
+    train_s = s["arm_minutes"] * 60 - s["homing_minutes"] * 60
+    assert s["transitions"] >= 0.8 * train_s / 0.01  # the transitions of the stall were streamed too
+    assert fault.name == "NONE" and state.name == "DISARMED"
+
+
+@pytest.mark.slow
+def test_ctrl_c_leaves_the_arm_at_zero_torque_and_a_usable_checkpoint(tiny_run, tmp_path):
+    from dahl_gym.hardware.launch import ServerProcess
+    from dahl_gym.runner import run_trial
+
+    from agents import ResidualController
+    from agents.training import ALGO_CLASSES
+
+    out = tmp_path / "ft"
+    with ServerProcess(["--scenario", str(RIG_C), "--watchdog", "100"]) as server:
+        cmd = [sys.executable, "-m", "dahl_gym_cli", "finetune", str(tiny_run), "--backend", server.uri, "--minutes", "5",
+               "--out", str(out), "--no-evaluate", "--no-progress", "--learning-starts", "50", "--timeout", "10"]  # fmt: skip
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 120
+        while "session" not in server.stderr and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(4.0)  # episodes, homing, some learning
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=120)
+        state, fault = _status(server.uri)
+    assert proc.returncode == 130, (stdout, stderr)
+    assert state.name == "DISARMED" and fault.name == "NONE"  # disarmed by the actor: zero torque, no fault
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] and summary["transitions"] > 0
+    ALGO_CLASSES["sac"].load(out / "final_model.zip", device="cpu")
+    trial = run_trial(ResidualController(str(out / "policy.npz")), get_scenario(RIG_C), duration=1.0)
+    assert np.isfinite(trial.l2t()).all()
