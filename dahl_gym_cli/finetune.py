@@ -41,6 +41,8 @@ def add_finetune_parser(sub) -> None:
     p.add_argument("--quiet-for", type=float, default=12.0, help="arm s the learner sleeps per window: the misses without it (default 12; 0: none)")
     p.add_argument("--sync-every", type=int, default=20, help="lockstep: transitions between actor/learner barriers (default 20)")
     p.add_argument("--learner-nice", type=int, default=5, help="the learner's OS niceness increment (default 5)")
+    p.add_argument("--actor-cpus", default=None, metavar="N[,N]", help="pin the loop's process to these CPUs (e.g. 0, with `serve --cpu 0`)")
+    p.add_argument("--learner-cpus", default=None, metavar="N[,N]", help="pin the learner to these CPUs (e.g. 1): it never competes with the loop")
     p.add_argument("--baselines", default="pd-dahl,pd-dahl+dob", help="controllers scored beside the policy ('' for none)")
     p.add_argument("--sim-scenario", default=None, metavar="NAME|FILE", help="also score before/after on this simulated rig")
     p.add_argument("--no-evaluate", action="store_true", help="skip the before/after trials")
@@ -69,7 +71,8 @@ def cmd_finetune(args: argparse.Namespace) -> int:
         velocity_envelope=args.velocity_envelope, torque_envelope=args.torque_envelope, quiet_every=args.quiet_every,
         quiet_for=args.quiet_for, sync_every=args.sync_every, learner_nice=args.learner_nice,
         baselines=[b for b in args.baselines.split(",") if b], sim_scenario=args.sim_scenario, evaluate=not args.no_evaluate,
-        timeout=args.timeout, progress=not args.no_progress,
+        timeout=args.timeout, progress=not args.no_progress, actor_cpus=_cpus(args.actor_cpus, "--actor-cpus", InputError),
+        learner_cpus=_cpus(args.learner_cpus, "--learner-cpus", InputError),
     )  # fmt: skip
     try:
         finetuner = Finetuner(config)
@@ -96,3 +99,15 @@ def cmd_finetune(args: argparse.Namespace) -> int:
         print(f"dahl-gym finetune: the arm side latched fault {summary['fault']}; model and policy saved in {out}")
         return 1
     return 130 if summary.get("interrupted") else 0
+
+
+def _cpus(text, flag, input_error):
+    if text is None:
+        return None
+    try:
+        cpus = tuple(int(c) for c in text.split(","))
+    except ValueError:
+        raise input_error(f"{flag}: expected CPU numbers like 0 or 0,1, got {text!r}") from None
+    if not cpus or min(cpus) < 0:
+        raise input_error(f"{flag}: expected CPU numbers >= 0, got {text!r}")
+    return cpus

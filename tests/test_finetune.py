@@ -271,10 +271,12 @@ def test_homing_on_the_realtime_emulator_moves_the_arm_back_without_teleport():
     from dahl_gym.hardware.client import UdpArm
     from dahl_gym.hardware.launch import ServerProcess
 
+    homing, ctrl, out = Homing(HomingLimits(), 1e-3), make_controller("pd-dahl"), np.zeros((1, 2))
+    ctrl.reset(1)
+    ctrl._step(out, out, out, out, np.zeros((1, 2)))  # compiled code loads now, not while armed
+    ctrl.reset(1)
     with ServerProcess(["--scenario", str(RIG_C), "--watchdog", "200"]) as server, UdpArm(server.uri, timeout=10) as arm:
         arm.reset(q0=(0.6, -0.4), seed=0)
-        homing, ctrl, out = Homing(HomingLimits(), arm.dt), make_controller("pd-dahl"), np.zeros((1, 2))
-        ctrl.reset(1)
         cur = arm.current
         homing.start(cur.q[0], (0.0, 0.0))
         path, samples = [cur.true_q[0].copy()], [int(cur.sample[0])]
@@ -355,7 +357,7 @@ def test_ctrl_c_leaves_the_arm_at_zero_torque_and_a_usable_checkpoint(tiny_run, 
     out = tmp_path / "ft"
     with ServerProcess(["--scenario", str(RIG_C), "--watchdog", "100"]) as server:
         cmd = [sys.executable, "-m", "dahl_gym_cli", "finetune", str(tiny_run), "--backend", server.uri, "--minutes", "5",
-               "--out", str(out), "--no-evaluate", "--no-progress", "--learning-starts", "50", "--timeout", "10"]  # fmt: skip
+               "--out", str(out), "--no-evaluate", "--no-progress", "--learning-starts", "50", "--timeout", "10", "--eval-every", "0"]  # fmt: skip
         proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         deadline = time.monotonic() + 120
         while "session" not in server.stderr and time.monotonic() < deadline:

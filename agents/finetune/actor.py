@@ -223,11 +223,10 @@ class Actor:
     def episode(self, arm, evaluation: bool) -> None:
         ctrl, pol, col, row = self.controller, self.policy, self.cols, self.row
         if evaluation:
-            w_ref, wdot_ref = paper_reference(self.duration, self.dt)
+            w_tab, wdot_tab = self.paper
         else:
-            w_ref, wdot_ref = draw_reference(self.cfg["reference"], self.reference_rng, self.duration, self.dt, self.torque_limit)
-        w_tab = np.ascontiguousarray(np.asarray(w_ref)[:, None, :])
-        wdot_tab = np.ascontiguousarray(np.asarray(wdot_ref)[:, None, :])
+            w_tab, wdot_tab = self.references[self.train_episodes % len(self.references)]
+            self.train_episodes += 1
         ctrl.set_reference(w_tab)
         ctrl.reset(1)
         pol.explore = not evaluation
@@ -322,6 +321,36 @@ class Actor:
             c[S.C_EPISODES] = i + 1
         self.episode_index += 1
 
+    def _draw_references(self) -> None:
+        """Every reference of the session, before arming: a training draw costs ~7 ms, which
+        must not fall between two samples. One per episode the budget holds; if cut episodes
+        use them up, they are used again in order."""
+        # writable copies, all alike: a read-only table (paper_reference's) would make the compiled
+        # observation kernel specialise again, ~7 ms, at the first episode of the other kind
+        table = lambda a: np.array(a, dtype=np.float64)[:, None, :].copy()  # noqa: E731
+        self.paper = tuple(table(a) for a in paper_reference(self.duration, self.dt))
+        count = int(math.ceil(self.budget * self.dt / self.duration)) + 1
+        self.references = [
+            tuple(table(a) for a in draw_reference(self.cfg["reference"], self.reference_rng, self.duration, self.dt, self.torque_limit))
+            for _ in range(count)
+        ]
+        self.train_episodes = 0
+
+    def _warm_up(self) -> None:
+        """One step of each controller before arming: compiled code loads now, not at the
+        first deadline (a cold numba cache costs seconds, which the watchdog would not wait)."""
+        zeros, out = np.zeros((1, 2)), np.zeros((1, 2))
+        self.controller.set_reference(self.paper[0])  # the tables the episodes use (their array type)
+        for ctrl in (self.controller, self.homing_controller):
+            ctrl.reset(1)
+            ctrl._step(zeros, zeros, zeros, zeros, out)
+        self.controller._action(zeros, zeros, zeros, zeros)
+        self.controller.control.held_period(zeros)
+        self.homing.start(np.zeros(2), self.start_pose)
+        self.homing.reference(zeros, zeros)
+        l2t(np.zeros((3, 2)), dt=self.dt)
+        self.policy.calls = 0
+
     # --- the session ---------------------------------------------------------------------
     def run(self) -> dict:
         c = self.control
@@ -339,6 +368,8 @@ class Actor:
             while self.policy.version < 0:  # the learner publishes the starting weights before it starts us
                 time.sleep(0.001)
                 self._load_weights()
+            self._draw_references()
+            self._warm_up()
             arm.reset(q0=self.start_pose, seed=cfg.get("arm_seed", 0))  # the one reset: power on at rest at the start pose
             c[S.C_ACTOR_STATE] = S.ACTOR_RUNNING
             origin = int(arm.current.sample[0])
@@ -367,14 +398,13 @@ def run_actor(config: dict, layout: S.Layout, names: dict, conn) -> None:
     """The actor process's entry point: Ctrl-C is the learner's to handle (it tells us to
     stop through shared memory, and we end the session at zero torque)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        os_nice = config.get("actor_nice")
-        if os_nice:
-            import os
+    if config.get("cpus"):
+        import os
 
-            os.nice(int(os_nice))
-    except OSError:
-        pass
+        try:
+            os.sched_setaffinity(0, set(config["cpus"]))
+        except (OSError, ValueError):
+            pass  # best effort: the run still works unpinned
     shared = S.SharedState.attach(layout, names)
     report: dict = {}
     try:

@@ -83,6 +83,8 @@ class FinetuneConfig:
     sync_every: int = 20  # lockstep: transitions between actor/learner barriers
     chunk: int = 16  # gradient steps between weight publications (real time)
     learner_nice: int = 5
+    actor_cpus: tuple | None = None  # pin the actor's process to these CPUs (e.g. (0,), beside `dahl-gym serve --cpu 0`)
+    learner_cpus: tuple | None = None  # pin the learner to these CPUs (e.g. (1,)): it then never competes with the loop
     evaluate: bool = True
     baselines: list = field(default_factory=lambda: ["pd-dahl", "pd-dahl+dob"])
     sim_scenario: str | None = None
@@ -216,7 +218,7 @@ def actor_config(cfg: FinetuneConfig, meta: dict, shapes: list, activation: str,
         "seed": cfg.seed, "arm_seconds": cfg.minutes * 60.0, "episode_duration": cfg.episode_duration,
         "reference": cfg.reference, "eval_every": cfg.eval_every, "velocity_envelope": cfg.velocity_envelope,
         "torque_envelope": cfg.torque_envelope, "torque_penalty": torque_penalty, "start_pose": list(cfg.start_pose),
-        "arm_seed": cfg.arm_seed, "sync_every": cfg.sync_every,
+        "arm_seed": cfg.arm_seed, "sync_every": cfg.sync_every, "cpus": list(cfg.actor_cpus) if cfg.actor_cpus else None,
     }  # fmt: skip
 
 
@@ -322,6 +324,11 @@ class Finetuner:
                     os.nice(int(cfg.learner_nice))  # after the actor started: it keeps the normal priority
                 except OSError:
                     pass
+            if cfg.learner_cpus:
+                try:
+                    os.sched_setaffinity(0, set(cfg.learner_cpus))  # after the actor started: it keeps its own
+                except (OSError, ValueError) as exc:
+                    print(f"dahl-gym finetune: warning: cannot pin the learner to CPU(s) {cfg.learner_cpus}: {exc}")
             stats = self._learn(model, shared, buffer, layers, meta, reward_scale, batch_size, period, actor)
         finally:
             shared.control[S.C_STOP] = 1  # whatever happened here, the actor ends its session (zero torque)

@@ -161,7 +161,9 @@ class HomingResult:
 
 def home(arm, controller, target=(0.0, 0.0), limits: HomingLimits = HomingLimits()) -> HomingResult:
     """Move an armed one-row ``arm`` (after its ``reset``) to ``target`` under
-    ``controller`` (a :class:`baselines.Controller`, reset here) and wait until at rest."""
+    ``controller`` (a :class:`baselines.Controller`, reset here) and wait until at rest.
+    On a real-time arm, step the controller once before arming (as ``run_trial`` does):
+    its compiled code must not load inside the watchdog's window."""
     if arm.num_envs != 1:
         raise ValueError(f"home() moves one arm, this one has {arm.num_envs} rows")
     homing = Homing(limits, arm.dt)
