@@ -40,14 +40,22 @@ from .disturbance import DisturbanceObserver, _gate
 
 
 @njit(cache=True)
-def _hold_rows(action, rows, scale, threshold, envelope, held):
-    """held[i] = clip(action[i], -1, 1) * scale * gate_i for rows[i]; False (nothing changed)
-    if an action entry of those rows is NaN or inf. action, envelope, held (n, 2); scale (2,)."""
+def _finite_rows(action, rows):
+    """True if every entry of action (n, 2) in rows[i] is finite."""
     for i in range(action.shape[0]):
         if rows[i]:
             for j in range(2):
                 if not math.isfinite(action[i, j]):
                     return False
+    return True
+
+
+@njit(cache=True)
+def _hold_rows(action, rows, scale, threshold, envelope, held):
+    """held[i] = clip(action[i], -1, 1) * scale * gate_i for rows[i]; False (nothing changed)
+    if an action entry of those rows is NaN or inf. action, envelope, held (n, 2); scale (2,)."""
+    if not _finite_rows(action, rows):
+        return False
     for i in range(action.shape[0]):
         if not rows[i]:
             continue
@@ -64,11 +72,8 @@ def _hold_compensated_rows(action, rows, scale, threshold, envelope, disturbance
     rows[i]: the residual on top of the observer's compensation (``+dob``'s ``-d_hat``, ungated);
     with action 0 exactly ``+dob``'s held correction. False if an action entry of those rows
     is NaN or inf. action, envelope, disturbance, held (n, 2); scale (2,)."""
-    for i in range(action.shape[0]):
-        if rows[i]:
-            for j in range(2):
-                if not math.isfinite(action[i, j]):
-                    return False
+    if not _finite_rows(action, rows):
+        return False
     for i in range(action.shape[0]):
         if not rows[i]:
             continue
