@@ -194,15 +194,19 @@ def test_weights_are_taken_at_action_boundaries_and_non_finite_ones_refused(tiny
     from agents.finetune.actor import LivePolicy
 
     def publisher(shared):
-        time.sleep(0.05)
+        def wait_for(count):
+            while shared.control[S.C_TRANSITIONS] < count:
+                time.sleep(0.0005)
+
         good = shared.weights.copy()
+        wait_for(20)
         shared.publish(good * 0.5)
-        time.sleep(0.3)
+        wait_for(60)
         bad = good.copy()
         bad[3] = np.nan
         shared.publish(bad)
 
-    report, control, transitions, _, layout = _actor(tiny_run, RecordingArm(RIG_C), minutes=0.04, during=publisher,
+    report, control, transitions, _, layout = _actor(tiny_run, RecordingArm(RIG_C), minutes=0.08, during=publisher,
                                                      episode_duration=1.0, eval_every=0)  # fmt: skip
     versions = transitions[:, layout.columns()["version"]]
     assert int(control[S.C_REJECTED_WEIGHTS]) == 1

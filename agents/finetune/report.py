@@ -16,6 +16,8 @@ import math
 import sys
 from pathlib import Path
 
+import numpy as np
+
 
 def load_run(path) -> dict:
     path = Path(path)
@@ -53,6 +55,9 @@ def plot_runs(paths, out) -> Path:
     levels = next((r["summary"]["before"] for r in runs if len(r["summary"].get("before", {})) > 1), {})
     for j, name in enumerate(k for k in levels if k != "policy"):
         ax.axhline(levels[name]["l2t"], ls="--", lw=1, color="0.3" if j == 0 else "0.6", label=f"{name} (standard trial)")
+    befores = [r["summary"]["before"]["policy"]["l2t"] for r in runs if "before" in r["summary"]]
+    if befores:
+        ax.axhline(0.7 * float(np.mean(befores)), ls=":", lw=1, color="tab:red", label="target: -30 % of the sim-only policy")
     ax.set_xlabel("arm time (min): episodes, homing and evaluations")
     ax.set_ylabel("L2_T on the paper trajectory (rad/s)")
     ax.set_title("Fine-tuning on the arm (squares: before, diamonds: after, standard trials)")
