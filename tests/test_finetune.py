@@ -8,7 +8,6 @@ import json
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -118,7 +117,7 @@ def tiny_run(tmp_path_factory):
     return out
 
 
-def _actor(run, arm, minutes=0.05, during=None, **changes):
+def _actor(run, arm, minutes=0.05, actor_class=None, **changes):
     """Run the actor in this process on ``arm`` with the run's weights and no learner; return
     (report, control, transitions, episodes, layout)."""
     from agents.finetune import shared as S
@@ -136,12 +135,7 @@ def _actor(run, arm, minutes=0.05, during=None, **changes):
     shared = S.SharedState.create(layout)
     try:
         shared.publish(flatten(layers))
-        thread = threading.Thread(target=during, args=(shared,), daemon=True) if during else None
-        if thread:
-            thread.start()
-        report = Actor(config, shared).run()
-        if thread:
-            thread.join(5)
+        report = (actor_class or Actor)(config, shared).run()
         n = int(shared.control[S.C_TRANSITIONS])
         return report, shared.control.copy(), shared.transitions[:n].copy(), shared.episodes[: int(shared.control[S.C_EPISODES])].copy(), layout
     finally:
@@ -193,20 +187,24 @@ def test_weights_are_taken_at_action_boundaries_and_non_finite_ones_refused(tiny
     from agents.finetune import shared as S
     from agents.finetune.actor import LivePolicy
 
-    def publisher(shared):
-        def wait_for(count):
-            while shared.control[S.C_TRANSITIONS] < count:
-                time.sleep(0.0005)
+    from agents.finetune.actor import Actor
 
-        good = shared.weights.copy()
-        wait_for(20)
-        shared.publish(good * 0.5)
-        wait_for(60)
-        bad = good.copy()
-        bad[3] = np.nan
-        shared.publish(bad)
+    class PublishingActor(Actor):
+        """The learner's publications at fixed transitions, from the loop's own thread (no timing)."""
 
-    report, control, transitions, _, layout = _actor(tiny_run, RecordingArm(RIG_C), minutes=0.08, during=publisher,
+        def _write_transition(self, *args) -> None:
+            super()._write_transition(*args)
+            n = int(self.control[S.C_TRANSITIONS])
+            if n == 1:
+                self.good = self.shared.weights.copy()
+            elif n == 20:
+                self.shared.publish(self.good * 0.5)
+            elif n == 60:
+                bad = self.good.copy()
+                bad[3] = np.nan
+                self.shared.publish(bad)
+
+    report, control, transitions, _, layout = _actor(tiny_run, RecordingArm(RIG_C), minutes=0.08, actor_class=PublishingActor,
                                                      episode_duration=1.0, eval_every=0)  # fmt: skip
     versions = transitions[:, layout.columns()["version"]]
     assert int(control[S.C_REJECTED_WEIGHTS]) == 1
