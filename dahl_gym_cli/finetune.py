@@ -33,7 +33,12 @@ def add_finetune_parser(sub) -> None:
     p.add_argument("--batch-size", type=int, default=None, help="default: the run's")
     p.add_argument("--learning-rate", type=float, default=None, help="default: the run's")
     p.add_argument("--sim-buffer", type=int, default=0, help="seed the replay buffer with N simulated transitions of the policy (default 0)")
-    p.add_argument("--eval-every", type=float, default=90.0, help="arm s between evaluation episodes on the paper trajectory (0: none; default 90)")
+    p.add_argument("--eval-every", type=float, default=90.0, help="arm s between evaluation episodes, plus one at the end (0: none; default 90)")
+    p.add_argument("--eval-reference", choices=("validation", "paper"), default="validation",
+                   help="what the evaluation episodes track: a fixed held-out validation reference (default) or the paper trajectory")
+    p.add_argument("--keep", choices=("best", "last"), default="best",
+                   help="the fine-tuned policy.npz: the weights of the best evaluation episode (default; needs the validation "
+                        "reference) or the last weights")
     p.add_argument("--checkpoint-every", type=float, default=150.0, help="arm s between checkpoints (default 150)")
     p.add_argument("--velocity-envelope", type=float, default=0.6, help="cut an episode when |w_d - qdot| > this, rad/s (default 0.6)")
     p.add_argument("--torque-envelope", type=float, default=1.5, help="cut an episode when |torque| > this x the torque limit (default 1.5)")
@@ -43,6 +48,8 @@ def add_finetune_parser(sub) -> None:
     p.add_argument("--learner-nice", type=int, default=5, help="the learner's OS niceness increment (default 5)")
     p.add_argument("--actor-cpus", default=None, metavar="N[,N]", help="pin the loop's process to these CPUs (e.g. 0, with `serve --cpu 0`)")
     p.add_argument("--learner-cpus", default=None, metavar="N[,N]", help="pin the learner to these CPUs (e.g. 1): it never competes with the loop")
+    p.add_argument("--actor-rt-priority", type=int, default=None, metavar="P",
+                   help="run the loop's process at SCHED_FIFO priority P (needs the privilege; below `serve --rt-priority`)")
     p.add_argument("--baselines", default="pd-dahl,pd-dahl+dob", help="controllers scored beside the policy ('' for none)")
     p.add_argument("--sim-scenario", default=None, metavar="NAME|FILE", help="also score before/after on this simulated rig")
     p.add_argument("--no-evaluate", action="store_true", help="skip the before/after trials")
@@ -67,12 +74,13 @@ def cmd_finetune(args: argparse.Namespace) -> int:
     config = FinetuneConfig(
         source=args.source, backend=args.backend, minutes=args.minutes, out=str(out), seed=args.seed, which=args.which,
         utd=args.utd, learning_starts=args.learning_starts, batch_size=args.batch_size, learning_rate=args.learning_rate,
-        sim_buffer=args.sim_buffer, eval_every=args.eval_every, checkpoint_every=args.checkpoint_every,
+        sim_buffer=args.sim_buffer, eval_every=args.eval_every, eval_reference=args.eval_reference, keep=args.keep,
+        checkpoint_every=args.checkpoint_every,
         velocity_envelope=args.velocity_envelope, torque_envelope=args.torque_envelope, quiet_every=args.quiet_every,
         quiet_for=args.quiet_for, sync_every=args.sync_every, learner_nice=args.learner_nice,
         baselines=[b for b in args.baselines.split(",") if b], sim_scenario=args.sim_scenario, evaluate=not args.no_evaluate,
         timeout=args.timeout, progress=not args.no_progress, actor_cpus=_cpus(args.actor_cpus, "--actor-cpus", InputError),
-        learner_cpus=_cpus(args.learner_cpus, "--learner-cpus", InputError),
+        learner_cpus=_cpus(args.learner_cpus, "--learner-cpus", InputError), actor_rt_priority=args.actor_rt_priority,
     )  # fmt: skip
     try:
         finetuner = Finetuner(config)
@@ -90,6 +98,9 @@ def cmd_finetune(args: argparse.Namespace) -> int:
         line["before_l2t"] = summary["before"]["policy"]["l2t"]
     if "after" in summary:
         line["after_l2t"] = summary["after"]["policy"]["l2t"]
+    kept = summary.get("kept") or {}
+    if kept.get("episode") is not None:
+        line["kept_arm_minutes"] = kept["arm_minutes"]
     line["misses_percent_learning_quiet"] = [summary["deadline_misses"]["learning"]["percent"], summary["deadline_misses"]["quiet"]["percent"]]
     print(f"dahl-gym finetune: {json.dumps(line, default=float)} -> {out}")
     if summary.get("error") and not summary.get("fault"):

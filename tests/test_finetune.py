@@ -4,6 +4,7 @@ a stalled learner against the real-time watchdog, Ctrl-C."""
 
 from __future__ import annotations
 
+import csv
 import json
 import signal
 import subprocess
@@ -136,6 +137,7 @@ def _actor(run, arm, minutes=0.05, actor_class=None, **changes):
     try:
         shared.publish(flatten(layers))
         report = (actor_class or Actor)(config, shared).run()
+        report["best"] = shared.best.copy() if shared.control[S.C_BEST_EPISODE] else None
         n = int(shared.control[S.C_TRANSITIONS])
         return report, shared.control.copy(), shared.transitions[:n].copy(), shared.episodes[: int(shared.control[S.C_EPISODES])].copy(), layout
     finally:
@@ -153,7 +155,9 @@ def test_episodes_follow_each_other_through_homing_without_teleport_and_never_wa
     assert report["fault"] is None and "error" not in report
     assert arm.resets == 1
     path = np.array(arm.q)
-    assert len(path) - 1 >= 0.2 * 60 / arm.dt  # the budget, in arm samples
+    # the budget, in arm samples: up to the last evaluation, started when an episode and a homing (4 s) no longer fit
+    assert (0.2 * 60 - 2.0 - 4.0) / arm.dt <= len(path) - 1 <= 0.2 * 60 / arm.dt + 100
+    assert episodes[-1, S.E_KIND] == S.EPISODE_EVAL
     assert np.max(np.abs(np.diff(path, axis=0))) < 5.0 * arm.dt  # |qdot| < 5 rad/s: no jump anywhere
     assert len(episodes) >= 3 and np.all(episodes[:, S.E_HOMING] > 0)
     assert set(episodes[:, S.E_KIND]) == {S.EPISODE_TRAIN, S.EPISODE_EVAL}
@@ -213,6 +217,70 @@ def test_weights_are_taken_at_action_boundaries_and_non_finite_ones_refused(tiny
     assert LivePolicy  # the class the actor acts with
 
 
+def test_evaluations_hold_their_weights_run_on_the_validation_reference_and_the_best_is_kept(tiny_run):
+    """Weights published in the middle of an evaluation act only from the next training
+    episode; every evaluation tracks the same fixed validation reference (not the paper
+    trajectory); the last episode is an evaluation of the final weights; the ``best`` block
+    holds the weights of the evaluation with the lowest L2_T."""
+    from agents.finetune import shared as S
+    from agents.finetune.actor import Actor
+
+    class MidEvaluationPublisher(Actor):
+        """Publishes a new (scaled) set 300 samples into every evaluation, from the loop's thread."""
+
+        def episode(self, arm, evaluation):
+            self.in_eval, self.k, self.tracked = evaluation, 0, None
+            if evaluation:
+                self.tracked = self.validation if self.eval_reference == "validation" else self.paper
+                self.seen.append(self.tracked[0].copy())
+            super().episode(arm, evaluation)
+
+        def _book(self, cur):
+            if getattr(self, "in_eval", False):
+                self.k += 1
+                if self.k == 300:
+                    flat = self.published[0] * (0.5 + 0.25 * len(self.published))
+                    self.published.append(flat)
+                    self.weights_of[self.shared.publish(flat)] = flat
+            return super()._book(cur)
+
+    MidEvaluationPublisher.seen, MidEvaluationPublisher.published, MidEvaluationPublisher.weights_of = [], [], {}
+    run_model = __import__("agents.training", fromlist=["ALGO_CLASSES"]).ALGO_CLASSES["sac"].load(tiny_run / "best_model.zip")
+    with __import__("torch").no_grad():
+        run_model.policy.actor.mu.weight.normal_()  # a policy that acts, so that the scaled sets differ
+    from agents.finetune.learner import actor_shapes, flatten
+
+    start = flatten(actor_shapes(run_model)[0])
+    MidEvaluationPublisher.published.append(start)
+    MidEvaluationPublisher.weights_of[2] = start
+
+    class Publisher(MidEvaluationPublisher):
+        def run(self):
+            self.shared.publish(start)  # version 2: the acting policy from the start
+            return super().run()
+
+    report, control, transitions, episodes, layout = _actor(tiny_run, RecordingArm(RIG_C), minutes=0.25, actor_class=Publisher,
+                                                            episode_duration=1.0, eval_every=2.5, homing_allowance=1.0)  # fmt: skip
+    assert report["fault"] is None and "error" not in report
+    evals = np.flatnonzero(episodes[:, S.E_KIND] == S.EPISODE_EVAL)
+    assert len(evals) >= 3 and evals[-1] == len(episodes) - 1  # the final weights are evaluated, last
+    seen = Publisher.seen
+    assert all(np.array_equal(seen[0], x) for x in seen)  # one fixed reference
+    from dahl_gym.envs.references import paper_reference
+
+    assert not np.allclose(seen[0][:, 0, :], paper_reference(1.0, 1e-3)[0])  # and not the paper trajectory
+    versions = transitions[:, layout.columns()["version"]]
+    for i in evals[:-1]:  # the set published inside evaluation i acts only after it
+        published = int(episodes[i, S.E_VERSION]) + 2
+        assert published in Publisher.weights_of
+        assert int(episodes[i + 1, S.E_VERSION]) == published  # the next episode acts with it (an evaluation too)
+        if episodes[i + 1, S.E_KIND] == S.EPISODE_TRAIN:
+            assert published in versions
+    best = evals[np.argmin(episodes[evals, S.E_L2T])]
+    assert int(control[S.C_BEST_EPISODE]) == best + 1
+    np.testing.assert_array_equal(report["best"], Publisher.weights_of[int(episodes[best, S.E_VERSION])])
+
+
 def test_the_live_policy_is_the_exported_policy_when_deterministic(tiny_run):
     from agents.finetune.actor import LivePolicy
     from agents.finetune.learner import actor_shapes, flatten
@@ -243,6 +311,9 @@ def test_the_live_policy_is_the_exported_policy_when_deterministic(tiny_run):
         (["{run}", "--backend", "sim", "--minutes", "1"], "--backend must be udp://"),
         (["{run}", "--backend", "udp://127.0.0.1:5005", "--minutes", "1", "--quiet-for", "200"], "--quiet-for"),
         (["{run}", "--backend", "udp://127.0.0.1:5005", "--minutes", "1", "--baselines", "pd-nothing"], "unknown controller"),
+        (["{run}", "--backend", "udp://127.0.0.1:5005", "--minutes", "1", "--eval-every", "0"], "--keep best chooses among"),
+        (["{run}", "--backend", "udp://127.0.0.1:5005", "--minutes", "1", "--eval-reference", "paper"], "the test"),
+        (["{run}", "--backend", "udp://127.0.0.1:5005", "--minutes", "1", "--actor-rt-priority", "0"], "SCHED_FIFO priority 1-99"),
     ],
 )
 def test_bad_input_exits_2_with_a_clear_message(argv, message, tiny_run, tmp_path, capsys):
@@ -315,8 +386,8 @@ def test_lockstep_fine_tuning_is_bit_for_bit_reproducible_under_a_seed(tiny_run,
     runs = []
     with ServerProcess(["--mode", "lockstep", "--scenario", str(RIG_C), "--lockstep-timeout", "60"]) as server:
         for name in ("a", "b"):
-            s = _finetune(tiny_run, server.uri, tmp_path / name, minutes=0.1, seed=5, learning_starts=50, eval_every=0,
-                          episode_duration=1.0, sync_every=10, timeout=30.0)  # fmt: skip
+            s = _finetune(tiny_run, server.uri, tmp_path / name, minutes=0.15, seed=5, learning_starts=50, eval_every=3.0,
+                          episode_duration=1.0, sync_every=10, timeout=30.0, homing_allowance=1.0)  # fmt: skip
             assert s["fault"] is None and s["error"] is None and s["mode"] == "lockstep" and s["gradient_steps"] > 0
             runs.append(s)
     assert runs[0]["transitions"] == runs[1]["transitions"] and runs[0]["gradient_steps"] == runs[1]["gradient_steps"]
@@ -328,7 +399,17 @@ def test_lockstep_fine_tuning_is_bit_for_bit_reproducible_under_a_seed(tiny_run,
         np.testing.assert_array_equal(x.numpy(), y.numpy())  # the critics too
     assert (tmp_path / "a" / "episodes.csv").read_text() == (tmp_path / "b" / "episodes.csv").read_text()
     start = load_policy(tmp_path / "a" / "policy_start.npz")
-    assert any(not np.array_equal(x, y) for x, y in zip(a.weights, start.weights))  # it did learn
+    last = load_policy(tmp_path / "a" / "policy_last.npz")
+    assert any(not np.array_equal(x, y) for x, y in zip(last.weights, start.weights))  # it did learn
+    # the kept policy: the weights of the best evaluation episode (validation reference), the last ones beside it
+    kept = runs[0]["kept"]
+    evals = [e for e in csv.DictReader(open(tmp_path / "a" / "episodes.csv")) if e["kind"] == "eval"]
+    assert kept["rule"] == "best" and kept["reference"] == "validation"
+    assert kept["l2t"] == min(float(e["l2t"]) for e in evals) and a.metadata["finetune"]["kept"]["episode"] == kept["episode"]
+    model_actor = ma.policy.actor.mu.weight.detach().numpy()
+    np.testing.assert_array_equal(last.weights[-1], model_actor)  # policy_last = final_model.zip's actor
+    if not kept["is_last_evaluation"]:
+        assert any(not np.array_equal(x, y) for x, y in zip(a.weights, last.weights))
 
 
 @pytest.mark.slow
@@ -338,7 +419,7 @@ def test_a_learner_that_stalls_for_1_s_does_not_trip_the_realtime_arm(tiny_run, 
     from dahl_gym.hardware.launch import ServerProcess
 
     with ServerProcess(["--scenario", str(RIG_C), "--watchdog", "100"]) as server:
-        s = _finetune(tiny_run, server.uri, tmp_path / "ft", minutes=0.12, learning_starts=50, eval_every=0, episode_duration=1.0,
+        s = _finetune(tiny_run, server.uri, tmp_path / "ft", minutes=0.12, learning_starts=50, eval_every=0, keep="last", episode_duration=1.0,
                       pause=(2.0, 1.0), quiet_for=0.0, timeout=10.0)  # fmt: skip
         state, fault = _status(server.uri)
     assert s["fault"] is None and s["error"] is None, s
@@ -359,7 +440,8 @@ def test_ctrl_c_leaves_the_arm_at_zero_torque_and_a_usable_checkpoint(tiny_run, 
     out = tmp_path / "ft"
     with ServerProcess(["--scenario", str(RIG_C), "--watchdog", "100"]) as server:
         cmd = [sys.executable, "-m", "dahl_gym_cli", "finetune", str(tiny_run), "--backend", server.uri, "--minutes", "5",
-               "--out", str(out), "--no-evaluate", "--no-progress", "--learning-starts", "50", "--timeout", "10", "--eval-every", "0"]  # fmt: skip
+               "--out", str(out), "--no-evaluate", "--no-progress", "--learning-starts", "50", "--timeout", "10", "--eval-every", "0",
+               "--keep", "last"]  # fmt: skip
         proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         deadline = time.monotonic() + 120
         while "session" not in server.stderr and time.monotonic() < deadline:

@@ -11,9 +11,14 @@ so that a run is reproducible bit for bit.
 
 The session is one armed episode of the arm side from the first reset (the arm at rest
 at the start pose) to the end: training episodes on the training references, an
-evaluation episode on the paper trajectory every ``eval_every`` s, and between any two a
-homing move back to the start pose (:class:`dahl_gym.hardware.homing.Homing`, under the
-baseline controller) until the arm is at rest. Nothing teleports; every sample is arm time.
+evaluation episode every ``eval_every`` s and one last one before the budget runs out (on
+a fixed validation reference, a held-out family draw no training episode uses, or on the
+paper trajectory; deterministic actions, the weights of its start held throughout), and
+between any two a homing move back to the start pose
+(:class:`dahl_gym.hardware.homing.Homing`, under the baseline controller) until the arm
+is at rest. Nothing teleports; every sample is arm time. The weights of the evaluation
+episode with the lowest L2_T so far are copied to the shared ``best`` block (the learner
+keeps them as the fine-tuned policy with ``keep="best"``).
 
 The safety envelope: a training episode whose measured velocity error exceeds
 ``velocity_envelope`` (rad/s, either joint) or whose commanded torque exceeds
@@ -41,6 +46,7 @@ from . import shared as S
 from ..controller import ResidualController
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # SB3's clamp of the squashed Gaussian's log-std
+VALIDATION_SEED = 20261217  # the fixed draw of the validation reference (the same for every session and seed)
 
 
 def _activation(name: str):
@@ -146,6 +152,9 @@ class Actor:
         self.start_pose = np.asarray(config["start_pose"], dtype=np.float64)
         self.budget = int(round(config["arm_seconds"] / self.dt))
         self.eval_every = int(round(config["eval_every"] / self.dt)) if config.get("eval_every") else 0
+        self.eval_reference = config.get("eval_reference", "paper")
+        self.validation_seed = int(config.get("validation_seed", VALIDATION_SEED))
+        self.best_l2t = math.inf
         self.sync_every = int(config.get("sync_every") or 0)
         self.cols = shared.layout.columns()
         self.row = np.zeros(shared.layout.t_width)
@@ -223,7 +232,9 @@ class Actor:
     def episode(self, arm, evaluation: bool) -> None:
         ctrl, pol, col, row = self.controller, self.policy, self.cols, self.row
         if evaluation:
-            w_tab, wdot_tab = self.paper
+            w_tab, wdot_tab = self.validation if self.eval_reference == "validation" else self.paper
+            if not self.sync:
+                self._load_weights()  # the newest weights, held for the whole evaluation
         else:
             w_tab, wdot_tab = self.references[self.train_episodes % len(self.references)]
             self.train_episodes += 1
@@ -255,10 +266,11 @@ class Actor:
             if k > 0 and cur.flags[0] & MEAS_HELD:
                 control.held_period(cur.applied_torque)
             if control.count[0] % period == 0:  # an action is due: take new weights first
-                if self.sync and not evaluation:
-                    self._barrier()
-                elif not self.sync:
-                    self._load_weights()
+                if not evaluation:  # an evaluation keeps the weights it started with
+                    if self.sync:
+                        self._barrier()
+                    else:
+                        self._load_weights()
             calls = pol.calls
             ctrl._step(w_tab[k], wdot_tab[k], cur.q, cur.qdot, out)
             if k >= steps and pol.calls == calls:  # the final observation, for the last transition
@@ -292,9 +304,13 @@ class Actor:
             arm.apply(out)
             cur = arm.current
         end = int(arm.current.sample[0])
+        value = float(l2t(errors[: k + 1], dt=self.dt)) if k > 0 else math.nan
+        if evaluation and k >= steps and value < self.best_l2t:  # a whole evaluation, the best so far: keep its weights
+            self.best_l2t = value
+            np.copyto(self.shared.best, pol.flat)
+            self.control[S.C_BEST_EPISODE] = self.episode_index + 1
         homing = 0 if self._stopping() else self.home(arm)
-        self._write_episode(S.EPISODE_EVAL if evaluation else S.EPISODE_TRAIN, start, end, float(l2t(errors[: k + 1], dt=self.dt)) if k > 0 else math.nan,
-                            cut, homing, misses)  # fmt: skip
+        self._write_episode(S.EPISODE_EVAL if evaluation else S.EPISODE_TRAIN, start, end, value, cut, homing, misses)
 
     def home(self, arm) -> int:
         """Bring the arm back to the start pose and wait until it is at rest; samples taken."""
@@ -329,6 +345,8 @@ class Actor:
         # observation kernel specialise again, ~7 ms, at the first episode of the other kind
         table = lambda a: np.array(a, dtype=np.float64)[:, None, :].copy()  # noqa: E731
         self.paper = tuple(table(a) for a in paper_reference(self.duration, self.dt))
+        rng = np.random.default_rng([self.validation_seed, 2])  # not the training stream ([seed, 1])
+        self.validation = tuple(table(a) for a in draw_reference(self.cfg["reference"], rng, self.duration, self.dt, self.torque_limit))
         count = int(math.ceil(self.budget * self.dt / self.duration)) + 1
         self.references = [
             tuple(table(a) for a in draw_reference(self.cfg["reference"], self.reference_rng, self.duration, self.dt, self.torque_limit))
@@ -374,11 +392,18 @@ class Actor:
             c[S.C_ACTOR_STATE] = S.ACTOR_RUNNING
             origin = int(arm.current.sample[0])
             self.home(arm)  # at rest at the start pose before the first episode (a real arm may not be)
+            # the last evaluation starts when one episode and its homing no longer fit: the final
+            # weights are evaluated too, within the budget
+            last_call = self.budget - self.steps - int(round(self.cfg.get("homing_allowance", 4.0) / self.dt))
             while not self._stopping() and int(arm.current.sample[0]) - origin < self.budget:
-                evaluation = self.eval_every > 0 and int(arm.current.sample[0]) - origin >= self.next_eval
+                elapsed = int(arm.current.sample[0]) - origin
+                final = self.eval_every > 0 and elapsed >= last_call
+                evaluation = final or (self.eval_every > 0 and elapsed >= self.next_eval)
                 if evaluation:
-                    self.next_eval += self.eval_every
+                    self.next_eval = elapsed + self.eval_every  # from this one's start: evaluations never chain
                 self.episode(arm, evaluation)
+                if final:
+                    break
             report["interrupted"] = self._stopping()
         except ArmFault as exc:
             report["fault"] = getattr(exc.fault, "name", str(exc.fault)).lower()
@@ -405,6 +430,12 @@ def run_actor(config: dict, layout: S.Layout, names: dict, conn) -> None:
             os.sched_setaffinity(0, set(config["cpus"]))
         except (OSError, ValueError):
             pass  # best effort: the run still works unpinned
+    if config.get("rt_priority") is not None:
+        from dahl_gym.hardware.server import set_realtime_priority
+
+        problem = set_realtime_priority(int(config["rt_priority"]))  # SCHED_FIFO: the loop before anything but the server
+        if problem:
+            print(f"dahl-gym finetune: warning: actor: {problem}", flush=True)
     shared = S.SharedState.attach(layout, names)
     report: dict = {}
     try:

@@ -42,13 +42,16 @@ OUTPUTS = """Output folder (``--out``)::
 
     config.json          what was run: the source run, the backend, the options, versions
     policy_start.npz     the simulation-trained policy (deterministic export) before fine-tuning
-    policy.npz           the fine-tuned policy (``dahl-gym export`` format; ``dahl-gym run --policy``)
+    policy.npz           the fine-tuned policy (``dahl-gym export`` format; ``dahl-gym run --policy``): with
+                         ``keep="best"`` the weights of the evaluation episode with the lowest L2_T on the
+                         validation reference, else the last weights
+    policy_last.npz      the last weights (``keep="best"`` only; final_model.zip holds them too)
     final_model.zip      the SB3 model at the end (also after Ctrl-C or a fault)
     checkpoints/         ft_<transitions>_steps.zip + .npz every ``checkpoint_every`` arm s; latest.json
     episodes.csv         one row per episode: kind, arm time, L2_T, cut, homing, misses, policy version
     summary.json         arm time, transitions, gradient steps, cuts, faults, deadline misses by window,
-                         L2_T before/after on the paper trajectory (and of the baselines)
-    curve.png            L2_T on the paper trajectory (evaluation episodes) against arm minutes
+                         L2_T before/after on the paper trajectory (and of the baselines), the kept episode
+    curve.png            L2_T of the evaluation episodes (validation reference or paper trajectory) against arm minutes
     tb/                  TensorBoard event files (if tensorboard is installed) and progress.csv
 """
 
@@ -74,7 +77,11 @@ class FinetuneConfig:
     sim_buffer: int = 0  # simulated transitions put in the buffer first
     reference: str = "family-heldout"
     episode_duration: float = 10.0  # s
-    eval_every: float = 90.0  # arm s between evaluation episodes on the paper trajectory (0: none)
+    eval_every: float = 90.0  # arm s between evaluation episodes (0: none), and one more at the end
+    eval_reference: str = "validation"  # the evaluation episodes' reference: "validation" (a fixed held-out draw) or "paper"
+    keep: str = "best"  # the fine-tuned policy: "best" (the evaluation episode with the lowest L2_T) or "last" (the final weights)
+    validation_seed: int = 20261217  # the validation reference's draw (the same for every run)
+    homing_allowance: float = 4.0  # arm s left for the homing after the final evaluation
     checkpoint_every: float = 150.0  # arm s
     velocity_envelope: float = 0.6  # rad/s, measured |w_d - qdot| of either joint
     torque_envelope: float = 1.5  # x the torque limit, |commanded torque|
@@ -85,6 +92,7 @@ class FinetuneConfig:
     learner_nice: int = 5
     actor_cpus: tuple | None = None  # pin the actor's process to these CPUs (e.g. (0,), beside `dahl-gym serve --cpu 0`)
     learner_cpus: tuple | None = None  # pin the learner to these CPUs (e.g. (1,)): it then never competes with the loop
+    actor_rt_priority: int | None = None  # SCHED_FIFO priority of the actor's process (below the server's --rt-priority)
     evaluate: bool = True
     baselines: list = field(default_factory=lambda: ["pd-dahl", "pd-dahl+dob"])
     sim_scenario: str | None = None
@@ -115,12 +123,24 @@ class FinetuneConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise FinetuneError(f"--{name.replace('_', '-')} must be a whole number >= 0, got {v!r}")
+        if self.actor_rt_priority is not None and (isinstance(self.actor_rt_priority, bool) or not isinstance(self.actor_rt_priority, int)
+                                                   or not 1 <= self.actor_rt_priority <= 99):  # fmt: skip
+            raise FinetuneError(f"--actor-rt-priority must be a SCHED_FIFO priority 1-99, got {self.actor_rt_priority!r}")
         for name in ("sync_every", "chunk"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise FinetuneError(f"--{name.replace('_', '-')} must be a whole number >= 1, got {v!r}")
         if not (isinstance(self.backend, str) and self.backend.startswith("udp://")):
             raise FinetuneError(f"--backend must be udp://HOST:PORT (a `dahl-gym serve` server), got {self.backend!r}")
+        if self.eval_reference not in ("validation", "paper"):
+            raise FinetuneError(f"--eval-reference must be validation or paper, got {self.eval_reference!r}")
+        if self.keep not in ("best", "last"):
+            raise FinetuneError(f"--keep must be best or last, got {self.keep!r}")
+        if self.keep == "best" and self.eval_every == 0:
+            raise FinetuneError("--keep best chooses among the evaluation episodes; it needs --eval-every > 0 (or pass --keep last)")
+        if self.keep == "best" and self.eval_reference == "paper":
+            raise FinetuneError("--keep best with --eval-reference paper would choose the policy on the paper trajectory, the "
+                                "test; evaluate on the validation reference (default) or pass --keep last")  # fmt: skip
         if self.which not in ("best", "final", "latest") and not str(self.which).endswith(".zip"):
             raise FinetuneError(f"--which must be best, final, latest or a model .zip, got {self.which!r}")
 
@@ -186,6 +206,21 @@ def flatten(layers) -> np.ndarray:
         return torch.cat([t.detach().reshape(-1) for m in layers for t in (m.weight, m.bias)]).float().cpu().numpy()
 
 
+def unflatten(layers, flat: np.ndarray) -> None:
+    """Copy ``flat`` (the :func:`flatten` order) into the layers' weights and biases."""
+    import torch
+
+    at = 0
+    with torch.no_grad():
+        for m in layers:
+            for t in (m.weight, m.bias):
+                n = t.numel()
+                t.copy_(torch.from_numpy(np.asarray(flat[at : at + n], dtype=np.float32)).reshape(t.shape))
+                at += n
+    if at != len(flat):
+        raise ValueError(f"{len(flat)} weights for layers that hold {at}")
+
+
 def evaluate_controllers(controllers: dict, backend, sim_scenario=None, timeout: float = 2.0) -> dict:
     """L2_T (rad/s) of each controller on the paper trajectory: on ``backend`` (the standard
     trial from rest at q = 0, ``run_trial``) and, with ``sim_scenario``, on that simulated rig."""
@@ -216,9 +251,10 @@ def actor_config(cfg: FinetuneConfig, meta: dict, shapes: list, activation: str,
     return {
         "backend": cfg.backend, "timeout": cfg.timeout, "metadata": meta, "shapes": shapes, "activation": activation,
         "seed": cfg.seed, "arm_seconds": cfg.minutes * 60.0, "episode_duration": cfg.episode_duration,
-        "reference": cfg.reference, "eval_every": cfg.eval_every, "velocity_envelope": cfg.velocity_envelope,
+        "reference": cfg.reference, "eval_every": cfg.eval_every, "eval_reference": cfg.eval_reference,
+        "validation_seed": cfg.validation_seed, "homing_allowance": cfg.homing_allowance, "velocity_envelope": cfg.velocity_envelope,
         "torque_envelope": cfg.torque_envelope, "torque_penalty": torque_penalty, "start_pose": list(cfg.start_pose),
-        "arm_seed": cfg.arm_seed, "sync_every": cfg.sync_every, "cpus": list(cfg.actor_cpus) if cfg.actor_cpus else None,
+        "arm_seed": cfg.arm_seed, "sync_every": cfg.sync_every, "cpus": list(cfg.actor_cpus) if cfg.actor_cpus else None, "rt_priority": cfg.actor_rt_priority,
     }  # fmt: skip
 
 
@@ -343,16 +379,21 @@ class Finetuner:
                 actor.join(5.0)
             signal.signal(signal.SIGINT, previous)
             self._drain(shared, buffer, stats, reward_scale, until=None)
-            final = self._save(model, meta, layers, stats, final=True)
             episodes = self._episodes(shared, period)
             control = shared.control.copy()
+            best = shared.best.copy() if control[S.C_BEST_EPISODE] > 0 else None
+            final = self._save(model, meta, layers, stats, final=True, kept=self._kept(episodes, control, best))
             shared.close()
         summary.update(self._summarize(stats, control, report, episodes))
         summary["final_model"] = str(final)
+        summary["kept"] = self._kept_info
         if cfg.evaluate and not summary.get("fault") and not report.get("error"):
             from ..policy_io import load_policy
 
-            summary["after"] = self._evaluate({"policy": ResidualController(load_policy(out / "policy.npz"))}, with_baselines=False)
+            kept = {"policy": ResidualController(load_policy(out / "policy.npz"))}
+            if (out / "policy_last.npz").is_file():  # what keeping the best bought: the last weights too
+                kept["last"] = ResidualController(load_policy(out / "policy_last.npz"))
+            summary["after"] = self._evaluate(kept, with_baselines=False)
             summary["after"].update({k: v for k, v in summary.get("before", {}).items() if k != "policy"})
             b, a = summary["before"]["policy"]["l2t"], summary["after"]["policy"]["l2t"]
             summary["change_percent"] = 100.0 * (a / b - 1.0)
@@ -545,7 +586,21 @@ class Finetuner:
             logger.record("eval/paper_l2t", last)
         logger.dump(step=stats.added)
 
-    def _save(self, model, meta, layers, stats, final: bool) -> Path:
+    def _kept(self, episodes: list, control, best) -> np.ndarray | None:
+        """The weights to export as the fine-tuned policy (None: the last ones); sets
+        ``_kept_info`` (which episode, its arm time and L2_T, for the summary)."""
+        self._kept_info = {"rule": self.cfg.keep, "reference": self.cfg.eval_reference}
+        index = int(control[S.C_BEST_EPISODE]) - 1
+        if self.cfg.keep != "best" or best is None or not 0 <= index < len(episodes):
+            self._kept_info["episode"] = None  # the last weights (nothing was evaluated whole, or --keep last)
+            return None
+        e = episodes[index]
+        last_eval = max(i for i, x in enumerate(episodes) if x["kind"] == "eval")
+        self._kept_info.update({"episode": index, "arm_minutes": e["end_min"], "l2t": e["l2t"], "version": e["version"],
+                                "is_last_evaluation": index == last_eval})  # fmt: skip
+        return best
+
+    def _save(self, model, meta, layers, stats, final: bool, kept: np.ndarray | None = None) -> Path:
         from ..training import policy_from_model
 
         out = self.out
@@ -554,8 +609,18 @@ class Finetuner:
         policy = policy_from_model(model, metadata=meta)
         if final:
             path = out / "final_model.zip"
-            model.save(path)
-            policy.save(out / "policy.npz")
+            model.save(path)  # the last weights and critics: what a further fine-tuning continues from
+            if kept is None:
+                policy.save(out / "policy.npz")
+                return path
+            policy.save(out / "policy_last.npz")
+            last = flatten(layers)
+            unflatten(layers, kept)
+            try:
+                meta["finetune"]["kept"] = dict(self._kept_info)
+                policy_from_model(model, metadata=meta).save(out / "policy.npz")
+            finally:
+                unflatten(layers, last)
             return path
         name = f"ft_{stats.added}_steps"
         model.save(out / "checkpoints" / f"{name}.zip")

@@ -1,10 +1,11 @@
 """The fine-tuning runs' table and learning curve: ``python -m agents.finetune.report RUN [RUN ...] --out curve.png``.
 
 Each run folder is a ``dahl-gym finetune --out`` folder (summary.json, episodes.csv). The
-curve is L2_T on the paper trajectory of the evaluation episodes on the arm (the policy's
-deterministic action, the arm warm and homed, not the cold standard trial) against arm
-minutes, one line per run, with the standard-trial levels before and after (markers at 0
-and at the end) and the baselines' levels.
+curve is L2_T of the evaluation episodes on the arm (the policy's deterministic action with
+fixed weights, the arm warm and homed: on the validation reference, or on the paper
+trajectory with ``--eval-reference paper``) against arm minutes, one line per run, a star
+at the episode whose weights were kept; beside it, the standard trials on the paper
+trajectory before and after (markers at 0 and at the end) and the baselines' levels.
 """
 
 from __future__ import annotations
@@ -39,7 +40,9 @@ def plot_runs(paths, out) -> Path:
     import matplotlib.pyplot as plt
 
     runs = [load_run(p) for p in paths]
-    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    references = {r["summary"].get("kept", {}).get("reference", "paper") for r in runs}
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), gridspec_kw={"width_ratios": [3, 2]})
+    ax, ax_test = axes
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for i, run in enumerate(runs):
         color = colors[i % len(colors)]
@@ -48,21 +51,32 @@ def plot_runs(paths, out) -> Path:
         if ev:
             ax.plot(*zip(*ev), "-o", ms=3, color=color, label=label)
         s = run["summary"]
+        kept = s.get("kept") or {}
+        if kept.get("episode") is not None:
+            ax.plot([kept["arm_minutes"]], [kept["l2t"]], "*", color=color, ms=13, mec="k", mew=0.6)
         if "before" in s:
-            ax.plot([0], [s["before"]["policy"]["l2t"]], "s", color=color, mfc="none", ms=7)
+            ax_test.plot([0], [s["before"]["policy"]["l2t"]], "s", color=color, mfc="none", ms=7)
         if "after" in s:
-            ax.plot([s.get("arm_minutes", 0)], [s["after"]["policy"]["l2t"]], "D", color=color, ms=6)
+            x = s.get("arm_minutes", 0)
+            ax_test.plot([0, x], [s["before"]["policy"]["l2t"], s["after"]["policy"]["l2t"]], "-", color=color, lw=0.8)
+            ax_test.plot([x], [s["after"]["policy"]["l2t"]], "D", color=color, ms=6, label=run["path"].name)
     levels = next((r["summary"]["before"] for r in runs if len(r["summary"].get("before", {})) > 1), {})
-    for j, name in enumerate(k for k in levels if k != "policy"):
-        ax.axhline(levels[name]["l2t"], ls="--", lw=1, color="0.3" if j == 0 else "0.6", label=f"{name} (standard trial)")
+    for j, name in enumerate(k for k in levels if k != "policy" and k != "last"):
+        ax_test.axhline(levels[name]["l2t"], ls="--", lw=1, color="0.3" if j == 0 else "0.6", label=name)
     befores = [r["summary"]["before"]["policy"]["l2t"] for r in runs if "before" in r["summary"]]
     if befores:
-        ax.axhline(0.7 * float(np.mean(befores)), ls=":", lw=1, color="tab:red", label="target: -30 % of the sim-only policy")
+        ax_test.axhline(0.7 * float(np.mean(befores)), ls=":", lw=1, color="tab:red", label="-30 % of the sim-only mean")
+    where = " / ".join(sorted("the validation reference" if r == "validation" else "the paper trajectory" for r in references))
     ax.set_xlabel("arm time (min): episodes, homing and evaluations")
-    ax.set_ylabel("L2_T on the paper trajectory (rad/s)")
-    ax.set_title("Fine-tuning on the arm (squares: before, diamonds: after, standard trials)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="upper right")
+    ax.set_ylabel(f"L2_T on {where} (rad/s)")
+    ax.set_title("Evaluation episodes while fine-tuning (star: kept)", fontsize=10)
+    ax_test.set_xlabel("arm time (min)")
+    ax_test.set_ylabel("L2_T on the paper trajectory (rad/s)")
+    ax_test.set_title("Standard trials: before (square), after (diamond)", fontsize=10)
+    for a in axes:
+        a.grid(alpha=0.3)
+        if a.get_legend_handles_labels()[0]:
+            a.legend(fontsize=7, loc="best", framealpha=0.8)
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -80,8 +94,8 @@ def table(paths) -> str:
     get = lambda d, k, f="l2t": d.get(k, {}).get(f, nan)  # noqa: E731
     pct = lambda a, b: 100.0 * (a / b - 1.0) if b == b and a == a and b else nan  # noqa: E731
     lines = [
-        "| run | L2_T before (rad/s) | after | change | sim before | sim after | sim change | arm min (homing) | transitions | gradient steps | cuts | faults | misses learning / quiet (%) | ratio |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|",
+        "| run | L2_T before (rad/s) | after | change | sim before | sim after | sim change | kept at min (last weights: after, sim) | arm min (homing) | transitions | gradient steps | cuts | faults | misses learning / quiet (%) | ratio |",
+        "|---|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|---|---:|---:|",
     ]
     for p, s in zip(paths, runs):
         before, after = s.get("before", {}), s.get("after", {})
@@ -89,8 +103,13 @@ def table(paths) -> str:
         ratio = dm.get("ratio")
         b, a = get(before, "policy"), get(after, "policy")
         sb, sa = get(before, "policy", "sim_l2t"), get(after, "policy", "sim_l2t")
+        kept = s.get("kept") or {}
+        if kept.get("episode") is None:
+            where = "last"
+        else:
+            where = f"{kept['arm_minutes']:.2f} ({get(after, 'last'):.5f}, {get(after, 'last', 'sim_l2t'):.5f})"
         lines.append(
-            f"| {Path(p).name} | {b:.5f} | {a:.5f} | {pct(a, b):+.1f} % | {sb:.5f} | {sa:.5f} | {pct(sa, sb):+.1f} % | "
+            f"| {Path(p).name} | {b:.5f} | {a:.5f} | {pct(a, b):+.1f} % | {sb:.5f} | {sa:.5f} | {pct(sa, sb):+.1f} % | {where} | "
             f"{s.get('arm_minutes', nan):.2f} ({s.get('homing_minutes', nan):.2f}) | {s.get('transitions')} | {s.get('gradient_steps')} | "
             f"{s.get('cuts')} | {s.get('fault') or 'none'} | {dm.get('learning', {}).get('percent', nan):.3f} / "
             f"{dm.get('quiet', {}).get('percent', nan):.3f} | {'n/a' if ratio is None else f'{ratio:.2f}'} |"
@@ -98,7 +117,7 @@ def table(paths) -> str:
     levels = next((r["before"] for r in runs if len(r.get("before", {})) > 1), {})
     if levels:
         lines += ["", "| baseline | L2_T (rad/s), emulator | simulated rig |", "|---|---:|---:|"]
-        lines += [f"| {k} | {v['l2t']:.5f} | {v.get('sim_l2t', nan):.5f} |" for k, v in levels.items() if k != "policy"]
+        lines += [f"| {k} | {v['l2t']:.5f} | {v.get('sim_l2t', nan):.5f} |" for k, v in levels.items() if k not in ("policy", "last")]
     return "\n".join(lines)
 
 

@@ -9,11 +9,14 @@ Layouts (float64 unless said):
 * ``transitions`` (capacity, T_WIDTH): obs, action, reward (unscaled), next_obs,
   terminated, cut (the safety envelope ended the episode here), episode index, arm
   sample at the end of the step, the policy version that acted.
-* ``episodes`` (capacity, E_WIDTH): kind (0 training, 1 evaluation on the paper
-  trajectory), arm samples at start and end, L2_T (rad/s, on the truth if the arm knows
-  it), cut, homing samples after it, deadline misses in it, the policy version at its end.
+* ``episodes`` (capacity, E_WIDTH): kind (0 training, 1 evaluation: on the validation
+  reference or the paper trajectory, weights fixed), arm samples at start and end, L2_T
+  (rad/s, on the truth if the arm knows it), cut, homing samples after it, deadline misses
+  in it, the policy version at its end (an evaluation's: the one it ran).
 * ``control`` (C_SIZE,) int64: counters and flags (the ``C_*`` indices).
 * ``weights`` (n,) float32: the actor's parameters, flattened (:func:`actor_layout`).
+* ``best`` (n,) float32: the weights of the best evaluation episode so far (lowest L2_T;
+  written by the actor at that episode's end, ``control[C_BEST_EPISODE]`` names it).
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ import numpy as np
 C_TRANSITIONS, C_EPISODES, C_ARM_SAMPLE, C_ACTOR_STATE, C_STOP, C_VERSION, C_LEARNER, C_ACK = range(8)
 C_PERIODS_LEARNING, C_MISSES_LEARNING, C_PERIODS_QUIET, C_MISSES_QUIET, C_PERIODS_OTHER, C_MISSES_OTHER = range(8, 14)
 C_CUTS, C_HOMING_SAMPLES, C_FAULT, C_MODE, C_REJECTED_WEIGHTS, C_SKIPPED = range(14, 20)
+C_BEST_EPISODE = 20  # 1 + the index of the evaluation episode whose weights ``best`` holds (0: none yet)
 C_SIZE = 24
 
 # actor states
@@ -71,13 +75,14 @@ class SharedState:
         self._owner = owner
         self.control = np.ndarray((C_SIZE,), dtype=np.int64, buffer=blocks["control"].buf)
         self.weights = np.ndarray((layout.n_weights,), dtype=np.float32, buffer=blocks["weights"].buf)
+        self.best = np.ndarray((layout.n_weights,), dtype=np.float32, buffer=blocks["best"].buf)
         self.transitions = np.ndarray((layout.capacity, layout.t_width), dtype=np.float64, buffer=blocks["transitions"].buf)
         self.episodes = np.ndarray((layout.episode_capacity, E_WIDTH), dtype=np.float64, buffer=blocks["episodes"].buf)
 
     @classmethod
     def create(cls, layout: Layout) -> "SharedState":
         sizes = {
-            "control": C_SIZE * 8, "weights": max(layout.n_weights, 1) * 4,
+            "control": C_SIZE * 8, "weights": max(layout.n_weights, 1) * 4, "best": max(layout.n_weights, 1) * 4,
             "transitions": layout.capacity * layout.t_width * 8, "episodes": layout.episode_capacity * E_WIDTH * 8,
         }  # fmt: skip
         blocks = {}
@@ -122,7 +127,7 @@ class SharedState:
         return before if int(c[C_VERSION]) == before else -1
 
     def close(self) -> None:
-        for name in ("control", "weights", "transitions", "episodes"):
+        for name in ("control", "weights", "best", "transitions", "episodes"):
             setattr(self, name, None)
         for b in self._blocks.values():
             b.close()
