@@ -71,6 +71,21 @@ def test_homing_brings_a_displaced_arm_to_rest_at_the_start_pose_within_the_limi
     assert int(arm.current.sample[0]) == result.samples  # every sample of the move is arm time
 
 
+def test_homing_that_ends_within_the_position_tolerance_but_not_still_ends_unsettled_at_the_timeout():
+    """A limit cycle of a few mrad around the pose (here: a rest velocity no arm meets)
+    does not end the session: the homing stops at the settle timeout, flagged."""
+    arm = open_arm(str(RIG_C))
+    arm.reset(q0=(0.3, 0.0), seed=0)
+    limits = HomingLimits(rest_velocity=1e-12, position_tolerance=0.05, settle_timeout=0.3)
+    result = home(arm, make_controller("pd-dahl"), (0.0, 0.0), limits)
+    assert not result.settled
+    assert np.all(np.abs(result.q) <= 0.05)
+    move = int(round(limits.duration((0.3, 0.0)) / arm.dt))
+    assert result.samples == pytest.approx(move + 300, abs=2)
+    settled = home(arm, make_controller("pd-dahl"), (0.0, 0.0))
+    assert settled.settled
+
+
 def test_homing_that_cannot_settle_raises():
     arm = open_arm(str(RIG_C))
     arm.reset(q0=(0.3, 0.0), seed=0)

@@ -327,6 +327,8 @@ class Actor:
             arm.apply(out)
             cur = arm.current
         self.control[S.C_HOMING_SAMPLES] += homing.samples
+        if homing.done and not homing.settled:
+            self.control[S.C_UNSETTLED] += 1
         return homing.samples
 
     def _write_episode(self, kind, start, end, value, cut, homing, misses) -> None:

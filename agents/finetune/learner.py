@@ -653,6 +653,7 @@ class Finetuner:
             "episodes": len(episodes),
             "cuts": int(c[S.C_CUTS]),
             "homing_minutes": int(c[S.C_HOMING_SAMPLES]) / 60000.0,
+            "homing_unsettled": int(c[S.C_UNSETTLED]),
             "rejected_weights": int(c[S.C_REJECTED_WEIGHTS]),
             "mode": {S.MODE_REALTIME: "realtime", S.MODE_LOCKSTEP: "lockstep"}.get(int(c[S.C_MODE]), "unknown"),
             "deadline_misses": {

@@ -30,7 +30,7 @@ import numpy as np
 C_TRANSITIONS, C_EPISODES, C_ARM_SAMPLE, C_ACTOR_STATE, C_STOP, C_VERSION, C_LEARNER, C_ACK = range(8)
 C_PERIODS_LEARNING, C_MISSES_LEARNING, C_PERIODS_QUIET, C_MISSES_QUIET, C_PERIODS_OTHER, C_MISSES_OTHER = range(8, 14)
 C_CUTS, C_HOMING_SAMPLES, C_FAULT, C_MODE, C_REJECTED_WEIGHTS, C_SKIPPED = range(14, 20)
-C_BEST_EPISODE = 20  # 1 + the index of the evaluation episode whose weights ``best`` holds (0: none yet)
+C_BEST_EPISODE, C_UNSETTLED = 20, 21  # C_BEST_EPISODE: 1 + the index of the evaluation episode whose weights ``best`` holds (0: none yet); C_UNSETTLED: homings ended unsettled
 C_SIZE = 24
 
 # actor states

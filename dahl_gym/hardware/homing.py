@@ -39,7 +39,11 @@ class HomingLimits:
     rest_velocity: rad/s, |measured qdot| at rest, low-passed over ``rest_filter`` s (the
     encoders' velocity noise must not keep a resting arm "moving"). rest_time: s the arm
     must stay at rest.
-    settle_timeout: s after the move to reach rest, else :class:`HomingError`.
+    settle_timeout: s after the move to reach rest. If by then the arm is within
+    ``position_tolerance`` but has not stayed still for ``rest_time`` (a stick-slip limit
+    cycle of a few mrad around the pose, which friction and the baseline's integrator can
+    keep up), the homing ends there with ``settled`` False; outside the tolerance it
+    raises :class:`HomingError`.
     """
 
     max_velocity: float = 1.5  # rad/s
@@ -89,8 +93,9 @@ class Homing:
     object's own, overwritten each call) for the baseline controller and advances;
     ``done`` turns True once the arm has stayed at rest at the target for ``rest_time``
     (that sample is no longer the move's: do not command it). ``samples`` counts the
-    samples the move commanded. :class:`HomingError` after the
-    settle timeout.
+    samples the move commanded; ``settled`` says whether the arm was found at rest (False:
+    the settle timeout ended it within the position tolerance). :class:`HomingError` after
+    the settle timeout outside the position tolerance.
     """
 
     def __init__(self, limits: HomingLimits = HomingLimits(), dt: float = 1e-3) -> None:
@@ -99,6 +104,7 @@ class Homing:
         self.w_d, self.wdot_d = np.zeros((1, 2)), np.zeros((1, 2))
         self.target = np.zeros(2)
         self.done = True
+        self.settled = True
         self.samples = 0
 
     def start(self, q, target) -> float:
@@ -117,6 +123,7 @@ class Homing:
         self._alpha = 1.0 if self.limits.rest_filter == 0 else -math.expm1(-self.dt / self.limits.rest_filter)
         self.samples = 0
         self.done = False
+        self.settled = False
         return duration
 
     def reference(self, q, qdot) -> tuple[np.ndarray, np.ndarray]:
@@ -135,11 +142,13 @@ class Homing:
             at_rest = np.all(np.abs(q - self.target) <= lim.position_tolerance) and np.all(np.abs(self._speed) <= lim.rest_velocity)
             self._rest = self._rest + 1 if at_rest else 0
             if self._rest > self._rest_needed:
-                self.done = True
+                self.done = self.settled = True
+            elif k >= self._timeout and np.all(np.abs(q - self.target) <= lim.position_tolerance):
+                self.done = True  # at the pose, not still: a limit cycle within the tolerance ends the homing unsettled
             elif k >= self._timeout:
                 raise HomingError(
                     f"the arm did not settle at {self.target.tolist()} rad within {lim.settle_timeout} s after the move "
-                    f"(q = {q.tolist()} rad, qdot = {qdot.tolist()} rad/s)"
+                    f"and is outside the position tolerance {lim.position_tolerance} rad (q = {q.tolist()} rad, qdot = {qdot.tolist()} rad/s)"
                 )
         np.clip(self.w_d, -lim.max_velocity, lim.max_velocity, out=self.w_d)
         if not self.done:  # this sample is commanded by the move (the one that finds the arm at rest is not)
@@ -150,13 +159,15 @@ class Homing:
 @dataclass(frozen=True)
 class HomingResult:
     """What :func:`home` did: samples taken (the arm time is ``samples * dt``), the final
-    measured q, qdot (2,) and the peak |commanded torque| (2,) Nm and |qdot| (2,) rad/s."""
+    measured q, qdot (2,) and the peak |commanded torque| (2,) Nm and |qdot| (2,) rad/s;
+    ``settled``: found at rest (False: ended by the settle timeout within the tolerance)."""
 
     samples: int
     q: np.ndarray
     qdot: np.ndarray
     peak_torque: np.ndarray
     peak_velocity: np.ndarray
+    settled: bool = True
 
 
 def home(arm, controller, target=(0.0, 0.0), limits: HomingLimits = HomingLimits()) -> HomingResult:
@@ -181,4 +192,4 @@ def home(arm, controller, target=(0.0, 0.0), limits: HomingLimits = HomingLimits
         arm.apply(out)
         cur = arm.current
         np.maximum(peak_velocity, np.abs(cur.qdot[0]), out=peak_velocity)
-    return HomingResult(homing.samples, cur.q[0].copy(), cur.qdot[0].copy(), peak_torque, peak_velocity)
+    return HomingResult(homing.samples, cur.q[0].copy(), cur.qdot[0].copy(), peak_torque, peak_velocity, homing.settled)
