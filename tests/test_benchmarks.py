@@ -117,3 +117,33 @@ def test_workloads_have_the_documented_shapes():
 def test_reproduce_cold_and_warm_run():
     times = speed.reproduce_times(quick=False)
     assert set(times) == {"cold", "warm"}
+
+
+def test_steal_table_puts_the_host_steal_time_in_the_episodes_that_missed(tmp_path, capsys):
+    """benchmarks.steal: a synthetic steal log and run folder (checkpoints every 10 arm s),
+    40 ms of steal inside the one episode with a miss burst."""
+    import json
+    import os
+
+    from benchmarks import steal
+
+    run = tmp_path / "ft" / "s0"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps({"checkpoint_every": 10.0}))
+    start = 1_000_000.0
+    for k in (1, 2, 3):
+        f = run / "checkpoints" / f"ft_{k}_steps.zip"
+        f.write_text("")
+        os.utime(f, (start + 10.0 * k, start + 10.0 * k))
+    rows = ["kind,start_min,end_min,l2t,cut,homing_s,misses,version"]
+    rows += [f"train,{a / 60},{(a + 8) / 60},0.1,False,1.0,{m},2" for a, m in ((0, 2), (10, 90), (20, 1))]
+    (run / "episodes.csv").write_text("\n".join(rows) + "\n")
+    lines, ticks = [], 0
+    for i in range(40):
+        ticks += 4 if i == 14 else 0  # 4 ticks (40 ms) in the second that ends at arm s 14
+        lines.append(f"{start + i} cpu0 {ticks} 0 cpu1 0 0")
+    (tmp_path / "steal.log").write_text("\n".join(lines) + "\n")
+    assert steal.main(["finetune", str(run), "--log", str(tmp_path / "steal.log")]) == 0
+    row = capsys.readouterr().out.strip().splitlines()[-1]
+    assert row == "| ft/s0 | 1 | 40.0 | 2 | 0.0 | 0.04 |"
+    assert steal.main(["finetune", str(run), "--log", str(tmp_path / "steal.log"), "--cpu", "3"]) == 2
