@@ -71,7 +71,8 @@ def plot_runs(paths, out) -> Path:
     ax.set_ylabel(f"L2_T on {where} (rad/s)")
     ax.set_title("Evaluation episodes while fine-tuning (star: kept)", fontsize=10)
     ax_test.set_xlabel("arm time (min)")
-    ax_test.set_ylabel("L2_T on the paper trajectory (rad/s)")
+    ax_test.set_yscale("log")  # pd-dahl sits 2-6x above the rest
+    ax_test.set_ylabel("L2_T on the paper trajectory (rad/s, log)")
     ax_test.set_title("Standard trials: before (square), after (diamond)", fontsize=10)
     for a in axes:
         a.grid(alpha=0.3)
