@@ -153,7 +153,7 @@ class Actor:
         self.budget = int(round(config["arm_seconds"] / self.dt))
         self.eval_every = int(round(config["eval_every"] / self.dt)) if config.get("eval_every") else 0
         self.eval_reference = config.get("eval_reference", "paper")
-        self.validation_seed = int(config.get("validation_seed", VALIDATION_SEED))
+        self.validation_seed = int(config["validation_seed"])
         self.best_l2t = math.inf
         self.sync_every = int(config.get("sync_every") or 0)
         self.cols = shared.layout.columns()
@@ -396,7 +396,7 @@ class Actor:
             self.home(arm)  # at rest at the start pose before the first episode (a real arm may not be)
             # the last evaluation starts when one episode and its homing no longer fit: the final
             # weights are evaluated too, within the budget
-            last_call = self.budget - self.steps - int(round(self.cfg.get("homing_allowance", 4.0) / self.dt))
+            last_call = self.budget - self.steps - int(round(self.cfg["homing_allowance"] / self.dt))
             while not self._stopping() and int(arm.current.sample[0]) - origin < self.budget:
                 elapsed = int(arm.current.sample[0]) - origin
                 final = self.eval_every > 0 and elapsed >= last_call

@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from . import shared as S
+from .actor import VALIDATION_SEED
 
 OUTPUTS = """Output folder (``--out``)::
 
@@ -80,7 +81,7 @@ class FinetuneConfig:
     eval_every: float = 90.0  # arm s between evaluation episodes (0: none), and one more at the end
     eval_reference: str = "validation"  # the evaluation episodes' reference: "validation" (a fixed held-out draw) or "paper"
     keep: str = "best"  # the fine-tuned policy: "best" (the evaluation episode with the lowest L2_T) or "last" (the final weights)
-    validation_seed: int = 20261217  # the validation reference's draw (the same for every run)
+    validation_seed: int = VALIDATION_SEED  # the validation reference's draw (the same for every run)
     homing_allowance: float = 4.0  # arm s left for the homing after the final evaluation
     checkpoint_every: float = 150.0  # arm s
     velocity_envelope: float = 0.6  # rad/s, measured |w_d - qdot| of either joint
