@@ -706,6 +706,7 @@ class Trainer:
         self._stop = None  # the run's StopCallback: the overhead is not charged to the budget
         self.selects_by_ratio = isinstance(eval_scenario, str) and "," in eval_scenario
         self._best_key = math.inf
+        self._best_record: dict = {}
         self._start = time.perf_counter()
 
     # --- pieces -------------------------------------------------------------------------
@@ -743,7 +744,7 @@ class Trainer:
         first = not self.evaluations
         if first:
             self._record_levels()
-        l2ts = episode_l2ts(self._eval_venv, EVAL_SEED, policy)
+        l2ts, dtaus = episode_scores(self._eval_venv, EVAL_SEED, policy)
         value = float(np.mean(l2ts))
         now = self.elapsed_before + time.perf_counter() - self._start
         record = {"steps": int(model.num_timesteps), "time_s": round(now, 2), "l2t": value, "l2t_rows": l2ts,
@@ -751,6 +752,12 @@ class Trainer:
         # Against the fresh policy (= the baseline) on the same rows: the mean ratio per row.
         base_rows = self.evaluations[0]["l2t_rows"] if self.evaluations else l2ts
         record["ratio"] = float(np.mean([a / b for a, b in zip(l2ts, base_rows)]))
+        # The torque's smoothness on the same rows: dtau RMS per row and joint (Nm per 1 ms
+        # sample) and its mean ratio to the baseline's per joint (the chatter a policy adds).
+        base_dtau = self.evaluations[0]["dtau_rows"] if self.evaluations else dtaus
+        record["dtau_rows"] = dtaus
+        record["dtau_ratio"] = [float(np.mean([a[j] / b[j] for a, b in zip(dtaus, base_dtau) if b[j] > 0] or [1.0]))
+                                for j in range(2)]  # fmt: skip
         if first:
             record.update(self._levels)
         self.evaluations.append(record)
@@ -763,6 +770,7 @@ class Trainer:
         if self.best_l2t is None or record[key] < self._best_key:
             self._best_key = record[key]
             self.best_l2t = value
+            self._best_record = record
             model.save(self.run_dir / "best_model.zip")
             if norm is not None:
                 norm.save(str(self.run_dir / "best_vecnormalize.pkl"))
@@ -881,6 +889,7 @@ class Trainer:
                 key = "ratio" if self.selects_by_ratio else "l2t"
                 best = min(self.evaluations, key=lambda e: e.get(key, e["l2t"]))
                 self.best_l2t, self._best_key = best["l2t"], best.get(key, best["l2t"])
+                self._best_record = best
         self._log(f"resumed from {path} at step {model.num_timesteps}, {self.elapsed_before:.0f} s of wall clock already spent")
         return model
 
@@ -989,6 +998,8 @@ class Trainer:
             "best_eval_ratio": None if not math.isfinite(self._best_key) or not self.selects_by_ratio else self._best_key,
             "baseline_eval_l2t": baseline_l2t,
             "dob_validation_l2t": self.evaluations[0].get("dob_l2t") if self.evaluations else None,
+            # The best model's torque smoothness on the same rows: dtau RMS against the baseline's, per joint.
+            "best_validation_dtau_ratio": self._best_record.get("dtau_ratio"),
             # Test scenarios on the paper trajectory at the last evaluation (never used for any choice).
             "report_last": self.evaluations[-1].get("report") if self.evaluations else None,
             "stopped_by": stop.reason,
@@ -1026,15 +1037,24 @@ def _scenario_list(value) -> list[str]:
 def episode_l2ts(venv, seed: int, act) -> list[float]:
     """L2_T (rad/s) of each row's first episode of ``venv`` seeded ``seed`` (inf where the
     safety ended it), with actions ``act(obs, venv)``."""
+    return episode_scores(venv, seed, act)[0]
+
+
+def episode_scores(venv, seed: int, act) -> tuple[list[float], list[list[float]]]:
+    """Per row's first episode of ``venv`` seeded ``seed``, with actions ``act(obs, venv)``:
+    the L2_T (rad/s; inf where the safety ended it) and the torque's smoothness
+    ``dtau_rms`` ([joint 1, joint 2] Nm per 1 ms sample, the env's info)."""
     venv.seed(seed)
     obs = venv.reset()
     l2ts: list[float | None] = [None] * venv.num_envs
+    dtaus: list[list[float] | None] = [None] * venv.num_envs
     while any(v is None for v in l2ts):
         obs, _, dones, infos = venv.step(act(obs, venv))
         for i in np.flatnonzero(dones):
             if l2ts[i] is None:
                 l2ts[i] = float(infos[i]["l2t"]) if not infos[i].get("terminated_by_safety") else float("inf")
-    return l2ts
+                dtaus[i] = [float(v) for v in infos[i]["dtau_rms"]]
+    return l2ts, dtaus
 
 
 def train(**kwargs: Any) -> TrainResult:

@@ -527,6 +527,23 @@ def test_budget_stops_training(tmp_path):
     assert result.stopped_by == "budget" and result.steps < 10**6
 
 
+def test_evaluations_record_the_torque_smoothness_and_the_action_rate_penalty_reaches_the_env(tmp_path):
+    """Each evaluation stores dtau RMS per validation row and joint and its ratio to the
+    fresh policy's (= the baseline's: [1, 1] at the first); the summary carries the best
+    model's; ``action_rate_penalty`` from the hyperparameters reaches the training env."""
+    run = tmp_path / "r"
+    trainer = Trainer(out=run, algo="sac", steps=300, seed=3, hp={**tiny("sac"), "action_rate_penalty": 0.01},
+                      progress=False, quiet=True)  # fmt: skip
+    result = trainer.run()
+    assert trainer._train_core.config.action_rate_penalty == 0.01
+    evals = json.loads((run / "evaluations.json").read_text())
+    assert len(evals) >= 2 and evals[0]["dtau_ratio"] == [1.0, 1.0]
+    for e in evals:
+        assert len(e["dtau_rows"]) == len(e["l2t_rows"]) and all(len(r) == 2 and min(r) > 0 for r in e["dtau_rows"])
+    best = min(evals, key=lambda e: e["l2t"])
+    assert result.summary["best_validation_dtau_ratio"] == best["dtau_ratio"]
+
+
 # --- the CLIs ----------------------------------------------------------------------------------------
 def test_train_export_evaluate_cli(tmp_path, capsys):
     run = tmp_path / "run"

@@ -235,6 +235,43 @@ def test_torque_penalty_is_documented_size():
     assert r_zero <= 0 and r_full < r_zero
 
 
+def test_action_rate_penalty_charges_the_change_of_the_clipped_action():
+    """reward(c) - reward(0) = -c ||a_k - a_(k-1)||^2 with a_(-1) = 0, actions clipped,
+    and the previous action forgotten at a reset."""
+    c = 0.5
+    envs = [gym.make(RESIDUAL, action_rate_penalty=p, reference="family") for p in (0.0, c)]
+    actions = [np.array([0.3, -0.2]), np.array([1.7, 0.4]), np.array([0.1, 0.4])]  # 1.7 counts as 1
+    for seed in (0, 1):  # the second episode starts from a zero previous action again
+        for env in envs:
+            env.reset(seed=seed)
+        previous = np.zeros(2)
+        for a in actions:
+            r0, rc = (env.step(a)[1] for env in envs)
+            change = np.clip(a, -1, 1) - previous
+            assert rc - r0 == pytest.approx(-c * float(change @ change), rel=1e-9, abs=1e-15)
+            previous = np.clip(a, -1, 1)
+    with pytest.raises(ValueError, match="action_rate_penalty must be a number >= 0"):
+        gym.make(RESIDUAL, action_rate_penalty=-1.0)
+
+
+def test_episode_info_has_the_torque_smoothness_of_run_trial():
+    """info['dtau_rms'] at the end of a zero-residual episode = the RMS sample-to-sample
+    change of the torque run_trial commands with the baseline alone (evaluate's dtau RMS)."""
+    from agents.evaluation import torque_smoothness
+    from dahl_gym.runner import run_trial
+
+    env = gym.make(RESIDUAL, scenario="lab", duration=2.0)
+    env.reset(seed=0)
+    done, info = False, {}
+    while not done:
+        _, _, terminated, truncated, info = env.step(np.zeros(2))
+        done = terminated or truncated
+    trial = run_trial(make_controller("pd-dahl"), "lab", duration=2.0, seed=0)
+    expected, _ = torque_smoothness(trial.commanded_torque[:, 0, :], 1e-3)
+    np.testing.assert_allclose(info["dtau_rms"], expected, rtol=1e-9)
+    assert np.all(np.asarray(info["dtau_rms"]) > 0)
+
+
 def test_velocity_safety_terminates_with_the_penalty():
     env = gym.make(RESIDUAL).unwrapped
     env.reset(seed=0)

@@ -133,7 +133,7 @@ def tiny_run(tmp_path_factory):
     return out
 
 
-def _actor(run, arm, minutes=0.05, actor_class=None, **changes):
+def _actor(run, arm, minutes=0.05, actor_class=None, actor_changes=None, **changes):
     """Run the actor in this process on ``arm`` with the run's weights and no learner; return
     (report, control, transitions, episodes, layout)."""
     from agents.finetune import shared as S
@@ -146,6 +146,7 @@ def _actor(run, arm, minutes=0.05, actor_class=None, **changes):
     meta = load_run_policy(run).metadata
     cfg = FinetuneConfig(source=str(run), backend="udp://127.0.0.1:1", minutes=minutes, out="unused", **changes)
     config = actor_config(cfg, meta, shapes, activation)
+    config.update(actor_changes or {})
     config["backend"] = arm
     layout = layout_for(cfg, int(model.observation_space.shape[0]), shapes, int(meta["action_period"]))
     shared = S.SharedState.create(layout)
@@ -182,6 +183,28 @@ def test_episodes_follow_each_other_through_homing_without_teleport_and_never_wa
     col = layout.columns()
     assert np.all(transitions[:, col["reward"]] <= 0) and np.all(transitions[:, col["terminated"]] == 0)
     assert np.all(np.abs(transitions[:, col["action"]]) <= 1)
+
+
+def test_the_actor_charges_the_runs_action_rate_penalty_as_the_env_does(tiny_run):
+    """With the run's ``action_rate_penalty`` c the actor's rewards are those without it less
+    c ||a_k - a_(k-1)||^2, a_(-1) = 0 at each episode's first transition (the env's rule)."""
+    col = None
+    rewards, actions, episodes = [], None, None
+    for c in (0.0, 0.3):
+        _, _, transitions, _, layout = _actor(tiny_run, RecordingArm(RIG_C), minutes=0.2, episode_duration=1.0, eval_every=0,
+                                              actor_changes={"action_rate_penalty": c})  # fmt: skip
+        col = layout.columns()
+        rewards.append(transitions[:, col["reward"]])
+        if actions is None:
+            actions, episodes = transitions[:, col["action"]], transitions[:, col["episode"]]
+        else:
+            np.testing.assert_array_equal(transitions[:, col["action"]], actions)  # the same run, seeded
+    assert len(set(episodes)) >= 2
+    previous = np.zeros_like(actions)
+    same = np.r_[False, episodes[1:] == episodes[:-1]]
+    previous[same] = actions[:-1][same[1:]]
+    change = np.clip(actions, -1, 1) - previous
+    np.testing.assert_allclose(rewards[1] - rewards[0], -0.3 * np.sum(change**2, axis=1), rtol=1e-9, atol=1e-15)
 
 
 def test_the_safety_envelope_cuts_the_episode_marks_the_transition_and_homes_the_arm(tiny_run):

@@ -148,6 +148,7 @@ class Actor:
         self.steps = int(round(self.duration / self.dt))
         self.horizon = self.steps // self.period
         self.torque_penalty = float(config["torque_penalty"])
+        self.action_rate_penalty = float(config.get("action_rate_penalty", 0.0))
         self.reference_rng = np.random.default_rng([config["seed"], 1])
         self.start_pose = np.asarray(config["start_pose"], dtype=np.float64)
         self.budget = int(round(config["arm_seconds"] / self.dt))
@@ -228,6 +229,16 @@ class Actor:
         self.shared.transitions[i] = row
         c[S.C_TRANSITIONS] = i + 1  # after the row: the learner reads below the counter
 
+    def _action_cost(self, action, previous) -> float:
+        """The env's action penalties of one step: ``torque_penalty ||a||^2`` and
+        ``action_rate_penalty ||a - a_prev||^2`` (a clipped to [-1, 1], as the env's)."""
+        a = np.clip(action, -1.0, 1.0)
+        cost = self.torque_penalty * float(a[0] * a[0] + a[1] * a[1])
+        if self.action_rate_penalty:
+            d = a - previous
+            cost += self.action_rate_penalty * float(d[0] * d[0] + d[1] * d[1])
+        return cost
+
     # --- one episode ---------------------------------------------------------------------
     def episode(self, arm, evaluation: bool) -> None:
         ctrl, pol, col, row = self.controller, self.policy, self.cols, self.row
@@ -247,6 +258,7 @@ class Actor:
         truth = cur.true_qdot is not None
         start = int(cur.sample[0])
         is_open, sq, n_sq = False, 0.0, 0
+        previous = np.zeros(2)  # the previous step's clipped action (the residual starts at zero)
         cut = False
         misses = 0
         control = ctrl.control
@@ -277,14 +289,15 @@ class Actor:
                 ctrl._action(w_tab[k], wdot_tab[k], cur.q, cur.qdot)
             acted = pol.calls != calls
             if acted and is_open and not evaluation:
-                a = row[col["action"]]
-                row[col["reward"]] = -sq / max(n_sq, 1) - self.torque_penalty * float(a[0] * a[0] + a[1] * a[1])
+                row[col["reward"]] = -sq / max(n_sq, 1) - self._action_cost(row[col["action"]], previous)
                 row[col["next_obs"]] = pol.obs[0]
                 self._write_transition(False, False, s)
                 is_open = False
             if k >= steps or self._stopping():
                 break
             if acted:
+                if k > 0:  # the action of the step that just ended (the episode's first: zero)
+                    previous = np.clip(row[col["action"]], -1.0, 1.0)
                 row[col["obs"]] = pol.obs[0]
                 row[col["action"]] = pol.action[0]
                 is_open, sq, n_sq = True, 0.0, 0
@@ -293,9 +306,8 @@ class Actor:
                 if meas_e.max() > velocity_envelope or np.any(np.abs(out[0]) > torque_envelope):
                     cut = True
                     if is_open:
-                        a = row[col["action"]]
                         remaining = max(self.horizon - (k // period), 0)
-                        row[col["reward"]] = (-sq / max(n_sq, 1) - self.torque_penalty * float(a[0] * a[0] + a[1] * a[1])
+                        row[col["reward"]] = (-sq / max(n_sq, 1) - self._action_cost(row[col["action"]], previous)
                                               - remaining * velocity_envelope**2)  # fmt: skip
                         row[col["next_obs"]] = pol.obs[0]
                         self._write_transition(True, True, s)

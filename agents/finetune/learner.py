@@ -247,14 +247,15 @@ def evaluate_controllers(controllers: dict, backend, sim_scenario=None, timeout:
     return results
 
 
-def actor_config(cfg: FinetuneConfig, meta: dict, shapes: list, activation: str, torque_penalty: float = 1e-6) -> dict:
+def actor_config(cfg: FinetuneConfig, meta: dict, shapes: list, activation: str, torque_penalty: float = 1e-6,
+                 action_rate_penalty: float = 0.0) -> dict:
     """The actor's configuration (a plain dict: it crosses into the actor's process)."""
     return {
         "backend": cfg.backend, "timeout": cfg.timeout, "metadata": meta, "shapes": shapes, "activation": activation,
         "seed": cfg.seed, "arm_seconds": cfg.minutes * 60.0, "episode_duration": cfg.episode_duration,
         "reference": cfg.reference, "eval_every": cfg.eval_every, "eval_reference": cfg.eval_reference,
         "validation_seed": cfg.validation_seed, "homing_allowance": cfg.homing_allowance, "velocity_envelope": cfg.velocity_envelope,
-        "torque_envelope": cfg.torque_envelope, "torque_penalty": torque_penalty, "start_pose": list(cfg.start_pose),
+        "torque_envelope": cfg.torque_envelope, "torque_penalty": torque_penalty, "action_rate_penalty": action_rate_penalty, "start_pose": list(cfg.start_pose),
         "arm_seed": cfg.arm_seed, "sync_every": cfg.sync_every, "cpus": list(cfg.actor_cpus) if cfg.actor_cpus else None, "rt_priority": cfg.actor_rt_priority,
     }  # fmt: skip
 
@@ -346,7 +347,8 @@ class Finetuner:
         formats = (["tensorboard"] if tensorboard_available() else []) + ["csv"]
         model.set_logger(configure(str(out / "tb"), formats))
         shared.publish(flatten(layers))
-        actor_cfg = actor_config(cfg, meta, shapes, activation, self.run_config.get("env", {}).get("torque_penalty", 1e-6))
+        env = self.run_config.get("env", {})
+        actor_cfg = actor_config(cfg, meta, shapes, activation, env.get("torque_penalty", 1e-6), env.get("action_rate_penalty", 0.0))
         ctx = mp.get_context("spawn")
         receiver, sender = ctx.Pipe(duplex=False)
         actor = ctx.Process(target=_actor_entry, args=(actor_cfg, layout, shared.names, sender), name="dahl-gym-actor", daemon=True)

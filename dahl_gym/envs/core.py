@@ -65,11 +65,14 @@ CFG_DT, CFG_TORQUE_PENALTY, CFG_TERMINATION_PENALTY, CFG_LIMIT_COST, CFG_SAMPLES
 CFG_VELOCITY_LIMIT, CFG_TORQUE_LIMIT, CFG_ACTION_SCALE, CFG_SAFE_TORQUE = 8, 10, 12, 14  # pairs
 CFG_WITH_DISTURBANCE = 16  # 1.0: the residual observation ends with the disturbance estimate
 CFG_GATE = 17  # residual_gate threshold (fraction of the residual bound); 0: no gate
-CFG_SIZE = 18
-# fstate (n, 8) float64 per row: measured error (2), its integral xi (2), clipped action (2),
-# sum of ||w~||^2 over the current step, reward.
+CFG_ACTION_RATE_PENALTY = 18  # weight of ||a_k - a_(k-1)||^2 in the reward
+CFG_SIZE = 19
+# fstate (n, 14) float64 per row: measured error (2), its integral xi (2), clipped action (2),
+# sum of ||w~||^2 over the current step, reward, the previous step's clipped action (2), the
+# episode's sum of squared torque changes per joint (2), the last torque commanded (2).
 F_ERR, F_XI, F_ACTION, F_SQ_SUM, F_REWARD = 0, 2, 4, 6, 7
-F_SIZE = 8
+F_PREV_ACTION, F_DTAU_SQ, F_TAU_LAST = 8, 10, 12
+F_SIZE = 14
 # istate (n, 2) int64: sample index k, policy steps. flags (n, 3) bool: unsafe, terminated, truncated.
 I_K, I_STEPS = 0, 1
 B_UNSAFE, B_TERMINATED, B_TRUNCATED = 0, 1, 2
@@ -77,7 +80,8 @@ B_UNSAFE, B_TERMINATED, B_TRUNCATED = 0, 1, 2
 
 @njit(cache=True)
 def _begin_step(action, fstate, flags):
-    """Book the clipped policy action (for the penalty) and clear the step sums.
+    """Book the clipped policy action (for the penalties; the previous one kept for the
+    action-rate penalty) and clear the step sums.
 
     Returns False (and changes nothing) if an action entry is NaN or inf. The torque the
     action holds is :func:`dahl_gym.residual._hold_rows`' (the component's) business.
@@ -88,6 +92,7 @@ def _begin_step(action, fstate, flags):
                 return False
     for i in range(action.shape[0]):
         for j in range(2):
+            fstate[i, F_PREV_ACTION + j] = fstate[i, F_ACTION + j]
             fstate[i, F_ACTION + j] = min(max(action[i, j], -1.0), 1.0)
         fstate[i, F_SQ_SUM] = 0.0
         flags[i, B_UNSAFE] = False
@@ -97,8 +102,9 @@ def _begin_step(action, fstate, flags):
 @njit(cache=True, inline="always")
 def _record_rows(istate, ref_w, ref_wdot, qdot_true, qdot_meas, torque, cfg, w_now, wdot_now, fstate, err_hist, flags):
     """Advance every row to its next sample k + 1 and book it: reference, errors, history,
-    reward sum, speed safety, and (residual mode) the commanded torque just held against
-    the torque-safety limit.
+    reward sum, speed safety, the torque's change from the previous sample (the episode's
+    smoothness), and (residual mode) the commanded torque just held against the
+    torque-safety limit.
 
     ref tables: (1 or n, N + 1, 2). The integral xi first takes the previous sample's
     measured error (which entered the previous observation, like the controllers' xi).
@@ -113,6 +119,12 @@ def _record_rows(istate, ref_w, ref_wdot, qdot_true, qdot_meas, torque, cfg, w_n
             for j in range(2):
                 if abs(torque[i, j]) > cfg[CFG_SAFE_TORQUE + j]:
                     flags[i, B_UNSAFE] = True
+        first = istate[i, I_K] == 0
+        for j in range(2):
+            if not first:
+                d = torque[i, j] - fstate[i, F_TAU_LAST + j]
+                fstate[i, F_DTAU_SQ + j] += d * d
+            fstate[i, F_TAU_LAST + j] = torque[i, j]
         ki = istate[i, I_K] + 1
         istate[i, I_K] = ki
         kk = ki if ki <= last else last
@@ -151,6 +163,7 @@ def _start(rows, ref_w, ref_wdot, qdot_true, qdot_meas, w_now, wdot_now, fstate,
             wdot_now[i, j] = ref_wdot[r, 0, j]
             fstate[i, F_ERR + j] = w - qdot_meas[i, j]
             fstate[i, F_XI + j] = 0.0
+            fstate[i, F_DTAU_SQ + j] = 0.0
             err_hist[i, 0, j] = w - qdot_true[i, j]
 
 
@@ -176,12 +189,17 @@ def _end_rows(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, istat
     _observe_rows(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, obs)
     samples = cfg[CFG_SAMPLES]
     penalty = cfg[CFG_TORQUE_PENALTY]
+    rate_penalty = cfg[CFG_ACTION_RATE_PENALTY]
     fixed = cfg[CFG_TERMINATION_PENALTY]
     horizon = int(cfg[CFG_HORIZON])
     last = int(cfg[CFG_LAST])
     for i in range(obs.shape[0]):
         a2 = fstate[i, F_ACTION] ** 2 + fstate[i, F_ACTION + 1] ** 2
         r = -fstate[i, F_SQ_SUM] / samples - penalty * a2
+        if rate_penalty != 0.0:
+            d0 = fstate[i, F_ACTION] - fstate[i, F_PREV_ACTION]
+            d1 = fstate[i, F_ACTION + 1] - fstate[i, F_PREV_ACTION + 1]
+            r -= rate_penalty * (d0 * d0 + d1 * d1)
         steps = istate[i, I_STEPS] + 1
         istate[i, I_STEPS] = steps
         unsafe = flags[i, B_UNSAFE]
@@ -250,6 +268,7 @@ class EnvConfig:
     torque_safety: float  # x torque limit
     torque_penalty: float
     termination_penalty: float | None
+    action_rate_penalty: float = 0.0  # weight of ||a_k - a_(k-1)||^2 in the reward, (rad/s)^2
     backend: object = "sim"  # "sim" (the simulated Rig), "udp://HOST:PORT" (dahl-gym serve) or an Arm
     observe_disturbance: bool = False  # residual mode: append the disturbance estimate (2 entries)
     residual_gate: float = 0.0  # residual mode: mismatch-gate threshold, fraction of the residual bound (0: off)
@@ -304,6 +323,7 @@ class EnvConfig:
         torque_safety: float = DEFAULT_TORQUE_SAFETY,
         torque_penalty: float = DEFAULT_TORQUE_PENALTY,
         termination_penalty: float | None = None,
+        action_rate_penalty: float = 0.0,
         backend: "str | Arm" = "sim",
         observe_disturbance: bool = False,
         residual_gate: float | None = None,
@@ -367,7 +387,8 @@ class EnvConfig:
         limit = adapter.torque_limit() if torque_limit is None else _pair("torque_limit", torque_limit)
         if limit is None:
             limit = np.array(DEFAULT_TORQUE_LIMIT)
-        for name, value in (("torque_safety", torque_safety), ("torque_penalty", torque_penalty)):
+        for name, value in (("torque_safety", torque_safety), ("torque_penalty", torque_penalty),
+                            ("action_rate_penalty", action_rate_penalty)):
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a number >= 0, got {value!r}")
         if torque_safety < 1.0:
@@ -401,6 +422,7 @@ class EnvConfig:
             torque_safety=float(torque_safety),
             torque_penalty=float(torque_penalty),
             termination_penalty=None if termination_penalty is None else float(termination_penalty),
+            action_rate_penalty=float(action_rate_penalty),
             backend=backend,
             observe_disturbance=bool(observe_disturbance),
             residual_gate=float(gate),
@@ -452,6 +474,7 @@ class ArmBatch:
         c[CFG_DT], c[CFG_TORQUE_PENALTY], c[CFG_TERMINATION_PENALTY] = self.dt, config.torque_penalty, self.termination_penalty
         c[CFG_LIMIT_COST], c[CFG_SAMPLES], c[CFG_HORIZON], c[CFG_LAST] = self.limit_cost, self.period, self.horizon, self.last
         c[CFG_WITH_BASE] = float(config.mode == "residual")
+        c[CFG_ACTION_RATE_PENALTY] = config.action_rate_penalty
         c[CFG_VELOCITY_LIMIT : CFG_VELOCITY_LIMIT + 2] = config.velocity_limit
         c[CFG_TORQUE_LIMIT : CFG_TORQUE_LIMIT + 2] = config.torque_limit
         c[CFG_ACTION_SCALE : CFG_ACTION_SCALE + 2] = self.scale
@@ -576,12 +599,18 @@ class ArmBatch:
 
     # --- episode results ----------------------------------------------------------------
     def episode_metrics(self, i: int) -> dict:
-        """L2_T (rad/s) and peak |w~| (deg/s) of row i's episode so far, by dahl_gym.metrics."""
+        """L2_T (rad/s), peak |w~| (deg/s) and the torque's smoothness of row i's episode so far.
+
+        ``dtau_rms`` (2,) Nm per 1 ms sample: the RMS of the commanded torque's
+        sample-to-sample change per joint (``agents.evaluation.torque_smoothness``'s
+        ``dtau RMS``, here of the torque the env commands)."""
         k = int(min(self.k[i], self.last))
         history = self.err_hist[i, : k + 1][:, None, :]  # (k + 1, 1, 2), as Trial.velocity_error
+        changes = max(int(self.k[i]) - 1, 1)  # k samples commanded, k - 1 changes
         return {
             "l2t": float(np.atleast_1d(l2t(history, dt=self.dt))[0]),
             "peak_error_deg_s": np.atleast_2d(peak_error_deg_s(history))[0],
+            "dtau_rms": np.sqrt(self.fstate[i, F_DTAU_SQ : F_DTAU_SQ + 2] / changes),
             "episode_time": k * self.dt,
         }
 

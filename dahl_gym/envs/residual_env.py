@@ -70,7 +70,8 @@ class DahlArmResidualEnv(ArmEnv):
     sample and ``a`` the clipped action. Without the penalty the episode return is
     ``-(N / P) L2_T^2`` (N samples, P samples per action; ``w~(0) = 0``), so
     ``L2_T = sqrt(-mean reward)``; a zero action costs nothing. ``torque_penalty``
-    defaults to 1e-6 (rad/s)^2.
+    defaults to 1e-6 (rad/s)^2. With ``action_rate_penalty`` c > 0 each step also costs
+    ``c ||a_k - a_(k-1)||^2`` (a_(-1) = 0).
 
     ## Starting State
 
@@ -91,7 +92,8 @@ class DahlArmResidualEnv(ArmEnv):
       times ``||velocity_limit||^2`` (``termination_penalty`` overrides it).
     * The info of the last step holds ``l2t`` (rad/s, eq. 30) and ``peak_error_deg_s``
       (2,), computed by :mod:`dahl_gym.metrics` (the same functions as ``reproduce``),
-      ``episode_time`` (s) and ``terminated_by_safety``.
+      ``dtau_rms`` (2,) Nm per sample (the RMS of the commanded torque's sample-to-sample
+      change per joint: its smoothness), ``episode_time`` (s) and ``terminated_by_safety``.
 
     ## Arguments
 
@@ -128,6 +130,11 @@ class DahlArmResidualEnv(ArmEnv):
       new one over the action period, reaching it at the period's last sample (default
       False: it steps at the period's first sample); the observation's previous residual is
       the target.
+    * ``action_rate_penalty``: weight (rad/s)^2 of ``||a_k - a_(k-1)||^2`` in the reward,
+      the change of the clipped action from the previous policy step (0 at an episode's
+      first step: the residual starts at zero); default 0. A residual that steps at every
+      action adds those steps to the torque's sample-to-sample change (chatter): this
+      makes the policy pay for them.
     * ``residual_gate``: None (default) or a threshold as a fraction of the residual bound
       (e.g. 0.05): the residual is multiplied by a *mismatch gate* in [0, 1], evaluated at
       the first sample of each action period from the observer's envelope (``|d_hat|``
@@ -175,6 +182,7 @@ class DahlArmResidualEnv(ArmEnv):
         observe_previous_action: bool = False,
         compensate_disturbance: bool = False,
         residual_ramp: bool = False,
+        action_rate_penalty: float = 0.0,
         render_mode: str | None = None,
     ) -> None:
         config = EnvConfig.build(
@@ -199,5 +207,6 @@ class DahlArmResidualEnv(ArmEnv):
             observe_previous_action=observe_previous_action,
             compensate_disturbance=compensate_disturbance,
             residual_ramp=residual_ramp,
+            action_rate_penalty=action_rate_penalty,
         )
         super().__init__(config, render_mode=render_mode)

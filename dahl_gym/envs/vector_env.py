@@ -234,6 +234,7 @@ class DahlArmResidualVectorEnv(ArmVectorEnv):
         observe_previous_action: bool = False,
         compensate_disturbance: bool = False,
         residual_ramp: bool = False,
+        action_rate_penalty: float = 0.0,
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
         autoreset_mode: "AutoresetMode | str" = AutoresetMode.NEXT_STEP,
@@ -260,6 +261,7 @@ class DahlArmResidualVectorEnv(ArmVectorEnv):
             observe_previous_action=observe_previous_action,
             compensate_disturbance=compensate_disturbance,
             residual_ramp=residual_ramp,
+            action_rate_penalty=action_rate_penalty,
         )
         super().__init__(
             config, num_envs, max_episode_steps=max_episode_steps, render_mode=render_mode, autoreset_mode=autoreset_mode
