@@ -36,4 +36,5 @@ DahlArmResidual-v0:
   observe_disturbance: true  # the observation ends with the disturbance observer's d_hat (which rig is this?)
   residual_gate: 0.05      # the residual acts only where d_hat's envelope exceeds 5 % of its bound (paper: never)
   observe_previous_action: true  # chosen on validation (agents/sweeps/validation.yml, validation L2_T vs the baseline, one seed x 3 min: previous residual -62.8 %, 5 ms period -61.5 %, preview -60.1 %, none -58.6 %)
+  action_rate_penalty: 0.01  # (rad/s)^2 per unit squared action change: the residual's steps (its torque chatter) cost; chosen on validation (agents/sweeps/validation-smooth.yml: the lowest validation L2_T among penalties whose best model keeps joint 1's dtau within 1.5x the baseline's; one seed x 3 min, SAC: 0 -> dtau1 2.11x, L2_T 0.03132; 0.01 -> 1.35x, 0.03298; 0.03 -> 1.18x, 0.03491; 0.1 -> 1.13x, 0.05303)
 

@@ -35,3 +35,4 @@ DahlArmResidual-v0:
   observe_disturbance: true  # the observation ends with the disturbance observer's d_hat (which rig is this?)
   residual_gate: 0.05      # the residual acts only where d_hat's envelope exceeds 5 % of its bound (paper: never)
   observe_previous_action: true  # as sac.yml: chosen on SAC's validation runs (agents/sweeps/validation.yml), the same observation for every algorithm
+  action_rate_penalty: 0.01  # (rad/s)^2 per unit squared action change: the residual's steps (its torque chatter) cost; as sac.yml and tqc.yml: chosen on their validation runs (agents/sweeps/validation-smooth.yml), the same for every algorithm

@@ -40,3 +40,4 @@ DahlArmResidual-v0:
   observe_disturbance: true  # the observation ends with the disturbance observer's d_hat (which rig is this?)
   residual_gate: 0.05       # the residual acts only where d_hat's envelope exceeds 5 % of its bound (paper: never)
   observe_previous_action: true  # as sac.yml: chosen on SAC's validation runs (agents/sweeps/validation.yml), the same observation for every algorithm
+  action_rate_penalty: 0.01  # (rad/s)^2 per unit squared action change: the residual's steps (its torque chatter) cost; chosen on validation (agents/sweeps/validation-smooth.yml: the lowest validation L2_T among penalties whose best model keeps joint 1's dtau within 1.5x the baseline's; one seed x 3 min, TQC: 0 -> dtau1 2.76x, L2_T 0.02968; 0.01 -> 1.29x, 0.03082; 0.03 -> 1.16x, 0.03590; 0.1 -> 1.08x, 0.06465)

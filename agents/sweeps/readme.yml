@@ -9,8 +9,8 @@
 # rig-a and rig-b (rig files no training or validation run saw) and lab-matched.
 #
 #   dahl-gym sweep agents/sweeps/readme.yml
-#   dahl-gym curves runs/readme/pd-dahl-{sac,tqc,crossq,td3,ppo}-randomized-s? --out runs/readme/curves.png
-out: runs/readme
+#   dahl-gym curves runs/readme-smooth/pd-dahl-{sac,tqc,crossq,td3,ppo}-randomized-s? --out runs/readme-smooth/curves.png
+out: runs/readme-smooth   # runs/readme held the table before action_rate_penalty (git history of README.md)
 seeds: [0, 1, 2, 3, 4]
 baselines: [pd-dahl]
 algos: [sac, tqc, crossq, td3, ppo]

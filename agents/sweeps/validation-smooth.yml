@@ -30,3 +30,8 @@ variants:
   rate0.03: {action_rate_penalty: 0.03}
   rate0.1: {action_rate_penalty: 0.1}
 workers: 2
+# Result (2026-12-17, best model's validation L2_T and joint 1's / joint 2's dtau ratio to the baseline;
+# baseline 0.08581, +dob 0.03886 on the same 8 rigs; TQC 17 000-19 000 steps, SAC 31 000-35 000):
+#   tqc  0: 0.02968, 2.76x / 1.17x   0.01: 0.03082, 1.29x / 1.06x   0.03: 0.03590, 1.16x / 1.05x   0.1: 0.06465, 1.08x / 1.01x
+#   sac  0: 0.03132, 2.11x / 1.13x   0.01: 0.03298, 1.35x / 1.05x   0.03: 0.03491, 1.18x / 1.03x   0.1: 0.05303, 1.13x / 1.01x
+# -> 0.01 for both (agents/hyperparams/*.yml; CrossQ, TD3 and PPO take the same value).
