@@ -342,6 +342,9 @@ class SweepProgress:
                 result = f"{best:.5f} rad/s vs baseline {base:.5f} ({100 * (best / base - 1):+.1f} %)"
                 if summary.get("dob_validation_l2t"):
                     result += f", +dob {summary['dob_validation_l2t']:.5f}"
+            ratio = summary.get("best_validation_dtau_ratio")
+            if ratio:
+                result += f"; torque change (dtau RMS) {ratio[0]:.2f}x / {ratio[1]:.2f}x the baseline's"
             total = summary.get("wall_s_total", wall)
             self._say(f"  {k} done {name}: {summary['steps']} steps in {total:.0f} s ({summary.get('agent_steps_per_s')} steps/s), "
                       f"stopped by {summary.get('stopped_by')}; validation L2_T {result}; {self._eta_text()}")  # fmt: skip

@@ -589,6 +589,7 @@ def test_sweep_cli_local_pool(tmp_path, capsys):
     assert main(["sweep", str(_sweep_config(tmp_path, workers=2))]) == 0
     out = capsys.readouterr().out
     assert "| pd-dahl + sac |" in out
+    assert "x the baseline's" in out and "torque change (dtau RMS)" in out  # each job's smoothness beside its L2_T
     runs = sorted((tmp_path / "sweep").glob("pd-dahl-sac-randomized-s*"))
     assert len(runs) == 2 and all((r / "summary.json").is_file() for r in runs)
     assert json.loads((tmp_path / "sweep" / "evaluation.json").read_text())["scenarios"]["paper"]["pd-dahl + sac"]["l2t"]

@@ -9,7 +9,8 @@
 # 5 seeds x 15 min wall clock, two at a time, then the test table (the paper trajectory).
 #
 #   dahl-gym sweep agents/sweeps/readme-identified.yml
-out: runs/readme-identified
+#   dahl-gym curves runs/readme-identified-smooth/pd-dahl-tqc-ondob-lab-identified-s? --out runs/readme-identified-smooth/curves.png
+out: runs/readme-identified-smooth   # runs/readme-identified: the runs before action_rate_penalty (git history of README.md)
 seeds: [0, 1, 2, 3, 4]
 baselines: [pd-dahl]
 algos: [tqc]
