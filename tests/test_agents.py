@@ -315,7 +315,7 @@ def test_hyperparams_files_and_overrides():
     sb3, training, env = split_hyperparams(load_hyperparams("sac", {"residual_scale": 0.3}))
     assert "learning_rate" in sb3 and "n_envs" in training
     assert env == {"residual_scale": 0.3, "action_period": 10, "observe_disturbance": True, "residual_gate": 0.05,
-                   "observe_previous_action": True}
+                   "observe_previous_action": True, "action_rate_penalty": 0.01}
     with pytest.raises(HyperparameterError, match="key=value"):
         parse_overrides(["learning_rate"])
     with pytest.raises(HyperparameterError, match="unknown algorithm"):
