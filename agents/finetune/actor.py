@@ -231,12 +231,13 @@ class Actor:
 
     def _action_cost(self, action, previous) -> float:
         """The env's action penalties of one step: ``torque_penalty ||a||^2`` and
-        ``action_rate_penalty ||a - a_prev||^2`` (a clipped to [-1, 1], as the env's)."""
-        a = np.clip(action, -1.0, 1.0)
-        cost = self.torque_penalty * float(a[0] * a[0] + a[1] * a[1])
+        ``action_rate_penalty ||a - a_prev||^2`` (a clipped to [-1, 1], as the env's;
+        ``previous`` already clipped). Plain floats: nothing allocated in the loop."""
+        a0, a1 = min(max(float(action[0]), -1.0), 1.0), min(max(float(action[1]), -1.0), 1.0)
+        cost = self.torque_penalty * (a0 * a0 + a1 * a1)
         if self.action_rate_penalty:
-            d = a - previous
-            cost += self.action_rate_penalty * float(d[0] * d[0] + d[1] * d[1])
+            d0, d1 = a0 - previous[0], a1 - previous[1]
+            cost += self.action_rate_penalty * (d0 * d0 + d1 * d1)
         return cost
 
     # --- one episode ---------------------------------------------------------------------
@@ -297,7 +298,7 @@ class Actor:
                 break
             if acted:
                 if k > 0:  # the action of the step that just ended (the episode's first: zero)
-                    previous = np.clip(row[col["action"]], -1.0, 1.0)
+                    np.clip(row[col["action"]], -1.0, 1.0, out=previous)
                 row[col["obs"]] = pol.obs[0]
                 row[col["action"]] = pol.action[0]
                 is_open, sq, n_sq = True, 0.0, 0
