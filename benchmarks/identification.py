@@ -2,6 +2,7 @@
 
     python -m benchmarks.identification coverage [--seeds 10]      paper plant, lab sensing/actuation
     python -m benchmarks.identification control [--rigs lab,rig-a,rig-b]   L2_T: nominal / identified / oracle
+    python -m benchmarks.identification errors [--rigs randomized@11,...,randomized@16]   the model's errors
 
 ``coverage``: ``dahl-gym identify`` on ``dahl_gym/data/identification/paper-lab-io.yaml``
 (the paper's plant, so the model class contains the truth) for each noise seed; per
@@ -11,6 +12,11 @@ the four baselines on the paper trajectory (seed 0, as ``dahl-gym reproduce``) w
 paper's model (nominal), the identified model, and the oracle (the rig's own truth arm
 and Dahl numbers with fc±, from ``Scenario.truth_params()``); the share of the oracle's
 gain that identification reaches, ``(nominal - identified) / (nominal - oracle)``.
+``errors``: per rig, identify it (seed 0) and print each model parameter's relative error
+against the rig's truth (``truth / identified - 1``: the scenario file's ``mismatch``
+convention, with the Coulomb level the mean of fc+ and fc-), then the largest |error| over
+the rigs rounded up to 0.05: ranges for training around an identified model that are as
+wide as identification has been seen to be wrong (``agents/sweeps/*-identified-tight.yaml``).
 """
 
 from __future__ import annotations
@@ -157,6 +163,45 @@ def control(rigs: list[str], out: Path | None = None, reuse: bool = False, echo=
     return "\n".join(lines)
 
 
+#: ``errors``: the default rigs, frozen draws outside every test set (the unseen test draws are seeds 20000+i).
+ERROR_RIGS = ",".join(f"randomized@{k}" for k in range(11, 17))
+MISMATCH_KEYS = ("inertia_11", "inertia_22", "coupling", "gravity_moment_1", "gravity_moment_2", "sigma0", "coulomb", "viscous")
+
+
+def model_errors(rigs: list[str]) -> str:
+    """The ``errors`` table: relative model errors per rig, the worst, a ``randomize`` block."""
+    rows: dict[str, list[float]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in rigs:
+            scenario = rig(name)
+            truth = truth_values(scenario)
+            model = identify(open_arm("sim", scenario=scenario, rng=0), out=Path(tmp) / name, seed=0, progress=False)
+            est = {k: e.value for k, e in model.estimates().items()}
+            for key in MISMATCH_KEYS[:5]:
+                rows.setdefault(key, []).append(truth[f"arm.{key}"] / est[f"arm.{key}"] - 1.0)
+            for j in (1, 2):
+                p = f"friction.joint{j}."
+                level = lambda d: 0.5 * (d[p + "coulomb_positive"] + d[p + "coulomb_negative"])  # noqa: E731
+                for key, err in (("sigma0", truth[p + "sigma0"] / est[p + "sigma0"] - 1.0),
+                                 ("coulomb", level(truth) / level(est) - 1.0),
+                                 ("viscous", truth[p + "viscous"] / est[p + "viscous"] - 1.0)):  # fmt: skip
+                    rows.setdefault(f"{key}.joint{j}", []).append(err)
+    worst = {k: float(np.abs(v).max()) for k, v in rows.items()}
+    width = {k: float(np.ceil(w / 0.05 - 1e-9) * 0.05) for k, w in worst.items()}
+    lines = [f"Relative error of the identified model (truth / identified - 1), seed 0, rigs {', '.join(rigs)}", "",
+             "| parameter | " + " | ".join(rigs) + " | worst | range |", "|---|" + "---:|" * (len(rigs) + 2)]  # fmt: skip
+    for key, vals in rows.items():
+        lines.append(f"| {key} | " + " | ".join(f"{100 * v:+.1f} %" for v in vals) + f" | {100 * worst[key]:.1f} % | +-{width[key]:.2f} |")
+    lines += ["", "randomize:", "  mismatch:"]
+    for key in MISMATCH_KEYS:
+        if key in width:
+            lines.append(f"    {key}: [{-width[key]:.2f}, {width[key]:.2f}]")
+        else:
+            w1, w2 = width[f"{key}.joint1"], width[f"{key}.joint2"]
+            lines.append(f"    {key}: [[{-w1:.2f}, {w1:.2f}], [{-w2:.2f}, {w2:.2f}]]")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.identification", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="table", required=True)
@@ -166,9 +211,13 @@ def main(argv=None) -> None:
     p.add_argument("--rigs", default="lab,rig-a,rig-b", help="comma-separated: lab, rig-a, rig-b, randomized@SEED (a frozen draw), files")
     p.add_argument("--out", default=None, help="keep each rig's identification folder here")
     p.add_argument("--reuse", action="store_true", help="take a rig's model.yaml from --out when it is there instead of identifying it again")
+    p = sub.add_parser("errors")
+    p.add_argument("--rigs", default=ERROR_RIGS, help="comma-separated rigs whose truth is known (as for control)")
     args = parser.parse_args(argv)
     if args.table == "coverage":
         print(coverage(args.seeds))
+    elif args.table == "errors":
+        print(model_errors(args.rigs.split(",")))
     else:
         import sys
 
