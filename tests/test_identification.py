@@ -368,3 +368,27 @@ def test_stick_slip_draw_identifies_with_replacement_plateaus(tmp_path):
     assert model.experiments["friction"]["replacement_speeds_rad_s"]["joint2"]
     for j in (1, 2):
         assert model.estimates()[f"friction.joint{j}.coulomb_positive"].source == "identified"
+
+
+@pytest.mark.slow
+def test_benchmark_errors_table_measures_the_models_error_and_sizes_ranges_from_it():
+    """``python -m benchmarks.identification errors``: on the paper plant (its truth is in the
+    model class) every relative error is the identification's own (< 2 %) and each range is
+    the 0.05 floor; on a frozen randomized draw (friction outside the class) the Coulomb
+    error is the truth's level over the identified mean of fc+ and fc-, and the range rounds
+    the worst |error| up to 0.05."""
+    import re
+
+    from benchmarks.identification import model_errors
+
+    table = model_errors([str(PAPER_LAB_IO)])
+    rows = dict(re.findall(r"^\| (\S+) \| ([-+0-9.]+) % \| [0-9.]+ % \| \+-[0-9.]+ \|$", table, re.M))
+    assert len(rows) == 11, table  # 5 rigid-body parameters + 3 per joint
+    assert all(abs(float(v)) < 2.0 for v in rows.values()), rows
+    assert "    sigma0: [[-0.05, 0.05], [-0.05, 0.05]]" in table and "    inertia_11: [-0.05, 0.05]" in table
+
+    table = model_errors(["randomized@13"])
+    row = re.search(r"^\| coulomb\.joint1 \| ([-+0-9.]+) % \| ([0-9.]+) % \| \+-([0-9.]+) \|$", table, re.M)
+    err, worst, width = float(row[1]), float(row[2]), float(row[3])
+    assert abs(err) == pytest.approx(worst, abs=0.051) and worst > 2.0  # outside the model class: a real error
+    assert width == pytest.approx(np.ceil(worst / 5.0 - 1e-9) * 0.05)

@@ -27,3 +27,5 @@ evaluate:
   seeds: 5
   baselines: [pd-dahl, pd-dahl+dob]
   model: agents/sweeps/lab-identified-model.yaml
+# Result (2026-12-17; lab on the paper trajectory, each run's mean; README "Tight ranges"):
+#   identified pd-dahl+dob 0.02159; tight 0.0246, 0.0326, 0.0294; validation: +dob 0.0353, tight 0.0271-0.0289

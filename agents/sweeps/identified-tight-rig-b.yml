@@ -32,3 +32,7 @@ evaluate:
   seeds: 5
   baselines: [pd-dahl, pd-dahl+dob]
   model: agents/sweeps/rig-b-identified-model.yaml
+# Result (2026-12-17; rig-b on the paper trajectory, each run's mean; README "Tight ranges"):
+#   identified pd-dahl+dob 0.01857; wide 0.0199, 0.0244, 0.0211; tight 0.0228, 0.0185 (the fresh
+#   policy kept by validation), 0.0210; validation (8 tight rigs): +dob 0.0283; wide 0.0255-0.0263;
+#   tight 0.0264-0.0283 (here the validation set prefers wide)
