@@ -6,7 +6,7 @@ Reads each run's ``config.json`` and ``evaluations.json`` (:mod:`agents.training
   deterministic policy against the wall clock (minutes, ``train_s``: less the time spent
   on the +dob levels and report evaluations, so runs with and without them compare) and
   against env steps, two panels; one colour per algorithm (runs grouped by the config's
-  ``algo``), the mean over seeds as a thick line, each seed thin, a band (95 % t-interval
+  ``algo``, and by its training ``scenario`` where one algorithm's runs differ in it), the mean over seeds as a thick line, each seed thin, a band (95 % t-interval
   from 3 seeds, min-max for 2), and the baseline (the fresh policy) and pd-dahl+dob levels
   as horizontal lines;
 * for each report scenario the runs recorded (``report_scenarios``, e.g. ``lab``): the
@@ -137,13 +137,41 @@ def load_run(path: "str | Path") -> RunCurve:
     return run
 
 
+def _training_set(run: RunCurve) -> str:
+    """The run's training scenario, as a short name (a scenario file's stem)."""
+    return Path(str(run.config.get("scenario", "?"))).stem
+
+
 def group_runs(runs: list[RunCurve]) -> dict[str, list[RunCurve]]:
-    """Runs by algorithm, in a fixed order (the known algorithms first)."""
+    """Runs by algorithm, in a fixed order (the known algorithms first). When the runs of
+    one algorithm were trained on different scenarios, by algorithm and training scenario
+    (``"tqc (rig-a-identified-tight)"``), so that seeds of one setup are never pooled with
+    another's."""
+    scenarios: dict[str, set[str]] = {}
+    for r in runs:
+        scenarios.setdefault(r.algo, set()).add(_training_set(r))
     groups: dict[str, list[RunCurve]] = {}
     for r in runs:
-        groups.setdefault(r.algo, []).append(r)
-    order = [a for a in ALGO_COLORS if a in groups] + sorted(a for a in groups if a not in ALGO_COLORS)
-    return {a: sorted(groups[a], key=lambda r: r.seed) for a in order}
+        key = r.algo if len(scenarios[r.algo]) == 1 else f"{r.algo} ({_training_set(r)})"
+        groups.setdefault(key, []).append(r)
+    rank = {a: i for i, a in enumerate(ALGO_COLORS)}
+    order = sorted(groups, key=lambda k: (rank.get(groups[k][0].algo, len(rank)), groups[k][0].algo, k))
+    return {k: sorted(groups[k], key=lambda r: r.seed) for k in order}
+
+
+def _colors(groups: dict[str, list[RunCurve]]) -> dict[str, str | None]:
+    """One colour per group: the algorithm's own for its first group, then shades nobody else uses."""
+    spare = iter(["tab:red", "tab:olive", "tab:cyan", "tab:pink", "tab:gray", "black"])
+    out: dict[str, str | None] = {}
+    taken: set[str] = set()
+    for key, runs in groups.items():
+        algo = runs[0].algo
+        if algo in ALGO_COLORS and algo not in taken:
+            out[key] = ALGO_COLORS[algo]
+        else:
+            out[key] = next(spare, None)
+        taken.add(algo)
+    return out
 
 
 def band(xs: list[np.ndarray], ys: list[np.ndarray], points: int = 200):
@@ -180,8 +208,9 @@ def _plot(groups: dict[str, list[RunCurve]], value, levels: list[tuple[str, floa
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.6), sharey=True)
     for ax, axis, xlabel in ((axes[0], "minutes", "wall clock, min (training; evaluations of the report/+dob levels excluded)"),
                              (axes[1], "steps", "env steps")):  # fmt: skip
+        colors = _colors(groups)
         for algo, runs in groups.items():
-            color = ALGO_COLORS.get(algo, None)
+            color = colors[algo]
             xs = [getattr(r, axis) for r in runs]
             ys = [value(r) for r in runs]
             for x, y in zip(xs, ys):
@@ -268,6 +297,7 @@ def curves(paths, out: "str | Path | None" = None) -> CurvesResult:
         lines.append(text)
     names = sorted({n for r in runs for n in r.report})
     for name in names:
+        shown = Path(name).stem if name.endswith((".yaml", ".yml")) else name  # a scenario file: its name, not its path
         having = {a: [r for r in g if name in r.report] for a, g in groups.items()}
         having = {a: g for a, g in having.items() if g}
         base = _level([r.report_baseline[name] for g in having.values() for r in g])
@@ -277,9 +307,9 @@ def curves(paths, out: "str | Path | None" = None) -> CurvesResult:
         levels = [(base_name, base, "--", "k"), (f"{base_name}+dob", dob_r, "-.", "0.45"),
                   (f"-{100 * TARGET_REDUCTION:.0f} %", None if compensated else target, ":", "tab:red")]  # fmt: skip
         figures.append(_plot(having, lambda r, n=name: r.report[n][r.chosen()], levels,
-                             f"L2_T on {name} (test rig, paper trajectory) of the model chosen on the validation set so far",
+                             f"L2_T on {shown} (test rig, paper trajectory) of the model chosen on the validation set so far",
                              "L2_T, rad/s", path))  # fmt: skip
-        lines.append(f"report {name} (paper trajectory; the model chosen on validation): {base_name} {base:.5f}"
+        lines.append(f"report {shown} (paper trajectory; the model chosen on validation): {base_name} {base:.5f}"
                      + ("" if dob_r is None else f", +dob {dob_r:.5f}") + ("" if compensated else f", -70 % {target:.5f}"))  # fmt: skip
         table["report"][name] = {}
         for algo, group in having.items():

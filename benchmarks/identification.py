@@ -58,6 +58,11 @@ def rig(name: str):
     return RIGS.get(name, name)
 
 
+def _folder(name: str) -> str:
+    """A rig's identification folder name: the name, or a scenario file's stem (never its path)."""
+    return Path(name).stem if name.endswith((".yaml", ".yml")) else name
+
+
 def truth_values(scenario) -> dict[str, float]:
     """The truth of every identified parameter (flat keys as IdentifiedModel.estimates)."""
     truth = get_scenario(scenario).truth_params()
@@ -123,7 +128,7 @@ def control(rigs: list[str], out: Path | None = None, reuse: bool = False, echo=
         scenario = rig(name)
         start = len(lines)
         with tempfile.TemporaryDirectory() as tmp:
-            folder = Path(out) / name if out else Path(tmp) / name
+            folder = Path(out) / _folder(name) if out else Path(tmp) / _folder(name)
             try:
                 if reuse and (folder / "model.yaml").is_file():
                     model = load_model(folder / "model.yaml")
@@ -175,7 +180,7 @@ def model_errors(rigs: list[str]) -> str:
         for name in rigs:
             scenario = rig(name)
             truth = truth_values(scenario)
-            model = identify(open_arm("sim", scenario=scenario, rng=0), out=Path(tmp) / name, seed=0, progress=False)
+            model = identify(open_arm("sim", scenario=scenario, rng=0), out=Path(tmp) / _folder(name), seed=0, progress=False)
             est = {k: e.value for k, e in model.estimates().items()}
             for key in MISMATCH_KEYS[:5]:
                 rows.setdefault(key, []).append(truth[f"arm.{key}"] / est[f"arm.{key}"] - 1.0)

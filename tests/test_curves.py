@@ -121,3 +121,27 @@ def test_runs_on_top_of_dob_name_the_fresh_policy_as_the_dob_level(tmp_path):
     assert "validation set: pd-dahl+dob (the fresh policy) 0.50000 rad/s" in text
     assert "-70 %" not in text and "+dob level" not in text
     assert "the chosen model at the end 0.50000" in text  # lab of the model best on validation (the last)
+
+
+def test_runs_of_one_algorithm_on_different_training_scenarios_are_two_lines(tmp_path):
+    """Wide and tight ranges around a model (agents/sweeps/identified-tight-*.yml) are both
+    TQC: their seeds are two groups with their own colours, never pooled."""
+    from agents.curves import _colors, group_runs
+
+    paths = []
+    for i, scenario in enumerate(["rigs/x-wide.yaml", "rigs/x-wide.yaml", "rigs/x-tight.yaml"]):
+        path = _fake_run(tmp_path / f"r{i}", l2t=[1.0, 0.8 - 0.1 * i], lab=[1.0, 0.9], minutes=[0, 1], algo="tqc", seed=i)
+        config = json.loads((path / "config.json").read_text()) | {"scenario": scenario}
+        (path / "config.json").write_text(json.dumps(config))
+        paths.append(path)
+    _fake_run(tmp_path / "s", l2t=[1.0, 0.5], lab=[1.0, 0.9], minutes=[0, 1], algo="sac")
+    groups = group_runs([load_run(p) for p in [*paths, tmp_path / "s"]])
+    assert list(groups) == ["sac", "tqc (x-tight)", "tqc (x-wide)"]
+    assert [r.seed for r in groups["tqc (x-wide)"]] == [0, 1] and [r.seed for r in groups["tqc (x-tight)"]] == [2]
+    colors = _colors(groups)
+    assert colors["sac"] == "tab:blue" and colors["tqc (x-tight)"] == "tab:purple" and len(set(colors.values())) == 3
+    result = curves([tmp_path], tmp_path / "f.png")
+    assert set(result.table["validation"]) == {"sac", "tqc (x-tight)", "tqc (x-wide)"}
+    assert result.table["validation"]["tqc (x-wide)"]["chosen_l2t"] == pytest.approx([0.8, 0.7])
+    # One algorithm on one scenario keeps the plain name.
+    assert list(group_runs([load_run(paths[0]), load_run(paths[1])])) == ["tqc"]

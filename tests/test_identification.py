@@ -392,3 +392,26 @@ def test_benchmark_errors_table_measures_the_models_error_and_sizes_ranges_from_
     err, worst, width = float(row[1]), float(row[2]), float(row[3])
     assert abs(err) == pytest.approx(worst, abs=0.051) and worst > 2.0  # outside the model class: a real error
     assert width == pytest.approx(np.ceil(worst / 5.0 - 1e-9) * 0.05)
+
+
+def test_identify_never_replaces_a_file_or_a_folder_of_other_things(identified, tmp_path, capsys):
+    """--out that is a file, or a folder holding anything but an earlier identification, is
+    refused before any arm time is spent, and left as it was; an earlier identification is
+    replaced as a whole (the rerun)."""
+    _, out = identified
+    log = ["--log", str(out / "data" / "friction.csv"), "--experiment", "friction", "--no-progress"]
+    afile = tmp_path / "scenario.yaml"
+    afile.write_text("name: mine\n")
+    assert main(["identify", *log, "--out", str(afile)]) == 2
+    assert "is a file, not a folder" in capsys.readouterr().err
+    assert afile.read_text() == "name: mine\n" and sorted(p.name for p in tmp_path.iterdir()) == ["scenario.yaml"]
+    mine = tmp_path / "documents"
+    mine.mkdir()
+    (mine / "thesis.tex").write_text("x")
+    assert main(["identify", *log, "--out", str(mine)]) == 2
+    assert "holds other files and no earlier identification" in capsys.readouterr().err
+    assert [p.name for p in mine.iterdir()] == ["thesis.tex"]
+    again = tmp_path / "again"
+    assert main(["identify", *log, "--out", str(again)]) == 0 and (again / "model.yaml").is_file()
+    assert main(["identify", *log, "--out", str(again)]) == 0 and (again / "model.yaml").is_file()  # a rerun replaces it
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["again", "documents", "scenario.yaml"]

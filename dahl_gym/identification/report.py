@@ -407,9 +407,23 @@ def format_report(model: IdentifiedModel, result: Fits) -> str:
 
 
 # --- the command -----------------------------------------------------------------------------
-def _atomic_folder(out: Path, write) -> None:
-    """``write(staging)`` into a temporary folder beside ``out``, then rename it into place."""
+def check_out_folder(out: Path) -> None:
+    """Refuse an ``out`` that identification must not replace: an existing file, or a folder
+    that holds anything but an earlier identification (``model.yaml`` or ``data/``); an
+    empty folder or an earlier identification is fine (it is replaced as a whole)."""
     out = Path(out)
+    if out.is_file() or (out.exists() and not out.is_dir()):
+        raise IdentificationError(f"--out {out}: is a file, not a folder; give a folder for the model (e.g. my_arm/)")
+    if out.is_dir() and any(out.iterdir()) and not ((out / "model.yaml").is_file() or (out / "data").is_dir()):
+        raise IdentificationError(f"--out {out}: the folder holds other files and no earlier identification "
+                                  "(model.yaml, data/); it would be replaced: give a new or empty folder")  # fmt: skip
+
+
+def _atomic_folder(out: Path, write) -> None:
+    """``write(staging)`` into a temporary folder beside ``out``, then rename it into place
+    (replacing an earlier identification there; :func:`check_out_folder` refuses the rest)."""
+    out = Path(out)
+    check_out_folder(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.staging-"))
     try:
@@ -498,6 +512,7 @@ def identify(arm=None, out="my_arm", only: str | None = None, seed: int = 0, log
     others' logs are read from ``out/data`` (an error if missing).
     """
     out = Path(out)
+    check_out_folder(out)  # before any arm time is spent
     logs = dict(logs or {})
     settings: dict = {}
     if arm is not None:
