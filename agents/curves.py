@@ -206,9 +206,9 @@ def _plot(groups: dict[str, list[RunCurve]], value, levels: list[tuple[str, floa
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.6), sharey=True)
+    colors = _colors(groups)
     for ax, axis, xlabel in ((axes[0], "minutes", "wall clock, min (training; evaluations of the report/+dob levels excluded)"),
                              (axes[1], "steps", "env steps")):  # fmt: skip
-        colors = _colors(groups)
         for algo, runs in groups.items():
             color = colors[algo]
             xs = [getattr(r, axis) for r in runs]

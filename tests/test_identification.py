@@ -411,7 +411,13 @@ def test_identify_never_replaces_a_file_or_a_folder_of_other_things(identified, 
     assert main(["identify", *log, "--out", str(mine)]) == 2
     assert "holds other files and no earlier identification" in capsys.readouterr().err
     assert [p.name for p in mine.iterdir()] == ["thesis.tex"]
+    project = tmp_path / "project"  # a data/ folder of one's own is not an identification either
+    (project / "data").mkdir(parents=True)
+    (project / "data" / "results.csv").write_text("1")
+    assert main(["identify", *log, "--out", str(project)]) == 2
+    assert "holds other files and no earlier identification" in capsys.readouterr().err
+    assert (project / "data" / "results.csv").read_text() == "1" and not (project / "model.yaml").exists()
     again = tmp_path / "again"
     assert main(["identify", *log, "--out", str(again)]) == 0 and (again / "model.yaml").is_file()
     assert main(["identify", *log, "--out", str(again)]) == 0 and (again / "model.yaml").is_file()  # a rerun replaces it
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["again", "documents", "scenario.yaml"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["again", "documents", "project", "scenario.yaml"]

@@ -408,15 +408,16 @@ def format_report(model: IdentifiedModel, result: Fits) -> str:
 
 # --- the command -----------------------------------------------------------------------------
 def check_out_folder(out: Path) -> None:
-    """Refuse an ``out`` that identification must not replace: an existing file, or a folder
-    that holds anything but an earlier identification (``model.yaml`` or ``data/``); an
-    empty folder or an earlier identification is fine (it is replaced as a whole)."""
+    """Refuse an ``out`` that identification must not replace: an existing file, or a
+    non-empty folder without an earlier identification's ``model.yaml`` (every finished
+    identification writes one; a failed one leaves nothing). An empty folder or an earlier
+    identification is fine (it is replaced as a whole)."""
     out = Path(out)
     if out.is_file() or (out.exists() and not out.is_dir()):
         raise IdentificationError(f"--out {out}: is a file, not a folder; give a folder for the model (e.g. my_arm/)")
-    if out.is_dir() and any(out.iterdir()) and not ((out / "model.yaml").is_file() or (out / "data").is_dir()):
+    if out.is_dir() and any(out.iterdir()) and not (out / "model.yaml").is_file():
         raise IdentificationError(f"--out {out}: the folder holds other files and no earlier identification "
-                                  "(model.yaml, data/); it would be replaced: give a new or empty folder")  # fmt: skip
+                                  "(model.yaml); it would be replaced: give a new or empty folder")  # fmt: skip
 
 
 def _atomic_folder(out: Path, write) -> None:
