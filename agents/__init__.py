@@ -6,6 +6,6 @@ extra (torch, stable-baselines3); ``agents.sweep --ray`` the ``ray`` extra.
 """
 
 from .controller import ResidualController
-from .policy_io import NumpyPolicy, PolicyFileError, load_policy
+from .policy_io import EnsemblePolicy, NumpyPolicy, PolicyFileError, load_policy
 
-__all__ = ["NumpyPolicy", "PolicyFileError", "ResidualController", "load_policy"]
+__all__ = ["EnsemblePolicy", "NumpyPolicy", "PolicyFileError", "ResidualController", "load_policy"]

@@ -17,6 +17,12 @@ The deterministic action is ``out(W_L h_{L-1} + b_L)``, ``h_i = act(W_i h_{i-1} 
 ``h_0 = clip((obs - mean) / sqrt(var + eps), -clip, clip)`` (when normalised); ``act``
 is ``metadata["activation"]`` and ``out`` is ``"tanh"`` (SAC, TD3) or ``"clip"`` to
 [-1, 1] (PPO, whose mean SB3 clips to the action space).
+
+An **ensemble** (``dahl-gym export RUN RUN ... --out ens.npz``, :class:`EnsemblePolicy`)
+acts with the mean of its members' deterministic actions. Its file holds the members'
+arrays under ``m<k>.`` (``m0.metadata``, ``m0.w0``, ``m0.b0``, ... as above) and a
+top-level ``metadata`` with ``ensemble`` (the number of members) and the entries every
+member shares (:data:`SHARED_METADATA`: what the controller is built from).
 """
 
 from __future__ import annotations
@@ -36,6 +42,11 @@ OUTPUTS = ("tanh", "clip")
 REQUIRED_METADATA = (
     "format", "format_version", "algo", "baseline", "baseline_gains", "action_period", "residual_scale",
     "torque_limit", "obs_size", "activation", "output", "num_layers", "obs_norm",
+)  # fmt: skip
+#: What the controller and the env are built from: the members of an ensemble must agree on these.
+SHARED_METADATA = (
+    "baseline", "baseline_gains", "action_period", "residual_scale", "torque_limit", "observe_disturbance",
+    "residual_gate", "preview", "observe_previous_action", "compensate_disturbance", "residual_ramp", "duration",
 )  # fmt: skip
 
 
@@ -128,6 +139,13 @@ class NumpyPolicy:
     # --- files ------------------------------------------------------------------------
     def save(self, path: "str | Path") -> Path:
         """Write the ``.npz`` (no pickled objects); returns the path."""
+        meta, arrays = self._arrays()
+        _write_npz(path, arrays)
+        self.metadata = meta
+        return Path(path)
+
+    def _arrays(self) -> tuple[dict, dict[str, np.ndarray]]:
+        """(the full metadata, the file's arrays) of this policy."""
         meta = dict(self.metadata)
         meta.update(
             format=FORMAT,
@@ -146,18 +164,85 @@ class NumpyPolicy:
             arrays[f"w{i}"], arrays[f"b{i}"] = w, b
         if self.obs_mean is not None:
             arrays["obs_mean"], arrays["obs_var"] = self.obs_mean, self.obs_var
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp")
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
-        tmp.replace(path)
-        self.metadata = meta
-        return path
+        return meta, arrays
 
 
-def load_policy(path: "str | Path") -> NumpyPolicy:
-    """Read an exported policy; :class:`PolicyFileError` naming the problem otherwise."""
+class EnsemblePolicy:
+    """The mean of several policies' deterministic actions: an ensemble of training seeds.
+
+    members: two or more :class:`NumpyPolicy` with one observation size and the same
+    :data:`SHARED_METADATA` (baseline and gains, action period, residual bound, what the
+    policy observes...; :class:`PolicyFileError` naming the first entry that differs).
+    ``act`` (n, obs_size) -> (n, 2) in [-1, 1], as a :class:`NumpyPolicy`; ``metadata``:
+    the shared entries, ``algo`` (e.g. ``"sac x5"``), ``ensemble`` (the number of members)
+    and ``members`` (each member's run, algo, seed and steps). Works wherever a policy
+    does (``ResidualController``, ``dahl-gym evaluate``/``run``/``serve``); fine-tuning
+    takes one of its runs instead.
+    """
+
+    def __init__(self, members: "list[NumpyPolicy]") -> None:
+        members = list(members)
+        if len(members) < 2:
+            raise PolicyFileError(f"an ensemble needs at least 2 policies, got {len(members)}")
+        if any(not isinstance(m, NumpyPolicy) for m in members):
+            raise PolicyFileError("an ensemble's members are single policies (an ensemble cannot be a member)")
+        sizes = sorted({m.obs_size for m in members})
+        if len(sizes) > 1:
+            raise PolicyFileError(f"ensemble members observe different sizes {sizes}")
+        first = members[0].metadata
+        for key in SHARED_METADATA:
+            values = [m.metadata.get(key) for m in members]
+            if any(v != values[0] for v in values):
+                raise PolicyFileError(f"ensemble members differ in {key}: {values}")
+        self.members = members
+        algos = sorted({str(m.metadata.get("algo", "policy")) for m in members})
+        self.metadata: dict[str, Any] = {k: first[k] for k in SHARED_METADATA if k in first}
+        self.metadata.update(
+            algo=f"{'+'.join(algos)} x{len(members)}",
+            ensemble=len(members),
+            members=[{k: m.metadata.get(k) for k in ("run", "algo", "seed", "steps", "model_file")} for m in members],
+        )
+
+    @property
+    def obs_size(self) -> int:
+        return self.members[0].obs_size
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """The members' mean deterministic action, (n, 2) in [-1, 1], for (n, obs_size) observations."""
+        total = self.members[0].act(obs).astype(np.float64)
+        for m in self.members[1:]:
+            total += m.act(obs)
+        return (total / len(self.members)).astype(np.float32)
+
+    def save(self, path: "str | Path") -> Path:
+        """Write the ensemble's ``.npz`` (no pickled objects; layout in the module docstring)."""
+        arrays: dict[str, np.ndarray] = {}
+        for k, m in enumerate(self.members):
+            meta, member = m._arrays()
+            missing = [key for key in REQUIRED_METADATA if key not in meta]
+            if missing:
+                raise ValueError(f"member {k}: policy metadata lacks {', '.join(missing)}")
+            arrays.update({f"m{k}.{name}": a for name, a in member.items()})
+            arrays[f"m{k}.metadata"] = np.array(json.dumps(meta, sort_keys=True))
+        top = dict(self.metadata, format=FORMAT, format_version=FORMAT_VERSION)
+        arrays["metadata"] = np.array(json.dumps(top, sort_keys=True))
+        _write_npz(path, arrays)
+        self.metadata = top
+        return Path(path)
+
+
+def _write_npz(path: "str | Path", arrays: dict[str, np.ndarray]) -> None:
+    """Write ``arrays`` to ``path`` whole or not at all (a temporary file, then a rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
+    tmp.replace(path)
+
+
+def load_policy(path: "str | Path") -> "NumpyPolicy | EnsemblePolicy":
+    """Read an exported policy (or ensemble); :class:`PolicyFileError` naming the problem otherwise."""
     path = Path(path)
     if not path.is_file():
         raise PolicyFileError(f"{path}: no such file")
@@ -187,6 +272,38 @@ def load_policy(path: "str | Path") -> NumpyPolicy:
         raise PolicyFileError(f"{path}: not a dahl-gym policy file (format {meta.get('format') if isinstance(meta, dict) else None!r}, expected {FORMAT!r})")
     if meta.get("format_version") != FORMAT_VERSION:
         raise PolicyFileError(f"{path}: policy format version {meta.get('format_version')!r}, this dahl-gym reads {FORMAT_VERSION}")
+    if "ensemble" in meta:
+        return _load_ensemble(path, arrays, meta)
+    return _policy_from_arrays(path, arrays, meta)
+
+
+def _load_ensemble(path: Path, arrays: dict[str, np.ndarray], meta: dict) -> EnsemblePolicy:
+    try:
+        count = int(meta["ensemble"])
+    except (TypeError, ValueError):
+        raise PolicyFileError(f"{path}: ensemble must be a number of members, got {meta['ensemble']!r}") from None
+    members = []
+    for k in range(count):
+        prefix = f"m{k}."
+        sub = {name[len(prefix):]: a for name, a in arrays.items() if name.startswith(prefix)}
+        if "metadata" not in sub:
+            raise PolicyFileError(f"{path}: ensemble of {count} but member {k} is missing ({prefix}metadata)")
+        try:
+            member_meta = json.loads(str(sub["metadata"][()]))
+        except (json.JSONDecodeError, TypeError, ValueError) as exc:
+            raise PolicyFileError(f"{path}: member {k}'s metadata is not valid JSON ({exc})") from None
+        if not isinstance(member_meta, dict):
+            raise PolicyFileError(f"{path}: member {k}'s metadata is not a JSON object")
+        members.append(_policy_from_arrays(Path(f"{path} (member {k})"), sub, member_meta))
+    try:
+        ensemble = EnsemblePolicy(members)
+    except PolicyFileError as exc:
+        raise PolicyFileError(f"{path}: {exc}") from None
+    ensemble.metadata = {**meta, **{k: v for k, v in ensemble.metadata.items() if k not in meta}}
+    return ensemble
+
+
+def _policy_from_arrays(path: Path, arrays: dict[str, np.ndarray], meta: dict) -> NumpyPolicy:
     missing = [k for k in REQUIRED_METADATA if k not in meta]
     if missing:
         raise PolicyFileError(f"{path}: metadata lacks {', '.join(missing)}")

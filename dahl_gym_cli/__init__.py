@@ -9,6 +9,8 @@
     dahl-gym train --baseline pd-dahl --algo sac --out runs/NAME    train a residual policy (extra rl)
     dahl-gym evaluate [RUN|POLICY.npz ...] [--scenarios lab,paper]  baselines and policies, over seeds
     dahl-gym export runs/NAME --out policy.npz                      the deterministic actor as plain arrays
+    dahl-gym export RUN RUN ... --out ens.npz                       an ensemble of runs (their mean action)
+    dahl-gym validate RUN|POLICY.npz [--ensemble A,B,...]           L2_T on the runs' validation set
     dahl-gym sweep CONFIG [--ray ADDRESS]                           seeds x baselines x algos x scenarios
     dahl-gym curves RUN [RUN ...] [--out FIG.png]                   learning curves (validation, report rigs)
     dahl-gym identify --backend sim|udp://HOST:PORT --out my_arm/   identify an arm's model (or --log FILE.csv)
@@ -358,16 +360,57 @@ def _add_curves_parser(sub) -> None:
 
 def cmd_export(args: argparse.Namespace) -> int:
     try:
-        from agents.training import load_run_policy
+        from agents.policy_io import EnsemblePolicy, PolicyFileError
+        from agents.validation import ValidationError, load_entry
     except ImportError as exc:
         raise InputError(str(exc)) from None
+    if len(args.run) > 1 and len(set(args.run)) != len(args.run):
+        raise InputError(f"an ensemble lists each run once, got {' '.join(args.run)}")
     try:
-        policy = load_run_policy(args.run, args.model)
-    except FileNotFoundError as exc:
+        policies = [load_entry(r, args.model) for r in args.run]
+        if any(isinstance(p, EnsemblePolicy) for p in policies):
+            raise InputError("export takes runs or single-policy .npz files (an ensemble file is exported already)")
+        policy = policies[0] if len(policies) == 1 else EnsemblePolicy(policies)
+    except (ValidationError, PolicyFileError) as exc:
         raise InputError(str(exc)) from None
     path = policy.save(args.out)
     m = policy.metadata
-    print(f"exported {m['algo']} on {m['baseline']} ({m['steps']} steps, {m['model_file']}) to {path}")
+    if len(policies) == 1:
+        print(f"exported {m['algo']} on {m['baseline']} ({m['steps']} steps, {m['model_file']}) to {path}")
+    else:
+        print(f"exported an ensemble of {len(policies)} ({m['algo']}) on {m['baseline']} to {path}")
+    return 0
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    """Score policies on the validation set their runs chose on (agents/validation.py)."""
+    try:
+        from agents.policy_io import EnsemblePolicy, PolicyFileError
+        from agents.validation import ValidationError, format_results, load_entry, validate
+    except ImportError as exc:
+        raise InputError(str(exc)) from None
+    entries: list[tuple[str, object]] = []
+    try:
+        for source in args.policies:
+            entries.append((source, load_entry(source, args.model)))
+        for group in args.ensemble:
+            members = [m.strip() for m in group.split(",") if m.strip()]
+            policy = EnsemblePolicy([load_entry(m, args.model) for m in members])
+            entries.append((f"ensemble of {len(members)} ({policy.metadata['algo']})", policy))
+        if not entries:
+            raise InputError("nothing to validate: give policies (run folders or .npz) or --ensemble A,B,...")
+        results = [(label, validate(policy)) for label, policy in entries]
+    except (ValidationError, PolicyFileError) as exc:
+        raise InputError(str(exc)) from None
+    table = format_results(results)
+    print(table, end="")
+    if args.out:
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_name(f".{out.name}.tmp")
+        tmp.write_text(json.dumps([{"policy": label, **r} for label, r in results], indent=1) + "\n")
+        tmp.replace(out)
+        print(f"wrote {out}")
     return 0
 
 
@@ -565,10 +608,28 @@ def _add_agent_parsers(sub) -> None:
         "scaling) and JSON metadata (baseline and gains, scenario, action period, versions) into one .npz "
         "without pickled objects, for agents.ResidualController (numpy only; the hardware backend).",
     )
-    p.add_argument("run", metavar="RUN", help="training run folder")
+    p.add_argument("run", nargs="+", metavar="RUN",
+                   help="training run folder (or an exported .npz); several: one ensemble file, whose action is the "
+                        "members' mean (same baseline, action period, bound and observation)")  # fmt: skip
     p.add_argument("--out", required=True, metavar="POLICY.npz", help="file to write")
     p.add_argument("--model", default="best", help="best (default), final, latest or a .zip in the run")
     p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser(
+        "validate",
+        help="score policies on the validation set their runs chose on (never a test rig)",
+        description="Score each policy (a run folder, an exported .npz or ensemble) and --ensemble A,B,... groups "
+        "(the members' mean action) on the validation set of their training runs, rebuilt from each run's "
+        "config.json: eval_episodes rigs of the eval scenario seeded eval_seed + i, on held-out family "
+        "references. Prints mean L2_T (rad/s), the mean per-row ratio to the baseline (zero residual) and "
+        "joint 1's torque-change ratio; --out writes the rows as JSON. For choices made after training.",
+    )
+    p.add_argument("policies", nargs="*", metavar="RUN|POLICY.npz", help="policies, one row each")
+    p.add_argument("--ensemble", action="append", default=[], metavar="A,B,...",
+                   help="runs/npz averaged into one ensemble row (repeatable)")
+    p.add_argument("--model", default="best", help="for run folders: best (default), final, latest or a .zip")
+    p.add_argument("--out", default=None, metavar="FILE.json", help="also write the results here")
+    p.set_defaults(func=cmd_validate)
 
     p = sub.add_parser(
         "sweep",

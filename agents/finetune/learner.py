@@ -157,6 +157,9 @@ def resolve_source(source: str, which: str = "best") -> tuple[Path, Path, dict]:
             meta = load_policy(path).metadata
         except PolicyFileError as exc:
             raise FinetuneError(str(exc)) from None
+        if meta.get("ensemble"):
+            raise FinetuneError(f"{path}: an ensemble of {meta['ensemble']} policies; fine-tuning takes one of its runs "
+                                f"({', '.join(str(m.get('run')) for m in meta.get('members') or [])})")  # fmt: skip
         run = meta.get("run")
         if not run or not (Path(run) / "config.json").is_file():
             raise FinetuneError(
