@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .sweep import scenario_label
+
 #: Colours by algorithm, the same in every curves figure.
 ALGO_COLORS = {"sac": "tab:blue", "td3": "tab:orange", "ppo": "tab:green", "tqc": "tab:purple", "crossq": "tab:brown"}
 TARGET_REDUCTION = 0.70  # "-70 % against the baseline" on the report scenarios
@@ -138,8 +140,8 @@ def load_run(path: "str | Path") -> RunCurve:
 
 
 def _training_set(run: RunCurve) -> str:
-    """The run's training scenario, as a short name (a scenario file's stem)."""
-    return Path(str(run.config.get("scenario", "?"))).stem
+    """The run's training scenario, as a short name (a scenario file's stem; the sweep's label)."""
+    return scenario_label(run.config.get("scenario", "?"))
 
 
 def group_runs(runs: list[RunCurve]) -> dict[str, list[RunCurve]]:
@@ -297,7 +299,7 @@ def curves(paths, out: "str | Path | None" = None) -> CurvesResult:
         lines.append(text)
     names = sorted({n for r in runs for n in r.report})
     for name in names:
-        shown = Path(name).stem if name.endswith((".yaml", ".yml")) else name  # a scenario file: its name, not its path
+        shown = scenario_label(name)  # a scenario file: its name, not its path
         having = {a: [r for r in g if name in r.report] for a, g in groups.items()}
         having = {a: g for a, g in having.items() if g}
         base = _level([r.report_baseline[name] for g in having.values() for r in g])

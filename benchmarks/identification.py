@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agents.sweep import scenario_label  # a scenario file's stem, never its path
 from baselines import CONTROLLERS, make_controller
 from dahl_gym.arm import open_arm
 from dahl_gym.identification.fits import IdentificationError
@@ -56,11 +57,6 @@ def rig(name: str):
     if name.startswith("randomized@"):
         return frozen_draw(int(name.partition("@")[2]))
     return RIGS.get(name, name)
-
-
-def _folder(name: str) -> str:
-    """A rig's identification folder name: the name, or a scenario file's stem (never its path)."""
-    return Path(name).stem if name.endswith((".yaml", ".yml")) else name
 
 
 def truth_values(scenario) -> dict[str, float]:
@@ -128,7 +124,7 @@ def control(rigs: list[str], out: Path | None = None, reuse: bool = False, echo=
         scenario = rig(name)
         start = len(lines)
         with tempfile.TemporaryDirectory() as tmp:
-            folder = Path(out) / _folder(name) if out else Path(tmp) / _folder(name)
+            folder = Path(out) / scenario_label(name) if out else Path(tmp) / scenario_label(name)
             try:
                 if reuse and (folder / "model.yaml").is_file():
                     model = load_model(folder / "model.yaml")
@@ -180,7 +176,7 @@ def model_errors(rigs: list[str]) -> str:
         for name in rigs:
             scenario = rig(name)
             truth = truth_values(scenario)
-            model = identify(open_arm("sim", scenario=scenario, rng=0), out=Path(tmp) / _folder(name), seed=0, progress=False)
+            model = identify(open_arm("sim", scenario=scenario, rng=0), out=Path(tmp) / scenario_label(name), seed=0, progress=False)
             est = {k: e.value for k, e in model.estimates().items()}
             for key in MISMATCH_KEYS[:5]:
                 rows.setdefault(key, []).append(truth[f"arm.{key}"] / est[f"arm.{key}"] - 1.0)

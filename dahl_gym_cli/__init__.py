@@ -406,10 +406,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     print(table, end="")
     if args.out:
         out = Path(args.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(f".{out.name}.tmp")
-        tmp.write_text(json.dumps([{"policy": label, **r} for label, r in results], indent=1) + "\n")
-        tmp.replace(out)
+        _atomic_write_text(out, json.dumps([{"policy": label, **r} for label, r in results], indent=1) + "\n")
         print(f"wrote {out}")
     return 0
 
