@@ -9,10 +9,15 @@
 # The rule, written before the runs: PPO is called competitive at a budget when the mean
 # validation L2_T of its five chosen models is at or below +dob's validation level (0.0389);
 # the curve (dahl-gym curves, below) gives the minute where the mean crosses it. The test
-# table is read only to report.
+# table is read only to report. The ensemble of the five (`ppo x5`, 30 min) is scored by the
+# rule of agents/sweeps/ensembles-15min.md (supported when its validation L2_T is below its
+# members' mean), by the commands below.
 #
 #   dahl-gym sweep agents/sweeps/ppo-30min.yml
 #   dahl-gym curves runs/ppo-30min/pd-dahl-ppo-randomized-s? --out runs/ppo-30min/curves.png
+#   dahl-gym export runs/ppo-30min/pd-dahl-ppo-randomized-s? --out runs/ppo-30min/ensembles/ppo-x5.npz
+#   dahl-gym validate runs/ppo-30min/pd-dahl-ppo-randomized-s? runs/ppo-30min/ensembles/ppo-x5.npz --out runs/ppo-30min/ensembles/validation.json
+#   dahl-gym evaluate runs/ppo-30min/ensembles/ppo-x5.npz --scenarios lab,paper,lab-sensing,randomized,dahl_gym/data/scenarios/rig-a.yaml,dahl_gym/data/scenarios/rig-b.yaml --seeds 5 --baselines pd-dahl,pd-dahl+dob --out runs/ppo-30min/ensembles
 out: runs/ppo-30min
 seeds: [0, 1, 2, 3, 4]
 baselines: [pd-dahl]
