@@ -34,3 +34,7 @@ evaluate:
   scenarios: [lab, paper, lab-sensing, randomized, dahl_gym/data/scenarios/rig-a.yaml, dahl_gym/data/scenarios/rig-b.yaml, lab-matched]
   seeds: 5
   baselines: [pd-dahl, pd-dahl+dob]
+# Results (2026-12-23; README "PPO at 30 min"): validation (dahl-gym validate) 0.03628, 0.03702,
+# 0.03363, 0.04179, 0.03471, mean 0.0367 <= 0.0389: competitive on validation, the chosen
+# models' mean crossing +dob's level at 20.1 min; ppo x5 0.03248 (supported). Test, read after:
+# lab 0.07230 +- 0.00693 (ppo x5 0.06801) against +dob 0.04272; no seed beats +dob on a held-out sample.
