@@ -35,6 +35,6 @@ evaluate:
   seeds: 5
   baselines: [pd-dahl, pd-dahl+dob]
 # Results (2026-12-23; README "PPO at 30 min"): validation (dahl-gym validate) 0.03628, 0.03702,
-# 0.03363, 0.04179, 0.03471, mean 0.0367 <= 0.0389: competitive on validation, the chosen
-# models' mean crossing +dob's level at 20.1 min; ppo x5 0.03248 (supported). Test, read after:
+# 0.03363, 0.04179, 0.03471, mean 0.0367 <= 0.0389: competitive on validation (4/5 seeds
+# reach +dob's level, at 12.6-28.4 min); ppo x5 0.03248 (supported). Test, read after:
 # lab 0.07230 +- 0.00693 (ppo x5 0.06801) against +dob 0.04272; no seed beats +dob on a held-out sample.
