@@ -83,9 +83,21 @@ ALGO_CLASSES = {"sac": SAC, "td3": TD3, "ppo": PPO, "tqc": TQC, "crossq": CrossQ
 SQUASHED_GAUSSIAN = (SAC, TQC, CrossQ)
 EVAL_SEED = 1_000_003  # seeds of the evaluation rows during training (never a training seed)
 EVAL_REFERENCE = "family-heldout"  # model selection never sees the paper trajectory either
+
+
+def eval_reference_for(reference: str) -> str:
+    """The validation set's references for a run trained on ``reference``: its own family
+    held out (``sines-heldout`` for ``sines``), :data:`EVAL_REFERENCE` otherwise (``paper``,
+    ``family``): never the paper trajectory."""
+    from dahl_gym.envs.references import HELDOUT_REFERENCES
+
+    held = reference if reference.endswith("-heldout") else f"{reference}-heldout"
+    return held if held in HELDOUT_REFERENCES else EVAL_REFERENCE
+
+
 #: The validation set (every model-selection choice is made on it): ``eval_episodes`` rows of
 #: the ``randomized`` ranges, row i seeded ``EVAL_SEED + i``, each on a family-heldout
-#: reference drawn from that row's generator. Its rigs and references are draws of their own
+#: reference (sines-heldout for a run trained on the sines: :func:`eval_reference_for`) drawn from that row's generator. Its rigs and references are draws of their own
 #: generator streams: training rows are seeded ``seed + i`` (SB3's convention, small seeds),
 #: ``dahl-gym evaluate``'s test samples use ``default_rng(EVAL_SEED_BASE + i)`` (20000 + i)
 #: directly as the rig's generator, and an env row's rig generator is
@@ -733,7 +745,7 @@ class Trainer:
         """
         if self._eval_venv is None:
             self._eval_venv = make_venv(
-                self.baseline, self.eval_scenario, EVAL_REFERENCE, int(self.training.get("eval_episodes", 4)),
+                self.baseline, self.eval_scenario, eval_reference_for(self.reference), int(self.training.get("eval_episodes", 4)),
                 self.env_kwargs, self.baseline_kwargs,
             )  # fmt: skip
         norm = model.get_vec_normalize_env()
@@ -809,7 +821,7 @@ class Trainer:
             cores = [p.core for p in venv.parts] if hasattr(venv, "parts") else [venv.core]
             return np.concatenate([-c.disturbance / c.config.action_scale for c in cores])
 
-        venv = make_venv(self.baseline, self.eval_scenario, EVAL_REFERENCE, int(self.training.get("eval_episodes", 4)), env,
+        venv = make_venv(self.baseline, self.eval_scenario, eval_reference_for(self.reference), int(self.training.get("eval_episodes", 4)), env,
                          self.baseline_kwargs)  # fmt: skip
         rows = episode_l2ts(venv, EVAL_SEED, dob)
         venv.close()
@@ -839,7 +851,7 @@ class Trainer:
             "scenario": str(self.scenario),
             "eval_scenario": str(self.eval_scenario),
             "reference": self.reference,
-            "eval_reference": EVAL_REFERENCE,
+            "eval_reference": eval_reference_for(self.reference),
             "eval_seed": EVAL_SEED,
             "eval_episodes": int(self.training.get("eval_episodes", 4)),
             "report_scenarios": list(self.report_scenarios),  # test rigs: scored for the curves, never selected on
@@ -897,7 +909,7 @@ class Trainer:
         """What the training evaluations (model selection, the summary's L2_T) run on."""
         rows = int(self.training.get("eval_episodes", 4))
         return (f"eval scenario {self.eval_scenario}, {rows} rows seeded {EVAL_SEED}+i, "
-                f"{rows} held-out family trajectories ({EVAL_REFERENCE})")  # fmt: skip
+                f"{rows} held-out family trajectories ({eval_reference_for(self.reference)})")  # fmt: skip
 
     # --- the run --------------------------------------------------------------------------
     def run(self) -> TrainResult:

@@ -552,8 +552,9 @@ def _add_agent_parsers(sub) -> None:
     p.add_argument("--report-scenarios", default=None, metavar="NAME|FILE[,...]",
                    help="test rigs scored at every evaluation on the paper trajectory, for the learning curves only "
                         "(evaluations.json 'report'; never used to choose a model), e.g. lab")  # fmt: skip
-    p.add_argument("--reference", default="family-heldout", choices=("paper", "family", "family-heldout"),
-                   help="training references (default family-heldout)")
+    p.add_argument("--reference", default="family-heldout", choices=("paper", "family", "family-heldout", "sines", "sines-heldout"),
+                   help="training references (default family-heldout; sines-heldout: the paper's form, its constants "
+                        "drawn; the validation set then uses the same family)")
     p.add_argument("--steps", type=int, default=None, help="total env steps (default: the YAML's n_timesteps)")
     p.add_argument("--budget-min", type=float, default=None, metavar="MIN", help="wall-clock budget in minutes")
     p.add_argument("--seed", type=int, default=0, help="seed (default 0)")

@@ -34,6 +34,9 @@ def add_finetune_parser(sub) -> None:
     p.add_argument("--learning-rate", type=float, default=None, help="default: the run's")
     p.add_argument("--sim-buffer", type=int, default=0, help="seed the replay buffer with N simulated transitions of the policy (default 0)")
     p.add_argument("--eval-every", type=float, default=90.0, help="arm s between evaluation episodes, plus one at the end (0: none; default 90)")
+    p.add_argument("--reference", default=None, metavar="{family-heldout,sines-heldout}",
+                   help="the training episodes' references and the validation reference's family (default: the family "
+                        "the run was trained on, held out: family-heldout or sines-heldout)")
     p.add_argument("--eval-reference", choices=("validation", "paper"), default="validation",
                    help="what the evaluation episodes track: a fixed held-out validation reference (default) or the paper trajectory")
     p.add_argument("--keep", choices=("best", "last"), default="best",
@@ -74,7 +77,7 @@ def cmd_finetune(args: argparse.Namespace) -> int:
     config = FinetuneConfig(
         source=args.source, backend=args.backend, minutes=args.minutes, out=str(out), seed=args.seed, which=args.which,
         utd=args.utd, learning_starts=args.learning_starts, batch_size=args.batch_size, learning_rate=args.learning_rate,
-        sim_buffer=args.sim_buffer, eval_every=args.eval_every, eval_reference=args.eval_reference, keep=args.keep,
+        sim_buffer=args.sim_buffer, reference=args.reference, eval_every=args.eval_every, eval_reference=args.eval_reference, keep=args.keep,
         checkpoint_every=args.checkpoint_every,
         velocity_envelope=args.velocity_envelope, torque_envelope=args.torque_envelope, quiet_every=args.quiet_every,
         quiet_for=args.quiet_for, sync_every=args.sync_every, learner_nice=args.learner_nice,

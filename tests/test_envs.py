@@ -442,10 +442,11 @@ def test_paper_reference_matches_run_trial_samples():
     np.testing.assert_array_equal(wdot, dahl_gym.desired_acceleration(t))
 
 
+@pytest.mark.parametrize("kind", ["family", "sines"])
 @pytest.mark.parametrize("heldout", [False, True])
-def test_family_is_seeded_bounded_and_reverses_often(heldout):
+def test_family_is_seeded_bounded_and_reverses_often(heldout, kind):
     limit = np.array(TORQUE_LIMIT)
-    draws = [references.family_reference(np.random.default_rng(s), 10.0, 1e-3, limit, heldout=heldout) for s in (0, 0, 1)]
+    draws = [references.family_reference(np.random.default_rng(s), 10.0, 1e-3, limit, heldout=heldout, kind=kind) for s in (0, 0, 1)]
     np.testing.assert_array_equal(draws[0][0], draws[1][0])
     assert not np.array_equal(draws[0][0], draws[2][0])
     paper_w = dahl_gym.desired_velocity(np.arange(10_001) * 1e-3)
@@ -457,6 +458,27 @@ def test_family_is_seeded_bounded_and_reverses_often(heldout):
         if heldout:
             distance = np.sqrt(np.mean((w - paper_w) ** 2) / np.mean(paper_w**2))
             assert distance >= references.HELDOUT_DISTANCE
+
+
+def test_sines_are_the_paper_trajectory_with_its_constants_drawn():
+    """A sines member with the paper's constants is the paper's w_d; the draws differ from it."""
+    from dahl_gym import trajectory
+
+    t = references.sample_times(10.0, 1e-3)
+    params = references._draw_sines_params(np.random.default_rng(0), 10.0)
+    assert params["amplitude"].shape == (1, 2) and np.all(params["chirp_amplitude"] == 0)
+    params.update(offset=trajectory.OFFSET, amplitude=trajectory.AMPLITUDE[None], omega=trajectory.FREQUENCY[None], phase=np.zeros((1, 2)))
+    _, w, wdot = references._family_member(t, params)
+    np.testing.assert_allclose(w, dahl_gym.desired_velocity(t), atol=1e-12)
+    np.testing.assert_allclose(wdot, dahl_gym.desired_acceleration(t), atol=1e-9)
+    for seed in range(4):  # after the start-up envelope each joint is one sine at its drawn frequency and phase
+        drawn = references._draw_sines_params(np.random.default_rng(seed), 10.0)
+        w, _ = references.family_reference(np.random.default_rng(seed), 10.0, 1e-3, np.array(TORQUE_LIMIT), kind="sines")
+        assert not np.allclose(w, dahl_gym.desired_velocity(t), atol=0.1)
+        shape = np.cos(drawn["omega"][0] * t[3000:, None] + drawn["phase"][0])
+        gain = np.sum(shape * w[3000:], axis=0) / np.sum(shape * shape, axis=0)
+        np.testing.assert_allclose(w[3000:], gain * shape, atol=1e-9)
+        assert np.all(gain > 0) and np.all(gain <= drawn["amplitude"][0] * drawn["omega"][0] + 1e-12)
 
 
 def test_family_exact_tracking_torque_within_limits():

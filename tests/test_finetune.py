@@ -25,16 +25,17 @@ ROOT = Path(__file__).parents[1]
 
 
 # --- the rigs ----------------------------------------------------------------------------------
-@pytest.mark.parametrize("rig", ["rig-c", "rig-d"])
+@pytest.mark.parametrize("rig", ["rig-c", "rig-d", "rig-e"])
 def test_fine_tuning_rigs_lie_inside_the_randomized_ranges_with_their_own_values(rig):
-    """rig-c and rig-d: every randomizable value inside randomized's range, and every
-    friction and rigid-body value unlike lab's, rig-a's and rig-b's."""
+    """rig-c, rig-d and rig-e: every randomizable value inside randomized's range, and every
+    friction and rigid-body value unlike lab's, rig-a's, rig-b's and the other fine-tuning rigs'."""
     from dahl_gym.scenarios import PARAMETERS
 
     values = get_scenario(SCENARIO_DATA / f"{rig}.yaml").parameters()
     for key, r in get_scenario("randomized").ranges.items():
         assert r.contains(values[key]), key
-    others = [get_scenario("lab").parameters()] + [get_scenario(SCENARIO_DATA / f"{o}.yaml").parameters() for o in ("rig-a", "rig-b")]
+    rigs = [o for o in ("rig-a", "rig-b", "rig-c", "rig-d", "rig-e") if o != rig]
+    others = [get_scenario("lab").parameters()] + [get_scenario(SCENARIO_DATA / f"{o}.yaml").parameters() for o in rigs]
     for key in PARAMETERS:
         if key.split(".")[0] in ("friction", "ripple", "mismatch"):
             for other in others:
@@ -352,6 +353,7 @@ def test_the_live_policy_is_the_exported_policy_when_deterministic(tiny_run):
         (["{run}", "--backend", "udp://127.0.0.1:5005", "--minutes", "1", "--eval-every", "0"], "--keep best chooses among"),
         (["{run}", "--backend", "udp://127.0.0.1:5005", "--minutes", "1", "--eval-reference", "paper"], "the test"),
         (["{run}", "--backend", "udp://127.0.0.1:5005", "--minutes", "1", "--actor-rt-priority", "0"], "SCHED_FIFO priority 1-99"),
+        (["{run}", "--backend", "udp://127.0.0.1:5005", "--minutes", "1", "--reference", "paper"], "never trains on the paper trajectory"),
     ],
 )
 def test_bad_input_exits_2_with_a_clear_message(argv, message, tiny_run, tmp_path, capsys):
@@ -360,6 +362,31 @@ def test_bad_input_exits_2_with_a_clear_message(argv, message, tiny_run, tmp_pat
     argv = [a.replace("{run}", str(tiny_run)) for a in argv]
     assert main(["finetune", *argv, "--out", str(tmp_path / "ft")]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_fine_tuning_trains_on_the_runs_own_family_held_out_and_never_on_the_paper_trajectory(tiny_run, tmp_path):
+    """A run trained on the sines is validated on sines-heldout and fine-tuned on them (its
+    validation reference a sines draw); the family's runs keep family-heldout; an explicit
+    reference must be a held-out family."""
+    import json
+
+    from tiny_runs import tiny_hp
+
+    from agents.finetune.learner import FinetuneConfig, FinetuneError, Finetuner
+    from agents.training import Trainer, eval_reference_for
+
+    assert [eval_reference_for(r) for r in ("paper", "family", "family-heldout", "sines", "sines-heldout")] == [
+        "family-heldout", "family-heldout", "family-heldout", "sines-heldout", "sines-heldout"]  # fmt: skip
+    sines = tmp_path / "sines"
+    Trainer(out=sines, algo="sac", steps=200, seed=1, reference="sines", hp=tiny_hp(), progress=False, quiet=True).run()
+    assert json.loads((sines / "config.json").read_text())["eval_reference"] == "sines-heldout"
+    common = {"backend": "udp://127.0.0.1:1", "minutes": 1.0, "out": str(tmp_path / "ft")}
+    assert Finetuner(FinetuneConfig(source=str(sines), **common)).cfg.reference == "sines-heldout"
+    assert Finetuner(FinetuneConfig(source=str(tiny_run), **common)).cfg.reference == "family-heldout"
+    assert Finetuner(FinetuneConfig(source=str(tiny_run), reference="sines-heldout", **common)).cfg.reference == "sines-heldout"
+    for bad in ("paper", "sines", "family"):
+        with pytest.raises(FinetuneError, match="never trains on the paper trajectory"):
+            FinetuneConfig(source=str(tiny_run), reference=bad, **common).validate()
 
 
 def test_the_actor_side_imports_no_torch():

@@ -76,7 +76,7 @@ class FinetuneConfig:
     batch_size: int | None = None  # None: the run's
     learning_rate: float | None = None  # None: the run's
     sim_buffer: int = 0  # simulated transitions put in the buffer first
-    reference: str = "family-heldout"
+    reference: str | None = None  # training episodes' references: a held-out family; None: the run's own (eval_reference_for)
     episode_duration: float = 10.0  # s
     eval_every: float = 90.0  # arm s between evaluation episodes (0: none), and one more at the end
     eval_reference: str = "validation"  # the evaluation episodes' reference: "validation" (a fixed held-out draw) or "paper"
@@ -133,6 +133,11 @@ class FinetuneConfig:
                 raise FinetuneError(f"--{name.replace('_', '-')} must be a whole number >= 1, got {v!r}")
         if not (isinstance(self.backend, str) and self.backend.startswith("udp://")):
             raise FinetuneError(f"--backend must be udp://HOST:PORT (a `dahl-gym serve` server), got {self.backend!r}")
+        from dahl_gym.envs.references import HELDOUT_REFERENCES
+
+        if self.reference is not None and self.reference not in HELDOUT_REFERENCES:
+            raise FinetuneError(f"--reference must be a held-out family ({', '.join(HELDOUT_REFERENCES)}): fine-tuning never "
+                                f"trains on the paper trajectory, the test; got {self.reference!r}")  # fmt: skip
         if self.eval_reference not in ("validation", "paper"):
             raise FinetuneError(f"--eval-reference must be validation or paper, got {self.eval_reference!r}")
         if self.keep not in ("best", "last"):
@@ -256,7 +261,7 @@ def actor_config(cfg: FinetuneConfig, meta: dict, shapes: list, activation: str,
     return {
         "backend": cfg.backend, "timeout": cfg.timeout, "metadata": meta, "shapes": shapes, "activation": activation,
         "seed": cfg.seed, "arm_seconds": cfg.minutes * 60.0, "episode_duration": cfg.episode_duration,
-        "reference": cfg.reference, "eval_every": cfg.eval_every, "eval_reference": cfg.eval_reference,
+        "reference": cfg.reference or "family-heldout", "eval_every": cfg.eval_every, "eval_reference": cfg.eval_reference,
         "validation_seed": cfg.validation_seed, "homing_allowance": cfg.homing_allowance, "velocity_envelope": cfg.velocity_envelope,
         "torque_envelope": cfg.torque_envelope, "torque_penalty": torque_penalty, "action_rate_penalty": action_rate_penalty, "start_pose": list(cfg.start_pose),
         "arm_seed": cfg.arm_seed, "sync_every": cfg.sync_every, "cpus": list(cfg.actor_cpus) if cfg.actor_cpus else None, "rt_priority": cfg.actor_rt_priority,
@@ -277,6 +282,10 @@ class Finetuner:
         self.cfg = config
         self.out = Path(config.out)
         self.run_dir, self.zip_path, self.run_config = resolve_source(config.source, config.which)
+        if config.reference is None:  # the family the policy was trained and chosen on, held out
+            from ..training import eval_reference_for
+
+            config.reference = eval_reference_for(str(self.run_config.get("reference", "family-heldout")))
         if config.sim_scenario is not None:
             from dahl_gym.params import ParameterError
             from dahl_gym.scenarios import get_scenario

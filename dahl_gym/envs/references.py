@@ -14,6 +14,10 @@ Names (the env's ``reference=`` argument):
 * ``"family-heldout"``: the family with the paper trajectory held out: never the paper
   trajectory, and any draw closer to it than ``HELDOUT_DISTANCE`` (relative RMS of the
   velocity difference) is redrawn.
+* ``"sines"``: the paper trajectory's own form with every constant drawn (below): one
+  sine per joint under the start-up envelope, the task class of the paper.
+* ``"sines-heldout"``: the sines with the paper trajectory held out as for
+  ``"family-heldout"`` (no draw within ``HELDOUT_DISTANCE`` of it).
 
 The family, per joint j (position level, so that the arm stays where gravity is
 bearable)::
@@ -27,6 +31,18 @@ episode (reversals at every rate in one episode). The oscillating part and the o
 are shrunk by 15 % until the exact-tracking torque of the nominal model,
 ``M(q_d) wdot_d + C w_d + g(q_d) + Fv w_d + Fc sign(w_d)``, peaks below
 ``TORQUE_MARGIN`` of the torque limit and ``|w_d|`` below ``MAX_SPEED``.
+
+The sines, per joint (the paper's q_d with c, A, w and a phase drawn; the paper:
+c = (0.79, 1.05) rad, A = (0.7, 1.18) rad, f = (0.95, 0.48) Hz, phase 0)::
+
+    q_d,j(t) = (1 - e^{-2 t^3}) (c_j + A_j sin(w_j t + phi_j))
+
+with c_j in ``OFFSET_RANGE``, A_j uniform in ``SINE_AMPLITUDE_RANGE``, w_j / 2 pi
+log-uniform in ``SINES_FREQUENCY_HZ``, phi_j uniform; shrunk to the same torque and speed
+limits. Faster and larger than most family draws (whose swing is split over four
+components): of 200 draws with the default torque limits, the paper's peak speeds (4.3
+and 3.5 rad/s) are reached by 0 % / 7 % of the family's (shoulder / elbow) and 3 % / 38 %
+of the sines' (the torque limit shrinks fast shoulder draws).
 """
 
 from __future__ import annotations
@@ -39,7 +55,8 @@ from ..dynamics import coriolis_matrix, gravity_torque, mass_matrix
 from ..params import ArmParams, DahlParams
 from ..trajectory import desired_acceleration, desired_velocity
 
-REFERENCES = ("paper", "family", "family-heldout")
+REFERENCES = ("paper", "family", "family-heldout", "sines", "sines-heldout")
+HELDOUT_REFERENCES = ("family-heldout", "sines-heldout")  # never the paper trajectory
 
 PAPER_FRACTION = 0.1  # share of "family" episodes that are the paper trajectory
 HELDOUT_DISTANCE = 0.5  # minimum relative RMS distance of a held-out draw from the paper's w_d
@@ -50,6 +67,8 @@ SWING_RANGE = ((0.3, 0.9), (0.4, 1.3))  # rad, total oscillation amplitude per j
 SINE_FREQUENCY_HZ = (0.05, 1.2)
 CHIRP_START_HZ = (0.03, 0.2)
 CHIRP_END_HZ = (0.4, 1.2)
+SINE_AMPLITUDE_RANGE = ((0.3, 0.9), (0.4, 1.3))  # rad, A_j of the sines per joint
+SINES_FREQUENCY_HZ = (0.3, 1.2)  # the sines' frequency range (log-uniform)
 
 
 def sample_times(duration: float, dt: float) -> np.ndarray:
@@ -124,6 +143,17 @@ def _draw_family_params(rng: np.random.Generator, duration: float) -> dict:
     }
 
 
+def _draw_sines_params(rng: np.random.Generator, duration: float) -> dict:
+    lo, hi = np.log(SINES_FREQUENCY_HZ[0]), np.log(SINES_FREQUENCY_HZ[1])
+    return {
+        "offset": np.array([rng.uniform(*OFFSET_RANGE[j]) for j in range(2)]),
+        "amplitude": np.array([[rng.uniform(*SINE_AMPLITUDE_RANGE[j]) for j in range(2)]]),  # (1, 2): one sine
+        "omega": 2.0 * np.pi * np.exp(rng.uniform(lo, hi, size=(1, 2))),
+        "phase": rng.uniform(0.0, 2.0 * np.pi, size=(1, 2)),
+        "chirp_amplitude": np.zeros(2), "chirp_f0": np.zeros(2), "chirp_rate": np.zeros(2), "chirp_phase": np.zeros(2),
+    }  # fmt: skip
+
+
 def family_reference(
     rng: np.random.Generator,
     duration: float,
@@ -133,16 +163,19 @@ def family_reference(
     heldout: bool = False,
     arm: ArmParams = ArmParams(),
     friction: DahlParams = DahlParams(),
+    kind: str = "family",
 ) -> tuple[np.ndarray, np.ndarray]:
     """One draw of the training family, (w_d, wdot_d) each (N + 1, 2), within the limits.
 
     torque_limit: (2,) Nm. heldout: redraw anything close to the paper trajectory.
+    kind: ``"family"`` (sines and a chirp) or ``"sines"`` (one sine per joint).
     """
+    draw = {"family": _draw_family_params, "sines": _draw_sines_params}[kind]
     t = sample_times(duration, dt)
     limit = TORQUE_MARGIN * np.asarray(torque_limit, dtype=np.float64)
     paper_w = paper_reference(duration, dt)[0] if heldout else None
     while True:
-        params = _draw_family_params(rng, duration)
+        params = draw(rng, duration)
         for _ in range(60):
             q_d, w_d, wdot_d = _family_member(t, params)
             torque = exact_tracking_torque(q_d, w_d, wdot_d, arm, friction)
@@ -169,4 +202,6 @@ def draw_reference(
         return family_reference(rng, duration, dt, torque_limit)
     if name == "family-heldout":
         return family_reference(rng, duration, dt, torque_limit, heldout=True)
+    if name in ("sines", "sines-heldout"):
+        return family_reference(rng, duration, dt, torque_limit, heldout=name == "sines-heldout", kind="sines")
     raise ValueError(f"unknown reference {name!r}; valid names: {', '.join(REFERENCES)}")

@@ -105,7 +105,7 @@ class DahlArmResidualEnv(ArmEnv):
       object (a :class:`baselines.Controller`; each env uses its own copy).
     * ``residual_scale``: residual bound as a fraction of the torque limit (0.1).
     * ``action_period``: ms per policy step, a whole number >= 1 (default 10).
-    * ``reference``: ``"paper"`` (default), ``"family"`` or ``"family-heldout"``
+    * ``reference``: ``"paper"`` (default), ``"family"``, ``"family-heldout"``, ``"sines"`` or ``"sines-heldout"``
       (:mod:`dahl_gym.envs.references`).
     * ``duration`` (s, 10), ``torque_limit`` (Nm pair), ``velocity_limit`` (rad/s pair),
       ``torque_safety``, ``torque_penalty``, ``termination_penalty``, ``render_mode``

@@ -83,7 +83,7 @@ class DahlArmTorqueEnv(ArmEnv):
 
     * ``scenario``: ``"paper"``, ``"lab"``, ``"randomized"`` or a YAML/TOML file path.
     * ``action_period``: ms per policy step, a whole number >= 1 (default 1).
-    * ``reference``: ``"paper"`` (default), ``"family"`` or ``"family-heldout"``
+    * ``reference``: ``"paper"`` (default), ``"family"``, ``"family-heldout"``, ``"sines"`` or ``"sines-heldout"``
       (:mod:`dahl_gym.envs.references`).
     * ``duration`` (s, 10), ``torque_limit`` (Nm pair), ``velocity_limit`` (rad/s pair),
       ``torque_safety``, ``torque_penalty``, ``termination_penalty``, ``render_mode``

@@ -1,0 +1,22 @@
+# The starting policies of the fine-tuning retest on rig-e (README "Fine-tuning on the arm"):
+# SAC on pd-dahl (agents/hyperparams/sac.yml as it is), trained in simulation on per-episode
+# `randomized` draws of the nominal model, on the `sines-heldout` references (the paper
+# trajectory's form with its constants drawn, the paper trajectory itself held out), the
+# best model chosen on the validation set of the same family (8 randomized rigs, seeds
+# 1000003+i, sines-heldout draws). 3 seeds, 4 min wall clock each, two at a time (about
+# 9 minutes on the 2-core machine, nothing else running). No test table: the fine-tuning
+# runs score these policies before and after on rig-e.
+#
+#   dahl-gym sweep agents/sweeps/finetune-start.yml
+#   dahl-gym curves runs/finetune-start/pd-dahl-sac-randomized-s? --out runs/finetune-start/curves.png
+out: runs/finetune-start
+seeds: [0, 1, 2]
+baselines: [pd-dahl]
+algos: [sac]
+scenarios: [randomized]
+eval_scenario: randomized
+reference: sines-heldout
+steps: 1000000          # upper bound; the budget stops first
+budget_min: 4
+hp: {}
+workers: 2
