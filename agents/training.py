@@ -97,7 +97,8 @@ def eval_reference_for(reference: str) -> str:
 
 #: The validation set (every model-selection choice is made on it): ``eval_episodes`` rows of
 #: the ``randomized`` ranges, row i seeded ``EVAL_SEED + i``, each on a family-heldout
-#: reference (sines-heldout for a run trained on the sines: :func:`eval_reference_for`) drawn from that row's generator. Its rigs and references are draws of their own
+#: reference (sines-heldout for a run trained on the sines: :func:`eval_reference_for`)
+#: drawn from that row's generator. Its rigs and references are draws of their own
 #: generator streams: training rows are seeded ``seed + i`` (SB3's convention, small seeds),
 #: ``dahl-gym evaluate``'s test samples use ``default_rng(EVAL_SEED_BASE + i)`` (20000 + i)
 #: directly as the rig's generator, and an env row's rig generator is
