@@ -46,6 +46,10 @@ def add_finetune_parser(sub) -> None:
     p.add_argument("--velocity-envelope", type=float, default=0.6, help="cut an episode when |w_d - qdot| > this, rad/s (default 0.6)")
     p.add_argument("--torque-envelope", type=float, default=1.5, help="cut an episode when |torque| > this x the torque limit (default 1.5)")
     p.add_argument("--quiet-every", type=float, default=120.0, help="arm s between the learner's quiet windows (default 120)")
+    p.add_argument("--settle-timeout", type=float, default=5.0,
+                   help="s after a homing move for the arm to come to rest; within the position tolerance but not still "
+                        "by then (a stick-slip limit cycle), the homing ends unsettled; outside it, the session ends "
+                        "(HomingError), so too short a timeout can end a session whose arm was still converging (default 5)")
     p.add_argument("--quiet-for", type=float, default=12.0, help="arm s the learner sleeps per window: the misses without it (default 12; 0: none)")
     p.add_argument("--sync-every", type=int, default=20, help="lockstep: transitions between actor/learner barriers (default 20)")
     p.add_argument("--learner-nice", type=int, default=5, help="the learner's OS niceness increment (default 5)")
@@ -80,7 +84,7 @@ def cmd_finetune(args: argparse.Namespace) -> int:
         sim_buffer=args.sim_buffer, reference=args.reference, eval_every=args.eval_every, eval_reference=args.eval_reference, keep=args.keep,
         checkpoint_every=args.checkpoint_every,
         velocity_envelope=args.velocity_envelope, torque_envelope=args.torque_envelope, quiet_every=args.quiet_every,
-        quiet_for=args.quiet_for, sync_every=args.sync_every, learner_nice=args.learner_nice,
+        quiet_for=args.quiet_for, settle_timeout=args.settle_timeout, sync_every=args.sync_every, learner_nice=args.learner_nice,
         baselines=[b for b in args.baselines.split(",") if b], sim_scenario=args.sim_scenario, evaluate=not args.no_evaluate,
         timeout=args.timeout, progress=not args.no_progress, actor_cpus=_cpus(args.actor_cpus, "--actor-cpus", InputError),
         learner_cpus=_cpus(args.learner_cpus, "--learner-cpus", InputError), actor_rt_priority=args.actor_rt_priority,

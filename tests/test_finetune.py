@@ -87,6 +87,28 @@ def test_homing_that_ends_within_the_position_tolerance_but_not_still_ends_unset
     assert settled.settled
 
 
+def test_the_settle_timeout_bounds_the_homing_of_a_rig_that_never_holds_still(tiny_run):
+    """rig-e's sticky elbow keeps a stick-slip limit cycle going under pd-dahl inside the
+    position tolerance: every homing there ends unsettled at the timeout, so --settle-timeout
+    (FinetuneConfig.settle_timeout, the actor's HomingLimits) sets what a homing costs."""
+    from agents.finetune import shared as S
+    from agents.finetune.learner import FinetuneConfig, FinetuneError
+
+    rig_e = SCENARIO_DATA / "rig-e.yaml"
+    arm = open_arm(str(rig_e))
+    arm.reset(q0=(0.4, -0.3), seed=0)
+    result = home(arm, make_controller("pd-dahl"), (0.0, 0.0))
+    assert not result.settled and np.all(np.abs(result.q) <= HomingLimits().position_tolerance)
+    report, control, _, episodes, _ = _actor(tiny_run, RecordingArm(rig_e), minutes=0.08, episode_duration=0.5, eval_every=0,
+                                             keep="last", settle_timeout=1.0, homing_allowance=1.5)  # fmt: skip
+    assert report["fault"] is None and len(episodes) >= 2
+    assert int(control[S.C_UNSETTLED]) >= 1
+    moves = [HomingLimits().duration(np.full(2, 0.05)), HomingLimits().min_duration]
+    assert np.all(episodes[:, S.E_HOMING] * 1e-3 <= max(moves) + 1.0 + 0.002), episodes[:, S.E_HOMING]  # samples of 1 ms
+    with pytest.raises(FinetuneError, match="--settle-timeout"):
+        FinetuneConfig(source=str(tiny_run), backend="udp://127.0.0.1:1", minutes=1.0, out="unused", settle_timeout=0.0).validate()
+
+
 def test_homing_that_cannot_settle_raises():
     arm = open_arm(str(RIG_C))
     arm.reset(q0=(0.3, 0.0), seed=0)

@@ -83,6 +83,7 @@ class FinetuneConfig:
     keep: str = "best"  # the fine-tuned policy: "best" (the evaluation episode with the lowest L2_T) or "last" (the final weights)
     validation_seed: int = VALIDATION_SEED  # the validation reference's draw (the same for every run)
     homing_allowance: float = 4.0  # arm s left for the homing after the final evaluation
+    settle_timeout: float = 5.0  # s after a homing move to reach rest (dahl_gym.hardware.homing.HomingLimits)
     checkpoint_every: float = 150.0  # arm s
     velocity_envelope: float = 0.6  # rad/s, measured |w_d - qdot| of either joint
     torque_envelope: float = 1.5  # x the torque limit, |commanded torque|
@@ -114,6 +115,7 @@ class FinetuneConfig:
         positive("episode_duration", self.episode_duration)
         positive("eval_every", self.eval_every, zero_ok=True)
         positive("checkpoint_every", self.checkpoint_every)
+        positive("settle_timeout", self.settle_timeout)
         positive("velocity_envelope", self.velocity_envelope)
         positive("torque_envelope", self.torque_envelope)
         positive("quiet_every", self.quiet_every)
@@ -264,6 +266,7 @@ def actor_config(cfg: FinetuneConfig, meta: dict, shapes: list, activation: str,
         "reference": cfg.reference or "family-heldout", "eval_every": cfg.eval_every, "eval_reference": cfg.eval_reference,
         "validation_seed": cfg.validation_seed, "homing_allowance": cfg.homing_allowance, "velocity_envelope": cfg.velocity_envelope,
         "torque_envelope": cfg.torque_envelope, "torque_penalty": torque_penalty, "action_rate_penalty": action_rate_penalty, "start_pose": list(cfg.start_pose),
+        "homing": {"settle_timeout": cfg.settle_timeout},
         "arm_seed": cfg.arm_seed, "sync_every": cfg.sync_every, "cpus": list(cfg.actor_cpus) if cfg.actor_cpus else None, "rt_priority": cfg.actor_rt_priority,
     }  # fmt: skip
 
