@@ -697,6 +697,7 @@ class Trainer:
         self.run_dir = Path(out)
         self.algo, self.baseline, self.scenario, self.eval_scenario = algo, baseline, scenario, eval_scenario
         self.reference, self.seed, self.quiet = reference, int(seed), quiet
+        self.eval_reference = eval_reference_for(reference)  # the validation set's references
         self.hp = load_hyperparams(algo, hp, hyperparams_file)
         self.sb3_kwargs, self.training, self.env_kwargs = split_hyperparams(self.hp)
         self.steps = int(steps if steps is not None else self.training.get("n_timesteps", 100_000))
@@ -746,7 +747,7 @@ class Trainer:
         """
         if self._eval_venv is None:
             self._eval_venv = make_venv(
-                self.baseline, self.eval_scenario, eval_reference_for(self.reference), int(self.training.get("eval_episodes", 4)),
+                self.baseline, self.eval_scenario, self.eval_reference, int(self.training.get("eval_episodes", 4)),
                 self.env_kwargs, self.baseline_kwargs,
             )  # fmt: skip
         norm = model.get_vec_normalize_env()
@@ -822,7 +823,7 @@ class Trainer:
             cores = [p.core for p in venv.parts] if hasattr(venv, "parts") else [venv.core]
             return np.concatenate([-c.disturbance / c.config.action_scale for c in cores])
 
-        venv = make_venv(self.baseline, self.eval_scenario, eval_reference_for(self.reference), int(self.training.get("eval_episodes", 4)), env,
+        venv = make_venv(self.baseline, self.eval_scenario, self.eval_reference, int(self.training.get("eval_episodes", 4)), env,
                          self.baseline_kwargs)  # fmt: skip
         rows = episode_l2ts(venv, EVAL_SEED, dob)
         venv.close()
@@ -852,7 +853,7 @@ class Trainer:
             "scenario": str(self.scenario),
             "eval_scenario": str(self.eval_scenario),
             "reference": self.reference,
-            "eval_reference": eval_reference_for(self.reference),
+            "eval_reference": self.eval_reference,
             "eval_seed": EVAL_SEED,
             "eval_episodes": int(self.training.get("eval_episodes", 4)),
             "report_scenarios": list(self.report_scenarios),  # test rigs: scored for the curves, never selected on
@@ -910,7 +911,7 @@ class Trainer:
         """What the training evaluations (model selection, the summary's L2_T) run on."""
         rows = int(self.training.get("eval_episodes", 4))
         return (f"eval scenario {self.eval_scenario}, {rows} rows seeded {EVAL_SEED}+i, "
-                f"{rows} held-out family trajectories ({eval_reference_for(self.reference)})")  # fmt: skip
+                f"{rows} held-out family trajectories ({self.eval_reference})")  # fmt: skip
 
     # --- the run --------------------------------------------------------------------------
     def run(self) -> TrainResult:

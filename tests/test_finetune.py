@@ -99,12 +99,13 @@ def test_the_settle_timeout_bounds_the_homing_of_a_rig_that_never_holds_still(ti
     arm.reset(q0=(0.4, -0.3), seed=0)
     result = home(arm, make_controller("pd-dahl"), (0.0, 0.0))
     assert not result.settled and np.all(np.abs(result.q) <= HomingLimits().position_tolerance)
-    report, control, _, episodes, _ = _actor(tiny_run, RecordingArm(rig_e), minutes=0.08, episode_duration=0.5, eval_every=0,
-                                             keep="last", settle_timeout=1.0, homing_allowance=1.5)  # fmt: skip
-    assert report["fault"] is None and len(episodes) >= 2
-    assert int(control[S.C_UNSETTLED]) >= 1
-    moves = [HomingLimits().duration(np.full(2, 0.05)), HomingLimits().min_duration]
-    assert np.all(episodes[:, S.E_HOMING] * 1e-3 <= max(moves) + 1.0 + 0.002), episodes[:, S.E_HOMING]  # samples of 1 ms
+    homing = {}
+    for timeout in (1.0, 5.0):  # the same seeded session, up to the end of the first homing
+        report, control, _, episodes, _ = _actor(tiny_run, RecordingArm(rig_e), minutes=0.25, episode_duration=0.5, eval_every=0,
+                                                 keep="last", settle_timeout=timeout, homing_allowance=6.0)  # fmt: skip
+        assert report["fault"] is None and int(control[S.C_UNSETTLED]) == len(episodes) + 1  # every homing, the first one's too
+        homing[timeout] = episodes[0, S.E_HOMING]  # samples of 1 ms
+    assert homing[5.0] - homing[1.0] == 4000  # unsettled both times: the timeout is the whole difference
     with pytest.raises(FinetuneError, match="--settle-timeout"):
         FinetuneConfig(source=str(tiny_run), backend="udp://127.0.0.1:1", minutes=1.0, out="unused", settle_timeout=0.0).validate()
 
@@ -167,6 +168,7 @@ def _actor(run, arm, minutes=0.05, actor_class=None, actor_changes=None, **chang
     model = ALGO_CLASSES["sac"].load(run / "best_model.zip", device="cpu")
     layers, shapes, activation = actor_shapes(model)
     meta = load_run_policy(run).metadata
+    changes.setdefault("reference", "family-heldout")  # what Finetuner resolves for the tiny run (trained on the family)
     cfg = FinetuneConfig(source=str(run), backend="udp://127.0.0.1:1", minutes=minutes, out="unused", **changes)
     config = actor_config(cfg, meta, shapes, activation)
     config.update(actor_changes or {})

@@ -31,7 +31,7 @@ import multiprocessing as mp
 import os
 import signal
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -263,7 +263,7 @@ def actor_config(cfg: FinetuneConfig, meta: dict, shapes: list, activation: str,
     return {
         "backend": cfg.backend, "timeout": cfg.timeout, "metadata": meta, "shapes": shapes, "activation": activation,
         "seed": cfg.seed, "arm_seconds": cfg.minutes * 60.0, "episode_duration": cfg.episode_duration,
-        "reference": cfg.reference or "family-heldout", "eval_every": cfg.eval_every, "eval_reference": cfg.eval_reference,
+        "reference": cfg.reference, "eval_every": cfg.eval_every, "eval_reference": cfg.eval_reference,
         "validation_seed": cfg.validation_seed, "homing_allowance": cfg.homing_allowance, "velocity_envelope": cfg.velocity_envelope,
         "torque_envelope": cfg.torque_envelope, "torque_penalty": torque_penalty, "action_rate_penalty": action_rate_penalty, "start_pose": list(cfg.start_pose),
         "homing": {"settle_timeout": cfg.settle_timeout},
@@ -282,13 +282,13 @@ class Finetuner:
 
     def __init__(self, config: FinetuneConfig) -> None:
         config.validate()
-        self.cfg = config
         self.out = Path(config.out)
         self.run_dir, self.zip_path, self.run_config = resolve_source(config.source, config.which)
         if config.reference is None:  # the family the policy was trained and chosen on, held out
             from ..training import eval_reference_for
 
-            config.reference = eval_reference_for(str(self.run_config.get("reference", "family-heldout")))
+            config = replace(config, reference=eval_reference_for(str(self.run_config.get("reference", "family-heldout"))))
+        self.cfg = config
         if config.sim_scenario is not None:
             from dahl_gym.params import ParameterError
             from dahl_gym.scenarios import get_scenario
