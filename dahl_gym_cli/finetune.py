@@ -50,6 +50,10 @@ def add_finetune_parser(sub) -> None:
                    help="s after a homing move for the arm to come to rest; within the position tolerance but not still "
                         "by then (a stick-slip limit cycle), the homing ends unsettled; outside it, the session ends "
                         "(HomingError), so too short a timeout can end a session whose arm was still converging (default 5)")
+    p.add_argument("--hold-window", type=float, default=0.5,
+                   help="s, the homing's limit-cycle rule: once a whole window after the move stays within the position "
+                        "tolerance and its peak error no longer shrinks (below 0.8 x the window before's), the homing ends "
+                        "unsettled instead of waiting out the settle timeout (default 0.5; 0: off)")
     p.add_argument("--quiet-for", type=float, default=12.0, help="arm s the learner sleeps per window: the misses without it (default 12; 0: none)")
     p.add_argument("--sync-every", type=int, default=20, help="lockstep: transitions between actor/learner barriers (default 20)")
     p.add_argument("--learner-nice", type=int, default=5, help="the learner's OS niceness increment (default 5)")
@@ -84,7 +88,7 @@ def cmd_finetune(args: argparse.Namespace) -> int:
         sim_buffer=args.sim_buffer, reference=args.reference, eval_every=args.eval_every, eval_reference=args.eval_reference, keep=args.keep,
         checkpoint_every=args.checkpoint_every,
         velocity_envelope=args.velocity_envelope, torque_envelope=args.torque_envelope, quiet_every=args.quiet_every,
-        quiet_for=args.quiet_for, settle_timeout=args.settle_timeout, sync_every=args.sync_every, learner_nice=args.learner_nice,
+        quiet_for=args.quiet_for, settle_timeout=args.settle_timeout, hold_window=args.hold_window, sync_every=args.sync_every, learner_nice=args.learner_nice,
         baselines=[b for b in args.baselines.split(",") if b], sim_scenario=args.sim_scenario, evaluate=not args.no_evaluate,
         timeout=args.timeout, progress=not args.no_progress, actor_cpus=_cpus(args.actor_cpus, "--actor-cpus", InputError),
         learner_cpus=_cpus(args.learner_cpus, "--learner-cpus", InputError), actor_rt_priority=args.actor_rt_priority,

@@ -25,16 +25,16 @@ ROOT = Path(__file__).parents[1]
 
 
 # --- the rigs ----------------------------------------------------------------------------------
-@pytest.mark.parametrize("rig", ["rig-c", "rig-d", "rig-e"])
+@pytest.mark.parametrize("rig", ["rig-c", "rig-d", "rig-e", "rig-f"])
 def test_fine_tuning_rigs_lie_inside_the_randomized_ranges_with_their_own_values(rig):
-    """rig-c, rig-d and rig-e: every randomizable value inside randomized's range, and every
+    """rig-c, rig-d, rig-e and rig-f: every randomizable value inside randomized's range, and every
     friction and rigid-body value unlike lab's, rig-a's, rig-b's and the other fine-tuning rigs'."""
     from dahl_gym.scenarios import PARAMETERS
 
     values = get_scenario(SCENARIO_DATA / f"{rig}.yaml").parameters()
     for key, r in get_scenario("randomized").ranges.items():
         assert r.contains(values[key]), key
-    rigs = [o for o in ("rig-a", "rig-b", "rig-c", "rig-d", "rig-e") if o != rig]
+    rigs = [o for o in ("rig-a", "rig-b", "rig-c", "rig-d", "rig-e", "rig-f") if o != rig]
     others = [get_scenario("lab").parameters()] + [get_scenario(SCENARIO_DATA / f"{o}.yaml").parameters() for o in rigs]
     for key in PARAMETERS:
         if key.split(".")[0] in ("friction", "ripple", "mismatch"):
@@ -87,27 +87,80 @@ def test_homing_that_ends_within_the_position_tolerance_but_not_still_ends_unset
     assert settled.settled
 
 
-def test_the_settle_timeout_bounds_the_homing_of_a_rig_that_never_holds_still(tiny_run):
-    """rig-e's sticky elbow keeps a stick-slip limit cycle going under pd-dahl inside the
-    position tolerance: every homing there ends unsettled at the timeout, so --settle-timeout
-    (FinetuneConfig.settle_timeout, the actor's HomingLimits) sets what a homing costs."""
+def _hold(amplitude, limits=HomingLimits(), seconds=6.0):
+    """Feed a Homing at rest at 0 a 2 Hz oscillation of the shoulder of ``amplitude(t)`` rad
+    (t in s after the move) and return it when done."""
+    homing = Homing(limits, 1e-3)
+    homing.start((0.0, 0.0), (0.0, 0.0))
+    move = homing._move
+    for k in range(int(seconds * 1000) + move):
+        t = max(k - move, 0) * 1e-3
+        a, w = amplitude(t), 2 * np.pi * 2.0
+        homing.reference((a * np.sin(w * t), 0.0), (a * w * np.cos(w * t), 0.0))
+        if homing.done:
+            break
+    return homing
+
+
+def test_the_limit_cycle_rule_ends_a_steady_cycle_inside_the_tolerance_but_waits_for_an_arm_still_converging():
+    steady = _hold(lambda t: 0.004)  # +-4 mrad at 0.05 rad/s: never "at rest", never shrinking
+    assert steady.done and steady.holding and not steady.settled
+    assert steady.samples == steady._move + 999  # two 0.5 s windows (the sample that ends it is not commanded)
+    converging = _hold(lambda t: 0.008 * 0.5 ** (t / 0.5))  # inside the tolerance, halving every window
+    assert converging.done and converging.settled and not converging.holding
+    assert converging.samples > steady.samples
+    outside = _hold(lambda t: 0.012 if t < 2.0 else 0.004)  # outside the tolerance first: held until inside for a whole window
+    assert outside.holding and outside.samples == outside._move + 2999
+    off = _hold(lambda t: 0.004, HomingLimits(hold_window=0.0))  # no rule: the settle timeout ends it
+    assert off.done and not off.holding and not off.settled and off.samples == off._move + 5000
+
+
+@pytest.mark.parametrize("changes", [{"hold_ratio": 0.0}, {"hold_ratio": 1.5}, {"hold_window": -0.5}])
+def test_homing_limits_refuse_a_bad_limit_cycle_rule(changes):
+    with pytest.raises(ValueError, match=next(iter(changes))):
+        HomingLimits(**changes)
+
+
+@pytest.mark.parametrize("rig", ["rig-c", "rig-d"])
+def test_the_limit_cycle_rule_leaves_the_homing_of_an_arm_that_comes_to_rest_unchanged(rig):
+    results = []
+    for limits in (HomingLimits(), HomingLimits(hold_window=0.0)):
+        arm = open_arm(str(SCENARIO_DATA / f"{rig}.yaml"))
+        arm.reset(q0=(0.4, -0.3), seed=0)
+        results.append(home(arm, make_controller("pd-dahl"), (0.0, 0.0), limits))
+    assert results[0].settled and results[1].settled
+    assert results[0].samples == results[1].samples
+    np.testing.assert_array_equal(results[0].q, results[1].q)
+
+
+def test_the_limit_cycle_rule_ends_the_homing_of_a_rig_that_never_holds_still(tiny_run):
+    """rig-e's shoulder hunts +-4 mrad under pd-dahl for as long as it is held: the rule ends
+    each homing 1-3 s after the move, where the settle timeout alone waited 5 s; without
+    the rule (--hold-window 0) --settle-timeout (FinetuneConfig.settle_timeout, the actor's
+    HomingLimits) sets what a homing costs."""
     from agents.finetune import shared as S
     from agents.finetune.learner import FinetuneConfig, FinetuneError
 
     rig_e = SCENARIO_DATA / "rig-e.yaml"
-    arm = open_arm(str(rig_e))
-    arm.reset(q0=(0.4, -0.3), seed=0)
-    result = home(arm, make_controller("pd-dahl"), (0.0, 0.0))
-    assert not result.settled and np.all(np.abs(result.q) <= HomingLimits().position_tolerance)
+    limits = HomingLimits()
+    for start in ((0.4, -0.3), (-0.6, 0.5)):
+        arm = open_arm(str(rig_e))
+        arm.reset(q0=start, seed=0)
+        result = home(arm, make_controller("pd-dahl"), (0.0, 0.0), limits)
+        move = int(round(limits.duration(start) / arm.dt))
+        assert not result.settled and np.all(np.abs(result.q) <= limits.position_tolerance)
+        assert move + 1000 <= result.samples <= move + 3500  # at 5 s, the timeout's: move + 5000
     homing = {}
-    for timeout in (1.0, 5.0):  # the same seeded session, up to the end of the first homing
+    for timeout, window in ((1.0, 0.0), (5.0, 0.0), (5.0, 0.5)):  # the same seeded session, up to the end of the first homing
         report, control, _, episodes, _ = _actor(tiny_run, RecordingArm(rig_e), minutes=0.25, episode_duration=0.5, eval_every=0,
-                                                 keep="last", settle_timeout=timeout, homing_allowance=6.0)  # fmt: skip
+                                                 keep="last", settle_timeout=timeout, hold_window=window, homing_allowance=6.0)  # fmt: skip
         assert report["fault"] is None and int(control[S.C_UNSETTLED]) == len(episodes) + 1  # every homing, the first one's too
-        homing[timeout] = episodes[0, S.E_HOMING]  # samples of 1 ms
-    assert homing[5.0] - homing[1.0] == 4000  # unsettled both times: the timeout is the whole difference
-    with pytest.raises(FinetuneError, match="--settle-timeout"):
-        FinetuneConfig(source=str(tiny_run), backend="udp://127.0.0.1:1", minutes=1.0, out="unused", settle_timeout=0.0).validate()
+        homing[timeout, window] = episodes[0, S.E_HOMING]  # samples of 1 ms
+    assert homing[5.0, 0.0] - homing[1.0, 0.0] == 4000  # unsettled both times: the timeout is the whole difference
+    assert homing[5.0, 0.5] <= homing[5.0, 0.0] - 2000  # the rule gives at least 2 s of each homing back
+    for name, value in (("settle_timeout", 0.0), ("hold_window", -1.0)):
+        with pytest.raises(FinetuneError, match="--" + name.replace("_", "-")):
+            FinetuneConfig(source=str(tiny_run), backend="udp://127.0.0.1:1", minutes=1.0, out="unused", **{name: value}).validate()
 
 
 def test_homing_that_cannot_settle_raises():

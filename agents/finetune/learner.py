@@ -84,6 +84,7 @@ class FinetuneConfig:
     validation_seed: int = VALIDATION_SEED  # the validation reference's draw (the same for every run)
     homing_allowance: float = 4.0  # arm s left for the homing after the final evaluation
     settle_timeout: float = 5.0  # s after a homing move to reach rest (dahl_gym.hardware.homing.HomingLimits)
+    hold_window: float = 0.5  # s, the homing's limit-cycle rule (HomingLimits.hold_window; 0: off)
     checkpoint_every: float = 150.0  # arm s
     velocity_envelope: float = 0.6  # rad/s, measured |w_d - qdot| of either joint
     torque_envelope: float = 1.5  # x the torque limit, |commanded torque|
@@ -116,6 +117,7 @@ class FinetuneConfig:
         positive("eval_every", self.eval_every, zero_ok=True)
         positive("checkpoint_every", self.checkpoint_every)
         positive("settle_timeout", self.settle_timeout)
+        positive("hold_window", self.hold_window, zero_ok=True)
         positive("velocity_envelope", self.velocity_envelope)
         positive("torque_envelope", self.torque_envelope)
         positive("quiet_every", self.quiet_every)
@@ -266,7 +268,7 @@ def actor_config(cfg: FinetuneConfig, meta: dict, shapes: list, activation: str,
         "reference": cfg.reference, "eval_every": cfg.eval_every, "eval_reference": cfg.eval_reference,
         "validation_seed": cfg.validation_seed, "homing_allowance": cfg.homing_allowance, "velocity_envelope": cfg.velocity_envelope,
         "torque_envelope": cfg.torque_envelope, "torque_penalty": torque_penalty, "action_rate_penalty": action_rate_penalty, "start_pose": list(cfg.start_pose),
-        "homing": {"settle_timeout": cfg.settle_timeout},
+        "homing": {"settle_timeout": cfg.settle_timeout, "hold_window": cfg.hold_window},
         "arm_seed": cfg.arm_seed, "sync_every": cfg.sync_every, "cpus": list(cfg.actor_cpus) if cfg.actor_cpus else None, "rt_priority": cfg.actor_rt_priority,
     }  # fmt: skip
 

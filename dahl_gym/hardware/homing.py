@@ -39,11 +39,18 @@ class HomingLimits:
     rest_velocity: rad/s, |measured qdot| at rest, low-passed over ``rest_filter`` s (the
     encoders' velocity noise must not keep a resting arm "moving"). rest_time: s the arm
     must stay at rest.
+    hold_window: s, the limit-cycle rule. After the move the peak ``|q - target|`` per
+    joint is taken over consecutive windows of this length; once a whole window stays
+    within ``position_tolerance`` and no joint's peak has shrunk below ``hold_ratio``
+    times the window before's, the arm is holding the pose but not converging any more (a
+    limit cycle of a few mrad, which friction and the baseline's observer can keep up:
+    rig-e's shoulder under pd-dahl hunts +-4 mrad at 0.065 rad/s for as long as it is held),
+    and the homing ends there with ``settled`` False, after two windows at the earliest.
+    An arm still converging keeps being held until it is at rest. 0 turns the rule off
+    (then only the settle timeout ends a homing that is not at rest).
     settle_timeout: s after the move to reach rest. If by then the arm is within
-    ``position_tolerance`` but has not stayed still for ``rest_time`` (a stick-slip limit
-    cycle of a few mrad around the pose, which friction and the baseline's integrator can
-    keep up), the homing ends there with ``settled`` False; outside the tolerance it
-    raises :class:`HomingError`.
+    ``position_tolerance`` but has not stayed still for ``rest_time``, the homing ends
+    there with ``settled`` False; outside the tolerance it raises :class:`HomingError`.
     """
 
     max_velocity: float = 1.5  # rad/s
@@ -54,6 +61,8 @@ class HomingLimits:
     rest_velocity: float = 0.02  # rad/s
     rest_filter: float = 0.1  # s (one encoder count per ms is 0.1 rad/s on a 65536-count encoder)
     rest_time: float = 0.2  # s
+    hold_window: float = 0.5  # s
+    hold_ratio: float = 0.8  # a window's peak error below this fraction of the one before: still converging
     settle_timeout: float = 5.0  # s
 
     def __post_init__(self) -> None:
@@ -61,7 +70,9 @@ class HomingLimits:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"HomingLimits.{name} must be a number > 0, got {value!r}")
-        for name in ("position_gain", "rest_time", "rest_filter"):
+        if not (isinstance(self.hold_ratio, (int, float)) and 0 < self.hold_ratio <= 1):
+            raise ValueError(f"HomingLimits.hold_ratio must be a number in (0, 1], got {self.hold_ratio!r}")
+        for name in ("position_gain", "rest_time", "rest_filter", "hold_window"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"HomingLimits.{name} must be a number >= 0, got {value!r}")
@@ -94,8 +105,9 @@ class Homing:
     ``done`` turns True once the arm has stayed at rest at the target for ``rest_time``
     (that sample is no longer the move's: do not command it). ``samples`` counts the
     samples the move commanded; ``settled`` says whether the arm was found at rest (False:
-    the settle timeout ended it within the position tolerance). :class:`HomingError` after
-    the settle timeout outside the position tolerance.
+    the limit-cycle rule or the settle timeout ended it within the position tolerance;
+    ``holding`` says which). :class:`HomingError` after the settle timeout outside the
+    position tolerance.
     """
 
     def __init__(self, limits: HomingLimits = HomingLimits(), dt: float = 1e-3) -> None:
@@ -105,6 +117,7 @@ class Homing:
         self.target = np.zeros(2)
         self.done = True
         self.settled = True
+        self.holding = False
         self.samples = 0
 
     def start(self, q, target) -> float:
@@ -121,9 +134,13 @@ class Homing:
         self._rest = 0
         self._speed = np.zeros(2)  # low-passed |qdot|, rad/s
         self._alpha = 1.0 if self.limits.rest_filter == 0 else -math.expm1(-self.dt / self.limits.rest_filter)
+        self._window = int(round(self.limits.hold_window / self.dt))
+        self._peak = np.zeros(2)  # peak |q - target| in the current window, rad
+        self._last_peak = np.full(2, np.inf)  # the window before's
         self.samples = 0
         self.done = False
         self.settled = False
+        self.holding = False
         return duration
 
     def reference(self, q, qdot) -> tuple[np.ndarray, np.ndarray]:
@@ -141,8 +158,17 @@ class Homing:
             self._speed += self._alpha * (qdot - self._speed)
             at_rest = np.all(np.abs(q - self.target) <= lim.position_tolerance) and np.all(np.abs(self._speed) <= lim.rest_velocity)
             self._rest = self._rest + 1 if at_rest else 0
+            if self._window > 0:
+                np.maximum(self._peak, np.abs(q - self.target), out=self._peak)
+                if (k - self._move + 1) % self._window == 0:  # a window ends
+                    self.holding = bool(np.all(self._peak <= lim.position_tolerance) and np.all(self._peak >= lim.hold_ratio * self._last_peak))
+                    self._last_peak[:] = self._peak
+                    self._peak[:] = 0.0
             if self._rest > self._rest_needed:
                 self.done = self.settled = True
+                self.holding = False
+            elif self.holding:
+                self.done = True  # at the pose, a limit cycle that no longer shrinks: waiting longer buys nothing
             elif k >= self._timeout and np.all(np.abs(q - self.target) <= lim.position_tolerance):
                 self.done = True  # at the pose, not still: a limit cycle within the tolerance ends the homing unsettled
             elif k >= self._timeout:
