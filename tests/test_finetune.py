@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import signal
 import subprocess
 import sys
@@ -572,6 +573,20 @@ def test_a_learner_that_stalls_for_1_s_does_not_trip_the_realtime_arm(tiny_run, 
 
 
 @pytest.mark.slow
+def test_a_homing_error_on_the_realtime_emulator_leaves_the_arm_disarmed_at_zero_torque(tiny_run):
+    """A homing that cannot settle (here a tolerance no arm meets) ends the session through
+    the actor's finally: the arm side is disarmed (zero torque), not tripped or faulted."""
+    from dahl_gym.hardware.launch import ServerProcess
+
+    with ServerProcess(["--scenario", str(RIG_C), "--watchdog", "100"]) as server:
+        with pytest.raises(HomingError, match="did not settle"):
+            _actor(tiny_run, server.uri, minutes=0.2, episode_duration=0.5, eval_every=0, keep="last", timeout=10.0,
+                   actor_changes={"homing": {"position_tolerance": 1e-9, "settle_timeout": 0.2}})  # fmt: skip
+        state, fault = _status(server.uri)
+    assert state.name == "DISARMED" and fault.name == "NONE"
+
+
+@pytest.mark.slow
 def test_ctrl_c_leaves_the_arm_at_zero_torque_and_a_usable_checkpoint(tiny_run, tmp_path):
     from dahl_gym.hardware.launch import ServerProcess
     from dahl_gym.runner import run_trial
@@ -599,3 +614,44 @@ def test_ctrl_c_leaves_the_arm_at_zero_torque_and_a_usable_checkpoint(tiny_run, 
     ALGO_CLASSES["sac"].load(out / "final_model.zip", device="cpu")
     trial = run_trial(ResidualController(str(out / "policy.npz")), get_scenario(RIG_C), duration=1.0)
     assert np.isfinite(trial.l2t()).all()
+
+
+# --- the report --------------------------------------------------------------------------------
+def test_the_miss_ratio_interval_is_the_exact_binomial_one_on_the_conditional_count():
+    from scipy.stats import binomtest
+
+    from agents.finetune.report import rate_ratio_interval
+
+    ratio, lo, hi = rate_ratio_interval(188, 797698, 10, 95089)
+    assert ratio == pytest.approx((188 / 797698) / (10 / 95089))
+    ci = binomtest(188, 198).proportion_ci(0.95, method="exact")  # p = r n1 / (r n1 + n2)
+    to_ratio = lambda p: p * 95089 / ((1 - p) * 797698)  # noqa: E731
+    assert (lo, hi) == pytest.approx((to_ratio(ci.low), to_ratio(ci.high)), rel=1e-9)
+    assert lo < 1.5 < ratio < hi  # 10 quiet misses cannot tell 2.2x from 1.5x
+    _, lo10, hi10 = rate_ratio_interval(1880, 797698, 100, 95089)  # ten times the counts: narrower around the same ratio
+    assert lo < lo10 < ratio < hi10 < hi
+    assert rate_ratio_interval(5, 100, 0, 100)[2] == math.inf and rate_ratio_interval(0, 100, 5, 100)[1] == 0.0
+    assert all(v != v for v in rate_ratio_interval(0, 100, 0, 100))
+    with pytest.raises(ValueError, match="trials > 0"):
+        rate_ratio_interval(1, 0, 1, 10)
+
+
+def test_the_report_table_pools_the_misses_of_several_runs(tmp_path):
+    from agents.finetune.report import rate_ratio_interval, table
+
+    runs = []
+    for i, (kl, kq) in enumerate(((36, 2), (10, 4))):
+        run = tmp_path / f"sac-s{i}"
+        run.mkdir()
+        misses = {"learning": {"periods": 800000, "misses": kl, "percent": kl / 8000}, "quiet": {"periods": 100000, "misses": kq, "percent": kq / 1000}}
+        summary = {"before": {"policy": {"l2t": 0.05, "sim_l2t": 0.05}, "pd-dahl": {"l2t": 0.17, "sim_l2t": 0.17}},
+                   "after": {"policy": {"l2t": 0.035, "sim_l2t": 0.034}}, "arm_minutes": 15.0, "homing_minutes": 2.0,
+                   "transitions": 66000, "gradient_steps": 60000, "cuts": 0, "fault": None, "deadline_misses": misses}  # fmt: skip
+        (run / "summary.json").write_text(json.dumps(summary))
+        runs.append(run)
+    lines = table(runs).splitlines()
+    assert "-30.0 %" in lines[2] and "2.25 [" in lines[2]  # (36 / 8e5) / (2 / 1e5)
+    r, lo, hi = rate_ratio_interval(46, 1600000, 6, 200000)
+    assert lines[4].startswith("| pooled (2 runs)") and f"{r:.2f} [{lo:.2f}, {hi:.2f}]" in lines[4]
+    assert "| pd-dahl | 0.17000 | 0.17000 |" in lines
+    assert "pooled" not in table(runs[:1])

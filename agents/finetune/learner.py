@@ -603,7 +603,7 @@ class Finetuner:
             logger.record("rollout/train_l2t", float(train[-1, S.E_L2T]))
         last = self._last_l2t(shared)
         if last is not None:
-            logger.record("eval/paper_l2t", last)
+            logger.record(f"eval/{self.cfg.eval_reference}_l2t", last)  # the evaluation episodes' reference: validation or paper
         logger.dump(step=stats.added)
 
     def _kept(self, episodes: list, control, best) -> np.ndarray | None:

@@ -86,22 +86,51 @@ def plot_runs(paths, out) -> Path:
     return out
 
 
+def rate_ratio_interval(k1: int, n1: int, k2: int, n2: int, level: float = 0.95) -> tuple[float, float, float]:
+    """The ratio of two Poisson rates, ``(k1 / n1) / (k2 / n2)``, and its exact ``level``
+    interval (Clopper-Pearson on ``k1`` given ``k1 + k2``): k events (misses) in n trials
+    (1 ms periods). With a few quiet-window misses the interval is wide, and a ratio of
+    1.8 may not differ from 1.5 at all. Returns (ratio, low, high); nan without events."""
+    from scipy.stats import beta
+
+    if min(n1, n2) <= 0 or min(k1, k2) < 0:
+        raise ValueError(f"rate_ratio_interval needs counts >= 0 and trials > 0, got k1={k1}, n1={n1}, k2={k2}, n2={n2}")
+    if k1 + k2 == 0:
+        return math.nan, math.nan, math.nan
+    a = 1.0 - level
+    lo = 0.0 if k1 == 0 else float(beta.ppf(a / 2, k1, k2 + 1))
+    hi = 1.0 if k2 == 0 else float(beta.ppf(1 - a / 2, k1 + 1, k2))
+    to_ratio = lambda p: math.inf if p >= 1.0 else p * n2 / ((1.0 - p) * n1)  # noqa: E731
+    ratio = math.inf if k2 == 0 else (k1 / n1) / (k2 / n2)
+    return ratio, to_ratio(lo), to_ratio(hi)
+
+
+def _ratio_cell(learning: dict, quiet: dict) -> str:
+    """'ratio [low, high]' from the {'periods', 'misses'} of the two windows ('n/a' without them)."""
+    try:
+        r, lo, hi = rate_ratio_interval(int(learning["misses"]), int(learning["periods"]), int(quiet["misses"]), int(quiet["periods"]))
+    except (KeyError, TypeError, ValueError):
+        return "n/a"
+    return "n/a" if r != r else f"{r:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
 def table(paths) -> str:
     """Markdown: per run, L2_T before/after on the paper trajectory (the standard trial on the
     backend, and on the simulated rig if scored), arm time, learning, safety and deadline misses
-    by window; then the baselines' levels (scored in the first run that scored them)."""
+    by window, the miss ratio learning / quiet with its 95 % interval (``rate_ratio_interval``)
+    and, for several runs, that ratio pooled over them; then the baselines' levels (scored in
+    the first run that scored them)."""
     runs = [load_run(p)["summary"] for p in paths]
     nan = math.nan
     get = lambda d, k, f="l2t": d.get(k, {}).get(f, nan)  # noqa: E731
     pct = lambda a, b: 100.0 * (a / b - 1.0) if b == b and a == a and b else nan  # noqa: E731
     lines = [
-        "| run | L2_T before (rad/s) | after | change | sim before | sim after | sim change | kept at min (last weights: after, sim) | arm min (homing) | transitions | gradient steps | cuts | faults | misses learning / quiet (%) | ratio |",
+        "| run | L2_T before (rad/s) | after | change | sim before | sim after | sim change | kept at min (last weights: after, sim) | arm min (homing) | transitions | gradient steps | cuts | faults | misses learning / quiet (%) | ratio [95 % interval] |",
         "|---|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|---|---:|---:|",
     ]
     for p, s in zip(paths, runs):
         before, after = s.get("before", {}), s.get("after", {})
         dm = s.get("deadline_misses", {})
-        ratio = dm.get("ratio")
         b, a = get(before, "policy"), get(after, "policy")
         sb, sa = get(before, "policy", "sim_l2t"), get(after, "policy", "sim_l2t")
         kept = s.get("kept") or {}
@@ -113,8 +142,15 @@ def table(paths) -> str:
             f"| {Path(p).name} | {b:.5f} | {a:.5f} | {pct(a, b):+.1f} % | {sb:.5f} | {sa:.5f} | {pct(sa, sb):+.1f} % | {where} | "
             f"{s.get('arm_minutes', nan):.2f} ({s.get('homing_minutes', nan):.2f}) | {s.get('transitions')} | {s.get('gradient_steps')} | "
             f"{s.get('cuts')} | {s.get('fault') or 'none'} | {dm.get('learning', {}).get('percent', nan):.3f} / "
-            f"{dm.get('quiet', {}).get('percent', nan):.3f} | {'n/a' if ratio is None else f'{ratio:.2f}'} |"
+            f"{dm.get('quiet', {}).get('percent', nan):.3f} | {_ratio_cell(dm.get('learning', {}), dm.get('quiet', {}))} |"
         )
+    if len(runs) > 1:  # the misses of every run pooled: one ratio for the round
+        pooled = {w: {f: sum(int(r.get("deadline_misses", {}).get(w, {}).get(f, 0)) for r in runs) for f in ("periods", "misses")}
+                  for w in ("learning", "quiet")}  # fmt: skip
+        if pooled["learning"]["periods"] and pooled["quiet"]["periods"]:
+            pct_of = lambda w: 100.0 * pooled[w]["misses"] / pooled[w]["periods"]  # noqa: E731
+            lines.append(f"| pooled ({len(runs)} runs) |  |  |  |  |  |  |  |  |  |  |  |  | {pct_of('learning'):.3f} / "
+                         f"{pct_of('quiet'):.3f} | {_ratio_cell(pooled['learning'], pooled['quiet'])} |")  # fmt: skip
     levels = next((r["before"] for r in runs if len(r.get("before", {})) > 1), {})
     if levels:
         lines += ["", "| baseline | L2_T (rad/s), emulator | simulated rig |", "|---|---:|---:|"]
