@@ -655,3 +655,25 @@ def test_the_report_table_pools_the_misses_of_several_runs(tmp_path):
     assert lines[4].startswith("| pooled (2 runs)") and f"{r:.2f} [{lo:.2f}, {hi:.2f}]" in lines[4]
     assert "| pd-dahl | 0.17000 | 0.17000 |" in lines
     assert "pooled" not in table(runs[:1])
+
+
+def test_the_report_compares_the_misses_with_a_control_session_and_refuses_a_learning_run_as_one(tmp_path, capsys):
+    from agents.finetune.report import control_table, main, rate_ratio_interval
+
+    def write(name, misses, steps):
+        run = tmp_path / name
+        run.mkdir()
+        dm = {w: {"periods": n, "misses": k} for w, (k, n) in misses.items()}
+        (run / "summary.json").write_text(json.dumps({"gradient_steps": steps, "deadline_misses": dm}))
+        return run
+
+    a = write("a", {"learning": (30, 800000), "quiet": (2, 100000)}, 60000)
+    b = write("b", {"learning": (20, 800000), "quiet": (3, 100000)}, 60000)
+    control = write("control", {"learning": (0, 0), "quiet": (4, 100000), "other": (16, 800000)}, 0)
+    lines = control_table([a, b], control).splitlines()
+    r, lo, hi = rate_ratio_interval(50, 1600000, 20, 900000)
+    assert lines[2] == f"| 2 learning run(s), learning windows (pooled) | 50 of 1600000 | {100 * 50 / 1600000:.4f} | {r:.2f} [{lo:.2f}, {hi:.2f}] |"
+    assert "quiet windows" in lines[3] and lines[4].startswith("| control control, learner idle") and "20 of 900000" in lines[4]
+    assert main([str(a), "--control", str(b)]) == 2  # a learning run is no control: nothing but the error
+    out = capsys.readouterr()
+    assert out.out == "" and "not a control session" in out.err

@@ -158,16 +158,43 @@ def table(paths) -> str:
     return "\n".join(lines)
 
 
+def control_table(paths, control) -> str:
+    """Markdown: the learning runs' misses (learning and quiet windows, pooled) against a
+    control session's (``dahl-gym finetune --utd 0``: the learner idle throughout), every
+    window of it counted, each ratio with its exact 95 % interval."""
+    runs = [load_run(p)["summary"] for p in paths]
+    dm_c = load_run(control)["summary"].get("deadline_misses", {})
+    if int(load_run(control)["summary"].get("gradient_steps", 0)) != 0:
+        raise ValueError(f"{control}: not a control session (it took gradient steps; run it with --utd 0)")
+    count = lambda dm, w: (int(dm.get(w, {}).get("misses", 0)), int(dm.get(w, {}).get("periods", 0)))  # noqa: E731
+    k_c, n_c = (sum(v) for v in zip(*(count(dm_c, w) for w in ("learning", "quiet", "other"))))
+    if n_c == 0:
+        raise ValueError(f"{control}: no deadline-miss counts in summary.json")
+    lines = ["| run | misses (of periods) | rate (%) | against the control (95 % interval) |", "|---|---:|---:|---:|"]
+    for w in ("learning", "quiet"):
+        k, n = (sum(v) for v in zip(*(count(r.get("deadline_misses", {}), w) for r in runs)))
+        if n:
+            r, lo, hi = rate_ratio_interval(k, n, k_c, n_c)
+            lines.append(f"| {len(runs)} learning run(s), {w} windows (pooled) | {k} of {n} | {100 * k / n:.4f} | {r:.2f} [{lo:.2f}, {hi:.2f}] |")
+    lines.append(f"| control {Path(control).name}, learner idle, the whole session | {k_c} of {n_c} | {100 * k_c / n_c:.4f} | 1 |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m agents.finetune.report", description=__doc__.splitlines()[0])
     p.add_argument("runs", nargs="+", help="dahl-gym finetune output folders")
     p.add_argument("--out", default=None, help="write the learning curve PNG here")
+    p.add_argument("--control", default=None, help="a control session (dahl-gym finetune --utd 0): also print the runs' "
+                                                   "deadline misses against its, with 95 %% intervals")
     args = p.parse_args(argv)
     try:
-        print(table(args.runs))
+        text = table(args.runs)
+        if args.control:  # both tables before either is printed: a bad control prints nothing but the error
+            text += "\n\n" + control_table(args.runs, args.control)
+        print(text)
         if args.out:
             print(f"wrote {plot_runs(args.runs, args.out)}")
-    except (FileNotFoundError, KeyError, json.JSONDecodeError) as exc:
+    except (FileNotFoundError, KeyError, ValueError, json.JSONDecodeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     return 0
