@@ -105,13 +105,17 @@ def rate_ratio_interval(k1: int, n1: int, k2: int, n2: int, level: float = 0.95)
     return ratio, to_ratio(lo), to_ratio(hi)
 
 
+def _interval_text(k1, n1, k2, n2) -> str:
+    r, lo, hi = rate_ratio_interval(k1, n1, k2, n2)
+    return "n/a" if r != r else f"{r:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
 def _ratio_cell(learning: dict, quiet: dict) -> str:
     """'ratio [low, high]' from the {'periods', 'misses'} of the two windows ('n/a' without them)."""
     try:
-        r, lo, hi = rate_ratio_interval(int(learning["misses"]), int(learning["periods"]), int(quiet["misses"]), int(quiet["periods"]))
+        return _interval_text(int(learning["misses"]), int(learning["periods"]), int(quiet["misses"]), int(quiet["periods"]))
     except (KeyError, TypeError, ValueError):
         return "n/a"
-    return "n/a" if r != r else f"{r:.2f} [{lo:.2f}, {hi:.2f}]"
 
 
 def table(paths) -> str:
@@ -163,8 +167,9 @@ def control_table(paths, control) -> str:
     control session's (``dahl-gym finetune --utd 0``: the learner idle throughout), every
     window of it counted, each ratio with its exact 95 % interval."""
     runs = [load_run(p)["summary"] for p in paths]
-    dm_c = load_run(control)["summary"].get("deadline_misses", {})
-    if int(load_run(control)["summary"].get("gradient_steps", 0)) != 0:
+    control_summary = load_run(control)["summary"]
+    dm_c = control_summary.get("deadline_misses", {})
+    if int(control_summary.get("gradient_steps", 0)) != 0:
         raise ValueError(f"{control}: not a control session (it took gradient steps; run it with --utd 0)")
     count = lambda dm, w: (int(dm.get(w, {}).get("misses", 0)), int(dm.get(w, {}).get("periods", 0)))  # noqa: E731
     k_c, n_c = (sum(v) for v in zip(*(count(dm_c, w) for w in ("learning", "quiet", "other"))))
@@ -174,8 +179,7 @@ def control_table(paths, control) -> str:
     for w in ("learning", "quiet"):
         k, n = (sum(v) for v in zip(*(count(r.get("deadline_misses", {}), w) for r in runs)))
         if n:
-            r, lo, hi = rate_ratio_interval(k, n, k_c, n_c)
-            lines.append(f"| {len(runs)} learning run(s), {w} windows (pooled) | {k} of {n} | {100 * k / n:.4f} | {r:.2f} [{lo:.2f}, {hi:.2f}] |")
+            lines.append(f"| {len(runs)} learning run(s), {w} windows (pooled) | {k} of {n} | {100 * k / n:.4f} | {_interval_text(k, n, k_c, n_c)} |")
     lines.append(f"| control {Path(control).name}, learner idle, the whole session | {k_c} of {n_c} | {100 * k_c / n_c:.4f} | 1 |")
     return "\n".join(lines)
 

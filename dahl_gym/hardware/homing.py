@@ -156,10 +156,12 @@ class Homing:
             np.multiply(lim.position_gain, self.target - q, out=self.w_d[0])
             self.wdot_d[0] = 0.0
             self._speed += self._alpha * (qdot - self._speed)
-            at_rest = np.all(np.abs(q - self.target) <= lim.position_tolerance) and np.all(np.abs(self._speed) <= lim.rest_velocity)
+            error = np.abs(q - self.target)  # rad, (2,)
+            at_pose = bool(np.all(error <= lim.position_tolerance))
+            at_rest = at_pose and np.all(np.abs(self._speed) <= lim.rest_velocity)
             self._rest = self._rest + 1 if at_rest else 0
             if self._window > 0:
-                np.maximum(self._peak, np.abs(q - self.target), out=self._peak)
+                np.maximum(self._peak, error, out=self._peak)
                 if (k - self._move + 1) % self._window == 0:  # a window ends
                     self.holding = bool(np.all(self._peak <= lim.position_tolerance) and np.all(self._peak >= lim.hold_ratio * self._last_peak))
                     self._last_peak[:] = self._peak
@@ -169,7 +171,7 @@ class Homing:
                 self.holding = False
             elif self.holding:
                 self.done = True  # at the pose, a limit cycle that no longer shrinks: waiting longer buys nothing
-            elif k >= self._timeout and np.all(np.abs(q - self.target) <= lim.position_tolerance):
+            elif k >= self._timeout and at_pose:
                 self.done = True  # at the pose, not still: a limit cycle within the tolerance ends the homing unsettled
             elif k >= self._timeout:
                 raise HomingError(
