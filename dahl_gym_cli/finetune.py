@@ -57,6 +57,8 @@ def add_finetune_parser(sub) -> None:
     p.add_argument("--quiet-for", type=float, default=12.0, help="arm s the learner sleeps per window: the misses without it (default 12; 0: none)")
     p.add_argument("--sync-every", type=int, default=20, help="lockstep: transitions between actor/learner barriers (default 20)")
     p.add_argument("--learner-nice", type=int, default=5, help="the learner's OS niceness increment (default 5)")
+    p.add_argument("--learner-duty", type=float, default=1.0, metavar="D",
+                   help="real time: the share of wall time the learner computes, idle in short gaps after each gradient step (default 1)")
     p.add_argument("--actor-cpus", default=None, metavar="N[,N]", help="pin the loop's process to these CPUs (e.g. 0, with `serve --cpu 0`)")
     p.add_argument("--learner-cpus", default=None, metavar="N[,N]", help="pin the learner to these CPUs (e.g. 1): it never competes with the loop")
     p.add_argument("--actor-rt-priority", type=int, default=None, metavar="P",
@@ -88,7 +90,7 @@ def cmd_finetune(args: argparse.Namespace) -> int:
         sim_buffer=args.sim_buffer, reference=args.reference, eval_every=args.eval_every, eval_reference=args.eval_reference, keep=args.keep,
         checkpoint_every=args.checkpoint_every,
         velocity_envelope=args.velocity_envelope, torque_envelope=args.torque_envelope, quiet_every=args.quiet_every,
-        quiet_for=args.quiet_for, settle_timeout=args.settle_timeout, hold_window=args.hold_window, sync_every=args.sync_every, learner_nice=args.learner_nice,
+        quiet_for=args.quiet_for, settle_timeout=args.settle_timeout, hold_window=args.hold_window, sync_every=args.sync_every, learner_nice=args.learner_nice, learner_duty=args.learner_duty,
         baselines=[b for b in args.baselines.split(",") if b], sim_scenario=args.sim_scenario, evaluate=not args.no_evaluate,
         timeout=args.timeout, progress=not args.no_progress, actor_cpus=_cpus(args.actor_cpus, "--actor-cpus", InputError),
         learner_cpus=_cpus(args.learner_cpus, "--learner-cpus", InputError), actor_rt_priority=args.actor_rt_priority,

@@ -431,6 +431,8 @@ def test_the_live_policy_is_the_exported_policy_when_deterministic(tiny_run):
         (["{run}", "--backend", "udp://127.0.0.1:5005", "--minutes", "1", "--eval-every", "0"], "--keep best chooses among"),
         (["{run}", "--backend", "udp://127.0.0.1:5005", "--minutes", "1", "--eval-reference", "paper"], "the test"),
         (["{run}", "--backend", "udp://127.0.0.1:5005", "--minutes", "1", "--actor-rt-priority", "0"], "SCHED_FIFO priority 1-99"),
+        (["{run}", "--backend", "udp://127.0.0.1:5005", "--minutes", "1", "--learner-duty", "0"], "--learner-duty must be a share"),
+        (["{run}", "--backend", "udp://127.0.0.1:5005", "--minutes", "1", "--learner-duty", "nan"], "--learner-duty must be a share"),
         (["{run}", "--backend", "udp://127.0.0.1:5005", "--minutes", "1", "--reference", "paper"], "never trains on the paper trajectory"),
     ],
 )
@@ -440,6 +442,88 @@ def test_bad_input_exits_2_with_a_clear_message(argv, message, tiny_run, tmp_pat
     argv = [a.replace("{run}", str(tiny_run)) for a in argv]
     assert main(["finetune", *argv, "--out", str(tmp_path / "ft")]) == 2
     assert message in capsys.readouterr().err
+
+
+class _FakeTime:
+    """A clock that only the fake model's gradient steps move (4 ms each), and sleeps recorded."""
+
+    def __init__(self) -> None:
+        self.now, self.sleeps = 0.0, []
+
+    def perf_counter(self) -> float:
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.sleeps.append(seconds)
+
+
+@pytest.mark.parametrize("duty, interval, calls, sleep", [(1.0, 1, [16], None), (0.8, 1, [1] * 16, 0.001), (0.5, 1, [1] * 16, 0.004),
+                                                          (0.5, 4, [4] * 4, 0.016)])  # fmt: skip
+def test_the_learner_duty_takes_the_same_gradient_steps_with_a_short_sleep_after_each(duty, interval, calls, sleep, monkeypatch):
+    """Under --learner-duty D the chunk's steps run one at a time (or the target network's
+    update interval at a time: SB3 counts it within a call), each followed by a sleep of
+    (1 - D) / D of its own length; at D = 1 the chunk is one call with no sleep."""
+    from types import SimpleNamespace
+
+    from agents.finetune import learner as L
+
+    clock = _FakeTime()
+    monkeypatch.setattr(L, "time", clock)
+
+    class Model:
+        target_update_interval = interval
+
+        def __init__(self) -> None:
+            self.calls = []
+
+        def train(self, gradient_steps, batch_size):
+            self.calls.append(gradient_steps)
+            clock.now += 0.004 * gradient_steps
+
+    model = Model()
+    L.Finetuner._train(SimpleNamespace(cfg=SimpleNamespace(learner_duty=duty)), model, 16, 256)
+    assert model.calls == calls
+    if sleep is None:
+        assert clock.sleeps == []
+    else:
+        assert clock.sleeps == pytest.approx([sleep] * len(calls))
+        assert sum(clock.sleeps) == pytest.approx(clock.now * (1 - duty) / duty)  # the learner computed a share D of the time
+
+
+def test_the_learner_duty_changes_no_update_bit_for_bit(tiny_run, monkeypatch):
+    """SAC's gradient steps one call at a time are the chunk's steps in one call: the same
+    weights, critics and entropy coefficient, bit for bit (only the timing differs)."""
+    import torch
+    from types import SimpleNamespace
+
+    from stable_baselines3.common.buffers import ReplayBuffer
+    from stable_baselines3.common.logger import configure
+
+    from agents.finetune import learner as L
+    from agents.training import ALGO_CLASSES
+
+    monkeypatch.setattr(L, "time", _FakeTime())
+    models = []
+    for duty in (1.0, 0.5):
+        model = ALGO_CLASSES["sac"].load(tiny_run / "best_model.zip", device="cpu")
+        model.set_logger(configure(None, []))
+        model.replay_buffer = ReplayBuffer(1000, model.observation_space, model.action_space, device="cpu", n_envs=1,
+                                           handle_timeout_termination=False)  # as the learner's: one arm  # fmt: skip
+        rng = np.random.default_rng(0)
+        obs_n, act_n = model.observation_space.shape[0], model.action_space.shape[0]
+        for _ in range(300):
+            model.replay_buffer.add(rng.normal(size=(1, obs_n)).astype(np.float32), rng.normal(size=(1, obs_n)).astype(np.float32),
+                                    rng.uniform(-1, 1, size=(1, act_n)).astype(np.float32), rng.normal(size=1), np.array([False]), [{}])  # fmt: skip
+        np.random.seed(1)
+        torch.manual_seed(1)
+        L.Finetuner._train(SimpleNamespace(cfg=SimpleNamespace(learner_duty=duty)), model, 12, 32)
+        models.append(model)
+    a, b = (m.policy.state_dict() for m in models)
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
+    assert torch.equal(models[0].log_ent_coef, models[1].log_ent_coef)
+    start = ALGO_CLASSES["sac"].load(tiny_run / "best_model.zip", device="cpu").policy.state_dict()
+    assert any(not torch.equal(start[k], a[k]) for k in a)  # they did learn
 
 
 def test_fine_tuning_trains_on_the_runs_own_family_held_out_and_never_on_the_paper_trajectory(tiny_run, tmp_path):

@@ -93,6 +93,7 @@ class FinetuneConfig:
     sync_every: int = 20  # lockstep: transitions between actor/learner barriers
     chunk: int = 16  # gradient steps between weight publications (real time)
     learner_nice: int = 5
+    learner_duty: float = 1.0  # real time: the share of wall time the learner computes; after each gradient step of t s it sleeps t (1 - duty) / duty
     actor_cpus: tuple | None = None  # pin the actor's process to these CPUs (e.g. (0,), beside `dahl-gym serve --cpu 0`)
     learner_cpus: tuple | None = None  # pin the learner to these CPUs (e.g. (1,)): it then never competes with the loop
     actor_rt_priority: int | None = None  # SCHED_FIFO priority of the actor's process (below the server's --rt-priority)
@@ -121,6 +122,8 @@ class FinetuneConfig:
         positive("velocity_envelope", self.velocity_envelope)
         positive("torque_envelope", self.torque_envelope)
         positive("quiet_every", self.quiet_every)
+        if not (isinstance(self.learner_duty, (int, float)) and not isinstance(self.learner_duty, bool) and 0.0 < self.learner_duty <= 1.0):
+            raise FinetuneError(f"--learner-duty must be a share of the time in (0, 1], got {self.learner_duty!r}")
         positive("quiet_for", self.quiet_for, zero_ok=True)
         if self.quiet_for >= self.quiet_every:
             raise FinetuneError(f"--quiet-for ({self.quiet_for} s) must be shorter than --quiet-every ({self.quiet_every} s)")
@@ -535,7 +538,7 @@ class Finetuner:
                         target = int(cfg.utd * (stats.added - cfg.learning_starts)) + 1
                         todo = min(cfg.chunk, target - stats.gradient_steps)
                         if todo > 0:
-                            model.train(gradient_steps=todo, batch_size=batch_size)
+                            self._train(model, todo, batch_size)
                             stats.gradient_steps += todo
                             shared.publish(flatten(layers))
                         else:
@@ -558,6 +561,25 @@ class Finetuner:
                 bar.close()
             self._log(logger, shared, stats, int(c[S.C_ARM_SAMPLE]) * dt, period)
         return stats
+
+    def _train(self, model, steps: int, batch_size: int) -> None:
+        """``steps`` gradient steps; under ``learner_duty`` < 1 one at a time (or the target
+        network's update interval at a time), each followed by a sleep of (1 - duty) / duty of
+        its own length, so the learner's CPU is idle in short,
+        frequent gaps (on a VM the loop's CPU stalls less then: ``benchmarks.coupling``)."""
+        duty = self.cfg.learner_duty
+        if duty >= 1.0:
+            model.train(gradient_steps=steps, batch_size=batch_size)
+            return
+        rest = (1.0 - duty) / duty
+        per_call = max(1, int(getattr(model, "target_update_interval", 1)))  # SB3 counts the target's interval within a call
+        done = 0
+        while done < steps:
+            n = min(per_call, steps - done)
+            t0 = time.perf_counter()
+            model.train(gradient_steps=n, batch_size=batch_size)
+            done += n
+            time.sleep((time.perf_counter() - t0) * rest)
 
     def _bar(self):
         if not self.cfg.progress:
