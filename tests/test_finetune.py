@@ -735,6 +735,7 @@ def test_the_report_table_pools_the_misses_of_several_runs(tmp_path):
         runs.append(run)
     lines = table(runs).splitlines()
     assert "-30.0 %" in lines[2] and "2.25 [" in lines[2]  # (36 / 8e5) / (2 / 1e5)
+    assert "| 36 / 2 (0.0045 / 0.0020 %) |" in lines[2] and "| 46 / 6 (0.0029 / 0.0030 %) |" in lines[4]  # counts, and rates fine enough for a quiet host
     r, lo, hi = rate_ratio_interval(46, 1600000, 6, 200000)
     assert lines[4].startswith("| pooled (2 runs)") and f"{r:.2f} [{lo:.2f}, {hi:.2f}]" in lines[4]
     assert "| pd-dahl | 0.17000 | 0.17000 |" in lines

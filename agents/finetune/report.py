@@ -118,6 +118,14 @@ def _ratio_cell(learning: dict, quiet: dict) -> str:
         return "n/a"
 
 
+def _misses_cell(learning: dict, quiet: dict) -> str:
+    """'k1 / k2 (r1 / r2 %)': the two windows' misses and rates (4 decimals: on a quiet host a
+    15-minute session misses a handful of its 900 000 periods)."""
+    count = lambda w: int(w.get("misses", 0))  # noqa: E731
+    rate = lambda w: 100.0 * count(w) / w["periods"] if w.get("periods") else math.nan  # noqa: E731
+    return f"{count(learning)} / {count(quiet)} ({rate(learning):.4f} / {rate(quiet):.4f} %)"
+
+
 def table(paths) -> str:
     """Markdown: per run, L2_T before/after on the paper trajectory (the standard trial on the
     backend, and on the simulated rig if scored), arm time, learning, safety and deadline misses
@@ -129,7 +137,7 @@ def table(paths) -> str:
     get = lambda d, k, f="l2t": d.get(k, {}).get(f, nan)  # noqa: E731
     pct = lambda a, b: 100.0 * (a / b - 1.0) if b == b and a == a and b else nan  # noqa: E731
     lines = [
-        "| run | L2_T before (rad/s) | after | change | sim before | sim after | sim change | kept at min (last weights: after, sim) | arm min (homing) | transitions | gradient steps | cuts | faults | misses learning / quiet (%) | ratio [95 % interval] |",
+        "| run | L2_T before (rad/s) | after | change | sim before | sim after | sim change | kept at min (last weights: after, sim) | arm min (homing) | transitions | gradient steps | cuts | faults | misses learning / quiet | ratio [95 % interval] |",
         "|---|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|---|---:|---:|",
     ]
     for p, s in zip(paths, runs):
@@ -145,16 +153,15 @@ def table(paths) -> str:
         lines.append(
             f"| {Path(p).name} | {b:.5f} | {a:.5f} | {pct(a, b):+.1f} % | {sb:.5f} | {sa:.5f} | {pct(sa, sb):+.1f} % | {where} | "
             f"{s.get('arm_minutes', nan):.2f} ({s.get('homing_minutes', nan):.2f}) | {s.get('transitions')} | {s.get('gradient_steps')} | "
-            f"{s.get('cuts')} | {s.get('fault') or 'none'} | {dm.get('learning', {}).get('percent', nan):.3f} / "
-            f"{dm.get('quiet', {}).get('percent', nan):.3f} | {_ratio_cell(dm.get('learning', {}), dm.get('quiet', {}))} |"
+            f"{s.get('cuts')} | {s.get('fault') or 'none'} | {_misses_cell(dm.get('learning', {}), dm.get('quiet', {}))} | "
+            f"{_ratio_cell(dm.get('learning', {}), dm.get('quiet', {}))} |"
         )
     if len(runs) > 1:  # the misses of every run pooled: one ratio for the round
         pooled = {w: {f: sum(int(r.get("deadline_misses", {}).get(w, {}).get(f, 0)) for r in runs) for f in ("periods", "misses")}
                   for w in ("learning", "quiet")}  # fmt: skip
         if pooled["learning"]["periods"] and pooled["quiet"]["periods"]:
-            pct_of = lambda w: 100.0 * pooled[w]["misses"] / pooled[w]["periods"]  # noqa: E731
-            lines.append(f"| pooled ({len(runs)} runs) |  |  |  |  |  |  |  |  |  |  |  |  | {pct_of('learning'):.3f} / "
-                         f"{pct_of('quiet'):.3f} | {_ratio_cell(pooled['learning'], pooled['quiet'])} |")  # fmt: skip
+            lines.append(f"| pooled ({len(runs)} runs) |  |  |  |  |  |  |  |  |  |  |  |  | {_misses_cell(pooled['learning'], pooled['quiet'])} | "
+                         f"{_ratio_cell(pooled['learning'], pooled['quiet'])} |")  # fmt: skip
     levels = next((r["before"] for r in runs if len(r.get("before", {})) > 1), {})
     if levels:
         lines += ["", "| baseline | L2_T (rad/s), emulator | simulated rig |", "|---|---:|---:|"]
