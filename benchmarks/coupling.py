@@ -96,15 +96,18 @@ def _load_code(spec: str, cpu: int) -> str:
     return f"import os, time\nos.sched_setaffinity(0, {{{cpu}}})\n" + body
 
 
-def start_load(spec: str, cpu: int, timeout: float = 120.0) -> subprocess.Popen:
-    """The load ``spec`` (``kind[@duty]``) on CPU ``cpu``, started, ready, then stopped (SIGSTOP)."""
-    proc = subprocess.Popen([sys.executable, "-c", _load_code(spec, cpu)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + timeout
-    line = proc.stdout.readline() if proc.stdout else ""
-    if line.strip() != "ready" or time.monotonic() > deadline:
+def start_load(spec: str, cpu: int, code: str | None = None) -> subprocess.Popen:
+    """The load ``spec`` (``kind[@duty]``) on CPU ``cpu``, started, ready, then stopped
+    (SIGSTOP); RuntimeError with the load's last line of stderr if it exits before it is
+    ready. ``code``: the load's program, if not the one ``spec`` names (tests)."""
+    code = _load_code(spec, cpu) if code is None else code
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line = proc.stdout.readline()  # "ready", or "" once the load has exited
+    if line.strip() != "ready":
         proc.kill()
-        err = proc.stderr.read() if proc.stderr else ""
-        raise RuntimeError(f"the {kind!r} load did not start: {(err.strip().splitlines() or ['no output'])[-1]}")
+        err = proc.stderr.read()
+        proc.wait()
+        raise RuntimeError(f"the {spec!r} load did not start: {(err.strip().splitlines() or ['no output'])[-1]}")
     proc.send_signal(signal.SIGSTOP)
     return proc
 
@@ -201,18 +204,14 @@ def run(minutes: float, slice_s: float, loads: list[str], loop_cpu: int, load_cp
 
 
 def format_table(counts: dict[str, dict]) -> str:
-    from agents.finetune.report import rate_ratio_interval
+    from agents.finetune.report import ratio_text
 
     idle = counts["idle"]
     lines = ["| other CPU | slices | periods | misses | rate (%) | against idle [95 % interval] | steal on the loop's CPU (s) |",
              "|---|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
     for name, c in counts.items():
         rate = 100.0 * c["misses"] / c["periods"] if c["periods"] else math.nan
-        if name == "idle":
-            ratio = "1"
-        else:
-            r, lo, hi = rate_ratio_interval(c["misses"], c["periods"], idle["misses"], idle["periods"])
-            ratio = "n/a" if r != r else f"{r:.2f} [{lo:.2f}, {hi:.2f}]"
+        ratio = "1" if name == "idle" else ratio_text(c["misses"], c["periods"], idle["misses"], idle["periods"])
         lines.append(f"| {name} | {c['slices']} | {c['periods']} | {c['misses']} | {rate:.4f} | {ratio} | {c['steal'] / 100:.2f} |")
     return "\n".join(lines)
 

@@ -38,6 +38,11 @@ def test_bad_arguments_are_refused_before_anything_runs(argv, message, capsys):
     assert message in capsys.readouterr().err
 
 
+def test_a_load_that_dies_before_it_is_ready_is_named_with_its_error():
+    with pytest.raises(RuntimeError, match=r"the 'torch' load did not start: ImportError: no torch here"):
+        coupling.start_load("torch", 0, code="raise ImportError('no torch here')")
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")
 def test_a_short_run_books_every_period_to_one_condition_and_leaves_no_load_behind():

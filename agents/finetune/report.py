@@ -105,7 +105,8 @@ def rate_ratio_interval(k1: int, n1: int, k2: int, n2: int, level: float = 0.95)
     return ratio, to_ratio(lo), to_ratio(hi)
 
 
-def _interval_text(k1, n1, k2, n2) -> str:
+def ratio_text(k1, n1, k2, n2) -> str:
+    """'ratio [low, high]' of :func:`rate_ratio_interval` to 2 decimals ('n/a' without events)."""
     r, lo, hi = rate_ratio_interval(k1, n1, k2, n2)
     return "n/a" if r != r else f"{r:.2f} [{lo:.2f}, {hi:.2f}]"
 
@@ -113,7 +114,7 @@ def _interval_text(k1, n1, k2, n2) -> str:
 def _ratio_cell(learning: dict, quiet: dict) -> str:
     """'ratio [low, high]' from the {'periods', 'misses'} of the two windows ('n/a' without them)."""
     try:
-        return _interval_text(int(learning["misses"]), int(learning["periods"]), int(quiet["misses"]), int(quiet["periods"]))
+        return ratio_text(int(learning["misses"]), int(learning["periods"]), int(quiet["misses"]), int(quiet["periods"]))
     except (KeyError, TypeError, ValueError):
         return "n/a"
 
@@ -186,7 +187,7 @@ def control_table(paths, control) -> str:
     for w in ("learning", "quiet"):
         k, n = (sum(v) for v in zip(*(count(r.get("deadline_misses", {}), w) for r in runs)))
         if n:
-            lines.append(f"| {len(runs)} learning run(s), {w} windows (pooled) | {k} of {n} | {100 * k / n:.4f} | {_interval_text(k, n, k_c, n_c)} |")
+            lines.append(f"| {len(runs)} learning run(s), {w} windows (pooled) | {k} of {n} | {100 * k / n:.4f} | {ratio_text(k, n, k_c, n_c)} |")
     lines.append(f"| control {Path(control).name}, learner idle, the whole session | {k_c} of {n_c} | {100 * k_c / n_c:.4f} | 1 |")
     return "\n".join(lines)
 
