@@ -7,6 +7,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -26,16 +27,16 @@ ROOT = Path(__file__).parents[1]
 
 
 # --- the rigs ----------------------------------------------------------------------------------
-@pytest.mark.parametrize("rig", ["rig-c", "rig-d", "rig-e", "rig-f"])
+@pytest.mark.parametrize("rig", ["rig-c", "rig-d", "rig-e", "rig-f", "rig-g"])
 def test_fine_tuning_rigs_lie_inside_the_randomized_ranges_with_their_own_values(rig):
-    """rig-c, rig-d, rig-e and rig-f: every randomizable value inside randomized's range, and every
+    """rig-c to rig-g: every randomizable value inside randomized's range, and every
     friction and rigid-body value unlike lab's, rig-a's, rig-b's and the other fine-tuning rigs'."""
     from dahl_gym.scenarios import PARAMETERS
 
     values = get_scenario(SCENARIO_DATA / f"{rig}.yaml").parameters()
     for key, r in get_scenario("randomized").ranges.items():
         assert r.contains(values[key]), key
-    rigs = [o for o in ("rig-a", "rig-b", "rig-c", "rig-d", "rig-e", "rig-f") if o != rig]
+    rigs = [o for o in ("rig-a", "rig-b", "rig-c", "rig-d", "rig-e", "rig-f", "rig-g") if o != rig]
     others = [get_scenario("lab").parameters()] + [get_scenario(SCENARIO_DATA / f"{o}.yaml").parameters() for o in rigs]
     for key in PARAMETERS:
         if key.split(".")[0] in ("friction", "ripple", "mismatch"):
@@ -490,14 +491,48 @@ def test_the_learner_duty_takes_the_same_gradient_steps_with_a_short_sleep_after
         assert sum(clock.sleeps) == pytest.approx(clock.now * (1 - duty) / duty)  # the learner computed a share D of the time
 
 
+def _model_with_a_filled_buffer(run):
+    """The run's SAC model with a silent logger and a replay buffer of 300 random transitions
+    (one arm, as the learner's)."""
+    from stable_baselines3.common.buffers import ReplayBuffer
+    from stable_baselines3.common.logger import configure
+
+    from agents.training import ALGO_CLASSES
+
+    model = ALGO_CLASSES["sac"].load(run / "best_model.zip", device="cpu")
+    model.set_logger(configure(None, []))
+    model.replay_buffer = ReplayBuffer(1000, model.observation_space, model.action_space, device="cpu", n_envs=1,
+                                       handle_timeout_termination=False)  # fmt: skip
+    rng = np.random.default_rng(0)
+    obs_n, act_n = model.observation_space.shape[0], model.action_space.shape[0]
+    for _ in range(300):
+        model.replay_buffer.add(rng.normal(size=(1, obs_n)).astype(np.float32), rng.normal(size=(1, obs_n)).astype(np.float32),
+                                rng.uniform(-1, 1, size=(1, act_n)).astype(np.float32), rng.normal(size=1), np.array([False]), [{}])  # fmt: skip
+    return model
+
+
+def test_the_learning_rate_override_reaches_every_optimizer_without_a_deprecation_warning(tiny_run):
+    """--learning-rate: actor, critics and entropy coefficient all step at the new rate (the
+    run's own is 1e-4), and setting it warns of nothing deprecated."""
+    import warnings
+    from types import SimpleNamespace
+
+    from agents.finetune import learner as L
+
+    model = _model_with_a_filled_buffer(tiny_run)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        L.set_learning_rate(model, 7e-4)
+    L.Finetuner._train(SimpleNamespace(cfg=SimpleNamespace(learner_duty=1.0)), model, 2, 32)
+    optimizers = [model.actor.optimizer, model.critic.optimizer, model.ent_coef_optimizer]
+    assert [g["lr"] for o in optimizers for g in o.param_groups] == [7e-4] * sum(len(o.param_groups) for o in optimizers)
+
+
 def test_the_learner_duty_changes_no_update_bit_for_bit(tiny_run, monkeypatch):
     """SAC's gradient steps one call at a time are the chunk's steps in one call: the same
     weights, critics and entropy coefficient, bit for bit (only the timing differs)."""
     import torch
     from types import SimpleNamespace
-
-    from stable_baselines3.common.buffers import ReplayBuffer
-    from stable_baselines3.common.logger import configure
 
     from agents.finetune import learner as L
     from agents.training import ALGO_CLASSES
@@ -505,15 +540,7 @@ def test_the_learner_duty_changes_no_update_bit_for_bit(tiny_run, monkeypatch):
     monkeypatch.setattr(L, "time", _FakeTime())
     models = []
     for duty in (1.0, 0.5):
-        model = ALGO_CLASSES["sac"].load(tiny_run / "best_model.zip", device="cpu")
-        model.set_logger(configure(None, []))
-        model.replay_buffer = ReplayBuffer(1000, model.observation_space, model.action_space, device="cpu", n_envs=1,
-                                           handle_timeout_termination=False)  # as the learner's: one arm  # fmt: skip
-        rng = np.random.default_rng(0)
-        obs_n, act_n = model.observation_space.shape[0], model.action_space.shape[0]
-        for _ in range(300):
-            model.replay_buffer.add(rng.normal(size=(1, obs_n)).astype(np.float32), rng.normal(size=(1, obs_n)).astype(np.float32),
-                                    rng.uniform(-1, 1, size=(1, act_n)).astype(np.float32), rng.normal(size=1), np.array([False]), [{}])  # fmt: skip
+        model = _model_with_a_filled_buffer(tiny_run)
         np.random.seed(1)
         torch.manual_seed(1)
         L.Finetuner._train(SimpleNamespace(cfg=SimpleNamespace(learner_duty=duty)), model, 12, 32)
@@ -701,6 +728,24 @@ def test_ctrl_c_leaves_the_arm_at_zero_torque_and_a_usable_checkpoint(tiny_run, 
 
 
 # --- the report --------------------------------------------------------------------------------
+def test_the_standard_trials_run_where_the_loop_runs_and_score_as_in_process():
+    """With the actor's CPUs the trials on the arm run in a child pinned to them: on a
+    lockstep emulator (timing-free) the same L2_T as in this process, bit for bit, and a
+    child that fails names the arm and the error."""
+    from dahl_gym.hardware.launch import ServerProcess
+
+    from agents.finetune.learner import evaluate_controllers
+
+    cpu = min(os.sched_getaffinity(0))
+    with ServerProcess(["--mode", "lockstep", "--scenario", str(RIG_C), "--lockstep-timeout", "30"]) as server:
+        here = evaluate_controllers({"pd-dahl": make_controller("pd-dahl")}, server.uri, timeout=10.0)
+        there = evaluate_controllers({"pd-dahl": make_controller("pd-dahl")}, server.uri, timeout=10.0, cpus=[cpu])
+    assert there["pd-dahl"]["l2t"] == here["pd-dahl"]["l2t"] and 0.05 < here["pd-dahl"]["l2t"] < 1.0
+    assert there["pd-dahl"]["loop"]["cpus"] == [cpu] and there["pd-dahl"]["loop"]["pid"] != os.getpid() and "loop" not in here["pd-dahl"]
+    with pytest.raises(RuntimeError, match=r"trials on udp://127\.0\.0\.1:9: .*"):
+        evaluate_controllers({"pd-dahl": make_controller("pd-dahl")}, "udp://127.0.0.1:9", timeout=0.3, cpus=[cpu])
+
+
 def test_the_miss_ratio_interval_is_the_exact_binomial_one_on_the_conditional_count():
     from scipy.stats import binomtest
 

@@ -31,6 +31,7 @@ import multiprocessing as mp
 import os
 import signal
 import time
+import traceback
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -198,6 +199,25 @@ def resolve_source(source: str, which: str = "best") -> tuple[Path, Path, dict]:
     return path, zip_path, config
 
 
+def constant_schedule(value: float):
+    """SB3's constant learning-rate schedule for ``value`` (``ConstantSchedule`` where the
+    installed SB3 has it, else the older ``get_schedule_fn``, which newer releases deprecate)."""
+    try:
+        from stable_baselines3.common.utils import ConstantSchedule
+    except ImportError:  # an older stable-baselines3
+        from stable_baselines3.common.utils import get_schedule_fn
+
+        return get_schedule_fn(float(value))
+    return ConstantSchedule(float(value))
+
+
+def set_learning_rate(model, value: float) -> None:
+    """Train ``model`` (SB3 SAC/TQC) at the constant learning rate ``value`` from its next
+    gradient step on: SB3 sets every optimizer's rate from ``lr_schedule`` in ``train``."""
+    model.learning_rate = float(value)
+    model.lr_schedule = constant_schedule(value)
+
+
 def actor_shapes(model) -> tuple[list, list, str]:
     """The actor's dense layers (torch modules) in the shared order: hidden, mean, log-std;
     their (out, in) shapes; the activation name."""
@@ -237,9 +257,9 @@ def unflatten(layers, flat: np.ndarray) -> None:
         raise ValueError(f"{len(flat)} weights for layers that hold {at}")
 
 
-def evaluate_controllers(controllers: dict, backend, sim_scenario=None, timeout: float = 2.0) -> dict:
-    """L2_T (rad/s) of each controller on the paper trajectory: on ``backend`` (the standard
-    trial from rest at q = 0, ``run_trial``) and, with ``sim_scenario``, on that simulated rig."""
+def _trials_on_arm(controllers: dict, backend, timeout: float) -> dict:
+    """The standard trial (paper trajectory from rest at q = 0, ``run_trial``) of each
+    controller on ``backend``: L2_T (rad/s), the arm side's deadline misses, missing samples."""
     from dahl_gym.arm import open_arm
     from dahl_gym.runner import run_trial
 
@@ -253,10 +273,74 @@ def evaluate_controllers(controllers: dict, backend, sim_scenario=None, timeout:
                              "missing": trial.missing, "scored_on": trial.scored_on}  # fmt: skip
     finally:
         arm.close()
+    return results
+
+
+def _trials_entry(controllers: dict, backend, timeout: float, cpus, rt_priority, conn) -> None:
+    """A child process's entry point: pinned to ``cpus`` and at SCHED_FIFO ``rt_priority`` (as
+    the actor is; best effort, what could not be set is reported), the trials on the arm."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it stops us
+    loop: dict = {"pid": os.getpid()}
+    if cpus:
+        try:
+            os.sched_setaffinity(0, set(cpus))
+        except (OSError, ValueError) as exc:
+            loop["cpus_error"] = str(exc)
+    if rt_priority is not None:
+        from dahl_gym.hardware.server import set_realtime_priority
+
+        problem = set_realtime_priority(int(rt_priority))
+        if problem:
+            loop["rt_priority_error"] = problem
+    loop["cpus"] = sorted(os.sched_getaffinity(0))
+    loop["fifo"] = os.sched_getscheduler(0) == os.SCHED_FIFO
+    try:
+        conn.send({"results": _trials_on_arm(controllers, backend, timeout), "loop": loop})
+    except BaseException as exc:  # noqa: BLE001 - reported to the parent, which raises it
+        conn.send({"error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc(), "loop": loop})
+    finally:
+        conn.close()
+
+
+def evaluate_controllers(controllers: dict, backend, sim_scenario=None, timeout: float = 2.0, cpus=None,
+                         rt_priority: int | None = None) -> dict:  # fmt: skip
+    """L2_T (rad/s) of each controller on the paper trajectory: on ``backend`` (the standard
+    trial from rest at q = 0, ``run_trial``) and, with ``sim_scenario``, on that simulated rig.
+
+    With ``cpus`` or ``rt_priority`` (the actor's ``--actor-cpus`` and ``--actor-rt-priority``)
+    the trials on the arm run in a child process pinned and prioritized as the fine-tuning
+    loop is, so that they are timed as the loop is (a niced or busy parent misses deadlines a
+    real-time loop does not); each result's ``"loop"`` then says where it ran (CPUs, FIFO)."""
+    if cpus or rt_priority is not None:
+        ctx = mp.get_context("spawn")
+        receiver, sender = ctx.Pipe(duplex=False)
+        child = ctx.Process(target=_trials_entry, args=(controllers, backend, timeout, list(cpus or []), rt_priority, sender),
+                            name="dahl-gym-trials", daemon=True)  # fmt: skip
+        child.start()
+        sender.close()
+        try:
+            try:
+                message = receiver.recv()
+            except EOFError:
+                message = {"error": f"the trials' process ended without a result (exit code {child.exitcode})"}
+        finally:
+            child.join(10.0)
+            if child.is_alive():
+                child.terminate()
+                child.join(5.0)
+        if "error" in message:
+            raise RuntimeError(f"trials on {backend}: {message['error']}")
+        results = message["results"]
+        for entry in results.values():
+            entry["loop"] = message["loop"]
+    else:
+        results = _trials_on_arm(controllers, backend, timeout)
     if sim_scenario is not None:
         from dahl_gym.scenarios import get_scenario
 
         scenario = get_scenario(sim_scenario)
+        from dahl_gym.runner import run_trial
+
         for name, ctrl in controllers.items():
             results[name]["sim_l2t"] = float(run_trial(ctrl, scenario).l2t()[0])
     return results
@@ -337,10 +421,7 @@ class Finetuner:
         if self.run_config.get("training", {}).get("fast_learner"):
             fast_learner(model)
         if cfg.learning_rate is not None:
-            from stable_baselines3.common.utils import get_schedule_fn
-
-            model.learning_rate = cfg.learning_rate
-            model.lr_schedule = get_schedule_fn(cfg.learning_rate)
+            set_learning_rate(model, cfg.learning_rate)
         batch_size = cfg.batch_size or int(model.batch_size)
         reward_scale = float(self.run_config.get("training", {}).get("reward_scale", 1.0))
         meta = dict(load_run_policy(self.run_dir, str(self.zip_path)).metadata)
@@ -435,7 +516,8 @@ class Finetuner:
         cfg = self.cfg
         if with_baselines:
             controllers = {**controllers, **{name: make_controller(name) for name in cfg.baselines}}
-        return evaluate_controllers(controllers, cfg.backend, cfg.sim_scenario, cfg.timeout)
+        return evaluate_controllers(controllers, cfg.backend, cfg.sim_scenario, cfg.timeout, cpus=cfg.actor_cpus,
+                                    rt_priority=cfg.actor_rt_priority)  # timed as the loop is  # fmt: skip
 
     def _seed_buffer(self, model, buffer, reward_scale: float) -> None:
         """Simulated transitions of the starting policy (stochastic, as SAC explores) on the
