@@ -787,6 +787,28 @@ def test_the_report_table_pools_the_misses_of_several_runs(tmp_path):
     assert "pooled" not in table(runs[:1])
 
 
+def test_the_validation_table_reads_the_evaluation_episodes_and_averages_each_setting_over_its_seeds(tmp_path, capsys):
+    from agents.finetune.report import main, validation_table
+
+    runs = []
+    for name, evals in (("lr1e-4-s0", (0.04, 0.03, 0.035)), ("lr1e-4-s1", (0.05, 0.045, 0.04)), ("lr3e-4-s0", (0.04, 0.02, 0.03))):
+        run = tmp_path / name
+        run.mkdir()
+        (run / "summary.json").write_text(json.dumps({"gradient_steps": 123, "kept": {"reference": "validation"}}))
+        rows = ["kind,start_min,end_min,l2t,cut,homing_s,misses,version"]
+        rows += [f"eval,{i},{i + 0.2},{v},False,1.7,0,{2 * i + 2}" for i, v in enumerate(evals)]
+        rows.insert(2, "train,0.3,0.5,0.9,False,1.7,0,2")  # training episodes are not evaluations
+        (run / "episodes.csv").write_text("\n".join(rows) + "\n")
+        runs.append(run)
+    lines = validation_table(runs).splitlines()
+    assert lines[2] == "| lr1e-4-s0 | validation | 0.0400 | 0.0300 | -25.0 % | 0.0350 | -12.5 % | 123 |"
+    assert lines[3] == "| lr1e-4-s1 | validation | 0.0500 | 0.0400 | -20.0 % | 0.0400 | -20.0 % | 123 |"
+    assert "| lr1e-4 | 2 | -22.5 % | -16.2 % |" in lines and not any(line.startswith("| lr3e-4 |") for line in lines)  # one seed: no mean
+    (runs[2] / "episodes.csv").write_text("kind,start_min,end_min,l2t,cut,homing_s,misses,version\neval,0,0.2,0.04,False,1.7,0,2\n")
+    assert main(["--validation", *map(str, runs)]) == 2
+    assert "lr3e-4-s0: fewer than 2 evaluation episodes" in capsys.readouterr().err
+
+
 def test_the_report_compares_the_misses_with_a_control_session_and_refuses_a_learning_run_as_one(tmp_path, capsys):
     from agents.finetune.report import control_table, main, rate_ratio_interval
 

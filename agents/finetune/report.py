@@ -192,15 +192,53 @@ def control_table(paths, control) -> str:
     return "\n".join(lines)
 
 
+def _setting(path) -> str:
+    """A run's folder name without its seed suffix (``lr3e-4-s1`` -> ``lr3e-4``): the setting
+    its seeds share."""
+    import re
+
+    return re.sub(r"-s\d+$", "", Path(path).name)
+
+
+def validation_table(paths) -> str:
+    """Markdown: per run, the evaluation episodes' L2_T on their reference (the validation
+    reference unless ``--eval-reference paper``): the first (the starting weights), the kept
+    (the lowest) and the last, each with its change from the first; then, for every setting
+    (a run folder's name without ``-s<seed>``) with several runs, the mean changes. This is
+    the table to choose a fine-tuning setting on: it reads no paper-trajectory trial."""
+    runs = [load_run(p) for p in paths]
+    lines = ["| run | reference | first (rad/s) | kept | change | last | change | gradient steps |",
+             "|---|---|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
+    changes: dict = {}
+    for run in runs:
+        evals = [float(e["l2t"]) for e in run["episodes"] if e["kind"] == "eval" and e["l2t"] not in ("", "nan")]
+        if len(evals) < 2:
+            raise ValueError(f"{run['path']}: fewer than 2 evaluation episodes in episodes.csv (run with --eval-every > 0)")
+        first, kept, last = evals[0], min(evals), evals[-1]
+        kc, lc = 100.0 * (kept / first - 1.0), 100.0 * (last / first - 1.0)
+        changes.setdefault(_setting(run["path"]), []).append((kc, lc))
+        reference = run["summary"].get("kept", {}).get("reference", "validation")
+        lines.append(f"| {run['path'].name} | {reference} | {first:.4f} | {kept:.4f} | {kc:+.1f} % | {last:.4f} | {lc:+.1f} % | "
+                     f"{run['summary'].get('gradient_steps')} |")  # fmt: skip
+    groups = {k: v for k, v in changes.items() if len(v) > 1}
+    if groups:
+        lines += ["", "| setting | runs | mean change, kept | mean change, last |", "|---|---:|---:|---:|"]
+        lines += [f"| {k} | {len(v)} | {np.mean([c[0] for c in v]):+.1f} % | {np.mean([c[1] for c in v]):+.1f} % |" for k, v in groups.items()]
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m agents.finetune.report", description=__doc__.splitlines()[0])
     p.add_argument("runs", nargs="+", help="dahl-gym finetune output folders")
     p.add_argument("--out", default=None, help="write the learning curve PNG here")
     p.add_argument("--control", default=None, help="a control session (dahl-gym finetune --utd 0): also print the runs' "
                                                    "deadline misses against its, with 95 %% intervals")
+    p.add_argument("--validation", action="store_true", help="print the evaluation episodes' table instead (first, kept and "
+                                                                "last L2_T on the validation reference, mean changes per setting): "
+                                                                "the one to choose a setting on")  # fmt: skip
     args = p.parse_args(argv)
     try:
-        text = table(args.runs)
+        text = validation_table(args.runs) if args.validation else table(args.runs)
         if args.control:  # both tables before either is printed: a bad control prints nothing but the error
             text += "\n\n" + control_table(args.runs, args.control)
         print(text)
