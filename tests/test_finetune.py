@@ -8,6 +8,7 @@ import csv
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -725,6 +726,32 @@ def test_ctrl_c_leaves_the_arm_at_zero_torque_and_a_usable_checkpoint(tiny_run, 
     ALGO_CLASSES["sac"].load(out / "final_model.zip", device="cpu")
     trial = run_trial(ResidualController(str(out / "policy.npz")), get_scenario(RIG_C), duration=1.0)
     assert np.isfinite(trial.l2t()).all()
+
+
+def test_ctrl_c_during_a_standard_trial_leaves_the_arm_disarmed_without_a_fault():
+    """The trials' child ends its trial at once and at zero torque on Ctrl-C, also when only
+    the parent got the signal (it forwards it): the episode cut short, the arm disarmed, no
+    watchdog trip (1 s here, waited out)."""
+    from dahl_gym.hardware.launch import ServerProcess
+
+    cpu = min(os.sched_getaffinity(0))
+    with ServerProcess(["--scenario", str(RIG_C), "--watchdog", "1000"]) as server:
+        script = ("from baselines import make_controller\nfrom agents.finetune.learner import evaluate_controllers\n"
+                  f"evaluate_controllers({{'pd-dahl': make_controller('pd-dahl')}}, {server.uri!r}, timeout=10.0, cpus=[{cpu}])")  # fmt: skip
+        proc = subprocess.Popen([sys.executable, "-c", script], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 60
+        while "session" not in server.stderr and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(1.0)  # inside the 10 s trial
+        proc.send_signal(signal.SIGINT)  # the parent only
+        _, stderr = proc.communicate(timeout=60)
+        time.sleep(1.5)  # a child killed without disarming would have tripped the watchdog by now
+        state, fault = _status(server.uri)
+        log = server.stderr
+    assert proc.returncode != 0 and "KeyboardInterrupt" in stderr
+    assert state.name == "DISARMED" and fault.name == "NONE"
+    periods = re.search(r"episode 1: (\d+) periods", log)
+    assert periods and int(periods.group(1)) < 10000, log  # the trial was cut short, not driven to its end
 
 
 # --- the report --------------------------------------------------------------------------------

@@ -276,10 +276,17 @@ def _trials_on_arm(controllers: dict, backend, timeout: float) -> dict:
     return results
 
 
+def _interrupt_once(signum, frame) -> None:
+    """SIGINT handler: KeyboardInterrupt once, then ignore SIGINT, so that a second one (the
+    terminal's and the parent's both arrive) cannot interrupt the arm's disarm."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    raise KeyboardInterrupt
+
+
 def _trials_entry(controllers: dict, backend, timeout: float, cpus, rt_priority, conn) -> None:
     """A child process's entry point: pinned to ``cpus`` and at SCHED_FIFO ``rt_priority`` (as
     the actor is; best effort, what could not be set is reported), the trials on the arm."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it stops us
+    signal.signal(signal.SIGINT, _interrupt_once)  # Ctrl-C (ours, or forwarded by the parent): the trial disarms the arm
     loop: dict = {"pid": os.getpid()}
     if cpus:
         try:
@@ -323,6 +330,10 @@ def evaluate_controllers(controllers: dict, backend, sim_scenario=None, timeout:
                 message = receiver.recv()
             except EOFError:
                 message = {"error": f"the trials' process ended without a result (exit code {child.exitcode})"}
+            except BaseException:  # Ctrl-C here: the child ends its trial at zero torque before we go on
+                if child.is_alive():
+                    os.kill(child.pid, signal.SIGINT)
+                raise
         finally:
             child.join(10.0)
             if child.is_alive():
@@ -338,9 +349,9 @@ def evaluate_controllers(controllers: dict, backend, sim_scenario=None, timeout:
     if sim_scenario is not None:
         from dahl_gym.scenarios import get_scenario
 
-        scenario = get_scenario(sim_scenario)
         from dahl_gym.runner import run_trial
 
+        scenario = get_scenario(sim_scenario)
         for name, ctrl in controllers.items():
             results[name]["sim_l2t"] = float(run_trial(ctrl, scenario).l2t()[0])
     return results
