@@ -434,23 +434,34 @@ class Actor:
         return report
 
 
+def place_process(cpus, rt_priority) -> dict:
+    """Pin this process to ``cpus`` and put it at SCHED_FIFO ``rt_priority`` (either None:
+    left as it is), best effort: the run still works unpinned or unprivileged. Returns what
+    could not be set, ``{"cpus" | "rt_priority": message}``."""
+    import os
+
+    problems: dict = {}
+    if cpus:
+        try:
+            os.sched_setaffinity(0, set(cpus))
+        except (OSError, ValueError) as exc:
+            problems["cpus"] = str(exc)
+    if rt_priority is not None:
+        from dahl_gym.hardware.server import set_realtime_priority
+
+        problem = set_realtime_priority(int(rt_priority))
+        if problem:
+            problems["rt_priority"] = problem
+    return problems
+
+
 def run_actor(config: dict, layout: S.Layout, names: dict, conn) -> None:
     """The actor process's entry point: Ctrl-C is the learner's to handle (it tells us to
     stop through shared memory, and we end the session at zero torque)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if config.get("cpus"):
-        import os
-
-        try:
-            os.sched_setaffinity(0, set(config["cpus"]))
-        except (OSError, ValueError):
-            pass  # best effort: the run still works unpinned
-    if config.get("rt_priority") is not None:
-        from dahl_gym.hardware.server import set_realtime_priority
-
-        problem = set_realtime_priority(int(config["rt_priority"]))  # SCHED_FIFO: the loop before anything but the server
-        if problem:
-            print(f"dahl-gym finetune: warning: actor: {problem}", flush=True)
+    problems = place_process(config.get("cpus"), config.get("rt_priority"))  # SCHED_FIFO: the loop before anything but the server
+    if "rt_priority" in problems:
+        print(f"dahl-gym finetune: warning: actor: {problems['rt_priority']}", flush=True)
     shared = S.SharedState.attach(layout, names)
     report: dict = {}
     try:

@@ -287,18 +287,9 @@ def _trials_entry(controllers: dict, backend, timeout: float, cpus, rt_priority,
     """A child process's entry point: pinned to ``cpus`` and at SCHED_FIFO ``rt_priority`` (as
     the actor is; best effort, what could not be set is reported), the trials on the arm."""
     signal.signal(signal.SIGINT, _interrupt_once)  # Ctrl-C (ours, or forwarded by the parent): the trial disarms the arm
-    loop: dict = {"pid": os.getpid()}
-    if cpus:
-        try:
-            os.sched_setaffinity(0, set(cpus))
-        except (OSError, ValueError) as exc:
-            loop["cpus_error"] = str(exc)
-    if rt_priority is not None:
-        from dahl_gym.hardware.server import set_realtime_priority
+    from .actor import place_process
 
-        problem = set_realtime_priority(int(rt_priority))
-        if problem:
-            loop["rt_priority_error"] = problem
+    loop: dict = {"pid": os.getpid(), **{f"{k}_error": v for k, v in place_process(cpus, rt_priority).items()}}
     loop["cpus"] = sorted(os.sched_getaffinity(0))
     loop["fifo"] = os.sched_getscheduler(0) == os.SCHED_FIFO
     try:
