@@ -728,20 +728,21 @@ def test_ctrl_c_leaves_the_arm_at_zero_torque_and_a_usable_checkpoint(tiny_run, 
     assert np.isfinite(trial.l2t()).all()
 
 
-def test_ctrl_c_during_a_standard_trial_leaves_the_arm_disarmed_without_a_fault():
+def test_ctrl_c_during_a_standard_trial_leaves_the_arm_disarmed_without_a_fault(tmp_path):
     """The trials' child ends its trial at once and at zero torque on Ctrl-C, also when only
     the parent got the signal (it forwards it): the episode cut short, the arm disarmed, no
     watchdog trip (1 s here, waited out)."""
     from dahl_gym.hardware.launch import ServerProcess
 
     cpu = min(os.sched_getaffinity(0))
-    with ServerProcess(["--scenario", str(RIG_C), "--watchdog", "1000"]) as server:
+    logs = tmp_path / "logs"
+    with ServerProcess(["--scenario", str(RIG_C), "--watchdog", "1000", "--log-dir", str(logs)]) as server:
         script = ("from baselines import make_controller\nfrom agents.finetune.learner import evaluate_controllers\n"
                   f"evaluate_controllers({{'pd-dahl': make_controller('pd-dahl')}}, {server.uri!r}, timeout=10.0, cpus=[{cpu}])")  # fmt: skip
         proc = subprocess.Popen([sys.executable, "-c", script], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        deadline = time.monotonic() + 60
-        while "session" not in server.stderr and time.monotonic() < deadline:
-            time.sleep(0.1)
+        deadline = time.monotonic() + 60  # the episode has begun when its log is opened (a loaded host may take seconds)
+        while not list(logs.glob("episode-0001.csv*")) and time.monotonic() < deadline:
+            time.sleep(0.05)
         time.sleep(1.0)  # inside the 10 s trial
         proc.send_signal(signal.SIGINT)  # the parent only
         _, stderr = proc.communicate(timeout=60)
