@@ -26,6 +26,9 @@ what ``DahlArmResidual-v0`` does around the policy:
   the observer's ``-d_hat`` (the policy corrects ``baseline+dob``), as in the env;
 * with ``residual_ramp`` (metadata), the residual ramps linearly to each new value over
   the period instead of stepping, as in the env;
+* the observer's bandwidths and the compensation period (metadata ``observer_bandwidth``,
+  ``filter_bandwidth``, ``compensation_period``; absent: 50, 50 and the action period, as
+  policies exported before they existed were trained) are the env's;
 * the torque is baseline + held residual.
 
 All of it but the policy and the observation is :class:`dahl_gym.residual.ResidualControl`,
@@ -80,6 +83,13 @@ class ResidualController(ResidualBaseline):
         self.observe_previous_action = bool(meta.get("observe_previous_action", False))
         self.compensate_disturbance = bool(meta.get("compensate_disturbance", False))
         self.residual_ramp = bool(meta.get("residual_ramp", False))
+        try:  # the observer's settings; a policy exported without them used the defaults
+            observer = {k: float(meta[k]) for k in ("observer_bandwidth", "filter_bandwidth") if meta.get(k) is not None}
+            if meta.get("compensation_period") is not None:
+                observer["compensation_period"] = int(meta["compensation_period"])
+        except (TypeError, ValueError):
+            raise PolicyFileError("policy metadata: observer_bandwidth, filter_bandwidth and compensation_period must be "
+                                  "numbers") from None  # fmt: skip
         try:
             self.preview = preview_offsets(meta.get("preview") or 0, action_period)
         except ValueError as exc:
@@ -104,7 +114,7 @@ class ResidualController(ResidualBaseline):
         self.name = f"{baseline.name}{'+dob' if self.compensate_disturbance else ''}+{meta.get('algo', 'policy')}"
         try:
             super().__init__(baseline, residual_scale, torque_limit, action_period, observer=self.observe_disturbance, gate=gate,
-                             compensate=self.compensate_disturbance, ramp=self.residual_ramp)  # fmt: skip
+                             compensate=self.compensate_disturbance, ramp=self.residual_ramp, **observer)  # fmt: skip
         except ValueError as exc:
             raise PolicyFileError(f"policy metadata unusable for a ResidualController: {exc}") from None
         self._obs = np.zeros((1, self.obs_size), dtype=np.float32)

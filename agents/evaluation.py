@@ -94,6 +94,7 @@ class Entry:
     policies: list[NumpyPolicy] = field(default_factory=list)
     sources: list[str] = field(default_factory=list)
     model: object = None  # a baseline's model (model.yaml path, docs/identification.md); None = the paper's
+    options: dict = field(default_factory=dict)  # a +dob baseline's options (make_controller's DOB_OPTIONS)
 
     @property
     def is_policy(self) -> bool:
@@ -107,7 +108,8 @@ class Entry:
     def controller(self, sample: int):
         """The controller of sample ``sample`` alone."""
         if not self.policies:
-            return make_controller(self.label if self.label != self.base else self.base, model=self.model)
+            name = self.base + DOB_SUFFIX if self.label.startswith(self.base + DOB_SUFFIX) else self.base
+            return make_controller(name, model=self.model, **(self.options if name != self.base else {}))
         return ResidualController(self.policies[sample % len(self.policies)])
 
     def batch_controller(self, samples: int):
@@ -410,11 +412,26 @@ def reversal_figure(hist: dict, name: str, colors: dict, path: Path) -> Path:
     return path
 
 
-def baseline_entries(names: list[str] | None = None, model=None) -> list[Entry]:
+def baseline_entries(names: list[str] | None = None, model=None, dob: dict | None = None) -> list[Entry]:
     """Entries of baselines by name: the four, or one with ``+dob`` (scored against its base);
-    ``model``: their model (an identified arm's ``model.yaml``), default the paper's."""
+    ``model``: their model (an identified arm's ``model.yaml``), default the paper's.
+    ``dob``: the ``+dob`` entries' options (``observer_bandwidth``, ``filter_bandwidth``,
+    ``action_period``; a model file's ``dob:`` section otherwise): their label then names
+    them, e.g. ``pd-dahl+dob (K_O 150, K_F 150, P 1)``."""
     names = list(CONTROLLERS) if names is None else names
     for n in names:
         if not is_controller_name(n):
             raise ValueError(f"unknown baseline {n!r}; valid names: {', '.join(CONTROLLERS)} (each also with {DOB_SUFFIX!r})")
-    return [Entry(n, n[: -len(DOB_SUFFIX)] if n.endswith(DOB_SUFFIX) else n, model=model) for n in names]
+    out = []
+    for n in names:
+        if not n.endswith(DOB_SUFFIX):
+            out.append(Entry(n, n, model=model))
+            continue
+        options = dict(dob or {})
+        label = n
+        if options or model is not None:
+            c = make_controller(n, model=model, **options)
+            if c.dob_options() != {"observer_bandwidth": 50.0, "filter_bandwidth": 50.0, "action_period": 10}:
+                label = f"{n} (K_O {c.observer_bandwidth:g}, K_F {c.filter_bandwidth:g}, P {c.action_period})"
+        out.append(Entry(label, n[: -len(DOB_SUFFIX)], model=model, options=options))
+    return out

@@ -39,7 +39,7 @@ TRAINING_KEYS = {
 #: Arguments of the residual env settable from the hyperparameters.
 ENV_KEYS = ("residual_scale", "action_period", "torque_penalty", "termination_penalty", "duration", "observe_disturbance",
             "residual_gate", "preview", "observe_previous_action", "compensate_disturbance",
-            "residual_ramp", "action_rate_penalty")
+            "residual_ramp", "action_rate_penalty", "observer_bandwidth", "filter_bandwidth", "compensation_period")
 #: Entries a file may leave out: the project's defaults (:mod:`dahl_gym.defaults`, where the
 #: ``+dob`` reference takes its bound from too), so the residual bound is written once.
 DEFAULTS = {"residual_scale": defaults.RESIDUAL_SCALE, "action_period": defaults.ACTION_PERIOD}

@@ -74,6 +74,8 @@ except ImportError as exc:  # pragma: no cover - exercised only without the extr
         "training needs torch, stable-baselines3 and sb3-contrib (the 'rl' extra): pip install torch==2.13.0 && pip install -e '.[rl]'"
     ) from exc
 
+from dahl_gym import defaults
+
 from .hyperparams import ALGOS, ENV_ID, ENV_KEYS, load_hyperparams, split_hyperparams
 from .policy_io import NumpyPolicy
 from .vec_env import DahlArmVecEnv, MixedVecEnv, parse_mixture
@@ -81,7 +83,7 @@ from .vec_env import DahlArmVecEnv, MixedVecEnv, parse_mixture
 ALGO_CLASSES = {"sac": SAC, "td3": TD3, "ppo": PPO, "tqc": TQC, "crossq": CrossQ}
 #: Algorithms whose actor is SAC's squashed Gaussian (``latent_pi``, ``mu``, ``log_std``).
 SQUASHED_GAUSSIAN = (SAC, TQC, CrossQ)
-EVAL_SEED = 1_000_003  # seeds of the evaluation rows during training (never a training seed)
+EVAL_SEED = defaults.VALIDATION_SEED  # 1_000_003: seeds of the evaluation rows during training (never a training seed)
 EVAL_REFERENCE = "family-heldout"  # model selection never sees the paper trajectory either
 
 
@@ -409,6 +411,7 @@ def load_run_policy(run_dir: "str | Path", which: str = "best") -> NumpyPolicy:
         "compensate_disturbance": bool(config["env"].get("compensate_disturbance", False)),
         "residual_ramp": bool(config["env"].get("residual_ramp", False)),
         "duration": float(config["env"].get("duration") or 10.0),
+        **_observer_metadata(config["env"]),
         "train_scenario": config["scenario"],
         "eval_scenario": config["eval_scenario"],
         "reference": config["reference"],
@@ -419,6 +422,15 @@ def load_run_policy(run_dir: "str | Path", which: str = "best") -> NumpyPolicy:
         "run": str(run),
     }
     return policy_from_model(model, obs_rms, eps, clip, meta)
+
+
+def _observer_metadata(env: dict) -> dict:
+    """The observer's settings of a run's env for the export: only those the run set (a run
+    without them used the defaults, and its export says nothing, as before)."""
+    out = {k: float(env[k]) for k in ("observer_bandwidth", "filter_bandwidth") if env.get(k) is not None}
+    if env.get("compensation_period") is not None:
+        out["compensation_period"] = int(env["compensation_period"])
+    return out
 
 
 def _model_files(run: Path, which: str) -> tuple[Path, Path | None]:
@@ -711,6 +723,7 @@ class Trainer:
         self.elapsed_before = 0.0  # wall-clock s of earlier sessions of this run (a resume)
         self.progress = progress
         self.baseline_kwargs = dict(baseline_kwargs or {})
+        self._observer_from_model()
         self.evaluations: list[dict] = []
         self.best_l2t: float | None = None
         self._eval_venv = None
@@ -722,6 +735,24 @@ class Trainer:
         self._best_key = math.inf
         self._best_record: dict = {}
         self._start = time.perf_counter()
+
+    def _observer_from_model(self) -> None:
+        """A model file with a ``dob:`` section (``dahl-gym tune-classical``) sets the observer
+        of a run that compensates or observes the disturbance, where the hyperparameters do
+        not: K_O, K_F and (with ``compensate_disturbance``) the compensation period, so the
+        residual's zero is the tuned +dob. Written into the run's config (and export)."""
+        model = self.baseline_kwargs.get("model")
+        env = self.env_kwargs
+        if model is None or not (env.get("compensate_disturbance") or env.get("observe_disturbance")):
+            return
+        from dahl_gym.identification.model_file import dob_options
+
+        dob = dob_options(model)
+        for key in ("observer_bandwidth", "filter_bandwidth"):
+            if key in dob and env.get(key) is None:
+                env[key] = float(dob[key])
+        if env.get("compensate_disturbance") and "action_period" in dob and env.get("compensation_period") is None:
+            env["compensation_period"] = int(dob["action_period"])
 
     # --- pieces -------------------------------------------------------------------------
     def _log(self, msg: str) -> None:
@@ -816,8 +847,11 @@ class Trainer:
 
         t0 = time.perf_counter()
         env = {k: v for k, v in self.env_kwargs.items() if k not in ("preview", "observe_previous_action", "residual_gate",
-                                                              "compensate_disturbance", "residual_ramp")}  # fmt: skip
-        env.update(observe_disturbance=True, residual_scale=defaults.RESIDUAL_SCALE, action_period=defaults.ACTION_PERIOD)
+                                                              "compensate_disturbance", "residual_ramp",
+                                                              "compensation_period")}  # fmt: skip
+        # +dob's own period: the run's compensation period when it sets one (the tuned +dob)
+        period = self.env_kwargs.get("compensation_period") or defaults.ACTION_PERIOD
+        env.update(observe_disturbance=True, residual_scale=defaults.RESIDUAL_SCALE, action_period=period)
 
         def dob(obs, venv):
             cores = [p.core for p in venv.parts] if hasattr(venv, "parts") else [venv.core]

@@ -8,6 +8,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from .base import MEASUREMENT_FIELDS, Controller
 from .dob import DOB_SUFFIX, DisturbanceCompensated
 from .id_dahl import IDDahl
@@ -29,18 +31,40 @@ def make_controller(name: str, **gains) -> Controller:
     :meth:`~baselines.Controller.gains` carries): its rigid body and its Dahl numbers
     with fc± (docs/identification.md). A name with the suffix ``+dob`` (e.g. ``pd-dahl+dob``) is that baseline with
     disturbance-observer compensation (:class:`DisturbanceCompensated`, the residual
-    policies' classical reference); ``dob_gain`` sets its gain (default 1).
+    policies' classical reference), with the options :data:`DOB_OPTIONS`:
+    ``observer_bandwidth`` K_O and ``filter_bandwidth`` K_F (1/s, default 50 each),
+    ``action_period`` P (samples of 1 ms between updates of the correction, default 10),
+    ``dob_gain`` (default 1), ``residual_scale`` (the bound, fraction of the torque limit).
+    A model file's ``dob:`` section (``dahl-gym tune-classical``) supplies the first three
+    where they are not given; the keywords win (docs/classical.md).
     """
     model = gains.pop("model", None)
+    is_dob = isinstance(name, str) and name.endswith(DOB_SUFFIX) and name[: -len(DOB_SUFFIX)] in CONTROLLERS
+    dob = {k: _scalar(k, gains.pop(k)) for k in DOB_OPTIONS if k in gains}
+    if dob and not is_dob:
+        raise TypeError(f"bad argument for controller {name!r}: {', '.join(dob)} apply to a {DOB_SUFFIX!r} controller only")
     if model is not None:
-        from dahl_gym.identification.model_file import controller_arguments
+        from dahl_gym.identification.model_file import controller_arguments, dob_options
 
         if "arm" in gains or "friction" in gains:
             raise ValueError("give either model= or arm=/friction=, not both")
         gains.update(controller_arguments(model))
-    if isinstance(name, str) and name.endswith(DOB_SUFFIX) and name[: -len(DOB_SUFFIX)] in CONTROLLERS:
-        dob_gain = gains.pop("dob_gain", 1.0)
-        return DisturbanceCompensated(make_controller(name[: -len(DOB_SUFFIX)], **gains), gain=dob_gain)
+        if is_dob:
+            dob = {**dob_options(model), **dob}
+    if is_dob:
+        if "action_period" in dob:
+            period = dob["action_period"]
+            if isinstance(period, bool) or int(period) != period or period < 1:
+                raise ValueError(f"action_period must be a whole number of samples >= 1, got {period!r}")
+            dob["action_period"] = int(period)
+        for key in ("observer_bandwidth", "filter_bandwidth", "dob_gain", "residual_scale"):
+            if key in dob:
+                dob[key] = float(dob[key])
+        gain = dob.pop("dob_gain", 1.0)
+        try:
+            return DisturbanceCompensated(make_controller(name[: -len(DOB_SUFFIX)], **gains), gain=gain, **dob)
+        except TypeError as exc:
+            raise TypeError(f"bad argument for controller {name!r}: {exc}") from None
     try:
         cls = CONTROLLERS[name]
     except (KeyError, TypeError):
@@ -53,12 +77,25 @@ def make_controller(name: str, **gains) -> Controller:
         raise TypeError(f"bad argument for controller {name!r}: {exc}") from None
 
 
+#: The options of a ``+dob`` controller (besides the base's gains and model).
+DOB_OPTIONS = ("observer_bandwidth", "filter_bandwidth", "action_period", "dob_gain", "residual_scale")
+
+
+def _scalar(name: str, value):
+    """A +dob option given as a number, or as the one-element list :meth:`Controller.gains` writes."""
+    if isinstance(value, (list, tuple)) and len(value) == 1:
+        value = value[0]
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    return value
+
+
 def is_controller_name(name: str) -> bool:
     """Whether :func:`make_controller` knows ``name`` (one of the four, optionally ``+dob``)."""
     return isinstance(name, str) and (name in CONTROLLERS or (name.endswith(DOB_SUFFIX) and name[: -len(DOB_SUFFIX)] in CONTROLLERS))
 
 
 __all__ = [
-    "CONTROLLERS", "MEASUREMENT_FIELDS", "Controller", "DisturbanceCompensated", "IDDahl", "IDStatic", "PDDahl", "PDStatic",
+    "CONTROLLERS", "DOB_OPTIONS", "MEASUREMENT_FIELDS", "Controller", "DisturbanceCompensated", "IDDahl", "IDStatic", "PDDahl", "PDStatic",
     "ResidualBaseline", "is_controller_name", "make_controller",
 ]  # fmt: skip

@@ -11,8 +11,17 @@ between and clipped to the bound ``residual_scale`` x the torque limit (defaults
 ``"pd-dahl+dob"`` is exactly the residual env fed ``-d_hat`` (tested); a policy that
 beats it has learned more than the observer gives.
 
+The observer and the update are options (docs/classical.md): ``observer_bandwidth`` K_O
+and ``filter_bandwidth`` K_F (1/s, default 50 each, :mod:`dahl_gym.disturbance`) and
+``action_period`` P (samples of 1 ms, default 10). ``dahl-gym tune-classical`` chooses them
+on validation rigs and writes them into a model file's ``dob:`` section, which
+``make_controller("pd-dahl+dob", model=FILE)`` then uses. The residual env's
+``compensate_disturbance`` with ``compensation_period=P`` and the same bandwidths has
+action 0 equal to this controller, bit for bit (tested).
+
 >>> from baselines import make_controller
 >>> ctrl = make_controller("pd-dahl+dob")     # or DisturbanceCompensated(make_controller("pd-dahl"))
+>>> tuned = make_controller("pd-dahl+dob", observer_bandwidth=150, filter_bandwidth=150, action_period=1)
 """
 
 from __future__ import annotations
@@ -20,6 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 from dahl_gym.defaults import ACTION_PERIOD, RESIDUAL_SCALE, TORQUE_LIMIT
+from dahl_gym.disturbance import FILTER_BANDWIDTH, OBSERVER_BANDWIDTH
 
 from .base import Controller
 from .residual import ResidualBaseline
@@ -35,17 +45,31 @@ class DisturbanceCompensated(ResidualBaseline):
         gain: fraction of the estimate compensated (default 1).
         action_period: samples between updates of the correction (default 10).
         residual_scale, torque_limit: the bound, ``residual_scale * torque_limit`` Nm.
+        observer_bandwidth: K_O, 1/s (default 50). filter_bandwidth: K_F, 1/s (default 50).
     """
 
     def __init__(self, base: Controller, gain: float = 1.0, action_period: int = ACTION_PERIOD,
-                 residual_scale: float = RESIDUAL_SCALE, torque_limit=TORQUE_LIMIT) -> None:  # fmt: skip
+                 residual_scale: float = RESIDUAL_SCALE, torque_limit=TORQUE_LIMIT,
+                 observer_bandwidth: float = OBSERVER_BANDWIDTH, filter_bandwidth: float = FILTER_BANDWIDTH) -> None:  # fmt: skip
         if not isinstance(base, Controller):
             raise TypeError(f"base must be a Controller, got {base!r}")
         if not (np.isfinite(gain) and gain >= 0):
             raise ValueError(f"gain must be a number >= 0, got {gain!r}")
         self.gain = float(gain)
         self.name = base.name + DOB_SUFFIX
-        super().__init__(base, residual_scale, torque_limit, action_period, observer=True)
+        self._act = np.zeros((1, 2))
+        super().__init__(base, residual_scale, torque_limit, action_period, observer=True,
+                         observer_bandwidth=observer_bandwidth, filter_bandwidth=filter_bandwidth)  # fmt: skip
+
+    @property
+    def observer_bandwidth(self) -> float:
+        """K_O, 1/s."""
+        return self.control.observer.observer_bandwidth
+
+    @property
+    def filter_bandwidth(self) -> float:
+        """K_F, 1/s."""
+        return self.control.observer.filter_bandwidth
 
     @property
     def base(self) -> Controller:
@@ -57,10 +81,22 @@ class DisturbanceCompensated(ResidualBaseline):
         return self.action_scale
 
     def _action(self, w_d, wdot_d, q, qdot) -> np.ndarray:
-        return -self.gain * self.control.disturbance / self.action_scale
+        d = self.control.disturbance
+        if self._act.shape != d.shape:
+            self._act = np.zeros(d.shape)
+        # -gain * d_hat / bound, into a buffer (no allocation per sample at action_period 1)
+        np.multiply(d, -self.gain, out=self._act)
+        return np.divide(self._act, self.action_scale, out=self._act)
 
     def gains(self) -> dict:
-        return {**self.baseline.gains(), "dob_gain": [self.gain], "action_period": [float(self.action_period)]}
+        return {**self.baseline.gains(), "dob_gain": [self.gain], "action_period": [float(self.action_period)],
+                "observer_bandwidth": [self.observer_bandwidth], "filter_bandwidth": [self.filter_bandwidth]}  # fmt: skip
+
+    def dob_options(self) -> dict:
+        """The options that rebuild this correction: ``make_controller(base name + "+dob", **them)``."""
+        return {"observer_bandwidth": self.observer_bandwidth, "filter_bandwidth": self.filter_bandwidth,
+                "action_period": self.action_period}  # fmt: skip
 
     def __repr__(self) -> str:
-        return f"DisturbanceCompensated({self.baseline!r}, gain={self.gain})"
+        return (f"DisturbanceCompensated({self.baseline!r}, gain={self.gain}, K_O={self.observer_bandwidth:g}, "
+                f"K_F={self.filter_bandwidth:g}, action_period={self.action_period})")  # fmt: skip

@@ -17,6 +17,7 @@ from abc import abstractmethod
 import numpy as np
 
 from dahl_gym.defaults import ACTION_PERIOD, RESIDUAL_SCALE, TORQUE_LIMIT
+from dahl_gym.disturbance import FILTER_BANDWIDTH, OBSERVER_BANDWIDTH
 from dahl_gym.residual import ResidualControl
 
 from .base import Controller
@@ -36,6 +37,9 @@ class ResidualBaseline(Controller):
         compensate: add the observer's ``-d_hat`` to the residual (the policy corrects
             ``baseline+dob``; :class:`dahl_gym.residual.ResidualControl`).
         ramp: ramp the residual linearly to each new value over the period (not a step).
+        observer_bandwidth, filter_bandwidth: the observer's K_O, K_F (1/s; default 50, 50).
+        compensation_period: with ``compensate``, samples between refreshes of ``-d_hat``
+            (default: ``action_period``); see :class:`dahl_gym.residual.ResidualControl`.
 
     ``state`` columns: xi (2, rad), the integral of the measured velocity error.
     ``control`` is the :class:`~dahl_gym.residual.ResidualControl`.
@@ -45,7 +49,8 @@ class ResidualBaseline(Controller):
 
     def __init__(self, baseline: Controller, residual_scale: float = RESIDUAL_SCALE, torque_limit=TORQUE_LIMIT,
                  action_period: int = ACTION_PERIOD, observer: bool = False, gate: float = 0.0,
-                 compensate: bool = False, ramp: bool = False) -> None:  # fmt: skip
+                 compensate: bool = False, ramp: bool = False, observer_bandwidth: float = OBSERVER_BANDWIDTH,
+                 filter_bandwidth: float = FILTER_BANDWIDTH, compensation_period: int | None = None) -> None:  # fmt: skip
         if not isinstance(baseline, Controller):
             raise TypeError(f"baseline must be a Controller, got {baseline!r}")
         self.baseline = baseline
@@ -54,7 +59,8 @@ class ResidualBaseline(Controller):
             raise ValueError(f"residual_scale and torque_limit must be > 0, got {residual_scale!r} and {torque_limit!r}")
         self.residual_scale = float(residual_scale)
         self.control = ResidualControl(baseline, self.residual_scale * self.torque_limit, action_period, observer=observer,
-                                       gate=gate, compensate=compensate, ramp=ramp)  # fmt: skip
+                                       gate=gate, compensate=compensate, ramp=ramp, observer_bandwidth=observer_bandwidth,
+                                       filter_bandwidth=filter_bandwidth, compensation_period=compensation_period)  # fmt: skip
         super().__init__(baseline.arm, baseline.friction, baseline.dt)
 
     @property

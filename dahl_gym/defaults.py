@@ -23,3 +23,8 @@ ACTION_PERIOD: int = 10
 
 #: Joint-speed safety limit of the envs and the arm side's trip, rad/s.
 VELOCITY_LIMIT: tuple[float, float] = (10.0, 10.0)
+
+#: Seed of the first validation row (row i: this + i): the residual policies' validation set
+#: (``agents.training.EVAL_SEED``) and the classical tuning's (``baselines.tuning``), never a
+#: training seed (small) nor a test sample's (``agents.evaluation.EVAL_SEED_BASE``, 20000 + i).
+VALIDATION_SEED: int = 1_000_003

@@ -17,6 +17,16 @@ With ``compensate=True`` the residual sits on top of the observer's compensation
 ``+dob`` (:class:`baselines.DisturbanceCompensated`, gain 1) and the policy learns what
 the observer leaves; the gate acts on the policy's part only.
 
+``compensation_period`` (samples; default: ``action_period``, the held compensation of
+the policies trained so far) sets how often the observer's part is refreshed: with
+``compensation_period=1`` the compensation follows ``d_hat`` every 1 ms sample while the
+policy's own action is still held for ``action_period`` samples,
+``held = clip(policy - d_hat_k / bound, -1, 1) * bound`` at every sample k that is a
+multiple of ``compensation_period`` (``policy = clip(a) * gate``, kept from the last
+action). It must divide ``action_period``, so action 0 is exactly
+``make_controller("pd-dahl+dob", action_period=compensation_period)`` with the same
+observer bandwidths (tested).
+
 With ``ramp=True`` the torque does not step to a new held residual: over the period after
 each action it moves linearly from the residual applied at the last sample to the new one,
 ``applied = start + (m + 1) / P * (held - start)`` at the period's sample m, so it
@@ -36,7 +46,7 @@ import numpy as np
 from numba import njit
 
 from .defaults import ACTION_PERIOD
-from .disturbance import DisturbanceObserver, _gate
+from .disturbance import FILTER_BANDWIDTH, OBSERVER_BANDWIDTH, DisturbanceObserver, _gate
 
 
 @njit(cache=True)
@@ -67,11 +77,13 @@ def _hold_rows(action, rows, scale, threshold, envelope, held):
 
 
 @njit(cache=True)
-def _hold_compensated_rows(action, rows, scale, threshold, envelope, disturbance, held):
+def _hold_compensated_rows(action, rows, scale, threshold, envelope, disturbance, policy, held):
     """held[i] = clip(clip(action[i], -1, 1) * gate_i - d_hat[i] / scale, -1, 1) * scale for
     rows[i]: the residual on top of the observer's compensation (``+dob``'s ``-d_hat``, ungated);
-    with action 0 exactly ``+dob``'s held correction. False if an action entry of those rows
-    is NaN or inf. action, envelope, disturbance, held (n, 2); scale (2,)."""
+    with action 0 exactly ``+dob``'s held correction. ``policy[i]`` keeps the policy's part
+    ``clip(action[i]) * gate_i`` (units of the bound) for :func:`_command_compensated_rows`.
+    False if an action entry of those rows is NaN or inf. action, envelope, disturbance,
+    policy, held (n, 2); scale (2,)."""
     if not _finite_rows(action, rows):
         return False
     for i in range(action.shape[0]):
@@ -79,9 +91,29 @@ def _hold_compensated_rows(action, rows, scale, threshold, envelope, disturbance
             continue
         gate = _gate(envelope, i, threshold, scale)
         for j in range(2):
-            a = min(max(action[i, j], -1.0), 1.0) * gate + (-disturbance[i, j]) / scale[j]
+            p = min(max(action[i, j], -1.0), 1.0) * gate
+            policy[i, j] = p
+            a = p + (-disturbance[i, j]) / scale[j]
             held[i, j] = min(max(a, -1.0), 1.0) * scale[j]
     return True
+
+
+@njit(cache=True)
+def _command_compensated_rows(base, policy, disturbance, scale, period, held, previous, count, out):
+    """The compensation refreshed every ``period`` samples while the policy's part is held:
+    where count % period == 0, held = clip(policy - d_hat / scale, -1, 1) * scale (the same
+    arithmetic as :func:`_hold_compensated_rows`); then out = base + held; previous = out;
+    count += 1. base, policy, disturbance, held, previous, out (n, 2); scale (2,); count (n,)."""
+    for i in range(out.shape[0]):
+        refresh = count[i] % period == 0
+        for j in range(2):
+            if refresh:
+                a = policy[i, j] + (-disturbance[i, j]) / scale[j]
+                held[i, j] = min(max(a, -1.0), 1.0) * scale[j]
+            t = base[i, j] + held[i, j]
+            out[i, j] = t
+            previous[i, j] = t
+        count[i] += 1
 
 
 @njit(cache=True)
@@ -134,6 +166,11 @@ class ResidualControl:
             correction; the observer always runs then), see the module docstring.
         ramp: ramp the applied residual linearly to each new held value over the period
             (default False: a step), see the module docstring.
+        observer_bandwidth, filter_bandwidth: the observer's K_O and K_F, 1/s (defaults
+            :data:`dahl_gym.disturbance.OBSERVER_BANDWIDTH`, ``FILTER_BANDWIDTH``).
+        compensation_period: with ``compensate``, samples between refreshes of the
+            observer's ``-d_hat`` compensation (default None: ``action_period``, the
+            compensation held with the action); a divisor of ``action_period``.
         num_envs: rows n.
 
     State (each (n, 2) Nm unless said): ``base`` (the baseline torque of the current
@@ -144,7 +181,9 @@ class ResidualControl:
     """
 
     def __init__(self, baseline, action_scale, action_period: int = ACTION_PERIOD, *, observer: bool = False,
-                 gate: float = 0.0, compensate: bool = False, ramp: bool = False, num_envs: int = 1) -> None:  # fmt: skip
+                 gate: float = 0.0, compensate: bool = False, ramp: bool = False,
+                 observer_bandwidth: float = OBSERVER_BANDWIDTH, filter_bandwidth: float = FILTER_BANDWIDTH,
+                 compensation_period: int | None = None, num_envs: int = 1) -> None:  # fmt: skip
         scale = np.array(np.broadcast_to(np.asarray(action_scale, dtype=np.float64), (2,)))
         if not np.all(np.isfinite(scale) & (scale > 0)):
             raise ValueError(f"action_scale must be finite and > 0 (Nm per unit action), got {action_scale!r}")
@@ -152,13 +191,23 @@ class ResidualControl:
             raise ValueError(f"action_period must be a whole number of samples >= 1, got {action_period!r}")
         if not (math.isfinite(gate) and gate >= 0):
             raise ValueError(f"gate must be a number >= 0 (fraction of the residual bound), got {gate!r}")
+        period = int(action_period) if compensation_period is None else compensation_period
+        if isinstance(period, bool) or int(period) != period or period < 1 or int(action_period) % int(period):
+            raise ValueError(f"compensation_period must be a whole number of samples >= 1 that divides action_period "
+                             f"({int(action_period)}), got {compensation_period!r}")  # fmt: skip
+        if ramp and compensate and int(period) != int(action_period):
+            raise ValueError("residual_ramp and a compensation_period shorter than the action period do not go together")
         self.baseline = baseline
         self.action_scale = scale
         self.action_period = int(action_period)
+        self.compensation_period = int(period)
+        # the compensation refreshed between actions (else it is held with the action, as before)
+        self._refresh = bool(compensate) and self.compensation_period != self.action_period
         self.gate = float(gate)
         self.compensate = bool(compensate)
         self.ramp = bool(ramp)
-        self.observer = (DisturbanceObserver(baseline.arm, baseline.friction, dt=baseline.dt)
+        self.observer = (DisturbanceObserver(baseline.arm, baseline.friction, observer_bandwidth, filter_bandwidth,
+                                             dt=baseline.dt)
                          if observer or gate > 0 or compensate else None)  # fmt: skip
         self.num_envs = 0
         self.reset(num_envs)
@@ -169,6 +218,7 @@ class ResidualControl:
             n = self.num_envs = int(num_envs)
             self.base, self.held, self.previous = np.zeros((n, 2)), np.zeros((n, 2)), np.zeros((n, 2))
             self.start, self.applied = np.zeros((n, 2)), np.zeros((n, 2))  # the ramp's (held itself without one)
+            self.policy = np.zeros((n, 2))  # compensate: the policy's part of held, units of the bound
             self.count = np.zeros(n, dtype=np.int64)
             self._all = np.ones(n, dtype=np.bool_)
             self.baseline.reset(n)
@@ -178,7 +228,7 @@ class ResidualControl:
                 self._zeros = np.zeros((n, 2))
             return
         rows = slice(None) if mask is None else np.asarray(mask, dtype=bool)
-        for array in (self.base, self.held, self.previous, self.count, self.start, self.applied):
+        for array in (self.base, self.held, self.previous, self.count, self.start, self.applied, self.policy):
             array[rows] = 0
         self.baseline.reset(mask=None if mask is None else rows)
         if self.observer is not None:
@@ -236,7 +286,8 @@ class ResidualControl:
         all). action: (n, 2) float64. ValueError if an entry of those rows is NaN or inf."""
         rows = self._all if rows is None else rows
         if self.compensate:
-            ok = _hold_compensated_rows(action, rows, self.action_scale, self.gate, self.envelope, self.disturbance, self.held)
+            ok = _hold_compensated_rows(action, rows, self.action_scale, self.gate, self.envelope, self.disturbance,
+                                        self.policy, self.held)  # fmt: skip
         else:
             ok = _hold_rows(action, rows, self.action_scale, self.gate, self.envelope, self.held)
         if not ok:
@@ -251,9 +302,16 @@ class ResidualControl:
         if self.ramp:
             _command_ramp_rows(self.base, self.held, self.start, self.applied, self.action_period, self.previous, self.count, out)
             return out
+        if self._refresh:
+            _command_compensated_rows(self.base, self.policy, self.disturbance, self.action_scale, self.compensation_period,
+                                      self.held, self.previous, self.count, out)  # fmt: skip
+            return out
         _command_rows(self.base, self.held, self.previous, self.count, out)
         return out
 
     def __repr__(self) -> str:
+        dob = ("" if self.observer is None else
+               f", K_O={self.observer.observer_bandwidth:g}, K_F={self.observer.filter_bandwidth:g}")  # fmt: skip
+        comp = f", compensation_period={self.compensation_period}" if self._refresh else ""
         return (f"ResidualControl({self.baseline!r}, bound={self.action_scale.tolist()} Nm, period={self.action_period}, "
-                f"observer={self.observer is not None}, gate={self.gate}{', compensate' if self.compensate else ''}{', ramp' if self.ramp else ''})")  # fmt: skip
+                f"observer={self.observer is not None}{dob}{comp}, gate={self.gate}{', compensate' if self.compensate else ''}{', ramp' if self.ramp else ''})")  # fmt: skip

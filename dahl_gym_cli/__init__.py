@@ -273,15 +273,18 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if str(args.model).lower().endswith(MODEL_SUFFIXES):  # an identified model, not a checkpoint
         args.model_file, args.model = args.model, "best"
     base_model = _model_arg(args)
+    from .run import dob_arguments
+
+    dob = dob_arguments(args, InputError)
     try:
-        entries = baseline_entries(baselines, model=base_model)
+        entries = baseline_entries(baselines, model=base_model, dob=dob)
         groups = args.policy_group or []
         for path in args.policies:
             groups.append([path])
         for group in groups:
             paths = group if isinstance(group, list) else group.split(",")
             entries.append(policy_entry(paths, which=args.model))
-    except (PolicyFileError, FileNotFoundError) as exc:
+    except (PolicyFileError, FileNotFoundError, ValueError) as exc:
         raise InputError(str(exc)) from None
     labels = [e.label for e in entries]
     for i, e in enumerate(entries):  # distinct labels for several policies on one baseline
@@ -597,6 +600,9 @@ def _add_agent_parsers(sub) -> None:
                    help="also evaluate on this arm (a `dahl-gym serve` emulator or real arm), one trial per seed")
     p.add_argument("--timeout", type=float, default=20.0, help="--backend: s to wait for the arm side (default 20)")
     p.add_argument("--out", default="runs/evaluate", metavar="DIR", help="output folder (default runs/evaluate)")
+    from .run import add_dob_arguments
+
+    add_dob_arguments(p)
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser(

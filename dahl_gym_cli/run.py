@@ -15,10 +15,34 @@ from pathlib import Path
 CONTROLLER_CHOICES = ("id-static", "id-dahl", "pd-static", "pd-dahl")
 
 
+def add_dob_arguments(p: argparse.ArgumentParser) -> None:
+    """The +dob options (make_controller's names; docs/classical.md), for every ``NAME+dob``."""
+    p.add_argument("--observer-bandwidth", type=float, default=None, metavar="K_O",
+                   help="+dob controllers: the observer bandwidth K_O, 1/s (default: the model file's dob section, else 50)")
+    p.add_argument("--filter-bandwidth", type=float, default=None, metavar="K_F",
+                   help="+dob controllers: the observer's second low-pass K_F, 1/s (default: the model's, else 50)")
+    p.add_argument("--action-period", type=int, default=None, metavar="P",
+                   help="+dob controllers: samples of 1 ms between updates of the correction (default: the model's, else 10)")  # fmt: skip
+
+
+def dob_arguments(args: argparse.Namespace, input_error: type[Exception]) -> dict:
+    """The given +dob options as make_controller keywords, checked (bad values: input_error)."""
+    out = {}
+    for key in ("observer_bandwidth", "filter_bandwidth", "action_period"):
+        value = getattr(args, key, None)
+        if value is None:
+            continue
+        if not (math.isfinite(value) and value > 0) or (key == "action_period" and value < 1):
+            flag = "--" + key.replace("_", "-")
+            raise input_error(f"{flag} must be > 0{' (a whole number of samples)' if key == 'action_period' else ' (1/s)'}, got {value}")
+        out[key] = value
+    return out
+
+
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backend", default="sim", metavar="sim|udp://HOST:PORT", help="the simulator (default) or a `dahl-gym serve` server")
     p.add_argument("--controller", default="all", metavar="NAME[,NAME...]|all",
-                   help=f"baseline(s): {', '.join(CONTROLLER_CHOICES)} or all (default)")  # fmt: skip
+                   help=f"baseline(s): {', '.join(CONTROLLER_CHOICES)} (each also NAME+dob) or all (default: the four)")  # fmt: skip
     p.add_argument("--policy", default=None, metavar="FILE", help="an exported residual policy (policy.npz) instead of a bare baseline")
     p.add_argument("--model", default=None, metavar="MODEL.yaml", help="the baselines' model: an identified arm (dahl-gym identify) instead of the paper's")
     p.add_argument("--scenario", default=None, metavar="NAME|FILE", help="--backend sim only (default paper); a server runs its own")
@@ -27,6 +51,7 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--key-file", default=None, help="shared key for a non-loopback server (or DAHL_GYM_KEY_FILE)")
     p.add_argument("--timeout", type=float, default=2.0, help="s to wait for the server before giving up (default 2)")
     p.add_argument("--out", default=None, metavar="DIR", help="write results.json and a replayable log NAME.csv per controller")
+    add_dob_arguments(p)
     p.add_argument("--rt-priority", type=int, default=None, metavar="P", help="run this client at SCHED_FIFO priority P (needs the privilege)")
 
 
@@ -57,7 +82,7 @@ def load_policy(path: str, input_error: type[Exception]):
 
 
 def run(args: argparse.Namespace, input_error: type[Exception]) -> int:
-    from baselines import make_controller
+    from baselines import is_controller_name, make_controller
 
     from dahl_gym.arm import ArmError, open_arm
     from dahl_gym.params import ParameterError
@@ -65,9 +90,13 @@ def run(args: argparse.Namespace, input_error: type[Exception]) -> int:
     from dahl_gym.hardware.protocol import load_key
 
     names = CONTROLLER_CHOICES if args.controller == "all" else tuple(n.strip() for n in args.controller.split(","))
-    unknown = [n for n in names if n not in CONTROLLER_CHOICES]
+    unknown = [n for n in names if not is_controller_name(n)]
     if unknown:
-        raise input_error(f"--controller: unknown {', '.join(unknown)}; valid: {', '.join(CONTROLLER_CHOICES)} or all")
+        raise input_error(f"--controller: unknown {', '.join(unknown)}; valid: {', '.join(CONTROLLER_CHOICES)} "
+                          "(each also NAME+dob) or all")  # fmt: skip
+    dob = dob_arguments(args, input_error)
+    if dob and not any(n.endswith("+dob") for n in names):
+        raise input_error("--observer-bandwidth, --filter-bandwidth and --action-period apply to a NAME+dob --controller")
     policy = load_policy(args.policy, input_error) if args.policy else None
     if not (math.isfinite(args.duration) and args.duration > 0):
         raise input_error(f"--duration must be > 0 s, got {args.duration}")
@@ -93,7 +122,8 @@ def run(args: argparse.Namespace, input_error: type[Exception]) -> int:
     results = {}
     try:
         controllers = ({getattr(policy, "name", "policy"): policy} if policy is not None
-                       else {n: make_controller(n, model=getattr(args, "model", None)) for n in names})  # fmt: skip
+                       else {n: make_controller(n, model=getattr(args, "model", None), **(dob if n.endswith("+dob") else {}))
+                             for n in names})  # fmt: skip
         for name, controller in controllers.items():
             results[name] = run_trial(controller, arm, duration=args.duration, seed=args.seed)
     except ArmError as exc:

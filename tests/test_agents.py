@@ -146,7 +146,7 @@ def test_export_matches_sb3_deterministic_actions(algo, tmp_path):
     [(False, None, 0, False, False), (True, None, 0, False, False), (True, 0.05, 0, False, False),
      (False, 0.3, 0, False, False), (False, None, [5, 10, 20, 40], True, False), (True, 0.05, 3, False, False),
      (True, None, [40], True, False), (True, 0.05, 0, True, True), (False, None, 0, False, True),
-     (True, 0.05, 0, True, "ramp")],
+     (True, 0.05, 0, True, "ramp"), (True, 0.05, 0, True, "fast")],
 )  # fmt: skip
 def test_controller_builds_the_env_observation_exactly(observe_disturbance, residual_gate, preview, previous, compensate):
     """ResidualController observes with the env's code: same arrays as the env, sample for
@@ -171,12 +171,15 @@ def test_controller_builds_the_env_observation_exactly(observe_disturbance, resi
     meta = {**_meta("sac"), "observe_disturbance": observe_disturbance, "residual_gate": residual_gate, "preview": offsets,
             "observe_previous_action": previous, "compensate_disturbance": bool(compensate),
             "residual_ramp": compensate == "ramp"}  # fmt: skip
+    # "fast": the tuned observer, its compensation refreshed every sample under the held action
+    fast = {"observer_bandwidth": 150.0, "filter_bandwidth": 120.0, "compensation_period": 1} if compensate == "fast" else {}
+    meta.update(fast)
     controller = ResidualController(Recorder(w, b, "relu", "tanh", metadata=meta))
     trial = run_trial(controller, "lab", duration=1.0)
     del seen[0], taken[0]  # run_trial's warm-up step (on zeros, then a reset)
     env = {"duration": 1.0, "observe_disturbance": observe_disturbance, "residual_gate": residual_gate, "preview": preview,
            "observe_previous_action": previous, "compensate_disturbance": bool(compensate),
-           "residual_ramp": compensate == "ramp"}  # fmt: skip
+           "residual_ramp": compensate == "ramp", **fast}  # fmt: skip
     venv = make_venv("pd-dahl", "lab", "paper", 1, env)
     venv.seed(0)
     obs = [venv.reset()]
@@ -191,6 +194,27 @@ def test_controller_builds_the_env_observation_exactly(observe_disturbance, resi
     if offsets:  # the preview moves (the paper trajectory ramps up over the first second)
         start = obs_size(True, observe_disturbance)
         assert np.abs(np.concatenate(seen)[:, start : start + 2 * len(offsets)]).max() > 0.01
+
+
+def test_trainer_takes_the_tuned_observer_from_the_model_file_and_exports_it(tmp_path):
+    """A model file's dob section sets a compensating run's observer where the hyperparameters
+    do not (the residual's zero is the tuned +dob); the export metadata carries it; a run
+    without it exports nothing new (today's defaults)."""
+    from agents.training import _observer_metadata
+    from dahl_gym.identification.model_file import nominal_model, with_dob
+
+    model = tmp_path / "model.yaml"
+    model.write_text(with_dob(nominal_model(), {"observer_bandwidth": 150, "filter_bandwidth": 120, "action_period": 1}).to_yaml())
+    trainer = Trainer(out=tmp_path / "run", steps=10, hp={**tiny("sac"), "compensate_disturbance": True}, progress=False,
+                      quiet=True, baseline_kwargs={"model": str(model)})  # fmt: skip
+    assert {k: trainer.env_kwargs[k] for k in ("observer_bandwidth", "filter_bandwidth", "compensation_period")} == {
+        "observer_bandwidth": 150.0, "filter_bandwidth": 120.0, "compensation_period": 1}
+    mine = Trainer(out=tmp_path / "run2", steps=10, hp={**tiny("sac"), "compensate_disturbance": True, "compensation_period": 2},
+                   progress=False, quiet=True, baseline_kwargs={"model": str(model)})  # fmt: skip
+    assert mine.env_kwargs["compensation_period"] == 2  # the hyperparameters win
+    assert _observer_metadata(trainer.env_kwargs) == {"observer_bandwidth": 150.0, "filter_bandwidth": 120.0,
+                                                      "compensation_period": 1}  # fmt: skip
+    assert _observer_metadata({"compensate_disturbance": True}) == {}
 
 
 def test_controller_interface_and_masked_reset():

@@ -160,3 +160,134 @@ def test_ramp_in_the_env_equals_the_deployed_controller_and_smooths_the_torque()
     hard = run_trial(stepped, "lab", duration=1.0)
     rate = lambda t: np.sqrt(np.mean(np.diff(t.commanded_torque[:, 0, 0]) ** 2))  # noqa: E731
     assert rate(trial) < 0.5 * rate(hard)  # the same +-0.8 square wave, ramped
+
+
+# --- the tunable +dob (issue 36): observer bandwidths and the compensation's own period ------
+DOB_OPTS = {"observer_bandwidth": 150.0, "filter_bandwidth": 120.0}
+
+
+def _zero_policy(meta):
+    from agents.policy_io import NumpyPolicy
+
+    from dahl_gym.observation import obs_size
+
+    size = obs_size(True, bool(meta.get("observe_disturbance")))
+    w = [np.zeros((4, size), np.float32), np.zeros((2, 4), np.float32)]
+    b = [np.zeros(4, np.float32), np.zeros(2, np.float32)]
+    return NumpyPolicy(w, b, "relu", "tanh", metadata=meta)
+
+
+def _meta(**extra):
+    return {"algo": "sac", "baseline": "pd-dahl", "baseline_gains": make_controller("pd-dahl").gains(), "action_period": 10,
+            "residual_scale": RESIDUAL_SCALE, "torque_limit": list(TORQUE_LIMIT), "observe_disturbance": False,
+            "residual_gate": 0.0, "compensate_disturbance": True, **extra}  # fmt: skip
+
+
+@pytest.mark.parametrize("period", [1, 2, 10])
+def test_compensated_zero_action_is_the_tuned_dob_in_the_env_bit_for_bit(period):
+    """The env's compensation refreshed every ``compensation_period`` samples while the (zero)
+    action is held 10 ms: exactly make_controller("pd-dahl+dob", the same K_O, K_F,
+    action_period=compensation_period), every sample's torque."""
+    env = gym.make("DahlArmResidual-v0", scenario="lab", baseline="pd-dahl", residual_scale=RESIDUAL_SCALE,
+                   compensate_disturbance=True, compensation_period=period, duration=1.0, **DOB_OPTS).unwrapped  # fmt: skip
+    env.reset(seed=5)
+    core, commanded, done = env.core, [], False
+    while not done:
+        _, _, terminated, truncated, info = env.step(np.zeros(2))
+        commanded.append(core.torque[0].copy())
+        done = terminated or truncated
+    dob = make_controller("pd-dahl+dob", action_period=period, **DOB_OPTS)
+    trial = run_trial(dob, "lab", duration=1.0, seed=np.random.default_rng(int(core.episode_seeds[0])))
+    assert info["l2t"] == trial.l2t()[0]
+    np.testing.assert_array_equal(np.array(commanded), trial.commanded_torque[ACTION_PERIOD - 1 :: ACTION_PERIOD, 0])
+    held10 = run_trial(make_controller("pd-dahl+dob", **DOB_OPTS), "lab", duration=1.0,
+                       seed=np.random.default_rng(int(core.episode_seeds[0])))  # fmt: skip
+    assert (info["l2t"] != held10.l2t()[0]) == (period != 10)  # the option changes the loop
+
+
+@pytest.mark.parametrize("period", [1, 5])
+def test_deployed_controller_zero_action_is_the_tuned_dob_bit_for_bit(period):
+    from agents.controller import ResidualController
+
+    controller = ResidualController(_zero_policy(_meta(compensation_period=period, **DOB_OPTS)))
+    assert controller.control.compensation_period == period and controller.observer.observer_bandwidth == 150.0
+    trial = run_trial(controller, "lab", duration=1.0, seed=7)
+    dob = run_trial(make_controller("pd-dahl+dob", action_period=period, **DOB_OPTS), "lab", duration=1.0, seed=7)
+    np.testing.assert_array_equal(trial.commanded_torque, dob.commanded_torque)
+
+
+def test_policies_exported_before_the_options_keep_todays_held_compensation():
+    """Metadata without observer_bandwidth / filter_bandwidth / compensation_period: K = 50,
+    compensation held with the action (10 ms), exactly today's pd-dahl+dob."""
+    from agents.controller import ResidualController
+
+    controller = ResidualController(_zero_policy(_meta()))
+    assert controller.control.compensation_period == 10 and controller.observer.observer_bandwidth == 50.0
+    trial = run_trial(controller, "lab", duration=1.0, seed=7)
+    np.testing.assert_array_equal(trial.commanded_torque,
+                                  run_trial(make_controller("pd-dahl+dob"), "lab", duration=1.0, seed=7).commanded_torque)
+
+
+def test_compensation_refreshes_between_actions_while_the_policy_part_is_held():
+    control = ResidualControl(make_controller("pd-dahl"), action_scale=(3.0, 0.8), action_period=4, compensate=True,
+                              compensation_period=1)  # fmt: skip
+    out = np.empty((1, 2))
+    for k in range(8):
+        q = np.array([[0.01 * k**2, -0.02 * k]])
+        control.update(np.full((1, 2), 0.3), np.zeros((1, 2)), q, np.full((1, 2), 0.1 * k))
+        if control.due().any():
+            control.hold(np.array([[0.25, -0.5]]))
+        control.command(out)
+        expect = np.clip(np.array([0.25, -0.5]) - control.disturbance / control.action_scale, -1, 1) * control.action_scale
+        np.testing.assert_array_equal(control.held, expect)  # this sample's d_hat, the action of the last due sample
+    assert np.abs(control.disturbance).max() > 0
+
+
+def test_dob_options_are_checked():
+    with pytest.raises(ValueError, match="compensation_period must be a whole number of samples >= 1 that divides"):
+        ResidualControl(make_controller("pd-dahl"), 1.0, action_period=10, compensate=True, compensation_period=3)
+    with pytest.raises(ValueError, match="must divide action_period"):
+        gym.make("DahlArmResidual-v0", compensate_disturbance=True, compensation_period=4)
+    with pytest.raises(ValueError, match="applies with compensate_disturbance=True only"):
+        gym.make("DahlArmResidual-v0", compensation_period=1)
+    with pytest.raises(ValueError, match="observer_bandwidth must be None or a number > 0"):
+        gym.make("DahlArmResidual-v0", observer_bandwidth=-1.0)
+    with pytest.raises(TypeError, match="apply to a '\\+dob' controller only"):
+        make_controller("pd-dahl", observer_bandwidth=100.0)
+    with pytest.raises(ValueError, match="action_period must be a whole number of samples"):
+        make_controller("pd-dahl+dob", action_period=2.5)
+    with pytest.raises(ValueError, match="observer_bandwidth must be a number > 0"):
+        make_controller("pd-dahl+dob", observer_bandwidth=0.0)
+
+
+def test_dob_rebuilds_from_its_gains():
+    dob = make_controller("pd-dahl+dob", action_period=1, **DOB_OPTS)
+    again = make_controller("pd-dahl+dob", **dob.gains())
+    assert again.dob_options() == {**DOB_OPTS, "action_period": 1}
+    np.testing.assert_array_equal(run_trial(dob, "lab", duration=0.5, seed=1).commanded_torque,
+                                  run_trial(again, "lab", duration=0.5, seed=1).commanded_torque)
+
+
+def test_model_file_dob_section_round_trip_and_use(tmp_path):
+    from dahl_gym.identification.model_file import ModelFileError, load_model, nominal_model, with_dob
+
+    path = tmp_path / "model.yaml"
+    model = with_dob(nominal_model(), {"observer_bandwidth": 150, "filter_bandwidth": 120, "action_period": 1},
+                     tuning={"rule": "test"})  # fmt: skip
+    path.write_text(model.to_yaml())
+    loaded = load_model(path)
+    assert loaded.dob == {"observer_bandwidth": 150.0, "filter_bandwidth": 120.0, "action_period": 1, "tuning": {"rule": "test"}}
+    dob = make_controller("pd-dahl+dob", model=path)
+    assert dob.dob_options() == {**DOB_OPTS, "action_period": 1}
+    assert make_controller("pd-dahl+dob", model=path, action_period=2).action_period == 2  # the keyword wins
+    assert make_controller("pd-dahl", model=path).name == "pd-dahl"  # the section is +dob's only
+    np.testing.assert_array_equal(run_trial(dob, "lab", duration=0.3, seed=1).commanded_torque,
+                                  run_trial(make_controller("pd-dahl+dob", action_period=1, **DOB_OPTS), "lab",
+                                            duration=0.3, seed=1).commanded_torque)  # nominal = the paper's model
+    for text, message in (("dob:\n  observer_bandwidth: -3\n", "dob.observer_bandwidth: must be > 0"),
+                          ("dob:\n  action_period: 1.5\n", "dob.action_period: must be a whole number"),
+                          ("dob:\n  gain: 1\n", "dob.gain: unknown key")):  # fmt: skip
+        bad = tmp_path / "bad.yaml"
+        bad.write_text(nominal_model().to_yaml() + text)
+        with pytest.raises(ModelFileError, match=message):
+            load_model(bad)

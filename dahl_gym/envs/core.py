@@ -31,6 +31,7 @@ from numba import njit
 
 from ..arm import Arm, open_arm
 from ..defaults import TORQUE_LIMIT, VELOCITY_LIMIT
+from ..disturbance import FILTER_BANDWIDTH, OBSERVER_BANDWIDTH
 from ..metrics import l2t, peak_error_deg_s
 from ..observation import (
     ACCELERATION_SCALE,
@@ -276,6 +277,9 @@ class EnvConfig:
     observe_previous_action: bool = False  # residual mode: append the residual held over the last period (2 entries)
     compensate_disturbance: bool = False  # residual mode: the residual adds the observer's -d_hat (corrects baseline+dob)
     residual_ramp: bool = False  # residual mode: the residual ramps linearly to each new value over the period
+    observer_bandwidth: float = OBSERVER_BANDWIDTH  # residual mode: the disturbance observer's K_O, 1/s
+    filter_bandwidth: float = FILTER_BANDWIDTH  # residual mode: the disturbance observer's K_F, 1/s
+    compensation_period: int | None = None  # samples between refreshes of -d_hat (compensate); None: action_period
 
     @property
     def horizon(self) -> int:
@@ -332,6 +336,9 @@ class EnvConfig:
         observe_previous_action: bool = False,
         compensate_disturbance: bool = False,
         residual_ramp: bool = False,
+        observer_bandwidth: float | None = None,
+        filter_bandwidth: float | None = None,
+        compensation_period=None,
     ) -> "EnvConfig":
         if not isinstance(observe_previous_action, (bool, np.bool_)):
             raise ValueError(f"observe_previous_action must be True or False, got {observe_previous_action!r}")
@@ -374,6 +381,24 @@ class EnvConfig:
         elif baseline is not None:
             raise ValueError("the direct-torque env has no baseline; use the residual env for baseline=...")
         period = samples_per_action(action_period)
+        bandwidths = {}
+        for name, value, default in (("observer_bandwidth", observer_bandwidth, OBSERVER_BANDWIDTH),
+                                     ("filter_bandwidth", filter_bandwidth, FILTER_BANDWIDTH)):  # fmt: skip
+            if value is None:
+                value = default
+            if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be None or a number > 0 (1/s), got {value!r}")
+            if value != default and mode != "residual":
+                raise ValueError(f"{name} is an option of the residual env (its disturbance observer)")
+            bandwidths[name] = float(value)
+        if compensation_period is not None:
+            if not compensate_disturbance:
+                raise ValueError("compensation_period applies with compensate_disturbance=True only")
+            compensation_period = samples_per_action(compensation_period)
+            if period % compensation_period:
+                raise ValueError(f"compensation_period ({compensation_period} ms) must divide action_period ({period} ms)")
+            if residual_ramp and compensation_period != period:
+                raise ValueError("residual_ramp and a compensation_period shorter than action_period do not go together")
         offsets = preview_offsets(preview, period)
         if offsets and mode != "residual":
             raise ValueError("preview is an option of the residual env (its policy corrects a baseline)")
@@ -430,6 +455,8 @@ class EnvConfig:
             observe_previous_action=bool(observe_previous_action),
             compensate_disturbance=bool(compensate_disturbance),
             residual_ramp=bool(residual_ramp),
+            compensation_period=compensation_period,
+            **bandwidths,
         )
 
 
@@ -509,7 +536,9 @@ class ArmBatch:
             c[CFG_GATE] = config.residual_gate
             self.control = ResidualControl(config.make_baseline(), self.scale, self.period, observer=config.observe_disturbance,
                                            gate=config.residual_gate, compensate=config.compensate_disturbance,
-                                           ramp=config.residual_ramp, num_envs=n)  # fmt: skip
+                                           ramp=config.residual_ramp, observer_bandwidth=config.observer_bandwidth,
+                                           filter_bandwidth=config.filter_bandwidth,
+                                           compensation_period=config.compensation_period, num_envs=n)  # fmt: skip
             self.base, self.held = self.control.base, self.control.held  # Nm: the baseline's torque, the residual
             self.disturbance, self.envelope = self.control.disturbance, self.control.envelope  # Nm (zeros if no observer)
         else:

@@ -126,6 +126,16 @@ class DahlArmResidualEnv(ArmEnv):
       ``-d_hat`` (default False): action 0 is exactly ``<baseline>+dob``
       (:class:`baselines.DisturbanceCompensated`) and the policy corrects what the observer
       leaves; the gate acts on the policy's part only (:class:`dahl_gym.residual.ResidualControl`).
+    * ``observer_bandwidth``, ``filter_bandwidth``: the disturbance observer's K_O and K_F
+      in 1/s (default None: 50 and 50, :mod:`dahl_gym.disturbance`), for the observation
+      and the compensation alike.
+    * ``compensation_period``: with ``compensate_disturbance``, ms between refreshes of the
+      observer's ``-d_hat`` compensation while the policy's own action is held for
+      ``action_period`` (default None: ``action_period``, the compensation held with the
+      action, as before); a divisor of ``action_period``. With ``compensation_period=P``
+      and the same bandwidths, action 0 is ``make_controller(baseline + "+dob",
+      observer_bandwidth=K_O, filter_bandwidth=K_F, action_period=P)`` bit for bit
+      (docs/classical.md).
     * ``residual_ramp``: the applied residual ramps linearly from its last value to each
       new one over the action period, reaching it at the period's last sample (default
       False: it steps at the period's first sample); the observation's previous residual is
@@ -183,6 +193,9 @@ class DahlArmResidualEnv(ArmEnv):
         compensate_disturbance: bool = False,
         residual_ramp: bool = False,
         action_rate_penalty: float = 0.0,
+        observer_bandwidth: float | None = None,
+        filter_bandwidth: float | None = None,
+        compensation_period=None,
         render_mode: str | None = None,
     ) -> None:
         config = EnvConfig.build(
@@ -208,5 +221,8 @@ class DahlArmResidualEnv(ArmEnv):
             compensate_disturbance=compensate_disturbance,
             residual_ramp=residual_ramp,
             action_rate_penalty=action_rate_penalty,
+            observer_bandwidth=observer_bandwidth,
+            filter_bandwidth=filter_bandwidth,
+            compensation_period=compensation_period,
         )
         super().__init__(config, render_mode=render_mode)

@@ -235,6 +235,9 @@ class DahlArmResidualVectorEnv(ArmVectorEnv):
         compensate_disturbance: bool = False,
         residual_ramp: bool = False,
         action_rate_penalty: float = 0.0,
+        observer_bandwidth: float | None = None,
+        filter_bandwidth: float | None = None,
+        compensation_period=None,
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
         autoreset_mode: "AutoresetMode | str" = AutoresetMode.NEXT_STEP,
@@ -262,6 +265,9 @@ class DahlArmResidualVectorEnv(ArmVectorEnv):
             compensate_disturbance=compensate_disturbance,
             residual_ramp=residual_ramp,
             action_rate_penalty=action_rate_penalty,
+            observer_bandwidth=observer_bandwidth,
+            filter_bandwidth=filter_bandwidth,
+            compensation_period=compensation_period,
         )
         super().__init__(
             config, num_envs, max_episode_steps=max_episode_steps, render_mode=render_mode, autoreset_mode=autoreset_mode

@@ -17,6 +17,11 @@ errors and the software version (docs/identification.md, "The model file")::
         static_ratio: {value: 1.3, unit: fs/fc, ...}   # only when the data show Stribeck
         stribeck_velocity: rad/s; bristle_damping: Nm s/rad   # when resolved
       joint2: ...
+    dob:                    # optional: the tuned +dob (dahl-gym tune-classical, docs/classical.md)
+      observer_bandwidth: 150     # K_O, 1/s
+      filter_bandwidth: 150       # K_F, 1/s
+      action_period: 1            # P, samples of 1 ms between updates of the correction
+      tuning: {...}               # free-form: how it was chosen (rule, candidates, budget)
     experiments: {...}      # settings of each experiment, free-form
     validation: {...}       # free-form
     source: {...}           # free-form
@@ -65,7 +70,9 @@ REQUIRED_FRICTION = ("sigma0", "coulomb_positive", "coulomb_negative", "viscous"
 _STRICTLY_POSITIVE = {"inertia_11", "inertia_22", "gravity", "sigma0", "coulomb_positive", "coulomb_negative", "stribeck_velocity"}
 _NONNEGATIVE = {"viscous", "bristle_damping", "gravity_moment_1", "gravity_moment_2"}
 _ENTRY_KEYS = ("value", "unit", "se", "ci95", "source")
-_TOP_KEYS = ("format", "software", "arm", "friction", "experiments", "validation", "source", "created")
+_TOP_KEYS = ("format", "software", "arm", "friction", "dob", "experiments", "validation", "source", "created")
+#: The ``dob:`` section's settings (the +dob options a model file may carry) and ``tuning``.
+DOB_KEYS = ("observer_bandwidth", "filter_bandwidth", "action_period")
 JOINTS = ("joint1", "joint2")
 
 
@@ -109,6 +116,7 @@ class IdentifiedModel:
     source: dict = field(default_factory=dict)
     software: dict = field(default_factory=dict)
     path: str | None = None
+    dob: dict = field(default_factory=dict)  # the +dob settings (DOB_KEYS) and ``tuning``; {} = defaults
 
     # --- what the controllers, the envs and the plant take ---------------------------
     def arm_params(self) -> ArmParams:
@@ -161,6 +169,7 @@ class IdentifiedModel:
             "source": dict(self.source),
             "arm": {k: e.to_dict() for k, e in self.arm.items()},
             "friction": {j: {k: e.to_dict() for k, e in f.items()} for j, f in zip(JOINTS, self.friction)},
+            **({"dob": dict(self.dob)} if self.dob else {}),
             "experiments": dict(self.experiments),
             "validation": dict(self.validation),
         }
@@ -220,10 +229,11 @@ class IdentifiedModel:
         for key in ("experiments", "validation", "source", "software"):
             if not isinstance(data.get(key, {}) or {}, Mapping):
                 fail(key, "must be a mapping")
+        dob = _dob_section(data.get("dob"), fail)
         model = cls(
             arm=arm, friction=(friction[0], friction[1]), experiments=dict(data.get("experiments") or {}),
             validation=dict(data.get("validation") or {}), source=dict(data.get("source") or {}),
-            software=dict(data.get("software") or {}), path=None,
+            software=dict(data.get("software") or {}), path=None, dob=dob,
         )  # fmt: skip
         try:
             model.arm_params()
@@ -231,6 +241,33 @@ class IdentifiedModel:
         except ValueError as exc:
             raise ModelFileError(f"{where}: {exc}") from None
         return model
+
+
+def _dob_section(data: Any, fail) -> dict:
+    """The checked ``dob:`` section: K_O, K_F > 0 (1/s), action_period a whole number >= 1."""
+    if data is None:
+        return {}
+    if not isinstance(data, Mapping):
+        fail("dob", f"must be a mapping with keys {', '.join(DOB_KEYS)} (and tuning)")
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        if key == "tuning":
+            if not isinstance(value, Mapping):
+                fail("dob.tuning", "must be a mapping")
+            out["tuning"] = dict(value)
+            continue
+        if key not in DOB_KEYS:
+            fail(f"dob.{key}", f"unknown key; valid keys: {', '.join(DOB_KEYS)}, tuning")
+        number = _number(value, f"dob.{key}", fail)
+        if key == "action_period":
+            if number != int(number) or number < 1:
+                fail("dob.action_period", f"must be a whole number of samples >= 1, got {value!r}")
+            out[key] = int(number)
+        else:
+            if not number > 0:
+                fail(f"dob.{key}", f"must be > 0 (a bandwidth in 1/s), got {value!r}")
+            out[key] = number
+    return out
 
 
 def _estimate(entry: Any, unit: str, key: str, fail) -> Estimate:
@@ -324,6 +361,47 @@ def controller_arguments(model: Any) -> dict[str, Any]:
         return {"arm": ArmParams(**model["arm"]), "friction": friction}
     m = load_model(model)
     return {"arm": m.arm_params(), "friction": m.dahl_params()}
+
+
+def nominal_model(arm: ArmParams = ArmParams(), friction: DahlParams = DahlParams()) -> IdentifiedModel:
+    """A model file's content for a given (arm, friction), every value fixed (``source:
+    nominal``): by default the paper's model, what the controllers use without ``--model``
+    (``dahl-gym tune-classical --model nominal`` writes its choice into one)."""
+    fc_neg = friction.coulomb_levels[1]
+    joints = tuple(
+        {"sigma0": Estimate(friction.sigma0[j], "Nm/rad", source="nominal"),
+         "coulomb_positive": Estimate(friction.coulomb[j], "Nm", source="nominal"),
+         "coulomb_negative": Estimate(fc_neg[j], "Nm", source="nominal"),
+         "viscous": Estimate(friction.viscous[j], "Nm s/rad", source="nominal")}
+        for j in range(2)
+    )  # fmt: skip
+    rigid = {k: Estimate(float(getattr(arm, k)), u, source="fixed" if k == "gravity" else "nominal") for k, u in ARM_UNITS.items()}
+    return IdentifiedModel(arm=rigid, friction=(joints[0], joints[1]), source={"model": "nominal (the paper's)"})
+
+
+def dob_options(model: Any) -> dict[str, Any]:
+    """The +dob settings of ``model`` (its ``dob:`` section, :data:`DOB_KEYS`; {} when it has
+    none): a model file path or an :class:`IdentifiedModel`. The plain controller dict a
+    policy's metadata carries has no such section ({})."""
+    if isinstance(model, Mapping) and set(model) == {"arm", "friction"} and "joint1" not in model["friction"]:
+        return {}
+    return {k: v for k, v in load_model(model).dob.items() if k in DOB_KEYS}
+
+
+def with_dob(model: "str | Path | IdentifiedModel", settings: Mapping, tuning: Mapping | None = None) -> IdentifiedModel:
+    """``model`` with its ``dob:`` section replaced by ``settings`` (:data:`DOB_KEYS`) and
+    ``tuning`` (free-form); checked as the loader checks a file."""
+    import dataclasses
+
+    m = load_model(model)
+    section = {k: settings[k] for k in DOB_KEYS if k in settings}
+    if tuning is not None:
+        section["tuning"] = dict(tuning)
+
+    def fail(key: str, message: str) -> None:
+        raise ModelFileError(f"{m.path or 'model'}: {key}: {message}")
+
+    return dataclasses.replace(m, dob=_dob_section(_plain(section), fail))
 
 
 def model_of_controller(arm: ArmParams, friction: DahlParams) -> dict[str, Any] | None:
