@@ -65,6 +65,28 @@ def test_gate_shut_on_a_plant_the_model_explains():
     np.testing.assert_array_equal(control.held, [[0.0, 0.0]])
 
 
+@pytest.mark.parametrize("compensate", [False, True])
+def test_gate_threshold_pinned_shut_just_below_open_just_above(compensate):
+    """The gate opens at envelope = threshold x bound (either joint) and is fully open at
+    twice that (dahl_gym.disturbance.mismatch_gate); pinned on both hold paths, so a
+    threshold scaled on one of them cannot pass."""
+    scale, threshold = np.array([3.0, 0.8]), 0.05
+    ratios = np.array([0.99, 1.01, 1.5, 2.5])  # envelope / (threshold x bound) on the larger joint
+    control = ResidualControl(make_controller("pd-dahl"), action_scale=scale, gate=threshold,
+                              compensate=compensate, num_envs=4)  # fmt: skip
+    z = np.zeros((4, 2))
+    control.update(z, z, z, z)
+    control.observer.estimate[:] = 0.0  # no compensation: the gated part alone
+    envelope = np.zeros((4, 2))
+    envelope[:2, 0] = ratios[:2] * threshold * scale[0]  # joint 1 decides rows 0-1, joint 2 rows 2-3
+    envelope[2:, 1] = ratios[2:] * threshold * scale[1]
+    envelope[2:, 0] = 0.5 * threshold * scale[0]
+    control.observer.envelope[:] = envelope
+    control.hold(np.full((4, 2), 0.5))
+    gate = np.array([0.0, 0.01, 0.5, 1.0])
+    np.testing.assert_allclose(control.held, 0.5 * gate[:, None] * scale[None, :], rtol=1e-9, atol=1e-12)
+
+
 @pytest.mark.parametrize("scenario", ["lab", "randomized"])
 def test_compensated_residual_at_zero_is_dob_and_a_policy_corrects_on_top(scenario):
     """compensate_disturbance: action 0 is pd-dahl+dob bit for bit (with the gate on, which
