@@ -80,6 +80,32 @@ def test_intervals_cover_the_truth_over_seeds(tmp_path):
     assert inside >= 0.9 * total
 
 
+def test_fitted_values_written_on_a_rig_unlike_the_nominal(identified, tmp_path):
+    """The model file holds the fitted values, not the nominal ones: the recorded logs with
+    every torque scaled by 1.3 are exactly the logs of a plant 1.3x the paper's in every
+    parameter (inertias, gravity moments, sigma0, Coulomb levels, viscous: the equations of
+    motion and the Dahl model are linear in them at a fixed motion), so a fit from them
+    must find 1.3x the truth, 30 % from every nominal value (the slow seeded tests on
+    other rigs aside, the one default-suite rig's truth is the nominal model)."""
+    from dahl_gym.identification.report import DATA_FILES, load_log
+
+    _, out = identified
+    scale = 1.3
+    logs = {}
+    for name, file in DATA_FILES.items():
+        log = load_log(out / "data" / file, name)
+        log.tau = scale * log.tau
+        logs[name] = log
+    model = identify(logs=logs, out=tmp_path / "heavier", progress=False)
+    written = load_model(tmp_path / "heavier").estimates()
+    assert model.estimates() == written
+    for key, value in truth_values(PAPER_LAB_IO).items():
+        assert written[key].source == "identified", key
+        assert written[key].value == pytest.approx(scale * value, rel=0.02), key
+    assert written["arm.gravity"].value == ArmParams().gravity  # fixed, not fitted
+    assert model.validation["rigid_body_check"]["used"] == "identified"
+
+
 def test_model_file_round_trip(identified, tmp_path):
     model, out = identified
     loaded = load_model(out / "model.yaml")
@@ -282,6 +308,31 @@ def test_friction_fit_takes_12_of_15_plateaus_and_names_the_missing():
     assert fit["coulomb_positive"] == pytest.approx(0.9, rel=0.01) and fit["viscous"] == pytest.approx(0.2, rel=0.05)
     with pytest.raises(fits.IdentificationError, match=r"too few plateaus for joint 2: 11 forward.*found at \|v\| ="):
         fits.fit_friction_curve(plateaus({3, 4, 5, 6}), 1)
+
+
+def test_95_percent_intervals_are_t_quantile_wide_and_cover_95_percent():
+    """Fit.ci95 is value +- t_0.975(dof) x se (2.052 at 27 degrees of freedom, the table's
+    value), and over 300 noisy friction curves (900 intervals) it holds the truth about 95 %
+    of the time: one standard error (about 68 %) or 1.96 everywhere would show."""
+    from dahl_gym.identification import fits
+    from dahl_gym.identification.experiments import FRICTION_SPEEDS
+
+    rng = np.random.default_rng(5)
+    truth = np.array([0.9, 0.7, 0.2])  # fc+, fc- (Nm), fv (Nm s/rad)
+    inside = total = 0
+    for draw in range(300):
+        plateaus = [fits.Plateau(0, 0, 1, s * v, s * truth[0 if s > 0 else 1] + truth[2] * s * v + rng.normal(0, 2e-3), 2e-3)
+                    for s in (1.0, -1.0) for v in FRICTION_SPEEDS]  # fmt: skip
+        fit = fits.fit_friction_curve(plateaus, 0, stribeck=False)
+        lo, hi = fit.ci95.T
+        if draw == 0:
+            assert fit.dof == 27
+            np.testing.assert_allclose((hi - lo) / 2, 2.0518 * fit.se, rtol=1e-4)
+            np.testing.assert_allclose((hi + lo) / 2, fit.value)
+        inside += int(np.sum((lo <= truth) & (truth <= hi)))
+        total += 3
+    # binomial sd at 95 % over 900: 0.7 %; the Birge ratio may widen a little (>= 95 %)
+    assert 0.92 <= inside / total <= 0.985, inside / total
 
 
 def test_cogging_period_found_beside_plateau_offsets():
