@@ -80,11 +80,17 @@ def largest_torque(calls) -> tuple[float, float]:
 
 
 def ends_safe(calls) -> bool:
-    """After the last non-zero torque written the driver was disabled, and it ends disabled."""
+    """After the last non-zero torque written, zero was written (enabled) and then the driver
+    disabled, and it ends disabled."""
     last_torque = max((i for i, c in enumerate(calls) if c.name == "write" and c.enabled and c.args != (0.0, 0.0)), default=-1)
     disables = [i for i, c in enumerate(calls) if c.name == "disable"]
     enables = [i for i, c in enumerate(calls) if c.name == "enable"]
-    return bool(disables) and disables[-1] > last_torque and (not enables or disables[-1] > enables[-1])
+    if not disables or (enables and disables[-1] < enables[-1]) or disables[-1] < last_torque:
+        return False
+    if last_torque < 0:  # no torque was ever applied
+        return True
+    disable = min(i for i in disables if i > last_torque)  # the first disable after the torque
+    return any(c.name == "write" and c.enabled and c.args == (0.0, 0.0) for c in calls[last_torque + 1 : disable])
 
 
 # --- defaults -----------------------------------------------------------------------------
@@ -172,6 +178,44 @@ def test_unhandled_exception_or_exit_in_the_loop_ends_in_zero_torque_and_disable
         assert not srv.thread.is_alive() and srv.server._crash is error
         assert client.receive(P.Kind.STATUS, reply_to=0).body.fault == P.Fault.SHUTDOWN
     assert ends_safe(srv.driver.calls) and any("crashed" in line for line in srv.log)
+
+
+@pytest.mark.parametrize("zero_write_fails", [False, True], ids=["zero-written", "zero-write-fails"])
+def test_armed_lockstep_stop_writes_zero_before_the_disable_and_says_so_only_if_it_did(zero_write_fails):
+    """A stop while armed in lockstep writes zero, then disables; the log's "zero torque
+    written" only when that write went through (a driver raising on it is logged as such)."""
+    with InProcessServer() as srv, RawClient(srv.address) as client:
+        client.hello()
+        arm_and_answer(client, 5, torque=(2.0, 1.0))
+        if zero_write_fails:
+            srv.driver.inject["write_raise"] = len(srv.writes()) + 1  # the shutdown's zero write
+        srv.server.request_stop()
+        srv.thread.join(10)
+        assert client.receive(P.Kind.STATUS, reply_to=0).body.fault == P.Fault.SHUTDOWN
+    calls = srv.driver.calls
+    assert ends_safe(calls), calls[-4:]
+    assert [c.name for c in calls[-3:]] == ["write", "disable", "close"] and calls[-3].args == ZERO
+    said = [line for line in srv.log if "while armed" in line]
+    assert len(said) == 1, srv.log
+    assert ("zero torque written" in said[0]) != zero_write_fails, said
+    assert ("zero-torque write FAILED" in said[0]) == zero_write_fails, said
+
+
+def test_lockstep_watchdog_expires_at_its_configured_timeout():
+    """No command for lockstep_timeout: the watchdog latches WATCHDOG, not before the
+    timeout (from the last command sent) and well before 10x it (generous: a loaded host)."""
+    timeout = 0.5
+    with InProcessServer(limits=SafetyLimits(lockstep_timeout=timeout, watchdog_periods=1000)) as srv, \
+            RawClient(srv.address) as client:  # fmt: skip
+        client.hello()
+        m = arm_and_answer(client, 5, torque=(1.0, 0.5))
+        client.sock.send(P.encode(P.Kind.COMMAND, client.session, m.seq, P.CommandBody((1.0, 0.5))))
+        sent = time.monotonic()
+        notice = client.receive(P.Kind.STATUS, reply_to=0, timeout=20 * timeout)
+        waited = time.monotonic() - sent
+        assert notice is not None and notice.body.fault == P.Fault.WATCHDOG, notice
+        assert timeout <= waited < 5 * timeout, waited
+    assert ends_safe(srv.driver.calls)
 
 
 # --- 2. a bad ARM is refused before the driver, and nothing stays latched -------------------
@@ -407,7 +451,7 @@ def test_a_driver_reporting_non_finite_applied_torque_latches_a_fault():
         result = client.episode(20, torque=(1.0, 0.5), time_limit=10)
         assert result["fault"] == P.Fault.NONFINITE
     writes = srv.writes()
-    assert len(writes) == 3 and ends_safe(srv.driver.calls)
+    assert writes == [(1.0, 0.5)] * 3 + [ZERO] and ends_safe(srv.driver.calls)  # 3 applied, then zero
 
 
 # --- 9. sequence-number reasons and the client's report at a shutdown -----------------------

@@ -344,6 +344,7 @@ class ArmServer:
         self._after_fault()
 
     def _after_fault(self, reply: tuple[int, int] | None = None) -> None:
+        self._write(ZERO)  # zero first (the supervisor outputs zero once latched), then disable
         self._safe_disable()
         self._accepting = False
         self._log(f"fault {self.safety.fault.name}: {self.safety.fault_detail}")
@@ -918,15 +919,18 @@ class ArmServer:
         try:
             if armed:
                 self.safety.trip(P.Fault.SHUTDOWN, f"server {why}")
-            applied = ZERO
+            applied, zero_written = ZERO, False
             if armed or self.mode == P.Mode.REALTIME:
+                errors = self.driver_errors  # _write counts a failed write there (the fault is latched)
                 try:
                     applied = self._write(ZERO)
+                    zero_written = self.driver_errors == errors
                 except BaseException as exc:  # noqa: BLE001
                     self._log(f"the zero write raised {exc!r}; disabling")
             self._safe_disable()
             if armed:
-                self._log(f"{why} while armed: zero torque written, driver disabled")
+                done = "zero torque written" if zero_written else "the zero-torque write FAILED"
+                self._log(f"{why} while armed: {done}, driver disabled")
                 try:
                     reading = self._reading
                     if reading is not None and self._episode is not None:
