@@ -163,3 +163,37 @@ def test_a_check_that_does_not_apply_is_not_a_skip(capsys):
     assert main(["check", TORQUE, "--only", "residual_bound,zero_residual_is_baseline"]) == 0
     out = capsys.readouterr().out
     assert out.count("N/A") == 2 and "0 skipped, 2 not applicable" in out
+
+
+# --- the observation: frozen at reset, or blind to the state ----------------------------------------
+class FrozenObservation(gym.Wrapper):
+    """The env whose every step returns the reset observation."""
+
+    def reset(self, **kwargs):
+        self._frozen, info = self.env.reset(**kwargs)
+        return self._frozen, info
+
+    def step(self, action):
+        _, reward, terminated, truncated, info = self.env.step(action)
+        return self._frozen.copy(), reward, terminated, truncated, info
+
+
+class ClockObservation(FrozenObservation):
+    """The env observing only the time: the reset observation plus the step count."""
+
+    def step(self, action):
+        _, reward, terminated, truncated, info = self.env.step(action)
+        steps = float(self.env.unwrapped.core.steps[0])
+        space = self.observation_space
+        return np.clip(self._frozen + np.float32(1e-3 * steps), space.low, space.high), reward, terminated, truncated, info
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("wrapper, message", [(FrozenObservation, "still the reset one"),
+                                              (ClockObservation, "different measured states")])  # fmt: skip
+def test_observation_check_fails_when_the_observation_ignores_the_state(broken_id, env_id, wrapper, message):
+    broken = broken_id(lambda **kw: wrapper(CLASSES[env_id](**kw)))
+    for scenario in ("paper", "lab"):
+        assert _status(env_id, "observation_responds", scenario=scenario).status == "pass"
+        result = _status(broken, "observation_responds", scenario=scenario)
+        assert result.status == "fail" and message in result.message, format_report([result])

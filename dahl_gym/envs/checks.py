@@ -42,6 +42,10 @@ Checks:
     full and out-of-range actions, the commanded torque minus the baseline's torque of
     the same sample stays within ``residual_scale x torque_limit`` per joint, and reaches
     it at full action when there is no gate (direct-torque ids: n/a).
+11. ``observation_responds``: the observation follows the state: after steps with a
+    non-zero action (+-half the action bound) it differs from the reset observation, and
+    two different measured states give different observations (two envs reset alike,
+    pushed in opposite directions, compared at the same sample; and along one episode).
 """
 
 from __future__ import annotations
@@ -459,6 +463,53 @@ def check_residual_bound(env_id: str, kwargs: dict, steps: int = 400) -> str:
         " (gated)" if gated else ", reached at full action")
 
 
+def _pushed_run(env: gym.Env, seed: int, action: np.ndarray, steps: int) -> list:
+    """[(obs, measured q, measured qdot)] from ``reset(seed)`` and ``steps`` steps of ``action``."""
+    obs, _ = env.reset(seed=seed)
+    core = env.unwrapped.core
+    out = [(np.array(obs), np.array(core.q_meas[0]), np.array(core.qdot_meas[0]))]
+    for _ in range(steps):
+        obs, _, terminated, truncated, _ = env.step(action)
+        out.append((np.array(obs), np.array(core.q_meas[0]), np.array(core.qdot_meas[0])))
+        if terminated or truncated:
+            break
+    return out
+
+
+def check_observation_responds(env_id: str, kwargs: dict, steps: int = 20) -> str:
+    envs = [gym.make(env_id, **kwargs) for _ in range(2)]
+    try:
+        space = envs[0].action_space
+        push = (0.5 * np.asarray(space.high, dtype=np.float64)).astype(space.dtype)
+        runs = [_pushed_run(env, 13, sign * push, steps) for env, sign in zip(envs, (1, -1))]
+    finally:
+        for env in envs:
+            env.close()
+
+    def state_differs(a, b) -> bool:
+        return not (np.array_equal(a[1], b[1]) and np.array_equal(a[2], b[2]))
+
+    first = runs[0]
+    moved = [t for t, row in enumerate(first) if state_differs(row, first[0])]
+    if not moved:
+        raise Skip(f"the measured state never left its reset value in {len(first) - 1} steps of action {push.tolist()}")
+    if all(np.array_equal(row[0], first[0][0]) for row in first[1:]):
+        raise AssertionError(f"after {len(first) - 1} steps of action {push.tolist()} the measured state changed "
+                             f"(q {first[-1][1].tolist()} rad) but the observation is still the reset one")  # fmt: skip
+    # different measured states at the same sample (same reference), and along the episode
+    pairs = [(f"step {t}: action +{push.tolist()} vs -{push.tolist()}", a, b) for t, (a, b) in enumerate(zip(*runs))]
+    pairs += [(f"steps {t - 1} and {t} of one episode", first[t - 1], first[t]) for t in range(1, len(first))]
+    compared = 0
+    for label, a, b in pairs:
+        if state_differs(a, b):
+            compared += 1
+            if np.array_equal(a[0], b[0]):
+                raise AssertionError(f"{label}: different measured states (q {a[1].tolist()} vs {b[1].tolist()} rad, "
+                                     f"qdot {a[2].tolist()} vs {b[2].tolist()} rad/s) give the same observation {a[0].tolist()}")  # fmt: skip
+    return (f"the observation left the reset one under action +-{push.tolist()}; {compared} pairs of different "
+            "measured states, all observed differently")
+
+
 CHECKS = {
     "gymnasium_check_env": check_gymnasium,
     "sb3_check_env": check_sb3,
@@ -470,6 +521,7 @@ CHECKS = {
     "seeding": check_seeding,
     "episode_length": check_episode_length,
     "residual_bound": check_residual_bound,
+    "observation_responds": check_observation_responds,
 }
 
 
