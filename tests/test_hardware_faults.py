@@ -104,7 +104,8 @@ def _serve_with_record(tmp_path, inject="", extra=()):
     return server, record
 
 
-@pytest.mark.parametrize("signum", [s for s in STOP_SIGNALS if s in (signal.SIGHUP, signal.SIGQUIT, signal.SIGTERM, signal.SIGINT, signal.SIGUSR1)],
+@pytest.mark.parametrize("signum", [signal.SIGHUP, signal.SIGQUIT, signal.SIGTERM, signal.SIGINT, signal.SIGUSR1,
+                                    signal.SIGTSTP, signal.SIGTTIN, signal.SIGTTOU],  # Ctrl-Z and the job-control stops too
                          ids=lambda s: signal.Signals(s).name)  # fmt: skip
 def test_stop_signal_while_armed_ends_in_zero_torque_and_disable(tmp_path, signum):
     server, record = _serve_with_record(tmp_path)
@@ -377,6 +378,30 @@ def test_serve_refuses_an_open_key_file_with_a_clear_message(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "dahl_gym_cli", "serve", "--port", "0", "--key-file", str(path)],
                           capture_output=True, text=True, timeout=120)  # fmt: skip
     assert proc.returncode != 0 and "chmod 600" in proc.stderr and "listening" not in proc.stdout
+
+
+def test_a_fifo_as_the_key_file_is_refused_not_waited_on(tmp_path):
+    path = tmp_path / "key.fifo"
+    os.mkfifo(path, 0o600)
+    result: list = []
+    thread = threading.Thread(target=lambda: result.append(pytest.raises(ValueError, P.load_key, path)), daemon=True)
+    thread.start()
+    thread.join(5)
+    assert not thread.is_alive(), "load_key blocked on the FIFO"
+    assert "not a regular file" in str(result[0].value)
+
+
+def test_a_second_server_on_a_port_in_use_is_refused_naming_the_port(tmp_path):
+    first = ArmServer(RecordingDriver(record=""))
+    port = first.address[1]
+    try:
+        with pytest.raises(OSError, match=f"UDP port {port} on 127.0.0.1 is in use"):
+            ArmServer(RecordingDriver(record=""), port=port).sock.close()
+        proc = subprocess.run([sys.executable, "-m", "dahl_gym_cli", "serve", "--port", str(port)],
+                              capture_output=True, text=True, timeout=180)  # fmt: skip
+    finally:
+        first.sock.close()
+    assert proc.returncode == 2 and f"UDP port {port} on 127.0.0.1 is in use" in proc.stderr and "listening" not in proc.stdout
 
 
 # --- 8. the supervisor's own finite check ---------------------------------------------------

@@ -59,7 +59,7 @@ def serve(args: argparse.Namespace, input_error: type[Exception]) -> int:
     from .drivers import load_driver
     from .protocol import load_key, require_key_for
     from .safety import SafetyLimits
-    from .server import STOP_SIGNALS, ArmServer, lock_memory, set_cpu_affinity, set_realtime_priority
+    from .server import STOP_SIGNALS, ArmServer, PortInUse, lock_memory, set_cpu_affinity, set_realtime_priority
 
     try:
         key = load_key(args.key_file) if args.key_file else None
@@ -79,6 +79,8 @@ def serve(args: argparse.Namespace, input_error: type[Exception]) -> int:
         server = ArmServer(driver, mode=args.mode, host=args.host, port=args.port, key=key, limits=limits, log_dir=args.log_dir)
     except ValueError as exc:
         raise input_error(str(exc)) from None
+    except PortInUse as exc:  # its message names the port
+        raise input_error(f"cannot start: {exc.strerror}") from None
     except OSError as exc:
         raise input_error(f"cannot bind {args.host}:{args.port}: {exc}") from None
     problems = []

@@ -451,24 +451,34 @@ def require_key_for(host: str, key: bytes | None, what: str) -> None:
         )
 
 
+MAX_KEY_FILE_BYTES = 4096  # a key file is a few dozen bytes; a larger file is not one
+
+
 def load_key(path) -> bytes:
     """The shared key from a file: hex text (e.g. from ``openssl rand -hex 32``) or raw bytes.
 
     Refused, like ssh refuses a private key, if the file is readable or writable by group
-    or others (``chmod 600`` it), shorter than 16 bytes or all zero bytes.
+    or others (``chmod 600`` it), shorter than 16 bytes or all zero bytes; refused too if it
+    is not a regular file (a FIFO would block the read forever) or larger than 4 KiB.
     """
     import os
     import stat
-    from pathlib import Path
 
-    if os.name == "posix":
-        mode = stat.S_IMODE(os.stat(path).st_mode)
-        if mode & 0o077:
+    # O_NONBLOCK: opening a FIFO (or a device) must not wait for a writer; fstat then refuses it
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    with os.fdopen(fd, "rb") as fh:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise ValueError(f"{path}: not a regular file (a FIFO, device or directory): a key must be a file")
+        mode = stat.S_IMODE(st.st_mode)
+        if os.name == "posix" and mode & 0o077:
             raise ValueError(
                 f"{path}: permissions {mode:04o} are too open: a key must not be accessible by group or others; "
                 f"run `chmod 600 {path}`"
             )
-    raw = Path(path).read_bytes()
+        raw = fh.read(MAX_KEY_FILE_BYTES + 1)
+    if len(raw) > MAX_KEY_FILE_BYTES:
+        raise ValueError(f"{path}: larger than {MAX_KEY_FILE_BYTES} bytes: not a key file")
     text = raw.strip()
     try:
         key = bytes.fromhex(text.decode("ascii"))

@@ -29,6 +29,7 @@ writes zero torque and disables the driver.
 
 from __future__ import annotations
 
+import errno
 import gc
 import math
 import os
@@ -53,12 +54,16 @@ LOG_FLAG_HELD, LOG_FLAG_LIMITED, LOG_FLAG_FAULT = 1, 2, 4
 
 now_ns = time.monotonic_ns
 
-#: Signals that end ``dahl-gym serve`` through the zero-torque stop (every signal whose
-#: default action ends the process and that Python can catch; SIGKILL cannot be, see
-#: docs/hardware.md on the amplifier's own watchdog).
+#: Signals that end ``dahl-gym serve`` through the zero-torque stop: every signal whose
+#: default action ends the process and that Python can catch, and the job-control stops
+#: (SIGTSTP: Ctrl-Z; SIGTTIN, SIGTTOU: a background read or write of the terminal), whose
+#: default would freeze the process with the last torque applied. SIGKILL and SIGSTOP
+#: cannot be caught: see docs/hardware.md on the amplifier's own watchdog, and the stall
+#: rule of the watchdog (a stopped server expires on resume).
 STOP_SIGNALS = tuple(
     getattr(signal, name)
-    for name in ("SIGINT", "SIGTERM", "SIGHUP", "SIGQUIT", "SIGUSR1", "SIGUSR2", "SIGALRM", "SIGXCPU", "SIGVTALRM", "SIGPROF", "SIGPWR")
+    for name in ("SIGINT", "SIGTERM", "SIGHUP", "SIGQUIT", "SIGUSR1", "SIGUSR2", "SIGALRM", "SIGXCPU", "SIGVTALRM",
+                 "SIGPROF", "SIGPWR", "SIGTSTP", "SIGTTIN", "SIGTTOU")  # fmt: skip
     if hasattr(signal, name)
 )
 
@@ -141,6 +146,77 @@ def set_realtime_priority(priority: int) -> str | None:
     return None
 
 
+class PortInUse(OSError):
+    """The server's UDP port is held by another socket (another ``dahl-gym serve``?)."""
+
+
+def _proc_address(family: int, ip: str) -> str:
+    """``ip`` as /proc/net/udp{,6} prints it (native-endian 32-bit words in hex)."""
+    if family == socket.AF_INET:
+        return "%08X" % struct.unpack("=I", socket.inet_aton(ip))[0]
+    return "".join("%08X" % w for w in struct.unpack("=4I", socket.inet_pton(socket.AF_INET6, ip)))
+
+
+def sockets_sharing_port(sock: socket.socket) -> int | None:
+    """How many other UDP sockets of this machine are bound to ``sock``'s port on its address
+    (or a wildcard): Linux's /proc/net/udp and udp6; None where those cannot be read."""
+    ip, port = sock.getsockname()[:2]
+    mine = os.fstat(sock.fileno()).st_ino
+    ours = _proc_address(sock.family, ip)
+    wildcard_here = not int(ours, 16)
+    others = 0
+    try:
+        for table in ("/proc/net/udp", "/proc/net/udp6"):
+            with open(table) as fh:
+                next(fh)
+                for line in fh:
+                    fields = line.split()
+                    address, _, hex_port = fields[1].partition(":")
+                    if int(hex_port, 16) != port or int(fields[9]) == mine:
+                        continue
+                    if address == ours or wildcard_here or not int(address, 16):
+                        others += 1
+    except (OSError, StopIteration, IndexError, ValueError):
+        return None
+    return others
+
+
+def bind_exclusive(family: int, host: str, port: int, configure) -> tuple[socket.socket, bool]:
+    """A UDP socket bound to (host, port) that no other socket shares; (socket, SO_REUSEPORT on).
+
+    SO_REUSEPORT stays on (the session's own socket joins the port, docs/protocol.md), so
+    the kernel would let a second server of the same user bind the port too, and even hand
+    port 0 to a port in use: an explicit port is first probed without SO_REUSEPORT, and after
+    the bind any other socket on the port (Linux: /proc/net/udp) refuses it (PortInUse) or,
+    for port 0, makes the kernel choose again.
+    """
+    if port:
+        probe = socket.socket(family, socket.SOCK_DGRAM)
+        try:
+            probe.bind((host, port))
+        except OSError as exc:
+            if exc.errno == errno.EADDRINUSE:
+                raise PortInUse(errno.EADDRINUSE, f"UDP port {port} on {host} is in use (another dahl-gym serve?)") from None
+            raise
+        finally:
+            probe.close()
+    for _ in range(64):
+        sock = socket.socket(family, socket.SOCK_DGRAM)
+        try:
+            reuseport = configure(sock, reuse=True)
+            sock.bind((host, port))
+            shared = sockets_sharing_port(sock) if reuseport else 0
+        except OSError:
+            sock.close()
+            raise
+        if not shared:
+            return sock, reuseport
+        sock.close()
+        if port:
+            raise PortInUse(errno.EADDRINUSE, f"UDP port {port} on {host} is in use (another dahl-gym serve?)")
+    raise PortInUse(errno.EADDRINUSE, f"no free UDP port on {host}: the kernel kept choosing ports in use")
+
+
 class _Episode:
     """Bookkeeping of one armed episode (from ARM to disarm/fault/stop)."""
 
@@ -213,13 +289,7 @@ class ArmServer:
         self._log = log or _log_to_stderr
         family = socket.AF_INET6 if ":" in host else socket.AF_INET
         self._family = family
-        self.sock = socket.socket(family, socket.SOCK_DGRAM)
-        try:
-            self._reuseport = self._configure(self.sock, reuse=True)
-            self.sock.bind((host, port))
-        except OSError:
-            self.sock.close()
-            raise
+        self.sock, self._reuseport = bind_exclusive(family, host, port, self._configure)
         self._session_sock: socket.socket | None = None  # connect()-ed to the session's client
         self._readable = (self.sock,)
         self.address = self.sock.getsockname()[:2]
