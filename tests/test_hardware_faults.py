@@ -452,6 +452,37 @@ def test_stale_command_is_out_of_order_and_a_repeat_is_replayed():
     assert counts["replayed"] == 1 and counts["out_of_order"] == 1
 
 
+def test_estop_acts_whatever_its_seq_and_one_huge_seq_cannot_lock_out_the_controls():
+    with InProcessServer() as srv, RawClient(srv.address) as client:
+        client.hello()
+        arm_and_answer(client, 3, torque=(2.0, 1.0))
+        huge = 2**64 - 1  # one control from the session's own address with the largest seq
+        client.sock.send(P.encode(P.Kind.CONTROL, client.session, huge, P.ControlBody(P.Op.STATUS)))
+        time.sleep(0.05)
+        status = client.control(P.Op.STATUS)  # the client's own counter goes on being served
+        assert status is not None and status.state == P.State.ARMED
+        assert dropped(status)["out_of_order"] == 1
+        client.sock.send(P.encode(P.Kind.CONTROL, client.session, 1, P.ControlBody(P.Op.ESTOP)))  # a stale seq
+        reply = client.receive(P.Kind.STATUS, reply_to=1)
+        assert reply is not None and reply.body.state == P.State.FAULT and reply.body.fault == P.Fault.ESTOP
+        assert client.control(P.Op.CLEAR_FAULT).result == P.Result.OK  # the session's controls still work
+    assert ends_safe(srv.driver.calls)
+    assert any("ESTOP with seq 1" in line and "acted on" in line for line in srv.log)
+    assert any(f"seq {huge}" in line and "dropped" in line for line in srv.log)
+
+
+def test_an_idle_hello_flood_gives_a_bounded_log_and_a_summary():
+    hellos = 2000
+    with InProcessServer() as srv, RawClient(srv.address, timeout=0.2) as attacker:
+        for _ in range(hellos):
+            attacker.sock.send(garbage("hello"))
+        assert attacker.hello(timeout=30).result == P.Result.OK  # handled in order: all the flood was handled
+    session_lines = [line for line in srv.log if line.startswith("session ")]
+    assert len(session_lines) <= 8, len(session_lines)  # (the old server wrote one line per HELLO)
+    summaries = [line for line in srv.log if "more 'session' line(s) not shown" in line]
+    assert summaries and sum(int(line.split()[1]) for line in summaries) + len(session_lines) == hellos + 1
+
+
 def _udp_client_class():
     from dahl_gym.hardware import client as module
 

@@ -149,6 +149,15 @@ def test_sequence_guard_refuses_replayed_and_out_of_order():
     assert guard.check(6) is None
 
 
+def test_windowed_sequence_guard_refuses_a_jump_and_keeps_serving_the_next_seq():
+    guard = P.SequenceGuard(window=P.CONTROL_SEQ_WINDOW)
+    assert guard.check(1) is None and guard.check(2) is None
+    assert guard.check(2**64 - 1) == P.Drop.OUT_OF_ORDER and guard.too_far_ahead(2**64 - 1)
+    assert guard.check(3) is None  # one datagram far ahead changed nothing
+    assert guard.check(3 + P.CONTROL_SEQ_WINDOW) is None  # a gap inside the window (lost controls) is fine
+    assert guard.check(1) == P.Drop.OUT_OF_ORDER
+
+
 def test_non_loopback_needs_a_key_and_nothing_opens_a_socket(monkeypatch):
     from dahl_gym.hardware.server import ArmServer
 

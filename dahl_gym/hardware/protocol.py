@@ -107,7 +107,7 @@ class Drop(IntEnum):
     BAD_VALUE = 9  # NaN/inf torque, unknown op/state/mode/fault code
     WRONG_SESSION = 10
     REPLAYED = 11  # the newest seq seen again (a duplicate), or a HELLO seen before / outside the window
-    OUT_OF_ORDER = 12  # seq older than the newest taken, or a command for a future measurement
+    OUT_OF_ORDER = 12  # seq older than the newest taken, a control too far ahead of it, a command for a future measurement
     LATE = 13  # a command that arrived after its deadline (real-time mode)
     FOREIGN = 14  # from an address that is not the session's client (not decoded while armed)
     UNEXPECTED = 15  # a valid packet of a kind this end does not take in its state
@@ -345,21 +345,36 @@ def decode(data: bytes, key: bytes | None = None) -> Packet:
     return Packet(kind, session, seq, stamp, body, authenticated)
 
 
+CONTROL_SEQ_WINDOW = 64  # a control more than this far ahead of the newest taken is dropped (docs/protocol.md)
+
+
 class SequenceGuard:
     """Accepts strictly increasing sequence numbers: a replay or duplicate (seq seen)
-    and an out-of-order packet (older than the newest) are refused."""
+    and an out-of-order packet (older than the newest) are refused.
 
-    __slots__ = ("last",)
+    ``window``: with it, a seq more than ``window`` ahead of the newest taken is refused
+    too (``out_of_order``) and not remembered, so one datagram with seq 2^64 - 1 cannot
+    move the newest past every later seq of its sender (the server's rule for controls).
+    """
 
-    def __init__(self) -> None:
-        self.last = -1
+    __slots__ = ("last", "window")
+
+    def __init__(self, window: int | None = None) -> None:
+        self.last = -1 if window is None else 0  # windowed: the first seq is 1 .. window
+        self.window = window
 
     def check(self, seq: int) -> Drop | None:
         """None if ``seq`` is new (and remember it), else the drop reason."""
         if seq > self.last:
+            if self.window is not None and seq - self.last > self.window:
+                return Drop.OUT_OF_ORDER
             self.last = seq
             return None
         return Drop.REPLAYED if seq == self.last else Drop.OUT_OF_ORDER
+
+    def too_far_ahead(self, seq: int) -> bool:
+        """True if ``seq`` was (or would be) refused for being beyond the window."""
+        return self.window is not None and seq - self.last > self.window
 
 
 HELLO_WINDOW = 60.0  # s: with a key, a HELLO's timestamp (Unix time) must be this close to the server's clock

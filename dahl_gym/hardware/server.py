@@ -45,6 +45,7 @@ from pathlib import Path
 from ..params import SAMPLE_PERIOD
 from . import protocol as P
 from .drivers import Driver, DriverError, Reading
+from .loglimit import RateLimitedLog
 from .safety import ZERO, SafetyLimits, SafetySupervisor
 from .timing import TimingStats
 
@@ -287,6 +288,7 @@ class ArmServer:
         self.retransmit_ns = int(round(retransmit_interval * 1e9))
         self.log_dir = None if log_dir is None else Path(log_dir)
         self._log = log or _log_to_stderr
+        self._limited_log = RateLimitedLog(self._log)  # the lines that anyone can provoke, per topic
         family = socket.AF_INET6 if ":" in host else socket.AF_INET
         self._family = family
         self.sock, self._reuseport = bind_exclusive(family, host, port, self._configure)
@@ -309,7 +311,7 @@ class ArmServer:
         self.driver_errors = 0
         self.peer = None
         self.session = 0
-        self._controls = P.SequenceGuard()
+        self._controls = P.SequenceGuard(P.CONTROL_SEQ_WINDOW)
         self._hello_nonce = -1
         self._last_reply: tuple[int, int, P.Result] = (0, 0, P.Result.OK)
         self._status_seq = 0
@@ -499,6 +501,10 @@ class ArmServer:
         self.drops.add(reason)
         self.total_drops.add(reason)
 
+    def _note(self, topic: str, message: str) -> None:
+        """A log line anyone could provoke often (a HELLO, a refused ARM): rate-limited per topic."""
+        self._limited_log.line(topic, message)
+
     def _poll(self, timeout_ns: int) -> None:
         """Wait up to ``timeout_ns`` for datagrams and handle what is queued (a bounded batch).
 
@@ -626,8 +632,8 @@ class ArmServer:
             if addr != self.peer:
                 self._open_session_socket(addr)
             self.peer, self._hello_nonce = addr, packet.seq
-            self._controls = P.SequenceGuard()
-            self._log(f"session {self.session:08x} with {addr[0]}:{addr[1]}")
+            self._controls = P.SequenceGuard(P.CONTROL_SEQ_WINDOW)
+            self._note("session", f"session {self.session:08x} with {addr[0]}:{addr[1]}")
             return self._send_status(packet.seq, body.op, P.Result.OK)
         if addr != self.peer:
             return self._drop(P.Drop.FOREIGN)
@@ -635,9 +641,18 @@ class ArmServer:
             return self._drop(P.Drop.WRONG_SESSION)
         reason = self._controls.check(packet.seq)
         if reason is not None:
+            resent = reason == P.Drop.REPLAYED and self._last_reply[0] == packet.seq  # our answer was lost
+            if body.op == P.Op.ESTOP:  # an e-stop acts whatever its seq (the session and the key are checked)
+                if not resent:
+                    self._note("suspicious", f"ESTOP with seq {packet.seq} ({reason.name.lower()}; newest control taken "
+                                             f"{self._controls.last}): acted on (a client bug or a forgery?)")  # fmt: skip
+                return self._control(body, packet.seq)
             self._drop(reason)
-            if reason == P.Drop.REPLAYED and self._last_reply[0] == packet.seq and self._reply_allowed(addr):
-                self._send_status(*self._last_reply)  # our answer was lost: answer again
+            if self._controls.too_far_ahead(packet.seq):
+                self._note("suspicious", f"{P.Op(body.op).name} with seq {packet.seq}, more than {P.CONTROL_SEQ_WINDOW} "
+                                         f"ahead of the newest control taken ({self._controls.last}): dropped")  # fmt: skip
+            if resent and self._reply_allowed(addr):
+                self._send_status(*self._last_reply)  # answer again
             return
         self._control(body, packet.seq)
 
@@ -648,25 +663,25 @@ class ArmServer:
                 return self._send_status(seq, op, P.Result.REFUSED)
             problem = self._arm_problem(body)
             if problem is not None:  # refused before anything reaches the driver; nothing is latched
-                self._log(f"ARM refused: {problem}")
+                self._note("refused", f"ARM refused: {problem}")
                 return self._send_status(seq, op, P.Result.REFUSED)
             if body.flags & P.CTRL_RESET:
                 try:
                     self.driver.reset(body.q0 if body.flags & P.CTRL_Q0 else None, body.seed if body.flags & P.CTRL_SEED else None)
                 except Exception as exc:  # noqa: BLE001 - a refused reset is a refused ARM, not a fault
-                    self._log(f"reset refused: {exc!r}")
+                    self._note("refused", f"reset refused: {exc!r}")
                     self._restore_driver()
                     return self._send_status(seq, op, P.Result.REFUSED)
             try:  # the driver is still disabled: a failed read here refuses the ARM, it latches nothing
                 reading = self.driver.read()
             except Exception as exc:  # noqa: BLE001
-                self._log(f"ARM refused: read after the reset failed: {exc!r}")
+                self._note("refused", f"ARM refused: read after the reset failed: {exc!r}")
                 self._restore_driver()
                 return self._send_status(seq, op, P.Result.REFUSED)
             self._reading = reading
             bad = safety.violation(reading)
             if bad is not None:
-                self._log(f"ARM refused: {bad[1]}")
+                self._note("refused", f"ARM refused: {bad[1]}")
                 if body.flags & P.CTRL_RESET:
                     self._restore_driver()
                 return self._send_status(seq, op, P.Result.REFUSED)
@@ -778,6 +793,7 @@ class ArmServer:
                 + (f", {self.rate_limited} replies rate-limited so far" if self.rate_limited else "")
                 + (f", longest run of misses {s.longest_miss_run}" if s.deadline_misses else "")
             )
+            self._limited_log.flush()
             gc.unfreeze()
             gc.enable()
             gc.collect()
@@ -1015,5 +1031,6 @@ class ArmServer:
             finally:
                 self._close_session_socket()
                 self.sock.close()
+                self._limited_log.flush()
                 totals = self.total_drops.as_dict()
                 self._log(f"{why}; {self._episodes} episode(s), dropped {totals or 0}")
