@@ -110,7 +110,8 @@ def _serve_with_record(tmp_path, inject="", extra=()):
     return server, record
 
 
-@pytest.mark.parametrize("signum", [s for s in STOP_SIGNALS if s in (signal.SIGHUP, signal.SIGQUIT, signal.SIGTERM, signal.SIGINT, signal.SIGUSR1)],
+@pytest.mark.parametrize("signum", [signal.SIGHUP, signal.SIGQUIT, signal.SIGTERM, signal.SIGINT, signal.SIGUSR1,
+                                    signal.SIGTSTP, signal.SIGTTIN, signal.SIGTTOU],  # Ctrl-Z and the job-control stops too
                          ids=lambda s: signal.Signals(s).name)  # fmt: skip
 def test_stop_signal_while_armed_ends_in_zero_torque_and_disable(tmp_path, signum):
     server, record = _serve_with_record(tmp_path)
@@ -423,6 +424,30 @@ def test_serve_refuses_an_open_key_file_with_a_clear_message(tmp_path):
     assert proc.returncode != 0 and "chmod 600" in proc.stderr and "listening" not in proc.stdout
 
 
+def test_a_fifo_as_the_key_file_is_refused_not_waited_on(tmp_path):
+    path = tmp_path / "key.fifo"
+    os.mkfifo(path, 0o600)
+    result: list = []
+    thread = threading.Thread(target=lambda: result.append(pytest.raises(ValueError, P.load_key, path)), daemon=True)
+    thread.start()
+    thread.join(5)
+    assert not thread.is_alive(), "load_key blocked on the FIFO"
+    assert "not a regular file" in str(result[0].value)
+
+
+def test_a_second_server_on_a_port_in_use_is_refused_naming_the_port(tmp_path):
+    first = ArmServer(RecordingDriver(record=""))
+    port = first.address[1]
+    try:
+        with pytest.raises(OSError, match=f"UDP port {port} on 127.0.0.1 is in use"):
+            ArmServer(RecordingDriver(record=""), port=port).sock.close()
+        proc = subprocess.run([sys.executable, "-m", "dahl_gym_cli", "serve", "--port", str(port)],
+                              capture_output=True, text=True, timeout=180)  # fmt: skip
+    finally:
+        first.sock.close()
+    assert proc.returncode == 2 and f"UDP port {port} on 127.0.0.1 is in use" in proc.stderr and "listening" not in proc.stdout
+
+
 # --- 8. the supervisor's own finite check ---------------------------------------------------
 @pytest.mark.parametrize("bad", [(math.nan, 0.0), (0.0, math.nan), (math.inf, 0.0), (0.0, -math.inf)])
 def test_supervisor_turns_non_finite_torque_into_zero_and_a_latched_fault(bad):
@@ -469,6 +494,37 @@ def test_stale_command_is_out_of_order_and_a_repeat_is_replayed():
         time.sleep(0.05)
         counts = dropped(client.control(P.Op.STATUS))
     assert counts["replayed"] == 1 and counts["out_of_order"] == 1
+
+
+def test_estop_acts_whatever_its_seq_and_one_huge_seq_cannot_lock_out_the_controls():
+    with InProcessServer() as srv, RawClient(srv.address) as client:
+        client.hello()
+        arm_and_answer(client, 3, torque=(2.0, 1.0))
+        huge = 2**64 - 1  # one control from the session's own address with the largest seq
+        client.sock.send(P.encode(P.Kind.CONTROL, client.session, huge, P.ControlBody(P.Op.STATUS)))
+        time.sleep(0.05)
+        status = client.control(P.Op.STATUS)  # the client's own counter goes on being served
+        assert status is not None and status.state == P.State.ARMED
+        assert dropped(status)["out_of_order"] == 1
+        client.sock.send(P.encode(P.Kind.CONTROL, client.session, 1, P.ControlBody(P.Op.ESTOP)))  # a stale seq
+        reply = client.receive(P.Kind.STATUS, reply_to=1)
+        assert reply is not None and reply.body.state == P.State.FAULT and reply.body.fault == P.Fault.ESTOP
+        assert client.control(P.Op.CLEAR_FAULT).result == P.Result.OK  # the session's controls still work
+    assert ends_safe(srv.driver.calls)
+    assert any("ESTOP with seq 1" in line and "acted on" in line for line in srv.log)
+    assert any(f"seq {huge}" in line and "dropped" in line for line in srv.log)
+
+
+def test_an_idle_hello_flood_gives_a_bounded_log_and_a_summary():
+    hellos = 2000
+    with InProcessServer() as srv, RawClient(srv.address, timeout=0.2) as attacker:
+        for _ in range(hellos):
+            attacker.sock.send(garbage("hello"))
+        assert attacker.hello(timeout=30).result == P.Result.OK  # handled in order: all the flood was handled
+    session_lines = [line for line in srv.log if line.startswith("session ")]
+    assert len(session_lines) <= 8, len(session_lines)  # (the old server wrote one line per HELLO)
+    summaries = [line for line in srv.log if "more 'session' line(s) not shown" in line]
+    assert summaries and sum(int(line.split()[1]) for line in summaries) + len(session_lines) == hellos + 1
 
 
 def _udp_client_class():

@@ -29,6 +29,7 @@ writes zero torque and disables the driver.
 
 from __future__ import annotations
 
+import errno
 import gc
 import math
 import os
@@ -44,6 +45,7 @@ from pathlib import Path
 from ..params import SAMPLE_PERIOD
 from . import protocol as P
 from .drivers import Driver, DriverError, Reading
+from .loglimit import RateLimitedLog
 from .safety import ZERO, SafetyLimits, SafetySupervisor
 from .timing import TimingStats
 
@@ -53,12 +55,16 @@ LOG_FLAG_HELD, LOG_FLAG_LIMITED, LOG_FLAG_FAULT = 1, 2, 4
 
 now_ns = time.monotonic_ns
 
-#: Signals that end ``dahl-gym serve`` through the zero-torque stop (every signal whose
-#: default action ends the process and that Python can catch; SIGKILL cannot be, see
-#: docs/hardware.md on the amplifier's own watchdog).
+#: Signals that end ``dahl-gym serve`` through the zero-torque stop: every signal whose
+#: default action ends the process and that Python can catch, and the job-control stops
+#: (SIGTSTP: Ctrl-Z; SIGTTIN, SIGTTOU: a background read or write of the terminal), whose
+#: default would freeze the process with the last torque applied. SIGKILL and SIGSTOP
+#: cannot be caught: see docs/hardware.md on the amplifier's own watchdog, and the stall
+#: rule of the watchdog (a stopped server expires on resume).
 STOP_SIGNALS = tuple(
     getattr(signal, name)
-    for name in ("SIGINT", "SIGTERM", "SIGHUP", "SIGQUIT", "SIGUSR1", "SIGUSR2", "SIGALRM", "SIGXCPU", "SIGVTALRM", "SIGPROF", "SIGPWR")
+    for name in ("SIGINT", "SIGTERM", "SIGHUP", "SIGQUIT", "SIGUSR1", "SIGUSR2", "SIGALRM", "SIGXCPU", "SIGVTALRM",
+                 "SIGPROF", "SIGPWR", "SIGTSTP", "SIGTTIN", "SIGTTOU")  # fmt: skip
     if hasattr(signal, name)
 )
 
@@ -141,6 +147,77 @@ def set_realtime_priority(priority: int) -> str | None:
     return None
 
 
+class PortInUse(OSError):
+    """The server's UDP port is held by another socket (another ``dahl-gym serve``?)."""
+
+
+def _proc_address(family: int, ip: str) -> str:
+    """``ip`` as /proc/net/udp{,6} prints it (native-endian 32-bit words in hex)."""
+    if family == socket.AF_INET:
+        return "%08X" % struct.unpack("=I", socket.inet_aton(ip))[0]
+    return "".join("%08X" % w for w in struct.unpack("=4I", socket.inet_pton(socket.AF_INET6, ip)))
+
+
+def sockets_sharing_port(sock: socket.socket) -> int | None:
+    """How many other UDP sockets of this machine are bound to ``sock``'s port on its address
+    (or a wildcard): Linux's /proc/net/udp and udp6; None where those cannot be read."""
+    ip, port = sock.getsockname()[:2]
+    mine = os.fstat(sock.fileno()).st_ino
+    ours = _proc_address(sock.family, ip)
+    wildcard_here = not int(ours, 16)
+    others = 0
+    try:
+        for table in ("/proc/net/udp", "/proc/net/udp6"):
+            with open(table) as fh:
+                next(fh)
+                for line in fh:
+                    fields = line.split()
+                    address, _, hex_port = fields[1].partition(":")
+                    if int(hex_port, 16) != port or int(fields[9]) == mine:
+                        continue
+                    if address == ours or wildcard_here or not int(address, 16):
+                        others += 1
+    except (OSError, StopIteration, IndexError, ValueError):
+        return None
+    return others
+
+
+def bind_exclusive(family: int, host: str, port: int, configure) -> tuple[socket.socket, bool]:
+    """A UDP socket bound to (host, port) that no other socket shares; (socket, SO_REUSEPORT on).
+
+    SO_REUSEPORT stays on (the session's own socket joins the port, docs/protocol.md), so
+    the kernel would let a second server of the same user bind the port too, and even hand
+    port 0 to a port in use: an explicit port is first probed without SO_REUSEPORT, and after
+    the bind any other socket on the port (Linux: /proc/net/udp) refuses it (PortInUse) or,
+    for port 0, makes the kernel choose again.
+    """
+    if port:
+        probe = socket.socket(family, socket.SOCK_DGRAM)
+        try:
+            probe.bind((host, port))
+        except OSError as exc:
+            if exc.errno == errno.EADDRINUSE:
+                raise PortInUse(errno.EADDRINUSE, f"UDP port {port} on {host} is in use (another dahl-gym serve?)") from None
+            raise
+        finally:
+            probe.close()
+    for _ in range(64):
+        sock = socket.socket(family, socket.SOCK_DGRAM)
+        try:
+            reuseport = configure(sock, reuse=True)
+            sock.bind((host, port))
+            shared = sockets_sharing_port(sock) if reuseport else 0
+        except OSError:
+            sock.close()
+            raise
+        if not shared:
+            return sock, reuseport
+        sock.close()
+        if port:
+            raise PortInUse(errno.EADDRINUSE, f"UDP port {port} on {host} is in use (another dahl-gym serve?)")
+    raise PortInUse(errno.EADDRINUSE, f"no free UDP port on {host}: the kernel kept choosing ports in use")
+
+
 class _Episode:
     """Bookkeeping of one armed episode (from ARM to disarm/fault/stop)."""
 
@@ -211,15 +288,10 @@ class ArmServer:
         self.retransmit_ns = int(round(retransmit_interval * 1e9))
         self.log_dir = None if log_dir is None else Path(log_dir)
         self._log = log or _log_to_stderr
+        self._limited_log = RateLimitedLog(self._log)  # the lines that anyone can provoke, per topic
         family = socket.AF_INET6 if ":" in host else socket.AF_INET
         self._family = family
-        self.sock = socket.socket(family, socket.SOCK_DGRAM)
-        try:
-            self._reuseport = self._configure(self.sock, reuse=True)
-            self.sock.bind((host, port))
-        except OSError:
-            self.sock.close()
-            raise
+        self.sock, self._reuseport = bind_exclusive(family, host, port, self._configure)
         self._session_sock: socket.socket | None = None  # connect()-ed to the session's client
         self._readable = (self.sock,)
         self.address = self.sock.getsockname()[:2]
@@ -239,7 +311,7 @@ class ArmServer:
         self.driver_errors = 0
         self.peer = None
         self.session = 0
-        self._controls = P.SequenceGuard()
+        self._controls = P.SequenceGuard(P.CONTROL_SEQ_WINDOW)
         self._hello_nonce = -1
         self._last_reply: tuple[int, int, P.Result] = (0, 0, P.Result.OK)
         self._status_seq = 0
@@ -430,6 +502,10 @@ class ArmServer:
         self.drops.add(reason)
         self.total_drops.add(reason)
 
+    def _note(self, topic: str, message: str) -> None:
+        """A log line anyone could provoke often (a HELLO, a refused ARM): rate-limited per topic."""
+        self._limited_log.line(topic, message)
+
     def _poll(self, timeout_ns: int) -> None:
         """Wait up to ``timeout_ns`` for datagrams and handle what is queued (a bounded batch).
 
@@ -557,8 +633,8 @@ class ArmServer:
             if addr != self.peer:
                 self._open_session_socket(addr)
             self.peer, self._hello_nonce = addr, packet.seq
-            self._controls = P.SequenceGuard()
-            self._log(f"session {self.session:08x} with {addr[0]}:{addr[1]}")
+            self._controls = P.SequenceGuard(P.CONTROL_SEQ_WINDOW)
+            self._note("session", f"session {self.session:08x} with {addr[0]}:{addr[1]}")
             return self._send_status(packet.seq, body.op, P.Result.OK)
         if addr != self.peer:
             return self._drop(P.Drop.FOREIGN)
@@ -566,9 +642,18 @@ class ArmServer:
             return self._drop(P.Drop.WRONG_SESSION)
         reason = self._controls.check(packet.seq)
         if reason is not None:
+            resent = reason == P.Drop.REPLAYED and self._last_reply[0] == packet.seq  # our answer was lost
+            if body.op == P.Op.ESTOP:  # an e-stop acts whatever its seq (the session and the key are checked)
+                if not resent:
+                    self._note("suspicious", f"ESTOP with seq {packet.seq} ({reason.name.lower()}; newest control taken "
+                                             f"{self._controls.last}): acted on (a client bug or a forgery?)")  # fmt: skip
+                return self._control(body, packet.seq)
             self._drop(reason)
-            if reason == P.Drop.REPLAYED and self._last_reply[0] == packet.seq and self._reply_allowed(addr):
-                self._send_status(*self._last_reply)  # our answer was lost: answer again
+            if self._controls.too_far_ahead(packet.seq):
+                self._note("suspicious", f"{P.Op(body.op).name} with seq {packet.seq}, more than {P.CONTROL_SEQ_WINDOW} "
+                                         f"ahead of the newest control taken ({self._controls.last}): dropped")  # fmt: skip
+            if resent and self._reply_allowed(addr):
+                self._send_status(*self._last_reply)  # answer again
             return
         self._control(body, packet.seq)
 
@@ -579,25 +664,25 @@ class ArmServer:
                 return self._send_status(seq, op, P.Result.REFUSED)
             problem = self._arm_problem(body)
             if problem is not None:  # refused before anything reaches the driver; nothing is latched
-                self._log(f"ARM refused: {problem}")
+                self._note("refused", f"ARM refused: {problem}")
                 return self._send_status(seq, op, P.Result.REFUSED)
             if body.flags & P.CTRL_RESET:
                 try:
                     self.driver.reset(body.q0 if body.flags & P.CTRL_Q0 else None, body.seed if body.flags & P.CTRL_SEED else None)
                 except Exception as exc:  # noqa: BLE001 - a refused reset is a refused ARM, not a fault
-                    self._log(f"reset refused: {exc!r}")
+                    self._note("refused", f"reset refused: {exc!r}")
                     self._restore_driver()
                     return self._send_status(seq, op, P.Result.REFUSED)
             try:  # the driver is still disabled: a failed read here refuses the ARM, it latches nothing
                 reading = self.driver.read()
             except Exception as exc:  # noqa: BLE001
-                self._log(f"ARM refused: read after the reset failed: {exc!r}")
+                self._note("refused", f"ARM refused: read after the reset failed: {exc!r}")
                 self._restore_driver()
                 return self._send_status(seq, op, P.Result.REFUSED)
             self._reading = reading
             bad = safety.violation(reading)
             if bad is not None:
-                self._log(f"ARM refused: {bad[1]}")
+                self._note("refused", f"ARM refused: {bad[1]}")
                 if body.flags & P.CTRL_RESET:
                     self._restore_driver()
                 return self._send_status(seq, op, P.Result.REFUSED)
@@ -709,6 +794,7 @@ class ArmServer:
                 + (f", {self.rate_limited} replies rate-limited so far" if self.rate_limited else "")
                 + (f", longest run of misses {s.longest_miss_run}" if s.deadline_misses else "")
             )
+            self._limited_log.flush()
             gc.unfreeze()
             gc.enable()
             gc.collect()
@@ -949,5 +1035,6 @@ class ArmServer:
             finally:
                 self._close_session_socket()
                 self.sock.close()
+                self._limited_log.flush()
                 totals = self.total_drops.as_dict()
                 self._log(f"{why}; {self._episodes} episode(s), dropped {totals or 0}")
