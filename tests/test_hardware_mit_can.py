@@ -260,20 +260,21 @@ def test_enable_without_an_answer_is_refused():
         d.close()
 
 
-def test_the_emulator_only_advances_on_a_full_round():
+def test_the_emulator_advances_once_per_round_and_answers_a_motor_commanded_alone():
     rig = load_rig(rig_dict(emulate=False))
     with EmulatedMitMotors(rig) as motors, can.Bus(interface="virtual", channel=rig.channel) as bus:
         model = rig.joints[0].model
         bus.send(can.Message(arbitration_id=1, data=ENTER_MOTOR_MODE, is_extended_id=False))
         assert unpack_reply(model, bus.recv(2).data)[0] == 1
         bus.send(can.Message(arbitration_id=1, data=pack_command(model, 0, 0, 0, 0, 1.0), is_extended_id=False))
-        assert bus.recv(0.1) is None and motors.periods == 0  # joint 2's command is missing
         bus.send(can.Message(arbitration_id=5, data=pack_command(model, 0, 0, 0, 0, 1.0), is_extended_id=False))
-        assert bus.recv(0.1) is None  # not addressed to these motors
+        reply = bus.recv(2)  # joint 2 holds its last command: the firmware answers joint 1 alone
+        assert unpack_reply(model, reply.data)[0] == 1 and bus.recv(0.05) is None  # id 5: nobody
+        assert motors.periods == 1 and motors.last_torque[0, 1] == 0.0  # joint 2 is not in motor mode
+        bus.send(can.Message(arbitration_id=1, data=pack_command(model, 0, 0, 0, 0, 1.0), is_extended_id=False))
         bus.send(can.Message(arbitration_id=2, data=pack_command(model, 0, 0, 0, 0, 1.0), is_extended_id=False))
         ids = sorted(unpack_reply(model, bus.recv(2).data)[0] for _ in range(2))
-        assert ids == [1, 2] and motors.periods == 1
-        assert motors.last_torque[0, 1] == 0.0  # joint 2 is not in motor mode: no torque
+        assert ids == [1, 2] and motors.periods == 2  # a full round: one period
 
 
 # --- through the server -----------------------------------------------------------------

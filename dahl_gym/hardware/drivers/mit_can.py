@@ -12,12 +12,23 @@ The byte format follows dfki-ric-underactuated-lab/mini-cheetah-tmotor-python-ca
 * reply, 6 bytes: motor id, position 16 bits, velocity 12, current/torque 12
   (``id | p[15:8] | p[7:0] | v[11:4] | v[3:0] i[11:8] | i[7:0]``); the firmwares that add
   temperature and an error code send 8 (``... | temperature | error``), and a non-zero
-  error code is a fault here;
+  error code is a fault here; bgkatz/motorcontrol's firmware sends 7 (``... | bus
+  voltage``, ``Core/Src/can.c:137,154-166``), read here as a 6-byte reply;
+* the firmware does not clip what it packs (``Core/Src/math_ops.c:44-49``): a position
+  past ``p_max`` wraps around (+12.6 rad reads -12.40 rad). A jump of more than half the
+  range between two replies is that wrap and a DriverError; ``enable`` refuses a motor
+  within 10 % of the end of its range;
 * each field maps ``[-max, max]`` linearly onto ``[0, 2**bits - 1]``
   (``uint = (x - min) (2**bits - 1) / span``); the firmware truncates when it encodes,
   this host rounds to the nearest value when it encodes a command (half a step of error
   instead of one; the motor decodes both the same way) and decodes a reply to the middle
   of the truncation's interval (unbiased, half a step at most: :func:`uint_to_midpoint`).
+
+The bounded wait ``reply_timeout`` defaults to the exchange's wire time (two 8-byte
+commands, two 8-byte replies, worst-case bit stuffing at ``bus.bitrate``: 540 us at
+1 Mbit/s, :mod:`.cantime`) plus 0.2 ms of firmware and adapter latency; a wait shorter
+than the wire time, or (on a real bus) one that leaves the loop no time in the period,
+is refused with the numbers. Set zero waits 1.5 s, as canmotorlib does.
 
 The driver commands pure torque (kp = kd = 0: the controllers compute the whole torque)
 and runs one request-reply round per period in :meth:`MitCanDriver.write`: both
@@ -36,12 +47,29 @@ import math
 import time
 
 from .base import Driver, DriverError, Pair, Reading
+from .cantime import check_exchange, mit_exchange
 from .rigfile import JointConfig, MitModel, RigConfig
 
 ENTER_MOTOR_MODE = bytes.fromhex("FFFFFFFFFFFFFFFC")
 EXIT_MOTOR_MODE = bytes.fromhex("FFFFFFFFFFFFFFFD")
 SET_ZERO = bytes.fromhex("FFFFFFFFFFFFFFFE")
 POSITION_BITS, FIELD_BITS = 16, 12
+#: s, the wait for set zero's answers: canmotorlib.py:143 ``set_zero_sleep = 1.5`` ("Motor
+#: takes extra time to set zero").
+SET_ZERO_WAIT = 1.5
+#: s, the default wait's slack on top of the exchange's wire time: the firmware's polling
+#: (two 25 us loops, bgkatz/motorcontrol Core/Inc/hw_config.h:48) and a USB adapter's latency.
+REPLY_SLACK = 0.0002
+#: The fraction of +-p_max beyond which enable refuses: the firmware wraps the position past
+#: p_max (bgkatz/motorcontrol Core/Src/math_ops.c:44-49 does not clip), so an arm this close
+#: to the end of the range could cross it.
+WRAP_MARGIN = 0.9
+
+
+def default_timeout(rig: RigConfig) -> float:
+    """The bounded wait of ``rig``'s bus: the exchange's worst-case wire time (8-byte replies,
+    the longest a firmware sends) plus ``REPLY_SLACK`` (0.74 ms at 1 Mbit/s)."""
+    return mit_exchange(rig.bitrate, 8).wire + REPLY_SLACK
 
 
 def require_can():
@@ -166,7 +194,9 @@ class MitCanDriver(Driver):
             if j.model is None:
                 raise ValueError(f"joint {j.id}: the MIT driver needs a motor model")
         self.ids = (self.joints[0].id, self.joints[1].id)
-        self.timeout = rig.reply_timeout
+        self.exchange = mit_exchange(rig.bitrate, 8)  # 8-byte replies: the longest a firmware sends
+        self.timeout = default_timeout(rig) if rig.reply_timeout is None else rig.reply_timeout
+        check_exchange(self.exchange, self.timeout, rig.period, real_bus=rig.interface != "virtual")
         self.max_lost = rig.max_lost_replies
         self.emulator = None
         self._own_bus = bus is None
@@ -193,6 +223,8 @@ class MitCanDriver(Driver):
         self._q = [0.0, 0.0]
         self._qdot = [0.0, 0.0]
         self._counts = [0, 0]  # the replies' raw 16-bit position fields (Reading.counts)
+        self._last_raw: list[int | None] = [None, None]  # the last position field, for wrap detection
+        self.last_reply = [b"", b""]  # each joint's last valid reply, as received
         self._torque = [0.0, 0.0]  # the reply's torque at the joint, Nm
         self._fresh = [False, False]
 
@@ -230,10 +262,21 @@ class MitCanDriver(Driver):
         _, p_raw, v_raw, i_raw, error = unpack_reply_raw(data)
         if error:
             raise DriverError(f"joint {j + 1} (id {motor_id}) reports error code {error:#04x}")
-        if p_raw in (0, 0xFFFF) or v_raw in (0, 0xFFF):
+        last = self._last_raw[j]
+        if last is not None and abs(p_raw - last) > 1 << (POSITION_BITS - 1):
+            before = uint_to_midpoint(last, model.p_max, POSITION_BITS)
+            now = uint_to_midpoint(p_raw, model.p_max, POSITION_BITS)
+            raise DriverError(
+                f"joint {j + 1} (id {motor_id}): the position jumped from {before:+.2f} to {now:+.2f} rad in one "
+                f"reply: the motor left the firmware's range +-{model.p_max:g} rad and its position wrapped "
+                "around; set the motor's zero inside the arm's range (docs/hardware.md, bring-up)"
+            )
+        self._last_raw[j] = p_raw
+        if v_raw in (0, 0xFFF):
             self.saturated_replies += 1  # the true value may be anywhere past the range: not a measurement
             return
-        d, g = joint.direction, joint.gear_ratio
+        self.last_reply[j] = bytes(data)
+        d, g = joint.sign, joint.gear_ratio
         self._counts[j] = p_raw
         self._q[j] = d * uint_to_midpoint(p_raw, model.p_max, POSITION_BITS) / g + joint.zero_offset
         self._qdot[j] = d * uint_to_midpoint(v_raw, model.v_max, FIELD_BITS) / g
@@ -274,18 +317,38 @@ class MitCanDriver(Driver):
             else:
                 self._consecutive[j] = 0
 
-    def _special(self, code: bytes, what: str) -> None:
-        self._round((code, code))
+    def _special(self, code: bytes, what: str, wait: float | None = None) -> None:
+        timeout, self.timeout = self.timeout, max(self.timeout, wait or 0.0)
+        try:
+            self._round((code, code))
+        finally:
+            self.timeout = timeout
         if self._fresh[0] or self._fresh[1]:
             missing = [str(self.ids[j]) for j in (0, 1) if self._fresh[j]]
             raise DriverError(f"{what}: no reply from motor id {', '.join(missing)}")
 
     # --- the driver interface -----------------------------------------------------------
     def enable(self) -> None:
-        """Enter motor mode (both motors answer, or DriverError). The torque is zero: every
-        :meth:`disable` commanded zero before it left motor mode, so the motors do not
-        resume an old command (the "initial kick" canmotorlib works around)."""
+        """Enter motor mode (both motors answer, or DriverError). First a zero command to
+        both: the firmware stores a command in any mode (bgkatz/motorcontrol
+        Core/Src/stm32f4xx_it.c:316-318) and runs the stored one on entering motor mode,
+        the "initial kick" canmotorlib works around (canmotorlib.py:273-278, there by
+        setting the zero, which would move this rig's zero). Refused if a motor reads
+        within 10 % of the end of its position range, where the firmware wraps."""
         self._consecutive = [0, 0]
+        self._round((self._zero_frame(0), self._zero_frame(1)))
+        if self._fresh[0] or self._fresh[1]:
+            missing = [str(self.ids[j]) for j in (0, 1) if self._fresh[j]]
+            raise DriverError(f"enter motor mode: no reply from motor id {', '.join(missing)} to the zero command")
+        for j in (0, 1):
+            model, raw = self.joints[j].model, self._last_raw[j]
+            p = uint_to_midpoint(raw, model.p_max, POSITION_BITS)
+            if abs(p) > WRAP_MARGIN * model.p_max:
+                raise DriverError(
+                    f"joint {j + 1} (id {self.ids[j]}) reads {p:+.2f} rad at the motor, within "
+                    f"{100 - 100 * WRAP_MARGIN:.0f} % of the firmware's +-{model.p_max:g} rad where the position wraps; "
+                    "set the motor's zero with the arm at rest (docs/hardware.md, bring-up)"
+                )
         self._special(ENTER_MOTOR_MODE, "enter motor mode")
         self._enabled = True
 
@@ -311,7 +374,8 @@ class MitCanDriver(Driver):
         ``zero_offset``; bring-up only, never while armed)."""
         if self._enabled:
             raise DriverError("set zero while in motor mode: disable first")
-        self._special(SET_ZERO, "set zero")
+        self._special(SET_ZERO, "set zero", wait=SET_ZERO_WAIT)
+        self._last_raw = [None, None]  # the position jumps to zero: no wrap
 
     def reset(self, q0: Pair | None = None, seed: int | None = None) -> None:
         """A real arm: refuses ``q0`` and reads the state (an exit-motor-mode round, which
@@ -322,6 +386,7 @@ class MitCanDriver(Driver):
         else:
             super().reset(q0, seed)
         self._consecutive = [0, 0]
+        self._last_raw = [None, None]  # a fresh emulated plant may start anywhere
         if not self._enabled:
             self._special(EXIT_MOTOR_MODE, "read the state")
 
@@ -354,11 +419,11 @@ class MitCanDriver(Driver):
                 raise DriverError(f"joint {j + 1}: non-finite torque {t}")
             limit = joint.torque_limit
             t = limit if t > limit else (-limit if t < -limit else t)
-            motor = joint.direction * t / joint.gear_ratio
+            motor = joint.sign * t / joint.gear_ratio
             m = joint.model
             frames[j] = pack_command(m, 0.0, 0.0, 0.0, 0.0, motor)
             u = float_to_uint(motor, m.t_max, FIELD_BITS)
-            applied[j] = joint.direction * joint.gear_ratio * uint_to_float(u, m.t_max, FIELD_BITS)
+            applied[j] = joint.sign * joint.gear_ratio * uint_to_float(u, m.t_max, FIELD_BITS)
         self._round((frames[0], frames[1]))
         return (applied[0], applied[1])
 
