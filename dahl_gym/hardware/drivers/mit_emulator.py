@@ -54,7 +54,13 @@ import numpy as np
 
 from .cantime import classic_frame_time
 from .emulated_plant import EmulatedPlant
-from .mit_can import ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, SET_ZERO, require_can, unpack_command
+from .mit_can import (
+    ENTER_MOTOR_MODE,
+    EXIT_MOTOR_MODE,
+    SET_ZERO,
+    require_can,
+    unpack_command,
+)
 from .rigfile import RigConfig
 
 HOLD_WINDOW = 0.02  # s: a command without its partner's is answered after this
