@@ -26,7 +26,7 @@ _channels = itertools.count()
 def rig_dict(timeout=0.5, max_lost=5, **joint):
     return {
         "driver": "moteus", "bus": {"interface": "virtual", "channel": f"test-moteus-{next(_channels)}"},
-        "reply_timeout": timeout, "max_lost_replies": max_lost, "emulate": {"scenario": "paper"},
+        "reply_timeout": timeout, "max_lost_replies": max_lost, "emulate": {"scenario": "paper", "watchdog": False},
         "joints": [{"id": 1, "torque_limit": 15.0, **joint}, {"id": 2, "torque_limit": 4.0, **joint}],
     }  # fmt: skip
 

@@ -14,7 +14,21 @@ the state. The cycle runs on a private asyncio loop with a bounded wait
 all, so one board's lost reply costs both joints that period); a joint without a reply
 keeps its last measurement and
 ``max_lost_replies`` consecutive losses raise :class:`~.base.DriverError`, as in
-:mod:`.mit_can`. A reply in FAULT mode or with a non-zero fault code is a DriverError.
+:mod:`.mit_can`. A reply in mode 1 (fault) is a DriverError naming the fault code, and
+so is mode 11 (the board's watchdog expired) while enabled, as moteus's own
+``set_position_wait_complete`` faults on those two modes only (``moteus.py``). The fault
+register's codes 96-103 in a control mode are the limit being applied (registers.md,
+0x00f: 99 ``servo.max_current_A``, 102 "the commanded maximum torque"): counted in
+``limited_replies``, not a fault; a healthy arm at its torque limit keeps running.
+
+The bounded wait defaults to the exchange's wire time (two commands and two replies of
+the lengths moteus builds, CAN FD at ``bus.bitrate`` / ``bus.data_bitrate``,
+:mod:`.cantime`) plus 0.5 ms for the library's own cycle; configurations whose exchange
+cannot fit the period are refused with the numbers. The cycles outside the armed loop
+(reset, enable, disable) wait up to ``STARTUP_WAIT`` until the boards have answered once:
+with several CAN devices (``transport: default`` on a pi3hat, or several interfaces)
+moteus finds each id by a discovery of up to 0.1 s on first use (``transport.py``,
+``_get_devices_for_command``), which a 1 ms wait would cut off every time.
 
 The rig file has the shape of the MIT driver's (:mod:`.rigfile`; ``model`` and
 ``torque_constant`` are not used: moteus reports SI units). ``bus.transport`` picks the
@@ -29,11 +43,15 @@ import asyncio
 import math
 
 from .base import Driver, DriverError, Pair, Reading
+from .cantime import check_exchange, moteus_exchange
 from .rigfile import RigConfig
 
 TWO_PI = 2 * math.pi
 WATCHDOG_TIMEOUT = 0.01  # s: the board stops the motor after 10 periods without a command
-MODE_FAULT, MODE_TIMEOUT = 1, 11
+MODE_FAULT, MODE_TIMEOUT = 1, 11  # registers.md, 0x000
+LIMIT_CODES = range(96, 104)  # registers.md, 0x00f: "presented during valid control modes without a fault"
+STARTUP_WAIT = 1.0  # s: the bounded wait until both boards answered once (moteus's discovery)
+REPLY_SLACK = 0.0005  # s: the default wait's slack on top of the wire time (the library's cycle)
 
 
 def require_moteus():
@@ -56,7 +74,9 @@ class MoteusDriver(Driver):
         self.ids = (rig.joints[0].id, rig.joints[1].id)
         if max(self.ids) > 0x7F:
             raise ValueError(f"moteus ids are 7 bits (1..127), got {self.ids}")
-        self.timeout = rig.reply_timeout
+        self.exchange = self.exchange_time(rig)
+        self.timeout = min(self.exchange.wire + REPLY_SLACK, rig.period - 0.0001) if rig.reply_timeout is None else rig.reply_timeout
+        check_exchange(self.exchange, self.timeout, rig.period, real_bus=rig.interface != "virtual")
         self.max_lost = rig.max_lost_replies
         self.emulator = None
         options = dict(rig.bus_options)
@@ -90,15 +110,27 @@ class MoteusDriver(Driver):
         self.rounds = 0
         self.lost_replies = [0, 0]
         self.foreign_replies = 0
+        self.limited_replies = 0
+        self.last_values: list[dict] = [{}, {}]  # each board's last reply, register -> value
+        self._answered = False  # both boards answered once (moteus's discovery is done)
+
+    @staticmethod
+    def exchange_time(rig: RigConfig):
+        """The wire time of one period's exchange, from the frames moteus builds for it."""
+        moteus = require_moteus()
+        c = moteus.Controller(id=1)
+        cmd = c.make_position(position=math.nan, velocity=0.0, feedforward_torque=0.0, kp_scale=0.0, kd_scale=0.0,
+                              maximum_torque=1.0, watchdog_timeout=WATCHDOG_TIMEOUT, query=True)  # fmt: skip
+        return moteus_exchange(len(cmd.data), cmd.expected_reply_size, rig.bitrate, rig.data_bitrate, fd=rig.fd)
 
     def describe(self) -> str:
         return f"moteus:{self.rig.interface}:{self.rig.channel}"[:32]
 
     # --- one batched cycle --------------------------------------------------------------
-    def _cycle(self, commands) -> list[bool]:
+    def _cycle(self, commands, wait: float | None = None) -> list[bool]:
         """Run one ``transport.cycle``; book the replies; return which joints are missing."""
         try:
-            results = self._loop.run_until_complete(asyncio.wait_for(self.transport.cycle(commands), self.timeout))
+            results = self._loop.run_until_complete(asyncio.wait_for(self.transport.cycle(commands), wait or self.timeout))
         except asyncio.TimeoutError:
             results = []
         except Exception as exc:  # noqa: BLE001 - a transport error is a driver error
@@ -113,15 +145,19 @@ class MoteusDriver(Driver):
             j = self.ids.index(motor_id)
             values = result.values
             mode, fault = values.get(reg.MODE), values.get(reg.FAULT, 0)
-            if mode == MODE_FAULT or (fault and not (isinstance(fault, float) and math.isnan(fault))):
-                raise DriverError(f"joint {j + 1} (moteus id {motor_id}) reports fault {fault} (mode {mode})")
+            if mode == MODE_FAULT:
+                raise DriverError(f"joint {j + 1} (moteus id {motor_id}) reports fault {fault} (mode {mode}; "
+                                  "docs/protocol/registers.md of moteus, register 0x00f)")  # fmt: skip
+            if fault in LIMIT_CODES:
+                self.limited_replies += 1
+            self.last_values[j] = values
             if mode == MODE_TIMEOUT and self._enabled:
                 raise DriverError(f"joint {j + 1} (moteus id {motor_id}): the board's watchdog expired (mode timeout)")
             position, velocity = values.get(reg.POSITION), values.get(reg.VELOCITY)
             if position is None or velocity is None or not (math.isfinite(position) and math.isfinite(velocity)):
                 continue
             joint = self.joints[j]
-            d, g = joint.direction, joint.gear_ratio
+            d, g = joint.sign, joint.gear_ratio
             self._q[j] = d * TWO_PI * position / g + joint.zero_offset
             self._qdot[j] = d * TWO_PI * velocity / g
             self._torque[j] = d * g * float(values.get(reg.TORQUE, 0.0))
@@ -138,7 +174,10 @@ class MoteusDriver(Driver):
         return missing
 
     def _stop_cycle(self, what: str, strict: bool) -> None:
-        missing = self._cycle([c.make_stop(query=True) for c in self.controllers])
+        wait = None if self._answered else max(self.timeout, STARTUP_WAIT)
+        missing = self._cycle([c.make_stop(query=True) for c in self.controllers], wait)
+        if not any(missing):
+            self._answered = True
         if strict and any(missing):
             raise DriverError(f"{what}: no reply from moteus id {', '.join(str(self.ids[j]) for j in (0, 1) if missing[j])}")
 
@@ -191,7 +230,7 @@ class MoteusDriver(Driver):
             t = limit if t > limit else (-limit if t < -limit else t)
             applied[j] = t
             commands.append(self.controllers[j].make_position(
-                position=math.nan, velocity=0.0, feedforward_torque=joint.direction * t / joint.gear_ratio,
+                position=math.nan, velocity=0.0, feedforward_torque=joint.sign * t / joint.gear_ratio,
                 kp_scale=0.0, kd_scale=0.0, maximum_torque=limit / joint.gear_ratio, watchdog_timeout=WATCHDOG_TIMEOUT,
                 query=True,
             ))  # fmt: skip
@@ -203,7 +242,8 @@ class MoteusDriver(Driver):
         return (self._torque[0], self._torque[1])
 
     def counters(self) -> dict:
-        return {"rounds": self.rounds, "lost_replies": tuple(self.lost_replies), "foreign_replies": self.foreign_replies}
+        return {"rounds": self.rounds, "lost_replies": tuple(self.lost_replies), "foreign_replies": self.foreign_replies,
+                "limited_replies": self.limited_replies}  # fmt: skip
 
     def close(self) -> None:
         try:
