@@ -21,15 +21,18 @@ from .params import (
     ARM_GRAVITY_2,
     ARM_INERTIA_11,
     ARM_INERTIA_22,
+    ARM_ROTOR_1,
+    ARM_ROTOR_2,
     ArmParams,
 )
 
 
 @njit(cache=True, inline="always")
 def _inertia_trig(arm, cos2):
-    """M(q) entries (m11, m12, m22), kg m^2, from cos q2."""
+    """M(q) entries (m11, m12, m22), kg m^2, from cos q2; the reflected rotor inertias on the
+    diagonal (adding 0.0 leaves the direct-drive arm's values bit for bit)."""
     c = arm[ARM_COUPLING] * cos2
-    return arm[ARM_INERTIA_11] + 2.0 * c, arm[ARM_INERTIA_22] + c, arm[ARM_INERTIA_22]
+    return (arm[ARM_INERTIA_11] + 2.0 * c) + arm[ARM_ROTOR_1], arm[ARM_INERTIA_22] + c, arm[ARM_INERTIA_22] + arm[ARM_ROTOR_2]
 
 
 @njit(cache=True, inline="always")

@@ -28,9 +28,9 @@ from .specs import ParameterError, Spec, field_specs, spec_field, validate_secti
 
 Pair = tuple[float, float]
 
-# Columns of the packed arm array, shape (6,).
-ARM_INERTIA_11, ARM_INERTIA_22, ARM_COUPLING, ARM_GRAVITY_1, ARM_GRAVITY_2, ARM_G = range(6)
-ARM_SIZE = 6
+# Columns of the packed arm array, shape (ARM_SIZE,).
+ARM_INERTIA_11, ARM_INERTIA_22, ARM_COUPLING, ARM_GRAVITY_1, ARM_GRAVITY_2, ARM_G, ARM_ROTOR_1, ARM_ROTOR_2 = range(8)
+ARM_SIZE = 8
 
 # Columns of the packed per-joint friction array, shape (2, FRICTION_SIZE).
 (
@@ -76,6 +76,13 @@ class ArmParams:
     ``Mdot - 2C`` is skew-symmetric); ``g1 = g (gravity_moment_1 sin q1 +
     gravity_moment_2 sin(q1 + q2))``, ``g2 = g gravity_moment_2 sin(q1 + q2)``.
     ``q = 0`` is the arm hanging straight down.
+
+    A geared joint adds its motor's reflected rotor inertia ``gr^2 Ir`` (kg m^2) to the
+    diagonal: ``M11 += rotor_inertia_1``, ``M22 += rotor_inertia_2`` (zero for the paper's
+    direct-drive arm, which then computes exactly as without them). A rotor riding on link 1
+    (the elbow motor of DFKI's double pendulum) also puts ``+-gr Ir`` on M12; in these
+    base parameters that is part of ``inertia_22`` (M12's constant term) and
+    ``rotor_inertia_2`` is then ``M22 - M12`` at cos q2 = 0 (docs/identification.md).
     """
 
     inertia_11: float = 0.3353  # kg m^2
@@ -86,6 +93,8 @@ class ArmParams:
     gravity: float = 9.81  # m/s^2
     link_length_1: float = 0.26  # m, used for a tip payload and for drawing
     link_length_2: float = 0.26  # m
+    rotor_inertia_1: float = 0.0  # kg m^2, reflected rotor inertia on M11 (gr^2 Ir)
+    rotor_inertia_2: float = 0.0  # kg m^2, on M22
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -94,11 +103,13 @@ class ArmParams:
                 raise ValueError(f"ArmParams.{f.name} must be a finite number, got {value!r}")
         if self.inertia_11 <= 0 or self.inertia_22 <= 0:
             raise ValueError("ArmParams inertias must be > 0")
+        if self.rotor_inertia_1 < 0 or self.rotor_inertia_2 < 0:
+            raise ValueError("ArmParams rotor inertias must be >= 0")
         # M is positive definite for every q2 iff det(M) > 0 at cos q2 = +-1.
         for c in (1.0, -1.0):
-            m11 = self.inertia_11 + 2 * self.coupling * c
+            m11 = self.inertia_11 + 2 * self.coupling * c + self.rotor_inertia_1
             m12 = self.inertia_22 + self.coupling * c
-            if m11 * self.inertia_22 - m12 * m12 <= 0:
+            if m11 * (self.inertia_22 + self.rotor_inertia_2) - m12 * m12 <= 0:
                 raise ValueError("ArmParams give an inertia matrix that is not positive definite")
 
     def with_payload(self, mass: float) -> "ArmParams":
@@ -120,10 +131,12 @@ class ArmParams:
             gravity=self.gravity,
             link_length_1=l1,
             link_length_2=l2,
+            rotor_inertia_1=self.rotor_inertia_1,
+            rotor_inertia_2=self.rotor_inertia_2,
         )
 
     def as_array(self) -> np.ndarray:
-        """Packed coefficients, shape (6,), in the ``ARM_*`` column order."""
+        """Packed coefficients, shape (ARM_SIZE,), in the ``ARM_*`` column order."""
         return np.array(
             [
                 self.inertia_11,
@@ -132,6 +145,8 @@ class ArmParams:
                 self.gravity_moment_1,
                 self.gravity_moment_2,
                 self.gravity,
+                self.rotor_inertia_1,
+                self.rotor_inertia_2,
             ],
             dtype=np.float64,
         )
@@ -287,6 +302,8 @@ class ModelMismatch:
             gravity=arm.gravity,
             link_length_1=arm.link_length_1,
             link_length_2=arm.link_length_2,
+            rotor_inertia_1=arm.rotor_inertia_1,
+            rotor_inertia_2=arm.rotor_inertia_2,
         ).with_payload(self.payload)
         scale = lambda pair, err: tuple(v * (1.0 + e) for v, e in zip(pair, err))  # noqa: E731
         truth_friction = DahlParams(

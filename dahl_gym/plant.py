@@ -79,7 +79,7 @@ _CONTRACT = {"contract"}
 
 # The kernel reads parameter rows into tuples (below): array views inside the env loop
 # cost atomic reference counts, which were half of the kernel's time.
-assert ARM_SIZE == 6 and FRICTION_SIZE == 12, "update _arm_row/_joint_row for the new layout"
+assert ARM_SIZE == 8 and FRICTION_SIZE == 12, "update _arm_row/_joint_row for the new layout"
 #: Derived entries appended to a joint's tuple: the bristle bounds fc± / sigma0 (rad) and
 #: their inverses, so that the Dahl stages need no division.
 _BOUND_POS, _BOUND_NEG, _RATE_POS, _RATE_NEG = range(FRICTION_SIZE, FRICTION_SIZE + 4)
@@ -88,7 +88,7 @@ _BOUND_POS, _BOUND_NEG, _RATE_POS, _RATE_NEG = range(FRICTION_SIZE, FRICTION_SIZ
 @njit(cache=True, inline="always", fastmath=_CONTRACT)
 def _arm_row(arm, k):
     """Row k of the packed arm array (p, ARM_SIZE) as a tuple, ``ARM_*`` order."""
-    return (arm[k, 0], arm[k, 1], arm[k, 2], arm[k, 3], arm[k, 4], arm[k, 5])
+    return (arm[k, 0], arm[k, 1], arm[k, 2], arm[k, 3], arm[k, 4], arm[k, 5], arm[k, 6], arm[k, 7])
 
 
 @njit(cache=True, inline="always", fastmath=_CONTRACT)
@@ -298,7 +298,7 @@ def _near_stribeck(joint, start, end):
 
 @njit(cache=True, fastmath=_CONTRACT)
 def _advance(arm, fric, q, qdot, z, tau, dt, substeps, refine):
-    """Advance every env one control period in place. arm (p, 6), fric (p, 2, K), p in {1, n}.
+    """Advance every env one control period in place. arm (p, ARM_SIZE), fric (p, 2, K), p in {1, n}.
 
     A row with a Stribeck effect takes ``refine`` times the sub-steps in the periods
     where a Stribeck joint's velocity is near zero (:func:`_near_stribeck`): decided from
@@ -354,7 +354,7 @@ def _rollout(arm, fric, q, qdot, z, torques, dt, substeps, refine, q_out, qdot_o
 
 
 def pack_params(params: PlantParams | Sequence[PlantParams]) -> tuple[np.ndarray, np.ndarray]:
-    """Packed (arm (p, 6), friction (p, 2, K)) arrays for one or p parameter sets."""
+    """Packed (arm (p, ARM_SIZE), friction (p, 2, K)) arrays for one or p parameter sets."""
     plist = [params] if isinstance(params, PlantParams) else list(params)
     if not plist or not all(isinstance(p, PlantParams) for p in plist):
         raise TypeError("params must be a PlantParams or a non-empty sequence of them")

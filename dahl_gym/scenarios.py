@@ -49,6 +49,8 @@ from .params import (
     ARM_GRAVITY_2,
     ARM_INERTIA_11,
     ARM_INERTIA_22,
+    ARM_ROTOR_1,
+    ARM_ROTOR_2,
     ARM_SIZE,
     FRICTION_COULOMB_NEG,
     FRICTION_COULOMB_POS,
@@ -445,6 +447,8 @@ def pack_truth(values: Mapping[str, np.ndarray], nominal: "tuple[ArmParams, Dahl
     arm[:, ARM_GRAVITY_1] = scaled(nominal.gravity_moment_1, "mismatch.gravity_moment_1") + payload * l1
     arm[:, ARM_GRAVITY_2] = scaled(nominal.gravity_moment_2, "mismatch.gravity_moment_2") + payload * l2
     arm[:, ARM_G] = nominal.gravity
+    arm[:, ARM_ROTOR_1] = nominal.rotor_inertia_1
+    arm[:, ARM_ROTOR_2] = nominal.rotor_inertia_2
 
     fric = np.empty((k, 2, FRICTION_SIZE))
     coulomb = scaled(np.asarray(f.coulomb), "mismatch.coulomb")
@@ -484,6 +488,8 @@ def unpack_truth(arm: np.ndarray, fric: np.ndarray) -> PlantParams:
             gravity=float(arm[ARM_G]),
             link_length_1=NOMINAL_ARM.link_length_1,
             link_length_2=NOMINAL_ARM.link_length_2,
+            rotor_inertia_1=float(arm[ARM_ROTOR_1]),
+            rotor_inertia_2=float(arm[ARM_ROTOR_2]),
         ),
         friction=DahlParams(
             sigma0=column(FRICTION_SIGMA0), coulomb=column(FRICTION_COULOMB_POS), viscous=column(FRICTION_VISCOUS)

@@ -50,7 +50,11 @@ ARM_UNITS: dict[str, str] = {
     "gravity_moment_1": "kg m",
     "gravity_moment_2": "kg m",
     "gravity": "m/s^2",
+    "rotor_inertia_1": "kg m^2",
+    "rotor_inertia_2": "kg m^2",
 }
+#: Arm keys a file may leave out (0: a direct-drive joint, no reflected rotor inertia).
+OPTIONAL_ARM = ("gravity", "rotor_inertia_1", "rotor_inertia_2")
 #: Per-joint friction parameter -> unit; the first four are required.
 FRICTION_UNITS: dict[str, str] = {
     "sigma0": "Nm/rad",
@@ -63,7 +67,7 @@ FRICTION_UNITS: dict[str, str] = {
 }
 REQUIRED_FRICTION = ("sigma0", "coulomb_positive", "coulomb_negative", "viscous")
 _STRICTLY_POSITIVE = {"inertia_11", "inertia_22", "gravity", "sigma0", "coulomb_positive", "coulomb_negative", "stribeck_velocity"}
-_NONNEGATIVE = {"viscous", "bristle_damping", "gravity_moment_1", "gravity_moment_2"}
+_NONNEGATIVE = {"viscous", "bristle_damping", "gravity_moment_1", "gravity_moment_2", "rotor_inertia_1", "rotor_inertia_2"}
 _ENTRY_KEYS = ("value", "unit", "se", "ci95", "source")
 _TOP_KEYS = ("format", "software", "arm", "friction", "experiments", "validation", "source", "created")
 JOINTS = ("joint1", "joint2")
@@ -191,7 +195,7 @@ class IdentifiedModel:
             if key not in ARM_UNITS:
                 fail(f"arm.{key}", f"unknown key; valid keys: {', '.join(ARM_UNITS)}")
             arm[key] = _estimate(entry, ARM_UNITS[key], f"arm.{key}", fail)
-        missing = [k for k in ARM_UNITS if k not in arm and k != "gravity"]
+        missing = [k for k in ARM_UNITS if k not in arm and k not in OPTIONAL_ARM]
         if missing:
             fail(f"arm.{missing[0]}", "missing")
         arm.setdefault("gravity", Estimate(9.81, "m/s^2", source="fixed"))
@@ -331,7 +335,7 @@ def model_of_controller(arm: ArmParams, friction: DahlParams) -> dict[str, Any] 
     if arm == ArmParams() and friction == DahlParams():
         return None
     return {
-        "arm": {k: float(getattr(arm, k)) for k in ARM_UNITS},
+        "arm": {k: float(getattr(arm, k)) for k in ARM_UNITS if k not in OPTIONAL_ARM[1:] or getattr(arm, k)},
         "friction": {"sigma0": list(friction.sigma0), "coulomb": list(friction.coulomb), "viscous": list(friction.viscous),
                      "coulomb_negative": list(friction.coulomb_levels[1])},
     }  # fmt: skip
