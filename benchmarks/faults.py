@@ -1,4 +1,4 @@
-"""Faults and attacks on the arm link: the README's "Faults and attacks" table.
+"""Faults and attacks on the arm link: docs/results/faults.md.
 
     python -m benchmarks.faults [--periods 3000] [--rate 20000]
 

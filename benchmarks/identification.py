@@ -1,4 +1,4 @@
-"""The identification acceptance tables (README "Your own arm: identification").
+"""The identification acceptance tables (docs/results/identification.md).
 
     python -m benchmarks.identification coverage [--seeds 10]      paper plant, lab sensing/actuation
     python -m benchmarks.identification control [--rigs lab,rig-a,rig-b]   L2_T: nominal / identified / oracle

@@ -1,6 +1,6 @@
 # SAC on the residual env (rl-zoo3 style: one block per env id; `dahl-gym train --hp key=value`
 # overrides any entry, dotted keys reach into policy_kwargs, e.g. --hp policy_kwargs.net_arch=[64,64]).
-# These are the defaults behind the README results table.
+# These are the defaults behind the learning results (docs/results/learning.md).
 DahlArmResidual-v0:
   # --- SB3 SAC arguments ---
   policy: MlpPolicy

@@ -1,5 +1,5 @@
-# Tight training ranges around the identified lab model (README "Around the identified
-# model", "tight ranges"). NOT a clean test: the idea of tight ranges came from seeing lab's
+# Tight training ranges around the identified lab model (docs/results/learning.md, "Tight
+# ranges"). NOT a clean test: the idea of tight ranges came from seeing lab's
 # result with the wide ones (readme-identified.yml); the clean tests are
 # identified-tight-rig-a.yml and identified-tight-rig-b.yml. The same recipe as there: TQC
 # on top of the identified +dob (compensate_disturbance) from per-episode draws of
@@ -27,5 +27,6 @@ evaluate:
   seeds: 5
   baselines: [pd-dahl, pd-dahl+dob]
   model: agents/sweeps/lab-identified-model.yaml
-# Result (2026-12-17; lab on the paper trajectory, each run's mean; README "Tight ranges"):
+# Result (2026-12-17; lab on the paper trajectory, each run's mean; docs/results/learning.md,
+# "Tight ranges"):
 #   identified pd-dahl+dob 0.02159; tight 0.0246, 0.0326, 0.0294; validation: +dob 0.0353, tight 0.0271-0.0289

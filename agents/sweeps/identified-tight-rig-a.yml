@@ -1,5 +1,5 @@
 # Tight against wide training ranges around an identified model, on a rig no training or
-# validation run sees (README "Around the identified model", "tight ranges"). The rig is
+# validation run sees (docs/results/learning.md, "Tight ranges"). The rig is
 # identified (agents/sweeps/rig-a-identified-model.yaml, committed), the baseline and its
 # observer get that model, and TQC learns on top of the +dob (compensate_disturbance, as in
 # readme-identified.yml) from per-episode draws of either
@@ -32,6 +32,7 @@ evaluate:
   seeds: 5
   baselines: [pd-dahl, pd-dahl+dob]
   model: agents/sweeps/rig-a-identified-model.yaml
-# Result (2026-12-17; rig-a on the paper trajectory, each run's mean; README "Tight ranges"):
+# Result (2026-12-17; rig-a on the paper trajectory, each run's mean; docs/results/learning.md,
+# "Tight ranges"):
 #   identified pd-dahl+dob 0.02468; wide 0.0286, 0.0421, 0.0252; tight 0.0219, 0.0328, 0.0323
 #   validation (8 tight rigs): +dob 0.0329; wide 0.0230-0.0255; tight 0.0206-0.0229

@@ -1,5 +1,5 @@
 # Tight against wide training ranges around an identified model, on a rig no training or
-# validation run sees (README "Around the identified model", "tight ranges"). The rig is
+# validation run sees (docs/results/learning.md, "Tight ranges"). The rig is
 # identified (agents/sweeps/rig-b-identified-model.yaml, committed), the baseline and its
 # observer get that model, and TQC learns on top of the +dob (compensate_disturbance, as in
 # readme-identified.yml) from per-episode draws of either
@@ -32,7 +32,8 @@ evaluate:
   seeds: 5
   baselines: [pd-dahl, pd-dahl+dob]
   model: agents/sweeps/rig-b-identified-model.yaml
-# Result (2026-12-17; rig-b on the paper trajectory, each run's mean; README "Tight ranges"):
+# Result (2026-12-17; rig-b on the paper trajectory, each run's mean; docs/results/learning.md,
+# "Tight ranges"):
 #   identified pd-dahl+dob 0.01857; wide 0.0199, 0.0244, 0.0211; tight 0.0228, 0.0185 (the fresh
 #   policy kept by validation), 0.0210; validation (8 tight rigs): +dob 0.0283; wide 0.0255-0.0263;
 #   tight 0.0264-0.0283 (here the validation set prefers wide)

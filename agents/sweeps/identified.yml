@@ -1,5 +1,5 @@
-# Residual SAC on pd-dahl with the IDENTIFIED lab model (README "Your own arm:
-# identification", the issue's item 4) against the one on the paper's model, same budget and
+# Residual SAC on pd-dahl with the IDENTIFIED lab model (docs/results/identification.md, the
+# issue's item 4) against the one on the paper's model, same budget and
 # settings as agents/sweeps/readme.yml (whose sac seeds 0 and 1 are the nominal runs); two
 # seeds, the same budget in env steps (34 000, the mean of those two nominal runs' 33 228 and
 # 34 736 steps in their 4 minutes; steps rather than minutes so that the comparison does not

@@ -1,5 +1,5 @@
 # Training (and validation) rigs around the IDENTIFIED model of lab, as tight as a lab can
-# justify without its arm's truth (README "Around the identified model", "tight ranges"):
+# justify without its arm's truth (docs/results/learning.md, "Tight ranges"):
 # - mismatch: +- the largest error identification made on six frozen draws whose truth is
 #   known and that no test set holds ('python -m benchmarks.identification errors', rigs
 #   randomized@11..16, rounded up to 0.05); no payload draw (the identified rigid body

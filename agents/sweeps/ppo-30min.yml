@@ -1,4 +1,4 @@
-# PPO at twice the issue's budget (README "Residual policies" > "Results", the PPO at 30 min rows):
+# PPO at twice the issue's budget (docs/results/learning.md, the PPO at 30 min rows):
 # PPO is not competitive at 15 min (agents/sweeps/readme-15min.yml: validation mean 0.0425
 # rad/s against +dob's 0.0389, the curve still falling), so the same five seeds with the same
 # agents/hyperparams/ppo.yml run for 30 min wall clock each, two at a time, as every other
@@ -34,7 +34,8 @@ evaluate:
   scenarios: [lab, paper, lab-sensing, randomized, dahl_gym/data/scenarios/rig-a.yaml, dahl_gym/data/scenarios/rig-b.yaml, lab-matched]
   seeds: 5
   baselines: [pd-dahl, pd-dahl+dob]
-# Results (2026-12-23; README "PPO at 30 min"): validation (dahl-gym validate) 0.03628, 0.03702,
+# Results (2026-12-23; docs/results/learning.md, "PPO at 30 min"): validation (dahl-gym validate)
+# 0.03628, 0.03702,
 # 0.03363, 0.04179, 0.03471, mean 0.0367 <= 0.0389: competitive on validation (4/5 seeds
 # reach +dob's level, at 12.6-28.4 min); ppo x5 0.03248 (supported). Test, read after:
 # lab 0.07230 +- 0.00693 (ppo x5 0.06801) against +dob 0.04272; no seed beats +dob on a held-out sample.

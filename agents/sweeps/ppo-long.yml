@@ -1,4 +1,4 @@
-# PPO at a longer budget (README "Residual policies" > "Results"): PPO is not competitive in
+# PPO at a longer budget (docs/results/learning.md): PPO is not competitive in
 # the 4 min of agents/sweeps/readme.yml (validation L2_T still falling at the end), so one
 # seed with the same settings at 15 min wall clock shows where it gets. Same protocol:
 # trained on `randomized` draws, chosen on the validation set, `lab` scored for the curves.

@@ -1,4 +1,4 @@
-# The README's 15-minute results ("Residual policies" > "Results", the 15 min rows): the five algorithms on
+# The 15-minute learning results (docs/results/learning.md): the five algorithms on
 # pd-dahl with agents/hyperparams/<algo>.yml (chosen on the validation set by agents/sweeps/validation.yml
 # and validation-smooth.yml), trained on per-episode `randomized` draws on held-out family references (never the lab rig,
 # never the paper trajectory), the best model chosen on the validation set (8 randomized rigs,

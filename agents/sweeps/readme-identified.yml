@@ -1,5 +1,5 @@
-# The README's residual results around the IDENTIFIED lab model ("Residual policies" >
-# "Around the identified model"): what a lab with its own arm does. TQC on the identified
+# The residual results around the IDENTIFIED lab model (docs/results/learning.md): what a lab with
+# its own arm does. TQC on the identified
 # pd-dahl + dob (compensate_disturbance, chosen on validation by
 # agents/sweeps/validation-identified.yml, results in its comments), trained on per-episode
 # draws of the `randomized` ranges around the identified model (agents/sweeps/lab-identified.yaml,

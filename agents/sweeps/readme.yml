@@ -1,4 +1,5 @@
-# The README's results ("Residual policies" > "Results"): every algorithm on pd-dahl with its
+# The 4-minute learning results (docs/results/learning.md keeps the 15-minute ones): every
+# algorithm on pd-dahl with its
 # agents/hyperparams/<algo>.yml (chosen on the validation set by agents/sweeps/validation.yml),
 # trained on per-episode `randomized` draws on held-out family references (never the lab rig,
 # never the paper trajectory), the best model chosen on the validation set (8 randomized rigs,

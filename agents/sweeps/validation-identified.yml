@@ -1,5 +1,5 @@
-# The validation sweep for residuals around the IDENTIFIED lab model (README "Residual
-# policies" > "Around the identified model"): what a lab with its own arm does. Training on
+# The validation sweep for residuals around the IDENTIFIED lab model (docs/results/learning.md,
+# "Around an identified model"): what a lab with its own arm does. Training on
 # per-episode draws of the `randomized` ranges around the identified model
 # (agents/sweeps/lab-identified.yaml, held-out family references), the baseline and its
 # observer on the identified model; every choice made ONLY on the validation set: 8 rigs

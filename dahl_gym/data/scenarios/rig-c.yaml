@@ -1,5 +1,6 @@
-# `rig-c`: the fine-tuning acceptance rig (`dahl-gym finetune`, README "Fine-tuning on the
-# arm"), every value its own (not lab's, rig-a's, rig-b's or rig-d's) and inside the
+# `rig-c`: the fine-tuning acceptance rig (`dahl-gym finetune`, docs/results/finetuning.md;
+# earlier rounds in git history), every value its own (not lab's, rig-a's, rig-b's or rig-d's) and
+# inside the
 # `randomized` ranges: lighter and less sticky than the model, a strong shoulder cogging at
 # a high count, and friction that drifts only 2-4 % (so an arm warm from fine-tuning and a
 # cold evaluation episode meet the same rig). The policies trained in simulation never see

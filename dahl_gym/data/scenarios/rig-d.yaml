@@ -1,4 +1,5 @@
-# `rig-d`: the second fine-tuning rig (README "Fine-tuning on the arm"), every value its own
+# `rig-d`: the second fine-tuning rig (docs/results/finetuning.md; earlier rounds in git history),
+# every value its own
 # (not lab's, rig-a's, rig-b's or rig-c's) and inside the `randomized` ranges. The policies
 # trained in simulation never see it. What makes it hard for a policy trained on per-episode
 # draws: friction that depends strongly on the joint angle (a 3- and 2-per-revolution

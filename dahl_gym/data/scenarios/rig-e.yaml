@@ -1,4 +1,5 @@
-# `rig-e`: the third fine-tuning rig (README "Fine-tuning on the arm", the retest of
+# `rig-e`: the third fine-tuning rig (docs/results/finetuning.md; earlier rounds in git history,
+# the retest of
 # 2026-12-23), every value its own (not lab's or rig-a..d's) and inside the `randomized`
 # ranges, written before any policy was scored on it. What the model misses here: viscous
 # friction about 30 % above the model on both joints (cold grease), an elbow 35 % stickier

@@ -1,4 +1,5 @@
-# `rig-f`: the fourth fine-tuning rig (README "Fine-tuning on the arm", the retest of
+# `rig-f`: the fourth fine-tuning rig (docs/results/finetuning.md; earlier rounds in git history,
+# the retest of
 # 2026-12-24), every value its own (not lab's or rig-a..e's) and inside the `randomized`
 # ranges, written before any policy was scored on it. What the model misses here: a
 # warm-up in which friction falls (Coulomb 20 / 12 %, viscous 22 / 10 % below where it

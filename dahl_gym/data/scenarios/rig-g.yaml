@@ -1,4 +1,5 @@
-# `rig-g`: the fifth fine-tuning rig (README "Fine-tuning on the arm", the clean test of
+# `rig-g`: the fifth fine-tuning rig (docs/results/finetuning.md; earlier rounds in git history,
+# the clean test of
 # 2026-12-24, third round), every value its own (not lab's or rig-a..f's) and inside the
 # `randomized` ranges, written before any policy was scored on it (rig-f's scores had been
 # seen over several rounds, so it could no longer be a clean test). What the model misses
