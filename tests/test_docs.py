@@ -386,3 +386,23 @@ def test_the_recorder_sees_loops_and_the_parser_refuses_a_bad_option(
         )
     with pytest.raises(pytest.fail.Exception, match="not in the repository"):
         check_repo_paths(["agents/sweeps/no-such-sweep.yml"], "x")
+
+
+def test_the_architecture_diagram_script_draws(tmp_path):
+    """docs/make_architecture.py (the committed docs/img/architecture.png) runs and writes a PNG."""
+    out = tmp_path / "architecture.png"
+    done = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "docs" / "make_architecture.py"),
+            "--out",
+            str(out),
+        ],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (ROOT / "docs" / "img" / "architecture.png").exists()
