@@ -28,16 +28,16 @@ ROOT = Path(__file__).parents[1]
 
 
 # --- the rigs ----------------------------------------------------------------------------------
-@pytest.mark.parametrize("rig", ["rig-c", "rig-d", "rig-e", "rig-f", "rig-g"])
+@pytest.mark.parametrize("rig", ["rig-c", "rig-d", "rig-e", "rig-f", "rig-g", "rig-h", "rig-i"])
 def test_fine_tuning_rigs_lie_inside_the_randomized_ranges_with_their_own_values(rig):
-    """rig-c to rig-g: every randomizable value inside randomized's range, and every
+    """rig-c to rig-i (rig-h and rig-i: the targets of `dahl-gym tune`): every randomizable value inside randomized's range, and every
     friction and rigid-body value unlike lab's, rig-a's, rig-b's and the other fine-tuning rigs'."""
     from dahl_gym.scenarios import PARAMETERS
 
     values = get_scenario(SCENARIO_DATA / f"{rig}.yaml").parameters()
     for key, r in get_scenario("randomized").ranges.items():
         assert r.contains(values[key]), key
-    rigs = [o for o in ("rig-a", "rig-b", "rig-c", "rig-d", "rig-e", "rig-f", "rig-g") if o != rig]
+    rigs = [o for o in ("rig-a", "rig-b", "rig-c", "rig-d", "rig-e", "rig-f", "rig-g", "rig-h", "rig-i") if o != rig]
     others = [get_scenario("lab").parameters()] + [get_scenario(SCENARIO_DATA / f"{o}.yaml").parameters() for o in rigs]
     for key in PARAMETERS:
         if key.split(".")[0] in ("friction", "ripple", "mismatch"):

@@ -361,7 +361,7 @@ def test_shipped_scenario_files_are_package_data():
     for path in SCENARIO_DATA.iterdir():
         relative = path.relative_to(package).as_posix()
         assert any(fnmatch.fnmatch(relative, p) for p in patterns), relative
-    assert sorted(p.stem for p in SCENARIO_DATA.glob("*.yaml")) == ["lab", "randomized", "rig-a", "rig-b", "rig-c", "rig-d", "rig-e", "rig-f", "rig-g"]
+    assert sorted(p.stem for p in SCENARIO_DATA.glob("*.yaml")) == ["lab", "randomized", "rig-a", "rig-b", "rig-c", "rig-d", "rig-e", "rig-f", "rig-g", "rig-h", "rig-i"]
 
 
 def test_lab_matched_is_lab_with_the_models_friction():
