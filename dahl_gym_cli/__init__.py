@@ -14,6 +14,7 @@
     dahl-gym sweep CONFIG [--ray ADDRESS]                           seeds x baselines x algos x scenarios
     dahl-gym curves RUN [RUN ...] [--out FIG.png]                   learning curves (validation, report rigs)
     dahl-gym identify --backend sim|udp://HOST:PORT --out my_arm/   identify an arm's model (or --log FILE.csv)
+    dahl-gym tune --backend udp://HOST:PORT --out DIR               identify, tune, learn, accept, deploy (extra rl)
 
 ``--model my_arm/model.yaml`` on reproduce, run, evaluate and train gives the baselines an
 identified model instead of the paper's (docs/identification.md).
@@ -524,8 +525,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_curves_parser(sub)
     _add_identify_parser(sub)
     from .finetune import add_finetune_parser
+    from .tune import add_tune_parser
 
     add_finetune_parser(sub)
+    add_tune_parser(sub)
     return parser
 
 

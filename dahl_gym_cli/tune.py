@@ -1,0 +1,52 @@
+"""``dahl-gym tune``: the learned controller for an arm, by one command (agents.tune,
+docs/tune.md). Bad input exits with 2 before the arm moves; Ctrl-C with 130 (the arm at zero
+torque, the state saved: rerun the same command to continue); a fault of the arm side with 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_tune_parser(sub) -> None:
+    p = sub.add_parser(
+        "tune",
+        help="identify an arm, tune its classical controller, learn a residual on top and deploy the better one (extra rl)",
+        description="Seven stages, each resumable (state in --out/tune.json; a rerun continues after the last finished "
+        "stage): 1 identify the arm (--out/model.yaml); 2 training and validation rigs around the identified model, "
+        "ranges from the identification's own uncertainty (--out/scenario.yaml); 3 tune the classical reference "
+        "pd-dahl+dob on those rigs; 4 train SAC residuals on top of it in simulation (several seeds, the seed chosen "
+        "on validation); 5 fine-tune on the arm for the rest of --arm-minutes; 6 accept on the arm: candidate vs "
+        "classical on held-out references, paired, the candidate deployed only if better with 95 %% confidence; "
+        "7 --out/summary.json, report.md, policy.npz and the `dahl-gym run` command. --backend sim runs the same "
+        "pipeline against the emulator of --scenario in lockstep. docs/tune.md.",
+    )
+    p.add_argument("--backend", required=True, metavar="sim|udp://HOST:PORT", help="the arm (`dahl-gym serve`) or sim")
+    p.add_argument("--scenario", default=None, metavar="NAME|FILE", help="--backend sim: the rig to emulate")
+    p.add_argument("--out", required=True, metavar="DIR", help="the run folder (new, empty, or an earlier tune run to continue)")
+    p.add_argument("--arm-minutes", type=float, default=20.0, help="arm time for everything on the arm, min (default 20)")
+    p.add_argument("--sim-steps", type=int, default=120_000, help="training budget per seed, agent steps (default 120000)")
+    p.add_argument("--seeds", type=int, default=3, help="training seeds (default 3)")
+    p.add_argument("--workers", type=int, default=2, help="training runs side by side (default 2)")
+    p.add_argument("--acceptance-references", type=int, default=6, help="held-out references of the acceptance (default 6)")
+    p.add_argument("--seed", type=int, default=0, help="the first training seed, identification and fine-tuning seed (default 0)")
+    p.add_argument("--timeout", type=float, default=5.0, help="s to wait for the arm side (default 5)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars (the stage lines stay)")
+    p.set_defaults(func=cmd_tune)
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    from . import InputError
+
+    try:
+        from agents.tune.pipeline import TuneConfig, TuneError, Tuner
+    except ImportError as exc:
+        raise InputError(f"tune needs the rl and identify extras (pip install -e '.[rl,identify]'): {exc}") from None
+    config = TuneConfig(backend=args.backend, out=args.out, scenario=args.scenario, arm_minutes=args.arm_minutes,
+                        sim_steps=args.sim_steps, seeds=args.seeds, workers=args.workers,
+                        acceptance_count=args.acceptance_references, seed=args.seed, progress=not args.no_progress,
+                        timeout=args.timeout)  # fmt: skip
+    try:
+        return Tuner(config).run()
+    except TuneError as exc:
+        raise InputError(str(exc)) from None
