@@ -14,6 +14,7 @@
     dahl-gym sweep CONFIG [--ray ADDRESS]                           seeds x baselines x algos x scenarios
     dahl-gym curves RUN [RUN ...] [--out FIG.png]                   learning curves (validation, report rigs)
     dahl-gym identify --backend sim|udp://HOST:PORT --out my_arm/   identify an arm's model (or --log FILE.csv)
+    dahl-gym tune-classical --model my_arm/model.yaml               tune pd-dahl+dob on validation rigs (its dob: section)
     dahl-gym tune --backend udp://HOST:PORT --out DIR               identify, tune, learn, accept, deploy (extra rl)
 
 ``--model my_arm/model.yaml`` on reproduce, run, evaluate and train gives the baselines an
@@ -274,15 +275,18 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if str(args.model).lower().endswith(MODEL_SUFFIXES):  # an identified model, not a checkpoint
         args.model_file, args.model = args.model, "best"
     base_model = _model_arg(args)
+    from .run import dob_arguments
+
+    dob = dob_arguments(args, InputError)
     try:
-        entries = baseline_entries(baselines, model=base_model)
+        entries = baseline_entries(baselines, model=base_model, dob=dob)
         groups = args.policy_group or []
         for path in args.policies:
             groups.append([path])
         for group in groups:
             paths = group if isinstance(group, list) else group.split(",")
             entries.append(policy_entry(paths, which=args.model))
-    except (PolicyFileError, FileNotFoundError) as exc:
+    except (PolicyFileError, FileNotFoundError, ValueError) as exc:
         raise InputError(str(exc)) from None
     labels = [e.label for e in entries]
     for i, e in enumerate(entries):  # distinct labels for several policies on one baseline
@@ -526,8 +530,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_identify_parser(sub)
     from .finetune import add_finetune_parser
     from .tune import add_tune_parser
+    from .tune_classical import add_tune_classical_parser
 
     add_finetune_parser(sub)
+    add_tune_classical_parser(sub)
     add_tune_parser(sub)
     return parser
 
@@ -600,6 +606,9 @@ def _add_agent_parsers(sub) -> None:
                    help="also evaluate on this arm (a `dahl-gym serve` emulator or real arm), one trial per seed")
     p.add_argument("--timeout", type=float, default=20.0, help="--backend: s to wait for the arm side (default 20)")
     p.add_argument("--out", default="runs/evaluate", metavar="DIR", help="output folder (default runs/evaluate)")
+    from .run import add_dob_arguments
+
+    add_dob_arguments(p)
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser(
