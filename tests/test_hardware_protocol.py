@@ -326,7 +326,7 @@ def test_emulator_driver_lockstep_matches_the_rig():
 def test_documented_driver_skeleton_runs():
     """The skeleton in docs/hardware.md is a working EncoderDriver once its board calls are stubbed."""
     text = (Path(__file__).parents[1] / "docs" / "hardware.md").read_text()
-    code = re.search(r"```python\n(# my_lab/pelican_driver.py.*?)```", text, re.S).group(1)
+    code = re.search(r"```python[^\n]*\n(# my_lab/pelican_driver.py.*?)```", text, re.S).group(1)
 
     class Board:  # the vendor library the skeleton talks to
         def __init__(self, *a, **k):
