@@ -155,7 +155,7 @@ def run(minutes: float, slice_s: float, loads: list[str], loop_cpu: int, load_cp
         controller.reset(1)  # one warm-up step: compiled code loads now, not at the first deadline
         controller._step(w_d[0], wdot_d[0], np.zeros((1, 2)), np.zeros((1, 2)), out)
         controller.reset(1)
-        server_args = ["--cpu", str(loop_cpu), "--rt-priority", str(server_priority), "--watchdog", "1000"]
+        server_args = ["--cpu", str(loop_cpu), "--rt-priority", str(server_priority), "--watchdog", "1000", "--miss-ratio-limit", "off"]
         with ServerProcess(server_args) as server, UdpArm(server.uri, timeout=10) as arm:
             arm.reset(seed=0, periods=steps)
             cur = arm.current

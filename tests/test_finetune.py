@@ -603,7 +603,7 @@ def test_homing_on_the_realtime_emulator_moves_the_arm_back_without_teleport():
     ctrl.reset(1)
     ctrl._step(out, out, out, out, np.zeros((1, 2)))  # compiled code loads now, not while armed
     ctrl.reset(1)
-    with ServerProcess(["--scenario", str(RIG_C), "--watchdog", "200"]) as server, UdpArm(server.uri, timeout=10) as arm:
+    with ServerProcess(["--scenario", str(RIG_C), "--watchdog", "200", "--miss-ratio-limit", "off"]) as server, UdpArm(server.uri, timeout=10) as arm:
         arm.reset(q0=(0.6, -0.4), seed=0)
         cur = arm.current
         homing.start(cur.q[0], (0.0, 0.0))
@@ -673,7 +673,7 @@ def test_a_learner_that_stalls_for_1_s_does_not_trip_the_realtime_arm(tiny_run, 
     shorter than the stall): a loop that waited for the learner would trip it."""
     from dahl_gym.hardware.launch import ServerProcess
 
-    with ServerProcess(["--scenario", str(RIG_C), "--watchdog", "100"]) as server:
+    with ServerProcess(["--scenario", str(RIG_C), "--watchdog", "100", "--miss-ratio-limit", "off"]) as server:
         s = _finetune(tiny_run, server.uri, tmp_path / "ft", minutes=0.12, learning_starts=50, eval_every=0, keep="last", episode_duration=1.0,
                       pause=(2.0, 1.0), quiet_for=0.0, timeout=10.0)  # fmt: skip
         state, fault = _status(server.uri)
@@ -690,7 +690,7 @@ def test_a_homing_error_on_the_realtime_emulator_leaves_the_arm_disarmed_at_zero
     the actor's finally: the arm side is disarmed (zero torque), not tripped or faulted."""
     from dahl_gym.hardware.launch import ServerProcess
 
-    with ServerProcess(["--scenario", str(RIG_C), "--watchdog", "100"]) as server:
+    with ServerProcess(["--scenario", str(RIG_C), "--watchdog", "100", "--miss-ratio-limit", "off"]) as server:
         with pytest.raises(HomingError, match="did not settle"):
             _actor(tiny_run, server.uri, minutes=0.2, episode_duration=0.5, eval_every=0, keep="last", timeout=10.0,
                    actor_changes={"homing": {"position_tolerance": 1e-9, "settle_timeout": 0.2}})  # fmt: skip
@@ -707,7 +707,7 @@ def test_ctrl_c_leaves_the_arm_at_zero_torque_and_a_usable_checkpoint(tiny_run, 
     from agents.training import ALGO_CLASSES
 
     out = tmp_path / "ft"
-    with ServerProcess(["--scenario", str(RIG_C), "--watchdog", "100"]) as server:
+    with ServerProcess(["--scenario", str(RIG_C), "--watchdog", "100", "--miss-ratio-limit", "off"]) as server:
         cmd = [sys.executable, "-m", "dahl_gym_cli", "finetune", str(tiny_run), "--backend", server.uri, "--minutes", "5",
                "--out", str(out), "--no-evaluate", "--no-progress", "--learning-starts", "50", "--timeout", "10", "--eval-every", "0",
                "--keep", "last"]  # fmt: skip
@@ -735,7 +735,7 @@ def test_ctrl_c_during_a_standard_trial_leaves_the_arm_disarmed_without_a_fault(
     from dahl_gym.hardware.launch import ServerProcess
 
     cpu = min(os.sched_getaffinity(0))
-    with ServerProcess(["--scenario", str(RIG_C), "--watchdog", "1000"]) as server:
+    with ServerProcess(["--scenario", str(RIG_C), "--watchdog", "1000", "--miss-ratio-limit", "off"]) as server:
         script = ("from baselines import make_controller\nfrom agents.finetune.learner import evaluate_controllers\n"
                   f"evaluate_controllers({{'pd-dahl': make_controller('pd-dahl')}}, {server.uri!r}, timeout=10.0, cpus=[{cpu}])")  # fmt: skip
         proc = subprocess.Popen([sys.executable, "-c", script], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

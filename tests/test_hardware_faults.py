@@ -17,6 +17,7 @@ import sys
 import threading
 import time
 
+import numpy as np
 import pytest
 
 from dahl_gym.defaults import ENCODER_COUNTS, TORQUE_LIMIT, VELOCITY_LIMIT
@@ -563,7 +564,7 @@ def test_foreign_flood_of_20k_per_second_keeps_misses_within_twice_the_quiet_run
                                           f"{server.address[0]}:{server.address[1]}", str(rate), str(flood_seconds), kind],
                                          stdout=subprocess.PIPE, text=True))  # fmt: skip
 
-    with ServerProcess(["--watchdog", "1000"]) as server:
+    with ServerProcess(["--watchdog", "1000", "--miss-ratio-limit", "off"]) as server:
         for _ in range(pairs):
             quiet.append(_realtime_episode_under(server, periods))
             try:
@@ -586,7 +587,7 @@ def test_realtime_bursts_do_not_trip_the_watchdog(source):
     """10 bursts of 64 HELLOs from another port, or of 64 STATUS controls from the session's
     own client (the issue's trips within 11-26 ms of a watchdog of 10), against a watchdog
     of 20 periods: twice the issue's, for this machine's own pauses."""
-    with ServerProcess(["--watchdog", "20"]) as server, RawClient(server.address, timeout=0.3) as attacker:
+    with ServerProcess(["--watchdog", "20", "--miss-ratio-limit", "off"]) as server, RawClient(server.address, timeout=0.3) as attacker:
 
         def burst(client):
             for _ in range(10):
@@ -623,3 +624,169 @@ def test_soak_a_million_lockstep_periods_with_flat_memory():
     assert len(rss) >= 10
     growth_kb = max(rss[len(rss) // 5 :]) - rss[len(rss) // 5]
     assert growth_kb < 16 * 1024, rss  # 316 B per period would be ~250 MB over 0.8 million periods
+
+
+# --- issue 30: time, not periods; rate and miss limits; bus loss ----------------------------
+def test_watchdog_expires_on_elapsed_time_not_on_periods():
+    sup = SafetySupervisor(SafetyLimits(watchdog_periods=10), dt=1e-3)  # 10 ms
+    ms = 1_000_000
+    sup.arm(0)
+    sup.torque((2.0, 1.0), 1 * ms)
+    for k in range(2, 5):  # the loop runs late: a period every 3 ms
+        assert sup.torque(None, 3 * k * ms - 5 * ms)[1] is True  # held at 1, 4, 7 ms
+    assert sup.torque(None, 11 * ms)[0] == ZERO and sup.fault == P.Fault.WATCHDOG  # 10 ms after the command: 4 periods
+
+
+def test_a_stall_longer_than_the_watchdog_is_an_expiry_even_with_a_fresh_command():
+    sup = SafetySupervisor(SafetyLimits(watchdog_periods=10), dt=1e-3)
+    ms = 1_000_000
+    sup.arm(0)
+    sup.torque((2.0, 1.0), 1 * ms)
+    assert sup.torque((2.0, 1.0), 2 * ms)[0] == (2.0, 1.0)
+    assert sup.torque((2.0, 1.0), 302 * ms)[0] == ZERO  # 300 ms without a period (SIGSTOP), then a fresh command
+    assert sup.state == P.State.FAULT and sup.fault == P.Fault.WATCHDOG and "stall" in sup.fault_detail
+
+
+def test_a_slow_loop_trips_the_watchdog_after_its_time_not_after_its_period_count():
+    """The driver's write takes 3 ms (every period overruns): after the client goes silent the
+    watchdog of 10 periods = 10 ms expires within 4 periods, not after 10 (the old count)."""
+    with InProcessServer(mode="realtime", limits=SafetyLimits(watchdog_periods=10)) as srv, RawClient(srv.address) as client:
+        write = srv.driver.write
+
+        def slow_write(torque):
+            time.sleep(3e-3)
+            return write(torque)
+
+        client.hello()
+        srv.driver.write = slow_write
+        assert client.control(P.Op.ARM, flags=P.CTRL_RESET).result == P.Result.OK
+        m = client.measurement(timeout=5)
+        for _ in range(5):
+            client.sock.send(P.encode(P.Kind.COMMAND, client.session, m.seq, P.CommandBody((0.5, 0.1))))
+            m = client.measurement(m.seq, timeout=5)
+        notice = client.receive(P.Kind.STATUS, reply_to=0, timeout=5)  # silent now
+        status = client.control(P.Op.STATUS)
+    assert notice is not None and notice.body.fault == P.Fault.WATCHDOG
+    assert status.deadline_misses <= 5, status  # 10 ms of 3 ms periods (the old watchdog: 10 misses)
+    assert ends_safe(srv.driver.calls)
+
+
+def test_sigstop_of_the_server_is_an_expiry_on_resume_zero_first_then_latched(tmp_path):
+    record = tmp_path / "calls.txt"
+    os.environ["DAHL_GYM_RECORD"], os.environ["DAHL_GYM_INJECT"] = str(record), ""
+    try:
+        server = ServerProcess(["--driver", RECORDING, "--watchdog", "100"]).start()  # 100 ms
+    finally:
+        del os.environ["DAHL_GYM_RECORD"], os.environ["DAHL_GYM_INJECT"]
+    result: dict = {}
+    try:
+        with RawClient(server.address, timeout=5) as client:
+            client.hello()
+            thread = threading.Thread(target=lambda: result.update(client.episode(60_000, torque=(3.0, 1.0), time_limit=60)))
+            thread.start()
+            time.sleep(1.0)
+            server.proc.send_signal(signal.SIGSTOP)
+            time.sleep(0.5)  # 500 ms > the watchdog, with 3 / 1 Nm held by the amplifiers
+            resumed = time.monotonic_ns()
+            server.proc.send_signal(signal.SIGCONT)
+            thread.join(60)
+    finally:
+        server.stop()
+    calls = read_record(record)
+    after = [c for c in calls if c.t_ns >= resumed]
+    assert result.get("fault") == P.Fault.WATCHDOG, result
+    assert after and after[0].name == "write" and after[0].enabled and after[0].args == (0.0, 0.0), after[:3]  # zero first
+    assert [c.name for c in after[:2]] == ["write", "disable"]  # then latched: disabled
+    assert not [c for c in after if c.name == "write" and c.enabled and c.args != (0.0, 0.0)]
+    assert "a stall is an expiry" in server.stderr
+
+
+def test_torque_rate_limit_moves_the_torque_at_most_rate_times_h_per_period():
+    limits = SafetyLimits(torque_rate_limit=(2000.0, 500.0), lockstep_timeout=30.0)  # 2 / 0.5 Nm per ms
+    with InProcessServer(limits=limits) as srv, RawClient(srv.address) as client:
+        client.hello()
+        assert client.control(P.Op.ARM, flags=P.CTRL_RESET).result == P.Result.OK
+        m = client.measurement()
+        for k in range(40):  # +-limit every period: a 30 Nm step per ms
+            sign = 1 if k % 2 == 0 else -1
+            client.sock.send(P.encode(P.Kind.COMMAND, client.session, m.seq, P.CommandBody((sign * 15.0, sign * 4.0))))
+            m = client.measurement(m.seq)
+        status = client.control(P.Op.STATUS)
+    writes = [(0.0, 0.0)] + srv.writes()
+    steps = [(abs(b[0] - a[0]), abs(b[1] - a[1])) for a, b in zip(writes, writes[1:])]
+    assert max(s[0] for s in steps) <= 2.0 + 1e-12 and max(s[1] for s in steps) <= 0.5 + 1e-12
+    assert status.limited == 40 and largest_torque(srv.driver.calls) == (2.0, 0.5)  # a triangle of +-2 / 0.5 Nm at most
+
+
+def test_a_client_answering_one_period_in_nine_latches_the_miss_ratio_fault_by_default():
+    with InProcessServer(mode="realtime", limits=SafetyLimits(watchdog_periods=50)) as srv, RawClient(srv.address) as client:
+        client.hello()
+        assert client.control(P.Op.ARM, flags=P.CTRL_RESET).result == P.Result.OK
+        fault, answered, start = None, 0, time.monotonic()
+        while time.monotonic() - start < 10:
+            packet = client.receive(timeout=2)
+            if packet is None:
+                break
+            if packet.kind == P.Kind.STATUS and packet.body.reply_to == 0:
+                fault = packet.body.fault
+                break
+            if packet.kind == P.Kind.MEASUREMENT and packet.body.sample % 9 == 0:  # 89 % misses
+                client.sock.send(P.encode(P.Kind.COMMAND, client.session, packet.seq, P.CommandBody((0.5, 0.1))))
+                answered += 1
+        status = client.control(P.Op.STATUS)
+    assert fault == P.Fault.MISS_RATIO, (fault, status)
+    assert 500 < status.periods < 1500 and status.deadline_misses > 500  # the default: more than half of 1000 periods
+    assert ends_safe(srv.driver.calls)
+
+
+def test_a_failed_disable_is_reported_to_the_client_and_the_terminal_in_words_to_act_on():
+    from dahl_gym.hardware import ArmFault, UdpArm
+
+    # disable 1 is the server's start; read 30 fails (a bus gone), and so does the disable after it
+    with InProcessServer(inject={"read_raise": 30, "disable_raise": 2}) as srv, UdpArm(f"udp://127.0.0.1:{srv.address[1]}", timeout=5) as arm:
+        arm.reset(periods=200)
+        with pytest.raises(ArmFault) as info:
+            for _ in range(200):
+                arm.apply(np.array([[0.5, 0.1]]))
+                arm.measure()
+        assert info.value.fault == P.Fault.DISABLE_FAILED
+        assert "MAY STILL BE ENERGIZED" in str(info.value) and "cut the amplifier power" in str(info.value)
+        assert arm.status().fault == P.Fault.DISABLE_FAILED
+        assert arm.clear_fault()  # the driver answers again: it is restarted and disabled, then cleared
+    assert any(line.startswith("ACTION NEEDED") and "cut the amplifier power" in line for line in srv.log)
+    assert any("fault DISABLE_FAILED" in line for line in srv.log)
+
+
+def test_clear_fault_after_the_motors_are_unplugged_needs_a_fresh_reading_of_every_motor(tmp_path):
+    pytest.importorskip("can")
+    from dahl_gym.hardware import ArmFault, UdpArm
+    from dahl_gym.hardware.drivers.mit_can import MitCanDriver
+    from dahl_gym.hardware.drivers.rigfile import load_rig
+
+    models = ({"p_max": 12.5, "v_max": 10.0, "t_max": 15.0}, {"p_max": 12.5, "v_max": 10.0, "t_max": 4.0})
+    rig = {"bus": {"interface": "virtual", "channel": f"test-h30-{os.getpid()}"}, "reply_timeout": 0.05,
+           "max_lost_replies": 5, "emulate": {"scenario": "paper"},
+           "joints": [{"id": 1, "model": dict(models[0])}, {"id": 2, "model": dict(models[1])}]}  # fmt: skip
+    driver = MitCanDriver(load_rig(rig))
+    log: list[str] = []
+    server = ArmServer(driver, mode="lockstep", limits=SafetyLimits(lockstep_timeout=30.0), log=log.append)
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    try:
+        with UdpArm(server.uri, timeout=20) as arm:
+            arm.reset(periods=1000)
+            with pytest.raises(ArmFault):
+                for k in range(1000):
+                    if k == 50:
+                        driver.emulator.unplugged = True  # the cable is pulled
+                    arm.apply(np.array([[0.5, 0.1]]))
+                    arm.measure()
+            assert not arm.clear_fault()  # no motor answers: refused (the old server cleared on a stale reading)
+            assert server.safety.state == P.State.FAULT
+            driver.emulator.unplugged = False  # plugged in again
+            assert arm.clear_fault()
+            arm.reset(periods=5)
+    finally:
+        server.request_stop()
+        thread.join(10)
+    assert any("CLEAR_FAULT refused" in line for line in log)

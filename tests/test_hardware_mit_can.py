@@ -308,7 +308,7 @@ def test_cable_pulled_mid_episode_zero_torque_within_the_watchdog_and_a_latched_
                 if k == 200:
                     driver.emulator.unplugged = True  # the cable is pulled
                 arm.apply(np.array([[0.5, 0.1]]))
-        assert info.value.fault == P.Fault.DRIVER
+        assert info.value.fault == P.Fault.DISABLE_FAILED  # the driver failed, and so did its disable: the operator must know
         assert server.safety.state == P.State.FAULT  # latched: the next ARM is refused until cleared
         with pytest.raises(Exception):
             arm.reset(periods=10)
@@ -317,7 +317,7 @@ def test_cable_pulled_mid_episode_zero_torque_within_the_watchdog_and_a_latched_
     # the server latches the fault there, writes no torque again and disables the driver
     assert len(rows) == 200 + driver.max_lost - 1 < 200 + server.limits.watchdog_periods
     assert all(float(r["tau1"]) != 0.0 for r in rows)
-    assert server.safety.fault == P.Fault.DRIVER and not driver._enabled
+    assert server.safety.fault == P.Fault.DISABLE_FAILED and not driver._enabled
     assert server.safety.output((1.0, 1.0)) == (0.0, 0.0)
     assert driver.counters()["lost_replies"][0] >= driver.max_lost
 

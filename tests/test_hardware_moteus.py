@@ -140,7 +140,7 @@ def test_cable_pulled_mid_episode_latches_a_driver_fault():
                     if k == 50:
                         driver.emulator.unplugged = True
                     arm.apply(np.array([[0.5, 0.1]]))
-            assert info.value.fault == P.Fault.DRIVER and k < 50 + driver.max_lost
+            assert info.value.fault == P.Fault.DISABLE_FAILED and k < 50 + driver.max_lost  # (its stop went unanswered too)
             assert server.safety.state == P.State.FAULT and server.safety.output((1.0, 1.0)) == (0.0, 0.0)
     finally:
         server.request_stop()

@@ -88,7 +88,8 @@ def test_each_malformation_has_its_reason():
     assert _reason(good + b"\0", KEY) == P.Drop.BAD_LENGTH
     assert _reason(good + b"\0" * P.MAX_PACKET_SIZE, KEY) == P.Drop.OVERSIZED
     assert _reason(b"XXXX" + good[4:], KEY) == P.Drop.BAD_MAGIC
-    assert _reason(good[:4] + bytes([2]) + good[5:], KEY) == P.Drop.BAD_VERSION
+    assert _reason(good[:4] + bytes([P.VERSION + 1]) + good[5:], KEY) == P.Drop.BAD_VERSION
+    assert _reason(good[:4] + bytes([1]) + good[5:], KEY) == P.Drop.BAD_VERSION  # version 1 (before issue 30's rules)
     assert _reason(good[:5] + bytes([9]) + good[6:], KEY) == P.Drop.BAD_KIND
     assert _reason(good[:12] + struct.pack("<I", 17) + good[16:], KEY) == P.Drop.BAD_LENGTH
     assert _reason(plain, KEY) == P.Drop.AUTH_MISSING
@@ -225,12 +226,13 @@ def test_torque_is_clipped_to_the_limit():
 
 
 def test_watchdog_holds_then_zeroes_and_latches():
-    sup = SafetySupervisor(SafetyLimits(watchdog_periods=3))
-    sup.arm()
-    sup.torque((2.0, 1.0))
-    assert sup.torque(None) == ((2.0, 1.0), True, False)
-    assert sup.torque(None) == ((2.0, 1.0), True, False)
-    assert sup.torque(None)[0] == (0.0, 0.0)  # the third period without a command
+    sup = SafetySupervisor(SafetyLimits(watchdog_periods=3), dt=1e-3)
+    ms = 1_000_000
+    sup.arm(0)
+    sup.torque((2.0, 1.0), 900_000)  # periods of 1 ms, each torque formed at its deadline
+    assert sup.torque(None, 1 * ms + 900_000) == ((2.0, 1.0), True, False)
+    assert sup.torque(None, 2 * ms + 900_000) == ((2.0, 1.0), True, False)
+    assert sup.torque(None, 3 * ms + 900_000)[0] == (0.0, 0.0)  # the third period without a command: 3 ms
     assert sup.state == P.State.FAULT and sup.fault == P.Fault.WATCHDOG
     assert sup.torque((1.0, 1.0))[0] == (0.0, 0.0)  # latched: a new command does not move the arm
     assert sup.arm() == P.Result.REFUSED

@@ -26,6 +26,8 @@ from dahl_gym.hardware.proxy import FaultProxy
 from dahl_gym.runner import run_trial
 from dahl_gym.trajectory import desired_acceleration, desired_velocity
 
+#: A loaded CI machine is no real-time host: a watchdog of 1 s and no miss-ratio limit there.
+LENIENT = ("--watchdog", "1000", "--miss-ratio-limit", "off")
 PATIENT = ("--lockstep-timeout", "30")  # lockstep's watchdog: generous, a loaded machine may pause the client
 KEY_HEX = "00112233445566778899aabbccddeeff0123456789abcdef0123456789abcdef"
 
@@ -43,7 +45,7 @@ def lockstep(tmp_path_factory):
 def realtime(tmp_path_factory):
     """A real-time emulator with a watchdog of 1 s: robust on a loaded machine."""
     logs = tmp_path_factory.mktemp("realtime-logs")
-    with ServerProcess(["--log-dir", str(logs), "--watchdog", "1000"]) as server:
+    with ServerProcess(["--log-dir", str(logs), *LENIENT]) as server:
         server.log_dir = logs
         yield server
     assert server.returncode == 0, server.stderr
@@ -217,7 +219,7 @@ def test_garbage_replays_and_forgeries_are_dropped_and_counted(lockstep):
         P.encode(P.Kind.COMMAND, session ^ 1, m1.seq, P.CommandBody((9.0, 9.0))),  # wrong session
         good,  # replayed (seq m0, already taken)
         P.encode(P.Kind.COMMAND, session, m1.seq + 5, P.CommandBody((9.0, 9.0))),  # a command for the future
-        P.encode(P.Kind.CONTROL, session, 1, P.ControlBody(P.Op.ESTOP)),  # replayed control seq
+        P.encode(P.Kind.CONTROL, session, 1, P.ControlBody(P.Op.DISARM)),  # replayed control seq (an ESTOP would act)
         P.encode(P.Kind.MEASUREMENT, session, 1, m0.body),  # a kind the server never takes
     ]
     for data in bad:
@@ -328,7 +330,7 @@ while True:
 
 def test_killed_client_zero_torque_within_watchdog_and_latched_fault(tmp_path):
     watchdog = 50
-    with ServerProcess(["--watchdog", str(watchdog), "--log-dir", str(tmp_path)]) as server:
+    with ServerProcess(["--watchdog", str(watchdog), "--miss-ratio-limit", "off", "--log-dir", str(tmp_path)]) as server:
         client = subprocess.Popen([sys.executable, "-c", KILLABLE_CLIENT, server.uri], stdout=subprocess.PIPE, text=True)
         try:
             assert client.stdout.readline().strip() == "running"
@@ -357,7 +359,7 @@ def test_killed_client_zero_torque_within_watchdog_and_latched_fault(tmp_path):
 
 
 def test_sigterm_while_armed_stops_at_zero_torque(tmp_path):
-    server = ServerProcess(["--watchdog", "1000", "--log-dir", str(tmp_path)]).start()
+    server = ServerProcess([*LENIENT, "--log-dir", str(tmp_path)]).start()
     try:
         arm = UdpArm(server.uri, timeout=20)
         m = arm.reset()

@@ -36,6 +36,13 @@ KEY_FILE_ENV = "DAHL_GYM_KEY_FILE"
 RESEND_INTERVAL = 0.05  # s: lockstep re-sends an unanswered command this often
 
 
+def fault_message(uri: str, fault: int) -> str:
+    """The client's words for a latched fault: what happened and, where it matters, what to do."""
+    name = P.Fault(fault).name
+    advice = P.FAULT_ADVICE.get(P.Fault(fault))
+    return f"{uri}: the arm side latched fault {name}" + (f": {advice}" if advice else "; torque is zero")
+
+
 class UdpArm(Arm):
     """A session with the arm-side server at ``uri`` (``udp://HOST:PORT``): one arm.
 
@@ -169,7 +176,7 @@ class UdpArm(Arm):
             gc.enable()
             if notice.fault == P.Fault.SHUTDOWN:
                 raise ArmFault(notice.fault, f"{self.uri}: the server shut down (shutdown notice); torque is zero")
-            raise ArmFault(notice.fault)
+            raise ArmFault(notice.fault, fault_message(self.uri, notice.fault))
 
     # --- controls ------------------------------------------------------------------------
     def _hello(self) -> None:
@@ -261,7 +268,9 @@ class UdpArm(Arm):
         reply = self._request(P.Op.ARM, flags, int(seed or 0), q, int(periods or 0))
         if reply.result != P.Result.OK:
             state, fault = P.State(reply.state).name, P.Fault(reply.fault).name
-            raise ArmError(f"the arm side refused ARM (state {state}, fault {fault}); clear_fault() re-arms after a fault")
+            advice = P.FAULT_ADVICE.get(P.Fault(reply.fault))
+            raise ArmError(f"the arm side refused ARM (state {state}, fault {fault}); clear_fault() re-arms after a fault"
+                           + (f"; {advice}" if advice else ""))  # fmt: skip
         self._armed = True
         gc.freeze()  # the objects alive now are never scanned while armed
         gc.disable()  # no collector pauses inside the episode (the server does the same); on again at disarm

@@ -26,6 +26,20 @@ def _floats(text: str, count: int, what: str) -> tuple[float, ...]:
     return values
 
 
+def _optional(parse):
+    """An argparse type: ``off`` (None) or what ``parse`` makes of the text."""
+
+    def parse_or_off(text: str):
+        if text.strip().lower() in ("off", "none"):
+            return None
+        try:
+            return parse(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number or 'off', got {text!r}") from None
+
+    return parse_or_off
+
+
 def add_serve_arguments(p: argparse.ArgumentParser) -> None:
     from .safety import SafetyLimits
 
@@ -47,6 +61,11 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--watchdog", type=int, default=d.watchdog_periods, metavar="N",
                    help=f"periods without a valid command before zero torque and a latched fault (default {d.watchdog_periods})")  # fmt: skip
     p.add_argument("--lockstep-timeout", type=float, default=d.lockstep_timeout, metavar="S", help="the watchdog in lockstep mode, s of wall time (default 2)")
+    p.add_argument("--torque-rate-limit", type=_optional(lambda s: _floats(s, 2, "--torque-rate-limit")), default=None, metavar="R1,R2|off",
+                   help="largest change of the torque per joint, Nm/s (default off; e.g. 2000,500: 2 Nm per ms on joint 1)")  # fmt: skip
+    p.add_argument("--miss-ratio-limit", type=_optional(float), default=d.miss_ratio_limit, metavar="RATIO|off",
+                   help=f"latch a fault when more than RATIO of the last --miss-window periods had no fresh command (default {d.miss_ratio_limit:g})")  # fmt: skip
+    p.add_argument("--miss-window", type=int, default=d.miss_window, metavar="N", help=f"periods of the miss-ratio limit (default {d.miss_window})")
     p.add_argument("--log-dir", default=None, metavar="DIR", help="write each episode as DIR/episode-NNNN.csv (replayable by simulate)")
     p.add_argument("--seed", type=int, default=0, help="the emulator's rig seed when a client gives none (default 0)")
     p.add_argument("--rt-priority", type=int, default=None, metavar="P", help="run the loop at SCHED_FIFO priority P (needs the privilege)")
@@ -68,6 +87,7 @@ def serve(args: argparse.Namespace, input_error: type[Exception]) -> int:
         limits = SafetyLimits(
             torque_limit=args.torque_limit, velocity_limit=args.velocity_limit, joint_range=((j[0], j[1]), (j[2], j[3])),
             watchdog_periods=args.watchdog, lockstep_timeout=args.lockstep_timeout,
+            torque_rate_limit=args.torque_rate_limit, miss_ratio_limit=args.miss_ratio_limit, miss_window=args.miss_window,
         )  # fmt: skip
         driver = load_driver(args.driver, scenario=args.scenario, seed=args.seed, rig=getattr(args, "rig", None))
         rig_limit = getattr(getattr(driver, "rig", None), "torque_limit", None)

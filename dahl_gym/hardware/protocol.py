@@ -36,7 +36,7 @@ from enum import IntEnum
 from typing import NamedTuple, Union
 
 MAGIC = b"DAHL"
-VERSION = 1
+VERSION = 2
 HEADER = struct.Struct("<4sBBHIIQq")
 HEADER_SIZE = HEADER.size  # 32
 MAC_SIZE = 32  # HMAC-SHA256
@@ -84,6 +84,19 @@ class Fault(IntEnum):
     DRIVER = 5  # the driver raised an error
     SHUTDOWN = 6  # the server stopped while armed (a stop signal, an exception, sys.exit)
     NONFINITE = 7  # NaN or inf from the driver, or a non-finite torque on its way to it
+    MISS_RATIO = 8  # too many of the last periods without a fresh command (SafetyLimits.miss_ratio_limit)
+    DISABLE_FAILED = 9  # the driver's disable failed: the motors may still be energized
+
+
+#: What an operator does about a fault, in the client's error and on the server's terminal.
+FAULT_ADVICE = {
+    Fault.DRIVER: "the arm side's driver failed (a read, write or enable: a CAN bus or motor problem); "
+                  "the motors were disabled; check the cable and the motors' power, then clear_fault() and reset()",
+    Fault.DISABLE_FAILED: "the arm side could not disable the motors (no answer: the bus or the motors' power is lost): "
+                          "THE MOTORS MAY STILL BE ENERGIZED; cut the amplifier power (the hardware e-stop) before "
+                          "going near the arm, then check the CAN cable and the motors",
+    Fault.MISS_RATIO: "the client missed most deadlines (too slow for the period, or the machine is overloaded)",
+}
 
 
 class Result(IntEnum):

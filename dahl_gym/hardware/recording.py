@@ -12,7 +12,8 @@ in ``calls`` when no file is named. One line::
 ``DAHL_GYM_INJECT`` (comma-separated ``what=N``) makes the N-th call of a kind misbehave:
 ``write_raise`` (a RuntimeError), ``write_exit`` (``sys.exit`` from inside the driver),
 ``write_interrupt`` (KeyboardInterrupt), ``read_raise``, ``applied_nan`` (write reports a
-NaN applied torque), ``read_nan`` (a NaN angle). Only writes while enabled count for the
+NaN applied torque), ``read_nan`` (a NaN angle), ``disable_raise`` (the N-th disable raises:
+a bus that is gone). Only writes while enabled count for the
 ``write_*`` and ``applied_nan`` kinds. :func:`read_record` parses a record file back.
 """
 
@@ -29,7 +30,7 @@ from .drivers import EmulatorDriver, Pair, Reading
 RECORD_ENV = "DAHL_GYM_RECORD"
 INJECT_ENV = "DAHL_GYM_INJECT"
 SCENARIO_ENV = "DAHL_GYM_RECORD_SCENARIO"
-INJECTIONS = ("write_raise", "write_exit", "write_interrupt", "read_raise", "applied_nan", "read_nan")
+INJECTIONS = ("write_raise", "write_exit", "write_interrupt", "read_raise", "applied_nan", "read_nan", "disable_raise")
 
 
 class Call(NamedTuple):
@@ -58,7 +59,7 @@ class RecordingDriver(EmulatorDriver):
         self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600) if path else None
         spec = os.environ.get(INJECT_ENV, "") if inject is None else inject
         self.inject = parse_injections(spec) if isinstance(spec, str) else dict(spec)
-        self._counts = dict.fromkeys(("write", "read"), 0)
+        self._counts = dict.fromkeys(("write", "read", "disable"), 0)
         self._recording = False  # the emulator's construction calls reset/apply: not driver calls
         super().__init__(scenario or os.environ.get(SCENARIO_ENV, "paper"), **kwargs)
         self._recording = True
@@ -81,6 +82,9 @@ class RecordingDriver(EmulatorDriver):
 
     def disable(self) -> None:
         self._note("disable")
+        self._counts["disable"] += 1
+        if self.inject.get("disable_raise") == self._counts["disable"]:
+            raise RuntimeError(f"injected: disable {self._counts['disable']} fails (no answer from the motors)")
         super().disable()
 
     def reset(self, q0: Pair | None = None, seed: int | None = None) -> None:

@@ -29,6 +29,7 @@ writes zero torque and disables the driver.
 
 from __future__ import annotations
 
+import collections
 import errno
 import gc
 import math
@@ -280,7 +281,8 @@ class ArmServer:
         self.mode = P.Mode.REALTIME if mode == "realtime" else P.Mode.LOCKSTEP
         self.key = key or None
         self.limits = limits
-        self.safety = SafetySupervisor(limits)
+        watchdog = limits.watchdog_periods * dt if mode == "realtime" else limits.lockstep_timeout
+        self.safety = SafetySupervisor(limits, watchdog=watchdog, dt=dt)
         self.dt = float(dt)
         self.dt_ns = int(round(dt * 1e9))
         self.guard_ns = int(round(deadline_guard * 1e9))
@@ -312,6 +314,7 @@ class ArmServer:
         self.peer = None
         self.session = 0
         self._controls = P.SequenceGuard(P.CONTROL_SEQ_WINDOW)
+        self._estops_taken: collections.deque[int] = collections.deque(maxlen=16)  # seqs of the ESTOPs acted on
         self._hello_nonce = -1
         self._last_reply: tuple[int, int, P.Result] = (0, 0, P.Result.OK)
         self._status_seq = 0
@@ -401,11 +404,18 @@ class ArmServer:
             return ZERO
         return applied
 
-    def _safe_disable(self) -> None:
+    def _safe_disable(self) -> bool:
+        """Disable the driver; if that fails the motors may still be energized: the latched
+        fault becomes DISABLE_FAILED (the client is told) and the terminal says what to do."""
         try:
             self.driver.disable()
+            return True
         except BaseException as exc:  # noqa: BLE001 - even sys.exit from a driver must not skip the rest
-            self._log(f"driver disable raised {exc!r}")
+            self._note("disable-failed", f"driver disable raised {exc!r}")
+            self._note("disable-failed", f"ACTION NEEDED: {P.FAULT_ADVICE[P.Fault.DISABLE_FAILED]}")
+            if self.safety.fault != P.Fault.DISABLE_FAILED:
+                self.safety.escalate(P.Fault.DISABLE_FAILED, f"driver disable failed: {exc}")
+            return False
 
     def _fault(self, fault: P.Fault, detail: str = "") -> None:
         """Latch a fault: zero torque from now on, driver disabled, the client told (once)."""
@@ -418,7 +428,9 @@ class ArmServer:
     def _after_fault(self, reply: tuple[int, int] | None = None) -> None:
         self._safe_disable()
         self._accepting = False
-        self._log(f"fault {self.safety.fault.name}: {self.safety.fault_detail}")
+        fault = self.safety.fault
+        advice = P.FAULT_ADVICE.get(fault)
+        self._log(f"fault {fault.name}: {self.safety.fault_detail}" + (f" -- {advice}" if advice else ""))
         self._end_episode()
         self._send_status(*(reply or (0, 0)), P.Result.OK)
 
@@ -633,6 +645,7 @@ class ArmServer:
                 self._open_session_socket(addr)
             self.peer, self._hello_nonce = addr, packet.seq
             self._controls = P.SequenceGuard(P.CONTROL_SEQ_WINDOW)
+            self._estops_taken.clear()
             self._note("session", f"session {self.session:08x} with {addr[0]}:{addr[1]}")
             return self._send_status(packet.seq, body.op, P.Result.OK)
         if addr != self.peer:
@@ -642,10 +655,11 @@ class ArmServer:
         reason = self._controls.check(packet.seq)
         if reason is not None:
             resent = reason == P.Drop.REPLAYED and self._last_reply[0] == packet.seq  # our answer was lost
-            if body.op == P.Op.ESTOP:  # an e-stop acts whatever its seq (the session and the key are checked)
-                if not resent:
-                    self._note("suspicious", f"ESTOP with seq {packet.seq} ({reason.name.lower()}; newest control taken "
-                                             f"{self._controls.last}): acted on (a client bug or a forgery?)")  # fmt: skip
+            if body.op == P.Op.ESTOP and packet.seq not in self._estops_taken:
+                # an e-stop acts whatever its seq (its session, sender and tag are checked); only a
+                # copy of one already acted on is not (a re-send arriving after a CLEAR_FAULT)
+                self._note("suspicious", f"ESTOP with seq {packet.seq} ({reason.name.lower()}; newest control taken "
+                                         f"{self._controls.last}): acted on (a client bug or a forgery?)")  # fmt: skip
                 return self._control(body, packet.seq)
             self._drop(reason)
             if self._controls.too_far_ahead(packet.seq):
@@ -692,7 +706,7 @@ class ArmServer:
                 return self._send_status(seq, op, P.Result.REFUSED)
             gc.collect()  # now, not in the middle of the episode (automatic GC is off while armed)
             gc.freeze()  # what survives is never scanned again while armed (a late manual collect stays cheap)
-            safety.arm()
+            safety.arm(now_ns())
             self._begin_episode()
             self._episode_periods = body.periods if body.flags & P.CTRL_PERIODS else 0
             self._reanchor = True  # the reset took time: the episode's clock starts at the next tick
@@ -709,13 +723,19 @@ class ArmServer:
                 return
             return self._send_status(seq, op, P.Result.OK)
         if op == P.Op.ESTOP:
+            self._estops_taken.append(seq)
             if safety.state == P.State.FAULT:  # already at zero torque; the first fault stays latched
                 return self._send_status(seq, op, P.Result.OK)
             safety.trip(P.Fault.ESTOP, "e-stop command")
             return self._after_fault(reply=(seq, op))
         if op == P.Op.CLEAR_FAULT:
-            if safety.state == P.State.FAULT and safety.fault == P.Fault.DRIVER:
-                self._restore_driver()  # the driver's own state may be what failed: start it afresh
+            if safety.state == P.State.FAULT and safety.fault in (P.Fault.DRIVER, P.Fault.DISABLE_FAILED):
+                # the driver's own state may be what failed: start it afresh, and clear only if
+                # that works: a real driver's reset is a status round every motor must answer
+                # (a fresh reading of each), so an unplugged arm is not cleared on a stale one
+                if not self._restore_driver() or not self._safe_disable():
+                    self._note("refused", f"CLEAR_FAULT refused: the driver did not answer ({safety.fault.name} stays latched)")
+                    return self._send_status(seq, op, P.Result.REFUSED)
             reading = self._read() if safety.state == P.State.FAULT else None
             if safety.state == P.State.FAULT and reading is None:  # the read faulted again
                 return self._send_status(seq, op, P.Result.REFUSED)
@@ -751,12 +771,15 @@ class ArmServer:
             return f"periods {body.periods} outside [1, 2**32)"
         return None
 
-    def _restore_driver(self) -> None:
-        """After a refused reset or a failed read: the driver's default episode (best effort)."""
+    def _restore_driver(self) -> bool:
+        """After a refused reset or a failed read: the driver's default episode (best effort);
+        False if the driver refused (a real driver's reset reads every motor: none answered)."""
         try:
             self.driver.reset()
         except Exception as exc:  # noqa: BLE001
-            self._log(f"driver reset to its default failed: {exc!r}")
+            self._note("refused", f"driver reset to its default failed: {exc!r}")
+            return False
+        return True
 
     # --- episodes -------------------------------------------------------------------
     def _begin_episode(self) -> None:
@@ -856,6 +879,8 @@ class ArmServer:
             true_qdot=reading.true_qdot if truth else ZERO,
         )  # fmt: skip
         packet = P.encode(P.Kind.MEASUREMENT, self.session, self._meas_seq, body, self.key)
+        if self._sample == 0:
+            self.safety.restart_watchdog(now_ns())  # the watchdog runs from the episode's first measurement
         self._pending_packet = packet
         self._pending_sent_ns = now_ns()
         self._command = None
@@ -872,7 +897,7 @@ class ArmServer:
         if self.safety.state == P.State.ARMED and not self.safety.check_reading(reading):
             torque, held, limited = ZERO, False, False
         else:
-            torque, held, limited = self.safety.torque(command)
+            torque, held, limited = self.safety.torque(command, now_ns(), count_miss=self.mode == P.Mode.REALTIME)
         faulted = self.safety.state == P.State.FAULT
         applied = self._write(torque)
         flags = (LOG_FLAG_HELD if held else 0) | (LOG_FLAG_LIMITED if limited else 0) | (LOG_FLAG_FAULT if faulted else 0)
@@ -889,6 +914,9 @@ class ArmServer:
     def _wait_until(self, deadline_ns: int) -> None:
         """Handle packets until ``spin`` before the deadline, then busy-wait to it (armed only)."""
         spin = self.spin_ns if self.safety.state == P.State.ARMED else 0
+        remaining = deadline_ns - now_ns() - spin
+        if remaining <= 0 and not self._stop:  # a late loop (a driver slower than the period) still reads what is queued
+            self._poll(0)
         while not self._stop:
             remaining = deadline_ns - now_ns() - spin
             if remaining <= 0:
@@ -915,6 +943,9 @@ class ArmServer:
             if armed and prev_tick is not None and self._sample > 0:
                 self._episode.stats.add_period(tick - prev_tick)
             prev_tick = tick
+            if armed and self._stall_expired(tick):
+                next_tick += dt
+                continue
             reading = self._read()
             if not armed or reading is None:
                 self._write(ZERO)  # disarmed or faulted: the amplifiers hold zero (the emulator coasts)
@@ -950,6 +981,17 @@ class ArmServer:
             if self._session_sock is not None:
                 self._drain_foreign(FOREIGN_BATCH)  # the torque is written: now the shared socket, bounded
             next_tick += dt
+
+    def _stall_expired(self, tick: int) -> bool:
+        """The loop did not run for longer than the watchdog (SIGSTOP, a frozen host): the
+        amplifiers held the last torque all that time. Zero first, then the latched fault."""
+        stall = self.safety.stalled_ns(tick)
+        if not stall:
+            return False
+        self._write(ZERO)  # still armed: the zero reaches the driver before anything else
+        self._fault(P.Fault.WATCHDOG, f"the server did not run for {stall / 1e6:.1f} ms, longer than the watchdog "
+                                      f"({self.safety.watchdog_ns / 1e6:g} ms): a stall is an expiry")  # fmt: skip
+        return True
 
     def _run_lockstep(self) -> None:
         safety, timeout_ns = self.safety, int(self.limits.lockstep_timeout * 1e9)
