@@ -179,7 +179,8 @@ class MitCanDriver(Driver):
         if rig.emulate is not None:
             from .mit_emulator import EmulatedMitMotors
 
-            self.emulator = EmulatedMitMotors(rig, scenario=rig.emulate.get("scenario", "paper"), seed=seed)
+            self.emulator = EmulatedMitMotors(rig, scenario=rig.emulate.get("scenario", "paper"), seed=seed,
+                                              can_timeout=rig.emulate.get("can_timeout"))  # fmt: skip
             self.emulator.start()
             self.supports_lockstep = True
         self._messages = tuple(can.Message(arbitration_id=i, data=bytes(8), is_extended_id=False) for i in self.ids)

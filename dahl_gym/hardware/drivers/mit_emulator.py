@@ -15,6 +15,14 @@ Fault injection, per joint (index 0, 1), set from a test or a benchmark: ``drop[
 replies to drop, ``delay[j]`` s before replying (late), ``wrong_id[j]`` (reply under
 another id), ``error[j]`` (an 8-byte reply with this error code), ``reverse`` (joint 2
 replies first), ``unplugged`` (nothing is received or answered: a pulled cable).
+
+CAN timeout, as Ben Katz's mini-cheetah firmware has it (``bgkatz/motorcontrol``,
+``Core/Src/fsm.c``: in motor mode, ``if (CAN_TIMEOUT > 0 && controller.timeout >
+CAN_TIMEOUT) zero_commands(...)``; the counter restarts with every command frame; the
+setup menu's ``t``, in commutation cycles, 0 = none): ``can_timeout`` s (None: none, the
+firmware's 0). A motor in motor mode that receives no command for longer than that zeroes
+its command (``timed_out[j]``, counted in ``timeouts[j]``; the torque it applies and reports
+is zero) and stays in motor mode: the next command frame is applied again.
 """
 
 from __future__ import annotations
@@ -32,7 +40,8 @@ from .rigfile import RigConfig
 class EmulatedMitMotors(EmulatedPlant):
     """The two motors of ``rig`` answering on its virtual bus (see the module docstring)."""
 
-    def __init__(self, rig: RigConfig, scenario="paper", seed: int = 0, temperature: int | None = None) -> None:
+    def __init__(self, rig: RigConfig, scenario="paper", seed: int = 0, temperature: int | None = None,
+                 can_timeout: float | None = None) -> None:  # fmt: skip
         can = require_can()
         from ...rig import Rig
         from ...scenarios import get_scenario
@@ -55,6 +64,12 @@ class EmulatedMitMotors(EmulatedPlant):
         self.reverse = False
         self.unplugged = False
         self.motor_mode = [False, False]
+        if can_timeout is not None and not (can_timeout > 0 and can_timeout < float("inf")):
+            raise ValueError(f"can_timeout must be > 0 s (or None: none), got {can_timeout!r}")
+        self.can_timeout = can_timeout
+        self.timed_out = [False, False]
+        self.timeouts = [0, 0]
+        self._last_frame = [0.0, 0.0]  # monotonic time of each motor's last command frame (or motor-mode entry), s
         self.zero = [0.0, 0.0]  # motor-side offsets set by SET_ZERO, rad
         self.commands_received = [0, 0]
         self.periods = 0
@@ -96,12 +111,25 @@ class EmulatedMitMotors(EmulatedPlant):
         self.stop()
 
     def _serve(self) -> None:
+        poll = 0.05 if self.can_timeout is None else min(0.05, self.can_timeout / 4)
         while not self._stop.is_set():
-            msg = self.bus.recv(0.05)
-            if msg is None or self.unplugged:
-                continue
+            msg = self.bus.recv(poll)
             with self._lock:
-                self._handle(msg)
+                if msg is not None and not self.unplugged:
+                    self._handle(msg)
+                self._check_timeout(time.monotonic())
+
+    def _check_timeout(self, now: float) -> None:
+        """The firmware's CAN timeout: a motor in motor mode without a command frame for
+        longer than ``can_timeout`` zeroes its command (and stays in motor mode)."""
+        if self.can_timeout is None:
+            return
+        for j in (0, 1):
+            if self.motor_mode[j] and not self.timed_out[j] and now - self._last_frame[j] > self.can_timeout:
+                self.timed_out[j] = True
+                self.timeouts[j] += 1
+                self.motor_torque[j] = 0.0
+                self.last_torque[0, j] = 0.0
 
     def _reply(self, j: int, motor_torque: float = 0.0) -> None:
         if self.drop[j] > 0:
@@ -124,6 +152,7 @@ class EmulatedMitMotors(EmulatedPlant):
         if data in (ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, SET_ZERO):
             if data == ENTER_MOTOR_MODE:
                 self.motor_mode[j] = True
+                self._last_frame[j], self.timed_out[j] = time.monotonic(), False
             elif data == EXIT_MOTOR_MODE:
                 self.motor_mode[j] = False
             elif not self.motor_mode[j]:
@@ -131,6 +160,7 @@ class EmulatedMitMotors(EmulatedPlant):
             self._reply(j)
             return
         self.commands_received[j] += 1
+        self._last_frame[j], self.timed_out[j] = time.monotonic(), False
         self._pending[j] = unpack_command(self.joints[j].model, data)
         if self._pending[0] is None or self._pending[1] is None:
             return

@@ -64,7 +64,9 @@ class MoteusDriver(Driver):
         if rig.emulate is not None:
             from .moteus_emulator import EmulatedMoteus
 
-            self.emulator = EmulatedMoteus(rig, scenario=rig.emulate.get("scenario", "paper"), seed=seed).start()
+            self.emulator = EmulatedMoteus(rig, scenario=rig.emulate.get("scenario", "paper"), seed=seed,
+                                           watchdog=bool(rig.emulate.get("watchdog", False)),
+                                           default_timeout=rig.emulate.get("default_timeout_s", 0.1)).start()  # fmt: skip
             self.supports_lockstep = True
         if transport is None:
             try:

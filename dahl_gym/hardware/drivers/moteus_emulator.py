@@ -12,6 +12,14 @@ command of the round; both then reply with the state after it.
 
 Fault injection per joint (0, 1): ``drop[j]`` replies to drop, ``fault[j]`` a fault code
 (the board then replies in mode FAULT), ``unplugged``.
+
+The boards' watchdog, as moteus documents it (``docs/reference/configuration.md``,
+``servo.default_timeout_s``; ``docs/protocol/registers.md``, register 0x027 "Watchdog
+timeout": 0 uses the default, NaN none), on with ``watchdog=True`` (a lockstep rehearsal
+pauses between commands as long as the client likes, so it is off by default): a position-mode board that receives no command
+within the command's timeout (``default_timeout`` s, 0.1 as the firmware's default, when
+the command gives 0 or none) enters mode 11 TIMEOUT: zero torque here (``servo.timeout_mode``
+0, "stopped"), latched until a stop command; a position command does not leave it.
 """
 
 from __future__ import annotations
@@ -27,6 +35,8 @@ from .rigfile import RigConfig
 
 MODE, POSITION, VELOCITY, TORQUE, FAULT = 0x000, 0x001, 0x002, 0x003, 0x00F
 COMMAND_POSITION, COMMAND_VELOCITY, COMMAND_FEEDFORWARD, COMMAND_KP, COMMAND_KD, COMMAND_MAX_TORQUE = 0x020, 0x021, 0x022, 0x023, 0x024, 0x025
+COMMAND_WATCHDOG = 0x027  # s; 0: servo.default_timeout_s, NaN: none
+MODE_POSITION, MODE_TIMEOUT = 10, 11
 TYPES = ("<b", "<h", "<i", "<f")
 INT_SCALES = {POSITION: (0.01, 0.0001, 0.00001), VELOCITY: (0.1, 0.00025, 0.00001), TORQUE: (0.5, 0.01, 0.001)}
 
@@ -73,7 +83,10 @@ def encode_response(values: dict[int, tuple[int, float]]) -> bytes:
 class EmulatedMoteus(EmulatedPlant):
     """Two moteus boards of ``rig`` on its virtual bus (see the module docstring)."""
 
-    def __init__(self, rig: RigConfig, scenario="paper", seed: int = 0) -> None:
+    def __init__(self, rig: RigConfig, scenario="paper", seed: int = 0, watchdog: bool = False,
+                 default_timeout: float | None = 0.1) -> None:  # fmt: skip
+        import time
+
         import can
         from moteus.protocol import parse_registers
 
@@ -93,6 +106,11 @@ class EmulatedMoteus(EmulatedPlant):
         self.fault = [0, 0]
         self.unplugged = False
         self.mode = [0, 0]
+        self._clock = time.monotonic
+        self.watchdog = bool(watchdog)
+        self.default_timeout = default_timeout  # s: servo.default_timeout_s (None: nan, no watchdog)
+        self.timeouts = [0, 0]
+        self._watchdog_deadline: list[float | None] = [None, None]  # monotonic s at which board j times out
         self.periods = 0
         self.last_torque = np.zeros((1, 2))
         self._pending: list[tuple | None] = [None, None]
@@ -117,11 +135,30 @@ class EmulatedMoteus(EmulatedPlant):
 
     def _serve(self) -> None:
         while not self._stop.is_set():
-            msg = self.bus.recv(0.05)
-            if msg is None or self.unplugged:
-                continue
+            msg = self.bus.recv(0.005 if self.watchdog else 0.05)
             with self._lock:
-                self._handle(msg)
+                if msg is not None and not self.unplugged:
+                    self._handle(msg)
+                self._check_watchdog(self._clock())
+
+    def _check_watchdog(self, now: float) -> None:
+        """A position-mode board past its command's timeout enters mode TIMEOUT (zero torque)."""
+        for j in (0, 1):
+            deadline = self._watchdog_deadline[j]
+            if self.mode[j] == MODE_POSITION and deadline is not None and now > deadline:
+                self.mode[j] = MODE_TIMEOUT
+                self.timeouts[j] += 1
+                self.last_torque[0, j] = 0.0
+                self._watchdog_deadline[j] = None
+
+    def _arm_watchdog(self, j: int, command) -> None:
+        if not self.watchdog:
+            return
+        timeout = command.get(COMMAND_WATCHDOG, 0.0)
+        timeout = float(timeout) if timeout is not None else 0.0
+        if timeout == 0.0:
+            timeout = self.default_timeout if self.default_timeout is not None else math.nan
+        self._watchdog_deadline[j] = None if not math.isfinite(timeout) or timeout < 0 else self._clock() + timeout
 
     def _state(self, j: int) -> tuple[float, float]:
         """(position rev, velocity rev/s) of board j's output."""
@@ -151,7 +188,11 @@ class EmulatedMoteus(EmulatedPlant):
         command, query = parsed.command, parsed.query
         wants_reply = bool(msg.arbitration_id & 0x8000)
         if MODE in command:
-            self.mode[j] = int(command[MODE])
+            mode = int(command[MODE])
+            if not (self.mode[j] == MODE_TIMEOUT and mode == MODE_POSITION):  # TIMEOUT is left by a stop only
+                self.mode[j] = mode
+            if self.mode[j] == MODE_POSITION:
+                self._arm_watchdog(j, command)
         if self.mode[j] == 10 and COMMAND_FEEDFORWARD in command:  # position mode: a torque round
             self._pending[j] = (command, source, query if wants_reply else [])
             if self._pending[0] is None or self._pending[1] is None:

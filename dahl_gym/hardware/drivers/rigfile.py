@@ -22,6 +22,9 @@
         ...
     emulate:                         # optional: emulated motors on a virtual bus (rehearsal)
       scenario: paper
+      can_timeout: 0.005             # s, optional (MIT): the motors' CAN timeout; none by default
+      watchdog: true                 # optional (moteus): emulate the boards' watchdog (off by default)
+      default_timeout_s: 0.1         # s, optional (moteus): servo.default_timeout_s; null: none
 
 Joint angle ``q = direction * position / gear_ratio + zero_offset`` (rad), velocity
 ``qdot = direction * velocity / gear_ratio``, joint torque ``tau = direction * gear_ratio
