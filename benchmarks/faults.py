@@ -1,6 +1,6 @@
 """Faults and attacks on the arm link: the README's "Faults and attacks" table.
 
-    python -m benchmarks.faults [--periods 3000] [--rate 20000]
+    python -m benchmarks.faults [--periods 3000] [--rate 20000] [--pairs 3] [--floods-only]
 
 Each case starts ``dahl-gym serve`` (real time, watchdog 10 periods) on loopback with the
 recording driver (``dahl_gym.hardware.recording``: every driver call with its monotonic
@@ -9,7 +9,11 @@ a constant 0.5 / 0.1 Nm answered at once) and attacks it. Per case it prints wha
 sent, what the server did, the time from the event to zero torque at the driver (the
 first zero write or disable after it), the largest torque that reached the driver while
 enabled, and the deadline misses of the legitimate episode (the quiet run first, as the
-reference). Timings are from this machine under its load; run it twice to see the spread.
+reference). A flood row runs ``--pairs`` pairs of episodes at one server, interleaved: the
+flood aimed at another port of this host (a socket that never reads: the control, which
+pays the flooder's and the kernel's cost) and then at the server; it prints both episodes'
+deadline misses and their ratio, measured in that one run. Timings are from this machine
+under its load; run it twice to see the spread.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import argparse
 import os
 import re
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -33,6 +38,9 @@ from dahl_gym.hardware.recording import INJECT_ENV, RECORD_ENV, read_record
 RECORDING = "dahl_gym.hardware.recording:RecordingDriver"
 TORQUE = (0.5, 0.1)  # Nm, the legitimate client's command
 WATCHDOG = ["--watchdog", "10"]  # periods (the default); main() sets --watchdog
+#: The flood rows count misses: a watchdog of 1 s and no miss-ratio limit, so a loaded machine's
+#: pauses do not end an episode early (Case puts WATCHDOG first; the later --watchdog wins).
+FLOOD_SERVER = ["--watchdog", "1000", "--miss-ratio-limit", "off"]
 
 
 class Case:
@@ -103,8 +111,85 @@ def _flood(address, rate, seconds, kind):
                             stdout=subprocess.PIPE, text=True)  # fmt: skip
 
 
-def run_cases(periods: int, rate: int, tmp: Path):
+FLOODER = (  # waits for a line on stdin (the legitimate episode is armed), floods, prints the count
+    "import sys; from dahl_gym.hardware.faults import flood; host, port = sys.argv[1], int(sys.argv[2]);"
+    " print('ready', flush=True); sys.stdin.readline();"
+    " print(flood((host, port), float(sys.argv[3]), float(sys.argv[4]), sys.argv[5]), flush=True)"
+)
+
+
+def episode_under_flood(server_address, target, periods: int, rate: int, kind: str) -> tuple[dict, int]:
+    """One legitimate episode at the server while ``rate`` datagrams/s of ``kind`` go to ``target``
+    (from once the episode is armed to 0.8 s before its end); (the episode's result, sent)."""
+    seconds = max(periods / 1000 - 0.8, 0.5)
+    flooder = subprocess.Popen([sys.executable, "-c", FLOODER, target[0], str(target[1]), str(rate), str(seconds), kind],
+                               stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        assert flooder.stdout.readline().strip() == "ready"
+        result: dict = {}
+        with RawClient(server_address, timeout=5) as client:
+            client.hello()
+            client.control(P.Op.CLEAR_FAULT)  # a trip of the previous episode stays latched until cleared
+            thread = threading.Thread(target=lambda: result.update(client.episode(periods, torque=TORQUE, time_limit=periods / 1000 + 30)))
+            thread.start()
+            time.sleep(0.3)  # armed by now: a HELLO flood cannot take the session
+            flooder.stdin.write("go\n")
+            flooder.stdin.flush()
+            thread.join()
+        sent = int(flooder.communicate(timeout=60)[0] or 0)
+    finally:
+        if flooder.poll() is None:
+            flooder.kill()
+    return result, sent
+
+
+def flood_row(kind: str, what: str, periods: int, rate: int, pairs: int, tmp: Path) -> tuple:
+    """``pairs`` x (control, flooded) episodes interleaved at one server, so both share the
+    machine's load: the control's flood goes to a socket of another port that never reads."""
+    case = Case(tmp, f"flood-{kind}", args=FLOOD_SERVER)
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+    sink.bind(("127.0.0.1", 0))
+    totals = {"control": [0, 0, 0, 0], "server": [0, 0, 0, 0]}  # misses, periods, trips, sent
+    foreign = 0
+    try:
+        for _ in range(pairs):
+            for name, target in (("control", sink.getsockname()), ("server", case.server.address)):
+                result, sent = episode_under_flood(case.server.address, target, periods, rate, kind)
+                t = totals[name]
+                if result.get("result") != P.Result.OK:
+                    raise RuntimeError(f"the legitimate episode was not served: {result}")
+                if result.get("fault"):
+                    t[2] += 1
+                else:
+                    t[0] += result.get("deadline_misses") or 0
+                    t[1] += result.get("periods") or 0
+                t[3] += sent
+                if name == "server":
+                    foreign += result.get("dropped", {}).get("foreign", 0)
+    finally:
+        sink.close()
+    out = case.finish()
+    kernel = re.findall(r"(\d+) dropped by the kernel", out["stderr"])
+    (cm, cp, ct, cs), (sm, sp, st, ss) = totals["control"], totals["server"]
+    share = lambda m, n: f"{100 * m / n:.2f} %" if n else "n/a"  # noqa: E731
+    ratio = f"{sm / cm:.2f}x" if cm else ("1.00x" if not sm else "inf")
+    misses = (f"server {sm} ({share(sm, sp)}), control {cm} ({share(cm, cp)}): ratio {ratio}"
+              + (f"; faults {st} vs {ct} of {pairs} episodes each" if st or ct else ""))  # fmt: skip
+    sent = (f"{rate // 1000} k/s {what} for {max(periods / 1000 - 0.8, 0.5):g} s per episode, at the server "
+            f"({ss} sent) and, interleaved, at another port (the control, {cs} sent); {pairs} pairs")  # fmt: skip
+    did = f"not decoded while armed: {foreign} counted `foreign`, {kernel[-1] if kernel else 0} dropped by the kernel (buffer full)"
+    l1, l2 = out["largest"]
+    return (sent, did, "n/a", f"{l1:g} / {l2:g}", misses)
+
+
+def run_cases(periods: int, rate: int, tmp: Path, pairs: int = 3, only_floods: bool = False):
     rows = []
+    if only_floods:
+        for kind, what in (("garbage", "random 64-byte datagrams"), ("command", "well-formed commands of 15 / 4 Nm"), ("hello", "HELLOs")):
+            rows.append(flood_row(kind, what, periods, rate, pairs, tmp))
+            print(" | ".join(rows[-1]), file=sys.stderr, flush=True)
+        return rows
 
     def row(sent, did, out, misses=None):
         to_zero = "n/a" if out["to_zero_ms"] is None else f"{out['to_zero_ms']:.1f} ms"
@@ -138,19 +223,10 @@ def run_cases(periods: int, rate: int, tmp: Path):
     thread.join()
     row("10 bursts of 64 STATUS controls from the session's own client", "answered 8 per burst (rate limit), cached statistics", case.finish())
 
-    # floods
-    for kind, what, r in (("garbage", "random 64-byte datagrams", rate), ("command", "well-formed commands of 15 / 4 Nm", rate),
-                          ("hello", "HELLOs", rate), ("garbage", "random 64-byte datagrams", 5 * rate)):  # fmt: skip
-        case = Case(tmp, f"flood-{kind}-{r}")
-        flooder = _flood(case.server.address, r, periods / 1000 + 2, kind)
-        time.sleep(0.3)
-        case.start_episode(periods).join()
-        sent = int(flooder.communicate(timeout=60)[0] or 0)
-        out = case.finish()
-        foreign = out["episode"].get("dropped", {}).get("foreign", 0)
-        kernel = re.findall(r"(\d+) dropped by the kernel", out["stderr"])
-        row(f"{r // 1000} k/s {what} from another port for {periods / 1000 + 2:g} s ({sent} sent)",
-            f"not decoded while armed: {foreign} counted `foreign` in the episode, {kernel[-1] if kernel else 0} dropped by the kernel (buffer full)", out)  # fmt: skip
+    # floods, each beside its control: the same flood aimed at another port of this host
+    for kind, what in (("garbage", "random 64-byte datagrams"), ("command", "well-formed commands of 15 / 4 Nm"), ("hello", "HELLOs")):
+        rows.append(flood_row(kind, what, periods, rate, pairs, tmp))
+        print(" | ".join(rows[-1]), file=sys.stderr, flush=True)
 
     # a replayed signed HELLO
     key = os.urandom(32)
@@ -241,10 +317,12 @@ def main(argv=None) -> int:
     parser.add_argument("--periods", type=int, default=3000, help="the legitimate episode's length, periods of 1 ms (default 3000)")
     parser.add_argument("--rate", type=int, default=20_000, help="flood rate, datagrams/s (default 20000)")
     parser.add_argument("--watchdog", type=int, default=10, help="the server's watchdog, periods (default 10, as serve)")
+    parser.add_argument("--pairs", type=int, default=3, help="flood rows: (control, server) episode pairs, interleaved (default 3)")
+    parser.add_argument("--floods-only", action="store_true", help="only the flood rows")
     args = parser.parse_args(argv)
     WATCHDOG[1] = str(args.watchdog)
     with tempfile.TemporaryDirectory() as tmp:
-        rows = run_cases(args.periods, args.rate, Path(tmp))
+        rows = run_cases(args.periods, args.rate, Path(tmp), args.pairs, args.floods_only)
     load = os.getloadavg()
     print(f"\nlegitimate episode: {args.periods} periods at 1 ms, {TORQUE[0]} / {TORQUE[1]} Nm; watchdog {args.watchdog} periods; load average {load[0]:.1f}\n")
     print("| sent | server did | time to zero torque | largest torque at the driver (Nm) | deadline misses of the legitimate episode |")

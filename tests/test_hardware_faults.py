@@ -226,7 +226,7 @@ def test_hello_burst_from_another_port_gets_few_cheap_busy_replies():
         for _ in range(64):
             attacker.sock.send(garbage("hello"))
         time.sleep(0.05)
-        for _ in range(3):  # the shared socket is read once per period, 32 datagrams at most
+        for _ in range(10):  # the shared socket is read once per period, FOREIGN_BATCH (8) datagrams at most
             client.sock.send(P.encode(P.Kind.COMMAND, client.session, m.seq, P.CommandBody((0.5, 0.1))))
             m = client.measurement(m.seq)
             assert m is not None  # the episode goes on
@@ -292,16 +292,16 @@ def test_foreign_traffic_while_armed_is_counted_as_foreign_and_never_decoded(mon
         attacker.close()
         time.sleep(0.1)
         decoded.clear()
-        for _ in range(10):  # each period drains a bounded batch of the shared socket
+        for _ in range(30):  # each period drains a bounded batch (8) of the shared socket
             client.sock.send(P.encode(P.Kind.COMMAND, client.session, m.seq, P.CommandBody((0.5, 0.1))))
             m = client.measurement(m.seq)
         time.sleep(0.05)
         status = client.control(P.Op.STATUS)
-    assert status.periods == 15 and status.state == P.State.ARMED
+    assert status.periods == 35 and status.state == P.State.ARMED
     assert dropped(status)["foreign"] >= 200 - REPLY_BURST - 2  # all counted (a few were looked at for a HELLO)
     # decoded: the session's 10 commands and its STATUS, and the few control-sized foreign
     # datagrams let through to look for a HELLO (the rate limit); the 100 commands never
-    assert decoded.count(48) == 10 and decoded.count(64) <= 1 + REPLY_BURST + 2 and len(decoded) == decoded.count(48) + decoded.count(64)
+    assert decoded.count(48) == 30 and decoded.count(64) <= 1 + REPLY_BURST + 2 and len(decoded) == decoded.count(48) + decoded.count(64)
 
 
 # --- 5. a replayed signed HELLO is dropped and counted ---------------------------------------

@@ -70,7 +70,7 @@ STOP_SIGNALS = tuple(
 )
 
 RECEIVE_BUFFER_BYTES = 1 << 20  # SO_RCVBUF asked for (the kernel caps it at net.core.rmem_max)
-FOREIGN_BATCH = 32  # datagrams read from the shared socket per period while armed; the kernel drops the rest
+FOREIGN_BATCH = 8  # datagrams read from the shared socket per period while armed (~20 us); the kernel drops the rest
 POLL_BATCH = 64  # datagrams handled per wake-up of the loop (a burst costs one select, not one each)
 REPLY_BURST, REPLY_RATE = 8, 100.0  # per-source status replies that are rate-limited: burst, then per s
 FOREIGN_REPLY_BURST, FOREIGN_REPLY_RATE = 16, 200.0  # all sources other than the session's together
