@@ -216,10 +216,13 @@ def run_cases(periods: int, rate: int, tmp: Path, pairs: int = 3, only_floods: b
 
     case = Case(tmp, "status-burst")
     thread = case.start_episode(periods)
-    for _ in range(10):
-        for _ in range(64):
-            case.client.send_control(P.Op.STATUS)
-        time.sleep(0.1)
+    try:
+        for _ in range(10):
+            for _ in range(64):
+                case.client.send_control(P.Op.STATUS)
+            time.sleep(0.1)
+    except OSError:  # the episode ended early (a trip on a loaded machine): its socket is closed
+        pass
     thread.join()
     row("10 bursts of 64 STATUS controls from the session's own client", "answered 8 per burst (rate limit), cached statistics", case.finish())
 

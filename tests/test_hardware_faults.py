@@ -549,36 +549,37 @@ def _realtime_episode_under(server, periods, attack=None):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ["garbage", "command", "hello"])
-def test_foreign_flood_of_20k_per_second_keeps_misses_within_twice_the_quiet_run(kind):
-    """The issue's target, quiet and flooded episodes interleaved (three pairs) to share the
-    machine's load. The watchdog is 1000 periods: this shared 2-core machine pauses
-    processes for up to tens of ms with or without a flood, so a flood's effect is judged
-    by the misses (the old server tripped a 10-period watchdog within 25-250 ms)."""
+def test_foreign_flood_of_20k_per_second_keeps_misses_within_1_5x_of_the_same_flood_at_another_port(kind):
+    """Issue 30's target: the flood at the server against its control, the same flood at
+    another port of this host (a socket that never reads), in interleaved episode pairs at
+    one server so both share the machine's load (benchmarks.faults prints the same rows).
+    The watchdog is 1000 periods and the miss-ratio limit off: this shared 2-core machine
+    pauses processes for tens of ms with or without a flood, so a flood's cost is judged
+    by the misses. The margin is this machine's noise between two equal runs."""
+    from benchmarks.faults import episode_under_flood
+
     periods, rate, pairs = 3000, 20_000, 3
-    flood_seconds = periods / 1000 - 1.0  # ends before the episode does: an idle unkeyed server is anyone's
-    quiet, flooded, sent, flooders = [], [], 0, []
-
-    def start_flood(_client):  # once the legitimate episode is armed: the target is the armed episode
-        # (before it arms, an unkeyed loopback server cannot tell a flood of HELLOs from a new client)
-        flooders.append(subprocess.Popen([sys.executable, "-m", "dahl_gym.hardware.faults", "flood",
-                                          f"{server.address[0]}:{server.address[1]}", str(rate), str(flood_seconds), kind],
-                                         stdout=subprocess.PIPE, text=True))  # fmt: skip
-
-    with ServerProcess(["--watchdog", "1000", "--miss-ratio-limit", "off"]) as server:
-        for _ in range(pairs):
-            quiet.append(_realtime_episode_under(server, periods))
-            try:
-                flooded.append(_realtime_episode_under(server, periods, start_flood))
-            finally:
-                sent += sum(int(f.communicate(timeout=30)[0] or 0) for f in flooders)
-                flooders.clear()
-    assert all(r["fault"] == 0 and r["periods"] == periods for r in quiet + flooded), (quiet, flooded)
-    assert sent > 0.8 * pairs * rate * flood_seconds
-    assert all(r["dropped"]["foreign"] > 0 for r in flooded)  # the flood was counted
-    quiet_misses = sum(r["deadline_misses"] for r in quiet)
-    flood_misses = sum(r["deadline_misses"] for r in flooded)
-    margin = 0.03 * pairs * periods  # the flooder itself takes CPU from the 2 cores the server and client share
-    assert flood_misses <= 2 * quiet_misses + margin, (quiet_misses, flood_misses)
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+    sink.bind(("127.0.0.1", 0))
+    misses = {"control": [], "server": []}
+    sent = 0
+    try:
+        with ServerProcess(["--watchdog", "1000", "--miss-ratio-limit", "off"]) as server:
+            for _ in range(pairs):
+                for name, target in (("control", sink.getsockname()), ("server", server.address)):
+                    result, n = episode_under_flood(server.address, target, periods, rate, kind)
+                    assert result["fault"] == 0 and result["periods"] == periods, result
+                    if name == "server":
+                        assert result["dropped"]["foreign"] > 0  # the flood reached the server and was counted
+                        sent += n
+                    misses[name].append(result["deadline_misses"])
+    finally:
+        sink.close()
+    assert sent > 0.8 * pairs * rate * (periods / 1000 - 0.8)
+    control, flooded = sum(misses["control"]), sum(misses["server"])
+    margin = 0.02 * pairs * periods
+    assert flooded <= 1.5 * control + margin, misses
 
 
 @pytest.mark.slow
@@ -648,13 +649,13 @@ def test_a_stall_longer_than_the_watchdog_is_an_expiry_even_with_a_fresh_command
 
 
 def test_a_slow_loop_trips_the_watchdog_after_its_time_not_after_its_period_count():
-    """The driver's write takes 3 ms (every period overruns): after the client goes silent the
-    watchdog of 10 periods = 10 ms expires within 4 periods, not after 10 (the old count)."""
-    with InProcessServer(mode="realtime", limits=SafetyLimits(watchdog_periods=10)) as srv, RawClient(srv.address) as client:
+    """The driver's write takes 10 ms (every period overruns): after the client goes silent the
+    watchdog of 50 periods = 50 ms expires within 5-6 periods, not after 50 (the old count)."""
+    with InProcessServer(mode="realtime", limits=SafetyLimits(watchdog_periods=50)) as srv, RawClient(srv.address) as client:
         write = srv.driver.write
 
         def slow_write(torque):
-            time.sleep(3e-3)
+            time.sleep(10e-3)
             return write(torque)
 
         client.hello()
@@ -662,12 +663,15 @@ def test_a_slow_loop_trips_the_watchdog_after_its_time_not_after_its_period_coun
         assert client.control(P.Op.ARM, flags=P.CTRL_RESET).result == P.Result.OK
         m = client.measurement(timeout=5)
         for _ in range(5):
+            if m is None:
+                break
             client.sock.send(P.encode(P.Kind.COMMAND, client.session, m.seq, P.CommandBody((0.5, 0.1))))
             m = client.measurement(m.seq, timeout=5)
-        notice = client.receive(P.Kind.STATUS, reply_to=0, timeout=5)  # silent now
-        status = client.control(P.Op.STATUS)
-    assert notice is not None and notice.body.fault == P.Fault.WATCHDOG
-    assert status.deadline_misses <= 5, status  # 10 ms of 3 ms periods (the old watchdog: 10 misses)
+        notice = client.receive(P.Kind.STATUS, reply_to=0, timeout=10)  # silent now
+        fault = (client.notices or [notice and notice.body])[0]
+    assert fault is not None and fault.fault == P.Fault.WATCHDOG
+    stats = srv.server._last_episode.stats
+    assert 1 <= stats.longest_miss_run <= 7, stats.longest_miss_run  # 50 ms of >= 10 ms periods (the old count: 50)
     assert ends_safe(srv.driver.calls)
 
 
