@@ -98,7 +98,8 @@ class EmulatedMitMotors(EmulatedPlant):
     """The two motors of ``rig`` answering on its virtual bus (see the module docstring).
     Keyword arguments override ``rig.emulate``'s wiring keys."""
 
-    def __init__(self, rig: RigConfig, scenario="paper", seed: int = 0, temperature: int | None = None, **wiring) -> None:
+    def __init__(self, rig: RigConfig, scenario="paper", seed: int = 0, temperature: int | None = None,
+                 can_timeout: float | None = None, **wiring) -> None:  # fmt: skip
         can = require_can()
         from ...rig import Rig
         from ...scenarios import get_scenario
@@ -106,7 +107,8 @@ class EmulatedMitMotors(EmulatedPlant):
         if rig.interface != "virtual":
             raise ValueError("emulated motors need bus.interface: virtual")
         options = {**(rig.emulate or {}), **wiring}
-        unknown = set(options) - {"scenario", "bitrate", "ids", "direction", "zero", "reply_bytes", "latency", "wire_time", "zero_delay"}
+        unknown = set(options) - {"scenario", "bitrate", "ids", "direction", "zero", "reply_bytes", "latency", "wire_time", "zero_delay",
+                                   "can_timeout"}
         if unknown:
             raise ValueError(f"emulate: unknown key(s) {sorted(unknown)}")
         self._can = can
@@ -137,6 +139,13 @@ class EmulatedMitMotors(EmulatedPlant):
         self.unplugged = False
         self.motor_mode = [False, False]
         self.commands = [(0.0, 0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0, 0.0)]  # held (p, v, kp, kd, t_ff)
+        can_timeout = options.get("can_timeout") if can_timeout is None else can_timeout
+        if can_timeout is not None and not (0 < can_timeout < float("inf")):
+            raise ValueError(f"can_timeout must be > 0 s (or None: none), got {can_timeout!r}")
+        self.can_timeout = can_timeout  # s: the firmware's CAN timeout (None: 0, none)
+        self.timed_out = [False, False]
+        self.timeouts = [0, 0]  # CAN timeouts counted per motor
+        self._last_frame = [0.0, 0.0]  # monotonic s of each motor's last command (or motor-mode entry)
         self.commands_received = [0, 0]
         self.frames_received = [0, 0]
         self.error_frames = 0
@@ -183,8 +192,11 @@ class EmulatedMitMotors(EmulatedPlant):
     def _serve(self) -> None:
         while not self._stop.is_set():
             wait = 0.05 if self._round_deadline is None else max(0.0, self._round_deadline - time.perf_counter())
+            if self.can_timeout is not None:
+                wait = min(wait, self.can_timeout / 4)
             msg = self.bus.recv(wait)
             with self._lock:
+                self._check_timeout(time.monotonic())
                 if msg is None:
                     if self._round_deadline is not None and time.perf_counter() >= self._round_deadline:
                         self._complete_round()
@@ -192,6 +204,20 @@ class EmulatedMitMotors(EmulatedPlant):
                 if self.unplugged:
                     continue
                 self._handle(msg)
+
+    def _check_timeout(self, now: float) -> None:
+        """The firmware's CAN timeout: a motor in motor mode that has had no command frame
+        for longer than ``can_timeout`` zeroes its command (it stays in motor mode) until the
+        next command."""
+        if self.can_timeout is None:
+            return
+        for j in (0, 1):
+            if self.motor_mode[j] and not self.timed_out[j] and now - self._last_frame[j] > self.can_timeout:
+                self.timed_out[j] = True
+                self.timeouts[j] += 1
+                self.commands[j] = (0.0, 0.0, 0.0, 0.0, 0.0)
+                self.motor_torque[j] = 0.0
+                self.last_torque[0, j] = 0.0
 
     def _on_wire(self, n: int) -> float:
         """Book one frame of ``n`` bytes on the emulated wire; the host time it ends."""
@@ -240,6 +266,7 @@ class EmulatedMitMotors(EmulatedPlant):
         if data in (ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, SET_ZERO):
             if data == ENTER_MOTOR_MODE:
                 self.motor_mode[j] = True
+                self._last_frame[j], self.timed_out[j] = time.monotonic(), False
             elif data == EXIT_MOTOR_MODE:
                 self.motor_mode[j] = False
                 self.commands[j] = (0.0, 0.0, 0.0, 0.0, 0.0)  # fsm.c:152 zero_commands on leaving motor mode
@@ -249,6 +276,7 @@ class EmulatedMitMotors(EmulatedPlant):
             self._reply(j, not_before=end)
             return
         self.commands_received[j] += 1
+        self._last_frame[j], self.timed_out[j] = time.monotonic(), False
         self.commands[j] = unpack_command(self.joints[j].model, data)
         if self._pending[j] is not None:  # a second command without the partner's: close the round first
             self._complete_round()

@@ -58,6 +58,7 @@ INT_SCALES = {POSITION: (0.01, 0.0001, 0.00001), VELOCITY: (0.1, 0.00025, 0.0000
 Q_CURRENT, D_CURRENT, MOTOR_TEMPERATURE, VOLTAGE, TEMPERATURE = 0x004, 0x005, 0x00A, 0x00D, 0x00E
 COMMAND_Q_CURRENT, COMMAND_TIMEOUT = 0x01C, 0x027
 STOPPED, FAULTED, CURRENT, POSITION_MODE, TIMEOUT, BRAKE = 0, 1, 9, 10, 11, 15
+MODE_TIMEOUT = TIMEOUT  # the name docs/hardware.md and the CAN-timeout tests use
 LIMIT_MAX_CURRENT, LIMIT_MAX_TORQUE = 99, 102  # registers.md, 0x00f: limits, not faults
 HOLD_WINDOW = 0.02  # s: a board commanded without its partner is answered after this
 
@@ -145,6 +146,7 @@ class EmulatedMoteus(EmulatedPlant):
         self.limit = [0, 0]  # the limit code of the last period (0x00f in a control mode)
         self.torque = [0.0, 0.0]  # each board's output torque over the last period, Nm
         self.deadline: list[float | None] = [None, None]  # the watchdog's expiry, host time
+        self.timeouts = [0, 0]  # watchdog expiries counted per board
         self.periods = 0
         self.last_torque = np.zeros((1, 2))
         self._pending: list[tuple | None] = [None, None]
@@ -193,6 +195,8 @@ class EmulatedMoteus(EmulatedPlant):
             if self.deadline[j] is not None and now >= self.deadline[j] and self.mode[j] == POSITION_MODE:
                 self.mode[j] = TIMEOUT  # latched until a stop (configuration.md, servo.default_timeout_s)
                 self.deadline[j] = None
+                self.timeouts[j] += 1
+                self.last_torque[0, j] = 0.0  # the torque round no longer comes from the host's command
 
     def _state(self, j: int) -> tuple[float, float]:
         """(position rev, velocity rev/s) of board j's output."""
