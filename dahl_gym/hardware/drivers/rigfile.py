@@ -25,7 +25,7 @@
     emulate:                         # optional: emulated motors on a virtual bus (rehearsal)
       scenario: paper
       can_timeout: 0.005             # s, optional (MIT): the motors' CAN timeout; none by default
-      watchdog: true                 # optional (moteus): emulate the boards' watchdog (off by default)
+      watchdog: true                 # optional (moteus): emulate the boards' watchdog (on by default)
       default_timeout: 0.1           # s, optional (moteus): servo.default_timeout_s
 
 Joint angle ``q = sign * position / gear_ratio + zero_offset`` (rad), velocity
