@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dahl_gym.text import plural
+
 from .sweep import scenario_label
 
 #: Colours by algorithm, the same in every curves figure.
@@ -244,11 +246,11 @@ def _safe(name: str) -> str:
 def _minutes_text(values: list[float | None]) -> str:
     reached = [v for v in values if v is not None]
     if not reached:
-        return f"not reached (0/{len(values)} seeds)"
+        return f"not reached (0/{plural(len(values), 'seed')})"
     text = f"at {np.mean(reached):.1f} min"
     if len(reached) > 1:
         text += f" ({min(reached):.1f}-{max(reached):.1f})"
-    return text + f", {len(reached)}/{len(values)} seeds"
+    return text + f", {len(reached)}/{plural(len(values), 'seed')}"
 
 
 @dataclass
@@ -282,8 +284,8 @@ def curves(paths, out: "str | Path | None" = None) -> CurvesResult:
     if compensated:  # the policy sits on baseline+dob: the fresh policy's level is +dob's, no separate line
         base_name, dob = f"{base_name}+dob (the fresh policy)", None
     rows = runs[0].config.get("eval_episodes")
-    title = (f"L2_T on the validation set ({', '.join(sorted(validation))}, {rows or '?'} rigs, held-out family "
-             f"references; the model selection set), {len(runs)} runs")  # fmt: skip
+    title = (f"L2_T on the validation set ({', '.join(sorted(validation))}, {plural(rows, 'rig') if rows else '? rigs'}, held-out family "
+             f"references; the model selection set), {plural(len(runs), 'run')}")  # fmt: skip
     figures = [_plot(groups, lambda r: r.l2t, [(base_name, baseline, "--", "k"), (f"{base_name}+dob", dob, "-.", "0.45")],
                      title, "L2_T, rad/s", out)]  # fmt: skip
     table: dict = {"validation": {}, "report": {}}

@@ -32,6 +32,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import textwrap
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -79,7 +80,7 @@ def t95(df: int) -> float:
 def mean_ci(values) -> tuple[float, float]:
     """Mean and the half-width of its 95 % t-interval (0 for one sample or no spread)."""
     v = np.asarray(values, dtype=np.float64)
-    if v.size < 2:
+    if v.size < 2 or np.all(v == v[0]):  # no spread: exactly 0, not the rounding of the std
         return float(v.mean()), 0.0
     return float(v.mean()), float(t95(v.size - 1) * v.std(ddof=1) / math.sqrt(v.size))
 
@@ -271,17 +272,23 @@ def format_table(result: dict) -> str:
     L2_T); >50 Hz: the share of the torque's power above 50 Hz."""
     out = []
     n = result["seeds"]
+
+    def pm(mean: float, ci: float, digits: int) -> str:  # one seed has no interval: no "± 0"
+        return f"{mean:.{digits}f}" if n < 2 else f"{mean:.{digits}f} ± {ci:.{digits}f}"
+
     for name, rows in result["scenarios"].items():
-        out.append(f"Scenario: {name} (paper trajectory, {n} seeds, mean ± 95 % CI)\n")
+        what = "1 seed, no interval" if n < 2 else f"{n} seeds, mean ± 95 % CI"
+        out.append(f"Scenario: {name} (paper trajectory, {what})\n")
         out.append("| controller | L2_T (rad/s) | dtau1 RMS (Nm/sample) | dtau2 RMS (Nm/sample) | peak w~1 (deg/s) | peak w~2 (deg/s) | "
                    "RMS tau1 (Nm) | RMS tau2 (Nm) | tau >50 Hz (1 / 2) | L2_T vs base |")  # fmt: skip
         out.append("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
         for label, r in rows.items():
-            change = "-" if not r.get("derived", r["policy"]) else f"{r['change_vs_base_pct_mean']:+.1f} ± {r['change_vs_base_pct_ci95']:.1f} %"
+            change = "-" if not r.get("derived", r["policy"]) else f"{'+' if r['change_vs_base_pct_mean'] >= 0 else ''}" \
+                f"{pm(r['change_vs_base_pct_mean'], r['change_vs_base_pct_ci95'], 1)} %"
             step = r.get("torque_step_rms_mean", [float("nan")] * 2)
             hf = r.get("torque_hf_share_mean", [float("nan")] * 2)
             out.append(
-                f"| {label} | {r['l2t_mean']:.5f} ± {r['l2t_ci95']:.5f} | {step[0]:.4f} | {step[1]:.4f} | {r['peak_deg_s_mean'][0]:.3f} | "
+                f"| {label} | {pm(r['l2t_mean'], r['l2t_ci95'], 5)} | {step[0]:.4f} | {step[1]:.4f} | {r['peak_deg_s_mean'][0]:.3f} | "
                 f"{r['peak_deg_s_mean'][1]:.3f} | {r['rms_torque_mean'][0]:.3f} | {r['rms_torque_mean'][1]:.3f} | "
                 f"{100 * hf[0]:.1f} % / {100 * hf[1]:.1f} % | {change} |"
             )
@@ -340,7 +347,8 @@ def write_figures(result: dict, out: Path) -> list[Path]:
         cis = [rows[k]["l2t_ci95"] for k in labels]
         log = bars(ax, labels, means, cis if any(c > 0 for c in cis) else None, colors)
         ax.set_ylabel("$L_2^T$ (rad/s)" + (", log scale" if log else ""))
-        ax.set_title(f"$L_2^T$ on {name}, paper trajectory ({spread_label(result['seeds'], cis)})", fontsize=9)
+        title = f"$L_2^T$ on {name}, paper trajectory ({spread_label(result['seeds'], cis)})"
+        ax.set_title(textwrap.fill(title, width=int(13 * fig.get_figwidth())), fontsize=9)  # never cut at the edges
         fig.tight_layout()
         path = out / f"fig10_l2t_{_slug(name)}.png"
         fig.savefig(path, dpi=120)

@@ -55,6 +55,7 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
+from dahl_gym.text import plural
 from dahl_gym.yamlio import YamlError, load_yaml
 
 from .hyperparams import ALGOS
@@ -552,8 +553,8 @@ def run_sweep(config: dict, ray_address: str | None = None, force: bool = False,
             todo.append(j)
     counts = {s: sum(v == s for v in states.values()) for s in ("done", "resume", "new")}
     workers = 1 if ray_address else int(config["workers"])
-    log(f"sweep: {len(all_jobs)} jobs ({counts['done']} already done, {counts['resume']} to resume, {counts['new']} to start), on "
-        f"{'Ray at ' + ray_address if ray_address else str(config['workers']) + ' local worker(s)'}"
+    log(f"sweep: {plural(len(all_jobs), 'job')} ({counts['done']} already done, {counts['resume']} to resume, {counts['new']} to start), on "
+        f"{'Ray at ' + ray_address if ray_address else plural(int(config['workers']), 'local worker')}"
         + (f", {config['budget_min']} min each" if config.get("budget_min") is not None else ""))  # fmt: skip
     if todo:
         progress = SweepProgress(todo, len(todo) if ray_address else workers, log=log, bar=bar)
@@ -568,7 +569,7 @@ def run_sweep(config: dict, ray_address: str | None = None, force: bool = False,
             interrupted = ctrl_c.count > 0
         if interrupted:
             left = [j["out"] for j in all_jobs if run_state(j["out"]) != "done"]
-            log(f"sweep interrupted: {len(all_jobs) - len(left)} of {len(all_jobs)} jobs finished, {len(left)} left "
+            log(f"sweep interrupted: {len(all_jobs) - len(left)} of {plural(len(all_jobs), 'job')} finished, {len(left)} left "
                 f"(interrupted ones resume from their checkpoint); rerun the same command to continue")  # fmt: skip
             raise SweepInterrupted(f"{len(left)} job(s) left")
         if errors:

@@ -700,6 +700,9 @@ class Trainer:
         self.eval_reference = eval_reference_for(reference)  # the validation set's references
         self.hp = load_hyperparams(algo, hp, hyperparams_file)
         self.sb3_kwargs, self.training, self.env_kwargs = split_hyperparams(self.hp)
+        _check_sb3_keys(algo, self.sb3_kwargs)  # before anything is written: a typo is named, not relayed
+        _check_scenario_spec(scenario, int(self.training.get("n_envs", 4)), "scenario")
+        _check_scenario_spec(eval_scenario, int(self.training.get("eval_episodes", 4)), "eval_scenario")
         self.steps = int(steps if steps is not None else self.training.get("n_timesteps", 100_000))
         if self.steps < 1:
             raise ValueError(f"--steps must be >= 1, got {self.steps}")
@@ -1033,6 +1036,41 @@ class Trainer:
             env_share=summary["env_share"] or 0.0, best_l2t=self.best_l2t, baseline_l2t=baseline_l2t,
             stopped_by=stop.reason, interrupted=interrupted, summary=summary,
         )  # fmt: skip
+
+
+def _check_sb3_keys(algo: str, sb3_kwargs: dict) -> None:
+    """Refuse hyperparameters that are neither dahl-gym's nor an argument of the algorithm's
+    constructor (a typo such as ``learning_rat``), naming them and the nearest valid key."""
+    import difflib
+    import inspect
+
+    from .hyperparams import TRAINING_KEYS, HyperparameterError
+
+    cls = ALGO_CLASSES[algo]
+    fixed = {"self", "env", "seed", "verbose", "tensorboard_log", "device", "_init_setup_model"}  # set here
+    valid = [k for k in inspect.signature(cls.__init__).parameters if k not in fixed]
+    unknown = [k for k in sb3_kwargs if k not in valid]
+    if unknown:
+        known = sorted(set(valid) | set(TRAINING_KEYS) | set(ENV_KEYS))
+        hints = [f"{k!r}" + (f" (did you mean {m[0]!r}?)" if (m := difflib.get_close_matches(k, known, 1)) else "")
+                 for k in unknown]  # fmt: skip
+        raise HyperparameterError(f"unknown hyperparameter {', '.join(hints)} for {cls.__name__}; valid: "
+                                  f"{', '.join(known)}")  # fmt: skip
+
+
+def _check_scenario_spec(value, rows: int, what: str) -> None:
+    """A scenario, or a mixture ``NAME[:ROWS],...`` over ``rows`` rows, checked to resolve."""
+    from dahl_gym.params import ParameterError
+    from dahl_gym.scenarios import get_scenario
+
+    if not isinstance(value, str):
+        return
+    try:
+        names = [n for n, _ in parse_mixture(value, rows)] if "," in value else [value]
+        for name in names:
+            get_scenario(name)
+    except ValueError as exc:
+        raise ParameterError(f"{what}: {exc}") from None
 
 
 def _scenario_list(value) -> list[str]:

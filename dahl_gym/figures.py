@@ -46,16 +46,23 @@ def bars(ax, names, values, errors=None, colors=None) -> bool:
     times another (True then)."""
     values = np.asarray(values, dtype=float)
     x = np.arange(len(names))
-    drawn = ax.bar(x, values, yerr=errors, capsize=4 if errors is not None else 0,
-                   color=[(colors or {}).get(n, "tab:blue") for n in names])  # fmt: skip
+    ax.bar(x, values, color=[(colors or {}).get(n, "tab:blue") for n in names])
+    errors = np.zeros_like(values) if errors is None else np.asarray(errors, dtype=float)
+    spread = np.isfinite(errors) & (errors > 0) & np.isfinite(values)  # no cap where there is no spread
+    if spread.any():
+        ax.errorbar(x[spread], values[spread], yerr=errors[spread], fmt="none", ecolor="black", elinewidth=1.2, capsize=4)
+    tops = np.where(spread, values + np.where(spread, errors, 0.0), values)  # where each label sits
     positive = values[np.isfinite(values) & (values > 0)]
     log = positive.size > 1 and positive.max() / positive.min() >= LOG_RATIO
+    finite_tops = tops[np.isfinite(tops)]
     if log:
         ax.set_yscale("log")
-        ax.set_ylim(positive.min() / 2.5, positive.max() * 4)
+        ax.set_ylim(positive.min() / 2.5, finite_tops.max() * 4)
     else:
-        ax.set_ylim(0, (values[np.isfinite(values)].max() if np.isfinite(values).any() else 1.0) * 1.18)
-    ax.bar_label(drawn, labels=[f"{v:#.4g}" for v in values], fontsize=7, padding=2)
+        ax.set_ylim(0, (finite_tops.max() if finite_tops.size else 1.0) * 1.18)
+    for xi, top, v in zip(x, tops, values):  # above the bar, or above its error bar
+        ax.annotate(f"{v:#.4g}", (xi, top if np.isfinite(top) else 0.0), xytext=(0, 2), textcoords="offset points",
+                    ha="center", va="bottom", fontsize=7)  # fmt: skip
     ax.set_xticks(x, names, rotation=25 if len(names) > 4 or max(map(len, names), default=0) > 10 else 0, ha="right" if len(names) > 4 else "center")
     ax.grid(axis="y", alpha=0.3, which="both" if log else "major")
     return log

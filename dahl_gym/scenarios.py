@@ -550,13 +550,38 @@ def get_scenario(name_or_path: "str | Path | Scenario") -> Scenario:
         return name_or_path
     if isinstance(name_or_path, str) and name_or_path in SCENARIOS:
         return SCENARIOS[name_or_path]
+    if isinstance(name_or_path, str) and name_or_path in shipped_rig_names():
+        if name_or_path not in _SHIPPED_RIGS:  # read once, with the users' loader
+            _SHIPPED_RIGS[name_or_path] = load_scenario(SCENARIO_DATA / f"{name_or_path}.yaml")
+        return _SHIPPED_RIGS[name_or_path]
     path = Path(name_or_path)
     if path.suffix.lower() in SCENARIO_FILE_SUFFIXES:
         return load_scenario(path)
     raise ParameterError(
-        f"unknown scenario {str(name_or_path)!r}; valid names: {', '.join(SCENARIOS)}, "
+        f"unknown scenario {str(name_or_path)!r}; valid names: {', '.join(scenario_names())}, "
         f"or a scenario file ({', '.join(SCENARIO_FILE_SUFFIXES)})"
     )
+
+
+def shipped_rig_names() -> list[str]:
+    """The fixed rigs shipped as files beside ``lab`` (``rig-a``, ``rig-b``, ...), by name."""
+    return sorted(p.stem for p in SCENARIO_DATA.glob("*.yaml") if p.stem not in SCENARIOS)
+
+
+def scenario_names() -> list[str]:
+    """Every name :func:`get_scenario` resolves: the registered scenarios, then the shipped rigs."""
+    return list(SCENARIOS) + shipped_rig_names()
+
+
+#: The shipped rigs read so far (get_scenario reads each file once).
+_SHIPPED_RIGS: dict[str, Scenario] = {}
+
+
+def scenario_help(default: str | None = "paper") -> str:
+    """The ``--scenario NAME|FILE`` help of every command, naming what get_scenario resolves."""
+    first = f"{default} (default), " if default else ""
+    rest = ", ".join(n for n in scenario_names() if n != default)
+    return f"{first}{rest}, or a scenario file (.yaml/.yml/.toml); see docs/scenarios.md"
 
 
 def load_scenario(path: "str | Path") -> Scenario:
@@ -648,5 +673,6 @@ __all__ = [
     "get_scenario",
     "load_scenario",
     "pack_truth",
+    "scenario_names",
     "unpack_truth",
 ]

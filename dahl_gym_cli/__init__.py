@@ -3,7 +3,7 @@
 
     dahl-gym reproduce [--scenario NAME|FILE] [--out DIR]   the four-controller comparison
     dahl-gym simulate --torque IN.csv --out OUT.csv   open-loop replay of a torque log
-    dahl-gym check [ID ...] [--allow-skip]            the environment sanity suite (exit 1 on failure or skip)
+    dahl-gym check [ID ...] [--allow-skip]            the env sanity suite (exit 1 on failure or skip, 2 on bad input)
     dahl-gym serve [--driver emulator] [--mode realtime|lockstep]   the arm side of the hardware link
     dahl-gym run --backend sim|udp://HOST:PORT [--controller NAME]  the paper's trial on a backend
     dahl-gym train --baseline pd-dahl --algo sac --out runs/NAME    train a residual policy (extra rl)
@@ -68,6 +68,25 @@ def _model_arg(args: argparse.Namespace):
 
 
 # --- reproduce -----------------------------------------------------------------------
+REPRODUCE_OUT = Path("runs/reproduce")
+
+
+def _reproduce_out(model_file: str | None) -> Path:
+    """The default --out: runs/reproduce for the paper's model; with --model a fresh folder
+    runs/reproduce-NAME[-2, -3, ...] (NAME: the model's folder, or its file's stem), said on
+    stdout, so that another model's results never overwrite the paper model's."""
+    if model_file is None:
+        return REPRODUCE_OUT
+    path = Path(model_file)
+    name = path.parent.name if path.name in ("model.yaml", "model.yml") and path.parent.name else path.stem
+    out, k = REPRODUCE_OUT.with_name(f"reproduce-{name}"), 1
+    while out.exists():
+        k += 1
+        out = REPRODUCE_OUT.with_name(f"reproduce-{name}-{k}")
+    print(f"--out not given: writing to {out}/ (a fresh folder: {REPRODUCE_OUT}/ holds the paper model's results)")
+    return out
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from baselines.compare import compare_baselines, format_table, torque_ramp_response
     from dahl_gym import figures
@@ -75,12 +94,13 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from dahl_gym.scenarios import get_scenario
     from dahl_gym.trajectory import desired_velocity
 
-    out = Path(args.out)
+    model = _model_arg(args)
     try:
         scenario = get_scenario(args.scenario)  # before any output: a bad scenario writes nothing
     except ParameterError as exc:
         raise InputError(f"--scenario: {exc}") from None
-    result = compare_baselines(scenario, substeps=args.substeps, seed=args.seed, model=_model_arg(args))
+    out = Path(args.out) if args.out is not None else _reproduce_out(model)
+    result = compare_baselines(scenario, substeps=args.substeps, seed=args.seed, model=model)
     print(format_table(result))
     # Everything goes to a staging folder first, then moves into place.
     out.mkdir(parents=True, exist_ok=True)
@@ -349,7 +369,7 @@ def _add_curves_parser(sub) -> None:
         description="Draw L2_T on the validation set against wall-clock minutes and env steps (one line per algorithm, "
         "the seeds' band, the baseline and +dob levels) and, for runs trained with --report-scenarios, the test rig's "
         "L2_T of the model chosen on validation; print the minutes each algorithm takes to reach the +dob level and "
-        "-70 %% on the report scenarios. RUN: a run folder, or a folder of runs (a sweep's out).",
+        "-70 % on the report scenarios. RUN: a run folder, or a folder of runs (a sweep's out).",
     )
     p.add_argument("runs", nargs="+", metavar="RUN", help="training run folders (or folders holding runs)")
     p.add_argument("--out", default=None, metavar="FIG.png",
@@ -437,6 +457,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 # --- parser --------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     from dahl_gym.plant import DEFAULT_SUBSTEPS
+    from dahl_gym.scenarios import scenario_help
 
     parser = argparse.ArgumentParser(
         prog="dahl-gym",
@@ -453,12 +474,13 @@ def build_parser() -> argparse.ArgumentParser:
         "hardware figures, and write results.json (with the scenario's full parameter set) and "
         "figures (Figs. 1, 5-10) to --out.",
     )
-    p.add_argument("--out", default="runs/reproduce", help="output folder (default: runs/reproduce)")
+    p.add_argument("--out", default=None, help="output folder (default: runs/reproduce; with --model a fresh "
+                   "runs/reproduce-NAME[-N], printed)")
     p.add_argument(
         "--scenario",
         default="paper",
         metavar="NAME|FILE",
-        help="paper (default), lab, randomized, lab-matched, lab-sensing, or a scenario file (.yaml/.yml/.toml); see docs/scenarios.md",
+        help=scenario_help(),
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the randomized draws and noise (default 0)")
     p.add_argument("--substeps", type=int, default=DEFAULT_SUBSTEPS, help=f"plant sub-steps per 1 ms (default {DEFAULT_SUBSTEPS})")
@@ -485,8 +507,9 @@ def build_parser() -> argparse.ArgumentParser:
         "unwrapped env (warnings are errors), SB3's check_env, seeded determinism, single vs vector "
         "equivalence, zero residual equals the baseline's run_trial exactly, finite outputs under random "
         "actions, the return maps to info['l2t'], seeds honoured, episodes exactly the horizon long, the "
-        "residual within its bound. Prints a report; exit code 1 if any check fails or could not run (SKIP) "
-        "unless --allow-skip; checks that do not apply to an id are N/A.",
+        "residual within its bound, the observation responding to the state. Prints a report; exit code 0 when "
+        "every check passed, 1 if any check fails or could not run (SKIP) unless --allow-skip (checks that do not "
+        "apply to an id are N/A), 2 on bad input (an unknown id, check or scenario; nothing is run).",
     )
     p.add_argument("ids", nargs="*", metavar="ID", help="env ids (default: all registered arm envs)")
     p.add_argument("--scenario", default=None, metavar="NAME|FILE", help="scenario for every env (default: the id's)")

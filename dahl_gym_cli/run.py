@@ -18,7 +18,7 @@ CONTROLLER_CHOICES = ("id-static", "id-dahl", "pd-static", "pd-dahl")
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backend", default="sim", metavar="sim|udp://HOST:PORT", help="the simulator (default) or a `dahl-gym serve` server")
     p.add_argument("--controller", default="all", metavar="NAME[,NAME...]|all",
-                   help=f"baseline(s): {', '.join(CONTROLLER_CHOICES)} or all (default)")  # fmt: skip
+                   help=f"baseline(s): {', '.join(CONTROLLER_CHOICES)}, each also +dob (pd-dahl+dob), or all (default)")  # fmt: skip
     p.add_argument("--policy", default=None, metavar="FILE", help="an exported residual policy (policy.npz) instead of a bare baseline")
     p.add_argument("--model", default=None, metavar="MODEL.yaml", help="the baselines' model: an identified arm (dahl-gym identify) instead of the paper's")
     p.add_argument("--scenario", default=None, metavar="NAME|FILE", help="--backend sim only (default paper); a server runs its own")
@@ -57,7 +57,7 @@ def load_policy(path: str, input_error: type[Exception]):
 
 
 def run(args: argparse.Namespace, input_error: type[Exception]) -> int:
-    from baselines import make_controller
+    from baselines import is_controller_name, make_controller
 
     from dahl_gym.arm import ArmError, open_arm
     from dahl_gym.params import ParameterError
@@ -65,9 +65,10 @@ def run(args: argparse.Namespace, input_error: type[Exception]) -> int:
     from dahl_gym.hardware.protocol import load_key
 
     names = CONTROLLER_CHOICES if args.controller == "all" else tuple(n.strip() for n in args.controller.split(","))
-    unknown = [n for n in names if n not in CONTROLLER_CHOICES]
+    unknown = [n for n in names if not is_controller_name(n)]  # what evaluate takes: the four, each also +dob
     if unknown:
-        raise input_error(f"--controller: unknown {', '.join(unknown)}; valid: {', '.join(CONTROLLER_CHOICES)} or all")
+        raise input_error(f"--controller: unknown {', '.join(unknown)}; valid: {', '.join(CONTROLLER_CHOICES)} "
+                          "(each also with +dob, e.g. pd-dahl+dob) or all")  # fmt: skip
     policy = load_policy(args.policy, input_error) if args.policy else None
     if not (math.isfinite(args.duration) and args.duration > 0):
         raise input_error(f"--duration must be > 0 s, got {args.duration}")
@@ -118,9 +119,12 @@ def format_run_table(trials: dict, scenario_name: str, arm_name: str) -> str:
     from baselines.compare import PAPER_PEAKS_DEG_S, Comparison, format_table
 
     from dahl_gym.runner import format_timing_table
-    from dahl_gym.scenarios import SCENARIOS, Scenario
+    from dahl_gym.scenarios import Scenario, get_scenario
 
-    scenario = SCENARIOS.get(scenario_name) or Scenario(name=scenario_name)
+    try:
+        scenario = get_scenario(scenario_name)
+    except ValueError:  # a server's scenario file, or a real arm: only its name is known here
+        scenario = Scenario(name=scenario_name)
     if set(trials) == set(PAPER_PEAKS_DEG_S):
         table = format_table(Comparison(scenario=scenario, trials={k: trials[k] for k in PAPER_PEAKS_DEG_S}, seed=0))
     else:

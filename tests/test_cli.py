@@ -109,3 +109,106 @@ def test_reproduce_figures_name_the_scenario_and_share_the_controller_colours(tm
     assert "on lab" in seen["bar"] and "as paper Fig. 10" in seen["bar"]
     assert seen["colors"]["Velocity error, pd-dahl on lab"] == figures.CONTROLLER_COLORS["pd-dahl"]
     assert (tmp_path / "fig10_l2t.png").stat().st_size > 1000
+
+
+# --- what a newcomer hit (issue 34) ---------------------------------------------------------------
+def _subparser(name: str):
+    from dahl_gym_cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+    return sub.choices[name]
+
+
+def _help_of(command: str, dest: str) -> str:
+    return next(a.help for a in _subparser(command)._actions if a.dest == dest)
+
+
+def test_shipped_rigs_resolve_by_name_in_every_command(tmp_path, monkeypatch, capsys):
+    """rig-a ... ship as files beside lab; get_scenario resolves them by name, so reproduce,
+    run, evaluate, identify, serve and train take `--scenario rig-a`, and the --scenario
+    helps of reproduce and serve list the same names."""
+    from dahl_gym.hardware.drivers import load_driver
+    from dahl_gym.scenarios import SCENARIO_DATA, get_scenario, load_scenario, scenario_names
+
+    rigs = sorted(p.stem for p in SCENARIO_DATA.glob("rig-*.yaml"))
+    assert rigs and set(rigs) <= set(scenario_names())
+    for name in rigs:
+        assert get_scenario(name) == load_scenario(SCENARIO_DATA / f"{name}.yaml")
+    for command in ("reproduce", "serve"):
+        text = " ".join(_help_of(command, "scenario").split())
+        assert all(name in text for name in scenario_names()), (command, text)
+    import baselines.compare
+
+    seen = []
+
+    def compared(scenario, **kwargs):  # the trials themselves: test_reproduce_writes_results_and_figures
+        seen.append(scenario.name)
+        raise ValueError("enough: the scenario resolved")
+
+    monkeypatch.setattr(baselines.compare, "compare_baselines", compared)
+    assert main(["reproduce", "--scenario", "rig-a", "--out", str(tmp_path / "rep")]) == 2 and seen == ["rig-a"]
+    assert main(["run", "--scenario", "rig-b", "--controller", "pd-dahl", "--duration", "0.2"]) == 0
+    assert "Scenario: rig-b" in capsys.readouterr().out
+    assert main(["evaluate", "--scenarios", "rig-c", "--seeds", "1", "--baselines", "pd-dahl", "--out", str(tmp_path / "ev")]) == 0
+    assert "rig-c" in json.loads((tmp_path / "ev" / "evaluation.json").read_text())["scenarios"]
+    assert load_driver("emulator", scenario="rig-d").scenario.name == "rig-d"  # what serve runs
+    import dahl_gym.identification.report as report
+
+    monkeypatch.setattr(report, "identify", lambda arm, **kw: seen.append(arm.scenario.name))
+    assert main(["identify", "--scenario", "rig-e", "--out", str(tmp_path / "id"), "--no-progress"]) == 0
+    assert seen == ["rig-a", "rig-e"]
+    pytest.importorskip("stable_baselines3")
+    from agents.training import Trainer
+
+    Trainer(out=tmp_path / "tr", scenario="rig-f:2,rig-g:2", eval_scenario="rig-a", steps=10, progress=False, quiet=True)
+    assert not (tmp_path / "tr").exists()
+
+
+def test_reproduce_with_a_model_and_no_out_writes_a_fresh_folder_and_says_which(tmp_path, monkeypatch, capsys):
+    from pathlib import Path
+
+    model = Path(__file__).parents[1] / "agents" / "sweeps" / "lab-identified-model.yaml"
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "runs" / "reproduce").mkdir(parents=True)
+    (tmp_path / "runs" / "reproduce" / "results.json").write_text("the paper model's\n")
+    (tmp_path / "runs" / "reproduce-lab-identified-model").mkdir()  # an earlier --model run: kept too
+    assert main(["reproduce", "--model", str(model)]) == 0
+    out = capsys.readouterr().out
+    assert "writing to runs/reproduce-lab-identified-model-2/" in out
+    assert (tmp_path / "runs" / "reproduce" / "results.json").read_text() == "the paper model's\n"
+    assert not list((tmp_path / "runs" / "reproduce-lab-identified-model").iterdir())
+    assert json.loads((tmp_path / "runs" / "reproduce-lab-identified-model-2" / "results.json").read_text())["scenario"] == "paper"
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--hp", "learning_rat=1e-3"], "unknown hyperparameter 'learning_rat' (did you mean 'learning_rate'?)"),
+    (["--scenario", "nowhere"], "scenario: unknown scenario 'nowhere'"),
+    (["--scenario", "lab:x"], "scenario: unknown scenario 'lab:x'"),
+    (["--scenario", "lab:2,nowhere:2"], "scenario: unknown scenario 'nowhere'"),
+    (["--eval-scenario", "nowhere"], "eval_scenario: unknown scenario 'nowhere'"),
+])  # fmt: skip
+def test_train_refuses_unknown_keys_and_scenarios_by_name_before_writing_anything(tmp_path, capsys, argv, message):
+    pytest.importorskip("stable_baselines3")
+    out = tmp_path / "run"
+    code = main(["train", "--steps", "10", "--no-progress", "--out", str(out), *argv])
+    assert not out.exists()  # no empty --out left behind
+    assert code == 2 and message in capsys.readouterr().err
+
+
+def test_run_takes_the_dob_baselines_as_evaluate_does(capsys):
+    assert main(["run", "--controller", "pd-dahl+dob", "--duration", "0.2"]) == 0
+    assert "| pd-dahl+dob |" in capsys.readouterr().out
+    assert main(["run", "--controller", "pd-dahl+bob", "--duration", "0.2"]) == 2
+    assert "pd-dahl+bob" in capsys.readouterr().err
+
+
+def test_help_texts_say_what_happens(capsys):
+    """curves --help prints its percent sign once; check --help names the exit codes check returns."""
+    for argv in (["curves", "--help"], ["check", "--help"]):
+        with pytest.raises(SystemExit):
+            main(argv)
+    out = " ".join(capsys.readouterr().out.split())
+    assert "-70 % on the report scenarios" in out and "%%" not in out
+    assert "exit code 0 when every check passed, 1 if any check fails" in out and "2 on bad input (an unknown id" in out
+    assert main(["check", "NoSuchEnv-v0"]) == 2 and main(["check", "--only", "vibes"]) == 2

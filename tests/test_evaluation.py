@@ -158,3 +158,56 @@ def test_one_colour_per_controller_and_honest_labels():
         assert not bars(ax, ["pd-dahl", "pd-dahl+dob"], [0.11, 0.043])
     finally:
         plt.close(fig)
+
+
+def _in(inner, outer, slack=0.5) -> bool:
+    return (inner.x0 >= outer.x0 - slack and inner.x1 <= outer.x1 + slack
+            and inner.y0 >= outer.y0 - slack and inner.y1 <= outer.y1 + slack)  # fmt: skip
+
+
+def test_bar_figures_show_every_bar_label_and_title_and_no_cap_without_spread(tmp_path, monkeypatch):
+    """As on `randomized`: a bar whose 95 % interval reaches above every mean stays inside
+    the axis with its label; bars without spread (lab's identical seeds, whose std rounds to
+    ~1e-17) get no error-bar cap; a long title wraps inside the figure."""
+    from matplotlib.container import ErrorbarContainer
+
+    from agents.evaluation import mean_ci, write_figures
+
+    assert np.std([0.2384512924455229] * 5, ddof=1) > 0  # lab's five equal seeds: the std rounds to 3e-17
+    assert mean_ci([0.2384512924455229] * 5)[1] == 0.0  # exactly no spread, so no cap
+    means, cis = [0.2062, 0.1692, 0.1572, 0.1596], [0.0837, 0.0737, 0.0, 0.0817]
+    labels = ["id-static", "id-dahl", "pd-static", "pd-dahl"]
+    result = {"seeds": 5, "scenarios": {"randomized-with-a-long-name": {k: {"l2t_mean": m, "l2t_ci95": c}
+                                                                      for k, m, c in zip(labels, means, cis)}}}  # fmt: skip
+    import matplotlib.pyplot as plt
+
+    figures = []
+    monkeypatch.setattr(plt, "close", figures.append)  # keep the figure to measure it
+    (path,) = write_figures(result, tmp_path)
+    assert path.stat().st_size > 1000
+    fig = figures[0]
+    ax = fig.axes[0]
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    top = ax.get_ylim()[1]
+    assert top > max(m + c for m, c in zip(means, cis))  # every interval inside the axis
+    assert [t.get_text() for t in ax.texts] == [f"{m:#.4g}" for m in means]
+    for text in ax.texts:  # every value readable inside the axis
+        assert _in(text.get_window_extent(renderer), ax.get_window_extent(renderer)), text.get_text()
+    assert _in(ax.title.get_window_extent(renderer), fig.bbox), ax.title.get_text()
+    (container,) = [c for c in ax.containers if isinstance(c, ErrorbarContainer)]
+    assert len(container.lines[2][0].get_segments()) == 3  # pd-static has no spread: no bar, no cap
+
+
+def test_one_seed_is_printed_without_an_interval_and_counts_in_the_singular():
+    from agents.curves import _minutes_text
+    from agents.evaluation import evaluate, format_table
+    from dahl_gym.text import plural
+
+    entries = baseline_entries(["pd-dahl", "pd-dahl+dob"])
+    one = format_table(evaluate(entries, ["paper"], seeds=1, keep_histories=False))
+    assert "1 seed, no interval" in one and "±" not in one and "seeds" not in one
+    two = format_table(evaluate(entries, ["paper"], seeds=2, keep_histories=False))
+    assert "2 seeds, mean ± 95 % CI" in two and "± 0.00000" in two  # paper: no spread, said as such
+    assert [plural(n, "seed") for n in (0, 1, 2)] == ["0 seeds", "1 seed", "2 seeds"]
+    assert _minutes_text([None]) == "not reached (0/1 seed)" and _minutes_text([2.0, None]).endswith("1/2 seeds")

@@ -856,3 +856,44 @@ def test_the_report_compares_the_misses_with_a_control_session_and_refuses_a_lea
     assert main([str(a), "--control", str(b)]) == 2  # a learning run is no control: nothing but the error
     out = capsys.readouterr()
     assert out.out == "" and "not a control session" in out.err
+
+
+def test_summary_json_is_strict_json_and_the_report_prints_no_nan_without_a_simulated_rig(tmp_path, capsys):
+    """summary.json holds null where a number is missing (no NaN: that is not JSON); the
+    report of runs without --sim-scenario has no sim columns and no nan cell."""
+    from agents.finetune.learner import write_summary
+    from agents.finetune.report import main as report_main
+
+    run = tmp_path / "ft-s0"
+    run.mkdir()
+    misses = {"learning": {"periods": 0, "misses": 0, "percent": math.nan}, "quiet": {"periods": 0, "misses": 0}}
+    summary = {"before": {"policy": {"l2t": 0.05}, "pd-dahl": {"l2t": 0.17}}, "after": {"policy": {"l2t": np.float64(0.04)}},
+               "arm_minutes": 1.0, "homing_minutes": math.inf, "transitions": np.int64(10), "gradient_steps": 5, "cuts": 0,
+               "fault": None, "deadline_misses": misses, "kept": {"episode": 3, "arm_minutes": 0.5},
+               "change_percent": [np.float64(math.nan)]}  # fmt: skip
+    write_summary(run / "summary.json", summary)
+    text = (run / "summary.json").read_text()
+    loaded = json.loads(text, parse_constant=lambda c: pytest.fail(f"not JSON: {c}"))
+    assert loaded["homing_minutes"] is None and loaded["deadline_misses"]["learning"]["percent"] is None
+    assert loaded["change_percent"] == [None] and loaded["transitions"] == 10
+    assert report_main([str(run)]) == 0
+    out = capsys.readouterr().out
+    assert "nan" not in out.lower() and "sim before" not in out, out
+    assert "| ft-s0 | 0.05000 | 0.04000 | -20.0 % | 0.50 (n/a) | 1.00 (n/a) |" in out, out
+    assert "| pd-dahl | 0.17000 |" in out
+
+
+def test_the_progress_bar_names_the_evaluation_episodes_reference():
+    from types import SimpleNamespace
+
+    from agents.finetune import shared as S
+    from agents.finetune.learner import Finetuner
+
+    control = np.zeros(64)
+    for eval_reference in ("validation", "paper"):
+        me = SimpleNamespace(cfg=SimpleNamespace(eval_reference=eval_reference), _miss_rates=Finetuner._miss_rates,
+                             _last_l2t=lambda shared: 0.0123)  # fmt: skip
+        text = Finetuner._postfix(me, SimpleNamespace(control=control), SimpleNamespace(added=1, gradient_steps=2))
+        assert text.endswith(f", {eval_reference} L2_T 0.0123") and "nan" not in text, text
+        assert "misses n/a learning / n/a quiet" in text  # no period counted yet
+    assert S.C_CUTS < 64

@@ -62,6 +62,31 @@ class FinetuneError(ValueError):
     """Bad input for fine-tuning (the message says what)."""
 
 
+
+def _rate(percent: float) -> str:
+    """A miss rate for the progress bar: 'n/a' before a period of the window was counted."""
+    return f"{percent:.2f} %" if math.isfinite(percent) else "n/a"
+
+
+def write_summary(path: Path, summary: dict) -> None:
+    """``summary.json``: strict JSON, every NaN or infinity (a rate without periods, an L2_T
+    not scored) written as ``null`` (:func:`strict_json`)."""
+    path.write_text(json.dumps(strict_json(summary), indent=2, allow_nan=False, default=float) + "\n")
+
+
+def strict_json(value):
+    """``value`` (dicts, lists, numbers, numpy scalars) with every NaN or infinity as None,
+    so that ``json.dumps(..., allow_nan=False)`` writes strict JSON (``null``, not ``NaN``)."""
+    if isinstance(value, dict):
+        return {k: strict_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strict_json(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
 @dataclass
 class FinetuneConfig:
     """The options of one run (``dahl-gym finetune --help`` says each)."""
@@ -503,7 +528,7 @@ class Finetuner:
             summary["after"].update({k: v for k, v in summary.get("before", {}).items() if k != "policy"})
             b, a = summary["before"]["policy"]["l2t"], summary["after"]["policy"]["l2t"]
             summary["change_percent"] = 100.0 * (a / b - 1.0)
-        (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
+        write_summary(out / "summary.json", summary)
         try:
             from .report import plot_runs
 
@@ -682,7 +707,8 @@ class Finetuner:
         learning, quiet = self._miss_rates(c)
         last = self._last_l2t(shared)
         return (f"{stats.added} transitions, {stats.gradient_steps} grad steps, {int(c[S.C_CUTS])} cuts, "
-                f"misses {learning:.2f} % learning / {quiet:.2f} % quiet" + (f", paper L2_T {last:.4f}" if last else ""))  # fmt: skip
+                f"misses {_rate(learning)} learning / {_rate(quiet)} quiet"
+                + (f", {self.cfg.eval_reference} L2_T {last:.4f}" if last is not None else ""))  # the episodes' reference
 
     @staticmethod
     def _last_l2t(shared) -> float | None:

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dahl_gym.text import plural
+
 
 def load_run(path) -> dict:
     path = Path(path)
@@ -123,8 +125,18 @@ def _misses_cell(learning: dict, quiet: dict) -> str:
     """'k1 / k2 (r1 / r2 %)': the two windows' misses and rates (4 decimals: on a quiet host a
     15-minute session misses a handful of its 900 000 periods)."""
     count = lambda w: int(w.get("misses", 0))  # noqa: E731
-    rate = lambda w: 100.0 * count(w) / w["periods"] if w.get("periods") else math.nan  # noqa: E731
-    return f"{count(learning)} / {count(quiet)} ({rate(learning):.4f} / {rate(quiet):.4f} %)"
+    rate = lambda w: _cell(100.0 * count(w) / w["periods"] if w.get("periods") else math.nan, ".4f")  # noqa: E731
+    return f"{count(learning)} / {count(quiet)} ({rate(learning)} / {rate(quiet)} %)"
+
+
+def _number(value) -> float:
+    """A summary's number as a float: nan where it is missing (None: JSON's null)."""
+    return math.nan if value is None else float(value)
+
+
+def _cell(value: float, spec: str, unit: str = "") -> str:
+    """``value`` formatted with ``spec`` (and ``unit``), or 'n/a' where it is not a number."""
+    return f"{value:{spec}}{unit}" if math.isfinite(value) else "n/a"
 
 
 def table(paths) -> str:
@@ -135,12 +147,17 @@ def table(paths) -> str:
     the first run that scored them)."""
     runs = [load_run(p)["summary"] for p in paths]
     nan = math.nan
-    get = lambda d, k, f="l2t": d.get(k, {}).get(f, nan)  # noqa: E731
+    get = lambda d, k, f="l2t": _number((d.get(k) or {}).get(f))  # noqa: E731
     pct = lambda a, b: 100.0 * (a / b - 1.0) if b == b and a == a and b else nan  # noqa: E731
+    # the simulated rig's columns only when a run scored one (--sim-scenario): no column of n/a
+    sim = any(get(r.get(w, {}), "policy", "sim_l2t") == get(r.get(w, {}), "policy", "sim_l2t")
+              for r in runs for w in ("before", "after"))  # fmt: skip
+    sim_head, sim_rule = (" sim before | sim after | sim change |", "---:|---:|---:|") if sim else ("", "")
     lines = [
-        "| run | L2_T before (rad/s) | after | change | sim before | sim after | sim change | kept at min (last weights: after, sim) | arm min (homing) | transitions | gradient steps | cuts | faults | misses learning / quiet | ratio [95 % interval] |",
-        "|---|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|---|---:|---:|",
-    ]
+        (f"| run | L2_T before (rad/s) | after | change |{sim_head} kept at min (last weights: after{', sim' if sim else ''}) | "
+         "arm min (homing) | transitions | gradient steps | cuts | faults | misses learning / quiet | ratio [95 % interval] |"),
+        f"|---|---:|---:|---:|{sim_rule}---|---:|---:|---:|---:|---|---:|---:|",
+    ]  # fmt: skip
     for p, s in zip(paths, runs):
         before, after = s.get("before", {}), s.get("after", {})
         dm = s.get("deadline_misses", {})
@@ -150,10 +167,13 @@ def table(paths) -> str:
         if kept.get("episode") is None:
             where = "last"
         else:
-            where = f"{kept['arm_minutes']:.2f} ({get(after, 'last'):.5f}, {get(after, 'last', 'sim_l2t'):.5f})"
+            last_sim = f", {_cell(get(after, 'last', 'sim_l2t'), '.5f')}" if sim else ""
+            where = f"{kept['arm_minutes']:.2f} ({_cell(get(after, 'last'), '.5f')}{last_sim})"
+        sim_cells = f" {_cell(sb, '.5f')} | {_cell(sa, '.5f')} | {_cell(pct(sa, sb), '+.1f', ' %')} |" if sim else ""
         lines.append(
-            f"| {Path(p).name} | {b:.5f} | {a:.5f} | {pct(a, b):+.1f} % | {sb:.5f} | {sa:.5f} | {pct(sa, sb):+.1f} % | {where} | "
-            f"{s.get('arm_minutes', nan):.2f} ({s.get('homing_minutes', nan):.2f}) | {s.get('transitions')} | {s.get('gradient_steps')} | "
+            f"| {Path(p).name} | {_cell(b, '.5f')} | {_cell(a, '.5f')} | {_cell(pct(a, b), '+.1f', ' %')} |{sim_cells} {where} | "
+            f"{_cell(_number(s.get('arm_minutes')), '.2f')} ({_cell(_number(s.get('homing_minutes')), '.2f')}) | "
+            f"{s.get('transitions')} | {s.get('gradient_steps')} | "
             f"{s.get('cuts')} | {s.get('fault') or 'none'} | {_misses_cell(dm.get('learning', {}), dm.get('quiet', {}))} | "
             f"{_ratio_cell(dm.get('learning', {}), dm.get('quiet', {}))} |"
         )
@@ -161,12 +181,18 @@ def table(paths) -> str:
         pooled = {w: {f: sum(int(r.get("deadline_misses", {}).get(w, {}).get(f, 0)) for r in runs) for f in ("periods", "misses")}
                   for w in ("learning", "quiet")}  # fmt: skip
         if pooled["learning"]["periods"] and pooled["quiet"]["periods"]:
-            lines.append(f"| pooled ({len(runs)} runs) |  |  |  |  |  |  |  |  |  |  |  |  | {_misses_cell(pooled['learning'], pooled['quiet'])} | "
+            empty = " |" * (lines[0].count("|") - 4)  # every column but the run's and the two of misses
+            lines.append(f"| pooled ({len(runs)} runs) |{empty} {_misses_cell(pooled['learning'], pooled['quiet'])} | "
                          f"{_ratio_cell(pooled['learning'], pooled['quiet'])} |")  # fmt: skip
     levels = next((r["before"] for r in runs if len(r.get("before", {})) > 1), {})
     if levels:
-        lines += ["", "| baseline | L2_T (rad/s), emulator | simulated rig |", "|---|---:|---:|"]
-        lines += [f"| {k} | {v['l2t']:.5f} | {v.get('sim_l2t', nan):.5f} |" for k, v in levels.items() if k not in ("policy", "last")]
+        if sim:
+            lines += ["", "| baseline | L2_T (rad/s), emulator | simulated rig |", "|---|---:|---:|"]
+            lines += [f"| {k} | {_cell(get(levels, k), '.5f')} | {_cell(get(levels, k, 'sim_l2t'), '.5f')} |"
+                      for k in levels if k not in ("policy", "last")]  # fmt: skip
+        else:
+            lines += ["", "| baseline | L2_T (rad/s), emulator |", "|---|---:|"]
+            lines += [f"| {k} | {_cell(get(levels, k), '.5f')} |" for k in levels if k not in ("policy", "last")]
     return "\n".join(lines)
 
 
@@ -187,7 +213,7 @@ def control_table(paths, control) -> str:
     for w in ("learning", "quiet"):
         k, n = (sum(v) for v in zip(*(count(r.get("deadline_misses", {}), w) for r in runs)))
         if n:
-            lines.append(f"| {len(runs)} learning run(s), {w} windows (pooled) | {k} of {n} | {100 * k / n:.4f} | {ratio_text(k, n, k_c, n_c)} |")
+            lines.append(f"| {plural(len(runs), 'learning run')}, {w} windows (pooled) | {k} of {n} | {100 * k / n:.4f} | {ratio_text(k, n, k_c, n_c)} |")
     lines.append(f"| control {Path(control).name}, learner idle, the whole session | {k_c} of {n_c} | {100 * k_c / n_c:.4f} | 1 |")
     return "\n".join(lines)
 

@@ -33,7 +33,9 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--driver", default="emulator",
                    help="emulator (default), mit-can (MIT-protocol motors on CAN), moteus, or package.module:ClassName of a driver")  # fmt: skip
     p.add_argument("--rig", default=None, metavar="FILE", help="the rig file of mit-can / moteus: bus, motor ids, models, limits (docs/hardware.md)")
-    p.add_argument("--scenario", default="paper", metavar="NAME|FILE", help="the emulator's scenario: paper (default), lab, randomized or a file")
+    from ..scenarios import scenario_help
+
+    p.add_argument("--scenario", default="paper", metavar="NAME|FILE", help=f"the emulator's scenario: {scenario_help()}")
     p.add_argument("--mode", choices=("realtime", "lockstep"), default="realtime", help="real time at 1 ms (default) or lockstep (emulator only)")
     p.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1; any other needs --key-file)")
     p.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"UDP port (default {DEFAULT_PORT}; 0 = any free port, printed)")
