@@ -73,11 +73,14 @@ class MeasuredErrorReward(gym.Wrapper):
 def test_return_check_fails_when_the_reward_uses_the_measured_error(broken_id, env_id):
     cls = CLASSES[env_id]
     broken = broken_id(lambda **kw: MeasuredErrorReward(cls(**{"action_period": 1, **kw})))
-    # ideal sensing (paper): measured = true, the broken reward is the right one
-    assert _status(broken, "return_is_l2t", scenario="paper", duration=1.0).status == "pass"
-    result = _status(broken, "return_is_l2t", scenario="lab", duration=1.0)
-    assert result.status == "fail" and "info['l2t']" in result.message, format_report([result])
-    assert _status(env_id, "return_is_l2t", scenario="lab", duration=1.0).status == "pass"
+    # on lab measured != true; on paper (ideal sensing, the default) they are equal, so the
+    # check also runs on lab-sensing there: the broken reward fails on both
+    for scenario in ("lab", "paper"):
+        result = _status(broken, "return_is_l2t", scenario=scenario, duration=1.0)
+        assert result.status == "fail" and "info['l2t']" in result.message, format_report([result])
+        assert _status(env_id, "return_is_l2t", scenario=scenario, duration=1.0).status == "pass"
+    (default,) = run_checks([broken], checks=["return_is_l2t"], duration=1.0)  # dahl-gym check's default scenario
+    assert default.status == "fail" and "lab-sensing" in default.message, format_report([default])
 
 
 # --- the residual bound: ten times too large ------------------------------------------------------

@@ -28,7 +28,8 @@ Checks:
 7. ``return_is_l2t``: with no torque or termination penalty the episode return R of N
    policy steps maps to the last info's ``l2t``: ``l2t = sqrt(-R / N)`` (docs/envs.md,
    Rewards: the reward is minus the mean squared *true* velocity error over the step's
-   samples, ``w~(0) = 0``), for the zero action and for seeded random actions.
+   samples, ``w~(0) = 0``), for the zero action and for seeded random actions; on a
+   scenario with ideal sensing (``paper``, where measured = true) also on ``lab-sensing``.
 8. ``seeding``: ``reset(seed=s)`` on two fresh envs, and again on a used one, gives the
    same episode; seeds s and s + 1 give different ones wherever something is drawn (the
    scenario's randomization or sensor noise, or a family reference). When the paper
@@ -314,10 +315,18 @@ def check_return_is_l2t(env_id: str, kwargs: dict) -> str:
     unpenalised = {**kwargs, "torque_penalty": 0.0, "termination_penalty": 0.0}
     # random actions too: a direct-torque env at rest under the zero action measures its
     # velocity exactly, so only motion tells the true velocity error from the measured one
-    runs = (("zero action", None), ("random actions", _actions(17, 1000)))
+    runs = [("zero action", None, unpenalised), ("random actions", _actions(17, 1000), unpenalised)]
+    probe = gym.make(env_id, **unpenalised)
+    try:
+        ideal = _ideal_sensing(probe)
+    finally:
+        probe.close()
+    if ideal:  # measured = true there, so a reward on the measured error would pass: also where they differ
+        runs.append((f"random actions on {SENSING_SCENARIO} (measured != true)", _actions(17, 1000),
+                     {**unpenalised, "scenario": SENSING_SCENARIO}))  # fmt: skip
     notes = []
-    for label, actions in runs:
-        env = gym.make(env_id, **unpenalised)
+    for label, actions, arguments in runs:
+        env = gym.make(env_id, **arguments)
         try:
             limit = 2 * _expected_horizon(env) + 2  # an env that never ends fails instead of hanging
             rewards, terminated, truncated, info = _run_episode(env, seed=21, actions=actions, max_steps=limit)
@@ -333,6 +342,20 @@ def check_return_is_l2t(env_id: str, kwargs: dict) -> str:
             )
         notes.append(f"{label}: {len(rewards)} steps{' (terminated)' if terminated else ''}, L2_T {info['l2t']:.6g}")
     return "sqrt(-return / steps) = info['l2t'] to 1e-9; " + "; ".join(notes)
+
+
+#: Where the return check also runs when the user's scenario senses ideally: the model plant
+#: behind lab's encoders, differenced velocity and delay (measurement != truth).
+SENSING_SCENARIO = "lab-sensing"
+
+
+def _ideal_sensing(env: gym.Env) -> bool:
+    """Whether the env's scenario measures the true state exactly (default sensing)."""
+    from ..sensing import SensingParams
+
+    cfg = _config(env)
+    scenario = getattr(cfg.scenario, "scenario", cfg.scenario)
+    return scenario.sensing == SensingParams()
 
 
 def _has_randomness(env: gym.Env) -> bool:
