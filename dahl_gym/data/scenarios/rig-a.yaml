@@ -2,8 +2,7 @@
 # inside the `randomized` ranges (a test checks both). With `rig-b` it is the pair of rigs
 # the emulator's convergence study covers beside `lab` (docs/physics.md) and the rigs the
 # identification acceptance is measured on, so that nothing is tuned to `lab` alone.
-# Load by path: get_scenario(dahl_gym.scenarios.SCENARIO_DATA / "rig-a.yaml"), or
-# `--scenario path/to/rig-a.yaml` on the command line.
+# Load by name: get_scenario("rig-a"), or `--scenario rig-a` on the command line.
 name: rig-a
 description: >-
   A heavier, stickier direct-drive rig than lab: a strong Stribeck peak at a high

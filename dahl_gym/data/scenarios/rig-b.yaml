@@ -1,8 +1,7 @@
 # `rig-b`: a third fixed rig, lighter and smoother than `lab`, every value its own and
 # inside the `randomized` ranges (a test checks both). With `rig-a`: the rigs of the
 # emulator's convergence study beside `lab` (docs/physics.md) and of the identification
-# acceptance. Load by path: get_scenario(dahl_gym.scenarios.SCENARIO_DATA / "rig-b.yaml"),
-# or `--scenario path/to/rig-b.yaml` on the command line.
+# acceptance. Load by name: get_scenario("rig-b"), or `--scenario rig-b` on the command line.
 name: rig-b
 description: >-
   A lighter, smoother direct-drive rig than lab: a weak Stribeck peak at a low Stribeck

@@ -4,7 +4,7 @@
 # a high count, and friction that drifts only 2-4 % (so an arm warm from fine-tuning and a
 # cold evaluation episode meet the same rig). The policies trained in simulation never see
 # it; on it they are worse than the classical pd-dahl+dob, the case fine-tuning is for.
-# Load by path: `--scenario dahl_gym/data/scenarios/rig-c.yaml`.
+# Load by name: `--scenario rig-c`.
 name: rig-c
 description: >-
   A light rig with low friction that barely drifts: a mild Stribeck peak (fs/fc 1.3 / 1.1 at

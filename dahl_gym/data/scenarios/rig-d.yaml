@@ -3,7 +3,7 @@
 # trained in simulation never see it. What makes it hard for a policy trained on per-episode
 # draws: friction that depends strongly on the joint angle (a 3- and 2-per-revolution
 # pattern of 22 / 18 %) and a low-order cogging ripple, effects a per-episode draw averages
-# out but one rig repeats every time. Load by path: `--scenario dahl_gym/data/scenarios/rig-d.yaml`.
+# out but one rig repeats every time. Load by name: `--scenario rig-d`.
 name: rig-d
 description: >-
   A sticky, position-dependent direct-drive rig: strong Stribeck peak (fs/fc 1.7 / 1.4 at

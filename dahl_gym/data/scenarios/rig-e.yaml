@@ -4,7 +4,7 @@
 # friction about 30 % above the model on both joints (cold grease), an elbow 35 % stickier
 # with a sharp Stribeck peak, stiff elbow bristles and soft shoulder ones, a weak elbow
 # (3.65 Nm), a coarse 12-bit DAC and a one-sample delay. The policies trained in simulation
-# never see it. Load by path: `--scenario dahl_gym/data/scenarios/rig-e.yaml`.
+# never see it. Load by name: `--scenario rig-e`.
 name: rig-e
 description: >-
   A viscous rig with a sticky, weak elbow: viscous friction 30 / 28 % and elbow Coulomb

@@ -5,8 +5,8 @@
 # starts, over 25 s), a slippery shoulder (Coulomb 22 % below the model) with heavily damped
 # bristles and a strong 36-per-revolution cogging ripple, an elbow stickier than the model
 # with soft bristles, a light shoulder inertia, no delay and coarse elbow encoders. The
-# policies trained in simulation never see it. Load by path:
-# `--scenario dahl_gym/data/scenarios/rig-f.yaml`.
+# policies trained in simulation never see it. Load by name:
+# `--scenario rig-f`.
 name: rig-f
 description: >-
   A warming-up rig with a slippery, cogging shoulder: friction falling 12-22 % over the

@@ -7,7 +7,7 @@
 # a heavy 160 g payload with an elbow inertia 13 % above the model, a wide Stribeck region,
 # a 22-per-revolution elbow ripple, fine 524288-count encoders behind a 2 ms velocity
 # filter and a one-sample delay. The policies trained in simulation never see it. Load by
-# path: `--scenario dahl_gym/data/scenarios/rig-g.yaml`.
+# name: `--scenario rig-g`.
 name: rig-g
 description: >-
   A worn, direction-dependent rig with a heavy load: Coulomb friction 15 % higher in one
