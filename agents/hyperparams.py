@@ -32,6 +32,7 @@ TRAINING_KEYS = {
     "eval_episodes": "evaluation episodes (held-out family trajectories, fixed seeds)",
     "checkpoint_freq": "env steps between checkpoints",
     "torch_threads": "torch.set_num_threads",
+    "backend": "torch (SB3, sb3-contrib) or jax (SBX, extra jax: SAC, TQC, TD3, CrossQ; agents/jax_backend.py)",
     "fast_learner": "skip work in the gradient step that does not change the update (agents.training.fast_learner)",
     "noise_type": "TD3 exploration noise: normal or none",
     "noise_std": "TD3 exploration noise std (fraction of the residual bound)",

@@ -148,6 +148,15 @@ def versions() -> dict[str, str]:
     }
 
 
+def _jax_versions(training: dict) -> dict[str, str]:
+    """jax's and sbx-rl's versions for a run of the JAX backend (nothing for torch's)."""
+    if backend_of(training) != "jax":
+        return {}
+    from importlib.metadata import version
+
+    return {"jax": version("jax"), "flax": version("flax"), "sbx_rl": version("sbx-rl")}
+
+
 # --- env ---------------------------------------------------------------------------------
 class TimedVecEnv(VecEnvWrapper):
     """Scales the reward by ``reward_scale`` and times the env (``env_seconds``)."""
@@ -226,10 +235,33 @@ def zero_init_actor(model) -> None:
             policy.actor_target.load_state_dict(policy.actor.state_dict())
 
 
+BACKENDS = ("torch", "jax")
+
+
+def backend_of(training: dict) -> str:
+    """The training block's ``backend`` (``torch``: SB3/sb3-contrib; ``jax``: SBX, :mod:`agents.jax_backend`)."""
+    backend = str(training.get("backend") or "torch")
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    return backend
+
+
+def model_class(algo: str, training: dict):
+    """The model class of ``algo`` on the block's backend (the JAX one imported only if asked)."""
+    if backend_of(training) == "jax":
+        from .jax_backend import model_class as jax_class
+
+        return jax_class(algo)
+    return ALGO_CLASSES[algo]
+
+
+def is_jax_model(model) -> bool:
+    """An SBX model (the JAX backend), told apart without importing JAX."""
+    return type(model).__module__.split(".")[0] == "sbx"
+
+
 def build_model(algo: str, venv: VecEnv, sb3_kwargs: dict, training: dict, seed: int, tensorboard_log: str | None):
-    cls = ALGO_CLASSES[algo]
     kwargs = dict(sb3_kwargs)
-    policy = kwargs.pop("policy", "MlpPolicy")
     if algo == "td3":
         noise = training.get("noise_type", "normal")
         std = float(training.get("noise_std", 0.05))
@@ -237,6 +269,13 @@ def build_model(algo: str, venv: VecEnv, sb3_kwargs: dict, training: dict, seed:
             kwargs["action_noise"] = NormalActionNoise(mean=np.zeros(2), sigma=std * np.ones(2))
         elif noise not in ("normal", "none", None):
             raise ValueError(f"noise_type must be 'normal' or 'none', got {noise!r}")
+    if backend_of(training) == "jax":
+        from . import jax_backend
+
+        noise = kwargs.pop("action_noise", None)
+        return jax_backend.build_model(algo, venv, kwargs, training, seed, tensorboard_log, action_noise=noise)
+    cls = ALGO_CLASSES[algo]
+    policy = kwargs.pop("policy", "MlpPolicy")
     model = cls(policy, venv, seed=seed, verbose=0, tensorboard_log=tensorboard_log, device="cpu", **kwargs)
     if training.get("zero_init_actor", True):
         zero_init_actor(model)
@@ -333,6 +372,10 @@ def policy_from_model(model, obs_rms=None, obs_epsilon: float = 1e-8, obs_clip: 
     mode and are folded into the dense layer after them (or, directly after one, into
     that one), in float64, so the export stays plain dense layers.
     """
+    if is_jax_model(model):
+        from . import jax_backend
+
+        return jax_backend.policy_from_model(model, obs_rms, obs_epsilon, obs_clip, metadata)
     mods, output = actor_modules(model)
     weights, biases, acts = [], [], []
     pending = None  # a BatchRenorm's (a, c), waiting for the next dense layer
@@ -387,7 +430,7 @@ def load_run_policy(run_dir: "str | Path", which: str = "best") -> NumpyPolicy:
         raise FileNotFoundError(f"{run}: not a training run (no config.json)")
     config = json.loads(config_path.read_text())
     zip_path, norm_path = _model_files(run, which)
-    model = ALGO_CLASSES[config["algo"]].load(zip_path, device="cpu")
+    model = model_class(config["algo"], config["training"]).load(zip_path, device="cpu")
     obs_rms, eps, clip = None, 1e-8, 10.0
     if config["training"].get("normalize"):
         if norm_path is None or not norm_path.is_file():
@@ -700,6 +743,13 @@ class Trainer:
         self.eval_reference = eval_reference_for(reference)  # the validation set's references
         self.hp = load_hyperparams(algo, hp, hyperparams_file)
         self.sb3_kwargs, self.training, self.env_kwargs = split_hyperparams(self.hp)
+        if resume is not None:  # a resumed run keeps the backend it was trained with
+            run_config = Path(out) / "config.json"
+            if run_config.is_file():
+                trained = json.loads(run_config.read_text()).get("training", {}).get("backend")
+                if trained is not None:
+                    self.training["backend"] = self.hp["backend"] = trained
+        model_class(algo, self.training)  # a clear error now: an unknown backend, or jax without its extra
         self.steps = int(steps if steps is not None else self.training.get("n_timesteps", 100_000))
         if self.steps < 1:
             raise ValueError(f"--steps must be >= 1, got {self.steps}")
@@ -722,6 +772,7 @@ class Trainer:
         self._best_key = math.inf
         self._best_record: dict = {}
         self._start = time.perf_counter()
+        self._cpu_start = time.process_time()
 
     # --- pieces -------------------------------------------------------------------------
     def _log(self, msg: str) -> None:
@@ -762,7 +813,9 @@ class Trainer:
         value = float(np.mean(l2ts))
         now = self.elapsed_before + time.perf_counter() - self._start
         record = {"steps": int(model.num_timesteps), "time_s": round(now, 2), "l2t": value, "l2t_rows": l2ts,
-                  "train_s": round(now - self._overhead_s, 2)}  # the wall clock less the +dob levels and reports so far
+                  "train_s": round(now - self._overhead_s, 2),  # the wall clock less the +dob levels and reports so far
+                  # this session's CPU time of the process (all threads): the time a run takes on a core of its own
+                  "cpu_s": round(time.process_time() - self._cpu_start, 2)}
         # Against the fresh policy (= the baseline) on the same rows: the mean ratio per row.
         base_rows = self.evaluations[0]["l2t_rows"] if self.evaluations else l2ts
         record["ratio"] = float(np.mean([a / b for a, b in zip(l2ts, base_rows)]))
@@ -870,7 +923,7 @@ class Trainer:
                 **{k: v for k, v in self.env_kwargs.items() if k not in ("action_period", "residual_scale")},
                 "preview": [int(v) for v in core.config.preview],  # offsets in samples (an int N in the file: N periods)
             },
-            "versions": versions(),
+            "versions": {**versions(), **_jax_versions(self.training)},
         }
 
     def _resume_model(self, venv, tb_log):
@@ -887,8 +940,8 @@ class Trainer:
             norm_path = _companion(path, "vecnormalize")
             venv = VecNormalize.load(str(norm_path), venv.venv if isinstance(venv, VecNormalize) else venv)
             venv.training = True
-        model = ALGO_CLASSES[self.algo].load(path, env=venv, device="cpu", tensorboard_log=tb_log)
-        if self.training.get("fast_learner", False):
+        model = model_class(self.algo, self.training).load(path, env=venv, device="cpu", tensorboard_log=tb_log)
+        if self.training.get("fast_learner", False) and backend_of(self.training) == "torch":
             fast_learner(model)
         buffer = _companion(path, "replay_buffer")
         if isinstance(model, OffPolicyAlgorithm):
@@ -943,6 +996,7 @@ class Trainer:
         (self.run_dir / "config.json").write_text(json.dumps(config, indent=2) + "\n")
         start_steps = int(model.num_timesteps)
         self._start = start = time.perf_counter()
+        self._cpu_start = time.process_time()
         stop = StopCallback(self.steps, self.budget_s, start, self.elapsed_before)
         self._stop = stop
         checkpoints = Checkpoints(self.run_dir, int(self.training.get("checkpoint_freq", 50_000)), venv.num_envs,

@@ -246,12 +246,13 @@ def cmd_train(args: argparse.Namespace) -> int:
     try:
         trainer = Trainer(
             out=out, algo=args.algo, baseline=args.baseline, scenario=args.scenario, eval_scenario=args.eval_scenario,
-            reference=args.reference, steps=args.steps, seed=args.seed, hp=args.hp, hyperparams_file=args.hyperparams,
+            reference=args.reference, steps=args.steps, seed=args.seed, hyperparams_file=args.hyperparams,
+            hp=args.hp + ([f"backend={args.learner_backend}"] if args.learner_backend else []),
             budget_min=args.budget_min, resume=resume, progress=not args.no_progress, keep_buffer=args.keep_buffer,
             baseline_kwargs={"model": model} if (model := _model_arg(args)) is not None else None,
             report_scenarios=args.report_scenarios,
         )  # fmt: skip
-    except (HyperparameterError, ParameterError) as exc:
+    except (HyperparameterError, ParameterError, ValueError, ImportError) as exc:  # ImportError: --backend jax without its extra
         raise InputError(str(exc)) from None
     try:
         result = trainer.run()
@@ -561,6 +562,9 @@ def _add_agent_parsers(sub) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="run folder, e.g. runs/NAME")
     p.add_argument("--hp", action="append", default=[], metavar="KEY=VALUE", help="hyperparameter override (repeatable)")
     p.add_argument("--hyperparams", default=None, metavar="FILE", help="another hyperparameter YAML file")
+    p.add_argument("--backend", dest="learner_backend", default=None, choices=("torch", "jax"),
+                   help="the learner's framework (default: the YAML's backend, torch): jax runs SBX's SAC, TQC, TD3 "
+                        "or CrossQ (extra jax: sbx-rl); the export is the same numpy policy.npz")  # fmt: skip
     p.add_argument("--resume", nargs="?", const="latest", default=None, metavar="CKPT|DIR",
                    help="continue from a checkpoint (default: the newest in --out), keeping the step count")
     p.add_argument("--overwrite", action="store_true", help="start afresh in an --out that holds a run")

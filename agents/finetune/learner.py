@@ -188,6 +188,9 @@ def resolve_source(source: str, which: str = "best") -> tuple[Path, Path, dict]:
     config = json.loads(config_path.read_text())
     if config.get("algo") not in ("sac", "tqc"):
         raise FinetuneError(f"{path}: fine-tuning runs SAC or TQC runs (squashed-Gaussian actors), this one is {config.get('algo')!r}")
+    if config.get("training", {}).get("backend", "torch") != "torch":
+        raise FinetuneError(f"{path}: a run of the {config['training']['backend']} backend; fine-tuning on the arm runs "
+                            "SB3's torch SAC/TQC models (train the starting run with --backend torch)")  # fmt: skip
     if config.get("training", {}).get("normalize"):
         raise FinetuneError(f"{path}: the run normalises observations (VecNormalize); fine-tuning takes runs without it")
     from ..training import _model_files

@@ -1,0 +1,179 @@
+"""The JAX backend (agents/jax_backend.py, extra ``jax``: sbx-rl): the fresh policy is the
+baseline, the export round trip, a tiny seeded run reproducible and resumable, and the
+deployed side free of JAX. Skipped, saying why, without the extra (CI installs it)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from tiny_runs import tiny_hp  # tests/tiny_runs.py
+
+pytest.importorskip("stable_baselines3")
+pytest.importorskip("sbx", reason="the JAX backend needs the 'jax' extra (pip install -e '.[jax]': sbx-rl)")
+
+from agents import ResidualController, load_policy  # noqa: E402
+from agents.hyperparams import load_hyperparams, split_hyperparams  # noqa: E402
+from agents.jax_backend import ALGO_CLASSES, translate_kwargs  # noqa: E402
+from agents.training import Trainer, build_model, load_run_policy, make_venv, policy_from_model  # noqa: E402
+from baselines import make_controller  # noqa: E402
+from dahl_gym.runner import run_trial  # noqa: E402
+
+JAX_ALGOS = tuple(ALGO_CLASSES)  # sac, tqc, td3, crossq
+TINY = tiny_hp(backend="jax")
+
+
+def _model(algo: str, duration: float = 10.0, **changes):
+    sb3, training, env = split_hyperparams(load_hyperparams(algo, {**TINY, **changes}))
+    env["duration"] = duration
+    venv = make_venv("pd-dahl", "lab", "paper", 1, env)
+    return build_model(algo, venv, sb3, training, seed=0, tensorboard_log=None), venv
+
+
+def _rollout(model, venv):
+    venv.seed(0)
+    obs = venv.reset()
+    observations, actions = [], []
+    while True:
+        action, _ = model.predict(obs, deterministic=True)
+        observations.append(np.array(obs))
+        actions.append(action)
+        obs, _, dones, infos = venv.step(action)
+        if dones[0]:
+            return np.concatenate(observations), np.concatenate(actions), infos[0]
+
+
+def _meta(algo: str) -> dict:
+    return {"algo": algo, "baseline": "pd-dahl", "baseline_gains": make_controller("pd-dahl").gains(), "action_period": 10,
+            "residual_scale": 0.2, "torque_limit": [15.0, 4.0], "observe_disturbance": True, "residual_gate": 0.05,
+            "observe_previous_action": True}  # fmt: skip
+
+
+def test_translate_kwargs_maps_torch_only_settings():
+    kw = translate_kwargs("crossq", {"policy_kwargs": {"optimizer_kwargs": {"fused": True, "betas": [0.5, 0.999]},
+                                                       "batch_norm_momentum": 0.01}})  # fmt: skip
+    assert kw["policy_kwargs"]["optimizer_kwargs"] == {"b1": 0.5, "b2": 0.999}
+    assert kw["policy_kwargs"]["batch_norm_momentum"] == pytest.approx(0.99)  # flax's convention
+    assert "optimizer_kwargs" not in translate_kwargs("sac", {"policy_kwargs": {"optimizer_kwargs": {"fused": True}}})["policy_kwargs"]
+
+
+@pytest.mark.parametrize("algo", JAX_ALGOS)
+def test_fresh_jax_policy_is_the_baseline_exactly(algo):
+    model, venv = _model(algo)
+    observations, actions, info = _rollout(model, venv)
+    assert np.all(actions == 0.0)
+    expected = run_trial(make_controller("pd-dahl"), "lab")
+    assert info["l2t"] == expected.l2t()[0]  # bit for bit
+    policy = policy_from_model(model, metadata=_meta(algo))
+    trial = run_trial(ResidualController(policy), "lab")
+    np.testing.assert_array_equal(trial.torque, expected.torque)
+
+
+def _perturb(model, scale: float = 0.3) -> None:
+    """Random actor weights (and, for CrossQ, running statistics) far from the fresh ones."""
+    import jax
+
+    state = model.policy.actor_state
+    rng = np.random.default_rng(1)
+    noisy = jax.tree_util.tree_map(lambda x: x + scale * rng.standard_normal(np.shape(x)).astype(np.float32), state.params)
+    state = state.replace(params=noisy)
+    if hasattr(state, "batch_stats"):
+        def stats(path, x):
+            name = str(path[-1])
+            if "mean" in name:
+                return 0.5 * rng.standard_normal(np.shape(x)).astype(np.float32)
+            if "var" in name:
+                return (rng.random(np.shape(x)) + 0.2).astype(np.float32)
+            return x
+
+        state = state.replace(batch_stats=jax.tree_util.tree_map_with_path(stats, state.batch_stats))
+    model.policy.actor_state = state
+
+
+@pytest.mark.parametrize("algo", JAX_ALGOS)
+def test_jax_export_round_trip(algo, tmp_path):
+    """policy.npz, evaluated with numpy, gives SBX's deterministic action: the file's arrays
+    are the flax kernels (transposed) bit for bit, the actions equal to float32 rounding
+    (XLA and numpy's BLAS sum the dot products in different orders); CrossQ's BatchRenorm
+    statistics are folded into the dense layers (float64, then float32)."""
+    model, venv = _model(algo, duration=1.0)
+    _perturb(model)
+    observations, actions, _ = _rollout(model, venv)
+    assert np.abs(actions).max() > 0.05  # a policy that acts
+    path = policy_from_model(model, metadata=_meta(algo)).save(tmp_path / "policy.npz")
+    loaded = load_policy(path)
+    np.testing.assert_allclose(loaded.act(observations), actions, atol=2e-6, rtol=0)
+    if algo != "crossq":  # no folding: the arrays are the parameters themselves
+        layers = model.policy.actor_state.params["params"]
+        with np.load(path, allow_pickle=False) as data:
+            np.testing.assert_array_equal(data["w0"], np.asarray(layers["Dense_0"]["kernel"]).T)
+            np.testing.assert_array_equal(data["b0"], np.asarray(layers["Dense_0"]["bias"]))
+
+
+def _train(out, algo="sac", steps=300, **changes):
+    return Trainer(out=out, algo=algo, steps=steps, seed=3, hp={**TINY, **changes}, progress=False, quiet=True).run()
+
+
+def _final_params(run):
+    from agents.jax_backend import model_class
+
+    model = model_class(json.loads((run / "config.json").read_text())["algo"]).load(run / "final_model.zip")
+    import jax
+
+    return [np.asarray(x) for x in jax.tree_util.tree_leaves((model.policy.actor_state.params, model.policy.qf_state.params))]
+
+
+@pytest.mark.parametrize("algo", ["sac", "crossq"])
+def test_tiny_seeded_jax_run_is_reproducible_and_exports(algo, tmp_path):
+    a, b = _train(tmp_path / "a", algo), _train(tmp_path / "b", algo)
+    ea = json.loads((tmp_path / "a" / "evaluations.json").read_text())
+    eb = json.loads((tmp_path / "b" / "evaluations.json").read_text())
+    assert [e["l2t"] for e in ea] == [e["l2t"] for e in eb] and len(ea) >= 2
+    for x, y in zip(_final_params(tmp_path / "a"), _final_params(tmp_path / "b")):
+        np.testing.assert_array_equal(x, y)
+    assert ea[-1]["l2t"] != ea[0]["l2t"]  # it learned something: not the fresh policy
+    config = json.loads((tmp_path / "a" / "config.json").read_text())
+    assert config["training"]["backend"] == "jax" and "sbx_rl" in config["versions"]
+    # the run exports like a torch run: the final model's deterministic action
+    from agents.jax_backend import model_class
+
+    policy = load_run_policy(tmp_path / "a", "final")
+    model = model_class(algo).load(tmp_path / "a" / "final_model.zip")
+    obs = np.random.default_rng(0).normal(size=(32, policy.obs_size)).astype(np.float32)
+    np.testing.assert_allclose(policy.act(obs), model.predict(obs, deterministic=True)[0], atol=2e-6, rtol=0)
+    assert a.steps == b.steps == 300
+
+
+def test_jax_run_resumes_with_its_backend(tmp_path):
+    _train(tmp_path / "run", steps=200)
+    # resumed without saying jax: the run's own backend is used, the step count continues
+    result = Trainer(out=tmp_path / "run", algo="sac", steps=400, seed=3, hp=tiny_hp(), resume=tmp_path / "run",
+                     progress=False, quiet=True).run()  # fmt: skip
+    assert result.steps == 400 and not result.interrupted
+
+
+def test_jax_backend_refuses_ppo_and_finetune_refuses_jax_runs(tmp_path):
+    with pytest.raises(ValueError, match="jax backend runs"):
+        Trainer(out=tmp_path / "ppo", algo="ppo", hp={"backend": "jax"}, progress=False, quiet=True)
+    from agents.finetune.learner import FinetuneError, resolve_source
+
+    _train(tmp_path / "run", steps=100)
+    with pytest.raises(FinetuneError, match="jax backend"):
+        resolve_source(str(tmp_path / "run"))
+
+
+def test_cli_backend_jax_bad_algo_is_a_clear_error(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "dahl_gym_cli", "train", "--algo", "ppo", "--backend", "jax",
+                           "--out", str(tmp_path / "r")], capture_output=True, text=True)  # fmt: skip
+    assert proc.returncode != 0 and "jax backend runs" in proc.stderr
+    assert not (tmp_path / "r").exists()
+
+
+def test_deployed_side_imports_no_jax():
+    code = ("import sys, dahl_gym, baselines, agents, agents.controller, agents.policy_io\n"
+            "bad = [m for m in ('jax', 'flax', 'sbx', 'torch') if m in sys.modules]; assert not bad, bad")  # fmt: skip
+    subprocess.run([sys.executable, "-c", code], check=True)
