@@ -526,6 +526,9 @@ def build_parser() -> argparse.ArgumentParser:
     from .finetune import add_finetune_parser
 
     add_finetune_parser(sub)
+    from .doctor import add_doctor_parser
+
+    add_doctor_parser(sub)
     return parser
 
 
