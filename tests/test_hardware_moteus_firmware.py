@@ -87,12 +87,13 @@ def test_current_and_brake_modes_produce_torque(boards):
     result = run(c1.set_current(q_A=2.0, d_A=0.0, query=True))
     assert result.values[Register.MODE] == 9 and result.values[Register.TORQUE] == pytest.approx(0.2, abs=0.01)
     assert emulated.last_torque[0, 0] == pytest.approx(0.2)
-    for _ in range(200):  # joint 2 swings: current on joint 1 accelerates the arm
-        run(c1.set_current(q_A=20.0, d_A=0.0, query=True))
-    velocity = emulated._state(1)[1]
+    run(c1.set_stop())
+    for _ in range(100):  # 1 Nm on the elbow (current mode, alone): it swings
+        run(c2.set_current(q_A=10.0, d_A=0.0, query=True))
+    velocity = emulated._state(1)[1]  # rev/s, the state the brake command acts on
     result = run(c2.set_brake(query=True))
-    assert result.values[Register.MODE] == 15
-    assert result.values[Register.TORQUE] * velocity < 0 or abs(velocity) < 1e-3  # the brake opposes the motion
+    assert result.values[Register.MODE] == 15 and abs(velocity) > 0.01
+    assert result.values[Register.TORQUE] == pytest.approx(-emulated.brake_damping * velocity, abs=0.01)  # opposes
 
 
 def test_the_watchdog_latches_mode_11_until_a_stop(boards):

@@ -317,7 +317,7 @@ def _judge_moves(report, driver, rig, moves) -> None:
         if move is None:
             continue
         name = f"joint {j + 1} move"
-        dq, other = move["dq"][j], move["dq"][1 - j]
+        dq = move["dq"][j]
         counts = f", {move['dcounts'][j]:+d} counts" if rig.driver == "mit-can" else ""
         text = f"+{move['torque']:.2f} Nm on joint {j + 1}: dq = ({move['dq'][0]:+.4f}, {move['dq'][1]:+.4f}) rad{counts}"
         seen = move.get("seen")
