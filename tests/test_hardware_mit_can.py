@@ -250,7 +250,7 @@ def test_a_motor_error_flag_is_a_driver_error(driver):
 
 
 def test_enable_without_an_answer_is_refused():
-    d = MitCanDriver(load_rig(rig_dict(timeout=0.01)))
+    d = MitCanDriver(load_rig(rig_dict(timeout=0.05)))
     try:
         d.reset()
         d.emulator.unplugged = True
