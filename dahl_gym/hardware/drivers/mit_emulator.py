@@ -145,6 +145,7 @@ class EmulatedMitMotors(EmulatedPlant):
         self.motor_torque = [0.0, 0.0]  # the same at each motor's output, Nm
         self._pending: list[tuple | None] = [None, None]
         self._round_deadline: float | None = None
+        self._outbox: list = []  # (due, frame) replies of the round being answered
         self._bus_free = 0.0  # host time at which the emulated wire is free again
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -201,7 +202,7 @@ class EmulatedMitMotors(EmulatedPlant):
         self._bus_free = max(now, self._bus_free) + classic_frame_time(n, self.bitrate)
         return self._bus_free
 
-    def _reply(self, j: int, motor_torque: float = 0.0, not_before: float = 0.0) -> None:
+    def _reply(self, j: int, motor_torque: float = 0.0, not_before: float = 0.0, batch: bool = False) -> None:
         if self.drop[j] > 0:
             self.drop[j] -= 1
             return
@@ -214,12 +215,25 @@ class EmulatedMitMotors(EmulatedPlant):
                                    model.reply_max, length, temperature=self.temperature, error=self.error[j])  # fmt: skip
         self._bus_free = max(self._bus_free, not_before + (self.latency if self.wire_time else 0.0))
         due = self._on_wire(len(data)) + self.delay[j]
-        remaining = due - time.perf_counter()
-        if remaining > 0.0005:
-            time.sleep(remaining - 0.0003)
-        while time.perf_counter() < due:
-            pass
-        self.bus.send(self._can.Message(arbitration_id=0, data=data, is_extended_id=False))
+        self._outbox.append((due, self._can.Message(arbitration_id=0, data=data, is_extended_id=False)))
+        if not batch:
+            self._flush()
+
+    def _flush(self) -> None:
+        """Send the queued replies, each never before it is due. Replies due within 1 ms
+        of each other leave together after one sleep (not a spin) until the last of them:
+        on a loaded machine each sleep costs a wake-up, and one late by the OS's wake-up
+        matters less than two."""
+        outbox, self._outbox = sorted(self._outbox, key=lambda item: item[0]), []
+        while outbox:
+            cluster = [outbox.pop(0)]
+            while outbox and outbox[0][0] - cluster[-1][0] < 0.001:
+                cluster.append(outbox.pop(0))
+            remaining = cluster[-1][0] - time.perf_counter()
+            if remaining > 0:
+                time.sleep(remaining)
+            for _, msg in cluster:
+                self.bus.send(msg)
 
     def _handle(self, msg) -> None:
         if msg.is_error_frame:
@@ -277,4 +291,5 @@ class EmulatedMitMotors(EmulatedPlant):
         self.periods += 1
         for k in ((1, 0) if self.reverse else (0, 1)):
             if pending[k] is not None:
-                self._reply(k, motor_torque[k], not_before=pending[k])
+                self._reply(k, motor_torque[k], not_before=pending[k], batch=True)
+        self._flush()
