@@ -271,3 +271,13 @@ def test_the_models_canmotorlib_lists_are_all_here():
     v11 = MIT_MODELS["AK80-9-V1.1"]
     assert (v11.p_max, v11.v_max, v11.t_max, v11.axis_direction) == (12.5, 22.5, 18.0, 1)  # :76-88
     assert MIT_MODELS["AK10-9"].reply_bytes == 8 and MIT_MODELS["AK80-6"].axis_direction == 1
+
+
+def test_the_exchange_benchmark_runs(capsys):
+    pytest.importorskip("moteus")
+    from benchmarks.can_exchange import main
+
+    assert main(["--rounds", "3", "--free"]) == 0
+    out = capsys.readouterr().out
+    for row in ("virtual bus + echo", "plant step alone", "emulated MIT, wire time", "emulated moteus"):
+        assert row in out
