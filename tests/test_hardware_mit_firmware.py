@@ -281,3 +281,21 @@ def test_the_exchange_benchmark_runs(capsys):
     out = capsys.readouterr().out
     for row in ("virtual bus + echo", "plant step alone", "emulated MIT, wire time", "emulated moteus"):
         assert row in out
+
+
+def test_the_firmwares_can_timeout_zeroes_a_silent_motors_command():
+    config = rig()
+    zero = ref_pack_cmd(0, 0, 0, 0, 0, 12.5, 10, 500, 5, 15)
+    push = ref_pack_cmd(0, 0, 0, 0, 1.0, 12.5, 10, 500, 5, 15)
+    with EmulatedMitMotors(config, wire_time=False) as motors, can.Bus(interface="virtual", channel=config.channel) as bus:
+        for i in (1, 2):
+            exchange(bus, i, bytes.fromhex("FFFFFFFFFFFFFFFC"))
+        bus.send(can.Message(arbitration_id=1, data=push, is_extended_id=False))
+        exchange(bus, 2, zero)
+        bus.recv(2)
+        assert motors.last_torque[0, 0] == pytest.approx(1.0, abs=0.01)  # 1 Nm on joint 1
+        start = time.perf_counter()
+        while time.perf_counter() - start < 0.06:  # only motor 2 is commanded: motor 1 holds, then times out
+            exchange(bus, 2, zero)
+            time.sleep(0.001)
+        assert motors.motor_mode[0] and motors.last_torque[0, 0] == 0.0  # main.c:166 default, 25 ms

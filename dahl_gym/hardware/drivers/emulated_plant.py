@@ -19,6 +19,7 @@ class EmulatedPlant:
             if q0 is not None:
                 self.rig.reset(q0=np.asarray(q0, dtype=np.float64), seed=seed)
             self._pending = [None, None]
+            self._round_deadline = None
 
     def truth(self):
         """The plant's true (q rad, qdot rad/s), each a pair."""

@@ -22,6 +22,9 @@ firmware T-Motor's AK series derives from; line numbers of commit 3586419), so
   bit stuffing, :mod:`.cantime`) plus the firmware's latency (one 25 us loop,
   ``hw_config.h:48``), one frame at a time as on a real bus; a motor whose bitrate is not
   the bus's answers nothing and the bus reports error frames (no ACK, stuff errors);
+* the firmware's CAN timeout: a motor in motor mode whose last command is older than
+  ``can_timeout`` (default 25 ms: ``CAN_TIMEOUT`` 1000 loops of 25 us, ``Core/Src/main.c:166``)
+  zeroes its command (``Core/Src/fsm.c:62-65``) and stays in motor mode; 0: none;
 * set zero answers after ``zero_delay`` (canmotorlib waits 1.5 s: "Motor takes extra time
   to set zero", canmotorlib.py:143).
 
@@ -37,7 +40,8 @@ What is wired differently from the rig file (``emulate:`` keys, or the construct
 ``[2, 1]`` is a swapped pair, an id not in the rig file a missing motor), ``direction``
 (per joint, ``-1``: the motor is mounted the other way round than the rig file says),
 ``zero`` (rad at each motor: its encoder's zero is off by this), ``reply_bytes``,
-``latency`` (s, the firmware's and adapter's), ``wire_time`` (false: reply at once).
+``latency`` (s, the firmware's and adapter's), ``wire_time`` (false: reply at once),
+``can_timeout`` (s), ``zero_delay`` (s).
 
 Fault injection, per joint (index 0, 1), set from a test or a benchmark: ``drop[j]``
 replies to drop, ``delay[j]`` s before replying (late), ``wrong_id[j]`` (reply under
@@ -65,6 +69,7 @@ from .rigfile import RigConfig
 
 HOLD_WINDOW = 0.02  # s: a command without its partner's is answered after this
 FIRMWARE_LATENCY = 25e-6  # s: one control loop, bgkatz/motorcontrol Core/Inc/hw_config.h:48
+CAN_TIMEOUT = 1000 * 25e-6  # s: Core/Src/main.c:166 (CAN_TIMEOUT = 1000 loops) x hw_config.h:48 (DT)
 ZERO_DELAY = 0.2  # s: the time set zero takes before the answer (an AK80-6 V2 is slow to answer)
 BUS_VOLTAGE = 24.0  # V, reported in the 7-byte reply
 F32 = np.float32
@@ -106,7 +111,8 @@ class EmulatedMitMotors(EmulatedPlant):
         if rig.interface != "virtual":
             raise ValueError("emulated motors need bus.interface: virtual")
         options = {**(rig.emulate or {}), **wiring}
-        unknown = set(options) - {"scenario", "bitrate", "ids", "direction", "zero", "reply_bytes", "latency", "wire_time", "zero_delay"}
+        unknown = set(options) - {"scenario", "bitrate", "ids", "direction", "zero", "reply_bytes", "latency", "wire_time", "zero_delay",
+                             "can_timeout"}
         if unknown:
             raise ValueError(f"emulate: unknown key(s) {sorted(unknown)}")
         self._can = can
@@ -121,6 +127,8 @@ class EmulatedMitMotors(EmulatedPlant):
         self.latency = float(options.get("latency", FIRMWARE_LATENCY))
         self.wire_time = bool(options.get("wire_time", True))
         self.zero_delay = float(options.get("zero_delay", ZERO_DELAY))
+        self.can_timeout = float(options.get("can_timeout", CAN_TIMEOUT))
+        self.last_command = [0.0, 0.0]  # host time of each motor's last command
         self.scenario = get_scenario(scenario) if isinstance(scenario, str) else scenario
         self.seed = int(seed)
         length = options.get("reply_bytes")
@@ -264,6 +272,7 @@ class EmulatedMitMotors(EmulatedPlant):
             return
         self.commands_received[j] += 1
         self.commands[j] = unpack_command(self.joints[j].model, data)
+        self.last_command[j] = time.perf_counter()
         if self._pending[j] is not None:  # a second command without the partner's: close the round first
             self._complete_round()
         self._pending[j] = end
@@ -276,8 +285,11 @@ class EmulatedMitMotors(EmulatedPlant):
         """One period with each motor's held command; answer the motors commanded in it."""
         motor_torque = [0.0, 0.0]
         joint_torque = self.last_torque
+        now = time.perf_counter()
         for k in (0, 1):
             joint = self.joints[k]
+            if self.can_timeout > 0 and now - self.last_command[k] > self.can_timeout:
+                self.commands[k] = (0.0, 0.0, 0.0, 0.0, 0.0)  # fsm.c:62-65: zero_commands
             p_des, v_des, kp, kd, t_ff = self.commands[k]
             p, v = self.motor_state(k)
             t = kp * (p_des - p) + kd * (v_des - v) + t_ff if self.motor_mode[k] else 0.0
