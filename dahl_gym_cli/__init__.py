@@ -559,6 +559,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_finetune_parser(sub)
     add_tune_classical_parser(sub)
     add_tune_parser(sub)
+    from .doctor import add_doctor_parser
+
+    add_doctor_parser(sub)
     return parser
 
 

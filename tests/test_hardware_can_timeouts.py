@@ -36,23 +36,26 @@ def wait_for(condition, seconds=2.0):
     return condition()
 
 
-@pytest.mark.parametrize("can_timeout", [0.02, None], ids=["timeout-20ms", "no-timeout"])
+@pytest.mark.parametrize("can_timeout", [0.02, 0.0], ids=["timeout-20ms", "no-timeout"])
 def test_emulated_mit_motors_zero_their_command_after_the_can_timeout(can_timeout):
-    driver = MitCanDriver(load_rig(mit_rig(**({} if can_timeout is None else {"can_timeout": can_timeout}))))
+    """The firmware keeps running when the host goes silent: its next loop after the CAN
+    timeout applies a zeroed command (fsm.c zero_commands); with CAN timeout 0 it holds."""
+    driver = MitCanDriver(load_rig(mit_rig(can_timeout=can_timeout)))
     motors = driver.emulator
     try:
         driver.reset()
         driver.enable()
         driver.write((3.0, 1.0))
         assert motors.motor_torque[0] == pytest.approx(3.0, abs=0.02) and motors.motor_torque[1] == pytest.approx(1.0, abs=0.01)
-        time.sleep(0.2)  # the host goes silent: ten times the timeout
-        if can_timeout is None:  # the old emulator's (and a firmware with CAN timeout 0's) behaviour: the torque stays
-            assert motors.motor_torque[0] == pytest.approx(3.0, abs=0.02) and not any(motors.timed_out)
+        time.sleep(0.1)  # the host goes silent: five times the timeout
+        with motors._lock:
+            motors._complete_round()  # a period of the firmware's own loop, no command in it
+        if can_timeout == 0.0:  # a firmware with CAN timeout 0: the last command stays
+            assert motors.motor_torque[0] == pytest.approx(3.0, abs=0.02)
             return
-        assert wait_for(lambda: motors.timed_out == [True, True])
-        assert motors.motor_torque == [0.0, 0.0] and motors.motor_mode == [True, True] and motors.timeouts == [1, 1]
-        driver.write((2.0, 0.5))  # the next command frame is applied again (the firmware's counter restarts)
-        assert motors.timed_out == [False, False] and motors.motor_torque[0] == pytest.approx(2.0, abs=0.02)
+        assert motors.motor_torque == [0.0, 0.0] and motors.motor_mode == [True, True]
+        driver.write((2.0, 0.5))  # the next command frame is applied again
+        assert motors.motor_torque[0] == pytest.approx(2.0, abs=0.02)
     finally:
         driver.disable()
         driver.close()

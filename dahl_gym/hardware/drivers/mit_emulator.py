@@ -22,6 +22,9 @@ firmware T-Motor's AK series derives from; line numbers of commit 3586419), so
   bit stuffing, :mod:`.cantime`) plus the firmware's latency (one 25 us loop,
   ``hw_config.h:48``), one frame at a time as on a real bus; a motor whose bitrate is not
   the bus's answers nothing and the bus reports error frames (no ACK, stuff errors);
+* the firmware's CAN timeout: a motor in motor mode whose last command is older than
+  ``can_timeout`` (default 25 ms: ``CAN_TIMEOUT`` 1000 loops of 25 us, ``Core/Src/main.c:166``)
+  zeroes its command (``Core/Src/fsm.c:62-65``) and stays in motor mode; 0: none;
 * set zero answers after ``zero_delay`` (canmotorlib waits 1.5 s: "Motor takes extra time
   to set zero", canmotorlib.py:143).
 
@@ -37,7 +40,8 @@ What is wired differently from the rig file (``emulate:`` keys, or the construct
 ``[2, 1]`` is a swapped pair, an id not in the rig file a missing motor), ``direction``
 (per joint, ``-1``: the motor is mounted the other way round than the rig file says),
 ``zero`` (rad at each motor: its encoder's zero is off by this), ``reply_bytes``,
-``latency`` (s, the firmware's and adapter's), ``wire_time`` (false: reply at once).
+``latency`` (s, the firmware's and adapter's), ``wire_time`` (false: reply at once),
+``can_timeout`` (s), ``zero_delay`` (s).
 
 Fault injection, per joint (index 0, 1), set from a test or a benchmark: ``drop[j]``
 replies to drop, ``delay[j]`` s before replying (late), ``wrong_id[j]`` (reply under
@@ -65,6 +69,7 @@ from .rigfile import RigConfig
 
 HOLD_WINDOW = 0.02  # s: a command without its partner's is answered after this
 FIRMWARE_LATENCY = 25e-6  # s: one control loop, bgkatz/motorcontrol Core/Inc/hw_config.h:48
+CAN_TIMEOUT = 1000 * 25e-6  # s: Core/Src/main.c:166 (CAN_TIMEOUT = 1000 loops) x hw_config.h:48 (DT)
 ZERO_DELAY = 0.2  # s: the time set zero takes before the answer (an AK80-6 V2 is slow to answer)
 BUS_VOLTAGE = 24.0  # V, reported in the 7-byte reply
 F32 = np.float32
@@ -98,8 +103,7 @@ class EmulatedMitMotors(EmulatedPlant):
     """The two motors of ``rig`` answering on its virtual bus (see the module docstring).
     Keyword arguments override ``rig.emulate``'s wiring keys."""
 
-    def __init__(self, rig: RigConfig, scenario="paper", seed: int = 0, temperature: int | None = None,
-                 can_timeout: float | None = None, **wiring) -> None:  # fmt: skip
+    def __init__(self, rig: RigConfig, scenario="paper", seed: int = 0, temperature: int | None = None, **wiring) -> None:
         can = require_can()
         from ...rig import Rig
         from ...scenarios import get_scenario
@@ -108,7 +112,7 @@ class EmulatedMitMotors(EmulatedPlant):
             raise ValueError("emulated motors need bus.interface: virtual")
         options = {**(rig.emulate or {}), **wiring}
         unknown = set(options) - {"scenario", "bitrate", "ids", "direction", "zero", "reply_bytes", "latency", "wire_time", "zero_delay",
-                                   "can_timeout"}
+                             "can_timeout"}
         if unknown:
             raise ValueError(f"emulate: unknown key(s) {sorted(unknown)}")
         self._can = can
@@ -123,6 +127,10 @@ class EmulatedMitMotors(EmulatedPlant):
         self.latency = float(options.get("latency", FIRMWARE_LATENCY))
         self.wire_time = bool(options.get("wire_time", True))
         self.zero_delay = float(options.get("zero_delay", ZERO_DELAY))
+        self.can_timeout = float(options.get("can_timeout", CAN_TIMEOUT))
+        if not 0 <= self.can_timeout < float("inf"):
+            raise ValueError(f"emulate: can_timeout must be >= 0 s (0: none), got {options.get('can_timeout')!r}")
+        self.last_command = [0.0, 0.0]  # host time of each motor's last command
         self.scenario = get_scenario(scenario) if isinstance(scenario, str) else scenario
         self.seed = int(seed)
         length = options.get("reply_bytes")
@@ -139,13 +147,6 @@ class EmulatedMitMotors(EmulatedPlant):
         self.unplugged = False
         self.motor_mode = [False, False]
         self.commands = [(0.0, 0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0, 0.0)]  # held (p, v, kp, kd, t_ff)
-        can_timeout = options.get("can_timeout") if can_timeout is None else can_timeout
-        if can_timeout is not None and not (0 < can_timeout < float("inf")):
-            raise ValueError(f"can_timeout must be > 0 s (or None: none), got {can_timeout!r}")
-        self.can_timeout = can_timeout  # s: the firmware's CAN timeout (None: 0, none)
-        self.timed_out = [False, False]
-        self.timeouts = [0, 0]  # CAN timeouts counted per motor
-        self._last_frame = [0.0, 0.0]  # monotonic s of each motor's last command (or motor-mode entry)
         self.commands_received = [0, 0]
         self.frames_received = [0, 0]
         self.error_frames = 0
@@ -154,6 +155,7 @@ class EmulatedMitMotors(EmulatedPlant):
         self.motor_torque = [0.0, 0.0]  # the same at each motor's output, Nm
         self._pending: list[tuple | None] = [None, None]
         self._round_deadline: float | None = None
+        self._outbox: list = []  # (due, frame) replies of the round being answered
         self._bus_free = 0.0  # host time at which the emulated wire is free again
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -192,11 +194,8 @@ class EmulatedMitMotors(EmulatedPlant):
     def _serve(self) -> None:
         while not self._stop.is_set():
             wait = 0.05 if self._round_deadline is None else max(0.0, self._round_deadline - time.perf_counter())
-            if self.can_timeout is not None:
-                wait = min(wait, self.can_timeout / 4)
             msg = self.bus.recv(wait)
             with self._lock:
-                self._check_timeout(time.monotonic())
                 if msg is None:
                     if self._round_deadline is not None and time.perf_counter() >= self._round_deadline:
                         self._complete_round()
@@ -204,20 +203,6 @@ class EmulatedMitMotors(EmulatedPlant):
                 if self.unplugged:
                     continue
                 self._handle(msg)
-
-    def _check_timeout(self, now: float) -> None:
-        """The firmware's CAN timeout: a motor in motor mode that has had no command frame
-        for longer than ``can_timeout`` zeroes its command (it stays in motor mode) until the
-        next command."""
-        if self.can_timeout is None:
-            return
-        for j in (0, 1):
-            if self.motor_mode[j] and not self.timed_out[j] and now - self._last_frame[j] > self.can_timeout:
-                self.timed_out[j] = True
-                self.timeouts[j] += 1
-                self.commands[j] = (0.0, 0.0, 0.0, 0.0, 0.0)
-                self.motor_torque[j] = 0.0
-                self.last_torque[0, j] = 0.0
 
     def _on_wire(self, n: int) -> float:
         """Book one frame of ``n`` bytes on the emulated wire; the host time it ends."""
@@ -227,7 +212,7 @@ class EmulatedMitMotors(EmulatedPlant):
         self._bus_free = max(now, self._bus_free) + classic_frame_time(n, self.bitrate)
         return self._bus_free
 
-    def _reply(self, j: int, motor_torque: float = 0.0, not_before: float = 0.0) -> None:
+    def _reply(self, j: int, motor_torque: float = 0.0, not_before: float = 0.0, batch: bool = False) -> None:
         if self.drop[j] > 0:
             self.drop[j] -= 1
             return
@@ -240,12 +225,25 @@ class EmulatedMitMotors(EmulatedPlant):
                                    model.reply_max, length, temperature=self.temperature, error=self.error[j])  # fmt: skip
         self._bus_free = max(self._bus_free, not_before + (self.latency if self.wire_time else 0.0))
         due = self._on_wire(len(data)) + self.delay[j]
-        remaining = due - time.perf_counter()
-        if remaining > 0.0005:
-            time.sleep(remaining - 0.0003)
-        while time.perf_counter() < due:
-            pass
-        self.bus.send(self._can.Message(arbitration_id=0, data=data, is_extended_id=False))
+        self._outbox.append((due, self._can.Message(arbitration_id=0, data=data, is_extended_id=False)))
+        if not batch:
+            self._flush()
+
+    def _flush(self) -> None:
+        """Send the queued replies, each never before it is due. Replies due within 1 ms
+        of each other leave together after one sleep (not a spin) until the last of them:
+        on a loaded machine each sleep costs a wake-up, and one late by the OS's wake-up
+        matters less than two."""
+        outbox, self._outbox = sorted(self._outbox, key=lambda item: item[0]), []
+        while outbox:
+            cluster = [outbox.pop(0)]
+            while outbox and outbox[0][0] - cluster[-1][0] < 0.001:
+                cluster.append(outbox.pop(0))
+            remaining = cluster[-1][0] - time.perf_counter()
+            if remaining > 0:
+                time.sleep(remaining)
+            for _, msg in cluster:
+                self.bus.send(msg)
 
     def _handle(self, msg) -> None:
         if msg.is_error_frame:
@@ -266,7 +264,6 @@ class EmulatedMitMotors(EmulatedPlant):
         if data in (ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, SET_ZERO):
             if data == ENTER_MOTOR_MODE:
                 self.motor_mode[j] = True
-                self._last_frame[j], self.timed_out[j] = time.monotonic(), False
             elif data == EXIT_MOTOR_MODE:
                 self.motor_mode[j] = False
                 self.commands[j] = (0.0, 0.0, 0.0, 0.0, 0.0)  # fsm.c:152 zero_commands on leaving motor mode
@@ -276,8 +273,8 @@ class EmulatedMitMotors(EmulatedPlant):
             self._reply(j, not_before=end)
             return
         self.commands_received[j] += 1
-        self._last_frame[j], self.timed_out[j] = time.monotonic(), False
         self.commands[j] = unpack_command(self.joints[j].model, data)
+        self.last_command[j] = time.perf_counter()
         if self._pending[j] is not None:  # a second command without the partner's: close the round first
             self._complete_round()
         self._pending[j] = end
@@ -290,8 +287,11 @@ class EmulatedMitMotors(EmulatedPlant):
         """One period with each motor's held command; answer the motors commanded in it."""
         motor_torque = [0.0, 0.0]
         joint_torque = self.last_torque
+        now = time.perf_counter()
         for k in (0, 1):
             joint = self.joints[k]
+            if self.can_timeout > 0 and now - self.last_command[k] > self.can_timeout:
+                self.commands[k] = (0.0, 0.0, 0.0, 0.0, 0.0)  # fsm.c:62-65: zero_commands
             p_des, v_des, kp, kd, t_ff = self.commands[k]
             p, v = self.motor_state(k)
             t = kp * (p_des - p) + kd * (v_des - v) + t_ff if self.motor_mode[k] else 0.0
@@ -305,4 +305,5 @@ class EmulatedMitMotors(EmulatedPlant):
         self.periods += 1
         for k in ((1, 0) if self.reverse else (0, 1)):
             if pending[k] is not None:
-                self._reply(k, motor_torque[k], not_before=pending[k])
+                self._reply(k, motor_torque[k], not_before=pending[k], batch=True)
+        self._flush()

@@ -24,7 +24,7 @@
         ...
     emulate:                         # optional: emulated motors on a virtual bus (rehearsal)
       scenario: paper
-      can_timeout: 0.005             # s, optional (MIT): the motors' CAN timeout; none by default
+      can_timeout: 0.025             # s, optional (MIT): the firmware CAN timeout (default 25 ms; 0: none)
       watchdog: true                 # optional (moteus): emulate the boards' watchdog (on by default)
       default_timeout: 0.1           # s, optional (moteus): servo.default_timeout_s
 
