@@ -3,6 +3,7 @@
     python -m benchmarks.identification coverage [--seeds 10]      paper plant, lab sensing/actuation
     python -m benchmarks.identification control [--rigs lab,rig-a,rig-b]   L2_T: nominal / identified / oracle
     python -m benchmarks.identification errors [--rigs randomized@11,...,randomized@16]   the model's errors
+    python -m benchmarks.identification real [--torque meas|con] [--cutoff HZ]  a real arm's logs (DFKI)
 
 ``coverage``: ``dahl-gym identify`` on ``dahl_gym/data/identification/paper-lab-io.yaml``
 (the paper's plant, so the model class contains the truth) for each noise seed; per
@@ -212,11 +213,19 @@ def main(argv=None) -> None:
     p.add_argument("--rigs", default="lab,rig-a,rig-b", help="comma-separated: lab, rig-a, rig-b, randomized@SEED (a frozen draw), files")
     p.add_argument("--out", default=None, help="keep each rig's identification folder here")
     p.add_argument("--reuse", action="store_true", help="take a rig's model.yaml from --out when it is there instead of identifying it again")
+    p = sub.add_parser("real", help="DFKI double_pendulum logs: fit on the development logs, predict the acceptance logs")
+    p.add_argument("--data", default=None, help="folder of the DFKI records (default: the excerpt in benchmarks/data)")
+    p.add_argument("--torque", default="meas", choices=("meas", "con"), help="the trajectory files' torque column (default tau_meas)")
+    p.add_argument("--cutoff", type=float, default=None, help="low-pass cutoff, Hz (default the one chosen on the development logs)")
     p = sub.add_parser("errors")
     p.add_argument("--rigs", default=ERROR_RIGS, help="comma-separated rigs whose truth is known (as for control)")
     args = parser.parse_args(argv)
     if args.table == "coverage":
         print(coverage(args.seeds))
+    elif args.table == "real":
+        from benchmarks import identification_real as real
+
+        print(real.real(Path(args.data) if args.data else real.DATA, args.torque, args.cutoff or real.CUTOFF))
     elif args.table == "errors":
         print(model_errors(args.rigs.split(",")))
     else:

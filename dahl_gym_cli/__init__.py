@@ -648,6 +648,7 @@ def _add_agent_parsers(sub) -> None:
 
 
 # --- identify (dahl_gym.identification, docs/identification.md) ---------------------------
+DEFAULT_LOG_CUTOFF = 10.0  # Hz, fits.FILTER_CUTOFF (not imported: scipy is optional)
 def cmd_identify(args: argparse.Namespace) -> int:
     """Run the identification experiments on an arm (or fit a log) and write the model folder."""
     try:
@@ -665,9 +666,29 @@ def cmd_identify(args: argparse.Namespace) -> int:
                 raise InputError("--log fits a recorded log; it takes --experiment, not --backend or --only")
             if args.experiment is None:
                 raise InputError(f"--log needs --experiment ({'|'.join(EXPERIMENTS)})")
-            log = load_log(args.log, args.experiment)
-            identify(None, out=out, logs={args.experiment: log}, source={"log": str(args.log), "experiment": args.experiment},
-                     progress=not args.no_progress)  # fmt: skip
+            from dahl_gym.identification.logfile import parse_columns, read_any_log
+            from dahl_gym.identification.report import identify_logs
+
+            columns = parse_columns(args.columns)
+            if args.experiment == "rigid-body":
+                # rigid-body logs alone (one or several, fitted together): friction fitted with the rigid body
+                logs = [read_any_log(path, "rigid-body", columns) for path in args.log]
+                for lg in logs:
+                    print(f"dahl-gym identify: {lg.note}", file=sys.stderr)
+                identify_logs(logs, out=out, cutoff=args.cutoff, source={"log": [str(p) for p in args.log], "experiment": args.experiment,
+                                                                         "columns": args.columns})  # fmt: skip
+            else:
+                if len(args.log) > 1:
+                    raise InputError(f"--log: several logs are fitted together for --experiment rigid-body only, not {args.experiment}")
+                if args.cutoff != DEFAULT_LOG_CUTOFF:
+                    raise InputError("--cutoff is for --experiment rigid-body logs")
+                if columns:
+                    log = read_any_log(args.log[0], args.experiment, columns)
+                    print(f"dahl-gym identify: {log.note}", file=sys.stderr)
+                else:
+                    log = load_log(args.log[0], args.experiment)
+                identify(None, out=out, logs={args.experiment: log}, source={"log": str(args.log[0]), "experiment": args.experiment},
+                         progress=not args.no_progress)  # fmt: skip
         else:
             if args.experiment is not None:
                 raise InputError("--experiment names a --log's experiment; to rerun one experiment on the arm use --only")
@@ -717,15 +738,24 @@ def _add_identify_parser(sub) -> None:
         "time, announced, with progress). Fit friction (fc+, fc-, fv, Stribeck when the data show it), presliding "
         "stiffness sigma0 (and sigma1 when resolved) and the rigid-body base parameters, each with its standard error "
         "and 95 % interval; validate on the held-out segment; write model.yaml, report.md, the raw CSV data and "
-        "figures to --out (all at once: nothing is written on an error). Or fit a log recorded elsewhere: --log FILE.csv "
-        "--experiment NAME (columns t,tau1,tau2,q1,q2[,dq1,dq2]). docs/identification.md.",
+        "figures to --out (all at once: nothing is written on an error). Or fit logs recorded elsewhere: --log FILE.csv "
+        "[FILE.csv ...] --experiment NAME (columns t,tau1,tau2,q1,q2[,dq1,dq2], or the file's own names with --columns; "
+        "non-uniform time is resampled to the median step, and said so). Rigid-body logs alone give the rigid body, the "
+        "elbow rotor inertia when resolved, and Coulomb/viscous friction fitted with it. docs/identification.md.",
     )
     p.add_argument("--backend", default=None, metavar="sim|udp://HOST:PORT", help="the arm (default sim)")
     p.add_argument("--scenario", default=None, metavar="NAME|FILE", help="--backend sim: the rig (default paper)")
     p.add_argument("--out", default="my_arm", metavar="DIR", help="output folder (default my_arm)")
     p.add_argument("--only", default=None, choices=("friction", "presliding", "rigid-body"),
                    help="rerun one experiment; the others' data are read from --out/data")
-    p.add_argument("--log", default=None, metavar="FILE.csv", help="fit a recorded log instead of running experiments")
+    p.add_argument("--log", default=None, nargs="+", metavar="FILE.csv",
+                   help="fit recorded log(s) instead of running experiments; several rigid-body logs are fitted together")
+    p.add_argument("--columns", default=None, metavar="MAP",
+                   help="--log: the file's own column names, t=COL,q1=COL,q2=COL,tau1=COL,tau2=COL[,dq1=COL,dq2=COL], or a "
+                   "preset: dfki (DFKI double_pendulum records, tau_meas), dfki-con (tau_con), dfki-short (time,pos1,..,tau1)")
+    p.add_argument("--cutoff", type=float, default=DEFAULT_LOG_CUTOFF, metavar="HZ",
+                   help=f"--log rigid-body: the zero-phase low-pass of q and tau, Hz (default {DEFAULT_LOG_CUTOFF:g}; choose it "
+                   "on your development logs, docs/identification.md)")
     p.add_argument("--experiment", default=None, choices=("friction", "presliding", "rigid-body"), help="--log: which experiment it holds")
     p.add_argument("--seed", type=int, default=0, help="the simulated rig's noise seed (default 0)")
     p.add_argument("--timeout", type=float, default=20.0, help="udp: s to wait for the arm side (default 20)")

@@ -669,3 +669,222 @@ def ripple_torque(q: np.ndarray, ripple: list) -> np.ndarray:
         if r is not None:
             out[:, j] = r["sin"] * np.sin(r["periods"] * q[:, j]) + r["cos"] * np.cos(r["periods"] * q[:, j])
     return out
+
+
+# --- rigid body from a lab's own logs (no friction experiment) ----------------------------
+#: The parameters of :func:`fit_logs`: the five base parameters, the elbow's reflected rotor
+#: inertia (M22 beyond M12's constant term; joint 1's is part of inertia_11), and per joint
+#: the Coulomb levels per direction and the viscous coefficient.
+LOG_FRICTION_NAMES = tuple(f"joint{j}.{k}" for j in (1, 2) for k in FRICTION_NAMES)
+LOG_NAMES = RIGID_NAMES + ("rotor_inertia_2",) + LOG_FRICTION_NAMES
+#: Bristle deflection fc/sigma0 (rad) assumed for the Coulomb term of a log without a
+#: presliding experiment: the paper's (1.29 / 1757 and 0.965 / 2764 Nm/rad); the bristle
+#: runs along the low-passed path, so the sign change takes this much travel.
+ASSUMED_DEFLECTION = (1.29 / 1757.0, 0.965 / 2764.0)
+#: Rows per second of the fit (the filtered signals decimated).
+LOG_RATE = 100.0
+#: Moving-block bootstrap of :func:`fit_logs`: block length (s), replicates, the seed.
+LOG_BLOCK_SECONDS = 1.0
+LOG_BOOTSTRAP = 1000
+LOG_BOOTSTRAP_SEED = 0
+#: A log "does not excite" a parameter when its own fit's relative standard error
+#: (bootstrap) exceeds this: the 95 % interval is wider than about +-20 %.
+EXCITATION_RELATIVE_SE = 0.10
+#: An isolated torque sample further than this many robust sigmas from its neighbours'
+#: median is a spike (a bus glitch in a motor's reported torque) and is replaced by it.
+DESPIKE_SIGMAS = 6.0
+DESPIKE_FLOOR = 0.3
+
+
+def despike(tau: np.ndarray, width: int = 5, sigmas: float = DESPIKE_SIGMAS) -> tuple[np.ndarray, int]:
+    """tau (N, 2) Nm with single-sample spikes replaced by the running median of ``width``
+    samples; returns (cleaned, number replaced). A spike: further from the median than
+    ``sigmas`` robust standard deviations (1.4826 MAD of tau minus its running median) and
+    than :data:`DESPIKE_FLOOR` of the joint's standard deviation."""
+    sp = _scipy()
+    med = sp.signal.medfilt(tau, kernel_size=(width, 1))
+    dev = tau - med
+    mad = 1.4826 * np.median(np.abs(dev - np.median(dev, axis=0)), axis=0)
+    # floor: a quantised torque (a few counts) has a MAD near 0; a spike is also large
+    # against the signal (DESPIKE_FLOOR of the joint's standard deviation)
+    limit = np.maximum(sigmas * mad, DESPIKE_FLOOR * np.std(tau, axis=0)) + 1e-12
+    spike = np.abs(dev) > limit
+    return np.where(spike, med, tau), int(spike.sum())
+
+
+def log_rows(t, q, tau, cutoff: float = FILTER_CUTOFF, gravity: float = 9.81, rotor: bool = True, edge: float = 0.5):
+    """(X (M, 2, p), y (M, 2)) of :func:`fit_logs` for one log (uniform t (N,) s, q (N, 2) rad,
+    tau (N, 2) Nm): q and tau through the zero-phase low-pass at ``cutoff`` Hz (central
+    differences for qdot, qddot), the Coulomb columns from the Dahl bristle along the
+    filtered path (:data:`ASSUMED_DEFLECTION`) split by sign, the filter's edges cut,
+    decimated to :data:`LOG_RATE`. Columns in :data:`LOG_NAMES` order (without the rotor
+    column when ``rotor`` is False)."""
+    dt = check_log(t, q, tau, "rigid-body log")
+    q_f, qdot, qddot, tau_f = filtered_motion(q, tau, dt, cutoff)
+    sp = _scipy()
+    b, a = sp.signal.butter(4, cutoff, fs=1.0 / dt)
+    n = len(t)
+    cols = [regressor(q_f, qdot, qddot, gravity)]
+    if rotor:
+        col = np.zeros((n, 2, 1))
+        col[:, 1, 0] = qddot[:, 1]
+        cols.append(col)
+    for j in range(2):
+        s = bristle_path(q_f[:, j], 1.0 / ASSUMED_DEFLECTION[j], 1.0, 1.0) / ASSUMED_DEFLECTION[j]
+        s = sp.signal.filtfilt(b, a, s)
+        for c in (np.maximum(s, 0.0), np.minimum(s, 0.0), qdot[:, j]):
+            col = np.zeros((n, 2, 1))
+            col[:, j, 0] = c
+            cols.append(col)
+    step = max(1, int(round(1.0 / (LOG_RATE * dt))))
+    keep = slice(int(edge / dt), n - int(edge / dt), step)
+    return np.concatenate(cols, axis=-1)[keep], tau_f[keep]
+
+
+def _weighted(X: np.ndarray, y: np.ndarray):
+    """Rows scaled by 1/sigma_j per joint (sigma from an ordinary fit): (Xw (M, 2, p), yw (M, 2), sigma (2,))."""
+    p = X.shape[2]
+    theta0 = np.linalg.lstsq(X.reshape(-1, p), y.reshape(-1), rcond=None)[0]
+    sigma = np.sqrt(np.mean((y - X @ theta0) ** 2, axis=0)) + 1e-12
+    return X / sigma[None, :, None], y / sigma[None, :], sigma
+
+
+def fit_logs(parts: list, cutoff: float = FILTER_CUTOFF, gravity: float = 9.81, rotor: bool | None = None,
+             names: list[str] | None = None, bootstrap: int = LOG_BOOTSTRAP, seed: int = LOG_BOOTSTRAP_SEED,
+             check_excitation: bool = True) -> Fit:  # fmt: skip
+    """Rigid body, elbow rotor inertia and Coulomb/viscous friction from one or several logs
+    ``parts`` [(t, q, tau), ...] fitted together (weighted least squares, the rows of every
+    log stacked).
+
+    Uncertainty (the residuals are correlated in time and the friction model is not exact,
+    so ``(X'X)^-1 sigma^2`` would be far too narrow): a moving-block bootstrap over
+    :data:`LOG_BLOCK_SECONDS` s blocks of every log (the blocks keep the correlation), and
+    with several logs the leave-one-log-out jackknife too (the spread between logs, where
+    each excites the parameters differently); each standard error is the larger of the
+    two; intervals ``value +- 1.96 se``. ``rotor``: None = with several logs, keep the
+    rotor column when the leave-one-log-out torque prediction is better with it; with one
+    log, when its interval excludes 0 (else refit without it: rotor_inertia_2 = 0);
+    True/False = force.
+
+    ``extra``: ``excitation`` per log (its own fit's relative standard error and the
+    variance inflation factor per parameter), ``warnings`` (a log that does not pin a
+    parameter down: relative se > :data:`EXCITATION_RELATIVE_SE`), ``rms`` per joint.
+    """
+    names = names or [f"log {i + 1}" for i in range(len(parts))]
+    rows = [log_rows(t, q, tau, cutoff, gravity, rotor=True) for t, q, tau in parts]
+    k_rotor = LOG_NAMES.index("rotor_inertia_2")
+    without = [(np.delete(X, k_rotor, axis=2), y) for X, y in rows]
+    choice = None
+    if rotor is None and len(rows) > 1:
+        # several logs: keep the rotor column when it predicts the left-out logs better
+        loo_on, loo_off = _leave_one_out(rows), _leave_one_out(without)
+        rotor, choice = bool(loo_on < loo_off), {"leave_one_log_out_rms_nm": {"with": loo_on, "without": loo_off}}
+    use_rotor = rotor is not False
+    if not use_rotor:
+        rows = without
+    fit = _fit_rows(rows, bootstrap, seed, jackknife=len(rows) > 1)
+    col_names = LOG_NAMES if use_rotor else tuple(n for n in LOG_NAMES if n != "rotor_inertia_2")
+    if rotor is None:
+        # one log: keep the rotor column when its interval excludes 0
+        if abs(fit["theta"][k_rotor]) <= 1.96 * fit["se"][k_rotor] or fit["theta"][k_rotor] < 0:
+            return fit_logs(parts, cutoff, gravity, False, names, bootstrap, seed, check_excitation)
+    theta, se = fit["theta"], fit["se"]
+    if not use_rotor:
+        k = LOG_NAMES.index("rotor_inertia_2")
+        theta, se = np.insert(theta, k, 0.0), np.insert(se, k, 0.0)
+    excitation, warnings = [], []
+    for name, r in zip(names, rows if check_excitation else []):
+        own = _fit_rows([r], max(200, bootstrap // 5), seed, jackknife=False)
+        rel = {}
+        for i, pname in enumerate(col_names[: 6 if use_rotor else 5]):
+            rel_se = float(own["se"][i] / max(abs(own["theta"][i]), 1e-12))
+            rel[pname] = {"value": float(own["theta"][i]), "relative_se": rel_se, "vif": float(own["vif"][i])}
+            if rel_se > EXCITATION_RELATIVE_SE:
+                warnings.append(f"{name} does not excite {pname}: its own fit gives {own['theta'][i]:.4g} with a relative "
+                                f"standard error of {100 * rel_se:.0f} % (variance inflation {own['vif'][i]:.0f}: the "
+                                f"column is {100 * (1 - 1 / max(own['vif'][i], 1)):.0f} % explained by the others)")  # fmt: skip
+        excitation.append({"log": name, "parameters": rel})
+    return _summary(LOG_NAMES, theta, np.diag(se**2), int(sum(len(r[1]) for r in rows) * 2 - len(col_names)),
+                    rms=fit["rms"], cutoff_hz=cutoff, rotor_column=use_rotor, excitation=excitation, warnings=warnings,
+                    se_bootstrap=fit["se_boot"].tolist(), se_jackknife=None if fit["se_jack"] is None else fit["se_jack"].tolist(),
+                    logs=names, rows=[int(len(r[1])) for r in rows], rotor_choice=choice)  # fmt: skip
+
+
+def _leave_one_out(rows: list) -> float:
+    """The torque error (Nm, RMS over the samples, summed over both joints) of each log
+    predicted by the weighted fit of the others."""
+    err = []
+    for i in range(len(rows)):
+        X = np.concatenate([r[0] for k, r in enumerate(rows) if k != i])
+        y = np.concatenate([r[1] for k, r in enumerate(rows) if k != i])
+        Xw, yw, _ = _weighted(X, y)
+        theta = np.linalg.lstsq(Xw.reshape(-1, X.shape[2]), yw.reshape(-1), rcond=None)[0]
+        err.append(rows[i][1] - rows[i][0] @ theta)
+    return float(np.sum(np.sqrt(np.mean(np.concatenate(err) ** 2, axis=0))))
+
+
+def _fit_rows(rows: list, bootstrap: int, seed: int, jackknife: bool) -> dict:
+    """Weighted LS over the stacked rows of several logs, with the block-bootstrap (and
+    leave-one-log-out jackknife) standard errors of :func:`fit_logs`."""
+    X = np.concatenate([r[0] for r in rows])
+    y = np.concatenate([r[1] for r in rows])
+    p = X.shape[2]
+    if X.shape[0] < 2 * p:
+        raise IdentificationError(f"rigid-body logs: only {X.shape[0]} usable samples after filtering")
+    Xw, yw, sigma = _weighted(X, y)
+    A = Xw.reshape(-1, p)
+    if np.linalg.matrix_rank(A) < p:
+        raise IdentificationError("rigid-body logs: the motion does not excite every parameter (rank-deficient regressor)")
+    theta = np.linalg.lstsq(A, yw.reshape(-1), rcond=None)[0]
+    resid = y - X @ theta
+    # moving blocks: each log cut into LOG_BLOCK_SECONDS blocks, resampled with replacement
+    length = max(2, int(round(LOG_BLOCK_SECONDS * LOG_RATE)))
+    grams, moments, start = [], [], 0
+    for r in rows:
+        m = len(r[1])
+        for a in range(0, m - length // 2, length):
+            Xb = Xw[start + a : start + min(a + length, m)].reshape(-1, p)
+            yb = yw[start + a : start + min(a + length, m)].reshape(-1)
+            grams.append(Xb.T @ Xb)
+            moments.append(Xb.T @ yb)
+        start += m
+    grams, moments = np.array(grams), np.array(moments)
+    rng = np.random.default_rng(seed)
+    nb = len(grams)
+    reps = []
+    for _ in range(bootstrap):
+        counts = np.bincount(rng.integers(0, nb, nb), minlength=nb).astype(np.float64)
+        G = np.tensordot(counts, grams, axes=1)
+        try:
+            reps.append(np.linalg.solve(G, counts @ moments))
+        except np.linalg.LinAlgError:
+            continue
+    se_boot = np.std(np.array(reps), axis=0, ddof=1)
+    se_jack = None
+    if jackknife and len(rows) > 1:
+        loo = []
+        for i in range(len(rows)):
+            Xi = np.concatenate([r[0] for k, r in enumerate(rows) if k != i])
+            yi = np.concatenate([r[1] for k, r in enumerate(rows) if k != i])
+            Xiw, yiw, _ = _weighted(Xi, yi)
+            loo.append(np.linalg.lstsq(Xiw.reshape(-1, p), yiw.reshape(-1), rcond=None)[0])
+        loo = np.array(loo)
+        k = len(rows)
+        se_jack = np.sqrt((k - 1) / k * np.sum((loo - loo.mean(axis=0)) ** 2, axis=0))
+    se = se_boot if se_jack is None else np.maximum(se_boot, se_jack)
+    # variance inflation per column (scaled columns): 1 / (1 - R^2 of it on the others)
+    vif = np.diag(np.linalg.pinv(_unit(A).T @ _unit(A)))
+    return {"theta": theta, "se": se, "se_boot": se_boot, "se_jack": se_jack, "vif": vif,
+            "rms": np.sqrt(np.mean(resid**2, axis=0)).tolist(), "sigma": sigma.tolist()}  # fmt: skip
+
+
+def _unit(A: np.ndarray) -> np.ndarray:
+    """Columns scaled to unit norm (not centred: the regressor has no intercept)."""
+    return A / (np.linalg.norm(A, axis=0) + 1e-300)
+
+
+def predict_logs(theta: np.ndarray, t, q, tau, cutoff: float = FILTER_CUTOFF, gravity: float = 9.81):
+    """(predicted, measured) torque (M, 2) Nm on a log, with :data:`LOG_NAMES` parameters
+    ``theta``, through the rows of :func:`log_rows` (the same filter as the fit)."""
+    X, y = log_rows(t, q, tau, cutoff, gravity)
+    return X @ np.asarray(theta, dtype=np.float64), y

@@ -571,3 +571,158 @@ def identify(arm=None, out="my_arm", only: str | None = None, seed: int = 0, log
     object.__setattr__(model, "path", str(out / "model.yaml"))
     _say(format_report(model, result))
     return model
+
+
+# --- logs recorded elsewhere: rigid body + friction from rigid-body logs alone ---------------
+#: The share of each log held out for validation (its end), as for a single rigid-body log.
+LOG_VALIDATION_FRACTION = 0.25
+
+
+def log_model(fit: fits.Fit, settings: dict, validation: dict, source: dict) -> IdentifiedModel:
+    """The model of :func:`fits.fit_logs`: the rigid body with the elbow rotor inertia as
+    fitted, and the friction *fitted from the logs* (Coulomb per direction, viscous), each
+    with its interval; sigma0 is not identified without a presliding experiment and is
+    written as the assumed bristle deflection gives it, marked ``assumed``."""
+    def est(name: str, unit: str, source: str = "identified") -> Estimate:
+        i = fit.names.index(name)
+        value, se = float(fit.value[i]), float(fit.se[i])
+        return Estimate(value, unit, se, (value - 1.96 * se, value + 1.96 * se), source)
+
+    arm = {k: est(k, ARM_UNITS[k]) for k in fits.RIGID_NAMES}
+    arm["gravity"] = Estimate(ArmParams().gravity, "m/s^2", source="fixed")
+    arm["rotor_inertia_1"] = Estimate(0.0, "kg m^2", source="not identifiable apart from inertia_11 (it adds to M11 only); included there")
+    if fit.extra["rotor_column"]:
+        arm["rotor_inertia_2"] = est("rotor_inertia_2", "kg m^2")
+    else:
+        arm["rotor_inertia_2"] = Estimate(0.0, "kg m^2", source="not resolved by these logs (its interval included 0); 0")
+    friction = []
+    for j in range(2):
+        entries = {}
+        for k in fits.FRICTION_NAMES:
+            e = est(f"joint{j + 1}.{k}", FRICTION_UNITS[k], source="rigid-body logs (fitted with the rigid body)")
+            if e.value <= 0 and k.startswith("coulomb"):  # a level the logs did not resolve above 0
+                e = Estimate(1e-6, "Nm", e.se, e.ci95, source=f"rigid-body logs: fitted {e.value:.3g} Nm, not above 0; 1e-6")
+            elif e.value < 0:
+                e = Estimate(0.0, e.unit, e.se, e.ci95, source=f"rigid-body logs: fitted {e.value:.3g}, below 0; 0")
+            entries[k] = e
+        level = 0.5 * (entries["coulomb_positive"].value + entries["coulomb_negative"].value)
+        entries = {"sigma0": Estimate(level / fits.ASSUMED_DEFLECTION[j], "Nm/rad",
+                                      source=f"assumed, not identified (no presliding log): fc / {fits.ASSUMED_DEFLECTION[j]:.3g} rad"),
+                   **entries}  # fmt: skip
+        friction.append(entries)
+    from .. import __version__
+
+    return IdentifiedModel(arm=arm, friction=(friction[0], friction[1]), experiments=settings, validation=validation,
+                           source=source, software={"dahl_gym": __version__, "numpy": np.__version__})  # fmt: skip
+
+
+def validate_logs(fit: fits.Fit, parts: list, names: list[str]) -> dict:
+    """Torque prediction (inverse dynamics on the measured motion, the fit's filter) on each
+    held-out part: RMS error per joint (Nm and % of that joint's RMS torque)."""
+    out = []
+    for name, (t, q, tau) in zip(names, parts):
+        pred, meas = fits.predict_logs(fit.value, t, q, tau, fit.extra["cutoff_hz"])
+        err = np.sqrt(np.mean((pred - meas) ** 2, axis=0))
+        out.append({"log": name, "segment_s": [float(t[0]), float(t[-1])], "torque_rms_nm": err.tolist(),
+                    "torque_rms_relative": (err / np.sqrt(np.mean(meas**2, axis=0))).tolist(),
+                    "_series": {"measured": meas, "predicted": pred}})  # fmt: skip
+    return {"logs": out, "torque_rms_relative_mean": np.mean([v["torque_rms_relative"] for v in out], axis=0).tolist()}
+
+
+def identify_logs(logs: list[Log], out="my_arm", cutoff: float = fits.FILTER_CUTOFF, source: dict | None = None,
+                  despike: bool = False) -> IdentifiedModel:  # fmt: skip
+    """Rigid-body logs recorded elsewhere (one or several, fitted together): fit the first
+    75 % of each with :func:`fits.fit_logs`, validate on the rest, write ``out`` atomically.
+    Each log's ``note`` (columns, resampling) goes to the report."""
+    out = Path(out)
+    check_out_folder(out)
+    names = [getattr(lg, "note", lg.name).split(":")[0] for lg in logs]
+    fit_parts, val_parts, notes = [], [], []
+    for name, lg in zip(names, logs):
+        tau = lg.tau
+        note = getattr(lg, "note", f"{name}: columns t, q1, q2, tau1, tau2")
+        if despike:
+            tau, count = fits.despike(lg.tau)
+            note += f"; {count} torque spike(s) replaced by the 5-sample median"
+        notes.append(note)
+        cut = int((1.0 - LOG_VALIDATION_FRACTION) * len(lg.t))
+        fit_parts.append((lg.t[:cut], lg.q[:cut], tau[:cut]))
+        val_parts.append((lg.t[cut:], lg.q[cut:], tau[cut:]))
+    start = time.process_time()
+    fit = fits.fit_logs(fit_parts, cutoff=cutoff, names=names)
+    seconds = time.process_time() - start
+    validation = validate_logs(fit, val_parts, names)
+    settings = {"rigid-body": {"data": [f"data/rigid_body_{i + 1}.csv" for i in range(len(logs))], "logs": notes,
+                               "torque_columns": [getattr(lg, "source_columns", {}).get("tau1", "tau1") + ", " +
+                                                  getattr(lg, "source_columns", {}).get("tau2", "tau2") for lg in logs],
+                               "filter": f"Butterworth 4th order, zero-phase (filtfilt), {cutoff:g} Hz, central differences; "
+                                         "torque through the same filter",
+                               "friction": "Coulomb per direction (Dahl bristle along the filtered path, assumed deflection "
+                                           f"{', '.join(f'{v:.3g}' for v in fits.ASSUMED_DEFLECTION)} rad) and viscous, "
+                                           "fitted with the rigid body",
+                               "covariance": f"moving-block bootstrap ({fits.LOG_BLOCK_SECONDS:g} s blocks, {fits.LOG_BOOTSTRAP} "
+                                             "replicates)" + ("; the larger of it and the leave-one-log-out jackknife"
+                                                              if len(logs) > 1 else ""),
+                               "validation": f"the last {100 * LOG_VALIDATION_FRACTION:.0f} % of each log"},
+                "fit_compute_s": round(seconds, 3), "excitation_warnings": list(fit.extra["warnings"])}  # fmt: skip
+    public = {"logs": [{k: v for k, v in e.items() if not k.startswith("_")} for e in validation["logs"]],
+              "torque_rms_relative_mean": validation["torque_rms_relative_mean"]}  # fmt: skip
+    model = log_model(fit, settings, public, source or {})
+    for w in fit.extra["warnings"]:
+        _say(f"identify: warning: {w}")
+
+    def write(stage: Path) -> None:
+        (stage / "data").mkdir()
+        for i, lg in enumerate(logs):
+            (stage / "data" / f"rigid_body_{i + 1}.csv").write_text(_csv(lg))
+        _log_figure(validation, stage / "figures")
+        (stage / "model.yaml").write_text(model.to_yaml())
+        (stage / "report.md").write_text(format_log_report(model, fit, notes, validation, seconds))
+
+    _atomic_folder(out, write)
+    object.__setattr__(model, "path", str(out / "model.yaml"))
+    _say(format_log_report(model, fit, notes, validation, seconds))
+    return model
+
+
+def _log_figure(validation: dict, folder: Path) -> None:
+    from ..figures import _pyplot
+
+    plt = _pyplot()
+    folder.mkdir(parents=True, exist_ok=True)
+    logs = validation["logs"]
+    fig, axes = plt.subplots(len(logs), 2, figsize=(11, 2.4 * len(logs) + 0.6), squeeze=False)
+    for row, v in zip(axes, logs):
+        s = v["_series"]
+        x = np.arange(len(s["measured"])) / fits.LOG_RATE
+        for j, ax in enumerate(row):
+            ax.plot(x, s["measured"][:, j], label="measured (filtered)")
+            ax.plot(x, s["predicted"][:, j], "--", label="identified model")
+            ax.set_title(f"{v['log']}, joint {j + 1}: RMS error {100 * v['torque_rms_relative'][j]:.1f} % of RMS torque", fontsize=9)
+            ax.set_ylabel(f"tau{j + 1} (Nm)")
+            ax.legend(fontsize=7)
+    for ax in axes[-1]:
+        ax.set_xlabel("t in the held-out part (s)")
+    fig.tight_layout()
+    fig.savefig(folder / "validation.png", dpi=100)
+    plt.close(fig)
+
+
+def format_log_report(model: IdentifiedModel, fit: fits.Fit, notes: list[str], validation: dict, seconds: float) -> str:
+    lines = ["# Identified model (rigid-body logs)", "", "Logs:", ""] + [f"* {n}" for n in notes]
+    lines += ["", f"Fit: {fit.extra['cutoff_hz']:g} Hz zero-phase low-pass; friction fitted with the rigid body "
+              "(Coulomb per direction and viscous; sigma0 assumed, not identified); intervals from a moving-block "
+              f"bootstrap{' and the leave-one-log-out jackknife (the larger)' if len(notes) > 1 else ''}.", "",
+              "| parameter | value | unit | standard error | 95 % interval | source |", "|---|---:|---|---:|---|---|"]  # fmt: skip
+    for key, e in model.estimates().items():
+        ci = "" if e.ci95 is None else f"[{e.ci95[0]:.6g}, {e.ci95[1]:.6g}]"
+        lines.append(f"| {key} | {e.value:.6g} | {e.unit} | {'' if e.se is None else f'{e.se:.3g}'} | {ci} | {e.source} |")
+    if fit.extra["warnings"]:
+        lines += ["", "## Excitation warnings", ""] + [f"* {w}" for w in fit.extra["warnings"]]
+    lines += ["", "## Validation (held-out end of each log): torque prediction", "", "| log | joint 1 RMS error | joint 2 RMS error |",
+              "|---|---:|---:|"]  # fmt: skip
+    for v in validation["logs"]:
+        e, r = v["torque_rms_nm"], v["torque_rms_relative"]
+        lines.append(f"| {v['log']} | {e[0]:.4g} Nm ({100 * r[0]:.1f} %) | {e[1]:.4g} Nm ({100 * r[1]:.1f} %) |")
+    lines += ["", f"Fit compute: {seconds:.2f} s CPU.", ""]
+    return "\n".join(lines) + "\n"
