@@ -212,6 +212,7 @@ def test_excitation_warning_names_the_log_and_the_parameter(tmp_path):
     assert excitation["good.csv"]["inertia_11"]["relative_se"] < fits.EXCITATION_RELATIVE_SE
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not REAL.is_dir(), reason="the DFKI excerpt (benchmarks/data) is not in this checkout")
 def test_real_dfki_development_logs_give_dfki_sized_base_parameters():
     """The committed excerpt of DFKI's records, development logs only (trajectories 00-02 and
@@ -228,3 +229,41 @@ def test_real_dfki_development_logs_give_dfki_sized_base_parameters():
     alone = fits.fit_logs([(logs[0].t, logs[0].q, logs[0].tau)], cutoff=real.CUTOFF, bootstrap=100, names=["trajectory_00"])
     assert alone["gravity_moment_1"] < 0.8 * theta[3]
     assert any(w.startswith("trajectory_00 does not excite") for w in alone.extra["warnings"])
+
+
+@pytest.mark.slow
+def test_lab_elbow_open_loop_replay_is_ill_conditioned_and_the_report_says_so():
+    """Issue 34: on `lab` joint 2's open-loop replay "sticks at 0" with ~100 % error. The replay
+    is not wrong and neither is the fit: the elbow's torque there is nearly all friction, and
+    even the *true* plant, replaying the logged torque, sticks and misses as much."""
+    import dataclasses
+
+    from dahl_gym.arm import open_arm
+    from dahl_gym.identification.report import FRICTION_DOMINATED, Fits, _rigid_parts, build_model, format_report
+    from dahl_gym.identification.report import run_experiments, validate
+    from dahl_gym.scenarios import get_scenario
+
+    arm = open_arm("sim", scenario="lab", rng=0)
+    try:
+        log = run_experiments(arm, only="rigid-body", seed=0, progress=False)["rigid-body"]
+    finally:
+        arm.close()
+    _, part = _rigid_parts(log)
+    t, q, tau = log.t[part], log.q[part], log.tau[part]
+    dt = float(t[1] - t[0])
+    q_f, qdot, _, _ = fits.filtered_motion(q, tau, dt)
+    truth = get_scenario("lab").truth_params()
+    plant = ArmPlant(truth, dt=dt)
+    k0 = int(0.5 / dt)
+    plant.reset(q=q_f[k0], qdot=qdot[k0], z=np.array([truth.friction.coulomb[j] / truth.friction.sigma0[j] * np.sign(qdot[k0, j])
+                                                      for j in range(2)]))  # fmt: skip
+    _, v_sim, _ = plant.rollout(tau[k0:-1])
+    err = np.sqrt(np.mean((v_sim[:, 0] - qdot[k0 + 1 :]) ** 2, axis=0)) / np.sqrt(np.mean(qdot[k0 + 1 :] ** 2, axis=0))
+    assert err[1] > 0.5 > err[0]  # the truth itself cannot replay the elbow
+    assert np.mean(np.abs(v_sim[:, 0, 1]) < 1e-3) > 0.2  # and sticks for a good part of it
+    model = build_model(Fits(), {}, {}, {})
+    validation = validate(model, log, part)
+    assert validation["friction_share"][1] > FRICTION_DOMINATED > validation["friction_share"][0]
+    text = format_report(dataclasses.replace(model, validation=validation), Fits())
+    assert "joint 2: its torque on this segment is" in text and "not the fit" in text
+    assert "joint 1: its torque on this segment" not in text

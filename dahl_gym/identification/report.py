@@ -48,6 +48,9 @@ from .model_file import ARM_UNITS, FRICTION_UNITS, Estimate, IdentifiedModel
 #: is mostly its friction model's, and alone it is no verdict on the rigid body (it
 #: overruled a good fit of a payload-carrying development draw, randomized@103).
 RIGID_FALLBACK = True
+#: A joint whose validation torque is more than this share friction (RMS) gets the
+#: report's note that its open-loop replay is ill-conditioned (issue 34: lab's elbow).
+FRICTION_DOMINATED = 0.8
 DATA_FILES = {"friction": "friction.csv", "presliding": "presliding.csv", "rigid-body": "rigid_body.csv"}
 _NOMINAL_THETA = np.array([getattr(ArmParams(), k) for k in fits.RIGID_NAMES])
 
@@ -278,7 +281,8 @@ def validate(model: IdentifiedModel, log: Log, part: slice) -> dict:
     sp = fits._scipy()
     b, a = sp.signal.butter(4, fits.FILTER_CUTOFF, fs=1.0 / dt)
     predicted = fits.regressor(q_f, qdot, qddot, model.arm["gravity"].value) @ theta
-    predicted += sp.signal.filtfilt(b, a, fits.friction_along_path(fits._mid(q), qdot, fr), axis=0)
+    friction_torque = sp.signal.filtfilt(b, a, fits.friction_along_path(fits._mid(q), qdot, fr), axis=0)
+    predicted += friction_torque
     edge = int(0.5 / dt)
     keep = slice(edge, len(t) - edge)
     torque_rms = np.sqrt(np.mean((predicted[keep] - tau_f[keep]) ** 2, axis=0))
@@ -297,6 +301,9 @@ def validate(model: IdentifiedModel, log: Log, part: slice) -> dict:
         "open_loop_velocity_rms_rad_s": np.sqrt(np.mean(v_err**2, axis=0)).tolist(),
         "open_loop_velocity_rms_relative": (np.sqrt(np.mean(v_err**2, axis=0)) / np.sqrt(np.mean(qdot[k0 + 1 :] ** 2, axis=0))).tolist(),
         "open_loop_position_rms_rad": np.sqrt(np.mean(q_err**2, axis=0)).tolist(),
+        # the model's friction torque over the measured torque (RMS): near 1, the open-loop
+        # replay is ill-conditioned (FRICTION_DOMINATED)
+        "friction_share": (np.sqrt(np.mean(friction_torque[keep] ** 2, axis=0)) / np.sqrt(np.mean(tau_f[keep] ** 2, axis=0))).tolist(),
         "_series": {"t": t[keep], "measured": tau_f[keep], "predicted": predicted[keep], "t_ol": t[k0 + 1 :],
                     "qdot": qdot[k0 + 1 :], "qdot_sim": qdot_sim[:, 0]},
     }  # fmt: skip
@@ -371,7 +378,10 @@ def _figures(result: Fits, model: IdentifiedModel, logs: dict[str, Log], validat
             ax.plot(s["t_ol"], s["qdot"][:, j], label="measured")
             ax.plot(s["t_ol"], s["qdot_sim"][:, j], "--", label="open-loop replay")
             ax.set_ylabel(f"qdot{j + 1} (rad/s)")
-            ax.set_title(f"joint {j + 1}: velocity, RMS error {validation['open_loop_velocity_rms_rad_s'][j]:.3g} rad/s", fontsize=9)
+            note = ""
+            if validation.get("friction_share", [0, 0])[j] > FRICTION_DOMINATED:
+                note = f"\n(torque {100 * validation['friction_share'][j]:.0f} % friction: replay ill-conditioned, see report)"
+            ax.set_title(f"joint {j + 1}: velocity, RMS error {validation['open_loop_velocity_rms_rad_s'][j]:.3g} rad/s{note}", fontsize=9)
             ax.legend(fontsize=8)
         axes[1, 0].set_xlabel("t (s)")
         axes[1, 1].set_xlabel("t (s)")
@@ -397,6 +407,13 @@ def format_report(model: IdentifiedModel, result: Fits) -> str:
                   f"* open-loop velocity prediction RMS error: {v['open_loop_velocity_rms_rad_s'][0]:.4g} / "
                   f"{v['open_loop_velocity_rms_rad_s'][1]:.4g} rad/s ({100 * v['open_loop_velocity_rms_relative'][0]:.2f} / "
                   f"{100 * v['open_loop_velocity_rms_relative'][1]:.2f} % of the RMS velocity)"]  # fmt: skip
+        for j, share in enumerate(v.get("friction_share", [])):
+            if share > FRICTION_DOMINATED:
+                lines.append(f"* joint {j + 1}: its torque on this segment is {100 * share:.0f} % friction (RMS), so the "
+                             "open-loop replay sticks or slides on a few per cent of friction error, and of noise or delay in "
+                             "the logged torque (on `lab` even the true plant's replay of joint 2 has 97 % error and sticks "
+                             "38 % of the time): its open-loop error measures that sensitivity, not the fit; the torque "
+                             "prediction is the check of the model")  # fmt: skip
     lines += ["", f"Fit compute: {result.seconds:.2f} s CPU.", ""]
     for j, fr in enumerate(result.friction):
         if fr is not None:
