@@ -31,6 +31,8 @@ def add_tune_parser(sub) -> None:
     p.add_argument("--acceptance-references", type=int, default=6, help="held-out references of the acceptance (default 6)")
     p.add_argument("--seed", type=int, default=0, help="the first training seed, identification and fine-tuning seed (default 0)")
     p.add_argument("--timeout", type=float, default=5.0, help="s to wait for the arm side (default 5)")
+    p.add_argument("--stop-after", default=None, metavar="STAGE",
+                   help="end after this stage (identify, ranges, classical, train, finetune, accept); a rerun continues")
     p.add_argument("--no-progress", action="store_true", help="no progress bars (the stage lines stay)")
     p.set_defaults(func=cmd_tune)
 
@@ -45,7 +47,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     config = TuneConfig(backend=args.backend, out=args.out, scenario=args.scenario, arm_minutes=args.arm_minutes,
                         sim_steps=args.sim_steps, seeds=args.seeds, workers=args.workers,
                         acceptance_count=args.acceptance_references, seed=args.seed, progress=not args.no_progress,
-                        timeout=args.timeout)  # fmt: skip
+                        timeout=args.timeout, stop_after=args.stop_after)  # fmt: skip
     try:
         return Tuner(config).run()
     except TuneError as exc:

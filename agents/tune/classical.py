@@ -1,65 +1,64 @@
-"""Stage 3 of ``dahl-gym tune``: the classical reference, and the validation rigs' scores.
+"""Stage 3 of ``dahl-gym tune``: the tuned classical reference, written into DIR/model.yaml.
 
 :func:`tune_classical_reference` is the one place the pipeline asks for the classical
-controller; it returns ``{"controller": "pd-dahl+dob", "options": {...}, ...}`` where
-``options`` are ``make_controller`` keyword arguments on top of ``model=``. It delegates to
-``baselines.tuning.tune_classical`` when that exists (issue 36, part 1: the observer's
-K_O, K_F and update period chosen on the validation rigs under the chatter budget), and
-otherwise uses today's ``pd-dahl+dob`` defaults, scored on the same validation rigs.
+controller. It runs :func:`baselines.tuning.tune_classical` (docs/classical.md: K_O, K_F
+and the update period P of ``pd-dahl+dob`` chosen on the validation rigs of
+DIR/scenario.yaml, on held-out references of the training family, under the chatter
+budget dtau1 <= 1.5 x pd-dahl's on every row) and writes the choice into the model file's
+``dob:`` section, which every later stage reads: training's residual env (its zero is that
+controller: ``compensate_disturbance`` with the model's K_O, K_F and compensation period),
+the acceptance's classical controller and the deployed ``dahl-gym run --model``.
 
 numpy only (no torch).
 """
 
 from __future__ import annotations
 
-import numpy as np
 
-CONTROLLER = "pd-dahl+dob"
-VALIDATION_ROWS = 8
+def tune_classical_reference(model_file: str, scenario: str, family: str, seed: int | None = None, progress: bool = False) -> dict:
+    """Tune, write ``model_file``'s ``dob:`` section (atomically), return the stage's record:
+    ``controller``, ``options`` (``make_controller`` keywords), ``cli`` (``dahl-gym run``
+    flags: empty, the model file carries them), ``validation`` (the choice's mean L2_T, rad/s,
+    and dtau1, Nm/sample), ``default_validation`` (today's 50/50/10 on the same rows),
+    ``pd_dahl_validation`` (dtau1 only), ``candidates`` (label, L2_T, dtau1 ratio, feasible)."""
+    import os
+    import tempfile
+    from pathlib import Path
 
+    from baselines.tuning import RULE, tune_classical
+    from dahl_gym.defaults import VALIDATION_SEED
+    from dahl_gym.identification.model_file import with_dob
 
-def validation_references(rows: int, family: str, seed: int, torque_limit=(15.0, 4.0), duration: float = 10.0, dt: float = 1e-3):
-    """``rows`` held-out references stacked per row: (w_d, wdot_d), each (N + 1, rows, 2)."""
-    from dahl_gym.envs.references import draw_reference
-
-    refs = [draw_reference(family, np.random.default_rng([seed, i, 3]), duration, dt, torque_limit) for i in range(rows)]
-    return np.stack([r[0] for r in refs], axis=1), np.stack([r[1] for r in refs], axis=1)
-
-
-def validation_scores(controller, scenario: str, family: str, rows: int = VALIDATION_ROWS, seed: int = 1_000_003) -> dict:
-    """L2_T (rad/s) and joint-1 dtau RMS (Nm per sample) of ``controller`` on ``rows`` rigs
-    drawn from ``scenario`` (seeds ``seed + i``) on held-out references of ``family``."""
-    from dahl_gym.arm import open_arm
-    from dahl_gym.runner import run_trial
-
-    rig = open_arm(scenario, num_envs=rows)
-    w_d, wdot_d = validation_references(rows, family, seed)
-    trial = run_trial(controller, rig, seed=[seed + i for i in range(rows)], reference=(w_d, wdot_d), num_envs=rows)
-    l2t = [float(v) for v in trial.l2t()]
-    dtau1 = np.sqrt(np.mean(np.diff(trial.commanded_torque[:, :, 0], axis=0) ** 2, axis=0))
-    return {"l2t_rows": l2t, "l2t": float(np.mean(l2t)), "dtau1_rows": dtau1.tolist(), "dtau1": float(np.mean(dtau1))}
-
-
-def tune_classical_reference(model_file: str, scenario: str, family: str, seed: int = 0) -> dict:
-    """The tuned classical reference for the arm of ``model_file`` on the validation rigs of
-    ``scenario`` (see the module docstring)."""
-    from baselines import make_controller
-
-    try:
-        from baselines.tuning import tune_classical  # part 1 of issue 36 (h36a)
-    except ImportError:
-        tune_classical = None
-    if tune_classical is None:
-        options: dict = {}
-        scores = validation_scores(make_controller(CONTROLLER, model=model_file), scenario, family)
-        base = validation_scores(make_controller("pd-dahl", model=model_file), scenario, family)
-        return {"controller": CONTROLLER, "options": options, "method": "today's pd-dahl+dob defaults (baselines.tuning not available)",
-                "validation": scores, "pd_dahl_validation": base, "candidates": []}  # fmt: skip
-    raise NotImplementedError  # replaced when part 1 lands
+    tuning = tune_classical(model=model_file, scenario=scenario, reference=family,
+                            seed=VALIDATION_SEED if seed is None else seed, progress=progress)  # fmt: skip
+    keys = ("observer_bandwidth", "filter_bandwidth", "action_period", "l2t", "dtau1", "dtau1_ratio", "feasible", "stage")
+    record = {k: v for k, v in tuning.to_dict().items() if k != "candidates"}
+    record["candidates"] = [{k: c[k] for k in keys} for c in tuning.candidates]
+    text = with_dob(model_file, tuning.controller_options(), tuning=record).to_yaml()
+    path = Path(model_file)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    with os.fdopen(fd, "w") as fh:
+        fh.write(text)
+    os.replace(tmp, path)
+    best = sorted(tuning.candidates, key=lambda c: c["l2t"])
+    table = [{"label": f"K_O {c['observer_bandwidth']:g} K_F {c['filter_bandwidth']:g} P {c['action_period']}"
+              + ("" if c["feasible"] else " (over budget)"), "l2t": c["l2t"], "dtau1_ratio": c["dtau1_ratio"],
+              "feasible": c["feasible"]} for c in best[:10]]  # fmt: skip
+    return {
+        "controller": tuning.name,
+        "options": tuning.controller_options(),
+        "cli": {},
+        "method": RULE,
+        "validation": {"l2t": tuning.validation_l2t, "dtau1": tuning.validation_dtau1, "dtau1_ratio": tuning.dtau1_ratio},
+        "default_validation": {"l2t": tuning.default_l2t},
+        "pd_dahl_validation": {"dtau1": tuning.base_dtau1},
+        "validation_set": tuning.validation,
+        "candidates": table,
+    }
 
 
 def classical_controller(choice: dict, model_file: str):
-    """The classical controller of a :func:`tune_classical_reference` result."""
+    """The classical controller of a :func:`tune_classical_reference` record."""
     from baselines import make_controller
 
     return make_controller(choice["controller"], model=model_file, **choice.get("options", {}))

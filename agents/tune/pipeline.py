@@ -70,8 +70,11 @@ class TuneConfig:
     finetune: dict = field(default_factory=dict)  # FinetuneConfig overrides (tests: learning_starts)
     progress: bool = True
     timeout: float = 5.0
+    stop_after: str | None = None  # end after this stage (state saved; a rerun continues)
 
     def validate(self) -> None:
+        if self.stop_after is not None and self.stop_after not in STAGES:
+            raise TuneError(f"--stop-after must be a stage ({', '.join(STAGES)}), got {self.stop_after!r}")
         if self.backend != "sim" and not str(self.backend).startswith("udp://"):
             raise TuneError(f"--backend must be sim or udp://HOST:PORT, got {self.backend!r}")
         if self.backend == "sim" and not self.scenario:
@@ -230,7 +233,7 @@ class Tuner:
         if stage == "train":
             wall = cfg.sim_steps * cfg.seeds / min(cfg.workers, cfg.seeds) / TRAIN_STEPS_PER_S
         elif stage == "classical":
-            wall = 30.0
+            wall = 45 * 8.0  # tune_classical: 45 candidates, one batched 8-row episode each (~3 s idle, more under load)
         elif arm:
             wall = arm * (LOCKSTEP_WALL_PER_ARM_S.get(stage, 1.0) if self._lockstep() else 1.05)
         else:
@@ -265,6 +268,9 @@ class Tuner:
                 self._save()
                 self._log(f"tune: stage {i + 1}/{len(STAGES)} {stage}: done in wall {_clock(time.monotonic() - t0)}, "
                           f"arm {_clock(float(self.state['arm_s']) - arm0)}")  # fmt: skip
+                if stage == self.cfg.stop_after and stage != STAGES[-1]:
+                    self._log(f"tune: stopped after {stage} (--stop-after); rerun without it to continue")
+                    return 0
         except (KeyboardInterrupt, TuneInterrupted):
             self._save()
             self._log(f"\ntune: interrupted; the arm is at zero torque and the state is saved in {self.out / STATE_FILE}: "
@@ -319,7 +325,7 @@ class Tuner:
         from .classical import tune_classical_reference
 
         choice = tune_classical_reference(str(self.out / "model.yaml"), str(self.out / "scenario.yaml"), self.cfg.reference,
-                                          seed=self.cfg.seed)  # fmt: skip
+                                          progress=self.cfg.progress)  # fmt: skip
         return {"choice": choice}
 
     def classical_choice(self) -> dict:
@@ -335,7 +341,7 @@ class Tuner:
         return {**DEFAULTS, "out": str(self.out / "train"), "seeds": [cfg.seed + i for i in range(cfg.seeds)],
                 "baselines": [choice["controller"].removesuffix("+dob")], "algos": ["sac"], "scenarios": [scenario],
                 "eval_scenario": scenario, "reference": cfg.reference, "steps": cfg.sim_steps,
-                "hp": {"compensate_disturbance": True, **choice.get("env", {}), **cfg.hp},
+                "hp": {"compensate_disturbance": True, **cfg.hp},  # K_O, K_F, P: the model file's dob: section
                 "variants": {"dob": {"model": str(self.out / "model.yaml")}}, "workers": min(cfg.workers, cfg.seeds)}  # fmt: skip
 
     def _stage_train(self) -> dict:

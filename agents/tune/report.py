@@ -40,13 +40,12 @@ def _figures(tuner, folder: Path) -> dict:
     figures["identification"] = [_rel(p, out) for p in ident]
     try:  # classical: the validation L2_T of what was compared
         choice = stages["classical"]["choice"]
-        rows = [("pd-dahl", choice["pd_dahl_validation"]["l2t"])] if choice.get("pd_dahl_validation") else []
-        rows += [(c["label"], c["l2t"]) for c in choice.get("candidates", [])]
-        rows.append((f"chosen: {choice['controller']} {choice.get('options') or ''}", choice["validation"]["l2t"]))
-        fig, ax = plt.subplots(figsize=(7, 0.5 + 0.35 * len(rows)))
-        ax.barh([r[0] for r in rows], [r[1] for r in rows], color=["0.6"] * (len(rows) - 1) + ["C0"])
-        ax.set_xlabel("mean L2_T on the validation rigs, rad/s")
-        ax.set_title("classical reference (validation rigs, held-out references)")
+        rows = [(c["label"], c["l2t"], "C0" if c.get("feasible", True) else "0.75") for c in choice.get("candidates", [])]
+        rows.append(("today's default (K_O 50 K_F 50 P 10)", choice["default_validation"]["l2t"], "0.4"))
+        fig, ax = plt.subplots(figsize=(7.5, 0.8 + 0.32 * len(rows)))
+        ax.barh([r[0] for r in rows][::-1], [r[1] for r in rows][::-1], color=[r[2] for r in rows][::-1])
+        ax.set_xlabel("mean L2_T on the validation rigs, rad/s (grey: over the chatter budget)")
+        ax.set_title(f"classical reference: the best candidates; chosen {choice['options']}", fontsize=9)
         fig.tight_layout()
         fig.savefig(folder / "classical.png", dpi=110)
         plt.close(fig)
@@ -175,9 +174,11 @@ def format_report(tuner, summary: dict) -> str:
         "",
         "## 3. The classical reference",
         "",
-        f"{classical['controller']} with {classical.get('options') or 'its defaults'} ({classical.get('method', '')}): "
-        f"validation L2_T {_fmt(classical['validation']['l2t'])} rad/s, dtau1 {_fmt(classical['validation'].get('dtau1'), '.4f')} Nm/sample"
-        + (f"; pd-dahl {_fmt(classical['pd_dahl_validation']['l2t'])}" if classical.get("pd_dahl_validation") else "") + ".",
+        (f"{classical['controller']} with {classical['options']}, written into `model.yaml`'s `dob:` section "
+         f"(docs/classical.md; rule: {classical.get('method', '')}): validation L2_T {_fmt(classical['validation']['l2t'])} rad/s "
+         f"against today's default {_fmt(classical['default_validation']['l2t'])}; dtau1 "
+         f"{_fmt(classical['validation'].get('dtau1'), '.4f')} Nm/sample, at most "
+         f"{_fmt(classical['validation'].get('dtau1_ratio'), '.2f')}x pd-dahl's on a row."),
         "",
         f"![classical]({fig['classical']})" if fig.get("classical") else "",
         "",
