@@ -1,0 +1,320 @@
+"""``dahl-gym tune`` (agents.tune): the range rule, the acceptance test, bad input before the
+arm moves, and (slow) a tiny run end to end in lockstep, resume after an interrupt, and the
+acceptance deploying the classical controller where the candidate is not better."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from dahl_gym.identification.model_file import Estimate, load_model
+from dahl_gym.scenarios import get_scenario
+
+ROOT = Path(__file__).parents[1]
+MODEL = ROOT / "agents" / "sweeps" / "rig-a-identified-model.yaml"  # a committed identification of rig-a
+
+
+def _with(model, key: str, **changes):
+    """``model`` with the estimate at the flat key ``arm.X`` or ``friction.jointJ.X`` changed."""
+    parts = key.split(".")
+    if parts[0] == "arm":
+        arm = dict(model.arm)
+        arm[parts[1]] = dataclasses.replace(arm[parts[1]], **changes)
+        return dataclasses.replace(model, arm=arm)
+    j = int(parts[1][-1]) - 1
+    friction = [dict(f) for f in model.friction]
+    friction[j][parts[2]] = dataclasses.replace(friction[j][parts[2]], **changes)
+    return dataclasses.replace(model, friction=tuple(friction))
+
+
+def _ci(estimate: Estimate, relative: float) -> tuple[float, float]:
+    v = estimate.value
+    return (v * (1 - relative), v * (1 + relative))
+
+
+def _range(model, key: str):
+    from agents.tune.ranges import ranges_from_identification
+
+    _randomize, rows = ranges_from_identification(model)
+    return {r["key"]: r for r in rows}[key]
+
+
+# --- the range rule --------------------------------------------------------------------------
+@pytest.mark.parametrize("key, model_key, relatives", [
+    ("mismatch.coulomb[1]", "friction.joint1.coulomb_positive", (0.06, 0.08, 0.1)),  # fc-'s own interval: 0.055
+    ("mismatch.viscous[2]", "friction.joint2.viscous", (0.045, 0.06, 0.07)),  # above the 0.15 floor, below the 0.3 cap
+    ("mismatch.inertia_22", "arm.inertia_22", (0.02, 0.03, 0.035)),
+])  # fmt: skip
+def test_a_wider_interval_gives_a_wider_range(key, model_key, relatives):
+    model = load_model(MODEL)
+    e = model.estimates()[model_key]
+    widths = []
+    for relative in relatives:
+        m = _with(model, model_key, ci95=_ci(e, relative), se=e.value * relative / 2)
+        lo, hi = _range(m, key)["range"]
+        widths.append(hi - lo)
+    assert widths[0] < widths[1] < widths[2], widths
+
+
+def test_the_floor_holds_where_the_fit_is_tight_and_the_validation_residual_small():
+    from agents.tune.ranges import FLOOR_FRICTION, FLOOR_RIGID
+
+    model = load_model(MODEL)
+    model = dataclasses.replace(model, validation={**model.validation, "torque_rms_relative": [0.001, 0.001]})
+    assert _range(model, "mismatch.inertia_11") == {**_range(model, "mismatch.inertia_11"), "range": [-FLOOR_RIGID, FLOOR_RIGID], "rule": "floor"}
+    assert _range(model, "mismatch.sigma0[1]")["range"] == [-FLOOR_FRICTION, FLOOR_FRICTION]
+
+
+def test_a_large_held_out_residual_widens_the_ranges_of_its_joint():
+    model = load_model(MODEL)
+    small = dataclasses.replace(model, validation={**model.validation, "torque_rms_relative": [0.01, 0.01]})
+    large = dataclasses.replace(model, validation={**model.validation, "torque_rms_relative": [0.01, 0.3]})
+    assert _range(large, "mismatch.sigma0[2]")["range"] == [-0.3, 0.3]
+    assert _range(large, "mismatch.sigma0[2]")["rule"] == "residual"
+    assert _range(large, "mismatch.sigma0[1]")["range"] == _range(small, "mismatch.sigma0[1]")["range"]
+
+
+@pytest.mark.parametrize("how", ["nominal", "not excited"])
+def test_a_parameter_the_experiment_does_not_pin_down_gets_the_randomized_range(how):
+    model = load_model(MODEL)
+    e = model.estimates()["friction.joint2.viscous"]
+    if how == "nominal":
+        m = _with(model, "friction.joint2.viscous", se=None, ci95=None, source="nominal")
+    else:
+        m = _with(model, "friction.joint2.viscous", ci95=_ci(e, 0.8), se=e.value * 0.4)
+    wide = get_scenario("randomized").ranges["mismatch.viscous"]
+    row = _range(m, "mismatch.viscous[2]")
+    assert row["rule"] == "not pinned down"
+    assert row["range"] == [wide.low[1], wide.high[1]]
+
+
+def test_the_payload_is_drawn_only_when_the_rigid_body_was_not_identified():
+    model = load_model(MODEL)
+    assert _range(model, "mismatch.payload")["range"] == [0.0, 0.0]
+    nominal = model
+    for k in ("arm.inertia_11", "arm.inertia_22", "arm.coupling"):
+        nominal = _with(nominal, k, se=None, ci95=None, source="nominal")
+    assert _range(nominal, "mismatch.payload")["range"] == list(get_scenario("randomized").ranges["mismatch.payload"].to_plain())
+
+
+def test_the_scenario_file_loads_around_the_model_and_stays_inside_the_randomized_ranges(tmp_path):
+    from agents.tune.ranges import scenario_around
+
+    shutil.copyfile(MODEL, tmp_path / "model.yaml")
+    data, _ = scenario_around("model.yaml", tmp_path / "model.yaml")
+    (tmp_path / "scenario.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
+    scenario = get_scenario(tmp_path / "scenario.yaml")
+    assert Path(scenario.base_model).resolve() == (tmp_path / "model.yaml").resolve()
+    wide = get_scenario("randomized").ranges
+    for key, r in scenario.ranges.items():
+        assert np.all(np.asarray(r.low) >= np.asarray(wide[key].low) - 1e-12), key
+        assert np.all(np.asarray(r.high) <= np.asarray(wide[key].high) + 1e-12), key
+
+
+# --- the acceptance test ---------------------------------------------------------------------
+def test_paired_test_accepts_only_a_candidate_better_with_95_percent_confidence():
+    from agents.tune.acceptance import paired_test
+
+    reference = [0.020, 0.025, 0.030, 0.022, 0.028, 0.024]
+    assert not paired_test(reference, reference)["better"]  # the same controller: never better
+    assert paired_test([0.7 * r * (1 + 0.02 * (-1) ** i) for i, r in enumerate(reference)], reference)["better"]
+    assert not paired_test([1.1 * r for r in reference], reference)["better"]
+    # better on average but too noisy for 95 % on six references
+    noisy = paired_test([r * f for r, f in zip(reference, (0.6, 1.3, 0.7, 1.25, 0.8, 1.1))], reference)
+    assert noisy["ratio"] < 1 and not noisy["better"]
+    assert not paired_test([0.5 * r for r in reference[:-1]] + [float("inf")], reference)["better"]
+
+
+def test_paired_test_bound_is_the_one_sided_student_t_bound():
+    from scipy import stats
+
+    from agents.tune.acceptance import paired_test
+
+    c, r = [0.018, 0.022, 0.02, 0.025], [0.02, 0.024, 0.021, 0.026]
+    d = np.log(np.asarray(c) / np.asarray(r))
+    expected = d.mean() + stats.t.ppf(0.95, 3) * d.std(ddof=1) / 2
+    assert paired_test(c, r)["upper_bound"] == pytest.approx(expected)
+
+
+def test_acceptance_references_are_held_out_and_not_the_fine_tuning_validation_draw():
+    from agents.finetune.actor import VALIDATION_SEED
+    from agents.tune.acceptance import acceptance_references
+    from dahl_gym.envs.references import draw_reference, paper_reference
+
+    refs = acceptance_references(3)
+    paper = paper_reference(10.0, 1e-3)[0]
+    validation = draw_reference("sines-heldout", np.random.default_rng([VALIDATION_SEED, 2]), 10.0, 1e-3, (15.0, 4.0))[0]
+    for w_d, _ in refs:
+        assert not np.allclose(w_d, paper) and not np.allclose(w_d, validation)
+    with pytest.raises(ValueError, match="held-out"):
+        acceptance_references(2, family="paper")
+
+
+# --- bad input: a clear message, exit 2, nothing written, the arm never moved --------------------
+def _tune(capsys, *args):
+    """``dahl-gym tune ARGS`` in this process: (exit code, stderr)."""
+    from dahl_gym_cli import main
+
+    code = main(["tune", *args, "--no-progress"])
+    return code, capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--backend", "sim"], "needs --scenario"),
+    (["--backend", "sim", "--scenario", "no/such/rig.yaml"], "--scenario"),
+    (["--backend", "udp://127.0.0.1:9", "--timeout", "0.3"], "does not answer"),
+    (["--backend", "tcp://x"], "--backend must be"),
+    (["--backend", "sim", "--scenario", "lab", "--arm-minutes", "3"], "alone need"),
+    (["--backend", "sim", "--scenario", "lab", "--stop-after", "lunch"], "--stop-after"),
+])  # fmt: skip
+def test_bad_input_stops_before_the_arm_moves_and_writes_nothing(tmp_path, capsys, args, message):
+    out = tmp_path / "run"
+    code, err = _tune(capsys, *args, "--out", str(out))
+    assert code == 2, err
+    assert message in err
+    assert not out.exists()
+
+
+def test_a_scenario_file_with_errors_is_refused(tmp_path, capsys):
+    bad = tmp_path / "rig.yaml"
+    bad.write_text("name: bad\nfriction:\n  static_ratio: [1.3, 1.3]\n  no_such_key: 1\n")
+    code, err = _tune(capsys, "--backend", "sim", "--scenario", str(bad), "--out", str(tmp_path / "run"))
+    assert code == 2 and "no_such_key" in err
+    assert not (tmp_path / "run").exists()
+
+
+def test_an_out_folder_holding_something_else_is_refused(tmp_path, capsys):
+    (tmp_path / "notes.txt").write_text("mine")
+    code, err = _tune(capsys, "--backend", "sim", "--scenario", "lab", "--out", str(tmp_path))
+    assert code == 2 and "no tune run" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]
+
+
+def test_a_run_folder_of_another_rig_is_not_continued(tmp_path):
+    from agents.tune.pipeline import TuneConfig, TuneError, Tuner, write_json
+
+    state = {"format": "dahl-gym-tune/1", "config": {"key": TuneConfig("sim", str(tmp_path), "lab").key()}, "stages": {},
+             "arm_s": 0.0, "wall_s": 0.0}  # fmt: skip
+    write_json(tmp_path / "tune.json", state)
+    with pytest.raises(TuneError, match="holds a tune run"):
+        Tuner(TuneConfig("sim", str(tmp_path), "dahl_gym/data/scenarios/rig-c.yaml"))
+
+
+# --- slow: the pipeline on the lockstep emulator --------------------------------------------------
+def _tiny_config(out, **changes):
+    from tiny_runs import tiny_hp  # tests/tiny_runs.py
+
+    from agents.tune.pipeline import TuneConfig
+
+    base = {"backend": "sim", "scenario": "dahl_gym/data/scenarios/rig-c.yaml", "out": str(out), "arm_minutes": 4.4, "sim_steps": 200,
+                "seeds": 2, "workers": 2, "acceptance_count": 2, "hp": tiny_hp(),
+                "finetune": {"learning_starts": 50, "batch_size": 32, "episode_duration": 2.0, "eval_every": 10.0}, "progress": False}  # fmt: skip
+    return TuneConfig(**{**base, **changes})
+
+
+@pytest.mark.slow
+def test_tiny_run_end_to_end_in_lockstep_interrupted_after_a_stage_and_by_ctrl_c_then_resumed(tmp_path, monkeypatch):
+    """Stop after the ranges (--stop-after), rerun: identification is not redone; Ctrl-C in
+    fine-tuning's place (a KeyboardInterrupt from the stage): exit 130, state saved; rerun:
+    it continues there and finishes with every output."""
+    from agents.tune import pipeline
+    from agents.tune.pipeline import Tuner
+
+    out = tmp_path / "run"
+    logs: list[str] = []
+    assert Tuner(_tiny_config(out, stop_after="ranges"), log=logs.append).run() == 0
+    state = json.loads((out / "tune.json").read_text())
+    assert set(state["stages"]) == {"identify", "ranges"}
+    assert (out / "model.yaml").is_file() and (out / "scenario.yaml").is_file()
+    identified = (out / "identification" / "model.yaml").stat().st_mtime_ns
+
+    original = pipeline.Tuner._stage_finetune
+
+    def interrupted(self):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(pipeline.Tuner, "_stage_finetune", interrupted)
+    assert Tuner(_tiny_config(out), log=logs.append).run() == 130
+    state = json.loads((out / "tune.json").read_text())
+    assert set(state["stages"]) == {"identify", "ranges", "classical", "train"}
+    monkeypatch.setattr(pipeline.Tuner, "_stage_finetune", original)
+    logs.clear()
+    assert Tuner(_tiny_config(out), log=logs.append).run() == 0
+    assert any("identify: done earlier, kept" in line for line in logs)
+    assert any("train: done earlier, kept" in line for line in logs)
+    assert (out / "identification" / "model.yaml").stat().st_mtime_ns == identified
+    summary = json.loads((out / "summary.json").read_text())  # strict JSON: json rejects no NaN here, so check the text
+    assert "NaN" not in (out / "summary.json").read_text() and "Infinity" not in (out / "summary.json").read_text()
+    assert summary["deployed"] == "policy" or summary["deployed"]["controller"] == "pd-dahl+dob"
+    assert (out / "policy.npz").is_file() == (summary["deployed"] == "policy")
+    assert summary["arm_minutes"] <= 4.4
+    assert set(summary["stages"]) == {"identify", "ranges", "classical", "train", "finetune", "accept"}
+    assert load_model(out / "model.yaml").dob  # the tuned classical reference, in the model file
+    report = (out / "report.md").read_text()
+    assert "dahl-gym run --backend sim" in report and summary["command"] in report
+    for name in ("classical", "train", "finetune", "acceptance"):
+        assert (out / "figures" / f"{name}.png").is_file(), name
+
+
+def _bad(policy_path: Path, out: Path, scale: float) -> Path:
+    """The policy at ``policy_path`` with its last layer's bias set to ``scale`` (0: untrained =
+    the classical controller; large: a residual pinned at its bound, deliberately bad)."""
+    from agents.policy_io import load_policy
+
+    policy = load_policy(policy_path)
+    policy.weights[-1] = np.zeros_like(policy.weights[-1])
+    policy.biases[-1] = np.full_like(policy.biases[-1], scale)
+    return policy.save(out)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scale", [0.0, 3.0], ids=["untrained", "bad"])
+def test_the_acceptance_deploys_the_classical_controller_when_the_candidate_is_not_better(tmp_path, scale):
+    """Stages 1-5 recorded as done with a candidate that is the classical controller itself
+    (an untrained residual) or deliberately bad; the command runs the acceptance on the arm
+    and deploys the tuned classical controller, with no policy.npz."""
+    from tiny_runs import tiny_hp  # tests/tiny_runs.py
+
+    from agents.training import Trainer
+    from agents.tune.pipeline import Tuner, write_json
+
+    out = tmp_path / "run"
+    out.mkdir()
+    shutil.copyfile(MODEL, out / "model.yaml")
+    choice = {"controller": "pd-dahl+dob", "options": {"observer_bandwidth": 140.0, "filter_bandwidth": 140.0, "action_period": 2},
+              "cli": {}, "method": "test", "validation": {"l2t": 0.02}, "default_validation": {"l2t": 0.03}, "candidates": []}  # fmt: skip
+    run = Trainer(out=tmp_path / "train", steps=10, hp={**tiny_hp(), "compensate_disturbance": True, "observer_bandwidth": 140.0,
+                  "filter_bandwidth": 140.0, "compensation_period": 2}, baseline_kwargs={"model": str(out / "model.yaml")},
+                  progress=False, quiet=True).run()  # fmt: skip
+    from agents.training import load_run_policy
+
+    load_run_policy(run.run_dir, "best").save(tmp_path / "trained.npz")
+    candidate = _bad(tmp_path / "trained.npz", out / "candidate.npz", scale)
+    config = _tiny_config(out, arm_minutes=20.0)
+    done = {"done": True, "arm_s": 0.0, "wall_s": 0.0}
+    stages = {"identify": {**done, "validation": {"torque_rms_relative": [0.02, 0.05]}, "identified_parameters": 16},
+              "ranges": {**done, "rows": []}, "classical": {**done, "choice": choice},
+              "train": {**done, "runs": [], "chosen": {"seed": 0, "run": str(run.run_dir)}, "rule": "test"},
+              "finetune": {**done, "parts": [], "skipped": "test", "candidate": str(candidate)}}  # fmt: skip
+    from dataclasses import asdict
+
+    write_json(out / "tune.json", {"format": "dahl-gym-tune/1", "config": {**asdict(config), "key": config.key()},
+                                   "stages": stages, "arm_s": 0.0, "wall_s": 0.0})  # fmt: skip
+    assert Tuner(config, log=lambda m: None).run() == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["deployed"] == {"controller": "pd-dahl+dob", "options": choice["options"], "model": "model.yaml"}
+    assert not (out / "policy.npz").exists()
+    test = summary["stages"]["accept"]["test"]
+    assert not test["better"]
+    if scale == 0.0:  # the same controller: the same L2_T on every reference, bit for bit
+        assert summary["stages"]["accept"]["candidate"] == summary["stages"]["accept"]["classical"]
+    else:
+        assert test["ratio"] > 1.0
+    assert "not better with 95 % confidence" in summary["reason"] or "ended early" in summary["reason"]
+    assert "--controller pd-dahl+dob" in summary["command"]
