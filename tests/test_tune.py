@@ -191,7 +191,7 @@ def test_a_scenario_file_with_errors_is_refused(tmp_path, capsys):
 
 def test_an_out_folder_holding_something_else_is_refused(tmp_path, capsys):
     (tmp_path / "notes.txt").write_text("mine")
-    code, err = _tune(capsys, "--backend", "sim", "--scenario", "lab", "--out", str(tmp_path))
+    code, err = _tune(capsys, "--backend", "udp://127.0.0.1:9", "--timeout", "0.3", "--out", str(tmp_path))
     assert code == 2 and "no tune run" in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]
 
