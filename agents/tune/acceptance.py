@@ -4,8 +4,8 @@ Both controllers track the same ``count`` held-out validation references on the 
 (:func:`acceptance_references`: draws of the training family held out from the paper
 trajectory, with a seed of their own that no training, model choice or fine-tuning
 evaluation uses; never the paper trajectory), each reference once per controller, in an
-order that alternates per reference (classical first on even ones, the candidate first on
-odd ones), so a slow drift of the arm (warm-up) does not favour either. Each trial is the
+order that alternates per reference (classical first on the 1st, 3rd, ..., the candidate first on
+the 2nd, 4th, ...), so a slow drift of the arm (warm-up) does not favour either. Each trial is the
 standard one (:func:`dahl_gym.runner.run_trial`: from rest at q = 0, 10 s).
 
 **The test** (:func:`paired_test`): per reference the log ratio

@@ -175,6 +175,10 @@ class Tuner:
             if state["config"]["key"] != cfg.key():
                 raise TuneError(f"--out {out} holds a tune run of {state['config']['key']}, not of {cfg.key()}: "
                                 "rerun with the same backend, scenario and seed to continue it, or give a new folder")  # fmt: skip
+            # budgets may change between sessions (the stages left use the new ones): each session is on record
+            state.setdefault("sessions", [dict(state["config"])])
+            state["config"] = {**asdict(cfg), "key": cfg.key()}
+            state["sessions"].append(dict(state["config"]))
             return state
         if out.is_dir() and any(out.iterdir()):
             raise TuneError(f"--out {out}: the folder holds other files and no tune run ({STATE_FILE}); give a new or empty folder")

@@ -131,6 +131,7 @@ def write_outputs(tuner) -> dict:
         "stages": {k: v for k, v in stages.items() if k not in ("outputs", "finetune_parts")},
         "figures": figures,
         "config": tuner.state["config"],
+        "sessions": tuner.state.get("sessions", [tuner.state["config"]]),
     }
     write_json(out / "summary.json", summary)
     (out / "report.md").write_text(format_report(tuner, summary))

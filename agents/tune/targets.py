@@ -1,0 +1,91 @@
+"""The targets table of ``dahl-gym tune`` runs on emulated rigs (docs/results/tune.md).
+
+    python -m agents.tune.targets runs/tune/rig-h-s0 [runs/tune/rig-i-s0 ...] [--seeds 3]
+
+For each run folder of ``dahl-gym tune --backend sim --scenario RIG``: the deployed
+controller, the tuned classical reference (the run's ``model.yaml`` with its ``dob:``
+section), today's ``pd-dahl+dob`` default and ``pd-dahl`` (the same identified model), each
+on the paper trajectory of RIG in simulation (the test: no stage of the run ever tracked it),
+``--seeds`` noise seeds; L2_T (rad/s), the deployed / tuned-classical ratio (target <= 0.7),
+dtau1 (RMS joint-1 torque change per 1 ms sample) against pd-dahl's (target <= 1.5x), the
+arm and wall minutes and the faults / cuts of the run. numpy only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def score(controller, scenario: str, seeds: int) -> tuple[float, float]:
+    """(mean L2_T rad/s, mean dtau1 Nm/sample) on the paper trajectory of ``scenario``."""
+    from dahl_gym.runner import run_trial
+
+    l2t, dtau1 = [], []
+    for seed in range(seeds):
+        trial = run_trial(controller, scenario, seed=seed)
+        l2t.append(float(trial.l2t()[0]))
+        dtau1.append(float(np.sqrt(np.mean(np.diff(trial.commanded_torque[:, 0, 0]) ** 2))))
+    return float(np.mean(l2t)), float(np.mean(dtau1))
+
+
+def targets(run: Path, seeds: int = 3) -> dict:
+    from agents.controller import ResidualController
+    from agents.policy_io import load_policy
+    from baselines import make_controller
+
+    summary = json.loads((run / "summary.json").read_text())
+    scenario = summary["scenario"]
+    if summary["backend"] != "sim" or not scenario:
+        raise ValueError(f"{run}: not a --backend sim run (the targets need the emulated rig's truth)")
+    model = str(run / "model.yaml")
+    controllers = {
+        "pd-dahl": make_controller("pd-dahl", model=model),
+        "+dob default": make_controller("pd-dahl+dob", model=model, observer_bandwidth=50.0, filter_bandwidth=50.0, action_period=10),
+        "+dob tuned": make_controller("pd-dahl+dob", model=model),
+    }
+    controllers["deployed"] = (ResidualController(load_policy(run / "policy.npz")) if summary["deployed"] == "policy"
+                               else controllers["+dob tuned"])  # fmt: skip
+    cand = run / "candidate_sim.npz"
+    stages = summary["stages"]
+    parts = stages.get("finetune", {}).get("parts", [])
+    candidate = Path(parts[-1]["policy"]) if parts else cand
+    if candidate.is_file():
+        controllers["candidate"] = ResidualController(load_policy(candidate))
+    scores = {name: score(c, scenario, seeds) for name, c in controllers.items()}
+    out = {"run": str(run), "scenario": scenario, "deployed": summary["deployed"], "seeds": seeds,
+           "l2t": {k: v[0] for k, v in scores.items()}, "dtau1": {k: v[1] for k, v in scores.items()},
+           "ratio_to_tuned": scores["deployed"][0] / scores["+dob tuned"][0],
+           "dtau1_to_pd_dahl": scores["deployed"][1] / scores["pd-dahl"][1],
+           "arm_minutes": summary["arm_minutes"], "wall_minutes": summary["wall_minutes"],
+           "faults": [p.get("fault") for p in parts if p.get("fault")], "cuts": sum(p.get("cuts") or 0 for p in parts),
+           "acceptance": stages["accept"]["test"]}  # fmt: skip
+    return out
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m agents.tune.targets", description=__doc__.split("\n\n")[0])
+    parser.add_argument("runs", nargs="+", help="dahl-gym tune --backend sim run folders")
+    parser.add_argument("--seeds", type=int, default=3, help="noise seeds per controller (default 3)")
+    parser.add_argument("--json", default=None, help="also write the rows as JSON")
+    args = parser.parse_args(argv)
+    rows = [targets(Path(r), args.seeds) for r in args.runs]
+    print("| run | deployed | pd-dahl | +dob default | +dob tuned | candidate | deployed | ratio (<= 0.7) | dtau1 / pd-dahl's (<= 1.5) "
+          "| arm min | wall min | faults, cuts |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
+    for r in rows:
+        d = r["deployed"] if r["deployed"] == "policy" else "classical"
+        cand = r["l2t"].get("candidate")
+        print(f"| {Path(r['run']).name} | {d} | {r['l2t']['pd-dahl']:.4f} | {r['l2t']['+dob default']:.4f} | {r['l2t']['+dob tuned']:.4f} "
+              f"| {'n/a' if cand is None else f'{cand:.4f}'} | {r['l2t']['deployed']:.4f} | {r['ratio_to_tuned']:.3f} "
+              f"| {r['dtau1_to_pd_dahl']:.2f} | {r['arm_minutes']:.1f} | {r['wall_minutes']:.0f} | {len(r['faults'])}, {r['cuts']} |")
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=2, default=float) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
