@@ -744,7 +744,10 @@ def test_sigstop_of_the_server_is_an_expiry_on_resume_zero_first_then_latched(tm
     after = [c for c in calls if c.t_ns >= resumed]
     assert result.get("fault") == P.Fault.WATCHDOG, result
     assert after and after[0].name == "write" and after[0].enabled and after[0].args == (0.0, 0.0), after[:3]  # zero first
-    assert [c.name for c in after[:2]] == ["write", "disable"]  # then latched: disabled
+    names = [c.name for c in after]
+    assert "disable" in names, names[:5]  # then latched: disabled
+    before = after[: names.index("disable")]  # the stall's zero and the fault path's own zero before its disable
+    assert 1 <= len(before) <= 2 and all(c.name == "write" and c.args == (0.0, 0.0) for c in before), before
     assert not [c for c in after if c.name == "write" and c.enabled and c.args != (0.0, 0.0)]
     assert "a stall is an expiry" in server.stderr
 
