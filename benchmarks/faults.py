@@ -172,7 +172,10 @@ def flood_row(kind: str, what: str, periods: int, rate: int, pairs: int, tmp: Pa
     out = case.finish()
     kernel = re.findall(r"(\d+) dropped by the kernel", out["stderr"])
     (cm, cp, ct, cs), (sm, sp, st, ss) = totals["control"], totals["server"]
-    share = lambda m, n: f"{100 * m / n:.2f} %" if n else "n/a"  # noqa: E731
+
+    def share(m, n):
+        return f"{100 * m / n:.2f} %" if n else "n/a"
+
     ratio = f"{sm / cm:.2f}x" if cm else ("1.00x" if not sm else "inf")
     misses = (f"server {sm} ({share(sm, sp)}), control {cm} ({share(cm, cp)}): ratio {ratio}"
               + (f"; faults {st} vs {ct} of {pairs} episodes each" if st or ct else ""))  # fmt: skip

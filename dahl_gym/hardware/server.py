@@ -62,12 +62,9 @@ now_ns = time.monotonic_ns
 #: default would freeze the process with the last torque applied. SIGKILL and SIGSTOP
 #: cannot be caught: see docs/hardware.md on the amplifier's own watchdog, and the stall
 #: rule of the watchdog (a stopped server expires on resume).
-STOP_SIGNALS = tuple(
-    getattr(signal, name)
-    for name in ("SIGINT", "SIGTERM", "SIGHUP", "SIGQUIT", "SIGUSR1", "SIGUSR2", "SIGALRM", "SIGXCPU", "SIGVTALRM",
-                 "SIGPROF", "SIGPWR", "SIGTSTP", "SIGTTIN", "SIGTTOU")  # fmt: skip
-    if hasattr(signal, name)
-)
+_STOP_SIGNAL_NAMES = ("SIGINT", "SIGTERM", "SIGHUP", "SIGQUIT", "SIGUSR1", "SIGUSR2", "SIGALRM", "SIGXCPU",
+                      "SIGVTALRM", "SIGPROF", "SIGPWR", "SIGTSTP", "SIGTTIN", "SIGTTOU")  # fmt: skip
+STOP_SIGNALS = tuple(getattr(signal, name) for name in _STOP_SIGNAL_NAMES if hasattr(signal, name))
 
 RECEIVE_BUFFER_BYTES = 1 << 20  # SO_RCVBUF asked for (the kernel caps it at net.core.rmem_max)
 FOREIGN_BATCH = 8  # datagrams read from the shared socket per period while armed (~20 us); the kernel drops the rest
@@ -155,8 +152,8 @@ class PortInUse(OSError):
 def _proc_address(family: int, ip: str) -> str:
     """``ip`` as /proc/net/udp{,6} prints it (native-endian 32-bit words in hex)."""
     if family == socket.AF_INET:
-        return "%08X" % struct.unpack("=I", socket.inet_aton(ip))[0]
-    return "".join("%08X" % w for w in struct.unpack("=4I", socket.inet_pton(socket.AF_INET6, ip)))
+        return f"{struct.unpack('=I', socket.inet_aton(ip))[0]:08X}"
+    return "".join(f"{w:08X}" for w in struct.unpack("=4I", socket.inet_pton(socket.AF_INET6, ip)))
 
 
 def sockets_sharing_port(sock: socket.socket) -> int | None:
@@ -729,13 +726,13 @@ class ArmServer:
             safety.trip(P.Fault.ESTOP, "e-stop command")
             return self._after_fault(reply=(seq, op))
         if op == P.Op.CLEAR_FAULT:
-            if safety.state == P.State.FAULT and safety.fault in (P.Fault.DRIVER, P.Fault.DISABLE_FAILED):
-                # the driver's own state may be what failed: start it afresh, and clear only if
-                # that works: a real driver's reset is a status round every motor must answer
-                # (a fresh reading of each), so an unplugged arm is not cleared on a stale one
-                if not self._restore_driver() or not self._safe_disable():
-                    self._note("refused", f"CLEAR_FAULT refused: the driver did not answer ({safety.fault.name} stays latched)")
-                    return self._send_status(seq, op, P.Result.REFUSED)
+            # after a driver fault the driver's own state may be what failed: start it afresh, and
+            # clear only if that works: a real driver's reset is a status round every motor must
+            # answer (a fresh reading of each), so an unplugged arm is not cleared on a stale one
+            driver_fault = safety.state == P.State.FAULT and safety.fault in (P.Fault.DRIVER, P.Fault.DISABLE_FAILED)
+            if driver_fault and not (self._restore_driver() and self._safe_disable()):
+                self._note("refused", f"CLEAR_FAULT refused: the driver did not answer ({safety.fault.name} stays latched)")
+                return self._send_status(seq, op, P.Result.REFUSED)
             reading = self._read() if safety.state == P.State.FAULT else None
             if safety.state == P.State.FAULT and reading is None:  # the read faulted again
                 return self._send_status(seq, op, P.Result.REFUSED)
