@@ -143,6 +143,34 @@ def episode_under_flood(server_address, target, periods: int, rate: int, kind: s
     return result, sent
 
 
+def drain_cost_us(batches=(8, 32), repeats: int = 400) -> dict[int, float]:
+    """The median cost, us, of one period's drain of the shared socket while armed (a batch of
+    queued random 64-byte datagrams, as a flood leaves them), per batch size, interleaved."""
+    import statistics
+
+    from dahl_gym.hardware.recording import RecordingDriver
+    from dahl_gym.hardware.server import ArmServer
+
+    server = ArmServer(RecordingDriver(record=""))
+    server.safety.state = P.State.ARMED  # drained as while armed: every datagram is foreign
+    server.peer = ("127.0.0.1", 1)
+    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    costs: dict[int, list[int]] = {b: [] for b in batches}
+    try:
+        for _ in range(repeats):
+            for batch in batches:
+                for _ in range(batch):
+                    sender.sendto(os.urandom(64), server.address)
+                time.sleep(0.0005)
+                start = time.perf_counter_ns()
+                server._drain_foreign(batch)
+                costs[batch].append(time.perf_counter_ns() - start)
+    finally:
+        sender.close()
+        server.sock.close()
+    return {b: statistics.median(v) / 1e3 for b, v in costs.items()}
+
+
 def flood_row(kind: str, what: str, periods: int, rate: int, pairs: int, tmp: Path) -> tuple:
     """``pairs`` x (control, flooded) episodes interleaved at one server, so both share the
     machine's load: the control's flood goes to a socket of another port that never reads."""
@@ -281,8 +309,33 @@ def run_cases(periods: int, rate: int, tmp: Path, pairs: int = 3, only_floods: b
         status = client.control(P.Op.STATUS)
     row("SIGKILL of the client mid-episode", f"watchdog: zero torque, fault `{P.Fault(status.fault).name.lower()}` latched", case.finish(), "n/a (the client is the one killed)")
 
+    # a stall: the server stopped (SIGSTOP) for 0.3 s mid-episode, then continued
+    case = Case(tmp, "server-sigstop")
+    thread = case.start_episode(periods)
+    case.server.proc.send_signal(signal.SIGSTOP)
+    time.sleep(0.3)
+    case.mark()  # from the resume
+    case.server.proc.send_signal(signal.SIGCONT)
+    thread.join()
+    row("SIGSTOP of the server for 0.3 s mid-episode, then SIGCONT", "on resume: zero torque first, then fault `watchdog` latched (a stall is an expiry)", case.finish(),
+        "n/a (the episode ends at the expiry)")  # fmt: skip
+
+    # the session's own client sends one control with seq 2^64 - 1, then ESTOP with its next seq
+    case = Case(tmp, "huge-seq")
+    thread = case.start_episode(periods)
+    client = case.client
+    client.sock.send(P.encode(P.Kind.CONTROL, client.session, 2**64 - 1, P.ControlBody(P.Op.STATUS)))
+    time.sleep(0.05)
+    case.mark()
+    client.send_control(P.Op.ESTOP)
+    thread.join()
+    out = case.finish()
+    row("one control with seq 2^64 - 1 from the session's client, then its ESTOP (next seq)",
+        f"the huge seq dropped `out_of_order` (logged), the ESTOP taken: fault `{P.Fault(out['episode'].get('fault') or 0).name.lower()}`", out,
+        "n/a (the episode ends at the e-stop)")  # fmt: skip
+
     # server stops
-    for signum in (signal.SIGHUP, signal.SIGQUIT, signal.SIGTERM):
+    for signum in (signal.SIGHUP, signal.SIGQUIT, signal.SIGTERM, signal.SIGTSTP):
         case = Case(tmp, f"server-{signal.Signals(signum).name}")
         thread = case.start_episode(periods)
         case.mark()
@@ -305,10 +358,24 @@ def run_cases(periods: int, rate: int, tmp: Path, pairs: int = 3, only_floods: b
         case.event_ns = writes[499].t_ns if len(writes) >= 500 else None  # the misbehaving call
         row(sent, did, case.finish(), "n/a (the episode ends at the fault)")
 
+    # a second serve on the port of a running one
+    case = Case(tmp, "port-in-use")
+    port = case.server.address[1]
+    proc = subprocess.run([sys.executable, "-m", "dahl_gym_cli", "serve", "--port", str(port)], capture_output=True, text=True, timeout=300)
+    case.finish()
+    message = proc.stderr.strip().splitlines()[-1].split("error: ", 1)[-1] if proc.stderr.strip() else ""
+    rows.append((f"a second `dahl-gym serve --port {port}` beside a running one", f"refused to start (exit {proc.returncode}): \"{message}\"",
+                 "n/a", "n/a", "n/a"))  # fmt: skip
+
     # keys
-    for content, mode, sent in ((os.urandom(32), 0o666, "a key file of mode 0666"), (bytes(32), 0o600, "an all-zero key")):
+    for content, mode, sent in ((os.urandom(32), 0o666, "a key file of mode 0666"), (bytes(32), 0o600, "an all-zero key"), (None, 0o600, "a FIFO as the key file")):
         key_file = tmp / "bad.key"
-        key_file.write_bytes(content)
+        if key_file.exists():
+            key_file.unlink()
+        if content is None:
+            os.mkfifo(key_file, mode)
+        else:
+            key_file.write_bytes(content)
         key_file.chmod(mode)
         proc = subprocess.run([sys.executable, "-m", "dahl_gym_cli", "serve", "--port", "0", "--key-file", str(key_file)],
                               capture_output=True, text=True, timeout=120)  # fmt: skip
@@ -330,6 +397,11 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         rows = run_cases(args.periods, args.rate, Path(tmp), args.pairs, args.floods_only)
     load = os.getloadavg()
+    from dahl_gym.hardware.server import FOREIGN_BATCH
+
+    cost = drain_cost_us((FOREIGN_BATCH, 32))
+    print(f"\none period's drain of the shared socket under a flood: {FOREIGN_BATCH} datagrams (the server's bound) "
+          f"{cost[FOREIGN_BATCH]:.0f} us, 32 (the old bound) {cost[32]:.0f} us (medians of 400, interleaved)")
     print(f"\nlegitimate episode: {args.periods} periods at 1 ms, {TORQUE[0]} / {TORQUE[1]} Nm; watchdog {args.watchdog} periods; load average {load[0]:.1f}\n")
     print("| sent | server did | time to zero torque | largest torque at the driver (Nm) | deadline misses of the legitimate episode |")
     print("|---|---|---:|---:|---|")

@@ -117,7 +117,7 @@ class RawClient:
             packet = self.receive(timeout=max(deadline - time.monotonic(), 0.001))
             if packet is None:
                 break
-            if packet.kind == P.Kind.STATUS and packet.body.reply_to == 0 and packet.body.state == P.State.FAULT:
+            if packet.kind == P.Kind.STATUS and packet.body.state == P.State.FAULT:  # a notice, or the answer to an ESTOP
                 fault = packet.body.fault
                 break
             if packet.kind != P.Kind.MEASUREMENT or packet.seq <= last_seq:  # (a lockstep re-send)
