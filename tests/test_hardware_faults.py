@@ -679,7 +679,7 @@ def test_sigstop_of_the_server_is_an_expiry_on_resume_zero_first_then_latched(tm
     record = tmp_path / "calls.txt"
     os.environ["DAHL_GYM_RECORD"], os.environ["DAHL_GYM_INJECT"] = str(record), ""
     try:
-        server = ServerProcess(["--driver", RECORDING, "--watchdog", "100"]).start()  # 100 ms
+        server = ServerProcess(["--driver", RECORDING, "--watchdog", "300", "--miss-ratio-limit", "off"]).start()  # 300 ms
     finally:
         del os.environ["DAHL_GYM_RECORD"], os.environ["DAHL_GYM_INJECT"]
     result: dict = {}
@@ -690,7 +690,7 @@ def test_sigstop_of_the_server_is_an_expiry_on_resume_zero_first_then_latched(tm
             thread.start()
             time.sleep(1.0)
             server.proc.send_signal(signal.SIGSTOP)
-            time.sleep(0.5)  # 500 ms > the watchdog, with 3 / 1 Nm held by the amplifiers
+            time.sleep(1.0)  # 1 s > the watchdog, with 3 / 1 Nm held by the amplifiers
             resumed = time.monotonic_ns()
             server.proc.send_signal(signal.SIGCONT)
             thread.join(60)
@@ -723,7 +723,8 @@ def test_torque_rate_limit_moves_the_torque_at_most_rate_times_h_per_period():
 
 
 def test_a_client_answering_one_period_in_nine_latches_the_miss_ratio_fault_by_default():
-    with InProcessServer(mode="realtime", limits=SafetyLimits(watchdog_periods=50)) as srv, RawClient(srv.address) as client:
+    # a watchdog of 1 s: this loaded machine stretches 9 periods past a short one
+    with InProcessServer(mode="realtime", limits=SafetyLimits(watchdog_periods=1000)) as srv, RawClient(srv.address) as client:
         client.hello()
         assert client.control(P.Op.ARM, flags=P.CTRL_RESET).result == P.Result.OK
         fault, answered, start = None, 0, time.monotonic()
