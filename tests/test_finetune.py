@@ -851,7 +851,7 @@ def test_the_report_compares_the_misses_with_a_control_session_and_refuses_a_lea
     control = write("control", {"learning": (0, 0), "quiet": (4, 100000), "other": (16, 800000)}, 0)
     lines = control_table([a, b], control).splitlines()
     r, lo, hi = rate_ratio_interval(50, 1600000, 20, 900000)
-    assert lines[2] == f"| 2 learning run(s), learning windows (pooled) | 50 of 1600000 | {100 * 50 / 1600000:.4f} | {r:.2f} [{lo:.2f}, {hi:.2f}] |"
+    assert lines[2] == f"| 2 learning runs, learning windows (pooled) | 50 of 1600000 | {100 * 50 / 1600000:.4f} | {r:.2f} [{lo:.2f}, {hi:.2f}] |"
     assert "quiet windows" in lines[3] and lines[4].startswith("| control control, learner idle") and "20 of 900000" in lines[4]
     assert main([str(a), "--control", str(b)]) == 2  # a learning run is no control: nothing but the error
     out = capsys.readouterr()
