@@ -299,3 +299,11 @@ def test_the_firmwares_can_timeout_zeroes_a_silent_motors_command():
             exchange(bus, 2, zero)
             time.sleep(0.001)
         assert motors.motor_mode[0] and motors.last_torque[0, 0] == 0.0  # main.c:166 default, 25 ms
+
+
+@pytest.mark.parametrize("bus, message", [({"bitrate": "fast"}, "bitrate must be a number"),
+                                          ({"fd": "yes"}, "bus.fd must be true or false"),
+                                          ({"data_bitrate": 0}, "data_bitrate must be a number")])  # fmt: skip
+def test_the_bus_timing_fields_are_validated(bus, message):
+    with pytest.raises(ValueError, match=message):
+        load_rig({"bus": {"interface": "socketcan", **bus}, "joints": [{"id": 1, "model": "AK80-6"}, {"id": 2, "model": "AK80-6"}]})

@@ -224,7 +224,6 @@ class MitCanDriver(Driver):
         self._qdot = [0.0, 0.0]
         self._counts = [0, 0]  # the replies' raw 16-bit position fields (Reading.counts)
         self._last_raw: list[int | None] = [None, None]  # the last position field, for wrap detection
-        self.last_reply = [b"", b""]  # each joint's last valid reply, as received
         self._torque = [0.0, 0.0]  # the reply's torque at the joint, Nm
         self._fresh = [False, False]
 
@@ -275,7 +274,6 @@ class MitCanDriver(Driver):
         if v_raw in (0, 0xFFF):
             self.saturated_replies += 1  # the true value may be anywhere past the range: not a measurement
             return
-        self.last_reply[j] = bytes(data)
         d, g = joint.sign, joint.gear_ratio
         self._counts[j] = p_raw
         self._q[j] = d * uint_to_midpoint(p_raw, model.p_max, POSITION_BITS) / g + joint.zero_offset
