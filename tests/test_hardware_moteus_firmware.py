@@ -157,6 +157,9 @@ def test_the_default_wait_is_derived_from_the_frames_and_refused_below_the_wire_
             "joints": [{"id": 1, "torque_limit": 4.0}, {"id": 2, "torque_limit": 4.0}]}  # fmt: skip
     exchange = MoteusDriver.exchange_time(load_rig(real))
     assert "48-byte command" in exchange.description and 400e-6 < exchange.wire < 700e-6
+    default = MoteusDriver(load_rig(real), transport=object())  # a real bus, the default wait
+    assert default.timeout == pytest.approx(min(exchange.wire + 0.0005, 0.0009))
+    default._loop.close()
     with pytest.raises(ValueError, match=r"reply_timeout 400 us is shorter than the exchange"):
         MoteusDriver(load_rig({**real, "reply_timeout": 0.0004}), transport=object())
     with pytest.raises(ValueError, match="need CAN FD"):
