@@ -30,15 +30,19 @@ _channels = itertools.count()
 MODEL = {"p_max": 12.5, "v_max": 10.0, "t_max": 15.0}
 
 
-def _rig(driver="mit-can", emulate=None, timeout=0.05):
+def _rig(driver="mit-can", emulate=None, timeout=0.2):
     from dahl_gym.hardware.drivers.rigfile import load_rig
 
     if driver == "mit-can":
         joints = [{"id": 1, "model": MODEL}, {"id": 2, "model": {**MODEL, "t_max": 4.0}}]
     else:
         joints = [{"id": 1, "torque_limit": 15.0}, {"id": 2, "torque_limit": 4.0}]
-    r = {"driver": driver, "bus": {"interface": "virtual", "channel": f"bench-can-{next(_channels)}"},
-         "reply_timeout": timeout, "joints": joints}  # fmt: skip
+    r = {
+        "driver": driver,
+        "bus": {"interface": "virtual", "channel": f"bench-can-{next(_channels)}"},
+        "reply_timeout": timeout,
+        "joints": joints,
+    }
     if emulate is not None:
         r["emulate"] = {"scenario": "paper", **emulate}
     return load_rig(r)
@@ -55,7 +59,11 @@ def _echo(channel: str, stop: threading.Event, ready: threading.Event) -> None:
         while not stop.is_set():
             msg = bus.recv(0.02)
             if msg is not None and msg.arbitration_id in replies:
-                bus.send(can.Message(arbitration_id=0, data=replies[msg.arbitration_id], is_extended_id=False))
+                bus.send(
+                    can.Message(
+                        arbitration_id=0, data=replies[msg.arbitration_id], is_extended_id=False
+                    )
+                )
 
 
 def _time(step, rounds: int, paced: bool) -> np.ndarray:
@@ -94,14 +102,17 @@ def _driver_rows(rounds: int, paced: bool):
     torque = np.zeros((1, 2))
     plant.apply(torque)
     yield "plant step alone", _time(lambda: plant.apply(torque), rounds, paced)
-    for name, emulate in (("emulated MIT, no wire time", {"wire_time": False}), ("emulated MIT, wire time", {})):
+    for name, emulate in (
+        ("emulated MIT, no wire time", {"wire_time": False}),
+        ("emulated MIT, wire time", {}),
+    ):
         d = MitCanDriver(_rig(emulate=emulate))
         d.reset()
         d.enable()
         yield name, _time(lambda: d.write((0.1, 0.0)), rounds, paced)
         d.disable()
         d.close()
-    d = MoteusDriver(_rig("moteus", emulate={"watchdog": False}, timeout=0.05))
+    d = MoteusDriver(_rig("moteus", emulate={"watchdog": False}))
     d.reset()
     d.enable()
     yield "emulated moteus", _time(lambda: d.write((0.1, 0.0)), rounds, paced)
@@ -112,10 +123,16 @@ def _driver_rows(rounds: int, paced: bool):
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rounds", type=int, default=2000)
-    parser.add_argument("--free", action="store_true", help="exchanges back to back instead of paced at 1 ms")
-    parser.add_argument("--switch-interval", type=float, default=None,
-                        help="sys.setswitchinterval (s) for this run: the GIL hand-over between the driver's and the "
-                             "emulator's threads (Python's default 0.005)")  # fmt: skip
+    parser.add_argument(
+        "--free", action="store_true", help="exchanges back to back instead of paced at 1 ms"
+    )
+    parser.add_argument(
+        "--switch-interval",
+        type=float,
+        default=None,
+        help="sys.setswitchinterval (s) for this run: the GIL hand-over between the driver's and the "
+        "emulator's threads (Python's default 0.005)",
+    )
     args = parser.parse_args(argv)
     if args.switch_interval is not None:
         import sys

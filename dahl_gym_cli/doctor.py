@@ -18,11 +18,30 @@ def add_doctor_parser(sub) -> None:
         "direction and the torque's sign are checked. Each failure says what to change in rig.yaml.",
     )
     p.add_argument("--rig", required=True, help="the rig file (docs/hardware.md)")
-    p.add_argument("--yes", action="store_true", help="move without asking and do not ask what was seen (tests)")
-    p.add_argument("--rest", default="0,0", metavar="Q1,Q2", help="joint angles of the arm at rest, rad (default 0,0)")
+    p.add_argument(
+        "--yes",
+        action="store_true",
+        help="move without asking and do not ask what was seen (tests)",
+    )
+    p.add_argument(
+        "--rest",
+        default="0,0",
+        metavar="Q1,Q2",
+        help="joint angles of the arm at rest, rad (default 0,0)",
+    )
     p.add_argument("--zero-tolerance", type=float, default=0.1, help="rad (default 0.1)")
-    p.add_argument("--test-torque", type=float, default=None, help="Nm per joint for the moves (default and cap: 20 %% of its limit)")
-    p.add_argument("--rounds", type=int, default=200, help="status exchanges timed for the round trip (default 200)")
+    p.add_argument(
+        "--test-torque",
+        type=float,
+        default=None,
+        help="Nm per joint for the moves (default and cap: 20 %% of its limit)",
+    )
+    p.add_argument(
+        "--rounds",
+        type=int,
+        default=200,
+        help="status exchanges timed for the round trip (default 200)",
+    )
     p.set_defaults(func=cmd_doctor)
 
 
@@ -41,7 +60,9 @@ def cmd_doctor(args: argparse.Namespace) -> int:
     except ValueError:
         rest = ()
     if len(rest) != 2 or args.rounds < 1 or args.zero_tolerance <= 0:
-        raise ValueError("--rest must be two angles Q1,Q2 (rad); --rounds >= 1; --zero-tolerance > 0")
+        raise ValueError(
+            "--rest must be two angles Q1,Q2 (rad); --rounds >= 1; --zero-tolerance > 0"
+        )
 
     def confirm(question: str) -> bool:
         return args.yes or _ask(question + " [y/N]") in ("y", "yes")
@@ -49,10 +70,19 @@ def cmd_doctor(args: argparse.Namespace) -> int:
     def observe(joint: int, phase: str):
         if args.yes or phase == "start":
             return None
-        answer = _ask("which joint turned, which way (its positive sense, docs/hardware.md)? [1+/1-/2+/2-/none]")
+        answer = _ask(
+            "which joint turned, which way (its positive sense, docs/hardware.md)? [1+/1-/2+/2-/none]"
+        )
         return answer or None
 
-    report = run_checks(rig, confirm=confirm, observe=observe, rest=rest, zero_tolerance=args.zero_tolerance,
-                        test_torque=args.test_torque, rounds=args.rounds)  # fmt: skip
+    report = run_checks(
+        rig,
+        confirm=confirm,
+        observe=observe,
+        rest=rest,
+        zero_tolerance=args.zero_tolerance,
+        test_torque=args.test_torque,
+        rounds=args.rounds,
+    )
     print(report.format())
     return 0 if report.passed else 1

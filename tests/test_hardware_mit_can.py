@@ -332,7 +332,9 @@ def test_lockstep_paper_comparison_over_the_mit_driver_within_the_quantisation(t
     import yaml
 
     rig = tmp_path / "rig.yaml"
-    rig.write_text(yaml.safe_dump(rig_dict(timeout=0.1)))
+    lockstep = rig_dict(timeout=0.1)
+    lockstep["emulate"]["wire_time"] = False  # the table does not depend on it (tested in test_hardware_mit_firmware)
+    rig.write_text(yaml.safe_dump(lockstep))
     dv = quantisation(load_rig(rig_dict()).joints[0])["velocity"]
     tolerance = math.sqrt(2) * dv
     with ServerProcess(["--mode", "lockstep", "--driver", "mit-can", "--rig", str(rig), "--lockstep-timeout", "30"]) as server:

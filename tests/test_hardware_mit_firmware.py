@@ -30,14 +30,18 @@ f32 = ctypes.c_float
 def c_float_to_uint(x, x_min, x_max, bits):
     """math_ops.c:44-49, in float32; the (int) cast truncates toward zero."""
     span = f32(f32(x_max).value - f32(x_min).value).value
-    scaled = f32(f32(f32(x).value - f32(x_min).value).value * f32(float((1 << bits) - 1)).value).value
+    scaled = f32(
+        f32(f32(x).value - f32(x_min).value).value * f32(float((1 << bits) - 1)).value
+    ).value
     return ctypes.c_int(int(f32(scaled / span).value)).value
 
 
 def c_uint_to_float(x_int, x_min, x_max, bits):
     """math_ops.c:52-57."""
     span = f32(x_max - x_min).value
-    return f32(f32(float(x_int) * span).value / f32(float((1 << bits) - 1)).value + f32(x_min).value).value
+    return f32(
+        f32(float(x_int) * span).value / f32(float((1 << bits) - 1)).value + f32(x_min).value
+    ).value
 
 
 def u8(x):
@@ -48,7 +52,14 @@ def ref_pack_reply(motor_id, p, v, t, p_max, v_max, t_max, vb=None):
     """can.c:154-166 (the 6 bytes every firmware shares; ``vb``: the 7th)."""
     p_int, v_int = c_float_to_uint(p, -p_max, p_max, 16), c_float_to_uint(v, -v_max, v_max, 12)
     t_int = c_float_to_uint(t, -t_max, t_max, 12)
-    data = [u8(motor_id), u8(p_int >> 8), u8(p_int & 0xFF), u8(v_int >> 4), u8(((v_int & 0xF) << 4) + (t_int >> 8)), u8(t_int & 0xFF)]
+    data = [
+        u8(motor_id),
+        u8(p_int >> 8),
+        u8(p_int & 0xFF),
+        u8(v_int >> 4),
+        u8(((v_int & 0xF) << 4) + (t_int >> 8)),
+        u8(t_int & 0xFF),
+    ]
     if vb is not None:
         data.append(u8(c_float_to_uint(vb, 0.0, 40.0, 8)))
     return bytes(data)
@@ -61,9 +72,13 @@ def ref_unpack_cmd(data, p_max, v_max, kp_max, kd_max, t_max):
     kp_int = ((data[3] & 0xF) << 8) | data[4]
     kd_int = (data[5] << 4) | (data[6] >> 4)
     t_int = ((data[6] & 0xF) << 8) | data[7]
-    return (c_uint_to_float(p_int, -p_max, p_max, 16), c_uint_to_float(v_int, -v_max, v_max, 12),
-            c_uint_to_float(kp_int, 0.0, kp_max, 12), c_uint_to_float(kd_int, 0.0, kd_max, 12),
-            c_uint_to_float(t_int, -t_max, t_max, 12))  # fmt: skip
+    return (
+        c_uint_to_float(p_int, -p_max, p_max, 16),
+        c_uint_to_float(v_int, -v_max, v_max, 12),
+        c_uint_to_float(kp_int, 0.0, kp_max, 12),
+        c_uint_to_float(kd_int, 0.0, kd_max, 12),
+        c_uint_to_float(t_int, -t_max, t_max, 12),
+    )
 
 
 def ref_pack_cmd(p, v, kp, kd, t, p_max, v_max, kp_max, kd_max, t_max):
@@ -71,8 +86,18 @@ def ref_pack_cmd(p, v, kp, kd, t, p_max, v_max, kp_max, kd_max, t_max):
     p_int, v_int = c_float_to_uint(p, -p_max, p_max, 16), c_float_to_uint(v, -v_max, v_max, 12)
     kp_int, kd_int = c_float_to_uint(kp, 0.0, kp_max, 12), c_float_to_uint(kd, 0.0, kd_max, 12)
     t_int = c_float_to_uint(t, -t_max, t_max, 12)
-    return bytes((p_int >> 8, p_int & 0xFF, v_int >> 4, ((v_int & 0xF) << 4) | (kp_int >> 8), kp_int & 0xFF,
-                  kd_int >> 4, ((kd_int & 0xF) << 4) | (t_int >> 8), t_int & 0xFF))  # fmt: skip
+    return bytes(
+        (
+            p_int >> 8,
+            p_int & 0xFF,
+            v_int >> 4,
+            ((v_int & 0xF) << 4) | (kp_int >> 8),
+            kp_int & 0xFF,
+            kd_int >> 4,
+            ((kd_int & 0xF) << 4) | (t_int >> 8),
+            t_int & 0xFF,
+        )
+    )
 
 
 # --- helpers ----------------------------------------------------------------------------
@@ -80,8 +105,12 @@ MODEL = {"p_max": 12.5, "v_max": 10.0, "t_max": 15.0}
 
 
 def rig(timeout=0.2, emulate=None, models=(MODEL, MODEL), **top):
-    r = {"bus": {"interface": "virtual", "channel": f"test-mitfw-{next(_channels)}"}, "reply_timeout": timeout,
-         "joints": [{"id": 1, "model": models[0]}, {"id": 2, "model": models[1]}], **top}  # fmt: skip
+    r = {
+        "bus": {"interface": "virtual", "channel": f"test-mitfw-{next(_channels)}"},
+        "reply_timeout": timeout,
+        "joints": [{"id": 1, "model": models[0]}, {"id": 2, "model": models[1]}],
+        **top,
+    }
     if emulate is not None:
         r["emulate"] = {"scenario": "paper", **emulate}
     return load_rig(r)
@@ -99,27 +128,44 @@ def test_the_emulator_packs_replies_as_the_firmware_and_decodes_the_references_c
     config = rig()
     m = config.joints[0].model
     rng = random.Random(5)
-    with EmulatedMitMotors(config, wire_time=False) as motors, can.Bus(interface="virtual", channel=config.channel) as bus:
+    with (
+        EmulatedMitMotors(config, wire_time=False) as motors,
+        can.Bus(interface="virtual", channel=config.channel) as bus,
+    ):
         exchange(bus, 1, bytes.fromhex("FFFFFFFFFFFFFFFC"))  # motor mode, joint 1
         for _ in range(40):
             p, v = rng.uniform(-12.5, 12.5), rng.uniform(-10, 10)
             kp, kd, t = rng.uniform(0, 500), rng.uniform(0, 5), rng.uniform(-15, 15)
             data = ref_pack_cmd(p, v, kp, kd, t, m.p_max, m.v_max, m.kp_max, m.kd_max, m.t_max)
             bus.send(can.Message(arbitration_id=1, data=data, is_extended_id=False))
-            bus.send(can.Message(arbitration_id=2, data=ref_pack_cmd(0, 0, 0, 0, 0, 12.5, 10, 500, 5, 15), is_extended_id=False))
+            bus.send(
+                can.Message(
+                    arbitration_id=2,
+                    data=ref_pack_cmd(0, 0, 0, 0, 0, 12.5, 10, 500, 5, 15),
+                    is_extended_id=False,
+                )
+            )
             replies = {r.data[0]: bytes(r.data) for r in (bus.recv(2), bus.recv(2))}
             decoded = motors.commands[0]
-            assert decoded == pytest.approx(ref_unpack_cmd(data, m.p_max, m.v_max, m.kp_max, m.kd_max, m.t_max), rel=1e-6, abs=1e-5)
+            assert decoded == pytest.approx(
+                ref_unpack_cmd(data, m.p_max, m.v_max, m.kp_max, m.kd_max, m.t_max),
+                rel=1e-6,
+                abs=1e-5,
+            )
             position, velocity = motors.motor_state(0)
-            want = ref_pack_reply(1, position, velocity, motors.motor_torque[0], m.p_max, m.v_max, m.t_max)
+            want = ref_pack_reply(
+                1, position, velocity, motors.motor_torque[0], m.p_max, m.v_max, m.t_max
+            )
             assert replies[1] == want
 
 
 @pytest.mark.parametrize("true_position, reads", [(12.6, -12.40), (-12.6, 12.40), (12.49, 12.49)])
 def test_a_position_past_p_max_wraps_as_in_the_firmware(true_position, reads):
     config = rig()
-    with EmulatedMitMotors(config, wire_time=False, zero=(-true_position, 0.0)) as motors, \
-            can.Bus(interface="virtual", channel=config.channel) as bus:  # fmt: skip
+    with (
+        EmulatedMitMotors(config, wire_time=False, zero=(-true_position, 0.0)) as motors,
+        can.Bus(interface="virtual", channel=config.channel) as bus,
+    ):
         assert motors.motor_state(0)[0] == pytest.approx(true_position)  # the arm at rest at q = 0
         data = bytes(exchange(bus, 1, bytes.fromhex("FFFFFFFFFFFFFFFD")).data)
         assert data == ref_pack_reply(1, true_position, 0.0, 0.0, 12.5, 10.0, 15.0)
@@ -130,17 +176,24 @@ def test_a_position_past_p_max_wraps_as_in_the_firmware(true_position, reads):
 @pytest.mark.parametrize("length, vb", [(6, None), (7, 24.0)])
 def test_replies_have_the_firmwares_length(length, vb):
     config = rig()
-    with EmulatedMitMotors(config, wire_time=False, reply_bytes=length) as motors, \
-            can.Bus(interface="virtual", channel=config.channel) as bus:  # fmt: skip
+    with (
+        EmulatedMitMotors(config, wire_time=False, reply_bytes=length) as motors,
+        can.Bus(interface="virtual", channel=config.channel) as bus,
+    ):
         reply = exchange(bus, 2, bytes.fromhex("FFFFFFFFFFFFFFFD"))
         p, v = motors.motor_state(1)
-        assert reply.dlc == length and bytes(reply.data) == ref_pack_reply(2, p, v, 0.0, 12.5, 10.0, 15.0, vb)
+        assert reply.dlc == length and bytes(reply.data) == ref_pack_reply(
+            2, p, v, 0.0, 12.5, 10.0, 15.0, vb
+        )
         assert reply.arbitration_id == 0  # CAN_MASTER (can.c:140)
 
 
 def test_replies_leave_after_the_wire_time_of_the_exchange():
     config = rig()
-    with EmulatedMitMotors(config) as motors, can.Bus(interface="virtual", channel=config.channel) as bus:
+    with (
+        EmulatedMitMotors(config) as motors,
+        can.Bus(interface="virtual", channel=config.channel) as bus,
+    ):
         zero = ref_pack_cmd(0, 0, 0, 0, 0, 12.5, 10, 500, 5, 15)
         times = []
         for _ in range(20):
@@ -151,7 +204,9 @@ def test_replies_leave_after_the_wire_time_of_the_exchange():
             times.append(time.perf_counter() - start)
             time.sleep(0.002)
         wire = mit_exchange(1e6, 6).wire  # 2 x 135 + 2 x 115 bits at 1 Mbit/s
-        assert wire == pytest.approx(500e-6) and min(times) >= wire  # a lower bound: no upper one on a loaded machine
+        assert (
+            wire == pytest.approx(500e-6) and min(times) >= wire
+        )  # a lower bound: no upper one on a loaded machine
         assert motors.periods == 20
 
 
@@ -169,9 +224,16 @@ def test_a_motor_at_another_bitrate_answers_nothing_and_the_bus_reports_errors()
 # --- the driver: the defects of issue 33 --------------------------------------------------------
 def test_the_wait_is_derived_from_the_bus_and_a_wait_below_the_wire_time_is_refused():
     assert classic_frame_bits(8) == 135 and classic_frame_bits(6) == 115  # Davis et al. 2007, eq. 2
-    real = {"bus": {"interface": "socketcan", "channel": "can0"}, "joints": [{"id": 1, "model": "AK80-6"}, {"id": 2, "model": "AK80-6"}]}
-    assert default_timeout(load_rig(real)) == pytest.approx(540e-6 + 200e-6)  # 8-byte replies: the longest
-    with pytest.raises(ValueError, match=r"reply_timeout 400 us is shorter than the exchange.*540 us"):
+    real = {
+        "bus": {"interface": "socketcan", "channel": "can0"},
+        "joints": [{"id": 1, "model": "AK80-6"}, {"id": 2, "model": "AK80-6"}],
+    }
+    assert default_timeout(load_rig(real)) == pytest.approx(
+        540e-6 + 200e-6
+    )  # 8-byte replies: the longest
+    with pytest.raises(
+        ValueError, match=r"reply_timeout 400 us is shorter than the exchange.*540 us"
+    ):
         MitCanDriver(load_rig({**real, "reply_timeout": 0.0004}), bus=object())  # the old default
     with pytest.raises(ValueError, match=r"cannot carry one period's exchange.*4320 us"):
         MitCanDriver(load_rig({**real, "bus": {**real["bus"], "bitrate": 125000}}), bus=object())
@@ -248,11 +310,16 @@ def reference_motor(channel, motor_id, position, stop):
                 bus.send(can.Message(arbitration_id=0, data=data, is_extended_id=False))
 
 
-@pytest.mark.parametrize("model, reads", [("AK80-6-V1.1", -1.0), ("AK10-9", -1.0), ("AK80-6", 1.0), ("AK80-9-V1.1", 1.0)])
+@pytest.mark.parametrize(
+    "model, reads", [("AK80-6-V1.1", -1.0), ("AK10-9", -1.0), ("AK80-6", 1.0), ("AK80-9-V1.1", 1.0)]
+)
 def test_the_firmwares_canmotorlib_flips_are_flipped_here(model, reads):
     config = rig(timeout=0.2, models=(model, "AK80-6"))
     stop = threading.Event()
-    threads = [threading.Thread(target=reference_motor, args=(config.channel, i, 1.0, stop), daemon=True) for i in (1, 2)]
+    threads = [
+        threading.Thread(target=reference_motor, args=(config.channel, i, 1.0, stop), daemon=True)
+        for i in (1, 2)
+    ]
     for t in threads:
         t.start()
     time.sleep(0.05)
@@ -267,7 +334,12 @@ def test_the_firmwares_canmotorlib_flips_are_flipped_here(model, reads):
 
 def test_the_models_canmotorlib_lists_are_all_here():
     v1 = MIT_MODELS["AK80-6-V1"]
-    assert (v1.p_max, v1.v_max, v1.t_max, v1.axis_direction) == (95.5, 45.0, 18.0, -1)  # canmotorlib.py:31-43
+    assert (v1.p_max, v1.v_max, v1.t_max, v1.axis_direction) == (
+        95.5,
+        45.0,
+        18.0,
+        -1,
+    )  # canmotorlib.py:31-43
     v11 = MIT_MODELS["AK80-9-V1.1"]
     assert (v11.p_max, v11.v_max, v11.t_max, v11.axis_direction) == (12.5, 22.5, 18.0, 1)  # :76-88
     assert MIT_MODELS["AK10-9"].reply_bytes == 8 and MIT_MODELS["AK80-6"].axis_direction == 1
@@ -279,7 +351,12 @@ def test_the_exchange_benchmark_runs(capsys):
 
     assert main(["--rounds", "3", "--free"]) == 0
     out = capsys.readouterr().out
-    for row in ("virtual bus + echo", "plant step alone", "emulated MIT, wire time", "emulated moteus"):
+    for row in (
+        "virtual bus + echo",
+        "plant step alone",
+        "emulated MIT, wire time",
+        "emulated moteus",
+    ):
         assert row in out
 
 
@@ -287,7 +364,10 @@ def test_the_firmwares_can_timeout_zeroes_a_silent_motors_command():
     config = rig()
     zero = ref_pack_cmd(0, 0, 0, 0, 0, 12.5, 10, 500, 5, 15)
     push = ref_pack_cmd(0, 0, 0, 0, 1.0, 12.5, 10, 500, 5, 15)
-    with EmulatedMitMotors(config, wire_time=False) as motors, can.Bus(interface="virtual", channel=config.channel) as bus:
+    with (
+        EmulatedMitMotors(config, wire_time=False) as motors,
+        can.Bus(interface="virtual", channel=config.channel) as bus,
+    ):
         for i in (1, 2):
             exchange(bus, i, bytes.fromhex("FFFFFFFFFFFFFFFC"))
         bus.send(can.Message(arbitration_id=1, data=push, is_extended_id=False))
@@ -295,15 +375,27 @@ def test_the_firmwares_can_timeout_zeroes_a_silent_motors_command():
         bus.recv(2)
         assert motors.last_torque[0, 0] == pytest.approx(1.0, abs=0.01)  # 1 Nm on joint 1
         start = time.perf_counter()
-        while time.perf_counter() - start < 0.06:  # only motor 2 is commanded: motor 1 holds, then times out
+        while (
+            time.perf_counter() - start < 0.06
+        ):  # only motor 2 is commanded: motor 1 holds, then times out
             exchange(bus, 2, zero)
             time.sleep(0.001)
         assert motors.motor_mode[0] and motors.last_torque[0, 0] == 0.0  # main.c:166 default, 25 ms
 
 
-@pytest.mark.parametrize("bus, message", [({"bitrate": "fast"}, "bitrate must be a number"),
-                                          ({"fd": "yes"}, "bus.fd must be true or false"),
-                                          ({"data_bitrate": 0}, "data_bitrate must be a number")])  # fmt: skip
+@pytest.mark.parametrize(
+    "bus, message",
+    [
+        ({"bitrate": "fast"}, "bitrate must be a number"),
+        ({"fd": "yes"}, "bus.fd must be true or false"),
+        ({"data_bitrate": 0}, "data_bitrate must be a number"),
+    ],
+)
 def test_the_bus_timing_fields_are_validated(bus, message):
     with pytest.raises(ValueError, match=message):
-        load_rig({"bus": {"interface": "socketcan", **bus}, "joints": [{"id": 1, "model": "AK80-6"}, {"id": 2, "model": "AK80-6"}]})
+        load_rig(
+            {
+                "bus": {"interface": "socketcan", **bus},
+                "joints": [{"id": 1, "model": "AK80-6"}, {"id": 2, "model": "AK80-6"}],
+            }
+        )

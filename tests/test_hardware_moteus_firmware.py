@@ -25,8 +25,13 @@ _channels = itertools.count()
 
 
 def rig(timeout=0.5, emulate=None, **top):
-    r = {"driver": "moteus", "bus": {"interface": "virtual", "channel": f"test-moteusfw-{next(_channels)}"},
-         "reply_timeout": timeout, "joints": [{"id": 1, "torque_limit": 15.0}, {"id": 2, "torque_limit": 4.0}], **top}  # fmt: skip
+    r = {
+        "driver": "moteus",
+        "bus": {"interface": "virtual", "channel": f"test-moteusfw-{next(_channels)}"},
+        "reply_timeout": timeout,
+        "joints": [{"id": 1, "torque_limit": 15.0}, {"id": 2, "torque_limit": 4.0}],
+        **top,
+    }
     if emulate is not None:
         r["emulate"] = {"scenario": "paper", **emulate}
     return load_rig(r)
@@ -57,26 +62,52 @@ def test_a_query_reports_mode_voltage_and_temperature(boards):
 
 def test_one_board_commanded_alone_answers_and_a_period_passes(boards):
     emulated, (c1, _), run = boards
-    result = run(c1.set_position(position=math.nan, velocity=0.0, feedforward_torque=0.5, kp_scale=0.0,
-                                 kd_scale=0.0, query=True))  # fmt: skip
-    assert result.values[Register.MODE] == 10 and result.values[Register.TORQUE] == pytest.approx(0.5, abs=0.01)
+    result = run(
+        c1.set_position(
+            position=math.nan,
+            velocity=0.0,
+            feedforward_torque=0.5,
+            kp_scale=0.0,
+            kd_scale=0.0,
+            query=True,
+        )
+    )
+    assert result.values[Register.MODE] == 10 and result.values[Register.TORQUE] == pytest.approx(
+        0.5, abs=0.01
+    )
     assert emulated.periods == 1 and emulated.last_torque[0, 0] == pytest.approx(0.5)
 
 
 def test_position_mode_uses_kp_kd_and_the_commanded_position(boards):
     emulated, (c1, c2), run = boards
     p, v = emulated._state(0)
-    result = run(c1.set_position(position=p + 0.1, velocity=0.0, kp_scale=1.0, kd_scale=0.0, query=True))
-    assert result.values[Register.TORQUE] == pytest.approx(4.0 * 0.1, abs=0.01)  # kp 4 Nm/rev x 0.1 rev
-    result = run(c2.set_position(position=math.nan, velocity=1.0, kp_scale=1.0, kd_scale=1.0, query=True))
+    result = run(
+        c1.set_position(position=p + 0.1, velocity=0.0, kp_scale=1.0, kd_scale=0.0, query=True)
+    )
+    assert result.values[Register.TORQUE] == pytest.approx(
+        4.0 * 0.1, abs=0.01
+    )  # kp 4 Nm/rev x 0.1 rev
+    result = run(
+        c2.set_position(position=math.nan, velocity=1.0, kp_scale=1.0, kd_scale=1.0, query=True)
+    )
     v2 = emulated._state(1)[1]
-    assert result.values[Register.TORQUE] == pytest.approx(0.1 * 1.0, abs=0.02) and abs(v2) < 0.1  # no P term at nan
+    assert (
+        result.values[Register.TORQUE] == pytest.approx(0.1 * 1.0, abs=0.02) and abs(v2) < 0.1
+    )  # no P term at nan
 
 
 def test_the_commanded_maximum_torque_is_a_limit_code_not_a_fault(boards):
     emulated, (c1, _), run = boards
-    result = run(c1.set_position(position=math.nan, feedforward_torque=3.0, kp_scale=0.0, kd_scale=0.0,
-                                 maximum_torque=1.0, query=True))  # fmt: skip
+    result = run(
+        c1.set_position(
+            position=math.nan,
+            feedforward_torque=3.0,
+            kp_scale=0.0,
+            kd_scale=0.0,
+            maximum_torque=1.0,
+            query=True,
+        )
+    )
     values = result.values
     assert values[Register.MODE] == 10 and values[Register.FAULT] == 102  # registers.md 0x00f
     assert values[Register.TORQUE] == pytest.approx(1.0, abs=0.01)
@@ -85,7 +116,9 @@ def test_the_commanded_maximum_torque_is_a_limit_code_not_a_fault(boards):
 def test_current_and_brake_modes_produce_torque(boards):
     emulated, (c1, c2), run = boards
     result = run(c1.set_current(q_A=2.0, d_A=0.0, query=True))
-    assert result.values[Register.MODE] == 9 and result.values[Register.TORQUE] == pytest.approx(0.2, abs=0.01)
+    assert result.values[Register.MODE] == 9 and result.values[Register.TORQUE] == pytest.approx(
+        0.2, abs=0.01
+    )
     assert emulated.last_torque[0, 0] == pytest.approx(0.2)
     run(c1.set_stop())
     for _ in range(100):  # 1 Nm on the elbow (current mode, alone): it swings
@@ -93,22 +126,38 @@ def test_current_and_brake_modes_produce_torque(boards):
     velocity = emulated._state(1)[1]  # rev/s, the state the brake command acts on
     result = run(c2.set_brake(query=True))
     assert result.values[Register.MODE] == 15 and abs(velocity) > 0.01
-    assert result.values[Register.TORQUE] == pytest.approx(-emulated.brake_damping * velocity, abs=0.01)  # opposes
+    assert result.values[Register.TORQUE] == pytest.approx(
+        -emulated.brake_damping * velocity, abs=0.01
+    )  # opposes
 
 
 def test_the_watchdog_latches_mode_11_until_a_stop(boards):
     emulated, (c1, _), run = boards
-    run(c1.set_position(position=math.nan, feedforward_torque=0.2, kp_scale=0.0, kd_scale=0.0, watchdog_timeout=0.05))
+    run(
+        c1.set_position(
+            position=math.nan,
+            feedforward_torque=0.2,
+            kp_scale=0.0,
+            kd_scale=0.0,
+            watchdog_timeout=0.05,
+        )
+    )
     time.sleep(0.15)
     assert run(c1.query()).values[Register.MODE] == 11  # registers.md 0x027
-    result = run(c1.set_position(position=math.nan, feedforward_torque=0.2, kp_scale=0.0, kd_scale=0.0, query=True))
+    result = run(
+        c1.set_position(
+            position=math.nan, feedforward_torque=0.2, kp_scale=0.0, kd_scale=0.0, query=True
+        )
+    )
     assert result.values[Register.MODE] == 11  # latched: a position command does not resume
     assert run(c1.set_stop(query=True)).values[Register.MODE] == 0
 
 
 # --- the driver ---------------------------------------------------------------------------
 def test_a_limit_code_does_not_stop_the_run_and_a_fault_does():
-    d = MoteusDriver(rig(emulate={"watchdog": False, "max_torque": 0.5}))  # servo.max_current_A limits at 0.5 Nm
+    d = MoteusDriver(
+        rig(emulate={"watchdog": False, "max_torque": 0.5})
+    )  # servo.max_current_A limits at 0.5 Nm
     try:
         d.reset()
         d.enable()
@@ -139,8 +188,13 @@ def test_the_boards_watchdog_expiring_is_a_driver_error():
 def test_with_several_can_devices_the_first_cycle_waits_for_discovery():
     config = rig(timeout=0.05, emulate={"watchdog": False})
     other = f"test-moteusfw-other-{next(_channels)}"
-    devices = [PythonCanDevice(interface="virtual", channel=config.channel), PythonCanDevice(interface="virtual", channel=other)]
-    transport = moteus.Transport(devices)  # what transport: default builds on a pi3hat or with several interfaces
+    devices = [
+        PythonCanDevice(interface="virtual", channel=config.channel),
+        PythonCanDevice(interface="virtual", channel=other),
+    ]
+    transport = moteus.Transport(
+        devices
+    )  # what transport: default builds on a pi3hat or with several interfaces
     d = MoteusDriver(config, transport=transport)
     try:
         d.reset()  # moteus discovers ids 1 and 2 (0.1 s each) inside this cycle
@@ -153,8 +207,11 @@ def test_with_several_can_devices_the_first_cycle_waits_for_discovery():
 
 
 def test_the_default_wait_is_derived_from_the_frames_and_refused_below_the_wire_time():
-    real = {"driver": "moteus", "bus": {"interface": "socketcan", "channel": "can0"},
-            "joints": [{"id": 1, "torque_limit": 4.0}, {"id": 2, "torque_limit": 4.0}]}  # fmt: skip
+    real = {
+        "driver": "moteus",
+        "bus": {"interface": "socketcan", "channel": "can0"},
+        "joints": [{"id": 1, "torque_limit": 4.0}, {"id": 2, "torque_limit": 4.0}],
+    }
     exchange = MoteusDriver.exchange_time(load_rig(real))
     assert "48-byte command" in exchange.description and 400e-6 < exchange.wire < 700e-6
     default = MoteusDriver(load_rig(real), transport=object())  # a real bus, the default wait

@@ -78,12 +78,21 @@ class ExchangeTime:
 def mit_exchange(bitrate: float, reply_bytes: int = 8) -> ExchangeTime:
     """Two 8-byte MIT commands and two ``reply_bytes`` replies (standard ids)."""
     command, reply = classic_frame_time(8, bitrate), classic_frame_time(reply_bytes, bitrate)
-    return ExchangeTime(2 * command + 2 * reply, (command, command, reply, reply),
-                        f"2 x 8-byte command + 2 x {reply_bytes}-byte reply at {bitrate:.0f} bit/s")  # fmt: skip
+    return ExchangeTime(
+        2 * command + 2 * reply,
+        (command, command, reply, reply),
+        f"2 x 8-byte command + 2 x {reply_bytes}-byte reply at {bitrate:.0f} bit/s",
+    )
 
 
-def moteus_exchange(command_bytes: int, reply_bytes: int, nominal_bitrate: float, data_bitrate: float,
-                    fd: bool = True, brs: bool = True) -> ExchangeTime:  # fmt: skip
+def moteus_exchange(
+    command_bytes: int,
+    reply_bytes: int,
+    nominal_bitrate: float,
+    data_bitrate: float,
+    fd: bool = True,
+    brs: bool = True,
+) -> ExchangeTime:
     """Two moteus commands of ``command_bytes`` and two replies of ``reply_bytes`` (29-bit ids)."""
     if fd:
         command = fd_frame_time(command_bytes, nominal_bitrate, data_bitrate, brs)
@@ -91,13 +100,18 @@ def moteus_exchange(command_bytes: int, reply_bytes: int, nominal_bitrate: float
         rates = f"{nominal_bitrate:.0f}/{data_bitrate:.0f} bit/s FD{' BRS' if brs else ''}"
     else:
         if max(command_bytes, reply_bytes) > 8:
-            raise ValueError(f"moteus frames of {command_bytes}/{reply_bytes} bytes need CAN FD (bus.fd: true)")
+            raise ValueError(
+                f"moteus frames of {command_bytes}/{reply_bytes} bytes need CAN FD (bus.fd: true)"
+            )
         command = classic_frame_time(command_bytes, nominal_bitrate, extended=True)
         reply = classic_frame_time(reply_bytes, nominal_bitrate, extended=True)
         rates = f"{nominal_bitrate:.0f} bit/s"
-    return ExchangeTime(2 * command + 2 * reply, (command, command, reply, reply),
-                        f"2 x {fd_length(command_bytes) if fd else command_bytes}-byte command + "
-                        f"2 x {fd_length(reply_bytes) if fd else reply_bytes}-byte reply at {rates}")  # fmt: skip
+    return ExchangeTime(
+        2 * command + 2 * reply,
+        (command, command, reply, reply),
+        f"2 x {fd_length(command_bytes) if fd else command_bytes}-byte command + "
+        f"2 x {fd_length(reply_bytes) if fd else reply_bytes}-byte reply at {rates}",
+    )
 
 
 #: Time the loop keeps for itself in each period after the bounded wait (s): the
@@ -105,7 +119,9 @@ def moteus_exchange(command_bytes: int, reply_bytes: int, nominal_bitrate: float
 LOOP_RESERVE = 0.0001
 
 
-def check_exchange(exchange: ExchangeTime, reply_timeout: float, period: float, real_bus: bool = True) -> None:
+def check_exchange(
+    exchange: ExchangeTime, reply_timeout: float, period: float, real_bus: bool = True
+) -> None:
     """Refuse (ValueError with the numbers) a wait shorter than the exchange, or an exchange
     (or, on a real bus, a wait) that does not fit the period with ``LOOP_RESERVE`` left."""
     us = 1e6
