@@ -17,7 +17,7 @@ _channels = itertools.count()
 MODEL = {"p_max": 12.5, "v_max": 10.0, "t_max": 15.0}
 
 
-def rig_dict(driver="mit-can", timeout=0.05, **emulate):
+def rig_dict(driver="mit-can", timeout=0.2, **emulate):
     if driver == "mit-can":
         joints = [{"id": 1, "model": MODEL}, {"id": 2, "model": {**MODEL, "t_max": 4.0}}]
     else:

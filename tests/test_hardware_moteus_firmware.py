@@ -197,10 +197,9 @@ def test_with_several_can_devices_the_first_cycle_waits_for_discovery():
     )  # what transport: default builds on a pi3hat or with several interfaces
     d = MoteusDriver(config, transport=transport)
     try:
-        d.reset()  # moteus discovers ids 1 and 2 (0.1 s each) inside this cycle
+        d.reset()  # moteus discovers ids 1 and 2 (0.1 s each) inside this cycle: 0.05 s would cut it off
         d.enable()
-        d.write((0.1, 0.1))
-        assert d.counters()["lost_replies"] == (0, 0)
+        assert d.counters()["rounds"] == 2 and d.counters()["lost_replies"] == (0, 0)
     finally:
         d.disable()
         d.close()
