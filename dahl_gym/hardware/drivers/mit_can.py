@@ -34,7 +34,7 @@ The driver commands pure torque (kp = kd = 0: the controllers compute the whole 
 and runs one request-reply round per period in :meth:`MitCanDriver.write`: both
 commands are sent, then both replies are awaited until ``reply_timeout``; the replies
 are the measurement :meth:`MitCanDriver.read` returns at the next period. A joint whose
-reply is missing (lost, late, from a wrong id, out of the field's range) keeps its last
+reply is missing (lost, late, from a wrong id, a velocity at the end of its field) keeps its last
 measurement; ``max_lost_replies`` consecutive periods without it raise
 :class:`~.base.DriverError`, which the server turns into zero torque, disable and a
 latched ``driver`` fault. A reply that arrives after its round is drained at the next
@@ -179,7 +179,7 @@ class MitCanDriver(Driver):
 
     Counters (per driver, cumulative): ``rounds``, ``lost_replies`` (per joint),
     ``late_replies`` (arrived after their round), ``foreign_frames`` (wrong id or
-    malformed), ``saturated_replies`` (a field at the end of its range).
+    malformed), ``saturated_replies`` (a velocity at the end of its field: the true value may be past it).
     With ``emulate:`` in the rig file, :class:`~.mit_emulator.EmulatedMitMotors` answer on
     the virtual bus, the driver then supports lockstep and reports the plant's truth
     (flag ``MEAS_TRUTH``), so a rehearsal is scored like ``dahl-gym reproduce``.
