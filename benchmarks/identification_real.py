@@ -124,6 +124,18 @@ def real(data: Path = DATA, torque: str = "meas", cutoff: float = CUTOFF, bootst
         lines.append(f"| {stem.split('/')[1]} | {ours[0]:.1f} | {theirs[0]:.1f} | {ours[1]:.1f} | {theirs[1]:.1f} | {rms[0]:.3f}, {rms[1]:.3f} |")
     o, t = np.sqrt(np.mean(np.square(ours_all), axis=0)), np.sqrt(np.mean(np.square(theirs_all), axis=0))
     lines += [f"| all (RMS over logs, Nm) | {o[0]:.4f} | {t[0]:.4f} | {o[1]:.4f} | {t[1]:.4f} | |", ""]
+    # the development logs: each predicted by the fit of the others, beside DFKI's model
+    loo, dfki_dev = [], []
+    for i, lg in enumerate(dev):
+        others = [(d.t, d.q, d.tau) for k, d in enumerate(dev) if k != i]
+        f = fits.fit_logs(others, cutoff=cutoff, bootstrap=20, rotor=fit.extra["rotor_column"], check_excitation=False)
+        pred, meas = fits.predict_logs(f.value, lg.t, lg.q, lg.tau, cutoff)
+        loo.append(np.sqrt(np.mean((pred - meas) ** 2, axis=0)))
+        pred_d, _ = dfki_prediction(theta_d, fric_d, lg, cutoff)
+        dfki_dev.append(np.sqrt(np.mean((pred_d - meas) ** 2, axis=0)))
+    a, b = np.sqrt(np.mean(np.square(loo), axis=0)), np.sqrt(np.mean(np.square(dfki_dev), axis=0))
+    lines += [f"Development logs, each predicted by the fit of the other {len(dev) - 1} (RMS over logs, Nm): joint 1 {a[0]:.4f}, "
+              f"joint 2 {a[1]:.4f}; DFKI's model on the same logs: {b[0]:.4f}, {b[1]:.4f}", ""]  # fmt: skip
     # each acceptance log alone: do the intervals hold across logs?
     single = [fits.fit_logs([(lg.t, lg.q, lg.tau)], cutoff=cutoff, names=[s.split("/")[1]], bootstrap=max(200, bootstrap // 2))
               for s, lg in zip(ACCEPTANCE, acc)]  # fmt: skip
