@@ -608,10 +608,15 @@ def log_model(fit: fits.Fit, settings: dict, validation: dict, source: dict) -> 
     arm = {k: est(k, ARM_UNITS[k]) for k in fits.RIGID_NAMES}
     arm["gravity"] = Estimate(ArmParams().gravity, "m/s^2", source="fixed")
     arm["rotor_inertia_1"] = Estimate(0.0, "kg m^2", source="not identifiable apart from inertia_11 (it adds to M11 only); included there")
+    choice = fit.extra.get("rotor_choice")
     if fit.extra["rotor_column"]:
         arm["rotor_inertia_2"] = est("rotor_inertia_2", "kg m^2")
+    elif choice:
+        loo = choice["leave_one_log_out_rms_nm"]
+        arm["rotor_inertia_2"] = Estimate(0.0, "kg m^2", source=f"not kept: the left-out logs' torque is predicted better without it "
+                                          f"({loo['without']:.4g} against {loo['with']:.4g} Nm); 0")  # fmt: skip
     else:
-        arm["rotor_inertia_2"] = Estimate(0.0, "kg m^2", source="not resolved by these logs (its interval included 0); 0")
+        arm["rotor_inertia_2"] = Estimate(0.0, "kg m^2", source="not resolved by this log (its interval included 0); 0")
     friction = []
     for j in range(2):
         entries = {}
