@@ -15,6 +15,10 @@ logs (only reported): trajectories 03, 04, 05, 11, 12, 13.
 3. The fitted base parameters beside DFKI's (mapped to the project's base parameters).
 4. Each acceptance log fitted alone: is each base parameter inside every other log's 95 %
    interval (pairs that hold / pairs)?
+
+Also printed: the development logs each predicted by the fit of the others, beside DFKI's
+model on them; and, since DFKI's model was fitted on trajectories 00-13 (acceptance logs
+included), ours fitted in-sample on all logs, for that comparison only.
 """
 
 from __future__ import annotations
@@ -136,6 +140,14 @@ def real(data: Path = DATA, torque: str = "meas", cutoff: float = CUTOFF, bootst
     a, b = np.sqrt(np.mean(np.square(loo), axis=0)), np.sqrt(np.mean(np.square(dfki_dev), axis=0))
     lines += [f"Development logs, each predicted by the fit of the other {len(dev) - 1} (RMS over logs, Nm): joint 1 {a[0]:.4f}, "
               f"joint 2 {a[1]:.4f}; DFKI's model on the same logs: {b[0]:.4f}, {b[1]:.4f}", ""]  # fmt: skip
+    # like for like with DFKI's model, which had the acceptance logs in its fit: ours fitted on
+    # them too (in-sample; for this comparison only, no choice is made on it)
+    both = fits.fit_logs([(lg.t, lg.q, lg.tau) for lg in dev + acc], cutoff=cutoff, bootstrap=20,
+                         rotor=fit.extra["rotor_column"], check_excitation=False)  # fmt: skip
+    inside = np.sqrt(np.mean([np.mean((lambda pm: (pm[0] - pm[1]) ** 2)(fits.predict_logs(both.value, lg.t, lg.q, lg.tau, cutoff)), axis=0)
+                              for lg in acc], axis=0))  # fmt: skip
+    lines += [f"In-sample, as DFKI's model is: fitted on the development and acceptance logs together, the acceptance logs' "
+              f"error (RMS over logs, Nm): joint 1 {inside[0]:.4f}, joint 2 {inside[1]:.4f} (DFKI's: {t[0]:.4f}, {t[1]:.4f})", ""]  # fmt: skip
     # each acceptance log alone: do the intervals hold across logs?
     single = [fits.fit_logs([(lg.t, lg.q, lg.tau)], cutoff=cutoff, names=[s.split("/")[1]], bootstrap=max(200, bootstrap // 2))
               for s, lg in zip(ACCEPTANCE, acc)]  # fmt: skip
