@@ -267,3 +267,10 @@ def test_lab_elbow_open_loop_replay_is_ill_conditioned_and_the_report_says_so():
     text = format_report(dataclasses.replace(model, validation=validation), Fits())
     assert "joint 2: its torque on this segment is" in text and "not the fit" in text
     assert "joint 1: its torque on this segment" not in text
+    # the same log alone through the rigid-body-log path: lab's own friction comes out (not the
+    # paper's), and the rotor column, which makes inertia_22 negative here, is not kept
+    fit_part, _ = _rigid_parts(log)
+    alone = fits.fit_logs([(log.t[fit_part], log.q[fit_part], log.tau[fit_part])], bootstrap=100, check_excitation=False)
+    assert not alone.extra["rotor_column"] and "not physical" in alone.extra["rotor_dropped"]
+    assert alone["joint2.coulomb_negative"] == pytest.approx(truth.coulomb_negative[1], rel=0.1)
+    assert alone["gravity_moment_1"] == pytest.approx(truth.arm.gravity_moment_1, rel=0.02)

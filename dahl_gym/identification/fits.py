@@ -774,7 +774,7 @@ def fit_logs(parts: list, cutoff: float = FILTER_CUTOFF, gravity: float = 9.81, 
     rows = [log_rows(t, q, tau, cutoff, gravity, rotor=True) for t, q, tau in parts]
     k_rotor = LOG_NAMES.index("rotor_inertia_2")
     without = [(np.delete(X, k_rotor, axis=2), y) for X, y in rows]
-    choice = None
+    choice, auto = None, rotor is None
     if rotor is None and len(rows) > 1:
         # several logs: keep the rotor column when it predicts the left-out logs better
         loo_on, loo_off = _leave_one_out(rows), _leave_one_out(without)
@@ -784,10 +784,21 @@ def fit_logs(parts: list, cutoff: float = FILTER_CUTOFF, gravity: float = 9.81, 
         rows = without
     fit = _fit_rows(rows, bootstrap, seed, jackknife=len(rows) > 1)
     col_names = LOG_NAMES if use_rotor else tuple(n for n in LOG_NAMES if n != "rotor_inertia_2")
-    if rotor is None:
-        # one log: keep the rotor column when its interval excludes 0
-        if abs(fit["theta"][k_rotor]) <= 1.96 * fit["se"][k_rotor] or fit["theta"][k_rotor] < 0:
-            return fit_logs(parts, cutoff, gravity, False, names, bootstrap, seed, check_excitation)
+    physical = _physical(fit["theta"], use_rotor, gravity)
+    if auto and use_rotor:
+        # kept only when the rigid body with it is physical (M positive definite, rotor >= 0)
+        # and, from one log, when its interval excludes 0
+        unresolved = len(rows) == 1 and abs(fit["theta"][k_rotor]) <= 1.96 * fit["se"][k_rotor]
+        if physical or unresolved:
+            out = fit_logs(parts, cutoff, gravity, False, names, bootstrap, seed, check_excitation)
+            out.extra["rotor_choice"] = choice
+            out.extra["rotor_dropped"] = (f"with it the rigid body is not physical ({physical})" if physical
+                                          else "its interval included 0")  # fmt: skip
+            return out
+    if physical:
+        raise IdentificationError(f"rigid-body logs: the fitted rigid body is not physical ({physical}); the logs do not "
+                                  "excite it enough (see the excitation warnings of each log alone), or the model misses "
+                                  "what they hold")  # fmt: skip
     theta, se = fit["theta"], fit["se"]
     if not use_rotor:
         k = LOG_NAMES.index("rotor_inertia_2")
@@ -808,6 +819,19 @@ def fit_logs(parts: list, cutoff: float = FILTER_CUTOFF, gravity: float = 9.81, 
                     rms=fit["rms"], cutoff_hz=cutoff, rotor_column=use_rotor, excitation=excitation, warnings=warnings,
                     se_bootstrap=fit["se_boot"].tolist(), se_jackknife=None if fit["se_jack"] is None else fit["se_jack"].tolist(),
                     logs=names, rows=[int(len(r[1])) for r in rows], rotor_choice=choice)  # fmt: skip
+
+
+def _physical(theta: np.ndarray, rotor: bool, gravity: float) -> str:
+    """'' when the fitted rigid body is a valid :class:`ArmParams` (positive inertias, M
+    positive definite, rotor >= 0), else the problem."""
+    from ..params import ArmParams
+
+    values = dict(zip(RIGID_NAMES, (float(v) for v in theta[:5])))
+    try:
+        ArmParams(**values, gravity=gravity, rotor_inertia_2=float(theta[5]) if rotor else 0.0)
+    except ValueError as exc:
+        return f"{exc}: " + ", ".join(f"{k} {v:.4g}" for k, v in values.items()) + (f", rotor_inertia_2 {theta[5]:.4g}" if rotor else "")
+    return ""
 
 
 def _leave_one_out(rows: list) -> float:

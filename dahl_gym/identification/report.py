@@ -611,6 +611,8 @@ def log_model(fit: fits.Fit, settings: dict, validation: dict, source: dict) -> 
     choice = fit.extra.get("rotor_choice")
     if fit.extra["rotor_column"]:
         arm["rotor_inertia_2"] = est("rotor_inertia_2", "kg m^2")
+    elif fit.extra.get("rotor_dropped"):
+        arm["rotor_inertia_2"] = Estimate(0.0, "kg m^2", source=f"not kept: {fit.extra['rotor_dropped']}; 0")
     elif choice:
         loo = choice["leave_one_log_out_rms_nm"]
         arm["rotor_inertia_2"] = Estimate(0.0, "kg m^2", source=f"not kept: the left-out logs' torque is predicted better without it "
