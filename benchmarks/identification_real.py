@@ -149,20 +149,29 @@ def real(data: Path = DATA, torque: str = "meas", cutoff: float = CUTOFF, bootst
     lines += [f"In-sample, as DFKI's model is: fitted on the development and acceptance logs together, the acceptance logs' "
               f"error (RMS over logs, Nm): joint 1 {inside[0]:.4f}, joint 2 {inside[1]:.4f} (DFKI's: {t[0]:.4f}, {t[1]:.4f})", ""]  # fmt: skip
     # each acceptance log alone: do the intervals hold across logs?
-    single = [fits.fit_logs([(lg.t, lg.q, lg.tau)], cutoff=cutoff, names=[s.split("/")[1]], bootstrap=max(200, bootstrap // 2))
-              for s, lg in zip(ACCEPTANCE, acc)]  # fmt: skip
+    single, refused = [], []
+    for stem, lg in zip(ACCEPTANCE, acc):
+        try:
+            single.append(fits.fit_logs([(lg.t, lg.q, lg.tau)], cutoff=cutoff, names=[stem.split("/")[1]],
+                                        bootstrap=max(200, bootstrap // 2)))  # fmt: skip
+        except fits.IdentificationError as exc:  # a non-physical fit is refused, not written
+            single.append(None)
+            refused.append(f"* {stem.split('/')[1]} alone is refused: {exc}")
     lines += ["Each acceptance log fitted alone (value, 95 % interval half-width), and the pairs (i, j) where log i's value "
               "lies inside log j's interval:", "", "| parameter | " + " | ".join(s.split("_")[1] for s in ACCEPTANCE) + " | pairs inside |",
               "|---|" + "---:|" * (len(ACCEPTANCE) + 1)]  # fmt: skip
     warnings = []
+    kept = [f for f in single if f is not None]
     for i, name in enumerate(BASE):
-        vals = np.array([f.value[i] for f in single])
-        half = np.array([1.96 * f.se[i] for f in single])
+        vals = np.array([f.value[i] for f in kept])
+        half = np.array([1.96 * f.se[i] for f in kept])
         inside = sum(abs(vals[a] - vals[b]) <= half[b] for a in range(len(vals)) for b in range(len(vals)) if a != b)
         total = len(vals) * (len(vals) - 1)
-        lines.append(f"| {name} | " + " | ".join(f"{v:.4g} ± {h:.2g}" for v, h in zip(vals, half)) + f" | {inside} / {total} |")
-    for f in single:
+        cells = [f"{f.value[i]:.4g} ± {1.96 * f.se[i]:.2g}" if f is not None else "refused" for f in single]
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {inside} / {total} |")
+    for f in kept:
         warnings += f.extra["warnings"]
+    lines += [""] + refused
     lines += ["", f"Excitation warnings on the acceptance logs alone ({len(warnings)}):"] + [f"* {w}" for w in warnings]
     return "\n".join(lines)
 
