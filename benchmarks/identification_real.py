@@ -15,6 +15,10 @@ logs (only reported): trajectories 03, 04, 05, 11, 12, 13.
 3. The fitted base parameters beside DFKI's (mapped to the project's base parameters).
 4. Each acceptance log fitted alone: is each base parameter inside every other log's 95 %
    interval (pairs that hold / pairs)?
+
+Also printed: the development logs each predicted by the fit of the others, beside DFKI's
+model on them; and, since DFKI's model was fitted on trajectories 00-13 (acceptance logs
+included), ours fitted in-sample on all logs, for that comparison only.
 """
 
 from __future__ import annotations
@@ -124,21 +128,50 @@ def real(data: Path = DATA, torque: str = "meas", cutoff: float = CUTOFF, bootst
         lines.append(f"| {stem.split('/')[1]} | {ours[0]:.1f} | {theirs[0]:.1f} | {ours[1]:.1f} | {theirs[1]:.1f} | {rms[0]:.3f}, {rms[1]:.3f} |")
     o, t = np.sqrt(np.mean(np.square(ours_all), axis=0)), np.sqrt(np.mean(np.square(theirs_all), axis=0))
     lines += [f"| all (RMS over logs, Nm) | {o[0]:.4f} | {t[0]:.4f} | {o[1]:.4f} | {t[1]:.4f} | |", ""]
+    # the development logs: each predicted by the fit of the others, beside DFKI's model
+    loo, dfki_dev = [], []
+    for i, lg in enumerate(dev):
+        others = [(d.t, d.q, d.tau) for k, d in enumerate(dev) if k != i]
+        f = fits.fit_logs(others, cutoff=cutoff, bootstrap=20, rotor=fit.extra["rotor_column"], check_excitation=False)
+        pred, meas = fits.predict_logs(f.value, lg.t, lg.q, lg.tau, cutoff)
+        loo.append(np.sqrt(np.mean((pred - meas) ** 2, axis=0)))
+        pred_d, _ = dfki_prediction(theta_d, fric_d, lg, cutoff)
+        dfki_dev.append(np.sqrt(np.mean((pred_d - meas) ** 2, axis=0)))
+    a, b = np.sqrt(np.mean(np.square(loo), axis=0)), np.sqrt(np.mean(np.square(dfki_dev), axis=0))
+    lines += [f"Development logs, each predicted by the fit of the other {len(dev) - 1} (RMS over logs, Nm): joint 1 {a[0]:.4f}, "
+              f"joint 2 {a[1]:.4f}; DFKI's model on the same logs: {b[0]:.4f}, {b[1]:.4f}", ""]  # fmt: skip
+    # like for like with DFKI's model, which had the acceptance logs in its fit: ours fitted on
+    # them too (in-sample; for this comparison only, no choice is made on it)
+    both = fits.fit_logs([(lg.t, lg.q, lg.tau) for lg in dev + acc], cutoff=cutoff, bootstrap=20,
+                         rotor=fit.extra["rotor_column"], check_excitation=False)  # fmt: skip
+    inside = np.sqrt(np.mean([np.mean((lambda pm: (pm[0] - pm[1]) ** 2)(fits.predict_logs(both.value, lg.t, lg.q, lg.tau, cutoff)), axis=0)
+                              for lg in acc], axis=0))  # fmt: skip
+    lines += [f"In-sample, as DFKI's model is: fitted on the development and acceptance logs together, the acceptance logs' "
+              f"error (RMS over logs, Nm): joint 1 {inside[0]:.4f}, joint 2 {inside[1]:.4f} (DFKI's: {t[0]:.4f}, {t[1]:.4f})", ""]  # fmt: skip
     # each acceptance log alone: do the intervals hold across logs?
-    single = [fits.fit_logs([(lg.t, lg.q, lg.tau)], cutoff=cutoff, names=[s.split("/")[1]], bootstrap=max(200, bootstrap // 2))
-              for s, lg in zip(ACCEPTANCE, acc)]  # fmt: skip
+    single, refused = [], []
+    for stem, lg in zip(ACCEPTANCE, acc):
+        try:
+            single.append(fits.fit_logs([(lg.t, lg.q, lg.tau)], cutoff=cutoff, names=[stem.split("/")[1]],
+                                        bootstrap=max(200, bootstrap // 2)))  # fmt: skip
+        except fits.IdentificationError as exc:  # a non-physical fit is refused, not written
+            single.append(None)
+            refused.append(f"* {stem.split('/')[1]} alone is refused: {exc}")
     lines += ["Each acceptance log fitted alone (value, 95 % interval half-width), and the pairs (i, j) where log i's value "
               "lies inside log j's interval:", "", "| parameter | " + " | ".join(s.split("_")[1] for s in ACCEPTANCE) + " | pairs inside |",
               "|---|" + "---:|" * (len(ACCEPTANCE) + 1)]  # fmt: skip
     warnings = []
+    kept = [f for f in single if f is not None]
     for i, name in enumerate(BASE):
-        vals = np.array([f.value[i] for f in single])
-        half = np.array([1.96 * f.se[i] for f in single])
+        vals = np.array([f.value[i] for f in kept])
+        half = np.array([1.96 * f.se[i] for f in kept])
         inside = sum(abs(vals[a] - vals[b]) <= half[b] for a in range(len(vals)) for b in range(len(vals)) if a != b)
         total = len(vals) * (len(vals) - 1)
-        lines.append(f"| {name} | " + " | ".join(f"{v:.4g} ± {h:.2g}" for v, h in zip(vals, half)) + f" | {inside} / {total} |")
-    for f in single:
+        cells = [f"{f.value[i]:.4g} ± {1.96 * f.se[i]:.2g}" if f is not None else "refused" for f in single]
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {inside} / {total} |")
+    for f in kept:
         warnings += f.extra["warnings"]
+    lines += [""] + refused
     lines += ["", f"Excitation warnings on the acceptance logs alone ({len(warnings)}):"] + [f"* {w}" for w in warnings]
     return "\n".join(lines)
 
