@@ -416,22 +416,45 @@ def baseline_entries(names: list[str] | None = None, model=None, dob: dict | Non
     """Entries of baselines by name: the four, or one with ``+dob`` (scored against its base);
     ``model``: their model (an identified arm's ``model.yaml``), default the paper's.
     ``dob``: the ``+dob`` entries' options (``observer_bandwidth``, ``filter_bandwidth``,
-    ``action_period``; a model file's ``dob:`` section otherwise): their label then names
-    them, e.g. ``pd-dahl+dob (K_O 150, K_F 150, P 1)``."""
+    ``action_period``; a model file's ``dob:`` section otherwise). A name may carry its own:
+    ``pd-dahl+dob@50/50/10`` is K_O 50 /s, K_F 50 /s, P 10 (the earlier default, for a
+    continuity column). A +dob entry whose options are not the defaults is labelled with
+    them, e.g. ``pd-dahl+dob (K_O 50, K_F 50, P 10)``."""
+    from dahl_gym import defaults
+
     names = list(CONTROLLERS) if names is None else names
-    for n in names:
+    parsed = [_dob_name(n) for n in names]
+    for n, _ in parsed:
         if not is_controller_name(n):
             raise ValueError(f"unknown baseline {n!r}; valid names: {', '.join(CONTROLLERS)} (each also with {DOB_SUFFIX!r})")
+    standard = {"observer_bandwidth": defaults.DOB_OBSERVER_BANDWIDTH, "filter_bandwidth": defaults.DOB_FILTER_BANDWIDTH,
+                "action_period": defaults.DOB_ACTION_PERIOD}  # fmt: skip
     out = []
-    for n in names:
+    for n, own in parsed:
         if not n.endswith(DOB_SUFFIX):
             out.append(Entry(n, n, model=model))
             continue
-        options = dict(dob or {})
+        options = {**(dob or {}), **own}
         label = n
         if options or model is not None:
             c = make_controller(n, model=model, **options)
-            if c.dob_options() != {"observer_bandwidth": 50.0, "filter_bandwidth": 50.0, "action_period": 10}:
+            if c.dob_options() != standard:
                 label = f"{n} (K_O {c.observer_bandwidth:g}, K_F {c.filter_bandwidth:g}, P {c.action_period})"
         out.append(Entry(label, n[: -len(DOB_SUFFIX)], model=model, options=options))
     return out
+
+
+def _dob_name(name: str) -> tuple[str, dict]:
+    """``NAME+dob@K_O/K_F/P`` -> (``NAME+dob``, its options); any other name as is, no options."""
+    if not isinstance(name, str) or "@" not in name:
+        return name, {}
+    base, _, spec = name.partition("@")
+    parts = spec.split("/")
+    try:
+        if not base.endswith(DOB_SUFFIX) or len(parts) != 3:
+            raise ValueError
+        k_o, k_f, period = float(parts[0]), float(parts[1]), float(parts[2])
+    except ValueError:
+        raise ValueError(f"baseline {name!r}: options go as NAME+dob@K_O/K_F/P (1/s, 1/s, samples), "
+                         "e.g. pd-dahl+dob@50/50/10") from None  # fmt: skip
+    return base, {"observer_bandwidth": k_o, "filter_bandwidth": k_f, "action_period": period}

@@ -840,36 +840,60 @@ class Trainer:
         return self._report_venvs[name]
 
     def _record_levels(self) -> None:
-        """The classical reference pd-dahl+dob (the residual env fed ``-d_hat / bound``, with
-        +dob's own bound and period: :mod:`baselines.dob`) on the validation rows and on the
-        report scenarios, once: ``dob_l2t``, ``dob_l2t_rows``, ``report_dob`` of the first record."""
+        """The classical reference pd-dahl+dob on the validation rows and on the report
+        scenarios, once: ``dob_l2t``, ``dob_l2t_rows``, ``report_dob`` of the first record. It
+        is the residual env with action 0 and ``compensate_disturbance`` at +dob's own bound
+        and settings (:meth:`dob_options`), which is ``make_controller(baseline + "+dob",
+        model=..., **dob_options)`` bit for bit (tests/test_residual.py)."""
         from dahl_gym import defaults
 
         t0 = time.perf_counter()
         env = {k: v for k, v in self.env_kwargs.items() if k not in ("preview", "observe_previous_action", "residual_gate",
                                                               "compensate_disturbance", "residual_ramp",
-                                                              "compensation_period")}  # fmt: skip
-        # +dob's own period: the run's compensation period when it sets one (the tuned +dob)
-        period = self.env_kwargs.get("compensation_period") or defaults.ACTION_PERIOD
-        env.update(observe_disturbance=True, residual_scale=defaults.RESIDUAL_SCALE, action_period=period)
+                                                              "compensation_period", "observer_bandwidth",
+                                                              "filter_bandwidth")}  # fmt: skip
+        dob = self.dob_options()
+        period = defaults.ACTION_PERIOD if defaults.ACTION_PERIOD % dob["action_period"] == 0 else dob["action_period"]
+        env.update(observe_disturbance=True, residual_scale=defaults.RESIDUAL_SCALE, action_period=period,
+                   compensate_disturbance=True, compensation_period=dob["action_period"],
+                   observer_bandwidth=dob["observer_bandwidth"], filter_bandwidth=dob["filter_bandwidth"])  # fmt: skip
 
-        def dob(obs, venv):
-            cores = [p.core for p in venv.parts] if hasattr(venv, "parts") else [venv.core]
-            return np.concatenate([-c.disturbance / c.config.action_scale for c in cores])
+        def dob_policy(obs, venv):
+            return np.zeros((venv.num_envs, 2), dtype=np.float32)
 
         venv = make_venv(self.baseline, self.eval_scenario, self.eval_reference, int(self.training.get("eval_episodes", 4)), env,
                          self.baseline_kwargs)  # fmt: skip
-        rows = episode_l2ts(venv, EVAL_SEED, dob)
+        rows = episode_l2ts(venv, EVAL_SEED, dob_policy)
         venv.close()
-        self._levels = {"dob_l2t": float(np.mean(rows)), "dob_l2t_rows": rows, "dob": f"{self.baseline}+dob"}
+        self._levels = {"dob_l2t": float(np.mean(rows)), "dob_l2t_rows": rows, "dob": f"{self.baseline}+dob",
+                        "dob_options": dob}  # fmt: skip
         if self.report_scenarios:
-            report, base = {}, {}
+            report = {}
             for name in self.report_scenarios:
                 venv = make_venv(self.baseline, name, "paper", 1, {**env, "duration": REPORT_DURATION}, self.baseline_kwargs)
-                report[name] = float(episode_l2ts(venv, REPORT_SEED, dob)[0])
+                report[name] = float(episode_l2ts(venv, REPORT_SEED, dob_policy)[0])
                 venv.close()
             self._levels["report_dob"] = report
         self._exclude(time.perf_counter() - t0)
+
+    def dob_options(self) -> dict:
+        """The +dob this run is compared with: a compensating run's own observer and period (its
+        fresh policy), else the model file's ``dob:`` section, else +dob's defaults."""
+        from dahl_gym import defaults
+        from dahl_gym.identification.model_file import dob_options
+
+        out = {"observer_bandwidth": defaults.DOB_OBSERVER_BANDWIDTH, "filter_bandwidth": defaults.DOB_FILTER_BANDWIDTH,
+               "action_period": defaults.DOB_ACTION_PERIOD}  # fmt: skip
+        model = self.baseline_kwargs.get("model")
+        if model is not None:
+            out.update(dob_options(model))
+        env = self.env_kwargs
+        if env.get("compensate_disturbance"):
+            out["observer_bandwidth"] = float(env.get("observer_bandwidth") or defaults.LEGACY_DOB["observer_bandwidth"])
+            out["filter_bandwidth"] = float(env.get("filter_bandwidth") or defaults.LEGACY_DOB["filter_bandwidth"])
+            out["action_period"] = int(env.get("compensation_period") or env.get("action_period") or defaults.ACTION_PERIOD)
+        return {"observer_bandwidth": float(out["observer_bandwidth"]), "filter_bandwidth": float(out["filter_bandwidth"]),
+                "action_period": int(out["action_period"])}  # fmt: skip
 
     def _exclude(self, seconds: float) -> None:
         """Book ``seconds`` of +dob-level or report evaluation: recorded as ``overhead_s`` (the

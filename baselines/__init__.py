@@ -32,8 +32,10 @@ def make_controller(name: str, **gains) -> Controller:
     with fc± (docs/identification.md). A name with the suffix ``+dob`` (e.g. ``pd-dahl+dob``) is that baseline with
     disturbance-observer compensation (:class:`DisturbanceCompensated`, the residual
     policies' classical reference), with the options :data:`DOB_OPTIONS`:
-    ``observer_bandwidth`` K_O and ``filter_bandwidth`` K_F (1/s, default 50 each),
-    ``action_period`` P (samples of 1 ms between updates of the correction, default 10),
+    ``observer_bandwidth`` K_O and ``filter_bandwidth`` K_F (1/s, default 140 and 166.5),
+    ``action_period`` P (samples of 1 ms between updates of the correction, default 2;
+    the defaults were chosen by the tuning rule, docs/classical.md; the earlier 50, 50, 10
+    is :data:`dahl_gym.defaults.LEGACY_DOB`),
     ``dob_gain`` (default 1), ``residual_scale`` (the bound, fraction of the torque limit).
     A model file's ``dob:`` section (``dahl-gym tune-classical``) supplies the first three
     where they are not given; the keywords win (docs/classical.md).

@@ -5,15 +5,17 @@ compensation, ``tau = tau_base - gain * d_hat``.
 the very estimate a residual policy observes with ``observe_disturbance=True``. The
 correction goes through the residual policies' own component
 (:class:`dahl_gym.residual.ResidualControl`): a "policy" whose action is
-``-gain * d_hat / bound``, updated every ``action_period`` samples (default 10 ms), held in
+``-gain * d_hat / bound``, updated every ``action_period`` samples (default 2 ms), held in
 between and clipped to the bound ``residual_scale`` x the torque limit (defaults from
 :mod:`dahl_gym.defaults`: 0.2 x (15, 4) Nm, the residual policies' training default). So
 ``"pd-dahl+dob"`` is exactly the residual env fed ``-d_hat`` (tested); a policy that
 beats it has learned more than the observer gives.
 
 The observer and the update are options (docs/classical.md): ``observer_bandwidth`` K_O
-and ``filter_bandwidth`` K_F (1/s, default 50 each, :mod:`dahl_gym.disturbance`) and
-``action_period`` P (samples of 1 ms, default 10). ``dahl-gym tune-classical`` chooses them
+and ``filter_bandwidth`` K_F (1/s, default 140 and 166.5) and ``action_period`` P (samples
+of 1 ms, default 2): the tuning rule's choice on the project's validation set with the
+paper's model (:mod:`dahl_gym.defaults`; the earlier 50, 50, 10 is
+``make_controller("pd-dahl+dob", **LEGACY_DOB)``). ``dahl-gym tune-classical`` chooses them
 on validation rigs and writes them into a model file's ``dob:`` section, which
 ``make_controller("pd-dahl+dob", model=FILE)`` then uses. The residual env's
 ``compensate_disturbance`` with ``compensation_period=P`` and the same bandwidths has
@@ -28,8 +30,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from dahl_gym.defaults import ACTION_PERIOD, RESIDUAL_SCALE, TORQUE_LIMIT
-from dahl_gym.disturbance import FILTER_BANDWIDTH, OBSERVER_BANDWIDTH
+from dahl_gym.defaults import (
+    DOB_ACTION_PERIOD,
+    DOB_FILTER_BANDWIDTH,
+    DOB_OBSERVER_BANDWIDTH,
+    RESIDUAL_SCALE,
+    TORQUE_LIMIT,
+)
 
 from .base import Controller
 from .residual import ResidualBaseline
@@ -43,14 +50,18 @@ class DisturbanceCompensated(ResidualBaseline):
     Args:
         base: the controller to wrap (its model feeds the observer).
         gain: fraction of the estimate compensated (default 1).
-        action_period: samples between updates of the correction (default 10).
+        action_period: samples between updates of the correction (default 2).
         residual_scale, torque_limit: the bound, ``residual_scale * torque_limit`` Nm.
-        observer_bandwidth: K_O, 1/s (default 50). filter_bandwidth: K_F, 1/s (default 50).
+        observer_bandwidth: K_O, 1/s (default 140). filter_bandwidth: K_F, 1/s (default 166.5).
+
+    The defaults are :data:`dahl_gym.defaults.DOB_OBSERVER_BANDWIDTH` etc., chosen by the
+    tuning rule on the validation set; the earlier (50, 50, 10) is ``LEGACY_DOB``.
     """
 
-    def __init__(self, base: Controller, gain: float = 1.0, action_period: int = ACTION_PERIOD,
+    def __init__(self, base: Controller, gain: float = 1.0, action_period: int = DOB_ACTION_PERIOD,
                  residual_scale: float = RESIDUAL_SCALE, torque_limit=TORQUE_LIMIT,
-                 observer_bandwidth: float = OBSERVER_BANDWIDTH, filter_bandwidth: float = FILTER_BANDWIDTH) -> None:  # fmt: skip
+                 observer_bandwidth: float = DOB_OBSERVER_BANDWIDTH,
+                 filter_bandwidth: float = DOB_FILTER_BANDWIDTH) -> None:  # fmt: skip
         if not isinstance(base, Controller):
             raise TypeError(f"base must be a Controller, got {base!r}")
         if not (np.isfinite(gain) and gain >= 0):

@@ -17,8 +17,10 @@ The rule (docs/classical.md, "The tuning rule"):
 4. **Search.** Stage 1: K_O = K_F = K on :data:`COARSE_BANDWIDTHS` for every P in
    :data:`PERIODS` (P must divide the 10 ms action period). Then ``refine`` stages of a
    local search around the best feasible candidate: K_O and K_F each times
-   ``2^(+-s)`` (all eight neighbours), at its P, with s = 1/2, then 1/4. Today's default
-   (50, 50, 10) is always a candidate, so the choice is never worse on validation.
+   ``2^(+-s)`` (all eight neighbours), at its P, with s = 1/2, then 1/4. The earlier
+   default (50, 50, 10) and +dob's defaults (140, 166.5, 2, chosen by this rule with the
+   paper's model on ``randomized``) are always candidates, so the choice is never worse
+   than either on validation.
 
 Each candidate is one batched episode of the residual env's batch core with action 0 and
 ``compensate_disturbance`` (:class:`dahl_gym.envs.core.ArmBatch`), which *is*
@@ -38,8 +40,15 @@ from typing import Any
 
 import numpy as np
 
-from dahl_gym.defaults import ACTION_PERIOD, RESIDUAL_SCALE, VALIDATION_SEED
-from dahl_gym.disturbance import FILTER_BANDWIDTH, OBSERVER_BANDWIDTH
+from dahl_gym.defaults import (
+    ACTION_PERIOD,
+    DOB_ACTION_PERIOD,
+    DOB_FILTER_BANDWIDTH,
+    DOB_OBSERVER_BANDWIDTH,
+    LEGACY_DOB,
+    RESIDUAL_SCALE,
+    VALIDATION_SEED,
+)
 
 #: Stage 1's bandwidths K (1/s), K_O = K_F = K: a log grid (ratio about sqrt 2).
 COARSE_BANDWIDTHS = (35.0, 50.0, 70.0, 100.0, 140.0, 200.0, 280.0)
@@ -51,8 +60,10 @@ CHATTER_BUDGET = 1.5
 VALIDATION_ROWS = 8
 VALIDATION_REFERENCE = "family-heldout"
 VALIDATION_DURATION = 10.0  # s
-#: Today's +dob (the continuity setting): K_O, K_F in 1/s, P in samples.
-DEFAULT_SETTING = (OBSERVER_BANDWIDTH, FILTER_BANDWIDTH, ACTION_PERIOD)
+#: The earlier +dob (the continuity setting, 50, 50, 10) and +dob's defaults (chosen by this
+#: rule on the project's validation set): K_O, K_F in 1/s, P in samples; both always candidates.
+LEGACY_SETTING = (LEGACY_DOB["observer_bandwidth"], LEGACY_DOB["filter_bandwidth"], LEGACY_DOB["action_period"])
+DEFAULT_SETTING = (DOB_OBSERVER_BANDWIDTH, DOB_FILTER_BANDWIDTH, DOB_ACTION_PERIOD)
 
 RULE = (
     "lowest mean validation L2_T among candidates whose joint-1 torque change (dtau1 RMS, Nm/sample) is at most "
@@ -69,7 +80,7 @@ class ClassicalTuning:
     base: the base controller (``pd-dahl``). validation_l2t: the choice's mean validation
     L2_T, rad/s; validation_dtau1: its mean dtau1, Nm per sample; base_dtau1: the base's;
     dtau1_ratio: the largest per-row ratio of the two (<= chatter_budget). default_l2t:
-    today's +dob (50, 50, 10) on the same rows. candidates: every candidate tried (dicts with
+    the earlier +dob (50, 50, 10: :data:`dahl_gym.defaults.LEGACY_DOB`) on the same rows. candidates: every candidate tried (dicts with
     the three settings, ``l2t``, ``l2t_rows``, ``dtau1``, ``dtau1_ratio``, ``feasible``,
     ``stage``). validation: the set (scenario, model, rows, seed, reference, duration).
     """
@@ -238,8 +249,9 @@ def tune_classical(
     _check(rows, duration, reference, chatter_budget, periods, bandwidths, refine)
     periods, bandwidths = tuple(int(p) for p in periods), tuple(float(k) for k in bandwidths)
     coarse = [(k, k, p) for p in periods for k in bandwidths]
-    if DEFAULT_SETTING not in coarse:
-        coarse.append(DEFAULT_SETTING)
+    for setting in (LEGACY_SETTING, DEFAULT_SETTING):
+        if setting not in coarse:
+            coarse.append(setting)
     bar = _progress(len(coarse) + 1 + 8 * int(refine), progress)
     validation = _Validation(base, model, scenario, rows, seed, reference, duration)
     bar.update(1)
@@ -267,7 +279,7 @@ def tune_classical(
         bar.close()
     table = list(done.values())
     best = choose(table, chatter_budget)
-    default = done[(round(DEFAULT_SETTING[0], 1), round(DEFAULT_SETTING[1], 1), DEFAULT_SETTING[2])]
+    default = done[(round(LEGACY_SETTING[0], 1), round(LEGACY_SETTING[1], 1), LEGACY_SETTING[2])]
     chosen_dtau1 = best["dtau1"]
     return ClassicalTuning(
         observer_bandwidth=best["observer_bandwidth"], filter_bandwidth=best["filter_bandwidth"],
@@ -317,7 +329,7 @@ def format_table(tuning: ClassicalTuning, top: int = 12) -> str:
         f"{tuning.chatter_budget} x {tuning.base}'s ({tuning.base_dtau1:.4f} Nm/sample mean)",
         "",
         f"chosen: K_O {tuning.observer_bandwidth:g} /s, K_F {tuning.filter_bandwidth:g} /s, P {tuning.action_period} ms: "
-        f"validation L2_T {tuning.validation_l2t:.5f} rad/s (today's default 50/50/10: {tuning.default_l2t:.5f}), "
+        f"validation L2_T {tuning.validation_l2t:.5f} rad/s (the earlier 50/50/10: {tuning.default_l2t:.5f}), "
         f"dtau1 {tuning.validation_dtau1:.4f} Nm/sample ({tuning.dtau1_ratio:.2f} x {tuning.base}'s, worst row)",
         "",
         "| K_O (1/s) | K_F (1/s) | P (ms) | L2_T (rad/s) | dtau1 (Nm/sample) | dtau1 / base (worst row) | feasible | stage |",

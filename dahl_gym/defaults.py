@@ -28,3 +28,18 @@ VELOCITY_LIMIT: tuple[float, float] = (10.0, 10.0)
 #: (``agents.training.EVAL_SEED``) and the classical tuning's (``baselines.tuning``), never a
 #: training seed (small) nor a test sample's (``agents.evaluation.EVAL_SEED_BASE``, 20000 + i).
 VALIDATION_SEED: int = 1_000_003
+
+#: The classical reference ``+dob``'s defaults (:class:`baselines.DisturbanceCompensated`):
+#: observer bandwidth K_O and filter bandwidth K_F in 1/s, and the correction's update period
+#: P in samples of 1 ms. Chosen by the classical tuning rule (docs/classical.md) on the
+#: project's validation set (8 rows of ``randomized``, family-heldout references, the paper's
+#: model): ``dahl-gym tune-classical --model nominal --out nominal.yaml``; validation L2_T
+#: 0.0241 rad/s against 0.0389 with the earlier (50, 50, 10), dtau1 1.48 x pd-dahl's.
+DOB_OBSERVER_BANDWIDTH: float = 140.0
+DOB_FILTER_BANDWIDTH: float = 166.5
+DOB_ACTION_PERIOD: int = 2
+#: The earlier ``+dob`` (K_O, K_F, P) = (50 /s, 50 /s, 10 samples), before the tuning: the
+#: continuity setting (``make_controller("pd-dahl+dob", **LEGACY_DOB)``) and what the residual
+#: env's observer and ``compensate_disturbance`` still use by default (so runs and exported
+#: policies behave as trained).
+LEGACY_DOB: dict = {"observer_bandwidth": 50.0, "filter_bandwidth": 50.0, "action_period": 10}

@@ -174,10 +174,12 @@ def test_dob_compensation_leaves_the_model_plant_and_corrects_lab():
     base_lab = run_trial(make_controller("pd-dahl"), "lab", duration=3.0).l2t()[0]
     dob_lab = run_trial(make_controller("pd-dahl+dob"), "lab", duration=3.0).l2t()[0]
     assert dob_lab < 0.6 * base_lab
-    trial = run_trial(make_controller("pd-dahl+dob"), "lab", duration=1.0)
-    correction = trial.commanded_torque[:, 0] - run_trial(make_controller("pd-dahl"), "lab", duration=1.0).commanded_torque[:, 0]
-    assert np.abs(correction[:10]).max() == 0.0  # held from sample 0, where d_hat = 0, for 10 samples
-    assert np.abs(correction[10:]).max() > 0.0
+    for dob in (make_controller("pd-dahl+dob"), make_controller("pd-dahl+dob", action_period=10)):
+        period = dob.action_period
+        trial = run_trial(dob, "lab", duration=1.0)
+        correction = trial.commanded_torque[:, 0] - run_trial(make_controller("pd-dahl"), "lab", duration=1.0).commanded_torque[:, 0]
+        assert np.abs(correction[:period]).max() == 0.0  # held from sample 0, where d_hat = 0, for P samples
+        assert np.abs(correction[period]).max() > 0.0
     batch = run_trial(make_controller("pd-dahl+dob"), "lab", duration=0.5, num_envs=2)
     np.testing.assert_array_equal(batch.torque[:, 0], batch.torque[:, 1])
 

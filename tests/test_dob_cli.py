@@ -42,7 +42,7 @@ def test_evaluate_labels_the_tuned_dob(tmp_path, capsys):
     assert main(["evaluate", "--baselines", "pd-dahl,pd-dahl+dob", "--scenarios", "paper", "--seeds", "1",
                  "--observer-bandwidth", "150", "--action-period", "1", "--out", str(out)]) == 0  # fmt: skip
     table = (out / "evaluation.md").read_text()
-    assert "pd-dahl+dob (K_O 150, K_F 50, P 1)" in table
+    assert "pd-dahl+dob (K_O 150, K_F 166.5, P 1)" in table
     assert main(["evaluate", "--baselines", "pd-dahl+dob", "--scenarios", "paper", "--seeds", "1",
                  "--filter-bandwidth", "nan", "--out", str(tmp_path / "bad")]) == 2  # fmt: skip
     assert "--filter-bandwidth must be > 0" in capsys.readouterr().err

@@ -7,7 +7,15 @@ import pytest
 
 import dahl_gym  # noqa: F401  (registers the envs)
 from baselines import make_controller
-from dahl_gym.defaults import ACTION_PERIOD, RESIDUAL_SCALE, TORQUE_LIMIT
+from dahl_gym.defaults import (
+    ACTION_PERIOD,
+    DOB_ACTION_PERIOD,
+    DOB_FILTER_BANDWIDTH,
+    DOB_OBSERVER_BANDWIDTH,
+    LEGACY_DOB,
+    RESIDUAL_SCALE,
+    TORQUE_LIMIT,
+)
 from dahl_gym.residual import ResidualControl
 from dahl_gym.runner import run_trial
 
@@ -24,17 +32,21 @@ def test_dob_equals_the_residual_env_fed_minus_d_hat(scenario):
         _, _, terminated, truncated, info = env.step(action)
         commanded.append(core.torque[0].copy())
         done = terminated or truncated
-    trial = run_trial(make_controller("pd-dahl+dob"), scenario, duration=2.0, seed=np.random.default_rng(int(core.episode_seeds[0])))
+    # the env's observer at its defaults (K_O = K_F = 50) and a 10 ms action: the earlier +dob
+    trial = run_trial(make_controller("pd-dahl+dob", **LEGACY_DOB), scenario, duration=2.0,
+                      seed=np.random.default_rng(int(core.episode_seeds[0])))  # fmt: skip
     assert info["l2t"] == trial.l2t()[0]
     np.testing.assert_array_equal(np.array(commanded), trial.commanded_torque[ACTION_PERIOD - 1 :: ACTION_PERIOD, 0])
     assert np.abs(trial.commanded_torque - run_trial(make_controller("pd-dahl"), scenario, duration=2.0,
                   seed=np.random.default_rng(int(core.episode_seeds[0]))).commanded_torque).max() > 0.05  # fmt: skip
 
 
-def test_dob_bound_is_the_shared_default():
+def test_dob_bound_and_settings_are_the_shared_defaults():
     dob = make_controller("pd-dahl+dob")
     np.testing.assert_array_equal(dob.bound, RESIDUAL_SCALE * np.asarray(TORQUE_LIMIT))
-    assert dob.action_period == ACTION_PERIOD
+    assert dob.dob_options() == {"observer_bandwidth": DOB_OBSERVER_BANDWIDTH, "filter_bandwidth": DOB_FILTER_BANDWIDTH,
+                                 "action_period": DOB_ACTION_PERIOD}  # fmt: skip
+    assert make_controller("pd-dahl+dob", **LEGACY_DOB).dob_options() == LEGACY_DOB
 
 
 def test_component_holds_clipped_scaled_gated_actions_and_counts():
@@ -82,7 +94,7 @@ def test_compensated_residual_at_zero_is_dob_and_a_policy_corrects_on_top(scenar
         return info, held, int(core.episode_seeds[0])
 
     info, _, seed = episode([0.0, 0.0])
-    trial = run_trial(make_controller("pd-dahl+dob"), scenario, duration=2.0, seed=np.random.default_rng(seed))
+    trial = run_trial(make_controller("pd-dahl+dob", **LEGACY_DOB), scenario, duration=2.0, seed=np.random.default_rng(seed))
     assert info["l2t"] == trial.l2t()[0]
     _, held, _ = episode([0.3, -0.2])
     bound = RESIDUAL_SCALE * np.asarray(TORQUE_LIMIT)
@@ -200,7 +212,7 @@ def test_compensated_zero_action_is_the_tuned_dob_in_the_env_bit_for_bit(period)
     trial = run_trial(dob, "lab", duration=1.0, seed=np.random.default_rng(int(core.episode_seeds[0])))
     assert info["l2t"] == trial.l2t()[0]
     np.testing.assert_array_equal(np.array(commanded), trial.commanded_torque[ACTION_PERIOD - 1 :: ACTION_PERIOD, 0])
-    held10 = run_trial(make_controller("pd-dahl+dob", **DOB_OPTS), "lab", duration=1.0,
+    held10 = run_trial(make_controller("pd-dahl+dob", action_period=10, **DOB_OPTS), "lab", duration=1.0,
                        seed=np.random.default_rng(int(core.episode_seeds[0])))  # fmt: skip
     assert (info["l2t"] != held10.l2t()[0]) == (period != 10)  # the option changes the loop
 
@@ -224,8 +236,8 @@ def test_policies_exported_before_the_options_keep_todays_held_compensation():
     controller = ResidualController(_zero_policy(_meta()))
     assert controller.control.compensation_period == 10 and controller.observer.observer_bandwidth == 50.0
     trial = run_trial(controller, "lab", duration=1.0, seed=7)
-    np.testing.assert_array_equal(trial.commanded_torque,
-                                  run_trial(make_controller("pd-dahl+dob"), "lab", duration=1.0, seed=7).commanded_torque)
+    legacy = make_controller("pd-dahl+dob", **LEGACY_DOB)
+    np.testing.assert_array_equal(trial.commanded_torque, run_trial(legacy, "lab", duration=1.0, seed=7).commanded_torque)
 
 
 def test_compensation_refreshes_between_actions_while_the_policy_part_is_held():

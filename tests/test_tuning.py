@@ -11,7 +11,7 @@ from baselines.tuning import ClassicalTuning, choose, tune_classical
 from dahl_gym.identification.model_file import load_model, nominal_model
 from dahl_gym_cli import main
 
-TINY = {"rows": 2, "duration": 1.0, "bandwidths": (50.0, 400.0), "periods": (1, 10), "refine": 0, "progress": False}
+TINY = {"rows": 2, "duration": 1.0, "bandwidths": (50.0, 280.0), "periods": (1, 10), "refine": 0, "progress": False}
 
 
 def _candidate(l2t, ratio):
@@ -37,11 +37,11 @@ def test_tuning_respects_the_budget_where_a_faster_observer_would_be_better(tiny
     feasible = [c for c in t.candidates if c["dtau1_ratio"] <= t.chatter_budget and np.isfinite(c["l2t"])]
     assert t.dtau1_ratio <= t.chatter_budget
     assert t.validation_l2t == min(c["l2t"] for c in feasible)
-    # K = 400 updated every sample is better on L2_T and beyond the budget: the check decides
+    # K = 280 updated every sample is better on L2_T and beyond the budget: the check decides
     best_overall = min(t.candidates, key=lambda c: c["l2t"])
     assert best_overall["dtau1_ratio"] > t.chatter_budget and best_overall["l2t"] < t.validation_l2t
     assert t.validation_l2t <= t.default_l2t  # today's default is a candidate
-    assert len(t.candidates) == 4 and t.validation["reference"] == "family-heldout"
+    assert len(t.candidates) == 5 and t.validation["reference"] == "family-heldout"
 
 
 def test_tuning_round_trips_and_builds_the_controller(tiny_tuning):
@@ -66,7 +66,7 @@ def test_tuning_rejects_bad_arguments(kwargs, message):
         tune_classical(**{**TINY, **kwargs})
 
 
-CLI_TINY = ["--rows", "2", "--duration", "1", "--bandwidths", "50,400", "--periods", "1,10", "--refine", "0", "--no-progress"]
+CLI_TINY = ["--rows", "2", "--duration", "1", "--bandwidths", "50,280", "--periods", "1,10", "--refine", "0", "--no-progress"]
 
 
 def test_cli_writes_the_choice_into_the_model_file(tmp_path, capsys):
@@ -75,13 +75,13 @@ def test_cli_writes_the_choice_into_the_model_file(tmp_path, capsys):
     model = load_model(out)
     tuning = ClassicalTuning.from_dict(json.loads((tmp_path / "t.json").read_text()))
     assert {k: model.dob[k] for k in ("observer_bandwidth", "filter_bandwidth", "action_period")} == tuning.controller_options()
-    assert model.dob["tuning"]["validation_l2t"] == tuning.validation_l2t and len(model.dob["tuning"]["candidates"]) == 4
+    assert model.dob["tuning"]["validation_l2t"] == tuning.validation_l2t and len(model.dob["tuning"]["candidates"]) == 5
     assert make_controller("pd-dahl+dob", model=out).dob_options() == tuning.controller_options()
     assert "chosen: K_O" in capsys.readouterr().out
     # a second run on that file rewrites its dob section in place, the rest kept
     assert main(["tune-classical", "--model", str(out), *CLI_TINY, "--chatter-budget", "100"]) == 0
     again = load_model(out)
-    assert again.dob["observer_bandwidth"] == 400.0 and again.arm == model.arm
+    assert again.dob["observer_bandwidth"] == 280.0 and again.arm == model.arm
 
 
 def test_cli_bad_input_writes_nothing(tmp_path, capsys):

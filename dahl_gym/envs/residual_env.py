@@ -124,7 +124,9 @@ class DahlArmResidualEnv(ArmEnv):
       in units of the bound (gate included; default False).
     * ``compensate_disturbance``: the held residual adds the disturbance observer's
       ``-d_hat`` (default False): action 0 is exactly ``<baseline>+dob``
-      (:class:`baselines.DisturbanceCompensated`) and the policy corrects what the observer
+      (:class:`baselines.DisturbanceCompensated`) with the env's observer settings below (by
+      default the earlier +dob, ``dahl_gym.defaults.LEGACY_DOB``: 50, 50, held 10 ms; give
+      them to sit on +dob's tuned defaults or a model's) and the policy corrects what the observer
       leaves; the gate acts on the policy's part only (:class:`dahl_gym.residual.ResidualControl`).
     * ``observer_bandwidth``, ``filter_bandwidth``: the disturbance observer's K_O and K_F
       in 1/s (default None: 50 and 50, :mod:`dahl_gym.disturbance`), for the observation
