@@ -46,3 +46,16 @@ def test_evaluate_labels_the_tuned_dob(tmp_path, capsys):
     assert main(["evaluate", "--baselines", "pd-dahl+dob", "--scenarios", "paper", "--seeds", "1",
                  "--filter-bandwidth", "nan", "--out", str(tmp_path / "bad")]) == 2  # fmt: skip
     assert "--filter-bandwidth must be > 0" in capsys.readouterr().err
+
+
+def test_evaluate_names_a_dob_setting_inline():
+    from agents.evaluation import baseline_entries
+
+    from dahl_gym.defaults import LEGACY_DOB
+
+    legacy, default = baseline_entries(["pd-dahl+dob@50/50/10", "pd-dahl+dob"])
+    assert legacy.label == "pd-dahl+dob (K_O 50, K_F 50, P 10)" and default.label == "pd-dahl+dob"
+    assert legacy.controller(0).dob_options() == LEGACY_DOB and legacy.base == "pd-dahl"
+    for bad in ("pd-dahl+dob@50/50", "pd-dahl@50/50/10", "pd-dahl+dob@a/b/c"):
+        with pytest.raises(ValueError, match="NAME\\+dob@K_O/K_F/P"):
+            baseline_entries([bad])
