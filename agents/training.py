@@ -773,6 +773,7 @@ class Trainer:
         self._best_record: dict = {}
         self._start = time.perf_counter()
         self._cpu_start = time.process_time()
+        self._cpu_before = 0.0  # CPU s of earlier sessions, up to their last evaluation (a resume)
 
     # --- pieces -------------------------------------------------------------------------
     def _log(self, msg: str) -> None:
@@ -814,8 +815,8 @@ class Trainer:
         now = self.elapsed_before + time.perf_counter() - self._start
         record = {"steps": int(model.num_timesteps), "time_s": round(now, 2), "l2t": value, "l2t_rows": l2ts,
                   "train_s": round(now - self._overhead_s, 2),  # the wall clock less the +dob levels and reports so far
-                  # this session's CPU time of the process (all threads): the time a run takes on a core of its own
-                  "cpu_s": round(time.process_time() - self._cpu_start, 2)}
+                  # the CPU time of the process (all threads; over sessions, up to the last evaluation before a resume)
+                  "cpu_s": round(self._cpu_before + time.process_time() - self._cpu_start, 2)}
         # Against the fresh policy (= the baseline) on the same rows: the mean ratio per row.
         base_rows = self.evaluations[0]["l2t_rows"] if self.evaluations else l2ts
         record["ratio"] = float(np.mean([a / b for a, b in zip(l2ts, base_rows)]))
@@ -953,6 +954,7 @@ class Trainer:
         if evals.is_file():
             self.evaluations = [e for e in json.loads(evals.read_text()) if e["steps"] <= model.num_timesteps]
             if self.evaluations:
+                self._cpu_before = float(self.evaluations[-1].get("cpu_s", 0.0))
                 key = "ratio" if self.selects_by_ratio else "l2t"
                 best = min(self.evaluations, key=lambda e: e.get(key, e["l2t"]))
                 self.best_l2t, self._best_key = best["l2t"], best.get(key, best["l2t"])

@@ -12,8 +12,9 @@ Prints Markdown tables, every number measured in this run (docs/benchmarks.md):
    reference on the paper run and on the lab, randomized, rig-a and rig-b rigs
    (``benchmarks.convergence``), beside its speed on the paper and the lab plant;
 5. ``dahl-gym evaluate``'s scoring: one trial per seed against all seeds in one batch;
-6. the learner: agent steps/s of SAC's training loop with the previous and the current
-   default learner settings, in one run (``benchmarks/learner.py``).
+6. the learner: agent steps/s of SAC's training loop with the previous learner settings,
+   issue 32's starting defaults, the same on the JAX backend, and the current defaults, in
+   one run (``benchmarks/learner.py``; per CPU second: the ratio to read on a loaded machine).
 
 ``--quick`` runs everything once on tiny sizes (the test does), so the numbers mean
 nothing but the code cannot rot.
@@ -64,6 +65,10 @@ QUICK = dict(
     learner_seconds=0.4,
     learner_extra=learner.QUICK_OVERRIDES,
 )
+
+
+#: The tables, in the order printed (``--only`` names).
+TABLES = ("plant", "gym", "reproduce", "accuracy", "evaluation", "learner")
 
 
 def rate_text(rate: float) -> str:
@@ -226,29 +231,49 @@ def evaluation_table(sizes: dict) -> str:
 
 
 def learner_table(sizes: dict) -> str:
-    """Table 6: SAC's training loop, previous and current learner settings (benchmarks/learner.py)."""
+    """Table 6: SAC's training loop under the learner settings of the past and now (benchmarks/learner.py)."""
+    from agents.hyperparams import load_hyperparams
+
+    settings = {"previous": learner.PREVIOUS, "issue32": learner.ISSUE_32_START, "now": {}}
+    if learner.backend_available("jax"):
+        settings["jax256"] = learner.JAX_SAME_NETWORK
+    quick = sizes["learner_extra"]
+    if quick:  # --quick: the tiny sizes everywhere
+        settings = {name: {k: v for k, v in hp.items() if k not in quick} for name, hp in settings.items()}
+    if load_hyperparams("sac").get("backend") == "jax" and "jax256" not in settings:
+        return "| learner | not available (sac.yml's backend is jax and sbx-rl is not installed: pip install -e '.[jax]') |\n|---|---|"
     try:
-        results = learner.compare({"previous": learner.PREVIOUS, "now": {}}, "sac", sizes["learner_seconds"],
-                                  extra=sizes["learner_extra"])  # fmt: skip
+        results = learner.compare(settings, "sac", sizes["learner_seconds"], extra=quick)
     except ImportError as exc:  # the rl extra is optional
         return f"| learner | not available ({exc}) |\n|---|---|"
-    prev, now = results["previous"], results["now"]
+    hp = load_hyperparams("sac")
+    net = (hp.get("policy_kwargs") or {}).get("net_arch")
     labels = {
-        "previous": "previous defaults (`--hp fast_learner=false --hp policy_kwargs.optimizer_kwargs=null`)",
-        "now": "current defaults (agents/hyperparams/sac.yml: fast_learner, fused Adam)",
+        "previous": "before fast_learner (`--hp fast_learner=false --hp policy_kwargs.optimizer_kwargs=null`, torch, 256x256)",
+        "issue32": "issue 32's start: torch, fast_learner, fused Adam, 256x256, batch 256, UTD 0.25",
+        "jax256": "the same learner on the JAX backend (SBX, 256x256)",
+        "now": f"current defaults (agents/hyperparams/sac.yml: backend {hp.get('backend', 'torch')}, {net}, "
+               f"batch {hp.get('batch_size')}, {hp.get('gradient_steps')} gradient step(s) per {hp.get('n_envs')} agent steps)",
     }
+    ref = results["issue32"]
     lines = [
-        f"| learner: SAC on `lab,randomized`, {sizes['learner_seconds']:g} s each, same seed, alternating slices | torch threads "
-        "| agent steps | gradient steps | agent steps/s (wall) | per CPU second | speed-up (wall) |",
+        f"| learner: SAC on `lab,randomized`, {sizes['learner_seconds']:g} s each, same seed, alternating slices | threads "
+        "| agent steps | gradient steps | agent steps/s (wall) | per CPU second | vs issue 32's start (per CPU second) |",
         "|---|---:|---:|---:|---:|---:|---:|",
     ]
-    for key in ("previous", "now"):
+    for key in ("previous", "issue32", "jax256", "now"):
+        if key not in results:
+            continue
         r = results[key]
         lines.append(
             f"| {labels[key]} | {r['threads']} | {r['steps']} | {r['gradient_steps']} | {r['steps_per_s']:.0f} | "
-            f"{r['steps_per_cpu_s']:.0f} | {r['steps_per_s'] / prev['steps_per_s']:.2f}x |"
+            f"{r['steps_per_cpu_s']:.0f} | {r['steps_per_cpu_s'] / ref['steps_per_cpu_s']:.2f}x |"
         )
-    lines.append(f"| learner ratio now / previous (per CPU second) | | | | | {now['steps_per_cpu_s'] / prev['steps_per_cpu_s']:.2f}x | |")
+    now = results["now"]
+    lines.append(f"| learner ratio now / issue 32's start (per CPU second) | | | | | "
+                 f"{now['steps_per_cpu_s'] / ref['steps_per_cpu_s']:.2f}x | |")  # fmt: skip
+    lines.append(f"| learner ratio now / previous (per CPU second) | | | | | "
+                 f"{now['steps_per_cpu_s'] / results['previous']['steps_per_cpu_s']:.2f}x | |")  # fmt: skip
     return "\n".join(lines)
 
 
@@ -256,6 +281,8 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="tiny sizes, one repeat: checks that everything runs")
     parser.add_argument("--repeat", type=int, default=None, help="timing repeats, best kept (default 3; 1 with --quick)")
+    parser.add_argument("--only", default=None, metavar="TABLE[,TABLE]",
+                        help=f"only these tables (of: {', '.join(TABLES)}), e.g. --only learner")
     args = parser.parse_args(argv)
     sizes = QUICK if args.quick else FULL
     repeat = args.repeat or (1 if args.quick else 3)
@@ -267,18 +294,24 @@ def main(argv=None) -> None:
         f"load average {load:.2f} at start. Rates per CPU second of this process (single-threaded), "
         f"best of {repeat}.\n"
     )
-    for title, table in (
-        ("Plant core", lambda: plant_table(sizes, repeat)),
-        ("Through the Gymnasium API", lambda: gym_table(sizes, repeat)),
-        ("Reproduce the paper", lambda: reproduce_table(args.quick)),
+    only = None if args.only is None else [t.strip() for t in args.only.split(",") if t.strip()]
+    unknown = [t for t in only or [] if t not in TABLES]
+    if unknown:
+        parser.error(f"--only: unknown table(s) {', '.join(unknown)}; valid: {', '.join(TABLES)}")
+    for key, title, table in (
+        ("plant", "Plant core", lambda: plant_table(sizes, repeat)),
+        ("gym", "Through the Gymnasium API", lambda: gym_table(sizes, repeat)),
+        ("reproduce", "Reproduce the paper", lambda: reproduce_table(args.quick)),
         (
+            "accuracy",
             f"Accuracy beside speed (paper trial, {sizes['duration']:g} s: worst L2_T error against the converged reference, per rig)",
             lambda: accuracy_speed_table(sizes, repeat),
         ),
-        ("Evaluation", lambda: evaluation_table(sizes)),
-        ("Learner", lambda: learner_table(sizes)),
+        ("evaluation", "Evaluation", lambda: evaluation_table(sizes)),
+        ("learner", "Learner", lambda: learner_table(sizes)),
     ):
-        print(f"## {title}\n\n{table()}\n", flush=True)
+        if only is None or key in only:
+            print(f"## {title}\n\n{table()}\n", flush=True)
     load_end = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"Load average {load_end:.2f} at the end; {time.perf_counter() - started:.0f} s in all.")
 

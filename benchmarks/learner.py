@@ -18,9 +18,28 @@ from __future__ import annotations
 import time
 
 #: The learner settings before this benchmark's row was added (as ``--hp`` overrides).
-PREVIOUS = {"fast_learner": False, "policy_kwargs.optimizer_kwargs": None}
+PREVIOUS = {"backend": "torch", "policy_kwargs.net_arch": [256, 256], "fast_learner": False,
+            "policy_kwargs.optimizer_kwargs": None}  # fmt: skip
+#: sac.yml's learner when issue 32 was opened: SB3 (torch) with ``fast_learner`` and fused Adam,
+#: 256x256, batch 256, one gradient step per 4 agent steps; the speed-up target is against it.
+ISSUE_32_START = {"backend": "torch", "policy_kwargs.net_arch": [256, 256], "batch_size": 256, "gradient_steps": 1,
+                  "n_envs": 4}  # fmt: skip
+#: The same learner on the JAX backend (SBX), to tell the framework's share from the network's.
+JAX_SAME_NETWORK = {**ISSUE_32_START, "backend": "jax"}
 #: Tiny networks and buffers for ``--quick`` (the numbers mean nothing).
 QUICK_OVERRIDES = {"policy_kwargs.net_arch": [16, 16], "learning_starts": 50, "batch_size": 32, "buffer_size": 2000, "n_envs": 2}
+
+
+def backend_available(name: str) -> bool:
+    """Whether the learner backend ``name`` (torch, jax) can be imported here."""
+    try:
+        if name == "jax":
+            import agents.jax_backend  # noqa: F401
+        else:
+            import agents.training  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
 
 def _model(algo: str, overrides: dict, seed: int, scenario: str):

@@ -30,7 +30,16 @@ def test_quick_benchmark_prints_every_table(capsys):
         assert row in out
     assert "failed" not in out
     if "learner | not available" not in out:  # the rl extra: both settings trained, a ratio printed
-        assert "| previous defaults" in out and "| current defaults" in out and "learner ratio now / previous" in out
+        assert "| before fast_learner" in out and "| current defaults" in out and "learner ratio now / issue 32" in out
+
+
+def test_only_prints_the_named_tables_and_refuses_unknown_ones(capsys):
+    main(["--quick", "--only", "evaluation"])
+    out = capsys.readouterr().out
+    assert "## Evaluation" in out and "## Plant core" not in out and "## Learner" not in out
+    with pytest.raises(SystemExit) as exc:
+        main(["--quick", "--only", "learnr"])
+    assert exc.value.code == 2 and "unknown table(s) learnr" in capsys.readouterr().err
 
 
 def test_convergence_and_accuracy_tables_run():

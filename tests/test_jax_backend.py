@@ -127,6 +127,7 @@ def _final_params(run):
     return [np.asarray(x) for x in jax.tree_util.tree_leaves((model.policy.actor_state.params, model.policy.qf_state.params))]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["sac", "crossq"])
 def test_tiny_seeded_jax_run_is_reproducible_and_exports(algo, tmp_path):
     a, b = _train(tmp_path / "a", algo), _train(tmp_path / "b", algo)
@@ -148,6 +149,7 @@ def test_tiny_seeded_jax_run_is_reproducible_and_exports(algo, tmp_path):
     assert a.steps == b.steps == 300
 
 
+@pytest.mark.slow
 def test_jax_run_resumes_with_its_backend(tmp_path):
     _train(tmp_path / "run", steps=200)
     # resumed without saying jax: the run's own backend is used, the step count continues
@@ -156,6 +158,7 @@ def test_jax_run_resumes_with_its_backend(tmp_path):
     assert result.steps == 400 and not result.interrupted
 
 
+@pytest.mark.slow
 def test_jax_backend_refuses_ppo_and_finetune_refuses_jax_runs(tmp_path):
     with pytest.raises(ValueError, match="jax backend runs"):
         Trainer(out=tmp_path / "ppo", algo="ppo", hp={"backend": "jax"}, progress=False, quiet=True)

@@ -1,0 +1,28 @@
+# The validation sweep behind issue 32's learner defaults (docs/results/learning-speed.md):
+# the same SAC (agents/hyperparams/sac.yml) on both backends and with smaller networks and
+# more gradient steps per env step. Every job trains on per-episode `randomized` draws
+# (held-out family references) and is scored ONLY on the validation set (8 `randomized`
+# rigs, seeds 1000003+i, held-out family trajectories): evaluations.json's l2t every
+# 5000 env steps, with the CPU seconds of the run so far (cpu_s: the time on a core of its
+# own, which a wall clock on the shared machine is not). No test rig is scored.
+# A fixed number of env steps per job, not a wall-clock budget: the machine was shared
+# by 9 agents when this ran, so the runs' wall clocks measure the load, not the learner.
+#
+#   dahl-gym sweep agents/sweeps/learning-speed.yml
+#   python -m benchmarks.learning_speed runs/learning-speed      # the table of docs/results/learning-speed.md
+out: runs/learning-speed
+seeds: [0]
+baselines: [pd-dahl]
+algos: [sac]
+scenarios: [randomized]
+eval_scenario: randomized
+reference: family-heldout
+steps: 30000
+hp: {eval_freq: 5000}
+variants:   # every value explicit, so a rerun repeats these runs whatever sac.yml says now
+  torch256: {backend: torch, policy_kwargs.net_arch: [256, 256], batch_size: 256, gradient_steps: 1}   # the defaults before
+  jax256: {backend: jax, policy_kwargs.net_arch: [256, 256], batch_size: 256, gradient_steps: 1}
+  jax128: {backend: jax, policy_kwargs.net_arch: [128, 128], batch_size: 256, gradient_steps: 1}
+  jax64: {backend: jax, policy_kwargs.net_arch: [64, 64], batch_size: 256, gradient_steps: 1}
+  jax256-b128: {backend: jax, policy_kwargs.net_arch: [256, 256], batch_size: 128, gradient_steps: 1}
+workers: 2
