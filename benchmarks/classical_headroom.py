@@ -26,7 +26,6 @@ Prints one table; figures are not written. numpy only (no torch).
 from __future__ import annotations
 
 import argparse
-import math
 
 import numpy as np
 
