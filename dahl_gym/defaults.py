@@ -25,7 +25,7 @@ ACTION_PERIOD: int = 10
 VELOCITY_LIMIT: tuple[float, float] = (10.0, 10.0)
 
 #: Seed of the first validation row (row i: this + i): the residual policies' validation set
-#: (``agents.training.EVAL_SEED``) and the classical tuning's (``baselines.tuning``), never a
+#: (``agents.training.EVAL_SEED``) and the classical tuning's (``agents.tuning``), never a
 #: training seed (small) nor a test sample's (``agents.evaluation.EVAL_SEED_BASE``, 20000 + i).
 VALIDATION_SEED: int = 1_000_003
 

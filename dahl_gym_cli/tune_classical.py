@@ -1,6 +1,6 @@
 """``dahl-gym tune-classical``: choose the classical reference's observer and update period
 (K_O, K_F, P of ``pd-dahl+dob``) on validation rigs and write them into a model file's
-``dob:`` section (:mod:`baselines.tuning`, docs/classical.md). Bad input exits with code 2
+``dob:`` section (:mod:`agents.tuning`, docs/classical.md). Bad input exits with code 2
 before anything is written; the model file is replaced atomically.
 """
 
@@ -13,7 +13,7 @@ from pathlib import Path
 
 
 def add_tune_classical_parser(sub) -> None:
-    from baselines.tuning import CHATTER_BUDGET, COARSE_BANDWIDTHS, PERIODS, VALIDATION_DURATION, VALIDATION_ROWS
+    from agents.tuning import CHATTER_BUDGET, COARSE_BANDWIDTHS, PERIODS, VALIDATION_DURATION, VALIDATION_ROWS
 
     p = sub.add_parser(
         "tune-classical",
@@ -49,7 +49,7 @@ def add_tune_classical_parser(sub) -> None:
 
 
 def cmd_tune_classical(args: argparse.Namespace) -> int:
-    from baselines.tuning import format_table, tune_classical
+    from agents.tuning import format_table, tune_classical
     from dahl_gym.defaults import VALIDATION_SEED
     from dahl_gym.identification.model_file import ModelFileError, load_model, nominal_model, with_dob
     from dahl_gym.scenarios import get_scenario

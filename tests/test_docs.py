@@ -141,11 +141,16 @@ def test_the_readme_test_command_is_what_ci_runs():
 
 @pytest.fixture(scope="module")
 def scratch(tmp_path_factory) -> Path:
-    """A working folder with what the snippets say the reader has made: policy.npz."""
+    """A working folder with what the snippets say the reader has made: policy.npz, and
+    my_arm/model.yaml (what `dahl-gym identify` wrote: a committed identified model)."""
+    import shutil
+
     from benchmarks.hardware_timing import stand_in_policy
 
     folder = tmp_path_factory.mktemp("snippets")
     stand_in_policy(folder / "policy.npz", hidden=16)
+    (folder / "my_arm").mkdir()
+    shutil.copy(ROOT / "agents" / "sweeps" / "lab-identified-model.yaml", folder / "my_arm" / "model.yaml")
     (folder / "runs").mkdir()
     return folder
 

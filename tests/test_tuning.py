@@ -1,4 +1,4 @@
-"""The classical tuning (baselines.tuning, dahl-gym tune-classical): the rule picks the best
+"""The classical tuning (agents.tuning, dahl-gym tune-classical): the rule picks the best
 feasible candidate on validation rows, never beyond the chatter budget."""
 
 import json
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from baselines import make_controller
-from baselines.tuning import ClassicalTuning, choose, tune_classical
+from agents.tuning import ClassicalTuning, choose, tune_classical
 from dahl_gym.identification.model_file import load_model, nominal_model
 from dahl_gym_cli import main
 
@@ -111,5 +111,5 @@ def test_tuning_needs_no_torch():
     import subprocess
     import sys
 
-    code = "import sys, baselines.tuning, dahl_gym_cli.tune_classical; sys.exit('torch' in sys.modules)"
+    code = "import sys, agents.tuning, dahl_gym_cli.tune_classical; sys.exit('torch' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0

@@ -1,7 +1,7 @@
 """Stage 3 of ``dahl-gym tune``: the tuned classical reference, written into DIR/model.yaml.
 
 :func:`tune_classical_reference` is the one place the pipeline asks for the classical
-controller. It runs :func:`baselines.tuning.tune_classical` (docs/classical.md: K_O, K_F
+controller. It runs :func:`agents.tuning.tune_classical` (docs/classical.md: K_O, K_F
 and the update period P of ``pd-dahl+dob`` chosen on the validation rigs of
 DIR/scenario.yaml, on held-out references of the training family, under the chatter
 budget dtau1 <= 1.5 x pd-dahl's on every row) and writes the choice into the model file's
@@ -25,7 +25,7 @@ def tune_classical_reference(model_file: str, scenario: str, family: str, seed: 
     import tempfile
     from pathlib import Path
 
-    from baselines.tuning import RULE, tune_classical
+    from agents.tuning import RULE, tune_classical
     from dahl_gym.defaults import VALIDATION_SEED
     from dahl_gym.identification.model_file import with_dob
 

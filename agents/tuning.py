@@ -27,7 +27,7 @@ Each candidate is one batched episode of the residual env's batch core with acti
 ``make_controller(base + "+dob", observer_bandwidth=K_O, filter_bandwidth=K_F,
 action_period=P)`` bit for bit (tests/test_residual.py). numpy and numba only (no torch).
 
->>> from baselines.tuning import tune_classical
+>>> from agents.tuning import tune_classical
 >>> tuning = tune_classical(model="my_arm/model.yaml")          # doctest: +SKIP
 >>> make_controller("pd-dahl+dob", model="my_arm/model.yaml", **tuning.controller_options())
 """
@@ -111,7 +111,7 @@ class ClassicalTuning:
 
     def make_controller(self, model=None):
         """The tuned controller (with ``model``: the model it was tuned with, a model file)."""
-        from . import make_controller
+        from baselines import make_controller
 
         return make_controller(self.name, model=model, **self.controller_options())
 
@@ -242,7 +242,7 @@ def tune_classical(
         bar. Raises ValueError for bad arguments (a bad scenario or model file: its own
         error, naming the problem) or when no candidate is feasible.
     """
-    from . import CONTROLLERS
+    from baselines import CONTROLLERS
 
     if base not in CONTROLLERS:
         raise ValueError(f"unknown base controller {base!r}; valid: {', '.join(CONTROLLERS)}")
