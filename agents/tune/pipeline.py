@@ -262,13 +262,16 @@ class Tuner:
                 self._announce(i, stage)
                 t0 = time.monotonic()
                 arm0 = float(self.state["arm_s"])
+                spent = self.state.setdefault("stage_time", {}).setdefault(stage, {"arm_s": 0.0, "wall_s": 0.0})
                 try:
                     result = getattr(self, f"_stage_{stage}")()
-                finally:
+                finally:  # every session's share, interrupted ones included
                     self.state["wall_s"] = float(self.state["wall_s"]) + time.monotonic() - t0
+                    spent["wall_s"] += time.monotonic() - t0
+                    spent["arm_s"] += float(self.state["arm_s"]) - arm0
                     self._save()
-                self.state["stages"][stage] = {**result, "done": True, "wall_s": round(time.monotonic() - t0, 2),
-                                               "arm_s": round(float(self.state["arm_s"]) - arm0, 3)}  # fmt: skip
+                self.state["stages"][stage] = {**result, "done": True, "wall_s": round(spent["wall_s"], 2),
+                                               "arm_s": round(spent["arm_s"], 3)}  # fmt: skip
                 self._save()
                 self._log(f"tune: stage {i + 1}/{len(STAGES)} {stage}: done in wall {_clock(time.monotonic() - t0)}, "
                           f"arm {_clock(float(self.state['arm_s']) - arm0)}")  # fmt: skip
