@@ -318,3 +318,38 @@ def test_the_acceptance_deploys_the_classical_controller_when_the_candidate_is_n
         assert test["ratio"] > 1.0
     assert "not better with 95 % confidence" in summary["reason"] or "ended early" in summary["reason"]
     assert "--controller pd-dahl+dob" in summary["command"]
+
+
+def test_a_rerun_continues_after_the_last_finished_stage_without_redoing_any(tmp_path, monkeypatch):
+    """Stages 1-6 recorded as finished: a rerun runs only the outputs (each earlier stage
+    would fail the test if called) and writes summary.json, report.md and no policy."""
+    from dataclasses import asdict
+
+    from agents.tune import pipeline
+    from agents.tune.acceptance import paired_test
+    from agents.tune.pipeline import STAGES, Tuner, write_json
+
+    for stage in STAGES[:-1]:
+        monkeypatch.setattr(pipeline.Tuner, f"_stage_{stage}", lambda self, s=stage: pytest.fail(f"{s} was redone"))
+    out = tmp_path / "run"
+    out.mkdir()
+    shutil.copyfile(MODEL, out / "model.yaml")
+    config = _tiny_config(out)
+    done = {"done": True, "arm_s": 1.0, "wall_s": 1.0}
+    choice = {"controller": "pd-dahl+dob", "options": {"observer_bandwidth": 100.0, "filter_bandwidth": 100.0, "action_period": 1},
+              "cli": {}, "method": "test", "validation": {"l2t": 0.02}, "default_validation": {"l2t": 0.03}, "candidates": []}  # fmt: skip
+    classical, candidate = [0.02, 0.03], [0.021, 0.029]
+    stages = {"identify": {**done, "validation": {"torque_rms_relative": [0.02, 0.05]}, "identified_parameters": 16},
+              "ranges": {**done, "rows": []}, "classical": {**done, "choice": choice},
+              "train": {**done, "runs": [], "chosen": {"seed": 0, "run": "none"}, "rule": "test"},
+              "finetune": {**done, "parts": [], "skipped": "test", "candidate": "none.npz"},
+              "accept": {**done, "classical": classical, "candidate": candidate, "test": paired_test(candidate, classical),
+                         "deployed": "classical"}}  # fmt: skip
+    write_json(out / "tune.json", {"format": "dahl-gym-tune/1", "config": {**asdict(config), "key": config.key()},
+                                   "stages": stages, "arm_s": 6.0, "wall_s": 6.0})  # fmt: skip
+    logs: list[str] = []
+    assert Tuner(config, log=logs.append).run() == 0
+    assert sum("done earlier, kept" in line for line in logs) == 6
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["deployed"]["controller"] == "pd-dahl+dob" and not (out / "policy.npz").exists()
+    assert "--controller pd-dahl+dob --model" in (out / "report.md").read_text()
