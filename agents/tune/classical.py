@@ -19,7 +19,7 @@ def tune_classical_reference(model_file: str, scenario: str, family: str, seed: 
     """Tune, write ``model_file``'s ``dob:`` section (atomically), return the stage's record:
     ``controller``, ``options`` (``make_controller`` keywords), ``cli`` (``dahl-gym run``
     flags: empty, the model file carries them), ``validation`` (the choice's mean L2_T, rad/s,
-    and dtau1, Nm/sample), ``default_validation`` (today's 50/50/10 on the same rows),
+    and dtau1, Nm/sample), ``default_validation`` (the earlier default 50/50/10 on the same rows),
     ``pd_dahl_validation`` (dtau1 only), ``candidates`` (label, L2_T, dtau1 ratio, feasible)."""
     import os
     import tempfile

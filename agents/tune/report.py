@@ -41,7 +41,7 @@ def _figures(tuner, folder: Path) -> dict:
     try:  # classical: the validation L2_T of what was compared
         choice = stages["classical"]["choice"]
         rows = [(c["label"], c["l2t"], "C0" if c.get("feasible", True) else "0.75") for c in choice.get("candidates", [])]
-        rows.append(("today's default (K_O 50 K_F 50 P 10)", choice["default_validation"]["l2t"], "0.4"))
+        rows.append(("the earlier default (K_O 50 K_F 50 P 10)", choice["default_validation"]["l2t"], "0.4"))
         fig, ax = plt.subplots(figsize=(7.5, 0.8 + 0.32 * len(rows)))
         ax.barh([r[0] for r in rows][::-1], [r[1] for r in rows][::-1], color=[r[2] for r in rows][::-1])
         ax.set_xlabel("mean L2_T on the validation rigs, rad/s (grey: over the chatter budget)")
@@ -177,7 +177,7 @@ def format_report(tuner, summary: dict) -> str:
         "",
         (f"{classical['controller']} with {classical['options']}, written into `model.yaml`'s `dob:` section "
          f"(docs/classical.md; rule: {classical.get('method', '')}): validation L2_T {_fmt(classical['validation']['l2t'])} rad/s "
-         f"against today's default {_fmt(classical['default_validation']['l2t'])}; dtau1 "
+         f"against the earlier default (50, 50, 10) {_fmt(classical['default_validation']['l2t'])}; dtau1 "
          f"{_fmt(classical['validation'].get('dtau1'), '.4f')} Nm/sample, at most "
          f"{_fmt(classical['validation'].get('dtau1_ratio'), '.2f')}x pd-dahl's on a row."),
         "",

@@ -4,7 +4,7 @@
 
 For each run folder of ``dahl-gym tune --backend sim --scenario RIG``: the deployed
 controller, the tuned classical reference (the run's ``model.yaml`` with its ``dob:``
-section), today's ``pd-dahl+dob`` default and ``pd-dahl`` (the same identified model), each
+section), the earlier ``pd-dahl+dob`` default (50, 50, 10) and ``pd-dahl`` (the same identified model), each
 on the paper trajectory of RIG in simulation (the test: no stage of the run ever tracked it),
 ``--seeds`` noise seeds; L2_T (rad/s), the deployed / tuned-classical ratio (target <= 0.7),
 dtau1 (RMS joint-1 torque change per 1 ms sample) against pd-dahl's (target <= 1.5x), the
@@ -44,7 +44,7 @@ def targets(run: Path, seeds: int = 3) -> dict:
     model = str(run / "model.yaml")
     controllers = {
         "pd-dahl": make_controller("pd-dahl", model=model),
-        "+dob default": make_controller("pd-dahl+dob", model=model, observer_bandwidth=50.0, filter_bandwidth=50.0, action_period=10),
+        "+dob 50/50/10": make_controller("pd-dahl+dob", model=model, observer_bandwidth=50.0, filter_bandwidth=50.0, action_period=10),
         "+dob tuned": make_controller("pd-dahl+dob", model=model),
     }
     controllers["deployed"] = (ResidualController(load_policy(run / "policy.npz")) if summary["deployed"] == "policy"
@@ -73,13 +73,13 @@ def main(argv=None) -> int:
     parser.add_argument("--json", default=None, help="also write the rows as JSON")
     args = parser.parse_args(argv)
     rows = [targets(Path(r), args.seeds) for r in args.runs]
-    print("| run | deployed | pd-dahl | +dob default | +dob tuned | candidate | deployed | ratio (<= 0.7) | dtau1 / pd-dahl's (<= 1.5) "
+    print("| run | deployed | pd-dahl | +dob 50/50/10 | +dob tuned | candidate | deployed | ratio (<= 0.7) | dtau1 / pd-dahl's (<= 1.5) "
           "| arm min | wall min | faults, cuts |")
     print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
     for r in rows:
         d = r["deployed"] if r["deployed"] == "policy" else "classical"
         cand = r["l2t"].get("candidate")
-        print(f"| {Path(r['run']).name} | {d} | {r['l2t']['pd-dahl']:.4f} | {r['l2t']['+dob default']:.4f} | {r['l2t']['+dob tuned']:.4f} "
+        print(f"| {Path(r['run']).name} | {d} | {r['l2t']['pd-dahl']:.4f} | {r['l2t']['+dob 50/50/10']:.4f} | {r['l2t']['+dob tuned']:.4f} "
               f"| {'n/a' if cand is None else f'{cand:.4f}'} | {r['l2t']['deployed']:.4f} | {r['ratio_to_tuned']:.3f} "
               f"| {r['dtau1_to_pd_dahl']:.2f} | {r['arm_minutes']:.1f} | {r['wall_minutes']:.0f} | {len(r['faults'])}, {r['cuts']} |")
     if args.json:
