@@ -1,11 +1,13 @@
 """``dahl-gym tune``: the learned controller for an arm, by one command (agents.tune,
 docs/tune.md). Bad input exits with 2 before the arm moves; Ctrl-C with 130 (the arm at zero
-torque, the state saved: rerun the same command to continue); a fault of the arm side with 1.
+torque, the state saved: rerun the same command to continue); a fault of the arm side with 1
+(the state saved).
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 
 
 def add_tune_parser(sub) -> None:
@@ -41,14 +43,19 @@ def cmd_tune(args: argparse.Namespace) -> int:
     from . import InputError
 
     try:
-        from agents.tune.pipeline import TuneConfig, TuneError, Tuner
+        from agents.tune.pipeline import TuneArmFault, TuneConfig, TuneError, Tuner
     except ImportError as exc:
         raise InputError(f"tune needs the rl and identify extras (pip install -e '.[rl,identify]'): {exc}") from None
     config = TuneConfig(backend=args.backend, out=args.out, scenario=args.scenario, arm_minutes=args.arm_minutes,
                         sim_steps=args.sim_steps, seeds=args.seeds, workers=args.workers,
                         acceptance_count=args.acceptance_references, seed=args.seed, progress=not args.no_progress,
                         timeout=args.timeout, stop_after=args.stop_after)  # fmt: skip
+    from dahl_gym.arm import ArmError
+
     try:
         return Tuner(config).run()
     except TuneError as exc:
         raise InputError(str(exc)) from None
+    except (TuneArmFault, ArmError) as exc:  # the arm side faulted: zero torque, state saved, rerun to continue
+        print(f"dahl-gym tune: arm error: {exc}", file=sys.stderr)
+        return 1

@@ -353,3 +353,15 @@ def test_a_rerun_continues_after_the_last_finished_stage_without_redoing_any(tmp
     summary = json.loads((out / "summary.json").read_text())
     assert summary["deployed"]["controller"] == "pd-dahl+dob" and not (out / "policy.npz").exists()
     assert "--controller pd-dahl+dob --model" in (out / "report.md").read_text()
+
+
+def test_an_arm_fault_during_a_stage_exits_with_1(tmp_path, capsys, monkeypatch):
+    from agents.tune import pipeline
+    from dahl_gym.arm import ArmError
+
+    def fault(self):
+        raise ArmError("watchdog trip (test)")
+
+    monkeypatch.setattr(pipeline.Tuner, "run", fault)
+    code, err = _tune(capsys, "--backend", "sim", "--scenario", "lab", "--out", str(tmp_path / "run"))
+    assert code == 1 and "arm error: watchdog trip" in err

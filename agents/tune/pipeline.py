@@ -48,6 +48,10 @@ class TuneError(ValueError):
     """Bad input or a stage that cannot go on (the message says which and why)."""
 
 
+class TuneArmFault(RuntimeError):
+    """The arm side faulted or failed during a stage (exit 1); the state is saved."""
+
+
 class TuneInterrupted(Exception):
     """Ctrl-C: the stage stopped with the arm at zero torque; the state is saved."""
 
@@ -403,7 +407,7 @@ class Tuner:
         parts.append(part)
         self._save()
         if summary.get("fault") or (summary.get("error") and not summary.get("interrupted")):
-            raise TuneError(f"fine-tuning ended with a fault/error of the arm side ({summary.get('fault') or summary.get('error')}); "
+            raise TuneArmFault(f"fine-tuning ended with a fault/error of the arm side ({summary.get('fault') or summary.get('error')}); "
                             f"its model is saved in {out}: check the arm, then rerun to continue")  # fmt: skip
         if summary.get("interrupted"):
             raise TuneInterrupted
