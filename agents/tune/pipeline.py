@@ -48,6 +48,10 @@ class TuneError(ValueError):
     """Bad input or a stage that cannot go on (the message says which and why)."""
 
 
+class TuneArmFault(RuntimeError):
+    """The arm side faulted or failed during a stage (exit 1); the state is saved."""
+
+
 class TuneInterrupted(Exception):
     """Ctrl-C: the stage stopped with the arm at zero torque; the state is saved."""
 
@@ -262,13 +266,16 @@ class Tuner:
                 self._announce(i, stage)
                 t0 = time.monotonic()
                 arm0 = float(self.state["arm_s"])
+                spent = self.state.setdefault("stage_time", {}).setdefault(stage, {"arm_s": 0.0, "wall_s": 0.0})
                 try:
                     result = getattr(self, f"_stage_{stage}")()
-                finally:
+                finally:  # every session's share, interrupted ones included
                     self.state["wall_s"] = float(self.state["wall_s"]) + time.monotonic() - t0
+                    spent["wall_s"] += time.monotonic() - t0
+                    spent["arm_s"] += float(self.state["arm_s"]) - arm0
                     self._save()
-                self.state["stages"][stage] = {**result, "done": True, "wall_s": round(time.monotonic() - t0, 2),
-                                               "arm_s": round(float(self.state["arm_s"]) - arm0, 3)}  # fmt: skip
+                self.state["stages"][stage] = {**result, "done": True, "wall_s": round(spent["wall_s"], 2),
+                                               "arm_s": round(spent["arm_s"], 3)}  # fmt: skip
                 self._save()
                 self._log(f"tune: stage {i + 1}/{len(STAGES)} {stage}: done in wall {_clock(time.monotonic() - t0)}, "
                           f"arm {_clock(float(self.state['arm_s']) - arm0)}")  # fmt: skip
@@ -400,7 +407,7 @@ class Tuner:
         parts.append(part)
         self._save()
         if summary.get("fault") or (summary.get("error") and not summary.get("interrupted")):
-            raise TuneError(f"fine-tuning ended with a fault/error of the arm side ({summary.get('fault') or summary.get('error')}); "
+            raise TuneArmFault(f"fine-tuning ended with a fault/error of the arm side ({summary.get('fault') or summary.get('error')}); "
                             f"its model is saved in {out}: check the arm, then rerun to continue")  # fmt: skip
         if summary.get("interrupted"):
             raise TuneInterrupted
