@@ -121,7 +121,7 @@ def zero_init_actor(model, log_std_init: float = -3.0) -> None:
 def _layers(params: dict) -> dict:
     """The actor's layers by name: SAC/TQC/TD3 keep them under ``params``, CrossQ's
     ``BatchNormTrainState`` directly (its ``batch_stats`` apart)."""
-    return params["params"] if "params" in params else params
+    return params.get("params", params)
 
 
 def _unfreeze(tree):

@@ -39,7 +39,7 @@ def variant_of(run: Path, config: dict) -> str:
     return name
 
 
-def load_runs(root: "str | Path", max_steps: int | None = None) -> dict[str, list[dict]]:
+def load_runs(root: str | Path, max_steps: int | None = None) -> dict[str, list[dict]]:
     """``{variant: [{run, steps, cpu_s, l2t, ...}, ...]}`` of every run under ``root``, each
     cut at its evaluations up to ``max_steps`` env steps (None: all): seeded runs stopped
     early agree with full runs up to there, so a table cut at ``max_steps`` is reproducible."""
@@ -102,8 +102,8 @@ def table(runs: dict[str, list[dict]], reference: str, level: float | None = Non
             ref_cpu = cpu_to
         rows.append((name, group, hits, cpu_to))
     lines = [
-        f"| variant (SAC) | settings | seeds | env steps | CPU s | agent steps per CPU s | best validation L2_T | last | "
-        f"env steps to {level:.5f} | CPU min to it | speed-up in CPU time to it |",
+        (f"| variant (SAC) | settings | seeds | env steps | CPU s | agent steps per CPU s | best validation L2_T | last | "
+         f"env steps to {level:.5f} | CPU min to it | speed-up in CPU time to it |"),
         "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for name, group, hits, cpu_to in rows:
@@ -119,7 +119,7 @@ def table(runs: dict[str, list[dict]], reference: str, level: float | None = Non
     return "\n".join(lines), level
 
 
-def figure(runs: dict[str, list[dict]], level: float, out: "str | Path") -> Path:
+def figure(runs: dict[str, list[dict]], level: float, out: str | Path) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")

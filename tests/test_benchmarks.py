@@ -156,3 +156,30 @@ def test_steal_table_puts_the_host_steal_time_in_the_episodes_that_missed(tmp_pa
     row = capsys.readouterr().out.strip().splitlines()[-1]
     assert row == "| ft/s0 | 1 | 40.0 | 2 | 0.0 | 0.04 |"
     assert steal.main(["finetune", str(run), "--log", str(tmp_path / "steal.log"), "--cpu", "3"]) == 2
+
+
+def test_learning_speed_table_reads_cpu_time_to_a_level(tmp_path):
+    """benchmarks.learning_speed: per sweep variant, the env steps and CPU time to a validation level."""
+    import json
+
+    from benchmarks.learning_speed import load_runs, table
+
+    def run(variant, l2ts, cpu_per_eval):
+        d = tmp_path / f"pd-dahl-sac-{variant}-randomized-s0"
+        d.mkdir()
+        hp = {"policy_kwargs": {"net_arch": [64, 64]}, "batch_size": 256, "gradient_steps": 1, "train_freq": 1}
+        config = {"baseline": "pd-dahl", "algo": "sac", "scenario": "randomized", "seed": 0, "hyperparams": hp,
+                  "training": {"backend": "jax", "n_envs": 4}}  # fmt: skip
+        (d / "config.json").write_text(json.dumps(config))
+        evals = [{"steps": 5000 * k, "cpu_s": cpu_per_eval * k, "l2t": v} for k, v in enumerate(l2ts)]
+        (d / "evaluations.json").write_text(json.dumps(evals))
+
+    run("old", [0.08, 0.05, 0.04], 100.0)  # reaches its best 0.04 at 10 000 steps, 200 CPU s
+    run("new", [0.08, 0.04, 0.03, 0.02], 25.0)  # 0.04 at 5000 steps, 25 CPU s: 8x sooner
+    text, level = table(load_runs(tmp_path), "old")
+    assert level == 0.04
+    rows = {line.split(" | ")[0].strip("| "): line for line in text.splitlines()[2:]}
+    assert "| 10000 | 3.33 | 1.00x |" in rows["old"] and "| 5000 | 0.42 | 8.00x |" in rows["new"]
+    assert "0.25 updates/agent step" in rows["new"]
+    cut, _ = table(load_runs(tmp_path, max_steps=5000), "old", level=0.04)  # old never reaches it by 5000 steps
+    assert "0/1 seeds reach it" in cut

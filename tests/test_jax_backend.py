@@ -10,7 +10,6 @@ import sys
 
 import numpy as np
 import pytest
-
 from tiny_runs import tiny_hp  # tests/tiny_runs.py
 
 pytest.importorskip("stable_baselines3")
@@ -19,7 +18,13 @@ pytest.importorskip("sbx", reason="the JAX backend needs the 'jax' extra (pip in
 from agents import ResidualController, load_policy  # noqa: E402
 from agents.hyperparams import load_hyperparams, split_hyperparams  # noqa: E402
 from agents.jax_backend import ALGO_CLASSES, translate_kwargs  # noqa: E402
-from agents.training import Trainer, build_model, load_run_policy, make_venv, policy_from_model  # noqa: E402
+from agents.training import (  # noqa: E402
+    Trainer,
+    build_model,
+    load_run_policy,
+    make_venv,
+    policy_from_model,
+)
 from baselines import make_controller  # noqa: E402
 from dahl_gym.runner import run_trial  # noqa: E402
 
@@ -64,7 +69,7 @@ def test_translate_kwargs_maps_torch_only_settings():
 @pytest.mark.parametrize("algo", JAX_ALGOS)
 def test_fresh_jax_policy_is_the_baseline_exactly(algo):
     model, venv = _model(algo)
-    observations, actions, info = _rollout(model, venv)
+    _, actions, info = _rollout(model, venv)
     assert np.all(actions == 0.0)
     expected = run_trial(make_controller("pd-dahl"), "lab")
     assert info["l2t"] == expected.l2t()[0]  # bit for bit
@@ -171,7 +176,7 @@ def test_jax_backend_refuses_ppo_and_finetune_refuses_jax_runs(tmp_path):
 
 def test_cli_backend_jax_bad_algo_is_a_clear_error(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "dahl_gym_cli", "train", "--algo", "ppo", "--backend", "jax",
-                           "--out", str(tmp_path / "r")], capture_output=True, text=True)  # fmt: skip
+                           "--out", str(tmp_path / "r")], check=False, capture_output=True, text=True)  # fmt: skip
     assert proc.returncode != 0 and "jax backend runs" in proc.stderr
     assert not (tmp_path / "r").exists()
 
