@@ -26,3 +26,10 @@ variants:   # every value explicit, so a rerun repeats these runs whatever sac.y
   jax64: {backend: jax, policy_kwargs.net_arch: [64, 64], batch_size: 256, gradient_steps: 1}
   jax256-b128: {backend: jax, policy_kwargs.net_arch: [256, 256], batch_size: 128, gradient_steps: 1}
 workers: 2
+# Result (2026-12-24, one seed, 30 000 steps, load average 7-39; validation L2_T best / at 30k,
+# agent steps per CPU s of the whole run, CPU min to 0.045; baseline 0.08581 on the same 8 rigs):
+#   torch256     0.03287 / 0.03366, 183, 0.82      jax256   0.03443 / 0.03530, 201, 0.77
+#   jax256-b128  0.03339 / 0.03339, 226, 1.15      jax128   0.04233 / 0.04233, 354, 0.93
+#   jax64        0.04371 / 0.04371, 492, 1.02
+# -> no default changed: the smaller networks learn less per step and reach the level later in
+# CPU time; the JAX backend and batch 128 are within one seed's noise (docs/results/learning-speed.md).
