@@ -31,13 +31,12 @@ from collections.abc import Callable
 import numpy as np
 
 from baselines import CONTROLLERS, make_controller
-from dahl_gym.metrics import l2t
-from dahl_gym.params import EPISODE_DURATION, SAMPLE_PERIOD, PlantParams
+from dahl_gym.arm import MEAS_TRUTH, Arm, Measurement
+from dahl_gym.params import EPISODE_DURATION, PlantParams
 from dahl_gym.plant import DEFAULT_SUBSTEPS, STRIBECK_REFINE, ArmPlant
 from dahl_gym.rig import Rig
 from dahl_gym.runner import run_trial
 from dahl_gym.scenarios import SCENARIO_DATA
-from dahl_gym.trajectory import desired_acceleration, desired_velocity
 
 from .legacy_plant import LEGACY_SUBSTEPS, LegacyArmPlant
 
@@ -71,24 +70,49 @@ RIGS: dict[str, tuple] = {
 }
 
 
+class PlantArm(Arm):
+    """One plant object (an :class:`ArmPlant`, or anything with its ``q``, ``qdot``, ``z`` and
+    ``step``) as an :class:`~dahl_gym.arm.Arm` with ideal sensing: the measurement is the
+    plant's state, the applied torque the command (no actuation)."""
+
+    knows_truth = True
+
+    def __init__(self, plant: ArmPlant) -> None:
+        self.plant, self.dt, self.num_envs = plant, plant.dt, plant.num_envs
+        self.name = type(plant).__name__
+        n = plant.num_envs
+        self._applied = np.zeros((n, 2))
+        ints = lambda value: np.full(n, value, dtype=np.int64)  # noqa: E731
+        self.current = Measurement(
+            sample=ints(0), time=np.zeros(n), q=plant.q, qdot=plant.qdot,
+            applied_torque=self._applied, state=ints(1), fault=ints(0), flags=ints(MEAS_TRUTH),
+            true_q=plant.q, true_qdot=plant.qdot,
+        )
+
+    def reset(self, q0=None, seed=None, mask=None, periods=None) -> Measurement:
+        """At rest at ``q0`` (default 0), sample 0 (seed: ideal sensing draws nothing)."""
+        self.plant.q[...] = 0.0 if q0 is None else q0
+        self.plant.qdot[...] = 0.0
+        self.plant.z[...] = 0.0
+        self._applied[...] = 0.0
+        self.current.sample[...] = 0
+        self.current.time[...] = 0.0
+        return self.measure()
+
+    def apply(self, torque) -> np.ndarray:
+        self._applied[...] = torque
+        self.plant.step(self._applied)
+        self.current.sample[...] += 1
+        self.current.time[...] = self.current.sample * self.dt
+        return self._applied.copy()
+
+
 def paper_l2t(controller: str, plant: ArmPlant, duration: float = EPISODE_DURATION) -> float:
-    """L2_T (rad/s, eq. 30) of ``controller`` (paper gains) on ``plant`` (1 env, at rest
-    at q = 0) with ideal sensing: the loop of :func:`dahl_gym.runner.run_trial` on the
-    ``paper`` scenario, for any plant object with ``step`` (tested to give the same L2_T)."""
-    steps = int(round(duration / SAMPLE_PERIOD))
-    t = np.arange(steps + 1) * SAMPLE_PERIOD
-    w_d, wdot_d = desired_velocity(t)[:, None, :], desired_acceleration(t)[:, None, :]
-    ctrl = make_controller(controller)
-    ctrl.reset(1)
-    qdot = np.empty((steps + 1, 1, 2))
-    torque = np.empty((1, 2))
-    for k in range(steps + 1):
-        qdot[k] = plant.qdot
-        if k == steps:
-            break
-        ctrl._step(w_d[k], wdot_d[k], plant.q.copy(), plant.qdot.copy(), torque)
-        plant.step(torque)
-    return float(l2t(w_d - qdot, dt=SAMPLE_PERIOD)[0])
+    """L2_T (rad/s, eq. 30) of ``controller`` (paper gains) on ``plant`` (1 env, put at rest
+    at q = 0) with ideal sensing: :func:`dahl_gym.runner.run_trial` on :class:`PlantArm`, for
+    any plant object with ``step`` (tested to give the L2_T of the ``paper`` scenario)."""
+    trial = run_trial(make_controller(controller), PlantArm(plant), duration=duration)
+    return float(trial.l2t()[0])
 
 
 def rig_l2t(

@@ -39,7 +39,8 @@ import subprocess
 import sys
 import time
 
-import numpy as np
+from dahl_gym.arm import MEAS_HELD
+from dahl_gym.runner import LoopCallback
 
 LOADS = {
     "spin": "while True:\n    t0 = time.perf_counter()\n    while time.perf_counter() - t0 < BUSY:\n        pass\n    REST\n",
@@ -121,14 +122,51 @@ def steal_ticks(cpu: int) -> int:
     return 0
 
 
+class _Slices(LoopCallback):
+    """The benchmark on the one loop: per sample, switch the other CPU's load at each slice's
+    start and book the periods and misses of the slice's condition (as fine-tuning books them)."""
+
+    def __init__(self, order, procs, counts, slice_periods, loop_cpu, minutes, dt, progress):
+        self.order, self.procs, self.counts = order, procs, counts
+        self.slice_periods = slice_periods
+        self.loop_cpu, self.minutes, self.dt, self.progress = loop_cpu, minutes, dt, progress
+        self.last, self.current, self.steal_at = -1, None, steal_ticks(loop_cpu)
+        self.next_report = time.monotonic() + 60
+
+    def _on_step(self, k: int, cur) -> bool:
+        condition = self.order[(k // self.slice_periods) % len(self.order)]
+        if condition != self.current:  # a slice starts: the other CPU's load changes now
+            if self.current is not None:
+                now = steal_ticks(self.loop_cpu)
+                self.counts[self.current]["steal"] += now - self.steal_at
+                self.steal_at = now
+                if self.current in self.procs:
+                    self.procs[self.current].send_signal(signal.SIGSTOP)
+            if condition in self.procs:
+                self.procs[condition].send_signal(signal.SIGCONT)
+            self.counts[condition]["slices"] += 1
+            self.current = condition
+        if k != self.last:
+            gap = k - self.last - 1 if self.last >= 0 else 0
+            c = self.counts[condition]
+            c["periods"] += 1 + gap
+            c["misses"] += gap + (1 if k > 0 and cur.flags[0] & MEAS_HELD else 0)
+            self.last = k
+        if self.progress and k % 1000 == 0 and time.monotonic() > self.next_report:
+            self.next_report += 60
+            done = ", ".join(f"{n} {v['misses']}/{v['periods']}" for n, v in self.counts.items())
+            minutes = f"{k * self.dt / 60:.0f} of {self.minutes:g} min"
+            print(f"coupling: {minutes}; misses {done}", file=sys.stderr, flush=True)
+        return True
+
+
 def run(minutes: float, slice_s: float, loads: list[str], loop_cpu: int, load_cpu: int, server_priority: int,
         client_priority: int, progress: bool = True) -> tuple[dict[str, dict], dict, list[str]]:  # fmt: skip
     """``({condition: {slices, periods, misses, steal}}, the arm side's stats, notes)``."""
     from baselines import make_controller
-    from dahl_gym.arm import MEAS_HELD
     from dahl_gym.hardware import UdpArm
     from dahl_gym.hardware.launch import ServerProcess
-    from dahl_gym.runner import reference_tables
+    from dahl_gym.runner import run_trial
 
     notes: list[str] = []
     dt = 1e-3
@@ -149,50 +187,13 @@ def run(minutes: float, slice_s: float, loads: list[str], loop_cpu: int, load_cp
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(client_priority))
         except (AttributeError, OSError) as exc:
             notes.append(f"SCHED_FIFO refused for the client ({exc}): it runs at normal priority")
-        controller = make_controller("pd-dahl")
-        w_d, wdot_d = reference_tables("paper", steps, 1, dt)
-        out = np.zeros((1, 2))
-        controller.reset(1)  # one warm-up step: compiled code loads now, not at the first deadline
-        controller._step(w_d[0], wdot_d[0], np.zeros((1, 2)), np.zeros((1, 2)), out)
-        controller.reset(1)
+        slices = _Slices(order, procs, counts, slice_periods, loop_cpu, minutes, dt, progress)
         server_args = ["--cpu", str(loop_cpu), "--rt-priority", str(server_priority), "--watchdog", "1000"]
         with ServerProcess(server_args) as server, UdpArm(server.uri, timeout=10) as arm:
-            arm.reset(seed=0, periods=steps)
-            cur = arm.current
-            last, current, steal_at, next_report = -1, None, steal_ticks(loop_cpu), time.monotonic() + 60
-            while True:
-                k = int(cur.sample[0])
-                if k > steps:
-                    break
-                condition = order[(k // slice_periods) % len(order)]
-                if condition != current:  # a slice starts: the other CPU's load changes now
-                    if current is not None:
-                        now = steal_ticks(loop_cpu)
-                        counts[current]["steal"] += now - steal_at
-                        steal_at = now
-                        if current in procs:
-                            procs[current].send_signal(signal.SIGSTOP)
-                    if condition in procs:
-                        procs[condition].send_signal(signal.SIGCONT)
-                    counts[condition]["slices"] += 1
-                    current = condition
-                if k != last:
-                    gap = k - last - 1 if last >= 0 else 0
-                    c = counts[condition]
-                    c["periods"] += 1 + gap
-                    c["misses"] += gap + (1 if k > 0 and cur.flags[0] & MEAS_HELD else 0)
-                    last = k
-                if k == steps:
-                    break
-                controller._step(w_d[k], wdot_d[k], cur.q, cur.qdot, out)
-                arm.apply(out)
-                cur = arm.current
-                if progress and k % 1000 == 0 and time.monotonic() > next_report:
-                    next_report += 60
-                    done = ", ".join(f"{n} {v['misses']}/{v['periods']}" for n, v in counts.items())
-                    print(f"coupling: {k * dt / 60:.0f} of {minutes:g} min; misses {done}", file=sys.stderr, flush=True)
-            counts[current]["steal"] += steal_ticks(loop_cpu) - steal_at
-            stats = arm.disarm()
+            controller = make_controller("pd-dahl")
+            trial = run_trial(controller, arm, duration=steps * dt, seed=0, callback=slices)
+            stats = trial.stats
+        counts[slices.current]["steal"] += steal_ticks(loop_cpu) - slices.steal_at
     finally:
         for proc in procs.values():
             proc.send_signal(signal.SIGCONT)

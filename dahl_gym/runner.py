@@ -1,11 +1,13 @@
 """The one closed-loop runner: a controller on an arm, following a reference.
 
-:func:`run_trial` is the loop a real rig runs at 1 kHz, and the only one in the project:
-``dahl-gym reproduce``, ``dahl-gym run``, ``dahl-gym evaluate``, the benchmarks and the
-identification experiments all call it. At each sample t_k = k h the controller gets the
-reference sample and the *measured* q, qdot (:attr:`dahl_gym.arm.Arm.current`), returns a
-torque, and the arm applies it (saturation, DAC, delay on a simulated rig; the link and
-the arm side's safety on hardware) and holds it over [t_k, t_k+1).
+:func:`run_loop` is the loop a real rig runs at 1 kHz, and the only one in the project:
+:func:`run_trial` (``dahl-gym reproduce``, ``run``, ``evaluate``, the identification
+experiments), homing, fine-tuning's episodes and the benchmarks run on it, each as a
+:class:`LoopCallback` (SB3's ``on_step`` shape: return False to stop). At each sample
+t_k = k h the controller gets the reference sample and the *measured* q, qdot
+(:attr:`dahl_gym.arm.Arm.current`), returns a torque, and the arm applies it
+(saturation, DAC, delay on a simulated rig; the link and the arm side's safety on
+hardware) and holds it over [t_k, t_k+1).
 
 L2_T and the peak errors are computed on the *true* velocity error ``w_d - qdot`` when
 the arm knows its truth (the simulated rig, the emulator), else on the measured one
@@ -19,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .arm import MEAS_HELD, Arm, open_arm
+from .arm import MEAS_HELD, Arm, Measurement, open_arm
 from .metrics import l2t, peak_error_deg_s
 from .params import EPISODE_DURATION, SAMPLE_PERIOD
 from .plant import DEFAULT_SUBSTEPS
@@ -121,6 +123,103 @@ def reference_tables(reference, steps: int, num_envs: int, dt: float) -> tuple[n
     return tables[0], tables[1]
 
 
+class LoopCallback:
+    """A hook of the one closed loop (:func:`run_loop`), shaped like SB3's ``BaseCallback``.
+
+    The loop calls :meth:`on_step` at every sample with its measurement, before the sample
+    is commanded (False: the loop ends there), and :meth:`on_command` once the controller
+    has written the sample's torque, before the arm applies it (False: the loop ends and
+    the torque is not applied). Subclasses fill in :meth:`_on_step` and :meth:`_on_command`
+    (default: go on). ``n_calls`` counts the samples seen. Homing, fine-tuning's episodes,
+    the benchmarks and :func:`run_trial`'s own record are callbacks on the one loop.
+    """
+
+    n_calls: int = 0
+
+    def on_step(self, k: int, measurement: Measurement) -> bool:
+        """Sample ``k`` (since the loop started) is measured: ``measurement`` is the arm's live
+        :attr:`~dahl_gym.arm.Arm.current` (read it now). False: the loop ends uncommanded."""
+        self.n_calls += 1
+        return self._on_step(k, measurement)
+
+    def _on_step(self, k: int, measurement: Measurement) -> bool:
+        return True
+
+    def on_command(self, k: int, torque: np.ndarray) -> bool:
+        """The controller's torque for sample ``k``, (n, 2) Nm (the loop's own buffer, read it
+        now). False ends the loop without applying it."""
+        return self._on_command(k, torque)
+
+    def _on_command(self, k: int, torque: np.ndarray) -> bool:
+        return True
+
+
+def run_loop(controller, arm: Arm, w_d: np.ndarray, wdot_d: np.ndarray, callback: LoopCallback,
+             steps: int, out: np.ndarray | None = None) -> int:  # fmt: skip
+    """The one closed loop: ``controller`` on ``arm`` from the arm's current sample, no checks.
+
+    Per sample k = 0, 1, ... (counted from the arm's sample at the call; a real-time arm may
+    skip some): the controller is told of a period the arm held (``MEAS_HELD``);
+    ``callback.on_step(k, arm.current)`` (False: stop); stop at ``k >= steps``; the
+    controller writes the torque of ``w_d[k], wdot_d[k]`` and the measured q, qdot into
+    ``out``; ``callback.on_command(k, out)`` (False: stop, not applied); the arm applies it.
+
+    controller: a reset :class:`baselines.Controller`. arm: an :class:`~dahl_gym.arm.Arm`
+    at the start of the loop (after ``reset``). w_d, wdot_d: C-contiguous (> steps, n, 2)
+    float64 tables, rad/s and rad/s^2 (any row read as (n, 2)). out: (n, 2) float64, the
+    torque buffer (default: a new one). Returns the last k seen.
+    """
+    out = np.empty((arm.num_envs, 2)) if out is None else out
+    step = getattr(controller, "_step", None)
+    if step is None:  # a controller without the unchecked path
+        def step(w, wdot, qm, qdm, out):  # noqa: E306
+            out[...] = controller.step(w, wdot, qm, qdm)
+    control = getattr(controller, "control", None)  # a residual observer hears of held periods
+    held_period = getattr(control, "held_period", None)
+    apply = arm._apply
+    on_step, on_command = callback.on_step, callback.on_command
+    cur = arm.current
+    start = int(cur.sample[0])
+    while True:
+        k = int(cur.sample[0]) - start
+        if held_period is not None and k > 0 and cur.flags[0] & MEAS_HELD:  # a real-time miss
+            held_period(cur.applied_torque)
+        if not on_step(k, cur) or k >= steps:
+            return k
+        step(w_d[k], wdot_d[k], cur.q, cur.qdot, out)
+        if not on_command(k, out):
+            return k
+        apply(out)
+        cur = arm.current
+
+
+class _Record(LoopCallback):
+    """:func:`run_trial`'s record of samples 0..steps (then the caller's ``callback``)."""
+
+    def __init__(self, steps: int, n: int, truth: bool, bristle, callback: LoopCallback | None):
+        self.steps, self.truth, self.bristle, self.callback = steps, truth, bristle, callback
+        nan = lambda rows: np.full((rows, n, 2), np.nan)  # noqa: E731
+        self.q, self.qdot, self.z, self.q_meas, self.qdot_meas = (nan(steps + 1) for _ in range(5))
+        self.torque, self.command = nan(steps), nan(steps)
+        self.seen = np.zeros(steps + 1, dtype=bool)
+
+    def _on_step(self, k: int, cur: Measurement) -> bool:
+        if k > self.steps:
+            return False
+        self.seen[k] = True
+        self.q_meas[k], self.qdot_meas[k] = cur.q, cur.qdot
+        self.q[k], self.qdot[k] = (cur.true_q, cur.true_qdot) if self.truth else (cur.q, cur.qdot)
+        if self.bristle is not None:
+            self.z[k] = self.bristle
+        if k > 0:
+            self.torque[k - 1] = cur.applied_torque
+        return self.callback is None or self.callback.on_step(k, cur)
+
+    def _on_command(self, k: int, torque: np.ndarray) -> bool:
+        self.command[k] = torque
+        return self.callback is None or self.callback.on_command(k, torque)
+
+
 def run_trial(
     controller,
     arm: "Arm | object" = "paper",
@@ -132,6 +231,7 @@ def run_trial(
     reference="paper",
     dt: float = SAMPLE_PERIOD,
     substeps: int = DEFAULT_SUBSTEPS,
+    callback: LoopCallback | None = None,
 ) -> Trial:
     """Run ``controller`` on ``arm`` for ``duration`` s from rest at ``q0`` (default 0).
 
@@ -147,6 +247,8 @@ def run_trial(
     seed: the rig's randomized draws and noise (int, Generator, or one per row; default
         0, so a run is reproducible and every controller gets the same draws).
     reference: ``"paper"`` (default) or a pair of arrays (see :func:`reference_tables`).
+    callback: a :class:`LoopCallback` called at samples 0..steps after the trial's record
+        (False ends the trial early; the samples not reached are filled as missing ones).
     """
     if not isinstance(arm, Arm):
         arm = open_arm(arm, num_envs=num_envs, dt=dt, substeps=substeps)
@@ -155,56 +257,36 @@ def run_trial(
     if steps < 1 or abs(steps * dt - duration) > 1e-9:
         raise ValueError(f"duration {duration} s must be a positive multiple of the period {dt} s")
     w_d, wdot_d = reference_tables(reference, steps, n, dt)
-    q, qdot, z, q_meas, qdot_meas = (np.full((steps + 1, n, 2), np.nan) for _ in range(5))
-    torque, command = np.full((steps, n, 2), np.nan), np.full((steps, n, 2), np.nan)
-    seen = np.zeros(steps + 1, dtype=bool)
-    step = getattr(controller, "_step", None)
-    if step is None:  # a controller without the unchecked path
-        def step(w, wdot, qm, qdm, out):  # noqa: E306
-            out[...] = controller.step(w, wdot, qm, qdm)
     set_reference = getattr(controller, "set_reference", None)  # a controller that previews the reference
     if set_reference is not None:
         set_reference(w_d, wdot_d)
+    step = getattr(controller, "_step", None)
     controller.reset(n)  # one warm-up step first: compiled code loads now, not at the first deadline
-    step(w_d[0], wdot_d[0], np.zeros((n, 2)), np.zeros((n, 2)), np.empty((n, 2)))
+    if step is not None:
+        step(w_d[0], wdot_d[0], np.zeros((n, 2)), np.zeros((n, 2)), np.empty((n, 2)))
+    else:
+        controller.step(w_d[0], wdot_d[0], np.zeros((n, 2)), np.zeros((n, 2)))
     controller.reset(n)
     arm.reset(q0=q0, seed=seed, periods=steps)
     bristle = getattr(getattr(arm, "plant", None), "z", None)  # a simulated rig's truth
-    control = getattr(controller, "control", None)  # a residual controller's observer is told of held periods
-    held_period = getattr(control, "held_period", None)
     stats: dict = {}
     try:
-        cur = arm.current
-        truth = cur.true_qdot is not None
-        while True:
-            k = int(cur.sample[0])
-            if k > steps:
-                break
-            seen[k] = True
-            q_meas[k], qdot_meas[k] = cur.q, cur.qdot
-            q[k], qdot[k] = (cur.true_q, cur.true_qdot) if truth else (cur.q, cur.qdot)
-            if bristle is not None:
-                z[k] = bristle
-            if k > 0:
-                torque[k - 1] = cur.applied_torque
-                if held_period is not None and cur.flags[0] & MEAS_HELD:  # a real-time miss (never on a simulated rig)
-                    held_period(cur.applied_torque)
-            if k == steps:
-                break
-            step(w_d[k], wdot_d[k], q_meas[k], qdot_meas[k], command[k])
-            arm.apply(command[k])
-            cur = arm.current
+        record = _Record(steps, n, arm.current.true_qdot is not None, bristle, callback)
+        run_loop(controller, arm, w_d, wdot_d, record, steps)
     finally:
         disarm = getattr(arm, "disarm", None)  # a real-time arm side: end the episode now
         stats = disarm() if disarm is not None else arm.episode_stats()
-    missing = int((~seen).sum())
+    q, qdot, q_meas, qdot_meas = record.q, record.qdot, record.q_meas, record.qdot_meas
+    torque, command = record.torque, record.command
+    missing = int((~record.seen).sum())
     if missing:  # real time only: fill the samples that never arrived with the one before
         for history in (q, qdot, q_meas, qdot_meas, torque, command):
             _forward_fill(history)
     return Trial(
-        t=np.arange(steps + 1) * dt, w_d=w_d, q=q, qdot=qdot, z=z, torque=torque, commanded_torque=command,
-        q_measured=q_meas, qdot_measured=qdot_meas, scored_on="truth" if truth else "measured", missing=missing, stats=stats,
-    )  # fmt: skip
+        t=np.arange(steps + 1) * dt, w_d=w_d, q=q, qdot=qdot, z=record.z, torque=torque,
+        commanded_torque=command, q_measured=q_meas, qdot_measured=qdot_meas,
+        scored_on="truth" if record.truth else "measured", missing=missing, stats=stats,
+    )
 
 
 def _forward_fill(history: np.ndarray) -> None:

@@ -39,8 +39,9 @@ import numpy as np
 from baselines import make_controller
 from dahl_gym.arm import MEAS_HELD, ArmFault, open_arm
 from dahl_gym.envs.references import draw_reference, paper_reference
-from dahl_gym.hardware.homing import Homing, HomingLimits
+from dahl_gym.hardware.homing import TABLE_ROWS, Homing, HomingLimits
 from dahl_gym.metrics import l2t
+from dahl_gym.runner import LoopCallback, run_loop
 
 from . import shared as S
 from ..controller import ResidualController
@@ -166,6 +167,7 @@ class Actor:
         self.next_eval = 0
         self._seen_version = -1
         self.sync = False
+        self._homing = _ActorHoming(self)
 
     # --- bookkeeping ---------------------------------------------------------------------
     def _book(self, cur) -> int:
@@ -242,7 +244,7 @@ class Actor:
 
     # --- one episode ---------------------------------------------------------------------
     def episode(self, arm, evaluation: bool) -> None:
-        ctrl, pol, col, row = self.controller, self.policy, self.cols, self.row
+        ctrl, pol = self.controller, self.policy
         if evaluation:
             w_tab, wdot_tab = self.validation if self.eval_reference == "validation" else self.paper
             if not self.sync:
@@ -253,92 +255,26 @@ class Actor:
         ctrl.set_reference(w_tab)
         ctrl.reset(1)
         pol.explore = not evaluation
-        steps, period, out = self.steps, self.period, self.out
-        errors = np.zeros((steps + 1, 2))
-        cur = arm.current
-        truth = cur.true_qdot is not None
-        start = int(cur.sample[0])
-        is_open, sq, n_sq = False, 0.0, 0
-        previous = np.zeros(2)  # the previous step's clipped action (the residual starts at zero)
-        cut = False
-        misses = 0
-        control = ctrl.control
-        velocity_envelope, torque_envelope = self.velocity_envelope, self.torque_envelope
-        k = 0
-        while True:
-            s = int(cur.sample[0])
-            misses += self._book(cur)
-            k = min(s - start, steps)
-            vel = cur.true_qdot if truth else cur.qdot
-            e0 = w_tab[k, 0, 0] - vel[0, 0]
-            e1 = w_tab[k, 0, 1] - vel[0, 1]
-            errors[k, 0], errors[k, 1] = e0, e1
-            if k > 0:
-                sq += e0 * e0 + e1 * e1
-                n_sq += 1
-            if k > 0 and cur.flags[0] & MEAS_HELD:
-                control.held_period(cur.applied_torque)
-            if control.count[0] % period == 0:  # an action is due: take new weights first
-                if not evaluation:  # an evaluation keeps the weights it started with
-                    if self.sync:
-                        self._barrier()
-                    else:
-                        self._load_weights()
-            calls = pol.calls
-            ctrl._step(w_tab[k], wdot_tab[k], cur.q, cur.qdot, out)
-            if k >= steps and pol.calls == calls:  # the final observation, for the last transition
-                ctrl._action(w_tab[k], wdot_tab[k], cur.q, cur.qdot)
-            acted = pol.calls != calls
-            if acted and is_open and not evaluation:
-                row[col["reward"]] = -sq / max(n_sq, 1) - self._action_cost(row[col["action"]], previous)
-                row[col["next_obs"]] = pol.obs[0]
-                self._write_transition(False, False, s)
-                is_open = False
-            if k >= steps or self._stopping():
-                break
-            if acted:
-                if k > 0:  # the action of the step that just ended (the episode's first: zero)
-                    np.clip(row[col["action"]], -1.0, 1.0, out=previous)
-                row[col["obs"]] = pol.obs[0]
-                row[col["action"]] = pol.action[0]
-                is_open, sq, n_sq = True, 0.0, 0
-            if not evaluation:
-                meas_e = np.abs(w_tab[k, 0] - cur.qdot[0])
-                if meas_e.max() > velocity_envelope or np.any(np.abs(out[0]) > torque_envelope):
-                    cut = True
-                    if is_open:
-                        remaining = max(self.horizon - (k // period), 0)
-                        row[col["reward"]] = (-sq / max(n_sq, 1) - self._action_cost(row[col["action"]], previous)
-                                              - remaining * velocity_envelope**2)  # fmt: skip
-                        row[col["next_obs"]] = pol.obs[0]
-                        self._write_transition(True, True, s)
-                    self.control[S.C_CUTS] += 1
-                    break
-            arm.apply(out)
-            cur = arm.current
-        end = int(arm.current.sample[0])
-        value = float(l2t(errors[: k + 1], dt=self.dt)) if k > 0 else math.nan
-        if evaluation and k >= steps and value < self.best_l2t:  # a whole evaluation, the best so far: keep its weights
+        start = int(arm.current.sample[0])
+        episode = _Episode(self, w_tab, wdot_tab, evaluation, arm.current.true_qdot is not None)
+        run_loop(ctrl, arm, w_tab, wdot_tab, episode, self.steps, self.out)
+        end, k = int(arm.current.sample[0]), episode.k
+        value = float(l2t(episode.errors[: k + 1], dt=self.dt)) if k > 0 else math.nan
+        # a whole evaluation, the best so far: keep its weights
+        if evaluation and k >= self.steps and value < self.best_l2t:
             self.best_l2t = value
             np.copyto(self.shared.best, pol.flat)
             self.control[S.C_BEST_EPISODE] = self.episode_index + 1
         homing = 0 if self._stopping() else self.home(arm)
-        self._write_episode(S.EPISODE_EVAL if evaluation else S.EPISODE_TRAIN, start, end, value, cut, homing, misses)
+        kind = S.EPISODE_EVAL if evaluation else S.EPISODE_TRAIN
+        self._write_episode(kind, start, end, value, episode.cut, homing, episode.misses)
 
     def home(self, arm) -> int:
         """Bring the arm back to the start pose and wait until it is at rest; samples taken."""
-        homing, ctrl, out = self.homing, self.homing_controller, self.out
-        cur = arm.current
+        homing, ctrl = self.homing, self.homing_controller
         ctrl.reset(1)
-        homing.start(cur.q[0], self.start_pose)
-        while not self._stopping():
-            self._book(cur)
-            w_d, wdot_d = homing.reference(cur.q, cur.qdot)
-            if homing.done:
-                break
-            ctrl._step(w_d, wdot_d, cur.q, cur.qdot, out)
-            arm.apply(out)
-            cur = arm.current
+        homing.start(arm.current.q[0], self.start_pose)
+        run_loop(ctrl, arm, *homing.tables, self._homing, TABLE_ROWS - 1, self.out)
         self.control[S.C_HOMING_SAMPLES] += homing.samples
         if homing.done and not homing.settled:
             self.control[S.C_UNSETTLED] += 1
@@ -432,6 +368,113 @@ class Actor:
         report["arm_stats"] = stats
         report["arm_samples"] = int(c[S.C_ARM_SAMPLE])
         return report
+
+
+class _Episode(LoopCallback):
+    """One episode of the :class:`Actor` on the one loop (:func:`dahl_gym.runner.run_loop`).
+
+    Per sample (:meth:`_on_step`): book the misses, record the true velocity error, take
+    new weights when an action is due; the final sample's observation closes the last
+    transition. Per command (:meth:`_on_command`): close the transition an action ends and
+    open the next; stop when told; cut a training episode at the safety envelope (the
+    torque is not applied). Plain floats and the actor's own arrays: nothing allocated per
+    sample beyond what numpy's scalars cost.
+    """
+
+    def __init__(self, actor: Actor, w_tab, wdot_tab, evaluation: bool, truth: bool) -> None:
+        self.actor, self.controller, self.policy = actor, actor.controller, actor.policy
+        self.control = actor.controller.control
+        self.row, self.cols = actor.row, actor.cols
+        self.w_tab, self.wdot_tab, self.evaluation, self.truth = w_tab, wdot_tab, evaluation, truth
+        self.steps, self.period = actor.steps, actor.period
+        self.errors = np.zeros((actor.steps + 1, 2))
+        self.is_open, self.sq, self.n_sq = False, 0.0, 0
+        self.previous = np.zeros(2)  # the previous step's clipped action (the residual starts at 0)
+        self.cut = False
+        self.misses = 0
+        self.k = self.s = self.calls = 0
+        self.cur = None
+
+    def _on_step(self, k: int, cur) -> bool:
+        actor, w_tab = self.actor, self.w_tab
+        self.cur = cur
+        self.s = int(cur.sample[0])
+        self.misses += actor._book(cur)
+        k = self.k = min(k, self.steps)
+        vel = cur.true_qdot if self.truth else cur.qdot
+        e0 = w_tab[k, 0, 0] - vel[0, 0]
+        e1 = w_tab[k, 0, 1] - vel[0, 1]
+        self.errors[k, 0], self.errors[k, 1] = e0, e1
+        if k > 0:
+            self.sq += e0 * e0 + e1 * e1
+            self.n_sq += 1
+        if self.control.count[0] % self.period == 0:  # an action is due: take new weights first
+            if not self.evaluation:  # an evaluation keeps the weights it started with
+                if actor.sync:
+                    actor._barrier()
+                else:
+                    actor._load_weights()
+        self.calls = self.policy.calls
+        if k < self.steps:
+            return True
+        # the final sample (the loop commands no more): its observation, for the last transition
+        self.controller._step(w_tab[k], self.wdot_tab[k], cur.q, cur.qdot, actor.out)
+        if self.policy.calls == self.calls:
+            self.controller._action(w_tab[k], self.wdot_tab[k], cur.q, cur.qdot)
+        self._close_transition()
+        return False
+
+    def _close_transition(self) -> bool:
+        """Close the open transition if the policy acted at this sample; whether it acted."""
+        pol, row, col = self.policy, self.row, self.cols
+        acted = pol.calls != self.calls
+        if acted and self.is_open and not self.evaluation:
+            cost = self.actor._action_cost(row[col["action"]], self.previous)
+            row[col["reward"]] = -self.sq / max(self.n_sq, 1) - cost
+            row[col["next_obs"]] = pol.obs[0]
+            self.actor._write_transition(False, False, self.s)
+            self.is_open = False
+        return acted
+
+    def _on_command(self, k: int, out: np.ndarray) -> bool:
+        actor, pol, row, col = self.actor, self.policy, self.row, self.cols
+        acted = self._close_transition()
+        if actor._stopping():
+            return False
+        if acted:
+            if k > 0:  # the action of the step that just ended (the episode's first: zero)
+                np.clip(row[col["action"]], -1.0, 1.0, out=self.previous)
+            row[col["obs"]] = pol.obs[0]
+            row[col["action"]] = pol.action[0]
+            self.is_open, self.sq, self.n_sq = True, 0.0, 0
+        if not self.evaluation:
+            velocity_envelope = actor.velocity_envelope
+            meas_e = np.abs(self.w_tab[k, 0] - self.cur.qdot[0])
+            if meas_e.max() > velocity_envelope or np.any(np.abs(out[0]) > actor.torque_envelope):
+                self.cut = True
+                if self.is_open:
+                    remaining = max(actor.horizon - (k // self.period), 0)
+                    cost = actor._action_cost(row[col["action"]], self.previous)
+                    row[col["reward"]] = (-self.sq / max(self.n_sq, 1) - cost
+                                          - remaining * velocity_envelope**2)  # fmt: skip
+                    row[col["next_obs"]] = pol.obs[0]
+                    actor._write_transition(True, True, self.s)
+                actor.control[S.C_CUTS] += 1
+                return False
+        return True
+
+
+class _ActorHoming(LoopCallback):
+    """The actor's homing on the one loop: book the misses, stop when told, else :class:`Homing`."""
+
+    def __init__(self, actor: Actor) -> None:
+        self.actor = actor
+
+    def _on_step(self, k: int, cur) -> bool:
+        if self.actor._stopping():
+            return False
+        self.actor._book(cur)
+        return self.actor.homing.on_step(k, cur)
 
 
 def place_process(cpus, rt_priority) -> dict:

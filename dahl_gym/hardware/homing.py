@@ -10,8 +10,9 @@ should whatever the friction. The move's peak velocity and acceleration stay wit
 on the arm side's safety like any episode.
 
 :class:`Homing` is a small system a 1 kHz loop steps (``start``, then one ``reference``
-per sample); :func:`home` runs it on any :class:`~dahl_gym.arm.Arm` (the simulated rig,
-``dahl-gym serve``) with a controller, sample by sample, for tests and scripts::
+per sample), and a callback of the one loop (:func:`dahl_gym.runner.run_loop`: it ends the
+loop when the arm is home); :func:`home` runs it on any :class:`~dahl_gym.arm.Arm` (the
+simulated rig, ``dahl-gym serve``) with a controller, for tests and scripts::
 
     result = home(arm, make_controller("pd-dahl"), target=(0.0, 0.0))
     print(result.samples * arm.dt, "s;", result.q)
@@ -23,6 +24,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from ..arm import Arm, Measurement
+from ..runner import LoopCallback, run_loop
+
+#: Rows of :attr:`Homing.tables` (stride 0: no memory), more samples than any homing takes.
+TABLE_ROWS = 2**40
 
 
 class HomingError(RuntimeError):
@@ -96,7 +103,7 @@ def minimum_jerk(q_start, q_end, duration: float, dt: float) -> tuple[np.ndarray
     return np.asarray(q_start, dtype=np.float64).reshape(1, 2) + d * p, d * dp, d * ddp
 
 
-class Homing:
+class Homing(LoopCallback):
     """The homing reference, one sample at a time.
 
     ``start(q, target)`` plans the move from the measured ``q`` (2,) rad; then per 1 ms
@@ -108,12 +115,19 @@ class Homing:
     the limit-cycle rule or the settle timeout ended it within the position tolerance;
     ``holding`` says which). :class:`HomingError` after the settle timeout outside the
     position tolerance.
+
+    As a :class:`~dahl_gym.runner.LoopCallback` it takes each sample's ``reference`` and
+    ends the loop once ``done``; the loop reads the reference from :attr:`tables`.
     """
 
     def __init__(self, limits: HomingLimits = HomingLimits(), dt: float = 1e-3) -> None:
         self.limits = limits
         self.dt = float(dt)
         self.w_d, self.wdot_d = np.zeros((1, 2)), np.zeros((1, 2))
+        # every row is w_d (wdot_d) itself (stride 0): row k is this sample's reference, whichever
+        # k a real-time arm reaches
+        self.tables = tuple(np.lib.stride_tricks.as_strided(a, (TABLE_ROWS, 1, 2), (0, *a.strides))
+                            for a in (self.w_d, self.wdot_d))  # fmt: skip
         self.target = np.zeros(2)
         self.done = True
         self.settled = True
@@ -183,6 +197,10 @@ class Homing:
             self.samples = k + 1
         return self.w_d, self.wdot_d
 
+    def _on_step(self, k: int, measurement: Measurement) -> bool:
+        self.reference(measurement.q, measurement.qdot)
+        return not self.done
+
 
 @dataclass(frozen=True)
 class HomingResult:
@@ -198,7 +216,25 @@ class HomingResult:
     settled: bool = True
 
 
-def home(arm, controller, target=(0.0, 0.0), limits: HomingLimits = HomingLimits()) -> HomingResult:
+class _Peaks(LoopCallback):
+    """:func:`home`'s record: the peak |commanded torque| and |measured qdot| of a homing."""
+
+    def __init__(self, homing: Homing) -> None:
+        self.homing = homing
+        self.torque, self.velocity = np.zeros(2), np.zeros(2)
+
+    def _on_step(self, k: int, measurement: Measurement) -> bool:
+        if self.n_calls > 1:  # a measurement after a command
+            np.maximum(self.velocity, np.abs(measurement.qdot[0]), out=self.velocity)
+        return self.homing._on_step(k, measurement)
+
+    def _on_command(self, k: int, torque: np.ndarray) -> bool:
+        np.maximum(self.torque, np.abs(torque[0]), out=self.torque)
+        return True
+
+
+def home(arm: Arm, controller, target=(0.0, 0.0), limits: HomingLimits = HomingLimits()
+         ) -> HomingResult:  # fmt: skip
     """Move an armed one-row ``arm`` (after its ``reset``) to ``target`` under
     ``controller`` (a :class:`baselines.Controller`, reset here) and wait until at rest.
     On a real-time arm, step the controller once before arming (as ``run_trial`` does):
@@ -207,17 +243,9 @@ def home(arm, controller, target=(0.0, 0.0), limits: HomingLimits = HomingLimits
         raise ValueError(f"home() moves one arm, this one has {arm.num_envs} rows")
     homing = Homing(limits, arm.dt)
     controller.reset(1)
+    homing.start(arm.current.q[0], target)
+    peaks = _Peaks(homing)
+    run_loop(controller, arm, *homing.tables, peaks, TABLE_ROWS - 1)
     cur = arm.current
-    homing.start(cur.q[0], target)
-    out = np.zeros((1, 2))
-    peak_torque, peak_velocity = np.zeros(2), np.zeros(2)
-    while not homing.done:
-        w_d, wdot_d = homing.reference(cur.q, cur.qdot)
-        if homing.done:
-            break
-        controller._step(w_d, wdot_d, cur.q, cur.qdot, out)
-        np.maximum(peak_torque, np.abs(out[0]), out=peak_torque)
-        arm.apply(out)
-        cur = arm.current
-        np.maximum(peak_velocity, np.abs(cur.qdot[0]), out=peak_velocity)
-    return HomingResult(homing.samples, cur.q[0].copy(), cur.qdot[0].copy(), peak_torque, peak_velocity, homing.settled)
+    q, qdot = cur.q[0].copy(), cur.qdot[0].copy()
+    return HomingResult(homing.samples, q, qdot, peaks.torque, peaks.velocity, homing.settled)

@@ -1,0 +1,55 @@
+"""The one closed loop (:func:`dahl_gym.runner.run_loop`) and its per-sample hook."""
+
+import numpy as np
+
+from baselines import make_controller
+from dahl_gym.hardware.homing import Homing
+from dahl_gym.rig import Rig
+from dahl_gym.runner import LoopCallback, run_loop, run_trial
+
+
+class Stop(LoopCallback):
+    """Records what the loop shows it; stops at sample ``at`` (before or after its command)."""
+
+    def __init__(self, at: int, before_command: bool) -> None:
+        self.at, self.before_command = at, before_command
+        self.seen, self.commands = [], []
+
+    def _on_step(self, k, measurement):
+        self.seen.append((k, int(measurement.sample[0])))
+        return not (self.before_command and k == self.at)
+
+    def _on_command(self, k, torque):
+        self.commands.append(torque.copy())
+        return self.before_command or k != self.at
+
+
+def test_the_loop_shows_every_sample_to_the_callback_and_stops_where_it_says():
+    full = run_trial(make_controller("pd-dahl"), "lab", duration=0.02)
+    for before in (True, False):
+        rig = Rig("lab", rng=0)
+        callback = Stop(7, before)
+        trial = run_trial(make_controller("pd-dahl"), rig, duration=0.02, callback=callback)
+        assert callback.seen == [(k, k) for k in range(8)] and callback.n_calls == 8
+        assert len(callback.commands) == (7 if before else 8)
+        np.testing.assert_array_equal(np.array(callback.commands)[:, 0], full.commanded_torque[: len(callback.commands), 0])
+        assert int(rig.current.sample[0]) == 7  # a command the callback refused is never applied
+        np.testing.assert_array_equal(trial.qdot[:8], full.qdot[:8])
+
+
+def test_a_trial_runs_its_whole_length_with_a_callback_that_goes_on():
+    callback = LoopCallback()
+    trial = run_trial(make_controller("id-dahl"), "randomized", duration=0.05, num_envs=2, seed=4, callback=callback)
+    assert callback.n_calls == 51 and trial.missing == 0
+    np.testing.assert_array_equal(trial.l2t(), run_trial(make_controller("id-dahl"), "randomized", duration=0.05, num_envs=2, seed=4).l2t())
+
+
+def test_homing_is_a_callback_of_the_loop_that_ends_it_at_rest():
+    rig = Rig("paper", rng=0)
+    rig.reset(q0=(0.3, -0.2))
+    homing = Homing()
+    controller = make_controller("pd-dahl")
+    homing.start(rig.current.q[0], (0.0, 0.0))
+    last = run_loop(controller, rig, *homing.tables, homing, 10**6)
+    assert homing.done and homing.settled and last == homing.samples == int(rig.current.sample[0])
+    assert np.all(np.abs(rig.current.q[0]) <= homing.limits.position_tolerance)
