@@ -9,12 +9,13 @@ sees the plant's bristle state.
 from __future__ import annotations
 
 import math
-from abc import ABC, abstractmethod
+from abc import abstractmethod
 from typing import ClassVar
 
 import numpy as np
 from numba import njit
 
+from dahl_gym.controller import AbstractController
 from dahl_gym.dynamics import _coriolis_times, _gravity, _inertia, as_batch
 from dahl_gym.params import SAMPLE_PERIOD, ArmParams, DahlParams
 
@@ -41,8 +42,9 @@ def _gain(name: str, value, *, positive: bool = False) -> np.ndarray:
     return arr
 
 
-class Controller(ABC):
-    """Base class of the four baselines (and of anything that acts like one).
+class Controller(AbstractController):
+    """Base class of the four baselines (and of anything that acts like one): an
+    :class:`~dahl_gym.controller.AbstractController` with a model.
 
     Args:
         arm: the controller's rigid-body model (the paper's by default).
@@ -95,6 +97,12 @@ class Controller(ABC):
         torque = np.empty((self.num_envs, 2))
         self._step(*args, torque)
         return torque
+
+    def step_into(self, w_d: np.ndarray, wdot_d: np.ndarray, q: np.ndarray, qdot: np.ndarray,
+                  out: np.ndarray) -> None:  # fmt: skip
+        """The loops' fast path (see :meth:`dahl_gym.controller.AbstractController.step_into`):
+        :meth:`_step` on inputs the caller guarantees, nothing checked or allocated."""
+        self._step(w_d, wdot_d, q, qdot, out)
 
     @abstractmethod
     def _step(self, w_d: np.ndarray, wdot_d: np.ndarray, q: np.ndarray, qdot: np.ndarray, out: np.ndarray) -> None:

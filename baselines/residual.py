@@ -76,6 +76,15 @@ class ResidualBaseline(Controller):
         super().reset(num_envs, mask)
         self.control.reset(self.num_envs if num_envs is not None else None, mask)
 
+    def held_period(self, applied_torque: np.ndarray) -> None:
+        """The observer takes the torque the arm held (:meth:`ResidualControl.held_period`)."""
+        self.control.held_period(applied_torque)
+
+    def action(self, w_d, wdot_d, q, qdot) -> np.ndarray:
+        """The residual's action (n, 2) of this sample, units of the bound (:meth:`_action`;
+        after this sample's step: fine-tuning's final observation)."""
+        return self._action(w_d, wdot_d, q, qdot)
+
     def _step(self, w_d, wdot_d, q, qdot, out) -> None:
         control = self.control
         control.update(w_d, wdot_d, q, qdot)

@@ -56,6 +56,7 @@ class ArmFault(ArmError):
             name = str(int(fault))
         super().__init__(message or f"the arm side latched fault {name}")
         self.fault = fault
+        self.fault_name = name  # the Fault's name (its number if unknown)
 
 
 @dataclass(frozen=True)
@@ -120,13 +121,21 @@ class Arm(ABC):
 
     Attributes: ``num_envs`` (rows), ``dt`` (s), ``name`` (for tables and logs),
     ``knows_truth`` (measurements carry the plant's truth), ``current`` (the latest
-    :class:`Measurement` in the arm's own arrays; see the module docstring).
+    :class:`Measurement` in the arm's own arrays; see the module docstring),
+    ``lockstep`` (the arm side steps only when commanded: a run is reproducible),
+    ``armed`` (an arm side's episode is running, :meth:`disarm` ends it), ``bristle_state``
+    (the plant's Dahl bristle states z (n, 2) rad when the arm knows them, else None).
+    The optional ones default to what a simulated arm has (False, False, None), and
+    :meth:`disarm` and :meth:`close` are no-ops, so callers never probe for them.
     """
 
     num_envs: int = 1
     dt: float = SAMPLE_PERIOD
     name: str = "arm"
     knows_truth: bool = False
+    lockstep: bool = False
+    armed: bool = False
+    bristle_state: np.ndarray | None = None
     current: Measurement
 
     @abstractmethod
@@ -149,7 +158,7 @@ class Arm(ABC):
         """Command ``torque`` (n, 2) Nm for the current period; return the torque applied
         over it (n, 2) Nm (after limits, amplifier, delay). Advances one sample."""
 
-    def _apply(self, torque: np.ndarray) -> np.ndarray:
+    def apply_into(self, torque: np.ndarray) -> np.ndarray:
         """:meth:`apply` for a caller that passes a C-contiguous float64 (n, 2) array and
         reads the result at once (an arm may return its own buffer); the loops' fast path."""
         return self.apply(torque)
@@ -157,6 +166,11 @@ class Arm(ABC):
     def episode_stats(self) -> dict:
         """Timing and packet statistics of the current (or last) episode; {} if none."""
         return {}
+
+    def disarm(self) -> dict:
+        """End the episode now (zero torque on an arm side) and return :meth:`episode_stats`;
+        a simulated arm has nothing to end."""
+        return self.episode_stats()
 
     def close(self) -> None:
         """Stop (zero torque) and release the arm."""

@@ -263,15 +263,15 @@ class ResidualControl:
         if self.observer is not None:
             self.observer._update(q, qdot, self.previous, rows)
         if rows is None or rows.all():
-            self.baseline._step(w_d, wdot_d, q, qdot, self.base)
+            self.baseline.step_into(w_d, wdot_d, q, qdot, self.base)
             return
         ctrl = self.baseline
         full = ctrl.state
         sub = full[rows]
         out = np.empty((sub.shape[0], 2))
-        ctrl.state = sub  # Controller._step advances exactly self.state (its documented contract)
+        ctrl.state = sub  # Controller.step_into advances exactly self.state (its documented contract)
         try:
-            ctrl._step(*(np.ascontiguousarray(a[rows]) for a in (w_d, wdot_d, q, qdot)), out)
+            ctrl.step_into(*(np.ascontiguousarray(a[rows]) for a in (w_d, wdot_d, q, qdot)), out)
         finally:
             ctrl.state = full
         full[rows] = sub

@@ -132,6 +132,11 @@ class Rig(Arm):
         return self._current
 
     @property
+    def bristle_state(self) -> np.ndarray:
+        """The truth plant's bristle states z, (n, 2) rad (its own array)."""
+        return self.plant.z
+
+    @property
     def sample(self) -> np.ndarray:
         """Samples since each row's reset, (n,) int64 (a fresh array)."""
         return self._clock - self._reset_clock
@@ -250,9 +255,9 @@ class Rig(Arm):
         torque = np.ascontiguousarray(torque, dtype=np.float64)
         if torque.shape != (self.num_envs, 2):
             raise ValueError(f"torque must have shape ({self.num_envs}, 2), got {torque.shape}")
-        return self._apply(torque).copy()
+        return self.apply_into(torque).copy()
 
-    def _apply(self, torque: np.ndarray) -> np.ndarray:
+    def apply_into(self, torque: np.ndarray) -> np.ndarray:
         """:meth:`apply` for a caller that guarantees a C-contiguous float64 (n, 2) array.
 
         Returns the rig's own applied-torque buffer (valid until the next call); the

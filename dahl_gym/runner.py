@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .arm import MEAS_HELD, Arm, Measurement, open_arm
+from .controller import AbstractController
 from .metrics import l2t, peak_error_deg_s
 from .params import EPISODE_DURATION, SAMPLE_PERIOD
 from .plant import DEFAULT_SUBSTEPS
@@ -154,7 +155,7 @@ class LoopCallback:
         return True
 
 
-def run_loop(controller, arm: Arm, w_d: np.ndarray, wdot_d: np.ndarray, callback: LoopCallback,
+def run_loop(controller: AbstractController, arm: Arm, w_d: np.ndarray, wdot_d: np.ndarray, callback: LoopCallback,
              steps: int, out: np.ndarray | None = None) -> int:  # fmt: skip
     """The one closed loop: ``controller`` on ``arm`` from the arm's current sample, no checks.
 
@@ -164,25 +165,20 @@ def run_loop(controller, arm: Arm, w_d: np.ndarray, wdot_d: np.ndarray, callback
     controller writes the torque of ``w_d[k], wdot_d[k]`` and the measured q, qdot into
     ``out``; ``callback.on_command(k, out)`` (False: stop, not applied); the arm applies it.
 
-    controller: a reset :class:`baselines.Controller`. arm: an :class:`~dahl_gym.arm.Arm`
+    controller: a reset :class:`~dahl_gym.controller.AbstractController` (a
+    :class:`baselines.Controller`). arm: an :class:`~dahl_gym.arm.Arm`
     at the start of the loop (after ``reset``). w_d, wdot_d: C-contiguous (> steps, n, 2)
     float64 tables, rad/s and rad/s^2 (any row read as (n, 2)). out: (n, 2) float64, the
     torque buffer (default: a new one). Returns the last k seen.
     """
     out = np.empty((arm.num_envs, 2)) if out is None else out
-    step = getattr(controller, "_step", None)
-    if step is None:  # a controller without the unchecked path
-        def step(w, wdot, qm, qdm, out):  # noqa: E306
-            out[...] = controller.step(w, wdot, qm, qdm)
-    control = getattr(controller, "control", None)  # a residual observer hears of held periods
-    held_period = getattr(control, "held_period", None)
-    apply = arm._apply
+    step, held_period, apply = controller.step_into, controller.held_period, arm.apply_into
     on_step, on_command = callback.on_step, callback.on_command
     cur = arm.current
     start = int(cur.sample[0])
     while True:
         k = int(cur.sample[0]) - start
-        if held_period is not None and k > 0 and cur.flags[0] & MEAS_HELD:  # a real-time miss
+        if k > 0 and cur.flags[0] & MEAS_HELD:  # a real-time miss: the observer hears of it
             held_period(cur.applied_torque)
         if not on_step(k, cur) or k >= steps:
             return k
@@ -221,7 +217,7 @@ class _Record(LoopCallback):
 
 
 def run_trial(
-    controller,
+    controller: AbstractController,
     arm: "Arm | object" = "paper",
     *,
     duration: float = EPISODE_DURATION,
@@ -235,10 +231,10 @@ def run_trial(
 ) -> Trial:
     """Run ``controller`` on ``arm`` for ``duration`` s from rest at ``q0`` (default 0).
 
-    controller: anything with ``reset(num_envs)`` and ``step(w_d, wdot_d, q, qdot)`` (a
-        :class:`baselines.Controller`; its unchecked ``_step`` is used when it has one);
-        it sees only the measurements (and, if it has ``set_reference(w_d, wdot_d)``, the
-        whole reference table before the trial: a residual policy's preview).
+    controller: an :class:`~dahl_gym.controller.AbstractController` (a
+        :class:`baselines.Controller`); it sees only the measurements (and, through
+        ``set_reference``, the whole reference table before the trial: a residual
+        policy's preview).
     arm: an :class:`~dahl_gym.arm.Arm` (a :class:`~dahl_gym.rig.Rig`, a UDP link) or
         anything :func:`~dahl_gym.arm.open_arm` resolves: a scenario (name, file,
         :class:`~dahl_gym.scenarios.Scenario`), a :class:`~dahl_gym.params.PlantParams`,
@@ -257,25 +253,17 @@ def run_trial(
     if steps < 1 or abs(steps * dt - duration) > 1e-9:
         raise ValueError(f"duration {duration} s must be a positive multiple of the period {dt} s")
     w_d, wdot_d = reference_tables(reference, steps, n, dt)
-    set_reference = getattr(controller, "set_reference", None)  # a controller that previews the reference
-    if set_reference is not None:
-        set_reference(w_d, wdot_d)
-    step = getattr(controller, "_step", None)
+    controller.set_reference(w_d, wdot_d)  # a controller that previews the reference
     controller.reset(n)  # one warm-up step first: compiled code loads now, not at the first deadline
-    if step is not None:
-        step(w_d[0], wdot_d[0], np.zeros((n, 2)), np.zeros((n, 2)), np.empty((n, 2)))
-    else:
-        controller.step(w_d[0], wdot_d[0], np.zeros((n, 2)), np.zeros((n, 2)))
+    controller.step_into(w_d[0], wdot_d[0], np.zeros((n, 2)), np.zeros((n, 2)), np.empty((n, 2)))
     controller.reset(n)
     arm.reset(q0=q0, seed=seed, periods=steps)
-    bristle = getattr(getattr(arm, "plant", None), "z", None)  # a simulated rig's truth
     stats: dict = {}
     try:
-        record = _Record(steps, n, arm.current.true_qdot is not None, bristle, callback)
+        record = _Record(steps, n, arm.current.true_qdot is not None, arm.bristle_state, callback)
         run_loop(controller, arm, w_d, wdot_d, record, steps)
     finally:
-        disarm = getattr(arm, "disarm", None)  # a real-time arm side: end the episode now
-        stats = disarm() if disarm is not None else arm.episode_stats()
+        stats = arm.disarm()  # a real-time arm side ends the episode now
     q, qdot, q_meas, qdot_meas = record.q, record.qdot, record.q_meas, record.qdot_meas
     torque, command = record.torque, record.command
     missing = int((~record.seen).sum())

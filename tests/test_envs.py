@@ -204,7 +204,7 @@ def test_direct_env_with_the_baseline_torque_tracks_like_the_baseline():
     ctrl.reset(1)
     torque = np.empty((1, 2))
     while True:
-        ctrl._step(core.w_now.copy(), core.wdot_now.copy(), core.q_meas.copy(), core.qdot_meas.copy(), torque)
+        ctrl.step_into(core.w_now.copy(), core.wdot_now.copy(), core.q_meas.copy(), core.qdot_meas.copy(), torque)
         _, _, terminated, truncated, info = env.step(torque[0] / 40.0)
         if terminated or truncated:
             break

@@ -601,7 +601,7 @@ def test_homing_on_the_realtime_emulator_moves_the_arm_back_without_teleport():
 
     homing, ctrl, out = Homing(HomingLimits(), 1e-3), make_controller("pd-dahl"), np.zeros((1, 2))
     ctrl.reset(1)
-    ctrl._step(out, out, out, out, np.zeros((1, 2)))  # compiled code loads now, not while armed
+    ctrl.step_into(out, out, out, out, np.zeros((1, 2)))  # compiled code loads now, not while armed
     ctrl.reset(1)
     with ServerProcess(["--scenario", str(RIG_C), "--watchdog", "200"]) as server, UdpArm(server.uri, timeout=10) as arm:
         arm.reset(q0=(0.6, -0.4), seed=0)
@@ -612,7 +612,7 @@ def test_homing_on_the_realtime_emulator_moves_the_arm_back_without_teleport():
             w_d, wdot_d = homing.reference(cur.q, cur.qdot)
             if homing.done:
                 break
-            ctrl._step(w_d, wdot_d, cur.q, cur.qdot, out)
+            ctrl.step_into(w_d, wdot_d, cur.q, cur.qdot, out)
             arm.apply(out)
             cur = arm.current
             path.append(cur.true_q[0].copy())

@@ -26,12 +26,12 @@ class MissingRig(Rig):
         self.controller = None
         super().__init__(*args, **kwargs)
 
-    def _apply(self, torque):
+    def apply_into(self, torque):
         self.count += 1
         if self.controller is not None:
             self.estimates.append(self.controller.control.disturbance[0].copy())
         missed = self.count % self.every < self.burst and self.count > self.every
-        applied = super()._apply(self.held.copy() if missed else torque)
+        applied = super().apply_into(self.held.copy() if missed else torque)
         self.held[...] = applied
         self._current.flags[0] = MEAS_TRUTH | (MEAS_HELD if missed and self.flag else 0)
         return applied
@@ -42,13 +42,13 @@ def estimates(flag: bool | None):
     rig = Rig("paper") if flag is None else MissingRig("paper", flag=flag)
     if flag is None:
         record = []
-        original = rig._apply
+        original = rig.apply_into
 
         def _apply(torque):
             record.append(controller.control.disturbance[0].copy())
             return original(torque)
 
-        rig._apply = _apply
+        rig.apply_into = _apply
     else:
         rig.controller = controller
         record = rig.estimates

@@ -312,9 +312,9 @@ class Actor:
         self.controller.set_reference(self.paper[0])  # the tables the episodes use (their array type)
         for ctrl in (self.controller, self.homing_controller):
             ctrl.reset(1)
-            ctrl._step(zeros, zeros, zeros, zeros, out)
-        self.controller._action(zeros, zeros, zeros, zeros)
-        self.controller.control.held_period(zeros)
+            ctrl.step_into(zeros, zeros, zeros, zeros, out)
+        self.controller.action(zeros, zeros, zeros, zeros)
+        self.controller.held_period(zeros)
         self.homing.start(np.zeros(2), self.start_pose)
         self.homing.reference(zeros, zeros)
         l2t(np.zeros((3, 2)), dt=self.dt)
@@ -330,9 +330,8 @@ class Actor:
         stats: dict = {}
         report: dict = {"fault": None}
         try:
-            lockstep = getattr(getattr(arm, "mode", None), "name", "").lower() == "lockstep"
-            c[S.C_MODE] = S.MODE_LOCKSTEP if lockstep else S.MODE_REALTIME
-            self.sync = lockstep and self.sync_every > 0
+            c[S.C_MODE] = S.MODE_LOCKSTEP if arm.lockstep else S.MODE_REALTIME
+            self.sync = arm.lockstep and self.sync_every > 0
             self._load_weights()
             while self.policy.version < 0:  # the learner publishes the starting weights before it starts us
                 time.sleep(0.001)
@@ -357,11 +356,11 @@ class Actor:
                     break
             report["interrupted"] = self._stopping()
         except ArmFault as exc:
-            report["fault"] = getattr(exc.fault, "name", str(exc.fault)).lower()
+            report["fault"] = exc.fault_name.lower()
             report["error"] = str(exc)
         finally:
             try:
-                stats = arm.disarm() if getattr(arm, "_armed", False) else arm.episode_stats()
+                stats = arm.disarm() if arm.armed else arm.episode_stats()
             except Exception as exc:  # noqa: BLE001 - the session is over either way; say why
                 report.setdefault("error", f"disarm: {exc}")
             arm.close()
@@ -418,9 +417,9 @@ class _Episode(LoopCallback):
         if k < self.steps:
             return True
         # the final sample (the loop commands no more): its observation, for the last transition
-        self.controller._step(w_tab[k], self.wdot_tab[k], cur.q, cur.qdot, actor.out)
+        self.controller.step_into(w_tab[k], self.wdot_tab[k], cur.q, cur.qdot, actor.out)
         if self.policy.calls == self.calls:
-            self.controller._action(w_tab[k], self.wdot_tab[k], cur.q, cur.qdot)
+            self.controller.action(w_tab[k], self.wdot_tab[k], cur.q, cur.qdot)
         self._close_transition()
         return False
 

@@ -87,9 +87,7 @@ class ArmEnv(gym.Env[np.ndarray, np.ndarray]):
         return self._renderer.render(core.rig.current.scoring_q[0], core.err_hist[0, : k + 1], core.dt)
 
     def close(self) -> None:
-        close_rig = getattr(self.core.rig, "close", None)  # a hardware backend's connection
-        if close_rig is not None:
-            close_rig()
+        self.core.rig.close()  # a hardware backend's connection (a no-op on a simulated rig)
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None

@@ -30,6 +30,7 @@ import numpy as np
 from numba import njit
 
 from ..arm import Arm, open_arm
+from ..controller import AbstractController
 from ..defaults import TORQUE_LIMIT, VELOCITY_LIMIT
 from ..disturbance import FILTER_BANDWIDTH, OBSERVER_BANDWIDTH
 from ..metrics import l2t, peak_error_deg_s
@@ -46,6 +47,7 @@ from ..observation import (
 )
 from ..params import SAMPLE_PERIOD
 from ..residual import ResidualControl, _hold_rows
+from ..rig import Rig
 from . import references
 from ._scenario import ScenarioAdapter
 
@@ -305,7 +307,7 @@ class EnvConfig:
     def baseline_name(self) -> str | None:
         if self.baseline is None or isinstance(self.baseline, str):
             return self.baseline
-        return getattr(self.baseline, "name", type(self.baseline).__name__)
+        return self.baseline.name
 
     @property
     def obs_size(self) -> int:
@@ -372,9 +374,9 @@ class EnvConfig:
 
                 if baseline not in CONTROLLERS:
                     raise ValueError(f"unknown baseline {baseline!r}; valid names: {', '.join(CONTROLLERS)}")
-            elif not (callable(getattr(baseline, "_step", None)) and callable(getattr(baseline, "reset", None))):
+            elif not isinstance(baseline, AbstractController):
                 raise ValueError(
-                    f"baseline must be a controller name or a controller object (reset, _step), got {baseline!r}"
+                    f"baseline must be a controller name or a dahl_gym.controller.AbstractController, got {baseline!r}"
                 )
             if not (isinstance(residual_scale, (int, float)) and math.isfinite(residual_scale) and residual_scale > 0):
                 raise ValueError(f"residual_scale must be a number > 0 (fraction of the torque limit), got {residual_scale!r}")
@@ -482,7 +484,7 @@ class ArmBatch:
         self.rig = config.scenario.make_rig(n) if config.backend == "sim" else open_arm(config.backend, num_envs=n)
         self.rngs: list[np.random.Generator] = [np.random.default_rng() for _ in range(n)]
         self.episode_seeds = np.zeros(n, dtype=np.int64)  # rig seed of each row's episode
-        self._apply = self.rig._apply  # pre-validated fast path; torque buffers are the core's own
+        self._apply = self.rig.apply_into  # pre-validated fast path; torque buffers are the core's own
         self.scale = config.action_scale
         self.velocity_limit = config.velocity_limit
         self.safe_torque = config.torque_safety * config.torque_limit
@@ -653,9 +655,9 @@ class ArmBatch:
         """Overwrite the plant state of ``rows`` (tests and what-if studies); (n, 2) or (2,).
         Only on a simulated rig (a real arm's state is not ours to set)."""
         rows = self._all if rows is None else np.asarray(rows, dtype=np.bool_)
-        plant = getattr(self.rig, "plant", None)
-        if plant is None:
+        if not isinstance(self.rig, Rig):
             raise TypeError(f"set_state needs a simulated rig, not {type(self.rig).__name__}")
+        plant = self.rig.plant
         for name, value in (("q", q), ("qdot", qdot), ("z", z)):
             if value is not None:
                 getattr(plant, name)[rows] = np.broadcast_to(np.asarray(value, dtype=np.float64), (self.num_envs, 2))[rows]

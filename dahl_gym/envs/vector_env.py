@@ -86,12 +86,13 @@ class ArmVectorEnv(VectorEnv):
         self._step_limit = self.max_episode_steps is not None and self.max_episode_steps < self.core.horizon
         self._renderers: list = []
         self._autoreset = np.zeros(self.num_envs, dtype=np.bool_)  # NEXT_STEP: rows to reset at the next step
+        self._seeded_once = False  # the first unseeded reset draws fresh entropy
 
     # --- seeding ----------------------------------------------------------------------
     def _seed_rows(self, seed) -> None:
         core = self.core
         if seed is None:
-            if not getattr(self, "_seeded_once", False):
+            if not self._seeded_once:
                 core.rngs = [seeding.np_random(None)[0] for _ in range(self.num_envs)]
         else:
             seeds = [seed + i for i in range(self.num_envs)] if isinstance(seed, (int, np.integer)) else list(seed)
@@ -162,9 +163,7 @@ class ArmVectorEnv(VectorEnv):
         return tuple(frames) if self.render_mode == "rgb_array" else None
 
     def close_extras(self, **kwargs: Any) -> None:
-        close_rig = getattr(self.core.rig, "close", None)  # a hardware backend's connection
-        if close_rig is not None:
-            close_rig()
+        self.core.rig.close()  # a hardware backend's connection (a no-op on a simulated rig)
         for renderer in self._renderers:
             renderer.close()
         self._renderers = []

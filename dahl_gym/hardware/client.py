@@ -272,6 +272,16 @@ class UdpArm(Arm):
         return self._next_measurement(after).copy()
 
     @property
+    def lockstep(self) -> bool:
+        """The server runs in lockstep (a period per command: reproducible)."""
+        return self.mode == P.Mode.LOCKSTEP
+
+    @property
+    def armed(self) -> bool:
+        """An episode is running on the arm side (until :meth:`disarm` or a fault)."""
+        return self._armed
+
+    @property
     def current(self) -> Measurement:
         if self._live is None:
             raise ArmError("no measurement: call reset() first")

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..controller import AbstractController
 from ..defaults import TORQUE_LIMIT
 from ..params import ArmParams, DahlParams
 from .fits import SETTLE_TRAVEL, IdentificationError
@@ -114,7 +115,7 @@ def _inertia_times(arm: ArmParams, q: np.ndarray, a: np.ndarray) -> np.ndarray:
     return np.array([m11 * a[0] + m12 * a[1], m12 * a[0] + m22 * a[1]])
 
 
-class ExperimentLoop:
+class ExperimentLoop(AbstractController):
     """Tracks a :class:`Plan` on one arm: per joint PID on the position reference with
     model feed-forward (gravity, inertia, the friction model), or open-loop torque.
 
