@@ -29,7 +29,7 @@ import numpy as np
 
 from agents.sweep import scenario_label  # a scenario file's stem, never its path
 from baselines import CONTROLLERS, make_controller
-from dahl_gym.arm import open_arm
+from dahl_gym import open_arm
 from dahl_gym.identification.fits import IdentificationError
 from dahl_gym.identification.report import identify
 from dahl_gym.params import DahlParams

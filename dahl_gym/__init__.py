@@ -10,7 +10,8 @@ interface every arm implements: the simulated :class:`Rig`, the UDP link, driver
 :mod:`dahl_gym.residual` (baseline + held residual + disturbance observer + gate).
 """
 
-from .arm import Arm, ArmError, ArmFault, Measurement, open_arm
+from .arm import Arm, ArmError, ArmFault, Measurement
+from .arms import open_arm
 from .metrics import improvement_percent, l2t, peak_error_deg_s
 from .params import EPISODE_DURATION, SAMPLE_PERIOD, ArmParams, DahlParams, PlantParams
 from .plant import DEFAULT_SUBSTEPS, ArmPlant

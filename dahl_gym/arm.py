@@ -4,8 +4,8 @@ The simulated rig (:class:`dahl_gym.rig.Rig`, batch-first), the UDP link to
 ``dahl-gym serve`` (:class:`dahl_gym.hardware.client.UdpArm`: the emulator or a real
 driver) and any future driver implement :class:`Arm`. Trials
 (:func:`dahl_gym.runner.run_trial`), the envs, evaluation and ``dahl-gym run`` take an
-``Arm`` (or a spec string resolved by :func:`open_arm`, the one place that knows the
-schemes)::
+``Arm`` (or a spec string resolved by :func:`dahl_gym.arms.open_arm`, beside the
+implementations, the one place that knows the schemes; this module imports none)::
 
     arm = open_arm("lab", num_envs=4)               # or open_arm("udp://127.0.0.1:5005")
     m = arm.reset(seed=0)                           # sample 0: a Measurement
@@ -180,36 +180,3 @@ class Arm(ABC):
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-def open_arm(spec="paper", num_envs: int = 1, **kwargs) -> Arm:
-    """The arm a spec names; the one place that knows the schemes.
-
-    * an :class:`Arm`: returned as is (``num_envs`` must match);
-    * ``"udp://HOST:PORT"``: :class:`~dahl_gym.hardware.client.UdpArm`, one arm behind
-      ``dahl-gym serve`` (kwargs: ``key``, ``timeout``; the scenario is the server's);
-    * ``"sim"`` (with ``scenario=`` in kwargs, default ``paper``), a scenario name, a
-      scenario file, a :class:`~dahl_gym.scenarios.Scenario` or a
-      :class:`~dahl_gym.params.PlantParams`: a simulated :class:`~dahl_gym.rig.Rig` of
-      ``num_envs`` rows (kwargs: ``dt``, ``substeps``, ``rng``).
-    """
-    if isinstance(spec, Arm):
-        if spec.num_envs != num_envs:
-            raise ValueError(f"the arm has {spec.num_envs} rows, {num_envs} were asked for")
-        if kwargs:
-            raise ValueError(f"an Arm object takes no options, got {', '.join(kwargs)}")
-        return spec
-    if isinstance(spec, str) and spec.startswith("udp://"):
-        from .hardware.client import UdpArm
-
-        if num_envs != 1:
-            raise ValueError(f"a UDP arm is one arm: num_envs must be 1, got {num_envs}")
-        kwargs.pop("scenario", None)
-        return UdpArm(spec, **kwargs)
-    if isinstance(spec, str) and "://" in spec:
-        raise ValueError(f"unknown arm scheme in {spec!r}; valid: udp://HOST:PORT, sim, or a scenario")
-    from .rig import Rig
-
-    scenario = kwargs.pop("scenario", "paper") if spec == "sim" else spec
-    kwargs.setdefault("rng", 0)
-    return Rig(scenario, num_envs=num_envs, **kwargs)

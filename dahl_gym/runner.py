@@ -21,7 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .arm import MEAS_HELD, Arm, Measurement, open_arm
+from .arm import MEAS_HELD, Arm, Measurement
+from .arms import open_arm
 from .controller import AbstractController
 from .metrics import l2t, peak_error_deg_s
 from .params import EPISODE_DURATION, SAMPLE_PERIOD
@@ -236,7 +237,7 @@ def run_trial(
         ``set_reference``, the whole reference table before the trial: a residual
         policy's preview).
     arm: an :class:`~dahl_gym.arm.Arm` (a :class:`~dahl_gym.rig.Rig`, a UDP link) or
-        anything :func:`~dahl_gym.arm.open_arm` resolves: a scenario (name, file,
+        anything :func:`~dahl_gym.arms.open_arm` resolves: a scenario (name, file,
         :class:`~dahl_gym.scenarios.Scenario`), a :class:`~dahl_gym.params.PlantParams`,
         ``"udp://HOST:PORT"``. Given as a scenario, a rig of ``num_envs`` rows is built
         with ``dt`` and ``substeps``.

@@ -292,7 +292,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     for i, e in enumerate(entries):  # distinct labels for several policies on one baseline
         if labels.count(e.label) > 1:
             e.label = f"{e.label} #{labels[:i + 1].count(e.label)}"
-    from dahl_gym.arm import ArmError, open_arm
+    from dahl_gym import ArmError, open_arm
     from dahl_gym.scenarios import get_scenario
 
     scenarios = args.scenarios.split(",")
@@ -683,7 +683,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
         else:
             if args.experiment is not None:
                 raise InputError("--experiment names a --log's experiment; to rerun one experiment on the arm use --only")
-            from dahl_gym.arm import ArmError, open_arm
+            from dahl_gym import ArmError, open_arm
 
             backend = args.backend or "sim"
             if backend != "sim" and not backend.startswith("udp://"):

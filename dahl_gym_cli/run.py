@@ -84,7 +84,7 @@ def load_policy(path: str, input_error: type[Exception]):
 def run(args: argparse.Namespace, input_error: type[Exception]) -> int:
     from baselines import is_controller_name, make_controller
 
-    from dahl_gym.arm import ArmError, open_arm
+    from dahl_gym import ArmError, open_arm
     from dahl_gym.params import ParameterError
     from dahl_gym.runner import run_trial
     from dahl_gym.hardware.protocol import load_key

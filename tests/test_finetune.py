@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from baselines import make_controller
-from dahl_gym.arm import Arm, open_arm
+from dahl_gym import Arm, open_arm
 from dahl_gym.hardware.homing import Homing, HomingError, HomingLimits, home, minimum_jerk
 from dahl_gym.scenarios import SCENARIO_DATA, get_scenario
 

@@ -13,7 +13,7 @@ import pytest
 
 import dahl_gym  # noqa: F401 (registers the envs)
 from baselines import make_controller
-from dahl_gym.arm import open_arm
+from dahl_gym import open_arm
 from dahl_gym.identification import IdentifiedModel, ModelFileError, load_model
 from dahl_gym.identification.report import identify
 from dahl_gym.params import ArmParams, DahlParams

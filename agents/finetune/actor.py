@@ -37,7 +37,8 @@ import traceback
 import numpy as np
 
 from baselines import make_controller
-from dahl_gym.arm import MEAS_HELD, ArmFault, open_arm
+from dahl_gym.arm import MEAS_HELD, ArmFault
+from dahl_gym.arms import open_arm
 from dahl_gym.envs.references import draw_reference, paper_reference
 from dahl_gym.hardware.homing import TABLE_ROWS, Homing, HomingLimits
 from dahl_gym.metrics import l2t

@@ -260,7 +260,7 @@ def unflatten(layers, flat: np.ndarray) -> None:
 def _trials_on_arm(controllers: dict, backend, timeout: float) -> dict:
     """The standard trial (paper trajectory from rest at q = 0, ``run_trial``) of each
     controller on ``backend``: L2_T (rad/s), the arm side's deadline misses, missing samples."""
-    from dahl_gym.arm import open_arm
+    from dahl_gym import open_arm
     from dahl_gym.runner import run_trial
 
     results: dict = {}

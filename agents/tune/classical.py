@@ -29,7 +29,7 @@ def validation_references(rows: int, family: str, seed: int, torque_limit=(15.0,
 def validation_scores(controller, scenario: str, family: str, rows: int = VALIDATION_ROWS, seed: int = 1_000_003) -> dict:
     """L2_T (rad/s) and joint-1 dtau RMS (Nm per sample) of ``controller`` on ``rows`` rigs
     drawn from ``scenario`` (seeds ``seed + i``) on held-out references of ``family``."""
-    from dahl_gym.arm import open_arm
+    from dahl_gym import open_arm
     from dahl_gym.runner import run_trial
 
     rig = open_arm(scenario, num_envs=rows)

@@ -200,7 +200,7 @@ class Tuner:
 
     def _check_arm(self) -> None:
         """The arm answers (HELLO) before anything moves it."""
-        from dahl_gym.arm import ArmError, open_arm
+        from dahl_gym import ArmError, open_arm
 
         try:
             arm = open_arm(self.uri, timeout=self.cfg.timeout)
@@ -214,7 +214,7 @@ class Tuner:
             self.server = None
 
     def _open_arm(self):
-        from dahl_gym.arm import open_arm
+        from dahl_gym import open_arm
 
         return open_arm(self.uri, timeout=self.cfg.timeout)
 

@@ -29,7 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from ..arm import Arm, open_arm
+from ..arm import Arm
+from ..arms import open_arm
 from ..controller import AbstractController
 from ..defaults import TORQUE_LIMIT, VELOCITY_LIMIT
 from ..disturbance import FILTER_BANDWIDTH, OBSERVER_BANDWIDTH

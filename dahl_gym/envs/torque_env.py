@@ -90,7 +90,7 @@ class DahlArmTorqueEnv(ArmEnv):
       (``"rgb_array"`` or ``"human"``).
     * ``backend``: ``"sim"`` (default, the simulated rig), ``"udp://HOST:PORT"`` (a
       real arm or its emulator behind ``dahl-gym serve``: one env; the server's scenario
-      and safety rule, see docs/hardware.md; resolved by :func:`dahl_gym.arm.open_arm`) or
+      and safety rule, see docs/hardware.md; resolved by :func:`dahl_gym.arms.open_arm`) or
       any :class:`dahl_gym.arm.Arm` object with as many rows as envs. Same spaces, info
       and final L2_T.
 
