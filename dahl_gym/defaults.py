@@ -18,6 +18,11 @@ ENCODER_COUNTS: tuple[int, int] = (655_360, 655_360)
 #: (``agents/hyperparams/sac.yml`` reads no value of its own) and the bound of ``+dob``.
 RESIDUAL_SCALE: float = 0.2
 
+#: The residual envs' own bound when none is given (``gym.make("DahlArmResidual-v0")``,
+#: ``EnvConfig.build``), fraction of the torque limit: half the trained one, as registered
+#: since v0 (training, sweeps and ``+dob`` pass :data:`RESIDUAL_SCALE` explicitly).
+ENV_RESIDUAL_SCALE: float = 0.1
+
 #: Samples of 1 ms between residual-policy actions (and +dob updates).
 ACTION_PERIOD: int = 10
 

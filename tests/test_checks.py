@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 
 from dahl_gym import ENV_IDS
+from dahl_gym.defaults import ENV_RESIDUAL_SCALE as RESIDUAL_SCALE
 from dahl_gym.envs import checks
 from dahl_gym.envs.arm_env import ArmEnv
 from dahl_gym.envs.checks import format_report, run_checks
-from dahl_gym.envs.residual_env import RESIDUAL_SCALE, DahlArmResidualEnv
+from dahl_gym.envs.residual_env import DahlArmResidualEnv
 from dahl_gym.envs.torque_env import DahlArmTorqueEnv
 
 RESIDUAL = "DahlArmResidual-v0"

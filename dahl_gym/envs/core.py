@@ -32,7 +32,7 @@ from numba import njit
 from ..arm import Arm
 from ..arms import open_arm
 from ..controller import AbstractController
-from ..defaults import TORQUE_LIMIT, VELOCITY_LIMIT
+from ..defaults import ENV_RESIDUAL_SCALE, TORQUE_LIMIT, VELOCITY_LIMIT
 from ..disturbance import FILTER_BANDWIDTH, OBSERVER_BANDWIDTH
 from ..metrics import l2t, peak_error_deg_s
 from ..observation import (
@@ -321,7 +321,7 @@ class EnvConfig:
         scenario="paper",
         baseline: str | None = None,
         baseline_kwargs: dict | None = None,
-        residual_scale: float = 0.1,
+        residual_scale: float = ENV_RESIDUAL_SCALE,
         action_period=1,
         reference: str = "paper",
         duration: float = 10.0,

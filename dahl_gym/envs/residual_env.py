@@ -7,11 +7,16 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from ..arm import Arm
 
+from ..defaults import ENV_RESIDUAL_SCALE
 from .arm_env import ArmEnv
-from .core import DEFAULT_TORQUE_PENALTY, DEFAULT_TORQUE_SAFETY, DEFAULT_VELOCITY_LIMIT, EnvConfig
+from .core import (
+    DEFAULT_TORQUE_PENALTY,
+    DEFAULT_TORQUE_SAFETY,
+    DEFAULT_VELOCITY_LIMIT,
+    EnvConfig,
+)
 
 RESIDUAL_ACTION_PERIOD = 10  # ms
-RESIDUAL_SCALE = 0.1  # fraction of the torque limit
 
 
 class DahlArmResidualEnv(ArmEnv):
@@ -175,7 +180,7 @@ class DahlArmResidualEnv(ArmEnv):
         scenario="paper",
         baseline="pd-dahl",
         baseline_kwargs: dict | None = None,
-        residual_scale: float = RESIDUAL_SCALE,
+        residual_scale: float = ENV_RESIDUAL_SCALE,
         action_period=RESIDUAL_ACTION_PERIOD,
         reference: str = "paper",
         duration: float = 10.0,

@@ -31,11 +31,17 @@ import numpy as np
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 
+from ..defaults import ENV_RESIDUAL_SCALE
 from .arm_env import RENDER_FPS, action_space, observation_space
-from .core import DEFAULT_TORQUE_PENALTY, DEFAULT_TORQUE_SAFETY, DEFAULT_VELOCITY_LIMIT, ArmBatch, EnvConfig
-from .residual_env import RESIDUAL_ACTION_PERIOD, RESIDUAL_SCALE
+from .core import (
+    DEFAULT_TORQUE_PENALTY,
+    DEFAULT_TORQUE_SAFETY,
+    DEFAULT_VELOCITY_LIMIT,
+    ArmBatch,
+    EnvConfig,
+)
+from .residual_env import RESIDUAL_ACTION_PERIOD
 from .torque_env import TORQUE_ACTION_PERIOD
-
 
 #: The autoreset modes a vector env offers (DISABLED would need ``reset(options={"reset_mask": ...})``).
 AUTORESET_MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP)
@@ -216,7 +222,7 @@ class DahlArmResidualVectorEnv(ArmVectorEnv):
         scenario="paper",
         baseline="pd-dahl",
         baseline_kwargs: dict | None = None,
-        residual_scale: float = RESIDUAL_SCALE,
+        residual_scale: float = ENV_RESIDUAL_SCALE,
         action_period=RESIDUAL_ACTION_PERIOD,
         reference: str = "paper",
         duration: float = 10.0,
