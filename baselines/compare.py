@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dahl_gym.metrics import improvement_percent
-from dahl_gym.params import PlantParams
+from dahl_gym.params import SAMPLE_PERIOD, PlantParams
 from dahl_gym.plant import DEFAULT_SUBSTEPS
 from dahl_gym.rig import Rig
 from dahl_gym.runner import Trial, run_trial
@@ -131,10 +131,10 @@ def torque_ramp_response(duration: float = 4.0, slope: float = 0.5) -> tuple[np.
     bench = ArmParams(coupling=0.0, gravity=0.0)
     dahl = PlantParams(arm=bench)
     rigid = PlantParams(arm=bench, friction=replace(dahl.friction, sigma0=(1e6, 1e6)))
-    steps = int(round(duration / 1e-3))
-    t = np.arange(1, steps + 1) * 1e-3
+    steps = int(round(duration / SAMPLE_PERIOD))
+    t = np.arange(1, steps + 1) * SAMPLE_PERIOD
     torque = np.zeros((steps, 1, 2))
-    torque[:, 0, 1] = slope * (t - 1e-3)
+    torque[:, 0, 1] = slope * (t - SAMPLE_PERIOD)
     velocities = {}
     for label, params, substeps in (("Dahl model", dahl, DEFAULT_SUBSTEPS), ("static model (Coulomb + viscous)", rigid, 64)):
         plant = ArmPlant(params, substeps=substeps)

@@ -40,6 +40,7 @@ import sys
 import time
 
 from dahl_gym.arm import MEAS_HELD
+from dahl_gym.params import SAMPLE_PERIOD
 from dahl_gym.runner import LoopCallback
 
 LOADS = {
@@ -169,7 +170,7 @@ def run(minutes: float, slice_s: float, loads: list[str], loop_cpu: int, load_cp
     from dahl_gym.runner import run_trial
 
     notes: list[str] = []
-    dt = 1e-3
+    dt = SAMPLE_PERIOD
     steps = int(round(minutes * 60 / dt))
     slice_periods = int(round(slice_s / dt))
     procs: dict[str, subprocess.Popen] = {}

@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dahl_gym.params import SAMPLE_PERIOD
+
 WORKLOADS = ("paper", "random")
 
 
@@ -66,7 +68,7 @@ def plant_workload(kind: str, num_envs: int, steps: int, seed: int = 0) -> tuple
         return (rest, rest, rest), rng.normal(scale=(3.0, 1.0), size=(steps, num_envs, 2))
     if kind == "paper":
         first = int(round(PAPER_WORKLOAD_START * 1e3))
-        trial = _paper_trial(round((first + steps) * 1e-3, 3))
+        trial = _paper_trial(round((first + steps) * SAMPLE_PERIOD, 3))
         state = tuple(np.repeat(x[first], num_envs, axis=0) for x in (trial.q, trial.qdot, trial.z))
         scale = 1.0 + 0.1 * rng.normal(size=(1, num_envs, 1))
         return state, np.ascontiguousarray(trial.torque[first : first + steps] * scale)

@@ -155,7 +155,9 @@ def read_torque_log(path: Path) -> tuple[np.ndarray, np.ndarray, float]:
         if period <= 0 or np.max(np.abs(steps - period)) > 1e-6 * max(period, 1e-12) + 1e-12:
             raise InputError(f"{path}: time steps must be uniform and increasing (got steps from {steps.min():g} to {steps.max():g} s)")
     else:
-        period = 1e-3
+        from dahl_gym.params import SAMPLE_PERIOD
+
+        period = SAMPLE_PERIOD
     return t, data[:, 1:], period
 
 

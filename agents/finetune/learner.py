@@ -37,6 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dahl_gym.params import SAMPLE_PERIOD
+
 from . import shared as S
 from .actor import VALIDATION_SEED
 
@@ -364,7 +366,7 @@ def actor_config(cfg: FinetuneConfig, meta: dict, shapes: list, activation: str,
 
 def layout_for(cfg: FinetuneConfig, obs_size: int, shapes: list, action_period: int) -> S.Layout:
     """Shared tables big enough for ``cfg.minutes`` of arm time."""
-    capacity = int(cfg.minutes * 60 / (action_period * 1e-3) * 1.05) + 4 * int(cfg.episode_duration * 1000 / action_period) + 64
+    capacity = int(cfg.minutes * 60 / (action_period * SAMPLE_PERIOD) * 1.05) + 4 * int(cfg.episode_duration * 1000 / action_period) + 64
     return S.Layout(obs_size, S.actor_layout(shapes), capacity, int(cfg.minutes * 60 / 1.0) + 64)
 
 
@@ -562,7 +564,7 @@ class Finetuner:
     def _learn(self, model, shared, buffer, layers, meta, reward_scale, batch_size, period, actor) -> "_Progress":
         cfg, c = self.cfg, shared.control
         stats = _Progress()
-        dt = 1e-3
+        dt = SAMPLE_PERIOD
         while c[S.C_ACTOR_STATE] == S.ACTOR_STARTING:  # the HELLO and the first homing
             if self._stop or not actor.is_alive():
                 return stats
@@ -699,7 +701,7 @@ class Finetuner:
         logger.record("arm/minutes", arm_s / 60.0)
         logger.record("arm/episodes", n)
         logger.record("arm/cuts", int(c[S.C_CUTS]))
-        logger.record("arm/homing_s", int(c[S.C_HOMING_SAMPLES]) * 1e-3)
+        logger.record("arm/homing_s", int(c[S.C_HOMING_SAMPLES]) * SAMPLE_PERIOD)
         logger.record("arm/miss_percent_learning", learning)
         logger.record("arm/miss_percent_quiet", quiet)
         logger.record("learner/gradient_steps", stats.gradient_steps)

@@ -25,13 +25,16 @@ import math
 
 import numpy as np
 
+from dahl_gym.defaults import TORQUE_LIMIT
+from dahl_gym.params import SAMPLE_PERIOD
+
 ACCEPTANCE_SEED = 36_000_006  # the references' draw: not a training (seed), validation (1000003+i, 20261217) or report seed
 ACCEPTANCE_COUNT = 6
 CONFIDENCE = 0.95
 
 
 def acceptance_references(count: int = ACCEPTANCE_COUNT, family: str = "sines-heldout", seed: int = ACCEPTANCE_SEED,
-                          duration: float = 10.0, dt: float = 1e-3, torque_limit=(15.0, 4.0)) -> list:  # fmt: skip
+                          duration: float = 10.0, dt: float = SAMPLE_PERIOD, torque_limit=TORQUE_LIMIT) -> list:  # fmt: skip
     """``count`` held-out references ``(w_d, wdot_d)``, each (N + 1, 2), of ``family``."""
     from dahl_gym.envs.references import HELDOUT_REFERENCES, draw_reference
 

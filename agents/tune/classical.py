@@ -14,11 +14,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from dahl_gym.defaults import TORQUE_LIMIT
+from dahl_gym.params import SAMPLE_PERIOD
+
 CONTROLLER = "pd-dahl+dob"
 VALIDATION_ROWS = 8
 
 
-def validation_references(rows: int, family: str, seed: int, torque_limit=(15.0, 4.0), duration: float = 10.0, dt: float = 1e-3):
+def validation_references(rows: int, family: str, seed: int, torque_limit=TORQUE_LIMIT, duration: float = 10.0, dt: float = SAMPLE_PERIOD):
     """``rows`` held-out references stacked per row: (w_d, wdot_d), each (N + 1, rows, 2)."""
     from dahl_gym.envs.references import draw_reference
 

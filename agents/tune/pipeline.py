@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dahl_gym.params import SAMPLE_PERIOD
+
 STAGES = ("identify", "ranges", "classical", "train", "finetune", "accept", "outputs")
 STATE_FILE = "tune.json"
 FORMAT = "dahl-gym-tune/1"
@@ -434,4 +436,4 @@ def _logged_seconds(data: Path) -> float:
     for path in Path(data).glob("*.csv"):
         with open(path) as fh:
             total += sum(1 for _ in fh) - 1
-    return total * 1e-3
+    return total * SAMPLE_PERIOD

@@ -18,6 +18,7 @@ import socket
 import sys
 import time
 
+from ..defaults import TORQUE_LIMIT
 from . import protocol as P
 
 LOOPBACK = "127.0.0.1"
@@ -146,13 +147,13 @@ class RawClient:
 
 def garbage(kind: str, session: int = 0, key: bytes | None = None) -> bytes:
     """One attack datagram: ``garbage`` (random bytes), ``hello`` (unsigned HELLO),
-    ``command`` (a well-formed command for session ``session``), ``status`` (a STATUS control)."""
+    ``command`` (a well-formed command for session ``session``, at the torque limit), ``status`` (a STATUS control)."""
     if kind == "garbage":
         return os.urandom(64)
     if kind == "hello":
         return P.encode(P.Kind.CONTROL, 0, secrets.randbits(63) or 1, P.ControlBody(P.Op.HELLO), key)
     if kind == "command":
-        return P.encode(P.Kind.COMMAND, session, secrets.randbits(40), P.CommandBody((15.0, 4.0)), key)
+        return P.encode(P.Kind.COMMAND, session, secrets.randbits(40), P.CommandBody(TORQUE_LIMIT), key)
     if kind == "status":
         return P.encode(P.Kind.CONTROL, session, secrets.randbits(40), P.ControlBody(P.Op.STATUS), key)
     raise ValueError(f"unknown datagram kind {kind!r}")

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..arm import Arm, Measurement
+from ..params import SAMPLE_PERIOD
 from ..runner import LoopCallback, run_loop
 
 #: Rows of :attr:`Homing.tables` (stride 0: no memory), more samples than any homing takes.
@@ -120,7 +121,7 @@ class Homing(LoopCallback):
     ends the loop once ``done``; the loop reads the reference from :attr:`tables`.
     """
 
-    def __init__(self, limits: HomingLimits = HomingLimits(), dt: float = 1e-3) -> None:
+    def __init__(self, limits: HomingLimits = HomingLimits(), dt: float = SAMPLE_PERIOD) -> None:
         self.limits = limits
         self.dt = float(dt)
         self.w_d, self.wdot_d = np.zeros((1, 2)), np.zeros((1, 2))

@@ -34,7 +34,7 @@ import numpy as np
 
 from ..controller import AbstractController
 from ..defaults import TORQUE_LIMIT
-from ..params import ArmParams, DahlParams
+from ..params import SAMPLE_PERIOD, ArmParams, DahlParams
 from .fits import SETTLE_TRAVEL, IdentificationError
 
 #: How far from the plan's start (q = 0) the arm may be at its first sample, rad.
@@ -100,7 +100,7 @@ class Plan:
 
     @property
     def duration(self) -> float:
-        return (self.q_ref.shape[0] - 1) * 1e-3
+        return (self.q_ref.shape[0] - 1) * SAMPLE_PERIOD
 
 
 # --- the loop --------------------------------------------------------------------------
@@ -147,7 +147,7 @@ class ExperimentLoop(AbstractController):
         for j in range(2):
             if abs(q[j]) > lim.joint_range[j] + 0.05 or abs(qdot[j]) > lim.velocity[j] * 1.5:
                 raise IdentificationError(
-                    f"{p.name} experiment stopped at t = {k * 1e-3:.3f} s: joint {j + 1} at q = {q[j]:.3f} rad, "
+                    f"{p.name} experiment stopped at t = {k * SAMPLE_PERIOD:.3f} s: joint {j + 1} at q = {q[j]:.3f} rad, "
                     f"qdot = {qdot[j]:.3f} rad/s, outside the limits (|q| <= {lim.joint_range[j]}, |qdot| <= {lim.velocity[j]})"
                 )
         err = p.q_ref[k] - q
@@ -159,7 +159,7 @@ class ExperimentLoop(AbstractController):
         tau += self.kp * err + self.kd * (w - qdot) + self.ki * self.integral
         open_loop = p.open_loop[k]
         tau = np.where(open_loop, _gravity(self.arm, q) + p.torque_ff[k], tau)
-        self.integral = np.where(open_loop, 0.0, self.integral + 1e-3 * err)
+        self.integral = np.where(open_loop, 0.0, self.integral + SAMPLE_PERIOD * err)
         self.k += 1
         if self.progress is not None and self.k % 250 == 0:
             self.progress.update(250)
@@ -171,7 +171,7 @@ class ExperimentLoop(AbstractController):
 class _Builder:
     """Appends velocity pieces of one joint (the other held at 0) sample by sample."""
 
-    def __init__(self, joint: int, dt: float = 1e-3) -> None:
+    def __init__(self, joint: int, dt: float = SAMPLE_PERIOD) -> None:
         self.joint, self.dt = joint, dt
         self.w: list[float] = [0.0]
         self.a: list[float] = [0.0]
@@ -291,7 +291,7 @@ def replacement_speeds(found_forward: list[float], found_backward: list[float], 
 def presliding_plan(joint: int, coulomb_min: float, fractions=(0.25, 0.5), step_fraction: float = 0.4,
                     frequency: float = 1.0, cycles: int = 3) -> Plan:  # fmt: skip
     """Open-loop torque on ``joint`` below breakaway (fractions of the lower Coulomb level)."""
-    dt = 1e-3
+    dt = SAMPLE_PERIOD
     pieces = [np.zeros(int(0.5 / dt))]
     for frac in fractions:
         t = np.arange(int(round(cycles / frequency / dt))) * dt
@@ -370,7 +370,7 @@ def excitation_score(q: np.ndarray, w: np.ndarray, acc: np.ndarray, arm: ArmPara
 def _scaled(a, b, arm: ArmParams, friction: DahlParams, limits: ExperimentLimits, period: float):
     """Scale (a, b) per joint to the joint range, then down to the speed and torque budget."""
     omega = 2 * np.pi / period
-    t = np.arange(int(round(period / 1e-3)) + 1) * 1e-3
+    t = np.arange(int(round(period / SAMPLE_PERIOD)) + 1) * SAMPLE_PERIOD
     q, w, acc = _fourier(a, b, t, omega)
     scale = np.array([0.85 * limits.joint_range[j] / np.abs(q[:, j]).max() for j in range(2)])
     for _ in range(30):
@@ -410,7 +410,7 @@ def rigid_body_plan(arm: ArmParams, friction: DahlParams, limits: ExperimentLimi
         raise IdentificationError("rigid-body plan: no excitation fits the limits (torque budget too small?)")
     scored.sort(key=lambda s: s[0])
     (cond, a_fit, b_fit), (cond_val, a_val, b_val) = scored[0], scored[len(scored) // 2]
-    dt = 1e-3
+    dt = SAMPLE_PERIOD
     n_fit = int(round(periods * period / dt))
     n_val = int(round(validation_periods * period / dt))
     t_fit = np.arange(n_fit) * dt

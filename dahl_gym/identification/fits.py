@@ -35,6 +35,7 @@ import numpy as np
 from numba import njit
 
 from ..friction import _bristle_relaxed
+from ..params import SAMPLE_PERIOD
 
 #: Zero-phase low-pass of q and tau for the rigid-body fit, Hz (the excitation reaches 3 Hz).
 FILTER_CUTOFF = 10.0
@@ -172,7 +173,7 @@ def stribeck_level(f: dict, v: np.ndarray) -> np.ndarray | None:
     return 1.0 + (f["static_ratio"] - 1.0) * np.exp(-((v / f["stribeck_velocity"]) ** 2))
 
 
-def friction_along_path(q_path: np.ndarray, qdot: np.ndarray, friction: list[dict], dt: float = 1e-3) -> np.ndarray:
+def friction_along_path(q_path: np.ndarray, qdot: np.ndarray, friction: list[dict], dt: float = SAMPLE_PERIOD) -> np.ndarray:
     """Model friction torque (N, 2) Nm along a measured path: ``sigma0 z + sigma1 zdot + fv
     qdot`` with the bristle z along the positions ``q_path``, its bound fc±/sigma0 by
     direction times the Stribeck factor at the (filtered) velocity ``qdot`` when identified
