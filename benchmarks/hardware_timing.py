@@ -143,9 +143,9 @@ def run_one(name: str, factory, args, notes: list[str], duration: float | None =
     memory = {}
     server_args = ["--watchdog", str(args.watchdog)] + (["--mlock"] if args.rt else []) + (["--cpu", args.server_cpu] if args.server_cpu else [])
     if args.rig:
-        import yaml
+        from dahl_gym.yamlio import load_yaml
 
-        kind = (yaml.safe_load(Path(args.rig).read_text()) or {}).get("driver", "mit-can")
+        kind = (load_yaml(Path(args.rig)) or {}).get("driver", "mit-can")
         server_args += ["--driver", kind, "--rig", args.rig]
     with ServerProcess(server_args, prefix=prefix) as server:
         pid = server.proc.pid

@@ -198,11 +198,13 @@ def load_rig(source) -> RigConfig:
     """Parse a rig file (a path to YAML, or the mapping itself)."""
     import yaml
 
+    from ...yamlio import yaml_loader
+
     where = "<dict>"
     if not isinstance(source, dict):
         where = str(source)
         try:
-            source = yaml.safe_load(Path(source).read_text())
+            source = yaml.load(Path(source).read_text(), Loader=yaml_loader())  # noqa: S506
         except OSError as exc:
             raise ValueError(f"cannot read the rig file {where}: {exc}") from None
         except yaml.YAMLError as exc:
