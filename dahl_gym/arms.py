@@ -29,7 +29,7 @@ def open_arm(spec="paper", num_envs: int = 1, **kwargs) -> Arm:
             raise ValueError(f"an Arm object takes no options, got {', '.join(kwargs)}")
         return spec
     if isinstance(spec, str) and spec.startswith("udp://"):
-        from .hardware.client import UdpArm  # only when asked: the hardware package loads then
+        from .hardware.client import UdpArm  # here: the hardware package loads only when asked
 
         if num_envs != 1:
             raise ValueError(f"a UDP arm is one arm: num_envs must be 1, got {num_envs}")

@@ -114,7 +114,7 @@ def run(args: argparse.Namespace, input_error: type[Exception]) -> int:
         print(f"dahl-gym run: error: {exc}", file=sys.stderr)
         return 1
     if args.rt_priority is not None:
-        from dahl_gym.hardware.server import set_realtime_priority
+        from dahl_gym.hardware.placement import set_realtime_priority
 
         problem = set_realtime_priority(args.rt_priority)
         if problem:

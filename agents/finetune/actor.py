@@ -44,8 +44,8 @@ from dahl_gym.hardware.homing import TABLE_ROWS, Homing, HomingLimits
 from dahl_gym.metrics import l2t
 from dahl_gym.runner import LoopCallback, run_loop
 
-from . import shared as S
 from ..controller import ResidualController
+from . import shared as S
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # SB3's clamp of the squashed Gaussian's log-std
 VALIDATION_SEED = 20261217  # the fixed draw of the validation reference (the same for every session and seed)
@@ -490,7 +490,7 @@ def place_process(cpus, rt_priority) -> dict:
         except (OSError, ValueError) as exc:
             problems["cpus"] = str(exc)
     if rt_priority is not None:
-        from dahl_gym.hardware.server import set_realtime_priority
+        from dahl_gym.hardware.placement import set_realtime_priority
 
         problem = set_realtime_priority(int(rt_priority))
         if problem:

@@ -59,7 +59,8 @@ def serve(args: argparse.Namespace, input_error: type[Exception]) -> int:
     from .drivers import load_driver
     from .protocol import load_key, require_key_for
     from .safety import SafetyLimits
-    from .server import STOP_SIGNALS, ArmServer, PortInUse, lock_memory, set_cpu_affinity, set_realtime_priority
+    from .placement import set_realtime_priority
+    from .server import STOP_SIGNALS, ArmServer, PortInUse, lock_memory, set_cpu_affinity
 
     try:
         key = load_key(args.key_file) if args.key_file else None

@@ -138,15 +138,6 @@ def set_cpu_affinity(cpus) -> str | None:
     return None
 
 
-def set_realtime_priority(priority: int) -> str | None:
-    """SCHED_FIFO at ``priority`` for this process; returns an error message or None."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (AttributeError, OSError, ValueError) as exc:
-        return f"could not set SCHED_FIFO priority {priority}: {exc}"
-    return None
-
-
 class PortInUse(OSError):
     """The server's UDP port is held by another socket (another ``dahl-gym serve``?)."""
 
