@@ -53,3 +53,29 @@ def test_homing_is_a_callback_of_the_loop_that_ends_it_at_rest():
     last = run_loop(controller, rig, *homing.tables, homing, 10**6)
     assert homing.done and homing.settled and last == homing.samples == int(rig.current.sample[0])
     assert np.all(np.abs(rig.current.q[0]) <= homing.limits.position_tolerance)
+
+
+def test_the_loop_and_its_hooks_allocate_nothing_per_sample_net():
+    """After a warm-up the traced memory does not grow with the samples run (the armed loop's
+    rule): the loop, a homing callback and a pd-dahl+dob controller on a simulated rig."""
+    import tracemalloc
+
+    rig = Rig("lab", rng=0)
+    rig.reset(q0=(0.2, -0.1))
+    controller = make_controller("pd-dahl+dob")
+    controller.reset(1)
+    homing = Homing()
+    homing.limits = type(homing.limits)(settle_timeout=60.0, rest_velocity=1e-12, hold_window=0.0)  # never done
+    homing.start(rig.current.q[0], (0.0, 0.0))
+    out = np.zeros((1, 2))
+    run_loop(controller, rig, *homing.tables, homing, 2000, out)  # warm-up: caches settle
+    tracemalloc.start()
+    try:
+        run_loop(controller, rig, *homing.tables, homing, 2000, out)
+        start = tracemalloc.get_traced_memory()[0]
+        run_loop(controller, rig, *homing.tables, homing, 3000, out)
+        growth = tracemalloc.get_traced_memory()[0] - start
+    finally:
+        tracemalloc.stop()
+    assert not homing.done
+    assert growth < 4096, f"{growth} bytes more after 3000 samples"
