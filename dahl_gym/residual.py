@@ -269,7 +269,7 @@ class ResidualControl:
         full = ctrl.state
         sub = full[rows]
         out = np.empty((sub.shape[0], 2))
-        ctrl.state = sub  # Controller.step_into advances exactly self.state (its documented contract)
+        ctrl.state = sub  # Controller.step_into advances exactly self.state (its contract)
         try:
             ctrl.step_into(*(np.ascontiguousarray(a[rows]) for a in (w_d, wdot_d, q, qdot)), out)
         finally:

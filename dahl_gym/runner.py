@@ -156,8 +156,8 @@ class LoopCallback:
         return True
 
 
-def run_loop(controller: AbstractController, arm: Arm, w_d: np.ndarray, wdot_d: np.ndarray, callback: LoopCallback,
-             steps: int, out: np.ndarray | None = None) -> int:  # fmt: skip
+def run_loop(controller: AbstractController, arm: Arm, w_d: np.ndarray, wdot_d: np.ndarray,
+             callback: LoopCallback, steps: int, out: np.ndarray | None = None) -> int:  # fmt: skip
     """The one closed loop: ``controller`` on ``arm`` from the arm's current sample, no checks.
 
     Per sample k = 0, 1, ... (counted from the arm's sample at the call; a real-time arm may

@@ -81,12 +81,15 @@ def test_the_deployable_controller_loads_numpy_and_the_encoder_not_the_env_or_to
 
 
 @pytest.mark.parametrize("interface, implementations", [
-    ("dahl_gym/arm.py", ("dahl_gym.rig", "dahl_gym.arms", "dahl_gym.hardware.client", "dahl_gym.hardware.drivers")),
-    ("dahl_gym/controller.py", ("baselines", "agents", "dahl_gym.residual", "dahl_gym.identification")),
+    ("dahl_gym/arm.py",
+     ("dahl_gym.rig", "dahl_gym.arms", "dahl_gym.hardware.client", "dahl_gym.hardware.drivers")),
+    ("dahl_gym/controller.py",
+     ("baselines", "agents", "dahl_gym.residual", "dahl_gym.identification")),
 ])  # fmt: skip
 def test_an_interface_module_imports_none_of_its_implementations(interface, implementations):
     """SB3's base_vec_env shape: the resolver (dahl_gym.arms.open_arm) lives beside the
     implementations, the interface module knows none of them."""
     names = _imports(ROOT / interface, "dahl_gym")
-    offenders = sorted(n for n in names if any(n == f or n.startswith(f + ".") for f in implementations))
+    offenders = sorted(n for n in names
+                       if any(n == f or n.startswith(f + ".") for f in implementations))  # fmt: skip
     assert not offenders, offenders

@@ -32,16 +32,19 @@ def test_the_loop_shows_every_sample_to_the_callback_and_stops_where_it_says():
         trial = run_trial(make_controller("pd-dahl"), rig, duration=0.02, callback=callback)
         assert callback.seen == [(k, k) for k in range(8)] and callback.n_calls == 8
         assert len(callback.commands) == (7 if before else 8)
-        np.testing.assert_array_equal(np.array(callback.commands)[:, 0], full.commanded_torque[: len(callback.commands), 0])
+        commands = np.array(callback.commands)[:, 0]
+        np.testing.assert_array_equal(commands, full.commanded_torque[: len(commands), 0])
         assert int(rig.current.sample[0]) == 7  # a command the callback refused is never applied
         np.testing.assert_array_equal(trial.qdot[:8], full.qdot[:8])
 
 
 def test_a_trial_runs_its_whole_length_with_a_callback_that_goes_on():
     callback = LoopCallback()
-    trial = run_trial(make_controller("id-dahl"), "randomized", duration=0.05, num_envs=2, seed=4, callback=callback)
+    options = dict(duration=0.05, num_envs=2, seed=4)
+    trial = run_trial(make_controller("id-dahl"), "randomized", callback=callback, **options)
     assert callback.n_calls == 51 and trial.missing == 0
-    np.testing.assert_array_equal(trial.l2t(), run_trial(make_controller("id-dahl"), "randomized", duration=0.05, num_envs=2, seed=4).l2t())
+    alone = run_trial(make_controller("id-dahl"), "randomized", **options)
+    np.testing.assert_array_equal(trial.l2t(), alone.l2t())
 
 
 def test_homing_is_a_callback_of_the_loop_that_ends_it_at_rest():
@@ -65,7 +68,8 @@ def test_the_loop_and_its_hooks_allocate_nothing_per_sample_net():
     controller = make_controller("pd-dahl+dob")
     controller.reset(1)
     homing = Homing()
-    homing.limits = type(homing.limits)(settle_timeout=60.0, rest_velocity=1e-12, hold_window=0.0)  # never done
+    # never done: never at rest, no limit-cycle rule, a minute to settle
+    homing.limits = type(homing.limits)(settle_timeout=60.0, rest_velocity=1e-12, hold_window=0.0)
     homing.start(rig.current.q[0], (0.0, 0.0))
     out = np.zeros((1, 2))
     run_loop(controller, rig, *homing.tables, homing, 2000, out)  # warm-up: caches settle

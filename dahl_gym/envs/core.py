@@ -377,7 +377,8 @@ class EnvConfig:
                     raise ValueError(f"unknown baseline {baseline!r}; valid names: {', '.join(CONTROLLERS)}")
             elif not isinstance(baseline, AbstractController):
                 raise ValueError(
-                    f"baseline must be a controller name or a dahl_gym.controller.AbstractController, got {baseline!r}"
+                    "baseline must be a controller name or a dahl_gym.controller.AbstractController, "
+                    f"got {baseline!r}"
                 )
             if not (isinstance(residual_scale, (int, float)) and math.isfinite(residual_scale) and residual_scale > 0):
                 raise ValueError(f"residual_scale must be a number > 0 (fraction of the torque limit), got {residual_scale!r}")
@@ -485,7 +486,7 @@ class ArmBatch:
         self.rig = config.scenario.make_rig(n) if config.backend == "sim" else open_arm(config.backend, num_envs=n)
         self.rngs: list[np.random.Generator] = [np.random.default_rng() for _ in range(n)]
         self.episode_seeds = np.zeros(n, dtype=np.int64)  # rig seed of each row's episode
-        self._apply = self.rig.apply_into  # pre-validated fast path; torque buffers are the core's own
+        self._apply = self.rig.apply_into  # the unchecked fast path; torque buffers are the core's
         self.scale = config.action_scale
         self.velocity_limit = config.velocity_limit
         self.safe_torque = config.torque_safety * config.torque_limit

@@ -2,7 +2,8 @@
 
 The sample interface itself (:class:`~dahl_gym.arm.Arm`, :class:`~dahl_gym.arm.Measurement`)
 lives in :mod:`dahl_gym.arm`, its resolver :func:`~dahl_gym.arms.open_arm` in
-:mod:`dahl_gym.arms`; the closed loop in :mod:`dahl_gym.runner`. This package is the arm side and the link:
+:mod:`dahl_gym.arms`; the closed loop in :mod:`dahl_gym.runner`. This package is the arm side
+and the link:
 
 * :mod:`~dahl_gym.hardware.client`: :class:`UdpArm`, the client of the arm side (an ``Arm``).
 * :mod:`~dahl_gym.hardware.server`: :class:`ArmServer`, the arm side (``dahl-gym serve``):

@@ -147,7 +147,8 @@ class RawClient:
 
 def garbage(kind: str, session: int = 0, key: bytes | None = None) -> bytes:
     """One attack datagram: ``garbage`` (random bytes), ``hello`` (unsigned HELLO),
-    ``command`` (a well-formed command for session ``session``, at the torque limit), ``status`` (a STATUS control)."""
+    ``command`` (a well-formed command for session ``session``, at the torque limit),
+    ``status`` (a STATUS control)."""
     if kind == "garbage":
         return os.urandom(64)
     if kind == "hello":
