@@ -4,8 +4,8 @@ The simulated rig (:class:`dahl_gym.rig.Rig`, batch-first), the UDP link to
 ``dahl-gym serve`` (:class:`dahl_gym.hardware.client.UdpArm`: the emulator or a real
 driver) and any future driver implement :class:`Arm`. Trials
 (:func:`dahl_gym.runner.run_trial`), the envs, evaluation and ``dahl-gym run`` take an
-``Arm`` (or a spec string resolved by :func:`open_arm`, the one place that knows the
-schemes)::
+``Arm`` (or a spec string resolved by :func:`dahl_gym.arms.open_arm`, beside the
+implementations, the one place that knows the schemes; this module imports none)::
 
     arm = open_arm("lab", num_envs=4)               # or open_arm("udp://127.0.0.1:5005")
     m = arm.reset(seed=0)                           # sample 0: a Measurement
@@ -56,6 +56,7 @@ class ArmFault(ArmError):
             name = str(int(fault))
         super().__init__(message or f"the arm side latched fault {name}")
         self.fault = fault
+        self.fault_name = name  # the Fault's name (its number if unknown)
 
 
 @dataclass(frozen=True)
@@ -120,13 +121,21 @@ class Arm(ABC):
 
     Attributes: ``num_envs`` (rows), ``dt`` (s), ``name`` (for tables and logs),
     ``knows_truth`` (measurements carry the plant's truth), ``current`` (the latest
-    :class:`Measurement` in the arm's own arrays; see the module docstring).
+    :class:`Measurement` in the arm's own arrays; see the module docstring),
+    ``lockstep`` (the arm side steps only when commanded: a run is reproducible),
+    ``armed`` (an arm side's episode is running, :meth:`disarm` ends it), ``bristle_state``
+    (the plant's Dahl bristle states z (n, 2) rad when the arm knows them, else None).
+    The optional ones default to what a simulated arm has (False, False, None), and
+    :meth:`disarm` and :meth:`close` are no-ops, so callers never probe for them.
     """
 
     num_envs: int = 1
     dt: float = SAMPLE_PERIOD
     name: str = "arm"
     knows_truth: bool = False
+    lockstep: bool = False
+    armed: bool = False
+    bristle_state: np.ndarray | None = None
     current: Measurement
 
     @abstractmethod
@@ -149,7 +158,7 @@ class Arm(ABC):
         """Command ``torque`` (n, 2) Nm for the current period; return the torque applied
         over it (n, 2) Nm (after limits, amplifier, delay). Advances one sample."""
 
-    def _apply(self, torque: np.ndarray) -> np.ndarray:
+    def apply_into(self, torque: np.ndarray) -> np.ndarray:
         """:meth:`apply` for a caller that passes a C-contiguous float64 (n, 2) array and
         reads the result at once (an arm may return its own buffer); the loops' fast path."""
         return self.apply(torque)
@@ -157,6 +166,11 @@ class Arm(ABC):
     def episode_stats(self) -> dict:
         """Timing and packet statistics of the current (or last) episode; {} if none."""
         return {}
+
+    def disarm(self) -> dict:
+        """End the episode now (zero torque on an arm side) and return :meth:`episode_stats`;
+        a simulated arm has nothing to end."""
+        return self.episode_stats()
 
     def close(self) -> None:
         """Stop (zero torque) and release the arm."""
@@ -166,36 +180,3 @@ class Arm(ABC):
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-def open_arm(spec="paper", num_envs: int = 1, **kwargs) -> Arm:
-    """The arm a spec names; the one place that knows the schemes.
-
-    * an :class:`Arm`: returned as is (``num_envs`` must match);
-    * ``"udp://HOST:PORT"``: :class:`~dahl_gym.hardware.client.UdpArm`, one arm behind
-      ``dahl-gym serve`` (kwargs: ``key``, ``timeout``; the scenario is the server's);
-    * ``"sim"`` (with ``scenario=`` in kwargs, default ``paper``), a scenario name, a
-      scenario file, a :class:`~dahl_gym.scenarios.Scenario` or a
-      :class:`~dahl_gym.params.PlantParams`: a simulated :class:`~dahl_gym.rig.Rig` of
-      ``num_envs`` rows (kwargs: ``dt``, ``substeps``, ``rng``).
-    """
-    if isinstance(spec, Arm):
-        if spec.num_envs != num_envs:
-            raise ValueError(f"the arm has {spec.num_envs} rows, {num_envs} were asked for")
-        if kwargs:
-            raise ValueError(f"an Arm object takes no options, got {', '.join(kwargs)}")
-        return spec
-    if isinstance(spec, str) and spec.startswith("udp://"):
-        from .hardware.client import UdpArm
-
-        if num_envs != 1:
-            raise ValueError(f"a UDP arm is one arm: num_envs must be 1, got {num_envs}")
-        kwargs.pop("scenario", None)
-        return UdpArm(spec, **kwargs)
-    if isinstance(spec, str) and "://" in spec:
-        raise ValueError(f"unknown arm scheme in {spec!r}; valid: udp://HOST:PORT, sim, or a scenario")
-    from .rig import Rig
-
-    scenario = kwargs.pop("scenario", "paper") if spec == "sim" else spec
-    kwargs.setdefault("rng", 0)
-    return Rig(scenario, num_envs=num_envs, **kwargs)

@@ -175,7 +175,9 @@ def read_torque_log(path: Path) -> tuple[np.ndarray, np.ndarray, float]:
         if period <= 0 or np.max(np.abs(steps - period)) > 1e-6 * max(period, 1e-12) + 1e-12:
             raise InputError(f"{path}: time steps must be uniform and increasing (got steps from {steps.min():g} to {steps.max():g} s)")
     else:
-        period = 1e-3
+        from dahl_gym.params import SAMPLE_PERIOD
+
+        period = SAMPLE_PERIOD
     return t, data[:, 1:], period
 
 
@@ -313,7 +315,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     for i, e in enumerate(entries):  # distinct labels for several policies on one baseline
         if labels.count(e.label) > 1:
             e.label = f"{e.label} #{labels[:i + 1].count(e.label)}"
-    from dahl_gym.arm import ArmError, open_arm
+    from dahl_gym import ArmError, open_arm
     from dahl_gym.scenarios import get_scenario
 
     scenarios = args.scenarios.split(",")
@@ -734,7 +736,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
         else:
             if args.experiment is not None:
                 raise InputError("--experiment names a --log's experiment; to rerun one experiment on the arm use --only")
-            from dahl_gym.arm import ArmError, open_arm
+            from dahl_gym import ArmError, open_arm
 
             backend = args.backend or "sim"
             if backend != "sim" and not backend.startswith("udp://"):

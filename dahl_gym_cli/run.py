@@ -84,7 +84,7 @@ def load_policy(path: str, input_error: type[Exception]):
 def run(args: argparse.Namespace, input_error: type[Exception]) -> int:
     from baselines import is_controller_name, make_controller
 
-    from dahl_gym.arm import ArmError, open_arm
+    from dahl_gym import ArmError, open_arm
     from dahl_gym.params import ParameterError
     from dahl_gym.runner import run_trial
     from dahl_gym.hardware.protocol import load_key
@@ -114,7 +114,7 @@ def run(args: argparse.Namespace, input_error: type[Exception]) -> int:
         print(f"dahl-gym run: error: {exc}", file=sys.stderr)
         return 1
     if args.rt_priority is not None:
-        from dahl_gym.hardware.server import set_realtime_priority
+        from dahl_gym.hardware.placement import set_realtime_priority
 
         problem = set_realtime_priority(args.rt_priority)
         if problem:

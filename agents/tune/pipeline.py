@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dahl_gym.params import SAMPLE_PERIOD
+
 STAGES = ("identify", "ranges", "classical", "train", "finetune", "accept", "outputs")
 STATE_FILE = "tune.json"
 FORMAT = "dahl-gym-tune/1"
@@ -211,7 +213,7 @@ class Tuner:
 
     def _check_arm(self) -> None:
         """The arm answers (HELLO) before anything moves it."""
-        from dahl_gym.arm import ArmError, open_arm
+        from dahl_gym import ArmError, open_arm
 
         try:
             arm = open_arm(self.uri, timeout=self.cfg.timeout)
@@ -225,7 +227,7 @@ class Tuner:
             self.server = None
 
     def _open_arm(self):
-        from dahl_gym.arm import open_arm
+        from dahl_gym import open_arm
 
         return open_arm(self.uri, timeout=self.cfg.timeout)
 
@@ -451,4 +453,4 @@ def _logged_seconds(data: Path) -> float:
     for path in Path(data).glob("*.csv"):
         with open(path) as fh:
             total += sum(1 for _ in fh) - 1
-    return total * 1e-3
+    return total * SAMPLE_PERIOD

@@ -7,11 +7,16 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from ..arm import Arm
 
+from ..defaults import ENV_RESIDUAL_SCALE
 from .arm_env import ArmEnv
-from .core import DEFAULT_TORQUE_PENALTY, DEFAULT_TORQUE_SAFETY, DEFAULT_VELOCITY_LIMIT, EnvConfig
+from .core import (
+    DEFAULT_TORQUE_PENALTY,
+    DEFAULT_TORQUE_SAFETY,
+    DEFAULT_VELOCITY_LIMIT,
+    EnvConfig,
+)
 
 RESIDUAL_ACTION_PERIOD = 10  # ms
-RESIDUAL_SCALE = 0.1  # fraction of the torque limit
 
 
 class DahlArmResidualEnv(ArmEnv):
@@ -158,7 +163,7 @@ class DahlArmResidualEnv(ArmEnv):
       sees the ungated action.
     * ``backend``: ``"sim"`` (default, the simulated rig), ``"udp://HOST:PORT"`` (a
       real arm or its emulator behind ``dahl-gym serve``: one env; the server's scenario
-      and safety rule, see docs/hardware.md; resolved by :func:`dahl_gym.arm.open_arm`) or
+      and safety rule, see docs/hardware.md; resolved by :func:`dahl_gym.arms.open_arm`) or
       any :class:`dahl_gym.arm.Arm` object with as many rows as envs. Same spaces, info
       and final L2_T.
 
@@ -177,7 +182,7 @@ class DahlArmResidualEnv(ArmEnv):
         scenario="paper",
         baseline="pd-dahl",
         baseline_kwargs: dict | None = None,
-        residual_scale: float = RESIDUAL_SCALE,
+        residual_scale: float = ENV_RESIDUAL_SCALE,
         action_period=RESIDUAL_ACTION_PERIOD,
         reference: str = "paper",
         duration: float = 10.0,

@@ -31,11 +31,17 @@ import numpy as np
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 
+from ..defaults import ENV_RESIDUAL_SCALE
 from .arm_env import RENDER_FPS, action_space, observation_space
-from .core import DEFAULT_TORQUE_PENALTY, DEFAULT_TORQUE_SAFETY, DEFAULT_VELOCITY_LIMIT, ArmBatch, EnvConfig
-from .residual_env import RESIDUAL_ACTION_PERIOD, RESIDUAL_SCALE
+from .core import (
+    DEFAULT_TORQUE_PENALTY,
+    DEFAULT_TORQUE_SAFETY,
+    DEFAULT_VELOCITY_LIMIT,
+    ArmBatch,
+    EnvConfig,
+)
+from .residual_env import RESIDUAL_ACTION_PERIOD
 from .torque_env import TORQUE_ACTION_PERIOD
-
 
 #: The autoreset modes a vector env offers (DISABLED would need ``reset(options={"reset_mask": ...})``).
 AUTORESET_MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP)
@@ -86,12 +92,13 @@ class ArmVectorEnv(VectorEnv):
         self._step_limit = self.max_episode_steps is not None and self.max_episode_steps < self.core.horizon
         self._renderers: list = []
         self._autoreset = np.zeros(self.num_envs, dtype=np.bool_)  # NEXT_STEP: rows to reset at the next step
+        self._seeded_once = False  # the first unseeded reset draws fresh entropy
 
     # --- seeding ----------------------------------------------------------------------
     def _seed_rows(self, seed) -> None:
         core = self.core
         if seed is None:
-            if not getattr(self, "_seeded_once", False):
+            if not self._seeded_once:
                 core.rngs = [seeding.np_random(None)[0] for _ in range(self.num_envs)]
         else:
             seeds = [seed + i for i in range(self.num_envs)] if isinstance(seed, (int, np.integer)) else list(seed)
@@ -162,9 +169,7 @@ class ArmVectorEnv(VectorEnv):
         return tuple(frames) if self.render_mode == "rgb_array" else None
 
     def close_extras(self, **kwargs: Any) -> None:
-        close_rig = getattr(self.core.rig, "close", None)  # a hardware backend's connection
-        if close_rig is not None:
-            close_rig()
+        self.core.rig.close()  # a hardware backend's connection (a no-op on a simulated rig)
         for renderer in self._renderers:
             renderer.close()
         self._renderers = []
@@ -217,7 +222,7 @@ class DahlArmResidualVectorEnv(ArmVectorEnv):
         scenario="paper",
         baseline="pd-dahl",
         baseline_kwargs: dict | None = None,
-        residual_scale: float = RESIDUAL_SCALE,
+        residual_scale: float = ENV_RESIDUAL_SCALE,
         action_period=RESIDUAL_ACTION_PERIOD,
         reference: str = "paper",
         duration: float = 10.0,
