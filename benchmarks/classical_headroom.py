@@ -94,12 +94,12 @@ class Replay(Controller):
             self.live.reset(self.num_envs)
 
     def _step(self, w_d, wdot_d, q, qdot, out):
-        self.base._step(w_d, wdot_d, q, qdot, out)
+        self.base.step_into(w_d, wdot_d, q, qdot, out)
         k = min(self.k + self.lead, len(self.table) - 1)
         correction = -self.table[k]
         if self.live is not None:
             dob = np.empty((1, 2))
-            self.live._step(w_d, wdot_d, q, qdot, dob)  # its own torque is discarded: only its d_hat is used
+            self.live.step_into(w_d, wdot_d, q, qdot, dob)  # its own torque is discarded: only its d_hat is used
             correction = correction - (self.live.control.disturbance[0] - self.table[min(self.k, len(self.table) - 1)])
         out[0] += np.clip(correction, -self.bound, self.bound)
         self.k += 1
