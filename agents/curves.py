@@ -231,11 +231,9 @@ def _plot(groups: dict[str, list[RunCurve]], value, levels: list[tuple[str, floa
     axes[0].set_ylabel(ylabel)
     axes[1].legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
     fig.suptitle(title)
-    fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return out
+    from dahl_gym.figures import save_figure
+
+    return save_figure(fig, out)
 
 
 def _safe(name: str) -> str:

@@ -141,12 +141,9 @@ def figure(runs: dict[str, list[dict]], level: float, out: str | Path) -> Path:
     ax_steps.set(xlabel="env steps")
     ax_cpu.legend(fontsize=8)
     fig.suptitle("SAC on DahlArmResidual-v0: validation L2_T (8 randomized rigs, held-out references)")
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return out
+    from dahl_gym.figures import save_figure
+
+    return save_figure(fig, out)
 
 
 def main(argv=None) -> None:

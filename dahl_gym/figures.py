@@ -79,6 +79,16 @@ def _pyplot():
     return plt
 
 
+def save_figure(fig, out, dpi: int = 120) -> Path:
+    """Lay ``fig`` out, write it to ``out`` (its folder made if missing), close it; the path."""
+    out = Path(out)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=dpi)
+    _pyplot().close(fig)
+    return out
+
+
 def desired_velocity_figure(t, w_d, path: Path) -> None:
     """Fig. 5: w_d1 and w_d2 against time. t: (T,) s, w_d: (T, 2) rad/s."""
     plt = _pyplot()
