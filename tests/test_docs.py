@@ -256,8 +256,8 @@ def test_config_block_parses(block: Block, tmp_path: Path):
 
 RECORDER = r"""
 PATH=/nonexistent-so-nothing-external-runs
-__record() {
-    local a; for a in "$@"; do printf '%s\037' "$a"; done >> "$__REC"; printf '\036' >> "$__REC"
+__record() {  # one write per command: a block's background jobs (&) must not interleave
+    local a s=""; for a in "$@"; do s+="$a"$'\037'; done; printf '%s\036' "$s" >> "$__REC"
 }
 command_not_found_handle() { __record "$@"; return 0; }
 dahl-gym() { __record dahl-gym "$@"; }

@@ -521,11 +521,20 @@ def test_an_idle_hello_flood_gives_a_bounded_log_and_a_summary():
     with InProcessServer() as srv, RawClient(srv.address, timeout=0.2) as attacker:
         for _ in range(hellos):
             attacker.sock.send(garbage("hello"))
-        assert attacker.hello(timeout=30).result == P.Result.OK  # handled in order: all the flood was handled
+        # A HELLO after the flood, from a socket of its own (the attacker's unread replies may
+        # fill its receive buffer): answered once the server has handled the whole flood.
+        with RawClient(srv.address, timeout=0.2) as client:
+            reply = client.hello(timeout=30)
+        assert reply is not None and reply.result == P.Result.OK
     session_lines = [line for line in srv.log if line.startswith("session ")]
     assert len(session_lines) <= 8, len(session_lines)  # (the old server wrote one line per HELLO)
     summaries = [line for line in srv.log if "more 'session' line(s) not shown" in line]
-    assert summaries and sum(int(line.split()[1]) for line in summaries) + len(session_lines) == hellos + 1
+    # The log is bounded and says how much it left out. (How many HELLOs each became a new
+    # session depends on timing: once the flooder holds the session, its HELLOs reach the
+    # session's own receive path. So the count is bounded, not pinned.)
+    summarised = sum(int(line.split()[1]) for line in summaries)
+    assert summaries and len(session_lines) + summarised <= hellos + 1 and summarised >= 100, summaries
+    assert len(srv.log) <= 12, srv.log[:20]
 
 
 def _udp_client_class():
