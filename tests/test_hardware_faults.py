@@ -133,6 +133,20 @@ def test_stop_signal_while_armed_ends_in_zero_torque_and_disable(tmp_path, signu
     assert f"stopped by {signal.Signals(signum).name}" in server.stderr
 
 
+@pytest.mark.parametrize("op", [P.Op.DISARM, P.Op.BYE])
+def test_a_disarm_or_bye_while_armed_writes_zero_before_the_disable(op):
+    """The client's own ends of an armed episode end as the faults do: zero torque written
+    while still enabled, then the driver disabled (not a disable under the last torque)."""
+    with InProcessServer(limits=SafetyLimits(lockstep_timeout=30.0)) as srv, RawClient(srv.address) as client:
+        client.hello()
+        arm_and_answer(client, 5, torque=(3.0, 1.0))
+        client.send_control(op)
+        time.sleep(0.2)  # BYE has no answer: let the server handle it
+        calls = list(srv.driver.calls)
+    assert largest_torque(calls) == (3.0, 1.0) and ends_safe(calls), calls[-4:]
+    assert [c.name for c in calls[-2:]] == ["write", "disable"] and calls[-2].args == (0.0, 0.0), calls[-4:]
+
+
 @pytest.mark.parametrize("inject, survives", [
     ("write_raise=30", True),  # a driver error: a latched DRIVER fault, the server stays up
     ("write_exit=30", False),  # sys.exit from inside the driver

@@ -405,6 +405,12 @@ class ArmServer:
                 self.safety.escalate(P.Fault.DISABLE_FAILED, f"driver disable failed: {exc}")
             return False
 
+    def _zero_and_disable(self) -> bool:
+        """Every armed end: zero torque written first (the supervisor outputs zero once it is
+        not armed), then the driver disabled; False if the disable failed."""
+        self._write(ZERO)
+        return self._safe_disable()
+
     def _fault(self, fault: P.Fault, detail: str = "") -> None:
         """Latch a fault: zero torque from now on, driver disabled, the client told (once)."""
         if self.safety.state == P.State.FAULT:
@@ -414,8 +420,7 @@ class ArmServer:
         self._after_fault()
 
     def _after_fault(self, reply: tuple[int, int] | None = None) -> None:
-        self._write(ZERO)  # zero first (the supervisor outputs zero once latched), then disable
-        self._safe_disable()
+        self._zero_and_disable()  # the supervisor outputs zero once latched
         self._accepting = False
         fault = self.safety.fault
         advice = P.FAULT_ADVICE.get(fault)
@@ -706,7 +711,7 @@ class ArmServer:
         if op == P.Op.DISARM:
             if safety.state == P.State.ARMED:
                 safety.disarm()
-                self._safe_disable()
+                self._zero_and_disable()
                 self._accepting = False
                 self._end_episode(reply=(seq, op))
                 return
@@ -736,7 +741,7 @@ class ArmServer:
         if op == P.Op.BYE:
             if safety.state == P.State.ARMED:
                 safety.disarm()
-                self._safe_disable()
+                self._zero_and_disable()
                 self._accepting = False
                 self._end_episode()
             self._send_status(seq, op, P.Result.OK)
@@ -877,7 +882,7 @@ class ArmServer:
         self._send(packet, self.peer)
         if self._episode_periods and self._sample >= self._episode_periods:  # the final sample: no command is due
             self.safety.disarm()
-            self._safe_disable()
+            self._zero_and_disable()
             self._accepting = False
             self._end_episode()
 
