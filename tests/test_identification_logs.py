@@ -238,7 +238,7 @@ def test_lab_elbow_open_loop_replay_is_ill_conditioned_and_the_report_says_so():
     even the *true* plant, replaying the logged torque, sticks and misses as much."""
     import dataclasses
 
-    from dahl_gym.arm import open_arm
+    from dahl_gym import open_arm
     from dahl_gym.identification.report import FRICTION_DOMINATED, Fits, _rigid_parts, build_model, format_report
     from dahl_gym.identification.report import run_experiments, validate
     from dahl_gym.scenarios import get_scenario
