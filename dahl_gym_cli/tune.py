@@ -19,7 +19,7 @@ def add_tune_parser(sub) -> None:
         "ranges from the identification's own uncertainty (--out/scenario.yaml); 3 tune the classical reference "
         "pd-dahl+dob on those rigs; 4 train SAC residuals on top of it in simulation (several seeds, the seed chosen "
         "on validation); 5 fine-tune on the arm for the rest of --arm-minutes; 6 accept on the arm: candidate vs "
-        "classical on held-out references, paired, the candidate deployed only if better with 95 %% confidence; "
+        "classical on held-out references, paired, the candidate deployed only if better with 95 % confidence; "
         "7 --out/summary.json, report.md, policy.npz and the `dahl-gym run` command. --backend sim runs the same "
         "pipeline against the emulator of --scenario in lockstep. docs/tune.md.",
     )

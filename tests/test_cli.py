@@ -212,3 +212,14 @@ def test_help_texts_say_what_happens(capsys):
     assert "-70 % on the report scenarios" in out and "%%" not in out
     assert "exit code 0 when every check passed, 1 if any check fails" in out and "2 on bad input (an unknown id" in out
     assert main(["check", "NoSuchEnv-v0"]) == 2 and main(["check", "--only", "vibes"]) == 2
+
+
+def test_no_help_text_prints_a_doubled_percent_sign(capsys):
+    """argparse %-expands help strings but not descriptions: a "%%" in a description prints as is."""
+    from dahl_gym_cli import build_parser
+
+    commands = next(a for a in build_parser()._actions if a.choices).choices
+    for name in commands:
+        with pytest.raises(SystemExit):
+            main([name, "--help"])
+        assert "%%" not in capsys.readouterr().out, name
