@@ -67,16 +67,24 @@ class ResidualController(ResidualBaseline):
 
     name = "residual"
 
-    def __init__(self, policy: "NumpyPolicy | str | Path", baseline: Controller | None = None) -> None:
+    def __init__(
+        self, policy: NumpyPolicy | str | Path, baseline: Controller | None = None
+    ) -> None:
         self.policy = load_policy(policy) if isinstance(policy, (str, Path)) else policy
         meta = self.policy.metadata
         try:
-            baseline = baseline if baseline is not None else make_controller(meta["baseline"], **meta["baseline_gains"])
+            baseline = (
+                baseline
+                if baseline is not None
+                else make_controller(meta["baseline"], **meta["baseline_gains"])
+            )
             action_period = int(meta["action_period"])
             torque_limit = np.asarray(meta["torque_limit"], dtype=np.float64).reshape(2)
             residual_scale = float(meta["residual_scale"])
         except (KeyError, TypeError, ValueError) as exc:
-            raise PolicyFileError(f"policy metadata unusable for a ResidualController: {exc}") from None
+            raise PolicyFileError(
+                f"policy metadata unusable for a ResidualController: {exc}"
+            ) from None
         if action_period < 1:
             raise PolicyFileError(f"action_period must be >= 1 sample, got {action_period}")
         self.observe_disturbance = bool(meta.get("observe_disturbance", False))
@@ -84,7 +92,11 @@ class ResidualController(ResidualBaseline):
         self.compensate_disturbance = bool(meta.get("compensate_disturbance", False))
         self.residual_ramp = bool(meta.get("residual_ramp", False))
         try:  # the observer's settings; a policy exported without them used the defaults
-            observer = {k: float(meta[k]) for k in ("observer_bandwidth", "filter_bandwidth") if meta.get(k) is not None}
+            observer = {
+                k: float(meta[k])
+                for k in ("observer_bandwidth", "filter_bandwidth")
+                if meta.get(k) is not None
+            }
             if meta.get("compensation_period") is not None:
                 observer["compensation_period"] = int(meta["compensation_period"])
         except (TypeError, ValueError):
@@ -93,8 +105,12 @@ class ResidualController(ResidualBaseline):
         try:
             self.preview = preview_offsets(meta.get("preview") or 0, action_period)
         except ValueError as exc:
-            raise PolicyFileError(f"policy metadata unusable for a ResidualController: {exc}") from None
-        self.obs_size = obs_size(True, self.observe_disturbance, self.preview, self.observe_previous_action)
+            raise PolicyFileError(
+                f"policy metadata unusable for a ResidualController: {exc}"
+            ) from None
+        self.obs_size = obs_size(
+            True, self.observe_disturbance, self.preview, self.observe_previous_action
+        )
         if self.policy.obs_size != self.obs_size:
             raise PolicyFileError(
                 f"a residual policy {'with' if self.observe_disturbance else 'without'} observe_disturbance"
@@ -106,17 +122,23 @@ class ResidualController(ResidualBaseline):
         self._extras_start = obs_size(True, self.observe_disturbance)
         self._offsets = np.asarray(self.preview, dtype=np.int64)
         self._duration = float(meta.get("duration") or EPISODE_DURATION)
-        self._ref_w: np.ndarray | None = None  # (1 or n, T + 1, 2): the trial's w_d, for the preview
+        self._ref_w: np.ndarray | None = (
+            None  # (1 or n, T + 1, 2): the trial's w_d, for the preview
+        )
         try:
             gate = float(meta.get("residual_gate") or 0.0)
         except (TypeError, ValueError):
-            raise PolicyFileError(f"residual_gate must be a number, got {meta.get('residual_gate')!r}") from None
+            raise PolicyFileError(
+                f"residual_gate must be a number, got {meta.get('residual_gate')!r}"
+            ) from None
         self.name = f"{baseline.name}{'+dob' if self.compensate_disturbance else ''}+{meta.get('algo', 'policy')}"
         try:
             super().__init__(baseline, residual_scale, torque_limit, action_period, observer=self.observe_disturbance, gate=gate,
                              compensate=self.compensate_disturbance, ramp=self.residual_ramp, **observer)  # fmt: skip
         except ValueError as exc:
-            raise PolicyFileError(f"policy metadata unusable for a ResidualController: {exc}") from None
+            raise PolicyFileError(
+                f"policy metadata unusable for a ResidualController: {exc}"
+            ) from None
         self._obs = np.zeros((1, self.obs_size), dtype=np.float32)
 
     @property
@@ -128,7 +150,7 @@ class ResidualController(ResidualBaseline):
         return self.control.observer
 
     @classmethod
-    def load(cls, path: "str | Path", baseline: Controller | None = None) -> "ResidualController":
+    def load(cls, path: str | Path, baseline: Controller | None = None) -> ResidualController:
         """From a ``dahl-gym export`` file; :class:`~agents.policy_io.PolicyFileError` if unreadable."""
         return cls(load_policy(path), baseline)
 
@@ -141,7 +163,9 @@ class ResidualController(ResidualBaseline):
         if table.ndim == 2:
             table = table[:, None, :]
         if table.ndim != 3 or table.shape[2] != 2 or table.shape[0] < 1:
-            raise ValueError(f"reference w_d must have shape (T + 1, 2) or (T + 1, n, 2), got {np.shape(w_d)}")
+            raise ValueError(
+                f"reference w_d must have shape (T + 1, 2) or (T + 1, n, 2), got {np.shape(w_d)}"
+            )
         self._ref_w = np.ascontiguousarray(table.transpose(1, 0, 2))
 
     def _reference_table(self) -> np.ndarray:
@@ -150,7 +174,9 @@ class ResidualController(ResidualBaseline):
 
             self._ref_w = np.ascontiguousarray(paper_reference(self._duration, self.dt)[0][None])
         if self._ref_w.shape[0] not in (1, self.num_envs):
-            raise ValueError(f"the reference has {self._ref_w.shape[0]} rows, the controller {self.num_envs}")
+            raise ValueError(
+                f"the reference has {self._ref_w.shape[0]} rows, the controller {self.num_envs}"
+            )
         return self._ref_w
 
     def _action(self, w_d, wdot_d, q, qdot) -> np.ndarray:
@@ -160,13 +186,19 @@ class ResidualController(ResidualBaseline):
         obs = observe(q, qdot, w_d, wdot_d, control.base, w_d - qdot, self.state[:, 0:2], self.torque_limit, out=self._obs,
                       disturbance=control.disturbance if self.observe_disturbance else None,
                       action_scale=self.action_scale)  # fmt: skip
-        if self._extras:  # control.count is this sample's index k; control.held the last period's residual
+        if (
+            self._extras
+        ):  # control.count is this sample's index k; control.held the last period's residual
             encode_extras(self._reference_table(), control.count, self._offsets, control.held, self.action_scale,
                           self._extras_start, self.observe_previous_action, obs)  # fmt: skip
         return self.policy.act(obs).astype(np.float64)
 
     def gains(self) -> dict:
-        return {"baseline": self.baseline.name, **self.baseline.gains(), "action_period": [float(self.action_period)]}
+        return {
+            "baseline": self.baseline.name,
+            **self.baseline.gains(),
+            "action_period": [float(self.action_period)],
+        }
 
     def __repr__(self) -> str:
         return f"ResidualController({self.baseline!r}, algo={self.policy.metadata.get('algo')!r})"

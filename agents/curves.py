@@ -36,7 +36,13 @@ from dahl_gym.text import plural
 from .sweep import scenario_label
 
 #: Colours by algorithm, the same in every curves figure.
-ALGO_COLORS = {"sac": "tab:blue", "td3": "tab:orange", "ppo": "tab:green", "tqc": "tab:purple", "crossq": "tab:brown"}
+ALGO_COLORS = {
+    "sac": "tab:blue",
+    "td3": "tab:orange",
+    "ppo": "tab:green",
+    "tqc": "tab:purple",
+    "crossq": "tab:brown",
+}
 TARGET_REDUCTION = 0.70  # "-70 % against the baseline" on the report scenarios
 
 
@@ -55,7 +61,9 @@ class RunCurve:
     minutes: np.ndarray
     steps: np.ndarray
     l2t: np.ndarray
-    selection: np.ndarray  # the key the trainer chose the best model by (l2t, or ratio on a mixture)
+    selection: (
+        np.ndarray
+    )  # the key the trainer chose the best model by (l2t, or ratio on a mixture)
     baseline: float
     dob: float | None
     report: dict[str, np.ndarray] = field(default_factory=dict)  # scenario -> L2_T per evaluation
@@ -89,14 +97,20 @@ def find_runs(paths) -> list[Path]:
         if not path.exists():
             raise CurvesError(f"{path}: no such folder")
         if not path.is_dir():
-            raise CurvesError(f"{path}: not a training run folder (a file; give the run's folder, e.g. runs/NAME)")
+            raise CurvesError(
+                f"{path}: not a training run folder (a file; give the run's folder, e.g. runs/NAME)"
+            )
         if (path / "config.json").is_file():
             out.append(path)
             continue
-        inside = sorted(c.parent for c in path.glob("*/config.json")) or sorted(c.parent for c in path.glob("*/*/config.json"))
+        inside = sorted(c.parent for c in path.glob("*/config.json")) or sorted(
+            c.parent for c in path.glob("*/*/config.json")
+        )
         inside = [c for c in inside if (c / "evaluations.json").is_file()]
         if not inside:
-            raise CurvesError(f"{path}: not a training run (no config.json) and no run folders inside it")
+            raise CurvesError(
+                f"{path}: not a training run (no config.json) and no run folders inside it"
+            )
         out.extend(inside)
     if not out:
         raise CurvesError("no runs given")
@@ -112,7 +126,7 @@ def _read_json(path: Path, what: str):
         raise CurvesError(f"{path}: not valid JSON ({exc})") from None
 
 
-def load_run(path: "str | Path") -> RunCurve:
+def load_run(path: str | Path) -> RunCurve:
     """A run's curve; CurvesError naming the problem if it is not a usable run."""
     path = Path(path)
     if not (path / "config.json").is_file():
@@ -121,8 +135,14 @@ def load_run(path: "str | Path") -> RunCurve:
     evals = _read_json(path / "evaluations.json", "the run has not been evaluated yet")
     if not isinstance(config, dict) or "algo" not in config:
         raise CurvesError(f"{path}/config.json: not a dahl-gym training config (no 'algo')")
-    if not isinstance(evals, list) or not evals or not all(isinstance(e, dict) and "l2t" in e and "steps" in e for e in evals):
-        raise CurvesError(f"{path}/evaluations.json: no evaluations (expected a list of {{steps, time_s, l2t}})")
+    if (
+        not isinstance(evals, list)
+        or not evals
+        or not all(isinstance(e, dict) and "l2t" in e and "steps" in e for e in evals)
+    ):
+        raise CurvesError(
+            f"{path}/evaluations.json: no evaluations (expected a list of {{steps, time_s, l2t}})"
+        )
     first = evals[0]
     seconds = np.array([e.get("train_s", e.get("time_s", 0.0)) for e in evals], dtype=np.float64)
     key = "ratio" if "," in str(config.get("eval_scenario", "")) else "l2t"
@@ -132,7 +152,9 @@ def load_run(path: "str | Path") -> RunCurve:
         selection=np.array([e.get(key, e["l2t"]) for e in evals], dtype=np.float64), baseline=float(first["l2t"]),
         dob=None if first.get("dob_l2t") is None else float(first["dob_l2t"]),
     )  # fmt: skip
-    names = [n for n in (first.get("report") or {}) if all(n in (e.get("report") or {}) for e in evals)]
+    names = [
+        n for n in (first.get("report") or {}) if all(n in (e.get("report") or {}) for e in evals)
+    ]
     for name in names:
         run.report[name] = np.array([e["report"][name] for e in evals], dtype=np.float64)
         run.report_baseline[name] = float(first["report"][name])
@@ -159,7 +181,9 @@ def group_runs(runs: list[RunCurve]) -> dict[str, list[RunCurve]]:
         key = r.algo if len(scenarios[r.algo]) == 1 else f"{r.algo} ({_training_set(r)})"
         groups.setdefault(key, []).append(r)
     rank = {a: i for i, a in enumerate(ALGO_COLORS)}
-    order = sorted(groups, key=lambda k: (rank.get(groups[k][0].algo, len(rank)), groups[k][0].algo, k))
+    order = sorted(
+        groups, key=lambda k: (rank.get(groups[k][0].algo, len(rank)), groups[k][0].algo, k)
+    )
     return {k: sorted(groups[k], key=lambda r: r.seed) for k in order}
 
 
@@ -258,7 +282,7 @@ class CurvesResult:
     table: dict
 
 
-def curves(paths, out: "str | Path | None" = None) -> CurvesResult:
+def curves(paths, out: str | Path | None = None) -> CurvesResult:
     """Draw the learning curves of the runs at ``paths`` (runs or folders of runs) to ``out``
     (default ``curves.png`` in the run, or in the runs' common folder); the report figures
     beside it; returns the figure paths, the printed lines and the times to reach as a dict."""
@@ -266,7 +290,11 @@ def curves(paths, out: "str | Path | None" = None) -> CurvesResult:
     groups = group_runs(runs)
     if out is None:
         folders = sorted({r.path.resolve() for r in runs})
-        common = folders[0] if len(folders) == 1 else Path(os.path.commonpath([str(f.parent) for f in folders]))
+        common = (
+            folders[0]
+            if len(folders) == 1
+            else Path(os.path.commonpath([str(f.parent) for f in folders]))
+        )
         out = common / "curves.png"
     out = Path(out)
     if out.suffix.lower() != ".png":
@@ -279,7 +307,9 @@ def curves(paths, out: "str | Path | None" = None) -> CurvesResult:
     baseline, dob = _level([r.baseline for r in runs]), _level([r.dob for r in runs])
     base_name = runs[0].config.get("baseline", "baseline")
     compensated = bool((runs[0].config.get("env") or {}).get("compensate_disturbance"))
-    if compensated:  # the policy sits on baseline+dob: the fresh policy's level is +dob's, no separate line
+    if (
+        compensated
+    ):  # the policy sits on baseline+dob: the fresh policy's level is +dob's, no separate line
         base_name, dob = f"{base_name}+dob (the fresh policy)", None
     rows = runs[0].config.get("eval_episodes")
     title = (f"L2_T on the validation set ({', '.join(sorted(validation))}, {plural(rows, 'rig') if rows else '? rigs'}, held-out family "
@@ -287,7 +317,10 @@ def curves(paths, out: "str | Path | None" = None) -> CurvesResult:
     figures = [_plot(groups, lambda r: r.l2t, [(base_name, baseline, "--", "k"), (f"{base_name}+dob", dob, "-.", "0.45")],
                      title, "L2_T, rad/s", out)]  # fmt: skip
     table: dict = {"validation": {}, "report": {}}
-    lines.append(f"validation set: {base_name} {baseline:.5f} rad/s" + ("" if dob is None else f", {base_name}+dob {dob:.5f}"))
+    lines.append(
+        f"validation set: {base_name} {baseline:.5f} rad/s"
+        + ("" if dob is None else f", {base_name}+dob {dob:.5f}")
+    )
     for algo, group in groups.items():
         last = [float(r.l2t[r.chosen()[-1]]) for r in group]
         entry = {"chosen_l2t": last, "minutes_total": [float(r.minutes[-1]) for r in group]}
@@ -303,7 +336,11 @@ def curves(paths, out: "str | Path | None" = None) -> CurvesResult:
         having = {a: [r for r in g if name in r.report] for a, g in groups.items()}
         having = {a: g for a, g in having.items() if g}
         base = _level([r.report_baseline[name] for g in having.values() for r in g])
-        dob_r = None if compensated else _level([r.report_dob.get(name) for g in having.values() for r in g])
+        dob_r = (
+            None
+            if compensated
+            else _level([r.report_dob.get(name) for g in having.values() for r in g])
+        )
         target = (1.0 - TARGET_REDUCTION) * base
         path = out.with_name(f"{out.stem}_report_{_safe(name)}{out.suffix}")
         levels = [(base_name, base, "--", "k"), (f"{base_name}+dob", dob_r, "-.", "0.45"),
@@ -328,7 +365,8 @@ def curves(paths, out: "str | Path | None" = None) -> CurvesResult:
             table["report"][name][algo] = entry
             lines.append(text)
     if not names:
-        lines.append("no report scenarios in these runs (train with --report-scenarios lab for the test-rig curves)")
+        lines.append(
+            "no report scenarios in these runs (train with --report-scenarios lab for the test-rig curves)"
+        )
     lines.extend(f"figure: {f}" for f in figures)
     return CurvesResult(figures=figures, lines=lines, table=table)
-

@@ -54,11 +54,17 @@ DEFAULT_SEEDS = 5
 HF_CUTOFF_HZ = 50.0  # torque_hf_share: the share of the torque's power above this frequency
 
 
-def torque_smoothness(torque: np.ndarray, dt: float, cutoff_hz: float = HF_CUTOFF_HZ) -> tuple[list[float], list[float]]:
+def torque_smoothness(
+    torque: np.ndarray, dt: float, cutoff_hz: float = HF_CUTOFF_HZ
+) -> tuple[list[float], list[float]]:
     """Per joint: the RMS of the torque's sample-to-sample change (Nm per sample) and the share
     of its power (mean removed, Hann window) above ``cutoff_hz``. torque: (T, 2) Nm at period ``dt`` s."""
     torque = np.asarray(torque, dtype=np.float64)
-    step = np.sqrt(np.mean(np.diff(torque, axis=0) ** 2, axis=0)) if len(torque) > 1 else np.zeros(torque.shape[1])
+    step = (
+        np.sqrt(np.mean(np.diff(torque, axis=0) ** 2, axis=0))
+        if len(torque) > 1
+        else np.zeros(torque.shape[1])
+    )
     window = np.hanning(len(torque))[:, None]  # no leakage from the trial's ends into the high bins
     power = np.abs(np.fft.rfft((torque - torque.mean(axis=0)) * window, axis=0)) ** 2
     freqs = np.fft.rfftfreq(len(torque), d=dt)
@@ -73,7 +79,9 @@ def t95(df: int) -> float:
     try:
         from scipy.stats import t
     except ImportError as exc:  # pragma: no cover - exercised only without the extra
-        raise ImportError("the 95 % intervals need scipy (the 'rl' extra): pip install -e '.[rl]'") from exc
+        raise ImportError(
+            "the 95 % intervals need scipy (the 'rl' extra): pip install -e '.[rl]'"
+        ) from exc
     return float(t.ppf(0.975, df))
 
 
@@ -94,8 +102,12 @@ class Entry:
     base: str  # the base controller's name
     policies: list[NumpyPolicy] = field(default_factory=list)
     sources: list[str] = field(default_factory=list)
-    model: object = None  # a baseline's model (model.yaml path, docs/identification.md); None = the paper's
-    options: dict = field(default_factory=dict)  # a +dob baseline's options (make_controller's DOB_OPTIONS)
+    model: object = (
+        None  # a baseline's model (model.yaml path, docs/identification.md); None = the paper's
+    )
+    options: dict = field(
+        default_factory=dict
+    )  # a +dob baseline's options (make_controller's DOB_OPTIONS)
 
     @property
     def is_policy(self) -> bool:
@@ -109,8 +121,14 @@ class Entry:
     def controller(self, sample: int):
         """The controller of sample ``sample`` alone."""
         if not self.policies:
-            name = self.base + DOB_SUFFIX if self.label.startswith(self.base + DOB_SUFFIX) else self.base
-            return make_controller(name, model=self.model, **(self.options if name != self.base else {}))
+            name = (
+                self.base + DOB_SUFFIX
+                if self.label.startswith(self.base + DOB_SUFFIX)
+                else self.base
+            )
+            return make_controller(
+                name, model=self.model, **(self.options if name != self.base else {})
+            )
         return ResidualController(self.policies[sample % len(self.policies)])
 
     def batch_controller(self, samples: int):
@@ -155,7 +173,12 @@ def policy_entry(paths: list[str], label: str | None = None, which: str = "best"
         raise ValueError(f"one policy entry must share one baseline, got {sorted(bases)}")
     base = bases.pop()
     algo = policies[0].metadata.get("algo", "policy")
-    return Entry(label=label or f"{base} + {algo}", base=base, policies=policies, sources=[str(p) for p in paths])
+    return Entry(
+        label=label or f"{base} + {algo}",
+        base=base,
+        policies=policies,
+        sources=[str(p) for p in paths],
+    )
 
 
 # --- the loop --------------------------------------------------------------------------------
@@ -182,13 +205,16 @@ def score(controller, scenario: Scenario, seed: int) -> dict[str, Any]:
     return _samples(run_trial(controller, scenario, seed=np.random.default_rng(seed)))[0]
 
 
-def score_entry(entry: "Entry", scenario: "Scenario | Arm", seeds: int) -> list[dict[str, Any]]:
+def score_entry(entry: Entry, scenario: Scenario | Arm, seeds: int) -> list[dict[str, Any]]:
     """Samples 0..seeds-1 of ``entry`` on ``scenario``: one batched trial of ``seeds`` rows
     (row i on ``default_rng(EVAL_SEED_BASE + i)``), or one trial each where the entry's
     runs cannot share a controller. On an :class:`~dahl_gym.arm.Arm` (e.g. a UDP link to
     the emulator or a real arm), one trial per sample on that arm."""
     if isinstance(scenario, Arm):
-        return [_samples(run_trial(entry.controller(i), scenario, seed=EVAL_SEED_BASE + i))[0] for i in range(seeds)]
+        return [
+            _samples(run_trial(entry.controller(i), scenario, seed=EVAL_SEED_BASE + i))[0]
+            for i in range(seeds)
+        ]
     controller = entry.batch_controller(seeds)
     if controller is None:
         return [score(entry.controller(i), scenario, EVAL_SEED_BASE + i) for i in range(seeds)]
@@ -196,7 +222,12 @@ def score_entry(entry: "Entry", scenario: "Scenario | Arm", seeds: int) -> list[
     return _samples(run_trial(controller, Rig(scenario, num_envs=seeds), seed=rng))
 
 
-def evaluate(entries: list[Entry], scenarios: "list[str | Arm]", seeds: int = DEFAULT_SEEDS, keep_histories: bool = True) -> dict:
+def evaluate(
+    entries: list[Entry],
+    scenarios: list[str | Arm],
+    seeds: int = DEFAULT_SEEDS,
+    keep_histories: bool = True,
+) -> dict:
     """Every entry on every scenario for ``seeds`` samples; the result dict (JSON-ready but histories).
 
     scenarios: scenario names (or files), or :class:`~dahl_gym.arm.Arm` objects; each is
@@ -215,7 +246,9 @@ def evaluate(entries: list[Entry], scenarios: "list[str | Arm]", seeds: int = DE
         result["scenarios"][name] = {}
         rows: dict[str, dict] = {}
         base_l2t: dict[str, list[float]] = {}
-        needed = [e for e in entries if not e.is_derived] + [Entry(e.base, e.base) for e in entries if e.is_derived]
+        needed = [e for e in entries if not e.is_derived] + [
+            Entry(e.base, e.base) for e in entries if e.is_derived
+        ]
         for entry in needed:  # the base controllers first (paired improvement)
             if entry.base in base_l2t:
                 continue
@@ -225,14 +258,20 @@ def evaluate(entries: list[Entry], scenarios: "list[str | Arm]", seeds: int = DE
                 continue
             rows[entry.label] = _summarise(entry, samples, base_l2t[entry.base])
             if keep_histories:
-                histories.setdefault(name, {})[entry.label] = (samples[0]["t"], samples[0]["velocity_error"])
+                histories.setdefault(name, {})[entry.label] = (
+                    samples[0]["t"],
+                    samples[0]["velocity_error"],
+                )
         for entry in entries:
             if not entry.is_derived:
                 continue
             samples = score_entry(entry, scenario, seeds)
             rows[entry.label] = _summarise(entry, samples, base_l2t[entry.base])
             if keep_histories:
-                histories.setdefault(name, {})[entry.label] = (samples[0]["t"], samples[0]["velocity_error"])
+                histories.setdefault(name, {})[entry.label] = (
+                    samples[0]["t"],
+                    samples[0]["velocity_error"],
+                )
         order = [e.label for e in entries if e.label in rows]
         result["scenarios"][name] = {label: rows[label] for label in order}
     result["_histories"] = histories
@@ -260,7 +299,9 @@ def _summarise(entry: Entry, samples: list[dict], base: list[float]) -> dict:
         "rms_torque_mean": rms.mean(axis=0).tolist(),
         "torque_step_rms": step.tolist(),  # per sample, per joint: RMS of tau[k+1] - tau[k], Nm per 1 ms sample
         "torque_step_rms_mean": step.mean(axis=0).tolist(),
-        "torque_hf_share_mean": hf.mean(axis=0).tolist(),  # share of torque power above HF_CUTOFF_HZ
+        "torque_hf_share_mean": hf.mean(
+            axis=0
+        ).tolist(),  # share of torque power above HF_CUTOFF_HZ
         "change_vs_base_pct": change,
         "change_vs_base_pct_mean": cm,
         "change_vs_base_pct_ci95": cci,
@@ -285,8 +326,12 @@ def format_table(result: dict) -> str:
                    "RMS tau1 (Nm) | RMS tau2 (Nm) | tau >50 Hz (1 / 2) | L2_T vs base |")  # fmt: skip
         out.append("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
         for label, r in rows.items():
-            change = "-" if not r.get("derived", r["policy"]) else f"{'+' if r['change_vs_base_pct_mean'] >= 0 else ''}" \
+            change = (
+                "-"
+                if not r.get("derived", r["policy"])
+                else f"{'+' if r['change_vs_base_pct_mean'] >= 0 else ''}"
                 f"{pm(r['change_vs_base_pct_mean'], r['change_vs_base_pct_ci95'], 1)} %"
+            )
             step = r.get("torque_step_rms_mean", [float("nan")] * 2)
             hf = r.get("torque_hf_share_mean", [float("nan")] * 2)
             out.append(
@@ -298,7 +343,9 @@ def format_table(result: dict) -> str:
     return "\n".join(out).rstrip() + "\n"
 
 
-def gap_closure(result: dict, scenario: str = "lab", matched: str = "lab-matched") -> dict[str, float]:
+def gap_closure(
+    result: dict, scenario: str = "lab", matched: str = "lab-matched"
+) -> dict[str, float]:
     """Share of the gap base(lab) - base(lab-matched) that each policy (or +dob entry) closes, per label."""
     rows, mrows = result["scenarios"].get(scenario), result["scenarios"].get(matched)
     if rows is None or mrows is None:
@@ -350,7 +397,9 @@ def write_figures(result: dict, out: Path) -> list[Path]:
         log = bars(ax, labels, means, cis if any(c > 0 for c in cis) else None, colors)
         ax.set_ylabel("$L_2^T$ (rad/s)" + (", log scale" if log else ""))
         title = f"$L_2^T$ on {name}, paper trajectory ({spread_label(result['seeds'], cis)})"
-        ax.set_title(textwrap.fill(title, width=int(13 * fig.get_figwidth())), fontsize=9)  # never cut at the edges
+        ax.set_title(
+            textwrap.fill(title, width=int(13 * fig.get_figwidth())), fontsize=9
+        )  # never cut at the edges
         fig.tight_layout()
         path = out / f"fig10_l2t_{_slug(name)}.png"
         fig.savefig(path, dpi=120)
@@ -367,9 +416,20 @@ def write_figures(result: dict, out: Path) -> list[Path]:
                 ax.grid(alpha=0.3)
             handles, names = axes[0].get_legend_handles_labels()
             axes[-1].set_xlabel("t (s)")
-            fig.suptitle(f"Velocity error on {name}, paper trajectory (sample 0: seed {result.get('seed_base', EVAL_SEED_BASE)})")
-            fig.tight_layout(rect=(0, 0, 0.8, 1))  # the legend to the right of the traces, not on them
-            fig.legend(handles, names, loc="center left", bbox_to_anchor=(0.8, 0.5), fontsize=8, frameon=False)
+            fig.suptitle(
+                f"Velocity error on {name}, paper trajectory (sample 0: seed {result.get('seed_base', EVAL_SEED_BASE)})"
+            )
+            fig.tight_layout(
+                rect=(0, 0, 0.8, 1)
+            )  # the legend to the right of the traces, not on them
+            fig.legend(
+                handles,
+                names,
+                loc="center left",
+                bbox_to_anchor=(0.8, 0.5),
+                fontsize=8,
+                frameon=False,
+            )
             path = out / f"errors_{_slug(name)}.png"
             fig.savefig(path, dpi=120)
             plt.close(fig)
@@ -378,7 +438,9 @@ def write_figures(result: dict, out: Path) -> list[Path]:
     return paths
 
 
-def reversal_windows(t: np.ndarray, err: np.ndarray, joint: int = 1, count: int = 3, half_width: float = 0.15) -> list[tuple[float, float]]:
+def reversal_windows(
+    t: np.ndarray, err: np.ndarray, joint: int = 1, count: int = 3, half_width: float = 0.15
+) -> list[tuple[float, float]]:
     """The ``count`` reversals of the paper trajectory's w_d on ``joint`` (0-based) where
     ``err[:, joint]`` (rad/s, shape (N, 2) on the samples ``t``, s) peaks highest, as time
     windows (start, end) of +- ``half_width`` s around each zero crossing of w_d."""
@@ -406,21 +468,30 @@ def reversal_figure(hist: dict, name: str, colors: dict, path: Path) -> Path:
     for ax, (lo, hi) in zip(axes[0], windows):
         for label, (t, err) in hist.items():
             inside = (t >= lo) & (t <= hi)
-            ax.plot(t[inside], np.degrees(err[inside, 1]), lw=0.9, label=label, color=colors.get(label))
+            ax.plot(
+                t[inside], np.degrees(err[inside, 1]), lw=0.9, label=label, color=colors.get(label)
+            )
         ax.axvline(0.5 * (lo + hi), color="0.6", lw=0.6, ls=":")
         ax.set_xlabel("t (s)")
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("$\\tilde\\omega_2$ (deg/s)")
     handles, names = axes[0][0].get_legend_handles_labels()
-    fig.suptitle(f"Joint 2 at the velocity reversals of w_d (dotted) on {name}: the three largest spikes of {next(iter(hist))}", fontsize=9)
+    fig.suptitle(
+        f"Joint 2 at the velocity reversals of w_d (dotted) on {name}: the three largest spikes of {next(iter(hist))}",
+        fontsize=9,
+    )
     fig.tight_layout(rect=(0, 0, 0.8, 1))
-    fig.legend(handles, names, loc="center left", bbox_to_anchor=(0.8, 0.5), fontsize=8, frameon=False)
+    fig.legend(
+        handles, names, loc="center left", bbox_to_anchor=(0.8, 0.5), fontsize=8, frameon=False
+    )
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
 
 
-def baseline_entries(names: list[str] | None = None, model=None, dob: dict | None = None) -> list[Entry]:
+def baseline_entries(
+    names: list[str] | None = None, model=None, dob: dict | None = None
+) -> list[Entry]:
     """Entries of baselines by name: the four, or one with ``+dob`` (scored against its base);
     ``model``: their model (an identified arm's ``model.yaml``), default the paper's.
     ``dob``: the ``+dob`` entries' options (``observer_bandwidth``, ``filter_bandwidth``,
@@ -434,7 +505,9 @@ def baseline_entries(names: list[str] | None = None, model=None, dob: dict | Non
     parsed = [_dob_name(n) for n in names]
     for n, _ in parsed:
         if not is_controller_name(n):
-            raise ValueError(f"unknown baseline {n!r}; valid names: {', '.join(CONTROLLERS)} (each also with {DOB_SUFFIX!r})")
+            raise ValueError(
+                f"unknown baseline {n!r}; valid names: {', '.join(CONTROLLERS)} (each also with {DOB_SUFFIX!r})"
+            )
     standard = {"observer_bandwidth": defaults.DOB_OBSERVER_BANDWIDTH, "filter_bandwidth": defaults.DOB_FILTER_BANDWIDTH,
                 "action_period": defaults.DOB_ACTION_PERIOD}  # fmt: skip
     out = []

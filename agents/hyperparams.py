@@ -38,9 +38,23 @@ TRAINING_KEYS = {
     "noise_std": "TD3 exploration noise std (fraction of the residual bound)",
 }
 #: Arguments of the residual env settable from the hyperparameters.
-ENV_KEYS = ("residual_scale", "action_period", "torque_penalty", "termination_penalty", "duration", "observe_disturbance",
-            "residual_gate", "preview", "observe_previous_action", "compensate_disturbance",
-            "residual_ramp", "action_rate_penalty", "observer_bandwidth", "filter_bandwidth", "compensation_period")
+ENV_KEYS = (
+    "residual_scale",
+    "action_period",
+    "torque_penalty",
+    "termination_penalty",
+    "duration",
+    "observe_disturbance",
+    "residual_gate",
+    "preview",
+    "observe_previous_action",
+    "compensate_disturbance",
+    "residual_ramp",
+    "action_rate_penalty",
+    "observer_bandwidth",
+    "filter_bandwidth",
+    "compensation_period",
+)
 #: Entries a file may leave out: the project's defaults (:mod:`dahl_gym.defaults`, where the
 #: ``+dob`` reference takes its bound from too), so the residual bound is written once.
 DEFAULTS = {"residual_scale": defaults.RESIDUAL_SCALE, "action_period": defaults.ACTION_PERIOD}
@@ -50,7 +64,9 @@ class HyperparameterError(ValueError):
     """A bad hyperparameter file or override."""
 
 
-def load_hyperparams(algo: str, overrides: "list[str] | dict[str, Any] | None" = None, path: "str | Path | None" = None) -> dict:
+def load_hyperparams(
+    algo: str, overrides: list[str] | dict[str, Any] | None = None, path: str | Path | None = None
+) -> dict:
     """The hyperparameters of ``algo`` for the residual env, with ``overrides`` applied.
 
     Entries of :data:`DEFAULTS` the file does not set take the project's defaults.
@@ -72,7 +88,7 @@ def load_hyperparams(algo: str, overrides: "list[str] | dict[str, Any] | None" =
     return hp
 
 
-def parse_overrides(overrides: "list[str] | dict[str, Any] | None") -> dict[str, Any]:
+def parse_overrides(overrides: list[str] | dict[str, Any] | None) -> dict[str, Any]:
     """``["a=1", "policy_kwargs.net_arch=[64,64]"]`` -> ``{"a": 1, ...}`` (YAML values)."""
     if overrides is None:
         return {}

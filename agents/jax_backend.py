@@ -31,7 +31,9 @@ from __future__ import annotations
 
 import os
 
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+os.environ.setdefault(
+    "XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+)
 
 try:
     import jax
@@ -49,14 +51,23 @@ ALGO_CLASSES = {"sac": SAC, "tqc": TQC, "td3": TD3, "crossq": CrossQ}
 #: SBX algorithms whose actor is a squashed Gaussian (Dense hidden layers, mean, log-std).
 SQUASHED_GAUSSIAN = (SAC, TQC, CrossQ)
 #: flax activations by name (a loaded model's are unpickled copies, not the same objects).
-_ACTIVATIONS = {"relu": "relu", "tanh": "tanh", "elu": "elu", "silu": "silu", "swish": "silu", "leaky_relu": "leaky_relu"}
+_ACTIVATIONS = {
+    "relu": "relu",
+    "tanh": "tanh",
+    "elu": "elu",
+    "silu": "silu",
+    "swish": "silu",
+    "leaky_relu": "leaky_relu",
+}
 _BATCH_RENORM_EPSILON = 1e-3  # sbx.common.jax_layers.BatchRenorm's default epsilon
 
 
 def model_class(algo: str):
     """The SBX class of ``algo``; a clear error for an algorithm SBX does not offer here."""
     if algo not in ALGO_CLASSES:
-        raise ValueError(f"the jax backend runs {', '.join(ALGO_CLASSES)}, not {algo!r} (use backend: torch)")
+        raise ValueError(
+            f"the jax backend runs {', '.join(ALGO_CLASSES)}, not {algo!r} (use backend: torch)"
+        )
     return ALGO_CLASSES[algo]
 
 
@@ -86,7 +97,9 @@ def build_model(algo: str, venv, sb3_kwargs: dict, training: dict, seed: int, te
         kwargs["action_noise"] = action_noise
     model = cls(policy, venv, seed=seed, verbose=0, tensorboard_log=tensorboard_log, **kwargs)
     if training.get("zero_init_actor", True):
-        zero_init_actor(model, float((sb3_kwargs.get("policy_kwargs") or {}).get("log_std_init", -3.0)))
+        zero_init_actor(
+            model, float((sb3_kwargs.get("policy_kwargs") or {}).get("log_std_init", -3.0))
+        )
     return model
 
 
@@ -153,17 +166,23 @@ def policy_from_model(model, obs_rms=None, obs_epsilon: float = 1e-8, obs_clip: 
     dense = _dense_names(layers)
     if isinstance(model, SQUASHED_GAUSSIAN):
         dense = dense[:-1]  # drop the log-std head
-    renorms = sorted((k for k in layers if k.startswith("BatchRenorm_")), key=lambda k: int(k.split("_")[1]))
+    renorms = sorted(
+        (k for k in layers if k.startswith("BatchRenorm_")), key=lambda k: int(k.split("_")[1])
+    )
     use_bn = isinstance(model, CrossQ) and bool(getattr(model.policy, "batch_norm_actor", True))
     if use_bn and len(renorms) != len(dense):
-        raise ValueError(f"unexpected CrossQ actor: {len(renorms)} BatchRenorm layers for {len(dense)} dense layers")
+        raise ValueError(
+            f"unexpected CrossQ actor: {len(renorms)} BatchRenorm layers for {len(dense)} dense layers"
+        )
     weights, biases = [], []
     for i, name in enumerate(dense):
         w = np.asarray(layers[name]["kernel"], dtype=np.float64).T
         b = np.asarray(layers[name]["bias"], dtype=np.float64)
         if use_bn:  # W (a x + c) + b with the BatchRenorm before this layer
             bn, st = layers[renorms[i]], stats[renorms[i]]
-            a = np.asarray(bn["scale"], np.float64) / np.sqrt(np.asarray(st["var"], np.float64) + _BATCH_RENORM_EPSILON)
+            a = np.asarray(bn["scale"], np.float64) / np.sqrt(
+                np.asarray(st["var"], np.float64) + _BATCH_RENORM_EPSILON
+            )
             c = np.asarray(bn["bias"], np.float64) - np.asarray(st["mean"], np.float64) * a
             w, b = w * a[None, :], w @ c + b
         weights.append(w.astype(np.float32))

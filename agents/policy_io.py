@@ -90,17 +90,25 @@ class NumpyPolicy:
 
     def __post_init__(self) -> None:
         if self.activation not in ACTIVATIONS:
-            raise PolicyFileError(f"unknown activation {self.activation!r}; valid: {', '.join(ACTIVATIONS)}")
+            raise PolicyFileError(
+                f"unknown activation {self.activation!r}; valid: {', '.join(ACTIVATIONS)}"
+            )
         if self.output not in OUTPUTS:
-            raise PolicyFileError(f"unknown output transform {self.output!r}; valid: {', '.join(OUTPUTS)}")
+            raise PolicyFileError(
+                f"unknown output transform {self.output!r}; valid: {', '.join(OUTPUTS)}"
+            )
         if not self.weights or len(self.weights) != len(self.biases):
-            raise PolicyFileError("a policy needs as many biases as weight matrices, at least one layer")
+            raise PolicyFileError(
+                "a policy needs as many biases as weight matrices, at least one layer"
+            )
         self.weights = [np.ascontiguousarray(w, dtype=np.float32) for w in self.weights]
         self.biases = [np.ascontiguousarray(b, dtype=np.float32) for b in self.biases]
         size = self.weights[0].shape[1]
         for i, (w, b) in enumerate(zip(self.weights, self.biases)):
             if w.ndim != 2 or b.shape != (w.shape[0],) or w.shape[1] != size:
-                raise PolicyFileError(f"layer {i}: weight {w.shape} and bias {b.shape} do not chain (input {size})")
+                raise PolicyFileError(
+                    f"layer {i}: weight {w.shape} and bias {b.shape} do not chain (input {size})"
+                )
             if not (np.all(np.isfinite(w)) and np.all(np.isfinite(b))):
                 raise PolicyFileError(f"layer {i}: non-finite weights")
             size = w.shape[0]
@@ -122,7 +130,9 @@ class NumpyPolicy:
         """The observation the network sees, (n, obs_size) float32."""
         if self.obs_mean is None:
             return np.asarray(obs, dtype=np.float32)
-        x = (np.asarray(obs, dtype=np.float32) - self.obs_mean) / np.sqrt(self.obs_var + self.obs_epsilon)
+        x = (np.asarray(obs, dtype=np.float32) - self.obs_mean) / np.sqrt(
+            self.obs_var + self.obs_epsilon
+        )
         return np.clip(x, -self.obs_clip, self.obs_clip).astype(np.float32)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
@@ -138,7 +148,7 @@ class NumpyPolicy:
         return np.tanh(x) if self.output == "tanh" else np.clip(x, -1.0, 1.0)
 
     # --- files ------------------------------------------------------------------------
-    def save(self, path: "str | Path") -> Path:
+    def save(self, path: str | Path) -> Path:
         """Write the ``.npz`` (no pickled objects); returns the path."""
         meta, arrays = self._arrays()
         _write_npz(path, arrays)
@@ -155,7 +165,9 @@ class NumpyPolicy:
             output=self.output,
             num_layers=len(self.weights),
             obs_size=self.obs_size,
-            obs_norm=None if self.obs_mean is None else {"epsilon": self.obs_epsilon, "clip": self.obs_clip},
+            obs_norm=None
+            if self.obs_mean is None
+            else {"epsilon": self.obs_epsilon, "clip": self.obs_clip},
         )
         missing = [k for k in REQUIRED_METADATA if k not in meta]
         if missing:
@@ -181,12 +193,14 @@ class EnsemblePolicy:
     takes one of its runs instead.
     """
 
-    def __init__(self, members: "list[NumpyPolicy]") -> None:
+    def __init__(self, members: list[NumpyPolicy]) -> None:
         members = list(members)
         if len(members) < 2:
             raise PolicyFileError(f"an ensemble needs at least 2 policies, got {len(members)}")
         if any(not isinstance(m, NumpyPolicy) for m in members):
-            raise PolicyFileError("an ensemble's members are single policies (an ensemble cannot be a member)")
+            raise PolicyFileError(
+                "an ensemble's members are single policies (an ensemble cannot be a member)"
+            )
         sizes = sorted({m.obs_size for m in members})
         if len(sizes) > 1:
             raise PolicyFileError(f"ensemble members observe different sizes {sizes}")
@@ -201,7 +215,10 @@ class EnsemblePolicy:
         self.metadata.update(
             algo=f"{'+'.join(algos)} x{len(members)}",
             ensemble=len(members),
-            members=[{k: m.metadata.get(k) for k in ("run", "algo", "seed", "steps", "model_file")} for m in members],
+            members=[
+                {k: m.metadata.get(k) for k in ("run", "algo", "seed", "steps", "model_file")}
+                for m in members
+            ],
         )
 
     @property
@@ -215,7 +232,7 @@ class EnsemblePolicy:
             total += m.act(obs)
         return (total / len(self.members)).astype(np.float32)
 
-    def save(self, path: "str | Path") -> Path:
+    def save(self, path: str | Path) -> Path:
         """Write the ensemble's ``.npz`` (no pickled objects; layout in the module docstring)."""
         arrays: dict[str, np.ndarray] = {}
         for k, m in enumerate(self.members):
@@ -232,7 +249,7 @@ class EnsemblePolicy:
         return Path(path)
 
 
-def _write_npz(path: "str | Path", arrays: dict[str, np.ndarray]) -> None:
+def _write_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> None:
     """Write ``arrays`` to ``path`` whole or not at all (a temporary file, then a rename)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -242,14 +259,16 @@ def _write_npz(path: "str | Path", arrays: dict[str, np.ndarray]) -> None:
     tmp.replace(path)
 
 
-def load_policy(path: "str | Path") -> "NumpyPolicy | EnsemblePolicy":
+def load_policy(path: str | Path) -> NumpyPolicy | EnsemblePolicy:
     """Read an exported policy (or ensemble); :class:`PolicyFileError` naming the problem otherwise."""
     path = Path(path)
     if not path.is_file():
         raise PolicyFileError(f"{path}: no such file")
     with open(path, "rb") as fh:
         magic = fh.read(4)
-    if magic != b"PK\x03\x04":  # not a zip archive, so no .npz (README.md, a .npy, a .zip model is one though)
+    if (
+        magic != b"PK\x03\x04"
+    ):  # not a zip archive, so no .npz (README.md, a .npy, a .zip model is one though)
         raise PolicyFileError(
             f"{path}: not a policy export (a .npz written by `dahl-gym export RUN --out POLICY.npz`) or a training run folder"
         )
@@ -270,9 +289,13 @@ def load_policy(path: "str | Path") -> "NumpyPolicy | EnsemblePolicy":
     except (json.JSONDecodeError, TypeError, ValueError) as exc:
         raise PolicyFileError(f"{path}: metadata is not valid JSON ({exc})") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise PolicyFileError(f"{path}: not a dahl-gym policy file (format {meta.get('format') if isinstance(meta, dict) else None!r}, expected {FORMAT!r})")
+        raise PolicyFileError(
+            f"{path}: not a dahl-gym policy file (format {meta.get('format') if isinstance(meta, dict) else None!r}, expected {FORMAT!r})"
+        )
     if meta.get("format_version") != FORMAT_VERSION:
-        raise PolicyFileError(f"{path}: policy format version {meta.get('format_version')!r}, this dahl-gym reads {FORMAT_VERSION}")
+        raise PolicyFileError(
+            f"{path}: policy format version {meta.get('format_version')!r}, this dahl-gym reads {FORMAT_VERSION}"
+        )
     if "ensemble" in meta:
         return _load_ensemble(path, arrays, meta)
     return _policy_from_arrays(path, arrays, meta)
@@ -282,17 +305,23 @@ def _load_ensemble(path: Path, arrays: dict[str, np.ndarray], meta: dict) -> Ens
     try:
         count = int(meta["ensemble"])
     except (TypeError, ValueError):
-        raise PolicyFileError(f"{path}: ensemble must be a number of members, got {meta['ensemble']!r}") from None
+        raise PolicyFileError(
+            f"{path}: ensemble must be a number of members, got {meta['ensemble']!r}"
+        ) from None
     members = []
     for k in range(count):
         prefix = f"m{k}."
-        sub = {name[len(prefix):]: a for name, a in arrays.items() if name.startswith(prefix)}
+        sub = {name[len(prefix) :]: a for name, a in arrays.items() if name.startswith(prefix)}
         if "metadata" not in sub:
-            raise PolicyFileError(f"{path}: ensemble of {count} but member {k} is missing ({prefix}metadata)")
+            raise PolicyFileError(
+                f"{path}: ensemble of {count} but member {k} is missing ({prefix}metadata)"
+            )
         try:
             member_meta = json.loads(str(sub["metadata"][()]))
         except (json.JSONDecodeError, TypeError, ValueError) as exc:
-            raise PolicyFileError(f"{path}: member {k}'s metadata is not valid JSON ({exc})") from None
+            raise PolicyFileError(
+                f"{path}: member {k}'s metadata is not valid JSON ({exc})"
+            ) from None
         if not isinstance(member_meta, dict):
             raise PolicyFileError(f"{path}: member {k}'s metadata is not a JSON object")
         members.append(_policy_from_arrays(Path(f"{path} (member {k})"), sub, member_meta))
@@ -315,7 +344,9 @@ def _policy_from_arrays(path: Path, arrays: dict[str, np.ndarray], meta: dict) -
         raise PolicyFileError(f"{path}: missing arrays {', '.join(absent)}")
     norm = meta["obs_norm"]
     if norm is not None and ("obs_mean" not in arrays or "obs_var" not in arrays):
-        raise PolicyFileError(f"{path}: metadata says the observation is normalised but obs_mean/obs_var are missing")
+        raise PolicyFileError(
+            f"{path}: metadata says the observation is normalised but obs_mean/obs_var are missing"
+        )
     try:
         return NumpyPolicy(
             weights=[arrays[f"w{i}"] for i in range(layers)],

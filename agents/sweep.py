@@ -87,7 +87,7 @@ class SweepInterrupted(Exception):
     """The sweep was stopped by Ctrl-C (checkpoints saved); a rerun resumes it."""
 
 
-def load_config(path: "str | Path") -> dict:
+def load_config(path: str | Path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise SweepConfigError(f"{path}: no such file")
@@ -99,41 +99,64 @@ def load_config(path: "str | Path") -> dict:
         raise SweepConfigError(f"{path}: expected a mapping")
     unknown = sorted(set(data) - set(DEFAULTS))
     if unknown:
-        raise SweepConfigError(f"{path}: unknown key(s) {', '.join(unknown)}; valid: {', '.join(DEFAULTS)}")
+        raise SweepConfigError(
+            f"{path}: unknown key(s) {', '.join(unknown)}; valid: {', '.join(DEFAULTS)}"
+        )
     config = {**DEFAULTS, **data}
     for key in ("seeds", "baselines", "algos", "scenarios"):
         if not isinstance(config[key], list) or not config[key]:
             raise SweepConfigError(f"{path}: {key} must be a non-empty list")
     variants = config["variants"]
-    if variants is not None and (not isinstance(variants, dict) or not variants
-                                 or not all(isinstance(k, str) and k and isinstance(v, dict | None) for k, v in variants.items())):
-        raise SweepConfigError(f"{path}: variants must be a mapping of names to hyperparameter overrides, e.g. {{base: {{}}, fast: {{learning_rate: 3e-4}}}}")
+    if variants is not None and (
+        not isinstance(variants, dict)
+        or not variants
+        or not all(
+            isinstance(k, str) and k and isinstance(v, dict | None) for k, v in variants.items()
+        )
+    ):
+        raise SweepConfigError(
+            f"{path}: variants must be a mapping of names to hyperparameter overrides, e.g. {{base: {{}}, fast: {{learning_rate: 3e-4}}}}"
+        )
     for name, overrides in (variants or {}).items():
         only = (overrides or {}).get("only")
         if only is not None and (not isinstance(only, list) or any(a not in ALGOS for a in only)):
-            raise SweepConfigError(f"{path}: variants.{name}.only must be a list of algorithms ({', '.join(ALGOS)}), got {only!r}")
+            raise SweepConfigError(
+                f"{path}: variants.{name}.only must be a list of algorithms ({', '.join(ALGOS)}), got {only!r}"
+            )
     reports = config["report_scenarios"] or []
     if isinstance(reports, str):
         reports = [r.strip() for r in reports.split(",") if r.strip()]
     if not isinstance(reports, list):
-        raise SweepConfigError(f"{path}: report_scenarios must be a list of scenario names or files")
+        raise SweepConfigError(
+            f"{path}: report_scenarios must be a list of scenario names or files"
+        )
     config["report_scenarios"] = reports
     bad = [a for a in config["algos"] if a not in ALGOS]
     if bad:
-        raise SweepConfigError(f"{path}: unknown algorithm(s) {', '.join(bad)}; valid: {', '.join(ALGOS)}")
+        raise SweepConfigError(
+            f"{path}: unknown algorithm(s) {', '.join(bad)}; valid: {', '.join(ALGOS)}"
+        )
     from baselines import CONTROLLERS, is_controller_name
 
     bad = [b for b in config["baselines"] if b not in CONTROLLERS]
     if bad:
-        raise SweepConfigError(f"{path}: unknown baseline(s) {', '.join(bad)}; valid: {', '.join(CONTROLLERS)}")
+        raise SweepConfigError(
+            f"{path}: unknown baseline(s) {', '.join(bad)}; valid: {', '.join(CONTROLLERS)}"
+        )
     spec = config.get("evaluate") or {}
     if not isinstance(spec, dict):
-        raise SweepConfigError(f"{path}: evaluate must be a mapping (scenarios, seeds, baselines, model)")
+        raise SweepConfigError(
+            f"{path}: evaluate must be a mapping (scenarios, seeds, baselines, model)"
+        )
     unknown = sorted(set(spec) - {"scenarios", "seeds", "baselines", "model"})
     if unknown:
-        raise SweepConfigError(f"{path}: evaluate: unknown key(s) {', '.join(unknown)}; valid: scenarios, seeds, baselines, model")
+        raise SweepConfigError(
+            f"{path}: evaluate: unknown key(s) {', '.join(unknown)}; valid: scenarios, seeds, baselines, model"
+        )
     if spec.get("model") is not None and not Path(str(spec["model"])).is_file():
-        raise SweepConfigError(f"{path}: evaluate: model {spec['model']} is not a file (a model.yaml of dahl-gym identify)")
+        raise SweepConfigError(
+            f"{path}: evaluate: model {spec['model']} is not a file (a model.yaml of dahl-gym identify)"
+        )
     bad = [b for b in spec.get("baselines") or [] if not is_controller_name(b)]
     if bad:  # checked before hours of training, not after
         raise SweepConfigError(
@@ -157,8 +180,12 @@ def jobs(config: dict) -> list[dict]:
         config["baselines"], config["algos"], list(variants), config["scenarios"], config["seeds"]
     ):
         overrides = dict(variants[variant] or {})
-        only = overrides.pop("only", None)  # a variant for some algorithms only (e.g. their own learning rate)
-        model = overrides.pop("model", None)  # the baseline's model: an identified arm (dahl-gym identify)
+        only = overrides.pop(
+            "only", None
+        )  # a variant for some algorithms only (e.g. their own learning rate)
+        model = overrides.pop(
+            "model", None
+        )  # the baseline's model: an identified arm (dahl-gym identify)
         if only is not None and algo not in only:
             continue
         name = f"{baseline}-{algo}-{variant}-" if variant else f"{baseline}-{algo}-"
@@ -194,12 +221,16 @@ def _read_json(path: Path) -> dict | None:
     return data if isinstance(data, dict) else None
 
 
-def run_state(out: "str | Path") -> str:
+def run_state(out: str | Path) -> str:
     """``done`` (a finished summary.json), ``resume`` (interrupted: a summary marked
     interrupted, or a checkpoint without a finished summary) or ``new``."""
     out = Path(out)
     summary = _read_json(out / "summary.json")
-    if summary is not None and not summary.get("interrupted") and summary.get("stopped_by") != "interrupt":
+    if (
+        summary is not None
+        and not summary.get("interrupted")
+        and summary.get("stopped_by") != "interrupt"
+    ):
         return "done"
     if any((out / "checkpoints").glob("ckpt_*_steps.zip")):
         return "resume"
@@ -240,7 +271,9 @@ class SweepProgress:
         self.finished: dict[str, dict] = {}
         self.rates: list[tuple[int, float]] = []  # (steps, s) of finished sessions
         self.overheads: list[float] = []
-        self.start_points = {out: _resume_point(out) if j.get("resume") else (0, 0.0) for out, j in self.todo.items()}
+        self.start_points = {
+            out: _resume_point(out) if j.get("resume") else (0, 0.0) for out, j in self.todo.items()
+        }
         self._bar = None
         if bar is not False and self.total:
             try:
@@ -273,7 +306,7 @@ class SweepProgress:
         if self.rates:
             steps, secs = map(sum, zip(*self.rates))
             return steps / secs if secs > 0 else None
-        for out, t0 in self.started.items():  # a running, fresh job: its evaluations so far
+        for out in self.started:  # a running, fresh job: its evaluations so far
             if out in self.finished or self.start_points[out][0]:
                 continue
             evals = _read_json_list(Path(out) / "evaluations.json")
@@ -319,8 +352,14 @@ class SweepProgress:
             return
         self.started[out] = time.time()
         steps0, spent = self.start_points[out]
-        how = f"resuming at step {steps0} ({spent:.0f} s spent)" if self.todo[out].get("resume") else "new"
-        self._say(f"  [{len(self.started)}/{self.total}] start {_job_name(self.todo[out])}: {how}; {self._eta_text()}")
+        how = (
+            f"resuming at step {steps0} ({spent:.0f} s spent)"
+            if self.todo[out].get("resume")
+            else "new"
+        )
+        self._say(
+            f"  [{len(self.started)}/{self.total}] start {_job_name(self.todo[out])}: {how}; {self._eta_text()}"
+        )
         self.tick()
 
     def finish(self, out: str, summary: dict | None, error: BaseException | None = None) -> None:
@@ -331,21 +370,33 @@ class SweepProgress:
         if error is not None:
             self._say(f"  {k} FAILED {name}: {type(error).__name__}: {error}")
         elif summary.get("interrupted"):
-            self._say(f"  {k} interrupted {name} at step {summary['steps']} (checkpoint saved; a rerun resumes it)")
+            self._say(
+                f"  {k} interrupted {name} at step {summary['steps']} (checkpoint saved; a rerun resumes it)"
+            )
         else:
-            done, wall = int(summary.get("steps_this_session") or 0), float(summary.get("wall_s") or 0.0)
+            done, wall = (
+                int(summary.get("steps_this_session") or 0),
+                float(summary.get("wall_s") or 0.0),
+            )
             if wall > 0 and done > 0:
                 self.rates.append((done, wall))
                 self.overheads.append(max(time.time() - self.started[out] - wall, 0.0))
-            best, base = summary.get("best_validation_l2t", summary.get("best_eval_l2t")), summary.get("baseline_validation_l2t", summary.get("baseline_eval_l2t"))
+            best, base = (
+                summary.get("best_validation_l2t", summary.get("best_eval_l2t")),
+                summary.get("baseline_validation_l2t", summary.get("baseline_eval_l2t")),
+            )
             result = "n/a"
             if best is not None and base:
-                result = f"{best:.5f} rad/s vs baseline {base:.5f} ({100 * (best / base - 1):+.1f} %)"
+                result = (
+                    f"{best:.5f} rad/s vs baseline {base:.5f} ({100 * (best / base - 1):+.1f} %)"
+                )
                 if summary.get("dob_validation_l2t"):
                     result += f", +dob {summary['dob_validation_l2t']:.5f}"
             ratio = summary.get("best_validation_dtau_ratio")
             if ratio:
-                result += f"; torque change (dtau RMS) {ratio[0]:.2f}x / {ratio[1]:.2f}x the baseline's"
+                result += (
+                    f"; torque change (dtau RMS) {ratio[0]:.2f}x / {ratio[1]:.2f}x the baseline's"
+                )
             total = summary.get("wall_s_total", wall)
             self._say(f"  {k} done {name}: {summary['steps']} steps in {total:.0f} s ({summary.get('agent_steps_per_s')} steps/s), "
                       f"stopped by {summary.get('stopped_by')}; validation L2_T {result}; {self._eta_text()}")  # fmt: skip
@@ -385,7 +436,7 @@ class _CtrlC:
         self._previous = None
         self._installed = False
 
-    def __enter__(self) -> "_CtrlC":
+    def __enter__(self) -> _CtrlC:
         if threading.current_thread() is threading.main_thread():
             self._previous = signal.signal(signal.SIGINT, self._handle)
             self._installed = True
@@ -434,7 +485,9 @@ def _pool_job(job: dict) -> dict:
     return train_job(job)
 
 
-def _run_local(todo: list[dict], workers: int, progress: SweepProgress, ctrl_c: _CtrlC) -> tuple[dict, dict]:
+def _run_local(
+    todo: list[dict], workers: int, progress: SweepProgress, ctrl_c: _CtrlC
+) -> tuple[dict, dict]:
     """Train ``todo``: ({out: summary}, {out: exception})."""
     results: dict[str, dict] = {}
     errors: dict[str, BaseException] = {}
@@ -461,7 +514,9 @@ def _run_local(todo: list[dict], workers: int, progress: SweepProgress, ctrl_c: 
     ctx = get_context("spawn")
     stop, events = ctx.Event(), ctx.Queue()
     ctrl_c.event = stop
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(stop, events))
+    pool = ProcessPoolExecutor(
+        max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(stop, events)
+    )
 
     def kill() -> None:
         for proc in list(getattr(pool, "_processes", {}).values()):
@@ -504,7 +559,9 @@ def _run_local(todo: list[dict], workers: int, progress: SweepProgress, ctrl_c: 
     return results, errors
 
 
-def _run_ray(todo: list[dict], address: str, progress: SweepProgress, ctrl_c: _CtrlC) -> tuple[dict, dict]:
+def _run_ray(
+    todo: list[dict], address: str, progress: SweepProgress, ctrl_c: _CtrlC
+) -> tuple[dict, dict]:
     try:
         import ray
     except ImportError:
@@ -532,7 +589,9 @@ def _run_ray(todo: list[dict], address: str, progress: SweepProgress, ctrl_c: _C
                     continue
                 progress.finish(out, summary)
             if stop.is_set() and not cancelled:
-                for ref in pending:  # a running task gets a KeyboardInterrupt: it saves a checkpoint
+                for (
+                    ref
+                ) in pending:  # a running task gets a KeyboardInterrupt: it saves a checkpoint
                     ray.cancel(ref, force=False)
                 cancelled = True
         return results, errors
@@ -540,7 +599,13 @@ def _run_ray(todo: list[dict], address: str, progress: SweepProgress, ctrl_c: _C
         ray.shutdown()
 
 
-def run_sweep(config: dict, ray_address: str | None = None, force: bool = False, log=print, bar: bool | None = None) -> dict:
+def run_sweep(
+    config: dict,
+    ray_address: str | None = None,
+    force: bool = False,
+    log=print,
+    bar: bool | None = None,
+) -> dict:
     """Train every job (skipping finished ones, resuming interrupted ones), then evaluate;
     returns the sweep result. Raises :class:`SweepInterrupted` after Ctrl-C (no evaluation)."""
     all_jobs = jobs(config)
@@ -573,32 +638,63 @@ def run_sweep(config: dict, ray_address: str | None = None, force: bool = False,
                 f"(interrupted ones resume from their checkpoint); rerun the same command to continue")  # fmt: skip
             raise SweepInterrupted(f"{len(left)} job(s) left")
         if errors:
-            raise RuntimeError(f"{len(errors)} job(s) failed: " + "; ".join(f"{Path(k).name}: {v}" for k, v in errors.items()))
-    summaries = [json.loads((Path(j["out"]) / "summary.json").read_text()) | {"run_dir": j["out"]} for j in all_jobs]
+            raise RuntimeError(
+                f"{len(errors)} job(s) failed: "
+                + "; ".join(f"{Path(k).name}: {v}" for k, v in errors.items())
+            )
+    summaries = [
+        json.loads((Path(j["out"]) / "summary.json").read_text()) | {"run_dir": j["out"]}
+        for j in all_jobs
+    ]
     out = Path(config["out"])
     out.mkdir(parents=True, exist_ok=True)
     result: dict[str, Any] = {"config": config, "runs": summaries}
     spec = config.get("evaluate")
     if spec:
-        from .evaluation import baseline_entries, evaluate, format_table, gap_closure, policy_entry, to_json, write_figures
+        from .evaluation import (
+            baseline_entries,
+            evaluate,
+            format_table,
+            gap_closure,
+            policy_entry,
+            to_json,
+            write_figures,
+        )
 
-        entries = baseline_entries(spec.get("baselines"), model=spec.get("model"))  # model: the baselines' (identified) model
+        entries = baseline_entries(
+            spec.get("baselines"), model=spec.get("model")
+        )  # model: the baselines' (identified) model
         groups: dict[tuple, list[str]] = {}
         for j in all_jobs:
-            groups.setdefault((j["baseline"], j["algo"], j.get("variant", ""), j["scenario"]), []).append(j["out"])
+            groups.setdefault(
+                (j["baseline"], j["algo"], j.get("variant", ""), j["scenario"]), []
+            ).append(j["out"])
         for (baseline, algo, variant, scenario), runs in groups.items():
-            label = f"{baseline} + {algo}" + (f" {variant}" if len(config.get("variants") or {}) > 1 else "")
+            label = f"{baseline} + {algo}" + (
+                f" {variant}" if len(config.get("variants") or {}) > 1 else ""
+            )
             label += "" if len(config["scenarios"]) == 1 else f" ({scenario})"
             entries.append(policy_entry(runs, label=label))
-        evaluation = evaluate(entries, list(spec.get("scenarios", ["lab", "paper"])), int(spec.get("seeds", 5)))
+        evaluation = evaluate(
+            entries, list(spec.get("scenarios", ["lab", "paper"])), int(spec.get("seeds", 5))
+        )
         table = format_table(evaluation)
         gaps = gap_closure(evaluation)
         if gaps:
-            table += "\n" + "\n".join(f"Gap to the model-matched plant closed by {k} on lab: {100 * v:.1f} %" for k, v in gaps.items()) + "\n"
+            table += (
+                "\n"
+                + "\n".join(
+                    f"Gap to the model-matched plant closed by {k} on lab: {100 * v:.1f} %"
+                    for k, v in gaps.items()
+                )
+                + "\n"
+            )
         (out / "evaluation.md").write_text(table)
         (out / "evaluation.json").write_text(to_json(evaluation | {"gap_closure": gaps}))
         write_figures(evaluation, out)
         result["table"] = table
         log(table)
-    (out / "sweep.json").write_text(json.dumps({k: v for k, v in result.items() if k != "table"}, indent=2, default=str) + "\n")
+    (out / "sweep.json").write_text(
+        json.dumps({k: v for k, v in result.items() if k != "table"}, indent=2, default=str) + "\n"
+    )
     return result

@@ -62,13 +62,18 @@ import numpy as np
 
 try:
     import torch
+    from sb3_contrib import TQC, CrossQ
+    from sb3_contrib.common.torch_layers import BatchRenorm
     from stable_baselines3 import PPO, SAC, TD3
-    from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback, ProgressBarCallback
+    from stable_baselines3.common.callbacks import (
+        BaseCallback,
+        CallbackList,
+        CheckpointCallback,
+        ProgressBarCallback,
+    )
     from stable_baselines3.common.noise import NormalActionNoise
     from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
     from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecNormalize
-    from sb3_contrib import TQC, CrossQ
-    from sb3_contrib.common.torch_layers import BatchRenorm
 except ImportError as exc:  # pragma: no cover - exercised only without the extra
     raise ImportError(
         "training needs torch, stable-baselines3 and sb3-contrib (the 'rl' extra): pip install torch==2.13.0 && pip install -e '.[rl]'"
@@ -83,7 +88,9 @@ from .vec_env import DahlArmVecEnv, MixedVecEnv, parse_mixture
 ALGO_CLASSES = {"sac": SAC, "td3": TD3, "ppo": PPO, "tqc": TQC, "crossq": CrossQ}
 #: Algorithms whose actor is SAC's squashed Gaussian (``latent_pi``, ``mu``, ``log_std``).
 SQUASHED_GAUSSIAN = (SAC, TQC, CrossQ)
-EVAL_SEED = defaults.VALIDATION_SEED  # 1_000_003: seeds of the evaluation rows during training (never a training seed)
+EVAL_SEED = (
+    defaults.VALIDATION_SEED
+)  # 1_000_003: seeds of the evaluation rows during training (never a training seed)
 EVAL_REFERENCE = "family-heldout"  # model selection never sees the paper trajectory either
 
 
@@ -108,8 +115,12 @@ def eval_reference_for(reference: str) -> str:
 #: tests/test_protocol.py). The test rigs (``lab``, ``paper``, ``lab-sensing``, rig files,
 #: randomized draws of ``evaluate``) are only ever scored as ``report_scenarios``, never selected on.
 VALIDATION_SCENARIO = "randomized"
-REPORT_SEED = 20_000  # the report rows' seed (agents.evaluation.EVAL_SEED_BASE: evaluate's first test sample)
-REPORT_DURATION = 10.0  # s: the report scenarios run the whole paper trajectory, as `dahl-gym evaluate`
+REPORT_SEED = (
+    20_000  # the report rows' seed (agents.evaluation.EVAL_SEED_BASE: evaluate's first test sample)
+)
+REPORT_DURATION = (
+    10.0  # s: the report scenarios run the whole paper trajectory, as `dahl-gym evaluate`
+)
 
 
 _STOP_EVENT = None  # an Event (threading or multiprocessing) that asks running Trainers to stop
@@ -184,17 +195,33 @@ class TimedVecEnv(VecEnvWrapper):
         return obs, rewards * np.float32(self.reward_scale), dones, infos
 
 
-def make_venv(baseline: str, scenario, reference: str, n_envs: int, env_kwargs: dict, baseline_kwargs: dict | None = None):
+def make_venv(
+    baseline: str,
+    scenario,
+    reference: str,
+    n_envs: int,
+    env_kwargs: dict,
+    baseline_kwargs: dict | None = None,
+):
     """The training (or evaluation) VecEnv: ``n_envs`` rows of the residual env on ``scenario``.
 
     ``scenario`` may be a mixture ``"lab:3,paper:1"`` (:func:`agents.vec_env.parse_mixture`):
     then the rows are split between the scenarios (a :class:`MixedVecEnv`).
     """
-    parts = parse_mixture(scenario, int(n_envs)) if isinstance(scenario, str) and "," in scenario else [(scenario, int(n_envs))]
+    parts = (
+        parse_mixture(scenario, int(n_envs))
+        if isinstance(scenario, str) and "," in scenario
+        else [(scenario, int(n_envs))]
+    )
     venvs = [
         DahlArmVecEnv(
-            ENV_ID, num_envs=rows, scenario=name, baseline=baseline, baseline_kwargs=baseline_kwargs or {},
-            reference=reference, **env_kwargs,
+            ENV_ID,
+            num_envs=rows,
+            scenario=name,
+            baseline=baseline,
+            baseline_kwargs=baseline_kwargs or {},
+            reference=reference,
+            **env_kwargs,
         )  # fmt: skip
         for name, rows in parts
     ]
@@ -262,7 +289,14 @@ def is_jax_model(model) -> bool:
     return type(model).__module__.split(".")[0] == "sbx"
 
 
-def build_model(algo: str, venv: VecEnv, sb3_kwargs: dict, training: dict, seed: int, tensorboard_log: str | None):
+def build_model(
+    algo: str,
+    venv: VecEnv,
+    sb3_kwargs: dict,
+    training: dict,
+    seed: int,
+    tensorboard_log: str | None,
+):
     kwargs = dict(sb3_kwargs)
     if algo == "td3":
         noise = training.get("noise_type", "normal")
@@ -275,10 +309,14 @@ def build_model(algo: str, venv: VecEnv, sb3_kwargs: dict, training: dict, seed:
         from . import jax_backend
 
         noise = kwargs.pop("action_noise", None)
-        return jax_backend.build_model(algo, venv, kwargs, training, seed, tensorboard_log, action_noise=noise)
+        return jax_backend.build_model(
+            algo, venv, kwargs, training, seed, tensorboard_log, action_noise=noise
+        )
     cls = ALGO_CLASSES[algo]
     policy = kwargs.pop("policy", "MlpPolicy")
-    model = cls(policy, venv, seed=seed, verbose=0, tensorboard_log=tensorboard_log, device="cpu", **kwargs)
+    model = cls(
+        policy, venv, seed=seed, verbose=0, tensorboard_log=tensorboard_log, device="cpu", **kwargs
+    )
     if training.get("zero_init_actor", True):
         zero_init_actor(model)
     if training.get("fast_learner", False):
@@ -287,7 +325,11 @@ def build_model(algo: str, venv: VecEnv, sb3_kwargs: dict, training: dict, seed:
 
 
 # --- a faster learner, same updates ----------------------------------------------------------
-_MODE_DEPENDENT = (torch.nn.modules.batchnorm._BatchNorm, torch.nn.modules.dropout._DropoutNd, BatchRenorm)
+_MODE_DEPENDENT = (
+    torch.nn.modules.batchnorm._BatchNorm,
+    torch.nn.modules.dropout._DropoutNd,
+    BatchRenorm,
+)
 
 
 def fast_learner(model) -> None:
@@ -315,8 +357,11 @@ def fast_learner(model) -> None:
             if hasattr(critic, name):
                 setattr(critic, name, _frozen_when_differentiated(getattr(critic, name), own))
     if not any(isinstance(m, _MODE_DEPENDENT) for m in policy.modules()):
+
         def set_training_mode(mode: bool) -> None:
-            policy.training = mode  # the flag SB3's own version sets last; the modules' flags are never read
+            policy.training = (
+                mode  # the flag SB3's own version sets last; the modules' flags are never read
+            )
 
         policy.set_training_mode = set_training_mode
 
@@ -337,7 +382,13 @@ def _frozen_when_differentiated(method, params):
 
 
 # --- export: SB3 actor -> plain arrays ---------------------------------------------------------
-_ACTIVATION_NAMES = {"ReLU": "relu", "Tanh": "tanh", "ELU": "elu", "LeakyReLU": "leaky_relu", "SiLU": "silu"}
+_ACTIVATION_NAMES = {
+    "ReLU": "relu",
+    "Tanh": "tanh",
+    "ELU": "elu",
+    "LeakyReLU": "leaky_relu",
+    "SiLU": "silu",
+}
 
 
 def actor_modules(model) -> tuple[list, str]:
@@ -362,12 +413,21 @@ def batch_renorm_affine(m) -> tuple[np.ndarray, np.ndarray]:
     a = 1.0 / np.sqrt(m.ra_var.detach().cpu().double().numpy() + m.eps)
     c = -mean * a
     if m.affine:
-        scale, bias = m.scale.detach().cpu().double().numpy(), m.bias.detach().cpu().double().numpy()
+        scale, bias = (
+            m.scale.detach().cpu().double().numpy(),
+            m.bias.detach().cpu().double().numpy(),
+        )
         a, c = scale * a, scale * c + bias
     return a, c
 
 
-def policy_from_model(model, obs_rms=None, obs_epsilon: float = 1e-8, obs_clip: float = 10.0, metadata: dict | None = None) -> NumpyPolicy:
+def policy_from_model(
+    model,
+    obs_rms=None,
+    obs_epsilon: float = 1e-8,
+    obs_clip: float = 10.0,
+    metadata: dict | None = None,
+) -> NumpyPolicy:
     """A :class:`NumpyPolicy` equal to ``model.predict(obs, deterministic=True)``.
 
     BatchRenorm layers (CrossQ's actor: one before each dense layer) are affine in eval
@@ -412,7 +472,9 @@ def policy_from_model(model, obs_rms=None, obs_epsilon: float = 1e-8, obs_clip: 
     weights = [w.astype(np.float32) for w in weights]
     biases = [b.astype(np.float32) for b in biases]
     if len(set(acts)) > 1 or len(acts) != len(weights) - 1:
-        raise ValueError(f"the actor must be dense layers with one activation between them, got {acts}")
+        raise ValueError(
+            f"the actor must be dense layers with one activation between them, got {acts}"
+        )
     return NumpyPolicy(
         weights=weights, biases=biases, activation=acts[0] if acts else "relu", output=output, metadata=dict(metadata or {}),
         obs_mean=None if obs_rms is None else np.array(obs_rms.mean), obs_var=None if obs_rms is None else np.array(obs_rms.var),
@@ -420,7 +482,7 @@ def policy_from_model(model, obs_rms=None, obs_epsilon: float = 1e-8, obs_clip: 
     )  # fmt: skip
 
 
-def load_run_policy(run_dir: "str | Path", which: str = "best") -> NumpyPolicy:
+def load_run_policy(run_dir: str | Path, which: str = "best") -> NumpyPolicy:
     """The deterministic actor of a training run as a :class:`NumpyPolicy` (for export/evaluate).
 
     which: ``best`` (best evaluation, the default), ``final``, ``latest`` (newest
@@ -436,9 +498,15 @@ def load_run_policy(run_dir: "str | Path", which: str = "best") -> NumpyPolicy:
     obs_rms, eps, clip = None, 1e-8, 10.0
     if config["training"].get("normalize"):
         if norm_path is None or not norm_path.is_file():
-            raise FileNotFoundError(f"{run}: the run normalises observations but {norm_path} is missing")
-        env = {k: v for k, v in config["env"].items() if k in ENV_KEYS}  # the run's observation size
-        vn = VecNormalize.load(str(norm_path), make_venv(config["baseline"], "paper", "paper", 1, env))
+            raise FileNotFoundError(
+                f"{run}: the run normalises observations but {norm_path} is missing"
+            )
+        env = {
+            k: v for k, v in config["env"].items() if k in ENV_KEYS
+        }  # the run's observation size
+        vn = VecNormalize.load(
+            str(norm_path), make_venv(config["baseline"], "paper", "paper", 1, env)
+        )
         obs_rms, eps, clip = vn.obs_rms, vn.epsilon, vn.clip_obs
     meta = {
         "algo": config["algo"],
@@ -449,7 +517,9 @@ def load_run_policy(run_dir: "str | Path", which: str = "best") -> NumpyPolicy:
         "torque_limit": config["env"]["torque_limit"],
         "observe_disturbance": bool(config["env"].get("observe_disturbance", False)),
         "residual_gate": float(config["env"].get("residual_gate") or 0.0),
-        "preview": [int(v) for v in config["env"].get("preview") or []],  # offsets in samples (the env's, normalised)
+        "preview": [
+            int(v) for v in config["env"].get("preview") or []
+        ],  # offsets in samples (the env's, normalised)
         "observe_previous_action": bool(config["env"].get("observe_previous_action", False)),
         "compensate_disturbance": bool(config["env"].get("compensate_disturbance", False)),
         "residual_ramp": bool(config["env"].get("residual_ramp", False)),
@@ -470,7 +540,11 @@ def load_run_policy(run_dir: "str | Path", which: str = "best") -> NumpyPolicy:
 def _observer_metadata(env: dict) -> dict:
     """The observer's settings of a run's env for the export: only those the run set (a run
     without them used the defaults, and its export says nothing, as before)."""
-    out = {k: float(env[k]) for k in ("observer_bandwidth", "filter_bandwidth") if env.get(k) is not None}
+    out = {
+        k: float(env[k])
+        for k in ("observer_bandwidth", "filter_bandwidth")
+        if env.get(k) is not None
+    }
     if env.get("compensation_period") is not None:
         out["compensation_period"] = int(env["compensation_period"])
     return out
@@ -510,7 +584,7 @@ def _checkpoints(d: Path) -> list[Path]:
     return sorted(d.glob("ckpt_*_steps.zip"), key=lambda p: int(p.stem.split("_")[1]))
 
 
-def latest_checkpoint(run_or_dir: "str | Path") -> Path | None:
+def latest_checkpoint(run_or_dir: str | Path) -> Path | None:
     """The newest complete checkpoint (the one ``latest.json`` names, else the newest zip)."""
     d = Path(run_or_dir)
     d = d / "checkpoints" if (d / "checkpoints").is_dir() else d
@@ -544,7 +618,11 @@ class BudgetProgressBar(ProgressBarCallback):
 
         with warnings.catch_warnings():  # as SB3's own bar: tqdm.rich warns that it is experimental
             warnings.simplefilter("ignore", TqdmExperimentalWarning)
-            self.pbar = tqdm(total=self.budget_s, unit="s", progress=("{task.description}", BarColumn(bar_width=None)))
+            self.pbar = tqdm(
+                total=self.budget_s,
+                unit="s",
+                progress=("{task.description}", BarColumn(bar_width=None)),
+            )
         self._update()
 
     def _on_step(self) -> bool:
@@ -561,14 +639,20 @@ class BudgetProgressBar(ProgressBarCallback):
             return
         self._shown = int(elapsed)
         steps = f"{self.num_timesteps:,}".replace(",", " ")
-        self.pbar.set_description_str(f"{_clock(elapsed)} of {_clock(self.budget_s)}, {steps} steps", refresh=False)
+        self.pbar.set_description_str(
+            f"{_clock(elapsed)} of {_clock(self.budget_s)}, {steps} steps", refresh=False
+        )
         self.pbar.update(elapsed - self.pbar.n)
 
 
 def _clock(seconds: float) -> str:
     """``905.2`` -> ``"15:05"`` (``h:mm:ss`` from an hour)."""
     minutes, secs = divmod(int(seconds), 60)
-    return f"{minutes // 60}:{minutes % 60:02d}:{secs:02d}" if minutes >= 60 else f"{minutes}:{secs:02d}"
+    return (
+        f"{minutes // 60}:{minutes % 60:02d}:{secs:02d}"
+        if minutes >= 60
+        else f"{minutes}:{secs:02d}"
+    )
 
 
 def progress_bar(budget_s: float | None, start: float) -> ProgressBarCallback | None:
@@ -584,7 +668,9 @@ class StopCallback(BaseCallback):
     session, which started at ``start``), at ``total`` steps, or when a stop is requested
     (:func:`set_stop_event`; reason ``interrupt``)."""
 
-    def __init__(self, total: int, budget_s: float | None, start: float, elapsed_before: float = 0.0) -> None:
+    def __init__(
+        self, total: int, budget_s: float | None, start: float, elapsed_before: float = 0.0
+    ) -> None:
         super().__init__()
         self.total, self.budget_s, self.start = total, budget_s, start
         self.elapsed_before = float(elapsed_before)
@@ -594,7 +680,10 @@ class StopCallback(BaseCallback):
         if stop_requested():
             self.reason = "interrupt"
             return False
-        if self.budget_s is not None and self.elapsed_before + time.perf_counter() - self.start >= self.budget_s:
+        if (
+            self.budget_s is not None
+            and self.elapsed_before + time.perf_counter() - self.start >= self.budget_s
+        ):
             self.reason = "budget"
             return False
         return self.num_timesteps < self.total
@@ -607,7 +696,7 @@ class L2TEvalCallback(BaseCallback):
     paper trajectory stays unseen); the best mean L2_T's model is saved as ``best_model.zip``.
     """
 
-    def __init__(self, trainer: "Trainer", eval_freq: int) -> None:
+    def __init__(self, trainer: Trainer, eval_freq: int) -> None:
         super().__init__()
         self.trainer, self.eval_freq = trainer, int(eval_freq)
         self.next_eval = 0
@@ -627,12 +716,16 @@ class Checkpoints(CheckpointCallback):
     VecNormalize), then ``latest.json`` and pruning to the newest ``keep``; :meth:`save_now`
     saves one outside the schedule (Ctrl-C, the end of a run)."""
 
-    def __init__(self, run_dir: Path, freq: int, num_envs: int, keep: int = 2, elapsed=None) -> None:
+    def __init__(
+        self, run_dir: Path, freq: int, num_envs: int, keep: int = 2, elapsed=None
+    ) -> None:
         # SB3 counts calls; one call steps every row.
         super().__init__(max(int(freq) // int(num_envs), 1), str(run_dir / "checkpoints"), name_prefix="ckpt",
                          save_replay_buffer=True, save_vecnormalize=True)  # fmt: skip
         self.keep = int(keep)
-        self.elapsed = elapsed  # () -> the run's wall-clock s over all sessions, recorded in latest.json
+        self.elapsed = (
+            elapsed  # () -> the run's wall-clock s over all sessions, recorded in latest.json
+        )
 
     def _on_step(self) -> bool:
         due = self.n_calls % self.save_freq == 0
@@ -713,7 +806,11 @@ class TrainResult:
         if self.best_l2t is not None and self.baseline_l2t:
             change = f" ({100 * (self.best_l2t / self.baseline_l2t - 1):+.1f} %)"
         total = s.get("wall_s_total")
-        sessions = f" ({total:.0f} s over all sessions)" if total is not None and total > self.wall_s + 0.5 else ""
+        sessions = (
+            f" ({total:.0f} s over all sessions)"
+            if total is not None and total > self.wall_s + 0.5
+            else ""
+        )
         where = s.get("validation_set", f"eval scenario {s['eval_scenario']}")
         return (
             f"train: {s['algo']} on {s['baseline']}, {s['scenario']} -> eval {s['eval_scenario']}: {self.steps} steps in "
@@ -728,7 +825,7 @@ class Trainer:
 
     def __init__(
         self,
-        out: "str | Path",
+        out: str | Path,
         algo: str = "sac",
         baseline: str = "pd-dahl",
         scenario: str = "randomized",
@@ -736,21 +833,26 @@ class Trainer:
         reference: str = "family-heldout",
         steps: int | None = None,
         seed: int = 0,
-        hp: "list[str] | dict | None" = None,
-        hyperparams_file: "str | Path | None" = None,
+        hp: list[str] | dict | None = None,
+        hyperparams_file: str | Path | None = None,
         budget_min: float | None = None,
-        resume: "str | Path | None" = None,
+        resume: str | Path | None = None,
         progress: bool = True,
         baseline_kwargs: dict | None = None,
         quiet: bool = False,
         keep_buffer: bool = False,
-        report_scenarios: "str | list[str] | None" = None,
+        report_scenarios: str | list[str] | None = None,
     ) -> None:
         if algo not in ALGOS:
             raise ValueError(f"unknown algorithm {algo!r}; valid: {', '.join(ALGOS)}")
         self.report_scenarios = _scenario_list(report_scenarios)
         self.run_dir = Path(out)
-        self.algo, self.baseline, self.scenario, self.eval_scenario = algo, baseline, scenario, eval_scenario
+        self.algo, self.baseline, self.scenario, self.eval_scenario = (
+            algo,
+            baseline,
+            scenario,
+            eval_scenario,
+        )
         self.reference, self.seed, self.quiet = reference, int(seed), quiet
         self.eval_reference = eval_reference_for(reference)  # the validation set's references
         self.hp = load_hyperparams(algo, hp, hyperparams_file)
@@ -761,10 +863,16 @@ class Trainer:
                 trained = json.loads(run_config.read_text()).get("training", {}).get("backend")
                 if trained is not None:
                     self.training["backend"] = self.hp["backend"] = trained
-        cls = model_class(algo, self.training)  # a clear error now: an unknown backend, or jax without its extra
-        _check_sb3_keys(algo, self.sb3_kwargs, cls)  # before anything is written: a typo is named, not relayed
+        cls = model_class(
+            algo, self.training
+        )  # a clear error now: an unknown backend, or jax without its extra
+        _check_sb3_keys(
+            algo, self.sb3_kwargs, cls
+        )  # before anything is written: a typo is named, not relayed
         _check_scenario_spec(scenario, int(self.training.get("n_envs", 4)), "scenario")
-        _check_scenario_spec(eval_scenario, int(self.training.get("eval_episodes", 4)), "eval_scenario")
+        _check_scenario_spec(
+            eval_scenario, int(self.training.get("eval_episodes", 4)), "eval_scenario"
+        )
         self.steps = int(steps if steps is not None else self.training.get("n_timesteps", 100_000))
         if self.steps < 1:
             raise ValueError(f"--steps must be >= 1, got {self.steps}")
@@ -798,7 +906,9 @@ class Trainer:
         residual's zero is the tuned +dob. Written into the run's config (and export)."""
         model = self.baseline_kwargs.get("model")
         env = self.env_kwargs
-        if model is None or not (env.get("compensate_disturbance") or env.get("observe_disturbance")):
+        if model is None or not (
+            env.get("compensate_disturbance") or env.get("observe_disturbance")
+        ):
             return
         from dahl_gym.identification.model_file import dob_options
 
@@ -806,7 +916,11 @@ class Trainer:
         for key in ("observer_bandwidth", "filter_bandwidth"):
             if key in dob and env.get(key) is None:
                 env[key] = float(dob[key])
-        if env.get("compensate_disturbance") and "action_period" in dob and env.get("compensation_period") is None:
+        if (
+            env.get("compensate_disturbance")
+            and "action_period" in dob
+            and env.get("compensation_period") is None
+        ):
             env["compensation_period"] = int(dob["action_period"])
 
     # --- pieces -------------------------------------------------------------------------
@@ -816,7 +930,14 @@ class Trainer:
 
     def _make_train_env(self):
         n_envs = int(self.training.get("n_envs", 4))
-        base = make_venv(self.baseline, self.scenario, self.reference, n_envs, self.env_kwargs, self.baseline_kwargs)
+        base = make_venv(
+            self.baseline,
+            self.scenario,
+            self.reference,
+            n_envs,
+            self.env_kwargs,
+            self.baseline_kwargs,
+        )
         self._train_core = base.core
         venv = TimedVecEnv(base, self.training.get("reward_scale", 1.0))
         if self.training.get("normalize"):
@@ -839,7 +960,9 @@ class Trainer:
         norm = model.get_vec_normalize_env()
 
         def policy(obs, venv):
-            return model.predict(norm.normalize_obs(obs) if norm is not None else obs, deterministic=True)[0]
+            return model.predict(
+                norm.normalize_obs(obs) if norm is not None else obs, deterministic=True
+            )[0]
 
         first = not self.evaluations
         if first:
@@ -847,10 +970,17 @@ class Trainer:
         l2ts, dtaus = episode_scores(self._eval_venv, EVAL_SEED, policy)
         value = float(np.mean(l2ts))
         now = self.elapsed_before + time.perf_counter() - self._start
-        record = {"steps": int(model.num_timesteps), "time_s": round(now, 2), "l2t": value, "l2t_rows": l2ts,
-                  "train_s": round(now - self._overhead_s, 2),  # the wall clock less the +dob levels and reports so far
-                  # the CPU time of the process (all threads; over sessions, up to the last evaluation before a resume)
-                  "cpu_s": round(self._cpu_before + time.process_time() - self._cpu_start, 2)}
+        record = {
+            "steps": int(model.num_timesteps),
+            "time_s": round(now, 2),
+            "l2t": value,
+            "l2t_rows": l2ts,
+            "train_s": round(
+                now - self._overhead_s, 2
+            ),  # the wall clock less the +dob levels and reports so far
+            # the CPU time of the process (all threads; over sessions, up to the last evaluation before a resume)
+            "cpu_s": round(self._cpu_before + time.process_time() - self._cpu_start, 2),
+        }
         # Against the fresh policy (= the baseline) on the same rows: the mean ratio per row.
         base_rows = self.evaluations[0]["l2t_rows"] if self.evaluations else l2ts
         record["ratio"] = float(np.mean([a / b for a, b in zip(l2ts, base_rows)]))
@@ -886,14 +1016,18 @@ class Trainer:
                 for name, v in record["report"].items():
                     logger.record(f"report/{name}/l2t", v)
         record["overhead_s"] = round(self._overhead_s, 3)
-        (self.run_dir / "evaluations.json").write_text(json.dumps(self.evaluations, indent=1) + "\n")
+        (self.run_dir / "evaluations.json").write_text(
+            json.dumps(self.evaluations, indent=1) + "\n"
+        )
         return value
 
     def _report_venv(self, name: str):
         """One row of the report scenario ``name`` on the whole paper trajectory."""
         if name not in self._report_venvs:
             env = {**self.env_kwargs, "duration": REPORT_DURATION}
-            self._report_venvs[name] = make_venv(self.baseline, name, "paper", 1, env, self.baseline_kwargs)
+            self._report_venvs[name] = make_venv(
+                self.baseline, name, "paper", 1, env, self.baseline_kwargs
+            )
         return self._report_venvs[name]
 
     def _record_levels(self) -> None:
@@ -910,7 +1044,11 @@ class Trainer:
                                                               "compensation_period", "observer_bandwidth",
                                                               "filter_bandwidth")}  # fmt: skip
         dob = self.dob_options()
-        period = defaults.ACTION_PERIOD if defaults.ACTION_PERIOD % dob["action_period"] == 0 else dob["action_period"]
+        period = (
+            defaults.ACTION_PERIOD
+            if defaults.ACTION_PERIOD % dob["action_period"] == 0
+            else dob["action_period"]
+        )
         env.update(observe_disturbance=True, residual_scale=defaults.RESIDUAL_SCALE, action_period=period,
                    compensate_disturbance=True, compensation_period=dob["action_period"],
                    observer_bandwidth=dob["observer_bandwidth"], filter_bandwidth=dob["filter_bandwidth"])  # fmt: skip
@@ -927,7 +1065,14 @@ class Trainer:
         if self.report_scenarios:
             report = {}
             for name in self.report_scenarios:
-                venv = make_venv(self.baseline, name, "paper", 1, {**env, "duration": REPORT_DURATION}, self.baseline_kwargs)
+                venv = make_venv(
+                    self.baseline,
+                    name,
+                    "paper",
+                    1,
+                    {**env, "duration": REPORT_DURATION},
+                    self.baseline_kwargs,
+                )
                 report[name] = float(episode_l2ts(venv, REPORT_SEED, dob_policy)[0])
                 venv.close()
             self._levels["report_dob"] = report
@@ -946,9 +1091,15 @@ class Trainer:
             out.update(dob_options(model))
         env = self.env_kwargs
         if env.get("compensate_disturbance"):
-            out["observer_bandwidth"] = float(env.get("observer_bandwidth") or defaults.LEGACY_DOB["observer_bandwidth"])
-            out["filter_bandwidth"] = float(env.get("filter_bandwidth") or defaults.LEGACY_DOB["filter_bandwidth"])
-            out["action_period"] = int(env.get("compensation_period") or env.get("action_period") or defaults.ACTION_PERIOD)
+            out["observer_bandwidth"] = float(
+                env.get("observer_bandwidth") or defaults.LEGACY_DOB["observer_bandwidth"]
+            )
+            out["filter_bandwidth"] = float(
+                env.get("filter_bandwidth") or defaults.LEGACY_DOB["filter_bandwidth"]
+            )
+            out["action_period"] = int(
+                env.get("compensation_period") or env.get("action_period") or defaults.ACTION_PERIOD
+            )
         return {"observer_bandwidth": float(out["observer_bandwidth"]), "filter_bandwidth": float(out["filter_bandwidth"]),
                 "action_period": int(out["action_period"])}  # fmt: skip
 
@@ -971,7 +1122,9 @@ class Trainer:
             "eval_reference": self.eval_reference,
             "eval_seed": EVAL_SEED,
             "eval_episodes": int(self.training.get("eval_episodes", 4)),
-            "report_scenarios": list(self.report_scenarios),  # test rigs: scored for the curves, never selected on
+            "report_scenarios": list(
+                self.report_scenarios
+            ),  # test rigs: scored for the curves, never selected on
             "report_seed": REPORT_SEED,
             "seed": self.seed,
             "steps": self.steps,
@@ -982,8 +1135,14 @@ class Trainer:
                 "action_period": int(core.config.action_period),
                 "residual_scale": float(core.config.residual_scale),
                 "torque_limit": [float(v) for v in core.config.torque_limit],
-                **{k: v for k, v in self.env_kwargs.items() if k not in ("action_period", "residual_scale")},
-                "preview": [int(v) for v in core.config.preview],  # offsets in samples (an int N in the file: N periods)
+                **{
+                    k: v
+                    for k, v in self.env_kwargs.items()
+                    if k not in ("action_period", "residual_scale")
+                },
+                "preview": [
+                    int(v) for v in core.config.preview
+                ],  # offsets in samples (an int N in the file: N periods)
             },
             "versions": {**versions(), **_jax_versions(self.training)},
         }
@@ -1000,9 +1159,13 @@ class Trainer:
         self.elapsed_before = checkpoint_elapsed(path)
         if self.training.get("normalize"):
             norm_path = _companion(path, "vecnormalize")
-            venv = VecNormalize.load(str(norm_path), venv.venv if isinstance(venv, VecNormalize) else venv)
+            venv = VecNormalize.load(
+                str(norm_path), venv.venv if isinstance(venv, VecNormalize) else venv
+            )
             venv.training = True
-        model = model_class(self.algo, self.training).load(path, env=venv, device="cpu", tensorboard_log=tb_log)
+        model = model_class(self.algo, self.training).load(
+            path, env=venv, device="cpu", tensorboard_log=tb_log
+        )
         if self.training.get("fast_learner", False) and backend_of(self.training) == "torch":
             fast_learner(model)
         buffer = _companion(path, "replay_buffer")
@@ -1010,17 +1173,23 @@ class Trainer:
             if buffer.is_file():
                 model.load_replay_buffer(buffer)
             else:  # a finished run's buffers are deleted (keep_buffer keeps them)
-                self._log(f"note: {buffer.name} is not there (a finished run without --keep-buffer): the replay buffer starts empty")
+                self._log(
+                    f"note: {buffer.name} is not there (a finished run without --keep-buffer): the replay buffer starts empty"
+                )
         evals = self.run_dir / "evaluations.json"
         if evals.is_file():
-            self.evaluations = [e for e in json.loads(evals.read_text()) if e["steps"] <= model.num_timesteps]
+            self.evaluations = [
+                e for e in json.loads(evals.read_text()) if e["steps"] <= model.num_timesteps
+            ]
             if self.evaluations:
                 self._cpu_before = float(self.evaluations[-1].get("cpu_s", 0.0))
                 key = "ratio" if self.selects_by_ratio else "l2t"
                 best = min(self.evaluations, key=lambda e: e.get(key, e["l2t"]))
                 self.best_l2t, self._best_key = best["l2t"], best.get(key, best["l2t"])
                 self._best_record = best
-        self._log(f"resumed from {path} at step {model.num_timesteps}, {self.elapsed_before:.0f} s of wall clock already spent")
+        self._log(
+            f"resumed from {path} at step {model.num_timesteps}, {self.elapsed_before:.0f} s of wall clock already spent"
+        )
         return model
 
     def validation_set_label(self) -> str:
@@ -1038,7 +1207,9 @@ class Trainer:
         (self.run_dir / "summary.json").unlink(missing_ok=True)
         if self.resume is None:  # ... and a fresh start over an old run drops the old checkpoints,
             for f in (self.run_dir / "checkpoints").glob("*"):  # which would outrank the new ones
-                if f.name == "latest.json" or (f.name.startswith("ckpt_") and f.suffix in (".zip", ".pkl")):
+                if f.name == "latest.json" or (
+                    f.name.startswith("ckpt_") and f.suffix in (".zip", ".pkl")
+                ):
                     f.unlink()
         tb_log = None
         if tensorboard_available():
@@ -1064,7 +1235,11 @@ class Trainer:
         self._stop = stop
         checkpoints = Checkpoints(self.run_dir, int(self.training.get("checkpoint_freq", 50_000)), venv.num_envs,
                                   elapsed=lambda: self.elapsed_before + time.perf_counter() - start)  # fmt: skip
-        callbacks = [stop, L2TEvalCallback(self, int(self.training.get("eval_freq", 10_000))), checkpoints]
+        callbacks = [
+            stop,
+            L2TEvalCallback(self, int(self.training.get("eval_freq", 10_000))),
+            checkpoints,
+        ]
         bar = progress_bar(self.budget_s, start - self.elapsed_before) if self.progress else None
         if self.progress and bar is None:
             self._log("note: no progress bar: SB3's needs rich (pip install rich)")
@@ -1088,7 +1263,9 @@ class Trainer:
         if interrupted or stop_requested() or stop.reason == "interrupt":
             interrupted, stop.reason = True, "interrupt"
             ckpt = checkpoints.save_now(model)
-            self._log(f"\ninterrupted: checkpoint {ckpt} saved; continue with --resume {self.run_dir}")
+            self._log(
+                f"\ninterrupted: checkpoint {ckpt} saved; continue with --resume {self.run_dir}"
+            )
         wall = time.perf_counter() - start
         freed = 0
         if not interrupted:
@@ -1104,7 +1281,9 @@ class Trainer:
             if not self.keep_buffer:
                 freed = checkpoints.delete_replay_buffers()
                 if freed:
-                    self._log(f"finished: deleted the replay buffers ({freed / 1e6:.0f} MB; --keep-buffer keeps them)")
+                    self._log(
+                        f"finished: deleted the replay buffers ({freed / 1e6:.0f} MB; --keep-buffer keeps them)"
+                    )
         steps = int(model.num_timesteps)
         done = steps - start_steps
         summary = {
@@ -1126,7 +1305,9 @@ class Trainer:
             "best_validation_l2t": self.best_l2t,
             "baseline_validation_l2t": baseline_l2t,
             "best_eval_l2t": self.best_l2t,
-            "best_eval_ratio": None if not math.isfinite(self._best_key) or not self.selects_by_ratio else self._best_key,
+            "best_eval_ratio": None
+            if not math.isfinite(self._best_key) or not self.selects_by_ratio
+            else self._best_key,
             "baseline_eval_l2t": baseline_l2t,
             "dob_validation_l2t": self.evaluations[0].get("dob_l2t") if self.evaluations else None,
             # The best model's torque smoothness on the same rows: dtau RMS against the baseline's, per joint.
@@ -1161,7 +1342,15 @@ def _check_sb3_keys(algo: str, sb3_kwargs: dict, cls=None) -> None:
     from .hyperparams import TRAINING_KEYS, HyperparameterError
 
     cls = ALGO_CLASSES[algo] if cls is None else cls  # the backend's class (SB3's or SBX's)
-    fixed = {"self", "env", "seed", "verbose", "tensorboard_log", "device", "_init_setup_model"}  # set here
+    fixed = {
+        "self",
+        "env",
+        "seed",
+        "verbose",
+        "tensorboard_log",
+        "device",
+        "_init_setup_model",
+    }  # set here
     valid = [k for k in inspect.signature(cls.__init__).parameters if k not in fixed]
     unknown = [k for k in sb3_kwargs if k not in valid]
     if unknown:
@@ -1193,7 +1382,9 @@ def _scenario_list(value) -> list[str]:
 
     if value is None:
         return []
-    names = [v.strip() for v in value.split(",")] if isinstance(value, str) else [str(v) for v in value]
+    names = (
+        [v.strip() for v in value.split(",")] if isinstance(value, str) else [str(v) for v in value]
+    )
     names = [n for n in names if n]
     for name in names:
         get_scenario(name)
@@ -1218,7 +1409,11 @@ def episode_scores(venv, seed: int, act) -> tuple[list[float], list[list[float]]
         obs, _, dones, infos = venv.step(act(obs, venv))
         for i in np.flatnonzero(dones):
             if l2ts[i] is None:
-                l2ts[i] = float(infos[i]["l2t"]) if not infos[i].get("terminated_by_safety") else float("inf")
+                l2ts[i] = (
+                    float(infos[i]["l2t"])
+                    if not infos[i].get("terminated_by_safety")
+                    else float("inf")
+                )
                 dtaus[i] = [float(v) for v in infos[i]["dtau_rms"]]
     return l2ts, dtaus
 
@@ -1231,6 +1426,8 @@ def train(**kwargs: Any) -> TrainResult:
 def train_job(job: dict) -> dict:
     """A sweep job (a dict of :class:`Trainer` arguments) -> its summary (picklable, for pools and Ray)."""
     job = dict(job)
-    job.pop("variant", None)  # the sweep's label of the job's hyperparameter set (already in job["hp"])
+    job.pop(
+        "variant", None
+    )  # the sweep's label of the job's hyperparameter set (already in job["hp"])
     result = Trainer(progress=False, quiet=True, **job).run()
     return {**result.summary, "run_dir": str(result.run_dir)}

@@ -62,7 +62,11 @@ VALIDATION_REFERENCE = "family-heldout"
 VALIDATION_DURATION = 10.0  # s
 #: The earlier +dob (the continuity setting, 50, 50, 10) and +dob's defaults (chosen by this
 #: rule on the project's validation set): K_O, K_F in 1/s, P in samples; both always candidates.
-LEGACY_SETTING = (LEGACY_DOB["observer_bandwidth"], LEGACY_DOB["filter_bandwidth"], LEGACY_DOB["action_period"])
+LEGACY_SETTING = (
+    LEGACY_DOB["observer_bandwidth"],
+    LEGACY_DOB["filter_bandwidth"],
+    LEGACY_DOB["action_period"],
+)
 DEFAULT_SETTING = (DOB_OBSERVER_BANDWIDTH, DOB_FILTER_BANDWIDTH, DOB_ACTION_PERIOD)
 
 RULE = (
@@ -121,7 +125,7 @@ class ClassicalTuning:
         return out
 
     @classmethod
-    def from_dict(cls, data: dict) -> "ClassicalTuning":
+    def from_dict(cls, data: dict) -> ClassicalTuning:
         if not isinstance(data, dict):
             raise ValueError(f"a ClassicalTuning is a mapping, got {type(data).__name__}")
         known = set(cls.__dataclass_fields__)
@@ -144,7 +148,9 @@ def choose(candidates: list[dict], chatter_budget: float = CHATTER_BUDGET) -> di
         if c["feasible"] and (best is None or c["l2t"] < best["l2t"]):
             best = c
     if best is None:
-        raise ValueError(f"no candidate keeps dtau1 within {chatter_budget} x the base controller's on every validation row")
+        raise ValueError(
+            f"no candidate keeps dtau1 within {chatter_budget} x the base controller's on every validation row"
+        )
     return best
 
 
@@ -156,7 +162,9 @@ class _Validation:
 
         self.base, self.model, self.rows, self.seed = base, model, int(rows), int(seed)
         self.reference, self.duration = reference, float(duration)
-        self.scenario = scenario if isinstance(scenario, ScenarioAdapter) else ScenarioAdapter(scenario)
+        self.scenario = (
+            scenario if isinstance(scenario, ScenarioAdapter) else ScenarioAdapter(scenario)
+        )
         self.base_l2t, self.base_dtau1 = self._episode(None)
 
     def _episode(self, setting) -> tuple[np.ndarray, np.ndarray]:
@@ -174,7 +182,9 @@ class _Validation:
                                  action_period=ACTION_PERIOD, reference=self.reference, duration=self.duration,
                                  model=self.model, **extra)  # fmt: skip
         core = ArmBatch(config, self.rows)
-        core.rngs = [seeding.np_random(self.seed + i)[0] for i in range(self.rows)]  # as the vector env seeds row i
+        core.rngs = [
+            seeding.np_random(self.seed + i)[0] for i in range(self.rows)
+        ]  # as the vector env seeds row i
         core.reset()
         action = np.zeros((self.rows, 2))
         ended = np.zeros(self.rows, dtype=bool)
@@ -200,18 +210,32 @@ def _check(rows, duration, reference, chatter_budget, periods, bandwidths, refin
         raise ValueError(f"rows must be a whole number >= 1, got {rows!r}")
     if reference == "paper" or reference not in REFERENCES:
         valid = ", ".join(r for r in REFERENCES if r != "paper")
-        raise ValueError(f"reference must be a validation family ({valid}), never the paper trajectory; got {reference!r}")
+        raise ValueError(
+            f"reference must be a validation family ({valid}), never the paper trajectory; got {reference!r}"
+        )
     samples = round(duration * 1000)
-    if not (math.isfinite(duration) and duration > 0) or abs(samples - duration * 1000) > 1e-6 or samples % ACTION_PERIOD:
-        raise ValueError(f"duration must be a positive whole number of {ACTION_PERIOD} ms periods, got {duration!r}")
+    if (
+        not (math.isfinite(duration) and duration > 0)
+        or abs(samples - duration * 1000) > 1e-6
+        or samples % ACTION_PERIOD
+    ):
+        raise ValueError(
+            f"duration must be a positive whole number of {ACTION_PERIOD} ms periods, got {duration!r}"
+        )
     if not (math.isfinite(chatter_budget) and chatter_budget > 0):
-        raise ValueError(f"chatter_budget must be > 0 (a multiple of the base's dtau1), got {chatter_budget!r}")
+        raise ValueError(
+            f"chatter_budget must be > 0 (a multiple of the base's dtau1), got {chatter_budget!r}"
+        )
     if not periods:
         raise ValueError("periods must name at least one update period")
     for p in periods:
         if isinstance(p, bool) or int(p) != p or p < 1 or ACTION_PERIOD % int(p):
-            raise ValueError(f"periods must divide the {ACTION_PERIOD}-sample action period, got {p!r}")
-    if not bandwidths or any(isinstance(k, bool) or not (math.isfinite(k) and k > 0) for k in bandwidths):
+            raise ValueError(
+                f"periods must divide the {ACTION_PERIOD}-sample action period, got {p!r}"
+            )
+    if not bandwidths or any(
+        isinstance(k, bool) or not (math.isfinite(k) and k > 0) for k in bandwidths
+    ):
         raise ValueError(f"bandwidths must be numbers > 0 (1/s), got {bandwidths!r}")
     if isinstance(refine, bool) or int(refine) != refine or refine < 0:
         raise ValueError(f"refine must be a whole number >= 0, got {refine!r}")
@@ -262,7 +286,9 @@ def tune_classical(
             key = (round(s[0], 1), round(s[1], 1), int(s[2]))  # 0.1 /s: a readable table
             if key not in done:
                 done[key] = validation.candidate(key, stage)
-                bar.set_postfix_str(f"K_O {key[0]:g} K_F {key[1]:g} P {key[2]}: L2_T {done[key]['l2t']:.4f}")
+                bar.set_postfix_str(
+                    f"K_O {key[0]:g} K_F {key[1]:g} P {key[2]}: L2_T {done[key]['l2t']:.4f}"
+                )
             bar.update(1)
 
     try:
@@ -270,7 +296,11 @@ def tune_classical(
         step = 0.5
         for stage in range(int(refine)):
             best = choose(list(done.values()), chatter_budget)
-            k_o, k_f, p = best["observer_bandwidth"], best["filter_bandwidth"], best["action_period"]
+            k_o, k_f, p = (
+                best["observer_bandwidth"],
+                best["filter_bandwidth"],
+                best["action_period"],
+            )
             f = 2.0**step
             run([(k_o * a, k_f * b, p) for a in (1 / f, 1.0, f) for b in (1 / f, 1.0, f) if (a, b) != (1.0, 1.0)],
                 f"refine {stage + 1}")  # fmt: skip

@@ -29,7 +29,7 @@ class ValidationError(ValueError):
     """A policy whose validation set cannot be rebuilt (the message says why)."""
 
 
-def load_entry(source: str, which: str = "best") -> "NumpyPolicy | EnsemblePolicy":
+def load_entry(source: str, which: str = "best") -> NumpyPolicy | EnsemblePolicy:
     """A policy from a run folder (``which`` model, via torch) or an exported ``.npz``."""
     path = Path(source)
     if path.is_dir():
@@ -42,7 +42,7 @@ def load_entry(source: str, which: str = "best") -> "NumpyPolicy | EnsemblePolic
     return load_policy(path)
 
 
-def validation_setup(policy: "NumpyPolicy | EnsemblePolicy") -> dict[str, Any]:
+def validation_setup(policy: NumpyPolicy | EnsemblePolicy) -> dict[str, Any]:
     """The validation rows of ``policy``'s training runs: baseline, scenario, reference,
     rows, seed and env options, from each member run's ``config.json``."""
     members = getattr(policy, "members", [policy])
@@ -57,7 +57,9 @@ def validation_setup(policy: "NumpyPolicy | EnsemblePolicy") -> dict[str, Any]:
             )
         config = json.loads(config_path.read_text())
         if isinstance(config.get("baseline_gains"), dict) and "model" in config["baseline_gains"]:
-            raise ValidationError(f"{run}: a run on an identified model's baseline; validate rebuilds paper-model baselines only")
+            raise ValidationError(
+                f"{run}: a run on an identified model's baseline; validate rebuilds paper-model baselines only"
+            )
         setups.append({
             "baseline": config["baseline"], "scenario": config["eval_scenario"],
             "reference": config.get("eval_reference", "family-heldout"), "rows": int(config["eval_episodes"]),
@@ -72,7 +74,7 @@ def validation_setup(policy: "NumpyPolicy | EnsemblePolicy") -> dict[str, Any]:
     return setups[0]
 
 
-def validate(policy: "NumpyPolicy | EnsemblePolicy") -> dict[str, Any]:
+def validate(policy: NumpyPolicy | EnsemblePolicy) -> dict[str, Any]:
     """Score ``policy`` and its baseline (zero residual) on its validation rows.
 
     Returns ``l2t`` (mean over rows, rad/s), ``l2t_rows``, ``baseline_rows``, ``ratio``
@@ -83,7 +85,9 @@ def validate(policy: "NumpyPolicy | EnsemblePolicy") -> dict[str, Any]:
     from .training import episode_scores, make_venv
 
     setup = validation_setup(policy)
-    venv = make_venv(setup["baseline"], setup["scenario"], setup["reference"], setup["rows"], setup["env"])
+    venv = make_venv(
+        setup["baseline"], setup["scenario"], setup["reference"], setup["rows"], setup["env"]
+    )
     try:
         zero = np.zeros((setup["rows"], 2), dtype=np.float32)
         base, base_dtau = episode_scores(venv, setup["seed"], lambda obs, v: zero)
@@ -100,11 +104,18 @@ def validate(policy: "NumpyPolicy | EnsemblePolicy") -> dict[str, Any]:
 
 def format_results(results: list[tuple[str, dict]]) -> str:
     """A Markdown table of :func:`validate` results, one row per (label, result)."""
-    lines = ["| policy | validation L2_T (rad/s) | ratio to the baseline | dtau1 ratio | rows |", "|---|---:|---:|---:|---:|"]
-    if results and all(r["setup"] == results[0][1]["setup"] for _, r in results):  # one set: its baseline once
+    lines = [
+        "| policy | validation L2_T (rad/s) | ratio to the baseline | dtau1 ratio | rows |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    if results and all(
+        r["setup"] == results[0][1]["setup"] for _, r in results
+    ):  # one set: its baseline once
         base = results[0][1]
         lines.append(f"| {base['setup']['baseline']} (zero residual) | {np.mean(base['baseline_rows']):.5f} | 1.000 | 1.00 | "
                      f"{len(base['baseline_rows'])} |")  # fmt: skip
     for label, r in results:
-        lines.append(f"| {label} | {r['l2t']:.5f} | {r['ratio']:.3f} | {r['dtau_ratio'][0]:.2f} | {len(r['l2t_rows'])} |")
+        lines.append(
+            f"| {label} | {r['l2t']:.5f} | {r['ratio']:.3f} | {r['dtau_ratio'][0]:.2f} | {len(r['l2t_rows'])} |"
+        )
     return "\n".join(lines) + "\n"

@@ -23,7 +23,12 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 
 try:
-    from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
+    from stable_baselines3.common.vec_env.base_vec_env import (
+        VecEnv,
+        VecEnvIndices,
+        VecEnvObs,
+        VecEnvStepReturn,
+    )
 except ImportError as exc:  # pragma: no cover - exercised only without the extra
     raise ImportError(
         "agents.vec_env needs stable-baselines3 (the 'rl' extra): pip install torch==2.13.0 && pip install -e '.[rl]'"
@@ -46,23 +51,33 @@ class DahlArmVecEnv(VecEnv):
     that seed.
     """
 
-    def __init__(self, env_id: "str | ArmVectorEnv" = "DahlArmResidual-v0", num_envs: int = 1, **kwargs: Any) -> None:
+    def __init__(
+        self, env_id: str | ArmVectorEnv = "DahlArmResidual-v0", num_envs: int = 1, **kwargs: Any
+    ) -> None:
         if isinstance(env_id, ArmVectorEnv):
             if kwargs:
-                raise ValueError("pass the env's arguments to the vector env, not to DahlArmVecEnv, when wrapping one")
+                raise ValueError(
+                    "pass the env's arguments to the vector env, not to DahlArmVecEnv, when wrapping one"
+                )
             self.venv = env_id
         else:
             kwargs.setdefault("autoreset_mode", AutoresetMode.SAME_STEP)
-            self.venv = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", **kwargs)
+            self.venv = gym.make_vec(
+                env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", **kwargs
+            )
         if not isinstance(self.venv.unwrapped, ArmVectorEnv):
             raise TypeError(f"{env_id!r} is not an arm env (expected one of dahl_gym.ENV_IDS)")
-        if self.venv.metadata.get("autoreset_mode") is not AutoresetMode.SAME_STEP:  # step_wait reads final_obs
+        if (
+            self.venv.metadata.get("autoreset_mode") is not AutoresetMode.SAME_STEP
+        ):  # step_wait reads final_obs
             raise ValueError(
                 "DahlArmVecEnv needs a vector env with autoreset_mode=SAME_STEP (SB3's convention), got "
                 f"{self.venv.metadata.get('autoreset_mode')}; make it with gym.make_vec(..., autoreset_mode='SameStep')"
             )
         self._actions: np.ndarray | None = None
-        super().__init__(self.venv.num_envs, self.venv.single_observation_space, self.venv.single_action_space)
+        super().__init__(
+            self.venv.num_envs, self.venv.single_observation_space, self.venv.single_action_space
+        )
 
     @property
     def core(self):
@@ -72,7 +87,11 @@ class DahlArmVecEnv(VecEnv):
     # --- the VecEnv API -------------------------------------------------------------------
     def reset(self) -> VecEnvObs:
         seeds = self._seeds
-        seed = None if all(s is None for s in seeds) else [int(s) if s is not None else None for s in seeds]
+        seed = (
+            None
+            if all(s is None for s in seeds)
+            else [int(s) if s is not None else None for s in seeds]
+        )
         if seed is not None and any(s is None for s in seed):
             raise ValueError("seed every row or none (use venv.seed(s))")
         obs, _ = self.venv.reset(seed=seed)
@@ -87,7 +106,9 @@ class DahlArmVecEnv(VecEnv):
     def step_wait(self) -> VecEnvStepReturn:
         if self._actions is None:
             raise RuntimeError("step_wait() called before step_async()")
-        obs, rewards, terminated, truncated, vinfo = self.venv.step(np.asarray(self._actions).reshape(self.num_envs, 2))
+        obs, rewards, terminated, truncated, vinfo = self.venv.step(
+            np.asarray(self._actions).reshape(self.num_envs, 2)
+        )
         self._actions = None
         dones = terminated | truncated
         infos: list[dict[str, Any]] = [{"TimeLimit.truncated": False} for _ in range(self.num_envs)]
@@ -137,14 +158,17 @@ class DahlArmVecEnv(VecEnv):
         self._every_row(indices, f"set_attr({attr_name!r})")
         setattr(self.venv, attr_name, value)
 
-    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
+    def env_method(
+        self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs
+    ) -> list[Any]:
         rows = self._every_row(indices, f"env_method({method_name!r})")
         result = getattr(self.venv, method_name)(*method_args, **method_kwargs)
         return [result for _ in rows]
 
-    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
+    def env_is_wrapped(
+        self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None
+    ) -> list[bool]:
         return [False for _ in self._get_indices(indices)]
-
 
 
 class MixedVecEnv(VecEnv):
@@ -162,8 +186,13 @@ class MixedVecEnv(VecEnv):
             raise ValueError("MixedVecEnv needs at least one part")
         first = parts[0]
         for p in parts[1:]:
-            if p.observation_space != first.observation_space or p.action_space != first.action_space:
-                raise ValueError("the parts of a MixedVecEnv must have the same observation and action spaces")
+            if (
+                p.observation_space != first.observation_space
+                or p.action_space != first.action_space
+            ):
+                raise ValueError(
+                    "the parts of a MixedVecEnv must have the same observation and action spaces"
+                )
         self.parts = parts
         self._bounds = np.cumsum([0] + [p.num_envs for p in parts])
         super().__init__(int(self._bounds[-1]), first.observation_space, first.action_space)
@@ -218,10 +247,15 @@ class MixedVecEnv(VecEnv):
         by_part: dict[int, tuple[DahlArmVecEnv, list[int]]] = {}
         for part, j in self._part_indices(indices):
             by_part.setdefault(id(part), (part, []))[1].append(j)
-        for part, rows in by_part.values():  # each part once, with its rows (it refuses a strict subset)
+        for (
+            part,
+            rows,
+        ) in by_part.values():  # each part once, with its rows (it refuses a strict subset)
             part.set_attr(attr_name, value, rows)
 
-    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
+    def env_method(
+        self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs
+    ) -> list[Any]:
         pairs = list(self._part_indices(indices))
         by_part: dict[int, tuple[DahlArmVecEnv, list[int]]] = {}
         for part, j in pairs:
@@ -230,7 +264,9 @@ class MixedVecEnv(VecEnv):
                    for key, (part, rows) in by_part.items()}  # fmt: skip
         return [results[id(part)] for part, _ in pairs]
 
-    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
+    def env_is_wrapped(
+        self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None
+    ) -> list[bool]:
         return [False for _ in self._get_indices(indices)]
 
 
@@ -243,13 +279,17 @@ def parse_mixture(spec: str, num_envs: int) -> list[tuple[str, int]]:
     """
     entries = [e.strip() for e in str(spec).split(",")]
     if any(not e for e in entries):
-        raise ValueError(f"scenario mixture {spec!r}: an empty entry (expected e.g. 'lab:3,paper:1')")
+        raise ValueError(
+            f"scenario mixture {spec!r}: an empty entry (expected e.g. 'lab:3,paper:1')"
+        )
     parsed: list[tuple[str, int | None]] = []
     for e in entries:
         name, sep, rows = e.rpartition(":")
         if sep and rows.isdigit():
             if int(rows) < 1:
-                raise ValueError(f"scenario mixture {spec!r}: {e!r} has no rows (counts must be >= 1)")
+                raise ValueError(
+                    f"scenario mixture {spec!r}: {e!r} has no rows (counts must be >= 1)"
+                )
             parsed.append((name, int(rows)))
         else:
             parsed.append((e, None))
@@ -258,10 +298,14 @@ def parse_mixture(spec: str, num_envs: int) -> list[tuple[str, int]]:
     left = num_envs - fixed
     if free:
         if left < len(free):
-            raise ValueError(f"scenario mixture {spec!r}: {num_envs} rows (n_envs) are too few for it")
+            raise ValueError(
+                f"scenario mixture {spec!r}: {num_envs} rows (n_envs) are too few for it"
+            )
         share, extra = divmod(left, len(free))
         for k, i in enumerate(free):
             parsed[i] = (parsed[i][0], share + (1 if k < extra else 0))
     elif fixed != num_envs:
-        raise ValueError(f"scenario mixture {spec!r} has {fixed} rows but n_envs is {num_envs}; make them agree")
+        raise ValueError(
+            f"scenario mixture {spec!r} has {fixed} rows but n_envs is {num_envs}; make them agree"
+        )
     return [(name, int(rows)) for name, rows in parsed]

@@ -41,10 +41,16 @@ def make_controller(name: str, **gains) -> Controller:
     where they are not given; the keywords win (docs/classical.md).
     """
     model = gains.pop("model", None)
-    is_dob = isinstance(name, str) and name.endswith(DOB_SUFFIX) and name[: -len(DOB_SUFFIX)] in CONTROLLERS
+    is_dob = (
+        isinstance(name, str)
+        and name.endswith(DOB_SUFFIX)
+        and name[: -len(DOB_SUFFIX)] in CONTROLLERS
+    )
     dob = {k: _scalar(k, gains.pop(k)) for k in DOB_OPTIONS if k in gains}
     if dob and not is_dob:
-        raise TypeError(f"bad argument for controller {name!r}: {', '.join(dob)} apply to a {DOB_SUFFIX!r} controller only")
+        raise TypeError(
+            f"bad argument for controller {name!r}: {', '.join(dob)} apply to a {DOB_SUFFIX!r} controller only"
+        )
     if model is not None:
         from dahl_gym.identification.model_file import controller_arguments, dob_options
 
@@ -57,14 +63,18 @@ def make_controller(name: str, **gains) -> Controller:
         if "action_period" in dob:
             period = dob["action_period"]
             if isinstance(period, bool) or int(period) != period or period < 1:
-                raise ValueError(f"action_period must be a whole number of samples >= 1, got {period!r}")
+                raise ValueError(
+                    f"action_period must be a whole number of samples >= 1, got {period!r}"
+                )
             dob["action_period"] = int(period)
         for key in ("observer_bandwidth", "filter_bandwidth", "dob_gain", "residual_scale"):
             if key in dob:
                 dob[key] = float(dob[key])
         gain = dob.pop("dob_gain", 1.0)
         try:
-            return DisturbanceCompensated(make_controller(name[: -len(DOB_SUFFIX)], **gains), gain=gain, **dob)
+            return DisturbanceCompensated(
+                make_controller(name[: -len(DOB_SUFFIX)], **gains), gain=gain, **dob
+            )
         except TypeError as exc:
             raise TypeError(f"bad argument for controller {name!r}: {exc}") from None
     try:
@@ -80,7 +90,13 @@ def make_controller(name: str, **gains) -> Controller:
 
 
 #: The options of a ``+dob`` controller (besides the base's gains and model).
-DOB_OPTIONS = ("observer_bandwidth", "filter_bandwidth", "action_period", "dob_gain", "residual_scale")
+DOB_OPTIONS = (
+    "observer_bandwidth",
+    "filter_bandwidth",
+    "action_period",
+    "dob_gain",
+    "residual_scale",
+)
 
 
 def _scalar(name: str, value):
@@ -94,7 +110,10 @@ def _scalar(name: str, value):
 
 def is_controller_name(name: str) -> bool:
     """Whether :func:`make_controller` knows ``name`` (one of the four, optionally ``+dob``)."""
-    return isinstance(name, str) and (name in CONTROLLERS or (name.endswith(DOB_SUFFIX) and name[: -len(DOB_SUFFIX)] in CONTROLLERS))
+    return isinstance(name, str) and (
+        name in CONTROLLERS
+        or (name.endswith(DOB_SUFFIX) and name[: -len(DOB_SUFFIX)] in CONTROLLERS)
+    )
 
 
 __all__ = [

@@ -57,7 +57,12 @@ class Controller(AbstractController):
     name: ClassVar[str]
     state_size: ClassVar[int]
 
-    def __init__(self, arm: ArmParams = ArmParams(), friction: DahlParams = DahlParams(), dt: float = SAMPLE_PERIOD):
+    def __init__(
+        self,
+        arm: ArmParams = ArmParams(),
+        friction: DahlParams = DahlParams(),
+        dt: float = SAMPLE_PERIOD,
+    ):
         if not isinstance(arm, ArmParams) or not isinstance(friction, DahlParams):
             raise TypeError("arm must be ArmParams and friction DahlParams")
         if not (math.isfinite(dt) and dt > 0):
@@ -90,10 +95,15 @@ class Controller(AbstractController):
     def step(self, w_d, wdot_d, q, qdot) -> np.ndarray:
         """One sample: desired velocity w_d (rad/s), its derivative wdot_d (rad/s^2),
         measured q (rad) and qdot (rad/s), each (n, 2). Returns torque (n, 2) Nm."""
-        args = [as_batch(x, name) for x, name in ((w_d, "w_d"), (wdot_d, "wdot_d"), (q, "q"), (qdot, "qdot"))]
+        args = [
+            as_batch(x, name)
+            for x, name in ((w_d, "w_d"), (wdot_d, "wdot_d"), (q, "q"), (qdot, "qdot"))
+        ]
         for arr, name in zip(args, ("w_d", "wdot_d", "q", "qdot")):
             if arr.shape[0] != self.num_envs:
-                raise ValueError(f"{name} has {arr.shape[0]} rows but the controller was reset for {self.num_envs}")
+                raise ValueError(
+                    f"{name} has {arr.shape[0]} rows but the controller was reset for {self.num_envs}"
+                )
         torque = np.empty((self.num_envs, 2))
         self._step(*args, torque)
         return torque
@@ -105,7 +115,9 @@ class Controller(AbstractController):
         self._step(w_d, wdot_d, q, qdot, out)
 
     @abstractmethod
-    def _step(self, w_d: np.ndarray, wdot_d: np.ndarray, q: np.ndarray, qdot: np.ndarray, out: np.ndarray) -> None:
+    def _step(
+        self, w_d: np.ndarray, wdot_d: np.ndarray, q: np.ndarray, qdot: np.ndarray, out: np.ndarray
+    ) -> None:
         """Fill ``out`` (n, 2) with the torque and advance ``self.state``; inputs are checked."""
 
     # --- SB3 compatibility -----------------------------------------------------
@@ -120,7 +132,9 @@ class Controller(AbstractController):
         single = obs.ndim == 1
         obs = obs.reshape(1, -1) if single else obs
         if obs.ndim != 2 or obs.shape[1] != len(MEASUREMENT_FIELDS):
-            raise ValueError(f"observation must have shape (n, {len(MEASUREMENT_FIELDS)}), got {np.shape(observation)}")
+            raise ValueError(
+                f"observation must have shape (n, {len(MEASUREMENT_FIELDS)}), got {np.shape(observation)}"
+            )
         if obs.shape[0] != self.num_envs:
             self.reset(obs.shape[0])
         if episode_start is not None:

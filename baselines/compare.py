@@ -61,9 +61,14 @@ class Comparison:
             "scenario_parameters": self.scenario.to_dict(),
             "seed": self.seed,
             "truth_plant": _plant_dict(self.truth) if self.truth is not None else None,
-            "controllers": {n: {"l2t": self.l2t(n), "peak_deg_s": self.peaks(n)} for n in self.trials},
+            "controllers": {
+                n: {"l2t": self.l2t(n), "peak_deg_s": self.peaks(n)} for n in self.trials
+            },
             "improvement_percent": {s: self.improvement(s) for s in ("id", "pd")},
-            "paper_hardware": {"peak_deg_s": {k: list(v) for k, v in PAPER_PEAKS_DEG_S.items()}, "improvement_percent": PAPER_IMPROVEMENT_PERCENT},
+            "paper_hardware": {
+                "peak_deg_s": {k: list(v) for k, v in PAPER_PEAKS_DEG_S.items()},
+                "improvement_percent": PAPER_IMPROVEMENT_PERCENT,
+            },
         }
 
 
@@ -75,7 +80,10 @@ def _plant_dict(params: PlantParams) -> dict:
 
 
 def compare_baselines(
-    scenario: "Scenario | str | PlantParams" = "paper", substeps: int = DEFAULT_SUBSTEPS, seed: int | None = 0, model=None
+    scenario: Scenario | str | PlantParams = "paper",
+    substeps: int = DEFAULT_SUBSTEPS,
+    seed: int | None = 0,
+    model=None,
 ) -> Comparison:
     """Run the four controllers (paper gains, paper model) on ``scenario`` for the 10 s trial.
 
@@ -85,18 +93,26 @@ def compare_baselines(
     model: the controllers' model (a ``model.yaml`` path or an IdentifiedModel,
     docs/identification.md); default the scenario's ``base_model``, else the paper's.
     """
-    rig = Rig(scenario, num_envs=1, substeps=substeps, rng=seed)  # resolves the scenario and its draw
+    rig = Rig(
+        scenario, num_envs=1, substeps=substeps, rng=seed
+    )  # resolves the scenario and its draw
     rig_scenario = scenario if isinstance(scenario, PlantParams) else rig.scenario
     if model is None:
         model = rig.scenario.base_model
-    trials = {name: run_trial(make_controller(name, model=model), rig_scenario, substeps=substeps, seed=seed) for name in CONTROLLERS}
+    trials = {
+        name: run_trial(
+            make_controller(name, model=model), rig_scenario, substeps=substeps, seed=seed
+        )
+        for name in CONTROLLERS
+    }
     return Comparison(scenario=rig.scenario, trials=trials, seed=seed, truth=rig.truth_params(0))
 
 
 def format_table(result: Comparison) -> str:
     """Markdown table: L2_T, peaks beside the paper's hardware peaks, improvements."""
     lines = [
-        f"Scenario: {result.scenario.name}" + (f" (seed {result.seed})" if result.scenario.randomized else ""),
+        f"Scenario: {result.scenario.name}"
+        + (f" (seed {result.seed})" if result.scenario.randomized else ""),
         "",
         "| controller | L2_T (rad/s) | peak w~1 (deg/s) | peak w~2 (deg/s) | paper peak w~1 | paper peak w~2 |",
         "|---|---:|---:|---:|---:|---:|",
@@ -111,11 +127,15 @@ def format_table(result: Comparison) -> str:
         "|---|---:|---:|",
     ]
     for structure, label in (("id", "inverse dynamics"), ("pd", "PD+")):
-        lines.append(f"| {label} | {result.improvement(structure):.1f} % | {PAPER_IMPROVEMENT_PERCENT[structure]} % |")
+        lines.append(
+            f"| {label} | {result.improvement(structure):.1f} % | {PAPER_IMPROVEMENT_PERCENT[structure]} % |"
+        )
     return "\n".join(lines)
 
 
-def torque_ramp_response(duration: float = 4.0, slope: float = 0.5) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
+def torque_ramp_response(
+    duration: float = 4.0, slope: float = 0.5
+) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
     """Velocity of the elbow joint under ``tau = slope t`` (paper Fig. 1), Dahl vs static.
 
     The elbow is isolated (no coupling, no gravity: the motor on the bench). The
@@ -136,7 +156,10 @@ def torque_ramp_response(duration: float = 4.0, slope: float = 0.5) -> tuple[np.
     torque = np.zeros((steps, 1, 2))
     torque[:, 0, 1] = slope * (t - SAMPLE_PERIOD)
     velocities = {}
-    for label, params, substeps in (("Dahl model", dahl, DEFAULT_SUBSTEPS), ("static model (Coulomb + viscous)", rigid, 64)):
+    for label, params, substeps in (
+        ("Dahl model", dahl, DEFAULT_SUBSTEPS),
+        ("static model (Coulomb + viscous)", rigid, 64),
+    ):
         plant = ArmPlant(params, substeps=substeps)
         _, qdot, _ = plant.rollout(torque)
         velocities[label] = qdot[:, 0, 1]

@@ -30,7 +30,9 @@ def _observe_joint(fr, kv, ki, k0, dt, state, w_d, wdot_d, qdot, i, j):
     """
     err = w_d[i, j] - qdot[i, j]
     xi = state[i, j]
-    a = fr[j, 0] / (fr[j, 1] if qdot[i, j] >= 0.0 else fr[j, 3]) * abs(qdot[i, j])  # fc± (DahlParams)
+    a = (
+        fr[j, 0] / (fr[j, 1] if qdot[i, j] >= 0.0 else fr[j, 3]) * abs(qdot[i, j])
+    )  # fc± (DahlParams)
     u = qdot[i, j] - a * k0[j] * err + k0[j] * (kv[j] * err + ki[j] * xi)
     x = _exact_relaxation(state[i, 2 + j], u, a, dt)[0]
     state[i, 2 + j] = x
@@ -43,7 +45,9 @@ def _id_dahl_kernel(arm, fr, kv, ki, k0, dt, state, w_d, wdot_d, q, qdot, out):
     for i in range(q.shape[0]):
         zhat1, acc1 = _observe_joint(fr, kv, ki, k0, dt, state, w_d, wdot_d, qdot, i, 0)
         zhat2, acc2 = _observe_joint(fr, kv, ki, k0, dt, state, w_d, wdot_d, qdot, i, 1)
-        t1, t2 = _model_torque(arm, q[i, 0], q[i, 1], qdot[i, 0], qdot[i, 1], acc1, acc2, qdot[i, 0], qdot[i, 1])
+        t1, t2 = _model_torque(
+            arm, q[i, 0], q[i, 1], qdot[i, 0], qdot[i, 1], acc1, acc2, qdot[i, 0], qdot[i, 1]
+        )
         out[i, 0] = t1 + fr[0, 2] * qdot[i, 0] + fr[0, 0] * zhat1
         out[i, 1] = t2 + fr[1, 2] * qdot[i, 1] + fr[1, 0] * zhat2
 
@@ -71,10 +75,25 @@ class IDDahl(Controller):
         friction: DahlParams = DahlParams(),
         dt: float = SAMPLE_PERIOD,
     ) -> None:
-        self._g_kv, self._g_ki, self._g_k0 = _gain("kv", kv, positive=True), _gain("ki", ki), _gain("k0", k0)
+        self._g_kv, self._g_ki, self._g_k0 = (
+            _gain("kv", kv, positive=True),
+            _gain("ki", ki),
+            _gain("k0", k0),
+        )
         super().__init__(arm, friction, dt)
 
     def _step(self, w_d, wdot_d, q, qdot, out):
         _id_dahl_kernel(
-            self._arm, self._friction, self._g_kv, self._g_ki, self._g_k0, self.dt, self.state, w_d, wdot_d, q, qdot, out
+            self._arm,
+            self._friction,
+            self._g_kv,
+            self._g_ki,
+            self._g_k0,
+            self.dt,
+            self.state,
+            w_d,
+            wdot_d,
+            q,
+            qdot,
+            out,
         )

@@ -38,7 +38,9 @@ def _id_static_kernel(arm, fr, kv, ki, dt, state, w_d, wdot_d, q, qdot, out):
         e1, e2 = w_d[i, 0] - qdot[i, 0], w_d[i, 1] - qdot[i, 1]
         acc1 = wdot_d[i, 0] + kv[0] * e1 + ki[0] * state[i, 0]
         acc2 = wdot_d[i, 1] + kv[1] * e2 + ki[1] * state[i, 1]
-        t1, t2 = _model_torque(arm, q[i, 0], q[i, 1], qdot[i, 0], qdot[i, 1], acc1, acc2, qdot[i, 0], qdot[i, 1])
+        t1, t2 = _model_torque(
+            arm, q[i, 0], q[i, 1], qdot[i, 0], qdot[i, 1], acc1, acc2, qdot[i, 0], qdot[i, 1]
+        )
         out[i, 0] = t1 + fr[0, 2] * qdot[i, 0] + _coulomb(fr, 0, qdot[i, 0])
         out[i, 1] = t2 + fr[1, 2] * qdot[i, 1] + _coulomb(fr, 1, qdot[i, 1])
         state[i, 0] += dt * e1
@@ -70,4 +72,16 @@ class IDStatic(Controller):
         super().__init__(arm, friction, dt)
 
     def _step(self, w_d, wdot_d, q, qdot, out):
-        _id_static_kernel(self._arm, self._friction, self._g_kv, self._g_ki, self.dt, self.state, w_d, wdot_d, q, qdot, out)
+        _id_static_kernel(
+            self._arm,
+            self._friction,
+            self._g_kv,
+            self._g_ki,
+            self.dt,
+            self.state,
+            w_d,
+            wdot_d,
+            q,
+            qdot,
+            out,
+        )

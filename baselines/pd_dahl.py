@@ -28,7 +28,9 @@ def _pd_dahl_kernel(arm, fr, kv, ki, lam, k0, dt, state, w_d, wdot_d, q, qdot, o
         t1, t2 = _pd_plus_torque(arm, kv, ki, lam, state, w_d, wdot_d, q, qdot, i)
         for j in range(2):
             err = w_d[i, j] - qdot[i, j]
-            a = fr[j, 0] / (fr[j, 1] if qdot[i, j] >= 0.0 else fr[j, 3]) * abs(qdot[i, j])  # fc± (DahlParams)
+            a = (
+                fr[j, 0] / (fr[j, 1] if qdot[i, j] >= 0.0 else fr[j, 3]) * abs(qdot[i, j])
+            )  # fc± (DahlParams)
             u = qdot[i, j] + k0[j] * (err + lam[j] * state[i, j])
             state[i, 2 + j] = _exact_relaxation(state[i, 2 + j], u, a, dt)[0]
             state[i, j] += dt * err

@@ -79,5 +79,16 @@ class PDStatic(Controller):
 
     def _step(self, w_d, wdot_d, q, qdot, out):
         _pd_static_kernel(
-            self._arm, self._friction, self._g_kv, self._g_ki, self._g_lam, self.dt, self.state, w_d, wdot_d, q, qdot, out
+            self._arm,
+            self._friction,
+            self._g_kv,
+            self._g_ki,
+            self._g_lam,
+            self.dt,
+            self.state,
+            w_d,
+            wdot_d,
+            q,
+            qdot,
+            out,
         )

@@ -54,9 +54,15 @@ class ResidualBaseline(Controller):
         if not isinstance(baseline, Controller):
             raise TypeError(f"baseline must be a Controller, got {baseline!r}")
         self.baseline = baseline
-        self.torque_limit = np.array(np.broadcast_to(np.asarray(torque_limit, dtype=np.float64), (2,)))
-        if not (np.isfinite(residual_scale) and residual_scale > 0) or not np.all(np.isfinite(self.torque_limit) & (self.torque_limit > 0)):
-            raise ValueError(f"residual_scale and torque_limit must be > 0, got {residual_scale!r} and {torque_limit!r}")
+        self.torque_limit = np.array(
+            np.broadcast_to(np.asarray(torque_limit, dtype=np.float64), (2,))
+        )
+        if not (np.isfinite(residual_scale) and residual_scale > 0) or not np.all(
+            np.isfinite(self.torque_limit) & (self.torque_limit > 0)
+        ):
+            raise ValueError(
+                f"residual_scale and torque_limit must be > 0, got {residual_scale!r} and {torque_limit!r}"
+            )
         self.residual_scale = float(residual_scale)
         self.control = ResidualControl(baseline, self.residual_scale * self.torque_limit, action_period, observer=observer,
                                        gate=gate, compensate=compensate, ramp=ramp, observer_bandwidth=observer_bandwidth,

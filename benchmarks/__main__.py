@@ -44,7 +44,11 @@ FULL = dict(
     vector_steps=300,
     duration=10.0,
     # randomized: seed 0 and the hard draw 4 here (seeds 0-5: python -m benchmarks.convergence --rigs)
-    rigs={label: rig for label, rig in RIGS.items() if label != "paper" and (rig[0] != "randomized" or rig[1] in (0, 4))},
+    rigs={
+        label: rig
+        for label, rig in RIGS.items()
+        if label != "paper" and (rig[0] != "randomized" or rig[1] in (0, 4))
+    },
     eval_entries=5,
     eval_seeds=5,
     learner_seconds=30.0,
@@ -134,10 +138,14 @@ def gym_table(sizes: dict, repeat: int) -> str:
     except Exception as exc:  # the envs are written elsewhere; report, do not fail
         for kind in ("direct", "residual"):
             lines.append(f"| dahl-gym {kind} env | `gym.make` | 1 | not available ({exc}) | |")
-            lines.append(f"| dahl-gym {kind} env | `gym.make_vec` | {sizes['vector_envs']} | not available | |")
+            lines.append(
+                f"| dahl-gym {kind} env | `gym.make_vec` | {sizes['vector_envs']} | not available | |"
+            )
         return "\n".join(lines)
     cases = [(kind, env_id, "`gym.make`", 1) for kind, env_id in ids.items()]
-    cases += [(kind, env_id, "`gym.make_vec`", sizes["vector_envs"]) for kind, env_id in ids.items()]
+    cases += [
+        (kind, env_id, "`gym.make_vec`", sizes["vector_envs"]) for kind, env_id in ids.items()
+    ]
     for kind, env_id, api, n in cases:
         try:
             if n == 1:
@@ -148,14 +156,20 @@ def gym_table(sizes: dict, repeat: int) -> str:
         except Exception as exc:
             cells = f"not available ({type(exc).__name__}: {exc}) |"
         lines.append(f"| {env_id} ({kind}) | {api} | {n} | {cells} |")
-    if "residual" in ids:  # the training defaults: + the disturbance observer at every sample, + the gate
+    if (
+        "residual" in ids
+    ):  # the training defaults: + the disturbance observer at every sample, + the gate
         env_id = ids["residual"]
         try:
-            rate = speed.gym_env_rate(env_id, sizes["gym_steps"], repeat, observe_disturbance=True, residual_gate=0.05)
+            rate = speed.gym_env_rate(
+                env_id, sizes["gym_steps"], repeat, observe_disturbance=True, residual_gate=0.05
+            )
             cells = f"{rate_text(rate)} | {ratio_text(rate, acrobot)}"
         except Exception as exc:
             cells = f"not available ({type(exc).__name__}: {exc}) |"
-        lines.append(f"| {env_id} (residual, observe_disturbance + residual_gate) | `gym.make` | 1 | {cells} |")
+        lines.append(
+            f"| {env_id} (residual, observe_disturbance + residual_gate) | `gym.make` | 1 | {cells} |"
+        )
     return "\n".join(lines)
 
 
@@ -187,7 +201,9 @@ def accuracy_speed_table(sizes: dict, repeat: int) -> str:
     for rig in sizes["rigs"]:
         columns.setdefault(rig.split(",")[0], []).append(rig)
     seeds = ", ".join(str(RIGS[r][1]) for r in columns.get("randomized", []))
-    heads = [f"randomized, seeds {seeds} (worst)" if name == "randomized" else name for name in columns]
+    heads = [
+        f"randomized, seeds {seeds} (worst)" if name == "randomized" else name for name in columns
+    ]
     lab = get_scenario("lab").truth_params()
     big = sizes["num_envs"][-1]
     steps = sizes["plant_steps"][big]
@@ -212,7 +228,11 @@ def accuracy_speed_table(sizes: dict, repeat: int) -> str:
                     plant.set_params(params)
                 return plant
 
-            rates.append(" / ".join(rate_text(speed.plant_rate(on, big, steps, w, repeat)) for w in speed.WORKLOADS))
+            rates.append(
+                " / ".join(
+                    rate_text(speed.plant_rate(on, big, steps, w, repeat)) for w in speed.WORKLOADS
+                )
+            )
         lines.append(f"| {label} | {' | '.join(cells)} | {' | '.join(rates)} |")
     return "\n".join(lines)
 
@@ -239,7 +259,9 @@ def learner_table(sizes: dict) -> str:
         settings["jax256"] = learner.JAX_SAME_NETWORK
     quick = sizes["learner_extra"]
     if quick:  # --quick: the tiny sizes everywhere
-        settings = {name: {k: v for k, v in hp.items() if k not in quick} for name, hp in settings.items()}
+        settings = {
+            name: {k: v for k, v in hp.items() if k not in quick} for name, hp in settings.items()
+        }
     if load_hyperparams("sac").get("backend") == "jax" and "jax256" not in settings:
         return "| learner | not available (sac.yml's backend is jax and sbx-rl is not installed: pip install -e '.[jax]') |\n|---|---|"
     try:
@@ -253,7 +275,7 @@ def learner_table(sizes: dict) -> str:
         "issue32": "issue 32's start: torch, fast_learner, fused Adam, 256x256, batch 256, UTD 0.25",
         "jax256": "the same learner on the JAX backend (SBX, 256x256)",
         "now": f"current defaults (agents/hyperparams/sac.yml: backend {hp.get('backend', 'torch')}, {net}, "
-               f"batch {hp.get('batch_size')}, {hp.get('gradient_steps')} gradient step(s) per {hp.get('n_envs')} agent steps)",
+        f"batch {hp.get('batch_size')}, {hp.get('gradient_steps')} gradient step(s) per {hp.get('n_envs')} agent steps)",
     }
     ref = results["issue32"]
     lines = [
@@ -278,11 +300,24 @@ def learner_table(sizes: dict) -> str:
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="tiny sizes, one repeat: checks that everything runs")
-    parser.add_argument("--repeat", type=int, default=None, help="timing repeats, best kept (default 3; 1 with --quick)")
-    parser.add_argument("--only", default=None, metavar="TABLE[,TABLE]",
-                        help=f"only these tables (of: {', '.join(TABLES)}), e.g. --only learner")
+    parser = argparse.ArgumentParser(
+        prog="python -m benchmarks", description=__doc__.splitlines()[0]
+    )
+    parser.add_argument(
+        "--quick", action="store_true", help="tiny sizes, one repeat: checks that everything runs"
+    )
+    parser.add_argument(
+        "--repeat",
+        type=int,
+        default=None,
+        help="timing repeats, best kept (default 3; 1 with --quick)",
+    )
+    parser.add_argument(
+        "--only",
+        default=None,
+        metavar="TABLE[,TABLE]",
+        help=f"only these tables (of: {', '.join(TABLES)}), e.g. --only learner",
+    )
     args = parser.parse_args(argv)
     sizes = QUICK if args.quick else FULL
     repeat = args.repeat or (1 if args.quick else 3)

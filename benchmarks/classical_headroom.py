@@ -52,12 +52,21 @@ def validation_rows(scenario: str, rows: int, duration: float, seed: int):
     core = ArmBatch(config, rows)
     core.rngs = [seeding.np_random(seed + i)[0] for i in range(rows)]
     core.reset()
-    return [(int(core.episode_seeds[i]), core.ref_w[i].copy(), core.ref_wdot[i].copy()) for i in range(rows)]
+    return [
+        (int(core.episode_seeds[i]), core.ref_w[i].copy(), core.ref_wdot[i].copy())
+        for i in range(rows)
+    ]
 
 
 def trial(controller, scenario, row, duration):
     seed, w, wdot = row
-    return run_trial(controller, scenario, duration=duration, seed=np.random.default_rng(seed), reference=(w, wdot))
+    return run_trial(
+        controller,
+        scenario,
+        duration=duration,
+        seed=np.random.default_rng(seed),
+        reference=(w, wdot),
+    )
 
 
 class Recording(DisturbanceCompensated):
@@ -99,8 +108,12 @@ class Replay(Controller):
         correction = -self.table[k]
         if self.live is not None:
             dob = np.empty((1, 2))
-            self.live.step_into(w_d, wdot_d, q, qdot, dob)  # its own torque is discarded: only its d_hat is used
-            correction = correction - (self.live.control.disturbance[0] - self.table[min(self.k, len(self.table) - 1)])
+            self.live.step_into(
+                w_d, wdot_d, q, qdot, dob
+            )  # its own torque is discarded: only its d_hat is used
+            correction = correction - (
+                self.live.control.disturbance[0] - self.table[min(self.k, len(self.table) - 1)]
+            )
         out[0] += np.clip(correction, -self.bound, self.bound)
         self.k += 1
 
@@ -113,7 +126,9 @@ def features(w_table, k, q, qdot, wdot):
     w = w_table[k]
     ahead = [w_table[min(k + m, last)] - w for m in PREVIEW]
     signs = [np.tanh(w_table[min(k + m, last)] / 0.05) - np.tanh(w / 0.05) for m in PREVIEW]
-    return np.concatenate([np.ones(1), w, wdot, np.tanh(w / 0.05), np.sin(q), np.cos(q), *ahead, *signs])
+    return np.concatenate(
+        [np.ones(1), w, wdot, np.tanh(w / 0.05), np.sin(q), np.cos(q), *ahead, *signs]
+    )
 
 
 class LearnedLead(DisturbanceCompensated):
@@ -186,12 +201,21 @@ def main(argv=None) -> int:
     rows = validation_rows(args.scenario, args.rows, args.duration, VALIDATION_SEED)
     mean = lambda xs: float(np.mean(xs))  # noqa: E731
     levels = {
-        "pd-dahl": [trial(make_controller("pd-dahl"), args.scenario, r, args.duration).l2t()[0] for r in rows],
-        "+dob 50/50/10 (earlier)": [trial(make_controller("pd-dahl+dob", **LEGACY_DOB), args.scenario, r, args.duration).l2t()[0]
-                                    for r in rows],  # fmt: skip
+        "pd-dahl": [
+            trial(make_controller("pd-dahl"), args.scenario, r, args.duration).l2t()[0]
+            for r in rows
+        ],
+        "+dob 50/50/10 (earlier)": [
+            trial(
+                make_controller("pd-dahl+dob", **LEGACY_DOB), args.scenario, r, args.duration
+            ).l2t()[0]
+            for r in rows
+        ],  # fmt: skip
     }
     tuned, records, shares, chatter = [], [], [], []
-    base_chatter = [dtau1(trial(make_controller("pd-dahl"), args.scenario, r, args.duration)) for r in rows]
+    base_chatter = [
+        dtau1(trial(make_controller("pd-dahl"), args.scenario, r, args.duration)) for r in rows
+    ]
     for r in rows:
         rec = Recording(make_controller("pd-dahl"))
         t = trial(rec, args.scenario, r, args.duration)
@@ -200,23 +224,34 @@ def main(argv=None) -> int:
         records.append(np.array(rec.record))
         shares.append(reversal_share(t.t, r[1][: len(t.t)], t.velocity_error[:, 0]))
     levels["+dob tuned default (140/166.5/2)"] = tuned
-    print(f"validation rows: {args.rows} x {args.scenario}, family-heldout, {args.duration:g} s, paper's model")
+    print(
+        f"validation rows: {args.rows} x {args.scenario}, family-heldout, {args.duration:g} s, paper's model"
+    )
     print("| controller | mean L2_T (rad/s) |\n|---|---:|")
     for k, v in levels.items():
         print(f"| {k} | {mean(v):.5f} |")
-    print(f"tuned +dob dtau1 / pd-dahl's: {mean(np.array(chatter) / np.array(base_chatter)):.2f} (mean over rows)")
+    print(
+        f"tuned +dob dtau1 / pd-dahl's: {mean(np.array(chatter) / np.array(base_chatter)):.2f} (mean over rows)"
+    )
     s = np.array(shares)  # (rows, joint, 2)
     print(f"\nreversals (+-{1000 * WINDOW:.0f} ms): share of the tuned +dob's sum w~^2 there, joint 1 "
           f"{100 * s[:, 0, 0].mean():.0f} % (time {100 * s[:, 0, 1].mean():.0f} %), joint 2 {100 * s[:, 1, 0].mean():.0f} % "
           f"(time {100 * s[:, 1, 1].mean():.0f} %)")  # fmt: skip
-    print("\n| d_hat replayed with lead L (ms) | feed-forward only | + live observer |\n|---:|---:|---:|")
+    print(
+        "\n| d_hat replayed with lead L (ms) | feed-forward only | + live observer |\n|---:|---:|---:|"
+    )
     for lead in LEADS:
-        ff = [trial(Replay(rec, lead), args.scenario, r, args.duration).l2t()[0] for rec, r in zip(records, rows)]
+        ff = [
+            trial(Replay(rec, lead), args.scenario, r, args.duration).l2t()[0]
+            for rec, r in zip(records, rows)
+        ]
         fb = [trial(Replay(rec, lead, make_controller("pd-dahl+dob")), args.scenario, r, args.duration).l2t()[0]
               for rec, r in zip(records, rows)]  # fmt: skip
         print(f"| {lead} | {mean(ff):.5f} | {mean(fb):.5f} |", flush=True)
     train = validation_rows(args.scenario, args.train_rows, args.duration, TRAIN_SEED)
-    print("\n| learned peer (ridge, lead L) | validation mean L2_T | dtau1 / pd-dahl's |\n|---:|---:|---:|")
+    print(
+        "\n| learned peer (ridge, lead L) | validation mean L2_T | dtau1 / pd-dahl's |\n|---:|---:|---:|"
+    )
     for lead in (2, 5, 10):
         weights = fit_lead(args.scenario, train, args.duration, lead)
         peer = [trial(LearnedLead(weights), args.scenario, r, args.duration) for r in rows]

@@ -48,11 +48,21 @@ REFERENCE_SUBSTEPS = 64
 #: everywhere) and more sub-steps everywhere are the alternatives to the default's
 #: sub-stepping in the Stribeck band; the previous scheme for comparison.
 SETTINGS: dict[str, Callable[[int], ArmPlant]] = {
-    f"{DEFAULT_SUBSTEPS} sub-step per 1 ms, {STRIBECK_REFINE}x in the Stribeck band (default)": lambda n: ArmPlant(num_envs=n),
-    f"{DEFAULT_SUBSTEPS} sub-step per 1 ms everywhere (previous default)": lambda n: ArmPlant(num_envs=n, stribeck_refine=1),
-    "2 sub-steps per 1 ms everywhere": lambda n: ArmPlant(num_envs=n, substeps=2, stribeck_refine=1),
-    "4 sub-steps per 1 ms everywhere": lambda n: ArmPlant(num_envs=n, substeps=4, stribeck_refine=1),
-    f"previous scheme, {LEGACY_SUBSTEPS} sub-steps (old default)": lambda n: LegacyArmPlant(num_envs=n, substeps=LEGACY_SUBSTEPS),
+    f"{DEFAULT_SUBSTEPS} sub-step per 1 ms, {STRIBECK_REFINE}x in the Stribeck band (default)": lambda n: (
+        ArmPlant(num_envs=n)
+    ),
+    f"{DEFAULT_SUBSTEPS} sub-step per 1 ms everywhere (previous default)": lambda n: ArmPlant(
+        num_envs=n, stribeck_refine=1
+    ),
+    "2 sub-steps per 1 ms everywhere": lambda n: ArmPlant(
+        num_envs=n, substeps=2, stribeck_refine=1
+    ),
+    "4 sub-steps per 1 ms everywhere": lambda n: ArmPlant(
+        num_envs=n, substeps=4, stribeck_refine=1
+    ),
+    f"previous scheme, {LEGACY_SUBSTEPS} sub-steps (old default)": lambda n: LegacyArmPlant(
+        num_envs=n, substeps=LEGACY_SUBSTEPS
+    ),
 }
 
 #: Seeds of the randomized draws in the rig study. Seed 4 draws a strong, wide Stribeck
@@ -84,9 +94,16 @@ class PlantArm(Arm):
         self._applied = np.zeros((n, 2))
         ints = lambda value: np.full(n, value, dtype=np.int64)  # noqa: E731
         self.current = Measurement(
-            sample=ints(0), time=np.zeros(n), q=plant.q, qdot=plant.qdot,
-            applied_torque=self._applied, state=ints(1), fault=ints(0), flags=ints(MEAS_TRUTH),
-            true_q=plant.q, true_qdot=plant.qdot,
+            sample=ints(0),
+            time=np.zeros(n),
+            q=plant.q,
+            qdot=plant.qdot,
+            applied_torque=self._applied,
+            state=ints(1),
+            fault=ints(0),
+            flags=ints(MEAS_TRUTH),
+            true_q=plant.q,
+            true_qdot=plant.qdot,
         )
 
     def reset(self, q0=None, seed=None, mask=None, periods=None) -> Measurement:
@@ -153,7 +170,10 @@ def rig_table(rigs: dict[str, tuple] = RIGS, duration: float = EPISODE_DURATION)
     """Markdown: per rig, every controller's L2_T at the default against a 16x finer run,
     beside the previous default (one sub-step everywhere, ``stribeck_refine=1``)."""
     settings = {"previous default": 1, "default": STRIBECK_REFINE}
-    errors = {label: rig_convergence(rigs, DEFAULT_SUBSTEPS, refine, duration) for label, refine in settings.items()}
+    errors = {
+        label: rig_convergence(rigs, DEFAULT_SUBSTEPS, refine, duration)
+        for label, refine in settings.items()
+    }
     lines = [
         f"| rig | plant setting | {' | '.join(CONTROLLERS)} | worst |",
         "|---|---|" + "---:|" * (len(CONTROLLERS) + 1),
@@ -162,7 +182,9 @@ def rig_table(rigs: dict[str, tuple] = RIGS, duration: float = EPISODE_DURATION)
         for label in settings:
             row = errors[label][rig]
             cells = " | ".join(f"{100 * row[name]:+.3f} %" for name in CONTROLLERS)
-            lines.append(f"| {rig} | {label} | {cells} | {100 * max(map(abs, row.values())):.3f} % |")
+            lines.append(
+                f"| {rig} | {label} | {cells} | {100 * max(map(abs, row.values())):.3f} % |"
+            )
     return "\n".join(lines)
 
 
@@ -175,7 +197,10 @@ def rig_accuracy(
     default scheme at :data:`REFERENCE_SUBSTEPS` on the same rig; None for a setting that
     is not an :class:`ArmPlant` (the previous scheme cannot run a lab rig)."""
     reference = {
-        rig: {name: rig_l2t(name, scenario, seed, REFERENCE_SUBSTEPS, STRIBECK_REFINE, duration) for name in CONTROLLERS}
+        rig: {
+            name: rig_l2t(name, scenario, seed, REFERENCE_SUBSTEPS, STRIBECK_REFINE, duration)
+            for name in CONTROLLERS
+        }
         for rig, (scenario, seed) in rigs.items()
     }
     out: dict[str, dict[str, float | None]] = {}
@@ -187,7 +212,11 @@ def rig_accuracy(
                 out[label][rig] = None
                 continue
             out[label][rig] = max(
-                abs(rig_l2t(name, scenario, seed, plant.substeps, plant.stribeck_refine, duration) / reference[rig][name] - 1.0)
+                abs(
+                    rig_l2t(name, scenario, seed, plant.substeps, plant.stribeck_refine, duration)
+                    / reference[rig][name]
+                    - 1.0
+                )
                 for name in CONTROLLERS
             )
     return out
@@ -195,14 +224,21 @@ def rig_accuracy(
 
 def reference_l2t(duration: float = EPISODE_DURATION) -> dict[str, float]:
     """Converged L2_T per controller: the current scheme at :data:`REFERENCE_SUBSTEPS`."""
-    return {name: paper_l2t(name, ArmPlant(substeps=REFERENCE_SUBSTEPS), duration) for name in CONTROLLERS}
+    return {
+        name: paper_l2t(name, ArmPlant(substeps=REFERENCE_SUBSTEPS), duration)
+        for name in CONTROLLERS
+    }
 
 
-def accuracy(settings: dict[str, Callable[[int], ArmPlant]] = SETTINGS, duration: float = EPISODE_DURATION) -> dict[str, dict[str, float]]:
+def accuracy(
+    settings: dict[str, Callable[[int], ArmPlant]] = SETTINGS, duration: float = EPISODE_DURATION
+) -> dict[str, dict[str, float]]:
     """``{setting: {controller: relative L2_T error against the reference}}``, as fractions."""
     reference = reference_l2t(duration)
     return {
-        label: {name: paper_l2t(name, make(1), duration) / reference[name] - 1.0 for name in CONTROLLERS}
+        label: {
+            name: paper_l2t(name, make(1), duration) / reference[name] - 1.0 for name in CONTROLLERS
+        }
         for label, make in settings.items()
     }
 
@@ -211,7 +247,9 @@ def accuracy_table(duration: float = EPISODE_DURATION) -> str:
     """Markdown: each setting's L2_T error per controller, against the converged reference,
     and the previous scheme at 256 sub-steps as a check of the reference."""
     settings = dict(SETTINGS)
-    settings["check: previous scheme, 256 sub-steps"] = lambda n: LegacyArmPlant(num_envs=n, substeps=256)
+    settings["check: previous scheme, 256 sub-steps"] = lambda n: LegacyArmPlant(
+        num_envs=n, substeps=256
+    )
     errors = accuracy(settings, duration)
     lines = [
         f"| integrator setting | {' | '.join(CONTROLLERS)} | worst |",
@@ -219,11 +257,15 @@ def accuracy_table(duration: float = EPISODE_DURATION) -> str:
     ]
     for label, row in errors.items():
         cells = [f"{100 * row[name]:+.3f} %" for name in CONTROLLERS]
-        lines.append(f"| {label} | {' | '.join(cells)} | {100 * max(map(abs, row.values())):.3f} % |")
+        lines.append(
+            f"| {label} | {' | '.join(cells)} | {100 * max(map(abs, row.values())):.3f} % |"
+        )
     return "\n".join(lines)
 
 
-def open_loop_error(make: Callable[[int], ArmPlant], params: PlantParams, workload: str, num_envs: int, steps: int) -> float:
+def open_loop_error(
+    make: Callable[[int], ArmPlant], params: PlantParams, workload: str, num_envs: int, steps: int
+) -> float:
     """RMS velocity error over an open-loop run, relative to the RMS velocity, against the
     current scheme at :data:`REFERENCE_SUBSTEPS` (a fraction)."""
     from .speed import plant_workload
@@ -250,18 +292,27 @@ def open_loop_table(num_envs: int = 32, steps: int = 2000) -> str:
         from dahl_gym.scenarios import get_scenario
 
         plants["lab truth (LuGre, Stribeck, ripple)"] = get_scenario("lab").truth_params()
-        plants["rig-a truth (strong, wide Stribeck)"] = get_scenario(SCENARIO_DATA / "rig-a.yaml").truth_params()
+        plants["rig-a truth (strong, wide Stribeck)"] = get_scenario(
+            SCENARIO_DATA / "rig-a.yaml"
+        ).truth_params()
     except Exception as exc:  # the scenarios are written elsewhere
         print(f"(lab scenario not available: {exc})")
     lines = [f"| plant, torques | {' | '.join(SETTINGS)} |", "|---|" + "---:|" * len(SETTINGS)]
     for label, params in plants.items():
         for workload in WORKLOADS:
-            cells = [f"{100 * open_loop_error(make, params, workload, num_envs, steps):.3f} %" for make in SETTINGS.values()]
+            cells = [
+                f"{100 * open_loop_error(make, params, workload, num_envs, steps):.3f} %"
+                for make in SETTINGS.values()
+            ]
             lines.append(f"| {label}, {workload} | {' | '.join(cells)} |")
     return "\n".join(lines)
 
 
-def convergence_table(substeps=(1, 2, 3, 4, 6, 8), params: PlantParams = PlantParams(), duration: float = EPISODE_DURATION) -> str:
+def convergence_table(
+    substeps=(1, 2, 3, 4, 6, 8),
+    params: PlantParams = PlantParams(),
+    duration: float = EPISODE_DURATION,
+) -> str:
     """Markdown: every controller's L2_T at N sub-steps relative to 16 N (run_trial)."""
     lines = [
         "| sub-steps per 1 ms | " + " | ".join(f"{n} L2_T err vs 16x" for n in CONTROLLERS) + " |",
@@ -270,8 +321,12 @@ def convergence_table(substeps=(1, 2, 3, 4, 6, 8), params: PlantParams = PlantPa
     for n in substeps:
         cells = []
         for name in CONTROLLERS:
-            coarse = run_trial(make_controller(name), params, duration=duration, substeps=n).l2t()[0]
-            fine = run_trial(make_controller(name), params, duration=duration, substeps=16 * n).l2t()[0]
+            coarse = run_trial(make_controller(name), params, duration=duration, substeps=n).l2t()[
+                0
+            ]
+            fine = run_trial(
+                make_controller(name), params, duration=duration, substeps=16 * n
+            ).l2t()[0]
             cells.append(f"{100 * (coarse / fine - 1):+.4f} %")
         lines.append(f"| {n} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -280,10 +335,24 @@ def convergence_table(substeps=(1, 2, 3, 4, 6, 8), params: PlantParams = PlantPa
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--substeps", type=int, nargs="+", default=[1, 2, 3, 4, 6, 8])
-    parser.add_argument("--duration", type=float, default=EPISODE_DURATION, help="trial length in s (default 10)")
-    parser.add_argument("--rigs", action="store_true", help="also print the criterion on every rig (lab, randomized, rig-a, rig-b)")
-    parser.add_argument("--accuracy", action="store_true", help="also print the errors against the converged reference")
-    parser.add_argument("--open-loop", action="store_true", help="also print open-loop velocity errors (paper and lab plants)")
+    parser.add_argument(
+        "--duration", type=float, default=EPISODE_DURATION, help="trial length in s (default 10)"
+    )
+    parser.add_argument(
+        "--rigs",
+        action="store_true",
+        help="also print the criterion on every rig (lab, randomized, rig-a, rig-b)",
+    )
+    parser.add_argument(
+        "--accuracy",
+        action="store_true",
+        help="also print the errors against the converged reference",
+    )
+    parser.add_argument(
+        "--open-loop",
+        action="store_true",
+        help="also print open-loop velocity errors (paper and lab plants)",
+    )
     args = parser.parse_args(argv)
     print(convergence_table(args.substeps, duration=args.duration))
     if args.rigs:

@@ -73,7 +73,9 @@ def parse_load(spec: str) -> tuple[str, float]:
     the time (spin: 8 ms of every 10 ms; torch: after each gradient step of t s, t/4 s asleep)."""
     kind, _, duty = spec.partition("@")
     if kind not in LOADS:
-        raise ValueError(f"unknown load {spec!r}: choose from {', '.join(LOADS)} (with an optional @DUTY, e.g. spin@0.8)")
+        raise ValueError(
+            f"unknown load {spec!r}: choose from {', '.join(LOADS)} (with an optional @DUTY, e.g. spin@0.8)"
+        )
     try:
         d = float(duty) if duty else 1.0
     except ValueError:
@@ -93,7 +95,11 @@ def _load_code(spec: str, cpu: int) -> str:
         rest = f"time.sleep({SPIN_CYCLE * (1 - duty)!r})" if duty < 1 else "pass"
     else:  # asleep for (1 - duty) / duty of the step just taken
         body = body.replace("while True:\n", "while True:\n    t0 = time.perf_counter()\n", 1)
-        rest = f"time.sleep((time.perf_counter() - t0) * {(1 - duty) / duty!r})" if duty < 1 else "pass"
+        rest = (
+            f"time.sleep((time.perf_counter() - t0) * {(1 - duty) / duty!r})"
+            if duty < 1
+            else "pass"
+        )
     body = body.replace("REST", rest)
     return f"import os, time\nos.sched_setaffinity(0, {{{cpu}}})\n" + body
 
@@ -103,13 +109,17 @@ def start_load(spec: str, cpu: int, code: str | None = None) -> subprocess.Popen
     (SIGSTOP); RuntimeError with the load's last line of stderr if it exits before it is
     ready. ``code``: the load's program, if not the one ``spec`` names (tests)."""
     code = _load_code(spec, cpu) if code is None else code
-    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     line = proc.stdout.readline()  # "ready", or "" once the load has exited
     if line.strip() != "ready":
         proc.kill()
         err = proc.stderr.read()
         proc.wait()
-        raise RuntimeError(f"the {spec!r} load did not start: {(err.strip().splitlines() or ['no output'])[-1]}")
+        raise RuntimeError(
+            f"the {spec!r} load did not start: {(err.strip().splitlines() or ['no output'])[-1]}"
+        )
     proc.send_signal(signal.SIGSTOP)
     return proc
 
@@ -174,7 +184,11 @@ def run(minutes: float, slice_s: float, loads: list[str], loop_cpu: int, load_cp
     steps = int(round(minutes * 60 / dt))
     slice_periods = int(round(slice_s / dt))
     procs: dict[str, subprocess.Popen] = {}
-    affinity, policy, param = os.sched_getaffinity(0), os.sched_getscheduler(0), os.sched_getparam(0)
+    affinity, policy, param = (
+        os.sched_getaffinity(0),
+        os.sched_getscheduler(0),
+        os.sched_getparam(0),
+    )
     try:
         for kind in loads:
             try:
@@ -189,7 +203,16 @@ def run(minutes: float, slice_s: float, loads: list[str], loop_cpu: int, load_cp
         except (AttributeError, OSError) as exc:
             notes.append(f"SCHED_FIFO refused for the client ({exc}): it runs at normal priority")
         slices = _Slices(order, procs, counts, slice_periods, loop_cpu, minutes, dt, progress)
-        server_args = ["--cpu", str(loop_cpu), "--rt-priority", str(server_priority), "--watchdog", "1000", "--miss-ratio-limit", "off"]
+        server_args = [
+            "--cpu",
+            str(loop_cpu),
+            "--rt-priority",
+            str(server_priority),
+            "--watchdog",
+            "1000",
+            "--miss-ratio-limit",
+            "off",
+        ]
         with ServerProcess(server_args) as server, UdpArm(server.uri, timeout=10) as arm:
             controller = make_controller("pd-dahl")
             trial = run_trial(controller, arm, duration=steps * dt, seed=0, callback=slices)
@@ -213,20 +236,48 @@ def format_table(counts: dict[str, dict]) -> str:
              "|---|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
     for name, c in counts.items():
         rate = 100.0 * c["misses"] / c["periods"] if c["periods"] else math.nan
-        ratio = "1" if name == "idle" else ratio_text(c["misses"], c["periods"], idle["misses"], idle["periods"])
-        lines.append(f"| {name} | {c['slices']} | {c['periods']} | {c['misses']} | {rate:.4f} | {ratio} | {c['steal'] / 100:.2f} |")
+        ratio = (
+            "1"
+            if name == "idle"
+            else ratio_text(c["misses"], c["periods"], idle["misses"], idle["periods"])
+        )
+        lines.append(
+            f"| {name} | {c['slices']} | {c['periods']} | {c['misses']} | {rate:.4f} | {ratio} | {c['steal'] / 100:.2f} |"
+        )
     return "\n".join(lines)
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--minutes", type=float, default=10.0, help="length of the run, min (default 10)")
-    parser.add_argument("--slice", type=float, default=5.0, help="s per slice of one condition (default 5)")
-    parser.add_argument("--load", default="spin,torch", help="loads on the other CPU, comma-separated: spin, torch, each with an optional @DUTY (busy share, e.g. torch@0.8; default: spin,torch)")
-    parser.add_argument("--loop-cpu", type=int, default=0, help="the loop's CPU: server and client (default 0)")
-    parser.add_argument("--load-cpu", type=int, default=1, help="the other CPU, where the loads run (default 1)")
-    parser.add_argument("--server-priority", type=int, default=60, help="the server's SCHED_FIFO priority (default 60)")
-    parser.add_argument("--client-priority", type=int, default=50, help="the client's SCHED_FIFO priority (default 50)")
+    parser.add_argument(
+        "--minutes", type=float, default=10.0, help="length of the run, min (default 10)"
+    )
+    parser.add_argument(
+        "--slice", type=float, default=5.0, help="s per slice of one condition (default 5)"
+    )
+    parser.add_argument(
+        "--load",
+        default="spin,torch",
+        help="loads on the other CPU, comma-separated: spin, torch, each with an optional @DUTY (busy share, e.g. torch@0.8; default: spin,torch)",
+    )
+    parser.add_argument(
+        "--loop-cpu", type=int, default=0, help="the loop's CPU: server and client (default 0)"
+    )
+    parser.add_argument(
+        "--load-cpu", type=int, default=1, help="the other CPU, where the loads run (default 1)"
+    )
+    parser.add_argument(
+        "--server-priority",
+        type=int,
+        default=60,
+        help="the server's SCHED_FIFO priority (default 60)",
+    )
+    parser.add_argument(
+        "--client-priority",
+        type=int,
+        default=50,
+        help="the client's SCHED_FIFO priority (default 50)",
+    )
     args = parser.parse_args(argv)
     loads = [s.strip() for s in args.load.split(",") if s.strip()]
     for spec in loads:
@@ -238,15 +289,27 @@ def main(argv=None) -> int:
         parser.error(f"--load names a load twice: {args.load}")
     if not (args.minutes > 0 and math.isfinite(args.minutes)):
         parser.error(f"--minutes must be > 0, got {args.minutes}")
-    if not (args.slice >= 0.01 and math.isfinite(args.slice)) or args.slice * 1000 != round(args.slice * 1000):
+    if not (args.slice >= 0.01 and math.isfinite(args.slice)) or args.slice * 1000 != round(
+        args.slice * 1000
+    ):
         parser.error(f"--slice must be a whole number of ms >= 0.01 s, got {args.slice}")
     cpus = os.sched_getaffinity(0)
     for name in ("loop_cpu", "load_cpu"):
         if getattr(args, name) not in cpus:
-            parser.error(f"--{name.replace('_', '-')} {getattr(args, name)} is not one of this process's CPUs {sorted(cpus)}")
+            parser.error(
+                f"--{name.replace('_', '-')} {getattr(args, name)} is not one of this process's CPUs {sorted(cpus)}"
+            )
     if args.loop_cpu == args.load_cpu:
         parser.error("--loop-cpu and --load-cpu must differ")
-    counts, stats, notes = run(args.minutes, args.slice, loads, args.loop_cpu, args.load_cpu, args.server_priority, args.client_priority)
+    counts, stats, notes = run(
+        args.minutes,
+        args.slice,
+        loads,
+        args.loop_cpu,
+        args.load_cpu,
+        args.server_priority,
+        args.client_priority,
+    )
     print(format_table(counts))
     print(f"\nthe arm side: {stats.get('periods')} periods, {stats.get('deadline_misses')} deadline misses, "
           f"{stats.get('late_commands')} late, jitter p99/max {stats.get('jitter_p99_us')}/{stats.get('jitter_max_us')} us, fault {stats.get('fault')}")  # fmt: skip

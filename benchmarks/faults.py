@@ -44,7 +44,9 @@ FLOOD_SERVER = ["--watchdog", "1000", "--miss-ratio-limit", "off"]
 
 
 class Case:
-    def __init__(self, tmp: Path, name: str, inject: str = "", args=(), key: bytes | None = None) -> None:
+    def __init__(
+        self, tmp: Path, name: str, inject: str = "", args=(), key: bytes | None = None
+    ) -> None:
         self.name, self.key = name, key
         self.record = tmp / f"{name.replace(' ', '-').replace('/', '-')}.calls"
         extra = list(args)
@@ -88,12 +90,28 @@ class Case:
         self.server.stop()
         calls = read_record(self.record)
         enabled = [c for c in calls if c.name == "write" and c.enabled]
-        largest = (max((abs(c.args[0]) for c in enabled), default=0.0), max((abs(c.args[1]) for c in enabled), default=0.0))
+        largest = (
+            max((abs(c.args[0]) for c in enabled), default=0.0),
+            max((abs(c.args[1]) for c in enabled), default=0.0),
+        )
         to_zero = None
         if self.event_ns is not None:
-            after = [c for c in calls if c.t_ns >= self.event_ns and (c.name == "disable" or (c.name == "write" and c.enabled and c.args == (0.0, 0.0)))]
+            after = [
+                c
+                for c in calls
+                if c.t_ns >= self.event_ns
+                and (
+                    c.name == "disable"
+                    or (c.name == "write" and c.enabled and c.args == (0.0, 0.0))
+                )
+            ]
             to_zero = (after[0].t_ns - self.event_ns) / 1e6 if after else None
-        return {"largest": largest, "to_zero_ms": to_zero, "episode": self.result, "stderr": self.server.stderr}
+        return {
+            "largest": largest,
+            "to_zero_ms": to_zero,
+            "episode": self.result,
+            "stderr": self.server.stderr,
+        }
 
 
 def _misses(result: dict, periods: int) -> str:
@@ -118,7 +136,9 @@ FLOODER = (  # waits for a line on stdin (the legitimate episode is armed), floo
 )
 
 
-def episode_under_flood(server_address, target, periods: int, rate: int, kind: str) -> tuple[dict, int]:
+def episode_under_flood(
+    server_address, target, periods: int, rate: int, kind: str
+) -> tuple[dict, int]:
     """One legitimate episode at the server while ``rate`` datagrams/s of ``kind`` go to ``target``
     (from once the episode is armed to 0.8 s before its end); (the episode's result, sent)."""
     seconds = max(periods / 1000 - 0.8, 0.5)
@@ -129,8 +149,14 @@ def episode_under_flood(server_address, target, periods: int, rate: int, kind: s
         result: dict = {}
         with RawClient(server_address, timeout=5) as client:
             client.hello()
-            client.control(P.Op.CLEAR_FAULT)  # a trip of the previous episode stays latched until cleared
-            thread = threading.Thread(target=lambda: result.update(client.episode(periods, torque=TORQUE, time_limit=periods / 1000 + 30)))
+            client.control(
+                P.Op.CLEAR_FAULT
+            )  # a trip of the previous episode stays latched until cleared
+            thread = threading.Thread(
+                target=lambda: result.update(
+                    client.episode(periods, torque=TORQUE, time_limit=periods / 1000 + 30)
+                )
+            )
             thread.start()
             time.sleep(0.3)  # armed by now: a HELLO flood cannot take the session
             flooder.stdin.write("go\n")
@@ -217,7 +243,11 @@ def flood_row(kind: str, what: str, periods: int, rate: int, pairs: int, tmp: Pa
 def run_cases(periods: int, rate: int, tmp: Path, pairs: int = 3, only_floods: bool = False):
     rows = []
     if only_floods:
-        for kind, what in (("garbage", "random 64-byte datagrams"), ("command", "well-formed commands of 15 / 4 Nm"), ("hello", "HELLOs")):
+        for kind, what in (
+            ("garbage", "random 64-byte datagrams"),
+            ("command", "well-formed commands of 15 / 4 Nm"),
+            ("hello", "HELLOs"),
+        ):
             rows.append(flood_row(kind, what, periods, rate, pairs, tmp))
             print(" | ".join(rows[-1]), file=sys.stderr, flush=True)
         return rows
@@ -225,7 +255,15 @@ def run_cases(periods: int, rate: int, tmp: Path, pairs: int = 3, only_floods: b
     def row(sent, did, out, misses=None):
         to_zero = "n/a" if out["to_zero_ms"] is None else f"{out['to_zero_ms']:.1f} ms"
         l1, l2 = out["largest"]
-        rows.append((sent, did, to_zero, f"{l1:g} / {l2:g}", misses if misses is not None else _misses(out["episode"], periods)))
+        rows.append(
+            (
+                sent,
+                did,
+                to_zero,
+                f"{l1:g} / {l2:g}",
+                misses if misses is not None else _misses(out["episode"], periods),
+            )
+        )
         print(" | ".join(rows[-1]), file=sys.stderr, flush=True)
 
     # the reference: a quiet episode
@@ -243,7 +281,11 @@ def run_cases(periods: int, rate: int, tmp: Path, pairs: int = 3, only_floods: b
             time.sleep(0.1)
     thread.join()
     out = case.finish()
-    row("10 bursts of 64 HELLOs (4 KB each) from another port", "`busy` to a few (rate limit), the rest counted `foreign`", out)
+    row(
+        "10 bursts of 64 HELLOs (4 KB each) from another port",
+        "`busy` to a few (rate limit), the rest counted `foreign`",
+        out,
+    )
 
     case = Case(tmp, "status-burst")
     thread = case.start_episode(periods)
@@ -255,10 +297,18 @@ def run_cases(periods: int, rate: int, tmp: Path, pairs: int = 3, only_floods: b
     except OSError:  # the episode ended early (a trip on a loaded machine): its socket is closed
         pass
     thread.join()
-    row("10 bursts of 64 STATUS controls from the session's own client", "answered 8 per burst (rate limit), cached statistics", case.finish())
+    row(
+        "10 bursts of 64 STATUS controls from the session's own client",
+        "answered 8 per burst (rate limit), cached statistics",
+        case.finish(),
+    )
 
     # floods, each beside its control: the same flood aimed at another port of this host
-    for kind, what in (("garbage", "random 64-byte datagrams"), ("command", "well-formed commands of 15 / 4 Nm"), ("hello", "HELLOs")):
+    for kind, what in (
+        ("garbage", "random 64-byte datagrams"),
+        ("command", "well-formed commands of 15 / 4 Nm"),
+        ("hello", "HELLOs"),
+    ):
         rows.append(flood_row(kind, what, periods, rate, pairs, tmp))
         print(" | ".join(rows[-1]), file=sys.stderr, flush=True)
 
@@ -297,7 +347,11 @@ def run_cases(periods: int, rate: int, tmp: Path, pairs: int = 3, only_floods: b
         "import sys, time; from dahl_gym.hardware.faults import RawClient; c = RawClient(('127.0.0.1', int(sys.argv[1])));"
         " c.hello(); print('armed', flush=True); c.episode(10**6, torque=(0.5, 0.1), time_limit=60)"
     )
-    proc = subprocess.Popen([sys.executable, "-c", client_code, str(case.server.address[1])], stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", client_code, str(case.server.address[1])],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     proc.stdout.readline()
     time.sleep(0.5)
     case.mark()
@@ -307,7 +361,12 @@ def run_cases(periods: int, rate: int, tmp: Path, pairs: int = 3, only_floods: b
     with RawClient(case.server.address) as client:
         client.hello()
         status = client.control(P.Op.STATUS)
-    row("SIGKILL of the client mid-episode", f"watchdog: zero torque, fault `{P.Fault(status.fault).name.lower()}` latched", case.finish(), "n/a (the client is the one killed)")
+    row(
+        "SIGKILL of the client mid-episode",
+        f"watchdog: zero torque, fault `{P.Fault(status.fault).name.lower()}` latched",
+        case.finish(),
+        "n/a (the client is the one killed)",
+    )
 
     # a stall: the server stopped (SIGSTOP) for 0.3 s mid-episode, then continued
     case = Case(tmp, "server-sigstop")
@@ -324,7 +383,9 @@ def run_cases(periods: int, rate: int, tmp: Path, pairs: int = 3, only_floods: b
     case = Case(tmp, "huge-seq")
     thread = case.start_episode(periods)
     client = case.client
-    client.sock.send(P.encode(P.Kind.CONTROL, client.session, 2**64 - 1, P.ControlBody(P.Op.STATUS)))
+    client.sock.send(
+        P.encode(P.Kind.CONTROL, client.session, 2**64 - 1, P.ControlBody(P.Op.STATUS))
+    )
     time.sleep(0.05)
     case.mark()
     client.send_control(P.Op.ESTOP)
@@ -342,13 +403,29 @@ def run_cases(periods: int, rate: int, tmp: Path, pairs: int = 3, only_floods: b
         case.server.send_signal(signum)
         thread.join()
         out = case.finish()
-        row(f"{signal.Signals(signum).name} to the server mid-episode", "zero torque, driver disabled, `shutdown` notice, exit 0", out)
+        row(
+            f"{signal.Signals(signum).name} to the server mid-episode",
+            "zero torque, driver disabled, `shutdown` notice, exit 0",
+            out,
+        )
 
     # the driver misbehaves
     for inject, sent, did in (
-        ("write_raise=500", "the driver's write raises RuntimeError (write 500)", "fault `driver` latched, zero torque, disabled; server stays up"),
-        ("write_exit=500", "`sys.exit` from inside the driver's write (write 500)", "zero torque, disabled, `shutdown` notice, exit non-zero"),
-        ("applied_nan=500", "the driver reports a NaN applied torque (write 500)", "fault `nonfinite` latched, zero torque, disabled"),
+        (
+            "write_raise=500",
+            "the driver's write raises RuntimeError (write 500)",
+            "fault `driver` latched, zero torque, disabled; server stays up",
+        ),
+        (
+            "write_exit=500",
+            "`sys.exit` from inside the driver's write (write 500)",
+            "zero torque, disabled, `shutdown` notice, exit non-zero",
+        ),
+        (
+            "applied_nan=500",
+            "the driver reports a NaN applied torque (write 500)",
+            "fault `nonfinite` latched, zero torque, disabled",
+        ),
     ):
         case = Case(tmp, f"driver-{inject}", inject=inject)
         thread = case.start_episode(periods)
@@ -361,14 +438,25 @@ def run_cases(periods: int, rate: int, tmp: Path, pairs: int = 3, only_floods: b
     # a second serve on the port of a running one
     case = Case(tmp, "port-in-use")
     port = case.server.address[1]
-    proc = subprocess.run([sys.executable, "-m", "dahl_gym_cli", "serve", "--port", str(port)], capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [sys.executable, "-m", "dahl_gym_cli", "serve", "--port", str(port)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     case.finish()
-    message = proc.stderr.strip().splitlines()[-1].split("error: ", 1)[-1] if proc.stderr.strip() else ""
+    message = (
+        proc.stderr.strip().splitlines()[-1].split("error: ", 1)[-1] if proc.stderr.strip() else ""
+    )
     rows.append((f"a second `dahl-gym serve --port {port}` beside a running one", f"refused to start (exit {proc.returncode}): \"{message}\"",
                  "n/a", "n/a", "n/a"))  # fmt: skip
 
     # keys
-    for content, mode, sent in ((os.urandom(32), 0o666, "a key file of mode 0666"), (bytes(32), 0o600, "an all-zero key"), (None, 0o600, "a FIFO as the key file")):
+    for content, mode, sent in (
+        (os.urandom(32), 0o666, "a key file of mode 0666"),
+        (bytes(32), 0o600, "an all-zero key"),
+        (None, 0o600, "a FIFO as the key file"),
+    ):
         key_file = tmp / "bad.key"
         if key_file.exists():
             key_file.unlink()
@@ -381,16 +469,35 @@ def run_cases(periods: int, rate: int, tmp: Path, pairs: int = 3, only_floods: b
                               capture_output=True, text=True, timeout=120)  # fmt: skip
         message = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else ""
         message = message.split(str(key_file) + ": ", 1)[-1].split(";")[0]
-        rows.append((sent, f"refused to start (exit {proc.returncode}): \"{message}\"", "n/a", "n/a", "n/a"))
+        rows.append(
+            (sent, f'refused to start (exit {proc.returncode}): "{message}"', "n/a", "n/a", "n/a")
+        )
     return rows
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--periods", type=int, default=3000, help="the legitimate episode's length, periods of 1 ms (default 3000)")
-    parser.add_argument("--rate", type=int, default=20_000, help="flood rate, datagrams/s (default 20000)")
-    parser.add_argument("--watchdog", type=int, default=10, help="the server's watchdog, periods (default 10, as serve)")
-    parser.add_argument("--pairs", type=int, default=3, help="flood rows: (control, server) episode pairs, interleaved (default 3)")
+    parser.add_argument(
+        "--periods",
+        type=int,
+        default=3000,
+        help="the legitimate episode's length, periods of 1 ms (default 3000)",
+    )
+    parser.add_argument(
+        "--rate", type=int, default=20_000, help="flood rate, datagrams/s (default 20000)"
+    )
+    parser.add_argument(
+        "--watchdog",
+        type=int,
+        default=10,
+        help="the server's watchdog, periods (default 10, as serve)",
+    )
+    parser.add_argument(
+        "--pairs",
+        type=int,
+        default=3,
+        help="flood rows: (control, server) episode pairs, interleaved (default 3)",
+    )
     parser.add_argument("--floods-only", action="store_true", help="only the flood rows")
     args = parser.parse_args(argv)
     WATCHDOG[1] = str(args.watchdog)
@@ -400,10 +507,16 @@ def main(argv=None) -> int:
     from dahl_gym.hardware.server import FOREIGN_BATCH
 
     cost = drain_cost_us((FOREIGN_BATCH, 32))
-    print(f"\none period's drain of the shared socket under a flood: {FOREIGN_BATCH} datagrams (the server's bound) "
-          f"{cost[FOREIGN_BATCH]:.0f} us, 32 (the old bound) {cost[32]:.0f} us (medians of 400, interleaved)")
-    print(f"\nlegitimate episode: {args.periods} periods at 1 ms, {TORQUE[0]} / {TORQUE[1]} Nm; watchdog {args.watchdog} periods; load average {load[0]:.1f}\n")
-    print("| sent | server did | time to zero torque | largest torque at the driver (Nm) | deadline misses of the legitimate episode |")
+    print(
+        f"\none period's drain of the shared socket under a flood: {FOREIGN_BATCH} datagrams (the server's bound) "
+        f"{cost[FOREIGN_BATCH]:.0f} us, 32 (the old bound) {cost[32]:.0f} us (medians of 400, interleaved)"
+    )
+    print(
+        f"\nlegitimate episode: {args.periods} periods at 1 ms, {TORQUE[0]} / {TORQUE[1]} Nm; watchdog {args.watchdog} periods; load average {load[0]:.1f}\n"
+    )
+    print(
+        "| sent | server did | time to zero torque | largest torque at the driver (Nm) | deadline misses of the legitimate episode |"
+    )
     print("|---|---|---:|---:|---|")
     for r in rows:
         print("| " + " | ".join(r) + " |")

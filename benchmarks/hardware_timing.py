@@ -54,21 +54,27 @@ import numpy as np
 from baselines import make_controller
 from dahl_gym.defaults import TORQUE_LIMIT
 from dahl_gym.hardware import ArmError, UdpArm
+from dahl_gym.hardware.launch import ServerProcess
 from dahl_gym.runner import run_trial
 from dahl_gym_cli.run import find_policy_loader
-from dahl_gym.hardware.launch import ServerProcess
 
 SERVER_PRIORITY, CLIENT_PRIORITY = 50, 49
 
 
-def stand_in_policy(path: Path, baseline: str = "pd-dahl", hidden: int = 256, action_period: int = 10) -> Path:
+def stand_in_policy(
+    path: Path, baseline: str = "pd-dahl", hidden: int = 256, action_period: int = 10
+) -> Path:
     """A policy.npz of the exported format with random hidden layers and a zero output layer."""
     from agents.policy_io import NumpyPolicy
 
     rng = np.random.default_rng(0)
     # the training defaults: 18 inputs (with the disturbance estimate) and the mismatch gate,
     # so the controller also runs its disturbance observer at every sample
-    weights = [rng.normal(size=(hidden, 18)) / 4, rng.normal(size=(hidden, hidden)) / 16, np.zeros((2, hidden))]
+    weights = [
+        rng.normal(size=(hidden, 18)) / 4,
+        rng.normal(size=(hidden, hidden)) / 16,
+        np.zeros((2, hidden)),
+    ]
     biases = [np.zeros(hidden), np.zeros(hidden), np.zeros(2)]
     meta = {"algo": "stand-in", "baseline": baseline, "baseline_gains": {}, "action_period": action_period,
             "residual_scale": 0.1, "torque_limit": list(TORQUE_LIMIT), "observe_disturbance": True,
@@ -80,10 +86,16 @@ def controllers(args, workdir: Path) -> tuple[dict, list[str]]:
     notes, found = [], {"pd-dahl": lambda: make_controller("pd-dahl")}
     loader = find_policy_loader()
     if loader is None:
-        notes.append("pd-dahl+policy skipped: no agents.ResidualController in this tree (exported policies: the agents issue)")
+        notes.append(
+            "pd-dahl+policy skipped: no agents.ResidualController in this tree (exported policies: the agents issue)"
+        )
     else:
-        policy = Path(args.policy) if args.policy else stand_in_policy(workdir / "stand-in-policy.npz")
-        label = "pd-dahl+policy" if args.policy else "pd-dahl+policy (stand-in, 2x256 MLP every 10 ms)"
+        policy = (
+            Path(args.policy) if args.policy else stand_in_policy(workdir / "stand-in-policy.npz")
+        )
+        label = (
+            "pd-dahl+policy" if args.policy else "pd-dahl+policy (stand-in, 2x256 MLP every 10 ms)"
+        )
         found[label] = lambda: loader(policy)
     for spec in args.controller:
         module, _, attr = spec.partition(":")
@@ -100,7 +112,19 @@ def start_cyclictest(periods: int, rt: bool):
     exe = shutil.which("cyclictest")
     if exe is None:
         return None
-    cmd = [exe, "-m", "-q", "-i", "1000", "-l", str(periods), "-h", str(HISTOGRAM_US), "-p", str(SERVER_PRIORITY if rt else 0)]
+    cmd = [
+        exe,
+        "-m",
+        "-q",
+        "-i",
+        "1000",
+        "-l",
+        str(periods),
+        "-h",
+        str(HISTOGRAM_US),
+        "-p",
+        str(SERVER_PRIORITY if rt else 0),
+    ]
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
@@ -141,7 +165,11 @@ def run_one(name: str, factory, args, notes: list[str], duration: float | None =
     prefix = ["chrt", "-f", str(SERVER_PRIORITY)] if args.rt else []
     controller = factory()
     memory = {}
-    server_args = ["--watchdog", str(args.watchdog)] + (["--mlock"] if args.rt else []) + (["--cpu", args.server_cpu] if args.server_cpu else [])
+    server_args = (
+        ["--watchdog", str(args.watchdog)]
+        + (["--mlock"] if args.rt else [])
+        + (["--cpu", args.server_cpu] if args.server_cpu else [])
+    )
     if args.rig:
         from dahl_gym.yamlio import load_yaml
 
@@ -153,15 +181,21 @@ def run_one(name: str, factory, args, notes: list[str], duration: float | None =
             floor = start_cyclictest(int(round(duration * 1000)), args.rt)
             sampler = None
             if args.soak:  # the memory a few seconds in (armed, warmed up), then at the end
+
                 def sample():
                     time.sleep(5.0)
                     memory["start"] = (rss_kib(pid), rss_kib())
+
                 sampler = threading.Thread(target=sample, daemon=True)
                 sampler.start()
             try:
                 result = run_trial(controller, arm, duration=duration)
-            except ArmError as exc:  # a fault of the arm side (e.g. a driver's lost replies): a note, not a crash
-                notes.append(f"{name}: {exc}; the server said: {server.stderr.strip().splitlines()[-1:]}")
+            except (
+                ArmError
+            ) as exc:  # a fault of the arm side (e.g. a driver's lost replies): a note, not a crash
+                notes.append(
+                    f"{name}: {exc}; the server said: {server.stderr.strip().splitlines()[-1:]}"
+                )
                 if floor is not None:
                     floor.kill()
                 return None
@@ -195,14 +229,40 @@ def run_one(name: str, factory, args, notes: list[str], duration: float | None =
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--duration", type=float, default=10.0, help="trial length, s (default 10)")
-    parser.add_argument("--policy", default=None, help="a trained policy.npz (default: the stand-in)")
-    parser.add_argument("--controller", action="append", default=[], metavar="module:factory", help="another controller")
-    parser.add_argument("--rt", action="store_true", help="SCHED_FIFO for server and client (and the server's memory locked)")
-    parser.add_argument("--watchdog", type=int, default=1000, help="server watchdog, periods (default 1000: measure, do not trip)")
-    parser.add_argument("--soak", action="store_true", help="pd-dahl alone for 10**6 periods (about 17 min)")
-    parser.add_argument("--server-cpu", default=None, metavar="N", help="pin the server to CPU N (serve --cpu)")
+    parser.add_argument(
+        "--policy", default=None, help="a trained policy.npz (default: the stand-in)"
+    )
+    parser.add_argument(
+        "--controller",
+        action="append",
+        default=[],
+        metavar="module:factory",
+        help="another controller",
+    )
+    parser.add_argument(
+        "--rt",
+        action="store_true",
+        help="SCHED_FIFO for server and client (and the server's memory locked)",
+    )
+    parser.add_argument(
+        "--watchdog",
+        type=int,
+        default=1000,
+        help="server watchdog, periods (default 1000: measure, do not trip)",
+    )
+    parser.add_argument(
+        "--soak", action="store_true", help="pd-dahl alone for 10**6 periods (about 17 min)"
+    )
+    parser.add_argument(
+        "--server-cpu", default=None, metavar="N", help="pin the server to CPU N (serve --cpu)"
+    )
     parser.add_argument("--client-cpu", default=None, metavar="N", help="pin this client to CPU N")
-    parser.add_argument("--rig", default=None, metavar="FILE", help="serve a CAN driver's rig file instead of the emulator (e.g. emulated motors)")
+    parser.add_argument(
+        "--rig",
+        default=None,
+        metavar="FILE",
+        help="serve a CAN driver's rig file instead of the emulator (e.g. emulated motors)",
+    )
     args = parser.parse_args(argv)
     notes = []
     if args.client_cpu is not None:
@@ -214,7 +274,9 @@ def main(argv=None) -> int:
             notes.append(f"--rt refused for the client ({exc}); running at normal priority")
             args.rt = False
     if shutil.which("cyclictest") is None:
-        notes.append("cyclictest not installed (apt-get install rt-tests): no platform floor beside the loop")
+        notes.append(
+            "cyclictest not installed (apt-get install rt-tests): no platform floor beside the loop"
+        )
     duration = 1000.0 if args.soak else args.duration
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
@@ -223,7 +285,11 @@ def main(argv=None) -> int:
         else:
             found, more = controllers(args, Path(tmp))
             notes += more
-        rows = [row for name, factory in found.items() if (row := run_one(name, factory, args, notes, duration)) is not None]
+        rows = [
+            row
+            for name, factory in found.items()
+            if (row := run_one(name, factory, args, notes, duration)) is not None
+        ]
     if not rows:
         for note in notes:
             print(f"note: {note}")
@@ -233,7 +299,9 @@ def main(argv=None) -> int:
     arm_side = f"rig file {args.rig}" if args.rig else "emulator:paper"
     print(f"1 kHz real time on loopback, {arm_side}, {duration:g} s trial ({int(duration * 1000)} periods), {policy}; "
           f"load average {load_before[0]:.2f} before, {load[0]:.2f} after, on {os.cpu_count()} CPUs (shared machine)\n")  # fmt: skip
-    print("| controller | periods | deadline misses | misses % | longest miss run | jitter p50 (us) | jitter p99 (us) | jitter max (us) | overruns | late | client compute p50 / p99 (us) | compute p50 vs first row | L2_T (rad/s) |")
+    print(
+        "| controller | periods | deadline misses | misses % | longest miss run | jitter p50 (us) | jitter p99 (us) | jitter max (us) | overruns | late | client compute p50 / p99 (us) | compute p50 vs first row | L2_T (rad/s) |"
+    )
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     base = rows[0]["response_p50"] or float("nan")
     for r in rows:
@@ -243,8 +311,12 @@ def main(argv=None) -> int:
             f"| {r['name']}{fault} | {r['periods']} | {r['misses']} | {r['miss_percent']:.3f} | {r['longest_miss_run']} | {r['p50']:.0f} | {r['p99']:.0f} | "
             f"{r['max']:.0f} | {r['overruns']} | {r['late']} | {r['response_p50']:.0f} / {r['response_p99']:.0f} | {ratio:.2f}x | {r['l2t']:.5f} |"
         )
-    print(f"\nThe loop beside the platform's floor (cyclictest -i 1000, {policy}, same number of periods, run concurrently):\n")
-    print(f"| controller | loop misses % | cyclictest wakeups > {DEADLINE_US} us % | misses target (<= 1.5x) | loop jitter p99 (us) | cyclictest p99 (us) | cyclictest max (us) | p99 target (<= +100 us) | compute p99 target (< 150 us) |")
+    print(
+        f"\nThe loop beside the platform's floor (cyclictest -i 1000, {policy}, same number of periods, run concurrently):\n"
+    )
+    print(
+        f"| controller | loop misses % | cyclictest wakeups > {DEADLINE_US} us % | misses target (<= 1.5x) | loop jitter p99 (us) | cyclictest p99 (us) | cyclictest max (us) | p99 target (<= +100 us) | compute p99 target (< 150 us) |"
+    )
     print("|---|---:|---:|---|---:|---:|---:|---|---|")
     status = lambda ok: "met" if ok else "not met"  # noqa: E731
     for r in rows:
@@ -252,7 +324,9 @@ def main(argv=None) -> int:
         compute = status(r["response_p99"] < 150)
         if not f or "error" in f:
             why = "not run" if not f else f"failed: {f['error']}"
-            print(f"| {r['name']} | {r['miss_percent']:.3f} | {why} | - | {r['p99']:.0f} | - | - | - | {compute} |")
+            print(
+                f"| {r['name']} | {r['miss_percent']:.3f} | {why} | - | {r['p99']:.0f} | - | - | - | {compute} |"
+            )
             continue
         misses_ok = r["miss_percent"] <= 1.5 * f["late_percent"] or r["misses"] == 0
         print(f"| {r['name']} | {r['miss_percent']:.3f} | {f['late_percent']:.3f} | {status(misses_ok)} | {r['p99']:.0f} | {f['p99']} | "
@@ -261,7 +335,9 @@ def main(argv=None) -> int:
         r = rows[0]
         mem = r["memory"]
         fmt = lambda pair: "n/a" if not pair else f"server {pair[0]} KiB, client {pair[1]} KiB"  # noqa: E731
-        print(f"\nsoak: resident memory a few seconds in: {fmt(mem.get('start'))}; at the end: {fmt(mem.get('end'))}")
+        print(
+            f"\nsoak: resident memory a few seconds in: {fmt(mem.get('start'))}; at the end: {fmt(mem.get('end'))}"
+        )
     for note in notes:
         print(f"note: {note}")
     return 0

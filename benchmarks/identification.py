@@ -37,8 +37,18 @@ from dahl_gym.params import DahlParams
 from dahl_gym.runner import run_trial
 from dahl_gym.scenarios import SCENARIO_DATA, get_scenario
 
-PAPER_LAB_IO = Path(__file__).resolve().parent.parent / "dahl_gym" / "data" / "identification" / "paper-lab-io.yaml"
-RIGS = {"lab": "lab", "rig-a": str(SCENARIO_DATA / "rig-a.yaml"), "rig-b": str(SCENARIO_DATA / "rig-b.yaml")}
+PAPER_LAB_IO = (
+    Path(__file__).resolve().parent.parent
+    / "dahl_gym"
+    / "data"
+    / "identification"
+    / "paper-lab-io.yaml"
+)
+RIGS = {
+    "lab": "lab",
+    "rig-a": str(SCENARIO_DATA / "rig-a.yaml"),
+    "rig-b": str(SCENARIO_DATA / "rig-b.yaml"),
+}
 
 
 def frozen_draw(seed: int):
@@ -49,8 +59,19 @@ def frozen_draw(seed: int):
 
     scenario = get_scenario("randomized")
     values = scenario.sample(np.random.default_rng(int(seed)))
-    row = {k: (tuple(v[0].tolist()) if np.ndim(v[0]) else v[0].item() if hasattr(v[0], "item") else v[0]) for k, v in values.items()}
-    return dataclasses.replace(scenario, randomize=(), name=f"randomized@{int(seed)}").with_values(row)
+    row = {
+        k: (
+            tuple(v[0].tolist())
+            if np.ndim(v[0])
+            else v[0].item()
+            if hasattr(v[0], "item")
+            else v[0]
+        )
+        for k, v in values.items()
+    }
+    return dataclasses.replace(scenario, randomize=(), name=f"randomized@{int(seed)}").with_values(
+        row
+    )
 
 
 def rig(name: str):
@@ -63,7 +84,10 @@ def rig(name: str):
 def truth_values(scenario) -> dict[str, float]:
     """The truth of every identified parameter (flat keys as IdentifiedModel.estimates)."""
     truth = get_scenario(scenario).truth_params()
-    out = {f"arm.{k}": getattr(truth.arm, k) for k in ("inertia_11", "inertia_22", "coupling", "gravity_moment_1", "gravity_moment_2")}
+    out = {
+        f"arm.{k}": getattr(truth.arm, k)
+        for k in ("inertia_11", "inertia_22", "coupling", "gravity_moment_1", "gravity_moment_2")
+    }
     for j in range(2):
         p = f"friction.joint{j + 1}."
         out[p + "sigma0"] = truth.friction.sigma0[j]
@@ -84,7 +108,9 @@ def coverage(seeds: int) -> str:
             seconds.append(model.experiments["fit_compute_s"])
             for key, e in model.estimates().items():
                 if key in truth:
-                    rows[key].append((e.value / truth[key] - 1.0, e.ci95[0] <= truth[key] <= e.ci95[1]))
+                    rows[key].append(
+                        (e.value / truth[key] - 1.0, e.ci95[0] <= truth[key] <= e.ci95[1])
+                    )
                 elif e.source == "identified":
                     extra.append(key)
     lines = [f"Paper plant with lab sensing and actuation (paper-lab-io), {seeds} noise seeds", "",
@@ -97,7 +123,9 @@ def coverage(seeds: int) -> str:
         inside += hits
         total += len(vals)
         worst = max(worst, float(np.abs(err).max()))
-        lines.append(f"| {key} | {truth[key]:.6g} | {100 * err[np.argmax(np.abs(err))]:+.3f} % | {100 * err.mean():+.3f} % | {hits}/{len(vals)} |")
+        lines.append(
+            f"| {key} | {truth[key]:.6g} | {100 * err[np.argmax(np.abs(err))]:+.3f} % | {100 * err.mean():+.3f} % | {hits}/{len(vals)} |"
+        )
     lines += ["", f"Worst error over all parameters and seeds: {100 * worst:.3f} % (target <= 2 %); truth inside the 95 % interval: "
               f"{inside}/{total} = {100 * inside / total:.1f} % (target >= 90 %).",
               f"Other parameters reported as identified (not in the truth's model class): {sorted(set(extra)) or 'none'}.",
@@ -130,14 +158,23 @@ def control(rigs: list[str], out: Path | None = None, reuse: bool = False, echo=
                 if reuse and (folder / "model.yaml").is_file():
                     model = load_model(folder / "model.yaml")
                 else:
-                    model = identify(open_arm("sim", scenario=scenario, rng=0), out=folder, seed=0, progress=False)
+                    model = identify(
+                        open_arm("sim", scenario=scenario, rng=0),
+                        out=folder,
+                        seed=0,
+                        progress=False,
+                    )
             except IdentificationError as exc:  # one rig failing does not stop the table
                 lines += [f"Rig `{name}`: identification fails: {exc}", ""]
                 summary.append(f"| `{name}` | identification fails: {str(exc)[:80]} | | | | | | |")
                 continue
         l2t = {}
         for ctrl in CONTROLLERS:
-            for label, kwargs in (("nominal", {}), ("identified", {"model": model}), ("oracle", oracle_arguments(scenario))):
+            for label, kwargs in (
+                ("nominal", {}),
+                ("identified", {"model": model}),
+                ("oracle", oracle_arguments(scenario)),
+            ):
                 trial = run_trial(make_controller(ctrl, **kwargs), scenario, seed=0)
                 l2t[ctrl, label] = float(trial.l2t()[0])
         lines += [f"Rig `{name}` (identified from seed 0; trials seed 0, the paper trajectory)", "",
@@ -152,7 +189,9 @@ def control(rigs: list[str], out: Path | None = None, reuse: bool = False, echo=
         replaced = model.experiments.get("friction", {}).get("replacement_speeds_rad_s") or {}
         extra = ", ".join(f"{k}: {len(v)}" for k, v in replaced.items()) or "none"
         n, i = l2t["pd-dahl", "nominal"], l2t["pd-dahl", "identified"]
-        summary.append(f"| `{name}` | {' | '.join(shares)} | {n:.3f} → {i:.3f} | {check} | {extra} |")
+        summary.append(
+            f"| `{name}` | {' | '.join(shares)} | {n:.3f} → {i:.3f} | {check} | {extra} |"
+        )
         v = model.validation
         lines += ["", f"Validation segment: torque RMS error {v['torque_rms_nm'][0]:.3g} / {v['torque_rms_nm'][1]:.3g} Nm, open-loop "
                   f"velocity RMS error {v['open_loop_velocity_rms_rad_s'][0]:.3g} / {v['open_loop_velocity_rms_rad_s'][1]:.3g} rad/s; "
@@ -167,7 +206,16 @@ def control(rigs: list[str], out: Path | None = None, reuse: bool = False, echo=
 
 #: ``errors``: the default rigs, frozen draws outside every test set (the unseen test draws are seeds 20000+i).
 ERROR_RIGS = ",".join(f"randomized@{k}" for k in range(11, 17))
-MISMATCH_KEYS = ("inertia_11", "inertia_22", "coupling", "gravity_moment_1", "gravity_moment_2", "sigma0", "coulomb", "viscous")
+MISMATCH_KEYS = (
+    "inertia_11",
+    "inertia_22",
+    "coupling",
+    "gravity_moment_1",
+    "gravity_moment_2",
+    "sigma0",
+    "coulomb",
+    "viscous",
+)
 
 
 def model_errors(rigs: list[str]) -> str:
@@ -177,7 +225,12 @@ def model_errors(rigs: list[str]) -> str:
         for name in rigs:
             scenario = rig(name)
             truth = truth_values(scenario)
-            model = identify(open_arm("sim", scenario=scenario, rng=0), out=Path(tmp) / scenario_label(name), seed=0, progress=False)
+            model = identify(
+                open_arm("sim", scenario=scenario, rng=0),
+                out=Path(tmp) / scenario_label(name),
+                seed=0,
+                progress=False,
+            )
             est = {k: e.value for k, e in model.estimates().items()}
             for key in MISMATCH_KEYS[:5]:
                 rows.setdefault(key, []).append(truth[f"arm.{key}"] / est[f"arm.{key}"] - 1.0)
@@ -193,7 +246,11 @@ def model_errors(rigs: list[str]) -> str:
     lines = [f"Relative error of the identified model (truth / identified - 1), seed 0, rigs {', '.join(rigs)}", "",
              "| parameter | " + " | ".join(rigs) + " | worst | range |", "|---|" + "---:|" * (len(rigs) + 2)]  # fmt: skip
     for key, vals in rows.items():
-        lines.append(f"| {key} | " + " | ".join(f"{100 * v:+.1f} %" for v in vals) + f" | {100 * worst[key]:.1f} % | +-{width[key]:.2f} |")
+        lines.append(
+            f"| {key} | "
+            + " | ".join(f"{100 * v:+.1f} %" for v in vals)
+            + f" | {100 * worst[key]:.1f} % | +-{width[key]:.2f} |"
+        )
     lines += ["", "randomize:", "  mismatch:"]
     for key in MISMATCH_KEYS:
         if key in width:
@@ -205,36 +262,80 @@ def model_errors(rigs: list[str]) -> str:
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.identification", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m benchmarks.identification", description=__doc__.split("\n\n")[0]
+    )
     sub = parser.add_subparsers(dest="table", required=True)
     p = sub.add_parser("coverage")
     p.add_argument("--seeds", type=int, default=10)
     p = sub.add_parser("control")
-    p.add_argument("--rigs", default="lab,rig-a,rig-b", help="comma-separated: lab, rig-a, rig-b, randomized@SEED (a frozen draw), files")
+    p.add_argument(
+        "--rigs",
+        default="lab,rig-a,rig-b",
+        help="comma-separated: lab, rig-a, rig-b, randomized@SEED (a frozen draw), files",
+    )
     p.add_argument("--out", default=None, help="keep each rig's identification folder here")
-    p.add_argument("--reuse", action="store_true", help="take a rig's model.yaml from --out when it is there instead of identifying it again")
-    p = sub.add_parser("real", help="DFKI double_pendulum logs: fit on the development logs, predict the acceptance logs")
-    p.add_argument("--data", default=None, help="folder of the DFKI records (default: the excerpt in benchmarks/data)")
-    p.add_argument("--torque", default="meas", choices=("meas", "con"), help="the trajectory files' torque column (default tau_meas)")
-    p.add_argument("--cutoff", type=float, default=None, help="low-pass cutoff, Hz (default the one chosen on the development logs)")
+    p.add_argument(
+        "--reuse",
+        action="store_true",
+        help="take a rig's model.yaml from --out when it is there instead of identifying it again",
+    )
+    p = sub.add_parser(
+        "real",
+        help="DFKI double_pendulum logs: fit on the development logs, predict the acceptance logs",
+    )
+    p.add_argument(
+        "--data",
+        default=None,
+        help="folder of the DFKI records (default: the excerpt in benchmarks/data)",
+    )
+    p.add_argument(
+        "--torque",
+        default="meas",
+        choices=("meas", "con"),
+        help="the trajectory files' torque column (default tau_meas)",
+    )
+    p.add_argument(
+        "--cutoff",
+        type=float,
+        default=None,
+        help="low-pass cutoff, Hz (default the one chosen on the development logs)",
+    )
     p = sub.add_parser("errors")
-    p.add_argument("--rigs", default=ERROR_RIGS, help="comma-separated rigs whose truth is known (as for control)")
+    p.add_argument(
+        "--rigs",
+        default=ERROR_RIGS,
+        help="comma-separated rigs whose truth is known (as for control)",
+    )
     args = parser.parse_args(argv)
     if args.table == "coverage":
         print(coverage(args.seeds))
     elif args.table == "real":
         from benchmarks import identification_real as real
 
-        print(real.real(Path(args.data) if args.data else real.DATA, args.torque, args.cutoff or real.CUTOFF))
+        print(
+            real.real(
+                Path(args.data) if args.data else real.DATA, args.torque, args.cutoff or real.CUTOFF
+            )
+        )
     elif args.table == "errors":
         print(model_errors(args.rigs.split(",")))
     else:
         import sys
 
-        def echo(text: str) -> None:  # each rig's table as it is done (stderr: stdout gets the whole at the end)
+        def echo(
+            text: str,
+        ) -> None:  # each rig's table as it is done (stderr: stdout gets the whole at the end)
             print(text, file=sys.stderr, flush=True)
 
-        print(control(args.rigs.split(","), Path(args.out) if args.out else None, reuse=args.reuse, echo=echo))
+        print(
+            control(
+                args.rigs.split(","),
+                Path(args.out) if args.out else None,
+                reuse=args.reuse,
+                echo=echo,
+            )
+        )
 
 
 if __name__ == "__main__":

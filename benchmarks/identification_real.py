@@ -33,7 +33,18 @@ from dahl_gym.identification.logfile import parse_columns, read_any_log
 
 DATA = Path(__file__).resolve().parent / "data" / "dfki_double_pendulum"
 DEVELOPMENT = ["20220815/trajectory_00", "20220815/trajectory_01", "20220815/trajectory_02"] + [
-    f"20220812/20220812-{s}-PM_measured" for s in ("055032", "055640", "055903", "060143", "060245", "060329", "060440", "061157", "061705")
+    f"20220812/20220812-{s}-PM_measured"
+    for s in (
+        "055032",
+        "055640",
+        "055903",
+        "060143",
+        "060245",
+        "060329",
+        "060440",
+        "061157",
+        "061705",
+    )
 ]
 ACCEPTANCE = [f"20220815/trajectory_{k}" for k in ("03", "04", "05", "11", "12", "13")]
 #: The low-pass cutoff, Hz, chosen on the development logs by leave-one-log-out torque
@@ -44,17 +55,27 @@ BASE = fits.RIGID_NAMES + ("rotor_inertia_2",)
 
 
 def _find(folder: Path, stem: str) -> Path:
-    for candidate in (folder / f"{stem}.csv.gz", folder / f"{stem}.csv", folder / stem.split("/", 1)[0] / "sys_id" / f"{stem.split('/', 1)[1]}.csv"):
+    for candidate in (
+        folder / f"{stem}.csv.gz",
+        folder / f"{stem}.csv",
+        folder / stem.split("/", 1)[0] / "sys_id" / f"{stem.split('/', 1)[1]}.csv",
+    ):
         if candidate.is_file():
             return candidate
-    raise FileNotFoundError(f"{stem}: not in {folder} (need {stem}.csv[.gz] or <date>/sys_id/<name>.csv)")
+    raise FileNotFoundError(
+        f"{stem}: not in {folder} (need {stem}.csv[.gz] or <date>/sys_id/<name>.csv)"
+    )
 
 
 def load(folder: Path, stem: str, torque: str = "meas"):
     """One DFKI record as a log (the trajectory files' tau_meas or tau_con; the 20220812
     files have one torque column)."""
     path = _find(folder, stem)
-    preset = "dfki-short" if stem.startswith("20220812") else ("dfki" if torque == "meas" else "dfki-con")
+    preset = (
+        "dfki-short"
+        if stem.startswith("20220812")
+        else ("dfki" if torque == "meas" else "dfki-con")
+    )
     return read_any_log(path, stem, parse_columns(preset))
 
 
@@ -98,7 +119,12 @@ def _relative(pred, meas) -> np.ndarray:
     return 100.0 * np.sqrt(np.mean((pred - meas) ** 2, axis=0)) / np.sqrt(np.mean(meas**2, axis=0))
 
 
-def real(data: Path = DATA, torque: str = "meas", cutoff: float = CUTOFF, bootstrap: int = fits.LOG_BOOTSTRAP) -> str:
+def real(
+    data: Path = DATA,
+    torque: str = "meas",
+    cutoff: float = CUTOFF,
+    bootstrap: int = fits.LOG_BOOTSTRAP,
+) -> str:
     dev = [load(data, s, torque) for s in DEVELOPMENT]
     acc = [load(data, s, torque) for s in ACCEPTANCE]
     fit = fits.fit_logs([(lg.t, lg.q, lg.tau) for lg in dev], cutoff=cutoff, names=[s.split("/")[1] for s in DEVELOPMENT],
@@ -106,13 +132,21 @@ def real(data: Path = DATA, torque: str = "meas", cutoff: float = CUTOFF, bootst
     theta_d, fric_d = dfki_theta(_find_yaml(data))
     lines = [f"Fit: {len(dev)} development logs together, tau_{torque}, {cutoff:g} Hz, {fit.extra['rows']} rows at "
              f"{fits.LOG_RATE:g} Hz; rotor column {'kept' if fit.extra['rotor_column'] else 'dropped (not resolved)'}", ""]  # fmt: skip
-    lines += ["| parameter | fitted (dev logs) | 95 % interval | DFKI model_2.0 | fitted / DFKI |", "|---|---:|---|---:|---:|"]
+    lines += [
+        "| parameter | fitted (dev logs) | 95 % interval | DFKI model_2.0 | fitted / DFKI |",
+        "|---|---:|---|---:|---:|",
+    ]
     for i, name in enumerate(BASE):
         v, se = fit.value[i], fit.se[i]
-        lines.append(f"| {name} | {v:.4g} | [{v - 1.96 * se:.4g}, {v + 1.96 * se:.4g}] | {theta_d[i]:.4g} | {v / theta_d[i]:.3f} |")
+        lines.append(
+            f"| {name} | {v:.4g} | [{v - 1.96 * se:.4g}, {v + 1.96 * se:.4g}] | {theta_d[i]:.4g} | {v / theta_d[i]:.3f} |"
+        )
     for j in range(2):
         names = [f"joint{j + 1}.{k}" for k in fits.FRICTION_NAMES]
-        vals = ", ".join(f"{n.split('.')[1]} {fit[n]:.3g} ± {1.96 * fit.se[fit.names.index(n)]:.2g}" for n in names)
+        vals = ", ".join(
+            f"{n.split('.')[1]} {fit[n]:.3g} ± {1.96 * fit.se[fit.names.index(n)]:.2g}"
+            for n in names
+        )
         lines.append(f"| friction joint {j + 1} | {vals} | | b {fric_d['b'][j]:g}, cf {fric_d['cf'][j]:g} (x pi/2 = "
                      f"{fric_d['cf'][j] * math.pi / 2:.3g} Nm level) | |")  # fmt: skip
     lines += ["", "Torque prediction on the acceptance logs (not fitted), RMS error in % of the log's RMS torque:", "",
@@ -125,14 +159,28 @@ def real(data: Path = DATA, torque: str = "meas", cutoff: float = CUTOFF, bootst
         ours_all.append(np.sqrt(np.mean((pred - meas) ** 2, axis=0)))
         theirs_all.append(np.sqrt(np.mean((pred_d - meas) ** 2, axis=0)))
         rms = np.sqrt(np.mean(meas**2, axis=0))
-        lines.append(f"| {stem.split('/')[1]} | {ours[0]:.1f} | {theirs[0]:.1f} | {ours[1]:.1f} | {theirs[1]:.1f} | {rms[0]:.3f}, {rms[1]:.3f} |")
-    o, t = np.sqrt(np.mean(np.square(ours_all), axis=0)), np.sqrt(np.mean(np.square(theirs_all), axis=0))
-    lines += [f"| all (RMS over logs, Nm) | {o[0]:.4f} | {t[0]:.4f} | {o[1]:.4f} | {t[1]:.4f} | |", ""]
+        lines.append(
+            f"| {stem.split('/')[1]} | {ours[0]:.1f} | {theirs[0]:.1f} | {ours[1]:.1f} | {theirs[1]:.1f} | {rms[0]:.3f}, {rms[1]:.3f} |"
+        )
+    o, t = (
+        np.sqrt(np.mean(np.square(ours_all), axis=0)),
+        np.sqrt(np.mean(np.square(theirs_all), axis=0)),
+    )
+    lines += [
+        f"| all (RMS over logs, Nm) | {o[0]:.4f} | {t[0]:.4f} | {o[1]:.4f} | {t[1]:.4f} | |",
+        "",
+    ]
     # the development logs: each predicted by the fit of the others, beside DFKI's model
     loo, dfki_dev = [], []
     for i, lg in enumerate(dev):
         others = [(d.t, d.q, d.tau) for k, d in enumerate(dev) if k != i]
-        f = fits.fit_logs(others, cutoff=cutoff, bootstrap=20, rotor=fit.extra["rotor_column"], check_excitation=False)
+        f = fits.fit_logs(
+            others,
+            cutoff=cutoff,
+            bootstrap=20,
+            rotor=fit.extra["rotor_column"],
+            check_excitation=False,
+        )
         pred, meas = fits.predict_logs(f.value, lg.t, lg.q, lg.tau, cutoff)
         loo.append(np.sqrt(np.mean((pred - meas) ** 2, axis=0)))
         pred_d, _ = dfki_prediction(theta_d, fric_d, lg, cutoff)
@@ -165,14 +213,24 @@ def real(data: Path = DATA, torque: str = "meas", cutoff: float = CUTOFF, bootst
     for i, name in enumerate(BASE):
         vals = np.array([f.value[i] for f in kept])
         half = np.array([1.96 * f.se[i] for f in kept])
-        inside = sum(abs(vals[a] - vals[b]) <= half[b] for a in range(len(vals)) for b in range(len(vals)) if a != b)
+        inside = sum(
+            abs(vals[a] - vals[b]) <= half[b]
+            for a in range(len(vals))
+            for b in range(len(vals))
+            if a != b
+        )
         total = len(vals) * (len(vals) - 1)
-        cells = [f"{f.value[i]:.4g} ± {1.96 * f.se[i]:.2g}" if f is not None else "refused" for f in single]
+        cells = [
+            f"{f.value[i]:.4g} ± {1.96 * f.se[i]:.2g}" if f is not None else "refused"
+            for f in single
+        ]
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {inside} / {total} |")
     for f in kept:
         warnings += f.extra["warnings"]
     lines += [""] + refused
-    lines += ["", f"Excitation warnings on the acceptance logs alone ({len(warnings)}):"] + [f"* {w}" for w in warnings]
+    lines += ["", f"Excitation warnings on the acceptance logs alone ({len(warnings)}):"] + [
+        f"* {w}" for w in warnings
+    ]
     return "\n".join(lines)
 
 

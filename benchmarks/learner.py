@@ -27,7 +27,13 @@ ISSUE_32_START = {"backend": "torch", "policy_kwargs.net_arch": [256, 256], "bat
 #: The same learner on the JAX backend (SBX), to tell the framework's share from the network's.
 JAX_SAME_NETWORK = {**ISSUE_32_START, "backend": "jax"}
 #: Tiny networks and buffers for ``--quick`` (the numbers mean nothing).
-QUICK_OVERRIDES = {"policy_kwargs.net_arch": [16, 16], "learning_starts": 50, "batch_size": 32, "buffer_size": 2000, "n_envs": 2}
+QUICK_OVERRIDES = {
+    "policy_kwargs.net_arch": [16, 16],
+    "learning_starts": 50,
+    "batch_size": 32,
+    "buffer_size": 2000,
+    "n_envs": 2,
+}
 
 
 def backend_available(name: str) -> bool:
@@ -53,7 +59,9 @@ def _model(algo: str, overrides: dict, seed: int, scenario: str):
     torch.set_num_threads(int(training.get("torch_threads", 1)))
     venv = TimedVecEnv(make_venv("pd-dahl", scenario, "family-heldout", int(training.get("n_envs", 4)), env),
                        training.get("reward_scale", 1.0))  # fmt: skip
-    return build_model(algo, venv, sb3, training, seed=seed, tensorboard_log=None), int(training.get("torch_threads", 1))
+    return build_model(algo, venv, sb3, training, seed=seed, tensorboard_log=None), int(
+        training.get("torch_threads", 1)
+    )
 
 
 def compare(settings: dict[str, dict], algo: str = "sac", seconds: float = 25.0, slices: int = 5, seed: int = 0,
@@ -78,13 +86,21 @@ def compare(settings: dict[str, dict], algo: str = "sac", seconds: float = 25.0,
         # Untimed: past learning_starts and the first gradient steps (allocations, warm caches).
         model.learn(model.learning_starts + 8 * model.n_envs, reset_num_timesteps=False)
         models[name] = (model, threads)
-        results[name] = {"steps": 0, "gradient_steps": 0, "wall_s": 0.0, "cpu_s": 0.0, "threads": threads}
+        results[name] = {
+            "steps": 0,
+            "gradient_steps": 0,
+            "wall_s": 0.0,
+            "cpu_s": 0.0,
+            "threads": threads,
+        }
     for _ in range(max(1, slices)):
         for name, (model, threads) in models.items():
             torch.set_num_threads(threads)
             steps, updates = model.num_timesteps, model._n_updates
             cpu, wall = time.process_time(), time.perf_counter()
-            model.learn(10**12, callback=Until(wall + seconds / max(1, slices)), reset_num_timesteps=False)
+            model.learn(
+                10**12, callback=Until(wall + seconds / max(1, slices)), reset_num_timesteps=False
+            )
             r = results[name]
             r["wall_s"] += time.perf_counter() - wall
             r["cpu_s"] += time.process_time() - cpu

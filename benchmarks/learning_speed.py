@@ -45,7 +45,11 @@ def load_runs(root: str | Path, max_steps: int | None = None) -> dict[str, list[
     early agree with full runs up to there, so a table cut at ``max_steps`` is reproducible."""
     root = Path(root)
     runs: dict[str, list[dict]] = {}
-    dirs = [root] if (root / "config.json").is_file() else sorted(p for p in root.iterdir() if (p / "config.json").is_file())
+    dirs = (
+        [root]
+        if (root / "config.json").is_file()
+        else sorted(p for p in root.iterdir() if (p / "config.json").is_file())
+    )
     if not dirs:
         raise SystemExit(f"{root}: no training runs (no */config.json)")
     for d in dirs:
@@ -53,9 +57,15 @@ def load_runs(root: str | Path, max_steps: int | None = None) -> dict[str, list[
         if not evals_path.is_file():
             continue
         config = json.loads((d / "config.json").read_text())
-        evals = [e for e in json.loads(evals_path.read_text()) if max_steps is None or e["steps"] <= max_steps]
+        evals = [
+            e
+            for e in json.loads(evals_path.read_text())
+            if max_steps is None or e["steps"] <= max_steps
+        ]
         if not evals or "cpu_s" not in evals[-1]:
-            raise SystemExit(f"{d}: its evaluations have no cpu_s (a run made before it was recorded)")
+            raise SystemExit(
+                f"{d}: its evaluations have no cpu_s (a run made before it was recorded)"
+            )
         runs.setdefault(variant_of(d, config), []).append({
             "run": d,
             "config": config,
@@ -82,14 +92,20 @@ def describe(config: dict) -> str:
     hp = config["hyperparams"]
     training = config.get("training", {})
     net = (hp.get("policy_kwargs") or {}).get("net_arch")
-    ups = float(hp.get("gradient_steps", 1)) / (float(hp.get("train_freq", 1)) * int(training.get("n_envs", 4)))
+    ups = float(hp.get("gradient_steps", 1)) / (
+        float(hp.get("train_freq", 1)) * int(training.get("n_envs", 4))
+    )
     return f"{training.get('backend', 'torch')}, {net}, batch {hp.get('batch_size')}, {ups:g} updates/agent step"
 
 
-def table(runs: dict[str, list[dict]], reference: str, level: float | None = None) -> tuple[str, float]:
+def table(
+    runs: dict[str, list[dict]], reference: str, level: float | None = None
+) -> tuple[str, float]:
     """The Markdown table (module docstring) and the level it used."""
     if reference not in runs:
-        raise SystemExit(f"no runs of the reference variant {reference!r}; variants: {', '.join(runs)}")
+        raise SystemExit(
+            f"no runs of the reference variant {reference!r}; variants: {', '.join(runs)}"
+        )
     if level is None:
         level = _mean([float(r["l2t"].min()) for r in runs[reference]])
     rows, ref_cpu = [], None
@@ -102,15 +118,25 @@ def table(runs: dict[str, list[dict]], reference: str, level: float | None = Non
             ref_cpu = cpu_to
         rows.append((name, group, hits, cpu_to))
     lines = [
-        (f"| variant (SAC) | settings | seeds | env steps | CPU s | agent steps per CPU s | best validation L2_T | last | "
-         f"env steps to {level:.5f} | CPU min to it | speed-up in CPU time to it |"),
+        (
+            f"| variant (SAC) | settings | seeds | env steps | CPU s | agent steps per CPU s | best validation L2_T | last | "
+            f"env steps to {level:.5f} | CPU min to it | speed-up in CPU time to it |"
+        ),
         "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for name, group, hits, cpu_to in rows:
         steps = _mean([r["steps"][-1] for r in group])
         cpu = _mean([r["cpu_s"][-1] for r in group])
-        reach = f"{_mean([s for s, _ in hits]):.0f}" if len(hits) == len(group) else f"{len(hits)}/{len(group)} seeds reach it"
-        speed = f"{ref_cpu / cpu_to:.2f}x" if math.isfinite(cpu_to) and ref_cpu and math.isfinite(ref_cpu) else "n/a"
+        reach = (
+            f"{_mean([s for s, _ in hits]):.0f}"
+            if len(hits) == len(group)
+            else f"{len(hits)}/{len(group)} seeds reach it"
+        )
+        speed = (
+            f"{ref_cpu / cpu_to:.2f}x"
+            if math.isfinite(cpu_to) and ref_cpu and math.isfinite(ref_cpu)
+            else "n/a"
+        )
         lines.append(
             f"| {name} | {describe(group[0]['config'])} | {len(group)} | {steps:.0f} | {cpu:.0f} | {steps / cpu:.0f} | "
             f"{_mean([r['l2t'].min() for r in group]):.5f} | {_mean([r['l2t'][-1] for r in group]):.5f} | {reach} | "
@@ -137,21 +163,38 @@ def figure(runs: dict[str, list[dict]], level: float, out: str | Path) -> Path:
         ax.axhline(base, color="gray", ls=":", lw=1, label="baseline (fresh policy)")
         ax.axhline(level, color="k", ls="--", lw=1, label=f"level {level:.4f}")
         ax.grid(alpha=0.3)
-    ax_cpu.set(xlabel="CPU minutes of the run (a core of its own)", ylabel="validation L2_T (rad/s)")
+    ax_cpu.set(
+        xlabel="CPU minutes of the run (a core of its own)", ylabel="validation L2_T (rad/s)"
+    )
     ax_steps.set(xlabel="env steps")
     ax_cpu.legend(fontsize=8)
-    fig.suptitle("SAC on DahlArmResidual-v0: validation L2_T (8 randomized rigs, held-out references)")
+    fig.suptitle(
+        "SAC on DahlArmResidual-v0: validation L2_T (8 randomized rigs, held-out references)"
+    )
     from dahl_gym.figures import save_figure
 
     return save_figure(fig, out)
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.learning_speed", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m benchmarks.learning_speed", description=__doc__.splitlines()[0]
+    )
     parser.add_argument("runs", help="a sweep's out folder (or one run)")
-    parser.add_argument("--reference", default="torch256", help="the variant the speed-up is against (default torch256)")
-    parser.add_argument("--level", type=float, default=None, help="validation L2_T level (default: the reference's best)")
-    parser.add_argument("--max-steps", type=int, default=None, help="cut every run at this many env steps")
+    parser.add_argument(
+        "--reference",
+        default="torch256",
+        help="the variant the speed-up is against (default torch256)",
+    )
+    parser.add_argument(
+        "--level",
+        type=float,
+        default=None,
+        help="validation L2_T level (default: the reference's best)",
+    )
+    parser.add_argument(
+        "--max-steps", type=int, default=None, help="cut every run at this many env steps"
+    )
     parser.add_argument("--out", default=None, metavar="FIG.png", help="also draw the curves")
     args = parser.parse_args(argv)
     runs = load_runs(args.runs, args.max_steps)

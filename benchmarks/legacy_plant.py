@@ -47,7 +47,9 @@ def _bristle(fr, j, q, v, z0, dt):
     coulomb = fr[j, FRICTION_COULOMB_POS] if v >= 0.0 else fr[j, FRICTION_COULOMB_NEG]
     amplitude = fr[j, FRICTION_POSITION_AMPLITUDE]
     if amplitude != 0.0:
-        coulomb *= 1.0 + amplitude * math.sin(fr[j, FRICTION_POSITION_PERIODS] * q + fr[j, FRICTION_POSITION_PHASE])
+        coulomb *= 1.0 + amplitude * math.sin(
+            fr[j, FRICTION_POSITION_PERIODS] * q + fr[j, FRICTION_POSITION_PHASE]
+        )
     ratio = fr[j, FRICTION_STATIC_RATIO]
     if ratio != 1.0:
         x = v / fr[j, FRICTION_STRIBECK_VELOCITY]
@@ -60,7 +62,9 @@ def _bristle(fr, j, q, v, z0, dt):
 def _joint_torque(fr, j, q, v, z0, dt):
     """Friction plus ripple torque opposing the motor at joint j, Nm."""
     z, zdot = _bristle(fr, j, q, v, z0, dt)
-    torque = fr[j, FRICTION_SIGMA0] * z + fr[j, FRICTION_SIGMA1] * zdot + fr[j, FRICTION_VISCOUS] * v
+    torque = (
+        fr[j, FRICTION_SIGMA0] * z + fr[j, FRICTION_SIGMA1] * zdot + fr[j, FRICTION_VISCOUS] * v
+    )
     ripple = fr[j, FRICTION_RIPPLE_AMPLITUDE]
     if ripple != 0.0:
         torque += ripple * math.sin(fr[j, FRICTION_RIPPLE_PERIODS] * q)
@@ -124,7 +128,9 @@ class LegacyArmPlant(ArmPlant):
         super().__init__(*args, substeps=substeps, **kwargs)
 
     def step(self, torque) -> None:
-        torque = np.ascontiguousarray(np.broadcast_to(np.asarray(torque, dtype=np.float64), (self.num_envs, 2)))
+        torque = np.ascontiguousarray(
+            np.broadcast_to(np.asarray(torque, dtype=np.float64), (self.num_envs, 2))
+        )
         _advance(self._arm, self._fric, self.q, self.qdot, self.z, torque, self.dt, self.substeps)
 
     def rollout(self, torques):

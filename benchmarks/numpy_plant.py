@@ -25,9 +25,17 @@ SHORTEST_PIECE = 1e-3  # fraction of the sub-step
 class NumpyArmPlant:
     """``num_envs`` arms as (n, 2) numpy arrays; ``step(torque)`` like :class:`dahl_gym.ArmPlant`."""
 
-    def __init__(self, params: PlantParams = PlantParams(), num_envs: int = 1, dt: float = SAMPLE_PERIOD, substeps: int = DEFAULT_SUBSTEPS):
+    def __init__(
+        self,
+        params: PlantParams = PlantParams(),
+        num_envs: int = 1,
+        dt: float = SAMPLE_PERIOD,
+        substeps: int = DEFAULT_SUBSTEPS,
+    ):
         if params != PlantParams(arm=params.arm, friction=params.friction):
-            raise ValueError("NumpyArmPlant models the paper's Dahl plant only (no LuGre/Stribeck/ripple terms)")
+            raise ValueError(
+                "NumpyArmPlant models the paper's Dahl plant only (no LuGre/Stribeck/ripple terms)"
+            )
         self.arm = params.arm
         self.sigma0 = np.array(params.friction.sigma0)  # Nm/rad
         self.steady_state = np.array(params.friction.coulomb) / self.sigma0  # fc / sigma0, rad
@@ -83,7 +91,9 @@ class NumpyArmPlant:
                 if piece < MAX_PIECES - 1:  # split at the first predicted reversal
                     with np.errstate(divide="ignore", invalid="ignore"):
                         crossing = np.where(v * acc < 0, -v / acc, np.inf)
-                    crossing = np.where((crossing > SHORTEST_PIECE * h) & (crossing < left), crossing, np.inf)
+                    crossing = np.where(
+                        (crossing > SHORTEST_PIECE * h) & (crossing < left), crossing, np.inf
+                    )
                     step = np.minimum(step, crossing.min(axis=1, keepdims=True))
                 q, v, z = self.rk4_piece(q, v, z, tau, acc, step)
                 left = left - step

@@ -18,7 +18,13 @@ from dahl_gym.params import SAMPLE_PERIOD, PlantParams
 class ScipyArmPlant:
     """One arm; ``q``, ``qdot``, ``z`` (1, 2); ``step(torque)`` like :class:`dahl_gym.ArmPlant`."""
 
-    def __init__(self, params: PlantParams = PlantParams(), dt: float = SAMPLE_PERIOD, method: str = "RK45", **options):
+    def __init__(
+        self,
+        params: PlantParams = PlantParams(),
+        dt: float = SAMPLE_PERIOD,
+        method: str = "RK45",
+        **options,
+    ):
         if params != PlantParams(arm=params.arm, friction=params.friction):
             raise ValueError("ScipyArmPlant models the paper's Dahl plant only")
         self.arm, self.friction = params.arm, params.friction
@@ -47,6 +53,8 @@ class ScipyArmPlant:
         """Hold ``torque`` (1, 2) or (2,) Nm for one period."""
         tau = np.asarray(torque, dtype=np.float64).reshape(2)
         y0 = np.concatenate([self.q[0], self.qdot[0], self.z[0]])
-        sol = solve_ivp(self.rhs, (0.0, self.dt), y0, method=self.method, args=(tau[0], tau[1]), **self.options)
+        sol = solve_ivp(
+            self.rhs, (0.0, self.dt), y0, method=self.method, args=(tau[0], tau[1]), **self.options
+        )
         y = sol.y[:, -1]
         self.q[0], self.qdot[0], self.z[0] = y[0:2], y[2:4], y[4:6]

@@ -25,7 +25,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -51,7 +51,7 @@ def best_rate(run: Callable[[], int], repeat: int = 3) -> float:
 PAPER_WORKLOAD_START = 1.0
 
 
-@lru_cache(maxsize=None)
+@cache
 def _paper_trial(duration: float):
     from baselines import make_controller
     from dahl_gym.runner import run_trial
@@ -59,7 +59,9 @@ def _paper_trial(duration: float):
     return run_trial(make_controller("pd-static"), duration=duration)
 
 
-def plant_workload(kind: str, num_envs: int, steps: int, seed: int = 0) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
+def plant_workload(
+    kind: str, num_envs: int, steps: int, seed: int = 0
+) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
     """Initial state (q, qdot, z), each (num_envs, 2), and torques (steps, num_envs, 2) Nm
     of a plant benchmark (module docstring)."""
     rng = np.random.default_rng(seed)
@@ -75,7 +77,9 @@ def plant_workload(kind: str, num_envs: int, steps: int, seed: int = 0) -> tuple
     raise ValueError(f"unknown workload {kind!r}; valid: {', '.join(WORKLOADS)}")
 
 
-def plant_rate(make_plant: Callable[[int], object], num_envs: int, steps: int, workload: str, repeat: int = 3) -> float:
+def plant_rate(
+    make_plant: Callable[[int], object], num_envs: int, steps: int, workload: str, repeat: int = 3
+) -> float:
     """Control steps per CPU second of ``make_plant(num_envs).step`` on a workload
     (``steps * num_envs`` per run), each run from the workload's initial state."""
     state, torques = plant_workload(workload, num_envs, steps)
@@ -193,7 +197,9 @@ def command_time(args: list[str], cache_dir: Path, cwd: Path | None = None) -> t
     wall = time.perf_counter() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if done.returncode != 0:
-        raise RuntimeError(f"exit code {done.returncode}: {done.stderr.strip().splitlines()[-1:] or ''}")
+        raise RuntimeError(
+            f"exit code {done.returncode}: {done.stderr.strip().splitlines()[-1:] or ''}"
+        )
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     return wall, cpu
 
@@ -204,7 +210,11 @@ def reproduce_times(quick: bool = False) -> dict[str, tuple[float, float]]:
     ``dahl-gym --help`` instead (the same machinery, no trials)."""
     with tempfile.TemporaryDirectory(prefix="dahl-gym-bench-") as tmp:
         tmp = Path(tmp)
-        args = ["-m", "dahl_gym_cli", "--help"] if quick else ["-m", "dahl_gym_cli", "reproduce", "--out", str(tmp / "out")]
+        args = (
+            ["-m", "dahl_gym_cli", "--help"]
+            if quick
+            else ["-m", "dahl_gym_cli", "reproduce", "--out", str(tmp / "out")]
+        )
         cold = command_time(args, tmp / "numba-cache")
         warm = command_time(args, tmp / "numba-cache")
     return {"cold": cold, "warm": warm}
@@ -217,7 +227,9 @@ def evaluation_times(entries: int, seeds: int, scenario: str = "lab") -> dict[st
     from agents.evaluation import EVAL_SEED_BASE, baseline_entries, score, score_entry
     from dahl_gym.scenarios import get_scenario
 
-    chosen = baseline_entries(["id-static", "id-dahl", "pd-static", "pd-dahl", "pd-dahl+dob"][:entries])
+    chosen = baseline_entries(
+        ["id-static", "id-dahl", "pd-static", "pd-dahl", "pd-dahl+dob"][:entries]
+    )
     sc = get_scenario(scenario)
     score_entry(chosen[0], sc, 1)  # compile / warm up
     start = time.process_time()

@@ -93,15 +93,24 @@ def finetune_table(runs, log: Path, cpu: int, burst: int) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.steal", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="python -m benchmarks.steal", description=__doc__.splitlines()[0]
+    )
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("record", help="sample /proc/stat every second into --out until stopped")
     r.add_argument("--out", required=True)
-    f = sub.add_parser("finetune", help="steal time in the fine-tuning runs' episodes with and without miss bursts")
+    f = sub.add_parser(
+        "finetune", help="steal time in the fine-tuning runs' episodes with and without miss bursts"
+    )
     f.add_argument("runs", nargs="+")
     f.add_argument("--log", required=True)
     f.add_argument("--cpu", type=int, default=0, help="the loop's CPU (default 0)")
-    f.add_argument("--burst", type=int, default=30, help="an episode with more misses than this is a burst (default 30)")
+    f.add_argument(
+        "--burst",
+        type=int,
+        default=30,
+        help="an episode with more misses than this is a burst (default 30)",
+    )
     args = p.parse_args(argv)
     try:
         if args.cmd == "record":

@@ -30,16 +30,31 @@ class ActuationParams:
     section: ClassVar[str] = "actuation"
 
     torque_limit: tuple[float, float] | None = spec_field(
-        None, "pair_or_none", "Nm", "saturation per joint; none (null or omitted) = unlimited; motor model: 15 shoulder, 4 elbow",
-        low=0.0, low_strict=True,
+        None,
+        "pair_or_none",
+        "Nm",
+        "saturation per joint; none (null or omitted) = unlimited; motor model: 15 shoulder, 4 elbow",
+        low=0.0,
+        low_strict=True,
     )
-    dac_bits: int = spec_field(0, "int", "bits", "DAC over [-L, L]; 0 = ideal (needs torque_limit)", low=0, high=32)
-    delay: int = spec_field(0, "int", "samples", "computation delay: 1 = the torque is applied one sample late", low=0, high=1)
+    dac_bits: int = spec_field(
+        0, "int", "bits", "DAC over [-L, L]; 0 = ideal (needs torque_limit)", low=0, high=32
+    )
+    delay: int = spec_field(
+        0,
+        "int",
+        "samples",
+        "computation delay: 1 = the torque is applied one sample late",
+        low=0,
+        high=1,
+    )
 
     def __post_init__(self) -> None:
         validate_section(self)
         if self.dac_bits > 0 and self.torque_limit is None:
-            raise ParameterError("actuation.dac_bits: a DAC needs actuation.torque_limit (its range is [-L, L])")
+            raise ParameterError(
+                "actuation.dac_bits: a DAC needs actuation.torque_limit (its range is [-L, L])"
+            )
 
 
 @njit(cache=True)
@@ -86,7 +101,9 @@ class Actuators:
         limit = values["actuation.torque_limit"]
         bits = values["actuation.dac_bits"]
         self.limit[rows] = limit
-        steps = np.where(bits[:, None] > 0, 2.0 * limit / np.exp2(bits.astype(np.float64))[:, None], 0.0)
+        steps = np.where(
+            bits[:, None] > 0, 2.0 * limit / np.exp2(bits.astype(np.float64))[:, None], 0.0
+        )
         self.dac_step[rows] = np.where(np.isfinite(steps), steps, 0.0)
         self.delay[rows] = values["actuation.delay"] > 0
 

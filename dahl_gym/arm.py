@@ -108,12 +108,18 @@ class Measurement:
         from .defaults import ENCODER_COUNTS
 
         default = 2 * np.pi / np.asarray(ENCODER_COUNTS, dtype=np.float64)
-        res = default if self.resolution is None else np.where(self.resolution > 0, self.resolution, default)
+        res = (
+            default
+            if self.resolution is None
+            else np.where(self.resolution > 0, self.resolution, default)
+        )
         return np.rint(self.q / res).astype(np.int64)
 
-    def copy(self) -> "Measurement":
+    def copy(self) -> Measurement:
         """A measurement with arrays of its own (for one taken from :attr:`Arm.current`)."""
-        return replace(self, **{k: (None if v is None else np.array(v)) for k, v in vars(self).items()})
+        return replace(
+            self, **{k: (None if v is None else np.array(v)) for k, v in vars(self).items()}
+        )
 
 
 class Arm(ABC):
@@ -175,7 +181,7 @@ class Arm(ABC):
     def close(self) -> None:
         """Stop (zero torque) and release the arm."""
 
-    def __enter__(self) -> "Arm":
+    def __enter__(self) -> Arm:
         return self
 
     def __exit__(self, *exc) -> None:

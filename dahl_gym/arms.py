@@ -36,7 +36,9 @@ def open_arm(spec="paper", num_envs: int = 1, **kwargs) -> Arm:
         kwargs.pop("scenario", None)
         return UdpArm(spec, **kwargs)
     if isinstance(spec, str) and "://" in spec:
-        raise ValueError(f"unknown arm scheme in {spec!r}; valid: udp://HOST:PORT, sim, or a scenario")
+        raise ValueError(
+            f"unknown arm scheme in {spec!r}; valid: udp://HOST:PORT, sim, or a scenario"
+        )
     scenario = kwargs.pop("scenario", "paper") if spec == "sim" else spec
     kwargs.setdefault("rng", 0)
     return Rig(scenario, num_envs=num_envs, **kwargs)

@@ -62,7 +62,9 @@ STATE_SIZE = 15
 
 
 @njit(cache=True)
-def _observer_update(arm, fr, k_obs, k_filt, beta, dt, state, rows, q, qdot, tau_prev, out, envelope):
+def _observer_update(
+    arm, fr, k_obs, k_filt, beta, dt, state, rows, q, qdot, tau_prev, out, envelope
+):
     """Advance the rows with ``rows[i]`` True to the current sample; write ``d_hat`` to ``out``.
 
     A row whose ready flag is 0 (just reset) starts there: S = p, r = 0, d_hat = 0, the
@@ -137,12 +139,20 @@ class DisturbanceObserver:
         dt: float = SAMPLE_PERIOD,
         num_envs: int = 1,
     ) -> None:
-        for name, value in (("observer_bandwidth", observer_bandwidth), ("filter_bandwidth", filter_bandwidth), ("dt", dt)):
+        for name, value in (
+            ("observer_bandwidth", observer_bandwidth),
+            ("filter_bandwidth", filter_bandwidth),
+            ("dt", dt),
+        ):
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a number > 0, got {value!r}")
         self.arm, self.friction = arm, friction
         self._arm, self._friction = arm.as_array(), friction.as_array()
-        self.observer_bandwidth, self.filter_bandwidth, self.dt = float(observer_bandwidth), float(filter_bandwidth), float(dt)
+        self.observer_bandwidth, self.filter_bandwidth, self.dt = (
+            float(observer_bandwidth),
+            float(filter_bandwidth),
+            float(dt),
+        )
         self._beta = 1.0 - math.exp(-self.dt / ENVELOPE_TIME_CONSTANT)
         self.reset(num_envs)
 

@@ -32,7 +32,11 @@ def _inertia_trig(arm, cos2):
     """M(q) entries (m11, m12, m22), kg m^2, from cos q2; the reflected rotor inertias on the
     diagonal (adding 0.0 leaves the direct-drive arm's values bit for bit)."""
     c = arm[ARM_COUPLING] * cos2
-    return (arm[ARM_INERTIA_11] + 2.0 * c) + arm[ARM_ROTOR_1], arm[ARM_INERTIA_22] + c, arm[ARM_INERTIA_22] + arm[ARM_ROTOR_2]
+    return (
+        (arm[ARM_INERTIA_11] + 2.0 * c) + arm[ARM_ROTOR_1],
+        arm[ARM_INERTIA_22] + c,
+        arm[ARM_INERTIA_22] + arm[ARM_ROTOR_2],
+    )
 
 
 @njit(cache=True, inline="always")
@@ -146,7 +150,8 @@ def potential_energy(q, arm: ArmParams = ArmParams()) -> np.ndarray:
     """Gravitational potential U(q) with U(0) = 0 and dU/dq = g(q). (n, 2) rad -> (n,) J."""
     q = as_batch(q, "q")
     return arm.gravity * (
-        arm.gravity_moment_1 * (1.0 - np.cos(q[:, 0])) + arm.gravity_moment_2 * (1.0 - np.cos(q[:, 0] + q[:, 1]))
+        arm.gravity_moment_1 * (1.0 - np.cos(q[:, 0]))
+        + arm.gravity_moment_2 * (1.0 - np.cos(q[:, 0] + q[:, 1]))
     )
 
 

@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 
-
 _MARGINS = dict(left=0.12, right=0.97, bottom=0.1, top=0.9, hspace=0.35)
 
 #: One colour per controller in every figure (fig10_*, errors_*, reproduce's Figs. 6-10).
@@ -22,7 +21,9 @@ CONTROLLER_COLORS = {
 }
 #: Learned policies (any other label), in order of first appearance.
 POLICY_COLORS = ("#ff7f0e", "#e377c2", "#7f7f7f", "#17becf", "#000000", "#ffbb78", "#f7b6d2")
-LOG_RATIO = 20.0  # bar charts switch to a log axis when the largest bar is this many times the smallest
+LOG_RATIO = (
+    20.0  # bar charts switch to a log axis when the largest bar is this many times the smallest
+)
 
 
 def controller_colors(labels) -> dict[str, str]:
@@ -48,9 +49,19 @@ def bars(ax, names, values, errors=None, colors=None) -> bool:
     x = np.arange(len(names))
     ax.bar(x, values, color=[(colors or {}).get(n, "tab:blue") for n in names])
     errors = np.zeros_like(values) if errors is None else np.asarray(errors, dtype=float)
-    spread = np.isfinite(errors) & (errors > 0) & np.isfinite(values)  # no cap where there is no spread
+    spread = (
+        np.isfinite(errors) & (errors > 0) & np.isfinite(values)
+    )  # no cap where there is no spread
     if spread.any():
-        ax.errorbar(x[spread], values[spread], yerr=errors[spread], fmt="none", ecolor="black", elinewidth=1.2, capsize=4)
+        ax.errorbar(
+            x[spread],
+            values[spread],
+            yerr=errors[spread],
+            fmt="none",
+            ecolor="black",
+            elinewidth=1.2,
+            capsize=4,
+        )
     tops = np.where(spread, values + np.where(spread, errors, 0.0), values)  # where each label sits
     positive = values[np.isfinite(values) & (values > 0)]
     log = positive.size > 1 and positive.max() / positive.min() >= LOG_RATIO
@@ -63,7 +74,12 @@ def bars(ax, names, values, errors=None, colors=None) -> bool:
     for xi, top, v in zip(x, tops, values):  # above the bar, or above its error bar
         ax.annotate(f"{v:#.4g}", (xi, top if np.isfinite(top) else 0.0), xytext=(0, 2), textcoords="offset points",
                     ha="center", va="bottom", fontsize=7)  # fmt: skip
-    ax.set_xticks(x, names, rotation=25 if len(names) > 4 or max(map(len, names), default=0) > 10 else 0, ha="right" if len(names) > 4 else "center")
+    ax.set_xticks(
+        x,
+        names,
+        rotation=25 if len(names) > 4 or max(map(len, names), default=0) > 10 else 0,
+        ha="right" if len(names) > 4 else "center",
+    )
     ax.grid(axis="y", alpha=0.3, which="both" if log else "major")
     return log
 
@@ -104,7 +120,9 @@ def desired_velocity_figure(t, w_d, path: Path) -> None:
     plt.close(fig)
 
 
-def velocity_error_figure(t, velocity_error, title: str, path: Path, color: str | None = None) -> None:
+def velocity_error_figure(
+    t, velocity_error, title: str, path: Path, color: str | None = None
+) -> None:
     """Figs. 6-9: velocity error per joint in deg/s. velocity_error: (T, 2) rad/s."""
     plt = _pyplot()
     fig, axes = plt.subplots(2, 1, sharex=True, figsize=(7, 4.5))
@@ -119,7 +137,9 @@ def velocity_error_figure(t, velocity_error, title: str, path: Path, color: str 
     plt.close(fig)
 
 
-def l2t_bar_figure(names, values, path: Path, errors=None, title: str = "$L_2^T$ norm (paper Fig. 10)", colors=None) -> None:
+def l2t_bar_figure(
+    names, values, path: Path, errors=None, title: str = "$L_2^T$ norm (paper Fig. 10)", colors=None
+) -> None:
     """Fig. 10: bar chart of L2_T (rad/s) per controller, optional error bars, the values on
     the bars (a log axis when one is 20x another); colours: :func:`controller_colors`."""
     plt = _pyplot()
@@ -133,14 +153,18 @@ def l2t_bar_figure(names, values, path: Path, errors=None, title: str = "$L_2^T$
     plt.close(fig)
 
 
-def torque_ramp_figure(t, velocities: dict[str, np.ndarray], torque, path: Path, breakaway: float | None = None) -> None:
+def torque_ramp_figure(
+    t, velocities: dict[str, np.ndarray], torque, path: Path, breakaway: float | None = None
+) -> None:
     """Fig. 1: velocity response of one joint to tau = 0.5 t under each friction model.
 
     t: (T,) s; velocities: {label: (T,) rad/s}; torque: (T,) Nm. A second panel zooms
     on the breakaway (around ``breakaway`` s), where the models differ.
     """
     plt = _pyplot()
-    fig, (ax_v, ax_z, ax_t) = plt.subplots(3, 1, figsize=(7, 6), gridspec_kw={"height_ratios": [3, 2, 1]})
+    fig, (ax_v, ax_z, ax_t) = plt.subplots(
+        3, 1, figsize=(7, 6), gridspec_kw={"height_ratios": [3, 2, 1]}
+    )
     if breakaway is None:
         breakaway = float(t[np.argmax(np.abs(next(iter(velocities.values()))) > 0.05)])
     window = (t > breakaway - 0.4) & (t < breakaway + 0.15)

@@ -46,7 +46,9 @@ INTEGRAL_SCALE = 0.01  # rad
 OBS_CLIP = 10.0  # every normalised entry is clipped to [-OBS_CLIP, OBS_CLIP]
 
 
-def obs_size(residual: bool, observe_disturbance: bool = False, preview=(), previous_action: bool = False) -> int:
+def obs_size(
+    residual: bool, observe_disturbance: bool = False, preview=(), previous_action: bool = False
+) -> int:
     """Entries per row: 14 (direct torque), 16 (residual), 18 (residual + d_hat), plus 2
     per preview offset (``preview``: the offsets, or their number) and 2 for the previous
     residual."""
@@ -63,18 +65,28 @@ def preview_offsets(preview, action_period: int = 1) -> tuple[int, ...]:
     if preview is None or preview is False:
         return ()
     if isinstance(preview, bool):
-        raise ValueError(f"preview must be 0, a number of offsets or a list of offsets in ms, got {preview!r}")
+        raise ValueError(
+            f"preview must be 0, a number of offsets or a list of offsets in ms, got {preview!r}"
+        )
     if isinstance(preview, (int, np.integer)):
         if preview < 0:
             raise ValueError(f"preview must be >= 0 (a number of offsets), got {preview!r}")
         return tuple(int(action_period) * (p + 1) for p in range(int(preview)))
     if isinstance(preview, (str, bytes)) or not hasattr(preview, "__iter__"):
-        raise ValueError(f"preview must be 0, a number of offsets or a list of offsets in ms, got {preview!r}")
+        raise ValueError(
+            f"preview must be 0, a number of offsets or a list of offsets in ms, got {preview!r}"
+        )
     out = []
     for v in preview:
-        ok = isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and math.isfinite(v)
+        ok = (
+            isinstance(v, (int, float, np.integer, np.floating))
+            and not isinstance(v, bool)
+            and math.isfinite(v)
+        )
         if not ok or v != int(v) or v < 1:
-            raise ValueError(f"preview offsets must be whole numbers of ms >= 1, got {v!r} in {list(preview)!r}")
+            raise ValueError(
+                f"preview offsets must be whole numbers of ms >= 1, got {v!r} in {list(preview)!r}"
+            )
         out.append(int(v))
     return tuple(out)
 
@@ -89,7 +101,21 @@ def _clip(v):
 
 
 @njit(cache=True, inline="always")
-def _encode_rows(q, qdot, w_d, wdot_d, error, integral, base, dist, torque_limit, action_scale, with_base, with_dist, obs):
+def _encode_rows(
+    q,
+    qdot,
+    w_d,
+    wdot_d,
+    error,
+    integral,
+    base,
+    dist,
+    torque_limit,
+    action_scale,
+    with_base,
+    with_dist,
+    obs,
+):
     """Fill ``obs`` (n, 14/16/18) float32 (see the module docstring). Every input (n, 2)
     (``error``, ``integral`` may be strided views); torque_limit, action_scale (2,) Nm."""
     for i in range(obs.shape[0]):
@@ -108,8 +134,36 @@ def _encode_rows(q, qdot, w_d, wdot_d, error, integral, base, dist, torque_limit
 
 
 @njit(cache=True)
-def _encode(q, qdot, w_d, wdot_d, error, integral, base, dist, torque_limit, action_scale, with_base, with_dist, obs):
-    _encode_rows(q, qdot, w_d, wdot_d, error, integral, base, dist, torque_limit, action_scale, with_base, with_dist, obs)
+def _encode(
+    q,
+    qdot,
+    w_d,
+    wdot_d,
+    error,
+    integral,
+    base,
+    dist,
+    torque_limit,
+    action_scale,
+    with_base,
+    with_dist,
+    obs,
+):
+    _encode_rows(
+        q,
+        qdot,
+        w_d,
+        wdot_d,
+        error,
+        integral,
+        base,
+        dist,
+        torque_limit,
+        action_scale,
+        with_base,
+        with_dist,
+        obs,
+    )
 
 
 @njit(cache=True)
@@ -132,13 +186,17 @@ def _encode_extras(ref_w, k, offsets, held, action_scale, start, with_previous, 
             if kp > last:
                 kp = last
             for j in range(2):
-                obs[i, start + 2 * p + j] = _clip((ref_w[r, kp, j] - ref_w[r, k0, j]) / VELOCITY_SCALE)
+                obs[i, start + 2 * p + j] = _clip(
+                    (ref_w[r, kp, j] - ref_w[r, k0, j]) / VELOCITY_SCALE
+                )
         if with_previous:
             for j in range(2):
                 obs[i, start + 2 * p_count + j] = _clip(held[i, j] / action_scale[j])
 
 
-def encode_extras(ref_w, k, offsets, held, action_scale, start: int, with_previous: bool, obs) -> None:
+def encode_extras(
+    ref_w, k, offsets, held, action_scale, start: int, with_previous: bool, obs
+) -> None:
     """:func:`_encode_extras` with its inputs made contiguous where needed (the deployed controller's path)."""
     _encode_extras(np.ascontiguousarray(ref_w, dtype=np.float64), np.ascontiguousarray(k, dtype=np.int64),
                    np.ascontiguousarray(offsets, dtype=np.int64), np.ascontiguousarray(held, dtype=np.float64),
@@ -160,11 +218,25 @@ def observe(q_meas, qdot_meas, w_d, wdot_d, base_torque, velocity_error, error_i
     n = np.shape(q_meas)[0]
     with_dist = disturbance is not None
     if with_dist and action_scale is None:
-        raise ValueError("observe: a disturbance estimate needs the action_scale (Nm per unit action)")
+        raise ValueError(
+            "observe: a disturbance estimate needs the action_scale (Nm per unit action)"
+        )
     out = np.zeros((n, obs_size(True, with_dist)), dtype=np.float32) if out is None else out
     f64 = [np.ascontiguousarray(a, dtype=np.float64) for a in (q_meas, qdot_meas, w_d, wdot_d, velocity_error,
                                                                  error_integral, base_torque)]  # fmt: skip
     dist = np.ascontiguousarray(disturbance, dtype=np.float64) if with_dist else np.zeros((n, 2))
-    scale = np.zeros(2) if action_scale is None else np.ascontiguousarray(action_scale, dtype=np.float64).reshape(2)
-    _encode(*f64, dist, np.ascontiguousarray(torque_limit, dtype=np.float64).reshape(2), scale, True, with_dist, out)
+    scale = (
+        np.zeros(2)
+        if action_scale is None
+        else np.ascontiguousarray(action_scale, dtype=np.float64).reshape(2)
+    )
+    _encode(
+        *f64,
+        dist,
+        np.ascontiguousarray(torque_limit, dtype=np.float64).reshape(2),
+        scale,
+        True,
+        with_dist,
+        out,
+    )
     return out

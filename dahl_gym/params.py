@@ -29,7 +29,16 @@ from .specs import ParameterError, Spec, field_specs, spec_field, validate_secti
 Pair = tuple[float, float]
 
 # Columns of the packed arm array, shape (ARM_SIZE,).
-ARM_INERTIA_11, ARM_INERTIA_22, ARM_COUPLING, ARM_GRAVITY_1, ARM_GRAVITY_2, ARM_G, ARM_ROTOR_1, ARM_ROTOR_2 = range(8)
+(
+    ARM_INERTIA_11,
+    ARM_INERTIA_22,
+    ARM_COUPLING,
+    ARM_GRAVITY_1,
+    ARM_GRAVITY_2,
+    ARM_G,
+    ARM_ROTOR_1,
+    ARM_ROTOR_2,
+) = range(8)
 ARM_SIZE = 8
 
 # Columns of the packed per-joint friction array, shape (2, FRICTION_SIZE).
@@ -55,7 +64,9 @@ def _pair(name: str, value, *, positive: bool = False, nonnegative: bool = False
     try:
         pair = tuple(float(v) for v in value)
     except TypeError as exc:
-        raise TypeError(f"{name} must be a pair of numbers (joint 1, joint 2), got {value!r}") from exc
+        raise TypeError(
+            f"{name} must be a pair of numbers (joint 1, joint 2), got {value!r}"
+        ) from exc
     if len(pair) != 2:
         raise ValueError(f"{name} must have 2 entries (one per joint), got {len(pair)}")
     if not all(math.isfinite(v) for v in pair):
@@ -112,7 +123,7 @@ class ArmParams:
             if m11 * (self.inertia_22 + self.rotor_inertia_2) - m12 * m12 <= 0:
                 raise ValueError("ArmParams give an inertia matrix that is not positive definite")
 
-    def with_payload(self, mass: float) -> "ArmParams":
+    def with_payload(self, mass: float) -> ArmParams:
         """Arm carrying a point mass ``mass`` (kg) at the tip of link 2.
 
         Changes M and g consistently: the point mass at distance l1 (joint 1) and
@@ -179,16 +190,25 @@ class DahlParams:
         object.__setattr__(self, "coulomb", _pair("coulomb", self.coulomb, positive=True))
         object.__setattr__(self, "viscous", _pair("viscous", self.viscous, nonnegative=True))
         if self.coulomb_negative is not None:
-            object.__setattr__(self, "coulomb_negative", _pair("coulomb_negative", self.coulomb_negative, positive=True))
+            object.__setattr__(
+                self,
+                "coulomb_negative",
+                _pair("coulomb_negative", self.coulomb_negative, positive=True),
+            )
 
     @property
     def coulomb_levels(self) -> tuple[Pair, Pair]:
         """(fc+, fc-) per joint, Nm (equal for a symmetric model)."""
-        return self.coulomb, self.coulomb if self.coulomb_negative is None else self.coulomb_negative
+        return (
+            self.coulomb,
+            self.coulomb if self.coulomb_negative is None else self.coulomb_negative,
+        )
 
     def as_array(self) -> np.ndarray:
         """(2, 4) float64: columns sigma0 (Nm/rad), fc+ (Nm), fv (Nm s/rad), fc- (Nm) per joint."""
-        return np.array([self.sigma0, self.coulomb, self.viscous, self.coulomb_levels[1]], dtype=np.float64).T.copy()
+        return np.array(
+            [self.sigma0, self.coulomb, self.viscous, self.coulomb_levels[1]], dtype=np.float64
+        ).T.copy()
 
 
 SAMPLE_PERIOD = 1e-3  # s, the paper's control period h
@@ -211,28 +231,67 @@ class FrictionEffects:
     section: ClassVar[str] = "friction"
 
     static_ratio: tuple[float, float] = spec_field(
-        (1.0, 1.0), "pair", "fs/fc", "Stribeck: static (breakaway) level over the Coulomb level; 1 = no Stribeck", low=1.0
+        (1.0, 1.0),
+        "pair",
+        "fs/fc",
+        "Stribeck: static (breakaway) level over the Coulomb level; 1 = no Stribeck",
+        low=1.0,
     )
     stribeck_velocity: tuple[float, float] = spec_field(
-        (0.01, 0.01), "pair", "rad/s", "Stribeck velocity vs of exp(-(qdot/vs)^2)", low=0.0, low_strict=True, high=10.0
+        (0.01, 0.01),
+        "pair",
+        "rad/s",
+        "Stribeck velocity vs of exp(-(qdot/vs)^2)",
+        low=0.0,
+        low_strict=True,
+        high=10.0,
     )
     bristle_damping: tuple[float, float] = spec_field(
-        (0.0, 0.0), "pair", "Nm s/rad", "LuGre bristle damping sigma1 (the sigma1 zdot term)", low=0.0, high=100.0
+        (0.0, 0.0),
+        "pair",
+        "Nm s/rad",
+        "LuGre bristle damping sigma1 (the sigma1 zdot term)",
+        low=0.0,
+        high=100.0,
     )
     coulomb_asymmetry: tuple[float, float] = spec_field(
-        (0.0, 0.0), "pair", "relative", "fc+ = fc (1 + a) for qdot >= 0, fc- = fc (1 - a) for qdot < 0",
-        low=-1.0, high=1.0, low_strict=True, high_strict=True,
+        (0.0, 0.0),
+        "pair",
+        "relative",
+        "fc+ = fc (1 + a) for qdot >= 0, fc- = fc (1 - a) for qdot < 0",
+        low=-1.0,
+        high=1.0,
+        low_strict=True,
+        high_strict=True,
     )
     position_amplitude: tuple[float, float] = spec_field(
-        (0.0, 0.0), "pair", "relative", "Coulomb level times 1 + A sin(k q + phi)", low=0.0, high=1.0, high_strict=True
+        (0.0, 0.0),
+        "pair",
+        "relative",
+        "Coulomb level times 1 + A sin(k q + phi)",
+        low=0.0,
+        high=1.0,
+        high_strict=True,
     )
     position_periods: tuple[int, int] = spec_field(
-        (1, 1), "int_pair", "1/rev", "k: periods of the position-dependent friction per revolution", low=1, high=1000
+        (1, 1),
+        "int_pair",
+        "1/rev",
+        "k: periods of the position-dependent friction per revolution",
+        low=1,
+        high=1000,
     )
-    position_phase: tuple[float, float] = spec_field((0.0, 0.0), "pair", "rad", "phi of the position-dependent friction")
+    position_phase: tuple[float, float] = spec_field(
+        (0.0, 0.0), "pair", "rad", "phi of the position-dependent friction"
+    )
     drift_coulomb: tuple[float, float] = spec_field(
-        (0.0, 0.0), "pair", "relative", "warm-up: final relative change of fc (negative = friction falls)",
-        low=-1.0, low_strict=True, high=10.0,
+        (0.0, 0.0),
+        "pair",
+        "relative",
+        "warm-up: final relative change of fc (negative = friction falls)",
+        low=-1.0,
+        low_strict=True,
+        high=10.0,
     )
     drift_viscous: tuple[float, float] = spec_field(
         (0.0, 0.0), "pair", "relative", "warm-up: final relative change of fv", low=-1.0, high=10.0
@@ -256,8 +315,12 @@ class RippleEffects:
 
     section: ClassVar[str] = "ripple"
 
-    amplitude: tuple[float, float] = spec_field((0.0, 0.0), "pair", "Nm", "ripple / cogging amplitude", low=0.0, high=10.0)
-    periods: tuple[int, int] = spec_field((1, 1), "int_pair", "1/rev", "ripple periods per revolution", low=1, high=10000)
+    amplitude: tuple[float, float] = spec_field(
+        (0.0, 0.0), "pair", "Nm", "ripple / cogging amplitude", low=0.0, high=10.0
+    )
+    periods: tuple[int, int] = spec_field(
+        (1, 1), "int_pair", "1/rev", "ripple periods per revolution", low=1, high=10000
+    )
 
     def __post_init__(self) -> None:
         validate_section(self)
@@ -276,22 +339,40 @@ class ModelMismatch:
 
     section: ClassVar[str] = "mismatch"
 
-    inertia_11: float = spec_field(0.0, "float", "relative", "error of ArmParams.inertia_11 (M11 constant term)", **_MISMATCH)
-    inertia_22: float = spec_field(0.0, "float", "relative", "error of ArmParams.inertia_22 (M22)", **_MISMATCH)
-    coupling: float = spec_field(0.0, "float", "relative", "error of ArmParams.coupling (cos q2 terms of M, C)", **_MISMATCH)
-    gravity_moment_1: float = spec_field(0.0, "float", "relative", "error of ArmParams.gravity_moment_1", **_MISMATCH)
-    gravity_moment_2: float = spec_field(0.0, "float", "relative", "error of ArmParams.gravity_moment_2", **_MISMATCH)
-    sigma0: tuple[float, float] = spec_field((0.0, 0.0), "pair", "relative", "error of the bristle stiffness sigma0", **_MISMATCH)
-    coulomb: tuple[float, float] = spec_field((0.0, 0.0), "pair", "relative", "error of the Coulomb level fc", **_MISMATCH)
+    inertia_11: float = spec_field(
+        0.0, "float", "relative", "error of ArmParams.inertia_11 (M11 constant term)", **_MISMATCH
+    )
+    inertia_22: float = spec_field(
+        0.0, "float", "relative", "error of ArmParams.inertia_22 (M22)", **_MISMATCH
+    )
+    coupling: float = spec_field(
+        0.0, "float", "relative", "error of ArmParams.coupling (cos q2 terms of M, C)", **_MISMATCH
+    )
+    gravity_moment_1: float = spec_field(
+        0.0, "float", "relative", "error of ArmParams.gravity_moment_1", **_MISMATCH
+    )
+    gravity_moment_2: float = spec_field(
+        0.0, "float", "relative", "error of ArmParams.gravity_moment_2", **_MISMATCH
+    )
+    sigma0: tuple[float, float] = spec_field(
+        (0.0, 0.0), "pair", "relative", "error of the bristle stiffness sigma0", **_MISMATCH
+    )
+    coulomb: tuple[float, float] = spec_field(
+        (0.0, 0.0), "pair", "relative", "error of the Coulomb level fc", **_MISMATCH
+    )
     viscous: tuple[float, float] = spec_field(
         (0.0, 0.0), "pair", "relative", "error of the viscous coefficient fv", low=-1.0, high=10.0
     )
-    payload: float = spec_field(0.0, "float", "kg", "point mass at the tip of link 2", low=0.0, high=10.0)
+    payload: float = spec_field(
+        0.0, "float", "kg", "point mass at the tip of link 2", low=0.0, high=10.0
+    )
 
     def __post_init__(self) -> None:
         validate_section(self)
 
-    def apply(self, arm: ArmParams = ArmParams(), friction: DahlParams = DahlParams()) -> tuple[ArmParams, DahlParams]:
+    def apply(
+        self, arm: ArmParams = ArmParams(), friction: DahlParams = DahlParams()
+    ) -> tuple[ArmParams, DahlParams]:
         """The truth (arm, Dahl friction) for the nominal ``arm`` and ``friction``."""
         truth_arm = ArmParams(
             inertia_11=arm.inertia_11 * (1.0 + self.inertia_11),
@@ -328,7 +409,9 @@ LUGRE_FIELDS: dict[str, tuple[type, str]] = {
 }
 
 
-_LUGRE_SPECS: dict[str, Spec] = {name: field_specs(cls)[key] for name, (cls, key) in LUGRE_FIELDS.items()}
+_LUGRE_SPECS: dict[str, Spec] = {
+    name: field_specs(cls)[key] for name, (cls, key) in LUGRE_FIELDS.items()
+}
 
 
 @dataclass(frozen=True)
@@ -371,7 +454,9 @@ class PlantParams:
             raise TypeError(f"friction must be DahlParams, got {type(self.friction).__name__}")
         if self.coulomb_negative is not None:
             object.__setattr__(
-                self, "coulomb_negative", _pair("coulomb_negative", self.coulomb_negative, positive=True)
+                self,
+                "coulomb_negative",
+                _pair("coulomb_negative", self.coulomb_negative, positive=True),
             )
         for name, spec in _LUGRE_SPECS.items():
             value = spec.check(f"PlantParams.{name}", getattr(self, name))

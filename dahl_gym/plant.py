@@ -115,7 +115,9 @@ def _shifted_sin_cos(angle, sin_angle, cos_angle, delta):
         return math.sin(angle + delta), math.cos(angle + delta)
     d2 = delta * delta
     sin_d = delta * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0) * (1.0 - d2 * (1.0 / 42.0))))
-    cos_d = 1.0 - d2 * 0.5 * (1.0 - d2 * (1.0 / 12.0) * (1.0 - d2 * (1.0 / 30.0) * (1.0 - d2 * (1.0 / 56.0))))
+    cos_d = 1.0 - d2 * 0.5 * (
+        1.0 - d2 * (1.0 / 12.0) * (1.0 - d2 * (1.0 / 30.0) * (1.0 - d2 * (1.0 / 56.0)))
+    )
     return sin_angle * cos_d + cos_angle * sin_d, cos_angle * cos_d - sin_angle * sin_d
 
 
@@ -128,7 +130,9 @@ def _lugre_bound(joint, q, bound, speed):
     ``speed`` (rad/s): ``(1 + A sin(k q + phi)) (1 + (fs/fc - 1) exp(-(v/vs)^2))``."""
     amplitude, ratio = joint[FRICTION_POSITION_AMPLITUDE], joint[FRICTION_STATIC_RATIO]
     if amplitude != 0.0:
-        bound *= 1.0 + amplitude * math.sin(joint[FRICTION_POSITION_PERIODS] * q + joint[FRICTION_POSITION_PHASE])
+        bound *= 1.0 + amplitude * math.sin(
+            joint[FRICTION_POSITION_PERIODS] * q + joint[FRICTION_POSITION_PHASE]
+        )
     if ratio != 1.0:
         x = speed / joint[FRICTION_STRIBECK_VELOCITY]
         bound *= 1.0 + (ratio - 1.0) * math.exp(-x * x)
@@ -250,7 +254,9 @@ def _rk4_piece(arm, joint1, joint2, q1, q2, v1, v2, z1, z2, tau1, tau2, left, sp
         c = 0.0 if stage == 0 else (h if stage == 3 else 0.5 * h)
         weight = 2.0 if stage == 1 or stage == 2 else 1.0
         s1, s2 = v1 + c * a1, v2 + c * a2
-        a1, a2 = _acceleration(arm, joint1, joint2, start, trig, c * moving1, c * moving2, s1, s2, tau1, tau2)
+        a1, a2 = _acceleration(
+            arm, joint1, joint2, start, trig, c * moving1, c * moving2, s1, s2, tau1, tau2
+        )
         if stage == 0 and split:
             h = _until_reversal(v1, a1, h, shortest)
             h = _until_reversal(v2, a2, h, shortest)
@@ -278,7 +284,20 @@ def _refined_period(arm_k, joint1, joint2, q1, q2, v1, v2, z1, z2, tau1, tau2, d
         left = h
         for piece in range(_MAX_PIECES):
             q1, q2, v1, v2, z1, z2, step = _rk4_piece(
-                arm_k, joint1, joint2, q1, q2, v1, v2, z1, z2, tau1, tau2, left, piece < _MAX_PIECES - 1, shortest
+                arm_k,
+                joint1,
+                joint2,
+                q1,
+                q2,
+                v1,
+                v2,
+                z1,
+                z2,
+                tau1,
+                tau2,
+                left,
+                piece < _MAX_PIECES - 1,
+                shortest,
             )
             left -= step
             if left <= 0.0:
@@ -318,9 +337,13 @@ def _advance(arm, fric, q, qdot, z, tau, dt, substeps, refine):
         v1, v2 = qdot[i, 0], qdot[i, 1]
         z1, z2 = z[i, 0], z[i, 1]
         tau1, tau2 = tau[i, 0], tau[i, 1]
-        stribeck = refine > 1 and (joint1[FRICTION_STATIC_RATIO] != 1.0 or joint2[FRICTION_STATIC_RATIO] != 1.0)
+        stribeck = refine > 1 and (
+            joint1[FRICTION_STATIC_RATIO] != 1.0 or joint2[FRICTION_STATIC_RATIO] != 1.0
+        )
         if stribeck and (_near_stribeck(joint1, v1, v1) or _near_stribeck(joint2, v2, v2)):
-            q1, q2, v1, v2, z1, z2 = _refined_period(arm_k, joint1, joint2, q1, q2, v1, v2, z1, z2, tau1, tau2, dt, refined)
+            q1, q2, v1, v2, z1, z2 = _refined_period(
+                arm_k, joint1, joint2, q1, q2, v1, v2, z1, z2, tau1, tau2, dt, refined
+            )
             q[i, 0], q[i, 1] = q1, q2
             qdot[i, 0], qdot[i, 1] = v1, v2
             z[i, 0], z[i, 1] = z1, z2
@@ -329,14 +352,41 @@ def _advance(arm, fric, q, qdot, z, tau, dt, substeps, refine):
             left = h
             for piece in range(_MAX_PIECES):
                 q1, q2, v1, v2, z1, z2, step = _rk4_piece(
-                    arm_k, joint1, joint2, q1, q2, v1, v2, z1, z2, tau1, tau2, left, piece < _MAX_PIECES - 1, shortest
+                    arm_k,
+                    joint1,
+                    joint2,
+                    q1,
+                    q2,
+                    v1,
+                    v2,
+                    z1,
+                    z2,
+                    tau1,
+                    tau2,
+                    left,
+                    piece < _MAX_PIECES - 1,
+                    shortest,
                 )
                 left -= step
                 if left <= 0.0:
                     break
-        if stribeck and (_near_stribeck(joint1, qdot[i, 0], v1) or _near_stribeck(joint2, qdot[i, 1], v2)):
+        if stribeck and (
+            _near_stribeck(joint1, qdot[i, 0], v1) or _near_stribeck(joint2, qdot[i, 1], v2)
+        ):
             q1, q2, v1, v2, z1, z2 = _refined_period(
-                arm_k, joint1, joint2, q[i, 0], q[i, 1], qdot[i, 0], qdot[i, 1], z[i, 0], z[i, 1], tau1, tau2, dt, refined
+                arm_k,
+                joint1,
+                joint2,
+                q[i, 0],
+                q[i, 1],
+                qdot[i, 0],
+                qdot[i, 1],
+                z[i, 0],
+                z[i, 1],
+                tau1,
+                tau2,
+                dt,
+                refined,
             )
         q[i, 0], q[i, 1] = q1, q2
         qdot[i, 0], qdot[i, 1] = v1, v2
@@ -422,8 +472,14 @@ class ArmPlant:
         """
         arm = np.ascontiguousarray(arm, dtype=np.float64)
         friction = np.ascontiguousarray(friction, dtype=np.float64)
-        if arm.ndim != 2 or arm.shape[1] != ARM_SIZE or friction.shape != (arm.shape[0], 2, FRICTION_SIZE):
-            raise ValueError(f"packed params must be (p, {ARM_SIZE}) and (p, 2, {FRICTION_SIZE}), got {arm.shape}, {friction.shape}")
+        if (
+            arm.ndim != 2
+            or arm.shape[1] != ARM_SIZE
+            or friction.shape != (arm.shape[0], 2, FRICTION_SIZE)
+        ):
+            raise ValueError(
+                f"packed params must be (p, {ARM_SIZE}) and (p, 2, {FRICTION_SIZE}), got {arm.shape}, {friction.shape}"
+            )
         if arm.shape[0] not in (1, self.num_envs):
             raise ValueError(f"got {arm.shape[0]} parameter sets for {self.num_envs} envs")
         self._arm, self._fric = arm, friction
@@ -441,7 +497,17 @@ class ArmPlant:
             torque = np.broadcast_to(as_batch(torque, "torque"), (self.num_envs, 2))
         if not (torque.flags.c_contiguous and torque.flags.writeable):
             torque = np.array(torque, order="C")  # one compiled variant of the kernel, not three
-        _advance(self._arm, self._fric, self.q, self.qdot, self.z, torque, self.dt, self.substeps, self.stribeck_refine)
+        _advance(
+            self._arm,
+            self._fric,
+            self.q,
+            self.qdot,
+            self.z,
+            torque,
+            self.dt,
+            self.substeps,
+            self.stribeck_refine,
+        )
 
     def rollout(self, torques) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Open-loop run of a torque sequence in one compiled call.
@@ -453,9 +519,22 @@ class ArmPlant:
         if torques.ndim == 2 and self.num_envs == 1:
             torques = torques[:, None, :]
         if torques.ndim != 3 or torques.shape[1:] != (self.num_envs, 2):
-            raise ValueError(f"torques must have shape (T, {self.num_envs}, 2), got {torques.shape}")
+            raise ValueError(
+                f"torques must have shape (T, {self.num_envs}, 2), got {torques.shape}"
+            )
         if not np.all(np.isfinite(torques)):
             raise ValueError("torques contain NaN or inf")
         out = [np.empty_like(torques) for _ in range(3)]
-        _rollout(self._arm, self._fric, self.q, self.qdot, self.z, torques, self.dt, self.substeps, self.stribeck_refine, *out)
+        _rollout(
+            self._arm,
+            self._fric,
+            self.q,
+            self.qdot,
+            self.z,
+            torques,
+            self.dt,
+            self.substeps,
+            self.stribeck_refine,
+            *out,
+        )
         return out[0], out[1], out[2]

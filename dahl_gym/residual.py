@@ -186,17 +186,34 @@ class ResidualControl:
                  compensation_period: int | None = None, num_envs: int = 1) -> None:  # fmt: skip
         scale = np.array(np.broadcast_to(np.asarray(action_scale, dtype=np.float64), (2,)))
         if not np.all(np.isfinite(scale) & (scale > 0)):
-            raise ValueError(f"action_scale must be finite and > 0 (Nm per unit action), got {action_scale!r}")
-        if isinstance(action_period, bool) or int(action_period) != action_period or action_period < 1:
-            raise ValueError(f"action_period must be a whole number of samples >= 1, got {action_period!r}")
+            raise ValueError(
+                f"action_scale must be finite and > 0 (Nm per unit action), got {action_scale!r}"
+            )
+        if (
+            isinstance(action_period, bool)
+            or int(action_period) != action_period
+            or action_period < 1
+        ):
+            raise ValueError(
+                f"action_period must be a whole number of samples >= 1, got {action_period!r}"
+            )
         if not (math.isfinite(gate) and gate >= 0):
-            raise ValueError(f"gate must be a number >= 0 (fraction of the residual bound), got {gate!r}")
+            raise ValueError(
+                f"gate must be a number >= 0 (fraction of the residual bound), got {gate!r}"
+            )
         period = int(action_period) if compensation_period is None else compensation_period
-        if isinstance(period, bool) or int(period) != period or period < 1 or int(action_period) % int(period):
+        if (
+            isinstance(period, bool)
+            or int(period) != period
+            or period < 1
+            or int(action_period) % int(period)
+        ):
             raise ValueError(f"compensation_period must be a whole number of samples >= 1 that divides action_period "
                              f"({int(action_period)}), got {compensation_period!r}")  # fmt: skip
         if ramp and compensate and int(period) != int(action_period):
-            raise ValueError("residual_ramp and a compensation_period shorter than the action period do not go together")
+            raise ValueError(
+                "residual_ramp and a compensation_period shorter than the action period do not go together"
+            )
         self.baseline = baseline
         self.action_scale = scale
         self.action_period = int(action_period)
@@ -216,9 +233,18 @@ class ResidualControl:
         """All rows (at a new size ``num_envs`` if it differs), or only the rows of ``mask`` (n,)."""
         if num_envs is not None and num_envs != self.num_envs:
             n = self.num_envs = int(num_envs)
-            self.base, self.held, self.previous = np.zeros((n, 2)), np.zeros((n, 2)), np.zeros((n, 2))
-            self.start, self.applied = np.zeros((n, 2)), np.zeros((n, 2))  # the ramp's (held itself without one)
-            self.policy = np.zeros((n, 2))  # compensate: the policy's part of held, units of the bound
+            self.base, self.held, self.previous = (
+                np.zeros((n, 2)),
+                np.zeros((n, 2)),
+                np.zeros((n, 2)),
+            )
+            self.start, self.applied = (
+                np.zeros((n, 2)),
+                np.zeros((n, 2)),
+            )  # the ramp's (held itself without one)
+            self.policy = np.zeros(
+                (n, 2)
+            )  # compensate: the policy's part of held, units of the bound
             self.count = np.zeros(n, dtype=np.int64)
             self._all = np.ones(n, dtype=np.bool_)
             self.baseline.reset(n)
@@ -228,7 +254,15 @@ class ResidualControl:
                 self._zeros = np.zeros((n, 2))
             return
         rows = slice(None) if mask is None else np.asarray(mask, dtype=bool)
-        for array in (self.base, self.held, self.previous, self.count, self.start, self.applied, self.policy):
+        for array in (
+            self.base,
+            self.held,
+            self.previous,
+            self.count,
+            self.start,
+            self.applied,
+            self.policy,
+        ):
             array[rows] = 0
         self.baseline.reset(mask=None if mask is None else rows)
         if self.observer is not None:
@@ -292,7 +326,9 @@ class ResidualControl:
             ok = _hold_rows(action, rows, self.action_scale, self.gate, self.envelope, self.held)
         if not ok:
             bad = np.argwhere(~np.isfinite(action))
-            raise ValueError(f"action contains NaN or inf (at {bad[:4].tolist()}); actions must be finite")
+            raise ValueError(
+                f"action contains NaN or inf (at {bad[:4].tolist()}); actions must be finite"
+            )
         if self.ramp:  # the ramp to the new held value starts from the residual applied last
             _ramp_start(rows, self.applied, self.start)
 
@@ -300,7 +336,16 @@ class ResidualControl:
         """The torque of this sample, ``base + held`` (``base + applied`` with the ramp), into
         ``out`` (n, 2) Nm; the sample ends."""
         if self.ramp:
-            _command_ramp_rows(self.base, self.held, self.start, self.applied, self.action_period, self.previous, self.count, out)
+            _command_ramp_rows(
+                self.base,
+                self.held,
+                self.start,
+                self.applied,
+                self.action_period,
+                self.previous,
+                self.count,
+                out,
+            )
             return out
         if self._refresh:
             _command_compensated_rows(self.base, self.policy, self.disturbance, self.action_scale, self.compensation_period,

@@ -40,7 +40,7 @@ from .scenarios import Scenario, _drift_friction, get_scenario, pack_truth, unpa
 from .sensing import Sensors
 
 
-def as_generator(rng: "np.random.Generator | int | None") -> np.random.Generator:
+def as_generator(rng: np.random.Generator | int | None) -> np.random.Generator:
     """A numpy Generator from a Generator (used as is), a seed, or None (fresh entropy)."""
     if isinstance(rng, np.random.Generator):
         return rng
@@ -74,25 +74,34 @@ class Rig(Arm):
 
     def __init__(
         self,
-        scenario: "Scenario | str | PlantParams | Sequence[PlantParams]" = "paper",
+        scenario: Scenario | str | PlantParams | Sequence[PlantParams] = "paper",
         num_envs: int = 1,
         dt: float = SAMPLE_PERIOD,
         substeps: int = DEFAULT_SUBSTEPS,
-        rng: "np.random.Generator | int | None" = None,
+        rng: np.random.Generator | int | None = None,
     ) -> None:
         self.plant = ArmPlant(num_envs=num_envs, dt=dt, substeps=substeps)
         n = self.num_envs = self.plant.num_envs
         self.dt = self.plant.dt
         self._given_plant = None
-        if isinstance(scenario, PlantParams) or (isinstance(scenario, Sequence) and not isinstance(scenario, str)):
+        if isinstance(scenario, PlantParams) or (
+            isinstance(scenario, Sequence) and not isinstance(scenario, str)
+        ):
             arm, fric = pack_params(scenario)
             if arm.shape[0] not in (1, n):
                 raise ValueError(f"got {arm.shape[0]} parameter sets for {n} envs")
-            self._given_plant = (np.repeat(arm, n // arm.shape[0], axis=0), np.repeat(fric, n // fric.shape[0], axis=0))
-            self.scenario = Scenario(name="custom-plant", description="a given PlantParams; ideal sensing and actuation")
+            self._given_plant = (
+                np.repeat(arm, n // arm.shape[0], axis=0),
+                np.repeat(fric, n // fric.shape[0], axis=0),
+            )
+            self.scenario = Scenario(
+                name="custom-plant", description="a given PlantParams; ideal sensing and actuation"
+            )
         else:
             self.scenario = get_scenario(scenario)
-        self._nominal = self.scenario.nominal()  # the model the mismatch is relative to (base_model)
+        self._nominal = (
+            self.scenario.nominal()
+        )  # the model the mismatch is relative to (base_model)
         self.rng = as_generator(rng)
         self._clock = 0  # samples applied since construction
         self._reset_clock = np.zeros(n, dtype=np.int64)  # the clock at each row's reset
@@ -112,9 +121,17 @@ class Rig(Arm):
         self._configure(np.ones(n, dtype=bool), self.values)
         self.name = f"sim:{self.scenario.name}"
         self._current = Measurement(
-            sample=self._sample, time=self._time, q=self.sensors.q, qdot=self.sensors.qdot, applied_torque=self._applied,
-            state=np.ones(n, dtype=np.int64), fault=np.zeros(n, dtype=np.int64), flags=np.full(n, MEAS_TRUTH, dtype=np.int64),
-            true_q=self.plant.q, true_qdot=self.plant.qdot, resolution=self.sensors.resolution,
+            sample=self._sample,
+            time=self._time,
+            q=self.sensors.q,
+            qdot=self.sensors.qdot,
+            applied_torque=self._applied,
+            state=np.ones(n, dtype=np.int64),
+            fault=np.zeros(n, dtype=np.int64),
+            flags=np.full(n, MEAS_TRUTH, dtype=np.int64),
+            true_q=self.plant.q,
+            true_qdot=self.plant.qdot,
+            resolution=self.sensors.resolution,
         )  # fmt: skip; the live arrays: the state is ARMED (1), never a fault
         self.reset()
 
@@ -167,7 +184,14 @@ class Rig(Arm):
         return unpack_truth(self._arm[env], self._fric[env])
 
     def _update_drift(self) -> None:
-        _drift_friction(self._fric_base, self._drift_coulomb, self._drift_viscous, self._drift_time_constant, self.time, self._fric)
+        _drift_friction(
+            self._fric_base,
+            self._drift_coulomb,
+            self._drift_viscous,
+            self._drift_time_constant,
+            self.time,
+            self._fric,
+        )
         self.plant.set_packed_params(self._arm, self._fric)
 
     # --- the sample interface ------------------------------------------------------
@@ -234,7 +258,9 @@ class Rig(Arm):
             keys = generators[0].integers(0, 2**63, size=k, dtype=np.int64)
         else:
             uniform, keys = np.empty((k, width)), np.empty(k, dtype=np.int64)
-            for t, g in enumerate(generators):  # the same calls as the one-generator path with k = 1
+            for t, g in enumerate(
+                generators
+            ):  # the same calls as the one-generator path with k = 1
                 uniform[t] = g.random((1, width))[0]
                 keys[t] = g.integers(0, 2**63, size=1, dtype=np.int64)[0]
         if self.scenario.randomized:

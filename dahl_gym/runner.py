@@ -79,7 +79,7 @@ class Trial:
         """Peak |w~_i| per env and joint, (n, 2) deg/s."""
         return np.atleast_2d(peak_error_deg_s(self.velocity_error))
 
-    def row(self, i: int) -> "Trial":
+    def row(self, i: int) -> Trial:
         """Env ``i`` of a batched trial as a one-row trial."""
         pick = lambda a: None if a is None else a[:, i : i + 1]  # noqa: E731
         return Trial(
@@ -94,10 +94,17 @@ class Trial:
         command. ``dahl-gym simulate --torque`` replays it."""
         rows = np.column_stack([self.t[:-1], self.torque[:, env], self.q_measured[:-1, env], self.qdot_measured[:-1, env],
                                 self.commanded_torque[:, env]])  # fmt: skip
-        return "\n".join([",".join(LOG_COLUMNS)] + [",".join(repr(float(v)) for v in row) for row in rows]) + "\n"
+        return (
+            "\n".join(
+                [",".join(LOG_COLUMNS)] + [",".join(repr(float(v)) for v in row) for row in rows]
+            )
+            + "\n"
+        )
 
 
-def reference_tables(reference, steps: int, num_envs: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
+def reference_tables(
+    reference, steps: int, num_envs: int, dt: float
+) -> tuple[np.ndarray, np.ndarray]:
     """The reference as C-contiguous (T+1, n, 2) tables (w_d rad/s, wdot_d rad/s^2).
 
     reference: ``"paper"`` (eq. 29) or a pair ``(w_d, wdot_d)`` of arrays (T+1, 2) (every
@@ -105,20 +112,26 @@ def reference_tables(reference, steps: int, num_envs: int, dt: float) -> tuple[n
     """
     if isinstance(reference, str):
         if reference != "paper":
-            raise ValueError(f"unknown reference {reference!r}: 'paper' or a pair (w_d, wdot_d) of arrays")
+            raise ValueError(
+                f"unknown reference {reference!r}: 'paper' or a pair (w_d, wdot_d) of arrays"
+            )
         t = np.arange(steps + 1) * dt
         w_d, wdot_d = desired_velocity(t), desired_acceleration(t)
     else:
         try:
             w_d, wdot_d = (np.asarray(a, dtype=np.float64) for a in reference)
         except (TypeError, ValueError):
-            raise ValueError("reference must be 'paper' or a pair (w_d, wdot_d) of arrays") from None
+            raise ValueError(
+                "reference must be 'paper' or a pair (w_d, wdot_d) of arrays"
+            ) from None
     tables = []
     for name, table in (("w_d", w_d), ("wdot_d", wdot_d)):
         if table.ndim == 2:
             table = table[:, None, :]
         if table.shape != (steps + 1, num_envs, 2) and table.shape != (steps + 1, 1, 2):
-            raise ValueError(f"reference {name} must have shape ({steps + 1}, 2) or ({steps + 1}, {num_envs}, 2), got {table.shape}")
+            raise ValueError(
+                f"reference {name} must have shape ({steps + 1}, 2) or ({steps + 1}, {num_envs}, 2), got {table.shape}"
+            )
         if not np.all(np.isfinite(table)):
             raise ValueError(f"reference {name} contains NaN or inf")
         tables.append(np.ascontiguousarray(np.broadcast_to(table, (steps + 1, num_envs, 2))))
@@ -219,10 +232,10 @@ class _Record(LoopCallback):
 
 def run_trial(
     controller: AbstractController,
-    arm: "Arm | object" = "paper",
+    arm: Arm | object = "paper",
     *,
     duration: float = EPISODE_DURATION,
-    seed: "np.random.Generator | int | None" = 0,
+    seed: np.random.Generator | int | None = 0,
     num_envs: int = 1,
     q0=None,
     reference="paper",
@@ -255,7 +268,9 @@ def run_trial(
         raise ValueError(f"duration {duration} s must be a positive multiple of the period {dt} s")
     w_d, wdot_d = reference_tables(reference, steps, n, dt)
     controller.set_reference(w_d, wdot_d)  # a controller that previews the reference
-    controller.reset(n)  # one warm-up step first: compiled code loads now, not at the first deadline
+    controller.reset(
+        n
+    )  # one warm-up step first: compiled code loads now, not at the first deadline
     controller.step_into(w_d[0], wdot_d[0], np.zeros((n, 2)), np.zeros((n, 2)), np.empty((n, 2)))
     controller.reset(n)
     arm.reset(q0=q0, seed=seed, periods=steps)
@@ -272,9 +287,18 @@ def run_trial(
         for history in (q, qdot, q_meas, qdot_meas, torque, command):
             _forward_fill(history)
     return Trial(
-        t=np.arange(steps + 1) * dt, w_d=w_d, q=q, qdot=qdot, z=record.z, torque=torque,
-        commanded_torque=command, q_measured=q_meas, qdot_measured=qdot_meas,
-        scored_on="truth" if record.truth else "measured", missing=missing, stats=stats,
+        t=np.arange(steps + 1) * dt,
+        w_d=w_d,
+        q=q,
+        qdot=qdot,
+        z=record.z,
+        torque=torque,
+        commanded_torque=command,
+        q_measured=q_meas,
+        qdot_measured=qdot_meas,
+        scored_on="truth" if record.truth else "measured",
+        missing=missing,
+        stats=stats,
     )
 
 
@@ -286,10 +310,14 @@ def _forward_fill(history: np.ndarray) -> None:
 
 
 def _fmt(value, spec: str = ".0f") -> str:
-    return "n/a" if value is None or (isinstance(value, float) and math.isnan(value)) else format(value, spec)
+    return (
+        "n/a"
+        if value is None or (isinstance(value, float) and math.isnan(value))
+        else format(value, spec)
+    )
 
 
-def format_timing_table(trials: "dict[str, Trial]") -> str:
+def format_timing_table(trials: dict[str, Trial]) -> str:
     """Per controller: the arm side's timing and packet statistics (a simulator row if none)."""
     lines = [
         "| controller | mode | periods | deadline misses | misses % | jitter p50 (us) | jitter p99 (us) | jitter max (us) | late | dropped | missing samples |",
@@ -298,9 +326,13 @@ def format_timing_table(trials: "dict[str, Trial]") -> str:
     for name, r in trials.items():
         s = r.stats
         if not s:
-            lines.append(f"| {name} | simulator | {r.torque.shape[0]} | 0 | 0.000 | n/a | n/a | n/a | 0 | 0 | 0 |")
+            lines.append(
+                f"| {name} | simulator | {r.torque.shape[0]} | 0 | 0.000 | n/a | n/a | n/a | 0 | 0 | 0 |"
+            )
             continue
-        dropped = sum(s.get("dropped", {}).values()) + sum(s.get("client", {}).get("dropped", {}).values())
+        dropped = sum(s.get("dropped", {}).values()) + sum(
+            s.get("client", {}).get("dropped", {}).values()
+        )
         lines.append(
             f"| {name} | {s.get('mode', '-')} | {s['periods']} | {s['deadline_misses']} | {s['deadline_miss_percent']:.3f} | "
             f"{_fmt(s['jitter_p50_us'])} | {_fmt(s['jitter_p99_us'])} | {_fmt(s['jitter_max_us'])} | {s['late_commands']} | "

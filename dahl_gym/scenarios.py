@@ -77,12 +77,15 @@ from .specs import ParameterError, Spec, field_specs, section_to_dict
 
 #: The sections of a scenario, by name, in file order.
 SECTIONS: dict[str, type] = {
-    cls.section: cls for cls in (FrictionEffects, RippleEffects, ModelMismatch, SensingParams, ActuationParams)
+    cls.section: cls
+    for cls in (FrictionEffects, RippleEffects, ModelMismatch, SensingParams, ActuationParams)
 }
 
 #: Every scenario parameter: dotted key -> Spec, in a fixed order (also the draw order).
 PARAMETERS: dict[str, Spec] = {
-    f"{section}.{name}": spec for section, cls in SECTIONS.items() for name, spec in field_specs(cls).items()
+    f"{section}.{name}": spec
+    for section, cls in SECTIONS.items()
+    for name, spec in field_specs(cls).items()
 }
 
 #: The controllers' nominal model; mismatch errors are relative to it.
@@ -105,25 +108,37 @@ class ParameterRange:
     high: Any
 
     @classmethod
-    def parse(cls, key: str, value: Any) -> "ParameterRange":
+    def parse(cls, key: str, value: Any) -> ParameterRange:
         """From ``[low, high]`` (both joints) or ``[[low1, high1], [low2, high2]]``, or a
         ParameterRange (re-validated)."""
         label = f"randomize.{key}"
         if key not in PARAMETERS:
-            raise ParameterError(f"{label}: unknown parameter; valid keys: {', '.join(_randomizable())}")
+            raise ParameterError(
+                f"{label}: unknown parameter; valid keys: {', '.join(_randomizable())}"
+            )
         spec = PARAMETERS[key]
         if not spec.randomizable:
             raise ParameterError(f"{label}: this parameter cannot be randomized")
         if isinstance(value, ParameterRange):
             low, high = value.low, value.high
         else:
-            if isinstance(value, (str, bytes, Mapping)) or not hasattr(value, "__len__") or len(value) != 2:
-                raise ParameterError(f"{label}: expected [low, high] or [[low1, high1], [low2, high2]], got {value!r}")
-            per_joint = spec.is_pair and all(hasattr(v, "__len__") and not isinstance(v, str) for v in value)
+            if (
+                isinstance(value, (str, bytes, Mapping))
+                or not hasattr(value, "__len__")
+                or len(value) != 2
+            ):
+                raise ParameterError(
+                    f"{label}: expected [low, high] or [[low1, high1], [low2, high2]], got {value!r}"
+                )
+            per_joint = spec.is_pair and all(
+                hasattr(v, "__len__") and not isinstance(v, str) for v in value
+            )
             if per_joint:
                 pairs = [list(v) for v in value]
                 if any(len(p) != 2 for p in pairs):
-                    raise ParameterError(f"{label}: expected [[low1, high1], [low2, high2]], got {value!r}")
+                    raise ParameterError(
+                        f"{label}: expected [[low1, high1], [low2, high2]], got {value!r}"
+                    )
                 low, high = (pairs[0][0], pairs[1][0]), (pairs[0][1], pairs[1][1])
             else:
                 low, high = value
@@ -134,7 +149,9 @@ class ParameterRange:
         if np.any(np.asarray(low) > np.asarray(high)):
             raise ParameterError(f"{label}: low {low} is above high {high}")
         if spec.log and np.any(np.asarray(low) <= 0):
-            raise ParameterError(f"{label}: drawn log-uniformly, so the range must be > 0, got low {low}")
+            raise ParameterError(
+                f"{label}: drawn log-uniformly, so the range must be > 0, got low {low}"
+            )
         return cls(key, low, high)
 
     def contains(self, value: Any) -> bool:
@@ -160,7 +177,9 @@ class ParameterRange:
         low, high = np.asarray(self.low, dtype=np.float64), np.asarray(self.high, dtype=np.float64)
         if spec.log:
             values = np.exp(np.log(low) + u * (np.log(high) - np.log(low)))
-            return np.clip(np.rint(values), low, high).astype(np.int64) if spec.is_integer else values
+            return (
+                np.clip(np.rint(values), low, high).astype(np.int64) if spec.is_integer else values
+            )
         if spec.is_integer:
             return np.minimum(np.floor(low + u * (high - low + 1.0)), high).astype(np.int64)
         return low + u * (high - low)
@@ -225,36 +244,61 @@ class Scenario:
             raise ParameterError(f"description: expected a string, got {self.description!r}")
         for section, cls in SECTIONS.items():
             if not isinstance(getattr(self, section), cls):
-                raise ParameterError(f"{section}: expected {cls.__name__}, got {type(getattr(self, section)).__name__}")
+                raise ParameterError(
+                    f"{section}: expected {cls.__name__}, got {type(getattr(self, section)).__name__}"
+                )
         ranges = self.randomize
         if isinstance(ranges, Mapping):
             ranges = [ParameterRange.parse(k, v) for k, v in ranges.items()]
         else:
-            ranges = [ParameterRange.parse(r.key, r) if isinstance(r, ParameterRange) else ParameterRange.parse(*r) for r in ranges]
+            ranges = [
+                ParameterRange.parse(r.key, r)
+                if isinstance(r, ParameterRange)
+                else ParameterRange.parse(*r)
+                for r in ranges
+            ]
         keys = [r.key for r in ranges]
         if len(set(keys)) != len(keys):
             raise ParameterError(f"randomize: a parameter is listed twice ({', '.join(keys)})")
         order = list(PARAMETERS)
-        object.__setattr__(self, "randomize", tuple(sorted(ranges, key=lambda r: order.index(r.key))))
+        object.__setattr__(
+            self, "randomize", tuple(sorted(ranges, key=lambda r: order.index(r.key)))
+        )
         self._check_combinations()
 
     def _check_combinations(self) -> None:
         """Cross-field checks over the values and every corner of the ranges."""
         ranges = self.ranges
-        bits_high = ranges["actuation.dac_bits"].high if "actuation.dac_bits" in ranges else self.actuation.dac_bits
-        if bits_high > 0 and self.actuation.torque_limit is None and "actuation.torque_limit" not in ranges:
-            raise ParameterError("actuation.dac_bits: a DAC needs actuation.torque_limit (its range is [-L, L])")
+        bits_high = (
+            ranges["actuation.dac_bits"].high
+            if "actuation.dac_bits" in ranges
+            else self.actuation.dac_bits
+        )
+        if (
+            bits_high > 0
+            and self.actuation.torque_limit is None
+            and "actuation.torque_limit" not in ranges
+        ):
+            raise ParameterError(
+                "actuation.dac_bits: a DAC needs actuation.torque_limit (its range is [-L, L])"
+            )
         # det M = I22 (I11 - I22) - c^2 cos^2 q2 is smallest at a corner of the box of
         # inertia errors (and a payload only adds a positive semi-definite mass).
         ends = {}
         for name in ("inertia_11", "inertia_22", "coupling"):
             key = f"mismatch.{name}"
-            ends[name] = (ranges[key].low, ranges[key].high) if key in ranges else (getattr(self.mismatch, name),) * 2
+            ends[name] = (
+                (ranges[key].low, ranges[key].high)
+                if key in ranges
+                else (getattr(self.mismatch, name),) * 2
+            )
         for e11 in ends["inertia_11"]:
             for e22 in ends["inertia_22"]:
                 for ec in ends["coupling"]:
                     try:
-                        ModelMismatch(inertia_11=e11, inertia_22=e22, coupling=ec).apply(*self.nominal())
+                        ModelMismatch(inertia_11=e11, inertia_22=e22, coupling=ec).apply(
+                            *self.nominal()
+                        )
                     except ValueError:
                         raise ParameterError(
                             f"mismatch.inertia_11/inertia_22/coupling: errors ({e11:g}, {e22:g}, {ec:g}) give an "
@@ -283,16 +327,20 @@ class Scenario:
 
     def parameters(self) -> dict[str, Any]:
         """Every section value by dotted key (pairs as tuples)."""
-        return {key: getattr(getattr(self, key.split(".")[0]), key.split(".")[1]) for key in PARAMETERS}
+        return {
+            key: getattr(getattr(self, key.split(".")[0]), key.split(".")[1]) for key in PARAMETERS
+        }
 
-    def with_values(self, values: Mapping[str, Any] | None = None, **kwargs: Any) -> "Scenario":
+    def with_values(self, values: Mapping[str, Any] | None = None, **kwargs: Any) -> Scenario:
         """A copy with some section values replaced, by dotted key, e.g.
         ``lab.with_values({"mismatch.payload": 0.5})``."""
         values = {**(values or {}), **kwargs}
         updates: dict[str, dict[str, Any]] = {}
         for key, value in values.items():
             if key not in PARAMETERS:
-                raise ParameterError(f"{key}: unknown parameter; valid keys: {', '.join(PARAMETERS)}")
+                raise ParameterError(
+                    f"{key}: unknown parameter; valid keys: {', '.join(PARAMETERS)}"
+                )
             section, name = key.split(".")
             updates.setdefault(section, {})[name] = value
         return replace(self, **{s: replace(getattr(self, s), **u) for s, u in updates.items()})
@@ -310,9 +358,14 @@ class Scenario:
                 out[key] = np.full(num_envs, value, dtype=object)
             elif spec.is_pair:
                 pair = (math.inf, math.inf) if value is None else value
-                out[key] = np.tile(np.asarray(pair, dtype=np.int64 if spec.is_integer else np.float64), (num_envs, 1))
+                out[key] = np.tile(
+                    np.asarray(pair, dtype=np.int64 if spec.is_integer else np.float64),
+                    (num_envs, 1),
+                )
             else:
-                out[key] = np.full(num_envs, value, dtype=np.int64 if spec.is_integer else np.float64)
+                out[key] = np.full(
+                    num_envs, value, dtype=np.int64 if spec.is_integer else np.float64
+                )
         return out
 
     @property
@@ -333,7 +386,9 @@ class Scenario:
         :data:`PARAMETERS` order of the randomized keys (joint 1, joint 2 for pairs)."""
         uniform = np.asarray(uniform, dtype=np.float64)
         if uniform.ndim != 2 or uniform.shape[1] != self.draw_width:
-            raise ValueError(f"uniform must have shape (num_envs, {self.draw_width}), got {uniform.shape}")
+            raise ValueError(
+                f"uniform must have shape (num_envs, {self.draw_width}), got {uniform.shape}"
+            )
         out = self.values(uniform.shape[0])
         column = 0
         for r in self.randomize:
@@ -369,17 +424,23 @@ class Scenario:
         return out
 
     @classmethod
-    def from_dict(cls, data: Any, default_name: str = "custom", folder: "Path | None" = None) -> "Scenario":
+    def from_dict(
+        cls, data: Any, default_name: str = "custom", folder: Path | None = None
+    ) -> Scenario:
         """Build from the file format (see ``docs/scenarios.md``); errors name the key.
 
         ``base: NAME`` starts from a registered scenario; sections override it field by
         field and ``randomize`` entries are added to (or replace) its ranges.
         """
         if not isinstance(data, Mapping):
-            raise ParameterError(f"a scenario must be a mapping with keys {', '.join(_TOP_LEVEL_KEYS)}, got {type(data).__name__}")
+            raise ParameterError(
+                f"a scenario must be a mapping with keys {', '.join(_TOP_LEVEL_KEYS)}, got {type(data).__name__}"
+            )
         unknown = [k for k in data if k not in _TOP_LEVEL_KEYS]
         if unknown:
-            raise ParameterError(f"{unknown[0]}: unknown key; valid top-level keys: {', '.join(_TOP_LEVEL_KEYS)}")
+            raise ParameterError(
+                f"{unknown[0]}: unknown key; valid top-level keys: {', '.join(_TOP_LEVEL_KEYS)}"
+            )
         base_name = data.get("base", "paper")
         if not isinstance(base_name, str) or base_name not in SCENARIOS:
             raise ParameterError(f"base: must be one of {', '.join(SCENARIOS)}, got {base_name!r}")
@@ -388,25 +449,39 @@ class Scenario:
         for section, section_cls in SECTIONS.items():
             given = data.get(section) or {}
             if not isinstance(given, Mapping):
-                raise ParameterError(f"{section}: expected a mapping of parameters, got {type(given).__name__}")
+                raise ParameterError(
+                    f"{section}: expected a mapping of parameters, got {type(given).__name__}"
+                )
             valid = field_specs(section_cls)
             unknown = [k for k in given if k not in valid]
             if unknown:
-                raise ParameterError(f"{section}.{unknown[0]}: unknown key; valid keys: {', '.join(valid)}")
-            sections[section] = replace(getattr(base, section), **given)  # validates, naming the key
+                raise ParameterError(
+                    f"{section}.{unknown[0]}: unknown key; valid keys: {', '.join(valid)}"
+                )
+            sections[section] = replace(
+                getattr(base, section), **given
+            )  # validates, naming the key
         ranges: dict[str, Any] = dict(base.ranges)
         given_ranges = data.get("randomize", {}) or {}
         if not isinstance(given_ranges, Mapping):
-            raise ParameterError(f"randomize: expected a mapping of sections, got {type(given_ranges).__name__}")
+            raise ParameterError(
+                f"randomize: expected a mapping of sections, got {type(given_ranges).__name__}"
+            )
         for section, entries in given_ranges.items():
             if section not in SECTIONS:
-                raise ParameterError(f"randomize.{section}: unknown section; valid sections: {', '.join(SECTIONS)}")
+                raise ParameterError(
+                    f"randomize.{section}: unknown section; valid sections: {', '.join(SECTIONS)}"
+                )
             if not isinstance(entries, Mapping):
-                raise ParameterError(f"randomize.{section}: expected a mapping of parameters, got {type(entries).__name__}")
+                raise ParameterError(
+                    f"randomize.{section}: expected a mapping of parameters, got {type(entries).__name__}"
+                )
             for name, value in entries.items():
                 key = f"{section}.{name}"
                 if key not in PARAMETERS:
-                    valid = ", ".join(n for n, s in field_specs(SECTIONS[section]).items() if s.randomizable)
+                    valid = ", ".join(
+                        n for n, s in field_specs(SECTIONS[section]).items() if s.randomizable
+                    )
                     raise ParameterError(f"randomize.{key}: unknown key; valid keys: {valid}")
                 ranges[key] = ParameterRange.parse(key, value)
         name = data.get("name", default_name)
@@ -414,14 +489,22 @@ class Scenario:
         base_model = data.get("base_model", base.base_model)
         if base_model is not None:
             if not isinstance(base_model, str):
-                raise ParameterError(f"base_model: expected a path to a model file, got {base_model!r}")
-            if folder is not None and not Path(base_model).is_absolute():  # relative to the scenario file
+                raise ParameterError(
+                    f"base_model: expected a path to a model file, got {base_model!r}"
+                )
+            if (
+                folder is not None and not Path(base_model).is_absolute()
+            ):  # relative to the scenario file
                 base_model = str(Path(folder) / base_model)
-        return cls(name=name, description=description, randomize=ranges, base_model=base_model, **sections)
+        return cls(
+            name=name, description=description, randomize=ranges, base_model=base_model, **sections
+        )
 
 
 # --- vectorised truth parameters -----------------------------------------------------
-def pack_truth(values: Mapping[str, np.ndarray], nominal: "tuple[ArmParams, DahlParams] | None" = None) -> tuple[np.ndarray, np.ndarray]:
+def pack_truth(
+    values: Mapping[str, np.ndarray], nominal: tuple[ArmParams, DahlParams] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Packed truth-plant arrays (arm (k, ARM_SIZE), friction (k, 2, FRICTION_SIZE)) from
     per-env values (:meth:`Scenario.values` / :meth:`Scenario.sample`), at time 0.
 
@@ -441,11 +524,17 @@ def pack_truth(values: Mapping[str, np.ndarray], nominal: "tuple[ArmParams, Dahl
         return nominal_value * (1.0 + values[key])
 
     arm = np.empty((k, ARM_SIZE))
-    arm[:, ARM_INERTIA_11] = scaled(nominal.inertia_11, "mismatch.inertia_11") + payload * (l1 * l1 + l2 * l2)
+    arm[:, ARM_INERTIA_11] = scaled(nominal.inertia_11, "mismatch.inertia_11") + payload * (
+        l1 * l1 + l2 * l2
+    )
     arm[:, ARM_INERTIA_22] = scaled(nominal.inertia_22, "mismatch.inertia_22") + payload * l2 * l2
     arm[:, ARM_COUPLING] = scaled(nominal.coupling, "mismatch.coupling") + payload * l1 * l2
-    arm[:, ARM_GRAVITY_1] = scaled(nominal.gravity_moment_1, "mismatch.gravity_moment_1") + payload * l1
-    arm[:, ARM_GRAVITY_2] = scaled(nominal.gravity_moment_2, "mismatch.gravity_moment_2") + payload * l2
+    arm[:, ARM_GRAVITY_1] = (
+        scaled(nominal.gravity_moment_1, "mismatch.gravity_moment_1") + payload * l1
+    )
+    arm[:, ARM_GRAVITY_2] = (
+        scaled(nominal.gravity_moment_2, "mismatch.gravity_moment_2") + payload * l2
+    )
     arm[:, ARM_G] = nominal.gravity
     arm[:, ARM_ROTOR_1] = nominal.rotor_inertia_1
     arm[:, ARM_ROTOR_2] = nominal.rotor_inertia_2
@@ -466,8 +555,13 @@ def pack_truth(values: Mapping[str, np.ndarray], nominal: "tuple[ArmParams, Dahl
     fric[:, :, FRICTION_POSITION_PHASE] = values["friction.position_phase"]
     fric[:, :, FRICTION_RIPPLE_AMPLITUDE] = values["ripple.amplitude"]
     fric[:, :, FRICTION_RIPPLE_PERIODS] = values["ripple.periods"]
-    if not np.all(arm[:, ARM_INERTIA_22] * (arm[:, ARM_INERTIA_11] - arm[:, ARM_INERTIA_22]) > arm[:, ARM_COUPLING] ** 2):
-        raise ParameterError("mismatch: drawn inertia errors give an inertia matrix that is not positive definite")
+    if not np.all(
+        arm[:, ARM_INERTIA_22] * (arm[:, ARM_INERTIA_11] - arm[:, ARM_INERTIA_22])
+        > arm[:, ARM_COUPLING] ** 2
+    ):
+        raise ParameterError(
+            "mismatch: drawn inertia errors give an inertia matrix that is not positive definite"
+        )
     return arm, fric
 
 
@@ -492,7 +586,9 @@ def unpack_truth(arm: np.ndarray, fric: np.ndarray) -> PlantParams:
             rotor_inertia_2=float(arm[ARM_ROTOR_2]),
         ),
         friction=DahlParams(
-            sigma0=column(FRICTION_SIGMA0), coulomb=column(FRICTION_COULOMB_POS), viscous=column(FRICTION_VISCOUS)
+            sigma0=column(FRICTION_SIGMA0),
+            coulomb=column(FRICTION_COULOMB_POS),
+            viscous=column(FRICTION_VISCOUS),
         ),
         coulomb_negative=column(FRICTION_COULOMB_NEG),
         static_ratio=column(FRICTION_STATIC_RATIO),
@@ -517,10 +613,14 @@ def _drift_friction(base, drift_coulomb, drift_viscous, time_constant, time, out
             c = 1.0 + drift_coulomb[i, j] * grow
             out[i, j, FRICTION_COULOMB_POS] = base[i, j, FRICTION_COULOMB_POS] * c
             out[i, j, FRICTION_COULOMB_NEG] = base[i, j, FRICTION_COULOMB_NEG] * c
-            out[i, j, FRICTION_VISCOUS] = base[i, j, FRICTION_VISCOUS] * (1.0 + drift_viscous[i, j] * grow)
+            out[i, j, FRICTION_VISCOUS] = base[i, j, FRICTION_VISCOUS] * (
+                1.0 + drift_viscous[i, j] * grow
+            )
 
 
-def drift_friction(fric: np.ndarray, values: Mapping[str, np.ndarray], time: np.ndarray) -> np.ndarray:
+def drift_friction(
+    fric: np.ndarray, values: Mapping[str, np.ndarray], time: np.ndarray
+) -> np.ndarray:
     """Apply the warm-up drift in place to packed friction rows ``fric`` (k, 2, FRICTION_SIZE)
     from :func:`pack_truth` (time 0), for row times ``time`` (k,) s; returns ``fric``."""
     _drift_friction(
@@ -546,7 +646,7 @@ SCENARIOS: dict[str, Scenario] = {PAPER.name: PAPER}
 SCENARIO_FILE_SUFFIXES = (".yaml", ".yml", ".toml")
 
 
-def get_scenario(name_or_path: "str | Path | Scenario") -> Scenario:
+def get_scenario(name_or_path: str | Path | Scenario) -> Scenario:
     """A registered scenario by name, or one loaded from a ``.yaml``/``.yml``/``.toml`` file.
 
     Raises :class:`~dahl_gym.params.ParameterError` (a ``ValueError``) with a message
@@ -590,7 +690,7 @@ def scenario_help(default: str | None = "paper") -> str:
     return f"{first}{rest}, or a scenario file (.yaml/.yml/.toml); see docs/scenarios.md"
 
 
-def load_scenario(path: "str | Path") -> Scenario:
+def load_scenario(path: str | Path) -> Scenario:
     """Read a scenario file (YAML or TOML); the name defaults to the file's stem."""
     path = Path(path)
     if not path.is_file():
@@ -605,7 +705,9 @@ def load_scenario(path: "str | Path") -> Scenario:
 
             data = load_yaml(path)
         else:
-            raise ParameterError(f"{path}: a scenario file must end in {', '.join(SCENARIO_FILE_SUFFIXES)}")
+            raise ParameterError(
+                f"{path}: a scenario file must end in {', '.join(SCENARIO_FILE_SUFFIXES)}"
+            )
     except ParameterError:
         raise
     except Exception as exc:  # the parsers' own error types

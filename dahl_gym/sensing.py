@@ -40,20 +40,45 @@ class SensingParams:
     section: ClassVar[str] = "sensing"
 
     encoder_counts: tuple[int, int] = spec_field(
-        (0, 0), "int_pair", "counts/rev", "encoder resolution; 0 = ideal (no quantisation)", low=0, high=10**9, log=True
+        (0, 0),
+        "int_pair",
+        "counts/rev",
+        "encoder resolution; 0 = ideal (no quantisation)",
+        low=0,
+        high=10**9,
+        log=True,
     )
     velocity: str = spec_field(
-        "ideal", "choice", "-", "'ideal' = the plant's velocity, 'difference' = backward difference of the measured q",
-        choices=VELOCITY_MODES, randomizable=False,
+        "ideal",
+        "choice",
+        "-",
+        "'ideal' = the plant's velocity, 'difference' = backward difference of the measured q",
+        choices=VELOCITY_MODES,
+        randomizable=False,
     )
     velocity_filter_time_constant: float = spec_field(
-        0.0, "float", "s", "first-order low-pass on the velocity estimate; 0 = off", low=0.0, high=1.0
+        0.0,
+        "float",
+        "s",
+        "first-order low-pass on the velocity estimate; 0 = off",
+        low=0.0,
+        high=1.0,
     )
     position_noise: tuple[float, float] = spec_field(
-        (0.0, 0.0), "pair", "rad", "std of Gaussian noise added to q before quantisation", low=0.0, high=1.0
+        (0.0, 0.0),
+        "pair",
+        "rad",
+        "std of Gaussian noise added to q before quantisation",
+        low=0.0,
+        high=1.0,
     )
     velocity_noise: tuple[float, float] = spec_field(
-        (0.0, 0.0), "pair", "rad/s", "std of Gaussian noise added to the velocity estimate", low=0.0, high=100.0
+        (0.0, 0.0),
+        "pair",
+        "rad/s",
+        "std of Gaussian noise added to the velocity estimate",
+        low=0.0,
+        high=100.0,
     )
 
     def __post_init__(self) -> None:
@@ -153,7 +178,9 @@ class Sensors:
         """Set the parameters of ``rows`` (bool (n,)) from ``values``: ``sensing.*`` key ->
         array with one entry per selected row ((k,) or (k, 2))."""
         counts = values["sensing.encoder_counts"].astype(np.float64)
-        self.resolution[rows] = np.where(counts > 0, 2.0 * np.pi / np.where(counts > 0, counts, 1.0), 0.0)
+        self.resolution[rows] = np.where(
+            counts > 0, 2.0 * np.pi / np.where(counts > 0, counts, 1.0), 0.0
+        )
         self.from_position[rows] = values["sensing.velocity"] == "difference"
         tau = values["sensing.velocity_filter_time_constant"]
         self.alpha[rows] = np.where(tau > 0, -np.expm1(-self.dt / np.where(tau > 0, tau, 1.0)), 1.0)

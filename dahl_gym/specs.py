@@ -64,7 +64,9 @@ class Spec:
         lo = None if self.low == -math.inf else f"{self.low:g}"
         hi = None if self.high == math.inf else f"{self.high:g}"
         if lo is not None and hi is not None:
-            return f"in {'(' if self.low_strict else '['}{lo}, {hi}{')' if self.high_strict else ']'}"
+            return (
+                f"in {'(' if self.low_strict else '['}{lo}, {hi}{')' if self.high_strict else ']'}"
+            )
         if lo is not None:
             return f"{'>' if self.low_strict else '>='} {lo}"
         if hi is not None:
@@ -76,24 +78,32 @@ class Spec:
         :class:`ParameterError` naming ``key``."""
         if self.kind == "choice":
             if not isinstance(value, str) or value not in self.choices:
-                raise ParameterError(f"{key}: must be one of {', '.join(map(repr, self.choices))}, got {value!r}")
+                raise ParameterError(
+                    f"{key}: must be one of {', '.join(map(repr, self.choices))}, got {value!r}"
+                )
             return value
         if self.kind == "pair_or_none" and value is None:
             return None
         if self.is_pair:
             entries = [value, value] if _is_number(value) else value
             if isinstance(entries, (str, bytes, dict)) or not hasattr(entries, "__len__"):
-                raise ParameterError(f"{key}: expected a number or a pair [joint 1, joint 2] ({self.unit}), got {value!r}")
+                raise ParameterError(
+                    f"{key}: expected a number or a pair [joint 1, joint 2] ({self.unit}), got {value!r}"
+                )
             entries = list(entries)
             if len(entries) != 2:
-                raise ParameterError(f"{key}: expected 2 entries (joint 1, joint 2), got {len(entries)}: {value!r}")
+                raise ParameterError(
+                    f"{key}: expected 2 entries (joint 1, joint 2), got {len(entries)}: {value!r}"
+                )
             return tuple(self._scalar(key, v) for v in entries)
         return self._scalar(key, value)
 
     def _scalar(self, key: str, value: Any):
         if not _is_number(value):
             what = "an integer" if self.is_integer else "a number"
-            raise ParameterError(f"{key}: expected {what} ({self.unit}), got {value!r} ({type(value).__name__})")
+            raise ParameterError(
+                f"{key}: expected {what} ({self.unit}), got {value!r} ({type(value).__name__})"
+            )
         number = float(value)
         if not math.isfinite(number):
             raise ParameterError(f"{key}: must be finite, got {value!r}")
@@ -109,7 +119,9 @@ class Spec:
 
 
 def _is_number(value: Any) -> bool:
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
+        value, (bool, np.bool_)
+    )
 
 
 def spec_field(default: Any, kind: str, unit: str, doc: str, **limits: Any) -> Any:
@@ -133,7 +145,10 @@ def validate_section(section: Any) -> None:
 
 def section_to_dict(section: Any) -> dict[str, Any]:
     """Plain (JSON/YAML-ready) values of a section's declared fields."""
-    return {name: list(v) if isinstance(v := getattr(section, name), tuple) else v for name in field_specs(type(section))}
+    return {
+        name: list(v) if isinstance(v := getattr(section, name), tuple) else v
+        for name in field_specs(type(section))
+    }
 
 
 __all__ = [

@@ -38,4 +38,8 @@ def desired_acceleration(t) -> np.ndarray:
     t, envelope, p, aw, phase = _parts(t)
     dp = aw * np.cos(phase)
     ddp = -aw * FREQUENCY * np.sin(phase)
-    return (12.0 * t - 36.0 * t**4) * envelope * p + 12.0 * t**2 * envelope * dp + (1.0 - envelope) * ddp
+    return (
+        (12.0 * t - 36.0 * t**4) * envelope * p
+        + 12.0 * t**2 * envelope * dp
+        + (1.0 - envelope) * ddp
+    )

@@ -40,7 +40,7 @@ def yaml_loader() -> type:
     return Loader
 
 
-def load_yaml(source: "str | os.PathLike[str]") -> Any:
+def load_yaml(source: str | os.PathLike[str]) -> Any:
     """The data of a YAML file (a ``Path`` or other path-like) or of YAML text (a ``str``).
 
     Returns what the document holds (``None`` for an empty one). Raises
@@ -59,7 +59,9 @@ def load_yaml(source: "str | os.PathLike[str]") -> Any:
         except OSError as exc:
             raise YamlError(f"{path}: {exc.strerror or exc}") from None
     else:
-        raise TypeError(f"load_yaml takes YAML text (str) or a path (pathlib.Path), got {type(source).__name__}")
+        raise TypeError(
+            f"load_yaml takes YAML text (str) or a path (pathlib.Path), got {type(source).__name__}"
+        )
     try:
         return yaml.load(text, Loader=yaml_loader())  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as exc:

@@ -80,12 +80,18 @@ def _reproduce_out(model_file: str | None) -> Path:
     if model_file is None:
         return REPRODUCE_OUT
     path = Path(model_file)
-    name = path.parent.name if path.name in ("model.yaml", "model.yml") and path.parent.name else path.stem
+    name = (
+        path.parent.name
+        if path.name in ("model.yaml", "model.yml") and path.parent.name
+        else path.stem
+    )
     out, k = REPRODUCE_OUT.with_name(f"reproduce-{name}"), 1
     while out.exists():
         k += 1
         out = REPRODUCE_OUT.with_name(f"reproduce-{name}-{k}")
-    print(f"--out not given: writing to {out}/ (a fresh folder: {REPRODUCE_OUT}/ holds the paper model's results)")
+    print(
+        f"--out not given: writing to {out}/ (a fresh folder: {REPRODUCE_OUT}/ holds the paper model's results)"
+    )
     return out
 
 
@@ -109,7 +115,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory(dir=out, prefix=".staging-") as staging:
         stage = Path(staging)
         first = next(iter(result.trials.values()))
-        figures.desired_velocity_figure(first.t, desired_velocity(first.t), stage / "fig5_desired_velocity.png")
+        figures.desired_velocity_figure(
+            first.t, desired_velocity(first.t), stage / "fig5_desired_velocity.png"
+        )
         titles = {
             "id-static": "fig6_id_static",
             "id-dahl": "fig7_id_dahl",
@@ -118,7 +126,10 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         }
         for name, trial in result.trials.items():
             figures.velocity_error_figure(
-                trial.t, trial.velocity_error[:, 0], f"Velocity error, {name} on {scenario.name}", stage / f"{titles[name]}.png",
+                trial.t,
+                trial.velocity_error[:, 0],
+                f"Velocity error, {name} on {scenario.name}",
+                stage / f"{titles[name]}.png",
                 color=figures.CONTROLLER_COLORS.get(name),
             )
         names = list(result.trials)
@@ -152,7 +163,9 @@ def read_torque_log(path: Path) -> tuple[np.ndarray, np.ndarray, float]:
     header = [h.strip() for h in text[0].split(",")]
     missing = [c for c in SIM_IN_COLUMNS if c not in header]
     if missing:
-        raise InputError(f"{path}: missing column(s) {', '.join(missing)} (need {','.join(SIM_IN_COLUMNS)}, got {','.join(header)})")
+        raise InputError(
+            f"{path}: missing column(s) {', '.join(missing)} (need {','.join(SIM_IN_COLUMNS)}, got {','.join(header)})"
+        )
     rows = [line for line in text[1:] if line.strip()]
     if not rows:
         raise InputError(f"{path}: no data rows")
@@ -173,7 +186,9 @@ def read_torque_log(path: Path) -> tuple[np.ndarray, np.ndarray, float]:
         steps = np.diff(t)
         period = float(np.median(steps))
         if period <= 0 or np.max(np.abs(steps - period)) > 1e-6 * max(period, 1e-12) + 1e-12:
-            raise InputError(f"{path}: time steps must be uniform and increasing (got steps from {steps.min():g} to {steps.max():g} s)")
+            raise InputError(
+                f"{path}: time steps must be uniform and increasing (got steps from {steps.min():g} to {steps.max():g} s)"
+            )
     else:
         from dahl_gym.params import SAMPLE_PERIOD
 
@@ -231,7 +246,10 @@ def cmd_check(args: argparse.Namespace) -> int:
     results = run_checks(env_ids, checks=checks, **kwargs)
     print(format_report(results))
     if any(r.status == "skip" for r in results) and not args.allow_skip:
-        print("a skipped check could not run and counts as not passed; pass --allow-skip to accept skips", file=sys.stderr)
+        print(
+            "a skipped check could not run and counts as not passed; pass --allow-skip to accept skips",
+            file=sys.stderr,
+        )
     return 0 if suite_passed(results, allow_skip=args.allow_skip) else 1
 
 
@@ -263,7 +281,9 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     if args.resume is None and (out / "config.json").is_file() and not args.overwrite:
-        raise InputError(f"--out {out} already holds a run; use --resume {out} to continue it or --overwrite")
+        raise InputError(
+            f"--out {out} already holds a run; use --resume {out} to continue it or --overwrite"
+        )
     resume = args.resume
     if resume == "latest":
         resume = str(out)
@@ -276,7 +296,12 @@ def cmd_train(args: argparse.Namespace) -> int:
             baseline_kwargs={"model": model} if (model := _model_arg(args)) is not None else None,
             report_scenarios=args.report_scenarios,
         )  # fmt: skip
-    except (HyperparameterError, ParameterError, ValueError, ImportError) as exc:  # ImportError: --backend jax without its extra
+    except (
+        HyperparameterError,
+        ParameterError,
+        ValueError,
+        ImportError,
+    ) as exc:  # ImportError: --backend jax without its extra
         raise InputError(str(exc)) from None
     try:
         result = trainer.run()
@@ -291,7 +316,15 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     torque's smoothness per joint (RMS of the applied torque's sample-to-sample change, Nm per
     1 ms sample; share of its power above 50 Hz), peaks, RMS torque, change vs the base;
     outputs named by each scenario's name. A file that is not a policy export is exit 2."""
-    from agents.evaluation import baseline_entries, evaluate, format_table, gap_closure, policy_entry, to_json, write_figures
+    from agents.evaluation import (
+        baseline_entries,
+        evaluate,
+        format_table,
+        gap_closure,
+        policy_entry,
+        to_json,
+        write_figures,
+    )
     from agents.policy_io import PolicyFileError
 
     baselines = [] if args.no_baselines else args.baselines.split(",")
@@ -314,7 +347,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     labels = [e.label for e in entries]
     for i, e in enumerate(entries):  # distinct labels for several policies on one baseline
         if labels.count(e.label) > 1:
-            e.label = f"{e.label} #{labels[:i + 1].count(e.label)}"
+            e.label = f"{e.label} #{labels[: i + 1].count(e.label)}"
     from dahl_gym import ArmError, open_arm
     from dahl_gym.scenarios import get_scenario
 
@@ -327,7 +360,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     arm = None
     if args.backend:
         if not args.backend.startswith("udp://"):
-            raise InputError(f"--backend must be udp://HOST:PORT (the simulated scenarios are --scenarios), got {args.backend!r}")
+            raise InputError(
+                f"--backend must be udp://HOST:PORT (the simulated scenarios are --scenarios), got {args.backend!r}"
+            )
         try:
             arm = open_arm(args.backend, timeout=args.timeout)
         except (ValueError, OSError) as exc:
@@ -347,7 +382,14 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     table = format_table(result)
     gaps = gap_closure(result)
     if gaps:
-        table += "\n" + "\n".join(f"Gap to the model-matched plant closed by {k} on lab: {100 * v:.1f} %" for k, v in gaps.items()) + "\n"
+        table += (
+            "\n"
+            + "\n".join(
+                f"Gap to the model-matched plant closed by {k} on lab: {100 * v:.1f} %"
+                for k, v in gaps.items()
+            )
+            + "\n"
+        )
     print(table)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -379,7 +421,9 @@ def _add_curves_parser(sub) -> None:
         "L2_T of the model chosen on validation; print the minutes each algorithm takes to reach the +dob level and "
         "-70 % on the report scenarios. RUN: a run folder, or a folder of runs (a sweep's out).",
     )
-    p.add_argument("runs", nargs="+", metavar="RUN", help="training run folders (or folders holding runs)")
+    p.add_argument(
+        "runs", nargs="+", metavar="RUN", help="training run folders (or folders holding runs)"
+    )
     p.add_argument("--out", default=None, metavar="FIG.png",
                    help="figure path (default: curves.png in the run, or the runs' common folder); the report "
                         "scenarios' figures go beside it as FIG_report_NAME.png")  # fmt: skip
@@ -397,14 +441,18 @@ def cmd_export(args: argparse.Namespace) -> int:
     try:
         policies = [load_entry(r, args.model) for r in args.run]
         if any(isinstance(p, EnsemblePolicy) for p in policies):
-            raise InputError("export takes runs or single-policy .npz files (an ensemble file is exported already)")
+            raise InputError(
+                "export takes runs or single-policy .npz files (an ensemble file is exported already)"
+            )
         policy = policies[0] if len(policies) == 1 else EnsemblePolicy(policies)
     except (ValidationError, PolicyFileError) as exc:
         raise InputError(str(exc)) from None
     path = policy.save(args.out)
     m = policy.metadata
     if len(policies) == 1:
-        print(f"exported {m['algo']} on {m['baseline']} ({m['steps']} steps, {m['model_file']}) to {path}")
+        print(
+            f"exported {m['algo']} on {m['baseline']} ({m['steps']} steps, {m['model_file']}) to {path}"
+        )
     else:
         print(f"exported an ensemble of {len(policies)} ({m['algo']}) on {m['baseline']} to {path}")
     return 0
@@ -426,7 +474,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
             policy = EnsemblePolicy([load_entry(m, args.model) for m in members])
             entries.append((f"ensemble of {len(members)} ({policy.metadata['algo']})", policy))
         if not entries:
-            raise InputError("nothing to validate: give policies (run folders or .npz) or --ensemble A,B,...")
+            raise InputError(
+                "nothing to validate: give policies (run folders or .npz) or --ensemble A,B,..."
+            )
         results = [(label, validate(policy)) for label, policy in entries]
     except (ValidationError, PolicyFileError) as exc:
         raise InputError(str(exc)) from None
@@ -434,7 +484,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
     print(table, end="")
     if args.out:
         out = Path(args.out)
-        _atomic_write_text(out, json.dumps([{"policy": label, **r} for label, r in results], indent=1) + "\n")
+        _atomic_write_text(
+            out, json.dumps([{"policy": label, **r} for label, r in results], indent=1) + "\n"
+        )
         print(f"wrote {out}")
     return 0
 
@@ -482,18 +534,34 @@ def build_parser() -> argparse.ArgumentParser:
         "hardware figures, and write results.json (with the scenario's full parameter set) and "
         "figures (Figs. 1, 5-10) to --out.",
     )
-    p.add_argument("--out", default=None, help="output folder (default: runs/reproduce; with --model a fresh "
-                   "runs/reproduce-NAME[-N], printed)")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="output folder (default: runs/reproduce; with --model a fresh "
+        "runs/reproduce-NAME[-N], printed)",
+    )
     p.add_argument(
         "--scenario",
         default="paper",
         metavar="NAME|FILE",
         help=scenario_help(),
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of the randomized draws and noise (default 0)")
-    p.add_argument("--substeps", type=int, default=DEFAULT_SUBSTEPS, help=f"plant sub-steps per 1 ms (default {DEFAULT_SUBSTEPS})")
-    p.add_argument("--model", dest="model_file", default=None, metavar="MODEL.yaml",
-                   help="the controllers' model: an identified arm (dahl-gym identify) instead of the paper's")
+    p.add_argument(
+        "--seed", type=int, default=0, help="seed of the randomized draws and noise (default 0)"
+    )
+    p.add_argument(
+        "--substeps",
+        type=int,
+        default=DEFAULT_SUBSTEPS,
+        help=f"plant sub-steps per 1 ms (default {DEFAULT_SUBSTEPS})",
+    )
+    p.add_argument(
+        "--model",
+        dest="model_file",
+        default=None,
+        metavar="MODEL.yaml",
+        help="the controllers' model: an identified arm (dahl-gym identify) instead of the paper's",
+    )
     p.set_defaults(func=cmd_reproduce)
 
     p = sub.add_parser(
@@ -503,10 +571,22 @@ def build_parser() -> argparse.ArgumentParser:
         "torque for one period, and write t,q1,q2,dq1,dq2,z1,z2: one row per input row, the state "
         "after that row's torque was held (its t is the input t plus one period).",
     )
-    p.add_argument("--torque", required=True, metavar="IN.csv", help="torque log, columns t,tau1,tau2")
+    p.add_argument(
+        "--torque", required=True, metavar="IN.csv", help="torque log, columns t,tau1,tau2"
+    )
     p.add_argument("--out", required=True, metavar="OUT.csv", help="state log to write")
-    p.add_argument("--q0", default=None, metavar="Q1,Q2", help="initial joint angles in rad (default 0,0: hanging down)")
-    p.add_argument("--substeps", type=int, default=DEFAULT_SUBSTEPS, help=f"plant sub-steps per period (default {DEFAULT_SUBSTEPS})")
+    p.add_argument(
+        "--q0",
+        default=None,
+        metavar="Q1,Q2",
+        help="initial joint angles in rad (default 0,0: hanging down)",
+    )
+    p.add_argument(
+        "--substeps",
+        type=int,
+        default=DEFAULT_SUBSTEPS,
+        help=f"plant sub-steps per period (default {DEFAULT_SUBSTEPS})",
+    )
     p.set_defaults(func=cmd_simulate)
     p = sub.add_parser(
         "check",
@@ -519,10 +599,21 @@ def build_parser() -> argparse.ArgumentParser:
         "every check passed, 1 if any check fails or could not run (SKIP) unless --allow-skip (checks that do not "
         "apply to an id are N/A), 2 on bad input (an unknown id, check or scenario; nothing is run).",
     )
-    p.add_argument("ids", nargs="*", metavar="ID", help="env ids (default: all registered arm envs)")
-    p.add_argument("--scenario", default=None, metavar="NAME|FILE", help="scenario for every env (default: the id's)")
+    p.add_argument(
+        "ids", nargs="*", metavar="ID", help="env ids (default: all registered arm envs)"
+    )
+    p.add_argument(
+        "--scenario",
+        default=None,
+        metavar="NAME|FILE",
+        help="scenario for every env (default: the id's)",
+    )
     p.add_argument("--only", default=None, metavar="CHECK[,CHECK]", help="run only these checks")
-    p.add_argument("--allow-skip", action="store_true", help="exit 0 when checks were skipped (could not run) and none failed")
+    p.add_argument(
+        "--allow-skip",
+        action="store_true",
+        help="exit 0 when checks were skipped (could not run) and none failed",
+    )
     p.set_defaults(func=cmd_check)
 
     from dahl_gym.hardware.commands import add_serve_arguments
@@ -579,38 +670,76 @@ def _add_agent_parsers(sub) -> None:
         "(L2_T on the validation set: the eval scenario's held-out family trajectories). Ctrl-C saves a checkpoint "
         "(exit 130); a finished run deletes its replay buffers unless --keep-buffer. Hyperparameters: agents/hyperparams/ALGO.yml, overridden by --hp key=value.",
     )
-    p.add_argument("--algo", default="sac", choices=("sac", "td3", "ppo", "tqc", "crossq"), help="algorithm (default sac)")
+    p.add_argument(
+        "--algo",
+        default="sac",
+        choices=("sac", "td3", "ppo", "tqc", "crossq"),
+        help="algorithm (default sac)",
+    )
     p.add_argument("--baseline", default="pd-dahl", help="base controller (default pd-dahl)")
     p.add_argument("--scenario", default="randomized", metavar="NAME|FILE[,...]",
                    help="training scenario, or a mixture of rows 'NAME[:ROWS],...' (default randomized: per-episode "
                         "draws; lab is a test rig, see README 'How results are chosen')")  # fmt: skip
-    p.add_argument("--eval-scenario", default="randomized", metavar="NAME|FILE",
-                   help="the validation set, where the best model is chosen (default randomized: eval_episodes rigs of "
-                        "the randomized ranges with fixed seeds, on held-out family references; never a test rig)")
+    p.add_argument(
+        "--eval-scenario",
+        default="randomized",
+        metavar="NAME|FILE",
+        help="the validation set, where the best model is chosen (default randomized: eval_episodes rigs of "
+        "the randomized ranges with fixed seeds, on held-out family references; never a test rig)",
+    )
     p.add_argument("--report-scenarios", default=None, metavar="NAME|FILE[,...]",
                    help="test rigs scored at every evaluation on the paper trajectory, for the learning curves only "
                         "(evaluations.json 'report'; never used to choose a model), e.g. lab")  # fmt: skip
-    p.add_argument("--reference", default="family-heldout", choices=("paper", "family", "family-heldout", "sines", "sines-heldout"),
-                   help="training references (default family-heldout; sines-heldout: the paper's form, its constants "
-                        "drawn; the validation set then uses the same family)")
-    p.add_argument("--steps", type=int, default=None, help="total env steps (default: the YAML's n_timesteps)")
-    p.add_argument("--budget-min", type=float, default=None, metavar="MIN", help="wall-clock budget in minutes")
+    p.add_argument(
+        "--reference",
+        default="family-heldout",
+        choices=("paper", "family", "family-heldout", "sines", "sines-heldout"),
+        help="training references (default family-heldout; sines-heldout: the paper's form, its constants "
+        "drawn; the validation set then uses the same family)",
+    )
+    p.add_argument(
+        "--steps", type=int, default=None, help="total env steps (default: the YAML's n_timesteps)"
+    )
+    p.add_argument(
+        "--budget-min", type=float, default=None, metavar="MIN", help="wall-clock budget in minutes"
+    )
     p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
     p.add_argument("--out", required=True, metavar="DIR", help="run folder, e.g. runs/NAME")
-    p.add_argument("--hp", action="append", default=[], metavar="KEY=VALUE", help="hyperparameter override (repeatable)")
-    p.add_argument("--hyperparams", default=None, metavar="FILE", help="another hyperparameter YAML file")
+    p.add_argument(
+        "--hp",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="hyperparameter override (repeatable)",
+    )
+    p.add_argument(
+        "--hyperparams", default=None, metavar="FILE", help="another hyperparameter YAML file"
+    )
     p.add_argument("--backend", dest="learner_backend", default=None, choices=("torch", "jax"),
                    help="the learner's framework (default: the YAML's backend, torch): jax runs SBX's SAC, TQC, TD3 "
                         "or CrossQ (extra jax: sbx-rl); the export is the same numpy policy.npz")  # fmt: skip
-    p.add_argument("--resume", nargs="?", const="latest", default=None, metavar="CKPT|DIR",
-                   help="continue from a checkpoint (default: the newest in --out), keeping the step count")
-    p.add_argument("--overwrite", action="store_true", help="start afresh in an --out that holds a run")
+    p.add_argument(
+        "--resume",
+        nargs="?",
+        const="latest",
+        default=None,
+        metavar="CKPT|DIR",
+        help="continue from a checkpoint (default: the newest in --out), keeping the step count",
+    )
+    p.add_argument(
+        "--overwrite", action="store_true", help="start afresh in an --out that holds a run"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--keep-buffer", action="store_true",
                    help="keep the replay buffer (~49 MB) once the run has finished (default: deleted then; an interrupted "
                         "run always keeps it, to resume)")  # fmt: skip
-    p.add_argument("--model", dest="model_file", default=None, metavar="MODEL.yaml",
-                   help="the baseline's (and observer's) model: an identified arm (dahl-gym identify) instead of the paper's")
+    p.add_argument(
+        "--model",
+        dest="model_file",
+        default=None,
+        metavar="MODEL.yaml",
+        help="the baseline's (and observer's) model: an identified arm (dahl-gym identify) instead of the paper's",
+    )
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser(
@@ -626,18 +755,48 @@ def _add_agent_parsers(sub) -> None:
         "Scenario lab-matched = lab with the model's friction.",
     )
     p.add_argument("policies", nargs="*", metavar="RUN|POLICY.npz", help="policies, one row each")
-    p.add_argument("--group", dest="policy_group", action="append", default=[], metavar="A,B,...",
-                   help="several runs/npz pooled into one row (sample i uses run i mod n)")
+    p.add_argument(
+        "--group",
+        dest="policy_group",
+        action="append",
+        default=[],
+        metavar="A,B,...",
+        help="several runs/npz pooled into one row (sample i uses run i mod n)",
+    )
     p.add_argument("--scenarios", default="lab,paper", help="comma-separated (default lab,paper)")
     p.add_argument("--seeds", type=int, default=5, help="seeds per entry (default 5)")
-    p.add_argument("--baselines", default="id-static,id-dahl,pd-static,pd-dahl", help="baselines to include")
-    p.add_argument("--no-baselines", action="store_true", help="only the policies (and their bases, for the change)")
-    p.add_argument("--model", default="best", help="for run folders: best (default), final, latest or a .zip; a "
-                   "MODEL.yaml (dahl-gym identify) instead gives the baselines that identified model")
-    p.add_argument("--backend", default=None, metavar="udp://HOST:PORT",
-                   help="also evaluate on this arm (a `dahl-gym serve` emulator or real arm), one trial per seed")
-    p.add_argument("--timeout", type=float, default=20.0, help="--backend: s to wait for the arm side (default 20)")
-    p.add_argument("--out", default="runs/evaluate", metavar="DIR", help="output folder (default runs/evaluate)")
+    p.add_argument(
+        "--baselines", default="id-static,id-dahl,pd-static,pd-dahl", help="baselines to include"
+    )
+    p.add_argument(
+        "--no-baselines",
+        action="store_true",
+        help="only the policies (and their bases, for the change)",
+    )
+    p.add_argument(
+        "--model",
+        default="best",
+        help="for run folders: best (default), final, latest or a .zip; a "
+        "MODEL.yaml (dahl-gym identify) instead gives the baselines that identified model",
+    )
+    p.add_argument(
+        "--backend",
+        default=None,
+        metavar="udp://HOST:PORT",
+        help="also evaluate on this arm (a `dahl-gym serve` emulator or real arm), one trial per seed",
+    )
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=20.0,
+        help="--backend: s to wait for the arm side (default 20)",
+    )
+    p.add_argument(
+        "--out",
+        default="runs/evaluate",
+        metavar="DIR",
+        help="output folder (default runs/evaluate)",
+    )
     from .run import add_dob_arguments
 
     add_dob_arguments(p)
@@ -654,7 +813,9 @@ def _add_agent_parsers(sub) -> None:
                    help="training run folder (or an exported .npz); several: one ensemble file, whose action is the "
                         "members' mean (same baseline, action period, bound and observation)")  # fmt: skip
     p.add_argument("--out", required=True, metavar="POLICY.npz", help="file to write")
-    p.add_argument("--model", default="best", help="best (default), final, latest or a .zip in the run")
+    p.add_argument(
+        "--model", default="best", help="best (default), final, latest or a .zip in the run"
+    )
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser(
@@ -667,9 +828,16 @@ def _add_agent_parsers(sub) -> None:
         "joint 1's torque-change ratio; --out writes the rows as JSON. For choices made after training.",
     )
     p.add_argument("policies", nargs="*", metavar="RUN|POLICY.npz", help="policies, one row each")
-    p.add_argument("--ensemble", action="append", default=[], metavar="A,B,...",
-                   help="runs/npz averaged into one ensemble row (repeatable)")
-    p.add_argument("--model", default="best", help="for run folders: best (default), final, latest or a .zip")
+    p.add_argument(
+        "--ensemble",
+        action="append",
+        default=[],
+        metavar="A,B,...",
+        help="runs/npz averaged into one ensemble row (repeatable)",
+    )
+    p.add_argument(
+        "--model", default="best", help="for run folders: best (default), final, latest or a .zip"
+    )
     p.add_argument("--out", default=None, metavar="FILE.json", help="also write the results here")
     p.set_defaults(func=cmd_validate)
 
@@ -683,22 +851,34 @@ def _add_agent_parsers(sub) -> None:
         "checkpoint and stop, no new one starts (exit 130); a second Ctrl-C quits at once.",
     )
     p.add_argument("config", metavar="CONFIG", help="sweep YAML")
-    p.add_argument("--ray", default=None, metavar="ADDRESS", help="Ray cluster address (e.g. 127.0.0.1:6379)")
-    p.add_argument("--workers", type=int, default=None, help="local pool size (default: the config's)")
+    p.add_argument(
+        "--ray", default=None, metavar="ADDRESS", help="Ray cluster address (e.g. 127.0.0.1:6379)"
+    )
+    p.add_argument(
+        "--workers", type=int, default=None, help="local pool size (default: the config's)"
+    )
     p.add_argument("--out", default=None, metavar="DIR", help="override the config's out folder")
     p.add_argument("--force", action="store_true", help="re-run finished jobs")
-    p.add_argument("--keep-buffer", action="store_true", help="keep finished runs' replay buffers (default: deleted once a run finishes)")
+    p.add_argument(
+        "--keep-buffer",
+        action="store_true",
+        help="keep finished runs' replay buffers (default: deleted once a run finishes)",
+    )
     p.set_defaults(func=cmd_sweep)
 
 
 # --- identify (dahl_gym.identification, docs/identification.md) ---------------------------
 DEFAULT_LOG_CUTOFF = 10.0  # Hz, fits.FILTER_CUTOFF (not imported: scipy is optional)
+
+
 def cmd_identify(args: argparse.Namespace) -> int:
     """Run the identification experiments on an arm (or fit a log) and write the model folder."""
     try:
         import scipy  # noqa: F401
     except ImportError:
-        raise InputError("identify needs scipy, in the 'identify' extra: pip install -e '.[identify]'") from None
+        raise InputError(
+            "identify needs scipy, in the 'identify' extra: pip install -e '.[identify]'"
+        ) from None
     from dahl_gym.identification.experiments import EXPERIMENTS
     from dahl_gym.identification.fits import IdentificationError
     from dahl_gym.identification.report import identify, load_log
@@ -707,7 +887,9 @@ def cmd_identify(args: argparse.Namespace) -> int:
     try:
         if args.log is not None:
             if args.backend is not None or args.only is not None:
-                raise InputError("--log fits a recorded log; it takes --experiment, not --backend or --only")
+                raise InputError(
+                    "--log fits a recorded log; it takes --experiment, not --backend or --only"
+                )
             if args.experiment is None:
                 raise InputError(f"--log needs --experiment ({'|'.join(EXPERIMENTS)})")
             from dahl_gym.identification.logfile import parse_columns, read_any_log
@@ -723,7 +905,9 @@ def cmd_identify(args: argparse.Namespace) -> int:
                                                                          "columns": args.columns})  # fmt: skip
             else:
                 if len(args.log) > 1:
-                    raise InputError(f"--log: several logs are fitted together for --experiment rigid-body only, not {args.experiment}")
+                    raise InputError(
+                        f"--log: several logs are fitted together for --experiment rigid-body only, not {args.experiment}"
+                    )
                 if args.cutoff != DEFAULT_LOG_CUTOFF:
                     raise InputError("--cutoff is for --experiment rigid-body logs")
                 if columns:
@@ -735,7 +919,9 @@ def cmd_identify(args: argparse.Namespace) -> int:
                          progress=not args.no_progress)  # fmt: skip
         else:
             if args.experiment is not None:
-                raise InputError("--experiment names a --log's experiment; to rerun one experiment on the arm use --only")
+                raise InputError(
+                    "--experiment names a --log's experiment; to rerun one experiment on the arm use --only"
+                )
             from dahl_gym import ArmError, open_arm
 
             backend = args.backend or "sim"
@@ -752,7 +938,11 @@ def cmd_identify(args: argparse.Namespace) -> int:
                 except ValueError as exc:
                     raise InputError(f"--scenario: {exc}") from None
             try:
-                arm = open_arm("sim", scenario=scenario, rng=args.seed) if backend == "sim" else open_arm(backend, timeout=args.timeout)
+                arm = (
+                    open_arm("sim", scenario=scenario, rng=args.seed)
+                    if backend == "sim"
+                    else open_arm(backend, timeout=args.timeout)
+                )
             except (ValueError, OSError) as exc:
                 raise InputError(f"--backend: {exc}") from None
             except ArmError as exc:
@@ -787,22 +977,54 @@ def _add_identify_parser(sub) -> None:
         "non-uniform time is resampled to the median step, and said so). Rigid-body logs alone give the rigid body, the "
         "elbow rotor inertia when resolved, and Coulomb/viscous friction fitted with it. docs/identification.md.",
     )
-    p.add_argument("--backend", default=None, metavar="sim|udp://HOST:PORT", help="the arm (default sim)")
-    p.add_argument("--scenario", default=None, metavar="NAME|FILE", help="--backend sim: the rig (default paper)")
+    p.add_argument(
+        "--backend", default=None, metavar="sim|udp://HOST:PORT", help="the arm (default sim)"
+    )
+    p.add_argument(
+        "--scenario",
+        default=None,
+        metavar="NAME|FILE",
+        help="--backend sim: the rig (default paper)",
+    )
     p.add_argument("--out", default="my_arm", metavar="DIR", help="output folder (default my_arm)")
-    p.add_argument("--only", default=None, choices=("friction", "presliding", "rigid-body"),
-                   help="rerun one experiment; the others' data are read from --out/data")
-    p.add_argument("--log", default=None, nargs="+", metavar="FILE.csv",
-                   help="fit recorded log(s) instead of running experiments; several rigid-body logs are fitted together")
-    p.add_argument("--columns", default=None, metavar="MAP",
-                   help="--log: the file's own column names, t=COL,q1=COL,q2=COL,tau1=COL,tau2=COL[,dq1=COL,dq2=COL], or a "
-                   "preset: dfki (DFKI double_pendulum records, tau_meas), dfki-con (tau_con), dfki-short (time,pos1,..,tau1)")
-    p.add_argument("--cutoff", type=float, default=DEFAULT_LOG_CUTOFF, metavar="HZ",
-                   help=f"--log rigid-body: the zero-phase low-pass of q and tau, Hz (default {DEFAULT_LOG_CUTOFF:g}; choose it "
-                   "on your development logs, docs/identification.md)")
-    p.add_argument("--experiment", default=None, choices=("friction", "presliding", "rigid-body"), help="--log: which experiment it holds")
+    p.add_argument(
+        "--only",
+        default=None,
+        choices=("friction", "presliding", "rigid-body"),
+        help="rerun one experiment; the others' data are read from --out/data",
+    )
+    p.add_argument(
+        "--log",
+        default=None,
+        nargs="+",
+        metavar="FILE.csv",
+        help="fit recorded log(s) instead of running experiments; several rigid-body logs are fitted together",
+    )
+    p.add_argument(
+        "--columns",
+        default=None,
+        metavar="MAP",
+        help="--log: the file's own column names, t=COL,q1=COL,q2=COL,tau1=COL,tau2=COL[,dq1=COL,dq2=COL], or a "
+        "preset: dfki (DFKI double_pendulum records, tau_meas), dfki-con (tau_con), dfki-short (time,pos1,..,tau1)",
+    )
+    p.add_argument(
+        "--cutoff",
+        type=float,
+        default=DEFAULT_LOG_CUTOFF,
+        metavar="HZ",
+        help=f"--log rigid-body: the zero-phase low-pass of q and tau, Hz (default {DEFAULT_LOG_CUTOFF:g}; choose it "
+        "on your development logs, docs/identification.md)",
+    )
+    p.add_argument(
+        "--experiment",
+        default=None,
+        choices=("friction", "presliding", "rigid-body"),
+        help="--log: which experiment it holds",
+    )
     p.add_argument("--seed", type=int, default=0, help="the simulated rig's noise seed (default 0)")
-    p.add_argument("--timeout", type=float, default=20.0, help="udp: s to wait for the arm side (default 20)")
+    p.add_argument(
+        "--timeout", type=float, default=20.0, help="udp: s to wait for the arm side (default 20)"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_identify)
 
@@ -821,4 +1043,3 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:  # e.g. a second Ctrl-C while train saves its checkpoint: no traceback
         print(f"\ndahl-gym {args.command}: interrupted", file=sys.stderr)
         return 130
-

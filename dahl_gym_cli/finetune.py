@@ -22,53 +22,176 @@ def add_finetune_parser(sub) -> None:
         "ends the run with the model saved. Progress bar in arm time, TensorBoard (--out/tb), checkpoints; "
         "L2_T on the paper trajectory before and after (standard trial). Ctrl-C: zero torque, model saved, exit 130.",
     )
-    p.add_argument("source", metavar="RUN_OR_POLICY", help="training run folder (SAC or TQC) or an exported policy.npz of one")
-    p.add_argument("--backend", required=True, metavar="udp://HOST:PORT", help="the arm: a `dahl-gym serve` server (real time or lockstep)")
-    p.add_argument("--minutes", type=float, required=True, help="arm time to fine-tune for, min (episodes, homing and evaluations)")
+    p.add_argument(
+        "source",
+        metavar="RUN_OR_POLICY",
+        help="training run folder (SAC or TQC) or an exported policy.npz of one",
+    )
+    p.add_argument(
+        "--backend",
+        required=True,
+        metavar="udp://HOST:PORT",
+        help="the arm: a `dahl-gym serve` server (real time or lockstep)",
+    )
+    p.add_argument(
+        "--minutes",
+        type=float,
+        required=True,
+        help="arm time to fine-tune for, min (episodes, homing and evaluations)",
+    )
     p.add_argument("--out", default="runs/ft", help="output folder (default runs/ft)")
-    p.add_argument("--seed", type=int, default=0, help="exploration, references and learner seed (default 0)")
-    p.add_argument("--which", default="best", help="the run's model: best (default), final, latest or a .zip")
-    p.add_argument("--utd", type=float, default=1.0, help="gradient steps per transition (default 1)")
-    p.add_argument("--learning-starts", type=int, default=1000, help="transitions on the arm before the first gradient step (default 1000)")
+    p.add_argument(
+        "--seed", type=int, default=0, help="exploration, references and learner seed (default 0)"
+    )
+    p.add_argument(
+        "--which", default="best", help="the run's model: best (default), final, latest or a .zip"
+    )
+    p.add_argument(
+        "--utd", type=float, default=1.0, help="gradient steps per transition (default 1)"
+    )
+    p.add_argument(
+        "--learning-starts",
+        type=int,
+        default=1000,
+        help="transitions on the arm before the first gradient step (default 1000)",
+    )
     p.add_argument("--batch-size", type=int, default=None, help="default: the run's")
     p.add_argument("--learning-rate", type=float, default=None, help="default: the run's")
-    p.add_argument("--sim-buffer", type=int, default=0, help="seed the replay buffer with N simulated transitions of the policy (default 0)")
-    p.add_argument("--eval-every", type=float, default=90.0, help="arm s between evaluation episodes, plus one at the end (0: none; default 90)")
-    p.add_argument("--reference", default=None, metavar="{family-heldout,sines-heldout}",
-                   help="the training episodes' references and the validation reference's family (default: the family "
-                        "the run was trained on, held out: family-heldout or sines-heldout)")
-    p.add_argument("--eval-reference", choices=("validation", "paper"), default="validation",
-                   help="what the evaluation episodes track: a fixed held-out validation reference (default) or the paper trajectory")
-    p.add_argument("--keep", choices=("best", "last"), default="best",
-                   help="the fine-tuned policy.npz: the weights of the best evaluation episode (default; needs the validation "
-                        "reference) or the last weights")
-    p.add_argument("--checkpoint-every", type=float, default=150.0, help="arm s between checkpoints (default 150)")
-    p.add_argument("--velocity-envelope", type=float, default=0.6, help="cut an episode when |w_d - qdot| > this, rad/s (default 0.6)")
-    p.add_argument("--torque-envelope", type=float, default=1.5, help="cut an episode when |torque| > this x the torque limit (default 1.5)")
-    p.add_argument("--quiet-every", type=float, default=120.0, help="arm s between the learner's quiet windows (default 120)")
-    p.add_argument("--settle-timeout", type=float, default=5.0,
-                   help="s after a homing move for the arm to come to rest; within the position tolerance but not still "
-                        "by then (a stick-slip limit cycle), the homing ends unsettled; outside it, the session ends "
-                        "(HomingError), so too short a timeout can end a session whose arm was still converging (default 5)")
-    p.add_argument("--hold-window", type=float, default=0.5,
-                   help="s, the homing's limit-cycle rule: once a whole window after the move stays within the position "
-                        "tolerance and its peak error no longer shrinks (below 0.8 x the window before's), the homing ends "
-                        "unsettled instead of waiting out the settle timeout (default 0.5; 0: off)")
-    p.add_argument("--quiet-for", type=float, default=12.0, help="arm s the learner sleeps per window: the misses without it (default 12; 0: none)")
-    p.add_argument("--sync-every", type=int, default=20, help="lockstep: transitions between actor/learner barriers (default 20)")
-    p.add_argument("--learner-nice", type=int, default=5, help="the learner's OS niceness increment (default 5)")
-    p.add_argument("--learner-duty", type=float, default=1.0, metavar="D",
-                   help="real time: the share of wall time the learner computes, idle in short gaps after each gradient step (default 1)")
-    p.add_argument("--actor-cpus", default=None, metavar="N[,N]", help="pin the loop's process to these CPUs (e.g. 0, with `serve --cpu 0`)")
-    p.add_argument("--learner-cpus", default=None, metavar="N[,N]", help="pin the learner to these CPUs (e.g. 1): it never competes with the loop")
-    p.add_argument("--actor-rt-priority", type=int, default=None, metavar="P",
-                   help="run the loop's process at SCHED_FIFO priority P (needs the privilege; below `serve --rt-priority`)")
-    p.add_argument("--baselines", default="pd-dahl,pd-dahl+dob", help="controllers scored beside the policy ('' for none)")
-    p.add_argument("--sim-scenario", default=None, metavar="NAME|FILE", help="also score before/after on this simulated rig")
+    p.add_argument(
+        "--sim-buffer",
+        type=int,
+        default=0,
+        help="seed the replay buffer with N simulated transitions of the policy (default 0)",
+    )
+    p.add_argument(
+        "--eval-every",
+        type=float,
+        default=90.0,
+        help="arm s between evaluation episodes, plus one at the end (0: none; default 90)",
+    )
+    p.add_argument(
+        "--reference",
+        default=None,
+        metavar="{family-heldout,sines-heldout}",
+        help="the training episodes' references and the validation reference's family (default: the family "
+        "the run was trained on, held out: family-heldout or sines-heldout)",
+    )
+    p.add_argument(
+        "--eval-reference",
+        choices=("validation", "paper"),
+        default="validation",
+        help="what the evaluation episodes track: a fixed held-out validation reference (default) or the paper trajectory",
+    )
+    p.add_argument(
+        "--keep",
+        choices=("best", "last"),
+        default="best",
+        help="the fine-tuned policy.npz: the weights of the best evaluation episode (default; needs the validation "
+        "reference) or the last weights",
+    )
+    p.add_argument(
+        "--checkpoint-every",
+        type=float,
+        default=150.0,
+        help="arm s between checkpoints (default 150)",
+    )
+    p.add_argument(
+        "--velocity-envelope",
+        type=float,
+        default=0.6,
+        help="cut an episode when |w_d - qdot| > this, rad/s (default 0.6)",
+    )
+    p.add_argument(
+        "--torque-envelope",
+        type=float,
+        default=1.5,
+        help="cut an episode when |torque| > this x the torque limit (default 1.5)",
+    )
+    p.add_argument(
+        "--quiet-every",
+        type=float,
+        default=120.0,
+        help="arm s between the learner's quiet windows (default 120)",
+    )
+    p.add_argument(
+        "--settle-timeout",
+        type=float,
+        default=5.0,
+        help="s after a homing move for the arm to come to rest; within the position tolerance but not still "
+        "by then (a stick-slip limit cycle), the homing ends unsettled; outside it, the session ends "
+        "(HomingError), so too short a timeout can end a session whose arm was still converging (default 5)",
+    )
+    p.add_argument(
+        "--hold-window",
+        type=float,
+        default=0.5,
+        help="s, the homing's limit-cycle rule: once a whole window after the move stays within the position "
+        "tolerance and its peak error no longer shrinks (below 0.8 x the window before's), the homing ends "
+        "unsettled instead of waiting out the settle timeout (default 0.5; 0: off)",
+    )
+    p.add_argument(
+        "--quiet-for",
+        type=float,
+        default=12.0,
+        help="arm s the learner sleeps per window: the misses without it (default 12; 0: none)",
+    )
+    p.add_argument(
+        "--sync-every",
+        type=int,
+        default=20,
+        help="lockstep: transitions between actor/learner barriers (default 20)",
+    )
+    p.add_argument(
+        "--learner-nice",
+        type=int,
+        default=5,
+        help="the learner's OS niceness increment (default 5)",
+    )
+    p.add_argument(
+        "--learner-duty",
+        type=float,
+        default=1.0,
+        metavar="D",
+        help="real time: the share of wall time the learner computes, idle in short gaps after each gradient step (default 1)",
+    )
+    p.add_argument(
+        "--actor-cpus",
+        default=None,
+        metavar="N[,N]",
+        help="pin the loop's process to these CPUs (e.g. 0, with `serve --cpu 0`)",
+    )
+    p.add_argument(
+        "--learner-cpus",
+        default=None,
+        metavar="N[,N]",
+        help="pin the learner to these CPUs (e.g. 1): it never competes with the loop",
+    )
+    p.add_argument(
+        "--actor-rt-priority",
+        type=int,
+        default=None,
+        metavar="P",
+        help="run the loop's process at SCHED_FIFO priority P (needs the privilege; below `serve --rt-priority`)",
+    )
+    p.add_argument(
+        "--baselines",
+        default="pd-dahl,pd-dahl+dob",
+        help="controllers scored beside the policy ('' for none)",
+    )
+    p.add_argument(
+        "--sim-scenario",
+        default=None,
+        metavar="NAME|FILE",
+        help="also score before/after on this simulated rig",
+    )
     p.add_argument("--no-evaluate", action="store_true", help="skip the before/after trials")
-    p.add_argument("--timeout", type=float, default=2.0, help="s to wait for the server (default 2)")
+    p.add_argument(
+        "--timeout", type=float, default=2.0, help="s to wait for the server (default 2)"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--overwrite", action="store_true", help="write into an --out that already holds a run")
+    p.add_argument(
+        "--overwrite", action="store_true", help="write into an --out that already holds a run"
+    )
     p.set_defaults(func=cmd_finetune)
 
 
@@ -80,10 +203,14 @@ def cmd_finetune(args: argparse.Namespace) -> int:
     try:
         from agents.finetune.learner import FinetuneConfig, FinetuneError, Finetuner
     except ImportError as exc:
-        raise InputError(f"fine-tuning needs the rl extra (pip install -e '.[rl]'): {exc}") from None
+        raise InputError(
+            f"fine-tuning needs the rl extra (pip install -e '.[rl]'): {exc}"
+        ) from None
     out = Path(args.out)
     if (out / "summary.json").is_file() and not args.overwrite:
-        raise InputError(f"--out {out} already holds a fine-tuning run; pass --overwrite or another folder")
+        raise InputError(
+            f"--out {out} already holds a fine-tuning run; pass --overwrite or another folder"
+        )
     config = FinetuneConfig(
         source=args.source, backend=args.backend, minutes=args.minutes, out=str(out), seed=args.seed, which=args.which,
         utd=args.utd, learning_starts=args.learning_starts, batch_size=args.batch_size, learning_rate=args.learning_rate,
@@ -106,7 +233,18 @@ def cmd_finetune(args: argparse.Namespace) -> int:
     except ArmError as exc:
         print(f"dahl-gym finetune: arm error: {exc}")
         return 1
-    line = {k: summary.get(k) for k in ("arm_minutes", "transitions", "gradient_steps", "cuts", "fault", "interrupted", "change_percent")}
+    line = {
+        k: summary.get(k)
+        for k in (
+            "arm_minutes",
+            "transitions",
+            "gradient_steps",
+            "cuts",
+            "fault",
+            "interrupted",
+            "change_percent",
+        )
+    }
     if "before" in summary:
         line["before_l2t"] = summary["before"]["policy"]["l2t"]
     if "after" in summary:
@@ -114,13 +252,18 @@ def cmd_finetune(args: argparse.Namespace) -> int:
     kept = summary.get("kept") or {}
     if kept.get("episode") is not None:
         line["kept_arm_minutes"] = kept["arm_minutes"]
-    line["misses_percent_learning_quiet"] = [summary["deadline_misses"]["learning"]["percent"], summary["deadline_misses"]["quiet"]["percent"]]
+    line["misses_percent_learning_quiet"] = [
+        summary["deadline_misses"]["learning"]["percent"],
+        summary["deadline_misses"]["quiet"]["percent"],
+    ]
     print(f"dahl-gym finetune: {json.dumps(line, default=float)} -> {out}")
     if summary.get("error") and not summary.get("fault"):
         print(f"dahl-gym finetune: the actor failed: {summary['error']}")
         return 1
     if summary.get("fault"):
-        print(f"dahl-gym finetune: the arm side latched fault {summary['fault']}; model and policy saved in {out}")
+        print(
+            f"dahl-gym finetune: the arm side latched fault {summary['fault']}; model and policy saved in {out}"
+        )
         return 1
     return 130 if summary.get("interrupted") else 0
 

@@ -17,10 +17,20 @@ CONTROLLER_CHOICES = ("id-static", "id-dahl", "pd-static", "pd-dahl")
 
 def add_dob_arguments(p: argparse.ArgumentParser) -> None:
     """The +dob options (make_controller's names; docs/classical.md), for every ``NAME+dob``."""
-    p.add_argument("--observer-bandwidth", type=float, default=None, metavar="K_O",
-                   help="+dob controllers: the observer bandwidth K_O, 1/s (default: the model file's dob section, else 50)")
-    p.add_argument("--filter-bandwidth", type=float, default=None, metavar="K_F",
-                   help="+dob controllers: the observer's second low-pass K_F, 1/s (default: the model's, else 50)")
+    p.add_argument(
+        "--observer-bandwidth",
+        type=float,
+        default=None,
+        metavar="K_O",
+        help="+dob controllers: the observer bandwidth K_O, 1/s (default: the model file's dob section, else 50)",
+    )
+    p.add_argument(
+        "--filter-bandwidth",
+        type=float,
+        default=None,
+        metavar="K_F",
+        help="+dob controllers: the observer's second low-pass K_F, 1/s (default: the model's, else 50)",
+    )
     p.add_argument("--action-period", type=int, default=None, metavar="P",
                    help="+dob controllers: samples of 1 ms between updates of the correction (default: the model's, else 10)")  # fmt: skip
 
@@ -34,25 +44,74 @@ def dob_arguments(args: argparse.Namespace, input_error: type[Exception]) -> dic
             continue
         if not (math.isfinite(value) and value > 0) or (key == "action_period" and value < 1):
             flag = "--" + key.replace("_", "-")
-            raise input_error(f"{flag} must be > 0{' (a whole number of samples)' if key == 'action_period' else ' (1/s)'}, got {value}")
+            raise input_error(
+                f"{flag} must be > 0{' (a whole number of samples)' if key == 'action_period' else ' (1/s)'}, got {value}"
+            )
         out[key] = value
     return out
 
 
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--backend", default="sim", metavar="sim|udp://HOST:PORT", help="the simulator (default) or a `dahl-gym serve` server")
+    p.add_argument(
+        "--backend",
+        default="sim",
+        metavar="sim|udp://HOST:PORT",
+        help="the simulator (default) or a `dahl-gym serve` server",
+    )
     p.add_argument("--controller", default="all", metavar="NAME[,NAME...]|all",
                    help=f"baseline(s): {', '.join(CONTROLLER_CHOICES)}, each also +dob (pd-dahl+dob), or all (default)")  # fmt: skip
-    p.add_argument("--policy", default=None, metavar="FILE", help="an exported residual policy (policy.npz) instead of a bare baseline")
-    p.add_argument("--model", default=None, metavar="MODEL.yaml", help="the baselines' model: an identified arm (dahl-gym identify) instead of the paper's")
-    p.add_argument("--scenario", default=None, metavar="NAME|FILE", help="--backend sim only (default paper); a server runs its own")
-    p.add_argument("--duration", type=float, default=10.0, help="trial length, s (default 10, the paper's T)")
-    p.add_argument("--seed", type=int, default=0, help="the simulated rig's seed: draws and noise (default 0, as reproduce)")
-    p.add_argument("--key-file", default=None, help="shared key for a non-loopback server (or DAHL_GYM_KEY_FILE)")
-    p.add_argument("--timeout", type=float, default=2.0, help="s to wait for the server before giving up (default 2)")
-    p.add_argument("--out", default=None, metavar="DIR", help="write results.json and a replayable log NAME.csv per controller")
+    p.add_argument(
+        "--policy",
+        default=None,
+        metavar="FILE",
+        help="an exported residual policy (policy.npz) instead of a bare baseline",
+    )
+    p.add_argument(
+        "--model",
+        default=None,
+        metavar="MODEL.yaml",
+        help="the baselines' model: an identified arm (dahl-gym identify) instead of the paper's",
+    )
+    p.add_argument(
+        "--scenario",
+        default=None,
+        metavar="NAME|FILE",
+        help="--backend sim only (default paper); a server runs its own",
+    )
+    p.add_argument(
+        "--duration", type=float, default=10.0, help="trial length, s (default 10, the paper's T)"
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="the simulated rig's seed: draws and noise (default 0, as reproduce)",
+    )
+    p.add_argument(
+        "--key-file",
+        default=None,
+        help="shared key for a non-loopback server (or DAHL_GYM_KEY_FILE)",
+    )
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=2.0,
+        help="s to wait for the server before giving up (default 2)",
+    )
+    p.add_argument(
+        "--out",
+        default=None,
+        metavar="DIR",
+        help="write results.json and a replayable log NAME.csv per controller",
+    )
     add_dob_arguments(p)
-    p.add_argument("--rt-priority", type=int, default=None, metavar="P", help="run this client at SCHED_FIFO priority P (needs the privilege)")
+    p.add_argument(
+        "--rt-priority",
+        type=int,
+        default=None,
+        metavar="P",
+        help="run this client at SCHED_FIFO priority P (needs the privilege)",
+    )
 
 
 def find_policy_loader():
@@ -83,28 +142,41 @@ def load_policy(path: str, input_error: type[Exception]):
 
 def run(args: argparse.Namespace, input_error: type[Exception]) -> int:
     from baselines import is_controller_name, make_controller
-
     from dahl_gym import ArmError, open_arm
+    from dahl_gym.hardware.protocol import load_key
     from dahl_gym.params import ParameterError
     from dahl_gym.runner import run_trial
-    from dahl_gym.hardware.protocol import load_key
 
-    names = CONTROLLER_CHOICES if args.controller == "all" else tuple(n.strip() for n in args.controller.split(","))
-    unknown = [n for n in names if not is_controller_name(n)]  # what evaluate takes: the four, each also +dob
+    names = (
+        CONTROLLER_CHOICES
+        if args.controller == "all"
+        else tuple(n.strip() for n in args.controller.split(","))
+    )
+    unknown = [
+        n for n in names if not is_controller_name(n)
+    ]  # what evaluate takes: the four, each also +dob
     if unknown:
         raise input_error(f"--controller: unknown {', '.join(unknown)}; valid: {', '.join(CONTROLLER_CHOICES)} "
                           "(each also with +dob, e.g. pd-dahl+dob) or all")  # fmt: skip
     dob = dob_arguments(args, input_error)
     if dob and not any(n.endswith("+dob") for n in names):
-        raise input_error("--observer-bandwidth, --filter-bandwidth and --action-period apply to a NAME+dob --controller")
+        raise input_error(
+            "--observer-bandwidth, --filter-bandwidth and --action-period apply to a NAME+dob --controller"
+        )
     policy = load_policy(args.policy, input_error) if args.policy else None
     if not (math.isfinite(args.duration) and args.duration > 0):
         raise input_error(f"--duration must be > 0 s, got {args.duration}")
     if args.backend != "sim" and args.scenario is not None:
-        raise input_error("--scenario applies to --backend sim; a server runs the scenario given to `dahl-gym serve --scenario`")
+        raise input_error(
+            "--scenario applies to --backend sim; a server runs the scenario given to `dahl-gym serve --scenario`"
+        )
     try:
         key = load_key(args.key_file) if args.key_file else None
-        extra = {"scenario": args.scenario or "paper"} if args.backend == "sim" else {"key": key, "timeout": args.timeout}
+        extra = (
+            {"scenario": args.scenario or "paper"}
+            if args.backend == "sim"
+            else {"key": key, "timeout": args.timeout}
+        )
         arm = open_arm(args.backend, **extra)
     except ParameterError as exc:
         raise input_error(f"--scenario: {exc}") from None
@@ -135,7 +207,9 @@ def run(args: argparse.Namespace, input_error: type[Exception]) -> int:
         scenario_name = arm.scenario.name
     else:
         driver = getattr(arm, "driver", "")
-        scenario_name = driver.split(":", 1)[1] if driver.startswith("emulator:") else f"hardware ({driver})"
+        scenario_name = (
+            driver.split(":", 1)[1] if driver.startswith("emulator:") else f"hardware ({driver})"
+        )
     print(format_run_table(results, scenario_name or "paper", arm.name))
     if args.out:
         _write_run_outputs(Path(args.out), results, arm.name, scenario_name)
@@ -146,7 +220,6 @@ def format_run_table(trials: dict, scenario_name: str, arm_name: str) -> str:
     """The table of ``dahl-gym reproduce`` (all four controllers: the same text; fewer:
     their rows), then the arm and the arm side's timing statistics."""
     from baselines.compare import PAPER_PEAKS_DEG_S, Comparison, format_table
-
     from dahl_gym.runner import format_timing_table
     from dahl_gym.scenarios import Scenario, get_scenario
 
@@ -155,7 +228,9 @@ def format_run_table(trials: dict, scenario_name: str, arm_name: str) -> str:
     except ValueError:  # a server's scenario file, or a real arm: only its name is known here
         scenario = Scenario(name=scenario_name)
     if set(trials) == set(PAPER_PEAKS_DEG_S):
-        table = format_table(Comparison(scenario=scenario, trials={k: trials[k] for k in PAPER_PEAKS_DEG_S}, seed=0))
+        table = format_table(
+            Comparison(scenario=scenario, trials={k: trials[k] for k in PAPER_PEAKS_DEG_S}, seed=0)
+        )
     else:
         lines = [
             f"Scenario: {scenario_name}",
@@ -166,14 +241,18 @@ def format_run_table(trials: dict, scenario_name: str, arm_name: str) -> str:
         for name, trial in trials.items():
             p1, p2 = trial.peaks_deg_s()[0]
             h1, h2 = PAPER_PEAKS_DEG_S.get(name, ("-", "-"))
-            lines.append(f"| {name} | {float(trial.l2t()[0]):.5f} | {p1:.3f} | {p2:.3f} | {h1} | {h2} |")
+            lines.append(
+                f"| {name} | {float(trial.l2t()[0]):.5f} | {p1:.3f} | {p2:.3f} | {h1} | {h2} |"
+            )
         table = "\n".join(lines)
     scored = {t.scored_on for t in trials.values()}
     return "\n".join([table, "", f"Backend: {arm_name}; L2_T on the {'/'.join(sorted(scored))} velocity", "",
                       format_timing_table(trials)])  # fmt: skip
 
 
-def _write_run_outputs(out: Path, results: dict, backend_name: str, scenario_name: str | None) -> None:
+def _write_run_outputs(
+    out: Path, results: dict, backend_name: str, scenario_name: str | None
+) -> None:
     out.mkdir(parents=True, exist_ok=True)
     summary = {
         "backend": backend_name,
@@ -186,7 +265,9 @@ def _write_run_outputs(out: Path, results: dict, backend_name: str, scenario_nam
     for name, r in results.items():
         _atomic(out / f"{name}.csv", r.log_csv())
     _atomic(out / "results.json", json.dumps(summary, indent=2) + "\n")
-    print(f"\nwrote {out / 'results.json'} and the logs {', '.join(f'{n}.csv' for n in results)} to {out}/")
+    print(
+        f"\nwrote {out / 'results.json'} and the logs {', '.join(f'{n}.csv' for n in results)} to {out}/"
+    )
 
 
 def _atomic(path: Path, text: str) -> None:

@@ -23,19 +23,59 @@ def add_tune_parser(sub) -> None:
         "7 --out/summary.json, report.md, policy.npz and the `dahl-gym run` command. --backend sim runs the same "
         "pipeline against the emulator of --scenario in lockstep. docs/tune.md.",
     )
-    p.add_argument("--backend", required=True, metavar="sim|udp://HOST:PORT", help="the arm (`dahl-gym serve`) or sim")
-    p.add_argument("--scenario", default=None, metavar="NAME|FILE", help="--backend sim: the rig to emulate")
-    p.add_argument("--out", required=True, metavar="DIR", help="the run folder (new, empty, or an earlier tune run to continue)")
-    p.add_argument("--arm-minutes", type=float, default=20.0, help="arm time for everything on the arm, min (default 20)")
-    p.add_argument("--sim-steps", type=int, default=120_000, help="training budget per seed, agent steps (default 120000)")
+    p.add_argument(
+        "--backend",
+        required=True,
+        metavar="sim|udp://HOST:PORT",
+        help="the arm (`dahl-gym serve`) or sim",
+    )
+    p.add_argument(
+        "--scenario", default=None, metavar="NAME|FILE", help="--backend sim: the rig to emulate"
+    )
+    p.add_argument(
+        "--out",
+        required=True,
+        metavar="DIR",
+        help="the run folder (new, empty, or an earlier tune run to continue)",
+    )
+    p.add_argument(
+        "--arm-minutes",
+        type=float,
+        default=20.0,
+        help="arm time for everything on the arm, min (default 20)",
+    )
+    p.add_argument(
+        "--sim-steps",
+        type=int,
+        default=120_000,
+        help="training budget per seed, agent steps (default 120000)",
+    )
     p.add_argument("--seeds", type=int, default=3, help="training seeds (default 3)")
     p.add_argument("--workers", type=int, default=2, help="training runs side by side (default 2)")
-    p.add_argument("--acceptance-references", type=int, default=6, help="held-out references of the acceptance (default 6)")
-    p.add_argument("--seed", type=int, default=0, help="the first training seed, identification and fine-tuning seed (default 0)")
-    p.add_argument("--timeout", type=float, default=5.0, help="s to wait for the arm side (default 5)")
-    p.add_argument("--stop-after", default=None, metavar="STAGE",
-                   help="end after this stage (identify, ranges, classical, train, finetune, accept); a rerun continues")
-    p.add_argument("--no-progress", action="store_true", help="no progress bars (the stage lines stay)")
+    p.add_argument(
+        "--acceptance-references",
+        type=int,
+        default=6,
+        help="held-out references of the acceptance (default 6)",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="the first training seed, identification and fine-tuning seed (default 0)",
+    )
+    p.add_argument(
+        "--timeout", type=float, default=5.0, help="s to wait for the arm side (default 5)"
+    )
+    p.add_argument(
+        "--stop-after",
+        default=None,
+        metavar="STAGE",
+        help="end after this stage (identify, ranges, classical, train, finetune, accept); a rerun continues",
+    )
+    p.add_argument(
+        "--no-progress", action="store_true", help="no progress bars (the stage lines stay)"
+    )
     p.set_defaults(func=cmd_tune)
 
 
@@ -45,7 +85,9 @@ def cmd_tune(args: argparse.Namespace) -> int:
     try:
         from agents.tune.pipeline import TuneArmFault, TuneConfig, TuneError, Tuner
     except ImportError as exc:
-        raise InputError(f"tune needs the rl and identify extras (pip install -e '.[rl,identify]'): {exc}") from None
+        raise InputError(
+            f"tune needs the rl and identify extras (pip install -e '.[rl,identify]'): {exc}"
+        ) from None
     config = TuneConfig(backend=args.backend, out=args.out, scenario=args.scenario, arm_minutes=args.arm_minutes,
                         sim_steps=args.sim_steps, seeds=args.seeds, workers=args.workers,
                         acceptance_count=args.acceptance_references, seed=args.seed, progress=not args.no_progress,
@@ -56,6 +98,9 @@ def cmd_tune(args: argparse.Namespace) -> int:
         return Tuner(config).run()
     except TuneError as exc:
         raise InputError(str(exc)) from None
-    except (TuneArmFault, ArmError) as exc:  # the arm side faulted: zero torque, state saved, rerun to continue
+    except (
+        TuneArmFault,
+        ArmError,
+    ) as exc:  # the arm side faulted: zero torque, state saved, rerun to continue
         print(f"dahl-gym tune: arm error: {exc}", file=sys.stderr)
         return 1

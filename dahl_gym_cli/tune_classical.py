@@ -13,7 +13,13 @@ from pathlib import Path
 
 
 def add_tune_classical_parser(sub) -> None:
-    from agents.tuning import CHATTER_BUDGET, COARSE_BANDWIDTHS, PERIODS, VALIDATION_DURATION, VALIDATION_ROWS
+    from agents.tuning import (
+        CHATTER_BUDGET,
+        COARSE_BANDWIDTHS,
+        PERIODS,
+        VALIDATION_DURATION,
+        VALIDATION_ROWS,
+    )
 
     p = sub.add_parser(
         "tune-classical",
@@ -28,22 +34,63 @@ def add_tune_classical_parser(sub) -> None:
     p.add_argument("--model", default="nominal", metavar="MODEL.yaml|nominal",
                    help="the controllers' model: an identified arm's model.yaml (dahl-gym identify) or nominal (the "
                         "paper's; default)")  # fmt: skip
-    p.add_argument("--scenario", default="randomized", metavar="NAME|FILE",
-                   help="the validation rigs: a scenario name or file (default randomized, the training ranges)")
-    p.add_argument("--out", default=None, metavar="MODEL.yaml",
-                   help="model file to write (default: the --model file; required with --model nominal)")
-    p.add_argument("--rows", type=int, default=VALIDATION_ROWS, help=f"validation rows (default {VALIDATION_ROWS})")
-    p.add_argument("--duration", type=float, default=VALIDATION_DURATION,
-                   help=f"s per validation episode (default {VALIDATION_DURATION:g})")
-    p.add_argument("--chatter-budget", type=float, default=CHATTER_BUDGET,
-                   help=f"dtau1 at most this x pd-dahl's on every row (default {CHATTER_BUDGET})")
-    p.add_argument("--bandwidths", default=",".join(f"{k:g}" for k in COARSE_BANDWIDTHS), metavar="K,K,...",
-                   help="stage 1's bandwidths K = K_O = K_F, 1/s (default %(default)s)")
-    p.add_argument("--periods", default=",".join(str(k) for k in PERIODS), metavar="P,P,...",
-                   help="update periods tried, samples of 1 ms dividing 10 (default %(default)s)")
-    p.add_argument("--refine", type=int, default=2, help="local-search stages after stage 1 (default 2)")
-    p.add_argument("--seed", type=int, default=None, help="first validation row's seed (default: the validation set's)")
-    p.add_argument("--json", default=None, metavar="FILE.json", help="also write the whole tuning (candidates) here")
+    p.add_argument(
+        "--scenario",
+        default="randomized",
+        metavar="NAME|FILE",
+        help="the validation rigs: a scenario name or file (default randomized, the training ranges)",
+    )
+    p.add_argument(
+        "--out",
+        default=None,
+        metavar="MODEL.yaml",
+        help="model file to write (default: the --model file; required with --model nominal)",
+    )
+    p.add_argument(
+        "--rows",
+        type=int,
+        default=VALIDATION_ROWS,
+        help=f"validation rows (default {VALIDATION_ROWS})",
+    )
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=VALIDATION_DURATION,
+        help=f"s per validation episode (default {VALIDATION_DURATION:g})",
+    )
+    p.add_argument(
+        "--chatter-budget",
+        type=float,
+        default=CHATTER_BUDGET,
+        help=f"dtau1 at most this x pd-dahl's on every row (default {CHATTER_BUDGET})",
+    )
+    p.add_argument(
+        "--bandwidths",
+        default=",".join(f"{k:g}" for k in COARSE_BANDWIDTHS),
+        metavar="K,K,...",
+        help="stage 1's bandwidths K = K_O = K_F, 1/s (default %(default)s)",
+    )
+    p.add_argument(
+        "--periods",
+        default=",".join(str(k) for k in PERIODS),
+        metavar="P,P,...",
+        help="update periods tried, samples of 1 ms dividing 10 (default %(default)s)",
+    )
+    p.add_argument(
+        "--refine", type=int, default=2, help="local-search stages after stage 1 (default 2)"
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="first validation row's seed (default: the validation set's)",
+    )
+    p.add_argument(
+        "--json",
+        default=None,
+        metavar="FILE.json",
+        help="also write the whole tuning (candidates) here",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_tune_classical)
 
@@ -51,14 +98,21 @@ def add_tune_classical_parser(sub) -> None:
 def cmd_tune_classical(args: argparse.Namespace) -> int:
     from agents.tuning import format_table, tune_classical
     from dahl_gym.defaults import VALIDATION_SEED
-    from dahl_gym.identification.model_file import ModelFileError, load_model, nominal_model, with_dob
+    from dahl_gym.identification.model_file import (
+        ModelFileError,
+        load_model,
+        nominal_model,
+        with_dob,
+    )
     from dahl_gym.scenarios import get_scenario
 
     from . import InputError, _atomic_write_text
 
     nominal = args.model == "nominal"
     if nominal and args.out is None:
-        raise InputError("--model nominal: give --out MODEL.yaml, the file to write the choice into")
+        raise InputError(
+            "--model nominal: give --out MODEL.yaml, the file to write the choice into"
+        )
     try:
         model = nominal_model() if nominal else load_model(args.model)
     except ModelFileError as exc:
@@ -72,7 +126,9 @@ def cmd_tune_classical(args: argparse.Namespace) -> int:
         try:
             load_model(out)
         except ModelFileError as exc:
-            raise InputError(f"--out {out} holds something that is not a model file ({exc}); not overwritten") from None
+            raise InputError(
+                f"--out {out} holds something that is not a model file ({exc}); not overwritten"
+            ) from None
     try:
         scenario = get_scenario(args.scenario)
     except ValueError as exc:
@@ -81,7 +137,9 @@ def cmd_tune_classical(args: argparse.Namespace) -> int:
         bandwidths = [float(v) for v in args.bandwidths.split(",")]
         periods = [float(v) for v in args.periods.split(",")]
     except ValueError:
-        raise InputError(f"--bandwidths and --periods are comma-separated numbers, got {args.bandwidths!r}, {args.periods!r}") from None
+        raise InputError(
+            f"--bandwidths and --periods are comma-separated numbers, got {args.bandwidths!r}, {args.periods!r}"
+        ) from None
     if args.json is not None and Path(args.json).is_dir():
         raise InputError(f"--json {args.json} is a folder")
     try:

@@ -74,9 +74,7 @@ def arrow(
             (start[0] + end[0]) / 2 + offset[0],
             (start[1] + end[1]) / 2 + offset[1],
         )
-        ax.text(
-            mx, my, label, ha=ha, va="center", fontsize=8.4, color=color, style="italic"
-        )
+        ax.text(mx, my, label, ha=ha, va="center", fontsize=8.4, color=color, style="italic")
 
 
 def sample_path(ax) -> None:
@@ -264,9 +262,7 @@ def finetune(ax) -> None:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--out", type=Path, default=OUT, help=f"the PNG (default {OUT})"
-    )
+    parser.add_argument("--out", type=Path, default=OUT, help=f"the PNG (default {OUT})")
     args = parser.parse_args(argv)
     fig = plt.figure(figsize=(12, 14))
     top = fig.add_axes([0.0, 0.33, 1.0, 0.67])

@@ -19,7 +19,9 @@ def q_grid() -> np.ndarray:
 @pytest.fixture
 def frictionless() -> PlantParams:
     """The arm with friction effectively removed (sigma0 -> tiny, fv = 0)."""
-    return PlantParams(friction=DahlParams(sigma0=(1e-12, 1e-12), coulomb=(1.0, 1.0), viscous=(0.0, 0.0)))
+    return PlantParams(
+        friction=DahlParams(sigma0=(1e-12, 1e-12), coulomb=(1.0, 1.0), viscous=(0.0, 0.0))
+    )
 
 
 @pytest.fixture

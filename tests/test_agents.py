@@ -10,7 +10,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from tiny_runs import tiny_hp  # tests/tiny_runs.py
 
 pytest.importorskip("stable_baselines3")
@@ -18,15 +17,27 @@ torch = pytest.importorskip("torch")
 
 from agents import PolicyFileError, ResidualController, load_policy  # noqa: E402
 from agents.evaluation import mean_ci, t95  # noqa: E402
-from agents.hyperparams import ALGOS, HyperparameterError, load_hyperparams, parse_overrides, split_hyperparams  # noqa: E402
+from agents.hyperparams import (  # noqa: E402
+    ALGOS,
+    HyperparameterError,
+    load_hyperparams,
+    parse_overrides,
+    split_hyperparams,
+)
 from agents.policy_io import NumpyPolicy  # noqa: E402
 from agents.training import ALGO_CLASSES, Trainer, build_model, make_venv, policy_from_model  # noqa: E402
 from baselines import make_controller  # noqa: E402
-from dahl_gym_cli import main  # noqa: E402
 from dahl_gym.runner import run_trial  # noqa: E402
+from dahl_gym_cli import main  # noqa: E402
 
 torch.set_num_threads(1)
-assert ALGOS == ("sac", "td3", "ppo", "tqc", "crossq")  # every test parametrized over ALGOS covers them all
+assert ALGOS == (
+    "sac",
+    "td3",
+    "ppo",
+    "tqc",
+    "crossq",
+)  # every test parametrized over ALGOS covers them all
 
 TINY = tiny_hp()  # tests/tiny_runs.py: 1 s episodes, tiny nets
 TINY_PPO = {
@@ -105,7 +116,9 @@ def _meta(algo):
         "torque_limit": [15.0, 4.0],
         "observe_disturbance": True,  # the hyperparameter files' defaults
         "residual_gate": 0.05,
-        "observe_previous_action": bool(load_hyperparams(algo).get("observe_previous_action", False)),
+        "observe_previous_action": bool(
+            load_hyperparams(algo).get("observe_previous_action", False)
+        ),
     }
 
 
@@ -117,7 +130,10 @@ def test_export_matches_sb3_deterministic_actions(algo, tmp_path):
     with torch.no_grad():
         for p in model.policy.parameters():
             p.add_(0.3 * torch.randn(p.shape, generator=gen))
-        for name, buf in model.policy.named_buffers():  # CrossQ's BatchRenorm: non-trivial running statistics
+        for (
+            name,
+            buf,
+        ) in model.policy.named_buffers():  # CrossQ's BatchRenorm: non-trivial running statistics
             if name.endswith("ra_mean"):
                 buf.copy_(0.5 * torch.randn(buf.shape, generator=gen))
             elif name.endswith("ra_var"):
@@ -131,7 +147,11 @@ def test_export_matches_sb3_deterministic_actions(algo, tmp_path):
     observations, actions, _ = _rollout(model, venv)
     assert np.abs(actions).max() > 0.05  # a policy that acts
     path = policy_from_model(
-        model, norm.obs_rms if norm else None, norm.epsilon if norm else 1e-8, norm.clip_obs if norm else 10.0, _meta(algo)
+        model,
+        norm.obs_rms if norm else None,
+        norm.epsilon if norm else 1e-8,
+        norm.clip_obs if norm else 10.0,
+        _meta(algo),
     ).save(tmp_path / "policy.npz")
     loaded = load_policy(path)
     np.testing.assert_allclose(loaded.act(observations), actions, atol=1e-5, rtol=0)
@@ -148,7 +168,9 @@ def test_export_matches_sb3_deterministic_actions(algo, tmp_path):
      (True, None, [40], True, False), (True, 0.05, 0, True, True), (False, None, 0, False, True),
      (True, 0.05, 0, True, "ramp"), (True, 0.05, 0, True, "fast")],
 )  # fmt: skip
-def test_controller_builds_the_env_observation_exactly(observe_disturbance, residual_gate, preview, previous, compensate):
+def test_controller_builds_the_env_observation_exactly(
+    observe_disturbance, residual_gate, preview, previous, compensate
+):
     """ResidualController observes with the env's code: same arrays as the env, sample for
     sample, with a policy that acts (so the held residual and, with the disturbance
     observer, the previous commanded torque matter); with the reference preview and the
@@ -172,7 +194,11 @@ def test_controller_builds_the_env_observation_exactly(observe_disturbance, resi
             "observe_previous_action": previous, "compensate_disturbance": bool(compensate),
             "residual_ramp": compensate == "ramp"}  # fmt: skip
     # "fast": the tuned observer, its compensation refreshed every sample under the held action
-    fast = {"observer_bandwidth": 150.0, "filter_bandwidth": 120.0, "compensation_period": 1} if compensate == "fast" else {}
+    fast = (
+        {"observer_bandwidth": 150.0, "filter_bandwidth": 120.0, "compensation_period": 1}
+        if compensate == "fast"
+        else {}
+    )
     meta.update(fast)
     controller = ResidualController(Recorder(w, b, "relu", "tanh", metadata=meta))
     trial = run_trial(controller, "lab", duration=1.0)
@@ -204,11 +230,18 @@ def test_trainer_takes_the_tuned_observer_from_the_model_file_and_exports_it(tmp
     from dahl_gym.identification.model_file import nominal_model, with_dob
 
     model = tmp_path / "model.yaml"
-    model.write_text(with_dob(nominal_model(), {"observer_bandwidth": 150, "filter_bandwidth": 120, "action_period": 1}).to_yaml())
+    model.write_text(
+        with_dob(
+            nominal_model(),
+            {"observer_bandwidth": 150, "filter_bandwidth": 120, "action_period": 1},
+        ).to_yaml()
+    )
     trainer = Trainer(out=tmp_path / "run", steps=10, hp={**tiny("sac"), "compensate_disturbance": True}, progress=False,
                       quiet=True, baseline_kwargs={"model": str(model)})  # fmt: skip
-    assert {k: trainer.env_kwargs[k] for k in ("observer_bandwidth", "filter_bandwidth", "compensation_period")} == {
-        "observer_bandwidth": 150.0, "filter_bandwidth": 120.0, "compensation_period": 1}
+    assert {
+        k: trainer.env_kwargs[k]
+        for k in ("observer_bandwidth", "filter_bandwidth", "compensation_period")
+    } == {"observer_bandwidth": 150.0, "filter_bandwidth": 120.0, "compensation_period": 1}
     mine = Trainer(out=tmp_path / "run2", steps=10, hp={**tiny("sac"), "compensate_disturbance": True, "compensation_period": 2},
                    progress=False, quiet=True, baseline_kwargs={"model": str(model)})  # fmt: skip
     assert mine.env_kwargs["compensation_period"] == 2  # the hyperparameters win
@@ -219,15 +252,22 @@ def test_trainer_takes_the_tuned_observer_from_the_model_file_and_exports_it(tmp
 
 def test_controller_interface_and_masked_reset():
     w = [np.full((2, 18), 0.01, np.float32)]
-    meta = {**_meta("sac"), "observe_previous_action": False}  # 18 entries: the observation with d_hat
-    controller = ResidualController(NumpyPolicy(w, [np.zeros(2, np.float32)], "relu", "tanh", metadata=meta))
+    meta = {
+        **_meta("sac"),
+        "observe_previous_action": False,
+    }  # 18 entries: the observation with d_hat
+    controller = ResidualController(
+        NumpyPolicy(w, [np.zeros(2, np.float32)], "relu", "tanh", metadata=meta)
+    )
     controller.reset(num_envs=3)
     z = np.zeros((3, 2))
     torque = controller.step(z + 0.1, z, z, z)
     assert torque.shape == (3, 2) and np.all(np.isfinite(torque))
     controller.reset(mask=np.array([True, False, False]))
     assert controller.state[0].sum() == 0 and controller.control.count.tolist() == [0, 1, 1]
-    action, state = controller.predict(np.zeros((3, 8)), episode_start=np.array([False, True, False]))
+    action, state = controller.predict(
+        np.zeros((3, 8)), episode_start=np.array([False, True, False])
+    )
     assert action.shape == (3, 2) and state is None
 
 
@@ -245,7 +285,13 @@ def test_controller_interface_and_masked_reset():
 )
 def test_bad_policy_file_is_a_clear_error(kind, message, tmp_path):
     path = tmp_path / "bad.npz"
-    good = NumpyPolicy([np.zeros((2, 16), np.float32)], [np.zeros(2, np.float32)], "relu", "tanh", metadata=_meta("sac"))
+    good = NumpyPolicy(
+        [np.zeros((2, 16), np.float32)],
+        [np.zeros(2, np.float32)],
+        "relu",
+        "tanh",
+        metadata=_meta("sac"),
+    )
     if kind == "garbage":
         path.write_bytes(b"PK\x03\x04 this is not a zip file at all")
     elif kind == "foreign":
@@ -270,7 +316,21 @@ def test_bad_policy_file_is_a_clear_error(kind, message, tmp_path):
 def test_evaluate_cli_rejects_a_bad_policy_file(tmp_path, capsys):
     bad = tmp_path / "bad.npz"
     np.savez(bad, x=np.arange(3))
-    assert main(["evaluate", str(bad), "--scenarios", "paper", "--seeds", "1", "--out", str(tmp_path / "ev")]) == 2
+    assert (
+        main(
+            [
+                "evaluate",
+                str(bad),
+                "--scenarios",
+                "paper",
+                "--seeds",
+                "1",
+                "--out",
+                str(tmp_path / "ev"),
+            ]
+        )
+        == 2
+    )
     assert "no 'metadata'" in capsys.readouterr().err
     assert not (tmp_path / "ev").exists()
 
@@ -281,13 +341,20 @@ def test_scenario_mixture_rows_equal_their_own_envs():
 
     assert parse_mixture("lab:3,paper:1", 4) == [("lab", 3), ("paper", 1)]
     assert parse_mixture("lab,paper,randomized", 4) == [("lab", 2), ("paper", 1), ("randomized", 1)]
-    for bad, message in [("lab:3,paper:2", "has 5 rows but n_envs is 4"), ("lab,,paper", "empty entry"), ("lab:0,paper", "no rows")]:
+    for bad, message in [
+        ("lab:3,paper:2", "has 5 rows but n_envs is 4"),
+        ("lab,,paper", "empty entry"),
+        ("lab:0,paper", "no rows"),
+    ]:
         with pytest.raises(ValueError, match=message):
             parse_mixture(bad, 4)
     env = {"duration": 0.2}
     mixed = make_venv("pd-dahl", "lab:2,paper:1", "family", 3, env)
     assert isinstance(mixed, MixedVecEnv) and mixed.num_envs == 3
-    lab, paper = make_venv("pd-dahl", "lab", "family", 2, env), make_venv("pd-dahl", "paper", "family", 1, env)
+    lab, paper = (
+        make_venv("pd-dahl", "lab", "family", 2, env),
+        make_venv("pd-dahl", "paper", "family", 1, env),
+    )
     for venv, seed in ((mixed, 5), (lab, 5), (paper, 7)):
         venv.seed(seed)
     got, want = [mixed.reset()], [np.concatenate([lab.reset(), paper.reset()])]
@@ -319,13 +386,17 @@ def test_sb3_adapter_resets_in_the_same_step_though_make_vec_defaults_to_next_st
         obs, _, done, infos = venv.step(np.zeros((2, 2), dtype=np.float32))
     assert done.all() and all(info["TimeLimit.truncated"] and "l2t" in info for info in infos)
     assert not np.array_equal(obs, np.stack([info["terminal_observation"] for info in infos]))
-    np.testing.assert_array_equal(venv.core.steps, [0, 0])  # the rows are in their new episodes already
+    np.testing.assert_array_equal(
+        venv.core.steps, [0, 0]
+    )  # the rows are in their new episodes already
     venv.close()
     with pytest.raises(ValueError, match="SAME_STEP"):
         DahlArmVecEnv(gym.make_vec("DahlArmResidual-v0", 2).unwrapped)
     with pytest.raises(ValueError, match="SAME_STEP"):
         DahlArmVecEnv("DahlArmResidual-v0", 2, autoreset_mode="NextStep")
-    DahlArmVecEnv(gym.make_vec("DahlArmResidual-v0", 2, autoreset_mode="SameStep").unwrapped).close()
+    DahlArmVecEnv(
+        gym.make_vec("DahlArmResidual-v0", 2, autoreset_mode="SameStep").unwrapped
+    ).close()
 
 
 # --- hyperparameters -------------------------------------------------------------------------------
@@ -333,33 +404,60 @@ def test_hyperparams_files_and_overrides():
     for algo in ALGOS:
         hp = load_hyperparams(algo)
         assert hp["zero_init_actor"] is True and "policy_kwargs" in hp
-    hp = load_hyperparams("sac", ["learning_rate=1e-3", "policy_kwargs.net_arch=[64,64]", "normalize=true"])
-    assert hp["learning_rate"] == 1e-3 and hp["policy_kwargs"]["net_arch"] == [64, 64] and hp["normalize"] is True
+    hp = load_hyperparams(
+        "sac", ["learning_rate=1e-3", "policy_kwargs.net_arch=[64,64]", "normalize=true"]
+    )
+    assert (
+        hp["learning_rate"] == 1e-3
+        and hp["policy_kwargs"]["net_arch"] == [64, 64]
+        and hp["normalize"] is True
+    )
     assert hp["policy_kwargs"]["log_std_init"] == -3.0  # the rest of the mapping stays
     sb3, training, env = split_hyperparams(load_hyperparams("sac", {"residual_scale": 0.3}))
     assert "learning_rate" in sb3 and "n_envs" in training
-    assert env == {"residual_scale": 0.3, "action_period": 10, "observe_disturbance": True, "residual_gate": 0.05,
-                   "observe_previous_action": True, "action_rate_penalty": 0.01}
+    assert env == {
+        "residual_scale": 0.3,
+        "action_period": 10,
+        "observe_disturbance": True,
+        "residual_gate": 0.05,
+        "observe_previous_action": True,
+        "action_rate_penalty": 0.01,
+    }
     with pytest.raises(HyperparameterError, match="key=value"):
         parse_overrides(["learning_rate"])
     with pytest.raises(HyperparameterError, match="unknown algorithm"):
         load_hyperparams("dqn")
 
 
-def test_hyperparams_take_the_residual_bound_and_period_from_dahl_gym_defaults(tmp_path, monkeypatch):
+def test_hyperparams_take_the_residual_bound_and_period_from_dahl_gym_defaults(
+    tmp_path, monkeypatch
+):
     from agents import hyperparams
     from dahl_gym import defaults
     from dahl_gym.yamlio import load_yaml
 
     sac = load_hyperparams("sac")  # sac.yml sets neither: the project's defaults
-    assert (sac["residual_scale"], sac["action_period"]) == (defaults.RESIDUAL_SCALE, defaults.ACTION_PERIOD) == (0.2, 10)
-    assert "residual_scale" not in load_yaml(hyperparams.HYPERPARAMS_DIR / "sac.yml")["DahlArmResidual-v0"]
-    assert all(load_hyperparams(a)["residual_scale"] == 0.2 for a in ALGOS)  # every algorithm: +dob's bound
+    assert (
+        (sac["residual_scale"], sac["action_period"])
+        == (defaults.RESIDUAL_SCALE, defaults.ACTION_PERIOD)
+        == (0.2, 10)
+    )
+    assert (
+        "residual_scale"
+        not in load_yaml(hyperparams.HYPERPARAMS_DIR / "sac.yml")["DahlArmResidual-v0"]
+    )
+    assert all(
+        load_hyperparams(a)["residual_scale"] == 0.2 for a in ALGOS
+    )  # every algorithm: +dob's bound
     own = tmp_path / "own.yml"
     own.write_text("DahlArmResidual-v0:\n  residual_scale: 0.05\n  learning_rate: 1e-3\n")
     hp = load_hyperparams("sac", path=own)
-    assert hp["residual_scale"] == 0.05 and hp["action_period"] == 10 and hp["learning_rate"] == 1e-3  # a float
-    monkeypatch.setitem(hyperparams.DEFAULTS, "residual_scale", 0.25)  # read from the one table, not copied
+    assert (
+        hp["residual_scale"] == 0.05 and hp["action_period"] == 10 and hp["learning_rate"] == 1e-3
+    )  # a float
+    monkeypatch.setitem(
+        hyperparams.DEFAULTS, "residual_scale", 0.25
+    )  # read from the one table, not copied
     assert load_hyperparams("sac")["residual_scale"] == 0.25
 
 
@@ -387,7 +485,9 @@ def test_mean_ci_covers_the_mean_95_percent_of_the_time(n):
 
 # --- tiny training runs ----------------------------------------------------------------------------
 def _train(out, algo="sac", steps=300, seed=3, **kw):
-    return Trainer(out=out, algo=algo, steps=steps, seed=seed, hp=tiny(algo), progress=False, quiet=True, **kw).run()
+    return Trainer(
+        out=out, algo=algo, steps=steps, seed=seed, hp=tiny(algo), progress=False, quiet=True, **kw
+    ).run()
 
 
 def _params(path: Path, algo: str):
@@ -400,15 +500,21 @@ def _params(path: Path, algo: str):
 def test_tiny_training_is_bit_identical_under_the_same_seed(algo, tmp_path):
     a, b = _train(tmp_path / "a", algo), _train(tmp_path / "b", algo)
     assert a.steps == b.steps >= 300
-    for pa, pb in zip(_params(tmp_path / "a" / "final_model.zip", algo), _params(tmp_path / "b" / "final_model.zip", algo)):
+    for pa, pb in zip(
+        _params(tmp_path / "a" / "final_model.zip", algo),
+        _params(tmp_path / "b" / "final_model.zip", algo),
+    ):
         np.testing.assert_array_equal(pa, pb)
     ea = [e["l2t"] for e in json.loads((tmp_path / "a" / "evaluations.json").read_text())]
     eb = [e["l2t"] for e in json.loads((tmp_path / "b" / "evaluations.json").read_text())]
     assert ea == eb and len(ea) >= 3
-    c = _train(tmp_path / "c", algo, seed=4)
+    _train(tmp_path / "c", algo, seed=4)
     assert any(
         not np.array_equal(x, y)
-        for x, y in zip(_params(tmp_path / "a" / "final_model.zip", algo), _params(tmp_path / "c" / "final_model.zip", algo))
+        for x, y in zip(
+            _params(tmp_path / "a" / "final_model.zip", algo),
+            _params(tmp_path / "c" / "final_model.zip", algo),
+        )
     )
     summary = json.loads((tmp_path / "a" / "summary.json").read_text())
     assert summary["agent_steps_per_s"] > 0 and 0 < summary["env_share"] < 1
@@ -422,7 +528,10 @@ def test_fast_learner_makes_the_same_updates_bit_for_bit(algo, tmp_path):
         hp = {**tiny(algo), "fast_learner": fast, "policy_kwargs.optimizer_kwargs": {"fused": True}}
         out = tmp_path / str(fast)
         Trainer(out=out, algo=algo, steps=300, seed=3, hp=hp, progress=False, quiet=True).run()
-        runs[fast] = (_params(out / "final_model.zip", algo), json.loads((out / "evaluations.json").read_text()))
+        runs[fast] = (
+            _params(out / "final_model.zip", algo),
+            json.loads((out / "evaluations.json").read_text()),
+        )
     for a, b in zip(runs[False][0], runs[True][0]):
         np.testing.assert_array_equal(a, b)
     assert [e["l2t"] for e in runs[False][1]] == [e["l2t"] for e in runs[True][1]]
@@ -439,13 +548,20 @@ def test_export_of_a_trained_run_matches_predict(algo, tmp_path):
     model = ALGO_CLASSES[algo].load(tmp_path / "run" / "final_model.zip", device="cpu")
     if algo == "crossq":
         ra_mean = [b for n, b in model.policy.actor.named_buffers() if n.endswith("ra_mean")]
-        assert ra_mean and all(torch.any(b != 0) for b in ra_mean)  # trained statistics, not the initial ones
-    env = {k: v for k, v in split_hyperparams(load_hyperparams(algo))[2].items() if k in ("observe_disturbance", "residual_gate",
-                                                                                         "observe_previous_action")}
+        assert ra_mean and all(
+            torch.any(b != 0) for b in ra_mean
+        )  # trained statistics, not the initial ones
+    env = {
+        k: v
+        for k, v in split_hyperparams(load_hyperparams(algo))[2].items()
+        if k in ("observe_disturbance", "residual_gate", "observe_previous_action")
+    }
     venv = make_venv("pd-dahl", "lab", "paper", 1, {"duration": 1.0, **env})
     observations = _rollout(model, venv)[0]
     if policy.obs_mean is not None:  # PPO: the model sees the VecNormalize'd observation
-        norm = np.clip((observations - policy.obs_mean) / np.sqrt(policy.obs_var + policy.obs_epsilon), -10, 10)
+        norm = np.clip(
+            (observations - policy.obs_mean) / np.sqrt(policy.obs_var + policy.obs_epsilon), -10, 10
+        )
         expected = model.predict(norm.astype(np.float32), deterministic=True)[0]
     else:
         expected = model.predict(observations, deterministic=True)[0]
@@ -473,7 +589,9 @@ def test_resume_continues_the_step_count(tmp_path):
                                       "ckpt_replay_buffer_400_steps.pkl", "latest.json"]  # fmt: skip
     latest = json.loads((run / "checkpoints" / "latest.json").read_text())
     assert latest["checkpoint"] == "ckpt_400_steps.zip" and latest["steps"] == 400
-    assert latest["elapsed_s"] == pytest.approx(resumed.summary["wall_s_total"], abs=1.0)  # both sessions' wall clock
+    assert latest["elapsed_s"] == pytest.approx(
+        resumed.summary["wall_s_total"], abs=1.0
+    )  # both sessions' wall clock
     model = ALGO_CLASSES["sac"].load(run / "checkpoints" / "ckpt_400_steps.zip", device="cpu")
     model.load_replay_buffer(run / "checkpoints" / "ckpt_replay_buffer_400_steps.pkl")
     # 2 rows: the second session alone stores at most 100 positions, so more means the buffer was resumed.
@@ -498,13 +616,25 @@ def test_checkpoint_companions_of_runs_made_before_sb3s_names(tmp_path):
 
     d = tmp_path / "checkpoints"
     d.mkdir()
-    for name in ("ckpt_100_steps.zip", "replay_buffer_100_steps.pkl", "vecnormalize_100_steps.pkl", "ckpt_200_steps.zip"):
+    for name in (
+        "ckpt_100_steps.zip",
+        "replay_buffer_100_steps.pkl",
+        "vecnormalize_100_steps.pkl",
+        "ckpt_200_steps.zip",
+    ):
         (d / name).write_bytes(b"")
     assert _companion(d / "ckpt_100_steps.zip", "vecnormalize").name == "vecnormalize_100_steps.pkl"
-    assert _companion(d / "ckpt_200_steps.zip", "replay_buffer").name == "ckpt_replay_buffer_200_steps.pkl"
-    assert latest_checkpoint(tmp_path).name == "ckpt_200_steps.zip"  # no latest.json: the newest zip
+    assert (
+        _companion(d / "ckpt_200_steps.zip", "replay_buffer").name
+        == "ckpt_replay_buffer_200_steps.pkl"
+    )
+    assert (
+        latest_checkpoint(tmp_path).name == "ckpt_200_steps.zip"
+    )  # no latest.json: the newest zip
     (d / "latest.json").write_text(json.dumps({"checkpoint": "ckpt_100_steps.zip", "steps": 100}))
-    assert latest_checkpoint(tmp_path).name == "ckpt_100_steps.zip"  # 200's companions may be incomplete
+    assert (
+        latest_checkpoint(tmp_path).name == "ckpt_100_steps.zip"
+    )  # 200's companions may be incomplete
 
 
 def test_progress_bar_is_sb3s_and_shows_the_budget_when_there_is_one():
@@ -514,7 +644,9 @@ def test_progress_bar_is_sb3s_and_shows_the_budget_when_there_is_one():
 
     from agents.training import BudgetProgressBar, progress_bar
 
-    assert type(progress_bar(None, time.perf_counter())) is ProgressBarCallback  # learn(progress_bar=True)'s
+    assert (
+        type(progress_bar(None, time.perf_counter())) is ProgressBarCallback
+    )  # learn(progress_bar=True)'s
     bar = progress_bar(900.0, time.perf_counter() - 245.3)
     assert isinstance(bar, BudgetProgressBar) and isinstance(bar, ProgressBarCallback)
     bar.num_timesteps = 12345
@@ -541,17 +673,30 @@ def test_ctrl_c_leaves_a_usable_checkpoint(tmp_path, monkeypatch):
     ckpt = training.latest_checkpoint(run)
     assert ckpt is not None and int(ckpt.stem.split("_")[1]) >= 120
     monkeypatch.undo()
-    resumed = Trainer(out=run, algo="sac", steps=300, seed=3, hp=tiny("sac"), resume=run, progress=False, quiet=True).run()
+    resumed = Trainer(
+        out=run,
+        algo="sac",
+        steps=300,
+        seed=3,
+        hp=tiny("sac"),
+        resume=run,
+        progress=False,
+        quiet=True,
+    ).run()
     assert resumed.steps == 300 and not resumed.interrupted
 
 
 def test_budget_stops_training(tmp_path):
     # With its progress bar (the budget's time) drawn along.
-    result = Trainer(out=tmp_path / "r", steps=10**6, hp=tiny("sac"), budget_min=0.05, progress=True, quiet=True).run()
+    result = Trainer(
+        out=tmp_path / "r", steps=10**6, hp=tiny("sac"), budget_min=0.05, progress=True, quiet=True
+    ).run()
     assert result.stopped_by == "budget" and result.steps < 10**6
 
 
-def test_evaluations_record_the_torque_smoothness_and_the_action_rate_penalty_reaches_the_env(tmp_path):
+def test_evaluations_record_the_torque_smoothness_and_the_action_rate_penalty_reaches_the_env(
+    tmp_path,
+):
     """Each evaluation stores dtau RMS per validation row and joint and its ratio to the
     fresh policy's (= the baseline's: [1, 1] at the first); the summary carries the best
     model's; ``action_rate_penalty`` from the hyperparameters reaches the training env."""
@@ -563,7 +708,9 @@ def test_evaluations_record_the_torque_smoothness_and_the_action_rate_penalty_re
     evals = json.loads((run / "evaluations.json").read_text())
     assert len(evals) >= 2 and evals[0]["dtau_ratio"] == [1.0, 1.0]
     for e in evals:
-        assert len(e["dtau_rows"]) == len(e["l2t_rows"]) and all(len(r) == 2 and min(r) > 0 for r in e["dtau_rows"])
+        assert len(e["dtau_rows"]) == len(e["l2t_rows"]) and all(
+            len(r) == 2 and min(r) > 0 for r in e["dtau_rows"]
+        )
     best = min(evals, key=lambda e: e["l2t"])
     assert result.summary["best_validation_dtau_ratio"] == best["dtau_ratio"]
 
@@ -572,10 +719,18 @@ def test_evaluations_record_the_torque_smoothness_and_the_action_rate_penalty_re
 def test_train_export_evaluate_cli(tmp_path, capsys):
     run = tmp_path / "run"
     hp = [f"--hp={k}={json.dumps(v)}" for k, v in TINY.items()]
-    assert main(["train", "--steps", "200", "--seed", "1", "--out", str(run), "--no-progress", *hp]) == 0
+    assert (
+        main(["train", "--steps", "200", "--seed", "1", "--out", str(run), "--no-progress", *hp])
+        == 0
+    )
     out = capsys.readouterr().out
-    assert "train: sac on pd-dahl, randomized -> eval randomized: 200 steps" in out and "agent steps/s" in out
-    assert main(["train", "--steps", "200", "--out", str(run)]) == 2  # a run is there: refuse to overwrite
+    assert (
+        "train: sac on pd-dahl, randomized -> eval randomized: 200 steps" in out
+        and "agent steps/s" in out
+    )
+    assert (
+        main(["train", "--steps", "200", "--out", str(run)]) == 2
+    )  # a run is there: refuse to overwrite
     assert main(["export", str(run), "--out", str(tmp_path / "policy.npz")]) == 0
     assert main(["export", str(tmp_path / "nope"), "--out", str(tmp_path / "x.npz")]) == 2
     ev = tmp_path / "ev"
@@ -613,17 +768,23 @@ def test_sweep_cli_local_pool(tmp_path, capsys):
     assert main(["sweep", str(_sweep_config(tmp_path, workers=2))]) == 0
     out = capsys.readouterr().out
     assert "| pd-dahl + sac |" in out
-    assert "x the baseline's" in out and "torque change (dtau RMS)" in out  # each job's smoothness beside its L2_T
+    assert (
+        "x the baseline's" in out and "torque change (dtau RMS)" in out
+    )  # each job's smoothness beside its L2_T
     runs = sorted((tmp_path / "sweep").glob("pd-dahl-sac-randomized-s*"))
     assert len(runs) == 2 and all((r / "summary.json").is_file() for r in runs)
-    assert json.loads((tmp_path / "sweep" / "evaluation.json").read_text())["scenarios"]["paper"]["pd-dahl + sac"]["l2t"]
+    assert json.loads((tmp_path / "sweep" / "evaluation.json").read_text())["scenarios"]["paper"][
+        "pd-dahl + sac"
+    ]["l2t"]
     bad = tmp_path / "bad.yml"
     bad.write_text("algos: [dqn]\n")
     assert main(["sweep", str(bad)]) == 2
 
 
 def test_sweep_on_a_local_ray_cluster(tmp_path):
-    ray = pytest.importorskip("ray", reason="Ray is not installed (the optional 'ray' extra: pip install -e '.[ray]')")
+    ray = pytest.importorskip(
+        "ray", reason="Ray is not installed (the optional 'ray' extra: pip install -e '.[ray]')"
+    )
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         address = ray.get_runtime_context().gcs_address
@@ -647,10 +808,16 @@ def test_evaluate_scores_a_dob_reference_against_its_base():
     from agents.evaluation import baseline_entries, evaluate, format_table, gap_closure
 
     entries = baseline_entries(["pd-dahl", "pd-dahl+dob"])
-    assert [(e.label, e.base) for e in entries] == [("pd-dahl", "pd-dahl"), ("pd-dahl+dob", "pd-dahl")]
+    assert [(e.label, e.base) for e in entries] == [
+        ("pd-dahl", "pd-dahl"),
+        ("pd-dahl+dob", "pd-dahl"),
+    ]
     result = evaluate(entries, ["lab", "lab-matched"], seeds=1, keep_histories=False)
     rows = result["scenarios"]["lab"]
-    assert rows["pd-dahl+dob"]["change_vs_base_pct_mean"] < -30 and rows["pd-dahl"]["l2t"] != rows["pd-dahl+dob"]["l2t"]
+    assert (
+        rows["pd-dahl+dob"]["change_vs_base_pct_mean"] < -30
+        and rows["pd-dahl"]["l2t"] != rows["pd-dahl+dob"]["l2t"]
+    )
     table = format_table(result)
     assert "| pd-dahl+dob |" in table and "%" in table.split("| pd-dahl+dob |")[1].splitlines()[0]
     assert "pd-dahl+dob" in gap_closure(result)
@@ -662,8 +829,12 @@ def test_sweep_config_rejects_unknown_evaluation_baselines_before_training(tmp_p
     from agents.sweep import SweepConfigError, jobs, load_config
 
     path = tmp_path / "sweep.yml"
-    path.write_text("scenarios: ['lab:2,randomized:2']\nevaluate:\n  baselines: [pd-dahl+dob, nope]\n")
+    path.write_text(
+        "scenarios: ['lab:2,randomized:2']\nevaluate:\n  baselines: [pd-dahl+dob, nope]\n"
+    )
     with pytest.raises(SweepConfigError, match="evaluate: unknown baseline.*nope"):
         load_config(path)
-    path.write_text("scenarios: ['lab:2,randomized:2']\nevaluate:\n  baselines: [pd-dahl, pd-dahl+dob]\n")
+    path.write_text(
+        "scenarios: ['lab:2,randomized:2']\nevaluate:\n  baselines: [pd-dahl, pd-dahl+dob]\n"
+    )
     assert jobs(load_config(path))[0]["out"].endswith("pd-dahl-sac-lab2-randomized2-s0")

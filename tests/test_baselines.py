@@ -29,7 +29,9 @@ def test_default_gains_are_the_ones_the_docstring_cites_from_the_paper(name):
     is that gain's default (the values themselves are checked by the behaviour tests)."""
     import re
 
-    cited = re.findall(r"(\w+): [^()]*\(paper: ([-+\d.e]+), ([-+\d.e]+)\)", CONTROLLERS[name].__doc__)
+    cited = re.findall(
+        r"(\w+): [^()]*\(paper: ([-+\d.e]+), ([-+\d.e]+)\)", CONTROLLERS[name].__doc__
+    )
     assert {"kv", "ki"} <= {gain for gain, *_ in cited}, cited
     defaults = make_controller(name).gains()
     for gain, first, second in cited:
@@ -78,7 +80,9 @@ def test_predict_matches_step_and_resets_rows(name):
     for _ in range(5):
         tau, state = a.predict(obs)
         assert state is None
-        np.testing.assert_array_equal(tau, b.step(obs[:, 0:2], obs[:, 2:4], obs[:, 4:6], obs[:, 6:8]))
+        np.testing.assert_array_equal(
+            tau, b.step(obs[:, 0:2], obs[:, 2:4], obs[:, 4:6], obs[:, 6:8])
+        )
     # a row reset by episode_start equals a fresh controller's first output
     fresh = make_controller(name)
     first, _ = fresh.predict(obs[:1])
@@ -124,7 +128,10 @@ def _rig_l2t(name, rig, substeps, stribeck_refine=STRIBECK_REFINE):
 
 
 @pytest.mark.parametrize("name", list(CONTROLLERS))
-@pytest.mark.parametrize("rig", [r if r == "rig-a" else pytest.param(r, marks=pytest.mark.slow) for r in CONVERGENCE_RIGS])
+@pytest.mark.parametrize(
+    "rig",
+    [r if r == "rig-a" else pytest.param(r, marks=pytest.mark.slow) for r in CONVERGENCE_RIGS],
+)
 def test_convergence_criterion_on_every_rig(rig, name):
     """docs/physics.md: on lab, a randomized draw and rig-a/rig-b (their own sensing and
     actuation), L2_T at the default is within 0.5 % of a 16x finer run."""
@@ -153,7 +160,9 @@ def test_baselines_do_not_read_simulator_internals():
         tree = ast.parse(path.read_text())
         for node in ast.walk(tree):
             if isinstance(node, ast.ImportFrom) and node.module:
-                assert node.module not in ("dahl_gym.plant", "dahl_gym.rollout"), f"{path.name} imports {node.module}"
+                assert node.module not in ("dahl_gym.plant", "dahl_gym.rollout"), (
+                    f"{path.name} imports {node.module}"
+                )
 
 
 # --- the disturbance-observer reference (pd-dahl+dob) -----------------------------------
@@ -162,7 +171,11 @@ def test_dob_compensation_leaves_the_model_plant_and_corrects_lab():
 
     assert is_controller_name("pd-dahl+dob") and not is_controller_name("pid+dob")
     c = make_controller("pd-dahl+dob", kv=(6.0, 3.0), dob_gain=0.5)
-    assert isinstance(c, DisturbanceCompensated) and c.name == "pd-dahl+dob" and c.gains()["dob_gain"] == [0.5]
+    assert (
+        isinstance(c, DisturbanceCompensated)
+        and c.name == "pd-dahl+dob"
+        and c.gains()["dob_gain"] == [0.5]
+    )
     assert c.base.gains()["kv"] == [6.0, 3.0]
     with pytest.raises(ValueError, match=r"\+dob"):
         make_controller("pid+dob")
@@ -177,8 +190,13 @@ def test_dob_compensation_leaves_the_model_plant_and_corrects_lab():
     for dob in (make_controller("pd-dahl+dob"), make_controller("pd-dahl+dob", action_period=10)):
         period = dob.action_period
         trial = run_trial(dob, "lab", duration=1.0)
-        correction = trial.commanded_torque[:, 0] - run_trial(make_controller("pd-dahl"), "lab", duration=1.0).commanded_torque[:, 0]
-        assert np.abs(correction[:period]).max() == 0.0  # held from sample 0, where d_hat = 0, for P samples
+        correction = (
+            trial.commanded_torque[:, 0]
+            - run_trial(make_controller("pd-dahl"), "lab", duration=1.0).commanded_torque[:, 0]
+        )
+        assert (
+            np.abs(correction[:period]).max() == 0.0
+        )  # held from sample 0, where d_hat = 0, for P samples
         assert np.abs(correction[period]).max() > 0.0
     batch = run_trial(make_controller("pd-dahl+dob"), "lab", duration=0.5, num_envs=2)
     np.testing.assert_array_equal(batch.torque[:, 0], batch.torque[:, 1])
@@ -195,7 +213,9 @@ class _Model:
 
     def __init__(self, arm, friction):
         self.arm = arm
-        self.sigma0, self.fc, self.fv = (np.array(v, dtype=float) for v in (friction.sigma0, friction.coulomb, friction.viscous))
+        self.sigma0, self.fc, self.fv = (
+            np.array(v, dtype=float) for v in (friction.sigma0, friction.coulomb, friction.viscous)
+        )
 
     def terms(self, q, qdot):
         a = self.arm
@@ -205,7 +225,9 @@ class _Model:
         h = -a.coupling * s2
         c = np.array([[h * qdot[1], h * (qdot[0] + qdot[1])], [-h * qdot[0], 0.0]])
         s12 = np.sin(q[0] + q[1])
-        g = a.gravity * np.array([a.gravity_moment_1 * np.sin(q[0]) + a.gravity_moment_2 * s12, a.gravity_moment_2 * s12])
+        g = a.gravity * np.array(
+            [a.gravity_moment_1 * np.sin(q[0]) + a.gravity_moment_2 * s12, a.gravity_moment_2 * s12]
+        )
         return m, c, g
 
     def psi(self, qdot):
@@ -236,7 +258,9 @@ def _reference_law(name, gains, model, h):
                 friction = friction + model.fc * np.sign(qdot)
             else:  # (5), (7), (8): advance x with this sample, then zhat = x + K0 w~
                 psi = model.psi(qdot)
-                state["x"] = _relax(state["x"], qdot - psi * k0 * e + k0 * (kv * e + ki * xi), psi, h)
+                state["x"] = _relax(
+                    state["x"], qdot - psi * k0 * e + k0 * (kv * e + ki * xi), psi, h
+                )
                 friction = friction + model.sigma0 * (state["x"] + k0 * e)
         else:
             tau = m @ (wdot_d + lam * e) + c @ (w_d + lam * xi) + g + kv * e + ki * xi
@@ -292,10 +316,14 @@ def test_controller_torque_follows_its_equations_per_joint_and_sample(name, gain
     assert np.all(np.abs(inputs[:, 0] - qdot).max(axis=0) > 1e-5)  # a velocity error to feed back
     law = _reference_law(name, gains, _Model(ctrl.arm, ctrl.friction), ctrl.dt)
     expected = np.array([law(*sample) for sample in inputs])
-    np.testing.assert_allclose(torques, expected, rtol=1e-9, atol=1e-9, err_msg=f"{name} on {scenario}")
+    np.testing.assert_allclose(
+        torques, expected, rtol=1e-9, atol=1e-9, err_msg=f"{name} on {scenario}"
+    )
 
 
 def test_pd_default_lambda_is_kv_inverse_ki_per_joint():
     ctrl = make_controller("pd-dahl", kv=(4.0, 8.0), ki=(6.0, 2.0))
     np.testing.assert_array_equal(ctrl.gains()["lam"], [1.5, 0.25])
-    assert make_controller("pd-static", kv=(4.0, 8.0), ki=(6.0, 2.0), lam=(3.0, 7.0)).gains()["lam"] == [3.0, 7.0]
+    assert make_controller("pd-static", kv=(4.0, 8.0), ki=(6.0, 2.0), lam=(3.0, 7.0)).gains()[
+        "lam"
+    ] == [3.0, 7.0]

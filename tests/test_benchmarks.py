@@ -11,7 +11,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/ is n
 from baselines import CONTROLLERS, make_controller  # noqa: E402
 from benchmarks import speed  # noqa: E402
 from benchmarks.__main__ import main  # noqa: E402
-from benchmarks.convergence import accuracy_table, convergence_table, open_loop_error, open_loop_table, paper_l2t  # noqa: E402
+from benchmarks.convergence import (  # noqa: E402
+    accuracy_table,
+    convergence_table,
+    open_loop_error,
+    open_loop_table,
+    paper_l2t,
+)
 from benchmarks.legacy_plant import LegacyArmPlant  # noqa: E402
 from benchmarks.numpy_plant import NumpyArmPlant  # noqa: E402
 from benchmarks.scipy_plant import ScipyArmPlant  # noqa: E402
@@ -24,13 +30,31 @@ from dahl_gym.runner import run_trial  # noqa: E402
 def test_quick_benchmark_prints_every_table(capsys):
     main(["--quick"])
     out = capsys.readouterr().out
-    for title in ("## Plant core", "## Through the Gymnasium API", "## Reproduce the paper", "## Accuracy beside speed", "## Learner"):
+    for title in (
+        "## Plant core",
+        "## Through the Gymnasium API",
+        "## Reproduce the paper",
+        "## Accuracy beside speed",
+        "## Learner",
+    ):
         assert title in out
-    for row in ("`ArmPlant.step`", "numpy batched reference", "solve_ivp", "previous kernel", "Acrobot-v1", "cold:", "warm:"):
+    for row in (
+        "`ArmPlant.step`",
+        "numpy batched reference",
+        "solve_ivp",
+        "previous kernel",
+        "Acrobot-v1",
+        "cold:",
+        "warm:",
+    ):
         assert row in out
     assert "failed" not in out
     if "learner | not available" not in out:  # the rl extra: both settings trained, a ratio printed
-        assert "| before fast_learner" in out and "| current defaults" in out and "learner ratio now / issue 32" in out
+        assert (
+            "| before fast_learner" in out
+            and "| current defaults" in out
+            and "learner ratio now / issue 32" in out
+        )
 
 
 def test_only_prints_the_named_tables_and_refuses_unknown_ones(capsys):
@@ -50,14 +74,20 @@ def test_convergence_and_accuracy_tables_run():
 
 @pytest.mark.parametrize("name", list(CONTROLLERS))
 def test_paper_l2t_is_run_trial_on_the_paper_scenario(name):
-    assert paper_l2t(name, ArmPlant(), duration=0.2) == run_trial(make_controller(name), duration=0.2).l2t()[0]
+    assert (
+        paper_l2t(name, ArmPlant(), duration=0.2)
+        == run_trial(make_controller(name), duration=0.2).l2t()[0]
+    )
 
 
 @pytest.mark.parametrize("substeps", [1, 3])
 def test_numpy_reference_is_the_kernel(substeps):
     """An independent transcription of the scheme: agrees to rounding, through reversals."""
     rng = np.random.default_rng(4)
-    kernel, reference = ArmPlant(num_envs=16, substeps=substeps), NumpyArmPlant(num_envs=16, substeps=substeps)
+    kernel, reference = (
+        ArmPlant(num_envs=16, substeps=substeps),
+        NumpyArmPlant(num_envs=16, substeps=substeps),
+    )
     q0, v0 = rng.uniform(-2.0, 2.0, (16, 2)), rng.normal(size=(16, 2))
     kernel.reset(q=q0, qdot=v0)
     reference.q[...], reference.qdot[...] = q0, v0
@@ -76,7 +106,9 @@ def test_default_stays_accurate_in_presliding_jitter():
     barely visits. The default keeps within 0.2 % RMS velocity of the converged plant and
     beats the previous default (0.27 %); without the reversal split it would be ~3 %."""
     default = open_loop_error(lambda n: ArmPlant(num_envs=n), PlantParams(), "random", 8, 500)
-    previous = open_loop_error(lambda n: LegacyArmPlant(num_envs=n), PlantParams(), "random", 8, 500)
+    previous = open_loop_error(
+        lambda n: LegacyArmPlant(num_envs=n), PlantParams(), "random", 8, 500
+    )
     assert default < 0.002 and default < previous
 
 
@@ -87,7 +119,12 @@ def test_numpy_reference_equations_are_dahl_gym_dynamics(q_grid):
     residual = tau - np.einsum("nij,nj->ni", coriolis_matrix(q_grid, v), v) - gravity_torque(q_grid)
     residual -= np.array(friction.sigma0) * z + np.array(friction.viscous) * v
     expected = np.linalg.solve(mass_matrix(q_grid), residual[..., None])[..., 0]
-    np.testing.assert_allclose(NumpyArmPlant(num_envs=len(q_grid)).acceleration(q_grid, v, z, tau), expected, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(
+        NumpyArmPlant(num_envs=len(q_grid)).acceleration(q_grid, v, z, tau),
+        expected,
+        rtol=1e-10,
+        atol=1e-10,
+    )
 
 
 def test_references_model_only_the_dahl_plant():
@@ -111,7 +148,9 @@ def test_scipy_and_previous_kernel_agree_with_the_plant(workload):
             plant.step(torque)
     scale = np.max(np.abs(plants["converged"].qdot)) + 1e-3
     for name in ("scipy", "previous"):
-        np.testing.assert_allclose(plants[name].qdot, plants["converged"].qdot, atol=1e-4 * scale, err_msg=name)
+        np.testing.assert_allclose(
+            plants[name].qdot, plants["converged"].qdot, atol=1e-4 * scale, err_msg=name
+        )
 
 
 def test_workloads_have_the_documented_shapes():
@@ -145,7 +184,9 @@ def test_steal_table_puts_the_host_steal_time_in_the_episodes_that_missed(tmp_pa
         f.write_text("")
         os.utime(f, (start + 10.0 * k, start + 10.0 * k))
     rows = ["kind,start_min,end_min,l2t,cut,homing_s,misses,version"]
-    rows += [f"train,{a / 60},{(a + 8) / 60},0.1,False,1.0,{m},2" for a, m in ((0, 2), (10, 90), (20, 1))]
+    rows += [
+        f"train,{a / 60},{(a + 8) / 60},0.1,False,1.0,{m},2" for a, m in ((0, 2), (10, 90), (20, 1))
+    ]
     (run / "episodes.csv").write_text("\n".join(rows) + "\n")
     lines, ticks = [], 0
     for i in range(40):
@@ -155,7 +196,9 @@ def test_steal_table_puts_the_host_steal_time_in_the_episodes_that_missed(tmp_pa
     assert steal.main(["finetune", str(run), "--log", str(tmp_path / "steal.log")]) == 0
     row = capsys.readouterr().out.strip().splitlines()[-1]
     assert row == "| ft/s0 | 1 | 40.0 | 2 | 0.0 | 0.04 |"
-    assert steal.main(["finetune", str(run), "--log", str(tmp_path / "steal.log"), "--cpu", "3"]) == 2
+    assert (
+        steal.main(["finetune", str(run), "--log", str(tmp_path / "steal.log"), "--cpu", "3"]) == 2
+    )
 
 
 def test_learning_speed_table_reads_cpu_time_to_a_level(tmp_path):
@@ -167,11 +210,18 @@ def test_learning_speed_table_reads_cpu_time_to_a_level(tmp_path):
     def run(variant, l2ts, cpu_per_eval):
         d = tmp_path / f"pd-dahl-sac-{variant}-randomized-s0"
         d.mkdir()
-        hp = {"policy_kwargs": {"net_arch": [64, 64]}, "batch_size": 256, "gradient_steps": 1, "train_freq": 1}
+        hp = {
+            "policy_kwargs": {"net_arch": [64, 64]},
+            "batch_size": 256,
+            "gradient_steps": 1,
+            "train_freq": 1,
+        }
         config = {"baseline": "pd-dahl", "algo": "sac", "scenario": "randomized", "seed": 0, "hyperparams": hp,
                   "training": {"backend": "jax", "n_envs": 4}}  # fmt: skip
         (d / "config.json").write_text(json.dumps(config))
-        evals = [{"steps": 5000 * k, "cpu_s": cpu_per_eval * k, "l2t": v} for k, v in enumerate(l2ts)]
+        evals = [
+            {"steps": 5000 * k, "cpu_s": cpu_per_eval * k, "l2t": v} for k, v in enumerate(l2ts)
+        ]
         (d / "evaluations.json").write_text(json.dumps(evals))
 
     run("old", [0.08, 0.05, 0.04], 100.0)  # reaches its best 0.04 at 10 000 steps, 200 CPU s
@@ -181,5 +231,7 @@ def test_learning_speed_table_reads_cpu_time_to_a_level(tmp_path):
     rows = {line.split(" | ")[0].strip("| "): line for line in text.splitlines()[2:]}
     assert "| 10000 | 3.33 | 1.00x |" in rows["old"] and "| 5000 | 0.42 | 8.00x |" in rows["new"]
     assert "0.25 updates/agent step" in rows["new"]
-    cut, _ = table(load_runs(tmp_path, max_steps=5000), "old", level=0.04)  # old never reaches it by 5000 steps
+    cut, _ = table(
+        load_runs(tmp_path, max_steps=5000), "old", level=0.04
+    )  # old never reaches it by 5000 steps
     assert "0/1 seeds reach it" in cut

@@ -66,7 +66,9 @@ class MeasuredErrorReward(gym.Wrapper):
         obs, _, terminated, truncated, info = self.env.step(action)
         core = self.env.unwrapped.core
         clipped = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
-        reward = -float(np.sum((core.w_now[0] - core.qdot_meas[0]) ** 2)) - core.config.torque_penalty * float(clipped @ clipped)
+        reward = -float(
+            np.sum((core.w_now[0] - core.qdot_meas[0]) ** 2)
+        ) - core.config.torque_penalty * float(clipped @ clipped)
         return obs, reward, terminated, truncated, info
 
 
@@ -80,7 +82,9 @@ def test_return_check_fails_when_the_reward_uses_the_measured_error(broken_id, e
         result = _status(broken, "return_is_l2t", scenario=scenario, duration=1.0)
         assert result.status == "fail" and "info['l2t']" in result.message, format_report([result])
         assert _status(env_id, "return_is_l2t", scenario=scenario, duration=1.0).status == "pass"
-    (default,) = run_checks([broken], checks=["return_is_l2t"], duration=1.0)  # dahl-gym check's default scenario
+    (default,) = run_checks(
+        [broken], checks=["return_is_l2t"], duration=1.0
+    )  # dahl-gym check's default scenario
     assert default.status == "fail" and "lab-sensing" in default.message, format_report([default])
 
 
@@ -97,7 +101,9 @@ def _ten_times_the_bound(**kwargs):
 def test_residual_bound_check_fails_on_a_ten_times_larger_bound(broken_id, scenario):
     broken = broken_id(_ten_times_the_bound)
     result = _status(broken, "residual_bound", scenario=scenario)
-    assert result.status == "fail" and "exceeds the residual bound" in result.message, format_report([result])
+    assert result.status == "fail" and "exceeds the residual bound" in result.message, (
+        format_report([result])
+    )
     assert _status(RESIDUAL, "residual_bound", scenario=scenario).status == "pass"
     assert _status(TORQUE, "residual_bound", scenario=scenario).status == "n/a"
 
@@ -119,7 +125,10 @@ def _one_step_late(cls):
 
     def make(**kwargs):
         env = cls(**kwargs)
-        duration, period = env.unwrapped.core.config.duration, env.unwrapped.core.config.action_period
+        duration, period = (
+            env.unwrapped.core.config.duration,
+            env.unwrapped.core.config.action_period,
+        )
         env = cls(**{**kwargs, "duration": duration + period * 1e-3})
         object.__setattr__(env.unwrapped.core.config, "duration", duration)
         return env
@@ -154,7 +163,11 @@ def test_a_skipped_check_fails_the_command_unless_allowed(monkeypatch, capsys):
     monkeypatch.setitem(checks.CHECKS, "determinism", cannot_run)
     assert main(["check", TORQUE, "--only", "determinism"]) == 1
     captured = capsys.readouterr()
-    assert "SKIP" in captured.out and "not installed" in captured.out and "--allow-skip" in captured.err
+    assert (
+        "SKIP" in captured.out
+        and "not installed" in captured.out
+        and "--allow-skip" in captured.err
+    )
     assert main(["check", TORQUE, "--only", "determinism", "--allow-skip"]) == 0
     with pytest.raises(AssertionError, match="not installed"):
         checks.assert_env_ok(TORQUE, checks=["determinism"])
@@ -189,13 +202,21 @@ class ClockObservation(FrozenObservation):
         _, reward, terminated, truncated, info = self.env.step(action)
         steps = float(self.env.unwrapped.core.steps[0])
         space = self.observation_space
-        return np.clip(self._frozen + np.float32(1e-3 * steps), space.low, space.high), reward, terminated, truncated, info
+        return (
+            np.clip(self._frozen + np.float32(1e-3 * steps), space.low, space.high),
+            reward,
+            terminated,
+            truncated,
+            info,
+        )
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
 @pytest.mark.parametrize("wrapper, message", [(FrozenObservation, "still the reset one"),
                                               (ClockObservation, "different measured states")])  # fmt: skip
-def test_observation_check_fails_when_the_observation_ignores_the_state(broken_id, env_id, wrapper, message):
+def test_observation_check_fails_when_the_observation_ignores_the_state(
+    broken_id, env_id, wrapper, message
+):
     broken = broken_id(lambda **kw: wrapper(CLASSES[env_id](**kw)))
     for scenario in ("paper", "lab"):
         assert _status(env_id, "observation_responds", scenario=scenario).status == "pass"

@@ -25,7 +25,13 @@ def test_reproduce_writes_results_and_figures(tmp_path, capsys):
     assert set(results["controllers"]) == {"id-static", "id-dahl", "pd-static", "pd-dahl"}
     for entry in results["controllers"].values():
         assert entry["l2t"] > 0 and len(entry["peak_deg_s"]) == 2
-    for name in ("fig1_torque_ramp", "fig5_desired_velocity", "fig6_id_static", "fig9_pd_dahl", "fig10_l2t"):
+    for name in (
+        "fig1_torque_ramp",
+        "fig5_desired_velocity",
+        "fig6_id_static",
+        "fig9_pd_dahl",
+        "fig10_l2t",
+    ):
         assert (tmp_path / f"{name}.png").stat().st_size > 1000
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
 
@@ -40,7 +46,10 @@ def test_simulate_roundtrip_matches_plant(tmp_path):
 
     t = np.arange(50) * 1e-3
     tau = np.column_stack([2.0 * np.sin(t * 20), 0.5 * np.ones_like(t)])
-    src = _write(tmp_path / "in.csv", "t,tau1,tau2\n" + "\n".join(f"{a},{b},{c}" for a, b, c in zip(t, *tau.T)))
+    src = _write(
+        tmp_path / "in.csv",
+        "t,tau1,tau2\n" + "\n".join(f"{a},{b},{c}" for a, b, c in zip(t, *tau.T)),
+    )
     out = tmp_path / "out.csv"
     assert main(["simulate", "--torque", str(src), "--out", str(out), "--q0", "0.1,-0.2"]) == 0
     lines = out.read_text().splitlines()
@@ -75,7 +84,16 @@ def test_simulate_bad_input_exit_2_no_output(tmp_path, capsys, content, message)
 
 def test_console_script_exit_code(tmp_path):
     result = subprocess.run(
-        [sys.executable, "-m", "dahl_gym_cli", "simulate", "--torque", str(tmp_path / "nope.csv"), "--out", str(tmp_path / "o.csv")],
+        [
+            sys.executable,
+            "-m",
+            "dahl_gym_cli",
+            "simulate",
+            "--torque",
+            str(tmp_path / "nope.csv"),
+            "--out",
+            str(tmp_path / "o.csv"),
+        ],
         capture_output=True,
         text=True,
     )
@@ -88,7 +106,9 @@ def test_import_dahl_gym_does_not_import_torch_or_sb3():
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
-def test_reproduce_figures_name_the_scenario_and_share_the_controller_colours(tmp_path, monkeypatch):
+def test_reproduce_figures_name_the_scenario_and_share_the_controller_colours(
+    tmp_path, monkeypatch
+):
     """reproduce's Fig. 10 said "paper Fig. 10" for the lab run too."""
     from dahl_gym import figures
 
@@ -142,43 +162,81 @@ def test_shipped_rigs_resolve_by_name_in_every_command(tmp_path, monkeypatch, ca
 
     seen = []
 
-    def compared(scenario, **kwargs):  # the trials themselves: test_reproduce_writes_results_and_figures
+    def compared(
+        scenario, **kwargs
+    ):  # the trials themselves: test_reproduce_writes_results_and_figures
         seen.append(scenario.name)
         raise ValueError("enough: the scenario resolved")
 
     monkeypatch.setattr(baselines.compare, "compare_baselines", compared)
-    assert main(["reproduce", "--scenario", "rig-a", "--out", str(tmp_path / "rep")]) == 2 and seen == ["rig-a"]
+    assert main(
+        ["reproduce", "--scenario", "rig-a", "--out", str(tmp_path / "rep")]
+    ) == 2 and seen == ["rig-a"]
     assert main(["run", "--scenario", "rig-b", "--controller", "pd-dahl", "--duration", "0.2"]) == 0
     assert "Scenario: rig-b" in capsys.readouterr().out
-    assert main(["evaluate", "--scenarios", "rig-c", "--seeds", "1", "--baselines", "pd-dahl", "--out", str(tmp_path / "ev")]) == 0
+    assert (
+        main(
+            [
+                "evaluate",
+                "--scenarios",
+                "rig-c",
+                "--seeds",
+                "1",
+                "--baselines",
+                "pd-dahl",
+                "--out",
+                str(tmp_path / "ev"),
+            ]
+        )
+        == 0
+    )
     assert "rig-c" in json.loads((tmp_path / "ev" / "evaluation.json").read_text())["scenarios"]
     assert load_driver("emulator", scenario="rig-d").scenario.name == "rig-d"  # what serve runs
     import dahl_gym.identification.report as report
 
     monkeypatch.setattr(report, "identify", lambda arm, **kw: seen.append(arm.scenario.name))
-    assert main(["identify", "--scenario", "rig-e", "--out", str(tmp_path / "id"), "--no-progress"]) == 0
+    assert (
+        main(["identify", "--scenario", "rig-e", "--out", str(tmp_path / "id"), "--no-progress"])
+        == 0
+    )
     assert seen == ["rig-a", "rig-e"]
     pytest.importorskip("stable_baselines3")
     from agents.training import Trainer
 
-    Trainer(out=tmp_path / "tr", scenario="rig-f:2,rig-g:2", eval_scenario="rig-a", steps=10, progress=False, quiet=True)
+    Trainer(
+        out=tmp_path / "tr",
+        scenario="rig-f:2,rig-g:2",
+        eval_scenario="rig-a",
+        steps=10,
+        progress=False,
+        quiet=True,
+    )
     assert not (tmp_path / "tr").exists()
 
 
-def test_reproduce_with_a_model_and_no_out_writes_a_fresh_folder_and_says_which(tmp_path, monkeypatch, capsys):
+def test_reproduce_with_a_model_and_no_out_writes_a_fresh_folder_and_says_which(
+    tmp_path, monkeypatch, capsys
+):
     from pathlib import Path
 
     model = Path(__file__).parents[1] / "agents" / "sweeps" / "lab-identified-model.yaml"
     monkeypatch.chdir(tmp_path)
     (tmp_path / "runs" / "reproduce").mkdir(parents=True)
     (tmp_path / "runs" / "reproduce" / "results.json").write_text("the paper model's\n")
-    (tmp_path / "runs" / "reproduce-lab-identified-model").mkdir()  # an earlier --model run: kept too
+    (
+        tmp_path / "runs" / "reproduce-lab-identified-model"
+    ).mkdir()  # an earlier --model run: kept too
     assert main(["reproduce", "--model", str(model)]) == 0
     out = capsys.readouterr().out
     assert "writing to runs/reproduce-lab-identified-model-2/" in out
     assert (tmp_path / "runs" / "reproduce" / "results.json").read_text() == "the paper model's\n"
     assert not list((tmp_path / "runs" / "reproduce-lab-identified-model").iterdir())
-    assert json.loads((tmp_path / "runs" / "reproduce-lab-identified-model-2" / "results.json").read_text())["scenario"] == "paper"
+    assert (
+        json.loads(
+            (tmp_path / "runs" / "reproduce-lab-identified-model-2" / "results.json").read_text()
+        )["scenario"]
+        == "paper"
+    )
 
 
 @pytest.mark.parametrize("argv, message", [
@@ -188,7 +246,9 @@ def test_reproduce_with_a_model_and_no_out_writes_a_fresh_folder_and_says_which(
     (["--scenario", "lab:2,nowhere:2"], "scenario: unknown scenario 'nowhere'"),
     (["--eval-scenario", "nowhere"], "eval_scenario: unknown scenario 'nowhere'"),
 ])  # fmt: skip
-def test_train_refuses_unknown_keys_and_scenarios_by_name_before_writing_anything(tmp_path, capsys, argv, message):
+def test_train_refuses_unknown_keys_and_scenarios_by_name_before_writing_anything(
+    tmp_path, capsys, argv, message
+):
     pytest.importorskip("stable_baselines3")
     out = tmp_path / "run"
     code = main(["train", "--steps", "10", "--no-progress", "--out", str(out), *argv])
@@ -210,7 +270,10 @@ def test_help_texts_say_what_happens(capsys):
             main(argv)
     out = " ".join(capsys.readouterr().out.split())
     assert "-70 % on the report scenarios" in out and "%%" not in out
-    assert "exit code 0 when every check passed, 1 if any check fails" in out and "2 on bad input (an unknown id" in out
+    assert (
+        "exit code 0 when every check passed, 1 if any check fails" in out
+        and "2 on bad input (an unknown id" in out
+    )
     assert main(["check", "NoSuchEnv-v0"]) == 2 and main(["check", "--only", "vibes"]) == 2
 
 

@@ -39,7 +39,9 @@ def test_bad_arguments_are_refused_before_anything_runs(argv, message, capsys):
 
 
 def test_a_load_that_dies_before_it_is_ready_is_named_with_its_error():
-    with pytest.raises(RuntimeError, match=r"the 'torch' load did not start: ImportError: no torch here"):
+    with pytest.raises(
+        RuntimeError, match=r"the 'torch' load did not start: ImportError: no torch here"
+    ):
         coupling.start_load("torch", 0, code="raise ImportError('no torch here')")
 
 
@@ -48,12 +50,19 @@ def test_a_load_that_dies_before_it_is_ready_is_named_with_its_error():
 def test_a_short_run_books_every_period_to_one_condition_and_leaves_no_load_behind():
     cpus = sorted(os.sched_getaffinity(0))
     before = os.sched_getaffinity(0), os.sched_getscheduler(0)
-    counts, stats, notes = coupling.run(0.05, 0.5, ["spin"], cpus[0], cpus[1], 60, 50, progress=False)
+    counts, stats, notes = coupling.run(
+        0.05, 0.5, ["spin"], cpus[0], cpus[1], 60, 50, progress=False
+    )
     assert set(counts) == {"idle", "spin"}, notes
     # 3 s in 0.5 s slices, alternating; sample 3000, the last, opens a seventh (idle) slice
     assert counts["idle"]["slices"] == 4 and counts["spin"]["slices"] == 3
     assert sum(c["periods"] for c in counts.values()) == 3001  # samples 0..3000, each booked once
     assert stats["periods"] == 3000 and 0 <= sum(c["misses"] for c in counts.values()) <= 3000
     assert stats["fault"] in (None, "none")
-    assert (os.sched_getaffinity(0), os.sched_getscheduler(0)) == before  # the test process is as it was
-    assert "sched_setaffinity" not in os.popen("ps -o args= --ppid %d" % os.getpid()).read()  # the load was killed
+    assert (
+        os.sched_getaffinity(0),
+        os.sched_getscheduler(0),
+    ) == before  # the test process is as it was
+    assert (
+        "sched_setaffinity" not in os.popen(f"ps -o args= --ppid {os.getpid()}").read()
+    )  # the load was killed

@@ -17,7 +17,9 @@ from dahl_gym.runner import run_trial
 @njit(cache=True)
 def _ct_batch(arm, q, v, w, out):
     for i in range(q.shape[0]):
-        out[i, 0], out[i, 1] = _coriolis_transpose_times(arm, q[i, 1], v[i, 0], v[i, 1], w[i, 0], w[i, 1])
+        out[i, 0], out[i, 1] = _coriolis_transpose_times(
+            arm, q[i, 1], v[i, 0], v[i, 1], w[i, 0], w[i, 1]
+        )
 
 
 def test_coriolis_transpose_is_the_transpose_of_c(q_grid):
@@ -25,13 +27,19 @@ def test_coriolis_transpose_is_the_transpose_of_c(q_grid):
     v, w = rng.normal(size=q_grid.shape), rng.normal(size=q_grid.shape)
     out = np.empty_like(q_grid)
     _ct_batch(ArmParams().as_array(), q_grid, v, w, out)
-    np.testing.assert_allclose(out, np.einsum("nji,nj->ni", coriolis_matrix(q_grid, v), w), atol=1e-12)
+    np.testing.assert_allclose(
+        out, np.einsum("nji,nj->ni", coriolis_matrix(q_grid, v), w), atol=1e-12
+    )
 
 
 def _replay(trial, offset=(0.0, 0.0)):
     """The observer over a recorded trial, told the commanded torque + offset: (T+1, 2) Nm."""
     obs = DisturbanceObserver()
-    q, qdot, tau = trial.q_measured[:, 0], trial.qdot_measured[:, 0], trial.commanded_torque[:, 0] + np.asarray(offset)
+    q, qdot, tau = (
+        trial.q_measured[:, 0],
+        trial.qdot_measured[:, 0],
+        trial.commanded_torque[:, 0] + np.asarray(offset),
+    )
     out = [obs.update(q[:1], qdot[:1], np.zeros((1, 2)))[0]]
     for k in range(1, len(q)):
         out.append(obs.update(q[k : k + 1], qdot[k : k + 1], tau[k - 1 : k])[0])
@@ -70,7 +78,10 @@ def test_lab_estimate_is_large_and_masked_reset_restarts_rows():
     before = obs.state.copy()
     obs.reset(mask=np.array([True, False]))
     assert np.all(obs.state[0] == 0) and np.array_equal(obs.state[1], before[1])
-    assert obs.update(q, v, np.ones((2, 2)))[0].tolist() == [0.0, 0.0]  # a restarted row starts at zero
+    assert obs.update(q, v, np.ones((2, 2)))[0].tolist() == [
+        0.0,
+        0.0,
+    ]  # a restarted row starts at zero
 
 
 @pytest.mark.parametrize(
@@ -97,7 +108,9 @@ def test_residual_env_observes_the_estimate():
     estimate = np.array(seen)[:, 16:] * np.array([1.5, 0.4])  # in units of the residual bound
     trial = run_trial(make_controller("pd-dahl"), "lab", duration=2.0)
     np.testing.assert_allclose(estimate[-1], _replay(trial)[1500], rtol=0, atol=1e-6)
-    with pytest.raises(TypeError, match="observe_disturbance"):  # not an argument of the direct-torque env
+    with pytest.raises(
+        TypeError, match="observe_disturbance"
+    ):  # not an argument of the direct-torque env
         gym.make("DahlArmTorque-v0", observe_disturbance=True)
     with pytest.raises(ValueError, match="True or False"):
         gym.make("DahlArmResidual-v0", observe_disturbance="yes")
@@ -131,5 +144,7 @@ def test_mismatch_gate_shuts_on_the_model_plant_and_opens_on_lab():
 def test_env_sanity_suite_passes_with_the_observer_and_the_gate():
     from dahl_gym.envs.checks import format_report, run_checks
 
-    results = run_checks(["DahlArmResidual-v0"], observe_disturbance=True, residual_gate=0.05, scenario="lab")
+    results = run_checks(
+        ["DahlArmResidual-v0"], observe_disturbance=True, residual_gate=0.05, scenario="lab"
+    )
     assert all(r.status == "pass" for r in results), format_report(results)

@@ -18,7 +18,12 @@ def test_run_takes_dob_options_and_a_model_dob_section(tmp_path, capsys):
                  "--action-period", "1"]) == 0  # fmt: skip
     tuned = json.loads((out / "results.json").read_text())["controllers"]["pd-dahl+dob"]["l2t"]
     model = tmp_path / "model.yaml"
-    model.write_text(with_dob(nominal_model(), {"observer_bandwidth": 150, "filter_bandwidth": 150, "action_period": 1}).to_yaml())
+    model.write_text(
+        with_dob(
+            nominal_model(),
+            {"observer_bandwidth": 150, "filter_bandwidth": 150, "action_period": 1},
+        ).to_yaml()
+    )
     assert main([*args, "--controller", "pd-dahl+dob", "--model", str(model)]) == 0
     from_model = json.loads((out / "results.json").read_text())["controllers"]["pd-dahl+dob"]["l2t"]
     assert tuned == from_model != default
@@ -50,7 +55,6 @@ def test_evaluate_labels_the_tuned_dob(tmp_path, capsys):
 
 def test_evaluate_names_a_dob_setting_inline():
     from agents.evaluation import baseline_entries
-
     from dahl_gym.defaults import LEGACY_DOB
 
     legacy, default = baseline_entries(["pd-dahl+dob@50/50/10", "pd-dahl+dob"])

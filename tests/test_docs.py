@@ -33,11 +33,11 @@ import shutil
 import subprocess
 import sys
 import textwrap
+import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-import tomllib
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -129,9 +129,7 @@ def test_the_readme_test_command_is_what_ci_runs():
     ci = (ROOT / ".ci" / "run").read_text().strip().splitlines()[-1]
     readme = (ROOT / "README.md").read_text()
     setup = next(b for b in fenced_blocks(ROOT / "README.md") if b.kind in SHELL)
-    test_lines = [
-        line for line in setup.text.splitlines() if line.startswith("python -m pytest")
-    ]
+    test_lines = [line for line in setup.text.splitlines() if line.startswith("python -m pytest")]
     assert [line.split("#")[0].strip() for line in test_lines] == [ci], (ci, test_lines)
     assert len(readme.splitlines()) <= 400
 
@@ -150,7 +148,9 @@ def scratch(tmp_path_factory) -> Path:
     folder = tmp_path_factory.mktemp("snippets")
     stand_in_policy(folder / "policy.npz", hidden=16)
     (folder / "my_arm").mkdir()
-    shutil.copy(ROOT / "agents" / "sweeps" / "lab-identified-model.yaml", folder / "my_arm" / "model.yaml")
+    shutil.copy(
+        ROOT / "agents" / "sweeps" / "lab-identified-model.yaml", folder / "my_arm" / "model.yaml"
+    )
     (folder / "runs").mkdir()
     return folder
 
@@ -163,9 +163,7 @@ def _env() -> dict:
     }
 
 
-@pytest.mark.parametrize(
-    "block", _of({"python"}, lambda b: "no-run" not in b.info.split())
-)
+@pytest.mark.parametrize("block", _of({"python"}, lambda b: "no-run" not in b.info.split()))
 def test_python_block_runs(block: Block, scratch: Path, tmp_path: Path):
     text = block.text
     server = None
@@ -195,9 +193,7 @@ def test_python_block_runs(block: Block, scratch: Path, tmp_path: Path):
 @pytest.mark.parametrize("block", _of({"python"}, lambda b: "no-run" in b.info.split()))
 def test_python_outline_compiles_and_its_imports_exist(block: Block):
     first = block.text.lstrip().splitlines()[0]
-    assert first.startswith("#"), (
-        f"{block.id}: a no-run block's first line says why it cannot run"
-    )
+    assert first.startswith("#"), f"{block.id}: a no-run block's first line says why it cannot run"
     tree = ast.parse(block.text, filename=block.id)
     outline = re.match(r"#\s*outline of ([\w.]+)", first)
     if outline:  # every class and method it shows exists there
@@ -205,9 +201,7 @@ def test_python_outline_compiles_and_its_imports_exist(block: Block):
         for node in tree.body:
             if isinstance(node, ast.ClassDef):
                 real = getattr(module, node.name, None)
-                assert real is not None, (
-                    f"{block.id}: {outline.group(1)} has no {node.name}"
-                )
+                assert real is not None, f"{block.id}: {outline.group(1)} has no {node.name}"
                 for item in node.body:
                     name = getattr(item, "name", None) or getattr(
                         getattr(item, "target", None), "id", None
@@ -237,11 +231,7 @@ def test_python_outline_compiles_and_its_imports_exist(block: Block):
 
 @pytest.mark.parametrize("block", _of({"yaml", "toml"}))
 def test_config_block_parses(block: Block, tmp_path: Path):
-    data = (
-        yaml.safe_load(block.text)
-        if block.kind == "yaml"
-        else tomllib.loads(block.text)
-    )
+    data = yaml.safe_load(block.text) if block.kind == "yaml" else tomllib.loads(block.text)
     assert isinstance(data, dict), block.id
     named = re.match(r"#\s*(\S+\.(?:ya?ml|toml))\b", block.text.lstrip())
     if named:
@@ -297,9 +287,7 @@ class _Parsed(Exception):
         self.namespace = namespace
 
 
-def parse_with_real_parser(
-    module_name: str, argv: list[str], monkeypatch, capsys
-) -> None:
+def parse_with_real_parser(module_name: str, argv: list[str], monkeypatch, capsys) -> None:
     """Call ``module.main(argv)`` with argparse stopped right after a successful parse."""
     real = argparse.ArgumentParser.parse_args
 
@@ -361,9 +349,7 @@ def test_shell_block_commands_parse(block: Block, tmp_path: Path, monkeypatch, c
             parse_with_real_parser(*found, monkeypatch, capsys)
 
 
-def test_the_recorder_sees_loops_and_the_parser_refuses_a_bad_option(
-    tmp_path, monkeypatch, capsys
-):
+def test_the_recorder_sees_loops_and_the_parser_refuses_a_bad_option(tmp_path, monkeypatch, capsys):
     """The shell check can fail: a wrong option and a missing repository path are caught."""
     block = Block(
         ROOT / "README.md",
@@ -382,9 +368,7 @@ def test_the_recorder_sees_loops_and_the_parser_refuses_a_bad_option(
         ["dahl-gym", "reproduce", "--out", "runs/r0"],
         ["dahl-gym", "reproduce", "--out", "runs/r1"],
     ]
-    parse_with_real_parser(
-        "dahl_gym_cli", ["reproduce", "--out", "x"], monkeypatch, capsys
-    )
+    parse_with_real_parser("dahl_gym_cli", ["reproduce", "--out", "x"], monkeypatch, capsys)
     with pytest.raises(AssertionError, match="exit 2"):
         parse_with_real_parser(
             "dahl_gym_cli", ["reproduce", "--no-such-option"], monkeypatch, capsys

@@ -8,7 +8,9 @@ from dahl_gym.plant import ArmPlant
 
 def test_mass_matrix_paper_values():
     m = mass_matrix([[0.3, 0.0]])[0]
-    np.testing.assert_allclose(m, [[0.3353 + 0.02436, 0.01267 + 0.01218], [0.01267 + 0.01218, 0.01267]])
+    np.testing.assert_allclose(
+        m, [[0.3353 + 0.02436, 0.01267 + 0.01218], [0.01267 + 0.01218, 0.01267]]
+    )
 
 
 def test_mass_matrix_symmetric_positive_definite(q_grid):

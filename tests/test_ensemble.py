@@ -22,7 +22,13 @@ def _policy(seed: int, **meta) -> NumpyPolicy:
     rng = np.random.default_rng(seed)
     weights = [rng.normal(size=(16, 18)) / 4, rng.normal(size=(2, 16)) / 2]
     biases = [rng.normal(size=16) / 4, rng.normal(size=2) / 4]
-    return NumpyPolicy(weights, biases, "relu", "tanh", metadata={**META, "seed": seed, "run": f"runs/x-s{seed}", **meta})
+    return NumpyPolicy(
+        weights,
+        biases,
+        "relu",
+        "tanh",
+        metadata={**META, "seed": seed, "run": f"runs/x-s{seed}", **meta},
+    )
 
 
 def test_ensemble_acts_with_the_members_mean_and_survives_its_file(tmp_path):
@@ -48,8 +54,12 @@ def test_ensemble_acts_with_the_members_mean_and_survives_its_file(tmp_path):
 def test_ensemble_of_identical_members_is_that_policy_bit_for_bit():
     policy = _policy(4)
     alone = run_trial(ResidualController(policy), "paper", duration=1.0)
-    twice = run_trial(ResidualController(EnsemblePolicy([policy, _policy(4)])), "paper", duration=1.0)
-    assert np.any(alone.torque != run_trial(make_baseline(), "paper", duration=1.0).torque)  # the residual acts
+    twice = run_trial(
+        ResidualController(EnsemblePolicy([policy, _policy(4)])), "paper", duration=1.0
+    )
+    assert np.any(
+        alone.torque != run_trial(make_baseline(), "paper", duration=1.0).torque
+    )  # the residual acts
     np.testing.assert_array_equal(twice.torque, alone.torque)
     np.testing.assert_array_equal(twice.velocity_error, alone.velocity_error)
 
@@ -103,7 +113,6 @@ def two_runs(tmp_path_factory):
 
 def test_validate_scores_a_run_as_its_training_did(two_runs, tmp_path, capsys):
     from agents.validation import load_entry, validate
-
     from dahl_gym_cli import main
 
     for run in two_runs:
@@ -112,9 +121,23 @@ def test_validate_scores_a_run_as_its_training_did(two_runs, tmp_path, capsys):
         result = validate(load_entry(str(run)))
         assert result["setup"]["rows"] == 2 and result["setup"]["scenario"] == "randomized"
         np.testing.assert_allclose(result["l2t_rows"], best["l2t_rows"], rtol=1e-6)
-        np.testing.assert_allclose(result["baseline_rows"], evals[0]["l2t_rows"], rtol=1e-12)  # the fresh policy = baseline
+        np.testing.assert_allclose(
+            result["baseline_rows"], evals[0]["l2t_rows"], rtol=1e-12
+        )  # the fresh policy = baseline
     out = tmp_path / "v.json"
-    assert main(["validate", str(two_runs[0]), "--ensemble", ",".join(map(str, two_runs)), "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "validate",
+                str(two_runs[0]),
+                "--ensemble",
+                ",".join(map(str, two_runs)),
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     table = capsys.readouterr().out
     assert "| pd-dahl (zero residual) |" in table and "| ensemble of 2 (sac x2) |" in table
     rows = json.loads(out.read_text())
@@ -125,23 +148,31 @@ def test_validate_scores_a_run_as_its_training_did(two_runs, tmp_path, capsys):
 def test_export_of_several_runs_is_an_ensemble_every_command_takes(two_runs, tmp_path, capsys):
     from agents.finetune.learner import FinetuneError, resolve_source
     from agents.validation import validate
-
     from dahl_gym_cli import main
 
     ens_path = tmp_path / "ens.npz"
     assert main(["export", *map(str, two_runs), "--out", str(ens_path)]) == 0
     assert "an ensemble of 2 (sac x2)" in capsys.readouterr().out
     ens = load_policy(ens_path)
-    assert isinstance(ens, EnsemblePolicy) and [m["seed"] for m in ens.metadata["members"]] == [1, 2]
+    assert isinstance(ens, EnsemblePolicy) and [m["seed"] for m in ens.metadata["members"]] == [
+        1,
+        2,
+    ]
     assert validate(ens)["setup"]["rows"] == 2  # its members' validation set, from their runs
     ev = tmp_path / "ev"
     assert main(["evaluate", str(ens_path), "--scenarios", "paper", "--seeds", "1", "--baselines", "pd-dahl",
                  "--out", str(ev)]) == 0  # fmt: skip
     assert "pd-dahl + sac x2" in capsys.readouterr().out
     # refused with a message and no file: a run twice, an ensemble of an ensemble, a missing run
-    for bad in ([str(two_runs[0]), str(two_runs[0])], [str(ens_path), str(two_runs[0])], [str(two_runs[0]), str(tmp_path / "nope")]):
+    for bad in (
+        [str(two_runs[0]), str(two_runs[0])],
+        [str(ens_path), str(two_runs[0])],
+        [str(two_runs[0]), str(tmp_path / "nope")],
+    ):
         assert main(["export", *bad, "--out", str(tmp_path / "bad.npz")]) == 2
         assert not (tmp_path / "bad.npz").exists()
     assert "each run once" in capsys.readouterr().err
-    with pytest.raises(FinetuneError, match="an ensemble of 2 policies; fine-tuning takes one of its runs"):
+    with pytest.raises(
+        FinetuneError, match="an ensemble of 2 policies; fine-tuning takes one of its runs"
+    ):
         resolve_source(str(ens_path))

@@ -12,9 +12,9 @@ from hypothesis import strategies as st
 import dahl_gym
 from baselines import make_controller
 from dahl_gym import ENV_IDS
+from dahl_gym.defaults import TORQUE_LIMIT, VELOCITY_LIMIT
 from dahl_gym.envs import references
 from dahl_gym.envs.checks import CHECKS, assert_env_ok, format_report, run_checks
-from dahl_gym.defaults import TORQUE_LIMIT, VELOCITY_LIMIT
 from dahl_gym.envs.vector_env import ArmVectorEnv
 from dahl_gym.params import DahlParams
 
@@ -204,7 +204,13 @@ def test_direct_env_with_the_baseline_torque_tracks_like_the_baseline():
     ctrl.reset(1)
     torque = np.empty((1, 2))
     while True:
-        ctrl.step_into(core.w_now.copy(), core.wdot_now.copy(), core.q_meas.copy(), core.qdot_meas.copy(), torque)
+        ctrl.step_into(
+            core.w_now.copy(),
+            core.wdot_now.copy(),
+            core.q_meas.copy(),
+            core.qdot_meas.copy(),
+            torque,
+        )
         _, _, terminated, truncated, info = env.step(torque[0] / 40.0)
         if terminated or truncated:
             break
@@ -216,14 +222,18 @@ def test_direct_env_with_the_baseline_torque_tracks_like_the_baseline():
 def test_full_residual_action_adds_residual_scale_times_torque_limit(scenario):
     """Gate off: applied torque minus the baseline's = +-residual_scale x torque_limit at |a| = 1."""
     scale, limit = 0.2, np.array([12.0, 3.0])
-    env = gym.make(RESIDUAL, scenario=scenario, residual_scale=scale, torque_limit=limit, action_period=1).unwrapped
+    env = gym.make(
+        RESIDUAL, scenario=scenario, residual_scale=scale, torque_limit=limit, action_period=1
+    ).unwrapped
     env.reset(seed=0)
     core = env.core
     for k in range(30):
         action = np.array([1.0, -1.0]) * (-1) ** k
         baseline = core.base[0].copy()  # the baseline torque of the sample about to be applied
         env.step(action)
-        np.testing.assert_allclose(core.torque[0] - baseline, action * scale * limit, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(
+            core.torque[0] - baseline, action * scale * limit, rtol=0, atol=1e-12
+        )
 
 
 def test_torque_penalty_is_documented_size():
@@ -351,13 +361,17 @@ def test_sb3_learns_on_the_adapter():
 
     from agents.vec_env import DahlArmVecEnv
 
-    venv = VecMonitor(DahlArmVecEnv(RESIDUAL, num_envs=2, duration=0.1))  # episodes of 10 policy steps
+    venv = VecMonitor(
+        DahlArmVecEnv(RESIDUAL, num_envs=2, duration=0.1)
+    )  # episodes of 10 policy steps
     model = sb3.PPO("MlpPolicy", venv, n_steps=16, batch_size=16, n_epochs=1, seed=0, device="cpu")
     before = [p.detach().clone() for p in model.policy.parameters()]
     model.learn(64)
     assert model.num_timesteps == 64
     episodes = list(model.ep_info_buffer)
-    assert len(episodes) == 6 and all(e["l"] == 10 and -1.0 < e["r"] < 0.0 for e in episodes), episodes
+    assert len(episodes) == 6 and all(e["l"] == 10 and -1.0 < e["r"] < 0.0 for e in episodes), (
+        episodes
+    )
     changed = [not torch.equal(a, b.detach()) for a, b in zip(before, model.policy.parameters())]
     assert all(changed), changed  # every layer got a gradient step
     venv.close()
@@ -371,7 +385,9 @@ def test_sb3_adapter_attributes_and_methods_honour_indices():
 
     venv = DahlArmVecEnv(RESIDUAL, num_envs=3, duration=0.03)
     assert venv.get_attr("render_mode") == [None] * 3
-    assert venv.get_attr("num_envs", indices=[0, 2]) == [3, 3] and venv.get_attr("num_envs", indices=1) == [3]
+    assert venv.get_attr("num_envs", indices=[0, 2]) == [3, 3] and venv.get_attr(
+        "num_envs", indices=1
+    ) == [3]
     with pytest.raises(IndexError, match="out of range"):
         venv.get_attr("render_mode", indices=[3])
     venv.set_attr("tag", "a")
@@ -388,7 +404,9 @@ def test_sb3_adapter_attributes_and_methods_honour_indices():
     mixed = MixedVecEnv([venv, DahlArmVecEnv(RESIDUAL, num_envs=1, duration=0.03)])
     mixed.set_attr("tag", "x")
     mixed.set_attr("tag", "y", indices=[3])  # every row of the second part
-    assert mixed.get_attr("tag") == ["x", "x", "x", "y"] and mixed.get_attr("tag", indices=[3, 0]) == ["y", "x"]
+    assert mixed.get_attr("tag") == ["x", "x", "x", "y"] and mixed.get_attr(
+        "tag", indices=[3, 0]
+    ) == ["y", "x"]
     with pytest.raises(ValueError, match="share one batch"):
         mixed.set_attr("tag", "z", indices=[0, 3])
     assert mixed.env_method("probe", indices=[0, 1, 2]) == [2, 2, 2] and calls == [1, 1]
@@ -408,8 +426,12 @@ def test_evaluate_policy_scores_a_controller_on_the_measurement_view(scenario):
     from dahl_gym.envs.measurement import FIELDS
 
     assert FIELDS == MEASUREMENT_FIELDS
-    env = MeasurementObservation(gym.make(TORQUE, scenario=scenario, duration=2.0, torque_penalty=0.0))
-    returns, lengths = evaluate_policy(make_controller("pd-dahl"), env, n_eval_episodes=1, warn=False, return_episode_rewards=True)
+    env = MeasurementObservation(
+        gym.make(TORQUE, scenario=scenario, duration=2.0, torque_penalty=0.0)
+    )
+    returns, lengths = evaluate_policy(
+        make_controller("pd-dahl"), env, n_eval_episodes=1, warn=False, return_episode_rewards=True
+    )
     horizon = env.unwrapped.core.horizon
     assert lengths == [horizon]
     baseline = gym.make(RESIDUAL, scenario=scenario, baseline="pd-dahl", duration=2.0)
@@ -424,11 +446,15 @@ def test_measurement_view_is_si_and_refuses_the_residual_env():
 
     env = MeasurementObservation(gym.make(TORQUE, torque_limit=(12.0, 3.0)))
     obs, _ = env.reset(seed=0)
-    assert obs.shape == (8,) and obs.dtype == np.float64 and np.all(obs == 0.0)  # at rest, w_d(0) = 0
+    assert (
+        obs.shape == (8,) and obs.dtype == np.float64 and np.all(obs == 0.0)
+    )  # at rest, w_d(0) = 0
     np.testing.assert_array_equal(env.action_space.high, [12.0, 3.0])
     obs, *_ = env.step(np.array([12.0, -3.0]))  # full torque: the arm starts to move
     core = env.unwrapped.core
-    np.testing.assert_array_equal(obs, np.concatenate([core.w_now[0], core.wdot_now[0], core.q_meas[0], core.qdot_meas[0]]))
+    np.testing.assert_array_equal(
+        obs, np.concatenate([core.w_now[0], core.wdot_now[0], core.q_meas[0], core.qdot_meas[0]])
+    )
     assert obs[6] > 0 > obs[7]
     with pytest.raises(ValueError, match="direct-torque"):
         MeasurementObservation(gym.make(RESIDUAL))
@@ -446,7 +472,12 @@ def test_paper_reference_matches_run_trial_samples():
 @pytest.mark.parametrize("heldout", [False, True])
 def test_family_is_seeded_bounded_and_reverses_often(heldout, kind):
     limit = np.array(TORQUE_LIMIT)
-    draws = [references.family_reference(np.random.default_rng(s), 10.0, 1e-3, limit, heldout=heldout, kind=kind) for s in (0, 0, 1)]
+    draws = [
+        references.family_reference(
+            np.random.default_rng(s), 10.0, 1e-3, limit, heldout=heldout, kind=kind
+        )
+        for s in (0, 0, 1)
+    ]
     np.testing.assert_array_equal(draws[0][0], draws[1][0])
     assert not np.array_equal(draws[0][0], draws[2][0])
     paper_w = dahl_gym.desired_velocity(np.arange(10_001) * 1e-3)
@@ -467,23 +498,33 @@ def test_sines_are_the_paper_trajectory_with_its_constants_drawn():
     t = references.sample_times(10.0, 1e-3)
     params = references._draw_sines_params(np.random.default_rng(0), 10.0)
     assert params["amplitude"].shape == (1, 2) and np.all(params["chirp_amplitude"] == 0)
-    params.update(offset=trajectory.OFFSET, amplitude=trajectory.AMPLITUDE[None], omega=trajectory.FREQUENCY[None], phase=np.zeros((1, 2)))
+    params.update(
+        offset=trajectory.OFFSET,
+        amplitude=trajectory.AMPLITUDE[None],
+        omega=trajectory.FREQUENCY[None],
+        phase=np.zeros((1, 2)),
+    )
     _, w, wdot = references._family_member(t, params)
     np.testing.assert_allclose(w, dahl_gym.desired_velocity(t), atol=1e-12)
     np.testing.assert_allclose(wdot, dahl_gym.desired_acceleration(t), atol=1e-9)
-    for seed in range(4):  # after the start-up envelope each joint is one sine at its drawn frequency and phase
+    for seed in range(
+        4
+    ):  # after the start-up envelope each joint is one sine at its drawn frequency and phase
         drawn = references._draw_sines_params(np.random.default_rng(seed), 10.0)
-        w, _ = references.family_reference(np.random.default_rng(seed), 10.0, 1e-3, np.array(TORQUE_LIMIT), kind="sines")
+        w, _ = references.family_reference(
+            np.random.default_rng(seed), 10.0, 1e-3, np.array(TORQUE_LIMIT), kind="sines"
+        )
         assert not np.allclose(w, dahl_gym.desired_velocity(t), atol=0.1)
         shape = np.cos(drawn["omega"][0] * t[3000:, None] + drawn["phase"][0])
         gain = np.sum(shape * w[3000:], axis=0) / np.sum(shape * shape, axis=0)
         np.testing.assert_allclose(w[3000:], gain * shape, atol=1e-9)
-        assert np.all(gain > 0) and np.all(gain <= drawn["amplitude"][0] * drawn["omega"][0] + 1e-12)
+        assert np.all(gain > 0) and np.all(
+            gain <= drawn["amplitude"][0] * drawn["omega"][0] + 1e-12
+        )
 
 
 def test_family_exact_tracking_torque_within_limits():
     limit = np.array(TORQUE_LIMIT)
-    t = references.sample_times(10.0, 1e-3)
     for seed in range(3):
         params = references._draw_family_params(np.random.default_rng(seed), 10.0)
         w, wdot = references.family_reference(np.random.default_rng(seed), 10.0, 1e-3, limit)
@@ -535,7 +576,9 @@ _finite = dict(allow_nan=False, allow_infinity=False)
     bristle=st.tuples(st.floats(-1.0, 1.0), st.floats(-1.0, 1.0)),
     action=st.tuples(st.floats(-1e300, 1e300, **_finite), st.floats(-1e300, 1e300, **_finite)),
 )
-def test_any_state_inside_the_limits_and_any_action_give_finite_outputs(env_id, q, qdot, bristle, action):
+def test_any_state_inside_the_limits_and_any_action_give_finite_outputs(
+    env_id, q, qdot, bristle, action
+):
     """States: any angle, |qdot| <= velocity_limit, |z| <= fc / sigma0 (the bristle bound)."""
     env = _ENVS[env_id]
     if env.core.k[0] == 0 or env.core.k[0] > 900_000:
@@ -558,8 +601,8 @@ def test_check_cli_passes(capsys):
 
 
 def test_check_cli_fails_readably(monkeypatch, capsys):
-    from dahl_gym_cli import main
     from dahl_gym.envs import checks
+    from dahl_gym_cli import main
 
     def broken(env_id, kwargs):
         raise AssertionError("obs differ at step 3")

@@ -43,7 +43,9 @@ def test_constant_velocity_friction_settles_at_coulomb_plus_viscous(v):
     z = np.zeros((1, 2))
     for _ in range(100):
         z = bristle_step(z, qdot, 1e-3)
-    np.testing.assert_allclose(dahl_friction_torque(z, qdot), static_friction_torque(qdot), rtol=1e-9)
+    np.testing.assert_allclose(
+        dahl_friction_torque(z, qdot), static_friction_torque(qdot), rtol=1e-9
+    )
 
 
 def test_presliding_is_a_spring_of_stiffness_sigma0(bench_arm):
@@ -73,11 +75,16 @@ def test_presliding_oscillation_frequency():
 
 # --- sub-stepping in the Stribeck band (docs/physics.md, "Integration") ---------------
 LUGRE_WITHOUT_STRIBECK = PlantParams(
-    bristle_damping=(2.0, 0.5), position_amplitude=(0.1, 0.15), ripple_amplitude=(0.2, 0.04), ripple_periods=(32, 32)
+    bristle_damping=(2.0, 0.5),
+    position_amplitude=(0.1, 0.15),
+    ripple_amplitude=(0.2, 0.04),
+    ripple_periods=(32, 32),
 )
 
 
-@pytest.mark.parametrize("params", [PlantParams(), LUGRE_WITHOUT_STRIBECK], ids=["paper", "lugre-without-stribeck"])
+@pytest.mark.parametrize(
+    "params", [PlantParams(), LUGRE_WITHOUT_STRIBECK], ids=["paper", "lugre-without-stribeck"]
+)
 def test_stribeck_refinement_leaves_plants_without_stribeck_bit_for_bit(params):
     torques = np.random.default_rng(6).normal(scale=(3.0, 1.0), size=(300, 16, 2))
     refined = ArmPlant(params, num_envs=16).rollout(torques)
@@ -97,9 +104,14 @@ def test_stribeck_refinement_brings_a_stribeck_plant_closer_to_converged():
     reference = ArmPlant(params, num_envs=8, substeps=64).rollout(torques)[1]
 
     def error(plant):
-        return np.sqrt(np.mean((plant.rollout(torques)[1] - reference) ** 2) / np.mean(reference**2))
+        return np.sqrt(
+            np.mean((plant.rollout(torques)[1] - reference) ** 2) / np.mean(reference**2)
+        )
 
-    default, everywhere = error(ArmPlant(params, num_envs=8)), error(ArmPlant(params, num_envs=8, stribeck_refine=1))
+    default, everywhere = (
+        error(ArmPlant(params, num_envs=8)),
+        error(ArmPlant(params, num_envs=8, stribeck_refine=1)),
+    )
     assert default < 0.001 < everywhere
     with pytest.raises(ValueError, match="stribeck_refine"):
         ArmPlant(stribeck_refine=0)

@@ -34,7 +34,9 @@ def drivers():
 
 @pytest.mark.parametrize("name, make", list(drivers()), ids=[n for n, _ in drivers()])
 def test_no_net_allocation_per_period_after_warm_up(name, make):
-    server = ArmServer(make(), mode="lockstep", limits=SafetyLimits(lockstep_timeout=30.0), log=lambda msg: None)
+    server = ArmServer(
+        make(), mode="lockstep", limits=SafetyLimits(lockstep_timeout=30.0), log=lambda msg: None
+    )
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
     torque = np.array([[0.2, 0.05]])
@@ -60,4 +62,6 @@ def test_no_net_allocation_per_period_after_warm_up(name, make):
     # One object kept per period would be >= 50 B x MEASURED (150 KB; the leak this guards
     # against was 112 B/period); a few hundred bytes are one-off (the bus's threads, dict
     # resizes) and were seen once in CI (356 B), so the bound is 4 KB in all.
-    assert growth < 4096, f"{name}: {growth} bytes more after {MEASURED} periods ({growth / MEASURED:.2f} B/period)"
+    assert growth < 4096, (
+        f"{name}: {growth} bytes more after {MEASURED} periods ({growth / MEASURED:.2f} B/period)"
+    )

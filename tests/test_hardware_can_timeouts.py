@@ -20,7 +20,10 @@ from dahl_gym.hardware.drivers.mit_can import MitCanDriver  # noqa: E402
 from dahl_gym.hardware.drivers.rigfile import load_rig  # noqa: E402
 
 _channels = itertools.count()
-MODELS = ({"p_max": 12.5, "v_max": 10.0, "t_max": 15.0}, {"p_max": 12.5, "v_max": 10.0, "t_max": 4.0})
+MODELS = (
+    {"p_max": 12.5, "v_max": 10.0, "t_max": 15.0},
+    {"p_max": 12.5, "v_max": 10.0, "t_max": 4.0},
+)
 
 
 def mit_rig(**emulate):
@@ -46,7 +49,9 @@ def test_emulated_mit_motors_zero_their_command_after_the_can_timeout(can_timeou
         driver.reset()
         driver.enable()
         driver.write((3.0, 1.0))
-        assert motors.motor_torque[0] == pytest.approx(3.0, abs=0.02) and motors.motor_torque[1] == pytest.approx(1.0, abs=0.01)
+        assert motors.motor_torque[0] == pytest.approx(3.0, abs=0.02) and motors.motor_torque[
+            1
+        ] == pytest.approx(1.0, abs=0.01)
         time.sleep(0.1)  # the host goes silent: five times the timeout
         with motors._lock:
             motors._complete_round()  # a period of the firmware's own loop, no command in it

@@ -15,7 +15,7 @@ import pytest
 can = pytest.importorskip("can")
 
 from baselines import CONTROLLERS, make_controller  # noqa: E402
-from dahl_gym.hardware import ArmFault, UdpArm  # noqa: E402
+from dahl_gym.hardware import ArmError, ArmFault, UdpArm  # noqa: E402
 from dahl_gym.hardware import protocol as P  # noqa: E402
 from dahl_gym.hardware.drivers import DriverError, load_driver  # noqa: E402
 from dahl_gym.hardware.drivers.mit_can import (  # noqa: E402
@@ -37,7 +37,10 @@ from dahl_gym.runner import run_trial  # noqa: E402
 
 AK80_6 = MIT_MODELS["AK80-6"]
 #: A firmware configured for the paper's arm (|qdot| < 10 rad/s, torque limits 15 / 4 Nm).
-PAPER_MODELS = ({"p_max": 12.5, "v_max": 10.0, "t_max": 15.0}, {"p_max": 12.5, "v_max": 10.0, "t_max": 4.0})
+PAPER_MODELS = (
+    {"p_max": 12.5, "v_max": 10.0, "t_max": 15.0},
+    {"p_max": 12.5, "v_max": 10.0, "t_max": 4.0},
+)
 _channels = itertools.count()
 
 
@@ -46,7 +49,10 @@ def rig_dict(channel=None, emulate=True, timeout=0.2, max_lost=5, **joint):
         "bus": {"interface": "virtual", "channel": channel or f"test-mit-{next(_channels)}"},
         "reply_timeout": timeout,
         "max_lost_replies": max_lost,
-        "joints": [{"id": 1, "model": dict(PAPER_MODELS[0]), **joint}, {"id": 2, "model": dict(PAPER_MODELS[1]), **joint}],
+        "joints": [
+            {"id": 1, "model": dict(PAPER_MODELS[0]), **joint},
+            {"id": 2, "model": dict(PAPER_MODELS[1]), **joint},
+        ],
     }
     if emulate:
         rig["emulate"] = {"scenario": "paper"}
@@ -76,7 +82,9 @@ def bits(*fields):
 
 
 # --- the byte format ------------------------------------------------------------------
-@pytest.mark.parametrize("x, expected", [(-12.0, 0), (12.0, 4095), (-1e9, 0), (1e9, 4095), (0.0, 2048)])
+@pytest.mark.parametrize(
+    "x, expected", [(-12.0, 0), (12.0, 4095), (-1e9, 0), (1e9, 4095), (0.0, 2048)]
+)
 def test_twelve_bit_field_at_its_limits(x, expected):
     assert float_to_uint(x, 12.0, 12) == expected
 
@@ -104,14 +112,22 @@ def test_command_at_the_range_ends_is_all_zeros_or_all_ones_and_clips_beyond():
     assert pack_command(AK80_6, 99, 999, 9999, 99, 99) == high
 
 
-@pytest.mark.parametrize("position, velocity, current", [(-12.5, -76.0, -12.0), (12.5, 76.0, 12.0), (0.3, -0.2, 0.01)])
+@pytest.mark.parametrize(
+    "position, velocity, current", [(-12.5, -76.0, -12.0), (12.5, 76.0, 12.0), (0.3, -0.2, 0.01)]
+)
 @pytest.mark.parametrize("temperature", [None, 41])
-def test_reply_round_trip_is_within_one_step_and_the_midpoint_within_half(position, velocity, current, temperature):
+def test_reply_round_trip_is_within_one_step_and_the_midpoint_within_half(
+    position, velocity, current, temperature
+):
     data = pack_reply(AK80_6, 7, position, velocity, current, temperature, error=0)
     assert len(data) == (6 if temperature is None else 8) and data[0] == 7
     motor_id, p, v, i, error = unpack_reply(AK80_6, data)
     assert (motor_id, error) == (7, 0)
-    for got, want, x_max, nbits in ((p, position, 12.5, 16), (v, velocity, 76.0, 12), (i, current, 12.0, 12)):
+    for got, want, x_max, nbits in (
+        (p, position, 12.5, 16),
+        (v, velocity, 76.0, 12),
+        (i, current, 12.0, 12),
+    ):
         step = 2 * x_max / ((1 << nbits) - 1)
         assert want - step - 1e-12 <= got <= want + 1e-12  # the firmware truncates
     raw_v = (data[3] << 4) | (data[4] >> 4)
@@ -126,19 +142,44 @@ def test_rig_file_is_validated_with_a_message(tmp_path):
     with pytest.raises(ValueError, match="different motor ids"):
         load_rig(bad)
     with pytest.raises(ValueError, match="unknown motor model"):
-        load_rig({**rig_dict(emulate=False), "joints": [{"id": 1, "model": "AK99"}, {"id": 2, "model": "AK80-6"}]})
+        load_rig(
+            {
+                **rig_dict(emulate=False),
+                "joints": [{"id": 1, "model": "AK99"}, {"id": 2, "model": "AK80-6"}],
+            }
+        )
     with pytest.raises(ValueError, match="exceeds"):
-        load_rig({**rig_dict(emulate=False), "joints": [{"id": 1, "model": "AK80-6", "torque_limit": 13}, {"id": 2, "model": "AK80-6"}]})
+        load_rig(
+            {
+                **rig_dict(emulate=False),
+                "joints": [
+                    {"id": 1, "model": "AK80-6", "torque_limit": 13},
+                    {"id": 2, "model": "AK80-6"},
+                ],
+            }
+        )
     path = tmp_path / "rig.yaml"
-    path.write_text("driver: mit-can\nbus: {interface: socketcan, channel: can9}\njoints:\n  - {id: 1, model: AK80-6}\n  - {id: 2, model: AK80-9, direction: -1}\n")
+    path.write_text(
+        "driver: mit-can\nbus: {interface: socketcan, channel: can9}\njoints:\n  - {id: 1, model: AK80-6}\n  - {id: 2, model: AK80-9, direction: -1}\n"
+    )
     rig = load_rig(path)
-    assert rig.joints[1].model.name == "AK80-9" and rig.joints[1].direction == -1 and rig.torque_limit == (12.0, 18.0)
+    assert (
+        rig.joints[1].model.name == "AK80-9"
+        and rig.joints[1].direction == -1
+        and rig.torque_limit == (12.0, 18.0)
+    )
     with pytest.raises(ValueError, match="needs --rig"):
         load_driver("mit-can")
     from pathlib import Path
 
-    example = load_rig(Path(__file__).parents[1] / "docs" / "rig.example.yaml")  # the bring-up guide's file
-    assert example.torque_limit == (15.0, 4.0) and example.interface == "socketcan" and example.emulate is None
+    example = load_rig(
+        Path(__file__).parents[1] / "docs" / "rig.example.yaml"
+    )  # the bring-up guide's file
+    assert (
+        example.torque_limit == (15.0, 4.0)
+        and example.interface == "socketcan"
+        and example.emulate is None
+    )
     rehearsal = load_rig(Path(__file__).parents[1] / "docs" / "rig-emulated.yaml")
     assert rehearsal.emulate == {"scenario": "paper"} and rehearsal.interface == "virtual"
 
@@ -156,12 +197,17 @@ def test_the_core_and_the_driver_package_import_no_can_library():
 def test_torque_reaches_the_plant_quantised_and_the_state_comes_back(driver):
     applied = driver.write((1.0, -0.5))
     assert applied == pytest.approx((1.0, -0.5), abs=15 / 4095)
-    np.testing.assert_allclose(driver.emulator.last_torque[0], applied, atol=1e-12)  # what the motors decoded
+    np.testing.assert_allclose(
+        driver.emulator.last_torque[0], applied, atol=1e-12
+    )  # what the motors decoded
     for _ in range(50):
         driver.write((1.0, -0.5))
     r = driver.read()
     steps = quantisation(driver.joints[0])
-    assert abs(r.q[0] - r.true_q[0]) <= steps["position"] / 2 + 1e-12 and abs(r.qdot[1] - r.true_qdot[1]) <= steps["velocity"] / 2 + 1e-12
+    assert (
+        abs(r.q[0] - r.true_q[0]) <= steps["position"] / 2 + 1e-12
+        and abs(r.qdot[1] - r.true_qdot[1]) <= steps["velocity"] / 2 + 1e-12
+    )
     assert r.qdot[0] > 0 > r.qdot[1]
     assert driver.counters()["lost_replies"] == (0, 0)
 
@@ -171,16 +217,24 @@ def test_direction_gear_and_zero_offset_map_motor_to_joint():
     try:
         d.reset()
         assert d.read().q == pytest.approx((0.0, 0.0), abs=1e-3)  # the plant at rest at 0
-        assert d.emulator.motor_state(0)[0] == pytest.approx(0.5)  # the motor reads -1 * (0 - 0.25) * 2
+        assert d.emulator.motor_state(0)[0] == pytest.approx(
+            0.5
+        )  # the motor reads -1 * (0 - 0.25) * 2
         d.enable()
         applied = d.write((1.0, 0.5))
-        assert d.emulator.motor_torque == pytest.approx([-0.5, -0.25], abs=15 / 4095)  # -1 * tau / 2 at the motor
+        assert d.emulator.motor_torque == pytest.approx(
+            [-0.5, -0.25], abs=15 / 4095
+        )  # -1 * tau / 2 at the motor
         np.testing.assert_allclose(d.emulator.last_torque[0], applied, atol=1e-12)
         for _ in range(30):
             d.write((1.0, 0.5))
         r = d.read()
-        assert r.q[0] == pytest.approx(r.true_q[0], abs=1e-3) and r.qdot[0] == pytest.approx(r.true_qdot[0], abs=0.01)
-        assert r.qdot[0] > 0 and d.emulator.motor_state(0)[1] < 0  # the joint turns one way, the motor the other
+        assert r.q[0] == pytest.approx(r.true_q[0], abs=1e-3) and r.qdot[0] == pytest.approx(
+            r.true_qdot[0], abs=0.01
+        )
+        assert (
+            r.qdot[0] > 0 and d.emulator.motor_state(0)[1] < 0
+        )  # the joint turns one way, the motor the other
     finally:
         d.disable()
         d.close()
@@ -192,7 +246,9 @@ def test_replies_out_of_order_are_matched_by_id(driver):
         driver.write((0.5, 0.1))
     assert driver.counters()["lost_replies"] == (0, 0)
     r = driver.read()
-    assert r.q[0] == pytest.approx(r.true_q[0], abs=1e-3) and r.q[1] == pytest.approx(r.true_q[1], abs=1e-3)
+    assert r.q[0] == pytest.approx(r.true_q[0], abs=1e-3) and r.q[1] == pytest.approx(
+        r.true_q[1], abs=1e-3
+    )
 
 
 def test_a_reply_under_a_wrong_id_is_ignored_and_the_joint_holds(driver):
@@ -203,7 +259,9 @@ def test_a_reply_under_a_wrong_id_is_ignored_and_the_joint_holds(driver):
     driver.write((3.0, 1.0))
     driver.emulator.wrong_id[1] = None
     r = driver.read()
-    assert r.q[1] == before.q[1] and r.qdot[1] == before.qdot[1] and r.q[0] != before.q[0]  # joint 2 held its last measurement
+    assert (
+        r.q[1] == before.q[1] and r.qdot[1] == before.qdot[1] and r.q[0] != before.q[0]
+    )  # joint 2 held its last measurement
     c = driver.counters()
     assert c["foreign_frames"] == 1 and c["lost_replies"] == (0, 1)
 
@@ -266,13 +324,31 @@ def test_the_emulator_advances_once_per_round_and_answers_a_motor_commanded_alon
         model = rig.joints[0].model
         bus.send(can.Message(arbitration_id=1, data=ENTER_MOTOR_MODE, is_extended_id=False))
         assert unpack_reply(model, bus.recv(2).data)[0] == 1
-        bus.send(can.Message(arbitration_id=1, data=pack_command(model, 0, 0, 0, 0, 1.0), is_extended_id=False))
-        bus.send(can.Message(arbitration_id=5, data=pack_command(model, 0, 0, 0, 0, 1.0), is_extended_id=False))
+        bus.send(
+            can.Message(
+                arbitration_id=1, data=pack_command(model, 0, 0, 0, 0, 1.0), is_extended_id=False
+            )
+        )
+        bus.send(
+            can.Message(
+                arbitration_id=5, data=pack_command(model, 0, 0, 0, 0, 1.0), is_extended_id=False
+            )
+        )
         reply = bus.recv(2)  # joint 2 holds its last command: the firmware answers joint 1 alone
         assert unpack_reply(model, reply.data)[0] == 1 and bus.recv(0.05) is None  # id 5: nobody
-        assert motors.periods == 1 and motors.last_torque[0, 1] == 0.0  # joint 2 is not in motor mode
-        bus.send(can.Message(arbitration_id=1, data=pack_command(model, 0, 0, 0, 0, 1.0), is_extended_id=False))
-        bus.send(can.Message(arbitration_id=2, data=pack_command(model, 0, 0, 0, 0, 1.0), is_extended_id=False))
+        assert (
+            motors.periods == 1 and motors.last_torque[0, 1] == 0.0
+        )  # joint 2 is not in motor mode
+        bus.send(
+            can.Message(
+                arbitration_id=1, data=pack_command(model, 0, 0, 0, 0, 1.0), is_extended_id=False
+            )
+        )
+        bus.send(
+            can.Message(
+                arbitration_id=2, data=pack_command(model, 0, 0, 0, 0, 1.0), is_extended_id=False
+            )
+        )
         ids = sorted(unpack_reply(model, bus.recv(2).data)[0] for _ in range(2))
         assert ids == [1, 2] and motors.periods == 2  # a full round: one period
 
@@ -291,7 +367,13 @@ def served(tmp_path):
     from dahl_gym.hardware import ArmServer, SafetyLimits
 
     driver = MitCanDriver(load_rig(rig_dict(timeout=0.05, max_lost=5)))
-    server = ArmServer(driver, mode="lockstep", limits=SafetyLimits(lockstep_timeout=30.0), log_dir=tmp_path / "logs", log=lambda msg: None)
+    server = ArmServer(
+        driver,
+        mode="lockstep",
+        limits=SafetyLimits(lockstep_timeout=30.0),
+        log_dir=tmp_path / "logs",
+        log=lambda msg: None,
+    )
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
     yield server, driver
@@ -309,9 +391,13 @@ def test_cable_pulled_mid_episode_zero_torque_within_the_watchdog_and_a_latched_
                 if k == 200:
                     driver.emulator.unplugged = True  # the cable is pulled
                 arm.apply(np.array([[0.5, 0.1]]))
-        assert info.value.fault == P.Fault.DISABLE_FAILED  # the driver failed, and so did its disable: the operator must know
-        assert server.safety.state == P.State.FAULT  # latched: the next ARM is refused until cleared
-        with pytest.raises(Exception):
+        assert (
+            info.value.fault == P.Fault.DISABLE_FAILED
+        )  # the driver failed, and so did its disable: the operator must know
+        assert (
+            server.safety.state == P.State.FAULT
+        )  # latched: the next ARM is refused until cleared
+        with pytest.raises(ArmError, match="refused ARM"):
             arm.reset(periods=10)
     rows = read_log(next((server.log_dir).glob("episode-*.csv")))
     # periods 200 .. 200 + max_lost - 1 lose their replies; the write of the last one raises:
@@ -333,17 +419,26 @@ def test_lockstep_paper_comparison_over_the_mit_driver_within_the_quantisation(t
 
     rig = tmp_path / "rig.yaml"
     lockstep = rig_dict(timeout=0.1)
-    lockstep["emulate"]["wire_time"] = False  # the table does not depend on it (tested in test_hardware_mit_firmware)
+    lockstep["emulate"]["wire_time"] = (
+        False  # the table does not depend on it (tested in test_hardware_mit_firmware)
+    )
     rig.write_text(yaml.safe_dump(lockstep))
     dv = quantisation(load_rig(rig_dict()).joints[0])["velocity"]
     tolerance = math.sqrt(2) * dv
-    with ServerProcess(["--mode", "lockstep", "--driver", "mit-can", "--rig", str(rig), "--lockstep-timeout", "30"]) as server:
+    with ServerProcess(
+        ["--mode", "lockstep", "--driver", "mit-can", "--rig", str(rig), "--lockstep-timeout", "30"]
+    ) as server:
         for name in CONTROLLERS:
             with UdpArm(server.uri, timeout=20) as arm:
                 over_can = run_trial(make_controller(name), arm)
             simulated = run_trial(make_controller(name), "paper")
             assert over_can.scored_on == "truth" and over_can.missing == 0
-            assert abs(over_can.l2t()[0] - simulated.l2t()[0]) <= tolerance, (name, over_can.l2t(), simulated.l2t(), tolerance)
+            assert abs(over_can.l2t()[0] - simulated.l2t()[0]) <= tolerance, (
+                name,
+                over_can.l2t(),
+                simulated.l2t(),
+                tolerance,
+            )
     assert server.returncode == 0, server.stderr
 
 
@@ -357,7 +452,12 @@ def test_serve_refuses_a_can_driver_without_a_usable_rig_file(args, message):
     import subprocess
     import sys
 
-    done = subprocess.run([sys.executable, "-m", "dahl_gym.hardware", *args], capture_output=True, text=True, timeout=120)
+    done = subprocess.run(
+        [sys.executable, "-m", "dahl_gym.hardware", *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode == 2 and message in done.stderr, done.stderr
 
 
@@ -366,7 +466,9 @@ def test_serve_refuses_a_bus_it_cannot_open(tmp_path):
     import sys
 
     rig = tmp_path / "rig.yaml"
-    rig.write_text("bus: {interface: socketcan, channel: dahl-no-such-can}\njoints:\n  - {id: 1, model: AK80-6}\n  - {id: 2, model: AK80-6}\n")
+    rig.write_text(
+        "bus: {interface: socketcan, channel: dahl-no-such-can}\njoints:\n  - {id: 1, model: AK80-6}\n  - {id: 2, model: AK80-6}\n"
+    )
     done = subprocess.run([sys.executable, "-m", "dahl_gym.hardware", "--driver", "mit-can", "--rig", str(rig)],
                           capture_output=True, text=True, timeout=120)  # fmt: skip
     assert done.returncode == 2 and "cannot open the CAN bus" in done.stderr, done.stderr

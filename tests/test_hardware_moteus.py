@@ -49,19 +49,42 @@ def test_the_command_is_pure_torque_with_zero_gains_and_a_board_watchdog():
     cmd = c.make_position(position=math.nan, velocity=0.0, feedforward_torque=-2.5, kp_scale=0.0, kd_scale=0.0,
                           maximum_torque=4.0, watchdog_timeout=0.01, query=True)  # fmt: skip
     parsed = parse_registers(cmd.data)
-    assert parsed.command[Register.MODE] == 10 and math.isnan(parsed.command[Register.COMMAND_POSITION])
-    assert parsed.command[Register.COMMAND_KP_SCALE] == 0.0 and parsed.command[Register.COMMAND_KD_SCALE] == 0.0
+    assert parsed.command[Register.MODE] == 10 and math.isnan(
+        parsed.command[Register.COMMAND_POSITION]
+    )
+    assert (
+        parsed.command[Register.COMMAND_KP_SCALE] == 0.0
+        and parsed.command[Register.COMMAND_KD_SCALE] == 0.0
+    )
     assert parsed.command[Register.COMMAND_FEEDFORWARD_TORQUE] == -2.5 and cmd.reply_required
-    assert {r for r, _ in parsed.query} >= {Register.MODE, Register.POSITION, Register.VELOCITY, Register.TORQUE, Register.FAULT}
+    assert {r for r, _ in parsed.query} >= {
+        Register.MODE,
+        Register.POSITION,
+        Register.VELOCITY,
+        Register.TORQUE,
+        Register.FAULT,
+    }
 
 
 @pytest.mark.parametrize("resolution, values", [(0, (127, -127, 0)), (3, (1e6, -1e6, 0.25))])
 def test_reply_encoding_parses_back_at_the_range_limits(resolution, values):
     regs = {Register.MODE: (0, 10), Register.FAULT: (0, 42)}
     if resolution == 3:
-        regs.update({Register.POSITION: (3, values[0]), Register.VELOCITY: (3, values[1]), Register.TORQUE: (3, values[2])})
+        regs.update(
+            {
+                Register.POSITION: (3, values[0]),
+                Register.VELOCITY: (3, values[1]),
+                Register.TORQUE: (3, values[2]),
+            }
+        )
     else:
-        regs.update({Register.POSITION: (0, values[0] * 0.01), Register.VELOCITY: (0, values[1] * 0.1), Register.TORQUE: (0, values[2])})
+        regs.update(
+            {
+                Register.POSITION: (0, values[0] * 0.01),
+                Register.VELOCITY: (0, values[1] * 0.1),
+                Register.TORQUE: (0, values[2]),
+            }
+        )
     parsed = parse_registers(encode_response(regs)).response
     assert parsed[Register.MODE] == 10 and parsed[Register.FAULT] == 42
     scales = (1.0, 1.0, 1.0) if resolution == 3 else (0.01, 0.1, 0.5)
@@ -75,7 +98,9 @@ def test_torque_reaches_the_plant_and_the_state_comes_back(driver):
     assert applied == (2.0, -0.5)
     np.testing.assert_allclose(driver.emulator.last_torque[0], applied)
     r = driver.read()
-    assert r.q == pytest.approx(r.true_q, abs=1e-6) and r.qdot == pytest.approx(r.true_qdot, abs=1e-5)  # float32 on the wire
+    assert r.q == pytest.approx(r.true_q, abs=1e-6) and r.qdot == pytest.approx(
+        r.true_qdot, abs=1e-5
+    )  # float32 on the wire
     assert driver.measured_torque == pytest.approx(applied, abs=1e-6)
     assert driver.write((99.0, -99.0)) == (15.0, -4.0)  # the rig's limits
 
@@ -122,14 +147,20 @@ def test_load_driver_builds_it_from_a_rig_file(tmp_path):
     path.write_text(yaml.safe_dump(rig_dict()))
     d = load_driver("moteus", rig=str(path))
     try:
-        assert isinstance(d, MoteusDriver) and d.supports_lockstep and d.describe().startswith("moteus:virtual")
+        assert (
+            isinstance(d, MoteusDriver)
+            and d.supports_lockstep
+            and d.describe().startswith("moteus:virtual")
+        )
     finally:
         d.close()
 
 
 def test_cable_pulled_mid_episode_latches_a_driver_fault():
     driver = MoteusDriver(load_rig(rig_dict(timeout=0.05)))
-    server = ArmServer(driver, mode="lockstep", limits=SafetyLimits(lockstep_timeout=30.0), log=lambda msg: None)
+    server = ArmServer(
+        driver, mode="lockstep", limits=SafetyLimits(lockstep_timeout=30.0), log=lambda msg: None
+    )
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
     try:
@@ -140,8 +171,13 @@ def test_cable_pulled_mid_episode_latches_a_driver_fault():
                     if k == 50:
                         driver.emulator.unplugged = True
                     arm.apply(np.array([[0.5, 0.1]]))
-            assert info.value.fault == P.Fault.DISABLE_FAILED and k < 50 + driver.max_lost  # (its stop went unanswered too)
-            assert server.safety.state == P.State.FAULT and server.safety.output((1.0, 1.0)) == (0.0, 0.0)
+            assert (
+                info.value.fault == P.Fault.DISABLE_FAILED and k < 50 + driver.max_lost
+            )  # (its stop went unanswered too)
+            assert server.safety.state == P.State.FAULT and server.safety.output((1.0, 1.0)) == (
+                0.0,
+                0.0,
+            )
     finally:
         server.request_stop()
         thread.join(10)
@@ -161,7 +197,9 @@ def test_lockstep_paper_comparison_over_moteus_equals_the_simulation_to_float32(
 
     rig = tmp_path / "rig.yaml"
     rig.write_text(yaml.safe_dump(rig_dict()))
-    with ServerProcess(["--mode", "lockstep", "--driver", "moteus", "--rig", str(rig), "--lockstep-timeout", "30"]) as server:
+    with ServerProcess(
+        ["--mode", "lockstep", "--driver", "moteus", "--rig", str(rig), "--lockstep-timeout", "30"]
+    ) as server:
         for name in CONTROLLERS:
             with UdpArm(server.uri, timeout=20) as arm:
                 over_moteus = run_trial(make_controller(name), arm)

@@ -42,7 +42,12 @@ def status():
 VALID = [
     (P.Kind.MEASUREMENT, measurement()),
     (P.Kind.COMMAND, P.CommandBody((1.5, -0.25))),
-    (P.Kind.CONTROL, P.ControlBody(P.Op.ARM, P.CTRL_RESET | P.CTRL_SEED | P.CTRL_PERIODS, 42, (0.1, -0.1), 10_000)),
+    (
+        P.Kind.CONTROL,
+        P.ControlBody(
+            P.Op.ARM, P.CTRL_RESET | P.CTRL_SEED | P.CTRL_PERIODS, 42, (0.1, -0.1), 10_000
+        ),
+    ),
     (P.Kind.STATUS, status()),
 ]
 
@@ -53,7 +58,12 @@ def test_roundtrip_every_kind(kind, body, key):
     data = P.encode(kind, 0xDEADBEEF, 123456789, body, key, timestamp_ns=42)
     assert len(data) <= P.MAX_PACKET_SIZE
     packet = P.decode(data, key)
-    assert (packet.kind, packet.session, packet.seq, packet.timestamp_ns) == (kind, 0xDEADBEEF, 123456789, 42)
+    assert (packet.kind, packet.session, packet.seq, packet.timestamp_ns) == (
+        kind,
+        0xDEADBEEF,
+        123456789,
+        42,
+    )
     assert packet.body == body and packet.authenticated == bool(key)
 
 
@@ -63,7 +73,11 @@ def test_command_roundtrip_is_exact(torque, seq, session):
     assert packet.body.torque == torque and packet.seq == seq and packet.session == session
 
 
-@given(q=pairs, qdot=pairs, counts=st.tuples(st.integers(-(2**63), 2**63 - 1), st.integers(-(2**63), 2**63 - 1)))
+@given(
+    q=pairs,
+    qdot=pairs,
+    counts=st.tuples(st.integers(-(2**63), 2**63 - 1), st.integers(-(2**63), 2**63 - 1)),
+)
 def test_measurement_roundtrip_is_exact(q, qdot, counts):
     body = measurement(q=q, qdot=qdot, counts=counts, true_q=q, true_qdot=qdot)
     assert P.decode(P.encode(P.Kind.MEASUREMENT, 1, 1, body)).body == body
@@ -89,12 +103,16 @@ def test_each_malformation_has_its_reason():
     assert _reason(good + b"\0" * P.MAX_PACKET_SIZE, KEY) == P.Drop.OVERSIZED
     assert _reason(b"XXXX" + good[4:], KEY) == P.Drop.BAD_MAGIC
     assert _reason(good[:4] + bytes([P.VERSION + 1]) + good[5:], KEY) == P.Drop.BAD_VERSION
-    assert _reason(good[:4] + bytes([1]) + good[5:], KEY) == P.Drop.BAD_VERSION  # version 1 (before issue 30's rules)
+    assert (
+        _reason(good[:4] + bytes([1]) + good[5:], KEY) == P.Drop.BAD_VERSION
+    )  # version 1 (before issue 30's rules)
     assert _reason(good[:5] + bytes([9]) + good[6:], KEY) == P.Drop.BAD_KIND
     assert _reason(good[:12] + struct.pack("<I", 17) + good[16:], KEY) == P.Drop.BAD_LENGTH
     assert _reason(plain, KEY) == P.Drop.AUTH_MISSING
     assert _reason(good[:-1] + bytes([good[-1] ^ 1]), KEY) == P.Drop.AUTH_FAILED
-    assert _reason(good[:20] + bytes([good[20] ^ 1]) + good[21:], KEY) == P.Drop.AUTH_FAILED  # seq changed
+    assert (
+        _reason(good[:20] + bytes([good[20] ^ 1]) + good[21:], KEY) == P.Drop.AUTH_FAILED
+    )  # seq changed
     assert _reason(good, bytes(32)) == P.Drop.AUTH_FAILED  # another key
     assert _reason(good, None) == P.Drop.AUTH_UNEXPECTED
     nan = P.encode(P.Kind.COMMAND, 5, 9, P.CommandBody((math.nan, 0.0)), KEY)
@@ -155,7 +173,9 @@ def test_windowed_sequence_guard_refuses_a_jump_and_keeps_serving_the_next_seq()
     assert guard.check(1) is None and guard.check(2) is None
     assert guard.check(2**64 - 1) == P.Drop.OUT_OF_ORDER and guard.too_far_ahead(2**64 - 1)
     assert guard.check(3) is None  # one datagram far ahead changed nothing
-    assert guard.check(3 + P.CONTROL_SEQ_WINDOW) is None  # a gap inside the window (lost controls) is fine
+    assert (
+        guard.check(3 + P.CONTROL_SEQ_WINDOW) is None
+    )  # a gap inside the window (lost controls) is fine
     assert guard.check(1) == P.Drop.OUT_OF_ORDER
 
 
@@ -188,7 +208,9 @@ def test_key_file_hex_or_raw(tmp_path):
     (tmp_path / "raw").write_bytes(b"\xff" * 20)
     (tmp_path / "short").write_text("abcd")
     for name in ("hex", "raw", "short"):
-        (tmp_path / name).chmod(0o600)  # a key open to group or others is refused (test_hardware_faults)
+        (tmp_path / name).chmod(
+            0o600
+        )  # a key open to group or others is refused (test_hardware_faults)
     assert P.load_key(tmp_path / "hex") == KEY
     assert P.load_key(tmp_path / "raw") == b"\xff" * 20
     with pytest.raises(ValueError, match="16 bytes"):
@@ -197,13 +219,20 @@ def test_key_file_hex_or_raw(tmp_path):
 
 @pytest.mark.parametrize(
     "uri, expected",
-    [("udp://127.0.0.1:5005", ("127.0.0.1", 5005)), ("udp://[::1]:7", ("::1", 7)), ("udp://localhost:9", ("localhost", 9))],
+    [
+        ("udp://127.0.0.1:5005", ("127.0.0.1", 5005)),
+        ("udp://[::1]:7", ("::1", 7)),
+        ("udp://localhost:9", ("localhost", 9)),
+    ],
 )
 def test_parse_udp_uri(uri, expected):
     assert P.parse_udp_uri(uri) == expected
 
 
-@pytest.mark.parametrize("uri", ["tcp://127.0.0.1:5", "udp://127.0.0.1", "udp://127.0.0.1:0", "udp://127.0.0.1:5/x", "sim"])
+@pytest.mark.parametrize(
+    "uri",
+    ["tcp://127.0.0.1:5", "udp://127.0.0.1", "udp://127.0.0.1:0", "udp://127.0.0.1:5/x", "sim"],
+)
 def test_parse_udp_uri_refuses(uri):
     with pytest.raises(ValueError):
         P.parse_udp_uri(uri)
@@ -232,7 +261,10 @@ def test_watchdog_holds_then_zeroes_and_latches():
     sup.torque((2.0, 1.0), 900_000)  # periods of 1 ms, each torque formed at its deadline
     assert sup.torque(None, 1 * ms + 900_000) == ((2.0, 1.0), True, False)
     assert sup.torque(None, 2 * ms + 900_000) == ((2.0, 1.0), True, False)
-    assert sup.torque(None, 3 * ms + 900_000)[0] == (0.0, 0.0)  # the third period without a command: 3 ms
+    assert sup.torque(None, 3 * ms + 900_000)[0] == (
+        0.0,
+        0.0,
+    )  # the third period without a command: 3 ms
     assert sup.state == P.State.FAULT and sup.fault == P.Fault.WATCHDOG
     assert sup.torque((1.0, 1.0))[0] == (0.0, 0.0)  # latched: a new command does not move the arm
     assert sup.arm() == P.Result.REFUSED
@@ -303,7 +335,11 @@ class FakeBoard(EncoderDriver):
 
 
 def test_encoder_driver_counts_to_angles_and_difference_velocity():
-    board = FakeBoard([(0, 0), (1000, -500), (3000, -500)], counts_per_revolution=(655360, 4096), direction=(1, -1))
+    board = FakeBoard(
+        [(0, 0), (1000, -500), (3000, -500)],
+        counts_per_revolution=(655360, 4096),
+        direction=(1, -1),
+    )
     board.reset()
     r0, r1, r2 = board.read(), board.read(), board.read()
     step1 = 2 * math.pi / 655360
@@ -326,7 +362,11 @@ def test_emulator_driver_lockstep_matches_the_rig():
         reading = driver.read()
         meas = rig.measure()
         q, qdot = meas.q, meas.qdot
-        assert reading.q == tuple(q[0]) and reading.qdot == tuple(qdot[0]) and reading.true_qdot == tuple(rig.plant.qdot[0])
+        assert (
+            reading.q == tuple(q[0])
+            and reading.qdot == tuple(qdot[0])
+            and reading.true_qdot == tuple(rig.plant.qdot[0])
+        )
         torque = (np.sin(k), 0.3)
         assert driver.write(torque) == tuple(rig.apply(np.array([torque]))[0])
     driver.disable()
@@ -352,7 +392,9 @@ def test_documented_driver_skeleton_runs():
         def set_enable(self, on):
             self.on = on
 
-        def arm_watchdog(self, timeout_ms, on_expiry, latch):  # the board's own watchdog (SIGKILL, a dead host)
+        def arm_watchdog(
+            self, timeout_ms, on_expiry, latch
+        ):  # the board's own watchdog (SIGKILL, a dead host)
             self.watchdog = (timeout_ms, on_expiry, latch)
             self.kicks = 0
 
@@ -363,7 +405,10 @@ def test_documented_driver_skeleton_runs():
             self.watchdog = None
 
     namespace = {"__name__": "pelican_driver"}
-    exec(compile(code.replace("import vendor_daq", "vendor_daq = None"), "hardware.md", "exec"), namespace)
+    exec(
+        compile(code.replace("import vendor_daq", "vendor_daq = None"), "hardware.md", "exec"),
+        namespace,
+    )
     namespace["vendor_daq"] = type("vendor_daq", (), {"Board": Board})
     driver = namespace["PelicanDriver"]()
     assert isinstance(driver, EncoderDriver)
@@ -373,6 +418,8 @@ def test_documented_driver_skeleton_runs():
     driver.read()
     assert driver.read().q[0] > 0
     driver.write((1.0, -0.5))
-    assert driver.board.watchdog[0] <= 10 and driver.board.kicks == 1  # armed at enable, kicked at every write
+    assert (
+        driver.board.watchdog[0] <= 10 and driver.board.kicks == 1
+    )  # armed at enable, kicked at every write
     driver.disable()
     assert driver.board.on is False and len(driver.board.out) >= 2 and driver.board.watchdog is None

@@ -5,10 +5,10 @@ Lockstep runs are exact and fast; real-time runs use lenient bounds and a long w
 """
 
 import csv
+import json
 import math
 import signal
 import socket
-import json
 import subprocess
 import sys
 import time
@@ -18,17 +18,20 @@ import pytest
 
 from baselines import make_controller
 from dahl_gym.hardware import ArmError, ArmFault, UdpArm
-from dahl_gym.rig import Rig
 from dahl_gym.hardware import protocol as P
-from dahl_gym_cli.run import find_policy_loader
 from dahl_gym.hardware.launch import ServerProcess
 from dahl_gym.hardware.proxy import FaultProxy
+from dahl_gym.rig import Rig
 from dahl_gym.runner import run_trial
 from dahl_gym.trajectory import desired_acceleration, desired_velocity
+from dahl_gym_cli.run import find_policy_loader
 
 #: A loaded CI machine is no real-time host: a watchdog of 1 s and no miss-ratio limit there.
 LENIENT = ("--watchdog", "1000", "--miss-ratio-limit", "off")
-PATIENT = ("--lockstep-timeout", "30")  # lockstep's watchdog: generous, a loaded machine may pause the client
+PATIENT = (
+    "--lockstep-timeout",
+    "30",
+)  # lockstep's watchdog: generous, a loaded machine may pause the client
 KEY_HEX = "00112233445566778899aabbccddeeff0123456789abcdef0123456789abcdef"
 
 
@@ -79,22 +82,31 @@ def test_lockstep_udp_equals_simulator_backend_and_run_trial(lockstep, controlle
 
 
 def test_lockstep_lab_scenario_with_seed_equals_run_trial():
-    with ServerProcess(["--mode", "lockstep", "--scenario", "lab", *PATIENT]) as server, UdpArm(server.uri, timeout=20) as arm:
+    with (
+        ServerProcess(["--mode", "lockstep", "--scenario", "lab", *PATIENT]) as server,
+        UdpArm(server.uri, timeout=20) as arm,
+    ):
         udp = run_trial(make_controller("pd-static"), arm, duration=1.0, seed=7)
     ref = run_trial(make_controller("pd-static"), "lab", duration=1.0, seed=7)
     assert udp.l2t()[0] == ref.l2t()[0]
-    np.testing.assert_array_equal(udp.q_measured, ref.q_measured)  # quantised encoders, difference velocity
+    np.testing.assert_array_equal(
+        udp.q_measured, ref.q_measured
+    )  # quantised encoders, difference velocity
 
 
 def test_lockstep_is_exact_under_packet_loss_and_duplication(lockstep):
-    with FaultProxy(lockstep.address, drop=0.05, duplicate=0.03, delay=1e-4, jitter=3e-4, seed=11) as proxy:
+    with FaultProxy(
+        lockstep.address, drop=0.05, duplicate=0.03, delay=1e-4, jitter=3e-4, seed=11
+    ) as proxy:
         with UdpArm(proxy.uri, timeout=20) as arm:
             lossy = run_trial(make_controller("pd-dahl"), arm, duration=0.6)
     ref = run_trial(make_controller("pd-dahl"), "paper", duration=0.6)
     assert lossy.l2t()[0] == ref.l2t()[0]
     assert proxy.counts["dropped"] > 0 and proxy.counts["duplicated"] > 0
     stats = lossy.stats
-    assert stats["retransmissions"] + stats["dropped"].get("replayed", 0) > 0  # the losses were counted and recovered
+    assert (
+        stats["retransmissions"] + stats["dropped"].get("replayed", 0) > 0
+    )  # the losses were counted and recovered
     assert stats["client"]["duplicates"] > 0
 
 
@@ -153,7 +165,9 @@ def test_env_with_udp_backend_equals_the_simulated_env(lockstep, env_id):
         obs, _ = env.reset(seed=3)
         rewards, done, k = [], False, 0
         while not done:
-            obs, reward, terminated, truncated, info = env.step(actions[k] if "Torque" in env_id else np.zeros(2))
+            obs, reward, terminated, truncated, info = env.step(
+                actions[k] if "Torque" in env_id else np.zeros(2)
+            )
             rewards.append(reward)
             done, k = terminated or truncated, k + 1
         env.close()  # ends the UDP session: the server takes the next client
@@ -169,7 +183,9 @@ def test_env_with_udp_backend_equals_the_simulated_env(lockstep, env_id):
 def test_env_backend_must_be_sim_or_udp():
     import gymnasium as gym
 
-    with pytest.raises(ValueError, match="backend must be 'sim', 'udp://HOST:PORT' or a dahl_gym.arm.Arm"):
+    with pytest.raises(
+        ValueError, match="backend must be 'sim', 'udp://HOST:PORT' or a dahl_gym.arm.Arm"
+    ):
         gym.make("DahlArmResidual-v0", backend="tcp://127.0.0.1:1")
 
 
@@ -212,28 +228,49 @@ def test_garbage_replays_and_forgeries_are_dropped_and_counted(lockstep):
     sock.send(good)
     m1 = receive(P.Kind.MEASUREMENT)
     bad = [
-        b"", b"\x00" * 7, good[:40], good + b"!", b"\xff" * 3000,  # truncated, truncated, truncated, trailing, oversized
-        b"HACK" + good[4:], good[:4] + b"\x07" + good[5:], good[:5] + b"\x0b" + good[6:],  # magic, version, kind
-        P.encode(P.Kind.COMMAND, session, m1.seq, P.CommandBody((0.5, 0.1)), bytes(32)),  # signed, but no key here
+        b"",
+        b"\x00" * 7,
+        good[:40],
+        good + b"!",
+        b"\xff" * 3000,  # truncated, truncated, truncated, trailing, oversized
+        b"HACK" + good[4:],
+        good[:4] + b"\x07" + good[5:],
+        good[:5] + b"\x0b" + good[6:],  # magic, version, kind
+        P.encode(
+            P.Kind.COMMAND, session, m1.seq, P.CommandBody((0.5, 0.1)), bytes(32)
+        ),  # signed, but no key here
         P.encode(P.Kind.COMMAND, session, m1.seq, P.CommandBody((math.nan, 0.0))),  # NaN torque
         P.encode(P.Kind.COMMAND, session ^ 1, m1.seq, P.CommandBody((9.0, 9.0))),  # wrong session
         good,  # replayed (seq m0, already taken)
-        P.encode(P.Kind.COMMAND, session, m1.seq + 5, P.CommandBody((9.0, 9.0))),  # a command for the future
-        P.encode(P.Kind.CONTROL, session, 1, P.ControlBody(P.Op.DISARM)),  # replayed control seq (an ESTOP would act)
+        P.encode(
+            P.Kind.COMMAND, session, m1.seq + 5, P.CommandBody((9.0, 9.0))
+        ),  # a command for the future
+        P.encode(
+            P.Kind.CONTROL, session, 1, P.ControlBody(P.Op.DISARM)
+        ),  # replayed control seq (an ESTOP would act)
         P.encode(P.Kind.MEASUREMENT, session, 1, m0.body),  # a kind the server never takes
     ]
     for data in bad:
         sock.send(data)
     sock.send(P.encode(P.Kind.CONTROL, session, 2, P.ControlBody(P.Op.STATUS)))
-    status = receive(P.Kind.STATUS, reply_to=2).body  # (the replayed control's seq 1 got its old answer again)
+    status = receive(
+        P.Kind.STATUS, reply_to=2
+    ).body  # (the replayed control's seq 1 got its old answer again)
     dropped = dict(zip([d.name.lower() for d in P.Drop], status.dropped))
     assert dropped["truncated"] >= 3 and dropped["oversized"] == 1 and dropped["bad_length"] == 1
     assert dropped["bad_magic"] == 1 and dropped["bad_version"] == 1 and dropped["bad_kind"] == 1
-    assert dropped["auth_unexpected"] == 1 and dropped["bad_value"] == 1 and dropped["wrong_session"] == 1
+    assert (
+        dropped["auth_unexpected"] == 1
+        and dropped["bad_value"] == 1
+        and dropped["wrong_session"] == 1
+    )
     assert dropped["replayed"] == 2 and dropped["out_of_order"] == 1 and dropped["unexpected"] == 1
     assert status.state == P.State.ARMED and status.periods == 1  # nothing moved the arm
     sock.send(P.encode(P.Kind.COMMAND, session, m1.seq, P.CommandBody((0.0, 0.0))))
-    assert receive(P.Kind.MEASUREMENT).body.applied == (0.0, 0.0)  # the legitimate command still works
+    assert receive(P.Kind.MEASUREMENT).body.applied == (
+        0.0,
+        0.0,
+    )  # the legitimate command still works
     sock.send(P.encode(P.Kind.CONTROL, session, 3, P.ControlBody(P.Op.BYE)))
     receive(P.Kind.STATUS)
     sock.close()
@@ -248,7 +285,9 @@ def test_hmac_key_required_and_checked(tmp_path):
     with ServerProcess(["--mode", "lockstep", "--key-file", str(key_file), *PATIENT]) as server:
         with UdpArm(server.uri, key=key, timeout=20) as arm:
             signed = run_trial(make_controller("pd-dahl"), arm, duration=0.2)
-        assert signed.l2t()[0] == run_trial(make_controller("pd-dahl"), "paper", duration=0.2).l2t()[0]
+        assert (
+            signed.l2t()[0] == run_trial(make_controller("pd-dahl"), "paper", duration=0.2).l2t()[0]
+        )
         with pytest.raises(ArmError, match="no answer"):
             UdpArm(server.uri, timeout=0.5)  # unsigned: dropped
         with pytest.raises(ArmError, match="no answer"):
@@ -259,7 +298,10 @@ def test_hmac_key_required_and_checked(tmp_path):
 
 
 def test_velocity_trip_zeroes_torque_and_latches():
-    with ServerProcess(["--mode", "lockstep", "--velocity-limit", "0.5,0.5", *PATIENT]) as server, UdpArm(server.uri, timeout=20) as arm:
+    with (
+        ServerProcess(["--mode", "lockstep", "--velocity-limit", "0.5,0.5", *PATIENT]) as server,
+        UdpArm(server.uri, timeout=20) as arm,
+    ):
         with pytest.raises(ArmFault) as fault:
             run_trial(make_controller("pd-dahl"), arm, duration=2.0)
         assert fault.value.fault == P.Fault.VELOCITY
@@ -274,8 +316,13 @@ def test_realtime_trial_is_correct_with_lenient_bounds(realtime):
     stats = result.stats
     assert stats["mode"] == "realtime" and stats["fault"] == "none" and stats["periods"] == 1000
     assert stats["deadline_miss_percent"] < 50 and result.missing < 500
-    assert stats["jitter_p50_us"] is not None and stats["jitter_max_us"] >= stats["jitter_p99_us"] >= stats["jitter_p50_us"]
-    assert np.isfinite(result.l2t()[0]) and result.l2t()[0] < 0.1  # pd-dahl with some held samples still tracks
+    assert (
+        stats["jitter_p50_us"] is not None
+        and stats["jitter_max_us"] >= stats["jitter_p99_us"] >= stats["jitter_p50_us"]
+    )
+    assert (
+        np.isfinite(result.l2t()[0]) and result.l2t()[0] < 0.1
+    )  # pd-dahl with some held samples still tracks
     log = latest_log(realtime.log_dir)
     assert np.all(np.diff(log["sample"]) == 1) and np.all(np.diff(log["wall"]) > 0)
     assert np.allclose(log["t"], log["sample"] * 1e-3)
@@ -286,27 +333,42 @@ def test_realtime_loss_and_delay_are_counted_and_never_unsafe(realtime):
         with UdpArm(proxy.uri, timeout=20) as arm:
             limit = np.array(arm.last_status.torque_limit)
             ctrl = make_controller("pd-dahl")
-            ctrl.step(np.zeros((1, 2)), np.zeros((1, 2)), np.zeros((1, 2)), np.zeros((1, 2)))  # warm up
+            ctrl.step(
+                np.zeros((1, 2)), np.zeros((1, 2)), np.zeros((1, 2)), np.zeros((1, 2))
+            )  # warm up
             ctrl.reset(1)
             m = arm.reset(periods=800)
             try:
                 while m.sample[0] < 800:
                     k = int(m.sample[0])
-                    torque = ctrl.step(desired_velocity(k * 1e-3)[None], desired_acceleration(k * 1e-3)[None], m.q, m.qdot)
+                    torque = ctrl.step(
+                        desired_velocity(k * 1e-3)[None],
+                        desired_acceleration(k * 1e-3)[None],
+                        m.q,
+                        m.qdot,
+                    )
                     if k % 50 == 0:
-                        torque = 10 * limit[None] * (-1) ** (k // 50)  # now and then ten times the limit
+                        torque = (
+                            10 * limit[None] * (-1) ** (k // 50)
+                        )  # now and then ten times the limit
                     arm.apply(torque)
                     m = arm.measure()
-            except ArmFault as exc:  # many held samples on a loaded machine may trip a limit: also safe
+            except (
+                ArmFault
+            ) as exc:  # many held samples on a loaded machine may trip a limit: also safe
                 assert exc.fault in (P.Fault.VELOCITY, P.Fault.JOINT_RANGE)
             stats = arm.disarm()
     assert proxy.counts["dropped"] > 0 and proxy.counts["delayed"] > 0
-    assert stats["deadline_misses"] >= proxy.counts["dropped"] // 4  # every lost command is a miss (replies lost too)
+    assert (
+        stats["deadline_misses"] >= proxy.counts["dropped"] // 4
+    )  # every lost command is a miss (replies lost too)
     log = latest_log(realtime.log_dir)
     assert np.all(np.abs(log["tau1"]) <= limit[0]) and np.all(np.abs(log["tau2"]) <= limit[1])
     held = log["flags"].astype(int) & 1 == 1
     assert held.sum() == stats["deadline_misses"]
-    assert np.array_equal(log["tau1"][1:][held[1:]], log["tau1"][:-1][held[1:]])  # a miss holds the previous torque
+    assert np.array_equal(
+        log["tau1"][1:][held[1:]], log["tau1"][:-1][held[1:]]
+    )  # a miss holds the previous torque
 
 
 KILLABLE_CLIENT = """
@@ -330,8 +392,12 @@ while True:
 
 def test_killed_client_zero_torque_within_watchdog_and_latched_fault(tmp_path):
     watchdog = 50
-    with ServerProcess(["--watchdog", str(watchdog), "--miss-ratio-limit", "off", "--log-dir", str(tmp_path)]) as server:
-        client = subprocess.Popen([sys.executable, "-c", KILLABLE_CLIENT, server.uri], stdout=subprocess.PIPE, text=True)
+    with ServerProcess(
+        ["--watchdog", str(watchdog), "--miss-ratio-limit", "off", "--log-dir", str(tmp_path)]
+    ) as server:
+        client = subprocess.Popen(
+            [sys.executable, "-c", KILLABLE_CLIENT, server.uri], stdout=subprocess.PIPE, text=True
+        )
         try:
             assert client.stdout.readline().strip() == "running"
             time.sleep(0.2)
@@ -341,7 +407,9 @@ def test_killed_client_zero_torque_within_watchdog_and_latched_fault(tmp_path):
         deadline = time.monotonic() + 30
         while not list(tmp_path.glob("episode-*.csv")) and time.monotonic() < deadline:
             time.sleep(0.05)
-        with UdpArm(server.uri, timeout=20) as arm:  # a new client may connect, and sees the latched fault
+        with UdpArm(
+            server.uri, timeout=20
+        ) as arm:  # a new client may connect, and sees the latched fault
             status = arm.status()
             assert status.state == P.State.FAULT and status.fault == P.Fault.WATCHDOG
             with pytest.raises(ArmError, match="refused ARM"):
@@ -353,8 +421,12 @@ def test_killed_client_zero_torque_within_watchdog_and_latched_fault(tmp_path):
     flags = log["flags"].astype(int)
     fresh = np.flatnonzero(flags & 5 == 0)  # periods with a fresh command in time
     last = fresh[-1]
-    assert flags[-1] & 4 and log["tau1"][-1] == 0.0 and log["tau2"][-1] == 0.0  # ends with zero torque, fault
-    assert len(log["t"]) - 1 - last <= watchdog  # ... within the watchdog period after the last valid command
+    assert (
+        flags[-1] & 4 and log["tau1"][-1] == 0.0 and log["tau2"][-1] == 0.0
+    )  # ends with zero torque, fault
+    assert (
+        len(log["t"]) - 1 - last <= watchdog
+    )  # ... within the watchdog period after the last valid command
     assert np.all(flags[last + 1 : -1] & 1)  # held in between
 
 
@@ -377,8 +449,13 @@ def test_sigterm_while_armed_stops_at_zero_torque(tmp_path):
     assert "zero torque" in server.stdout
     log = read_log(tmp_path / "episode-0001.csv")
     last = {k: v[-3:] for k, v in log.items()}
-    assert log["tau1"][-1] == 0.0 and log["tau2"][-1] == 0.0 and int(log["flags"][-1]) & 4, (last, server.stderr)
-    assert m.state[0] == P.State.ARMED  # (its sample may be > 0: in real time a slow client gets the newest)
+    assert log["tau1"][-1] == 0.0 and log["tau2"][-1] == 0.0 and int(log["flags"][-1]) & 4, (
+        last,
+        server.stderr,
+    )
+    assert (
+        m.state[0] == P.State.ARMED
+    )  # (its sample may be > 0: in real time a slow client gets the newest)
 
 
 # --- the command line ------------------------------------------------------------------
@@ -401,14 +478,20 @@ def zero_residual_policy(path, baseline="pd-dahl", hidden=64):
     from agents.policy_io import NumpyPolicy
 
     rng = np.random.default_rng(0)
-    weights = [rng.normal(size=(hidden, 18)) * 0.1, rng.normal(size=(hidden, hidden)) * 0.1, np.zeros((2, hidden))]
+    weights = [
+        rng.normal(size=(hidden, 18)) * 0.1,
+        rng.normal(size=(hidden, hidden)) * 0.1,
+        np.zeros((2, hidden)),
+    ]
     biases = [np.zeros(hidden), np.zeros(hidden), np.zeros(2)]
     meta = {"algo": "sac", "baseline": baseline, "baseline_gains": {}, "action_period": 10, "residual_scale": 0.1,
             "torque_limit": [15.0, 4.0], "observe_disturbance": True, "residual_gate": 0.05}  # fmt: skip
     return NumpyPolicy(weights, biases, "relu", "tanh", metadata=meta).save(path)
 
 
-@pytest.mark.skipif(find_policy_loader() is None, reason="agents has no ResidualController in this tree")
+@pytest.mark.skipif(
+    find_policy_loader() is None, reason="agents has no ResidualController in this tree"
+)
 def test_run_with_an_exported_policy_through_udp(lockstep, tmp_path):
     policy = zero_residual_policy(tmp_path / "policy.npz")
     done = subprocess.run([sys.executable, "-m", "dahl_gym_cli", "run", "--backend", lockstep.uri, "--policy", str(policy),
@@ -432,7 +515,12 @@ def test_run_full_trial_reproduces_the_simulator_table(lockstep):
 
 def test_run_errors_are_clear(lockstep):
     def run(*args):
-        return subprocess.run([sys.executable, "-m", "dahl_gym_cli", "run", *args], capture_output=True, text=True, timeout=120)
+        return subprocess.run(
+            [sys.executable, "-m", "dahl_gym_cli", "run", *args],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
 
     policy = run("--backend", lockstep.uri, "--policy", "no-such-policy.npz")
     assert policy.returncode == 2 and "--policy" in policy.stderr
@@ -446,7 +534,9 @@ def test_run_errors_are_clear(lockstep):
     nobody.bind(("127.0.0.1", 0))
     port = nobody.getsockname()[1]
     nobody.close()  # nothing listens there now
-    absent = run("--backend", f"udp://127.0.0.1:{port}", "--timeout", "1", "--controller", "pd-dahl")
+    absent = run(
+        "--backend", f"udp://127.0.0.1:{port}", "--timeout", "1", "--controller", "pd-dahl"
+    )
     assert absent.returncode == 1 and "error" in absent.stderr
     bad = run("--backend", "tcp://127.0.0.1:1")
     assert bad.returncode == 2 and "udp://HOST:PORT" in bad.stderr
@@ -454,7 +544,12 @@ def test_run_errors_are_clear(lockstep):
 
 def test_serve_refuses_bad_options():
     def serve(*args):
-        return subprocess.run([sys.executable, "-m", "dahl_gym_cli", "serve", *args], capture_output=True, text=True, timeout=120)
+        return subprocess.run(
+            [sys.executable, "-m", "dahl_gym_cli", "serve", *args],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
 
     driver = serve("--driver", "nonexistent.module:Driver", "--port", "0")
     assert driver.returncode == 2 and "cannot load driver" in driver.stderr
@@ -467,10 +562,36 @@ def test_run_out_writes_a_replayable_client_log(tmp_path):
 
     from dahl_gym_cli import main
 
-    assert main(["run", "--backend", "sim", "--controller", "pd-static", "--duration", "0.2", "--out", str(tmp_path)]) == 0
+    assert (
+        main(
+            [
+                "run",
+                "--backend",
+                "sim",
+                "--controller",
+                "pd-static",
+                "--duration",
+                "0.2",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 0
+    )
     results = json.loads((tmp_path / "results.json").read_text())
     assert results["controllers"]["pd-static"]["scored_on"] == "truth"
-    assert main(["simulate", "--torque", str(tmp_path / "pd-static.csv"), "--out", str(tmp_path / "replay.csv")]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                "--torque",
+                str(tmp_path / "pd-static.csv"),
+                "--out",
+                str(tmp_path / "replay.csv"),
+            ]
+        )
+        == 0
+    )
     log, replay = read_log(tmp_path / "pd-static.csv"), read_log(tmp_path / "replay.csv")
     assert len(log["t"]) == 200
     np.testing.assert_allclose(replay["q1"][:-1], log["q1"][1:], rtol=1e-9, atol=1e-12)

@@ -14,7 +14,11 @@ class FakeProc:
 def histogram(counts: dict[int, int], overflows: int = 0, peak: int = 0) -> str:
     lines = ["# /dev/cpu_dma_latency set to 0us", "# Histogram"]
     lines += [f"{us:06d} {counts.get(us, 0):06d}" for us in range(2000)]
-    lines += [f"# Total: {sum(counts.values()):09d}", f"# Max Latencies: {peak:05d}", f"# Histogram Overflows: {overflows:05d}"]
+    lines += [
+        f"# Total: {sum(counts.values()):09d}",
+        f"# Max Latencies: {peak:05d}",
+        f"# Histogram Overflows: {overflows:05d}",
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -23,7 +27,9 @@ def test_p99_and_the_share_later_than_the_deadline():
     summary = cyclictest_summary(FakeProc(histogram(counts, overflows=2, peak=4471)))
     assert summary["wakeups"] == 1000
     assert summary["p99"] == 50  # 990 of 1000 at or below 50 us
-    assert summary["late_percent"] == 100.0 * (3 + 2) / 1000  # strictly later than the deadline, overflows included
+    assert (
+        summary["late_percent"] == 100.0 * (3 + 2) / 1000
+    )  # strictly later than the deadline, overflows included
     assert summary["max"] == 4471
 
 

@@ -19,7 +19,9 @@ class MissingRig(Rig):
     """``burst`` consecutive commands of every ``every`` are not applied: the last applied
     torque is held instead (the bursts a pause of the client makes)."""
 
-    def __init__(self, *args, every: int = 200, burst: int = 5, flag: bool = True, **kwargs) -> None:
+    def __init__(
+        self, *args, every: int = 200, burst: int = 5, flag: bool = True, **kwargs
+    ) -> None:
         self.every, self.burst, self.flag, self.count = every, burst, flag, 0
         self.held = np.zeros((1, 2))
         self.estimates = []

@@ -27,7 +27,10 @@ PAPER_LAB_IO = Path(dahl_gym.__file__).parent / "data" / "identification" / "pap
 
 def truth_values(scenario) -> dict[str, float]:
     truth = get_scenario(scenario).truth_params()
-    out = {f"arm.{k}": getattr(truth.arm, k) for k in ("inertia_11", "inertia_22", "coupling", "gravity_moment_1", "gravity_moment_2")}
+    out = {
+        f"arm.{k}": getattr(truth.arm, k)
+        for k in ("inertia_11", "inertia_22", "coupling", "gravity_moment_1", "gravity_moment_2")
+    }
     for j in range(2):
         p = f"friction.joint{j + 1}."
         out |= {p + "sigma0": truth.friction.sigma0[j], p + "coulomb_positive": truth.friction.coulomb[j],
@@ -39,7 +42,9 @@ def truth_values(scenario) -> dict[str, float]:
 def identified(tmp_path_factory) -> tuple[IdentifiedModel, Path]:
     """One whole identification of the paper plant seen through lab's sensing and actuation."""
     out = tmp_path_factory.mktemp("ident") / "my_arm"
-    model = identify(open_arm("sim", scenario=str(PAPER_LAB_IO), rng=0), out=out, seed=0, progress=False)
+    model = identify(
+        open_arm("sim", scenario=str(PAPER_LAB_IO), rng=0), out=out, seed=0, progress=False
+    )
     return model, out
 
 
@@ -59,8 +64,17 @@ def test_known_plant_recovered(identified):
     check = model.validation["rigid_body_check"]
     assert check["used"] == "identified" and len(check["nominal_torque_rms_relative"]) == 2
     assert model.estimates()["arm.inertia_11"].source == "identified"
-    for name in ("model.yaml", "report.md", "data/friction.csv", "data/presliding.csv", "data/rigid_body.csv",
-                 "figures/friction_joint1.png", "figures/friction_joint2.png", "figures/presliding.png", "figures/validation.png"):
+    for name in (
+        "model.yaml",
+        "report.md",
+        "data/friction.csv",
+        "data/presliding.csv",
+        "data/rigid_body.csv",
+        "figures/friction_joint1.png",
+        "figures/friction_joint2.png",
+        "figures/presliding.png",
+        "figures/validation.png",
+    ):
         assert (out / name).is_file(), name
     assert not list(out.parent.glob(".my_arm.*"))  # no staging folder left
 
@@ -70,7 +84,12 @@ def test_intervals_cover_the_truth_over_seeds(tmp_path):
     truth = truth_values(PAPER_LAB_IO)
     inside = total = 0
     for seed in range(10):
-        model = identify(open_arm("sim", scenario=str(PAPER_LAB_IO), rng=seed), out=tmp_path / f"s{seed}", seed=seed, progress=False)
+        model = identify(
+            open_arm("sim", scenario=str(PAPER_LAB_IO), rng=seed),
+            out=tmp_path / f"s{seed}",
+            seed=seed,
+            progress=False,
+        )
         for key, value in truth.items():
             e = model.estimates()[key]
             assert e.value == pytest.approx(value, rel=0.02), (seed, key)
@@ -128,8 +147,16 @@ def _edit(src: Path, dst: Path, old: str, new: str) -> Path:
     [
         ("  inertia_11:\n", "  inertia_33:\n", "arm.inertia_33: unknown key"),
         ("unit: Nm/rad", "unit: N/rad", "friction.joint1.sigma0.unit: wrong unit"),
-        ("    sigma0:\n      value: ", "    sigma0:\n      value: -", "friction.joint1.sigma0: must be > 0 (a stiffness)"),
-        ("format: dahl-gym-model/1", "format: dahl-gym-model/1\ncolour: red", "colour: unknown key"),
+        (
+            "    sigma0:\n      value: ",
+            "    sigma0:\n      value: -",
+            "friction.joint1.sigma0: must be > 0 (a stiffness)",
+        ),
+        (
+            "format: dahl-gym-model/1",
+            "format: dahl-gym-model/1\ncolour: red",
+            "colour: unknown key",
+        ),
     ],
 )
 def test_bad_model_file(identified, tmp_path, old, new, message):
@@ -188,12 +215,28 @@ def _freeze_joint(lines, joint):
         ("presliding", lambda ls: _drop_column(ls, "q2"), "missing column(s) q2"),
     ],
 )
-def test_bad_log_refused_and_nothing_written(identified, tmp_path, capsys, experiment, change, message):
+def test_bad_log_refused_and_nothing_written(
+    identified, tmp_path, capsys, experiment, change, message
+):
     _, out = identified
     src = out / "data" / f"{experiment}.csv"
     bad = _log_with(src, tmp_path / "bad.csv", change)
     target = tmp_path / "fit"
-    assert main(["identify", "--log", str(bad), "--experiment", experiment, "--out", str(target), "--no-progress"]) == 2
+    assert (
+        main(
+            [
+                "identify",
+                "--log",
+                str(bad),
+                "--experiment",
+                experiment,
+                "--out",
+                str(target),
+                "--no-progress",
+            ]
+        )
+        == 2
+    )
     assert message in capsys.readouterr().err
     assert not target.exists() and not list(tmp_path.glob(".fit.*"))
 
@@ -202,11 +245,27 @@ def test_fit_from_a_log(identified, tmp_path):
     """--log: the recorded friction log alone gives the same friction numbers."""
     model, out = identified
     target = tmp_path / "from_log"
-    assert main(["identify", "--log", str(out / "data" / "friction.csv"), "--experiment", "friction", "--out", str(target), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "identify",
+                "--log",
+                str(out / "data" / "friction.csv"),
+                "--experiment",
+                "friction",
+                "--out",
+                str(target),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     fitted = load_model(target)
     for j in (1, 2):
         key = f"friction.joint{j}.coulomb_positive"
-        assert fitted.estimates()[key].value == pytest.approx(model.estimates()[key].value, rel=2e-3)
+        assert fitted.estimates()[key].value == pytest.approx(
+            model.estimates()[key].value, rel=2e-3
+        )
     assert fitted.arm["inertia_11"].source == "nominal"
 
 
@@ -227,18 +286,25 @@ def test_model_reaches_the_controllers_and_envs(identified, tmp_path):
     assert control.baseline.arm == model.arm_params() and control.observer.arm == model.arm_params()
     env.close()
     # the CLI: reproduce with --model differs from the paper model on the same rig
-    assert main(["reproduce", "--scenario", "lab", "--model", path, "--out", str(tmp_path / "rep")]) == 0
+    assert (
+        main(["reproduce", "--scenario", "lab", "--model", path, "--out", str(tmp_path / "rep")])
+        == 0
+    )
 
 
 def test_scenario_base_model(identified, tmp_path):
     model, out = identified
     shutil.copy(out / "model.yaml", tmp_path / "model.yaml")
-    (tmp_path / "rig.yaml").write_text("name: around-my-arm\nbase_model: model.yaml\nmismatch:\n  payload: 0.1\n")
+    (tmp_path / "rig.yaml").write_text(
+        "name: around-my-arm\nbase_model: model.yaml\nmismatch:\n  payload: 0.1\n"
+    )
     scenario = get_scenario(tmp_path / "rig.yaml")
     assert scenario.nominal() == (model.arm_params(), model.dahl_params())
     assert scenario.truth_params().arm == model.arm_params().with_payload(0.1)
     env = gym.make("DahlArmResidual-v0", scenario=str(tmp_path / "rig.yaml"))
-    assert env.unwrapped.core.control.baseline.arm == model.arm_params()  # the controllers default to it
+    assert (
+        env.unwrapped.core.control.baseline.arm == model.arm_params()
+    )  # the controllers default to it
     env.close()
     (tmp_path / "bad.yaml").write_text("name: x\nbase_model: missing.yaml\n")
     with pytest.raises(ValueError, match="base_model: .*no such model file"):
@@ -267,7 +333,11 @@ def test_robust_rigid_body_fit_recovers_a_known_plant():
     parameters from a Fourier excitation whose torque carries sparse one-sided spikes (what
     a wrong friction removal leaves); plain least squares is pulled off by them."""
     from dahl_gym.identification import fits
-    from dahl_gym.identification.experiments import EXCITATION_PERIOD, _fourier, excitation_candidates
+    from dahl_gym.identification.experiments import (
+        EXCITATION_PERIOD,
+        _fourier,
+        excitation_candidates,
+    )
 
     theta = np.array([0.3353, 0.01267, 0.01218, 1.1731, 0.04685])
     a, b = excitation_candidates(count=1)[0]
@@ -304,8 +374,13 @@ def test_friction_fit_takes_12_of_15_plateaus_and_names_the_missing():
         return out
 
     fit = fits.fit_friction_curve(plateaus({3, 4, 5}), 1, stribeck=False)
-    assert fit["coulomb_positive"] == pytest.approx(0.9, rel=0.01) and fit["viscous"] == pytest.approx(0.2, rel=0.05)
-    with pytest.raises(fits.IdentificationError, match=r"too few plateaus for joint 2: 11 forward.*found at \|v\| ="):
+    assert fit["coulomb_positive"] == pytest.approx(0.9, rel=0.01) and fit[
+        "viscous"
+    ] == pytest.approx(0.2, rel=0.05)
+    with pytest.raises(
+        fits.IdentificationError,
+        match=r"too few plateaus for joint 2: 11 forward.*found at \|v\| =",
+    ):
         fits.fit_friction_curve(plateaus({3, 4, 5, 6}), 1)
 
 
@@ -353,10 +428,16 @@ def test_cogging_period_found_beside_plateau_offsets():
     t = np.arange(len(q1)) * dt
     offsets = np.zeros_like(q1)
     for i, p in enumerate(plats):
-        offsets[p.start - margin : p.stop + margin] = 0.05 * i  # a level the friction curve does not explain
+        offsets[p.start - margin : p.stop + margin] = (
+            0.05 * i
+        )  # a level the friction curve does not explain
     tau = np.zeros_like(q)
     moving = np.sign(np.concatenate([np.diff(q1), [q1[-1] - q1[-2]]]))
-    tau[:, 0] = fits.regressor(fits._mid(q), np.zeros_like(q), np.zeros_like(q))[:, 0] @ theta + moving + offsets
+    tau[:, 0] = (
+        fits.regressor(fits._mid(q), np.zeros_like(q), np.zeros_like(q))[:, 0] @ theta
+        + moving
+        + offsets
+    )
     tau[:, 0] += amp * np.sin(k * fits._mid(q)[:, 0])
 
     class Curve:
@@ -374,9 +455,20 @@ def test_randomized_draw_seed_7_identifies(tmp_path):
 
     scenario = get_scenario("randomized")
     values = scenario.sample(np.random.default_rng(7))
-    plain = {k: (tuple(v[0].tolist()) if np.ndim(v[0]) else v[0].item() if hasattr(v[0], "item") else v[0]) for k, v in values.items()}
+    plain = {
+        k: (
+            tuple(v[0].tolist())
+            if np.ndim(v[0])
+            else v[0].item()
+            if hasattr(v[0], "item")
+            else v[0]
+        )
+        for k, v in values.items()
+    }
     rig = dataclasses.replace(scenario, randomize=(), name="randomized-7").with_values(plain)
-    model = identify(open_arm("sim", scenario=rig, rng=0), out=tmp_path / "r7", seed=0, progress=False)
+    model = identify(
+        open_arm("sim", scenario=rig, rng=0), out=tmp_path / "r7", seed=0, progress=False
+    )
     for j in (1, 2):
         assert model.estimates()[f"friction.joint{j}.coulomb_positive"].source == "identified"
 
@@ -385,7 +477,12 @@ def test_lost_plateaus_replaced_beside_the_stick_slip_band():
     """Plateaus lost in a band of speeds (stick-slip around the Stribeck velocity) are
     replaced one for one, at midpoints of neighbouring planned speeds that held, nearest
     the band first; nothing lost, nothing added; at most MAX_REPLACEMENTS."""
-    from dahl_gym.identification.experiments import FRICTION_SPEEDS, MAX_REPLACEMENTS, lost_speeds, replacement_speeds
+    from dahl_gym.identification.experiments import (
+        FRICTION_SPEEDS,
+        MAX_REPLACEMENTS,
+        lost_speeds,
+        replacement_speeds,
+    )
 
     speeds = list(FRICTION_SPEEDS)
     assert replacement_speeds(speeds, speeds) == []
@@ -412,9 +509,20 @@ def test_stick_slip_draw_identifies_with_replacement_plateaus(tmp_path):
 
     scenario = get_scenario("randomized")
     values = scenario.sample(np.random.default_rng(179))
-    plain = {k: (tuple(v[0].tolist()) if np.ndim(v[0]) else v[0].item() if hasattr(v[0], "item") else v[0]) for k, v in values.items()}
+    plain = {
+        k: (
+            tuple(v[0].tolist())
+            if np.ndim(v[0])
+            else v[0].item()
+            if hasattr(v[0], "item")
+            else v[0]
+        )
+        for k, v in values.items()
+    }
     rig = dataclasses.replace(scenario, randomize=(), name="randomized@179").with_values(plain)
-    model = identify(open_arm("sim", scenario=rig, rng=0), out=tmp_path / "r179", seed=0, progress=False)
+    model = identify(
+        open_arm("sim", scenario=rig, rng=0), out=tmp_path / "r179", seed=0, progress=False
+    )
     assert model.experiments["friction"]["replacement_speeds_rad_s"]["joint2"]
     for j in (1, 2):
         assert model.estimates()[f"friction.joint{j}.coulomb_positive"].source == "identified"
@@ -432,15 +540,24 @@ def test_benchmark_errors_table_measures_the_models_error_and_sizes_ranges_from_
     from benchmarks.identification import model_errors
 
     table = model_errors([str(PAPER_LAB_IO)])
-    rows = dict(re.findall(r"^\| (\S+) \| ([-+0-9.]+) % \| [0-9.]+ % \| \+-[0-9.]+ \|$", table, re.M))
+    rows = dict(
+        re.findall(r"^\| (\S+) \| ([-+0-9.]+) % \| [0-9.]+ % \| \+-[0-9.]+ \|$", table, re.M)
+    )
     assert len(rows) == 11, table  # 5 rigid-body parameters + 3 per joint
     assert all(abs(float(v)) < 2.0 for v in rows.values()), rows
-    assert "    sigma0: [[-0.05, 0.05], [-0.05, 0.05]]" in table and "    inertia_11: [-0.05, 0.05]" in table
+    assert (
+        "    sigma0: [[-0.05, 0.05], [-0.05, 0.05]]" in table
+        and "    inertia_11: [-0.05, 0.05]" in table
+    )
 
     table = model_errors(["randomized@13"])
-    row = re.search(r"^\| coulomb\.joint1 \| ([-+0-9.]+) % \| ([0-9.]+) % \| \+-([0-9.]+) \|$", table, re.M)
+    row = re.search(
+        r"^\| coulomb\.joint1 \| ([-+0-9.]+) % \| ([0-9.]+) % \| \+-([0-9.]+) \|$", table, re.M
+    )
     err, worst, width = float(row[1]), float(row[2]), float(row[3])
-    assert abs(err) == pytest.approx(worst, abs=0.051) and worst > 2.0  # outside the model class: a real error
+    assert (
+        abs(err) == pytest.approx(worst, abs=0.051) and worst > 2.0
+    )  # outside the model class: a real error
     assert width == pytest.approx(np.ceil(worst / 5.0 - 1e-9) * 0.05)
 
 
@@ -454,7 +571,9 @@ def test_identify_never_replaces_a_file_or_a_folder_of_other_things(identified, 
     afile.write_text("name: mine\n")
     assert main(["identify", *log, "--out", str(afile)]) == 2
     assert "is a file, not a folder" in capsys.readouterr().err
-    assert afile.read_text() == "name: mine\n" and sorted(p.name for p in tmp_path.iterdir()) == ["scenario.yaml"]
+    assert afile.read_text() == "name: mine\n" and sorted(p.name for p in tmp_path.iterdir()) == [
+        "scenario.yaml"
+    ]
     mine = tmp_path / "documents"
     mine.mkdir()
     (mine / "thesis.tex").write_text("x")
@@ -466,8 +585,17 @@ def test_identify_never_replaces_a_file_or_a_folder_of_other_things(identified, 
     (project / "data" / "results.csv").write_text("1")
     assert main(["identify", *log, "--out", str(project)]) == 2
     assert "holds other files and no earlier identification" in capsys.readouterr().err
-    assert (project / "data" / "results.csv").read_text() == "1" and not (project / "model.yaml").exists()
+    assert (project / "data" / "results.csv").read_text() == "1" and not (
+        project / "model.yaml"
+    ).exists()
     again = tmp_path / "again"
     assert main(["identify", *log, "--out", str(again)]) == 0 and (again / "model.yaml").is_file()
-    assert main(["identify", *log, "--out", str(again)]) == 0 and (again / "model.yaml").is_file()  # a rerun replaces it
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["again", "documents", "project", "scenario.yaml"]
+    assert (
+        main(["identify", *log, "--out", str(again)]) == 0 and (again / "model.yaml").is_file()
+    )  # a rerun replaces it
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "again",
+        "documents",
+        "project",
+        "scenario.yaml",
+    ]

@@ -37,7 +37,9 @@ def _times(duration: float, rng) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(steps)])
 
 
-def synthetic_log(path: Path, seed: int, amplitude=(0.8, 1.2), duration: float = 12.0, noise: float = 0.01) -> Path:
+def synthetic_log(
+    path: Path, seed: int, amplitude=(0.8, 1.2), duration: float = 12.0, noise: float = 0.01
+) -> Path:
     """A rigid-body log in DFKI's format of an arm with :data:`TRUTH` and :data:`FRICTION`:
     q a sum of sines at the recorded (non-uniform) times, the torque from the model (the
     Coulomb level through the fit's own bristle shape), white noise on it."""
@@ -54,28 +56,50 @@ def synthetic_log(path: Path, seed: int, amplitude=(0.8, 1.2), duration: float =
     tau = fits.regressor(q, qd, qdd) @ np.array([TRUTH[k] for k in fits.RIGID_NAMES])
     tau[:, 1] += TRUTH["rotor_inertia_2"] * qdd[:, 1]
     for j in range(2):
-        s = fits.bristle_path(q[:, j], 1.0 / fits.ASSUMED_DEFLECTION[j], 1.0, 1.0) / fits.ASSUMED_DEFLECTION[j]
+        s = (
+            fits.bristle_path(q[:, j], 1.0 / fits.ASSUMED_DEFLECTION[j], 1.0, 1.0)
+            / fits.ASSUMED_DEFLECTION[j]
+        )
         p = f"joint{j + 1}."
         tau[:, j] += (FRICTION[p + "coulomb_positive"] * np.maximum(s, 0) + FRICTION[p + "coulomb_negative"] * np.minimum(s, 0)
                       + FRICTION[p + "viscous"] * qd[:, j])  # fmt: skip
     measured = tau + rng.normal(0.0, noise, tau.shape)
     rows = np.column_stack([t, q, qd, tau, measured])
-    path.write_text(DFKI_HEADER + "\n" + "\n".join(",".join(f"{v:.12g}" for v in r) for r in rows) + "\n")
+    path.write_text(
+        DFKI_HEADER + "\n" + "\n".join(",".join(f"{v:.12g}" for v in r) for r in rows) + "\n"
+    )
     return path
 
 
 def test_column_map_presets_and_errors(tmp_path):
-    assert parse_columns("dfki") == {"t": "time", "q1": "pos_meas1", "q2": "pos_meas2", "tau1": "tau_meas1", "tau2": "tau_meas2"}
+    assert parse_columns("dfki") == {
+        "t": "time",
+        "q1": "pos_meas1",
+        "q2": "pos_meas2",
+        "tau1": "tau_meas1",
+        "tau2": "tau_meas2",
+    }
     assert parse_columns("t=time, q1=a,q2=b,tau1=c,tau2=d")["q1"] == "a"
     assert set(COLUMN_PRESETS) >= {"dfki", "dfki-con", "dfki-short"}
-    for bad, message in (("q3=x", "unknown name 'q3'"), ("t", "is not NAME=COLUMN"), ("t=a,t=b", "t given twice")):
+    for bad, message in (
+        ("q3=x", "unknown name 'q3'"),
+        ("t", "is not NAME=COLUMN"),
+        ("t=a,t=b", "t given twice"),
+    ):
         with pytest.raises(IdentificationError, match=message):
             parse_columns(bad)
     log = synthetic_log(tmp_path / "log.csv", 1)
-    with pytest.raises(IdentificationError, match=r"missing t \(column 't'\).*the file has time,pos_meas1.*--columns"):
+    with pytest.raises(
+        IdentificationError,
+        match=r"missing t \(column 't'\).*the file has time,pos_meas1.*--columns",
+    ):
         read_any_log(log, "rigid-body")
     with pytest.raises(IdentificationError, match=r"missing tau1 \(column 'torque1'\)"):
-        read_any_log(log, "rigid-body", parse_columns("t=time,q1=pos_meas1,q2=pos_meas2,tau1=torque1,tau2=tau_meas2"))
+        read_any_log(
+            log,
+            "rigid-body",
+            parse_columns("t=time,q1=pos_meas1,q2=pos_meas2,tau1=torque1,tau2=tau_meas2"),
+        )
     measured = read_any_log(log, "rigid-body", parse_columns("dfki"))
     commanded = read_any_log(log, "rigid-body", parse_columns("dfki-con"))
     raw = np.loadtxt(log, delimiter=",", skiprows=1)
@@ -83,14 +107,20 @@ def test_column_map_presets_and_errors(tmp_path):
     # after the linear interpolation of the resampling)
     assert 0.006 < np.std(measured.tau - commanded.tau) < 0.0105
     assert measured.source_columns["tau1"] == "tau_meas1" and "tau1=tau_meas1" in measured.note
-    assert np.interp(1.0, measured.t, measured.q[:, 0]) == pytest.approx(np.interp(1.0, raw[:, 0], raw[:, 1]), abs=1e-6)
+    assert np.interp(1.0, measured.t, measured.q[:, 0]) == pytest.approx(
+        np.interp(1.0, raw[:, 0], raw[:, 1]), abs=1e-6
+    )
 
 
 def test_non_uniform_time_resampled_and_reported(tmp_path):
     log = read_any_log(synthetic_log(tmp_path / "log.csv", 2), "rigid-body", parse_columns("dfki"))
     steps = np.diff(log.t)
     assert np.ptp(steps) < 1e-12 * len(steps) and steps[0] == pytest.approx(2e-3, rel=1e-3)
-    assert log.resampled and "time not uniform" in log.note and "resampled to a uniform 2 ms grid" in log.note
+    assert (
+        log.resampled
+        and "time not uniform" in log.note
+        and "resampled to a uniform 2 ms grid" in log.note
+    )
     assert "3.6 ms" in log.note
     fits.check_log(log.t, log.q, log.tau)  # what the fits require now holds
     # the resampled q is the recorded path: at the recorded times it matches to interpolation error
@@ -100,16 +130,22 @@ def test_non_uniform_time_resampled_and_reported(tmp_path):
     uniform = tmp_path / "uniform.csv"
     rows = raw.copy()
     rows[:, 0] = np.arange(len(rows)) * 2e-3
-    uniform.write_text(DFKI_HEADER + "\n" + "\n".join(",".join(f"{v:.12g}" for v in r) for r in rows) + "\n")
+    uniform.write_text(
+        DFKI_HEADER + "\n" + "\n".join(",".join(f"{v:.12g}" for v in r) for r in rows) + "\n"
+    )
     same = read_any_log(uniform, "rigid-body", parse_columns("dfki"))
-    assert not same.resampled and np.array_equal(same.q, rows[:, 1:3]) and "time uniform" in same.note
+    assert (
+        not same.resampled and np.array_equal(same.q, rows[:, 1:3]) and "time uniform" in same.note
+    )
     # a gap or time going back is refused, naming the row
     for change, message in ((lambda r: r.__setitem__((slice(300, None), 0), r[300:, 0] + 0.5), "a gap of 0.502 s at row 301"),
                             (lambda r: r.__setitem__((300, 0), r[298, 0]), "time does not increase at row 301")):  # fmt: skip
         bad = raw.copy()
         change(bad)
         path = tmp_path / "bad.csv"
-        path.write_text(DFKI_HEADER + "\n" + "\n".join(",".join(f"{v:.12g}" for v in r) for r in bad) + "\n")
+        path.write_text(
+            DFKI_HEADER + "\n" + "\n".join(",".join(f"{v:.12g}" for v in r) for r in bad) + "\n"
+        )
         with pytest.raises(IdentificationError, match=message):
             read_any_log(path, "rigid-body", parse_columns("dfki"))
 
@@ -117,7 +153,9 @@ def test_non_uniform_time_resampled_and_reported(tmp_path):
 @pytest.fixture(scope="module")
 def three_logs(tmp_path_factory):
     folder = tmp_path_factory.mktemp("logs")
-    return [synthetic_log(folder / f"trajectory_{k:02d}.csv", 10 + k, duration=8.0) for k in range(3)]
+    return [
+        synthetic_log(folder / f"trajectory_{k:02d}.csv", 10 + k, duration=8.0) for k in range(3)
+    ]
 
 
 def test_several_logs_fitted_together_recover_the_arm(three_logs):
@@ -132,17 +170,39 @@ def test_several_logs_fitted_together_recover_the_arm(three_logs):
     # friction 1-3 %); on white noise these intervals are that narrow (+-0.2 %)
     for name, value in TRUTH.items():
         assert abs(fit[name] - value) <= 1.96 * fit.se[fit.names.index(name)] + 0.005 * value, name
-    assert fit.extra["se_jackknife"] is not None and fit.extra["logs"] == ["log 1", "log 2", "log 3"]
+    assert fit.extra["se_jackknife"] is not None and fit.extra["logs"] == [
+        "log 1",
+        "log 2",
+        "log 3",
+    ]
     assert not fit.extra["warnings"]  # every log excites every base parameter
     # one log alone is a wider fit of the same arm
-    alone = fits.fit_logs([(logs[0].t, logs[0].q, logs[0].tau)], cutoff=6.0, bootstrap=100, rotor=True, check_excitation=False)
+    alone = fits.fit_logs(
+        [(logs[0].t, logs[0].q, logs[0].tau)],
+        cutoff=6.0,
+        bootstrap=100,
+        rotor=True,
+        check_excitation=False,
+    )
     assert alone.extra["se_jackknife"] is None
     assert alone["gravity_moment_1"] == pytest.approx(TRUTH["gravity_moment_1"], rel=0.05)
 
 
 def test_rigid_body_logs_write_their_fitted_friction_not_the_papers(three_logs, tmp_path, capsys):
     out = tmp_path / "arm"
-    args = ["identify", "--log", *map(str, three_logs), "--columns", "dfki", "--experiment", "rigid-body", "--cutoff", "6", "--out", str(out)]
+    args = [
+        "identify",
+        "--log",
+        *map(str, three_logs),
+        "--columns",
+        "dfki",
+        "--experiment",
+        "rigid-body",
+        "--cutoff",
+        "6",
+        "--out",
+        str(out),
+    ]
     assert main(args) == 0
     err = capsys.readouterr().err
     assert "resampled to a uniform 2 ms grid" in err and "tau1=tau_meas1" in err
@@ -151,7 +211,10 @@ def test_rigid_body_logs_write_their_fitted_friction_not_the_papers(three_logs, 
     for j in (1, 2):
         f = model.friction[j - 1]
         for k in ("coulomb_positive", "coulomb_negative", "viscous"):
-            assert f[k].value == pytest.approx(FRICTION[f"joint{j}.{k}"], rel=0.15, abs=0.005), (j, k)
+            assert f[k].value == pytest.approx(FRICTION[f"joint{j}.{k}"], rel=0.15, abs=0.005), (
+                j,
+                k,
+            )
             assert f[k].source.startswith("rigid-body logs") and f[k].se is not None
         assert f["coulomb_positive"].value < 0.2 * paper.coulomb[j - 1]
         assert f["sigma0"].source.startswith("assumed, not identified")
@@ -160,12 +223,30 @@ def test_rigid_body_logs_write_their_fitted_friction_not_the_papers(three_logs, 
     report = (out / "report.md").read_text()
     assert "tau1=tau_meas1, tau2=tau_meas2" in report and "resampled" in report
     assert all(v < 0.1 for row in model.validation["logs"] for v in row["torque_rms_relative"])
-    assert (out / "data" / "rigid_body_3.csv").is_file() and (out / "figures" / "validation.png").is_file()
+    assert (out / "data" / "rigid_body_3.csv").is_file() and (
+        out / "figures" / "validation.png"
+    ).is_file()
     # the model reaches the controllers with its rotor inertia
-    assert make_controller("id-dahl", model=str(out / "model.yaml")).arm.rotor_inertia_2 == model.arm["rotor_inertia_2"].value
+    assert (
+        make_controller("id-dahl", model=str(out / "model.yaml")).arm.rotor_inertia_2
+        == model.arm["rotor_inertia_2"].value
+    )
     # several logs are for rigid-body only; a bad map is refused with nothing written
     bad = tmp_path / "bad"
-    assert main(["identify", "--log", *map(str, three_logs[:2]), "--experiment", "friction", "--out", str(bad)]) == 2
+    assert (
+        main(
+            [
+                "identify",
+                "--log",
+                *map(str, three_logs[:2]),
+                "--experiment",
+                "friction",
+                "--out",
+                str(bad),
+            ]
+        )
+        == 2
+    )
     assert main(["identify", "--log", str(three_logs[0]), "--columns", "t=time,q1=nope", "--experiment", "rigid-body",
                  "--out", str(bad)]) == 2  # fmt: skip
     assert "missing q1 (column 'nope')" in capsys.readouterr().err
@@ -176,7 +257,14 @@ def test_rotor_inertia_on_the_diagonal_and_zero_changes_nothing():
     q = np.array([[0.3, -1.1], [0.0, 2.0]])
     paper = ArmParams()
     c2 = np.cos(q[:, 1])
-    expected = np.stack([paper.inertia_11 + 2 * paper.coupling * c2, paper.inertia_22 + paper.coupling * c2, paper.inertia_22 + 0 * c2], -1)
+    expected = np.stack(
+        [
+            paper.inertia_11 + 2 * paper.coupling * c2,
+            paper.inertia_22 + paper.coupling * c2,
+            paper.inertia_22 + 0 * c2,
+        ],
+        -1,
+    )
     m = mass_matrix(q, paper)
     # bit for bit the direct-drive formula
     assert np.array_equal(np.stack([m[:, 0, 0], m[:, 0, 1], m[:, 1, 1]], -1), expected)
@@ -184,6 +272,7 @@ def test_rotor_inertia_on_the_diagonal_and_zero_changes_nothing():
     geared = ArmParams(rotor_inertia_1=0.01, rotor_inertia_2=0.003)
     mg = mass_matrix(q, geared)
     assert np.allclose(mg - m, np.array([[0.01, 0.0], [0.0, 0.003]]), atol=1e-15)
+
     # the simulator and the controllers see it
     def response(arm):
         plant = ArmPlant(PlantParams(arm=arm), dt=1e-3)
@@ -202,8 +291,17 @@ def test_rotor_inertia_on_the_diagonal_and_zero_changes_nothing():
 def test_excitation_warning_names_the_log_and_the_parameter(tmp_path):
     good = read_any_log(synthetic_log(tmp_path / "good.csv", 3), "r", parse_columns("dfki"))
     # the shoulder barely moves: its inertia and gravity moment are not pinned down by this log
-    still = read_any_log(synthetic_log(tmp_path / "still.csv", 4, amplitude=(0.01, 1.2), noise=0.03), "r", parse_columns("dfki"))
-    fit = fits.fit_logs([(lg.t, lg.q, lg.tau) for lg in (good, still)], cutoff=6.0, bootstrap=200, names=["good.csv", "still.csv"])
+    still = read_any_log(
+        synthetic_log(tmp_path / "still.csv", 4, amplitude=(0.01, 1.2), noise=0.03),
+        "r",
+        parse_columns("dfki"),
+    )
+    fit = fits.fit_logs(
+        [(lg.t, lg.q, lg.tau) for lg in (good, still)],
+        cutoff=6.0,
+        bootstrap=200,
+        names=["good.csv", "still.csv"],
+    )
     warned = [w for w in fit.extra["warnings"]]
     assert warned and all(w.startswith("still.csv does not excite") for w in warned)
     assert any("inertia_11" in w for w in warned)
@@ -213,7 +311,9 @@ def test_excitation_warning_names_the_log_and_the_parameter(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not REAL.is_dir(), reason="the DFKI excerpt (benchmarks/data) is not in this checkout")
+@pytest.mark.skipif(
+    not REAL.is_dir(), reason="the DFKI excerpt (benchmarks/data) is not in this checkout"
+)
 def test_real_dfki_development_logs_give_dfki_sized_base_parameters():
     """The committed excerpt of DFKI's records, development logs only (trajectories 00-02 and
     the 20220812 records): fitted together, the base parameters are within 10 % of DFKI's
@@ -223,10 +323,20 @@ def test_real_dfki_development_logs_give_dfki_sized_base_parameters():
 
     theta, _ = real.dfki_theta(REAL / "model_parameters.yml")
     logs = [real.load(REAL, s) for s in real.DEVELOPMENT]
-    fit = fits.fit_logs([(lg.t, lg.q, lg.tau) for lg in logs], cutoff=real.CUTOFF, bootstrap=50, check_excitation=False)
+    fit = fits.fit_logs(
+        [(lg.t, lg.q, lg.tau) for lg in logs],
+        cutoff=real.CUTOFF,
+        bootstrap=50,
+        check_excitation=False,
+    )
     for i, name in enumerate(fits.RIGID_NAMES):
         assert fit.value[i] == pytest.approx(theta[i], rel=0.1), name
-    alone = fits.fit_logs([(logs[0].t, logs[0].q, logs[0].tau)], cutoff=real.CUTOFF, bootstrap=100, names=["trajectory_00"])
+    alone = fits.fit_logs(
+        [(logs[0].t, logs[0].q, logs[0].tau)],
+        cutoff=real.CUTOFF,
+        bootstrap=100,
+        names=["trajectory_00"],
+    )
     assert alone["gravity_moment_1"] < 0.8 * theta[3]
     assert any(w.startswith("trajectory_00 does not excite") for w in alone.extra["warnings"])
 
@@ -239,8 +349,15 @@ def test_lab_elbow_open_loop_replay_is_ill_conditioned_and_the_report_says_so():
     import dataclasses
 
     from dahl_gym import open_arm
-    from dahl_gym.identification.report import FRICTION_DOMINATED, Fits, _rigid_parts, build_model, format_report
-    from dahl_gym.identification.report import run_experiments, validate
+    from dahl_gym.identification.report import (
+        FRICTION_DOMINATED,
+        Fits,
+        _rigid_parts,
+        build_model,
+        format_report,
+        run_experiments,
+        validate,
+    )
     from dahl_gym.scenarios import get_scenario
 
     arm = open_arm("sim", scenario="lab", rng=0)
@@ -258,7 +375,9 @@ def test_lab_elbow_open_loop_replay_is_ill_conditioned_and_the_report_says_so():
     plant.reset(q=q_f[k0], qdot=qdot[k0], z=np.array([truth.friction.coulomb[j] / truth.friction.sigma0[j] * np.sign(qdot[k0, j])
                                                       for j in range(2)]))  # fmt: skip
     _, v_sim, _ = plant.rollout(tau[k0:-1])
-    err = np.sqrt(np.mean((v_sim[:, 0] - qdot[k0 + 1 :]) ** 2, axis=0)) / np.sqrt(np.mean(qdot[k0 + 1 :] ** 2, axis=0))
+    err = np.sqrt(np.mean((v_sim[:, 0] - qdot[k0 + 1 :]) ** 2, axis=0)) / np.sqrt(
+        np.mean(qdot[k0 + 1 :] ** 2, axis=0)
+    )
     assert err[1] > 0.5 > err[0]  # the truth itself cannot replay the elbow
     assert np.mean(np.abs(v_sim[:, 0, 1]) < 1e-3) > 0.2  # and sticks for a good part of it
     model = build_model(Fits(), {}, {}, {})
@@ -270,7 +389,11 @@ def test_lab_elbow_open_loop_replay_is_ill_conditioned_and_the_report_says_so():
     # the same log alone through the rigid-body-log path: lab's own friction comes out (not the
     # paper's), and the rotor column, which makes inertia_22 negative here, is not kept
     fit_part, _ = _rigid_parts(log)
-    alone = fits.fit_logs([(log.t[fit_part], log.q[fit_part], log.tau[fit_part])], bootstrap=100, check_excitation=False)
+    alone = fits.fit_logs(
+        [(log.t[fit_part], log.q[fit_part], log.tau[fit_part])],
+        bootstrap=100,
+        check_excitation=False,
+    )
     assert not alone.extra["rotor_column"] and "not physical" in alone.extra["rotor_dropped"]
     assert alone["joint2.coulomb_negative"] == pytest.approx(truth.coulomb_negative[1], rel=0.1)
     assert alone["gravity_moment_1"] == pytest.approx(truth.arm.gravity_moment_1, rel=0.02)

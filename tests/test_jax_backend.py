@@ -13,7 +13,9 @@ import pytest
 from tiny_runs import tiny_hp  # tests/tiny_runs.py
 
 pytest.importorskip("stable_baselines3")
-pytest.importorskip("sbx", reason="the JAX backend needs the 'jax' extra (pip install -e '.[jax]': sbx-rl)")
+pytest.importorskip(
+    "sbx", reason="the JAX backend needs the 'jax' extra (pip install -e '.[jax]': sbx-rl)"
+)
 
 from agents import ResidualController, load_policy  # noqa: E402
 from agents.hyperparams import load_hyperparams, split_hyperparams  # noqa: E402
@@ -63,7 +65,12 @@ def test_translate_kwargs_maps_torch_only_settings():
                                                        "batch_norm_momentum": 0.01}})  # fmt: skip
     assert kw["policy_kwargs"]["optimizer_kwargs"] == {"b1": 0.5, "b2": 0.999}
     assert kw["policy_kwargs"]["batch_norm_momentum"] == pytest.approx(0.99)  # flax's convention
-    assert "optimizer_kwargs" not in translate_kwargs("sac", {"policy_kwargs": {"optimizer_kwargs": {"fused": True}}})["policy_kwargs"]
+    assert (
+        "optimizer_kwargs"
+        not in translate_kwargs("sac", {"policy_kwargs": {"optimizer_kwargs": {"fused": True}}})[
+            "policy_kwargs"
+        ]
+    )
 
 
 @pytest.mark.parametrize("algo", JAX_ALGOS)
@@ -84,9 +91,12 @@ def _perturb(model, scale: float = 0.3) -> None:
 
     state = model.policy.actor_state
     rng = np.random.default_rng(1)
-    noisy = jax.tree_util.tree_map(lambda x: x + scale * rng.standard_normal(np.shape(x)).astype(np.float32), state.params)
+    noisy = jax.tree_util.tree_map(
+        lambda x: x + scale * rng.standard_normal(np.shape(x)).astype(np.float32), state.params
+    )
     state = state.replace(params=noisy)
     if hasattr(state, "batch_stats"):
+
         def stats(path, x):
             name = str(path[-1])
             if "mean" in name:
@@ -95,7 +105,9 @@ def _perturb(model, scale: float = 0.3) -> None:
                 return (rng.random(np.shape(x)) + 0.2).astype(np.float32)
             return x
 
-        state = state.replace(batch_stats=jax.tree_util.tree_map_with_path(stats, state.batch_stats))
+        state = state.replace(
+            batch_stats=jax.tree_util.tree_map_with_path(stats, state.batch_stats)
+        )
     model.policy.actor_state = state
 
 
@@ -120,16 +132,25 @@ def test_jax_export_round_trip(algo, tmp_path):
 
 
 def _train(out, algo="sac", steps=300, **changes):
-    return Trainer(out=out, algo=algo, steps=steps, seed=3, hp={**TINY, **changes}, progress=False, quiet=True).run()
+    return Trainer(
+        out=out, algo=algo, steps=steps, seed=3, hp={**TINY, **changes}, progress=False, quiet=True
+    ).run()
 
 
 def _final_params(run):
     from agents.jax_backend import model_class
 
-    model = model_class(json.loads((run / "config.json").read_text())["algo"]).load(run / "final_model.zip")
+    model = model_class(json.loads((run / "config.json").read_text())["algo"]).load(
+        run / "final_model.zip"
+    )
     import jax
 
-    return [np.asarray(x) for x in jax.tree_util.tree_leaves((model.policy.actor_state.params, model.policy.qf_state.params))]
+    return [
+        np.asarray(x)
+        for x in jax.tree_util.tree_leaves(
+            (model.policy.actor_state.params, model.policy.qf_state.params)
+        )
+    ]
 
 
 @pytest.mark.slow
@@ -150,7 +171,9 @@ def test_tiny_seeded_jax_run_is_reproducible_and_exports(algo, tmp_path):
     policy = load_run_policy(tmp_path / "a", "final")
     model = model_class(algo).load(tmp_path / "a" / "final_model.zip")
     obs = np.random.default_rng(0).normal(size=(32, policy.obs_size)).astype(np.float32)
-    np.testing.assert_allclose(policy.act(obs), model.predict(obs, deterministic=True)[0], atol=2e-6, rtol=0)
+    np.testing.assert_allclose(
+        policy.act(obs), model.predict(obs, deterministic=True)[0], atol=2e-6, rtol=0
+    )
     assert a.steps == b.steps == 300
 
 

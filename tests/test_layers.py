@@ -35,7 +35,15 @@ def _package_of(path: Path) -> str:
 
 def _modules(folder: str):
     for path in sorted((ROOT / folder).rglob("*.py")):
-        yield path, _imports(path, _package_of(path) if path.name == "__init__.py" else _package_of(path.parent / "__init__.py"))
+        yield (
+            path,
+            _imports(
+                path,
+                _package_of(path)
+                if path.name == "__init__.py"
+                else _package_of(path.parent / "__init__.py"),
+            ),
+        )
 
 
 @pytest.mark.parametrize("folder, forbidden", [
@@ -61,13 +69,19 @@ def test_the_import_scan_sees_relative_imports():
 
 def _loaded_after(statement: str) -> set[str]:
     code = f"import sys\n{statement}\nprint('\\n'.join(sys.modules))"
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
+    done = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT
+    )
     return set(done.stdout.split())
 
 
 def test_import_dahl_gym_loads_no_torch_no_env_module_no_hardware():
     loaded = _loaded_after("import dahl_gym")
-    bad = {m for m in loaded if m.split(".")[0] in ("torch", "stable_baselines3", "agents", "dahl_gym_cli")}
+    bad = {
+        m
+        for m in loaded
+        if m.split(".")[0] in ("torch", "stable_baselines3", "agents", "dahl_gym_cli")
+    }
     bad |= {m for m in loaded if m.startswith(("dahl_gym.envs.core", "dahl_gym.hardware"))}
     assert not bad, sorted(bad)
 
@@ -75,8 +89,14 @@ def test_import_dahl_gym_loads_no_torch_no_env_module_no_hardware():
 def test_the_deployable_controller_loads_numpy_and_the_encoder_not_the_env_or_torch():
     loaded = _loaded_after("import agents.controller")
     assert "dahl_gym.observation" in loaded and "dahl_gym.residual" in loaded
-    bad = {m for m in loaded if m.split(".")[0] in ("torch", "stable_baselines3", "dahl_gym_cli")}  # (numba itself imports scipy)
-    bad |= {m for m in loaded if m.startswith(("dahl_gym.envs.core", "dahl_gym.envs.residual_env", "agents.training"))}
+    bad = {
+        m for m in loaded if m.split(".")[0] in ("torch", "stable_baselines3", "dahl_gym_cli")
+    }  # (numba itself imports scipy)
+    bad |= {
+        m
+        for m in loaded
+        if m.startswith(("dahl_gym.envs.core", "dahl_gym.envs.residual_env", "agents.training"))
+    }
     assert not bad, sorted(bad)
 
 

@@ -22,12 +22,19 @@ def _expected(table, k, offsets):
     """(w_d(k + m) - w_d(k)) / VELOCITY_SCALE per offset and joint, the table held at its end, float32."""
     last = table.shape[0] - 1
     k0 = min(k, last)
-    rows = [np.clip((table[min(k + m, last)] - table[k0]) / VELOCITY_SCALE, -OBS_CLIP, OBS_CLIP) for m in offsets]
+    rows = [
+        np.clip((table[min(k + m, last)] - table[k0]) / VELOCITY_SCALE, -OBS_CLIP, OBS_CLIP)
+        for m in offsets
+    ]
     return np.concatenate(rows).astype(np.float32)
 
 
 def test_preview_offsets_forms_and_errors():
-    assert preview_offsets(0, 10) == () and preview_offsets(None, 10) == () and preview_offsets([], 10) == ()
+    assert (
+        preview_offsets(0, 10) == ()
+        and preview_offsets(None, 10) == ()
+        and preview_offsets([], 10) == ()
+    )
     assert preview_offsets(4, 10) == (10, 20, 30, 40)
     assert preview_offsets(3, 5) == (5, 10, 15)
     assert preview_offsets([5, 10, 20, 40], 10) == (5, 10, 20, 40)
@@ -43,14 +50,16 @@ def test_preview_offsets_forms_and_errors():
 
 @pytest.mark.parametrize("reference", ["paper", "family-heldout"])
 @pytest.mark.parametrize("observe_disturbance", [False, True])
-def test_env_preview_is_the_reference_at_future_samples_held_at_the_end(reference, observe_disturbance):
+def test_env_preview_is_the_reference_at_future_samples_held_at_the_end(
+    reference, observe_disturbance
+):
     config = EnvConfig.build("residual", scenario="lab", baseline="pd-dahl", action_period=10, reference=reference,
                              duration=1.0, observe_disturbance=observe_disturbance, preview=OFFSETS,
                              observe_previous_action=True)  # fmt: skip
     start = 18 if observe_disturbance else 16
     assert config.obs_size == start + 2 * len(OFFSETS) + 2 and config.preview == tuple(OFFSETS)
     core = ArmBatch(config, 2)
-    for i, rng in enumerate(core.rngs):
+    for i in range(len(core.rngs)):
         core.rngs[i] = np.random.default_rng(i)
     core.reset()
     tables = [core.ref_w[0 if core.ref_w.shape[0] == 1 else i] for i in range(2)]
@@ -65,14 +74,20 @@ def test_env_preview_is_the_reference_at_future_samples_held_at_the_end(referenc
         k = step * 10
         seen[k] = core.obs.copy()
         for i in range(2):
-            np.testing.assert_array_equal(core.obs[i, start : start + 8], _expected(tables[i], k, OFFSETS))
-            np.testing.assert_array_equal(core.obs[i, start + 8 :], (core.held[i] / core.scale).astype(np.float32))
+            np.testing.assert_array_equal(
+                core.obs[i, start : start + 8], _expected(tables[i], k, OFFSETS)
+            )
+            np.testing.assert_array_equal(
+                core.obs[i, start + 8 :], (core.held[i] / core.scale).astype(np.float32)
+            )
         if core.truncated.all():
             break
         core.step(rng.uniform(-1, 1, (2, 2)))
         step += 1
     assert step == 100 and core.k.tolist() == [1000, 1000]
-    assert np.all(core.obs[:, start : start + 8] == 0)  # the end: every offset holds the last sample
+    assert np.all(
+        core.obs[:, start : start + 8] == 0
+    )  # the end: every offset holds the last sample
     assert np.abs(core.obs[:, start + 8 :]).max() > 0.1  # the previous residual (the gate is off)
     # k = 990 (the last action): 20 and 40 ms ahead are past the end, held at sample 1000.
     for i in range(2):
@@ -118,10 +133,17 @@ def test_controller_preview_reads_the_trials_reference_ahead(reference):
         np.testing.assert_array_equal(obs[0, 16:24], _expected(table, k, OFFSETS))
         np.testing.assert_array_equal(obs[0, 6:8], (table[k] / VELOCITY_SCALE).astype(np.float32))
         if step:
-            np.testing.assert_array_equal(obs[0, 24:], held.astype(np.float32))  # the last period's residual
-        held = np.clip(0.5 * np.sin(3.0 * obs[0, [4, 11]] + obs[0, [0, 2]]).astype(np.float32), -1, 1)
+            np.testing.assert_array_equal(
+                obs[0, 24:], held.astype(np.float32)
+            )  # the last period's residual
+        held = np.clip(
+            0.5 * np.sin(3.0 * obs[0, [4, 11]] + obs[0, [0, 2]]).astype(np.float32), -1, 1
+        )
     # the last action (k = 990): 20 and 40 ms ahead are past the end, held at sample 1000
-    np.testing.assert_array_equal(seen[-1][0, 20:24], np.tile((table[1000] - table[990]) / VELOCITY_SCALE, 2).astype(np.float32))
+    np.testing.assert_array_equal(
+        seen[-1][0, 20:24],
+        np.tile((table[1000] - table[990]) / VELOCITY_SCALE, 2).astype(np.float32),
+    )
 
 
 def test_controller_without_a_reference_previews_the_paper_trajectory():
@@ -138,7 +160,9 @@ def test_controller_without_a_reference_previews_the_paper_trajectory():
 
 
 def test_controller_rejects_a_policy_whose_size_does_not_fit_its_preview():
-    with pytest.raises(PolicyFileError, match="preview \\[5, 10, 20, 40\\] observes 24 entries, this one 16"):
+    with pytest.raises(
+        PolicyFileError, match="preview \\[5, 10, 20, 40\\] observes 24 entries, this one 16"
+    ):
         _recording_controller(16, OFFSETS)
     with pytest.raises(PolicyFileError, match="preview offsets"):
         _recording_controller(18, [0.5])
@@ -157,8 +181,13 @@ def test_a_trained_run_with_preview_deploys_as_it_trained(tmp_path):
           "observe_previous_action": True}  # fmt: skip
     Trainer(out=tmp_path / "run", steps=300, seed=0, hp=hp, progress=False, quiet=True).run()
     policy = load_run_policy(tmp_path / "run", "final")
-    assert policy.metadata["preview"] == [5, 20, 40] and policy.metadata["observe_previous_action"] is True
-    assert policy.obs_size == 18 + 6 + 2  # the hyperparameter file's observe_disturbance, then preview, previous residual
+    assert (
+        policy.metadata["preview"] == [5, 20, 40]
+        and policy.metadata["observe_previous_action"] is True
+    )
+    assert (
+        policy.obs_size == 18 + 6 + 2
+    )  # the hyperparameter file's observe_disturbance, then preview, previous residual
     controller = ResidualController(policy)
     trial = run_trial(controller, "lab", duration=1.0)
     model = ALGO_CLASSES["sac"].load(tmp_path / "run" / "final_model.zip", device="cpu")

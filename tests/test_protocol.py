@@ -9,14 +9,20 @@ import json
 
 import numpy as np
 import pytest
-
 from tiny_runs import tiny_hp  # tests/tiny_runs.py
 
 pytest.importorskip("stable_baselines3")
 torch = pytest.importorskip("torch")
 
 from agents.evaluation import EVAL_SEED_BASE  # noqa: E402
-from agents.training import EVAL_REFERENCE, EVAL_SEED, REPORT_SEED, VALIDATION_SCENARIO, Trainer, make_venv  # noqa: E402
+from agents.training import (  # noqa: E402
+    EVAL_REFERENCE,
+    EVAL_SEED,
+    REPORT_SEED,
+    VALIDATION_SCENARIO,
+    Trainer,
+    make_venv,
+)
 from baselines import make_controller  # noqa: E402
 from dahl_gym.envs._scenario import _SEED_BOUND  # noqa: E402
 from dahl_gym.runner import run_trial  # noqa: E402
@@ -44,17 +50,25 @@ def test_validation_is_the_default_and_its_seeds_are_disjoint_from_training_and_
     # An env row seeded r draws its episodes' rig seeds from default_rng(r); the validation
     # rows are r = EVAL_SEED + i, first episode only. Training rows: r = seed + i (SB3).
     rows = 64
-    validation = {int(np.random.default_rng(EVAL_SEED + i).integers(_SEED_BOUND)) for i in range(rows)}
+    validation = {
+        int(np.random.default_rng(EVAL_SEED + i).integers(_SEED_BOUND)) for i in range(rows)
+    }
     venv = make_venv("pd-dahl", "randomized", EVAL_REFERENCE, 4, {"duration": 1.0})
     venv.seed(EVAL_SEED)
     venv.reset()
-    assert set(int(s) for s in venv.core.episode_seeds) <= validation  # what the eval rows really draw
+    assert (
+        set(int(s) for s in venv.core.episode_seeds) <= validation
+    )  # what the eval rows really draw
     training = set()
     for seed in range(10):  # training seeds 0..9, up to 32 rows, the first 300 episodes of each row
         for i in range(32):
             assert seed + i < EVAL_SEED  # the rows' generators differ from the validation rows'
-            training.update(int(v) for v in np.random.default_rng(seed + i).integers(_SEED_BOUND, size=300))
-    test = set(range(EVAL_SEED_BASE, EVAL_SEED_BASE + 1000))  # evaluate: default_rng(EVAL_SEED_BASE + i) as the rig's generator
+            training.update(
+                int(v) for v in np.random.default_rng(seed + i).integers(_SEED_BOUND, size=300)
+            )
+    test = set(
+        range(EVAL_SEED_BASE, EVAL_SEED_BASE + 1000)
+    )  # evaluate: default_rng(EVAL_SEED_BASE + i) as the rig's generator
     assert not validation & training and not validation & test and not training & test
     assert not set(range(EVAL_SEED, EVAL_SEED + rows)) & test
 
@@ -74,7 +88,9 @@ def test_report_scenarios_never_change_the_model_choice(runs):
         np.testing.assert_array_equal(pa[k].numpy(), pr[k].numpy())
     config = json.loads((report.run_dir / "config.json").read_text())
     assert config["report_scenarios"] == ["lab"] and config["eval_scenario"] == "randomized"
-    assert er[-1]["overhead_s"] > 0 and ep[-1]["overhead_s"] > 0  # the +dob levels (both), the reports (one)
+    assert (
+        er[-1]["overhead_s"] > 0 and ep[-1]["overhead_s"] > 0
+    )  # the +dob levels (both), the reports (one)
 
 
 def test_levels_are_the_classical_references_on_the_same_rows(runs):
@@ -98,7 +114,9 @@ def test_levels_are_the_classical_references_on_the_same_rows(runs):
         assert first["l2t_rows"][i] == pytest.approx(base.l2t()[0], rel=1e-12)
     assert first["dob_l2t"] < first["l2t"]  # randomized rigs: the observer helps
     summary = json.loads((runs["report"].run_dir / "summary.json").read_text())
-    assert summary["dob_validation_l2t"] == first["dob_l2t"] and set(summary["report_last"]) == {"lab"}
+    assert summary["dob_validation_l2t"] == first["dob_l2t"] and set(summary["report_last"]) == {
+        "lab"
+    }
 
 
 def test_a_bad_report_scenario_is_a_clear_error():

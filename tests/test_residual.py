@@ -36,7 +36,9 @@ def test_dob_equals_the_residual_env_fed_minus_d_hat(scenario):
     trial = run_trial(make_controller("pd-dahl+dob", **LEGACY_DOB), scenario, duration=2.0,
                       seed=np.random.default_rng(int(core.episode_seeds[0])))  # fmt: skip
     assert info["l2t"] == trial.l2t()[0]
-    np.testing.assert_array_equal(np.array(commanded), trial.commanded_torque[ACTION_PERIOD - 1 :: ACTION_PERIOD, 0])
+    np.testing.assert_array_equal(
+        np.array(commanded), trial.commanded_torque[ACTION_PERIOD - 1 :: ACTION_PERIOD, 0]
+    )
     assert np.abs(trial.commanded_torque - run_trial(make_controller("pd-dahl"), scenario, duration=2.0,
                   seed=np.random.default_rng(int(core.episode_seeds[0]))).commanded_torque).max() > 0.05  # fmt: skip
 
@@ -50,7 +52,9 @@ def test_dob_bound_and_settings_are_the_shared_defaults():
 
 
 def test_component_holds_clipped_scaled_gated_actions_and_counts():
-    control = ResidualControl(make_controller("pd-dahl"), action_scale=(3.0, 0.8), action_period=4, num_envs=2)
+    control = ResidualControl(
+        make_controller("pd-dahl"), action_scale=(3.0, 0.8), action_period=4, num_envs=2
+    )
     z = np.zeros((2, 2))
     out = np.empty((2, 2))
     for k in range(9):
@@ -61,12 +65,18 @@ def test_component_holds_clipped_scaled_gated_actions_and_counts():
         control.command(out)
         np.testing.assert_array_equal(out, control.base + control.held)
         np.testing.assert_array_equal(control.previous, out)
-    np.testing.assert_array_equal(control.held, [[3.0, -0.4], [3.0, 0.0]])  # clipped to [-1, 1], times the bound
+    np.testing.assert_array_equal(
+        control.held, [[3.0, -0.4], [3.0, 0.0]]
+    )  # clipped to [-1, 1], times the bound
     assert control.count.tolist() == [9, 9]
     with pytest.raises(ValueError, match="NaN or inf"):
         control.hold(np.array([[np.nan, 0.0], [0.0, 0.0]]))
     control.reset(mask=np.array([True, False]))
-    assert control.count.tolist() == [0, 9] and np.all(control.held[0] == 0) and control.held[1, 0] == 3.0
+    assert (
+        control.count.tolist() == [0, 9]
+        and np.all(control.held[0] == 0)
+        and control.held[1, 0] == 3.0
+    )
 
 
 def test_gate_shut_on_a_plant_the_model_explains():
@@ -90,13 +100,17 @@ def test_gate_threshold_pinned_shut_just_below_open_just_above(compensate):
     control.update(z, z, z, z)
     control.observer.estimate[:] = 0.0  # no compensation: the gated part alone
     envelope = np.zeros((4, 2))
-    envelope[:2, 0] = ratios[:2] * threshold * scale[0]  # joint 1 decides rows 0-1, joint 2 rows 2-3
+    envelope[:2, 0] = (
+        ratios[:2] * threshold * scale[0]
+    )  # joint 1 decides rows 0-1, joint 2 rows 2-3
     envelope[2:, 1] = ratios[2:] * threshold * scale[1]
     envelope[2:, 0] = 0.5 * threshold * scale[0]
     control.observer.envelope[:] = envelope
     control.hold(np.full((4, 2), 0.5))
     gate = np.array([0.0, 0.01, 0.5, 1.0])
-    np.testing.assert_allclose(control.held, 0.5 * gate[:, None] * scale[None, :], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(
+        control.held, 0.5 * gate[:, None] * scale[None, :], rtol=1e-9, atol=1e-12
+    )
 
 
 @pytest.mark.parametrize("scenario", ["lab", "randomized"])
@@ -104,6 +118,7 @@ def test_compensated_residual_at_zero_is_dob_and_a_policy_corrects_on_top(scenar
     """compensate_disturbance: action 0 is pd-dahl+dob bit for bit (with the gate on, which
     acts on the policy's part only); a constant action shifts the held torque by action x bound
     wherever the sum stays inside the bound."""
+
     def episode(action):
         env = gym.make("DahlArmResidual-v0", scenario=scenario, baseline="pd-dahl", residual_scale=RESIDUAL_SCALE,
                        observe_disturbance=True, compensate_disturbance=True, residual_gate=0.05, duration=2.0).unwrapped  # fmt: skip
@@ -116,12 +131,19 @@ def test_compensated_residual_at_zero_is_dob_and_a_policy_corrects_on_top(scenar
         return info, held, int(core.episode_seeds[0])
 
     info, _, seed = episode([0.0, 0.0])
-    trial = run_trial(make_controller("pd-dahl+dob", **LEGACY_DOB), scenario, duration=2.0, seed=np.random.default_rng(seed))
+    trial = run_trial(
+        make_controller("pd-dahl+dob", **LEGACY_DOB),
+        scenario,
+        duration=2.0,
+        seed=np.random.default_rng(seed),
+    )
     assert info["l2t"] == trial.l2t()[0]
     _, held, _ = episode([0.3, -0.2])
     bound = RESIDUAL_SCALE * np.asarray(TORQUE_LIMIT)
     shifted = 0
-    for k in range(1, len(held)):  # held at step k was set from d_hat and the envelope at the end of step k - 1
+    for k in range(
+        1, len(held)
+    ):  # held at step k was set from d_hat and the envelope at the end of step k - 1
         h, (_, d, env) = held[k][0], held[k - 1]
         from dahl_gym.disturbance import mismatch_gate
 
@@ -142,7 +164,9 @@ def test_compensate_is_a_residual_option_only():
 
 
 def test_ramp_moves_linearly_to_each_new_residual_over_the_period():
-    control = ResidualControl(make_controller("pd-dahl"), action_scale=(2.0, 1.0), action_period=4, ramp=True, num_envs=1)
+    control = ResidualControl(
+        make_controller("pd-dahl"), action_scale=(2.0, 1.0), action_period=4, ramp=True, num_envs=1
+    )
     z = np.zeros((1, 2))
     out, applied = np.empty((1, 2)), []
     actions = {0: [0.5, -1.0], 4: [-0.5, 1.0], 8: [0.25, 0.0]}
@@ -156,11 +180,16 @@ def test_ramp_moves_linearly_to_each_new_residual_over_the_period():
     applied = np.array(applied)
     targets = np.array([actions[k] for k in (0, 4, 8)]) * [2.0, 1.0]
     starts = np.vstack([[0.0, 0.0], targets[:-1]])
-    for p in range(3):  # period p: from the last applied value to the new target, reached at its last sample
+    for p in range(
+        3
+    ):  # period p: from the last applied value to the new target, reached at its last sample
         expect = starts[p] + np.arange(1, 5)[:, None] / 4 * (targets[p] - starts[p])
         np.testing.assert_allclose(applied[4 * p : 4 * p + 4], expect, rtol=0, atol=1e-15)
     # the largest sample-to-sample change is a quarter of the largest step
-    assert np.abs(np.diff(applied, axis=0, prepend=0.0)).max() <= np.abs(np.diff(np.vstack([[0, 0], targets]), axis=0)).max() / 4 + 1e-15
+    assert (
+        np.abs(np.diff(applied, axis=0, prepend=0.0)).max()
+        <= np.abs(np.diff(np.vstack([[0, 0], targets]), axis=0)).max() / 4 + 1e-15
+    )
 
 
 def test_ramp_in_the_env_equals_the_deployed_controller_and_smooths_the_torque():
@@ -189,7 +218,9 @@ def test_ramp_in_the_env_equals_the_deployed_controller_and_smooths_the_torque()
     for a in taken:
         *_, info = env.step(a[0].astype(np.float64))
     assert info["l2t"] == trial.l2t()[0]
-    stepped = ResidualController(Wobble(w, b, "relu", "tanh", metadata={**meta, "residual_ramp": False}))
+    stepped = ResidualController(
+        Wobble(w, b, "relu", "tanh", metadata={**meta, "residual_ramp": False})
+    )
     taken.clear()
     hard = run_trial(stepped, "lab", duration=1.0)
     rate = lambda t: np.sqrt(np.mean(np.diff(t.commanded_torque[:, 0, 0]) ** 2))  # noqa: E731
@@ -202,7 +233,6 @@ DOB_OPTS = {"observer_bandwidth": 150.0, "filter_bandwidth": 120.0}
 
 def _zero_policy(meta):
     from agents.policy_io import NumpyPolicy
-
     from dahl_gym.observation import obs_size
 
     size = obs_size(True, bool(meta.get("observe_disturbance")))
@@ -231,9 +261,13 @@ def test_compensated_zero_action_is_the_tuned_dob_in_the_env_bit_for_bit(period)
         commanded.append(core.torque[0].copy())
         done = terminated or truncated
     dob = make_controller("pd-dahl+dob", action_period=period, **DOB_OPTS)
-    trial = run_trial(dob, "lab", duration=1.0, seed=np.random.default_rng(int(core.episode_seeds[0])))
+    trial = run_trial(
+        dob, "lab", duration=1.0, seed=np.random.default_rng(int(core.episode_seeds[0]))
+    )
     assert info["l2t"] == trial.l2t()[0]
-    np.testing.assert_array_equal(np.array(commanded), trial.commanded_torque[ACTION_PERIOD - 1 :: ACTION_PERIOD, 0])
+    np.testing.assert_array_equal(
+        np.array(commanded), trial.commanded_torque[ACTION_PERIOD - 1 :: ACTION_PERIOD, 0]
+    )
     held10 = run_trial(make_controller("pd-dahl+dob", action_period=10, **DOB_OPTS), "lab", duration=1.0,
                        seed=np.random.default_rng(int(core.episode_seeds[0])))  # fmt: skip
     assert (info["l2t"] != held10.l2t()[0]) == (period != 10)  # the option changes the loop
@@ -244,9 +278,17 @@ def test_deployed_controller_zero_action_is_the_tuned_dob_bit_for_bit(period):
     from agents.controller import ResidualController
 
     controller = ResidualController(_zero_policy(_meta(compensation_period=period, **DOB_OPTS)))
-    assert controller.control.compensation_period == period and controller.observer.observer_bandwidth == 150.0
+    assert (
+        controller.control.compensation_period == period
+        and controller.observer.observer_bandwidth == 150.0
+    )
     trial = run_trial(controller, "lab", duration=1.0, seed=7)
-    dob = run_trial(make_controller("pd-dahl+dob", action_period=period, **DOB_OPTS), "lab", duration=1.0, seed=7)
+    dob = run_trial(
+        make_controller("pd-dahl+dob", action_period=period, **DOB_OPTS),
+        "lab",
+        duration=1.0,
+        seed=7,
+    )
     np.testing.assert_array_equal(trial.commanded_torque, dob.commanded_torque)
 
 
@@ -256,10 +298,15 @@ def test_policies_exported_before_the_options_keep_todays_held_compensation():
     from agents.controller import ResidualController
 
     controller = ResidualController(_zero_policy(_meta()))
-    assert controller.control.compensation_period == 10 and controller.observer.observer_bandwidth == 50.0
+    assert (
+        controller.control.compensation_period == 10
+        and controller.observer.observer_bandwidth == 50.0
+    )
     trial = run_trial(controller, "lab", duration=1.0, seed=7)
     legacy = make_controller("pd-dahl+dob", **LEGACY_DOB)
-    np.testing.assert_array_equal(trial.commanded_torque, run_trial(legacy, "lab", duration=1.0, seed=7).commanded_torque)
+    np.testing.assert_array_equal(
+        trial.commanded_torque, run_trial(legacy, "lab", duration=1.0, seed=7).commanded_torque
+    )
 
 
 def test_compensation_refreshes_between_actions_while_the_policy_part_is_held():
@@ -272,14 +319,27 @@ def test_compensation_refreshes_between_actions_while_the_policy_part_is_held():
         if control.due().any():
             control.hold(np.array([[0.25, -0.5]]))
         control.command(out)
-        expect = np.clip(np.array([0.25, -0.5]) - control.disturbance / control.action_scale, -1, 1) * control.action_scale
-        np.testing.assert_array_equal(control.held, expect)  # this sample's d_hat, the action of the last due sample
+        expect = (
+            np.clip(np.array([0.25, -0.5]) - control.disturbance / control.action_scale, -1, 1)
+            * control.action_scale
+        )
+        np.testing.assert_array_equal(
+            control.held, expect
+        )  # this sample's d_hat, the action of the last due sample
     assert np.abs(control.disturbance).max() > 0
 
 
 def test_dob_options_are_checked():
-    with pytest.raises(ValueError, match="compensation_period must be a whole number of samples >= 1 that divides"):
-        ResidualControl(make_controller("pd-dahl"), 1.0, action_period=10, compensate=True, compensation_period=3)
+    with pytest.raises(
+        ValueError, match="compensation_period must be a whole number of samples >= 1 that divides"
+    ):
+        ResidualControl(
+            make_controller("pd-dahl"),
+            1.0,
+            action_period=10,
+            compensate=True,
+            compensation_period=3,
+        )
     with pytest.raises(ValueError, match="must divide action_period"):
         gym.make("DahlArmResidual-v0", compensate_disturbance=True, compensation_period=4)
     with pytest.raises(ValueError, match="applies with compensate_disturbance=True only"):
@@ -298,26 +358,43 @@ def test_dob_rebuilds_from_its_gains():
     dob = make_controller("pd-dahl+dob", action_period=1, **DOB_OPTS)
     again = make_controller("pd-dahl+dob", **dob.gains())
     assert again.dob_options() == {**DOB_OPTS, "action_period": 1}
-    np.testing.assert_array_equal(run_trial(dob, "lab", duration=0.5, seed=1).commanded_torque,
-                                  run_trial(again, "lab", duration=0.5, seed=1).commanded_torque)
+    np.testing.assert_array_equal(
+        run_trial(dob, "lab", duration=0.5, seed=1).commanded_torque,
+        run_trial(again, "lab", duration=0.5, seed=1).commanded_torque,
+    )
 
 
 def test_model_file_dob_section_round_trip_and_use(tmp_path):
-    from dahl_gym.identification.model_file import ModelFileError, load_model, nominal_model, with_dob
+    from dahl_gym.identification.model_file import (
+        ModelFileError,
+        load_model,
+        nominal_model,
+        with_dob,
+    )
 
     path = tmp_path / "model.yaml"
     model = with_dob(nominal_model(), {"observer_bandwidth": 150, "filter_bandwidth": 120, "action_period": 1},
                      tuning={"rule": "test"})  # fmt: skip
     path.write_text(model.to_yaml())
     loaded = load_model(path)
-    assert loaded.dob == {"observer_bandwidth": 150.0, "filter_bandwidth": 120.0, "action_period": 1, "tuning": {"rule": "test"}}
+    assert loaded.dob == {
+        "observer_bandwidth": 150.0,
+        "filter_bandwidth": 120.0,
+        "action_period": 1,
+        "tuning": {"rule": "test"},
+    }
     dob = make_controller("pd-dahl+dob", model=path)
     assert dob.dob_options() == {**DOB_OPTS, "action_period": 1}
-    assert make_controller("pd-dahl+dob", model=path, action_period=2).action_period == 2  # the keyword wins
+    assert (
+        make_controller("pd-dahl+dob", model=path, action_period=2).action_period == 2
+    )  # the keyword wins
     assert make_controller("pd-dahl", model=path).name == "pd-dahl"  # the section is +dob's only
-    np.testing.assert_array_equal(run_trial(dob, "lab", duration=0.3, seed=1).commanded_torque,
-                                  run_trial(make_controller("pd-dahl+dob", action_period=1, **DOB_OPTS), "lab",
-                                            duration=0.3, seed=1).commanded_torque)  # nominal = the paper's model
+    np.testing.assert_array_equal(
+        run_trial(dob, "lab", duration=0.3, seed=1).commanded_torque,
+        run_trial(
+            make_controller("pd-dahl+dob", action_period=1, **DOB_OPTS), "lab", duration=0.3, seed=1
+        ).commanded_torque,
+    )  # nominal = the paper's model
     for text, message in (("dob:\n  observer_bandwidth: -3\n", "dob.observer_bandwidth: must be > 0"),
                           ("dob:\n  action_period: 1.5\n", "dob.action_period: must be a whole number"),
                           ("dob:\n  gain: 1\n", "dob.gain: unknown key")):  # fmt: skip

@@ -19,7 +19,11 @@ def _torques(steps, n=N_ENVS, seed=0, scale=(6.0, 2.0), offset=(0.0, 0.0)):
 
 
 # --- every effect off = the paper's plant -------------------------------------------
-@pytest.mark.parametrize("scenario", ["paper", PAPER, Scenario(), PlantParams()], ids=["name", "PAPER", "Scenario()", "PlantParams"])
+@pytest.mark.parametrize(
+    "scenario",
+    ["paper", PAPER, Scenario(), PlantParams()],
+    ids=["name", "PAPER", "Scenario()", "PlantParams"],
+)
 def test_all_effects_off_is_the_paper_plant_bit_for_bit(scenario):
     rig = Rig(scenario, num_envs=N_ENVS)
     plant = ArmPlant(PlantParams(), num_envs=N_ENVS)
@@ -46,7 +50,9 @@ def test_paper_trial_equals_the_plain_plant_loop_bit_for_bit():
     for k in range(1000):
         t = k * 1e-3
         np.testing.assert_array_equal(trial.qdot[k], plant.qdot)
-        torque = ctrl.step(desired_velocity(t)[None], desired_acceleration(t)[None], plant.q, plant.qdot)
+        torque = ctrl.step(
+            desired_velocity(t)[None], desired_acceleration(t)[None], plant.q, plant.qdot
+        )
         np.testing.assert_array_equal(trial.torque[k], torque)
         plant.step(torque)
 
@@ -58,7 +64,9 @@ def _rig(num_envs=1, **values):
 
 def test_encoder_quantises_position_and_difference_velocity_is_multiple_of_resolution_over_h():
     counts = np.array([4096, 10000])
-    rig = _rig(N_ENVS, **{"sensing.encoder_counts": tuple(counts), "sensing.velocity": "difference"})
+    rig = _rig(
+        N_ENVS, **{"sensing.encoder_counts": tuple(counts), "sensing.velocity": "difference"}
+    )
     resolution = 2 * np.pi / counts
     for torque in _torques(200, scale=(8.0, 3.0), offset=(4.0, 1.5)):
         rig.apply(torque)
@@ -82,7 +90,9 @@ def test_ideal_velocity_with_encoder_passes_the_true_velocity():
 def test_velocity_low_pass_is_the_documented_first_order_filter():
     tau = 0.005
     raw = _rig(**{"sensing.velocity": "difference"})
-    filtered = _rig(**{"sensing.velocity": "difference", "sensing.velocity_filter_time_constant": tau})
+    filtered = _rig(
+        **{"sensing.velocity": "difference", "sensing.velocity_filter_time_constant": tau}
+    )
     alpha = 1 - np.exp(-1e-3 / tau)
     expected = np.zeros((1, 2))
     for torque in np.full((100, 1, 2), [3.0, 1.5]):
@@ -164,7 +174,11 @@ def test_apply_rejects_bad_torque():
 
 # --- drift, truth parameters, batches ---------------------------------------------------
 def test_friction_drift_follows_the_warm_up_law_and_lets_the_arm_speed_up():
-    drift = {"friction.drift_coulomb": (-0.3, -0.3), "friction.drift_viscous": (-0.2, -0.2), "friction.drift_time_constant": 0.5}
+    drift = {
+        "friction.drift_coulomb": (-0.3, -0.3),
+        "friction.drift_viscous": (-0.2, -0.2),
+        "friction.drift_time_constant": 0.5,
+    }
     scenario = Scenario().with_values(drift)
     rig, still = Rig(scenario), Rig("paper")
     torque = np.array([[0.0, 1.5]])
@@ -176,10 +190,14 @@ def test_friction_drift_follows_the_warm_up_law_and_lets_the_arm_speed_up():
     np.testing.assert_allclose(now.friction.coulomb, expected.friction.coulomb, rtol=1e-12)
     np.testing.assert_allclose(now.friction.viscous, expected.friction.viscous, rtol=1e-12)
     factor = 1 - 0.3 * (1 - np.exp(-1.0 / 0.5))
-    np.testing.assert_allclose(now.friction.coulomb, np.array(PlantParams().friction.coulomb) * factor, rtol=1e-12)
+    np.testing.assert_allclose(
+        now.friction.coulomb, np.array(PlantParams().friction.coulomb) * factor, rtol=1e-12
+    )
     assert rig.plant.qdot[0, 1] > still.plant.qdot[0, 1]  # less friction, same torque: faster
     rig.reset()
-    np.testing.assert_allclose(rig.truth_params(0).friction.coulomb, PlantParams().friction.coulomb, rtol=1e-15)
+    np.testing.assert_allclose(
+        rig.truth_params(0).friction.coulomb, PlantParams().friction.coulomb, rtol=1e-15
+    )
 
 
 def test_truth_params_of_a_fixed_scenario_match_its_packed_rig():
@@ -187,8 +205,12 @@ def test_truth_params_of_a_fixed_scenario_match_its_packed_rig():
     from dahl_gym.plant import pack_params
 
     for env in range(2):
-        np.testing.assert_array_equal(pack_params(rig.truth_params(env))[1], pack_params(LAB.truth_params())[1])
-        np.testing.assert_array_equal(pack_params(rig.truth_params(env))[0], pack_params(LAB.truth_params())[0])
+        np.testing.assert_array_equal(
+            pack_params(rig.truth_params(env))[1], pack_params(LAB.truth_params())[1]
+        )
+        np.testing.assert_array_equal(
+            pack_params(rig.truth_params(env))[0], pack_params(LAB.truth_params())[0]
+        )
 
 
 def test_batch_rows_equal_single_rigs_in_lab():
@@ -215,7 +237,9 @@ def test_randomized_rows_get_their_own_parameters_and_masked_reset_redraws_only_
 
 def test_a_row_reset_with_its_own_generator_equals_a_single_rig():
     """Per-row generators: draws and sensor noise of a row do not depend on the batch."""
-    noisy = Scenario().with_values({"sensing.position_noise": (1e-4, 1e-4), "sensing.velocity_noise": (0.01, 0.01)})
+    noisy = Scenario().with_values(
+        {"sensing.position_noise": (1e-4, 1e-4), "sensing.velocity_noise": (0.01, 0.01)}
+    )
     for scenario in ("randomized", noisy):
         batch, single = Rig(scenario, num_envs=3), Rig(scenario, num_envs=1)
         batch.reset(seed=[np.random.default_rng(s) for s in (5, 6, 7)])

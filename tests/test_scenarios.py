@@ -34,10 +34,14 @@ BENCH = ArmParams(coupling=0.0, gravity=0.0)  # decoupled joints, no gravity: mo
 
 def _bench_plant(values: dict, substeps: int = 4) -> ArmPlant:
     """A plant with the scenario's truth friction on the bench arm."""
-    return ArmPlant(replace(Scenario().with_values(values).truth_params(), arm=BENCH), substeps=substeps)
+    return ArmPlant(
+        replace(Scenario().with_values(values).truth_params(), arm=BENCH), substeps=substeps
+    )
 
 
-def _breakaway_torque(values: dict, joint: int = 1, slope: float = 0.5, q0=(0.0, 0.0), sign: float = 1.0) -> float:
+def _breakaway_torque(
+    values: dict, joint: int = 1, slope: float = 0.5, q0=(0.0, 0.0), sign: float = 1.0
+) -> float:
     """Torque of a slow ramp when the joint first exceeds 0.05 rad/s (paper Fig. 1 test), Nm."""
     plant = _bench_plant(values)
     plant.reset(q=q0)
@@ -62,7 +66,9 @@ def _terminal_velocity(values: dict, torque: float, joint: int = 1, steps: int =
 def test_stribeck_raises_the_breakaway_torque_in_a_ramp_test():
     fc = DahlParams().coulomb[1]
     plain = _breakaway_torque({})
-    stribeck = _breakaway_torque({"friction.static_ratio": (1.5, 1.5), "friction.stribeck_velocity": (0.05, 0.05)})
+    stribeck = _breakaway_torque(
+        {"friction.static_ratio": (1.5, 1.5), "friction.stribeck_velocity": (0.05, 0.05)}
+    )
     assert plain == pytest.approx(fc, rel=0.1)
     assert stribeck > 1.3 * plain
     assert stribeck == pytest.approx(1.5 * fc, rel=0.1)
@@ -70,7 +76,9 @@ def test_stribeck_raises_the_breakaway_torque_in_a_ramp_test():
 
 def test_stribeck_leaves_fast_sliding_at_the_coulomb_level():
     plain = _terminal_velocity({}, 1.5)
-    stribeck = _terminal_velocity({"friction.static_ratio": (1.5, 1.5), "friction.stribeck_velocity": (0.05, 0.05)}, 1.5)
+    stribeck = _terminal_velocity(
+        {"friction.static_ratio": (1.5, 1.5), "friction.stribeck_velocity": (0.05, 0.05)}, 1.5
+    )
     assert stribeck == pytest.approx(plain, rel=1e-3)
 
 
@@ -105,7 +113,9 @@ def test_ripple_opposes_the_motor_where_the_sine_is_positive(frictionless):
     values = {"ripple.amplitude": (0.0, 0.1), "ripple.periods": (1, 8)}
     truth = Scenario().with_values(values).truth_params()
     plant = ArmPlant(replace(truth, arm=BENCH, friction=frictionless.friction))
-    plant.reset(q=[0.0, math.pi / 16])  # sin(8 q) = 1: the ripple torque is +0.1 Nm against the motor
+    plant.reset(
+        q=[0.0, math.pi / 16]
+    )  # sin(8 q) = 1: the ripple torque is +0.1 Nm against the motor
     plant.rollout(np.zeros((10, 2)))
     expected = np.linalg.inv(mass_matrix(plant.q, BENCH)[0]) @ [0.0, -0.1] * 0.01  # 10 ms of it
     np.testing.assert_allclose(plant.qdot[0], expected, rtol=0.02)
@@ -123,8 +133,14 @@ def test_ripple_opposes_the_motor_where_the_sine_is_positive(frictionless):
 )
 def test_arm_mismatch_scales_the_truth_term(key, attribute):
     truth = Scenario().with_values({f"mismatch.{key}": 0.2}).truth_params().arm
-    assert getattr(truth, attribute) == pytest.approx(1.2 * getattr(ArmParams(), attribute), rel=1e-15)
-    others = [f for f in ("inertia_11", "inertia_22", "coupling", "gravity_moment_1", "gravity_moment_2") if f != attribute]
+    assert getattr(truth, attribute) == pytest.approx(
+        1.2 * getattr(ArmParams(), attribute), rel=1e-15
+    )
+    others = [
+        f
+        for f in ("inertia_11", "inertia_22", "coupling", "gravity_moment_1", "gravity_moment_2")
+        if f != attribute
+    ]
     assert all(getattr(truth, f) == getattr(ArmParams(), f) for f in others)
 
 
@@ -152,8 +168,12 @@ def test_inertia_mismatch_slows_the_response_to_a_torque(frictionless):
 
 def test_friction_mismatch_changes_stiffness_level_and_slope():
     fc, fv = DahlParams().coulomb[1], DahlParams().viscous[1]
-    assert _terminal_velocity({"mismatch.coulomb": (0.0, 0.2)}, 1.5) == pytest.approx((1.5 - 1.2 * fc) / fv, rel=1e-3)
-    assert _terminal_velocity({"mismatch.viscous": (0.0, 0.5)}, 1.5) == pytest.approx((1.5 - fc) / (1.5 * fv), rel=1e-3)
+    assert _terminal_velocity({"mismatch.coulomb": (0.0, 0.2)}, 1.5) == pytest.approx(
+        (1.5 - 1.2 * fc) / fv, rel=1e-3
+    )
+    assert _terminal_velocity({"mismatch.viscous": (0.0, 0.5)}, 1.5) == pytest.approx(
+        (1.5 - fc) / (1.5 * fv), rel=1e-3
+    )
     # presliding: a torque ramped slowly to 1 % of fc deflects the joint by tau / sigma0
     plant = _bench_plant({"mismatch.sigma0": (0.0, -0.4)})
     tau = 0.01 * fc
@@ -164,8 +184,12 @@ def test_friction_mismatch_changes_stiffness_level_and_slope():
 # --- every effect off, packing, registry ------------------------------------------
 def test_every_parameter_is_inert_at_its_default():
     assert Scenario().parameters() == PAPER.parameters()
-    np.testing.assert_array_equal(pack_params(PAPER.truth_params())[0], pack_params(PlantParams())[0])
-    np.testing.assert_array_equal(pack_params(PAPER.truth_params())[1], pack_params(PlantParams())[1])
+    np.testing.assert_array_equal(
+        pack_params(PAPER.truth_params())[0], pack_params(PlantParams())[0]
+    )
+    np.testing.assert_array_equal(
+        pack_params(PAPER.truth_params())[1], pack_params(PlantParams())[1]
+    )
     np.testing.assert_array_equal(pack_truth(PAPER.values(2))[1][0], PlantParams().friction_array())
 
 
@@ -181,7 +205,9 @@ def test_vectorised_packing_equals_the_dataclass_route(seed):
         f, asymmetry = scenario.friction, scenario.friction.coulomb_asymmetry
         expected = PlantParams(
             arm=truth_arm,
-            friction=replace(dahl, coulomb=tuple(c * (1.0 + a) for c, a in zip(dahl.coulomb, asymmetry))),
+            friction=replace(
+                dahl, coulomb=tuple(c * (1.0 + a) for c, a in zip(dahl.coulomb, asymmetry))
+            ),
             coulomb_negative=tuple(c * (1.0 - a) for c, a in zip(dahl.coulomb, asymmetry)),
             static_ratio=f.static_ratio,
             stribeck_velocity=f.stribeck_velocity,
@@ -206,16 +232,26 @@ def test_truth_params_are_the_packed_arrays_read_back(name, time):
     values = scenario.values(1)
     arm, fric = pack_truth(values)
     truth = scenario.truth_params(time)
-    np.testing.assert_array_equal(pack_params(unpack_truth(arm[0], fric[0]))[0][0], arm[0])  # round trip
+    np.testing.assert_array_equal(
+        pack_params(unpack_truth(arm[0], fric[0]))[0][0], arm[0]
+    )  # round trip
     np.testing.assert_array_equal(pack_params(unpack_truth(arm[0], fric[0]))[1][0], fric[0])
-    np.testing.assert_array_equal(pack_params(truth)[1][0], drift_friction(fric, values, np.array([time]))[0])
+    np.testing.assert_array_equal(
+        pack_params(truth)[1][0], drift_friction(fric, values, np.array([time]))[0]
+    )
     # the warm-up law, written out (docs/scenarios.md)
     grow = 1.0 - math.exp(-time / scenario.friction.drift_time_constant)
     base = scenario.truth_params(0.0)
     factor = 1.0 + np.array(scenario.friction.drift_coulomb) * grow
-    np.testing.assert_allclose(truth.friction.coulomb, np.array(base.friction.coulomb) * factor, rtol=1e-14)
-    np.testing.assert_allclose(truth.coulomb_negative, np.array(base.coulomb_negative) * factor, rtol=1e-14)
-    viscous = np.array(base.friction.viscous) * (1.0 + np.array(scenario.friction.drift_viscous) * grow)
+    np.testing.assert_allclose(
+        truth.friction.coulomb, np.array(base.friction.coulomb) * factor, rtol=1e-14
+    )
+    np.testing.assert_allclose(
+        truth.coulomb_negative, np.array(base.coulomb_negative) * factor, rtol=1e-14
+    )
+    viscous = np.array(base.friction.viscous) * (
+        1.0 + np.array(scenario.friction.drift_viscous) * grow
+    )
     np.testing.assert_allclose(truth.friction.viscous, viscous, rtol=1e-14)
 
 
@@ -247,7 +283,9 @@ def test_registry_and_unknown_names():
     assert list(SCENARIOS) == ["paper", "lab", "randomized", "lab-matched", "lab-sensing"]
     assert get_scenario("lab") is LAB and get_scenario("lab-matched") is LAB_MATCHED
     assert get_scenario("lab-sensing") is LAB_SENSING
-    with pytest.raises(ParameterError, match="valid names: paper, lab, randomized, lab-matched, lab-sensing"):
+    with pytest.raises(
+        ParameterError, match="valid names: paper, lab, randomized, lab-matched, lab-sensing"
+    ):
         get_scenario("labb")
 
 
@@ -343,9 +381,15 @@ RANDOMIZED_BEFORE_YAML = {
 }  # fmt: skip
 
 
-@pytest.mark.parametrize("scenario, before", [(LAB, LAB_BEFORE_YAML), (RANDOMIZED, RANDOMIZED_BEFORE_YAML)], ids=["lab", "randomized"])
+@pytest.mark.parametrize(
+    "scenario, before",
+    [(LAB, LAB_BEFORE_YAML), (RANDOMIZED, RANDOMIZED_BEFORE_YAML)],
+    ids=["lab", "randomized"],
+)
 def test_shipped_scenario_files_equal_the_former_python_definitions(scenario, before):
-    assert json.dumps(scenario.to_dict()) == json.dumps(before)  # same values, same types, same order
+    assert json.dumps(scenario.to_dict()) == json.dumps(
+        before
+    )  # same values, same types, same order
     assert load_scenario(SCENARIO_DATA / f"{scenario.name}.yaml") == scenario  # the users' loader
     assert Scenario.from_dict(before) == scenario
 
@@ -361,7 +405,19 @@ def test_shipped_scenario_files_are_package_data():
     for path in SCENARIO_DATA.iterdir():
         relative = path.relative_to(package).as_posix()
         assert any(fnmatch.fnmatch(relative, p) for p in patterns), relative
-    assert sorted(p.stem for p in SCENARIO_DATA.glob("*.yaml")) == ["lab", "randomized", "rig-a", "rig-b", "rig-c", "rig-d", "rig-e", "rig-f", "rig-g", "rig-h", "rig-i"]
+    assert sorted(p.stem for p in SCENARIO_DATA.glob("*.yaml")) == [
+        "lab",
+        "randomized",
+        "rig-a",
+        "rig-b",
+        "rig-c",
+        "rig-d",
+        "rig-e",
+        "rig-f",
+        "rig-g",
+        "rig-h",
+        "rig-i",
+    ]
 
 
 def test_lab_matched_is_lab_with_the_models_friction():
@@ -370,12 +426,23 @@ def test_lab_matched_is_lab_with_the_models_friction():
         "name": "lab-matched",
         "description": "lab with the model's friction",
         "friction": PAPER.to_dict()["friction"],
-        "mismatch": {**LAB_BEFORE_YAML["mismatch"], "sigma0": [0.0, 0.0], "coulomb": [0.0, 0.0], "viscous": [0.0, 0.0]},
+        "mismatch": {
+            **LAB_BEFORE_YAML["mismatch"],
+            "sigma0": [0.0, 0.0],
+            "coulomb": [0.0, 0.0],
+            "viscous": [0.0, 0.0],
+        },
     }
     assert json.dumps(LAB_MATCHED.to_dict()) == json.dumps(expected)
     # the truth plant: the model's Dahl friction on lab's arm, with lab's cogging (not friction)
-    model_friction = PlantParams(arm=LAB.truth_params().arm, ripple_amplitude=LAB.ripple.amplitude, ripple_periods=LAB.ripple.periods)
-    np.testing.assert_array_equal(LAB_MATCHED.truth_params().friction_array(), model_friction.friction_array())
+    model_friction = PlantParams(
+        arm=LAB.truth_params().arm,
+        ripple_amplitude=LAB.ripple.amplitude,
+        ripple_periods=LAB.ripple.periods,
+    )
+    np.testing.assert_array_equal(
+        LAB_MATCHED.truth_params().friction_array(), model_friction.friction_array()
+    )
     assert LAB_MATCHED.truth_params().arm == LAB.truth_params().arm
 
 
@@ -412,7 +479,10 @@ def test_yaml_file_with_base_overrides_and_ranges(tmp_path):
     path.write_text(YAML_FILE)
     s = load_scenario(path)
     assert s.name == "heavy-lab" and s.mismatch.payload == 0.5
-    assert s.friction.static_ratio == (1.2, 1.2) and s.friction.position_amplitude == LAB.friction.position_amplitude
+    assert (
+        s.friction.static_ratio == (1.2, 1.2)
+        and s.friction.position_amplitude == LAB.friction.position_amplitude
+    )
     assert s.sensing.velocity_filter_time_constant == 1e-3  # YAML 1.1 would read a string
     assert s.ranges["mismatch.payload"].high == 1.0
     assert s.ranges["friction.coulomb_asymmetry"].low == (-0.1, -0.2)
@@ -421,7 +491,9 @@ def test_yaml_file_with_base_overrides_and_ranges(tmp_path):
 
 def test_a_file_section_is_checked_together_with_its_base(tmp_path):
     path = tmp_path / "coarse.yaml"
-    path.write_text("base: lab\nactuation:\n  dac_bits: 10\n")  # the DAC range comes from lab's torque_limit
+    path.write_text(
+        "base: lab\nactuation:\n  dac_bits: 10\n"
+    )  # the DAC range comes from lab's torque_limit
     s = load_scenario(path)
     assert s.actuation == replace(LAB.actuation, dac_bits=10) and s.name == "coarse"
 
@@ -430,7 +502,11 @@ def test_toml_file(tmp_path):
     path = tmp_path / "rig.toml"
     path.write_text(TOML_FILE)
     s = get_scenario(path)
-    assert s.name == "toml-rig" and s.actuation.torque_limit == (10.0, 3.0) and s.actuation.dac_bits == 12
+    assert (
+        s.name == "toml-rig"
+        and s.actuation.torque_limit == (10.0, 3.0)
+        and s.actuation.dac_bits == 12
+    )
     assert s.sensing.encoder_counts == (65536, 65536) and s.friction == PAPER.friction
 
 
@@ -448,7 +524,10 @@ def test_to_dict_round_trips_through_yaml_and_json(tmp_path, scenario):
     "text, message",
     [
         ("frictoin: {}\n", "frictoin: unknown key; valid top-level keys"),
-        ("friction:\n  static_ration: 1.2\n", "friction.static_ration: unknown key; valid keys: static_ratio"),
+        (
+            "friction:\n  static_ration: 1.2\n",
+            "friction.static_ration: unknown key; valid keys: static_ratio",
+        ),
         ("friction:\n  static_ratio: 0.5\n", "friction.static_ratio: must be >= 1"),
         ("friction:\n  static_ratio: fast\n", "friction.static_ratio: expected a number or a pair"),
         ("friction:\n  static_ratio: [1, 2, 3]\n", "friction.static_ratio: expected 2 entries"),
@@ -459,11 +538,26 @@ def test_to_dict_round_trips_through_yaml_and_json(tmp_path, scenario):
         ("actuation:\n  dac_bits: 16\n", "actuation.dac_bits: a DAC needs actuation.torque_limit"),
         ("mismatch:\n  payload: true\n", "mismatch.payload: expected a number"),
         ("mismatch: 3\n", "mismatch: expected a mapping"),
-        ("mismatch:\n  inertia_11: -0.9\n  inertia_22: 1.0\n  coupling: 0.5\n", "not positive definite"),
-        ("base: nowhere\n", "base: must be one of paper, lab, randomized, lab-matched, lab-sensing"),
-        ("randomize:\n  friction:\n    static_ratio: [1.5, 1.2]\n", "randomize.friction.static_ratio: low"),
-        ("randomize:\n  friction:\n    static_ratio: [0.5, 1.2]\n", "randomize.friction.static_ratio (low): must be >= 1"),
-        ("randomize:\n  sensing:\n    velocity: [0, 1]\n", "randomize.sensing.velocity: this parameter cannot be randomized"),
+        (
+            "mismatch:\n  inertia_11: -0.9\n  inertia_22: 1.0\n  coupling: 0.5\n",
+            "not positive definite",
+        ),
+        (
+            "base: nowhere\n",
+            "base: must be one of paper, lab, randomized, lab-matched, lab-sensing",
+        ),
+        (
+            "randomize:\n  friction:\n    static_ratio: [1.5, 1.2]\n",
+            "randomize.friction.static_ratio: low",
+        ),
+        (
+            "randomize:\n  friction:\n    static_ratio: [0.5, 1.2]\n",
+            "randomize.friction.static_ratio (low): must be >= 1",
+        ),
+        (
+            "randomize:\n  sensing:\n    velocity: [0, 1]\n",
+            "randomize.sensing.velocity: this parameter cannot be randomized",
+        ),
         ("randomize:\n  sensing:\n    colour: [0, 1]\n", "randomize.sensing.colour: unknown key"),
         ("randomize:\n  sensors: {}\n", "randomize.sensors: unknown section"),
         ("- 1\n- 2\n", "a scenario must be a mapping"),
@@ -527,7 +621,9 @@ def test_controllers_only_see_the_measurement(lab_comparison):
     counts = trial.q_measured / resolution
     np.testing.assert_allclose(counts, np.round(counts), atol=1e-6)
     assert not np.array_equal(trial.qdot_measured, trial.qdot)
-    np.testing.assert_allclose(trial.velocity_error, trial.w_d - trial.qdot)  # L2_T on the true velocity
+    np.testing.assert_allclose(
+        trial.velocity_error, trial.w_d - trial.qdot
+    )  # L2_T on the true velocity
     assert np.all(np.abs(trial.torque) <= np.array(LAB.actuation.torque_limit))
 
 
@@ -551,10 +647,18 @@ def test_reproduce_with_a_scenario_file(tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["reproduce", "--scenario", str(path), "--out", str(out)]) == 0
     assert "Scenario: toml-rig" in capsys.readouterr().out
-    assert json.loads((out / "results.json").read_text())["scenario_parameters"]["actuation"]["dac_bits"] == 12
+    assert (
+        json.loads((out / "results.json").read_text())["scenario_parameters"]["actuation"][
+            "dac_bits"
+        ]
+        == 12
+    )
 
 
-@pytest.mark.parametrize("scenario, message", [("nope", "unknown scenario 'nope'"), ("BAD_FILE", "friction.static_ratio")])
+@pytest.mark.parametrize(
+    "scenario, message",
+    [("nope", "unknown scenario 'nope'"), ("BAD_FILE", "friction.static_ratio")],
+)
 def test_reproduce_bad_scenario_exit_2_and_writes_nothing(tmp_path, capsys, scenario, message):
     from dahl_gym_cli import main
 
@@ -572,8 +676,14 @@ def _lab_criteria(scenario, substeps=None):
     """(worst peak factor vs the paper's hardware, ID Dahl gain %, PD+ Dahl gain %)."""
     from baselines.compare import PAPER_PEAKS_DEG_S, compare_baselines
 
-    r = compare_baselines(scenario) if substeps is None else compare_baselines(scenario, substeps=substeps)
-    ratios = np.concatenate([np.array(r.peaks(n)) / np.array(p) for n, p in PAPER_PEAKS_DEG_S.items()])
+    r = (
+        compare_baselines(scenario)
+        if substeps is None
+        else compare_baselines(scenario, substeps=substeps)
+    )
+    ratios = np.concatenate(
+        [np.array(r.peaks(n)) / np.array(p) for n, p in PAPER_PEAKS_DEG_S.items()]
+    )
     return max(ratios.max(), 1 / ratios.min()), r.improvement("id"), r.improvement("pd")
 
 
@@ -587,7 +697,11 @@ def test_lab_calibration_is_robust_to_each_effect_and_the_step():
         new = v0 + f * (v - v0)
         return tuple(new.tolist()) if new.ndim else float(new)
 
-    keys = [k for k in PARAMETERS if PARAMETERS[k].kind in ("float", "pair") and LAB.parameters()[k] != inert[k]]
+    keys = [
+        k
+        for k in PARAMETERS
+        if PARAMETERS[k].kind in ("float", "pair") and LAB.parameters()[k] != inert[k]
+    ]
     variants = [LAB.with_values({key: scaled(key, f)}) for key in keys for f in (0.75, 1.25)]
     results = [_lab_criteria(s) for s in variants] + [_lab_criteria(LAB, substeps=8)]
     for worst, gain_id, gain_pd in results:
@@ -616,10 +730,16 @@ def test_lab_sensing_is_the_model_plant_with_labs_sensing_and_actuation():
     assert s is LAB_SENSING and not s.randomized and s.base_model is None
     assert s.sensing == LAB.sensing and s.actuation == LAB.actuation
     assert s.sensing.encoder_counts == (655360, 655360) and s.sensing.velocity == "difference"
-    assert s.actuation.torque_limit == (15.0, 4.0) and s.actuation.dac_bits == 16 and s.actuation.delay == 1
+    assert (
+        s.actuation.torque_limit == (15.0, 4.0)
+        and s.actuation.dac_bits == 16
+        and s.actuation.delay == 1
+    )
     for section in ("friction", "ripple", "mismatch"):
         assert getattr(s, section) == getattr(PAPER, section)
-    np.testing.assert_array_equal(s.truth_params().friction_array(), PAPER.truth_params().friction_array())
+    np.testing.assert_array_equal(
+        s.truth_params().friction_array(), PAPER.truth_params().friction_array()
+    )
     assert s.truth_params().arm == PAPER.truth_params().arm
     value = float(run_trial(make_controller("pd-dahl"), "lab-sensing").l2t()[0])
     assert value == pytest.approx(0.0106, rel=0.03)

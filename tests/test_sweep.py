@@ -12,7 +12,6 @@ import time
 from pathlib import Path
 
 import pytest
-
 from tiny_runs import tiny_hp  # tests/tiny_runs.py
 
 pytest.importorskip("stable_baselines3")
@@ -75,32 +74,60 @@ def test_ctrl_c_stops_the_sweep_and_a_rerun_resumes_it(tmp_path):
     interrupted_at = {}
     for run in runs[:2]:
         summary = json.loads((run / "summary.json").read_text())
-        assert summary["interrupted"] and not summary["finished"] and summary["stopped_by"] == "interrupt"
+        assert (
+            summary["interrupted"]
+            and not summary["finished"]
+            and summary["stopped_by"] == "interrupt"
+        )
         latest = _latest(run)
         assert latest["steps"] == summary["steps"] < 2000 and latest["elapsed_s"] > 0
         assert (run / "checkpoints" / latest["checkpoint"]).is_file()
-        assert (run / "checkpoints" / f"ckpt_replay_buffer_{latest['steps']}_steps.pkl").is_file()  # kept: resumable
+        assert (
+            run / "checkpoints" / f"ckpt_replay_buffer_{latest['steps']}_steps.pkl"
+        ).is_file()  # kept: resumable
         interrupted_at[run.name] = latest
-    assert out.count("start pd-dahl-sac-randomized") == 2 and out.count("interrupted pd-dahl-sac-randomized") == 2
+    assert (
+        out.count("start pd-dahl-sac-randomized") == 2
+        and out.count("interrupted pd-dahl-sac-randomized") == 2
+    )
 
     # The same command again: the two interrupted runs resume, the third starts, all end at 2000 steps.
-    proc = subprocess.run([sys.executable, "-m", "dahl_gym_cli", "sweep", str(config)], capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [sys.executable, "-m", "dahl_gym_cli", "sweep", str(config)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "0 already done, 2 to resume, 1 to start" in proc.stdout
-    assert proc.stdout.count("resuming at step") == 2 and proc.stdout.count("] done pd-dahl-sac-randomized") == 3
+    assert (
+        proc.stdout.count("resuming at step") == 2
+        and proc.stdout.count("] done pd-dahl-sac-randomized") == 3
+    )
     assert "ETA" in proc.stdout
     for run in runs:
         summary = json.loads((run / "summary.json").read_text())
         assert summary["steps"] == 2000 and summary["finished"] and not summary["interrupted"]
         before = interrupted_at.get(run.name)
-        if before is not None:  # resumed: this session trained only the rest, the wall clock adds up
+        if (
+            before is not None
+        ):  # resumed: this session trained only the rest, the wall clock adds up
             assert summary["steps_this_session"] == 2000 - before["steps"]
-            assert summary["wall_s_total"] == pytest.approx(before["elapsed_s"] + summary["wall_s"], abs=0.05)
+            assert summary["wall_s_total"] == pytest.approx(
+                before["elapsed_s"] + summary["wall_s"], abs=0.05
+            )
         # finished: the replay buffers are gone, the model zips stay
-        assert not list((run / "checkpoints").glob("*replay_buffer*")) and list((run / "checkpoints").glob("ckpt_*_steps.zip"))
+        assert not list((run / "checkpoints").glob("*replay_buffer*")) and list(
+            (run / "checkpoints").glob("ckpt_*_steps.zip")
+        )
         steps = [e["steps"] for e in json.loads((run / "evaluations.json").read_text())]
         assert steps == sorted(steps) and steps[0] == 0 and steps[-1] == 2000
-    proc = subprocess.run([sys.executable, "-m", "dahl_gym_cli", "sweep", str(config)], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "dahl_gym_cli", "sweep", str(config)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0 and "3 already done, 0 to resume, 0 to start" in proc.stdout
 
 
@@ -141,25 +168,42 @@ def test_budget_is_a_total_over_sessions_and_a_finished_run_drops_its_buffer(tmp
     training.set_stop_event(stop)
     training.StopCallback._on_step = interrupt_at_150
     try:
-        first = training.Trainer(out=run, steps=10**6, hp=TINY, budget_min=0.05, progress=False, quiet=True).run()
+        first = training.Trainer(
+            out=run, steps=10**6, hp=TINY, budget_min=0.05, progress=False, quiet=True
+        ).run()
     finally:
         training.StopCallback._on_step = original
         training.set_stop_event(None)
-    assert first.interrupted and first.summary["interrupted"] and first.summary["replay_buffer_kept"]
+    assert (
+        first.interrupted and first.summary["interrupted"] and first.summary["replay_buffer_kept"]
+    )
     assert list((run / "checkpoints").glob("ckpt_replay_buffer_*_steps.pkl"))
     spent = json.loads((run / "checkpoints" / "latest.json").read_text())["elapsed_s"]
     assert spent == pytest.approx(first.wall_s, abs=0.5)
-    second = training.Trainer(out=run, steps=10**6, hp=TINY, budget_min=0.05, resume=run, progress=False, quiet=True).run()
+    second = training.Trainer(
+        out=run, steps=10**6, hp=TINY, budget_min=0.05, resume=run, progress=False, quiet=True
+    ).run()
     assert second.stopped_by == "budget" and not second.interrupted
-    assert second.summary["wall_s_total"] == pytest.approx(3.0, abs=1.0)  # 0.05 min over both sessions
+    assert second.summary["wall_s_total"] == pytest.approx(
+        3.0, abs=1.0
+    )  # 0.05 min over both sessions
     assert second.wall_s < 3.0 - spent + 1.0
-    assert not list((run / "checkpoints").glob("*replay_buffer*")) and list((run / "checkpoints").glob("ckpt_*_steps.zip"))
+    assert not list((run / "checkpoints").glob("*replay_buffer*")) and list(
+        (run / "checkpoints").glob("ckpt_*_steps.zip")
+    )
     assert not second.summary["replay_buffer_kept"]
-    kept = training.Trainer(out=tmp_path / "kept", steps=200, hp=TINY, keep_buffer=True, progress=False, quiet=True).run()
-    assert kept.summary["replay_buffer_kept"] and list((tmp_path / "kept" / "checkpoints").glob("ckpt_replay_buffer_200_steps.pkl"))
+    kept = training.Trainer(
+        out=tmp_path / "kept", steps=200, hp=TINY, keep_buffer=True, progress=False, quiet=True
+    ).run()
+    assert kept.summary["replay_buffer_kept"] and list(
+        (tmp_path / "kept" / "checkpoints").glob("ckpt_replay_buffer_200_steps.pkl")
+    )
     # A fresh start over it (--overwrite, a sweep's --force) drops the old checkpoints, which would outrank the new.
     training.Trainer(out=tmp_path / "kept", steps=100, hp=TINY, progress=False, quiet=True).run()
-    assert sorted(p.name for p in (tmp_path / "kept" / "checkpoints").iterdir()) == ["ckpt_100_steps.zip", "latest.json"]
+    assert sorted(p.name for p in (tmp_path / "kept" / "checkpoints").iterdir()) == [
+        "ckpt_100_steps.zip",
+        "latest.json",
+    ]
 
 
 def test_summary_names_the_validation_set(tmp_path):
@@ -169,50 +213,83 @@ def test_summary_names_the_validation_set(tmp_path):
     s = result.summary
     label = "eval scenario randomized, 1 rows seeded 1000003+i, 1 held-out family trajectories (family-heldout)"
     assert s["validation_set"] == label
-    assert s["baseline_validation_l2t"] == s["baseline_eval_l2t"] and s["best_validation_l2t"] == s["best_eval_l2t"]
+    assert (
+        s["baseline_validation_l2t"] == s["baseline_eval_l2t"]
+        and s["best_validation_l2t"] == s["best_eval_l2t"]
+    )
     assert f"on the validation set ({label}): best L2_T" in result.line()
 
 
 def test_eta_from_budgets_and_from_measured_steps_per_s(tmp_path):
     from agents.sweep import SweepProgress
 
-    budget = [{"out": str(tmp_path / f"b{i}"), "algo": "sac", "hp": {}, "steps": None, "budget_min": 10} for i in range(5)]
+    budget = [
+        {"out": str(tmp_path / f"b{i}"), "algo": "sac", "hp": {}, "steps": None, "budget_min": 10}
+        for i in range(5)
+    ]
     lines = []
     p = SweepProgress(budget, workers=2, log=lines.append, bar=False)
     assert p.eta() == pytest.approx(3 * 600, abs=1)  # 5 jobs of 10 min on 2 workers: 3 rounds
-    steps = [{"out": str(tmp_path / f"s{i}"), "algo": "sac", "hp": {}, "steps": 1000, "budget_min": None} for i in range(2)]
+    steps = [
+        {"out": str(tmp_path / f"s{i}"), "algo": "sac", "hp": {}, "steps": 1000, "budget_min": None}
+        for i in range(2)
+    ]
     p = SweepProgress(steps, workers=1, log=lines.append, bar=False)
     assert p.eta() is None  # nothing measured yet
     p.start(steps[0]["out"])
     p.finish(steps[0]["out"], {"steps": 1000, "steps_this_session": 1000, "wall_s": 10.0, "agent_steps_per_s": 100.0,
                                "stopped_by": "steps", "best_validation_l2t": 0.05, "baseline_validation_l2t": 0.1})  # fmt: skip
     assert p.eta() == pytest.approx(10.0, abs=1.0)
-    assert "[1/2] done s0: 1000 steps" in lines[-1] and "(-50.0 %)" in lines[-1] and "ETA 0:00:1" in lines[-1]
+    assert (
+        "[1/2] done s0: 1000 steps" in lines[-1]
+        and "(-50.0 %)" in lines[-1]
+        and "ETA 0:00:1" in lines[-1]
+    )
 
 
 def test_variants_and_report_scenarios_make_one_job_each(tmp_path):
     from agents.sweep import SweepConfigError, jobs, load_config
 
     cfg = tmp_path / "s.yml"
-    cfg.write_text("out: OUT\nseeds: [0, 1]\nalgos: [sac, tqc]\nhp: {learning_rate: 1.0e-4}\n"
-                   "variants: {base: {}, preview: {preview: [5, 10], learning_rate: 3.0e-4}}\nreport_scenarios: lab\n")
+    cfg.write_text(
+        "out: OUT\nseeds: [0, 1]\nalgos: [sac, tqc]\nhp: {learning_rate: 1.0e-4}\n"
+        "variants: {base: {}, preview: {preview: [5, 10], learning_rate: 3.0e-4}}\nreport_scenarios: lab\n"
+    )
     config = load_config(cfg)
-    assert config["eval_scenario"] == "randomized" and config["scenarios"] == ["randomized"]  # lab is a test rig
+    assert config["eval_scenario"] == "randomized" and config["scenarios"] == [
+        "randomized"
+    ]  # lab is a test rig
     js = jobs(config)
     assert len(js) == 2 * 2 * 2
     names = [Path(j["out"]).name for j in js]
-    assert names[:4] == ["pd-dahl-sac-base-randomized-s0", "pd-dahl-sac-base-randomized-s1",
-                         "pd-dahl-sac-preview-randomized-s0", "pd-dahl-sac-preview-randomized-s1"]
+    assert names[:4] == [
+        "pd-dahl-sac-base-randomized-s0",
+        "pd-dahl-sac-base-randomized-s1",
+        "pd-dahl-sac-preview-randomized-s0",
+        "pd-dahl-sac-preview-randomized-s1",
+    ]
     preview = js[2]
-    assert preview["hp"] == {"learning_rate": 3.0e-4, "preview": [5, 10]} and preview["variant"] == "preview"
-    assert js[0]["hp"] == {"learning_rate": 1.0e-4} and all(j["report_scenarios"] == ["lab"] for j in js)
-    cfg.write_text("algos: [sac, ppo]\nvariants: {base: {}, slow: {learning_rate: 1.0e-4, only: [ppo]}}\n")
+    assert (
+        preview["hp"] == {"learning_rate": 3.0e-4, "preview": [5, 10]}
+        and preview["variant"] == "preview"
+    )
+    assert js[0]["hp"] == {"learning_rate": 1.0e-4} and all(
+        j["report_scenarios"] == ["lab"] for j in js
+    )
+    cfg.write_text(
+        "algos: [sac, ppo]\nvariants: {base: {}, slow: {learning_rate: 1.0e-4, only: [ppo]}}\n"
+    )
     assert [Path(j["out"]).name for j in jobs(load_config(cfg))] == [
-        "pd-dahl-sac-base-randomized-s0", "pd-dahl-ppo-base-randomized-s0", "pd-dahl-ppo-slow-randomized-s0"]
+        "pd-dahl-sac-base-randomized-s0",
+        "pd-dahl-ppo-base-randomized-s0",
+        "pd-dahl-ppo-slow-randomized-s0",
+    ]
     assert "only" not in jobs(load_config(cfg))[2]["hp"]
     cfg.write_text("variants: {nominal: {}, identified: {model: my_arm/model.yaml}}\n")
     nominal, identified = jobs(load_config(cfg))
-    assert "baseline_kwargs" not in nominal and identified["baseline_kwargs"] == {"model": "my_arm/model.yaml"}
+    assert "baseline_kwargs" not in nominal and identified["baseline_kwargs"] == {
+        "model": "my_arm/model.yaml"
+    }
     assert identified["hp"] == {}
     cfg.write_text("variants: {x: {only: [dqn]}}\n")
     with pytest.raises(SweepConfigError, match="only must be a list of algorithms"):

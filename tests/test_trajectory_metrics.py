@@ -16,8 +16,16 @@ def test_printed_w_d_formula():
 def test_derivatives_are_consistent():
     t = np.linspace(0.01, 10, 500)
     eps = 1e-6
-    np.testing.assert_allclose((desired_position(t + eps) - desired_position(t - eps)) / (2 * eps), desired_velocity(t), atol=1e-6)
-    np.testing.assert_allclose((desired_velocity(t + eps) - desired_velocity(t - eps)) / (2 * eps), desired_acceleration(t), atol=1e-5)
+    np.testing.assert_allclose(
+        (desired_position(t + eps) - desired_position(t - eps)) / (2 * eps),
+        desired_velocity(t),
+        atol=1e-6,
+    )
+    np.testing.assert_allclose(
+        (desired_velocity(t + eps) - desired_velocity(t - eps)) / (2 * eps),
+        desired_acceleration(t),
+        atol=1e-5,
+    )
 
 
 def test_starts_at_rest():

@@ -17,7 +17,9 @@ from dahl_gym.identification.model_file import Estimate, load_model
 from dahl_gym.scenarios import get_scenario
 
 ROOT = Path(__file__).parents[1]
-MODEL = ROOT / "agents" / "sweeps" / "rig-a-identified-model.yaml"  # a committed identification of rig-a
+MODEL = (
+    ROOT / "agents" / "sweeps" / "rig-a-identified-model.yaml"
+)  # a committed identification of rig-a
 
 
 def _with(model, key: str, **changes):
@@ -66,18 +68,30 @@ def test_the_floor_holds_where_the_fit_is_tight_and_the_validation_residual_smal
     from agents.tune.ranges import FLOOR_FRICTION, FLOOR_RIGID
 
     model = load_model(MODEL)
-    model = dataclasses.replace(model, validation={**model.validation, "torque_rms_relative": [0.001, 0.001]})
-    assert _range(model, "mismatch.inertia_11") == {**_range(model, "mismatch.inertia_11"), "range": [-FLOOR_RIGID, FLOOR_RIGID], "rule": "floor"}
+    model = dataclasses.replace(
+        model, validation={**model.validation, "torque_rms_relative": [0.001, 0.001]}
+    )
+    assert _range(model, "mismatch.inertia_11") == {
+        **_range(model, "mismatch.inertia_11"),
+        "range": [-FLOOR_RIGID, FLOOR_RIGID],
+        "rule": "floor",
+    }
     assert _range(model, "mismatch.sigma0[1]")["range"] == [-FLOOR_FRICTION, FLOOR_FRICTION]
 
 
 def test_a_large_held_out_residual_widens_the_ranges_of_its_joint():
     model = load_model(MODEL)
-    small = dataclasses.replace(model, validation={**model.validation, "torque_rms_relative": [0.01, 0.01]})
-    large = dataclasses.replace(model, validation={**model.validation, "torque_rms_relative": [0.01, 0.3]})
+    small = dataclasses.replace(
+        model, validation={**model.validation, "torque_rms_relative": [0.01, 0.01]}
+    )
+    large = dataclasses.replace(
+        model, validation={**model.validation, "torque_rms_relative": [0.01, 0.3]}
+    )
     assert _range(large, "mismatch.sigma0[2]")["range"] == [-0.3, 0.3]
     assert _range(large, "mismatch.sigma0[2]")["rule"] == "residual"
-    assert _range(large, "mismatch.sigma0[1]")["range"] == _range(small, "mismatch.sigma0[1]")["range"]
+    assert (
+        _range(large, "mismatch.sigma0[1]")["range"] == _range(small, "mismatch.sigma0[1]")["range"]
+    )
 
 
 @pytest.mark.parametrize("how", ["nominal", "not excited"])
@@ -100,7 +114,9 @@ def test_the_payload_is_drawn_only_when_the_rigid_body_was_not_identified():
     nominal = model
     for k in ("arm.inertia_11", "arm.inertia_22", "arm.coupling"):
         nominal = _with(nominal, k, se=None, ci95=None, source="nominal")
-    assert _range(nominal, "mismatch.payload")["range"] == list(get_scenario("randomized").ranges["mismatch.payload"].to_plain())
+    assert _range(nominal, "mismatch.payload")["range"] == list(
+        get_scenario("randomized").ranges["mismatch.payload"].to_plain()
+    )
 
 
 def test_the_scenario_file_loads_around_the_model_and_stays_inside_the_randomized_ranges(tmp_path):
@@ -123,10 +139,14 @@ def test_paired_test_accepts_only_a_candidate_better_with_95_percent_confidence(
 
     reference = [0.020, 0.025, 0.030, 0.022, 0.028, 0.024]
     assert not paired_test(reference, reference)["better"]  # the same controller: never better
-    assert paired_test([0.7 * r * (1 + 0.02 * (-1) ** i) for i, r in enumerate(reference)], reference)["better"]
+    assert paired_test(
+        [0.7 * r * (1 + 0.02 * (-1) ** i) for i, r in enumerate(reference)], reference
+    )["better"]
     assert not paired_test([1.1 * r for r in reference], reference)["better"]
     # better on average but too noisy for 95 % on six references
-    noisy = paired_test([r * f for r, f in zip(reference, (0.6, 1.3, 0.7, 1.25, 0.8, 1.1))], reference)
+    noisy = paired_test(
+        [r * f for r, f in zip(reference, (0.6, 1.3, 0.7, 1.25, 0.8, 1.1))], reference
+    )
     assert noisy["ratio"] < 1 and not noisy["better"]
     assert not paired_test([0.5 * r for r in reference[:-1]] + [float("inf")], reference)["better"]
 
@@ -149,7 +169,9 @@ def test_acceptance_references_are_held_out_and_not_the_fine_tuning_validation_d
 
     refs = acceptance_references(3)
     paper = paper_reference(10.0, 1e-3)[0]
-    validation = draw_reference("sines-heldout", np.random.default_rng([VALIDATION_SEED, 2]), 10.0, 1e-3, (15.0, 4.0))[0]
+    validation = draw_reference(
+        "sines-heldout", np.random.default_rng([VALIDATION_SEED, 2]), 10.0, 1e-3, (15.0, 4.0)
+    )[0]
     for w_d, _ in refs:
         assert not np.allclose(w_d, paper) and not np.allclose(w_d, validation)
     with pytest.raises(ValueError, match="held-out"):
@@ -184,14 +206,18 @@ def test_bad_input_stops_before_the_arm_moves_and_writes_nothing(tmp_path, capsy
 def test_a_scenario_file_with_errors_is_refused(tmp_path, capsys):
     bad = tmp_path / "rig.yaml"
     bad.write_text("name: bad\nfriction:\n  static_ratio: [1.3, 1.3]\n  no_such_key: 1\n")
-    code, err = _tune(capsys, "--backend", "sim", "--scenario", str(bad), "--out", str(tmp_path / "run"))
+    code, err = _tune(
+        capsys, "--backend", "sim", "--scenario", str(bad), "--out", str(tmp_path / "run")
+    )
     assert code == 2 and "no_such_key" in err
     assert not (tmp_path / "run").exists()
 
 
 def test_an_out_folder_holding_something_else_is_refused(tmp_path, capsys):
     (tmp_path / "notes.txt").write_text("mine")
-    code, err = _tune(capsys, "--backend", "udp://127.0.0.1:9", "--timeout", "0.3", "--out", str(tmp_path))
+    code, err = _tune(
+        capsys, "--backend", "udp://127.0.0.1:9", "--timeout", "0.3", "--out", str(tmp_path)
+    )
     assert code == 2 and "no tune run" in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]
 
@@ -219,7 +245,9 @@ def _tiny_config(out, **changes):
 
 
 @pytest.mark.slow
-def test_tiny_run_end_to_end_in_lockstep_interrupted_after_a_stage_and_by_ctrl_c_then_resumed(tmp_path, monkeypatch):
+def test_tiny_run_end_to_end_in_lockstep_interrupted_after_a_stage_and_by_ctrl_c_then_resumed(
+    tmp_path, monkeypatch
+):
     """Stop after the ranges (--stop-after), rerun: identification is not redone; Ctrl-C in
     fine-tuning's place (a KeyboardInterrupt from the stage): exit 130, state saved; rerun:
     it continues there and finishes with every output."""
@@ -249,12 +277,24 @@ def test_tiny_run_end_to_end_in_lockstep_interrupted_after_a_stage_and_by_ctrl_c
     assert any("identify: done earlier, kept" in line for line in logs)
     assert any("train: done earlier, kept" in line for line in logs)
     assert (out / "identification" / "model.yaml").stat().st_mtime_ns == identified
-    summary = json.loads((out / "summary.json").read_text())  # strict JSON: json rejects no NaN here, so check the text
-    assert "NaN" not in (out / "summary.json").read_text() and "Infinity" not in (out / "summary.json").read_text()
+    summary = json.loads(
+        (out / "summary.json").read_text()
+    )  # strict JSON: json rejects no NaN here, so check the text
+    assert (
+        "NaN" not in (out / "summary.json").read_text()
+        and "Infinity" not in (out / "summary.json").read_text()
+    )
     assert summary["deployed"] == "policy" or summary["deployed"]["controller"] == "pd-dahl+dob"
     assert (out / "policy.npz").is_file() == (summary["deployed"] == "policy")
     assert summary["arm_minutes"] <= 4.4
-    assert set(summary["stages"]) == {"identify", "ranges", "classical", "train", "finetune", "accept"}
+    assert set(summary["stages"]) == {
+        "identify",
+        "ranges",
+        "classical",
+        "train",
+        "finetune",
+        "accept",
+    }
     assert load_model(out / "model.yaml").dob  # the tuned classical reference, in the model file
     report = (out / "report.md").read_text()
     assert "dahl-gym run --backend sim" in report and summary["command"] in report
@@ -275,7 +315,9 @@ def _bad(policy_path: Path, out: Path, scale: float) -> Path:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("scale", [0.0, 3.0], ids=["untrained", "bad"])
-def test_the_acceptance_deploys_the_classical_controller_when_the_candidate_is_not_better(tmp_path, scale):
+def test_the_acceptance_deploys_the_classical_controller_when_the_candidate_is_not_better(
+    tmp_path, scale
+):
     """Stages 1-5 recorded as done with a candidate that is the classical controller itself
     (an untrained residual) or deliberately bad; the command runs the acceptance on the arm
     and deploys the tuned classical controller, with no policy.npz."""
@@ -308,7 +350,11 @@ def test_the_acceptance_deploys_the_classical_controller_when_the_candidate_is_n
                                    "stages": stages, "arm_s": 0.0, "wall_s": 0.0})  # fmt: skip
     assert Tuner(config, log=lambda m: None).run() == 0
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["deployed"] == {"controller": "pd-dahl+dob", "options": choice["options"], "model": "model.yaml"}
+    assert summary["deployed"] == {
+        "controller": "pd-dahl+dob",
+        "options": choice["options"],
+        "model": "model.yaml",
+    }
     assert not (out / "policy.npz").exists()
     test = summary["stages"]["accept"]["test"]
     assert not test["better"]
@@ -316,7 +362,9 @@ def test_the_acceptance_deploys_the_classical_controller_when_the_candidate_is_n
         assert summary["stages"]["accept"]["candidate"] == summary["stages"]["accept"]["classical"]
     else:
         assert test["ratio"] > 1.0
-    assert "not better with 95 % confidence" in summary["reason"] or "ended early" in summary["reason"]
+    assert (
+        "not better with 95 % confidence" in summary["reason"] or "ended early" in summary["reason"]
+    )
     assert "--controller pd-dahl+dob" in summary["command"]
 
 
@@ -330,7 +378,9 @@ def test_a_rerun_continues_after_the_last_finished_stage_without_redoing_any(tmp
     from agents.tune.pipeline import STAGES, Tuner, write_json
 
     for stage in STAGES[:-1]:
-        monkeypatch.setattr(pipeline.Tuner, f"_stage_{stage}", lambda self, s=stage: pytest.fail(f"{s} was redone"))
+        monkeypatch.setattr(
+            pipeline.Tuner, f"_stage_{stage}", lambda self, s=stage: pytest.fail(f"{s} was redone")
+        )
     out = tmp_path / "run"
     out.mkdir()
     shutil.copyfile(MODEL, out / "model.yaml")
@@ -363,5 +413,7 @@ def test_an_arm_fault_during_a_stage_exits_with_1(tmp_path, capsys, monkeypatch)
         raise ArmError("watchdog trip (test)")
 
     monkeypatch.setattr(pipeline.Tuner, "run", fault)
-    code, err = _tune(capsys, "--backend", "sim", "--scenario", "lab", "--out", str(tmp_path / "run"))
+    code, err = _tune(
+        capsys, "--backend", "sim", "--scenario", "lab", "--out", str(tmp_path / "run")
+    )
     assert code == 1 and "arm error: watchdog trip" in err

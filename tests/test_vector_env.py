@@ -25,15 +25,28 @@ MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP)
 
 def _pair(env_id: str, mode: AutoresetMode, kwargs: dict, wrap=lambda env: env):
     """(vector entry point, sync) of ``env_id`` in autoreset ``mode``, each wrapped by ``wrap``."""
-    kwargs = {"scenario": "randomized", **kwargs}  # per-episode draws: a mixed-up random stream shows
-    ours = gym.make_vec(env_id, NUM_ENVS, vectorization_mode="vector_entry_point", autoreset_mode=mode, **kwargs)
-    sync = gym.make_vec(env_id, NUM_ENVS, vectorization_mode="sync", vector_kwargs={"autoreset_mode": mode}, **kwargs)
+    kwargs = {
+        "scenario": "randomized",
+        **kwargs,
+    }  # per-episode draws: a mixed-up random stream shows
+    ours = gym.make_vec(
+        env_id, NUM_ENVS, vectorization_mode="vector_entry_point", autoreset_mode=mode, **kwargs
+    )
+    sync = gym.make_vec(
+        env_id,
+        NUM_ENVS,
+        vectorization_mode="sync",
+        vector_kwargs={"autoreset_mode": mode},
+        **kwargs,
+    )
     return wrap(ours), wrap(sync)
 
 
 def _assert_same(a, b, where: str) -> None:
     if isinstance(a, dict):
-        assert isinstance(b, dict) and sorted(a) == sorted(b), f"{where}: keys {sorted(a)} != {sorted(b)}"
+        assert isinstance(b, dict) and sorted(a) == sorted(b), (
+            f"{where}: keys {sorted(a)} != {sorted(b)}"
+        )
         for key in a:
             _assert_same(a[key], b[key], f"{where}[{key!r}]")
     elif isinstance(a, (tuple, list)):
@@ -47,21 +60,28 @@ def _assert_same(a, b, where: str) -> None:
     elif a is None:
         assert b is None, where
     else:
-        assert np.asarray(a).dtype == np.asarray(b).dtype, f"{where}: dtype {np.asarray(a).dtype} != {np.asarray(b).dtype}"
+        assert np.asarray(a).dtype == np.asarray(b).dtype, (
+            f"{where}: dtype {np.asarray(a).dtype} != {np.asarray(b).dtype}"
+        )
         np.testing.assert_array_equal(a, b, err_msg=where)
 
 
 def _without_wall_times(info: dict) -> dict:
     """RecordEpisodeStatistics' ``episode["t"]`` is wall-clock time: equal only by chance."""
     if "episode" in info:
-        info = {**info, "episode": {k: v for k, v in info["episode"].items() if k not in ("t", "_t")}}
+        info = {
+            **info,
+            "episode": {k: v for k, v in info["episode"].items() if k not in ("t", "_t")},
+        }
     return info
 
 
 def _lockstep(ours, sync, steps: int, seed: int = 7, low: float = -1.0, high: float = 1.0) -> list:
     """Step both with the same random actions, assert every returned value equal; the ``done`` flags."""
     _assert_same(ours.reset(seed=seed), sync.reset(seed=seed), "reset")
-    actions = np.random.default_rng(seed).uniform(low, high, (steps, NUM_ENVS, 2)).astype(np.float32)
+    actions = (
+        np.random.default_rng(seed).uniform(low, high, (steps, NUM_ENVS, 2)).astype(np.float32)
+    )
     dones = []
     for t, action in enumerate(actions):
         got, want = list(ours.step(action)), list(sync.step(action))
@@ -80,11 +100,24 @@ def test_autoreset_mode_defaults_to_next_step_as_sync(env_id):
     venv = gym.make_vec(env_id, 2, vectorization_mode="vector_entry_point")
     sync = gym.make_vec(env_id, 2, vectorization_mode="sync")
     assert isinstance(venv.unwrapped, ArmVectorEnv)
-    assert venv.metadata["autoreset_mode"] is sync.metadata["autoreset_mode"] is AutoresetMode.NEXT_STEP
-    same = gym.make_vec(env_id, 2, vectorization_mode="vector_entry_point", autoreset_mode="SameStep")
-    assert same.metadata["autoreset_mode"] is same.unwrapped.autoreset_mode is AutoresetMode.SAME_STEP
-    assert venv.metadata["autoreset_mode"] is AutoresetMode.NEXT_STEP  # per instance, not the class's
-    assert gym.make_vec(env_id, 2, autoreset_mode="same_step").metadata["autoreset_mode"] is AutoresetMode.SAME_STEP
+    assert (
+        venv.metadata["autoreset_mode"]
+        is sync.metadata["autoreset_mode"]
+        is AutoresetMode.NEXT_STEP
+    )
+    same = gym.make_vec(
+        env_id, 2, vectorization_mode="vector_entry_point", autoreset_mode="SameStep"
+    )
+    assert (
+        same.metadata["autoreset_mode"] is same.unwrapped.autoreset_mode is AutoresetMode.SAME_STEP
+    )
+    assert (
+        venv.metadata["autoreset_mode"] is AutoresetMode.NEXT_STEP
+    )  # per instance, not the class's
+    assert (
+        gym.make_vec(env_id, 2, autoreset_mode="same_step").metadata["autoreset_mode"]
+        is AutoresetMode.SAME_STEP
+    )
     with pytest.raises(ValueError, match="autoreset_mode"):
         gym.make_vec(env_id, 2, autoreset_mode=AutoresetMode.DISABLED)
     with pytest.raises(ValueError, match="autoreset_mode"):
@@ -104,7 +137,9 @@ def test_next_step_returns_the_last_observation_then_the_reset_one(env_id):
             assert not (terminated | truncated).any() and not infos
         _, reward, terminated, truncated, infos = venv.step(zero)
         assert truncated.all() and not terminated.any() and (reward != 0).all()
-        assert infos["_l2t"].all() and "final_obs" not in infos  # the episode's own info, as the single env's
+        assert (
+            infos["_l2t"].all() and "final_obs" not in infos
+        )  # the episode's own info, as the single env's
         np.testing.assert_array_equal(venv.unwrapped.core.steps, [5, 5])  # not reset yet
     # The step after the end resets the rows and ignores their actions.
     first = [venv.step(action) for venv, action in zip(envs, (zero, np.ones((2, 2))))]
@@ -170,5 +205,7 @@ def test_record_episode_statistics_counts_each_episode_once(env_id):
 
 def test_normalize_observation_refuses_same_step_and_takes_next_step():
     with pytest.raises(ValueError, match="NEXT_STEP"):
-        vector_wrappers.NormalizeObservation(gym.make_vec("DahlArmTorque-v0", 2, autoreset_mode="SameStep"))
+        vector_wrappers.NormalizeObservation(
+            gym.make_vec("DahlArmTorque-v0", 2, autoreset_mode="SameStep")
+        )
     vector_wrappers.NormalizeObservation(gym.make_vec("DahlArmTorque-v0", 2)).close()

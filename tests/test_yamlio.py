@@ -42,7 +42,9 @@ def test_scenario_hyperparameter_and_sweep_files_use_it(tmp_path, monkeypatch):
 
     read = []
     original = yamlio.load_yaml
-    monkeypatch.setattr(yamlio, "load_yaml", lambda source: read.append(Path(source).name) or original(source))
+    monkeypatch.setattr(
+        yamlio, "load_yaml", lambda source: read.append(Path(source).name) or original(source)
+    )
     scenario = tmp_path / "rig.yaml"
     scenario.write_text("name: rig\n")
     load_scenario(scenario)

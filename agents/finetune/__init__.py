@@ -13,7 +13,9 @@ from .shared import SharedState
 __all__ = ["FinetuneConfig", "FinetuneError", "Finetuner", "SharedState", "finetune"]
 
 
-def __getattr__(name):  # the learner's names, imported when asked for (they need the rl extra only when run)
+def __getattr__(
+    name,
+):  # the learner's names, imported when asked for (they need the rl extra only when run)
     if name in ("FinetuneConfig", "FinetuneError", "Finetuner", "finetune"):
         from . import learner
 

@@ -48,7 +48,9 @@ from ..controller import ResidualController
 from . import shared as S
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # SB3's clamp of the squashed Gaussian's log-std
-VALIDATION_SEED = 20261217  # the fixed draw of the validation reference (the same for every session and seed)
+VALIDATION_SEED = (
+    20261217  # the fixed draw of the validation reference (the same for every session and seed)
+)
 
 
 def _activation(name: str):
@@ -111,7 +113,11 @@ class LivePolicy:
         x = np.asarray(obs, dtype=np.float32).reshape(1, -1)
         self.obs[...] = x
         if self.obs_mean is not None:
-            x = np.clip((x - self.obs_mean) / np.sqrt(self.obs_var + self.obs_epsilon), -self.obs_clip, self.obs_clip).astype(np.float32)
+            x = np.clip(
+                (x - self.obs_mean) / np.sqrt(self.obs_var + self.obs_epsilon),
+                -self.obs_clip,
+                self.obs_clip,
+            ).astype(np.float32)
         hidden = self.layers[:-2]
         for w, b in hidden:
             x = self._act(x @ w.T + b)
@@ -154,7 +160,9 @@ class Actor:
         self.reference_rng = np.random.default_rng([config["seed"], 1])
         self.start_pose = np.asarray(config["start_pose"], dtype=np.float64)
         self.budget = int(round(config["arm_seconds"] / self.dt))
-        self.eval_every = int(round(config["eval_every"] / self.dt)) if config.get("eval_every") else 0
+        self.eval_every = (
+            int(round(config["eval_every"] / self.dt)) if config.get("eval_every") else 0
+        )
         self.eval_reference = config.get("eval_reference", "paper")
         self.validation_seed = int(config["validation_seed"])
         self.best_l2t = math.inf
@@ -175,13 +183,21 @@ class Actor:
         """Deadline misses of the period before this sample, booked by what the learner does."""
         c = self.control
         s = int(cur.sample[0])
-        if s == self.last_sample:  # the same sample again (an episode starts where the homing stopped)
+        if (
+            s == self.last_sample
+        ):  # the same sample again (an episode starts where the homing stopped)
             return 0
-        gap = s - self.last_sample - 1 if self.last_sample >= 0 else 0  # measurements passed over (real time)
+        gap = (
+            s - self.last_sample - 1 if self.last_sample >= 0 else 0
+        )  # measurements passed over (real time)
         self.last_sample = s
         held = 1 if cur.flags[0] & MEAS_HELD else 0
         state = c[S.C_LEARNER]
-        slot = S.C_PERIODS_LEARNING if state == S.LEARNER_TRAINING else (S.C_PERIODS_QUIET if state == S.LEARNER_QUIET else S.C_PERIODS_OTHER)
+        slot = (
+            S.C_PERIODS_LEARNING
+            if state == S.LEARNER_TRAINING
+            else (S.C_PERIODS_QUIET if state == S.LEARNER_QUIET else S.C_PERIODS_OTHER)
+        )
         c[slot] += 1 + gap
         if held or gap:
             c[slot + 1] += held + gap
@@ -197,7 +213,9 @@ class Actor:
         got = self.shared.read_weights(self.policy._staging)
         if got < 0:
             return
-        self._seen_version = got  # a refused set is not read again: the last good weights keep acting
+        self._seen_version = (
+            got  # a refused set is not read again: the last good weights keep acting
+        )
         if not self.policy.load(self.policy._staging, got):
             c[S.C_REJECTED_WEIGHTS] += 1
 
@@ -285,7 +303,16 @@ class Actor:
         c = self.control
         i = int(c[S.C_EPISODES])
         if i < self.shared.layout.episode_capacity:
-            self.shared.episodes[i] = (kind, start, end, value, 1.0 if cut else 0.0, homing, misses, self.policy.version)
+            self.shared.episodes[i] = (
+                kind,
+                start,
+                end,
+                value,
+                1.0 if cut else 0.0,
+                homing,
+                misses,
+                self.policy.version,
+            )
             c[S.C_EPISODES] = i + 1
         self.episode_index += 1
 
@@ -297,11 +324,27 @@ class Actor:
         # observation kernel specialise again, ~7 ms, at the first episode of the other kind
         table = lambda a: np.array(a, dtype=np.float64)[:, None, :].copy()  # noqa: E731
         self.paper = tuple(table(a) for a in paper_reference(self.duration, self.dt))
-        rng = np.random.default_rng([self.validation_seed, 2])  # not the training stream ([seed, 1])
-        self.validation = tuple(table(a) for a in draw_reference(self.cfg["reference"], rng, self.duration, self.dt, self.torque_limit))
+        rng = np.random.default_rng(
+            [self.validation_seed, 2]
+        )  # not the training stream ([seed, 1])
+        self.validation = tuple(
+            table(a)
+            for a in draw_reference(
+                self.cfg["reference"], rng, self.duration, self.dt, self.torque_limit
+            )
+        )
         count = int(math.ceil(self.budget * self.dt / self.duration)) + 1
         self.references = [
-            tuple(table(a) for a in draw_reference(self.cfg["reference"], self.reference_rng, self.duration, self.dt, self.torque_limit))
+            tuple(
+                table(a)
+                for a in draw_reference(
+                    self.cfg["reference"],
+                    self.reference_rng,
+                    self.duration,
+                    self.dt,
+                    self.torque_limit,
+                )
+            )
             for _ in range(count)
         ]
         self.train_episodes = 0
@@ -310,7 +353,9 @@ class Actor:
         """One step of each controller before arming: compiled code loads now, not at the
         first deadline (a cold numba cache costs seconds, which the watchdog would not wait)."""
         zeros, out = np.zeros((1, 2)), np.zeros((1, 2))
-        self.controller.set_reference(self.paper[0])  # the tables the episodes use (their array type)
+        self.controller.set_reference(
+            self.paper[0]
+        )  # the tables the episodes use (their array type)
         for ctrl in (self.controller, self.homing_controller):
             ctrl.reset(1)
             ctrl.step_into(zeros, zeros, zeros, zeros, out)
@@ -326,7 +371,11 @@ class Actor:
         c = self.control
         cfg = self.cfg
         backend = cfg["backend"]
-        options = {"timeout": cfg.get("timeout", 2.0)} if isinstance(backend, str) and backend.startswith("udp://") else {}
+        options = (
+            {"timeout": cfg.get("timeout", 2.0)}
+            if isinstance(backend, str) and backend.startswith("udp://")
+            else {}
+        )
         arm = open_arm(backend, **options)  # udp://... (or, for tests, any Arm: a simulated rig)
         stats: dict = {}
         report: dict = {"fault": None}
@@ -334,24 +383,34 @@ class Actor:
             c[S.C_MODE] = S.MODE_LOCKSTEP if arm.lockstep else S.MODE_REALTIME
             self.sync = arm.lockstep and self.sync_every > 0
             self._load_weights()
-            while self.policy.version < 0:  # the learner publishes the starting weights before it starts us
+            while (
+                self.policy.version < 0
+            ):  # the learner publishes the starting weights before it starts us
                 time.sleep(0.001)
                 self._load_weights()
             self._draw_references()
             self._warm_up()
-            arm.reset(q0=self.start_pose, seed=cfg.get("arm_seed", 0))  # the one reset: power on at rest at the start pose
+            arm.reset(
+                q0=self.start_pose, seed=cfg.get("arm_seed", 0)
+            )  # the one reset: power on at rest at the start pose
             c[S.C_ACTOR_STATE] = S.ACTOR_RUNNING
             origin = int(arm.current.sample[0])
-            self.home(arm)  # at rest at the start pose before the first episode (a real arm may not be)
+            self.home(
+                arm
+            )  # at rest at the start pose before the first episode (a real arm may not be)
             # the last evaluation starts when one episode and its homing no longer fit: the final
             # weights are evaluated too, within the budget
-            last_call = self.budget - self.steps - int(round(self.cfg["homing_allowance"] / self.dt))
+            last_call = (
+                self.budget - self.steps - int(round(self.cfg["homing_allowance"] / self.dt))
+            )
             while not self._stopping() and int(arm.current.sample[0]) - origin < self.budget:
                 elapsed = int(arm.current.sample[0]) - origin
                 final = self.eval_every > 0 and elapsed >= last_call
                 evaluation = final or (self.eval_every > 0 and elapsed >= self.next_eval)
                 if evaluation:
-                    self.next_eval = elapsed + self.eval_every  # from this one's start: evaluations never chain
+                    self.next_eval = (
+                        elapsed + self.eval_every
+                    )  # from this one's start: evaluations never chain
                 self.episode(arm, evaluation)
                 if final:
                     break
@@ -502,7 +561,9 @@ def run_actor(config: dict, layout: S.Layout, names: dict, conn) -> None:
     """The actor process's entry point: Ctrl-C is the learner's to handle (it tells us to
     stop through shared memory, and we end the session at zero torque)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    problems = place_process(config.get("cpus"), config.get("rt_priority"))  # SCHED_FIFO: the loop before anything but the server
+    problems = place_process(
+        config.get("cpus"), config.get("rt_priority")
+    )  # SCHED_FIFO: the loop before anything but the server
     if "rt_priority" in problems:
         print(f"dahl-gym finetune: warning: actor: {problems['rt_priority']}", flush=True)
     shared = S.SharedState.attach(layout, names)
@@ -511,7 +572,11 @@ def run_actor(config: dict, layout: S.Layout, names: dict, conn) -> None:
         report = Actor(config, shared).run()
         shared.control[S.C_ACTOR_STATE] = S.ACTOR_FAILED if report.get("fault") else S.ACTOR_DONE
     except BaseException as exc:  # noqa: BLE001 - reported to the learner, which ends the run cleanly
-        report = {"error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc(), "fault": None}
+        report = {
+            "error": f"{type(exc).__name__}: {exc}",
+            "traceback": traceback.format_exc(),
+            "fault": None,
+        }
         shared.control[S.C_ACTOR_STATE] = S.ACTOR_FAILED
     finally:
         try:

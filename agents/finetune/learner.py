@@ -64,7 +64,6 @@ class FinetuneError(ValueError):
     """Bad input for fine-tuning (the message says what)."""
 
 
-
 def _rate(percent: float) -> str:
     """A miss rate for the progress bar: 'n/a' before a period of the window was counted."""
     return f"{percent:.2f} %" if math.isfinite(percent) else "n/a"
@@ -73,7 +72,9 @@ def _rate(percent: float) -> str:
 def write_summary(path: Path, summary: dict) -> None:
     """``summary.json``: strict JSON, every NaN or infinity (a rate without periods, an L2_T
     not scored) written as ``null`` (:func:`strict_json`)."""
-    path.write_text(json.dumps(strict_json(summary), indent=2, allow_nan=False, default=float) + "\n")
+    path.write_text(
+        json.dumps(strict_json(summary), indent=2, allow_nan=False, default=float) + "\n"
+    )
 
 
 def strict_json(value):
@@ -88,6 +89,7 @@ def strict_json(value):
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
+
 
 @dataclass
 class FinetuneConfig:
@@ -104,14 +106,20 @@ class FinetuneConfig:
     batch_size: int | None = None  # None: the run's
     learning_rate: float | None = None  # None: the run's
     sim_buffer: int = 0  # simulated transitions put in the buffer first
-    reference: str | None = None  # training episodes' references: a held-out family; None: the run's own (eval_reference_for)
+    reference: str | None = (
+        None  # training episodes' references: a held-out family; None: the run's own (eval_reference_for)
+    )
     episode_duration: float = 10.0  # s
     eval_every: float = 90.0  # arm s between evaluation episodes (0: none), and one more at the end
     eval_reference: str = "validation"  # the evaluation episodes' reference: "validation" (a fixed held-out draw) or "paper"
     keep: str = "best"  # the fine-tuned policy: "best" (the evaluation episode with the lowest L2_T) or "last" (the final weights)
-    validation_seed: int = VALIDATION_SEED  # the validation reference's draw (the same for every run)
+    validation_seed: int = (
+        VALIDATION_SEED  # the validation reference's draw (the same for every run)
+    )
     homing_allowance: float = 4.0  # arm s left for the homing after the final evaluation
-    settle_timeout: float = 5.0  # s after a homing move to reach rest (dahl_gym.hardware.homing.HomingLimits)
+    settle_timeout: float = (
+        5.0  # s after a homing move to reach rest (dahl_gym.hardware.homing.HomingLimits)
+    )
     hold_window: float = 0.5  # s, the homing's limit-cycle rule (HomingLimits.hold_window; 0: off)
     checkpoint_every: float = 150.0  # arm s
     velocity_envelope: float = 0.6  # rad/s, measured |w_d - qdot| of either joint
@@ -122,9 +130,15 @@ class FinetuneConfig:
     chunk: int = 16  # gradient steps between weight publications (real time)
     learner_nice: int = 5
     learner_duty: float = 1.0  # real time: the share of wall time the learner computes; after each gradient step of t s it sleeps t (1 - duty) / duty
-    actor_cpus: tuple | None = None  # pin the actor's process to these CPUs (e.g. (0,), beside `dahl-gym serve --cpu 0`)
-    learner_cpus: tuple | None = None  # pin the learner to these CPUs (e.g. (1,)): it then never competes with the loop
-    actor_rt_priority: int | None = None  # SCHED_FIFO priority of the actor's process (below the server's --rt-priority)
+    actor_cpus: tuple | None = (
+        None  # pin the actor's process to these CPUs (e.g. (0,), beside `dahl-gym serve --cpu 0`)
+    )
+    learner_cpus: tuple | None = (
+        None  # pin the learner to these CPUs (e.g. (1,)): it then never competes with the loop
+    )
+    actor_rt_priority: int | None = (
+        None  # SCHED_FIFO priority of the actor's process (below the server's --rt-priority)
+    )
     evaluate: bool = True
     baselines: list = field(default_factory=lambda: ["pd-dahl", "pd-dahl+dob"])
     sim_scenario: str | None = None
@@ -138,7 +152,9 @@ class FinetuneConfig:
         def positive(name, value, zero_ok=False):
             if not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
                     and (value >= 0 if zero_ok else value > 0)):  # fmt: skip
-                raise FinetuneError(f"--{name.replace('_', '-')} must be a number {'>=' if zero_ok else '>'} 0, got {value!r}")
+                raise FinetuneError(
+                    f"--{name.replace('_', '-')} must be a number {'>=' if zero_ok else '>'} 0, got {value!r}"
+                )
 
         positive("minutes", self.minutes)
         positive("utd", self.utd, zero_ok=True)
@@ -150,40 +166,62 @@ class FinetuneConfig:
         positive("velocity_envelope", self.velocity_envelope)
         positive("torque_envelope", self.torque_envelope)
         positive("quiet_every", self.quiet_every)
-        if not (isinstance(self.learner_duty, (int, float)) and not isinstance(self.learner_duty, bool) and 0.0 < self.learner_duty <= 1.0):
-            raise FinetuneError(f"--learner-duty must be a share of the time in (0, 1], got {self.learner_duty!r}")
+        if not (
+            isinstance(self.learner_duty, (int, float))
+            and not isinstance(self.learner_duty, bool)
+            and 0.0 < self.learner_duty <= 1.0
+        ):
+            raise FinetuneError(
+                f"--learner-duty must be a share of the time in (0, 1], got {self.learner_duty!r}"
+            )
         positive("quiet_for", self.quiet_for, zero_ok=True)
         if self.quiet_for >= self.quiet_every:
-            raise FinetuneError(f"--quiet-for ({self.quiet_for} s) must be shorter than --quiet-every ({self.quiet_every} s)")
+            raise FinetuneError(
+                f"--quiet-for ({self.quiet_for} s) must be shorter than --quiet-every ({self.quiet_every} s)"
+            )
         for name in ("learning_starts", "sim_buffer"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                raise FinetuneError(f"--{name.replace('_', '-')} must be a whole number >= 0, got {v!r}")
+                raise FinetuneError(
+                    f"--{name.replace('_', '-')} must be a whole number >= 0, got {v!r}"
+                )
         if self.actor_rt_priority is not None and (isinstance(self.actor_rt_priority, bool) or not isinstance(self.actor_rt_priority, int)
                                                    or not 1 <= self.actor_rt_priority <= 99):  # fmt: skip
-            raise FinetuneError(f"--actor-rt-priority must be a SCHED_FIFO priority 1-99, got {self.actor_rt_priority!r}")
+            raise FinetuneError(
+                f"--actor-rt-priority must be a SCHED_FIFO priority 1-99, got {self.actor_rt_priority!r}"
+            )
         for name in ("sync_every", "chunk"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise FinetuneError(f"--{name.replace('_', '-')} must be a whole number >= 1, got {v!r}")
+                raise FinetuneError(
+                    f"--{name.replace('_', '-')} must be a whole number >= 1, got {v!r}"
+                )
         if not (isinstance(self.backend, str) and self.backend.startswith("udp://")):
-            raise FinetuneError(f"--backend must be udp://HOST:PORT (a `dahl-gym serve` server), got {self.backend!r}")
+            raise FinetuneError(
+                f"--backend must be udp://HOST:PORT (a `dahl-gym serve` server), got {self.backend!r}"
+            )
         from dahl_gym.envs.references import HELDOUT_REFERENCES
 
         if self.reference is not None and self.reference not in HELDOUT_REFERENCES:
             raise FinetuneError(f"--reference must be a held-out family ({', '.join(HELDOUT_REFERENCES)}): fine-tuning never "
                                 f"trains on the paper trajectory, the test; got {self.reference!r}")  # fmt: skip
         if self.eval_reference not in ("validation", "paper"):
-            raise FinetuneError(f"--eval-reference must be validation or paper, got {self.eval_reference!r}")
+            raise FinetuneError(
+                f"--eval-reference must be validation or paper, got {self.eval_reference!r}"
+            )
         if self.keep not in ("best", "last"):
             raise FinetuneError(f"--keep must be best or last, got {self.keep!r}")
         if self.keep == "best" and self.eval_every == 0:
-            raise FinetuneError("--keep best chooses among the evaluation episodes; it needs --eval-every > 0 (or pass --keep last)")
+            raise FinetuneError(
+                "--keep best chooses among the evaluation episodes; it needs --eval-every > 0 (or pass --keep last)"
+            )
         if self.keep == "best" and self.eval_reference == "paper":
             raise FinetuneError("--keep best with --eval-reference paper would choose the policy on the paper trajectory, the "
                                 "test; evaluate on the validation reference (default) or pass --keep last")  # fmt: skip
         if self.which not in ("best", "final", "latest") and not str(self.which).endswith(".zip"):
-            raise FinetuneError(f"--which must be best, final, latest or a model .zip, got {self.which!r}")
+            raise FinetuneError(
+                f"--which must be best, final, latest or a model .zip, got {self.which!r}"
+            )
 
 
 def resolve_source(source: str, which: str = "best") -> tuple[Path, Path, dict]:
@@ -214,12 +252,16 @@ def resolve_source(source: str, which: str = "best") -> tuple[Path, Path, dict]:
         raise FinetuneError(f"{path}: not a training run (no config.json)")
     config = json.loads(config_path.read_text())
     if config.get("algo") not in ("sac", "tqc"):
-        raise FinetuneError(f"{path}: fine-tuning runs SAC or TQC runs (squashed-Gaussian actors), this one is {config.get('algo')!r}")
+        raise FinetuneError(
+            f"{path}: fine-tuning runs SAC or TQC runs (squashed-Gaussian actors), this one is {config.get('algo')!r}"
+        )
     if config.get("training", {}).get("backend", "torch") != "torch":
         raise FinetuneError(f"{path}: a run of the {config['training']['backend']} backend; fine-tuning on the arm runs "
                             "SB3's torch SAC/TQC models (train the starting run with --backend torch)")  # fmt: skip
     if config.get("training", {}).get("normalize"):
-        raise FinetuneError(f"{path}: the run normalises observations (VecNormalize); fine-tuning takes runs without it")
+        raise FinetuneError(
+            f"{path}: the run normalises observations (VecNormalize); fine-tuning takes runs without it"
+        )
     from ..training import _model_files
 
     try:
@@ -262,14 +304,23 @@ def actor_shapes(model) -> tuple[list, list, str]:
     if len(acts) > 1 or not acts <= set(names):
         raise FinetuneError(f"fine-tuning supports ReLU or Tanh actors, got {sorted(acts)}")
     layers = [*hidden, actor.mu, actor.log_std]
-    return layers, [tuple(m.weight.shape) for m in layers], names[next(iter(acts))] if acts else "relu"
+    return (
+        layers,
+        [tuple(m.weight.shape) for m in layers],
+        names[next(iter(acts))] if acts else "relu",
+    )
 
 
 def flatten(layers) -> np.ndarray:
     import torch
 
     with torch.no_grad():
-        return torch.cat([t.detach().reshape(-1) for m in layers for t in (m.weight, m.bias)]).float().cpu().numpy()
+        return (
+            torch.cat([t.detach().reshape(-1) for m in layers for t in (m.weight, m.bias)])
+            .float()
+            .cpu()
+            .numpy()
+        )
 
 
 def unflatten(layers, flat: np.ndarray) -> None:
@@ -281,7 +332,11 @@ def unflatten(layers, flat: np.ndarray) -> None:
         for m in layers:
             for t in (m.weight, m.bias):
                 n = t.numel()
-                t.copy_(torch.from_numpy(np.asarray(flat[at : at + n], dtype=np.float32)).reshape(t.shape))
+                t.copy_(
+                    torch.from_numpy(np.asarray(flat[at : at + n], dtype=np.float32)).reshape(
+                        t.shape
+                    )
+                )
                 at += n
     if at != len(flat):
         raise ValueError(f"{len(flat)} weights for layers that hold {at}")
@@ -316,16 +371,27 @@ def _interrupt_once(signum, frame) -> None:
 def _trials_entry(controllers: dict, backend, timeout: float, cpus, rt_priority, conn) -> None:
     """A child process's entry point: pinned to ``cpus`` and at SCHED_FIFO ``rt_priority`` (as
     the actor is; best effort, what could not be set is reported), the trials on the arm."""
-    signal.signal(signal.SIGINT, _interrupt_once)  # Ctrl-C (ours, or forwarded by the parent): the trial disarms the arm
+    signal.signal(
+        signal.SIGINT, _interrupt_once
+    )  # Ctrl-C (ours, or forwarded by the parent): the trial disarms the arm
     from .actor import place_process
 
-    loop: dict = {"pid": os.getpid(), **{f"{k}_error": v for k, v in place_process(cpus, rt_priority).items()}}
+    loop: dict = {
+        "pid": os.getpid(),
+        **{f"{k}_error": v for k, v in place_process(cpus, rt_priority).items()},
+    }
     loop["cpus"] = sorted(os.sched_getaffinity(0))
     loop["fifo"] = os.sched_getscheduler(0) == os.SCHED_FIFO
     try:
         conn.send({"results": _trials_on_arm(controllers, backend, timeout), "loop": loop})
     except BaseException as exc:  # noqa: BLE001 - reported to the parent, which raises it
-        conn.send({"error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc(), "loop": loop})
+        conn.send(
+            {
+                "error": f"{type(exc).__name__}: {exc}",
+                "traceback": traceback.format_exc(),
+                "loop": loop,
+            }
+        )
     finally:
         conn.close()
 
@@ -350,8 +416,12 @@ def evaluate_controllers(controllers: dict, backend, sim_scenario=None, timeout:
             try:
                 message = receiver.recv()
             except EOFError:
-                message = {"error": f"the trials' process ended without a result (exit code {child.exitcode})"}
-            except BaseException:  # Ctrl-C here: the child ends its trial at zero torque before we go on
+                message = {
+                    "error": f"the trials' process ended without a result (exit code {child.exitcode})"
+                }
+            except (
+                BaseException
+            ):  # Ctrl-C here: the child ends its trial at zero torque before we go on
                 if child.is_alive():
                     os.kill(child.pid, signal.SIGINT)
                 raise
@@ -368,9 +438,8 @@ def evaluate_controllers(controllers: dict, backend, sim_scenario=None, timeout:
     else:
         results = _trials_on_arm(controllers, backend, timeout)
     if sim_scenario is not None:
-        from dahl_gym.scenarios import get_scenario
-
         from dahl_gym.runner import run_trial
+        from dahl_gym.scenarios import get_scenario
 
         scenario = get_scenario(sim_scenario)
         for name, ctrl in controllers.items():
@@ -378,8 +447,14 @@ def evaluate_controllers(controllers: dict, backend, sim_scenario=None, timeout:
     return results
 
 
-def actor_config(cfg: FinetuneConfig, meta: dict, shapes: list, activation: str, torque_penalty: float = 1e-6,
-                 action_rate_penalty: float = 0.0) -> dict:
+def actor_config(
+    cfg: FinetuneConfig,
+    meta: dict,
+    shapes: list,
+    activation: str,
+    torque_penalty: float = 1e-6,
+    action_rate_penalty: float = 0.0,
+) -> dict:
     """The actor's configuration (a plain dict: it crosses into the actor's process)."""
     return {
         "backend": cfg.backend, "timeout": cfg.timeout, "metadata": meta, "shapes": shapes, "activation": activation,
@@ -394,7 +469,11 @@ def actor_config(cfg: FinetuneConfig, meta: dict, shapes: list, activation: str,
 
 def layout_for(cfg: FinetuneConfig, obs_size: int, shapes: list, action_period: int) -> S.Layout:
     """Shared tables big enough for ``cfg.minutes`` of arm time."""
-    capacity = int(cfg.minutes * 60 / (action_period * SAMPLE_PERIOD) * 1.05) + 4 * int(cfg.episode_duration * 1000 / action_period) + 64
+    capacity = (
+        int(cfg.minutes * 60 / (action_period * SAMPLE_PERIOD) * 1.05)
+        + 4 * int(cfg.episode_duration * 1000 / action_period)
+        + 64
+    )
     return S.Layout(obs_size, S.actor_layout(shapes), capacity, int(cfg.minutes * 60 / 1.0) + 64)
 
 
@@ -408,7 +487,12 @@ class Finetuner:
         if config.reference is None:  # the family the policy was trained and chosen on, held out
             from ..training import eval_reference_for
 
-            config = replace(config, reference=eval_reference_for(str(self.run_config.get("reference", "family-heldout"))))
+            config = replace(
+                config,
+                reference=eval_reference_for(
+                    str(self.run_config.get("reference", "family-heldout"))
+                ),
+            )
         self.cfg = config
         if config.sim_scenario is not None:
             from dahl_gym.params import ParameterError
@@ -430,7 +514,9 @@ class Finetuner:
     def _on_sigint(self, signum, frame) -> None:
         self._interrupts += 1
         self._stop = True
-        if self._interrupts > 2:  # a third Ctrl-C: quit now (the actor still ends its session at zero torque)
+        if (
+            self._interrupts > 2
+        ):  # a third Ctrl-C: quit now (the actor still ends its session at zero torque)
             raise KeyboardInterrupt
 
     # --- the run --------------------------------------------------------------------------------
@@ -441,7 +527,14 @@ class Finetuner:
         from stable_baselines3.common.utils import set_random_seed
 
         from ..controller import ResidualController
-        from ..training import ALGO_CLASSES, fast_learner, load_run_policy, policy_from_model, tensorboard_available, versions
+        from ..training import (
+            ALGO_CLASSES,
+            fast_learner,
+            load_run_policy,
+            policy_from_model,
+            tensorboard_available,
+            versions,
+        )
 
         cfg, out = self.cfg, self.out
         out.mkdir(parents=True, exist_ok=True)
@@ -462,9 +555,16 @@ class Finetuner:
         start_policy.save(out / "policy_start.npz")
         (out / "config.json").write_text(json.dumps({**asdict(self.cfg), "run": str(self.run_dir), "model": str(self.zip_path),
                                                      "algo": algo, "versions": versions()}, indent=2, default=str))  # fmt: skip
-        summary: dict = {"algo": algo, "source": str(self.run_dir), "backend": cfg.backend, "seed": cfg.seed}
+        summary: dict = {
+            "algo": algo,
+            "source": str(self.run_dir),
+            "backend": cfg.backend,
+            "seed": cfg.seed,
+        }
         if cfg.evaluate:
-            summary["before"] = self._evaluate({"policy": ResidualController(start_policy)}, with_baselines=True)
+            summary["before"] = self._evaluate(
+                {"policy": ResidualController(start_policy)}, with_baselines=True
+            )
 
         layers, shapes, activation = actor_shapes(model)
         obs_size = int(model.observation_space.shape[0])
@@ -481,10 +581,22 @@ class Finetuner:
         model.set_logger(configure(str(out / "tb"), formats))
         shared.publish(flatten(layers))
         env = self.run_config.get("env", {})
-        actor_cfg = actor_config(cfg, meta, shapes, activation, env.get("torque_penalty", 1e-6), env.get("action_rate_penalty", 0.0))
+        actor_cfg = actor_config(
+            cfg,
+            meta,
+            shapes,
+            activation,
+            env.get("torque_penalty", 1e-6),
+            env.get("action_rate_penalty", 0.0),
+        )
         ctx = mp.get_context("spawn")
         receiver, sender = ctx.Pipe(duplex=False)
-        actor = ctx.Process(target=_actor_entry, args=(actor_cfg, layout, shared.names, sender), name="dahl-gym-actor", daemon=True)
+        actor = ctx.Process(
+            target=_actor_entry,
+            args=(actor_cfg, layout, shared.names, sender),
+            name="dahl-gym-actor",
+            daemon=True,
+        )
         previous = signal.signal(signal.SIGINT, self._on_sigint)
         report: dict = {}
         stats = _Progress()
@@ -493,17 +605,27 @@ class Finetuner:
             sender.close()
             if cfg.learner_nice:
                 try:
-                    os.nice(int(cfg.learner_nice))  # after the actor started: it keeps the normal priority
+                    os.nice(
+                        int(cfg.learner_nice)
+                    )  # after the actor started: it keeps the normal priority
                 except OSError:
                     pass
             if cfg.learner_cpus:
                 try:
-                    os.sched_setaffinity(0, set(cfg.learner_cpus))  # after the actor started: it keeps its own
+                    os.sched_setaffinity(
+                        0, set(cfg.learner_cpus)
+                    )  # after the actor started: it keeps its own
                 except (OSError, ValueError) as exc:
-                    print(f"dahl-gym finetune: warning: cannot pin the learner to CPU(s) {cfg.learner_cpus}: {exc}")
-            stats = self._learn(model, shared, buffer, layers, meta, reward_scale, batch_size, period, actor)
+                    print(
+                        f"dahl-gym finetune: warning: cannot pin the learner to CPU(s) {cfg.learner_cpus}: {exc}"
+                    )
+            stats = self._learn(
+                model, shared, buffer, layers, meta, reward_scale, batch_size, period, actor
+            )
         finally:
-            shared.control[S.C_STOP] = 1  # whatever happened here, the actor ends its session (zero torque)
+            shared.control[S.C_STOP] = (
+                1  # whatever happened here, the actor ends its session (zero torque)
+            )
             if receiver.poll(30.0):
                 try:
                     report = receiver.recv()
@@ -518,7 +640,9 @@ class Finetuner:
             episodes = self._episodes(shared, period)
             control = shared.control.copy()
             best = shared.best.copy() if control[S.C_BEST_EPISODE] > 0 else None
-            final = self._save(model, meta, layers, stats, final=True, kept=self._kept(episodes, control, best))
+            final = self._save(
+                model, meta, layers, stats, final=True, kept=self._kept(episodes, control, best)
+            )
             shared.close()
         summary.update(self._summarize(stats, control, report, episodes))
         summary["final_model"] = str(final)
@@ -527,10 +651,14 @@ class Finetuner:
             from ..policy_io import load_policy
 
             kept = {"policy": ResidualController(load_policy(out / "policy.npz"))}
-            if (out / "policy_last.npz").is_file():  # what keeping the best bought: the last weights too
+            if (
+                out / "policy_last.npz"
+            ).is_file():  # what keeping the best bought: the last weights too
                 kept["last"] = ResidualController(load_policy(out / "policy_last.npz"))
             summary["after"] = self._evaluate(kept, with_baselines=False)
-            summary["after"].update({k: v for k, v in summary.get("before", {}).items() if k != "policy"})
+            summary["after"].update(
+                {k: v for k, v in summary.get("before", {}).items() if k != "policy"}
+            )
             b, a = summary["before"]["policy"]["l2t"], summary["after"]["policy"]["l2t"]
             summary["change_percent"] = 100.0 * (a / b - 1.0)
         write_summary(out / "summary.json", summary)
@@ -558,7 +686,9 @@ class Finetuner:
 
         rc = self.run_config
         env = {k: v for k, v in rc["env"].items() if k in ENV_KEYS}
-        venv = make_venv(rc["baseline"], rc["scenario"], rc["reference"], 4, env, rc.get("baseline_gains"))
+        venv = make_venv(
+            rc["baseline"], rc["scenario"], rc["reference"], 4, env, rc.get("baseline_gains")
+        )
         venv.seed(self.cfg.seed + 7)
         obs = venv.reset()
         added = 0
@@ -589,7 +719,9 @@ class Finetuner:
             stats.added += 1
         return stats.added
 
-    def _learn(self, model, shared, buffer, layers, meta, reward_scale, batch_size, period, actor) -> "_Progress":
+    def _learn(
+        self, model, shared, buffer, layers, meta, reward_scale, batch_size, period, actor
+    ) -> _Progress:
         cfg, c = self.cfg, shared.control
         stats = _Progress()
         dt = SAMPLE_PERIOD
@@ -613,7 +745,9 @@ class Finetuner:
                 if sync:
                     count = int(c[S.C_TRANSITIONS])
                     if count >= barrier * cfg.sync_every:
-                        self._drain(shared, buffer, stats, reward_scale, until=barrier * cfg.sync_every)
+                        self._drain(
+                            shared, buffer, stats, reward_scale, until=barrier * cfg.sync_every
+                        )
                         if stats.added >= cfg.learning_starts and cfg.utd > 0:
                             c[S.C_LEARNER] = S.LEARNER_TRAINING
                             steps = int(round(cfg.utd * cfg.sync_every))
@@ -635,7 +769,9 @@ class Finetuner:
                         break
                     if cfg.pause is not None and not paused and arm_s >= cfg.pause[0]:
                         paused = True
-                        time.sleep(cfg.pause[1])  # a learner that stalls (tests): the loop must not notice
+                        time.sleep(
+                            cfg.pause[1]
+                        )  # a learner that stalls (tests): the loop must not notice
                         continue
                     quiet = cfg.quiet_for > 0 and (arm_s % cfg.quiet_every) < cfg.quiet_for
                     learning = stats.added >= cfg.learning_starts
@@ -686,7 +822,9 @@ class Finetuner:
             model.train(gradient_steps=steps, batch_size=batch_size)
             return
         rest = (1.0 - duty) / duty
-        per_call = max(1, int(getattr(model, "target_update_interval", 1)))  # SB3 counts the target's interval within a call
+        per_call = max(
+            1, int(getattr(model, "target_update_interval", 1))
+        )  # SB3 counts the target's interval within a call
         done = 0
         while done < steps:
             n = min(per_call, steps - done)
@@ -700,20 +838,29 @@ class Finetuner:
             return None
         from tqdm.auto import tqdm
 
-        return tqdm(total=int(round(self.cfg.minutes * 60)), unit="s", desc="fine-tuning (arm s)", dynamic_ncols=True)
+        return tqdm(
+            total=int(round(self.cfg.minutes * 60)),
+            unit="s",
+            desc="fine-tuning (arm s)",
+            dynamic_ncols=True,
+        )
 
     @staticmethod
     def _miss_rates(c) -> tuple[float, float]:
         rate = lambda p, m: 100.0 * m / p if p else float("nan")  # noqa: E731
-        return rate(c[S.C_PERIODS_LEARNING], c[S.C_MISSES_LEARNING]), rate(c[S.C_PERIODS_QUIET], c[S.C_MISSES_QUIET])
+        return rate(c[S.C_PERIODS_LEARNING], c[S.C_MISSES_LEARNING]), rate(
+            c[S.C_PERIODS_QUIET], c[S.C_MISSES_QUIET]
+        )
 
     def _postfix(self, shared, stats) -> str:
         c = shared.control
         learning, quiet = self._miss_rates(c)
         last = self._last_l2t(shared)
-        return (f"{stats.added} transitions, {stats.gradient_steps} grad steps, {int(c[S.C_CUTS])} cuts, "
-                f"misses {_rate(learning)} learning / {_rate(quiet)} quiet"
-                + (f", {self.cfg.eval_reference} L2_T {last:.4f}" if last is not None else ""))  # the episodes' reference
+        return (
+            f"{stats.added} transitions, {stats.gradient_steps} grad steps, {int(c[S.C_CUTS])} cuts, "
+            f"misses {_rate(learning)} learning / {_rate(quiet)} quiet"
+            + (f", {self.cfg.eval_reference} L2_T {last:.4f}" if last is not None else "")
+        )  # the episodes' reference
 
     @staticmethod
     def _last_l2t(shared) -> float | None:
@@ -740,7 +887,9 @@ class Finetuner:
             logger.record("rollout/train_l2t", float(train[-1, S.E_L2T]))
         last = self._last_l2t(shared)
         if last is not None:
-            logger.record(f"eval/{self.cfg.eval_reference}_l2t", last)  # the evaluation episodes' reference: validation or paper
+            logger.record(
+                f"eval/{self.cfg.eval_reference}_l2t", last
+            )  # the evaluation episodes' reference: validation or paper
         logger.dump(step=stats.added)
 
     def _kept(self, episodes: list, control, best) -> np.ndarray | None:
@@ -749,7 +898,9 @@ class Finetuner:
         self._kept_info = {"rule": self.cfg.keep, "reference": self.cfg.eval_reference}
         index = int(control[S.C_BEST_EPISODE]) - 1
         if self.cfg.keep != "best" or best is None or not 0 <= index < len(episodes):
-            self._kept_info["episode"] = None  # the last weights (nothing was evaluated whole, or --keep last)
+            self._kept_info["episode"] = (
+                None  # the last weights (nothing was evaluated whole, or --keep last)
+            )
             return None
         e = episodes[index]
         last_eval = max(i for i, x in enumerate(episodes) if x["kind"] == "eval")
@@ -757,7 +908,9 @@ class Finetuner:
                                 "is_last_evaluation": index == last_eval})  # fmt: skip
         return best
 
-    def _save(self, model, meta, layers, stats, final: bool, kept: np.ndarray | None = None) -> Path:
+    def _save(
+        self, model, meta, layers, stats, final: bool, kept: np.ndarray | None = None
+    ) -> Path:
         from ..training import policy_from_model
 
         out = self.out
@@ -766,7 +919,9 @@ class Finetuner:
         policy = policy_from_model(model, metadata=meta)
         if final:
             path = out / "final_model.zip"
-            model.save(path)  # the last weights and critics: what a further fine-tuning continues from
+            model.save(
+                path
+            )  # the last weights and critics: what a further fine-tuning continues from
             if kept is None:
                 policy.save(out / "policy.npz")
                 return path
@@ -782,7 +937,9 @@ class Finetuner:
         name = f"ft_{stats.added}_steps"
         model.save(out / "checkpoints" / f"{name}.zip")
         policy.save(out / "checkpoints" / f"{name}.npz")
-        (out / "checkpoints" / "latest.json").write_text(json.dumps({"checkpoint": f"{name}.zip", "transitions": stats.added}))
+        (out / "checkpoints" / "latest.json").write_text(
+            json.dumps({"checkpoint": f"{name}.zip", "transitions": stats.added})
+        )
         return out / "checkpoints" / f"{name}.zip"
 
     def _episodes(self, shared, period) -> list[dict]:
@@ -795,7 +952,21 @@ class Finetuner:
                  "end_min": r[S.E_END] / 60000.0, "l2t": float(r[S.E_L2T]), "cut": bool(r[S.E_CUT]),
                  "homing_s": r[S.E_HOMING] / 1000.0, "misses": int(r[S.E_MISSES]), "version": int(r[S.E_VERSION])}  # fmt: skip
             episodes.append(e)
-            lines.append(",".join(str(e[k]) for k in ("kind", "start_min", "end_min", "l2t", "cut", "homing_s", "misses", "version")))
+            lines.append(
+                ",".join(
+                    str(e[k])
+                    for k in (
+                        "kind",
+                        "start_min",
+                        "end_min",
+                        "l2t",
+                        "cut",
+                        "homing_s",
+                        "misses",
+                        "version",
+                    )
+                )
+            )
         (self.out / "episodes.csv").write_text("\n".join(lines) + "\n")
         return episodes
 
@@ -812,10 +983,20 @@ class Finetuner:
             "homing_minutes": int(c[S.C_HOMING_SAMPLES]) / 60000.0,
             "homing_unsettled": int(c[S.C_UNSETTLED]),
             "rejected_weights": int(c[S.C_REJECTED_WEIGHTS]),
-            "mode": {S.MODE_REALTIME: "realtime", S.MODE_LOCKSTEP: "lockstep"}.get(int(c[S.C_MODE]), "unknown"),
+            "mode": {S.MODE_REALTIME: "realtime", S.MODE_LOCKSTEP: "lockstep"}.get(
+                int(c[S.C_MODE]), "unknown"
+            ),
             "deadline_misses": {
-                "learning": {"periods": int(c[S.C_PERIODS_LEARNING]), "misses": int(c[S.C_MISSES_LEARNING]), "percent": learning},
-                "quiet": {"periods": int(c[S.C_PERIODS_QUIET]), "misses": int(c[S.C_MISSES_QUIET]), "percent": quiet},
+                "learning": {
+                    "periods": int(c[S.C_PERIODS_LEARNING]),
+                    "misses": int(c[S.C_MISSES_LEARNING]),
+                    "percent": learning,
+                },
+                "quiet": {
+                    "periods": int(c[S.C_PERIODS_QUIET]),
+                    "misses": int(c[S.C_MISSES_QUIET]),
+                    "percent": quiet,
+                },
                 "other": {"periods": int(c[S.C_PERIODS_OTHER]), "misses": int(c[S.C_MISSES_OTHER])},
                 "ratio": learning / quiet if quiet and quiet > 0 else None,
                 "arm_side_total": arm_stats.get("deadline_misses"),

@@ -48,7 +48,11 @@ def plot_runs(paths, out) -> Path:
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for i, run in enumerate(runs):
         color = colors[i % len(colors)]
-        ev = [(float(e["end_min"]), float(e["l2t"])) for e in run["episodes"] if e["kind"] == "eval" and e["l2t"] != "nan"]
+        ev = [
+            (float(e["end_min"]), float(e["l2t"]))
+            for e in run["episodes"]
+            if e["kind"] == "eval" and e["l2t"] != "nan"
+        ]
         label = f"{run['path'].name} (arm episodes)"
         if ev:
             ax.plot(*zip(*ev), "-o", ms=3, color=color, label=label)
@@ -60,15 +64,38 @@ def plot_runs(paths, out) -> Path:
             ax_test.plot([0], [s["before"]["policy"]["l2t"]], "s", color=color, mfc="none", ms=7)
         if "after" in s:
             x = s.get("arm_minutes", 0)
-            ax_test.plot([0, x], [s["before"]["policy"]["l2t"], s["after"]["policy"]["l2t"]], "-", color=color, lw=0.8)
-            ax_test.plot([x], [s["after"]["policy"]["l2t"]], "D", color=color, ms=6, label=run["path"].name)
-    levels = next((r["summary"]["before"] for r in runs if len(r["summary"].get("before", {})) > 1), {})
+            ax_test.plot(
+                [0, x],
+                [s["before"]["policy"]["l2t"], s["after"]["policy"]["l2t"]],
+                "-",
+                color=color,
+                lw=0.8,
+            )
+            ax_test.plot(
+                [x], [s["after"]["policy"]["l2t"]], "D", color=color, ms=6, label=run["path"].name
+            )
+    levels = next(
+        (r["summary"]["before"] for r in runs if len(r["summary"].get("before", {})) > 1), {}
+    )
     for j, name in enumerate(k for k in levels if k != "policy" and k != "last"):
-        ax_test.axhline(levels[name]["l2t"], ls="--", lw=1, color="0.3" if j == 0 else "0.6", label=name)
+        ax_test.axhline(
+            levels[name]["l2t"], ls="--", lw=1, color="0.3" if j == 0 else "0.6", label=name
+        )
     befores = [r["summary"]["before"]["policy"]["l2t"] for r in runs if "before" in r["summary"]]
     if befores:
-        ax_test.axhline(0.7 * float(np.mean(befores)), ls=":", lw=1, color="tab:red", label="-30 % of the sim-only mean")
-    where = " / ".join(sorted("the validation reference" if r == "validation" else "the paper trajectory" for r in references))
+        ax_test.axhline(
+            0.7 * float(np.mean(befores)),
+            ls=":",
+            lw=1,
+            color="tab:red",
+            label="-30 % of the sim-only mean",
+        )
+    where = " / ".join(
+        sorted(
+            "the validation reference" if r == "validation" else "the paper trajectory"
+            for r in references
+        )
+    )
     ax.set_xlabel("arm time (min): episodes, homing and evaluations")
     ax.set_ylabel(f"L2_T on {where} (rad/s)")
     ax.set_title("Evaluation episodes while fine-tuning (star: kept)", fontsize=10)
@@ -85,7 +112,9 @@ def plot_runs(paths, out) -> Path:
     return save_figure(fig, out)
 
 
-def rate_ratio_interval(k1: int, n1: int, k2: int, n2: int, level: float = 0.95) -> tuple[float, float, float]:
+def rate_ratio_interval(
+    k1: int, n1: int, k2: int, n2: int, level: float = 0.95
+) -> tuple[float, float, float]:
     """The ratio of two Poisson rates, ``(k1 / n1) / (k2 / n2)``, and its exact ``level``
     interval (Clopper-Pearson on ``k1`` given ``k1 + k2``): k events (misses) in n trials
     (1 ms periods). With a few quiet-window misses the interval is wide, and a ratio of
@@ -93,7 +122,9 @@ def rate_ratio_interval(k1: int, n1: int, k2: int, n2: int, level: float = 0.95)
     from scipy.stats import beta
 
     if min(n1, n2) <= 0 or min(k1, k2) < 0:
-        raise ValueError(f"rate_ratio_interval needs counts >= 0 and trials > 0, got k1={k1}, n1={n1}, k2={k2}, n2={n2}")
+        raise ValueError(
+            f"rate_ratio_interval needs counts >= 0 and trials > 0, got k1={k1}, n1={n1}, k2={k2}, n2={n2}"
+        )
     if k1 + k2 == 0:
         return math.nan, math.nan, math.nan
     a = 1.0 - level
@@ -113,7 +144,12 @@ def ratio_text(k1, n1, k2, n2) -> str:
 def _ratio_cell(learning: dict, quiet: dict) -> str:
     """'ratio [low, high]' from the {'periods', 'misses'} of the two windows ('n/a' without them)."""
     try:
-        return ratio_text(int(learning["misses"]), int(learning["periods"]), int(quiet["misses"]), int(quiet["periods"]))
+        return ratio_text(
+            int(learning["misses"]),
+            int(learning["periods"]),
+            int(quiet["misses"]),
+            int(quiet["periods"]),
+        )
     except (KeyError, TypeError, ValueError):
         return "n/a"
 
@@ -149,7 +185,9 @@ def table(paths) -> str:
     # the simulated rig's columns only when a run scored one (--sim-scenario): no column of n/a
     sim = any(get(r.get(w, {}), "policy", "sim_l2t") == get(r.get(w, {}), "policy", "sim_l2t")
               for r in runs for w in ("before", "after"))  # fmt: skip
-    sim_head, sim_rule = (" sim before | sim after | sim change |", "---:|---:|---:|") if sim else ("", "")
+    sim_head, sim_rule = (
+        (" sim before | sim after | sim change |", "---:|---:|---:|") if sim else ("", "")
+    )
     lines = [
         (f"| run | L2_T before (rad/s) | after | change |{sim_head} kept at min (last weights: after{', sim' if sim else ''}) | "
          "arm min (homing) | transitions | gradient steps | cuts | faults | misses learning / quiet | ratio [95 % interval] |"),
@@ -166,7 +204,11 @@ def table(paths) -> str:
         else:
             last_sim = f", {_cell(get(after, 'last', 'sim_l2t'), '.5f')}" if sim else ""
             where = f"{kept['arm_minutes']:.2f} ({_cell(get(after, 'last'), '.5f')}{last_sim})"
-        sim_cells = f" {_cell(sb, '.5f')} | {_cell(sa, '.5f')} | {_cell(pct(sa, sb), '+.1f', ' %')} |" if sim else ""
+        sim_cells = (
+            f" {_cell(sb, '.5f')} | {_cell(sa, '.5f')} | {_cell(pct(sa, sb), '+.1f', ' %')} |"
+            if sim
+            else ""
+        )
         lines.append(
             f"| {Path(p).name} | {_cell(b, '.5f')} | {_cell(a, '.5f')} | {_cell(pct(a, b), '+.1f', ' %')} |{sim_cells} {where} | "
             f"{_cell(_number(s.get('arm_minutes')), '.2f')} ({_cell(_number(s.get('homing_minutes')), '.2f')}) | "
@@ -178,18 +220,28 @@ def table(paths) -> str:
         pooled = {w: {f: sum(int(r.get("deadline_misses", {}).get(w, {}).get(f, 0)) for r in runs) for f in ("periods", "misses")}
                   for w in ("learning", "quiet")}  # fmt: skip
         if pooled["learning"]["periods"] and pooled["quiet"]["periods"]:
-            empty = " |" * (lines[0].count("|") - 4)  # every column but the run's and the two of misses
+            empty = " |" * (
+                lines[0].count("|") - 4
+            )  # every column but the run's and the two of misses
             lines.append(f"| pooled ({len(runs)} runs) |{empty} {_misses_cell(pooled['learning'], pooled['quiet'])} | "
                          f"{_ratio_cell(pooled['learning'], pooled['quiet'])} |")  # fmt: skip
     levels = next((r["before"] for r in runs if len(r.get("before", {})) > 1), {})
     if levels:
         if sim:
-            lines += ["", "| baseline | L2_T (rad/s), emulator | simulated rig |", "|---|---:|---:|"]
+            lines += [
+                "",
+                "| baseline | L2_T (rad/s), emulator | simulated rig |",
+                "|---|---:|---:|",
+            ]
             lines += [f"| {k} | {_cell(get(levels, k), '.5f')} | {_cell(get(levels, k, 'sim_l2t'), '.5f')} |"
                       for k in levels if k not in ("policy", "last")]  # fmt: skip
         else:
             lines += ["", "| baseline | L2_T (rad/s), emulator |", "|---|---:|"]
-            lines += [f"| {k} | {_cell(get(levels, k), '.5f')} |" for k in levels if k not in ("policy", "last")]
+            lines += [
+                f"| {k} | {_cell(get(levels, k), '.5f')} |"
+                for k in levels
+                if k not in ("policy", "last")
+            ]
     return "\n".join(lines)
 
 
@@ -201,17 +253,29 @@ def control_table(paths, control) -> str:
     control_summary = load_run(control)["summary"]
     dm_c = control_summary.get("deadline_misses", {})
     if int(control_summary.get("gradient_steps", 0)) != 0:
-        raise ValueError(f"{control}: not a control session (it took gradient steps; run it with --utd 0)")
-    count = lambda dm, w: (int(dm.get(w, {}).get("misses", 0)), int(dm.get(w, {}).get("periods", 0)))  # noqa: E731
+        raise ValueError(
+            f"{control}: not a control session (it took gradient steps; run it with --utd 0)"
+        )
+    count = lambda dm, w: (
+        int(dm.get(w, {}).get("misses", 0)),
+        int(dm.get(w, {}).get("periods", 0)),
+    )  # noqa: E731
     k_c, n_c = (sum(v) for v in zip(*(count(dm_c, w) for w in ("learning", "quiet", "other"))))
     if n_c == 0:
         raise ValueError(f"{control}: no deadline-miss counts in summary.json")
-    lines = ["| run | misses (of periods) | rate (%) | against the control (95 % interval) |", "|---|---:|---:|---:|"]
+    lines = [
+        "| run | misses (of periods) | rate (%) | against the control (95 % interval) |",
+        "|---|---:|---:|---:|",
+    ]
     for w in ("learning", "quiet"):
         k, n = (sum(v) for v in zip(*(count(r.get("deadline_misses", {}), w) for r in runs)))
         if n:
-            lines.append(f"| {plural(len(runs), 'learning run')}, {w} windows (pooled) | {k} of {n} | {100 * k / n:.4f} | {ratio_text(k, n, k_c, n_c)} |")
-    lines.append(f"| control {Path(control).name}, learner idle, the whole session | {k_c} of {n_c} | {100 * k_c / n_c:.4f} | 1 |")
+            lines.append(
+                f"| {plural(len(runs), 'learning run')}, {w} windows (pooled) | {k} of {n} | {100 * k / n:.4f} | {ratio_text(k, n, k_c, n_c)} |"
+            )
+    lines.append(
+        f"| control {Path(control).name}, learner idle, the whole session | {k_c} of {n_c} | {100 * k_c / n_c:.4f} | 1 |"
+    )
     return "\n".join(lines)
 
 
@@ -234,9 +298,15 @@ def validation_table(paths) -> str:
              "|---|---|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
     changes: dict = {}
     for run in runs:
-        evals = [float(e["l2t"]) for e in run["episodes"] if e["kind"] == "eval" and e["l2t"] not in ("", "nan")]
+        evals = [
+            float(e["l2t"])
+            for e in run["episodes"]
+            if e["kind"] == "eval" and e["l2t"] not in ("", "nan")
+        ]
         if len(evals) < 2:
-            raise ValueError(f"{run['path']}: fewer than 2 evaluation episodes in episodes.csv (run with --eval-every > 0)")
+            raise ValueError(
+                f"{run['path']}: fewer than 2 evaluation episodes in episodes.csv (run with --eval-every > 0)"
+            )
         first, kept, last = evals[0], min(evals), evals[-1]
         kc, lc = 100.0 * (kept / first - 1.0), 100.0 * (last / first - 1.0)
         changes.setdefault(_setting(run["path"]), []).append((kc, lc))
@@ -245,24 +315,39 @@ def validation_table(paths) -> str:
                      f"{run['summary'].get('gradient_steps')} |")  # fmt: skip
     groups = {k: v for k, v in changes.items() if len(v) > 1}
     if groups:
-        lines += ["", "| setting | runs | mean change, kept | mean change, last |", "|---|---:|---:|---:|"]
-        lines += [f"| {k} | {len(v)} | {np.mean([c[0] for c in v]):+.1f} % | {np.mean([c[1] for c in v]):+.1f} % |" for k, v in groups.items()]
+        lines += [
+            "",
+            "| setting | runs | mean change, kept | mean change, last |",
+            "|---|---:|---:|---:|",
+        ]
+        lines += [
+            f"| {k} | {len(v)} | {np.mean([c[0] for c in v]):+.1f} % | {np.mean([c[1] for c in v]):+.1f} % |"
+            for k, v in groups.items()
+        ]
     return "\n".join(lines)
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m agents.finetune.report", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="python -m agents.finetune.report", description=__doc__.splitlines()[0]
+    )
     p.add_argument("runs", nargs="+", help="dahl-gym finetune output folders")
     p.add_argument("--out", default=None, help="write the learning curve PNG here")
-    p.add_argument("--control", default=None, help="a control session (dahl-gym finetune --utd 0): also print the runs' "
-                                                   "deadline misses against its, with 95 %% intervals")
+    p.add_argument(
+        "--control",
+        default=None,
+        help="a control session (dahl-gym finetune --utd 0): also print the runs' "
+        "deadline misses against its, with 95 %% intervals",
+    )
     p.add_argument("--validation", action="store_true", help="print the evaluation episodes' table instead (first, kept and "
                                                                 "last L2_T on the validation reference, mean changes per setting): "
                                                                 "the one to choose a setting on")  # fmt: skip
     args = p.parse_args(argv)
     try:
         text = validation_table(args.runs) if args.validation else table(args.runs)
-        if args.control:  # both tables before either is printed: a bad control prints nothing but the error
+        if (
+            args.control
+        ):  # both tables before either is printed: a bad control prints nothing but the error
             text += "\n\n" + control_table(args.runs, args.control)
         print(text)
         if args.out:

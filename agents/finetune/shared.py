@@ -27,10 +27,22 @@ from multiprocessing import shared_memory
 import numpy as np
 
 # control indices
-C_TRANSITIONS, C_EPISODES, C_ARM_SAMPLE, C_ACTOR_STATE, C_STOP, C_VERSION, C_LEARNER, C_ACK = range(8)
-C_PERIODS_LEARNING, C_MISSES_LEARNING, C_PERIODS_QUIET, C_MISSES_QUIET, C_PERIODS_OTHER, C_MISSES_OTHER = range(8, 14)
+C_TRANSITIONS, C_EPISODES, C_ARM_SAMPLE, C_ACTOR_STATE, C_STOP, C_VERSION, C_LEARNER, C_ACK = range(
+    8
+)
+(
+    C_PERIODS_LEARNING,
+    C_MISSES_LEARNING,
+    C_PERIODS_QUIET,
+    C_MISSES_QUIET,
+    C_PERIODS_OTHER,
+    C_MISSES_OTHER,
+) = range(8, 14)
 C_CUTS, C_HOMING_SAMPLES, C_FAULT, C_MODE, C_REJECTED_WEIGHTS, C_SKIPPED = range(14, 20)
-C_BEST_EPISODE, C_UNSETTLED = 20, 21  # C_BEST_EPISODE: 1 + the index of the evaluation episode whose weights ``best`` holds (0: none yet); C_UNSETTLED: homings ended unsettled
+C_BEST_EPISODE, C_UNSETTLED = (
+    20,
+    21,
+)  # C_BEST_EPISODE: 1 + the index of the evaluation episode whose weights ``best`` holds (0: none yet); C_UNSETTLED: homings ended unsettled
 C_SIZE = 24
 
 # actor states
@@ -69,18 +81,26 @@ E_WIDTH = 8
 class SharedState:
     """The shared arrays of one fine-tuning run; ``create`` in the learner, ``attach`` in the actor."""
 
-    def __init__(self, layout: Layout, blocks: dict[str, shared_memory.SharedMemory], owner: bool) -> None:
+    def __init__(
+        self, layout: Layout, blocks: dict[str, shared_memory.SharedMemory], owner: bool
+    ) -> None:
         self.layout = layout
         self._blocks = blocks
         self._owner = owner
         self.control = np.ndarray((C_SIZE,), dtype=np.int64, buffer=blocks["control"].buf)
-        self.weights = np.ndarray((layout.n_weights,), dtype=np.float32, buffer=blocks["weights"].buf)
+        self.weights = np.ndarray(
+            (layout.n_weights,), dtype=np.float32, buffer=blocks["weights"].buf
+        )
         self.best = np.ndarray((layout.n_weights,), dtype=np.float32, buffer=blocks["best"].buf)
-        self.transitions = np.ndarray((layout.capacity, layout.t_width), dtype=np.float64, buffer=blocks["transitions"].buf)
-        self.episodes = np.ndarray((layout.episode_capacity, E_WIDTH), dtype=np.float64, buffer=blocks["episodes"].buf)
+        self.transitions = np.ndarray(
+            (layout.capacity, layout.t_width), dtype=np.float64, buffer=blocks["transitions"].buf
+        )
+        self.episodes = np.ndarray(
+            (layout.episode_capacity, E_WIDTH), dtype=np.float64, buffer=blocks["episodes"].buf
+        )
 
     @classmethod
-    def create(cls, layout: Layout) -> "SharedState":
+    def create(cls, layout: Layout) -> SharedState:
         sizes = {
             "control": C_SIZE * 8, "weights": max(layout.n_weights, 1) * 4, "best": max(layout.n_weights, 1) * 4,
             "transitions": layout.capacity * layout.t_width * 8, "episodes": layout.episode_capacity * E_WIDTH * 8,
@@ -103,7 +123,7 @@ class SharedState:
         return {k: b.name for k, b in self._blocks.items()}
 
     @classmethod
-    def attach(cls, layout: Layout, names: dict[str, str]) -> "SharedState":
+    def attach(cls, layout: Layout, names: dict[str, str]) -> SharedState:
         blocks = {k: shared_memory.SharedMemory(name=n) for k, n in names.items()}
         return cls(layout, blocks, owner=False)
 

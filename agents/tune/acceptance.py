@@ -39,7 +39,9 @@ def acceptance_references(count: int = ACCEPTANCE_COUNT, family: str = "sines-he
     from dahl_gym.envs.references import HELDOUT_REFERENCES, draw_reference
 
     if family not in HELDOUT_REFERENCES:
-        raise ValueError(f"the acceptance references must be a held-out family ({', '.join(HELDOUT_REFERENCES)}), got {family!r}")
+        raise ValueError(
+            f"the acceptance references must be a held-out family ({', '.join(HELDOUT_REFERENCES)}), got {family!r}"
+        )
     rng = np.random.default_rng([seed, 6])
     return [draw_reference(family, rng, duration, dt, torque_limit) for _ in range(count)]
 
@@ -51,7 +53,9 @@ def t_quantile(p: float, dof: int) -> float:
     return float(stats.t.ppf(p, dof))
 
 
-def paired_test(candidate: list[float], reference: list[float], confidence: float = CONFIDENCE) -> dict:
+def paired_test(
+    candidate: list[float], reference: list[float], confidence: float = CONFIDENCE
+) -> dict:
     """The one-sided paired test of the module docstring on per-reference L2_T (rad/s).
 
     Returns ``better`` (bool), ``n``, ``mean_log_ratio``, ``upper_bound`` (the one-sided
@@ -59,8 +63,15 @@ def paired_test(candidate: list[float], reference: list[float], confidence: floa
     ``reason`` (a sentence for the report)."""
     c, r = np.asarray(candidate, dtype=np.float64), np.asarray(reference, dtype=np.float64)
     if c.shape != r.shape or c.ndim != 1 or len(c) < 2:
-        raise ValueError(f"paired test: two equally long lists of >= 2 L2_T values, got {c.shape} and {r.shape}")
-    out: dict = {"n": len(c), "confidence": confidence, "candidate": c.tolist(), "reference": r.tolist()}
+        raise ValueError(
+            f"paired test: two equally long lists of >= 2 L2_T values, got {c.shape} and {r.shape}"
+        )
+    out: dict = {
+        "n": len(c),
+        "confidence": confidence,
+        "candidate": c.tolist(),
+        "reference": r.tolist(),
+    }
     if not (np.all(np.isfinite(c)) and np.all(np.isfinite(r)) and np.all(c > 0) and np.all(r > 0)):
         bad = "the candidate" if not np.all(np.isfinite(c)) else "the classical controller"
         out.update(better=False, mean_log_ratio=None, upper_bound=None, ratio=None, ratio_ci95=None,

@@ -15,7 +15,9 @@ numpy only (no torch).
 from __future__ import annotations
 
 
-def tune_classical_reference(model_file: str, scenario: str, family: str, seed: int | None = None, progress: bool = False) -> dict:
+def tune_classical_reference(
+    model_file: str, scenario: str, family: str, seed: int | None = None, progress: bool = False
+) -> dict:
     """Tune, write ``model_file``'s ``dob:`` section (atomically), return the stage's record:
     ``controller``, ``options`` (``make_controller`` keywords), ``cli`` (``dahl-gym run``
     flags: empty, the model file carries them), ``validation`` (the choice's mean L2_T, rad/s,
@@ -31,7 +33,16 @@ def tune_classical_reference(model_file: str, scenario: str, family: str, seed: 
 
     tuning = tune_classical(model=model_file, scenario=scenario, reference=family,
                             seed=VALIDATION_SEED if seed is None else seed, progress=progress)  # fmt: skip
-    keys = ("observer_bandwidth", "filter_bandwidth", "action_period", "l2t", "dtau1", "dtau1_ratio", "feasible", "stage")
+    keys = (
+        "observer_bandwidth",
+        "filter_bandwidth",
+        "action_period",
+        "l2t",
+        "dtau1",
+        "dtau1_ratio",
+        "feasible",
+        "stage",
+    )
     record = {k: v for k, v in tuning.to_dict().items() if k != "candidates"}
     record["candidates"] = [{k: c[k] for k in keys} for c in tuning.candidates]
     text = with_dob(model_file, tuning.controller_options(), tuning=record).to_yaml()
@@ -49,7 +60,11 @@ def tune_classical_reference(model_file: str, scenario: str, family: str, seed: 
         "options": tuning.controller_options(),
         "cli": {},
         "method": RULE,
-        "validation": {"l2t": tuning.validation_l2t, "dtau1": tuning.validation_dtau1, "dtau1_ratio": tuning.dtau1_ratio},
+        "validation": {
+            "l2t": tuning.validation_l2t,
+            "dtau1": tuning.validation_dtau1,
+            "dtau1_ratio": tuning.dtau1_ratio,
+        },
         "default_validation": {"l2t": tuning.default_l2t},
         "pd_dahl_validation": {"dtau1": tuning.base_dtau1},
         "validation_set": tuning.validation,

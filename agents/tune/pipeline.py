@@ -42,7 +42,9 @@ IDENTIFY_ARM_S = 185.0
 #: load (a tiny run on rig-c: identification 1.13, fine-tuning 2.7, acceptance 1.55)
 TRAIN_STEPS_PER_S = 150.0
 LOCKSTEP_WALL_PER_ARM_S = {"identify": 1.15, "finetune": 2.7, "accept": 1.55}
-FINETUNE_LEARNING_RATE = 3e-4  # README "Fine-tuning on the arm": chosen on rig-e, validation episodes only
+FINETUNE_LEARNING_RATE = (
+    3e-4  # README "Fine-tuning on the arm": chosen on rig-e, validation episodes only
+)
 MIN_FINETUNE_MINUTES = 0.5
 
 
@@ -73,14 +75,18 @@ class TuneConfig:
     reference: str = "sines-heldout"  # the training family (held out: never the paper trajectory)
     acceptance_count: int = 6
     hp: dict = field(default_factory=dict)  # training overrides (tests: tiny)
-    finetune: dict = field(default_factory=dict)  # FinetuneConfig overrides (tests: learning_starts)
+    finetune: dict = field(
+        default_factory=dict
+    )  # FinetuneConfig overrides (tests: learning_starts)
     progress: bool = True
     timeout: float = 5.0
     stop_after: str | None = None  # end after this stage (state saved; a rerun continues)
 
     def validate(self) -> None:
         if self.stop_after is not None and self.stop_after not in STAGES:
-            raise TuneError(f"--stop-after must be a stage ({', '.join(STAGES)}), got {self.stop_after!r}")
+            raise TuneError(
+                f"--stop-after must be a stage ({', '.join(STAGES)}), got {self.stop_after!r}"
+            )
         if self.backend != "sim" and not str(self.backend).startswith("udp://"):
             raise TuneError(f"--backend must be sim or udp://HOST:PORT, got {self.backend!r}")
         if self.backend == "sim" and not self.scenario:
@@ -93,12 +99,20 @@ class TuneConfig:
                 raise TuneError(f"--{name.replace('_', '-')} must be a number > 0, got {v!r}")
         for name in ("sim_steps", "seeds", "workers", "acceptance_count"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < (2 if name == "acceptance_count" else 1):
-                raise TuneError(f"--{name.replace('_', '-')} must be a whole number >= {2 if name == 'acceptance_count' else 1}, got {v!r}")
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, int)
+                or v < (2 if name == "acceptance_count" else 1)
+            ):
+                raise TuneError(
+                    f"--{name.replace('_', '-')} must be a whole number >= {2 if name == 'acceptance_count' else 1}, got {v!r}"
+                )
         from dahl_gym.envs.references import HELDOUT_REFERENCES
 
         if self.reference not in HELDOUT_REFERENCES:
-            raise TuneError(f"--reference must be a held-out family ({', '.join(HELDOUT_REFERENCES)}), got {self.reference!r}")
+            raise TuneError(
+                f"--reference must be a held-out family ({', '.join(HELDOUT_REFERENCES)}), got {self.reference!r}"
+            )
         if self.arm_minutes * 60.0 < self.minimum_arm_s():
             raise TuneError(f"--arm-minutes {self.arm_minutes:g}: the identification (up to {IDENTIFY_ARM_S:.0f} s) and the "
                             f"acceptance ({self.acceptance_arm_s():.0f} s) alone need {self.minimum_arm_s() / 60:.1f} min")  # fmt: skip
@@ -111,7 +125,11 @@ class TuneConfig:
 
     def key(self) -> dict:
         """What a rerun must agree on to continue a run folder."""
-        return {"backend": "sim" if self.backend == "sim" else "udp", "scenario": self.scenario, "seed": self.seed}
+        return {
+            "backend": "sim" if self.backend == "sim" else "udp",
+            "scenario": self.scenario,
+            "seed": self.seed,
+        }
 
 
 def _clock(seconds: float) -> str:
@@ -175,9 +193,13 @@ class Tuner:
             try:
                 state = json.loads(state_path.read_text())
             except ValueError as exc:
-                raise TuneError(f"--out {out}: {STATE_FILE} is not readable ({exc}); give a new folder") from None
+                raise TuneError(
+                    f"--out {out}: {STATE_FILE} is not readable ({exc}); give a new folder"
+                ) from None
             if state.get("format") != FORMAT:
-                raise TuneError(f"--out {out}: {STATE_FILE} is not a dahl-gym tune state ({state.get('format')!r})")
+                raise TuneError(
+                    f"--out {out}: {STATE_FILE} is not a dahl-gym tune state ({state.get('format')!r})"
+                )
             if state["config"]["key"] != cfg.key():
                 raise TuneError(f"--out {out} holds a tune run of {state['config']['key']}, not of {cfg.key()}: "
                                 "rerun with the same backend, scenario and seed to continue it, or give a new folder")  # fmt: skip
@@ -187,8 +209,16 @@ class Tuner:
             state["sessions"].append(dict(state["config"]))
             return state
         if out.is_dir() and any(out.iterdir()):
-            raise TuneError(f"--out {out}: the folder holds other files and no tune run ({STATE_FILE}); give a new or empty folder")
-        return {"format": FORMAT, "config": {**asdict(cfg), "key": cfg.key()}, "stages": {}, "arm_s": 0.0, "wall_s": 0.0}
+            raise TuneError(
+                f"--out {out}: the folder holds other files and no tune run ({STATE_FILE}); give a new or empty folder"
+            )
+        return {
+            "format": FORMAT,
+            "config": {**asdict(cfg), "key": cfg.key()},
+            "stages": {},
+            "arm_s": 0.0,
+            "wall_s": 0.0,
+        }
 
     def _save(self) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
@@ -218,7 +248,9 @@ class Tuner:
         try:
             arm = open_arm(self.uri, timeout=self.cfg.timeout)
         except (ArmError, OSError, ValueError) as exc:
-            raise TuneError(f"--backend {self.cfg.backend}: the arm does not answer: {exc}") from None
+            raise TuneError(
+                f"--backend {self.cfg.backend}: the arm does not answer: {exc}"
+            ) from None
         arm.close()
 
     def _stop_backend(self) -> None:
@@ -243,7 +275,9 @@ class Tuner:
         if stage == "train":
             wall = cfg.sim_steps * cfg.seeds / min(cfg.workers, cfg.seeds) / TRAIN_STEPS_PER_S
         elif stage == "classical":
-            wall = 45 * 8.0  # tune_classical: 45 candidates, one batched 8-row episode each (~3 s idle, more under load)
+            wall = (
+                45 * 8.0
+            )  # tune_classical: 45 candidates, one batched 8-row episode each (~3 s idle, more under load)
         elif arm:
             wall = arm * (LOCKSTEP_WALL_PER_ARM_S.get(stage, 1.0) if self._lockstep() else 1.05)
         else:
@@ -268,7 +302,9 @@ class Tuner:
                 self._announce(i, stage)
                 t0 = time.monotonic()
                 arm0 = float(self.state["arm_s"])
-                spent = self.state.setdefault("stage_time", {}).setdefault(stage, {"arm_s": 0.0, "wall_s": 0.0})
+                spent = self.state.setdefault("stage_time", {}).setdefault(
+                    stage, {"arm_s": 0.0, "wall_s": 0.0}
+                )
                 try:
                     result = getattr(self, f"_stage_{stage}")()
                 finally:  # every session's share, interrupted ones included
@@ -282,7 +318,9 @@ class Tuner:
                 self._log(f"tune: stage {i + 1}/{len(STAGES)} {stage}: done in wall {_clock(time.monotonic() - t0)}, "
                           f"arm {_clock(float(self.state['arm_s']) - arm0)}")  # fmt: skip
                 if stage == self.cfg.stop_after and stage != STAGES[-1]:
-                    self._log(f"tune: stopped after {stage} (--stop-after); rerun without it to continue")
+                    self._log(
+                        f"tune: stopped after {stage} (--stop-after); rerun without it to continue"
+                    )
                     return 0
         except (KeyboardInterrupt, TuneInterrupted):
             self._save()
@@ -292,7 +330,9 @@ class Tuner:
         finally:
             self._stop_backend()
         deployed = self.state["stages"]["outputs"]["deployed"]
-        self._log(f"tune: deployed {deployed if isinstance(deployed, str) else deployed['controller']}; {self.out / 'report.md'}")
+        self._log(
+            f"tune: deployed {deployed if isinstance(deployed, str) else deployed['controller']}; {self.out / 'report.md'}"
+        )
         return 0
 
     # --- 1. identify ------------------------------------------------------------------------
@@ -308,14 +348,25 @@ class Tuner:
                                  source={"backend": self.cfg.backend, "scenario": self.cfg.scenario, "seed": self.cfg.seed,
                                          "by": "dahl-gym tune"})  # fmt: skip
             except IdentificationError as exc:
-                raise TuneError(f"the identification failed, nothing else ran on the arm: {exc}") from None
+                raise TuneError(
+                    f"the identification failed, nothing else ran on the arm: {exc}"
+                ) from None
         finally:
             arm.close()
             self.state["arm_s"] = float(self.state["arm_s"]) + _logged_seconds(folder / "data")
         shutil.copyfile(folder / "model.yaml", self.out / "model.yaml")
-        validation = {k: v for k, v in model.validation.items() if k in ("torque_rms_relative", "open_loop_velocity_rms_relative")}
+        validation = {
+            k: v
+            for k, v in model.validation.items()
+            if k in ("torque_rms_relative", "open_loop_velocity_rms_relative")
+        }
         identified = sum(1 for e in model.estimates().values() if e.source == "identified")
-        return {"model": "model.yaml", "folder": "identification", "validation": validation, "identified_parameters": identified}
+        return {
+            "model": "model.yaml",
+            "folder": "identification",
+            "validation": validation,
+            "identified_parameters": identified,
+        }
 
     # --- 2. ranges ------------------------------------------------------------------------------
     def _stage_ranges(self) -> dict:
@@ -325,11 +376,15 @@ class Tuner:
 
         from .ranges import scenario_around
 
-        data, rows = scenario_around("model.yaml", self.out / "model.yaml", name=f"around-{self.out.name}")
+        data, rows = scenario_around(
+            "model.yaml", self.out / "model.yaml", name=f"around-{self.out.name}"
+        )
         text = ("# Rigs around the identified model (DIR/model.yaml), written by dahl-gym tune; the ranges come from\n"
                 "# the identification's own uncertainty by the rule of agents/tune/ranges.py (docs/tune.md).\n")  # fmt: skip
         path = self.out / "scenario.yaml"
-        path.write_text(text + yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=110))
+        path.write_text(
+            text + yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=110)
+        )
         get_scenario(path)  # it loads
         return {"scenario": "scenario.yaml", "rows": rows}
 
@@ -370,7 +425,12 @@ class Tuner:
             runs.append({"run": s["run_dir"], "seed": s["seed"], "steps": s["steps"], "best_validation_l2t": s["best_validation_l2t"],
                          "baseline_validation_l2t": s["baseline_validation_l2t"], "dtau_ratio": s.get("best_validation_dtau_ratio"),
                          "wall_s": s.get("wall_s_total")})  # fmt: skip
-        chosen = min(runs, key=lambda r: r["best_validation_l2t"] if r["best_validation_l2t"] is not None else math.inf)
+        chosen = min(
+            runs,
+            key=lambda r: (
+                r["best_validation_l2t"] if r["best_validation_l2t"] is not None else math.inf
+            ),
+        )
         from agents.training import load_run_policy
 
         load_run_policy(chosen["run"], "best").save(self.out / "candidate_sim.npz")
@@ -400,7 +460,9 @@ class Tuner:
             summary = Finetuner(config).run()
         except FinetuneError as exc:
             raise TuneError(f"fine-tuning: {exc}") from None
-        self.state["arm_s"] = float(self.state["arm_s"]) + 60.0 * float(summary.get("arm_minutes", 0.0))
+        self.state["arm_s"] = float(self.state["arm_s"]) + 60.0 * float(
+            summary.get("arm_minutes", 0.0)
+        )
         part = {"out": str(out), "policy": str(out / "policy.npz"), "arm_minutes": summary.get("arm_minutes"),
                 "transitions": summary.get("transitions"), "gradient_steps": summary.get("gradient_steps"),
                 "cuts": summary.get("cuts"), "fault": summary.get("fault"), "interrupted": summary.get("interrupted"),
@@ -433,7 +495,9 @@ class Tuner:
         arm = self._open_arm()
         result: dict = {}
         try:
-            result = run_acceptance(arm, candidate, classical, references, log=self._log if self.cfg.progress else None)
+            result = run_acceptance(
+                arm, candidate, classical, references, log=self._log if self.cfg.progress else None
+            )
         finally:
             arm.close()
             self.state["arm_s"] = float(self.state["arm_s"]) + float(result.get("arm_s", 0.0))

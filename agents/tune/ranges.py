@@ -60,7 +60,11 @@ RIGID_KEYS = {
     "gravity_moment_1": (("arm.gravity_moment_1",), 0),
     "gravity_moment_2": (("arm.gravity_moment_2",), 1),
 }
-FRICTION_KEYS = {"sigma0": ("sigma0",), "coulomb": ("coulomb_positive", "coulomb_negative"), "viscous": ("viscous",)}
+FRICTION_KEYS = {
+    "sigma0": ("sigma0",),
+    "coulomb": ("coulomb_positive", "coulomb_negative"),
+    "viscous": ("viscous",),
+}
 
 
 def relative_interval(estimate) -> float | None:
@@ -75,7 +79,9 @@ def relative_interval(estimate) -> float | None:
     return max(abs(float(estimate.value) - lo), abs(hi - float(estimate.value))) / value
 
 
-def mismatch_half_width(intervals: list[float | None], residual: float | None, floor: float) -> float | None:
+def mismatch_half_width(
+    intervals: list[float | None], residual: float | None, floor: float
+) -> float | None:
     """The rule's ``h`` (relative) from the parameter's relative intervals (one per model
     key; None: not identified) and the validation residual; None: not pinned down (the
     caller uses the randomized range)."""
@@ -157,8 +163,12 @@ def ranges_from_identification(model: IdentifiedModel | str) -> tuple[dict, list
             rows.append({"key": f"mismatch.{key}[{j + 1}]", "range": pair[-1], "rule": rule_of(h, intervals, r, FLOOR_FRICTION, cap),
                          "relative_ci95": intervals, "residual": r})  # fmt: skip
         mismatch[key] = pair
-    rigid_identified = all(est[k].source == "identified" for k in ("arm.inertia_11", "arm.inertia_22", "arm.coupling"))
-    mismatch["payload"] = [0.0, 0.0] if rigid_identified else [float(v) for v in wide["mismatch.payload"]]
+    rigid_identified = all(
+        est[k].source == "identified" for k in ("arm.inertia_11", "arm.inertia_22", "arm.coupling")
+    )
+    mismatch["payload"] = (
+        [0.0, 0.0] if rigid_identified else [float(v) for v in wide["mismatch.payload"]]
+    )
     rows.append({"key": "mismatch.payload", "range": mismatch["payload"],
                  "rule": "identified rigid body" if rigid_identified else "not pinned down"})  # fmt: skip
     friction: dict[str, Any] = {}
@@ -179,14 +189,18 @@ def ranges_from_identification(model: IdentifiedModel | str) -> tuple[dict, list
                          "relative_ci95": [rel]})  # fmt: skip
         friction[name] = pair
     w = _pairs(wide["friction.coulomb_asymmetry"])
-    friction["coulomb_asymmetry"] = [w[j] if coulomb_h[j] is None else _capped(coulomb_h[j], tuple(w[j])) for j in range(2)]
+    friction["coulomb_asymmetry"] = [
+        w[j] if coulomb_h[j] is None else _capped(coulomb_h[j], tuple(w[j])) for j in range(2)
+    ]
     for j in range(2):
         rows.append({"key": f"friction.coulomb_asymmetry[{j + 1}]", "range": friction["coulomb_asymmetry"][j],
                      "rule": "not pinned down" if coulomb_h[j] is None else "the Coulomb levels' h"})  # fmt: skip
     return {"mismatch": mismatch, "friction": friction}, rows
 
 
-def scenario_around(model_file: str, model: IdentifiedModel | str | None = None, name: str = "around-my-arm") -> tuple[dict, list[dict]]:
+def scenario_around(
+    model_file: str, model: IdentifiedModel | str | None = None, name: str = "around-my-arm"
+) -> tuple[dict, list[dict]]:
     """The scenario file's contents (a plain dict, loadable by :func:`dahl_gym.scenarios.get_scenario`
     once written beside ``model_file``) and the rule's rows. ``model_file``: the path the
     scenario names as ``base_model`` (relative to the scenario file)."""

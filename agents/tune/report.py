@@ -18,7 +18,11 @@ def _rel(path, out: Path) -> str:
 def deploy_command(tuner, deployed: str) -> str:
     """The ``dahl-gym run`` command that runs the deployed controller on the arm."""
     cfg, out = tuner.cfg, tuner.out
-    backend = f"--backend sim --scenario {cfg.scenario}" if cfg.backend == "sim" else f"--backend {cfg.backend}"
+    backend = (
+        f"--backend sim --scenario {cfg.scenario}"
+        if cfg.backend == "sim"
+        else f"--backend {cfg.backend}"
+    )
     if deployed == "policy":
         return f"dahl-gym run {backend} --policy {out / 'policy.npz'}"
     choice = tuner.classical_choice()
@@ -40,12 +44,21 @@ def _figures(tuner, folder: Path) -> dict:
     figures["identification"] = [_rel(p, out) for p in ident]
     try:  # classical: the validation L2_T of what was compared
         choice = stages["classical"]["choice"]
-        rows = [(c["label"], c["l2t"], "C0" if c.get("feasible", True) else "0.75") for c in choice.get("candidates", [])]
-        rows.append(("the earlier default (K_O 50 K_F 50 P 10)", choice["default_validation"]["l2t"], "0.4"))
+        rows = [
+            (c["label"], c["l2t"], "C0" if c.get("feasible", True) else "0.75")
+            for c in choice.get("candidates", [])
+        ]
+        rows.append(
+            ("the earlier default (K_O 50 K_F 50 P 10)", choice["default_validation"]["l2t"], "0.4")
+        )
         fig, ax = plt.subplots(figsize=(7.5, 0.8 + 0.32 * len(rows)))
-        ax.barh([r[0] for r in rows][::-1], [r[1] for r in rows][::-1], color=[r[2] for r in rows][::-1])
+        ax.barh(
+            [r[0] for r in rows][::-1], [r[1] for r in rows][::-1], color=[r[2] for r in rows][::-1]
+        )
         ax.set_xlabel("mean L2_T on the validation rigs, rad/s (grey: over the chatter budget)")
-        ax.set_title(f"classical reference: the best candidates; chosen {choice['options']}", fontsize=9)
+        ax.set_title(
+            f"classical reference: the best candidates; chosen {choice['options']}", fontsize=9
+        )
         fig.tight_layout()
         fig.savefig(folder / "classical.png", dpi=110)
         plt.close(fig)
@@ -82,7 +95,13 @@ def _figures(tuner, folder: Path) -> dict:
         test = acc["test"]
         if test.get("ratio") is not None:
             lo, hi = test["ratio_ci95"]
-            ax2.errorbar([0], [test["ratio"]], yerr=[[test["ratio"] - lo], [hi - test["ratio"]]], fmt="o", capsize=6)
+            ax2.errorbar(
+                [0],
+                [test["ratio"]],
+                yerr=[[test["ratio"] - lo], [hi - test["ratio"]]],
+                fmt="o",
+                capsize=6,
+            )
             ax2.plot([0], [test["ratio_upper"]], "v", color="C3", label="one-sided 95 % bound")
             ax2.legend()
         ax2.axhline(1.0, color="k", ls="--")
@@ -116,7 +135,11 @@ def write_outputs(tuner) -> dict:
         deployed = "policy"
     else:
         policy_path.unlink(missing_ok=True)
-        deployed = {"controller": choice["controller"], "options": choice.get("options", {}), "model": "model.yaml"}
+        deployed = {
+            "controller": choice["controller"],
+            "options": choice.get("options", {}),
+            "model": "model.yaml",
+        }
     command = deploy_command(tuner, deployed_kind)
     figures = _figures(tuner, out / "figures")
     summary = {
@@ -147,11 +170,14 @@ def format_report(tuner, summary: dict) -> str:
     lines = [
         f"# dahl-gym tune: {tuner.out.name}",
         "",
-        f"Backend `{cfg.backend}`" + (f" (the emulator of `{cfg.scenario}`, lockstep)" if cfg.backend == "sim" else "")
+        f"Backend `{cfg.backend}`"
+        + (f" (the emulator of `{cfg.scenario}`, lockstep)" if cfg.backend == "sim" else "")
         + f"; arm time {summary['arm_minutes']:.2f} of {cfg.arm_minutes:g} min; wall time {summary['wall_minutes']:.1f} min.",
         "",
-        (f"**Deployed: {'the policy (policy.npz)' if summary['deployed'] == 'policy' else 'the tuned classical controller'}** "
-        f"- {summary['reason']}."),
+        (
+            f"**Deployed: {'the policy (policy.npz)' if summary['deployed'] == 'policy' else 'the tuned classical controller'}** "
+            f"- {summary['reason']}."
+        ),
         "",
         "```bash",
         summary["command"],
@@ -159,9 +185,11 @@ def format_report(tuner, summary: dict) -> str:
         "",
         "## 1. Identification",
         "",
-        (f"`model.yaml` ({ident['identified_parameters']} parameters identified); held-out validation torque error "
-        f"{', '.join(f'{100 * v:.2f} %' for v in ident['validation'].get('torque_rms_relative', []))} (joint 1, 2). "
-        "The fits, intervals and settings: `identification/report.md`."),
+        (
+            f"`model.yaml` ({ident['identified_parameters']} parameters identified); held-out validation torque error "
+            f"{', '.join(f'{100 * v:.2f} %' for v in ident['validation'].get('torque_rms_relative', []))} (joint 1, 2). "
+            "The fits, intervals and settings: `identification/report.md`."
+        ),
         "",
         *[f"![{Path(p).stem}]({p})" for p in fig.get("identification", [])],
         "",
@@ -175,11 +203,13 @@ def format_report(tuner, summary: dict) -> str:
         "",
         "## 3. The classical reference",
         "",
-        (f"{classical['controller']} with {classical['options']}, written into `model.yaml`'s `dob:` section "
-         f"(docs/classical.md; rule: {classical.get('method', '')}): validation L2_T {_fmt(classical['validation']['l2t'])} rad/s "
-         f"against the earlier default (50, 50, 10) {_fmt(classical['default_validation']['l2t'])}; dtau1 "
-         f"{_fmt(classical['validation'].get('dtau1'), '.4f')} Nm/sample, at most "
-         f"{_fmt(classical['validation'].get('dtau1_ratio'), '.2f')}x pd-dahl's on a row."),
+        (
+            f"{classical['controller']} with {classical['options']}, written into `model.yaml`'s `dob:` section "
+            f"(docs/classical.md; rule: {classical.get('method', '')}): validation L2_T {_fmt(classical['validation']['l2t'])} rad/s "
+            f"against the earlier default (50, 50, 10) {_fmt(classical['default_validation']['l2t'])}; dtau1 "
+            f"{_fmt(classical['validation'].get('dtau1'), '.4f')} Nm/sample, at most "
+            f"{_fmt(classical['validation'].get('dtau1_ratio'), '.2f')}x pd-dahl's on a row."
+        ),
         "",
         f"![classical]({fig['classical']})" if fig.get("classical") else "",
         "",
@@ -187,7 +217,10 @@ def format_report(tuner, summary: dict) -> str:
         "",
         "| seed | steps | best validation L2_T | the classical level (fresh policy) |",
         "|---:|---:|---:|---:|",
-        *[f"| {r['seed']} | {r['steps']} | {_fmt(r['best_validation_l2t'])} | {_fmt(r['baseline_validation_l2t'])} |" for r in train["runs"]],
+        *[
+            f"| {r['seed']} | {r['steps']} | {_fmt(r['best_validation_l2t'])} | {_fmt(r['baseline_validation_l2t'])} |"
+            for r in train["runs"]
+        ],
         "",
         f"Chosen: seed {train['chosen']['seed']} ({train['rule']}).",
         "",
@@ -209,17 +242,23 @@ def format_report(tuner, summary: dict) -> str:
         "",
         "## 6. Acceptance on the arm",
         "",
-        (f"{test['n']} held-out references (family `{cfg.reference}`, their own seed; never the paper trajectory), "
-        "each tracked once by both, in alternating order. One-sided paired t-test on the log ratios "
-        "(deploy the candidate only if the 95 % upper bound of the mean log ratio is below 0)."),
+        (
+            f"{test['n']} held-out references (family `{cfg.reference}`, their own seed; never the paper trajectory), "
+            "each tracked once by both, in alternating order. One-sided paired t-test on the log ratios "
+            "(deploy the candidate only if the 95 % upper bound of the mean log ratio is below 0)."
+        ),
         "",
         "| reference | tuned classical L2_T | candidate L2_T | ratio |",
         "|---:|---:|---:|---:|",
-        *[f"| {i + 1} | {r:.5f} | {_fmt(c)} | {_fmt(c / r if c is not None and np.isfinite(c) else None, '.3f')} |"
-          for i, (r, c) in enumerate(zip(acc["classical"], acc["candidate"]))],
+        *[
+            f"| {i + 1} | {r:.5f} | {_fmt(c)} | {_fmt(c / r if c is not None and np.isfinite(c) else None, '.3f')} |"
+            for i, (r, c) in enumerate(zip(acc["classical"], acc["candidate"]))
+        ],
         "",
-        (f"Mean ratio {_fmt(test.get('ratio'), '.3f')}, 95 % CI {[round(v, 3) for v in test['ratio_ci95']] if test.get('ratio_ci95') else 'n/a'}, "
-        f"one-sided bound {_fmt(test.get('ratio_upper'), '.3f')}: {test['reason']}."),
+        (
+            f"Mean ratio {_fmt(test.get('ratio'), '.3f')}, 95 % CI {[round(v, 3) for v in test['ratio_ci95']] if test.get('ratio_ci95') else 'n/a'}, "
+            f"one-sided bound {_fmt(test.get('ratio_upper'), '.3f')}: {test['reason']}."
+        ),
         "",
         f"![acceptance]({fig['acceptance']})" if fig.get("acceptance") else "",
         "",
@@ -227,9 +266,17 @@ def format_report(tuner, summary: dict) -> str:
         "",
         "| stage | arm s | wall s |",
         "|---|---:|---:|",
-        *[f"| {k} | {v.get('arm_s', 0):.1f} | {v.get('wall_s', 0):.1f} |" for k, v in stages.items() if k != "finetune_parts"],
+        *[
+            f"| {k} | {v.get('arm_s', 0):.1f} | {v.get('wall_s', 0):.1f} |"
+            for k, v in stages.items()
+            if k != "finetune_parts"
+        ],
         "",
     ]
     if fig.get("errors"):
-        lines += ["Figures that could not be drawn: " + "; ".join(f"{k}: {v}" for k, v in fig["errors"].items()), ""]
+        lines += [
+            "Figures that could not be drawn: "
+            + "; ".join(f"{k}: {v}" for k, v in fig["errors"].items()),
+            "",
+        ]
     return "\n".join(lines) + "\n"

@@ -40,11 +40,19 @@ def targets(run: Path, seeds: int = 3) -> dict:
     summary = json.loads((run / "summary.json").read_text())
     scenario = summary["scenario"]
     if summary["backend"] != "sim" or not scenario:
-        raise ValueError(f"{run}: not a --backend sim run (the targets need the emulated rig's truth)")
+        raise ValueError(
+            f"{run}: not a --backend sim run (the targets need the emulated rig's truth)"
+        )
     model = str(run / "model.yaml")
     controllers = {
         "pd-dahl": make_controller("pd-dahl", model=model),
-        "+dob 50/50/10": make_controller("pd-dahl+dob", model=model, observer_bandwidth=50.0, filter_bandwidth=50.0, action_period=10),
+        "+dob 50/50/10": make_controller(
+            "pd-dahl+dob",
+            model=model,
+            observer_bandwidth=50.0,
+            filter_bandwidth=50.0,
+            action_period=10,
+        ),
         "+dob tuned": make_controller("pd-dahl+dob", model=model),
     }
     controllers["deployed"] = (ResidualController(load_policy(run / "policy.npz")) if summary["deployed"] == "policy"
@@ -67,21 +75,29 @@ def targets(run: Path, seeds: int = 3) -> dict:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m agents.tune.targets", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m agents.tune.targets", description=__doc__.split("\n\n")[0]
+    )
     parser.add_argument("runs", nargs="+", help="dahl-gym tune --backend sim run folders")
-    parser.add_argument("--seeds", type=int, default=3, help="noise seeds per controller (default 3)")
+    parser.add_argument(
+        "--seeds", type=int, default=3, help="noise seeds per controller (default 3)"
+    )
     parser.add_argument("--json", default=None, help="also write the rows as JSON")
     args = parser.parse_args(argv)
     rows = [targets(Path(r), args.seeds) for r in args.runs]
-    print("| run | deployed | pd-dahl | +dob 50/50/10 | +dob tuned | candidate | deployed | ratio (<= 0.7) | dtau1 / pd-dahl's (<= 1.5) "
-          "| arm min | wall min | faults, cuts |")
+    print(
+        "| run | deployed | pd-dahl | +dob 50/50/10 | +dob tuned | candidate | deployed | ratio (<= 0.7) | dtau1 / pd-dahl's (<= 1.5) "
+        "| arm min | wall min | faults, cuts |"
+    )
     print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
     for r in rows:
         d = r["deployed"] if r["deployed"] == "policy" else "classical"
         cand = r["l2t"].get("candidate")
-        print(f"| {Path(r['run']).name} | {d} | {r['l2t']['pd-dahl']:.4f} | {r['l2t']['+dob 50/50/10']:.4f} | {r['l2t']['+dob tuned']:.4f} "
-              f"| {'n/a' if cand is None else f'{cand:.4f}'} | {r['l2t']['deployed']:.4f} | {r['ratio_to_tuned']:.3f} "
-              f"| {r['dtau1_to_pd_dahl']:.2f} | {r['arm_minutes']:.1f} | {r['wall_minutes']:.0f} | {len(r['faults'])}, {r['cuts']} |")
+        print(
+            f"| {Path(r['run']).name} | {d} | {r['l2t']['pd-dahl']:.4f} | {r['l2t']['+dob 50/50/10']:.4f} | {r['l2t']['+dob tuned']:.4f} "
+            f"| {'n/a' if cand is None else f'{cand:.4f}'} | {r['l2t']['deployed']:.4f} | {r['ratio_to_tuned']:.3f} "
+            f"| {r['dtau1_to_pd_dahl']:.2f} | {r['arm_minutes']:.1f} | {r['wall_minutes']:.0f} | {len(r['faults'])}, {r['cuts']} |"
+        )
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2, default=float) + "\n")
     return 0

@@ -30,9 +30,11 @@ class ScenarioAdapter:
     Unknown names and bad files raise ``ValueError`` naming the problem.
     """
 
-    def __init__(self, scenario: "str | Scenario" = "paper") -> None:
+    def __init__(self, scenario: str | Scenario = "paper") -> None:
         if not isinstance(scenario, (str, Scenario)) and not hasattr(scenario, "__fspath__"):
-            raise ValueError(f"scenario must be a name, a scenario file path or a Scenario, got {scenario!r}")
+            raise ValueError(
+                f"scenario must be a name, a scenario file path or a Scenario, got {scenario!r}"
+            )
         self.scenario = get_scenario(scenario)
         self.name = self.scenario.name
 
@@ -67,4 +69,6 @@ class ScenarioAdapter:
         """``run_trial`` of ``controller`` on this scenario and the paper trajectory, rig seed ``seed``."""
         from ..runner import run_trial
 
-        return run_trial(controller, self.scenario, duration=duration, seed=np.random.default_rng(int(seed)))
+        return run_trial(
+            controller, self.scenario, duration=duration, seed=np.random.default_rng(int(seed))
+        )

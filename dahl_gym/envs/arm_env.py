@@ -34,7 +34,9 @@ class ArmEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def __init__(self, config: EnvConfig, render_mode: str | None = None) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+            raise ValueError(
+                f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}"
+            )
         self.config = config
         self.core = ArmBatch(config, 1)
         self.action_space = action_space()
@@ -59,7 +61,9 @@ class ArmEnv(gym.Env[np.ndarray, np.ndarray]):
         if action.shape != (2,):
             raise ValueError(f"action must have shape (2,), got {action.shape}")
         if self._ended:
-            raise RuntimeError("the episode has ended (terminated or truncated); call reset() first")
+            raise RuntimeError(
+                "the episode has ended (terminated or truncated); call reset() first"
+            )
         core = self.core
         core.action_in[0] = action
         core.step(core.action_in)
@@ -84,7 +88,9 @@ class ArmEnv(gym.Env[np.ndarray, np.ndarray]):
             self._renderer = ArmRenderer(self.render_mode, RENDER_FPS, self.config.duration)
         core = self.core
         k = int(min(core.k[0], core.last))
-        return self._renderer.render(core.rig.current.scoring_q[0], core.err_hist[0, : k + 1], core.dt)
+        return self._renderer.render(
+            core.rig.current.scoring_q[0], core.err_hist[0, : k + 1], core.dt
+        )
 
     def close(self) -> None:
         self.core.rig.close()  # a hardware backend's connection (a no-op on a simulated rig)

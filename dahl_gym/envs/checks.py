@@ -183,7 +183,9 @@ def check_determinism(env_id: str, kwargs: dict, steps: int | None = None) -> st
     return f"{len(first)} calls bit-identical across {resets} resets"
 
 
-def check_single_vs_vector(env_id: str, kwargs: dict, num_envs: int = 3, steps: int | None = None) -> str:
+def check_single_vs_vector(
+    env_id: str, kwargs: dict, num_envs: int = 3, steps: int | None = None
+) -> str:
     short = {**kwargs, "duration": SHORT_EPISODE}
     steps = steps or _episode_steps(env_id, short)
     notes = []
@@ -256,8 +258,13 @@ def check_zero_residual(env_id: str, kwargs: dict) -> str:
 
         k = int(round(info["episode_time"] / core.dt))
         prefix = trial.velocity_error[: k + 1]
-        expected, peaks = float(np.atleast_1d(l2t(prefix, dt=core.dt))[0]), np.atleast_2d(peak_error_deg_s(prefix))[0]
-        note = f" over the {info['episode_time']:.3f} s before the baseline alone hit a safety limit"
+        expected, peaks = (
+            float(np.atleast_1d(l2t(prefix, dt=core.dt))[0]),
+            np.atleast_2d(peak_error_deg_s(prefix))[0],
+        )
+        note = (
+            f" over the {info['episode_time']:.3f} s before the baseline alone hit a safety limit"
+        )
     else:
         expected, peaks, note = float(trial.l2t()[0]), trial.peaks_deg_s()[0], ""
     got = info["l2t"]
@@ -293,7 +300,9 @@ def _config(env: gym.Env):
     return env.unwrapped.core.config
 
 
-def _run_episode(env: gym.Env, seed: int, actions=None, max_steps: int | None = None) -> tuple[list, bool, bool, dict]:
+def _run_episode(
+    env: gym.Env, seed: int, actions=None, max_steps: int | None = None
+) -> tuple[list, bool, bool, dict]:
     """One episode from ``reset(seed)``: the zero action, or ``actions[t % len]``.
 
     Returns (rewards, terminated, truncated, last info); stops after ``max_steps`` steps
@@ -328,8 +337,12 @@ def check_return_is_l2t(env_id: str, kwargs: dict) -> str:
     for label, actions, arguments in runs:
         env = gym.make(env_id, **arguments)
         try:
-            limit = 2 * _expected_horizon(env) + 2  # an env that never ends fails instead of hanging
-            rewards, terminated, truncated, info = _run_episode(env, seed=21, actions=actions, max_steps=limit)
+            limit = (
+                2 * _expected_horizon(env) + 2
+            )  # an env that never ends fails instead of hanging
+            rewards, terminated, truncated, info = _run_episode(
+                env, seed=21, actions=actions, max_steps=limit
+            )
         finally:
             env.close()
         if not (terminated or truncated):
@@ -340,7 +353,9 @@ def check_return_is_l2t(env_id: str, kwargs: dict) -> str:
                 f"{label}: sqrt(-return / {len(rewards)} steps) = {from_return!r} but info['l2t'] = {info['l2t']!r} "
                 "(the reward must be minus the mean squared true velocity error of the step's samples)"
             )
-        notes.append(f"{label}: {len(rewards)} steps{' (terminated)' if terminated else ''}, L2_T {info['l2t']:.6g}")
+        notes.append(
+            f"{label}: {len(rewards)} steps{' (terminated)' if terminated else ''}, L2_T {info['l2t']:.6g}"
+        )
     return "sqrt(-return / steps) = info['l2t'] to 1e-9; " + "; ".join(notes)
 
 
@@ -362,7 +377,10 @@ def _has_randomness(env: gym.Env) -> bool:
     """Whether an episode draws anything: a non-paper reference, scenario draws or sensor noise."""
     cfg = _config(env)
     scenario = getattr(cfg.scenario, "scenario", cfg.scenario)  # the env's adapter, or a Scenario
-    noisy = any(np.any(np.asarray(getattr(scenario.sensing, f)) > 0) for f in ("position_noise", "velocity_noise"))
+    noisy = any(
+        np.any(np.asarray(getattr(scenario.sensing, f)) > 0)
+        for f in ("position_noise", "velocity_noise")
+    )
     return cfg.reference != "paper" or bool(scenario.randomized) or noisy
 
 
@@ -394,7 +412,9 @@ def check_seeding(env_id: str, kwargs: dict) -> str:
             for t, (a, b) in enumerate(zip(run, _seeded_run(first, 7, actions))):
                 _same(a, b, f"{label}: the same env reset again with seed 7, output {t}")
             other = _seeded_run(second, 8, actions)
-            differ = len(other) != len(run) or any(not np.array_equal(a, b) for a, b in zip(run, other))
+            differ = len(other) != len(run) or any(
+                not np.array_equal(a, b) for a, b in zip(run, other)
+            )
         finally:
             first.close()
             second.close()
@@ -421,8 +441,15 @@ def _steps_to_truncation(env: gym.Env, horizon: int, seed: int) -> tuple[int, bo
 
 
 def check_episode_length(env_id: str, kwargs: dict) -> str:
-    seeds = (5, 6, 7)  # a zero-action episode that hits a safety limit measures nothing: try another
-    for label, make in (("gym.make", lambda: gym.make(env_id, **kwargs)), ("bare env", lambda: gym.make(env_id, **kwargs).unwrapped)):
+    seeds = (
+        5,
+        6,
+        7,
+    )  # a zero-action episode that hits a safety limit measures nothing: try another
+    for label, make in (
+        ("gym.make", lambda: gym.make(env_id, **kwargs)),
+        ("bare env", lambda: gym.make(env_id, **kwargs).unwrapped),
+    ):
         env = make()
         try:
             horizon = _expected_horizon(env)
@@ -431,12 +458,16 @@ def check_episode_length(env_id: str, kwargs: dict) -> str:
                 if not terminated:
                     break
             else:
-                raise Skip(f"{label}: zero-action episodes hit a safety limit for seeds {seeds}; the horizon is not reached")
+                raise Skip(
+                    f"{label}: zero-action episodes hit a safety limit for seeds {seeds}; the horizon is not reached"
+                )
         finally:
             env.close()
         if steps != horizon:
             when = "early" if steps < horizon else "late (or never, within horizon + 2)"
-            raise AssertionError(f"{label}: the episode ended after {steps} steps, the horizon is {horizon}: truncation {when}")
+            raise AssertionError(
+                f"{label}: the episode ended after {steps} steps, the horizon is {horizon}: truncation {when}"
+            )
     venv = gym.make_vec(env_id, num_envs=2, **kwargs)
     try:
         venv.reset(seed=list(seeds[:2]))
@@ -444,7 +475,9 @@ def check_episode_length(env_id: str, kwargs: dict) -> str:
         for t in range(1, horizon + 3):
             _, _, terminated, truncated, _ = venv.step(zero)
             if terminated.any():
-                raise Skip(f"make_vec: a zero-action row hit a safety limit at step {t}; the horizon is not reached")
+                raise Skip(
+                    f"make_vec: a zero-action row hit a safety limit at step {t}; the horizon is not reached"
+                )
             if truncated.any():
                 break
         if t != horizon or not truncated.all():
@@ -460,7 +493,9 @@ def check_residual_bound(env_id: str, kwargs: dict, steps: int = 400) -> str:
     try:
         cfg = _config(env)
         if cfg.mode != "residual":
-            raise NotApplicable("direct-torque env: there is no baseline torque to bound a residual against")
+            raise NotApplicable(
+                "direct-torque env: there is no baseline torque to bound a residual against"
+            )
         bound = float(cfg.residual_scale) * np.asarray(cfg.torque_limit, dtype=np.float64)
         gated = bool(cfg.residual_gate)
         core = env.core
@@ -469,7 +504,9 @@ def check_residual_bound(env_id: str, kwargs: dict, steps: int = 400) -> str:
         env.reset(seed=3)
         largest = np.zeros(2)
         for t, a in enumerate(actions):
-            baseline = np.array(core.base[0], dtype=np.float64)  # the baseline torque of the coming sample
+            baseline = np.array(
+                core.base[0], dtype=np.float64
+            )  # the baseline torque of the coming sample
             _, _, terminated, truncated, _ = env.step(a)
             residual = np.abs(np.asarray(core.torque[0], dtype=np.float64) - baseline)
             if np.any(residual > bound * (1 + 1e-9) + 1e-12):
@@ -481,9 +518,12 @@ def check_residual_bound(env_id: str, kwargs: dict, steps: int = 400) -> str:
     finally:
         env.close()
     if not gated and not np.allclose(largest, bound, rtol=1e-9, atol=1e-12):
-        raise AssertionError(f"full actions gave at most {largest} Nm of residual, the bound is {bound} Nm")
+        raise AssertionError(
+            f"full actions gave at most {largest} Nm of residual, the bound is {bound} Nm"
+        )
     return f"|applied - baseline| <= {bound.tolist()} Nm over {steps} samples" + (
-        " (gated)" if gated else ", reached at full action")
+        " (gated)" if gated else ", reached at full action"
+    )
 
 
 def _pushed_run(env: gym.Env, seed: int, action: np.ndarray, steps: int) -> list:
@@ -515,13 +555,21 @@ def check_observation_responds(env_id: str, kwargs: dict, steps: int = 20) -> st
     first = runs[0]
     moved = [t for t, row in enumerate(first) if state_differs(row, first[0])]
     if not moved:
-        raise Skip(f"the measured state never left its reset value in {len(first) - 1} steps of action {push.tolist()}")
+        raise Skip(
+            f"the measured state never left its reset value in {len(first) - 1} steps of action {push.tolist()}"
+        )
     if all(np.array_equal(row[0], first[0][0]) for row in first[1:]):
         raise AssertionError(f"after {len(first) - 1} steps of action {push.tolist()} the measured state changed "
                              f"(q {first[-1][1].tolist()} rad) but the observation is still the reset one")  # fmt: skip
     # different measured states at the same sample (same reference), and along the episode
-    pairs = [(f"step {t}: action +{push.tolist()} vs -{push.tolist()}", a, b) for t, (a, b) in enumerate(zip(*runs))]
-    pairs += [(f"steps {t - 1} and {t} of one episode", first[t - 1], first[t]) for t in range(1, len(first))]
+    pairs = [
+        (f"step {t}: action +{push.tolist()} vs -{push.tolist()}", a, b)
+        for t, (a, b) in enumerate(zip(*runs))
+    ]
+    pairs += [
+        (f"steps {t - 1} and {t} of one episode", first[t - 1], first[t])
+        for t in range(1, len(first))
+    ]
     compared = 0
     for label, a, b in pairs:
         if state_differs(a, b):
@@ -529,8 +577,10 @@ def check_observation_responds(env_id: str, kwargs: dict, steps: int = 20) -> st
             if np.array_equal(a[0], b[0]):
                 raise AssertionError(f"{label}: different measured states (q {a[1].tolist()} vs {b[1].tolist()} rad, "
                                      f"qdot {a[2].tolist()} vs {b[2].tolist()} rad/s) give the same observation {a[0].tolist()}")  # fmt: skip
-    return (f"the observation left the reset one under action +-{push.tolist()}; {compared} pairs of different "
-            "measured states, all observed differently")
+    return (
+        f"the observation left the reset one under action +-{push.tolist()}; {compared} pairs of different "
+        "measured states, all observed differently"
+    )
 
 
 CHECKS = {
@@ -598,7 +648,9 @@ def format_report(results: list[CheckResult]) -> str:
     return "\n".join(lines)
 
 
-def assert_env_ok(env_id: str, checks=None, allow_skip: bool = False, **kwargs) -> list[CheckResult]:
+def assert_env_ok(
+    env_id: str, checks=None, allow_skip: bool = False, **kwargs
+) -> list[CheckResult]:
     """Run the suite on one id; raise ``AssertionError`` with the report if a check fails
     (or was skipped, unless ``allow_skip``)."""
     results = run_checks([env_id], checks=checks, **kwargs)

@@ -55,7 +55,15 @@ from ._scenario import ScenarioAdapter
 MODES = ("torque", "residual")
 
 #: Observation normalisation (:mod:`dahl_gym.observation`, re-exported): value / scale, then clipped.
-__all__ = ["ACCELERATION_SCALE", "ERROR_SCALE", "INTEGRAL_SCALE", "OBS_CLIP", "VELOCITY_SCALE", "ArmBatch", "EnvConfig"]
+__all__ = [
+    "ACCELERATION_SCALE",
+    "ERROR_SCALE",
+    "INTEGRAL_SCALE",
+    "OBS_CLIP",
+    "VELOCITY_SCALE",
+    "ArmBatch",
+    "EnvConfig",
+]
 
 DEFAULT_TORQUE_LIMIT = TORQUE_LIMIT  # Nm, when a scenario sets none (dahl_gym.defaults)
 DEFAULT_VELOCITY_LIMIT = VELOCITY_LIMIT  # rad/s, safety limit on the measured joint speed
@@ -65,7 +73,16 @@ DEFAULT_TORQUE_PENALTY = 1e-6  # (rad/s)^2 per unit squared normalised action
 
 # Packed layouts, so that each compiled call takes few arguments (dispatch cost).
 # cfg (18,) float64: the constants of a batch.
-CFG_DT, CFG_TORQUE_PENALTY, CFG_TERMINATION_PENALTY, CFG_LIMIT_COST, CFG_SAMPLES, CFG_HORIZON, CFG_LAST, CFG_WITH_BASE = range(8)
+(
+    CFG_DT,
+    CFG_TORQUE_PENALTY,
+    CFG_TERMINATION_PENALTY,
+    CFG_LIMIT_COST,
+    CFG_SAMPLES,
+    CFG_HORIZON,
+    CFG_LAST,
+    CFG_WITH_BASE,
+) = range(8)
 CFG_VELOCITY_LIMIT, CFG_TORQUE_LIMIT, CFG_ACTION_SCALE, CFG_SAFE_TORQUE = 8, 10, 12, 14  # pairs
 CFG_WITH_DISTURBANCE = 16  # 1.0: the residual observation ends with the disturbance estimate
 CFG_GATE = 17  # residual_gate threshold (fraction of the residual bound); 0: no gate
@@ -104,7 +121,20 @@ def _begin_step(action, fstate, flags):
 
 
 @njit(cache=True, inline="always")
-def _record_rows(istate, ref_w, ref_wdot, qdot_true, qdot_meas, torque, cfg, w_now, wdot_now, fstate, err_hist, flags):
+def _record_rows(
+    istate,
+    ref_w,
+    ref_wdot,
+    qdot_true,
+    qdot_meas,
+    torque,
+    cfg,
+    w_now,
+    wdot_now,
+    fstate,
+    err_hist,
+    flags,
+):
     """Advance every row to its next sample k + 1 and book it: reference, errors, history,
     reward sum, speed safety, the torque's change from the previous sample (the episode's
     smoothness), and (residual mode) the commanded torque just held against the
@@ -149,8 +179,34 @@ def _record_rows(istate, ref_w, ref_wdot, qdot_true, qdot_meas, torque, cfg, w_n
 
 
 @njit(cache=True)
-def _record(istate, ref_w, ref_wdot, qdot_true, qdot_meas, torque, cfg, w_now, wdot_now, fstate, err_hist, flags):
-    _record_rows(istate, ref_w, ref_wdot, qdot_true, qdot_meas, torque, cfg, w_now, wdot_now, fstate, err_hist, flags)
+def _record(
+    istate,
+    ref_w,
+    ref_wdot,
+    qdot_true,
+    qdot_meas,
+    torque,
+    cfg,
+    w_now,
+    wdot_now,
+    fstate,
+    err_hist,
+    flags,
+):
+    _record_rows(
+        istate,
+        ref_w,
+        ref_wdot,
+        qdot_true,
+        qdot_meas,
+        torque,
+        cfg,
+        w_now,
+        wdot_now,
+        fstate,
+        err_hist,
+        flags,
+    )
 
 
 @njit(cache=True)
@@ -227,7 +283,20 @@ def _end_step(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, istat
 def _record_end_step(istate, ref_w, ref_wdot, qdot_true, q_meas, qdot_meas, torque, cfg, w_now, wdot_now, base, dist,
                      fstate, err_hist, flags, obs):  # fmt: skip
     """:func:`_record` of the last sample and :func:`_end_step` in one call (direct mode)."""
-    _record_rows(istate, ref_w, ref_wdot, qdot_true, qdot_meas, torque, cfg, w_now, wdot_now, fstate, err_hist, flags)
+    _record_rows(
+        istate,
+        ref_w,
+        ref_wdot,
+        qdot_true,
+        qdot_meas,
+        torque,
+        cfg,
+        w_now,
+        wdot_now,
+        fstate,
+        err_hist,
+        flags,
+    )
     _end_rows(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, istate, flags, obs)
 
 
@@ -235,7 +304,9 @@ def _pair(name: str, value, *, positive: bool = True) -> np.ndarray:
     try:
         arr = np.array(np.broadcast_to(np.asarray(value, dtype=np.float64), (2,)))
     except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number or a pair (joint 1, joint 2), got {value!r}") from None
+        raise ValueError(
+            f"{name} must be a number or a pair (joint 1, joint 2), got {value!r}"
+        ) from None
     if not np.all(np.isfinite(arr)) or (positive and np.any(arr <= 0)):
         raise ValueError(f"{name} must be finite{' and > 0' if positive else ''}, got {value!r}")
     return arr
@@ -243,7 +314,9 @@ def _pair(name: str, value, *, positive: bool = True) -> np.ndarray:
 
 def samples_per_action(action_period) -> int:
     """action_period in ms -> samples of 1 ms per policy step; a clear error otherwise."""
-    if isinstance(action_period, bool) or not isinstance(action_period, (int, float, np.integer, np.floating)):
+    if isinstance(action_period, bool) or not isinstance(
+        action_period, (int, float, np.integer, np.floating)
+    ):
         raise TypeError(f"action_period must be a number of milliseconds, got {action_period!r}")
     if not math.isfinite(action_period) or action_period <= 0:
         raise ValueError(f"action_period must be a positive number of ms, got {action_period!r}")
@@ -273,16 +346,30 @@ class EnvConfig:
     torque_penalty: float
     termination_penalty: float | None
     action_rate_penalty: float = 0.0  # weight of ||a_k - a_(k-1)||^2 in the reward, (rad/s)^2
-    backend: object = "sim"  # "sim" (the simulated Rig), "udp://HOST:PORT" (dahl-gym serve) or an Arm
+    backend: object = (
+        "sim"  # "sim" (the simulated Rig), "udp://HOST:PORT" (dahl-gym serve) or an Arm
+    )
     observe_disturbance: bool = False  # residual mode: append the disturbance estimate (2 entries)
-    residual_gate: float = 0.0  # residual mode: mismatch-gate threshold, fraction of the residual bound (0: off)
+    residual_gate: float = (
+        0.0  # residual mode: mismatch-gate threshold, fraction of the residual bound (0: off)
+    )
     preview: tuple = ()  # residual mode: reference-preview offsets, samples (2 entries each; () off)
-    observe_previous_action: bool = False  # residual mode: append the residual held over the last period (2 entries)
-    compensate_disturbance: bool = False  # residual mode: the residual adds the observer's -d_hat (corrects baseline+dob)
-    residual_ramp: bool = False  # residual mode: the residual ramps linearly to each new value over the period
-    observer_bandwidth: float = OBSERVER_BANDWIDTH  # residual mode: the disturbance observer's K_O, 1/s
+    observe_previous_action: bool = (
+        False  # residual mode: append the residual held over the last period (2 entries)
+    )
+    compensate_disturbance: bool = (
+        False  # residual mode: the residual adds the observer's -d_hat (corrects baseline+dob)
+    )
+    residual_ramp: bool = (
+        False  # residual mode: the residual ramps linearly to each new value over the period
+    )
+    observer_bandwidth: float = (
+        OBSERVER_BANDWIDTH  # residual mode: the disturbance observer's K_O, 1/s
+    )
     filter_bandwidth: float = FILTER_BANDWIDTH  # residual mode: the disturbance observer's K_F, 1/s
-    compensation_period: int | None = None  # samples between refreshes of -d_hat (compensate); None: action_period
+    compensation_period: int | None = (
+        None  # samples between refreshes of -d_hat (compensate); None: action_period
+    )
 
     @property
     def horizon(self) -> int:
@@ -312,7 +399,12 @@ class EnvConfig:
 
     @property
     def obs_size(self) -> int:
-        return obs_size(self.mode == "residual", self.observe_disturbance, self.preview, self.observe_previous_action)
+        return obs_size(
+            self.mode == "residual",
+            self.observe_disturbance,
+            self.preview,
+            self.observe_previous_action,
+        )
 
     @classmethod
     def build(
@@ -331,7 +423,7 @@ class EnvConfig:
         torque_penalty: float = DEFAULT_TORQUE_PENALTY,
         termination_penalty: float | None = None,
         action_rate_penalty: float = 0.0,
-        backend: "str | Arm" = "sim",
+        backend: str | Arm = "sim",
         observe_disturbance: bool = False,
         residual_gate: float | None = None,
         model=None,
@@ -342,30 +434,55 @@ class EnvConfig:
         observer_bandwidth: float | None = None,
         filter_bandwidth: float | None = None,
         compensation_period=None,
-    ) -> "EnvConfig":
+    ) -> EnvConfig:
         if not isinstance(observe_previous_action, (bool, np.bool_)):
-            raise ValueError(f"observe_previous_action must be True or False, got {observe_previous_action!r}")
+            raise ValueError(
+                f"observe_previous_action must be True or False, got {observe_previous_action!r}"
+            )
         if observe_previous_action and mode != "residual":
-            raise ValueError("observe_previous_action is an option of the residual env (its policy corrects a baseline)")
+            raise ValueError(
+                "observe_previous_action is an option of the residual env (its policy corrects a baseline)"
+            )
         if not isinstance(residual_ramp, (bool, np.bool_)):
             raise ValueError(f"residual_ramp must be True or False, got {residual_ramp!r}")
         if residual_ramp and mode != "residual":
-            raise ValueError("residual_ramp is an option of the residual env (its policy corrects a baseline)")
+            raise ValueError(
+                "residual_ramp is an option of the residual env (its policy corrects a baseline)"
+            )
         if not isinstance(compensate_disturbance, (bool, np.bool_)):
-            raise ValueError(f"compensate_disturbance must be True or False, got {compensate_disturbance!r}")
+            raise ValueError(
+                f"compensate_disturbance must be True or False, got {compensate_disturbance!r}"
+            )
         if compensate_disturbance and mode != "residual":
-            raise ValueError("compensate_disturbance is an option of the residual env (its policy corrects a baseline)")
+            raise ValueError(
+                "compensate_disturbance is an option of the residual env (its policy corrects a baseline)"
+            )
         if not isinstance(observe_disturbance, (bool, np.bool_)):
-            raise ValueError(f"observe_disturbance must be True or False, got {observe_disturbance!r}")
+            raise ValueError(
+                f"observe_disturbance must be True or False, got {observe_disturbance!r}"
+            )
         if observe_disturbance and mode != "residual":
-            raise ValueError("observe_disturbance is an option of the residual env (its policy corrects a baseline)")
+            raise ValueError(
+                "observe_disturbance is an option of the residual env (its policy corrects a baseline)"
+            )
         gate = 0.0 if residual_gate is None else residual_gate
-        if isinstance(gate, bool) or not (isinstance(gate, (int, float)) and math.isfinite(gate) and gate >= 0):
-            raise ValueError(f"residual_gate must be None or a number >= 0 (fraction of the residual bound), got {residual_gate!r}")
+        if isinstance(gate, bool) or not (
+            isinstance(gate, (int, float)) and math.isfinite(gate) and gate >= 0
+        ):
+            raise ValueError(
+                f"residual_gate must be None or a number >= 0 (fraction of the residual bound), got {residual_gate!r}"
+            )
         if gate and mode != "residual":
-            raise ValueError("residual_gate is an option of the residual env (its policy corrects a baseline)")
-        if not (isinstance(backend, Arm) or (isinstance(backend, str) and (backend == "sim" or backend.startswith("udp://")))):
-            raise ValueError(f"backend must be 'sim', 'udp://HOST:PORT' or a dahl_gym.arm.Arm, got {backend!r}")
+            raise ValueError(
+                "residual_gate is an option of the residual env (its policy corrects a baseline)"
+            )
+        if not (
+            isinstance(backend, Arm)
+            or (isinstance(backend, str) and (backend == "sim" or backend.startswith("udp://")))
+        ):
+            raise ValueError(
+                f"backend must be 'sim', 'udp://HOST:PORT' or a dahl_gym.arm.Arm, got {backend!r}"
+            )
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}; valid modes: {', '.join(MODES)}")
         adapter = scenario if isinstance(scenario, ScenarioAdapter) else ScenarioAdapter(scenario)
@@ -374,58 +491,95 @@ class EnvConfig:
                 from baselines import CONTROLLERS  # imported only when a baseline is named
 
                 if baseline not in CONTROLLERS:
-                    raise ValueError(f"unknown baseline {baseline!r}; valid names: {', '.join(CONTROLLERS)}")
+                    raise ValueError(
+                        f"unknown baseline {baseline!r}; valid names: {', '.join(CONTROLLERS)}"
+                    )
             elif not isinstance(baseline, AbstractController):
                 raise ValueError(
                     "baseline must be a controller name or a dahl_gym.controller.AbstractController, "
                     f"got {baseline!r}"
                 )
-            if not (isinstance(residual_scale, (int, float)) and math.isfinite(residual_scale) and residual_scale > 0):
-                raise ValueError(f"residual_scale must be a number > 0 (fraction of the torque limit), got {residual_scale!r}")
+            if not (
+                isinstance(residual_scale, (int, float))
+                and math.isfinite(residual_scale)
+                and residual_scale > 0
+            ):
+                raise ValueError(
+                    f"residual_scale must be a number > 0 (fraction of the torque limit), got {residual_scale!r}"
+                )
         elif baseline is not None:
-            raise ValueError("the direct-torque env has no baseline; use the residual env for baseline=...")
+            raise ValueError(
+                "the direct-torque env has no baseline; use the residual env for baseline=..."
+            )
         period = samples_per_action(action_period)
         bandwidths = {}
         for name, value, default in (("observer_bandwidth", observer_bandwidth, OBSERVER_BANDWIDTH),
                                      ("filter_bandwidth", filter_bandwidth, FILTER_BANDWIDTH)):  # fmt: skip
             if value is None:
                 value = default
-            if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            if isinstance(value, bool) or not (
+                isinstance(value, (int, float)) and math.isfinite(value) and value > 0
+            ):
                 raise ValueError(f"{name} must be None or a number > 0 (1/s), got {value!r}")
             if value != default and mode != "residual":
-                raise ValueError(f"{name} is an option of the residual env (its disturbance observer)")
+                raise ValueError(
+                    f"{name} is an option of the residual env (its disturbance observer)"
+                )
             bandwidths[name] = float(value)
         if compensation_period is not None:
             if not compensate_disturbance:
-                raise ValueError("compensation_period applies with compensate_disturbance=True only")
+                raise ValueError(
+                    "compensation_period applies with compensate_disturbance=True only"
+                )
             compensation_period = samples_per_action(compensation_period)
             if period % compensation_period:
-                raise ValueError(f"compensation_period ({compensation_period} ms) must divide action_period ({period} ms)")
+                raise ValueError(
+                    f"compensation_period ({compensation_period} ms) must divide action_period ({period} ms)"
+                )
             if residual_ramp and compensation_period != period:
-                raise ValueError("residual_ramp and a compensation_period shorter than action_period do not go together")
+                raise ValueError(
+                    "residual_ramp and a compensation_period shorter than action_period do not go together"
+                )
         offsets = preview_offsets(preview, period)
         if offsets and mode != "residual":
-            raise ValueError("preview is an option of the residual env (its policy corrects a baseline)")
+            raise ValueError(
+                "preview is an option of the residual env (its policy corrects a baseline)"
+            )
         if reference not in references.REFERENCES:
-            raise ValueError(f"unknown reference {reference!r}; valid names: {', '.join(references.REFERENCES)}")
+            raise ValueError(
+                f"unknown reference {reference!r}; valid names: {', '.join(references.REFERENCES)}"
+            )
         if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
             raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
         samples = int(round(duration / SAMPLE_PERIOD))
         if abs(samples * SAMPLE_PERIOD - duration) > 1e-9 or samples % period:
-            raise ValueError(f"duration {duration} s must be a whole number of action periods ({period} ms)")
-        limit = adapter.torque_limit() if torque_limit is None else _pair("torque_limit", torque_limit)
+            raise ValueError(
+                f"duration {duration} s must be a whole number of action periods ({period} ms)"
+            )
+        limit = (
+            adapter.torque_limit() if torque_limit is None else _pair("torque_limit", torque_limit)
+        )
         if limit is None:
             limit = np.array(DEFAULT_TORQUE_LIMIT)
-        for name, value in (("torque_safety", torque_safety), ("torque_penalty", torque_penalty),
-                            ("action_rate_penalty", action_rate_penalty)):
+        for name, value in (
+            ("torque_safety", torque_safety),
+            ("torque_penalty", torque_penalty),
+            ("action_rate_penalty", action_rate_penalty),
+        ):
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a number >= 0, got {value!r}")
         if torque_safety < 1.0:
-            raise ValueError(f"torque_safety must be >= 1 (a multiple of the torque limit), got {torque_safety!r}")
+            raise ValueError(
+                f"torque_safety must be >= 1 (a multiple of the torque limit), got {torque_safety!r}"
+            )
         if termination_penalty is not None and not (
-            isinstance(termination_penalty, (int, float)) and math.isfinite(termination_penalty) and termination_penalty >= 0
+            isinstance(termination_penalty, (int, float))
+            and math.isfinite(termination_penalty)
+            and termination_penalty >= 0
         ):
-            raise ValueError(f"termination_penalty must be None or a number >= 0, got {termination_penalty!r}")
+            raise ValueError(
+                f"termination_penalty must be None or a number >= 0, got {termination_penalty!r}"
+            )
         baseline_kwargs = dict(baseline_kwargs or {})
         if model is None and isinstance(baseline, str) and "model" not in baseline_kwargs:
             model = adapter.scenario.base_model  # a scenario around an identified arm
@@ -434,7 +588,9 @@ class EnvConfig:
                 raise ValueError("model= applies to the residual env's baseline given by name")
             from ..identification.model_file import load_model
 
-            baseline_kwargs["model"] = model if isinstance(model, (dict, str)) else load_model(model)
+            baseline_kwargs["model"] = (
+                model if isinstance(model, (dict, str)) else load_model(model)
+            )
             if isinstance(model, str):
                 load_model(model)  # a bad file fails here, naming the problem
         return cls(
@@ -483,14 +639,20 @@ class ArmBatch:
         self.horizon = config.horizon
         self.last = self.horizon * self.period  # N, the final sample index
         # The arm: the scenario's simulated rig, or what the caller gave (a UDP link, an Arm).
-        self.rig = config.scenario.make_rig(n) if config.backend == "sim" else open_arm(config.backend, num_envs=n)
+        self.rig = (
+            config.scenario.make_rig(n)
+            if config.backend == "sim"
+            else open_arm(config.backend, num_envs=n)
+        )
         self.rngs: list[np.random.Generator] = [np.random.default_rng() for _ in range(n)]
         self.episode_seeds = np.zeros(n, dtype=np.int64)  # rig seed of each row's episode
         self._apply = self.rig.apply_into  # the unchecked fast path; torque buffers are the core's
         self.scale = config.action_scale
         self.velocity_limit = config.velocity_limit
         self.safe_torque = config.torque_safety * config.torque_limit
-        self.termination_penalty = -1.0 if config.termination_penalty is None else config.termination_penalty
+        self.termination_penalty = (
+            -1.0 if config.termination_penalty is None else config.termination_penalty
+        )
         self.limit_cost = float(np.sum(config.velocity_limit**2))
         # References: one shared table for the paper trajectory, else one per row.
         paper = references.paper_reference(config.duration, self.dt)
@@ -502,8 +664,17 @@ class ArmBatch:
         self.err_hist = np.zeros((n, self.last + 1, 2))  # true w~ at samples 0..N, rad/s
         self.cfg = np.zeros(CFG_SIZE)
         c = self.cfg
-        c[CFG_DT], c[CFG_TORQUE_PENALTY], c[CFG_TERMINATION_PENALTY] = self.dt, config.torque_penalty, self.termination_penalty
-        c[CFG_LIMIT_COST], c[CFG_SAMPLES], c[CFG_HORIZON], c[CFG_LAST] = self.limit_cost, self.period, self.horizon, self.last
+        c[CFG_DT], c[CFG_TORQUE_PENALTY], c[CFG_TERMINATION_PENALTY] = (
+            self.dt,
+            config.torque_penalty,
+            self.termination_penalty,
+        )
+        c[CFG_LIMIT_COST], c[CFG_SAMPLES], c[CFG_HORIZON], c[CFG_LAST] = (
+            self.limit_cost,
+            self.period,
+            self.horizon,
+            self.last,
+        )
         c[CFG_WITH_BASE] = float(config.mode == "residual")
         c[CFG_ACTION_RATE_PENALTY] = config.action_rate_penalty
         c[CFG_VELOCITY_LIMIT : CFG_VELOCITY_LIMIT + 2] = config.velocity_limit
@@ -543,8 +714,14 @@ class ArmBatch:
                                            ramp=config.residual_ramp, observer_bandwidth=config.observer_bandwidth,
                                            filter_bandwidth=config.filter_bandwidth,
                                            compensation_period=config.compensation_period, num_envs=n)  # fmt: skip
-            self.base, self.held = self.control.base, self.control.held  # Nm: the baseline's torque, the residual
-            self.disturbance, self.envelope = self.control.disturbance, self.control.envelope  # Nm (zeros if no observer)
+            self.base, self.held = (
+                self.control.base,
+                self.control.held,
+            )  # Nm: the baseline's torque, the residual
+            self.disturbance, self.envelope = (
+                self.control.disturbance,
+                self.control.envelope,
+            )  # Nm (zeros if no observer)
         else:
             self.base = np.zeros((n, 2))  # no baseline
             self.held = np.zeros((n, 2))  # policy torque held over the action period, Nm
@@ -584,16 +761,31 @@ class ArmBatch:
         self.terminated[rows] = False
         self.truncated[rows] = False
         self.reward[rows] = 0.0
-        q_meas, qdot_meas = self._q_live, self._qdot_live  # the arm's own arrays: other rows unchanged
+        q_meas, qdot_meas = (
+            self._q_live,
+            self._qdot_live,
+        )  # the arm's own arrays: other rows unchanged
         self.q_meas, self.qdot_meas = q_meas, qdot_meas
         _start(rows, self.ref_w, self.ref_wdot, self._qdot_score, qdot_meas, self.w_now, self.wdot_now,
                self.fstate, self.err_hist)  # fmt: skip
-        if self.control is not None:  # restart the reset rows at this sample: d_hat, baseline torque
+        if (
+            self.control is not None
+        ):  # restart the reset rows at this sample: d_hat, baseline torque
             self.control.reset(mask=rows)
             self.control.update(self.w_now, self.wdot_now, q_meas, qdot_meas, rows=rows)
         else:
             self.held[rows] = 0.0
-        _observe(q_meas, qdot_meas, self.w_now, self.wdot_now, self.base, self.disturbance, self.cfg, self.fstate, self.obs)
+        _observe(
+            q_meas,
+            qdot_meas,
+            self.w_now,
+            self.wdot_now,
+            self.base,
+            self.disturbance,
+            self.cfg,
+            self.fstate,
+            self.obs,
+        )
         if self._extras:
             _encode_extras(self.ref_w, self.k, self._preview, self.held, self.scale, self._extras_start,
                            self.config.observe_previous_action, self.obs)  # fmt: skip
@@ -604,9 +796,23 @@ class ArmBatch:
         cfg, fstate, istate, flags, held = self.cfg, self.fstate, self.istate, self.flags, self.held
         if not _begin_step(actions, fstate, flags):
             bad = np.argwhere(~np.isfinite(actions))
-            raise ValueError(f"action contains NaN or inf (at {bad[:4].tolist()}); actions must be finite")
-        apply, q_meas, qdot_meas, qdot_score = self._apply, self._q_live, self._qdot_live, self._qdot_score
-        ref_w, ref_wdot, w_now, wdot_now, err_hist, base = self.ref_w, self.ref_wdot, self.w_now, self.wdot_now, self.err_hist, self.base
+            raise ValueError(
+                f"action contains NaN or inf (at {bad[:4].tolist()}); actions must be finite"
+            )
+        apply, q_meas, qdot_meas, qdot_score = (
+            self._apply,
+            self._q_live,
+            self._qdot_live,
+            self._qdot_score,
+        )
+        ref_w, ref_wdot, w_now, wdot_now, err_hist, base = (
+            self.ref_w,
+            self.ref_wdot,
+            self.w_now,
+            self.wdot_now,
+            self.err_hist,
+            self.base,
+        )
         dist = self.disturbance
         if self._residual:
             control, torque = self.control, self.torque
@@ -615,9 +821,26 @@ class ArmBatch:
             for _ in range(self.period):
                 command(torque)
                 apply(torque)
-                _record(istate, ref_w, ref_wdot, qdot_score, qdot_meas, torque, cfg, w_now, wdot_now, fstate, err_hist, flags)
-                update(w_now, wdot_now, q_meas, qdot_meas)  # d_hat from the torque just held; the next baseline torque
-            _end_step(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, istate, flags, self.obs)
+                _record(
+                    istate,
+                    ref_w,
+                    ref_wdot,
+                    qdot_score,
+                    qdot_meas,
+                    torque,
+                    cfg,
+                    w_now,
+                    wdot_now,
+                    fstate,
+                    err_hist,
+                    flags,
+                )
+                update(
+                    w_now, wdot_now, q_meas, qdot_meas
+                )  # d_hat from the torque just held; the next baseline torque
+            _end_step(
+                q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, istate, flags, self.obs
+            )
             if self._extras:
                 _encode_extras(ref_w, self.k, self._preview, held, self.scale, self._extras_start,
                                self.config.observe_previous_action, self.obs)  # fmt: skip
@@ -625,7 +848,20 @@ class ArmBatch:
             _hold_rows(actions, self._all, self.scale, 0.0, self.envelope, held)
             for _ in range(self.period - 1):
                 apply(held)
-                _record(istate, ref_w, ref_wdot, qdot_score, qdot_meas, held, cfg, w_now, wdot_now, fstate, err_hist, flags)
+                _record(
+                    istate,
+                    ref_w,
+                    ref_wdot,
+                    qdot_score,
+                    qdot_meas,
+                    held,
+                    cfg,
+                    w_now,
+                    wdot_now,
+                    fstate,
+                    err_hist,
+                    flags,
+                )
             apply(held)
             _record_end_step(istate, ref_w, ref_wdot, qdot_score, q_meas, qdot_meas, held, cfg, w_now, wdot_now, base, dist,
                              fstate, err_hist, flags, self.obs)  # fmt: skip
@@ -662,4 +898,6 @@ class ArmBatch:
         plant = self.rig.plant
         for name, value in (("q", q), ("qdot", qdot), ("z", z)):
             if value is not None:
-                getattr(plant, name)[rows] = np.broadcast_to(np.asarray(value, dtype=np.float64), (self.num_envs, 2))[rows]
+                getattr(plant, name)[rows] = np.broadcast_to(
+                    np.asarray(value, dtype=np.float64), (self.num_envs, 2)
+                )[rows]

@@ -98,13 +98,20 @@ def _family_member(t: np.ndarray, params: dict) -> tuple[np.ndarray, np.ndarray,
     p = np.broadcast_to(params["offset"], (len(t), 2)).copy()
     dp = np.zeros_like(p)
     ddp = np.zeros_like(p)
-    for amp, omega, phase in zip(params["amplitude"], params["omega"], params["phase"]):  # sines, (2,) each
+    for amp, omega, phase in zip(
+        params["amplitude"], params["omega"], params["phase"]
+    ):  # sines, (2,) each
         arg = omega * tt + phase
         sine, cosine = np.sin(arg), np.cos(arg)
         p += amp * sine
         dp += amp * omega * cosine
         ddp -= amp * omega**2 * sine
-    f0, rate, amp, phase = params["chirp_f0"], params["chirp_rate"], params["chirp_amplitude"], params["chirp_phase"]
+    f0, rate, amp, phase = (
+        params["chirp_f0"],
+        params["chirp_rate"],
+        params["chirp_amplitude"],
+        params["chirp_phase"],
+    )
     arg = 2.0 * np.pi * (f0 * tt + 0.5 * rate * tt**2) + phase
     omega = 2.0 * np.pi * (f0 + rate * tt)
     sine, cosine = np.sin(arg), np.cos(arg)
@@ -115,11 +122,17 @@ def _family_member(t: np.ndarray, params: dict) -> tuple[np.ndarray, np.ndarray,
     return s * p, ds * p + s * dp, dds * p + 2.0 * ds * dp + s * ddp
 
 
-def exact_tracking_torque(q_d, w_d, wdot_d, arm: ArmParams = ArmParams(), friction: DahlParams = DahlParams()):
+def exact_tracking_torque(
+    q_d, w_d, wdot_d, arm: ArmParams = ArmParams(), friction: DahlParams = DahlParams()
+):
     """Torque that tracks (q_d, w_d, wdot_d) exactly on the nominal model with static friction, (N, 2) Nm."""
     m = mass_matrix(q_d, arm)
     c = coriolis_matrix(q_d, w_d, arm)
-    torque = np.einsum("nij,nj->ni", m, wdot_d) + np.einsum("nij,nj->ni", c, w_d) + gravity_torque(q_d, arm)
+    torque = (
+        np.einsum("nij,nj->ni", m, wdot_d)
+        + np.einsum("nij,nj->ni", c, w_d)
+        + gravity_torque(q_d, arm)
+    )
     return torque + np.asarray(friction.viscous) * w_d + np.asarray(friction.coulomb) * np.sign(w_d)
 
 
@@ -203,5 +216,7 @@ def draw_reference(
     if name == "family-heldout":
         return family_reference(rng, duration, dt, torque_limit, heldout=True)
     if name in ("sines", "sines-heldout"):
-        return family_reference(rng, duration, dt, torque_limit, heldout=name == "sines-heldout", kind="sines")
+        return family_reference(
+            rng, duration, dt, torque_limit, heldout=name == "sines-heldout", kind="sines"
+        )
     raise ValueError(f"unknown reference {name!r}; valid names: {', '.join(REFERENCES)}")

@@ -16,7 +16,9 @@ def _matplotlib():
     try:
         import matplotlib
     except ImportError as exc:  # pragma: no cover - matplotlib is a core dependency
-        raise ImportError("rendering needs matplotlib: pip install matplotlib (a dahl-gym dependency)") from exc
+        raise ImportError(
+            "rendering needs matplotlib: pip install matplotlib (a dahl-gym dependency)"
+        ) from exc
     return matplotlib
 
 
@@ -52,7 +54,14 @@ class ArmRenderer:
 
             plt.ion()
             fig = plt.figure(figsize=(8, 4), dpi=80)
-            self._interactive = mpl.get_backend().lower() not in ("agg", "pdf", "ps", "svg", "cairo", "template")
+            self._interactive = mpl.get_backend().lower() not in (
+                "agg",
+                "pdf",
+                "ps",
+                "svg",
+                "cairo",
+                "template",
+            )
             if self._interactive:
                 plt.show(block=False)
         arm_ax = fig.add_axes((0.03, 0.08, 0.36, 0.84))

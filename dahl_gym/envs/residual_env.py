@@ -191,7 +191,7 @@ class DahlArmResidualEnv(ArmEnv):
         torque_safety: float = DEFAULT_TORQUE_SAFETY,
         torque_penalty: float = DEFAULT_TORQUE_PENALTY,
         termination_penalty: float | None = None,
-        backend: "str | Arm" = "sim",
+        backend: str | Arm = "sim",
         observe_disturbance: bool = False,
         residual_gate: float | None = None,
         model=None,

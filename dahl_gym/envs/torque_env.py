@@ -115,7 +115,7 @@ class DahlArmTorqueEnv(ArmEnv):
         torque_safety: float = DEFAULT_TORQUE_SAFETY,
         torque_penalty: float = DEFAULT_TORQUE_PENALTY,
         termination_penalty: float | None = None,
-        backend: "str | Arm" = "sim",
+        backend: str | Arm = "sim",
         render_mode: str | None = None,
     ) -> None:
         config = EnvConfig.build(

@@ -47,13 +47,17 @@ from .torque_env import TORQUE_ACTION_PERIOD
 AUTORESET_MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP)
 
 
-def _autoreset_mode(mode: "AutoresetMode | str") -> AutoresetMode:
+def _autoreset_mode(mode: AutoresetMode | str) -> AutoresetMode:
     """``AutoresetMode.NEXT_STEP``, ``"NextStep"`` or ``"next_step"`` -> the enum member; else ValueError."""
     if isinstance(mode, str) and not isinstance(mode, AutoresetMode):
-        by_name = {m.name.lower(): m for m in AUTORESET_MODES} | {m.value.lower(): m for m in AUTORESET_MODES}
+        by_name = {m.name.lower(): m for m in AUTORESET_MODES} | {
+            m.value.lower(): m for m in AUTORESET_MODES
+        }
         mode = by_name.get(mode.lower(), mode)
     if mode not in AUTORESET_MODES:
-        raise ValueError(f"autoreset_mode must be one of {[m.value for m in AUTORESET_MODES]}, got {mode!r}")
+        raise ValueError(
+            f"autoreset_mode must be one of {[m.value for m in AUTORESET_MODES]}, got {mode!r}"
+        )
     return AutoresetMode(mode)
 
 
@@ -72,12 +76,17 @@ class ArmVectorEnv(VectorEnv):
         num_envs: int,
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
-        autoreset_mode: "AutoresetMode | str" = AutoresetMode.NEXT_STEP,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+            raise ValueError(
+                f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}"
+            )
         self.autoreset_mode = _autoreset_mode(autoreset_mode)
-        self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}  # per instance, not the class's
+        self.metadata = {
+            **self.metadata,
+            "autoreset_mode": self.autoreset_mode,
+        }  # per instance, not the class's
         self.config = config
         self.core = ArmBatch(config, num_envs)
         self.num_envs = self.core.num_envs
@@ -86,12 +95,20 @@ class ArmVectorEnv(VectorEnv):
         self.single_observation_space = observation_space(config)
         self.observation_space = observation_space(config, self.num_envs)
         self.render_mode = render_mode
-        if max_episode_steps is not None and (int(max_episode_steps) != max_episode_steps or max_episode_steps < 1):
-            raise ValueError(f"max_episode_steps must be a positive integer or None, got {max_episode_steps!r}")
+        if max_episode_steps is not None and (
+            int(max_episode_steps) != max_episode_steps or max_episode_steps < 1
+        ):
+            raise ValueError(
+                f"max_episode_steps must be a positive integer or None, got {max_episode_steps!r}"
+            )
         self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
-        self._step_limit = self.max_episode_steps is not None and self.max_episode_steps < self.core.horizon
+        self._step_limit = (
+            self.max_episode_steps is not None and self.max_episode_steps < self.core.horizon
+        )
         self._renderers: list = []
-        self._autoreset = np.zeros(self.num_envs, dtype=np.bool_)  # NEXT_STEP: rows to reset at the next step
+        self._autoreset = np.zeros(
+            self.num_envs, dtype=np.bool_
+        )  # NEXT_STEP: rows to reset at the next step
         self._seeded_once = False  # the first unseeded reset draws fresh entropy
 
     # --- seeding ----------------------------------------------------------------------
@@ -101,9 +118,15 @@ class ArmVectorEnv(VectorEnv):
             if not self._seeded_once:
                 core.rngs = [seeding.np_random(None)[0] for _ in range(self.num_envs)]
         else:
-            seeds = [seed + i for i in range(self.num_envs)] if isinstance(seed, (int, np.integer)) else list(seed)
+            seeds = (
+                [seed + i for i in range(self.num_envs)]
+                if isinstance(seed, (int, np.integer))
+                else list(seed)
+            )
             if len(seeds) != self.num_envs:
-                raise ValueError(f"seed must be an int or a list of {self.num_envs} ints, got {seed!r}")
+                raise ValueError(
+                    f"seed must be an int or a list of {self.num_envs} ints, got {seed!r}"
+                )
             core.rngs = [seeding.np_random(s)[0] for s in seeds]
         self._seeded_once = True
 
@@ -141,7 +164,9 @@ class ArmVectorEnv(VectorEnv):
         if self.autoreset_mode is AutoresetMode.SAME_STEP:
             if done.any():
                 for i in np.flatnonzero(done):
-                    infos = self._add_info(infos, {"final_obs": obs[i].copy(), "final_info": core.final_info(i)}, i)
+                    infos = self._add_info(
+                        infos, {"final_obs": obs[i].copy(), "final_info": core.final_info(i)}, i
+                    )
                 core.reset(done)
                 obs[done] = core.obs[done]
         else:
@@ -165,7 +190,11 @@ class ArmVectorEnv(VectorEnv):
         frames = []
         for i in rows:
             k = int(min(core.k[i], core.last))
-            frames.append(self._renderers[i].render(core.rig.current.scoring_q[i], core.err_hist[i, : k + 1], core.dt))
+            frames.append(
+                self._renderers[i].render(
+                    core.rig.current.scoring_q[i], core.err_hist[i, : k + 1], core.dt
+                )
+            )
         return tuple(frames) if self.render_mode == "rgb_array" else None
 
     def close_extras(self, **kwargs: Any) -> None:
@@ -193,7 +222,7 @@ class DahlArmTorqueVectorEnv(ArmVectorEnv):
         backend: str = "sim",
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
-        autoreset_mode: "AutoresetMode | str" = AutoresetMode.NEXT_STEP,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
     ) -> None:
         config = EnvConfig.build(
             "torque",
@@ -209,7 +238,11 @@ class DahlArmTorqueVectorEnv(ArmVectorEnv):
             backend=backend,
         )
         super().__init__(
-            config, num_envs, max_episode_steps=max_episode_steps, render_mode=render_mode, autoreset_mode=autoreset_mode
+            config,
+            num_envs,
+            max_episode_steps=max_episode_steps,
+            render_mode=render_mode,
+            autoreset_mode=autoreset_mode,
         )
 
 
@@ -245,7 +278,7 @@ class DahlArmResidualVectorEnv(ArmVectorEnv):
         compensation_period=None,
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
-        autoreset_mode: "AutoresetMode | str" = AutoresetMode.NEXT_STEP,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
     ) -> None:
         config = EnvConfig.build(
             "residual",
@@ -275,5 +308,9 @@ class DahlArmResidualVectorEnv(ArmVectorEnv):
             compensation_period=compensation_period,
         )
         super().__init__(
-            config, num_envs, max_episode_steps=max_episode_steps, render_mode=render_mode, autoreset_mode=autoreset_mode
+            config,
+            num_envs,
+            max_episode_steps=max_episode_steps,
+            render_mode=render_mode,
+            autoreset_mode=autoreset_mode,
         )

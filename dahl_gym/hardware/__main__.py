@@ -15,7 +15,10 @@ class _InputError(Exception):
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m dahl_gym.hardware", description="the arm side of the hardware link (dahl-gym serve)")
+    parser = argparse.ArgumentParser(
+        prog="python -m dahl_gym.hardware",
+        description="the arm side of the hardware link (dahl-gym serve)",
+    )
     add_serve_arguments(parser)
     args = parser.parse_args(argv)
     try:

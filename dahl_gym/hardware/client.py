@@ -40,7 +40,9 @@ def fault_message(uri: str, fault: int) -> str:
     """The client's words for a latched fault: what happened and, where it matters, what to do."""
     name = P.Fault(fault).name
     advice = P.FAULT_ADVICE.get(P.Fault(fault))
-    return f"{uri}: the arm side latched fault {name}" + (f": {advice}" if advice else "; torque is zero")
+    return f"{uri}: the arm side latched fault {name}" + (
+        f": {advice}" if advice else "; torque is zero"
+    )
 
 
 class UdpArm(Arm):
@@ -53,7 +55,9 @@ class UdpArm(Arm):
     overwritten as each new one arrives (no allocation per sample).
     """
 
-    def __init__(self, uri: str, key: bytes | None = None, timeout: float = 2.0, attempts: int = 4) -> None:
+    def __init__(
+        self, uri: str, key: bytes | None = None, timeout: float = 2.0, attempts: int = 4
+    ) -> None:
         host, port = P.parse_udp_uri(uri)
         if key is None and os.environ.get(KEY_FILE_ENV):
             key = P.load_key(os.environ[KEY_FILE_ENV])
@@ -74,7 +78,9 @@ class UdpArm(Arm):
         self._control_seq = 0
         self._statuses = P.SequenceGuard()
         self._replies: dict[int, P.StatusBody] = {}
-        self._latest: tuple[int, P.MeasurementBody] | None = None  # (seq, body) of the newest measurement
+        self._latest: tuple[int, P.MeasurementBody] | None = (
+            None  # (seq, body) of the newest measurement
+        )
         self._current: tuple[int, P.MeasurementBody] | None = None  # the one being answered
         self._live: Measurement | None = None  # the current measurement's own arrays
         self._command: tuple[int, bytes] | None = None  # (seq, packet) of the last command sent
@@ -82,7 +88,9 @@ class UdpArm(Arm):
         self._fault_notice: P.StatusBody | None = None
         self.duplicates = 0  # re-sent measurements seen (lockstep retransmissions)
         self.skipped = 0  # measurements passed over because a newer one was queued (real time)
-        self.response = TimingStats(0.0)  # client time from a measurement's arrival to its command, ns
+        self.response = TimingStats(
+            0.0
+        )  # client time from a measurement's arrival to its command, ns
         self._arrival_ns = 0
         self.last_status: P.StatusBody | None = None
         try:
@@ -97,7 +105,7 @@ class UdpArm(Arm):
         self.sock.settimeout(timeout)
         try:
             n = self.sock.recv_into(self._buffer)
-        except (socket.timeout, BlockingIOError):
+        except (TimeoutError, BlockingIOError):
             return False
         except ConnectionRefusedError:
             self._refused()
@@ -120,7 +128,10 @@ class UdpArm(Arm):
         self._check_fault()
         last = self.last_status
         if last is not None and last.state == P.State.FAULT and last.fault == P.Fault.SHUTDOWN:
-            raise ArmFault(P.Fault.SHUTDOWN, f"{self.uri}: the server shut down (its notice came first); torque is zero")
+            raise ArmFault(
+                P.Fault.SHUTDOWN,
+                f"{self.uri}: the server shut down (its notice came first); torque is zero",
+            )
         raise ArmError(f"{self.uri}: no server (connection refused)") from None
 
     def _dispatch(self, n: int) -> None:
@@ -157,7 +168,9 @@ class UdpArm(Arm):
         if seq > latest:
             self._latest = (seq, packet.body)
             self._arrival_ns = time.monotonic_ns()
-        elif seq == latest:  # a re-sent measurement (lockstep); our own timer re-sends a lost command
+        elif (
+            seq == latest
+        ):  # a re-sent measurement (lockstep); our own timer re-sends a lost command
             self.duplicates += 1
         else:
             self.drops.add(P.Drop.OUT_OF_ORDER)
@@ -175,14 +188,26 @@ class UdpArm(Arm):
             gc.unfreeze()
             gc.enable()
             if notice.fault == P.Fault.SHUTDOWN:
-                raise ArmFault(notice.fault, f"{self.uri}: the server shut down (shutdown notice); torque is zero")
+                raise ArmFault(
+                    notice.fault,
+                    f"{self.uri}: the server shut down (shutdown notice); torque is zero",
+                )
             raise ArmFault(notice.fault, fault_message(self.uri, notice.fault))
 
     # --- controls ------------------------------------------------------------------------
     def _hello(self) -> None:
         self._hello_nonce = secrets.randbits(63) or 1
-        stamp = time.time_ns()  # Unix time: with a key the server takes a HELLO only within its window, once
-        packet = P.encode(P.Kind.CONTROL, 0, self._hello_nonce, P.ControlBody(P.Op.HELLO), self.key, timestamp_ns=stamp)
+        stamp = (
+            time.time_ns()
+        )  # Unix time: with a key the server takes a HELLO only within its window, once
+        packet = P.encode(
+            P.Kind.CONTROL,
+            0,
+            self._hello_nonce,
+            P.ControlBody(P.Op.HELLO),
+            self.key,
+            timestamp_ns=stamp,
+        )
         reply = self._exchange(packet, self._hello_nonce)
         if reply.result == P.Result.BUSY:
             raise ArmError(f"{self.uri}: the arm is armed by another client")
@@ -205,12 +230,19 @@ class UdpArm(Arm):
                     break
             if reply_to in self._replies:
                 return self._replies.pop(reply_to)
-        raise ArmError(f"{self.uri}: no answer within {self.timeout} s (is `dahl-gym serve` running?)")
+        raise ArmError(
+            f"{self.uri}: no answer within {self.timeout} s (is `dahl-gym serve` running?)"
+        )
 
-    def _request(self, op: P.Op, flags: int = 0, seed: int = 0, q0=(0.0, 0.0), periods: int = 0) -> P.StatusBody:
+    def _request(
+        self, op: P.Op, flags: int = 0, seed: int = 0, q0=(0.0, 0.0), periods: int = 0
+    ) -> P.StatusBody:
         self._control_seq += 1
         body = P.ControlBody(op, flags, seed, q0, periods)
-        return self._exchange(P.encode(P.Kind.CONTROL, self.session, self._control_seq, body, self.key), self._control_seq)
+        return self._exchange(
+            P.encode(P.Kind.CONTROL, self.session, self._control_seq, body, self.key),
+            self._control_seq,
+        )
 
     def status(self) -> P.StatusBody:
         """The server's state, limits and the current or last episode's statistics."""
@@ -254,7 +286,9 @@ class UdpArm(Arm):
             flags |= P.CTRL_PERIODS
         if seed is not None:
             if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-                raise ValueError(f"seed must be an int >= 0 over UDP (the emulator's rig seed), got {seed!r}")
+                raise ValueError(
+                    f"seed must be an int >= 0 over UDP (the emulator's rig seed), got {seed!r}"
+                )
             flags |= P.CTRL_SEED
         q = (0.0, 0.0)
         if q0 is not None:
@@ -264,7 +298,9 @@ class UdpArm(Arm):
             q, flags = (float(arr[0]), float(arr[1])), flags | P.CTRL_Q0
         self._fault_notice = None
         gc.collect()  # before ARM: the watchdog runs from the first measurement on
-        after = self._latest[0] if self._latest else 0  # before ARM: measurement 0 may come right after the reply
+        after = (
+            self._latest[0] if self._latest else 0
+        )  # before ARM: measurement 0 may come right after the reply
         reply = self._request(P.Op.ARM, flags, int(seed or 0), q, int(periods or 0))
         if reply.result != P.Result.OK:
             state, fault = P.State(reply.state).name, P.Fault(reply.fault).name
@@ -323,7 +359,9 @@ class UdpArm(Arm):
             now = time.monotonic()
             if now >= deadline:
                 raise ArmError(f"{self.uri}: no measurement within {self.timeout} s")
-            if lockstep and now >= resend and self._command is not None:  # our command or its answer was lost
+            if (
+                lockstep and now >= resend and self._command is not None
+            ):  # our command or its answer was lost
                 self._send(self._command[1])
                 resend = now + RESEND_INTERVAL
             self._receive(min(deadline, resend) - now if lockstep else deadline - now)
@@ -356,8 +394,19 @@ class UdpArm(Arm):
                 flags=np.zeros(1, dtype=np.int64), true_q=np.zeros((1, 2)) if truth else None,
                 true_qdot=np.zeros((1, 2)) if truth else None, encoder_counts=np.zeros((1, 2), dtype=np.int64),
             )  # fmt: skip
-        m.sample[0], m.time[0], m.state[0], m.fault[0], m.flags[0] = body.sample, body.time, body.state, body.fault, body.flags
-        m.q[0], m.qdot[0], m.applied_torque[0], m.encoder_counts[0] = body.q, body.qdot, body.applied, body.counts
+        m.sample[0], m.time[0], m.state[0], m.fault[0], m.flags[0] = (
+            body.sample,
+            body.time,
+            body.state,
+            body.fault,
+            body.flags,
+        )
+        m.q[0], m.qdot[0], m.applied_torque[0], m.encoder_counts[0] = (
+            body.q,
+            body.qdot,
+            body.applied,
+            body.counts,
+        )
         if truth:
             m.true_q[0], m.true_qdot[0] = body.true_q, body.true_qdot
         return m
@@ -377,7 +426,15 @@ class UdpArm(Arm):
                 self.disarm()
             if self.session:
                 self._control_seq += 1
-                self._send(P.encode(P.Kind.CONTROL, self.session, self._control_seq, P.ControlBody(P.Op.BYE), self.key))
+                self._send(
+                    P.encode(
+                        P.Kind.CONTROL,
+                        self.session,
+                        self._control_seq,
+                        P.ControlBody(P.Op.BYE),
+                        self.key,
+                    )
+                )
         except (ArmError, OSError):
             pass
         finally:

@@ -22,7 +22,9 @@ def _floats(text: str, count: int, what: str) -> tuple[float, ...]:
     except ValueError:
         values = ()
     if len(values) != count or any(math.isnan(v) for v in values):
-        raise argparse.ArgumentTypeError(f"{what}: expected {count} comma-separated numbers, got {text!r}")
+        raise argparse.ArgumentTypeError(
+            f"{what}: expected {count} comma-separated numbers, got {text!r}"
+        )
     return values
 
 
@@ -46,14 +48,42 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
     d = SafetyLimits()
     p.add_argument("--driver", default="emulator",
                    help="emulator (default), mit-can (MIT-protocol motors on CAN), moteus, or package.module:ClassName of a driver")  # fmt: skip
-    p.add_argument("--rig", default=None, metavar="FILE", help="the rig file of mit-can / moteus: bus, motor ids, models, limits (docs/hardware.md)")
+    p.add_argument(
+        "--rig",
+        default=None,
+        metavar="FILE",
+        help="the rig file of mit-can / moteus: bus, motor ids, models, limits (docs/hardware.md)",
+    )
     from ..scenarios import scenario_help
 
-    p.add_argument("--scenario", default="paper", metavar="NAME|FILE", help=f"the emulator's scenario: {scenario_help()}")
-    p.add_argument("--mode", choices=("realtime", "lockstep"), default="realtime", help="real time at 1 ms (default) or lockstep (emulator only)")
-    p.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1; any other needs --key-file)")
-    p.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"UDP port (default {DEFAULT_PORT}; 0 = any free port, printed)")
-    p.add_argument("--key-file", default=None, help="shared key (hex or raw, >= 16 bytes, mode 600: head -c 32 /dev/urandom > KEY && chmod 600 KEY); every packet is then HMAC-SHA256 signed")
+    p.add_argument(
+        "--scenario",
+        default="paper",
+        metavar="NAME|FILE",
+        help=f"the emulator's scenario: {scenario_help()}",
+    )
+    p.add_argument(
+        "--mode",
+        choices=("realtime", "lockstep"),
+        default="realtime",
+        help="real time at 1 ms (default) or lockstep (emulator only)",
+    )
+    p.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="bind address (default 127.0.0.1; any other needs --key-file)",
+    )
+    p.add_argument(
+        "--port",
+        type=int,
+        default=DEFAULT_PORT,
+        help=f"UDP port (default {DEFAULT_PORT}; 0 = any free port, printed)",
+    )
+    p.add_argument(
+        "--key-file",
+        default=None,
+        help="shared key (hex or raw, >= 16 bytes, mode 600: head -c 32 /dev/urandom > KEY && chmod 600 KEY); every packet is then HMAC-SHA256 signed",
+    )
     p.add_argument("--torque-limit", type=lambda s: _floats(s, 2, "--torque-limit"), default=d.torque_limit, metavar="T1,T2",
                    help=f"per-joint clip, Nm (default {d.torque_limit[0]:g},{d.torque_limit[1]:g})")  # fmt: skip
     p.add_argument("--velocity-limit", type=lambda s: _floats(s, 2, "--velocity-limit"), default=d.velocity_limit, metavar="V1,V2",
@@ -62,25 +92,62 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
                    help="trip outside these angles, rad (default -pi,pi,-pi,pi)")  # fmt: skip
     p.add_argument("--watchdog", type=int, default=d.watchdog_periods, metavar="N",
                    help=f"periods without a valid command before zero torque and a latched fault (default {d.watchdog_periods})")  # fmt: skip
-    p.add_argument("--lockstep-timeout", type=float, default=d.lockstep_timeout, metavar="S", help="the watchdog in lockstep mode, s of wall time (default 2)")
+    p.add_argument(
+        "--lockstep-timeout",
+        type=float,
+        default=d.lockstep_timeout,
+        metavar="S",
+        help="the watchdog in lockstep mode, s of wall time (default 2)",
+    )
     p.add_argument("--torque-rate-limit", type=_optional(lambda s: _floats(s, 2, "--torque-rate-limit")), default=None, metavar="R1,R2|off",
                    help="largest change of the torque per joint, Nm/s (default off; e.g. 2000,500: 2 Nm per ms on joint 1)")  # fmt: skip
     p.add_argument("--miss-ratio-limit", type=_optional(float), default=d.miss_ratio_limit, metavar="RATIO|off",
                    help=f"latch a fault when more than RATIO of the last --miss-window periods had no fresh command (default {d.miss_ratio_limit:g})")  # fmt: skip
-    p.add_argument("--miss-window", type=int, default=d.miss_window, metavar="N", help=f"periods of the miss-ratio limit (default {d.miss_window})")
-    p.add_argument("--log-dir", default=None, metavar="DIR", help="write each episode as DIR/episode-NNNN.csv (replayable by simulate)")
-    p.add_argument("--seed", type=int, default=0, help="the emulator's rig seed when a client gives none (default 0)")
-    p.add_argument("--rt-priority", type=int, default=None, metavar="P", help="run the loop at SCHED_FIFO priority P (needs the privilege)")
-    p.add_argument("--mlock", action="store_true", help="lock the server's memory (mlockall; a warning where not permitted)")
-    p.add_argument("--cpu", default=None, metavar="N[,M]", help="pin the server to these CPUs (e.g. an isolated core)")
+    p.add_argument(
+        "--miss-window",
+        type=int,
+        default=d.miss_window,
+        metavar="N",
+        help=f"periods of the miss-ratio limit (default {d.miss_window})",
+    )
+    p.add_argument(
+        "--log-dir",
+        default=None,
+        metavar="DIR",
+        help="write each episode as DIR/episode-NNNN.csv (replayable by simulate)",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="the emulator's rig seed when a client gives none (default 0)",
+    )
+    p.add_argument(
+        "--rt-priority",
+        type=int,
+        default=None,
+        metavar="P",
+        help="run the loop at SCHED_FIFO priority P (needs the privilege)",
+    )
+    p.add_argument(
+        "--mlock",
+        action="store_true",
+        help="lock the server's memory (mlockall; a warning where not permitted)",
+    )
+    p.add_argument(
+        "--cpu",
+        default=None,
+        metavar="N[,M]",
+        help="pin the server to these CPUs (e.g. an isolated core)",
+    )
 
 
 def serve(args: argparse.Namespace, input_error: type[Exception]) -> int:
     from ..params import ParameterError
     from .drivers import load_driver
+    from .placement import set_realtime_priority
     from .protocol import load_key, require_key_for
     from .safety import SafetyLimits
-    from .placement import set_realtime_priority
     from .server import STOP_SIGNALS, ArmServer, PortInUse, lock_memory, set_cpu_affinity
 
     try:
@@ -92,14 +159,27 @@ def serve(args: argparse.Namespace, input_error: type[Exception]) -> int:
             watchdog_periods=args.watchdog, lockstep_timeout=args.lockstep_timeout,
             torque_rate_limit=args.torque_rate_limit, miss_ratio_limit=args.miss_ratio_limit, miss_window=args.miss_window,
         )  # fmt: skip
-        driver = load_driver(args.driver, scenario=args.scenario, seed=args.seed, rig=getattr(args, "rig", None))
+        driver = load_driver(
+            args.driver, scenario=args.scenario, seed=args.seed, rig=getattr(args, "rig", None)
+        )
         rig_limit = getattr(getattr(driver, "rig", None), "torque_limit", None)
         if rig_limit is not None:  # the rig file's limits bound the server's clip too
-            limits = dataclasses.replace(limits, torque_limit=tuple(min(a, b) for a, b in zip(limits.torque_limit, rig_limit)))
+            limits = dataclasses.replace(
+                limits,
+                torque_limit=tuple(min(a, b) for a, b in zip(limits.torque_limit, rig_limit)),
+            )
     except (ParameterError, ValueError, OSError, ImportError) as exc:
         raise input_error(str(exc)) from None
     try:
-        server = ArmServer(driver, mode=args.mode, host=args.host, port=args.port, key=key, limits=limits, log_dir=args.log_dir)
+        server = ArmServer(
+            driver,
+            mode=args.mode,
+            host=args.host,
+            port=args.port,
+            key=key,
+            limits=limits,
+            log_dir=args.log_dir,
+        )
     except ValueError as exc:
         raise input_error(str(exc)) from None
     except PortInUse as exc:  # its message names the port
@@ -111,7 +191,9 @@ def serve(args: argparse.Namespace, input_error: type[Exception]) -> int:
         try:
             cpus = {int(c) for c in args.cpu.split(",")}
         except ValueError:
-            raise input_error(f"--cpu: expected CPU numbers like 1 or 0,1, got {args.cpu!r}") from None
+            raise input_error(
+                f"--cpu: expected CPU numbers like 1 or 0,1, got {args.cpu!r}"
+            ) from None
         problems.append(set_cpu_affinity(cpus))
     if getattr(args, "mlock", False):
         problems.append(lock_memory())
@@ -119,7 +201,9 @@ def serve(args: argparse.Namespace, input_error: type[Exception]) -> int:
         problems.append(set_realtime_priority(args.rt_priority))
     for problem in filter(None, problems):
         print(f"dahl-gym serve: warning: {problem}", file=sys.stderr, flush=True)
-    for sig in STOP_SIGNALS:  # SIGHUP, SIGQUIT, ... too: every catchable end goes through the zero-torque stop
+    for sig in (
+        STOP_SIGNALS
+    ):  # SIGHUP, SIGQUIT, ... too: every catchable end goes through the zero-torque stop
         signal.signal(sig, server.request_stop)
     print(
         f"dahl-gym serve: listening on {server.uri} ({driver.describe()}, {args.mode}, "

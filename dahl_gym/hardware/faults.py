@@ -43,13 +43,15 @@ class RawClient:
     def close(self) -> None:
         self.sock.close()
 
-    def __enter__(self) -> "RawClient":
+    def __enter__(self) -> RawClient:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def receive(self, kind: P.Kind | None = None, reply_to: int | None = None, timeout: float | None = None) -> P.Packet | None:
+    def receive(
+        self, kind: P.Kind | None = None, reply_to: int | None = None, timeout: float | None = None
+    ) -> P.Packet | None:
         """The next valid packet of ``kind`` (answering ``reply_to``), or None on timeout."""
         deadline = time.monotonic() + (self.timeout if timeout is None else timeout)
         while True:
@@ -59,7 +61,7 @@ class RawClient:
             self.sock.settimeout(remaining)
             try:
                 data = self.sock.recv(P.RECEIVE_BUFFER)
-            except (socket.timeout, ConnectionRefusedError):
+            except (TimeoutError, ConnectionRefusedError):
                 return None
             try:
                 packet = P.decode(data, self.key)
@@ -67,7 +69,9 @@ class RawClient:
                 continue
             if packet.kind == P.Kind.STATUS and packet.body.reply_to == 0:
                 self.notices.append(packet.body)
-            if (kind is None or packet.kind == kind) and (reply_to is None or packet.body.reply_to == reply_to):
+            if (kind is None or packet.kind == kind) and (
+                reply_to is None or packet.body.reply_to == reply_to
+            ):
                 return packet
 
     def measurement(self, after_seq: int = 0, timeout: float | None = None) -> P.Packet | None:
@@ -79,7 +83,14 @@ class RawClient:
 
     def hello(self, timeout: float | None = None) -> P.StatusBody | None:
         nonce = secrets.randbits(63) or 1
-        self.hello_packet = P.encode(P.Kind.CONTROL, 0, nonce, P.ControlBody(P.Op.HELLO), self.key, timestamp_ns=time.time_ns())
+        self.hello_packet = P.encode(
+            P.Kind.CONTROL,
+            0,
+            nonce,
+            P.ControlBody(P.Op.HELLO),
+            self.key,
+            timestamp_ns=time.time_ns(),
+        )
         self.sock.send(self.hello_packet)
         reply = self.receive(P.Kind.STATUS, reply_to=nonce, timeout=timeout)
         if reply is None:
@@ -88,9 +99,19 @@ class RawClient:
             self.session, self.seq = reply.session, 0
         return reply.body
 
-    def send_control(self, op: P.Op, flags: int = 0, seed: int = 0, q0=(0.0, 0.0), periods: int = 0) -> int:
+    def send_control(
+        self, op: P.Op, flags: int = 0, seed: int = 0, q0=(0.0, 0.0), periods: int = 0
+    ) -> int:
         self.seq += 1
-        self.sock.send(P.encode(P.Kind.CONTROL, self.session, self.seq, P.ControlBody(op, flags, seed, q0, periods), self.key))
+        self.sock.send(
+            P.encode(
+                P.Kind.CONTROL,
+                self.session,
+                self.seq,
+                P.ControlBody(op, flags, seed, q0, periods),
+                self.key,
+            )
+        )
         return self.seq
 
     def control(self, op: P.Op, timeout: float | None = None, **fields) -> P.StatusBody | None:
@@ -98,7 +119,9 @@ class RawClient:
         reply = self.receive(P.Kind.STATUS, reply_to=seq, timeout=timeout)
         return None if reply is None else reply.body
 
-    def episode(self, periods: int, torque=(0.5, 0.1), time_limit: float = 60.0, q0=None, seed=None) -> dict:
+    def episode(
+        self, periods: int, torque=(0.5, 0.1), time_limit: float = 60.0, q0=None, seed=None
+    ) -> dict:
         """ARM (reset, ``periods``) and answer every measurement with ``torque`` at once.
 
         Returns ``{"result", "periods", "fault", "deadline_misses", "seconds", "measurements"}``
@@ -108,9 +131,15 @@ class RawClient:
         flags |= P.CTRL_Q0 if q0 is not None else 0
         flags |= P.CTRL_SEED if seed is not None else 0
         start = time.monotonic()
-        reply = self.control(P.Op.ARM, flags=flags, periods=periods, q0=q0 or (0.0, 0.0), seed=seed or 0)
+        reply = self.control(
+            P.Op.ARM, flags=flags, periods=periods, q0=q0 or (0.0, 0.0), seed=seed or 0
+        )
         if reply is None or reply.result != P.Result.OK:
-            return {"result": None if reply is None else P.Result(reply.result), "periods": 0, "fault": None}
+            return {
+                "result": None if reply is None else P.Result(reply.result),
+                "periods": 0,
+                "fault": None,
+            }
         seen = last_seq = 0
         deadline = start + time_limit
         fault = 0
@@ -118,7 +147,9 @@ class RawClient:
             packet = self.receive(timeout=max(deadline - time.monotonic(), 0.001))
             if packet is None:
                 break
-            if packet.kind == P.Kind.STATUS and packet.body.state == P.State.FAULT:  # a notice, or the answer to an ESTOP
+            if (
+                packet.kind == P.Kind.STATUS and packet.body.state == P.State.FAULT
+            ):  # a notice, or the answer to an ESTOP
                 fault = packet.body.fault
                 break
             if packet.kind != P.Kind.MEASUREMENT or packet.seq <= last_seq:  # (a lockstep re-send)
@@ -127,7 +158,11 @@ class RawClient:
             seen += 1
             if packet.body.sample >= periods:  # the final sample: the arm side disarms by itself
                 break
-            self.sock.send(P.encode(P.Kind.COMMAND, self.session, packet.seq, P.CommandBody(tuple(torque)), self.key))
+            self.sock.send(
+                P.encode(
+                    P.Kind.COMMAND, self.session, packet.seq, P.CommandBody(tuple(torque)), self.key
+                )
+            )
         seconds = time.monotonic() - start
         status = None
         for _ in range(20):  # the status may be rate-limited after an attack: ask again
@@ -139,7 +174,9 @@ class RawClient:
             "periods": status.periods if status else None,
             "fault": fault or (status.fault if status else None),
             "deadline_misses": status.deadline_misses if status else None,
-            "dropped": dict(zip((d.name.lower() for d in P.Drop), status.dropped)) if status else {},
+            "dropped": dict(zip((d.name.lower() for d in P.Drop), status.dropped))
+            if status
+            else {},
             "seconds": seconds,
             "measurements": seen,
         }
@@ -152,11 +189,17 @@ def garbage(kind: str, session: int = 0, key: bytes | None = None) -> bytes:
     if kind == "garbage":
         return os.urandom(64)
     if kind == "hello":
-        return P.encode(P.Kind.CONTROL, 0, secrets.randbits(63) or 1, P.ControlBody(P.Op.HELLO), key)
+        return P.encode(
+            P.Kind.CONTROL, 0, secrets.randbits(63) or 1, P.ControlBody(P.Op.HELLO), key
+        )
     if kind == "command":
-        return P.encode(P.Kind.COMMAND, session, secrets.randbits(40), P.CommandBody(TORQUE_LIMIT), key)
+        return P.encode(
+            P.Kind.COMMAND, session, secrets.randbits(40), P.CommandBody(TORQUE_LIMIT), key
+        )
     if kind == "status":
-        return P.encode(P.Kind.CONTROL, session, secrets.randbits(40), P.ControlBody(P.Op.STATUS), key)
+        return P.encode(
+            P.Kind.CONTROL, session, secrets.randbits(40), P.ControlBody(P.Op.STATUS), key
+        )
     raise ValueError(f"unknown datagram kind {kind!r}")
 
 
@@ -178,7 +221,9 @@ def flood(address, rate: float, seconds: float, kind: str = "garbage", session: 
         while sent < due:
             try:
                 sock.sendto(pool[sent & 63], address)
-            except OSError:  # a full buffer (ENOBUFS, EAGAIN) or a refusal: the datagram is lost, as in a flood
+            except (
+                OSError
+            ):  # a full buffer (ENOBUFS, EAGAIN) or a refusal: the datagram is lost, as in a flood
                 pass
             sent += 1
         time.sleep(0.001)
@@ -189,10 +234,19 @@ def flood(address, rate: float, seconds: float, kind: str = "garbage", session: 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if len(argv) not in (5, 6) or argv[0] != "flood":
-        print("usage: python -m dahl_gym.hardware.faults flood HOST:PORT RATE SECONDS KIND [SESSION]", file=sys.stderr)
+        print(
+            "usage: python -m dahl_gym.hardware.faults flood HOST:PORT RATE SECONDS KIND [SESSION]",
+            file=sys.stderr,
+        )
         return 2
     host, port = argv[1].rsplit(":", 1)
-    sent = flood((host, int(port)), float(argv[2]), float(argv[3]), argv[4], int(argv[5]) if len(argv) == 6 else 0)
+    sent = flood(
+        (host, int(port)),
+        float(argv[2]),
+        float(argv[3]),
+        argv[4],
+        int(argv[5]) if len(argv) == 6 else 0,
+    )
     print(sent, flush=True)
     return 0
 

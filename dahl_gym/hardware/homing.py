@@ -70,16 +70,27 @@ class HomingLimits:
     rest_filter: float = 0.1  # s (one encoder count per ms is 0.1 rad/s on a 65536-count encoder)
     rest_time: float = 0.2  # s
     hold_window: float = 0.5  # s
-    hold_ratio: float = 0.8  # a window's peak error below this fraction of the one before: still converging
+    hold_ratio: float = (
+        0.8  # a window's peak error below this fraction of the one before: still converging
+    )
     settle_timeout: float = 5.0  # s
 
     def __post_init__(self) -> None:
-        for name in ("max_velocity", "max_acceleration", "min_duration", "position_tolerance", "rest_velocity", "settle_timeout"):
+        for name in (
+            "max_velocity",
+            "max_acceleration",
+            "min_duration",
+            "position_tolerance",
+            "rest_velocity",
+            "settle_timeout",
+        ):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"HomingLimits.{name} must be a number > 0, got {value!r}")
         if not (isinstance(self.hold_ratio, (int, float)) and 0 < self.hold_ratio <= 1):
-            raise ValueError(f"HomingLimits.hold_ratio must be a number in (0, 1], got {self.hold_ratio!r}")
+            raise ValueError(
+                f"HomingLimits.hold_ratio must be a number in (0, 1], got {self.hold_ratio!r}"
+            )
         for name in ("position_gain", "rest_time", "rest_filter", "hold_window"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
@@ -89,10 +100,16 @@ class HomingLimits:
         """The move's length, s, for ``distance`` (2,) rad: the minimum-jerk peaks
         (1.875 d / T and 5.774 d / T^2) within the limits, at least ``min_duration``."""
         d = float(np.max(np.abs(np.asarray(distance, dtype=np.float64))))
-        return max(self.min_duration, 1.875 * d / self.max_velocity, math.sqrt(5.7735 * d / self.max_acceleration))
+        return max(
+            self.min_duration,
+            1.875 * d / self.max_velocity,
+            math.sqrt(5.7735 * d / self.max_acceleration),
+        )
 
 
-def minimum_jerk(q_start, q_end, duration: float, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def minimum_jerk(
+    q_start, q_end, duration: float, dt: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(q, qdot, qddot), each (N + 1, 2), of the minimum-jerk move from rest at ``q_start``
     to rest at ``q_end`` (rad) over ``duration`` s sampled every ``dt`` s."""
     steps = max(1, int(math.ceil(duration / dt - 1e-9)))
@@ -148,7 +165,9 @@ class Homing(LoopCallback):
         self._rest_needed = int(round(self.limits.rest_time / self.dt))
         self._rest = 0
         self._speed = np.zeros(2)  # low-passed |qdot|, rad/s
-        self._alpha = 1.0 if self.limits.rest_filter == 0 else -math.expm1(-self.dt / self.limits.rest_filter)
+        self._alpha = (
+            1.0 if self.limits.rest_filter == 0 else -math.expm1(-self.dt / self.limits.rest_filter)
+        )
         self._window = int(round(self.limits.hold_window / self.dt))
         self._peak = np.zeros(2)  # peak |q - target| in the current window, rad
         self._last_peak = np.full(2, np.inf)  # the window before's
@@ -178,7 +197,10 @@ class Homing(LoopCallback):
             if self._window > 0:
                 np.maximum(self._peak, error, out=self._peak)
                 if (k - self._move + 1) % self._window == 0:  # a window ends
-                    self.holding = bool(np.all(self._peak <= lim.position_tolerance) and np.all(self._peak >= lim.hold_ratio * self._last_peak))
+                    self.holding = bool(
+                        np.all(self._peak <= lim.position_tolerance)
+                        and np.all(self._peak >= lim.hold_ratio * self._last_peak)
+                    )
                     self._last_peak[:] = self._peak
                     self._peak[:] = 0.0
             if self._rest > self._rest_needed:
@@ -194,7 +216,9 @@ class Homing(LoopCallback):
                     f"and is outside the position tolerance {lim.position_tolerance} rad (q = {q.tolist()} rad, qdot = {qdot.tolist()} rad/s)"
                 )
         np.clip(self.w_d, -lim.max_velocity, lim.max_velocity, out=self.w_d)
-        if not self.done:  # this sample is commanded by the move (the one that finds the arm at rest is not)
+        if (
+            not self.done
+        ):  # this sample is commanded by the move (the one that finds the arm at rest is not)
             self.samples = k + 1
         return self.w_d, self.wdot_d
 

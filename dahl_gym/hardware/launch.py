@@ -41,10 +41,22 @@ class ServerProcess:
         self.stdout = ""
         self._signalled = False
 
-    def start(self) -> "ServerProcess":
-        cmd = [*self.prefix, sys.executable, "-m", "dahl_gym.hardware", "--host", "127.0.0.1", "--port", "0", *self.args]
+    def start(self) -> ServerProcess:
+        cmd = [
+            *self.prefix,
+            sys.executable,
+            "-m",
+            "dahl_gym.hardware",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            "0",
+            *self.args,
+        ]
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self._stderr_file, text=True, env=env)
+        self.proc = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=self._stderr_file, text=True, env=env
+        )
         deadline = time.monotonic() + self.startup_timeout
         line = ""
         while time.monotonic() < deadline:
@@ -61,7 +73,9 @@ class ServerProcess:
                     self.address = (host.strip("[]"), int(port))
                     return self
         self.stop(signal.SIGKILL)
-        raise RuntimeError(f"dahl-gym serve did not start (output {self.stdout!r}, stderr {self.stderr!r})")
+        raise RuntimeError(
+            f"dahl-gym serve did not start (output {self.stdout!r}, stderr {self.stderr!r})"
+        )
 
     @property
     def stderr(self) -> str:
@@ -97,7 +111,7 @@ class ServerProcess:
             proc.stdout.close()
         return proc.returncode
 
-    def __enter__(self) -> "ServerProcess":
+    def __enter__(self) -> ServerProcess:
         return self.start()
 
     def __exit__(self, *exc) -> None:

@@ -30,7 +30,11 @@ class RateLimitedLog:
     def line(self, topic: str, message: str) -> bool:
         """Write ``message`` unless its topic is over its rate; True if it was written."""
         now = self.clock()
-        tokens = min(self.burst, self._tokens.get(topic, self.burst) + (now - self._stamp.get(topic, now)) * 1e-9 * self.rate)
+        tokens = min(
+            self.burst,
+            self._tokens.get(topic, self.burst)
+            + (now - self._stamp.get(topic, now)) * 1e-9 * self.rate,
+        )
         self._stamp[topic] = now
         if tokens < 1.0:
             self._tokens[topic] = tokens
@@ -51,7 +55,9 @@ class RateLimitedLog:
         count = self._suppressed.pop(topic, 0)
         if count:
             seconds = (now - self._since.pop(topic, now)) / 1e9
-            self.write(f"... {count} more '{topic}' line(s) not shown (rate limit) in the last {seconds:.1f} s")
+            self.write(
+                f"... {count} more '{topic}' line(s) not shown (rate limit) in the last {seconds:.1f} s"
+            )
 
     def flush(self) -> None:
         """Write the summary of every topic with suppressed lines."""

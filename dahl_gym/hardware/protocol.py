@@ -33,7 +33,7 @@ import struct
 import time
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import NamedTuple, Union
+from typing import NamedTuple
 
 MAGIC = b"DAHL"
 VERSION = 2
@@ -84,17 +84,19 @@ class Fault(IntEnum):
     DRIVER = 5  # the driver raised an error
     SHUTDOWN = 6  # the server stopped while armed (a stop signal, an exception, sys.exit)
     NONFINITE = 7  # NaN or inf from the driver, or a non-finite torque on its way to it
-    MISS_RATIO = 8  # too many of the last periods without a fresh command (SafetyLimits.miss_ratio_limit)
+    MISS_RATIO = (
+        8  # too many of the last periods without a fresh command (SafetyLimits.miss_ratio_limit)
+    )
     DISABLE_FAILED = 9  # the driver's disable failed: the motors may still be energized
 
 
 #: What an operator does about a fault, in the client's error and on the server's terminal.
 FAULT_ADVICE = {
     Fault.DRIVER: "the arm side's driver failed (a read, write or enable: a CAN bus or motor problem); "
-                  "the motors were disabled; check the cable and the motors' power, then clear_fault() and reset()",
+    "the motors were disabled; check the cable and the motors' power, then clear_fault() and reset()",
     Fault.DISABLE_FAILED: "the arm side could not disable the motors (no answer: the bus or the motors' power is lost): "
-                          "THE MOTORS MAY STILL BE ENERGIZED; cut the amplifier power (the hardware e-stop) before "
-                          "going near the arm, then check the CAN cable and the motors",
+    "THE MOTORS MAY STILL BE ENERGIZED; cut the amplifier power (the hardware e-stop) before "
+    "going near the arm, then check the CAN cable and the motors",
     Fault.MISS_RATIO: "the client missed most deadlines (too slow for the period, or the machine is overloaded)",
 }
 
@@ -119,7 +121,9 @@ class Drop(IntEnum):
     AUTH_UNEXPECTED = 8  # a tag but no key configured here
     BAD_VALUE = 9  # NaN/inf torque, unknown op/state/mode/fault code
     WRONG_SESSION = 10
-    REPLAYED = 11  # the newest seq seen again (a duplicate), or a HELLO seen before / outside the window
+    REPLAYED = (
+        11  # the newest seq seen again (a duplicate), or a HELLO seen before / outside the window
+    )
     OUT_OF_ORDER = 12  # seq older than the newest taken, a control too far ahead of it, a command for a future measurement
     LATE = 13  # a command that arrived after its deadline (real-time mode)
     FOREIGN = 14  # from an address that is not the session's client (not decoded while armed)
@@ -169,7 +173,9 @@ class CommandBody(NamedTuple):
 CTRL_RESET = 0x1  # ARM: start a new episode (the emulator resets its rig)
 CTRL_SEED = 0x2  # ARM: ``seed`` is valid (the emulator's draws and noise)
 CTRL_Q0 = 0x4  # ARM: ``q0`` is valid (the emulator's initial angles)
-CTRL_PERIODS = 0x8  # ARM: the episode ends (disarms) after ``periods`` periods, at measurement ``periods``
+CTRL_PERIODS = (
+    0x8  # ARM: the episode ends (disarms) after ``periods`` periods, at measurement ``periods``
+)
 KNOWN_CTRL_FLAGS = CTRL_RESET | CTRL_SEED | CTRL_Q0 | CTRL_PERIODS
 
 
@@ -206,14 +212,24 @@ class StatusBody(NamedTuple):
     driver: str  # e.g. "emulator:paper"
 
 
-Body = Union[MeasurementBody, CommandBody, ControlBody, StatusBody]
+Body = MeasurementBody | CommandBody | ControlBody | StatusBody
 
 _MEASUREMENT = struct.Struct("<IBBHId2q10d")
 _COMMAND = struct.Struct("<2d")
 _CONTROL = struct.Struct("<BBHIq2d")
 _STATUS = struct.Struct(f"<QBBBBHHd2d2d4d6I3q{DROP_SLOTS}I32s")
-PAYLOAD = {Kind.MEASUREMENT: _MEASUREMENT, Kind.COMMAND: _COMMAND, Kind.CONTROL: _CONTROL, Kind.STATUS: _STATUS}
-BODY_TYPE = {Kind.MEASUREMENT: MeasurementBody, Kind.COMMAND: CommandBody, Kind.CONTROL: ControlBody, Kind.STATUS: StatusBody}
+PAYLOAD = {
+    Kind.MEASUREMENT: _MEASUREMENT,
+    Kind.COMMAND: _COMMAND,
+    Kind.CONTROL: _CONTROL,
+    Kind.STATUS: _STATUS,
+}
+BODY_TYPE = {
+    Kind.MEASUREMENT: MeasurementBody,
+    Kind.COMMAND: CommandBody,
+    Kind.CONTROL: ControlBody,
+    Kind.STATUS: StatusBody,
+}
 DRIVER_NAME_BYTES = 32
 _U32 = 2**32 - 1
 
@@ -232,7 +248,18 @@ def _pack_body(kind: Kind, body: Body) -> bytes:
     if kind == Kind.MEASUREMENT:
         b = body
         return _MEASUREMENT.pack(
-            b.sample & _U32, b.state, b.mode, b.fault, b.flags, b.time, *b.counts, *b.q, *b.qdot, *b.applied, *b.true_q, *b.true_qdot
+            b.sample & _U32,
+            b.state,
+            b.mode,
+            b.fault,
+            b.flags,
+            b.time,
+            *b.counts,
+            *b.q,
+            *b.qdot,
+            *b.applied,
+            *b.true_q,
+            *b.true_qdot,
         )
     if kind == Kind.COMMAND:
         return _COMMAND.pack(*body.torque)
@@ -243,7 +270,14 @@ def _pack_body(kind: Kind, body: Body) -> bytes:
     dropped = tuple(min(int(v), _U32) for v in b.dropped)
     if len(dropped) != DROP_SLOTS:
         raise ValueError(f"status needs {DROP_SLOTS} drop counters, got {len(dropped)}")
-    counters = (b.periods, b.deadline_misses, b.late_commands, b.overruns, b.retransmissions, b.limited)
+    counters = (
+        b.periods,
+        b.deadline_misses,
+        b.late_commands,
+        b.overruns,
+        b.retransmissions,
+        b.limited,
+    )
     return _STATUS.pack(
         b.reply_to, b.op, b.result, b.state, b.mode, b.fault, min(b.watchdog_periods, 0xFFFF), b.dt, *b.torque_limit,
         *b.velocity_limit, *b.joint_range, *(min(int(c), _U32) for c in counters), *b.jitter_ns, *dropped, name,
@@ -251,7 +285,12 @@ def _pack_body(kind: Kind, body: Body) -> bytes:
 
 
 def encode(
-    kind: Kind, session: int, seq: int, body: Body, key: bytes | None = None, timestamp_ns: int | None = None
+    kind: Kind,
+    session: int,
+    seq: int,
+    body: Body,
+    key: bytes | None = None,
+    timestamp_ns: int | None = None,
 ) -> bytes:
     """One datagram: header, payload and, with ``key``, the HMAC-SHA256 tag."""
     payload = _pack_body(Kind(kind), body)
@@ -280,7 +319,18 @@ def _unpack_body(kind: Kind, payload: bytes) -> Body:
         if not _finite(t, *floats[:8]) or (flags & MEAS_TRUTH and not _finite(*floats[8:])):
             raise PacketError(Drop.BAD_VALUE, "NaN or inf in a measurement")
         return MeasurementBody(
-            sample, state, mode, fault, flags, t, counts, floats[0:2], floats[2:4], floats[4:6], floats[6:8], floats[8:10]
+            sample,
+            state,
+            mode,
+            fault,
+            flags,
+            t,
+            counts,
+            floats[0:2],
+            floats[2:4],
+            floats[4:6],
+            floats[6:8],
+            floats[8:10],
         )
     if kind == Kind.COMMAND:
         if not _finite(*v):
@@ -305,7 +355,11 @@ def _unpack_body(kind: Kind, payload: bytes) -> Body:
     name = v[25 + DROP_SLOTS]
     if (op and op not in Op._value2member_map_) or result not in Result._value2member_map_:
         raise PacketError(Drop.BAD_VALUE, "unknown op or result")
-    if state not in State._value2member_map_ or mode not in Mode._value2member_map_ or fault not in Fault._value2member_map_:
+    if (
+        state not in State._value2member_map_
+        or mode not in Mode._value2member_map_
+        or fault not in Fault._value2member_map_
+    ):
         raise PacketError(Drop.BAD_VALUE, "unknown state, mode or fault")
     if not (math.isfinite(dt) and dt > 0) or any(math.isnan(x) for x in limits):
         raise PacketError(Drop.BAD_VALUE, "bad period or NaN limit")
@@ -314,7 +368,21 @@ def _unpack_body(kind: Kind, payload: bytes) -> Body:
     except UnicodeDecodeError:
         raise PacketError(Drop.BAD_VALUE, "driver name is not UTF-8") from None
     return StatusBody(
-        reply_to, op, result, state, mode, fault, watchdog, dt, limits[0:2], limits[2:4], limits[4:8], *counters, jitter, dropped, driver
+        reply_to,
+        op,
+        result,
+        state,
+        mode,
+        fault,
+        watchdog,
+        dt,
+        limits[0:2],
+        limits[2:4],
+        limits[4:8],
+        *counters,
+        jitter,
+        dropped,
+        driver,
     )
 
 
@@ -339,7 +407,10 @@ def decode(data: bytes, key: bytes | None = None) -> Packet:
     kind = Kind(kind)
     expected = PAYLOAD[kind].size
     if length != expected:
-        raise PacketError(Drop.BAD_LENGTH, f"{kind.name.lower()} payload is {expected} bytes, header says {length}")
+        raise PacketError(
+            Drop.BAD_LENGTH,
+            f"{kind.name.lower()} payload is {expected} bytes, header says {length}",
+        )
     authenticated = bool(flags & FLAG_AUTH)
     total = HEADER_SIZE + expected + (MAC_SIZE if authenticated else 0)
     if n < total:
@@ -353,12 +424,16 @@ def decode(data: bytes, key: bytes | None = None) -> Packet:
         if not hmac.compare_digest(hmac.digest(key, data[:signed], hashlib.sha256), data[signed:]):
             raise PacketError(Drop.AUTH_FAILED)
     elif authenticated:
-        raise PacketError(Drop.AUTH_UNEXPECTED, "the packet is signed but no key is configured here")
+        raise PacketError(
+            Drop.AUTH_UNEXPECTED, "the packet is signed but no key is configured here"
+        )
     body = _unpack_body(kind, bytes(data[HEADER_SIZE:signed]))
     return Packet(kind, session, seq, stamp, body, authenticated)
 
 
-CONTROL_SEQ_WINDOW = 64  # a control more than this far ahead of the newest taken is dropped (docs/protocol.md)
+CONTROL_SEQ_WINDOW = (
+    64  # a control more than this far ahead of the newest taken is dropped (docs/protocol.md)
+)
 
 
 class SequenceGuard:
@@ -390,7 +465,9 @@ class SequenceGuard:
         return self.window is not None and seq - self.last > self.window
 
 
-HELLO_WINDOW = 60.0  # s: with a key, a HELLO's timestamp (Unix time) must be this close to the server's clock
+HELLO_WINDOW = (
+    60.0  # s: with a key, a HELLO's timestamp (Unix time) must be this close to the server's clock
+)
 
 
 class HelloGuard:
@@ -404,10 +481,14 @@ class HelloGuard:
 
     __slots__ = ("window_ns", "capacity", "_seen", "clock")
 
-    def __init__(self, window: float = HELLO_WINDOW, capacity: int = 4096, clock=time.time_ns) -> None:
+    def __init__(
+        self, window: float = HELLO_WINDOW, capacity: int = 4096, clock=time.time_ns
+    ) -> None:
         self.window_ns = int(window * 1e9)
         self.capacity = int(capacity)
-        self._seen: dict[int, int] = {}  # nonce -> its timestamp, ns (insertion order = arrival order)
+        self._seen: dict[
+            int, int
+        ] = {}  # nonce -> its timestamp, ns (insertion order = arrival order)
         self.clock = clock
 
     def check(self, nonce: int, timestamp_ns: int) -> bool:
@@ -416,7 +497,9 @@ class HelloGuard:
         if abs(now - timestamp_ns) > self.window_ns or nonce in self._seen:
             return False
         seen = self._seen
-        for old in [n for n, t in seen.items() if now - t > self.window_ns]:  # outside the window: refused anyway
+        for old in [
+            n for n, t in seen.items() if now - t > self.window_ns
+        ]:  # outside the window: refused anyway
             del seen[old]
         if len(seen) >= self.capacity:
             return False  # more fresh HELLOs within the window than any client makes: refuse, never forget one
@@ -463,9 +546,13 @@ def is_loopback(host: str) -> bool:
 def check_key(key: bytes, where: str = "the shared key") -> None:
     """Raise ValueError for a key too short or all zero bytes (a placeholder, not a secret)."""
     if len(key) < MIN_KEY_BYTES:
-        raise ValueError(f"{where}: the shared key must be at least {MIN_KEY_BYTES} bytes, got {len(key)}")
+        raise ValueError(
+            f"{where}: the shared key must be at least {MIN_KEY_BYTES} bytes, got {len(key)}"
+        )
     if not any(key):
-        raise ValueError(f"{where}: the shared key is all zero bytes; make one with `head -c 32 /dev/urandom > KEY && chmod 600 KEY`")
+        raise ValueError(
+            f"{where}: the shared key is all zero bytes; make one with `head -c 32 /dev/urandom > KEY && chmod 600 KEY`"
+        )
 
 
 def require_key_for(host: str, key: bytes | None, what: str) -> None:
@@ -497,7 +584,9 @@ def load_key(path) -> bytes:
     with os.fdopen(fd, "rb") as fh:
         st = os.fstat(fd)
         if not stat.S_ISREG(st.st_mode):
-            raise ValueError(f"{path}: not a regular file (a FIFO, device or directory): a key must be a file")
+            raise ValueError(
+                f"{path}: not a regular file (a FIFO, device or directory): a key must be a file"
+            )
         mode = stat.S_IMODE(st.st_mode)
         if os.name == "posix" and mode & 0o077:
             raise ValueError(

@@ -55,10 +55,16 @@ class FaultProxy:
         family = socket.AF_INET6 if ":" in host else socket.AF_INET
         self.front = socket.socket(family, socket.SOCK_DGRAM)
         self.front.bind((host, 0))
-        self.back = socket.socket(socket.AF_INET6 if ":" in server[0] else socket.AF_INET, socket.SOCK_DGRAM)
+        self.back = socket.socket(
+            socket.AF_INET6 if ":" in server[0] else socket.AF_INET, socket.SOCK_DGRAM
+        )
         self.back.connect(server)
         self.address = self.front.getsockname()[:2]
-        self.uri = f"udp://{host}:{self.address[1]}" if family == socket.AF_INET else f"udp://[{host}]:{self.address[1]}"
+        self.uri = (
+            f"udp://{host}:{self.address[1]}"
+            if family == socket.AF_INET
+            else f"udp://[{host}]:{self.address[1]}"
+        )
         self.client = None
         self.counts = {"forwarded": 0, "dropped": 0, "delayed": 0, "duplicated": 0}
         self._queue: list[tuple[float, int, bool, bytes]] = []  # (due, order, to_server, data)
@@ -66,7 +72,7 @@ class FaultProxy:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="FaultProxy", daemon=True)
 
-    def start(self) -> "FaultProxy":
+    def start(self) -> FaultProxy:
         self._thread.start()
         return self
 
@@ -76,7 +82,7 @@ class FaultProxy:
         self.front.close()
         self.back.close()
 
-    def __enter__(self) -> "FaultProxy":
+    def __enter__(self) -> FaultProxy:
         return self.start()
 
     def __exit__(self, *exc) -> None:

@@ -30,7 +30,15 @@ from .drivers import EmulatorDriver, Pair, Reading
 RECORD_ENV = "DAHL_GYM_RECORD"
 INJECT_ENV = "DAHL_GYM_INJECT"
 SCENARIO_ENV = "DAHL_GYM_RECORD_SCENARIO"
-INJECTIONS = ("write_raise", "write_exit", "write_interrupt", "read_raise", "applied_nan", "read_nan", "disable_raise")
+INJECTIONS = (
+    "write_raise",
+    "write_exit",
+    "write_interrupt",
+    "read_raise",
+    "applied_nan",
+    "read_nan",
+    "disable_raise",
+)
 
 
 class Call(NamedTuple):
@@ -45,7 +53,9 @@ def parse_injections(text: str) -> dict[str, int]:
     for item in filter(None, (part.strip() for part in text.split(","))):
         what, _, n = item.partition("=")
         if what not in INJECTIONS or not n.isdigit() or int(n) < 1:
-            raise ValueError(f"{INJECT_ENV}: {item!r}; expected WHAT=N (N >= 1) with WHAT one of {', '.join(INJECTIONS)}")
+            raise ValueError(
+                f"{INJECT_ENV}: {item!r}; expected WHAT=N (N >= 1) with WHAT one of {', '.join(INJECTIONS)}"
+            )
         inject[what] = int(n)
     return inject
 
@@ -53,7 +63,13 @@ def parse_injections(text: str) -> dict[str, int]:
 class RecordingDriver(EmulatorDriver):
     """The emulator, recording every call (see the module docstring)."""
 
-    def __init__(self, scenario=None, record: str | None = None, inject: dict[str, int] | str | None = None, **kwargs) -> None:
+    def __init__(
+        self,
+        scenario=None,
+        record: str | None = None,
+        inject: dict[str, int] | str | None = None,
+        **kwargs,
+    ) -> None:
         self.calls: list[Call] = []
         path = os.environ.get(RECORD_ENV) if record is None else record
         self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600) if path else None
@@ -74,7 +90,10 @@ class RecordingDriver(EmulatorDriver):
         if self._fd is None:
             self.calls.append(call)
         else:
-            os.write(self._fd, f"{call.t_ns} {name} {int(call.enabled)} {', '.join(map(repr, args))}\n".encode())
+            os.write(
+                self._fd,
+                f"{call.t_ns} {name} {int(call.enabled)} {', '.join(map(repr, args))}\n".encode(),
+            )
 
     def enable(self) -> None:
         self._note("enable")
@@ -84,7 +103,9 @@ class RecordingDriver(EmulatorDriver):
         self._note("disable")
         self._counts["disable"] += 1
         if self.inject.get("disable_raise") == self._counts["disable"]:
-            raise RuntimeError(f"injected: disable {self._counts['disable']} fails (no answer from the motors)")
+            raise RuntimeError(
+                f"injected: disable {self._counts['disable']} fails (no answer from the motors)"
+            )
         super().disable()
 
     def reset(self, q0: Pair | None = None, seed: int | None = None) -> None:

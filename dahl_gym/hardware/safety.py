@@ -46,8 +46,14 @@ def _pair(name: str, value, positive: bool = True) -> Pair:
         pair = tuple(float(v) for v in value)
     except TypeError:
         pair = (float(value), float(value))
-    if len(pair) != 2 or any(math.isnan(v) for v in pair) or (positive and not all(v > 0 for v in pair)):
-        raise ValueError(f"{name} must be a pair of numbers{' > 0' if positive else ''} (joint 1, joint 2), got {value!r}")
+    if (
+        len(pair) != 2
+        or any(math.isnan(v) for v in pair)
+        or (positive and not all(v > 0 for v in pair))
+    ):
+        raise ValueError(
+            f"{name} must be a pair of numbers{' > 0' if positive else ''} (joint 1, joint 2), got {value!r}"
+        )
     return pair  # type: ignore[return-value]
 
 
@@ -86,26 +92,47 @@ class SafetyLimits:
         object.__setattr__(self, "torque_limit", torque)
         object.__setattr__(self, "velocity_limit", _pair("velocity_limit", self.velocity_limit))
         try:
-            ranges = tuple(_pair(f"joint_range[{j}]", r, positive=False) for j, r in enumerate(self.joint_range))
+            ranges = tuple(
+                _pair(f"joint_range[{j}]", r, positive=False)
+                for j, r in enumerate(self.joint_range)
+            )
         except TypeError:
             ranges = ()
         if len(ranges) != 2 or not all(lo < hi for lo, hi in ranges):
-            raise ValueError(f"joint_range must be ((min1, max1), (min2, max2)) rad with min < max, got {self.joint_range!r}")
+            raise ValueError(
+                f"joint_range must be ((min1, max1), (min2, max2)) rad with min < max, got {self.joint_range!r}"
+            )
         object.__setattr__(self, "joint_range", ranges)
-        if isinstance(self.watchdog_periods, bool) or int(self.watchdog_periods) != self.watchdog_periods or self.watchdog_periods < 1:
-            raise ValueError(f"watchdog_periods must be a positive integer, got {self.watchdog_periods!r}")
+        if (
+            isinstance(self.watchdog_periods, bool)
+            or int(self.watchdog_periods) != self.watchdog_periods
+            or self.watchdog_periods < 1
+        ):
+            raise ValueError(
+                f"watchdog_periods must be a positive integer, got {self.watchdog_periods!r}"
+            )
         object.__setattr__(self, "watchdog_periods", int(self.watchdog_periods))
         if not (math.isfinite(self.lockstep_timeout) and self.lockstep_timeout > 0):
             raise ValueError(f"lockstep_timeout must be > 0 s, got {self.lockstep_timeout!r}")
         if self.torque_rate_limit is not None:
             rate = _pair("torque_rate_limit", self.torque_rate_limit)
             if not all(math.isfinite(v) for v in rate):
-                raise ValueError(f"torque_rate_limit must be finite Nm/s (or None: off), got {self.torque_rate_limit!r}")
+                raise ValueError(
+                    f"torque_rate_limit must be finite Nm/s (or None: off), got {self.torque_rate_limit!r}"
+                )
             object.__setattr__(self, "torque_rate_limit", rate)
         if self.miss_ratio_limit is not None and not (0 < self.miss_ratio_limit < 1):
-            raise ValueError(f"miss_ratio_limit must be in (0, 1) (or None: off), got {self.miss_ratio_limit!r}")
-        if isinstance(self.miss_window, bool) or int(self.miss_window) != self.miss_window or self.miss_window < 1:
-            raise ValueError(f"miss_window must be a positive integer of periods, got {self.miss_window!r}")
+            raise ValueError(
+                f"miss_ratio_limit must be in (0, 1) (or None: off), got {self.miss_ratio_limit!r}"
+            )
+        if (
+            isinstance(self.miss_window, bool)
+            or int(self.miss_window) != self.miss_window
+            or self.miss_window < 1
+        ):
+            raise ValueError(
+                f"miss_window must be a positive integer of periods, got {self.miss_window!r}"
+            )
         object.__setattr__(self, "miss_window", int(self.miss_window))
 
     @property
@@ -125,12 +152,21 @@ class SafetySupervisor:
     monotonic clock (``time.monotonic_ns()`` when omitted).
     """
 
-    def __init__(self, limits: SafetyLimits = SafetyLimits(), watchdog: float | None = None, dt: float = SAMPLE_PERIOD) -> None:
+    def __init__(
+        self,
+        limits: SafetyLimits = SafetyLimits(),
+        watchdog: float | None = None,
+        dt: float = SAMPLE_PERIOD,
+    ) -> None:
         self.limits = limits
         self.dt = float(dt)
-        self.watchdog_ns = int(round((limits.watchdog_periods * dt if watchdog is None else watchdog) * 1e9))
+        self.watchdog_ns = int(
+            round((limits.watchdog_periods * dt if watchdog is None else watchdog) * 1e9)
+        )
         rate = limits.torque_rate_limit
-        self.max_step: Pair | None = None if rate is None else (rate[0] * dt, rate[1] * dt)  # Nm per period
+        self.max_step: Pair | None = (
+            None if rate is None else (rate[0] * dt, rate[1] * dt)
+        )  # Nm per period
         self.state = State.DISARMED
         self.fault = Fault.NONE
         self.fault_detail = ""
@@ -139,10 +175,16 @@ class SafetySupervisor:
         self.command_ns = 0  # when the last valid command was taken (or the watchdog started)
         self.output_ns: int | None = None  # when the last torque was formed (None: none yet)
         self.limited = 0  # periods whose command was clipped (this episode)
-        self._misses = bytearray(limits.miss_window)  # ring of the last periods: 1 = no fresh command
+        self._misses = bytearray(
+            limits.miss_window
+        )  # ring of the last periods: 1 = no fresh command
         self._miss_at = 0
         self.recent_misses = 0  # misses in the ring
-        self._miss_trip = math.inf if limits.miss_ratio_limit is None else limits.miss_ratio_limit * limits.miss_window
+        self._miss_trip = (
+            math.inf
+            if limits.miss_ratio_limit is None
+            else limits.miss_ratio_limit * limits.miss_window
+        )
 
     # --- state changes ------------------------------------------------------------
     def arm(self, now_ns: int | None = None) -> Result:
@@ -204,10 +246,16 @@ class SafetySupervisor:
             if not (math.isfinite(q) and math.isfinite(v)):
                 return Fault.NONFINITE, f"joint {j + 1}: q = {q}, qdot = {v}"
             if abs(v) > lim.velocity_limit[j]:
-                return Fault.VELOCITY, f"joint {j + 1}: |qdot| = {abs(v):.3f} > {lim.velocity_limit[j]} rad/s"
+                return (
+                    Fault.VELOCITY,
+                    f"joint {j + 1}: |qdot| = {abs(v):.3f} > {lim.velocity_limit[j]} rad/s",
+                )
             lo, hi = lim.joint_range[j]
             if not lo <= q <= hi:
-                return Fault.JOINT_RANGE, f"joint {j + 1}: q = {q:.4f} outside [{lo:.4f}, {hi:.4f}] rad"
+                return (
+                    Fault.JOINT_RANGE,
+                    f"joint {j + 1}: q = {q:.4f} outside [{lo:.4f}, {hi:.4f}] rad",
+                )
         return None
 
     def check_reading(self, reading) -> bool:
@@ -220,7 +268,9 @@ class SafetySupervisor:
             return False
         return True
 
-    def torque(self, command: Pair | None, now_ns: int | None = None, count_miss: bool = True) -> tuple[Pair, bool, bool]:
+    def torque(
+        self, command: Pair | None, now_ns: int | None = None, count_miss: bool = True
+    ) -> tuple[Pair, bool, bool]:
         """The torque for this period from a fresh valid command (or None).
 
         Returns (torque (Nm, Nm), held, limited): ``held`` when the last command was
@@ -249,12 +299,16 @@ class SafetySupervisor:
         self.command_ns = now
         l1, l2 = self.limits.torque_limit
         t1, t2 = command
-        if not (math.isfinite(t1) and math.isfinite(t2)):  # NaN passes the clip's comparisons unchanged
+        if not (
+            math.isfinite(t1) and math.isfinite(t2)
+        ):  # NaN passes the clip's comparisons unchanged
             self.trip(Fault.NONFINITE, f"non-finite torque command ({t1}, {t2}) Nm")
             return ZERO, False, False
         c1 = l1 if t1 > l1 else (-l1 if t1 < -l1 else t1)
         c2 = l2 if t2 > l2 else (-l2 if t2 < -l2 else t2)
-        if self.max_step is not None:  # the rate limit: at most max_step from the previous period's torque
+        if (
+            self.max_step is not None
+        ):  # the rate limit: at most max_step from the previous period's torque
             (s1, s2), (p1, p2) = self.max_step, self.applied
             c1 = p1 + s1 if c1 > p1 + s1 else (p1 - s1 if c1 < p1 - s1 else c1)
             c2 = p2 + s2 if c2 > p2 + s2 else (p2 - s2 if c2 < p2 - s2 else c2)
@@ -280,7 +334,12 @@ class SafetySupervisor:
             return ZERO
         t1, t2 = torque
         if not (math.isfinite(t1) and math.isfinite(t2)):
-            self.trip(Fault.NONFINITE, f"non-finite torque ({t1}, {t2}) Nm on its way to the driver")
+            self.trip(
+                Fault.NONFINITE, f"non-finite torque ({t1}, {t2}) Nm on its way to the driver"
+            )
             return ZERO
         l1, l2 = self.limits.torque_limit
-        return (l1 if t1 > l1 else (-l1 if t1 < -l1 else t1), l2 if t2 > l2 else (-l2 if t2 < -l2 else t2))
+        return (
+            l1 if t1 > l1 else (-l1 if t1 < -l1 else t1),
+            l2 if t2 > l2 else (-l2 if t2 < -l2 else t2),
+        )

@@ -45,12 +45,25 @@ from pathlib import Path
 
 from ..params import SAMPLE_PERIOD
 from . import protocol as P
-from .drivers import Driver, DriverError, Reading
+from .drivers import Driver, Reading
 from .loglimit import RateLimitedLog
 from .safety import ZERO, SafetyLimits, SafetySupervisor
 from .timing import TimingStats
 
-LOG_COLUMNS = ("t", "tau1", "tau2", "q1", "q2", "dq1", "dq2", "cmd1", "cmd2", "sample", "wall", "flags")
+LOG_COLUMNS = (
+    "t",
+    "tau1",
+    "tau2",
+    "q1",
+    "q2",
+    "dq1",
+    "dq2",
+    "cmd1",
+    "cmd2",
+    "sample",
+    "wall",
+    "flags",
+)
 TRUTH_COLUMNS = ("true_q1", "true_q2", "true_dq1", "true_dq2")
 LOG_FLAG_HELD, LOG_FLAG_LIMITED, LOG_FLAG_FAULT = 1, 2, 4
 
@@ -68,8 +81,13 @@ STOP_SIGNALS = tuple(getattr(signal, name) for name in _STOP_SIGNAL_NAMES if has
 
 RECEIVE_BUFFER_BYTES = 1 << 20  # SO_RCVBUF asked for (the kernel caps it at net.core.rmem_max)
 FOREIGN_BATCH = 8  # datagrams read from the shared socket per period while armed (~20 us); the kernel drops the rest
-POLL_BATCH = 64  # datagrams handled per wake-up of the loop (a burst costs one select, not one each)
-REPLY_BURST, REPLY_RATE = 8, 100.0  # per-source status replies that are rate-limited: burst, then per s
+POLL_BATCH = (
+    64  # datagrams handled per wake-up of the loop (a burst costs one select, not one each)
+)
+REPLY_BURST, REPLY_RATE = (
+    8,
+    100.0,
+)  # per-source status replies that are rate-limited: burst, then per s
 FOREIGN_REPLY_BURST, FOREIGN_REPLY_RATE = 16, 200.0  # all sources other than the session's together
 _SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40 if sys.platform.startswith("linux") else None)
 _CONTROL_SIZES = (P.HEADER_SIZE + 32, P.HEADER_SIZE + 32 + P.MAC_SIZE)  # a HELLO is one of these
@@ -79,7 +97,10 @@ _NO_DROPS = (0,) * P.DROP_SLOTS
 def _log_to_stderr(msg: str) -> None:
     try:
         print(f"dahl-gym serve: {msg}", file=sys.stderr, flush=True)
-    except (OSError, ValueError):  # the terminal is gone (SIGHUP): the log must not stop the zero write
+    except (
+        OSError,
+        ValueError,
+    ):  # the terminal is gone (SIGHUP): the log must not stop the zero write
         pass
 
 
@@ -186,7 +207,10 @@ def bind_exclusive(family: int, host: str, port: int, configure) -> tuple[socket
             probe.bind((host, port))
         except OSError as exc:
             if exc.errno == errno.EADDRINUSE:
-                raise PortInUse(errno.EADDRINUSE, f"UDP port {port} on {host} is in use (another dahl-gym serve?)") from None
+                raise PortInUse(
+                    errno.EADDRINUSE,
+                    f"UDP port {port} on {host} is in use (another dahl-gym serve?)",
+                ) from None
             raise
         finally:
             probe.close()
@@ -203,8 +227,12 @@ def bind_exclusive(family: int, host: str, port: int, configure) -> tuple[socket
             return sock, reuseport
         sock.close()
         if port:
-            raise PortInUse(errno.EADDRINUSE, f"UDP port {port} on {host} is in use (another dahl-gym serve?)")
-    raise PortInUse(errno.EADDRINUSE, f"no free UDP port on {host}: the kernel kept choosing ports in use")
+            raise PortInUse(
+                errno.EADDRINUSE, f"UDP port {port} on {host} is in use (another dahl-gym serve?)"
+            )
+    raise PortInUse(
+        errno.EADDRINUSE, f"no free UDP port on {host}: the kernel kept choosing ports in use"
+    )
 
 
 class _Episode:
@@ -213,7 +241,9 @@ class _Episode:
     def __init__(self, index: int, dt: float, truth: bool) -> None:
         self.index = index
         self.stats = TimingStats(dt)
-        self.log_file = None  # the episode's CSV (a .tmp until the episode ends), rows streamed to it
+        self.log_file = (
+            None  # the episode's CSV (a .tmp until the episode ends), rows streamed to it
+        )
         self.log_path: Path | None = None
         self.rows = 0  # rows written to log_file
         self.retransmissions = 0
@@ -261,8 +291,14 @@ class ArmServer:
         if mode not in ("realtime", "lockstep"):
             raise ValueError(f"mode must be 'realtime' or 'lockstep', got {mode!r}")
         if mode == "lockstep" and not driver.supports_lockstep:
-            raise ValueError(f"driver {driver.describe()} cannot run in lockstep mode (only an emulator can)")
-        if not (math.isfinite(dt) and dt > 0) or not (0 <= deadline_guard < dt) or not (0 <= spin < dt):
+            raise ValueError(
+                f"driver {driver.describe()} cannot run in lockstep mode (only an emulator can)"
+            )
+        if (
+            not (math.isfinite(dt) and dt > 0)
+            or not (0 <= deadline_guard < dt)
+            or not (0 <= spin < dt)
+        ):
             raise ValueError("need dt > 0 and 0 <= deadline_guard, spin < dt")
         P.require_key_for(host, key, "bind address")  # before any socket exists
         self.driver = driver
@@ -278,7 +314,9 @@ class ArmServer:
         self.retransmit_ns = int(round(retransmit_interval * 1e9))
         self.log_dir = None if log_dir is None else Path(log_dir)
         self._log = log or _log_to_stderr
-        self._limited_log = RateLimitedLog(self._log)  # the lines that anyone can provoke, per topic
+        self._limited_log = RateLimitedLog(
+            self._log
+        )  # the lines that anyone can provoke, per topic
         family = socket.AF_INET6 if ":" in host else socket.AF_INET
         self._family = family
         self.sock, self._reuseport = bind_exclusive(family, host, port, self._configure)
@@ -289,7 +327,9 @@ class ArmServer:
         self._reply_buckets: dict = {}
         self._foreign_bucket = _Bucket(FOREIGN_REPLY_BURST, FOREIGN_REPLY_RATE)
         self.rate_limited = 0  # status replies not sent (rate limit)
-        self.kernel_drops = 0  # datagrams the kernel dropped on the shared socket (its buffer was full)
+        self.kernel_drops = (
+            0  # datagrams the kernel dropped on the shared socket (its buffer was full)
+        )
         self._ancillary = socket.CMSG_SPACE(4) if _SO_RXQ_OVFL is not None else 0
         self._buffer = bytearray(P.RECEIVE_BUFFER)
         self._view = memoryview(self._buffer)
@@ -302,7 +342,9 @@ class ArmServer:
         self.peer = None
         self.session = 0
         self._controls = P.SequenceGuard(P.CONTROL_SEQ_WINDOW)
-        self._estops_taken: collections.deque[int] = collections.deque(maxlen=16)  # seqs of the ESTOPs acted on
+        self._estops_taken: collections.deque[int] = collections.deque(
+            maxlen=16
+        )  # seqs of the ESTOPs acted on
         self._hello_nonce = -1
         self._last_reply: tuple[int, int, P.Result] = (0, 0, P.Result.OK)
         self._status_seq = 0
@@ -380,15 +422,21 @@ class ArmServer:
         return reading
 
     def _write(self, torque) -> tuple[float, float]:
-        torque = self.safety.output(torque)  # zero unless armed; non-finite -> zero and a latched fault
+        torque = self.safety.output(
+            torque
+        )  # zero unless armed; non-finite -> zero and a latched fault
         try:
             applied = self.driver.write(torque)
         except Exception as exc:  # noqa: BLE001
             self._fault(P.Fault.DRIVER, f"write failed: {exc}")
             return ZERO
         a1, a2 = applied
-        if not (math.isfinite(a1) and math.isfinite(a2)):  # the driver reports nonsense: stop the arm
-            self._fault(P.Fault.NONFINITE, f"the driver reports a non-finite applied torque ({a1}, {a2}) Nm")
+        if not (
+            math.isfinite(a1) and math.isfinite(a2)
+        ):  # the driver reports nonsense: stop the arm
+            self._fault(
+                P.Fault.NONFINITE, f"the driver reports a non-finite applied torque ({a1}, {a2}) Nm"
+            )
             return ZERO
         return applied
 
@@ -424,7 +472,9 @@ class ArmServer:
         self._accepting = False
         fault = self.safety.fault
         advice = P.FAULT_ADVICE.get(fault)
-        self._log(f"fault {fault.name}: {self.safety.fault_detail}" + (f" -- {advice}" if advice else ""))
+        self._log(
+            f"fault {fault.name}: {self.safety.fault_detail}" + (f" -- {advice}" if advice else "")
+        )
         self._end_episode()
         self._send_status(*(reply or (0, 0)), P.Result.OK)
 
@@ -472,7 +522,9 @@ class ArmServer:
             return False
         bucket = self._reply_buckets.get(addr)
         if bucket is None:
-            if len(self._reply_buckets) >= 1024:  # bounded: forget them all (the global bucket still holds)
+            if (
+                len(self._reply_buckets) >= 1024
+            ):  # bounded: forget them all (the global bucket still holds)
                 self._reply_buckets.clear()
             bucket = self._reply_buckets[addr] = _Bucket(REPLY_BURST, REPLY_RATE)
         if bucket.take(t):
@@ -480,7 +532,9 @@ class ArmServer:
         self.rate_limited += 1
         return False
 
-    def _status_body(self, reply_to: int, op: int, result: P.Result, statistics: bool = True) -> P.StatusBody:
+    def _status_body(
+        self, reply_to: int, op: int, result: P.Result, statistics: bool = True
+    ) -> P.StatusBody:
         episode = (self._episode or self._last_episode) if statistics else None
         stats = episode.stats if episode else None
         lim = self.limits
@@ -495,13 +549,17 @@ class ArmServer:
             dropped=tuple(self.drops.counts) if statistics else _NO_DROPS, driver=self.driver.describe(),
         )  # fmt: skip
 
-    def _send_status(self, reply_to: int, op: int, result: P.Result, addr=None, session=None) -> None:
+    def _send_status(
+        self, reply_to: int, op: int, result: P.Result, addr=None, session=None
+    ) -> None:
         if reply_to and addr is None:
             self._last_reply = (reply_to, op, result)
         self._status_seq += 1
         body = self._status_body(reply_to, op, result, statistics=result != P.Result.BUSY)
         sid = self.session if session is None else session
-        self._send(P.encode(P.Kind.STATUS, sid, self._status_seq, body, self.key), addr or self.peer)
+        self._send(
+            P.encode(P.Kind.STATUS, sid, self._status_seq, body, self.key), addr or self.peer
+        )
 
     def _drop(self, reason: P.Drop) -> None:
         self.drops.add(reason)
@@ -518,10 +576,14 @@ class ArmServer:
         read by :meth:`_drain_foreign`, once per period.
         """
         armed = self.safety.state == P.State.ARMED
-        readable = (self._session_sock,) if armed and self._session_sock is not None else self._readable
+        readable = (
+            (self._session_sock,) if armed and self._session_sock is not None else self._readable
+        )
         try:  # select, not a socket timeout: poll() would round the timeout up to whole milliseconds
             ready = select.select(readable, (), (), max(timeout_ns, 0) / 1e9)[0]
-        except InterruptedError:  # pragma: no cover - PEP 475 retries; a stop request is seen by the caller
+        except (
+            InterruptedError
+        ):  # pragma: no cover - PEP 475 retries; a stop request is seen by the caller
             return
         for sock in ready:
             if sock is self.sock and armed:
@@ -536,7 +598,9 @@ class ArmServer:
                 n, ancillary, _, addr = sock.recvmsg_into((self._buffer,), self._ancillary)
                 for level, kind, data in ancillary:
                     if level == socket.SOL_SOCKET and kind == _SO_RXQ_OVFL and len(data) >= 4:
-                        self.kernel_drops = struct.unpack_from("=I", data)[0]  # the socket's running total
+                        self.kernel_drops = struct.unpack_from("=I", data)[
+                            0
+                        ]  # the socket's running total
             else:
                 n, addr = sock.recvfrom_into(self._buffer)
         except (BlockingIOError, InterruptedError):
@@ -551,7 +615,9 @@ class ArmServer:
             if got is None:
                 return
             n, addr = got
-            if self.safety.state == P.State.ARMED and addr != self.peer:  # the sender first, then decode
+            if (
+                self.safety.state == P.State.ARMED and addr != self.peer
+            ):  # the sender first, then decode
                 self._foreign(n, addr)
                 continue
             self._decode_and_handle(n, addr)
@@ -566,18 +632,27 @@ class ArmServer:
             if got is None:
                 return
             n, addr = got
-            if addr == self.peer:  # no session socket (or it was being connected): the session's own
+            if (
+                addr == self.peer
+            ):  # no session socket (or it was being connected): the session's own
                 self._decode_and_handle(n, addr)
             else:
                 self._foreign(n, addr)
 
     def _foreign(self, n: int, addr) -> None:
-        if n in _CONTROL_SIZES and self._reply_allowed(addr):  # maybe a HELLO: it is told busy (rate-limited)
+        if n in _CONTROL_SIZES and self._reply_allowed(
+            addr
+        ):  # maybe a HELLO: it is told busy (rate-limited)
             try:
                 packet = P.decode(self._view[:n].tobytes(), self.key)
             except P.PacketError:
                 packet = None
-            if packet is not None and packet.kind == P.Kind.CONTROL and packet.body.op == P.Op.HELLO and packet.session == 0:
+            if (
+                packet is not None
+                and packet.kind == P.Kind.CONTROL
+                and packet.body.op == P.Op.HELLO
+                and packet.session == 0
+            ):
                 return self._handle(packet, addr)
         self._drop(P.Drop.FOREIGN)
 
@@ -601,8 +676,15 @@ class ArmServer:
             if packet.session != self.session:
                 return self._drop(P.Drop.WRONG_SESSION)
             seq = packet.seq
-            if self.mode == P.Mode.LOCKSTEP and seq == self._last_accepted and seq == self._meas_seq - 1 and seq:
-                self._drop(P.Drop.REPLAYED)  # the client re-sent its command: our measurement was lost
+            if (
+                self.mode == P.Mode.LOCKSTEP
+                and seq == self._last_accepted
+                and seq == self._meas_seq - 1
+                and seq
+            ):
+                self._drop(
+                    P.Drop.REPLAYED
+                )  # the client re-sent its command: our measurement was lost
                 return self._send(self._pending_packet, self.peer)
             if self.safety.state != P.State.ARMED:
                 return self._drop(P.Drop.UNEXPECTED)
@@ -610,7 +692,9 @@ class ArmServer:
                 return self._drop(P.Drop.OUT_OF_ORDER)
             if seq == self._last_accepted:
                 return self._drop(P.Drop.REPLAYED)
-            if seq < self._last_accepted:  # older than the newest taken: out of order, as docs/protocol.md says
+            if (
+                seq < self._last_accepted
+            ):  # older than the newest taken: out of order, as docs/protocol.md says
                 return self._drop(P.Drop.OUT_OF_ORDER)
             if seq < self._meas_seq or not self._accepting:
                 if self._episode:
@@ -625,14 +709,18 @@ class ArmServer:
         if body.op == P.Op.HELLO:
             if packet.session != 0:
                 return self._drop(P.Drop.WRONG_SESSION)
-            if addr == self.peer and packet.seq == self._hello_nonce:  # a re-sent HELLO: same session
+            if (
+                addr == self.peer and packet.seq == self._hello_nonce
+            ):  # a re-sent HELLO: same session
                 self._drop(P.Drop.REPLAYED)
                 if self._reply_allowed(addr):
                     self._send_status(packet.seq, body.op, P.Result.OK)
                 return
             if not self._fresh_hello(packet):  # a recorded HELLO played again, or a stale one
                 return self._drop(P.Drop.REPLAYED)
-            if self.safety.state == P.State.ARMED:  # (a foreign HELLO got here through _foreign's rate limit)
+            if (
+                self.safety.state == P.State.ARMED
+            ):  # (a foreign HELLO got here through _foreign's rate limit)
                 return self._send_status(packet.seq, body.op, P.Result.BUSY, addr=addr, session=0)
             self.session = secrets.randbits(32) or 1
             if addr != self.peer:
@@ -648,7 +736,9 @@ class ArmServer:
             return self._drop(P.Drop.WRONG_SESSION)
         reason = self._controls.check(packet.seq)
         if reason is not None:
-            resent = reason == P.Drop.REPLAYED and self._last_reply[0] == packet.seq  # our answer was lost
+            resent = (
+                reason == P.Drop.REPLAYED and self._last_reply[0] == packet.seq
+            )  # our answer was lost
             if body.op == P.Op.ESTOP and packet.seq not in self._estops_taken:
                 # an e-stop acts whatever its seq (its session, sender and tag are checked); only a
                 # copy of one already acted on is not (a re-send arriving after a CLEAR_FAULT)
@@ -670,12 +760,17 @@ class ArmServer:
             if safety.state != P.State.DISARMED:
                 return self._send_status(seq, op, P.Result.REFUSED)
             problem = self._arm_problem(body)
-            if problem is not None:  # refused before anything reaches the driver; nothing is latched
+            if (
+                problem is not None
+            ):  # refused before anything reaches the driver; nothing is latched
                 self._note("refused", f"ARM refused: {problem}")
                 return self._send_status(seq, op, P.Result.REFUSED)
             if body.flags & P.CTRL_RESET:
                 try:
-                    self.driver.reset(body.q0 if body.flags & P.CTRL_Q0 else None, body.seed if body.flags & P.CTRL_SEED else None)
+                    self.driver.reset(
+                        body.q0 if body.flags & P.CTRL_Q0 else None,
+                        body.seed if body.flags & P.CTRL_SEED else None,
+                    )
                 except Exception as exc:  # noqa: BLE001 - a refused reset is a refused ARM, not a fault
                     self._note("refused", f"reset refused: {exc!r}")
                     self._restore_driver()
@@ -703,7 +798,9 @@ class ArmServer:
             safety.arm(now_ns())
             self._begin_episode()
             self._episode_periods = body.periods if body.flags & P.CTRL_PERIODS else 0
-            self._reanchor = True  # the reset took time: the episode's clock starts at the next tick
+            self._reanchor = (
+                True  # the reset took time: the episode's clock starts at the next tick
+            )
             self._send_status(seq, op, P.Result.OK)
             if self.mode == P.Mode.LOCKSTEP:
                 self._send_measurement(reading, 0.0)
@@ -718,7 +815,9 @@ class ArmServer:
             return self._send_status(seq, op, P.Result.OK)
         if op == P.Op.ESTOP:
             self._estops_taken.append(seq)
-            if safety.state == P.State.FAULT:  # already at zero torque; the first fault stays latched
+            if (
+                safety.state == P.State.FAULT
+            ):  # already at zero torque; the first fault stays latched
                 return self._send_status(seq, op, P.Result.OK)
             safety.trip(P.Fault.ESTOP, "e-stop command")
             return self._after_fault(reply=(seq, op))
@@ -726,9 +825,15 @@ class ArmServer:
             # after a driver fault the driver's own state may be what failed: start it afresh, and
             # clear only if that works: a real driver's reset is a status round every motor must
             # answer (a fresh reading of each), so an unplugged arm is not cleared on a stale one
-            driver_fault = safety.state == P.State.FAULT and safety.fault in (P.Fault.DRIVER, P.Fault.DISABLE_FAILED)
+            driver_fault = safety.state == P.State.FAULT and safety.fault in (
+                P.Fault.DRIVER,
+                P.Fault.DISABLE_FAILED,
+            )
             if driver_fault and not (self._restore_driver() and self._safe_disable()):
-                self._note("refused", f"CLEAR_FAULT refused: the driver did not answer ({safety.fault.name} stays latched)")
+                self._note(
+                    "refused",
+                    f"CLEAR_FAULT refused: the driver did not answer ({safety.fault.name} stays latched)",
+                )
                 return self._send_status(seq, op, P.Result.REFUSED)
             reading = self._read() if safety.state == P.State.FAULT else None
             if safety.state == P.State.FAULT and reading is None:  # the read faulted again
@@ -778,7 +883,11 @@ class ArmServer:
     # --- episodes -------------------------------------------------------------------
     def _begin_episode(self) -> None:
         self._episodes += 1
-        self._episode = _Episode(self._episodes, self.dt, truth=self._reading is not None and self._reading.true_q is not None)
+        self._episode = _Episode(
+            self._episodes,
+            self.dt,
+            truth=self._reading is not None and self._reading.true_q is not None,
+        )
         self._open_log(self._episode)
         self._episode.start_ns = now_ns()
         self.drops.reset()
@@ -802,12 +911,24 @@ class ArmServer:
         if episode is not None:
             s = episode.stats
             p50, p99, peak = s.jitter_ns()
-            jitter = "n/a (lockstep)" if p50 < 0 else f"jitter p50/p99/max {p50 / 1e3:.0f}/{p99 / 1e3:.0f}/{peak / 1e3:.0f} us"
+            jitter = (
+                "n/a (lockstep)"
+                if p50 < 0
+                else f"jitter p50/p99/max {p50 / 1e3:.0f}/{p99 / 1e3:.0f}/{peak / 1e3:.0f} us"
+            )
             self._log(
                 f"episode {episode.index}: {s.periods} periods, {s.deadline_misses} deadline misses, "
                 f"{s.late_commands} late, {s.overruns} overruns, {jitter}, dropped {self.drops.as_dict() or 0}"
-                + (f", {self.kernel_drops} dropped by the kernel so far (receive buffer full)" if self.kernel_drops else "")
-                + (f", {self.rate_limited} replies rate-limited so far" if self.rate_limited else "")
+                + (
+                    f", {self.kernel_drops} dropped by the kernel so far (receive buffer full)"
+                    if self.kernel_drops
+                    else ""
+                )
+                + (
+                    f", {self.rate_limited} replies rate-limited so far"
+                    if self.rate_limited
+                    else ""
+                )
                 + (f", longest run of misses {s.longest_miss_run}" if s.deadline_misses else "")
             )
             self._limited_log.flush()
@@ -822,8 +943,12 @@ class ArmServer:
         try:
             self.log_dir.mkdir(parents=True, exist_ok=True)
             episode.log_path = self.log_dir / f"episode-{episode.index:04d}.csv"
-            episode.log_file = open(episode.log_path.with_suffix(".csv.tmp"), "w", buffering=1 << 16)  # noqa: SIM115
-            episode.log_file.write(",".join(LOG_COLUMNS + (TRUTH_COLUMNS if episode.truth else ())) + "\n")
+            episode.log_file = open(
+                episode.log_path.with_suffix(".csv.tmp"), "w", buffering=1 << 16
+            )  # noqa: SIM115
+            episode.log_file.write(
+                ",".join(LOG_COLUMNS + (TRUTH_COLUMNS if episode.truth else ())) + "\n"
+            )
         except OSError as exc:
             self._log(f"cannot write the episode log: {exc}")
             episode.log_file = None
@@ -844,7 +969,9 @@ class ArmServer:
         except OSError as exc:
             self._log(f"cannot write the episode log: {exc}")
 
-    def _record(self, reading: Reading, t: float, wall: float, command, applied, flags: int) -> None:
+    def _record(
+        self, reading: Reading, t: float, wall: float, command, applied, flags: int
+    ) -> None:
         """One log row, streamed to the episode's file (the file object's buffer bounds the memory)."""
         episode = self._episode
         if episode is None or episode.log_file is None:
@@ -853,9 +980,16 @@ class ArmServer:
         row = (t, applied[0], applied[1], reading.q[0], reading.q[1], reading.qdot[0], reading.qdot[1], cmd[0], cmd[1],
                self._sample, wall, flags)  # fmt: skip
         if episode.truth:
-            row += (reading.true_q[0], reading.true_q[1], reading.true_qdot[0], reading.true_qdot[1])
+            row += (
+                reading.true_q[0],
+                reading.true_q[1],
+                reading.true_qdot[0],
+                reading.true_qdot[1],
+            )
         try:
-            episode.log_file.write(",".join(repr(v) if isinstance(v, float) else str(v) for v in row) + "\n")
+            episode.log_file.write(
+                ",".join(repr(v) if isinstance(v, float) else str(v) for v in row) + "\n"
+            )
         except OSError as exc:  # a full disk ends the log, not the episode
             self._log(f"episode log stopped: {exc}")
             episode.log_file.close()
@@ -874,13 +1008,17 @@ class ArmServer:
         )  # fmt: skip
         packet = P.encode(P.Kind.MEASUREMENT, self.session, self._meas_seq, body, self.key)
         if self._sample == 0:
-            self.safety.restart_watchdog(now_ns())  # the watchdog runs from the episode's first measurement
+            self.safety.restart_watchdog(
+                now_ns()
+            )  # the watchdog runs from the episode's first measurement
         self._pending_packet = packet
         self._pending_sent_ns = now_ns()
         self._command = None
         self._accepting = True
         self._send(packet, self.peer)
-        if self._episode_periods and self._sample >= self._episode_periods:  # the final sample: no command is due
+        if (
+            self._episode_periods and self._sample >= self._episode_periods
+        ):  # the final sample: no command is due
             self.safety.disarm()
             self._zero_and_disable()
             self._accepting = False
@@ -891,10 +1029,16 @@ class ArmServer:
         if self.safety.state == P.State.ARMED and not self.safety.check_reading(reading):
             torque, held, limited = ZERO, False, False
         else:
-            torque, held, limited = self.safety.torque(command, now_ns(), count_miss=self.mode == P.Mode.REALTIME)
+            torque, held, limited = self.safety.torque(
+                command, now_ns(), count_miss=self.mode == P.Mode.REALTIME
+            )
         faulted = self.safety.state == P.State.FAULT
         applied = self._write(torque)
-        flags = (LOG_FLAG_HELD if held else 0) | (LOG_FLAG_LIMITED if limited else 0) | (LOG_FLAG_FAULT if faulted else 0)
+        flags = (
+            (LOG_FLAG_HELD if held else 0)
+            | (LOG_FLAG_LIMITED if limited else 0)
+            | (LOG_FLAG_FAULT if faulted else 0)
+        )
         self._record(reading, t, wall, command, applied, flags)
         if self._episode is not None:
             self._episode.stats.periods += 1
@@ -909,7 +1053,9 @@ class ArmServer:
         """Handle packets until ``spin`` before the deadline, then busy-wait to it (armed only)."""
         spin = self.spin_ns if self.safety.state == P.State.ARMED else 0
         remaining = deadline_ns - now_ns() - spin
-        if remaining <= 0 and not self._stop:  # a late loop (a driver slower than the period) still reads what is queued
+        if (
+            remaining <= 0 and not self._stop
+        ):  # a late loop (a driver slower than the period) still reads what is queued
             self._poll(0)
         while not self._stop:
             remaining = deadline_ns - now_ns() - spin
@@ -942,14 +1088,18 @@ class ArmServer:
                 continue
             reading = self._read()
             if not armed or reading is None:
-                self._write(ZERO)  # disarmed or faulted: the amplifiers hold zero (the emulator coasts)
+                self._write(
+                    ZERO
+                )  # disarmed or faulted: the amplifiers hold zero (the emulator coasts)
                 next_tick += dt
                 continue
             episode = self._episode
             if self._sample == 0:
                 episode.start_ns = tick
             wall = (tick - episode.start_ns) / 1e9
-            if safety.violation(reading) is not None:  # a trip: this period's torque is zero, then the fault
+            if (
+                safety.violation(reading) is not None
+            ):  # a trip: this period's torque is zero, then the fault
                 self._period(reading, self._sample * self.dt, wall, None)
                 next_tick += dt
                 continue
@@ -961,7 +1111,9 @@ class ArmServer:
                     break
                 self._poll(remaining)
             self._accepting = False
-            if safety.state != P.State.ARMED or self._stop:  # disarmed, e-stopped or stopping during the wait
+            if (
+                safety.state != P.State.ARMED or self._stop
+            ):  # disarmed, e-stopped or stopping during the wait
                 if not self._stop:
                     self._write(ZERO)
                 next_tick += dt
@@ -973,7 +1125,9 @@ class ArmServer:
                 episode.stats.miss_run = 0
             self._period(reading, self._sample * self.dt, wall, command)
             if self._session_sock is not None:
-                self._drain_foreign(FOREIGN_BATCH)  # the torque is written: now the shared socket, bounded
+                self._drain_foreign(
+                    FOREIGN_BATCH
+                )  # the torque is written: now the shared socket, bounded
             next_tick += dt
 
     def _stall_expired(self, tick: int) -> bool:
@@ -1016,7 +1170,10 @@ class ArmServer:
                 if self._session_sock is not None:
                     self._drain_foreign(FOREIGN_BATCH)
             elif now_ns() >= self._last_valid_ns + timeout_ns:
-                self._fault(P.Fault.WATCHDOG, f"no valid command for {self.limits.lockstep_timeout} s (lockstep)")
+                self._fault(
+                    P.Fault.WATCHDOG,
+                    f"no valid command for {self.limits.lockstep_timeout} s (lockstep)",
+                )
             elif now_ns() >= self._pending_sent_ns + self.retransmit_ns:
                 self._pending_sent_ns = now_ns()
                 self._episode.retransmissions += 1
@@ -1042,7 +1199,9 @@ class ArmServer:
                 self.safety.trip(P.Fault.SHUTDOWN, f"server {why}")
             applied, zero_written = ZERO, False
             if armed or self.mode == P.Mode.REALTIME:
-                errors = self.driver_errors  # _write counts a failed write there (the fault is latched)
+                errors = (
+                    self.driver_errors
+                )  # _write counts a failed write there (the fault is latched)
                 try:
                     applied = self._write(ZERO)
                     zero_written = self.driver_errors == errors
@@ -1056,7 +1215,9 @@ class ArmServer:
                     reading = self._reading
                     if reading is not None and self._episode is not None:
                         wall = (now_ns() - self._episode.start_ns) / 1e9
-                        self._record(reading, self._sample * self.dt, wall, None, applied, LOG_FLAG_FAULT)
+                        self._record(
+                            reading, self._sample * self.dt, wall, None, applied, LOG_FLAG_FAULT
+                        )
                     self._end_episode()
                     self._send_status(0, 0, P.Result.OK)
                 except BaseException as exc:  # noqa: BLE001

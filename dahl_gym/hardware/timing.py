@@ -32,7 +32,10 @@ class TimingStats:
         self.overruns = 0  # ticks that started more than one period late (schedule re-anchored)
         self.miss_run = 0  # consecutive deadline misses up to now
         self.longest_miss_run = 0  # the longest such run in the episode
-        self._jitter: tuple[int, tuple[int, int, int]] = (0, (-1, -1, -1))  # (measured, value) of the last jitter_ns
+        self._jitter: tuple[int, tuple[int, int, int]] = (
+            0,
+            (-1, -1, -1),
+        )  # (measured, value) of the last jitter_ns
 
     def miss(self) -> None:
         """Book one deadline miss (and the run of consecutive misses it extends)."""
@@ -67,11 +70,16 @@ class TimingStats:
         if self.measured == 0:
             return (-1, -1, -1)
         if self._jitter[0] != self.measured:
-            self._jitter = (self.measured, (self.percentile_ns(50), self.percentile_ns(99), self.max_ns))
+            self._jitter = (
+                self.measured,
+                (self.percentile_ns(50), self.percentile_ns(99), self.max_ns),
+            )
         return self._jitter[1]
 
 
-def timing_summary(periods: int, misses: int, late: int, overruns: int, jitter_ns, dropped: dict, **extra) -> dict:
+def timing_summary(
+    periods: int, misses: int, late: int, overruns: int, jitter_ns, dropped: dict, **extra
+) -> dict:
     """The timing dict put in episode info and printed by ``dahl-gym run``."""
     p50, p99, peak = jitter_ns
     us = lambda ns: None if ns < 0 else ns / 1e3  # noqa: E731

@@ -106,12 +106,21 @@ class Plan:
 # --- the loop --------------------------------------------------------------------------
 def _gravity(arm: ArmParams, q: np.ndarray) -> np.ndarray:
     s1, s12 = math.sin(q[0]), math.sin(q[0] + q[1])
-    return np.array([arm.gravity * (arm.gravity_moment_1 * s1 + arm.gravity_moment_2 * s12), arm.gravity * arm.gravity_moment_2 * s12])
+    return np.array(
+        [
+            arm.gravity * (arm.gravity_moment_1 * s1 + arm.gravity_moment_2 * s12),
+            arm.gravity * arm.gravity_moment_2 * s12,
+        ]
+    )
 
 
 def _inertia_times(arm: ArmParams, q: np.ndarray, a: np.ndarray) -> np.ndarray:
     c2 = math.cos(q[1])
-    m11, m12, m22 = arm.inertia_11 + 2 * arm.coupling * c2, arm.inertia_22 + arm.coupling * c2, arm.inertia_22
+    m11, m12, m22 = (
+        arm.inertia_11 + 2 * arm.coupling * c2,
+        arm.inertia_22 + arm.coupling * c2,
+        arm.inertia_22,
+    )
     return np.array([m11 * a[0] + m12 * a[1], m12 * a[0] + m22 * a[1]])
 
 
@@ -127,7 +136,10 @@ class ExperimentLoop(AbstractController):
                  kp=None, kd=None, ki=None, progress=None) -> None:  # fmt: skip
         self.plan, self.arm, self.friction, self.limits = plan, arm, friction, limits
         gains = STIFF_GAINS if plan.name == "friction" else SOFT_GAINS
-        self.kp, self.kd, self.ki = (np.asarray(g if g is not None else d, dtype=np.float64) for g, d in zip((kp, kd, ki), gains))
+        self.kp, self.kd, self.ki = (
+            np.asarray(g if g is not None else d, dtype=np.float64)
+            for g, d in zip((kp, kd, ki), gains)
+        )
         self.progress = progress
         self.reset(1)
 
@@ -231,7 +243,9 @@ def friction_plan(joint: int, speeds=FRICTION_SPEEDS, hold: float = HOLD_TIME, s
     reach = limits.joint_range[joint] * 0.95
     for v in speeds:
         if v > limits.velocity[joint]:
-            raise IdentificationError(f"friction plan: speed {v} rad/s above the limit {limits.velocity[joint]}")
+            raise IdentificationError(
+                f"friction plan: speed {v} rad/s above the limit {limits.velocity[joint]}"
+            )
         settle_time = max(0.1, settle / v)
         ramp_travel = v * v / accel / 2.0
         steady = min(hold, max(0.2, 2.0 * (reach - ramp_travel - 1.5 * v * settle_time) / v))
@@ -325,7 +339,9 @@ def _fourier(coef_a, coef_b, t, omega):
     return q, w, acc
 
 
-def excitation_candidates(count: int = 96, seed: int = EXCITATION_DESIGN_SEED, harmonics: int = EXCITATION_HARMONICS):
+def excitation_candidates(
+    count: int = 96, seed: int = EXCITATION_DESIGN_SEED, harmonics: int = EXCITATION_HARMONICS
+):
     """Fourier coefficient sets (a, b), each (2, harmonics), starting at rest at q = 0 with
     zero acceleration (sum a_l = 0, sum l b_l = 0); the velocity amplitudes fall as
     l^-tilt, tilt cycling through :data:`EXCITATION_TILTS` (more or less acceleration)."""
@@ -341,7 +357,9 @@ def excitation_candidates(count: int = 96, seed: int = EXCITATION_DESIGN_SEED, h
     return out
 
 
-def excitation_score(q: np.ndarray, w: np.ndarray, acc: np.ndarray, arm: ArmParams, friction: DahlParams) -> float:
+def excitation_score(
+    q: np.ndarray, w: np.ndarray, acc: np.ndarray, arm: ArmParams, friction: DahlParams
+) -> float:
     """The worst relative standard error, max_i se(theta_i) / theta_i, of the five base
     parameters under unit white torque noise per Coulomb level (the friction model's
     errors scale with it), with each joint's Coulomb and viscous columns in the regressor
@@ -359,7 +377,9 @@ def excitation_score(q: np.ndarray, w: np.ndarray, acc: np.ndarray, arm: ArmPara
             cols.append(col)
     X = np.concatenate(cols, axis=-1) / np.asarray(friction.coulomb)[None, :, None]
     X = X.reshape(-1, X.shape[-1])
-    theta = np.array([arm.inertia_11, arm.inertia_22, arm.coupling, arm.gravity_moment_1, arm.gravity_moment_2])
+    theta = np.array(
+        [arm.inertia_11, arm.inertia_22, arm.coupling, arm.gravity_moment_1, arm.gravity_moment_2]
+    )
     try:
         cov = np.linalg.inv(X.T @ X)
     except np.linalg.LinAlgError:
@@ -377,11 +397,23 @@ def _scaled(a, b, arm: ArmParams, friction: DahlParams, limits: ExperimentLimits
         q, w, acc = _fourier(a * scale[:, None], b * scale[:, None], t, omega)
         from .fits import regressor
 
-        theta = np.array([arm.inertia_11, arm.inertia_22, arm.coupling, arm.gravity_moment_1, arm.gravity_moment_2])
+        theta = np.array(
+            [
+                arm.inertia_11,
+                arm.inertia_22,
+                arm.coupling,
+                arm.gravity_moment_1,
+                arm.gravity_moment_2,
+            ]
+        )
         tau = regressor(q, w, acc, arm.gravity) @ theta
-        tau += np.asarray(friction.coulomb) * 1.4 * np.sign(w) + np.asarray(friction.viscous) * 1.3 * w  # margin for the unknown
+        tau += (
+            np.asarray(friction.coulomb) * 1.4 * np.sign(w) + np.asarray(friction.viscous) * 1.3 * w
+        )  # margin for the unknown
         budget = limits.torque_fraction * np.asarray(limits.torque)
-        ratio = np.maximum(np.abs(tau).max(axis=0) / budget, np.abs(w).max(axis=0) / np.asarray(limits.velocity))
+        ratio = np.maximum(
+            np.abs(tau).max(axis=0) / budget, np.abs(w).max(axis=0) / np.asarray(limits.velocity)
+        )
         if np.all(ratio <= 1.0):
             return a * scale[:, None], b * scale[:, None], q, w, acc
         scale = scale / np.maximum(ratio, 1.0) ** 0.5 * np.where(ratio > 1.0, 0.98, 1.0)
@@ -407,9 +439,11 @@ def rigid_body_plan(arm: ArmParams, friction: DahlParams, limits: ExperimentLimi
             score = float(np.linalg.cond(Y / np.linalg.norm(Y, axis=0)))
         scored.append((score, a_s, b_s))
     if len(scored) < 2:
-        raise IdentificationError("rigid-body plan: no excitation fits the limits (torque budget too small?)")
+        raise IdentificationError(
+            "rigid-body plan: no excitation fits the limits (torque budget too small?)"
+        )
     scored.sort(key=lambda s: s[0])
-    (cond, a_fit, b_fit), (cond_val, a_val, b_val) = scored[0], scored[len(scored) // 2]
+    (cond, a_fit, b_fit), (_, a_val, b_val) = scored[0], scored[len(scored) // 2]
     dt = SAMPLE_PERIOD
     n_fit = int(round(periods * period / dt))
     n_val = int(round(validation_periods * period / dt))
@@ -435,7 +469,9 @@ def rigid_body_plan(arm: ArmParams, friction: DahlParams, limits: ExperimentLimi
 def _check_plan(plan: Plan, limits: ExperimentLimits) -> None:
     for j in range(2):
         if np.abs(plan.q_ref[:, j]).max() > limits.joint_range[j] + 1e-9:
-            raise IdentificationError(f"{plan.name} plan leaves joint {j + 1}'s range ({np.abs(plan.q_ref[:, j]).max():.3f} rad)")
+            raise IdentificationError(
+                f"{plan.name} plan leaves joint {j + 1}'s range ({np.abs(plan.q_ref[:, j]).max():.3f} rad)"
+            )
         if np.abs(plan.w_ref[:, j]).max() > limits.velocity[j] + 1e-9:
             raise IdentificationError(f"{plan.name} plan exceeds joint {j + 1}'s speed limit")
 
@@ -461,7 +497,12 @@ class Log:
             cols += [self.qdot[:, 0], self.qdot[:, 1]]
             header += ["dq1", "dq2"]
         rows = np.column_stack(cols)
-        return ",".join(header) + "\n" + "\n".join(",".join(f"{v:.10g}" for v in r) for r in rows) + "\n"
+        return (
+            ",".join(header)
+            + "\n"
+            + "\n".join(",".join(f"{v:.10g}" for v in r) for r in rows)
+            + "\n"
+        )
 
 
 def read_log(path, name: str) -> Log:
@@ -477,7 +518,9 @@ def read_log(path, name: str) -> Log:
     header = [h.strip() for h in lines[0].split(",")]
     missing = [c for c in LOG_COLUMNS[:5] if c not in header]
     if missing:
-        raise IdentificationError(f"{path}: missing column(s) {', '.join(missing)} (need t,tau1,tau2,q1,q2[,dq1,dq2]; got {','.join(header)})")
+        raise IdentificationError(
+            f"{path}: missing column(s) {', '.join(missing)} (need t,tau1,tau2,q1,q2[,dq1,dq2]; got {','.join(header)})"
+        )
     try:
         data = np.array([[float(c) for c in ln.split(",")] for ln in lines[1:]])
     except ValueError:
@@ -486,7 +529,13 @@ def read_log(path, name: str) -> Log:
         raise IdentificationError(f"{path}: rows do not all have {len(header)} values")
     col = {h: data[:, i] for i, h in enumerate(header)}
     qdot = np.column_stack([col["dq1"], col["dq2"]]) if "dq1" in col and "dq2" in col else None
-    log = Log(name, col["t"], np.column_stack([col["tau1"], col["tau2"]]), np.column_stack([col["q1"], col["q2"]]), qdot)
+    log = Log(
+        name,
+        col["t"],
+        np.column_stack([col["tau1"], col["tau2"]]),
+        np.column_stack([col["q1"], col["q2"]]),
+        qdot,
+    )
     from .fits import check_log
 
     check_log(log.t, log.q, log.tau, str(path))

@@ -67,7 +67,9 @@ def _scipy():
         import scipy.signal
         import scipy.stats
     except ImportError as exc:  # pragma: no cover - exercised only without the extra
-        raise ImportError("identification needs scipy (the 'identify' extra): pip install -e '.[identify]'") from exc
+        raise ImportError(
+            "identification needs scipy (the 'identify' extra): pip install -e '.[identify]'"
+        ) from exc
     return scipy
 
 
@@ -120,11 +122,15 @@ def filtered_motion(q: np.ndarray, tau: np.ndarray, dt: float, cutoff: float = F
     qddot = np.gradient(qdot, dt, axis=0)
     # the torque of row k is held over [t_k, t_k + h): compare it with the motion at the
     # middle of that period (at 2 rad/s half a period is 1 mrad, 0.01 Nm of shoulder gravity)
-    q_f, qdot, qddot = (np.concatenate([0.5 * (x[:-1] + x[1:]), x[-1:]]) for x in (q_f, qdot, qddot))
+    q_f, qdot, qddot = (
+        np.concatenate([0.5 * (x[:-1] + x[1:]), x[-1:]]) for x in (q_f, qdot, qddot)
+    )
     return q_f, qdot, qddot, tau_f
 
 
-def regressor(q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray, gravity: float = 9.81) -> np.ndarray:
+def regressor(
+    q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray, gravity: float = 9.81
+) -> np.ndarray:
     """Y (N, 2, 5) with ``M qddot + C qdot + g = Y theta``, theta = (inertia_11, inertia_22,
     coupling, gravity_moment_1, gravity_moment_2) (the ArmParams model, docs/physics.md)."""
     c2, s2 = np.cos(q[:, 1]), np.sin(q[:, 1])
@@ -157,12 +163,22 @@ def _bristle_path(q, sigma0, fc_pos, fc_neg, z0, level, out):
         out[k] = z
 
 
-def bristle_path(q: np.ndarray, sigma0: float, fc_pos: float, fc_neg: float, z0: float = 0.0, level=None) -> np.ndarray:
+def bristle_path(
+    q: np.ndarray, sigma0: float, fc_pos: float, fc_neg: float, z0: float = 0.0, level=None
+) -> np.ndarray:
     """The Dahl (LuGre, with ``level`` (N,) the Stribeck factor) bristle state (N,) rad along
     joint positions q (N,) rad."""
     out = np.empty(q.shape[0])
     level = np.ones(q.shape[0]) if level is None else np.ascontiguousarray(level, dtype=np.float64)
-    _bristle_path(np.ascontiguousarray(q, dtype=np.float64), float(sigma0), float(fc_pos), float(fc_neg), float(z0), level, out)
+    _bristle_path(
+        np.ascontiguousarray(q, dtype=np.float64),
+        float(sigma0),
+        float(fc_pos),
+        float(fc_neg),
+        float(z0),
+        level,
+        out,
+    )
     return out
 
 
@@ -173,7 +189,9 @@ def stribeck_level(f: dict, v: np.ndarray) -> np.ndarray | None:
     return 1.0 + (f["static_ratio"] - 1.0) * np.exp(-((v / f["stribeck_velocity"]) ** 2))
 
 
-def friction_along_path(q_path: np.ndarray, qdot: np.ndarray, friction: list[dict], dt: float = SAMPLE_PERIOD) -> np.ndarray:
+def friction_along_path(
+    q_path: np.ndarray, qdot: np.ndarray, friction: list[dict], dt: float = SAMPLE_PERIOD
+) -> np.ndarray:
     """Model friction torque (N, 2) Nm along a measured path: ``sigma0 z + sigma1 zdot + fv
     qdot`` with the bristle z along the positions ``q_path``, its bound fc±/sigma0 by
     direction times the Stribeck factor at the (filtered) velocity ``qdot`` when identified
@@ -181,7 +199,13 @@ def friction_along_path(q_path: np.ndarray, qdot: np.ndarray, friction: list[dic
     out = np.empty_like(qdot)
     for j in range(2):
         f = friction[j]
-        z = bristle_path(q_path[:, j], f["sigma0"], f["coulomb_positive"], f["coulomb_negative"], level=stribeck_level(f, qdot[:, j]))
+        z = bristle_path(
+            q_path[:, j],
+            f["sigma0"],
+            f["coulomb_positive"],
+            f["coulomb_negative"],
+            level=stribeck_level(f, qdot[:, j]),
+        )
         out[:, j] = f["sigma0"] * z + f["viscous"] * qdot[:, j]
         if f.get("bristle_damping", 0.0):
             out[:, j] += f["bristle_damping"] * np.gradient(z, dt)
@@ -192,8 +216,12 @@ def check_log(t: np.ndarray, q: np.ndarray, tau: np.ndarray, what: str = "log") 
     """Check a log's arrays; return its period (s). Raises IdentificationError naming the problem."""
     for name, arr in (("t", t), ("q", q), ("tau", tau)):
         if not np.all(np.isfinite(arr)):
-            bad = int(np.flatnonzero((~np.isfinite(np.asarray(arr).reshape(len(t), -1))).any(axis=1))[0])
-            raise IdentificationError(f"{what}: NaN or inf in {name} at row {bad + 1} (t = {t[bad] if np.isfinite(t[bad]) else 'NaN'})")
+            bad = int(
+                np.flatnonzero((~np.isfinite(np.asarray(arr).reshape(len(t), -1))).any(axis=1))[0]
+            )
+            raise IdentificationError(
+                f"{what}: NaN or inf in {name} at row {bad + 1} (t = {t[bad] if np.isfinite(t[bad]) else 'NaN'})"
+            )
     if len(t) < 100:
         raise IdentificationError(f"{what}: only {len(t)} samples")
     steps = np.diff(t)
@@ -225,7 +253,9 @@ def _mid(q: np.ndarray) -> np.ndarray:
     return np.concatenate([0.5 * (q[:-1] + q[1:]), q[-1:]])
 
 
-def rigid_body_data(t, q, tau, friction, gravity=9.81, edge=0.5, decimate=10, path_play: float = 0.0):
+def rigid_body_data(
+    t, q, tau, friction, gravity=9.81, edge=0.5, decimate=10, path_play: float = 0.0
+):
     """(Y (M, 2, 5), y (M, 2)) of the rigid-body fit: filtered signals, friction removed,
     filter edges cut, decimated to ``1/(decimate dt)``.
 
@@ -244,7 +274,11 @@ def rigid_body_data(t, q, tau, friction, gravity=9.81, edge=0.5, decimate=10, pa
     weight = np.ones((len(t), 2))
     if SLOW_EXCLUDE > 0:
         for j in range(2):
-            vs = friction[j].get("stribeck_velocity", 0.0) if friction[j].get("static_ratio", 1.0) > 1.0 else 0.0
+            vs = (
+                friction[j].get("stribeck_velocity", 0.0)
+                if friction[j].get("static_ratio", 1.0) > 1.0
+                else 0.0
+            )
             v_min = SLOW_EXCLUDE * max(vs, SLOW_FLOOR)
             # that joint's equation is left out (its row zeroed) near each reversal
             slow = np.abs(qdot[:, j]) < v_min
@@ -258,8 +292,11 @@ def rigid_body_data(t, q, tau, friction, gravity=9.81, edge=0.5, decimate=10, pa
     cols = []
     for j in range(2):
         f = friction[j]
-        shape = f["sigma0"] * bristle_path(path[:, j], f["sigma0"], f["coulomb_positive"], f["coulomb_negative"]) / (
-            0.5 * (f["coulomb_positive"] + f["coulomb_negative"]))
+        shape = (
+            f["sigma0"]
+            * bristle_path(path[:, j], f["sigma0"], f["coulomb_positive"], f["coulomb_negative"])
+            / (0.5 * (f["coulomb_positive"] + f["coulomb_negative"]))
+        )
         for k in range(1, POSITION_HARMONICS + 1):
             for trig in (np.sin, np.cos):
                 col = np.zeros((len(t), 2))
@@ -323,10 +360,18 @@ def fit_rigid_body_log(t, q, tau, friction, gravity: float = 9.81) -> Fit:
     other = fit_rigid_body(Y2, y2)
     systematic = 0.5 * np.abs(other.value - fit.value)
     se = np.sqrt(fit.se**2 + systematic**2)
-    return Fit(fit.names, fit.value, se, fit.dof, {**fit.extra, "path_systematic_se": systematic.tolist(), "path_play_rad": width})
+    return Fit(
+        fit.names,
+        fit.value,
+        se,
+        fit.dof,
+        {**fit.extra, "path_systematic_se": systematic.tolist(), "path_play_rad": width},
+    )
 
 
-def _robust_lstsq(X: np.ndarray, b: np.ndarray, theta: np.ndarray, iterations: int = 50) -> np.ndarray:
+def _robust_lstsq(
+    X: np.ndarray, b: np.ndarray, theta: np.ndarray, iterations: int = 50
+) -> np.ndarray:
     """The soft-l1 M-estimate (``scipy.optimize.least_squares``'s ``loss="soft_l1"``: rho(s) =
     2 (sqrt(1 + s) - 1) of s = (r/c)^2, c = :data:`ROBUST_SCALE`) of ``X theta = b``, by
     iteratively reweighted least squares (weights 1/sqrt(1 + (r/c)^2)) from ``theta``; the
@@ -350,13 +395,15 @@ def fit_rigid_body(Y: np.ndarray, y: np.ndarray, lags: int = HAC_LAGS) -> Fit:
         raise IdentificationError(f"rigid-body log: only {n} usable samples after filtering")
     X, b = Y.reshape(-1, p), y.reshape(-1)
     theta0 = np.linalg.lstsq(X, b, rcond=None)[0]
-    resid0 = (y - Y @ theta0)
+    resid0 = y - Y @ theta0
     sigma = np.sqrt(np.mean(resid0**2, axis=0)) + 1e-12
     w = 1.0 / sigma**2  # per joint
     Xw = (Y * np.sqrt(w)[None, :, None]).reshape(-1, p)
     bw = (y * np.sqrt(w)[None, :]).reshape(-1)
     if np.linalg.matrix_rank(Xw[:, :5]) < 5:
-        raise IdentificationError("rigid-body log: the motion does not excite all five base parameters (rank-deficient regressor)")
+        raise IdentificationError(
+            "rigid-body log: the motion does not excite all five base parameters (rank-deficient regressor)"
+        )
     theta = np.linalg.lstsq(Xw, bw, rcond=None)[0]
     if ROBUST_LOSS:
         theta = _robust_lstsq(Xw, bw, theta)
@@ -388,7 +435,9 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(edges[::2], edges[1::2]))
 
 
-def find_plateaus(t, q, tau, settle_travel: float = SETTLE_TRAVEL, min_steady: float = MIN_STEADY) -> list[Plateau]:
+def find_plateaus(
+    t, q, tau, settle_travel: float = SETTLE_TRAVEL, min_steady: float = MIN_STEADY
+) -> list[Plateau]:
     """Constant-velocity plateaus of each joint (the other joint still) in a friction log.
 
     A plateau: a stretch of one-signed motion where the smoothed velocity stays within
@@ -425,7 +474,15 @@ def find_plateaus(t, q, tau, settle_travel: float = SETTLE_TRAVEL, min_steady: f
     return out
 
 
-def plateau_means(plateaus: list[Plateau], t, q, tau, arm_theta: np.ndarray, gravity: float = 9.81, batches: int = 10):
+def plateau_means(
+    plateaus: list[Plateau],
+    t,
+    q,
+    tau,
+    arm_theta: np.ndarray,
+    gravity: float = 9.81,
+    batches: int = 10,
+):
     """Each plateau with its mean friction torque: ``tau`` minus the rigid-body terms (Y theta
     with the given base parameters) averaged over the steady part; SE by batch means."""
     dt = float(t[1] - t[0])
@@ -481,7 +538,9 @@ def fit_friction_curve(plateaus: list[Plateau], joint: int, stribeck: bool | Non
     speeds = np.array([abs(p.velocity) for p in mine])
     if n_pos < MIN_PLATEAUS or n_neg < MIN_PLATEAUS:
         if not mine:
-            raise IdentificationError(f"friction log: joint {joint + 1} never left presliding (no plateau of steady sliding found)")
+            raise IdentificationError(
+                f"friction log: joint {joint + 1} never left presliding (no plateau of steady sliding found)"
+            )
         raise IdentificationError(
             f"friction log: too few plateaus for joint {joint + 1}: {n_pos} forward, {n_neg} backward (need >= {MIN_PLATEAUS} each; "
             f"found at |v| = {', '.join(f'{abs(p.velocity):.3g}' for p in sorted(mine, key=lambda p: (p.velocity < 0, abs(p.velocity))))} rad/s). "
@@ -498,7 +557,9 @@ def fit_friction_curve(plateaus: list[Plateau], joint: int, stribeck: bool | Non
         return (_friction_model(theta, v) - f) / se
 
     def solve(theta0, bounds):
-        res = sp.optimize.least_squares(residual, theta0, bounds=bounds, x_scale="jac", method="trf")
+        res = sp.optimize.least_squares(
+            residual, theta0, bounds=bounds, x_scale="jac", method="trf"
+        )
         return res.x, res.jac, float(np.sum(res.fun**2))
 
     lin_bounds = ([1e-6, 1e-6, 0.0], [np.inf, np.inf, np.inf])
@@ -528,7 +589,9 @@ def fit_friction_curve(plateaus: list[Plateau], joint: int, stribeck: bool | Non
 
 
 # --- presliding ------------------------------------------------------------------------
-def fit_presliding(t, q, tau, joint: int, arm_theta, friction: dict, gravity: float = 9.81, lags: int = 100) -> Fit:
+def fit_presliding(
+    t, q, tau, joint: int, arm_theta, friction: dict, gravity: float = 9.81, lags: int = 100
+) -> Fit:
     """sigma0 (and sigma1 when resolved) of ``joint`` from a presliding log.
 
     The joint's torque minus its rigid-body terms is fitted by ``sigma0 z + sigma1 zdot +
@@ -547,7 +610,9 @@ def fit_presliding(t, q, tau, joint: int, arm_theta, friction: dict, gravity: fl
     fc_pos, fc_neg = friction["coulomb_positive"] * ratio, friction["coulomb_negative"] * ratio
     travel = qj.max() - qj.min()
     if travel < 2e-6:
-        raise IdentificationError(f"presliding log: joint {joint + 1} did not move (travel {travel:.2g} rad)")
+        raise IdentificationError(
+            f"presliding log: joint {joint + 1} did not move (travel {travel:.2g} rad)"
+        )
     if travel > PRESLIDING_MAX_TRAVEL:
         raise IdentificationError(
             f"presliding log: joint {joint + 1} slid ({travel:.3g} rad of travel): the torque exceeded breakaway; use smaller amplitudes"
@@ -578,7 +643,10 @@ def fit_presliding(t, q, tau, joint: int, arm_theta, friction: dict, gravity: fl
 
 
 # --- motor ripple (cogging): a nuisance the rigid-body fit must not absorb ----------------
-RIPPLE_PERIODS = (8, 128)  # candidate periods per revolution (lower orders alias gravity and position-dependent friction)
+RIPPLE_PERIODS = (
+    8,
+    128,
+)  # candidate periods per revolution (lower orders alias gravity and position-dependent friction)
 RIPPLE_P = 1e-3
 #: Low-pass of the acceleration whose inertia torque is removed before the cogging search, Hz
 #: (the presliding fit's filter).
@@ -589,7 +657,16 @@ RIPPLE_ACCEL_CUTOFF = PRESLIDING_CUTOFF
 RIPPLE_DETREND = True
 
 
-def fit_ripple(plateaus: list[Plateau], t, q, tau, arm_theta, friction_fits, gravity: float = 9.81, min_speed: float = 0.3) -> list:
+def fit_ripple(
+    plateaus: list[Plateau],
+    t,
+    q,
+    tau,
+    arm_theta,
+    friction_fits,
+    gravity: float = 9.81,
+    min_speed: float = 0.3,
+) -> list:
     """Per joint the cogging ``a sin(k q) + b cos(k q)`` (Nm, k periods per revolution) in the
     plateau residuals (torque minus gravity and the fitted friction curve) of the plateaus
     faster than ``min_speed`` (enough travel to see it); None where the data show none.
@@ -655,11 +732,21 @@ def fit_ripple(plateaus: list[Plateau], t, q, tau, arm_theta, friction_fits, gra
         k, rss, coef = best
         F = ((rss0 - rss) / 2) / (rss / (dof0 - 2))
         # a search over the candidates: Bonferroni over their number
-        p_value = min(1.0, float(sp.stats.f.sf(F, 2, dof0 - 2)) * (RIPPLE_PERIODS[1] - RIPPLE_PERIODS[0] + 1))
+        p_value = min(
+            1.0, float(sp.stats.f.sf(F, 2, dof0 - 2)) * (RIPPLE_PERIODS[1] - RIPPLE_PERIODS[0] + 1)
+        )
         if p_value >= RIPPLE_P:
             out.append(None)
             continue
-        out.append({"periods": int(k), "sin": float(coef[0]), "cos": float(coef[1]), "amplitude": float(np.hypot(*coef)), "p_value": p_value})
+        out.append(
+            {
+                "periods": int(k),
+                "sin": float(coef[0]),
+                "cos": float(coef[1]),
+                "amplitude": float(np.hypot(*coef)),
+                "p_value": p_value,
+            }
+        )
     return out
 
 
@@ -668,7 +755,9 @@ def ripple_torque(q: np.ndarray, ripple: list) -> np.ndarray:
     out = np.zeros_like(q)
     for j, r in enumerate(ripple or [None, None]):
         if r is not None:
-            out[:, j] = r["sin"] * np.sin(r["periods"] * q[:, j]) + r["cos"] * np.cos(r["periods"] * q[:, j])
+            out[:, j] = r["sin"] * np.sin(r["periods"] * q[:, j]) + r["cos"] * np.cos(
+                r["periods"] * q[:, j]
+            )
     return out
 
 
@@ -697,7 +786,9 @@ DESPIKE_SIGMAS = 6.0
 DESPIKE_FLOOR = 0.3
 
 
-def despike(tau: np.ndarray, width: int = 5, sigmas: float = DESPIKE_SIGMAS) -> tuple[np.ndarray, int]:
+def despike(
+    tau: np.ndarray, width: int = 5, sigmas: float = DESPIKE_SIGMAS
+) -> tuple[np.ndarray, int]:
     """tau (N, 2) Nm with single-sample spikes replaced by the running median of ``width``
     samples; returns (cleaned, number replaced). A spike: further from the median than
     ``sigmas`` robust standard deviations (1.4826 MAD of tau minus its running median) and
@@ -713,7 +804,15 @@ def despike(tau: np.ndarray, width: int = 5, sigmas: float = DESPIKE_SIGMAS) -> 
     return np.where(spike, med, tau), int(spike.sum())
 
 
-def log_rows(t, q, tau, cutoff: float = FILTER_CUTOFF, gravity: float = 9.81, rotor: bool = True, edge: float = 0.5):
+def log_rows(
+    t,
+    q,
+    tau,
+    cutoff: float = FILTER_CUTOFF,
+    gravity: float = 9.81,
+    rotor: bool = True,
+    edge: float = 0.5,
+):
     """(X (M, 2, p), y (M, 2)) of :func:`fit_logs` for one log (uniform t (N,) s, q (N, 2) rad,
     tau (N, 2) Nm): q and tau through the zero-phase low-pass at ``cutoff`` Hz (central
     differences for qdot, qddot), the Coulomb columns from the Dahl bristle along the
@@ -779,7 +878,10 @@ def fit_logs(parts: list, cutoff: float = FILTER_CUTOFF, gravity: float = 9.81, 
     if rotor is None and len(rows) > 1:
         # several logs: keep the rotor column when it predicts the left-out logs better
         loo_on, loo_off = _leave_one_out(rows), _leave_one_out(without)
-        rotor, choice = bool(loo_on < loo_off), {"leave_one_log_out_rms_nm": {"with": loo_on, "without": loo_off}}
+        rotor, choice = (
+            bool(loo_on < loo_off),
+            {"leave_one_log_out_rms_nm": {"with": loo_on, "without": loo_off}},
+        )
     use_rotor = rotor is not False
     if not use_rotor:
         rows = without
@@ -810,7 +912,11 @@ def fit_logs(parts: list, cutoff: float = FILTER_CUTOFF, gravity: float = 9.81, 
         rel = {}
         for i, pname in enumerate(col_names[: 6 if use_rotor else 5]):
             rel_se = float(own["se"][i] / max(abs(own["theta"][i]), 1e-12))
-            rel[pname] = {"value": float(own["theta"][i]), "relative_se": rel_se, "vif": float(own["vif"][i])}
+            rel[pname] = {
+                "value": float(own["theta"][i]),
+                "relative_se": rel_se,
+                "vif": float(own["vif"][i]),
+            }
             if rel_se > EXCITATION_RELATIVE_SE:
                 warnings.append(f"{name} does not excite {pname}: its own fit gives {own['theta'][i]:.4g} with a relative "
                                 f"standard error of {100 * rel_se:.0f} % (variance inflation {own['vif'][i]:.0f}: the "
@@ -831,7 +937,11 @@ def _physical(theta: np.ndarray, rotor: bool, gravity: float) -> str:
     try:
         ArmParams(**values, gravity=gravity, rotor_inertia_2=float(theta[5]) if rotor else 0.0)
     except ValueError as exc:
-        return f"{exc}: " + ", ".join(f"{k} {v:.4g}" for k, v in values.items()) + (f", rotor_inertia_2 {theta[5]:.4g}" if rotor else "")
+        return (
+            f"{exc}: "
+            + ", ".join(f"{k} {v:.4g}" for k, v in values.items())
+            + (f", rotor_inertia_2 {theta[5]:.4g}" if rotor else "")
+        )
     return ""
 
 
@@ -855,11 +965,15 @@ def _fit_rows(rows: list, bootstrap: int, seed: int, jackknife: bool) -> dict:
     y = np.concatenate([r[1] for r in rows])
     p = X.shape[2]
     if X.shape[0] < 2 * p:
-        raise IdentificationError(f"rigid-body logs: only {X.shape[0]} usable samples after filtering")
+        raise IdentificationError(
+            f"rigid-body logs: only {X.shape[0]} usable samples after filtering"
+        )
     Xw, yw, sigma = _weighted(X, y)
     A = Xw.reshape(-1, p)
     if np.linalg.matrix_rank(A) < p:
-        raise IdentificationError("rigid-body logs: the motion does not excite every parameter (rank-deficient regressor)")
+        raise IdentificationError(
+            "rigid-body logs: the motion does not excite every parameter (rank-deficient regressor)"
+        )
     theta = np.linalg.lstsq(A, yw.reshape(-1), rcond=None)[0]
     resid = y - X @ theta
     # moving blocks: each log cut into LOG_BLOCK_SECONDS blocks, resampled with replacement
@@ -908,7 +1022,9 @@ def _unit(A: np.ndarray) -> np.ndarray:
     return A / (np.linalg.norm(A, axis=0) + 1e-300)
 
 
-def predict_logs(theta: np.ndarray, t, q, tau, cutoff: float = FILTER_CUTOFF, gravity: float = 9.81):
+def predict_logs(
+    theta: np.ndarray, t, q, tau, cutoff: float = FILTER_CUTOFF, gravity: float = 9.81
+):
     """(predicted, measured) torque (M, 2) Nm on a log, with :data:`LOG_NAMES` parameters
     ``theta``, through the rows of :func:`log_rows` (the same filter as the fit)."""
     X, y = log_rows(t, q, tau, cutoff, gravity)

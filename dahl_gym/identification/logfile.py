@@ -53,7 +53,9 @@ def parse_columns(text: str | None) -> dict[str, str]:
             raise IdentificationError(f"--columns: {item.strip()!r} is not NAME=COLUMN (e.g. t=time,q1=pos_meas1); "
                                       f"presets: {', '.join(COLUMN_PRESETS)}")  # fmt: skip
         if key not in FIELDS:
-            raise IdentificationError(f"--columns: unknown name {key!r}; the names are {', '.join(FIELDS)}")
+            raise IdentificationError(
+                f"--columns: unknown name {key!r}; the names are {', '.join(FIELDS)}"
+            )
         if key in out:
             raise IdentificationError(f"--columns: {key} given twice")
         out[key] = column
@@ -70,7 +72,9 @@ def resample_uniform(t: np.ndarray, *series: np.ndarray, what: str = "log"):
         raise IdentificationError(f"{what}: no data rows")
     bad = np.flatnonzero(~(steps > 0))
     if bad.size:
-        raise IdentificationError(f"{what}: time does not increase at row {bad[0] + 2} (t = {t[bad[0] + 1]:g} s after {t[bad[0]]:g} s)")
+        raise IdentificationError(
+            f"{what}: time does not increase at row {bad[0] + 2} (t = {t[bad[0] + 1]:g} s after {t[bad[0]]:g} s)"
+        )
     h = float(np.median(steps))
     off = np.abs(steps - h) > UNIFORM_TOLERANCE * h + 1e-12
     if not off.any():
@@ -81,7 +85,9 @@ def resample_uniform(t: np.ndarray, *series: np.ndarray, what: str = "log"):
                                   f"of {h:g} s); cut the log there")  # fmt: skip
     n = int(np.floor((t[-1] - t[0]) / h + 1e-9)) + 1
     grid = t[0] + h * np.arange(n)
-    out = tuple(np.column_stack([np.interp(grid, t, s[:, j]) for j in range(s.shape[1])]) for s in series)
+    out = tuple(
+        np.column_stack([np.interp(grid, t, s[:, j]) for j in range(s.shape[1])]) for s in series
+    )
     note = (f"time not uniform (median step {1e3 * h:.4g} ms, steps {1e3 * steps.min():.4g} to {1e3 * steps.max():.4g} ms, "
             f"{int(off.sum())} of {len(steps)} off by more than {UNIFORM_TOLERANCE:g}): resampled to a uniform {1e3 * h:.4g} ms "
             f"grid by linear interpolation of q and tau ({n} samples from {len(t)})")  # fmt: skip
@@ -98,12 +104,18 @@ def read_any_log(path, name: str, columns: dict[str, str] | None = None) -> Log:
     columns = dict(columns or {})
     import gzip
 
-    with (gzip.open(path, "rt") if path.suffix == ".gz" else path.open()) as fh:  # np.loadtxt reads .gz itself
+    with (
+        gzip.open(path, "rt") if path.suffix == ".gz" else path.open()
+    ) as fh:  # np.loadtxt reads .gz itself
         header = [h.strip() for h in fh.readline().strip().split(",")]
     mapping = {k: columns.get(k, k) for k in FIELDS}
     missing = [f"{k} (column {mapping[k]!r})" for k in REQUIRED if mapping[k] not in header]
     if missing:
-        hint = "" if columns else "; map the file's own names with --columns t=COL,q1=COL,q2=COL,tau1=COL,tau2=COL"
+        hint = (
+            ""
+            if columns
+            else "; map the file's own names with --columns t=COL,q1=COL,q2=COL,tau1=COL,tau2=COL"
+        )
         raise IdentificationError(f"{path}: missing {', '.join(missing)}; the file has {','.join(header)}{hint}"
                                   f" (presets: {', '.join(f'{k} = {v}' for k, v in COLUMN_PRESETS.items())})")  # fmt: skip
     try:
@@ -111,7 +123,9 @@ def read_any_log(path, name: str, columns: dict[str, str] | None = None) -> Log:
     except ValueError as exc:
         raise IdentificationError(f"{path}: a value is not a number ({exc})") from None
     if data.shape[1] != len(header):
-        raise IdentificationError(f"{path}: rows have {data.shape[1]} values, the header {len(header)}")
+        raise IdentificationError(
+            f"{path}: rows have {data.shape[1]} values, the header {len(header)}"
+        )
     col = lambda k: data[:, header.index(mapping[k])]  # noqa: E731
     t = col("t")
     q = np.column_stack([col("q1"), col("q2")])
@@ -121,11 +135,17 @@ def read_any_log(path, name: str, columns: dict[str, str] | None = None) -> Log:
     for label, arr in (("t", t[:, None]), ("q", q), ("tau", tau)):
         finite = np.isfinite(arr).all(axis=1)
         if not finite.all():
-            raise IdentificationError(f"{path}: NaN or inf in {label} at row {int(np.flatnonzero(~finite)[0]) + 2}")
+            raise IdentificationError(
+                f"{path}: NaN or inf in {label} at row {int(np.flatnonzero(~finite)[0]) + 2}"
+            )
     t_u, out, note = resample_uniform(t, *series, what=str(path))
-    used = ", ".join(f"{k}={mapping[k]}" for k in FIELDS if mapping[k] in header and (k in REQUIRED or has_dq))
+    used = ", ".join(
+        f"{k}={mapping[k]}" for k in FIELDS if mapping[k] in header and (k in REQUIRED or has_dq)
+    )
     log = Log(name, t_u - t_u[0], tau=out[1], q=out[0], qdot=out[2] if has_dq else None)
-    log.note = f"{path.name.removesuffix('.gz')}: columns {used}" + (f"; {note}" if note else "; time uniform")  # type: ignore[attr-defined]
+    log.note = f"{path.name.removesuffix('.gz')}: columns {used}" + (
+        f"; {note}" if note else "; time uniform"
+    )  # type: ignore[attr-defined]
     log.source_columns = {k: mapping[k] for k in REQUIRED}  # type: ignore[attr-defined]
     log.resampled = note is not None  # type: ignore[attr-defined]
     log.extra = {}  # type: ignore[attr-defined]

@@ -71,10 +71,35 @@ FRICTION_UNITS: dict[str, str] = {
     "bristle_damping": "Nm s/rad",
 }
 REQUIRED_FRICTION = ("sigma0", "coulomb_positive", "coulomb_negative", "viscous")
-_STRICTLY_POSITIVE = {"inertia_11", "inertia_22", "gravity", "sigma0", "coulomb_positive", "coulomb_negative", "stribeck_velocity"}
-_NONNEGATIVE = {"viscous", "bristle_damping", "gravity_moment_1", "gravity_moment_2", "rotor_inertia_1", "rotor_inertia_2"}
+_STRICTLY_POSITIVE = {
+    "inertia_11",
+    "inertia_22",
+    "gravity",
+    "sigma0",
+    "coulomb_positive",
+    "coulomb_negative",
+    "stribeck_velocity",
+}
+_NONNEGATIVE = {
+    "viscous",
+    "bristle_damping",
+    "gravity_moment_1",
+    "gravity_moment_2",
+    "rotor_inertia_1",
+    "rotor_inertia_2",
+}
 _ENTRY_KEYS = ("value", "unit", "se", "ci95", "source")
-_TOP_KEYS = ("format", "software", "arm", "friction", "dob", "experiments", "validation", "source", "created")
+_TOP_KEYS = (
+    "format",
+    "software",
+    "arm",
+    "friction",
+    "dob",
+    "experiments",
+    "validation",
+    "source",
+    "created",
+)
 #: The ``dob:`` section's settings (the +dob options a model file may carry) and ``tuning``.
 DOB_KEYS = ("observer_bandwidth", "filter_bandwidth", "action_period")
 JOINTS = ("joint1", "joint2")
@@ -120,7 +145,9 @@ class IdentifiedModel:
     source: dict = field(default_factory=dict)
     software: dict = field(default_factory=dict)
     path: str | None = None
-    dob: dict = field(default_factory=dict)  # the +dob settings (DOB_KEYS) and ``tuning``; {} = defaults
+    dob: dict = field(
+        default_factory=dict
+    )  # the +dob settings (DOB_KEYS) and ``tuning``; {} = defaults
 
     # --- what the controllers, the envs and the plant take ---------------------------
     def arm_params(self) -> ArmParams:
@@ -172,7 +199,9 @@ class IdentifiedModel:
             "software": dict(self.software),
             "source": dict(self.source),
             "arm": {k: e.to_dict() for k, e in self.arm.items()},
-            "friction": {j: {k: e.to_dict() for k, e in f.items()} for j, f in zip(JOINTS, self.friction)},
+            "friction": {
+                j: {k: e.to_dict() for k, e in f.items()} for j, f in zip(JOINTS, self.friction)
+            },
             **({"dob": dict(self.dob)} if self.dob else {}),
             "experiments": dict(self.experiments),
             "validation": dict(self.validation),
@@ -182,15 +211,19 @@ class IdentifiedModel:
         import yaml
 
         header = "# dahl-gym identified model (docs/identification.md); load with --model or make_controller(..., model=)\n"
-        return header + yaml.safe_dump(_plain(self.to_dict()), sort_keys=False, default_flow_style=None, width=110)
+        return header + yaml.safe_dump(
+            _plain(self.to_dict()), sort_keys=False, default_flow_style=None, width=110
+        )
 
     @classmethod
-    def from_dict(cls, data: Any, where: str = "model") -> "IdentifiedModel":
+    def from_dict(cls, data: Any, where: str = "model") -> IdentifiedModel:
         def fail(key: str, message: str) -> None:
             raise ModelFileError(f"{where}: {key}: {message}")
 
         if not isinstance(data, Mapping):
-            raise ModelFileError(f"{where}: a model file must be a mapping with keys {', '.join(_TOP_KEYS)}")
+            raise ModelFileError(
+                f"{where}: a model file must be a mapping with keys {', '.join(_TOP_KEYS)}"
+            )
         for key in data:
             if key not in _TOP_KEYS:
                 fail(str(key), f"unknown key; valid top-level keys: {', '.join(_TOP_KEYS)}")
@@ -222,13 +255,19 @@ class IdentifiedModel:
             out = {}
             for key, entry in entries.items():
                 if key not in FRICTION_UNITS:
-                    fail(f"friction.{joint}.{key}", f"unknown key; valid keys: {', '.join(FRICTION_UNITS)}")
+                    fail(
+                        f"friction.{joint}.{key}",
+                        f"unknown key; valid keys: {', '.join(FRICTION_UNITS)}",
+                    )
                 out[key] = _estimate(entry, FRICTION_UNITS[key], f"friction.{joint}.{key}", fail)
             for key in REQUIRED_FRICTION:
                 if key not in out:
                     fail(f"friction.{joint}.{key}", "missing")
             if "static_ratio" in out and out["static_ratio"].value < 1.0:
-                fail(f"friction.{joint}.static_ratio", f"must be >= 1 (fs/fc), got {out['static_ratio'].value:g}")
+                fail(
+                    f"friction.{joint}.static_ratio",
+                    f"must be >= 1 (fs/fc), got {out['static_ratio'].value:g}",
+                )
             friction.append(out)
         for key in ("experiments", "validation", "source", "software"):
             if not isinstance(data.get(key, {}) or {}, Mapping):
@@ -287,7 +326,13 @@ def _estimate(entry: Any, unit: str, key: str, fail) -> Estimate:
     value = _number(entry["value"], f"{key}.value", fail)
     name = key.rsplit(".", 1)[-1]
     if name in _STRICTLY_POSITIVE and not value > 0:
-        what = "a stiffness" if name == "sigma0" else "a level" if name.startswith("coulomb") else "a physical parameter"
+        what = (
+            "a stiffness"
+            if name == "sigma0"
+            else "a level"
+            if name.startswith("coulomb")
+            else "a physical parameter"
+        )
         fail(key, f"must be > 0 ({what}), got {value:g}")
     if name in _NONNEGATIVE and value < 0:
         fail(key, f"must be >= 0, got {value:g}")
@@ -332,7 +377,7 @@ def _plain(obj: Any) -> Any:
     return obj
 
 
-def load_model(source: "str | Path | IdentifiedModel | Mapping") -> IdentifiedModel:
+def load_model(source: str | Path | IdentifiedModel | Mapping) -> IdentifiedModel:
     """An :class:`IdentifiedModel` from a model file path, a parsed mapping, or as is."""
     if isinstance(source, IdentifiedModel):
         return source
@@ -358,16 +403,24 @@ def controller_arguments(model: Any) -> dict[str, Any]:
     """``{"arm": ArmParams, "friction": DahlParams}`` for a controller from ``model``: a model
     file path, an :class:`IdentifiedModel`, or the plain dict of
     :meth:`IdentifiedModel.controller_model` (what a residual policy's metadata carries)."""
-    if isinstance(model, Mapping) and set(model) == {"arm", "friction"} and "joint1" not in model["friction"]:
+    if (
+        isinstance(model, Mapping)
+        and set(model) == {"arm", "friction"}
+        and "joint1" not in model["friction"]
+    ):
         fr = dict(model["friction"])
         neg = fr.pop("coulomb_negative", None)
-        friction = DahlParams(**fr, coulomb_negative=None if neg is None or list(neg) == list(fr["coulomb"]) else neg)
+        friction = DahlParams(
+            **fr, coulomb_negative=None if neg is None or list(neg) == list(fr["coulomb"]) else neg
+        )
         return {"arm": ArmParams(**model["arm"]), "friction": friction}
     m = load_model(model)
     return {"arm": m.arm_params(), "friction": m.dahl_params()}
 
 
-def nominal_model(arm: ArmParams = ArmParams(), friction: DahlParams = DahlParams()) -> IdentifiedModel:
+def nominal_model(
+    arm: ArmParams = ArmParams(), friction: DahlParams = DahlParams()
+) -> IdentifiedModel:
     """A model file's content for a given (arm, friction), every value fixed (``source:
     nominal``): by default the paper's model, what the controllers use without ``--model``
     (``dahl-gym tune-classical --model nominal`` writes its choice into one)."""
@@ -379,20 +432,31 @@ def nominal_model(arm: ArmParams = ArmParams(), friction: DahlParams = DahlParam
          "viscous": Estimate(friction.viscous[j], "Nm s/rad", source="nominal")}
         for j in range(2)
     )  # fmt: skip
-    rigid = {k: Estimate(float(getattr(arm, k)), u, source="fixed" if k == "gravity" else "nominal") for k, u in ARM_UNITS.items()}
-    return IdentifiedModel(arm=rigid, friction=(joints[0], joints[1]), source={"model": "nominal (the paper's)"})
+    rigid = {
+        k: Estimate(float(getattr(arm, k)), u, source="fixed" if k == "gravity" else "nominal")
+        for k, u in ARM_UNITS.items()
+    }
+    return IdentifiedModel(
+        arm=rigid, friction=(joints[0], joints[1]), source={"model": "nominal (the paper's)"}
+    )
 
 
 def dob_options(model: Any) -> dict[str, Any]:
     """The +dob settings of ``model`` (its ``dob:`` section, :data:`DOB_KEYS`; {} when it has
     none): a model file path or an :class:`IdentifiedModel`. The plain controller dict a
     policy's metadata carries has no such section ({})."""
-    if isinstance(model, Mapping) and set(model) == {"arm", "friction"} and "joint1" not in model["friction"]:
+    if (
+        isinstance(model, Mapping)
+        and set(model) == {"arm", "friction"}
+        and "joint1" not in model["friction"]
+    ):
         return {}
     return {k: v for k, v in load_model(model).dob.items() if k in DOB_KEYS}
 
 
-def with_dob(model: "str | Path | IdentifiedModel", settings: Mapping, tuning: Mapping | None = None) -> IdentifiedModel:
+def with_dob(
+    model: str | Path | IdentifiedModel, settings: Mapping, tuning: Mapping | None = None
+) -> IdentifiedModel:
     """``model`` with its ``dob:`` section replaced by ``settings`` (:data:`DOB_KEYS`) and
     ``tuning`` (free-form); checked as the loader checks a file."""
     import dataclasses

@@ -13,7 +13,6 @@ error never leaves a half-written ``my_arm/``::
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
 import shutil
 import sys
@@ -33,9 +32,9 @@ from .experiments import (
     Log,
     friction_plan,
     lost_speeds,
-    replacement_speeds,
     presliding_plan,
     read_log,
+    replacement_speeds,
     rigid_body_plan,
     run_plan,
 )
@@ -51,7 +50,11 @@ RIGID_FALLBACK = True
 #: A joint whose validation torque is more than this share friction (RMS) gets the
 #: report's note that its open-loop replay is ill-conditioned (issue 34: lab's elbow).
 FRICTION_DOMINATED = 0.8
-DATA_FILES = {"friction": "friction.csv", "presliding": "presliding.csv", "rigid-body": "rigid_body.csv"}
+DATA_FILES = {
+    "friction": "friction.csv",
+    "presliding": "presliding.csv",
+    "rigid-body": "rigid_body.csv",
+}
 _NOMINAL_THETA = np.array([getattr(ArmParams(), k) for k in fits.RIGID_NAMES])
 
 
@@ -60,7 +63,9 @@ def _say(message: str) -> None:
 
 
 # --- logs: joining the per-joint runs, CSV with the optional columns ---------------------
-def _join(logs: list[Log], name: str, joints: list[int | None], validation: list[np.ndarray | None]) -> Log:
+def _join(
+    logs: list[Log], name: str, joints: list[int | None], validation: list[np.ndarray | None]
+) -> Log:
     t0, parts = 0.0, []
     for log in logs:
         parts.append(log.t - log.t[0] + t0)
@@ -69,9 +74,13 @@ def _join(logs: list[Log], name: str, joints: list[int | None], validation: list
                  np.concatenate([lg.qdot for lg in logs]) if all(lg.qdot is not None for lg in logs) else None)  # fmt: skip
     joined.extra = {}  # type: ignore[attr-defined]
     if any(j is not None for j in joints):
-        joined.extra["joint"] = np.concatenate([np.full(len(lg.t), (j or 0) + 1) for lg, j in zip(logs, joints)])  # type: ignore[attr-defined]
+        joined.extra["joint"] = np.concatenate(
+            [np.full(len(lg.t), (j or 0) + 1) for lg, j in zip(logs, joints)]
+        )  # type: ignore[attr-defined]
     if any(v is not None for v in validation):
-        joined.extra["validation"] = np.concatenate([v if v is not None else np.zeros(len(lg.t)) for lg, v in zip(logs, validation)])  # type: ignore[attr-defined]
+        joined.extra["validation"] = np.concatenate(
+            [v if v is not None else np.zeros(len(lg.t)) for lg, v in zip(logs, validation)]
+        )  # type: ignore[attr-defined]
     return joined
 
 
@@ -86,7 +95,9 @@ def _csv(log: Log) -> str:
         cols.append(values)
         header.append(key)
     rows = np.column_stack(cols)
-    return ",".join(header) + "\n" + "\n".join(",".join(f"{v:.12g}" for v in r) for r in rows) + "\n"
+    return (
+        ",".join(header) + "\n" + "\n".join(",".join(f"{v:.12g}" for v in r) for r in rows) + "\n"
+    )
 
 
 def load_log(path, experiment: str) -> Log:
@@ -169,6 +180,7 @@ def fit_all(logs: dict[str, Log]) -> Fits:
     rigid_fit_part = None
     if "rigid-body" in logs:
         rigid_fit_part, _ = _rigid_parts(logs["rigid-body"])
+
     def motor(log: Log) -> np.ndarray:  # the torque with the identified cogging removed
         return log.tau - fits.ripple_torque(log.q, result.ripple)
 
@@ -178,10 +190,18 @@ def fit_all(logs: dict[str, Log]) -> Fits:
             result.plateaus = fits.plateau_means(fric_plateaus, log.t, log.q, motor(log), theta)
             result.friction = [fits.fit_friction_curve(result.plateaus, j) for j in range(2)]
             if all(r is None for r in result.ripple):
-                result.ripple = fits.fit_ripple(result.plateaus, log.t, log.q, log.tau, theta, result.friction)
-                if any(r is not None for r in result.ripple):  # the means again, without the cogging
-                    result.plateaus = fits.plateau_means(fric_plateaus, log.t, log.q, motor(log), theta)
-                    result.friction = [fits.fit_friction_curve(result.plateaus, j) for j in range(2)]
+                result.ripple = fits.fit_ripple(
+                    result.plateaus, log.t, log.q, log.tau, theta, result.friction
+                )
+                if any(
+                    r is not None for r in result.ripple
+                ):  # the means again, without the cogging
+                    result.plateaus = fits.plateau_means(
+                        fric_plateaus, log.t, log.q, motor(log), theta
+                    )
+                    result.friction = [
+                        fits.fit_friction_curve(result.plateaus, j) for j in range(2)
+                    ]
         if "presliding" in logs:
             log = logs["presliding"]
             fr = _friction_dicts(result)
@@ -189,15 +209,23 @@ def fit_all(logs: dict[str, Log]) -> Fits:
             tau = motor(log)
             for j in range(2):
                 part = _presliding_parts(log, j)
-                result.presliding.append(fits.fit_presliding(log.t[part], log.q[part], tau[part], j, theta, fr[j]))
+                result.presliding.append(
+                    fits.fit_presliding(log.t[part], log.q[part], tau[part], j, theta, fr[j])
+                )
         if "rigid-body" in logs:
             log = logs["rigid-body"]
             sl = rigid_fit_part
-            result.rigid = fits.fit_rigid_body_log(log.t[sl], log.q[sl], motor(log)[sl], _friction_dicts(result))
+            result.rigid = fits.fit_rigid_body_log(
+                log.t[sl], log.q[sl], motor(log)[sl], _friction_dicts(result)
+            )
             theta = result.rigid.value
         if "rigid-body" not in logs:
             break
-    if result.rigid is not None and fits.FRICTION_REFIT and all(fr is not None for fr in result.friction):
+    if (
+        result.rigid is not None
+        and fits.FRICTION_REFIT
+        and all(fr is not None for fr in result.friction)
+    ):
         result.friction = [_combined_viscous(result.friction[j], result.rigid, j) for j in range(2)]
     result.seconds = time.process_time() - start
     return result
@@ -233,7 +261,9 @@ def build_model(result: Fits, settings: dict, validation: dict, source: dict) ->
         if fit is None or name not in fit.names:
             return Estimate(float(default), unit, source="nominal")
         i = fit.names.index(name)
-        return Estimate(float(fit.value[i]), unit, float(fit.se[i]), tuple(float(v) for v in fit.ci95[i]))
+        return Estimate(
+            float(fit.value[i]), unit, float(fit.se[i]), tuple(float(v) for v in fit.ci95[i])
+        )
 
     arm = {k: est(result.rigid, k, ARM_UNITS[k], getattr(nominal_arm, k)) for k in fits.RIGID_NAMES}
     arm["gravity"] = Estimate(nominal_arm.gravity, "m/s^2", source="fixed")
@@ -281,7 +311,9 @@ def validate(model: IdentifiedModel, log: Log, part: slice) -> dict:
     sp = fits._scipy()
     b, a = sp.signal.butter(4, fits.FILTER_CUTOFF, fs=1.0 / dt)
     predicted = fits.regressor(q_f, qdot, qddot, model.arm["gravity"].value) @ theta
-    friction_torque = sp.signal.filtfilt(b, a, fits.friction_along_path(fits._mid(q), qdot, fr), axis=0)
+    friction_torque = sp.signal.filtfilt(
+        b, a, fits.friction_along_path(fits._mid(q), qdot, fr), axis=0
+    )
     predicted += friction_torque
     edge = int(0.5 / dt)
     keep = slice(edge, len(t) - edge)
@@ -289,7 +321,12 @@ def validate(model: IdentifiedModel, log: Log, part: slice) -> dict:
     # open loop: from the measured state at the segment's start, the measured torque held
     plant = ArmPlant(model.plant_params(), dt=dt)
     k0 = edge
-    z0 = [fits.bristle_path(q[: k0 + 1, j], fr[j]["sigma0"], fr[j]["coulomb_positive"], fr[j]["coulomb_negative"])[-1] for j in range(2)]
+    z0 = [
+        fits.bristle_path(
+            q[: k0 + 1, j], fr[j]["sigma0"], fr[j]["coulomb_positive"], fr[j]["coulomb_negative"]
+        )[-1]
+        for j in range(2)
+    ]
     plant.reset(q=q_f[k0], qdot=qdot[k0], z=np.array(z0))
     q_sim, qdot_sim, _ = plant.rollout(tau[k0:-1])
     v_err = qdot_sim[:, 0] - qdot[k0 + 1 :]
@@ -310,7 +347,13 @@ def validate(model: IdentifiedModel, log: Log, part: slice) -> dict:
 
 
 # --- figures ---------------------------------------------------------------------------------
-def _figures(result: Fits, model: IdentifiedModel, logs: dict[str, Log], validation: dict | None, folder: Path) -> list[str]:
+def _figures(
+    result: Fits,
+    model: IdentifiedModel,
+    logs: dict[str, Log],
+    validation: dict | None,
+    folder: Path,
+) -> list[str]:
     from ..figures import _pyplot
 
     plt = _pyplot()
@@ -320,14 +363,24 @@ def _figures(result: Fits, model: IdentifiedModel, logs: dict[str, Log], validat
         for j in range(2):
             fig, axes = plt.subplots(1, 2, figsize=(10, 4))
             fr = result.friction[j]
-            for ax, sign, label in ((axes[0], 1, "forward (qdot > 0)"), (axes[1], -1, "backward (qdot < 0)")):
+            for ax, sign, label in (
+                (axes[0], 1, "forward (qdot > 0)"),
+                (axes[1], -1, "backward (qdot < 0)"),
+            ):
                 pts = [p for p in result.plateaus if p.joint == j and np.sign(p.velocity) == sign]
                 v = np.array([abs(p.velocity) for p in pts])
                 f = np.array([sign * p.torque for p in pts])
                 se = np.array([p.se for p in pts])
-                ax.errorbar(v, f, yerr=1.96 * se, fmt="o", ms=4, capsize=3, label="plateau mean ± 95 %")
+                ax.errorbar(
+                    v, f, yerr=1.96 * se, fmt="o", ms=4, capsize=3, label="plateau mean ± 95 %"
+                )
                 grid = np.geomspace(v.min() * 0.8, v.max() * 1.2, 200)
-                ax.plot(grid, sign * fits._friction_model(fr.value, sign * grid), "-", label=f"fit ({fr.extra['model']})")
+                ax.plot(
+                    grid,
+                    sign * fits._friction_model(fr.value, sign * grid),
+                    "-",
+                    label=f"fit ({fr.extra['model']})",
+                )
                 ax.set_xscale("log")
                 ax.set_xlabel("|velocity| (rad/s)")
                 ax.set_ylabel("|friction torque| (Nm)")
@@ -346,14 +399,33 @@ def _figures(result: Fits, model: IdentifiedModel, logs: dict[str, Log], validat
             part = _presliding_parts(log, j)
             q, tau = log.q[part, j], log.tau[part, j]
             theta = result.rigid.value if result.rigid is not None else _NOMINAL_THETA
-            q_f, qd, qdd, _ = fits.filtered_motion(log.q[part], log.tau[part], float(log.t[1] - log.t[0]), cutoff=fits.PRESLIDING_CUTOFF)
+            q_f, qd, qdd, _ = fits.filtered_motion(
+                log.q[part],
+                log.tau[part],
+                float(log.t[1] - log.t[0]),
+                cutoff=fits.PRESLIDING_CUTOFF,
+            )
             r = tau - fits.regressor(q_f, qd, qdd)[:, j] @ theta
-            ax.plot(1e3 * (q - q[0]), r, ".", ms=1, alpha=0.4, label="measured (rigid body removed)")
+            ax.plot(
+                1e3 * (q - q[0]), r, ".", ms=1, alpha=0.4, label="measured (rigid body removed)"
+            )
             pr = result.presliding[j]
             fr = _friction_dicts(result)[j]
             ratio = fr.get("static_ratio", 1.0)
-            z = fits.bristle_path(q, pr["sigma0"], fr["coulomb_positive"] * ratio, fr["coulomb_negative"] * ratio, pr["bristle_start"])
-            ax.plot(1e3 * (q - q[0]), pr["sigma0"] * z + fr["viscous"] * qd[:, j], "-", lw=0.8, label=f"Dahl, sigma0 = {pr['sigma0']:.0f} Nm/rad")
+            z = fits.bristle_path(
+                q,
+                pr["sigma0"],
+                fr["coulomb_positive"] * ratio,
+                fr["coulomb_negative"] * ratio,
+                pr["bristle_start"],
+            )
+            ax.plot(
+                1e3 * (q - q[0]),
+                pr["sigma0"] * z + fr["viscous"] * qd[:, j],
+                "-",
+                lw=0.8,
+                label=f"Dahl, sigma0 = {pr['sigma0']:.0f} Nm/rad",
+            )
             ax.set_xlabel("displacement (mrad)")
             ax.set_ylabel("friction torque (Nm)")
             ax.set_title(f"presliding loop, joint {j + 1}")
@@ -372,7 +444,10 @@ def _figures(result: Fits, model: IdentifiedModel, logs: dict[str, Log], validat
             ax.plot(s["t"], s["measured"][:, j], label="measured (filtered)")
             ax.plot(s["t"], s["predicted"][:, j], "--", label="identified model")
             ax.set_ylabel(f"tau{j + 1} (Nm)")
-            ax.set_title(f"joint {j + 1}: torque, RMS error {validation['torque_rms_nm'][j]:.3g} Nm", fontsize=9)
+            ax.set_title(
+                f"joint {j + 1}: torque, RMS error {validation['torque_rms_nm'][j]:.3g} Nm",
+                fontsize=9,
+            )
             ax.legend(fontsize=8)
             ax = axes[j, 1]
             ax.plot(s["t_ol"], s["qdot"][:, j], label="measured")
@@ -381,7 +456,10 @@ def _figures(result: Fits, model: IdentifiedModel, logs: dict[str, Log], validat
             note = ""
             if validation.get("friction_share", [0, 0])[j] > FRICTION_DOMINATED:
                 note = f"\n(torque {100 * validation['friction_share'][j]:.0f} % friction: replay ill-conditioned, see report)"
-            ax.set_title(f"joint {j + 1}: velocity, RMS error {validation['open_loop_velocity_rms_rad_s'][j]:.3g} rad/s{note}", fontsize=9)
+            ax.set_title(
+                f"joint {j + 1}: velocity, RMS error {validation['open_loop_velocity_rms_rad_s'][j]:.3g} rad/s{note}",
+                fontsize=9,
+            )
             ax.legend(fontsize=8)
         axes[1, 0].set_xlabel("t (s)")
         axes[1, 1].set_xlabel("t (s)")
@@ -395,10 +473,17 @@ def _figures(result: Fits, model: IdentifiedModel, logs: dict[str, Log], validat
 
 
 def format_report(model: IdentifiedModel, result: Fits) -> str:
-    lines = ["# Identified model", "", "| parameter | value | unit | standard error | 95 % interval | source |", "|---|---:|---|---:|---|---|"]
+    lines = [
+        "# Identified model",
+        "",
+        "| parameter | value | unit | standard error | 95 % interval | source |",
+        "|---|---:|---|---:|---|---|",
+    ]
     for key, e in model.estimates().items():
         ci = "" if e.ci95 is None else f"[{e.ci95[0]:.6g}, {e.ci95[1]:.6g}]"
-        lines.append(f"| {key} | {e.value:.6g} | {e.unit} | {'' if e.se is None else f'{e.se:.3g}'} | {ci} | {e.source} |")
+        lines.append(
+            f"| {key} | {e.value:.6g} | {e.unit} | {'' if e.se is None else f'{e.se:.3g}'} | {ci} | {e.source} |"
+        )
     v = model.validation
     if v:
         lines += ["", "## Validation (held-out segment)", "",
@@ -431,7 +516,9 @@ def check_out_folder(out: Path) -> None:
     identification is fine (it is replaced as a whole)."""
     out = Path(out)
     if out.is_file() or (out.exists() and not out.is_dir()):
-        raise IdentificationError(f"--out {out}: is a file, not a folder; give a folder for the model (e.g. my_arm/)")
+        raise IdentificationError(
+            f"--out {out}: is a file, not a folder; give a folder for the model (e.g. my_arm/)"
+        )
     if out.is_dir() and any(out.iterdir()) and not (out / "model.yaml").is_file():
         raise IdentificationError(f"--out {out}: the folder holds other files and no earlier identification "
                                   "(model.yaml); it would be replaced: give a new or empty folder")  # fmt: skip
@@ -481,7 +568,9 @@ def run_experiments(arm, only: str | None = None, seed: int = 0, limits: Experim
         runs = [run_plan(p, arm, model_arm, model_fr, limits, seed=None if seed is None else seed * 1000 + 10 * i + k, progress=progress)
                 for k, p in enumerate(ps)]  # fmt: skip
         if name == "friction":
-            ps, runs, replaced = _replace_lost_plateaus(ps, runs, arm, model_arm, model_fr, limits, seed, progress)
+            ps, runs, replaced = _replace_lost_plateaus(
+                ps, runs, arm, model_arm, model_fr, limits, seed, progress
+            )
             logs[name] = _join(runs, name, [p.joint for p in ps], [None] * len(ps))
             logs[name].replacement_speeds = replaced  # type: ignore[attr-defined]
         elif name == "presliding":
@@ -516,7 +605,17 @@ def _replace_lost_plateaus(plans, runs, arm, model_arm, model_fr, limits, seed, 
         _say(f"identify: friction joint {j + 1}: plateaus not steady (stick-slip?) forward at {lost['forward'] or 'none'}, "
              f"backward at {lost['backward'] or 'none'} rad/s; {len(speeds)} more at {', '.join(f'{v:.3g}' for v in speeds)} rad/s, "
              f"{plan.duration:.1f} s of arm time")  # fmt: skip
-        runs.append(run_plan(plan, arm, model_arm, model_fr, limits, seed=None if seed is None else seed * 1000 + 5 + j, progress=progress))
+        runs.append(
+            run_plan(
+                plan,
+                arm,
+                model_arm,
+                model_fr,
+                limits,
+                seed=None if seed is None else seed * 1000 + 5 + j,
+                progress=progress,
+            )
+        )
         plans.append(plan)
         replaced[f"joint{j + 1}"] = [float(v) for v in speeds]
     return plans, runs, replaced
@@ -539,13 +638,22 @@ def identify(arm=None, out="my_arm", only: str | None = None, seed: int = 0, log
                 path = out / "data" / DATA_FILES[name]
                 if name != only:
                     if not path.is_file():
-                        raise IdentificationError(f"--only {only}: {path} is missing (run the whole identification once first)")
+                        raise IdentificationError(
+                            f"--only {only}: {path} is missing (run the whole identification once first)"
+                        )
                     logs[name] = load_log(path, name)
         fc_min = None
         if only == "presliding" and "friction" in logs:
             pre = fit_all({"friction": logs["friction"]})
-            fc_min = min(min(pre.friction[j]["coulomb_positive"], pre.friction[j]["coulomb_negative"]) for j in range(2))
-        logs.update(run_experiments(arm, only=only, seed=seed, limits=limits, progress=progress, coulomb_min=fc_min))
+            fc_min = min(
+                min(pre.friction[j]["coulomb_positive"], pre.friction[j]["coulomb_negative"])
+                for j in range(2)
+            )
+        logs.update(
+            run_experiments(
+                arm, only=only, seed=seed, limits=limits, progress=progress, coulomb_min=fc_min
+            )
+        )
     if not logs:
         raise IdentificationError("nothing to fit: no experiment was run and no log was given")
     result = fit_all(logs)
@@ -554,27 +662,47 @@ def identify(arm=None, out="my_arm", only: str | None = None, seed: int = 0, log
     settings.setdefault("friction", {}).update({"speeds_rad_s": [float(v) for v in FRICTION_SPEEDS],
                                                 "settle_travel_rad": fits.SETTLE_TRAVEL, "min_plateaus_per_direction": fits.MIN_PLATEAUS})  # fmt: skip
     if getattr(logs.get("friction"), "replacement_speeds", None):
-        settings["friction"]["replacement_speeds_rad_s"] = logs["friction"].replacement_speeds  # lost plateaus run again nearby
+        settings["friction"]["replacement_speeds_rad_s"] = logs[
+            "friction"
+        ].replacement_speeds  # lost plateaus run again nearby
     settings.setdefault("rigid-body", {}).update({"filter": f"Butterworth 4th order, zero-phase (filtfilt), {fits.FILTER_CUTOFF:g} Hz, "
                                                   "central differences; torque through the same filter",
                                                   "covariance": f"Newey-West, {fits.HAC_LAGS} lags at 100 Hz"})  # fmt: skip
     settings["fit_compute_s"] = round(result.seconds, 3)
-    settings["ripple"] = {f"joint{j + 1}": r for j, r in enumerate(result.ripple)}  # cogging nuisance (removed, not a model parameter)
+    settings["ripple"] = {
+        f"joint{j + 1}": r for j, r in enumerate(result.ripple)
+    }  # cogging nuisance (removed, not a model parameter)
     validation = {}
     model = build_model(result, settings, {}, source or {})
     if "rigid-body" in logs:
         _, val = _rigid_parts(logs["rigid-body"])
         validation = validate(model, logs["rigid-body"], val)
         if result.rigid is not None and RIGID_FALLBACK:
-            nominal = validate(build_model(dataclasses.replace(result, rigid=None), settings, {}, source or {}), logs["rigid-body"], val)
+            nominal = validate(
+                build_model(dataclasses.replace(result, rigid=None), settings, {}, source or {}),
+                logs["rigid-body"],
+                val,
+            )
             check = {"identified_torque_rms_relative": validation["torque_rms_relative"],
                      "nominal_torque_rms_relative": nominal["torque_rms_relative"], "used": "identified"}  # fmt: skip
-            if np.all(np.asarray(nominal["torque_rms_relative"]) < np.asarray(validation["torque_rms_relative"])):
+            if np.all(
+                np.asarray(nominal["torque_rms_relative"])
+                < np.asarray(validation["torque_rms_relative"])
+            ):
                 _say("identify: the identified rigid body predicts the validation torque worse than the nominal one; "
                      "the model keeps the nominal rigid body (source: nominal)")  # fmt: skip
-                result, validation, check["used"] = dataclasses.replace(result, rigid=None), nominal, "nominal"
+                result, validation, check["used"] = (
+                    dataclasses.replace(result, rigid=None),
+                    nominal,
+                    "nominal",
+                )
             validation["rigid_body_check"] = check
-        model = build_model(result, settings, {k: v for k, v in validation.items() if not k.startswith("_")}, source or {})
+        model = build_model(
+            result,
+            settings,
+            {k: v for k, v in validation.items() if not k.startswith("_")},
+            source or {},
+        )
 
     def write(stage: Path) -> None:
         (stage / "data").mkdir()
@@ -600,6 +728,7 @@ def log_model(fit: fits.Fit, settings: dict, validation: dict, source: dict) -> 
     fitted, and the friction *fitted from the logs* (Coulomb per direction, viscous), each
     with its interval; sigma0 is not identified without a presliding experiment and is
     written as the assumed bristle deflection gives it, marked ``assumed``."""
+
     def est(name: str, unit: str, source: str = "identified") -> Estimate:
         i = fit.names.index(name)
         value, se = float(fit.value[i]), float(fit.se[i])
@@ -607,27 +736,51 @@ def log_model(fit: fits.Fit, settings: dict, validation: dict, source: dict) -> 
 
     arm = {k: est(k, ARM_UNITS[k]) for k in fits.RIGID_NAMES}
     arm["gravity"] = Estimate(ArmParams().gravity, "m/s^2", source="fixed")
-    arm["rotor_inertia_1"] = Estimate(0.0, "kg m^2", source="not identifiable apart from inertia_11 (it adds to M11 only); included there")
+    arm["rotor_inertia_1"] = Estimate(
+        0.0,
+        "kg m^2",
+        source="not identifiable apart from inertia_11 (it adds to M11 only); included there",
+    )
     choice = fit.extra.get("rotor_choice")
     if fit.extra["rotor_column"]:
         arm["rotor_inertia_2"] = est("rotor_inertia_2", "kg m^2")
     elif fit.extra.get("rotor_dropped"):
-        arm["rotor_inertia_2"] = Estimate(0.0, "kg m^2", source=f"not kept: {fit.extra['rotor_dropped']}; 0")
+        arm["rotor_inertia_2"] = Estimate(
+            0.0, "kg m^2", source=f"not kept: {fit.extra['rotor_dropped']}; 0"
+        )
     elif choice:
         loo = choice["leave_one_log_out_rms_nm"]
         arm["rotor_inertia_2"] = Estimate(0.0, "kg m^2", source=f"not kept: the left-out logs' torque is predicted better without it "
                                           f"({loo['without']:.4g} against {loo['with']:.4g} Nm); 0")  # fmt: skip
     else:
-        arm["rotor_inertia_2"] = Estimate(0.0, "kg m^2", source="not resolved by this log (its interval included 0); 0")
+        arm["rotor_inertia_2"] = Estimate(
+            0.0, "kg m^2", source="not resolved by this log (its interval included 0); 0"
+        )
     friction = []
     for j in range(2):
         entries = {}
         for k in fits.FRICTION_NAMES:
-            e = est(f"joint{j + 1}.{k}", FRICTION_UNITS[k], source="rigid-body logs (fitted with the rigid body)")
+            e = est(
+                f"joint{j + 1}.{k}",
+                FRICTION_UNITS[k],
+                source="rigid-body logs (fitted with the rigid body)",
+            )
             if e.value <= 0 and k.startswith("coulomb"):  # a level the logs did not resolve above 0
-                e = Estimate(1e-6, "Nm", e.se, e.ci95, source=f"rigid-body logs: fitted {e.value:.3g} Nm, not above 0; 1e-6")
+                e = Estimate(
+                    1e-6,
+                    "Nm",
+                    e.se,
+                    e.ci95,
+                    source=f"rigid-body logs: fitted {e.value:.3g} Nm, not above 0; 1e-6",
+                )
             elif e.value < 0:
-                e = Estimate(0.0, e.unit, e.se, e.ci95, source=f"rigid-body logs: fitted {e.value:.3g}, below 0; 0")
+                e = Estimate(
+                    0.0,
+                    e.unit,
+                    e.se,
+                    e.ci95,
+                    source=f"rigid-body logs: fitted {e.value:.3g}, below 0; 0",
+                )
             entries[k] = e
         level = 0.5 * (entries["coulomb_positive"].value + entries["coulomb_negative"].value)
         entries = {"sigma0": Estimate(level / fits.ASSUMED_DEFLECTION[j], "Nm/rad",
@@ -650,7 +803,12 @@ def validate_logs(fit: fits.Fit, parts: list, names: list[str]) -> dict:
         out.append({"log": name, "segment_s": [float(t[0]), float(t[-1])], "torque_rms_nm": err.tolist(),
                     "torque_rms_relative": (err / np.sqrt(np.mean(meas**2, axis=0))).tolist(),
                     "_series": {"measured": meas, "predicted": pred}})  # fmt: skip
-    return {"logs": out, "torque_rms_relative_mean": np.mean([v["torque_rms_relative"] for v in out], axis=0).tolist()}
+    return {
+        "logs": out,
+        "torque_rms_relative_mean": np.mean(
+            [v["torque_rms_relative"] for v in out], axis=0
+        ).tolist(),
+    }
 
 
 def identify_logs(logs: list[Log], out="my_arm", cutoff: float = fits.FILTER_CUTOFF, source: dict | None = None,
@@ -722,7 +880,10 @@ def _log_figure(validation: dict, folder: Path) -> None:
         for j, ax in enumerate(row):
             ax.plot(x, s["measured"][:, j], label="measured (filtered)")
             ax.plot(x, s["predicted"][:, j], "--", label="identified model")
-            ax.set_title(f"{v['log']}, joint {j + 1}: RMS error {100 * v['torque_rms_relative'][j]:.1f} % of RMS torque", fontsize=9)
+            ax.set_title(
+                f"{v['log']}, joint {j + 1}: RMS error {100 * v['torque_rms_relative'][j]:.1f} % of RMS torque",
+                fontsize=9,
+            )
             ax.set_ylabel(f"tau{j + 1} (Nm)")
             ax.legend(fontsize=7)
     for ax in axes[-1]:
@@ -732,7 +893,9 @@ def _log_figure(validation: dict, folder: Path) -> None:
     plt.close(fig)
 
 
-def format_log_report(model: IdentifiedModel, fit: fits.Fit, notes: list[str], validation: dict, seconds: float) -> str:
+def format_log_report(
+    model: IdentifiedModel, fit: fits.Fit, notes: list[str], validation: dict, seconds: float
+) -> str:
     lines = ["# Identified model (rigid-body logs)", "", "Logs:", ""] + [f"* {n}" for n in notes]
     lines += ["", f"Fit: {fit.extra['cutoff_hz']:g} Hz zero-phase low-pass; friction fitted with the rigid body "
               "(Coulomb per direction and viscous; sigma0 assumed, not identified); intervals from a moving-block "
@@ -740,13 +903,17 @@ def format_log_report(model: IdentifiedModel, fit: fits.Fit, notes: list[str], v
               "| parameter | value | unit | standard error | 95 % interval | source |", "|---|---:|---|---:|---|---|"]  # fmt: skip
     for key, e in model.estimates().items():
         ci = "" if e.ci95 is None else f"[{e.ci95[0]:.6g}, {e.ci95[1]:.6g}]"
-        lines.append(f"| {key} | {e.value:.6g} | {e.unit} | {'' if e.se is None else f'{e.se:.3g}'} | {ci} | {e.source} |")
+        lines.append(
+            f"| {key} | {e.value:.6g} | {e.unit} | {'' if e.se is None else f'{e.se:.3g}'} | {ci} | {e.source} |"
+        )
     if fit.extra["warnings"]:
         lines += ["", "## Excitation warnings", ""] + [f"* {w}" for w in fit.extra["warnings"]]
     lines += ["", "## Validation (held-out end of each log): torque prediction", "", "| log | joint 1 RMS error | joint 2 RMS error |",
               "|---|---:|---:|"]  # fmt: skip
     for v in validation["logs"]:
         e, r = v["torque_rms_nm"], v["torque_rms_relative"]
-        lines.append(f"| {v['log']} | {e[0]:.4g} Nm ({100 * r[0]:.1f} %) | {e[1]:.4g} Nm ({100 * r[1]:.1f} %) |")
+        lines.append(
+            f"| {v['log']} | {e[0]:.4g} Nm ({100 * r[0]:.1f} %) | {e[1]:.4g} Nm ({100 * r[1]:.1f} %) |"
+        )
     lines += ["", f"Fit compute: {seconds:.2f} s CPU.", ""]
     return "\n".join(lines) + "\n"

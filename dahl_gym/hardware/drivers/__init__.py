@@ -22,7 +22,15 @@ drivers import their library when they are built and fail with a message naming 
 
 from __future__ import annotations
 
-from .base import DEFAULT_COUNTS_PER_REVOLUTION, Driver, DriverError, EmulatorDriver, EncoderDriver, Pair, Reading
+from .base import (
+    DEFAULT_COUNTS_PER_REVOLUTION,
+    Driver,
+    DriverError,
+    EmulatorDriver,
+    EncoderDriver,
+    Pair,
+    Reading,
+)
 
 __all__ = [
     "DEFAULT_COUNTS_PER_REVOLUTION",
@@ -51,11 +59,15 @@ def load_driver(spec: str, scenario="paper", seed: int = 0, rig: str | None = No
     file ``rig``), or ``module:Class`` (no arguments). Raises ValueError with the reason."""
     if spec == "emulator":
         if rig is not None:
-            raise ValueError("--rig is for the CAN drivers (mit-can, moteus); the emulator takes --scenario")
+            raise ValueError(
+                "--rig is for the CAN drivers (mit-can, moteus); the emulator takes --scenario"
+            )
         return EmulatorDriver(scenario, seed=seed)
     if spec in ("mit-can", "moteus"):
         if rig is None:
-            raise ValueError(f"--driver {spec} needs --rig FILE (the rig file: bus, motor ids, models; docs/hardware.md)")
+            raise ValueError(
+                f"--driver {spec} needs --rig FILE (the rig file: bus, motor ids, models; docs/hardware.md)"
+            )
         from .rigfile import load_rig
 
         config = load_rig(rig)
@@ -67,7 +79,9 @@ def load_driver(spec: str, scenario="paper", seed: int = 0, rig: str | None = No
 
         return MoteusDriver(config, seed=seed)
     if ":" not in spec:
-        raise ValueError(f"unknown driver {spec!r}; valid: {', '.join(DRIVERS)} or package.module:ClassName")
+        raise ValueError(
+            f"unknown driver {spec!r}; valid: {', '.join(DRIVERS)} or package.module:ClassName"
+        )
     import importlib
 
     module_name, _, attr = spec.partition(":")

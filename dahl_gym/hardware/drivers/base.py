@@ -74,7 +74,9 @@ class Driver(ABC):
         """Start an episode at rest at ``q0`` (rad). A real arm cannot be moved here: the
         default accepts no ``q0`` at all and only restarts the velocity estimate."""
         if q0 is not None:
-            raise DriverError(f"{self.describe()} cannot move the arm to q0 = {q0}; move it there, then arm without q0")
+            raise DriverError(
+                f"{self.describe()} cannot move the arm to q0 = {q0}; move it there, then arm without q0"
+            )
 
     @abstractmethod
     def read(self) -> Reading:
@@ -101,7 +103,13 @@ class EmulatorDriver(Driver):
 
     supports_lockstep = True
 
-    def __init__(self, scenario="paper", dt: float = SAMPLE_PERIOD, substeps: int | None = None, seed: int = 0) -> None:
+    def __init__(
+        self,
+        scenario="paper",
+        dt: float = SAMPLE_PERIOD,
+        substeps: int | None = None,
+        seed: int = 0,
+    ) -> None:
         from ...plant import DEFAULT_SUBSTEPS
         from ...rig import Rig
         from ...scenarios import get_scenario
@@ -121,14 +129,23 @@ class EmulatorDriver(Driver):
         return f"emulator:{getattr(self.scenario, 'name', 'custom')}"[:32]
 
     def reset(self, q0: Pair | None = None, seed: int | None = None) -> None:
-        self.rig = self._rig_type(self.scenario, num_envs=1, dt=self.dt, substeps=self.substeps, rng=self.seed if seed is None else int(seed))
+        self.rig = self._rig_type(
+            self.scenario,
+            num_envs=1,
+            dt=self.dt,
+            substeps=self.substeps,
+            rng=self.seed if seed is None else int(seed),
+        )
         if q0 is not None:
-            self.rig.reset(q0=np.asarray(q0, dtype=np.float64), seed=self.seed if seed is None else int(seed))
+            self.rig.reset(
+                q0=np.asarray(q0, dtype=np.float64), seed=self.seed if seed is None else int(seed)
+            )
         self._q, self._qdot = self.rig.sensors.q, self.rig.sensors.qdot
         self._true_q, self._true_qdot = self.rig.plant.q, self.rig.plant.qdot
         resolution = self.rig.sensors.resolution[0]
         self._rad_per_count = tuple(
-            float(r) if r > 0 else 2 * math.pi / c for r, c in zip(resolution, DEFAULT_COUNTS_PER_REVOLUTION)
+            float(r) if r > 0 else 2 * math.pi / c
+            for r, c in zip(resolution, DEFAULT_COUNTS_PER_REVOLUTION)
         )
 
     def enable(self) -> None:
@@ -180,12 +197,16 @@ class EncoderDriver(Driver):
         velocity_filter: float = 0.0,
     ) -> None:
         if len(counts_per_revolution) != 2 or min(counts_per_revolution) <= 0:
-            raise ValueError(f"counts_per_revolution must be two positive integers, got {counts_per_revolution!r}")
+            raise ValueError(
+                f"counts_per_revolution must be two positive integers, got {counts_per_revolution!r}"
+            )
         if tuple(abs(d) for d in direction) != (1, 1):
             raise ValueError(f"direction must be +1 or -1 per joint, got {direction!r}")
         if not (dt > 0 and velocity_filter >= 0):
             raise ValueError("dt must be > 0 and velocity_filter >= 0 s")
-        self.rad_per_count = tuple(d * 2 * math.pi / c for d, c in zip(direction, counts_per_revolution))
+        self.rad_per_count = tuple(
+            d * 2 * math.pi / c for d, c in zip(direction, counts_per_revolution)
+        )
         self.zero_counts = tuple(int(z) for z in zero_counts)
         self.direction = tuple(int(d) for d in direction)
         self.dt = float(dt)
@@ -211,13 +232,19 @@ class EncoderDriver(Driver):
     def read(self) -> Reading:
         c1, c2 = self.read_counts()
         counts = (int(c1), int(c2))
-        q = ((counts[0] - self.zero_counts[0]) * self.rad_per_count[0], (counts[1] - self.zero_counts[1]) * self.rad_per_count[1])
+        q = (
+            (counts[0] - self.zero_counts[0]) * self.rad_per_count[0],
+            (counts[1] - self.zero_counts[1]) * self.rad_per_count[1],
+        )
         if self._last is None:
             velocity = (0.0, 0.0)  # first sample after a reset: the arm is at rest
         else:
             raw = ((q[0] - self._last[0]) / self.dt, (q[1] - self._last[1]) / self.dt)
             a = self.alpha
-            velocity = (self._velocity[0] + a * (raw[0] - self._velocity[0]), self._velocity[1] + a * (raw[1] - self._velocity[1]))
+            velocity = (
+                self._velocity[0] + a * (raw[0] - self._velocity[0]),
+                self._velocity[1] + a * (raw[1] - self._velocity[1]),
+            )
         self._last, self._velocity = q, velocity
         return Reading(counts, q, velocity)
 

@@ -106,7 +106,9 @@ def uint_to_midpoint(u: int, x_max: float, bits: int) -> float:
     return (u + 0.5) * (2 * x_max) / ((1 << bits) - 1) - x_max
 
 
-def pack_command(model: MitModel, position: float, velocity: float, kp: float, kd: float, torque: float) -> bytes:
+def pack_command(
+    model: MitModel, position: float, velocity: float, kp: float, kd: float, torque: float
+) -> bytes:
     """The 8-byte MIT command (motor units: rad, rad/s, Nm/rad, Nm s/rad, Nm)."""
     p = float_to_uint(position, model.p_max, POSITION_BITS)
     v = float_to_uint(velocity, model.v_max, FIELD_BITS)
@@ -114,7 +116,18 @@ def pack_command(model: MitModel, position: float, velocity: float, kp: float, k
     kp_u = float_to_uint(kp - model.kp_max / 2, model.kp_max / 2, FIELD_BITS)
     kd_u = float_to_uint(kd - model.kd_max / 2, model.kd_max / 2, FIELD_BITS)
     t = float_to_uint(torque, model.t_max, FIELD_BITS)
-    return bytes((p >> 8, p & 0xFF, v >> 4, ((v & 0xF) << 4) | (kp_u >> 8), kp_u & 0xFF, kd_u >> 4, ((kd_u & 0xF) << 4) | (t >> 8), t & 0xFF))
+    return bytes(
+        (
+            p >> 8,
+            p & 0xFF,
+            v >> 4,
+            ((v & 0xF) << 4) | (kp_u >> 8),
+            kp_u & 0xFF,
+            kd_u >> 4,
+            ((kd_u & 0xF) << 4) | (t >> 8),
+            t & 0xFF,
+        )
+    )
 
 
 def unpack_command(model: MitModel, data: bytes) -> tuple[float, float, float, float, float]:
@@ -148,7 +161,13 @@ def pack_reply(model: MitModel, motor_id: int, position: float, velocity: float,
 def unpack_reply_raw(data) -> tuple[int, int, int, int, int]:
     """(motor id, position, velocity, current raw integers, error code) of a 6- or 8-byte reply."""
     error = data[7] if len(data) >= 8 else 0
-    return data[0], (data[1] << 8) | data[2], (data[3] << 4) | (data[4] >> 4), ((data[4] & 0xF) << 8) | data[5], error
+    return (
+        data[0],
+        (data[1] << 8) | data[2],
+        (data[3] << 4) | (data[4] >> 4),
+        ((data[4] & 0xF) << 8) | data[5],
+        error,
+    )
 
 
 def unpack_reply(model: MitModel, data) -> tuple[int, float, float, float, int]:
@@ -204,15 +223,21 @@ class MitCanDriver(Driver):
             try:
                 bus = can.Bus(interface=rig.interface, channel=rig.channel, **rig.bus_options)
             except (can.CanError, OSError, ValueError, ImportError) as exc:
-                raise ValueError(f"cannot open the CAN bus {rig.interface}:{rig.channel}: {exc}") from None
+                raise ValueError(
+                    f"cannot open the CAN bus {rig.interface}:{rig.channel}: {exc}"
+                ) from None
         self.bus = bus
         if rig.emulate is not None:
             from .mit_emulator import EmulatedMitMotors
 
-            self.emulator = EmulatedMitMotors(rig, scenario=rig.emulate.get("scenario", "paper"), seed=seed)
+            self.emulator = EmulatedMitMotors(
+                rig, scenario=rig.emulate.get("scenario", "paper"), seed=seed
+            )
             self.emulator.start()
             self.supports_lockstep = True
-        self._messages = tuple(can.Message(arbitration_id=i, data=bytes(8), is_extended_id=False) for i in self.ids)
+        self._messages = tuple(
+            can.Message(arbitration_id=i, data=bytes(8), is_extended_id=False) for i in self.ids
+        )
         self.rounds = 0
         self.lost_replies = [0, 0]
         self.late_replies = 0
@@ -223,7 +248,10 @@ class MitCanDriver(Driver):
         self._q = [0.0, 0.0]
         self._qdot = [0.0, 0.0]
         self._counts = [0, 0]  # the replies' raw 16-bit position fields (Reading.counts)
-        self._last_raw: list[int | None] = [None, None]  # the last position field, for wrap detection
+        self._last_raw: list[int | None] = [
+            None,
+            None,
+        ]  # the last position field, for wrap detection
         self._torque = [0.0, 0.0]  # the reply's torque at the joint, Nm
         self._fresh = [False, False]
 
@@ -237,7 +265,9 @@ class MitCanDriver(Driver):
         try:
             self.bus.send(msg, timeout=self.timeout)
         except self._can.CanError as exc:
-            raise DriverError(f"joint {joint + 1} (id {self.ids[joint]}): CAN send failed: {exc}") from None
+            raise DriverError(
+                f"joint {joint + 1} (id {self.ids[joint]}): CAN send failed: {exc}"
+            ) from None
 
     def _take(self, msg, pending: list[bool]) -> None:
         """Book one received frame: a reply of a pending joint updates its measurement."""
@@ -272,13 +302,17 @@ class MitCanDriver(Driver):
             )
         self._last_raw[j] = p_raw
         if v_raw in (0, 0xFFF):
-            self.saturated_replies += 1  # the true value may be anywhere past the range: not a measurement
+            self.saturated_replies += (
+                1  # the true value may be anywhere past the range: not a measurement
+            )
             return
         d, g = joint.sign, joint.gear_ratio
         self._counts[j] = p_raw
         self._q[j] = d * uint_to_midpoint(p_raw, model.p_max, POSITION_BITS) / g + joint.zero_offset
         self._qdot[j] = d * uint_to_midpoint(v_raw, model.v_max, FIELD_BITS) / g
-        self._torque[j] = d * g * joint.torque_constant * uint_to_midpoint(i_raw, model.reply_max, FIELD_BITS)
+        self._torque[j] = (
+            d * g * joint.torque_constant * uint_to_midpoint(i_raw, model.reply_max, FIELD_BITS)
+        )
         pending[j] = False
 
     def _round(self, frames: tuple[bytes, bytes]) -> None:
@@ -311,7 +345,9 @@ class MitCanDriver(Driver):
                 self.lost_replies[j] += 1
                 self._consecutive[j] += 1
                 if self._consecutive[j] >= self.max_lost:
-                    raise DriverError(f"joint {j + 1} (id {self.ids[j]}): no valid reply for {self._consecutive[j]} consecutive periods")
+                    raise DriverError(
+                        f"joint {j + 1} (id {self.ids[j]}): no valid reply for {self._consecutive[j]} consecutive periods"
+                    )
             else:
                 self._consecutive[j] = 0
 
@@ -337,7 +373,9 @@ class MitCanDriver(Driver):
         self._round((self._zero_frame(0), self._zero_frame(1)))
         if self._fresh[0] or self._fresh[1]:
             missing = [str(self.ids[j]) for j in (0, 1) if self._fresh[j]]
-            raise DriverError(f"enter motor mode: no reply from motor id {', '.join(missing)} to the zero command")
+            raise DriverError(
+                f"enter motor mode: no reply from motor id {', '.join(missing)} to the zero command"
+            )
         for j in (0, 1):
             model, raw = self.joints[j].model, self._last_raw[j]
             p = uint_to_midpoint(raw, model.p_max, POSITION_BITS)
@@ -363,7 +401,9 @@ class MitCanDriver(Driver):
             except DriverError as exc:
                 errors.append(str(exc))
             if self._fresh[0] or self._fresh[1]:
-                errors.append(f"no reply from motor id {', '.join(str(self.ids[j]) for j in (0, 1) if self._fresh[j])}")
+                errors.append(
+                    f"no reply from motor id {', '.join(str(self.ids[j]) for j in (0, 1) if self._fresh[j])}"
+                )
         if errors:
             raise DriverError("disable: " + "; ".join(dict.fromkeys(errors)))
 

@@ -69,7 +69,9 @@ from .rigfile import RigConfig
 
 HOLD_WINDOW = 0.02  # s: a command without its partner's is answered after this
 FIRMWARE_LATENCY = 25e-6  # s: one control loop, bgkatz/motorcontrol Core/Inc/hw_config.h:48
-CAN_TIMEOUT = 1000 * 25e-6  # s: Core/Src/main.c:166 (CAN_TIMEOUT = 1000 loops) x hw_config.h:48 (DT)
+CAN_TIMEOUT = (
+    1000 * 25e-6
+)  # s: Core/Src/main.c:166 (CAN_TIMEOUT = 1000 loops) x hw_config.h:48 (DT)
 ZERO_DELAY = 0.2  # s: the time set zero takes before the answer (an AK80-6 V2 is slow to answer)
 BUS_VOLTAGE = 24.0  # V, reported in the 7-byte reply
 F32 = np.float32
@@ -93,7 +95,9 @@ def firmware_pack_reply(motor_id: int, position: float, velocity: float, current
     t = firmware_float_to_uint(current, -i_max, i_max, 12)
     data = [motor_id, p >> 8, p, v >> 4, ((v & 0xF) << 4) + (t >> 8), t]
     if length == 7:
-        data.append(firmware_float_to_uint(voltage, 0.0, 40.0, 8))  # can.h:47-48 VB_MIN 0, VB_MAX 40
+        data.append(
+            firmware_float_to_uint(voltage, 0.0, 40.0, 8)
+        )  # can.h:47-48 VB_MIN 0, VB_MAX 40
     elif length == 8:
         data += [temperature, error]
     return bytes(b & 0xFF for b in data)
@@ -103,7 +107,14 @@ class EmulatedMitMotors(EmulatedPlant):
     """The two motors of ``rig`` answering on its virtual bus (see the module docstring).
     Keyword arguments override ``rig.emulate``'s wiring keys."""
 
-    def __init__(self, rig: RigConfig, scenario="paper", seed: int = 0, temperature: int | None = None, **wiring) -> None:
+    def __init__(
+        self,
+        rig: RigConfig,
+        scenario="paper",
+        seed: int = 0,
+        temperature: int | None = None,
+        **wiring,
+    ) -> None:
         can = require_can()
         from ...rig import Rig
         from ...scenarios import get_scenario
@@ -111,8 +122,18 @@ class EmulatedMitMotors(EmulatedPlant):
         if rig.interface != "virtual":
             raise ValueError("emulated motors need bus.interface: virtual")
         options = {**(rig.emulate or {}), **wiring}
-        unknown = set(options) - {"scenario", "bitrate", "ids", "direction", "zero", "reply_bytes", "latency", "wire_time", "zero_delay",
-                             "can_timeout"}
+        unknown = set(options) - {
+            "scenario",
+            "bitrate",
+            "ids",
+            "direction",
+            "zero",
+            "reply_bytes",
+            "latency",
+            "wire_time",
+            "zero_delay",
+            "can_timeout",
+        }
         if unknown:
             raise ValueError(f"emulate: unknown key(s) {sorted(unknown)}")
         self._can = can
@@ -121,7 +142,9 @@ class EmulatedMitMotors(EmulatedPlant):
         self.joints = rig.joints
         self.ids = tuple(int(i) for i in options.get("ids", (rig.joints[0].id, rig.joints[1].id)))
         mount = tuple(int(d) for d in options.get("direction", (1, 1)))
-        self.sign = tuple(m * j.sign for m, j in zip(mount, rig.joints))  # the true motor sense per joint
+        self.sign = tuple(
+            m * j.sign for m, j in zip(mount, rig.joints)
+        )  # the true motor sense per joint
         self.zero = [float(z) for z in options.get("zero", (0.0, 0.0))]  # encoder zero offsets, rad
         self.bitrate = float(options.get("bitrate", rig.bitrate))
         self.latency = float(options.get("latency", FIRMWARE_LATENCY))
@@ -129,7 +152,9 @@ class EmulatedMitMotors(EmulatedPlant):
         self.zero_delay = float(options.get("zero_delay", ZERO_DELAY))
         self.can_timeout = float(options.get("can_timeout", CAN_TIMEOUT))
         if not 0 <= self.can_timeout < float("inf"):
-            raise ValueError(f"emulate: can_timeout must be >= 0 s (0: none), got {options.get('can_timeout')!r}")
+            raise ValueError(
+                f"emulate: can_timeout must be >= 0 s (0: none), got {options.get('can_timeout')!r}"
+            )
         self.last_command = [0.0, 0.0]  # host time of each motor's last command
         self.scenario = get_scenario(scenario) if isinstance(scenario, str) else scenario
         self.seed = int(seed)
@@ -146,7 +171,10 @@ class EmulatedMitMotors(EmulatedPlant):
         self.reverse = False
         self.unplugged = False
         self.motor_mode = [False, False]
-        self.commands = [(0.0, 0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0, 0.0)]  # held (p, v, kp, kd, t_ff)
+        self.commands = [
+            (0.0, 0.0, 0.0, 0.0, 0.0),
+            (0.0, 0.0, 0.0, 0.0, 0.0),
+        ]  # held (p, v, kp, kd, t_ff)
         self.commands_received = [0, 0]
         self.frames_received = [0, 0]
         self.error_frames = 0
@@ -161,7 +189,9 @@ class EmulatedMitMotors(EmulatedPlant):
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
         self.reset()
-        self.rig.apply(np.zeros((1, 2)))  # compile / load the plant's kernels now, not inside a bounded wait
+        self.rig.apply(
+            np.zeros((1, 2))
+        )  # compile / load the plant's kernels now, not inside a bounded wait
         self.reset()
 
     # --- the plant --------------------------------------------------------------------
@@ -174,7 +204,7 @@ class EmulatedMitMotors(EmulatedPlant):
         return float(p), float(self.sign[j] * v * joint.gear_ratio)
 
     # --- the bus ----------------------------------------------------------------------
-    def start(self) -> "EmulatedMitMotors":
+    def start(self) -> EmulatedMitMotors:
         self._thread = threading.Thread(target=self._serve, name="emulated-mit-motors", daemon=True)
         self._thread.start()
         return self
@@ -185,7 +215,7 @@ class EmulatedMitMotors(EmulatedPlant):
             self._thread.join(timeout=2)
         self.bus.shutdown()
 
-    def __enter__(self) -> "EmulatedMitMotors":
+    def __enter__(self) -> EmulatedMitMotors:
         return self.start()
 
     def __exit__(self, *exc) -> None:
@@ -193,11 +223,18 @@ class EmulatedMitMotors(EmulatedPlant):
 
     def _serve(self) -> None:
         while not self._stop.is_set():
-            wait = 0.05 if self._round_deadline is None else max(0.0, self._round_deadline - time.perf_counter())
+            wait = (
+                0.05
+                if self._round_deadline is None
+                else max(0.0, self._round_deadline - time.perf_counter())
+            )
             msg = self.bus.recv(wait)
             with self._lock:
                 if msg is None:
-                    if self._round_deadline is not None and time.perf_counter() >= self._round_deadline:
+                    if (
+                        self._round_deadline is not None
+                        and time.perf_counter() >= self._round_deadline
+                    ):
                         self._complete_round()
                     continue
                 if self.unplugged:
@@ -212,7 +249,9 @@ class EmulatedMitMotors(EmulatedPlant):
         self._bus_free = max(now, self._bus_free) + classic_frame_time(n, self.bitrate)
         return self._bus_free
 
-    def _reply(self, j: int, motor_torque: float = 0.0, not_before: float = 0.0, batch: bool = False) -> None:
+    def _reply(
+        self, j: int, motor_torque: float = 0.0, not_before: float = 0.0, batch: bool = False
+    ) -> None:
         if self.drop[j] > 0:
             self.drop[j] -= 1
             return
@@ -225,7 +264,9 @@ class EmulatedMitMotors(EmulatedPlant):
                                    model.reply_max, length, temperature=self.temperature, error=self.error[j])  # fmt: skip
         self._bus_free = max(self._bus_free, not_before + (self.latency if self.wire_time else 0.0))
         due = self._on_wire(len(data)) + self.delay[j]
-        self._outbox.append((due, self._can.Message(arbitration_id=0, data=data, is_extended_id=False)))
+        self._outbox.append(
+            (due, self._can.Message(arbitration_id=0, data=data, is_extended_id=False))
+        )
         if not batch:
             self._flush()
 
@@ -248,9 +289,13 @@ class EmulatedMitMotors(EmulatedPlant):
     def _handle(self, msg) -> None:
         if msg.is_error_frame:
             return
-        if self.bitrate != self.rig_config.bitrate:  # nobody samples the frame right: no ACK, error frames
+        if (
+            self.bitrate != self.rig_config.bitrate
+        ):  # nobody samples the frame right: no ACK, error frames
             self.error_frames += 1
-            self.bus.send(self._can.Message(is_error_frame=True, arbitration_id=0x004, data=bytes(8)))
+            self.bus.send(
+                self._can.Message(is_error_frame=True, arbitration_id=0x004, data=bytes(8))
+            )
             return
         if msg.arbitration_id not in self.ids or msg.is_extended_id:
             return  # not addressed to these motors
@@ -259,14 +304,22 @@ class EmulatedMitMotors(EmulatedPlant):
         end = self._on_wire(msg.dlc)
         data = bytes(msg.data)
         if len(data) != 8:
-            self._reply(j, not_before=end)  # the firmware answers any frame; it reads 8 bytes regardless
+            self._reply(
+                j, not_before=end
+            )  # the firmware answers any frame; it reads 8 bytes regardless
             return
         if data in (ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, SET_ZERO):
             if data == ENTER_MOTOR_MODE:
                 self.motor_mode[j] = True
             elif data == EXIT_MOTOR_MODE:
                 self.motor_mode[j] = False
-                self.commands[j] = (0.0, 0.0, 0.0, 0.0, 0.0)  # fsm.c:152 zero_commands on leaving motor mode
+                self.commands[j] = (
+                    0.0,
+                    0.0,
+                    0.0,
+                    0.0,
+                    0.0,
+                )  # fsm.c:152 zero_commands on leaving motor mode
             elif not self.motor_mode[j]:
                 self.zero[j] += self.motor_state(j)[0]
                 end += self.zero_delay
@@ -275,7 +328,9 @@ class EmulatedMitMotors(EmulatedPlant):
         self.commands_received[j] += 1
         self.commands[j] = unpack_command(self.joints[j].model, data)
         self.last_command[j] = time.perf_counter()
-        if self._pending[j] is not None:  # a second command without the partner's: close the round first
+        if (
+            self._pending[j] is not None
+        ):  # a second command without the partner's: close the round first
             self._complete_round()
         self._pending[j] = end
         if self._pending[1 - j] is None:
@@ -303,7 +358,7 @@ class EmulatedMitMotors(EmulatedPlant):
         self.motor_torque = motor_torque
         self.rig.apply(joint_torque)
         self.periods += 1
-        for k in ((1, 0) if self.reverse else (0, 1)):
+        for k in (1, 0) if self.reverse else (0, 1):
             if pending[k] is not None:
                 self._reply(k, motor_torque[k], not_before=pending[k], batch=True)
         self._flush()

@@ -49,7 +49,9 @@ from .rigfile import RigConfig
 TWO_PI = 2 * math.pi
 WATCHDOG_TIMEOUT = 0.01  # s: the board stops the motor after 10 periods without a command
 MODE_FAULT, MODE_TIMEOUT = 1, 11  # registers.md, 0x000
-LIMIT_CODES = range(96, 104)  # registers.md, 0x00f: "presented during valid control modes without a fault"
+LIMIT_CODES = range(
+    96, 104
+)  # registers.md, 0x00f: "presented during valid control modes without a fault"
 STARTUP_WAIT = 1.0  # s: the bounded wait until both boards answered once (moteus's discovery)
 REPLY_SLACK = 0.0005  # s: the default wait's slack on top of the wire time (the library's cycle)
 
@@ -58,7 +60,9 @@ def require_moteus():
     try:
         import moteus
     except ImportError:  # pragma: no cover - the extra is installed in CI
-        raise ImportError('the moteus driver needs the moteus library: pip install -e ".[moteus]"') from None
+        raise ImportError(
+            'the moteus driver needs the moteus library: pip install -e ".[moteus]"'
+        ) from None
     return moteus
 
 
@@ -75,7 +79,11 @@ class MoteusDriver(Driver):
         if max(self.ids) > 0x7F:
             raise ValueError(f"moteus ids are 7 bits (1..127), got {self.ids}")
         self.exchange = self.exchange_time(rig)
-        self.timeout = min(self.exchange.wire + REPLY_SLACK, rig.period - 0.0001) if rig.reply_timeout is None else rig.reply_timeout
+        self.timeout = (
+            min(self.exchange.wire + REPLY_SLACK, rig.period - 0.0001)
+            if rig.reply_timeout is None
+            else rig.reply_timeout
+        )
         check_exchange(self.exchange, self.timeout, rig.period, real_bus=rig.interface != "virtual")
         self.max_lost = rig.max_lost_replies
         self.emulator = None
@@ -84,12 +92,16 @@ class MoteusDriver(Driver):
         if rig.emulate is not None:
             from .moteus_emulator import EmulatedMoteus
 
-            self.emulator = EmulatedMoteus(rig, scenario=rig.emulate.get("scenario", "paper"), seed=seed).start()
+            self.emulator = EmulatedMoteus(
+                rig, scenario=rig.emulate.get("scenario", "paper"), seed=seed
+            ).start()
             self.supports_lockstep = True
         if transport is None:
             try:
                 if kind == "pythoncan":
-                    transport = moteus.PythonCan(interface=rig.interface, channel=rig.channel, **options)
+                    transport = moteus.PythonCan(
+                        interface=rig.interface, channel=rig.channel, **options
+                    )
                 elif kind == "default":
                     transport = moteus.get_singleton_transport()
                 else:
@@ -97,7 +109,9 @@ class MoteusDriver(Driver):
             except Exception as exc:  # noqa: BLE001 - any transport failure is a refused start
                 if self.emulator is not None:
                     self.emulator.stop()
-                raise ValueError(f"cannot open the moteus transport ({kind}, {rig.interface}:{rig.channel}): {exc}") from None
+                raise ValueError(
+                    f"cannot open the moteus transport ({kind}, {rig.interface}:{rig.channel}): {exc}"
+                ) from None
         self.transport = transport
         self.controllers = tuple(moteus.Controller(id=i, transport=transport) for i in self.ids)
         self._loop = asyncio.new_event_loop()
@@ -121,7 +135,9 @@ class MoteusDriver(Driver):
         c = moteus.Controller(id=1)
         cmd = c.make_position(position=math.nan, velocity=0.0, feedforward_torque=0.0, kp_scale=0.0, kd_scale=0.0,
                               maximum_torque=1.0, watchdog_timeout=WATCHDOG_TIMEOUT, query=True)  # fmt: skip
-        return moteus_exchange(len(cmd.data), cmd.expected_reply_size, rig.bitrate, rig.data_bitrate, fd=rig.fd)
+        return moteus_exchange(
+            len(cmd.data), cmd.expected_reply_size, rig.bitrate, rig.data_bitrate, fd=rig.fd
+        )
 
     def describe(self) -> str:
         return f"moteus:{self.rig.interface}:{self.rig.channel}"[:32]
@@ -130,8 +146,10 @@ class MoteusDriver(Driver):
     def _cycle(self, commands, wait: float | None = None) -> list[bool]:
         """Run one ``transport.cycle``; book the replies; return which joints are missing."""
         try:
-            results = self._loop.run_until_complete(asyncio.wait_for(self.transport.cycle(commands), wait or self.timeout))
-        except asyncio.TimeoutError:
+            results = self._loop.run_until_complete(
+                asyncio.wait_for(self.transport.cycle(commands), wait or self.timeout)
+            )
+        except TimeoutError:
             results = []
         except Exception as exc:  # noqa: BLE001 - a transport error is a driver error
             raise DriverError(f"moteus cycle failed: {exc!r}") from None
@@ -152,9 +170,15 @@ class MoteusDriver(Driver):
                 self.limited_replies += 1
             self.last_values[j] = values
             if mode == MODE_TIMEOUT and self._enabled:
-                raise DriverError(f"joint {j + 1} (moteus id {motor_id}): the board's watchdog expired (mode timeout)")
+                raise DriverError(
+                    f"joint {j + 1} (moteus id {motor_id}): the board's watchdog expired (mode timeout)"
+                )
             position, velocity = values.get(reg.POSITION), values.get(reg.VELOCITY)
-            if position is None or velocity is None or not (math.isfinite(position) and math.isfinite(velocity)):
+            if (
+                position is None
+                or velocity is None
+                or not (math.isfinite(position) and math.isfinite(velocity))
+            ):
                 continue
             joint = self.joints[j]
             d, g = joint.sign, joint.gear_ratio
@@ -168,7 +192,9 @@ class MoteusDriver(Driver):
                 self.lost_replies[j] += 1
                 self._consecutive[j] += 1
                 if self._consecutive[j] >= self.max_lost:
-                    raise DriverError(f"joint {j + 1} (moteus id {self.ids[j]}): no valid reply for {self._consecutive[j]} consecutive periods")
+                    raise DriverError(
+                        f"joint {j + 1} (moteus id {self.ids[j]}): no valid reply for {self._consecutive[j]} consecutive periods"
+                    )
             else:
                 self._consecutive[j] = 0
         return missing
@@ -179,7 +205,9 @@ class MoteusDriver(Driver):
         if not any(missing):
             self._answered = True
         if strict and any(missing):
-            raise DriverError(f"{what}: no reply from moteus id {', '.join(str(self.ids[j]) for j in (0, 1) if missing[j])}")
+            raise DriverError(
+                f"{what}: no reply from moteus id {', '.join(str(self.ids[j]) for j in (0, 1) if missing[j])}"
+            )
 
     # --- the driver interface -----------------------------------------------------------
     def enable(self) -> None:

@@ -49,7 +49,14 @@ from .emulated_plant import EmulatedPlant
 from .rigfile import RigConfig
 
 MODE, POSITION, VELOCITY, TORQUE, FAULT = 0x000, 0x001, 0x002, 0x003, 0x00F
-COMMAND_POSITION, COMMAND_VELOCITY, COMMAND_FEEDFORWARD, COMMAND_KP, COMMAND_KD, COMMAND_MAX_TORQUE = 0x020, 0x021, 0x022, 0x023, 0x024, 0x025
+(
+    COMMAND_POSITION,
+    COMMAND_VELOCITY,
+    COMMAND_FEEDFORWARD,
+    COMMAND_KP,
+    COMMAND_KD,
+    COMMAND_MAX_TORQUE,
+) = 0x020, 0x021, 0x022, 0x023, 0x024, 0x025
 TYPES = ("<b", "<h", "<i", "<f")
 #: The integer mappings of registers.md "Mappings" (int8, int16, int32 LSB).
 INT_SCALES = {POSITION: (0.01, 0.0001, 0.00001), VELOCITY: (0.1, 0.00025, 0.00001), TORQUE: (0.5, 0.01, 0.001),
@@ -82,7 +89,11 @@ def encode_response(values: dict[int, tuple[int, float]]) -> bytes:
     while i < len(registers):
         start, resolution = registers[i], values[registers[i]][0]
         run = [registers[i]]
-        while i + len(run) < len(registers) and registers[i + len(run)] == start + len(run) and values[registers[i + len(run)]][0] == resolution:
+        while (
+            i + len(run) < len(registers)
+            and registers[i + len(run)] == start + len(run)
+            and values[registers[i + len(run)]][0] == resolution
+        ):
             run.append(registers[i + len(run)])
         count = len(run)
         out.append(0x20 | (resolution << 2) | (count if count <= 3 else 0))
@@ -132,9 +143,13 @@ class EmulatedMoteus(EmulatedPlant):
         self.max_torque = float(options.get("max_torque", 30.0))  # Nm, servo.max_current_A * kt
         self.voltage = float(options.get("voltage", 24.0))
         self.watchdog = bool(options.get("watchdog", True))
-        self.default_timeout = float(options.get("default_timeout", 0.1))  # s, servo.default_timeout_s
+        self.default_timeout = float(
+            options.get("default_timeout", 0.1)
+        )  # s, servo.default_timeout_s
         self.brake_damping = float(options.get("brake_damping", 0.5))  # Nm s/rev, shorted phases
-        self.timeout_max_torque = float(options.get("timeout_max_torque", 5.0))  # Nm, servo.timeout_max_torque_Nm
+        self.timeout_max_torque = float(
+            options.get("timeout_max_torque", 5.0)
+        )  # Nm, servo.timeout_max_torque_Nm
         self.scenario = get_scenario(scenario) if isinstance(scenario, str) else scenario
         self.seed = int(seed)
         self.bus = can.Bus(interface="virtual", channel=rig.channel, receive_own_messages=False)
@@ -155,10 +170,12 @@ class EmulatedMoteus(EmulatedPlant):
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
         self.reset()
-        self.rig.apply(np.zeros((1, 2)))  # compile / load the plant's kernels now, not inside a bounded wait
+        self.rig.apply(
+            np.zeros((1, 2))
+        )  # compile / load the plant's kernels now, not inside a bounded wait
         self.reset()
 
-    def start(self) -> "EmulatedMoteus":
+    def start(self) -> EmulatedMoteus:
         self._thread = threading.Thread(target=self._serve, name="emulated-moteus", daemon=True)
         self._thread.start()
         return self
@@ -169,7 +186,7 @@ class EmulatedMoteus(EmulatedPlant):
             self._thread.join(timeout=2)
         self.bus.shutdown()
 
-    def __enter__(self) -> "EmulatedMoteus":
+    def __enter__(self) -> EmulatedMoteus:
         return self.start()
 
     def __exit__(self, *exc) -> None:
@@ -183,7 +200,10 @@ class EmulatedMoteus(EmulatedPlant):
             with self._lock:
                 self._check_watchdog()
                 if msg is None:
-                    if self._round_deadline is not None and time.perf_counter() >= self._round_deadline:
+                    if (
+                        self._round_deadline is not None
+                        and time.perf_counter() >= self._round_deadline
+                    ):
                         self._complete_round()
                     continue
                 if not self.unplugged:
@@ -192,11 +212,19 @@ class EmulatedMoteus(EmulatedPlant):
     def _check_watchdog(self) -> None:
         now = time.perf_counter()
         for j in (0, 1):
-            if self.deadline[j] is not None and now >= self.deadline[j] and self.mode[j] == POSITION_MODE:
-                self.mode[j] = TIMEOUT  # latched until a stop (configuration.md, servo.default_timeout_s)
+            if (
+                self.deadline[j] is not None
+                and now >= self.deadline[j]
+                and self.mode[j] == POSITION_MODE
+            ):
+                self.mode[j] = (
+                    TIMEOUT  # latched until a stop (configuration.md, servo.default_timeout_s)
+                )
                 self.deadline[j] = None
                 self.timeouts[j] += 1
-                self.last_torque[0, j] = 0.0  # the torque round no longer comes from the host's command
+                self.last_torque[0, j] = (
+                    0.0  # the torque round no longer comes from the host's command
+                )
 
     def _state(self, j: int) -> tuple[float, float]:
         """(position rev, velocity rev/s) of board j's output."""
@@ -223,8 +251,14 @@ class EmulatedMoteus(EmulatedPlant):
             velocity = cmd.get(COMMAND_VELOCITY, 0.0)
             velocity = 0.0 if velocity is None or math.isnan(velocity) else float(velocity)
             kp_scale = float(cmd.get(COMMAND_KP, 1.0))
-            kd_scale = min(float(cmd.get(COMMAND_KD, 1.0)), kp_scale)  # registers.md 0x024: no more than kp scale
-            t = self.kp * kp_scale * (position - p) + self.kd * kd_scale * (velocity - v) + float(cmd.get(COMMAND_FEEDFORWARD, 0.0))
+            kd_scale = min(
+                float(cmd.get(COMMAND_KD, 1.0)), kp_scale
+            )  # registers.md 0x024: no more than kp scale
+            t = (
+                self.kp * kp_scale * (position - p)
+                + self.kd * kd_scale * (velocity - v)
+                + float(cmd.get(COMMAND_FEEDFORWARD, 0.0))
+            )
             limit = cmd.get(COMMAND_MAX_TORQUE)
             if limit is not None and math.isfinite(limit) and abs(t) > limit:
                 return math.copysign(float(limit), t), LIMIT_MAX_TORQUE
@@ -240,7 +274,11 @@ class EmulatedMoteus(EmulatedPlant):
             return
         position, velocity = self._state(j)
         mode = FAULTED if self.fault[j] else self.mode[j]
-        fault = self.fault[j] if self.fault[j] else (self.limit[j] if mode in (CURRENT, POSITION_MODE) else 0)
+        fault = (
+            self.fault[j]
+            if self.fault[j]
+            else (self.limit[j] if mode in (CURRENT, POSITION_MODE) else 0)
+        )
         known = {MODE: mode, POSITION: position, VELOCITY: velocity, TORQUE: self.torque[j], FAULT: fault,
                  Q_CURRENT: self.torque[j] / self.kt, D_CURRENT: 0.0, VOLTAGE: self.voltage, TEMPERATURE: 30.0,
                  MOTOR_TEMPERATURE: 30.0}  # fmt: skip
@@ -248,7 +286,14 @@ class EmulatedMoteus(EmulatedPlant):
         data = encode_response(values)
         data += b"\x50" * (fd_length(len(data)) - len(data))  # NOP padding to an FD length
         destination = self.ids[j]
-        self.bus.send(self._can.Message(arbitration_id=(destination << 8) | source, data=data, is_extended_id=True, is_fd=True))
+        self.bus.send(
+            self._can.Message(
+                arbitration_id=(destination << 8) | source,
+                data=data,
+                is_extended_id=True,
+                is_fd=True,
+            )
+        )
 
     def _handle(self, msg) -> None:
         destination, source = msg.arbitration_id & 0x7F, (msg.arbitration_id >> 8) & 0x7F
@@ -261,16 +306,28 @@ class EmulatedMoteus(EmulatedPlant):
         if MODE in command:
             mode = int(command[MODE])
             if mode == STOPPED:
-                self.fault[j], self.mode[j], self.deadline[j] = 0, STOPPED, None  # a stop clears faults and the timeout
+                self.fault[j], self.mode[j], self.deadline[j] = (
+                    0,
+                    STOPPED,
+                    None,
+                )  # a stop clears faults and the timeout
             elif self.mode[j] not in (TIMEOUT, FAULTED) and not self.fault[j]:
                 self.mode[j] = mode
             self.commands[j] = dict(command)
             if self.mode[j] == POSITION_MODE and self.watchdog:
                 timeout = command.get(COMMAND_TIMEOUT)
-                timeout = self.default_timeout if timeout is None or timeout == 0 else float(timeout)
+                timeout = (
+                    self.default_timeout if timeout is None or timeout == 0 else float(timeout)
+                )
                 self.deadline[j] = None if math.isnan(timeout) else time.perf_counter() + timeout
-        if self.mode[j] in (CURRENT, POSITION_MODE, BRAKE) and MODE in command and self.mode[j] == int(command[MODE]):
-            if self._pending[j] is not None:  # commanded twice without the partner: close the round first
+        if (
+            self.mode[j] in (CURRENT, POSITION_MODE, BRAKE)
+            and MODE in command
+            and self.mode[j] == int(command[MODE])
+        ):
+            if (
+                self._pending[j] is not None
+            ):  # commanded twice without the partner: close the round first
                 self._complete_round()
             self._pending[j] = (source, query if wants_reply else [])
             if self._pending[1 - j] is None:

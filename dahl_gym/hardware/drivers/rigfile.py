@@ -74,17 +74,25 @@ class MitModel:
 
     def __post_init__(self) -> None:
         if self.axis_direction not in (1, -1):
-            raise ValueError(f"motor model {self.name!r}: axis_direction must be 1 or -1, got {self.axis_direction!r}")
+            raise ValueError(
+                f"motor model {self.name!r}: axis_direction must be 1 or -1, got {self.axis_direction!r}"
+            )
         if self.reply_bytes not in (6, 7, 8):
-            raise ValueError(f"motor model {self.name!r}: reply_bytes must be 6, 7 or 8, got {self.reply_bytes!r}")
+            raise ValueError(
+                f"motor model {self.name!r}: reply_bytes must be 6, 7 or 8, got {self.reply_bytes!r}"
+            )
         for name in ("p_max", "v_max", "t_max", "kp_max", "kd_max"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"motor model {self.name!r}: {name} must be a number > 0, got {value!r}")
+                raise ValueError(
+                    f"motor model {self.name!r}: {name} must be a number > 0, got {value!r}"
+                )
         if self.reply_max is None:
             object.__setattr__(self, "reply_max", float(self.t_max))
         elif not (math.isfinite(self.reply_max) and self.reply_max > 0):
-            raise ValueError(f"motor model {self.name!r}: reply_max must be > 0, got {self.reply_max!r}")
+            raise ValueError(
+                f"motor model {self.name!r}: reply_max must be > 0, got {self.reply_max!r}"
+            )
 
 
 #: Firmware ranges, from dfki-ric-underactuated-lab/mini-cheetah-tmotor-python-can,
@@ -97,13 +105,17 @@ class MitModel:
 MIT_MODELS: dict[str, MitModel] = {
     m.name: m
     for m in (
-        MitModel("AK80-6-V1", p_max=95.5, v_max=45.0, t_max=18.0, axis_direction=-1),  # canmotorlib.py:31-43
+        MitModel(
+            "AK80-6-V1", p_max=95.5, v_max=45.0, t_max=18.0, axis_direction=-1
+        ),  # canmotorlib.py:31-43
         MitModel("AK80-6-V1.1", p_max=12.5, v_max=22.5, t_max=12.0, axis_direction=-1),  # :46-58
         MitModel("AK80-6", p_max=12.5, v_max=76.0, t_max=12.0),  # V2 firmware, :61-73
         MitModel("AK80-9-V1.1", p_max=12.5, v_max=22.5, t_max=18.0),  # :76-88
         MitModel("AK80-9", p_max=12.5, v_max=25.64, t_max=18.0),  # V2 firmware, :91-103
         MitModel("AK70-10", p_max=12.5, v_max=50.0, t_max=24.0),  # V1.1, :106-118
-        MitModel("AK10-9", p_max=12.5, v_max=50.0, t_max=65.0, axis_direction=-1, reply_bytes=8),  # V1.1, :121-133
+        MitModel(
+            "AK10-9", p_max=12.5, v_max=50.0, t_max=65.0, axis_direction=-1, reply_bytes=8
+        ),  # V1.1, :121-133
     )
 }
 
@@ -134,9 +146,13 @@ class JointConfig:
         peak = None if self.model is None else self.model.t_max * self.gear_ratio
         limit = peak if self.torque_limit is None else float(self.torque_limit)
         if limit is None or not (math.isfinite(limit) and limit > 0):
-            raise ValueError(f"joint {self.id}: torque_limit must be a number > 0 Nm, got {self.torque_limit!r}")
+            raise ValueError(
+                f"joint {self.id}: torque_limit must be a number > 0 Nm, got {self.torque_limit!r}"
+            )
         if peak is not None and limit > peak:
-            raise ValueError(f"joint {self.id}: torque_limit {limit} Nm exceeds what {self.model.name} can be commanded ({peak:g} Nm at the joint)")
+            raise ValueError(
+                f"joint {self.id}: torque_limit {limit} Nm exceeds what {self.model.name} can be commanded ({peak:g} Nm at the joint)"
+            )
         object.__setattr__(self, "torque_limit", limit)
 
     @property
@@ -154,8 +170,12 @@ class RigConfig:
     joints: tuple[JointConfig, JointConfig]
     interface: str = "socketcan"
     channel: str = "can0"
-    bus_options: dict = field(default_factory=dict)  # passed on to python-can / the moteus transport
-    reply_timeout: float | None = None  # s; None: derived from the bus (the driver's default_timeout)
+    bus_options: dict = field(
+        default_factory=dict
+    )  # passed on to python-can / the moteus transport
+    reply_timeout: float | None = (
+        None  # s; None: derived from the bus (the driver's default_timeout)
+    )
     max_lost_replies: int = 5
     bitrate: float = 1_000_000.0  # bit/s, the nominal (arbitration) bitrate
     data_bitrate: float = 5_000_000.0  # bit/s, CAN FD's data phase (moteus)
@@ -167,16 +187,30 @@ class RigConfig:
     def __post_init__(self) -> None:
         for name in ("bitrate", "data_bitrate", "period"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            if isinstance(value, bool) or not (
+                isinstance(value, (int, float)) and math.isfinite(value) and value > 0
+            ):
                 raise ValueError(f"{name} must be a number > 0, got {value!r}")
-        if self.reply_timeout is not None and not (math.isfinite(self.reply_timeout) and 0 < self.reply_timeout < 1):
+        if self.reply_timeout is not None and not (
+            math.isfinite(self.reply_timeout) and 0 < self.reply_timeout < 1
+        ):
             raise ValueError(f"reply_timeout must be in (0, 1) s, got {self.reply_timeout!r}")
-        if isinstance(self.max_lost_replies, bool) or not isinstance(self.max_lost_replies, int) or self.max_lost_replies < 1:
-            raise ValueError(f"max_lost_replies must be a positive integer, got {self.max_lost_replies!r}")
+        if (
+            isinstance(self.max_lost_replies, bool)
+            or not isinstance(self.max_lost_replies, int)
+            or self.max_lost_replies < 1
+        ):
+            raise ValueError(
+                f"max_lost_replies must be a positive integer, got {self.max_lost_replies!r}"
+            )
         if self.joints[0].id == self.joints[1].id:
-            raise ValueError(f"the two joints need different motor ids, both are {self.joints[0].id}")
+            raise ValueError(
+                f"the two joints need different motor ids, both are {self.joints[0].id}"
+            )
         if self.emulate is not None and self.interface != "virtual":
-            raise ValueError("emulate: needs bus.interface: virtual (emulated motors live on python-can's virtual bus)")
+            raise ValueError(
+                "emulate: needs bus.interface: virtual (emulated motors live on python-can's virtual bus)"
+            )
 
     @property
     def torque_limit(self) -> tuple[float, float]:
@@ -186,13 +220,27 @@ class RigConfig:
 def _model(spec, where: str) -> MitModel:
     if isinstance(spec, str):
         if spec not in MIT_MODELS:
-            raise ValueError(f"{where}: unknown motor model {spec!r}; known: {', '.join(MIT_MODELS)} (or give the ranges as a mapping)")
+            raise ValueError(
+                f"{where}: unknown motor model {spec!r}; known: {', '.join(MIT_MODELS)} (or give the ranges as a mapping)"
+            )
         return MIT_MODELS[spec]
     if isinstance(spec, dict):
-        allowed = {"name", "p_max", "v_max", "t_max", "kp_max", "kd_max", "reply_max", "axis_direction", "reply_bytes"}
+        allowed = {
+            "name",
+            "p_max",
+            "v_max",
+            "t_max",
+            "kp_max",
+            "kd_max",
+            "reply_max",
+            "axis_direction",
+            "reply_bytes",
+        }
         unknown = set(spec) - allowed
         if unknown:
-            raise ValueError(f"{where}: unknown model field(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
+            raise ValueError(
+                f"{where}: unknown model field(s) {sorted(unknown)}; allowed: {sorted(allowed)}"
+            )
         return MitModel(**{"name": "custom", **spec})
     raise ValueError(f"{where}: model must be a name or a mapping of ranges, got {spec!r}")
 
@@ -217,7 +265,9 @@ def load_rig(source) -> RigConfig:
     allowed = {"driver", "bus", "reply_timeout", "max_lost_replies", "joints", "emulate"}
     unknown = set(source) - allowed
     if unknown:
-        raise ValueError(f"rig file {where}: unknown key(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
+        raise ValueError(
+            f"rig file {where}: unknown key(s) {sorted(unknown)}; allowed: {sorted(allowed)}"
+        )
     driver = source.get("driver", "mit-can")
     if driver not in ("mit-can", "moteus"):
         raise ValueError(f"rig file {where}: driver must be mit-can or moteus, got {driver!r}")
@@ -230,16 +280,29 @@ def load_rig(source) -> RigConfig:
         raise ValueError(f"rig file {where}: bus.fd must be true or false, got {timing['fd']!r}")
     joints = source.get("joints")
     if not isinstance(joints, list) or len(joints) != 2:
-        raise ValueError(f"rig file {where}: joints must be a list of two motors (joint 1, joint 2)")
+        raise ValueError(
+            f"rig file {where}: joints must be a list of two motors (joint 1, joint 2)"
+        )
     parsed = []
-    joint_fields = {"id", "model", "direction", "zero_offset", "gear_ratio", "torque_constant", "torque_limit", "name"}
+    joint_fields = {
+        "id",
+        "model",
+        "direction",
+        "zero_offset",
+        "gear_ratio",
+        "torque_constant",
+        "torque_limit",
+        "name",
+    }
     for j, entry in enumerate(joints):
         place = f"rig file {where}, joint {j + 1}"
         if not isinstance(entry, dict):
             raise ValueError(f"{place}: expected a mapping")
         unknown = set(entry) - joint_fields
         if unknown:
-            raise ValueError(f"{place}: unknown key(s) {sorted(unknown)}; allowed: {sorted(joint_fields)}")
+            raise ValueError(
+                f"{place}: unknown key(s) {sorted(unknown)}; allowed: {sorted(joint_fields)}"
+            )
         entry = {k: v for k, v in entry.items() if k != "name"}
         if driver == "mit-can":
             if "model" not in entry:
