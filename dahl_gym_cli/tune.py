@@ -92,8 +92,14 @@ def cmd_tune(args: argparse.Namespace) -> int:
                         sim_steps=args.sim_steps, seeds=args.seeds, workers=args.workers,
                         acceptance_count=args.acceptance_references, seed=args.seed, progress=not args.no_progress,
                         timeout=args.timeout, stop_after=args.stop_after)  # fmt: skip
+    import os
+    import signal
+
     from dahl_gym.arm import ArmError
 
+    # SIGTERM (a job scheduler, `kill`) takes the Ctrl-C path: zero torque, the emulator and the
+    # training workers stopped, the state saved; without this the children were orphaned
+    previous = signal.signal(signal.SIGTERM, lambda *_: os.kill(os.getpid(), signal.SIGINT))
     try:
         return Tuner(config).run()
     except TuneError as exc:
@@ -104,3 +110,5 @@ def cmd_tune(args: argparse.Namespace) -> int:
     ) as exc:  # the arm side faulted: zero torque, state saved, rerun to continue
         print(f"dahl-gym tune: arm error: {exc}", file=sys.stderr)
         return 1
+    finally:
+        signal.signal(signal.SIGTERM, previous)

@@ -417,3 +417,51 @@ def test_an_arm_fault_during_a_stage_exits_with_1(tmp_path, capsys, monkeypatch)
         capsys, "--backend", "sim", "--scenario", "lab", "--out", str(tmp_path / "run")
     )
     assert code == 1 and "arm error: watchdog trip" in err
+
+
+def _children(pid: int) -> list[int]:
+    """The live processes whose parent is ``pid`` (from /proc), zombies left out."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z":
+            found.append(int(stat.parent.name))
+    return found
+
+
+@pytest.mark.slow
+def test_sigterm_takes_the_ctrl_c_path_and_leaves_no_process_behind(tmp_path):
+    """A scheduler's SIGTERM: exit 130, the state saved, the emulator child stopped (it was
+    orphaned before, still running the lockstep server)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "dahl_gym_cli", "tune", "--backend", "sim", "--scenario", "paper",
+           "--out", str(out), "--no-progress"]  # fmt: skip
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stderr=subprocess.PIPE, text=True)
+    lines = []
+    for line in proc.stderr:  # until the identification has started on the emulator
+        lines.append(line)
+        if "stage 1/7 identify" in line:
+            break
+    time.sleep(2.0)
+    children = _children(proc.pid)
+    assert children, "".join(lines)  # the lockstep emulator runs as a child
+    proc.send_signal(signal.SIGTERM)
+    rest = proc.communicate(timeout=120)[1]
+    assert proc.returncode == 130, "".join(lines) + rest
+    assert "interrupted" in rest and (out / "tune.json").is_file()
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and any(Path(f"/proc/{c}").exists() for c in children):
+        time.sleep(0.1)
+    alive = [c for c in children if Path(f"/proc/{c}/stat").exists()
+             and Path(f"/proc/{c}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"]  # fmt: skip
+    assert not alive, f"left running: {alive}"

@@ -1,0 +1,33 @@
+"""The feed-forward headroom study (benchmarks/feedforward_headroom.py) measures what it says."""
+
+import numpy as np
+
+from baselines import make_controller
+from benchmarks.classical_headroom import trial, validation_rows
+from benchmarks.feedforward_headroom import WithFeedForward, fit_weights, learn_feedforward
+from dahl_gym.defaults import VALIDATION_SEED
+
+
+def _row(duration=1.0):
+    return validation_rows("randomized", 1, duration, VALIDATION_SEED)[0]
+
+
+def test_a_zero_feed_forward_is_the_tuned_dob_bit_for_bit():
+    row = _row()
+    base = trial(make_controller("pd-dahl+dob"), "randomized", row, 1.0)
+    zero = trial(WithFeedForward(table=np.zeros((1000, 2))), "randomized", row, 1.0)
+    np.testing.assert_array_equal(base.torque, zero.torque)
+
+
+def test_iterative_learning_lowers_the_error_on_its_own_reference():
+    _, rows, levels, _ = learn_feedforward("randomized", _row(), 1.0, iterations=2)
+    assert levels.shape == (3,) and rows.shape == (1000, 36)
+    assert levels[2] < 0.9 * levels[0]  # the +dob's own level is levels[0]
+
+
+def test_the_ridge_fit_recovers_weights_that_made_the_table():
+    rng = np.random.default_rng(0)
+    x = np.column_stack([np.ones(3000), rng.normal(size=(3000, 35))])
+    w = rng.normal(size=(36, 2))
+    got = fit_weights([x @ w], [x], ridge=1e-9, skip=0)
+    np.testing.assert_allclose(got, w, atol=1e-6)
