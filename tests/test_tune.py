@@ -465,3 +465,27 @@ def test_sigterm_takes_the_ctrl_c_path_and_leaves_no_process_behind(tmp_path):
     alive = [c for c in children if Path(f"/proc/{c}/stat").exists()
              and Path(f"/proc/{c}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"]  # fmt: skip
     assert not alive, f"left running: {alive}"
+
+
+@pytest.mark.slow
+def test_tiny_run_end_to_end_on_the_udp_backend(tmp_path):
+    """``--backend udp://HOST:PORT``: the same pipeline against a `dahl-gym serve` the user
+    started (here in lockstep on rig-c, so the test is not bound to the wall clock); it ends
+    with every output and the server left running, disarmed, for the user to stop."""
+    from agents.tune.pipeline import Tuner
+    from dahl_gym.hardware.launch import ServerProcess
+
+    out = tmp_path / "run"
+    server = ServerProcess(["--mode", "lockstep", "--scenario", "dahl_gym/data/scenarios/rig-c.yaml",
+                            "--lockstep-timeout", "120", "--seed", "0"]).start()  # fmt: skip
+    try:
+        logs: list[str] = []
+        config = _tiny_config(out, backend=server.uri, scenario=None)
+        assert Tuner(config, log=logs.append).run() == 0, "\n".join(logs)
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["backend"] == server.uri
+        assert (out / "model.yaml").is_file() and (out / "report.md").is_file()
+        assert summary["deployed"] == "policy" or summary["deployed"]["controller"] == "pd-dahl+dob"
+        assert server.returncode is None  # the user's server still runs
+    finally:
+        server.stop()
