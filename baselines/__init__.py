@@ -8,7 +8,11 @@
 
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
+
+from dahl_gym.controller_registry import register_controller
 
 from .base import MEASUREMENT_FIELDS, Controller
 from .dob import DOB_SUFFIX, DisturbanceCompensated
@@ -116,7 +120,17 @@ def is_controller_name(name: str) -> bool:
     )
 
 
+def register_controllers() -> None:
+    """Register the four controllers by name in :mod:`dahl_gym.controller_registry` (the
+    residual env's ``baseline=``); done on import, and by the ``dahl_gym.controllers`` entry
+    point (pyproject.toml) for a user who imports only ``dahl_gym``."""
+    for name in CONTROLLERS:
+        register_controller(name, partial(make_controller, name))
+
+
+register_controllers()
+
 __all__ = [
     "CONTROLLERS", "DOB_OPTIONS", "MEASUREMENT_FIELDS", "Controller", "DisturbanceCompensated", "IDDahl", "IDStatic", "PDDahl", "PDStatic",
-    "ResidualBaseline", "is_controller_name", "make_controller",
+    "ResidualBaseline", "is_controller_name", "make_controller", "register_controllers",
 ]  # fmt: skip

@@ -1,7 +1,9 @@
 """The Gymnasium environments: the sanity suite over every id, and the env contracts."""
 
+import inspect
 import subprocess
 import sys
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -16,6 +18,7 @@ from dahl_gym.defaults import TORQUE_LIMIT, VELOCITY_LIMIT
 from dahl_gym.envs import references
 from dahl_gym.envs.checks import CHECKS, assert_env_ok, format_report, run_checks
 from dahl_gym.envs.vector_env import ArmVectorEnv
+from dahl_gym.identification.model_file import nominal_model
 from dahl_gym.params import DahlParams
 
 RESIDUAL = "DahlArmResidual-v0"
@@ -112,8 +115,71 @@ def test_baseline_can_be_a_controller_object():
 
 
 def test_direct_env_has_no_baseline_argument():
-    with pytest.raises(TypeError):
+    with pytest.raises(TypeError, match="'baseline' \\(an option of the residual env only\\)"):
         gym.make(TORQUE, baseline="pd-dahl")
+    with pytest.raises(TypeError, match="'observe_disturbance'"):
+        gym.make_vec(TORQUE, num_envs=2, observe_disturbance=True)
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_an_unknown_keyword_is_a_type_error_naming_it(env_id):
+    with pytest.raises(TypeError, match="'torque_limt' \\(did you mean 'torque_limit'\\?\\)"):
+        gym.make(env_id, torque_limt=3.0)
+    with pytest.raises(TypeError, match="VectorEnv got an unexpected keyword argument 'nope'"):
+        gym.make_vec(env_id, num_envs=2, nope=1)
+
+
+# Every option at a value other than its default (an option forwarded nowhere would show;
+# backend: the one other value needs a server, tests/test_hardware.py).
+_OPTIONS = {
+    "scenario": "lab",
+    "action_period": 2,
+    "reference": "family",
+    "duration": 0.5,
+    "torque_limit": (12.0, 3.0),
+    "velocity_limit": 8.0,
+    "torque_safety": 4.0,
+    "torque_penalty": 1e-5,
+    "termination_penalty": 3.0,
+    "backend": "sim",
+}
+_RESIDUAL_OPTIONS = {
+    "baseline": "pd-static", "baseline_kwargs": {"kv": (40.0, 4.0)}, "residual_scale": 0.3,
+    "action_rate_penalty": 0.01, "observe_disturbance": True, "residual_gate": 0.05,
+    "model": nominal_model(), "preview": 2, "observe_previous_action": True, "compensate_disturbance": True,
+    "residual_ramp": True, "observer_bandwidth": 60.0, "filter_bandwidth": 70.0,
+    "compensation_period": 2,
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("env_id, mode", [(TORQUE, "torque"), (RESIDUAL, "residual")])
+def test_every_env_class_forwards_every_option_of_the_one_declaration(env_id, mode):
+    from dahl_gym.envs.core import EnvConfig, option_names
+
+    options = dict(_OPTIONS, **(_RESIDUAL_OPTIONS if mode == "residual" else {}))
+    assert set(options) == set(option_names(mode))  # the tables above name every option
+    expected = EnvConfig.build(mode, **options)
+    single = gym.make(env_id, **options).unwrapped
+    vector = gym.make_vec(env_id, num_envs=2, **options)
+    for config in (single.config, vector.config):
+        for name in ("mode", *option_names(mode)):
+            a, b = getattr(config, name), getattr(expected, name)
+            if name == "scenario":
+                a, b = a.scenario.name, b.scenario.name
+            assert np.array_equal(a, b) if isinstance(a, np.ndarray) else a == b, name
+    assert vector.core.controller is None or vector.core.controller.name == "pd-static"
+    for cls in (type(single), type(vector)):
+        params = inspect.signature(cls).parameters
+        assert set(option_names(mode)) <= set(params)  # help() shows the options
+        assert all(f"``{name}``" in cls.__doc__ for name in option_names(mode))
+        assert "{options}" not in cls.__doc__
+
+
+def test_the_env_guide_names_every_option():
+    from dahl_gym.envs.core import OPTION_NAMES
+
+    guide = (Path(__file__).resolve().parents[1] / "docs" / "envs.md").read_text()
+    assert [name for name in OPTION_NAMES if f"`{name}`" not in guide] == []
 
 
 def test_action_period_must_be_integer_ms_type():

@@ -12,10 +12,17 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _imports(path: Path, package: str) -> set[str]:
-    """Absolute module names a file imports (relative imports resolved against ``package``)."""
+    """Absolute module names a file imports (relative imports resolved against ``package``),
+    by statement or by ``importlib.import_module("name")`` / ``__import__("name")``."""
     found = set()
     for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
-        if isinstance(node, ast.Import):
+        if isinstance(node, ast.Call) and node.args and isinstance(node.args[0], ast.Constant):
+            func = node.func
+            called = func.attr if isinstance(func, ast.Attribute) else getattr(func, "id", "")
+            name = node.args[0].value
+            if called in ("import_module", "__import__") and isinstance(name, str):
+                found.add(name)
+        elif isinstance(node, ast.Import):
             found.update(alias.name for alias in node.names)
         elif isinstance(node, ast.ImportFrom):
             if node.level:
@@ -47,7 +54,7 @@ def _modules(folder: str):
 
 
 @pytest.mark.parametrize("folder, forbidden", [
-    ("dahl_gym", ("agents", "dahl_gym_cli")),
+    ("dahl_gym", ("baselines", "agents", "dahl_gym_cli")),  # baselines register by entry point
     ("dahl_gym/envs", ("dahl_gym.hardware",)),
     ("dahl_gym/hardware", ("baselines", "agents", "dahl_gym.envs")),
     ("baselines", ("agents", "dahl_gym_cli", "dahl_gym.envs", "dahl_gym.hardware")),
@@ -65,6 +72,32 @@ def test_lower_layers_never_import_higher_ones(folder, forbidden):
 def test_the_import_scan_sees_relative_imports():
     names = _imports(ROOT / "dahl_gym" / "envs" / "core.py", "dahl_gym.envs")
     assert "dahl_gym.residual" in names and "dahl_gym.arm" in names
+
+
+def test_the_import_scan_sees_lazy_and_dynamic_imports(tmp_path):
+    """The way dahl_gym.envs.core once reached baselines (inside a method), and by name."""
+    source = tmp_path / "lazy.py"
+    source.write_text(
+        "import importlib\n"
+        "def f():\n"
+        "    from baselines import make_controller\n"
+        "    importlib.import_module('agents.training')\n"
+        "    return __import__('dahl_gym_cli')\n"
+    )
+    assert {"baselines", "agents.training", "dahl_gym_cli"} <= _imports(source, "dahl_gym")
+
+
+def test_import_dahl_gym_and_a_residual_env_by_name_loads_baselines_only_as_a_plugin():
+    """No import of dahl_gym loads baselines; the residual env's baseline by name does, through
+    dahl_gym.controller_registry's entry point (installed, or this checkout's pyproject)."""
+    statement = (
+        "import gymnasium as gym, dahl_gym, dahl_gym.envs.core, dahl_gym.envs.vector_env\n"
+        "assert 'baselines' not in sys.modules\n"
+        "env = gym.make('DahlArmResidual-v0', baseline='id-static')\n"
+        "assert env.unwrapped.core.controller.name == 'id-static'"
+    )
+    loaded = _loaded_after(statement)
+    assert "baselines" in loaded and "agents" not in {m.split(".")[0] for m in loaded}
 
 
 def _loaded_after(statement: str) -> set[str]:

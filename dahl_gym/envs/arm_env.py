@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 from typing import Any
 
 import gymnasium as gym
@@ -11,6 +12,8 @@ from gymnasium import spaces
 from .core import OBS_CLIP, ArmBatch, EnvConfig
 
 RENDER_FPS = 50
+#: The ``render_mode`` keyword of every env class (beside the options of ``EnvConfig``).
+RENDER_MODE = inspect.Parameter("render_mode", inspect.Parameter.KEYWORD_ONLY, default=None)
 
 
 def observation_space(config: EnvConfig, num_envs: int | None = None) -> spaces.Box:

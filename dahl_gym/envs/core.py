@@ -23,8 +23,11 @@ samples; its torque is held in between.
 from __future__ import annotations
 
 import copy
+import difflib
+import inspect
 import math
-from dataclasses import dataclass
+import textwrap
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 from numba import njit
@@ -32,7 +35,8 @@ from numba import njit
 from ..arm import Arm
 from ..arms import open_arm
 from ..controller import AbstractController
-from ..defaults import ENV_RESIDUAL_SCALE, TORQUE_LIMIT, VELOCITY_LIMIT
+from ..controller_registry import check_registered, make_registered
+from ..defaults import ACTION_PERIOD, ENV_RESIDUAL_SCALE, TORQUE_LIMIT, VELOCITY_LIMIT
 from ..disturbance import FILTER_BANDWIDTH, OBSERVER_BANDWIDTH
 from ..metrics import l2t, peak_error_deg_s
 from ..observation import (
@@ -46,7 +50,7 @@ from ..observation import (
     obs_size,
     preview_offsets,
 )
-from ..params import SAMPLE_PERIOD
+from ..params import EPISODE_DURATION, SAMPLE_PERIOD
 from ..residual import ResidualControl, _hold_rows
 from ..rig import Rig
 from . import references
@@ -63,6 +67,11 @@ __all__ = [
     "VELOCITY_SCALE",
     "ArmBatch",
     "EnvConfig",
+    "OPTION_NAMES",
+    "env_config",
+    "forward_options",
+    "option_names",
+    "options_doc",
 ]
 
 DEFAULT_TORQUE_LIMIT = TORQUE_LIMIT  # Nm, when a scenario sets none (dahl_gym.defaults)
@@ -328,48 +337,202 @@ def samples_per_action(action_period) -> int:
     return samples
 
 
+#: The residual env's baseline when none is given (the paper's PD+ with Dahl observer).
+DEFAULT_BASELINE = "pd-dahl"
+#: ms per policy step when none is given: the rig's 1 kHz (torque), ``defaults.ACTION_PERIOD``.
+DEFAULT_ACTION_PERIOD = {"torque": 1, "residual": ACTION_PERIOD}
+_RESIDUAL_ONLY = "(its policy corrects a baseline)"
+
+
+def _option(default, doc: str, *, residual: bool = False):
+    """A field of :class:`EnvConfig`: its default, its documentation (one Markdown item, with
+    the unit) and whether only the residual env takes it."""
+    return field(default=default, metadata={"doc": doc, "residual": residual})
+
+
 @dataclass(frozen=True)
 class EnvConfig:
-    """The validated arguments of an environment (see the env class docstrings)."""
+    """The options of an arm environment, declared once: every env class (single and vector,
+    torque and residual) takes them as keywords and forwards them here, and ``gym.make(id,
+    **options)`` / ``gym.make_vec(id, num_envs, **options)`` pass them on. The direct-torque
+    envs take the options not marked *residual*; an unknown keyword is a ``TypeError`` naming
+    it, a bad value a ``ValueError`` naming the option. Construction validates and normalises
+    (``action_period`` to samples of 1 ms, ``torque_limit`` to its (2,) array, ``scenario`` to
+    its adapter, ``preview`` to its offsets); :func:`options_doc` renders the list for the
+    envs' docstrings.
+    """
 
-    mode: str
-    scenario: ScenarioAdapter
-    baseline: object  # a controller name, a controller object (residual mode), or None
-    baseline_kwargs: dict
-    residual_scale: float
-    action_period: int  # samples of 1 ms
-    reference: str
-    duration: float  # s
-    torque_limit: np.ndarray  # (2,) Nm
-    velocity_limit: np.ndarray  # (2,) rad/s
-    torque_safety: float  # x torque limit
-    torque_penalty: float
-    termination_penalty: float | None
-    action_rate_penalty: float = 0.0  # weight of ||a_k - a_(k-1)||^2 in the reward, (rad/s)^2
-    backend: object = (
-        "sim"  # "sim" (the simulated Rig), "udp://HOST:PORT" (dahl-gym serve) or an Arm
+    mode: str  # "torque" or "residual" (set by the env class)
+    scenario: object = _option(
+        "paper",
+        '``scenario``: ``"paper"`` (default), ``"lab"``, ``"randomized"``, a YAML/TOML file path '
+        "or a :class:`dahl_gym.scenarios.Scenario`.",
     )
-    observe_disturbance: bool = False  # residual mode: append the disturbance estimate (2 entries)
-    residual_gate: float = (
-        0.0  # residual mode: mismatch-gate threshold, fraction of the residual bound (0: off)
+    baseline: object = _option(
+        None,
+        '``baseline``: ``"id-static"``, ``"id-dahl"``, ``"pd-static"`` or ``"pd-dahl"`` (default; '
+        "any name in :mod:`dahl_gym.controller_registry`), with ``baseline_kwargs`` overriding its "
+        "gains as ``make_controller`` does, or a controller object (a "
+        ":class:`dahl_gym.controller.AbstractController` such as a :class:`baselines.Controller`; "
+        "each env uses its own copy).",
+        residual=True,
     )
-    preview: tuple = ()  # residual mode: reference-preview offsets, samples (2 entries each; () off)
-    observe_previous_action: bool = (
-        False  # residual mode: append the residual held over the last period (2 entries)
+    baseline_kwargs: dict | None = _option(
+        None, "``baseline_kwargs``: see ``baseline``.", residual=True
     )
-    compensate_disturbance: bool = (
-        False  # residual mode: the residual adds the observer's -d_hat (corrects baseline+dob)
+    residual_scale: float = _option(
+        ENV_RESIDUAL_SCALE,
+        f"``residual_scale``: the residual bound as a fraction of the torque limit (default "
+        f"{ENV_RESIDUAL_SCALE}).",
+        residual=True,
     )
-    residual_ramp: bool = (
-        False  # residual mode: the residual ramps linearly to each new value over the period
+    action_period: object = _option(
+        None,
+        "``action_period``: ms per policy step, a whole number >= 1 (default "
+        f"{DEFAULT_ACTION_PERIOD['torque']} in the torque env, {DEFAULT_ACTION_PERIOD['residual']} "
+        "in the residual env); the policy's torque is held in between.",
     )
-    observer_bandwidth: float = (
-        OBSERVER_BANDWIDTH  # residual mode: the disturbance observer's K_O, 1/s
+    reference: str = _option(
+        "paper",
+        '``reference``: ``"paper"`` (default), ``"family"``, ``"family-heldout"``, ``"sines"`` or '
+        '``"sines-heldout"`` (:mod:`dahl_gym.envs.references`).',
     )
-    filter_bandwidth: float = FILTER_BANDWIDTH  # residual mode: the disturbance observer's K_F, 1/s
-    compensation_period: int | None = (
-        None  # samples between refreshes of -d_hat (compensate); None: action_period
+    duration: float = _option(
+        EPISODE_DURATION,
+        f"``duration``: the episode, s (default {EPISODE_DURATION:g}), a whole number of action "
+        "periods.",
     )
+    torque_limit: object = _option(
+        None,
+        "``torque_limit``: Nm, a number or a pair (joint 1, joint 2) that scales the action "
+        f"(default the scenario's saturation, else {TORQUE_LIMIT[0]:g} / {TORQUE_LIMIT[1]:g} Nm).",
+    )
+    velocity_limit: object = _option(
+        DEFAULT_VELOCITY_LIMIT,
+        "``velocity_limit``: rad/s, a number or a pair: the safety limit on the measured joint "
+        f"speed (default {DEFAULT_VELOCITY_LIMIT[0]:g} / {DEFAULT_VELOCITY_LIMIT[1]:g} rad/s).",
+    )
+    torque_safety: float = _option(
+        DEFAULT_TORQUE_SAFETY,
+        "``torque_safety``: the safety limit on the commanded torque, a multiple >= 1 of the "
+        f"torque limit (default {DEFAULT_TORQUE_SAFETY:g}).",
+    )
+    torque_penalty: float = _option(
+        DEFAULT_TORQUE_PENALTY,
+        "``torque_penalty``: weight of ``||a||^2`` (the clipped action) in the reward, (rad/s)^2 "
+        f"(default {DEFAULT_TORQUE_PENALTY:g}).",
+    )
+    termination_penalty: float | None = _option(
+        None,
+        "``termination_penalty``: what a safety termination costs, (rad/s)^2 (default None: the "
+        "remaining policy steps times ``||velocity_limit||^2``).",
+    )
+    action_rate_penalty: float = _option(
+        0.0,
+        "``action_rate_penalty``: weight (rad/s)^2 of ``||a_k - a_(k-1)||^2`` in the reward, the "
+        "change of the clipped action from the previous policy step (0 at an episode's first "
+        "step: the residual starts at zero); default 0. A residual that steps at every action "
+        "adds those steps to the torque's sample-to-sample change (chatter): this makes the "
+        "policy pay for them.",
+        residual=True,
+    )
+    backend: object = _option(
+        "sim",
+        '``backend``: ``"sim"`` (default, the simulated rig), ``"udp://HOST:PORT"`` (a real arm '
+        "or its emulator behind ``dahl-gym serve``: one env; the server's scenario and safety "
+        "rule, see docs/hardware.md; resolved by :func:`dahl_gym.arms.open_arm`) or any "
+        ":class:`dahl_gym.arm.Arm` object with as many rows as envs. Same spaces, info and final "
+        "L2_T.",
+    )
+    observe_disturbance: bool = _option(
+        False,
+        "``observe_disturbance``: append the disturbance estimate ``d_hat`` (2 entries, in units "
+        "of the residual bound) to the observation (default False).",
+        residual=True,
+    )
+    residual_gate: float | None = _option(
+        None,
+        "``residual_gate``: None (default) or a threshold as a fraction of the residual bound "
+        "(e.g. 0.05): the residual is multiplied by a *mismatch gate* in [0, 1], evaluated at "
+        "the first sample of each action period from the observer's envelope (``|d_hat|`` "
+        "low-passed over 0.2 s): 0 while ``max_j envelope_j / (threshold * bound_j) <= 1``, "
+        "1 from 2, linear between (:func:`dahl_gym.disturbance.mismatch_gate`). Where the "
+        "baseline's model explains the motion the policy cannot change the baseline's torque; "
+        "on ``paper`` (envelope <= 0.001 Nm against 0.075 / 0.02 Nm) the episode is the "
+        "baseline's, bit for bit, whatever the actions. The reward's action penalty still sees "
+        "the ungated action.",
+        residual=True,
+    )
+    model: object = _option(
+        None,
+        "``model``: an identified model (a ``model.yaml`` path or an "
+        ":class:`~dahl_gym.identification.IdentifiedModel`, docs/identification.md) for the "
+        "baseline and the disturbance observer instead of the paper's; default: the scenario's "
+        "``base_model`` if it names one, else the paper's.",
+        residual=True,
+    )
+    preview: object = _option(
+        0,
+        "``preview``: a preview of the known reference (default 0, off): an int N (N offsets of "
+        "P, 2P, ..., NP ms, P the action period) or a list of offsets in ms (e.g. "
+        "``[5, 10, 20, 40]``); appends ``(w_d(t_k + m) - w_d(t_k)) / 5`` per offset and joint, "
+        "the reference held at its last sample beyond the episode's end "
+        "(:mod:`dahl_gym.observation`; :class:`agents.ResidualController` builds the same).",
+        residual=True,
+    )
+    observe_previous_action: bool = _option(
+        False,
+        "``observe_previous_action``: append the residual held over the period just ended, in "
+        "units of the bound (gate included; default False).",
+        residual=True,
+    )
+    compensate_disturbance: bool = _option(
+        False,
+        "``compensate_disturbance``: the held residual adds the disturbance observer's "
+        "``-d_hat`` (default False): action 0 is exactly ``<baseline>+dob`` "
+        "(:class:`baselines.DisturbanceCompensated`) with the env's observer settings below (by "
+        "default the earlier +dob, ``dahl_gym.defaults.LEGACY_DOB``: 50, 50, held 10 ms; give "
+        "them to sit on +dob's tuned defaults or a model's) and the policy corrects what the "
+        "observer leaves; the gate acts on the policy's part only "
+        "(:class:`dahl_gym.residual.ResidualControl`).",
+        residual=True,
+    )
+    residual_ramp: bool = _option(
+        False,
+        "``residual_ramp``: the applied residual ramps linearly from its last value to each new "
+        "one over the action period, reaching it at the period's last sample (default False: it "
+        "steps at the period's first sample); the observation's previous residual is the target.",
+        residual=True,
+    )
+    observer_bandwidth: float | None = _option(
+        None,
+        "``observer_bandwidth``, ``filter_bandwidth``: the disturbance observer's K_O and K_F in "
+        f"1/s (default None: {OBSERVER_BANDWIDTH:g} and {FILTER_BANDWIDTH:g}, "
+        ":mod:`dahl_gym.disturbance`), for the observation and the compensation alike.",
+        residual=True,
+    )
+    filter_bandwidth: float | None = _option(None, "", residual=True)  # documented with K_O
+    compensation_period: object = _option(
+        None,
+        "``compensation_period``: with ``compensate_disturbance``, ms between refreshes of the "
+        "observer's ``-d_hat`` compensation while the policy's own action is held for "
+        "``action_period`` (default None: ``action_period``, the compensation held with the "
+        "action); a divisor of ``action_period``. With ``compensation_period=P`` and the same "
+        'bandwidths, action 0 is ``make_controller(baseline + "+dob", '
+        "observer_bandwidth=K_O, filter_bandwidth=K_F, action_period=P)`` bit for bit "
+        "(docs/classical.md).",
+        residual=True,
+    )
+
+    def __post_init__(self) -> None:
+        for name, value in _validated(self).items():
+            object.__setattr__(self, name, value)  # frozen: normalised once, here
+
+    @classmethod
+    def build(cls, mode: str, **options) -> EnvConfig:
+        """The validated options of a ``mode`` env (``"torque"`` or ``"residual"``)."""
+        _refuse_unknown(options, OPTION_NAMES, "EnvConfig.build")
+        return cls(mode=mode, **options)
 
     @property
     def horizon(self) -> int:
@@ -381,12 +544,13 @@ class EnvConfig:
         """Nm per unit action, (2,)."""
         return self.torque_limit * (self.residual_scale if self.mode == "residual" else 1.0)
 
-    def make_baseline(self):
+    def make_baseline(self) -> AbstractController:
         """A fresh baseline controller (a new one by name, or a copy of the given object)."""
         if isinstance(self.baseline, str):
-            from baselines import make_controller
-
-            return make_controller(self.baseline, **self.baseline_kwargs)
+            kwargs = dict(self.baseline_kwargs)
+            if self.model is not None:
+                kwargs["model"] = self.model
+            return make_registered(self.baseline, **kwargs)
         if self.baseline_kwargs:
             raise ValueError("baseline_kwargs apply to a baseline given by name only")
         return copy.deepcopy(self.baseline)
@@ -406,218 +570,271 @@ class EnvConfig:
             self.observe_previous_action,
         )
 
-    @classmethod
-    def build(
-        cls,
-        mode: str,
-        scenario="paper",
-        baseline: str | None = None,
-        baseline_kwargs: dict | None = None,
-        residual_scale: float = ENV_RESIDUAL_SCALE,
-        action_period=1,
-        reference: str = "paper",
-        duration: float = 10.0,
-        torque_limit=None,
-        velocity_limit=DEFAULT_VELOCITY_LIMIT,
-        torque_safety: float = DEFAULT_TORQUE_SAFETY,
-        torque_penalty: float = DEFAULT_TORQUE_PENALTY,
-        termination_penalty: float | None = None,
-        action_rate_penalty: float = 0.0,
-        backend: str | Arm = "sim",
-        observe_disturbance: bool = False,
-        residual_gate: float | None = None,
-        model=None,
-        preview=0,
-        observe_previous_action: bool = False,
-        compensate_disturbance: bool = False,
-        residual_ramp: bool = False,
-        observer_bandwidth: float | None = None,
-        filter_bandwidth: float | None = None,
-        compensation_period=None,
-    ) -> EnvConfig:
-        if not isinstance(observe_previous_action, (bool, np.bool_)):
-            raise ValueError(
-                f"observe_previous_action must be True or False, got {observe_previous_action!r}"
-            )
-        if observe_previous_action and mode != "residual":
-            raise ValueError(
-                "observe_previous_action is an option of the residual env (its policy corrects a baseline)"
-            )
-        if not isinstance(residual_ramp, (bool, np.bool_)):
-            raise ValueError(f"residual_ramp must be True or False, got {residual_ramp!r}")
-        if residual_ramp and mode != "residual":
-            raise ValueError(
-                "residual_ramp is an option of the residual env (its policy corrects a baseline)"
-            )
-        if not isinstance(compensate_disturbance, (bool, np.bool_)):
-            raise ValueError(
-                f"compensate_disturbance must be True or False, got {compensate_disturbance!r}"
-            )
-        if compensate_disturbance and mode != "residual":
-            raise ValueError(
-                "compensate_disturbance is an option of the residual env (its policy corrects a baseline)"
-            )
-        if not isinstance(observe_disturbance, (bool, np.bool_)):
-            raise ValueError(
-                f"observe_disturbance must be True or False, got {observe_disturbance!r}"
-            )
-        if observe_disturbance and mode != "residual":
-            raise ValueError(
-                "observe_disturbance is an option of the residual env (its policy corrects a baseline)"
-            )
-        gate = 0.0 if residual_gate is None else residual_gate
-        if isinstance(gate, bool) or not (
-            isinstance(gate, (int, float)) and math.isfinite(gate) and gate >= 0
-        ):
-            raise ValueError(
-                f"residual_gate must be None or a number >= 0 (fraction of the residual bound), got {residual_gate!r}"
-            )
-        if gate and mode != "residual":
-            raise ValueError(
-                "residual_gate is an option of the residual env (its policy corrects a baseline)"
-            )
-        if not (
-            isinstance(backend, Arm)
-            or (isinstance(backend, str) and (backend == "sim" or backend.startswith("udp://")))
-        ):
-            raise ValueError(
-                f"backend must be 'sim', 'udp://HOST:PORT' or a dahl_gym.arm.Arm, got {backend!r}"
-            )
-        if mode not in MODES:
-            raise ValueError(f"unknown mode {mode!r}; valid modes: {', '.join(MODES)}")
-        adapter = scenario if isinstance(scenario, ScenarioAdapter) else ScenarioAdapter(scenario)
-        if mode == "residual":
-            if isinstance(baseline, str):
-                from baselines import CONTROLLERS  # imported only when a baseline is named
 
-                if baseline not in CONTROLLERS:
-                    raise ValueError(
-                        f"unknown baseline {baseline!r}; valid names: {', '.join(CONTROLLERS)}"
-                    )
-            elif not isinstance(baseline, AbstractController):
-                raise ValueError(
-                    "baseline must be a controller name or a dahl_gym.controller.AbstractController, "
-                    f"got {baseline!r}"
-                )
-            if not (
-                isinstance(residual_scale, (int, float))
-                and math.isfinite(residual_scale)
-                and residual_scale > 0
-            ):
-                raise ValueError(
-                    f"residual_scale must be a number > 0 (fraction of the torque limit), got {residual_scale!r}"
-                )
-        elif baseline is not None:
+_FIELDS = tuple(f for f in fields(EnvConfig) if "doc" in f.metadata)
+#: Every option's name, in declaration order.
+OPTION_NAMES: tuple[str, ...] = tuple(f.name for f in _FIELDS)
+
+
+def option_names(mode: str) -> tuple[str, ...]:
+    """The options the ``mode`` env takes: all of them (residual), the unmarked ones (torque)."""
+    return tuple(f.name for f in _FIELDS if mode == "residual" or not f.metadata["residual"])
+
+
+def options_doc(mode: str, indent: str = "    ") -> str:
+    """The ``mode`` env's options as a Markdown list (for its docstring's Arguments)."""
+    docs = [f.metadata["doc"] for f in _FIELDS if f.name in option_names(mode)]
+    items = [textwrap.fill(d, 92, initial_indent="* ", subsequent_indent="  ") for d in docs if d]
+    return textwrap.indent("\n".join(items), indent)
+
+
+def _refuse_unknown(options: dict, known: tuple[str, ...], owner: str) -> None:
+    """TypeError naming the first keyword of ``options`` not in ``known`` (and a near name)."""
+    for name in options:
+        if name in known:
+            continue
+        hint = ""
+        if name in OPTION_NAMES:
+            hint = " (an option of the residual env only)"
+        elif close := difflib.get_close_matches(name, known, n=1):
+            hint = f" (did you mean {close[0]!r}?)"
+        raise TypeError(
+            f"{owner} got an unexpected keyword argument {name!r}{hint}; "
+            f"its options: {', '.join(known)}"
+        )
+
+
+def env_config(mode: str, options: dict, owner: str) -> EnvConfig:
+    """The validated config of an env class ``owner`` of ``mode`` from its keyword ``options``."""
+    _refuse_unknown(options, option_names(mode), owner)
+    return EnvConfig(mode=mode, **options)
+
+
+def forward_options(mode: str, *extra: inspect.Parameter):
+    """Class decorator of an env class of ``mode`` whose ``__init__`` takes ``extra`` and
+    ``**options``: its signature (``help``, ``inspect``) shows the options, and the
+    ``{options}`` line of its docstring becomes their list (:func:`options_doc`)."""
+
+    def decorate(cls):
+        defaults = {f.name: f.default for f in _FIELDS}
+        keyword = inspect.Parameter.KEYWORD_ONLY
+        params = [inspect.Parameter(n, keyword, default=defaults[n]) for n in option_names(mode)]
+        self = inspect.Parameter("self", inspect.Parameter.POSITIONAL_ONLY)
+        cls.__init__.__signature__ = inspect.Signature([self, *extra, *params])
+        line = next(line for line in cls.__doc__.splitlines() if line.strip() == "{options}")
+        indent = line[: len(line) - len(line.lstrip())]  # as the docstring's (3.13 strips it)
+        cls.__doc__ = cls.__doc__.replace(line, options_doc(mode, indent))
+        return cls
+
+    return decorate
+
+
+# --- validation: one small function per option (or per coupled group) -----------------------
+def _validated(raw: EnvConfig) -> dict:
+    """The normalised value of every field of ``raw``; ValueError naming a bad option."""
+    mode = _mode(raw.mode)
+    out = {"mode": mode}
+    for name in ("observe_previous_action", "residual_ramp", "compensate_disturbance",
+                 "observe_disturbance"):  # fmt: skip
+        out[name] = _residual_flag(name, getattr(raw, name), mode)
+    out["residual_gate"] = _gate(raw.residual_gate, mode)
+    out["backend"] = _backend(raw.backend)
+    scenario = out["scenario"] = (
+        raw.scenario if isinstance(raw.scenario, ScenarioAdapter) else ScenarioAdapter(raw.scenario)
+    )
+    out["baseline"] = _baseline(raw.baseline, mode)
+    if mode == "residual":
+        out["residual_scale"] = _positive("residual_scale", raw.residual_scale,
+                                          "(fraction of the torque limit)")  # fmt: skip
+    period = out["action_period"] = samples_per_action(
+        DEFAULT_ACTION_PERIOD[mode] if raw.action_period is None else raw.action_period
+    )
+    out["observer_bandwidth"] = _bandwidth("observer_bandwidth", raw.observer_bandwidth,
+                                           OBSERVER_BANDWIDTH, mode)  # fmt: skip
+    out["filter_bandwidth"] = _bandwidth("filter_bandwidth", raw.filter_bandwidth,
+                                         FILTER_BANDWIDTH, mode)  # fmt: skip
+    out["compensation_period"] = _compensation_period(raw.compensation_period, period, out)
+    out["preview"] = _preview(raw.preview, period, mode)
+    out["reference"] = _reference(raw.reference)
+    out["duration"] = _duration(raw.duration, period)
+    out["torque_limit"] = _torque_limit(raw.torque_limit, scenario)
+    out["velocity_limit"] = _pair("velocity_limit", raw.velocity_limit)
+    out.update(_penalties(raw))
+    out["baseline_kwargs"], out["model"] = _baseline_model(
+        raw.baseline_kwargs, raw.model, out["baseline"], scenario
+    )
+    return out
+
+
+def _residual_only(name: str, mode: str, why: str = _RESIDUAL_ONLY) -> None:
+    if mode != "residual":
+        raise ValueError(f"{name} is an option of the residual env {why}")
+
+
+def _mode(mode) -> str:
+    if mode not in MODES:
+        raise ValueError(f"unknown mode {mode!r}; valid modes: {', '.join(MODES)}")
+    return mode
+
+
+def _residual_flag(name: str, value, mode: str) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name} must be True or False, got {value!r}")
+    if value:
+        _residual_only(name, mode)
+    return bool(value)
+
+
+def _is_number(value) -> bool:
+    return (
+        not isinstance(value, bool)
+        and isinstance(value, (int, float, np.integer, np.floating))
+        and math.isfinite(value)
+    )
+
+
+def _positive(name: str, value, what: str) -> float:
+    if not (_is_number(value) and value > 0):
+        raise ValueError(f"{name} must be a number > 0 {what}, got {value!r}")
+    return float(value)
+
+
+def _gate(value, mode: str) -> float:
+    gate = 0.0 if value is None else value
+    if not (_is_number(gate) and gate >= 0):
+        raise ValueError(
+            f"residual_gate must be None or a number >= 0 (fraction of the residual bound), got {value!r}"
+        )
+    if gate:
+        _residual_only("residual_gate", mode)
+    return float(gate)
+
+
+def _backend(backend):
+    if isinstance(backend, Arm) or (
+        isinstance(backend, str) and (backend == "sim" or backend.startswith("udp://"))
+    ):
+        return backend
+    raise ValueError(
+        f"backend must be 'sim', 'udp://HOST:PORT' or a dahl_gym.arm.Arm, got {backend!r}"
+    )
+
+
+def _baseline(baseline, mode: str):
+    """A registered controller name or a controller object (residual mode); None (torque)."""
+    if mode != "residual":
+        if baseline is not None:
             raise ValueError(
                 "the direct-torque env has no baseline; use the residual env for baseline=..."
             )
-        period = samples_per_action(action_period)
-        bandwidths = {}
-        for name, value, default in (("observer_bandwidth", observer_bandwidth, OBSERVER_BANDWIDTH),
-                                     ("filter_bandwidth", filter_bandwidth, FILTER_BANDWIDTH)):  # fmt: skip
-            if value is None:
-                value = default
-            if isinstance(value, bool) or not (
-                isinstance(value, (int, float)) and math.isfinite(value) and value > 0
-            ):
-                raise ValueError(f"{name} must be None or a number > 0 (1/s), got {value!r}")
-            if value != default and mode != "residual":
-                raise ValueError(
-                    f"{name} is an option of the residual env (its disturbance observer)"
-                )
-            bandwidths[name] = float(value)
-        if compensation_period is not None:
-            if not compensate_disturbance:
-                raise ValueError(
-                    "compensation_period applies with compensate_disturbance=True only"
-                )
-            compensation_period = samples_per_action(compensation_period)
-            if period % compensation_period:
-                raise ValueError(
-                    f"compensation_period ({compensation_period} ms) must divide action_period ({period} ms)"
-                )
-            if residual_ramp and compensation_period != period:
-                raise ValueError(
-                    "residual_ramp and a compensation_period shorter than action_period do not go together"
-                )
-        offsets = preview_offsets(preview, period)
-        if offsets and mode != "residual":
-            raise ValueError(
-                "preview is an option of the residual env (its policy corrects a baseline)"
-            )
-        if reference not in references.REFERENCES:
-            raise ValueError(
-                f"unknown reference {reference!r}; valid names: {', '.join(references.REFERENCES)}"
-            )
-        if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
-            raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
-        samples = int(round(duration / SAMPLE_PERIOD))
-        if abs(samples * SAMPLE_PERIOD - duration) > 1e-9 or samples % period:
-            raise ValueError(
-                f"duration {duration} s must be a whole number of action periods ({period} ms)"
-            )
-        limit = (
-            adapter.torque_limit() if torque_limit is None else _pair("torque_limit", torque_limit)
+        return None
+    baseline = DEFAULT_BASELINE if baseline is None else baseline
+    if isinstance(baseline, str):
+        check_registered(baseline)
+    elif not isinstance(baseline, AbstractController):
+        raise ValueError(
+            "baseline must be a controller name or a dahl_gym.controller.AbstractController, "
+            f"got {baseline!r}"
         )
-        if limit is None:
-            limit = np.array(DEFAULT_TORQUE_LIMIT)
-        for name, value in (
-            ("torque_safety", torque_safety),
-            ("torque_penalty", torque_penalty),
-            ("action_rate_penalty", action_rate_penalty),
-        ):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be a number >= 0, got {value!r}")
-        if torque_safety < 1.0:
-            raise ValueError(
-                f"torque_safety must be >= 1 (a multiple of the torque limit), got {torque_safety!r}"
-            )
-        if termination_penalty is not None and not (
-            isinstance(termination_penalty, (int, float))
-            and math.isfinite(termination_penalty)
-            and termination_penalty >= 0
-        ):
-            raise ValueError(
-                f"termination_penalty must be None or a number >= 0, got {termination_penalty!r}"
-            )
-        baseline_kwargs = dict(baseline_kwargs or {})
-        if model is None and isinstance(baseline, str) and "model" not in baseline_kwargs:
-            model = adapter.scenario.base_model  # a scenario around an identified arm
-        if model is not None:
-            if mode != "residual" or not isinstance(baseline, str):
-                raise ValueError("model= applies to the residual env's baseline given by name")
-            from ..identification.model_file import load_model
+    return baseline
 
-            baseline_kwargs["model"] = (
-                model if isinstance(model, (dict, str)) else load_model(model)
-            )
-            if isinstance(model, str):
-                load_model(model)  # a bad file fails here, naming the problem
-        return cls(
-            mode=mode,
-            scenario=adapter,
-            baseline=baseline if mode == "residual" else None,
-            baseline_kwargs=baseline_kwargs,
-            residual_scale=float(residual_scale),
-            action_period=period,
-            reference=reference,
-            duration=float(duration),
-            torque_limit=limit,
-            velocity_limit=_pair("velocity_limit", velocity_limit),
-            torque_safety=float(torque_safety),
-            torque_penalty=float(torque_penalty),
-            termination_penalty=None if termination_penalty is None else float(termination_penalty),
-            action_rate_penalty=float(action_rate_penalty),
-            backend=backend,
-            observe_disturbance=bool(observe_disturbance),
-            residual_gate=float(gate),
-            preview=offsets,
-            observe_previous_action=bool(observe_previous_action),
-            compensate_disturbance=bool(compensate_disturbance),
-            residual_ramp=bool(residual_ramp),
-            compensation_period=compensation_period,
-            **bandwidths,
+
+def _bandwidth(name: str, value, default: float, mode: str) -> float:
+    value = default if value is None else value
+    if not (_is_number(value) and value > 0):
+        raise ValueError(f"{name} must be None or a number > 0 (1/s), got {value!r}")
+    if value != default:
+        _residual_only(name, mode, "(its disturbance observer)")
+    return float(value)
+
+
+def _compensation_period(value, period: int, flags: dict) -> int | None:
+    """Samples between refreshes of the observer's compensation; None: with the action."""
+    if value is None:
+        return None
+    if not flags["compensate_disturbance"]:
+        raise ValueError("compensation_period applies with compensate_disturbance=True only")
+    samples = samples_per_action(value)
+    if period % samples:
+        raise ValueError(
+            f"compensation_period ({samples} ms) must divide action_period ({period} ms)"
         )
+    if flags["residual_ramp"] and samples != period:
+        raise ValueError(
+            "residual_ramp and a compensation_period shorter than action_period do not go together"
+        )
+    return samples
+
+
+def _preview(preview, period: int, mode: str) -> tuple[int, ...]:
+    offsets = preview_offsets(preview, period)
+    if offsets:
+        _residual_only("preview", mode)
+    return offsets
+
+
+def _reference(reference) -> str:
+    if reference not in references.REFERENCES:
+        raise ValueError(
+            f"unknown reference {reference!r}; valid names: {', '.join(references.REFERENCES)}"
+        )
+    return reference
+
+
+def _duration(duration, period: int) -> float:
+    if not (_is_number(duration) and duration > 0):
+        raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
+    samples = int(round(duration / SAMPLE_PERIOD))
+    if abs(samples * SAMPLE_PERIOD - duration) > 1e-9 or samples % period:
+        raise ValueError(
+            f"duration {duration} s must be a whole number of action periods ({period} ms)"
+        )
+    return float(duration)
+
+
+def _torque_limit(value, scenario: ScenarioAdapter) -> np.ndarray:
+    """(2,) Nm: the given one, else the scenario's saturation, else the motors' peak."""
+    if value is not None:
+        return _pair("torque_limit", value)
+    limit = scenario.torque_limit()
+    return np.array(DEFAULT_TORQUE_LIMIT) if limit is None else limit
+
+
+def _penalties(raw: EnvConfig) -> dict:
+    """torque_safety (x torque limit), torque_penalty, action_rate_penalty, termination_penalty."""
+    out = {}
+    for name in ("torque_safety", "torque_penalty", "action_rate_penalty"):
+        value = getattr(raw, name)
+        if not (_is_number(value) and value >= 0):
+            raise ValueError(f"{name} must be a number >= 0, got {value!r}")
+        out[name] = float(value)
+    if out["torque_safety"] < 1.0:
+        raise ValueError(
+            f"torque_safety must be >= 1 (a multiple of the torque limit), got {raw.torque_safety!r}"
+        )
+    fixed = raw.termination_penalty
+    if fixed is not None and not (_is_number(fixed) and fixed >= 0):
+        raise ValueError(f"termination_penalty must be None or a number >= 0, got {fixed!r}")
+    out["termination_penalty"] = None if fixed is None else float(fixed)
+    return out
+
+
+def _baseline_model(kwargs, model, baseline, scenario: ScenarioAdapter) -> tuple[dict, object]:
+    """The baseline's keyword arguments and its identified model (None: the paper's): the given
+    one, else the scenario's ``base_model`` for a baseline by name."""
+    kwargs = dict(kwargs or {})
+    if model is None and isinstance(baseline, str) and "model" not in kwargs:
+        model = scenario.scenario.base_model  # a scenario around an identified arm
+    if model is None:
+        return kwargs, None
+    if not isinstance(baseline, str):
+        raise ValueError("model= applies to the residual env's baseline given by name")
+    from ..identification.model_file import load_model
+
+    if isinstance(model, str):
+        load_model(model)  # a bad file fails here, naming the problem
+        return kwargs, model
+    return kwargs, model if isinstance(model, dict) else load_model(model)
 
 
 class ArmBatch:

@@ -2,23 +2,13 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from .arm_env import RENDER_MODE, ArmEnv
+from .core import DEFAULT_ACTION_PERIOD, env_config, forward_options
 
-if TYPE_CHECKING:
-    from ..arm import Arm
-
-from ..defaults import ENV_RESIDUAL_SCALE
-from .arm_env import ArmEnv
-from .core import (
-    DEFAULT_TORQUE_PENALTY,
-    DEFAULT_TORQUE_SAFETY,
-    DEFAULT_VELOCITY_LIMIT,
-    EnvConfig,
-)
-
-RESIDUAL_ACTION_PERIOD = 10  # ms
+RESIDUAL_ACTION_PERIOD = DEFAULT_ACTION_PERIOD["residual"]  # ms
 
 
+@forward_options("residual", RENDER_MODE)
 class DahlArmResidualEnv(ArmEnv):
     """
     ## Description
@@ -102,70 +92,11 @@ class DahlArmResidualEnv(ArmEnv):
 
     ## Arguments
 
-    ``gym.make("DahlArmResidual-v0", scenario="paper", baseline="pd-dahl", residual_scale=0.1, action_period=10, reference="paper", ...)``
+    ``gym.make("DahlArmResidual-v0", scenario="paper", baseline="pd-dahl", residual_scale=0.1, action_period=10, reference="paper", ...)``;
+    every option is a keyword (:class:`dahl_gym.envs.core.EnvConfig`, the one declaration of
+    the envs' options), and ``render_mode`` is ``"rgb_array"`` or ``"human"``:
 
-    * ``scenario``: ``"paper"``, ``"lab"``, ``"randomized"`` or a YAML/TOML file path.
-    * ``baseline``: ``"id-static"``, ``"id-dahl"``, ``"pd-static"`` or ``"pd-dahl"``
-      (``baseline_kwargs`` overrides its gains, as ``make_controller``), or a controller
-      object (a :class:`baselines.Controller`; each env uses its own copy).
-    * ``residual_scale``: residual bound as a fraction of the torque limit (0.1).
-    * ``action_period``: ms per policy step, a whole number >= 1 (default 10).
-    * ``reference``: ``"paper"`` (default), ``"family"``, ``"family-heldout"``, ``"sines"`` or ``"sines-heldout"``
-      (:mod:`dahl_gym.envs.references`).
-    * ``duration`` (s, 10), ``torque_limit`` (Nm pair), ``velocity_limit`` (rad/s pair),
-      ``torque_safety``, ``torque_penalty``, ``termination_penalty``, ``render_mode``
-      (``"rgb_array"`` or ``"human"``).
-    * ``model``: an identified model (a ``model.yaml`` path or an
-      :class:`~dahl_gym.identification.IdentifiedModel`, docs/identification.md) for the
-      baseline and the disturbance observer instead of the paper's; default: the
-      scenario's ``base_model`` if it names one, else the paper's.
-    * ``observe_disturbance``: append ``d_hat`` to the observation (default False).
-    * ``preview``: a preview of the known reference (default 0, off): an int N (N offsets
-      of P, 2P, ..., NP ms, P the action period) or a list of offsets in ms (e.g.
-      ``[5, 10, 20, 40]``); appends ``(w_d(t_k + m) - w_d(t_k)) / 5`` per offset and
-      joint, the reference held at its last sample beyond the episode's end
-      (:mod:`dahl_gym.observation`; :class:`agents.ResidualController` builds the same).
-    * ``observe_previous_action``: append the residual held over the period just ended,
-      in units of the bound (gate included; default False).
-    * ``compensate_disturbance``: the held residual adds the disturbance observer's
-      ``-d_hat`` (default False): action 0 is exactly ``<baseline>+dob``
-      (:class:`baselines.DisturbanceCompensated`) with the env's observer settings below (by
-      default the earlier +dob, ``dahl_gym.defaults.LEGACY_DOB``: 50, 50, held 10 ms; give
-      them to sit on +dob's tuned defaults or a model's) and the policy corrects what the observer
-      leaves; the gate acts on the policy's part only (:class:`dahl_gym.residual.ResidualControl`).
-    * ``observer_bandwidth``, ``filter_bandwidth``: the disturbance observer's K_O and K_F
-      in 1/s (default None: 50 and 50, :mod:`dahl_gym.disturbance`), for the observation
-      and the compensation alike.
-    * ``compensation_period``: with ``compensate_disturbance``, ms between refreshes of the
-      observer's ``-d_hat`` compensation while the policy's own action is held for
-      ``action_period`` (default None: ``action_period``, the compensation held with the
-      action, as before); a divisor of ``action_period``. With ``compensation_period=P``
-      and the same bandwidths, action 0 is ``make_controller(baseline + "+dob",
-      observer_bandwidth=K_O, filter_bandwidth=K_F, action_period=P)`` bit for bit
-      (docs/classical.md).
-    * ``residual_ramp``: the applied residual ramps linearly from its last value to each
-      new one over the action period, reaching it at the period's last sample (default
-      False: it steps at the period's first sample); the observation's previous residual is
-      the target.
-    * ``action_rate_penalty``: weight (rad/s)^2 of ``||a_k - a_(k-1)||^2`` in the reward,
-      the change of the clipped action from the previous policy step (0 at an episode's
-      first step: the residual starts at zero); default 0. A residual that steps at every
-      action adds those steps to the torque's sample-to-sample change (chatter): this
-      makes the policy pay for them.
-    * ``residual_gate``: None (default) or a threshold as a fraction of the residual bound
-      (e.g. 0.05): the residual is multiplied by a *mismatch gate* in [0, 1], evaluated at
-      the first sample of each action period from the observer's envelope (``|d_hat|``
-      low-passed over 0.2 s): 0 while ``max_j envelope_j / (threshold * bound_j) <= 1``,
-      1 from 2, linear between (:func:`dahl_gym.disturbance.mismatch_gate`). Where the
-      baseline's model explains the motion the policy cannot change the baseline's torque;
-      on ``paper`` (envelope <= 0.001 Nm against 0.075 / 0.02 Nm) the episode is the
-      baseline's, bit for bit, whatever the actions. The reward's action penalty still
-      sees the ungated action.
-    * ``backend``: ``"sim"`` (default, the simulated rig), ``"udp://HOST:PORT"`` (a
-      real arm or its emulator behind ``dahl-gym serve``: one env; the server's scenario
-      and safety rule, see docs/hardware.md; resolved by :func:`dahl_gym.arms.open_arm`) or
-      any :class:`dahl_gym.arm.Arm` object with as many rows as envs. Same spaces, info
-      and final L2_T.
+    {options}
 
     ## Version History
 
@@ -177,59 +108,6 @@ class DahlArmResidualEnv(ArmEnv):
     compensation", IEE Proc. Control Theory Appl. 150(2), 2003.
     """
 
-    def __init__(
-        self,
-        scenario="paper",
-        baseline="pd-dahl",
-        baseline_kwargs: dict | None = None,
-        residual_scale: float = ENV_RESIDUAL_SCALE,
-        action_period=RESIDUAL_ACTION_PERIOD,
-        reference: str = "paper",
-        duration: float = 10.0,
-        torque_limit=None,
-        velocity_limit=DEFAULT_VELOCITY_LIMIT,
-        torque_safety: float = DEFAULT_TORQUE_SAFETY,
-        torque_penalty: float = DEFAULT_TORQUE_PENALTY,
-        termination_penalty: float | None = None,
-        backend: str | Arm = "sim",
-        observe_disturbance: bool = False,
-        residual_gate: float | None = None,
-        model=None,
-        preview=0,
-        observe_previous_action: bool = False,
-        compensate_disturbance: bool = False,
-        residual_ramp: bool = False,
-        action_rate_penalty: float = 0.0,
-        observer_bandwidth: float | None = None,
-        filter_bandwidth: float | None = None,
-        compensation_period=None,
-        render_mode: str | None = None,
-    ) -> None:
-        config = EnvConfig.build(
-            "residual",
-            scenario=scenario,
-            baseline=baseline,
-            baseline_kwargs=baseline_kwargs,
-            residual_scale=residual_scale,
-            action_period=action_period,
-            reference=reference,
-            duration=duration,
-            torque_limit=torque_limit,
-            velocity_limit=velocity_limit,
-            torque_safety=torque_safety,
-            torque_penalty=torque_penalty,
-            termination_penalty=termination_penalty,
-            backend=backend,
-            observe_disturbance=observe_disturbance,
-            residual_gate=residual_gate,
-            model=model,
-            preview=preview,
-            observe_previous_action=observe_previous_action,
-            compensate_disturbance=compensate_disturbance,
-            residual_ramp=residual_ramp,
-            action_rate_penalty=action_rate_penalty,
-            observer_bandwidth=observer_bandwidth,
-            filter_bandwidth=filter_bandwidth,
-            compensation_period=compensation_period,
-        )
+    def __init__(self, *, render_mode: str | None = None, **options) -> None:
+        config = env_config("residual", options, type(self).__name__)
         super().__init__(config, render_mode=render_mode)

@@ -2,17 +2,13 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from .arm_env import RENDER_MODE, ArmEnv
+from .core import DEFAULT_ACTION_PERIOD, env_config, forward_options
 
-if TYPE_CHECKING:
-    from ..arm import Arm
-
-from .arm_env import ArmEnv
-from .core import DEFAULT_TORQUE_PENALTY, DEFAULT_TORQUE_SAFETY, DEFAULT_VELOCITY_LIMIT, EnvConfig
-
-TORQUE_ACTION_PERIOD = 1  # ms, the policy acts at the rig's 1 kHz by default
+TORQUE_ACTION_PERIOD = DEFAULT_ACTION_PERIOD["torque"]  # ms, the policy acts at the rig's 1 kHz
 
 
+@forward_options("torque", RENDER_MODE)
 class DahlArmTorqueEnv(ArmEnv):
     """
     ## Description
@@ -79,20 +75,11 @@ class DahlArmTorqueEnv(ArmEnv):
 
     ## Arguments
 
-    ``gym.make("DahlArmTorque-v0", scenario="paper", action_period=1, reference="paper", ...)``
+    ``gym.make("DahlArmTorque-v0", scenario="paper", action_period=1, reference="paper", ...)``;
+    every option is a keyword (:class:`dahl_gym.envs.core.EnvConfig`, the one declaration of
+    the envs' options), and ``render_mode`` is ``"rgb_array"`` or ``"human"``:
 
-    * ``scenario``: ``"paper"``, ``"lab"``, ``"randomized"`` or a YAML/TOML file path.
-    * ``action_period``: ms per policy step, a whole number >= 1 (default 1).
-    * ``reference``: ``"paper"`` (default), ``"family"``, ``"family-heldout"``, ``"sines"`` or ``"sines-heldout"``
-      (:mod:`dahl_gym.envs.references`).
-    * ``duration`` (s, 10), ``torque_limit`` (Nm pair), ``velocity_limit`` (rad/s pair),
-      ``torque_safety``, ``torque_penalty``, ``termination_penalty``, ``render_mode``
-      (``"rgb_array"`` or ``"human"``).
-    * ``backend``: ``"sim"`` (default, the simulated rig), ``"udp://HOST:PORT"`` (a
-      real arm or its emulator behind ``dahl-gym serve``: one env; the server's scenario
-      and safety rule, see docs/hardware.md; resolved by :func:`dahl_gym.arms.open_arm`) or
-      any :class:`dahl_gym.arm.Arm` object with as many rows as envs. Same spaces, info
-      and final L2_T.
+    {options}
 
     ## Version History
 
@@ -104,31 +91,6 @@ class DahlArmTorqueEnv(ArmEnv):
     compensation", IEE Proc. Control Theory Appl. 150(2), 2003.
     """
 
-    def __init__(
-        self,
-        scenario="paper",
-        action_period=TORQUE_ACTION_PERIOD,
-        reference: str = "paper",
-        duration: float = 10.0,
-        torque_limit=None,
-        velocity_limit=DEFAULT_VELOCITY_LIMIT,
-        torque_safety: float = DEFAULT_TORQUE_SAFETY,
-        torque_penalty: float = DEFAULT_TORQUE_PENALTY,
-        termination_penalty: float | None = None,
-        backend: str | Arm = "sim",
-        render_mode: str | None = None,
-    ) -> None:
-        config = EnvConfig.build(
-            "torque",
-            scenario=scenario,
-            action_period=action_period,
-            reference=reference,
-            duration=duration,
-            torque_limit=torque_limit,
-            velocity_limit=velocity_limit,
-            torque_safety=torque_safety,
-            torque_penalty=torque_penalty,
-            termination_penalty=termination_penalty,
-            backend=backend,
-        )
+    def __init__(self, *, render_mode: str | None = None, **options) -> None:
+        config = env_config("torque", options, type(self).__name__)
         super().__init__(config, render_mode=render_mode)

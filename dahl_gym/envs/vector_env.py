@@ -25,23 +25,15 @@ equals ``gym.make_vec(id, vectorization_mode="sync")`` in the same autoreset mod
 
 from __future__ import annotations
 
+import inspect
 from typing import Any
 
 import numpy as np
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 
-from ..defaults import ENV_RESIDUAL_SCALE
-from .arm_env import RENDER_FPS, action_space, observation_space
-from .core import (
-    DEFAULT_TORQUE_PENALTY,
-    DEFAULT_TORQUE_SAFETY,
-    DEFAULT_VELOCITY_LIMIT,
-    ArmBatch,
-    EnvConfig,
-)
-from .residual_env import RESIDUAL_ACTION_PERIOD
-from .torque_env import TORQUE_ACTION_PERIOD
+from .arm_env import RENDER_FPS, RENDER_MODE, action_space, observation_space
+from .core import ArmBatch, EnvConfig, env_config, forward_options
 
 #: The autoreset modes a vector env offers (DISABLED would need ``reset(options={"reset_mask": ...})``).
 AUTORESET_MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP)
@@ -204,41 +196,32 @@ class ArmVectorEnv(VectorEnv):
         self._renderers = []
 
 
-class DahlArmTorqueVectorEnv(ArmVectorEnv):
-    """``num_envs`` copies of :class:`dahl_gym.envs.DahlArmTorqueEnv` (same arguments) in one batch."""
+_VECTOR_KEYWORDS = (
+    inspect.Parameter("num_envs", inspect.Parameter.POSITIONAL_OR_KEYWORD, default=1),
+    inspect.Parameter("max_episode_steps", inspect.Parameter.KEYWORD_ONLY, default=None),
+    RENDER_MODE,
+    inspect.Parameter(
+        "autoreset_mode", inspect.Parameter.KEYWORD_ONLY, default=AutoresetMode.NEXT_STEP
+    ),
+)
+
+
+class _OptionsVectorEnv(ArmVectorEnv):
+    """A vector env of :attr:`mode` built from the options of :class:`EnvConfig` as keywords."""
+
+    mode: str
 
     def __init__(
         self,
         num_envs: int = 1,
-        scenario="paper",
-        action_period=TORQUE_ACTION_PERIOD,
-        reference: str = "paper",
-        duration: float = 10.0,
-        torque_limit=None,
-        velocity_limit=DEFAULT_VELOCITY_LIMIT,
-        torque_safety: float = DEFAULT_TORQUE_SAFETY,
-        torque_penalty: float = DEFAULT_TORQUE_PENALTY,
-        termination_penalty: float | None = None,
-        backend: str = "sim",
+        *,
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        **options,
     ) -> None:
-        config = EnvConfig.build(
-            "torque",
-            scenario=scenario,
-            action_period=action_period,
-            reference=reference,
-            duration=duration,
-            torque_limit=torque_limit,
-            velocity_limit=velocity_limit,
-            torque_safety=torque_safety,
-            torque_penalty=torque_penalty,
-            termination_penalty=termination_penalty,
-            backend=backend,
-        )
         super().__init__(
-            config,
+            env_config(self.mode, options, type(self).__name__),
             num_envs,
             max_episode_steps=max_episode_steps,
             render_mode=render_mode,
@@ -246,71 +229,23 @@ class DahlArmTorqueVectorEnv(ArmVectorEnv):
         )
 
 
-class DahlArmResidualVectorEnv(ArmVectorEnv):
-    """``num_envs`` copies of :class:`dahl_gym.envs.DahlArmResidualEnv` (same arguments) in one batch."""
+@forward_options("torque", *_VECTOR_KEYWORDS)
+class DahlArmTorqueVectorEnv(_OptionsVectorEnv):
+    """``num_envs`` copies of :class:`dahl_gym.envs.DahlArmTorqueEnv` in one batch: the same
+    options, and ``max_episode_steps``, ``render_mode``, ``autoreset_mode`` (module docstring).
 
-    def __init__(
-        self,
-        num_envs: int = 1,
-        scenario="paper",
-        baseline="pd-dahl",
-        baseline_kwargs: dict | None = None,
-        residual_scale: float = ENV_RESIDUAL_SCALE,
-        action_period=RESIDUAL_ACTION_PERIOD,
-        reference: str = "paper",
-        duration: float = 10.0,
-        torque_limit=None,
-        velocity_limit=DEFAULT_VELOCITY_LIMIT,
-        torque_safety: float = DEFAULT_TORQUE_SAFETY,
-        torque_penalty: float = DEFAULT_TORQUE_PENALTY,
-        termination_penalty: float | None = None,
-        backend: str = "sim",
-        observe_disturbance: bool = False,
-        residual_gate: float | None = None,
-        model=None,
-        preview=0,
-        observe_previous_action: bool = False,
-        compensate_disturbance: bool = False,
-        residual_ramp: bool = False,
-        action_rate_penalty: float = 0.0,
-        observer_bandwidth: float | None = None,
-        filter_bandwidth: float | None = None,
-        compensation_period=None,
-        max_episode_steps: int | None = None,
-        render_mode: str | None = None,
-        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-    ) -> None:
-        config = EnvConfig.build(
-            "residual",
-            scenario=scenario,
-            baseline=baseline,
-            baseline_kwargs=baseline_kwargs,
-            residual_scale=residual_scale,
-            action_period=action_period,
-            reference=reference,
-            duration=duration,
-            torque_limit=torque_limit,
-            velocity_limit=velocity_limit,
-            torque_safety=torque_safety,
-            torque_penalty=torque_penalty,
-            termination_penalty=termination_penalty,
-            backend=backend,
-            observe_disturbance=observe_disturbance,
-            residual_gate=residual_gate,
-            model=model,
-            preview=preview,
-            observe_previous_action=observe_previous_action,
-            compensate_disturbance=compensate_disturbance,
-            residual_ramp=residual_ramp,
-            action_rate_penalty=action_rate_penalty,
-            observer_bandwidth=observer_bandwidth,
-            filter_bandwidth=filter_bandwidth,
-            compensation_period=compensation_period,
-        )
-        super().__init__(
-            config,
-            num_envs,
-            max_episode_steps=max_episode_steps,
-            render_mode=render_mode,
-            autoreset_mode=autoreset_mode,
-        )
+    {options}
+    """
+
+    mode = "torque"
+
+
+@forward_options("residual", *_VECTOR_KEYWORDS)
+class DahlArmResidualVectorEnv(_OptionsVectorEnv):
+    """``num_envs`` copies of :class:`dahl_gym.envs.DahlArmResidualEnv` in one batch: the same
+    options, and ``max_episode_steps``, ``render_mode``, ``autoreset_mode`` (module docstring).
+
+    {options}
+    """
+
+    mode = "residual"
