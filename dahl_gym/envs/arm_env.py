@@ -9,7 +9,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from .core import OBS_CLIP, ArmBatch, EnvConfig
+from .core import OBS_CLIP, ArmBatch, EnvConfig, env_config
 
 RENDER_FPS = 50
 #: The ``render_mode`` keyword of every env class (beside the options of ``EnvConfig``).
@@ -34,8 +34,11 @@ class ArmEnv(gym.Env[np.ndarray, np.ndarray]):
     """Common single-env machinery; see :class:`DahlArmTorqueEnv` and :class:`DahlArmResidualEnv`."""
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": RENDER_FPS}
+    mode: str  # "torque" or "residual", set by the subclass
 
-    def __init__(self, config: EnvConfig, render_mode: str | None = None) -> None:
+    def __init__(self, *, render_mode: str | None = None, **options) -> None:
+        """``options``: the keywords of :class:`dahl_gym.envs.core.EnvConfig` this mode takes."""
+        config = env_config(self.mode, options, type(self).__name__)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}"

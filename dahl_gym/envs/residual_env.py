@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from .arm_env import RENDER_MODE, ArmEnv
-from .core import DEFAULT_ACTION_PERIOD, env_config, forward_options
+from .core import DEFAULT_ACTION_PERIOD, forward_options
 
 RESIDUAL_ACTION_PERIOD = DEFAULT_ACTION_PERIOD["residual"]  # ms
 
@@ -93,8 +93,7 @@ class DahlArmResidualEnv(ArmEnv):
     ## Arguments
 
     ``gym.make("DahlArmResidual-v0", scenario="paper", baseline="pd-dahl", residual_scale=0.1, action_period=10, reference="paper", ...)``;
-    every option is a keyword (:class:`dahl_gym.envs.core.EnvConfig`, the one declaration of
-    the envs' options), and ``render_mode`` is ``"rgb_array"`` or ``"human"``:
+    and ``render_mode``: ``"rgb_array"`` or ``"human"``.
 
     {options}
 
@@ -108,6 +107,4 @@ class DahlArmResidualEnv(ArmEnv):
     compensation", IEE Proc. Control Theory Appl. 150(2), 2003.
     """
 
-    def __init__(self, *, render_mode: str | None = None, **options) -> None:
-        config = env_config("residual", options, type(self).__name__)
-        super().__init__(config, render_mode=render_mode)
+    mode = "residual"

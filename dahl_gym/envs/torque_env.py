@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from .arm_env import RENDER_MODE, ArmEnv
-from .core import DEFAULT_ACTION_PERIOD, env_config, forward_options
+from .core import DEFAULT_ACTION_PERIOD, forward_options
 
 TORQUE_ACTION_PERIOD = DEFAULT_ACTION_PERIOD["torque"]  # ms, the policy acts at the rig's 1 kHz
 
@@ -76,8 +76,7 @@ class DahlArmTorqueEnv(ArmEnv):
     ## Arguments
 
     ``gym.make("DahlArmTorque-v0", scenario="paper", action_period=1, reference="paper", ...)``;
-    every option is a keyword (:class:`dahl_gym.envs.core.EnvConfig`, the one declaration of
-    the envs' options), and ``render_mode`` is ``"rgb_array"`` or ``"human"``:
+    and ``render_mode``: ``"rgb_array"`` or ``"human"``.
 
     {options}
 
@@ -91,6 +90,4 @@ class DahlArmTorqueEnv(ArmEnv):
     compensation", IEE Proc. Control Theory Appl. 150(2), 2003.
     """
 
-    def __init__(self, *, render_mode: str | None = None, **options) -> None:
-        config = env_config("torque", options, type(self).__name__)
-        super().__init__(config, render_mode=render_mode)
+    mode = "torque"

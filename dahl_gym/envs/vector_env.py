@@ -33,7 +33,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 
 from .arm_env import RENDER_FPS, RENDER_MODE, action_space, observation_space
-from .core import ArmBatch, EnvConfig, env_config, forward_options
+from .core import ArmBatch, env_config, forward_options
 
 #: The autoreset modes a vector env offers (DISABLED would need ``reset(options={"reset_mask": ...})``).
 AUTORESET_MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP)
@@ -62,14 +62,19 @@ class ArmVectorEnv(VectorEnv):
         "autoreset_mode": AutoresetMode.NEXT_STEP,
     }
 
+    mode: str  # "torque" or "residual", set by the subclass
+
     def __init__(
         self,
-        config: EnvConfig,
-        num_envs: int,
+        num_envs: int = 1,
+        *,
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        **options,
     ) -> None:
+        """``options``: the keywords of :class:`dahl_gym.envs.core.EnvConfig` this mode takes."""
+        config = env_config(self.mode, options, type(self).__name__)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}"
@@ -206,31 +211,8 @@ _VECTOR_KEYWORDS = (
 )
 
 
-class _OptionsVectorEnv(ArmVectorEnv):
-    """A vector env of :attr:`mode` built from the options of :class:`EnvConfig` as keywords."""
-
-    mode: str
-
-    def __init__(
-        self,
-        num_envs: int = 1,
-        *,
-        max_episode_steps: int | None = None,
-        render_mode: str | None = None,
-        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-        **options,
-    ) -> None:
-        super().__init__(
-            env_config(self.mode, options, type(self).__name__),
-            num_envs,
-            max_episode_steps=max_episode_steps,
-            render_mode=render_mode,
-            autoreset_mode=autoreset_mode,
-        )
-
-
 @forward_options("torque", *_VECTOR_KEYWORDS)
-class DahlArmTorqueVectorEnv(_OptionsVectorEnv):
+class DahlArmTorqueVectorEnv(ArmVectorEnv):
     """``num_envs`` copies of :class:`dahl_gym.envs.DahlArmTorqueEnv` in one batch: the same
     options, and ``max_episode_steps``, ``render_mode``, ``autoreset_mode`` (module docstring).
 
@@ -241,7 +223,7 @@ class DahlArmTorqueVectorEnv(_OptionsVectorEnv):
 
 
 @forward_options("residual", *_VECTOR_KEYWORDS)
-class DahlArmResidualVectorEnv(_OptionsVectorEnv):
+class DahlArmResidualVectorEnv(ArmVectorEnv):
     """``num_envs`` copies of :class:`dahl_gym.envs.DahlArmResidualEnv` in one batch: the same
     options, and ``max_episode_steps``, ``render_mode``, ``autoreset_mode`` (module docstring).
 
