@@ -1,5 +1,6 @@
 """The Gymnasium environments: the sanity suite over every id, and the env contracts."""
 
+import dataclasses
 import inspect
 import subprocess
 import sys
@@ -159,6 +160,9 @@ def test_every_env_class_forwards_every_option_of_the_one_declaration(env_id, mo
     options = dict(_OPTIONS, **(_RESIDUAL_OPTIONS if mode == "residual" else {}))
     assert set(options) == set(option_names(mode))  # the tables above name every option
     expected = EnvConfig.build(mode, **options)
+    again = dataclasses.replace(expected)  # normalising a normalised config changes nothing
+    assert all(np.array_equal(getattr(again, n), getattr(expected, n)) for n in option_names(mode)
+               if n not in ("scenario", "model", "baseline_kwargs"))  # fmt: skip
     single = gym.make(env_id, **options).unwrapped
     vector = gym.make_vec(env_id, num_envs=2, **options)
     for config in (single.config, vector.config):

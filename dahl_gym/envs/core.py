@@ -612,16 +612,15 @@ def env_config(mode: str, options: dict, owner: str) -> EnvConfig:
 
 def forward_options(mode: str, *extra: inspect.Parameter):
     """Class decorator of an env class of ``mode`` whose ``__init__`` takes ``extra`` and
-    ``**options`` (:class:`~dahl_gym.envs.arm_env.ArmEnv`, ``ArmVectorEnv``): its signature (``help``, ``inspect``) shows the options, and the
-    ``{options}`` line of its docstring becomes their list (:func:`options_doc`)."""
+    ``**options`` (those of :class:`~dahl_gym.envs.arm_env.ArmEnv` and ``ArmVectorEnv``): its
+    signature (``help``, ``inspect``) shows the options, and the ``{options}`` line of its
+    docstring becomes their list (:func:`options_doc`)."""
 
     def decorate(cls):
         defaults = {f.name: f.default for f in _FIELDS}
         keyword = inspect.Parameter.KEYWORD_ONLY
         params = [inspect.Parameter(n, keyword, default=defaults[n]) for n in option_names(mode)]
-        cls.__signature__ = inspect.Signature(
-            [*extra, *params]
-        )  # the class's own (__init__ is shared)
+        cls.__signature__ = inspect.Signature([*extra, *params])  # the class's: __init__ is shared
         line = next(line for line in cls.__doc__.splitlines() if line.strip() == "{options}")
         indent = line[: len(line) - len(line.lstrip())]  # as the docstring's (3.13 strips it)
         listed = f"{indent}The options, declared once in :class:`{__name__}.EnvConfig`:\n\n"
