@@ -235,3 +235,16 @@ def test_learning_speed_table_reads_cpu_time_to_a_level(tmp_path):
         load_runs(tmp_path, max_steps=5000), "old", level=0.04
     )  # old never reaches it by 5000 steps
     assert "0/1 seeds reach it" in cut
+
+
+def test_env_step_ab_times_every_env_case_in_both_trees_and_refuses_a_bad_revision(capsys):
+    from benchmarks import env_step_ab
+
+    env_step_ab.main([str(env_step_ab.ROOT), "--quick", "--blocks", "1"])
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| Dahl")]
+    assert [row.split(" | ")[0][2:] for row in rows] == list(env_step_ab.CASES)
+    for row in rows:
+        other, this, ratio = (float(cell) for cell in row.strip(" |").split(" | ")[1:])
+        assert other > 0 and this > 0 and ratio == pytest.approx(this / other, rel=0.01)
+    with pytest.raises(SystemExit, match="neither a folder nor a git revision"):
+        env_step_ab.main(["no-such-revision-xyz"])
