@@ -179,6 +179,13 @@ def test_every_env_class_forwards_every_option_of_the_one_declaration(env_id, mo
         assert "{options}" not in cls.__doc__
 
 
+def test_the_hyperparameters_env_keys_are_options_of_the_residual_env():
+    from agents.hyperparams import ENV_KEYS
+    from dahl_gym.envs.core import option_names
+
+    assert set(ENV_KEYS) <= set(option_names("residual"))
+
+
 def test_the_env_guide_names_every_option():
     from dahl_gym.envs.core import OPTION_NAMES
 
