@@ -83,9 +83,9 @@ def dfki_theta(path: Path) -> tuple[np.ndarray, dict]:
     """DFKI's model (``model_parameters.yml``) as the project's base parameters (+ rotor_inertia_2)
     and its friction {b, cf} per joint. M11 = I1 + I2 + m2 l1^2 + (gr^2 + 1) Ir + 2 m2 l1 r2 c2,
     M12 = I2 - gr Ir + m2 l1 r2 c2, M22 = I2 + gr^2 Ir (their UnderactuatedLecture form)."""
-    import yaml
+    from dahl_gym.yamlio import load_yaml
 
-    p = yaml.safe_load(path.read_text())
+    p = load_yaml(Path(path))  # the one loader (a missing or bad file: YamlError naming it)
     gr, ir = p["gr"], p["Ir"]
     theta = np.array([
         p["I1"] + p["I2"] + p["m2"] * p["l1"] ** 2 + (gr * gr + 1.0) * ir,
