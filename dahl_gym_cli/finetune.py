@@ -198,7 +198,7 @@ def add_finetune_parser(sub) -> None:
 def cmd_finetune(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from . import InputError
+    from .common import InputError
 
     try:
         from agents.finetune.learner import FinetuneConfig, FinetuneError, Finetuner

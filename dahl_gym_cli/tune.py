@@ -80,7 +80,7 @@ def add_tune_parser(sub) -> None:
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
-    from . import InputError
+    from .common import InputError
 
     try:
         from agents.tune.pipeline import TuneArmFault, TuneConfig, TuneError, Tuner

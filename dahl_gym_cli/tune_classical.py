@@ -106,7 +106,7 @@ def cmd_tune_classical(args: argparse.Namespace) -> int:
     )
     from dahl_gym.scenarios import get_scenario
 
-    from . import InputError, _atomic_write_text
+    from .common import InputError, atomic_write_text
 
     nominal = args.model == "nominal"
     if nominal and args.out is None:
@@ -154,9 +154,9 @@ def cmd_tune_classical(args: argparse.Namespace) -> int:
     record["candidates"] = [{k: c[k] for k in ("observer_bandwidth", "filter_bandwidth", "action_period", "l2t", "dtau1",
                                                "dtau1_ratio", "feasible", "stage")} for c in tuning.candidates]  # fmt: skip
     updated = with_dob(model, tuning.controller_options(), tuning=record)
-    _atomic_write_text(out, updated.to_yaml())
+    atomic_write_text(out, updated.to_yaml())
     if args.json is not None:
-        _atomic_write_text(Path(args.json), json.dumps(tuning.to_dict(), indent=2) + "\n")
+        atomic_write_text(Path(args.json), json.dumps(tuning.to_dict(), indent=2) + "\n")
     print(f"wrote the dob: section (K_O {tuning.observer_bandwidth:g} /s, K_F {tuning.filter_bandwidth:g} /s, "
           f"P {tuning.action_period}) to {out}; use it with --model {out} (run, evaluate, train)", file=sys.stdout)  # fmt: skip
     return 0

@@ -1,0 +1,43 @@
+"""What every subcommand shares: the bad-input error (exit code 2), the atomic file write
+and the --model check."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+from pathlib import Path
+
+
+class InputError(Exception):
+    """Bad user input; reported on stderr with exit code 2."""
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` via a temporary file, so no half-written file remains."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+MODEL_SUFFIXES = (".yaml", ".yml")
+
+
+def model_arg(args: argparse.Namespace):
+    """The --model file, checked before anything runs or is written (None if not given)."""
+    path = getattr(args, "model_file", None)
+    if path is None:
+        return None
+    from dahl_gym.identification.model_file import ModelFileError, load_model
+
+    try:
+        load_model(path)
+    except ModelFileError as exc:
+        raise InputError(f"--model: {exc}") from None
+    return path

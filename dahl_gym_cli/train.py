@@ -1,0 +1,133 @@
+"""``dahl-gym train``: train a residual policy (agents.training.Trainer; extra rl)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from .common import InputError, model_arg
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    """Train a residual policy (agents.training.Trainer); exit 130 after Ctrl-C (checkpoint saved)."""
+    try:
+        from agents.training import Trainer
+    except ImportError as exc:
+        raise InputError(str(exc)) from None
+    from agents.hyperparams import HyperparameterError
+    from dahl_gym.params import ParameterError
+
+    out = Path(args.out)
+    if args.resume is None and (out / "config.json").is_file() and not args.overwrite:
+        raise InputError(
+            f"--out {out} already holds a run; use --resume {out} to continue it or --overwrite"
+        )
+    resume = args.resume
+    if resume == "latest":
+        resume = str(out)
+    try:
+        trainer = Trainer(
+            out=out, algo=args.algo, baseline=args.baseline, scenario=args.scenario, eval_scenario=args.eval_scenario,
+            reference=args.reference, steps=args.steps, seed=args.seed, hyperparams_file=args.hyperparams,
+            hp=args.hp + ([f"backend={args.learner_backend}"] if args.learner_backend else []),
+            budget_min=args.budget_min, resume=resume, progress=not args.no_progress, keep_buffer=args.keep_buffer,
+            baseline_kwargs={"model": model} if (model := model_arg(args)) is not None else None,
+            report_scenarios=args.report_scenarios,
+        )  # fmt: skip
+    except (
+        HyperparameterError,
+        ParameterError,
+        ValueError,
+        ImportError,
+    ) as exc:  # ImportError: --backend jax without its extra
+        raise InputError(str(exc)) from None
+    try:
+        result = trainer.run()
+    except FileNotFoundError as exc:
+        raise InputError(str(exc)) from None
+    print(result.line())
+    return 130 if result.interrupted else 0
+
+
+def add_train_parser(sub) -> None:
+    p = sub.add_parser(
+        "train",
+        help="train a residual policy on a baseline (SAC, TD3, PPO, TQC or CrossQ; extra rl)",
+        description="Train a residual policy on DahlArmResidual-v0 over --baseline on --scenario (references "
+        "--reference, default family-heldout: the paper trajectory is never seen). Progress bar, TensorBoard logs "
+        "(if installed), evaluation by L2_T on --eval-scenario every eval_freq steps (best model kept), "
+        "checkpoints, --resume, a wall-clock --budget-min (a total over the run's sessions) and a final summary line "
+        "(L2_T on the validation set: the eval scenario's held-out family trajectories). Ctrl-C saves a checkpoint "
+        "(exit 130); a finished run deletes its replay buffers unless --keep-buffer. Hyperparameters: agents/hyperparams/ALGO.yml, overridden by --hp key=value.",
+    )
+    p.add_argument(
+        "--algo",
+        default="sac",
+        choices=("sac", "td3", "ppo", "tqc", "crossq"),
+        help="algorithm (default sac)",
+    )
+    p.add_argument("--baseline", default="pd-dahl", help="base controller (default pd-dahl)")
+    p.add_argument("--scenario", default="randomized", metavar="NAME|FILE[,...]",
+                   help="training scenario, or a mixture of rows 'NAME[:ROWS],...' (default randomized: per-episode "
+                        "draws; lab is a test rig, see README 'How results are chosen')")  # fmt: skip
+    p.add_argument(
+        "--eval-scenario",
+        default="randomized",
+        metavar="NAME|FILE",
+        help="the validation set, where the best model is chosen (default randomized: eval_episodes rigs of "
+        "the randomized ranges with fixed seeds, on held-out family references; never a test rig)",
+    )
+    p.add_argument("--report-scenarios", default=None, metavar="NAME|FILE[,...]",
+                   help="test rigs scored at every evaluation on the paper trajectory, for the learning curves only "
+                        "(evaluations.json 'report'; never used to choose a model), e.g. lab")  # fmt: skip
+    p.add_argument(
+        "--reference",
+        default="family-heldout",
+        choices=("paper", "family", "family-heldout", "sines", "sines-heldout"),
+        help="training references (default family-heldout; sines-heldout: the paper's form, its constants "
+        "drawn; the validation set then uses the same family)",
+    )
+    p.add_argument(
+        "--steps", type=int, default=None, help="total env steps (default: the YAML's n_timesteps)"
+    )
+    p.add_argument(
+        "--budget-min", type=float, default=None, metavar="MIN", help="wall-clock budget in minutes"
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    p.add_argument("--out", required=True, metavar="DIR", help="run folder, e.g. runs/NAME")
+    p.add_argument(
+        "--hp",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="hyperparameter override (repeatable)",
+    )
+    p.add_argument(
+        "--hyperparams", default=None, metavar="FILE", help="another hyperparameter YAML file"
+    )
+    p.add_argument("--backend", dest="learner_backend", default=None, choices=("torch", "jax"),
+                   help="the learner's framework (default: the YAML's backend, torch): jax runs SBX's SAC, TQC, TD3 "
+                        "or CrossQ (extra jax: sbx-rl); the export is the same numpy policy.npz")  # fmt: skip
+    p.add_argument(
+        "--resume",
+        nargs="?",
+        const="latest",
+        default=None,
+        metavar="CKPT|DIR",
+        help="continue from a checkpoint (default: the newest in --out), keeping the step count",
+    )
+    p.add_argument(
+        "--overwrite", action="store_true", help="start afresh in an --out that holds a run"
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--keep-buffer", action="store_true",
+                   help="keep the replay buffer (~49 MB) once the run has finished (default: deleted then; an interrupted "
+                        "run always keeps it, to resume)")  # fmt: skip
+    p.add_argument(
+        "--model",
+        dest="model_file",
+        default=None,
+        metavar="MODEL.yaml",
+        help="the baseline's (and observer's) model: an identified arm (dahl-gym identify) instead of the paper's",
+    )
+    p.set_defaults(func=cmd_train)
