@@ -1200,7 +1200,43 @@ class Trainer:
 
     # --- the run --------------------------------------------------------------------------
     def run(self) -> TrainResult:
+        """Build (or resume) the model, learn until steps, budget or Ctrl-C, save and summarise."""
         torch.set_num_threads(int(self.training.get("torch_threads", 1)))
+        self._prepare_run_dir()
+        tb_log = self._tensorboard_log()
+        venv = self._make_train_env()
+        model = self._start_model(venv, tb_log)
+        venv = model.get_env() if self.resume is not None else venv
+        timed = find_timed(venv)
+        config = self._config(self._train_core)
+        (self.run_dir / "config.json").write_text(json.dumps(config, indent=2) + "\n")
+        start_steps = int(model.num_timesteps)
+        self._start = start = time.perf_counter()
+        self._cpu_start = time.process_time()
+        stop, checkpoints, bar, callbacks = self._callbacks(venv, start)
+        if start_steps == 0:
+            self.evaluate_now(model)  # the fresh policy: the baseline's L2_T
+        baseline_l2t = self.evaluations[0]["l2t"] if self.evaluations else None
+        interrupted = self._learn(model, stop, bar, callbacks, self.steps - start_steps)
+        if interrupted:
+            ckpt = checkpoints.save_now(model)
+            self._log(
+                f"\ninterrupted: checkpoint {ckpt} saved; continue with --resume {self.run_dir}"
+            )
+        wall = time.perf_counter() - start
+        if not interrupted:
+            self._save_finished(model, checkpoints)
+        steps = int(model.num_timesteps)
+        summary = self._summary(steps, steps - start_steps, wall, timed, baseline_l2t, stop, interrupted, config)  # fmt: skip
+        (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        self._close_venvs(venv)
+        return TrainResult(
+            run_dir=self.run_dir, steps=steps, wall_s=wall, steps_per_s=summary["agent_steps_per_s"] or 0.0,
+            env_share=summary["env_share"] or 0.0, best_l2t=self.best_l2t, baseline_l2t=baseline_l2t,
+            stopped_by=stop.reason, interrupted=interrupted, summary=summary,
+        )  # fmt: skip
+
+    def _prepare_run_dir(self) -> None:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         # Until this session writes its own, the run is not finished (a session killed outright
         # leaves a checkpoint and no summary: a sweep resumes it) ...
@@ -1211,26 +1247,25 @@ class Trainer:
                     f.name.startswith("ckpt_") and f.suffix in (".zip", ".pkl")
                 ):
                     f.unlink()
-        tb_log = None
+
+    def _tensorboard_log(self) -> str | None:
         if tensorboard_available():
-            tb_log = str(self.run_dir / "tb")
-        else:
-            self._log("note: tensorboard is not installed, so no TensorBoard logs (pip install tensorboard); "
-                      "the evaluations are in evaluations.json")  # fmt: skip
-        venv = self._make_train_env()
-        if self.resume is not None:
-            model = self._resume_model(venv, tb_log)
-            venv = model.get_env()
-            if self.evaluations:  # the earlier sessions' +dob-level and report seconds
-                self._overhead_s = float(self.evaluations[-1].get("overhead_s", 0.0))
-        else:
-            model = build_model(self.algo, venv, self.sb3_kwargs, self.training, self.seed, tb_log)
-        timed = find_timed(venv)
-        config = self._config(self._train_core)
-        (self.run_dir / "config.json").write_text(json.dumps(config, indent=2) + "\n")
-        start_steps = int(model.num_timesteps)
-        self._start = start = time.perf_counter()
-        self._cpu_start = time.process_time()
+            return str(self.run_dir / "tb")
+        self._log("note: tensorboard is not installed, so no TensorBoard logs (pip install tensorboard); "
+                  "the evaluations are in evaluations.json")  # fmt: skip
+        return None
+
+    def _start_model(self, venv, tb_log):
+        """A fresh model, or the one of the checkpoint ``resume`` names (with its VecNormalize)."""
+        if self.resume is None:
+            return build_model(self.algo, venv, self.sb3_kwargs, self.training, self.seed, tb_log)
+        model = self._resume_model(venv, tb_log)
+        if self.evaluations:  # the earlier sessions' +dob-level and report seconds
+            self._overhead_s = float(self.evaluations[-1].get("overhead_s", 0.0))
+        return model
+
+    def _callbacks(self, venv, start: float):
+        """(stop, checkpoints, progress bar or None, all callbacks in their order)."""
         stop = StopCallback(self.steps, self.budget_s, start, self.elapsed_before)
         self._stop = stop
         checkpoints = Checkpoints(self.run_dir, int(self.training.get("checkpoint_freq", 50_000)), venv.num_envs,
@@ -1245,11 +1280,11 @@ class Trainer:
             self._log("note: no progress bar: SB3's needs rich (pip install rich)")
         if bar is not None:  # SB3's progress_bar=True, as an instance so that Ctrl-C can close it
             callbacks.append(bar)
-        if start_steps == 0:
-            self.evaluate_now(model)  # the fresh policy: the baseline's L2_T
-        baseline_l2t = self.evaluations[0]["l2t"] if self.evaluations else None
+        return stop, checkpoints, bar, callbacks
+
+    def _learn(self, model, stop: StopCallback, bar, callbacks: list, remaining: int) -> bool:
+        """``model.learn`` for the remaining steps; True if interrupted (Ctrl-C or a stop request)."""
         interrupted = False
-        remaining = self.steps - start_steps
         if self.budget_s is not None and self.elapsed_before >= self.budget_s:
             remaining, stop.reason = 0, "budget"  # a resume of a run whose budget is spent
         try:
@@ -1262,31 +1297,30 @@ class Trainer:
                 bar.pbar.close()
         if interrupted or stop_requested() or stop.reason == "interrupt":
             interrupted, stop.reason = True, "interrupt"
-            ckpt = checkpoints.save_now(model)
-            self._log(
-                f"\ninterrupted: checkpoint {ckpt} saved; continue with --resume {self.run_dir}"
-            )
-        wall = time.perf_counter() - start
-        freed = 0
-        if not interrupted:
-            if not self.evaluations or self.evaluations[-1]["steps"] != model.num_timesteps:
-                self.evaluate_now(model, model.logger)
-            model.save(self.run_dir / "final_model.zip")
-            norm = model.get_vec_normalize_env()
-            if norm is not None:
-                norm.save(str(self.run_dir / "final_vecnormalize.pkl"))
-            # Finished: nothing resumes it, so its replay buffers go (unless keep_buffer).
-            checkpoints.save_replay_buffer = self.keep_buffer
-            checkpoints.save_now(model)
-            if not self.keep_buffer:
-                freed = checkpoints.delete_replay_buffers()
-                if freed:
-                    self._log(
-                        f"finished: deleted the replay buffers ({freed / 1e6:.0f} MB; --keep-buffer keeps them)"
-                    )
-        steps = int(model.num_timesteps)
-        done = steps - start_steps
-        summary = {
+        return interrupted
+
+    def _save_finished(self, model, checkpoints: Checkpoints) -> None:
+        """The last evaluation, final_model.zip and a last checkpoint; the replay buffers go
+        (nothing resumes a finished run) unless keep_buffer."""
+        if not self.evaluations or self.evaluations[-1]["steps"] != model.num_timesteps:
+            self.evaluate_now(model, model.logger)
+        model.save(self.run_dir / "final_model.zip")
+        norm = model.get_vec_normalize_env()
+        if norm is not None:
+            norm.save(str(self.run_dir / "final_vecnormalize.pkl"))
+        checkpoints.save_replay_buffer = self.keep_buffer
+        checkpoints.save_now(model)
+        if not self.keep_buffer:
+            freed = checkpoints.delete_replay_buffers()
+            if freed:
+                self._log(
+                    f"finished: deleted the replay buffers ({freed / 1e6:.0f} MB; --keep-buffer keeps them)"
+                )
+
+    def _summary(self, steps: int, done: int, wall: float, timed, baseline_l2t, stop: StopCallback,
+                 interrupted: bool, config: dict) -> dict:  # fmt: skip
+        """summary.json: steps, speed, the validation L2_T of the best model and the baseline."""
+        return {
             "algo": self.algo,
             "baseline": self.baseline,
             "scenario": str(self.scenario),
@@ -1320,17 +1354,13 @@ class Trainer:
             "replay_buffer_kept": bool(self.keep_buffer or interrupted),
             "budget_min": config["budget_min"],
         }
-        (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+
+    def _close_venvs(self, venv) -> None:
         venv.close()
         if self._eval_venv is not None:
             self._eval_venv.close()
         for report_venv in self._report_venvs.values():
             report_venv.close()
-        return TrainResult(
-            run_dir=self.run_dir, steps=steps, wall_s=wall, steps_per_s=summary["agent_steps_per_s"] or 0.0,
-            env_share=summary["env_share"] or 0.0, best_l2t=self.best_l2t, baseline_l2t=baseline_l2t,
-            stopped_by=stop.reason, interrupted=interrupted, summary=summary,
-        )  # fmt: skip
 
 
 def _check_sb3_keys(algo: str, sb3_kwargs: dict, cls=None) -> None:
