@@ -522,41 +522,20 @@ class Finetuner:
     # --- the run --------------------------------------------------------------------------------
     def run(self) -> dict:
         import torch
-        from stable_baselines3.common.buffers import ReplayBuffer
-        from stable_baselines3.common.logger import configure
         from stable_baselines3.common.utils import set_random_seed
 
         from ..controller import ResidualController
-        from ..training import (
-            ALGO_CLASSES,
-            fast_learner,
-            load_run_policy,
-            policy_from_model,
-            tensorboard_available,
-            versions,
-        )
 
         cfg, out = self.cfg, self.out
         out.mkdir(parents=True, exist_ok=True)
         (out / "checkpoints").mkdir(exist_ok=True)
         torch.set_num_threads(1)
         set_random_seed(cfg.seed)
-        algo = self.run_config["algo"]
-        model = ALGO_CLASSES[algo].load(self.zip_path, device="cpu")
-        if self.run_config.get("training", {}).get("fast_learner"):
-            fast_learner(model)
-        if cfg.learning_rate is not None:
-            set_learning_rate(model, cfg.learning_rate)
+        model, meta, start_policy = self._load_start()
         batch_size = cfg.batch_size or int(model.batch_size)
         reward_scale = float(self.run_config.get("training", {}).get("reward_scale", 1.0))
-        meta = dict(load_run_policy(self.run_dir, str(self.zip_path)).metadata)
-        meta["finetune"] = {"source": str(self.run_dir), "backend": cfg.backend, "seed": cfg.seed}
-        start_policy = policy_from_model(model, metadata=meta)
-        start_policy.save(out / "policy_start.npz")
-        (out / "config.json").write_text(json.dumps({**asdict(self.cfg), "run": str(self.run_dir), "model": str(self.zip_path),
-                                                     "algo": algo, "versions": versions()}, indent=2, default=str))  # fmt: skip
         summary: dict = {
-            "algo": algo,
+            "algo": self.run_config["algo"],
             "source": str(self.run_dir),
             "backend": cfg.backend,
             "seed": cfg.seed,
@@ -567,74 +546,26 @@ class Finetuner:
             )
 
         layers, shapes, activation = actor_shapes(model)
-        obs_size = int(model.observation_space.shape[0])
         period = int(meta["action_period"])
-        layout = layout_for(cfg, obs_size, shapes, period)
-        capacity = layout.capacity
+        layout = layout_for(cfg, int(model.observation_space.shape[0]), shapes, period)
         shared = S.SharedState.create(layout)
-        buffer = ReplayBuffer(capacity + cfg.sim_buffer + 16, model.observation_space, model.action_space, device="cpu",
-                              n_envs=1, handle_timeout_termination=False)  # fmt: skip
-        model.replay_buffer = buffer
-        if cfg.sim_buffer:
-            self._seed_buffer(model, buffer, reward_scale)
-        formats = (["tensorboard"] if tensorboard_available() else []) + ["csv"]
-        model.set_logger(configure(str(out / "tb"), formats))
+        buffer = self._replay_buffer(model, layout.capacity, reward_scale)
         shared.publish(flatten(layers))
-        env = self.run_config.get("env", {})
-        actor_cfg = actor_config(
-            cfg,
-            meta,
-            shapes,
-            activation,
-            env.get("torque_penalty", 1e-6),
-            env.get("action_rate_penalty", 0.0),
-        )
-        ctx = mp.get_context("spawn")
-        receiver, sender = ctx.Pipe(duplex=False)
-        actor = ctx.Process(
-            target=_actor_entry,
-            args=(actor_cfg, layout, shared.names, sender),
-            name="dahl-gym-actor",
-            daemon=True,
-        )
+        actor, receiver, sender = self._actor_process(meta, shapes, activation, layout, shared)
         previous = signal.signal(signal.SIGINT, self._on_sigint)
         report: dict = {}
         stats = _Progress()
         try:
             actor.start()
             sender.close()
-            if cfg.learner_nice:
-                try:
-                    os.nice(
-                        int(cfg.learner_nice)
-                    )  # after the actor started: it keeps the normal priority
-                except OSError:
-                    pass
-            if cfg.learner_cpus:
-                try:
-                    os.sched_setaffinity(
-                        0, set(cfg.learner_cpus)
-                    )  # after the actor started: it keeps its own
-                except (OSError, ValueError) as exc:
-                    print(
-                        f"dahl-gym finetune: warning: cannot pin the learner to CPU(s) {cfg.learner_cpus}: {exc}"
-                    )
+            self._place_learner()  # after the actor started: it keeps its priority and CPUs
             stats = self._learn(
                 model, shared, buffer, layers, meta, reward_scale, batch_size, period, actor
             )
         finally:
-            shared.control[S.C_STOP] = (
-                1  # whatever happened here, the actor ends its session (zero torque)
-            )
-            if receiver.poll(30.0):
-                try:
-                    report = receiver.recv()
-                except EOFError:
-                    report = {"error": "the actor process ended without a report"}
-            actor.join(10.0)
-            if actor.is_alive():
-                actor.terminate()
-                actor.join(5.0)
+            # whatever happened here, the actor ends its session (zero torque)
+            shared.control[S.C_STOP] = 1
+            report = self._actor_report(receiver, actor)
             signal.signal(signal.SIGINT, previous)
             self._drain(shared, buffer, stats, reward_scale, until=None)
             episodes = self._episodes(shared, period)
@@ -648,19 +579,7 @@ class Finetuner:
         summary["final_model"] = str(final)
         summary["kept"] = self._kept_info
         if cfg.evaluate and not summary.get("fault") and not report.get("error"):
-            from ..policy_io import load_policy
-
-            kept = {"policy": ResidualController(load_policy(out / "policy.npz"))}
-            if (
-                out / "policy_last.npz"
-            ).is_file():  # what keeping the best bought: the last weights too
-                kept["last"] = ResidualController(load_policy(out / "policy_last.npz"))
-            summary["after"] = self._evaluate(kept, with_baselines=False)
-            summary["after"].update(
-                {k: v for k, v in summary.get("before", {}).items() if k != "policy"}
-            )
-            b, a = summary["before"]["policy"]["l2t"], summary["after"]["policy"]["l2t"]
-            summary["change_percent"] = 100.0 * (a / b - 1.0)
+            self._evaluate_after(summary)
         write_summary(out / "summary.json", summary)
         try:
             from .report import plot_runs
@@ -669,6 +588,114 @@ class Finetuner:
         except Exception as exc:  # noqa: BLE001 - a figure must not fail a finished run
             summary["curve_error"] = str(exc)
         return summary
+
+    def _load_start(self):
+        """(model, policy metadata, the starting policy): the run's model with the learner's
+        options, its deterministic export saved as policy_start.npz, and config.json."""
+        from ..training import (
+            ALGO_CLASSES,
+            fast_learner,
+            load_run_policy,
+            policy_from_model,
+            versions,
+        )
+
+        cfg, out = self.cfg, self.out
+        algo = self.run_config["algo"]
+        model = ALGO_CLASSES[algo].load(self.zip_path, device="cpu")
+        if self.run_config.get("training", {}).get("fast_learner"):
+            fast_learner(model)
+        if cfg.learning_rate is not None:
+            set_learning_rate(model, cfg.learning_rate)
+        meta = dict(load_run_policy(self.run_dir, str(self.zip_path)).metadata)
+        meta["finetune"] = {"source": str(self.run_dir), "backend": cfg.backend, "seed": cfg.seed}
+        start_policy = policy_from_model(model, metadata=meta)
+        start_policy.save(out / "policy_start.npz")
+        (out / "config.json").write_text(json.dumps({**asdict(self.cfg), "run": str(self.run_dir), "model": str(self.zip_path),
+                                                     "algo": algo, "versions": versions()}, indent=2, default=str))  # fmt: skip
+        return model, meta, start_policy
+
+    def _replay_buffer(self, model, capacity: int, reward_scale: float):
+        """The model's replay buffer, room for every arm transition and the simulated seed
+        (added now); the model's logger writes to out/tb."""
+        from stable_baselines3.common.buffers import ReplayBuffer
+        from stable_baselines3.common.logger import configure
+
+        from ..training import tensorboard_available
+
+        buffer = ReplayBuffer(capacity + self.cfg.sim_buffer + 16, model.observation_space, model.action_space,
+                              device="cpu", n_envs=1, handle_timeout_termination=False)  # fmt: skip
+        model.replay_buffer = buffer
+        if self.cfg.sim_buffer:
+            self._seed_buffer(model, buffer, reward_scale)
+        formats = (["tensorboard"] if tensorboard_available() else []) + ["csv"]
+        model.set_logger(configure(str(self.out / "tb"), formats))
+        return buffer
+
+    def _actor_process(self, meta, shapes, activation, layout, shared):
+        """(the actor process, not started; the pipe end its report arrives on; the actor's end)."""
+        env = self.run_config.get("env", {})
+        actor_cfg = actor_config(self.cfg, meta, shapes, activation, env.get("torque_penalty", 1e-6),
+                                 env.get("action_rate_penalty", 0.0))  # fmt: skip
+        ctx = mp.get_context("spawn")
+        receiver, sender = ctx.Pipe(duplex=False)
+        actor = ctx.Process(
+            target=_actor_entry,
+            args=(actor_cfg, layout, shared.names, sender),
+            name="dahl-gym-actor",
+            daemon=True,
+        )
+        return actor, receiver, sender
+
+    def _place_learner(self) -> None:
+        """The learner's OS priority (``learner_nice``) and CPUs (``learner_cpus``)."""
+        cfg = self.cfg
+        if cfg.learner_nice:
+            try:
+                os.nice(int(cfg.learner_nice))
+            except OSError:
+                pass
+        if cfg.learner_cpus:
+            try:
+                os.sched_setaffinity(0, set(cfg.learner_cpus))
+            except (OSError, ValueError) as exc:
+                print(
+                    f"dahl-gym finetune: warning: cannot pin the learner to CPU(s) {cfg.learner_cpus}: {exc}"
+                )
+
+    @staticmethod
+    def _actor_report(receiver, actor) -> dict:
+        """The actor's last word (fault, error, arm-side statistics); the process joined."""
+        report: dict = {}
+        if receiver.poll(30.0):
+            try:
+                report = receiver.recv()
+            except EOFError:
+                report = {"error": "the actor process ended without a report"}
+        actor.join(10.0)
+        if actor.is_alive():
+            actor.terminate()
+            actor.join(5.0)
+        return report
+
+    def _evaluate_after(self, summary: dict) -> None:
+        """summary["after"]: the kept policy (and the last weights, if they differ) on the
+        arm, beside the baselines measured before; summary["change_percent"]."""
+        from ..controller import ResidualController
+        from ..policy_io import load_policy
+
+        out = self.out
+        kept = {"policy": ResidualController(load_policy(out / "policy.npz"))}
+        if (
+            out / "policy_last.npz"
+        ).is_file():  # what keeping the best bought: the last weights too
+            kept["last"] = ResidualController(load_policy(out / "policy_last.npz"))
+        summary["after"] = self._evaluate(kept, with_baselines=False)
+        summary["after"].update(
+            {k: v for k, v in summary.get("before", {}).items() if k != "policy"}
+        )
+        b, a = summary["before"]["policy"]["l2t"], summary["after"]["policy"]["l2t"]
+        summary["change_percent"] = 100.0 * (a / b - 1.0)
 
     def _evaluate(self, controllers: dict, with_baselines: bool) -> dict:
         from baselines import make_controller
@@ -722,95 +749,111 @@ class Finetuner:
     def _learn(
         self, model, shared, buffer, layers, meta, reward_scale, batch_size, period, actor
     ) -> _Progress:
+        """The learner's loop until the actor is done: drain, train, publish; checkpoints,
+        logs and the bar by arm time. Lockstep (``sync_every``): one round per barrier."""
         cfg, c = self.cfg, shared.control
-        stats = _Progress()
-        dt = SAMPLE_PERIOD
+        loop = _Loop(model, shared, buffer, layers, reward_scale, batch_size, _Progress(),
+                     next_checkpoint=cfg.checkpoint_every, next_log=time.monotonic())  # fmt: skip
         while c[S.C_ACTOR_STATE] == S.ACTOR_STARTING:  # the HELLO and the first homing
             if self._stop or not actor.is_alive():
-                return stats
+                return loop.stats
             time.sleep(0.01)
-        sync = c[S.C_MODE] == S.MODE_LOCKSTEP and cfg.sync_every > 0
+        one_pass = (
+            self._lockstep_pass
+            if c[S.C_MODE] == S.MODE_LOCKSTEP and cfg.sync_every > 0
+            else self._free_pass
+        )
         bar = self._bar()
-        next_ckpt, next_log = cfg.checkpoint_every, time.monotonic()
-        barrier = 1
-        paused = False
-        logger = model.logger
         try:
             while True:
                 state = int(c[S.C_ACTOR_STATE])
                 if self._stop:
                     c[S.C_STOP] = 1
-                arm_s = int(c[S.C_ARM_SAMPLE]) * dt
+                arm_s = int(c[S.C_ARM_SAMPLE]) * SAMPLE_PERIOD
                 finished = state in (S.ACTOR_DONE, S.ACTOR_FAILED) or not actor.is_alive()
-                if sync:
-                    count = int(c[S.C_TRANSITIONS])
-                    if count >= barrier * cfg.sync_every:
-                        self._drain(
-                            shared, buffer, stats, reward_scale, until=barrier * cfg.sync_every
-                        )
-                        if stats.added >= cfg.learning_starts and cfg.utd > 0:
-                            c[S.C_LEARNER] = S.LEARNER_TRAINING
-                            steps = int(round(cfg.utd * cfg.sync_every))
-                            model.train(gradient_steps=steps, batch_size=batch_size)
-                            stats.gradient_steps += steps
-                            shared.publish(flatten(layers))
-                        c[S.C_ACK] = barrier
-                        barrier += 1
-                    elif finished or self._stop:
-                        self._drain(shared, buffer, stats, reward_scale, until=None)
-                        if finished:
-                            break
-                        time.sleep(0.001)
-                    else:
-                        time.sleep(0.0002)
-                else:
-                    self._drain(shared, buffer, stats, reward_scale, until=None)
-                    if finished:
-                        break
-                    if cfg.pause is not None and not paused and arm_s >= cfg.pause[0]:
-                        paused = True
-                        time.sleep(
-                            cfg.pause[1]
-                        )  # a learner that stalls (tests): the loop must not notice
-                        continue
-                    quiet = cfg.quiet_for > 0 and (arm_s % cfg.quiet_every) < cfg.quiet_for
-                    learning = stats.added >= cfg.learning_starts
-                    if self._stop:
-                        time.sleep(0.01)
-                    elif quiet:
-                        c[S.C_LEARNER] = S.LEARNER_QUIET
-                        time.sleep(0.02)
-                    elif not learning or cfg.utd == 0:
-                        c[S.C_LEARNER] = S.LEARNER_IDLE
-                        time.sleep(0.02)
-                    else:
-                        c[S.C_LEARNER] = S.LEARNER_TRAINING
-                        target = int(cfg.utd * (stats.added - cfg.learning_starts)) + 1
-                        todo = min(cfg.chunk, target - stats.gradient_steps)
-                        if todo > 0:
-                            self._train(model, todo, batch_size)
-                            stats.gradient_steps += todo
-                            shared.publish(flatten(layers))
-                        else:
-                            time.sleep(0.005)
-                if arm_s >= next_ckpt and not self._stop:
-                    next_ckpt += cfg.checkpoint_every
-                    self._save(model, meta, layers, stats, final=False)
-                now = time.monotonic()
-                if now >= next_log:
-                    next_log = now + 2.0
-                    self._log(logger, shared, stats, arm_s, period)
-                    if bar is not None:
-                        bar.n = min(int(arm_s), bar.total)
-                        bar.set_postfix_str(self._postfix(shared, stats), refresh=False)
-                        bar.refresh()
+                after = one_pass(loop, finished, arm_s)
+                if after == _DONE:
+                    break
+                if after == _AGAIN:
+                    continue
+                self._on_arm_time(loop, arm_s, meta, period, bar)
         finally:
             c[S.C_LEARNER] = S.LEARNER_IDLE
             if bar is not None:
-                bar.n = min(int(int(c[S.C_ARM_SAMPLE]) * dt), bar.total)
+                bar.n = min(int(int(c[S.C_ARM_SAMPLE]) * SAMPLE_PERIOD), bar.total)
                 bar.close()
-            self._log(logger, shared, stats, int(c[S.C_ARM_SAMPLE]) * dt, period)
-        return stats
+            self._log(
+                model.logger, shared, loop.stats, int(c[S.C_ARM_SAMPLE]) * SAMPLE_PERIOD, period
+            )
+        return loop.stats
+
+    def _lockstep_pass(self, loop: _Loop, finished: bool, arm_s: float) -> str:
+        """At the next barrier: train on exactly the transitions before it, publish, ack."""
+        cfg, c = self.cfg, loop.shared.control
+        barrier_end = loop.barrier * cfg.sync_every
+        if int(c[S.C_TRANSITIONS]) >= barrier_end:
+            self._drain(loop.shared, loop.buffer, loop.stats, loop.reward_scale, until=barrier_end)
+            if loop.stats.added >= cfg.learning_starts and cfg.utd > 0:
+                c[S.C_LEARNER] = S.LEARNER_TRAINING
+                steps = int(round(cfg.utd * cfg.sync_every))
+                loop.model.train(gradient_steps=steps, batch_size=loop.batch_size)
+                loop.stats.gradient_steps += steps
+                loop.shared.publish(flatten(loop.layers))
+            c[S.C_ACK] = loop.barrier
+            loop.barrier += 1
+        elif finished or self._stop:
+            self._drain(loop.shared, loop.buffer, loop.stats, loop.reward_scale, until=None)
+            if finished:
+                return _DONE
+            time.sleep(0.001)
+        else:
+            time.sleep(0.0002)
+        return _ON
+
+    def _free_pass(self, loop: _Loop, finished: bool, arm_s: float) -> str:
+        """Real time: drain what came, then a chunk of gradient steps, a quiet window or a nap."""
+        cfg, c, stats = self.cfg, loop.shared.control, loop.stats
+        self._drain(loop.shared, loop.buffer, stats, loop.reward_scale, until=None)
+        if finished:
+            return _DONE
+        if cfg.pause is not None and not loop.paused and arm_s >= cfg.pause[0]:
+            loop.paused = True
+            time.sleep(cfg.pause[1])  # a learner that stalls (tests): the loop must not notice
+            return _AGAIN
+        quiet = cfg.quiet_for > 0 and (arm_s % cfg.quiet_every) < cfg.quiet_for
+        if self._stop:
+            time.sleep(0.01)
+        elif quiet:
+            c[S.C_LEARNER] = S.LEARNER_QUIET
+            time.sleep(0.02)
+        elif stats.added < cfg.learning_starts or cfg.utd == 0:
+            c[S.C_LEARNER] = S.LEARNER_IDLE
+            time.sleep(0.02)
+        else:
+            c[S.C_LEARNER] = S.LEARNER_TRAINING
+            target = int(cfg.utd * (stats.added - cfg.learning_starts)) + 1
+            todo = min(cfg.chunk, target - stats.gradient_steps)
+            if todo > 0:
+                self._train(loop.model, todo, loop.batch_size)
+                stats.gradient_steps += todo
+                loop.shared.publish(flatten(loop.layers))
+            else:
+                time.sleep(0.005)
+        return _ON
+
+    def _on_arm_time(self, loop: _Loop, arm_s: float, meta, period, bar) -> None:
+        """A checkpoint every ``checkpoint_every`` arm s; logs and the bar every 2 s of wall clock."""
+        if arm_s >= loop.next_checkpoint and not self._stop:
+            loop.next_checkpoint += self.cfg.checkpoint_every
+            self._save(loop.model, meta, loop.layers, loop.stats, final=False)
+        now = time.monotonic()
+        if now >= loop.next_log:
+            loop.next_log = now + 2.0
+            self._log(loop.model.logger, loop.shared, loop.stats, arm_s, period)
+            if bar is not None:
+                bar.n = min(int(arm_s), bar.total)
+                bar.set_postfix_str(self._postfix(loop.shared, loop.stats), refresh=False)
+                bar.refresh()
 
     def _train(self, model, steps: int, batch_size: int) -> None:
         """``steps`` gradient steps; under ``learner_duty`` < 1 one at a time (or the target
@@ -1013,6 +1056,28 @@ class Finetuner:
 class _Progress:
     added: int = 0
     gradient_steps: int = 0
+
+
+# What one pass of the learner's loop asks of the loop: go on, start the next pass at once
+# (skipping checkpoints and logs), or stop (the actor is done).
+_ON, _AGAIN, _DONE = "on", "again", "done"
+
+
+@dataclass
+class _Loop:
+    """What the learner's loop carries from one pass to the next."""
+
+    model: object
+    shared: S.SharedState
+    buffer: object
+    layers: list
+    reward_scale: float
+    batch_size: int
+    stats: _Progress
+    next_checkpoint: float  # arm s
+    next_log: float  # time.monotonic() s
+    barrier: int = 1  # lockstep: the next barrier, in units of sync_every transitions
+    paused: bool = False
 
 
 def _actor_entry(config, layout, names, conn) -> None:
