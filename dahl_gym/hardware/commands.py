@@ -145,10 +145,11 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
 def serve(args: argparse.Namespace, input_error: type[Exception]) -> int:
     from ..params import ParameterError
     from .drivers import load_driver
-    from .placement import set_realtime_priority
+    from .placement import lock_memory, set_cpu_affinity, set_realtime_priority
     from .protocol import load_key, require_key_for
     from .safety import SafetyLimits
-    from .server import STOP_SIGNALS, ArmServer, PortInUse, lock_memory, set_cpu_affinity
+    from .server import STOP_SIGNALS, ArmServer
+    from .udp import PortInUse
 
     try:
         key = load_key(args.key_file) if args.key_file else None
