@@ -8,6 +8,37 @@ import sys
 from .common import InputError
 
 
+def add_check_parser(sub) -> None:
+    p = sub.add_parser(
+        "check",
+        help="run the environment sanity suite on registered env ids",
+        description="""For each id (default: every id in dahl_gym.ENV_IDS): Gymnasium's check_env
+        on the unwrapped env (warnings are errors), SB3's check_env, seeded determinism, single vs
+        vector equivalence, zero residual equals the baseline's run_trial exactly, finite outputs
+        under random actions, the return maps to info['l2t'], seeds honoured, episodes exactly the
+        horizon long, the residual within its bound, the observation responding to the state.
+        Prints a report; exit code 0 when every check passed, 1 if any check fails or could not run
+        (SKIP) unless --allow-skip (checks that do not apply to an id are N/A), 2 on bad input (an
+        unknown id, check or scenario; nothing is run).""",
+    )
+    p.add_argument(
+        "ids", nargs="*", metavar="ID", help="env ids (default: all registered arm envs)"
+    )
+    p.add_argument(
+        "--scenario",
+        default=None,
+        metavar="NAME|FILE",
+        help="scenario for every env (default: the id's)",
+    )
+    p.add_argument("--only", default=None, metavar="CHECK[,CHECK]", help="run only these checks")
+    p.add_argument(
+        "--allow-skip",
+        action="store_true",
+        help="exit 0 when checks were skipped (could not run) and none failed",
+    )
+    p.set_defaults(func=cmd_check)
+
+
 def cmd_check(args: argparse.Namespace) -> int:
     """Run the env sanity suite (dahl_gym.envs.checks); exit 1 if a check fails or was skipped
     (a check that could not run is not a pass) unless --allow-skip."""
@@ -39,33 +70,3 @@ def cmd_check(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     return 0 if suite_passed(results, allow_skip=args.allow_skip) else 1
-
-
-def add_check_parser(sub) -> None:
-    p = sub.add_parser(
-        "check",
-        help="run the environment sanity suite on registered env ids",
-        description="For each id (default: every id in dahl_gym.ENV_IDS): Gymnasium's check_env on the "
-        "unwrapped env (warnings are errors), SB3's check_env, seeded determinism, single vs vector "
-        "equivalence, zero residual equals the baseline's run_trial exactly, finite outputs under random "
-        "actions, the return maps to info['l2t'], seeds honoured, episodes exactly the horizon long, the "
-        "residual within its bound, the observation responding to the state. Prints a report; exit code 0 when "
-        "every check passed, 1 if any check fails or could not run (SKIP) unless --allow-skip (checks that do not "
-        "apply to an id are N/A), 2 on bad input (an unknown id, check or scenario; nothing is run).",
-    )
-    p.add_argument(
-        "ids", nargs="*", metavar="ID", help="env ids (default: all registered arm envs)"
-    )
-    p.add_argument(
-        "--scenario",
-        default=None,
-        metavar="NAME|FILE",
-        help="scenario for every env (default: the id's)",
-    )
-    p.add_argument("--only", default=None, metavar="CHECK[,CHECK]", help="run only these checks")
-    p.add_argument(
-        "--allow-skip",
-        action="store_true",
-        help="exit 0 when checks were skipped (could not run) and none failed",
-    )
-    p.set_defaults(func=cmd_check)

@@ -12,10 +12,11 @@ def add_doctor_parser(sub) -> None:
     p = sub.add_parser(
         "doctor",
         help="check a CAN arm before arming it: bus, motor ids, round trip, zero, direction (needs --rig)",
-        description="Check the rig of --rig: the interface (up, bitrate, CAN FD), every motor id answers, the "
-        "round trip against reply_timeout and the period, the zero position at rest, then per joint (after you "
-        "confirm) a small low-torque move: you say which joint turned and which way; the encoder counts, the "
-        "direction and the torque's sign are checked. Each failure says what to change in rig.yaml.",
+        description="""Check the rig of --rig: the interface (up, bitrate, CAN FD), every motor id
+        answers, the round trip against reply_timeout and the period, the zero position at rest,
+        then per joint (after you confirm) a small low-torque move: you say which joint turned and
+        which way; the encoder counts, the direction and the torque's sign are checked. Each
+        failure says what to change in rig.yaml.""",
     )
     p.add_argument("--rig", required=True, help="the rig file (docs/hardware.md)")
     p.add_argument(

@@ -10,6 +10,67 @@ from .common import MODEL_SUFFIXES, InputError, atomic_write_text, model_arg
 from .run import add_dob_arguments, dob_arguments
 
 
+def add_evaluate_parser(sub) -> None:
+    p = sub.add_parser(
+        "evaluate",
+        help="compare the baselines and residual policies on scenarios over seeds",
+        description="""Run the four baselines (--baselines) and each policy (a run folder or an
+        exported .npz; --group A,B,C pools several runs, e.g. training seeds, into one row) on the
+        paper trajectory of each scenario for --seeds seeds, all through the same trial loop.
+        Prints a Markdown table (mean L2_T with 95 % CI; beside it the torque's smoothness per
+        joint: dtau RMS, the RMS of the applied torque's sample-to-sample change in Nm per 1 ms
+        sample, and the share of the torque's power above 50 Hz; peaks per joint, RMS torque,
+        change against the base controller), writes evaluation.json, evaluation.md, Fig. 10-style
+        bars and error histories to --out, named by each scenario's name (a scenario file's name,
+        not its path). Scenario lab-matched = lab with the model's friction.""",
+    )
+    p.add_argument("policies", nargs="*", metavar="RUN|POLICY.npz", help="policies, one row each")
+    p.add_argument(
+        "--group",
+        dest="policy_group",
+        action="append",
+        default=[],
+        metavar="A,B,...",
+        help="several runs/npz pooled into one row (sample i uses run i mod n)",
+    )
+    p.add_argument("--scenarios", default="lab,paper", help="comma-separated (default lab,paper)")
+    p.add_argument("--seeds", type=int, default=5, help="seeds per entry (default 5)")
+    p.add_argument(
+        "--baselines", default="id-static,id-dahl,pd-static,pd-dahl", help="baselines to include"
+    )
+    p.add_argument(
+        "--no-baselines",
+        action="store_true",
+        help="only the policies (and their bases, for the change)",
+    )
+    p.add_argument(
+        "--model",
+        default="best",
+        help="for run folders: best (default), final, latest or a .zip; a "
+        "MODEL.yaml (dahl-gym identify) instead gives the baselines that identified model",
+    )
+    p.add_argument(
+        "--backend",
+        default=None,
+        metavar="udp://HOST:PORT",
+        help="also evaluate on this arm (a `dahl-gym serve` emulator or real arm), one trial per seed",
+    )
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=20.0,
+        help="--backend: s to wait for the arm side (default 20)",
+    )
+    p.add_argument(
+        "--out",
+        default="runs/evaluate",
+        metavar="DIR",
+        help="output folder (default runs/evaluate)",
+    )
+    add_dob_arguments(p)
+    p.set_defaults(func=cmd_evaluate)
+
+
 def cmd_evaluate(args: argparse.Namespace) -> int:
     """Baselines and policies on scenarios over seeds: L2_T (mean, 95 % CI) and beside it the
     torque's smoothness per joint (RMS of the applied torque's sample-to-sample change, Nm per
@@ -95,63 +156,3 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     figs = write_figures(result, out)
     print(f"wrote {out / 'evaluation.json'}, evaluation.md and {len(figs)} figures to {out}/")
     return 0
-
-
-def add_evaluate_parser(sub) -> None:
-    p = sub.add_parser(
-        "evaluate",
-        help="compare the baselines and residual policies on scenarios over seeds",
-        description="Run the four baselines (--baselines) and each policy (a run folder or an exported .npz; "
-        "--group A,B,C pools several runs, e.g. training seeds, into one row) on the paper trajectory of each "
-        "scenario for --seeds seeds, all through the same trial loop. Prints a Markdown table (mean L2_T with 95 % "
-        "CI; beside it the torque's smoothness per joint: dtau RMS, the RMS of the applied torque's sample-to-sample "
-        "change in Nm per 1 ms sample, and the share of the torque's power above 50 Hz; peaks per joint, RMS torque, "
-        "change against the base controller), writes evaluation.json, evaluation.md, Fig. 10-style bars and error "
-        "histories to --out, named by each scenario's name (a scenario file's name, not its path). "
-        "Scenario lab-matched = lab with the model's friction.",
-    )
-    p.add_argument("policies", nargs="*", metavar="RUN|POLICY.npz", help="policies, one row each")
-    p.add_argument(
-        "--group",
-        dest="policy_group",
-        action="append",
-        default=[],
-        metavar="A,B,...",
-        help="several runs/npz pooled into one row (sample i uses run i mod n)",
-    )
-    p.add_argument("--scenarios", default="lab,paper", help="comma-separated (default lab,paper)")
-    p.add_argument("--seeds", type=int, default=5, help="seeds per entry (default 5)")
-    p.add_argument(
-        "--baselines", default="id-static,id-dahl,pd-static,pd-dahl", help="baselines to include"
-    )
-    p.add_argument(
-        "--no-baselines",
-        action="store_true",
-        help="only the policies (and their bases, for the change)",
-    )
-    p.add_argument(
-        "--model",
-        default="best",
-        help="for run folders: best (default), final, latest or a .zip; a "
-        "MODEL.yaml (dahl-gym identify) instead gives the baselines that identified model",
-    )
-    p.add_argument(
-        "--backend",
-        default=None,
-        metavar="udp://HOST:PORT",
-        help="also evaluate on this arm (a `dahl-gym serve` emulator or real arm), one trial per seed",
-    )
-    p.add_argument(
-        "--timeout",
-        type=float,
-        default=20.0,
-        help="--backend: s to wait for the arm side (default 20)",
-    )
-    p.add_argument(
-        "--out",
-        default="runs/evaluate",
-        metavar="DIR",
-        help="output folder (default runs/evaluate)",
-    )
-    add_dob_arguments(p)
-    p.set_defaults(func=cmd_evaluate)

@@ -7,6 +7,25 @@ import argparse
 from .common import InputError
 
 
+def add_export_parser(sub) -> None:
+    p = sub.add_parser(
+        "export",
+        help="export a run's deterministic actor to a plain-array .npz",
+        description="""Write the deterministic actor (weights, activation, observation
+        normalisation, action scaling) and JSON metadata (baseline and gains, scenario, action
+        period, versions) into one .npz without pickled objects, for agents.ResidualController
+        (numpy only; the hardware backend).""",
+    )
+    p.add_argument("run", nargs="+", metavar="RUN",
+                   help="training run folder (or an exported .npz); several: one ensemble file, whose action is the "
+                        "members' mean (same baseline, action period, bound and observation)")  # fmt: skip
+    p.add_argument("--out", required=True, metavar="POLICY.npz", help="file to write")
+    p.add_argument(
+        "--model", default="best", help="best (default), final, latest or a .zip in the run"
+    )
+    p.set_defaults(func=cmd_export)
+
+
 def cmd_export(args: argparse.Namespace) -> int:
     try:
         from agents.policy_io import EnsemblePolicy, PolicyFileError
@@ -33,21 +52,3 @@ def cmd_export(args: argparse.Namespace) -> int:
     else:
         print(f"exported an ensemble of {len(policies)} ({m['algo']}) on {m['baseline']} to {path}")
     return 0
-
-
-def add_export_parser(sub) -> None:
-    p = sub.add_parser(
-        "export",
-        help="export a run's deterministic actor to a plain-array .npz",
-        description="Write the deterministic actor (weights, activation, observation normalisation, action "
-        "scaling) and JSON metadata (baseline and gains, scenario, action period, versions) into one .npz "
-        "without pickled objects, for agents.ResidualController (numpy only; the hardware backend).",
-    )
-    p.add_argument("run", nargs="+", metavar="RUN",
-                   help="training run folder (or an exported .npz); several: one ensemble file, whose action is the "
-                        "members' mean (same baseline, action period, bound and observation)")  # fmt: skip
-    p.add_argument("--out", required=True, metavar="POLICY.npz", help="file to write")
-    p.add_argument(
-        "--model", default="best", help="best (default), final, latest or a .zip in the run"
-    )
-    p.set_defaults(func=cmd_export)

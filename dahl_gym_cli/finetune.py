@@ -13,14 +13,16 @@ def add_finetune_parser(sub) -> None:
     p = sub.add_parser(
         "finetune",
         help="fine-tune a simulation-trained SAC/TQC residual policy on the arm (dahl-gym serve, extra rl)",
-        description="Fine-tune RUN_OR_POLICY (a `dahl-gym train` run folder, or a policy.npz whose metadata names "
-        "one) on the arm behind --backend for --minutes of arm time: the 1 kHz loop runs in a process of its own "
-        "with the policy's current weights and streams transitions; the learner (SB3, one torch thread, lower OS "
-        "priority) trains on them and publishes new weights without ever blocking the loop. Between episodes the "
-        "arm is homed to the start pose under the baseline and waits until at rest (no teleport). An episode whose "
-        "velocity error or torque leaves the safety envelope is cut and the arm homed; a watchdog trip or fault "
-        "ends the run with the model saved. Progress bar in arm time, TensorBoard (--out/tb), checkpoints; "
-        "L2_T on the paper trajectory before and after (standard trial). Ctrl-C: zero torque, model saved, exit 130.",
+        description="""Fine-tune RUN_OR_POLICY (a `dahl-gym train` run folder, or a policy.npz
+        whose metadata names one) on the arm behind --backend for --minutes of arm time: the 1 kHz
+        loop runs in a process of its own with the policy's current weights and streams
+        transitions; the learner (SB3, one torch thread, lower OS priority) trains on them and
+        publishes new weights without ever blocking the loop. Between episodes the arm is homed to
+        the start pose under the baseline and waits until at rest (no teleport). An episode whose
+        velocity error or torque leaves the safety envelope is cut and the arm homed; a watchdog
+        trip or fault ends the run with the model saved. Progress bar in arm time, TensorBoard
+        (--out/tb), checkpoints; L2_T on the paper trajectory before and after (standard trial).
+        Ctrl-C: zero torque, model saved, exit 130.""",
     )
     p.add_argument(
         "source",

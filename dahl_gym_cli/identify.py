@@ -12,6 +12,76 @@ from .common import InputError
 DEFAULT_LOG_CUTOFF = 10.0  # Hz, fits.FILTER_CUTOFF (not imported: scipy is optional)
 
 
+def add_identify_parser(sub) -> None:
+    p = sub.add_parser(
+        "identify",
+        help="identify an arm's model (rigid body, Dahl friction with fc+/fc-) and write my_arm/model.yaml",
+        description="""Run the identification experiments through the sample interface on --backend
+        (the simulated rig of --scenario, or udp://HOST:PORT of a `dahl-gym serve`):
+        constant-velocity friction plateaus per joint, presliding sinusoids and steps, a Fourier
+        excitation and a held-out validation segment (about 2.3 min of arm time, announced, with
+        progress). Fit friction (fc+, fc-, fv, Stribeck when the data show it), presliding
+        stiffness sigma0 (and sigma1 when resolved) and the rigid-body base parameters, each with
+        its standard error and 95 % interval; validate on the held-out segment; write model.yaml,
+        report.md, the raw CSV data and figures to --out (all at once: nothing is written on an
+        error). Or fit logs recorded elsewhere: --log FILE.csv [FILE.csv ...] --experiment NAME
+        (columns t,tau1,tau2,q1,q2[,dq1,dq2], or the file's own names with --columns; non-uniform
+        time is resampled to the median step, and said so). Rigid-body logs alone give the rigid
+        body, the elbow rotor inertia when resolved, and Coulomb/viscous friction fitted with it.
+        docs/identification.md.""",
+    )
+    p.add_argument(
+        "--backend", default=None, metavar="sim|udp://HOST:PORT", help="the arm (default sim)"
+    )
+    p.add_argument(
+        "--scenario",
+        default=None,
+        metavar="NAME|FILE",
+        help="--backend sim: the rig (default paper)",
+    )
+    p.add_argument("--out", default="my_arm", metavar="DIR", help="output folder (default my_arm)")
+    p.add_argument(
+        "--only",
+        default=None,
+        choices=("friction", "presliding", "rigid-body"),
+        help="rerun one experiment; the others' data are read from --out/data",
+    )
+    p.add_argument(
+        "--log",
+        default=None,
+        nargs="+",
+        metavar="FILE.csv",
+        help="fit recorded log(s) instead of running experiments; several rigid-body logs are fitted together",
+    )
+    p.add_argument(
+        "--columns",
+        default=None,
+        metavar="MAP",
+        help="--log: the file's own column names, t=COL,q1=COL,q2=COL,tau1=COL,tau2=COL[,dq1=COL,dq2=COL], or a "
+        "preset: dfki (DFKI double_pendulum records, tau_meas), dfki-con (tau_con), dfki-short (time,pos1,..,tau1)",
+    )
+    p.add_argument(
+        "--cutoff",
+        type=float,
+        default=DEFAULT_LOG_CUTOFF,
+        metavar="HZ",
+        help=f"--log rigid-body: the zero-phase low-pass of q and tau, Hz (default {DEFAULT_LOG_CUTOFF:g}; choose it "
+        "on your development logs, docs/identification.md)",
+    )
+    p.add_argument(
+        "--experiment",
+        default=None,
+        choices=("friction", "presliding", "rigid-body"),
+        help="--log: which experiment it holds",
+    )
+    p.add_argument("--seed", type=int, default=0, help="the simulated rig's noise seed (default 0)")
+    p.add_argument(
+        "--timeout", type=float, default=20.0, help="udp: s to wait for the arm side (default 20)"
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=cmd_identify)
+
+
 def cmd_identify(args: argparse.Namespace) -> int:
     """Run the identification experiments on an arm (or fit a log) and write the model folder."""
     try:
@@ -101,70 +171,3 @@ def cmd_identify(args: argparse.Namespace) -> int:
         raise InputError(str(exc)) from None
     print(f"wrote {out / 'model.yaml'}, report.md, data/ and figures/ to {out}/")
     return 0
-
-
-def add_identify_parser(sub) -> None:
-    p = sub.add_parser(
-        "identify",
-        help="identify an arm's model (rigid body, Dahl friction with fc+/fc-) and write my_arm/model.yaml",
-        description="Run the identification experiments through the sample interface on --backend (the simulated "
-        "rig of --scenario, or udp://HOST:PORT of a `dahl-gym serve`): constant-velocity friction plateaus per joint, "
-        "presliding sinusoids and steps, a Fourier excitation and a held-out validation segment (about 2.3 min of arm "
-        "time, announced, with progress). Fit friction (fc+, fc-, fv, Stribeck when the data show it), presliding "
-        "stiffness sigma0 (and sigma1 when resolved) and the rigid-body base parameters, each with its standard error "
-        "and 95 % interval; validate on the held-out segment; write model.yaml, report.md, the raw CSV data and "
-        "figures to --out (all at once: nothing is written on an error). Or fit logs recorded elsewhere: --log FILE.csv "
-        "[FILE.csv ...] --experiment NAME (columns t,tau1,tau2,q1,q2[,dq1,dq2], or the file's own names with --columns; "
-        "non-uniform time is resampled to the median step, and said so). Rigid-body logs alone give the rigid body, the "
-        "elbow rotor inertia when resolved, and Coulomb/viscous friction fitted with it. docs/identification.md.",
-    )
-    p.add_argument(
-        "--backend", default=None, metavar="sim|udp://HOST:PORT", help="the arm (default sim)"
-    )
-    p.add_argument(
-        "--scenario",
-        default=None,
-        metavar="NAME|FILE",
-        help="--backend sim: the rig (default paper)",
-    )
-    p.add_argument("--out", default="my_arm", metavar="DIR", help="output folder (default my_arm)")
-    p.add_argument(
-        "--only",
-        default=None,
-        choices=("friction", "presliding", "rigid-body"),
-        help="rerun one experiment; the others' data are read from --out/data",
-    )
-    p.add_argument(
-        "--log",
-        default=None,
-        nargs="+",
-        metavar="FILE.csv",
-        help="fit recorded log(s) instead of running experiments; several rigid-body logs are fitted together",
-    )
-    p.add_argument(
-        "--columns",
-        default=None,
-        metavar="MAP",
-        help="--log: the file's own column names, t=COL,q1=COL,q2=COL,tau1=COL,tau2=COL[,dq1=COL,dq2=COL], or a "
-        "preset: dfki (DFKI double_pendulum records, tau_meas), dfki-con (tau_con), dfki-short (time,pos1,..,tau1)",
-    )
-    p.add_argument(
-        "--cutoff",
-        type=float,
-        default=DEFAULT_LOG_CUTOFF,
-        metavar="HZ",
-        help=f"--log rigid-body: the zero-phase low-pass of q and tau, Hz (default {DEFAULT_LOG_CUTOFF:g}; choose it "
-        "on your development logs, docs/identification.md)",
-    )
-    p.add_argument(
-        "--experiment",
-        default=None,
-        choices=("friction", "presliding", "rigid-body"),
-        help="--log: which experiment it holds",
-    )
-    p.add_argument("--seed", type=int, default=0, help="the simulated rig's noise seed (default 0)")
-    p.add_argument(
-        "--timeout", type=float, default=20.0, help="udp: s to wait for the arm side (default 20)"
-    )
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
-    p.set_defaults(func=cmd_identify)

@@ -14,6 +14,49 @@ from .common import InputError, model_arg
 REPRODUCE_OUT = Path("runs/reproduce")
 
 
+def add_reproduce_parser(sub) -> None:
+    from dahl_gym.plant import DEFAULT_SUBSTEPS
+    from dahl_gym.scenarios import scenario_help
+
+    p = sub.add_parser(
+        "reproduce",
+        help="run the paper's four controllers and print the L2_T / peak-error table",
+        description="""Run id-static, id-dahl, pd-static and pd-dahl for the paper's 10 s trial (h
+        = 1 ms, arm at rest at q = 0) on a scenario's rig, print the table beside the paper's
+        hardware figures, and write results.json (with the scenario's full parameter set) and
+        figures (Figs. 1, 5-10) to --out.""",
+    )
+    p.add_argument(
+        "--out",
+        default=None,
+        help="output folder (default: runs/reproduce; with --model a fresh "
+        "runs/reproduce-NAME[-N], printed)",
+    )
+    p.add_argument(
+        "--scenario",
+        default="paper",
+        metavar="NAME|FILE",
+        help=scenario_help(),
+    )
+    p.add_argument(
+        "--seed", type=int, default=0, help="seed of the randomized draws and noise (default 0)"
+    )
+    p.add_argument(
+        "--substeps",
+        type=int,
+        default=DEFAULT_SUBSTEPS,
+        help=f"plant sub-steps per 1 ms (default {DEFAULT_SUBSTEPS})",
+    )
+    p.add_argument(
+        "--model",
+        dest="model_file",
+        default=None,
+        metavar="MODEL.yaml",
+        help="the controllers' model: an identified arm (dahl-gym identify) instead of the paper's",
+    )
+    p.set_defaults(func=cmd_reproduce)
+
+
 def _reproduce_out(model_file: str | None) -> Path:
     """The default --out: runs/reproduce for the paper's model; with --model a fresh folder
     runs/reproduce-NAME[-2, -3, ...] (NAME: the model's folder, or its file's stem), said on
@@ -83,46 +126,3 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
             os.replace(f, out / f.name)
     print(f"\nwrote {out / 'results.json'} and figures fig1, fig5-fig10 to {out}/")
     return 0
-
-
-def add_reproduce_parser(sub) -> None:
-    from dahl_gym.plant import DEFAULT_SUBSTEPS
-    from dahl_gym.scenarios import scenario_help
-
-    p = sub.add_parser(
-        "reproduce",
-        help="run the paper's four controllers and print the L2_T / peak-error table",
-        description="Run id-static, id-dahl, pd-static and pd-dahl for the paper's 10 s trial "
-        "(h = 1 ms, arm at rest at q = 0) on a scenario's rig, print the table beside the paper's "
-        "hardware figures, and write results.json (with the scenario's full parameter set) and "
-        "figures (Figs. 1, 5-10) to --out.",
-    )
-    p.add_argument(
-        "--out",
-        default=None,
-        help="output folder (default: runs/reproduce; with --model a fresh "
-        "runs/reproduce-NAME[-N], printed)",
-    )
-    p.add_argument(
-        "--scenario",
-        default="paper",
-        metavar="NAME|FILE",
-        help=scenario_help(),
-    )
-    p.add_argument(
-        "--seed", type=int, default=0, help="seed of the randomized draws and noise (default 0)"
-    )
-    p.add_argument(
-        "--substeps",
-        type=int,
-        default=DEFAULT_SUBSTEPS,
-        help=f"plant sub-steps per 1 ms (default {DEFAULT_SUBSTEPS})",
-    )
-    p.add_argument(
-        "--model",
-        dest="model_file",
-        default=None,
-        metavar="MODEL.yaml",
-        help="the controllers' model: an identified arm (dahl-gym identify) instead of the paper's",
-    )
-    p.set_defaults(func=cmd_reproduce)

@@ -14,23 +14,23 @@ from pathlib import Path
 from .common import InputError, atomic_write_text, model_arg
 
 
-def cmd_run(args: argparse.Namespace) -> int:
-    """The paper's trial on an arm: the reproduce table plus the arm side's timing statistics."""
-    args.model = model_arg(argparse.Namespace(model_file=args.model))
-    return run(args, InputError)
-
-
 def add_run_parser(sub) -> None:
     p = sub.add_parser(
         "run",
         help="run the paper's 10 s trial on a backend (simulator or `dahl-gym serve`) and print the table",
-        description="Run baselines (or an exported residual policy) for the paper's trial on --backend "
-        "(sim, or udp://HOST:PORT of a `dahl-gym serve`), print the same table as reproduce and the arm "
-        "side's timing statistics (deadline misses, period jitter p50/p99/max, dropped packets). "
-        "Exit code 1 if the backend fails (no server, a latched fault).",
+        description="""Run baselines (or an exported residual policy) for the paper's trial on
+        --backend (sim, or udp://HOST:PORT of a `dahl-gym serve`), print the same table as
+        reproduce and the arm side's timing statistics (deadline misses, period jitter p50/p99/max,
+        dropped packets). Exit code 1 if the backend fails (no server, a latched fault).""",
     )
     add_run_arguments(p)
     p.set_defaults(func=cmd_run)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    """The paper's trial on an arm: the reproduce table plus the arm side's timing statistics."""
+    args.model = model_arg(argparse.Namespace(model_file=args.model))
+    return run(args, InputError)
 
 
 CONTROLLER_CHOICES = ("id-static", "id-dahl", "pd-static", "pd-dahl")

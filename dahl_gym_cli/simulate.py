@@ -13,6 +13,35 @@ SIM_IN_COLUMNS = ("t", "tau1", "tau2")
 SIM_OUT_COLUMNS = ("t", "q1", "q2", "dq1", "dq2", "z1", "z2")
 
 
+def add_simulate_parser(sub) -> None:
+    from dahl_gym.plant import DEFAULT_SUBSTEPS
+
+    p = sub.add_parser(
+        "simulate",
+        help="replay a torque log open-loop through the plant",
+        description="""Read a CSV with columns t,tau1,tau2 (s, Nm; uniform time step), hold each
+        row's torque for one period, and write t,q1,q2,dq1,dq2,z1,z2: one row per input row, the
+        state after that row's torque was held (its t is the input t plus one period).""",
+    )
+    p.add_argument(
+        "--torque", required=True, metavar="IN.csv", help="torque log, columns t,tau1,tau2"
+    )
+    p.add_argument("--out", required=True, metavar="OUT.csv", help="state log to write")
+    p.add_argument(
+        "--q0",
+        default=None,
+        metavar="Q1,Q2",
+        help="initial joint angles in rad (default 0,0: hanging down)",
+    )
+    p.add_argument(
+        "--substeps",
+        type=int,
+        default=DEFAULT_SUBSTEPS,
+        help=f"plant sub-steps per period (default {DEFAULT_SUBSTEPS})",
+    )
+    p.set_defaults(func=cmd_simulate)
+
+
 def read_torque_log(path: Path) -> tuple[np.ndarray, np.ndarray, float]:
     """Read a ``t,tau1,tau2`` CSV; return t (T,) s, torque (T, 2) Nm, period (s).
 
@@ -81,32 +110,3 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     atomic_write_text(Path(args.out), "\n".join(lines) + "\n")
     print(f"simulated {len(t)} periods of {period * 1e3:g} ms; wrote {args.out}")
     return 0
-
-
-def add_simulate_parser(sub) -> None:
-    from dahl_gym.plant import DEFAULT_SUBSTEPS
-
-    p = sub.add_parser(
-        "simulate",
-        help="replay a torque log open-loop through the plant",
-        description="Read a CSV with columns t,tau1,tau2 (s, Nm; uniform time step), hold each row's "
-        "torque for one period, and write t,q1,q2,dq1,dq2,z1,z2: one row per input row, the state "
-        "after that row's torque was held (its t is the input t plus one period).",
-    )
-    p.add_argument(
-        "--torque", required=True, metavar="IN.csv", help="torque log, columns t,tau1,tau2"
-    )
-    p.add_argument("--out", required=True, metavar="OUT.csv", help="state log to write")
-    p.add_argument(
-        "--q0",
-        default=None,
-        metavar="Q1,Q2",
-        help="initial joint angles in rad (default 0,0: hanging down)",
-    )
-    p.add_argument(
-        "--substeps",
-        type=int,
-        default=DEFAULT_SUBSTEPS,
-        help=f"plant sub-steps per period (default {DEFAULT_SUBSTEPS})",
-    )
-    p.set_defaults(func=cmd_simulate)

@@ -7,6 +7,34 @@ import argparse
 from .common import InputError
 
 
+def add_sweep_parser(sub) -> None:
+    p = sub.add_parser(
+        "sweep",
+        help="train seeds x baselines x algorithms x scenarios, then evaluate them",
+        description="""Run the jobs of a sweep CONFIG (YAML, see docs/agents.md) on a local process
+        pool, or as Ray tasks on an existing cluster with --ray ADDRESS, then write the evaluation
+        table to its out folder. One line per job start and finish with the sweep's ETA. A rerun
+        skips finished jobs and resumes interrupted ones from their newest checkpoint with the rest
+        of their wall-clock budget. Ctrl-C: the running jobs save a checkpoint and stop, no new one
+        starts (exit 130); a second Ctrl-C quits at once.""",
+    )
+    p.add_argument("config", metavar="CONFIG", help="sweep YAML")
+    p.add_argument(
+        "--ray", default=None, metavar="ADDRESS", help="Ray cluster address (e.g. 127.0.0.1:6379)"
+    )
+    p.add_argument(
+        "--workers", type=int, default=None, help="local pool size (default: the config's)"
+    )
+    p.add_argument("--out", default=None, metavar="DIR", help="override the config's out folder")
+    p.add_argument("--force", action="store_true", help="re-run finished jobs")
+    p.add_argument(
+        "--keep-buffer",
+        action="store_true",
+        help="keep finished runs' replay buffers (default: deleted once a run finishes)",
+    )
+    p.set_defaults(func=cmd_sweep)
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
     """Train the sweep's jobs, then evaluate; exit 130 after Ctrl-C (checkpoints saved, a rerun resumes)."""
     from agents.sweep import SweepConfigError, SweepInterrupted, load_config, run_sweep
@@ -28,30 +56,3 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     except RuntimeError as exc:
         raise InputError(str(exc)) from None
     return 0
-
-
-def add_sweep_parser(sub) -> None:
-    p = sub.add_parser(
-        "sweep",
-        help="train seeds x baselines x algorithms x scenarios, then evaluate them",
-        description="Run the jobs of a sweep CONFIG (YAML, see docs/agents.md) on a local process pool, or as "
-        "Ray tasks on an existing cluster with --ray ADDRESS, then write the evaluation table to its out folder. "
-        "One line per job start and finish with the sweep's ETA. A rerun skips finished jobs and resumes interrupted "
-        "ones from their newest checkpoint with the rest of their wall-clock budget. Ctrl-C: the running jobs save a "
-        "checkpoint and stop, no new one starts (exit 130); a second Ctrl-C quits at once.",
-    )
-    p.add_argument("config", metavar="CONFIG", help="sweep YAML")
-    p.add_argument(
-        "--ray", default=None, metavar="ADDRESS", help="Ray cluster address (e.g. 127.0.0.1:6379)"
-    )
-    p.add_argument(
-        "--workers", type=int, default=None, help="local pool size (default: the config's)"
-    )
-    p.add_argument("--out", default=None, metavar="DIR", help="override the config's out folder")
-    p.add_argument("--force", action="store_true", help="re-run finished jobs")
-    p.add_argument(
-        "--keep-buffer",
-        action="store_true",
-        help="keep finished runs' replay buffers (default: deleted once a run finishes)",
-    )
-    p.set_defaults(func=cmd_sweep)

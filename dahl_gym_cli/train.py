@@ -8,57 +8,18 @@ from pathlib import Path
 from .common import InputError, model_arg
 
 
-def cmd_train(args: argparse.Namespace) -> int:
-    """Train a residual policy (agents.training.Trainer); exit 130 after Ctrl-C (checkpoint saved)."""
-    try:
-        from agents.training import Trainer
-    except ImportError as exc:
-        raise InputError(str(exc)) from None
-    from agents.hyperparams import HyperparameterError
-    from dahl_gym.params import ParameterError
-
-    out = Path(args.out)
-    if args.resume is None and (out / "config.json").is_file() and not args.overwrite:
-        raise InputError(
-            f"--out {out} already holds a run; use --resume {out} to continue it or --overwrite"
-        )
-    resume = args.resume
-    if resume == "latest":
-        resume = str(out)
-    try:
-        trainer = Trainer(
-            out=out, algo=args.algo, baseline=args.baseline, scenario=args.scenario, eval_scenario=args.eval_scenario,
-            reference=args.reference, steps=args.steps, seed=args.seed, hyperparams_file=args.hyperparams,
-            hp=args.hp + ([f"backend={args.learner_backend}"] if args.learner_backend else []),
-            budget_min=args.budget_min, resume=resume, progress=not args.no_progress, keep_buffer=args.keep_buffer,
-            baseline_kwargs={"model": model} if (model := model_arg(args)) is not None else None,
-            report_scenarios=args.report_scenarios,
-        )  # fmt: skip
-    except (
-        HyperparameterError,
-        ParameterError,
-        ValueError,
-        ImportError,
-    ) as exc:  # ImportError: --backend jax without its extra
-        raise InputError(str(exc)) from None
-    try:
-        result = trainer.run()
-    except FileNotFoundError as exc:
-        raise InputError(str(exc)) from None
-    print(result.line())
-    return 130 if result.interrupted else 0
-
-
 def add_train_parser(sub) -> None:
     p = sub.add_parser(
         "train",
         help="train a residual policy on a baseline (SAC, TD3, PPO, TQC or CrossQ; extra rl)",
-        description="Train a residual policy on DahlArmResidual-v0 over --baseline on --scenario (references "
-        "--reference, default family-heldout: the paper trajectory is never seen). Progress bar, TensorBoard logs "
-        "(if installed), evaluation by L2_T on --eval-scenario every eval_freq steps (best model kept), "
-        "checkpoints, --resume, a wall-clock --budget-min (a total over the run's sessions) and a final summary line "
-        "(L2_T on the validation set: the eval scenario's held-out family trajectories). Ctrl-C saves a checkpoint "
-        "(exit 130); a finished run deletes its replay buffers unless --keep-buffer. Hyperparameters: agents/hyperparams/ALGO.yml, overridden by --hp key=value.",
+        description="""Train a residual policy on DahlArmResidual-v0 over --baseline on --scenario
+        (references --reference, default family-heldout: the paper trajectory is never seen).
+        Progress bar, TensorBoard logs (if installed), evaluation by L2_T on --eval-scenario every
+        eval_freq steps (best model kept), checkpoints, --resume, a wall-clock --budget-min (a
+        total over the run's sessions) and a final summary line (L2_T on the validation set: the
+        eval scenario's held-out family trajectories). Ctrl-C saves a checkpoint (exit 130); a
+        finished run deletes its replay buffers unless --keep-buffer. Hyperparameters:
+        agents/hyperparams/ALGO.yml, overridden by --hp key=value.""",
     )
     p.add_argument(
         "--algo",
@@ -131,3 +92,44 @@ def add_train_parser(sub) -> None:
         help="the baseline's (and observer's) model: an identified arm (dahl-gym identify) instead of the paper's",
     )
     p.set_defaults(func=cmd_train)
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    """Train a residual policy (agents.training.Trainer); exit 130 after Ctrl-C (checkpoint saved)."""
+    try:
+        from agents.training import Trainer
+    except ImportError as exc:
+        raise InputError(str(exc)) from None
+    from agents.hyperparams import HyperparameterError
+    from dahl_gym.params import ParameterError
+
+    out = Path(args.out)
+    if args.resume is None and (out / "config.json").is_file() and not args.overwrite:
+        raise InputError(
+            f"--out {out} already holds a run; use --resume {out} to continue it or --overwrite"
+        )
+    resume = args.resume
+    if resume == "latest":
+        resume = str(out)
+    try:
+        trainer = Trainer(
+            out=out, algo=args.algo, baseline=args.baseline, scenario=args.scenario, eval_scenario=args.eval_scenario,
+            reference=args.reference, steps=args.steps, seed=args.seed, hyperparams_file=args.hyperparams,
+            hp=args.hp + ([f"backend={args.learner_backend}"] if args.learner_backend else []),
+            budget_min=args.budget_min, resume=resume, progress=not args.no_progress, keep_buffer=args.keep_buffer,
+            baseline_kwargs={"model": model} if (model := model_arg(args)) is not None else None,
+            report_scenarios=args.report_scenarios,
+        )  # fmt: skip
+    except (
+        HyperparameterError,
+        ParameterError,
+        ValueError,
+        ImportError,
+    ) as exc:  # ImportError: --backend jax without its extra
+        raise InputError(str(exc)) from None
+    try:
+        result = trainer.run()
+    except FileNotFoundError as exc:
+        raise InputError(str(exc)) from None
+    print(result.line())
+    return 130 if result.interrupted else 0

@@ -14,14 +14,16 @@ def add_tune_parser(sub) -> None:
     p = sub.add_parser(
         "tune",
         help="identify an arm, tune its classical controller, learn a residual on top and deploy the better one (extra rl)",
-        description="Seven stages, each resumable (state in --out/tune.json; a rerun continues after the last finished "
-        "stage): 1 identify the arm (--out/model.yaml); 2 training and validation rigs around the identified model, "
-        "ranges from the identification's own uncertainty (--out/scenario.yaml); 3 tune the classical reference "
-        "pd-dahl+dob on those rigs; 4 train SAC residuals on top of it in simulation (several seeds, the seed chosen "
-        "on validation); 5 fine-tune on the arm for the rest of --arm-minutes; 6 accept on the arm: candidate vs "
-        "classical on held-out references, paired, the candidate deployed only if better with 95 % confidence; "
-        "7 --out/summary.json, report.md, policy.npz and the `dahl-gym run` command. --backend sim runs the same "
-        "pipeline against the emulator of --scenario in lockstep. docs/tune.md.",
+        description="""Seven stages, each resumable (state in --out/tune.json; a rerun continues
+        after the last finished stage): 1 identify the arm (--out/model.yaml); 2 training and
+        validation rigs around the identified model, ranges from the identification's own
+        uncertainty (--out/scenario.yaml); 3 tune the classical reference pd-dahl+dob on those
+        rigs; 4 train SAC residuals on top of it in simulation (several seeds, the seed chosen on
+        validation); 5 fine-tune on the arm for the rest of --arm-minutes; 6 accept on the arm:
+        candidate vs classical on held-out references, paired, the candidate deployed only if
+        better with 95 % confidence; 7 --out/summary.json, report.md, policy.npz and the `dahl-gym
+        run` command. --backend sim runs the same pipeline against the emulator of --scenario in
+        lockstep. docs/tune.md.""",
     )
     p.add_argument(
         "--backend",

@@ -24,12 +24,13 @@ def add_tune_classical_parser(sub) -> None:
     p = sub.add_parser(
         "tune-classical",
         help="tune pd-dahl+dob's observer (K_O, K_F) and update period P on validation rigs; write the model's dob: section",
-        description="Choose K_O, K_F and P of pd-dahl+dob by the documented rule (docs/classical.md): the lowest mean "
-        "L2_T on validation rows of --scenario (held-out family references, never the paper trajectory) among "
-        "candidates whose joint-1 torque change (dtau1 RMS) stays within --chatter-budget x pd-dahl's on every row. "
-        "Writes the choice and the candidate table into the model file's dob: section (--out; default: the --model "
-        "file itself), which make_controller('pd-dahl+dob', model=FILE), run/evaluate --model and training with "
-        "--model then use.",
+        description="""Choose K_O, K_F and P of pd-dahl+dob by the documented rule
+        (docs/classical.md): the lowest mean L2_T on validation rows of --scenario (held-out family
+        references, never the paper trajectory) among candidates whose joint-1 torque change (dtau1
+        RMS) stays within --chatter-budget x pd-dahl's on every row. Writes the choice and the
+        candidate table into the model file's dob: section (--out; default: the --model file
+        itself), which make_controller('pd-dahl+dob', model=FILE), run/evaluate --model and
+        training with --model then use.""",
     )
     p.add_argument("--model", default="nominal", metavar="MODEL.yaml|nominal",
                    help="the controllers' model: an identified arm's model.yaml (dahl-gym identify) or nominal (the "

@@ -9,6 +9,32 @@ from pathlib import Path
 from .common import InputError, atomic_write_text
 
 
+def add_validate_parser(sub) -> None:
+    p = sub.add_parser(
+        "validate",
+        help="score policies on the validation set their runs chose on (never a test rig)",
+        description="""Score each policy (a run folder, an exported .npz or ensemble) and
+        --ensemble A,B,... groups (the members' mean action) on the validation set of their
+        training runs, rebuilt from each run's config.json: eval_episodes rigs of the eval scenario
+        seeded eval_seed + i, on held-out family references. Prints mean L2_T (rad/s), the mean
+        per-row ratio to the baseline (zero residual) and joint 1's torque-change ratio; --out
+        writes the rows as JSON. For choices made after training.""",
+    )
+    p.add_argument("policies", nargs="*", metavar="RUN|POLICY.npz", help="policies, one row each")
+    p.add_argument(
+        "--ensemble",
+        action="append",
+        default=[],
+        metavar="A,B,...",
+        help="runs/npz averaged into one ensemble row (repeatable)",
+    )
+    p.add_argument(
+        "--model", default="best", help="for run folders: best (default), final, latest or a .zip"
+    )
+    p.add_argument("--out", default=None, metavar="FILE.json", help="also write the results here")
+    p.set_defaults(func=cmd_validate)
+
+
 def cmd_validate(args: argparse.Namespace) -> int:
     """Score policies on the validation set their runs chose on (agents/validation.py)."""
     try:
@@ -40,28 +66,3 @@ def cmd_validate(args: argparse.Namespace) -> int:
         )
         print(f"wrote {out}")
     return 0
-
-
-def add_validate_parser(sub) -> None:
-    p = sub.add_parser(
-        "validate",
-        help="score policies on the validation set their runs chose on (never a test rig)",
-        description="Score each policy (a run folder, an exported .npz or ensemble) and --ensemble A,B,... groups "
-        "(the members' mean action) on the validation set of their training runs, rebuilt from each run's "
-        "config.json: eval_episodes rigs of the eval scenario seeded eval_seed + i, on held-out family "
-        "references. Prints mean L2_T (rad/s), the mean per-row ratio to the baseline (zero residual) and "
-        "joint 1's torque-change ratio; --out writes the rows as JSON. For choices made after training.",
-    )
-    p.add_argument("policies", nargs="*", metavar="RUN|POLICY.npz", help="policies, one row each")
-    p.add_argument(
-        "--ensemble",
-        action="append",
-        default=[],
-        metavar="A,B,...",
-        help="runs/npz averaged into one ensemble row (repeatable)",
-    )
-    p.add_argument(
-        "--model", default="best", help="for run folders: best (default), final, latest or a .zip"
-    )
-    p.add_argument("--out", default=None, metavar="FILE.json", help="also write the results here")
-    p.set_defaults(func=cmd_validate)
