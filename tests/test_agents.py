@@ -313,28 +313,6 @@ def test_bad_policy_file_is_a_clear_error(kind, message, tmp_path):
         load_policy(path)
 
 
-def test_evaluate_cli_rejects_a_bad_policy_file(tmp_path, capsys):
-    bad = tmp_path / "bad.npz"
-    np.savez(bad, x=np.arange(3))
-    assert (
-        main(
-            [
-                "evaluate",
-                str(bad),
-                "--scenarios",
-                "paper",
-                "--seeds",
-                "1",
-                "--out",
-                str(tmp_path / "ev"),
-            ]
-        )
-        == 2
-    )
-    assert "no 'metadata'" in capsys.readouterr().err
-    assert not (tmp_path / "ev").exists()
-
-
 # --- scenario mixtures -------------------------------------------------------------------------------
 def test_scenario_mixture_rows_equal_their_own_envs():
     from agents.vec_env import MixedVecEnv, parse_mixture

@@ -1,5 +1,7 @@
 """Batched evaluation: all seeds of an entry as one trial, each row exactly its own trial."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -166,49 +168,38 @@ def test_scenario_names_stay_unique():
     assert list(result["scenarios"]) == ["paper", "paper#2"]
 
 
-def test_evaluate_cli_says_a_file_is_not_a_policy(tmp_path, capsys):
+def _not_a_policy(path: Path, kind: str) -> None:
+    if kind == "readme":
+        path.write_text("# not a policy\n")
+    elif kind == "no-metadata":
+        np.savez(path, x=np.arange(3))
+    else:  # a pickled object where the metadata string belongs
+        np.savez(path, metadata=np.array([{"format": "x"}], dtype=object))
+
+
+@pytest.mark.parametrize(
+    "kind, says, never_says",
+    [
+        ("readme", ("not a policy export", "dahl-gym export", "run folder"), "pickle"),
+        ("no-metadata", ("no 'metadata'",), None),
+        ("pickled", ("never loads",), "allow_pickle"),
+    ],
+)
+def test_evaluate_cli_says_a_file_is_not_a_policy(tmp_path, capsys, kind, says, never_says):
+    """Exit 2 with a message naming the problem, nothing written, and nothing unpickled."""
     from dahl_gym_cli import main
 
-    readme = tmp_path / "README.md"
-    readme.write_text("# not a policy\n")
+    path = tmp_path / ("README.md" if kind == "readme" else "p.npz")
+    _not_a_policy(path, kind)
+    out = tmp_path / "ev"
     assert (
-        main(
-            [
-                "evaluate",
-                str(readme),
-                "--scenarios",
-                "paper",
-                "--seeds",
-                "1",
-                "--out",
-                str(tmp_path / "ev"),
-            ]
-        )
+        main(["evaluate", str(path), "--scenarios", "paper", "--seeds", "1", "--out", str(out)])
         == 2
     )
     err = capsys.readouterr().err
-    assert "not a policy export" in err and "dahl-gym export" in err and "run folder" in err
-    assert "pickle" not in err.lower()
-    assert not (tmp_path / "ev").exists()
-    pickled = tmp_path / "p.npz"
-    np.savez(pickled, metadata=np.array([{"format": "x"}], dtype=object))
-    assert (
-        main(
-            [
-                "evaluate",
-                str(pickled),
-                "--scenarios",
-                "paper",
-                "--seeds",
-                "1",
-                "--out",
-                str(tmp_path / "ev"),
-            ]
-        )
-        == 2
-    )
-    err = capsys.readouterr().err
-    assert "never loads" in err and "allow_pickle" not in err
+    assert all(s in err for s in says), err
+    assert never_says is None or never_says not in err.lower()
+    assert not out.exists()
 
 
 def test_one_colour_per_controller_and_honest_labels():

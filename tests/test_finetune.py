@@ -521,93 +521,29 @@ def test_the_live_policy_is_the_exported_policy_when_deterministic(tiny_run):
 
 
 # --- inputs ------------------------------------------------------------------------------------
+ARM = "--backend udp://127.0.0.1:5005 --minutes 1"  # an arm and a budget: the rest is what is bad
+
+
 @pytest.mark.parametrize(
     "argv, message",
     [
-        (
-            ["no/such/run", "--backend", "udp://127.0.0.1:5005", "--minutes", "1"],
-            "no such run folder",
-        ),
-        (["{run}", "--backend", "udp://127.0.0.1:5005", "--minutes", "0"], "--minutes"),
-        (["{run}", "--backend", "sim", "--minutes", "1"], "--backend must be udp://"),
-        (
-            ["{run}", "--backend", "udp://127.0.0.1:5005", "--minutes", "1", "--quiet-for", "200"],
-            "--quiet-for",
-        ),
-        (
-            [
-                "{run}",
-                "--backend",
-                "udp://127.0.0.1:5005",
-                "--minutes",
-                "1",
-                "--baselines",
-                "pd-nothing",
-            ],
-            "unknown controller",
-        ),
-        (
-            ["{run}", "--backend", "udp://127.0.0.1:5005", "--minutes", "1", "--eval-every", "0"],
-            "--keep best chooses among",
-        ),
-        (
-            [
-                "{run}",
-                "--backend",
-                "udp://127.0.0.1:5005",
-                "--minutes",
-                "1",
-                "--eval-reference",
-                "paper",
-            ],
-            "the test",
-        ),
-        (
-            [
-                "{run}",
-                "--backend",
-                "udp://127.0.0.1:5005",
-                "--minutes",
-                "1",
-                "--actor-rt-priority",
-                "0",
-            ],
-            "SCHED_FIFO priority 1-99",
-        ),
-        (
-            ["{run}", "--backend", "udp://127.0.0.1:5005", "--minutes", "1", "--learner-duty", "0"],
-            "--learner-duty must be a share",
-        ),
-        (
-            [
-                "{run}",
-                "--backend",
-                "udp://127.0.0.1:5005",
-                "--minutes",
-                "1",
-                "--learner-duty",
-                "nan",
-            ],
-            "--learner-duty must be a share",
-        ),
-        (
-            [
-                "{run}",
-                "--backend",
-                "udp://127.0.0.1:5005",
-                "--minutes",
-                "1",
-                "--reference",
-                "paper",
-            ],
-            "never trains on the paper trajectory",
-        ),
+        ("no/such/run " + ARM, "no such run folder"),
+        ("{run} --backend udp://127.0.0.1:5005 --minutes 0", "--minutes"),
+        ("{run} --backend sim --minutes 1", "--backend must be udp://"),
+        ("{run} " + ARM + " --quiet-for 200", "--quiet-for"),
+        ("{run} " + ARM + " --baselines pd-nothing", "unknown controller"),
+        ("{run} " + ARM + " --eval-every 0", "--keep best chooses among"),
+        ("{run} " + ARM + " --eval-reference paper", "the test"),
+        ("{run} " + ARM + " --actor-rt-priority 0", "SCHED_FIFO priority 1-99"),
+        ("{run} " + ARM + " --learner-duty 0", "--learner-duty must be a share"),
+        ("{run} " + ARM + " --learner-duty nan", "--learner-duty must be a share"),
+        ("{run} " + ARM + " --reference paper", "never trains on the paper trajectory"),
     ],
 )
 def test_bad_input_exits_2_with_a_clear_message(argv, message, tiny_run, tmp_path, capsys):
     from dahl_gym_cli import main
 
-    argv = [a.replace("{run}", str(tiny_run)) for a in argv]
+    argv = [a.replace("{run}", str(tiny_run)) for a in argv.split()]
     assert main(["finetune", *argv, "--out", str(tmp_path / "ft")]) == 2
     assert message in capsys.readouterr().err
 

@@ -15,6 +15,8 @@ import pytest
 
 can = pytest.importorskip("can")
 
+from driver_helpers import enabled  # noqa: E402 (tests/driver_helpers.py)
+
 from dahl_gym.hardware.drivers import DriverError  # noqa: E402
 from dahl_gym.hardware.drivers.mit_can import MitCanDriver  # noqa: E402
 from dahl_gym.hardware.drivers.rigfile import load_rig  # noqa: E402
@@ -79,11 +81,8 @@ def test_emulated_moteus_boards_enter_timeout_mode_when_commands_stop():
     rig = {"driver": "moteus", "bus": {"interface": "virtual", "channel": f"test-can-timeout-moteus-{next(_channels)}"},
            "reply_timeout": 0.5, "max_lost_replies": 5, "emulate": {"scenario": "paper", "watchdog": True},
            "joints": [{"id": 1, "torque_limit": 15.0}, {"id": 2, "torque_limit": 4.0}]}  # fmt: skip
-    driver = MoteusDriver(load_rig(rig))
-    boards = driver.emulator
-    try:
-        driver.reset()
-        driver.enable()
+    with enabled(MoteusDriver(load_rig(rig))) as driver:
+        boards = driver.emulator
         driver.write((3.0, 1.0))  # each command carries watchdog_timeout = 10 ms (register 0x027)
         assert boards.last_torque[0, 0] == pytest.approx(3.0, abs=1e-3)
         assert wait_for(lambda: boards.mode == [MODE_TIMEOUT, MODE_TIMEOUT])  # the host went silent
@@ -95,9 +94,3 @@ def test_emulated_moteus_boards_enter_timeout_mode_when_commands_stop():
         driver.enable()
         driver.write((1.0, 0.5))
         assert boards.last_torque[0, 0] == pytest.approx(1.0, abs=1e-3)
-    finally:
-        try:
-            driver.disable()
-        except DriverError:
-            pass
-        driver.close()

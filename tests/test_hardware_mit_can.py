@@ -14,6 +14,8 @@ import pytest
 
 can = pytest.importorskip("can")
 
+from driver_helpers import enabled  # noqa: E402 (tests/driver_helpers.py)
+
 from baselines import CONTROLLERS, make_controller  # noqa: E402
 from dahl_gym.hardware import ArmError, ArmFault, UdpArm  # noqa: E402
 from dahl_gym.hardware import protocol as P  # noqa: E402
@@ -61,15 +63,8 @@ def rig_dict(channel=None, emulate=True, timeout=0.2, max_lost=5, **joint):
 
 @pytest.fixture
 def driver():
-    d = MitCanDriver(load_rig(rig_dict()))
-    d.reset()
-    d.enable()
-    yield d
-    try:
-        d.disable()
-    except DriverError:
-        pass
-    d.close()
+    with enabled(MitCanDriver(load_rig(rig_dict()))) as d:
+        yield d
 
 
 def bits(*fields):

@@ -11,6 +11,7 @@ import pytest
 pytest.importorskip("can")
 moteus = pytest.importorskip("moteus")
 
+from driver_helpers import enabled  # noqa: E402 (tests/driver_helpers.py)
 from moteus.protocol import Register, parse_registers  # noqa: E402
 
 from dahl_gym.hardware import ArmFault, ArmServer, SafetyLimits, UdpArm  # noqa: E402
@@ -33,15 +34,8 @@ def rig_dict(timeout=0.5, max_lost=5, **joint):
 
 @pytest.fixture
 def driver():
-    d = MoteusDriver(load_rig(rig_dict()))
-    d.reset()
-    d.enable()
-    yield d
-    try:
-        d.disable()
-    except DriverError:
-        pass
-    d.close()
+    with enabled(MoteusDriver(load_rig(rig_dict()))) as d:
+        yield d
 
 
 def test_the_command_is_pure_torque_with_zero_gains_and_a_board_watchdog():

@@ -451,21 +451,9 @@ def test_cogging_period_found_beside_plateau_offsets():
 def test_randomized_draw_seed_7_identifies(tmp_path):
     """A `randomized` draw (seed 7) whose elbow sticks and slips on some slow plateaus (a
     Stribeck slope steeper than the loop's damping) still gets >= 12 plateaus per direction."""
-    import dataclasses
+    from benchmarks.identification import frozen_draw
 
-    scenario = get_scenario("randomized")
-    values = scenario.sample(np.random.default_rng(7))
-    plain = {
-        k: (
-            tuple(v[0].tolist())
-            if np.ndim(v[0])
-            else v[0].item()
-            if hasattr(v[0], "item")
-            else v[0]
-        )
-        for k, v in values.items()
-    }
-    rig = dataclasses.replace(scenario, randomize=(), name="randomized-7").with_values(plain)
+    rig = frozen_draw(7)
     model = identify(
         open_arm("sim", scenario=rig, rng=0), out=tmp_path / "r7", seed=0, progress=False
     )
@@ -505,21 +493,9 @@ def test_stick_slip_draw_identifies_with_replacement_plateaus(tmp_path):
     """A `randomized` draw (seed 179, a development rig) whose elbow sticks and slips on
     four of its slow forward plateaus (Stribeck slope 5x the loop's damping, sigma1 0.4):
     11 of 15 held, too few alone; the replacements nearby bring it to >= 12 and it identifies."""
-    import dataclasses
+    from benchmarks.identification import frozen_draw
 
-    scenario = get_scenario("randomized")
-    values = scenario.sample(np.random.default_rng(179))
-    plain = {
-        k: (
-            tuple(v[0].tolist())
-            if np.ndim(v[0])
-            else v[0].item()
-            if hasattr(v[0], "item")
-            else v[0]
-        )
-        for k, v in values.items()
-    }
-    rig = dataclasses.replace(scenario, randomize=(), name="randomized@179").with_values(plain)
+    rig = frozen_draw(179)
     model = identify(
         open_arm("sim", scenario=rig, rng=0), out=tmp_path / "r179", seed=0, progress=False
     )
