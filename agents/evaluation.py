@@ -360,6 +360,19 @@ def gap_closure(
     return out
 
 
+def table_and_gaps(result: dict) -> tuple[str, dict[str, float]]:
+    """:func:`format_table` followed by one line per :func:`gap_closure` entry; (text, gaps)."""
+    table = format_table(result)
+    gaps = gap_closure(result)
+    if gaps:
+        lines = (
+            f"Gap to the model-matched plant closed by {k} on lab: {100 * v:.1f} %"
+            for k, v in gaps.items()
+        )
+        table += "\n" + "\n".join(lines) + "\n"
+    return table, gaps
+
+
 def to_json(result: dict) -> str:
     return json.dumps({k: v for k, v in result.items() if not k.startswith("_")}, indent=2) + "\n"
 

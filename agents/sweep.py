@@ -654,9 +654,8 @@ def run_sweep(
         from .evaluation import (
             baseline_entries,
             evaluate,
-            format_table,
-            gap_closure,
             policy_entry,
+            table_and_gaps,
             to_json,
             write_figures,
         )
@@ -678,17 +677,7 @@ def run_sweep(
         evaluation = evaluate(
             entries, list(spec.get("scenarios", ["lab", "paper"])), int(spec.get("seeds", 5))
         )
-        table = format_table(evaluation)
-        gaps = gap_closure(evaluation)
-        if gaps:
-            table += (
-                "\n"
-                + "\n".join(
-                    f"Gap to the model-matched plant closed by {k} on lab: {100 * v:.1f} %"
-                    for k, v in gaps.items()
-                )
-                + "\n"
-            )
+        table, gaps = table_and_gaps(evaluation)
         (out / "evaluation.md").write_text(table)
         (out / "evaluation.json").write_text(to_json(evaluation | {"gap_closure": gaps}))
         write_figures(evaluation, out)

@@ -240,17 +240,26 @@ def flood_row(kind: str, what: str, periods: int, rate: int, pairs: int, tmp: Pa
     return (sent, did, "n/a", f"{l1:g} / {l2:g}", misses)
 
 
+FLOODS = (
+    ("garbage", "random 64-byte datagrams"),
+    ("command", "well-formed commands of 15 / 4 Nm"),
+    ("hello", "HELLOs"),
+)
+
+
+def flood_rows(periods: int, rate: int, pairs: int, tmp: Path) -> list:
+    """One row per flood of :data:`FLOODS`, each beside its control, printed as it comes."""
+    rows = []
+    for kind, what in FLOODS:
+        rows.append(flood_row(kind, what, periods, rate, pairs, tmp))
+        print(" | ".join(rows[-1]), file=sys.stderr, flush=True)
+    return rows
+
+
 def run_cases(periods: int, rate: int, tmp: Path, pairs: int = 3, only_floods: bool = False):
     rows = []
     if only_floods:
-        for kind, what in (
-            ("garbage", "random 64-byte datagrams"),
-            ("command", "well-formed commands of 15 / 4 Nm"),
-            ("hello", "HELLOs"),
-        ):
-            rows.append(flood_row(kind, what, periods, rate, pairs, tmp))
-            print(" | ".join(rows[-1]), file=sys.stderr, flush=True)
-        return rows
+        return flood_rows(periods, rate, pairs, tmp)
 
     def row(sent, did, out, misses=None):
         to_zero = "n/a" if out["to_zero_ms"] is None else f"{out['to_zero_ms']:.1f} ms"
@@ -304,13 +313,7 @@ def run_cases(periods: int, rate: int, tmp: Path, pairs: int = 3, only_floods: b
     )
 
     # floods, each beside its control: the same flood aimed at another port of this host
-    for kind, what in (
-        ("garbage", "random 64-byte datagrams"),
-        ("command", "well-formed commands of 15 / 4 Nm"),
-        ("hello", "HELLOs"),
-    ):
-        rows.append(flood_row(kind, what, periods, rate, pairs, tmp))
-        print(" | ".join(rows[-1]), file=sys.stderr, flush=True)
+    rows += flood_rows(periods, rate, pairs, tmp)
 
     # a replayed signed HELLO
     key = os.urandom(32)

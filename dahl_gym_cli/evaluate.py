@@ -79,9 +79,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from agents.evaluation import (
         baseline_entries,
         evaluate,
-        format_table,
-        gap_closure,
         policy_entry,
+        table_and_gaps,
         to_json,
         write_figures,
     )
@@ -137,17 +136,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     finally:
         if arm is not None:
             arm.close()
-    table = format_table(result)
-    gaps = gap_closure(result)
-    if gaps:
-        table += (
-            "\n"
-            + "\n".join(
-                f"Gap to the model-matched plant closed by {k} on lab: {100 * v:.1f} %"
-                for k, v in gaps.items()
-            )
-            + "\n"
-        )
+    table, gaps = table_and_gaps(result)
     print(table)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
