@@ -120,16 +120,23 @@ def solve_ivp_rate(steps: int, workload: str, repeat: int = 3, method: str = "RK
 
 
 # --- Gymnasium -----------------------------------------------------------------------
+def seeded_actions(env, count: int) -> list:
+    """``count`` random actions of ``env`` (a single or a vector env), drawn before timing:
+    the env reset with seed 0, its action space seeded 0, one warm-up step taken."""
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    actions = [env.action_space.sample() for _ in range(count)]
+    env.step(actions[0])
+    return actions
+
+
 def gym_env_rate(env_id: str, steps: int, repeat: int = 3, **kwargs) -> float:
     """``env.step`` per CPU second of ``gym.make(env_id)`` with random actions (drawn
     before timing, seeded), resetting at the end of each episode."""
     import gymnasium as gym
 
     env = gym.make(env_id, **kwargs)
-    env.reset(seed=0)
-    env.action_space.seed(0)
-    actions = [env.action_space.sample() for _ in range(min(steps, 1000))]
-    env.step(actions[0])
+    actions = seeded_actions(env, min(steps, 1000))
 
     def run() -> int:
         for k in range(steps):
@@ -150,10 +157,7 @@ def gym_vector_rate(env_id: str, num_envs: int, steps: int, repeat: int = 3) -> 
     import gymnasium as gym
 
     envs = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point")
-    envs.reset(seed=0)
-    envs.action_space.seed(0)
-    actions = [envs.action_space.sample() for _ in range(min(steps, 200))]
-    envs.step(actions[0])
+    actions = seeded_actions(envs, min(steps, 200))
 
     def run() -> int:
         for k in range(steps):

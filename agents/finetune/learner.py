@@ -156,6 +156,13 @@ class FinetuneConfig:
                     f"--{name.replace('_', '-')} must be a number {'>=' if zero_ok else '>'} 0, got {value!r}"
                 )
 
+        def whole(name, minimum):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
+                raise FinetuneError(
+                    f"--{name.replace('_', '-')} must be a whole number >= {minimum}, got {v!r}"
+                )
+
         positive("minutes", self.minutes)
         positive("utd", self.utd, zero_ok=True)
         positive("episode_duration", self.episode_duration)
@@ -179,23 +186,15 @@ class FinetuneConfig:
             raise FinetuneError(
                 f"--quiet-for ({self.quiet_for} s) must be shorter than --quiet-every ({self.quiet_every} s)"
             )
-        for name in ("learning_starts", "sim_buffer"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                raise FinetuneError(
-                    f"--{name.replace('_', '-')} must be a whole number >= 0, got {v!r}"
-                )
+        whole("learning_starts", 0)
+        whole("sim_buffer", 0)
         if self.actor_rt_priority is not None and (isinstance(self.actor_rt_priority, bool) or not isinstance(self.actor_rt_priority, int)
                                                    or not 1 <= self.actor_rt_priority <= 99):  # fmt: skip
             raise FinetuneError(
                 f"--actor-rt-priority must be a SCHED_FIFO priority 1-99, got {self.actor_rt_priority!r}"
             )
-        for name in ("sync_every", "chunk"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise FinetuneError(
-                    f"--{name.replace('_', '-')} must be a whole number >= 1, got {v!r}"
-                )
+        whole("sync_every", 1)
+        whole("chunk", 1)
         if not (isinstance(self.backend, str) and self.backend.startswith("udp://")):
             raise FinetuneError(
                 f"--backend must be udp://HOST:PORT (a `dahl-gym serve` server), got {self.backend!r}"
