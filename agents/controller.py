@@ -51,6 +51,20 @@ from dahl_gym.params import EPISODE_DURATION
 from .policy_io import NumpyPolicy, PolicyFileError, load_policy
 
 
+def observer_settings(settings: dict) -> dict:
+    """The disturbance observer's settings among ``settings`` (a run's env or a policy's
+    metadata): observer_bandwidth, filter_bandwidth (1/s) and compensation_period (samples),
+    only those set (a run without them used the defaults). Raises TypeError/ValueError."""
+    out = {
+        k: float(settings[k])
+        for k in ("observer_bandwidth", "filter_bandwidth")
+        if settings.get(k) is not None
+    }
+    if settings.get("compensation_period") is not None:
+        out["compensation_period"] = int(settings["compensation_period"])
+    return out
+
+
 class ResidualController(ResidualBaseline):
     """Baseline + held residual of an exported policy (numpy only).
 
@@ -92,13 +106,7 @@ class ResidualController(ResidualBaseline):
         self.compensate_disturbance = bool(meta.get("compensate_disturbance", False))
         self.residual_ramp = bool(meta.get("residual_ramp", False))
         try:  # the observer's settings; a policy exported without them used the defaults
-            observer = {
-                k: float(meta[k])
-                for k in ("observer_bandwidth", "filter_bandwidth")
-                if meta.get(k) is not None
-            }
-            if meta.get("compensation_period") is not None:
-                observer["compensation_period"] = int(meta["compensation_period"])
+            observer = observer_settings(meta)
         except (TypeError, ValueError):
             raise PolicyFileError("policy metadata: observer_bandwidth, filter_bandwidth and compensation_period must be "
                                   "numbers") from None  # fmt: skip

@@ -81,6 +81,7 @@ except ImportError as exc:  # pragma: no cover - exercised only without the extr
 
 from dahl_gym import defaults
 
+from .controller import observer_settings
 from .hyperparams import ALGOS, ENV_ID, ENV_KEYS, load_hyperparams, split_hyperparams
 from .policy_io import NumpyPolicy
 from .vec_env import DahlArmVecEnv, MixedVecEnv, parse_mixture
@@ -524,7 +525,7 @@ def load_run_policy(run_dir: str | Path, which: str = "best") -> NumpyPolicy:
         "compensate_disturbance": bool(config["env"].get("compensate_disturbance", False)),
         "residual_ramp": bool(config["env"].get("residual_ramp", False)),
         "duration": float(config["env"].get("duration") or 10.0),
-        **_observer_metadata(config["env"]),
+        **observer_settings(config["env"]),  # only those the run set
         "train_scenario": config["scenario"],
         "eval_scenario": config["eval_scenario"],
         "reference": config["reference"],
@@ -535,19 +536,6 @@ def load_run_policy(run_dir: str | Path, which: str = "best") -> NumpyPolicy:
         "run": str(run),
     }
     return policy_from_model(model, obs_rms, eps, clip, meta)
-
-
-def _observer_metadata(env: dict) -> dict:
-    """The observer's settings of a run's env for the export: only those the run set (a run
-    without them used the defaults, and its export says nothing, as before)."""
-    out = {
-        k: float(env[k])
-        for k in ("observer_bandwidth", "filter_bandwidth")
-        if env.get(k) is not None
-    }
-    if env.get("compensation_period") is not None:
-        out["compensation_period"] = int(env["compensation_period"])
-    return out
 
 
 def _model_files(run: Path, which: str) -> tuple[Path, Path | None]:

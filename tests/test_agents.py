@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from tiny_runs import tiny_hp  # tests/tiny_runs.py
+from tiny_runs import dob_model_file, tiny_hp  # tests/tiny_runs.py
 
 pytest.importorskip("stable_baselines3")
 torch = pytest.importorskip("torch")
@@ -226,16 +226,9 @@ def test_trainer_takes_the_tuned_observer_from_the_model_file_and_exports_it(tmp
     """A model file's dob section sets a compensating run's observer where the hyperparameters
     do not (the residual's zero is the tuned +dob); the export metadata carries it; a run
     without it exports nothing new (today's defaults)."""
-    from agents.training import _observer_metadata
-    from dahl_gym.identification.model_file import nominal_model, with_dob
+    from agents.controller import observer_settings
 
-    model = tmp_path / "model.yaml"
-    model.write_text(
-        with_dob(
-            nominal_model(),
-            {"observer_bandwidth": 150, "filter_bandwidth": 120, "action_period": 1},
-        ).to_yaml()
-    )
+    model = dob_model_file(tmp_path / "model.yaml", 150, 120, 1)
     trainer = Trainer(out=tmp_path / "run", steps=10, hp={**tiny("sac"), "compensate_disturbance": True}, progress=False,
                       quiet=True, baseline_kwargs={"model": str(model)})  # fmt: skip
     assert {
@@ -245,9 +238,9 @@ def test_trainer_takes_the_tuned_observer_from_the_model_file_and_exports_it(tmp
     mine = Trainer(out=tmp_path / "run2", steps=10, hp={**tiny("sac"), "compensate_disturbance": True, "compensation_period": 2},
                    progress=False, quiet=True, baseline_kwargs={"model": str(model)})  # fmt: skip
     assert mine.env_kwargs["compensation_period"] == 2  # the hyperparameters win
-    assert _observer_metadata(trainer.env_kwargs) == {"observer_bandwidth": 150.0, "filter_bandwidth": 120.0,
+    assert observer_settings(trainer.env_kwargs) == {"observer_bandwidth": 150.0, "filter_bandwidth": 120.0,
                                                       "compensation_period": 1}  # fmt: skip
-    assert _observer_metadata({"compensate_disturbance": True}) == {}
+    assert observer_settings({"compensate_disturbance": True}) == {}
 
 
 def test_controller_interface_and_masked_reset():

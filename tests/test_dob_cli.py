@@ -3,13 +3,12 @@
 import json
 
 import pytest
+from tiny_runs import dob_model_file  # tests/tiny_runs.py
 
 from dahl_gym_cli import main
 
 
 def test_run_takes_dob_options_and_a_model_dob_section(tmp_path, capsys):
-    from dahl_gym.identification.model_file import nominal_model, with_dob
-
     out = tmp_path / "run"
     args = ["run", "--backend", "sim", "--scenario", "lab", "--duration", "0.5", "--out", str(out)]
     assert main([*args, "--controller", "pd-dahl+dob"]) == 0
@@ -17,13 +16,7 @@ def test_run_takes_dob_options_and_a_model_dob_section(tmp_path, capsys):
     assert main([*args, "--controller", "pd-dahl+dob", "--observer-bandwidth", "150", "--filter-bandwidth", "150",
                  "--action-period", "1"]) == 0  # fmt: skip
     tuned = json.loads((out / "results.json").read_text())["controllers"]["pd-dahl+dob"]["l2t"]
-    model = tmp_path / "model.yaml"
-    model.write_text(
-        with_dob(
-            nominal_model(),
-            {"observer_bandwidth": 150, "filter_bandwidth": 150, "action_period": 1},
-        ).to_yaml()
-    )
+    model = dob_model_file(tmp_path / "model.yaml", 150, 150, 1)
     assert main([*args, "--controller", "pd-dahl+dob", "--model", str(model)]) == 0
     from_model = json.loads((out / "results.json").read_text())["controllers"]["pd-dahl+dob"]["l2t"]
     assert tuned == from_model != default
