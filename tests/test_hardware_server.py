@@ -12,6 +12,7 @@ import socket
 import subprocess
 import sys
 import time
+from functools import partial
 
 import numpy as np
 import pytest
@@ -513,15 +514,15 @@ def test_run_full_trial_reproduces_the_simulator_table(lockstep):
     assert done.stdout.startswith(format_table(compare_baselines("paper")))
 
 
-def test_run_errors_are_clear(lockstep):
-    def run(*args):
-        return subprocess.run(
-            [sys.executable, "-m", "dahl_gym_cli", "run", *args],
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
+def dahl_gym(*args):
+    """``python -m dahl_gym_cli ARGS`` in a subprocess (its exit code, stdout and stderr)."""
+    return subprocess.run(
+        [sys.executable, "-m", "dahl_gym_cli", *args], capture_output=True, text=True, timeout=120
+    )
 
+
+def test_run_errors_are_clear(lockstep):
+    run = partial(dahl_gym, "run")
     policy = run("--backend", lockstep.uri, "--policy", "no-such-policy.npz")
     assert policy.returncode == 2 and "--policy" in policy.stderr
     if find_policy_loader() is None:
@@ -543,14 +544,7 @@ def test_run_errors_are_clear(lockstep):
 
 
 def test_serve_refuses_bad_options():
-    def serve(*args):
-        return subprocess.run(
-            [sys.executable, "-m", "dahl_gym_cli", "serve", *args],
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
-
+    serve = partial(dahl_gym, "serve")
     driver = serve("--driver", "nonexistent.module:Driver", "--port", "0")
     assert driver.returncode == 2 and "cannot load driver" in driver.stderr
     limit = serve("--torque-limit", "0,4", "--port", "0")
