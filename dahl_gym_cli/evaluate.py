@@ -76,14 +76,37 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     torque's smoothness per joint (RMS of the applied torque's sample-to-sample change, Nm per
     1 ms sample; share of its power above 50 Hz), peaks, RMS torque, change vs the base;
     outputs named by each scenario's name. A file that is not a policy export is exit 2."""
-    from agents.evaluation import (
-        baseline_entries,
-        evaluate,
-        policy_entry,
-        table_and_gaps,
-        to_json,
-        write_figures,
-    )
+    from agents import evaluation
+    from dahl_gym import ArmError
+
+    entries = _entries(args)
+    scenarios = _scenarios(args)
+    arm = None
+    try:
+        if args.backend:
+            arm = _open_backend(args)
+            scenarios.append(arm)
+        result = evaluation.evaluate(entries, scenarios, seeds=args.seeds)
+    except ArmError as exc:
+        print(f"dahl-gym evaluate: error: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        if arm is not None:
+            arm.close()
+    table, gaps = evaluation.table_and_gaps(result)
+    print(table)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "evaluation.json", evaluation.to_json(result | {"gap_closure": gaps}))
+    atomic_write_text(out / "evaluation.md", table)
+    figs = evaluation.write_figures(result, out)
+    print(f"wrote {out / 'evaluation.json'}, evaluation.md and {len(figs)} figures to {out}/")
+    return 0
+
+
+def _entries(args: argparse.Namespace) -> list:
+    """The baselines' and the policies' entries, with distinct labels (bad input: InputError)."""
+    from agents.evaluation import baseline_entries, policy_entry
     from agents.policy_io import PolicyFileError
 
     baselines = [] if args.no_baselines else args.baselines.split(",")
@@ -105,7 +128,11 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     for i, e in enumerate(entries):  # distinct labels for several policies on one baseline
         if labels.count(e.label) > 1:
             e.label = f"{e.label} #{labels[: i + 1].count(e.label)}"
-    from dahl_gym import ArmError, open_arm
+    return entries
+
+
+def _scenarios(args: argparse.Namespace) -> list:
+    """--scenarios, each checked to resolve (an unknown one: InputError)."""
     from dahl_gym.scenarios import get_scenario
 
     scenarios = args.scenarios.split(",")
@@ -114,34 +141,18 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             get_scenario(name)
         except ValueError as exc:
             raise InputError(f"--scenarios: {exc}") from None
-    arm = None
-    if args.backend:
-        if not args.backend.startswith("udp://"):
-            raise InputError(
-                f"--backend must be udp://HOST:PORT (the simulated scenarios are --scenarios), got {args.backend!r}"
-            )
-        try:
-            arm = open_arm(args.backend, timeout=args.timeout)
-        except (ValueError, OSError) as exc:
-            raise InputError(f"--backend: {exc}") from None
-        except ArmError as exc:
-            print(f"dahl-gym evaluate: error: {exc}", file=sys.stderr)
-            return 1
-        scenarios.append(arm)
+    return scenarios
+
+
+def _open_backend(args: argparse.Namespace):
+    """The arm of --backend udp://HOST:PORT (a bad address: InputError; no arm: ArmError)."""
+    from dahl_gym import open_arm
+
+    if not args.backend.startswith("udp://"):
+        raise InputError(
+            f"--backend must be udp://HOST:PORT (the simulated scenarios are --scenarios), got {args.backend!r}"
+        )
     try:
-        result = evaluate(entries, scenarios, seeds=args.seeds)
-    except ArmError as exc:
-        print(f"dahl-gym evaluate: error: {exc}", file=sys.stderr)
-        return 1
-    finally:
-        if arm is not None:
-            arm.close()
-    table, gaps = table_and_gaps(result)
-    print(table)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out / "evaluation.json", to_json(result | {"gap_closure": gaps}))
-    atomic_write_text(out / "evaluation.md", table)
-    figs = write_figures(result, out)
-    print(f"wrote {out / 'evaluation.json'}, evaluation.md and {len(figs)} figures to {out}/")
-    return 0
+        return open_arm(args.backend, timeout=args.timeout)
+    except (ValueError, OSError) as exc:
+        raise InputError(f"--backend: {exc}") from None

@@ -14,9 +14,8 @@ import pytest
 
 can = pytest.importorskip("can")
 
-from driver_helpers import enabled  # noqa: E402 (tests/driver_helpers.py)
+from driver_helpers import enabled, lockstep_trials  # noqa: E402 (tests/driver_helpers.py)
 
-from baselines import CONTROLLERS, make_controller  # noqa: E402
 from dahl_gym.hardware import ArmError, ArmFault, UdpArm  # noqa: E402
 from dahl_gym.hardware import protocol as P  # noqa: E402
 from dahl_gym.hardware.drivers import DriverError, load_driver  # noqa: E402
@@ -34,8 +33,6 @@ from dahl_gym.hardware.drivers.mit_can import (  # noqa: E402
 )
 from dahl_gym.hardware.drivers.mit_emulator import EmulatedMitMotors  # noqa: E402
 from dahl_gym.hardware.drivers.rigfile import MIT_MODELS, load_rig  # noqa: E402
-from dahl_gym.hardware.launch import ServerProcess  # noqa: E402
-from dahl_gym.runner import run_trial  # noqa: E402
 
 AK80_6 = MIT_MODELS["AK80-6"]
 #: A firmware configured for the paper's arm (|qdot| < 10 rad/s, torque limits 15 / 4 Nm).
@@ -410,31 +407,14 @@ def test_lockstep_paper_comparison_over_the_mit_driver_within_the_quantisation(t
     from the 12-bit velocity field (docs/hardware.md, "Quantisation"):
     |L2_T(can) - L2_T(sim)| <= sqrt(2) * dv, dv = 2 v_max / 4095 (the reading is off by at
     most dv / 2 per joint, the velocity loop amplifies a measurement error by at most 2)."""
-    import yaml
-
-    rig = tmp_path / "rig.yaml"
     lockstep = rig_dict(timeout=0.1)
     lockstep["emulate"]["wire_time"] = (
-        False  # the table does not depend on it (tested in test_hardware_mit_firmware)
+        False  # the table does not depend on it (test_hardware_mit_firmware)
     )
-    rig.write_text(yaml.safe_dump(lockstep))
-    dv = quantisation(load_rig(rig_dict()).joints[0])["velocity"]
-    tolerance = math.sqrt(2) * dv
-    with ServerProcess(
-        ["--mode", "lockstep", "--driver", "mit-can", "--rig", str(rig), "--lockstep-timeout", "30"]
-    ) as server:
-        for name in CONTROLLERS:
-            with UdpArm(server.uri, timeout=20) as arm:
-                over_can = run_trial(make_controller(name), arm)
-            simulated = run_trial(make_controller(name), "paper")
-            assert over_can.scored_on == "truth" and over_can.missing == 0
-            assert abs(over_can.l2t()[0] - simulated.l2t()[0]) <= tolerance, (
-                name,
-                over_can.l2t(),
-                simulated.l2t(),
-                tolerance,
-            )
-    assert server.returncode == 0, server.stderr
+    tolerance = math.sqrt(2) * quantisation(load_rig(rig_dict()).joints[0])["velocity"]
+    for name, (over_can, simulated) in lockstep_trials("mit-can", lockstep, tmp_path).items():
+        error = abs(over_can.l2t()[0] - simulated.l2t()[0])
+        assert error <= tolerance, (name, over_can.l2t(), simulated.l2t(), tolerance)
 
 
 @pytest.mark.parametrize("args, message", [

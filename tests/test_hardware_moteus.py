@@ -11,7 +11,7 @@ import pytest
 pytest.importorskip("can")
 moteus = pytest.importorskip("moteus")
 
-from driver_helpers import enabled  # noqa: E402 (tests/driver_helpers.py)
+from driver_helpers import enabled, lockstep_trials  # noqa: E402 (tests/driver_helpers.py)
 from moteus.protocol import Register, parse_registers  # noqa: E402
 
 from dahl_gym.hardware import ArmFault, ArmServer, SafetyLimits, UdpArm  # noqa: E402
@@ -183,21 +183,5 @@ def test_lockstep_paper_comparison_over_moteus_equals_the_simulation_to_float32(
     most 2**-24 relative (6e-8). The reproduce table over the driver and emulated boards
     must then agree with the simulated one to 1e-5 relative per controller (measured:
     1.4e-9 to 1.0e-6 over the four, 10 s each)."""
-    import yaml
-
-    from baselines import CONTROLLERS, make_controller
-    from dahl_gym.hardware.launch import ServerProcess
-    from dahl_gym.runner import run_trial
-
-    rig = tmp_path / "rig.yaml"
-    rig.write_text(yaml.safe_dump(rig_dict()))
-    with ServerProcess(
-        ["--mode", "lockstep", "--driver", "moteus", "--rig", str(rig), "--lockstep-timeout", "30"]
-    ) as server:
-        for name in CONTROLLERS:
-            with UdpArm(server.uri, timeout=20) as arm:
-                over_moteus = run_trial(make_controller(name), arm)
-            simulated = run_trial(make_controller(name), "paper")
-            assert over_moteus.scored_on == "truth" and over_moteus.missing == 0
-            assert over_moteus.l2t()[0] == pytest.approx(simulated.l2t()[0], rel=1e-5), name
-    assert server.returncode == 0, server.stderr
+    for name, (over_moteus, simulated) in lockstep_trials("moteus", rig_dict(), tmp_path).items():
+        assert over_moteus.l2t()[0] == pytest.approx(simulated.l2t()[0], rel=1e-5), name

@@ -22,20 +22,9 @@ from dahl_gym_cli import main
 
 pytest.importorskip("scipy")
 
+from benchmarks.identification import truth_values  # noqa: E402
+
 PAPER_LAB_IO = Path(dahl_gym.__file__).parent / "data" / "identification" / "paper-lab-io.yaml"
-
-
-def truth_values(scenario) -> dict[str, float]:
-    truth = get_scenario(scenario).truth_params()
-    out = {
-        f"arm.{k}": getattr(truth.arm, k)
-        for k in ("inertia_11", "inertia_22", "coupling", "gravity_moment_1", "gravity_moment_2")
-    }
-    for j in range(2):
-        p = f"friction.joint{j + 1}."
-        out |= {p + "sigma0": truth.friction.sigma0[j], p + "coulomb_positive": truth.friction.coulomb[j],
-                p + "coulomb_negative": truth.coulomb_negative[j], p + "viscous": truth.friction.viscous[j]}  # fmt: skip
-    return out
 
 
 @pytest.fixture(scope="module")

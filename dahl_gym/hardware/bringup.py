@@ -16,6 +16,7 @@ import subprocess
 import time
 from dataclasses import dataclass, field
 
+from .drivers import release
 from .drivers.base import DriverError
 
 OK, FAIL, SKIP = "ok", "FAIL", "skip"
@@ -235,11 +236,7 @@ def run_checks(
             log,
         )
     finally:
-        try:
-            driver.disable()
-        except DriverError:
-            pass
-        driver.close()
+        release(driver)
     return report
 
 

@@ -42,6 +42,7 @@ __all__ = [
     "Pair",
     "Reading",
     "load_driver",
+    "release",
 ]
 
 #: Drivers selectable by name with ``dahl-gym serve --driver NAME``; the CAN ones need
@@ -52,6 +53,16 @@ DRIVERS = {
     "mit-can": "MitCanDriver (MIT mini-cheetah protocol on python-can; needs --rig)",
     "moteus": "MoteusDriver (mjbots moteus library; needs --rig)",
 }
+
+
+def release(driver: Driver) -> None:
+    """Disable ``driver`` (one that faulted may refuse with DriverError: fine at the end of
+    its use), then close it."""
+    try:
+        driver.disable()
+    except DriverError:
+        pass
+    driver.close()
 
 
 def load_driver(spec: str, scenario="paper", seed: int = 0, rig: str | None = None) -> Driver:
