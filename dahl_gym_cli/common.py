@@ -4,6 +4,7 @@ and the --model check."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import tempfile
 from pathlib import Path
@@ -41,3 +42,13 @@ def model_arg(args: argparse.Namespace):
     except ModelFileError as exc:
         raise InputError(f"--model: {exc}") from None
     return path
+
+
+@contextlib.contextmanager
+def extra_needed(message: str = ""):
+    """An ImportError inside (an optional extra not installed) becomes an InputError:
+    ``message`` (which names the extra) followed by the import's own text."""
+    try:
+        yield
+    except ImportError as exc:
+        raise InputError(f"{message}{exc}") from None

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from .common import InputError
+from .common import InputError, extra_needed
 
 
 def add_export_parser(sub) -> None:
@@ -27,11 +27,9 @@ def add_export_parser(sub) -> None:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    try:
+    with extra_needed():
         from agents.policy_io import EnsemblePolicy, PolicyFileError
         from agents.validation import ValidationError, load_entry
-    except ImportError as exc:
-        raise InputError(str(exc)) from None
     if len(args.run) > 1 and len(set(args.run)) != len(args.run):
         raise InputError(f"an ensemble lists each run once, got {' '.join(args.run)}")
     try:

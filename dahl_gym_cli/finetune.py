@@ -200,14 +200,10 @@ def add_finetune_parser(sub) -> None:
 def cmd_finetune(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from .common import InputError
+    from .common import InputError, extra_needed
 
-    try:
+    with extra_needed("fine-tuning needs the rl extra (pip install -e '.[rl]'): "):
         from agents.finetune.learner import FinetuneConfig, FinetuneError, Finetuner
-    except ImportError as exc:
-        raise InputError(
-            f"fine-tuning needs the rl extra (pip install -e '.[rl]'): {exc}"
-        ) from None
     out = Path(args.out)
     if (out / "summary.json").is_file() and not args.overwrite:
         raise InputError(

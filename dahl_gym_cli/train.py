@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .common import InputError, model_arg
+from .common import InputError, extra_needed, model_arg
 
 
 def add_train_parser(sub) -> None:
@@ -96,10 +96,8 @@ def add_train_parser(sub) -> None:
 
 def cmd_train(args: argparse.Namespace) -> int:
     """Train a residual policy (agents.training.Trainer); exit 130 after Ctrl-C (checkpoint saved)."""
-    try:
+    with extra_needed():
         from agents.training import Trainer
-    except ImportError as exc:
-        raise InputError(str(exc)) from None
     from agents.hyperparams import HyperparameterError
     from dahl_gym.params import ParameterError
 

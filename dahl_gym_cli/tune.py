@@ -82,14 +82,10 @@ def add_tune_parser(sub) -> None:
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
-    from .common import InputError
+    from .common import InputError, extra_needed
 
-    try:
+    with extra_needed("tune needs the rl and identify extras (pip install -e '.[rl,identify]'): "):
         from agents.tune.pipeline import TuneArmFault, TuneConfig, TuneError, Tuner
-    except ImportError as exc:
-        raise InputError(
-            f"tune needs the rl and identify extras (pip install -e '.[rl,identify]'): {exc}"
-        ) from None
     config = TuneConfig(backend=args.backend, out=args.out, scenario=args.scenario, arm_minutes=args.arm_minutes,
                         sim_steps=args.sim_steps, seeds=args.seeds, workers=args.workers,
                         acceptance_count=args.acceptance_references, seed=args.seed, progress=not args.no_progress,

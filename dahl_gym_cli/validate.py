@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from .common import InputError, atomic_write_text
+from .common import InputError, atomic_write_text, extra_needed
 
 
 def add_validate_parser(sub) -> None:
@@ -37,11 +37,9 @@ def add_validate_parser(sub) -> None:
 
 def cmd_validate(args: argparse.Namespace) -> int:
     """Score policies on the validation set their runs chose on (agents/validation.py)."""
-    try:
+    with extra_needed():
         from agents.policy_io import EnsemblePolicy, PolicyFileError
         from agents.validation import ValidationError, format_results, load_entry, validate
-    except ImportError as exc:
-        raise InputError(str(exc)) from None
     entries: list[tuple[str, object]] = []
     try:
         for source in args.policies:
