@@ -7,22 +7,14 @@ import pytest
 
 import dahl_gym  # noqa: F401  (registers the envs)
 from baselines import make_controller
-from dahl_gym.defaults import (
-    ACTION_PERIOD,
-    DOB_ACTION_PERIOD,
-    DOB_FILTER_BANDWIDTH,
-    DOB_OBSERVER_BANDWIDTH,
-    LEGACY_DOB,
-    RESIDUAL_SCALE,
-    TORQUE_LIMIT,
-)
+from dahl_gym import defaults
 from dahl_gym.residual import ResidualControl
 from dahl_gym.runner import run_trial
 
 
 @pytest.mark.parametrize("scenario", ["lab", "randomized"])
 def test_dob_equals_the_residual_env_fed_minus_d_hat(scenario):
-    env = gym.make("DahlArmResidual-v0", scenario=scenario, baseline="pd-dahl", residual_scale=RESIDUAL_SCALE,
+    env = gym.make("DahlArmResidual-v0", scenario=scenario, baseline="pd-dahl", residual_scale=defaults.RESIDUAL_SCALE,
                    observe_disturbance=True, duration=2.0).unwrapped  # fmt: skip
     env.reset(seed=3)
     core = env.core
@@ -33,11 +25,12 @@ def test_dob_equals_the_residual_env_fed_minus_d_hat(scenario):
         commanded.append(core.torque[0].copy())
         done = terminated or truncated
     # the env's observer at its defaults (K_O = K_F = 50) and a 10 ms action: the earlier +dob
-    trial = run_trial(make_controller("pd-dahl+dob", **LEGACY_DOB), scenario, duration=2.0,
+    trial = run_trial(make_controller("pd-dahl+dob", **defaults.LEGACY_DOB), scenario, duration=2.0,
                       seed=np.random.default_rng(int(core.episode_seeds[0])))  # fmt: skip
     assert info["l2t"] == trial.l2t()[0]
     np.testing.assert_array_equal(
-        np.array(commanded), trial.commanded_torque[ACTION_PERIOD - 1 :: ACTION_PERIOD, 0]
+        np.array(commanded),
+        trial.commanded_torque[defaults.ACTION_PERIOD - 1 :: defaults.ACTION_PERIOD, 0],
     )
     assert np.abs(trial.commanded_torque - run_trial(make_controller("pd-dahl"), scenario, duration=2.0,
                   seed=np.random.default_rng(int(core.episode_seeds[0]))).commanded_torque).max() > 0.05  # fmt: skip
@@ -45,10 +38,14 @@ def test_dob_equals_the_residual_env_fed_minus_d_hat(scenario):
 
 def test_dob_bound_and_settings_are_the_shared_defaults():
     dob = make_controller("pd-dahl+dob")
-    np.testing.assert_array_equal(dob.bound, RESIDUAL_SCALE * np.asarray(TORQUE_LIMIT))
-    assert dob.dob_options() == {"observer_bandwidth": DOB_OBSERVER_BANDWIDTH, "filter_bandwidth": DOB_FILTER_BANDWIDTH,
-                                 "action_period": DOB_ACTION_PERIOD}  # fmt: skip
-    assert make_controller("pd-dahl+dob", **LEGACY_DOB).dob_options() == LEGACY_DOB
+    np.testing.assert_array_equal(
+        dob.bound, defaults.RESIDUAL_SCALE * np.asarray(defaults.TORQUE_LIMIT)
+    )
+    assert dob.dob_options() == {"observer_bandwidth": defaults.DOB_OBSERVER_BANDWIDTH, "filter_bandwidth": defaults.DOB_FILTER_BANDWIDTH,
+                                 "action_period": defaults.DOB_ACTION_PERIOD}  # fmt: skip
+    assert (
+        make_controller("pd-dahl+dob", **defaults.LEGACY_DOB).dob_options() == defaults.LEGACY_DOB
+    )
 
 
 def test_component_holds_clipped_scaled_gated_actions_and_counts():
@@ -120,7 +117,7 @@ def test_compensated_residual_at_zero_is_dob_and_a_policy_corrects_on_top(scenar
     wherever the sum stays inside the bound."""
 
     def episode(action):
-        env = gym.make("DahlArmResidual-v0", scenario=scenario, baseline="pd-dahl", residual_scale=RESIDUAL_SCALE,
+        env = gym.make("DahlArmResidual-v0", scenario=scenario, baseline="pd-dahl", residual_scale=defaults.RESIDUAL_SCALE,
                        observe_disturbance=True, compensate_disturbance=True, residual_gate=0.05, duration=2.0).unwrapped  # fmt: skip
         env.reset(seed=3)
         core, held, done = env.core, [], False
@@ -132,14 +129,14 @@ def test_compensated_residual_at_zero_is_dob_and_a_policy_corrects_on_top(scenar
 
     info, _, seed = episode([0.0, 0.0])
     trial = run_trial(
-        make_controller("pd-dahl+dob", **LEGACY_DOB),
+        make_controller("pd-dahl+dob", **defaults.LEGACY_DOB),
         scenario,
         duration=2.0,
         seed=np.random.default_rng(seed),
     )
     assert info["l2t"] == trial.l2t()[0]
     _, held, _ = episode([0.3, -0.2])
-    bound = RESIDUAL_SCALE * np.asarray(TORQUE_LIMIT)
+    bound = defaults.RESIDUAL_SCALE * np.asarray(defaults.TORQUE_LIMIT)
     shifted = 0
     for k in range(
         1, len(held)
@@ -243,7 +240,7 @@ def _zero_policy(meta):
 
 def _meta(**extra):
     return {"algo": "sac", "baseline": "pd-dahl", "baseline_gains": make_controller("pd-dahl").gains(), "action_period": 10,
-            "residual_scale": RESIDUAL_SCALE, "torque_limit": list(TORQUE_LIMIT), "observe_disturbance": False,
+            "residual_scale": defaults.RESIDUAL_SCALE, "torque_limit": list(defaults.TORQUE_LIMIT), "observe_disturbance": False,
             "residual_gate": 0.0, "compensate_disturbance": True, **extra}  # fmt: skip
 
 
@@ -252,7 +249,7 @@ def test_compensated_zero_action_is_the_tuned_dob_in_the_env_bit_for_bit(period)
     """The env's compensation refreshed every ``compensation_period`` samples while the (zero)
     action is held 10 ms: exactly make_controller("pd-dahl+dob", the same K_O, K_F,
     action_period=compensation_period), every sample's torque."""
-    env = gym.make("DahlArmResidual-v0", scenario="lab", baseline="pd-dahl", residual_scale=RESIDUAL_SCALE,
+    env = gym.make("DahlArmResidual-v0", scenario="lab", baseline="pd-dahl", residual_scale=defaults.RESIDUAL_SCALE,
                    compensate_disturbance=True, compensation_period=period, duration=1.0, **DOB_OPTS).unwrapped  # fmt: skip
     env.reset(seed=5)
     core, commanded, done = env.core, [], False
@@ -266,7 +263,8 @@ def test_compensated_zero_action_is_the_tuned_dob_in_the_env_bit_for_bit(period)
     )
     assert info["l2t"] == trial.l2t()[0]
     np.testing.assert_array_equal(
-        np.array(commanded), trial.commanded_torque[ACTION_PERIOD - 1 :: ACTION_PERIOD, 0]
+        np.array(commanded),
+        trial.commanded_torque[defaults.ACTION_PERIOD - 1 :: defaults.ACTION_PERIOD, 0],
     )
     held10 = run_trial(make_controller("pd-dahl+dob", action_period=10, **DOB_OPTS), "lab", duration=1.0,
                        seed=np.random.default_rng(int(core.episode_seeds[0])))  # fmt: skip
@@ -303,7 +301,7 @@ def test_policies_exported_before_the_options_keep_todays_held_compensation():
         and controller.observer.observer_bandwidth == 50.0
     )
     trial = run_trial(controller, "lab", duration=1.0, seed=7)
-    legacy = make_controller("pd-dahl+dob", **LEGACY_DOB)
+    legacy = make_controller("pd-dahl+dob", **defaults.LEGACY_DOB)
     np.testing.assert_array_equal(
         trial.commanded_torque, run_trial(legacy, "lab", duration=1.0, seed=7).commanded_torque
     )
