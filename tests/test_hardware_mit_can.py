@@ -314,33 +314,22 @@ def test_the_emulator_advances_once_per_round_and_answers_a_motor_commanded_alon
     rig = load_rig(rig_dict(emulate=False))
     with EmulatedMitMotors(rig) as motors, can.Bus(interface="virtual", channel=rig.channel) as bus:
         model = rig.joints[0].model
+
+        def command(motor_id: int) -> None:  # 1 Nm feed-forward, no gains
+            frame = pack_command(model, 0, 0, 0, 0, 1.0)
+            bus.send(can.Message(arbitration_id=motor_id, data=frame, is_extended_id=False))
+
         bus.send(can.Message(arbitration_id=1, data=ENTER_MOTOR_MODE, is_extended_id=False))
         assert unpack_reply(model, bus.recv(2).data)[0] == 1
-        bus.send(
-            can.Message(
-                arbitration_id=1, data=pack_command(model, 0, 0, 0, 0, 1.0), is_extended_id=False
-            )
-        )
-        bus.send(
-            can.Message(
-                arbitration_id=5, data=pack_command(model, 0, 0, 0, 0, 1.0), is_extended_id=False
-            )
-        )
+        command(1)
+        command(5)
         reply = bus.recv(2)  # joint 2 holds its last command: the firmware answers joint 1 alone
         assert unpack_reply(model, reply.data)[0] == 1 and bus.recv(0.05) is None  # id 5: nobody
         assert (
             motors.periods == 1 and motors.last_torque[0, 1] == 0.0
         )  # joint 2 is not in motor mode
-        bus.send(
-            can.Message(
-                arbitration_id=1, data=pack_command(model, 0, 0, 0, 0, 1.0), is_extended_id=False
-            )
-        )
-        bus.send(
-            can.Message(
-                arbitration_id=2, data=pack_command(model, 0, 0, 0, 0, 1.0), is_extended_id=False
-            )
-        )
+        command(1)
+        command(2)
         ids = sorted(unpack_reply(model, bus.recv(2).data)[0] for _ in range(2))
         assert ids == [1, 2] and motors.periods == 2  # a full round: one period
 
