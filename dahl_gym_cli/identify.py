@@ -90,84 +90,98 @@ def cmd_identify(args: argparse.Namespace) -> int:
         raise InputError(
             "identify needs scipy, in the 'identify' extra: pip install -e '.[identify]'"
         ) from None
-    from dahl_gym.identification.experiments import EXPERIMENTS
     from dahl_gym.identification.fits import IdentificationError
-    from dahl_gym.identification.report import identify, load_log
 
     out = Path(args.out)
     try:
         if args.log is not None:
-            if args.backend is not None or args.only is not None:
-                raise InputError(
-                    "--log fits a recorded log; it takes --experiment, not --backend or --only"
-                )
-            if args.experiment is None:
-                raise InputError(f"--log needs --experiment ({'|'.join(EXPERIMENTS)})")
-            from dahl_gym.identification.logfile import parse_columns, read_any_log
-            from dahl_gym.identification.report import identify_logs
-
-            columns = parse_columns(args.columns)
-            if args.experiment == "rigid-body":
-                # rigid-body logs alone (one or several, fitted together): friction fitted with the rigid body
-                logs = [read_any_log(path, "rigid-body", columns) for path in args.log]
-                for lg in logs:
-                    print(f"dahl-gym identify: {lg.note}", file=sys.stderr)
-                identify_logs(logs, out=out, cutoff=args.cutoff, source={"log": [str(p) for p in args.log], "experiment": args.experiment,
-                                                                         "columns": args.columns})  # fmt: skip
-            else:
-                if len(args.log) > 1:
-                    raise InputError(
-                        f"--log: several logs are fitted together for --experiment rigid-body only, not {args.experiment}"
-                    )
-                if args.cutoff != DEFAULT_LOG_CUTOFF:
-                    raise InputError("--cutoff is for --experiment rigid-body logs")
-                if columns:
-                    log = read_any_log(args.log[0], args.experiment, columns)
-                    print(f"dahl-gym identify: {log.note}", file=sys.stderr)
-                else:
-                    log = load_log(args.log[0], args.experiment)
-                identify(None, out=out, logs={args.experiment: log}, source={"log": str(args.log[0]), "experiment": args.experiment},
-                         progress=not args.no_progress)  # fmt: skip
-        else:
-            if args.experiment is not None:
-                raise InputError(
-                    "--experiment names a --log's experiment; to rerun one experiment on the arm use --only"
-                )
-            from dahl_gym import ArmError, open_arm
-
-            backend = args.backend or "sim"
-            if backend != "sim" and not backend.startswith("udp://"):
-                raise InputError(f"--backend must be sim or udp://HOST:PORT, got {backend!r}")
-            if backend != "sim" and args.scenario is not None:
-                raise InputError("--scenario is for --backend sim (a server runs its own scenario)")
-            scenario = args.scenario or "paper"
-            if backend == "sim":
-                from dahl_gym.scenarios import get_scenario
-
-                try:
-                    get_scenario(scenario)
-                except ValueError as exc:
-                    raise InputError(f"--scenario: {exc}") from None
-            try:
-                arm = (
-                    open_arm("sim", scenario=scenario, rng=args.seed)
-                    if backend == "sim"
-                    else open_arm(backend, timeout=args.timeout)
-                )
-            except (ValueError, OSError) as exc:
-                raise InputError(f"--backend: {exc}") from None
-            except ArmError as exc:
-                print(f"dahl-gym identify: error: {exc}", file=sys.stderr)
-                return 1
-            try:
-                identify(arm, out=out, only=args.only, seed=args.seed, progress=not args.no_progress,
-                         source={"backend": backend, "scenario": scenario if backend == "sim" else None, "seed": args.seed})  # fmt: skip
-            except ArmError as exc:
-                print(f"dahl-gym identify: error: {exc}", file=sys.stderr)
-                return 1
-            finally:
-                arm.close()
+            _identify_logs(args, out)
+        elif _identify_arm(args, out) != 0:
+            return 1
     except IdentificationError as exc:
         raise InputError(str(exc)) from None
     print(f"wrote {out / 'model.yaml'}, report.md, data/ and figures/ to {out}/")
+    return 0
+
+
+def _identify_logs(args: argparse.Namespace, out: Path) -> None:
+    """--log: fit recorded logs of one experiment (several rigid-body logs together)."""
+    from dahl_gym.identification.experiments import EXPERIMENTS
+    from dahl_gym.identification.report import identify, load_log
+
+    if args.backend is not None or args.only is not None:
+        raise InputError(
+            "--log fits a recorded log; it takes --experiment, not --backend or --only"
+        )
+    if args.experiment is None:
+        raise InputError(f"--log needs --experiment ({'|'.join(EXPERIMENTS)})")
+    from dahl_gym.identification.logfile import parse_columns, read_any_log
+    from dahl_gym.identification.report import identify_logs
+
+    columns = parse_columns(args.columns)
+    if args.experiment == "rigid-body":
+        # rigid-body logs alone (one or several, fitted together): friction fitted with the rigid body
+        logs = [read_any_log(path, "rigid-body", columns) for path in args.log]
+        for lg in logs:
+            print(f"dahl-gym identify: {lg.note}", file=sys.stderr)
+        identify_logs(logs, out=out, cutoff=args.cutoff, source={"log": [str(p) for p in args.log], "experiment": args.experiment,
+                                                                 "columns": args.columns})  # fmt: skip
+    else:
+        if len(args.log) > 1:
+            raise InputError(
+                f"--log: several logs are fitted together for --experiment rigid-body only, not {args.experiment}"
+            )
+        if args.cutoff != DEFAULT_LOG_CUTOFF:
+            raise InputError("--cutoff is for --experiment rigid-body logs")
+        if columns:
+            log = read_any_log(args.log[0], args.experiment, columns)
+            print(f"dahl-gym identify: {log.note}", file=sys.stderr)
+        else:
+            log = load_log(args.log[0], args.experiment)
+        identify(None, out=out, logs={args.experiment: log}, source={"log": str(args.log[0]), "experiment": args.experiment},
+                 progress=not args.no_progress)  # fmt: skip
+
+
+def _identify_arm(args: argparse.Namespace, out: Path) -> int:
+    """The experiments on --backend (sim: --scenario's rig); 1 if the arm fails, else 0."""
+    from dahl_gym.identification.report import identify
+
+    if args.experiment is not None:
+        raise InputError(
+            "--experiment names a --log's experiment; to rerun one experiment on the arm use --only"
+        )
+    from dahl_gym import ArmError, open_arm
+
+    backend = args.backend or "sim"
+    if backend != "sim" and not backend.startswith("udp://"):
+        raise InputError(f"--backend must be sim or udp://HOST:PORT, got {backend!r}")
+    if backend != "sim" and args.scenario is not None:
+        raise InputError("--scenario is for --backend sim (a server runs its own scenario)")
+    scenario = args.scenario or "paper"
+    if backend == "sim":
+        from dahl_gym.scenarios import get_scenario
+
+        try:
+            get_scenario(scenario)
+        except ValueError as exc:
+            raise InputError(f"--scenario: {exc}") from None
+    try:
+        arm = (
+            open_arm("sim", scenario=scenario, rng=args.seed)
+            if backend == "sim"
+            else open_arm(backend, timeout=args.timeout)
+        )
+    except (ValueError, OSError) as exc:
+        raise InputError(f"--backend: {exc}") from None
+    except ArmError as exc:
+        print(f"dahl-gym identify: error: {exc}", file=sys.stderr)
+        return 1
+    try:
+        identify(arm, out=out, only=args.only, seed=args.seed, progress=not args.no_progress,
+                 source={"backend": backend, "scenario": scenario if backend == "sim" else None, "seed": args.seed})  # fmt: skip
+    except ArmError as exc:
+        print(f"dahl-gym identify: error: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        arm.close()
     return 0
