@@ -15,22 +15,9 @@ import math
 import numpy as np
 from numba import njit
 
+from dahl_gym import params as P  # the friction row's column indices
 from dahl_gym.dynamics import _coriolis_times, _gravity, _inertia
 from dahl_gym.friction import _exact_relaxation
-from dahl_gym.params import (
-    FRICTION_COULOMB_NEG,
-    FRICTION_COULOMB_POS,
-    FRICTION_POSITION_AMPLITUDE,
-    FRICTION_POSITION_PERIODS,
-    FRICTION_POSITION_PHASE,
-    FRICTION_RIPPLE_AMPLITUDE,
-    FRICTION_RIPPLE_PERIODS,
-    FRICTION_SIGMA0,
-    FRICTION_SIGMA1,
-    FRICTION_STATIC_RATIO,
-    FRICTION_STRIBECK_VELOCITY,
-    FRICTION_VISCOUS,
-)
 from dahl_gym.plant import ArmPlant
 
 #: The previous default.
@@ -44,17 +31,17 @@ def _bristle(fr, j, q, v, z0, dt):
     LuGre form ``zdot = v - sigma0 |v| / level(v, q) z``; with the default
     parameters level = fc and this is Dahl's eq. (2).
     """
-    coulomb = fr[j, FRICTION_COULOMB_POS] if v >= 0.0 else fr[j, FRICTION_COULOMB_NEG]
-    amplitude = fr[j, FRICTION_POSITION_AMPLITUDE]
+    coulomb = fr[j, P.FRICTION_COULOMB_POS] if v >= 0.0 else fr[j, P.FRICTION_COULOMB_NEG]
+    amplitude = fr[j, P.FRICTION_POSITION_AMPLITUDE]
     if amplitude != 0.0:
         coulomb *= 1.0 + amplitude * math.sin(
-            fr[j, FRICTION_POSITION_PERIODS] * q + fr[j, FRICTION_POSITION_PHASE]
+            fr[j, P.FRICTION_POSITION_PERIODS] * q + fr[j, P.FRICTION_POSITION_PHASE]
         )
-    ratio = fr[j, FRICTION_STATIC_RATIO]
+    ratio = fr[j, P.FRICTION_STATIC_RATIO]
     if ratio != 1.0:
-        x = v / fr[j, FRICTION_STRIBECK_VELOCITY]
+        x = v / fr[j, P.FRICTION_STRIBECK_VELOCITY]
         coulomb *= 1.0 + (ratio - 1.0) * math.exp(-x * x)
-    a = fr[j, FRICTION_SIGMA0] * abs(v) / coulomb
+    a = fr[j, P.FRICTION_SIGMA0] * abs(v) / coulomb
     return _exact_relaxation(z0, v, a, dt)
 
 
@@ -63,11 +50,13 @@ def _joint_torque(fr, j, q, v, z0, dt):
     """Friction plus ripple torque opposing the motor at joint j, Nm."""
     z, zdot = _bristle(fr, j, q, v, z0, dt)
     torque = (
-        fr[j, FRICTION_SIGMA0] * z + fr[j, FRICTION_SIGMA1] * zdot + fr[j, FRICTION_VISCOUS] * v
+        fr[j, P.FRICTION_SIGMA0] * z
+        + fr[j, P.FRICTION_SIGMA1] * zdot
+        + fr[j, P.FRICTION_VISCOUS] * v
     )
-    ripple = fr[j, FRICTION_RIPPLE_AMPLITUDE]
+    ripple = fr[j, P.FRICTION_RIPPLE_AMPLITUDE]
     if ripple != 0.0:
-        torque += ripple * math.sin(fr[j, FRICTION_RIPPLE_PERIODS] * q)
+        torque += ripple * math.sin(fr[j, P.FRICTION_RIPPLE_PERIODS] * q)
     return torque
 
 
