@@ -24,12 +24,13 @@ def add_tune_classical_parser(sub) -> None:
     p = sub.add_parser(
         "tune-classical",
         help="tune pd-dahl+dob's observer (K_O, K_F) and update period P on validation rigs; write the model's dob: section",
-        description="Choose K_O, K_F and P of pd-dahl+dob by the documented rule (docs/classical.md): the lowest mean "
-        "L2_T on validation rows of --scenario (held-out family references, never the paper trajectory) among "
-        "candidates whose joint-1 torque change (dtau1 RMS) stays within --chatter-budget x pd-dahl's on every row. "
-        "Writes the choice and the candidate table into the model file's dob: section (--out; default: the --model "
-        "file itself), which make_controller('pd-dahl+dob', model=FILE), run/evaluate --model and training with "
-        "--model then use.",
+        description="""Choose K_O, K_F and P of pd-dahl+dob by the documented rule
+        (docs/classical.md): the lowest mean L2_T on validation rows of --scenario (held-out family
+        references, never the paper trajectory) among candidates whose joint-1 torque change (dtau1
+        RMS) stays within --chatter-budget x pd-dahl's on every row. Writes the choice and the
+        candidate table into the model file's dob: section (--out; default: the --model file
+        itself), which make_controller('pd-dahl+dob', model=FILE), run/evaluate --model and
+        training with --model then use.""",
     )
     p.add_argument("--model", default="nominal", metavar="MODEL.yaml|nominal",
                    help="the controllers' model: an identified arm's model.yaml (dahl-gym identify) or nominal (the "
@@ -106,7 +107,7 @@ def cmd_tune_classical(args: argparse.Namespace) -> int:
     )
     from dahl_gym.scenarios import get_scenario
 
-    from . import InputError, _atomic_write_text
+    from .common import InputError, atomic_write_text
 
     nominal = args.model == "nominal"
     if nominal and args.out is None:
@@ -154,9 +155,9 @@ def cmd_tune_classical(args: argparse.Namespace) -> int:
     record["candidates"] = [{k: c[k] for k in ("observer_bandwidth", "filter_bandwidth", "action_period", "l2t", "dtau1",
                                                "dtau1_ratio", "feasible", "stage")} for c in tuning.candidates]  # fmt: skip
     updated = with_dob(model, tuning.controller_options(), tuning=record)
-    _atomic_write_text(out, updated.to_yaml())
+    atomic_write_text(out, updated.to_yaml())
     if args.json is not None:
-        _atomic_write_text(Path(args.json), json.dumps(tuning.to_dict(), indent=2) + "\n")
+        atomic_write_text(Path(args.json), json.dumps(tuning.to_dict(), indent=2) + "\n")
     print(f"wrote the dob: section (K_O {tuning.observer_bandwidth:g} /s, K_F {tuning.filter_bandwidth:g} /s, "
           f"P {tuning.action_period}) to {out}; use it with --model {out} (run, evaluate, train)", file=sys.stdout)  # fmt: skip
     return 0
