@@ -294,6 +294,8 @@ class ArmServer:
             raise ValueError(
                 f"driver {driver.describe()} cannot run in lockstep mode (only an emulator can)"
             )
+        if mode == "realtime":
+            driver.pipeline(True)  # a CAN exchange overlaps the period (Driver.pipeline)
         if (
             not (math.isfinite(dt) and dt > 0)
             or not (0 <= deadline_guard < dt)

@@ -87,6 +87,12 @@ class Driver(ABC):
         """Apply ``torque`` (Nm, already limited by the server) for the period; return
         the torque actually applied (e.g. after the amplifier's own quantisation)."""
 
+    def pipeline(self, on: bool = True) -> None:
+        """Let ``write`` return once the command is on its way and the next ``read`` take
+        the answer (the CAN drivers: the bus's exchange then overlaps the rest of the
+        period instead of following the command). The real-time loop asks for it; the
+        default ignores it (a driver whose ``write`` is quick)."""
+
     def close(self) -> None:
         """Release the hardware (after ``disable``)."""
 

@@ -72,6 +72,15 @@ def default_timeout(rig: RigConfig) -> float:
     return mit_exchange(rig.bitrate, 8).wire + REPLY_SLACK
 
 
+def emulate_process(rig: RigConfig) -> bool:
+    """``emulate: {process: true}``: the emulated motors run in a process of their own
+    (:mod:`.emulator_process`), else in a thread of the server's."""
+    value = (rig.emulate or {}).get("process", False)
+    if not isinstance(value, bool):
+        raise ValueError(f"emulate: process must be true or false, got {value!r}")
+    return value
+
+
 def require_can():
     """python-can, or an ImportError naming the extra."""
     try:
@@ -219,6 +228,14 @@ class MitCanDriver(Driver):
         self.max_lost = rig.max_lost_replies
         self.emulator = None
         self._own_bus = bus is None
+        own_process = rig.emulate is not None and emulate_process(rig)
+        if own_process and bus is None:
+            from .emulator_process import EmulatorProcess
+
+            self.emulator = EmulatorProcess(
+                "mit-can", rig, scenario=rig.emulate.get("scenario", "paper"), seed=seed
+            )
+            bus = self.emulator.bus
         if bus is None:
             try:
                 bus = can.Bus(interface=rig.interface, channel=rig.channel, **rig.bus_options)
@@ -228,12 +245,13 @@ class MitCanDriver(Driver):
                 ) from None
         self.bus = bus
         if rig.emulate is not None:
-            from .mit_emulator import EmulatedMitMotors
+            if self.emulator is None:
+                from .mit_emulator import EmulatedMitMotors
 
-            self.emulator = EmulatedMitMotors(
-                rig, scenario=rig.emulate.get("scenario", "paper"), seed=seed
-            )
-            self.emulator.start()
+                self.emulator = EmulatedMitMotors(
+                    rig, scenario=rig.emulate.get("scenario", "paper"), seed=seed
+                )
+                self.emulator.start()
             self.supports_lockstep = True
         self._messages = tuple(
             can.Message(arbitration_id=i, data=bytes(8), is_extended_id=False) for i in self.ids
@@ -254,6 +272,9 @@ class MitCanDriver(Driver):
         ]  # the last position field, for wrap detection
         self._torque = [0.0, 0.0]  # the reply's torque at the joint, Nm
         self._fresh = [False, False]
+        self._open_round = False  # a pipelined write's replies are not taken yet
+        self._deadline = 0.0
+        self._pipelined = False
 
     def describe(self) -> str:
         return f"mit-can:{self.rig.interface}:{self.rig.channel}"[:32]
@@ -317,6 +338,13 @@ class MitCanDriver(Driver):
 
     def _round(self, frames: tuple[bytes, bytes]) -> None:
         """Send both frames, await both replies until the timeout, count what is missing."""
+        self._start_round(frames)
+        self._finish_round()
+
+    def _start_round(self, frames: tuple[bytes, bytes]) -> None:
+        """Send both frames (after the replies of an earlier round, if one is open)."""
+        if self._open_round:
+            self._finish_round()
         recv = self.bus.recv
         while True:  # whatever is queued now belongs to an earlier round
             msg = recv(0.0)
@@ -330,12 +358,18 @@ class MitCanDriver(Driver):
         self._send(1, frames[1])
         pending = self._fresh
         pending[0] = pending[1] = True
-        deadline = time.perf_counter() + self.timeout
+        self._deadline = time.perf_counter() + self.timeout
+        self._open_round = True
+
+    def _finish_round(self, wait: bool = True) -> None:
+        """Take the open round's replies: those queued, and with ``wait`` those arriving
+        until the deadline (``reply_timeout`` after the commands)."""
+        self._open_round = False
+        recv, pending = self.bus.recv, self._fresh
+        deadline = self._deadline if wait else 0.0
         while pending[0] or pending[1]:
             remaining = deadline - time.perf_counter()
-            if remaining <= 0:
-                break
-            msg = recv(remaining)
+            msg = recv(remaining if remaining > 0 else 0.0)
             if msg is None:
                 break
             self._take(msg, pending)
@@ -351,14 +385,36 @@ class MitCanDriver(Driver):
             else:
                 self._consecutive[j] = 0
 
-    def _special(self, code: bytes, what: str, wait: float | None = None) -> None:
+    def pipeline(self, on: bool = True) -> None:
+        """``write`` returns once the commands are sent and the next ``read`` takes the
+        replies (waiting for a missing one until ``reply_timeout`` after the commands,
+        which on time is before the next tick): the exchange's wire time overlaps the
+        rest of the period instead of following the command, so a period costs the loop
+        its compute, not compute + exchange. The real-time loop asks for it."""
+        if not on and self._open_round:
+            self._finish_round()
+        self._pipelined = bool(on)
+
+    def _until_answered(self, frames: tuple[bytes, bytes], attempts: int) -> list[str]:
+        """Send ``frames`` until each motor has answered once, in at most ``attempts``
+        rounds (one lost frame is not a silent motor; the frames here, zero torque and
+        the mode changes, mean the same sent twice); the ids still silent."""
+        answered = [False, False]
+        for _ in range(attempts):
+            self._consecutive = [0, 0]
+            self._round(frames)
+            answered = [answered[j] or not self._fresh[j] for j in (0, 1)]
+            if answered[0] and answered[1]:
+                return []
+        return [str(self.ids[j]) for j in (0, 1) if not answered[j]]
+
+    def _special(self, code: bytes, what: str, wait: float | None = None, attempts=None) -> None:
         timeout, self.timeout = self.timeout, max(self.timeout, wait or 0.0)
         try:
-            self._round((code, code))
+            missing = self._until_answered((code, code), attempts or self.max_lost)
         finally:
             self.timeout = timeout
-        if self._fresh[0] or self._fresh[1]:
-            missing = [str(self.ids[j]) for j in (0, 1) if self._fresh[j]]
+        if missing:
             raise DriverError(f"{what}: no reply from motor id {', '.join(missing)}")
 
     # --- the driver interface -----------------------------------------------------------
@@ -369,10 +425,10 @@ class MitCanDriver(Driver):
         the "initial kick" canmotorlib works around (canmotorlib.py:273-278, there by
         setting the zero, which would move this rig's zero). Refused if a motor reads
         within 10 % of the end of its position range, where the firmware wraps."""
-        self._consecutive = [0, 0]
-        self._round((self._zero_frame(0), self._zero_frame(1)))
-        if self._fresh[0] or self._fresh[1]:
-            missing = [str(self.ids[j]) for j in (0, 1) if self._fresh[j]]
+        if self._open_round:
+            self._finish_round()
+        missing = self._until_answered((self._zero_frame(0), self._zero_frame(1)), self.max_lost)
+        if missing:
             raise DriverError(
                 f"enter motor mode: no reply from motor id {', '.join(missing)} to the zero command"
             )
@@ -394,16 +450,20 @@ class MitCanDriver(Driver):
         the motors to their own CAN timeout, see docs/hardware.md)."""
         was_enabled, self._enabled = self._enabled, False
         errors = []
+        if self._open_round:
+            try:
+                self._finish_round()
+            except DriverError as exc:
+                errors.append(str(exc))
         rounds = ((self._zero_frame(0), self._zero_frame(1)), (EXIT_MOTOR_MODE, EXIT_MOTOR_MODE))
         for frames in rounds if was_enabled else rounds[1:]:
             try:
-                self._round(frames)
+                missing = self._until_answered(frames, self.max_lost)
             except DriverError as exc:
                 errors.append(str(exc))
-            if self._fresh[0] or self._fresh[1]:
-                errors.append(
-                    f"no reply from motor id {', '.join(str(self.ids[j]) for j in (0, 1) if self._fresh[j])}"
-                )
+                continue
+            if missing:
+                errors.append(f"no reply from motor id {', '.join(missing)}")
         if errors:
             raise DriverError("disable: " + "; ".join(dict.fromkeys(errors)))
 
@@ -412,13 +472,15 @@ class MitCanDriver(Driver):
         ``zero_offset``; bring-up only, never while armed)."""
         if self._enabled:
             raise DriverError("set zero while in motor mode: disable first")
-        self._special(SET_ZERO, "set zero", wait=SET_ZERO_WAIT)
+        self._special(SET_ZERO, "set zero", wait=SET_ZERO_WAIT, attempts=1)
         self._last_raw = [None, None]  # the position jumps to zero: no wrap
 
     def reset(self, q0: Pair | None = None, seed: int | None = None) -> None:
         """A real arm: refuses ``q0`` and reads the state (an exit-motor-mode round, which
         the motors answer with their status and which keeps them off). Emulated motors:
         a fresh plant at ``q0`` with ``seed`` first."""
+        if self._open_round:
+            self._finish_round()
         if self.emulator is not None:
             self.emulator.reset(q0, seed)
         else:
@@ -432,6 +494,8 @@ class MitCanDriver(Driver):
         """The motors' last replies (of the previous period's round). Out of motor mode, a
         status round first (exit motor mode: the motors stay off), so the disarmed loop
         still sees the arm and a silent bus."""
+        if self._open_round:  # a pipelined write's replies, due before this tick
+            self._finish_round()
         if not self._enabled:
             self._round((EXIT_MOTOR_MODE, EXIT_MOTOR_MODE))
         q, v = self._q, self._qdot
@@ -462,7 +526,10 @@ class MitCanDriver(Driver):
             frames[j] = pack_command(m, 0.0, 0.0, 0.0, 0.0, motor)
             u = float_to_uint(motor, m.t_max, FIELD_BITS)
             applied[j] = joint.sign * joint.gear_ratio * uint_to_float(u, m.t_max, FIELD_BITS)
-        self._round((frames[0], frames[1]))
+        if self._pipelined:
+            self._start_round((frames[0], frames[1]))
+        else:
+            self._round((frames[0], frames[1]))
         return (applied[0], applied[1])
 
     @property

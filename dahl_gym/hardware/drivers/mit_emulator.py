@@ -113,6 +113,7 @@ class EmulatedMitMotors(EmulatedPlant):
         scenario="paper",
         seed: int = 0,
         temperature: int | None = None,
+        bus=None,
         **wiring,
     ) -> None:
         can = require_can()
@@ -123,6 +124,7 @@ class EmulatedMitMotors(EmulatedPlant):
             raise ValueError("emulated motors need bus.interface: virtual")
         options = {**(rig.emulate or {}), **wiring}
         unknown = set(options) - {
+            "process",
             "scenario",
             "bitrate",
             "ids",
@@ -163,7 +165,12 @@ class EmulatedMitMotors(EmulatedPlant):
             length = 8
         self.reply_bytes = tuple(int(length or j.model.reply_bytes) for j in rig.joints)
         self.temperature = 40 if temperature is None else int(temperature)
-        self.bus = can.Bus(interface="virtual", channel=rig.channel, receive_own_messages=False)
+        if bus is None:
+            bus = can.Bus(interface="virtual", channel=rig.channel, receive_own_messages=False)
+        self.bus = bus
+        # a pipe bus (canpipe, the emulator's own process): a command's wire time starts
+        # when the host sent it (its timestamp), a reply is held at the host until it is due
+        self._sent_at = bool(getattr(bus, "monotonic_timestamps", False))
         self.drop = [0, 0]
         self.delay = [0.0, 0.0]
         self.wrong_id: list[int | None] = [None, None]
@@ -241,11 +248,14 @@ class EmulatedMitMotors(EmulatedPlant):
                     continue
                 self._handle(msg)
 
-    def _on_wire(self, n: int) -> float:
-        """Book one frame of ``n`` bytes on the emulated wire; the host time it ends."""
+    def _on_wire(self, n: int, sent: float | None = None) -> float:
+        """Book one frame of ``n`` bytes on the emulated wire from ``sent`` (the host time
+        the frame was sent; default now); the host time it ends."""
         now = time.perf_counter()
         if not self.wire_time:
             return now
+        if sent is not None and sent < now:
+            now = sent
         self._bus_free = max(now, self._bus_free) + classic_frame_time(n, self.bitrate)
         return self._bus_free
 
@@ -276,6 +286,10 @@ class EmulatedMitMotors(EmulatedPlant):
         on a loaded machine each sleep costs a wake-up, and one late by the OS's wake-up
         matters less than two."""
         outbox, self._outbox = sorted(self._outbox, key=lambda item: item[0]), []
+        if self._sent_at:  # a pipe bus holds each frame at the receiver until it is due
+            for due, msg in outbox:
+                self.bus.send(msg, deliver_at=due)
+            return
         while outbox:
             cluster = [outbox.pop(0)]
             while outbox and outbox[0][0] - cluster[-1][0] < 0.001:
@@ -301,7 +315,7 @@ class EmulatedMitMotors(EmulatedPlant):
             return  # not addressed to these motors
         j = self.ids.index(msg.arbitration_id)
         self.frames_received[j] += 1
-        end = self._on_wire(msg.dlc)
+        end = self._on_wire(msg.dlc, msg.timestamp if self._sent_at else None)
         data = bytes(msg.data)
         if len(data) != 8:
             self._reply(
@@ -358,6 +372,7 @@ class EmulatedMitMotors(EmulatedPlant):
         self.motor_torque = motor_torque
         self.rig.apply(joint_torque)
         self.periods += 1
+        self._stepped()
         for k in (1, 0) if self.reverse else (0, 1):
             if pending[k] is not None:
                 self._reply(k, motor_torque[k], not_before=pending[k], batch=True)

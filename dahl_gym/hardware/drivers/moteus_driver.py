@@ -66,6 +66,23 @@ def require_moteus():
     return moteus
 
 
+def bus_transport(bus):
+    """A moteus ``Transport`` on an open python-can ``bus`` (moteus's ``PythonCan`` opens
+    its own by name; the emulator process's :class:`~.canpipe.PipeBus` has none). It is
+    moteus's own python-can device and transport, with the bus handed in."""
+    from moteus.pythoncan_device import PythonCanDevice
+    from moteus.transport_wrapper import TransportWrapper
+
+    class BusDevice(PythonCanDevice):
+        def __init__(self) -> None:
+            super().__init__(interface="virtual", channel=f"dahl-gym-unused-{id(self)}")
+            self._can.shutdown()
+            self._can = bus
+            self._log_prefix = bus.channel_info
+
+    return TransportWrapper(BusDevice())
+
+
 class MoteusDriver(Driver):
     """Two moteus controllers (see the module docstring). ``transport``: a moteus
     Transport to use instead of building one from the rig file (tests)."""
@@ -90,11 +107,18 @@ class MoteusDriver(Driver):
         options = dict(rig.bus_options)
         kind = options.pop("transport", "pythoncan")
         if rig.emulate is not None:
-            from .moteus_emulator import EmulatedMoteus
+            from .mit_can import emulate_process
 
-            self.emulator = EmulatedMoteus(
-                rig, scenario=rig.emulate.get("scenario", "paper"), seed=seed
-            ).start()
+            scenario = rig.emulate.get("scenario", "paper")
+            if emulate_process(rig) and transport is None:
+                from .emulator_process import EmulatorProcess
+
+                self.emulator = EmulatorProcess("moteus", rig, scenario=scenario, seed=seed)
+                transport = bus_transport(self.emulator.bus)
+            else:
+                from .moteus_emulator import EmulatedMoteus
+
+                self.emulator = EmulatedMoteus(rig, scenario=scenario, seed=seed).start()
             self.supports_lockstep = True
         if transport is None:
             try:

@@ -116,7 +116,7 @@ def encode_response(values: dict[int, tuple[int, float]]) -> bytes:
 class EmulatedMoteus(EmulatedPlant):
     """Two moteus boards of ``rig`` on its virtual bus (see the module docstring)."""
 
-    def __init__(self, rig: RigConfig, scenario="paper", seed: int = 0, **wiring) -> None:
+    def __init__(self, rig: RigConfig, scenario="paper", seed: int = 0, bus=None, **wiring) -> None:
         import can
         from moteus.protocol import parse_registers
 
@@ -126,7 +126,7 @@ class EmulatedMoteus(EmulatedPlant):
         if rig.interface != "virtual":
             raise ValueError("emulated moteus boards need bus.interface: virtual")
         options = {**(rig.emulate or {}), **wiring}
-        known = {"scenario", "ids", "direction", "kp", "kd", "kt", "max_torque", "voltage", "watchdog", "default_timeout",
+        known = {"process", "scenario", "ids", "direction", "kp", "kd", "kt", "max_torque", "voltage", "watchdog", "default_timeout",
                  "brake_damping", "timeout_max_torque"}  # fmt: skip
         unknown = set(options) - known
         if unknown:
@@ -152,7 +152,9 @@ class EmulatedMoteus(EmulatedPlant):
         )  # Nm, servo.timeout_max_torque_Nm
         self.scenario = get_scenario(scenario) if isinstance(scenario, str) else scenario
         self.seed = int(seed)
-        self.bus = can.Bus(interface="virtual", channel=rig.channel, receive_own_messages=False)
+        if bus is None:
+            bus = can.Bus(interface="virtual", channel=rig.channel, receive_own_messages=False)
+        self.bus = bus
         self.drop = [0, 0]
         self.fault = [0, 0]
         self.unplugged = False
@@ -346,6 +348,7 @@ class EmulatedMoteus(EmulatedPlant):
         pending, self._pending, self._round_deadline = self._pending, [None, None], None
         self.rig.apply(self.last_torque)
         self.periods += 1
+        self._stepped()
         for k in (0, 1):
             if pending[k] is not None and pending[k][1]:
                 self._reply(k, pending[k][0], pending[k][1])
