@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import time
 
 from .base import Driver, DriverError, Pair, Reading
 from .cantime import check_exchange, moteus_exchange
@@ -54,6 +55,9 @@ LIMIT_CODES = range(
 )  # registers.md, 0x00f: "presented during valid control modes without a fault"
 STARTUP_WAIT = 1.0  # s: the bounded wait until both boards answered once (moteus's discovery)
 REPLY_SLACK = 0.0005  # s: the default wait's slack on top of the wire time (the library's cycle)
+STOP_WAIT = 0.05  # s: the bounded wait of reset's, enable's and disable's stop cycle
+SEND_STEPS = 5  # loop iterations a started cycle gets to send its frames (it needs two)
+SETTLE_STEPS = 20  # loop iterations to take queued replies before the bounded wait
 
 
 def require_moteus():
@@ -81,6 +85,17 @@ def bus_transport(bus):
             self._log_prefix = bus.channel_info
 
     return TransportWrapper(BusDevice())
+
+
+async def _settle(task, steps: int, timeout: float) -> None:
+    """Let the loop run ``steps`` iterations (what is queued is taken) or until ``task`` is
+    done, then wait for it up to ``timeout`` s."""
+    for _ in range(steps):
+        if task.done():
+            return
+        await asyncio.sleep(0)
+    if timeout > 0 and not task.done():
+        await asyncio.wait({task}, timeout=timeout)
 
 
 class MoteusDriver(Driver):
@@ -151,6 +166,9 @@ class MoteusDriver(Driver):
         self.limited_replies = 0
         self.last_values: list[dict] = [{}, {}]  # each board's last reply, register -> value
         self._answered = False  # both boards answered once (moteus's discovery is done)
+        self._open = None  # a pipelined write's cycle, its replies not taken yet
+        self._deadline = 0.0
+        self._pipelined = False
 
     @staticmethod
     def exchange_time(rig: RigConfig):
@@ -169,14 +187,33 @@ class MoteusDriver(Driver):
     # --- one batched cycle --------------------------------------------------------------
     def _cycle(self, commands, wait: float | None = None) -> list[bool]:
         """Run one ``transport.cycle``; book the replies; return which joints are missing."""
-        try:
-            results = self._loop.run_until_complete(
-                asyncio.wait_for(self.transport.cycle(commands), wait or self.timeout)
-            )
-        except TimeoutError:
+        self._start_cycle(commands, wait)
+        return self._finish_cycle()
+
+    def _start_cycle(self, commands, wait: float | None = None) -> None:
+        """Start ``transport.cycle(commands)`` on the driver's loop and run the loop until
+        it has sent them (moteus's cycle sends before it awaits the first reply)."""
+        if self._open is not None:
+            self._finish_cycle()
+        self._deadline = time.perf_counter() + (wait or self.timeout)
+        self._open = self._loop.create_task(self.transport.cycle(commands))
+        self._loop.run_until_complete(_settle(self._open, SEND_STEPS, 0.0))
+
+    def _finish_cycle(self) -> list[bool]:
+        """The open cycle's replies: those queued, and those arriving until the deadline
+        (``reply_timeout`` after the commands); past it the cycle is cancelled (moteus's
+        cycle returns its batch whole or not at all)."""
+        task, self._open = self._open, None
+        remaining = self._deadline - time.perf_counter()
+        self._loop.run_until_complete(_settle(task, SETTLE_STEPS, max(remaining, 0.0)))
+        if not task.done():
+            task.cancel()
+            self._loop.run_until_complete(asyncio.gather(task, return_exceptions=True))
             results = []
-        except Exception as exc:  # noqa: BLE001 - a transport error is a driver error
-            raise DriverError(f"moteus cycle failed: {exc!r}") from None
+        elif task.exception() is not None:
+            raise DriverError(f"moteus cycle failed: {task.exception()!r}") from None
+        else:
+            results = task.result()
         missing = [True, True]
         reg = self._register
         for result in results:
@@ -223,8 +260,20 @@ class MoteusDriver(Driver):
                 self._consecutive[j] = 0
         return missing
 
+    def pipeline(self, on: bool = True) -> None:
+        """``write`` returns once its cycle has sent the commands; the next ``read`` takes
+        the replies (waiting for missing ones until ``reply_timeout`` after the commands),
+        so the exchange and the library's reply parsing overlap the rest of the period
+        instead of following the command. The real-time loop asks for it."""
+        if not on and self._open is not None:
+            self._finish_cycle()
+        self._pipelined = bool(on)
+
     def _stop_cycle(self, what: str, strict: bool) -> None:
-        wait = None if self._answered else max(self.timeout, STARTUP_WAIT)
+        if not self._answered:
+            wait = max(self.timeout, STARTUP_WAIT)
+        else:  # outside the armed loop (reset, enable, disable): no period to keep
+            wait = max(self.timeout, STOP_WAIT) if strict else None
         missing = self._cycle([c.make_stop(query=True) for c in self.controllers], wait)
         if not any(missing):
             self._answered = True
@@ -243,12 +292,19 @@ class MoteusDriver(Driver):
 
     def disable(self) -> None:
         self._enabled = False
+        if self._open is not None:
+            try:
+                self._finish_cycle()
+            except DriverError:
+                pass  # the stop below is what matters
         try:
             self._stop_cycle("disable", strict=True)
         finally:
             self._consecutive = [0, 0]
 
     def reset(self, q0: Pair | None = None, seed: int | None = None) -> None:
+        if self._open is not None:
+            self._finish_cycle()
         if self.emulator is not None:
             self.emulator.reset(q0, seed)
         else:
@@ -259,6 +315,8 @@ class MoteusDriver(Driver):
 
     def read(self) -> Reading:
         """The last cycle's replies (counts are 0: moteus reports revolutions, not counts)."""
+        if self._open is not None:  # a pipelined write's replies
+            self._finish_cycle()
         if not self._enabled:
             self._stop_cycle("read", strict=False)
         q, v = self._q, self._qdot
@@ -286,7 +344,10 @@ class MoteusDriver(Driver):
                 kp_scale=0.0, kd_scale=0.0, maximum_torque=limit / joint.gear_ratio, watchdog_timeout=WATCHDOG_TIMEOUT,
                 query=True,
             ))  # fmt: skip
-        self._cycle(commands)
+        if self._pipelined:
+            self._start_cycle(commands)
+        else:
+            self._cycle(commands)
         return (applied[0], applied[1])
 
     @property
@@ -298,12 +359,16 @@ class MoteusDriver(Driver):
                 "limited_replies": self.limited_replies}  # fmt: skip
 
     def close(self) -> None:
+        task, self._open = self._open, None
+        if task is not None:
+            task.cancel()
+            self._loop.run_until_complete(asyncio.gather(task, return_exceptions=True))
+        if self.emulator is not None:  # first: its end of the bus is closed by it, not by EOF
+            self.emulator.stop()
         try:
             close = getattr(self.transport, "close", None)
             if close is not None:
                 close()
         except Exception:  # noqa: BLE001
             pass
-        if self.emulator is not None:
-            self.emulator.stop()
         self._loop.close()

@@ -1,0 +1,253 @@
+"""The real-time rehearsal's pieces (issue 33, item 8): the socket-pair python-can bus, the
+emulated motors in a process of their own, and the CAN drivers' pipelined exchange.
+
+No timing assertion: "never before it is due" and "the replies are taken by the next
+read" are orderings, not durations (the durations are in benchmarks.hardware_timing).
+"""
+
+import itertools
+import os
+import time
+
+import numpy as np
+import pytest
+
+can = pytest.importorskip("can")
+
+from dahl_gym.hardware import ArmServer  # noqa: E402
+from dahl_gym.hardware.drivers import DriverError, EmulatorDriver  # noqa: E402
+from dahl_gym.hardware.drivers.canpipe import pipe_bus, pipe_pair  # noqa: E402
+from dahl_gym.hardware.drivers.cantime import classic_frame_time  # noqa: E402
+from dahl_gym.hardware.drivers.mit_can import MitCanDriver, quantisation  # noqa: E402
+from dahl_gym.hardware.drivers.rigfile import load_rig  # noqa: E402
+
+_channels = itertools.count()
+MODELS = (
+    {"p_max": 12.5, "v_max": 10.0, "t_max": 15.0},
+    {"p_max": 12.5, "v_max": 10.0, "t_max": 4.0},
+)
+
+
+def mit_rig(process: bool, timeout=0.2, **emulate):
+    return load_rig({
+        "bus": {"interface": "virtual", "channel": f"test-process-{next(_channels)}"},
+        "reply_timeout": timeout,
+        "joints": [{"id": 1, "model": dict(MODELS[0])}, {"id": 2, "model": dict(MODELS[1])}],
+        "emulate": {"scenario": "paper", "process": process, **emulate},
+    })  # fmt: skip
+
+
+def moteus_rig(process: bool):
+    return load_rig({
+        "driver": "moteus",
+        "bus": {"interface": "virtual", "channel": f"test-process-{next(_channels)}"},
+        "reply_timeout": 0.2,
+        "joints": [{"id": 1, "torque_limit": 15.0}, {"id": 2, "torque_limit": 4.0}],
+        "emulate": {"scenario": "paper", "process": process, "watchdog": False},
+    })  # fmt: skip
+
+
+@pytest.fixture
+def buses():
+    a, b = pipe_pair()
+    host, motor = pipe_bus(a), pipe_bus(b)
+    yield host, motor
+    host.shutdown()
+    motor.shutdown()
+
+
+# --- the pipe bus ----------------------------------------------------------------------
+def test_pipe_bus_carries_every_field_and_the_senders_send_time(buses):
+    host, motor = buses
+    sent = [
+        can.Message(arbitration_id=0x12, data=bytes(range(8)), is_extended_id=False),
+        can.Message(arbitration_id=0x8001, data=bytes(range(48)), is_extended_id=True, is_fd=True,
+                    bitrate_switch=True),
+        can.Message(arbitration_id=0x004, data=bytes(8), is_error_frame=True, is_extended_id=False),
+    ]  # fmt: skip
+    for msg in sent:
+        before = time.perf_counter()
+        host.send(msg)
+        got = motor.recv(5.0)
+        assert got is not None and before <= got.timestamp <= time.perf_counter()
+        assert (got.arbitration_id, bytes(got.data), got.dlc, got.is_extended_id, got.is_fd,
+                got.bitrate_switch, got.is_error_frame) == (
+               msg.arbitration_id, bytes(msg.data), msg.dlc, msg.is_extended_id, msg.is_fd,
+               msg.bitrate_switch, msg.is_error_frame)  # fmt: skip
+    assert host.recv(0.0) is None  # point to point: a bus never hears its own frames
+    assert motor.recv(0.01) is None
+
+
+def test_a_frame_due_later_is_never_seen_before_it_is_due(buses):
+    host, motor = buses
+    due = time.perf_counter() + 0.05
+    motor.send(
+        can.Message(arbitration_id=0, data=b"\x01" * 6, is_extended_id=False), deliver_at=due
+    )
+    assert host.recv(0.0) is None  # queued, but still on the emulated wire
+    got = host.recv(5.0)
+    assert got is not None and time.perf_counter() >= due and bytes(got.data) == b"\x01" * 6
+
+
+def test_the_other_end_closing_is_an_error_not_silence(buses):
+    host, motor = buses
+    motor.shutdown()
+    with pytest.raises(can.CanOperationError, match="closed"):
+        host.recv(1.0)
+
+
+def test_the_emulator_books_a_command_from_the_hosts_send_time():
+    rig = mit_rig(process=False)
+    from dahl_gym.hardware.drivers.mit_emulator import EmulatedMitMotors
+
+    motors = EmulatedMitMotors(rig)
+    try:
+        sent = time.perf_counter() - 0.01
+        motors._bus_free = 0.0
+        assert motors._on_wire(8, sent) == pytest.approx(
+            sent + classic_frame_time(8, rig.bitrate), abs=1e-9
+        )
+        motors._bus_free = 0.0
+        assert motors._on_wire(8) > sent + 0.005  # without a send time: from now
+    finally:
+        motors.stop()
+
+
+# --- the emulated motors in their own process ---------------------------------------------
+def _trajectory(driver, torques):
+    driver.reset(q0=(0.1, -0.2), seed=3)
+    first = driver.read()
+    driver.enable()
+    out = []
+    for t in torques:
+        driver.write(t)
+        out.append(driver.read())
+    driver.disable()
+    return first, out
+
+
+def test_mit_motors_in_their_own_process_are_the_thread_emulator_period_for_period():
+    torques = [(3.0 * np.cos(k / 40), 1.0) for k in range(60)]
+    runs = []
+    for process in (False, True):
+        d = MitCanDriver(mit_rig(process))
+        try:
+            runs.append(_trajectory(d, torques))
+            if process:
+                pid = d.emulator.pid
+                os.kill(pid, 0)  # alive while the driver is
+        finally:
+            d.close()
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)  # and gone after close (waited for, so not a zombie)
+    (first_t, thread), (first_p, process) = runs
+    assert first_p.true_q == pytest.approx((0.1, -0.2)) and first_p.true_q == first_t.true_q
+    assert [r.true_q for r in process] == [r.true_q for r in thread]
+    assert [r.q for r in process] == [r.q for r in thread]  # the same replies, bit for bit
+    steps = quantisation(mit_rig(True).joints[0])
+    assert process[-1].q[0] == pytest.approx(process[-1].true_q[0], abs=steps["position"])
+    assert abs(process[-1].true_q[0] - 0.1) > 1e-3  # the arm moved
+
+
+def test_moteus_boards_in_their_own_process_are_the_thread_emulator_period_for_period():
+    from dahl_gym.hardware.drivers.moteus_driver import MoteusDriver
+
+    torques = [(0.3, -0.1)] * 30
+    runs = []
+    for process in (False, True):
+        d = MoteusDriver(moteus_rig(process))
+        try:
+            runs.append(_trajectory(d, torques))
+        finally:
+            d.close()
+    (_, thread), (_, process) = runs
+    assert [r.true_q for r in process] == [r.true_q for r in thread]
+    assert [r.q for r in process] == [r.q for r in thread]
+
+
+def test_emulate_process_must_be_a_boolean():
+    with pytest.raises(ValueError, match="process must be true or false"):
+        MitCanDriver(mit_rig("yes"))
+
+
+# --- the pipelined exchange ---------------------------------------------------------------
+def test_a_pipelined_write_sends_and_the_next_read_takes_the_replies():
+    d = MitCanDriver(mit_rig(process=False))
+    try:
+        d.reset()
+        d.enable()
+        d.pipeline(True)
+        periods = d.emulator.periods
+        rounds = d.rounds
+        d.write((1.0, 0.5))
+        deadline = time.monotonic() + 5
+        while d.emulator.periods == periods and time.monotonic() < deadline:
+            time.sleep(0.001)
+        assert d.emulator.periods == periods + 1  # the commands reached the motors
+        assert d.rounds == rounds  # ... and their replies are not taken yet
+        r = d.read()
+        assert d.rounds == rounds + 1 and d.counters()["lost_replies"] == (0, 0)
+        assert r.q[0] == pytest.approx(r.true_q[0], abs=1e-3)
+        d.emulator.drop[0] = d.max_lost
+        for _ in range(d.max_lost - 1):
+            d.write((0.0, 0.0))
+            d.read()
+        d.write((0.0, 0.0))
+        with pytest.raises(DriverError, match="consecutive"):
+            d.read()  # the fifth lost reply surfaces where the replies are taken
+    finally:
+        d.close()
+
+
+def test_a_pipelined_moteus_write_sends_before_the_read():
+    from dahl_gym.hardware.drivers.moteus_driver import MoteusDriver
+
+    d = MoteusDriver(moteus_rig(process=False))
+    try:
+        d.reset()
+        d.enable()
+        d.pipeline(True)
+        periods = d.emulator.periods
+        d.write((0.5, 0.1))
+        deadline = time.monotonic() + 5
+        while d.emulator.periods == periods and time.monotonic() < deadline:
+            time.sleep(0.001)
+        assert d.emulator.periods == periods + 1  # sent by write, the loop not run since
+        rounds = d.rounds
+        r = d.read()
+        assert d.rounds == rounds + 1 and d.counters()["lost_replies"] == (0, 0)
+        assert r.q[0] == pytest.approx(r.true_q[0], abs=1e-5)
+        d.disable()
+    finally:
+        d.close()
+
+
+def test_the_real_time_server_pipelines_its_driver_and_lockstep_does_not():
+    calls = []
+
+    class Recording(EmulatorDriver):
+        def pipeline(self, on=True):
+            calls.append(on)
+
+    ArmServer(Recording(), mode="lockstep").sock.close()
+    assert calls == []
+    ArmServer(Recording(), mode="realtime").sock.close()
+    assert calls == [True]
+
+
+# --- a lost frame outside the loop is not a silent motor -------------------------------
+def test_disable_and_enable_resend_to_a_motor_whose_reply_was_lost():
+    d = MitCanDriver(mit_rig(process=False, timeout=0.05))
+    try:
+        d.reset()
+        d.emulator.drop[1] = 1
+        d.enable()  # the zero command's reply lost once: sent again, answered
+        d.emulator.drop[0] = 1
+        d.disable()  # the same for the exit-motor-mode frame
+        assert not any(d.emulator.motor_mode)
+        d.emulator.unplugged = True
+        with pytest.raises(DriverError, match="no reply from motor id 1, 2"):
+            d.disable()  # a motor that stays silent is still reported
+    finally:
+        d.emulator.unplugged = False
+        d.close()
