@@ -9,7 +9,13 @@ replies) timed ``--rounds`` times, paced at the 1 ms period (``--free`` for back
 * ``emulated MIT, no wire time``: the emulated motors (bus + plant, answering at once);
 * ``emulated MIT, wire time``: the same at the firmware's timing (the frames' worst-case
   wire time at 1 Mbit/s, 540 us for 8-byte replies, 500 us for the emulator's 6);
-* ``emulated moteus``: the moteus driver's batched cycle through moteus's library.
+* ``emulated moteus``: the moteus driver's batched cycle through moteus's library;
+* ``..., own process``: the same emulated motors in a process of their own
+  (``emulate: {process: true}``, :mod:`dahl_gym.hardware.drivers.emulator_process`).
+
+``--breakdown`` prints instead where one MIT exchange spends its time, segment by
+segment, with the emulated motors a thread (python-can's virtual bus) and a process
+(the pipe bus): ``benchmarks.can_breakdown``.
 
 Printed: p50, p99 and max (us) and the p50 ratio to the first row. Timings on a shared
 machine are noisy: compare rows of one run, not runs.
@@ -105,6 +111,7 @@ def _driver_rows(rounds: int, paced: bool):
     for name, emulate in (
         ("emulated MIT, no wire time", {"wire_time": False}),
         ("emulated MIT, wire time", {}),
+        ("emulated MIT, own process", {"process": True}),
     ):
         d = MitCanDriver(_rig(emulate=emulate))
         d.reset()
@@ -112,12 +119,13 @@ def _driver_rows(rounds: int, paced: bool):
         yield name, _time(lambda: d.write((0.1, 0.0)), rounds, paced)
         d.disable()
         d.close()
-    d = MoteusDriver(_rig("moteus", emulate={"watchdog": False}))
-    d.reset()
-    d.enable()
-    yield "emulated moteus", _time(lambda: d.write((0.1, 0.0)), rounds, paced)
-    d.disable()
-    d.close()
+    for name, process in (("emulated moteus", False), ("emulated moteus, own process", True)):
+        d = MoteusDriver(_rig("moteus", emulate={"watchdog": False, "process": process}))
+        d.reset()
+        d.enable()
+        yield name, _time(lambda: d.write((0.1, 0.0)), rounds, paced)
+        d.disable()
+        d.close()
 
 
 def main(argv=None) -> int:
@@ -133,18 +141,27 @@ def main(argv=None) -> int:
         help="sys.setswitchinterval (s) for this run: the GIL hand-over between the driver's and the "
         "emulator's threads (Python's default 0.005)",
     )
+    parser.add_argument(
+        "--breakdown",
+        action="store_true",
+        help="where one MIT exchange spends its time (can_breakdown)",
+    )
     args = parser.parse_args(argv)
+    if args.breakdown:
+        from benchmarks.can_breakdown import main as breakdown
+
+        return breakdown(["--rounds", str(args.rounds)])
     if args.switch_interval is not None:
         import sys
 
         sys.setswitchinterval(args.switch_interval)
     us = 1e6
     base = None
-    print(f"{'row':<30} {'p50 us':>8} {'p99 us':>8} {'max us':>8} {'p50 / bus':>10}")
+    print(f"{'row':<32} {'p50 us':>8} {'p99 us':>8} {'max us':>8} {'p50 / bus':>10}")
     for name, times in _driver_rows(args.rounds, not args.free):
         p50, p99, worst = np.percentile(times, 50), np.percentile(times, 99), times.max()
         base = p50 if base is None else base
-        print(f"{name:<30} {p50 * us:8.0f} {p99 * us:8.0f} {worst * us:8.0f} {p50 / base:10.2f}")
+        print(f"{name:<32} {p50 * us:8.0f} {p99 * us:8.0f} {worst * us:8.0f} {p50 / base:10.2f}")
     return 0
 
 

@@ -3,7 +3,8 @@
 # dahl-gym serve --driver mit-can --rig docs/rig-emulated.yaml --mode lockstep
 driver: mit-can
 bus: {interface: virtual, channel: dahl-gym-rehearsal}
-reply_timeout: 0.05           # s; generous for lockstep (the emulated motors are a thread of the server); omit it for real time
+reply_timeout: 0.05           # s; generous for lockstep; for real time omit it and add process: true to emulate
+                              # (benchmarks/data/rig-emulated-mit.yaml is that file)
 max_lost_replies: 5
 emulate: {scenario: paper}
 joints:                       # a firmware whose ranges fit the paper's arm (|qdot| < 10 rad/s, 15 / 4 Nm)

@@ -251,3 +251,11 @@ def test_disable_and_enable_resend_to_a_motor_whose_reply_was_lost():
     finally:
         d.emulator.unplugged = False
         d.close()
+
+
+@pytest.mark.parametrize("name", ["rig-emulated-mit.yaml", "rig-emulated-moteus.yaml"])
+def test_the_benchmarks_real_time_rig_files_emulate_in_a_process_at_the_derived_timeout(name):
+    from pathlib import Path
+
+    rig = load_rig(Path(__file__).parents[1] / "benchmarks" / "data" / name)
+    assert rig.emulate["process"] is True and rig.reply_timeout is None

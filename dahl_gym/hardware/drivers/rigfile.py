@@ -24,6 +24,8 @@
         ...
     emulate:                         # optional: emulated motors on a virtual bus (rehearsal)
       scenario: paper
+      process: true                  # optional: in a process of their own (real time; default
+                                     # false: a thread of the server, with fault injection)
       can_timeout: 0.025             # s, optional (MIT): the firmware CAN timeout (default 25 ms; 0: none)
       watchdog: true                 # optional (moteus): emulate the boards' watchdog (on by default)
       default_timeout: 0.1           # s, optional (moteus): servo.default_timeout_s
