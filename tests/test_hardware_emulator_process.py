@@ -180,6 +180,7 @@ def test_a_pipelined_write_sends_and_the_next_read_takes_the_replies():
         periods = d.emulator.periods
         rounds = d.rounds
         d.write((1.0, 0.5))
+        time.sleep(0.01)  # the rest of the period
         deadline = time.monotonic() + 5
         while d.emulator.periods == periods and time.monotonic() < deadline:
             time.sleep(0.001)
@@ -189,12 +190,11 @@ def test_a_pipelined_write_sends_and_the_next_read_takes_the_replies():
         assert d.rounds == rounds + 1 and d.counters()["lost_replies"] == (0, 0)
         assert r.q[0] == pytest.approx(r.true_q[0], abs=1e-3)
         d.emulator.drop[0] = d.max_lost
-        for _ in range(d.max_lost - 1):
-            d.write((0.0, 0.0))
-            d.read()
-        d.write((0.0, 0.0))
-        with pytest.raises(DriverError, match="consecutive"):
-            d.read()  # the fifth lost reply surfaces where the replies are taken
+        with pytest.raises(DriverError, match=f"no valid reply for {d.max_lost} consecutive"):
+            for _ in range(d.max_lost + 1):  # the fifth lost round is counted by the next write
+                d.write((0.0, 0.0))
+                d.read()
+        assert d.stale_reads >= 1  # each read without the reply held the last measurement
     finally:
         d.close()
 
@@ -209,6 +209,7 @@ def test_a_pipelined_moteus_write_sends_before_the_read():
         d.pipeline(True)
         periods = d.emulator.periods
         d.write((0.5, 0.1))
+        time.sleep(0.01)  # the rest of the period
         deadline = time.monotonic() + 5
         while d.emulator.periods == periods and time.monotonic() < deadline:
             time.sleep(0.001)
@@ -233,6 +234,33 @@ def test_the_real_time_server_pipelines_its_driver_and_lockstep_does_not():
     assert calls == []
     ArmServer(Recording(), mode="realtime").sock.close()
     assert calls == [True]
+
+
+def test_a_pipelined_read_does_not_wait_for_a_late_reply_and_the_next_write_takes_it():
+    d = MitCanDriver(mit_rig(process=False))
+    try:
+        d.reset()
+        d.enable()
+        d.pipeline(True)
+        d.write((0.5, 0.0))
+        time.sleep(0.01)  # the rest of the period: the replies are there at the read
+        d.read()
+        assert d.stale_reads == 0
+        d.emulator.delay[1] = 0.02  # joint 2's reply comes 20 ms late
+        d.write((0.5, 0.0))
+        time.sleep(0.01)
+        before = d.read()  # does not wait 20 ms: joint 2 holds its last measurement
+        assert d.stale_reads == 1
+        d.emulator.delay[1] = 0.0
+        time.sleep(0.05)  # the late reply is queued now
+        d.write((0.5, 0.0))  # takes it: the open round closes without a loss
+        assert d.counters()["lost_replies"] == (0, 0) and d.counters()["late_replies"] == 0
+        time.sleep(0.01)
+        r = d.read()
+        assert d.stale_reads == 1 and r.q[1] == pytest.approx(r.true_q[1], abs=1e-3)
+        assert before.q[0] == pytest.approx(before.true_q[0], abs=1e-3)  # joint 1 was fresh
+    finally:
+        d.close()
 
 
 # --- a lost frame outside the loop is not a silent motor -------------------------------

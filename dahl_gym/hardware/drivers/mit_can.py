@@ -60,6 +60,7 @@ SET_ZERO_WAIT = 1.5
 #: s, the default wait's slack on top of the exchange's wire time: the firmware's polling
 #: (two 25 us loops, bgkatz/motorcontrol Core/Inc/hw_config.h:48) and a USB adapter's latency.
 REPLY_SLACK = 0.0002
+PIPELINE_WAIT = 0.0001  # s: a pipelined read's longest wait at the tick for a missing reply
 #: The fraction of +-p_max beyond which enable refuses: the firmware wraps the position past
 #: p_max (bgkatz/motorcontrol Core/Src/math_ops.c:44-49 does not clip), so an arm this close
 #: to the end of the range could cross it.
@@ -275,6 +276,7 @@ class MitCanDriver(Driver):
         self._open_round = False  # a pipelined write's replies are not taken yet
         self._deadline = 0.0
         self._pipelined = False
+        self.stale_reads = 0  # pipelined reads whose replies were not there (measurement held)
 
     def describe(self) -> str:
         return f"mit-can:{self.rig.interface}:{self.rig.channel}"[:32]
@@ -342,9 +344,9 @@ class MitCanDriver(Driver):
         self._finish_round()
 
     def _start_round(self, frames: tuple[bytes, bytes]) -> None:
-        """Send both frames (after the replies of an earlier round, if one is open)."""
+        """Send both frames (after taking what has come of an open round's replies)."""
         if self._open_round:
-            self._finish_round()
+            self._finish_round(wait=False)
         recv = self.bus.recv
         while True:  # whatever is queued now belongs to an earlier round
             msg = recv(0.0)
@@ -361,18 +363,22 @@ class MitCanDriver(Driver):
         self._deadline = time.perf_counter() + self.timeout
         self._open_round = True
 
-    def _finish_round(self, wait: bool = True) -> None:
-        """Take the open round's replies: those queued, and with ``wait`` those arriving
-        until the deadline (``reply_timeout`` after the commands)."""
-        self._open_round = False
+    def _collect(self, until: float) -> None:
+        """Take the open round's replies that are queued and those arriving until ``until``."""
         recv, pending = self.bus.recv, self._fresh
-        deadline = self._deadline if wait else 0.0
         while pending[0] or pending[1]:
-            remaining = deadline - time.perf_counter()
+            remaining = until - time.perf_counter()
             msg = recv(remaining if remaining > 0 else 0.0)
             if msg is None:
                 break
             self._take(msg, pending)
+
+    def _finish_round(self, wait: bool = True) -> None:
+        """Close the open round: its replies queued, and with ``wait`` those arriving until
+        the deadline (``reply_timeout`` after the commands); count what is missing."""
+        self._collect(self._deadline if wait else 0.0)
+        self._open_round = False
+        pending = self._fresh
         self.rounds += 1
         for j in (0, 1):
             if pending[j]:
@@ -385,12 +391,25 @@ class MitCanDriver(Driver):
             else:
                 self._consecutive[j] = 0
 
+    def _read_pipelined(self) -> None:
+        """At the tick: the replies of the last write, waiting for a missing one at most
+        ``PIPELINE_WAIT``. Both there: the round is closed. Otherwise the last measurement
+        holds (``stale_reads``) and the round stays open: the next write takes what came
+        by then and counts the rest lost, so a late write (a held command, written at the
+        deadline) costs the next period a measurement one period old, never a wait that
+        would make that period late too."""
+        self._collect(min(self._deadline, time.perf_counter() + PIPELINE_WAIT))
+        if self._fresh[0] or self._fresh[1]:
+            self.stale_reads += 1
+        else:
+            self._finish_round(wait=False)
+
     def pipeline(self, on: bool = True) -> None:
         """``write`` returns once the commands are sent and the next ``read`` takes the
-        replies (waiting for a missing one until ``reply_timeout`` after the commands,
-        which on time is before the next tick): the exchange's wire time overlaps the
-        rest of the period instead of following the command, so a period costs the loop
-        its compute, not compute + exchange. The real-time loop asks for it."""
+        replies (due before the next tick when the command was on time;
+        :meth:`_read_pipelined`): the exchange's wire time overlaps the rest of the period
+        instead of following the command, so a period costs the loop its compute, not
+        compute + exchange. The real-time loop asks for it."""
         if not on and self._open_round:
             self._finish_round()
         self._pipelined = bool(on)
@@ -495,7 +514,7 @@ class MitCanDriver(Driver):
         status round first (exit motor mode: the motors stay off), so the disarmed loop
         still sees the arm and a silent bus."""
         if self._open_round:  # a pipelined write's replies, due before this tick
-            self._finish_round()
+            self._read_pipelined()
         if not self._enabled:
             self._round((EXIT_MOTOR_MODE, EXIT_MOTOR_MODE))
         q, v = self._q, self._qdot
@@ -539,7 +558,8 @@ class MitCanDriver(Driver):
 
     def counters(self) -> dict:
         return {"rounds": self.rounds, "lost_replies": tuple(self.lost_replies), "late_replies": self.late_replies,
-                "foreign_frames": self.foreign_frames, "saturated_replies": self.saturated_replies}  # fmt: skip
+                "foreign_frames": self.foreign_frames, "saturated_replies": self.saturated_replies,
+                "stale_reads": self.stale_reads}  # fmt: skip
 
     def close(self) -> None:
         if self.emulator is not None:

@@ -56,6 +56,7 @@ LIMIT_CODES = range(
 STARTUP_WAIT = 1.0  # s: the bounded wait until both boards answered once (moteus's discovery)
 REPLY_SLACK = 0.0005  # s: the default wait's slack on top of the wire time (the library's cycle)
 STOP_WAIT = 0.05  # s: the bounded wait of reset's, enable's and disable's stop cycle
+PIPELINE_WAIT = 0.0001  # s: a pipelined read's longest wait at the tick for the replies
 SEND_STEPS = 5  # loop iterations a started cycle gets to send its frames (it needs two)
 SETTLE_STEPS = 20  # loop iterations to take queued replies before the bounded wait
 
@@ -169,6 +170,7 @@ class MoteusDriver(Driver):
         self._open = None  # a pipelined write's cycle, its replies not taken yet
         self._deadline = 0.0
         self._pipelined = False
+        self.stale_reads = 0  # pipelined reads whose replies were not there (measurement held)
 
     @staticmethod
     def exchange_time(rig: RigConfig):
@@ -194,17 +196,17 @@ class MoteusDriver(Driver):
         """Start ``transport.cycle(commands)`` on the driver's loop and run the loop until
         it has sent them (moteus's cycle sends before it awaits the first reply)."""
         if self._open is not None:
-            self._finish_cycle()
+            self._finish_cycle(wait=False)
         self._deadline = time.perf_counter() + (wait or self.timeout)
         self._open = self._loop.create_task(self.transport.cycle(commands))
         self._loop.run_until_complete(_settle(self._open, SEND_STEPS, 0.0))
 
-    def _finish_cycle(self) -> list[bool]:
-        """The open cycle's replies: those queued, and those arriving until the deadline
-        (``reply_timeout`` after the commands); past it the cycle is cancelled (moteus's
-        cycle returns its batch whole or not at all)."""
+    def _finish_cycle(self, wait: bool = True) -> list[bool]:
+        """The open cycle's replies: those queued, and with ``wait`` those arriving until
+        the deadline (``reply_timeout`` after the commands); then the cycle is cancelled
+        (moteus's cycle returns its batch whole or not at all)."""
         task, self._open = self._open, None
-        remaining = self._deadline - time.perf_counter()
+        remaining = self._deadline - time.perf_counter() if wait else 0.0
         self._loop.run_until_complete(_settle(task, SETTLE_STEPS, max(remaining, 0.0)))
         if not task.done():
             task.cancel()
@@ -269,6 +271,19 @@ class MoteusDriver(Driver):
             self._finish_cycle()
         self._pipelined = bool(on)
 
+    def _read_pipelined(self) -> None:
+        """At the tick: the last write's cycle, waiting for it at most ``PIPELINE_WAIT``
+        (as :meth:`.MitCanDriver._read_pipelined`): done, its replies are booked;
+        otherwise the last measurement holds (``stale_reads``) and the next write takes
+        the cycle's replies if they have come, else counts them lost."""
+        task = self._open
+        remaining = min(self._deadline - time.perf_counter(), PIPELINE_WAIT)
+        self._loop.run_until_complete(_settle(task, SETTLE_STEPS, max(remaining, 0.0)))
+        if task.done():
+            self._finish_cycle(wait=False)
+        else:
+            self.stale_reads += 1
+
     def _stop_cycle(self, what: str, strict: bool) -> None:
         if not self._answered:
             wait = max(self.timeout, STARTUP_WAIT)
@@ -316,7 +331,7 @@ class MoteusDriver(Driver):
     def read(self) -> Reading:
         """The last cycle's replies (counts are 0: moteus reports revolutions, not counts)."""
         if self._open is not None:  # a pipelined write's replies
-            self._finish_cycle()
+            self._read_pipelined()
         if not self._enabled:
             self._stop_cycle("read", strict=False)
         q, v = self._q, self._qdot
@@ -356,7 +371,7 @@ class MoteusDriver(Driver):
 
     def counters(self) -> dict:
         return {"rounds": self.rounds, "lost_replies": tuple(self.lost_replies), "foreign_replies": self.foreign_replies,
-                "limited_replies": self.limited_replies}  # fmt: skip
+                "limited_replies": self.limited_replies, "stale_reads": self.stale_reads}  # fmt: skip
 
     def close(self) -> None:
         task, self._open = self._open, None
