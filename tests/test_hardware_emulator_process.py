@@ -165,6 +165,22 @@ def test_moteus_boards_in_their_own_process_are_the_thread_emulator_period_for_p
     assert [r.q for r in process] == [r.q for r in thread]
 
 
+def test_the_moteus_torque_command_is_make_positions_frame_byte_for_byte():
+    from dahl_gym.hardware.drivers.moteus_driver import MoteusDriver
+
+    d = MoteusDriver(moteus_rig(process=False))
+    try:
+        assert all(t is not None for t in d._templates)  # the fast path is the one in use
+        rng = np.random.default_rng(0)
+        for t in [0.0, -0.0, 1e-7, 3.9999, -15.0, *rng.uniform(-15, 15, 200)]:
+            for j in (0, 1):
+                fast, built = d._torque_command(j, float(t)), d._position_command(j, float(t))
+                assert fast.data == built.data and fast.destination == built.destination
+                assert fast.reply_required == built.reply_required
+    finally:
+        d.close()
+
+
 def test_emulate_process_must_be_a_boolean():
     with pytest.raises(ValueError, match="process must be true or false"):
         MitCanDriver(mit_rig("yes"))

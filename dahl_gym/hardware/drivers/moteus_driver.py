@@ -40,7 +40,9 @@ moteus transport: ``pythoncan`` (default; the rest of ``bus`` goes to python-can
 from __future__ import annotations
 
 import asyncio
+import copy
 import math
+import struct
 import time
 
 from .base import Driver, DriverError, Pair, Reading
@@ -154,6 +156,7 @@ class MoteusDriver(Driver):
                 ) from None
         self.transport = transport
         self.controllers = tuple(moteus.Controller(id=i, transport=transport) for i in self.ids)
+        self._templates = tuple(self._template(j) for j in (0, 1))
         self._loop = asyncio.new_event_loop()
         self._register = moteus.Register
         self._enabled = False
@@ -171,6 +174,45 @@ class MoteusDriver(Driver):
         self._deadline = 0.0
         self._pipelined = False
         self.stale_reads = 0  # pipelined reads whose replies were not there (measurement held)
+
+    def _position_command(self, j: int, feedforward: float):
+        """Joint j's torque command: ``make_position`` with ``feedforward`` Nm (kp = kd = 0,
+        position nan, the joint's torque limit, the watchdog, query)."""
+        joint = self.joints[j]
+        return self.controllers[j].make_position(
+            position=math.nan, velocity=0.0, feedforward_torque=feedforward, kp_scale=0.0, kd_scale=0.0,
+            maximum_torque=joint.torque_limit / joint.gear_ratio, watchdog_timeout=WATCHDOG_TIMEOUT, query=True,
+        )  # fmt: skip
+
+    def _template(self, j: int):
+        """(command, byte offset of its feedforward float32) or None: ``make_position``
+        costs ~85 us of Python per call, and per period only the feedforward changes, so
+        the frame is built once and that float rewritten (the bytes are the library's:
+        checked here against a second build, and byte for byte in the tests)."""
+        probe = struct.unpack("<f", struct.pack("<f", 1.2345678))[0]  # four non-zero bytes
+        zero, one = self._position_command(j, 0.0), self._position_command(j, probe)
+        if len(zero.data) != len(one.data):
+            return None
+        for offset in range(len(one.data) - 3):
+            end = offset + 4
+            if (
+                zero.data[:offset] == one.data[:offset]
+                and zero.data[end:] == one.data[end:]
+                and struct.unpack_from("<f", one.data, offset)[0] == probe
+                and struct.unpack_from("<f", zero.data, offset)[0] == 0.0
+            ):
+                return zero, offset
+        return None
+
+    def _torque_command(self, j: int, feedforward: float):
+        template = self._templates[j]
+        if template is None:
+            return self._position_command(j, feedforward)
+        command, offset = copy.copy(template[0]), template[1]
+        data = bytearray(command.data)
+        struct.pack_into("<f", data, offset, feedforward)
+        command.data = bytes(data)
+        return command
 
     @staticmethod
     def exchange_time(rig: RigConfig):
@@ -354,11 +396,7 @@ class MoteusDriver(Driver):
             limit = joint.torque_limit
             t = limit if t > limit else (-limit if t < -limit else t)
             applied[j] = t
-            commands.append(self.controllers[j].make_position(
-                position=math.nan, velocity=0.0, feedforward_torque=joint.sign * t / joint.gear_ratio,
-                kp_scale=0.0, kd_scale=0.0, maximum_torque=limit / joint.gear_ratio, watchdog_timeout=WATCHDOG_TIMEOUT,
-                query=True,
-            ))  # fmt: skip
+            commands.append(self._torque_command(j, joint.sign * t / joint.gear_ratio))
         if self._pipelined:
             self._start_cycle(commands)
         else:
