@@ -203,6 +203,9 @@ def run_one(name: str, factory, args, notes: list[str], duration: float | None =
             if sampler is not None:
                 sampler.join()
         platform = cyclictest_summary(floor)
+    counters = re.findall(r"driver counters (\{.*\})", server.stderr)
+    if counters:
+        notes.append(f"{name}: the CAN driver's counters at the end: {counters[-1]}")
     match = re.search(r"longest run of misses (\d+)", server.stderr)
     stats = result.stats
     client = stats["client"]

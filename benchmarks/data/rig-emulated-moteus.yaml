@@ -3,7 +3,7 @@
 # python -m benchmarks.hardware_timing --rt --rig benchmarks/data/rig-emulated-moteus.yaml
 driver: moteus
 bus: {interface: virtual, channel: dahl-gym-benchmark-moteus}
-max_lost_replies: 5
+max_lost_replies: 50            # measure, do not trip (the benchmark prints the lost replies)
 emulate: {scenario: paper, process: true}
 joints:
   - {id: 1, torque_limit: 15.0}
