@@ -38,7 +38,10 @@ reply is missing (lost, late, from a wrong id, a velocity at the end of its fiel
 measurement; ``max_lost_replies`` consecutive periods without it raise
 :class:`~.base.DriverError`, which the server turns into zero torque, disable and a
 latched ``driver`` fault. A reply that arrives after its round is drained at the next
-round and counted as late, never taken for a fresh one.
+round and counted as late, never taken for a fresh one. In real time the server asks for
+the exchange pipelined (:meth:`MitCanDriver.pipeline`): ``write`` only sends, the next
+``read`` takes the replies (waiting at most ``PIPELINE_WAIT`` at the tick), so the
+540 us of wire time overlap the period instead of following the command.
 """
 
 from __future__ import annotations
