@@ -140,6 +140,8 @@ class ArmServer(SessionProtocol, Clock):
             raise ValueError(
                 f"driver {driver.describe()} cannot run in lockstep mode (only an emulator can)"
             )
+        if mode == "realtime":
+            driver.pipeline(True)  # a CAN exchange overlaps the period (Driver.pipeline)
         if (
             not (math.isfinite(dt) and dt > 0)
             or not (0 <= deadline_guard < dt)
@@ -330,6 +332,9 @@ class ArmServer(SessionProtocol, Clock):
             self._send_status(reply[0], reply[1], P.Result.OK)
         if episode is not None:
             self._log(episode.summary(self.drops.as_dict(), self.kernel_drops, self.rate_limited))
+            counters = getattr(self.driver, "counters", None)
+            if counters is not None:  # the CAN drivers' lost, late, stale replies (cumulative)
+                self._log(f"episode {episode.index}: driver counters {counters()}")
             self._limited_log.flush()
             gc.unfreeze()
             gc.enable()

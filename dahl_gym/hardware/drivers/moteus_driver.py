@@ -40,7 +40,10 @@ moteus transport: ``pythoncan`` (default; the rest of ``bus`` goes to python-can
 from __future__ import annotations
 
 import asyncio
+import copy
 import math
+import struct
+import time
 
 from .base import Driver, DriverError, Pair, Reading
 from .cantime import check_exchange, moteus_exchange
@@ -54,6 +57,10 @@ LIMIT_CODES = range(
 )  # registers.md, 0x00f: "presented during valid control modes without a fault"
 STARTUP_WAIT = 1.0  # s: the bounded wait until both boards answered once (moteus's discovery)
 REPLY_SLACK = 0.0005  # s: the default wait's slack on top of the wire time (the library's cycle)
+STOP_WAIT = 0.05  # s: the bounded wait of reset's, enable's and disable's stop cycle
+PIPELINE_WAIT = 0.0001  # s: a pipelined read's longest wait at the tick for the replies
+SEND_STEPS = 5  # loop iterations a started cycle gets to send its frames (it needs two)
+SETTLE_STEPS = 20  # loop iterations to take queued replies before the bounded wait
 
 
 def require_moteus():
@@ -64,6 +71,34 @@ def require_moteus():
             'the moteus driver needs the moteus library: pip install -e ".[moteus]"'
         ) from None
     return moteus
+
+
+def bus_transport(bus):
+    """A moteus ``Transport`` on an open python-can ``bus`` (moteus's ``PythonCan`` opens
+    its own by name; the emulator process's :class:`~.canpipe.PipeBus` has none). It is
+    moteus's own python-can device and transport, with the bus handed in."""
+    from moteus.pythoncan_device import PythonCanDevice
+    from moteus.transport_wrapper import TransportWrapper
+
+    class BusDevice(PythonCanDevice):
+        def __init__(self) -> None:
+            super().__init__(interface="virtual", channel=f"dahl-gym-unused-{id(self)}")
+            self._can.shutdown()
+            self._can = bus
+            self._log_prefix = bus.channel_info
+
+    return TransportWrapper(BusDevice())
+
+
+async def _settle(task, steps: int, timeout: float) -> None:
+    """Let the loop run ``steps`` iterations (what is queued is taken) or until ``task`` is
+    done, then wait for it up to ``timeout`` s."""
+    for _ in range(steps):
+        if task.done():
+            return
+        await asyncio.sleep(0)
+    if timeout > 0 and not task.done():
+        await asyncio.wait({task}, timeout=timeout)
 
 
 class MoteusDriver(Driver):
@@ -90,11 +125,18 @@ class MoteusDriver(Driver):
         options = dict(rig.bus_options)
         kind = options.pop("transport", "pythoncan")
         if rig.emulate is not None:
-            from .moteus_emulator import EmulatedMoteus
+            from .mit_can import emulate_process
 
-            self.emulator = EmulatedMoteus(
-                rig, scenario=rig.emulate.get("scenario", "paper"), seed=seed
-            ).start()
+            scenario = rig.emulate.get("scenario", "paper")
+            if emulate_process(rig) and transport is None:
+                from .emulator_process import EmulatorProcess
+
+                self.emulator = EmulatorProcess("moteus", rig, scenario=scenario, seed=seed)
+                transport = bus_transport(self.emulator.bus)
+            else:
+                from .moteus_emulator import EmulatedMoteus
+
+                self.emulator = EmulatedMoteus(rig, scenario=scenario, seed=seed).start()
             self.supports_lockstep = True
         if transport is None:
             try:
@@ -114,6 +156,7 @@ class MoteusDriver(Driver):
                 ) from None
         self.transport = transport
         self.controllers = tuple(moteus.Controller(id=i, transport=transport) for i in self.ids)
+        self._templates = tuple(self._template(j) for j in (0, 1))
         self._loop = asyncio.new_event_loop()
         self._register = moteus.Register
         self._enabled = False
@@ -127,6 +170,49 @@ class MoteusDriver(Driver):
         self.limited_replies = 0
         self.last_values: list[dict] = [{}, {}]  # each board's last reply, register -> value
         self._answered = False  # both boards answered once (moteus's discovery is done)
+        self._open = None  # a pipelined write's cycle, its replies not taken yet
+        self._deadline = 0.0
+        self._pipelined = False
+        self.stale_reads = 0  # pipelined reads whose replies were not there (measurement held)
+
+    def _position_command(self, j: int, feedforward: float):
+        """Joint j's torque command: ``make_position`` with ``feedforward`` Nm (kp = kd = 0,
+        position nan, the joint's torque limit, the watchdog, query)."""
+        joint = self.joints[j]
+        return self.controllers[j].make_position(
+            position=math.nan, velocity=0.0, feedforward_torque=feedforward, kp_scale=0.0, kd_scale=0.0,
+            maximum_torque=joint.torque_limit / joint.gear_ratio, watchdog_timeout=WATCHDOG_TIMEOUT, query=True,
+        )  # fmt: skip
+
+    def _template(self, j: int):
+        """(command, byte offset of its feedforward float32) or None: ``make_position``
+        costs ~85 us of Python per call, and per period only the feedforward changes, so
+        the frame is built once and that float rewritten (the bytes are the library's:
+        checked here against a second build, and byte for byte in the tests)."""
+        probe = struct.unpack("<f", struct.pack("<f", 1.2345678))[0]  # four non-zero bytes
+        zero, one = self._position_command(j, 0.0), self._position_command(j, probe)
+        if len(zero.data) != len(one.data):
+            return None
+        for offset in range(len(one.data) - 3):
+            end = offset + 4
+            if (
+                zero.data[:offset] == one.data[:offset]
+                and zero.data[end:] == one.data[end:]
+                and struct.unpack_from("<f", one.data, offset)[0] == probe
+                and struct.unpack_from("<f", zero.data, offset)[0] == 0.0
+            ):
+                return zero, offset
+        return None
+
+    def _torque_command(self, j: int, feedforward: float):
+        template = self._templates[j]
+        if template is None:
+            return self._position_command(j, feedforward)
+        command, offset = copy.copy(template[0]), template[1]
+        data = bytearray(command.data)
+        struct.pack_into("<f", data, offset, feedforward)
+        command.data = bytes(data)
+        return command
 
     @staticmethod
     def exchange_time(rig: RigConfig):
@@ -145,14 +231,33 @@ class MoteusDriver(Driver):
     # --- one batched cycle --------------------------------------------------------------
     def _cycle(self, commands, wait: float | None = None) -> list[bool]:
         """Run one ``transport.cycle``; book the replies; return which joints are missing."""
-        try:
-            results = self._loop.run_until_complete(
-                asyncio.wait_for(self.transport.cycle(commands), wait or self.timeout)
-            )
-        except TimeoutError:
+        self._start_cycle(commands, wait)
+        return self._finish_cycle()
+
+    def _start_cycle(self, commands, wait: float | None = None) -> None:
+        """Start ``transport.cycle(commands)`` on the driver's loop and run the loop until
+        it has sent them (moteus's cycle sends before it awaits the first reply)."""
+        if self._open is not None:
+            self._finish_cycle(wait=False)
+        self._deadline = time.perf_counter() + (wait or self.timeout)
+        self._open = self._loop.create_task(self.transport.cycle(commands))
+        self._loop.run_until_complete(_settle(self._open, SEND_STEPS, 0.0))
+
+    def _finish_cycle(self, wait: bool = True) -> list[bool]:
+        """The open cycle's replies: those queued, and with ``wait`` those arriving until
+        the deadline (``reply_timeout`` after the commands); then the cycle is cancelled
+        (moteus's cycle returns its batch whole or not at all)."""
+        task, self._open = self._open, None
+        remaining = self._deadline - time.perf_counter() if wait else 0.0
+        self._loop.run_until_complete(_settle(task, SETTLE_STEPS, max(remaining, 0.0)))
+        if not task.done():
+            task.cancel()
+            self._loop.run_until_complete(asyncio.gather(task, return_exceptions=True))
             results = []
-        except Exception as exc:  # noqa: BLE001 - a transport error is a driver error
-            raise DriverError(f"moteus cycle failed: {exc!r}") from None
+        elif task.exception() is not None:
+            raise DriverError(f"moteus cycle failed: {task.exception()!r}") from None
+        else:
+            results = task.result()
         missing = [True, True]
         reg = self._register
         for result in results:
@@ -199,8 +304,33 @@ class MoteusDriver(Driver):
                 self._consecutive[j] = 0
         return missing
 
+    def pipeline(self, on: bool = True) -> None:
+        """``write`` returns once its cycle has sent the commands; the next ``read`` takes
+        the replies (waiting for missing ones until ``reply_timeout`` after the commands),
+        so the exchange and the library's reply parsing overlap the rest of the period
+        instead of following the command. The real-time loop asks for it."""
+        if not on and self._open is not None:
+            self._finish_cycle()
+        self._pipelined = bool(on)
+
+    def _read_pipelined(self) -> None:
+        """At the tick: the last write's cycle, waiting for it at most ``PIPELINE_WAIT``
+        (as :meth:`.MitCanDriver._read_pipelined`): done, its replies are booked;
+        otherwise the last measurement holds (``stale_reads``) and the next write takes
+        the cycle's replies if they have come, else counts them lost."""
+        task = self._open
+        remaining = min(self._deadline - time.perf_counter(), PIPELINE_WAIT)
+        self._loop.run_until_complete(_settle(task, SETTLE_STEPS, max(remaining, 0.0)))
+        if task.done():
+            self._finish_cycle(wait=False)
+        else:
+            self.stale_reads += 1
+
     def _stop_cycle(self, what: str, strict: bool) -> None:
-        wait = None if self._answered else max(self.timeout, STARTUP_WAIT)
+        if not self._answered:
+            wait = max(self.timeout, STARTUP_WAIT)
+        else:  # outside the armed loop (reset, enable, disable): no period to keep
+            wait = max(self.timeout, STOP_WAIT) if strict else None
         missing = self._cycle([c.make_stop(query=True) for c in self.controllers], wait)
         if not any(missing):
             self._answered = True
@@ -219,12 +349,19 @@ class MoteusDriver(Driver):
 
     def disable(self) -> None:
         self._enabled = False
+        if self._open is not None:
+            try:
+                self._finish_cycle()
+            except DriverError:
+                pass  # the stop below is what matters
         try:
             self._stop_cycle("disable", strict=True)
         finally:
             self._consecutive = [0, 0]
 
     def reset(self, q0: Pair | None = None, seed: int | None = None) -> None:
+        if self._open is not None:
+            self._finish_cycle()
         if self.emulator is not None:
             self.emulator.reset(q0, seed)
         else:
@@ -235,6 +372,8 @@ class MoteusDriver(Driver):
 
     def read(self) -> Reading:
         """The last cycle's replies (counts are 0: moteus reports revolutions, not counts)."""
+        if self._open is not None:  # a pipelined write's replies
+            self._read_pipelined()
         if not self._enabled:
             self._stop_cycle("read", strict=False)
         q, v = self._q, self._qdot
@@ -257,12 +396,11 @@ class MoteusDriver(Driver):
             limit = joint.torque_limit
             t = limit if t > limit else (-limit if t < -limit else t)
             applied[j] = t
-            commands.append(self.controllers[j].make_position(
-                position=math.nan, velocity=0.0, feedforward_torque=joint.sign * t / joint.gear_ratio,
-                kp_scale=0.0, kd_scale=0.0, maximum_torque=limit / joint.gear_ratio, watchdog_timeout=WATCHDOG_TIMEOUT,
-                query=True,
-            ))  # fmt: skip
-        self._cycle(commands)
+            commands.append(self._torque_command(j, joint.sign * t / joint.gear_ratio))
+        if self._pipelined:
+            self._start_cycle(commands)
+        else:
+            self._cycle(commands)
         return (applied[0], applied[1])
 
     @property
@@ -271,15 +409,19 @@ class MoteusDriver(Driver):
 
     def counters(self) -> dict:
         return {"rounds": self.rounds, "lost_replies": tuple(self.lost_replies), "foreign_replies": self.foreign_replies,
-                "limited_replies": self.limited_replies}  # fmt: skip
+                "limited_replies": self.limited_replies, "stale_reads": self.stale_reads}  # fmt: skip
 
     def close(self) -> None:
+        task, self._open = self._open, None
+        if task is not None:
+            task.cancel()
+            self._loop.run_until_complete(asyncio.gather(task, return_exceptions=True))
+        if self.emulator is not None:  # first: its end of the bus is closed by it, not by EOF
+            self.emulator.stop()
         try:
             close = getattr(self.transport, "close", None)
             if close is not None:
                 close()
         except Exception:  # noqa: BLE001
             pass
-        if self.emulator is not None:
-            self.emulator.stop()
         self._loop.close()
