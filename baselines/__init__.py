@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 from functools import partial
+from pathlib import Path
 
 import numpy as np
 
@@ -43,14 +44,22 @@ def make_controller(name: str, **gains) -> Controller:
     ``dob_gain`` (default 1), ``residual_scale`` (the bound, fraction of the torque limit).
     A model file's ``dob:`` section (``dahl-gym tune-classical``) supplies the first three
     where they are not given; the keywords win (docs/classical.md).
+    ``feedforward`` (a ``+dob`` name only): a learned feed-forward on top of it, a
+    ``feedforward.npz`` path that ``dahl-gym tune`` writes or its (36, 2) weights
+    (:class:`baselines.feedforward.FeedForward`).
     """
     model = gains.pop("model", None)
+    feedforward = gains.pop("feedforward", None)
     is_dob = (
         isinstance(name, str)
         and name.endswith(DOB_SUFFIX)
         and name[: -len(DOB_SUFFIX)] in CONTROLLERS
     )
     dob = {k: _scalar(k, gains.pop(k)) for k in DOB_OPTIONS if k in gains}
+    if feedforward is not None and not is_dob:
+        raise TypeError(
+            f"bad argument for controller {name!r}: feedforward applies to a {DOB_SUFFIX!r} controller only"
+        )
     if dob and not is_dob:
         raise TypeError(
             f"bad argument for controller {name!r}: {', '.join(dob)} apply to a {DOB_SUFFIX!r} controller only"
@@ -76,9 +85,14 @@ def make_controller(name: str, **gains) -> Controller:
                 dob[key] = float(dob[key])
         gain = dob.pop("dob_gain", 1.0)
         try:
-            return DisturbanceCompensated(
-                make_controller(name[: -len(DOB_SUFFIX)], **gains), gain=gain, **dob
-            )
+            base = make_controller(name[: -len(DOB_SUFFIX)], **gains)
+            if feedforward is not None:
+                from .feedforward import FeedForward, load_feedforward
+
+                if isinstance(feedforward, (str, Path)):
+                    feedforward = load_feedforward(feedforward)[0]
+                return FeedForward(base, weights=feedforward, gain=gain, **dob)
+            return DisturbanceCompensated(base, gain=gain, **dob)
         except TypeError as exc:
             raise TypeError(f"bad argument for controller {name!r}: {exc}") from None
     try:

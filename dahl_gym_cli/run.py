@@ -54,6 +54,8 @@ def add_dob_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--action-period", type=int, default=None, metavar="P",
                    help="+dob controllers: samples of 1 ms between updates of the correction (default: the model's, else 10)")  # fmt: skip
+    p.add_argument("--feedforward", default=None, metavar="FILE",
+                   help="+dob controllers: a learned feed-forward on top (feedforward.npz, written by dahl-gym tune)")  # fmt: skip
 
 
 def dob_arguments(args: argparse.Namespace, input_error: type[Exception]) -> dict:
@@ -69,6 +71,13 @@ def dob_arguments(args: argparse.Namespace, input_error: type[Exception]) -> dic
                 f"{flag} must be > 0{' (a whole number of samples)' if key == 'action_period' else ' (1/s)'}, got {value}"
             )
         out[key] = value
+    if getattr(args, "feedforward", None) is not None:
+        from baselines.feedforward import load_feedforward
+
+        try:
+            out["feedforward"] = load_feedforward(args.feedforward)[0]
+        except ValueError as exc:
+            raise input_error(f"--feedforward: {exc}") from None
     return out
 
 
@@ -182,7 +191,7 @@ def run(args: argparse.Namespace, input_error: type[Exception]) -> int:
     dob = dob_arguments(args, input_error)
     if dob and not any(n.endswith("+dob") for n in names):
         raise input_error(
-            "--observer-bandwidth, --filter-bandwidth and --action-period apply to a NAME+dob --controller"
+            "--observer-bandwidth, --filter-bandwidth, --action-period and --feedforward apply to a NAME+dob --controller"
         )
     policy = load_policy(args.policy, input_error) if args.policy else None
     if not (math.isfinite(args.duration) and args.duration > 0):

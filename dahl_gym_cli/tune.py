@@ -14,14 +14,16 @@ def add_tune_parser(sub) -> None:
     p = sub.add_parser(
         "tune",
         help="identify an arm, tune its classical controller, learn a residual on top and deploy the better one (extra rl)",
-        description="""Seven stages, each resumable (state in --out/tune.json; a rerun continues
+        description="""Eight stages, each resumable (state in --out/tune.json; a rerun continues
         after the last finished stage): 1 identify the arm (--out/model.yaml); 2 training and
         validation rigs around the identified model, ranges from the identification's own
         uncertainty (--out/scenario.yaml); 3 tune the classical reference pd-dahl+dob on those
-        rigs; 4 train SAC residuals on top of it in simulation (several seeds, the seed chosen on
-        validation); 5 fine-tune on the arm for the rest of --arm-minutes; 6 accept on the arm:
-        candidate vs classical on held-out references, paired, the candidate deployed only if
-        better with 95 % confidence; 7 --out/summary.json, report.md, policy.npz and the `dahl-gym
+        rigs; 4 learn a feed-forward on top of it on the arm (ILC on training references, ridge
+        regression: --out/feedforward.npz); 5 train SAC residuals on top of it in simulation
+        (several seeds, the seed chosen on validation); 6 fine-tune on the arm for the rest of
+        --arm-minutes; 7 accept on the arm: each candidate (policy, feed-forward) vs classical on
+        held-out references, paired, a candidate deployed only if better with 95 % confidence
+        over the candidates; 8 --out/summary.json, report.md, policy.npz and the `dahl-gym
         run` command. --backend sim runs the same pipeline against the emulator of --scenario in
         lockstep. docs/tune.md.""",
     )
@@ -60,6 +62,10 @@ def add_tune_parser(sub) -> None:
         default=6,
         help="held-out references of the acceptance (default 6)",
     )
+    p.add_argument("--feedforward-references", type=int, default=8, metavar="N",
+                   help="training references of the feed-forward's ILC on the arm (default 8; 0: no feed-forward)")  # fmt: skip
+    p.add_argument("--feedforward-iterations", type=int, default=8, metavar="N",
+                   help="ILC iterations per reference (default 8; the stage takes N_refs x (N + 1) x 10 s of arm time)")  # fmt: skip
     p.add_argument(
         "--seed",
         type=int,
@@ -73,7 +79,7 @@ def add_tune_parser(sub) -> None:
         "--stop-after",
         default=None,
         metavar="STAGE",
-        help="end after this stage (identify, ranges, classical, train, finetune, accept); a rerun continues",
+        help="end after this stage (identify, ranges, classical, feedforward, train, finetune, accept); a rerun continues",
     )
     p.add_argument(
         "--no-progress", action="store_true", help="no progress bars (the stage lines stay)"
@@ -89,6 +95,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     config = TuneConfig(backend=args.backend, out=args.out, scenario=args.scenario, arm_minutes=args.arm_minutes,
                         sim_steps=args.sim_steps, seeds=args.seeds, workers=args.workers,
                         acceptance_count=args.acceptance_references, seed=args.seed, progress=not args.no_progress,
+                        feedforward_references=args.feedforward_references, feedforward_iterations=args.feedforward_iterations,
                         timeout=args.timeout, stop_after=args.stop_after)  # fmt: skip
     import os
     import signal

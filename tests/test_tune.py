@@ -238,7 +238,8 @@ def _tiny_config(out, **changes):
 
     from agents.tune.pipeline import TuneConfig
 
-    base = {"backend": "sim", "scenario": "dahl_gym/data/scenarios/rig-c.yaml", "out": str(out), "arm_minutes": 4.4, "sim_steps": 200,
+    base = {"backend": "sim", "scenario": "dahl_gym/data/scenarios/rig-c.yaml", "out": str(out), "arm_minutes": 5.4, "sim_steps": 200,
+                "feedforward_references": 2, "feedforward_iterations": 1,
                 "seeds": 2, "workers": 2, "acceptance_count": 2, "hp": tiny_hp(),
                 "finetune": {"learning_starts": 50, "batch_size": 32, "episode_duration": 2.0, "eval_every": 10.0}, "progress": False}  # fmt: skip
     return TuneConfig(**{**base, **changes})
@@ -270,7 +271,7 @@ def test_tiny_run_end_to_end_in_lockstep_interrupted_after_a_stage_and_by_ctrl_c
     monkeypatch.setattr(pipeline.Tuner, "_stage_finetune", interrupted)
     assert Tuner(_tiny_config(out), log=logs.append).run() == 130
     state = json.loads((out / "tune.json").read_text())
-    assert set(state["stages"]) == {"identify", "ranges", "classical", "train"}
+    assert set(state["stages"]) == {"identify", "ranges", "classical", "feedforward", "train"}
     monkeypatch.setattr(pipeline.Tuner, "_stage_finetune", original)
     logs.clear()
     assert Tuner(_tiny_config(out), log=logs.append).run() == 0
@@ -286,19 +287,23 @@ def test_tiny_run_end_to_end_in_lockstep_interrupted_after_a_stage_and_by_ctrl_c
     )
     assert summary["deployed"] == "policy" or summary["deployed"]["controller"] == "pd-dahl+dob"
     assert (out / "policy.npz").is_file() == (summary["deployed"] == "policy")
-    assert summary["arm_minutes"] <= 4.4
+    assert summary["arm_minutes"] <= 5.4
     assert set(summary["stages"]) == {
         "identify",
         "ranges",
         "classical",
+        "feedforward",
         "train",
         "finetune",
         "accept",
     }
+    ff = summary["stages"]["feedforward"]
+    assert len(ff["references"]) == 2 and (out / "feedforward.npz").is_file()
+    assert set(summary["stages"]["accept"]["candidates"]) == {"policy", "feedforward"}
     assert load_model(out / "model.yaml").dob  # the tuned classical reference, in the model file
     report = (out / "report.md").read_text()
     assert "dahl-gym run --backend sim" in report and summary["command"] in report
-    for name in ("classical", "train", "finetune", "acceptance"):
+    for name in ("classical", "feedforward", "train", "finetune", "acceptance"):
         assert (out / "figures" / f"{name}.png").is_file(), name
 
 
@@ -318,13 +323,15 @@ def _bad(policy_path: Path, out: Path, scale: float) -> Path:
 def test_the_acceptance_deploys_the_classical_controller_when_the_candidate_is_not_better(
     tmp_path, scale
 ):
-    """Stages 1-5 recorded as done with a candidate that is the classical controller itself
-    (an untrained residual) or deliberately bad; the command runs the acceptance on the arm
-    and deploys the tuned classical controller, with no policy.npz."""
+    """Stages 1-6 recorded as done with candidates (the policy and the feed-forward) that are
+    the classical controller itself (an untrained residual, zero feed-forward weights) or
+    deliberately bad; the command runs the acceptance on the arm and deploys the tuned
+    classical controller, with no policy.npz."""
     from tiny_runs import tiny_hp  # tests/tiny_runs.py
 
     from agents.training import Trainer
     from agents.tune.pipeline import Tuner, write_json
+    from baselines.feedforward import NUM_FEATURES, save_feedforward
 
     out = tmp_path / "run"
     out.mkdir()
@@ -340,8 +347,12 @@ def test_the_acceptance_deploys_the_classical_controller_when_the_candidate_is_n
     candidate = _bad(tmp_path / "trained.npz", out / "candidate.npz", scale)
     config = _tiny_config(out, arm_minutes=20.0)
     done = {"done": True, "arm_s": 0.0, "wall_s": 0.0}
+    weights = np.zeros((NUM_FEATURES, 2))
+    weights[0] = [scale, scale / 3]  # a constant torque, Nm: deliberately bad when not 0
+    save_feedforward(out / "feedforward.npz", weights)
     stages = {"identify": {**done, "validation": {"torque_rms_relative": [0.02, 0.05]}, "identified_parameters": 16},
               "ranges": {**done, "rows": []}, "classical": {**done, "choice": choice},
+              "feedforward": {**done, "file": "feedforward.npz", "references": []},
               "train": {**done, "runs": [], "chosen": {"seed": 0, "run": str(run.run_dir)}, "rule": "test"},
               "finetune": {**done, "parts": [], "skipped": "test", "candidate": str(candidate)}}  # fmt: skip
     from dataclasses import asdict
@@ -356,14 +367,20 @@ def test_the_acceptance_deploys_the_classical_controller_when_the_candidate_is_n
         "model": "model.yaml",
     }
     assert not (out / "policy.npz").exists()
-    test = summary["stages"]["accept"]["test"]
-    assert not test["better"]
-    if scale == 0.0:  # the same controller: the same L2_T on every reference, bit for bit
-        assert summary["stages"]["accept"]["candidate"] == summary["stages"]["accept"]["classical"]
-    else:
-        assert test["ratio"] > 1.0
+    accept = summary["stages"]["accept"]
+    assert set(accept["candidates"]) == {"policy", "feedforward"}
+    for name, cand in accept["candidates"].items():
+        test = cand["test"]
+        assert not test["better"] and test["confidence"] == pytest.approx(0.975), (
+            name
+        )  # Bonferroni, 2
+        if scale == 0.0:  # the same controller: the same L2_T on every reference, bit for bit
+            assert cand["scores"] == accept["classical"], name
+        else:
+            assert test["ratio"] > 1.0, name
     assert (
-        "not better with 95 % confidence" in summary["reason"] or "ended early" in summary["reason"]
+        "not better with 97.5 % confidence" in summary["reason"]
+        or "ended early" in summary["reason"]
     )
     assert "--controller pd-dahl+dob" in summary["command"]
 
@@ -391,6 +408,7 @@ def test_a_rerun_continues_after_the_last_finished_stage_without_redoing_any(tmp
     classical, candidate = [0.02, 0.03], [0.021, 0.029]
     stages = {"identify": {**done, "validation": {"torque_rms_relative": [0.02, 0.05]}, "identified_parameters": 16},
               "ranges": {**done, "rows": []}, "classical": {**done, "choice": choice},
+              "feedforward": {**done, "skipped": "test"},
               "train": {**done, "runs": [], "chosen": {"seed": 0, "run": "none"}, "rule": "test"},
               "finetune": {**done, "parts": [], "skipped": "test", "candidate": "none.npz"},
               "accept": {**done, "classical": classical, "candidate": candidate, "test": paired_test(candidate, classical),
@@ -399,7 +417,7 @@ def test_a_rerun_continues_after_the_last_finished_stage_without_redoing_any(tmp
                                    "stages": stages, "arm_s": 6.0, "wall_s": 6.0})  # fmt: skip
     logs: list[str] = []
     assert Tuner(config, log=logs.append).run() == 0
-    assert sum("done earlier, kept" in line for line in logs) == 6
+    assert sum("done earlier, kept" in line for line in logs) == 7
     summary = json.loads((out / "summary.json").read_text())
     assert summary["deployed"]["controller"] == "pd-dahl+dob" and not (out / "policy.npz").exists()
     assert "--controller pd-dahl+dob --model" in (out / "report.md").read_text()
@@ -450,7 +468,7 @@ def test_sigterm_takes_the_ctrl_c_path_and_leaves_no_process_behind(tmp_path):
     lines = []
     for line in proc.stderr:  # until the identification has started on the emulator
         lines.append(line)
-        if "stage 1/7 identify" in line:
+        if "stage 1/8 identify" in line:
             break
     time.sleep(2.0)
     children = _children(proc.pid)

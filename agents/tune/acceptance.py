@@ -87,27 +87,43 @@ def paired_test(
     ratio = math.exp(mean)
     out.update(better=better, mean_log_ratio=mean, upper_bound=upper, ratio=ratio,
                ratio_ci95=[math.exp(mean - half), math.exp(mean + half)], ratio_upper=math.exp(upper))  # fmt: skip
+    pct = f"{100 * confidence:g} %"
     if better:
-        out["reason"] = (f"the candidate's L2_T is {ratio:.3f}x the classical controller's (one-sided 95 % bound "
-                         f"{math.exp(upper):.3f}x < 1) on {n} held-out references: better with 95 % confidence")  # fmt: skip
+        out["reason"] = (f"the candidate's L2_T is {ratio:.3f}x the classical controller's (one-sided {pct} bound "
+                         f"{math.exp(upper):.3f}x < 1) on {n} held-out references: better with {pct} confidence")  # fmt: skip
     else:
-        out["reason"] = (f"the candidate's L2_T is {ratio:.3f}x the classical controller's, but its one-sided 95 % bound "
-                         f"is {math.exp(upper):.3f}x >= 1 on {n} held-out references: not better with 95 % confidence")  # fmt: skip
+        out["reason"] = (f"the candidate's L2_T is {ratio:.3f}x the classical controller's, but its one-sided {pct} bound "
+                         f"is {math.exp(upper):.3f}x >= 1 on {n} held-out references: not better with {pct} confidence")  # fmt: skip
     return out
 
 
-def run_acceptance(arm, candidate, classical, references: list, log=None) -> dict:
-    """Both controllers on ``arm`` (an :class:`~dahl_gym.arm.Arm`, e.g. ``open_arm("udp://...")``)
-    over ``references``; returns ``{"candidate": [L2_T], "classical": [L2_T], "dtau": ...,
-    "trials": count, "arm_s": s, "test": paired_test(...)}``. The arm is at zero torque
-    between trials and after (each trial disarms it, also on an error or Ctrl-C)."""
+def run_acceptance(
+    arm, candidate, classical, references: list, log=None, confidence: float = CONFIDENCE
+) -> dict:
+    """The candidate(s) and the classical controller on ``arm`` (an :class:`~dahl_gym.arm.Arm`,
+    e.g. ``open_arm("udp://...")``) over ``references``; the arm is at zero torque between
+    trials and after (each trial disarms it, also on an error or Ctrl-C).
+
+    ``candidate``: one controller, or a dict ``{name: controller}`` of several. Returns
+    ``{"candidate": [L2_T], "classical": [L2_T], "dtau_rms": ..., "trials": count, "arm_s": s,
+    "test": paired_test(...)}``; with several, also ``"candidates": {name: {"scores", "dtau_rms",
+    "test"}}`` and ``"chosen"``: each candidate is tested at the Bonferroni level
+    ``1 - (1 - confidence) / m`` (so that the family of m tests keeps ``confidence``), and the
+    chosen one is the better-with-confidence candidate of the lowest mean ratio (else the one
+    of the lowest bound, not better); ``candidate`` and ``test`` are the chosen one's."""
     from dahl_gym.runner import run_trial
 
-    scores: dict = {"candidate": [], "classical": []}
-    dtau: dict = {"candidate": [], "classical": []}
+    several = isinstance(candidate, dict)
+    candidates = dict(candidate) if several else {"candidate": candidate}
+    if not candidates or "classical" in candidates:
+        raise ValueError(
+            f"acceptance candidates: a non-empty dict without 'classical', got {list(candidates)}"
+        )
+    scores: dict = {name: [] for name in ("classical", *candidates)}
+    dtau: dict = {name: [] for name in scores}
     arm_s = 0.0
     for i, (w_d, wdot_d) in enumerate(references):
-        order = (("classical", classical), ("candidate", candidate))
+        order = [("classical", classical), *candidates.items()]
         for name, ctrl in order if i % 2 == 0 else order[::-1]:
             duration = (len(w_d) - 1) * arm.dt
             trial = run_trial(ctrl, arm, duration=duration, reference=(w_d, wdot_d))
@@ -118,5 +134,25 @@ def run_acceptance(arm, candidate, classical, references: list, log=None) -> dic
             arm_s += duration
             if log is not None:
                 log(f"accept: reference {i + 1}/{len(references)} {name}: L2_T {value:.5f} rad/s")
-    return {**scores, "dtau_rms": dtau, "trials": 2 * len(references), "arm_s": arm_s,
-            "test": paired_test(scores["candidate"], scores["classical"])}  # fmt: skip
+    level = 1.0 - (1.0 - confidence) / len(candidates)
+    tests = {name: paired_test(scores[name], scores["classical"], level) for name in candidates}
+    better = [n for n in candidates if tests[n]["better"]]
+    if better:
+        chosen = min(better, key=lambda n: tests[n]["ratio"])
+    else:
+        chosen = min(
+            candidates,
+            key=lambda n: (
+                tests[n]["upper_bound"] if tests[n]["upper_bound"] is not None else math.inf
+            ),
+        )
+    result = {"candidate": scores[chosen], "classical": scores["classical"], "dtau_rms": {"candidate": dtau[chosen],
+              "classical": dtau["classical"]}, "trials": len(scores) * len(references), "arm_s": arm_s,
+              "test": tests[chosen]}  # fmt: skip
+    if several:
+        result["candidates"] = {
+            n: {"scores": scores[n], "dtau_rms": dtau[n], "test": tests[n]} for n in candidates
+        }
+        result["chosen"] = chosen
+        result["dtau_rms"]["classical"] = dtau["classical"]
+    return result

@@ -5,12 +5,15 @@ or ``dahl-gym serve``; or ``sim``: the emulator of a scenario in lockstep, start
 
 1. ``identify``  the identification (:func:`dahl_gym.identification.report.identify`) -> DIR/model.yaml
 2. ``ranges``    rigs around the identified model, by :mod:`agents.tune.ranges`' rule -> DIR/scenario.yaml
-3. ``classical`` the tuned classical reference on those rigs (:mod:`agents.tune.classical`)
-4. ``train``     SAC residuals on top of that controller in simulation, several seeds (``agents.sweep``),
-                 the seed chosen on the validation rigs only
-5. ``finetune``  the chosen policy fine-tuned on the arm for the rest of the arm budget (``agents.finetune``)
-6. ``accept``    candidate vs classical on held-out references on the arm, paired (:mod:`agents.tune.acceptance`)
-7. ``outputs``   DIR/summary.json, DIR/report.md (+ figures/), DIR/policy.npz when a policy is deployed
+3. ``classical``   the tuned classical reference on those rigs (:mod:`agents.tune.classical`)
+4. ``feedforward`` a feed-forward on top of it learned on the arm: ILC on training references,
+                   then ridge regression (:mod:`agents.tune.feedforward`) -> DIR/feedforward.npz
+5. ``train``       SAC residuals on top of that controller in simulation, several seeds (``agents.sweep``),
+                   the seed chosen on the validation rigs only
+6. ``finetune``    the chosen policy fine-tuned on the arm for the rest of the arm budget (``agents.finetune``)
+7. ``accept``      the candidates (the policy, the feed-forward) vs classical on held-out references on
+                   the arm, paired, Bonferroni over the candidates (:mod:`agents.tune.acceptance`)
+8. ``outputs``     DIR/summary.json, DIR/report.md (+ figures/), DIR/policy.npz when a policy is deployed
 
 The state is DIR/tune.json, written after every stage: a rerun continues after the last
 finished stage (a stage interrupted by Ctrl-C starts again, except training, whose runs
@@ -32,7 +35,16 @@ import numpy as np
 
 from dahl_gym.params import SAMPLE_PERIOD
 
-STAGES = ("identify", "ranges", "classical", "train", "finetune", "accept", "outputs")
+STAGES = (
+    "identify",
+    "ranges",
+    "classical",
+    "feedforward",
+    "train",
+    "finetune",
+    "accept",
+    "outputs",
+)
 STATE_FILE = "tune.json"
 FORMAT = "dahl-gym-tune/1"
 #: arm seconds the identification takes at most (docs/identification.md: 149 s, up to 185 s)
@@ -41,7 +53,7 @@ IDENTIFY_ARM_S = 185.0
 #: arm s of the lockstep stages, as measured on this project's shared 2-core machine under
 #: load (a tiny run on rig-c: identification 1.13, fine-tuning 2.7, acceptance 1.55)
 TRAIN_STEPS_PER_S = 150.0
-LOCKSTEP_WALL_PER_ARM_S = {"identify": 1.15, "finetune": 2.7, "accept": 1.55}
+LOCKSTEP_WALL_PER_ARM_S = {"identify": 1.15, "feedforward": 1.3, "finetune": 2.7, "accept": 1.55}
 FINETUNE_LEARNING_RATE = (
     3e-4  # README "Fine-tuning on the arm": chosen on rig-e, validation episodes only
 )
@@ -74,6 +86,8 @@ class TuneConfig:
     workers: int = 2
     reference: str = "sines-heldout"  # the training family (held out: never the paper trajectory)
     acceptance_count: int = 6
+    feedforward_references: int = 8  # ILC references of the feed-forward stage (0: no feed-forward)
+    feedforward_iterations: int = 8
     hp: dict = field(default_factory=dict)  # training overrides (tests: tiny)
     finetune: dict = field(
         default_factory=dict
@@ -97,7 +111,12 @@ class TuneConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise TuneError(f"--{name.replace('_', '-')} must be a number > 0, got {v!r}")
-        for name in ("sim_steps", "seeds", "workers", "acceptance_count"):
+        ff = self.feedforward_references
+        if isinstance(ff, bool) or not isinstance(ff, int) or ff < 0 or ff == 1:
+            raise TuneError(
+                f"--feedforward-references must be 0 (no feed-forward) or a whole number >= 2, got {ff!r}"
+            )
+        for name in ("sim_steps", "seeds", "workers", "acceptance_count", "feedforward_iterations"):
             v = getattr(self, name)
             if (
                 isinstance(v, bool)
@@ -114,14 +133,21 @@ class TuneConfig:
                 f"--reference must be a held-out family ({', '.join(HELDOUT_REFERENCES)}), got {self.reference!r}"
             )
         if self.arm_minutes * 60.0 < self.minimum_arm_s():
-            raise TuneError(f"--arm-minutes {self.arm_minutes:g}: the identification (up to {IDENTIFY_ARM_S:.0f} s) and the "
-                            f"acceptance ({self.acceptance_arm_s():.0f} s) alone need {self.minimum_arm_s() / 60:.1f} min")  # fmt: skip
+            raise TuneError(f"--arm-minutes {self.arm_minutes:g}: the identification (up to {IDENTIFY_ARM_S:.0f} s), the "
+                            f"feed-forward ({self.feedforward_arm_s():.0f} s) and the acceptance "
+                            f"({self.acceptance_arm_s():.0f} s) alone need {self.minimum_arm_s() / 60:.1f} min")  # fmt: skip
 
     def acceptance_arm_s(self) -> float:
-        return 2 * self.acceptance_count * 10.0
+        """The classical controller and each candidate (the policy, the feed-forward) once per reference."""
+        return (2 + (self.feedforward_references > 0)) * self.acceptance_count * 10.0
+
+    def feedforward_arm_s(self) -> float:
+        from .feedforward import arm_seconds
+
+        return arm_seconds(self.feedforward_references, self.feedforward_iterations)
 
     def minimum_arm_s(self) -> float:
-        return IDENTIFY_ARM_S + self.acceptance_arm_s()
+        return IDENTIFY_ARM_S + self.feedforward_arm_s() + self.acceptance_arm_s()
 
     def key(self) -> dict:
         """What a rerun must agree on to continue a run folder."""
@@ -270,7 +296,8 @@ class Tuner:
     def _eta(self, stage: str) -> tuple[float, float]:
         """(arm s, wall s) a stage is expected to take (rough: see the constants)."""
         cfg = self.cfg
-        arm = {"identify": 160.0, "finetune": max(self.arm_s_left - cfg.acceptance_arm_s(), 0.0),
+        arm = {"identify": 160.0, "feedforward": cfg.feedforward_arm_s(),
+               "finetune": max(self.arm_s_left - cfg.acceptance_arm_s(), 0.0),
                "accept": cfg.acceptance_arm_s()}.get(stage, 0.0)  # fmt: skip
         if stage == "train":
             wall = cfg.sim_steps * cfg.seeds / min(cfg.workers, cfg.seeds) / TRAIN_STEPS_PER_S
@@ -399,7 +426,57 @@ class Tuner:
     def classical_choice(self) -> dict:
         return self.state["stages"]["classical"]["choice"]
 
-    # --- 4. train -------------------------------------------------------------------------------
+    # --- 4. feedforward -------------------------------------------------------------------------
+    def _feedforward_factory(self):
+        """``make(table=, record=)``: the tuned classical controller with a feed-forward table."""
+        from baselines.feedforward import FeedForward
+
+        from .classical import classical_controller
+
+        choice, model = self.classical_choice(), str(self.out / "model.yaml")
+
+        def make(table=None, record=False):
+            c = classical_controller(choice, model)
+            return FeedForward(c.baseline, table=table, record=record, gain=c.gain, residual_scale=c.residual_scale,
+                               torque_limit=c.torque_limit, **c.dob_options())  # fmt: skip
+
+        return make
+
+    def _stage_feedforward(self) -> dict:
+        cfg = self.cfg
+        if cfg.feedforward_references == 0:
+            return {"skipped": "--feedforward-references 0"}
+        from baselines.feedforward import save_feedforward
+
+        from .classical import classical_controller
+        from .feedforward import feedforward_references, learn_feedforward
+
+        kv = classical_controller(
+            self.classical_choice(), str(self.out / "model.yaml")
+        ).baseline.gains()["kv"]
+        references = feedforward_references(cfg.feedforward_references, cfg.reference)
+
+        def on_trial(seconds):
+            self.state["arm_s"] = float(self.state["arm_s"]) + seconds
+            self._save()
+
+        arm = self._open_arm()
+        try:
+            result = learn_feedforward(arm, self._feedforward_factory(), references, cfg.feedforward_iterations, kv,
+                                       self.out / "feedforward", on_trial=on_trial,
+                                       log=self._log if cfg.progress else None)  # fmt: skip
+        except RuntimeError as exc:
+            raise TuneArmFault(f"feed-forward: {exc}") from None
+        finally:
+            arm.close()
+        record = {k: v for k, v in result.items() if k != "weights"}
+        record.update(
+            references_count=cfg.feedforward_references, iterations=cfg.feedforward_iterations
+        )
+        save_feedforward(self.out / "feedforward.npz", result["weights"], **record)
+        return {**record, "file": "feedforward.npz"}
+
+    # --- 5. train -------------------------------------------------------------------------------
     def _sweep_config(self) -> dict:
         from agents.sweep import DEFAULTS
 
@@ -437,7 +514,7 @@ class Tuner:
         return {"runs": runs, "chosen": chosen, "rule": "the seed with the lowest best validation L2_T (the scenario's "
                 "validation rigs, held-out references; the arm and the paper trajectory never seen)"}  # fmt: skip
 
-    # --- 5. finetune ----------------------------------------------------------------------------
+    # --- 6. finetune ----------------------------------------------------------------------------
     def _stage_finetune(self) -> dict:
         from agents.finetune.learner import FinetuneConfig, FinetuneError, Finetuner
 
@@ -477,7 +554,7 @@ class Tuner:
             raise TuneInterrupted
         return {"parts": parts, "candidate": part["policy"]}
 
-    # --- 6. accept ------------------------------------------------------------------------------
+    # --- 7. accept ------------------------------------------------------------------------------
     def candidate_path(self) -> Path:
         path = Path(self.state["stages"]["finetune"]["candidate"])
         return path if path.is_absolute() or path.exists() else self.out / path
@@ -489,22 +566,34 @@ class Tuner:
         from .acceptance import acceptance_references, run_acceptance
         from .classical import classical_controller
 
-        candidate = ResidualController(load_policy(self.candidate_path()))
-        classical = classical_controller(self.classical_choice(), str(self.out / "model.yaml"))
+        model = str(self.out / "model.yaml")
+        classical = classical_controller(self.classical_choice(), model)
+        candidates = {"policy": ResidualController(load_policy(self.candidate_path()))}
+        if self.feedforward_path() is not None:
+            from baselines import make_controller
+
+            choice = self.classical_choice()
+            candidates["feedforward"] = make_controller(choice["controller"], model=model, feedforward=self.feedforward_path(),
+                                                        **choice.get("options", {}))  # fmt: skip
         references = acceptance_references(self.cfg.acceptance_count, self.cfg.reference)
         arm = self._open_arm()
         result: dict = {}
         try:
             result = run_acceptance(
-                arm, candidate, classical, references, log=self._log if self.cfg.progress else None
+                arm, candidates, classical, references, log=self._log if self.cfg.progress else None
             )
         finally:
             arm.close()
             self.state["arm_s"] = float(self.state["arm_s"]) + float(result.get("arm_s", 0.0))
-        result["deployed"] = "policy" if result["test"]["better"] else "classical"
+        result["deployed"] = result["chosen"] if result["test"]["better"] else "classical"
         return result
 
-    # --- 7. outputs -------------------------------------------------------------------------
+    def feedforward_path(self) -> Path | None:
+        """DIR/feedforward.npz when the feed-forward stage made one."""
+        stage = self.state["stages"].get("feedforward", {})
+        return self.out / stage["file"] if stage.get("file") else None
+
+    # --- 8. outputs -------------------------------------------------------------------------
     def _stage_outputs(self) -> dict:
         from .report import write_outputs
 

@@ -27,6 +27,8 @@ def deploy_command(tuner, deployed: str) -> str:
         return f"dahl-gym run {backend} --policy {out / 'policy.npz'}"
     choice = tuner.classical_choice()
     options = "".join(f" --{k.replace('_', '-')} {v}" for k, v in (choice.get("cli") or {}).items())
+    if deployed == "feedforward":
+        options += f" --feedforward {out / 'feedforward.npz'}"
     return f"dahl-gym run {backend} --controller {choice['controller']} --model {out / 'model.yaml'}{options}"
 
 
@@ -65,6 +67,25 @@ def _figures(tuner, folder: Path) -> dict:
         figures["classical"] = _rel(folder / "classical.png", out)
     except Exception as exc:  # noqa: BLE001 - a figure must not fail a finished run
         figures["errors"]["classical"] = str(exc)
+    ff = stages.get("feedforward", {})
+    if ff.get("references"):
+        try:  # the ILC on the arm: measured L2_T per trial, per reference
+            fig, ax = plt.subplots(figsize=(6.5, 3.6))
+            for i, r in enumerate(ff["references"]):
+                ax.plot(range(len(r["levels"])), r["levels"], "o-", ms=3, label=f"ref {i + 1}")
+            ax.set_xlabel("ILC iteration (trial on the arm)")
+            ax.set_ylabel("measured L2_T, rad/s")
+            ax.set_title(
+                f"feed-forward: ILC on {len(ff['references'])} training references; ridge {ff['ridge']:g}",
+                fontsize=9,
+            )
+            ax.legend(fontsize=7, ncol=2)
+            fig.tight_layout()
+            fig.savefig(folder / "feedforward.png", dpi=110)
+            plt.close(fig)
+            figures["feedforward"] = _rel(folder / "feedforward.png", out)
+        except Exception as exc:  # noqa: BLE001
+            figures["errors"]["feedforward"] = str(exc)
     try:
         from agents.curves import curves
 
@@ -83,29 +104,35 @@ def _figures(tuner, folder: Path) -> dict:
             figures["errors"]["finetune"] = str(exc)
     try:
         acc = stages["accept"]
-        c, r = np.asarray(acc["candidate"]), np.asarray(acc["classical"])
+        r = np.asarray(acc["classical"])
+        cands = acceptance_candidates(acc)
         fig, (ax, ax2) = plt.subplots(1, 2, figsize=(10, 3.8), gridspec_kw={"width_ratios": [3, 2]})
-        x = np.arange(len(c))
+        x = np.arange(len(r))
         ax.plot(x, r, "o", label="tuned classical")
-        ax.plot(x, np.where(np.isfinite(c), c, np.nan), "s", label="candidate")
+        for name, cand in cands.items():
+            c = np.asarray(cand["scores"], dtype=float)
+            ax.plot(x, np.where(np.isfinite(c), c, np.nan), "s", label=name)
         ax.set_xticks(x, [f"ref {i + 1}" for i in x])
         ax.set_ylabel("L2_T on the arm, rad/s")
         ax.set_title("acceptance: held-out references on the arm")
         ax.legend()
-        test = acc["test"]
-        if test.get("ratio") is not None:
-            lo, hi = test["ratio_ci95"]
-            ax2.errorbar(
-                [0],
-                [test["ratio"]],
-                yerr=[[test["ratio"] - lo], [hi - test["ratio"]]],
-                fmt="o",
-                capsize=6,
-            )
-            ax2.plot([0], [test["ratio_upper"]], "v", color="C3", label="one-sided 95 % bound")
+        for k, cand in enumerate(cands.values()):
+            test = cand["test"]
+            if test.get("ratio") is not None:
+                lo, hi = test["ratio_ci95"]
+                ax2.errorbar(
+                    [k],
+                    [test["ratio"]],
+                    yerr=[[test["ratio"] - lo], [hi - test["ratio"]]],
+                    fmt="o",
+                    capsize=6,
+                )
+                ax2.plot([k], [test["ratio_upper"]], "v", color="C3",
+                         label=f"one-sided {100 * test['confidence']:g} % bound" if k == 0 else None)  # fmt: skip
+        if any(c["test"].get("ratio") is not None for c in cands.values()):
             ax2.legend()
         ax2.axhline(1.0, color="k", ls="--")
-        ax2.set_xticks([])
+        ax2.set_xticks(range(len(cands)), list(cands))
         ax2.set_ylabel("candidate / classical (mean ratio, 95 % CI)")
         ax2.set_title(f"deployed: {acc['deployed']}")
         fig.tight_layout()
@@ -115,6 +142,13 @@ def _figures(tuner, folder: Path) -> dict:
     except Exception as exc:  # noqa: BLE001
         figures["errors"]["acceptance"] = str(exc)
     return figures
+
+
+def acceptance_candidates(acc: dict) -> dict:
+    """``{name: {"scores", "test"}}`` of an accept stage's record (one candidate or several)."""
+    if acc.get("candidates"):
+        return acc["candidates"]
+    return {"candidate": {"scores": acc["candidate"], "test": acc["test"]}}
 
 
 def _fmt(v, spec=".5f") -> str:
@@ -140,6 +174,8 @@ def write_outputs(tuner) -> dict:
             "options": choice.get("options", {}),
             "model": "model.yaml",
         }
+        if deployed_kind == "feedforward":
+            deployed["feedforward"] = "feedforward.npz"
     command = deploy_command(tuner, deployed_kind)
     figures = _figures(tuner, out / "figures")
     summary = {
@@ -165,7 +201,13 @@ def format_report(tuner, summary: dict) -> str:
     cfg, stages = tuner.cfg, tuner.state["stages"]
     ident, ranges, classical = stages["identify"], stages["ranges"], stages["classical"]["choice"]
     train, ft, acc = stages["train"], stages["finetune"], stages["accept"]
+    ff = stages.get("feedforward", {})
     test = acc["test"]
+    cands = acceptance_candidates(acc)
+    deployed = summary["deployed"]
+    headline = ("the policy (policy.npz)" if deployed == "policy" else
+                "the tuned classical controller with the learned feed-forward (feedforward.npz)"
+                if isinstance(deployed, dict) and deployed.get("feedforward") else "the tuned classical controller")  # fmt: skip
     fig = summary["figures"]
     lines = [
         f"# dahl-gym tune: {tuner.out.name}",
@@ -174,10 +216,7 @@ def format_report(tuner, summary: dict) -> str:
         + (f" (the emulator of `{cfg.scenario}`, lockstep)" if cfg.backend == "sim" else "")
         + f"; arm time {summary['arm_minutes']:.2f} of {cfg.arm_minutes:g} min; wall time {summary['wall_minutes']:.1f} min.",
         "",
-        (
-            f"**Deployed: {'the policy (policy.npz)' if summary['deployed'] == 'policy' else 'the tuned classical controller'}** "
-            f"- {summary['reason']}."
-        ),
+        (f"**Deployed: {headline}** - {summary['reason']}."),
         "",
         "```bash",
         summary["command"],
@@ -213,7 +252,11 @@ def format_report(tuner, summary: dict) -> str:
         "",
         f"![classical]({fig['classical']})" if fig.get("classical") else "",
         "",
-        "## 4. Training in simulation",
+        "## 4. Feed-forward learned on the arm",
+        "",
+        *_feedforward_lines(ff, fig),
+        "",
+        "## 5. Training in simulation",
         "",
         "| seed | steps | best validation L2_T | the classical level (fresh policy) |",
         "|---:|---:|---:|---:|",
@@ -226,7 +269,7 @@ def format_report(tuner, summary: dict) -> str:
         "",
         *[f"![train]({p})" for p in fig.get("train", [])[:1]],
         "",
-        "## 5. Fine-tuning on the arm",
+        "## 6. Fine-tuning on the arm",
         "",
     ]
     if ft.get("skipped"):
@@ -240,25 +283,32 @@ def format_report(tuner, summary: dict) -> str:
         lines += ["", f"![finetune]({fig['finetune']})"]
     lines += [
         "",
-        "## 6. Acceptance on the arm",
+        "## 7. Acceptance on the arm",
         "",
         (
             f"{test['n']} held-out references (family `{cfg.reference}`, their own seed; never the paper trajectory), "
-            "each tracked once by both, in alternating order. One-sided paired t-test on the log ratios "
-            "(deploy the candidate only if the 95 % upper bound of the mean log ratio is below 0)."
+            "each tracked once by every controller, in alternating order. One-sided paired t-test on the log ratios "
+            f"per candidate, at {100 * test.get('confidence', 0.95):g} % (95 % over the {len(cands)} candidate(s), Bonferroni): "
+            "a candidate is deployed only if its upper bound of the mean log ratio is below 0; of several, the lowest ratio."
         ),
         "",
-        "| reference | tuned classical L2_T | candidate L2_T | ratio |",
-        "|---:|---:|---:|---:|",
+        "| reference | tuned classical L2_T |" + "".join(f" {n} L2_T | ratio |" for n in cands),
+        "|---:|---:|" + "---:|---:|" * len(cands),
         *[
-            f"| {i + 1} | {r:.5f} | {_fmt(c)} | {_fmt(c / r if c is not None and np.isfinite(c) else None, '.3f')} |"
-            for i, (r, c) in enumerate(zip(acc["classical"], acc["candidate"]))
+            f"| {i + 1} | {r:.5f} |"
+            + "".join(
+                f" {_fmt(c['scores'][i])} | {_fmt(c['scores'][i] / r if np.isfinite(c['scores'][i]) else None, '.3f')} |"
+                for c in cands.values()
+            )
+            for i, r in enumerate(acc["classical"])
         ],
         "",
-        (
-            f"Mean ratio {_fmt(test.get('ratio'), '.3f')}, 95 % CI {[round(v, 3) for v in test['ratio_ci95']] if test.get('ratio_ci95') else 'n/a'}, "
-            f"one-sided bound {_fmt(test.get('ratio_upper'), '.3f')}: {test['reason']}."
-        ),
+        *[
+            f"- {n}: mean ratio {_fmt(c['test'].get('ratio'), '.3f')}, 95 % CI "
+            f"{[round(v, 3) for v in c['test']['ratio_ci95']] if c['test'].get('ratio_ci95') else 'n/a'}, one-sided bound "
+            f"{_fmt(c['test'].get('ratio_upper'), '.3f')}: {c['test']['reason']}."
+            for n, c in cands.items()
+        ],
         "",
         f"![acceptance]({fig['acceptance']})" if fig.get("acceptance") else "",
         "",
@@ -280,3 +330,21 @@ def format_report(tuner, summary: dict) -> str:
             "",
         ]
     return "\n".join(lines) + "\n"
+
+
+def _feedforward_lines(ff: dict, fig: dict) -> list[str]:
+    if not ff or ff.get("skipped"):
+        return [f"Skipped: {ff.get('skipped', 'not run')}."]
+    refs = ff["references"]
+    lines = [
+        f"Iterative learning control on {len(refs)} training references on the arm ({ff['iterations']} iterations each, "
+        "the measured velocity error), then a ridge regression of the learned tables on position, reference, reference "
+        f"5 ms ahead and the model bristle (`feedforward.npz`; {ff['rule']}: ridge {ff['ridge']:g}).",
+        "",
+        "| reference | measured L2_T, first trial (tuned classical) | last ILC trial |",
+        "|---:|---:|---:|",
+        *[f"| {i + 1} | {r['first']:.5f} | {r['last']:.5f} |" for i, r in enumerate(refs)],
+    ]
+    if fig.get("feedforward"):
+        lines += ["", f"![feedforward]({fig['feedforward']})"]
+    return lines

@@ -4,7 +4,7 @@
 
 For each run folder of ``dahl-gym tune --backend sim --scenario RIG``: the deployed
 controller, the tuned classical reference (the run's ``model.yaml`` with its ``dob:``
-section), the earlier ``pd-dahl+dob`` default (50, 50, 10) and ``pd-dahl`` (the same identified model), each
+section), the policy candidate and the feed-forward (when the run made them), the earlier ``pd-dahl+dob`` default (50, 50, 10) and ``pd-dahl`` (the same identified model), each
 on the paper trajectory of RIG in simulation (the test: no stage of the run ever tracked it),
 ``--seeds`` noise seeds; L2_T (rad/s), the deployed / tuned-classical ratio (target <= 0.7),
 dtau1 (RMS joint-1 torque change per 1 ms sample) against pd-dahl's (target <= 1.5x), the
@@ -55,8 +55,16 @@ def targets(run: Path, seeds: int = 3) -> dict:
         ),
         "+dob tuned": make_controller("pd-dahl+dob", model=model),
     }
-    controllers["deployed"] = (ResidualController(load_policy(run / "policy.npz")) if summary["deployed"] == "policy"
-                               else controllers["+dob tuned"])  # fmt: skip
+    ff = run / "feedforward.npz"
+    if ff.is_file():
+        controllers["feedforward"] = make_controller("pd-dahl+dob", model=model, feedforward=ff)
+    deployed = summary["deployed"]
+    if deployed == "policy":
+        controllers["deployed"] = ResidualController(load_policy(run / "policy.npz"))
+    elif isinstance(deployed, dict) and deployed.get("feedforward"):
+        controllers["deployed"] = controllers["feedforward"]
+    else:
+        controllers["deployed"] = controllers["+dob tuned"]
     cand = run / "candidate_sim.npz"
     stages = summary["stages"]
     parts = stages.get("finetune", {}).get("parts", [])
@@ -86,16 +94,22 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     rows = [targets(Path(r), args.seeds) for r in args.runs]
     print(
-        "| run | deployed | pd-dahl | +dob 50/50/10 | +dob tuned | candidate | deployed | ratio (<= 0.7) | dtau1 / pd-dahl's (<= 1.5) "
+        "| run | deployed | pd-dahl | +dob 50/50/10 | +dob tuned | policy | feed-forward | deployed | ratio (<= 0.7) | dtau1 / pd-dahl's (<= 1.5) "
         "| arm min | wall min | faults, cuts |"
     )
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
     for r in rows:
-        d = r["deployed"] if r["deployed"] == "policy" else "classical"
-        cand = r["l2t"].get("candidate")
+        d = (
+            r["deployed"]
+            if r["deployed"] == "policy"
+            else "feed-forward"
+            if r["deployed"].get("feedforward")
+            else "classical"
+        )
+        cand, ffl = r["l2t"].get("candidate"), r["l2t"].get("feedforward")
         print(
             f"| {Path(r['run']).name} | {d} | {r['l2t']['pd-dahl']:.4f} | {r['l2t']['+dob 50/50/10']:.4f} | {r['l2t']['+dob tuned']:.4f} "
-            f"| {'n/a' if cand is None else f'{cand:.4f}'} | {r['l2t']['deployed']:.4f} | {r['ratio_to_tuned']:.3f} "
+            f"| {'n/a' if cand is None else f'{cand:.4f}'} | {'n/a' if ffl is None else f'{ffl:.4f}'} | {r['l2t']['deployed']:.4f} | {r['ratio_to_tuned']:.3f} "
             f"| {r['dtau1_to_pd_dahl']:.2f} | {r['arm_minutes']:.1f} | {r['wall_minutes']:.0f} | {len(r['faults'])}, {r['cuts']} |"
         )
     if args.json:

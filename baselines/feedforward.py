@@ -1,0 +1,189 @@
+"""A learned feed-forward on top of the tuned ``+dob``: the supervised peer of the residual policies.
+
+``tau = tau_dob + u_ff`` every 1 ms sample, with ``u_ff`` either a table along one reference
+(``table``: iterative learning control, :mod:`agents.tune.feedforward`) or a linear model
+``u_ff = features(...) @ weights`` of the measured position, the reference now and
+:data:`AHEAD` samples ahead, and the observer's model bristle (:func:`features`). The
+weights are what ``dahl-gym tune`` fits from the arm's own ILC tables (ridge regression;
+docs/tune.md) and writes to ``DIR/feedforward.npz``; ``make_controller("pd-dahl+dob",
+model=FILE, feedforward="DIR/feedforward.npz")`` and ``dahl-gym run --feedforward`` deploy it.
+
+The feed-forward is added after the observer's command, so the observer does not take it as
+a known input: it sees ``u_ff`` as part of the disturbance and cancels its slow part; what
+remains is what the observer cannot do, acting before it (the velocity reversals it lags).
+This is the configuration the ILC tables were learned in. With zero weights the controller
+is the tuned +dob bit for bit (tested). numpy only.
+
+>>> from baselines import make_controller
+>>> ctrl = make_controller("pd-dahl+dob", model="runs/tune/arm/model.yaml",
+...                        feedforward="runs/tune/arm/feedforward.npz")
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from dahl_gym.disturbance import S_Z
+
+from .dob import DisturbanceCompensated
+
+FORMAT = "dahl-gym-feedforward/1"
+AHEAD = 5  # samples: the reference ahead, a feature
+SIGNS = (0.003, 0.01, 0.03, 0.1, 0.3)  # rad/s: widths of the smoothed signs tanh(w / eps)
+NUM_FEATURES = 16 + 2 * 2 * len(SIGNS)
+
+
+def features(q, w, wdot, z, w_ahead) -> np.ndarray:
+    """(n, 36) features of one sample of n rows, from (n, 2) arrays: q measured position (rad),
+    w and wdot the reference velocity and acceleration (rad/s, rad/s^2), z the observer's
+    model bristle (rad), w_ahead the reference velocity ``AHEAD`` samples ahead.
+
+    Columns: 1, the rigid body's shape (wdot, cos q2 wdot, sin q2 times velocity products,
+    gravity's sines and cosines), w, z, then per joint and width eps in :data:`SIGNS` the
+    smoothed signs tanh(w / eps) and tanh(w_ahead / eps). No measured velocity: through it
+    the encoder's quantisation noise would be fed back."""
+    q, w, wdot, z, w_ahead = (
+        np.atleast_2d(np.asarray(a, dtype=np.float64)) for a in (q, w, wdot, z, w_ahead)
+    )
+    n = q.shape[0]
+    out = np.empty((n, NUM_FEATURES))
+    c2, s2 = np.cos(q[:, 1]), np.sin(q[:, 1])
+    out[:, 0] = 1.0
+    out[:, 1:3] = wdot
+    out[:, 3:5] = c2[:, None] * wdot
+    out[:, 5:7] = s2[:, None] * w**2
+    out[:, 7] = s2 * w[:, 0] * w[:, 1]
+    q12 = q[:, 0] + q[:, 1]
+    out[:, 8], out[:, 9] = np.sin(q[:, 0]), np.cos(q[:, 0])
+    out[:, 10], out[:, 11] = np.sin(q12), np.cos(q12)
+    out[:, 12:14] = w
+    out[:, 14:16] = z
+    col = 16
+    for j in range(2):
+        for eps in SIGNS:
+            out[:, col] = np.tanh(w[:, j] / eps)
+            out[:, col + 1] = np.tanh(w_ahead[:, j] / eps)
+            col += 2
+    return out
+
+
+class FeedForward(DisturbanceCompensated):
+    """A ``+dob`` controller plus a feed-forward torque (Nm) every sample (module docstring).
+
+    Args:
+        base: the controller under the observer (as :class:`DisturbanceCompensated`).
+        weights: (36, 2) Nm per feature: ``u_ff = features(...) @ weights``; or
+        table: (T, 2) or (T, n, 2) Nm, read at sample k (the last row after the end).
+        record: keep each sample's features (``self.recorded``, (k, n, 36)) for a fit.
+        **dob: :class:`DisturbanceCompensated`'s options (gain, K_O, K_F, action_period, ...).
+
+    The reference ahead comes from :meth:`set_reference` (``run_trial`` calls it); without
+    it the reference now stands in for the one ahead.
+    """
+
+    def __init__(self, base, weights=None, table=None, record: bool = False, **dob) -> None:
+        if (weights is None) == (table is None):
+            raise ValueError("FeedForward: give exactly one of weights= (36, 2) or table= (T, 2)")
+        if weights is not None:
+            weights = np.array(weights, dtype=np.float64)
+            if weights.shape != (NUM_FEATURES, 2) or not np.all(np.isfinite(weights)):
+                raise ValueError(
+                    f"feed-forward weights must be finite, shape ({NUM_FEATURES}, 2); got {weights.shape}"
+                )
+        if table is not None:
+            table = np.array(table, dtype=np.float64)
+            if table.ndim not in (2, 3) or table.shape[-1] != 2 or not np.all(np.isfinite(table)):
+                raise ValueError(
+                    f"feed-forward table must be finite, shape (T, 2) or (T, n, 2); got {table.shape}"
+                )
+        super().__init__(base, **dob)
+        self.weights, self.table, self.record = weights, table, bool(record)
+        self.name = base.name + "+dob+ff"
+        self._ahead = None
+        self.k = 0
+        self.recorded: list = []
+
+    def set_reference(self, w_d, wdot_d=None) -> None:
+        w = np.asarray(w_d, dtype=np.float64)
+        self._ahead = w.reshape(len(w), -1, 2)
+
+    def reset(self, num_envs=None, mask=None) -> None:
+        super().reset(num_envs, mask)
+        if mask is None or np.all(mask):
+            self.k, self.recorded = 0, []
+
+    def _step(self, w_d, wdot_d, q, qdot, out) -> None:
+        k = self.k
+        x = None
+        if self.weights is not None or self.record:
+            ahead = (
+                w_d if self._ahead is None else self._ahead[min(k + AHEAD, len(self._ahead) - 1)]
+            )
+            z = self.control.observer.state[:, S_Z : S_Z + 2]
+            x = features(q, w_d, wdot_d, z, np.broadcast_to(ahead, w_d.shape))
+            if self.record:
+                self.recorded.append(x)
+        super()._step(w_d, wdot_d, q, qdot, out)
+        if self.table is not None:
+            out += self.table[min(k, len(self.table) - 1)]
+        else:
+            out += x @ self.weights
+        self.k = k + 1
+
+    def __repr__(self) -> str:
+        kind = "weights" if self.weights is not None else f"table of {len(self.table)} samples"
+        return f"FeedForward({super().__repr__()}, {kind})"
+
+
+def save_feedforward(path, weights, **meta) -> Path:
+    """Write ``weights`` (36, 2) and JSON-able ``meta`` (how they were fitted) to ``path``
+    (.npz), atomically."""
+    import json
+    import os
+    import tempfile
+
+    weights = np.asarray(weights, dtype=np.float64)
+    if weights.shape != (NUM_FEATURES, 2) or not np.all(np.isfinite(weights)):
+        raise ValueError(
+            f"feed-forward weights must be finite, shape ({NUM_FEATURES}, 2); got {weights.shape}"
+        )
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".npz")
+    os.close(fd)
+    np.savez(tmp, weights=weights, format=np.array(FORMAT), ahead=np.array(AHEAD), signs=np.array(SIGNS),
+             meta=np.array(json.dumps(meta)))  # fmt: skip
+    os.replace(tmp, path)
+    return path
+
+
+def load_feedforward(path) -> tuple[np.ndarray, dict]:
+    """(weights (36, 2), meta) of a :func:`save_feedforward` file; a clear error for anything else."""
+    import json
+
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {k: np.array(data[k]) for k in data.files}
+    except FileNotFoundError:
+        raise ValueError(f"feed-forward file {path}: no such file") from None
+    except (OSError, ValueError, EOFError) as exc:
+        raise ValueError(f"feed-forward file {path}: not readable as .npz ({exc})") from None
+    fmt = str(arrays["format"]) if "format" in arrays else None
+    if fmt != FORMAT:
+        raise ValueError(
+            f"{path}: not a dahl-gym feed-forward file (format {fmt!r}, expected {FORMAT!r})"
+        )
+    missing = [k for k in ("weights", "ahead", "signs", "meta") if k not in arrays]
+    if missing:
+        raise ValueError(f"{path}: a feed-forward file without {', '.join(missing)}")
+    if int(arrays["ahead"]) != AHEAD or tuple(arrays["signs"].tolist()) != SIGNS:
+        raise ValueError(f"{path}: written for other features (ahead {int(arrays['ahead'])}, signs "
+                         f"{arrays['signs'].tolist()}); refit it with this version")  # fmt: skip
+    weights, meta = arrays["weights"], json.loads(str(arrays["meta"]))
+    if weights.shape != (NUM_FEATURES, 2) or not np.all(np.isfinite(weights)):
+        raise ValueError(
+            f"{path}: weights must be finite, shape ({NUM_FEATURES}, 2); got {weights.shape}"
+        )
+    return weights, meta

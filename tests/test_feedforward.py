@@ -1,0 +1,165 @@
+"""The learned feed-forward (baselines/feedforward.py) and the tune stage that fits it on the arm
+(agents/tune/feedforward.py), and the acceptance of several candidates."""
+
+import numpy as np
+import pytest
+
+from agents.tune.acceptance import acceptance_references, run_acceptance
+from agents.tune.feedforward import choose_ridge, fit_weights, ilc, learn_feedforward
+from baselines import make_controller
+from baselines.feedforward import (
+    NUM_FEATURES,
+    FeedForward,
+    features,
+    load_feedforward,
+    save_feedforward,
+)
+from dahl_gym.arms import open_arm
+from dahl_gym.runner import run_trial
+
+
+def _features_by_hand(q, w, wdot, z, w_ahead):
+    """One row's features written out term by term (the documented list, not the vectorised code)."""
+    c2, s2 = np.cos(q[1]), np.sin(q[1])
+    f = [1.0, wdot[0], wdot[1], c2 * wdot[0], c2 * wdot[1], s2 * w[0] ** 2, s2 * w[1] ** 2, s2 * w[0] * w[1],
+         np.sin(q[0]), np.cos(q[0]), np.sin(q[0] + q[1]), np.cos(q[0] + q[1]), w[0], w[1], z[0], z[1]]  # fmt: skip
+    for j in range(2):
+        for eps in (0.003, 0.01, 0.03, 0.1, 0.3):
+            f += [np.tanh(w[j] / eps), np.tanh(w_ahead[j] / eps)]
+    return np.array(f)
+
+
+def test_the_features_of_each_row_are_the_documented_terms():
+    rng = np.random.default_rng(1)
+    q, w, wdot, z, ahead = (rng.normal(size=(3, 2)) for _ in range(5))
+    got = features(q, w, wdot, z, ahead)
+    assert got.shape == (3, NUM_FEATURES) == (3, 36)
+    for i in range(3):
+        np.testing.assert_allclose(
+            got[i], _features_by_hand(q[i], w[i], wdot[i], z[i], ahead[i]), rtol=1e-14
+        )
+
+
+def test_zero_weights_are_the_tuned_dob_bit_for_bit_on_every_row():
+    dob = make_controller("pd-dahl+dob", observer_bandwidth=120.0, action_period=1)
+    ff = make_controller("pd-dahl+dob", observer_bandwidth=120.0, action_period=1,
+                         feedforward=np.zeros((NUM_FEATURES, 2)))  # fmt: skip
+    assert isinstance(ff, FeedForward) and ff.name == "pd-dahl+dob+ff"
+    a = run_trial(dob, "lab", duration=1.0, num_envs=2, seed=3)
+    b = run_trial(ff, "lab", duration=1.0, num_envs=2, seed=3)
+    np.testing.assert_array_equal(a.commanded_torque, b.commanded_torque)
+
+
+def test_the_feed_forward_adds_features_at_weights_to_the_dob_torque():
+    rng = np.random.default_rng(2)
+    weights = rng.normal(scale=0.1, size=(NUM_FEATURES, 2))
+    dob, ff = make_controller("pd-dahl+dob"), make_controller("pd-dahl+dob", feedforward=weights)
+    w_d, wdot_d = np.full((2001, 1, 2), 0.3), np.zeros((2001, 1, 2))
+    w_d[7:] = -0.2  # the reference AHEAD (5) samples later differs from the one now
+    ff.set_reference(w_d, wdot_d)
+    dob.reset(1), ff.reset(1)
+    q, qdot = np.array([[0.1, -0.2]]), np.array([[0.05, 0.0]])
+    for k in range(
+        3
+    ):  # the same inputs: the observer states stay equal, the torques differ by x @ W
+        z = ff.control.observer.state[:, 6:8].copy()
+        x = features(q, w_d[k], wdot_d[k], z, w_d[k + 5])
+        np.testing.assert_allclose(ff.step(w_d[k], wdot_d[k], q, qdot) - dob.step(w_d[k], wdot_d[k], q, qdot),
+                                   x @ weights, atol=1e-12)  # fmt: skip
+
+
+def test_bad_feed_forward_input_is_refused_by_name(tmp_path):
+    with pytest.raises(TypeError, match="feedforward applies to a '\\+dob' controller"):
+        make_controller("pd-dahl", feedforward=np.zeros((NUM_FEATURES, 2)))
+    with pytest.raises(ValueError, match="no such file"):
+        make_controller("pd-dahl+dob", feedforward=tmp_path / "missing.npz")
+    with pytest.raises(ValueError, match=r"shape \(36, 2\)"):
+        make_controller("pd-dahl+dob", feedforward=np.zeros((35, 2)))
+    with pytest.raises(ValueError, match="finite"):
+        save_feedforward(tmp_path / "nan.npz", np.full((NUM_FEATURES, 2), np.nan))
+    assert not (tmp_path / "nan.npz").exists()
+    other = tmp_path / "other.npz"
+    np.savez(other, weights=np.zeros((NUM_FEATURES, 2)))
+    with pytest.raises(ValueError, match="not a dahl-gym feed-forward file"):
+        load_feedforward(other)
+    (tmp_path / "text.npz").write_text("hello")
+    with pytest.raises(ValueError, match="not readable"):
+        load_feedforward(tmp_path / "text.npz")
+
+
+def test_the_file_round_trip_is_bit_for_bit(tmp_path):
+    w = np.random.default_rng(3).normal(size=(NUM_FEATURES, 2))
+    save_feedforward(tmp_path / "ff.npz", w, ridge=0.01, references=[{"first": 0.02}])
+    got, meta = load_feedforward(tmp_path / "ff.npz")
+    np.testing.assert_array_equal(got, w)
+    assert meta == {"ridge": 0.01, "references": [{"first": 0.02}]}
+
+
+def _make(table=None, record=False):
+    return FeedForward(make_controller("pd-dahl"), table=table, record=record)
+
+
+def test_ilc_on_the_arm_lowers_the_measured_error_of_its_reference():
+    """The stage's ILC sees only what the arm measures (quantised encoders on lab)."""
+    arm = open_arm("lab")
+    ref = acceptance_references(1, duration=2.0, seed=5)[0]
+    seconds = []
+    result = ilc(arm, _make, ref, iterations=3, kv=[5.0, 4.0], on_trial=seconds.append)
+    levels = result["levels"]
+    assert levels.shape == (4,) and result["table"].shape == (2000, 2)
+    assert result["features"].shape == (2000, NUM_FEATURES)
+    assert seconds == [2.0] * 4 and result["arm_s"] == pytest.approx(8.0)
+    assert levels[-1] < 0.85 * levels[0], levels  # levels[0]: the tuned +dob itself
+
+
+def test_the_ridge_is_chosen_by_leave_one_reference_out_and_the_fit_recovers_weights():
+    rng = np.random.default_rng(4)
+    w = rng.normal(size=(NUM_FEATURES, 2))
+    rows = [
+        np.column_stack([np.ones(800), rng.normal(size=(800, NUM_FEATURES - 1))]) for _ in range(3)
+    ]
+    tables = [x @ w + 0.01 * rng.normal(size=(800, 2)) for x in rows]
+    ridge, errors = choose_ridge(tables, rows, ridges=(1e-6, 1.0))
+    assert ridge == 1e-6 and errors[1e-6] < errors[1.0]
+    np.testing.assert_allclose(fit_weights(tables, rows, 1e-9), w, atol=2e-3)
+    with pytest.raises(ValueError, match="at least 2 references"):
+        choose_ridge(tables[:1], rows[:1])
+
+
+def test_learn_feedforward_saves_each_reference_and_a_rerun_reuses_them(tmp_path):
+    arm = open_arm("lab")
+    refs = acceptance_references(2, duration=1.0, seed=6)
+    trials = []
+    first = learn_feedforward(arm, _make, refs, 1, [5.0, 4.0], tmp_path, on_trial=trials.append)
+    assert len(trials) == 4 and sorted(p.name for p in tmp_path.glob("ref-*.npz")) == [
+        "ref-1.npz",
+        "ref-2.npz",
+    ]
+    again = learn_feedforward(arm, _make, refs, 1, [5.0, 4.0], tmp_path, on_trial=trials.append)
+    assert len(trials) == 4  # nothing ran on the arm again
+    np.testing.assert_array_equal(first["weights"], again["weights"])
+    assert first["weights"].shape == (NUM_FEATURES, 2) and first["ridge"] in first["ridge_errors"]
+
+
+def test_the_acceptance_of_several_candidates_tests_each_at_the_bonferroni_level():
+    """The tuned +dob against the earlier (50, 50, 10): clearly better on every reference; a copy
+    of the classical controller is never better. The better one is chosen."""
+    arm = open_arm("lab")
+    refs = acceptance_references(4, duration=2.0)
+    classical = make_controller(
+        "pd-dahl+dob", observer_bandwidth=50.0, filter_bandwidth=50.0, action_period=10
+    )
+    same = make_controller(
+        "pd-dahl+dob", observer_bandwidth=50.0, filter_bandwidth=50.0, action_period=10
+    )
+    result = run_acceptance(
+        arm, {"tuned": make_controller("pd-dahl+dob"), "same": same}, classical, refs
+    )
+    assert result["trials"] == 12 and result["arm_s"] == pytest.approx(24.0)
+    tests = {n: c["test"] for n, c in result["candidates"].items()}
+    assert tests["tuned"]["confidence"] == tests["same"]["confidence"] == pytest.approx(0.975)
+    assert tests["tuned"]["better"] and not tests["same"]["better"]
+    assert result["candidates"]["same"]["scores"] == result["classical"]
+    assert result["chosen"] == "tuned" and result["test"] is tests["tuned"]
+    with pytest.raises(ValueError, match="without 'classical'"):
+        run_acceptance(arm, {"classical": same}, classical, refs)
