@@ -163,3 +163,34 @@ def test_the_acceptance_of_several_candidates_tests_each_at_the_bonferroni_level
     assert result["chosen"] == "tuned" and result["test"] is tests["tuned"]
     with pytest.raises(ValueError, match="without 'classical'"):
         run_acceptance(arm, {"classical": same}, classical, refs)
+
+
+def test_dahl_gym_run_deploys_a_feedforward_file_and_refuses_a_bad_one(tmp_path, capsys):
+    from dahl_gym_cli import main
+
+    save_feedforward(tmp_path / "zero.npz", np.zeros((NUM_FEATURES, 2)))
+    args = ["run", "--controller", "pd-dahl+dob", "--scenario", "lab", "--duration", "1"]
+    assert main(args) == 0
+    plain = capsys.readouterr().out
+    assert main([*args, "--feedforward", str(tmp_path / "zero.npz")]) == 0
+    with_ff = capsys.readouterr().out
+    row = lambda text: next(line for line in text.splitlines() if line.startswith("| pd-dahl+dob"))  # noqa: E731
+    assert row(plain).split("|")[2] == row(with_ff).split("|")[2]  # zero weights: the same L2_T
+    (tmp_path / "bad.npz").write_text("not a file of weights")
+    assert main([*args, "--feedforward", str(tmp_path / "bad.npz")]) == 2
+    assert "--feedforward" in capsys.readouterr().err
+    assert (
+        main(
+            [
+                "run",
+                "--controller",
+                "pd-dahl",
+                "--scenario",
+                "lab",
+                "--feedforward",
+                str(tmp_path / "zero.npz"),
+            ]
+        )
+        == 2
+    )
+    assert "apply to a NAME+dob" in capsys.readouterr().err
