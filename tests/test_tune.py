@@ -507,3 +507,59 @@ def test_tiny_run_end_to_end_on_the_udp_backend(tmp_path):
         assert server.returncode is None  # the user's server still runs
     finally:
         server.stop()
+
+
+def test_the_outputs_deploy_the_feedforward_when_it_is_the_accepted_candidate(tmp_path):
+    """Stages 1-7 recorded, the feed-forward accepted: summary.json names it, the deploy command
+    carries --feedforward, report.md has the feed-forward section and both candidates' rows."""
+    from dataclasses import asdict
+
+    from agents.tune.acceptance import paired_test
+    from agents.tune.pipeline import Tuner, write_json
+    from baselines.feedforward import NUM_FEATURES, save_feedforward
+
+    out = tmp_path / "run"
+    out.mkdir()
+    shutil.copyfile(MODEL, out / "model.yaml")
+    save_feedforward(out / "feedforward.npz", np.zeros((NUM_FEATURES, 2)))
+    config = _tiny_config(out)
+    done = {"done": True, "arm_s": 1.0, "wall_s": 1.0}
+    choice = {"controller": "pd-dahl+dob", "options": {"observer_bandwidth": 100.0, "filter_bandwidth": 100.0, "action_period": 1},
+              "cli": {}, "method": "test", "validation": {"l2t": 0.02}, "default_validation": {"l2t": 0.03}, "candidates": []}  # fmt: skip
+    classical = [0.020, 0.030, 0.025, 0.022]
+    policy, ff = [0.0201, 0.0299, 0.0252, 0.0221], [0.015, 0.022, 0.019, 0.016]
+    tests = {
+        "policy": paired_test(policy, classical, 0.975),
+        "feedforward": paired_test(ff, classical, 0.975),
+    }
+    assert tests["feedforward"]["better"] and not tests["policy"]["better"]
+    refs = [{"first": 0.02, "last": 0.012, "levels": [0.02, 0.014, 0.012]}] * 2
+    stages = {"identify": {**done, "validation": {"torque_rms_relative": [0.02, 0.05]}, "identified_parameters": 16},
+              "ranges": {**done, "rows": []}, "classical": {**done, "choice": choice},
+              "feedforward": {**done, "file": "feedforward.npz", "references": refs, "ridge": 0.01, "ridge_errors": {"0.01": 1e-3},
+                              "rule": "test", "iterations": 2, "references_count": 2},
+              "train": {**done, "runs": [], "chosen": {"seed": 0, "run": "none"}, "rule": "test"},
+              "finetune": {**done, "parts": [], "skipped": "test", "candidate": "none.npz"},
+              "accept": {**done, "classical": classical, "candidate": ff, "test": tests["feedforward"], "chosen": "feedforward",
+                         "candidates": {n: {"scores": s, "test": tests[n]} for n, s in (("policy", policy), ("feedforward", ff))},
+                         "deployed": "feedforward"}}  # fmt: skip
+    write_json(out / "tune.json", {"format": "dahl-gym-tune/1", "config": {**asdict(config), "key": config.key()},
+                                   "stages": stages, "arm_s": 7.0, "wall_s": 7.0})  # fmt: skip
+    assert Tuner(config, log=lambda m: None).run() == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["deployed"] == {"controller": "pd-dahl+dob", "options": choice["options"], "model": "model.yaml",
+                                   "feedforward": "feedforward.npz"}  # fmt: skip
+    assert f"--feedforward {out / 'feedforward.npz'}" in summary["command"]
+    assert not (out / "policy.npz").exists()
+    report = (out / "report.md").read_text()
+    assert (
+        "## 4. Feed-forward learned on the arm" in report
+        and "learned feed-forward (feedforward.npz)" in report
+    )
+    assert "policy L2_T" in report and "feedforward L2_T" in report and "97.5 %" in report
+    assert (out / "figures" / "feedforward.png").is_file() and (
+        out / "figures" / "acceptance.png"
+    ).is_file()
+    assert not summary["figures"]["errors"].get("feedforward") and not summary["figures"][
+        "errors"
+    ].get("acceptance")

@@ -464,7 +464,7 @@ class Tuner:
         try:
             result = learn_feedforward(arm, self._feedforward_factory(), references, cfg.feedforward_iterations, kv,
                                        self.out / "feedforward", on_trial=on_trial,
-                                       log=self._log if cfg.progress else None)  # fmt: skip
+                                       log=self._log)  # fmt: skip
         except RuntimeError as exc:
             raise TuneArmFault(f"feed-forward: {exc}") from None
         finally:
