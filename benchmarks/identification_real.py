@@ -47,10 +47,20 @@ DEVELOPMENT = ["20220815/trajectory_00", "20220815/trajectory_01", "20220815/tra
     )
 ]
 ACCEPTANCE = [f"20220815/trajectory_{k}" for k in ("03", "04", "05", "11", "12", "13")]
+#: The recording sessions of the development logs (one arm, two days).
+SESSIONS = {
+    "20220815": [s for s in DEVELOPMENT if s.startswith("20220815")],
+    "20220812": [s for s in DEVELOPMENT if s.startswith("20220812")],
+}
 #: The low-pass cutoff, Hz, chosen on the development logs by leave-one-log-out torque
-#: prediction (RMS error in Nm, summed over the joints; 3, 5, 6, 8, 10, 12 Hz tried;
-#: docs/results/identification.md).
+#: prediction (RMS error in Nm, summed over the joints; 3-12 Hz tried, and the torque
+#: through a different cutoff than the motion: docs/results/identification.md).
 CUTOFF = 6.0
+#: Torque-motion delays tried (s), per session, by its leave-one-log-out prediction.
+DELAYS = (0.0, -0.004, -0.008, -0.012)
+#: Every log the same weight in a joint fit (chosen on the development logs: the
+#: leave-one-log-out prediction with and without; printed by :func:`real`).
+WEIGHT_LOGS = True
 BASE = fits.RIGID_NAMES + ("rotor_inertia_2",)
 
 
@@ -119,6 +129,68 @@ def _relative(pred, meas) -> np.ndarray:
     return 100.0 * np.sqrt(np.mean((pred - meas) ** 2, axis=0)) / np.sqrt(np.mean(meas**2, axis=0))
 
 
+def _session(stem: str) -> str:
+    return stem.split("/", 1)[0]
+
+
+def _wls(rows: list, weights: list | None) -> np.ndarray:
+    Xs, ys = fits._stack(rows, weights)
+    Xw, yw, _ = fits._weighted(Xs, ys)
+    return np.linalg.lstsq(Xw.reshape(-1, Xs.shape[2]), yw.reshape(-1), rcond=None)[0]
+
+
+def loo_by_log(rows: list, groups: list, weight_logs: bool) -> np.ndarray:
+    """(n, 2) Nm: each log's RMS torque error predicted by the weighted LS fit of the other
+    logs of its group (``groups[i]``, e.g. its session; one group = pooled)."""
+    out = []
+    for i in range(len(rows)):
+        keep = [k for k in range(len(rows)) if k != i and groups[k] == groups[i]]
+        sub = [rows[k] for k in keep]
+        theta = _wls(sub, fits.log_weights(sub) if weight_logs else None)
+        out.append(np.sqrt(np.mean((rows[i][1] - rows[i][0] @ theta) ** 2, axis=0)))
+    return np.array(out)
+
+
+def _over_logs(err: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.mean(np.square(err), axis=0))
+
+
+def choose(dev: list, cutoff: float = CUTOFF) -> tuple[dict, list[str]]:
+    """The choices made on the development logs, each by leave-one-log-out torque prediction
+    (RMS over logs per joint, summed over the joints): which logs a fit pools (every
+    development log, or those of the predicted log's session), the torque-motion delay of
+    each session, and equal log weights or row weights. Returns ({session: delay},
+    lines of the table)."""
+    sessions = [_session(s) for s in DEVELOPMENT]
+    rows0 = [fits.log_rows(lg.t, lg.q, lg.tau, cutoff) for lg in dev]
+    pooled = _over_logs(loo_by_log(rows0, [0] * len(dev), False))
+    within = _over_logs(loo_by_log(rows0, sessions, False))
+    lines = ["Choices on the development logs (each log predicted by the fit of others; RMS over logs, Nm, joint 1 / joint 2):", "",
+             f"* pool both sessions: {pooled[0]:.4f} / {pooled[1]:.4f}; the predicted log's session only: {within[0]:.4f} / "
+             f"{within[1]:.4f} -> {'session only' if within.sum() < pooled.sum() else 'pooled'}"]  # fmt: skip
+    if pooled.sum() <= within.sum():
+        raise RuntimeError(
+            "the development logs no longer favour per-session fits: revisit SESSIONS"
+        )
+    delays, errs = {}, {}
+    for name, stems in SESSIONS.items():
+        idx = [DEVELOPMENT.index(s) for s in stems]
+        scores = {}
+        for d in DELAYS:
+            rows = [fits.log_rows(dev[i].t, dev[i].q, dev[i].tau, cutoff, delay=d) for i in idx]
+            for w in (False, True):
+                errs[(name, d, w)] = loo_by_log(rows, [0] * len(rows), w)
+            scores[d] = _over_logs(errs[(name, d, WEIGHT_LOGS)])
+        delays[name] = min(DELAYS, key=lambda d: scores[d].sum())
+        lines.append(f"* delay, {name} ({len(idx)} logs): " + ", ".join(f"{1e3 * d:g} ms {v[0]:.4f} / {v[1]:.4f}"
+                     for d, v in scores.items()) + f" -> {1e3 * delays[name]:g} ms")  # fmt: skip
+    for w in (False, True):
+        both = _over_logs(np.concatenate([errs[(n, delays[n], w)] for n in SESSIONS]))
+        lines.append(f"* {'equal log weights' if w else 'row weights'} (each session at its delay): "
+                     f"{both[0]:.4f} / {both[1]:.4f}")  # fmt: skip
+    return delays, lines + [""]
+
+
 def real(
     data: Path = DATA,
     torque: str = "meas",
@@ -127,11 +199,19 @@ def real(
 ) -> str:
     dev = [load(data, s, torque) for s in DEVELOPMENT]
     acc = [load(data, s, torque) for s in ACCEPTANCE]
-    fit = fits.fit_logs([(lg.t, lg.q, lg.tau) for lg in dev], cutoff=cutoff, names=[s.split("/")[1] for s in DEVELOPMENT],
-                        bootstrap=bootstrap)  # fmt: skip
+    delays, lines = choose(dev, cutoff)
+    # the acceptance logs are of the 20220815 session: fitted on its development logs
+    target = _session(ACCEPTANCE[0])
+    assert all(_session(s) == target for s in ACCEPTANCE)
+    delay = delays[target]
+    own = [dev[DEVELOPMENT.index(s)] for s in SESSIONS[target]]
+    opts = {"cutoff": cutoff, "delay": delay, "weight_logs": WEIGHT_LOGS}
+    fit = fits.fit_logs([(lg.t, lg.q, lg.tau) for lg in own], names=[s.split("/")[1] for s in SESSIONS[target]],
+                        bootstrap=bootstrap, **opts)  # fmt: skip
     theta_d, fric_d = dfki_theta(_find_yaml(data))
-    lines = [f"Fit: {len(dev)} development logs together, tau_{torque}, {cutoff:g} Hz, {fit.extra['rows']} rows at "
-             f"{fits.LOG_RATE:g} Hz; rotor column {'kept' if fit.extra['rotor_column'] else 'dropped (not resolved)'}", ""]  # fmt: skip
+    lines += [f"Fit: the {len(own)} development logs of the {target} session together, tau_{torque}, {cutoff:g} Hz, delay "
+              f"{1e3 * delay:g} ms, {fit.extra['rows']} rows at {fits.LOG_RATE:g} Hz; rotor column "
+              f"{'kept' if fit.extra['rotor_column'] else 'dropped (not resolved)'}", ""]  # fmt: skip
     lines += [
         "| parameter | fitted (dev logs) | 95 % interval | DFKI model_2.0 | fitted / DFKI |",
         "|---|---:|---|---:|---:|",
@@ -153,78 +233,89 @@ def real(
               "| log | joint 1: fitted | joint 1: DFKI | joint 2: fitted | joint 2: DFKI | RMS torque (Nm) |", "|---|---:|---:|---:|---:|---|"]  # fmt: skip
     ours_all, theirs_all = [], []
     for stem, lg in zip(ACCEPTANCE, acc):
-        pred, meas = fits.predict_logs(fit.value, lg.t, lg.q, lg.tau, cutoff)
-        pred_d, _ = dfki_prediction(theta_d, fric_d, lg, cutoff)
-        ours, theirs = _relative(pred, meas), _relative(pred_d, meas)
+        pred, meas = fits.predict_logs(fit.value, lg.t, lg.q, lg.tau, cutoff, delay=delay)
+        pred_d, meas_d = dfki_prediction(theta_d, fric_d, lg, cutoff)
+        ours, theirs = _relative(pred, meas), _relative(pred_d, meas_d)
         ours_all.append(np.sqrt(np.mean((pred - meas) ** 2, axis=0)))
-        theirs_all.append(np.sqrt(np.mean((pred_d - meas) ** 2, axis=0)))
+        theirs_all.append(np.sqrt(np.mean((pred_d - meas_d) ** 2, axis=0)))
         rms = np.sqrt(np.mean(meas**2, axis=0))
         lines.append(
             f"| {stem.split('/')[1]} | {ours[0]:.1f} | {theirs[0]:.1f} | {ours[1]:.1f} | {theirs[1]:.1f} | {rms[0]:.3f}, {rms[1]:.3f} |"
         )
-    o, t = (
-        np.sqrt(np.mean(np.square(ours_all), axis=0)),
-        np.sqrt(np.mean(np.square(theirs_all), axis=0)),
-    )
+    o, t = _over_logs(np.array(ours_all)), _over_logs(np.array(theirs_all))
     lines += [
         f"| all (RMS over logs, Nm) | {o[0]:.4f} | {t[0]:.4f} | {o[1]:.4f} | {t[1]:.4f} | |",
         "",
     ]
-    # the development logs: each predicted by the fit of the others, beside DFKI's model
+    # the development logs: each predicted by the fit of the other logs of its session
     loo, dfki_dev = [], []
-    for i, lg in enumerate(dev):
-        others = [(d.t, d.q, d.tau) for k, d in enumerate(dev) if k != i]
-        f = fits.fit_logs(
-            others,
-            cutoff=cutoff,
-            bootstrap=20,
-            rotor=fit.extra["rotor_column"],
-            check_excitation=False,
-        )
-        pred, meas = fits.predict_logs(f.value, lg.t, lg.q, lg.tau, cutoff)
+    for i, (stem, lg) in enumerate(zip(DEVELOPMENT, dev)):
+        mates = [k for k, s in enumerate(DEVELOPMENT) if k != i and _session(s) == _session(stem)]
+        d = delays[_session(stem)]
+        f = fits.fit_logs([(dev[k].t, dev[k].q, dev[k].tau) for k in mates], cutoff=cutoff, bootstrap=20, delay=d,
+                          weight_logs=WEIGHT_LOGS, rotor=fit.extra["rotor_column"], check_excitation=False)  # fmt: skip
+        pred, meas = fits.predict_logs(f.value, lg.t, lg.q, lg.tau, cutoff, delay=d)
         loo.append(np.sqrt(np.mean((pred - meas) ** 2, axis=0)))
-        pred_d, _ = dfki_prediction(theta_d, fric_d, lg, cutoff)
-        dfki_dev.append(np.sqrt(np.mean((pred_d - meas) ** 2, axis=0)))
-    a, b = np.sqrt(np.mean(np.square(loo), axis=0)), np.sqrt(np.mean(np.square(dfki_dev), axis=0))
-    lines += [f"Development logs, each predicted by the fit of the other {len(dev) - 1} (RMS over logs, Nm): joint 1 {a[0]:.4f}, "
-              f"joint 2 {a[1]:.4f}; DFKI's model on the same logs: {b[0]:.4f}, {b[1]:.4f}", ""]  # fmt: skip
+        pred_d, meas_d = dfki_prediction(theta_d, fric_d, lg, cutoff)
+        dfki_dev.append(np.sqrt(np.mean((pred_d - meas_d) ** 2, axis=0)))
+    for name in SESSIONS:
+        k = [i for i, s in enumerate(DEVELOPMENT) if _session(s) == name]
+        a, b = _over_logs(np.array(loo)[k]), _over_logs(np.array(dfki_dev)[k])
+        lines.append(f"Development logs of {name}, each predicted by the fit of the other {len(k) - 1} (RMS over logs, Nm): "
+                     f"joint 1 {a[0]:.4f}, joint 2 {a[1]:.4f}; DFKI's model on the same logs: {b[0]:.4f}, {b[1]:.4f}")  # fmt: skip
+    lines.append("")
     # like for like with DFKI's model, which had the acceptance logs in its fit: ours fitted on
     # them too (in-sample; for this comparison only, no choice is made on it)
-    both = fits.fit_logs([(lg.t, lg.q, lg.tau) for lg in dev + acc], cutoff=cutoff, bootstrap=20,
-                         rotor=fit.extra["rotor_column"], check_excitation=False)  # fmt: skip
-    inside = np.sqrt(np.mean([np.mean((lambda pm: (pm[0] - pm[1]) ** 2)(fits.predict_logs(both.value, lg.t, lg.q, lg.tau, cutoff)), axis=0)
-                              for lg in acc], axis=0))  # fmt: skip
-    lines += [f"In-sample, as DFKI's model is: fitted on the development and acceptance logs together, the acceptance logs' "
-              f"error (RMS over logs, Nm): joint 1 {inside[0]:.4f}, joint 2 {inside[1]:.4f} (DFKI's: {t[0]:.4f}, {t[1]:.4f})", ""]  # fmt: skip
+    both = fits.fit_logs([(lg.t, lg.q, lg.tau) for lg in own + acc], bootstrap=20, rotor=fit.extra["rotor_column"],
+                         check_excitation=False, **opts)  # fmt: skip
+    inside = _over_logs(np.array([np.sqrt(np.mean((lambda pm: (pm[0] - pm[1]) ** 2)(
+        fits.predict_logs(both.value, lg.t, lg.q, lg.tau, cutoff, delay=delay)), axis=0)) for lg in acc]))  # fmt: skip
+    lines += [f"In-sample, as DFKI's model is: fitted on the {target} development and acceptance logs together, the acceptance "
+              f"logs' error (RMS over logs, Nm): joint 1 {inside[0]:.4f}, joint 2 {inside[1]:.4f} (DFKI's: {t[0]:.4f}, {t[1]:.4f})", ""]  # fmt: skip
+    # the between-log spread of single-log fits, on the development logs (each at its session's delay)
+    dev_single, dev_refused = [], []
+    for stem, lg in zip(DEVELOPMENT, dev):
+        try:
+            dev_single.append(fits.fit_logs([(lg.t, lg.q, lg.tau)], cutoff=cutoff, bootstrap=max(200, bootstrap // 2),
+                                            rotor=True, check_excitation=False, delay=delays[_session(stem)]))  # fmt: skip
+        except fits.IdentificationError:
+            dev_refused.append(stem.split("/")[1])
+    between = fits.between_log_se(dev_single)
+    lines += [f"Between-log standard deviation of single-log fits, from the {len(dev_single)} development logs fitted alone "
+              f"(rotor column kept; {', '.join(dev_refused) or 'none'} refused as not physical): "
+              + ", ".join(f"{n} {b:.3g}" for n, b in zip(BASE, between)), ""]  # fmt: skip
     # each acceptance log alone: do the intervals hold across logs?
     single, refused = [], []
     for stem, lg in zip(ACCEPTANCE, acc):
         try:
-            single.append(fits.fit_logs([(lg.t, lg.q, lg.tau)], cutoff=cutoff, names=[stem.split("/")[1]],
-                                        bootstrap=max(200, bootstrap // 2)))  # fmt: skip
+            single.append(fits.fit_logs([(lg.t, lg.q, lg.tau)], names=[stem.split("/")[1]],
+                                        bootstrap=max(200, bootstrap // 2), rotor=True, between_se=between, **opts))  # fmt: skip
         except fits.IdentificationError as exc:  # a non-physical fit is refused, not written
             single.append(None)
             refused.append(f"* {stem.split('/')[1]} alone is refused: {exc}")
-    lines += ["Each acceptance log fitted alone (value, 95 % interval half-width), and the pairs (i, j) where log i's value "
-              "lies inside log j's interval:", "", "| parameter | " + " | ".join(s.split("_")[1] for s in ACCEPTANCE) + " | pairs inside |",
-              "|---|" + "---:|" * (len(ACCEPTANCE) + 1)]  # fmt: skip
+    lines += ["Each acceptance log fitted alone (value, 95 % interval half-width with the between-log term), and the pairs "
+              "(i, j) where log i's value lies inside log j's interval, with the term and with the bootstrap alone:", "",
+              "| parameter | " + " | ".join(s.split("_")[1] for s in ACCEPTANCE) + " | pairs inside | bootstrap alone |",
+              "|---|" + "---:|" * (len(ACCEPTANCE) + 2)]  # fmt: skip
     warnings = []
     kept = [f for f in single if f is not None]
     for i, name in enumerate(BASE):
         vals = np.array([f.value[i] for f in kept])
-        half = np.array([1.96 * f.se[i] for f in kept])
-        inside = sum(
-            abs(vals[a] - vals[b]) <= half[b]
-            for a in range(len(vals))
-            for b in range(len(vals))
-            if a != b
-        )
+        counts = []
+        for half in (np.array([1.96 * f.se[i] for f in kept]),
+                     np.array([1.96 * math.sqrt(max(0.0, f.se[i] ** 2 - between[i] ** 2)) for f in kept])):  # fmt: skip
+            counts.append(sum(abs(vals[a] - vals[b]) <= half[b] for a in range(len(vals))
+                              for b in range(len(vals)) if a != b))  # fmt: skip
         total = len(vals) * (len(vals) - 1)
         cells = [
             f"{f.value[i]:.4g} ± {1.96 * f.se[i]:.2g}" if f is not None else "refused"
             for f in single
         ]
-        lines.append(f"| {name} | " + " | ".join(cells) + f" | {inside} / {total} |")
+        lines.append(
+            f"| {name} | "
+            + " | ".join(cells)
+            + f" | {counts[0]} / {total} | {counts[1]} / {total} |"
+        )
     for f in kept:
         warnings += f.extra["warnings"]
     lines += [""] + refused

@@ -38,11 +38,17 @@ def _times(duration: float, rng) -> np.ndarray:
 
 
 def synthetic_log(
-    path: Path, seed: int, amplitude=(0.8, 1.2), duration: float = 12.0, noise: float = 0.01
+    path: Path,
+    seed: int,
+    amplitude=(0.8, 1.2),
+    duration: float = 12.0,
+    noise: float = 0.01,
+    truth: dict | None = None,
 ) -> Path:
-    """A rigid-body log in DFKI's format of an arm with :data:`TRUTH` and :data:`FRICTION`:
-    q a sum of sines at the recorded (non-uniform) times, the torque from the model (the
-    Coulomb level through the fit's own bristle shape), white noise on it."""
+    """A rigid-body log in DFKI's format of an arm with :data:`TRUTH` (or ``truth``) and
+    :data:`FRICTION`: q a sum of sines at the recorded (non-uniform) times, the torque from
+    the model (the Coulomb level through the fit's own bristle shape), white noise on it."""
+    TRUTH = truth or globals()["TRUTH"]  # noqa: N806 (the module's arm unless told)
     rng = np.random.default_rng(seed)
     t = _times(duration, rng)
     q, qd, qdd = (np.zeros((len(t), 2)) for _ in range(3))
@@ -308,6 +314,116 @@ def test_excitation_warning_names_the_log_and_the_parameter(tmp_path):
     excitation = {e["log"]: e["parameters"] for e in fit.extra["excitation"]}
     assert excitation["still.csv"]["inertia_11"]["relative_se"] > fits.EXCITATION_RELATIVE_SE
     assert excitation["good.csv"]["inertia_11"]["relative_se"] < fits.EXCITATION_RELATIVE_SE
+
+
+def _late(log, samples: int):
+    """The log with its torque logged ``samples`` periods late (row k holds the torque of
+    row k - samples): the motion at t belongs with the torque logged at t + samples dt."""
+    tau = np.concatenate([np.repeat(log.tau[:1], samples, axis=0), log.tau[:-samples]])
+    return log.t, log.q, tau
+
+
+def test_delay_aligns_a_torque_logged_late(three_logs):
+    log = read_any_log(three_logs[0], "rigid-body", parse_columns("dfki"))
+    dt = float(log.t[1] - log.t[0])
+    part = _late(log, 10)  # 20 ms late
+    # delay 0 is the torque as logged, bit for bit
+    X0, y0 = fits.log_rows(*part, cutoff=6.0)
+    Xd, yd = fits.log_rows(*part, cutoff=6.0, delay=0.0)
+    assert np.array_equal(X0, Xd) and np.array_equal(y0, yd)
+    aligned = fits.fit_logs([part], cutoff=6.0, bootstrap=50, rotor=True, check_excitation=False,
+                            delay=10 * dt)  # fmt: skip
+    as_logged = fits.fit_logs([part], cutoff=6.0, bootstrap=50, rotor=True, check_excitation=False)
+    assert aligned.extra["delay_s"] == pytest.approx(10 * dt)
+    # aligned, the residual is the noise's (0.01 Nm through the filter) and the arm is back
+    assert max(aligned.extra["rms"]) < 0.5 * min(as_logged.extra["rms"])
+    for name in ("inertia_11", "gravity_moment_1", "gravity_moment_2"):
+        assert aligned[name] == pytest.approx(TRUTH[name], rel=0.05), name
+    # the prediction takes the same alignment
+    pred, meas = fits.predict_logs(aligned.value, *part, cutoff=6.0, delay=10 * dt)
+    assert np.sqrt(np.mean((pred - meas) ** 2)) < 0.02
+    with pytest.raises(IdentificationError, match="shorter than the cut edge"):
+        fits.log_rows(*part, cutoff=6.0, delay=0.6)
+
+
+def test_equal_log_weights_do_not_let_a_long_log_outvote_a_short_one(tmp_path):
+    """A 4 s log of the arm and a 16 s log of an arm 20 % heavier: row weights lean to the
+    long log, equal log weights less."""
+    heavy = {k: 1.2 * v for k, v in TRUTH.items()}
+    short = read_any_log(
+        synthetic_log(tmp_path / "a.csv", 3, duration=5.0), "a", parse_columns("dfki")
+    )
+    long = read_any_log(synthetic_log(tmp_path / "b.csv", 4, duration=17.0, truth=heavy), "b",
+                        parse_columns("dfki"))  # fmt: skip
+    parts = [(lg.t, lg.q, lg.tau) for lg in (short, long)]
+    rows = [fits.log_rows(*p, cutoff=6.0) for p in parts]
+    w = fits.log_weights(rows)
+    assert w[0] * w[0] * len(rows[0][1]) == pytest.approx(w[1] * w[1] * len(rows[1][1]))
+    kw = {"cutoff": 6.0, "bootstrap": 50, "rotor": True, "check_excitation": False}
+    by_rows = fits.fit_logs(parts, **kw)
+    by_logs = fits.fit_logs(parts, weight_logs=True, **kw)
+    assert by_logs.extra["weight_logs"] and not by_rows.extra["weight_logs"]
+    # each log alone gives its own arm (1.0, 1.2); together the long log (four times the
+    # rows) pulls every base parameter up less with equal log weights
+    r = np.array([by_rows[n] / TRUTH[n] for n in fits.RIGID_NAMES])
+    e = np.array([by_logs[n] / TRUTH[n] for n in fits.RIGID_NAMES])
+    assert np.all(r > e) and np.mean(r - e) > 0.03, (r, e)
+    # the reported residual is of the rows as logged, not as weighted
+    pm = [fits.predict_logs(by_logs.value, *p, cutoff=6.0) for p in parts]
+    rms = np.sqrt(np.mean(np.concatenate([p - m for p, m in pm]) ** 2, axis=0))
+    assert np.allclose(by_logs.extra["rms"], rms, rtol=1e-9)
+
+
+def test_between_log_term_widens_the_base_parameters_in_quadrature(three_logs):
+    log = read_any_log(three_logs[0], "rigid-body", parse_columns("dfki"))
+    kw = {"cutoff": 6.0, "bootstrap": 50, "rotor": True, "check_excitation": False}
+    plain = fits.fit_logs([(log.t, log.q, log.tau)], **kw)
+    between = np.array([0.01, 0.002, 0.003, 0.02, 0.01, 0.001])
+    wide = fits.fit_logs([(log.t, log.q, log.tau)], between_se=between, **kw)
+    assert np.array_equal(wide.value, plain.value)
+    assert np.allclose(wide.se[:6] ** 2, plain.se[:6] ** 2 + between**2)
+    assert np.array_equal(wide.se[6:], plain.se[6:])  # friction: as the bootstrap says
+    assert wide.extra["se_between"] == between.tolist()
+    for bad in ([0.01] * 5, [0.01] * 5 + [-1.0], [0.01] * 5 + [np.nan]):
+        with pytest.raises(IdentificationError, match="between_se"):
+            fits.fit_logs([(log.t, log.q, log.tau)], between_se=bad, **kw)
+
+
+class _Single:
+    def __init__(self, value, se):
+        self.value, self.se = np.full(6, value, dtype=float), np.full(6, se, dtype=float)
+
+
+def test_between_log_se_is_the_spread_beyond_the_logs_own_errors():
+    values = [0.10, 0.12, 0.14, 0.11]
+    same = fits.between_log_se([_Single(v, 0.005) for v in values])
+    # equal errors: the sample variance less the error variance
+    assert same == pytest.approx(np.sqrt(np.var(values, ddof=1) - 0.005**2))
+    # a fifth log with a huge error does not hide the others' spread (DerSimonian-Laird)
+    more = fits.between_log_se([_Single(v, 0.005) for v in values] + [_Single(0.12, 0.5)])
+    assert more == pytest.approx(same, rel=0.25)
+    # spread within the errors: no between-log term
+    assert np.all(fits.between_log_se([_Single(v, 0.05) for v in values]) == 0.0)
+    with pytest.raises(IdentificationError, match="at least 3"):
+        fits.between_log_se([_Single(0.1, 0.01)] * 2)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(
+    not REAL.is_dir(), reason="the DFKI excerpt (benchmarks/data) is not in this checkout"
+)
+def test_real_dfki_choices_on_the_development_logs():
+    """The benchmark's choices, made on the development logs only: per-session fits (the
+    20220812 records have 20-27 % more elbow torque for the same trajectory), no delay on
+    20220815, 8 ms on 20220812, equal log weights better than row weights."""
+    from benchmarks import identification_real as real
+
+    dev = [real.load(REAL, s) for s in real.DEVELOPMENT]
+    delays, lines = real.choose(dev)
+    assert delays == {"20220815": 0.0, "20220812": -0.008}
+    assert "-> session only" in lines[2]
+    row, equal = (float(x.split(" / ")[0].split()[-1]) for x in lines[-3:-1])
+    assert equal < row
 
 
 @pytest.mark.slow

@@ -812,14 +812,27 @@ def log_rows(
     gravity: float = 9.81,
     rotor: bool = True,
     edge: float = 0.5,
+    delay: float = 0.0,
 ):
     """(X (M, 2, p), y (M, 2)) of :func:`fit_logs` for one log (uniform t (N,) s, q (N, 2) rad,
     tau (N, 2) Nm): q and tau through the zero-phase low-pass at ``cutoff`` Hz (central
     differences for qdot, qddot), the Coulomb columns from the Dahl bristle along the
     filtered path (:data:`ASSUMED_DEFLECTION`) split by sign, the filter's edges cut,
     decimated to :data:`LOG_RATE`. Columns in :data:`LOG_NAMES` order (without the rotor
-    column when ``rotor`` is False)."""
+    column when ``rotor`` is False).
+
+    ``delay`` (s): the time alignment of torque and motion: the motion at t is paired with
+    the torque logged at ``t + delay`` (linear interpolation; negative: the torque is
+    logged ahead of the motion it causes). Must be under ``edge`` in magnitude (the rows
+    it would shift in from beyond the log are cut with the filter's edges); 0 leaves the
+    torque as logged."""
     dt = check_log(t, q, tau, "rigid-body log")
+    if delay:
+        if not abs(delay) < edge:
+            raise IdentificationError(
+                f"rigid-body log: delay {delay:g} s must be shorter than the cut edge {edge:g} s"
+            )
+        tau = np.stack([np.interp(t + delay, t, tau[:, j]) for j in range(2)], axis=1)
     q_f, qdot, qddot, tau_f = filtered_motion(q, tau, dt, cutoff)
     sp = _scipy()
     b, a = sp.signal.butter(4, cutoff, fs=1.0 / dt)
@@ -841,6 +854,21 @@ def log_rows(
     return np.concatenate(cols, axis=-1)[keep], tau_f[keep]
 
 
+def _stack(rows: list, weights: list | None):
+    """The rows of several logs stacked, each log's scaled by its weight (None: as they are)."""
+    if weights is None:
+        return np.concatenate([r[0] for r in rows]), np.concatenate([r[1] for r in rows])
+    X = np.concatenate([r[0] * w for r, w in zip(rows, weights)])
+    return X, np.concatenate([r[1] * w for r, w in zip(rows, weights)])
+
+
+def log_weights(rows: list) -> list[float]:
+    """Per-log row weights (one scalar each) that give every log the same total weight in a
+    joint fit: sqrt(mean rows / rows of the log) (a 75 s log counts as much as a 10 s one)."""
+    m = np.array([len(r[1]) for r in rows], dtype=np.float64)
+    return [float(w) for w in np.sqrt(m.mean() / m)]
+
+
 def _weighted(X: np.ndarray, y: np.ndarray):
     """Rows scaled by 1/sigma_j per joint (sigma from an ordinary fit): (Xw (M, 2, p), yw (M, 2), sigma (2,))."""
     p = X.shape[2]
@@ -851,7 +879,8 @@ def _weighted(X: np.ndarray, y: np.ndarray):
 
 def fit_logs(parts: list, cutoff: float = FILTER_CUTOFF, gravity: float = 9.81, rotor: bool | None = None,
              names: list[str] | None = None, bootstrap: int = LOG_BOOTSTRAP, seed: int = LOG_BOOTSTRAP_SEED,
-             check_excitation: bool = True) -> Fit:  # fmt: skip
+             check_excitation: bool = True, delay: float = 0.0, weight_logs: bool = False,
+             between_se=None) -> Fit:  # fmt: skip
     """Rigid body, elbow rotor inertia and Coulomb/viscous friction from one or several logs
     ``parts`` [(t, q, tau), ...] fitted together (weighted least squares, the rows of every
     log stacked).
@@ -869,15 +898,24 @@ def fit_logs(parts: list, cutoff: float = FILTER_CUTOFF, gravity: float = 9.81, 
     ``extra``: ``excitation`` per log (its own fit's relative standard error and the
     variance inflation factor per parameter), ``warnings`` (a log that does not pin a
     parameter down: relative se > :data:`EXCITATION_RELATIVE_SE`), ``rms`` per joint.
+
+    ``delay`` (s): the torque-motion alignment of :func:`log_rows` (the recording's, one
+    for every log). ``weight_logs``: every log the same total weight (:func:`log_weights`)
+    instead of every row. ``between_se`` (6,) in the units of the base parameters and
+    rotor_inertia_2: a between-log standard deviation (the model error that differs
+    between excitations, which no resampling within the logs fitted can see, estimated
+    elsewhere, e.g. by :func:`between_log_se` on other logs of the arm), added in
+    quadrature to those six standard errors; ``extra["se_between"]`` records it.
     """
     names = names or [f"log {i + 1}" for i in range(len(parts))]
-    rows = [log_rows(t, q, tau, cutoff, gravity, rotor=True) for t, q, tau in parts]
+    rows = [log_rows(t, q, tau, cutoff, gravity, rotor=True, delay=delay) for t, q, tau in parts]
+    weights = log_weights(rows) if weight_logs else None
     k_rotor = LOG_NAMES.index("rotor_inertia_2")
     without = [(np.delete(X, k_rotor, axis=2), y) for X, y in rows]
     choice, auto = None, rotor is None
     if rotor is None and len(rows) > 1:
         # several logs: keep the rotor column when it predicts the left-out logs better
-        loo_on, loo_off = _leave_one_out(rows), _leave_one_out(without)
+        loo_on, loo_off = _leave_one_out(rows, weights), _leave_one_out(without, weights)
         rotor, choice = (
             bool(loo_on < loo_off),
             {"leave_one_log_out_rms_nm": {"with": loo_on, "without": loo_off}},
@@ -885,7 +923,7 @@ def fit_logs(parts: list, cutoff: float = FILTER_CUTOFF, gravity: float = 9.81, 
     use_rotor = rotor is not False
     if not use_rotor:
         rows = without
-    fit = _fit_rows(rows, bootstrap, seed, jackknife=len(rows) > 1)
+    fit = _fit_rows(rows, bootstrap, seed, jackknife=len(rows) > 1, weights=weights)
     col_names = LOG_NAMES if use_rotor else tuple(n for n in LOG_NAMES if n != "rotor_inertia_2")
     physical = _physical(fit["theta"], use_rotor, gravity)
     if auto and use_rotor:
@@ -893,7 +931,8 @@ def fit_logs(parts: list, cutoff: float = FILTER_CUTOFF, gravity: float = 9.81, 
         # and, from one log, when its interval excludes 0
         unresolved = len(rows) == 1 and abs(fit["theta"][k_rotor]) <= 1.96 * fit["se"][k_rotor]
         if physical or unresolved:
-            out = fit_logs(parts, cutoff, gravity, False, names, bootstrap, seed, check_excitation)
+            out = fit_logs(parts, cutoff, gravity, False, names, bootstrap, seed, check_excitation,
+                           delay, weight_logs, between_se)  # fmt: skip
             out.extra["rotor_choice"] = choice
             out.extra["rotor_dropped"] = (f"with it the rigid body is not physical ({physical})" if physical
                                           else "its interval included 0")  # fmt: skip
@@ -906,6 +945,15 @@ def fit_logs(parts: list, cutoff: float = FILTER_CUTOFF, gravity: float = 9.81, 
     if not use_rotor:
         k = LOG_NAMES.index("rotor_inertia_2")
         theta, se = np.insert(theta, k, 0.0), np.insert(se, k, 0.0)
+    if between_se is not None:
+        between = np.asarray(between_se, dtype=np.float64)
+        if between.shape != (6,) or not np.all(np.isfinite(between)) or np.any(between < 0):
+            raise IdentificationError(f"between_se: need 6 finite standard deviations >= 0 (the base parameters and "
+                                      f"rotor_inertia_2), got {between_se!r}")  # fmt: skip
+        se = se.copy()
+        se[:6] = np.sqrt(se[:6] ** 2 + between**2)
+        if not use_rotor:
+            se[k_rotor] = 0.0  # not fitted: rotor_inertia_2 = 0 is a choice, not an estimate
     excitation, warnings = [], []
     for name, r in zip(names, rows if check_excitation else []):
         own = _fit_rows([r], max(200, bootstrap // 5), seed, jackknife=False)
@@ -925,7 +973,30 @@ def fit_logs(parts: list, cutoff: float = FILTER_CUTOFF, gravity: float = 9.81, 
     return _summary(LOG_NAMES, theta, np.diag(se**2), int(sum(len(r[1]) for r in rows) * 2 - len(col_names)),
                     rms=fit["rms"], cutoff_hz=cutoff, rotor_column=use_rotor, excitation=excitation, warnings=warnings,
                     se_bootstrap=fit["se_boot"].tolist(), se_jackknife=None if fit["se_jack"] is None else fit["se_jack"].tolist(),
-                    logs=names, rows=[int(len(r[1])) for r in rows], rotor_choice=choice)  # fmt: skip
+                    logs=names, rows=[int(len(r[1])) for r in rows], rotor_choice=choice, delay_s=delay,
+                    weight_logs=weight_logs, se_between=None if between_se is None else np.asarray(between_se).tolist())  # fmt: skip
+
+
+def between_log_se(single: list) -> np.ndarray:
+    """The between-log standard deviation tau (6,) of the base parameters and
+    rotor_inertia_2, from fits of single logs of one arm (:func:`fit_logs` of one log each,
+    at least 3): per parameter the DerSimonian-Laird random-effects estimate, the spread of
+    the single-log values beyond what their own standard errors explain, with weights
+    ``w_i = 1/se_i^2``: ``tau^2 = max(0, (Q - (k - 1)) / (sum w - sum w^2 / sum w))``, ``Q =
+    sum w_i (value_i - weighted mean)^2``. (The unweighted ``var - mean se^2`` would let
+    one poorly excited log's large se hide the spread of the well-excited ones.) For
+    ``fit_logs(..., between_se=...)`` of other logs."""
+    if len(single) < 3:
+        raise IdentificationError(
+            f"between-log spread: need at least 3 single-log fits, got {len(single)}"
+        )
+    values = np.array([f.value[:6] for f in single])
+    se = np.array([f.se[:6] for f in single])
+    w = 1.0 / np.maximum(se, 1e-12) ** 2
+    mean = np.sum(w * values, axis=0) / np.sum(w, axis=0)
+    q = np.sum(w * (values - mean) ** 2, axis=0)
+    denom = np.sum(w, axis=0) - np.sum(w**2, axis=0) / np.sum(w, axis=0)
+    return np.sqrt(np.maximum(0.0, (q - (len(single) - 1)) / np.maximum(denom, 1e-300)))
 
 
 def _physical(theta: np.ndarray, rotor: bool, gravity: float) -> str:
@@ -945,22 +1016,30 @@ def _physical(theta: np.ndarray, rotor: bool, gravity: float) -> str:
     return ""
 
 
-def _leave_one_out(rows: list) -> float:
+def _leave_one_out(rows: list, weights: list | None = None) -> float:
     """The torque error (Nm, RMS over the samples, summed over both joints) of each log
-    predicted by the weighted fit of the others."""
+    predicted by the weighted fit of the others (each log's rows scaled by ``weights``)."""
     err = []
     for i in range(len(rows)):
-        X = np.concatenate([r[0] for k, r in enumerate(rows) if k != i])
-        y = np.concatenate([r[1] for k, r in enumerate(rows) if k != i])
+        keep = [k for k in range(len(rows)) if k != i]
+        X, y = _stack(
+            [rows[k] for k in keep], None if weights is None else [weights[k] for k in keep]
+        )
         Xw, yw, _ = _weighted(X, y)
         theta = np.linalg.lstsq(Xw.reshape(-1, X.shape[2]), yw.reshape(-1), rcond=None)[0]
         err.append(rows[i][1] - rows[i][0] @ theta)
     return float(np.sum(np.sqrt(np.mean(np.concatenate(err) ** 2, axis=0))))
 
 
-def _fit_rows(rows: list, bootstrap: int, seed: int, jackknife: bool) -> dict:
-    """Weighted LS over the stacked rows of several logs, with the block-bootstrap (and
-    leave-one-log-out jackknife) standard errors of :func:`fit_logs`."""
+def _fit_rows(
+    rows: list, bootstrap: int, seed: int, jackknife: bool, weights: list | None = None
+) -> dict:
+    """Weighted LS over the stacked rows of several logs (each log's scaled by ``weights``),
+    with the block-bootstrap (and leave-one-log-out jackknife) standard errors of
+    :func:`fit_logs`."""
+    raw = rows
+    if weights is not None:
+        rows = [(r[0] * w, r[1] * w) for r, w in zip(rows, weights)]
     X = np.concatenate([r[0] for r in rows])
     y = np.concatenate([r[1] for r in rows])
     p = X.shape[2]
@@ -975,7 +1054,10 @@ def _fit_rows(rows: list, bootstrap: int, seed: int, jackknife: bool) -> dict:
             "rigid-body logs: the motion does not excite every parameter (rank-deficient regressor)"
         )
     theta = np.linalg.lstsq(A, yw.reshape(-1), rcond=None)[0]
-    resid = y - X @ theta
+    # the residual of the rows as logged (not as weighted)
+    resid = (
+        np.concatenate([r[1] - r[0] @ theta for r in raw]) if weights is not None else y - X @ theta
+    )
     # moving blocks: each log cut into LOG_BLOCK_SECONDS blocks, resampled with replacement
     length = max(2, int(round(LOG_BLOCK_SECONDS * LOG_RATE)))
     grams, moments, start = [], [], 0
@@ -1023,9 +1105,16 @@ def _unit(A: np.ndarray) -> np.ndarray:
 
 
 def predict_logs(
-    theta: np.ndarray, t, q, tau, cutoff: float = FILTER_CUTOFF, gravity: float = 9.81
+    theta: np.ndarray,
+    t,
+    q,
+    tau,
+    cutoff: float = FILTER_CUTOFF,
+    gravity: float = 9.81,
+    delay: float = 0.0,
 ):
     """(predicted, measured) torque (M, 2) Nm on a log, with :data:`LOG_NAMES` parameters
-    ``theta``, through the rows of :func:`log_rows` (the same filter as the fit)."""
-    X, y = log_rows(t, q, tau, cutoff, gravity)
+    ``theta``, through the rows of :func:`log_rows` (the same filter and ``delay`` as the
+    fit)."""
+    X, y = log_rows(t, q, tau, cutoff, gravity, delay=delay)
     return X @ np.asarray(theta, dtype=np.float64), y
