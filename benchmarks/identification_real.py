@@ -3,22 +3,26 @@
 The DFKI double_pendulum design A.0 records (``benchmarks/data/dfki_double_pendulum/``,
 an excerpt with its BSD-3 licence; ``--data`` takes a folder of the same files, e.g. a
 checkout's ``data/experiment_records/design_A.0``): a double pendulum on two AK80-6
-motors with 6:1 gears. Development logs (every choice was made on them: the torque
-column, the filter cutoff): trajectories 00, 01, 02 and the 20220812 records. Acceptance
-logs (only reported): trajectories 03, 04, 05, 11, 12, 13.
+motors with 6:1 gears. Development logs (every choice was made on them): trajectories 00,
+01, 02 (session 20220815) and the 20220812 records. Acceptance logs (only reported):
+trajectories 03, 04, 05, 11, 12, 13 (session 20220815).
 
-1. :func:`dahl_gym.identification.fits.fit_logs` on all development logs together.
+0. :func:`choose`, on the development logs by leave-one-log-out torque prediction: pool
+   both sessions or fit a log's own session only; the torque-motion delay per session;
+   equal log weights or row weights (the model-class grid: ``identification_real_study``).
+1. :func:`dahl_gym.identification.fits.fit_logs` on the development logs chosen, together.
 2. On each acceptance log, the torque predicted from its measured motion (inverse
    dynamics, the fit's filter) by the fitted model and by DFKI's published model
    (``model_parameters.yml``, its own friction ``b qdot + cf atan(100 qdot)``), RMS error
    per joint in % of the log's RMS torque.
 3. The fitted base parameters beside DFKI's (mapped to the project's base parameters).
-4. Each acceptance log fitted alone: is each base parameter inside every other log's 95 %
-   interval (pairs that hold / pairs)?
+4. Each acceptance log fitted alone, its intervals widened by the between-log spread of
+   the development logs fitted alone (:func:`fits.between_log_se`): is each base
+   parameter inside every other log's 95 % interval (pairs that hold / pairs)?
 
 Also printed: the development logs each predicted by the fit of the others, beside DFKI's
 model on them; and, since DFKI's model was fitted on trajectories 00-13 (acceptance logs
-included), ours fitted in-sample on all logs, for that comparison only.
+included), ours fitted in-sample on them too, for that comparison only.
 """
 
 from __future__ import annotations
@@ -126,7 +130,11 @@ def dfki_prediction(theta: np.ndarray, friction: dict, log, cutoff: float = CUTO
 
 
 def _relative(pred, meas) -> np.ndarray:
-    return 100.0 * np.sqrt(np.mean((pred - meas) ** 2, axis=0)) / np.sqrt(np.mean(meas**2, axis=0))
+    """RMS error in % of the RMS torque per joint (nan on a joint whose torque is all 0, e.g.
+    the commanded torque of a pendubot's passive joint)."""
+    rms = np.sqrt(np.mean(meas**2, axis=0))
+    err = np.sqrt(np.mean((pred - meas) ** 2, axis=0))
+    return np.where(rms > 0, 100.0 * err / np.where(rms > 0, rms, 1.0), np.nan)
 
 
 def _session(stem: str) -> str:
@@ -155,40 +163,48 @@ def _over_logs(err: np.ndarray) -> np.ndarray:
     return np.sqrt(np.mean(np.square(err), axis=0))
 
 
-def choose(dev: list, cutoff: float = CUTOFF) -> tuple[dict, list[str]]:
+def choose(dev: list, cutoff: float = CUTOFF) -> tuple[bool, dict, list[str]]:
     """The choices made on the development logs, each by leave-one-log-out torque prediction
     (RMS over logs per joint, summed over the joints): which logs a fit pools (every
-    development log, or those of the predicted log's session), the torque-motion delay of
-    each session, and equal log weights or row weights. Returns ({session: delay},
-    lines of the table)."""
+    development log, or those of the predicted log's session), the torque-motion delay
+    (of each session, or one for all when pooled), and equal log weights or row weights.
+    Returns (pooled, {session: delay}, lines of the table)."""
     sessions = [_session(s) for s in DEVELOPMENT]
     rows0 = [fits.log_rows(lg.t, lg.q, lg.tau, cutoff) for lg in dev]
     pooled = _over_logs(loo_by_log(rows0, [0] * len(dev), False))
     within = _over_logs(loo_by_log(rows0, sessions, False))
+    pool = bool(pooled.sum() <= within.sum())
     lines = ["Choices on the development logs (each log predicted by the fit of others; RMS over logs, Nm, joint 1 / joint 2):", "",
              f"* pool both sessions: {pooled[0]:.4f} / {pooled[1]:.4f}; the predicted log's session only: {within[0]:.4f} / "
-             f"{within[1]:.4f} -> {'session only' if within.sum() < pooled.sum() else 'pooled'}"]  # fmt: skip
-    if pooled.sum() <= within.sum():
-        raise RuntimeError(
-            "the development logs no longer favour per-session fits: revisit SESSIONS"
-        )
+             f"{within[1]:.4f} -> {'pooled' if pool else 'session only'}"]  # fmt: skip
+    groups = {"all": list(SESSIONS)} if pool else {name: [name] for name in SESSIONS}
     delays, errs = {}, {}
-    for name, stems in SESSIONS.items():
-        idx = [DEVELOPMENT.index(s) for s in stems]
+    for group, members in groups.items():
+        idx = [i for i, s in enumerate(sessions) if s in members]
         scores = {}
         for d in DELAYS:
             rows = [fits.log_rows(dev[i].t, dev[i].q, dev[i].tau, cutoff, delay=d) for i in idx]
             for w in (False, True):
-                errs[(name, d, w)] = loo_by_log(rows, [0] * len(rows), w)
-            scores[d] = _over_logs(errs[(name, d, WEIGHT_LOGS)])
-        delays[name] = min(DELAYS, key=lambda d: scores[d].sum())
-        lines.append(f"* delay, {name} ({len(idx)} logs): " + ", ".join(f"{1e3 * d:g} ms {v[0]:.4f} / {v[1]:.4f}"
-                     for d, v in scores.items()) + f" -> {1e3 * delays[name]:g} ms")  # fmt: skip
+                errs[(group, d, w)] = loo_by_log(rows, [0] * len(rows), w)
+            scores[d] = _over_logs(errs[(group, d, WEIGHT_LOGS)])
+        best = min(DELAYS, key=lambda d: scores[d].sum())
+        delays.update({name: best for name in members})
+        lines.append(f"* delay, {group} ({len(idx)} logs): " + ", ".join(f"{1e3 * d:g} ms {v[0]:.4f} / {v[1]:.4f}"
+                     for d, v in scores.items()) + f" -> {1e3 * best:g} ms")  # fmt: skip
     for w in (False, True):
-        both = _over_logs(np.concatenate([errs[(n, delays[n], w)] for n in SESSIONS]))
-        lines.append(f"* {'equal log weights' if w else 'row weights'} (each session at its delay): "
+        both = _over_logs(np.concatenate([errs[(g, delays[m[0]], w)] for g, m in groups.items()]))
+        lines.append(f"* {'equal log weights' if w else 'row weights'} (at the delay chosen): "
                      f"{both[0]:.4f} / {both[1]:.4f}")  # fmt: skip
-    return delays, lines + [""]
+    return pool, delays, lines + [""]
+
+
+def _rotor_reason(extra: dict) -> str:
+    choice = (extra.get("rotor_choice") or {}).get("leave_one_log_out_rms_nm")
+    if extra.get("rotor_dropped"):
+        return extra["rotor_dropped"]
+    if choice:
+        return f"the left-out logs' prediction is better without it ({choice['without']:.4f} against {choice['with']:.4f} Nm)"
+    return "not resolved"
 
 
 def real(
@@ -199,19 +215,21 @@ def real(
 ) -> str:
     dev = [load(data, s, torque) for s in DEVELOPMENT]
     acc = [load(data, s, torque) for s in ACCEPTANCE]
-    delays, lines = choose(dev, cutoff)
-    # the acceptance logs are of the 20220815 session: fitted on its development logs
+    pool, delays, lines = choose(dev, cutoff)
+    # the acceptance logs are of the 20220815 session: fitted on its development logs (or on
+    # every development log when the choice above pools them)
     target = _session(ACCEPTANCE[0])
     assert all(_session(s) == target for s in ACCEPTANCE)
     delay = delays[target]
-    own = [dev[DEVELOPMENT.index(s)] for s in SESSIONS[target]]
+    fitted = DEVELOPMENT if pool else SESSIONS[target]
+    own = [dev[DEVELOPMENT.index(s)] for s in fitted]
     opts = {"cutoff": cutoff, "delay": delay, "weight_logs": WEIGHT_LOGS}
-    fit = fits.fit_logs([(lg.t, lg.q, lg.tau) for lg in own], names=[s.split("/")[1] for s in SESSIONS[target]],
+    fit = fits.fit_logs([(lg.t, lg.q, lg.tau) for lg in own], names=[s.split("/")[1] for s in fitted],
                         bootstrap=bootstrap, **opts)  # fmt: skip
     theta_d, fric_d = dfki_theta(_find_yaml(data))
-    lines += [f"Fit: the {len(own)} development logs of the {target} session together, tau_{torque}, {cutoff:g} Hz, delay "
+    lines += [f"Fit: {len(own)} development logs ({'both sessions' if pool else 'the ' + target + ' session'}) together, tau_{torque}, {cutoff:g} Hz, delay "
               f"{1e3 * delay:g} ms, {fit.extra['rows']} rows at {fits.LOG_RATE:g} Hz; rotor column "
-              f"{'kept' if fit.extra['rotor_column'] else 'dropped (not resolved)'}", ""]  # fmt: skip
+              f"{'kept' if fit.extra['rotor_column'] else 'dropped: ' + _rotor_reason(fit.extra)}", ""]  # fmt: skip
     lines += [
         "| parameter | fitted (dev logs) | 95 % interval | DFKI model_2.0 | fitted / DFKI |",
         "|---|---:|---|---:|---:|",
@@ -250,10 +268,14 @@ def real(
     # the development logs: each predicted by the fit of the other logs of its session
     loo, dfki_dev = [], []
     for i, (stem, lg) in enumerate(zip(DEVELOPMENT, dev)):
-        mates = [k for k, s in enumerate(DEVELOPMENT) if k != i and _session(s) == _session(stem)]
+        mates = [
+            k
+            for k, s in enumerate(DEVELOPMENT)
+            if k != i and (pool or _session(s) == _session(stem))
+        ]
         d = delays[_session(stem)]
         f = fits.fit_logs([(dev[k].t, dev[k].q, dev[k].tau) for k in mates], cutoff=cutoff, bootstrap=20, delay=d,
-                          weight_logs=WEIGHT_LOGS, rotor=fit.extra["rotor_column"], check_excitation=False)  # fmt: skip
+                          weight_logs=WEIGHT_LOGS, check_excitation=False)  # fmt: skip
         pred, meas = fits.predict_logs(f.value, lg.t, lg.q, lg.tau, cutoff, delay=d)
         loo.append(np.sqrt(np.mean((pred - meas) ** 2, axis=0)))
         pred_d, meas_d = dfki_prediction(theta_d, fric_d, lg, cutoff)
@@ -261,7 +283,7 @@ def real(
     for name in SESSIONS:
         k = [i for i, s in enumerate(DEVELOPMENT) if _session(s) == name]
         a, b = _over_logs(np.array(loo)[k]), _over_logs(np.array(dfki_dev)[k])
-        lines.append(f"Development logs of {name}, each predicted by the fit of the other {len(k) - 1} (RMS over logs, Nm): "
+        lines.append(f"Development logs of {name}, each predicted by the fit of the other {len(DEVELOPMENT) - 1 if pool else len(k) - 1} (RMS over logs, Nm): "
                      f"joint 1 {a[0]:.4f}, joint 2 {a[1]:.4f}; DFKI's model on the same logs: {b[0]:.4f}, {b[1]:.4f}")  # fmt: skip
     lines.append("")
     # like for like with DFKI's model, which had the acceptance logs in its fit: ours fitted on
@@ -270,7 +292,7 @@ def real(
                          check_excitation=False, **opts)  # fmt: skip
     inside = _over_logs(np.array([np.sqrt(np.mean((lambda pm: (pm[0] - pm[1]) ** 2)(
         fits.predict_logs(both.value, lg.t, lg.q, lg.tau, cutoff, delay=delay)), axis=0)) for lg in acc]))  # fmt: skip
-    lines += [f"In-sample, as DFKI's model is: fitted on the {target} development and acceptance logs together, the acceptance "
+    lines += [f"In-sample, as DFKI's model is: fitted on the same development logs and the acceptance logs together, the acceptance "
               f"logs' error (RMS over logs, Nm): joint 1 {inside[0]:.4f}, joint 2 {inside[1]:.4f} (DFKI's: {t[0]:.4f}, {t[1]:.4f})", ""]  # fmt: skip
     # the between-log spread of single-log fits, on the development logs (each at its session's delay)
     dev_single, dev_refused = [], []

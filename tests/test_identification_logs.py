@@ -419,7 +419,8 @@ def test_real_dfki_choices_on_the_development_logs():
     from benchmarks import identification_real as real
 
     dev = [real.load(REAL, s) for s in real.DEVELOPMENT]
-    delays, lines = real.choose(dev)
+    pool, delays, lines = real.choose(dev)
+    assert not pool
     assert delays == {"20220815": 0.0, "20220812": -0.008}
     assert "-> session only" in lines[2]
     row, equal = (float(x.split(" / ")[0].split()[-1]) for x in lines[-3:-1])
