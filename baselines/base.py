@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import math
 from abc import abstractmethod
-from typing import ClassVar
+from functools import partial
+from typing import Any, ClassVar
 
 import numpy as np
 from numba import njit
@@ -157,3 +158,27 @@ class Controller(AbstractController):
     def __repr__(self) -> str:
         gains = ", ".join(f"{k}={v}" for k, v in self.gains().items())
         return f"{type(self).__name__}({gains})"
+
+
+class KernelController(Controller):
+    """A baseline whose sample is one compiled kernel,
+    ``kernel(arm, friction, *gains, dt, state, w_d, wdot_d, q, qdot, out)``.
+
+    Subclasses set ``kernel`` (a ``staticmethod`` of the numba function) and pass their
+    validated gains, in the kernel's order, as ``gains``; ``model`` is
+    :class:`Controller`'s ``arm``, ``friction`` and ``dt``.
+    """
+
+    kernel: ClassVar[Any]
+
+    def __init__(self, gains: dict[str, np.ndarray], **model) -> None:
+        for name, value in gains.items():
+            setattr(self, f"_g_{name}", value)  # read back by gains()
+        super().__init__(**model)
+        # Bound once: the model and gains never change; the state may be swapped (ResidualControl).
+        self._kernel_call = partial(
+            self.kernel, self._arm, self._friction, *gains.values(), self.dt
+        )
+
+    def _step(self, w_d, wdot_d, q, qdot, out):
+        self._kernel_call(self.state, w_d, wdot_d, q, qdot, out)

@@ -17,9 +17,8 @@ from __future__ import annotations
 from numba import njit
 
 from dahl_gym.friction import _exact_relaxation
-from dahl_gym.params import SAMPLE_PERIOD, ArmParams, DahlParams
 
-from .base import Controller, _gain, _model_torque
+from .base import KernelController, _gain, _model_torque
 
 
 @njit(cache=True, inline="always")
@@ -52,7 +51,7 @@ def _id_dahl_kernel(arm, fr, kv, ki, k0, dt, state, w_d, wdot_d, q, qdot, out):
         out[i, 1] = t2 + fr[1, 2] * qdot[i, 1] + fr[1, 0] * zhat2
 
 
-class IDDahl(Controller):
+class IDDahl(KernelController):
     """Inverse dynamics + Dahl observer (5)-(8).
 
     Args:
@@ -66,34 +65,8 @@ class IDDahl(Controller):
     name = "id-dahl"
     state_size = 4
 
-    def __init__(
-        self,
-        kv=(60.0, 60.0),
-        ki=(900.0, 900.0),
-        k0=(0.0045, 0.0045),
-        arm: ArmParams = ArmParams(),
-        friction: DahlParams = DahlParams(),
-        dt: float = SAMPLE_PERIOD,
-    ) -> None:
-        self._g_kv, self._g_ki, self._g_k0 = (
-            _gain("kv", kv, positive=True),
-            _gain("ki", ki),
-            _gain("k0", k0),
-        )
-        super().__init__(arm, friction, dt)
+    kernel = staticmethod(_id_dahl_kernel)
 
-    def _step(self, w_d, wdot_d, q, qdot, out):
-        _id_dahl_kernel(
-            self._arm,
-            self._friction,
-            self._g_kv,
-            self._g_ki,
-            self._g_k0,
-            self.dt,
-            self.state,
-            w_d,
-            wdot_d,
-            q,
-            qdot,
-            out,
-        )
+    def __init__(self, kv=(60.0, 60.0), ki=(900.0, 900.0), k0=(0.0045, 0.0045), **model) -> None:
+        gains = {"kv": _gain("kv", kv, positive=True), "ki": _gain("ki", ki), "k0": _gain("k0", k0)}
+        super().__init__(gains, **model)

@@ -12,9 +12,7 @@ import math
 
 from numba import njit
 
-from dahl_gym.params import SAMPLE_PERIOD, ArmParams, DahlParams
-
-from .base import Controller, _gain, _model_torque
+from .base import KernelController, _gain, _model_torque
 
 
 @njit(cache=True, inline="always")
@@ -47,7 +45,7 @@ def _id_static_kernel(arm, fr, kv, ki, dt, state, w_d, wdot_d, q, qdot, out):
         state[i, 1] += dt * e2
 
 
-class IDStatic(Controller):
+class IDStatic(KernelController):
     """Inverse dynamics + static friction compensation (26)-(27).
 
     Args:
@@ -60,28 +58,7 @@ class IDStatic(Controller):
     name = "id-static"
     state_size = 2
 
-    def __init__(
-        self,
-        kv=(60.0, 60.0),
-        ki=(900.0, 900.0),
-        arm: ArmParams = ArmParams(),
-        friction: DahlParams = DahlParams(),
-        dt: float = SAMPLE_PERIOD,
-    ) -> None:
-        self._g_kv, self._g_ki = _gain("kv", kv, positive=True), _gain("ki", ki)
-        super().__init__(arm, friction, dt)
+    kernel = staticmethod(_id_static_kernel)
 
-    def _step(self, w_d, wdot_d, q, qdot, out):
-        _id_static_kernel(
-            self._arm,
-            self._friction,
-            self._g_kv,
-            self._g_ki,
-            self.dt,
-            self.state,
-            w_d,
-            wdot_d,
-            q,
-            qdot,
-            out,
-        )
+    def __init__(self, kv=(60.0, 60.0), ki=(900.0, 900.0), **model) -> None:
+        super().__init__({"kv": _gain("kv", kv, positive=True), "ki": _gain("ki", ki)}, **model)

@@ -16,10 +16,9 @@ from __future__ import annotations
 from numba import njit
 
 from dahl_gym.friction import _exact_relaxation
-from dahl_gym.params import SAMPLE_PERIOD, ArmParams, DahlParams
 
-from .base import Controller, _gain
-from .pd_static import _lambda, _pd_plus_torque
+from .base import KernelController, _gain
+from .pd_static import _pd_gains, _pd_plus_torque
 
 
 @njit(cache=True)
@@ -38,7 +37,7 @@ def _pd_dahl_kernel(arm, fr, kv, ki, lam, k0, dt, state, w_d, wdot_d, q, qdot, o
         out[i, 1] = t2 + fr[1, 2] * qdot[i, 1] + fr[1, 0] * state[i, 3]
 
 
-class PDDahl(Controller):
+class PDDahl(KernelController):
     """PD+ with Dahl observer (17)-(19).
 
     Args:
@@ -53,34 +52,7 @@ class PDDahl(Controller):
     name = "pd-dahl"
     state_size = 4
 
-    def __init__(
-        self,
-        kv=(5.0, 4.0),
-        ki=(10.0, 5.0),
-        lam=None,
-        k0=(0.0, 0.0),
-        arm: ArmParams = ArmParams(),
-        friction: DahlParams = DahlParams(),
-        dt: float = SAMPLE_PERIOD,
-    ) -> None:
-        self._g_kv, self._g_ki = _gain("kv", kv, positive=True), _gain("ki", ki)
-        self._g_lam = _lambda(self._g_kv, self._g_ki, lam)
-        self._g_k0 = _gain("k0", k0)
-        super().__init__(arm, friction, dt)
+    kernel = staticmethod(_pd_dahl_kernel)
 
-    def _step(self, w_d, wdot_d, q, qdot, out):
-        _pd_dahl_kernel(
-            self._arm,
-            self._friction,
-            self._g_kv,
-            self._g_ki,
-            self._g_lam,
-            self._g_k0,
-            self.dt,
-            self.state,
-            w_d,
-            wdot_d,
-            q,
-            qdot,
-            out,
-        )
+    def __init__(self, kv=(5.0, 4.0), ki=(10.0, 5.0), lam=None, k0=(0.0, 0.0), **model) -> None:
+        super().__init__({**_pd_gains(kv, ki, lam), "k0": _gain("k0", k0)}, **model)

@@ -11,9 +11,7 @@ from __future__ import annotations
 
 from numba import njit
 
-from dahl_gym.params import SAMPLE_PERIOD, ArmParams, DahlParams
-
-from .base import Controller, _gain, _model_torque
+from .base import KernelController, _gain, _model_torque
 from .id_static import _coulomb
 
 
@@ -46,11 +44,13 @@ def _pd_static_kernel(arm, fr, kv, ki, lam, dt, state, w_d, wdot_d, q, qdot, out
         state[i, 1] += dt * (w_d[i, 1] - qdot[i, 1])
 
 
-def _lambda(kv, ki, lam):
-    return ki / kv if lam is None else _gain("lam", lam)
+def _pd_gains(kv, ki, lam) -> dict:
+    """Kv, Ki and Lambda of the PD+ laws, validated; Lambda defaults to Kv^-1 Ki."""
+    kv, ki = _gain("kv", kv, positive=True), _gain("ki", ki)
+    return {"kv": kv, "ki": ki, "lam": ki / kv if lam is None else _gain("lam", lam)}
 
 
-class PDStatic(Controller):
+class PDStatic(KernelController):
     """PD+ with static friction compensation (28)-(29).
 
     Args:
@@ -64,31 +64,7 @@ class PDStatic(Controller):
     name = "pd-static"
     state_size = 2
 
-    def __init__(
-        self,
-        kv=(5.0, 4.0),
-        ki=(10.0, 5.0),
-        lam=None,
-        arm: ArmParams = ArmParams(),
-        friction: DahlParams = DahlParams(),
-        dt: float = SAMPLE_PERIOD,
-    ) -> None:
-        self._g_kv, self._g_ki = _gain("kv", kv, positive=True), _gain("ki", ki)
-        self._g_lam = _lambda(self._g_kv, self._g_ki, lam)
-        super().__init__(arm, friction, dt)
+    kernel = staticmethod(_pd_static_kernel)
 
-    def _step(self, w_d, wdot_d, q, qdot, out):
-        _pd_static_kernel(
-            self._arm,
-            self._friction,
-            self._g_kv,
-            self._g_ki,
-            self._g_lam,
-            self.dt,
-            self.state,
-            w_d,
-            wdot_d,
-            q,
-            qdot,
-            out,
-        )
+    def __init__(self, kv=(5.0, 4.0), ki=(10.0, 5.0), lam=None, **model) -> None:
+        super().__init__(_pd_gains(kv, ki, lam), **model)
