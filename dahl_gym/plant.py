@@ -272,12 +272,10 @@ def _rk4_piece(arm, joint1, joint2, q1, q2, v1, v2, z1, z2, tau1, tau2, left, sp
     return q1 + dq1, q2 + dq2, v1 + sixth * sum_a1, v2 + sixth * sum_a2, z1, z2, h
 
 
-@njit(cache=True, fastmath=_CONTRACT)
-def _refined_period(arm_k, joint1, joint2, q1, q2, v1, v2, z1, z2, tau1, tau2, dt, substeps):
-    """One control period of ``dt`` s at ``substeps`` sub-steps from (q, qdot, z):
-    the loop of :func:`_advance`, compiled once more for the refined Stribeck periods
-    (a separate function, so that the paper plant's loop stays as it is).
-    Returns (q1, q2, v1, v2, z1, z2)."""
+@njit(cache=True, inline="always", fastmath=_CONTRACT)
+def _substeps(arm_k, joint1, joint2, q1, q2, v1, v2, z1, z2, tau1, tau2, dt, substeps):
+    """One control period of ``dt`` s at ``substeps`` RK4 sub-steps from (q, qdot, z), each
+    split at a predicted velocity reversal (:func:`_rk4_piece`). Returns (q1, q2, v1, v2, z1, z2)."""
     h = dt / substeps
     shortest = _SHORTEST_PIECE * h
     for _ in range(substeps):
@@ -305,6 +303,13 @@ def _refined_period(arm_k, joint1, joint2, q1, q2, v1, v2, z1, z2, tau1, tau2, d
     return q1, q2, v1, v2, z1, z2
 
 
+@njit(cache=True, fastmath=_CONTRACT)
+def _refined_period(arm_k, joint1, joint2, q1, q2, v1, v2, z1, z2, tau1, tau2, dt, substeps):
+    """:func:`_substeps` compiled once more, not inlined, for the refined Stribeck periods
+    (so that the paper plant's loop in :func:`_advance` stays as small as it was)."""
+    return _substeps(arm_k, joint1, joint2, q1, q2, v1, v2, z1, z2, tau1, tau2, dt, substeps)
+
+
 @njit(cache=True, inline="always", fastmath=_CONTRACT)
 def _near_stribeck(joint, start, end):
     """Whether a joint with a Stribeck effect has |v| within STRIBECK_BAND vs at the
@@ -326,8 +331,6 @@ def _advance(arm, fric, q, qdot, z, tau, dt, substeps, refine):
     """
     n = q.shape[0]
     per_env = arm.shape[0] > 1
-    h = dt / substeps
-    shortest = _SHORTEST_PIECE * h
     refined = substeps * refine
     for i in range(n):
         k = i if per_env else 0
@@ -348,28 +351,9 @@ def _advance(arm, fric, q, qdot, z, tau, dt, substeps, refine):
             qdot[i, 0], qdot[i, 1] = v1, v2
             z[i, 0], z[i, 1] = z1, z2
             continue
-        for _ in range(substeps):
-            left = h
-            for piece in range(_MAX_PIECES):
-                q1, q2, v1, v2, z1, z2, step = _rk4_piece(
-                    arm_k,
-                    joint1,
-                    joint2,
-                    q1,
-                    q2,
-                    v1,
-                    v2,
-                    z1,
-                    z2,
-                    tau1,
-                    tau2,
-                    left,
-                    piece < _MAX_PIECES - 1,
-                    shortest,
-                )
-                left -= step
-                if left <= 0.0:
-                    break
+        q1, q2, v1, v2, z1, z2 = _substeps(
+            arm_k, joint1, joint2, q1, q2, v1, v2, z1, z2, tau1, tau2, dt, substeps
+        )
         if stribeck and (
             _near_stribeck(joint1, qdot[i, 0], v1) or _near_stribeck(joint2, qdot[i, 1], v2)
         ):
