@@ -1,19 +1,81 @@
-"""What the emulated motors (MIT and moteus) share: the simulated arm behind them."""
+"""What the emulated motors (MIT and moteus) share: the simulated arm behind them and the
+thread that serves their bus."""
 
 from __future__ import annotations
 
+import threading
+import time
+from typing import TypeVar
+
 import numpy as np
+
+_E = TypeVar("_E", bound="EmulatedPlant")
 
 
 class EmulatedPlant:
     """A one-row simulated rig (``self.rig``) that emulated motors drive.
 
-    The subclass sets ``_rig_type``, ``scenario``, ``seed``, ``_lock`` and ``_pending``
-    before its first :meth:`reset`, and calls :meth:`_stepped` after each period.
-    ``on_step``: called with the plant's truth after each reset and period (the emulator
-    process publishes it to the driver, :mod:`.emulator_process`)."""
+    The subclass sets ``_rig_type``, ``scenario``, ``seed``, ``bus`` (python-can) and
+    ``unplugged``, ends its constructor with :meth:`_load_plant`, calls :meth:`_stepped` after
+    each period, and implements ``_handle(msg)`` (a frame from the host) and
+    ``_complete_round()`` (the period's deadline passed). ``on_step``: called with the plant's
+    truth after each reset and period (the emulator process publishes it to the driver,
+    :mod:`.emulator_process`)."""
 
     on_step = None
+    thread_name = "emulated-motors"  # the bus thread's name
+
+    def _load_plant(self) -> None:
+        """The serving thread's state, then a fresh rig, with the plant's kernels compiled /
+        loaded now (not inside a bounded wait)."""
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._lock = threading.Lock()
+        self.reset()
+        self.rig.apply(np.zeros((1, 2)))
+        self.reset()
+
+    # --- the bus ----------------------------------------------------------------------
+    def start(self: _E) -> _E:
+        self._thread = threading.Thread(target=self._serve, name=self.thread_name, daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2)
+        self.bus.shutdown()
+
+    def __enter__(self: _E) -> _E:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def _wait(self) -> float:
+        """s to wait for the next frame: until the round's deadline, else 50 ms."""
+        if self._round_deadline is None:
+            return 0.05
+        return max(0.0, self._round_deadline - time.perf_counter())
+
+    def _tick(self) -> None:
+        """Called under the lock at every wake-up of the bus thread (moteus: its watchdog)."""
+
+    def _serve(self) -> None:
+        while not self._stop.is_set():
+            msg = self.bus.recv(self._wait())
+            with self._lock:
+                self._tick()
+                if msg is None:
+                    if (
+                        self._round_deadline is not None
+                        and time.perf_counter() >= self._round_deadline
+                    ):
+                        self._complete_round()
+                    continue
+                if not self.unplugged:
+                    self._handle(msg)
 
     def reset(self, q0=None, seed: int | None = None) -> None:
         """A fresh rig of the scenario with ``seed`` (default the emulator's), at rest at ``q0``."""

@@ -51,7 +51,6 @@ replies first), ``unplugged`` (nothing is received or answered: a pulled cable).
 
 from __future__ import annotations
 
-import threading
 import time
 
 import numpy as np
@@ -106,6 +105,8 @@ def firmware_pack_reply(motor_id: int, position: float, velocity: float, current
 class EmulatedMitMotors(EmulatedPlant):
     """The two motors of ``rig`` answering on its virtual bus (see the module docstring).
     Keyword arguments override ``rig.emulate``'s wiring keys."""
+
+    thread_name = "emulated-mit-motors"
 
     def __init__(
         self,
@@ -192,14 +193,7 @@ class EmulatedMitMotors(EmulatedPlant):
         self._round_deadline: float | None = None
         self._outbox: list = []  # (due, frame) replies of the round being answered
         self._bus_free = 0.0  # host time at which the emulated wire is free again
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._lock = threading.Lock()
-        self.reset()
-        self.rig.apply(
-            np.zeros((1, 2))
-        )  # compile / load the plant's kernels now, not inside a bounded wait
-        self.reset()
+        self._load_plant()
 
     # --- the plant --------------------------------------------------------------------
 
@@ -211,43 +205,6 @@ class EmulatedMitMotors(EmulatedPlant):
         return float(p), float(self.sign[j] * v * joint.gear_ratio)
 
     # --- the bus ----------------------------------------------------------------------
-    def start(self) -> EmulatedMitMotors:
-        self._thread = threading.Thread(target=self._serve, name="emulated-mit-motors", daemon=True)
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2)
-        self.bus.shutdown()
-
-    def __enter__(self) -> EmulatedMitMotors:
-        return self.start()
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
-
-    def _serve(self) -> None:
-        while not self._stop.is_set():
-            wait = (
-                0.05
-                if self._round_deadline is None
-                else max(0.0, self._round_deadline - time.perf_counter())
-            )
-            msg = self.bus.recv(wait)
-            with self._lock:
-                if msg is None:
-                    if (
-                        self._round_deadline is not None
-                        and time.perf_counter() >= self._round_deadline
-                    ):
-                        self._complete_round()
-                    continue
-                if self.unplugged:
-                    continue
-                self._handle(msg)
-
     def _on_wire(self, n: int, sent: float | None = None) -> float:
         """Book one frame of ``n`` bytes on the emulated wire from ``sent`` (the host time
         the frame was sent; default now); the host time it ends."""

@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import math
 import struct
-import threading
 import time
 
 import numpy as np
@@ -116,6 +115,8 @@ def encode_response(values: dict[int, tuple[int, float]]) -> bytes:
 class EmulatedMoteus(EmulatedPlant):
     """Two moteus boards of ``rig`` on its virtual bus (see the module docstring)."""
 
+    thread_name = "emulated-moteus"
+
     def __init__(self, rig: RigConfig, scenario="paper", seed: int = 0, bus=None, **wiring) -> None:
         import can
         from moteus.protocol import parse_registers
@@ -168,48 +169,15 @@ class EmulatedMoteus(EmulatedPlant):
         self.last_torque = np.zeros((1, 2))
         self._pending: list[tuple | None] = [None, None]
         self._round_deadline: float | None = None
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._lock = threading.Lock()
-        self.reset()
-        self.rig.apply(
-            np.zeros((1, 2))
-        )  # compile / load the plant's kernels now, not inside a bounded wait
-        self.reset()
+        self._load_plant()
 
-    def start(self) -> EmulatedMoteus:
-        self._thread = threading.Thread(target=self._serve, name="emulated-moteus", daemon=True)
-        self._thread.start()
-        return self
+    def _wait(self) -> float:
+        """s to wait for the next frame: until the round's or a watchdog's deadline, 50 ms at most."""
+        wakeups = [t for t in (self._round_deadline, *self.deadline) if t is not None]
+        return 0.05 if not wakeups else min(0.05, max(0.0, min(wakeups) - time.perf_counter()))
 
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2)
-        self.bus.shutdown()
-
-    def __enter__(self) -> EmulatedMoteus:
-        return self.start()
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
-
-    def _serve(self) -> None:
-        while not self._stop.is_set():
-            wakeups = [t for t in (self._round_deadline, *self.deadline) if t is not None]
-            wait = 0.05 if not wakeups else min(0.05, max(0.0, min(wakeups) - time.perf_counter()))
-            msg = self.bus.recv(wait)
-            with self._lock:
-                self._check_watchdog()
-                if msg is None:
-                    if (
-                        self._round_deadline is not None
-                        and time.perf_counter() >= self._round_deadline
-                    ):
-                        self._complete_round()
-                    continue
-                if not self.unplugged:
-                    self._handle(msg)
+    def _tick(self) -> None:
+        self._check_watchdog()
 
     def _check_watchdog(self) -> None:
         now = time.perf_counter()
