@@ -45,6 +45,27 @@ ERROR_SCALE = 0.1  # rad/s
 INTEGRAL_SCALE = 0.01  # rad
 OBS_CLIP = 10.0  # every normalised entry is clipped to [-OBS_CLIP, OBS_CLIP]
 
+#: The rows 0-13 both envs observe: (indices, meaning, unit, scale, min) (max = OBS_CLIP).
+MEASURED_ROWS = (
+    ("0, 1", "sin, cos of measured q1", "-", 1, -1),
+    ("2, 3", "sin, cos of measured q2", "-", 1, -1),
+    ("4, 5", "measured joint velocity qdot1, qdot2", "rad/s", VELOCITY_SCALE, -OBS_CLIP),
+    ("6, 7", "desired velocity w_d1, w_d2", "rad/s", VELOCITY_SCALE, -OBS_CLIP),
+    ("8, 9", "desired acceleration wdot_d1, wdot_d2", "rad/s^2", ACCELERATION_SCALE, -OBS_CLIP),
+    ("10, 11", "measured velocity error w_d - qdot", "rad/s", ERROR_SCALE, -OBS_CLIP),
+    ("12, 13", "integral of the measured velocity error", "rad", INTEGRAL_SCALE, -OBS_CLIP),
+)
+
+
+def observation_table(indent: str = "") -> str:
+    """The Markdown table of :data:`MEASURED_ROWS` (header included), one line each, for the
+    envs' docstrings; the residual env's docstring continues it with its own rows."""
+    lines = ["| index | observation | unit | scale | min | max |", "|---|---|---|---|---|---|"]
+    for index, meaning, unit, scale, low in MEASURED_ROWS:
+        high = 1 if low == -1 else OBS_CLIP
+        lines.append(f"| {index} | {meaning} | {unit} | {scale:g} | {low:g} | {high:g} |")
+    return "".join(f"{indent}{line}\n" for line in lines)
+
 
 def obs_size(
     residual: bool, observe_disturbance: bool = False, preview=(), previous_action: bool = False
@@ -100,6 +121,7 @@ def _clip(v):
     return v
 
 
+# inlined into the env's kernels; observe() calls it from Python (then compiled on its own)
 @njit(cache=True, inline="always")
 def _encode_rows(
     q,
@@ -131,39 +153,6 @@ def _encode_rows(
                 obs[i, 14 + j] = _clip(base[i, j] / torque_limit[j])
             if with_dist:
                 obs[i, 16 + j] = _clip(dist[i, j] / action_scale[j])
-
-
-@njit(cache=True)
-def _encode(
-    q,
-    qdot,
-    w_d,
-    wdot_d,
-    error,
-    integral,
-    base,
-    dist,
-    torque_limit,
-    action_scale,
-    with_base,
-    with_dist,
-    obs,
-):
-    _encode_rows(
-        q,
-        qdot,
-        w_d,
-        wdot_d,
-        error,
-        integral,
-        base,
-        dist,
-        torque_limit,
-        action_scale,
-        with_base,
-        with_dist,
-        obs,
-    )
 
 
 @njit(cache=True)
@@ -230,7 +219,7 @@ def observe(q_meas, qdot_meas, w_d, wdot_d, base_torque, velocity_error, error_i
         if action_scale is None
         else np.ascontiguousarray(action_scale, dtype=np.float64).reshape(2)
     )
-    _encode(
+    _encode_rows(
         *f64,
         dist,
         np.ascontiguousarray(torque_limit, dtype=np.float64).reshape(2),

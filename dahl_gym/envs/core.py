@@ -48,6 +48,7 @@ from ..observation import (
     _encode_extras,
     _encode_rows,
     obs_size,
+    observation_table,
     preview_offsets,
 )
 from ..params import EPISODE_DURATION, SAMPLE_PERIOD
@@ -129,8 +130,10 @@ def _begin_step(action, fstate, flags):
     return True
 
 
+# The kernels marked inline="always" are inlined where another kernel calls them
+# (_record_end_step); ArmBatch calls them from Python too, each then compiled on its own.
 @njit(cache=True, inline="always")
-def _record_rows(
+def _record(
     istate,
     ref_w,
     ref_wdot,
@@ -188,37 +191,6 @@ def _record_rows(
 
 
 @njit(cache=True)
-def _record(
-    istate,
-    ref_w,
-    ref_wdot,
-    qdot_true,
-    qdot_meas,
-    torque,
-    cfg,
-    w_now,
-    wdot_now,
-    fstate,
-    err_hist,
-    flags,
-):
-    _record_rows(
-        istate,
-        ref_w,
-        ref_wdot,
-        qdot_true,
-        qdot_meas,
-        torque,
-        cfg,
-        w_now,
-        wdot_now,
-        fstate,
-        err_hist,
-        flags,
-    )
-
-
-@njit(cache=True)
 def _start(rows, ref_w, ref_wdot, qdot_true, qdot_meas, w_now, wdot_now, fstate, err_hist):
     """Book sample 0 of the rows that start an episode (xi = 0, the history restarts)."""
     shared = ref_w.shape[0] == 1
@@ -237,7 +209,7 @@ def _start(rows, ref_w, ref_wdot, qdot_true, qdot_meas, w_now, wdot_now, fstate,
 
 
 @njit(cache=True, inline="always")
-def _observe_rows(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, obs):
+def _observe(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, obs):
     """The observation rows (float32) by the shared encoder (:mod:`dahl_gym.observation`).
 
     dist: the disturbance estimate (n, 2) Nm, observed (in units of the residual bound)
@@ -248,14 +220,10 @@ def _observe_rows(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, o
                  cfg[CFG_WITH_BASE] != 0.0, cfg[CFG_WITH_DISTURBANCE] != 0.0, obs)  # fmt: skip
 
 
-@njit(cache=True)
-def _observe(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, obs):
-    _observe_rows(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, obs)
-
-
 @njit(cache=True, inline="always")
-def _end_rows(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, istate, flags, obs):
-    _observe_rows(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, obs)
+def _end_step(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, istate, flags, obs):
+    """Observation, reward, termination and truncation of every row after a policy step."""
+    _observe(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, obs)
     samples = cfg[CFG_SAMPLES]
     penalty = cfg[CFG_TORQUE_PENALTY]
     rate_penalty = cfg[CFG_ACTION_RATE_PENALTY]
@@ -283,16 +251,10 @@ def _end_rows(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, istat
 
 
 @njit(cache=True)
-def _end_step(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, istate, flags, obs):
-    """Observation, reward, termination and truncation of every row after a policy step."""
-    _end_rows(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, istate, flags, obs)
-
-
-@njit(cache=True)
 def _record_end_step(istate, ref_w, ref_wdot, qdot_true, q_meas, qdot_meas, torque, cfg, w_now, wdot_now, base, dist,
                      fstate, err_hist, flags, obs):  # fmt: skip
     """:func:`_record` of the last sample and :func:`_end_step` in one call (direct mode)."""
-    _record_rows(
+    _record(
         istate,
         ref_w,
         ref_wdot,
@@ -306,7 +268,7 @@ def _record_end_step(istate, ref_w, ref_wdot, qdot_true, q_meas, qdot_meas, torq
         err_hist,
         flags,
     )
-    _end_rows(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, istate, flags, obs)
+    _end_step(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, istate, flags, obs)
 
 
 def _pair(name: str, value, *, positive: bool = True) -> np.ndarray:
@@ -614,17 +576,23 @@ def forward_options(mode: str, *extra: inspect.Parameter):
     """Class decorator of an env class of ``mode`` whose ``__init__`` takes ``extra`` and
     ``**options`` (those of :class:`~dahl_gym.envs.arm_env.ArmEnv` and ``ArmVectorEnv``): its
     signature (``help``, ``inspect``) shows the options, and the ``{options}`` line of its
-    docstring becomes their list (:func:`options_doc`)."""
+    docstring becomes their list (:func:`options_doc`), an ``{observations}`` line the table
+    of the observation rows both envs share (:func:`dahl_gym.observation.observation_table`)."""
+
+    def listed(indent: str) -> str:
+        head = f"{indent}The options, declared once in :class:`{__name__}.EnvConfig`:\n\n"
+        return head + options_doc(mode, indent)
 
     def decorate(cls):
         defaults = {f.name: f.default for f in _FIELDS}
         keyword = inspect.Parameter.KEYWORD_ONLY
         params = [inspect.Parameter(n, keyword, default=defaults[n]) for n in option_names(mode)]
         cls.__signature__ = inspect.Signature([*extra, *params])  # the class's: __init__ is shared
-        line = next(line for line in cls.__doc__.splitlines() if line.strip() == "{options}")
-        indent = line[: len(line) - len(line.lstrip())]  # as the docstring's (3.13 strips it)
-        listed = f"{indent}The options, declared once in :class:`{__name__}.EnvConfig`:\n\n"
-        cls.__doc__ = cls.__doc__.replace(line, listed + options_doc(mode, indent))
+        lines = cls.__doc__.splitlines()
+        for placeholder, text in (("{options}", listed), ("{observations}", observation_table)):
+            for line in (line for line in lines if line.strip() == placeholder):
+                indent = line[: len(line) - len(line.lstrip())]  # the docstring's (3.13 strips it)
+                cls.__doc__ = cls.__doc__.replace(line, text(indent).rstrip("\n"), 1)
         return cls
 
     return decorate

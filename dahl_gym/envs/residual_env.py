@@ -35,15 +35,7 @@ class DahlArmResidualEnv(ArmEnv):
     ``preview`` offset and 2 more with ``observe_previous_action``), everything from
     what a real rig measures (never the bristle state), normalised and clipped to [-10, 10]:
 
-    | index | observation | unit | scale | min | max |
-    |---|---|---|---|---|---|
-    | 0, 1 | sin, cos of measured q1 | - | 1 | -1 | 1 |
-    | 2, 3 | sin, cos of measured q2 | - | 1 | -1 | 1 |
-    | 4, 5 | measured joint velocity qdot1, qdot2 | rad/s | 5 | -10 | 10 |
-    | 6, 7 | desired velocity w_d1, w_d2 | rad/s | 5 | -10 | 10 |
-    | 8, 9 | desired acceleration wdot_d1, wdot_d2 | rad/s^2 | 50 | -10 | 10 |
-    | 10, 11 | measured velocity error w_d - qdot | rad/s | 0.1 | -10 | 10 |
-    | 12, 13 | integral of the measured velocity error | rad | 0.01 | -10 | 10 |
+    {observations}
     | 14, 15 | baseline torque at this sample | Nm | torque limit | -10 | 10 |
     | 16, 17 | disturbance estimate d_hat (only with ``observe_disturbance``) | Nm | residual bound | -10 | 10 |
     | next 2P | preview: w_d(k + m_p) - w_d(k) per offset m_p, joints 1, 2 (only with ``preview``) | rad/s | 5 | -10 | 10 |

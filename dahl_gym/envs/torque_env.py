@@ -31,15 +31,7 @@ class DahlArmTorqueEnv(ArmEnv):
     ``Box(float32, (14,))``, everything from what a real rig measures (never the bristle
     state), normalised and clipped to [-10, 10]:
 
-    | index | observation | unit | scale | min | max |
-    |---|---|---|---|---|---|
-    | 0, 1 | sin, cos of measured q1 | - | 1 | -1 | 1 |
-    | 2, 3 | sin, cos of measured q2 | - | 1 | -1 | 1 |
-    | 4, 5 | measured joint velocity qdot1, qdot2 | rad/s | 5 | -10 | 10 |
-    | 6, 7 | desired velocity w_d1, w_d2 | rad/s | 5 | -10 | 10 |
-    | 8, 9 | desired acceleration wdot_d1, wdot_d2 | rad/s^2 | 50 | -10 | 10 |
-    | 10, 11 | measured velocity error w_d - qdot | rad/s | 0.1 | -10 | 10 |
-    | 12, 13 | integral of the measured velocity error | rad | 0.01 | -10 | 10 |
+    {observations}
 
     Each entry is ``value / scale``. The integral advances once per 1 ms sample after the
     sample's error is observed (like the controllers' xi).
