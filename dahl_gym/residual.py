@@ -60,10 +60,10 @@ def _finite_rows(action, rows):
     return True
 
 
-@njit(cache=True)
-def _hold_rows(action, rows, scale, threshold, envelope, held):
-    """held[i] = clip(action[i], -1, 1) * scale * gate_i for rows[i]; False (nothing changed)
-    if an action entry of those rows is NaN or inf. action, envelope, held (n, 2); scale (2,)."""
+@njit(cache=True, inline="always")
+def _hold(action, rows, scale, threshold, envelope, compensate, disturbance, policy, held):
+    """The held residual of rows[i] from clip(action[i], -1, 1) and gate_i; False (nothing
+    changed) if an action entry of those rows is NaN or inf. See the two callers below."""
     if not _finite_rows(action, rows):
         return False
     for i in range(action.shape[0]):
@@ -72,8 +72,21 @@ def _hold_rows(action, rows, scale, threshold, envelope, held):
         gate = _gate(envelope, i, threshold, scale)
         for j in range(2):
             a = min(max(action[i, j], -1.0), 1.0)
-            held[i, j] = a * scale[j] * gate
+            if compensate:
+                p = a * gate
+                policy[i, j] = p
+                a = p + (-disturbance[i, j]) / scale[j]
+                held[i, j] = min(max(a, -1.0), 1.0) * scale[j]
+            else:
+                held[i, j] = a * scale[j] * gate
     return True
+
+
+@njit(cache=True)
+def _hold_rows(action, rows, scale, threshold, envelope, held):
+    """held[i] = clip(action[i], -1, 1) * scale * gate_i for rows[i]; False (nothing changed)
+    if an action entry of those rows is NaN or inf. action, envelope, held (n, 2); scale (2,)."""
+    return _hold(action, rows, scale, threshold, envelope, False, held, held, held)
 
 
 @njit(cache=True)
@@ -84,18 +97,7 @@ def _hold_compensated_rows(action, rows, scale, threshold, envelope, disturbance
     ``clip(action[i]) * gate_i`` (units of the bound) for :func:`_command_compensated_rows`.
     False if an action entry of those rows is NaN or inf. action, envelope, disturbance,
     policy, held (n, 2); scale (2,)."""
-    if not _finite_rows(action, rows):
-        return False
-    for i in range(action.shape[0]):
-        if not rows[i]:
-            continue
-        gate = _gate(envelope, i, threshold, scale)
-        for j in range(2):
-            p = min(max(action[i, j], -1.0), 1.0) * gate
-            policy[i, j] = p
-            a = p + (-disturbance[i, j]) / scale[j]
-            held[i, j] = min(max(a, -1.0), 1.0) * scale[j]
-    return True
+    return _hold(action, rows, scale, threshold, envelope, True, disturbance, policy, held)
 
 
 @njit(cache=True)
