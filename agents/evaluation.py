@@ -41,6 +41,7 @@ import numpy as np
 
 from baselines import CONTROLLERS, DOB_SUFFIX, is_controller_name, make_controller
 from dahl_gym.arm import Arm
+from dahl_gym.extras import needs
 from dahl_gym.metrics import l2t
 from dahl_gym.rig import Rig
 from dahl_gym.runner import Trial, run_trial
@@ -76,12 +77,8 @@ def torque_smoothness(
 
 def t95(df: int) -> float:
     """The two-sided 95 % Student-t quantile with ``df`` degrees of freedom (``t.ppf(0.975, df)``)."""
-    try:
+    with needs("the 95 % intervals need scipy", "rl"):
         from scipy.stats import t
-    except ImportError as exc:  # pragma: no cover - exercised only without the extra
-        raise ImportError(
-            "the 95 % intervals need scipy (the 'rl' extra): pip install -e '.[rl]'"
-        ) from exc
     return float(t.ppf(0.975, df))
 
 

@@ -35,15 +35,13 @@ os.environ.setdefault(
     "XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 )
 
-try:
+from dahl_gym.extras import needs
+
+with needs("the JAX backend (backend: jax) needs sbx-rl", "jax"):
     import jax
     import jax.numpy as jnp
     import numpy as np
     from sbx import SAC, TD3, TQC, CrossQ
-except ImportError as exc:  # pragma: no cover - exercised only without the extra
-    raise ImportError(
-        "the JAX backend (backend: jax) needs sbx-rl (the 'jax' extra): pip install -e '.[jax]'"
-    ) from exc
 
 from .policy_io import NumpyPolicy
 

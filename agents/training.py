@@ -60,7 +60,9 @@ from typing import Any
 
 import numpy as np
 
-try:
+from dahl_gym.extras import needs
+
+with needs("training needs torch, stable-baselines3 and sb3-contrib", "rl"):
     import torch
     from sb3_contrib import TQC, CrossQ
     from sb3_contrib.common.torch_layers import BatchRenorm
@@ -74,10 +76,6 @@ try:
     from stable_baselines3.common.noise import NormalActionNoise
     from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
     from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecNormalize
-except ImportError as exc:  # pragma: no cover - exercised only without the extra
-    raise ImportError(
-        "training needs torch, stable-baselines3 and sb3-contrib (the 'rl' extra): pip install torch==2.13.0 && pip install -e '.[rl]'"
-    ) from exc
 
 from dahl_gym import defaults
 

@@ -22,17 +22,15 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode
 
-try:
+from dahl_gym.extras import needs
+
+with needs("agents.vec_env needs stable-baselines3", "rl"):
     from stable_baselines3.common.vec_env.base_vec_env import (
         VecEnv,
         VecEnvIndices,
         VecEnvObs,
         VecEnvStepReturn,
     )
-except ImportError as exc:  # pragma: no cover - exercised only without the extra
-    raise ImportError(
-        "agents.vec_env needs stable-baselines3 (the 'rl' extra): pip install torch==2.13.0 && pip install -e '.[rl]'"
-    ) from exc
 
 import dahl_gym  # noqa: F401  (registers the ids)
 from dahl_gym.envs.vector_env import ArmVectorEnv

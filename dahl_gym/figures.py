@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .extras import needs
+
 _MARGINS = dict(left=0.12, right=0.97, bottom=0.1, top=0.9, hspace=0.35)
 
 #: One colour per controller in every figure (fig10_*, errors_*, reproduce's Figs. 6-10).
@@ -85,13 +87,11 @@ def bars(ax, names, values, errors=None, colors=None) -> bool:
 
 
 def _pyplot():
-    try:
+    with needs("figures need matplotlib", hint="pip install matplotlib (a dahl-gym dependency)"):
         import matplotlib
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
-    except ImportError as exc:  # pragma: no cover - matplotlib is a core dependency
-        raise ImportError("figures need matplotlib: pip install matplotlib") from exc
     return plt
 
 

@@ -8,17 +8,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..extras import needs
+
 LINK_1 = 0.26  # m, Pelican link 1
 LINK_2 = 0.26  # m, Pelican link 2
 
 
 def _matplotlib():
-    try:
+    with needs("rendering needs matplotlib", hint="pip install matplotlib (a dahl-gym dependency)"):
         import matplotlib
-    except ImportError as exc:  # pragma: no cover - matplotlib is a core dependency
-        raise ImportError(
-            "rendering needs matplotlib: pip install matplotlib (a dahl-gym dependency)"
-        ) from exc
     return matplotlib
 
 

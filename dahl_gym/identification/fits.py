@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
+from ..extras import needs
 from ..friction import _bristle_relaxed
 from ..params import SAMPLE_PERIOD
 
@@ -62,14 +63,10 @@ class IdentificationError(ValueError):
 
 
 def _scipy():
-    try:
+    with needs("identification needs scipy", "identify"):
         import scipy.optimize
         import scipy.signal
         import scipy.stats
-    except ImportError as exc:  # pragma: no cover - exercised only without the extra
-        raise ImportError(
-            "identification needs scipy (the 'identify' extra): pip install -e '.[identify]'"
-        ) from exc
     return scipy
 
 
