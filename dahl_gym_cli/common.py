@@ -30,6 +30,18 @@ def atomic_write_text(path: Path, text: str) -> None:
 MODEL_SUFFIXES = (".yaml", ".yml")
 
 
+def add_model_option(p: argparse.ArgumentParser, whose: str) -> None:
+    """``--model MODEL.yaml`` (``args.model_file``, checked by :func:`model_arg`): ``whose``
+    model ("the controllers'") is an identified arm's instead of the paper's."""
+    p.add_argument(
+        "--model",
+        dest="model_file",
+        default=None,
+        metavar="MODEL.yaml",
+        help=f"{whose} model: an identified arm (dahl-gym identify) instead of the paper's",
+    )
+
+
 def model_arg(args: argparse.Namespace):
     """The --model file, checked before anything runs or is written (None if not given)."""
     path = getattr(args, "model_file", None)

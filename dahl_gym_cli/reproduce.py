@@ -9,7 +9,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from .common import InputError, model_arg
+from .common import InputError, add_model_option, model_arg
 
 REPRODUCE_OUT = Path("runs/reproduce")
 
@@ -47,13 +47,7 @@ def add_reproduce_parser(sub) -> None:
         default=DEFAULT_SUBSTEPS,
         help=f"plant sub-steps per 1 ms (default {DEFAULT_SUBSTEPS})",
     )
-    p.add_argument(
-        "--model",
-        dest="model_file",
-        default=None,
-        metavar="MODEL.yaml",
-        help="the controllers' model: an identified arm (dahl-gym identify) instead of the paper's",
-    )
+    add_model_option(p, "the controllers'")
     p.set_defaults(func=cmd_reproduce)
 
 

@@ -11,7 +11,7 @@ import math
 import sys
 from pathlib import Path
 
-from .common import InputError, atomic_write_text, model_arg
+from .common import InputError, add_model_option, atomic_write_text, model_arg
 
 
 def add_run_parser(sub) -> None:
@@ -29,7 +29,7 @@ def add_run_parser(sub) -> None:
 
 def cmd_run(args: argparse.Namespace) -> int:
     """The paper's trial on an arm: the reproduce table plus the arm side's timing statistics."""
-    args.model = model_arg(argparse.Namespace(model_file=args.model))
+    model_arg(args)
     return run(args, InputError)
 
 
@@ -87,12 +87,7 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="an exported residual policy (policy.npz) instead of a bare baseline",
     )
-    p.add_argument(
-        "--model",
-        default=None,
-        metavar="MODEL.yaml",
-        help="the baselines' model: an identified arm (dahl-gym identify) instead of the paper's",
-    )
+    add_model_option(p, "the baselines'")
     p.add_argument(
         "--scenario",
         default=None,
@@ -215,7 +210,7 @@ def run(args: argparse.Namespace, input_error: type[Exception]) -> int:
     results = {}
     try:
         controllers = ({getattr(policy, "name", "policy"): policy} if policy is not None
-                       else {n: make_controller(n, model=getattr(args, "model", None), **(dob if n.endswith("+dob") else {}))
+                       else {n: make_controller(n, model=args.model_file, **(dob if n.endswith("+dob") else {}))
                              for n in names})  # fmt: skip
         for name, controller in controllers.items():
             results[name] = run_trial(controller, arm, duration=args.duration, seed=args.seed)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .common import InputError, extra_needed, model_arg
+from .common import InputError, add_model_option, extra_needed, model_arg
 
 
 def add_train_parser(sub) -> None:
@@ -84,13 +84,7 @@ def add_train_parser(sub) -> None:
     p.add_argument("--keep-buffer", action="store_true",
                    help="keep the replay buffer (~49 MB) once the run has finished (default: deleted then; an interrupted "
                         "run always keeps it, to resume)")  # fmt: skip
-    p.add_argument(
-        "--model",
-        dest="model_file",
-        default=None,
-        metavar="MODEL.yaml",
-        help="the baseline's (and observer's) model: an identified arm (dahl-gym identify) instead of the paper's",
-    )
+    add_model_option(p, "the baseline's (and observer's)")
     p.set_defaults(func=cmd_train)
 
 
