@@ -57,16 +57,24 @@ class ActuationParams:
             )
 
 
+@njit(cache=True, inline="always")
+def _all_finite(values):
+    """True if every entry of ``values`` (n, 2) is finite (no NaN, no inf)."""
+    for i in range(values.shape[0]):
+        for j in range(2):
+            if not math.isfinite(values[i, j]):
+                return False
+    return True
+
+
 @njit(cache=True)
 def _actuate(command, limit, dac_step, delay, pending, out):
     """Saturate, quantise and (optionally) delay ``command`` (n, 2) into ``out``.
 
     Returns False (and changes nothing) if the command has a NaN or inf.
     """
-    for i in range(command.shape[0]):
-        for j in range(2):
-            if not math.isfinite(command[i, j]):
-                return False
+    if not _all_finite(command):
+        return False
     for i in range(command.shape[0]):
         for j in range(2):
             u = command[i, j]

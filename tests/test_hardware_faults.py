@@ -1071,3 +1071,15 @@ def test_clear_fault_after_the_motors_are_unplugged_needs_a_fresh_reading_of_eve
         server.request_stop()
         thread.join(10)
     assert any("CLEAR_FAULT refused" in line for line in log)
+
+
+@pytest.mark.parametrize("field, unit", [("watchdog_periods", ""), ("miss_window", " of periods")])
+@pytest.mark.parametrize("value", [0, -3, 2.5, True])
+def test_safety_limits_refuse_a_period_count_that_is_not_a_positive_integer(field, unit, value):
+    with pytest.raises(
+        ValueError, match=rf"^{field} must be a positive integer{unit}, got {value!r}$"
+    ):
+        SafetyLimits(**{field: value})
+    assert (
+        type(getattr(SafetyLimits(**{field: 7.0}), field)) is int
+    )  # a whole float is taken as int

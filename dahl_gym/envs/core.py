@@ -32,6 +32,7 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 from numba import njit
 
+from ..actuation import _all_finite
 from ..arm import Arm
 from ..arms import open_arm
 from ..controller import AbstractController
@@ -117,10 +118,8 @@ def _begin_step(action, fstate, flags):
     Returns False (and changes nothing) if an action entry is NaN or inf. The torque the
     action holds is :func:`dahl_gym.residual._hold_rows`' (the component's) business.
     """
-    for i in range(action.shape[0]):
-        for j in range(2):
-            if not math.isfinite(action[i, j]):
-                return False
+    if not _all_finite(action):
+        return False
     for i in range(action.shape[0]):
         for j in range(2):
             fstate[i, F_PREV_ACTION + j] = fstate[i, F_ACTION + j]

@@ -103,15 +103,7 @@ class SafetyLimits:
                 f"joint_range must be ((min1, max1), (min2, max2)) rad with min < max, got {self.joint_range!r}"
             )
         object.__setattr__(self, "joint_range", ranges)
-        if (
-            isinstance(self.watchdog_periods, bool)
-            or int(self.watchdog_periods) != self.watchdog_periods
-            or self.watchdog_periods < 1
-        ):
-            raise ValueError(
-                f"watchdog_periods must be a positive integer, got {self.watchdog_periods!r}"
-            )
-        object.__setattr__(self, "watchdog_periods", int(self.watchdog_periods))
+        self._positive_integer("watchdog_periods")
         if not (math.isfinite(self.lockstep_timeout) and self.lockstep_timeout > 0):
             raise ValueError(f"lockstep_timeout must be > 0 s, got {self.lockstep_timeout!r}")
         if self.torque_rate_limit is not None:
@@ -125,15 +117,14 @@ class SafetyLimits:
             raise ValueError(
                 f"miss_ratio_limit must be in (0, 1) (or None: off), got {self.miss_ratio_limit!r}"
             )
-        if (
-            isinstance(self.miss_window, bool)
-            or int(self.miss_window) != self.miss_window
-            or self.miss_window < 1
-        ):
-            raise ValueError(
-                f"miss_window must be a positive integer of periods, got {self.miss_window!r}"
-            )
-        object.__setattr__(self, "miss_window", int(self.miss_window))
+        self._positive_integer("miss_window", " of periods")
+
+    def _positive_integer(self, name: str, unit: str = "") -> None:
+        """Field ``name`` made an int, or a ValueError naming it (a bool is no integer)."""
+        value = getattr(self, name)
+        if isinstance(value, bool) or int(value) != value or value < 1:
+            raise ValueError(f"{name} must be a positive integer{unit}, got {value!r}")
+        object.__setattr__(self, name, int(value))
 
     @property
     def flat_joint_range(self) -> tuple[float, float, float, float]:
