@@ -10,7 +10,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from tiny_runs import dob_model_file, tiny_hp  # tests/tiny_runs.py
+from tiny_runs import (  # tests/tiny_runs.py
+    assert_fresh_policy_is_the_baseline,
+    dob_model_file,
+    rollout,
+    tiny_hp,
+)
 
 pytest.importorskip("stable_baselines3")
 torch = pytest.importorskip("torch")
@@ -72,38 +77,10 @@ def _model(algo: str, scenario="lab", duration=10.0):
     return build_model(algo, venv, sb3, training, seed=0, tensorboard_log=None), venv
 
 
-def _rollout(model, venv, steps=None):
-    """Deterministic episode of model on venv: (observations seen by the env, actions, last info)."""
-    norm = model.get_vec_normalize_env()
-    venv.seed(0)
-    obs = venv.reset()
-    observations, actions = [], []
-    k = 0
-    while True:
-        raw = norm.get_original_obs() if norm is not None else obs
-        action, _ = model.predict(obs, deterministic=True)
-        observations.append(np.array(raw))
-        actions.append(action)
-        obs, _, dones, infos = venv.step(action)
-        k += 1
-        if dones[0] or (steps is not None and k >= steps):
-            return np.concatenate(observations), np.concatenate(actions), infos[0]
-
-
 # --- the residual start ----------------------------------------------------------------------
 @pytest.mark.parametrize("algo", ALGOS)
 def test_fresh_deterministic_policy_is_the_baseline_exactly(algo):
-    model, venv = _model(algo)
-    observations, actions, info = _rollout(model, venv)
-    assert np.all(actions == 0.0)
-    expected = run_trial(make_controller("pd-dahl"), "lab")
-    assert info["l2t"] == expected.l2t()[0]  # bit for bit
-    # ... and so is its export run as a controller (the deployed form)
-    policy = policy_from_model(model, metadata=_meta(algo))
-    assert np.all(policy.act(observations) == 0.0)
-    trial = run_trial(ResidualController(policy), "lab")
-    assert trial.l2t()[0] == expected.l2t()[0]
-    np.testing.assert_array_equal(trial.torque, expected.torque)
+    assert_fresh_policy_is_the_baseline(*_model(algo), _meta(algo))
 
 
 def _meta(algo):
@@ -144,7 +121,7 @@ def test_export_matches_sb3_deterministic_actions(algo, tmp_path):
         norm.obs_rms.mean = np.linspace(-0.5, 0.5, size)
         norm.obs_rms.var = np.linspace(0.5, 2.0, size)
         norm.training = False  # keep them during the rollout
-    observations, actions, _ = _rollout(model, venv)
+    observations, actions, _ = rollout(model, venv)
     assert np.abs(actions).max() > 0.05  # a policy that acts
     path = policy_from_model(
         model,
@@ -528,7 +505,7 @@ def test_export_of_a_trained_run_matches_predict(algo, tmp_path):
         if k in ("observe_disturbance", "residual_gate", "observe_previous_action")
     }
     venv = make_venv("pd-dahl", "lab", "paper", 1, {"duration": 1.0, **env})
-    observations = _rollout(model, venv)[0]
+    observations = rollout(model, venv)[0]
     if policy.obs_mean is not None:  # PPO: the model sees the VecNormalize'd observation
         norm = np.clip(
             (observations - policy.obs_mean) / np.sqrt(policy.obs_var + policy.obs_epsilon), -10, 10

@@ -10,14 +10,14 @@ import sys
 
 import numpy as np
 import pytest
-from tiny_runs import tiny_hp  # tests/tiny_runs.py
+from tiny_runs import assert_fresh_policy_is_the_baseline, rollout, tiny_hp  # tests/tiny_runs.py
 
 pytest.importorskip("stable_baselines3")
 pytest.importorskip(
     "sbx", reason="the JAX backend needs the 'jax' extra (pip install -e '.[jax]': sbx-rl)"
 )
 
-from agents import ResidualController, load_policy  # noqa: E402
+from agents import load_policy  # noqa: E402
 from agents.hyperparams import load_hyperparams, split_hyperparams  # noqa: E402
 from agents.jax_backend import ALGO_CLASSES, translate_kwargs  # noqa: E402
 from agents.training import (  # noqa: E402
@@ -28,7 +28,6 @@ from agents.training import (  # noqa: E402
     policy_from_model,
 )
 from baselines import make_controller  # noqa: E402
-from dahl_gym.runner import run_trial  # noqa: E402
 
 JAX_ALGOS = tuple(ALGO_CLASSES)  # sac, tqc, td3, crossq
 TINY = tiny_hp(backend="jax")
@@ -39,19 +38,6 @@ def _model(algo: str, duration: float = 10.0, **changes):
     env["duration"] = duration
     venv = make_venv("pd-dahl", "lab", "paper", 1, env)
     return build_model(algo, venv, sb3, training, seed=0, tensorboard_log=None), venv
-
-
-def _rollout(model, venv):
-    venv.seed(0)
-    obs = venv.reset()
-    observations, actions = [], []
-    while True:
-        action, _ = model.predict(obs, deterministic=True)
-        observations.append(np.array(obs))
-        actions.append(action)
-        obs, _, dones, infos = venv.step(action)
-        if dones[0]:
-            return np.concatenate(observations), np.concatenate(actions), infos[0]
 
 
 def _meta(algo: str) -> dict:
@@ -75,14 +61,7 @@ def test_translate_kwargs_maps_torch_only_settings():
 
 @pytest.mark.parametrize("algo", JAX_ALGOS)
 def test_fresh_jax_policy_is_the_baseline_exactly(algo):
-    model, venv = _model(algo)
-    _, actions, info = _rollout(model, venv)
-    assert np.all(actions == 0.0)
-    expected = run_trial(make_controller("pd-dahl"), "lab")
-    assert info["l2t"] == expected.l2t()[0]  # bit for bit
-    policy = policy_from_model(model, metadata=_meta(algo))
-    trial = run_trial(ResidualController(policy), "lab")
-    np.testing.assert_array_equal(trial.torque, expected.torque)
+    assert_fresh_policy_is_the_baseline(*_model(algo), _meta(algo))
 
 
 def _perturb(model, scale: float = 0.3) -> None:
@@ -119,7 +98,7 @@ def test_jax_export_round_trip(algo, tmp_path):
     statistics are folded into the dense layers (float64, then float32)."""
     model, venv = _model(algo, duration=1.0)
     _perturb(model)
-    observations, actions, _ = _rollout(model, venv)
+    observations, actions, _ = rollout(model, venv)
     assert np.abs(actions).max() > 0.05  # a policy that acts
     path = policy_from_model(model, metadata=_meta(algo)).save(tmp_path / "policy.npz")
     loaded = load_policy(path)
