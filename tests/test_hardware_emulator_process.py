@@ -5,6 +5,7 @@ No timing assertion: "never before it is due" and "the replies are taken by the 
 read" are orderings, not durations (the durations are in benchmarks.hardware_timing).
 """
 
+import contextlib
 import itertools
 import os
 import time
@@ -187,20 +188,34 @@ def test_emulate_process_must_be_a_boolean():
 
 
 # --- the pipelined exchange ---------------------------------------------------------------
-def test_a_pipelined_write_sends_and_the_next_read_takes_the_replies():
-    d = MitCanDriver(mit_rig(process=False))
+@contextlib.contextmanager
+def pipelined(driver):
+    """``driver`` reset, enabled and pipelined; closed at the end."""
     try:
-        d.reset()
-        d.enable()
-        d.pipeline(True)
-        periods = d.emulator.periods
+        driver.reset()
+        driver.enable()
+        driver.pipeline(True)
+        yield driver
+    finally:
+        driver.close()
+
+
+def write_and_wait_for_the_period(d, torque) -> None:
+    """Write ``torque`` and wait (5 s at most) until the emulated motors have run its period,
+    asserting that they did (the write sent the commands, no read was needed)."""
+    periods = d.emulator.periods
+    d.write(torque)
+    time.sleep(0.01)  # the rest of the period
+    deadline = time.monotonic() + 5
+    while d.emulator.periods == periods and time.monotonic() < deadline:
+        time.sleep(0.001)
+    assert d.emulator.periods == periods + 1
+
+
+def test_a_pipelined_write_sends_and_the_next_read_takes_the_replies():
+    with pipelined(MitCanDriver(mit_rig(process=False))) as d:
         rounds = d.rounds
-        d.write((1.0, 0.5))
-        time.sleep(0.01)  # the rest of the period
-        deadline = time.monotonic() + 5
-        while d.emulator.periods == periods and time.monotonic() < deadline:
-            time.sleep(0.001)
-        assert d.emulator.periods == periods + 1  # the commands reached the motors
+        write_and_wait_for_the_period(d, (1.0, 0.5))  # the commands reached the motors
         assert d.rounds == rounds  # ... and their replies are not taken yet
         r = d.read()
         assert d.rounds == rounds + 1 and d.counters()["lost_replies"] == (0, 0)
@@ -211,32 +226,18 @@ def test_a_pipelined_write_sends_and_the_next_read_takes_the_replies():
                 d.write((0.0, 0.0))
                 d.read()
         assert d.stale_reads >= 1  # each read without the reply held the last measurement
-    finally:
-        d.close()
 
 
 def test_a_pipelined_moteus_write_sends_before_the_read():
     from dahl_gym.hardware.drivers.moteus_driver import MoteusDriver
 
-    d = MoteusDriver(moteus_rig(process=False))
-    try:
-        d.reset()
-        d.enable()
-        d.pipeline(True)
-        periods = d.emulator.periods
-        d.write((0.5, 0.1))
-        time.sleep(0.01)  # the rest of the period
-        deadline = time.monotonic() + 5
-        while d.emulator.periods == periods and time.monotonic() < deadline:
-            time.sleep(0.001)
-        assert d.emulator.periods == periods + 1  # sent by write, the loop not run since
+    with pipelined(MoteusDriver(moteus_rig(process=False))) as d:
+        write_and_wait_for_the_period(d, (0.5, 0.1))  # sent by write, the loop not run since
         rounds = d.rounds
         r = d.read()
         assert d.rounds == rounds + 1 and d.counters()["lost_replies"] == (0, 0)
         assert r.q[0] == pytest.approx(r.true_q[0], abs=1e-5)
         d.disable()
-    finally:
-        d.close()
 
 
 def test_the_real_time_server_pipelines_its_driver_and_lockstep_does_not():
@@ -253,11 +254,7 @@ def test_the_real_time_server_pipelines_its_driver_and_lockstep_does_not():
 
 
 def test_a_pipelined_read_does_not_wait_for_a_late_reply_and_the_next_write_takes_it():
-    d = MitCanDriver(mit_rig(process=False))
-    try:
-        d.reset()
-        d.enable()
-        d.pipeline(True)
+    with pipelined(MitCanDriver(mit_rig(process=False))) as d:
         d.write((0.5, 0.0))
         time.sleep(0.01)  # the rest of the period: the replies are there at the read
         d.read()
@@ -275,8 +272,6 @@ def test_a_pipelined_read_does_not_wait_for_a_late_reply_and_the_next_write_take
         r = d.read()
         assert d.stale_reads == 1 and r.q[1] == pytest.approx(r.true_q[1], abs=1e-3)
         assert before.q[0] == pytest.approx(before.true_q[0], abs=1e-3)  # joint 1 was fresh
-    finally:
-        d.close()
 
 
 # --- a lost frame outside the loop is not a silent motor -------------------------------

@@ -53,6 +53,13 @@ def boards():
         loop.close()
 
 
+def torque_only(controller, torque: float, **extra):
+    """``set_position`` of a pure torque (Nm): no position term (nan) and kp, kd scales 0."""
+    return controller.set_position(
+        position=math.nan, feedforward_torque=torque, kp_scale=0.0, kd_scale=0.0, **extra
+    )
+
+
 def test_a_query_reports_mode_voltage_and_temperature(boards):
     emulated, (c1, _), run = boards
     values = run(c1.query()).values
@@ -62,16 +69,7 @@ def test_a_query_reports_mode_voltage_and_temperature(boards):
 
 def test_one_board_commanded_alone_answers_and_a_period_passes(boards):
     emulated, (c1, _), run = boards
-    result = run(
-        c1.set_position(
-            position=math.nan,
-            velocity=0.0,
-            feedforward_torque=0.5,
-            kp_scale=0.0,
-            kd_scale=0.0,
-            query=True,
-        )
-    )
+    result = run(torque_only(c1, 0.5, velocity=0.0, query=True))
     assert result.values[Register.MODE] == 10 and result.values[Register.TORQUE] == pytest.approx(
         0.5, abs=0.01
     )
@@ -98,16 +96,7 @@ def test_position_mode_uses_kp_kd_and_the_commanded_position(boards):
 
 def test_the_commanded_maximum_torque_is_a_limit_code_not_a_fault(boards):
     emulated, (c1, _), run = boards
-    result = run(
-        c1.set_position(
-            position=math.nan,
-            feedforward_torque=3.0,
-            kp_scale=0.0,
-            kd_scale=0.0,
-            maximum_torque=1.0,
-            query=True,
-        )
-    )
+    result = run(torque_only(c1, 3.0, maximum_torque=1.0, query=True))
     values = result.values
     assert values[Register.MODE] == 10 and values[Register.FAULT] == 102  # registers.md 0x00f
     assert values[Register.TORQUE] == pytest.approx(1.0, abs=0.01)
@@ -133,22 +122,10 @@ def test_current_and_brake_modes_produce_torque(boards):
 
 def test_the_watchdog_latches_mode_11_until_a_stop(boards):
     emulated, (c1, _), run = boards
-    run(
-        c1.set_position(
-            position=math.nan,
-            feedforward_torque=0.2,
-            kp_scale=0.0,
-            kd_scale=0.0,
-            watchdog_timeout=0.05,
-        )
-    )
+    run(torque_only(c1, 0.2, watchdog_timeout=0.05))
     time.sleep(0.15)
     assert run(c1.query()).values[Register.MODE] == 11  # registers.md 0x027
-    result = run(
-        c1.set_position(
-            position=math.nan, feedforward_torque=0.2, kp_scale=0.0, kd_scale=0.0, query=True
-        )
-    )
+    result = run(torque_only(c1, 0.2, query=True))
     assert result.values[Register.MODE] == 11  # latched: a position command does not resume
     assert run(c1.set_stop(query=True)).values[Register.MODE] == 0
 
