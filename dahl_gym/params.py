@@ -58,6 +58,34 @@ ARM_SIZE = 8
 ) = range(12)
 FRICTION_SIZE = 12
 
+#: What each packed column holds, in column order: the :class:`ArmParams` field of an arm
+#: column, and the :class:`PlantParams` field of a friction column (``friction.*``: of its
+#: :class:`DahlParams`). Packing and unpacking both read these (one layout).
+ARM_FIELDS = (
+    "inertia_11",
+    "inertia_22",
+    "coupling",
+    "gravity_moment_1",
+    "gravity_moment_2",
+    "gravity",
+    "rotor_inertia_1",
+    "rotor_inertia_2",
+)
+FRICTION_FIELDS = (
+    "friction.sigma0",
+    "friction.coulomb",
+    "coulomb_negative",
+    "friction.viscous",
+    "bristle_damping",
+    "static_ratio",
+    "stribeck_velocity",
+    "position_amplitude",
+    "position_periods",
+    "position_phase",
+    "ripple_amplitude",
+    "ripple_periods",
+)
+
 
 def _pair(name: str, value, *, positive: bool = False, nonnegative: bool = False) -> Pair:
     """Validate a per-joint pair: two finite floats, optionally (non)negative."""
@@ -148,19 +176,7 @@ class ArmParams:
 
     def as_array(self) -> np.ndarray:
         """Packed coefficients, shape (ARM_SIZE,), in the ``ARM_*`` column order."""
-        return np.array(
-            [
-                self.inertia_11,
-                self.inertia_22,
-                self.coupling,
-                self.gravity_moment_1,
-                self.gravity_moment_2,
-                self.gravity,
-                self.rotor_inertia_1,
-                self.rotor_inertia_2,
-            ],
-            dtype=np.float64,
-        )
+        return np.array([getattr(self, name) for name in ARM_FIELDS], dtype=np.float64)
 
 
 @dataclass(frozen=True)
@@ -464,20 +480,32 @@ class PlantParams:
             object.__setattr__(self, name, tuple(float(v) for v in value))
 
     def friction_array(self) -> np.ndarray:
-        """Packed per-joint friction, shape (2, FRICTION_SIZE), ``FRICTION_*`` columns."""
+        """Packed per-joint friction, shape (2, FRICTION_SIZE), ``FRICTION_*`` columns
+        (:data:`FRICTION_FIELDS`); fc- is fc where ``coulomb_negative`` is None."""
         out = np.zeros((2, FRICTION_SIZE), dtype=np.float64)
-        f = self.friction
-        negative = self.coulomb_negative if self.coulomb_negative is not None else f.coulomb
-        out[:, FRICTION_SIGMA0] = f.sigma0
-        out[:, FRICTION_COULOMB_POS] = f.coulomb
-        out[:, FRICTION_COULOMB_NEG] = negative
-        out[:, FRICTION_VISCOUS] = f.viscous
-        out[:, FRICTION_SIGMA1] = self.bristle_damping
-        out[:, FRICTION_STATIC_RATIO] = self.static_ratio
-        out[:, FRICTION_STRIBECK_VELOCITY] = self.stribeck_velocity
-        out[:, FRICTION_POSITION_AMPLITUDE] = self.position_amplitude
-        out[:, FRICTION_POSITION_PERIODS] = self.position_periods
-        out[:, FRICTION_POSITION_PHASE] = self.position_phase
-        out[:, FRICTION_RIPPLE_AMPLITUDE] = self.ripple_amplitude
-        out[:, FRICTION_RIPPLE_PERIODS] = self.ripple_periods
+        for column, name in enumerate(FRICTION_FIELDS):
+            if name == "coulomb_negative" and self.coulomb_negative is None:
+                name = "friction.coulomb"
+            owner, _, attr = name.rpartition(".")
+            out[:, column] = getattr(self.friction if owner else self, attr)
         return out
+
+    @classmethod
+    def from_packed(cls, arm: np.ndarray, fric: np.ndarray, lengths: tuple[float, float]):
+        """The inverse of :meth:`ArmParams.as_array` / :meth:`friction_array` for one packed
+        row, ``arm`` (ARM_SIZE,) and ``fric`` (2, FRICTION_SIZE), value for value (with
+        ``coulomb_negative`` always set); ``lengths``: the links' (l1, l2) m, not packed."""
+        arm_values = {name: float(arm[column]) for column, name in enumerate(ARM_FIELDS)}
+        values = {
+            name: tuple(float(v) for v in fric[:, c]) for c, name in enumerate(FRICTION_FIELDS)
+        }
+        dahl = {
+            name.removeprefix("friction."): values.pop(name)
+            for name in FRICTION_FIELDS
+            if name.startswith("friction.")
+        }
+        return cls(
+            arm=ArmParams(**arm_values, link_length_1=lengths[0], link_length_2=lengths[1]),
+            friction=DahlParams(**dahl),
+            **values,
+        )

@@ -571,34 +571,8 @@ def unpack_truth(arm: np.ndarray, fric: np.ndarray) -> PlantParams:
     The inverse of :meth:`PlantParams.friction_array` / :meth:`ArmParams.as_array` (with
     ``coulomb_negative`` always set, and the nominal link lengths), value for value.
     """
-    column = lambda c: tuple(float(v) for v in fric[:, c])  # noqa: E731
-    return PlantParams(
-        arm=ArmParams(
-            inertia_11=float(arm[ARM_INERTIA_11]),
-            inertia_22=float(arm[ARM_INERTIA_22]),
-            coupling=float(arm[ARM_COUPLING]),
-            gravity_moment_1=float(arm[ARM_GRAVITY_1]),
-            gravity_moment_2=float(arm[ARM_GRAVITY_2]),
-            gravity=float(arm[ARM_G]),
-            link_length_1=NOMINAL_ARM.link_length_1,
-            link_length_2=NOMINAL_ARM.link_length_2,
-            rotor_inertia_1=float(arm[ARM_ROTOR_1]),
-            rotor_inertia_2=float(arm[ARM_ROTOR_2]),
-        ),
-        friction=DahlParams(
-            sigma0=column(FRICTION_SIGMA0),
-            coulomb=column(FRICTION_COULOMB_POS),
-            viscous=column(FRICTION_VISCOUS),
-        ),
-        coulomb_negative=column(FRICTION_COULOMB_NEG),
-        static_ratio=column(FRICTION_STATIC_RATIO),
-        stribeck_velocity=column(FRICTION_STRIBECK_VELOCITY),
-        bristle_damping=column(FRICTION_SIGMA1),
-        position_amplitude=column(FRICTION_POSITION_AMPLITUDE),
-        position_periods=column(FRICTION_POSITION_PERIODS),
-        position_phase=column(FRICTION_POSITION_PHASE),
-        ripple_amplitude=column(FRICTION_RIPPLE_AMPLITUDE),
-        ripple_periods=column(FRICTION_RIPPLE_PERIODS),
+    return PlantParams.from_packed(
+        arm, fric, (NOMINAL_ARM.link_length_1, NOMINAL_ARM.link_length_2)
     )
 
 

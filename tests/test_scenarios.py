@@ -193,6 +193,22 @@ def test_every_parameter_is_inert_at_its_default():
     np.testing.assert_array_equal(pack_truth(PAPER.values(2))[1][0], PlantParams().friction_array())
 
 
+def test_the_packed_layout_names_each_column_once_in_the_constants_order():
+    from dahl_gym import params
+
+    for fields, prefix, size in ((params.ARM_FIELDS, "ARM_", params.ARM_SIZE),
+                                 (params.FRICTION_FIELDS, "FRICTION_", params.FRICTION_SIZE)):  # fmt: skip
+        columns = {v: k for k, v in vars(params).items()
+                   if k.startswith(prefix) and isinstance(v, int) and not k.endswith("_SIZE")}  # fmt: skip
+        assert len(fields) == len(set(fields)) == len(columns) == size
+    assert params.ARM_FIELDS[params.ARM_G] == "gravity"
+    assert params.FRICTION_FIELDS[params.FRICTION_SIGMA1] == "bristle_damping"
+    assert params.FRICTION_FIELDS[params.FRICTION_COULOMB_NEG] == "coulomb_negative"
+    row = PlantParams(coulomb_negative=(0.5, 0.25), ripple_periods=(3.0, 4.0))
+    back = PlantParams.from_packed(row.arm.as_array(), row.friction_array(), (0.26, 0.26))
+    assert back == row
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_vectorised_packing_equals_the_dataclass_route(seed):
     draws = RANDOMIZED.sample(np.random.default_rng(seed), num_envs=3)
