@@ -43,27 +43,12 @@ from numba import njit
 
 from .actuation import ActuationParams
 from .params import (
-    ARM_COUPLING,
-    ARM_G,
-    ARM_GRAVITY_1,
-    ARM_GRAVITY_2,
-    ARM_INERTIA_11,
-    ARM_INERTIA_22,
-    ARM_ROTOR_1,
-    ARM_ROTOR_2,
+    ARM_FIELDS,
     ARM_SIZE,
     FRICTION_COULOMB_NEG,
     FRICTION_COULOMB_POS,
-    FRICTION_POSITION_AMPLITUDE,
-    FRICTION_POSITION_PERIODS,
-    FRICTION_POSITION_PHASE,
-    FRICTION_RIPPLE_AMPLITUDE,
-    FRICTION_RIPPLE_PERIODS,
-    FRICTION_SIGMA0,
-    FRICTION_SIGMA1,
+    FRICTION_FIELDS,
     FRICTION_SIZE,
-    FRICTION_STATIC_RATIO,
-    FRICTION_STRIBECK_VELOCITY,
     FRICTION_VISCOUS,
     ArmParams,
     DahlParams,
@@ -523,42 +508,45 @@ def pack_truth(
     def scaled(nominal_value, key):
         return nominal_value * (1.0 + values[key])
 
+    arm_columns = {  # by ArmParams field; packed in the ARM_FIELDS order below
+        "inertia_11": scaled(nominal.inertia_11, "mismatch.inertia_11")
+        + payload * (l1 * l1 + l2 * l2),
+        "inertia_22": scaled(nominal.inertia_22, "mismatch.inertia_22") + payload * l2 * l2,
+        "coupling": scaled(nominal.coupling, "mismatch.coupling") + payload * l1 * l2,
+        "gravity_moment_1": scaled(nominal.gravity_moment_1, "mismatch.gravity_moment_1")
+        + payload * l1,
+        "gravity_moment_2": scaled(nominal.gravity_moment_2, "mismatch.gravity_moment_2")
+        + payload * l2,
+        "gravity": nominal.gravity,
+        "rotor_inertia_1": nominal.rotor_inertia_1,
+        "rotor_inertia_2": nominal.rotor_inertia_2,
+    }
     arm = np.empty((k, ARM_SIZE))
-    arm[:, ARM_INERTIA_11] = scaled(nominal.inertia_11, "mismatch.inertia_11") + payload * (
-        l1 * l1 + l2 * l2
-    )
-    arm[:, ARM_INERTIA_22] = scaled(nominal.inertia_22, "mismatch.inertia_22") + payload * l2 * l2
-    arm[:, ARM_COUPLING] = scaled(nominal.coupling, "mismatch.coupling") + payload * l1 * l2
-    arm[:, ARM_GRAVITY_1] = (
-        scaled(nominal.gravity_moment_1, "mismatch.gravity_moment_1") + payload * l1
-    )
-    arm[:, ARM_GRAVITY_2] = (
-        scaled(nominal.gravity_moment_2, "mismatch.gravity_moment_2") + payload * l2
-    )
-    arm[:, ARM_G] = nominal.gravity
-    arm[:, ARM_ROTOR_1] = nominal.rotor_inertia_1
-    arm[:, ARM_ROTOR_2] = nominal.rotor_inertia_2
+    for column, name in enumerate(ARM_FIELDS):
+        arm[:, column] = arm_columns[name]
 
-    fric = np.empty((k, 2, FRICTION_SIZE))
     coulomb = scaled(np.asarray(f.coulomb), "mismatch.coulomb")
     coulomb_negative = scaled(np.asarray(f.coulomb_levels[1]), "mismatch.coulomb")
     asymmetry = values["friction.coulomb_asymmetry"]
-    fric[:, :, FRICTION_SIGMA0] = scaled(np.asarray(f.sigma0), "mismatch.sigma0")
-    fric[:, :, FRICTION_COULOMB_POS] = coulomb * (1.0 + asymmetry)
-    fric[:, :, FRICTION_COULOMB_NEG] = coulomb_negative * (1.0 - asymmetry)
-    fric[:, :, FRICTION_VISCOUS] = scaled(np.asarray(f.viscous), "mismatch.viscous")
-    fric[:, :, FRICTION_SIGMA1] = values["friction.bristle_damping"]
-    fric[:, :, FRICTION_STATIC_RATIO] = values["friction.static_ratio"]
-    fric[:, :, FRICTION_STRIBECK_VELOCITY] = values["friction.stribeck_velocity"]
-    fric[:, :, FRICTION_POSITION_AMPLITUDE] = values["friction.position_amplitude"]
-    fric[:, :, FRICTION_POSITION_PERIODS] = values["friction.position_periods"]
-    fric[:, :, FRICTION_POSITION_PHASE] = values["friction.position_phase"]
-    fric[:, :, FRICTION_RIPPLE_AMPLITUDE] = values["ripple.amplitude"]
-    fric[:, :, FRICTION_RIPPLE_PERIODS] = values["ripple.periods"]
-    if not np.all(
-        arm[:, ARM_INERTIA_22] * (arm[:, ARM_INERTIA_11] - arm[:, ARM_INERTIA_22])
-        > arm[:, ARM_COUPLING] ** 2
-    ):
+    friction_columns = {  # by PlantParams field; packed in the FRICTION_FIELDS order below
+        "friction.sigma0": scaled(np.asarray(f.sigma0), "mismatch.sigma0"),
+        "friction.coulomb": coulomb * (1.0 + asymmetry),
+        "coulomb_negative": coulomb_negative * (1.0 - asymmetry),
+        "friction.viscous": scaled(np.asarray(f.viscous), "mismatch.viscous"),
+        "bristle_damping": values["friction.bristle_damping"],
+        "static_ratio": values["friction.static_ratio"],
+        "stribeck_velocity": values["friction.stribeck_velocity"],
+        "position_amplitude": values["friction.position_amplitude"],
+        "position_periods": values["friction.position_periods"],
+        "position_phase": values["friction.position_phase"],
+        "ripple_amplitude": values["ripple.amplitude"],
+        "ripple_periods": values["ripple.periods"],
+    }
+    fric = np.empty((k, 2, FRICTION_SIZE))
+    for column, name in enumerate(FRICTION_FIELDS):
+        fric[:, :, column] = friction_columns[name]
+    m11, m22, m12 = arm_columns["inertia_11"], arm_columns["inertia_22"], arm_columns["coupling"]
+    if not np.all(m22 * (m11 - m22) > m12**2):
         raise ParameterError(
             "mismatch: drawn inertia errors give an inertia matrix that is not positive definite"
         )
