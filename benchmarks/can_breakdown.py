@@ -1,4 +1,4 @@
-"""Where one MIT exchange of a rehearsal spends its time, segment by segment (issue 33, item 8).
+"""Where one CAN exchange of a rehearsal spends its time, segment by segment (issue 33, item 8).
 
 The MIT driver's synchronous exchange (``write``: two commands, two replies) against the
 emulated motors at the firmware's timing (1 Mbit/s: two 8-byte commands and two 6-byte
@@ -14,10 +14,18 @@ replies are 500 us on the wire, plus the firmware's 25 us loop), paced at 1 ms, 
   end until it is due. Stamps on the driver's side, and the reply's own timestamp (the
   emulator's ``perf_counter`` when it sent it: one clock for both processes).
 
+``--driver moteus``: the moteus driver against emulated boards in their own process,
+pipelined as the real-time server runs it (per period ``read`` at the tick, then
+``write``, then sleep to the next tick), once through moteus's library (its asyncio
+``Transport.cycle``) and once through the direct exchange (:mod:`dahl_gym.hardware.
+drivers.moteus_frames`), in one run: the time ``read`` and ``write`` take, the process's
+CPU time per period (``time.process_time``: every thread of this process), and the
+ratio of the direct path's p50 to the library's.
+
 Printed: p50, p99 and max (us) per segment. Run it at SCHED_FIFO (``chrt -f 50``) to
 see the code rather than the scheduler; timings on a shared machine are noisy.
 
-    python -m benchmarks.can_breakdown [--rounds 3000]
+    python -m benchmarks.can_breakdown [--rounds 3000] [--driver mit-can|moteus]
 """
 
 from __future__ import annotations
@@ -136,10 +144,72 @@ def _run(process: bool, rounds: int) -> dict[str, list[float]]:
     return rows
 
 
+def _moteus_run(direct: bool, rounds: int) -> tuple[dict[str, list[float]], dict]:
+    """The moteus driver's pipelined periods (emulated boards in their own process)."""
+    from dahl_gym.hardware.drivers.moteus_driver import MoteusDriver
+    from dahl_gym.hardware.drivers.rigfile import load_rig
+
+    rig = load_rig({
+        "driver": "moteus",
+        "bus": {"interface": "virtual", "channel": f"bench-breakdown-{next(_channels)}"},
+        "max_lost_replies": 10**9,  # measure, do not trip
+        "emulate": {"scenario": "paper", "process": True, "watchdog": False},
+        "joints": [{"id": 1, "torque_limit": 15.0}, {"id": 2, "torque_limit": 4.0}],
+    })  # fmt: skip
+    d = MoteusDriver(rig, direct=direct)
+    rows = defaultdict(list)
+    try:
+        d.reset()
+        d.enable()
+        d.pipeline(True)
+        start = ns()
+        for k in range(rounds):
+            tick, cpu = ns(), time.process_time_ns()
+            d.read()
+            middle = ns()
+            d.write((0.1, 0.0))
+            end = ns()
+            if k >= 10:  # the first periods warm up
+                rows["read at the tick"].append(middle - tick)
+                rows["write (commands sent)"].append(end - middle)
+                rows["read + write"].append(end - tick)
+            delay = start + (k + 1) * 1_000_000 - ns()
+            if delay > 0:
+                time.sleep(delay / 1e9)
+            if k >= 10:
+                rows["CPU time of the process per period"].append(time.process_time_ns() - cpu)
+        d.pipeline(False)
+        d.disable()
+        return rows, d.counters()
+    finally:
+        d.close()
+
+
+def _moteus_main(rounds: int) -> int:
+    p50 = {}
+    for direct in (False, True):
+        rows, counters = _moteus_run(direct, rounds)
+        path = "direct exchange (moteus_frames)" if direct else "moteus's library (Transport.cycle)"
+        print(f"\nmoteus driver, emulated boards in their own process, {path}, pipelined")
+        print(f"{'segment':<48}{'p50 us':>8}{'p99 us':>8}{'max us':>8}")
+        for name, values in rows.items():
+            v = np.asarray(values) / 1e3
+            p50[direct, name] = np.percentile(v, 50)
+            print(f"{name:<48}{np.percentile(v, 50):8.0f}{np.percentile(v, 99):8.0f}{v.max():8.0f}")
+        print(f"counters: {counters}")
+    print("\np50 of the direct exchange / p50 of the library's cycle")
+    for name in rows:
+        print(f"{name:<48}{p50[True, name] / p50[False, name]:8.2f}")
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rounds", type=int, default=3000)
+    parser.add_argument("--driver", choices=("mit-can", "moteus"), default="mit-can")
     args = parser.parse_args(argv)
+    if args.driver == "moteus":
+        return _moteus_main(args.rounds)
     for process in (False, True):
         rows = _run(process, args.rounds)
         n = len(rows["exchange (write)"])

@@ -32,9 +32,11 @@ def rig_dict(timeout=0.5, max_lost=5, **joint):
     }  # fmt: skip
 
 
-@pytest.fixture
-def driver():
-    with enabled(MoteusDriver(load_rig(rig_dict()))) as d:
+@pytest.fixture(params=["direct", "library"])
+def driver(request):
+    """Enabled, on each exchange path: the direct one (moteus_frames) and moteus's cycle."""
+    with enabled(MoteusDriver(load_rig(rig_dict()), direct=request.param == "direct")) as d:
+        assert d.exchange_path == request.param
         yield d
 
 
@@ -120,8 +122,11 @@ def test_lost_replies_hold_then_fault(driver):
     for _ in range(driver.max_lost):
         driver.write((0.1, 0.1))
     # moteus's cycle returns its batch whole or, past the bounded wait, not at all: a lost
-    # reply of one board costs both joints that period (they hold), then the count restarts
-    assert driver.counters()["lost_replies"] == (driver.max_lost - 1, driver.max_lost - 1)
+    # reply of one board costs both joints that period (they hold), then the count restarts;
+    # the direct exchange loses only the silent board's
+    lost = driver.max_lost - 1
+    expected = (0, lost) if driver.exchange_path == "direct" else (lost, lost)
+    assert driver.counters()["lost_replies"] == expected
     driver.emulator.drop[1] = driver.max_lost
     with pytest.raises(DriverError, match="consecutive"):
         for _ in range(driver.max_lost):

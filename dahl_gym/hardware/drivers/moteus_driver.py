@@ -2,24 +2,37 @@
 
 The API followed is moteus's own (github mjbots/moteus, ``lib/python/moteus/moteus.py``
 and ``transport.py``): one :class:`moteus.Controller` per joint on one ``Transport``, and
-per period one batched ``transport.cycle([...])`` of both joints' position-mode commands
-with ``kp_scale = kd_scale = 0`` and ``position = nan`` (pure torque: the controllers
-compute the whole torque), ``feedforward_torque`` the torque, ``maximum_torque`` the
-rig's limit, ``watchdog_timeout`` the board's own watchdog (it stops the motor when
-commands stop coming: the amplifier watchdog of ``docs/hardware.md``), and
-``query=True``, so the same cycle returns both joints' MODE, POSITION (rev), VELOCITY
-(rev/s), TORQUE (Nm) and FAULT. ``make_stop`` disables; a stop cycle while disabled reads
-the state. The cycle runs on a private asyncio loop with a bounded wait
-(``reply_timeout``; moteus's cycle returns its batch whole or, past that wait, not at
-all, so one board's lost reply costs both joints that period); a joint without a reply
-keeps its last measurement and
-``max_lost_replies`` consecutive losses raise :class:`~.base.DriverError`, as in
-:mod:`.mit_can`. A reply in mode 1 (fault) is a DriverError naming the fault code, and
-so is mode 11 (the board's watchdog expired) while enabled, as moteus's own
-``set_position_wait_complete`` faults on those two modes only (``moteus.py``). The fault
-register's codes 96-103 in a control mode are the limit being applied (registers.md,
-0x00f: 99 ``servo.max_current_A``, 102 "the commanded maximum torque"): counted in
-``limited_replies``, not a fault; a healthy arm at its torque limit keeps running.
+per period both joints' position-mode commands with ``kp_scale = kd_scale = 0`` and
+``position = nan`` (pure torque: the controllers compute the whole torque),
+``feedforward_torque`` the torque, ``maximum_torque`` the rig's limit,
+``watchdog_timeout`` the board's own watchdog (it stops the motor when commands stop
+coming: the amplifier watchdog of ``docs/hardware.md``), and ``query=True``, so the
+replies carry both joints' MODE, POSITION (rev), VELOCITY (rev/s), TORQUE (Nm) and
+FAULT. ``make_stop`` disables; a stop cycle while disabled reads the state.
+
+The armed loop's exchange is **direct** when the driver opened the python-can bus itself
+(``transport: pythoncan``, the default, and the emulated boards): the frames are built
+once by moteus's library and only the feed-forward float32 is rewritten per period, sent
+and received on the python-can bus moteus's device uses, replies picked by moteus's own
+reply filter and decoded by one ``struct`` unpack equal to moteus's parser
+(:mod:`.moteus_frames`; moteus's asyncio ``Transport.cycle`` costs ~0.7 ms of CPU per
+period, the direct exchange ~0.1 ms: ``python -m benchmarks.can_breakdown --driver
+moteus``). While it runs, moteus's device's receive notifier is stopped; everything else
+(reset, enable, disable, reading the state while disabled, discovery) is moteus's
+``transport.cycle``, on a private asyncio loop. With ``transport: default`` (fdcanusb,
+pi3hat, several interfaces) or a transport handed in, every exchange is moteus's cycle.
+
+Each exchange has a bounded wait (``reply_timeout``); a joint without a reply keeps its
+last measurement and ``max_lost_replies`` consecutive losses raise
+:class:`~.base.DriverError`, as in :mod:`.mit_can` (the direct exchange counts each
+board's reply; moteus's cycle returns its batch whole or, past that wait, not at all, so
+there one board's lost reply costs both joints that period). A reply in mode 1 (fault)
+is a DriverError naming the fault code, and so is mode 11 (the board's watchdog expired)
+while enabled, as moteus's own ``set_position_wait_complete`` faults on those two modes
+only (``moteus.py``). The fault register's codes 96-103 in a control mode are the limit
+being applied (registers.md, 0x00f: 99 ``servo.max_current_A``, 102 "the commanded
+maximum torque"): counted in ``limited_replies``, not a fault; a healthy arm at its
+torque limit keeps running.
 
 The bounded wait defaults to the exchange's wire time (two commands and two replies of
 the lengths moteus builds, CAN FD at ``bus.bitrate`` / ``bus.data_bitrate``,
@@ -59,6 +72,7 @@ STARTUP_WAIT = 1.0  # s: the bounded wait until both boards answered once (moteu
 REPLY_SLACK = 0.0005  # s: the default wait's slack on top of the wire time (the library's cycle)
 STOP_WAIT = 0.05  # s: the bounded wait of reset's, enable's and disable's stop cycle
 PIPELINE_WAIT = 0.0001  # s: a pipelined read's longest wait at the tick for the replies
+NOTIFIER_POLL = 0.005  # s: the receive thread's poll of moteus's device (how long its stop takes)
 SEND_STEPS = 5  # loop iterations a started cycle gets to send its frames (it needs two)
 SETTLE_STEPS = 20  # loop iterations to take queued replies before the bounded wait
 
@@ -73,21 +87,62 @@ def require_moteus():
     return moteus
 
 
-def bus_transport(bus):
-    """A moteus ``Transport`` on an open python-can ``bus`` (moteus's ``PythonCan`` opens
-    its own by name; the emulator process's :class:`~.canpipe.PipeBus` has none). It is
-    moteus's own python-can device and transport, with the bus handed in."""
+def _device_class():
+    """moteus's python-can device (``moteus.pythoncan_device.PythonCanDevice``, which
+    ``moteus.PythonCan`` wraps) with two changes: it can be built on an open bus (the
+    emulator process's :class:`~.canpipe.PipeBus` is not opened by name), and the driver
+    can stop its receive notifier (:meth:`release`) while its own exchange reads the bus
+    (:mod:`.moteus_frames`); the notifier is made again at the device's next send, with
+    a short poll so that stopping its thread takes ``NOTIFIER_POLL``, not python-can's 1 s."""
+    global _DEVICE_CLASS
+    if _DEVICE_CLASS is not None:
+        return _DEVICE_CLASS
+    import can
     from moteus.pythoncan_device import PythonCanDevice
-    from moteus.transport_wrapper import TransportWrapper
 
-    class BusDevice(PythonCanDevice):
-        def __init__(self) -> None:
+    class DriverCanDevice(PythonCanDevice):
+        def __init__(self, bus=None, **kwargs) -> None:
+            if bus is None:
+                super().__init__(**kwargs)
+                return
             super().__init__(interface="virtual", channel=f"dahl-gym-unused-{id(self)}")
             self._can.shutdown()
             self._can = bus
             self._log_prefix = bus.channel_info
 
-    return TransportWrapper(BusDevice())
+        def _maybe_setup(self) -> None:
+            if self._setup:
+                return
+            self._notifier = can.Notifier(
+                self._can,
+                [self._receive_handler],
+                loop=asyncio.get_event_loop(),
+                timeout=NOTIFIER_POLL,
+            )
+            self._setup = True
+
+        def release(self) -> None:
+            """Stop the notifier: the bus's frames are the driver's until the next send."""
+            if self._notifier is not None:
+                self._notifier.stop()
+                self._notifier = None
+            self._setup = False
+
+    _DEVICE_CLASS = DriverCanDevice
+    return DriverCanDevice
+
+
+_DEVICE_CLASS = None
+
+
+def bus_transport(bus=None, **bus_options):
+    """(moteus ``Transport``, its python-can device) on an open python-can ``bus``, or on
+    one the device opens from ``bus_options`` as ``moteus.PythonCan(**bus_options)`` does:
+    moteus's own transport and device (:func:`_device_class`)."""
+    from moteus.transport_wrapper import TransportWrapper
+
+    device = _device_class()(bus=bus, **bus_options)
+    return TransportWrapper(device), device
 
 
 async def _settle(task, steps: int, timeout: float) -> None:
@@ -103,9 +158,11 @@ async def _settle(task, steps: int, timeout: float) -> None:
 
 class MoteusDriver(Driver):
     """Two moteus controllers (see the module docstring). ``transport``: a moteus
-    Transport to use instead of building one from the rig file (tests)."""
+    Transport to use instead of building one from the rig file (tests); ``direct=False``:
+    moteus's cycle for the armed exchange too (the comparison of
+    ``benchmarks.can_breakdown --driver moteus``); :attr:`exchange_path` says which runs."""
 
-    def __init__(self, rig: RigConfig, transport=None, seed: int = 0) -> None:
+    def __init__(self, rig: RigConfig, transport=None, seed: int = 0, direct: bool = True) -> None:
         moteus = require_moteus()
         self._moteus = moteus
         self.rig = rig
@@ -124,6 +181,7 @@ class MoteusDriver(Driver):
         self.emulator = None
         options = dict(rig.bus_options)
         kind = options.pop("transport", "pythoncan")
+        device = None  # moteus's python-can device when the driver built it (the direct path)
         if rig.emulate is not None:
             from .mit_can import emulate_process
 
@@ -132,7 +190,7 @@ class MoteusDriver(Driver):
                 from .emulator_process import EmulatorProcess
 
                 self.emulator = EmulatorProcess("moteus", rig, scenario=scenario, seed=seed)
-                transport = bus_transport(self.emulator.bus)
+                transport, device = bus_transport(self.emulator.bus)
             else:
                 from .moteus_emulator import EmulatedMoteus
 
@@ -141,7 +199,7 @@ class MoteusDriver(Driver):
         if transport is None:
             try:
                 if kind == "pythoncan":
-                    transport = moteus.PythonCan(
+                    transport, device = bus_transport(
                         interface=rig.interface, channel=rig.channel, **options
                     )
                 elif kind == "default":
@@ -167,6 +225,7 @@ class MoteusDriver(Driver):
         self.rounds = 0
         self.lost_replies = [0, 0]
         self.foreign_replies = 0
+        self.late_replies = 0  # direct path: a reply after its round, or a duplicate
         self.limited_replies = 0
         self.last_values: list[dict] = [{}, {}]  # each board's last reply, register -> value
         self._answered = False  # both boards answered once (moteus's discovery is done)
@@ -174,15 +233,43 @@ class MoteusDriver(Driver):
         self._deadline = 0.0
         self._pipelined = False
         self.stale_reads = 0  # pipelined reads whose replies were not there (measurement held)
+        # the direct path (module docstring): the armed exchange on the device's bus
+        self._device = device
+        self._frames = None
+        if direct and device is not None:
+            from .moteus_frames import TorqueFrame
+
+            self._frames = tuple(
+                TorqueFrame(self.controllers[j], transport._transport, device,
+                            **self._position_fields(j))
+                for j in (0, 1)
+            )  # fmt: skip
+        self.exchange_path = "direct" if self._frames is not None else "library"
+        self._bus = device._can if self._frames is not None else None
+        if self._frames is not None:
+            import can
+
+            self._can_error = can.CanError
+        self._direct_on = False  # the driver, not moteus's notifier, reads the bus
+        self._open_round = False  # a direct round whose replies are not all taken
+        self._waiting = [False, False]  # no reply to the open round yet
+        self._fresh = [False, False]  # a valid measurement from the open round
+
+    def _position_fields(self, j: int) -> dict:
+        """Joint j's torque command but its feed-forward torque (kp = kd = 0, position nan,
+        the joint's torque limit at the board, the watchdog)."""
+        joint = self.joints[j]
+        return dict(
+            position=math.nan, velocity=0.0, kp_scale=0.0, kd_scale=0.0,
+            maximum_torque=joint.torque_limit / joint.gear_ratio, watchdog_timeout=WATCHDOG_TIMEOUT,
+        )  # fmt: skip
 
     def _position_command(self, j: int, feedforward: float):
         """Joint j's torque command: ``make_position`` with ``feedforward`` Nm (kp = kd = 0,
         position nan, the joint's torque limit, the watchdog, query)."""
-        joint = self.joints[j]
         return self.controllers[j].make_position(
-            position=math.nan, velocity=0.0, feedforward_torque=feedforward, kp_scale=0.0, kd_scale=0.0,
-            maximum_torque=joint.torque_limit / joint.gear_ratio, watchdog_timeout=WATCHDOG_TIMEOUT, query=True,
-        )  # fmt: skip
+            feedforward_torque=feedforward, query=True, **self._position_fields(j)
+        )
 
     def _template(self, j: int):
         """(command, byte offset of its feedforward float32) or None: ``make_position``
@@ -228,7 +315,53 @@ class MoteusDriver(Driver):
     def describe(self) -> str:
         return f"moteus:{self.rig.interface}:{self.rig.channel}"[:32]
 
-    # --- one batched cycle --------------------------------------------------------------
+    # --- booking a reply ----------------------------------------------------------------
+    def _book(self, j: int, values: dict) -> bool:
+        """Board j's reply ``values`` (register -> value, as moteus parses them): a fault
+        or an expired watchdog is a DriverError, a limit code is counted; True when it
+        carries a valid measurement, which is then joint j's."""
+        reg = self._register
+        mode, fault = values.get(reg.MODE), values.get(reg.FAULT, 0)
+        if mode == MODE_FAULT:
+            raise DriverError(f"joint {j + 1} (moteus id {self.ids[j]}) reports fault {fault} (mode {mode}; "
+                              "docs/protocol/registers.md of moteus, register 0x00f)")  # fmt: skip
+        if fault in LIMIT_CODES:
+            self.limited_replies += 1
+        self.last_values[j] = values
+        if mode == MODE_TIMEOUT and self._enabled:
+            raise DriverError(
+                f"joint {j + 1} (moteus id {self.ids[j]}): the board's watchdog expired (mode timeout)"
+            )
+        position, velocity = values.get(reg.POSITION), values.get(reg.VELOCITY)
+        if (
+            position is None
+            or velocity is None
+            or not (math.isfinite(position) and math.isfinite(velocity))
+        ):
+            return False
+        joint = self.joints[j]
+        d, g = joint.sign, joint.gear_ratio
+        self._q[j] = d * TWO_PI * position / g + joint.zero_offset
+        self._qdot[j] = d * TWO_PI * velocity / g
+        self._torque[j] = d * g * float(values.get(reg.TORQUE, 0.0))
+        return True
+
+    def _count_round(self, missing) -> None:
+        """One round done: joints without a valid reply are lost, ``max_lost_replies`` in a
+        row a DriverError."""
+        self.rounds += 1
+        for j in (0, 1):
+            if missing[j]:
+                self.lost_replies[j] += 1
+                self._consecutive[j] += 1
+                if self._consecutive[j] >= self.max_lost:
+                    raise DriverError(
+                        f"joint {j + 1} (moteus id {self.ids[j]}): no valid reply for {self._consecutive[j]} consecutive periods"
+                    )
+            else:
+                self._consecutive[j] = 0
+
+    # --- one batched cycle of moteus's library -------------------------------------------
     def _cycle(self, commands, wait: float | None = None) -> list[bool]:
         """Run one ``transport.cycle``; book the replies; return which joints are missing."""
         self._start_cycle(commands, wait)
@@ -237,6 +370,8 @@ class MoteusDriver(Driver):
     def _start_cycle(self, commands, wait: float | None = None) -> None:
         """Start ``transport.cycle(commands)`` on the driver's loop and run the loop until
         it has sent them (moteus's cycle sends before it awaits the first reply)."""
+        if self._direct_on:
+            self._give_bus()
         if self._open is not None:
             self._finish_cycle(wait=False)
         self._deadline = time.perf_counter() + (wait or self.timeout)
@@ -259,65 +394,129 @@ class MoteusDriver(Driver):
         else:
             results = task.result()
         missing = [True, True]
-        reg = self._register
         for result in results:
             motor_id = getattr(result, "id", None)
             if motor_id not in self.ids:
                 self.foreign_replies += 1
                 continue
             j = self.ids.index(motor_id)
-            values = result.values
-            mode, fault = values.get(reg.MODE), values.get(reg.FAULT, 0)
-            if mode == MODE_FAULT:
-                raise DriverError(f"joint {j + 1} (moteus id {motor_id}) reports fault {fault} (mode {mode}; "
-                                  "docs/protocol/registers.md of moteus, register 0x00f)")  # fmt: skip
-            if fault in LIMIT_CODES:
-                self.limited_replies += 1
-            self.last_values[j] = values
-            if mode == MODE_TIMEOUT and self._enabled:
-                raise DriverError(
-                    f"joint {j + 1} (moteus id {motor_id}): the board's watchdog expired (mode timeout)"
-                )
-            position, velocity = values.get(reg.POSITION), values.get(reg.VELOCITY)
-            if (
-                position is None
-                or velocity is None
-                or not (math.isfinite(position) and math.isfinite(velocity))
-            ):
-                continue
-            joint = self.joints[j]
-            d, g = joint.sign, joint.gear_ratio
-            self._q[j] = d * TWO_PI * position / g + joint.zero_offset
-            self._qdot[j] = d * TWO_PI * velocity / g
-            self._torque[j] = d * g * float(values.get(reg.TORQUE, 0.0))
-            missing[j] = False
-        self.rounds += 1
-        for j in (0, 1):
-            if missing[j]:
-                self.lost_replies[j] += 1
-                self._consecutive[j] += 1
-                if self._consecutive[j] >= self.max_lost:
-                    raise DriverError(
-                        f"joint {j + 1} (moteus id {self.ids[j]}): no valid reply for {self._consecutive[j]} consecutive periods"
-                    )
-            else:
-                self._consecutive[j] = 0
+            if self._book(j, result.values):
+                missing[j] = False
+        self._count_round(missing)
         return missing
 
+    # --- the direct exchange (the armed loop's, without moteus's cycle) -------------------
+    def _drain(self) -> None:
+        """Whatever is queued on the bus now belongs to an earlier round: counted, dropped."""
+        recv, frames = self._bus.recv, self._frames
+        while True:
+            msg = recv(0.0)
+            if msg is None:
+                return
+            if frames[0].accepts(msg) or frames[1].accepts(msg):
+                self.late_replies += 1
+            else:
+                self.foreign_replies += 1
+
+    def _take_bus(self) -> None:
+        """From moteus's cycle to the direct exchange: its notifier stops reading the bus."""
+        if self._open is not None:
+            self._finish_cycle(wait=False)
+        self._device.release()
+        self._drain()
+        self._direct_on = True
+
+    def _give_bus(self) -> None:
+        """Back to moteus's cycle (its device reads the bus again from its next send)."""
+        if self._open_round:
+            self._finish_round()
+        self._drain()
+        self._direct_on = False
+
+    def _take(self, msg) -> None:
+        """Book one received frame: the first reply of each board to the open round (moteus's
+        reply filter picks the board), decoded (:class:`~.moteus_frames.ReplyDecoder`, or
+        moteus's parser for a reply of another shape)."""
+        if msg.is_error_frame:
+            self.foreign_replies += 1
+            return
+        for j in (0, 1):
+            frame = self._frames[j]
+            if frame.accepts(msg):
+                if not self._waiting[j]:
+                    self.late_replies += 1  # a duplicate, or a reply of an earlier round
+                    return
+                self._waiting[j] = False
+                values = frame.decode(msg.data)
+                if values is None:
+                    values = frame.parse(msg).values
+                self._fresh[j] = self._book(j, values)
+                return
+        self.foreign_replies += 1
+
+    def _start_round(self, torque) -> None:
+        """Send both joints' commands (feed-forward ``torque``, Nm at the boards), after
+        taking what has come of an open round's replies."""
+        if self._open_round:
+            self._finish_round(wait=False)
+        self._drain()
+        frames, send = self._frames, self._bus.send
+        for j in (0, 1):
+            frames[j].set(torque[j])
+            try:
+                send(frames[j].message, timeout=self.timeout)
+            except self._can_error as exc:
+                raise DriverError(
+                    f"joint {j + 1} (moteus id {self.ids[j]}): CAN send failed: {exc}"
+                ) from None
+        self._waiting[0] = self._waiting[1] = True
+        self._fresh[0] = self._fresh[1] = False
+        self._deadline = time.perf_counter() + self.timeout
+        self._open_round = True
+
+    def _collect(self, until: float) -> None:
+        """Take the open round's replies that are queued and those arriving until ``until``."""
+        recv, waiting = self._bus.recv, self._waiting
+        while waiting[0] or waiting[1]:
+            remaining = until - time.perf_counter()
+            msg = recv(remaining if remaining > 0 else 0.0)
+            if msg is None:
+                return
+            self._take(msg)
+
+    def _finish_round(self, wait: bool = True) -> None:
+        """Close the open round: its replies queued, and with ``wait`` those arriving until
+        the deadline; a joint without a valid one is lost (per joint, unlike moteus's
+        cycle, which returns its batch whole or not at all)."""
+        self._collect(self._deadline if wait else 0.0)
+        self._open_round = False
+        self._count_round((not self._fresh[0], not self._fresh[1]))
+
+    # --- pipelining (the real-time loop) -------------------------------------------------
     def pipeline(self, on: bool = True) -> None:
-        """``write`` returns once its cycle has sent the commands; the next ``read`` takes
-        the replies (waiting for missing ones until ``reply_timeout`` after the commands),
-        so the exchange and the library's reply parsing overlap the rest of the period
-        instead of following the command. The real-time loop asks for it."""
-        if not on and self._open is not None:
-            self._finish_cycle()
+        """``write`` returns once its commands are sent; the next ``read`` takes the replies
+        (waiting for missing ones until ``reply_timeout`` after the commands), so the
+        exchange and the reply parsing overlap the rest of the period instead of
+        following the command. The real-time loop asks for it."""
+        if not on:
+            if self._open is not None:
+                self._finish_cycle()
+            if self._open_round:
+                self._finish_round()
         self._pipelined = bool(on)
 
     def _read_pipelined(self) -> None:
-        """At the tick: the last write's cycle, waiting for it at most ``PIPELINE_WAIT``
-        (as :meth:`.MitCanDriver._read_pipelined`): done, its replies are booked;
+        """At the tick: the last write's replies, waiting for them at most ``PIPELINE_WAIT``
+        (as :meth:`.MitCanDriver._read_pipelined`): all there, the round is booked;
         otherwise the last measurement holds (``stale_reads``) and the next write takes
-        the cycle's replies if they have come, else counts them lost."""
+        the replies if they have come, else counts them lost."""
+        if self._open_round:
+            self._collect(min(self._deadline, time.perf_counter() + PIPELINE_WAIT))
+            if self._waiting[0] or self._waiting[1]:
+                self.stale_reads += 1
+            else:
+                self._finish_round(wait=False)
+            return
         task = self._open
         remaining = min(self._deadline - time.perf_counter(), PIPELINE_WAIT)
         self._loop.run_until_complete(_settle(task, SETTLE_STEPS, max(remaining, 0.0)))
@@ -349,11 +548,13 @@ class MoteusDriver(Driver):
 
     def disable(self) -> None:
         self._enabled = False
-        if self._open is not None:
-            try:
-                self._finish_cycle()
-            except DriverError:
-                pass  # the stop below is what matters
+        for finish, is_open in ((self._finish_cycle, self._open is not None),
+                                (self._finish_round, self._open_round)):  # fmt: skip
+            if is_open:
+                try:
+                    finish()
+                except DriverError:
+                    pass  # the stop below is what matters
         try:
             self._stop_cycle("disable", strict=True)
         finally:
@@ -362,6 +563,8 @@ class MoteusDriver(Driver):
     def reset(self, q0: Pair | None = None, seed: int | None = None) -> None:
         if self._open is not None:
             self._finish_cycle()
+        if self._open_round:
+            self._finish_round()
         if self.emulator is not None:
             self.emulator.reset(q0, seed)
         else:
@@ -371,8 +574,8 @@ class MoteusDriver(Driver):
             self._stop_cycle("read the state", strict=True)
 
     def read(self) -> Reading:
-        """The last cycle's replies (counts are 0: moteus reports revolutions, not counts)."""
-        if self._open is not None:  # a pipelined write's replies
+        """The last exchange's replies (counts are 0: moteus reports revolutions, not counts)."""
+        if self._open is not None or self._open_round:  # a pipelined write's replies
             self._read_pipelined()
         if not self._enabled:
             self._stop_cycle("read", strict=False)
@@ -383,11 +586,12 @@ class MoteusDriver(Driver):
         return Reading((0, 0), (q[0], q[1]), (v[0], v[1]))
 
     def write(self, torque: Pair) -> Pair:
-        """Both joints' torque (Nm, clipped to the rig's limits) in one batched cycle; the
-        applied torque is the command (moteus takes it as a float32)."""
+        """Both joints' torque (Nm, clipped to the rig's limits) in one exchange (the direct
+        one, or moteus's batched cycle); the applied torque is the command (moteus takes
+        it as a float32)."""
         if not self._enabled:
             return (0.0, 0.0)
-        commands, applied = [], [0.0, 0.0]
+        board, applied = [0.0, 0.0], [0.0, 0.0]
         for j in (0, 1):
             joint = self.joints[j]
             t = torque[j]
@@ -396,11 +600,19 @@ class MoteusDriver(Driver):
             limit = joint.torque_limit
             t = limit if t > limit else (-limit if t < -limit else t)
             applied[j] = t
-            commands.append(self._torque_command(j, joint.sign * t / joint.gear_ratio))
-        if self._pipelined:
-            self._start_cycle(commands)
+            board[j] = joint.sign * t / joint.gear_ratio
+        if self._frames is not None:
+            if not self._direct_on:
+                self._take_bus()
+            self._start_round(board)
+            if not self._pipelined:
+                self._finish_round()
         else:
-            self._cycle(commands)
+            commands = [self._torque_command(j, board[j]) for j in (0, 1)]
+            if self._pipelined:
+                self._start_cycle(commands)
+            else:
+                self._cycle(commands)
         return (applied[0], applied[1])
 
     @property
@@ -409,13 +621,15 @@ class MoteusDriver(Driver):
 
     def counters(self) -> dict:
         return {"rounds": self.rounds, "lost_replies": tuple(self.lost_replies), "foreign_replies": self.foreign_replies,
-                "limited_replies": self.limited_replies, "stale_reads": self.stale_reads}  # fmt: skip
+                "late_replies": self.late_replies, "limited_replies": self.limited_replies,
+                "stale_reads": self.stale_reads}  # fmt: skip
 
     def close(self) -> None:
         task, self._open = self._open, None
         if task is not None:
             task.cancel()
             self._loop.run_until_complete(asyncio.gather(task, return_exceptions=True))
+        self._open_round = False
         if self.emulator is not None:  # first: its end of the bus is closed by it, not by EOF
             self.emulator.stop()
         try:
