@@ -22,6 +22,7 @@ from moteus.protocol import parse_message, parse_registers  # noqa: E402
 from dahl_gym.hardware.drivers import DriverError  # noqa: E402
 from dahl_gym.hardware.drivers.moteus_driver import WATCHDOG_TIMEOUT, MoteusDriver, bus_transport  # noqa: E402
 from dahl_gym.hardware.drivers.moteus_frames import ReplyDecoder, TorqueFrame, write_offsets  # noqa: E402
+from dahl_gym.hardware.drivers.moteus_frames import parse_registers as fast_parse  # noqa: E402
 from dahl_gym.hardware.drivers.rigfile import load_rig  # noqa: E402
 
 _channels = itertools.count()
@@ -253,6 +254,81 @@ def test_the_decoder_equals_moteus_parser_on_emulator_replies():
         assert values is not None and same_values(values, parse_message(msg).values)
         faults.add(values[Register.FAULT])
     assert {0, 99} <= faults
+
+
+def same_parsed(a, b) -> bool:
+    return (same_values(a.command, b.command) and same_values(a.response, b.response)
+            and a.query == b.query and a.errors == b.errors)  # fmt: skip
+
+
+def _random_commands(rng, n):
+    """Frames moteus's Controller builds: position commands with a random subset of fields
+    at random resolutions and random queries, stops, queries, current and brake commands."""
+    fields = ["position", "velocity", "feedforward_torque", "kp_scale", "kd_scale", "maximum_torque",
+              "stop_position", "watchdog_timeout", "velocity_limit", "accel_limit"]  # fmt: skip
+    query_fields = ["mode", "position", "velocity", "torque", "q_current", "d_current", "voltage",
+                    "temperature", "fault", "motor_temperature", "trajectory_complete"]  # fmt: skip
+    out = []
+    for _ in range(n):
+        position_resolution = moteus.PositionResolution()
+        for f in fields:
+            setattr(position_resolution, f, int(rng.integers(0, 4)))
+        query = moteus.QueryResolution()
+        for f in query_fields:
+            setattr(query, f, int(rng.integers(0, 5)))
+        c = moteus.Controller(id=int(rng.integers(1, 128)), position_resolution=position_resolution,
+                              query_resolution=query)  # fmt: skip
+        kind = rng.integers(0, 5)
+        if kind == 0:
+            chosen = {f: float(rng.choice([rng.uniform(-50, 50), math.nan, 0.0]))
+                      for f in fields if rng.random() < 0.6}  # fmt: skip
+            out.append(c.make_position(query=bool(rng.random() < 0.8), **chosen).data)
+        elif kind == 1:
+            out.append(c.make_stop(query=True).data)
+        elif kind == 2:
+            out.append(c.make_query().data)
+        elif kind == 3:
+            out.append(c.make_current(q_A=float(rng.uniform(-20, 20)), d_A=0.0, query=True).data)
+        else:
+            out.append(c.make_brake(query=True).data)
+    return out
+
+
+def test_the_emulators_command_parser_equals_moteus_parse_registers():
+    """The emulated boards' parser (moteus_frames.parse_registers) against moteus's own on
+    2000 frames moteus builds (int8/16/32 and float32 fields, nan, random queries), padded
+    as on the wire, on random replies, and on mutated frames (equal, or both raise)."""
+    from moteus.protocol import parse_registers as library
+
+    rng = np.random.default_rng(5)
+    frames = [bytes(f) + b"\x50" * int(rng.integers(0, 6)) for f in _random_commands(rng, 2000)]
+    decoder, _ = _decoder()
+    frames += [struct.pack("<2sb2s4s4s4s2sbbb", b"\x21\x00", int(rng.integers(-128, 128)), b"\x2f\x01",
+                           *(bytes(rng.integers(0, 256, 4, dtype=np.uint8)) for _ in range(3)), b"\x23\x0d",
+                           *(int(x) for x in rng.integers(-128, 128, 3))) for _ in range(500)]  # fmt: skip
+    for data in frames:
+        assert same_parsed(fast_parse(data), library(data)), data.hex()
+    raised = 0
+    for data in frames[:1000]:
+        mutated = bytearray(data)
+        mutated[int(rng.integers(0, len(mutated)))] = int(rng.integers(0, 256))
+        if rng.random() < 0.3:
+            mutated = mutated[: int(rng.integers(0, len(mutated)))]
+        subframes = itertools.islice(moteus.multiplex.parse_frame(bytes(mutated)), 200)
+        try:
+            if sum(1 for _ in subframes) == 200:
+                continue  # a mutated count of up to 2**35 registers: moteus's parser would hang
+        except Exception:  # noqa: BLE001
+            pass
+        try:
+            expected = library(bytes(mutated))
+        except Exception:  # noqa: BLE001 - moteus refuses it: so must the fast parser
+            raised += 1
+            with pytest.raises(Exception):  # noqa: B017
+                fast_parse(bytes(mutated))
+            continue
+        assert same_parsed(fast_parse(bytes(mutated)), expected), bytes(mutated).hex()
+    assert raised > 0
 
 
 # --- faults, limits and lost replies on the direct path ---------------------------------

@@ -2,7 +2,8 @@
 
 They answer moteus's register protocol as the boards do (CAN-FD frames, arbitration id
 ``0x8000 | source << 8 | destination`` for a request that wants a reply, the reply
-``motor << 8 | host``; the command parsed with ``moteus.protocol.parse_registers``, the
+``motor << 8 | host``; the command parsed as ``moteus.protocol.parse_registers`` does
+(:func:`.moteus_frames.parse_registers`, equal to it and a fraction of its cost), the
 reply written as multiplex RESPONSE subframes of the registers queried), so moteus's own
 ``Controller`` over its ``PythonCan`` transport drives them, and so does
 :class:`~.moteus_driver.MoteusDriver`. What the register reference says
@@ -118,10 +119,10 @@ class EmulatedMoteus(EmulatedPlant):
 
     def __init__(self, rig: RigConfig, scenario="paper", seed: int = 0, bus=None, **wiring) -> None:
         import can
-        from moteus.protocol import parse_registers
 
         from ...rig import Rig
         from ...scenarios import get_scenario
+        from .moteus_frames import parse_registers
 
         if rig.interface != "virtual":
             raise ValueError("emulated moteus boards need bus.interface: virtual")

@@ -200,3 +200,65 @@ class TorqueFrame:
     def set(self, feedforward: float) -> None:
         """The feed-forward torque (Nm at the board) of the next send."""
         self._pack(self.message.data, self.offset, feedforward)
+
+
+_RUN_STRUCTS: dict[tuple[int, int], struct.Struct] = {}
+_SCALINGS: dict[tuple[int, int], object] = {}
+
+
+def parse_registers(data):
+    """moteus's ``protocol.parse_registers(data)`` (the registers a frame writes, answers
+    and queries, scaled), at a fraction of its cost: the emulated boards parse every
+    command with it (moteus's own spends ~0.2 ms per command in ``scale_register``'s
+    chain of comparisons and ``parse_frame``'s generator). WRITE, READ, RESPONSE and NOP
+    subframes are walked here (``multiplex.py``'s grammar, each run of values one
+    ``struct`` unpack, each register's scaling read once from ``scale_register`` by
+    :func:`_scaling`); a frame with any other subframe, or one that ends inside a
+    subframe, is handed to moteus's parser. Equal to moteus's on random frames (tests)."""
+    from moteus.protocol import ParsedRegisters, scale_register
+
+    command, response, query = {}, {}, []
+    size, i = len(data), 0
+    try:
+        while i < size:
+            head = data[i]
+            upper = head & 0xF0
+            i += 1
+            if head == NOP:
+                continue
+            if upper not in (0x00, 0x10, 0x20):
+                raise ValueError  # errors, streams, unknown: moteus's parser
+            resolution, count = (head >> 2) & 0x3, head & 0x3
+            if count == 0:
+                count, i = _read_varuint(data, i)
+                if count == 0:
+                    continue
+            register, i = _read_varuint(data, i)
+            if upper == 0x10:
+                query.extend((register + k, resolution) for k in range(count))
+                continue
+            run = _RUN_STRUCTS.get((count, resolution))
+            if run is None:
+                run = _RUN_STRUCTS[count, resolution] = struct.Struct(
+                    f"<{count}{TYPE_CODES[resolution]}"
+                )
+            if i + run.size > size:
+                raise ValueError
+            target = command if upper == 0x00 else response
+            for k, raw in enumerate(run.unpack_from(data, i)):
+                reg = register + k
+                factor = _SCALINGS.get((reg, resolution))
+                if factor is None and (reg, resolution) not in _SCALINGS:
+                    factor = _SCALINGS[reg, resolution] = _scaling(scale_register, reg, resolution)
+                if factor is None:
+                    target[reg] = raw
+                elif factor is CALL:
+                    target[reg] = scale_register(reg, resolution, raw)
+                else:
+                    target[reg] = math.nan if raw == LOWEST[resolution] else raw * factor
+            i += run.size
+    except (ValueError, IndexError):
+        from moteus.protocol import parse_registers as library
+
+        return library(data)
+    return ParsedRegisters(command, response, query, [])
