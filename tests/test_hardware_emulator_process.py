@@ -181,6 +181,16 @@ def test_the_moteus_torque_command_is_make_positions_frame_byte_for_byte():
         d.close()
 
 
+def test_the_emulator_process_freezes_its_start_up_objects_out_of_the_collector():
+    """A full collection of the child's ~130 000 start-up objects stops it ~0.1 s (100
+    silent periods); frozen (gc.freeze), a collection scans only what the periods made."""
+    d = MitCanDriver(mit_rig(process=True))
+    try:
+        assert d.emulator.stats()["frozen_objects"] > 50_000
+    finally:
+        d.close()
+
+
 def test_emulate_process_must_be_a_boolean():
     with pytest.raises(ValueError, match="process must be true or false"):
         MitCanDriver(mit_rig("yes"))

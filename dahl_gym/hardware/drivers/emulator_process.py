@@ -20,6 +20,7 @@ server does (its control pipe closes).
 
 from __future__ import annotations
 
+import gc
 import mmap
 import os
 import socket
@@ -60,6 +61,12 @@ def _serve_child(bus_fd: int, control_fd: int, truth_fd: int) -> None:
 
     emulator.on_step = publish
     emulator._stepped()
+    # The child never stops for a full collection of its ~130 000 objects (the plant's and
+    # moteus's imports; ~0.1 s on the shared 2-core machine, 100 silent periods: the
+    # 10^6-period moteus soak latched 50 consecutive lost replies at one): what is alive
+    # now is frozen, so a collection scans only what the periods allocate.
+    gc.collect()
+    gc.freeze()
     emulator.start()
     conn.send(("ready", None))
     try:
@@ -74,6 +81,8 @@ def _serve_child(bus_fd: int, control_fd: int, truth_fd: int) -> None:
                     conn.send(("ok", None))
                 except Exception as exc:  # noqa: BLE001
                     conn.send(("error", f"{type(exc).__name__}: {exc}"))
+            elif request[0] == "stats":
+                conn.send(("ok", {"frozen_objects": gc.get_freeze_count()}))
             elif request[0] == "stop":
                 break
     finally:
@@ -134,6 +143,12 @@ class EmulatorProcess:
         q0 = None if q0 is None else [float(q0[0]), float(q0[1])]
         self._conn.send(("reset", q0, None if seed is None else int(seed)))
         self._answer(REQUEST_TIMEOUT, "reset the emulated plant")
+
+    def stats(self) -> dict:
+        """The child's own figures: ``frozen_objects``, the objects it froze out of the
+        collector's scans at start (``gc.freeze``)."""
+        self._conn.send(("stats",))
+        return self._answer(REQUEST_TIMEOUT, "the emulator process's stats")
 
     def truth(self):
         """The plant's true (q rad, qdot rad/s), each a pair, after its last period."""
