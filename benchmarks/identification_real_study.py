@@ -58,7 +58,13 @@ def rows(lg, cutoff: float, delay: float, friction: str, rotor: bool, torque_cut
     return np.concatenate(cols, axis=-1)[keep], tau_f[keep]
 
 
-def main() -> None:
+def main(argv=None) -> int:
+    import argparse
+
+    argparse.ArgumentParser(
+        prog="python -m benchmarks.identification_real_study",
+        description="The model-class grid on the DFKI development logs (leave-one-log-out; about 10 min).",
+    ).parse_args(argv)
     dev = [real.load(real.DATA, s) for s in real.DEVELOPMENT]
     sessions = [s.split("/", 1)[0] for s in real.DEVELOPMENT]
     out = []
@@ -89,7 +95,8 @@ def main() -> None:
         print(
             f"torque cutoff {'= motion' if tc is None else f'{tc:g} Hz'}: {e[0]:.4f} / {e[1]:.4f} (sum {e.sum():.4f})"
         )
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())
