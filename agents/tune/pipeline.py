@@ -358,7 +358,13 @@ class Tuner:
             self._stop_backend()
         deployed = self.state["stages"]["outputs"]["deployed"]
         self._log(
-            f"tune: deployed {deployed if isinstance(deployed, str) else deployed['controller']}; {self.out / 'report.md'}"
+            f"tune: deployed {deployed if isinstance(deployed, str) else deployed['controller']}"
+            + (
+                f" with {deployed['feedforward']}"
+                if isinstance(deployed, dict) and deployed.get("feedforward")
+                else ""
+            )
+            + f"; {self.out / 'report.md'}"
         )
         return 0
 

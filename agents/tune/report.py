@@ -126,6 +126,7 @@ def _figures(tuner, folder: Path) -> dict:
                     yerr=[[test["ratio"] - lo], [hi - test["ratio"]]],
                     fmt="o",
                     capsize=6,
+                    color=f"C{k + 1}",  # the left panel's colour of this candidate
                 )
                 ax2.plot([k], [test["ratio_upper"]], "v", color="C3",
                          label=f"one-sided {100 * test['confidence']:g} % bound" if k == 0 else None)  # fmt: skip
