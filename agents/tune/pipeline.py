@@ -526,7 +526,13 @@ class Tuner:
 
         stage = self.state["stages"].setdefault("finetune_parts", {"parts": []})
         parts = stage["parts"]
-        minutes = (self.arm_s_left - self.cfg.acceptance_arm_s()) / 60.0
+        # fine-tuning's last evaluation may end up to one episode and its homing after its own
+        # budget (agents/finetune/actor.py): that much is kept back, so the arm budget holds
+        ft = FinetuneConfig.__dataclass_fields__
+        margin = float(
+            self.cfg.finetune.get("episode_duration", ft["episode_duration"].default)
+        ) + float(self.cfg.finetune.get("homing_allowance", ft["homing_allowance"].default))
+        minutes = (self.arm_s_left - self.cfg.acceptance_arm_s() - margin) / 60.0
         if minutes < MIN_FINETUNE_MINUTES:
             if not parts:
                 return {"skipped": f"{minutes:.2f} arm min left before the acceptance (< {MIN_FINETUNE_MINUTES})",
