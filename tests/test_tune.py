@@ -288,15 +288,7 @@ def test_tiny_run_end_to_end_in_lockstep_interrupted_after_a_stage_and_by_ctrl_c
     assert summary["deployed"] == "policy" or summary["deployed"]["controller"] == "pd-dahl+dob"
     assert (out / "policy.npz").is_file() == (summary["deployed"] == "policy")
     assert summary["arm_minutes"] <= 5.4
-    assert set(summary["stages"]) == {
-        "identify",
-        "ranges",
-        "classical",
-        "feedforward",
-        "train",
-        "finetune",
-        "accept",
-    }
+    assert set(summary["stages"]) == set(pipeline.STAGES) - {"outputs"}
     ff = summary["stages"]["feedforward"]
     assert len(ff["references"]) == 2 and (out / "feedforward.npz").is_file()
     assert set(summary["stages"]["accept"]["candidates"]) == {"policy", "feedforward"}

@@ -32,6 +32,16 @@ def deploy_command(tuner, deployed: str) -> str:
     return f"dahl-gym run {backend} --controller {choice['controller']} --model {out / 'model.yaml'}{options}"
 
 
+def _save(fig, path: Path, out: Path) -> str:
+    """Lay out, write (110 dpi) and close ``fig``; the path relative to the run folder."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return _rel(path, out)
+
+
 def _figures(tuner, folder: Path) -> dict:
     """Every figure the report shows (missing ones are named in ``errors``)."""
     import matplotlib
@@ -61,10 +71,7 @@ def _figures(tuner, folder: Path) -> dict:
         ax.set_title(
             f"classical reference: the best candidates; chosen {choice['options']}", fontsize=9
         )
-        fig.tight_layout()
-        fig.savefig(folder / "classical.png", dpi=110)
-        plt.close(fig)
-        figures["classical"] = _rel(folder / "classical.png", out)
+        figures["classical"] = _save(fig, folder / "classical.png", out)
     except Exception as exc:  # noqa: BLE001 - a figure must not fail a finished run
         figures["errors"]["classical"] = str(exc)
     ff = stages.get("feedforward", {})
@@ -80,10 +87,7 @@ def _figures(tuner, folder: Path) -> dict:
                 fontsize=9,
             )
             ax.legend(fontsize=7, ncol=2)
-            fig.tight_layout()
-            fig.savefig(folder / "feedforward.png", dpi=110)
-            plt.close(fig)
-            figures["feedforward"] = _rel(folder / "feedforward.png", out)
+            figures["feedforward"] = _save(fig, folder / "feedforward.png", out)
         except Exception as exc:  # noqa: BLE001
             figures["errors"]["feedforward"] = str(exc)
     try:
@@ -136,10 +140,7 @@ def _figures(tuner, folder: Path) -> dict:
         ax2.set_xticks(range(len(cands)), list(cands))
         ax2.set_ylabel("candidate / classical (mean ratio, 95 % CI)")
         ax2.set_title(f"deployed: {acc['deployed']}")
-        fig.tight_layout()
-        fig.savefig(folder / "acceptance.png", dpi=110)
-        plt.close(fig)
-        figures["acceptance"] = _rel(folder / "acceptance.png", out)
+        figures["acceptance"] = _save(fig, folder / "acceptance.png", out)
     except Exception as exc:  # noqa: BLE001
         figures["errors"]["acceptance"] = str(exc)
     return figures

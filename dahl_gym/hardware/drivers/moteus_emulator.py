@@ -46,6 +46,7 @@ import numpy as np
 
 from .cantime import fd_length
 from .emulated_plant import EmulatedPlant
+from .moteus_frames import _varuint
 from .rigfile import RigConfig
 
 MODE, POSITION, VELOCITY, TORQUE, FAULT = 0x000, 0x001, 0x002, 0x003, 0x00F
@@ -68,16 +69,6 @@ STOPPED, FAULTED, CURRENT, POSITION_MODE, TIMEOUT, BRAKE = 0, 1, 9, 10, 11, 15
 MODE_TIMEOUT = TIMEOUT  # the name docs/hardware.md and the CAN-timeout tests use
 LIMIT_MAX_CURRENT, LIMIT_MAX_TORQUE = 99, 102  # registers.md, 0x00f: limits, not faults
 HOLD_WINDOW = 0.02  # s: a board commanded without its partner is answered after this
-
-
-def _varuint(value: int) -> bytes:
-    out = bytearray()
-    while True:
-        byte = value & 0x7F
-        value >>= 7
-        out.append(byte | (0x80 if value else 0))
-        if not value:
-            return bytes(out)
 
 
 def encode_response(values: dict[int, tuple[int, float]]) -> bytes:
