@@ -344,7 +344,8 @@ def test_the_acceptance_deploys_the_classical_controller_when_the_candidate_is_n
     save_feedforward(out / "feedforward.npz", weights)
     stages = {"identify": {**done, "validation": {"torque_rms_relative": [0.02, 0.05]}, "identified_parameters": 16},
               "ranges": {**done, "rows": []}, "classical": {**done, "choice": choice},
-              "feedforward": {**done, "file": "feedforward.npz", "references": []},
+              "feedforward": {**done, "file": "feedforward.npz", "references": [], "ridge": 1e-4, "ridge_errors": {},
+                              "rule": "test", "iterations": 1, "references_count": 0},
               "train": {**done, "runs": [], "chosen": {"seed": 0, "run": str(run.run_dir)}, "rule": "test"},
               "finetune": {**done, "parts": [], "skipped": "test", "candidate": str(candidate)}}  # fmt: skip
     from dataclasses import asdict
