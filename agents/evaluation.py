@@ -531,6 +531,8 @@ def baseline_entries(
             c = make_controller(n, model=model, **options)
             if c.dob_options() != standard:
                 label = f"{n} (K_O {c.observer_bandwidth:g}, K_F {c.filter_bandwidth:g}, P {c.action_period})"
+            if "feedforward" in options:
+                label += " + feed-forward"
         out.append(Entry(label, n[: -len(DOB_SUFFIX)], model=model, options=options))
     return out
 
