@@ -1,7 +1,16 @@
+import signal
+
 import numpy as np
 import pytest
 
 from dahl_gym.params import ArmParams, DahlParams, PlantParams
+
+# A suite started as a background job of a shell without job control (a CI runner, `cmd &`
+# in a script) inherits SIGINT ignored (POSIX), and so would every process a test starts: the
+# Ctrl-C tests, which send SIGINT as a terminal does, would then test nothing. Restore the
+# default here, so that children start with SIGINT at its default as under a terminal.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture
