@@ -20,11 +20,11 @@ from typing import ClassVar
 import numpy as np
 from numba import njit
 
-from .specs import ParameterError, spec_field, validate_section
+from .specs import ParameterError, Section, spec_field
 
 
 @dataclass(frozen=True)
-class ActuationParams:
+class ActuationParams(Section):
     """Amplifiers, DAC and computation delay (section ``actuation``). Defaults: ideal."""
 
     section: ClassVar[str] = "actuation"
@@ -50,7 +50,7 @@ class ActuationParams:
     )
 
     def __post_init__(self) -> None:
-        validate_section(self)
+        super().__post_init__()
         if self.dac_bits > 0 and self.torque_limit is None:
             raise ParameterError(
                 "actuation.dac_bits: a DAC needs actuation.torque_limit (its range is [-L, L])"

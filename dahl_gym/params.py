@@ -24,7 +24,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from .specs import ParameterError, Spec, field_specs, spec_field, validate_section  # noqa: F401 (ParameterError re-exported)
+from .specs import ParameterError, Section, Spec, field_specs, spec_field  # noqa: F401 (ParameterError re-exported)
 
 Pair = tuple[float, float]
 
@@ -233,7 +233,7 @@ EPISODE_DURATION = 10.0  # s, the paper's trip time T
 
 # --- Scenario sections of the truth plant ---------------------------------------------
 @dataclass(frozen=True)
-class FrictionEffects:
+class FrictionEffects(Section):
     """Truth-plant friction beyond the controllers' Dahl model (section ``friction``).
 
     Every field is inert at its default. The plant friction per joint is LuGre
@@ -316,16 +316,13 @@ class FrictionEffects:
         60.0, "float", "s", "time constant of the warm-up drift", low=0.0, low_strict=True
     )
 
-    def __post_init__(self) -> None:
-        validate_section(self)
-
     @property
     def drifts(self) -> bool:
         return any(self.drift_coulomb) or any(self.drift_viscous)
 
 
 @dataclass(frozen=True)
-class RippleEffects:
+class RippleEffects(Section):
     """Direct-drive motor torque ripple / cogging (section ``ripple``): a torque
     ``amplitude sin(periods q)`` opposing the motor at each joint. Inert at amplitude 0."""
 
@@ -338,15 +335,12 @@ class RippleEffects:
         (1, 1), "int_pair", "1/rev", "ripple periods per revolution", low=1, high=10000
     )
 
-    def __post_init__(self) -> None:
-        validate_section(self)
-
 
 _MISMATCH = dict(low=-1.0, low_strict=True, high=10.0)
 
 
 @dataclass(frozen=True)
-class ModelMismatch:
+class ModelMismatch(Section):
     """Truth plant versus the controllers' nominal (paper) model (section ``mismatch``).
 
     Each entry is a relative error: the truth value is ``nominal (1 + error)``; then a tip
@@ -382,9 +376,6 @@ class ModelMismatch:
     payload: float = spec_field(
         0.0, "float", "kg", "point mass at the tip of link 2", low=0.0, high=10.0
     )
-
-    def __post_init__(self) -> None:
-        validate_section(self)
 
     def apply(
         self, arm: ArmParams = ArmParams(), friction: DahlParams = DahlParams()

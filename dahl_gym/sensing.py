@@ -28,13 +28,13 @@ from typing import ClassVar
 import numpy as np
 from numba import njit
 
-from .specs import spec_field, validate_section
+from .specs import Section, spec_field
 
 VELOCITY_MODES = ("ideal", "difference")
 
 
 @dataclass(frozen=True)
-class SensingParams:
+class SensingParams(Section):
     """Encoders and velocity estimation (section ``sensing``). Defaults: ideal sensing."""
 
     section: ClassVar[str] = "sensing"
@@ -80,9 +80,6 @@ class SensingParams:
         low=0.0,
         high=100.0,
     )
-
-    def __post_init__(self) -> None:
-        validate_section(self)
 
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -143,6 +143,17 @@ def validate_section(section: Any) -> None:
         object.__setattr__(section, name, value)
 
 
+class Section:
+    """Base of the scenario sections: frozen dataclasses whose fields are declared with
+    :func:`spec_field` and normalised and checked once built (:func:`validate_section`).
+    ``section`` is the name of the section in a scenario file."""
+
+    section: ClassVar[str]
+
+    def __post_init__(self) -> None:
+        validate_section(self)
+
+
 def section_to_dict(section: Any) -> dict[str, Any]:
     """Plain (JSON/YAML-ready) values of a section's declared fields."""
     return {
@@ -154,6 +165,7 @@ def section_to_dict(section: Any) -> dict[str, Any]:
 __all__ = [
     "FIELD_KINDS",
     "ParameterError",
+    "Section",
     "Spec",
     "field_specs",
     "section_to_dict",
