@@ -589,16 +589,24 @@ def test_bad_yaml_files_are_clear_errors_naming_the_key(tmp_path, text, message)
     assert message in str(exc.value) and str(path) in str(exc.value)
 
 
-def test_bad_toml_and_missing_files(tmp_path):
-    path = tmp_path / "bad.toml"
-    path.write_text("[friction]\nstatic_ratio = 'x'\n")
-    with pytest.raises(ParameterError, match="friction.static_ratio: expected a number"):
+@pytest.mark.parametrize(
+    "name, text, message",
+    [
+        (
+            "bad.toml",
+            "[friction]\nstatic_ratio = 'x'\n",
+            "friction.static_ratio: expected a number",
+        ),
+        ("bad.toml", "[friction\n", "could not parse TOML"),
+        ("missing.yaml", None, "no such scenario file"),
+    ],
+)
+def test_bad_toml_and_missing_files(tmp_path, name, text, message):
+    path = tmp_path / name
+    if text is not None:
+        path.write_text(text)
+    with pytest.raises(ParameterError, match=message):
         get_scenario(path)
-    path.write_text("[friction\n")
-    with pytest.raises(ParameterError, match="could not parse TOML"):
-        get_scenario(path)
-    with pytest.raises(ParameterError, match="no such scenario file"):
-        get_scenario(tmp_path / "missing.yaml")
 
 
 def test_python_api_errors_name_the_key():

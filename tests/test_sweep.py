@@ -248,7 +248,7 @@ def test_eta_from_budgets_and_from_measured_steps_per_s(tmp_path):
 
 
 def test_variants_and_report_scenarios_make_one_job_each(tmp_path):
-    from agents.sweep import SweepConfigError, jobs, load_config
+    from agents.sweep import jobs, load_config
 
     cfg = tmp_path / "s.yml"
     cfg.write_text(
@@ -291,9 +291,19 @@ def test_variants_and_report_scenarios_make_one_job_each(tmp_path):
         "model": "my_arm/model.yaml"
     }
     assert identified["hp"] == {}
-    cfg.write_text("variants: {x: {only: [dqn]}}\n")
-    with pytest.raises(SweepConfigError, match="only must be a list of algorithms"):
-        load_config(cfg)
-    cfg.write_text("variants: [a, b]\n")
-    with pytest.raises(SweepConfigError, match="variants must be a mapping"):
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("variants: {x: {only: [dqn]}}\n", "only must be a list of algorithms"),
+        ("variants: [a, b]\n", "variants must be a mapping"),
+    ],
+)
+def test_bad_variants_are_refused_by_name(tmp_path, text, message):
+    from agents.sweep import SweepConfigError, load_config
+
+    cfg = tmp_path / "sweep.yaml"
+    cfg.write_text(text)
+    with pytest.raises(SweepConfigError, match=message):
         load_config(cfg)
