@@ -6,3 +6,10 @@
 :mod:`benchmarks.scipy_plant` (``solve_ivp``), :mod:`benchmarks.legacy_plant` (the
 previous kernel).
 """
+
+import argparse
+
+
+def cli_parser(module: str, doc: str) -> argparse.ArgumentParser:
+    """The argument parser of ``python -m <module>``, described by ``doc``'s first paragraph."""
+    return argparse.ArgumentParser(prog=f"python -m {module}", description=doc.split("\n\n")[0])

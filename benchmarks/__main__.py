@@ -22,14 +22,13 @@ nothing but the code cannot rot.
 
 from __future__ import annotations
 
-import argparse
 import os
 import platform
 import time
 
 from dahl_gym.plant import DEFAULT_SUBSTEPS, ArmPlant
 
-from . import learner, speed
+from . import cli_parser, learner, speed
 from .convergence import RIGS, SETTINGS, accuracy, rig_accuracy
 from .legacy_plant import LEGACY_SUBSTEPS, LegacyArmPlant
 from .numpy_plant import NumpyArmPlant
@@ -300,9 +299,7 @@ def learner_table(sizes: dict) -> str:
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(
-        prog="python -m benchmarks", description=__doc__.splitlines()[0]
-    )
+    parser = cli_parser("benchmarks", __doc__)
     parser.add_argument(
         "--quick", action="store_true", help="tiny sizes, one repeat: checks that everything runs"
     )

@@ -30,13 +30,14 @@ see the code rather than the scheduler; timings on a shared machine are noisy.
 
 from __future__ import annotations
 
-import argparse
 import bisect
 import itertools
 import time
 from collections import defaultdict
 
 import numpy as np
+
+from . import cli_parser
 
 ns = time.perf_counter_ns
 _channels = itertools.count()
@@ -204,7 +205,7 @@ def _moteus_main(rounds: int) -> int:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = cli_parser("benchmarks.can_breakdown", __doc__)
     parser.add_argument("--rounds", type=int, default=3000)
     parser.add_argument("--driver", choices=("mit-can", "moteus"), default="mit-can")
     args = parser.parse_args(argv)

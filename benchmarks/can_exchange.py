@@ -25,12 +25,13 @@ machine are noisy: compare rows of one run, not runs.
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import threading
 import time
 
 import numpy as np
+
+from . import cli_parser
 
 _channels = itertools.count()
 MODEL = {"p_max": 12.5, "v_max": 10.0, "t_max": 15.0}
@@ -129,7 +130,7 @@ def _driver_rows(rounds: int, paced: bool):
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = cli_parser("benchmarks.can_exchange", __doc__)
     parser.add_argument("--rounds", type=int, default=2000)
     parser.add_argument(
         "--free", action="store_true", help="exchanges back to back instead of paced at 1 ms"

@@ -25,8 +25,6 @@ Prints one table; figures are not written. numpy only (no torch).
 
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
 
 from baselines import make_controller
@@ -34,6 +32,8 @@ from baselines.base import Controller
 from baselines.dob import DisturbanceCompensated
 from dahl_gym.defaults import LEGACY_DOB, RESIDUAL_SCALE, TORQUE_LIMIT, VALIDATION_SEED
 from dahl_gym.runner import run_trial
+
+from . import cli_parser
 
 WINDOW = 0.040  # s, either side of a reversal
 LEADS = (0, 5, 10, 15, 20, 30)  # ms
@@ -192,7 +192,7 @@ def reversal_share(t, w, err):
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = cli_parser("benchmarks.classical_headroom", __doc__)
     p.add_argument("--rows", type=int, default=4)
     p.add_argument("--train-rows", type=int, default=6)
     p.add_argument("--duration", type=float, default=10.0)

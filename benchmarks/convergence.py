@@ -25,7 +25,6 @@ Run with::
 
 from __future__ import annotations
 
-import argparse
 from collections.abc import Callable
 
 import numpy as np
@@ -38,6 +37,7 @@ from dahl_gym.rig import Rig
 from dahl_gym.runner import run_trial
 from dahl_gym.scenarios import SCENARIO_DATA
 
+from . import cli_parser
 from .legacy_plant import LEGACY_SUBSTEPS, LegacyArmPlant
 
 #: Sub-steps of the converged reference (the current scheme; 64 and 256 agree to 1e-10).
@@ -333,7 +333,7 @@ def convergence_table(
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = cli_parser("benchmarks.convergence", __doc__)
     parser.add_argument("--substeps", type=int, nargs="+", default=[1, 2, 3, 4, 6, 8])
     parser.add_argument(
         "--duration", type=float, default=EPISODE_DURATION, help="trial length in s (default 10)"

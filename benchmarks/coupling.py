@@ -31,7 +31,6 @@ Timings are the machine's: run it with the machine otherwise idle, and read the 
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import signal
@@ -42,6 +41,8 @@ import time
 from dahl_gym.arm import MEAS_HELD
 from dahl_gym.params import SAMPLE_PERIOD
 from dahl_gym.runner import LoopCallback
+
+from . import cli_parser
 
 LOADS = {
     "spin": "while True:\n    t0 = time.perf_counter()\n    while time.perf_counter() - t0 < BUSY:\n        pass\n    REST\n",
@@ -248,7 +249,7 @@ def format_table(counts: dict[str, dict]) -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = cli_parser("benchmarks.coupling", __doc__)
     parser.add_argument(
         "--minutes", type=float, default=10.0, help="length of the run, min (default 10)"
     )

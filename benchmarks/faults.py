@@ -18,7 +18,6 @@ under its load; run it twice to see the spread.
 
 from __future__ import annotations
 
-import argparse
 import os
 import re
 import signal
@@ -34,6 +33,8 @@ from dahl_gym.hardware import protocol as P
 from dahl_gym.hardware.faults import RawClient, garbage
 from dahl_gym.hardware.launch import ServerProcess
 from dahl_gym.hardware.recording import INJECT_ENV, RECORD_ENV, read_record
+
+from . import cli_parser
 
 RECORDING = "dahl_gym.hardware.recording:RecordingDriver"
 TORQUE = (0.5, 0.1)  # Nm, the legitimate client's command
@@ -479,7 +480,7 @@ def run_cases(periods: int, rate: int, tmp: Path, pairs: int = 3, only_floods: b
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser = cli_parser("benchmarks.faults", __doc__)
     parser.add_argument(
         "--periods",
         type=int,

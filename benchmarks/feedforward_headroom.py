@@ -28,8 +28,6 @@ Prints the tables; numpy only (no torch). One row costs about ``(iterations + 2)
 
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
 
 from agents.tune.feedforward import fit_weights, smooth  # the pipeline's own fit
@@ -38,6 +36,8 @@ from baselines.feedforward import FeedForward
 from benchmarks.classical_headroom import dtau1, trial, validation_rows
 from dahl_gym.defaults import VALIDATION_SEED
 from dahl_gym.params import SAMPLE_PERIOD
+
+from . import cli_parser
 
 KV = np.array([5.0, 4.0])  # pd-dahl's Kv, Nm s/rad: the ILC's update gain per rad/s of error
 REF_SEED = VALIDATION_SEED + 500  # the training references (disjoint from the validation rows)
@@ -66,7 +66,7 @@ def learn_feedforward(scenario, row, duration, iterations, alpha=0.5, lead=2, wi
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = cli_parser("benchmarks.feedforward_headroom", __doc__)
     p.add_argument("--rows", type=int, default=4)
     p.add_argument("--train-refs", type=int, default=4)
     p.add_argument("--iterations", type=int, default=15)

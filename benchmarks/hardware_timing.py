@@ -38,7 +38,6 @@ and the resident memory of server and client at the start and the end.
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import os
 import re
@@ -57,6 +56,8 @@ from dahl_gym.hardware import ArmError, UdpArm
 from dahl_gym.hardware.launch import ServerProcess
 from dahl_gym.runner import run_trial
 from dahl_gym_cli.run import find_policy_loader
+
+from . import cli_parser
 
 SERVER_PRIORITY, CLIENT_PRIORITY = 50, 49
 
@@ -230,7 +231,7 @@ def run_one(name: str, factory, args, notes: list[str], duration: float | None =
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = cli_parser("benchmarks.hardware_timing", __doc__)
     parser.add_argument("--duration", type=float, default=10.0, help="trial length, s (default 10)")
     parser.add_argument(
         "--policy", default=None, help="a trained policy.npz (default: the stand-in)"

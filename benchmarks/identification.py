@@ -22,7 +22,6 @@ wide as identification has been seen to be wrong (``agents/sweeps/*-identified-t
 
 from __future__ import annotations
 
-import argparse
 import tempfile
 from pathlib import Path
 
@@ -36,6 +35,8 @@ from dahl_gym.identification.report import identify
 from dahl_gym.params import DahlParams
 from dahl_gym.runner import run_trial
 from dahl_gym.scenarios import SCENARIO_DATA, get_scenario
+
+from . import cli_parser
 
 PAPER_LAB_IO = (
     Path(__file__).resolve().parent.parent
@@ -262,9 +263,7 @@ def model_errors(rigs: list[str]) -> str:
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(
-        prog="python -m benchmarks.identification", description=__doc__.split("\n\n")[0]
-    )
+    parser = cli_parser("benchmarks.identification", __doc__)
     sub = parser.add_subparsers(dest="table", required=True)
     p = sub.add_parser("coverage")
     p.add_argument("--seeds", type=int, default=10)

@@ -21,12 +21,13 @@ the CPU time is the clock here (say the load when you report it).
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 from pathlib import Path
 
 import numpy as np
+
+from . import cli_parser
 
 
 def variant_of(run: Path, config: dict) -> str:
@@ -177,9 +178,7 @@ def figure(runs: dict[str, list[dict]], level: float, out: str | Path) -> Path:
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(
-        prog="python -m benchmarks.learning_speed", description=__doc__.splitlines()[0]
-    )
+    parser = cli_parser("benchmarks.learning_speed", __doc__)
     parser.add_argument("runs", help="a sweep's out folder (or one run)")
     parser.add_argument(
         "--reference",

@@ -14,7 +14,6 @@ not the learner's: the learner runs on the other CPU.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import os
@@ -23,6 +22,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from . import cli_parser
 
 
 def record(out: Path, interval: float = 1.0) -> None:
@@ -93,9 +94,7 @@ def finetune_table(runs, log: Path, cpu: int, burst: int) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m benchmarks.steal", description=__doc__.splitlines()[0]
-    )
+    p = cli_parser("benchmarks.steal", __doc__)
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("record", help="sample /proc/stat every second into --out until stopped")
     r.add_argument("--out", required=True)
