@@ -1,5 +1,5 @@
 """What every subcommand shares: the bad-input error (exit code 2), the atomic file write
-and the --model check."""
+and the options several share (--model, --no-progress)."""
 
 from __future__ import annotations
 
@@ -40,6 +40,11 @@ def add_model_option(p: argparse.ArgumentParser, whose: str) -> None:
         metavar="MODEL.yaml",
         help=f"{whose} model: an identified arm (dahl-gym identify) instead of the paper's",
     )
+
+
+def add_no_progress_option(p: argparse.ArgumentParser, what: str = "no progress bar") -> None:
+    """``--no-progress`` (``args.no_progress``): the command's progress bars off."""
+    p.add_argument("--no-progress", action="store_true", help=what)
 
 
 def model_arg(args: argparse.Namespace):

@@ -8,6 +8,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from .common import add_no_progress_option
+
 
 def add_finetune_parser(sub) -> None:
     p = sub.add_parser(
@@ -190,7 +192,7 @@ def add_finetune_parser(sub) -> None:
     p.add_argument(
         "--timeout", type=float, default=2.0, help="s to wait for the server (default 2)"
     )
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_no_progress_option(p)
     p.add_argument(
         "--overwrite", action="store_true", help="write into an --out that already holds a run"
     )

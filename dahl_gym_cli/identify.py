@@ -7,7 +7,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .common import InputError
+from .common import InputError, add_no_progress_option
 
 DEFAULT_LOG_CUTOFF = 10.0  # Hz, fits.FILTER_CUTOFF (not imported: scipy is optional)
 
@@ -78,7 +78,7 @@ def add_identify_parser(sub) -> None:
     p.add_argument(
         "--timeout", type=float, default=20.0, help="udp: s to wait for the arm side (default 20)"
     )
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_no_progress_option(p, "no progress bars")
     p.set_defaults(func=cmd_identify)
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .common import InputError, add_model_option, extra_needed, model_arg
+from .common import InputError, add_model_option, add_no_progress_option, extra_needed, model_arg
 
 
 def add_train_parser(sub) -> None:
@@ -80,7 +80,7 @@ def add_train_parser(sub) -> None:
     p.add_argument(
         "--overwrite", action="store_true", help="start afresh in an --out that holds a run"
     )
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_no_progress_option(p)
     p.add_argument("--keep-buffer", action="store_true",
                    help="keep the replay buffer (~49 MB) once the run has finished (default: deleted then; an interrupted "
                         "run always keeps it, to resume)")  # fmt: skip

@@ -9,6 +9,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from .common import add_no_progress_option
+
 
 def add_tune_parser(sub) -> None:
     p = sub.add_parser(
@@ -81,9 +83,7 @@ def add_tune_parser(sub) -> None:
         metavar="STAGE",
         help="end after this stage (identify, ranges, classical, feedforward, train, finetune, accept); a rerun continues",
     )
-    p.add_argument(
-        "--no-progress", action="store_true", help="no progress bars (the stage lines stay)"
-    )
+    add_no_progress_option(p, "no progress bars (the stage lines stay)")
     p.set_defaults(func=cmd_tune)
 
 

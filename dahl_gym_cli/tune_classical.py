@@ -11,6 +11,8 @@ import json
 import sys
 from pathlib import Path
 
+from .common import add_no_progress_option
+
 
 def add_tune_classical_parser(sub) -> None:
     from agents.tuning import (
@@ -92,7 +94,7 @@ def add_tune_classical_parser(sub) -> None:
         metavar="FILE.json",
         help="also write the whole tuning (candidates) here",
     )
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_no_progress_option(p)
     p.set_defaults(func=cmd_tune_classical)
 
 
