@@ -55,15 +55,7 @@ SLOW_HINTS = (
     "assert_env_ok",
 )
 PROJECT = ("dahl_gym", "baselines", "agents", "benchmarks", "dahl_gym_cli")
-REPO_DIRS = (
-    "agents/",
-    "baselines/",
-    "benchmarks/",
-    "dahl_gym/",
-    "dahl_gym_cli/",
-    "docs/",
-    "tests/",
-)
+REPO_DIRS = tuple(f"{folder}/" for folder in (*PROJECT, "docs", "tests"))
 
 
 @dataclass(frozen=True)
