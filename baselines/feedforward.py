@@ -24,6 +24,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 from dahl_gym.disturbance import S_Z
 
@@ -69,6 +70,44 @@ def features(q, w, wdot, z, w_ahead) -> np.ndarray:
     return out
 
 
+_INV_SIGNS = 1.0 / np.array(SIGNS)
+
+
+@njit(cache=True)
+def _features_into(q, w, wdot, z, w_ahead, inv_signs, x):  # pragma: no cover - numba
+    """:func:`features` written into the preallocated ``x`` (n, 36): the 1 ms path, no allocation."""
+    for i in range(q.shape[0]):
+        c2, s2 = np.cos(q[i, 1]), np.sin(q[i, 1])
+        x[i, 0] = 1.0
+        for j in range(2):
+            x[i, 1 + j] = wdot[i, j]
+            x[i, 3 + j] = c2 * wdot[i, j]
+            x[i, 5 + j] = s2 * w[i, j] * w[i, j]
+            x[i, 12 + j] = w[i, j]
+            x[i, 14 + j] = z[i, j]
+        x[i, 7] = s2 * w[i, 0] * w[i, 1]
+        q12 = q[i, 0] + q[i, 1]
+        x[i, 8], x[i, 9] = np.sin(q[i, 0]), np.cos(q[i, 0])
+        x[i, 10], x[i, 11] = np.sin(q12), np.cos(q12)
+        col = 16
+        for j in range(2):
+            for e in range(inv_signs.shape[0]):
+                x[i, col] = np.tanh(w[i, j] * inv_signs[e])
+                x[i, col + 1] = np.tanh(w_ahead[i, j] * inv_signs[e])
+                col += 2
+
+
+@njit(cache=True)
+def _add_product(x, weights, out):  # pragma: no cover - numba
+    """``out += x @ weights`` for (n, 36) x, (36, 2) weights, (n, 2) out, in place."""
+    for i in range(x.shape[0]):
+        for j in range(2):
+            acc = 0.0
+            for f in range(x.shape[1]):
+                acc += x[i, f] * weights[f, j]
+            out[i, j] += acc
+
+
 class FeedForward(DisturbanceCompensated):
     """A ``+dob`` controller plus a feed-forward torque (Nm) every sample (module docstring).
 
@@ -102,6 +141,7 @@ class FeedForward(DisturbanceCompensated):
         self.weights, self.table, self.record = weights, table, bool(record)
         self.name = base.name + "+dob+ff"
         self._ahead = None
+        self._x = None  # (n, 36) the features of the sample, reused
         self.k = 0
         self.recorded: list = []
 
@@ -115,21 +155,29 @@ class FeedForward(DisturbanceCompensated):
             self.k, self.recorded = 0, []
 
     def _step(self, w_d, wdot_d, q, qdot, out) -> None:
+        """One 1 ms sample of n rows ((n, 2) arrays, ``out`` the torque, Nm): the features go
+        into a preallocated (n, 36) buffer by a compiled kernel (no allocation per sample
+        unless ``record``), then ``out += features @ weights`` or the table's row k."""
         k = self.k
         x = None
         if self.weights is not None or self.record:
+            if self.record or self._x is None or self._x.shape[0] != len(q):
+                self._x = np.empty((len(q), NUM_FEATURES))  # a new row set; per sample with record
+            x = self._x
             ahead = (
                 w_d if self._ahead is None else self._ahead[min(k + AHEAD, len(self._ahead) - 1)]
             )
+            if ahead.shape != w_d.shape:
+                ahead = np.broadcast_to(ahead, w_d.shape)
             z = self.control.observer.state[:, S_Z : S_Z + 2]
-            x = features(q, w_d, wdot_d, z, np.broadcast_to(ahead, w_d.shape))
+            _features_into(q, w_d, wdot_d, z, ahead, _INV_SIGNS, x)
             if self.record:
                 self.recorded.append(x)
         super()._step(w_d, wdot_d, q, qdot, out)
         if self.table is not None:
             out += self.table[min(k, len(self.table) - 1)]
         else:
-            out += x @ self.weights
+            _add_product(x, self.weights, out)
         self.k = k + 1
 
     def __repr__(self) -> str:

@@ -12,6 +12,8 @@ statistics side by side, with the client's compute time relative to the first ro
   10 ms action period, the training defaults' disturbance observer and gate, its last layer zero so the arm follows the baseline while every
   matrix product is computed). Without ``agents.ResidualController`` in the tree the row
   is skipped with a note.
+* ``pd-dahl+dob+ff``: the tuned ``+dob`` with a learned feed-forward (``dahl-gym tune``'s
+  stage 4) of random small weights: the 36 features and their product every 1 ms sample.
 * ``--controller module:factory`` adds any other controller (``factory()`` returns an
   object with ``reset(n)`` and ``step(w_d, wdot_d, q, qdot)``), so another policy slots
   in without changing this file.
@@ -83,6 +85,14 @@ def stand_in_policy(
     return NumpyPolicy(weights, biases, "relu", "tanh", metadata=meta).save(path)
 
 
+def stand_in_feedforward():
+    """The tuned +dob with a feed-forward of random small weights (tune's stage 4, per 1 ms)."""
+    from baselines.feedforward import NUM_FEATURES
+
+    weights = np.random.default_rng(0).normal(scale=0.01, size=(NUM_FEATURES, 2))
+    return make_controller("pd-dahl+dob", feedforward=weights)
+
+
 def controllers(args, workdir: Path) -> tuple[dict, list[str]]:
     notes, found = [], {"pd-dahl": lambda: make_controller("pd-dahl")}
     loader = find_policy_loader()
@@ -98,6 +108,7 @@ def controllers(args, workdir: Path) -> tuple[dict, list[str]]:
             "pd-dahl+policy" if args.policy else "pd-dahl+policy (stand-in, 2x256 MLP every 10 ms)"
         )
         found[label] = lambda: loader(policy)
+    found["pd-dahl+dob+ff (stand-in weights, every 1 ms)"] = stand_in_feedforward
     for spec in args.controller:
         module, _, attr = spec.partition(":")
         found[spec] = getattr(importlib.import_module(module), attr)

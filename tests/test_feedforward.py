@@ -68,6 +68,27 @@ def test_the_feed_forward_adds_features_at_weights_to_the_dob_torque():
                                    x @ weights, atol=1e-12)  # fmt: skip
 
 
+def test_the_compiled_1ms_path_writes_the_features_into_one_buffer_on_every_row():
+    """The per-sample path (numba, a buffer reused): the same features as :func:`features`
+    for every row, in one (n, 36) array kept from sample to sample; with ``record`` a copy a
+    sample, each equal to the documented features."""
+    rng = np.random.default_rng(7)
+    weights = rng.normal(scale=0.1, size=(NUM_FEATURES, 2))
+    ff = FeedForward(make_controller("pd-dahl"), weights=weights)
+    rec = FeedForward(make_controller("pd-dahl"), weights=weights, record=True)
+    ff.reset(3), rec.reset(3)
+    buffers = []
+    for _ in range(3):
+        q, w, wdot, qdot = (rng.normal(size=(3, 2)) for _ in range(4))
+        z = ff.control.observer.state[:, 6:8].copy()
+        u_ff, u_rec = ff.step(w, wdot, q, qdot), rec.step(w, wdot, q, qdot)
+        np.testing.assert_allclose(ff._x, features(q, w, wdot, z, w), rtol=1e-13, atol=1e-15)
+        np.testing.assert_allclose(rec.recorded[-1], ff._x, rtol=0, atol=0)
+        np.testing.assert_array_equal(u_ff, u_rec)
+        buffers.append(ff._x)
+    assert all(b is buffers[0] for b in buffers) and len({id(x) for x in rec.recorded}) == 3
+
+
 def test_bad_feed_forward_input_is_refused_by_name(tmp_path):
     with pytest.raises(TypeError, match="feedforward applies to a '\\+dob' controller"):
         make_controller("pd-dahl", feedforward=np.zeros((NUM_FEATURES, 2)))
@@ -110,6 +131,18 @@ def test_ilc_on_the_arm_lowers_the_measured_error_of_its_reference():
     assert result["features"].shape == (2000, NUM_FEATURES)
     assert seconds == [2.0] * 4 and result["arm_s"] == pytest.approx(8.0)
     assert levels[-1] < 0.85 * levels[0], levels  # levels[0]: the tuned +dob itself
+
+
+def test_ilc_keeps_the_table_of_its_best_measured_trial_when_the_iteration_turns():
+    """A gain far too high makes every update worse than the tuned +dob alone: the table kept
+    for the fit is then the zero table of trial 0 (with that trial's features), not the last."""
+    arm = open_arm("lab")
+    ref = acceptance_references(1, duration=1.0, seed=5)[0]
+    result = ilc(arm, _make, ref, iterations=2, kv=[5.0, 4.0], alpha=40.0)
+    levels = result["levels"]
+    assert levels[1] > levels[0] and levels[2] > levels[0], levels
+    assert result["best"] == 0 and not np.any(result["table"])
+    assert result["features"].shape == (1000, NUM_FEATURES)
 
 
 def test_the_ridge_is_chosen_by_leave_one_reference_out_and_the_fit_recovers_weights():

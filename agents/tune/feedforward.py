@@ -8,8 +8,11 @@ What a lab can fit from a few minutes of its own arm (docs/tune.md), numpy only:
    reference, a torque table ``u(k)`` (Nm, (T, 2)) on top of the tuned classical controller
    is updated after each trial from the error the controller *measured*:
    ``u += smooth(alpha Kv e(k + lead))`` (``e = w_d - qdot_measured``, Kv the base's gains,
-   a zero-phase moving average over ``width`` samples), ``iterations`` times.
-2. **Ridge regression** of those tables on the features of their last trial
+   a zero-phase moving average over ``width`` samples), ``iterations`` times. The table kept
+   is the one whose trial *measured* the lowest error, not the last: on an arm whose sensing
+   the update's lead does not match (a velocity filter, a delay), the iteration can turn and
+   climb again after a few trials, and a fit of the last tables would learn that.
+2. **Ridge regression** of those tables on the features of their trial
    (:func:`baselines.feedforward.features`: measured position, the reference now and 5 ms
    ahead, the observer's model bristle): ``u ~ features @ W``. The ridge is chosen by
    leave-one-reference-out prediction of the tables (the mean squared error in Nm^2 of
@@ -34,8 +37,10 @@ import numpy as np
 FEEDFORWARD_SEED = 36_000_012  # the training references' draw (not the acceptance's 36 000 006)
 REFERENCES = 8  # the defaults: the headroom study's 8 references x 8 iterations
 ITERATIONS = 8
-RIDGES = (1e-4, 1e-3, 1e-2, 1e-1)
-ALPHA, LEAD, WIDTH, SKIP = 0.5, 2, 5, 100
+RIDGES = (1e-6, 1e-5, 1e-4, 1e-3, 1e-2, 1e-1)
+#: the ILC's gain, lead (samples), smoothing width (samples) and the samples from rest the fit
+#: leaves out: chosen on the validation rows, measured error (docs/results/classical-reference.md)
+ALPHA, LEAD, WIDTH, SKIP = 0.7, 2, 15, 100
 
 
 def feedforward_references(
@@ -66,28 +71,30 @@ def ilc(arm, make_controller, reference, iterations: int, kv, alpha: float = ALP
     """ILC on one reference (module docstring) on ``arm`` (an :class:`~dahl_gym.arm.Arm` or a
     scenario); ``make_controller(table=..., record=...)`` builds the
     :class:`~baselines.feedforward.FeedForward` of the classical controller. Returns
-    ``table`` (T, 2) Nm (the one of the last trial), ``features`` (T, 36) of that trial,
-    ``levels`` (iterations + 1,) the measured L2_T of every trial, rad/s, ``arm_s``.
-    ``on_trial(seconds)`` is called after every trial (the arm-time book)."""
+    ``table`` (T, 2) Nm, the one of the trial that measured the lowest L2_T, ``features``
+    (T, 36) of that trial, ``best`` its index, ``levels`` (iterations + 1,) the measured L2_T
+    of every trial, rad/s, ``arm_s``. ``on_trial(seconds)`` is called after every trial (the
+    arm-time book)."""
     from dahl_gym.runner import run_trial
 
     w_d, wdot_d = reference
     steps = len(w_d) - 1
     table = np.zeros((steps, 2))
     kv = np.asarray(kv, dtype=np.float64).reshape(2)
-    levels, arm_s = [], 0.0
+    levels, arm_s, best = [], 0.0, None
     for i in range(iterations + 1):
-        last = i == iterations
-        ctrl = make_controller(table=table, record=last)
+        ctrl = make_controller(table=table, record=True)
         trial = run_trial(ctrl, arm, duration=steps * arm.dt, reference=(w_d, wdot_d))
         arm_s += steps * arm.dt
         if on_trial is not None:
             on_trial(steps * arm.dt)
         e = trial.measured_velocity_error[:, 0]  # (T + 1, 2) rad/s: what the controller saw
         levels.append(float(np.sqrt(np.mean(e[1:] ** 2)) if np.all(np.isfinite(e)) else math.inf))
-        if last:
+        if best is None or levels[-1] < levels[best["best"]]:
             rows = np.concatenate(ctrl.recorded)[:steps] if ctrl.recorded else np.zeros((0, 36))
-            return {"table": table, "features": rows, "levels": np.array(levels), "arm_s": arm_s}
+            best = {"table": table, "features": rows, "best": i}
+        if i == iterations:
+            return {**best, "levels": np.array(levels), "arm_s": arm_s}
         if not np.all(np.isfinite(e)):
             raise RuntimeError(
                 f"ILC trial {i + 1} ended early (the safety stopped it); the feed-forward stops here"
@@ -138,21 +145,34 @@ def learn_feedforward(arm, make_controller, references: list, iterations: int, k
         if path.is_file():
             with np.load(path) as data:
                 result = {k: np.array(data[k]) for k in ("table", "features", "levels")}
+                result["best"] = (
+                    int(data["best"]) if "best" in data.files else len(result["levels"]) - 1
+                )
         else:
             result = ilc(arm, make_controller, reference, iterations, kv, on_trial=on_trial)
             tmp = folder / f".ref-{i + 1}.tmp.npz"
             np.savez(
-                tmp, table=result["table"], features=result["features"], levels=result["levels"]
+                tmp,
+                table=result["table"],
+                features=result["features"],
+                levels=result["levels"],
+                best=result["best"],
             )
             tmp.replace(path)
         levels = result["levels"]
         if log is not None:
             log(f"feedforward: reference {i + 1}/{len(references)}: measured L2_T {levels[0]:.5f} -> "
-                f"{levels[-1]:.5f} rad/s over {len(levels) - 1} ILC iterations")  # fmt: skip
+                f"{levels[result['best']]:.5f} rad/s (ILC trial {result['best']} of {len(levels) - 1}, kept)")  # fmt: skip
         tables.append(result["table"])
         rows.append(result["features"])
         per_ref.append(
-            {"first": float(levels[0]), "last": float(levels[-1]), "levels": levels.tolist()}
+            {
+                "first": float(levels[0]),
+                "last": float(levels[-1]),
+                "best": int(result["best"]),
+                "kept": float(levels[result["best"]]),
+                "levels": levels.tolist(),
+            }  # fmt: skip
         )
     ridge, errors = choose_ridge(tables, rows, ridges)
     weights = fit_weights(tables, rows, ridge)

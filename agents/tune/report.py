@@ -79,8 +79,12 @@ def _figures(tuner, folder: Path) -> dict:
         try:  # the ILC on the arm: measured L2_T per trial, per reference
             fig, ax = plt.subplots(figsize=(6.5, 3.6))
             for i, r in enumerate(ff["references"]):
-                ax.plot(range(len(r["levels"])), r["levels"], "o-", ms=3, label=f"ref {i + 1}")
-            ax.set_xlabel("ILC iteration (trial on the arm)")
+                (line,) = ax.plot(
+                    range(len(r["levels"])), r["levels"], "o-", ms=3, label=f"ref {i + 1}"
+                )
+                if "best" in r:  # the trial whose table the fit uses
+                    ax.plot(r["best"], r["levels"][r["best"]], "*", ms=10, color=line.get_color())
+            ax.set_xlabel("ILC iteration (trial on the arm); star: the table kept")
             ax.set_ylabel("measured L2_T, rad/s")
             ax.set_title(
                 f"feed-forward: ILC on {len(ff['references'])} training references; ridge {ff['ridge']:g}",
@@ -343,9 +347,13 @@ def _feedforward_lines(ff: dict, fig: dict) -> list[str]:
         "the measured velocity error), then a ridge regression of the learned tables on position, reference, reference "
         f"5 ms ahead and the model bristle (`feedforward.npz`; {ff['rule']}: ridge {ff['ridge']:g}).",
         "",
-        "| reference | measured L2_T, first trial (tuned classical) | last ILC trial |",
-        "|---:|---:|---:|",
-        *[f"| {i + 1} | {r['first']:.5f} | {r['last']:.5f} |" for i, r in enumerate(refs)],
+        "| reference | measured L2_T, first trial (tuned classical) | best ILC trial (kept) | last ILC trial |",
+        "|---:|---:|---:|---:|",
+        *[
+            f"| {i + 1} | {r['first']:.5f} | {r.get('kept', r['last']):.5f} (trial {r.get('best', ff['iterations'])}) "
+            f"| {r['last']:.5f} |"
+            for i, r in enumerate(refs)
+        ],
     ]
     if fig.get("feedforward"):
         lines += ["", f"![feedforward]({fig['feedforward']})"]
