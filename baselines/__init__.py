@@ -45,7 +45,7 @@ def make_controller(name: str, **gains) -> Controller:
     A model file's ``dob:`` section (``dahl-gym tune-classical``) supplies the first three
     where they are not given; the keywords win (docs/classical.md).
     ``feedforward`` (a ``+dob`` name only): a learned feed-forward on top of it, a
-    ``feedforward.npz`` path that ``dahl-gym tune`` writes or its (36, 2) weights
+    ``feedforward.npz`` path that ``dahl-gym tune`` writes or its (54, 2) weights
     (:class:`baselines.feedforward.FeedForward`).
     """
     model = gains.pop("model", None)

@@ -2,8 +2,9 @@
 
 ``tau = tau_dob + u_ff`` every 1 ms sample, with ``u_ff`` either a table along one reference
 (``table``: iterative learning control, :mod:`agents.tune.feedforward`) or a linear model
-``u_ff = features(...) @ weights`` of the measured position, the reference now and
-:data:`AHEAD` samples ahead, and the observer's model bristle (:func:`features`). The
+``u_ff = features(...) @ weights`` of the measured position, the reference now,
+:data:`AHEAD` samples ahead and 10-40 ms ahead (:data:`FAR`), and the observer's model
+bristle (:func:`features`). The
 weights are what ``dahl-gym tune`` fits from the arm's own ILC tables (ridge regression;
 docs/tune.md) and writes to ``DIR/feedforward.npz``; ``make_controller("pd-dahl+dob",
 model=FILE, feedforward="DIR/feedforward.npz")`` and ``dahl-gym run --feedforward`` deploy it.
@@ -30,25 +31,34 @@ from dahl_gym.disturbance import S_Z
 
 from .dob import DisturbanceCompensated
 
-FORMAT = "dahl-gym-feedforward/1"
+FORMAT = "dahl-gym-feedforward/2"
 AHEAD = 5  # samples: the reference ahead, a feature
 SIGNS = (0.003, 0.01, 0.03, 0.1, 0.3)  # rad/s: widths of the smoothed signs tanh(w / eps)
-NUM_FEATURES = 16 + 2 * 2 * len(SIGNS)
+#: samples: the reference further ahead (10-40 ms), its smoothed signs with widths FAR_SIGNS
+#: (rad/s): what lets the fit act before a reversal; chosen on the validation rows (docs/tune.md)
+FAR = (10, 20, 40)
+FAR_SIGNS = (0.01, 0.03, 0.1)
+NUM_FEATURES = 16 + 2 * 2 * len(SIGNS) + len(FAR) * 2 * len(FAR_SIGNS)
 
 
-def features(q, w, wdot, z, w_ahead) -> np.ndarray:
-    """(n, 36) features of one sample of n rows, from (n, 2) arrays: q measured position (rad),
+def features(q, w, wdot, z, w_ahead, w_far=None) -> np.ndarray:
+    """(n, 54) features of one sample of n rows, from (n, 2) arrays: q measured position (rad),
     w and wdot the reference velocity and acceleration (rad/s, rad/s^2), z the observer's
-    model bristle (rad), w_ahead the reference velocity ``AHEAD`` samples ahead.
+    model bristle (rad), w_ahead the reference velocity ``AHEAD`` samples ahead, and w_far
+    (n, 3, 2) the reference velocity :data:`FAR` samples ahead (None: w stands in).
 
     Columns: 1, the rigid body's shape (wdot, cos q2 wdot, sin q2 times velocity products,
     gravity's sines and cosines), w, z, then per joint and width eps in :data:`SIGNS` the
-    smoothed signs tanh(w / eps) and tanh(w_ahead / eps). No measured velocity: through it
+    smoothed signs tanh(w / eps) and tanh(w_ahead / eps), then per horizon in :data:`FAR`,
+    joint and width in :data:`FAR_SIGNS` tanh(w_far / eps). No measured velocity: through it
     the encoder's quantisation noise would be fed back."""
     q, w, wdot, z, w_ahead = (
         np.atleast_2d(np.asarray(a, dtype=np.float64)) for a in (q, w, wdot, z, w_ahead)
     )
     n = q.shape[0]
+    if w_far is None:
+        w_far = np.repeat(w[:, None, :], len(FAR), axis=1)
+    w_far = np.asarray(w_far, dtype=np.float64).reshape(n, len(FAR), 2)
     out = np.empty((n, NUM_FEATURES))
     c2, s2 = np.cos(q[:, 1]), np.sin(q[:, 1])
     out[:, 0] = 1.0
@@ -67,16 +77,27 @@ def features(q, w, wdot, z, w_ahead) -> np.ndarray:
             out[:, col] = np.tanh(w[:, j] / eps)
             out[:, col + 1] = np.tanh(w_ahead[:, j] / eps)
             col += 2
+    for h in range(len(FAR)):
+        for j in range(2):
+            for eps in FAR_SIGNS:
+                out[:, col] = np.tanh(w_far[:, h, j] / eps)
+                col += 1
     return out
 
 
-_INV_SIGNS = 1.0 / np.array(SIGNS)
+_INV_SIGNS, _INV_FAR_SIGNS = 1.0 / np.array(SIGNS), 1.0 / np.array(FAR_SIGNS)
+_HORIZONS = np.array((AHEAD, *FAR), dtype=np.int64)
 
 
 @njit(cache=True)
-def _features_into(q, w, wdot, z, w_ahead, inv_signs, x):  # pragma: no cover - numba
-    """:func:`features` written into the preallocated ``x`` (n, 36): the 1 ms path, no allocation."""
+def _features_into(q, w, wdot, z, ref, k, horizons, inv_signs, inv_far, x):  # pragma: no cover
+    """:func:`features` written into the preallocated ``x`` (n, 54): the 1 ms path, no
+    allocation. ``ref`` (L, m, 2) the reference velocity (m = 1 or n rows), read at
+    ``min(k + h, L - 1)`` for h in ``horizons`` (AHEAD, then FAR)."""
+    last = ref.shape[0] - 1
     for i in range(q.shape[0]):
+        r = i if ref.shape[1] > 1 else 0
+        ka = min(k + horizons[0], last)
         c2, s2 = np.cos(q[i, 1]), np.sin(q[i, 1])
         x[i, 0] = 1.0
         for j in range(2):
@@ -93,13 +114,19 @@ def _features_into(q, w, wdot, z, w_ahead, inv_signs, x):  # pragma: no cover - 
         for j in range(2):
             for e in range(inv_signs.shape[0]):
                 x[i, col] = np.tanh(w[i, j] * inv_signs[e])
-                x[i, col + 1] = np.tanh(w_ahead[i, j] * inv_signs[e])
+                x[i, col + 1] = np.tanh(ref[ka, r, j] * inv_signs[e])
                 col += 2
+        for h in range(1, horizons.shape[0]):
+            kh = min(k + horizons[h], last)
+            for j in range(2):
+                for e in range(inv_far.shape[0]):
+                    x[i, col] = np.tanh(ref[kh, r, j] * inv_far[e])
+                    col += 1
 
 
 @njit(cache=True)
 def _add_product(x, weights, out):  # pragma: no cover - numba
-    """``out += x @ weights`` for (n, 36) x, (36, 2) weights, (n, 2) out, in place."""
+    """``out += x @ weights`` for (n, 54) x, (54, 2) weights, (n, 2) out, in place."""
     for i in range(x.shape[0]):
         for j in range(2):
             acc = 0.0
@@ -113,9 +140,9 @@ class FeedForward(DisturbanceCompensated):
 
     Args:
         base: the controller under the observer (as :class:`DisturbanceCompensated`).
-        weights: (36, 2) Nm per feature: ``u_ff = features(...) @ weights``; or
+        weights: (54, 2) Nm per feature: ``u_ff = features(...) @ weights``; or
         table: (T, 2) or (T, n, 2) Nm, read at sample k (the last row after the end).
-        record: keep each sample's features (``self.recorded``, (k, n, 36)) for a fit.
+        record: keep each sample's features (``self.recorded``, (k, n, 54)) for a fit.
         **dob: :class:`DisturbanceCompensated`'s options (gain, K_O, K_F, action_period, ...).
 
     The reference ahead comes from :meth:`set_reference` (``run_trial`` calls it); without
@@ -124,7 +151,7 @@ class FeedForward(DisturbanceCompensated):
 
     def __init__(self, base, weights=None, table=None, record: bool = False, **dob) -> None:
         if (weights is None) == (table is None):
-            raise ValueError("FeedForward: give exactly one of weights= (36, 2) or table= (T, 2)")
+            raise ValueError("FeedForward: give exactly one of weights= (54, 2) or table= (T, 2)")
         if weights is not None:
             weights = np.array(weights, dtype=np.float64)
             if weights.shape != (NUM_FEATURES, 2) or not np.all(np.isfinite(weights)):
@@ -141,7 +168,7 @@ class FeedForward(DisturbanceCompensated):
         self.weights, self.table, self.record = weights, table, bool(record)
         self.name = base.name + "+dob+ff"
         self._ahead = None
-        self._x = None  # (n, 36) the features of the sample, reused
+        self._x = None  # (n, 54) the features of the sample, reused
         self.k = 0
         self.recorded: list = []
 
@@ -156,7 +183,7 @@ class FeedForward(DisturbanceCompensated):
 
     def _step(self, w_d, wdot_d, q, qdot, out) -> None:
         """One 1 ms sample of n rows ((n, 2) arrays, ``out`` the torque, Nm): the features go
-        into a preallocated (n, 36) buffer by a compiled kernel (no allocation per sample
+        into a preallocated (n, 54) buffer by a compiled kernel (no allocation per sample
         unless ``record``), then ``out += features @ weights`` or the table's row k."""
         k = self.k
         x = None
@@ -164,13 +191,9 @@ class FeedForward(DisturbanceCompensated):
             if self.record or self._x is None or self._x.shape[0] != len(q):
                 self._x = np.empty((len(q), NUM_FEATURES))  # a new row set; per sample with record
             x = self._x
-            ahead = (
-                w_d if self._ahead is None else self._ahead[min(k + AHEAD, len(self._ahead) - 1)]
-            )
-            if ahead.shape != w_d.shape:
-                ahead = np.broadcast_to(ahead, w_d.shape)
+            ref, kk = (w_d[None], 0) if self._ahead is None else (self._ahead, k)
             z = self.control.observer.state[:, S_Z : S_Z + 2]
-            _features_into(q, w_d, wdot_d, z, ahead, _INV_SIGNS, x)
+            _features_into(q, w_d, wdot_d, z, ref, kk, _HORIZONS, _INV_SIGNS, _INV_FAR_SIGNS, x)
             if self.record:
                 self.recorded.append(x)
         super()._step(w_d, wdot_d, q, qdot, out)
@@ -186,7 +209,7 @@ class FeedForward(DisturbanceCompensated):
 
 
 def save_feedforward(path, weights, **meta) -> Path:
-    """Write ``weights`` (36, 2) and JSON-able ``meta`` (how they were fitted) to ``path``
+    """Write ``weights`` (54, 2) and JSON-able ``meta`` (how they were fitted) to ``path``
     (.npz), atomically."""
     import json
     import os
@@ -201,13 +224,13 @@ def save_feedforward(path, weights, **meta) -> Path:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".npz")
     os.close(fd)
     np.savez(tmp, weights=weights, format=np.array(FORMAT), ahead=np.array(AHEAD), signs=np.array(SIGNS),
-             meta=np.array(json.dumps(meta)))  # fmt: skip
+             far=np.array(FAR), far_signs=np.array(FAR_SIGNS), meta=np.array(json.dumps(meta)))  # fmt: skip
     os.replace(tmp, path)
     return path
 
 
 def load_feedforward(path) -> tuple[np.ndarray, dict]:
-    """(weights (36, 2), meta) of a :func:`save_feedforward` file; a clear error for anything else."""
+    """(weights (54, 2), meta) of a :func:`save_feedforward` file; a clear error for anything else."""
     import json
 
     path = Path(path)
@@ -223,12 +246,16 @@ def load_feedforward(path) -> tuple[np.ndarray, dict]:
         raise ValueError(
             f"{path}: not a dahl-gym feed-forward file (format {fmt!r}, expected {FORMAT!r})"
         )
-    missing = [k for k in ("weights", "ahead", "signs", "meta") if k not in arrays]
+    missing = [
+        k for k in ("weights", "ahead", "signs", "far", "far_signs", "meta") if k not in arrays
+    ]
     if missing:
         raise ValueError(f"{path}: a feed-forward file without {', '.join(missing)}")
-    if int(arrays["ahead"]) != AHEAD or tuple(arrays["signs"].tolist()) != SIGNS:
-        raise ValueError(f"{path}: written for other features (ahead {int(arrays['ahead'])}, signs "
-                         f"{arrays['signs'].tolist()}); refit it with this version")  # fmt: skip
+    written = (int(arrays["ahead"]), tuple(arrays["signs"].tolist()), tuple(arrays["far"].tolist()),
+               tuple(arrays["far_signs"].tolist()))  # fmt: skip
+    if written != (AHEAD, SIGNS, FAR, FAR_SIGNS):
+        raise ValueError(f"{path}: written for other features (ahead {written[0]}, signs {list(written[1])}, "
+                         f"far {list(written[2])}, far signs {list(written[3])}); refit it with this version")  # fmt: skip
     weights, meta = arrays["weights"], json.loads(str(arrays["meta"]))
     if weights.shape != (NUM_FEATURES, 2) or not np.all(np.isfinite(weights)):
         raise ValueError(

@@ -1,26 +1,28 @@
 """How much can a learned feed-forward add on top of the tuned +dob? Validation rows only.
 
-    python -m benchmarks.feedforward_headroom [--rows 4] [--train-refs 4] [--iterations 15]
+    python -m benchmarks.feedforward_headroom [--rows 4] [--train-refs 8] [--iterations 8]
 
 Two measurements on the validation rows of the classical tuning (``randomized`` rigs,
 held-out family references, rows seeded ``VALIDATION_SEED + i``; never a test rig or the
 paper trajectory), with the paper's model and the tuned ``pd-dahl+dob`` (its defaults):
 
 1. **The feed-forward bound** (non-causal, trajectory-specific): iterative learning control
-   on each row's own reference. A torque table ``u(k)`` is added on top of the tuned +dob and
-   updated after each 10 s trial by ``u += smooth(alpha Kv e(k + lead))`` (``e = w_d - w``
-   the true velocity error, ``Kv`` pd-dahl's gains, a zero-phase moving average). What it
-   converges to is the best any feed-forward along that reference can do with the same
-   observer underneath: the headroom of a residual that anticipates perfectly. It keeps the
-   same torque chatter (dtau1 is printed beside it).
+   on each row's own reference, as ``dahl-gym tune``'s stage 4 does it on the arm
+   (:mod:`agents.tune.feedforward`'s gain, lead and smoothing): a torque table ``u(k)`` added
+   on top of the tuned +dob, updated after each 10 s trial by ``u += smooth(alpha Kv e(k + lead))``
+   (``e`` the velocity error the controller *measured*, ``--error true`` for the truth; ``Kv``
+   pd-dahl's gains, a zero-phase moving average), the table of the trial with the lowest such
+   error kept. Its true L2_T is the best a feed-forward along that reference can do with the
+   same observer underneath: the headroom of a residual that anticipates perfectly.
 2. **A learned peer that is not RL** (causal, per rig): the ILC tables of ``--train-refs``
    *other* references of the same rig (seeds disjoint from the validation ones) regressed
-   by ridge on features of the measured position, the reference, the reference 5 ms ahead
-   and the observer's model bristle (:func:`baselines.feedforward.features`; the fit of
-   ``dahl-gym tune``'s feed-forward stage, :mod:`agents.tune.feedforward`), then ``features @ W`` added on top of
-   the tuned +dob every sample on the row's own (unseen) reference. This is what a lab can
-   fit from a few minutes of its own arm's data: it stands for the supervised compensator
-   the tune pipeline's learned residual has to beat.
+   by ridge on the 54 features of the measured position, the reference, the reference 5 ms
+   and 10-40 ms ahead and the observer's model bristle (:func:`baselines.feedforward.features`),
+   the ridge chosen by leave-one-reference-out prediction of the tables (the fit and rule of
+   ``dahl-gym tune``'s feed-forward stage), then ``features @ W`` added on top of the tuned
+   +dob every sample on the row's own (unseen) reference. This is what a lab can fit from a
+   few minutes of its own arm's data: the supervised compensator the tune pipeline's learned
+   residual has to beat.
 
 Prints the tables; numpy only (no torch). One row costs about ``(iterations + 2) x
 (train_refs + 1)`` trials of 10 s (~1 s each on a quiet core).
@@ -30,7 +32,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents.tune.feedforward import fit_weights, smooth  # the pipeline's own fit
+from agents.tune.feedforward import (
+    ALPHA,
+    LEAD,
+    WIDTH,
+    choose_ridge,
+    fit_weights,
+    smooth,
+)  # the pipeline's
 from baselines import make_controller
 from baselines.feedforward import FeedForward
 from benchmarks.classical_headroom import dtau1, trial, validation_rows
@@ -49,60 +58,87 @@ def WithFeedForward(table=None, weights=None, **dob) -> FeedForward:
     return FeedForward(make_controller("pd-dahl"), table=table, weights=weights, record=True, **dob)
 
 
-def learn_feedforward(scenario, row, duration, iterations, alpha=0.5, lead=2, width=5):
-    """ILC on one row: returns (table (T, 2) Nm, features (T, 36), L2_T per trial (iterations + 1,),
-    dtau1 of the last trial, Nm/sample)."""
+def learn_feedforward(scenario, row, duration, iterations, alpha=ALPHA, lead=LEAD, width=WIDTH,
+                      error="measured"):  # fmt: skip
+    """ILC on one row, as ``dahl-gym tune``'s stage 4 (:func:`agents.tune.feedforward.ilc`):
+    updated from the ``error`` the controller measured (or the ``"true"`` one), the table of
+    the trial with the lowest such error kept. Returns (table (T, 2) Nm, its trial's features
+    (T, 54), the true L2_T per trial (iterations + 1,), the kept trial's index and dtau1,
+    Nm/sample)."""
     steps = int(round(duration / SAMPLE_PERIOD))
     table = np.zeros((steps, 2))
-    levels = []
+    levels, best = [], None
     for i in range(iterations + 1):
         ctrl = WithFeedForward(table=table)
         t = trial(ctrl, scenario, row, duration)
         levels.append(float(t.l2t()[0]))
+        e = (t.measured_velocity_error if error == "measured" else t.velocity_error)[
+            :, 0
+        ]  # (T + 1, 2)
+        seen = float(np.sqrt(np.mean(e[1:] ** 2)))
+        if best is None or seen < best[0]:
+            best = (seen, table, np.concatenate(ctrl.recorded)[:steps], i, dtau1(t))
         if i == iterations:
-            return table, np.concatenate(ctrl.recorded)[:steps], np.array(levels), dtau1(t)
-        e = t.velocity_error[:, 0]  # (T + 1, 2), rad/s, the truth
+            return best[1], best[2], np.array(levels), best[3], best[4]
         table = table + smooth(alpha * KV * e[np.minimum(np.arange(steps) + lead, steps)], width)
 
 
 def main(argv=None) -> int:
     p = cli_parser("benchmarks.feedforward_headroom", __doc__)
     p.add_argument("--rows", type=int, default=4)
-    p.add_argument("--train-refs", type=int, default=4)
-    p.add_argument("--iterations", type=int, default=15)
+    p.add_argument("--train-refs", type=int, default=8)
+    p.add_argument("--iterations", type=int, default=8)
     p.add_argument("--duration", type=float, default=10.0)
-    p.add_argument("--ridge", type=float, nargs="+", default=[1e-3, 1e-2, 1e-1])
+    p.add_argument(
+        "--ridge",
+        type=float,
+        nargs="*",
+        default=[],
+        help="fixed ridges to print beside the one leave-one-reference-out chooses",
+    )
+    p.add_argument(
+        "--error",
+        choices=("measured", "true"),
+        default="measured",
+        help="the error the ILC learns from: what the controller measured (as tune) or the truth",
+    )
+    p.add_argument("--alpha", type=float, default=ALPHA)
+    p.add_argument("--width", type=int, default=WIDTH)
     p.add_argument("--scenario", default="randomized")
     args = p.parse_args(argv)
     rows = validation_rows(args.scenario, args.rows, args.duration, VALIDATION_SEED)
     refs = validation_rows(args.scenario, args.train_refs, args.duration, REF_SEED)
     print(f"validation rows: {args.rows} x {args.scenario}, family-heldout, {args.duration:g} s, "
           f"paper's model; {args.iterations} ILC iterations; {args.train_refs} training references per rig")  # fmt: skip
-    print("\n| row | pd-dahl | tuned +dob (dtau1 / pd-dahl's) | ILC bound (dtau1) | bound / +dob |"
-          + "".join(f" learned, ridge {r:g} |" for r in args.ridge))  # fmt: skip
-    print("|---|---:|---:|---:|---:|" + "---:|" * len(args.ridge))
+    print("\n| row | pd-dahl | tuned +dob (dtau1 / pd-dahl's) | ILC bound (dtau1) | bound / +dob | ridge (LOO) |"
+          + " learned, LOO ridge (/ +dob, dtau1) |" + "".join(f" learned, ridge {r:g} |" for r in args.ridge))  # fmt: skip
+    print("|---|---:|---:|---:|---:|---:|---:|" + "---:|" * len(args.ridge))
     results = []
     for i, row in enumerate(rows):
         pd = trial(make_controller("pd-dahl"), args.scenario, row, args.duration)
         base = trial(make_controller("pd-dahl+dob"), args.scenario, row, args.duration)
-        _, _, levels, chatter = learn_feedforward(
-            args.scenario, row, args.duration, args.iterations
+        ilc = dict(alpha=args.alpha, width=args.width, error=args.error)
+        _, _, levels, kept, chatter = learn_feedforward(
+            args.scenario, row, args.duration, args.iterations, **ilc
         )
         # the same rig (row[0] draws it), other references
-        learned = [learn_feedforward(args.scenario, (row[0], r[1], r[2]), args.duration, args.iterations)
+        learned = [learn_feedforward(args.scenario, (row[0], r[1], r[2]), args.duration, args.iterations, **ilc)
                    for r in refs]  # fmt: skip
+        tables, feats = [x[0] for x in learned], [x[1] for x in learned]
+        chosen, _ = choose_ridge(tables, feats)  # the pipeline's rule
         peers = []
-        for ridge in args.ridge:
-            weights = fit_weights([x[0] for x in learned], [x[1] for x in learned], ridge)
+        for ridge in (chosen, *args.ridge):
+            weights = fit_weights(tables, feats, ridge)
             peers.append(trial(WithFeedForward(weights=weights), args.scenario, row, args.duration))
         ref = dtau1(pd)
-        result = [pd.l2t()[0], base.l2t()[0], levels.min(), *[t.l2t()[0] for t in peers]]
+        result = [pd.l2t()[0], base.l2t()[0], levels[kept], *[t.l2t()[0] for t in peers]]
         results.append(result)
         print(f"| {i} | {result[0]:.5f} | {result[1]:.5f} ({dtau1(base) / ref:.2f}) | {result[2]:.5f} "
-              f"({chatter / ref:.2f}) | {result[2] / result[1]:.3f} |"
-              + "".join(f" {t.l2t()[0]:.5f} ({dtau1(t) / ref:.2f}) |" for t in peers), flush=True)  # fmt: skip
+              f"({chatter / ref:.2f}) | {result[2] / result[1]:.3f} | {chosen:g} |"
+              + "".join(f" {t.l2t()[0]:.5f} ({t.l2t()[0] / result[1]:.3f}, {dtau1(t) / ref:.2f}) |" for t in peers),
+              flush=True)  # fmt: skip
     m = np.mean(results, axis=0)
-    print(f"| mean | {m[0]:.5f} | {m[1]:.5f} | {m[2]:.5f} | {m[2] / m[1]:.3f} |"
+    print(f"| mean | {m[0]:.5f} | {m[1]:.5f} | {m[2]:.5f} | {m[2] / m[1]:.3f} | |"
           + "".join(f" {x:.5f} ({x / m[1]:.3f} x) |" for x in m[3:]))  # fmt: skip
     return 0
 

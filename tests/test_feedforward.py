@@ -18,7 +18,7 @@ from dahl_gym.arms import open_arm
 from dahl_gym.runner import run_trial
 
 
-def _features_by_hand(q, w, wdot, z, w_ahead):
+def _features_by_hand(q, w, wdot, z, w_ahead, w_far):
     """One row's features written out term by term (the documented list, not the vectorised code)."""
     c2, s2 = np.cos(q[1]), np.sin(q[1])
     f = [1.0, wdot[0], wdot[1], c2 * wdot[0], c2 * wdot[1], s2 * w[0] ** 2, s2 * w[1] ** 2, s2 * w[0] * w[1],
@@ -26,17 +26,21 @@ def _features_by_hand(q, w, wdot, z, w_ahead):
     for j in range(2):
         for eps in (0.003, 0.01, 0.03, 0.1, 0.3):
             f += [np.tanh(w[j] / eps), np.tanh(w_ahead[j] / eps)]
+    for h in range(3):  # 10, 20, 40 samples ahead
+        for j in range(2):
+            f += [np.tanh(w_far[h][j] / eps) for eps in (0.01, 0.03, 0.1)]
     return np.array(f)
 
 
 def test_the_features_of_each_row_are_the_documented_terms():
     rng = np.random.default_rng(1)
     q, w, wdot, z, ahead = (rng.normal(size=(3, 2)) for _ in range(5))
-    got = features(q, w, wdot, z, ahead)
-    assert got.shape == (3, NUM_FEATURES) == (3, 36)
+    far = rng.normal(size=(3, 3, 2))
+    got = features(q, w, wdot, z, ahead, far)
+    assert got.shape == (3, NUM_FEATURES) == (3, 54)
     for i in range(3):
         np.testing.assert_allclose(
-            got[i], _features_by_hand(q[i], w[i], wdot[i], z[i], ahead[i]), rtol=1e-14
+            got[i], _features_by_hand(q[i], w[i], wdot[i], z[i], ahead[i], far[i]), rtol=1e-14
         )
 
 
@@ -55,7 +59,8 @@ def test_the_feed_forward_adds_features_at_weights_to_the_dob_torque():
     weights = rng.normal(scale=0.1, size=(NUM_FEATURES, 2))
     dob, ff = make_controller("pd-dahl+dob"), make_controller("pd-dahl+dob", feedforward=weights)
     w_d, wdot_d = np.full((2001, 1, 2), 0.3), np.zeros((2001, 1, 2))
-    w_d[7:] = -0.2  # the reference AHEAD (5) samples later differs from the one now
+    w_d[7:] = -0.2  # the reference AHEAD (5) samples later differs from the one now,
+    w_d[25:] = 0.5  # and the one 10-40 samples ahead from both
     ff.set_reference(w_d, wdot_d)
     dob.reset(1), ff.reset(1)
     q, qdot = np.array([[0.1, -0.2]]), np.array([[0.05, 0.0]])
@@ -63,14 +68,14 @@ def test_the_feed_forward_adds_features_at_weights_to_the_dob_torque():
         3
     ):  # the same inputs: the observer states stay equal, the torques differ by x @ W
         z = ff.control.observer.state[:, 6:8].copy()
-        x = features(q, w_d[k], wdot_d[k], z, w_d[k + 5])
+        x = features(q, w_d[k], wdot_d[k], z, w_d[k + 5], w_d[[k + 10, k + 20, k + 40], 0][None])
         np.testing.assert_allclose(ff.step(w_d[k], wdot_d[k], q, qdot) - dob.step(w_d[k], wdot_d[k], q, qdot),
                                    x @ weights, atol=1e-12)  # fmt: skip
 
 
 def test_the_compiled_1ms_path_writes_the_features_into_one_buffer_on_every_row():
     """The per-sample path (numba, a buffer reused): the same features as :func:`features`
-    for every row, in one (n, 36) array kept from sample to sample; with ``record`` a copy a
+    for every row, in one (n, 54) array kept from sample to sample; with ``record`` a copy a
     sample, each equal to the documented features."""
     rng = np.random.default_rng(7)
     weights = rng.normal(scale=0.1, size=(NUM_FEATURES, 2))
@@ -94,7 +99,7 @@ def test_bad_feed_forward_input_is_refused_by_name(tmp_path):
         make_controller("pd-dahl", feedforward=np.zeros((NUM_FEATURES, 2)))
     with pytest.raises(ValueError, match="no such file"):
         make_controller("pd-dahl+dob", feedforward=tmp_path / "missing.npz")
-    with pytest.raises(ValueError, match=r"shape \(36, 2\)"):
+    with pytest.raises(ValueError, match=r"shape \(54, 2\)"):
         make_controller("pd-dahl+dob", feedforward=np.zeros((35, 2)))
     with pytest.raises(ValueError, match="finite"):
         save_feedforward(tmp_path / "nan.npz", np.full((NUM_FEATURES, 2), np.nan))

@@ -3,6 +3,7 @@
 import numpy as np
 
 from baselines import make_controller
+from baselines.feedforward import NUM_FEATURES
 from benchmarks.classical_headroom import trial, validation_rows
 from benchmarks.feedforward_headroom import WithFeedForward, fit_weights, learn_feedforward
 from dahl_gym.defaults import VALIDATION_SEED
@@ -20,9 +21,9 @@ def test_a_zero_feed_forward_is_the_tuned_dob_bit_for_bit():
 
 
 def test_iterative_learning_lowers_the_error_on_its_own_reference():
-    _, rows, levels, _ = learn_feedforward("randomized", _row(), 1.0, iterations=2)
-    assert levels.shape == (3,) and rows.shape == (1000, 36)
-    assert levels[2] < 0.9 * levels[0]  # the +dob's own level is levels[0]
+    _, rows, levels, kept, _ = learn_feedforward("randomized", _row(), 1.0, iterations=2)
+    assert levels.shape == (3,) and rows.shape == (1000, NUM_FEATURES)
+    assert kept > 0 and levels[kept] < 0.9 * levels[0]  # the +dob's own level is levels[0]
 
 
 def test_the_ridge_fit_recovers_weights_that_made_the_table():

@@ -72,7 +72,7 @@ def ilc(arm, make_controller, reference, iterations: int, kv, alpha: float = ALP
     scenario); ``make_controller(table=..., record=...)`` builds the
     :class:`~baselines.feedforward.FeedForward` of the classical controller. Returns
     ``table`` (T, 2) Nm, the one of the trial that measured the lowest L2_T, ``features``
-    (T, 36) of that trial, ``best`` its index, ``levels`` (iterations + 1,) the measured L2_T
+    (T, 54) of that trial, ``best`` its index, ``levels`` (iterations + 1,) the measured L2_T
     of every trial, rad/s, ``arm_s``. ``on_trial(seconds)`` is called after every trial (the
     arm-time book)."""
     from dahl_gym.runner import run_trial
@@ -91,7 +91,7 @@ def ilc(arm, make_controller, reference, iterations: int, kv, alpha: float = ALP
         e = trial.measured_velocity_error[:, 0]  # (T + 1, 2) rad/s: what the controller saw
         levels.append(float(np.sqrt(np.mean(e[1:] ** 2)) if np.all(np.isfinite(e)) else math.inf))
         if best is None or levels[-1] < levels[best["best"]]:
-            rows = np.concatenate(ctrl.recorded)[:steps] if ctrl.recorded else np.zeros((0, 36))
+            rows = np.concatenate(ctrl.recorded)[:steps]
             best = {"table": table, "features": rows, "best": i}
         if i == iterations:
             return {**best, "levels": np.array(levels), "arm_s": arm_s}
@@ -104,7 +104,7 @@ def ilc(arm, make_controller, reference, iterations: int, kv, alpha: float = ALP
 
 
 def fit_weights(tables, rows, ridge: float, skip: int = SKIP) -> np.ndarray:
-    """Ridge fit (36, 2) of the tables (T, 2) on their features (T, 36), the first ``skip``
+    """Ridge fit (54, 2) of the tables (T, 2) on their features (T, 54), the first ``skip``
     samples of each left out (the start from rest); features scaled to unit deviation."""
     u = np.concatenate([t[skip:] for t in tables])
     x = np.concatenate([r[skip:] for r in rows])
@@ -134,7 +134,7 @@ def choose_ridge(tables, rows, ridges=RIDGES, skip: int = SKIP) -> tuple[float, 
 
 def learn_feedforward(arm, make_controller, references: list, iterations: int, kv, folder: Path,
                       ridges=RIDGES, on_trial=None, log=None) -> dict:  # fmt: skip
-    """Stages 1-2 of the module docstring; returns ``weights`` (36, 2) and the record
+    """Stages 1-2 of the module docstring; returns ``weights`` (54, 2) and the record
     (per reference the measured L2_T of the first and last trial, the ridge choice).
     Each reference's ILC is saved in ``folder`` as it finishes and reused on a rerun."""
     folder = Path(folder)
