@@ -13,8 +13,8 @@ What a lab can fit from a few minutes of its own arm (docs/tune.md), numpy only:
    the update's lead does not match (a velocity filter, a delay), the iteration can turn and
    climb again after a few trials, and a fit of the last tables would learn that.
 2. **Ridge regression** of those tables on the features of their trial
-   (:func:`baselines.feedforward.features`: measured position, the reference now and 5 ms
-   ahead, the observer's model bristle): ``u ~ features @ W``. The ridge is chosen by
+   (:func:`baselines.feedforward.features`: measured position, the reference now, 5 ms and
+   10-40 ms ahead, the observer's model bristle): ``u ~ features @ W``. The ridge is chosen by
    leave-one-reference-out prediction of the tables (the mean squared error in Nm^2 of
    each reference's table predicted by the fit on the others), nothing else.
 
@@ -23,8 +23,9 @@ candidate of the acceptance beside the RL policy. Each reference's ILC is saved 
 finishes (``DIR/feedforward/ref-I.npz``): an interrupted stage continues with the next one.
 
 On the validation rows of the classical tuning (outside the pipeline,
-``python -m benchmarks.feedforward_headroom --train-refs 8 --iterations 8``), this fit
-from 8 references gave 0.83-1.00x the tuned +dob, mean 0.91x (docs/results/classical-reference.md).
+``python -m benchmarks.feedforward_headroom``, which runs this stage's ILC and fit), this
+fit from 8 references gave 0.73-0.96x the tuned +dob, mean 0.83x
+(docs/results/classical-reference.md, where the stage's settings were chosen).
 """
 
 from __future__ import annotations
