@@ -13,7 +13,7 @@ statistics side by side, with the client's compute time relative to the first ro
   matrix product is computed). Without ``agents.ResidualController`` in the tree the row
   is skipped with a note.
 * ``pd-dahl+dob+ff``: the tuned ``+dob`` with a learned feed-forward (``dahl-gym tune``'s
-  stage 4) of random small weights: the 36 features and their product every 1 ms sample.
+  stage 4) of random small weights: the 54 features and their product every 1 ms sample.
 * ``--controller module:factory`` adds any other controller (``factory()`` returns an
   object with ``reset(n)`` and ``step(w_d, wdot_d, q, qdot)``), so another policy slots
   in without changing this file.
