@@ -39,6 +39,44 @@ SIGNS = (0.003, 0.01, 0.03, 0.1, 0.3)  # rad/s: widths of the smoothed signs tan
 FAR = (10, 20, 40)
 FAR_SIGNS = (0.01, 0.03, 0.1)
 NUM_FEATURES = 16 + 2 * 2 * len(SIGNS) + len(FAR) * 2 * len(FAR_SIGNS)
+#: position harmonics a fit may add (sin, cos of n q_j, n = 1..64 per joint): the ripple and
+#: position-dependent friction a rig has at 8-64 periods per revolution; the tune stage takes
+#: them only where they predict the arm's own tables better (leave-one-reference-out)
+HARMONICS = 64
+
+
+def num_features(harmonics: int = 0) -> int:
+    """Rows of the weights with ``harmonics`` position harmonics: 54 + 4 x harmonics."""
+    return NUM_FEATURES + 4 * int(harmonics)
+
+
+def harmonics_of(weights) -> int:
+    """The number of position harmonics a (54 + 4 H, 2) weights array was fitted with."""
+    rows = np.shape(weights)[0]
+    if rows not in (num_features(0), num_features(HARMONICS)):
+        raise ValueError(
+            f"feed-forward weights must be finite, shape ({num_features(0)}, 2) or "
+            f"({num_features(HARMONICS)}, 2) (with {HARMONICS} position harmonics); got {np.shape(weights)}"
+        )
+    return (rows - NUM_FEATURES) // 4
+
+
+def positions(x) -> np.ndarray:
+    """(n, 2) joint positions (rad, modulo 2 pi) from (n, 54) features (their sines and cosines)."""
+    x = np.asarray(x)
+    q1 = np.arctan2(x[:, 8], x[:, 9])
+    return np.stack([q1, np.arctan2(x[:, 10], x[:, 11]) - q1], axis=1)
+
+
+def position_harmonics(q, harmonics: int) -> np.ndarray:
+    """(n, 4 H) columns: per joint j and n = 1..H, sin(n q_j) and cos(n q_j); q (n, 2) rad."""
+    q = np.atleast_2d(np.asarray(q, dtype=np.float64))
+    n = np.arange(1, int(harmonics) + 1)
+    out = np.empty((q.shape[0], 2, int(harmonics), 2))
+    for j in range(2):
+        out[:, j, :, 0] = np.sin(q[:, j, None] * n)
+        out[:, j, :, 1] = np.cos(q[:, j, None] * n)
+    return out.reshape(q.shape[0], -1)
 
 
 def features(q, w, wdot, z, w_ahead, w_far=None) -> np.ndarray:
@@ -125,6 +163,20 @@ def _features_into(q, w, wdot, z, ref, k, horizons, inv_signs, inv_far, x):  # p
 
 
 @njit(cache=True)
+def _harmonics_into(q, harmonics, x, col0):  # pragma: no cover - numba
+    """:func:`position_harmonics` into ``x[:, col0:]``, by the angle-sum recurrence."""
+    for i in range(q.shape[0]):
+        col = col0
+        for j in range(2):
+            s1, c1 = np.sin(q[i, j]), np.cos(q[i, j])
+            s, c = s1, c1
+            for _ in range(harmonics):
+                x[i, col], x[i, col + 1] = s, c
+                s, c = s * c1 + c * s1, c * c1 - s * s1
+                col += 2
+
+
+@njit(cache=True)
 def _add_product(x, weights, out):  # pragma: no cover - numba
     """``out += x @ weights`` for (n, 54) x, (54, 2) weights, (n, 2) out, in place."""
     for i in range(x.shape[0]):
@@ -154,7 +206,8 @@ class FeedForward(DisturbanceCompensated):
             raise ValueError("FeedForward: give exactly one of weights= (54, 2) or table= (T, 2)")
         if weights is not None:
             weights = np.array(weights, dtype=np.float64)
-            if weights.shape != (NUM_FEATURES, 2) or not np.all(np.isfinite(weights)):
+            harmonics_of(weights)
+            if weights.ndim != 2 or weights.shape[1] != 2 or not np.all(np.isfinite(weights)):
                 raise ValueError(
                     f"feed-forward weights must be finite, shape ({NUM_FEATURES}, 2); got {weights.shape}"
                 )
@@ -166,6 +219,7 @@ class FeedForward(DisturbanceCompensated):
                 )
         super().__init__(base, **dob)
         self.weights, self.table, self.record = weights, table, bool(record)
+        self.harmonics = 0 if weights is None else harmonics_of(weights)
         self.name = base.name + "+dob+ff"
         self._ahead = None
         self._x = None  # (n, 54) the features of the sample, reused
@@ -189,13 +243,16 @@ class FeedForward(DisturbanceCompensated):
         x = None
         if self.weights is not None or self.record:
             if self.record or self._x is None or self._x.shape[0] != len(q):
-                self._x = np.empty((len(q), NUM_FEATURES))  # a new row set; per sample with record
+                # a new row set, or per sample with record (the features of the fit: the 54)
+                self._x = np.empty((len(q), num_features(self.harmonics)))
             x = self._x
             ref, kk = (w_d[None], 0) if self._ahead is None else (self._ahead, k)
             z = self.control.observer.state[:, S_Z : S_Z + 2]
             _features_into(q, w_d, wdot_d, z, ref, kk, _HORIZONS, _INV_SIGNS, _INV_FAR_SIGNS, x)
+            if self.harmonics:
+                _harmonics_into(q, self.harmonics, x, NUM_FEATURES)
             if self.record:
-                self.recorded.append(x)
+                self.recorded.append(x[:, :NUM_FEATURES])
         super()._step(w_d, wdot_d, q, qdot, out)
         if self.table is not None:
             out += self.table[min(k, len(self.table) - 1)]
@@ -216,7 +273,8 @@ def save_feedforward(path, weights, **meta) -> Path:
     import tempfile
 
     weights = np.asarray(weights, dtype=np.float64)
-    if weights.shape != (NUM_FEATURES, 2) or not np.all(np.isfinite(weights)):
+    harmonics_of(weights)
+    if weights.ndim != 2 or weights.shape[1] != 2 or not np.all(np.isfinite(weights)):
         raise ValueError(
             f"feed-forward weights must be finite, shape ({NUM_FEATURES}, 2); got {weights.shape}"
         )
@@ -257,7 +315,11 @@ def load_feedforward(path) -> tuple[np.ndarray, dict]:
         raise ValueError(f"{path}: written for other features (ahead {written[0]}, signs {list(written[1])}, "
                          f"far {list(written[2])}, far signs {list(written[3])}); refit it with this version")  # fmt: skip
     weights, meta = arrays["weights"], json.loads(str(arrays["meta"]))
-    if weights.shape != (NUM_FEATURES, 2) or not np.all(np.isfinite(weights)):
+    try:
+        harmonics_of(weights)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
+    if weights.ndim != 2 or weights.shape[1] != 2 or not np.all(np.isfinite(weights)):
         raise ValueError(
             f"{path}: weights must be finite, shape ({NUM_FEATURES}, 2); got {weights.shape}"
         )

@@ -18,7 +18,8 @@ paper trajectory), with the paper's model and the tuned ``pd-dahl+dob`` (its def
    *other* references of the same rig (seeds disjoint from the validation ones) regressed
    by ridge on the 54 features of the measured position, the reference, the reference 5 ms
    and 10-40 ms ahead and the observer's model bristle (:func:`baselines.feedforward.features`),
-   the ridge chosen by leave-one-reference-out prediction of the tables (the fit and rule of
+   with or without 64 position harmonics per joint and the ridge chosen by leave-one-reference-out
+   prediction of the tables (the fit and rule of
    ``dahl-gym tune``'s feed-forward stage), then ``features @ W`` added on top of the tuned
    +dob every sample on the row's own (unseen) reference. This is what a lab can fit from a
    few minutes of its own arm's data: the supervised compensator the tune pipeline's learned
@@ -36,7 +37,7 @@ from agents.tune.feedforward import (
     ALPHA,
     LEAD,
     WIDTH,
-    choose_ridge,
+    choose_model,
     fit_weights,
     smooth,
 )  # the pipeline's
@@ -110,7 +111,7 @@ def main(argv=None) -> int:
     refs = validation_rows(args.scenario, args.train_refs, args.duration, REF_SEED)
     print(f"validation rows: {args.rows} x {args.scenario}, family-heldout, {args.duration:g} s, "
           f"paper's model; {args.iterations} ILC iterations; {args.train_refs} training references per rig")  # fmt: skip
-    print("\n| row | pd-dahl | tuned +dob (dtau1 / pd-dahl's) | ILC bound (dtau1) | bound / +dob | ridge (LOO) |"
+    print("\n| row | pd-dahl | tuned +dob (dtau1 / pd-dahl's) | ILC bound (dtau1) | bound / +dob | model (LOO) |"
           + " learned, LOO ridge (/ +dob, dtau1) |" + "".join(f" learned, ridge {r:g} |" for r in args.ridge))  # fmt: skip
     print("|---|---:|---:|---:|---:|---:|---:|" + "---:|" * len(args.ridge))
     results = []
@@ -125,16 +126,21 @@ def main(argv=None) -> int:
         learned = [learn_feedforward(args.scenario, (row[0], r[1], r[2]), args.duration, args.iterations, **ilc)
                    for r in refs]  # fmt: skip
         tables, feats = [x[0] for x in learned], [x[1] for x in learned]
-        chosen, _ = choose_ridge(tables, feats)  # the pipeline's rule
-        peers = []
-        for ridge in (chosen, *args.ridge):
+        model = choose_model(tables, feats)  # the pipeline's rule: harmonics or not, ridge
+        chosen = f"{model['ridge']:g}" + (
+            f", {model['harmonics']} harmonics" if model["harmonics"] else ""
+        )
+        peers = [
+            trial(WithFeedForward(weights=model["weights"]), args.scenario, row, args.duration)
+        ]
+        for ridge in args.ridge:  # the 54 features at a fixed ridge
             weights = fit_weights(tables, feats, ridge)
             peers.append(trial(WithFeedForward(weights=weights), args.scenario, row, args.duration))
         ref = dtau1(pd)
         result = [pd.l2t()[0], base.l2t()[0], levels[kept], *[t.l2t()[0] for t in peers]]
         results.append(result)
         print(f"| {i} | {result[0]:.5f} | {result[1]:.5f} ({dtau1(base) / ref:.2f}) | {result[2]:.5f} "
-              f"({chatter / ref:.2f}) | {result[2] / result[1]:.3f} | {chosen:g} |"
+              f"({chatter / ref:.2f}) | {result[2] / result[1]:.3f} | {chosen} |"
               + "".join(f" {t.l2t()[0]:.5f} ({t.l2t()[0] / result[1]:.3f}, {dtau1(t) / ref:.2f}) |" for t in peers),
               flush=True)  # fmt: skip
     m = np.mean(results, axis=0)

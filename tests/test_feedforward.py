@@ -5,13 +5,17 @@ import numpy as np
 import pytest
 
 from agents.tune.acceptance import acceptance_references, run_acceptance
-from agents.tune.feedforward import choose_ridge, fit_weights, ilc, learn_feedforward
+from agents.tune.feedforward import choose_model, choose_ridge, fit_weights, ilc, learn_feedforward
 from baselines import make_controller
 from baselines.feedforward import (
+    HARMONICS,
     NUM_FEATURES,
     FeedForward,
     features,
     load_feedforward,
+    num_features,
+    position_harmonics,
+    positions,
     save_feedforward,
 )
 from dahl_gym.arms import open_arm
@@ -164,6 +168,52 @@ def test_the_ridge_is_chosen_by_leave_one_reference_out_and_the_fit_recovers_wei
         choose_ridge(tables[:1], rows[:1])
 
 
+def _reference_rows(rng, count=3, steps=1500):
+    """Feature rows of ``count`` references that sweep the joints over +-1 rad (their true
+    features, so positions() recovers q), and q itself."""
+    out = []
+    for _ in range(count):
+        t = np.arange(steps) * 1e-3
+        q = np.stack(
+            [np.sin(2 * t + rng.uniform(0, 6)), 0.9 * np.sin(3 * t + rng.uniform(0, 6))], 1
+        )
+        w, wdot, z, ahead = (rng.normal(size=(steps, 2)) for _ in range(4))
+        out.append((features(q, w, wdot, z, ahead), q))
+    return out
+
+
+def test_the_fit_takes_position_harmonics_only_where_they_predict_the_tables_better():
+    """A 22-per-revolution elbow ripple in the tables: the model with harmonics wins the
+    leave-one-reference-out error; tables without one keep the 54 features."""
+    rng = np.random.default_rng(8)
+    data = _reference_rows(rng)
+    rows = [x for x, _ in data]
+    w = rng.normal(scale=0.05, size=(NUM_FEATURES, 2))
+    plain = [x @ w + 0.01 * rng.normal(size=(len(x), 2)) for x in rows]
+    ripple = [
+        t + 0.1 * np.sin(22 * q[:, 1:2]) * np.array([[0.0, 1.0]]) for t, (_, q) in zip(plain, data)
+    ]
+    np.testing.assert_allclose(position_harmonics(positions(rows[0]), 2)[:, 4:6],
+                               position_harmonics(data[0][1], 2)[:, 4:6], atol=1e-12)  # fmt: skip
+    got = choose_model(ripple, rows, ridges=(1e-6, 1e-4), skip=0)
+    assert got["harmonics"] == HARMONICS and got["weights"].shape == (num_features(HARMONICS), 2)
+    assert min(got["errors"][HARMONICS].values()) < 0.5 * min(got["errors"][0].values())
+    assert choose_model(plain, rows, ridges=(1e-6, 1e-4), skip=0)["harmonics"] == 0
+
+
+def test_the_compiled_path_adds_the_position_harmonics_of_the_weights():
+    rng = np.random.default_rng(9)
+    weights = rng.normal(scale=0.01, size=(num_features(HARMONICS), 2))
+    ff = FeedForward(make_controller("pd-dahl"), weights=weights)
+    ff.reset(2)
+    q, w, wdot, qdot = (rng.normal(size=(2, 2)) for _ in range(4))
+    ff.step(w, wdot, q, qdot)
+    want = np.hstack([features(q, w, wdot, np.zeros((2, 2)), w), position_harmonics(q, HARMONICS)])
+    np.testing.assert_allclose(ff._x, want, atol=1e-12)  # the bristle starts at zero
+    with pytest.raises(ValueError, match="position harmonics"):
+        FeedForward(make_controller("pd-dahl"), weights=np.zeros((NUM_FEATURES + 4, 2)))
+
+
 def test_learn_feedforward_saves_each_reference_and_a_rerun_reuses_them(tmp_path):
     arm = open_arm("lab")
     refs = acceptance_references(2, duration=1.0, seed=6)
@@ -176,7 +226,8 @@ def test_learn_feedforward_saves_each_reference_and_a_rerun_reuses_them(tmp_path
     again = learn_feedforward(arm, _make, refs, 1, [5.0, 4.0], tmp_path, on_trial=trials.append)
     assert len(trials) == 4  # nothing ran on the arm again
     np.testing.assert_array_equal(first["weights"], again["weights"])
-    assert first["weights"].shape == (NUM_FEATURES, 2) and first["ridge"] in first["ridge_errors"]
+    assert first["weights"].shape == (num_features(first["harmonics"]), 2)
+    assert first["ridge"] in first["ridge_errors"] and first["harmonics"] in (0, HARMONICS)
 
 
 def test_the_acceptance_of_several_candidates_tests_each_at_the_bonferroni_level():

@@ -133,6 +133,35 @@ def choose_ridge(tables, rows, ridges=RIDGES, skip: int = SKIP) -> tuple[float, 
     return min(errors, key=errors.get), errors
 
 
+def with_harmonics(rows, harmonics: int) -> list:
+    """Each (T, 54) feature array with the :func:`~baselines.feedforward.position_harmonics`
+    of its positions appended, (T, 54 + 4 H); ``harmonics`` 0 leaves them as they are."""
+    from baselines.feedforward import position_harmonics, positions
+
+    if not harmonics:
+        return list(rows)
+    return [np.hstack([r, position_harmonics(positions(r), harmonics)]) for r in rows]
+
+
+def choose_model(tables, rows, ridges=RIDGES, harmonics=None, skip: int = SKIP) -> dict:
+    """The feature set (without or with ``HARMONICS`` position harmonics) and ridge with the
+    lowest leave-one-reference-out error of the predicted tables (Nm^2): the one rule for
+    both. Returns ``harmonics``, ``ridge``, ``errors`` ({H: {ridge: error}}), ``weights``
+    (54 + 4 H, 2) fitted on all references."""
+    from baselines.feedforward import HARMONICS
+
+    harmonics = (0, HARMONICS) if harmonics is None else tuple(harmonics)
+    best, errors = None, {}
+    for h in harmonics:
+        x = with_harmonics(rows, h)
+        ridge, errors[int(h)] = choose_ridge(tables, x, ridges, skip)
+        if best is None or errors[int(h)][ridge] < best[2]:
+            best = (int(h), ridge, errors[int(h)][ridge], x)
+    h, ridge, _, x = best
+    return {"harmonics": h, "ridge": ridge, "errors": errors,
+            "weights": fit_weights(tables, x, ridge, skip)}  # fmt: skip
+
+
 def learn_feedforward(arm, make_controller, references: list, iterations: int, kv, folder: Path,
                       ridges=RIDGES, on_trial=None, log=None) -> dict:  # fmt: skip
     """Stages 1-2 of the module docstring; returns ``weights`` (54, 2) and the record
@@ -175,7 +204,8 @@ def learn_feedforward(arm, make_controller, references: list, iterations: int, k
                 "levels": levels.tolist(),
             }  # fmt: skip
         )
-    ridge, errors = choose_ridge(tables, rows, ridges)
-    weights = fit_weights(tables, rows, ridge)
-    return {"weights": weights, "ridge": ridge, "ridge_errors": errors, "references": per_ref,
-            "rule": "ridge by leave-one-reference-out prediction of the ILC tables (Nm^2)"}  # fmt: skip
+    model = choose_model(tables, rows, ridges)
+    return {"weights": model["weights"], "ridge": model["ridge"], "harmonics": model["harmonics"],
+            "ridge_errors": model["errors"][model["harmonics"]],
+            "model_errors": {str(h): e for h, e in model["errors"].items()}, "references": per_ref,
+            "rule": "feature set and ridge by leave-one-reference-out prediction of the ILC tables (Nm^2)"}  # fmt: skip
