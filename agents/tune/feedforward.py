@@ -24,7 +24,7 @@ finishes (``DIR/feedforward/ref-I.npz``): an interrupted stage continues with th
 
 On the validation rows of the classical tuning (outside the pipeline,
 ``python -m benchmarks.feedforward_headroom``, which runs this stage's ILC and fit), this
-fit from 8 references gave 0.73-0.96x the tuned +dob, mean 0.83x
+fit from 8 references gave 0.73-0.87x the tuned +dob, mean 0.81x
 (docs/results/classical-reference.md, where the stage's settings were chosen).
 """
 
