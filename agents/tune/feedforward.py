@@ -104,16 +104,29 @@ def ilc(arm, make_controller, reference, iterations: int, kv, alpha: float = ALP
     raise AssertionError("unreachable")
 
 
+def _moments(table, row, skip: int) -> tuple:
+    """(count, sum x, sum x^2, X^T X, X^T U) of one reference's rows past ``skip``: what the
+    ridge fits need, so that leave-one-out folds are sums, not new products of the data."""
+    x, u = row[skip:], table[skip:]
+    return len(x), x.sum(axis=0), (x**2).sum(axis=0), x.T @ x, x.T @ u
+
+
+def _solve(moments, ridge: float) -> np.ndarray:
+    """The ridge fit of the summed moments, features scaled to unit deviation (column 0, the
+    constant, unscaled)."""
+    n, s, ss, g, b = (sum(m[k] for m in moments) for k in range(5))
+    scale = np.sqrt(np.maximum(ss / n - (s / n) ** 2, 0.0))
+    scale = np.maximum(scale, 1e-9)
+    scale[0] = 1.0
+    gn = g / np.outer(scale, scale)
+    w = np.linalg.solve(gn + ridge * n * np.eye(len(scale)), b / scale[:, None])
+    return w / scale[:, None]
+
+
 def fit_weights(tables, rows, ridge: float, skip: int = SKIP) -> np.ndarray:
     """Ridge fit (54, 2) of the tables (T, 2) on their features (T, 54), the first ``skip``
     samples of each left out (the start from rest); features scaled to unit deviation."""
-    u = np.concatenate([t[skip:] for t in tables])
-    x = np.concatenate([r[skip:] for r in rows])
-    scale = np.maximum(x.std(axis=0), 1e-9)
-    scale[0] = 1.0
-    xn = x / scale
-    w = np.linalg.solve(xn.T @ xn + ridge * len(xn) * np.eye(xn.shape[1]), xn.T @ u)
-    return w / scale[:, None]
+    return _solve([_moments(t, r, skip) for t, r in zip(tables, rows)], ridge)
 
 
 def choose_ridge(tables, rows, ridges=RIDGES, skip: int = SKIP) -> tuple[float, dict]:
@@ -121,11 +134,12 @@ def choose_ridge(tables, rows, ridges=RIDGES, skip: int = SKIP) -> tuple[float, 
     predicted tables; returns (ridge, {ridge: error}). Needs >= 2 references."""
     if len(tables) < 2:
         raise ValueError("choosing the ridge needs at least 2 references")
+    moments = [_moments(t, r, skip) for t, r in zip(tables, rows)]
     errors = {}
     for ridge in ridges:
         se, count = 0.0, 0
         for i in range(len(tables)):
-            w = fit_weights(tables[:i] + tables[i + 1 :], rows[:i] + rows[i + 1 :], ridge, skip)
+            w = _solve(moments[:i] + moments[i + 1 :], ridge)
             residual = tables[i][skip:] - rows[i][skip:] @ w
             se += float(np.sum(residual**2))
             count += residual.size
