@@ -345,7 +345,12 @@ def _feedforward_lines(ff: dict, fig: dict) -> list[str]:
     lines = [
         f"Iterative learning control on {len(refs)} training references on the arm ({ff['iterations']} iterations each, "
         "the measured velocity error; the table of each reference's best measured trial kept), then a ridge regression of "
-        f"those tables on position, reference, reference 5 ms and 10-40 ms ahead and the model bristle (`feedforward.npz`; {ff['rule']}: ridge {ff['ridge']:g}).",
+        f"those tables on position, reference, reference 5 ms and 10-40 ms ahead and the model bristle (`feedforward.npz`; {ff['rule']}: ridge {ff['ridge']:g}, "
+        + (
+            f"with {ff['harmonics']} position harmonics per joint)."
+            if ff.get("harmonics")
+            else "no position harmonics)."
+        ),
         "",
         "| reference | measured L2_T, first trial (tuned classical) | best ILC trial (kept) | last ILC trial |",
         "|---:|---:|---:|---:|",
