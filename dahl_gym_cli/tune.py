@@ -97,14 +97,15 @@ def cmd_tune(args: argparse.Namespace) -> int:
                         acceptance_count=args.acceptance_references, seed=args.seed, progress=not args.no_progress,
                         feedforward_references=args.feedforward_references, feedforward_iterations=args.feedforward_iterations,
                         timeout=args.timeout, stop_after=args.stop_after)  # fmt: skip
-    import os
     import signal
 
     from dahl_gym.arm import ArmError
 
     # SIGTERM (a job scheduler, `kill`) takes the Ctrl-C path: zero torque, the emulator and the
-    # training workers stopped, the state saved; without this the children were orphaned
-    previous = signal.signal(signal.SIGTERM, lambda *_: os.kill(os.getpid(), signal.SIGINT))
+    # training workers stopped, the state saved; without this the children were orphaned. The
+    # handler raises KeyboardInterrupt itself: a background job (`cmd &`) inherits SIGINT
+    # ignored, and a SIGINT sent to itself would then be lost with the SIGTERM
+    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
         return Tuner(config).run()
     except TuneError as exc:

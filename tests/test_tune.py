@@ -444,9 +444,11 @@ def _children(pid: int) -> list[int]:
 
 
 @pytest.mark.slow
-def test_sigterm_takes_the_ctrl_c_path_and_leaves_no_process_behind(tmp_path):
+@pytest.mark.parametrize("sigint_ignored", [False, True], ids=["foreground", "background-job"])
+def test_sigterm_takes_the_ctrl_c_path_and_leaves_no_process_behind(tmp_path, sigint_ignored):
     """A scheduler's SIGTERM: exit 130, the state saved, the emulator child stopped (it was
-    orphaned before, still running the lockstep server)."""
+    orphaned before, still running the lockstep server); also when started as a background
+    job, which inherits SIGINT ignored (SIGTERM was lost then)."""
     import os
     import signal
     import subprocess
@@ -457,7 +459,10 @@ def test_sigterm_takes_the_ctrl_c_path_and_leaves_no_process_behind(tmp_path):
     cmd = [sys.executable, "-m", "dahl_gym_cli", "tune", "--backend", "sim", "--scenario", "paper",
            "--out", str(out), "--no-progress"]  # fmt: skip
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stderr=subprocess.PIPE, text=True)
+    ignore = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if sigint_ignored else None
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, env=env, stderr=subprocess.PIPE, text=True, preexec_fn=ignore
+    )
     lines = []
     for line in proc.stderr:  # until the identification has started on the emulator
         lines.append(line)
