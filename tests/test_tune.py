@@ -459,10 +459,9 @@ def test_sigterm_takes_the_ctrl_c_path_and_leaves_no_process_behind(tmp_path, si
     cmd = [sys.executable, "-m", "dahl_gym_cli", "tune", "--backend", "sim", "--scenario", "paper",
            "--out", str(out), "--no-progress"]  # fmt: skip
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    ignore = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if sigint_ignored else None
-    proc = subprocess.Popen(
-        cmd, cwd=ROOT, env=env, stderr=subprocess.PIPE, text=True, preexec_fn=ignore
-    )
+    if sigint_ignored:  # as `cmd &` starts it; by the shell, not preexec_fn (no Python after fork)
+        cmd = ["sh", "-c", 'trap "" INT; exec "$@"', "sh", *cmd]
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stderr=subprocess.PIPE, text=True)
     lines = []
     for line in proc.stderr:  # until the identification has started on the emulator
         lines.append(line)
