@@ -52,13 +52,22 @@ def num_features(harmonics: int = 0) -> int:
 
 def harmonics_of(weights) -> int:
     """The number of position harmonics a (54 + 4 H, 2) weights array was fitted with."""
-    rows = np.shape(weights)[0]
-    if rows not in (num_features(0), num_features(HARMONICS)):
+    return (check_weights(weights).shape[0] - NUM_FEATURES) // 4
+
+
+def check_weights(weights, what: str = "feed-forward weights") -> np.ndarray:
+    """``weights`` as a float64 (54, 2) or (54 + 4 H, 2) array (H = :data:`HARMONICS`), all
+    finite; a ValueError naming the problem (``what`` leads the message) for anything else."""
+    weights = np.asarray(weights, dtype=np.float64)
+    shapes = ((num_features(0), 2), (num_features(HARMONICS), 2))
+    if weights.shape not in shapes:
         raise ValueError(
-            f"feed-forward weights must be finite, shape ({num_features(0)}, 2) or "
-            f"({num_features(HARMONICS)}, 2) (with {HARMONICS} position harmonics); got {np.shape(weights)}"
+            f"{what} must have shape {shapes[0]} or {shapes[1]} (with {HARMONICS} position "
+            f"harmonics); got {weights.shape}"
         )
-    return (rows - NUM_FEATURES) // 4
+    if not np.all(np.isfinite(weights)):
+        raise ValueError(f"{what} must be finite; got {np.sum(~np.isfinite(weights))} NaN or inf")
+    return weights
 
 
 def positions(x) -> np.ndarray:
@@ -97,34 +106,16 @@ def features(q, w, wdot, z, w_ahead, w_far=None) -> np.ndarray:
     if w_far is None:
         w_far = np.repeat(w[:, None, :], len(FAR), axis=1)
     w_far = np.asarray(w_far, dtype=np.float64).reshape(n, len(FAR), 2)
+    # the kernel reads the reference h samples ahead at row h of ref: w_ahead, then w_far
+    ref = np.concatenate([w[None], w_ahead[None], w_far.transpose(1, 0, 2)])
     out = np.empty((n, NUM_FEATURES))
-    c2, s2 = np.cos(q[:, 1]), np.sin(q[:, 1])
-    out[:, 0] = 1.0
-    out[:, 1:3] = wdot
-    out[:, 3:5] = c2[:, None] * wdot
-    out[:, 5:7] = s2[:, None] * w**2
-    out[:, 7] = s2 * w[:, 0] * w[:, 1]
-    q12 = q[:, 0] + q[:, 1]
-    out[:, 8], out[:, 9] = np.sin(q[:, 0]), np.cos(q[:, 0])
-    out[:, 10], out[:, 11] = np.sin(q12), np.cos(q12)
-    out[:, 12:14] = w
-    out[:, 14:16] = z
-    col = 16
-    for j in range(2):
-        for eps in SIGNS:
-            out[:, col] = np.tanh(w[:, j] / eps)
-            out[:, col + 1] = np.tanh(w_ahead[:, j] / eps)
-            col += 2
-    for h in range(len(FAR)):
-        for j in range(2):
-            for eps in FAR_SIGNS:
-                out[:, col] = np.tanh(w_far[:, h, j] / eps)
-                col += 1
+    _features_into(q, w, wdot, z, ref, 0, _ROWS_AHEAD, _INV_SIGNS, _INV_FAR_SIGNS, out)
     return out
 
 
 _INV_SIGNS, _INV_FAR_SIGNS = 1.0 / np.array(SIGNS), 1.0 / np.array(FAR_SIGNS)
 _HORIZONS = np.array((AHEAD, *FAR), dtype=np.int64)
+_ROWS_AHEAD = np.arange(1, 2 + len(FAR), dtype=np.int64)  # features(): rows of its ref
 
 
 @njit(cache=True)
@@ -205,12 +196,7 @@ class FeedForward(DisturbanceCompensated):
         if (weights is None) == (table is None):
             raise ValueError("FeedForward: give exactly one of weights= (54, 2) or table= (T, 2)")
         if weights is not None:
-            weights = np.array(weights, dtype=np.float64)
-            harmonics_of(weights)
-            if weights.ndim != 2 or weights.shape[1] != 2 or not np.all(np.isfinite(weights)):
-                raise ValueError(
-                    f"feed-forward weights must be finite, shape ({NUM_FEATURES}, 2); got {weights.shape}"
-                )
+            weights = check_weights(weights).copy()
         if table is not None:
             table = np.array(table, dtype=np.float64)
             if table.ndim not in (2, 3) or table.shape[-1] != 2 or not np.all(np.isfinite(table)):
@@ -272,12 +258,7 @@ def save_feedforward(path, weights, **meta) -> Path:
     import os
     import tempfile
 
-    weights = np.asarray(weights, dtype=np.float64)
-    harmonics_of(weights)
-    if weights.ndim != 2 or weights.shape[1] != 2 or not np.all(np.isfinite(weights)):
-        raise ValueError(
-            f"feed-forward weights must be finite, shape ({NUM_FEATURES}, 2); got {weights.shape}"
-        )
+    weights = check_weights(weights)
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".npz")
     os.close(fd)
@@ -314,13 +295,5 @@ def load_feedforward(path) -> tuple[np.ndarray, dict]:
     if written != (AHEAD, SIGNS, FAR, FAR_SIGNS):
         raise ValueError(f"{path}: written for other features (ahead {written[0]}, signs {list(written[1])}, "
                          f"far {list(written[2])}, far signs {list(written[3])}); refit it with this version")  # fmt: skip
-    weights, meta = arrays["weights"], json.loads(str(arrays["meta"]))
-    try:
-        harmonics_of(weights)
-    except ValueError as exc:
-        raise ValueError(f"{path}: {exc}") from None
-    if weights.ndim != 2 or weights.shape[1] != 2 or not np.all(np.isfinite(weights)):
-        raise ValueError(
-            f"{path}: weights must be finite, shape ({NUM_FEATURES}, 2); got {weights.shape}"
-        )
-    return weights, meta
+    weights = check_weights(arrays["weights"], f"{path}: weights")
+    return weights, json.loads(str(arrays["meta"]))

@@ -103,8 +103,14 @@ def test_bad_feed_forward_input_is_refused_by_name(tmp_path):
         make_controller("pd-dahl", feedforward=np.zeros((NUM_FEATURES, 2)))
     with pytest.raises(ValueError, match="no such file"):
         make_controller("pd-dahl+dob", feedforward=tmp_path / "missing.npz")
-    with pytest.raises(ValueError, match=r"shape \(54, 2\)"):
+    with pytest.raises(
+        ValueError, match=r"must have shape \(54, 2\) or \(310, 2\).*got \(35, 2\)$"
+    ):
         make_controller("pd-dahl+dob", feedforward=np.zeros((35, 2)))
+    bad = np.zeros((NUM_FEATURES, 2))
+    bad[3, 1] = np.nan
+    with pytest.raises(ValueError, match="weights must be finite; got 1 NaN or inf$"):
+        make_controller("pd-dahl+dob", feedforward=bad)
     with pytest.raises(ValueError, match="finite"):
         save_feedforward(tmp_path / "nan.npz", np.full((NUM_FEATURES, 2), np.nan))
     assert not (tmp_path / "nan.npz").exists()
