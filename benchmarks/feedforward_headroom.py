@@ -84,6 +84,33 @@ def learn_feedforward(scenario, row, duration, iterations, alpha=ALPHA, lead=LEA
         table = table + smooth(alpha * KV * e[np.minimum(np.arange(steps) + lead, steps)], width)
 
 
+def cached(learn, folder, args, row: int):
+    """``learn`` (:func:`learn_feedforward`) whose result is kept in ``folder`` (None: no
+    cache) per row and reference, under a name of every setting that changes it, so that a
+    study of the fit reruns only the fit and the peers' trials."""
+    from pathlib import Path
+
+    if folder is None:
+        return lambda name, *a, **kw: learn(*a, **kw)
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    key = (f"{args.scenario}-d{args.duration:g}-it{args.iterations}-a{args.alpha:g}-w{args.width}"
+           f"-{args.error}-row{row}")  # fmt: skip
+
+    def run(name, *a, **kw):
+        path = folder / f"{key}-{name}.npz"
+        if path.is_file():
+            with np.load(path) as d:
+                return d["table"], d["features"], d["levels"], int(d["kept"]), float(d["chatter"])
+        table, feats, levels, kept, chatter = learn(*a, **kw)
+        tmp = path.with_suffix(".tmp.npz")
+        np.savez(tmp, table=table, features=feats, levels=levels, kept=kept, chatter=chatter)
+        tmp.replace(path)
+        return table, feats, levels, kept, chatter
+
+    return run
+
+
 def main(argv=None) -> int:
     p = cli_parser("benchmarks.feedforward_headroom", __doc__)
     p.add_argument("--rows", type=int, default=4)
@@ -106,6 +133,8 @@ def main(argv=None) -> int:
     p.add_argument("--alpha", type=float, default=ALPHA)
     p.add_argument("--width", type=int, default=WIDTH)
     p.add_argument("--scenario", default="randomized")
+    p.add_argument("--cache", default=None, metavar="DIR",
+                   help="keep each ILC's table in DIR and reuse it on a rerun (a study of the fit)")  # fmt: skip
     args = p.parse_args(argv)
     rows = validation_rows(args.scenario, args.rows, args.duration, VALIDATION_SEED)
     refs = validation_rows(args.scenario, args.train_refs, args.duration, REF_SEED)
@@ -119,12 +148,13 @@ def main(argv=None) -> int:
         pd = trial(make_controller("pd-dahl"), args.scenario, row, args.duration)
         base = trial(make_controller("pd-dahl+dob"), args.scenario, row, args.duration)
         ilc = dict(alpha=args.alpha, width=args.width, error=args.error)
-        _, _, levels, kept, chatter = learn_feedforward(
-            args.scenario, row, args.duration, args.iterations, **ilc
+        learn = cached(learn_feedforward, args.cache, args, i)
+        _, _, levels, kept, chatter = learn(
+            "own", args.scenario, row, args.duration, args.iterations, **ilc
         )
         # the same rig (row[0] draws it), other references
-        learned = [learn_feedforward(args.scenario, (row[0], r[1], r[2]), args.duration, args.iterations, **ilc)
-                   for r in refs]  # fmt: skip
+        learned = [learn(f"ref{j}", args.scenario, (row[0], r[1], r[2]), args.duration, args.iterations, **ilc)
+                   for j, r in enumerate(refs)]  # fmt: skip
         tables, feats = [x[0] for x in learned], [x[1] for x in learned]
         model = choose_model(tables, feats)  # the pipeline's rule: harmonics or not, ridge
         chosen = f"{model['ridge']:g}" + (
