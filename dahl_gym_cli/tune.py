@@ -83,6 +83,10 @@ def add_tune_parser(sub) -> None:
         metavar="STAGE",
         help="end after this stage (identify, ranges, classical, feedforward, train, finetune, accept); a rerun continues",
     )
+    p.add_argument("--client-cpus", default=None, metavar="N[,N]",
+                   help="pin the arm stages' 1 ms loop (and fine-tuning's actor) to these CPUs, e.g. 0 beside `serve --cpu 0`")  # fmt: skip
+    p.add_argument("--client-rt-priority", type=int, default=None, metavar="P",
+                   help="run that loop at SCHED_FIFO priority P (needs the privilege; below `serve --rt-priority`)")  # fmt: skip
     add_no_progress_option(p, "no progress bars (the stage lines stay)")
     p.set_defaults(func=cmd_tune)
 
@@ -92,11 +96,14 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
     with extra_needed("tune needs the rl and identify extras (pip install -e '.[rl,identify]'): "):
         from agents.tune.pipeline import TuneArmFault, TuneConfig, TuneError, Tuner
+
+        from .finetune import _cpus
     config = TuneConfig(backend=args.backend, out=args.out, scenario=args.scenario, arm_minutes=args.arm_minutes,
                         sim_steps=args.sim_steps, seeds=args.seeds, workers=args.workers,
                         acceptance_count=args.acceptance_references, seed=args.seed, progress=not args.no_progress,
                         feedforward_references=args.feedforward_references, feedforward_iterations=args.feedforward_iterations,
-                        timeout=args.timeout, stop_after=args.stop_after)  # fmt: skip
+                        timeout=args.timeout, stop_after=args.stop_after, client_rt_priority=args.client_rt_priority,
+                        client_cpus=_cpus(args.client_cpus, "--client-cpus", InputError))  # fmt: skip
     import signal
 
     from dahl_gym.arm import ArmError

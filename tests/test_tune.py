@@ -232,6 +232,48 @@ def test_a_run_folder_of_another_rig_is_not_continued(tmp_path):
         Tuner(TuneConfig("sim", str(tmp_path), "dahl_gym/data/scenarios/rig-c.yaml"))
 
 
+def test_the_arm_stages_run_placed_and_the_process_is_put_back_for_the_others(
+    tmp_path, monkeypatch
+):
+    """--client-cpus / --client-rt-priority: identify, feedforward and accept run pinned and at
+    SCHED_FIFO; ranges, classical, train (whose workers would inherit it) and outputs do not;
+    fine-tuning gets them as its actor's placement."""
+    import os
+
+    from agents.tune.pipeline import STAGES, TuneConfig, TuneError, Tuner
+    from dahl_gym.hardware.placement import placed
+
+    before = (os.sched_getaffinity(0), os.sched_getscheduler(0))
+    cpu = min(before[0])
+    seen = {}
+    tuner = Tuner(
+        TuneConfig("sim", str(tmp_path), "lab", client_cpus=(cpu,), client_rt_priority=3),
+        log=lambda m: None,
+    )
+    monkeypatch.setattr(tuner, "_start_backend", lambda: None)
+    monkeypatch.setattr(tuner, "_stop_backend", lambda: None)
+    for stage in STAGES:
+
+        def record(stage=stage):
+            seen[stage] = (os.sched_getaffinity(0), os.sched_getscheduler(0))
+            return {"deployed": "pd-dahl+dob"} if stage == "outputs" else {}
+
+        monkeypatch.setattr(tuner, f"_stage_{stage}", record)
+    with placed(None, 3) as problems:  # can this process use SCHED_FIFO at all?
+        if problems:
+            pytest.skip(f"no privilege for SCHED_FIFO here ({problems[0]})")
+    assert tuner.run() == 0
+    for stage in ("identify", "feedforward", "accept"):
+        assert seen[stage] == ({cpu}, os.SCHED_FIFO), stage
+    for stage in ("ranges", "classical", "train", "finetune", "outputs"):
+        assert seen[stage] == before, stage
+    assert (os.sched_getaffinity(0), os.sched_getscheduler(0)) == before
+    with pytest.raises(TuneError, match="--client-rt-priority must be a SCHED_FIFO priority 1-99"):
+        TuneConfig("sim", str(tmp_path / "x"), "lab", client_rt_priority=0).validate()
+    with pytest.raises(TuneError, match="--client-cpus must be CPU numbers"):
+        TuneConfig("sim", str(tmp_path / "x"), "lab", client_cpus=(-1,)).validate()
+
+
 # --- slow: the pipeline on the lockstep emulator --------------------------------------------------
 def _tiny_config(out, **changes):
     from tiny_runs import tiny_hp  # tests/tiny_runs.py

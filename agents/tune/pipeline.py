@@ -45,6 +45,8 @@ STAGES = (
     "accept",
     "outputs",
 )
+#: the stages whose 1 ms loop runs in the tune process itself (--client-cpus, --client-rt-priority)
+ARM_LOOP_STAGES = ("identify", "feedforward", "accept")
 STATE_FILE = "tune.json"
 FORMAT = "dahl-gym-tune/1"
 #: arm seconds the identification takes at most (docs/identification.md: 149 s, up to 185 s)
@@ -95,6 +97,12 @@ class TuneConfig:
     progress: bool = True
     timeout: float = 5.0
     stop_after: str | None = None  # end after this stage (state saved; a rerun continues)
+    client_cpus: tuple | None = (
+        None  # the arm stages' loop pinned to these CPUs (e.g. (0,) beside `serve --cpu 0`)
+    )
+    client_rt_priority: int | None = (
+        None  # ... and at this SCHED_FIFO priority (below the server's)
+    )
 
     def validate(self) -> None:
         if self.stop_after is not None and self.stop_after not in STAGES:
@@ -107,6 +115,15 @@ class TuneConfig:
             raise TuneError("--backend sim needs --scenario NAME|FILE (the rig to emulate)")
         if self.backend != "sim" and self.scenario:
             raise TuneError("--scenario is for --backend sim (a server runs its own rig)")
+        p = self.client_rt_priority
+        if p is not None and (isinstance(p, bool) or not isinstance(p, int) or not 1 <= p <= 99):
+            raise TuneError(f"--client-rt-priority must be a SCHED_FIFO priority 1-99, got {p!r}")
+        cpus = self.client_cpus
+        if cpus is not None and (
+            not cpus
+            or not all(isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in cpus)
+        ):
+            raise TuneError(f"--client-cpus must be CPU numbers >= 0 (e.g. 0 or 0,1), got {cpus!r}")
         for name in ("arm_minutes",):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -284,6 +301,30 @@ class Tuner:
             self.server.stop()
             self.server = None
 
+    def _placed(self, stage: str):
+        """The arm stages whose loop runs in this process (identify, feedforward, accept) run
+        pinned and at SCHED_FIFO as ``--client-cpus`` / ``--client-rt-priority`` say, and the
+        process is put back after each, so the training workers it starts are not; fine-tuning
+        places its own actor the same way (:meth:`_stage_finetune`)."""
+        import contextlib
+
+        from dahl_gym.hardware.placement import placed
+
+        cfg = self.cfg
+        if stage not in ARM_LOOP_STAGES or (
+            cfg.client_cpus is None and cfg.client_rt_priority is None
+        ):
+            return contextlib.nullcontext()
+
+        @contextlib.contextmanager
+        def warn():
+            with placed(cfg.client_cpus, cfg.client_rt_priority) as problems:
+                for problem in problems:
+                    self._log(f"tune: warning: {stage}: {problem}; the loop runs unplaced")
+                yield
+
+        return warn()
+
     def _open_arm(self):
         from dahl_gym import open_arm
 
@@ -333,7 +374,8 @@ class Tuner:
                     stage, {"arm_s": 0.0, "wall_s": 0.0}
                 )
                 try:
-                    result = getattr(self, f"_stage_{stage}")()
+                    with self._placed(stage):
+                        result = getattr(self, f"_stage_{stage}")()
                 finally:  # every session's share, interrupted ones included
                     self.state["wall_s"] = float(self.state["wall_s"]) + time.monotonic() - t0
                     spent["wall_s"] += time.monotonic() - t0
@@ -541,7 +583,12 @@ class Tuner:
         chosen = self.state["stages"]["train"]["chosen"]["run"]
         which = "best" if not parts else str(Path(parts[-1]["out"]) / "final_model.zip")
         out = self.out / "finetune" / f"part-{len(parts) + 1}"
-        options = {"learning_rate": FINETUNE_LEARNING_RATE, **self.cfg.finetune}
+        placement = {
+            "actor_cpus": self.cfg.client_cpus,
+            "actor_rt_priority": self.cfg.client_rt_priority,
+        }
+        options = {"learning_rate": FINETUNE_LEARNING_RATE, **{k: v for k, v in placement.items() if v is not None},
+                   **self.cfg.finetune}  # fmt: skip
         config = FinetuneConfig(source=chosen, backend=self.uri, minutes=minutes, out=str(out), seed=self.cfg.seed + len(parts),
                                 which=which, evaluate=False, baselines=[], progress=self.cfg.progress, timeout=self.cfg.timeout,
                                 **options)  # fmt: skip

@@ -8,6 +8,7 @@ Each function is best effort and returns an error message (or None) instead of r
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 
@@ -55,3 +56,29 @@ def set_timer_slack(ns: int = 1) -> None:
             ctypes.CDLL(None).prctl(29, ns, 0, 0, 0)  # PR_SET_TIMERSLACK
         except (OSError, AttributeError):  # pragma: no cover
             pass
+
+
+@contextlib.contextmanager
+def placed(cpus=None, rt_priority: int | None = None):
+    """Run the ``with`` body pinned to ``cpus`` and at SCHED_FIFO ``rt_priority`` (either
+    None: left as it is), then put this process back as it was (its CPUs, scheduler and
+    priority), so that what it starts afterwards (training workers) does not inherit the
+    placement. Yields the list of what could not be set (messages); best effort."""
+    problems: list[str] = []
+    saved_cpus = os.sched_getaffinity(0) if cpus else None
+    saved_policy = None
+    if rt_priority is not None:
+        saved_policy = (os.sched_getscheduler(0), os.sched_getparam(0))
+    try:
+        if cpus:
+            problems += [p for p in [set_cpu_affinity(cpus)] if p]
+        if rt_priority is not None:
+            problems += [p for p in [set_realtime_priority(int(rt_priority))] if p]
+        yield problems
+    finally:
+        if saved_policy is not None:
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(0, *saved_policy)
+        if saved_cpus is not None:
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(0, saved_cpus)
