@@ -84,7 +84,7 @@ def add_tune_parser(sub) -> None:
         help="end after this stage (identify, ranges, classical, feedforward, train, finetune, accept); a rerun continues",
     )
     p.add_argument("--client-cpus", default=None, metavar="N[,N]",
-                   help="pin the arm stages' 1 ms loop (and fine-tuning's actor) to these CPUs, e.g. 0 beside `serve --cpu 0`")  # fmt: skip
+                   help="pin the arm stages' 1 ms loop (and fine-tuning's actor) to these CPUs, e.g. 1 beside `serve --cpu 0` (not the server's CPU)")  # fmt: skip
     p.add_argument("--client-rt-priority", type=int, default=None, metavar="P",
                    help="run that loop at SCHED_FIFO priority P (needs the privilege; below `serve --rt-priority`)")  # fmt: skip
     add_no_progress_option(p, "no progress bars (the stage lines stay)")

@@ -98,7 +98,7 @@ class TuneConfig:
     timeout: float = 5.0
     stop_after: str | None = None  # end after this stage (state saved; a rerun continues)
     client_cpus: tuple | None = (
-        None  # the arm stages' loop pinned to these CPUs (e.g. (0,) beside `serve --cpu 0`)
+        None  # the arm stages' loop pinned to these CPUs (e.g. (1,) beside `serve --cpu 0`)
     )
     client_rt_priority: int | None = (
         None  # ... and at this SCHED_FIFO priority (below the server's)
