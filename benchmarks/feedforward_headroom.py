@@ -25,6 +25,10 @@ paper trajectory), with the paper's model and the tuned ``pd-dahl+dob`` (its def
    few minutes of its own arm's data: the supervised compensator the tune pipeline's learned
    residual has to beat.
 
+``--weight-ilc N`` adds a third, measured against the second: ILC of the weights on all
+training references at once (:func:`weight_ilc`). ``--cache DIR`` keeps every ILC's table,
+so that a rerun repeats only the fits and the peers' trials.
+
 Prints the tables; numpy only (no torch). One row costs about ``(iterations + 2) x
 (train_refs + 1)`` trials of 10 s (~1 s each on a quiet core).
 """
@@ -36,13 +40,16 @@ import numpy as np
 from agents.tune.feedforward import (
     ALPHA,
     LEAD,
+    RIDGES,
+    SKIP,
     WIDTH,
     choose_model,
+    choose_ridge,
     fit_weights,
     smooth,
 )  # the pipeline's
 from baselines import make_controller
-from baselines.feedforward import FeedForward
+from baselines.feedforward import NUM_FEATURES, FeedForward
 from benchmarks.classical_headroom import dtau1, trial, validation_rows
 from dahl_gym.defaults import VALIDATION_SEED
 from dahl_gym.params import SAMPLE_PERIOD
@@ -111,6 +118,67 @@ def cached(learn, folder, args, row: int):
     return run
 
 
+def weight_ilc(run, make_controller, references: list, iterations: int, kv, ridges=RIDGES,
+               alpha: float = ALPHA, lead: int = LEAD, width: int = WIDTH, skip: int = SKIP) -> dict:  # fmt: skip
+    """Iterative learning control of the *weights* (54 features) on all ``references`` at
+    once: the alternative to the stage's fit of per-reference ILC tables, measured here.
+
+    Each iteration tracks every reference with ``u = features @ W`` (``make_controller(W)``;
+    ``run(controller, reference)`` returns its trial), forms each reference's ILC step
+    ``smooth(alpha Kv e(k + lead))`` from the error the controller measured, and moves ``W``
+    by the ridge fit of those steps on the trials' own features (the ridge chosen by
+    leave-one-reference-out prediction of the steps): what the features cannot represent is
+    measured again and corrected in the next trials. The weights kept are those of the
+    iteration with the lowest mean measured L2_T over the (training) references; the first
+    are zero. Returns ``weights`` (54, 2) and ``levels`` ((iterations + 1, refs), rad/s),
+    ``best`` (the kept iteration)."""
+    weights, levels, best = np.zeros((NUM_FEATURES, 2)), [], None
+    for i in range(iterations + 1):
+        rows, steps_u, level = [], [], []
+        for reference in references:
+            steps = len(reference[0]) - 1
+            ctrl = make_controller(weights)
+            e = run(ctrl, reference).measured_velocity_error[:, 0]  # (T + 1, 2) rad/s
+            level.append(float(np.sqrt(np.mean(e[1:] ** 2))))
+            rows.append(np.concatenate(ctrl.recorded)[:steps])
+            steps_u.append(
+                smooth(alpha * kv * e[np.minimum(np.arange(steps) + lead, steps)], width)
+            )
+        levels.append(level)
+        if best is None or np.mean(level) < np.mean(levels[best[0]]):
+            best = (i, weights)
+        if i < iterations:
+            ridge, _ = choose_ridge(steps_u, rows, ridges, skip)
+            weights = weights + fit_weights(steps_u, rows, ridge, skip)
+    return {"weights": best[1], "best": best[0], "levels": np.array(levels)}
+
+
+def cached_weight_ilc(args, row_index: int, iterations: int, row, refs) -> np.ndarray:
+    """The weights of :func:`weight_ilc` (54 features, from zero) on
+    the training references ``refs`` of ``row``'s rig, kept in ``--cache`` as the ILC is."""
+    from pathlib import Path
+
+    path = None
+    if args.cache is not None:
+        path = Path(args.cache) / (f"{args.scenario}-d{args.duration:g}-a{args.alpha:g}-w{args.width}-"
+                                   f"row{row_index}-weight-ilc{iterations}-refs{len(refs)}.npz")  # fmt: skip
+        if path.is_file():
+            with np.load(path) as d:
+                return d["weights"]
+
+    def run(ctrl, reference):
+        return trial(ctrl, args.scenario, (row[0], *reference), args.duration)
+
+    got = weight_ilc(run, lambda weights: WithFeedForward(weights=weights), [(r[1], r[2]) for r in refs],
+                     iterations, KV, alpha=args.alpha, width=args.width)  # fmt: skip
+    print(f"  row {row_index}: weight ILC mean measured L2_T per iteration "
+          f"{np.round(got['levels'].mean(axis=1), 5).tolist()}, kept {got['best']}", flush=True)  # fmt: skip
+    if path is not None:
+        np.savez(path.with_suffix(".tmp.npz"), weights=got["weights"])
+        path.with_suffix(".tmp.npz").replace(path)
+    return got["weights"]
+
+
 def main(argv=None) -> int:
     p = cli_parser("benchmarks.feedforward_headroom", __doc__)
     p.add_argument("--rows", type=int, default=4)
@@ -133,6 +201,8 @@ def main(argv=None) -> int:
     p.add_argument("--alpha", type=float, default=ALPHA)
     p.add_argument("--width", type=int, default=WIDTH)
     p.add_argument("--scenario", default="randomized")
+    p.add_argument("--weight-ilc", type=int, nargs="*", default=[], metavar="N",
+                   help="also the weights learned by N iterations of ILC on all training references at once")  # fmt: skip
     p.add_argument("--cache", default=None, metavar="DIR",
                    help="keep each ILC's table in DIR and reuse it on a rerun (a study of the fit)")  # fmt: skip
     args = p.parse_args(argv)
@@ -141,8 +211,11 @@ def main(argv=None) -> int:
     print(f"validation rows: {args.rows} x {args.scenario}, family-heldout, {args.duration:g} s, "
           f"paper's model; {args.iterations} ILC iterations; {args.train_refs} training references per rig")  # fmt: skip
     print("\n| row | pd-dahl | tuned +dob (dtau1 / pd-dahl's) | ILC bound (dtau1) | bound / +dob | model (LOO) |"
-          + " learned, LOO ridge (/ +dob, dtau1) |" + "".join(f" learned, ridge {r:g} |" for r in args.ridge))  # fmt: skip
-    print("|---|---:|---:|---:|---:|---:|---:|" + "---:|" * len(args.ridge))
+          + " learned, LOO ridge (/ +dob, dtau1) |" + "".join(f" learned, ridge {r:g} |" for r in args.ridge)
+          + "".join(f" weight ILC, {n} iterations |" for n in args.weight_ilc))  # fmt: skip
+    print(
+        "|---|---:|---:|---:|---:|---:|---:|" + "---:|" * (len(args.ridge) + len(args.weight_ilc))
+    )
     results = []
     for i, row in enumerate(rows):
         pd = trial(make_controller("pd-dahl"), args.scenario, row, args.duration)
@@ -165,6 +238,9 @@ def main(argv=None) -> int:
         ]
         for ridge in args.ridge:  # the 54 features at a fixed ridge
             weights = fit_weights(tables, feats, ridge)
+            peers.append(trial(WithFeedForward(weights=weights), args.scenario, row, args.duration))
+        for n in args.weight_ilc:  # the weights learned by ILC on all training references at once
+            weights = cached_weight_ilc(args, i, n, row, refs)
             peers.append(trial(WithFeedForward(weights=weights), args.scenario, row, args.duration))
         ref = dtau1(pd)
         result = [pd.l2t()[0], base.l2t()[0], levels[kept], *[t.l2t()[0] for t in peers]]

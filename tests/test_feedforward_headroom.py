@@ -32,3 +32,19 @@ def test_the_ridge_fit_recovers_weights_that_made_the_table():
     w = rng.normal(size=(36, 2))
     got = fit_weights([x @ w], [x], ridge=1e-9, skip=0)
     np.testing.assert_allclose(got, w, atol=1e-6)
+
+
+def test_weight_ilc_lowers_the_mean_measured_error_of_its_references_and_keeps_the_best():
+    """The alternative the study measures: ILC of the 54 weights on two references at once."""
+    from benchmarks.feedforward_headroom import KV, weight_ilc
+
+    rows = validation_rows("randomized", 2, 1.0, VALIDATION_SEED + 500)
+    seed = _row()[0]
+
+    def run(ctrl, reference):
+        return trial(ctrl, "randomized", (seed, *reference), 1.0)
+
+    got = weight_ilc(run, lambda w: WithFeedForward(weights=w), [(r[1], r[2]) for r in rows], 2, KV)
+    means = got["levels"].mean(axis=1)
+    assert got["levels"].shape == (3, 2) and got["weights"].shape == (NUM_FEATURES, 2)
+    assert got["best"] > 0 and means[got["best"]] == means.min() < 0.95 * means[0]
