@@ -602,3 +602,24 @@ def test_the_outputs_deploy_the_feedforward_when_it_is_the_accepted_candidate(tm
     assert not summary["figures"]["errors"].get("feedforward") and not summary["figures"][
         "errors"
     ].get("acceptance")
+
+
+def test_the_targets_table_refuses_a_udp_run_without_its_rig_and_a_sim_run_of_another(
+    tmp_path, capsys
+):
+    from agents.tune.targets import main
+
+    udp, sim = tmp_path / "udp", tmp_path / "sim"
+    for folder, summary in ((udp, {"backend": "udp://127.0.0.1:5005", "scenario": None}),
+                            (sim, {"backend": "sim", "scenario": "rig-h"})):  # fmt: skip
+        folder.mkdir()
+        (folder / "summary.json").write_text(json.dumps(summary))
+    with pytest.raises(SystemExit) as exc:
+        main([str(udp)])
+    assert exc.value.code == 2 and "give --scenario RIG for a udp:// run" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main([str(sim), "--scenario", "rig-g"])
+    assert (
+        exc.value.code == 2
+        and "a --backend sim run of rig-h, not of --scenario rig-g" in capsys.readouterr().err
+    )

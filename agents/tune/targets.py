@@ -1,6 +1,7 @@
 """The targets table of ``dahl-gym tune`` runs on emulated rigs (docs/results/tune.md).
 
     python -m agents.tune.targets runs/tune/rig-h-s0 [runs/tune/rig-i-s0 ...] [--seeds 3]
+    python -m agents.tune.targets runs/tune/rig-g-rt --scenario rig-g   # a udp:// run of that emulator
 
 For each run folder of ``dahl-gym tune --backend sim --scenario RIG``: the deployed
 controller, the tuned classical reference (the run's ``model.yaml`` with its ``dob:``
@@ -32,17 +33,20 @@ def score(controller, scenario: str, seeds: int) -> tuple[float, float]:
     return float(np.mean(l2t)), float(np.mean(dtau1))
 
 
-def targets(run: Path, seeds: int = 3) -> dict:
+def targets(run: Path, seeds: int = 3, scenario: str | None = None) -> dict:
     from agents.controller import ResidualController
     from agents.policy_io import load_policy
     from baselines import make_controller
 
     summary = json.loads((run / "summary.json").read_text())
-    scenario = summary["scenario"]
-    if summary["backend"] != "sim" or not scenario:
+    if summary["backend"] != "sim" and scenario is None:
+        raise ValueError(f"{run}: not a --backend sim run (the targets need the emulated rig's truth): "
+                         "give --scenario RIG for a udp:// run against `dahl-gym serve --scenario RIG`")  # fmt: skip
+    if summary["backend"] == "sim" and scenario is not None and scenario != summary["scenario"]:
         raise ValueError(
-            f"{run}: not a --backend sim run (the targets need the emulated rig's truth)"
+            f"{run}: a --backend sim run of {summary['scenario']}, not of --scenario {scenario}"
         )
+    scenario = scenario or summary["scenario"]
     model = str(run / "model.yaml")
     controllers = {
         "pd-dahl": make_controller("pd-dahl", model=model),
@@ -86,13 +90,22 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m agents.tune.targets", description=__doc__.split("\n\n")[0]
     )
-    parser.add_argument("runs", nargs="+", help="dahl-gym tune --backend sim run folders")
+    parser.add_argument(
+        "runs",
+        nargs="+",
+        help="dahl-gym tune run folders (--backend sim, or udp:// with --scenario)",
+    )
     parser.add_argument(
         "--seeds", type=int, default=3, help="noise seeds per controller (default 3)"
     )
     parser.add_argument("--json", default=None, help="also write the rows as JSON")
+    parser.add_argument("--scenario", default=None, metavar="RIG",
+                        help="the rig behind udp:// runs (`dahl-gym serve --scenario RIG`): its truth scores them")  # fmt: skip
     args = parser.parse_args(argv)
-    rows = [targets(Path(r), args.seeds) for r in args.runs]
+    try:
+        rows = [targets(Path(r), args.seeds, args.scenario) for r in args.runs]
+    except ValueError as exc:
+        parser.error(str(exc))
     print(
         "| run | deployed | pd-dahl | +dob 50/50/10 | +dob tuned | policy | feed-forward | deployed | ratio (<= 0.7) | dtau1 / pd-dahl's (<= 1.5) "
         "| arm min | wall min | faults, cuts |"
