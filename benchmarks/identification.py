@@ -312,11 +312,7 @@ def main(argv=None) -> None:
     elif args.table == "real":
         from benchmarks import identification_real as real
 
-        print(
-            real.real(
-                Path(args.data) if args.data else real.DATA, args.torque, args.cutoff or real.CUTOFF
-            )
-        )
+        print(real.real(Path(args.data) if args.data else real.DATA, args.torque, args.cutoff))
     elif args.table == "errors":
         print(model_errors(args.rigs.split(",")))
     else:

@@ -7,22 +7,26 @@ motors with 6:1 gears. Development logs (every choice was made on them): traject
 01, 02 (session 20220815) and the 20220812 records. Acceptance logs (only reported):
 trajectories 03, 04, 05, 11, 12, 13 (session 20220815).
 
-0. :func:`choose`, on the development logs by leave-one-log-out torque prediction: pool
-   both sessions or fit a log's own session only; the torque-motion delay per session;
-   equal log weights or row weights (the model-class grid: ``identification_real_study``).
-1. :func:`dahl_gym.identification.fits.fit_logs` on the development logs chosen, together.
+0. :func:`choose`, on the development logs by leave-one-session-out (fit one recording
+   day, predict the other day's logs; the grid: ``identification_real_sessions``): the
+   cutoff, one torque-motion delay, the Coulomb shape, a Stribeck term, the rotor column,
+   log or row weights, a torque bias, encoder offsets.
+1. :func:`dahl_gym.identification.fits.fit_logs` on every development log of both days
+   together, in the model class chosen.
 2. On each acceptance log, the torque predicted from its measured motion (inverse
    dynamics, the fit's filter) by the fitted model and by DFKI's published model
    (``model_parameters.yml``, its own friction ``b qdot + cf atan(100 qdot)``), RMS error
    per joint in % of the log's RMS torque.
 3. The fitted base parameters beside DFKI's (mapped to the project's base parameters).
-4. Each acceptance log fitted alone, its intervals widened by the between-log spread of
-   the development logs fitted alone (:func:`fits.between_log_se`): is each base
-   parameter inside every other log's 95 % interval (pairs that hold / pairs)?
+4. Each acceptance log fitted alone, its intervals widened by the between-log spread
+   within a day and the between-day spread, both from the development logs
+   (:func:`between_terms`): is each base parameter inside every other log's 95 %
+   interval (pairs that hold / pairs)?
 
-Also printed: the development logs each predicted by the fit of the others, beside DFKI's
-model on them; and, since DFKI's model was fitted on trajectories 00-13 (acceptance logs
-included), ours fitted in-sample on them too, for that comparison only.
+Also printed: DFKI's model on the development logs (its torque-motion alignment chosen
+there, as ours); and, since DFKI's model was fitted on trajectories 00-13 (acceptance logs
+included) and DFKI reports its fit's error in-sample (``sys_id.py``), ours fitted
+in-sample on them too, for that comparison only.
 """
 
 from __future__ import annotations
@@ -56,15 +60,18 @@ SESSIONS = {
     "20220815": [s for s in DEVELOPMENT if s.startswith("20220815")],
     "20220812": [s for s in DEVELOPMENT if s.startswith("20220812")],
 }
-#: The low-pass cutoff, Hz, chosen on the development logs by leave-one-log-out torque
-#: prediction (RMS error in Nm, summed over the joints; 3-12 Hz tried, and the torque
-#: through a different cutoff than the motion: docs/results/identification.md).
-CUTOFF = 6.0
-#: Torque-motion delays tried (s), per session, by its leave-one-log-out prediction.
-DELAYS = (0.0, -0.004, -0.008, -0.012)
-#: Every log the same weight in a joint fit (chosen on the development logs: the
-#: leave-one-log-out prediction with and without; printed by :func:`real`).
+#: The model class, chosen on the development logs by leave-one-session-out (fit on one
+#: recording day, predict the other day's logs; ``benchmarks.identification_real_sessions``,
+#: a grid of 2520 settings): the low-pass cutoff (Hz), one torque-motion delay for every
+#: log (s; the torque logged 8 ms ahead of the motion it causes), the elbow rotor column
+#: off, every log the same weight, a constant torque bias per joint (the one calibration
+#: term tried at the grid's best that scored better); the Coulomb column is
+#: :func:`fits.log_rows`' Dahl bristle, no Stribeck term.
+CUTOFF = 5.0
+DELAY = -0.008
+ROTOR = False
 WEIGHT_LOGS = True
+BIAS = True
 BASE = fits.RIGID_NAMES + ("rotor_inertia_2",)
 
 
@@ -112,13 +119,15 @@ def dfki_theta(path: Path) -> tuple[np.ndarray, dict]:
     return theta, {"b": (p["b1"], p["b2"]), "cf": (p["cf1"], p["cf2"])}
 
 
-def dfki_prediction(theta: np.ndarray, friction: dict, log, cutoff: float = CUTOFF):
+def dfki_prediction(
+    theta: np.ndarray, friction: dict, log, cutoff: float = CUTOFF, delay: float = 0.0
+):
     """(predicted, measured) torque (M, 2) of DFKI's model on ``log``: the rigid body on the
-    rows of :func:`fits.log_rows`, its friction on the same filtered velocity, through the
-    same filter."""
+    rows of :func:`fits.log_rows` (``delay`` as there), its friction ``b qdot + cf atan(100
+    qdot)`` on the same filtered velocity, through the same filter."""
     from scipy import signal
 
-    X, y = fits.log_rows(log.t, log.q, log.tau, cutoff)
+    X, y = fits.log_rows(log.t, log.q, log.tau, cutoff, delay=delay)
     dt = float(log.t[1] - log.t[0])
     _, qdot, _, _ = fits.filtered_motion(log.q, log.tau, dt, cutoff)
     b, a = signal.butter(4, cutoff, fs=1.0 / dt)
@@ -147,98 +156,98 @@ def _wls(rows: list, weights: list | None) -> np.ndarray:
     return np.linalg.lstsq(Xw.reshape(-1, Xs.shape[2]), yw.reshape(-1), rcond=None)[0]
 
 
-def loo_by_log(rows: list, groups: list, weight_logs: bool) -> np.ndarray:
-    """(n, 2) Nm: each log's RMS torque error predicted by the weighted LS fit of the other
-    logs of its group (``groups[i]``, e.g. its session; one group = pooled)."""
-    out = []
-    for i in range(len(rows)):
-        keep = [k for k in range(len(rows)) if k != i and groups[k] == groups[i]]
-        sub = [rows[k] for k in keep]
-        theta = _wls(sub, fits.log_weights(sub) if weight_logs else None)
-        out.append(np.sqrt(np.mean((rows[i][1] - rows[i][0] @ theta) ** 2, axis=0)))
-    return np.array(out)
-
-
 def _over_logs(err: np.ndarray) -> np.ndarray:
     return np.sqrt(np.mean(np.square(err), axis=0))
 
 
-def choose(dev: list, cutoff: float = CUTOFF) -> tuple[bool, dict, list[str]]:
-    """The choices made on the development logs, each by leave-one-log-out torque prediction
-    (RMS over logs per joint, summed over the joints): which logs a fit pools (every
-    development log, or those of the predicted log's session), the torque-motion delay
-    (of each session, or one for all when pooled), and equal log weights or row weights.
-    Returns (pooled, {session: delay}, lines of the table)."""
-    sessions = [_session(s) for s in DEVELOPMENT]
-    rows0 = [fits.log_rows(lg.t, lg.q, lg.tau, cutoff) for lg in dev]
-    pooled = _over_logs(loo_by_log(rows0, [0] * len(dev), False))
-    within = _over_logs(loo_by_log(rows0, sessions, False))
-    pool = bool(pooled.sum() <= within.sum())
-    lines = ["Choices on the development logs (each log predicted by the fit of others; RMS over logs, Nm, joint 1 / joint 2):", "",
-             f"* pool both sessions: {pooled[0]:.4f} / {pooled[1]:.4f}; the predicted log's session only: {within[0]:.4f} / "
-             f"{within[1]:.4f} -> {'pooled' if pool else 'session only'}"]  # fmt: skip
-    groups = {"all": list(SESSIONS)} if pool else {name: [name] for name in SESSIONS}
-    delays, errs = {}, {}
-    for group, members in groups.items():
-        idx = [i for i, s in enumerate(sessions) if s in members]
-        scores = {}
-        for d in DELAYS:
-            rows = [fits.log_rows(dev[i].t, dev[i].q, dev[i].tau, cutoff, delay=d) for i in idx]
-            for w in (False, True):
-                errs[(group, d, w)] = loo_by_log(rows, [0] * len(rows), w)
-            scores[d] = _over_logs(errs[(group, d, WEIGHT_LOGS)])
-        best = min(DELAYS, key=lambda d: scores[d].sum())
-        delays.update({name: best for name in members})
-        lines.append(f"* delay, {group} ({len(idx)} logs): " + ", ".join(f"{1e3 * d:g} ms {v[0]:.4f} / {v[1]:.4f}"
-                     for d, v in scores.items()) + f" -> {1e3 * best:g} ms")  # fmt: skip
-    for w in (False, True):
-        both = _over_logs(np.concatenate([errs[(g, delays[m[0]], w)] for g, m in groups.items()]))
-        lines.append(f"* {'equal log weights' if w else 'row weights'} (at the delay chosen): "
-                     f"{both[0]:.4f} / {both[1]:.4f}")  # fmt: skip
-    return pool, delays, lines + [""]
+def _rms(pm) -> np.ndarray:
+    return np.sqrt(np.mean((pm[0] - pm[1]) ** 2, axis=0))
 
 
-def _rotor_reason(extra: dict) -> str:
-    choice = (extra.get("rotor_choice") or {}).get("leave_one_log_out_rms_nm")
-    if extra.get("rotor_dropped"):
-        return extra["rotor_dropped"]
-    if choice:
-        return f"the left-out logs' prediction is better without it ({choice['without']:.4f} against {choice['with']:.4f} Nm)"
-    return "not resolved"
+def choose(dev: list, sessions: list, cutoff: float | None = None):
+    """The model class on the development logs by leave-one-session-out
+    (``identification_real_sessions``): the setting of :data:`CUTOFF`, :data:`DELAY`,
+    :data:`ROTOR`, :data:`WEIGHT_LOGS` (the best of that module's whole grid), every
+    setting one factor away from it on the grid, and the grid's best with each calibration
+    term of :data:`~benchmarks.identification_real_sessions.EXTRAS` (:data:`BIAS`); the
+    best kept (``cutoff``: force one). Returns (Setting, lines of the table)."""
+    from dataclasses import replace
+
+    from benchmarks import identification_real_sessions as ses
+
+    base = ses.Setting(cutoff=cutoff or CUTOFF, delay=DELAY, rotor=ROTOR, weight_logs=WEIGHT_LOGS)
+    grid = ses.around(base, fixed=("cutoff",) if cutoff else ())
+    grid += [{f: (getattr(replace(base, **extra), f),) for f in grid[0]} | {k: (v,) for k, v in extra.items()}
+             for extra in ses.EXTRAS]  # fmt: skip
+    out = ses.study(dev, sessions, grid)
+    lines = ["Model class on the development logs, leave-one-session-out (fit one day, predict the other day's logs; "
+             "RMS over logs, then over the two days, Nm, joint 1 / joint 2; each factor varied from the chosen "
+             "setting, the full grid: python -m benchmarks.identification_real_sessions):", ""]  # fmt: skip
+    lines += [f"* {o[1].label()}: {o[2][0]:.4f} / {o[2][1]:.4f} (sum {o[0]:.4f})" for o in out]
+    lines += ["", f"-> {out[0][1].label()}", ""]
+    return out[0][1], lines
+
+
+def _fit(parts, s, **kw):
+    """:func:`fits.fit_logs` of the model class ``s`` (its Dahl Coulomb column; a Stribeck
+    term, another Coulomb shape or encoder offsets are the study's only)."""
+    if s.coulomb != "dahl" or s.stribeck is not None or s.offset:
+        raise NotImplementedError(f"fit_logs has no such model class: {s.label()}")
+    return fits.fit_logs(parts, cutoff=s.cutoff, delay=s.delay, rotor=s.rotor,
+                         weight_logs=s.weight_logs, bias=s.bias, **kw)  # fmt: skip
+
+
+def between_terms(
+    dev: list, sessions: list, s, bootstrap: int
+) -> tuple[np.ndarray, np.ndarray, list]:
+    """The two variance components a single-log fit cannot see, from the development logs
+    at the model class ``s``: the between-log standard deviation within a day (the
+    DerSimonian-Laird estimate :func:`fits.between_log_se` of each day's logs fitted
+    alone, its variance averaged over the days) and the between-day one
+    (:func:`fits.between_session_se` of each day's logs fitted together). Returns (within
+    (6,), between days (6,), logs refused as not physical)."""
+    within, refused, per_day = [], [], []
+    for name in dict.fromkeys(sessions):
+        idx = [i for i, g in enumerate(sessions) if g == name]
+        single = []
+        for i in idx:
+            try:
+                single.append(_fit([(dev[i].t, dev[i].q, dev[i].tau)], s, bootstrap=bootstrap,
+                                   check_excitation=False))  # fmt: skip
+            except fits.IdentificationError:
+                refused.append(DEVELOPMENT[i].split("/")[1])
+        within.append(fits.between_log_se(single) ** 2)
+        per_day.append(_fit([(dev[i].t, dev[i].q, dev[i].tau) for i in idx], s, bootstrap=bootstrap,
+                            check_excitation=False))  # fmt: skip
+    return np.sqrt(np.mean(within, axis=0)), fits.between_session_se(per_day), refused
 
 
 def real(
     data: Path = DATA,
     torque: str = "meas",
-    cutoff: float = CUTOFF,
+    cutoff: float | None = None,
     bootstrap: int = fits.LOG_BOOTSTRAP,
 ) -> str:
     dev = [load(data, s, torque) for s in DEVELOPMENT]
     acc = [load(data, s, torque) for s in ACCEPTANCE]
-    pool, delays, lines = choose(dev, cutoff)
-    # the acceptance logs are of the 20220815 session: fitted on its development logs (or on
-    # every development log when the choice above pools them)
-    target = _session(ACCEPTANCE[0])
-    assert all(_session(s) == target for s in ACCEPTANCE)
-    delay = delays[target]
-    fitted = DEVELOPMENT if pool else SESSIONS[target]
-    own = [dev[DEVELOPMENT.index(s)] for s in fitted]
-    opts = {"cutoff": cutoff, "delay": delay, "weight_logs": WEIGHT_LOGS}
-    fit = fits.fit_logs([(lg.t, lg.q, lg.tau) for lg in own], names=[s.split("/")[1] for s in fitted],
-                        bootstrap=bootstrap, **opts)  # fmt: skip
+    sessions = [_session(s) for s in DEVELOPMENT]
+    s, lines = choose(dev, sessions, cutoff)
+    cutoff, delay = s.cutoff, s.delay
+    # the model is for logs it was not fitted on, possibly of another day (the scheme that
+    # chose it): fitted on every development log of both days
+    fit = _fit([(lg.t, lg.q, lg.tau) for lg in dev], s, names=[x.split("/")[1] for x in DEVELOPMENT],
+               bootstrap=bootstrap)  # fmt: skip
     theta_d, fric_d = dfki_theta(_find_yaml(data))
-    lines += [f"Fit: {len(own)} development logs ({'both sessions' if pool else 'the ' + target + ' session'}) together, tau_{torque}, {cutoff:g} Hz, delay "
-              f"{1e3 * delay:g} ms, {fit.extra['rows']} rows at {fits.LOG_RATE:g} Hz; rotor column "
-              f"{'kept' if fit.extra['rotor_column'] else 'dropped: ' + _rotor_reason(fit.extra)}", ""]  # fmt: skip
+    lines += [f"Fit: the {len(dev)} development logs (both days) together, tau_{torque}, {s.label()}, "
+              f"{sum(fit.extra['rows'])} rows at {fits.LOG_RATE:g} Hz", ""]  # fmt: skip
     lines += [
         "| parameter | fitted (dev logs) | 95 % interval | DFKI model_2.0 | fitted / DFKI |",
         "|---|---:|---|---:|---:|",
     ]
     for i, name in enumerate(BASE):
         v, se = fit.value[i], fit.se[i]
-        lines.append(
-            f"| {name} | {v:.4g} | [{v - 1.96 * se:.4g}, {v + 1.96 * se:.4g}] | {theta_d[i]:.4g} | {v / theta_d[i]:.3f} |"
-        )
+        interval = f"[{v - 1.96 * se:.4g}, {v + 1.96 * se:.4g}]" if se > 0 else "not fitted"
+        lines.append(f"| {name} | {v:.4g} | {interval} | {theta_d[i]:.4g} | {v / theta_d[i]:.3f} |")
     for j in range(2):
         names = [f"joint{j + 1}.{k}" for k in fits.FRICTION_NAMES]
         vals = ", ".join(
@@ -247,15 +256,23 @@ def real(
         )
         lines.append(f"| friction joint {j + 1} | {vals} | | b {fric_d['b'][j]:g}, cf {fric_d['cf'][j]:g} (x pi/2 = "
                      f"{fric_d['cf'][j] * math.pi / 2:.3g} Nm level) | |")  # fmt: skip
-    lines += ["", "Torque prediction on the acceptance logs (not fitted), RMS error in % of the log's RMS torque:", "",
+    # DFKI's model as fitted (torque and motion aligned as logged) and at our delay: the
+    # stronger of the two on the development logs is its row (the strongest baseline)
+    dfki_dev = {d: _over_logs(np.array([_rms(dfki_prediction(theta_d, fric_d, lg, cutoff, d)) for lg in dev]))
+                for d in (0.0, delay)}  # fmt: skip
+    d_dfki = min(dfki_dev, key=lambda d: dfki_dev[d].sum())
+    lines += ["", f"DFKI's model on the development logs (RMS over logs, Nm): as logged {dfki_dev[0.0][0]:.4f} / {dfki_dev[0.0][1]:.4f}, "
+              f"torque at {1e3 * delay:g} ms {dfki_dev[delay][0]:.4f} / {dfki_dev[delay][1]:.4f} -> its rows below at "
+              f"{1e3 * d_dfki:g} ms", ""]  # fmt: skip
+    lines += ["Torque prediction on the acceptance logs (not fitted), RMS error in % of the log's RMS torque:", "",
               "| log | joint 1: fitted | joint 1: DFKI | joint 2: fitted | joint 2: DFKI | RMS torque (Nm) |", "|---|---:|---:|---:|---:|---|"]  # fmt: skip
     ours_all, theirs_all = [], []
     for stem, lg in zip(ACCEPTANCE, acc):
         pred, meas = fits.predict_logs(fit.value, lg.t, lg.q, lg.tau, cutoff, delay=delay)
-        pred_d, meas_d = dfki_prediction(theta_d, fric_d, lg, cutoff)
+        pred_d, meas_d = dfki_prediction(theta_d, fric_d, lg, cutoff, d_dfki)
         ours, theirs = _relative(pred, meas), _relative(pred_d, meas_d)
-        ours_all.append(np.sqrt(np.mean((pred - meas) ** 2, axis=0)))
-        theirs_all.append(np.sqrt(np.mean((pred_d - meas_d) ** 2, axis=0)))
+        ours_all.append(_rms((pred, meas)))
+        theirs_all.append(_rms((pred_d, meas_d)))
         rms = np.sqrt(np.mean(meas**2, axis=0))
         lines.append(
             f"| {stem.split('/')[1]} | {ours[0]:.1f} | {theirs[0]:.1f} | {ours[1]:.1f} | {theirs[1]:.1f} | {rms[0]:.3f}, {rms[1]:.3f} |"
@@ -265,79 +282,59 @@ def real(
         f"| all (RMS over logs, Nm) | {o[0]:.4f} | {t[0]:.4f} | {o[1]:.4f} | {t[1]:.4f} | |",
         "",
     ]
-    # the development logs: each predicted by the fit of the other logs of its session
-    loo, dfki_dev = [], []
-    for i, (stem, lg) in enumerate(zip(DEVELOPMENT, dev)):
-        mates = [
-            k
-            for k, s in enumerate(DEVELOPMENT)
-            if k != i and (pool or _session(s) == _session(stem))
-        ]
-        d = delays[_session(stem)]
-        f = fits.fit_logs([(dev[k].t, dev[k].q, dev[k].tau) for k in mates], cutoff=cutoff, bootstrap=20, delay=d,
-                          weight_logs=WEIGHT_LOGS, check_excitation=False)  # fmt: skip
-        pred, meas = fits.predict_logs(f.value, lg.t, lg.q, lg.tau, cutoff, delay=d)
-        loo.append(np.sqrt(np.mean((pred - meas) ** 2, axis=0)))
-        pred_d, meas_d = dfki_prediction(theta_d, fric_d, lg, cutoff)
-        dfki_dev.append(np.sqrt(np.mean((pred_d - meas_d) ** 2, axis=0)))
-    for name in SESSIONS:
-        k = [i for i, s in enumerate(DEVELOPMENT) if _session(s) == name]
-        a, b = _over_logs(np.array(loo)[k]), _over_logs(np.array(dfki_dev)[k])
-        lines.append(f"Development logs of {name}, each predicted by the fit of the other {len(DEVELOPMENT) - 1 if pool else len(k) - 1} (RMS over logs, Nm): "
-                     f"joint 1 {a[0]:.4f}, joint 2 {a[1]:.4f}; DFKI's model on the same logs: {b[0]:.4f}, {b[1]:.4f}")  # fmt: skip
-    lines.append("")
-    # like for like with DFKI's model, which had the acceptance logs in its fit: ours fitted on
-    # them too (in-sample; for this comparison only, no choice is made on it)
-    both = fits.fit_logs([(lg.t, lg.q, lg.tau) for lg in own + acc], bootstrap=20, rotor=fit.extra["rotor_column"],
-                         check_excitation=False, **opts)  # fmt: skip
-    inside = _over_logs(np.array([np.sqrt(np.mean((lambda pm: (pm[0] - pm[1]) ** 2)(
-        fits.predict_logs(both.value, lg.t, lg.q, lg.tau, cutoff, delay=delay)), axis=0)) for lg in acc]))  # fmt: skip
-    lines += [f"In-sample, as DFKI's model is: fitted on the same development logs and the acceptance logs together, the acceptance "
+    for d in sorted({0.0, delay} - {d_dfki}):  # the other alignment, only reported
+        other = _over_logs(
+            np.array([_rms(dfki_prediction(theta_d, fric_d, lg, cutoff, d)) for lg in acc])
+        )
+        lines += [f"DFKI's model on the acceptance logs with the torque at {1e3 * d:g} ms instead (RMS over logs, Nm): "
+                  f"{other[0]:.4f} / {other[1]:.4f}", ""]  # fmt: skip
+    # like for like with DFKI's model, which had the acceptance logs in its fit (and DFKI
+    # reports its fit's error in-sample, sys_id.py): ours fitted on them too (in-sample;
+    # for this comparison only, no choice is made on it)
+    both = _fit([(lg.t, lg.q, lg.tau) for lg in dev + acc], s, bootstrap=20, check_excitation=False)
+    inside = _over_logs(np.array([_rms(fits.predict_logs(both.value, lg.t, lg.q, lg.tau, cutoff, delay=delay))
+                                  for lg in acc]))  # fmt: skip
+    lines += [f"In-sample, as DFKI's model is: fitted on the development and the acceptance logs together, the acceptance "
               f"logs' error (RMS over logs, Nm): joint 1 {inside[0]:.4f}, joint 2 {inside[1]:.4f} (DFKI's: {t[0]:.4f}, {t[1]:.4f})", ""]  # fmt: skip
-    # the between-log spread of single-log fits, on the development logs (each at its session's delay)
-    dev_single, dev_refused = [], []
-    for stem, lg in zip(DEVELOPMENT, dev):
-        try:
-            dev_single.append(fits.fit_logs([(lg.t, lg.q, lg.tau)], cutoff=cutoff, bootstrap=max(200, bootstrap // 2),
-                                            rotor=True, check_excitation=False, delay=delays[_session(stem)]))  # fmt: skip
-        except fits.IdentificationError:
-            dev_refused.append(stem.split("/")[1])
-    between = fits.between_log_se(dev_single)
-    lines += [f"Between-log standard deviation of single-log fits, from the {len(dev_single)} development logs fitted alone "
-              f"(rotor column kept; {', '.join(dev_refused) or 'none'} refused as not physical): "
-              + ", ".join(f"{n} {b:.3g}" for n, b in zip(BASE, between)), ""]  # fmt: skip
+    # the variance components single-log fits cannot see, from the development logs
+    within, days, dev_refused = between_terms(dev, sessions, s, max(200, bootstrap // 2))
+    total = np.sqrt(within**2 + days**2)
+    lines += [f"Between-log standard deviation within a day, from the development logs fitted alone ({', '.join(dev_refused) or 'none'} "
+              "refused as not physical): " + ", ".join(f"{n} {b:.3g}" for n, b in zip(BASE, within)),
+              "Between-day standard deviation (the two days' development logs each fitted together): "
+              + ", ".join(f"{n} {b:.3g}" for n, b in zip(BASE, days)), ""]  # fmt: skip
     # each acceptance log alone: do the intervals hold across logs?
     single, refused = [], []
     for stem, lg in zip(ACCEPTANCE, acc):
         try:
-            single.append(fits.fit_logs([(lg.t, lg.q, lg.tau)], names=[stem.split("/")[1]],
-                                        bootstrap=max(200, bootstrap // 2), rotor=True, between_se=between, **opts))  # fmt: skip
+            single.append(_fit([(lg.t, lg.q, lg.tau)], s, names=[stem.split("/")[1]], bootstrap=max(200, bootstrap // 2),
+                               between_se=total))  # fmt: skip
         except fits.IdentificationError as exc:  # a non-physical fit is refused, not written
             single.append(None)
             refused.append(f"* {stem.split('/')[1]} alone is refused: {exc}")
-    lines += ["Each acceptance log fitted alone (value, 95 % interval half-width with the between-log term), and the pairs "
-              "(i, j) where log i's value lies inside log j's interval, with the term and with the bootstrap alone:", "",
-              "| parameter | " + " | ".join(s.split("_")[1] for s in ACCEPTANCE) + " | pairs inside | bootstrap alone |",
-              "|---|" + "---:|" * (len(ACCEPTANCE) + 2)]  # fmt: skip
+    lines += ["Each acceptance log fitted alone (value, 95 % interval half-width with both terms), and the pairs (i, j) "
+              "where log i's value lies inside log j's interval: with both terms, with the within-day term only, with "
+              "the bootstrap alone:", "",
+              "| parameter | " + " | ".join(x.split("_")[1] for x in ACCEPTANCE) + " | pairs inside | within-day term only | bootstrap alone |",
+              "|---|" + "---:|" * (len(ACCEPTANCE) + 3)]  # fmt: skip
     warnings = []
     kept = [f for f in single if f is not None]
-    for i, name in enumerate(BASE):
+    rows_base = [i for i, name in enumerate(BASE) if s.rotor or name != "rotor_inertia_2"]
+    for i in rows_base:
         vals = np.array([f.value[i] for f in kept])
+        boot = np.array([math.sqrt(max(0.0, f.se[i] ** 2 - total[i] ** 2)) for f in kept])
         counts = []
-        for half in (np.array([1.96 * f.se[i] for f in kept]),
-                     np.array([1.96 * math.sqrt(max(0.0, f.se[i] ** 2 - between[i] ** 2)) for f in kept])):  # fmt: skip
+        for extra in (total[i], within[i], 0.0):
+            half = 1.96 * np.sqrt(boot**2 + extra**2)
             counts.append(sum(abs(vals[a] - vals[b]) <= half[b] for a in range(len(vals))
                               for b in range(len(vals)) if a != b))  # fmt: skip
-        total = len(vals) * (len(vals) - 1)
+        n_pairs = len(vals) * (len(vals) - 1)
         cells = [
             f"{f.value[i]:.4g} ± {1.96 * f.se[i]:.2g}" if f is not None else "refused"
             for f in single
         ]
-        lines.append(
-            f"| {name} | "
-            + " | ".join(cells)
-            + f" | {counts[0]} / {total} | {counts[1]} / {total} |"
-        )
+        lines.append(f"| {BASE[i]} | " + " | ".join(cells) + " | "
+                     + " | ".join(f"{c} / {n_pairs}" for c in counts) + " |")  # fmt: skip
     for f in kept:
         warnings += f.extra["warnings"]
     lines += [""] + refused

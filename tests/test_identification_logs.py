@@ -374,6 +374,35 @@ def test_equal_log_weights_do_not_let_a_long_log_outvote_a_short_one(tmp_path):
     assert np.allclose(by_logs.extra["rms"], rms, rtol=1e-9)
 
 
+def test_torque_bias_is_fitted_and_predicted_when_asked(three_logs):
+    """``fit_logs(..., bias=True)`` fits a constant torque per joint: logs whose torque
+    reads 0.05 / -0.03 Nm off give the fit of the same logs without the offsets plus
+    exactly those offsets, every other parameter the same; without
+    the term the offset goes into the friction and the rigid body; predict_logs takes the
+    longer parameter vector."""
+    logs = [read_any_log(p, "rigid-body", parse_columns("dfki")) for p in three_logs]
+    offset = np.array([0.05, -0.03])
+    parts = [(lg.t, lg.q, lg.tau + offset) for lg in logs]
+    kw = {"cutoff": 6.0, "bootstrap": 50, "rotor": True, "check_excitation": False}
+    clean = fits.fit_logs([(lg.t, lg.q, lg.tau) for lg in logs], bias=True, **kw)
+    biased = fits.fit_logs(parts, bias=True, **kw)
+    assert biased.names[-2:] == fits.BIAS_NAMES and biased.extra["bias"]
+    # the offset goes into the bias and nowhere else (the column spans a constant torque)
+    assert biased.value[-2:] - clean.value[-2:] == pytest.approx(offset, abs=1e-9)
+    assert biased.value[:-2] == pytest.approx(clean.value[:-2], rel=1e-9, abs=1e-12)
+    assert np.all(np.abs(clean.value[-2:]) < 0.02)  # the synthetic arm has none (model error only)
+    plain = fits.fit_logs(parts, **kw)
+    assert abs(plain["gravity_moment_1"] / clean["gravity_moment_1"] - 1) > 1e-3
+    pred, meas = fits.predict_logs(biased.value, *parts[0], cutoff=6.0)
+    assert np.sqrt(np.mean((pred - meas) ** 2)) < 0.02
+    X, _ = fits.log_rows(*parts[0], cutoff=6.0, bias=True)
+    assert (
+        X.shape[2] == len(fits.LOG_NAMES) + 2
+        and np.all(X[:, 0, -2] == 1)
+        and np.all(X[:, 1, -2] == 0)
+    )
+
+
 def test_between_log_term_widens_the_base_parameters_in_quadrature(three_logs):
     log = read_any_log(three_logs[0], "rigid-body", parse_columns("dfki"))
     kw = {"cutoff": 6.0, "bootstrap": 50, "rotor": True, "check_excitation": False}
@@ -408,23 +437,112 @@ def test_between_log_se_is_the_spread_beyond_the_logs_own_errors():
         fits.between_log_se([_Single(0.1, 0.01)] * 2)
 
 
+def test_between_session_se_is_the_day_to_day_spread_beyond_the_sessions_own_errors():
+    """Two sessions: tau^2 = (d^2 - se_1^2 - se_2^2) / 2 (the spread of two draws beyond
+    their own errors); no term when the difference is within the errors; one session is
+    refused."""
+    got = fits.between_session_se([_Single(0.10, 0.004), _Single(0.13, 0.003)])
+    assert got == pytest.approx(np.full(6, np.sqrt((0.03**2 - 0.004**2 - 0.003**2) / 2)))
+    assert np.all(fits.between_session_se([_Single(0.10, 0.02), _Single(0.11, 0.02)]) == 0.0)
+    with pytest.raises(IdentificationError, match="at least 2 sessions"):
+        fits.between_session_se([_Single(0.1, 0.01)])
+
+
+def _session_rows(theta, seed, n_logs, rows=400):
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n_logs):
+        X = rng.normal(size=(rows, 2, len(theta)))
+        out.append((X, X @ theta + rng.normal(0.0, 1e-3, (rows, 2))))
+    return out
+
+
+def test_leave_one_session_out_predicts_each_day_from_the_other_only():
+    """A day whose arm differs (every parameter x1.2) is predicted from the other day's fit
+    alone: its error is the difference, which leave-one-log-out within a day (the earlier
+    scheme) cannot see; two days of the same arm predict each other to the noise."""
+    from benchmarks import identification_real_sessions as ses
+
+    theta = np.array([0.3, -0.2, 0.5])
+    same = _session_rows(theta, 0, 3) + _session_rows(theta, 1, 2)
+    days = ["a"] * 3 + ["b"] * 2
+    score, per = ses.leave_one_session_out(same, days, weight_logs=True)
+    assert np.all(score < 2e-3) and set(per) == {"a", "b"}
+    other = _session_rows(theta, 0, 3) + _session_rows(1.2 * theta, 1, 2)
+    score, per = ses.leave_one_session_out(other, days, weight_logs=False)
+    # either way the error is 0.2 theta on unit-normal columns: 0.2 |theta| per joint
+    for day in ("a", "b"):
+        assert per[day] == pytest.approx(np.full(2, 0.2 * np.linalg.norm(theta)), rel=0.1)
+    with pytest.raises(ValueError, match="two sessions"):
+        ses.leave_one_session_out(same, ["a"] * 5, weight_logs=False)
+
+
+def test_session_study_rows_are_the_fits_rows_and_the_alternatives_add_columns(three_logs):
+    """The study's default model class builds exactly :func:`fits.log_rows` (so the study
+    scores the model the benchmark fits); a tanh Coulomb shape changes only the Coulomb
+    columns, a Stribeck term adds one column per joint, the rotor off drops one."""
+    from benchmarks import identification_real_sessions as ses
+
+    log = read_any_log(three_logs[0], "rigid-body", parse_columns("dfki"))
+    for delay, bias in ((0.0, True), (-0.008, True), (-0.008, False)):
+        X, y = fits.log_rows(log.t, log.q, log.tau, 5.0, delay=delay, bias=bias)
+        Xs, ys = ses.rows(log, ses.Setting(cutoff=5.0, delay=delay, bias=bias))
+        assert np.array_equal(X, Xs) and np.array_equal(y, ys)
+    tanh = ses.rows(log, ses.Setting(cutoff=5.0, coulomb="tanh:0.1"))[0]
+    coulomb = [
+        fits.LOG_NAMES.index(f"joint{j}.coulomb_{d}")
+        for j in (1, 2)
+        for d in ("positive", "negative")
+    ]
+    others = [k for k in range(X.shape[2]) if k not in coulomb]
+    assert np.array_equal(tanh[:, :, others], Xs[:, :, others])
+    assert not np.allclose(tanh[:, :, coulomb], Xs[:, :, coulomb])
+    assert ses.rows(log, ses.Setting(cutoff=5.0, stribeck=0.05))[0].shape[2] == X.shape[2] + 2
+    assert ses.rows(log, ses.Setting(cutoff=5.0, rotor=False))[0].shape[2] == X.shape[2] - 1
+    calib = ses.rows(log, ses.Setting(cutoff=5.0, bias=True, offset=True))[0]
+    assert np.array_equal(calib[:, :, : X.shape[2]], Xs)
+    assert np.array_equal(calib[:, 0, -4], np.ones(len(calib))) and np.all(calib[:, 1, -4] == 0)
+    q_mid = np.interp(log.t[int(0.5 / 2e-3)], log.t, log.q[:, 0])  # first row kept: t = 0.5 s
+    assert calib[0, 0, -2] == pytest.approx(9.81 * np.cos(q_mid), abs=0.05)
+    assert np.array_equal(calib[:, 0, -1], calib[:, 1, -1])
+    around = ses.around(ses.Setting(cutoff=5.0, delay=-0.008, rotor=False))
+    assert len(around) == 1 + sum(len(v) - 1 for v in ses.GRID.values())
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(
     not REAL.is_dir(), reason="the DFKI excerpt (benchmarks/data) is not in this checkout"
 )
-def test_real_dfki_choices_on_the_development_logs():
-    """The benchmark's choices, made on the development logs only: per-session fits (the
-    20220812 records have 20-27 % more elbow torque for the same trajectory), no delay on
-    20220815, 8 ms on 20220812, equal log weights better than row weights."""
+def test_real_dfki_model_class_is_the_best_leave_one_session_out():
+    """The benchmark's model class (5 Hz, torque 8 ms ahead, Dahl Coulomb, no Stribeck, no
+    rotor column, equal log weights, a torque bias per joint), chosen on the development
+    logs only by leave-one-session-out: no setting one factor away on the grid, nor another
+    calibration term, scores better."""
     from benchmarks import identification_real as real
 
     dev = [real.load(REAL, s) for s in real.DEVELOPMENT]
-    pool, delays, lines = real.choose(dev)
-    assert not pool
-    assert delays == {"20220815": 0.0, "20220812": -0.008}
-    assert "-> session only" in lines[2]
-    row, equal = (float(x.split(" / ")[0].split()[-1]) for x in lines[-3:-1])
-    assert equal < row
+    best, lines = real.choose(dev, [real._session(s) for s in real.DEVELOPMENT])
+    got = (
+        best.cutoff,
+        best.delay,
+        best.coulomb,
+        best.stribeck,
+        best.rotor,
+        best.weight_logs,
+        best.bias,
+        best.offset,
+    )
+    assert got == (
+        real.CUTOFF,
+        real.DELAY,
+        "dahl",
+        None,
+        real.ROTOR,
+        real.WEIGHT_LOGS,
+        real.BIAS,
+        False,
+    )
+    assert lines[-2] == f"-> {best.label()}"
 
 
 @pytest.mark.slow

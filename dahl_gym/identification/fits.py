@@ -764,6 +764,9 @@ def ripple_torque(q: np.ndarray, ripple: list) -> np.ndarray:
 #: the Coulomb levels per direction and the viscous coefficient.
 LOG_FRICTION_NAMES = tuple(f"joint{j}.{k}" for j in (1, 2) for k in FRICTION_NAMES)
 LOG_NAMES = RIGID_NAMES + ("rotor_inertia_2",) + LOG_FRICTION_NAMES
+#: The optional constant torque per joint (a torque reading's offset, Nm) of
+#: ``fit_logs(..., bias=True)``, after :data:`LOG_NAMES`.
+BIAS_NAMES = ("joint1.torque_bias", "joint2.torque_bias")
 #: Bristle deflection fc/sigma0 (rad) assumed for the Coulomb term of a log without a
 #: presliding experiment: the paper's (1.29 / 1757 and 0.965 / 2764 Nm/rad); the bristle
 #: runs along the low-passed path, so the sign change takes this much travel.
@@ -810,6 +813,7 @@ def log_rows(
     rotor: bool = True,
     edge: float = 0.5,
     delay: float = 0.0,
+    bias: bool = False,
 ):
     """(X (M, 2, p), y (M, 2)) of :func:`fit_logs` for one log (uniform t (N,) s, q (N, 2) rad,
     tau (N, 2) Nm): q and tau through the zero-phase low-pass at ``cutoff`` Hz (central
@@ -822,7 +826,7 @@ def log_rows(
     the torque logged at ``t + delay`` (linear interpolation; negative: the torque is
     logged ahead of the motion it causes). Must be under ``edge`` in magnitude (the rows
     it would shift in from beyond the log are cut with the filter's edges); 0 leaves the
-    torque as logged."""
+    torque as logged. ``bias``: a constant column per joint after those (:data:`BIAS_NAMES`)."""
     dt = check_log(t, q, tau, "rigid-body log")
     if delay:
         if not abs(delay) < edge:
@@ -846,6 +850,10 @@ def log_rows(
             col = np.zeros((n, 2, 1))
             col[:, j, 0] = c
             cols.append(col)
+    for j in range(2) if bias else ():
+        col = np.zeros((n, 2, 1))
+        col[:, j, 0] = 1.0
+        cols.append(col)
     step = max(1, int(round(1.0 / (LOG_RATE * dt))))
     keep = slice(int(edge / dt), n - int(edge / dt), step)
     return np.concatenate(cols, axis=-1)[keep], tau_f[keep]
@@ -877,7 +885,7 @@ def _weighted(X: np.ndarray, y: np.ndarray):
 def fit_logs(parts: list, cutoff: float = FILTER_CUTOFF, gravity: float = 9.81, rotor: bool | None = None,
              names: list[str] | None = None, bootstrap: int = LOG_BOOTSTRAP, seed: int = LOG_BOOTSTRAP_SEED,
              check_excitation: bool = True, delay: float = 0.0, weight_logs: bool = False,
-             between_se=None) -> Fit:  # fmt: skip
+             between_se=None, bias: bool = False) -> Fit:  # fmt: skip
     """Rigid body, elbow rotor inertia and Coulomb/viscous friction from one or several logs
     ``parts`` [(t, q, tau), ...] fitted together (weighted least squares, the rows of every
     log stacked).
@@ -902,10 +910,15 @@ def fit_logs(parts: list, cutoff: float = FILTER_CUTOFF, gravity: float = 9.81, 
     rotor_inertia_2: a between-log standard deviation (the model error that differs
     between excitations, which no resampling within the logs fitted can see, estimated
     elsewhere, e.g. by :func:`between_log_se` on other logs of the arm), added in
-    quadrature to those six standard errors; ``extra["se_between"]`` records it.
+    quadrature to those six standard errors; ``extra["se_between"]`` records it. ``bias``:
+    fit a constant torque per joint too (a torque reading's offset; :data:`BIAS_NAMES`,
+    after :data:`LOG_NAMES` in ``names``).
     """
     names = names or [f"log {i + 1}" for i in range(len(parts))]
-    rows = [log_rows(t, q, tau, cutoff, gravity, rotor=True, delay=delay) for t, q, tau in parts]
+    rows = [
+        log_rows(t, q, tau, cutoff, gravity, rotor=True, delay=delay, bias=bias)
+        for t, q, tau in parts
+    ]
     weights = log_weights(rows) if weight_logs else None
     k_rotor = LOG_NAMES.index("rotor_inertia_2")
     without = [(np.delete(X, k_rotor, axis=2), y) for X, y in rows]
@@ -921,7 +934,8 @@ def fit_logs(parts: list, cutoff: float = FILTER_CUTOFF, gravity: float = 9.81, 
     if not use_rotor:
         rows = without
     fit = _fit_rows(rows, bootstrap, seed, jackknife=len(rows) > 1, weights=weights)
-    col_names = LOG_NAMES if use_rotor else tuple(n for n in LOG_NAMES if n != "rotor_inertia_2")
+    all_names = LOG_NAMES + (BIAS_NAMES if bias else ())
+    col_names = all_names if use_rotor else tuple(n for n in all_names if n != "rotor_inertia_2")
     physical = _physical(fit["theta"], use_rotor, gravity)
     if auto and use_rotor:
         # kept only when the rigid body with it is physical (M positive definite, rotor >= 0)
@@ -929,7 +943,7 @@ def fit_logs(parts: list, cutoff: float = FILTER_CUTOFF, gravity: float = 9.81, 
         unresolved = len(rows) == 1 and abs(fit["theta"][k_rotor]) <= 1.96 * fit["se"][k_rotor]
         if physical or unresolved:
             out = fit_logs(parts, cutoff, gravity, False, names, bootstrap, seed, check_excitation,
-                           delay, weight_logs, between_se)  # fmt: skip
+                           delay, weight_logs, between_se, bias)  # fmt: skip
             out.extra["rotor_choice"] = choice
             out.extra["rotor_dropped"] = (f"with it the rigid body is not physical ({physical})" if physical
                                           else "its interval included 0")  # fmt: skip
@@ -967,11 +981,11 @@ def fit_logs(parts: list, cutoff: float = FILTER_CUTOFF, gravity: float = 9.81, 
                                 f"standard error of {100 * rel_se:.0f} % (variance inflation {own['vif'][i]:.0f}: the "
                                 f"column is {100 * (1 - 1 / max(own['vif'][i], 1)):.0f} % explained by the others)")  # fmt: skip
         excitation.append({"log": name, "parameters": rel})
-    return _summary(LOG_NAMES, theta, np.diag(se**2), int(sum(len(r[1]) for r in rows) * 2 - len(col_names)),
+    return _summary(all_names, theta, np.diag(se**2), int(sum(len(r[1]) for r in rows) * 2 - len(col_names)),
                     rms=fit["rms"], cutoff_hz=cutoff, rotor_column=use_rotor, excitation=excitation, warnings=warnings,
                     se_bootstrap=fit["se_boot"].tolist(), se_jackknife=None if fit["se_jack"] is None else fit["se_jack"].tolist(),
                     logs=names, rows=[int(len(r[1])) for r in rows], rotor_choice=choice, delay_s=delay,
-                    weight_logs=weight_logs, se_between=None if between_se is None else np.asarray(between_se).tolist())  # fmt: skip
+                    weight_logs=weight_logs, bias=bias, se_between=None if between_se is None else np.asarray(between_se).tolist())  # fmt: skip
 
 
 def between_log_se(single: list) -> np.ndarray:
@@ -983,17 +997,34 @@ def between_log_se(single: list) -> np.ndarray:
     sum w_i (value_i - weighted mean)^2``. (The unweighted ``var - mean se^2`` would let
     one poorly excited log's large se hide the spread of the well-excited ones.) For
     ``fit_logs(..., between_se=...)`` of other logs."""
-    if len(single) < 3:
-        raise IdentificationError(
-            f"between-log spread: need at least 3 single-log fits, got {len(single)}"
-        )
-    values = np.array([f.value[:6] for f in single])
-    se = np.array([f.se[:6] for f in single])
+    return _random_effects_sd(single, 3, "between-log spread: need at least 3 single-log fits")
+
+
+def between_session_se(per_session: list) -> np.ndarray:
+    """The between-session (between-day) standard deviation (6,) of the base parameters and
+    rotor_inertia_2: the same DerSimonian-Laird estimate as :func:`between_log_se`, over
+    fits of each recording session's logs together (:func:`fit_logs`, at least 2; their
+    standard errors include the spread between a session's logs). With two sessions it is
+    ``tau^2 = max(0, (d^2 - se_1^2 - se_2^2) / 2)``, d the difference of their values: the
+    variance a fit of one session cannot see, what another day would give (a motor's
+    torque constant or the arm's mounting changing between days). Added in quadrature to a
+    single log's errors, with the between-log term, it makes that log's interval cover
+    another day's fit."""
+    return _random_effects_sd(
+        per_session, 2, "between-session spread: need fits of at least 2 sessions"
+    )
+
+
+def _random_effects_sd(fits_: list, minimum: int, message: str) -> np.ndarray:
+    if len(fits_) < minimum:
+        raise IdentificationError(f"{message}, got {len(fits_)}")
+    values = np.array([f.value[:6] for f in fits_])
+    se = np.array([f.se[:6] for f in fits_])
     w = 1.0 / np.maximum(se, 1e-12) ** 2
     mean = np.sum(w * values, axis=0) / np.sum(w, axis=0)
     q = np.sum(w * (values - mean) ** 2, axis=0)
     denom = np.sum(w, axis=0) - np.sum(w**2, axis=0) / np.sum(w, axis=0)
-    return np.sqrt(np.maximum(0.0, (q - (len(single) - 1)) / np.maximum(denom, 1e-300)))
+    return np.sqrt(np.maximum(0.0, (q - (len(fits_) - 1)) / np.maximum(denom, 1e-300)))
 
 
 def _physical(theta: np.ndarray, rotor: bool, gravity: float) -> str:
@@ -1111,7 +1142,8 @@ def predict_logs(
     delay: float = 0.0,
 ):
     """(predicted, measured) torque (M, 2) Nm on a log, with :data:`LOG_NAMES` parameters
-    ``theta``, through the rows of :func:`log_rows` (the same filter and ``delay`` as the
-    fit)."""
-    X, y = log_rows(t, q, tau, cutoff, gravity, delay=delay)
+    ``theta`` (and :data:`BIAS_NAMES` after them: a fit with ``bias``), through the rows of
+    :func:`log_rows` (the same filter and ``delay`` as the fit)."""
+    theta = np.asarray(theta, dtype=np.float64)
+    X, y = log_rows(t, q, tau, cutoff, gravity, delay=delay, bias=len(theta) == len(LOG_NAMES) + 2)
     return X @ np.asarray(theta, dtype=np.float64), y
