@@ -17,7 +17,9 @@ Coulomb column's shape (the Dahl bristle along the filtered path; ``tanh(qdot / 
 width w; ``atan(100 qdot)``, DFKI's), a Stribeck term (``exp(-(qdot / vs)^2)`` times the
 smoothed sign) or none, the elbow rotor column on or off, every row or every log the same
 weight; then, at the best, a constant torque bias per joint and the encoder-offset
-columns (:data:`EXTRAS`). About 3 min on 2 busy cores.
+columns (:data:`EXTRAS`); and the torque column fitted (``tau_con`` instead of
+``tau_meas`` on the trajectory files, always scored on ``tau_meas``). About 4 min on 2 busy
+cores.
 """
 
 from __future__ import annotations
@@ -141,11 +143,14 @@ def rows(lg, s: Setting):
 
 
 def leave_one_session_out(
-    rows_: list, sessions: list, weight_logs: bool
+    rows_: list, sessions: list, weight_logs: bool, targets: list | None = None
 ) -> tuple[np.ndarray, dict]:
     """The leave-one-session-out score: for each session, the weighted LS fit of every
     other session's logs predicts its logs; (2,) Nm = per joint the RMS over sessions of
-    the RMS over that session's logs of each log's RMS torque error; and {session: (2,)}."""
+    the RMS over that session's logs of each log's RMS torque error; and {session: (2,)}.
+    ``targets``: the rows predicted, when not the rows fitted (the same logs with another
+    torque column fitted, e.g. the commanded torque, scored on the measured one)."""
+    targets = rows_ if targets is None else targets
     per = {}
     for name in dict.fromkeys(sessions):
         train = [r for r, g in zip(rows_, sessions) if g != name]
@@ -153,7 +158,7 @@ def leave_one_session_out(
             raise ValueError("leave-one-session-out needs at least two sessions")
         theta = real._wls(train, fits.log_weights(train) if weight_logs else None)
         err = [np.sqrt(np.mean((r[1] - r[0] @ theta) ** 2, axis=0))
-               for r, g in zip(rows_, sessions) if g == name]  # fmt: skip
+               for r, g in zip(targets, sessions) if g == name]  # fmt: skip
         per[name] = real._over_logs(np.array(err))
     return real._over_logs(np.array(list(per.values()))), per
 
@@ -192,7 +197,7 @@ def main(argv=None) -> int:
 
     argparse.ArgumentParser(
         prog="python -m benchmarks.identification_real_sessions",
-        description="The model-class grid on the DFKI development logs, leave-one-session-out (about 5 min).",
+        description="The model-class grid on the DFKI development logs, leave-one-session-out (about 4 min).",
     ).parse_args(argv)
     dev = [real.load(real.DATA, s) for s in real.DEVELOPMENT]
     sessions = [real._session(s) for s in real.DEVELOPMENT]
@@ -221,6 +226,21 @@ def main(argv=None) -> int:
         print(
             f"* at the best, {', '.join(extra)}: {score[0]:.4f} / {score[1]:.4f} (sum {score.sum():.4f})"
         )
+        if score.sum() < out[0][0]:
+            out.insert(0, (float(score.sum()), replace(best, **extra), score, None))
+    chosen = out[0][1]
+    print(
+        f"\nchosen (the lowest sum of the grid and of its best with each calibration term): {chosen.label()}"
+    )
+    # the torque column fitted: the trajectory files' commanded torque instead of the
+    # measured one (the 20220812 records have one column), always scored on tau_meas
+    con = [real.load(real.DATA, x, "con") for x in real.DEVELOPMENT]
+    for s in (chosen, replace(chosen, rotor=not chosen.rotor)):
+        meas_rows = [rows(lg, s) for lg in dev]
+        for column, fitted in (("tau_meas", meas_rows), ("tau_con", [rows(lg, s) for lg in con])):
+            score, _ = leave_one_session_out(fitted, sessions, s.weight_logs, targets=meas_rows)
+            print(f"* {s.label()}, {column} fitted (scored on tau_meas): {score[0]:.4f} / {score[1]:.4f} "
+                  f"(sum {score.sum():.4f})")  # fmt: skip
     return 0
 
 

@@ -473,6 +473,10 @@ def test_leave_one_session_out_predicts_each_day_from_the_other_only():
     # either way the error is 0.2 theta on unit-normal columns: 0.2 |theta| per joint
     for day in ("a", "b"):
         assert per[day] == pytest.approx(np.full(2, 0.2 * np.linalg.norm(theta)), rel=0.1)
+    # fitted on other rows (another torque column), scored on the targets given
+    scaled = [(X, 1.5 * y) for X, y in same]
+    score, _ = ses.leave_one_session_out(scaled, days, weight_logs=True, targets=same)
+    assert score == pytest.approx(np.full(2, 0.5 * np.linalg.norm(theta)), rel=0.1)
     with pytest.raises(ValueError, match="two sessions"):
         ses.leave_one_session_out(same, ["a"] * 5, weight_logs=False)
 
