@@ -198,14 +198,17 @@ def _fit(parts, s, **kw):
 
 
 def between_terms(
-    dev: list, sessions: list, s, bootstrap: int
+    dev: list, sessions: list, s, bootstrap: int, names: list | None = None
 ) -> tuple[np.ndarray, np.ndarray, list]:
     """The two variance components a single-log fit cannot see, from the development logs
     at the model class ``s``: the between-log standard deviation within a day (the
     DerSimonian-Laird estimate :func:`fits.between_log_se` of each day's logs fitted
     alone, its variance averaged over the days) and the between-day one
-    (:func:`fits.between_session_se` of each day's logs fitted together). Returns (within
-    (6,), between days (6,), logs refused as not physical)."""
+    (:func:`fits.between_session_se` of each day's logs fitted together). ``dev``: logs
+    (``.t``, ``.q``, ``.tau``), ``sessions`` their day, ``names`` (default the
+    development logs' file names) for the refused. Returns (within (6,), between days (6,),
+    logs refused as not physical)."""
+    names = names or [x.split("/")[1] for x in DEVELOPMENT]
     within, refused, per_day = [], [], []
     for name in dict.fromkeys(sessions):
         idx = [i for i, g in enumerate(sessions) if g == name]
@@ -215,7 +218,7 @@ def between_terms(
                 single.append(_fit([(dev[i].t, dev[i].q, dev[i].tau)], s, bootstrap=bootstrap,
                                    check_excitation=False))  # fmt: skip
             except fits.IdentificationError:
-                refused.append(DEVELOPMENT[i].split("/")[1])
+                refused.append(names[i])
         within.append(fits.between_log_se(single) ** 2)
         per_day.append(_fit([(dev[i].t, dev[i].q, dev[i].tau) for i in idx], s, bootstrap=bootstrap,
                             check_excitation=False))  # fmt: skip

@@ -513,6 +513,32 @@ def test_session_study_rows_are_the_fits_rows_and_the_alternatives_add_columns(t
     assert len(around) == 1 + sum(len(v) - 1 for v in ses.GRID.values())
 
 
+def test_between_terms_split_the_spread_within_a_day_from_the_spread_between_days(tmp_path):
+    """The benchmark's two variance components on synthetic logs of two days, the second
+    day's torque read 15 % high (as DFKI's elbow on 20220812): the between-day term is the
+    days' difference beyond their errors (gravity_moment_1 about 0.15 x 0.349 / sqrt 2),
+    the within-day term far smaller (the same arm in every log of a day)."""
+    from types import SimpleNamespace
+
+    from benchmarks import identification_real as real
+    from benchmarks import identification_real_sessions as ses
+
+    logs = []
+    for k in range(6):
+        lg = read_any_log(synthetic_log(tmp_path / f"d{k}.csv", 40 + k, duration=8.0), "rigid-body",
+                          parse_columns("dfki"))  # fmt: skip
+        logs.append(SimpleNamespace(t=lg.t, q=lg.q, tau=lg.tau * (1.15 if k >= 3 else 1.0)))
+    days = ["a"] * 3 + ["b"] * 3
+    setting = ses.Setting(cutoff=6.0, delay=0.0, rotor=False, weight_logs=True)
+    within, between, refused = real.between_terms(
+        logs, days, setting, 100, [f"d{k}" for k in range(6)]
+    )
+    k = fits.RIGID_NAMES.index("gravity_moment_1")
+    assert between[k] == pytest.approx(0.15 * TRUTH["gravity_moment_1"] / np.sqrt(2), rel=0.25)
+    assert within[k] < 0.2 * between[k] and not refused
+    assert within[5] == between[5] == 0.0  # no rotor column: nothing fitted, no spread
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(
     not REAL.is_dir(), reason="the DFKI excerpt (benchmarks/data) is not in this checkout"

@@ -1008,8 +1008,8 @@ def between_session_se(per_session: list) -> np.ndarray:
     ``tau^2 = max(0, (d^2 - se_1^2 - se_2^2) / 2)``, d the difference of their values: the
     variance a fit of one session cannot see, what another day would give (a motor's
     torque constant or the arm's mounting changing between days). Added in quadrature to a
-    single log's errors, with the between-log term, it makes that log's interval cover
-    another day's fit."""
+    single log's errors, with the between-log term, that log's interval allows for what a
+    fit on another day would give."""
     return _random_effects_sd(
         per_session, 2, "between-session spread: need fits of at least 2 sessions"
     )
