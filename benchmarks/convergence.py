@@ -31,6 +31,7 @@ import numpy as np
 
 from baselines import CONTROLLERS, make_controller
 from dahl_gym.arm import MEAS_TRUTH, Arm, Measurement
+from dahl_gym.cli_options import add_number
 from dahl_gym.params import EPISODE_DURATION, PlantParams
 from dahl_gym.plant import DEFAULT_SUBSTEPS, STRIBECK_REFINE, ArmPlant
 from dahl_gym.rig import Rig
@@ -335,9 +336,7 @@ def convergence_table(
 def main(argv=None) -> None:
     parser = cli_parser("benchmarks.convergence", __doc__)
     parser.add_argument("--substeps", type=int, nargs="+", default=[1, 2, 3, 4, 6, 8])
-    parser.add_argument(
-        "--duration", type=float, default=EPISODE_DURATION, help="trial length in s (default 10)"
-    )
+    add_number(parser, "--duration", EPISODE_DURATION, "trial length in s")
     parser.add_argument(
         "--rigs",
         action="store_true",

@@ -39,6 +39,7 @@ import sys
 import time
 
 from dahl_gym.arm import MEAS_HELD
+from dahl_gym.cli_options import add_number
 from dahl_gym.params import SAMPLE_PERIOD
 from dahl_gym.runner import LoopCallback
 
@@ -250,35 +251,17 @@ def format_table(counts: dict[str, dict]) -> str:
 
 def main(argv=None) -> int:
     parser = cli_parser("benchmarks.coupling", __doc__)
-    parser.add_argument(
-        "--minutes", type=float, default=10.0, help="length of the run, min (default 10)"
-    )
-    parser.add_argument(
-        "--slice", type=float, default=5.0, help="s per slice of one condition (default 5)"
-    )
+    add_number(parser, "--minutes", 10.0, "length of the run, min")
+    add_number(parser, "--slice", 5.0, "s per slice of one condition")
     parser.add_argument(
         "--load",
         default="spin,torch",
         help="loads on the other CPU, comma-separated: spin, torch, each with an optional @DUTY (busy share, e.g. torch@0.8; default: spin,torch)",
     )
-    parser.add_argument(
-        "--loop-cpu", type=int, default=0, help="the loop's CPU: server and client (default 0)"
-    )
-    parser.add_argument(
-        "--load-cpu", type=int, default=1, help="the other CPU, where the loads run (default 1)"
-    )
-    parser.add_argument(
-        "--server-priority",
-        type=int,
-        default=60,
-        help="the server's SCHED_FIFO priority (default 60)",
-    )
-    parser.add_argument(
-        "--client-priority",
-        type=int,
-        default=50,
-        help="the client's SCHED_FIFO priority (default 50)",
-    )
+    add_number(parser, "--loop-cpu", 0, "the loop's CPU: server and client")
+    add_number(parser, "--load-cpu", 1, "the other CPU, where the loads run")
+    add_number(parser, "--server-priority", 60, "the server's SCHED_FIFO priority")
+    add_number(parser, "--client-priority", 50, "the client's SCHED_FIFO priority")
     args = parser.parse_args(argv)
     loads = [s.strip() for s in args.load.split(",") if s.strip()]
     for spec in loads:

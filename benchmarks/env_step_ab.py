@@ -21,6 +21,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from dahl_gym.cli_options import add_number
+
 ROOT = Path(__file__).resolve().parents[1]
 
 #: name -> (env id, options, num_envs (None: gym.make), env steps per block)
@@ -121,7 +123,7 @@ def _tree_of(rev_or_dir: str, scratch: Path) -> Path:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.env_step_ab", description=__doc__)
     parser.add_argument("other", help="the version to compare with: a folder or a git revision")
-    parser.add_argument("--blocks", type=int, default=15, help="timed blocks per env (default 15)")
+    add_number(parser, "--blocks", 15, "timed blocks per env")
     parser.add_argument("--control", action="store_true",
                         help="also the other version against itself (the noise level)")  # fmt: skip
     parser.add_argument("--quick", action="store_true", help="tiny blocks: checks that it runs")

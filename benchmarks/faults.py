@@ -29,6 +29,7 @@ import threading
 import time
 from pathlib import Path
 
+from dahl_gym.cli_options import add_number
 from dahl_gym.hardware import protocol as P
 from dahl_gym.hardware.faults import RawClient, garbage
 from dahl_gym.hardware.launch import ServerProcess
@@ -481,27 +482,10 @@ def run_cases(periods: int, rate: int, tmp: Path, pairs: int = 3, only_floods: b
 
 def main(argv=None) -> int:
     parser = cli_parser("benchmarks.faults", __doc__)
-    parser.add_argument(
-        "--periods",
-        type=int,
-        default=3000,
-        help="the legitimate episode's length, periods of 1 ms (default 3000)",
-    )
-    parser.add_argument(
-        "--rate", type=int, default=20_000, help="flood rate, datagrams/s (default 20000)"
-    )
-    parser.add_argument(
-        "--watchdog",
-        type=int,
-        default=10,
-        help="the server's watchdog, periods (default 10, as serve)",
-    )
-    parser.add_argument(
-        "--pairs",
-        type=int,
-        default=3,
-        help="flood rows: (control, server) episode pairs, interleaved (default 3)",
-    )
+    add_number(parser, "--periods", 3000, "the legitimate episode's length, periods of 1 ms")
+    add_number(parser, "--rate", 20_000, "flood rate, datagrams/s")
+    add_number(parser, "--watchdog", 10, "the server's watchdog, periods", note=", as serve")
+    add_number(parser, "--pairs", 3, "flood rows: (control, server) episode pairs, interleaved")
     parser.add_argument("--floods-only", action="store_true", help="only the flood rows")
     args = parser.parse_args(argv)
     WATCHDOG[1] = str(args.watchdog)

@@ -53,6 +53,7 @@ from pathlib import Path
 import numpy as np
 
 from baselines import make_controller
+from dahl_gym.cli_options import add_number
 from dahl_gym.defaults import TORQUE_LIMIT
 from dahl_gym.hardware import ArmError, UdpArm
 from dahl_gym.hardware.launch import ServerProcess
@@ -243,7 +244,7 @@ def run_one(name: str, factory, args, notes: list[str], duration: float | None =
 
 def main(argv=None) -> int:
     parser = cli_parser("benchmarks.hardware_timing", __doc__)
-    parser.add_argument("--duration", type=float, default=10.0, help="trial length, s (default 10)")
+    add_number(parser, "--duration", 10.0, "trial length, s")
     parser.add_argument(
         "--policy", default=None, help="a trained policy.npz (default: the stand-in)"
     )
@@ -259,11 +260,8 @@ def main(argv=None) -> int:
         action="store_true",
         help="SCHED_FIFO for server and client (and the server's memory locked)",
     )
-    parser.add_argument(
-        "--watchdog",
-        type=int,
-        default=1000,
-        help="server watchdog, periods (default 1000: measure, do not trip)",
+    add_number(
+        parser, "--watchdog", 1000, "server watchdog, periods", note=": measure, do not trip"
     )
     parser.add_argument(
         "--soak", action="store_true", help="pd-dahl alone for 10**6 periods (about 17 min)"

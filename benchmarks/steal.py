@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dahl_gym.cli_options import add_number
+
 from . import cli_parser
 
 
@@ -103,13 +105,8 @@ def main(argv=None) -> int:
     )
     f.add_argument("runs", nargs="+")
     f.add_argument("--log", required=True)
-    f.add_argument("--cpu", type=int, default=0, help="the loop's CPU (default 0)")
-    f.add_argument(
-        "--burst",
-        type=int,
-        default=30,
-        help="an episode with more misses than this is a burst (default 30)",
-    )
+    add_number(f, "--cpu", 0, "the loop's CPU")
+    add_number(f, "--burst", 30, "an episode with more misses than this is a burst")
     args = p.parse_args(argv)
     try:
         if args.cmd == "record":

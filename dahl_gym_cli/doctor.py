@@ -9,6 +9,8 @@ import sys
 
 
 def add_doctor_parser(sub) -> None:
+    from dahl_gym.cli_options import add_number
+
     p = sub.add_parser(
         "doctor",
         help="check a CAN arm before arming it: bus, motor ids, round trip, zero, direction (needs --rig)",
@@ -30,19 +32,14 @@ def add_doctor_parser(sub) -> None:
         metavar="Q1,Q2",
         help="joint angles of the arm at rest, rad (default 0,0)",
     )
-    p.add_argument("--zero-tolerance", type=float, default=0.1, help="rad (default 0.1)")
+    add_number(p, "--zero-tolerance", 0.1, "rad")
     p.add_argument(
         "--test-torque",
         type=float,
         default=None,
         help="Nm per joint for the moves (default and cap: 20 %% of its limit)",
     )
-    p.add_argument(
-        "--rounds",
-        type=int,
-        default=200,
-        help="status exchanges timed for the round trip (default 200)",
-    )
+    add_number(p, "--rounds", 200, "status exchanges timed for the round trip")
     p.set_defaults(func=cmd_doctor)
 
 

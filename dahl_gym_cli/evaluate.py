@@ -11,6 +11,8 @@ from .run import add_dob_arguments, dob_arguments
 
 
 def add_evaluate_parser(sub) -> None:
+    from dahl_gym.cli_options import add_number
+
     p = sub.add_parser(
         "evaluate",
         help="compare the baselines and residual policies on scenarios over seeds",
@@ -34,7 +36,7 @@ def add_evaluate_parser(sub) -> None:
         help="several runs/npz pooled into one row (sample i uses run i mod n)",
     )
     p.add_argument("--scenarios", default="lab,paper", help="comma-separated (default lab,paper)")
-    p.add_argument("--seeds", type=int, default=5, help="seeds per entry (default 5)")
+    add_number(p, "--seeds", 5, "seeds per entry")
     p.add_argument(
         "--baselines", default="id-static,id-dahl,pd-static,pd-dahl", help="baselines to include"
     )
@@ -55,12 +57,7 @@ def add_evaluate_parser(sub) -> None:
         metavar="udp://HOST:PORT",
         help="also evaluate on this arm (a `dahl-gym serve` emulator or real arm), one trial per seed",
     )
-    p.add_argument(
-        "--timeout",
-        type=float,
-        default=20.0,
-        help="--backend: s to wait for the arm side (default 20)",
-    )
+    add_number(p, "--timeout", 20.0, "--backend: s to wait for the arm side")
     p.add_argument(
         "--out",
         default="runs/evaluate",

@@ -12,6 +12,8 @@ from .common import add_no_progress_option
 
 
 def add_finetune_parser(sub) -> None:
+    from dahl_gym.cli_options import add_number
+
     p = sub.add_parser(
         "finetune",
         help="fine-tune a simulation-trained SAC/TQC residual policy on the arm (dahl-gym serve, extra rl)",
@@ -44,28 +46,18 @@ def add_finetune_parser(sub) -> None:
         help="arm time to fine-tune for, min (episodes, homing and evaluations)",
     )
     p.add_argument("--out", default="runs/ft", help="output folder (default runs/ft)")
-    p.add_argument(
-        "--seed", type=int, default=0, help="exploration, references and learner seed (default 0)"
-    )
+    add_number(p, "--seed", 0, "exploration, references and learner seed")
     p.add_argument(
         "--which", default="best", help="the run's model: best (default), final, latest or a .zip"
     )
-    p.add_argument(
-        "--utd", type=float, default=1.0, help="gradient steps per transition (default 1)"
-    )
-    p.add_argument(
-        "--learning-starts",
-        type=int,
-        default=1000,
-        help="transitions on the arm before the first gradient step (default 1000)",
+    add_number(p, "--utd", 1.0, "gradient steps per transition")
+    add_number(
+        p, "--learning-starts", 1000, "transitions on the arm before the first gradient step"
     )
     p.add_argument("--batch-size", type=int, default=None, help="default: the run's")
     p.add_argument("--learning-rate", type=float, default=None, help="default: the run's")
-    p.add_argument(
-        "--sim-buffer",
-        type=int,
-        default=0,
-        help="seed the replay buffer with N simulated transitions of the policy (default 0)",
+    add_number(
+        p, "--sim-buffer", 0, "seed the replay buffer with N simulated transitions of the policy"
     )
     p.add_argument(
         "--eval-every",
@@ -93,70 +85,40 @@ def add_finetune_parser(sub) -> None:
         help="the fine-tuned policy.npz: the weights of the best evaluation episode (default; needs the validation "
         "reference) or the last weights",
     )
-    p.add_argument(
-        "--checkpoint-every",
-        type=float,
-        default=150.0,
-        help="arm s between checkpoints (default 150)",
+    add_number(p, "--checkpoint-every", 150.0, "arm s between checkpoints")
+    add_number(p, "--velocity-envelope", 0.6, "cut an episode when |w_d - qdot| > this, rad/s")
+    add_number(
+        p, "--torque-envelope", 1.5, "cut an episode when |torque| > this x the torque limit"
     )
-    p.add_argument(
-        "--velocity-envelope",
-        type=float,
-        default=0.6,
-        help="cut an episode when |w_d - qdot| > this, rad/s (default 0.6)",
-    )
-    p.add_argument(
-        "--torque-envelope",
-        type=float,
-        default=1.5,
-        help="cut an episode when |torque| > this x the torque limit (default 1.5)",
-    )
-    p.add_argument(
-        "--quiet-every",
-        type=float,
-        default=120.0,
-        help="arm s between the learner's quiet windows (default 120)",
-    )
-    p.add_argument(
+    add_number(p, "--quiet-every", 120.0, "arm s between the learner's quiet windows")
+    add_number(
+        p,
         "--settle-timeout",
-        type=float,
-        default=5.0,
-        help="s after a homing move for the arm to come to rest; within the position tolerance but not still "
-        "by then (a stick-slip limit cycle), the homing ends unsettled; outside it, the session ends "
-        "(HomingError), so too short a timeout can end a session whose arm was still converging (default 5)",
+        5.0,
+        "s after a homing move for the arm to come to rest; within the position tolerance but not still by then (a stick-slip limit cycle), the homing ends unsettled; outside it, the session ends (HomingError), so too short a timeout can end a session whose arm was still converging",
     )
-    p.add_argument(
+    add_number(
+        p,
         "--hold-window",
-        type=float,
-        default=0.5,
-        help="s, the homing's limit-cycle rule: once a whole window after the move stays within the position "
-        "tolerance and its peak error no longer shrinks (below 0.8 x the window before's), the homing ends "
-        "unsettled instead of waiting out the settle timeout (default 0.5; 0: off)",
+        0.5,
+        "s, the homing's limit-cycle rule: once a whole window after the move stays within the position tolerance and its peak error no longer shrinks (below 0.8 x the window before's), the homing ends unsettled instead of waiting out the settle timeout",
+        note="; 0: off",
     )
-    p.add_argument(
+    add_number(
+        p,
         "--quiet-for",
-        type=float,
-        default=12.0,
-        help="arm s the learner sleeps per window: the misses without it (default 12; 0: none)",
+        12.0,
+        "arm s the learner sleeps per window: the misses without it",
+        note="; 0: none",
     )
-    p.add_argument(
-        "--sync-every",
-        type=int,
-        default=20,
-        help="lockstep: transitions between actor/learner barriers (default 20)",
-    )
-    p.add_argument(
-        "--learner-nice",
-        type=int,
-        default=5,
-        help="the learner's OS niceness increment (default 5)",
-    )
-    p.add_argument(
+    add_number(p, "--sync-every", 20, "lockstep: transitions between actor/learner barriers")
+    add_number(p, "--learner-nice", 5, "the learner's OS niceness increment")
+    add_number(
+        p,
         "--learner-duty",
-        type=float,
-        default=1.0,
+        1.0,
+        "real time: the share of wall time the learner computes, idle in short gaps after each gradient step",
         metavar="D",
-        help="real time: the share of wall time the learner computes, idle in short gaps after each gradient step (default 1)",
     )
     p.add_argument(
         "--actor-cpus",
@@ -189,9 +151,7 @@ def add_finetune_parser(sub) -> None:
         help="also score before/after on this simulated rig",
     )
     p.add_argument("--no-evaluate", action="store_true", help="skip the before/after trials")
-    p.add_argument(
-        "--timeout", type=float, default=2.0, help="s to wait for the server (default 2)"
-    )
+    add_number(p, "--timeout", 2.0, "s to wait for the server")
     add_no_progress_option(p)
     p.add_argument(
         "--overwrite", action="store_true", help="write into an --out that already holds a run"

@@ -13,6 +13,8 @@ DEFAULT_LOG_CUTOFF = 10.0  # Hz, fits.FILTER_CUTOFF (not imported: scipy is opti
 
 
 def add_identify_parser(sub) -> None:
+    from dahl_gym.cli_options import add_number
+
     p = sub.add_parser(
         "identify",
         help="identify an arm's model (rigid body, Dahl friction with fc+/fc-) and write my_arm/model.yaml",
@@ -60,13 +62,13 @@ def add_identify_parser(sub) -> None:
         help="--log: the file's own column names, t=COL,q1=COL,q2=COL,tau1=COL,tau2=COL[,dq1=COL,dq2=COL], or a "
         "preset: dfki (DFKI double_pendulum records, tau_meas), dfki-con (tau_con), dfki-short (time,pos1,..,tau1)",
     )
-    p.add_argument(
+    add_number(
+        p,
         "--cutoff",
-        type=float,
-        default=DEFAULT_LOG_CUTOFF,
+        DEFAULT_LOG_CUTOFF,
+        "--log rigid-body: the zero-phase low-pass of q and tau, Hz",
+        note="; choose it on your development logs, docs/identification.md",
         metavar="HZ",
-        help=f"--log rigid-body: the zero-phase low-pass of q and tau, Hz (default {DEFAULT_LOG_CUTOFF:g}; choose it "
-        "on your development logs, docs/identification.md)",
     )
     p.add_argument(
         "--experiment",
@@ -74,10 +76,8 @@ def add_identify_parser(sub) -> None:
         choices=("friction", "presliding", "rigid-body"),
         help="--log: which experiment it holds",
     )
-    p.add_argument("--seed", type=int, default=0, help="the simulated rig's noise seed (default 0)")
-    p.add_argument(
-        "--timeout", type=float, default=20.0, help="udp: s to wait for the arm side (default 20)"
-    )
+    add_number(p, "--seed", 0, "the simulated rig's noise seed")
+    add_number(p, "--timeout", 20.0, "udp: s to wait for the arm side")
     add_no_progress_option(p, "no progress bars")
     p.set_defaults(func=cmd_identify)
 

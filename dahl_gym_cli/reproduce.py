@@ -15,6 +15,7 @@ REPRODUCE_OUT = Path("runs/reproduce")
 
 
 def add_reproduce_parser(sub) -> None:
+    from dahl_gym.cli_options import add_number
     from dahl_gym.plant import DEFAULT_SUBSTEPS
     from dahl_gym.scenarios import scenario_help
 
@@ -38,15 +39,8 @@ def add_reproduce_parser(sub) -> None:
         metavar="NAME|FILE",
         help=scenario_help(),
     )
-    p.add_argument(
-        "--seed", type=int, default=0, help="seed of the randomized draws and noise (default 0)"
-    )
-    p.add_argument(
-        "--substeps",
-        type=int,
-        default=DEFAULT_SUBSTEPS,
-        help=f"plant sub-steps per 1 ms (default {DEFAULT_SUBSTEPS})",
-    )
+    add_number(p, "--seed", 0, "seed of the randomized draws and noise")
+    add_number(p, "--substeps", DEFAULT_SUBSTEPS, "plant sub-steps per 1 ms")
     add_model_option(p, "the controllers'")
     p.set_defaults(func=cmd_reproduce)
 

@@ -82,6 +82,8 @@ def dob_arguments(args: argparse.Namespace, input_error: type[Exception]) -> dic
 
 
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    from dahl_gym.cli_options import add_number
+
     p.add_argument(
         "--backend",
         default="sim",
@@ -103,26 +105,14 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
         metavar="NAME|FILE",
         help="--backend sim only (default paper); a server runs its own",
     )
-    p.add_argument(
-        "--duration", type=float, default=10.0, help="trial length, s (default 10, the paper's T)"
-    )
-    p.add_argument(
-        "--seed",
-        type=int,
-        default=0,
-        help="the simulated rig's seed: draws and noise (default 0, as reproduce)",
-    )
+    add_number(p, "--duration", 10.0, "trial length, s", note=", the paper's T")
+    add_number(p, "--seed", 0, "the simulated rig's seed: draws and noise", note=", as reproduce")
     p.add_argument(
         "--key-file",
         default=None,
         help="shared key for a non-loopback server (or DAHL_GYM_KEY_FILE)",
     )
-    p.add_argument(
-        "--timeout",
-        type=float,
-        default=2.0,
-        help="s to wait for the server before giving up (default 2)",
-    )
+    add_number(p, "--timeout", 2.0, "s to wait for the server before giving up")
     p.add_argument(
         "--out",
         default=None,

@@ -14,6 +14,7 @@ SIM_OUT_COLUMNS = ("t", "q1", "q2", "dq1", "dq2", "z1", "z2")
 
 
 def add_simulate_parser(sub) -> None:
+    from dahl_gym.cli_options import add_number
     from dahl_gym.plant import DEFAULT_SUBSTEPS
 
     p = sub.add_parser(
@@ -33,12 +34,7 @@ def add_simulate_parser(sub) -> None:
         metavar="Q1,Q2",
         help="initial joint angles in rad (default 0,0: hanging down)",
     )
-    p.add_argument(
-        "--substeps",
-        type=int,
-        default=DEFAULT_SUBSTEPS,
-        help=f"plant sub-steps per period (default {DEFAULT_SUBSTEPS})",
-    )
+    add_number(p, "--substeps", DEFAULT_SUBSTEPS, "plant sub-steps per period")
     p.set_defaults(func=cmd_simulate)
 
 

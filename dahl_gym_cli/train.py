@@ -9,6 +9,8 @@ from .common import InputError, add_model_option, add_no_progress_option, extra_
 
 
 def add_train_parser(sub) -> None:
+    from dahl_gym.cli_options import add_number
+
     p = sub.add_parser(
         "train",
         help="train a residual policy on a baseline (SAC, TD3, PPO, TQC or CrossQ; extra rl)",
@@ -54,7 +56,7 @@ def add_train_parser(sub) -> None:
     p.add_argument(
         "--budget-min", type=float, default=None, metavar="MIN", help="wall-clock budget in minutes"
     )
-    p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    add_number(p, "--seed", 0, "seed")
     p.add_argument("--out", required=True, metavar="DIR", help="run folder, e.g. runs/NAME")
     p.add_argument(
         "--hp",

@@ -13,6 +13,8 @@ from .common import add_no_progress_option
 
 
 def add_tune_parser(sub) -> None:
+    from dahl_gym.cli_options import add_number
+
     p = sub.add_parser(
         "tune",
         help="identify an arm, tune its classical controller, learn a residual on top and deploy the better one (extra rl)",
@@ -44,39 +46,23 @@ def add_tune_parser(sub) -> None:
         metavar="DIR",
         help="the run folder (new, empty, or an earlier tune run to continue)",
     )
-    p.add_argument(
-        "--arm-minutes",
-        type=float,
-        default=20.0,
-        help="arm time for everything on the arm, min (default 20)",
+    add_number(p, "--arm-minutes", 20.0, "arm time for everything on the arm, min")
+    add_number(p, "--sim-steps", 120_000, "training budget per seed, agent steps")
+    add_number(p, "--seeds", 3, "training seeds")
+    add_number(p, "--workers", 2, "training runs side by side")
+    add_number(p, "--acceptance-references", 6, "held-out references of the acceptance")
+    add_number(
+        p,
+        "--feedforward-references",
+        8,
+        "training references of the feed-forward's ILC on the arm",
+        note="; 0: no feed-forward",
+        metavar="N",
     )
-    p.add_argument(
-        "--sim-steps",
-        type=int,
-        default=120_000,
-        help="training budget per seed, agent steps (default 120000)",
-    )
-    p.add_argument("--seeds", type=int, default=3, help="training seeds (default 3)")
-    p.add_argument("--workers", type=int, default=2, help="training runs side by side (default 2)")
-    p.add_argument(
-        "--acceptance-references",
-        type=int,
-        default=6,
-        help="held-out references of the acceptance (default 6)",
-    )
-    p.add_argument("--feedforward-references", type=int, default=8, metavar="N",
-                   help="training references of the feed-forward's ILC on the arm (default 8; 0: no feed-forward)")  # fmt: skip
     p.add_argument("--feedforward-iterations", type=int, default=8, metavar="N",
                    help="ILC iterations per reference (default 8; the stage takes N_refs x (N + 1) x 10 s of arm time)")  # fmt: skip
-    p.add_argument(
-        "--seed",
-        type=int,
-        default=0,
-        help="the first training seed, identification and fine-tuning seed (default 0)",
-    )
-    p.add_argument(
-        "--timeout", type=float, default=5.0, help="s to wait for the arm side (default 5)"
-    )
+    add_number(p, "--seed", 0, "the first training seed, identification and fine-tuning seed")
+    add_number(p, "--timeout", 5.0, "s to wait for the arm side")
     p.add_argument(
         "--stop-after",
         default=None,

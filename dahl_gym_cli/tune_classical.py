@@ -22,6 +22,7 @@ def add_tune_classical_parser(sub) -> None:
         VALIDATION_DURATION,
         VALIDATION_ROWS,
     )
+    from dahl_gym.cli_options import add_number
 
     p = sub.add_parser(
         "tune-classical",
@@ -49,24 +50,9 @@ def add_tune_classical_parser(sub) -> None:
         metavar="MODEL.yaml",
         help="model file to write (default: the --model file; required with --model nominal)",
     )
-    p.add_argument(
-        "--rows",
-        type=int,
-        default=VALIDATION_ROWS,
-        help=f"validation rows (default {VALIDATION_ROWS})",
-    )
-    p.add_argument(
-        "--duration",
-        type=float,
-        default=VALIDATION_DURATION,
-        help=f"s per validation episode (default {VALIDATION_DURATION:g})",
-    )
-    p.add_argument(
-        "--chatter-budget",
-        type=float,
-        default=CHATTER_BUDGET,
-        help=f"dtau1 at most this x pd-dahl's on every row (default {CHATTER_BUDGET})",
-    )
+    add_number(p, "--rows", VALIDATION_ROWS, "validation rows")
+    add_number(p, "--duration", VALIDATION_DURATION, "s per validation episode")
+    add_number(p, "--chatter-budget", CHATTER_BUDGET, "dtau1 at most this x pd-dahl's on every row")
     p.add_argument(
         "--bandwidths",
         default=",".join(f"{k:g}" for k in COARSE_BANDWIDTHS),
@@ -79,9 +65,7 @@ def add_tune_classical_parser(sub) -> None:
         metavar="P,P,...",
         help="update periods tried, samples of 1 ms dividing 10 (default %(default)s)",
     )
-    p.add_argument(
-        "--refine", type=int, default=2, help="local-search stages after stage 1 (default 2)"
-    )
+    add_number(p, "--refine", 2, "local-search stages after stage 1")
     p.add_argument(
         "--seed",
         type=int,

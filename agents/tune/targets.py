@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dahl_gym.cli_options import add_number
+
 
 def score(controller, scenario: str, seeds: int) -> tuple[float, float]:
     """(mean L2_T rad/s, mean dtau1 Nm/sample) on the paper trajectory of ``scenario``."""
@@ -87,9 +89,7 @@ def main(argv=None) -> int:
         prog="python -m agents.tune.targets", description=__doc__.split("\n\n")[0]
     )
     parser.add_argument("runs", nargs="+", help="dahl-gym tune --backend sim run folders")
-    parser.add_argument(
-        "--seeds", type=int, default=3, help="noise seeds per controller (default 3)"
-    )
+    add_number(parser, "--seeds", 3, "noise seeds per controller")
     parser.add_argument("--json", default=None, help="also write the rows as JSON")
     args = parser.parse_args(argv)
     rows = [targets(Path(r), args.seeds) for r in args.runs]

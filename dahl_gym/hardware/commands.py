@@ -13,6 +13,8 @@ import math
 import signal
 import sys
 
+from ..cli_options import add_number
+
 DEFAULT_PORT = 5005
 
 
@@ -73,12 +75,7 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
         default="127.0.0.1",
         help="bind address (default 127.0.0.1; any other needs --key-file)",
     )
-    p.add_argument(
-        "--port",
-        type=int,
-        default=DEFAULT_PORT,
-        help=f"UDP port (default {DEFAULT_PORT}; 0 = any free port, printed)",
-    )
+    add_number(p, "--port", DEFAULT_PORT, "UDP port", note="; 0 = any free port, printed")
     p.add_argument(
         "--key-file",
         default=None,
@@ -90,38 +87,32 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"trip on |measured qdot|, rad/s (default {d.velocity_limit[0]:g},{d.velocity_limit[1]:g})")  # fmt: skip
     p.add_argument("--joint-range", type=lambda s: _floats(s, 4, "--joint-range"), default=d.flat_joint_range, metavar="MIN1,MAX1,MIN2,MAX2",
                    help="trip outside these angles, rad (default -pi,pi,-pi,pi)")  # fmt: skip
-    p.add_argument("--watchdog", type=int, default=d.watchdog_periods, metavar="N",
-                   help=f"periods without a valid command before zero torque and a latched fault (default {d.watchdog_periods})")  # fmt: skip
-    p.add_argument(
+    add_number(
+        p,
+        "--watchdog",
+        d.watchdog_periods,
+        "periods without a valid command before zero torque and a latched fault",
+        metavar="N",
+    )
+    add_number(
+        p,
         "--lockstep-timeout",
-        type=float,
-        default=d.lockstep_timeout,
+        d.lockstep_timeout,
+        "the watchdog in lockstep mode, s of wall time",
         metavar="S",
-        help="the watchdog in lockstep mode, s of wall time (default 2)",
     )
     p.add_argument("--torque-rate-limit", type=_optional(lambda s: _floats(s, 2, "--torque-rate-limit")), default=None, metavar="R1,R2|off",
                    help="largest change of the torque per joint, Nm/s (default off; e.g. 2000,500: 2 Nm per ms on joint 1)")  # fmt: skip
     p.add_argument("--miss-ratio-limit", type=_optional(float), default=d.miss_ratio_limit, metavar="RATIO|off",
                    help=f"latch a fault when more than RATIO of the last --miss-window periods had no fresh command (default {d.miss_ratio_limit:g})")  # fmt: skip
-    p.add_argument(
-        "--miss-window",
-        type=int,
-        default=d.miss_window,
-        metavar="N",
-        help=f"periods of the miss-ratio limit (default {d.miss_window})",
-    )
+    add_number(p, "--miss-window", d.miss_window, "periods of the miss-ratio limit", metavar="N")
     p.add_argument(
         "--log-dir",
         default=None,
         metavar="DIR",
         help="write each episode as DIR/episode-NNNN.csv (replayable by simulate)",
     )
-    p.add_argument(
-        "--seed",
-        type=int,
-        default=0,
-        help="the emulator's rig seed when a client gives none (default 0)",
-    )
+    add_number(p, "--seed", 0, "the emulator's rig seed when a client gives none")
     p.add_argument(
         "--rt-priority",
         type=int,

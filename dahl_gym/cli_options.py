@@ -1,0 +1,30 @@
+"""Command-line option helpers shared by ``dahl-gym serve`` (:mod:`dahl_gym.hardware`), the
+CLI (:mod:`dahl_gym_cli`) and the benchmarks.
+
+This module depends on argparse only.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+
+def add_number(
+    parser: argparse.ArgumentParser,
+    flag: str,
+    default: int | float,
+    help: str,
+    note: str = "",
+    **kwargs: Any,
+) -> None:
+    """Declare ``flag``: a number of ``default``'s type (int or float), its help ``help``
+    followed by ``(default N<note>)`` printed from ``default``, so the value is written once
+    (``note``: e.g. ``"; 0: off"``). ``kwargs`` go to ``add_argument`` (``metavar``,
+    ``dest``, ...)."""
+    if isinstance(default, bool) or not isinstance(default, (int, float)):
+        raise TypeError(f"{flag}: add_number takes an int or float default, got {default!r}")
+    shown = f"{default:g}" if isinstance(default, float) else str(default)
+    parser.add_argument(
+        flag, type=type(default), default=default, help=f"{help} (default {shown}{note})", **kwargs
+    )

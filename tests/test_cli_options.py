@@ -1,0 +1,32 @@
+"""dahl_gym.cli_options.add_number: the default written once, in the value and the help."""
+
+import argparse
+
+import pytest
+
+from dahl_gym.cli_options import add_number
+
+
+@pytest.mark.parametrize(
+    ("default", "note", "shown", "parsed"),
+    [
+        (3000, "", "(default 3000)", 12),
+        (20.0, "", "(default 20)", 12.0),
+        (1e-3, "; 0: off", "(default 0.001; 0: off)", 12.0),
+    ],
+)
+def test_add_number_types_and_prints_its_default(default, note, shown, parsed):
+    parser = argparse.ArgumentParser()
+    add_number(parser, "--count", default, "how many", note=note, metavar="N")
+    (action,) = [a for a in parser._actions if a.dest == "count"]
+    assert action.help == f"how many {shown}"
+    assert action.metavar == "N"
+    assert parser.parse_args([]).count == default
+    value = parser.parse_args(["--count", "12"]).count
+    assert value == parsed and type(value) is type(default)
+
+
+@pytest.mark.parametrize("default", [None, True, "3", (1, 2)])
+def test_add_number_refuses_a_default_that_is_not_a_number(default):
+    with pytest.raises(TypeError, match="--count: add_number takes an int or float default"):
+        add_number(argparse.ArgumentParser(), "--count", default, "how many")
