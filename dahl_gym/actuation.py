@@ -34,19 +34,17 @@ class ActuationParams(Section):
         "pair_or_none",
         "Nm",
         "saturation per joint; none (null or omitted) = unlimited; motor model: 15 shoulder, 4 elbow",
-        low=0.0,
-        low_strict=True,
+        within="(0, inf)",
     )
     dac_bits: int = spec_field(
-        0, "int", "bits", "DAC over [-L, L]; 0 = ideal (needs torque_limit)", low=0, high=32
+        0, "int", "bits", "DAC over [-L, L]; 0 = ideal (needs torque_limit)", within="[0, 32]"
     )
     delay: int = spec_field(
         0,
         "int",
         "samples",
         "computation delay: 1 = the torque is applied one sample late",
-        low=0,
-        high=1,
+        within="[0, 1]",
     )
 
     def __post_init__(self) -> None:

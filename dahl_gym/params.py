@@ -251,51 +251,34 @@ class FrictionEffects(Section):
         "pair",
         "fs/fc",
         "Stribeck: static (breakaway) level over the Coulomb level; 1 = no Stribeck",
-        low=1.0,
+        within="[1, inf)",
     )
     stribeck_velocity: tuple[float, float] = spec_field(
-        (0.01, 0.01),
-        "pair",
-        "rad/s",
-        "Stribeck velocity vs of exp(-(qdot/vs)^2)",
-        low=0.0,
-        low_strict=True,
-        high=10.0,
+        (0.01, 0.01), "pair", "rad/s", "Stribeck velocity vs of exp(-(qdot/vs)^2)", within="(0, 10]"
     )
     bristle_damping: tuple[float, float] = spec_field(
         (0.0, 0.0),
         "pair",
         "Nm s/rad",
         "LuGre bristle damping sigma1 (the sigma1 zdot term)",
-        low=0.0,
-        high=100.0,
+        within="[0, 100]",
     )
     coulomb_asymmetry: tuple[float, float] = spec_field(
         (0.0, 0.0),
         "pair",
         "relative",
         "fc+ = fc (1 + a) for qdot >= 0, fc- = fc (1 - a) for qdot < 0",
-        low=-1.0,
-        high=1.0,
-        low_strict=True,
-        high_strict=True,
+        within="(-1, 1)",
     )
     position_amplitude: tuple[float, float] = spec_field(
-        (0.0, 0.0),
-        "pair",
-        "relative",
-        "Coulomb level times 1 + A sin(k q + phi)",
-        low=0.0,
-        high=1.0,
-        high_strict=True,
+        (0.0, 0.0), "pair", "relative", "Coulomb level times 1 + A sin(k q + phi)", within="[0, 1)"
     )
     position_periods: tuple[int, int] = spec_field(
         (1, 1),
         "int_pair",
         "1/rev",
         "k: periods of the position-dependent friction per revolution",
-        low=1,
-        high=1000,
+        within="[1, 1000]",
     )
     position_phase: tuple[float, float] = spec_field(
         (0.0, 0.0), "pair", "rad", "phi of the position-dependent friction"
@@ -305,15 +288,13 @@ class FrictionEffects(Section):
         "pair",
         "relative",
         "warm-up: final relative change of fc (negative = friction falls)",
-        low=-1.0,
-        low_strict=True,
-        high=10.0,
+        within="(-1, 10]",
     )
     drift_viscous: tuple[float, float] = spec_field(
-        (0.0, 0.0), "pair", "relative", "warm-up: final relative change of fv", low=-1.0, high=10.0
+        (0.0, 0.0), "pair", "relative", "warm-up: final relative change of fv", within="[-1, 10]"
     )
     drift_time_constant: float = spec_field(
-        60.0, "float", "s", "time constant of the warm-up drift", low=0.0, low_strict=True
+        60.0, "float", "s", "time constant of the warm-up drift", within="(0, inf)"
     )
 
     @property
@@ -329,14 +310,14 @@ class RippleEffects(Section):
     section: ClassVar[str] = "ripple"
 
     amplitude: tuple[float, float] = spec_field(
-        (0.0, 0.0), "pair", "Nm", "ripple / cogging amplitude", low=0.0, high=10.0
+        (0.0, 0.0), "pair", "Nm", "ripple / cogging amplitude", within="[0, 10]"
     )
     periods: tuple[int, int] = spec_field(
-        (1, 1), "int_pair", "1/rev", "ripple periods per revolution", low=1, high=10000
+        (1, 1), "int_pair", "1/rev", "ripple periods per revolution", within="[1, 10000]"
     )
 
 
-_MISMATCH = dict(low=-1.0, low_strict=True, high=10.0)
+_MISMATCH = "(-1, 10]"  # a relative model error: the truth value stays positive
 
 
 @dataclass(frozen=True)
@@ -350,31 +331,39 @@ class ModelMismatch(Section):
     section: ClassVar[str] = "mismatch"
 
     inertia_11: float = spec_field(
-        0.0, "float", "relative", "error of ArmParams.inertia_11 (M11 constant term)", **_MISMATCH
+        0.0,
+        "float",
+        "relative",
+        "error of ArmParams.inertia_11 (M11 constant term)",
+        within=_MISMATCH,
     )
     inertia_22: float = spec_field(
-        0.0, "float", "relative", "error of ArmParams.inertia_22 (M22)", **_MISMATCH
+        0.0, "float", "relative", "error of ArmParams.inertia_22 (M22)", within=_MISMATCH
     )
     coupling: float = spec_field(
-        0.0, "float", "relative", "error of ArmParams.coupling (cos q2 terms of M, C)", **_MISMATCH
+        0.0,
+        "float",
+        "relative",
+        "error of ArmParams.coupling (cos q2 terms of M, C)",
+        within=_MISMATCH,
     )
     gravity_moment_1: float = spec_field(
-        0.0, "float", "relative", "error of ArmParams.gravity_moment_1", **_MISMATCH
+        0.0, "float", "relative", "error of ArmParams.gravity_moment_1", within=_MISMATCH
     )
     gravity_moment_2: float = spec_field(
-        0.0, "float", "relative", "error of ArmParams.gravity_moment_2", **_MISMATCH
+        0.0, "float", "relative", "error of ArmParams.gravity_moment_2", within=_MISMATCH
     )
     sigma0: tuple[float, float] = spec_field(
-        (0.0, 0.0), "pair", "relative", "error of the bristle stiffness sigma0", **_MISMATCH
+        (0.0, 0.0), "pair", "relative", "error of the bristle stiffness sigma0", within=_MISMATCH
     )
     coulomb: tuple[float, float] = spec_field(
-        (0.0, 0.0), "pair", "relative", "error of the Coulomb level fc", **_MISMATCH
+        (0.0, 0.0), "pair", "relative", "error of the Coulomb level fc", within=_MISMATCH
     )
     viscous: tuple[float, float] = spec_field(
-        (0.0, 0.0), "pair", "relative", "error of the viscous coefficient fv", low=-1.0, high=10.0
+        (0.0, 0.0), "pair", "relative", "error of the viscous coefficient fv", within="[-1, 10]"
     )
     payload: float = spec_field(
-        0.0, "float", "kg", "point mass at the tip of link 2", low=0.0, high=10.0
+        0.0, "float", "kg", "point mass at the tip of link 2", within="[0, 10]"
     )
 
     def apply(

@@ -44,8 +44,7 @@ class SensingParams(Section):
         "int_pair",
         "counts/rev",
         "encoder resolution; 0 = ideal (no quantisation)",
-        low=0,
-        high=10**9,
+        within="[0, 1e9]",
         log=True,
     )
     velocity: str = spec_field(
@@ -57,28 +56,21 @@ class SensingParams(Section):
         randomizable=False,
     )
     velocity_filter_time_constant: float = spec_field(
-        0.0,
-        "float",
-        "s",
-        "first-order low-pass on the velocity estimate; 0 = off",
-        low=0.0,
-        high=1.0,
+        0.0, "float", "s", "first-order low-pass on the velocity estimate; 0 = off", within="[0, 1]"
     )
     position_noise: tuple[float, float] = spec_field(
         (0.0, 0.0),
         "pair",
         "rad",
         "std of Gaussian noise added to q before quantisation",
-        low=0.0,
-        high=1.0,
+        within="[0, 1]",
     )
     velocity_noise: tuple[float, float] = spec_field(
         (0.0, 0.0),
         "pair",
         "rad/s",
         "std of Gaussian noise added to the velocity estimate",
-        low=0.0,
-        high=100.0,
+        within="[0, 100]",
     )
 
 

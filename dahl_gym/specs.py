@@ -124,11 +124,37 @@ def _is_number(value: Any) -> bool:
     )
 
 
-def spec_field(default: Any, kind: str, unit: str, doc: str, **limits: Any) -> Any:
-    """A dataclass field carrying its :class:`Spec` (see the section classes below)."""
+def parse_interval(text: str) -> dict[str, Any]:
+    """The bounds of an interval written as in mathematics, ``[0, 1)``, ``(0, inf)``,
+    ``(-1, 10]`` (``[``/``]``: the bound is allowed, ``(``/``)``: excluded), as
+    :class:`Spec`'s ``low``, ``high``, ``low_strict``, ``high_strict`` (an infinite end bounds
+    nothing: the values are finite)."""
+    opening, closing = text[:1], text[-1:]
+    ends = text[1:-1].split(",")
+    try:
+        if opening not in "[(" or closing not in "])" or len(ends) != 2:
+            raise ValueError
+        low, high = (float(end) for end in ends)
+    except ValueError:
+        raise ValueError(f"not an interval like [0, 1) or (0, inf): {text!r}") from None
+    return dict(
+        low=low,
+        high=high,
+        low_strict=opening == "(" and math.isfinite(low),
+        high_strict=closing == ")" and math.isfinite(high),
+    )
+
+
+def spec_field(
+    default: Any, kind: str, unit: str, doc: str, within: str | None = None, **options: Any
+) -> Any:
+    """A dataclass field carrying its :class:`Spec` (see the section classes below):
+    ``within`` is the interval every entry must lie in (:func:`parse_interval`; None: any
+    finite value), ``options`` Spec's ``choices``, ``log`` and ``randomizable``."""
     if kind not in FIELD_KINDS:
         raise ValueError(f"unknown field kind {kind!r}")
-    return field(default=default, metadata={"spec": Spec(kind, unit, doc, **limits)})
+    limits = {} if within is None else parse_interval(within)
+    return field(default=default, metadata={"spec": Spec(kind, unit, doc, **limits, **options)})
 
 
 def field_specs(section_class: type) -> dict[str, Spec]:
@@ -169,6 +195,7 @@ __all__ = [
     "Spec",
     "field_specs",
     "section_to_dict",
+    "parse_interval",
     "spec_field",
     "validate_section",
 ]

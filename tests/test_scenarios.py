@@ -27,7 +27,7 @@ from dahl_gym.scenarios import (
     pack_truth,
     unpack_truth,
 )
-from dahl_gym.specs import field_specs
+from dahl_gym.specs import Spec, field_specs, parse_interval
 
 BENCH = ArmParams(coupling=0.0, gravity=0.0)  # decoupled joints, no gravity: motors on the bench
 
@@ -767,3 +767,24 @@ def test_lab_sensing_is_the_model_plant_with_labs_sensing_and_actuation():
     assert s.truth_params().arm == PAPER.truth_params().arm
     value = float(run_trial(make_controller("pd-dahl"), "lab-sensing").l2t()[0])
     assert value == pytest.approx(0.0106, rel=0.03)
+
+
+@pytest.mark.parametrize(
+    ("text", "bounds", "printed"),
+    [
+        ("[0, 1)", (0.0, 1.0, False, True), "in [0, 1)"),
+        ("(-1, 10]", (-1.0, 10.0, True, False), "in (-1, 10]"),
+        ("(0, inf)", (0.0, math.inf, True, False), "> 0"),
+        ("[-inf, 5]", (-math.inf, 5.0, False, False), "<= 5"),
+    ],
+)
+def test_a_fields_interval_is_declared_as_spec_prints_it(text, bounds, printed):
+    limits = parse_interval(text)
+    assert (limits["low"], limits["high"], limits["low_strict"], limits["high_strict"]) == bounds
+    assert Spec("float", "s", "x", **limits).interval() == printed
+
+
+@pytest.mark.parametrize("text", ["0, 1", "[0; 1]", "[0, 1, 2]", "[a, 1]", "{0, 1}", ""])
+def test_a_malformed_interval_is_refused_by_its_text(text):
+    with pytest.raises(ValueError, match="not an interval like"):
+        parse_interval(text)
