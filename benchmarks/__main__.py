@@ -33,41 +33,30 @@ from .convergence import RIGS, SETTINGS, accuracy, rig_accuracy
 from .legacy_plant import LEGACY_SUBSTEPS, LegacyArmPlant
 from .numpy_plant import NumpyArmPlant
 
-FULL = dict(
-    num_envs=(1, 64, 1024),
-    plant_steps={1: 20_000, 64: 2_000, 1024: 300},
-    numpy_steps={1: 1_000, 64: 300, 1024: 60},
-    ivp_steps=300,
-    gym_steps=5_000,
-    vector_envs=64,
-    vector_steps=300,
-    duration=10.0,
-    # randomized: seed 0 and the hard draw 4 here (seeds 0-5: python -m benchmarks.convergence --rigs)
-    rigs={
-        label: rig
-        for label, rig in RIGS.items()
-        if label != "paper" and (rig[0] != "randomized" or rig[1] in (0, 4))
-    },
-    eval_entries=5,
-    eval_seeds=5,
-    learner_seconds=30.0,
-    learner_extra={},
-)
-QUICK = dict(
-    num_envs=(1, 2, 4),
-    plant_steps={1: 20, 2: 20, 4: 20},
-    numpy_steps={1: 5, 2: 5, 4: 5},
-    ivp_steps=5,
-    gym_steps=20,
-    vector_envs=2,
-    vector_steps=5,
-    duration=0.05,
-    rigs={"lab": RIGS["lab"]},
-    eval_entries=1,
-    eval_seeds=2,
-    learner_seconds=0.4,
-    learner_extra=learner.QUICK_OVERRIDES,
-)
+# randomized: seed 0 and the hard draw 4 here (seeds 0-5: python -m benchmarks.convergence --rigs)
+_FULL_RIGS = {
+    label: rig
+    for label, rig in RIGS.items()
+    if label != "paper" and (rig[0] != "randomized" or rig[1] in (0, 4))
+}
+#: The benchmark's sizes, each setting's (full, --quick) side by side.
+_SIZES = {
+    "num_envs": ((1, 64, 1024), (1, 2, 4)),
+    "plant_steps": ({1: 20_000, 64: 2_000, 1024: 300}, {1: 20, 2: 20, 4: 20}),
+    "numpy_steps": ({1: 1_000, 64: 300, 1024: 60}, {1: 5, 2: 5, 4: 5}),
+    "ivp_steps": (300, 5),
+    "gym_steps": (5_000, 20),
+    "vector_envs": (64, 2),
+    "vector_steps": (300, 5),
+    "duration": (10.0, 0.05),
+    "rigs": (_FULL_RIGS, {"lab": RIGS["lab"]}),
+    "eval_entries": (5, 1),
+    "eval_seeds": (5, 2),
+    "learner_seconds": (30.0, 0.4),
+    "learner_extra": ({}, learner.QUICK_OVERRIDES),
+}
+FULL = {setting: sizes[0] for setting, sizes in _SIZES.items()}
+QUICK = {setting: sizes[1] for setting, sizes in _SIZES.items()}
 
 
 #: The tables, in the order printed (``--only`` names).
