@@ -418,7 +418,7 @@ def test_a_late_reply_is_taken_by_the_next_write_or_counted_late():
         assert d.rounds == rounds + 1 and d.counters()["lost_replies"] == (0, 0)
         time.sleep(0.05)
         d._waiting[0] = d._waiting[1] = False  # replies of the second round now count as duplicates
-        d._fresh[0] = d._fresh[1] = True
+        d._missing[0] = d._missing[1] = False
         d.write((0.3, 0.1))
         assert d.counters()["late_replies"] == 2
     finally:

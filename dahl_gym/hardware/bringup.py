@@ -166,7 +166,7 @@ def _status_round(driver, wait: float) -> float:
             driver._round((EXIT_MOTOR_MODE, EXIT_MOTOR_MODE))
         finally:
             driver.timeout = timeout
-        missing = driver._fresh[0] or driver._fresh[1]
+        missing = driver._missing[0] or driver._missing[1]
     else:
         missing = any(driver._cycle([c.make_stop(query=True) for c in driver.controllers], wait))
     return math.inf if missing else time.perf_counter() - start

@@ -22,6 +22,7 @@ Drivers take and give plain tuples of two floats (joint 1, joint 2): the loop ru
 from __future__ import annotations
 
 import math
+import time
 from abc import ABC, abstractmethod
 from typing import NamedTuple
 
@@ -32,6 +33,7 @@ from ...params import SAMPLE_PERIOD
 
 Pair = tuple[float, float]
 DEFAULT_COUNTS_PER_REVOLUTION = ENCODER_COUNTS  # the motor model's encoders (docs/physics.md)
+PIPELINE_WAIT = 0.0001  # s: a CAN driver's pipelined read's longest wait at the tick for a reply
 
 
 class DriverError(RuntimeError):
@@ -95,6 +97,98 @@ class Driver(ABC):
 
     def close(self) -> None:
         """Release the hardware (after ``disable``)."""
+
+
+class CanDriver(Driver):
+    """What the two CAN motor drivers (:mod:`.mit_can`, :mod:`.moteus_driver`) share: the
+    bookkeeping of a *round* (one command per joint, then each board's reply) and the
+    torque check of ``write``.
+
+    A subclass sets ``joints``, ``ids``, ``timeout``, ``max_lost``, ``emulator`` and the
+    per-joint lists ``_waiting`` (no reply to the open round yet) and ``_missing`` (no
+    valid reply yet), ``_bus`` (the python-can bus of its rounds) and ``_torque`` (the
+    boards' last torque, Nm at the joints); it implements ``_take(msg)``, which books one
+    received frame and clears the joint's ``_waiting`` / ``_missing``. A joint without a
+    valid reply in ``max_lost`` rounds in a row is a :class:`DriverError`.
+    """
+
+    #: how a DriverError names a board: ``joint 1 (id 3)``
+    id_label = "id"
+
+    def _collect(self, until: float) -> None:
+        """Take the open round's replies that are queued and those arriving until ``until``."""
+        recv, waiting = self._bus.recv, self._waiting
+        while waiting[0] or waiting[1]:
+            remaining = until - time.perf_counter()
+            msg = recv(remaining if remaining > 0 else 0.0)
+            if msg is None:
+                return
+            self._take(msg)
+
+    def _finish_round(self, wait: bool = True) -> None:
+        """Close the open round: its replies queued, and with ``wait`` those arriving until
+        the deadline (``timeout`` after the commands); count what is missing."""
+        self._collect(self._deadline if wait else 0.0)
+        self._open_round = False
+        self._count_round(self._missing)
+
+    def _read_pipelined(self) -> None:
+        """At the tick, the open round of a pipelined write: its replies, waiting for a
+        missing one at most ``PIPELINE_WAIT``. All there: the round is booked. Otherwise
+        the last measurement holds (``stale_reads``) and the round stays open: the next
+        write takes what came by then and counts the rest lost, so a late write (a held
+        command, written at the deadline) costs the next period a measurement one period
+        old, never a wait that would make that period late too."""
+        self._collect(min(self._deadline, time.perf_counter() + PIPELINE_WAIT))
+        if self._waiting[0] or self._waiting[1]:
+            self.stale_reads += 1
+        else:  # booked without collecting again
+            self._open_round = False
+            self._count_round(self._missing)
+
+    def _count_round(self, missing) -> None:
+        """One round done: joints without a valid reply (``missing``, per joint) are lost,
+        ``max_lost`` in a row a DriverError."""
+        self.rounds += 1
+        for j in (0, 1):
+            if missing[j]:
+                self.lost_replies[j] += 1
+                self._consecutive[j] += 1
+                if self._consecutive[j] >= self.max_lost:
+                    raise DriverError(
+                        f"joint {j + 1} ({self.id_label} {self.ids[j]}): no valid reply for {self._consecutive[j]} consecutive periods"
+                    )
+            else:
+                self._consecutive[j] = 0
+
+    def _limited(self, torque: Pair) -> Pair:
+        """``torque`` (Nm at the joints) clipped to each joint's limit; a non-finite entry is
+        a DriverError."""
+        t1, t2 = torque
+        if not (math.isfinite(t1) and math.isfinite(t2)):
+            j = 0 if not math.isfinite(t1) else 1
+            raise DriverError(f"joint {j + 1}: non-finite torque {torque[j]}")
+        l1, l2 = self.joints[0].torque_limit, self.joints[1].torque_limit
+        return (
+            l1 if t1 > l1 else (-l1 if t1 < -l1 else t1),
+            l2 if t2 > l2 else (-l2 if t2 < -l2 else t2),
+        )
+
+    @property
+    def measured_torque(self) -> Pair:
+        """The torque the boards last reported, Nm at the joints."""
+        return (self._torque[0], self._torque[1])
+
+    def reset(self, q0: Pair | None = None, seed: int | None = None) -> None:
+        """Close an open round; emulated motors: a fresh plant at ``q0`` with ``seed``, a
+        real arm: :meth:`Driver.reset` (refuses ``q0``); the lost-reply runs restart."""
+        if self._open_round:
+            self._finish_round()
+        if self.emulator is not None:
+            self.emulator.reset(q0, seed)
+        else:
+            super().reset(q0, seed)
+        self._consecutive = [0, 0]
 
 
 class EmulatorDriver(Driver):

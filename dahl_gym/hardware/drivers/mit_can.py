@@ -40,16 +40,15 @@ measurement; ``max_lost_replies`` consecutive periods without it raise
 latched ``driver`` fault. A reply that arrives after its round is drained at the next
 round and counted as late, never taken for a fresh one. In real time the server asks for
 the exchange pipelined (:meth:`MitCanDriver.pipeline`): ``write`` only sends, the next
-``read`` takes the replies (waiting at most ``PIPELINE_WAIT`` at the tick), so the
+``read`` takes the replies (waiting at most ``base.PIPELINE_WAIT`` at the tick), so the
 540 us of wire time overlap the period instead of following the command.
 """
 
 from __future__ import annotations
 
-import math
 import time
 
-from .base import Driver, DriverError, Pair, Reading
+from .base import CanDriver, DriverError, Pair, Reading
 from .cantime import check_exchange, mit_exchange
 from .rigfile import JointConfig, MitModel, RigConfig
 
@@ -63,7 +62,6 @@ SET_ZERO_WAIT = 1.5
 #: s, the default wait's slack on top of the exchange's wire time: the firmware's polling
 #: (two 25 us loops, bgkatz/motorcontrol Core/Inc/hw_config.h:48) and a USB adapter's latency.
 REPLY_SLACK = 0.0002
-PIPELINE_WAIT = 0.0001  # s: a pipelined read's longest wait at the tick for a missing reply
 #: The fraction of +-p_max beyond which enable refuses: the firmware wraps the position past
 #: p_max (bgkatz/motorcontrol Core/Src/math_ops.c:44-49 does not clip), so an arm this close
 #: to the end of the range could cross it.
@@ -201,7 +199,7 @@ def quantisation(joint: JointConfig) -> dict[str, float]:
     }
 
 
-class MitCanDriver(Driver):
+class MitCanDriver(CanDriver):
     """Two MIT-protocol motors on one CAN bus (see the module docstring and ``docs/hardware.md``).
 
     Args:
@@ -247,7 +245,7 @@ class MitCanDriver(Driver):
                 raise ValueError(
                     f"cannot open the CAN bus {rig.interface}:{rig.channel}: {exc}"
                 ) from None
-        self.bus = bus
+        self.bus = self._bus = bus
         if rig.emulate is not None:
             if self.emulator is None:
                 from .mit_emulator import EmulatedMitMotors
@@ -275,7 +273,8 @@ class MitCanDriver(Driver):
             None,
         ]  # the last position field, for wrap detection
         self._torque = [0.0, 0.0]  # the reply's torque at the joint, Nm
-        self._fresh = [False, False]
+        # per joint, no valid reply to the open round yet (a saturated one is not valid)
+        self._missing = self._waiting = [False, False]
         self._open_round = False  # a pipelined write's replies are not taken yet
         self._deadline = 0.0
         self._pipelined = False
@@ -295,8 +294,8 @@ class MitCanDriver(Driver):
                 f"joint {joint + 1} (id {self.ids[joint]}): CAN send failed: {exc}"
             ) from None
 
-    def _take(self, msg, pending: list[bool]) -> None:
-        """Book one received frame: a reply of a pending joint updates its measurement."""
+    def _take(self, msg) -> None:
+        """Book one received frame: a reply of a joint still missing updates its measurement."""
         data = msg.data
         if msg.is_error_frame or msg.dlc < 6 or len(data) < 6:
             self.foreign_frames += 1
@@ -309,7 +308,7 @@ class MitCanDriver(Driver):
         else:
             self.foreign_frames += 1
             return
-        if not pending[j]:
+        if not self._missing[j]:
             self.late_replies += 1  # a duplicate, or a reply of an earlier round
             return
         joint = self.joints[j]
@@ -339,7 +338,7 @@ class MitCanDriver(Driver):
         self._torque[j] = (
             d * g * joint.torque_constant * uint_to_midpoint(i_raw, model.reply_max, FIELD_BITS)
         )
-        pending[j] = False
+        self._missing[j] = False
 
     def _round(self, frames: tuple[bytes, bytes]) -> None:
         """Send both frames, await both replies until the timeout, count what is missing."""
@@ -361,58 +360,17 @@ class MitCanDriver(Driver):
                 self.foreign_frames += 1
         self._send(0, frames[0])
         self._send(1, frames[1])
-        pending = self._fresh
-        pending[0] = pending[1] = True
+        missing = self._missing
+        missing[0] = missing[1] = True
         self._deadline = time.perf_counter() + self.timeout
         self._open_round = True
-
-    def _collect(self, until: float) -> None:
-        """Take the open round's replies that are queued and those arriving until ``until``."""
-        recv, pending = self.bus.recv, self._fresh
-        while pending[0] or pending[1]:
-            remaining = until - time.perf_counter()
-            msg = recv(remaining if remaining > 0 else 0.0)
-            if msg is None:
-                break
-            self._take(msg, pending)
-
-    def _finish_round(self, wait: bool = True) -> None:
-        """Close the open round: its replies queued, and with ``wait`` those arriving until
-        the deadline (``reply_timeout`` after the commands); count what is missing."""
-        self._collect(self._deadline if wait else 0.0)
-        self._open_round = False
-        pending = self._fresh
-        self.rounds += 1
-        for j in (0, 1):
-            if pending[j]:
-                self.lost_replies[j] += 1
-                self._consecutive[j] += 1
-                if self._consecutive[j] >= self.max_lost:
-                    raise DriverError(
-                        f"joint {j + 1} (id {self.ids[j]}): no valid reply for {self._consecutive[j]} consecutive periods"
-                    )
-            else:
-                self._consecutive[j] = 0
-
-    def _read_pipelined(self) -> None:
-        """At the tick: the replies of the last write, waiting for a missing one at most
-        ``PIPELINE_WAIT``. Both there: the round is closed. Otherwise the last measurement
-        holds (``stale_reads``) and the round stays open: the next write takes what came
-        by then and counts the rest lost, so a late write (a held command, written at the
-        deadline) costs the next period a measurement one period old, never a wait that
-        would make that period late too."""
-        self._collect(min(self._deadline, time.perf_counter() + PIPELINE_WAIT))
-        if self._fresh[0] or self._fresh[1]:
-            self.stale_reads += 1
-        else:
-            self._finish_round(wait=False)
 
     def pipeline(self, on: bool = True) -> None:
         """``write`` returns once the commands are sent and the next ``read`` takes the
         replies (due before the next tick when the command was on time;
-        :meth:`_read_pipelined`): the exchange's wire time overlaps the rest of the period
-        instead of following the command, so a period costs the loop its compute, not
-        compute + exchange. The real-time loop asks for it."""
+        :meth:`~.base.CanDriver._read_pipelined`): the exchange's wire time overlaps the
+        rest of the period instead of following the command, so a period costs the loop its
+        compute, not compute + exchange. The real-time loop asks for it."""
         if not on and self._open_round:
             self._finish_round()
         self._pipelined = bool(on)
@@ -425,7 +383,7 @@ class MitCanDriver(Driver):
         for _ in range(attempts):
             self._consecutive = [0, 0]
             self._round(frames)
-            answered = [answered[j] or not self._fresh[j] for j in (0, 1)]
+            answered = [answered[j] or not self._missing[j] for j in (0, 1)]
             if answered[0] and answered[1]:
                 return []
         return [str(self.ids[j]) for j in (0, 1) if not answered[j]]
@@ -501,13 +459,7 @@ class MitCanDriver(Driver):
         """A real arm: refuses ``q0`` and reads the state (an exit-motor-mode round, which
         the motors answer with their status and which keeps them off). Emulated motors:
         a fresh plant at ``q0`` with ``seed`` first."""
-        if self._open_round:
-            self._finish_round()
-        if self.emulator is not None:
-            self.emulator.reset(q0, seed)
-        else:
-            super().reset(q0, seed)
-        self._consecutive = [0, 0]
+        super().reset(q0, seed)
         self._last_raw = [None, None]  # a fresh emulated plant may start anywhere
         if not self._enabled:
             self._special(EXIT_MOTOR_MODE, "read the state")
@@ -534,16 +486,12 @@ class MitCanDriver(Driver):
         kp = kd = 0; return the torque the motors decode from it (12-bit quantised)."""
         if not self._enabled:
             return (0.0, 0.0)
+        limited = self._limited(torque)
         applied = [0.0, 0.0]
         frames = [b"", b""]
         for j in (0, 1):
             joint = self.joints[j]
-            t = torque[j]
-            if not math.isfinite(t):
-                raise DriverError(f"joint {j + 1}: non-finite torque {t}")
-            limit = joint.torque_limit
-            t = limit if t > limit else (-limit if t < -limit else t)
-            motor = joint.sign * t / joint.gear_ratio
+            motor = joint.sign * limited[j] / joint.gear_ratio
             m = joint.model
             frames[j] = pack_command(m, 0.0, 0.0, 0.0, 0.0, motor)
             u = float_to_uint(motor, m.t_max, FIELD_BITS)
@@ -553,11 +501,6 @@ class MitCanDriver(Driver):
         else:
             self._round((frames[0], frames[1]))
         return (applied[0], applied[1])
-
-    @property
-    def measured_torque(self) -> Pair:
-        """The torque the motors last reported, Nm at the joints."""
-        return (self._torque[0], self._torque[1])
 
     def counters(self) -> dict:
         return {"rounds": self.rounds, "lost_replies": tuple(self.lost_replies), "late_replies": self.late_replies,

@@ -58,7 +58,7 @@ import math
 import struct
 import time
 
-from .base import Driver, DriverError, Pair, Reading
+from .base import PIPELINE_WAIT, CanDriver, DriverError, Pair, Reading
 from .cantime import check_exchange, moteus_exchange
 from .rigfile import RigConfig
 
@@ -71,7 +71,6 @@ LIMIT_CODES = range(
 STARTUP_WAIT = 1.0  # s: the bounded wait until both boards answered once (moteus's discovery)
 REPLY_SLACK = 0.0005  # s: the default wait's slack on top of the wire time (the library's cycle)
 STOP_WAIT = 0.05  # s: the bounded wait of reset's, enable's and disable's stop cycle
-PIPELINE_WAIT = 0.0001  # s: a pipelined read's longest wait at the tick for the replies
 NOTIFIER_POLL = 0.005  # s: the receive thread's poll of moteus's device (how long its stop takes)
 SEND_STEPS = 5  # loop iterations a started cycle gets to send its frames (it needs two)
 SETTLE_STEPS = 20  # loop iterations to take queued replies before the bounded wait
@@ -156,11 +155,13 @@ async def _settle(task, steps: int, timeout: float) -> None:
         await asyncio.wait({task}, timeout=timeout)
 
 
-class MoteusDriver(Driver):
+class MoteusDriver(CanDriver):
     """Two moteus controllers (see the module docstring). ``transport``: a moteus
     Transport to use instead of building one from the rig file (tests); ``direct=False``:
     moteus's cycle for the armed exchange too (the comparison of
     ``benchmarks.can_breakdown --driver moteus``); :attr:`exchange_path` says which runs."""
+
+    id_label = "moteus id"
 
     def __init__(self, rig: RigConfig, transport=None, seed: int = 0, direct: bool = True) -> None:
         moteus = require_moteus()
@@ -253,7 +254,7 @@ class MoteusDriver(Driver):
         self._direct_on = False  # the driver, not moteus's notifier, reads the bus
         self._open_round = False  # a direct round whose replies are not all taken
         self._waiting = [False, False]  # no reply to the open round yet
-        self._fresh = [False, False]  # a valid measurement from the open round
+        self._missing = [False, False]  # no valid measurement from the open round yet
 
     def _position_fields(self, j: int) -> dict:
         """Joint j's torque command but its feed-forward torque (kp = kd = 0, position nan,
@@ -346,21 +347,6 @@ class MoteusDriver(Driver):
         self._torque[j] = d * g * float(values.get(reg.TORQUE, 0.0))
         return True
 
-    def _count_round(self, missing) -> None:
-        """One round done: joints without a valid reply are lost, ``max_lost_replies`` in a
-        row a DriverError."""
-        self.rounds += 1
-        for j in (0, 1):
-            if missing[j]:
-                self.lost_replies[j] += 1
-                self._consecutive[j] += 1
-                if self._consecutive[j] >= self.max_lost:
-                    raise DriverError(
-                        f"joint {j + 1} (moteus id {self.ids[j]}): no valid reply for {self._consecutive[j]} consecutive periods"
-                    )
-            else:
-                self._consecutive[j] = 0
-
     # --- one batched cycle of moteus's library -------------------------------------------
     def _cycle(self, commands, wait: float | None = None) -> list[bool]:
         """Run one ``transport.cycle``; book the replies; return which joints are missing."""
@@ -450,7 +436,7 @@ class MoteusDriver(Driver):
                 values = frame.decode(msg.data)
                 if values is None:
                     values = frame.parse(msg).values
-                self._fresh[j] = self._book(j, values)
+                self._missing[j] = not self._book(j, values)
                 return
         self.foreign_replies += 1
 
@@ -470,27 +456,9 @@ class MoteusDriver(Driver):
                     f"joint {j + 1} (moteus id {self.ids[j]}): CAN send failed: {exc}"
                 ) from None
         self._waiting[0] = self._waiting[1] = True
-        self._fresh[0] = self._fresh[1] = False
+        self._missing[0] = self._missing[1] = True
         self._deadline = time.perf_counter() + self.timeout
         self._open_round = True
-
-    def _collect(self, until: float) -> None:
-        """Take the open round's replies that are queued and those arriving until ``until``."""
-        recv, waiting = self._bus.recv, self._waiting
-        while waiting[0] or waiting[1]:
-            remaining = until - time.perf_counter()
-            msg = recv(remaining if remaining > 0 else 0.0)
-            if msg is None:
-                return
-            self._take(msg)
-
-    def _finish_round(self, wait: bool = True) -> None:
-        """Close the open round: its replies queued, and with ``wait`` those arriving until
-        the deadline; a joint without a valid one is lost (per joint, unlike moteus's
-        cycle, which returns its batch whole or not at all)."""
-        self._collect(self._deadline if wait else 0.0)
-        self._open_round = False
-        self._count_round((not self._fresh[0], not self._fresh[1]))
 
     # --- pipelining (the real-time loop) -------------------------------------------------
     def pipeline(self, on: bool = True) -> None:
@@ -505,18 +473,11 @@ class MoteusDriver(Driver):
                 self._finish_round()
         self._pipelined = bool(on)
 
-    def _read_pipelined(self) -> None:
-        """At the tick: the last write's replies, waiting for them at most ``PIPELINE_WAIT``
-        (as :meth:`.MitCanDriver._read_pipelined`): all there, the round is booked;
-        otherwise the last measurement holds (``stale_reads``) and the next write takes
-        the replies if they have come, else counts them lost."""
-        if self._open_round:
-            self._collect(min(self._deadline, time.perf_counter() + PIPELINE_WAIT))
-            if self._waiting[0] or self._waiting[1]:
-                self.stale_reads += 1
-            else:
-                self._finish_round(wait=False)
-            return
+    def _read_pipelined_cycle(self) -> None:
+        """At the tick: the open cycle's replies, waiting for them at most ``PIPELINE_WAIT``
+        (as :meth:`~.base.CanDriver._read_pipelined` for a direct round): all there, the
+        round is booked; otherwise the last measurement holds (``stale_reads``) and the
+        next write takes the replies if they have come, else counts them lost."""
         task = self._open
         remaining = min(self._deadline - time.perf_counter(), PIPELINE_WAIT)
         self._loop.run_until_complete(_settle(task, SETTLE_STEPS, max(remaining, 0.0)))
@@ -563,20 +524,16 @@ class MoteusDriver(Driver):
     def reset(self, q0: Pair | None = None, seed: int | None = None) -> None:
         if self._open is not None:
             self._finish_cycle()
-        if self._open_round:
-            self._finish_round()
-        if self.emulator is not None:
-            self.emulator.reset(q0, seed)
-        else:
-            super().reset(q0, seed)
-        self._consecutive = [0, 0]
+        super().reset(q0, seed)
         if not self._enabled:
             self._stop_cycle("read the state", strict=True)
 
     def read(self) -> Reading:
         """The last exchange's replies (counts are 0: moteus reports revolutions, not counts)."""
-        if self._open is not None or self._open_round:  # a pipelined write's replies
+        if self._open_round:  # a pipelined write's replies: a direct round or a cycle
             self._read_pipelined()
+        elif self._open is not None:
+            self._read_pipelined_cycle()
         if not self._enabled:
             self._stop_cycle("read", strict=False)
         q, v = self._q, self._qdot
@@ -591,16 +548,9 @@ class MoteusDriver(Driver):
         it as a float32)."""
         if not self._enabled:
             return (0.0, 0.0)
-        board, applied = [0.0, 0.0], [0.0, 0.0]
-        for j in (0, 1):
-            joint = self.joints[j]
-            t = torque[j]
-            if not math.isfinite(t):
-                raise DriverError(f"joint {j + 1}: non-finite torque {t}")
-            limit = joint.torque_limit
-            t = limit if t > limit else (-limit if t < -limit else t)
-            applied[j] = t
-            board[j] = joint.sign * t / joint.gear_ratio
+        applied = self._limited(torque)
+        one, two = self.joints
+        board = [one.sign * applied[0] / one.gear_ratio, two.sign * applied[1] / two.gear_ratio]
         if self._frames is not None:
             if not self._direct_on:
                 self._take_bus()
@@ -613,11 +563,7 @@ class MoteusDriver(Driver):
                 self._start_cycle(commands)
             else:
                 self._cycle(commands)
-        return (applied[0], applied[1])
-
-    @property
-    def measured_torque(self) -> Pair:
-        return (self._torque[0], self._torque[1])
+        return applied
 
     def counters(self) -> dict:
         return {"rounds": self.rounds, "lost_replies": tuple(self.lost_replies), "foreign_replies": self.foreign_replies,
