@@ -295,12 +295,10 @@ def main(argv=None) -> None:
     parser.add_argument(
         "--repeat",
         type=int,
-        default=None,
         help="timing repeats, best kept (default 3; 1 with --quick)",
     )
     parser.add_argument(
         "--only",
-        default=None,
         metavar="TABLE[,TABLE]",
         help=f"only these tables (of: {', '.join(TABLES)}), e.g. --only learner",
     )

@@ -138,7 +138,6 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--switch-interval",
         type=float,
-        default=None,
         help="sys.setswitchinterval (s) for this run: the GIL hand-over between the driver's and the "
         "emulator's threads (Python's default 0.005)",
     )

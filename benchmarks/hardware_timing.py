@@ -245,9 +245,7 @@ def run_one(name: str, factory, args, notes: list[str], duration: float | None =
 def main(argv=None) -> int:
     parser = cli_parser("benchmarks.hardware_timing", __doc__)
     add_number(parser, "--duration", 10.0, "trial length, s")
-    parser.add_argument(
-        "--policy", default=None, help="a trained policy.npz (default: the stand-in)"
-    )
+    parser.add_argument("--policy", help="a trained policy.npz (default: the stand-in)")
     parser.add_argument(
         "--controller",
         action="append",
@@ -266,13 +264,10 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--soak", action="store_true", help="pd-dahl alone for 10**6 periods (about 17 min)"
     )
-    parser.add_argument(
-        "--server-cpu", default=None, metavar="N", help="pin the server to CPU N (serve --cpu)"
-    )
-    parser.add_argument("--client-cpu", default=None, metavar="N", help="pin this client to CPU N")
+    parser.add_argument("--server-cpu", metavar="N", help="pin the server to CPU N (serve --cpu)")
+    parser.add_argument("--client-cpu", metavar="N", help="pin this client to CPU N")
     parser.add_argument(
         "--rig",
-        default=None,
         metavar="FILE",
         help="serve a CAN driver's rig file instead of the emulator (e.g. emulated motors)",
     )

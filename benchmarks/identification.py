@@ -273,7 +273,7 @@ def main(argv=None) -> None:
         default="lab,rig-a,rig-b",
         help="comma-separated: lab, rig-a, rig-b, randomized@SEED (a frozen draw), files",
     )
-    p.add_argument("--out", default=None, help="keep each rig's identification folder here")
+    p.add_argument("--out", help="keep each rig's identification folder here")
     p.add_argument(
         "--reuse",
         action="store_true",
@@ -285,7 +285,6 @@ def main(argv=None) -> None:
     )
     p.add_argument(
         "--data",
-        default=None,
         help="folder of the DFKI records (default: the excerpt in benchmarks/data)",
     )
     p.add_argument(
@@ -297,7 +296,6 @@ def main(argv=None) -> None:
     p.add_argument(
         "--cutoff",
         type=float,
-        default=None,
         help="low-pass cutoff, Hz (default the one chosen on the development logs)",
     )
     p = sub.add_parser("errors")

@@ -188,13 +188,10 @@ def main(argv=None) -> None:
     parser.add_argument(
         "--level",
         type=float,
-        default=None,
         help="validation L2_T level (default: the reference's best)",
     )
-    parser.add_argument(
-        "--max-steps", type=int, default=None, help="cut every run at this many env steps"
-    )
-    parser.add_argument("--out", default=None, metavar="FIG.png", help="also draw the curves")
+    parser.add_argument("--max-steps", type=int, help="cut every run at this many env steps")
+    parser.add_argument("--out", metavar="FIG.png", help="also draw the curves")
     args = parser.parse_args(argv)
     runs = load_runs(args.runs, args.max_steps)
     text, level = table(runs, args.reference, args.level)

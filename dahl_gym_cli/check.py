@@ -26,11 +26,10 @@ def add_check_parser(sub) -> None:
     )
     p.add_argument(
         "--scenario",
-        default=None,
         metavar="NAME|FILE",
         help="scenario for every env (default: the id's)",
     )
-    p.add_argument("--only", default=None, metavar="CHECK[,CHECK]", help="run only these checks")
+    p.add_argument("--only", metavar="CHECK[,CHECK]", help="run only these checks")
     p.add_argument(
         "--allow-skip",
         action="store_true",

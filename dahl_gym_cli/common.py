@@ -36,7 +36,6 @@ def add_model_option(p: argparse.ArgumentParser, whose: str) -> None:
     p.add_argument(
         "--model",
         dest="model_file",
-        default=None,
         metavar="MODEL.yaml",
         help=f"{whose} model: an identified arm (dahl-gym identify) instead of the paper's",
     )

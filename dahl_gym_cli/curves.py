@@ -20,7 +20,7 @@ def add_curves_parser(sub) -> None:
     p.add_argument(
         "runs", nargs="+", metavar="RUN", help="training run folders (or folders holding runs)"
     )
-    p.add_argument("--out", default=None, metavar="FIG.png",
+    p.add_argument("--out", metavar="FIG.png",
                    help="figure path (default: curves.png in the run, or the runs' common folder); the report "
                         "scenarios' figures go beside it as FIG_report_NAME.png")  # fmt: skip
     p.set_defaults(func=cmd_curves)

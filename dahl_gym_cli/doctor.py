@@ -36,7 +36,6 @@ def add_doctor_parser(sub) -> None:
     p.add_argument(
         "--test-torque",
         type=float,
-        default=None,
         help="Nm per joint for the moves (default and cap: 20 %% of its limit)",
     )
     add_number(p, "--rounds", 200, "status exchanges timed for the round trip")

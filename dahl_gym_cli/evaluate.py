@@ -53,7 +53,6 @@ def add_evaluate_parser(sub) -> None:
     )
     p.add_argument(
         "--backend",
-        default=None,
         metavar="udp://HOST:PORT",
         help="also evaluate on this arm (a `dahl-gym serve` emulator or real arm), one trial per seed",
     )

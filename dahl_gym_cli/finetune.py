@@ -54,8 +54,8 @@ def add_finetune_parser(sub) -> None:
     add_number(
         p, "--learning-starts", 1000, "transitions on the arm before the first gradient step"
     )
-    p.add_argument("--batch-size", type=int, default=None, help="default: the run's")
-    p.add_argument("--learning-rate", type=float, default=None, help="default: the run's")
+    p.add_argument("--batch-size", type=int, help="default: the run's")
+    p.add_argument("--learning-rate", type=float, help="default: the run's")
     add_number(
         p, "--sim-buffer", 0, "seed the replay buffer with N simulated transitions of the policy"
     )
@@ -67,7 +67,6 @@ def add_finetune_parser(sub) -> None:
     )
     p.add_argument(
         "--reference",
-        default=None,
         metavar="{family-heldout,sines-heldout}",
         help="the training episodes' references and the validation reference's family (default: the family "
         "the run was trained on, held out: family-heldout or sines-heldout)",
@@ -122,20 +121,17 @@ def add_finetune_parser(sub) -> None:
     )
     p.add_argument(
         "--actor-cpus",
-        default=None,
         metavar="N[,N]",
         help="pin the loop's process to these CPUs (e.g. 0, with `serve --cpu 0`)",
     )
     p.add_argument(
         "--learner-cpus",
-        default=None,
         metavar="N[,N]",
         help="pin the learner to these CPUs (e.g. 1): it never competes with the loop",
     )
     p.add_argument(
         "--actor-rt-priority",
         type=int,
-        default=None,
         metavar="P",
         help="run the loop's process at SCHED_FIFO priority P (needs the privilege; below `serve --rt-priority`)",
     )
@@ -146,7 +142,6 @@ def add_finetune_parser(sub) -> None:
     )
     p.add_argument(
         "--sim-scenario",
-        default=None,
         metavar="NAME|FILE",
         help="also score before/after on this simulated rig",
     )

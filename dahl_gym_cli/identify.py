@@ -32,32 +32,26 @@ def add_identify_parser(sub) -> None:
         body, the elbow rotor inertia when resolved, and Coulomb/viscous friction fitted with it.
         docs/identification.md.""",
     )
-    p.add_argument(
-        "--backend", default=None, metavar="sim|udp://HOST:PORT", help="the arm (default sim)"
-    )
+    p.add_argument("--backend", metavar="sim|udp://HOST:PORT", help="the arm (default sim)")
     p.add_argument(
         "--scenario",
-        default=None,
         metavar="NAME|FILE",
         help="--backend sim: the rig (default paper)",
     )
     p.add_argument("--out", default="my_arm", metavar="DIR", help="output folder (default my_arm)")
     p.add_argument(
         "--only",
-        default=None,
         choices=("friction", "presliding", "rigid-body"),
         help="rerun one experiment; the others' data are read from --out/data",
     )
     p.add_argument(
         "--log",
-        default=None,
         nargs="+",
         metavar="FILE.csv",
         help="fit recorded log(s) instead of running experiments; several rigid-body logs are fitted together",
     )
     p.add_argument(
         "--columns",
-        default=None,
         metavar="MAP",
         help="--log: the file's own column names, t=COL,q1=COL,q2=COL,tau1=COL,tau2=COL[,dq1=COL,dq2=COL], or a "
         "preset: dfki (DFKI double_pendulum records, tau_meas), dfki-con (tau_con), dfki-short (time,pos1,..,tau1)",
@@ -72,7 +66,6 @@ def add_identify_parser(sub) -> None:
     )
     p.add_argument(
         "--experiment",
-        default=None,
         choices=("friction", "presliding", "rigid-body"),
         help="--log: which experiment it holds",
     )

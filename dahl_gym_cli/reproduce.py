@@ -29,7 +29,6 @@ def add_reproduce_parser(sub) -> None:
     )
     p.add_argument(
         "--out",
-        default=None,
         help="output folder (default: runs/reproduce; with --model a fresh "
         "runs/reproduce-NAME[-N], printed)",
     )

@@ -41,20 +41,18 @@ def add_dob_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--observer-bandwidth",
         type=float,
-        default=None,
         metavar="K_O",
         help="+dob controllers: the observer bandwidth K_O, 1/s (default: the model file's dob section, else 50)",
     )
     p.add_argument(
         "--filter-bandwidth",
         type=float,
-        default=None,
         metavar="K_F",
         help="+dob controllers: the observer's second low-pass K_F, 1/s (default: the model's, else 50)",
     )
-    p.add_argument("--action-period", type=int, default=None, metavar="P",
+    p.add_argument("--action-period", type=int, metavar="P",
                    help="+dob controllers: samples of 1 ms between updates of the correction (default: the model's, else 10)")  # fmt: skip
-    p.add_argument("--feedforward", default=None, metavar="FILE",
+    p.add_argument("--feedforward", metavar="FILE",
                    help="+dob controllers: a learned feed-forward on top (feedforward.npz, written by dahl-gym tune)")  # fmt: skip
 
 
@@ -94,14 +92,12 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"baseline(s): {', '.join(CONTROLLER_CHOICES)}, each also +dob (pd-dahl+dob), or all (default)")  # fmt: skip
     p.add_argument(
         "--policy",
-        default=None,
         metavar="FILE",
         help="an exported residual policy (policy.npz) instead of a bare baseline",
     )
     add_model_option(p, "the baselines'")
     p.add_argument(
         "--scenario",
-        default=None,
         metavar="NAME|FILE",
         help="--backend sim only (default paper); a server runs its own",
     )
@@ -109,13 +105,11 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     add_number(p, "--seed", 0, "the simulated rig's seed: draws and noise", note=", as reproduce")
     p.add_argument(
         "--key-file",
-        default=None,
         help="shared key for a non-loopback server (or DAHL_GYM_KEY_FILE)",
     )
     add_number(p, "--timeout", 2.0, "s to wait for the server before giving up")
     p.add_argument(
         "--out",
-        default=None,
         metavar="DIR",
         help="write results.json and a replayable log NAME.csv per controller",
     )
@@ -123,7 +117,6 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--rt-priority",
         type=int,
-        default=None,
         metavar="P",
         help="run this client at SCHED_FIFO priority P (needs the privilege)",
     )

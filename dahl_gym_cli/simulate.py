@@ -30,7 +30,6 @@ def add_simulate_parser(sub) -> None:
     p.add_argument("--out", required=True, metavar="OUT.csv", help="state log to write")
     p.add_argument(
         "--q0",
-        default=None,
         metavar="Q1,Q2",
         help="initial joint angles in rad (default 0,0: hanging down)",
     )

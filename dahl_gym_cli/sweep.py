@@ -19,13 +19,9 @@ def add_sweep_parser(sub) -> None:
         starts (exit 130); a second Ctrl-C quits at once.""",
     )
     p.add_argument("config", metavar="CONFIG", help="sweep YAML")
-    p.add_argument(
-        "--ray", default=None, metavar="ADDRESS", help="Ray cluster address (e.g. 127.0.0.1:6379)"
-    )
-    p.add_argument(
-        "--workers", type=int, default=None, help="local pool size (default: the config's)"
-    )
-    p.add_argument("--out", default=None, metavar="DIR", help="override the config's out folder")
+    p.add_argument("--ray", metavar="ADDRESS", help="Ray cluster address (e.g. 127.0.0.1:6379)")
+    p.add_argument("--workers", type=int, help="local pool size (default: the config's)")
+    p.add_argument("--out", metavar="DIR", help="override the config's out folder")
     p.add_argument("--force", action="store_true", help="re-run finished jobs")
     p.add_argument(
         "--keep-buffer",

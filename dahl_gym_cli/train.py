@@ -40,7 +40,7 @@ def add_train_parser(sub) -> None:
         help="the validation set, where the best model is chosen (default randomized: eval_episodes rigs of "
         "the randomized ranges with fixed seeds, on held-out family references; never a test rig)",
     )
-    p.add_argument("--report-scenarios", default=None, metavar="NAME|FILE[,...]",
+    p.add_argument("--report-scenarios", metavar="NAME|FILE[,...]",
                    help="test rigs scored at every evaluation on the paper trajectory, for the learning curves only "
                         "(evaluations.json 'report'; never used to choose a model), e.g. lab")  # fmt: skip
     p.add_argument(
@@ -50,12 +50,8 @@ def add_train_parser(sub) -> None:
         help="training references (default family-heldout; sines-heldout: the paper's form, its constants "
         "drawn; the validation set then uses the same family)",
     )
-    p.add_argument(
-        "--steps", type=int, default=None, help="total env steps (default: the YAML's n_timesteps)"
-    )
-    p.add_argument(
-        "--budget-min", type=float, default=None, metavar="MIN", help="wall-clock budget in minutes"
-    )
+    p.add_argument("--steps", type=int, help="total env steps (default: the YAML's n_timesteps)")
+    p.add_argument("--budget-min", type=float, metavar="MIN", help="wall-clock budget in minutes")
     add_number(p, "--seed", 0, "seed")
     p.add_argument("--out", required=True, metavar="DIR", help="run folder, e.g. runs/NAME")
     p.add_argument(
@@ -65,17 +61,14 @@ def add_train_parser(sub) -> None:
         metavar="KEY=VALUE",
         help="hyperparameter override (repeatable)",
     )
-    p.add_argument(
-        "--hyperparams", default=None, metavar="FILE", help="another hyperparameter YAML file"
-    )
-    p.add_argument("--backend", dest="learner_backend", default=None, choices=("torch", "jax"),
+    p.add_argument("--hyperparams", metavar="FILE", help="another hyperparameter YAML file")
+    p.add_argument("--backend", dest="learner_backend", choices=("torch", "jax"),
                    help="the learner's framework (default: the YAML's backend, torch): jax runs SBX's SAC, TQC, TD3 "
                         "or CrossQ (extra jax: sbx-rl); the export is the same numpy policy.npz")  # fmt: skip
     p.add_argument(
         "--resume",
         nargs="?",
         const="latest",
-        default=None,
         metavar="CKPT|DIR",
         help="continue from a checkpoint (default: the newest in --out), keeping the step count",
     )

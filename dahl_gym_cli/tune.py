@@ -37,9 +37,7 @@ def add_tune_parser(sub) -> None:
         metavar="sim|udp://HOST:PORT",
         help="the arm (`dahl-gym serve`) or sim",
     )
-    p.add_argument(
-        "--scenario", default=None, metavar="NAME|FILE", help="--backend sim: the rig to emulate"
-    )
+    p.add_argument("--scenario", metavar="NAME|FILE", help="--backend sim: the rig to emulate")
     p.add_argument(
         "--out",
         required=True,
@@ -65,7 +63,6 @@ def add_tune_parser(sub) -> None:
     add_number(p, "--timeout", 5.0, "s to wait for the arm side")
     p.add_argument(
         "--stop-after",
-        default=None,
         metavar="STAGE",
         help="end after this stage (identify, ranges, classical, feedforward, train, finetune, accept); a rerun continues",
     )

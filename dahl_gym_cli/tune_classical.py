@@ -46,7 +46,6 @@ def add_tune_classical_parser(sub) -> None:
     )
     p.add_argument(
         "--out",
-        default=None,
         metavar="MODEL.yaml",
         help="model file to write (default: the --model file; required with --model nominal)",
     )
@@ -69,12 +68,10 @@ def add_tune_classical_parser(sub) -> None:
     p.add_argument(
         "--seed",
         type=int,
-        default=None,
         help="first validation row's seed (default: the validation set's)",
     )
     p.add_argument(
         "--json",
-        default=None,
         metavar="FILE.json",
         help="also write the whole tuning (candidates) here",
     )

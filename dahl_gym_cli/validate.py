@@ -31,7 +31,7 @@ def add_validate_parser(sub) -> None:
     p.add_argument(
         "--model", default="best", help="for run folders: best (default), final, latest or a .zip"
     )
-    p.add_argument("--out", default=None, metavar="FILE.json", help="also write the results here")
+    p.add_argument("--out", metavar="FILE.json", help="also write the results here")
     p.set_defaults(func=cmd_validate)
 
 

@@ -332,10 +332,9 @@ def main(argv=None) -> int:
         prog="python -m agents.finetune.report", description=__doc__.splitlines()[0]
     )
     p.add_argument("runs", nargs="+", help="dahl-gym finetune output folders")
-    p.add_argument("--out", default=None, help="write the learning curve PNG here")
+    p.add_argument("--out", help="write the learning curve PNG here")
     p.add_argument(
         "--control",
-        default=None,
         help="a control session (dahl-gym finetune --utd 0): also print the runs' "
         "deadline misses against its, with 95 %% intervals",
     )

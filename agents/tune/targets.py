@@ -90,7 +90,7 @@ def main(argv=None) -> int:
     )
     parser.add_argument("runs", nargs="+", help="dahl-gym tune --backend sim run folders")
     add_number(parser, "--seeds", 3, "noise seeds per controller")
-    parser.add_argument("--json", default=None, help="also write the rows as JSON")
+    parser.add_argument("--json", help="also write the rows as JSON")
     args = parser.parse_args(argv)
     rows = [targets(Path(r), args.seeds) for r in args.runs]
     print(

@@ -52,7 +52,6 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
                    help="emulator (default), mit-can (MIT-protocol motors on CAN), moteus, or package.module:ClassName of a driver")  # fmt: skip
     p.add_argument(
         "--rig",
-        default=None,
         metavar="FILE",
         help="the rig file of mit-can / moteus: bus, motor ids, models, limits (docs/hardware.md)",
     )
@@ -78,7 +77,6 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
     add_number(p, "--port", DEFAULT_PORT, "UDP port", note="; 0 = any free port, printed")
     p.add_argument(
         "--key-file",
-        default=None,
         help="shared key (hex or raw, >= 16 bytes, mode 600: head -c 32 /dev/urandom > KEY && chmod 600 KEY); every packet is then HMAC-SHA256 signed",
     )
     p.add_argument("--torque-limit", type=lambda s: _floats(s, 2, "--torque-limit"), default=d.torque_limit, metavar="T1,T2",
@@ -101,14 +99,13 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
         "the watchdog in lockstep mode, s of wall time",
         metavar="S",
     )
-    p.add_argument("--torque-rate-limit", type=_optional(lambda s: _floats(s, 2, "--torque-rate-limit")), default=None, metavar="R1,R2|off",
+    p.add_argument("--torque-rate-limit", type=_optional(lambda s: _floats(s, 2, "--torque-rate-limit")), metavar="R1,R2|off",
                    help="largest change of the torque per joint, Nm/s (default off; e.g. 2000,500: 2 Nm per ms on joint 1)")  # fmt: skip
     p.add_argument("--miss-ratio-limit", type=_optional(float), default=d.miss_ratio_limit, metavar="RATIO|off",
                    help=f"latch a fault when more than RATIO of the last --miss-window periods had no fresh command (default {d.miss_ratio_limit:g})")  # fmt: skip
     add_number(p, "--miss-window", d.miss_window, "periods of the miss-ratio limit", metavar="N")
     p.add_argument(
         "--log-dir",
-        default=None,
         metavar="DIR",
         help="write each episode as DIR/episode-NNNN.csv (replayable by simulate)",
     )
@@ -116,7 +113,6 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--rt-priority",
         type=int,
-        default=None,
         metavar="P",
         help="run the loop at SCHED_FIFO priority P (needs the privilege)",
     )
@@ -127,7 +123,6 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--cpu",
-        default=None,
         metavar="N[,M]",
         help="pin the server to these CPUs (e.g. an isolated core)",
     )
