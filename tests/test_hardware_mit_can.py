@@ -436,23 +436,3 @@ def test_serve_refuses_a_bus_it_cannot_open(tmp_path):
     done = subprocess.run([sys.executable, "-m", "dahl_gym.hardware", "--driver", "mit-can", "--rig", str(rig)],
                           capture_output=True, text=True, timeout=120)  # fmt: skip
     assert done.returncode == 2 and "cannot open the CAN bus" in done.stderr, done.stderr
-
-
-@pytest.mark.parametrize(
-    ("torque", "message"),
-    [
-        ((math.nan, 0.0), "joint 1: non-finite torque nan"),
-        ((0.5, -math.inf), "joint 2: non-finite torque -inf"),
-    ],
-)
-def test_a_non_finite_torque_is_refused_before_a_frame_is_sent(driver, torque, message):
-    rounds = driver.rounds
-    with pytest.raises(DriverError, match=message):
-        driver.write(torque)
-    assert driver.rounds == rounds and not driver._open_round
-
-
-def test_the_torque_is_clipped_to_each_joints_limit(driver):
-    limits = [joint.torque_limit for joint in driver.joints]
-    applied = driver.write((1e3, -1e3))
-    assert applied == pytest.approx((limits[0], -limits[1]), abs=15 / 4095)

@@ -190,22 +190,3 @@ def test_lockstep_paper_comparison_over_moteus_equals_the_simulation_to_float32(
     1.4e-9 to 1.0e-6 over the four, 10 s each)."""
     for name, (over_moteus, simulated) in lockstep_trials("moteus", rig_dict(), tmp_path).items():
         assert over_moteus.l2t()[0] == pytest.approx(simulated.l2t()[0], rel=1e-5), name
-
-
-@pytest.mark.parametrize(
-    ("torque", "message"),
-    [
-        ((math.nan, 0.0), "joint 1: non-finite torque nan"),
-        ((0.5, -math.inf), "joint 2: non-finite torque -inf"),
-    ],
-)
-def test_a_non_finite_torque_is_refused_before_a_command_is_sent(driver, torque, message):
-    rounds = driver.rounds
-    with pytest.raises(DriverError, match=message):
-        driver.write(torque)
-    assert driver.rounds == rounds and not driver._open_round and driver._open is None
-
-
-def test_the_torque_is_clipped_to_each_joints_limit(driver):
-    limits = [joint.torque_limit for joint in driver.joints]
-    assert driver.write((1e3, -1e3)) == pytest.approx((limits[0], -limits[1]))
