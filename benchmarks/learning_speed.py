@@ -27,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dahl_gym.cli_options import add_string
+
 from . import cli_parser
 
 
@@ -180,11 +182,7 @@ def figure(runs: dict[str, list[dict]], level: float, out: str | Path) -> Path:
 def main(argv=None) -> None:
     parser = cli_parser("benchmarks.learning_speed", __doc__)
     parser.add_argument("runs", help="a sweep's out folder (or one run)")
-    parser.add_argument(
-        "--reference",
-        default="torch256",
-        help="the variant the speed-up is against (default torch256)",
-    )
+    add_string(parser, "--reference", "torch256", "the variant the speed-up is against")
     parser.add_argument(
         "--level",
         type=float,

@@ -28,3 +28,19 @@ def add_number(
     parser.add_argument(
         flag, type=type(default), default=default, help=f"{help} (default {shown}{note})", **kwargs
     )
+
+
+def add_string(
+    parser: argparse.ArgumentParser,
+    flag: str,
+    default: str,
+    help: str,
+    note: str = "",
+    **kwargs: Any,
+) -> None:
+    """Declare ``flag``: a string, its help ``help`` followed by ``(default <default><note>)``
+    printed from ``default`` (as :func:`add_number`). ``kwargs`` go to ``add_argument``
+    (``metavar``, ``choices``, ...)."""
+    if not isinstance(default, str):
+        raise TypeError(f"{flag}: add_string takes a str default, got {default!r}")
+    parser.add_argument(flag, default=default, help=f"{help} (default {default}{note})", **kwargs)

@@ -9,7 +9,7 @@ import sys
 
 
 def add_doctor_parser(sub) -> None:
-    from dahl_gym.cli_options import add_number
+    from dahl_gym.cli_options import add_number, add_string
 
     p = sub.add_parser(
         "doctor",
@@ -26,12 +26,7 @@ def add_doctor_parser(sub) -> None:
         action="store_true",
         help="move without asking and do not ask what was seen (tests)",
     )
-    p.add_argument(
-        "--rest",
-        default="0,0",
-        metavar="Q1,Q2",
-        help="joint angles of the arm at rest, rad (default 0,0)",
-    )
+    add_string(p, "--rest", "0,0", "joint angles of the arm at rest, rad", metavar="Q1,Q2")
     add_number(p, "--zero-tolerance", 0.1, "rad")
     p.add_argument(
         "--test-torque",

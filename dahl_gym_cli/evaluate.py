@@ -11,7 +11,7 @@ from .run import add_dob_arguments, dob_arguments
 
 
 def add_evaluate_parser(sub) -> None:
-    from dahl_gym.cli_options import add_number
+    from dahl_gym.cli_options import add_number, add_string
 
     p = sub.add_parser(
         "evaluate",
@@ -35,7 +35,7 @@ def add_evaluate_parser(sub) -> None:
         metavar="A,B,...",
         help="several runs/npz pooled into one row (sample i uses run i mod n)",
     )
-    p.add_argument("--scenarios", default="lab,paper", help="comma-separated (default lab,paper)")
+    add_string(p, "--scenarios", "lab,paper", "comma-separated")
     add_number(p, "--seeds", 5, "seeds per entry")
     p.add_argument(
         "--baselines", default="id-static,id-dahl,pd-static,pd-dahl", help="baselines to include"
@@ -57,12 +57,7 @@ def add_evaluate_parser(sub) -> None:
         help="also evaluate on this arm (a `dahl-gym serve` emulator or real arm), one trial per seed",
     )
     add_number(p, "--timeout", 20.0, "--backend: s to wait for the arm side")
-    p.add_argument(
-        "--out",
-        default="runs/evaluate",
-        metavar="DIR",
-        help="output folder (default runs/evaluate)",
-    )
+    add_string(p, "--out", "runs/evaluate", "output folder", metavar="DIR")
     add_dob_arguments(p)
     p.set_defaults(func=cmd_evaluate)
 

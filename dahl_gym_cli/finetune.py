@@ -12,7 +12,7 @@ from .common import add_no_progress_option
 
 
 def add_finetune_parser(sub) -> None:
-    from dahl_gym.cli_options import add_number
+    from dahl_gym.cli_options import add_number, add_string
 
     p = sub.add_parser(
         "finetune",
@@ -45,7 +45,7 @@ def add_finetune_parser(sub) -> None:
         required=True,
         help="arm time to fine-tune for, min (episodes, homing and evaluations)",
     )
-    p.add_argument("--out", default="runs/ft", help="output folder (default runs/ft)")
+    add_string(p, "--out", "runs/ft", "output folder")
     add_number(p, "--seed", 0, "exploration, references and learner seed")
     p.add_argument(
         "--which", default="best", help="the run's model: best (default), final, latest or a .zip"

@@ -13,7 +13,7 @@ DEFAULT_LOG_CUTOFF = 10.0  # Hz, fits.FILTER_CUTOFF (not imported: scipy is opti
 
 
 def add_identify_parser(sub) -> None:
-    from dahl_gym.cli_options import add_number
+    from dahl_gym.cli_options import add_number, add_string
 
     p = sub.add_parser(
         "identify",
@@ -38,7 +38,7 @@ def add_identify_parser(sub) -> None:
         metavar="NAME|FILE",
         help="--backend sim: the rig (default paper)",
     )
-    p.add_argument("--out", default="my_arm", metavar="DIR", help="output folder (default my_arm)")
+    add_string(p, "--out", "my_arm", "output folder", metavar="DIR")
     p.add_argument(
         "--only",
         choices=("friction", "presliding", "rigid-body"),

@@ -9,7 +9,7 @@ from .common import InputError, add_model_option, add_no_progress_option, extra_
 
 
 def add_train_parser(sub) -> None:
-    from dahl_gym.cli_options import add_number
+    from dahl_gym.cli_options import add_number, add_string
 
     p = sub.add_parser(
         "train",
@@ -23,32 +23,34 @@ def add_train_parser(sub) -> None:
         finished run deletes its replay buffers unless --keep-buffer. Hyperparameters:
         agents/hyperparams/ALGO.yml, overridden by --hp key=value.""",
     )
-    p.add_argument(
-        "--algo",
-        default="sac",
-        choices=("sac", "td3", "ppo", "tqc", "crossq"),
-        help="algorithm (default sac)",
+    add_string(p, "--algo", "sac", "algorithm", choices=("sac", "td3", "ppo", "tqc", "crossq"))
+    add_string(p, "--baseline", "pd-dahl", "base controller")
+    add_string(
+        p,
+        "--scenario",
+        "randomized",
+        "training scenario, or a mixture of rows 'NAME[:ROWS],...'",
+        note=": per-episode draws; lab is a test rig, see README 'How results are chosen'",
+        metavar="NAME|FILE[,...]",
     )
-    p.add_argument("--baseline", default="pd-dahl", help="base controller (default pd-dahl)")
-    p.add_argument("--scenario", default="randomized", metavar="NAME|FILE[,...]",
-                   help="training scenario, or a mixture of rows 'NAME[:ROWS],...' (default randomized: per-episode "
-                        "draws; lab is a test rig, see README 'How results are chosen')")  # fmt: skip
-    p.add_argument(
+    add_string(
+        p,
         "--eval-scenario",
-        default="randomized",
+        "randomized",
+        "the validation set, where the best model is chosen",
+        note=": eval_episodes rigs of the randomized ranges with fixed seeds, on held-out family references; never a test rig",
         metavar="NAME|FILE",
-        help="the validation set, where the best model is chosen (default randomized: eval_episodes rigs of "
-        "the randomized ranges with fixed seeds, on held-out family references; never a test rig)",
     )
     p.add_argument("--report-scenarios", metavar="NAME|FILE[,...]",
                    help="test rigs scored at every evaluation on the paper trajectory, for the learning curves only "
                         "(evaluations.json 'report'; never used to choose a model), e.g. lab")  # fmt: skip
-    p.add_argument(
+    add_string(
+        p,
         "--reference",
-        default="family-heldout",
+        "family-heldout",
+        "training references",
+        note="; sines-heldout: the paper's form, its constants drawn; the validation set then uses the same family",
         choices=("paper", "family", "family-heldout", "sines", "sines-heldout"),
-        help="training references (default family-heldout; sines-heldout: the paper's form, its constants "
-        "drawn; the validation set then uses the same family)",
     )
     p.add_argument("--steps", type=int, help="total env steps (default: the YAML's n_timesteps)")
     p.add_argument("--budget-min", type=float, metavar="MIN", help="wall-clock budget in minutes")

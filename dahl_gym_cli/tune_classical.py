@@ -22,7 +22,7 @@ def add_tune_classical_parser(sub) -> None:
         VALIDATION_DURATION,
         VALIDATION_ROWS,
     )
-    from dahl_gym.cli_options import add_number
+    from dahl_gym.cli_options import add_number, add_string
 
     p = sub.add_parser(
         "tune-classical",
@@ -38,11 +38,13 @@ def add_tune_classical_parser(sub) -> None:
     p.add_argument("--model", default="nominal", metavar="MODEL.yaml|nominal",
                    help="the controllers' model: an identified arm's model.yaml (dahl-gym identify) or nominal (the "
                         "paper's; default)")  # fmt: skip
-    p.add_argument(
+    add_string(
+        p,
         "--scenario",
-        default="randomized",
+        "randomized",
+        "the validation rigs: a scenario name or file",
+        note=", the training ranges",
         metavar="NAME|FILE",
-        help="the validation rigs: a scenario name or file (default randomized, the training ranges)",
     )
     p.add_argument(
         "--out",

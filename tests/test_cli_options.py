@@ -1,10 +1,10 @@
-"""dahl_gym.cli_options.add_number: the default written once, in the value and the help."""
+"""dahl_gym.cli_options: an option's default written once, in the value and the help."""
 
 import argparse
 
 import pytest
 
-from dahl_gym.cli_options import add_number
+from dahl_gym.cli_options import add_number, add_string
 
 
 @pytest.mark.parametrize(
@@ -30,3 +30,19 @@ def test_add_number_types_and_prints_its_default(default, note, shown, parsed):
 def test_add_number_refuses_a_default_that_is_not_a_number(default):
     with pytest.raises(TypeError, match="--count: add_number takes an int or float default"):
         add_number(argparse.ArgumentParser(), "--count", default, "how many")
+
+
+def test_add_string_prints_its_default_and_passes_the_rest_on():
+    parser = argparse.ArgumentParser()
+    add_string(parser, "--out", "runs/x", "output folder", note="; made if missing", metavar="DIR")
+    (action,) = [a for a in parser._actions if a.dest == "out"]
+    assert action.help == "output folder (default runs/x; made if missing)"
+    assert action.metavar == "DIR" and action.type is None
+    assert parser.parse_args([]).out == "runs/x"
+    assert parser.parse_args(["--out", "y"]).out == "y"
+
+
+@pytest.mark.parametrize("default", [None, 3, ("a",)])
+def test_add_string_refuses_a_default_that_is_not_a_string(default):
+    with pytest.raises(TypeError, match="--out: add_string takes a str default"):
+        add_string(argparse.ArgumentParser(), "--out", default, "output folder")

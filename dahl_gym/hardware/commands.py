@@ -13,7 +13,7 @@ import math
 import signal
 import sys
 
-from ..cli_options import add_number
+from ..cli_options import add_number, add_string
 
 DEFAULT_PORT = 5005
 
@@ -69,11 +69,7 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
         default="realtime",
         help="real time at 1 ms (default) or lockstep (emulator only)",
     )
-    p.add_argument(
-        "--host",
-        default="127.0.0.1",
-        help="bind address (default 127.0.0.1; any other needs --key-file)",
-    )
+    add_string(p, "--host", "127.0.0.1", "bind address", note="; any other needs --key-file")
     add_number(p, "--port", DEFAULT_PORT, "UDP port", note="; 0 = any free port, printed")
     p.add_argument(
         "--key-file",
