@@ -54,17 +54,19 @@ def add_tune_classical_parser(sub) -> None:
     add_number(p, "--rows", VALIDATION_ROWS, "validation rows")
     add_number(p, "--duration", VALIDATION_DURATION, "s per validation episode")
     add_number(p, "--chatter-budget", CHATTER_BUDGET, "dtau1 at most this x pd-dahl's on every row")
-    p.add_argument(
+    add_string(
+        p,
         "--bandwidths",
-        default=",".join(f"{k:g}" for k in COARSE_BANDWIDTHS),
+        ",".join(f"{k:g}" for k in COARSE_BANDWIDTHS),
+        "stage 1's bandwidths K = K_O = K_F, 1/s",
         metavar="K,K,...",
-        help="stage 1's bandwidths K = K_O = K_F, 1/s (default %(default)s)",
     )
-    p.add_argument(
+    add_string(
+        p,
         "--periods",
-        default=",".join(str(k) for k in PERIODS),
+        ",".join(str(k) for k in PERIODS),
+        "update periods tried, samples of 1 ms dividing 10",
         metavar="P,P,...",
-        help="update periods tried, samples of 1 ms dividing 10 (default %(default)s)",
     )
     add_number(p, "--refine", 2, "local-search stages after stage 1")
     p.add_argument(
