@@ -27,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dahl_gym.cli_options import add_string
+
 from . import cli_parser
 
 
@@ -180,21 +182,14 @@ def figure(runs: dict[str, list[dict]], level: float, out: str | Path) -> Path:
 def main(argv=None) -> None:
     parser = cli_parser("benchmarks.learning_speed", __doc__)
     parser.add_argument("runs", help="a sweep's out folder (or one run)")
-    parser.add_argument(
-        "--reference",
-        default="torch256",
-        help="the variant the speed-up is against (default torch256)",
-    )
+    add_string(parser, "--reference", "torch256", "the variant the speed-up is against")
     parser.add_argument(
         "--level",
         type=float,
-        default=None,
         help="validation L2_T level (default: the reference's best)",
     )
-    parser.add_argument(
-        "--max-steps", type=int, default=None, help="cut every run at this many env steps"
-    )
-    parser.add_argument("--out", default=None, metavar="FIG.png", help="also draw the curves")
+    parser.add_argument("--max-steps", type=int, help="cut every run at this many env steps")
+    parser.add_argument("--out", metavar="FIG.png", help="also draw the curves")
     args = parser.parse_args(argv)
     runs = load_runs(args.runs, args.max_steps)
     text, level = table(runs, args.reference, args.level)

@@ -13,6 +13,8 @@ DEFAULT_LOG_CUTOFF = 10.0  # Hz, fits.FILTER_CUTOFF (not imported: scipy is opti
 
 
 def add_identify_parser(sub) -> None:
+    from dahl_gym.cli_options import add_number, add_string
+
     p = sub.add_parser(
         "identify",
         help="identify an arm's model (rigid body, Dahl friction with fc+/fc-) and write my_arm/model.yaml",
@@ -30,54 +32,45 @@ def add_identify_parser(sub) -> None:
         body, the elbow rotor inertia when resolved, and Coulomb/viscous friction fitted with it.
         docs/identification.md.""",
     )
-    p.add_argument(
-        "--backend", default=None, metavar="sim|udp://HOST:PORT", help="the arm (default sim)"
-    )
+    p.add_argument("--backend", metavar="sim|udp://HOST:PORT", help="the arm (default sim)")
     p.add_argument(
         "--scenario",
-        default=None,
         metavar="NAME|FILE",
         help="--backend sim: the rig (default paper)",
     )
-    p.add_argument("--out", default="my_arm", metavar="DIR", help="output folder (default my_arm)")
+    add_string(p, "--out", "my_arm", "output folder", metavar="DIR")
     p.add_argument(
         "--only",
-        default=None,
         choices=("friction", "presliding", "rigid-body"),
         help="rerun one experiment; the others' data are read from --out/data",
     )
     p.add_argument(
         "--log",
-        default=None,
         nargs="+",
         metavar="FILE.csv",
         help="fit recorded log(s) instead of running experiments; several rigid-body logs are fitted together",
     )
     p.add_argument(
         "--columns",
-        default=None,
         metavar="MAP",
         help="--log: the file's own column names, t=COL,q1=COL,q2=COL,tau1=COL,tau2=COL[,dq1=COL,dq2=COL], or a "
         "preset: dfki (DFKI double_pendulum records, tau_meas), dfki-con (tau_con), dfki-short (time,pos1,..,tau1)",
     )
-    p.add_argument(
+    add_number(
+        p,
         "--cutoff",
-        type=float,
-        default=DEFAULT_LOG_CUTOFF,
+        DEFAULT_LOG_CUTOFF,
+        "--log rigid-body: the zero-phase low-pass of q and tau, Hz",
+        note="; choose it on your development logs, docs/identification.md",
         metavar="HZ",
-        help=f"--log rigid-body: the zero-phase low-pass of q and tau, Hz (default {DEFAULT_LOG_CUTOFF:g}; choose it "
-        "on your development logs, docs/identification.md)",
     )
     p.add_argument(
         "--experiment",
-        default=None,
         choices=("friction", "presliding", "rigid-body"),
         help="--log: which experiment it holds",
     )
-    p.add_argument("--seed", type=int, default=0, help="the simulated rig's noise seed (default 0)")
-    p.add_argument(
-        "--timeout", type=float, default=20.0, help="udp: s to wait for the arm side (default 20)"
-    )
+    add_number(p, "--seed", 0, "the simulated rig's noise seed")
+    add_number(p, "--timeout", 20.0, "udp: s to wait for the arm side")
     add_no_progress_option(p, "no progress bars")
     p.set_defaults(func=cmd_identify)
 

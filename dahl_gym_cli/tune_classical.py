@@ -22,6 +22,7 @@ def add_tune_classical_parser(sub) -> None:
         VALIDATION_DURATION,
         VALIDATION_ROWS,
     )
+    from dahl_gym.cli_options import add_number, add_string
 
     p = sub.add_parser(
         "tune-classical",
@@ -37,60 +38,44 @@ def add_tune_classical_parser(sub) -> None:
     p.add_argument("--model", default="nominal", metavar="MODEL.yaml|nominal",
                    help="the controllers' model: an identified arm's model.yaml (dahl-gym identify) or nominal (the "
                         "paper's; default)")  # fmt: skip
-    p.add_argument(
+    add_string(
+        p,
         "--scenario",
-        default="randomized",
+        "randomized",
+        "the validation rigs: a scenario name or file",
+        note=", the training ranges",
         metavar="NAME|FILE",
-        help="the validation rigs: a scenario name or file (default randomized, the training ranges)",
     )
     p.add_argument(
         "--out",
-        default=None,
         metavar="MODEL.yaml",
         help="model file to write (default: the --model file; required with --model nominal)",
     )
-    p.add_argument(
-        "--rows",
-        type=int,
-        default=VALIDATION_ROWS,
-        help=f"validation rows (default {VALIDATION_ROWS})",
-    )
-    p.add_argument(
-        "--duration",
-        type=float,
-        default=VALIDATION_DURATION,
-        help=f"s per validation episode (default {VALIDATION_DURATION:g})",
-    )
-    p.add_argument(
-        "--chatter-budget",
-        type=float,
-        default=CHATTER_BUDGET,
-        help=f"dtau1 at most this x pd-dahl's on every row (default {CHATTER_BUDGET})",
-    )
-    p.add_argument(
+    add_number(p, "--rows", VALIDATION_ROWS, "validation rows")
+    add_number(p, "--duration", VALIDATION_DURATION, "s per validation episode")
+    add_number(p, "--chatter-budget", CHATTER_BUDGET, "dtau1 at most this x pd-dahl's on every row")
+    add_string(
+        p,
         "--bandwidths",
-        default=",".join(f"{k:g}" for k in COARSE_BANDWIDTHS),
+        ",".join(f"{k:g}" for k in COARSE_BANDWIDTHS),
+        "stage 1's bandwidths K = K_O = K_F, 1/s",
         metavar="K,K,...",
-        help="stage 1's bandwidths K = K_O = K_F, 1/s (default %(default)s)",
     )
-    p.add_argument(
+    add_string(
+        p,
         "--periods",
-        default=",".join(str(k) for k in PERIODS),
+        ",".join(str(k) for k in PERIODS),
+        "update periods tried, samples of 1 ms dividing 10",
         metavar="P,P,...",
-        help="update periods tried, samples of 1 ms dividing 10 (default %(default)s)",
     )
-    p.add_argument(
-        "--refine", type=int, default=2, help="local-search stages after stage 1 (default 2)"
-    )
+    add_number(p, "--refine", 2, "local-search stages after stage 1")
     p.add_argument(
         "--seed",
         type=int,
-        default=None,
         help="first validation row's seed (default: the validation set's)",
     )
     p.add_argument(
         "--json",
-        default=None,
         metavar="FILE.json",
         help="also write the whole tuning (candidates) here",
     )

@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dahl_gym.cli_options import add_number
+
 
 def score(controller, scenario: str, seeds: int) -> tuple[float, float]:
     """(mean L2_T rad/s, mean dtau1 Nm/sample) on the paper trajectory of ``scenario``."""
@@ -95,11 +97,9 @@ def main(argv=None) -> int:
         nargs="+",
         help="dahl-gym tune run folders (--backend sim, or udp:// with --scenario)",
     )
-    parser.add_argument(
-        "--seeds", type=int, default=3, help="noise seeds per controller (default 3)"
-    )
-    parser.add_argument("--json", default=None, help="also write the rows as JSON")
-    parser.add_argument("--scenario", default=None, metavar="RIG",
+    add_number(parser, "--seeds", 3, "noise seeds per controller")
+    parser.add_argument("--json", help="also write the rows as JSON")
+    parser.add_argument("--scenario", metavar="RIG",
                         help="the rig behind udp:// runs (`dahl-gym serve --scenario RIG`): its truth scores them")  # fmt: skip
     args = parser.parse_args(argv)
     try:
