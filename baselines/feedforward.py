@@ -185,7 +185,7 @@ class FeedForward(DisturbanceCompensated):
         base: the controller under the observer (as :class:`DisturbanceCompensated`).
         weights: (54, 2) Nm per feature: ``u_ff = features(...) @ weights``; or
         table: (T, 2) or (T, n, 2) Nm, read at sample k (the last row after the end).
-        record: keep each sample's features (``self.recorded``, (k, n, 54)) for a fit.
+        record: keep each sample's features for a fit (:meth:`recorded_features`).
         **dob: :class:`DisturbanceCompensated`'s options (gain, K_O, K_F, action_period, ...).
 
     The reference ahead comes from :meth:`set_reference` (``run_trial`` calls it); without
@@ -210,7 +210,8 @@ class FeedForward(DisturbanceCompensated):
         self._ahead = None
         self._x = None  # (n, 54) the features of the sample, reused
         self.k = 0
-        self.recorded: list = []
+        self.recorded: list = []  # (n, 54) per step, at the samples self.recorded_k
+        self.recorded_k: list = []
 
     def set_reference(self, w_d, wdot_d=None) -> None:
         w = np.asarray(w_d, dtype=np.float64)
@@ -219,7 +220,27 @@ class FeedForward(DisturbanceCompensated):
     def reset(self, num_envs=None, mask=None) -> None:
         super().reset(num_envs, mask)
         if mask is None or np.all(mask):
-            self.k, self.recorded = 0, []
+            self.k, self.recorded, self.recorded_k = 0, [], []
+
+    def skip_to(self, k: int) -> None:
+        """The loop skipped samples: the table row and the reference ahead are read at ``k``."""
+        self.k = int(k)
+
+    def recorded_features(self, steps: int) -> np.ndarray:
+        """(steps, n, 54) the features of samples 0..steps - 1 as recorded (``record``), a
+        sample the loop skipped (real time) filled with the one before, as a trial fills it;
+        the rows of a fit, aligned with a table of ``steps`` samples."""
+        if not self.recorded:
+            raise ValueError(
+                "no features recorded: build the controller with record=True and run it"
+            )
+        out = np.empty((steps, *self.recorded[0].shape))
+        ks = np.asarray(self.recorded_k)
+        index = np.searchsorted(ks, np.arange(steps), side="right") - 1  # the last sample <= k
+        if index[0] < 0:
+            raise ValueError(f"the features start at sample {ks[0]}, not 0")
+        out[:] = np.asarray(self.recorded)[index]
+        return out
 
     def _step(self, w_d, wdot_d, q, qdot, out) -> None:
         """One 1 ms sample of n rows ((n, 2) arrays, ``out`` the torque, Nm): the features go
@@ -239,6 +260,7 @@ class FeedForward(DisturbanceCompensated):
                 _harmonics_into(q, self.harmonics, x, NUM_FEATURES)
             if self.record:
                 self.recorded.append(x[:, :NUM_FEATURES])
+                self.recorded_k.append(k)
         super()._step(w_d, wdot_d, q, qdot, out)
         if self.table is not None:
             out += self.table[min(k, len(self.table) - 1)]

@@ -85,7 +85,7 @@ def learn_feedforward(scenario, row, duration, iterations, alpha=ALPHA, lead=LEA
         ]  # (T + 1, 2)
         seen = float(np.sqrt(np.mean(e[1:] ** 2)))
         if best is None or seen < best[0]:
-            best = (seen, table, np.concatenate(ctrl.recorded)[:steps], i, dtau1(t))
+            best = (seen, table, ctrl.recorded_features(steps)[:, 0], i, dtau1(t))
         if i == iterations:
             return best[1], best[2], np.array(levels), best[3], best[4]
         table = table + smooth(alpha * KV * e[np.minimum(np.arange(steps) + lead, steps)], width)
@@ -140,7 +140,7 @@ def weight_ilc(run, make_controller, references: list, iterations: int, kv, ridg
             ctrl = make_controller(weights)
             e = run(ctrl, reference).measured_velocity_error[:, 0]  # (T + 1, 2) rad/s
             level.append(float(np.sqrt(np.mean(e[1:] ** 2))))
-            rows.append(np.concatenate(ctrl.recorded)[:steps])
+            rows.append(ctrl.recorded_features(steps)[:, 0])
             steps_u.append(
                 smooth(alpha * kv * e[np.minimum(np.arange(steps) + lead, steps)], width)
             )

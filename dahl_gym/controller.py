@@ -46,6 +46,12 @@ class AbstractController(ABC):
         """The whole reference before a trial, w_d (T + 1, n, 2) rad/s (and wdot_d): for a
         controller that previews it. Default: ignored."""
 
+    def skip_to(self, k: int) -> None:
+        """The loop skipped samples (a real-time arm drained a late period's measurement):
+        the next :meth:`step` is sample ``k`` of the trial (counted from the loop's start),
+        not the one after the last step. For a controller that indexes a table by the
+        sample (a feed-forward, a reference preview). Default: ignored."""
+
     def held_period(self, applied_torque: np.ndarray) -> None:
         """The arm held an older command over the previous period (``MEAS_HELD``, a real-time
         miss); ``applied_torque`` (n, 2) Nm is what was applied. Called before this sample's

@@ -174,7 +174,8 @@ def run_loop(controller: AbstractController, arm: Arm, w_d: np.ndarray, wdot_d: 
     """The one closed loop: ``controller`` on ``arm`` from the arm's current sample, no checks.
 
     Per sample k = 0, 1, ... (counted from the arm's sample at the call; a real-time arm may
-    skip some): the controller is told of a period the arm held (``MEAS_HELD``);
+    skip some, and the controller is then told the k it resumes at, ``skip_to``): the
+    controller is told of a period the arm held (``MEAS_HELD``);
     ``callback.on_step(k, arm.current)`` (False: stop); stop at ``k >= steps``; the
     controller writes the torque of ``w_d[k], wdot_d[k]`` and the measured q, qdot into
     ``out``; ``callback.on_command(k, out)`` (False: stop, not applied); the arm applies it.
@@ -189,13 +190,16 @@ def run_loop(controller: AbstractController, arm: Arm, w_d: np.ndarray, wdot_d: 
     step, held_period, apply = controller.step_into, controller.held_period, arm.apply_into
     on_step, on_command = callback.on_step, callback.on_command
     cur = arm.current
-    start = int(cur.sample[0])
+    start, expected = int(cur.sample[0]), 0
     while True:
         k = int(cur.sample[0]) - start
         if k > 0 and cur.flags[0] & MEAS_HELD:  # a real-time miss: the observer hears of it
             held_period(cur.applied_torque)
         if not on_step(k, cur) or k >= steps:
             return k
+        if k != expected:  # samples skipped (real time): a table read by the sample re-aligns
+            controller.skip_to(k)
+        expected = k + 1
         step(w_d[k], wdot_d[k], cur.q, cur.qdot, out)
         if not on_command(k, out):
             return k

@@ -289,3 +289,38 @@ def test_dahl_gym_run_deploys_a_feedforward_file_and_refuses_a_bad_one(tmp_path,
         == 2
     )
     assert "apply to a NAME+dob" in capsys.readouterr().err
+
+
+def _skipping_rig(scenario, skip_at):
+    """A rig that, like a real-time arm behind a late client, lets two periods pass on the
+    commands of samples ``skip_at`` (the torque held over both): the loop then sees the
+    sample index jump."""
+    from dahl_gym.rig import Rig
+
+    class SkippingRig(Rig):
+        def apply_into(self, torque):
+            k = int(self.current.sample[0])
+            out = super().apply_into(torque)
+            return super().apply_into(torque) if k in skip_at else out
+
+    return SkippingRig(scenario, rng=0)
+
+
+def test_a_skipped_sample_reads_the_table_and_the_features_at_the_arm_s_sample():
+    """Real time: samples 301 and 502 are never commanded (their periods held). The table's row
+    and the recorded features follow the arm's sample, not the count of steps; a skipped
+    sample's features are the one's before (so a fit's rows stay aligned with its table)."""
+    steps = 600
+    table = np.zeros((steps, 2))
+    arm = _skipping_rig("lab", skip_at=(300, 501))
+    arm.reset()
+    ctrl = FeedForward(make_controller("pd-dahl"), table=table, record=True)
+    trial = run_trial(ctrl, arm, duration=steps * 1e-3)
+    seen = sorted(set(range(steps)) - {301, 502})
+    # the sample each step read its table row at (self.k) is the arm's, skipping 301 and 502
+    assert ctrl.recorded_k == seen and ctrl.k == steps and trial.missing == 2
+    rows = ctrl.recorded_features(steps)
+    assert rows.shape == (steps, 1, NUM_FEATURES)
+    np.testing.assert_array_equal(rows[301], rows[300])
+    np.testing.assert_array_equal(rows[503], ctrl.recorded[seen.index(503)])
+    assert not np.array_equal(rows[503], rows[504])

@@ -92,7 +92,7 @@ def ilc(arm, make_controller, reference, iterations: int, kv, alpha: float = ALP
         e = trial.measured_velocity_error[:, 0]  # (T + 1, 2) rad/s: what the controller saw
         levels.append(float(np.sqrt(np.mean(e[1:] ** 2)) if np.all(np.isfinite(e)) else math.inf))
         if best is None or levels[-1] < levels[best["best"]]:
-            rows = np.concatenate(ctrl.recorded)[:steps]
+            rows = ctrl.recorded_features(steps)[:, 0]
             best = {"table": table, "features": rows, "best": i}
         if i == iterations:
             return {**best, "levels": np.array(levels), "arm_s": arm_s}
