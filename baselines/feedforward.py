@@ -223,7 +223,9 @@ class FeedForward(DisturbanceCompensated):
             self.k, self.recorded, self.recorded_k = 0, [], []
 
     def skip_to(self, k: int) -> None:
-        """The loop skipped samples: the table row and the reference ahead are read at ``k``."""
+        """The loop skipped samples: the table row and the reference ahead are read at ``k``
+        (and the observer's counter follows, :meth:`ResidualBaseline.skip_to`)."""
+        super().skip_to(k)
         self.k = int(k)
 
     def recorded_features(self, steps: int) -> np.ndarray:

@@ -86,6 +86,12 @@ class ResidualBaseline(Controller):
         """The observer takes the torque the arm held (:meth:`ResidualControl.held_period`)."""
         self.control.held_period(applied_torque)
 
+    def skip_to(self, k: int) -> None:
+        """The loop skipped samples (real time): the sample counter, which sets the action
+        period's phase and the index a reference preview reads, jumps to ``k`` as the arm's
+        sample did (without it a preview lags one sample per skip)."""
+        self.control.count[:] = int(k)
+
     def action(self, w_d, wdot_d, q, qdot) -> np.ndarray:
         """The residual's action (n, 2) of this sample, units of the bound (:meth:`_action`;
         after this sample's step: fine-tuning's final observation)."""

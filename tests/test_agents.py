@@ -786,3 +786,31 @@ def test_sweep_config_rejects_unknown_evaluation_baselines_before_training(tmp_p
         "scenarios: ['lab:2,randomized:2']\nevaluate:\n  baselines: [pd-dahl, pd-dahl+dob]\n"
     )
     assert jobs(load_config(path))[0]["out"].endswith("pd-dahl-sac-lab2-randomized2-s0")
+
+
+def test_a_preview_policy_reads_the_reference_at_the_arm_s_sample_after_a_skip():
+    """Real time, samples skipped (the period held): the policy's preview index and its action
+    period's phase follow the arm's sample (``skip_to``), not the count of its steps."""
+    from dahl_gym.observation import obs_size, preview_offsets
+    from dahl_gym.rig import Rig
+
+    class SkippingRig(Rig):  # two periods pass on the commands of samples 300 and 501
+        def apply_into(self, torque):
+            k = int(self.current.sample[0])
+            out = super().apply_into(torque)
+            return super().apply_into(torque) if k in (300, 501) else out
+
+    offsets = list(preview_offsets([5, 10], 10))
+    size = obs_size(True, False, offsets, False)
+    w = [np.zeros((4, size), np.float32), np.zeros((2, 4), np.float32)]
+    b = [np.zeros(4, np.float32), np.zeros(2, np.float32)]
+    meta = {
+        **_meta("sac"),
+        "preview": offsets,
+        "observe_disturbance": False,
+        "observe_previous_action": False,
+    }
+    policy = NumpyPolicy(w, b, "relu", "tanh", metadata=meta)
+    controller = ResidualController(policy)
+    trial = run_trial(controller, SkippingRig("lab", rng=0), duration=0.6)
+    assert trial.missing == 2 and controller.control.count[0] == 600

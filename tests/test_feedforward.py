@@ -319,6 +319,7 @@ def test_a_skipped_sample_reads_the_table_and_the_features_at_the_arm_s_sample()
     seen = sorted(set(range(steps)) - {301, 502})
     # the sample each step read its table row at (self.k) is the arm's, skipping 301 and 502
     assert ctrl.recorded_k == seen and ctrl.k == steps and trial.missing == 2
+    assert ctrl.control.count[0] == steps  # the observer's refresh phase follows the arm too
     rows = ctrl.recorded_features(steps)
     assert rows.shape == (steps, 1, NUM_FEATURES)
     np.testing.assert_array_equal(rows[301], rows[300])
