@@ -23,6 +23,7 @@ the arm time left). The arm is at zero torque whenever no stage drives it.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import shutil
@@ -301,29 +302,22 @@ class Tuner:
             self.server.stop()
             self.server = None
 
+    @contextlib.contextmanager
     def _placed(self, stage: str):
         """The arm stages whose loop runs in this process (identify, feedforward, accept) run
         pinned and at SCHED_FIFO as ``--client-cpus`` / ``--client-rt-priority`` say, and the
         process is put back after each, so the training workers it starts are not; fine-tuning
         places its own actor the same way (:meth:`_stage_finetune`)."""
-        import contextlib
-
         from dahl_gym.hardware.placement import placed
 
-        cfg = self.cfg
-        if stage not in ARM_LOOP_STAGES or (
-            cfg.client_cpus is None and cfg.client_rt_priority is None
-        ):
-            return contextlib.nullcontext()
-
-        @contextlib.contextmanager
-        def warn():
-            with placed(cfg.client_cpus, cfg.client_rt_priority) as problems:
-                for problem in problems:
-                    self._log(f"tune: warning: {stage}: {problem}; the loop runs unplaced")
-                yield
-
-        return warn()
+        cpus, priority = self.cfg.client_cpus, self.cfg.client_rt_priority
+        if stage not in ARM_LOOP_STAGES or (cpus is None and priority is None):
+            yield
+            return
+        with placed(cpus, priority) as problems:
+            for problem in problems:
+                self._log(f"tune: warning: {stage}: {problem}; the loop runs unplaced")
+            yield
 
     def _open_arm(self):
         from dahl_gym import open_arm
