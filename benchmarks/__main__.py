@@ -26,6 +26,7 @@ import os
 import platform
 import time
 
+from dahl_gym.cli_options import add_flag
 from dahl_gym.plant import DEFAULT_SUBSTEPS, ArmPlant
 
 from . import cli_parser, learner, speed
@@ -289,9 +290,7 @@ def learner_table(sizes: dict) -> str:
 
 def main(argv=None) -> None:
     parser = cli_parser("benchmarks", __doc__)
-    parser.add_argument(
-        "--quick", action="store_true", help="tiny sizes, one repeat: checks that everything runs"
-    )
+    add_flag(parser, "--quick", "tiny sizes, one repeat: checks that everything runs")
     parser.add_argument(
         "--repeat",
         type=int,

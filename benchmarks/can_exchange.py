@@ -31,6 +31,8 @@ import time
 
 import numpy as np
 
+from dahl_gym.cli_options import add_flag
+
 from . import cli_parser
 
 _channels = itertools.count()
@@ -132,20 +134,14 @@ def _driver_rows(rounds: int, paced: bool):
 def main(argv=None) -> int:
     parser = cli_parser("benchmarks.can_exchange", __doc__)
     parser.add_argument("--rounds", type=int, default=2000)
-    parser.add_argument(
-        "--free", action="store_true", help="exchanges back to back instead of paced at 1 ms"
-    )
+    add_flag(parser, "--free", "exchanges back to back instead of paced at 1 ms")
     parser.add_argument(
         "--switch-interval",
         type=float,
         help="sys.setswitchinterval (s) for this run: the GIL hand-over between the driver's and the "
         "emulator's threads (Python's default 0.005)",
     )
-    parser.add_argument(
-        "--breakdown",
-        action="store_true",
-        help="where one MIT exchange spends its time (can_breakdown)",
-    )
+    add_flag(parser, "--breakdown", "where one MIT exchange spends its time (can_breakdown)")
     args = parser.parse_args(argv)
     if args.breakdown:
         from benchmarks.can_breakdown import main as breakdown

@@ -31,7 +31,7 @@ import numpy as np
 
 from baselines import CONTROLLERS, make_controller
 from dahl_gym.arm import MEAS_TRUTH, Arm, Measurement
-from dahl_gym.cli_options import add_number
+from dahl_gym.cli_options import add_flag, add_number
 from dahl_gym.params import EPISODE_DURATION, PlantParams
 from dahl_gym.plant import DEFAULT_SUBSTEPS, STRIBECK_REFINE, ArmPlant
 from dahl_gym.rig import Rig
@@ -337,21 +337,11 @@ def main(argv=None) -> None:
     parser = cli_parser("benchmarks.convergence", __doc__)
     parser.add_argument("--substeps", type=int, nargs="+", default=[1, 2, 3, 4, 6, 8])
     add_number(parser, "--duration", EPISODE_DURATION, "trial length in s")
-    parser.add_argument(
-        "--rigs",
-        action="store_true",
-        help="also print the criterion on every rig (lab, randomized, rig-a, rig-b)",
+    add_flag(
+        parser, "--rigs", "also print the criterion on every rig (lab, randomized, rig-a, rig-b)"
     )
-    parser.add_argument(
-        "--accuracy",
-        action="store_true",
-        help="also print the errors against the converged reference",
-    )
-    parser.add_argument(
-        "--open-loop",
-        action="store_true",
-        help="also print open-loop velocity errors (paper and lab plants)",
-    )
+    add_flag(parser, "--accuracy", "also print the errors against the converged reference")
+    add_flag(parser, "--open-loop", "also print open-loop velocity errors (paper and lab plants)")
     args = parser.parse_args(argv)
     print(convergence_table(args.substeps, duration=args.duration))
     if args.rigs:

@@ -21,7 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from dahl_gym.cli_options import add_number
+from dahl_gym.cli_options import add_flag, add_number
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -124,9 +124,8 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.env_step_ab", description=__doc__)
     parser.add_argument("other", help="the version to compare with: a folder or a git revision")
     add_number(parser, "--blocks", 15, "timed blocks per env")
-    parser.add_argument("--control", action="store_true",
-                        help="also the other version against itself (the noise level)")  # fmt: skip
-    parser.add_argument("--quick", action="store_true", help="tiny blocks: checks that it runs")
+    add_flag(parser, "--control", "also the other version against itself (the noise level)")
+    add_flag(parser, "--quick", "tiny blocks: checks that it runs")
     args = parser.parse_args(argv)
     if args.blocks < 1:
         parser.error(f"--blocks must be >= 1, got {args.blocks}")

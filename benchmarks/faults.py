@@ -29,7 +29,7 @@ import threading
 import time
 from pathlib import Path
 
-from dahl_gym.cli_options import add_number
+from dahl_gym.cli_options import add_flag, add_number
 from dahl_gym.hardware import protocol as P
 from dahl_gym.hardware.faults import RawClient, garbage
 from dahl_gym.hardware.launch import ServerProcess
@@ -486,7 +486,7 @@ def main(argv=None) -> int:
     add_number(parser, "--rate", 20_000, "flood rate, datagrams/s")
     add_number(parser, "--watchdog", 10, "the server's watchdog, periods", note=", as serve")
     add_number(parser, "--pairs", 3, "flood rows: (control, server) episode pairs, interleaved")
-    parser.add_argument("--floods-only", action="store_true", help="only the flood rows")
+    add_flag(parser, "--floods-only", "only the flood rows")
     args = parser.parse_args(argv)
     WATCHDOG[1] = str(args.watchdog)
     with tempfile.TemporaryDirectory() as tmp:

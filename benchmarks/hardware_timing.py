@@ -53,7 +53,7 @@ from pathlib import Path
 import numpy as np
 
 from baselines import make_controller
-from dahl_gym.cli_options import add_number
+from dahl_gym.cli_options import add_flag, add_number
 from dahl_gym.defaults import TORQUE_LIMIT
 from dahl_gym.hardware import ArmError, UdpArm
 from dahl_gym.hardware.launch import ServerProcess
@@ -253,17 +253,11 @@ def main(argv=None) -> int:
         metavar="module:factory",
         help="another controller",
     )
-    parser.add_argument(
-        "--rt",
-        action="store_true",
-        help="SCHED_FIFO for server and client (and the server's memory locked)",
-    )
+    add_flag(parser, "--rt", "SCHED_FIFO for server and client (and the server's memory locked)")
     add_number(
         parser, "--watchdog", 1000, "server watchdog, periods", note=": measure, do not trip"
     )
-    parser.add_argument(
-        "--soak", action="store_true", help="pd-dahl alone for 10**6 periods (about 17 min)"
-    )
+    add_flag(parser, "--soak", "pd-dahl alone for 10**6 periods (about 17 min)")
     parser.add_argument("--server-cpu", metavar="N", help="pin the server to CPU N (serve --cpu)")
     parser.add_argument("--client-cpu", metavar="N", help="pin this client to CPU N")
     parser.add_argument(

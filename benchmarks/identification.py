@@ -30,6 +30,7 @@ import numpy as np
 from agents.sweep import scenario_label  # a scenario file's stem, never its path
 from baselines import CONTROLLERS, make_controller
 from dahl_gym import open_arm
+from dahl_gym.cli_options import add_flag
 from dahl_gym.identification.fits import IdentificationError
 from dahl_gym.identification.report import identify
 from dahl_gym.params import DahlParams
@@ -274,10 +275,10 @@ def main(argv=None) -> None:
         help="comma-separated: lab, rig-a, rig-b, randomized@SEED (a frozen draw), files",
     )
     p.add_argument("--out", help="keep each rig's identification folder here")
-    p.add_argument(
+    add_flag(
+        p,
         "--reuse",
-        action="store_true",
-        help="take a rig's model.yaml from --out when it is there instead of identifying it again",
+        "take a rig's model.yaml from --out when it is there instead of identifying it again",
     )
     p = sub.add_parser(
         "real",

@@ -44,3 +44,9 @@ def add_string(
     if not isinstance(default, str):
         raise TypeError(f"{flag}: add_string takes a str default, got {default!r}")
     parser.add_argument(flag, default=default, help=f"{help} (default {default}{note})", **kwargs)
+
+
+def add_flag(parser: argparse.ArgumentParser, flag: str, help: str, **kwargs: Any) -> None:
+    """Declare ``flag``: an on/off switch, off unless given (``action="store_true"``).
+    ``kwargs`` go to ``add_argument`` (``dest``, ...)."""
+    parser.add_argument(flag, action="store_true", help=help, **kwargs)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from dahl_gym.cli_options import add_flag
+
 from .common import InputError
 
 
@@ -30,11 +32,7 @@ def add_check_parser(sub) -> None:
         help="scenario for every env (default: the id's)",
     )
     p.add_argument("--only", metavar="CHECK[,CHECK]", help="run only these checks")
-    p.add_argument(
-        "--allow-skip",
-        action="store_true",
-        help="exit 0 when checks were skipped (could not run) and none failed",
-    )
+    add_flag(p, "--allow-skip", "exit 0 when checks were skipped (could not run) and none failed")
     p.set_defaults(func=cmd_check)
 
 

@@ -9,6 +9,8 @@ import os
 import tempfile
 from pathlib import Path
 
+from dahl_gym.cli_options import add_flag
+
 
 class InputError(Exception):
     """Bad user input; reported on stderr with exit code 2."""
@@ -43,7 +45,7 @@ def add_model_option(p: argparse.ArgumentParser, whose: str) -> None:
 
 def add_no_progress_option(p: argparse.ArgumentParser, what: str = "no progress bar") -> None:
     """``--no-progress`` (``args.no_progress``): the command's progress bars off."""
-    p.add_argument("--no-progress", action="store_true", help=what)
+    add_flag(p, "--no-progress", what)
 
 
 def model_arg(args: argparse.Namespace):

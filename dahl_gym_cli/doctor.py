@@ -9,7 +9,7 @@ import sys
 
 
 def add_doctor_parser(sub) -> None:
-    from dahl_gym.cli_options import add_number, add_string
+    from dahl_gym.cli_options import add_flag, add_number, add_string
 
     p = sub.add_parser(
         "doctor",
@@ -21,11 +21,7 @@ def add_doctor_parser(sub) -> None:
         failure says what to change in rig.yaml.""",
     )
     p.add_argument("--rig", required=True, help="the rig file (docs/hardware.md)")
-    p.add_argument(
-        "--yes",
-        action="store_true",
-        help="move without asking and do not ask what was seen (tests)",
-    )
+    add_flag(p, "--yes", "move without asking and do not ask what was seen (tests)")
     add_string(p, "--rest", "0,0", "joint angles of the arm at rest, rad", metavar="Q1,Q2")
     add_number(p, "--zero-tolerance", 0.1, "rad")
     p.add_argument(

@@ -11,7 +11,7 @@ from .run import add_dob_arguments, dob_arguments
 
 
 def add_evaluate_parser(sub) -> None:
-    from dahl_gym.cli_options import add_number, add_string
+    from dahl_gym.cli_options import add_flag, add_number, add_string
 
     p = sub.add_parser(
         "evaluate",
@@ -40,11 +40,7 @@ def add_evaluate_parser(sub) -> None:
     p.add_argument(
         "--baselines", default="id-static,id-dahl,pd-static,pd-dahl", help="baselines to include"
     )
-    p.add_argument(
-        "--no-baselines",
-        action="store_true",
-        help="only the policies (and their bases, for the change)",
-    )
+    add_flag(p, "--no-baselines", "only the policies (and their bases, for the change)")
     p.add_argument(
         "--model",
         default="best",

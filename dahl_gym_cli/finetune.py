@@ -12,7 +12,7 @@ from .common import add_no_progress_option
 
 
 def add_finetune_parser(sub) -> None:
-    from dahl_gym.cli_options import add_number, add_string
+    from dahl_gym.cli_options import add_flag, add_number, add_string
 
     p = sub.add_parser(
         "finetune",
@@ -145,12 +145,10 @@ def add_finetune_parser(sub) -> None:
         metavar="NAME|FILE",
         help="also score before/after on this simulated rig",
     )
-    p.add_argument("--no-evaluate", action="store_true", help="skip the before/after trials")
+    add_flag(p, "--no-evaluate", "skip the before/after trials")
     add_number(p, "--timeout", 2.0, "s to wait for the server")
     add_no_progress_option(p)
-    p.add_argument(
-        "--overwrite", action="store_true", help="write into an --out that already holds a run"
-    )
+    add_flag(p, "--overwrite", "write into an --out that already holds a run")
     p.set_defaults(func=cmd_finetune)
 
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from dahl_gym.cli_options import add_flag
+
 from .common import InputError
 
 
@@ -22,11 +24,11 @@ def add_sweep_parser(sub) -> None:
     p.add_argument("--ray", metavar="ADDRESS", help="Ray cluster address (e.g. 127.0.0.1:6379)")
     p.add_argument("--workers", type=int, help="local pool size (default: the config's)")
     p.add_argument("--out", metavar="DIR", help="override the config's out folder")
-    p.add_argument("--force", action="store_true", help="re-run finished jobs")
-    p.add_argument(
+    add_flag(p, "--force", "re-run finished jobs")
+    add_flag(
+        p,
         "--keep-buffer",
-        action="store_true",
-        help="keep finished runs' replay buffers (default: deleted once a run finishes)",
+        "keep finished runs' replay buffers (default: deleted once a run finishes)",
     )
     p.set_defaults(func=cmd_sweep)
 

@@ -9,7 +9,7 @@ from .common import InputError, add_model_option, add_no_progress_option, extra_
 
 
 def add_train_parser(sub) -> None:
-    from dahl_gym.cli_options import add_number, add_string
+    from dahl_gym.cli_options import add_flag, add_number, add_string
 
     p = sub.add_parser(
         "train",
@@ -74,13 +74,14 @@ def add_train_parser(sub) -> None:
         metavar="CKPT|DIR",
         help="continue from a checkpoint (default: the newest in --out), keeping the step count",
     )
-    p.add_argument(
-        "--overwrite", action="store_true", help="start afresh in an --out that holds a run"
-    )
+    add_flag(p, "--overwrite", "start afresh in an --out that holds a run")
     add_no_progress_option(p)
-    p.add_argument("--keep-buffer", action="store_true",
-                   help="keep the replay buffer (~49 MB) once the run has finished (default: deleted then; an interrupted "
-                        "run always keeps it, to resume)")  # fmt: skip
+    add_flag(
+        p,
+        "--keep-buffer",
+        "keep the replay buffer (~49 MB) once the run has finished (default: deleted then; an interrupted "
+        "run always keeps it, to resume)",
+    )
     add_model_option(p, "the baseline's (and observer's)")
     p.set_defaults(func=cmd_train)
 

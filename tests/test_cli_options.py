@@ -4,7 +4,7 @@ import argparse
 
 import pytest
 
-from dahl_gym.cli_options import add_number, add_string
+from dahl_gym.cli_options import add_flag, add_number, add_string
 
 
 @pytest.mark.parametrize(
@@ -46,3 +46,14 @@ def test_add_string_prints_its_default_and_passes_the_rest_on():
 def test_add_string_refuses_a_default_that_is_not_a_string(default):
     with pytest.raises(TypeError, match="--out: add_string takes a str default"):
         add_string(argparse.ArgumentParser(), "--out", default, "output folder")
+
+
+def test_add_flag_is_off_unless_given_and_keeps_its_help():
+    parser = argparse.ArgumentParser()
+    add_flag(parser, "--keep-buffer", "keep the replay buffer")
+    (action,) = [a for a in parser._actions if a.dest == "keep_buffer"]
+    assert action.help == "keep the replay buffer"
+    assert parser.parse_args([]).keep_buffer is False
+    assert parser.parse_args(["--keep-buffer"]).keep_buffer is True
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--keep-buffer", "yes"])

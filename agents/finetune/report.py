@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dahl_gym.cli_options import add_flag
 from dahl_gym.text import plural
 
 
@@ -338,9 +339,13 @@ def main(argv=None) -> int:
         help="a control session (dahl-gym finetune --utd 0): also print the runs' "
         "deadline misses against its, with 95 %% intervals",
     )
-    p.add_argument("--validation", action="store_true", help="print the evaluation episodes' table instead (first, kept and "
-                                                                "last L2_T on the validation reference, mean changes per setting): "
-                                                                "the one to choose a setting on")  # fmt: skip
+    add_flag(
+        p,
+        "--validation",
+        "print the evaluation episodes' table instead (first, kept and "
+        "last L2_T on the validation reference, mean changes per setting): "
+        "the one to choose a setting on",
+    )
     args = p.parse_args(argv)
     try:
         text = validation_table(args.runs) if args.validation else table(args.runs)

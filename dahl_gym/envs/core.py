@@ -132,20 +132,8 @@ def _begin_step(action, fstate, flags):
 # The kernels marked inline="always" are inlined where another kernel calls them
 # (_record_end_step); ArmBatch calls them from Python too, each then compiled on its own.
 @njit(cache=True, inline="always")
-def _record(
-    istate,
-    ref_w,
-    ref_wdot,
-    qdot_true,
-    qdot_meas,
-    torque,
-    cfg,
-    w_now,
-    wdot_now,
-    fstate,
-    err_hist,
-    flags,
-):
+def _record(istate, ref_w, ref_wdot, qdot_true, qdot_meas, torque, cfg, w_now, wdot_now, fstate,
+            err_hist, flags):  # fmt: skip
     """Advance every row to its next sample k + 1 and book it: reference, errors, history,
     reward sum, speed safety, the torque's change from the previous sample (the episode's
     smoothness), and (residual mode) the commanded torque just held against the
@@ -253,20 +241,8 @@ def _end_step(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, istat
 def _record_end_step(istate, ref_w, ref_wdot, qdot_true, q_meas, qdot_meas, torque, cfg, w_now, wdot_now, base, dist,
                      fstate, err_hist, flags, obs):  # fmt: skip
     """:func:`_record` of the last sample and :func:`_end_step` in one call (direct mode)."""
-    _record(
-        istate,
-        ref_w,
-        ref_wdot,
-        qdot_true,
-        qdot_meas,
-        torque,
-        cfg,
-        w_now,
-        wdot_now,
-        fstate,
-        err_hist,
-        flags,
-    )
+    _record(istate, ref_w, ref_wdot, qdot_true, qdot_meas, torque, cfg, w_now, wdot_now, fstate,
+            err_hist, flags)  # fmt: skip
     _end_step(q_meas, qdot_meas, w_now, wdot_now, base, dist, cfg, fstate, istate, flags, obs)
 
 
@@ -1006,20 +982,8 @@ class ArmBatch:
             for _ in range(self.period):
                 command(torque)
                 apply(torque)
-                _record(
-                    istate,
-                    ref_w,
-                    ref_wdot,
-                    qdot_score,
-                    qdot_meas,
-                    torque,
-                    cfg,
-                    w_now,
-                    wdot_now,
-                    fstate,
-                    err_hist,
-                    flags,
-                )
+                _record(istate, ref_w, ref_wdot, qdot_score, qdot_meas, torque, cfg, w_now, wdot_now,
+                        fstate, err_hist, flags)  # fmt: skip
                 update(
                     w_now, wdot_now, q_meas, qdot_meas
                 )  # d_hat from the torque just held; the next baseline torque
@@ -1033,20 +997,8 @@ class ArmBatch:
             _hold_rows(actions, self._all, self.scale, 0.0, self.envelope, held)
             for _ in range(self.period - 1):
                 apply(held)
-                _record(
-                    istate,
-                    ref_w,
-                    ref_wdot,
-                    qdot_score,
-                    qdot_meas,
-                    held,
-                    cfg,
-                    w_now,
-                    wdot_now,
-                    fstate,
-                    err_hist,
-                    flags,
-                )
+                _record(istate, ref_w, ref_wdot, qdot_score, qdot_meas, held, cfg, w_now, wdot_now,
+                        fstate, err_hist, flags)  # fmt: skip
             apply(held)
             _record_end_step(istate, ref_w, ref_wdot, qdot_score, q_meas, qdot_meas, held, cfg, w_now, wdot_now, base, dist,
                              fstate, err_hist, flags, self.obs)  # fmt: skip

@@ -13,7 +13,7 @@ import math
 import signal
 import sys
 
-from ..cli_options import add_number, add_string
+from ..cli_options import add_flag, add_number, add_string
 
 DEFAULT_PORT = 5005
 
@@ -112,11 +112,7 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
         metavar="P",
         help="run the loop at SCHED_FIFO priority P (needs the privilege)",
     )
-    p.add_argument(
-        "--mlock",
-        action="store_true",
-        help="lock the server's memory (mlockall; a warning where not permitted)",
-    )
+    add_flag(p, "--mlock", "lock the server's memory (mlockall; a warning where not permitted)")
     p.add_argument(
         "--cpu",
         metavar="N[,M]",
