@@ -210,8 +210,10 @@ def run_loop(controller: AbstractController, arm: Arm, w_d: np.ndarray, wdot_d: 
 class _Record(LoopCallback):
     """:func:`run_trial`'s record of samples 0..steps (then the caller's ``callback``)."""
 
-    def __init__(self, steps: int, n: int, truth: bool, bristle, callback: LoopCallback | None):
-        self.steps, self.truth, self.bristle, self.callback = steps, truth, bristle, callback
+    def __init__(self, steps: int, n: int, callback: LoopCallback | None):
+        # truth (the arm reports its true state) and bristle (its z, or None) are set by
+        # run_trial once the arm is reset
+        self.steps, self.truth, self.bristle, self.callback = steps, False, None, callback
         nan = lambda rows: np.full((rows, n, 2), np.nan)  # noqa: E731
         self.q, self.qdot, self.z, self.q_meas, self.qdot_meas = (nan(steps + 1) for _ in range(5))
         self.torque, self.command = nan(steps), nan(steps)
@@ -277,10 +279,14 @@ def run_trial(
     )  # one warm-up step first: compiled code loads now, not at the first deadline
     controller.step_into(w_d[0], wdot_d[0], np.zeros((n, 2)), np.zeros((n, 2)), np.empty((n, 2)))
     controller.reset(n)
+    # the record's (steps + 1, n, 2) arrays are filled before arming: after reset a
+    # real-time arm side runs its clock, and filling them (~0.1 s for 10**6 samples on a
+    # 2-core VM) made the first periods a run of deadline misses
+    record = _Record(steps, n, callback)
     arm.reset(q0=q0, seed=seed, periods=steps)
+    record.truth, record.bristle = arm.current.true_qdot is not None, arm.bristle_state
     stats: dict = {}
     try:
-        record = _Record(steps, n, arm.current.true_qdot is not None, arm.bristle_state, callback)
         run_loop(controller, arm, w_d, wdot_d, record, steps)
     finally:
         stats = arm.disarm()  # a real-time arm side ends the episode now

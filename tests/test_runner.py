@@ -83,3 +83,41 @@ def test_the_loop_and_its_hooks_allocate_nothing_per_sample_net():
         tracemalloc.stop()
     assert not homing.done
     assert growth < 4096, f"{growth} bytes more after 3000 samples"
+
+
+class ArmedAllocations(Rig):
+    """A simulated rig that counts the memory the client allocates once it is armed
+    (``reset``), until its first command: a real-time arm side runs its clock from then."""
+
+    watching, after_arming = False, None  # watching: set once built (its constructor resets)
+
+    def reset(self, *args, **kwargs):
+        import tracemalloc
+
+        out = super().reset(*args, **kwargs)
+        if self.watching:
+            tracemalloc.start()
+        return out
+
+    def apply_into(self, torque):
+        import tracemalloc
+
+        if self.watching and self.after_arming is None:
+            self.after_arming = tracemalloc.get_traced_memory()[1]
+            tracemalloc.stop()
+        return super().apply_into(torque)
+
+
+def test_a_trial_allocates_its_record_before_arming():
+    """The first period's deadline must not pay for the trial's record: its (steps + 1, n, 2)
+    arrays (~0.1 s to fill for 10**6 samples here, the soak's first run of 68-76 misses)
+    exist before ``reset`` arms the arm; between arming and the first command the client
+    allocates a few KiB, not the 10**4-sample record's 1.1 MB."""
+    arm = ArmedAllocations("paper", rng=0)
+    arm.watching = True
+    trial = run_trial(make_controller("pd-dahl"), arm, duration=10.0)
+    assert arm.after_arming < 64 * 1024, f"{arm.after_arming} bytes between arming and command 0"
+    reference = run_trial(make_controller("pd-dahl"), "paper", duration=10.0)
+    assert trial.scored_on == reference.scored_on
+    np.testing.assert_array_equal(trial.q, reference.q)
+    np.testing.assert_array_equal(trial.z, reference.z)
