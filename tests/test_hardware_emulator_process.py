@@ -6,6 +6,7 @@ read" are orderings, not durations (the durations are in benchmarks.hardware_tim
 """
 
 import contextlib
+import dataclasses
 import itertools
 import os
 import time
@@ -195,6 +196,80 @@ def test_the_emulator_process_freezes_its_start_up_objects_out_of_the_collector(
 def test_emulate_process_must_be_a_boolean():
     with pytest.raises(ValueError, match="process must be true or false"):
         MitCanDriver(mit_rig("yes"))
+
+
+def moteus_rig_with(**emulate):
+    rig = moteus_rig(process=True)
+    return dataclasses.replace(rig, emulate={**rig.emulate, **emulate})
+
+
+@pytest.mark.parametrize("kind", ["mit-can", "moteus"])
+def test_the_emulator_process_runs_where_the_rig_file_places_it(kind):
+    """``process_cpus`` pins the child and ``process_priority`` sets its policy (the default:
+    what the server has, inherited), through either driver's rig file."""
+    from dahl_gym.hardware.drivers.moteus_driver import MoteusDriver
+
+    ours = sorted(os.sched_getaffinity(0))
+    if len(ours) < 2:
+        pytest.skip("needs two CPUs to tell a pinned child from an inheriting one")
+
+    def driver(**emulate):
+        if kind == "mit-can":
+            return MitCanDriver(mit_rig(process=True, **emulate))
+        pytest.importorskip("moteus")
+        return MoteusDriver(moteus_rig_with(**emulate))
+
+    d = driver()
+    try:
+        inherited = d.emulator.stats()
+        assert inherited["cpus"] == tuple(ours)
+        assert inherited["policy"] == os.sched_getscheduler(0)
+    finally:
+        d.close()
+    d = driver(process_cpus=[ours[-1]], process_priority=0)
+    try:
+        placed = d.emulator.stats()
+        assert placed["cpus"] == (ours[-1],) and placed["policy"] == os.SCHED_OTHER
+    finally:
+        d.close()
+    try:
+        d = driver(process_priority=1)
+    except ValueError as exc:  # no SCHED_FIFO privilege here: the refusal names it
+        assert "cannot place the emulator process" in str(exc)
+        pytest.skip(f"SCHED_FIFO not permitted: {exc}")
+    try:
+        placed = d.emulator.stats()
+        assert placed["policy"] == os.SCHED_FIFO and placed["priority"] == 1
+    finally:
+        d.close()
+
+
+@pytest.mark.parametrize(
+    "emulate, message",
+    [
+        ({"process_priority": 100}, "process_priority must be 0"),
+        ({"process_priority": "high"}, "process_priority must be 0"),
+        ({"process_priority": True}, "process_priority must be 0"),
+        ({"process_cpus": []}, "process_cpus must be a list"),
+        ({"process_cpus": [-1]}, "process_cpus must be a list"),
+        ({"process_cpus": ["1"]}, "process_cpus must be a list"),
+        ({"process": False, "process_cpus": [0]}, "need process: true"),
+    ],
+)
+def test_a_bad_emulator_process_placement_is_refused_before_a_process_starts(
+    emulate, message, monkeypatch
+):
+    from dahl_gym.hardware.drivers import emulator_process
+
+    def no_process(*args, **kwargs):
+        raise AssertionError("a process was started for a rig file that is refused")
+
+    monkeypatch.setattr(emulator_process.subprocess, "Popen", no_process)
+    rig = mit_rig(**{"process": True, **emulate})
+    with pytest.raises(ValueError, match=message):
+        emulator_process.placement(rig)
+    with pytest.raises(ValueError, match=message):
+        emulator_process.EmulatorProcess("mit-can", rig)
 
 
 # --- the pipelined exchange ---------------------------------------------------------------

@@ -14,8 +14,12 @@ in-process emulator: ``reset(q0, seed)`` (a request over a control pipe, answere
 done), ``truth()`` (the plant's true state, which the child publishes after each period
 into shared memory under a sequence counter, so a read never waits for the child) and
 ``stop()``. Fault injection (``drop``, ``delay``, ...) needs the in-process emulator.
-The child inherits the server's scheduling policy (``chrt -f``) and ends when the
-server does (its control pipe closes).
+The child ends when the server does (its control pipe closes). Where it runs
+(:func:`placement`): by default it inherits the server's scheduling policy (``chrt -f``)
+and CPUs; ``emulate: {process_priority: N}`` puts it at SCHED_FIFO ``N`` (0: SCHED_OTHER)
+and ``process_cpus: [C, ...]`` pins it, e.g. below the client's priority so that the
+motors' stand-in does not preempt the 1 kHz loop it stands beside (real motors cost the
+host no CPU).
 """
 
 from __future__ import annotations
@@ -35,6 +39,45 @@ from .rigfile import RigConfig
 STARTUP_TIMEOUT = 120.0  # s: the child imports the plant and compiles its kernels
 REQUEST_TIMEOUT = 10.0  # s: a reset
 TRUTH_BYTES = 5 * 8  # sequence counter, q1, q2, qdot1, qdot2 (float64)
+PLACEMENT_KEYS = ("process_priority", "process_cpus")  # emulate: keys read here
+
+
+def placement(rig: RigConfig) -> tuple[int | None, tuple[int, ...] | None]:
+    """``rig.emulate``'s ``process_priority`` (SCHED_FIFO 1-99, 0: SCHED_OTHER; None:
+    inherit the server's) and ``process_cpus`` (CPU numbers; None: the server's), checked."""
+    emulate = rig.emulate or {}
+    priority, cpus = emulate.get("process_priority"), emulate.get("process_cpus")
+    if (priority is not None or cpus is not None) and emulate.get("process") is not True:
+        raise ValueError("emulate: process_priority and process_cpus need process: true")
+    if priority is not None and (
+        isinstance(priority, bool) or not isinstance(priority, int) or not 0 <= priority <= 99
+    ):
+        raise ValueError(
+            f"emulate: process_priority must be 0 (SCHED_OTHER) or a SCHED_FIFO priority 1-99, got {priority!r}"
+        )
+    if cpus is not None:
+        if isinstance(cpus, int) and not isinstance(cpus, bool):
+            cpus = [cpus]
+        if (
+            not isinstance(cpus, list | tuple)
+            or not cpus
+            or any(isinstance(c, bool) or not isinstance(c, int) or c < 0 for c in cpus)
+        ):
+            raise ValueError(
+                f"emulate: process_cpus must be a list of CPU numbers (e.g. [1]), got {cpus!r}"
+            )
+        cpus = tuple(sorted(set(cpus)))
+    return priority, cpus
+
+
+def _place(priority: int | None, cpus: tuple[int, ...] | None) -> None:
+    """Put this process (the child) where :func:`placement` says; raises OSError if refused."""
+    if cpus is not None:
+        os.sched_setaffinity(0, cpus)
+    if priority == 0:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    elif priority is not None:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
 
 
 def _serve_child(bus_fd: int, control_fd: int, truth_fd: int) -> None:
@@ -44,6 +87,14 @@ def _serve_child(bus_fd: int, control_fd: int, truth_fd: int) -> None:
     truth = memoryview(shared).cast("d")
     _, kind, rig, scenario, seed = conn.recv()
     try:
+        try:
+            _place(*placement(rig))
+        except OSError as exc:
+            priority, cpus = placement(rig)
+            raise ValueError(
+                f"emulate: cannot place the emulator process (process_priority {priority}, "
+                f"process_cpus {cpus}): {exc}"
+            ) from None
         if kind == "mit-can":
             from .mit_emulator import EmulatedMitMotors as Emulator
         else:
@@ -82,7 +133,9 @@ def _serve_child(bus_fd: int, control_fd: int, truth_fd: int) -> None:
                 except Exception as exc:  # noqa: BLE001
                     conn.send(("error", f"{type(exc).__name__}: {exc}"))
             elif request[0] == "stats":
-                conn.send(("ok", {"frozen_objects": gc.get_freeze_count()}))
+                conn.send(("ok", {"frozen_objects": gc.get_freeze_count(), "policy": os.sched_getscheduler(0),
+                                  "priority": os.sched_getparam(0).sched_priority,
+                                  "cpus": tuple(sorted(os.sched_getaffinity(0)))}))  # fmt: skip
             elif request[0] == "stop":
                 break
     finally:
@@ -96,6 +149,7 @@ class EmulatorProcess:
     def __init__(self, kind: str, rig: RigConfig, scenario="paper", seed: int = 0) -> None:
         if kind not in ("mit-can", "moteus"):
             raise ValueError(f"no emulator for driver {kind!r}")
+        placement(rig)  # a bad value is refused before a process starts
         ours, theirs = pipe_pair()
         control, control_child = socket.socketpair()
         truth_fd = os.memfd_create("dahl-gym-emulated-truth")
@@ -146,7 +200,8 @@ class EmulatorProcess:
 
     def stats(self) -> dict:
         """The child's own figures: ``frozen_objects``, the objects it froze out of the
-        collector's scans at start (``gc.freeze``)."""
+        collector's scans at start (``gc.freeze``); ``policy``, ``priority`` and ``cpus``,
+        where it runs (:func:`placement`)."""
         self._conn.send(("stats",))
         return self._answer(REQUEST_TIMEOUT, "the emulator process's stats")
 

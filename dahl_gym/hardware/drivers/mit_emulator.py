@@ -126,6 +126,8 @@ class EmulatedMitMotors(EmulatedPlant):
         options = {**(rig.emulate or {}), **wiring}
         unknown = set(options) - {
             "process",
+            "process_priority",
+            "process_cpus",
             "scenario",
             "bitrate",
             "ids",

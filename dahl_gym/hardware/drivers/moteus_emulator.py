@@ -119,7 +119,7 @@ class EmulatedMoteus(EmulatedPlant):
         if rig.interface != "virtual":
             raise ValueError("emulated moteus boards need bus.interface: virtual")
         options = {**(rig.emulate or {}), **wiring}
-        known = {"process", "scenario", "ids", "direction", "kp", "kd", "kt", "max_torque", "voltage", "watchdog", "default_timeout",
+        known = {"process", "process_priority", "process_cpus", "scenario", "ids", "direction", "kp", "kd", "kt", "max_torque", "voltage", "watchdog", "default_timeout",
                  "brake_damping", "timeout_max_torque"}  # fmt: skip
         unknown = set(options) - known
         if unknown:
