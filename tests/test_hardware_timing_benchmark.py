@@ -36,3 +36,17 @@ def test_p99_and_the_share_later_than_the_deadline():
 def test_a_failed_cyclictest_is_reported_not_parsed():
     assert "error" in cyclictest_summary(FakeProc("cyclictest: unable to set priority\n", 1))
     assert cyclictest_summary(None) is None
+
+
+def test_the_null_loop_runs_its_three_processes_and_prints_its_misses(capsys):
+    """benchmarks.loop_floor (the rehearsal's shape without its work) runs a few periods at
+    normal priority and prints one row; no timing is asserted."""
+    import re
+
+    from benchmarks.loop_floor import main
+
+    assert main(["--duration", "0.2", "--client-us", "10", "--motors-us", "10"]) == 0
+    out = capsys.readouterr().out
+    assert "null loop (client + server + motors), 200 periods" in out
+    row = re.search(r"^\| ([\d.]+) \| (\d+) \| (\d+) \| ([\d.]+|nan) \|", out, re.M)
+    assert row is not None and 0.0 <= float(row.group(1)) <= 100.0
