@@ -26,8 +26,9 @@
       scenario: paper
       process: true                  # optional: in a process of their own (real time; default
                                      # false: a thread of the server, with fault injection)
-      process_priority: 48           # optional: that process at SCHED_FIFO 48 (0: SCHED_OTHER;
-                                     # default: the server's policy, inherited)
+      process_priority: 50           # optional: that process at SCHED_FIFO 50 (0: SCHED_OTHER;
+                                     # default: the server's policy, inherited; below the
+                                     # server's it may miss the first disable, docs/hardware.md)
       process_cpus: [1]              # optional: pinned to these CPUs (default: the server's)
       can_timeout: 0.025             # s, optional (MIT): the firmware CAN timeout (default 25 ms; 0: none)
       watchdog: true                 # optional (moteus): emulate the boards' watchdog (on by default)
