@@ -107,11 +107,24 @@ def server(
         theirs.close()
         bus.setblocking(False)
     peer.close()
-    for sock in (udp, bus) if bus is not None else (udp,):  # the children are up
-        sock.settimeout(60.0)
-        if sock.recv(64) != b"ready":
-            raise RuntimeError("a child of the null loop did not start")
-        sock.setblocking(False)
+    try:
+        for sock in (udp, bus) if bus is not None else (udp,):  # the children are up
+            sock.settimeout(60.0)
+            if sock.recv(64) != b"ready":
+                raise RuntimeError("a child of the null loop did not start")
+            sock.setblocking(False)
+        return _periods(udp, bus, periods, server_us)
+    finally:  # the children end with the server, also when it fails
+        if bus is not None:
+            bus.close()
+        udp.close()
+        for child in children:
+            child.kill()
+            child.wait()
+
+
+def _periods(udp, bus, periods: int, server_us: float) -> tuple[int, int, int]:
+    """The server's loop: (misses, longest run of misses, overruns)."""
     misses = run = longest = overruns = 0
     frame = bytearray(8)
     wait = [udp]
@@ -161,12 +174,6 @@ def server(
                     select.select((), (bus,), ())
                     bus.send(frame)
         next_tick += PERIOD_NS
-    udp.send(b"")
-    if bus is not None:
-        bus.close()
-    for child in children:
-        child.kill()
-        child.wait()
     return misses, longest, overruns
 
 
