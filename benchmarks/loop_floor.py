@@ -30,7 +30,7 @@ import subprocess
 import sys
 import time
 
-from dahl_gym.cli_options import add_number
+from dahl_gym.cli_options import add_flag, add_number
 
 from . import cli_parser
 from .hardware_timing import CLIENT_PRIORITY, SERVER_PRIORITY, cyclictest_summary, start_cyclictest
@@ -180,7 +180,7 @@ def _periods(udp, bus, periods: int, server_us: float) -> tuple[int, int, int]:
 def main(argv=None) -> int:
     parser = cli_parser("benchmarks.loop_floor", __doc__)
     add_number(parser, "--duration", 10.0, "s (1000 periods per s)")
-    parser.add_argument("--rt", action="store_true", help="SCHED_FIFO as the rehearsal's --rt")
+    add_flag(parser, "--rt", "SCHED_FIFO as the rehearsal's --rt")
     add_number(parser, "--client-us", 50.0, "the client's busy work per period, us")
     add_number(parser, "--motors-us", 50.0, "the motors process's busy work per round, us")
     add_number(
@@ -192,7 +192,7 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--motors-priority", type=int, help="the motors' SCHED_FIFO priority (default inherited)"
     )
-    parser.add_argument("--no-motors", action="store_true", help="two processes, no motors")
+    add_flag(parser, "--no-motors", "two processes, no motors")
     parser.add_argument("--role", choices=["client", "motors"], help=argparse_hidden())
     parser.add_argument("--fd", type=int, help=argparse_hidden())
     args = parser.parse_args(argv)
