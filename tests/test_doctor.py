@@ -48,17 +48,28 @@ def eyes(driver):
     return observe
 
 
+class Checks(dict):
+    """The report's checks by name; a check the run never reached names the whole report."""
+
+    def __init__(self, report):
+        super().__init__((c.name, c) for c in report.checks)
+        self.report = report
+
+    def __missing__(self, name):
+        raise KeyError(f"{name!r} was not reached; the report:\n{self.report.format()}")
+
+
 def doctor(rig_source, rounds=20):
     rig = load_rig(rig_source)
     try:
         driver = _open(rig, 0)
     except ValueError:  # refused: run_checks reports it
         report = run_checks(rig, confirm=lambda question: True, rounds=rounds)
-        return {c.name: c for c in report.checks}, report
+        return Checks(report), report
     report = run_checks(
         rig, confirm=lambda question: True, observe=eyes(driver), driver=driver, rounds=rounds
     )
-    return {c.name: c for c in report.checks}, report
+    return Checks(report), report
 
 
 @pytest.mark.parametrize("driver", ["mit-can", "moteus"])
