@@ -623,3 +623,43 @@ def test_the_targets_table_refuses_a_udp_run_without_its_rig_and_a_sim_run_of_an
         exc.value.code == 2
         and "a --backend sim run of rig-h, not of --scenario rig-g" in capsys.readouterr().err
     )
+
+
+# --- what limits the tuned reference (agents/tune/limits.py) ---------------------------------
+def test_a_pinned_parameter_leaves_every_other_draw_of_a_validation_row_where_it_was():
+    from agents.tune.limits import pin
+
+    around = get_scenario("randomized")
+    pinned = pin(
+        around, {"sensing.velocity_filter_time_constant": 0.0, "mismatch.coulomb": (0.0, 0.0)}
+    )
+    a, b = around.sample(np.random.default_rng(7), 4), pinned.sample(np.random.default_rng(7), 4)
+    assert np.all(b["sensing.velocity_filter_time_constant"] == 0.0)
+    assert np.all(b["mismatch.coulomb"] == 0.0) and np.any(a["mismatch.coulomb"] != 0.0)
+    for key in a:
+        if key not in ("sensing.velocity_filter_time_constant", "mismatch.coulomb"):
+            assert np.array_equal(a[key], b[key]), key
+
+
+def test_plant_equals_model_makes_the_truth_the_identified_model_and_keeps_the_sensing():
+    from agents.tune.limits import variant
+
+    rig = get_scenario("rig-h")
+    model = load_model(MODEL)
+    plant = variant(rig, "plant = model", str(MODEL))
+    truth = plant.truth_params()
+    assert truth.arm == model.arm_params()
+    dahl = model.dahl_params()
+    assert dataclasses.replace(truth.friction, coulomb_negative=dahl.coulomb_negative) == dahl
+    assert np.allclose(truth.coulomb_negative, dahl.coulomb_negative)
+    assert truth.static_ratio == (1.0, 1.0) and truth.ripple_amplitude == (0.0, 0.0)
+    assert plant.sensing == rig.sensing and plant.actuation == rig.actuation
+    seen = variant(rig, "plant = model, true velocity", str(MODEL)).sensing
+    assert (seen.velocity, seen.velocity_filter_time_constant, seen.velocity_noise) == (
+        "ideal",
+        0.0,
+        (0.0, 0.0),
+    )
+    assert seen.encoder_counts == rig.sensing.encoder_counts
+    with pytest.raises(ValueError, match="unknown variant 'no noise'; valid: as is"):
+        variant(rig, "no noise", str(MODEL))

@@ -35,20 +35,14 @@ def score(controller, scenario: str, seeds: int) -> tuple[float, float]:
     return float(np.mean(l2t)), float(np.mean(dtau1))
 
 
-def targets(run: Path, seeds: int = 3, scenario: str | None = None) -> dict:
+def controllers_of(run: Path, summary: dict) -> dict:
+    """The controllers of a tune run folder by label: ``pd-dahl``, ``+dob 50/50/10``, ``+dob
+    tuned`` (the reference), ``feedforward`` and ``candidate`` (when the run made them) and
+    ``deployed``."""
     from agents.controller import ResidualController
     from agents.policy_io import load_policy
     from baselines import make_controller
 
-    summary = json.loads((run / "summary.json").read_text())
-    if summary["backend"] != "sim" and scenario is None:
-        raise ValueError(f"{run}: not a --backend sim run (the targets need the emulated rig's truth): "
-                         "give --scenario RIG for a udp:// run against `dahl-gym serve --scenario RIG`")  # fmt: skip
-    if summary["backend"] == "sim" and scenario is not None and scenario != summary["scenario"]:
-        raise ValueError(
-            f"{run}: a --backend sim run of {summary['scenario']}, not of --scenario {scenario}"
-        )
-    scenario = scenario or summary["scenario"]
     model = str(run / "model.yaml")
     controllers = {
         "pd-dahl": make_controller("pd-dahl", model=model),
@@ -77,6 +71,22 @@ def targets(run: Path, seeds: int = 3, scenario: str | None = None) -> dict:
     candidate = Path(parts[-1]["policy"]) if parts else cand
     if candidate.is_file():
         controllers["candidate"] = ResidualController(load_policy(candidate))
+    return controllers
+
+
+def targets(run: Path, seeds: int = 3, scenario: str | None = None) -> dict:
+    summary = json.loads((run / "summary.json").read_text())
+    if summary["backend"] != "sim" and scenario is None:
+        raise ValueError(f"{run}: not a --backend sim run (the targets need the emulated rig's truth): "
+                         "give --scenario RIG for a udp:// run against `dahl-gym serve --scenario RIG`")  # fmt: skip
+    if summary["backend"] == "sim" and scenario is not None and scenario != summary["scenario"]:
+        raise ValueError(
+            f"{run}: a --backend sim run of {summary['scenario']}, not of --scenario {scenario}"
+        )
+    scenario = scenario or summary["scenario"]
+    controllers = controllers_of(run, summary)
+    stages = summary["stages"]
+    parts = stages.get("finetune", {}).get("parts", [])
     scores = {name: score(c, scenario, seeds) for name, c in controllers.items()}
     out = {"run": str(run), "scenario": scenario, "deployed": summary["deployed"], "seeds": seeds,
            "l2t": {k: v[0] for k, v in scores.items()}, "dtau1": {k: v[1] for k, v in scores.items()},

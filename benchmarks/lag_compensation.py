@@ -1,0 +1,170 @@
+"""A probe: the tuned classical reference with its velocity lag compensated from the reference.
+
+    python -m benchmarks.lag_compensation runs/tune/rig-h-s0 [runs/tune/rig-i-s0 ...]
+
+``python -m agents.tune.limits`` finds the rig's velocity filter the largest single share of
+the tuned ``pd-dahl+dob``'s error on its validation rows (docs/results/tune.md). This probe
+asks whether a classical controller can take that share back without more chatter:
+
+1. the filter's time constant tau and the velocity noise per joint are fitted from the
+   run's own identification logs (``DIR/identification/data/*.csv``,
+   :func:`dahl_gym.identification.sensing_lag.fit_velocity_lag`), no truth read;
+2. :class:`LagCompensated` gives the controller ``qdot_meas + (w_d - L(w_d))``, L the
+   sensing chain's lag applied to the reference (half a sample of the backward difference,
+   then the fitted first-order filter): where the arm tracks, that is the velocity the
+   filter delays, so the feedback and the observer compare like with like; it adds no
+   noise (L acts on the reference only);
+3. both controllers, with the run's tuned K_O, K_F and P unchanged, on validation rows:
+   ``--rows`` rigs of the run's ``scenario.yaml`` (its draws around the identified model)
+   with the filter and the velocity noise pinned to the fitted values, seeds
+   ``VALIDATION_SEED + i``, a ``sines-heldout`` reference of the row's own seed, 10 s; and,
+   for reporting only, on the paper trajectory of the rig (``--backend sim`` runs).
+
+Prints L2_T (rad/s), the ratio and dtau1 against pd-dahl's on the same rows. numpy and
+scipy only. A probe, not a stage of ``dahl-gym tune``: the filter is not yet identified by
+``identify`` nor compensated in the env's compiled core that the classical tuning and the
+training use.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from dahl_gym.cli_options import add_number
+from dahl_gym.controller import AbstractController
+from dahl_gym.params import SAMPLE_PERIOD
+
+
+class LagCompensated(AbstractController):
+    """``inner`` fed ``qdot + (w_d - L(w_d))``; L: half a sample's delay (the backward
+    difference), then ``v += a (x - v)``, ``a = 1 - exp(-h / tau)`` per joint (tau (2,) s)."""
+
+    def __init__(self, inner: AbstractController, tau, dt: float = SAMPLE_PERIOD) -> None:
+        tau = np.asarray(tau, dtype=np.float64)
+        if tau.shape != (2,) or not np.all(np.isfinite(tau)) or np.any(tau < 0):
+            raise ValueError(f"tau: two time constants >= 0 s expected, got {tau!r}")
+        self.inner = inner
+        self.alpha = np.where(tau > 0, 1.0 - np.exp(-dt / np.maximum(tau, 1e-300)), 1.0)
+        self.previous = self.lagged = None
+
+    def reset(self, num_envs: int | None = None, mask=None) -> None:
+        self.inner.reset(num_envs, mask)
+        self.previous = self.lagged = None
+
+    def set_reference(self, w_d, wdot_d=None) -> None:
+        self.inner.set_reference(w_d, wdot_d)
+
+    def step(self, w_d, wdot_d, q, qdot) -> np.ndarray:
+        w_d = np.asarray(w_d, dtype=np.float64)
+        if self.previous is None:
+            self.previous, self.lagged = w_d.copy(), w_d.copy()
+        delayed = 0.5 * (self.previous + w_d)
+        self.previous = w_d.copy()
+        self.lagged = self.lagged + self.alpha * (delayed - self.lagged)
+        return self.inner.step(
+            w_d, wdot_d, q, np.asarray(qdot, dtype=np.float64) + (w_d - self.lagged)
+        )
+
+
+def identified_lag(run: Path):
+    """The fitted :class:`~dahl_gym.identification.sensing_lag.VelocityLag` of the run's
+    identification logs (tau and noise: the mean over its files, per joint)."""
+    from dahl_gym.identification.sensing_lag import VelocityLag, fit_velocity_lag_file
+
+    files = sorted((run / "identification" / "data").glob("*.csv"))
+    if not files:
+        raise FileNotFoundError(
+            f"{run}: no identification/data/*.csv (a dahl-gym tune run folder?)"
+        )
+    fits = [fit_velocity_lag_file(f) for f in files]
+    mean = lambda name: tuple(float(np.mean([getattr(f, name)[j] for f in fits])) for j in range(2))  # noqa: E731
+    return VelocityLag(mean("tau"), mean("noise"), mean("unfiltered_noise"))
+
+
+def _dtau1(trial) -> np.ndarray:
+    return np.sqrt(np.mean(np.diff(trial.commanded_torque[:, :, 0], axis=0) ** 2, axis=0))
+
+
+def validation(run: Path, lag, rows: int) -> dict:
+    """Mean L2_T and dtau1 of pd-dahl, the tuned +dob and the lag-compensated one on the
+    validation rows (module docstring)."""
+    from agents.tune.limits import pin
+    from baselines import make_controller
+    from dahl_gym.defaults import VALIDATION_SEED
+    from dahl_gym.envs.references import draw_reference
+    from dahl_gym.runner import run_trial
+    from dahl_gym.scenarios import get_scenario
+
+    model = str(run / "model.yaml")
+    around = pin(get_scenario(str(run / "scenario.yaml")),
+                 {"sensing.velocity_filter_time_constant": float(np.mean(lag.tau)),
+                  "sensing.velocity_noise": tuple(lag.noise)})  # fmt: skip
+    seeds = [VALIDATION_SEED + i for i in range(rows)]
+    refs = [draw_reference("sines-heldout", np.random.default_rng(s), 10.0, SAMPLE_PERIOD,
+                           around.actuation.torque_limit) for s in seeds]  # fmt: skip
+    reference = (np.stack([r[0] for r in refs], axis=1), np.stack([r[1] for r in refs], axis=1))
+    out = {}
+    for name, controller in (
+        ("pd-dahl", make_controller("pd-dahl", model=model)),
+        ("tuned +dob", make_controller("pd-dahl+dob", model=model)),
+        (
+            "+ lag compensation",
+            LagCompensated(make_controller("pd-dahl+dob", model=model), lag.tau),
+        ),
+    ):
+        trial = run_trial(
+            controller, around, seed=seeds, num_envs=rows, reference=reference, duration=10.0
+        )
+        out[name] = {"l2t": float(np.mean(trial.l2t())), "dtau1": float(np.mean(_dtau1(trial)))}
+    return out
+
+
+def test_trajectory(run: Path, lag, seeds: int) -> dict:
+    """L2_T of the tuned +dob and the lag-compensated one on the rig's paper trajectory."""
+    from agents.tune.targets import score
+    from baselines import make_controller
+
+    summary = json.loads((run / "summary.json").read_text())
+    if summary["backend"] != "sim":
+        return {}
+    model = str(run / "model.yaml")
+    tuned = make_controller("pd-dahl+dob", model=model)
+    return {"tuned +dob": score(tuned, summary["scenario"], seeds)[0],
+            "+ lag compensation": score(LagCompensated(make_controller("pd-dahl+dob", model=model), lag.tau),
+                                        summary["scenario"], seeds)[0]}  # fmt: skip
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m benchmarks.lag_compensation", description=__doc__.split("\n\n")[0]
+    )
+    parser.add_argument("runs", nargs="+", help="dahl-gym tune run folders")
+    add_number(parser, "--rows", 8, "validation rows")
+    add_number(parser, "--seeds", 3, "noise seeds on the paper trajectory (sim runs)")
+    args = parser.parse_args(argv)
+    print("| run | fitted tau (ms) | fitted noise (rad/s) | validation: tuned +dob | + lag compensation | ratio "
+          "| dtau1 / pd-dahl's, tuned | with lag comp. | paper: tuned +dob | + lag comp. | ratio |")  # fmt: skip
+    print("|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for run in map(Path, args.runs):
+        try:
+            lag = identified_lag(run)
+            v = validation(run, lag, args.rows)
+            p = test_trajectory(run, lag, args.seeds)
+        except (ValueError, FileNotFoundError, KeyError) as exc:
+            parser.error(str(exc))
+        base = v["pd-dahl"]["dtau1"]
+        tuned, comp = v["tuned +dob"], v["+ lag compensation"]
+        paper = (f"{p['tuned +dob']:.4f} | {p['+ lag compensation']:.4f} | {p['+ lag compensation'] / p['tuned +dob']:.2f}"
+                 if p else "n/a | n/a | n/a")  # fmt: skip
+        print(f"| {run.name} | {lag.tau[0] * 1e3:.2f}, {lag.tau[1] * 1e3:.2f} | {lag.noise[0]:.4f}, {lag.noise[1]:.4f} "
+              f"| {tuned['l2t']:.4f} | {comp['l2t']:.4f} | {comp['l2t'] / tuned['l2t']:.2f} | {tuned['dtau1'] / base:.2f} "
+              f"| {comp['dtau1'] / base:.2f} | {paper} |", flush=True)  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
