@@ -28,7 +28,8 @@ what ``DahlArmResidual-v0`` does around the policy:
   the period instead of stepping, as in the env;
 * the observer's bandwidths and the compensation period (metadata ``observer_bandwidth``,
   ``filter_bandwidth``, ``compensation_period``; absent: 50, 50 and the action period, as
-  policies exported before they existed were trained) are the env's;
+  policies exported before they existed were trained) and the compensated velocity lag
+  (``velocity_lag``; absent: none) are the env's;
 * the torque is baseline + held residual.
 
 All of it but the policy and the observation is :class:`dahl_gym.residual.ResidualControl`,
@@ -53,8 +54,9 @@ from .policy_io import NumpyPolicy, PolicyFileError, load_policy
 
 def observer_settings(settings: dict) -> dict:
     """The disturbance observer's settings among ``settings`` (a run's env or a policy's
-    metadata): observer_bandwidth, filter_bandwidth (1/s) and compensation_period (samples),
-    only those set (a run without them used the defaults). Raises TypeError/ValueError."""
+    metadata): observer_bandwidth, filter_bandwidth (1/s), compensation_period (samples) and
+    velocity_lag ([2] s), only those set (a run without them used the defaults). Raises
+    TypeError/ValueError."""
     out = {
         k: float(settings[k])
         for k in ("observer_bandwidth", "filter_bandwidth")
@@ -62,6 +64,13 @@ def observer_settings(settings: dict) -> dict:
     }
     if settings.get("compensation_period") is not None:
         out["compensation_period"] = int(settings["compensation_period"])
+    if settings.get("velocity_lag") is not None:
+        lag = [float(v) for v in settings["velocity_lag"]]
+        if len(lag) != 2:
+            raise ValueError(
+                f"velocity_lag: two time constants expected, got {settings['velocity_lag']!r}"
+            )
+        out["velocity_lag"] = lag
     return out
 
 
@@ -108,8 +117,8 @@ class ResidualController(ResidualBaseline):
         try:  # the observer's settings; a policy exported without them used the defaults
             observer = observer_settings(meta)
         except (TypeError, ValueError):
-            raise PolicyFileError("policy metadata: observer_bandwidth, filter_bandwidth and compensation_period must be "
-                                  "numbers") from None  # fmt: skip
+            raise PolicyFileError("policy metadata: observer_bandwidth, filter_bandwidth, compensation_period and "
+                                  "velocity_lag must be numbers") from None  # fmt: skip
         try:
             self.preview = preview_offsets(meta.get("preview") or 0, action_period)
         except ValueError as exc:

@@ -54,6 +54,7 @@ ENV_KEYS = (
     "observer_bandwidth",
     "filter_bandwidth",
     "compensation_period",
+    "velocity_lag",
 )
 #: Entries a file may leave out: the project's defaults (:mod:`dahl_gym.defaults`, where the
 #: ``+dob`` reference takes its bound from too), so the residual bound is written once.

@@ -47,7 +47,7 @@ REQUIRED_METADATA = (
 SHARED_METADATA = (
     "baseline", "baseline_gains", "action_period", "residual_scale", "torque_limit", "observe_disturbance",
     "residual_gate", "preview", "observe_previous_action", "compensate_disturbance", "residual_ramp", "duration",
-    "observer_bandwidth", "filter_bandwidth", "compensation_period",
+    "observer_bandwidth", "filter_bandwidth", "compensation_period", "velocity_lag",
 )  # fmt: skip
 
 

@@ -908,6 +908,8 @@ class Trainer:
             and env.get("compensation_period") is None
         ):
             env["compensation_period"] = int(dob["action_period"])
+        if "velocity_lag" in dob and env.get("velocity_lag") is None:
+            env["velocity_lag"] = [float(v) for v in dob["velocity_lag"]]
 
     # --- pieces -------------------------------------------------------------------------
     def _log(self, msg: str) -> None:
@@ -1028,7 +1030,7 @@ class Trainer:
         env = {k: v for k, v in self.env_kwargs.items() if k not in ("preview", "observe_previous_action", "residual_gate",
                                                               "compensate_disturbance", "residual_ramp",
                                                               "compensation_period", "observer_bandwidth",
-                                                              "filter_bandwidth")}  # fmt: skip
+                                                              "filter_bandwidth", "velocity_lag")}  # fmt: skip
         dob = self.dob_options()
         period = (
             defaults.ACTION_PERIOD
@@ -1037,7 +1039,8 @@ class Trainer:
         )
         env.update(observe_disturbance=True, residual_scale=defaults.RESIDUAL_SCALE, action_period=period,
                    compensate_disturbance=True, compensation_period=dob["action_period"],
-                   observer_bandwidth=dob["observer_bandwidth"], filter_bandwidth=dob["filter_bandwidth"])  # fmt: skip
+                   observer_bandwidth=dob["observer_bandwidth"], filter_bandwidth=dob["filter_bandwidth"],
+                   velocity_lag=dob.get("velocity_lag"))  # fmt: skip
 
         def dob_policy(obs, venv):
             return np.zeros((venv.num_envs, 2), dtype=np.float32)
@@ -1086,8 +1089,14 @@ class Trainer:
             out["action_period"] = int(
                 env.get("compensation_period") or env.get("action_period") or defaults.ACTION_PERIOD
             )
+            out["velocity_lag"] = env.get("velocity_lag")
+        lag = (
+            {}
+            if out.get("velocity_lag") is None
+            else {"velocity_lag": [float(v) for v in out["velocity_lag"]]}
+        )
         return {"observer_bandwidth": float(out["observer_bandwidth"]), "filter_bandwidth": float(out["filter_bandwidth"]),
-                "action_period": int(out["action_period"])}  # fmt: skip
+                "action_period": int(out["action_period"]), **lag}  # fmt: skip
 
     def _exclude(self, seconds: float) -> None:
         """Book ``seconds`` of +dob-level or report evaluation: recorded as ``overhead_s`` (the

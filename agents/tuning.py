@@ -21,6 +21,11 @@ The rule (docs/classical.md, "The tuning rule"):
    default (50, 50, 10) and +dob's defaults (140, 166.5, 2, chosen by this rule with the
    paper's model on ``randomized``) are always candidates, so the choice is never worse
    than either on validation.
+5. **Velocity lag.** Given a ``velocity_lag`` (the arm's measured-velocity lag, fitted from
+   its identification logs: :mod:`dahl_gym.identification.sensing_lag`), stage 1 runs
+   twice, without and with its compensation (:class:`dahl_gym.residual.ResidualControl`'s
+   ``velocity_lag``), and the refinement keeps the best candidate's choice; so the
+   compensation is used only where the validation rows support it.
 
 Each candidate is one batched episode of the residual env's batch core with action 0 and
 ``compensate_disturbance`` (:class:`dahl_gym.envs.core.ArmBatch`), which *is*
@@ -72,7 +77,8 @@ DEFAULT_SETTING = (DOB_OBSERVER_BANDWIDTH, DOB_FILTER_BANDWIDTH, DOB_ACTION_PERI
 RULE = (
     "lowest mean validation L2_T among candidates whose joint-1 torque change (dtau1 RMS, Nm/sample) is at most "
     "chatter_budget x the base controller's on every validation row (no row ended by the safety rule); "
-    "search: K_O = K_F on COARSE_BANDWIDTHS x PERIODS, then local refinement of K_O, K_F by 2^(+-1/2), 2^(+-1/4)"
+    "search: K_O = K_F on COARSE_BANDWIDTHS x PERIODS (without and, given the arm's fitted velocity lag, with its "
+    "compensation), then local refinement of K_O, K_F by 2^(+-1/2), 2^(+-1/4)"
 )
 
 
@@ -87,6 +93,7 @@ class ClassicalTuning:
     the earlier +dob (50, 50, 10: :data:`dahl_gym.defaults.LEGACY_DOB`) on the same rows. candidates: every candidate tried (dicts with
     the three settings, ``l2t``, ``l2t_rows``, ``dtau1``, ``dtau1_ratio``, ``feasible``,
     ``stage``). validation: the set (scenario, model, rows, seed, reference, duration).
+    velocity_lag: the compensated velocity lag (2,) s when the choice uses it, else None.
     """
 
     observer_bandwidth: float
@@ -102,6 +109,7 @@ class ClassicalTuning:
     candidates: tuple = ()
     validation: dict = field(default_factory=dict)
     rule: str = RULE
+    velocity_lag: tuple | None = None
 
     @property
     def name(self) -> str:
@@ -110,8 +118,13 @@ class ClassicalTuning:
 
     def controller_options(self) -> dict[str, Any]:
         """``make_controller(self.name, **options)`` keywords (and a model file's ``dob:``)."""
+        lag = (
+            {}
+            if self.velocity_lag is None
+            else {"velocity_lag": [float(v) for v in self.velocity_lag]}
+        )
         return {"observer_bandwidth": float(self.observer_bandwidth), "filter_bandwidth": float(self.filter_bandwidth),
-                "action_period": int(self.action_period)}  # fmt: skip
+                "action_period": int(self.action_period), **lag}  # fmt: skip
 
     def make_controller(self, model=None):
         """The tuned controller (with ``model``: the model it was tuned with, a model file)."""
@@ -135,6 +148,8 @@ class ClassicalTuning:
         values = dict(data)
         values["candidates"] = tuple(dict(c) for c in values.get("candidates", ()))
         values["action_period"] = int(values["action_period"])
+        if values.get("velocity_lag") is not None:
+            values["velocity_lag"] = tuple(float(v) for v in values["velocity_lag"])
         return cls(**values)
 
 
@@ -157,9 +172,10 @@ def choose(candidates: list[dict], chatter_budget: float = CHATTER_BUDGET) -> di
 class _Validation:
     """The validation rows: one batched episode per candidate (the residual env's core, action 0)."""
 
-    def __init__(self, base, model, scenario, rows, seed, reference, duration):
+    def __init__(self, base, model, scenario, rows, seed, reference, duration, velocity_lag=None):
         from dahl_gym.envs._scenario import ScenarioAdapter
 
+        self.velocity_lag = None if velocity_lag is None else tuple(float(v) for v in velocity_lag)
         self.base, self.model, self.rows, self.seed = base, model, int(rows), int(seed)
         self.reference, self.duration = reference, float(duration)
         self.scenario = (
@@ -175,9 +191,11 @@ class _Validation:
 
         extra = {}
         if setting is not None:
-            k_o, k_f, period = setting
+            k_o, k_f, period = setting[:3]
             extra = {"compensate_disturbance": True, "compensation_period": int(period), "observer_bandwidth": float(k_o),
                      "filter_bandwidth": float(k_f)}  # fmt: skip
+            if len(setting) > 3 and setting[3]:
+                extra["velocity_lag"] = self.velocity_lag
         config = EnvConfig.build("residual", scenario=self.scenario, baseline=self.base, residual_scale=RESIDUAL_SCALE,
                                  action_period=ACTION_PERIOD, reference=self.reference, duration=self.duration,
                                  model=self.model, **extra)  # fmt: skip
@@ -198,7 +216,9 @@ class _Validation:
     def candidate(self, setting, stage: str) -> dict:
         l2t, dtau1 = self._episode(setting)
         ratio = dtau1 / np.maximum(self.base_dtau1, 1e-12)
+        lag = bool(len(setting) > 3 and setting[3])
         return {"observer_bandwidth": float(setting[0]), "filter_bandwidth": float(setting[1]), "action_period": int(setting[2]),
+                "velocity_lag": list(self.velocity_lag) if lag else None,
                 "l2t": float(np.mean(l2t)), "l2t_rows": [float(v) for v in l2t], "dtau1": float(np.mean(dtau1)),
                 "dtau1_ratio": float(np.max(ratio)), "stage": stage}  # fmt: skip
 
@@ -255,6 +275,7 @@ def tune_classical(
     bandwidths=COARSE_BANDWIDTHS,
     refine: int = 2,
     progress: bool = True,
+    velocity_lag=None,
 ) -> ClassicalTuning:
     """Choose K_O, K_F and P of ``base+dob`` by the module's rule on validation rows.
 
@@ -263,8 +284,9 @@ def tune_classical(
         a scenario file, a Scenario). rows, seed, reference, duration: the validation set
         (see the module docstring). chatter_budget: the dtau1 multiple allowed. periods,
         bandwidths: stage 1's grid; refine: local-search stages after it. progress: a tqdm
-        bar. Raises ValueError for bad arguments (a bad scenario or model file: its own
-        error, naming the problem) or when no candidate is feasible.
+        bar. velocity_lag: the arm's measured-velocity lag (2,) s (rule step 5; None: no
+        compensation tried). Raises ValueError for bad arguments (a bad scenario or model
+        file: its own error, naming the problem) or when no candidate is feasible.
     """
     from baselines import CONTROLLERS
 
@@ -272,23 +294,32 @@ def tune_classical(
         raise ValueError(f"unknown base controller {base!r}; valid: {', '.join(CONTROLLERS)}")
     _check(rows, duration, reference, chatter_budget, periods, bandwidths, refine)
     periods, bandwidths = tuple(int(p) for p in periods), tuple(float(k) for k in bandwidths)
-    coarse = [(k, k, p) for p in periods for k in bandwidths]
+    if velocity_lag is not None:
+        from dahl_gym.residual import lag_alpha
+
+        lag_alpha(velocity_lag, 1e-3)  # checks it
+    lags = (False,) if velocity_lag is None else (False, True)
+    coarse = [(k, k, p, lag) for lag in lags for p in periods for k in bandwidths]
     for setting in (LEGACY_SETTING, DEFAULT_SETTING):
-        if setting not in coarse:
-            coarse.append(setting)
+        if (*setting, False) not in coarse:
+            coarse.append((*setting, False))
     bar = _progress(len(coarse) + 1 + 8 * int(refine), progress)
-    validation = _Validation(base, model, scenario, rows, seed, reference, duration)
+    validation = _Validation(base, model, scenario, rows, seed, reference, duration, velocity_lag)
     bar.update(1)
     done: dict[tuple, dict] = {}
 
     def run(settings, stage):
         for s in settings:
-            key = (round(s[0], 1), round(s[1], 1), int(s[2]))  # 0.1 /s: a readable table
+            key = (
+                round(s[0], 1),
+                round(s[1], 1),
+                int(s[2]),
+                bool(s[3]),
+            )  # 0.1 /s: a readable table
             if key not in done:
                 done[key] = validation.candidate(key, stage)
-                bar.set_postfix_str(
-                    f"K_O {key[0]:g} K_F {key[1]:g} P {key[2]}: L2_T {done[key]['l2t']:.4f}"
-                )
+                bar.set_postfix_str(f"K_O {key[0]:g} K_F {key[1]:g} P {key[2]}{' lag' if key[3] else ''}: "
+                                    f"L2_T {done[key]['l2t']:.4f}")  # fmt: skip
             bar.update(1)
 
     try:
@@ -301,15 +332,18 @@ def tune_classical(
                 best["filter_bandwidth"],
                 best["action_period"],
             )
+            lag = best["velocity_lag"] is not None
             f = 2.0**step
-            run([(k_o * a, k_f * b, p) for a in (1 / f, 1.0, f) for b in (1 / f, 1.0, f) if (a, b) != (1.0, 1.0)],
+            run([(k_o * a, k_f * b, p, lag) for a in (1 / f, 1.0, f) for b in (1 / f, 1.0, f) if (a, b) != (1.0, 1.0)],
                 f"refine {stage + 1}")  # fmt: skip
             step /= 2
     finally:
         bar.close()
     table = list(done.values())
     best = choose(table, chatter_budget)
-    default = done[(round(LEGACY_SETTING[0], 1), round(LEGACY_SETTING[1], 1), LEGACY_SETTING[2])]
+    default = done[
+        (round(LEGACY_SETTING[0], 1), round(LEGACY_SETTING[1], 1), LEGACY_SETTING[2], False)
+    ]
     chosen_dtau1 = best["dtau1"]
     return ClassicalTuning(
         observer_bandwidth=best["observer_bandwidth"], filter_bandwidth=best["filter_bandwidth"],
@@ -319,6 +353,7 @@ def tune_classical(
         validation={"scenario": validation.scenario.scenario.name, "model": _model_name(model), "rows": int(rows),
                     "seed": int(seed), "reference": reference, "duration": float(duration),
                     "base_l2t": float(np.mean(validation.base_l2t))},
+        velocity_lag=None if best["velocity_lag"] is None else tuple(best["velocity_lag"]),
     )  # fmt: skip
 
 
@@ -358,14 +393,21 @@ def format_table(tuning: ClassicalTuning, top: int = 12) -> str:
         f"({v.get('reference')}, {v.get('duration')} s, model {v.get('model')}); chatter budget dtau1 <= "
         f"{tuning.chatter_budget} x {tuning.base}'s ({tuning.base_dtau1:.4f} Nm/sample mean)",
         "",
-        f"chosen: K_O {tuning.observer_bandwidth:g} /s, K_F {tuning.filter_bandwidth:g} /s, P {tuning.action_period} ms: "
+        f"chosen: K_O {tuning.observer_bandwidth:g} /s, K_F {tuning.filter_bandwidth:g} /s, P {tuning.action_period} ms"
+        + (
+            ""
+            if tuning.velocity_lag is None
+            else f", velocity lag {[round(v * 1e3, 3) for v in tuning.velocity_lag]} ms compensated"
+        )
+        + ": "
         f"validation L2_T {tuning.validation_l2t:.5f} rad/s (the earlier 50/50/10: {tuning.default_l2t:.5f}), "
         f"dtau1 {tuning.validation_dtau1:.4f} Nm/sample ({tuning.dtau1_ratio:.2f} x {tuning.base}'s, worst row)",
         "",
-        "| K_O (1/s) | K_F (1/s) | P (ms) | L2_T (rad/s) | dtau1 (Nm/sample) | dtau1 / base (worst row) | feasible | stage |",
-        "|---:|---:|---:|---:|---:|---:|:--:|---|",
+        "| K_O (1/s) | K_F (1/s) | P (ms) | lag compensated | L2_T (rad/s) | dtau1 (Nm/sample) | dtau1 / base (worst row) | feasible | stage |",
+        "|---:|---:|---:|:--:|---:|---:|---:|:--:|---|",
     ]
     for c in list(tuning.candidates)[:top]:
-        lines.append(f"| {c['observer_bandwidth']:g} | {c['filter_bandwidth']:g} | {c['action_period']} | {c['l2t']:.5f} | "
+        lines.append(f"| {c['observer_bandwidth']:g} | {c['filter_bandwidth']:g} | {c['action_period']} | "
+                     f"{'no' if c.get('velocity_lag') is None else 'yes'} | {c['l2t']:.5f} | "
                      f"{c['dtau1']:.4f} | {c['dtau1_ratio']:.2f} | {'yes' if c.get('feasible') else 'no'} | {c['stage']} |")  # fmt: skip
     return "\n".join(lines) + "\n"

@@ -41,9 +41,11 @@ def make_controller(name: str, **gains) -> Controller:
     ``action_period`` P (samples of 1 ms between updates of the correction, default 2;
     the defaults were chosen by the tuning rule, docs/classical.md; the earlier 50, 50, 10
     is :data:`dahl_gym.defaults.LEGACY_DOB`),
-    ``dob_gain`` (default 1), ``residual_scale`` (the bound, fraction of the torque limit).
-    A model file's ``dob:`` section (``dahl-gym tune-classical``) supplies the first three
-    where they are not given; the keywords win (docs/classical.md).
+    ``dob_gain`` (default 1), ``residual_scale`` (the bound, fraction of the torque limit),
+    ``velocity_lag`` ((2,) s: the measured velocity's lag compensated from the reference,
+    :class:`dahl_gym.residual.ResidualControl`; default none).
+    A model file's ``dob:`` section (``dahl-gym tune-classical``, ``dahl-gym tune``) supplies
+    K_O, K_F, P and the lag where they are not given; the keywords win (docs/classical.md).
     ``feedforward`` (a ``+dob`` name only): a learned feed-forward on top of it, a
     ``feedforward.npz`` path that ``dahl-gym tune`` writes or its (54, 2) weights
     (:class:`baselines.feedforward.FeedForward`).
@@ -55,7 +57,11 @@ def make_controller(name: str, **gains) -> Controller:
         and name.endswith(DOB_SUFFIX)
         and name[: -len(DOB_SUFFIX)] in CONTROLLERS
     )
-    dob = {k: _scalar(k, gains.pop(k)) for k in DOB_OPTIONS if k in gains}
+    dob = {
+        k: gains.pop(k) if k == "velocity_lag" else _scalar(k, gains.pop(k))
+        for k in DOB_OPTIONS
+        if k in gains
+    }
     if feedforward is not None and not is_dob:
         raise TypeError(
             f"bad argument for controller {name!r}: feedforward applies to a {DOB_SUFFIX!r} controller only"
@@ -114,6 +120,7 @@ DOB_OPTIONS = (
     "action_period",
     "dob_gain",
     "residual_scale",
+    "velocity_lag",
 )
 
 

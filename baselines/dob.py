@@ -53,6 +53,8 @@ class DisturbanceCompensated(ResidualBaseline):
         action_period: samples between updates of the correction (default 2).
         residual_scale, torque_limit: the bound, ``residual_scale * torque_limit`` Nm.
         observer_bandwidth: K_O, 1/s (default 140). filter_bandwidth: K_F, 1/s (default 166.5).
+        velocity_lag: (2,) s, the measured velocity's lag compensated from the reference
+            (default None: none; :class:`dahl_gym.residual.ResidualControl`).
 
     The defaults are :data:`dahl_gym.defaults.DOB_OBSERVER_BANDWIDTH` etc., chosen by the
     tuning rule on the validation set; the earlier (50, 50, 10) is ``LEGACY_DOB``.
@@ -61,7 +63,7 @@ class DisturbanceCompensated(ResidualBaseline):
     def __init__(self, base: Controller, gain: float = 1.0, action_period: int = DOB_ACTION_PERIOD,
                  residual_scale: float = RESIDUAL_SCALE, torque_limit=TORQUE_LIMIT,
                  observer_bandwidth: float = DOB_OBSERVER_BANDWIDTH,
-                 filter_bandwidth: float = DOB_FILTER_BANDWIDTH) -> None:  # fmt: skip
+                 filter_bandwidth: float = DOB_FILTER_BANDWIDTH, velocity_lag=None) -> None:  # fmt: skip
         if not isinstance(base, Controller):
             raise TypeError(f"base must be a Controller, got {base!r}")
         if not (np.isfinite(gain) and gain >= 0):
@@ -70,7 +72,8 @@ class DisturbanceCompensated(ResidualBaseline):
         self.name = base.name + DOB_SUFFIX
         self._act = np.zeros((1, 2))
         super().__init__(base, residual_scale, torque_limit, action_period, observer=True,
-                         observer_bandwidth=observer_bandwidth, filter_bandwidth=filter_bandwidth)  # fmt: skip
+                         observer_bandwidth=observer_bandwidth, filter_bandwidth=filter_bandwidth,
+                         velocity_lag=velocity_lag)  # fmt: skip
 
     @property
     def observer_bandwidth(self) -> float:
@@ -81,6 +84,11 @@ class DisturbanceCompensated(ResidualBaseline):
     def filter_bandwidth(self) -> float:
         """K_F, 1/s."""
         return self.control.observer.filter_bandwidth
+
+    @property
+    def velocity_lag(self) -> tuple[float, float] | None:
+        """The velocity lag compensated, (2,) s, or None."""
+        return self.control.velocity_lag
 
     @property
     def base(self) -> Controller:
@@ -100,14 +108,17 @@ class DisturbanceCompensated(ResidualBaseline):
         return np.divide(self._act, self.action_scale, out=self._act)
 
     def gains(self) -> dict:
+        lag = {} if self.velocity_lag is None else {"velocity_lag": list(self.velocity_lag)}
         return {**self.baseline.gains(), "dob_gain": [self.gain], "action_period": [float(self.action_period)],
-                "observer_bandwidth": [self.observer_bandwidth], "filter_bandwidth": [self.filter_bandwidth]}  # fmt: skip
+                "observer_bandwidth": [self.observer_bandwidth], "filter_bandwidth": [self.filter_bandwidth], **lag}  # fmt: skip
 
     def dob_options(self) -> dict:
         """The options that rebuild this correction: ``make_controller(base name + "+dob", **them)``."""
+        lag = {} if self.velocity_lag is None else {"velocity_lag": list(self.velocity_lag)}
         return {"observer_bandwidth": self.observer_bandwidth, "filter_bandwidth": self.filter_bandwidth,
-                "action_period": self.action_period}  # fmt: skip
+                "action_period": self.action_period, **lag}  # fmt: skip
 
     def __repr__(self) -> str:
         return (f"DisturbanceCompensated({self.baseline!r}, gain={self.gain}, K_O={self.observer_bandwidth:g}, "
-                f"K_F={self.filter_bandwidth:g}, action_period={self.action_period})")  # fmt: skip
+                f"K_F={self.filter_bandwidth:g}, action_period={self.action_period}"
+                + ("" if self.velocity_lag is None else f", velocity_lag={list(self.velocity_lag)}") + ")")  # fmt: skip

@@ -40,6 +40,8 @@ class ResidualBaseline(Controller):
         observer_bandwidth, filter_bandwidth: the observer's K_O, K_F (1/s; default 50, 50).
         compensation_period: with ``compensate``, samples between refreshes of ``-d_hat``
             (default: ``action_period``); see :class:`dahl_gym.residual.ResidualControl`.
+        velocity_lag: (2,) s, the measured velocity's lag compensated from the reference
+            (default None: none); see :class:`dahl_gym.residual.ResidualControl`.
 
     ``state`` columns: xi (2, rad), the integral of the measured velocity error.
     ``control`` is the :class:`~dahl_gym.residual.ResidualControl`.
@@ -50,7 +52,8 @@ class ResidualBaseline(Controller):
     def __init__(self, baseline: Controller, residual_scale: float = RESIDUAL_SCALE, torque_limit=TORQUE_LIMIT,
                  action_period: int = ACTION_PERIOD, observer: bool = False, gate: float = 0.0,
                  compensate: bool = False, ramp: bool = False, observer_bandwidth: float = OBSERVER_BANDWIDTH,
-                 filter_bandwidth: float = FILTER_BANDWIDTH, compensation_period: int | None = None) -> None:  # fmt: skip
+                 filter_bandwidth: float = FILTER_BANDWIDTH, compensation_period: int | None = None,
+                 velocity_lag=None) -> None:  # fmt: skip
         if not isinstance(baseline, Controller):
             raise TypeError(f"baseline must be a Controller, got {baseline!r}")
         self.baseline = baseline
@@ -66,7 +69,8 @@ class ResidualBaseline(Controller):
         self.residual_scale = float(residual_scale)
         self.control = ResidualControl(baseline, self.residual_scale * self.torque_limit, action_period, observer=observer,
                                        gate=gate, compensate=compensate, ramp=ramp, observer_bandwidth=observer_bandwidth,
-                                       filter_bandwidth=filter_bandwidth, compensation_period=compensation_period)  # fmt: skip
+                                       filter_bandwidth=filter_bandwidth, compensation_period=compensation_period,
+                                       velocity_lag=velocity_lag)  # fmt: skip
         super().__init__(baseline.arm, baseline.friction, baseline.dt)
 
     @property

@@ -71,18 +71,10 @@ class LagCompensated(AbstractController):
 
 
 def identified_lag(run: Path):
-    """The fitted :class:`~dahl_gym.identification.sensing_lag.VelocityLag` of the run's
-    identification logs (tau and noise: the mean over its files, per joint)."""
-    from dahl_gym.identification.sensing_lag import VelocityLag, fit_velocity_lag_file
+    """The fitted lag of the run's identification logs (:func:`fit_velocity_lag_folder`)."""
+    from dahl_gym.identification.sensing_lag import fit_velocity_lag_folder
 
-    files = sorted((run / "identification" / "data").glob("*.csv"))
-    if not files:
-        raise FileNotFoundError(
-            f"{run}: no identification/data/*.csv (a dahl-gym tune run folder?)"
-        )
-    fits = [fit_velocity_lag_file(f) for f in files]
-    mean = lambda name: tuple(float(np.mean([getattr(f, name)[j] for f in fits])) for j in range(2))  # noqa: E731
-    return VelocityLag(mean("tau"), mean("noise"), mean("unfiltered_noise"))
+    return fit_velocity_lag_folder(run / "identification" / "data")
 
 
 def _dtau1(trial) -> np.ndarray:

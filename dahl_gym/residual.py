@@ -154,6 +154,37 @@ def _command_rows(base, held, previous, count, out):
         count[i] += 1
 
 
+@njit(cache=True)
+def _lag_corrected(w_d, qdot, alpha, count, every, rows, previous, lagged, out):
+    """``out = qdot + (w_d - L(w_d))`` for the rows of ``rows`` (all with ``every``): L is
+    half a sample's delay, then ``lagged += alpha (delayed - lagged)`` per joint; a row's
+    first sample since reset (count 0) starts L at w_d. Other rows: out = qdot."""
+    for i in range(w_d.shape[0]):
+        if not (every or rows[i]):
+            out[i, 0], out[i, 1] = qdot[i, 0], qdot[i, 1]
+            continue
+        for j in range(2):
+            w = w_d[i, j]
+            if count[i] == 0:
+                previous[i, j] = w
+                lagged[i, j] = w
+            lagged[i, j] += alpha[j] * (0.5 * (previous[i, j] + w) - lagged[i, j])
+            previous[i, j] = w
+            out[i, j] = qdot[i, j] + (w - lagged[i, j])
+
+
+def lag_alpha(velocity_lag, dt: float) -> np.ndarray:
+    """The per-sample gain ``1 - exp(-dt / tau)`` (2,) of the velocity lag ``tau`` (2,) s
+    (1 where tau is 0: only the backward difference's half sample). ValueError names a bad
+    lag."""
+    tau = np.asarray(velocity_lag, dtype=np.float64)
+    if tau.shape != (2,) or not np.all(np.isfinite(tau)) or np.any(tau < 0) or np.any(tau > 1):
+        raise ValueError(
+            f"velocity_lag must be two time constants in [0, 1] s, got {velocity_lag!r}"
+        )
+    return np.where(tau > 0, -np.expm1(-dt / np.maximum(tau, 1e-300)), 1.0)
+
+
 class ResidualControl:
     """A baseline with a held, bounded, optionally gated residual (see the module docstring).
 
@@ -173,6 +204,12 @@ class ResidualControl:
         compensation_period: with ``compensate``, samples between refreshes of the
             observer's ``-d_hat`` compensation (default None: ``action_period``, the
             compensation held with the action); a divisor of ``action_period``.
+        velocity_lag: (2,) s, the measured velocity's lag (the arm's first-order velocity
+            filter, fitted by :mod:`dahl_gym.identification.sensing_lag`), or None (default:
+            none). The baseline and the observer then see ``qdot + (w_d - L(w_d))``, L the
+            sensing chain's lag on the reference (half a sample of the backward difference,
+            then that filter): where the arm tracks, the velocity the filter delays, so the
+            feedback compares like with like; it adds no noise (L acts on the reference).
         num_envs: rows n.
 
     State (each (n, 2) Nm unless said): ``base`` (the baseline torque of the current
@@ -185,7 +222,11 @@ class ResidualControl:
     def __init__(self, baseline, action_scale, action_period: int = ACTION_PERIOD, *, observer: bool = False,
                  gate: float = 0.0, compensate: bool = False, ramp: bool = False,
                  observer_bandwidth: float = OBSERVER_BANDWIDTH, filter_bandwidth: float = FILTER_BANDWIDTH,
-                 compensation_period: int | None = None, num_envs: int = 1) -> None:  # fmt: skip
+                 compensation_period: int | None = None, velocity_lag=None, num_envs: int = 1) -> None:  # fmt: skip
+        self.velocity_lag = (
+            None if velocity_lag is None else tuple(float(v) for v in np.ravel(velocity_lag))
+        )
+        self._alpha = None if velocity_lag is None else lag_alpha(velocity_lag, baseline.dt)
         scale = np.array(np.broadcast_to(np.asarray(action_scale, dtype=np.float64), (2,)))
         if not np.all(np.isfinite(scale) & (scale > 0)):
             raise ValueError(
@@ -249,6 +290,11 @@ class ResidualControl:
             )  # compensate: the policy's part of held, units of the bound
             self.count = np.zeros(n, dtype=np.int64)
             self._all = np.ones(n, dtype=np.bool_)
+            self._lag = (
+                np.zeros((n, 2)),
+                np.zeros((n, 2)),
+                np.zeros((n, 2)),
+            )  # previous, lagged, qdot seen
             self.baseline.reset(n)
             if self.observer is not None:
                 self.observer.reset(n)
@@ -295,7 +341,14 @@ class ResidualControl:
         """Take sample k's measurement: advance the observer with the torque commanded at
         k - 1, and compute the baseline torque into ``base``. Inputs: float64 (n, 2)
         (w_d rad/s, wdot_d rad/s^2, measured q rad, qdot rad/s); rows: (n,) bool, only
-        those rows (the others' state untouched), default all."""
+        those rows (the others' state untouched), default all. With ``velocity_lag`` both
+        see the lag-corrected velocity (class docstring)."""
+        if self._alpha is not None:
+            previous, lagged, seen = self._lag
+            every = rows is None
+            _lag_corrected(w_d, qdot, self._alpha, self.count, every, self._all if every else rows, previous, lagged,
+                           seen)  # fmt: skip
+            qdot = seen
         if self.observer is not None:
             self.observer._update(q, qdot, self.previous, rows)
         if rows is None or rows.all():
@@ -360,5 +413,7 @@ class ResidualControl:
         dob = ("" if self.observer is None else
                f", K_O={self.observer.observer_bandwidth:g}, K_F={self.observer.filter_bandwidth:g}")  # fmt: skip
         comp = f", compensation_period={self.compensation_period}" if self._refresh else ""
+        if self.velocity_lag is not None:
+            comp += f", velocity_lag={list(self.velocity_lag)}"
         return (f"ResidualControl({self.baseline!r}, bound={self.action_scale.tolist()} Nm, period={self.action_period}, "
                 f"observer={self.observer is not None}{dob}{comp}, gate={self.gate}{', compensate' if self.compensate else ''}{', ramp' if self.ramp else ''})")  # fmt: skip

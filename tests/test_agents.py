@@ -218,6 +218,18 @@ def test_trainer_takes_the_tuned_observer_from_the_model_file_and_exports_it(tmp
     assert observer_settings(trainer.env_kwargs) == {"observer_bandwidth": 150.0, "filter_bandwidth": 120.0,
                                                       "compensation_period": 1}  # fmt: skip
     assert observer_settings({"compensate_disturbance": True}) == {}
+    lagged = dob_model_file(tmp_path / "lagged.yaml", 150, 120, 1, velocity_lag=(0.002, 0.001))
+    run = Trainer(out=tmp_path / "run3", steps=10, hp={**tiny("sac"), "compensate_disturbance": True}, progress=False,
+                  quiet=True, baseline_kwargs={"model": str(lagged)})  # fmt: skip
+    assert run.env_kwargs["velocity_lag"] == [
+        0.002,
+        0.001,
+    ]  # the residual's zero: that +dob, lag included
+    assert observer_settings(run.env_kwargs)["velocity_lag"] == [
+        0.002,
+        0.001,
+    ]  # and the export's metadata
+    assert run.dob_options()["velocity_lag"] == [0.002, 0.001]
 
 
 def test_controller_interface_and_masked_reset():

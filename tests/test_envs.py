@@ -149,7 +149,7 @@ _RESIDUAL_OPTIONS = {
     "action_rate_penalty": 0.01, "observe_disturbance": True, "residual_gate": 0.05,
     "model": nominal_model(), "preview": 2, "observe_previous_action": True, "compensate_disturbance": True,
     "residual_ramp": True, "observer_bandwidth": 60.0, "filter_bandwidth": 70.0,
-    "compensation_period": 2,
+    "compensation_period": 2, "velocity_lag": (0.001, 0.002),
 }  # fmt: skip
 
 

@@ -400,3 +400,93 @@ def test_model_file_dob_section_round_trip_and_use(tmp_path):
         bad.write_text(nominal_model().to_yaml() + text)
         with pytest.raises(ModelFileError, match=message):
             load_model(bad)
+
+
+# --- the measured velocity's lag compensated from the reference (velocity_lag) ----------------
+LAG = (0.002, 0.001)  # s, per joint
+
+
+def test_compensated_zero_action_with_a_velocity_lag_is_that_dob_in_the_env_bit_for_bit():
+    env = gym.make("DahlArmResidual-v0", scenario="lab", baseline="pd-dahl", residual_scale=defaults.RESIDUAL_SCALE,
+                   compensate_disturbance=True, compensation_period=2, velocity_lag=LAG, duration=1.0,
+                   **DOB_OPTS).unwrapped  # fmt: skip
+    env.reset(seed=5)
+    core, commanded, done = env.core, [], False
+    while not done:
+        _, _, terminated, truncated, info = env.step(np.zeros(2))
+        commanded.append(core.torque[0].copy())
+        done = terminated or truncated
+    seed = int(core.episode_seeds[0])
+    dob = make_controller("pd-dahl+dob", action_period=2, velocity_lag=LAG, **DOB_OPTS)
+    trial = run_trial(dob, "lab", duration=1.0, seed=np.random.default_rng(seed))
+    assert info["l2t"] == trial.l2t()[0]
+    np.testing.assert_array_equal(
+        np.array(commanded),
+        trial.commanded_torque[defaults.ACTION_PERIOD - 1 :: defaults.ACTION_PERIOD, 0],
+    )
+    plain = run_trial(make_controller("pd-dahl+dob", action_period=2, **DOB_OPTS), "lab", duration=1.0,
+                      seed=np.random.default_rng(seed))  # fmt: skip
+    assert (
+        trial.l2t()[0] != plain.l2t()[0]
+    )  # the option changes the loop (rig-g: tests/test_sensing_lag.py)
+
+
+def test_deployed_controller_with_a_velocity_lag_is_that_dob_bit_for_bit():
+    from agents.controller import ResidualController
+
+    controller = ResidualController(
+        _zero_policy(_meta(compensation_period=1, velocity_lag=list(LAG), **DOB_OPTS))
+    )
+    assert controller.control.velocity_lag == LAG
+    trial = run_trial(controller, "rig-g", duration=1.0, seed=7)
+    dob = make_controller("pd-dahl+dob", action_period=1, velocity_lag=LAG, **DOB_OPTS)
+    np.testing.assert_array_equal(
+        trial.commanded_torque, run_trial(dob, "rig-g", duration=1.0, seed=7).commanded_torque
+    )
+    again = make_controller("pd-dahl+dob", **dob.gains())  # rebuilt from its gains, lag included
+    assert again.velocity_lag == LAG and again.dob_options()["velocity_lag"] == list(LAG)
+
+
+def test_a_velocity_lag_resets_per_row_and_is_checked():
+    control = ResidualControl(make_controller("pd-dahl"), 1.0, velocity_lag=LAG, num_envs=2)
+    w = np.array([[1.0, -1.0], [1.0, -1.0]])
+    q, qdot = np.zeros((2, 2)), np.zeros((2, 2))
+    out = np.empty((2, 2))
+    for _ in range(3):
+        control.update(w, np.zeros((2, 2)), q, qdot)
+        control.command(out)
+    control.reset(mask=np.array([False, True]))
+    control.update(2 * w, np.zeros((2, 2)), q, qdot)
+    seen = control._lag[2]
+    assert np.all(seen[1] == 0.0)  # a reset row's lag starts at its reference: nothing to add
+    assert np.all(np.abs(seen[0]) > 0)  # the other row's lag is behind the reference step
+    with pytest.raises(ValueError, match=r"velocity_lag must be two time constants in \[0, 1\] s"):
+        ResidualControl(make_controller("pd-dahl"), 1.0, velocity_lag=(-0.001, 0.0))
+    with pytest.raises(TypeError, match="'velocity_lag' \\(an option of the residual env only\\)"):
+        gym.make("DahlArmTorque-v0", velocity_lag=LAG)
+    with pytest.raises(ValueError, match=r"velocity_lag must be two time constants"):
+        gym.make("DahlArmResidual-v0", velocity_lag=(0.001,))
+
+
+def test_model_file_dob_section_carries_the_velocity_lag(tmp_path):
+    from dahl_gym.identification.model_file import (
+        ModelFileError,
+        load_model,
+        nominal_model,
+        with_dob,
+    )
+
+    path = tmp_path / "model.yaml"
+    path.write_text(
+        with_dob(
+            nominal_model(), {**DOB_OPTS, "action_period": 1, "velocity_lag": list(LAG)}
+        ).to_yaml()
+    )
+    assert load_model(path).dob["velocity_lag"] == list(LAG)
+    assert make_controller("pd-dahl+dob", model=path).velocity_lag == LAG
+    bad = tmp_path / "bad.yaml"
+    for text, message in (("dob:\n  velocity_lag: 0.002\n", "must be two time constants"),
+                          ("dob:\n  velocity_lag: [0.002, -1]\n", r"must lie in \[0, 1\] s")):  # fmt: skip
+        bad.write_text(nominal_model().to_yaml() + text)
+        with pytest.raises(ModelFileError, match=f"dob.velocity_lag: {message}"):
+            load_model(bad)

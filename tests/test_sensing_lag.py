@@ -79,3 +79,58 @@ def test_lag_compensation_takes_back_what_the_filter_costs_without_more_chatter(
     assert comp.l2t()[0] < none.l2t()[0] < plain.l2t()[0]
     with pytest.raises(ValueError, match="two time constants >= 0 s"):
         LagCompensated(make_controller("pd-dahl+dob"), (-1.0, 0.0))
+
+
+def test_the_controllers_velocity_lag_is_the_probes_compensation_bit_for_bit():
+    from baselines import make_controller
+    from benchmarks.lag_compensation import LagCompensated
+    from dahl_gym.runner import run_trial
+
+    lag = (0.002, 0.001)
+    option = run_trial(
+        make_controller("pd-dahl+dob", velocity_lag=lag), "rig-g", duration=1.0, seed=1
+    )
+    probe = run_trial(
+        LagCompensated(make_controller("pd-dahl+dob"), lag), "rig-g", duration=1.0, seed=1
+    )
+    np.testing.assert_array_equal(option.commanded_torque, probe.commanded_torque)
+
+
+def test_the_tuning_rule_tries_the_fitted_lag_and_keeps_it_where_validation_supports_it():
+    from agents.tuning import tune_classical
+
+    rig = get_scenario("rig-g")  # a 2 ms filter
+    kw = dict(
+        scenario=rig,
+        rows=2,
+        duration=2.0,
+        periods=(2,),
+        bandwidths=(140.0,),
+        refine=0,
+        progress=False,
+    )
+    tuning = tune_classical(velocity_lag=(0.002, 0.002), **kw)
+    lagged = [c for c in tuning.candidates if c["velocity_lag"] is not None]
+    assert lagged and len(lagged) < len(tuning.candidates)
+    assert tuning.velocity_lag == (0.002, 0.002)
+    assert tuning.controller_options()["velocity_lag"] == [0.002, 0.002]
+    plain = tune_classical(**kw)
+    assert plain.velocity_lag is None and "velocity_lag" not in plain.controller_options()
+    assert tuning.validation_l2t < plain.validation_l2t
+
+
+def test_the_validation_rigs_get_the_fitted_sensing_chain():
+    from agents.tune.ranges import SENSING_H, sensing_ranges
+    from dahl_gym.identification.sensing_lag import VelocityLag
+
+    block, rows = sensing_ranges(VelocityLag((0.0008, 0.0008), (0.006, 0.003), (0.01, 0.01)))
+    assert block["velocity_filter_time_constant"] == pytest.approx(
+        [0.0008 * (1 - SENSING_H), 0.0008 * (1 + SENSING_H)]
+    )
+    assert block["velocity_noise"][1] == pytest.approx(
+        [0.003 * (1 - SENSING_H), 0.003 * (1 + SENSING_H)]
+    )
+    assert [r["rule"] for r in rows] == ["fitted velocity lag"] + ["fitted velocity noise"] * 2
+    # an arm slower than randomized's widest filter (2 ms) gets its nearest end
+    block, _ = sensing_ranges(VelocityLag((0.005, 0.005), (0.004, 0.004), (0.01, 0.01)))
+    assert block["velocity_filter_time_constant"] == [0.002, 0.002]

@@ -22,12 +22,17 @@ def tiny_hp(**changes) -> dict:
     return {**TINY, **changes}
 
 
-def dob_model_file(path, observer_bandwidth: float, filter_bandwidth: float, action_period: int):
-    """Write the nominal model with a dob: section (K_O, K_F in 1/s; P in samples) to ``path``."""
+def dob_model_file(
+    path, observer_bandwidth: float, filter_bandwidth: float, action_period: int, velocity_lag=None
+):
+    """Write the nominal model with a dob: section (K_O, K_F in 1/s; P in samples; the
+    compensated velocity lag, [2] s, if given) to ``path``."""
     from dahl_gym.identification.model_file import nominal_model, with_dob
 
     options = {"observer_bandwidth": observer_bandwidth, "filter_bandwidth": filter_bandwidth,
                "action_period": action_period}  # fmt: skip
+    if velocity_lag is not None:
+        options["velocity_lag"] = list(velocity_lag)
     path.write_text(with_dob(nominal_model(), options).to_yaml())
     return path
 

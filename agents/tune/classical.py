@@ -16,12 +16,18 @@ from __future__ import annotations
 
 
 def tune_classical_reference(
-    model_file: str, scenario: str, family: str, seed: int | None = None, progress: bool = False
+    model_file: str,
+    scenario: str,
+    family: str,
+    seed: int | None = None,
+    progress: bool = False,
+    velocity_lag=None,
 ) -> dict:
     """Tune, write ``model_file``'s ``dob:`` section (atomically), return the stage's record:
     ``controller``, ``options`` (``make_controller`` keywords), ``cli`` (``dahl-gym run``
     flags: empty, the model file carries them), ``validation`` (the choice's mean L2_T, rad/s,
-    and dtau1, Nm/sample), ``default_validation`` (the earlier default 50/50/10 on the same rows),
+    and dtau1, Nm/sample), velocity_lag: the arm's fitted velocity lag (2,) s, whose
+    compensation the rule also tries (None: not tried), ``default_validation`` (the earlier default 50/50/10 on the same rows),
     ``pd_dahl_validation`` (dtau1 only), ``candidates`` (label, L2_T, dtau1 ratio, feasible)."""
     import os
     import tempfile
@@ -32,11 +38,13 @@ def tune_classical_reference(
     from dahl_gym.identification.model_file import with_dob
 
     tuning = tune_classical(model=model_file, scenario=scenario, reference=family,
-                            seed=VALIDATION_SEED if seed is None else seed, progress=progress)  # fmt: skip
+                            seed=VALIDATION_SEED if seed is None else seed, progress=progress,
+                            velocity_lag=velocity_lag)  # fmt: skip
     keys = (
         "observer_bandwidth",
         "filter_bandwidth",
         "action_period",
+        "velocity_lag",
         "l2t",
         "dtau1",
         "dtau1_ratio",
@@ -53,7 +61,7 @@ def tune_classical_reference(
     os.replace(tmp, path)
     best = sorted(tuning.candidates, key=lambda c: c["l2t"])
     table = [{"label": f"K_O {c['observer_bandwidth']:g} K_F {c['filter_bandwidth']:g} P {c['action_period']}"
-              + ("" if c["feasible"] else " (over budget)"), "l2t": c["l2t"], "dtau1_ratio": c["dtau1_ratio"],
+              + ("" if c.get("velocity_lag") is None else " lag comp.") + ("" if c["feasible"] else " (over budget)"), "l2t": c["l2t"], "dtau1_ratio": c["dtau1_ratio"],
               "feasible": c["feasible"]} for c in best[:10]]  # fmt: skip
     return {
         "controller": tuning.name,

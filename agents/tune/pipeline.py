@@ -441,12 +441,14 @@ class Tuner:
     def _stage_ranges(self) -> dict:
         import yaml
 
+        from dahl_gym.identification.sensing_lag import fit_velocity_lag_folder
         from dahl_gym.scenarios import get_scenario
 
         from .ranges import scenario_around
 
+        lag = fit_velocity_lag_folder(self.out / "identification" / "data")
         data, rows = scenario_around(
-            "model.yaml", self.out / "model.yaml", name=f"around-{self.out.name}"
+            "model.yaml", self.out / "model.yaml", name=f"around-{self.out.name}", lag=lag
         )
         text = ("# Rigs around the identified model (DIR/model.yaml), written by dahl-gym tune; the ranges come from\n"
                 "# the identification's own uncertainty by the rule of agents/tune/ranges.py (docs/tune.md).\n")  # fmt: skip
@@ -455,14 +457,19 @@ class Tuner:
             text + yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=110)
         )
         get_scenario(path)  # it loads
-        return {"scenario": "scenario.yaml", "rows": rows}
+        return {"scenario": "scenario.yaml", "rows": rows,
+                "velocity_lag": {"tau": list(lag.tau), "noise": list(lag.noise),
+                                 "unfiltered_noise": list(lag.unfiltered_noise)}}  # fmt: skip
 
     # --- 3. classical ---------------------------------------------------------------------------
     def _stage_classical(self) -> dict:
         from .classical import tune_classical_reference
 
+        lag = self.state["stages"]["ranges"].get(
+            "velocity_lag"
+        )  # absent in a run folder from before it
         choice = tune_classical_reference(str(self.out / "model.yaml"), str(self.out / "scenario.yaml"), self.cfg.reference,
-                                          progress=self.cfg.progress)  # fmt: skip
+                                          progress=self.cfg.progress, velocity_lag=None if lag is None else lag["tau"])  # fmt: skip
         return {"choice": choice}
 
     def classical_choice(self) -> dict:

@@ -36,6 +36,13 @@ velocity where the identification resolved them (then the same rule, as absolute
 ``value (1 +- h)`` inside randomized's) and the Coulomb asymmetry on top of the identified
 fc+/fc-, drawn within the Coulomb levels' own ``+- h``.
 
+The velocity estimate (when its lag was fitted from the identification's logs,
+:mod:`dahl_gym.identification.sensing_lag`): the filter time constant is drawn in
+``tau (1 +- SENSING_H)`` (the mean over the joints; the scenario's filter is one number) and
+the velocity noise in ``noise (1 +- SENSING_H)`` per joint, each inside randomized's range;
+so the validation rigs have the arm's own sensing chain, the one a lag compensation is
+tuned for, instead of any filter from none to 2 ms.
+
 numpy only (no torch): tested in the default suite.
 """
 
@@ -44,6 +51,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
+
 from dahl_gym.identification.model_file import IdentifiedModel, load_model
 
 INTERVAL_FACTOR = 4.0
@@ -51,6 +60,9 @@ RESIDUAL_FACTOR = 1.0
 FLOOR_RIGID = 0.05
 FLOOR_FRICTION = 0.15
 NOT_EXCITED = 0.5  # a relative 95 % interval wider than this: the experiment did not pin it down
+SENSING_H = (
+    0.1  # the fitted velocity lag and noise: +- 10 % (a design choice fixed before any score)
+)
 
 #: scenario mismatch key -> (model keys, joint of the residual: 0, 1 or None for both)
 RIGID_KEYS = {
@@ -198,13 +210,44 @@ def ranges_from_identification(model: IdentifiedModel | str) -> tuple[dict, list
     return {"mismatch": mismatch, "friction": friction}, rows
 
 
+def sensing_ranges(lag) -> tuple[dict, list[dict]]:
+    """The ``randomize: sensing:`` block of a fitted velocity lag (a
+    :class:`~dahl_gym.identification.sensing_lag.VelocityLag`) and its rows (module docstring)."""
+    wide = _wide()
+    lo_w, hi_w = wide["sensing.velocity_filter_time_constant"]
+    tau = float(np.mean(lag.tau))
+    filt = [round(max(tau * (1 - SENSING_H), lo_w), 6), round(min(tau * (1 + SENSING_H), hi_w), 6)]
+    if filt[0] > filt[1]:  # the arm's filter lies outside randomized's: the nearest end
+        filt = [filt[1], filt[1]] if tau > hi_w else [filt[0], filt[0]]
+    noise_w = _pairs(wide["sensing.velocity_noise"])
+    noise = []
+    for j in range(2):
+        lo, hi = (
+            max(lag.noise[j] * (1 - SENSING_H), noise_w[j][0]),
+            min(lag.noise[j] * (1 + SENSING_H), noise_w[j][1]),
+        )
+        noise.append([round(lo, 6), round(hi, 6)] if lo <= hi else [noise_w[j][1]] * 2)
+    rows = [{"key": "sensing.velocity_filter_time_constant", "range": filt, "rule": "fitted velocity lag",
+             "fitted": [float(v) for v in lag.tau]},
+            *({"key": f"sensing.velocity_noise[{j + 1}]", "range": noise[j], "rule": "fitted velocity noise",
+               "fitted": float(lag.noise[j])} for j in range(2))]  # fmt: skip
+    return {"velocity_filter_time_constant": filt, "velocity_noise": noise}, rows
+
+
 def scenario_around(
-    model_file: str, model: IdentifiedModel | str | None = None, name: str = "around-my-arm"
+    model_file: str,
+    model: IdentifiedModel | str | None = None,
+    name: str = "around-my-arm",
+    lag=None,
 ) -> tuple[dict, list[dict]]:
     """The scenario file's contents (a plain dict, loadable by :func:`dahl_gym.scenarios.get_scenario`
     once written beside ``model_file``) and the rule's rows. ``model_file``: the path the
-    scenario names as ``base_model`` (relative to the scenario file)."""
+    scenario names as ``base_model`` (relative to the scenario file). lag: the fitted
+    velocity lag (:func:`sensing_ranges`), or None (randomized's sensing ranges)."""
     randomize, rows = ranges_from_identification(model if model is not None else model_file)
+    if lag is not None:
+        randomize["sensing"], more = sensing_ranges(lag)
+        rows += more
     data = {
         "name": name,
         "base": "randomized",

@@ -460,6 +460,15 @@ class EnvConfig:
         "(docs/classical.md).",
         residual=True,
     )
+    velocity_lag: object = _option(
+        None,
+        "``velocity_lag``: (2,) s, the measured velocity's lag compensated from the reference "
+        "for the baseline and the observer, ``qdot + (w_d - L(w_d))`` (default None: none; "
+        ":class:`dahl_gym.residual.ResidualControl`); with it, action 0 of "
+        '``compensate_disturbance`` is ``make_controller(baseline + "+dob", ..., '
+        "velocity_lag=...)`` bit for bit. The policy's observation keeps the measured velocity.",
+        residual=True,
+    )
 
     def __post_init__(self) -> None:
         for name, value in _validated(self).items():
@@ -598,6 +607,7 @@ def _validated(raw: EnvConfig) -> dict:
     out["filter_bandwidth"] = _bandwidth("filter_bandwidth", raw.filter_bandwidth,
                                          FILTER_BANDWIDTH, mode)  # fmt: skip
     out["compensation_period"] = _compensation_period(raw.compensation_period, period, out)
+    out["velocity_lag"] = _velocity_lag(raw.velocity_lag, mode)
     out["preview"] = _preview(raw.preview, period, mode)
     out["reference"] = _reference(raw.reference)
     out["duration"] = _duration(raw.duration, period)
@@ -690,6 +700,17 @@ def _bandwidth(name: str, value, default: float, mode: str) -> float:
     if value != default:
         _residual_only(name, mode, "(its disturbance observer)")
     return float(value)
+
+
+def _velocity_lag(value, mode: str) -> tuple[float, float] | None:
+    """The compensated velocity lag (2,) s, or None."""
+    if value is None:
+        return None
+    _residual_only("velocity_lag", mode, "(its baseline's measured velocity)")
+    from ..residual import lag_alpha
+
+    lag_alpha(value, 1e-3)  # checks it, naming the option
+    return tuple(float(v) for v in np.ravel(value))
 
 
 def _compensation_period(value, period: int, flags: dict) -> int | None:
@@ -874,7 +895,8 @@ class ArmBatch:
                                            gate=config.residual_gate, compensate=config.compensate_disturbance,
                                            ramp=config.residual_ramp, observer_bandwidth=config.observer_bandwidth,
                                            filter_bandwidth=config.filter_bandwidth,
-                                           compensation_period=config.compensation_period, num_envs=n)  # fmt: skip
+                                           compensation_period=config.compensation_period,
+                                           velocity_lag=config.velocity_lag, num_envs=n)  # fmt: skip
             self.base, self.held = (
                 self.control.base,
                 self.control.held,

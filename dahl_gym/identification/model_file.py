@@ -101,7 +101,7 @@ _TOP_KEYS = (
     "created",
 )
 #: The ``dob:`` section's settings (the +dob options a model file may carry) and ``tuning``.
-DOB_KEYS = ("observer_bandwidth", "filter_bandwidth", "action_period")
+DOB_KEYS = ("observer_bandwidth", "filter_bandwidth", "action_period", "velocity_lag")
 JOINTS = ("joint1", "joint2")
 
 
@@ -287,7 +287,8 @@ class IdentifiedModel:
 
 
 def _dob_section(data: Any, fail) -> dict:
-    """The checked ``dob:`` section: K_O, K_F > 0 (1/s), action_period a whole number >= 1."""
+    """The checked ``dob:`` section: K_O, K_F > 0 (1/s), action_period a whole number >= 1,
+    velocity_lag two time constants in [0, 1] s (the measured velocity's lag compensated)."""
     if data is None:
         return {}
     if not isinstance(data, Mapping):
@@ -301,6 +302,17 @@ def _dob_section(data: Any, fail) -> dict:
             continue
         if key not in DOB_KEYS:
             fail(f"dob.{key}", f"unknown key; valid keys: {', '.join(DOB_KEYS)}, tuning")
+        if key == "velocity_lag":
+            if not isinstance(value, (list, tuple)) or len(value) != 2:
+                fail(
+                    "dob.velocity_lag",
+                    f"must be two time constants in s (one per joint), got {value!r}",
+                )
+            pair = [_number(v, "dob.velocity_lag", fail) for v in value]
+            if not all(0 <= v <= 1 for v in pair):
+                fail("dob.velocity_lag", f"must lie in [0, 1] s, got {value!r}")
+            out[key] = pair
+            continue
         number = _number(value, f"dob.{key}", fail)
         if key == "action_period":
             if number != int(number) or number < 1:

@@ -92,3 +92,20 @@ def fit_velocity_lag_file(path) -> VelocityLag:
     q = np.column_stack([data["q1"], data["q2"]])
     dq = np.column_stack([data["dq1"], data["dq2"]])
     return fit_velocity_lag(data["t"], q, dq)
+
+
+def fit_velocity_lag_folder(folder) -> VelocityLag:
+    """:func:`fit_velocity_lag_file` of every ``*.csv`` in ``folder`` (an identification's
+    ``data/``), tau and noise averaged over the files per joint. FileNotFoundError when the
+    folder holds none."""
+    from pathlib import Path
+
+    files = sorted(Path(folder).glob("*.csv"))
+    if not files:
+        raise FileNotFoundError(f"{folder}: no *.csv log to fit the velocity lag from")
+    fits = [fit_velocity_lag_file(f) for f in files]
+
+    def mean(name: str) -> tuple[float, float]:
+        return tuple(float(np.mean([getattr(f, name)[j] for f in fits])) for j in range(2))
+
+    return VelocityLag(mean("tau"), mean("noise"), mean("unfiltered_noise"))
