@@ -23,8 +23,11 @@ XLA runs one intra-op thread per process here (``XLA_FLAGS`` set before JAX is f
 imported, unless already set), so two runs share the 2 cores as the torch runs do
 (``torch_threads: 1``).
 
-Fine-tuning on the arm (``dahl-gym finetune``) runs the torch backend's SAC/TQC models:
-a run of this backend is refused there with a message that says so.
+Fine-tuning on the arm (``dahl-gym finetune``) runs SB3's torch SAC/TQC learner: a SAC or
+TQC run of this backend is converted to the SB3 model of the same architecture first
+(:func:`torch_model_from`: actor, critics, target critics, entropy coefficient and the Adam
+moments of each), so one fine-tuning learner serves both backends. CrossQ and TD3 runs are
+not fine-tuned (nor are the torch backend's).
 """
 
 from __future__ import annotations
@@ -193,3 +196,200 @@ def policy_from_model(model, obs_rms=None, obs_epsilon: float = 1e-8, obs_clip: 
         obs_mean=None if obs_rms is None else np.array(obs_rms.mean), obs_var=None if obs_rms is None else np.array(obs_rms.var),
         obs_epsilon=obs_epsilon, obs_clip=obs_clip,
     )  # fmt: skip
+
+
+# --- SBX -> SB3 (torch), for fine-tuning on the arm ----------------------------------------------
+_TORCH_ACTIVATIONS = {"relu": "ReLU", "tanh": "Tanh"}
+
+
+def torch_model_from(model, sb3_kwargs: dict):
+    """The SB3 SAC / sb3-contrib TQC model (torch, CPU) that equals the SBX SAC/TQC ``model``.
+
+    ``sb3_kwargs`` are the run's SB3 constructor arguments (its hyperparameter block, torch
+    convention: what :func:`build_model` translated). The layouts (flax ``Dense`` kernels are
+    (in, out), torch ``Linear`` weights (out, in): every kernel is transposed):
+
+    * actor: SBX ``Dense_0..Dense_{h-1}``, the mean ``Dense_h``, the log-std head
+      ``Dense_{h+1}`` (both clipped to [-20, 2] as SB3's) -> ``latent_pi``'s ``Linear``s,
+      ``mu``, ``log_std``;
+    * SAC critics: SBX's ``VmapContinuousCritic_0`` holds the ``n_critics`` critics stacked on
+      a leading axis -> ``critic.q_networks[i]``; its ``target_params`` -> ``critic_target``;
+    * TQC critics: SBX's ``qf1_state``/``qf2_state`` (two critics, whatever ``n_critics``
+      says) -> ``critic.q_networks[0]``/``[1]`` (a TQC run with ``n_critics`` other than 2
+      is refused), targets likewise;
+    * the entropy coefficient: SBX's ``log_ent_coef`` -> ``log_ent_coef`` (or both constant);
+    * each Adam state (optax's ``count``, ``mu``, ``nu`` -> torch's ``step``, ``exp_avg``,
+      ``exp_avg_sq``: the same update rule when ``b1``, ``b2``, ``eps`` agree, checked here,
+      and ``eps_root`` is 0), and the step counters.
+
+    Raises ``ValueError`` for a model this mapping does not cover (CrossQ, TD3, another
+    activation, different Adam constants).
+    """
+    import torch
+
+    from .training import ALGO_CLASSES as TORCH_CLASSES
+
+    if isinstance(model, SAC):
+        algo = "sac"
+    elif isinstance(model, TQC):
+        algo = "tqc"
+    else:
+        raise ValueError(
+            f"only SBX SAC and TQC models convert to SB3 (fine-tuning), not {type(model).__name__}"
+        )
+    policy = model.policy
+    if getattr(policy, "use_sde", False):
+        raise ValueError("gSDE actors do not convert to SB3")
+    activation = _ACTIVATIONS.get(getattr(policy.activation_fn, "__name__", None))
+    if activation not in _TORCH_ACTIVATIONS:
+        raise ValueError(f"only ReLU or tanh networks convert to SB3, not {policy.activation_fn!r}")
+    kwargs = dict(sb3_kwargs)
+    policy_name = kwargs.pop("policy", "MlpPolicy")
+    policy_kwargs = dict(kwargs.pop("policy_kwargs", None) or {})
+    if algo == "tqc" and int(policy_kwargs.get("n_critics", 2)) != 2:
+        raise ValueError(
+            f"SBX's TQC trains 2 critics, this run asked for n_critics={policy_kwargs['n_critics']}: "
+            "it does not convert to sb3-contrib's TQC"
+        )
+    policy_kwargs["net_arch"] = {"pi": list(policy.net_arch_pi), "qf": list(policy.net_arch_qf)}
+    policy_kwargs["activation_fn"] = getattr(torch.nn, _TORCH_ACTIVATIONS[activation])
+    out = TORCH_CLASSES[algo](policy_name, None, device="cpu", policy_kwargs=policy_kwargs,
+                              _init_setup_model=False, **kwargs)  # fmt: skip
+    out.observation_space, out.action_space = model.observation_space, model.action_space
+    out.n_envs = int(model.n_envs)
+    out._setup_model()
+    out.num_timesteps, out._n_updates = int(model.num_timesteps), int(model._n_updates)
+    out._current_progress_remaining = float(model._current_progress_remaining)
+
+    torch_policy = out.policy
+    actor = torch_policy.actor
+    layers = _layers(_unfreeze(policy.actor_state.params))
+    names = _dense_names(layers)
+    linears = [m for m in actor.latent_pi if isinstance(m, torch.nn.Linear)] + [
+        actor.mu,
+        actor.log_std,
+    ]
+    if len(linears) != len(names):
+        raise ValueError(f"SBX actor of {len(names)} dense layers, SB3's has {len(linears)}")
+    _copy_adam(policy.actor_state.opt_state, actor.optimizer,
+               [(linear, layers[n], "params", n) for linear, n in zip(linears, names)])  # fmt: skip
+
+    critic, target = torch_policy.critic, torch_policy.critic_target
+    if algo == "sac":
+        stacked = _unfreeze(policy.qf_state.params)["params"]["VmapContinuousCritic_0"]
+        stacked_target = _unfreeze(policy.qf_state.target_params)["params"][
+            "VmapContinuousCritic_0"
+        ]
+        critic_names = _dense_names(stacked)
+        n_critics = next(iter(stacked.values()))["kernel"].shape[0]
+        if n_critics != len(critic.q_networks):
+            raise ValueError(f"SBX has {n_critics} critics, SB3's model {len(critic.q_networks)}")
+        pairs, target_pairs = [], []
+        for i in range(n_critics):
+            mods = [m for m in critic.q_networks[i] if isinstance(m, torch.nn.Linear)]
+            target_mods = [m for m in target.q_networks[i] if isinstance(m, torch.nn.Linear)]
+            for mod, target_mod, n in zip(mods, target_mods, critic_names, strict=True):
+                pairs.append((mod, {k: v[i] for k, v in stacked[n].items()}, "stacked", (n, i)))
+                target_pairs.append((target_mod, {k: v[i] for k, v in stacked_target[n].items()}))
+        _copy_adam(policy.qf_state.opt_state, critic.optimizer, pairs)
+    else:
+        target_pairs = []
+        states = (policy.qf1_state, policy.qf2_state)
+        for i, state in enumerate(states):
+            params = _unfreeze(state.params)["params"]
+            target_params = _unfreeze(state.target_params)["params"]
+            critic_names = _dense_names(params)
+            mods = [m for m in critic.q_networks[i] if isinstance(m, torch.nn.Linear)]
+            target_mods = [m for m in target.q_networks[i] if isinstance(m, torch.nn.Linear)]
+            pairs = [(m, params[n], "params", n) for m, n in zip(mods, critic_names, strict=True)]
+            _copy_adam(state.opt_state, critic.optimizer, pairs)
+            target_pairs += [(m, target_params[n]) for m, n in zip(target_mods, critic_names, strict=True)]  # fmt: skip
+    with torch.no_grad():
+        for mod, layer in target_pairs:
+            _copy_dense(mod, layer)
+
+    learned = type(model.ent_coef).__name__ == "EntropyCoef"
+    if learned != (out.ent_coef_optimizer is not None):
+        raise ValueError(
+            "the entropy coefficient is learned in one model and constant in the other"
+        )
+    if learned:
+        with torch.no_grad():
+            out.log_ent_coef.fill_(float(model.ent_coef_state.params["log_ent_coef"]))
+        adam = _adam_state(model.ent_coef_state.opt_state)
+        if int(adam.count) > 0:
+            out.ent_coef_optimizer.state[out.log_ent_coef] = {
+                "step": torch.tensor(float(adam.count), dtype=torch.float32),
+                "exp_avg": _tensor(adam.mu["log_ent_coef"]).reshape(out.log_ent_coef.shape),
+                "exp_avg_sq": _tensor(adam.nu["log_ent_coef"]).reshape(out.log_ent_coef.shape),
+            }
+    if float(np.asarray(out.target_entropy)) != float(np.asarray(model.target_entropy)):
+        raise ValueError(
+            f"target entropy {model.target_entropy} in SBX, {out.target_entropy} in SB3"
+        )
+    return out
+
+
+def _tensor(x):
+    """A float32 torch tensor of its own (a C-ordered copy: torch's fused Adam reads its state
+    tensors' memory in order, and a view of JAX's read-only buffer must not be written)."""
+    import torch
+
+    return torch.from_numpy(np.array(x, dtype=np.float32, order="C", copy=True))
+
+
+def _copy_dense(linear, layer: dict) -> None:
+    """flax Dense ``{"kernel": (in, out), "bias": (out,)}`` -> torch Linear (weight (out, in))."""
+    kernel = np.asarray(layer["kernel"], dtype=np.float32)
+    if tuple(linear.weight.shape) != kernel.T.shape:
+        raise ValueError(
+            f"a dense layer of kernel {kernel.shape} for a Linear of weight {tuple(linear.weight.shape)}"
+        )
+    linear.weight.copy_(_tensor(kernel.T))
+    linear.bias.copy_(_tensor(layer["bias"]))
+
+
+def _adam_state(opt_state):
+    """optax's ``ScaleByAdamState`` inside an (``inject_hyperparams``) Adam state."""
+    inner = getattr(opt_state, "inner_state", opt_state)
+    adam = inner[0]
+    if not all(hasattr(adam, k) for k in ("count", "mu", "nu")):
+        raise ValueError(f"not an optax Adam state: {type(adam).__name__}")
+    return adam
+
+
+def _copy_adam(opt_state, optimizer, pairs) -> None:
+    """Copy each (torch Linear, flax layer, where, name) pair's weights, and the Adam moments
+    of that layer (``where``: "params" -> ``mu["params"][name]``; "stacked" ->
+    ``mu["params"]["VmapContinuousCritic_0"][name][i]``) into ``optimizer``'s state."""
+    import torch
+
+    adam = _adam_state(opt_state)
+    hyper = getattr(opt_state, "hyperparams", {})
+    group = optimizer.param_groups[0]
+    for ours, theirs in ((("b1", "b2"), group["betas"]), (("eps",), (group["eps"],))):
+        for key, value in zip(ours, theirs):
+            if key in hyper and not np.isclose(float(hyper[key]), float(value), rtol=1e-6, atol=0):
+                raise ValueError(f"Adam's {key} is {float(hyper[key])} in SBX, {value} in SB3")
+    if "eps_root" in hyper and float(hyper["eps_root"]) != 0.0:
+        raise ValueError("optax's eps_root is not 0: torch's Adam has no such term")
+    count = int(adam.count)
+    mu, nu = _unfreeze(adam.mu)["params"], _unfreeze(adam.nu)["params"]
+    with torch.no_grad():
+        for linear, layer, where, name in pairs:
+            _copy_dense(linear, layer)
+            if count == 0:
+                continue
+            if where == "stacked":
+                n, i = name
+                m = {k: v[i] for k, v in mu["VmapContinuousCritic_0"][n].items()}
+                v = {k: x[i] for k, x in nu["VmapContinuousCritic_0"][n].items()}
+            else:
+                m, v = mu[name], nu[name]
+            for param, key in ((linear.weight, "kernel"), (linear.bias, "bias")):
+                transpose = key == "kernel"
+                optimizer.state[param] = {
+                    "step": torch.tensor(float(count), dtype=torch.float32),
+                    "exp_avg": _tensor(np.asarray(m[key]).T if transpose else m[key]),
+                    "exp_avg_sq": _tensor(np.asarray(v[key]).T if transpose else v[key]),
+                }

@@ -826,6 +826,42 @@ def test_lockstep_fine_tuning_is_bit_for_bit_reproducible_under_a_seed(tiny_run,
 
 
 @pytest.mark.slow
+def test_a_jax_run_fine_tunes_on_the_lockstep_emulator_as_its_sb3_conversion(tmp_path):
+    """A tiny SAC run of the JAX backend (SBX) fine-tunes like a torch run: the learner
+    starts from its SB3 conversion (policy_start.npz is the jax run's own export, bit for
+    bit), takes gradient steps on the arm's transitions, and saves an SB3 model."""
+    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("sbx", reason="the JAX backend needs the 'jax' extra (sbx-rl)")
+    sys.path.insert(0, str(Path(__file__).parent))
+    from tiny_runs import tiny_hp
+
+    from agents.policy_io import load_policy
+    from agents.training import ALGO_CLASSES, Trainer, load_run_policy
+    from dahl_gym.hardware.launch import ServerProcess
+
+    run = tmp_path / "sac-jax"
+    Trainer(out=run, algo="sac", steps=300, seed=3, hp=tiny_hp(backend="jax"), progress=False, quiet=True).run()  # fmt: skip
+    with ServerProcess(
+        ["--mode", "lockstep", "--scenario", str(RIG_C), "--lockstep-timeout", "60"]
+    ) as server:
+        s = _finetune(run, server.uri, tmp_path / "ft", minutes=0.1, seed=5, learning_starts=50, eval_every=3.0,
+                      episode_duration=1.0, sync_every=10, timeout=30.0, homing_allowance=1.0)  # fmt: skip
+    assert s["fault"] is None and s["error"] is None and s["gradient_steps"] > 0
+    exported, start = (
+        load_run_policy(run, "best"),
+        load_policy(tmp_path / "ft" / "policy_start.npz"),
+    )
+    for x, y in zip(exported.weights + exported.biases, start.weights + start.biases, strict=True):
+        np.testing.assert_array_equal(x, y)
+    config = json.loads((tmp_path / "ft" / "config.json").read_text())
+    assert config["source_backend"] == "jax"
+    final = ALGO_CLASSES["sac"].load(tmp_path / "ft" / "final_model.zip", device="cpu")  # torch SB3
+    last = load_policy(tmp_path / "ft" / "policy_last.npz")
+    np.testing.assert_array_equal(last.weights[-1], final.policy.actor.mu.weight.detach().numpy())
+    assert any(not np.array_equal(x, y) for x, y in zip(last.weights, start.weights))  # it learned
+
+
+@pytest.mark.slow
 def test_a_learner_that_stalls_for_1_s_does_not_trip_the_realtime_arm(tiny_run, tmp_path):
     """The server's watchdog is 100 periods (0.1 s, loose for a loaded test machine, 10x
     shorter than the stall): a loop that waited for the learner would trip it."""

@@ -165,15 +165,141 @@ def test_jax_run_resumes_with_its_backend(tmp_path):
     assert result.steps == 400 and not result.interrupted
 
 
-@pytest.mark.slow
-def test_jax_backend_refuses_ppo_and_finetune_refuses_jax_runs(tmp_path):
+def test_jax_backend_refuses_ppo():
     with pytest.raises(ValueError, match="jax backend runs"):
-        Trainer(out=tmp_path / "ppo", algo="ppo", hp={"backend": "jax"}, progress=False, quiet=True)
-    from agents.finetune.learner import FinetuneError, resolve_source
+        Trainer(out="unused", algo="ppo", hp={"backend": "jax"}, progress=False, quiet=True)
 
-    _train(tmp_path / "run", steps=100)
-    with pytest.raises(FinetuneError, match="jax backend"):
-        resolve_source(str(tmp_path / "run"))
+
+# --- SBX -> SB3 (torch): a jax run fine-tunes on the arm with the torch learner ---------------------
+def _trained_state(state, rng, steps: int = 3):
+    """``state`` after ``steps`` Adam steps on random gradients: moments and a count that are
+    not the fresh ones (what a trained model carries), without a training run."""
+    import jax
+
+    for _ in range(steps):
+        grads = jax.tree_util.tree_map(
+            lambda x: rng.standard_normal(np.shape(x)).astype(np.float32), state.params
+        )
+        state = state.apply_gradients(grads=grads)
+    return state
+
+
+def _critic_states(model) -> list[str]:
+    return ["qf_state"] if algo_of(model) == "sac" else ["qf1_state", "qf2_state"]
+
+
+def algo_of(model) -> str:
+    return type(model).__name__.lower()
+
+
+def _trained_sbx(algo: str):
+    """A tiny SBX model whose actor, critics, targets, entropy coefficient and Adam states all
+    differ from the fresh ones (and the targets from the critics)."""
+    import jax
+
+    model, venv = _model(algo, duration=1.0)
+    _perturb(model)
+    rng = np.random.default_rng(2)
+    policy = model.policy
+    policy.actor_state = _trained_state(policy.actor_state, rng)
+    for name in _critic_states(model):
+        state = _trained_state(getattr(policy, name), rng)
+        target = jax.tree_util.tree_map(
+            lambda x: x + 0.1 * rng.standard_normal(np.shape(x)).astype(np.float32),
+            state.params,
+        )
+        setattr(policy, name, state.replace(target_params=target))
+    model.ent_coef_state = _trained_state(model.ent_coef_state, rng)
+    return model, venv
+
+
+def _sbx_q(model, obs, act, target=False) -> np.ndarray:
+    """SBX's Q values as SB3's critic returns them: SAC (n_critics, n, 1); TQC (n, 2, n_quantiles)."""
+    states = [getattr(model.policy, n) for n in _critic_states(model)]
+    q = [np.asarray(s.apply_fn(s.target_params if target else s.params, obs, act)) for s in states]
+    return q[0] if algo_of(model) == "sac" else np.stack(q, axis=1)
+
+
+@pytest.mark.parametrize("algo", ["sac", "tqc"])
+def test_a_jax_model_converts_to_the_same_sb3_model(algo, tmp_path):
+    """torch_model_from: the SB3 model's deterministic action is SBX's and the exported
+    policy.npz's (float32 rounding: XLA, torch and numpy sum in different orders), its critics
+    and target critics give SBX's Q values, the entropy coefficient is SBX's, and one more Adam
+    step on the same gradient moves the actor's and the critics' weights as optax does (the
+    moments and step counts carried over)."""
+    import jax
+    import torch
+
+    from agents.jax_backend import torch_model_from
+
+    model, _ = _trained_sbx(algo)
+    sb3, _, _ = split_hyperparams(load_hyperparams(algo, TINY))
+    converted = torch_model_from(model, sb3)
+    assert type(converted).__module__.split(".")[0] in ("stable_baselines3", "sb3_contrib")
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(64, model.observation_space.shape[0])).astype(np.float32)
+    act = rng.uniform(-1, 1, size=(64, 2)).astype(np.float32)
+    action = model.predict(obs, deterministic=True)[0]
+    assert np.abs(action).max() > 0.05  # a policy that acts
+    np.testing.assert_allclose(
+        converted.predict(obs, deterministic=True)[0], action, atol=2e-6, rtol=0
+    )
+    exported = load_policy(policy_from_model(model, metadata=_meta(algo)).save(tmp_path / "p.npz"))
+    np.testing.assert_allclose(
+        exported.act(obs), converted.predict(obs, deterministic=True)[0], atol=2e-6, rtol=0
+    )
+    with torch.no_grad():
+        for net, target in ((converted.critic, False), (converted.critic_target, True)):
+            q = net(torch.from_numpy(obs), torch.from_numpy(act))
+            q = torch.stack(q).numpy() if algo == "sac" else q.numpy()
+            np.testing.assert_allclose(q, _sbx_q(model, obs, act, target), atol=1e-5, rtol=1e-6)
+    assert not np.allclose(_sbx_q(model, obs, act), _sbx_q(model, obs, act, True))  # targets apart
+    log_ent = float(model.ent_coef_state.params["log_ent_coef"])
+    assert float(converted.log_ent_coef.detach()) == log_ent != np.log(0.1)
+    # one more Adam step on one gradient, in both: the same weights after it
+    state = model.policy.actor_state
+    grads = jax.tree_util.tree_map(
+        lambda x: rng.standard_normal(np.shape(x)).astype(np.float32), state.params
+    )
+    after = state.apply_gradients(grads=grads).params["params"]
+    actor = converted.actor
+    linears = [m for m in actor.latent_pi if isinstance(m, torch.nn.Linear)] + [
+        actor.mu,
+        actor.log_std,
+    ]
+    names = sorted(after, key=lambda k: int(k.split("_")[1]))
+    for m, n in zip(linears, names, strict=True):
+        m.weight.grad = torch.from_numpy(np.asarray(grads["params"][n]["kernel"]).T.copy())
+        m.bias.grad = torch.from_numpy(np.asarray(grads["params"][n]["bias"]))
+    actor.optimizer.step()
+    for m, n in zip(linears, names):
+        np.testing.assert_allclose(
+            m.weight.detach().numpy(), np.asarray(after[n]["kernel"]).T, atol=2e-7, rtol=1e-6
+        )
+        np.testing.assert_allclose(
+            m.bias.detach().numpy(), np.asarray(after[n]["bias"]), atol=2e-7, rtol=1e-6
+        )
+    assert converted.actor.optimizer.state[actor.mu.weight]["step"] == 4  # 3 steps, then this one  # fmt: skip
+
+
+@pytest.mark.parametrize("algo", ["crossq", "td3"])
+def test_crossq_and_td3_do_not_convert_to_sb3_and_say_so(algo):
+    from agents.jax_backend import torch_model_from
+
+    model, _ = _model(algo, duration=1.0)
+    with pytest.raises(ValueError, match="only SBX SAC and TQC models convert"):
+        torch_model_from(model, split_hyperparams(load_hyperparams(algo, TINY))[0])
+
+
+def test_a_jax_tqc_run_of_other_than_2_critics_is_refused():
+    """SBX's TQC always trains 2 critics: a run that asked for 3 would not fine-tune what it
+    says it trained."""
+    from agents.jax_backend import torch_model_from
+
+    model, _ = _model("tqc", duration=1.0)
+    sb3, _, _ = split_hyperparams(load_hyperparams("tqc", {**TINY, "policy_kwargs.n_critics": 3}))
+    with pytest.raises(ValueError, match="SBX's TQC trains 2 critics"):
+        torch_model_from(model, sb3)
 
 
 def test_cli_backend_jax_bad_algo_is_a_clear_error(tmp_path):

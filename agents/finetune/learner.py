@@ -1,7 +1,7 @@
 """The learner: SB3 SAC/TQC from a simulation-trained run, fed by the actor on the arm.
 
 :class:`Finetuner` (``dahl-gym finetune``) loads the run's model (actor, critics, entropy
-coefficient), starts the actor process (:mod:`agents.finetune.actor`) on the backend,
+coefficient; a run of the JAX backend converted to the SB3 model first), starts the actor process (:mod:`agents.finetune.actor`) on the backend,
 and then, never blocking it: drains the transitions the actor streams into SB3's replay
 buffer (optionally seeded first with simulated transitions of the same policy on the
 training scenario), takes gradient steps at ``utd`` per transition once
@@ -254,9 +254,9 @@ def resolve_source(source: str, which: str = "best") -> tuple[Path, Path, dict]:
         raise FinetuneError(
             f"{path}: fine-tuning runs SAC or TQC runs (squashed-Gaussian actors), this one is {config.get('algo')!r}"
         )
-    if config.get("training", {}).get("backend", "torch") != "torch":
-        raise FinetuneError(f"{path}: a run of the {config['training']['backend']} backend; fine-tuning on the arm runs "
-                            "SB3's torch SAC/TQC models (train the starting run with --backend torch)")  # fmt: skip
+    backend = config.get("training", {}).get("backend", "torch")
+    if backend not in ("torch", "jax"):
+        raise FinetuneError(f"{path}: a run of the unknown backend {backend!r}")
     if config.get("training", {}).get("normalize"):
         raise FinetuneError(
             f"{path}: the run normalises observations (VecNormalize); fine-tuning takes runs without it"
@@ -268,6 +268,26 @@ def resolve_source(source: str, which: str = "best") -> tuple[Path, Path, dict]:
     except FileNotFoundError as exc:
         raise FinetuneError(str(exc)) from None
     return path, zip_path, config
+
+
+def load_torch_model(run_config: dict, zip_path: Path):
+    """The run's SB3 (torch) SAC/TQC model from ``zip_path``: a run of the JAX backend (SBX) is
+    converted to the SB3 model of the same architecture (:func:`agents.jax_backend.torch_model_from`:
+    the same actions, critics, targets, entropy coefficient and Adam moments), so the one
+    torch learner fine-tunes both."""
+    from ..training import ALGO_CLASSES
+
+    algo = run_config["algo"]
+    if run_config.get("training", {}).get("backend", "torch") != "jax":
+        return ALGO_CLASSES[algo].load(zip_path, device="cpu")
+    from ..hyperparams import split_hyperparams
+    from ..jax_backend import model_class, torch_model_from
+
+    sb3_kwargs, _, _ = split_hyperparams(run_config["hyperparams"])
+    try:
+        return torch_model_from(model_class(algo).load(zip_path), sb3_kwargs)
+    except ValueError as exc:
+        raise FinetuneError(f"{zip_path}: {exc}") from None
 
 
 def constant_schedule(value: float):
@@ -592,7 +612,6 @@ class Finetuner:
         """(model, policy metadata, the starting policy): the run's model with the learner's
         options, its deterministic export saved as policy_start.npz, and config.json."""
         from ..training import (
-            ALGO_CLASSES,
             fast_learner,
             load_run_policy,
             policy_from_model,
@@ -601,7 +620,7 @@ class Finetuner:
 
         cfg, out = self.cfg, self.out
         algo = self.run_config["algo"]
-        model = ALGO_CLASSES[algo].load(self.zip_path, device="cpu")
+        model = load_torch_model(self.run_config, self.zip_path)
         if self.run_config.get("training", {}).get("fast_learner"):
             fast_learner(model)
         if cfg.learning_rate is not None:
@@ -611,7 +630,8 @@ class Finetuner:
         start_policy = policy_from_model(model, metadata=meta)
         start_policy.save(out / "policy_start.npz")
         (out / "config.json").write_text(json.dumps({**asdict(self.cfg), "run": str(self.run_dir), "model": str(self.zip_path),
-                                                     "algo": algo, "versions": versions()}, indent=2, default=str))  # fmt: skip
+                                                     "algo": algo, "source_backend": self.run_config.get("training", {}).get("backend", "torch"),
+                                                     "versions": versions()}, indent=2, default=str))  # fmt: skip
         return model, meta, start_policy
 
     def _replay_buffer(self, model, capacity: int, reward_scale: float):
