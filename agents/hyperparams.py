@@ -33,7 +33,7 @@ TRAINING_KEYS = {
     "checkpoint_freq": "env steps between checkpoints",
     "torch_threads": "torch.set_num_threads",
     "backend": "torch (SB3, sb3-contrib) or jax (SBX, extra jax: SAC, TQC, TD3, CrossQ; agents/jax_backend.py)",
-    "fast_learner": "skip work in the gradient step that does not change the update (agents.training.fast_learner)",
+    "fast_learner": "skip work in the gradient step that does not change the update (agents.training.fast_learner; the jax backend: agents.jax_backend.fast_learner_kwargs)",
     "noise_type": "TD3 exploration noise: normal or none",
     "noise_std": "TD3 exploration noise std (fraction of the residual bound)",
 }

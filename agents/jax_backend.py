@@ -19,6 +19,11 @@ What differs from the torch backend, and how it is mapped here (:func:`translate
 * SBX's SAC/TQC/CrossQ ignore ``log_std_init``: the residual start
   (:func:`zero_init_actor`) sets the log-std head's bias to it, as the torch backend does.
 
+``fast_learner: true`` (the hyperparameter files' default) cuts per-step work that does not
+change the learning, as on the torch backend (:func:`fast_learner_kwargs`): the rollout's
+key split and action sampling in one jitted call, and a replay buffer whose samples are not
+copied into torch tensors that SBX turns back into numpy. The same updates, bit for bit.
+
 XLA runs one intra-op thread per process here (``XLA_FLAGS`` set before JAX is first
 imported, unless already set), so two runs share the 2 cores as the torch runs do
 (``torch_threads: 1``).
@@ -33,6 +38,7 @@ not fine-tuned (nor are the torch backend's).
 from __future__ import annotations
 
 import os
+from functools import partial
 
 os.environ.setdefault(
     "XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
@@ -44,7 +50,12 @@ with needs("the JAX backend (backend: jax) needs sbx-rl", "jax"):
     import jax
     import jax.numpy as jnp
     import numpy as np
+    import torch
     from sbx import SAC, TD3, TQC, CrossQ
+    from sbx.crossq.policies import CrossQPolicy
+    from sbx.sac.policies import SACPolicy
+    from sbx.tqc.policies import TQCPolicy
+    from stable_baselines3.common.buffers import ReplayBuffer
 
 from .policy_io import NumpyPolicy
 
@@ -94,6 +105,8 @@ def build_model(algo: str, venv, sb3_kwargs: dict, training: dict, seed: int, te
     cls = model_class(algo)
     kwargs = translate_kwargs(algo, sb3_kwargs)
     policy = kwargs.pop("policy", "MlpPolicy")
+    if training.get("fast_learner", False):
+        policy, kwargs = fast_learner_kwargs(algo, policy, kwargs)
     if action_noise is not None:
         kwargs["action_noise"] = action_noise
     model = cls(policy, venv, seed=seed, verbose=0, tensorboard_log=tensorboard_log, **kwargs)
@@ -102,6 +115,73 @@ def build_model(algo: str, venv, sb3_kwargs: dict, training: dict, seed: int, te
             model, float((sb3_kwargs.get("policy_kwargs") or {}).get("log_std_init", -3.0))
         )
     return model
+
+
+# --- a faster learner, same updates (fast_learner: true) -----------------------------------------
+@partial(jax.jit, static_argnums=0)
+def _split_and_sample(sample_action, actor_state, observations, key):
+    """SBX's ``reset_noise`` (a key split) and ``sample_action`` in one dispatch: the same
+    keys and actions (the same computation, traced into one XLA program)."""
+    key, noise_key = jax.random.split(key, 2)
+    return key, noise_key, sample_action(actor_state, observations, noise_key)
+
+
+class _FusedSampling:
+    """The rollout's stochastic action in one JAX dispatch instead of two (a Python-level
+    ``jax.random.split`` costs as much as the 64x64 actor's forward pass)."""
+
+    def _predict(self, observation, deterministic: bool = False):
+        if deterministic or self.use_sde:
+            return super()._predict(observation, deterministic=deterministic)
+        self.key, self.noise_key, action = _split_and_sample(
+            self.sample_action, self.actor_state, observation, self.key
+        )
+        return action
+
+
+class FastSACPolicy(_FusedSampling, SACPolicy):
+    """SBX's SAC policy, the stochastic action in one dispatch (:class:`_FusedSampling`)."""
+
+
+class FastTQCPolicy(_FusedSampling, TQCPolicy):
+    """SBX's TQC policy, the stochastic action in one dispatch (:class:`_FusedSampling`)."""
+
+
+class FastCrossQPolicy(_FusedSampling, CrossQPolicy):
+    """SBX's CrossQ policy, the stochastic action in one dispatch (:class:`_FusedSampling`)."""
+
+
+_FAST_POLICIES = {"sac": FastSACPolicy, "tqc": FastTQCPolicy, "crossq": FastCrossQPolicy}
+
+
+class NumpyReplayBuffer(ReplayBuffer):
+    """SB3's replay buffer whose samples wrap their numpy arrays as CPU tensors without a
+    copy: SBX's ``train`` turns them straight back into numpy (``.numpy()``, no copy either).
+    The same samples (the same indices from numpy's global generator); each sample's arrays
+    are fresh (fancy indexing), so nothing aliases the buffer's storage."""
+
+    def to_torch(self, array: np.ndarray, copy: bool = True) -> torch.Tensor:
+        return torch.as_tensor(array, device=self.device)
+
+
+def fast_learner_kwargs(algo: str, policy, kwargs: dict) -> tuple:
+    """(policy, kwargs) for ``fast_learner: true`` on the JAX backend: per-step work cut, the
+    same updates bit for bit (tests/test_jax_backend.py):
+
+    * SAC/TQC/CrossQ's ``MlpPolicy``: the key split and the sampling of the rollout's action
+      fused into one jitted call (:class:`FastSACPolicy` ...);
+    * the replay buffer: :class:`NumpyReplayBuffer` (no torch copies of each batch), unless
+      the hyperparameters name a buffer or n-step returns.
+
+    The classes are saved with the model (SB3 pickles SBX's policy and the buffer's class), so a
+    resumed run keeps them.
+    """
+    kwargs = dict(kwargs)
+    if policy == "MlpPolicy" and algo in _FAST_POLICIES:
+        policy = _FAST_POLICIES[algo]
+    if kwargs.get("replay_buffer_class") is None and int(kwargs.get("n_steps", 1)) == 1:
+        kwargs["replay_buffer_class"] = NumpyReplayBuffer
+    return policy, kwargs
 
 
 def _dense_names(params: dict) -> list[str]:

@@ -156,6 +156,67 @@ def test_tiny_seeded_jax_run_is_reproducible_and_exports(algo, tmp_path):
     assert a.steps == b.steps == 300
 
 
+@pytest.mark.parametrize("algo", ["sac", "tqc", "crossq"])
+def test_the_fast_jax_learner_samples_the_same_actions_and_batches(algo):
+    """fast_learner (the fused key split and sampling, the numpy-backed buffer): the same
+    stochastic actions and keys as SBX's own policy, step after step, and the same batches."""
+    from agents.jax_backend import NumpyReplayBuffer
+
+    plain, _ = _model(algo, duration=1.0, fast_learner=False)
+    fast, _ = _model(algo, duration=1.0, fast_learner=True)
+    assert type(fast.policy) is not type(plain.policy) and isinstance(
+        fast.replay_buffer, NumpyReplayBuffer
+    )
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(2, plain.observation_space.shape[0])).astype(np.float32)
+    for _ in range(20):
+        a, b = plain.predict(obs, deterministic=False)[0], fast.predict(obs, deterministic=False)[0]
+        np.testing.assert_array_equal(a, b)
+        assert not np.array_equal(a, plain.predict(obs, deterministic=True)[0])  # it explores
+    np.testing.assert_array_equal(np.asarray(plain.policy.key), np.asarray(fast.policy.key))
+    np.testing.assert_array_equal(
+        np.asarray(plain.policy.noise_key), np.asarray(fast.policy.noise_key)
+    )
+    n_obs, n = plain.observation_space.shape[0], plain.n_envs
+    for k in range(100):
+        step = (rng.normal(size=(n, n_obs)).astype(np.float32), rng.normal(size=(n, n_obs)).astype(np.float32),
+                rng.uniform(-1, 1, size=(n, 2)).astype(np.float32), rng.normal(size=n), np.arange(n) == k % 7,
+                [{"TimeLimit.truncated": k % 11 == 0}] * n)  # fmt: skip
+        plain.replay_buffer.add(*step)
+        fast.replay_buffer.add(*step)
+    np.random.seed(4)
+    a = plain.replay_buffer.sample(64)
+    np.random.seed(4)
+    b = fast.replay_buffer.sample(64)
+    for x, y in zip(a, b, strict=True):
+        if x is None:  # discounts: only for n-step returns
+            assert y is None
+            continue
+        np.testing.assert_array_equal(x.numpy(), y.numpy())
+        assert x.dtype == y.dtype
+
+
+@pytest.mark.slow
+def test_a_seeded_jax_run_learns_the_same_with_the_fast_learner(tmp_path):
+    """fast_learner changes no update: a tiny seeded run with it and without it ends with the
+    same actor and critics, bit for bit, and the same evaluations."""
+    _train(tmp_path / "fast", fast_learner=True)
+    _train(tmp_path / "plain", fast_learner=False)
+    for x, y in zip(
+        _final_params(tmp_path / "fast"), _final_params(tmp_path / "plain"), strict=True
+    ):
+        np.testing.assert_array_equal(x, y)
+    ea, eb = (
+        json.loads((tmp_path / n / "evaluations.json").read_text()) for n in ("fast", "plain")
+    )
+    assert [e["l2t"] for e in ea] == [e["l2t"] for e in eb]
+    from agents.jax_backend import FastSACPolicy, model_class
+
+    assert isinstance(
+        model_class("sac").load(tmp_path / "fast" / "final_model.zip").policy, FastSACPolicy
+    )
+
+
 @pytest.mark.slow
 def test_jax_run_resumes_with_its_backend(tmp_path):
     _train(tmp_path / "run", steps=200)
