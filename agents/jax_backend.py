@@ -128,15 +128,21 @@ def _split_and_sample(sample_action, actor_state, observations, key):
 
 class _FusedSampling:
     """The rollout's stochastic action in one JAX dispatch instead of two (a Python-level
-    ``jax.random.split`` costs as much as the 64x64 actor's forward pass)."""
+    ``jax.random.split`` costs as much as the 64x64 actor's forward pass). SBX's policy is a
+    torch ``Module``, whose ``__setattr__`` looks for parameters, buffers and submodules on
+    every assignment: the keys and the training flag, plain attributes, are set directly."""
 
     def _predict(self, observation, deterministic: bool = False):
         if deterministic or self.use_sde:
             return super()._predict(observation, deterministic=deterministic)
-        self.key, self.noise_key, action = _split_and_sample(
+        key, noise_key, action = _split_and_sample(
             self.sample_action, self.actor_state, observation, self.key
         )
+        self.__dict__["key"], self.__dict__["noise_key"] = key, noise_key
         return action
+
+    def set_training_mode(self, mode: bool) -> None:
+        self.__dict__["training"] = mode  # what SBX's own sets (its networks have no modes)
 
 
 class FastSACPolicy(_FusedSampling, SACPolicy):

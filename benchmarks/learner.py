@@ -112,3 +112,66 @@ def compare(settings: dict[str, dict], algo: str = "sac", seconds: float = 25.0,
     for model, _ in models.values():
         model.get_env().close()
     return results
+
+
+def table(results: dict[str, dict], against: dict[str, str], seconds: float) -> str:
+    """A Markdown table of :func:`compare`'s ``results``; each row's ratio per CPU second is
+    to the row ``against[name]`` (the first setting where not given)."""
+    first = next(iter(results))
+    lines = [
+        f"| setting ({seconds:g} s each, same seed, alternating slices) | agent steps | gradient steps "
+        "| agent steps/s (wall) | per CPU second | ratio (per CPU second) |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for name, r in results.items():
+        ref = against.get(name, first)
+        ratio = r["steps_per_cpu_s"] / results[ref]["steps_per_cpu_s"]
+        lines.append(f"| {name} | {r['steps']} | {r['gradient_steps']} | {r['steps_per_s']:.0f} | "
+                     f"{r['steps_per_cpu_s']:.0f} | {ratio:.2f}x {name} / {ref} |")  # fmt: skip
+    return "\n".join(lines)
+
+
+def main(argv=None) -> None:
+    """``python -m benchmarks.learner --setting NAME [vs=OTHER] KEY=VALUE ... --setting ...``:
+    SAC's training loop under each setting (``--hp`` overrides of sac.yml), timed side by side
+    in alternating slices in one process, agent steps per CPU second."""
+    import os
+    import platform
+
+    from agents.hyperparams import parse_overrides
+
+    from . import cli_parser
+
+    parser = cli_parser("benchmarks.learner", __doc__)
+    parser.add_argument("--setting", nargs="+", action="append", required=True, metavar="ARG",
+                        help="NAME, then optionally vs=OTHER (the row its ratio is to), then --hp overrides "
+                             "(e.g. --setting jax64 backend=jax policy_kwargs.net_arch=[64,64])")  # fmt: skip
+    parser.add_argument("--algo", default="sac")
+    parser.add_argument("--seconds", type=float, default=25.0, help="timed seconds per setting")
+    parser.add_argument("--slices", type=int, default=5, help="alternating slices")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--scenario", default="lab,randomized")
+    args = parser.parse_args(argv)
+    settings, against = {}, {}
+    for name, *rest in args.setting:
+        if name in settings or "=" in name:
+            parser.error(f"--setting: a new NAME first, got {name!r}")
+        if rest and rest[0].startswith("vs="):
+            against[name] = rest.pop(0)[3:]
+        settings[name] = parse_overrides(rest)
+    for name, ref in against.items():
+        if ref not in settings:
+            parser.error(f"--setting {name}: vs={ref} names no setting")
+    load = os.getloadavg()[0]
+    start = time.time()
+    results = compare(
+        settings, args.algo, args.seconds, args.slices, args.seed, scenario=args.scenario
+    )
+    print(table(results, against, args.seconds))
+    print(f"\n({platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}; {args.algo} on "
+          f"{args.scenario}, {args.slices} slices; load average {load:.2f} at start, {os.getloadavg()[0]:.2f} at the "
+          f"end; {time.time() - start:.0f} s in all.)")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
