@@ -128,21 +128,27 @@ def _split_and_sample(sample_action, actor_state, observations, key):
 
 class _FusedSampling:
     """The rollout's stochastic action in one JAX dispatch instead of two (a Python-level
-    ``jax.random.split`` costs as much as the 64x64 actor's forward pass). SBX's policy is a
-    torch ``Module``, whose ``__setattr__`` looks for parameters, buffers and submodules on
-    every assignment: the keys and the training flag, plain attributes, are set directly."""
+    ``jax.random.split`` costs as much as the 64x64 actor's forward pass).
+
+    SBX's policy is a torch ``Module``, whose ``__setattr__`` looks for parameters, buffers
+    and submodules on every assignment: SBX assigns the keys at each action, the training
+    flag at each rollout and the train states at each ``train``. A plain attribute that is
+    already set (not a tensor nor a module: torch keeps those out of ``__dict__``) is
+    assigned directly, which is what torch's ``__setattr__`` ends up doing for it."""
+
+    def __setattr__(self, name: str, value) -> None:
+        if name in self.__dict__ and not isinstance(value, (torch.Tensor, torch.nn.Module)):
+            self.__dict__[name] = value
+        else:
+            super().__setattr__(name, value)
 
     def _predict(self, observation, deterministic: bool = False):
         if deterministic or self.use_sde:
             return super()._predict(observation, deterministic=deterministic)
-        key, noise_key, action = _split_and_sample(
+        self.key, self.noise_key, action = _split_and_sample(
             self.sample_action, self.actor_state, observation, self.key
         )
-        self.__dict__["key"], self.__dict__["noise_key"] = key, noise_key
         return action
-
-    def set_training_mode(self, mode: bool) -> None:
-        self.__dict__["training"] = mode  # what SBX's own sets (its networks have no modes)
 
 
 class FastSACPolicy(_FusedSampling, SACPolicy):
