@@ -825,6 +825,23 @@ def test_lockstep_fine_tuning_is_bit_for_bit_reproducible_under_a_seed(tiny_run,
         assert any(not np.array_equal(x, y) for x, y in zip(a.weights, last.weights))
 
 
+def test_a_jax_run_without_the_jax_extra_is_a_clear_error_before_anything_is_written(
+    tmp_path, monkeypatch
+):
+    """Fine-tuning converts a jax run with SBX: without sbx-rl, the source is refused at once
+    (Finetuner's constructor), naming the extra, not with a traceback after --out was made."""
+    from agents.finetune.learner import FinetuneError, resolve_source
+
+    (tmp_path / "config.json").write_text(
+        json.dumps({"algo": "sac", "training": {"backend": "jax"}})
+    )
+    monkeypatch.setitem(
+        sys.modules, "agents.jax_backend", None
+    )  # import fails as without the extra
+    with pytest.raises(FinetuneError, match="a run of the JAX backend"):
+        resolve_source(str(tmp_path))
+
+
 @pytest.mark.slow
 def test_a_jax_run_fine_tunes_on_the_lockstep_emulator_as_its_sb3_conversion(tmp_path):
     """A tiny SAC run of the JAX backend (SBX) fine-tunes like a torch run: the learner

@@ -1,13 +1,14 @@
 """The learner: SB3 SAC/TQC from a simulation-trained run, fed by the actor on the arm.
 
 :class:`Finetuner` (``dahl-gym finetune``) loads the run's model (actor, critics, entropy
-coefficient; a run of the JAX backend converted to the SB3 model first), starts the actor process (:mod:`agents.finetune.actor`) on the backend,
-and then, never blocking it: drains the transitions the actor streams into SB3's replay
-buffer (optionally seeded first with simulated transitions of the same policy on the
-training scenario), takes gradient steps at ``utd`` per transition once
-``learning_starts`` are in, publishes the actor's weights after each chunk, writes
-TensorBoard scalars and checkpoints by arm time, and shows a progress bar in arm time.
-Torch runs on one thread at a lower OS priority than the loop (``learner_nice``).
+coefficient; a run of the JAX backend converted to the SB3 model first), starts the actor
+process (:mod:`agents.finetune.actor`) on the backend, and then, never blocking it: drains
+the transitions the actor streams into SB3's replay buffer (optionally seeded first with
+simulated transitions of the same policy on the training scenario), takes gradient steps
+at ``utd`` per transition once ``learning_starts`` are in, publishes the actor's weights
+after each chunk, writes TensorBoard scalars and checkpoints by arm time, and shows a
+progress bar in arm time. Torch runs on one thread at a lower OS priority than the loop
+(``learner_nice``).
 
 Deadline misses are booked by the actor per period into "learning" and "quiet" windows:
 for ``quiet_for`` s of every ``quiet_every`` s of arm time the learner sleeps, so the
@@ -257,6 +258,11 @@ def resolve_source(source: str, which: str = "best") -> tuple[Path, Path, dict]:
     backend = config.get("training", {}).get("backend", "torch")
     if backend not in ("torch", "jax"):
         raise FinetuneError(f"{path}: a run of the unknown backend {backend!r}")
+    if backend == "jax":  # converted to SB3 (load_torch_model): SBX loads it first
+        try:
+            import agents.jax_backend  # noqa: F401
+        except ImportError as exc:
+            raise FinetuneError(f"{path}: a run of the JAX backend: {exc}") from None
     if config.get("training", {}).get("normalize"):
         raise FinetuneError(
             f"{path}: the run normalises observations (VecNormalize); fine-tuning takes runs without it"
