@@ -248,3 +248,24 @@ def test_env_step_ab_times_every_env_case_in_both_trees_and_refuses_a_bad_revisi
         assert other > 0 and this > 0 and ratio == pytest.approx(this / other, rel=0.01)
     with pytest.raises(SystemExit, match="neither a folder nor a git revision"):
         env_step_ab.main(["no-such-revision-xyz"])
+
+
+def test_the_learner_command_times_settings_side_by_side_and_refuses_bad_ones(capsys):
+    pytest.importorskip("stable_baselines3")
+    from benchmarks import learner
+
+    tiny = [f"{k}={v}" for k, v in learner.QUICK_OVERRIDES.items()]
+    learner.main(["--seconds", "0.4", "--slices", "2", "--setting", "plain", "fast_learner=false", *tiny,
+                  "--setting", "fast", *tiny, "--setting", "fast-again", "vs=fast", *tiny])  # fmt: skip
+    out = capsys.readouterr().out
+    assert (
+        "1.00x plain / plain |" in out
+        and "x fast / plain |" in out
+        and "x fast-again / fast |" in out
+    )
+    assert "load average" in out
+    for bad, message in ((["--setting", "a", "vs=b"], "vs=b names no setting"),
+                         (["--setting", "a=1"], "a new NAME first")):  # fmt: skip
+        with pytest.raises(SystemExit) as exc:
+            learner.main(bad)
+        assert exc.value.code == 2 and message in capsys.readouterr().err
