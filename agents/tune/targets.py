@@ -5,7 +5,9 @@
 
 For each run folder of ``dahl-gym tune --backend sim --scenario RIG``: the deployed
 controller, the tuned classical reference (the run's ``model.yaml`` with its ``dob:``
-section), the policy candidate and the feed-forward (when the run made them), the earlier ``pd-dahl+dob`` default (50, 50, 10) and ``pd-dahl`` (the same identified model), each
+section, with its velocity lag when the tuning chose it), the policy candidate and the
+feed-forward (when the run made them), the earlier ``pd-dahl+dob`` default (50, 50, 10, no
+lag compensated) and ``pd-dahl`` (the same identified model), each
 on the paper trajectory of RIG in simulation (the test: no stage of the run ever tracked it),
 ``--seeds`` noise seeds; L2_T (rad/s), the deployed / tuned-classical ratio (target <= 0.7),
 dtau1 (RMS joint-1 torque change per 1 ms sample) against pd-dahl's (target <= 1.5x), the
@@ -52,6 +54,7 @@ def controllers_of(run: Path, summary: dict) -> dict:
             observer_bandwidth=50.0,
             filter_bandwidth=50.0,
             action_period=10,
+            velocity_lag=None,  # the earlier default: no lag compensated, whatever the model's
         ),
         "+dob tuned": make_controller("pd-dahl+dob", model=model),
     }
