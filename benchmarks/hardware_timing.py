@@ -116,6 +116,9 @@ def controllers(args, workdir: Path) -> tuple[dict, list[str]]:
     return found, notes
 
 
+#: the server's lines a failed row prints (the fault's detail names its cause: a driver's
+#: lost replies, a board's watchdog, ...; the episode line has the jitter max, the stall)
+FAULT_LINES = re.compile(r": fault |: episode \d+: ")
 DEADLINE_US = 900  # the server's deadline within a 1 ms period (deadline_guard 100 us)
 HISTOGRAM_US = 20_000
 
@@ -201,21 +204,25 @@ def run_one(name: str, factory, args, notes: list[str], duration: float | None =
 
                 sampler = threading.Thread(target=sample, daemon=True)
                 sampler.start()
+            failed = False
             try:
                 result = run_trial(controller, arm, duration=duration)
             except (
                 ArmError
             ) as exc:  # a fault of the arm side (e.g. a driver's lost replies): a note, not a crash
-                notes.append(
-                    f"{name}: {exc}; the server said: {server.stderr.strip().splitlines()[-1:]}"
-                )
+                notes.append(f"{name}: {exc}")
                 if floor is not None:
                     floor.kill()
-                return None
-            memory["end"] = (rss_kib(pid), rss_kib())
+                failed = True
+            if not failed:
+                memory["end"] = (rss_kib(pid), rss_kib())
             if sampler is not None:
                 sampler.join()
-        platform = cyclictest_summary(floor)
+        platform = None if failed else cyclictest_summary(floor)
+    if failed:  # the server's own account (it has stopped): the fault's detail, the episode
+        said = [line for line in server.stderr.splitlines() if FAULT_LINES.search(line)]
+        notes += [f"{name}: the server said: {line.strip()}" for line in said[-6:]]
+        return None
     counters = re.findall(r"driver counters (\{.*\})", server.stderr)
     if counters:
         notes.append(f"{name}: the CAN driver's counters at the end: {counters[-1]}")

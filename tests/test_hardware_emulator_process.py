@@ -7,6 +7,7 @@ read" are orderings, not durations (the durations are in benchmarks.hardware_tim
 
 import contextlib
 import dataclasses
+import gc
 import itertools
 import os
 import time
@@ -383,3 +384,106 @@ def test_the_benchmarks_real_time_rig_files_emulate_in_a_process_at_the_derived_
 
     rig = load_rig(Path(__file__).parents[1] / "benchmarks" / "data" / name)
     assert rig.emulate["process"] is True and rig.reply_timeout is None
+
+
+# --- a stall of the emulated motors' process ------------------------------------------------
+STALL = 0.1  # s the child is stopped (SIGSTOP): its commands queue on the pipe bus meanwhile
+BOARD_WATCHDOG = 0.05  # s: shorter than the stall, longer than this test's own scheduling gaps
+
+
+def stall_rig(kind: str):
+    spec = {
+        "driver": kind,
+        "bus": {"interface": "virtual", "channel": f"test-process-{next(_channels)}"},
+        "max_lost_replies": 1000,  # count the losses, do not trip
+        "emulate": {"scenario": "paper", "process": True},
+    }
+    if kind == "mit-can":
+        spec["joints"] = [{"id": 1, "model": dict(MODELS[0])}, {"id": 2, "model": dict(MODELS[1])}]
+    else:
+        spec["joints"] = [{"id": 1, "torque_limit": 15.0}, {"id": 2, "torque_limit": 4.0}]
+    return load_rig(spec)
+
+
+def paced_rounds(d, count: int | None = None, until: float | None = None) -> int:
+    """Pipelined rounds as the real-time server runs them (write, then the next period's
+    read) every 1 ms, re-anchored as the server's clock is after this process was late by
+    more than a period (no burst of rounds to catch up); ``count`` of them or until
+    ``time.perf_counter() >= until``."""
+    done, next_tick = 0, time.perf_counter()
+    while (count is None or done < count) and (until is None or time.perf_counter() < until):
+        d.write((0.2, 0.05))
+        next_tick += 0.001
+        now = time.perf_counter()
+        if now - next_tick > 0.001:
+            next_tick = now
+        time.sleep(max(0.0, next_tick - now))
+        d.read()
+        done += 1
+    return done
+
+
+@pytest.mark.parametrize("kind", ["mit-can", "moteus"])
+def test_a_stall_of_the_emulated_motors_costs_its_own_periods_and_the_rig_recovers(
+    kind, monkeypatch
+):
+    """The shared machine stops a process for tens of ms now and then. The emulated motors'
+    process stopped for STALL s while the host goes on sending (its commands queue on the
+    pipe bus; on a real bus the motors had them in time): the rounds during the stall lose
+    their replies, and within a few rounds after it every round is answered again.
+
+    * The queued commands' periods are run but only each motor's newest is answered
+      (``EmulatedPlant._serve``): answering the whole backlog sent the host two late
+      replies per stalled round, and the first of them after each write was taken for the
+      answer to the newest command, a measurement as old as the backlog.
+    * moteus: the boards' watchdog (mode 11, latched until a stop, a DriverError for the
+      driver) is judged by when each command was sent, so a stall of the emulator, which
+      real boards do not have, does not trip it (it did: the first frame after the stall
+      found the watchdog expired).
+
+    Counts only, no timing as a pass condition. On the shared 2-core machine, the 300
+    rounds after a 100-round stall: late replies 198-228 when every queued command is
+    answered, 1-36 with the fix; lost replies 0-34 either way (the emulator catching up).
+    """
+    if kind == "moteus":
+        pytest.importorskip("moteus")
+        from dahl_gym.hardware.drivers import moteus_driver
+
+        monkeypatch.setattr(moteus_driver, "WATCHDOG_TIMEOUT", BOARD_WATCHDOG)
+        driver = moteus_driver.MoteusDriver(stall_rig(kind))
+    else:
+        driver = MitCanDriver(stall_rig(kind))
+    gc.collect()  # a full collection of pytest's objects would stop the host, as the server's
+    gc.disable()  # gc.freeze before arming keeps it from doing
+    try:
+        with pipelined(driver) as d:
+            stalled, lost, lost_after, late_after = stall_and_count(d)
+    finally:
+        gc.enable()
+    # not one late reply per queued command, and not as many periods again to catch up
+    assert late_after <= stalled, (stalled, lost, lost_after, late_after)
+    assert max(lost_after) <= stalled // 2, (stalled, lost, lost_after, late_after)
+
+
+def stall_and_count(d) -> tuple[int, list[int], list[int], int]:
+    """100 rounds, then the emulator process stopped (SIGSTOP) for STALL s of rounds, then
+    300 rounds: (the stalled rounds, their lost replies per joint, the lost replies per
+    joint and the late replies of the 300 after)."""
+    import signal
+
+    paced_rounds(d, count=100)
+    before = d.counters()
+    os.kill(d.emulator.pid, signal.SIGSTOP)
+    try:
+        stalled = paced_rounds(d, until=time.perf_counter() + STALL)
+    finally:
+        os.kill(d.emulator.pid, signal.SIGCONT)
+    during = d.counters()
+    lost = [during["lost_replies"][j] - before["lost_replies"][j] for j in (0, 1)]
+    assert stalled > 10 and min(lost) >= stalled // 2  # the stall was silent for the driver
+    paced_rounds(d, count=300)  # no DriverError (moteus: no mode 11)
+    after = d.counters()
+    lost_after = [after["lost_replies"][j] - during["lost_replies"][j] for j in (0, 1)]
+    d.pipeline(False)
+    d.disable()
+    return stalled, lost, lost_after, after["late_replies"] - during["late_replies"]

@@ -59,23 +59,53 @@ class EmulatedPlant:
             return 0.05
         return max(0.0, self._round_deadline - time.perf_counter())
 
-    def _tick(self) -> None:
-        """Called under the lock at every wake-up of the bus thread (moteus: its watchdog)."""
+    def _tick(self, msg) -> None:
+        """Called under the lock at every wake-up of the bus thread, with the frame received
+        (None: the wait ran out); moteus: its watchdog."""
+
+    #: False while the frame being handled is superseded (:meth:`_serve`): its reply is not sent
+    _answer = True
+
+    def _board(self, msg) -> int | None:
+        """The index (0, 1) of the motor ``msg`` is addressed to, or None."""
+        return None
 
     def _serve(self) -> None:
+        """Serve the bus: each frame is handled with what is queued behind it. Frames queue
+        only when this thread (or the emulator's process) was behind the host, e.g. stopped
+        by the machine for 20 ms: the host has gone on sending, a command a period, and has
+        closed the rounds of all but its newest commands. A motor's reply to a command
+        superseded by a later one to it in the queue is not sent (:attr:`_answer` False
+        while it is handled; its period is still run): the host would drain it as late, or
+        take it for the answer to its newest command, a measurement as old as the backlog;
+        and answering the whole backlog kept the emulator behind for as many periods again
+        (``tests/test_hardware_emulator_process.py``, the stall tests). On a real bus a
+        motor answers each command within its period, so no such queue forms."""
+        recv, board = self.bus.recv, self._board
         while not self._stop.is_set():
-            msg = self.bus.recv(self._wait())
+            msg = recv(self._wait())
+            batch = [msg]
+            if msg is not None:
+                while (queued := recv(0.0)) is not None:
+                    batch.append(queued)
+            newest = {board(m): i for i, m in enumerate(batch)} if len(batch) > 1 else None
             with self._lock:
-                self._tick()
-                if msg is None:
-                    if (
-                        self._round_deadline is not None
-                        and time.perf_counter() >= self._round_deadline
-                    ):
-                        self._complete_round()
-                    continue
-                if not self.unplugged:
+                for i, msg in enumerate(batch):
+                    self._tick(msg)
+                    if msg is None:
+                        if (
+                            self._round_deadline is not None
+                            and time.perf_counter() >= self._round_deadline
+                        ):
+                            self._complete_round()
+                        continue
+                    if self.unplugged:
+                        continue
+                    if newest is not None:
+                        j = board(msg)
+                        self._answer = j is None or newest[j] == i
                     self._handle(msg)
+                    self._answer = True
 
     def reset(self, q0=None, seed: int | None = None) -> None:
         """A fresh rig of the scenario with ``seed`` (default the emulator's), at rest at ``q0``."""

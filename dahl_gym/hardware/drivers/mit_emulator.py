@@ -192,6 +192,7 @@ class EmulatedMitMotors(EmulatedPlant):
         self.last_torque = np.zeros((1, 2))  # joint torque applied over the last period, Nm
         self.motor_torque = [0.0, 0.0]  # the same at each motor's output, Nm
         self._pending: list[tuple | None] = [None, None]
+        self._quiet = [False, False]  # the pending command is superseded: no reply
         self._round_deadline: float | None = None
         self._outbox: list = []  # (due, frame) replies of the round being answered
         self._bus_free = 0.0  # host time at which the emulated wire is free again
@@ -259,6 +260,11 @@ class EmulatedMitMotors(EmulatedPlant):
             for _, msg in cluster:
                 self.bus.send(msg)
 
+    def _board(self, msg) -> int | None:
+        if msg.is_error_frame or msg.is_extended_id or msg.arbitration_id not in self.ids:
+            return None
+        return self.ids.index(msg.arbitration_id)
+
     def _handle(self, msg) -> None:
         if msg.is_error_frame:
             return
@@ -277,9 +283,8 @@ class EmulatedMitMotors(EmulatedPlant):
         end = self._on_wire(msg.dlc, msg.timestamp if self._sent_at else None)
         data = bytes(msg.data)
         if len(data) != 8:
-            self._reply(
-                j, not_before=end
-            )  # the firmware answers any frame; it reads 8 bytes regardless
+            if self._answer:  # the firmware answers any frame; it reads 8 bytes regardless
+                self._reply(j, not_before=end)
             return
         if data in (ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, SET_ZERO):
             if data == ENTER_MOTOR_MODE:
@@ -296,7 +301,8 @@ class EmulatedMitMotors(EmulatedPlant):
             elif not self.motor_mode[j]:
                 self.zero[j] += self.motor_state(j)[0]
                 end += self.zero_delay
-            self._reply(j, not_before=end)
+            if self._answer:
+                self._reply(j, not_before=end)
             return
         self.commands_received[j] += 1
         self.commands[j] = unpack_command(self.joints[j].model, data)
@@ -306,6 +312,7 @@ class EmulatedMitMotors(EmulatedPlant):
         ):  # a second command without the partner's: close the round first
             self._complete_round()
         self._pending[j] = end
+        self._quiet[j] = not self._answer  # superseded in the queue (EmulatedPlant._serve)
         if self._pending[1 - j] is None:
             self._round_deadline = time.perf_counter() + HOLD_WINDOW
             return
@@ -333,6 +340,6 @@ class EmulatedMitMotors(EmulatedPlant):
         self.periods += 1
         self._stepped()
         for k in (1, 0) if self.reverse else (0, 1):
-            if pending[k] is not None:
+            if pending[k] is not None and not self._quiet[k]:
                 self._reply(k, motor_torque[k], not_before=pending[k], batch=True)
         self._flush()

@@ -148,6 +148,8 @@ class EmulatedMoteus(EmulatedPlant):
         if bus is None:
             bus = can.Bus(interface="virtual", channel=rig.channel, receive_own_messages=False)
         self.bus = bus
+        # a pipe bus stamps a frame with the host's send time (the watchdog's clock: _arrival)
+        self._sent_at = bool(getattr(bus, "monotonic_timestamps", False))
         self.drop = [0, 0]
         self.fault = [0, 0]
         self.unplugged = False
@@ -168,11 +170,24 @@ class EmulatedMoteus(EmulatedPlant):
         wakeups = [t for t in (self._round_deadline, *self.deadline) if t is not None]
         return 0.05 if not wakeups else min(0.05, max(0.0, min(wakeups) - time.perf_counter()))
 
-    def _tick(self) -> None:
-        self._check_watchdog()
-
-    def _check_watchdog(self) -> None:
+    def _arrival(self, msg) -> float:
+        """Host time (``time.perf_counter``) at which ``msg`` reached the boards: on a pipe
+        bus (:mod:`.canpipe`, the boards' own process) the time the host sent it, else (or
+        with no frame) now. A board reads a frame when it is on the wire; the boards'
+        process, descheduled for 20 ms with the host's commands queued for it, must judge
+        its watchdog by when they were sent, or a stall of the emulator, which real boards
+        do not have, latches mode 11 for commands that came in time (a host that sent
+        nothing for that long still trips it)."""
         now = time.perf_counter()
+        if msg is not None and self._sent_at and msg.timestamp < now:
+            return msg.timestamp
+        return now
+
+    def _tick(self, msg) -> None:
+        self._check_watchdog(self._arrival(msg))
+
+    def _check_watchdog(self, now: float) -> None:
+        """Latch mode 11 on a board whose watchdog expired before host time ``now``."""
         for j in (0, 1):
             if (
                 self.deadline[j] is not None
@@ -257,6 +272,14 @@ class EmulatedMoteus(EmulatedPlant):
             )
         )
 
+    def _board(self, msg) -> int | None:
+        destination = msg.arbitration_id & 0x7F
+        return (
+            None
+            if msg.is_error_frame or destination not in self.ids
+            else self.ids.index(destination)
+        )
+
     def _handle(self, msg) -> None:
         destination, source = msg.arbitration_id & 0x7F, (msg.arbitration_id >> 8) & 0x7F
         if destination not in self.ids or msg.is_error_frame:
@@ -264,7 +287,7 @@ class EmulatedMoteus(EmulatedPlant):
         j = self.ids.index(destination)
         parsed = self._parse(bytes(msg.data))
         command, query = parsed.command, parsed.query
-        wants_reply = bool(msg.arbitration_id & 0x8000)
+        wants_reply = bool(msg.arbitration_id & 0x8000) and self._answer
         if MODE in command:
             mode = int(command[MODE])
             if mode == STOPPED:
@@ -281,7 +304,7 @@ class EmulatedMoteus(EmulatedPlant):
                 timeout = (
                     self.default_timeout if timeout is None or timeout == 0 else float(timeout)
                 )
-                self.deadline[j] = None if math.isnan(timeout) else time.perf_counter() + timeout
+                self.deadline[j] = None if math.isnan(timeout) else self._arrival(msg) + timeout
         if (
             self.mode[j] in (CURRENT, POSITION_MODE, BRAKE)
             and MODE in command
