@@ -663,3 +663,7 @@ def test_plant_equals_model_makes_the_truth_the_identified_model_and_keeps_the_s
     assert seen.encoder_counts == rig.sensing.encoder_counts
     with pytest.raises(ValueError, match="unknown variant 'no noise'; valid: as is"):
         variant(rig, "no noise", str(MODEL))
+    from agents.tune.limits import VARIANTS, removes_filter
+
+    # a lag-compensating reference drops its compensation exactly where the filter is gone
+    assert [removes_filter(n) for n in VARIANTS] == [False, False, True, True, True]

@@ -16,7 +16,9 @@ reference's L2_T any friction compensator could remove and how much is the sensi
   velocity noise; encoders as they are);
 * ``plant = model, true velocity``: both, the floor of the feedback structure itself.
 
-Two sets per run: its **validation rows** (the classical stage's own: the run's
+A reference that compensates the fitted velocity lag (``dob.velocity_lag``) runs the two
+variants without the filter without that compensation (:func:`removes_filter`); a deployed
+policy keeps its own metadata. Two sets per run: its **validation rows** (the classical stage's own: the run's
 ``scenario.yaml`` rigs, its seed, reference family and duration; the set the issue asks
 the question on) and, for reporting only, the **test**: the paper trajectory of the rig
 (``--backend sim`` runs, or ``--scenario RIG`` for a udp:// run) for the tuned reference
@@ -94,13 +96,26 @@ def validation_l2t(run: Path, scenarios: dict) -> dict:
     summary = json.loads((run / "summary.json").read_text())
     choice = summary["stages"]["classical"]["choice"]
     opts, v = choice["options"], choice["validation_set"]
-    setting = (opts["observer_bandwidth"], opts["filter_bandwidth"], opts["action_period"])
+    lag = opts.get("velocity_lag")
     out = {}
     for name, scenario in scenarios.items():
+        compensated = lag is not None and not removes_filter(name)
+        setting = (
+            opts["observer_bandwidth"],
+            opts["filter_bandwidth"],
+            opts["action_period"],
+            compensated,
+        )
         rows = _Validation("pd-dahl", str(run / "model.yaml"), scenario, v["rows"], v["seed"],
-                           v["reference"], v["duration"])  # fmt: skip
+                           v["reference"], v["duration"], lag)  # fmt: skip
         out[name] = float(np.mean(rows._episode(setting)[0]))
     return out
+
+
+def removes_filter(name: str) -> bool:
+    """Whether variant ``name`` takes the velocity filter away (then a reference that
+    compensates the fitted lag runs without that compensation: there is no lag to undo)."""
+    return "velocity filter" in name or "true velocity" in name
 
 
 def limits(run: Path, seeds: int = 3, scenario: str | None = None) -> dict:
@@ -116,10 +131,12 @@ def limits(run: Path, seeds: int = 3, scenario: str | None = None) -> dict:
     validation = validation_l2t(run, {n: variant(around, n, model) for n in VARIANTS})
     rig = get_scenario(scenario or summary["scenario"])
     picked = controllers_of(run, summary)
+    unlagged = controllers_of(run, summary, velocity_lag=None)
     test = {
-        label: {n: score(picked[key], variant(rig, n, model), seeds)[0] for n in VARIANTS}
+        label: {n: score((unlagged if removes_filter(n) else picked)[key], variant(rig, n, model), seeds)[0]
+                for n in VARIANTS}
         for label, key in (("tuned reference", "+dob tuned"), ("deployed", "deployed"))
-    }
+    }  # fmt: skip
     return {"run": str(run), "validation": validation, "test": test}
 
 

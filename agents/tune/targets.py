@@ -37,10 +37,11 @@ def score(controller, scenario: str, seeds: int) -> tuple[float, float]:
     return float(np.mean(l2t)), float(np.mean(dtau1))
 
 
-def controllers_of(run: Path, summary: dict) -> dict:
+def controllers_of(run: Path, summary: dict, **dob) -> dict:
     """The controllers of a tune run folder by label: ``pd-dahl``, ``+dob 50/50/10``, ``+dob
     tuned`` (the reference), ``feedforward`` and ``candidate`` (when the run made them) and
-    ``deployed``."""
+    ``deployed``. dob: options that override the model file's ``dob:`` section for the tuned
+    reference and the feed-forward (e.g. ``velocity_lag=None``)."""
     from agents.controller import ResidualController
     from agents.policy_io import load_policy
     from baselines import make_controller
@@ -56,11 +57,13 @@ def controllers_of(run: Path, summary: dict) -> dict:
             action_period=10,
             velocity_lag=None,  # the earlier default: no lag compensated, whatever the model's
         ),
-        "+dob tuned": make_controller("pd-dahl+dob", model=model),
+        "+dob tuned": make_controller("pd-dahl+dob", model=model, **dob),
     }
     ff = run / "feedforward.npz"
     if ff.is_file():
-        controllers["feedforward"] = make_controller("pd-dahl+dob", model=model, feedforward=ff)
+        controllers["feedforward"] = make_controller(
+            "pd-dahl+dob", model=model, feedforward=ff, **dob
+        )
     deployed = summary["deployed"]
     if deployed == "policy":
         controllers["deployed"] = ResidualController(load_policy(run / "policy.npz"))
