@@ -244,20 +244,21 @@ def _meta(**extra):
             "residual_gate": 0.0, "compensate_disturbance": True, **extra}  # fmt: skip
 
 
-@pytest.mark.parametrize("period", [1, 2, 10])
-def test_compensated_zero_action_is_the_tuned_dob_in_the_env_bit_for_bit(period):
+@pytest.mark.parametrize("period, lag", [(1, None), (2, None), (10, None), (2, (0.002, 0.001))])
+def test_compensated_zero_action_is_the_tuned_dob_in_the_env_bit_for_bit(period, lag):
     """The env's compensation refreshed every ``compensation_period`` samples while the (zero)
     action is held 10 ms: exactly make_controller("pd-dahl+dob", the same K_O, K_F,
-    action_period=compensation_period), every sample's torque."""
+    action_period=compensation_period, velocity_lag), every sample's torque."""
     env = gym.make("DahlArmResidual-v0", scenario="lab", baseline="pd-dahl", residual_scale=defaults.RESIDUAL_SCALE,
-                   compensate_disturbance=True, compensation_period=period, duration=1.0, **DOB_OPTS).unwrapped  # fmt: skip
+                   compensate_disturbance=True, compensation_period=period, velocity_lag=lag, duration=1.0,
+                   **DOB_OPTS).unwrapped  # fmt: skip
     env.reset(seed=5)
     core, commanded, done = env.core, [], False
     while not done:
         _, _, terminated, truncated, info = env.step(np.zeros(2))
         commanded.append(core.torque[0].copy())
         done = terminated or truncated
-    dob = make_controller("pd-dahl+dob", action_period=period, **DOB_OPTS)
+    dob = make_controller("pd-dahl+dob", action_period=period, velocity_lag=lag, **DOB_OPTS)
     trial = run_trial(
         dob, "lab", duration=1.0, seed=np.random.default_rng(int(core.episode_seeds[0]))
     )
@@ -268,7 +269,9 @@ def test_compensated_zero_action_is_the_tuned_dob_in_the_env_bit_for_bit(period)
     )
     held10 = run_trial(make_controller("pd-dahl+dob", action_period=10, **DOB_OPTS), "lab", duration=1.0,
                        seed=np.random.default_rng(int(core.episode_seeds[0])))  # fmt: skip
-    assert (info["l2t"] != held10.l2t()[0]) == (period != 10)  # the option changes the loop
+    assert (info["l2t"] != held10.l2t()[0]) == (
+        period != 10 or lag is not None
+    )  # the options change the loop
 
 
 @pytest.mark.parametrize("period", [1, 5])
@@ -404,31 +407,6 @@ def test_model_file_dob_section_round_trip_and_use(tmp_path):
 
 # --- the measured velocity's lag compensated from the reference (velocity_lag) ----------------
 LAG = (0.002, 0.001)  # s, per joint
-
-
-def test_compensated_zero_action_with_a_velocity_lag_is_that_dob_in_the_env_bit_for_bit():
-    env = gym.make("DahlArmResidual-v0", scenario="lab", baseline="pd-dahl", residual_scale=defaults.RESIDUAL_SCALE,
-                   compensate_disturbance=True, compensation_period=2, velocity_lag=LAG, duration=1.0,
-                   **DOB_OPTS).unwrapped  # fmt: skip
-    env.reset(seed=5)
-    core, commanded, done = env.core, [], False
-    while not done:
-        _, _, terminated, truncated, info = env.step(np.zeros(2))
-        commanded.append(core.torque[0].copy())
-        done = terminated or truncated
-    seed = int(core.episode_seeds[0])
-    dob = make_controller("pd-dahl+dob", action_period=2, velocity_lag=LAG, **DOB_OPTS)
-    trial = run_trial(dob, "lab", duration=1.0, seed=np.random.default_rng(seed))
-    assert info["l2t"] == trial.l2t()[0]
-    np.testing.assert_array_equal(
-        np.array(commanded),
-        trial.commanded_torque[defaults.ACTION_PERIOD - 1 :: defaults.ACTION_PERIOD, 0],
-    )
-    plain = run_trial(make_controller("pd-dahl+dob", action_period=2, **DOB_OPTS), "lab", duration=1.0,
-                      seed=np.random.default_rng(seed))  # fmt: skip
-    assert (
-        trial.l2t()[0] != plain.l2t()[0]
-    )  # the option changes the loop (rig-g: tests/test_sensing_lag.py)
 
 
 def test_deployed_controller_with_a_velocity_lag_is_that_dob_bit_for_bit():
