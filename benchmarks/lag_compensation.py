@@ -9,21 +9,22 @@ asks whether a classical controller can take that share back without more chatte
 1. the filter's time constant tau and the velocity noise per joint are fitted from the
    run's own identification logs (``DIR/identification/data/*.csv``,
    :func:`dahl_gym.identification.sensing_lag.fit_velocity_lag`), no truth read;
-2. :class:`LagCompensated` gives the controller ``qdot_meas + (w_d - L(w_d))``, L the
+2. ``+dob`` with ``velocity_lag`` set to the fitted lag
+   (:class:`dahl_gym.residual.ResidualControl`) sees ``qdot_meas + (w_d - L(w_d))``, L the
    sensing chain's lag applied to the reference (half a sample of the backward difference,
    then the fitted first-order filter): where the arm tracks, that is the velocity the
    filter delays, so the feedback and the observer compare like with like; it adds no
    noise (L acts on the reference only);
-3. both controllers, with the run's tuned K_O, K_F and P unchanged, on validation rows:
+3. both controllers (without and with the lag, whatever the run's ``dob:`` section says),
+   with the run's tuned K_O, K_F and P unchanged, on validation rows:
    ``--rows`` rigs of the run's ``scenario.yaml`` (its draws around the identified model)
    with the filter and the velocity noise pinned to the fitted values, seeds
    ``VALIDATION_SEED + i``, a ``sines-heldout`` reference of the row's own seed, 10 s; and,
    for reporting only, on the paper trajectory of the rig (``--backend sim`` runs).
 
 Prints L2_T (rad/s), the ratio and dtau1 against pd-dahl's on the same rows. numpy and
-scipy only. A probe, not a stage of ``dahl-gym tune``: the filter is not yet identified by
-``identify`` nor compensated in the env's compiled core that the classical tuning and the
-training use.
+scipy only. The probe that led to ``velocity_lag``; ``dahl-gym tune`` now fits the lag and
+lets its classical tuning choose the compensation (docs/classical.md).
 """
 
 from __future__ import annotations
@@ -35,39 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from dahl_gym.cli_options import add_number
-from dahl_gym.controller import AbstractController
 from dahl_gym.params import SAMPLE_PERIOD
-
-
-class LagCompensated(AbstractController):
-    """``inner`` fed ``qdot + (w_d - L(w_d))``; L: half a sample's delay (the backward
-    difference), then ``v += a (x - v)``, ``a = 1 - exp(-h / tau)`` per joint (tau (2,) s)."""
-
-    def __init__(self, inner: AbstractController, tau, dt: float = SAMPLE_PERIOD) -> None:
-        tau = np.asarray(tau, dtype=np.float64)
-        if tau.shape != (2,) or not np.all(np.isfinite(tau)) or np.any(tau < 0):
-            raise ValueError(f"tau: two time constants >= 0 s expected, got {tau!r}")
-        self.inner = inner
-        self.alpha = np.where(tau > 0, 1.0 - np.exp(-dt / np.maximum(tau, 1e-300)), 1.0)
-        self.previous = self.lagged = None
-
-    def reset(self, num_envs: int | None = None, mask=None) -> None:
-        self.inner.reset(num_envs, mask)
-        self.previous = self.lagged = None
-
-    def set_reference(self, w_d, wdot_d=None) -> None:
-        self.inner.set_reference(w_d, wdot_d)
-
-    def step(self, w_d, wdot_d, q, qdot) -> np.ndarray:
-        w_d = np.asarray(w_d, dtype=np.float64)
-        if self.previous is None:
-            self.previous, self.lagged = w_d.copy(), w_d.copy()
-        delayed = 0.5 * (self.previous + w_d)
-        self.previous = w_d.copy()
-        self.lagged = self.lagged + self.alpha * (delayed - self.lagged)
-        return self.inner.step(
-            w_d, wdot_d, q, np.asarray(qdot, dtype=np.float64) + (w_d - self.lagged)
-        )
 
 
 def identified_lag(run: Path):
@@ -102,11 +71,8 @@ def validation(run: Path, lag, rows: int) -> dict:
     out = {}
     for name, controller in (
         ("pd-dahl", make_controller("pd-dahl", model=model)),
-        ("tuned +dob", make_controller("pd-dahl+dob", model=model)),
-        (
-            "+ lag compensation",
-            LagCompensated(make_controller("pd-dahl+dob", model=model), lag.tau),
-        ),
+        ("tuned +dob", make_controller("pd-dahl+dob", model=model, velocity_lag=None)),
+        ("+ lag compensation", make_controller("pd-dahl+dob", model=model, velocity_lag=lag.tau)),
     ):
         trial = run_trial(
             controller, around, seed=seeds, num_envs=rows, reference=reference, duration=10.0
@@ -124,10 +90,12 @@ def test_trajectory(run: Path, lag, seeds: int) -> dict:
     if summary["backend"] != "sim":
         return {}
     model = str(run / "model.yaml")
-    tuned = make_controller("pd-dahl+dob", model=model)
-    return {"tuned +dob": score(tuned, summary["scenario"], seeds)[0],
-            "+ lag compensation": score(LagCompensated(make_controller("pd-dahl+dob", model=model), lag.tau),
-                                        summary["scenario"], seeds)[0]}  # fmt: skip
+    tuned = make_controller("pd-dahl+dob", model=model, velocity_lag=None)
+    compensated = make_controller("pd-dahl+dob", model=model, velocity_lag=lag.tau)
+    return {
+        "tuned +dob": score(tuned, summary["scenario"], seeds)[0],
+        "+ lag compensation": score(compensated, summary["scenario"], seeds)[0],
+    }
 
 
 def main(argv=None) -> int:

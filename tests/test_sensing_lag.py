@@ -1,5 +1,5 @@
 """The velocity estimate's lag fitted from a log (dahl_gym.identification.sensing_lag) and
-the reference-side lag compensation probe (benchmarks.lag_compensation)."""
+the reference-side lag compensation (``velocity_lag``, dahl_gym.residual.ResidualControl)."""
 
 from __future__ import annotations
 
@@ -62,38 +62,24 @@ def test_bad_logs_are_refused_by_name(tmp_path):
 
 def test_lag_compensation_takes_back_what_the_filter_costs_without_more_chatter():
     from baselines import make_controller
-    from benchmarks.lag_compensation import LagCompensated
     from dahl_gym.runner import run_trial
 
     rig = get_scenario("rig-g")  # a 2 ms velocity filter
     tau = (rig.sensing.velocity_filter_time_constant,) * 2
-    plain = run_trial(make_controller("pd-dahl+dob"), rig, duration=3.0, seed=1)
-    comp = run_trial(LagCompensated(make_controller("pd-dahl+dob"), tau), rig, duration=3.0, seed=1)
-    none = run_trial(
-        LagCompensated(make_controller("pd-dahl+dob"), (0.0, 0.0)), rig, duration=3.0, seed=1
-    )
+
+    def trial(lag):
+        return run_trial(
+            make_controller("pd-dahl+dob", velocity_lag=lag), rig, duration=3.0, seed=1
+        )
+
+    plain, comp, none = trial(None), trial(tau), trial((0.0, 0.0))
     assert comp.l2t()[0] < 0.8 * plain.l2t()[0]
     dtau = lambda tr: np.sqrt(np.mean(np.diff(tr.commanded_torque[:, 0, 0]) ** 2))  # noqa: E731
     assert dtau(comp) < 1.1 * dtau(plain)
     # tau = 0 compensates only the backward difference's half sample: part of the way
     assert comp.l2t()[0] < none.l2t()[0] < plain.l2t()[0]
-    with pytest.raises(ValueError, match="two time constants >= 0 s"):
-        LagCompensated(make_controller("pd-dahl+dob"), (-1.0, 0.0))
-
-
-def test_the_controllers_velocity_lag_is_the_probes_compensation_bit_for_bit():
-    from baselines import make_controller
-    from benchmarks.lag_compensation import LagCompensated
-    from dahl_gym.runner import run_trial
-
-    lag = (0.002, 0.001)
-    option = run_trial(
-        make_controller("pd-dahl+dob", velocity_lag=lag), "rig-g", duration=1.0, seed=1
-    )
-    probe = run_trial(
-        LagCompensated(make_controller("pd-dahl+dob"), lag), "rig-g", duration=1.0, seed=1
-    )
-    np.testing.assert_array_equal(option.commanded_torque, probe.commanded_torque)
+    with pytest.raises(ValueError, match=r"velocity_lag must be two time constants in \[0, 1\] s"):
+        make_controller("pd-dahl+dob", velocity_lag=(-1.0, 0.0))
 
 
 def test_the_tuning_rule_tries_the_fitted_lag_and_keeps_it_where_validation_supports_it():
