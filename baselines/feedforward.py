@@ -31,7 +31,7 @@ from dahl_gym.disturbance import S_Z
 
 from .dob import DisturbanceCompensated
 
-FORMAT = "dahl-gym-feedforward/2"
+FORMAT = "dahl-gym-feedforward/3"
 AHEAD = 5  # samples: the reference ahead, a feature
 SIGNS = (0.003, 0.01, 0.03, 0.1, 0.3)  # rad/s: widths of the smoothed signs tanh(w / eps)
 #: samples: the reference further ahead (10-40 ms), its smoothed signs with widths FAR_SIGNS
@@ -41,22 +41,32 @@ FAR_SIGNS = (0.01, 0.03, 0.1)
 NUM_FEATURES = 16 + 2 * 2 * len(SIGNS) + len(FAR) * 2 * len(FAR_SIGNS)
 #: position harmonics a fit may add (sin, cos of n q_j, n = 1..64 per joint): the ripple and
 #: position-dependent friction a rig has at 8-64 periods per revolution; the tune stage takes
-#: them only where they predict the arm's own tables better (leave-one-reference-out)
+#: them only where they predict the arm's own data better (leave-one-reference-out)
 HARMONICS = 64
+#: the first harmonics again, times the smoothed sign tanh(w_j / SIGNED_WIDTH) of the
+#: reference: a Coulomb level that varies with the angle (1-4 periods per revolution on the
+#: ``randomized`` rigs) flips with the direction, which plain harmonics cannot express
+SIGNED_HARMONICS = 8
+SIGNED_WIDTH = 0.01  # rad/s
+
+
+def block_width(harmonics: int) -> int:
+    """Columns of the position block with ``harmonics`` H: 4 H plain, 4 min(H, 8) signed."""
+    return 4 * int(harmonics) + 4 * min(int(harmonics), SIGNED_HARMONICS)
 
 
 def num_features(harmonics: int = 0) -> int:
-    """Rows of the weights with ``harmonics`` position harmonics: 54 + 4 x harmonics."""
-    return NUM_FEATURES + 4 * int(harmonics)
+    """Rows of the weights with ``harmonics`` position harmonics: 54 + :func:`block_width`."""
+    return NUM_FEATURES + block_width(harmonics)
 
 
 def harmonics_of(weights) -> int:
-    """The number of position harmonics a (54 + 4 H, 2) weights array was fitted with."""
-    return (check_weights(weights).shape[0] - NUM_FEATURES) // 4
+    """The number of position harmonics (0 or :data:`HARMONICS`) a weights array was fitted with."""
+    return 0 if check_weights(weights).shape[0] == NUM_FEATURES else HARMONICS
 
 
 def check_weights(weights, what: str = "feed-forward weights") -> np.ndarray:
-    """``weights`` as a float64 (54, 2) or (54 + 4 H, 2) array (H = :data:`HARMONICS`), all
+    """``weights`` as a float64 (54, 2) or (:func:`num_features` (H), 2) array (H = :data:`HARMONICS`), all
     finite; a ValueError naming the problem (``what`` leads the message) for anything else."""
     weights = np.asarray(weights, dtype=np.float64)
     shapes = ((num_features(0), 2), (num_features(HARMONICS), 2))
@@ -86,6 +96,19 @@ def position_harmonics(q, harmonics: int) -> np.ndarray:
         out[:, j, :, 0] = np.sin(q[:, j, None] * n)
         out[:, j, :, 1] = np.cos(q[:, j, None] * n)
     return out.reshape(q.shape[0], -1)
+
+
+def position_block(q, w, harmonics: int) -> np.ndarray:
+    """(n, :func:`block_width` (H)) columns the weights' position block multiplies: the
+    :func:`position_harmonics` of q (n, 2) rad, then per joint j and n = 1..min(H, 8)
+    tanh(w_j / SIGNED_WIDTH) sin(n q_j) and ... cos(n q_j), w (n, 2) the reference, rad/s."""
+    q = np.atleast_2d(np.asarray(q, dtype=np.float64))
+    if not harmonics:
+        return np.empty((q.shape[0], 0))
+    hs = min(int(harmonics), SIGNED_HARMONICS)
+    sign = np.tanh(np.atleast_2d(np.asarray(w, dtype=np.float64)) / SIGNED_WIDTH)
+    signed = position_harmonics(q, hs).reshape(q.shape[0], 2, 2 * hs) * sign[:, :, None]
+    return np.hstack([position_harmonics(q, harmonics), signed.reshape(q.shape[0], -1)])
 
 
 def features(q, w, wdot, z, w_ahead, w_far=None) -> np.ndarray:
@@ -154,15 +177,21 @@ def _features_into(q, w, wdot, z, ref, k, horizons, inv_signs, inv_far, x):  # p
 
 
 @njit(cache=True)
-def _harmonics_into(q, harmonics, x, col0):  # pragma: no cover - numba
-    """:func:`position_harmonics` into ``x[:, col0:]``, by the angle-sum recurrence."""
+def _harmonics_into(q, w, harmonics, signed, inv_width, x, col0):  # pragma: no cover - numba
+    """:func:`position_block` into ``x[:, col0:]`` (``signed`` = min(H, 8)), by the
+    angle-sum recurrence."""
     for i in range(q.shape[0]):
         col = col0
+        scol = col0 + 4 * harmonics
         for j in range(2):
+            sign = np.tanh(w[i, j] * inv_width)
             s1, c1 = np.sin(q[i, j]), np.cos(q[i, j])
             s, c = s1, c1
-            for _ in range(harmonics):
+            for n in range(harmonics):
                 x[i, col], x[i, col + 1] = s, c
+                if n < signed:
+                    x[i, scol], x[i, scol + 1] = sign * s, sign * c
+                    scol += 2
                 s, c = s * c1 + c * s1, c * c1 - s * s1
                 col += 2
 
@@ -211,6 +240,7 @@ class FeedForward(DisturbanceCompensated):
         self._x = None  # (n, 54) the features of the sample, reused
         self.k = 0
         self.recorded: list = []  # (n, 54) per step, at the samples self.recorded_k
+        self.recorded_d: list = []  # (n, 2) Nm, the observer's d_hat at those samples
         self.recorded_k: list = []
 
     def set_reference(self, w_d, wdot_d=None) -> None:
@@ -220,7 +250,7 @@ class FeedForward(DisturbanceCompensated):
     def reset(self, num_envs=None, mask=None) -> None:
         super().reset(num_envs, mask)
         if mask is None or np.all(mask):
-            self.k, self.recorded, self.recorded_k = 0, [], []
+            self.k, self.recorded, self.recorded_k, self.recorded_d = 0, [], [], []
 
     def skip_to(self, k: int) -> None:
         """The loop skipped samples: the table row and the reference ahead are read at ``k``
@@ -232,16 +262,24 @@ class FeedForward(DisturbanceCompensated):
         """(steps, n, 54) the features of samples 0..steps - 1 as recorded (``record``), a
         sample the loop skipped (real time) filled with the one before, as a trial fills it;
         the rows of a fit, aligned with a table of ``steps`` samples."""
-        if not self.recorded:
+        return self._filled(self.recorded, steps, "features")
+
+    def recorded_disturbance(self, steps: int) -> np.ndarray:
+        """(steps, n, 2) Nm the observer's d_hat at samples 0..steps - 1 (``record``), aligned
+        with :meth:`recorded_features` (a skipped sample filled with the one before)."""
+        return self._filled(self.recorded_d, steps, "disturbance")
+
+    def _filled(self, recorded: list, steps: int, what: str) -> np.ndarray:
+        if not recorded:
             raise ValueError(
-                "no features recorded: build the controller with record=True and run it"
+                f"no {what} recorded: build the controller with record=True and run it"
             )
-        out = np.empty((steps, *self.recorded[0].shape))
+        out = np.empty((steps, *recorded[0].shape))
         ks = np.asarray(self.recorded_k)
         index = np.searchsorted(ks, np.arange(steps), side="right") - 1  # the last sample <= k
         if index[0] < 0:
-            raise ValueError(f"the features start at sample {ks[0]}, not 0")
-        out[:] = np.asarray(self.recorded)[index]
+            raise ValueError(f"the {what} start at sample {ks[0]}, not 0")
+        out[:] = np.asarray(recorded)[index]
         return out
 
     def _step(self, w_d, wdot_d, q, qdot, out) -> None:
@@ -259,11 +297,14 @@ class FeedForward(DisturbanceCompensated):
             z = self.control.observer.state[:, S_Z : S_Z + 2]
             _features_into(q, w_d, wdot_d, z, ref, kk, _HORIZONS, _INV_SIGNS, _INV_FAR_SIGNS, x)
             if self.harmonics:
-                _harmonics_into(q, self.harmonics, x, NUM_FEATURES)
+                _harmonics_into(q, w_d, self.harmonics, min(self.harmonics, SIGNED_HARMONICS), 1.0 / SIGNED_WIDTH, x,
+                                NUM_FEATURES)  # fmt: skip
             if self.record:
                 self.recorded.append(x[:, :NUM_FEATURES])
                 self.recorded_k.append(k)
         super()._step(w_d, wdot_d, q, qdot, out)
+        if self.record:  # the observer's d_hat of this sample (it has just taken q, qdot)
+            self.recorded_d.append(self.control.disturbance.copy())
         if self.table is not None:
             out += self.table[min(k, len(self.table) - 1)]
         else:

@@ -53,12 +53,13 @@ def add_tune_parser(sub) -> None:
         p,
         "--feedforward-references",
         8,
-        "training references of the feed-forward's ILC on the arm",
+        "training references of the feed-forward stage on the arm",
         note="; 0: no feed-forward",
         metavar="N",
     )
-    p.add_argument("--feedforward-iterations", type=int, default=8, metavar="N",
-                   help="ILC iterations per reference (default 8; the stage takes N_refs x (N + 1) x 10 s of arm time)")  # fmt: skip
+    p.add_argument("--feedforward-iterations", type=int, default=2, metavar="N",
+                   help="fits of the feed-forward, each tried on every reference (default 2; the stage takes "
+                        "N_refs x (N + 1) x 10 s of arm time)")  # fmt: skip
     add_number(p, "--seed", 0, "the first training seed, identification and fine-tuning seed")
     add_number(p, "--timeout", 5.0, "s to wait for the arm side")
     p.add_argument(

@@ -5,7 +5,13 @@ import numpy as np
 import pytest
 
 from agents.tune.acceptance import acceptance_references, run_acceptance
-from agents.tune.feedforward import choose_model, choose_ridge, fit_weights, ilc, learn_feedforward
+from agents.tune.feedforward import (
+    choose_model,
+    choose_ridge,
+    disturbance_targets,
+    fit_weights,
+    learn_feedforward,
+)
 from baselines import make_controller
 from baselines.feedforward import (
     HARMONICS,
@@ -14,6 +20,7 @@ from baselines.feedforward import (
     features,
     load_feedforward,
     num_features,
+    position_block,
     position_harmonics,
     positions,
     save_feedforward,
@@ -104,7 +111,7 @@ def test_bad_feed_forward_input_is_refused_by_name(tmp_path):
     with pytest.raises(ValueError, match="no such file"):
         make_controller("pd-dahl+dob", feedforward=tmp_path / "missing.npz")
     with pytest.raises(
-        ValueError, match=r"must have shape \(54, 2\) or \(310, 2\).*got \(35, 2\)$"
+        ValueError, match=r"must have shape \(54, 2\) or \(342, 2\).*got \(35, 2\)$"
     ):
         make_controller("pd-dahl+dob", feedforward=np.zeros((35, 2)))
     bad = np.zeros((NUM_FEATURES, 2))
@@ -131,33 +138,47 @@ def test_the_file_round_trip_is_bit_for_bit(tmp_path):
     assert meta == {"ridge": 0.01, "references": [{"first": 0.02}]}
 
 
-def _make(table=None, record=False):
-    return FeedForward(make_controller("pd-dahl"), table=table, record=record)
+def _make(table=None, weights=None, record=False, **dob):
+    return FeedForward(
+        make_controller("pd-dahl"), table=table, weights=weights, record=record, **dob
+    )
 
 
-def test_ilc_on_the_arm_lowers_the_measured_error_of_its_reference():
-    """The stage's ILC sees only what the arm measures (quantised encoders on lab)."""
+def test_the_observer_takes_the_feed_forward_as_the_low_passed_disturbance_the_fit_removes():
+    """On ``paper`` (the plant is the model) the only disturbance the observer sees is the
+    feed-forward itself, added after it: d_hat is then that torque, one sample late, through
+    the observer's two low-passes (:func:`observer_lowpass`), to the sampling error; so the
+    stage's targets ``d_hat - L(u_ff)`` are zero."""
+    rng = np.random.default_rng(12)
+    weights = rng.normal(scale=0.02, size=(num_features(HARMONICS), 2))
+    dob = {"observer_bandwidth": 150.0, "filter_bandwidth": 120.0, "action_period": 1}
+    ctrl = _make(weights=weights, record=True, **dob)
+    ref = acceptance_references(1, duration=2.0, seed=3)[0]
+    run_trial(ctrl, "paper", duration=2.0, reference=ref)
+    x = ctrl.recorded_features(2000)[:, 0]
+    applied = np.hstack([x, position_block(positions(x), x[:, 12:14], HARMONICS)]) @ weights
+    trial = {"disturbance": ctrl.recorded_disturbance(2000)[:, 0], "applied": applied}
+    lowpass = (150.0, 120.0, 1e-3)
+    assert np.sqrt(np.mean(trial["disturbance"] ** 2)) > 0.05  # the feed-forward is seen
+    residual = disturbance_targets(trial, lowpass)
+    assert np.sqrt(np.mean(residual**2)) < 0.003, np.sqrt(np.mean(residual**2))
+
+
+def test_the_fitted_feed_forward_lowers_the_true_error_of_a_reference_it_never_tracked():
+    """On ``lab`` (friction and payload the model misses), the stage's fit from two training
+    references lowers the true L2_T of a third, unseen one against the tuned +dob (its zero)."""
     arm = open_arm("lab")
-    ref = acceptance_references(1, duration=2.0, seed=5)[0]
-    seconds = []
-    result = ilc(arm, _make, ref, iterations=3, kv=[5.0, 4.0], on_trial=seconds.append)
-    levels = result["levels"]
-    assert levels.shape == (4,) and result["table"].shape == (2000, 2)
-    assert result["features"].shape == (2000, NUM_FEATURES)
-    assert seconds == [2.0] * 4 and result["arm_s"] == pytest.approx(8.0)
-    assert levels[-1] < 0.85 * levels[0], levels  # levels[0]: the tuned +dob itself
+    dob = {"observer_bandwidth": 140.0, "filter_bandwidth": 140.0, "action_period": 2}
+    make = lambda **kw: _make(**kw, **dob)  # noqa: E731
+    refs = acceptance_references(3, duration=3.0, seed=21)
+    import tempfile
+    from pathlib import Path
 
-
-def test_ilc_keeps_the_table_of_its_best_measured_trial_when_the_iteration_turns():
-    """A gain far too high makes every update worse than the tuned +dob alone: the table kept
-    for the fit is then the zero table of trial 0 (with that trial's features), not the last."""
-    arm = open_arm("lab")
-    ref = acceptance_references(1, duration=1.0, seed=5)[0]
-    result = ilc(arm, _make, ref, iterations=2, kv=[5.0, 4.0], alpha=40.0)
-    levels = result["levels"]
-    assert levels[1] > levels[0] and levels[2] > levels[0], levels
-    assert result["best"] == 0 and not np.any(result["table"])
-    assert result["features"].shape == (1000, NUM_FEATURES)
+    with tempfile.TemporaryDirectory() as tmp:
+        got = learn_feedforward(arm, make, refs[:2], 1, (140.0, 140.0, 1e-3), Path(tmp))
+    base = run_trial(make(table=np.zeros((3000, 2))), arm, duration=3.0, reference=refs[2]).l2t()[0]
+    ff = run_trial(make(weights=got["weights"]), arm, duration=3.0, reference=refs[2]).l2t()[0]
+    assert got["kept_round"] == 1 and ff < 0.9 * base, (ff, base)
 
 
 def test_the_ridge_is_chosen_by_leave_one_reference_out_and_the_fit_recovers_weights():
@@ -214,26 +235,41 @@ def test_the_compiled_path_adds_the_position_harmonics_of_the_weights():
     ff.reset(2)
     q, w, wdot, qdot = (rng.normal(size=(2, 2)) for _ in range(4))
     ff.step(w, wdot, q, qdot)
-    want = np.hstack([features(q, w, wdot, np.zeros((2, 2)), w), position_harmonics(q, HARMONICS)])
+    want = np.hstack([features(q, w, wdot, np.zeros((2, 2)), w), position_block(q, w, HARMONICS)])
     np.testing.assert_allclose(ff._x, want, atol=1e-12)  # the bristle starts at zero
     with pytest.raises(ValueError, match="position harmonics"):
         FeedForward(make_controller("pd-dahl"), weights=np.zeros((NUM_FEATURES + 4, 2)))
 
 
-def test_learn_feedforward_saves_each_reference_and_a_rerun_reuses_them(tmp_path):
+def test_learn_feedforward_saves_each_trial_and_a_rerun_reuses_them(tmp_path):
     arm = open_arm("lab")
     refs = acceptance_references(2, duration=1.0, seed=6)
     trials = []
-    first = learn_feedforward(arm, _make, refs, 1, [5.0, 4.0], tmp_path, on_trial=trials.append)
-    assert len(trials) == 4 and sorted(p.name for p in tmp_path.glob("ref-*.npz")) == [
-        "ref-1.npz",
-        "ref-2.npz",
-    ]
-    again = learn_feedforward(arm, _make, refs, 1, [5.0, 4.0], tmp_path, on_trial=trials.append)
+    lowpass = (50.0, 50.0, 1e-3)
+    first = learn_feedforward(arm, _make, refs, 1, lowpass, tmp_path, on_trial=trials.append)
+    assert trials == [1.0] * 4  # round 0 (the classical controller) and round 1, each reference
+    assert sorted(p.name for p in tmp_path.glob("round-*.npz")) == [
+        "round-0-ref-1.npz", "round-0-ref-2.npz", "round-1-ref-1.npz", "round-1-ref-2.npz"
+    ]  # fmt: skip
+    again = learn_feedforward(arm, _make, refs, 1, lowpass, tmp_path, on_trial=trials.append)
     assert len(trials) == 4  # nothing ran on the arm again
     np.testing.assert_array_equal(first["weights"], again["weights"])
-    assert first["weights"].shape == (num_features(first["harmonics"]), 2)
-    assert first["ridge"] in first["ridge_errors"] and first["harmonics"] in (0, HARMONICS)
+    assert first["weights"].shape in ((NUM_FEATURES, 2), (num_features(HARMONICS), 2))
+    assert [len(r["levels"]) for r in first["rounds"]] == [2, 2]
+    assert first["kept_round"] == int(np.argmin([r["mean"] for r in first["rounds"]]))
+
+
+def test_position_block_is_the_harmonics_then_the_signed_ones():
+    rng = np.random.default_rng(2)
+    q, w = rng.normal(size=(4, 2)), rng.normal(scale=0.02, size=(4, 2))
+    got = position_block(q, w, 3)
+    assert got.shape == (4, 4 * 3 + 4 * 3)
+    np.testing.assert_array_equal(got[:, :12], position_harmonics(q, 3))
+    sign = np.tanh(w[:, 1] / 0.01)
+    np.testing.assert_allclose(got[:, 12 + 6 + 2], sign * np.sin(2 * q[:, 1]), rtol=1e-14)
+    np.testing.assert_allclose(
+        got[:, 12 + 1], np.tanh(w[:, 0] / 0.01) * np.cos(q[:, 0]), rtol=1e-14
+    )
 
 
 def test_the_acceptance_of_several_candidates_tests_each_at_the_bonferroni_level():

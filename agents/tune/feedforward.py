@@ -1,31 +1,38 @@
 """Stage 4 of ``dahl-gym tune``: a feed-forward learned on the arm, on top of the tuned +dob.
 
-What a lab can fit from a few minutes of its own arm (docs/tune.md), numpy only:
+A model of what the identified model misses, fitted from a few minutes of the lab's own arm
+(docs/tune.md), numpy only. The tuned classical controller's observer already measures it:
+its ``d_hat`` is the torque the model does not explain (:mod:`dahl_gym.disturbance`), but
+through two low-passes (K_O, K_F), so it lags by ~10 ms. A fit of ``d_hat`` on state and
+reference *through the same low-passes* (:func:`observer_lowpass`, linear) is a fit of the
+disturbance itself, with no lag; added every 1 ms sample, it acts where the observer is late
+(the velocity reversals, the ripple at speed), and the observer cleans up what it misses.
 
-1. **Iterative learning control** on ``count`` training references of the arm
-   (:func:`feedforward_references`: draws of the training family with a seed of their own,
-   disjoint from the acceptance's and the validation's; never the paper trajectory). Per
-   reference, a torque table ``u(k)`` (Nm, (T, 2)) on top of the tuned classical controller
-   is updated after each trial from the error the controller *measured*:
-   ``u += smooth(alpha Kv e(k + lead))`` (``e = w_d - qdot_measured``, Kv the base's gains,
-   a zero-phase moving average over ``width`` samples), ``iterations`` times. The table kept
-   is the one whose trial *measured* the lowest error, not the last: on an arm whose sensing
-   the update's lead does not match (a velocity filter, a delay), the iteration can turn and
-   climb again after a few trials, and a fit of the last tables would learn that.
-2. **Ridge regression** of those tables on the features of their trial
+1. **Rounds on the arm** on ``count`` training references (:func:`feedforward_references`:
+   draws of the training family with a seed of their own, disjoint from the acceptance's
+   and the validation's; never the paper trajectory). Round 0 tracks each with the tuned
+   classical controller and records, per sample, the features and ``d_hat``; round r > 0
+   tracks them with the weights of fit r. The observer takes the feed-forward as
+   disturbance, so each trial's target is ``d_hat - L(u_ff)`` (:func:`disturbance_targets`).
+2. **Ridge regression** of the targets of every round so far on the low-passed features
    (:func:`baselines.feedforward.features`: measured position, the reference now, 5 ms and
-   10-40 ms ahead, the observer's model bristle): ``u ~ features @ W``. The ridge is chosen by
-   leave-one-reference-out prediction of the tables (the mean squared error in Nm^2 of
-   each reference's table predicted by the fit on the others), nothing else.
+   10-40 ms ahead, the observer's model bristle; with or without the position block of 64
+   harmonics and 8 direction-signed ones, the ripple and the angle-dependent friction). The
+   feature set and ridge are chosen by leave-one-reference-out prediction (Nm^2; a fold is a
+   reference, all its rounds), nothing else; the weights are minus the fit.
+3. **The weights kept** are those of the round whose trials *measured* the lowest mean L2_T
+   (zero weights, the classical controller itself, if no fit beat round 0).
 
 The result is ``DIR/feedforward.npz`` (:func:`baselines.feedforward.save_feedforward`), a
-candidate of the acceptance beside the RL policy. Each reference's ILC is saved as it
-finishes (``DIR/feedforward/ref-I.npz``): an interrupted stage continues with the next one.
+candidate of the acceptance beside the RL policy. Each trial is saved as it finishes
+(``DIR/feedforward/round-R-ref-I.npz``): an interrupted stage continues with the next one.
 
-On the validation rows of the classical tuning (outside the pipeline,
-``python -m benchmarks.feedforward_headroom``, which runs this stage's ILC and fit), this
-fit from 8 references gave 0.73-0.87x the tuned +dob, mean 0.81x
-(docs/results/classical-reference.md, where the stage's settings were chosen).
+Chosen on validation rigs (draws of a run's ``scenario.yaml``, each as the lab's arm: 8
+training references, 2 fits, 6 other references to score; docs/results/tune.md): 0.67-0.80x
+the tuned +dob's true L2_T on six of seven rows, where a regression of per-reference ILC
+tables (this stage before) carried 0.93-1.20x to the arm's held-out references. The ILC
+itself stays in ``python -m benchmarks.feedforward_headroom`` (its gain, lead and smoothing
+below), the bound of a feed-forward along one reference.
 """
 
 from __future__ import annotations
@@ -36,11 +43,11 @@ from pathlib import Path
 import numpy as np
 
 FEEDFORWARD_SEED = 36_000_012  # the training references' draw (not the acceptance's 36 000 006)
-REFERENCES = 8  # the defaults: the headroom study's 8 references x 8 iterations
-ITERATIONS = 8
-RIDGES = (1e-6, 1e-5, 1e-4, 1e-3, 1e-2, 1e-1)
-#: the ILC's gain, lead (samples), smoothing width (samples) and the samples from rest the fit
-#: leaves out: chosen on the validation rows, measured error (docs/results/classical-reference.md)
+REFERENCES = 8  # the defaults: 8 training references, 2 fits (3 rounds, 240 s of arm time)
+ITERATIONS = 2
+RIDGES = (1e-6, 1e-5, 1e-4, 1e-3, 1e-2, 1e-1, 1.0)
+#: the headroom benchmark's ILC gain, lead (samples), smoothing width (samples), and the
+#: samples from rest every fit leaves out (docs/results/classical-reference.md)
 ALPHA, LEAD, WIDTH, SKIP = 0.7, 2, 15, 100
 
 
@@ -65,43 +72,6 @@ def smooth(x: np.ndarray, width: int) -> np.ndarray:
     kernel = np.ones(width) / width
     return np.stack([np.convolve(np.convolve(x[:, j], kernel, "same")[::-1], kernel, "same")[::-1]
                      for j in range(x.shape[1])], axis=1)  # fmt: skip
-
-
-def ilc(arm, make_controller, reference, iterations: int, kv, alpha: float = ALPHA, lead: int = LEAD,
-        width: int = WIDTH, on_trial=None) -> dict:  # fmt: skip
-    """ILC on one reference (module docstring) on ``arm`` (an :class:`~dahl_gym.arm.Arm` or a
-    scenario); ``make_controller(table=..., record=...)`` builds the
-    :class:`~baselines.feedforward.FeedForward` of the classical controller. Returns
-    ``table`` (T, 2) Nm, the one of the trial that measured the lowest L2_T, ``features``
-    (T, 54) of that trial, ``best`` its index, ``levels`` (iterations + 1,) the measured L2_T
-    of every trial, rad/s, ``arm_s``. ``on_trial(seconds)`` is called after every trial (the
-    arm-time book)."""
-    from dahl_gym.runner import run_trial
-
-    w_d, wdot_d = reference
-    steps = len(w_d) - 1
-    table = np.zeros((steps, 2))
-    kv = np.asarray(kv, dtype=np.float64).reshape(2)
-    levels, arm_s, best = [], 0.0, None
-    for i in range(iterations + 1):
-        ctrl = make_controller(table=table, record=True)
-        trial = run_trial(ctrl, arm, duration=steps * arm.dt, reference=(w_d, wdot_d))
-        arm_s += steps * arm.dt
-        if on_trial is not None:
-            on_trial(steps * arm.dt)
-        e = trial.measured_velocity_error[:, 0]  # (T + 1, 2) rad/s: what the controller saw
-        levels.append(float(np.sqrt(np.mean(e[1:] ** 2)) if np.all(np.isfinite(e)) else math.inf))
-        if best is None or levels[-1] < levels[best["best"]]:
-            rows = ctrl.recorded_features(steps)[:, 0]
-            best = {"table": table, "features": rows, "best": i}
-        if i == iterations:
-            return {**best, "levels": np.array(levels), "arm_s": arm_s}
-        if not np.all(np.isfinite(e)):
-            raise RuntimeError(
-                f"ILC trial {i + 1} ended early (the safety stopped it); the feed-forward stops here"
-            )
-        table = table + smooth(alpha * kv * e[np.minimum(np.arange(steps) + lead, steps)], width)
-    raise AssertionError("unreachable")
 
 
 def _moments(table, row, skip: int) -> tuple:
@@ -148,26 +118,30 @@ def choose_ridge(tables, rows, ridges=RIDGES, skip: int = SKIP) -> tuple[float, 
 
 
 def with_harmonics(rows, harmonics: int) -> list:
-    """Each (T, 54) feature array with the :func:`~baselines.feedforward.position_harmonics`
-    of its positions appended, (T, 54 + 4 H); ``harmonics`` 0 leaves them as they are."""
-    from baselines.feedforward import position_harmonics, positions
+    """Each (T, 54) feature array with the :func:`~baselines.feedforward.position_block` of
+    its positions and reference appended, (T, :func:`~baselines.feedforward.num_features`
+    (H)); ``harmonics`` 0 leaves them as they are."""
+    from baselines.feedforward import position_block, positions
 
     if not harmonics:
         return list(rows)
-    return [np.hstack([r, position_harmonics(positions(r), harmonics)]) for r in rows]
+    return [np.hstack([r, position_block(positions(r), r[:, 12:14], harmonics)]) for r in rows]
 
 
-def choose_model(tables, rows, ridges=RIDGES, harmonics=None, skip: int = SKIP) -> dict:
+def choose_model(
+    tables, rows, ridges=RIDGES, harmonics=None, skip: int = SKIP, design=None
+) -> dict:
     """The feature set (without or with ``HARMONICS`` position harmonics) and ridge with the
     lowest leave-one-reference-out error of the predicted tables (Nm^2): the one rule for
     both. Returns ``harmonics``, ``ridge``, ``errors`` ({H: {ridge: error}}), ``weights``
-    (54 + 4 H, 2) fitted on all references."""
+    (num_features(H), 2) fitted on all references. ``design(H)``, if given, makes the
+    regressors of each reference instead of :func:`with_harmonics` of ``rows``."""
     from baselines.feedforward import HARMONICS
 
     harmonics = (0, HARMONICS) if harmonics is None else tuple(harmonics)
     best, errors = None, {}
     for h in harmonics:
-        x = with_harmonics(rows, h)
+        x = with_harmonics(rows, h) if design is None else design(h)
         ridge, errors[int(h)] = choose_ridge(tables, x, ridges, skip)
         if best is None or errors[int(h)][ridge] < best[2]:
             best = (int(h), ridge, errors[int(h)][ridge], x)
@@ -176,50 +150,120 @@ def choose_model(tables, rows, ridges=RIDGES, harmonics=None, skip: int = SKIP) 
             "weights": fit_weights(tables, x, ridge, skip)}  # fmt: skip
 
 
-def learn_feedforward(arm, make_controller, references: list, iterations: int, kv, folder: Path,
+def observer_lowpass(
+    x, observer_bandwidth: float, filter_bandwidth: float, dt: float
+) -> np.ndarray:
+    """``x`` (T, ...) through the observer's two low-passes, along axis 0: what the momentum
+    observer makes of a disturbance ``x`` (:mod:`dahl_gym.disturbance`, its discrete form:
+    ``r_k = (1 - K_O h) r_{k-1} + K_O h x_k``, then ``d_k = d_{k-1} + (1 - e^{-K_F h})
+    (r_k - d_{k-1})``, both from 0). Linear, so a fit of d_hat on the low-passed features is
+    a fit of the disturbance on the features themselves."""
+    from scipy.signal import lfilter
+
+    a = float(observer_bandwidth) * dt
+    b = 1.0 - math.exp(-float(filter_bandwidth) * dt)
+    r = lfilter([a], [1.0, -(1.0 - a)], np.asarray(x, dtype=np.float64), axis=0)
+    return lfilter([b], [1.0, -(1.0 - b)], r, axis=0)
+
+
+def disturbance_trial(arm, make_controller, reference, weights) -> dict:
+    """One trial of the tuned classical controller plus ``features @ weights`` ((54 or 342, 2)
+    Nm; None: no feed-forward) on ``reference``: ``features`` (T, 54) and ``disturbance``
+    (T, 2) Nm (the observer's d_hat) per sample, the ``applied`` feed-forward (T, 2) Nm, and
+    the ``measured`` L2_T (rad/s, what the controller saw; inf if the safety ended it)."""
+    from baselines.feedforward import harmonics_of, position_block, positions
+    from dahl_gym.runner import run_trial
+
+    w_d, wdot_d = reference
+    steps = len(w_d) - 1
+    if weights is None:
+        ctrl = make_controller(table=np.zeros((steps, 2)), record=True)
+    else:
+        ctrl = make_controller(weights=weights, record=True)
+    trial = run_trial(ctrl, arm, duration=steps * arm.dt, reference=(w_d, wdot_d))
+    e = trial.measured_velocity_error[:, 0]  # (T + 1, 2) rad/s
+    level = float(np.sqrt(np.mean(e[1:] ** 2))) if np.all(np.isfinite(e)) else math.inf
+    x = ctrl.recorded_features(steps)[:, 0]
+    d = ctrl.recorded_disturbance(steps)[:, 0]
+    if weights is None:
+        applied = np.zeros((steps, 2))
+    else:
+        block = position_block(positions(x), x[:, 12:14], harmonics_of(weights))
+        applied = np.hstack([x, block]) @ weights
+    return {"features": x, "disturbance": d, "applied": applied, "measured": level}
+
+
+def disturbance_targets(trial: dict, lowpass) -> np.ndarray:
+    """(T, 2) Nm: the low-passed disturbance the features must explain in ``trial``. The
+    observer takes the feed-forward applied over [k, k + 1) as disturbance at sample k + 1,
+    so ``d_hat = L(d + u_ff)`` and ``L(d) = d_hat - L(u_ff shifted by a sample)``."""
+    u = np.vstack([np.zeros((1, 2)), trial["applied"][:-1]])
+    return trial["disturbance"] - observer_lowpass(u, *lowpass)
+
+
+def learn_feedforward(arm, make_controller, references: list, iterations: int, lowpass, folder: Path,
                       ridges=RIDGES, on_trial=None, log=None) -> dict:  # fmt: skip
-    """Stages 1-2 of the module docstring; returns ``weights`` (54, 2) and the record
-    (per reference the measured L2_T of the first and last trial, the ridge choice).
-    Each reference's ILC is saved in ``folder`` as it finishes and reused on a rerun."""
+    """The stage (module docstring): ``iterations`` fits, each followed by a round of
+    trials of every reference with the new weights; round 0 is the classical controller.
+    ``lowpass`` = (K_O, K_F, dt) of its observer. Each trial is saved in ``folder``
+    (``round-R-ref-I.npz``) and reused on a rerun. Returns ``weights`` (the round whose
+    trials *measured* the lowest mean L2_T; zeros if none beat round 0), ``harmonics``,
+    ``ridge`` and the record."""
+    from baselines.feedforward import NUM_FEATURES, position_block, positions
+
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    tables, rows, per_ref = [], [], []
-    for i, reference in enumerate(references):
-        path = folder / f"ref-{i + 1}.npz"
-        if path.is_file():
-            with np.load(path) as data:
-                result = {k: np.array(data[k]) for k in ("table", "features", "levels")}
-                result["best"] = (
-                    int(data["best"]) if "best" in data.files else len(result["levels"]) - 1
-                )
-        else:
-            result = ilc(arm, make_controller, reference, iterations, kv, on_trial=on_trial)
-            tmp = folder / f".ref-{i + 1}.tmp.npz"
-            np.savez(
-                tmp,
-                table=result["table"],
-                features=result["features"],
-                levels=result["levels"],
-                best=result["best"],
-            )
-            tmp.replace(path)
-        levels = result["levels"]
+    xs: list[list] = [[] for _ in references]  # per reference, per round: features (T, 54)
+    ys: list[list] = [[] for _ in references]  # ... the low-passed disturbance (T, 2)
+    weights, rounds, fits = None, [], []
+    for r in range(int(iterations) + 1):
+        levels = []
+        for i, reference in enumerate(references):
+            path = folder / f"round-{r}-ref-{i + 1}.npz"
+            if path.is_file():
+                with np.load(path) as data:
+                    trial = {k: np.array(data[k]) for k in ("features", "disturbance", "applied")}
+                    trial["measured"] = float(data["measured"])
+            else:
+                trial = disturbance_trial(arm, make_controller, reference, weights)
+                if on_trial is not None:
+                    on_trial((len(reference[0]) - 1) * arm.dt)
+                if not math.isfinite(trial["measured"]):
+                    raise RuntimeError(
+                        f"round {r}, reference {i + 1} ended early (the safety stopped it); "
+                        "the feed-forward stops here"
+                    )
+                tmp = folder / f".round-{r}-ref-{i + 1}.tmp.npz"
+                np.savez(tmp, **{k: trial[k] for k in ("features", "disturbance", "applied")},
+                         measured=trial["measured"])  # fmt: skip
+                tmp.replace(path)
+            levels.append(trial["measured"])
+            xs[i].append(trial["features"])
+            ys[i].append(disturbance_targets(trial, lowpass))
+        rounds.append({"weights": weights, "levels": levels, "mean": float(np.mean(levels))})
         if log is not None:
-            log(f"feedforward: reference {i + 1}/{len(references)}: measured L2_T {levels[0]:.5f} -> "
-                f"{levels[result['best']]:.5f} rad/s (ILC trial {result['best']} of {len(levels) - 1}, kept)")  # fmt: skip
-        tables.append(result["table"])
-        rows.append(result["features"])
-        per_ref.append(
-            {
-                "first": float(levels[0]),
-                "last": float(levels[-1]),
-                "best": int(result["best"]),
-                "kept": float(levels[result["best"]]),
-                "levels": levels.tolist(),
-            }  # fmt: skip
-        )
-    model = choose_model(tables, rows, ridges)
-    return {"weights": model["weights"], "ridge": model["ridge"], "harmonics": model["harmonics"],
-            "ridge_errors": model["errors"][model["harmonics"]],
-            "model_errors": {str(h): e for h, e in model["errors"].items()}, "references": per_ref,
-            "rule": "feature set and ridge by leave-one-reference-out prediction of the ILC tables (Nm^2)"}  # fmt: skip
+            log(f"feedforward: round {r}/{iterations}: measured L2_T {np.mean(levels):.5f} rad/s "
+                f"(mean of {len(references)} references)")  # fmt: skip
+        if r == int(iterations):
+            break
+
+        # one fold per reference, all its rounds: a fold is a reference the fit has not seen
+        def design(h):
+            return [np.vstack([observer_lowpass(np.hstack([x, position_block(positions(x), x[:, 12:14], h)]),
+                                                *lowpass)[SKIP:] for x in trials]) for trials in xs]  # fmt: skip
+
+        targets = [np.vstack([y[SKIP:] for y in trials]) for trials in ys]
+        model = choose_model(targets, None, ridges, skip=0, design=design)
+        weights = -model["weights"]
+        fits.append({"harmonics": model["harmonics"], "ridge": model["ridge"],
+                     "errors": {str(h): e for h, e in model["errors"].items()}})  # fmt: skip
+    best = min(range(len(rounds)), key=lambda k: rounds[k]["mean"])
+    kept = rounds[best]["weights"]
+    fit = fits[best - 1] if best > 0 else {"harmonics": 0, "ridge": None, "errors": {}}
+    if kept is None:  # no fit beat the classical controller: zero weights are that controller
+        kept = np.zeros((NUM_FEATURES, 2))
+    return {"weights": kept, "kept_round": best, "harmonics": fit["harmonics"], "ridge": fit["ridge"],
+            "model_errors": fit["errors"], "rounds": [{"levels": r["levels"], "mean": r["mean"]} for r in rounds],
+            "references": [{"first": rounds[0]["levels"][i], "kept": rounds[best]["levels"][i]} for i in range(len(references))],
+            "rule": "d_hat on the observer-low-passed features; feature set and ridge by leave-one-reference-out "
+                    "prediction (Nm^2); the round whose trials measured the lowest mean L2_T kept"}  # fmt: skip

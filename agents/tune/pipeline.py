@@ -6,8 +6,9 @@ or ``dahl-gym serve``; or ``sim``: the emulator of a scenario in lockstep, start
 1. ``identify``  the identification (:func:`dahl_gym.identification.report.identify`) -> DIR/model.yaml
 2. ``ranges``    rigs around the identified model, by :mod:`agents.tune.ranges`' rule -> DIR/scenario.yaml
 3. ``classical``   the tuned classical reference on those rigs (:mod:`agents.tune.classical`)
-4. ``feedforward`` a feed-forward on top of it learned on the arm: ILC on training references,
-                   then ridge regression (:mod:`agents.tune.feedforward`) -> DIR/feedforward.npz
+4. ``feedforward`` a feed-forward on top of it learned on the arm: the observer's d_hat on
+                   training references regressed on state and reference, in rounds
+                   (:mod:`agents.tune.feedforward`) -> DIR/feedforward.npz
 5. ``train``       SAC residuals on top of that controller in simulation, several seeds (``agents.sweep``),
                    the seed chosen on the validation rigs only
 6. ``finetune``    the chosen policy fine-tuned on the arm for the rest of the arm budget (``agents.finetune``)
@@ -89,8 +90,8 @@ class TuneConfig:
     workers: int = 2
     reference: str = "sines-heldout"  # the training family (held out: never the paper trajectory)
     acceptance_count: int = 6
-    feedforward_references: int = 8  # ILC references of the feed-forward stage (0: no feed-forward)
-    feedforward_iterations: int = 8
+    feedforward_references: int = 8  # training references of the feed-forward stage (0: none)
+    feedforward_iterations: int = 2  # its fits, each tried on every reference (rounds: + 1)
     hp: dict = field(default_factory=dict)  # training overrides (tests: tiny)
     finetune: dict = field(
         default_factory=dict
@@ -484,9 +485,10 @@ class Tuner:
 
         choice, model = self.classical_choice(), str(self.out / "model.yaml")
 
-        def make(table=None, record=False):
+        def make(table=None, weights=None, record=False):
             c = classical_controller(choice, model)
-            return FeedForward(c.baseline, table=table, record=record, gain=c.gain, residual_scale=c.residual_scale,
+            return FeedForward(c.baseline, table=table, weights=weights, record=record, gain=c.gain,
+                               residual_scale=c.residual_scale,
                                torque_limit=c.torque_limit, **c.dob_options())  # fmt: skip
 
         return make
@@ -500,9 +502,7 @@ class Tuner:
         from .classical import classical_controller
         from .feedforward import feedforward_references, learn_feedforward
 
-        kv = classical_controller(
-            self.classical_choice(), str(self.out / "model.yaml")
-        ).baseline.gains()["kv"]
+        c = classical_controller(self.classical_choice(), str(self.out / "model.yaml"))
         references = feedforward_references(cfg.feedforward_references, cfg.reference)
 
         def on_trial(seconds):
@@ -511,9 +511,9 @@ class Tuner:
 
         arm = self._open_arm()
         try:
-            result = learn_feedforward(arm, self._feedforward_factory(), references, cfg.feedforward_iterations, kv,
-                                       self.out / "feedforward", on_trial=on_trial,
-                                       log=self._log)  # fmt: skip
+            lowpass = (c.observer_bandwidth, c.filter_bandwidth, arm.dt)
+            result = learn_feedforward(arm, self._feedforward_factory(), references, cfg.feedforward_iterations, lowpass,
+                                       self.out / "feedforward", on_trial=on_trial, log=self._log)  # fmt: skip
         except RuntimeError as exc:
             raise TuneArmFault(f"feed-forward: {exc}") from None
         finally:

@@ -75,22 +75,23 @@ def _figures(tuner, folder: Path) -> dict:
     except Exception as exc:  # noqa: BLE001 - a figure must not fail a finished run
         figures["errors"]["classical"] = str(exc)
     ff = stages.get("feedforward", {})
-    if ff.get("references"):
-        try:  # the ILC on the arm: measured L2_T per trial, per reference
+    if ff.get("rounds"):
+        try:  # the rounds on the arm: measured L2_T per round, per reference
             fig, ax = plt.subplots(figsize=(6.5, 3.6))
-            for i, r in enumerate(ff["references"]):
-                (line,) = ax.plot(
-                    range(len(r["levels"])), r["levels"], "o-", ms=3, label=f"ref {i + 1}"
+            levels = np.array([r["levels"] for r in ff["rounds"]])  # (rounds, references)
+            for i in range(levels.shape[1]):
+                ax.plot(
+                    range(len(levels)), levels[:, i], "o-", ms=3, alpha=0.6, label=f"ref {i + 1}"
                 )
-                if "best" in r:  # the trial whose table the fit uses
-                    ax.plot(r["best"], r["levels"][r["best"]], "*", ms=10, color=line.get_color())
-            ax.set_xlabel("ILC iteration (trial on the arm); star: the table kept")
+            ax.plot(range(len(levels)), levels.mean(axis=1), "k-", lw=2, label="mean")
+            ax.plot(ff["kept_round"], levels[ff["kept_round"]].mean(), "k*", ms=12)
+            ax.set_xlabel("round (0: the tuned classical controller); star: the weights kept")
             ax.set_ylabel("measured L2_T, rad/s")
             ax.set_title(
-                f"feed-forward: ILC on {len(ff['references'])} training references; ridge {ff['ridge']:g}",
+                f"feed-forward: {levels.shape[1]} training references; ridge {ff['ridge']}",
                 fontsize=9,
             )
-            ax.legend(fontsize=7, ncol=2)
+            ax.legend(fontsize=7, ncol=3)
             figures["feedforward"] = _save(fig, folder / "feedforward.png", out)
         except Exception as exc:  # noqa: BLE001
             figures["errors"]["feedforward"] = str(exc)
@@ -341,24 +342,29 @@ def format_report(tuner, summary: dict) -> str:
 def _feedforward_lines(ff: dict, fig: dict) -> list[str]:
     if not ff or ff.get("skipped"):
         return [f"Skipped: {ff.get('skipped', 'not run')}."]
-    refs = ff["references"]
+    if "rounds" not in ff:
+        return [
+            "Made by an earlier version of the stage (ILC tables); rerun the stage for this section."
+        ]
+    refs, rounds = ff["references"], ff["rounds"]
     lines = [
-        f"Iterative learning control on {len(refs)} training references on the arm ({ff['iterations']} iterations each, "
-        "the measured velocity error; the table of each reference's best measured trial kept), then a ridge regression of "
-        f"those tables on position, reference, reference 5 ms and 10-40 ms ahead and the model bristle (`feedforward.npz`; {ff['rule']}: ridge {ff['ridge']:g}, "
+        f"The observer's d_hat on {len(refs)} training references on the arm, regressed on position, "
+        "reference (now, 5 ms and 10-40 ms ahead) and the model bristle through the observer's own low-passes, "
+        f"in {len(rounds) - 1} rounds, each fit tried on every reference (`feedforward.npz`; {ff['rule']}: ridge {ff['ridge']}, "
         + (
             f"with {ff['harmonics']} position harmonics per joint)."
             if ff.get("harmonics")
             else "no position harmonics)."
-        ),
+        )
+        + f" Kept: round {ff['kept_round']}.",
         "",
-        "| reference | measured L2_T, first trial (tuned classical) | best ILC trial (kept) | last ILC trial |",
-        "|---:|---:|---:|---:|",
+        "| reference | " + " | ".join(f"round {k}" for k in range(len(rounds))) + " |",
+        "|---:|" + "---:|" * len(rounds),
         *[
-            f"| {i + 1} | {r['first']:.5f} | {r.get('kept', r['last']):.5f} (trial {r.get('best', ff['iterations'])}) "
-            f"| {r['last']:.5f} |"
-            for i, r in enumerate(refs)
+            f"| {i + 1} | " + " | ".join(f"{r['levels'][i]:.5f}" for r in rounds) + " |"
+            for i in range(len(refs))
         ],
+        "| mean | " + " | ".join(f"{r['mean']:.5f}" for r in rounds) + " |",
     ]
     if fig.get("feedforward"):
         lines += ["", f"![feedforward]({fig['feedforward']})"]
