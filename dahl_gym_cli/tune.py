@@ -22,8 +22,8 @@ def add_tune_parser(sub) -> None:
         after the last finished stage): 1 identify the arm (--out/model.yaml); 2 training and
         validation rigs around the identified model, ranges from the identification's own
         uncertainty (--out/scenario.yaml); 3 tune the classical reference pd-dahl+dob on those
-        rigs; 4 learn a feed-forward on top of it on the arm (ILC on training references, ridge
-        regression: --out/feedforward.npz); 5 train SAC residuals on top of it in simulation
+        rigs; 4 learn a feed-forward on top of it on the arm (the observer's d_hat on training
+        references regressed on state and reference: --out/feedforward.npz); 5 train SAC residuals on top of it in simulation
         (several seeds, the seed chosen on validation); 6 fine-tune on the arm for the rest of
         --arm-minutes; 7 accept on the arm: each candidate (policy, feed-forward) vs classical on
         held-out references, paired, a candidate deployed only if better with 95 % confidence

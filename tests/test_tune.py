@@ -572,11 +572,13 @@ def test_the_outputs_deploy_the_feedforward_when_it_is_the_accepted_candidate(tm
         "feedforward": paired_test(ff, classical, 0.975),
     }
     assert tests["feedforward"]["better"] and not tests["policy"]["better"]
-    refs = [{"first": 0.02, "last": 0.012, "levels": [0.02, 0.014, 0.012]}] * 2
+    refs = [{"first": 0.02, "kept": 0.014}] * 2
+    rounds = [{"levels": [0.02, 0.02], "mean": 0.02}, {"levels": [0.014, 0.014], "mean": 0.014}]
     stages = {"identify": {**done, "validation": {"torque_rms_relative": [0.02, 0.05]}, "identified_parameters": 16},
               "ranges": {**done, "rows": []}, "classical": {**done, "choice": choice},
-              "feedforward": {**done, "file": "feedforward.npz", "references": refs, "ridge": 0.01, "ridge_errors": {"0.01": 1e-3},
-                              "rule": "test", "iterations": 2, "references_count": 2},
+              "feedforward": {**done, "file": "feedforward.npz", "references": refs, "rounds": rounds, "kept_round": 1,
+                              "ridge": 0.01, "harmonics": 0, "model_errors": {"0": {"0.01": 1e-3}}, "rule": "test",
+                              "iterations": 1, "references_count": 2},
               "train": {**done, "runs": [], "chosen": {"seed": 0, "run": "none"}, "rule": "test"},
               "finetune": {**done, "parts": [], "skipped": "test", "candidate": "none.npz"},
               "accept": {**done, "classical": classical, "candidate": ff, "test": tests["feedforward"], "chosen": "feedforward",
@@ -596,6 +598,9 @@ def test_the_outputs_deploy_the_feedforward_when_it_is_the_accepted_candidate(tm
         and "learned feed-forward (feedforward.npz)" in report
     )
     assert "policy L2_T" in report and "feedforward L2_T" in report and "97.5 %" in report
+    assert (
+        "| mean | 0.02000 | 0.01400 |" in report and "Kept: round 1. Measured L2_T" in report
+    )  # the rounds on the arm
     assert (out / "figures" / "feedforward.png").is_file() and (
         out / "figures" / "acceptance.png"
     ).is_file()

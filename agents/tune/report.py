@@ -350,13 +350,14 @@ def _feedforward_lines(ff: dict, fig: dict) -> list[str]:
     lines = [
         f"The observer's d_hat on {len(refs)} training references on the arm, regressed on position, "
         "reference (now, 5 ms and 10-40 ms ahead) and the model bristle through the observer's own low-passes, "
-        f"in {len(rounds) - 1} rounds, each fit tried on every reference (`feedforward.npz`; {ff['rule']}: ridge {ff['ridge']}, "
+        f"round 0 the tuned classical controller, then {len(rounds) - 1} fits, each tried on every reference in the next "
+        f"round (`feedforward.npz`; {ff['rule']}: ridge {ff['ridge']}, "
         + (
             f"with {ff['harmonics']} position harmonics per joint)."
             if ff.get("harmonics")
             else "no position harmonics)."
         )
-        + f" Kept: round {ff['kept_round']}.",
+        + f" Kept: round {ff['kept_round']}. Measured L2_T, rad/s:",
         "",
         "| reference | " + " | ".join(f"round {k}" for k in range(len(rounds))) + " |",
         "|---:|" + "---:|" * len(rounds),
