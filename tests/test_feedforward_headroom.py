@@ -1,6 +1,7 @@
 """The feed-forward headroom study (benchmarks/feedforward_headroom.py) measures what it says."""
 
 import numpy as np
+import pytest
 
 from baselines import make_controller
 from baselines.feedforward import NUM_FEATURES
@@ -48,3 +49,42 @@ def test_weight_ilc_lowers_the_mean_measured_error_of_its_references_and_keeps_t
     means = got["levels"].mean(axis=1)
     assert got["levels"].shape == (3, 2) and got["weights"].shape == (NUM_FEATURES, 2)
     assert got["best"] > 0 and means[got["best"]] == means.min() < 0.95 * means[0]
+
+
+def test_the_feedforward_validation_runs_the_stage_on_a_fixed_row_and_scores_unseen_references(
+    tmp_path, capsys
+):
+    """benchmarks.feedforward_validation on a tune-like folder (lab's identified model, rigs
+    around it): every reset of a row's rig draws the same rig, and the printed table has a
+    row per validation row with a ratio per family."""
+    import json
+    import shutil
+
+    from benchmarks.feedforward_validation import fixed_rig, main
+
+    shutil.copy("agents/sweeps/lab-identified-model.yaml", tmp_path / "model.yaml")
+    (tmp_path / "scenario.yaml").write_text(
+        "name: around\nbase: lab\nbase_model: model.yaml\nrandomize:\n  mismatch:\n    coulomb: [-0.2, 0.2]\n"
+    )
+    choice = {"controller": "pd-dahl+dob", "options": {"observer_bandwidth": 140.0, "filter_bandwidth": 140.0,
+                                                       "action_period": 2}}  # fmt: skip
+    (tmp_path / "summary.json").write_text(
+        json.dumps({"stages": {"classical": {"choice": choice}}})
+    )
+    rig = fixed_rig(str(tmp_path / "scenario.yaml"), 7001)
+    rig.reset(seed=1)
+    first = {k: np.array(v) for k, v in rig.values.items()}
+    rig.reset(seed=2)
+    assert all(np.array_equal(first[k], rig.values[k]) for k in first)  # the same row's draw
+    assert first["mismatch.coulomb"].any()  # a draw, not the base
+    assert (
+        main(
+            [str(tmp_path), "--rows", "0", "--references", "2", "--iterations", "1", "--test", "1"]
+        )
+        == 0
+    )
+    out = capsys.readouterr().out
+    row = [line for line in out.splitlines() if line.startswith("| 0 |")]
+    assert len(row) == 1 and len(row[0].split("|")) == 8, out  # row, kept, H, ridge, two families
+    with pytest.raises(SystemExit):
+        main([str(tmp_path / "missing")])

@@ -202,10 +202,11 @@ def disturbance_targets(trial: dict, lowpass) -> np.ndarray:
 
 
 def learn_feedforward(arm, make_controller, references: list, iterations: int, lowpass, folder: Path,
-                      ridges=RIDGES, on_trial=None, log=None) -> dict:  # fmt: skip
+                      ridges=RIDGES, harmonics=None, on_trial=None, log=None) -> dict:  # fmt: skip
     """The stage (module docstring): ``iterations`` fits, each followed by a round of
     trials of every reference with the new weights; round 0 is the classical controller.
-    ``lowpass`` = (K_O, K_F, dt) of its observer. Each trial is saved in ``folder``
+    ``lowpass`` = (K_O, K_F, dt) of its observer; ``harmonics``: the feature sets offered
+    (:func:`choose_model`; default without and with the position block). Each trial is saved in ``folder``
     (``round-R-ref-I.npz``) and reused on a rerun. Returns ``weights`` (the round whose
     trials *measured* the lowest mean L2_T; zeros if none beat round 0), ``harmonics``,
     ``ridge`` and the record."""
@@ -253,7 +254,7 @@ def learn_feedforward(arm, make_controller, references: list, iterations: int, l
                                                 *lowpass)[SKIP:] for x in trials]) for trials in xs]  # fmt: skip
 
         targets = [np.vstack([y[SKIP:] for y in trials]) for trials in ys]
-        model = choose_model(targets, None, ridges, skip=0, design=design)
+        model = choose_model(targets, None, ridges, harmonics, skip=0, design=design)
         weights = -model["weights"]
         fits.append({"harmonics": model["harmonics"], "ridge": model["ridge"],
                      "errors": {str(h): e for h, e in model["errors"].items()}})  # fmt: skip
