@@ -51,6 +51,7 @@ def test_weight_ilc_lowers_the_mean_measured_error_of_its_references_and_keeps_t
     assert got["best"] > 0 and means[got["best"]] == means.min() < 0.95 * means[0]
 
 
+@pytest.mark.slow  # ~15 s: the stage's rounds and four scored trials
 def test_the_feedforward_validation_runs_the_stage_on_a_fixed_row_and_scores_unseen_references(
     tmp_path, capsys
 ):

@@ -52,12 +52,12 @@ ALPHA, LEAD, WIDTH, SKIP = 0.7, 2, 15, 100
 
 
 def feedforward_references(
-    count: int, family: str = "sines-heldout", seed: int = FEEDFORWARD_SEED
+    count: int, family: str = "sines-heldout", seed: int = FEEDFORWARD_SEED, duration: float = 10.0
 ) -> list:
-    """``count`` training references ``(w_d, wdot_d)`` of ``family``, each (N + 1, 2)."""
+    """``count`` training references ``(w_d, wdot_d)`` of ``family``, each (N + 1, 2), ``duration`` s."""
     from .acceptance import acceptance_references
 
-    return acceptance_references(count, family, seed=seed)
+    return acceptance_references(count, family, seed=seed, duration=duration)
 
 
 def arm_seconds(references: int, iterations: int, duration: float = 10.0) -> float:
