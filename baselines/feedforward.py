@@ -111,6 +111,16 @@ def position_block(q, w, harmonics: int) -> np.ndarray:
     return np.hstack([position_harmonics(q, harmonics), signed.reshape(q.shape[0], -1)])
 
 
+def with_position_block(x, harmonics: int) -> np.ndarray:
+    """The features the weights multiply, (n, :func:`num_features` (H)), from (n, 54)
+    :func:`features` (their positions and reference velocity, columns 12-13): ``x`` and its
+    :func:`position_block` (none for H = 0)."""
+    x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+    if not harmonics:
+        return x
+    return np.hstack([x, position_block(positions(x), x[:, 12:14], harmonics)])
+
+
 def features(q, w, wdot, z, w_ahead, w_far=None) -> np.ndarray:
     """(n, 54) features of one sample of n rows, from (n, 2) arrays: q measured position (rad),
     w and wdot the reference velocity and acceleration (rad/s, rad/s^2), z the observer's

@@ -112,7 +112,9 @@ def main(argv=None) -> int:
     p.add_argument("--harmonics", choices=("loo", "0", "64"), default="loo",
                    help="the feature set: the stage's choice (loo) or forced")  # fmt: skip
     p.add_argument("--test", type=int, default=4, help="test references per family (default 4)")
-    p.add_argument("--duration", type=float, default=10.0, help="seconds per reference (default 10)")
+    p.add_argument(
+        "--duration", type=float, default=10.0, help="seconds per reference (default 10)"
+    )
     args = p.parse_args(argv)
     missing = [
         f for f in ("summary.json", "model.yaml", "scenario.yaml") if not (args.run / f).is_file()
@@ -125,7 +127,10 @@ def main(argv=None) -> int:
         p.error(f"--rows must be comma-separated whole numbers, got {args.rows!r}")
     make, lowpass = run_factory(args.run)
     train = feedforward_references(args.references, duration=args.duration)
-    tests = {f: acceptance_references(args.test, f, seed=s, duration=args.duration) for f, s in TEST_SEEDS.items()}
+    tests = {
+        f: acceptance_references(args.test, f, seed=s, duration=args.duration)
+        for f, s in TEST_SEEDS.items()
+    }
     harmonics = None if args.harmonics == "loo" else (int(args.harmonics),)
     print(f"{args.run.name}: {args.references} training references, {args.iterations} fits, "
           f"harmonics {args.harmonics}; true L2_T ratio feed-forward / tuned +dob (geometric mean)")  # fmt: skip

@@ -24,6 +24,7 @@ from baselines.feedforward import (
     position_harmonics,
     positions,
     save_feedforward,
+    with_position_block,
 )
 from dahl_gym.arms import open_arm
 from dahl_gym.runner import run_trial
@@ -156,7 +157,7 @@ def test_the_observer_takes_the_feed_forward_as_the_low_passed_disturbance_the_f
     ref = acceptance_references(1, duration=2.0, seed=3)[0]
     run_trial(ctrl, "paper", duration=2.0, reference=ref)
     x = ctrl.recorded_features(2000)[:, 0]
-    applied = np.hstack([x, position_block(positions(x), x[:, 12:14], HARMONICS)]) @ weights
+    applied = with_position_block(x, HARMONICS) @ weights
     trial = {"disturbance": ctrl.recorded_disturbance(2000)[:, 0], "applied": applied}
     lowpass = (150.0, 120.0, 1e-3)
     assert np.sqrt(np.mean(trial["disturbance"] ** 2)) > 0.05  # the feed-forward is seen

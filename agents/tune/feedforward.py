@@ -121,11 +121,9 @@ def with_harmonics(rows, harmonics: int) -> list:
     """Each (T, 54) feature array with the :func:`~baselines.feedforward.position_block` of
     its positions and reference appended, (T, :func:`~baselines.feedforward.num_features`
     (H)); ``harmonics`` 0 leaves them as they are."""
-    from baselines.feedforward import position_block, positions
+    from baselines.feedforward import with_position_block
 
-    if not harmonics:
-        return list(rows)
-    return [np.hstack([r, position_block(positions(r), r[:, 12:14], harmonics)]) for r in rows]
+    return [with_position_block(r, harmonics) for r in rows]
 
 
 def choose_model(
@@ -171,7 +169,7 @@ def disturbance_trial(arm, make_controller, reference, weights) -> dict:
     Nm; None: no feed-forward) on ``reference``: ``features`` (T, 54) and ``disturbance``
     (T, 2) Nm (the observer's d_hat) per sample, the ``applied`` feed-forward (T, 2) Nm, and
     the ``measured`` L2_T (rad/s, what the controller saw; inf if the safety ended it)."""
-    from baselines.feedforward import harmonics_of, position_block, positions
+    from baselines.feedforward import harmonics_of, with_position_block
     from dahl_gym.runner import run_trial
 
     w_d, wdot_d = reference
@@ -188,8 +186,7 @@ def disturbance_trial(arm, make_controller, reference, weights) -> dict:
     if weights is None:
         applied = np.zeros((steps, 2))
     else:
-        block = position_block(positions(x), x[:, 12:14], harmonics_of(weights))
-        applied = np.hstack([x, block]) @ weights
+        applied = with_position_block(x, harmonics_of(weights)) @ weights
     return {"features": x, "disturbance": d, "applied": applied, "measured": level}
 
 
@@ -210,7 +207,7 @@ def learn_feedforward(arm, make_controller, references: list, iterations: int, l
     (``round-R-ref-I.npz``) and reused on a rerun. Returns ``weights`` (the round whose
     trials *measured* the lowest mean L2_T; zeros if none beat round 0), ``harmonics``,
     ``ridge`` and the record."""
-    from baselines.feedforward import NUM_FEATURES, position_block, positions
+    from baselines.feedforward import NUM_FEATURES, with_position_block
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -250,8 +247,8 @@ def learn_feedforward(arm, make_controller, references: list, iterations: int, l
 
         # one fold per reference, all its rounds: a fold is a reference the fit has not seen
         def design(h):
-            return [np.vstack([observer_lowpass(np.hstack([x, position_block(positions(x), x[:, 12:14], h)]),
-                                                *lowpass)[SKIP:] for x in trials]) for trials in xs]  # fmt: skip
+            return [np.vstack([observer_lowpass(with_position_block(x, h), *lowpass)[SKIP:] for x in trials])
+                    for trials in xs]  # fmt: skip
 
         targets = [np.vstack([y[SKIP:] for y in trials]) for trials in ys]
         model = choose_model(targets, None, ridges, harmonics, skip=0, design=design)
