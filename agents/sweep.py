@@ -631,7 +631,10 @@ def run_sweep(
                     results, errors = _run_local(todo, workers, progress, ctrl_c)
             finally:
                 progress.close()
-            interrupted = ctrl_c.count > 0
+            # a job stopped by a signal of its own (SIGTERM mapped to KeyboardInterrupt, as
+            # `dahl-gym tune` does) saved its checkpoint and returned: the sweep did not finish
+            stopped = any((s or {}).get("interrupted") for s in results.values())
+            interrupted = ctrl_c.count > 0 or stopped
         if interrupted:
             left = [j["out"] for j in all_jobs if run_state(j["out"]) != "done"]
             log(f"sweep interrupted: {len(all_jobs) - len(left)} of {plural(len(all_jobs), 'job')} finished, {len(left)} left "

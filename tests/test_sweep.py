@@ -307,3 +307,33 @@ def test_bad_variants_are_refused_by_name(tmp_path, text, message):
     cfg.write_text(text)
     with pytest.raises(SweepConfigError, match=message):
         load_config(cfg)
+
+
+@pytest.mark.slow
+def test_a_job_stopped_by_sigterm_stops_the_sweep_instead_of_counting_as_done(tmp_path):
+    """`dahl-gym tune` maps SIGTERM to KeyboardInterrupt; a one-worker sweep runs its job in
+    the process, whose training catches it, saves a checkpoint and returns. The sweep must then
+    raise SweepInterrupted (the tune stops with the arm at zero torque), not return the half
+    run as finished (the pipeline went on to fine-tune the arm after a `kill`)."""
+    import threading
+
+    from agents.sweep import SweepInterrupted, load_config, run_sweep
+
+    config = load_config(_config(tmp_path, "one", seeds=[0], workers=1))
+    run = tmp_path / "one" / "pd-dahl-sac-randomized-s0"
+
+    def kill_when_checkpointed():
+        end = time.monotonic() + 120
+        while (_latest(run) or {}).get("steps", 0) < 200 and time.monotonic() < end:
+            time.sleep(0.05)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    threading.Thread(target=kill_when_checkpointed, daemon=True).start()
+    try:
+        with pytest.raises(SweepInterrupted):
+            run_sweep(config, log=lambda *a: None, bar=False)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["interrupted"] and summary["steps"] < 2000
