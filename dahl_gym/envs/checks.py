@@ -33,8 +33,10 @@ Checks:
 8. ``seeding``: ``reset(seed=s)`` on two fresh envs, and again on a used one, gives the
    same episode; seeds s and s + 1 give different ones wherever something is drawn (the
    scenario's randomization or sensor noise, or a family reference). When the paper
-   reference is used, the check also runs with ``reference="family"``, so an env on a
-   scenario with nothing random (``paper``, ``lab``) still has to honour the seed.
+   reference is used, the check also runs with ``reference="family-heldout"``, so an env on
+   a scenario with nothing random (``paper``, ``lab``) still has to honour the seed (not
+   ``"family"``: one of its episodes in ten is the paper trajectory, so an env that ignored
+   the seed passed whenever its three resets all drew it, one run in a thousand).
 9. ``episode_length``: zero-action episodes truncate exactly at the horizon
    ``round(duration / 1 ms) // action_period`` policy steps, never earlier or later, and
    do not terminate: ``gym.make`` (with its TimeLimit), the bare env (its own
@@ -398,7 +400,7 @@ def _seeded_run(env: gym.Env, seed: int, actions: np.ndarray) -> list:
 def check_seeding(env_id: str, kwargs: dict) -> str:
     variants = [kwargs]
     if kwargs.get("reference", "paper") == "paper":
-        variants.append({**kwargs, "reference": "family"})
+        variants.append({**kwargs, "reference": "family-heldout"})
     notes = []
     for variant in variants:
         actions = _actions(31, 30) * 0.3  # the first 30 steps of an episode of the user's length
