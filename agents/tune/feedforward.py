@@ -27,9 +27,10 @@ The result is ``DIR/feedforward.npz`` (:func:`baselines.feedforward.save_feedfor
 candidate of the acceptance beside the RL policy. Each trial is saved as it finishes
 (``DIR/feedforward/round-R-ref-I.npz``): an interrupted stage continues with the next one.
 
-Chosen on validation rigs (draws of a run's ``scenario.yaml``, each as the lab's arm: 8
-training references, 2 fits, 6 other references to score; docs/results/tune.md): 0.67-0.80x
-the tuned +dob's true L2_T on six of seven rows, where a regression of per-reference ILC
+Chosen on validation rigs (``python -m benchmarks.feedforward_validation``: draws of a
+run's ``scenario.yaml``, each as the lab's arm, 8 training references, 2 fits, unseen
+references to score; docs/results/tune.md): 0.64-0.88x the tuned +dob's true L2_T on nine
+rows, where a regression of per-reference ILC
 tables (this stage before) carried 0.93-1.20x to the arm's held-out references. The ILC
 itself stays in ``python -m benchmarks.feedforward_headroom`` (its gain, lead and smoothing
 below), the bound of a feed-forward along one reference.
