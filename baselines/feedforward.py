@@ -1,19 +1,21 @@
 """A learned feed-forward on top of the tuned ``+dob``: the supervised peer of the residual policies.
 
 ``tau = tau_dob + u_ff`` every 1 ms sample, with ``u_ff`` either a table along one reference
-(``table``: iterative learning control, :mod:`agents.tune.feedforward`) or a linear model
-``u_ff = features(...) @ weights`` of the measured position, the reference now,
+(``table``: iterative learning control, ``benchmarks.feedforward_headroom``) or a linear
+model ``u_ff = features(...) @ weights`` of the measured position, the reference now,
 :data:`AHEAD` samples ahead and 10-40 ms ahead (:data:`FAR`), and the observer's model
-bristle (:func:`features`). The
-weights are what ``dahl-gym tune`` fits from the arm's own ILC tables (ridge regression;
+bristle (:func:`features`), optionally with the :func:`position_block` (ripple, friction that
+varies with the angle). The weights are what ``dahl-gym tune`` fits from the arm's own
+observer (its ``d_hat`` regressed on these features; :mod:`agents.tune.feedforward`,
 docs/tune.md) and writes to ``DIR/feedforward.npz``; ``make_controller("pd-dahl+dob",
 model=FILE, feedforward="DIR/feedforward.npz")`` and ``dahl-gym run --feedforward`` deploy it.
 
 The feed-forward is added after the observer's command, so the observer does not take it as
-a known input: it sees ``u_ff`` as part of the disturbance and cancels its slow part; what
-remains is what the observer cannot do, acting before it (the velocity reversals it lags).
-This is the configuration the ILC tables were learned in. With zero weights the controller
-is the tuned +dob bit for bit (tested). numpy only.
+a known input: it sees ``u_ff`` as part of the disturbance, so with ``u_ff`` = minus the
+disturbance's model it estimates only what the model leaves, and acts on that as before.
+With ``record=True`` the controller keeps each sample's features and ``d_hat``
+(:meth:`FeedForward.recorded_features`, :meth:`FeedForward.recorded_disturbance`), the data of
+the fit. With zero weights the controller is the tuned +dob bit for bit (tested). numpy only.
 
 >>> from baselines import make_controller
 >>> ctrl = make_controller("pd-dahl+dob", model="runs/tune/arm/model.yaml",
