@@ -224,7 +224,8 @@ class FeedForward(DisturbanceCompensated):
 
     Args:
         base: the controller under the observer (as :class:`DisturbanceCompensated`).
-        weights: (54, 2) Nm per feature: ``u_ff = features(...) @ weights``; or
+        weights: (54, 2) or (342, 2) Nm per feature (without or with the position block):
+            ``u_ff = features(...) @ weights``; or
         table: (T, 2) or (T, n, 2) Nm, read at sample k (the last row after the end).
         record: keep each sample's features for a fit (:meth:`recorded_features`).
         **dob: :class:`DisturbanceCompensated`'s options (gain, K_O, K_F, action_period, ...).
