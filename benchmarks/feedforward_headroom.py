@@ -38,16 +38,12 @@ from __future__ import annotations
 import numpy as np
 
 from agents.tune.feedforward import (
-    ALPHA,
-    LEAD,
     RIDGES,
     SKIP,
-    WIDTH,
     choose_model,
     choose_ridge,
     fit_weights,
-    smooth,
-)  # the pipeline's
+)  # the pipeline's fit
 from baselines import make_controller
 from baselines.feedforward import NUM_FEATURES, FeedForward
 from benchmarks.classical_headroom import dtau1, trial, validation_rows
@@ -58,6 +54,18 @@ from . import cli_parser
 
 KV = np.array([5.0, 4.0])  # pd-dahl's Kv, Nm s/rad: the ILC's update gain per rad/s of error
 REF_SEED = VALIDATION_SEED + 500  # the training references (disjoint from the validation rows)
+#: the ILC's gain, lead (samples) and smoothing width (samples), chosen on the validation rows
+#: (docs/results/classical-reference.md)
+ALPHA, LEAD, WIDTH = 0.7, 2, 15
+
+
+def smooth(x: np.ndarray, width: int) -> np.ndarray:
+    """Zero-phase moving average (forward and backward) of (T, 2) over ``width`` samples."""
+    if width <= 1:
+        return x
+    kernel = np.ones(width) / width
+    return np.stack([np.convolve(np.convolve(x[:, j], kernel, "same")[::-1], kernel, "same")[::-1]
+                     for j in range(x.shape[1])], axis=1)  # fmt: skip
 
 
 def WithFeedForward(table=None, weights=None, **dob) -> FeedForward:
@@ -68,8 +76,7 @@ def WithFeedForward(table=None, weights=None, **dob) -> FeedForward:
 
 def learn_feedforward(scenario, row, duration, iterations, alpha=ALPHA, lead=LEAD, width=WIDTH,
                       error="measured"):  # fmt: skip
-    """ILC on one row, as ``dahl-gym tune``'s stage 4 (:func:`agents.tune.feedforward.ilc`):
-    updated from the ``error`` the controller measured (or the ``"true"`` one), the table of
+    """ILC on one row (the module docstring): updated from the ``error`` the controller measured (or the ``"true"`` one), the table of
     the trial with the lowest such error kept. Returns (table (T, 2) Nm, its trial's features
     (T, 54), the true L2_T per trial (iterations + 1,), the kept trial's index and dtau1,
     Nm/sample)."""

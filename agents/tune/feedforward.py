@@ -32,8 +32,8 @@ run's ``scenario.yaml``, each as the lab's arm, 8 training references, 2 fits, u
 references to score; docs/results/tune.md): 0.64-0.88x the tuned +dob's true L2_T on nine
 rows, where a regression of per-reference ILC
 tables (this stage before) carried 0.93-1.20x to the arm's held-out references. The ILC
-itself stays in ``python -m benchmarks.feedforward_headroom`` (its gain, lead and smoothing
-below), the bound of a feed-forward along one reference.
+itself stays in ``python -m benchmarks.feedforward_headroom``, the bound of a feed-forward
+along one reference.
 """
 
 from __future__ import annotations
@@ -47,9 +47,7 @@ FEEDFORWARD_SEED = 36_000_012  # the training references' draw (not the acceptan
 REFERENCES = 8  # the defaults: 8 training references, 2 fits (3 rounds, 240 s of arm time)
 ITERATIONS = 2
 RIDGES = (1e-6, 1e-5, 1e-4, 1e-3, 1e-2, 1e-1, 1.0)
-#: the headroom benchmark's ILC gain, lead (samples), smoothing width (samples), and the
-#: samples from rest every fit leaves out (docs/results/classical-reference.md)
-ALPHA, LEAD, WIDTH, SKIP = 0.7, 2, 15, 100
+SKIP = 100  # samples from rest every fit leaves out (the start of each trial)
 
 
 def feedforward_references(
@@ -64,15 +62,6 @@ def feedforward_references(
 def arm_seconds(references: int, iterations: int, duration: float = 10.0) -> float:
     """Arm time of the stage, s: every reference tracked ``iterations + 1`` times."""
     return references * (iterations + 1) * duration
-
-
-def smooth(x: np.ndarray, width: int) -> np.ndarray:
-    """Zero-phase moving average (forward and backward) of (T, 2) over ``width`` samples."""
-    if width <= 1:
-        return x
-    kernel = np.ones(width) / width
-    return np.stack([np.convolve(np.convolve(x[:, j], kernel, "same")[::-1], kernel, "same")[::-1]
-                     for j in range(x.shape[1])], axis=1)  # fmt: skip
 
 
 def _moments(table, row, skip: int) -> tuple:
