@@ -3,8 +3,9 @@
     python -m benchmarks.feedforward_validation RUN [--rows 0,1,2] [--references 8]
         [--iterations 2] [--harmonics loo|0|64] [--test 4] [--duration 10]
 
-RUN is a ``dahl-gym tune`` folder: its tuned classical controller (``summary.json``'s
-classical choice, ``model.yaml`` with the ``dob:`` section) and its validation rigs
+RUN is a ``dahl-gym tune`` folder, finished or stopped after its classical stage
+(``--stop-after classical``): its tuned classical controller (the classical choice of
+``summary.json`` or ``tune.json``, ``model.yaml`` with the ``dob:`` section) and its validation rigs
 (``scenario.yaml``, drawn around the identified model). Each row is one draw of those rigs
 (seed ``ROW_SEED + row``; never the run's own rig, never the paper trajectory), treated as
 the lab's arm: the stage itself (:func:`agents.tune.feedforward.learn_feedforward`: its
@@ -31,6 +32,7 @@ ROW_SEED = 7000  # the rows' draws of the run's scenario.yaml
 TEST_SEEDS = {
     "sines-heldout": 36_000_777,
     "family-heldout": 36_000_778,
+    "sines-wide": 36_000_779,
 }  # not the stage's, not the acceptance's
 
 
@@ -52,8 +54,11 @@ def run_factory(run: Path):
     from agents.tune.classical import classical_controller
     from baselines.feedforward import FeedForward
 
-    summary = json.loads((run / "summary.json").read_text())
-    choice, model = summary["stages"]["classical"]["choice"], str(run / "model.yaml")
+    state = run / ("summary.json" if (run / "summary.json").is_file() else "tune.json")
+    choice, model = (
+        json.loads(state.read_text())["stages"]["classical"]["choice"],
+        str(run / "model.yaml"),
+    )
 
     def make(table=None, weights=None, record=False):
         c = classical_controller(choice, model)
@@ -93,7 +98,8 @@ def validate_row(arm, make, lowpass, train, tests: dict, iterations: int, harmon
 
 def main(argv=None) -> int:
     from agents.tune.acceptance import acceptance_references
-    from agents.tune.feedforward import ITERATIONS, REFERENCES, feedforward_references
+    from agents.tune.feedforward import ITERATIONS, POOL, REFERENCES, feedforward_references
+    from dahl_gym.envs.references import HELDOUT_REFERENCES
 
     p = cli_parser("benchmarks.feedforward_validation", __doc__)
     p.add_argument("run", type=Path, help="a dahl-gym tune folder")
@@ -111,28 +117,40 @@ def main(argv=None) -> int:
     )
     p.add_argument("--harmonics", choices=("loo", "0", "64"), default="loo",
                    help="the feature set: the stage's choice (loo) or forced")  # fmt: skip
+    p.add_argument("--pool", type=int, default=POOL,
+                   help=f"draws per training reference of the coverage choice (1: plain draws; default {POOL})")  # fmt: skip
     p.add_argument("--test", type=int, default=4, help="test references per family (default 4)")
     p.add_argument(
         "--duration", type=float, default=10.0, help="seconds per reference (default 10)"
     )
     args = p.parse_args(argv)
-    missing = [
-        f for f in ("summary.json", "model.yaml", "scenario.yaml") if not (args.run / f).is_file()
-    ]
+    missing = [f for f in ("model.yaml", "scenario.yaml") if not (args.run / f).is_file()]
+    if not any((args.run / f).is_file() for f in ("summary.json", "tune.json")):
+        missing.append("summary.json or tune.json")
     if missing:
         p.error(f"{args.run}: not a dahl-gym tune folder (no {', '.join(missing)})")
+    try:
+        make, lowpass = run_factory(args.run)
+    except KeyError:
+        p.error(
+            f"{args.run}: its classical stage has not run (dahl-gym tune ... --stop-after classical)"
+        )
     try:
         rows = [int(r) for r in args.rows.split(",")]
     except ValueError:
         p.error(f"--rows must be comma-separated whole numbers, got {args.rows!r}")
-    make, lowpass = run_factory(args.run)
-    train = feedforward_references(args.references, duration=args.duration)
+    train = feedforward_references(args.references, duration=args.duration, pool=args.pool)
     tests = {
         f: acceptance_references(args.test, f, seed=s, duration=args.duration)
         for f, s in TEST_SEEDS.items()
+        if f in HELDOUT_REFERENCES
     }
+    # the workspace's corners: the coverage choice of --test of 8 x --test sines-heldout draws
+    tests["sines-wide"] = feedforward_references(
+        args.test, seed=TEST_SEEDS["sines-wide"], duration=args.duration
+    )
     harmonics = None if args.harmonics == "loo" else (int(args.harmonics),)
-    print(f"{args.run.name}: {args.references} training references, {args.iterations} fits, "
+    print(f"{args.run.name}: {args.references} training references (pool {args.pool}), {args.iterations} fits, "
           f"harmonics {args.harmonics}; true L2_T ratio feed-forward / tuned +dob (geometric mean)")  # fmt: skip
     print("| row | kept round | harmonics | ridge | " + " | ".join(tests) + " |")
     print("|---:|---:|---:|---:|" + "---:|" * len(tests))

@@ -24,7 +24,7 @@ import numpy as np
 from .arm import MEAS_HELD, Arm, Measurement
 from .arms import open_arm
 from .controller import AbstractController
-from .metrics import l2t, peak_error_deg_s
+from .metrics import arm_l2t, l2t, peak_error_deg_s
 from .params import EPISODE_DURATION, SAMPLE_PERIOD
 from .plant import DEFAULT_SUBSTEPS
 from .trajectory import desired_acceleration, desired_velocity
@@ -74,6 +74,18 @@ class Trial:
     def l2t(self) -> np.ndarray:
         """L2_T per env, (n,) rad/s (eq. 30)."""
         return np.atleast_1d(l2t(self.velocity_error, dt=float(self.t[1] - self.t[0])))
+
+    def arm_l2t(self) -> np.ndarray:
+        """The encoder-only score per env, (n,) rad/s (:func:`dahl_gym.metrics.arm_l2t`): L2_T of
+        ``w_d`` minus the zero-phase velocity estimate of :attr:`q_measured`, what a real arm
+        can score itself by; inf for an env whose record is not finite (the safety ended it)."""
+        dt = float(self.t[1] - self.t[0])
+        out = np.full(self.w_d.shape[1], np.inf)
+        for i in range(len(out)):
+            q, w_d = self.q_measured[:, i], self.w_d[:, i]
+            if np.all(np.isfinite(q)) and np.all(np.isfinite(w_d)):
+                out[i] = arm_l2t(w_d, q, dt)
+        return out
 
     def peaks_deg_s(self) -> np.ndarray:
         """Peak |w~_i| per env and joint, (n, 2) deg/s."""

@@ -8,7 +8,9 @@ from agents.tune.acceptance import acceptance_references, run_acceptance
 from agents.tune.feedforward import (
     choose_model,
     choose_ridge,
+    coverage_cells,
     disturbance_targets,
+    feedforward_references,
     fit_weights,
     learn_feedforward,
 )
@@ -258,6 +260,27 @@ def test_learn_feedforward_saves_each_trial_and_a_rerun_reuses_them(tmp_path):
     assert first["weights"].shape in ((NUM_FEATURES, 2), (num_features(HARMONICS), 2))
     assert [len(r["levels"]) for r in first["rounds"]] == [2, 2]
     assert first["kept_round"] == int(np.argmin([r["mean"] for r in first["rounds"]]))
+    other = acceptance_references(
+        2, duration=1.0, seed=7
+    )  # a trial of another reference or weights is not reused
+    learn_feedforward(arm, _make, [refs[0], other[1]], 1, lowpass, tmp_path, on_trial=trials.append)
+    assert len(trials) == 7  # round 0 of reference 1 reused; round 1 has other weights
+
+
+def test_the_training_references_are_chosen_to_cover_the_workspace():
+    plain = feedforward_references(4, duration=4.0, pool=1)
+    chosen = feedforward_references(4, duration=4.0, pool=6)
+    pool = acceptance_references(24, seed=36_000_012, duration=4.0)
+    for a, b in zip(plain, pool[:4]):  # pool 1: the first draws of the family
+        np.testing.assert_array_equal(a[0], b[0])
+    cells = [coverage_cells(r) for r in pool]
+    np.testing.assert_array_equal(chosen[0][0], pool[int(np.argmax([len(c) for c in cells]))][0])
+    covered = lambda refs: len(set().union(*[coverage_cells(r) for r in refs]))  # noqa: E731
+    assert covered(chosen) > 1.2 * covered(plain)
+    fastest = lambda refs: np.max([np.abs(r[0]).max() for r in refs])  # noqa: E731
+    assert fastest(chosen) >= fastest(plain)
+    q_d = np.cumsum(pool[0][0], axis=0) * 1e-3  # a cell is (joint, position cell, velocity cell)
+    assert (0, int(np.floor(q_d[-1, 0] / 0.1)), int(np.floor(pool[0][0][-1, 0] / 0.25))) in cells[0]
 
 
 def test_position_block_is_the_harmonics_then_the_signed_ones():
@@ -293,6 +316,11 @@ def test_the_acceptance_of_several_candidates_tests_each_at_the_bonferroni_level
     assert tests["tuned"]["better"] and not tests["same"]["better"]
     assert result["candidates"]["same"]["scores"] == result["classical"]
     assert result["chosen"] == "tuned" and result["test"] is tests["tuned"]
+    # scored by the arm score (the encoder alone); the simulated arm's truth only reported beside
+    again = run_trial(classical, arm, duration=2.0, reference=refs[0])
+    assert result["classical"][0] == pytest.approx(again.arm_l2t()[0], rel=1e-12)
+    assert result["truth"]["classical"][0] == pytest.approx(again.l2t()[0], rel=1e-12)
+    assert result["truth"]["classical"][0] != result["classical"][0]
     with pytest.raises(ValueError, match="without 'classical'"):
         run_acceptance(arm, {"classical": same}, classical, refs)
 

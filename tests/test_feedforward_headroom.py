@@ -86,6 +86,11 @@ def test_the_feedforward_validation_runs_the_stage_on_a_fixed_row_and_scores_uns
     )
     out = capsys.readouterr().out
     row = [line for line in out.splitlines() if line.startswith("| 0 |")]
-    assert len(row) == 1 and len(row[0].split("|")) == 8, out  # row, kept, H, ridge, two families
+    assert len(row) == 1 and len(row[0].split("|")) == 9, out  # row, kept, H, ridge, three families
     with pytest.raises(SystemExit):
         main([str(tmp_path / "missing")])
+    (tmp_path / "summary.json").unlink()  # a run stopped before its classical stage
+    (tmp_path / "tune.json").write_text(json.dumps({"stages": {"identify": {}}}))
+    with pytest.raises(SystemExit):
+        main([str(tmp_path)])
+    assert "classical stage has not run" in capsys.readouterr().err

@@ -67,3 +67,37 @@ def test_improvement_percent():
 def test_metric_rejects_bad_input(bad):
     with pytest.raises(ValueError):
         l2t(bad)
+
+
+def test_the_smoothed_velocity_is_the_exact_slope_of_a_cubic_at_the_window_centre():
+    from dahl_gym.metrics import smoothed_velocity
+
+    t = np.arange(200) * 1e-3
+    q = np.stack([1.0 + 2.0 * t - 3.0 * t**2 + 4.0 * t**3, -t], axis=1)  # (200, 2) rad
+    v = smoothed_velocity(q, 1e-3, window=21)
+    assert v.shape == (180, 2)
+    np.testing.assert_allclose(v[:, 0], 2.0 - 6.0 * t[10:-10] + 12.0 * t[10:-10] ** 2, atol=1e-9)
+    np.testing.assert_allclose(v[:, 1], -1.0, atol=1e-9)
+    with pytest.raises(ValueError, match="odd"):
+        smoothed_velocity(q, 1e-3, window=20)
+    with pytest.raises(ValueError, match="at least 21 samples"):
+        smoothed_velocity(q[:10], 1e-3)
+
+
+def test_the_arm_score_follows_the_true_error_where_the_measured_velocity_is_noise(tmp_path):
+    """On an arm whose measured velocity carries more noise than the error (0.03 rad/s), the
+    ratio of two controllers' 1 ms measured L2_T is near 1 whatever their true ratio; the arm
+    score (encoder positions, 21 ms zero-phase slope) keeps the true ratio."""
+    from baselines import make_controller
+    from dahl_gym.runner import run_trial
+
+    path = tmp_path / "noisy.yaml"
+    path.write_text("name: noisy\nbase: lab\nsensing:\n  velocity_noise: 0.03\n")
+    trials = [run_trial(make_controller("pd-dahl+dob", **kw), str(path), seed=3, duration=5.0)
+              for kw in ({}, {"observer_bandwidth": 50.0, "filter_bandwidth": 50.0, "action_period": 10})]  # fmt: skip
+    true = trials[0].l2t()[0] / trials[1].l2t()[0]
+    arm = trials[0].arm_l2t()[0] / trials[1].arm_l2t()[0]
+    measured = [np.sqrt(np.mean(tr.measured_velocity_error[1:, 0] ** 2)) for tr in trials]
+    assert true < 0.8  # the tuned +dob is clearly better
+    assert abs(arm / true - 1.0) < 0.1, (arm, true)
+    assert measured[0] / measured[1] > true + 0.1  # the measured velocity hides it

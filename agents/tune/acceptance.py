@@ -6,7 +6,9 @@ trajectory, with a seed of their own that no training, model choice or fine-tuni
 evaluation uses; never the paper trajectory), each reference once per controller, in an
 order that alternates per reference (classical first on the 1st, 3rd, ..., the candidate first on
 the 2nd, 4th, ...), so a slow drift of the arm (warm-up) does not favour either. Each trial is the
-standard one (:func:`dahl_gym.runner.run_trial`: from rest at q = 0, 10 s).
+standard one (:func:`dahl_gym.runner.run_trial`: from rest at q = 0, 10 s), scored by the arm
+score (:meth:`dahl_gym.runner.Trial.arm_l2t`: L2_T with the velocity estimated offline from
+the encoder, what a real arm has; also on the emulator, whose truth is only reported beside).
 
 **The test** (:func:`paired_test`): per reference the log ratio
 ``d_i = ln(L2_T candidate_i / L2_T classical_i)``; the candidate is deployed only if the
@@ -105,8 +107,9 @@ def run_acceptance(
     trials and after (each trial disarms it, also on an error or Ctrl-C).
 
     ``candidate``: one controller, or a dict ``{name: controller}`` of several. Returns
-    ``{"candidate": [L2_T], "classical": [L2_T], "dtau_rms": ..., "trials": count, "arm_s": s,
-    "test": paired_test(...)}``; with several, also ``"candidates": {name: {"scores", "dtau_rms",
+    ``{"candidate": [score], "classical": [score], "dtau_rms": ..., "trials": count, "arm_s": s,
+    "test": paired_test(...)}`` (scores: arm scores, rad/s; ``"truth"``: the true L2_T too when
+    the arm reports its truth); with several, also ``"candidates": {name: {"scores", "dtau_rms",
     "test"}}`` and ``"chosen"``: each candidate is tested at the Bonferroni level
     ``1 - (1 - confidence) / m`` (so that the family of m tests keeps ``confidence``), and the
     chosen one is the better-with-confidence candidate of the lowest mean ratio (else the one
@@ -121,19 +124,24 @@ def run_acceptance(
         )
     scores: dict = {name: [] for name in ("classical", *candidates)}
     dtau: dict = {name: [] for name in scores}
+    truth: dict = {name: [] for name in scores}
     arm_s = 0.0
     for i, (w_d, wdot_d) in enumerate(references):
         order = [("classical", classical), *candidates.items()]
         for name, ctrl in order if i % 2 == 0 else order[::-1]:
             duration = (len(w_d) - 1) * arm.dt
             trial = run_trial(ctrl, arm, duration=duration, reference=(w_d, wdot_d))
-            value = float(trial.l2t()[0])
+            value = float(trial.arm_l2t()[0])
             scores[name].append(value if math.isfinite(value) else math.inf)
+            if trial.scored_on == "truth":  # the emulator's truth: reported, never tested
+                truth[name].append(float(trial.l2t()[0]) if math.isfinite(value) else math.inf)
             torque = trial.commanded_torque[:, 0]
             dtau[name].append(np.sqrt(np.mean(np.diff(torque, axis=0) ** 2, axis=0)).tolist())
             arm_s += duration
             if log is not None:
-                log(f"accept: reference {i + 1}/{len(references)} {name}: L2_T {value:.5f} rad/s")
+                log(
+                    f"accept: reference {i + 1}/{len(references)} {name}: arm score {value:.5f} rad/s"
+                )
     level = 1.0 - (1.0 - confidence) / len(candidates)
     tests = {name: paired_test(scores[name], scores["classical"], level) for name in candidates}
     better = [n for n in candidates if tests[n]["better"]]
@@ -149,9 +157,17 @@ def run_acceptance(
     result = {"candidate": scores[chosen], "classical": scores["classical"], "dtau_rms": {"candidate": dtau[chosen],
               "classical": dtau["classical"]}, "trials": len(scores) * len(references), "arm_s": arm_s,
               "test": tests[chosen]}  # fmt: skip
+    if all(len(v) == len(references) for v in truth.values()):
+        result["truth"] = {"candidate": truth[chosen], "classical": truth["classical"]}
     if several:
         result["candidates"] = {
-            n: {"scores": scores[n], "dtau_rms": dtau[n], "test": tests[n]} for n in candidates
+            n: {
+                "scores": scores[n],
+                "dtau_rms": dtau[n],
+                "test": tests[n],
+                **({"truth": truth[n]} if "truth" in result else {}),
+            }
+            for n in candidates
         }
         result["chosen"] = chosen
         result["dtau_rms"]["classical"] = dtau["classical"]

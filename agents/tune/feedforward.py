@@ -20,8 +20,12 @@ disturbance itself, with no lag; added every 1 ms sample, it acts where the obse
    harmonics and 8 direction-signed ones, the ripple and the angle-dependent friction). The
    feature set and ridge are chosen by leave-one-reference-out prediction (Nm^2; a fold is a
    reference, all its rounds), nothing else; the weights are minus the fit.
-3. **The weights kept** are those of the round whose trials *measured* the lowest mean L2_T
-   (zero weights, the classical controller itself, if no fit beat round 0).
+3. **The weights kept** are those of the round whose trials scored the lowest mean arm score
+   (zero weights, the classical controller itself, if no fit beat round 0). The arm score
+   (:meth:`dahl_gym.runner.Trial.arm_l2t`) is L2_T with the velocity estimated offline from
+   the encoder by a 21 ms zero-phase fit, what a real arm can score itself by: the 1 ms
+   measured velocity carries encoder noise that, on a coarse encoder, is larger than the
+   error itself and hid halvings of the true L2_T (validation rig rows, docs/results/tune.md).
 
 The result is ``DIR/feedforward.npz`` (:func:`baselines.feedforward.save_feedforward`), a
 candidate of the acceptance beside the RL policy. Each trial is saved as it finishes
@@ -47,16 +51,59 @@ FEEDFORWARD_SEED = 36_000_012  # the training references' draw (not the acceptan
 REFERENCES = 8  # the defaults: 8 training references, 2 fits (3 rounds, 240 s of arm time)
 ITERATIONS = 2
 RIDGES = (1e-6, 1e-5, 1e-4, 1e-3, 1e-2, 1e-1, 1.0)
+POOL = 8  # draws per training reference kept (the coverage choice)
+COVERAGE_CELL = (0.1, 0.25)  # rad, rad/s: the (position, velocity) grid of the coverage choice
 SKIP = 100  # samples from rest every fit leaves out (the start of each trial)
 
 
+def trial_digest(reference, weights) -> str:
+    """A short hash of a trial's inputs, the reference's ``w_d`` and the weights (None: round 0):
+    a saved trial is reused only for the same reference and weights."""
+    import hashlib
+
+    h = hashlib.sha256(np.ascontiguousarray(reference[0], dtype=np.float64).tobytes())
+    if weights is not None:
+        h.update(np.ascontiguousarray(weights, dtype=np.float64).tobytes())
+    return h.hexdigest()[:16]
+
+
+def coverage_cells(reference, dt: float = 0.001, cell=COVERAGE_CELL) -> set:
+    """The cells of the per-joint (q_d, w_d) grid a reference ``(w_d, wdot_d)`` visits:
+    {(joint, q cell, w cell)}, q_d the integral of w_d from 0 (rad), ``cell`` (rad, rad/s)."""
+    w_d = np.asarray(reference[0], dtype=np.float64)
+    q_d = np.cumsum(w_d, axis=0) * dt
+    qi, wi = np.floor(q_d / cell[0]).astype(int), np.floor(w_d / cell[1]).astype(int)
+    return {(j, a, b) for j in range(w_d.shape[1]) for a, b in zip(qi[:, j], wi[:, j])}
+
+
 def feedforward_references(
-    count: int, family: str = "sines-heldout", seed: int = FEEDFORWARD_SEED, duration: float = 10.0
-) -> list:
-    """``count`` training references ``(w_d, wdot_d)`` of ``family``, each (N + 1, 2), ``duration`` s."""
+    count: int, family: str = "sines-heldout", seed: int = FEEDFORWARD_SEED, duration: float = 10.0,
+    pool: int = POOL, dt: float = 0.001,
+) -> list:  # fmt: skip
+    """``count`` training references ``(w_d, wdot_d)`` of ``family``, each (N + 1, 2), ``duration`` s.
+
+    Chosen to cover the arm's workspace: of ``pool x count`` draws (seed ``seed``), greedily
+    the one that adds the most cells of the per-joint (position, velocity) grid
+    (:func:`coverage_cells`) to those already visited, ``count`` times. A fit only knows the
+    states its references visit; plain draws of the family leave its fast and wide corners
+    (the family's own limits: ``MAX_SPEED``, the torque margin) to a few percent of draws.
+    ``pool = 1``: the first ``count`` draws."""
     from .acceptance import acceptance_references
 
-    return acceptance_references(count, family, seed=seed, duration=duration)
+    candidates = acceptance_references(
+        count * max(int(pool), 1), family, seed=seed, duration=duration, dt=dt
+    )
+    if pool <= 1:
+        return candidates
+    cells = [coverage_cells(c, dt) for c in candidates]
+    chosen: list[int] = []
+    seen: set = set()
+    for _ in range(count):
+        gains = [-1 if i in chosen else len(c - seen) for i, c in enumerate(cells)]
+        best = int(np.argmax(gains))
+        chosen.append(best)
+        seen |= cells[best]
+    return [candidates[i] for i in chosen]
 
 
 def arm_seconds(references: int, iterations: int, duration: float = 10.0) -> float:
@@ -158,7 +205,8 @@ def disturbance_trial(arm, make_controller, reference, weights) -> dict:
     """One trial of the tuned classical controller plus ``features @ weights`` ((54 or 342, 2)
     Nm; None: no feed-forward) on ``reference``: ``features`` (T, 54) and ``disturbance``
     (T, 2) Nm (the observer's d_hat) per sample, the ``applied`` feed-forward (T, 2) Nm, and
-    the ``measured`` L2_T (rad/s, what the controller saw; inf if the safety ended it)."""
+    the ``score`` (rad/s, :meth:`~dahl_gym.runner.Trial.arm_l2t`, from the encoder alone; inf
+    if the safety ended it)."""
     from baselines.feedforward import harmonics_of, with_position_block
     from dahl_gym.runner import run_trial
 
@@ -169,15 +217,14 @@ def disturbance_trial(arm, make_controller, reference, weights) -> dict:
     else:
         ctrl = make_controller(weights=weights, record=True)
     trial = run_trial(ctrl, arm, duration=steps * arm.dt, reference=(w_d, wdot_d))
-    e = trial.measured_velocity_error[:, 0]  # (T + 1, 2) rad/s
-    level = float(np.sqrt(np.mean(e[1:] ** 2))) if np.all(np.isfinite(e)) else math.inf
+    score = float(trial.arm_l2t()[0])
     x = ctrl.recorded_features(steps)[:, 0]
     d = ctrl.recorded_disturbance(steps)[:, 0]
     if weights is None:
         applied = np.zeros((steps, 2))
     else:
         applied = with_position_block(x, harmonics_of(weights)) @ weights
-    return {"features": x, "disturbance": d, "applied": applied, "measured": level}
+    return {"features": x, "disturbance": d, "applied": applied, "score": score}
 
 
 def disturbance_targets(trial: dict, lowpass) -> np.ndarray:
@@ -195,7 +242,7 @@ def learn_feedforward(arm, make_controller, references: list, iterations: int, l
     ``lowpass`` = (K_O, K_F, dt) of its observer; ``harmonics``: the feature sets offered
     (:func:`choose_model`; default without and with the position block). Each trial is saved in ``folder``
     (``round-R-ref-I.npz``) and reused on a rerun. Returns ``weights`` (the round whose
-    trials *measured* the lowest mean L2_T; zeros if none beat round 0), ``harmonics``,
+    trials scored the lowest mean arm score; zeros if none beat round 0), ``harmonics``,
     ``ridge`` and the record."""
     from baselines.feedforward import NUM_FEATURES, with_position_block
 
@@ -208,29 +255,38 @@ def learn_feedforward(arm, make_controller, references: list, iterations: int, l
         levels = []
         for i, reference in enumerate(references):
             path = folder / f"round-{r}-ref-{i + 1}.npz"
+            digest = trial_digest(reference, weights)
+            trial = None
             if path.is_file():
                 with np.load(path) as data:
-                    trial = {k: np.array(data[k]) for k in ("features", "disturbance", "applied")}
-                    trial["measured"] = float(data["measured"])
-            else:
+                    if "score" in data.files and str(data["reference"]) == digest:
+                        trial = {
+                            k: np.array(data[k]) for k in ("features", "disturbance", "applied")
+                        }
+                        trial["score"] = float(data["score"])
+                if trial is None and log is not None:
+                    log(
+                        f"feed-forward: {path.name} was tracked on another reference or weights; tracking it again"
+                    )
+            if trial is None:
                 trial = disturbance_trial(arm, make_controller, reference, weights)
                 if on_trial is not None:
                     on_trial((len(reference[0]) - 1) * arm.dt)
-                if not math.isfinite(trial["measured"]):
+                if not math.isfinite(trial["score"]):
                     raise RuntimeError(
                         f"round {r}, reference {i + 1} ended early (the safety stopped it); "
                         "the feed-forward stops here"
                     )
                 tmp = folder / f".round-{r}-ref-{i + 1}.tmp.npz"
                 np.savez(tmp, **{k: trial[k] for k in ("features", "disturbance", "applied")},
-                         measured=trial["measured"])  # fmt: skip
+                         score=trial["score"], reference=digest)  # fmt: skip
                 tmp.replace(path)
-            levels.append(trial["measured"])
+            levels.append(trial["score"])
             xs[i].append(trial["features"])
             ys[i].append(disturbance_targets(trial, lowpass))
         rounds.append({"weights": weights, "levels": levels, "mean": float(np.mean(levels))})
         if log is not None:
-            log(f"feedforward: round {r}/{iterations}: measured L2_T {np.mean(levels):.5f} rad/s "
+            log(f"feedforward: round {r}/{iterations}: arm score {np.mean(levels):.5f} rad/s "
                 f"(mean of {len(references)} references)")  # fmt: skip
         if r == int(iterations):
             break
@@ -254,4 +310,4 @@ def learn_feedforward(arm, make_controller, references: list, iterations: int, l
             "model_errors": fit["errors"], "rounds": [{"levels": r["levels"], "mean": r["mean"]} for r in rounds],
             "references": [{"first": rounds[0]["levels"][i], "kept": rounds[best]["levels"][i]} for i in range(len(references))],
             "rule": "d_hat on the observer-low-passed features; feature set and ridge by leave-one-reference-out "
-                    "prediction (Nm^2); the round whose trials measured the lowest mean L2_T kept"}  # fmt: skip
+                    "prediction (Nm^2); the round whose trials scored the lowest mean arm score (L2_T of the encoder's smoothed velocity) kept"}  # fmt: skip

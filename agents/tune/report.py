@@ -76,7 +76,7 @@ def _figures(tuner, folder: Path) -> dict:
         figures["errors"]["classical"] = str(exc)
     ff = stages.get("feedforward", {})
     if ff.get("rounds"):
-        try:  # the rounds on the arm: measured L2_T per round, per reference
+        try:  # the rounds on the arm: the arm score per round, per reference
             fig, ax = plt.subplots(figsize=(6.5, 3.6))
             levels = np.array([r["levels"] for r in ff["rounds"]])  # (rounds, references)
             for i in range(levels.shape[1]):
@@ -86,7 +86,7 @@ def _figures(tuner, folder: Path) -> dict:
             ax.plot(range(len(levels)), levels.mean(axis=1), "k-", lw=2, label="mean")
             ax.plot(ff["kept_round"], levels[ff["kept_round"]].mean(), "k*", ms=12)
             ax.set_xlabel("round (0: the tuned classical controller); star: the weights kept")
-            ax.set_ylabel("measured L2_T, rad/s")
+            ax.set_ylabel("arm score (L2_T, smoothed encoder velocity), rad/s")
             ax.set_title(
                 f"feed-forward: {levels.shape[1]} training references; ridge {ff['ridge']}",
                 fontsize=9,
@@ -122,7 +122,7 @@ def _figures(tuner, folder: Path) -> dict:
             c = np.asarray(cand["scores"], dtype=float)
             ax.plot(x, np.where(np.isfinite(c), c, np.nan), "s", label=name)
         ax.set_xticks(x, [f"ref {i + 1}" for i in x])
-        ax.set_ylabel("L2_T on the arm, rad/s")
+        ax.set_ylabel("arm score on the arm, rad/s")
         ax.set_title("acceptance: held-out references on the arm")
         ax.legend()
         for k, cand in enumerate(cands.values()):
@@ -296,10 +296,12 @@ def format_report(tuner, summary: dict) -> str:
             f"{test['n']} held-out references (family `{cfg.reference}`, their own seed; never the paper trajectory), "
             "each tracked once by every controller, in alternating order. One-sided paired t-test on the log ratios "
             f"per candidate, at {100 * test.get('confidence', 0.95):g} % (95 % over the {len(cands)} candidate(s), Bonferroni): "
-            "a candidate is deployed only if its upper bound of the mean log ratio is below 0; of several, the lowest ratio."
+            "a candidate is deployed only if its upper bound of the mean log ratio is below 0; of several, the lowest ratio. "
+            "Scores: the arm score, L2_T with the velocity estimated offline from the encoder (21 ms zero-phase slope), "
+            "what a real arm has."
         ),
         "",
-        "| reference | tuned classical L2_T |" + "".join(f" {n} L2_T | ratio |" for n in cands),
+        "| reference | tuned classical score |" + "".join(f" {n} score | ratio |" for n in cands),
         "|---:|---:|" + "---:|---:|" * len(cands),
         *[
             f"| {i + 1} | {r:.5f} |"
@@ -357,7 +359,7 @@ def _feedforward_lines(ff: dict, fig: dict) -> list[str]:
             if ff.get("harmonics")
             else "no position harmonics)."
         )
-        + f" Kept: round {ff['kept_round']}. Measured L2_T, rad/s:",
+        + f" Kept: round {ff['kept_round']}. Arm score (L2_T of the encoder's smoothed velocity), rad/s:",
         "",
         "| reference | " + " | ".join(f"round {k}" for k in range(len(rounds))) + " |",
         "|---:|" + "---:|" * len(rounds),
