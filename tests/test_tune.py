@@ -597,9 +597,9 @@ def test_the_outputs_deploy_the_feedforward_when_it_is_the_accepted_candidate(tm
         "## 4. Feed-forward learned on the arm" in report
         and "learned feed-forward (feedforward.npz)" in report
     )
-    assert "policy L2_T" in report and "feedforward L2_T" in report and "97.5 %" in report
+    assert "policy score" in report and "feedforward score" in report and "97.5 %" in report
     assert (
-        "| mean | 0.02000 | 0.01400 |" in report and "Kept: round 1. Measured L2_T" in report
+        "| mean | 0.02000 | 0.01400 |" in report and "Kept: round 1. Arm score" in report
     )  # the rounds on the arm
     assert (out / "figures" / "feedforward.png").is_file() and (
         out / "figures" / "acceptance.png"
