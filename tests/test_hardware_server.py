@@ -111,6 +111,16 @@ def test_lockstep_is_exact_under_packet_loss_and_duplication(lockstep):
     assert stats["client"]["duplicates"] > 0
 
 
+def test_a_first_measurement_later_than_the_resend_interval_is_waited_for(lockstep):
+    """Right after ARM there is no command to re-send; a starved server (here: every measurement
+    delayed 80 ms, longer than RESEND_INTERVAL) must be waited for, not crash the client."""
+    with FaultProxy(lockstep.address, delay=0.08, kinds=(P.Kind.MEASUREMENT,)) as proxy:
+        with UdpArm(proxy.uri, timeout=20) as arm:
+            late = run_trial(make_controller("pd-dahl"), arm, duration=0.005)
+    ref = run_trial(make_controller("pd-dahl"), "paper", duration=0.005)
+    assert late.l2t()[0] == ref.l2t()[0]
+
+
 def test_ten_times_the_torque_limit_applies_the_limit(lockstep):
     with UdpArm(lockstep.uri, timeout=20) as arm:
         arm.reset()

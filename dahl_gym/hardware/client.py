@@ -364,7 +364,12 @@ class UdpArm(Arm):
             ):  # our command or its answer was lost
                 self._send(self._command[1])
                 resend = now + RESEND_INTERVAL
-            self._receive(min(deadline, resend) - now if lockstep else deadline - now)
+            wait = deadline - now
+            if (
+                lockstep and self._command is not None
+            ):  # no command yet (right after ARM): nothing to re-send
+                wait = min(wait, resend - now)
+            self._receive(max(wait, 1e-4))
         self._check_fault()
         if self.mode == P.Mode.REALTIME:  # use the newest: drain what queued up
             before = self._latest[1].sample
