@@ -630,6 +630,37 @@ def test_the_targets_table_refuses_a_udp_run_without_its_rig_and_a_sim_run_of_an
     )
 
 
+def test_the_targets_table_scores_a_run_stopped_after_its_feedforward_stage(tmp_path, capsys):
+    """A run stopped after its feed-forward (tune.json, no summary.json) gets its own table:
+    zero weights are the tuned reference itself (ratio 1.000); a run not past the stage is refused."""
+    from agents.tune.targets import main
+    from baselines.feedforward import NUM_FEATURES, save_feedforward
+
+    run = tmp_path / "lab-s1"
+    run.mkdir()
+    shutil.copy("agents/sweeps/lab-identified-model.yaml", run / "model.yaml")
+    save_feedforward(run / "feedforward.npz", np.zeros((NUM_FEATURES, 2)))
+    state = {
+        "config": {"backend": "sim", "scenario": "lab"},
+        "stages": {"feedforward": {}},
+        "arm_s": 390.0,
+    }
+    (run / "tune.json").write_text(json.dumps(state))
+    assert main([str(run), "--seeds", "1"]) == 0
+    out = capsys.readouterr().out
+    row = [line for line in out.splitlines() if line.startswith("| lab-s1 |")]
+    assert (
+        len(row) == 1
+        and row[0].split("|")[5].strip() == "1.000"
+        and row[0].split("|")[7].strip() == "6.5"
+    ), out
+    state["stages"] = {"identify": {}}
+    (run / "tune.json").write_text(json.dumps(state))
+    with pytest.raises(SystemExit):
+        main([str(run)])
+    assert "neither finished" in capsys.readouterr().err
+
+
 # --- what limits the tuned reference (agents/tune/limits.py) ---------------------------------
 def test_a_pinned_parameter_leaves_every_other_draw_of_a_validation_row_where_it_was():
     from agents.tune.limits import pin

@@ -2,6 +2,7 @@
 
     python -m agents.tune.targets runs/tune/rig-h-s0 [runs/tune/rig-i-s0 ...] [--seeds 3]
     python -m agents.tune.targets runs/tune/rig-g-rt --scenario rig-g   # a udp:// run of that emulator
+    python -m agents.tune.targets runs/tune/rig-h-s1                   # a run stopped after its feedforward stage
 
 For each run folder of ``dahl-gym tune --backend sim --scenario RIG``: the deployed
 controller, the tuned classical reference (the run's ``model.yaml`` with its ``dob:``
@@ -104,6 +105,38 @@ def targets(run: Path, seeds: int = 3, scenario: str | None = None) -> dict:
     return out
 
 
+def feedforward_targets(run: Path, seeds: int = 3) -> dict:
+    """A run stopped after its feed-forward stage (``--stop-after feedforward``; DIR/tune.json,
+    no summary.json): the tuned reference and the feed-forward on the paper trajectory of its
+    rig, as :func:`targets` scores them. No acceptance decided anything here."""
+    from baselines import make_controller
+
+    state = json.loads((run / "tune.json").read_text())
+    cfg = state["config"]
+    if cfg["backend"] != "sim":
+        raise ValueError(
+            f"{run}: not a --backend sim run (the targets need the emulated rig's truth)"
+        )
+    if "feedforward" not in state.get("stages", {}) or not (run / "feedforward.npz").is_file():
+        raise ValueError(
+            f"{run}: neither finished (no summary.json) nor past its feedforward stage"
+        )
+    model = str(run / "model.yaml")
+    controllers = {
+        "pd-dahl": make_controller("pd-dahl", model=model),
+        "+dob tuned": make_controller("pd-dahl+dob", model=model),
+        "feedforward": make_controller(
+            "pd-dahl+dob", model=model, feedforward=run / "feedforward.npz"
+        ),
+    }
+    scores = {name: score(c, cfg["scenario"], seeds) for name, c in controllers.items()}
+    return {"run": str(run), "scenario": cfg["scenario"], "seeds": seeds, "stopped_after": "feedforward",
+            "l2t": {k: v[0] for k, v in scores.items()}, "dtau1": {k: v[1] for k, v in scores.items()},
+            "ratio_to_tuned": scores["feedforward"][0] / scores["+dob tuned"][0],
+            "dtau1_to_pd_dahl": scores["feedforward"][1] / scores["pd-dahl"][1],
+            "arm_minutes": float(state.get("arm_s", 0.0)) / 60.0}  # fmt: skip
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m agents.tune.targets", description=__doc__.split("\n\n")[0]
@@ -118,15 +151,31 @@ def main(argv=None) -> int:
     parser.add_argument("--scenario", metavar="RIG",
                         help="the rig behind udp:// runs (`dahl-gym serve --scenario RIG`): its truth scores them")  # fmt: skip
     args = parser.parse_args(argv)
+    finished = [Path(r) for r in args.runs if (Path(r) / "summary.json").is_file()]
+    partial = [Path(r) for r in args.runs if Path(r) not in finished]
+    for r in partial:
+        if not (r / "tune.json").is_file():
+            parser.error(f"{r}: not a dahl-gym tune folder (no summary.json, no tune.json)")
     try:
-        rows = [targets(Path(r), args.seeds, args.scenario) for r in args.runs]
+        rows = [targets(r, args.seeds, args.scenario) for r in finished]
+        stopped = [feedforward_targets(r, args.seeds) for r in partial]
     except ValueError as exc:
         parser.error(str(exc))
-    print(
-        "| run | deployed | pd-dahl | +dob 50/50/10 | +dob tuned | policy | feed-forward | deployed | ratio (<= 0.7) | dtau1 / pd-dahl's (<= 1.5) "
-        "| arm min | wall min | faults, cuts |"
-    )
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
+    if stopped:
+        print(
+            "| run (stopped after feedforward) | pd-dahl | +dob tuned | feed-forward | ratio (<= 0.7) | dtau1 / pd-dahl's (<= 1.5) | arm min |"
+        )
+        print("|---|---:|---:|---:|---:|---:|---:|")
+        for r in stopped:
+            print(f"| {Path(r['run']).name} | {r['l2t']['pd-dahl']:.4f} | {r['l2t']['+dob tuned']:.4f} | {r['l2t']['feedforward']:.4f} "
+                  f"| {r['ratio_to_tuned']:.3f} | {r['dtau1_to_pd_dahl']:.2f} | {r['arm_minutes']:.1f} |")  # fmt: skip
+        print()
+    if rows:
+        print(
+            "| run | deployed | pd-dahl | +dob 50/50/10 | +dob tuned | policy | feed-forward | deployed | ratio (<= 0.7) | dtau1 / pd-dahl's (<= 1.5) "
+            "| arm min | wall min | faults, cuts |"
+        )
+        print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
     for r in rows:
         d = (
             r["deployed"]
@@ -142,7 +191,7 @@ def main(argv=None) -> int:
             f"| {r['dtau1_to_pd_dahl']:.2f} | {r['arm_minutes']:.1f} | {r['wall_minutes']:.0f} | {len(r['faults'])}, {r['cuts']} |"
         )
     if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=2, default=float) + "\n")
+        Path(args.json).write_text(json.dumps(rows + stopped, indent=2, default=float) + "\n")
     return 0
 
 
