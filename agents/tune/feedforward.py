@@ -259,7 +259,9 @@ def learn_feedforward(arm, make_controller, references: list, iterations: int, l
             trial = None
             if path.is_file():
                 with np.load(path) as data:
-                    if "score" in data.files and str(data["reference"]) == digest:
+                    if {"score", "reference"} <= set(data.files) and str(
+                        data["reference"]
+                    ) == digest:
                         trial = {
                             k: np.array(data[k]) for k in ("features", "disturbance", "applied")
                         }
