@@ -259,9 +259,8 @@ def learn_feedforward(arm, make_controller, references: list, iterations: int, l
             trial = None
             if path.is_file():
                 with np.load(path) as data:
-                    if {"score", "reference"} <= set(data.files) and str(
-                        data["reference"]
-                    ) == digest:
+                    saved = str(data["reference"]) if "reference" in data.files else None
+                    if saved == digest and "score" in data.files:
                         trial = {
                             k: np.array(data[k]) for k in ("features", "disturbance", "applied")
                         }
